@@ -1,0 +1,240 @@
+//! The PCA basis: eigencomponents of the reflection maps, shared by the three
+//! colour planes (as in the paper).
+//!
+//! The Gram matrix Σ v vᵀ and the sum Σ v are accumulated in f64 while pixels
+//! stream past, so memory does not grow with the image; the covariance
+//! (centred) or the second-moment matrix (uncentred) is then decomposed with
+//! nalgebra's symmetric eigensolver.
+
+use crate::{Error, Result};
+use nalgebra::{DMatrix, SymmetricEigen};
+
+/// Streaming accumulator of Σ v vᵀ and Σ v over vectors of length `dim`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GramAccumulator {
+    dim: usize,
+    gram: Vec<f64>,
+    sum: Vec<f64>,
+    count: u64,
+}
+
+impl GramAccumulator {
+    /// An empty accumulator for vectors of length `dim`.
+    pub fn new(dim: usize) -> Self {
+        GramAccumulator {
+            dim,
+            gram: vec![0.0; dim * dim],
+            sum: vec![0.0; dim],
+            count: 0,
+        }
+    }
+
+    /// Vector length.
+    pub fn dim(&self) -> usize {
+        self.dim
+    }
+
+    /// Vectors added so far.
+    pub fn count(&self) -> u64 {
+        self.count
+    }
+
+    /// Adds the rows of `rows` (row-major, `dim` values each) with one
+    /// matrix product: gram += XᵀX.
+    pub fn add_rows(&mut self, rows: &[f64]) {
+        let n = self.dim;
+        assert_eq!(rows.len() % n, 0, "rows must hold whole vectors");
+        let k = rows.len() / n;
+        if k == 0 {
+            return;
+        }
+        // SAFETY: the pointers cover the slices' extents for the shapes and
+        // strides given (X is k×n row-major, read as Xᵀ with swapped strides;
+        // gram is n×n row-major), and `gram` does not alias `rows`.
+        unsafe {
+            matrixmultiply::dgemm(
+                n,
+                k,
+                n,
+                1.0,
+                rows.as_ptr(),
+                1,
+                n as isize,
+                rows.as_ptr(),
+                n as isize,
+                1,
+                1.0,
+                self.gram.as_mut_ptr(),
+                n as isize,
+                1,
+            );
+        }
+        for row in rows.chunks_exact(n) {
+            for (s, &v) in self.sum.iter_mut().zip(row) {
+                *s += v;
+            }
+        }
+        self.count += k as u64;
+    }
+
+    /// Adds another accumulator's sums (for parallel accumulation).
+    pub fn merge(&mut self, other: &GramAccumulator) {
+        assert_eq!(self.dim, other.dim);
+        for (a, b) in self.gram.iter_mut().zip(&other.gram) {
+            *a += b;
+        }
+        for (a, b) in self.sum.iter_mut().zip(&other.sum) {
+            *a += b;
+        }
+        self.count += other.count;
+    }
+
+    /// The mean vector.
+    pub fn mean(&self) -> Vec<f64> {
+        let n = self.count.max(1) as f64;
+        self.sum.iter().map(|s| s / n).collect()
+    }
+}
+
+/// Eigencomponents of a set of reflection maps.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Pca {
+    /// The mean map subtracted before projection, if centred.
+    pub mean: Option<Vec<f64>>,
+    /// The first P eigencomponents, each of the accumulator's length,
+    /// orthonormal, in order of falling eigenvalue.
+    pub components: Vec<Vec<f64>>,
+    /// All eigenvalues (per vector: covariance or second moment), falling.
+    pub eigenvalues: Vec<f64>,
+}
+
+impl Pca {
+    /// The fraction of the total variance (or energy, uncentred) that each
+    /// kept component captures.
+    pub fn energy(&self) -> Vec<f64> {
+        let total: f64 = self.eigenvalues.iter().map(|v| v.max(0.0)).sum();
+        self.eigenvalues[..self.components.len()]
+            .iter()
+            .map(|v| if total > 0.0 { v.max(0.0) / total } else { 0.0 })
+            .collect()
+    }
+}
+
+/// Decomposes the accumulated matrix and keeps `p` components. `centred`
+/// subtracts the mean first (covariance); otherwise the second-moment matrix.
+pub fn pca(acc: &GramAccumulator, p: usize, centred: bool) -> Result<Pca> {
+    let n = acc.dim;
+    if p == 0 || p > n {
+        return Err(Error::Invalid(format!(
+            "{p} components asked for, but the grid has {n} cells: use 1 to {n}"
+        )));
+    }
+    if acc.count == 0 {
+        return Err(Error::Invalid("no reflection maps to analyse".into()));
+    }
+    let count = acc.count as f64;
+    let mean = acc.mean();
+    let mut m = DMatrix::<f64>::from_row_slice(n, n, &acc.gram) / count;
+    if centred {
+        for i in 0..n {
+            for j in 0..n {
+                m[(i, j)] -= mean[i] * mean[j];
+            }
+        }
+    }
+    // Symmetrise against rounding so the solver sees an exactly symmetric matrix.
+    let m = (&m + m.transpose()) * 0.5;
+    if m.iter().any(|v| !v.is_finite()) {
+        return Err(Error::Invalid(
+            "the reflection maps hold non-finite values".into(),
+        ));
+    }
+    let eig = SymmetricEigen::new(m);
+    let mut order: Vec<usize> = (0..n).collect();
+    order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
+    let eigenvalues: Vec<f64> = order.iter().map(|&i| eig.eigenvalues[i]).collect();
+    let components = order[..p]
+        .iter()
+        .map(|&i| {
+            let mut v: Vec<f64> = eig.eigenvectors.column(i).iter().copied().collect();
+            // A fixed sign so that files are reproducible: positive sum, or a
+            // positive largest entry when the sum is nearly zero.
+            let s: f64 = v.iter().sum();
+            let big = v
+                .iter()
+                .copied()
+                .fold(0.0f64, |a, b| if b.abs() > a.abs() { b } else { a });
+            let flip = if s.abs() > 1e-9 { s < 0.0 } else { big < 0.0 };
+            if flip {
+                v.iter_mut().for_each(|x| *x = -*x);
+            }
+            v
+        })
+        .collect();
+    Ok(Pca {
+        mean: centred.then_some(mean),
+        components,
+        eigenvalues,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn gram_matches_naive_sum_and_merge() {
+        let rows: Vec<f64> = (0..5 * 3).map(|i| ((i * 7) % 11) as f64 - 4.0).collect();
+        let mut a = GramAccumulator::new(3);
+        a.add_rows(&rows[..6]);
+        let mut b = GramAccumulator::new(3);
+        b.add_rows(&rows[6..]);
+        a.merge(&b);
+        for i in 0..3 {
+            for j in 0..3 {
+                let naive: f64 = rows.chunks(3).map(|r| r[i] * r[j]).sum();
+                assert_eq!(a.gram[i * 3 + j], naive);
+            }
+        }
+        assert_eq!(a.count(), 5);
+    }
+
+    #[test]
+    fn pca_recovers_a_dominant_direction() {
+        let mut acc = GramAccumulator::new(4);
+        let dir = [0.5, 0.5, 0.5, 0.5];
+        let mut rows = Vec::new();
+        for k in 0..200 {
+            let t = (k as f64 * 0.37).sin() * 3.0 + 1.0;
+            let noise = (k as f64 * 1.7).cos() * 0.01;
+            rows.extend(
+                dir.iter()
+                    .enumerate()
+                    .map(|(i, d)| d * t + if i == 1 { noise } else { 0.0 }),
+            );
+        }
+        acc.add_rows(&rows);
+        for centred in [false, true] {
+            let p = pca(&acc, 2, centred).unwrap();
+            let c = &p.components[0];
+            let dot: f64 = c.iter().zip(dir).map(|(a, b)| a * b).sum();
+            assert!(dot > 0.9999, "{c:?}");
+            assert!(p.energy()[0] > 0.99);
+            let norm: f64 = p.components[1].iter().map(|x| x * x).sum();
+            assert!((norm - 1.0).abs() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn bad_component_counts() {
+        let mut acc = GramAccumulator::new(3);
+        acc.add_rows(&[1.0, 2.0, 3.0]);
+        assert!(pca(&acc, 0, true).is_err());
+        assert!(
+            pca(&acc, 4, true)
+                .unwrap_err()
+                .to_string()
+                .contains("1 to 3")
+        );
+    }
+}

@@ -1,0 +1,148 @@
+//! `eigenlight info`: describe a dataset or a model.
+
+use anyhow::{Context, Result};
+use eigenlight::model::Model;
+use serde_json::json;
+use std::path::PathBuf;
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// A dataset (folder holding one .lp file, or the .lp itself) or a model
+    /// (.safetensors).
+    pub path: PathBuf,
+    /// Print a JSON object on stdout instead of text.
+    #[arg(long)]
+    pub json: bool,
+    #[command(flatten)]
+    pub dataset: super::DatasetArgs,
+}
+
+pub fn run(args: Args, quiet: bool) -> Result<()> {
+    let is_model = args.path.is_file()
+        && args
+            .path
+            .extension()
+            .is_some_and(|e| e.eq_ignore_ascii_case("safetensors"));
+    if is_model {
+        let m = Model::load(&args.path)
+            .with_context(|| format!("cannot read model {}", args.path.display()))?;
+        return model_info(&args, &m);
+    }
+    let ds = args.dataset.open(&args.path, quiet || args.json)?;
+    let (lo, hi) = ds.elevation_range_deg();
+    let grid = ds.grid_match();
+    let formats: Vec<&str> = ds.formats.iter().map(|f| f.name()).collect();
+    if args.json {
+        return super::print_json(&json!({
+            "kind": "dataset",
+            "lp": ds.lp_path,
+            "images": ds.len(),
+            "width": ds.width,
+            "height": ds.height,
+            "formats": formats,
+            "elevation_deg": {"min": lo, "max": hi},
+            "grid": grid.as_ref().map(|g| json!({
+                "q": g.q, "projection": g.projection.name(),
+                "cells_covered": g.cells_covered, "cells": g.cells,
+            })),
+            "dropped_below_horizon": ds.dropped_below_horizon,
+            "duplicate_directions": ds.duplicate_directions.len(),
+        }));
+    }
+    println!("dataset      {}", ds.lp_path.display());
+    println!("images       {}", ds.len());
+    println!("size         {}×{}", ds.width, ds.height);
+    println!("format       {}", formats.join(", "));
+    println!("elevation    {lo:.1}° to {hi:.1}°");
+    match grid {
+        Some(g) => println!(
+            "grid         lights on the cell centres of Q = {} ({}), {} of {} cells",
+            g.q,
+            g.projection.name(),
+            g.cells_covered,
+            g.cells
+        ),
+        None => println!(
+            "grid         irregular (not on a grid's cell centres): interpolated when compressed"
+        ),
+    }
+    if !ds.duplicate_directions.is_empty() {
+        println!(
+            "duplicates   {} pairs of lights share a direction",
+            ds.duplicate_directions.len()
+        );
+    }
+    Ok(())
+}
+
+fn model_info(args: &Args, m: &Model) -> Result<()> {
+    let i = &m.info;
+    let cumulative: f64 = i.energy.iter().sum();
+    let file_bytes = std::fs::metadata(&args.path)
+        .map(|md| md.len())
+        .unwrap_or(0);
+    if args.json {
+        return super::print_json(&json!({
+            "kind": "model",
+            "path": args.path,
+            "width": i.width,
+            "height": i.height,
+            "q": i.q,
+            "projection": i.projection.name(),
+            "cells": m.covered.len(),
+            "components": i.components,
+            "alignment": i.alignment.name(),
+            "angle_bins": i.angle_bins,
+            "threshold": i.threshold,
+            "centred": i.centred,
+            "interpolation": i.interpolation.name(),
+            "quantization": m.coefficients.quantization().name(),
+            "lights": i.lights,
+            "bytes_per_pixel": m.bytes_per_pixel(),
+            "file_bytes": file_bytes,
+            "energy": i.energy,
+            "energy_total": cumulative,
+        }));
+    }
+    println!("model        {}", args.path.display());
+    println!("size         {}×{}", i.width, i.height);
+    println!(
+        "grid         Q = {} ({}), {} cells, {} covered by the {} input lights ({})",
+        i.q,
+        i.projection.name(),
+        m.covered.len(),
+        m.covered.iter().filter(|&&c| c).count(),
+        i.lights,
+        i.interpolation.name()
+    );
+    println!(
+        "components   P = {} ({}), {}",
+        i.components,
+        if i.centred { "centred" } else { "uncentred" },
+        m.coefficients.quantization().name()
+    );
+    println!(
+        "alignment    {}{}",
+        i.alignment.name(),
+        if i.angle_bins > 1 {
+            format!(", {} angle bins, threshold {}", i.angle_bins, i.threshold)
+        } else {
+            String::new()
+        }
+    );
+    println!("bytes/pixel  {}", m.bytes_per_pixel());
+    println!("file         {file_bytes} bytes");
+    let shown: Vec<String> = i
+        .energy
+        .iter()
+        .take(10)
+        .map(|e| format!("{:.4}", e))
+        .collect();
+    println!(
+        "energy       {:.6} captured; first components {}{}",
+        cumulative,
+        shown.join(" "),
+        if i.energy.len() > 10 { " …" } else { "" }
+    );
+    Ok(())
+}

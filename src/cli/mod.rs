@@ -1,0 +1,143 @@
+//! Command-line arguments and dispatch.
+
+mod compress;
+mod info;
+mod progress;
+mod render_olat;
+
+use clap::{Parser, Subcommand, ValueEnum};
+use eigenlight::imageio::Encoding;
+
+/// eigenlight: PCA-compressed relightable images from OLAT image stacks.
+#[derive(Debug, Parser)]
+#[command(name = "eigenlight", version, about, long_about = None)]
+pub struct Cli {
+    /// Show no progress bars or notes (errors are still printed).
+    #[arg(long, short, global = true)]
+    pub quiet: bool,
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Render an OLAT dataset of a built-in scene (images + .lp), or one image
+    /// under a weighted set of lights (--light-map).
+    RenderOlat(render_olat::Args),
+    /// Describe a dataset (folder or .lp) or a model (.safetensors).
+    Info(info::Args),
+    /// Compress a dataset into a relightable model (.safetensors).
+    Compress(compress::Args),
+}
+
+/// Transfer function of 8/16-bit input images.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, Default)]
+pub enum InputColor {
+    /// sRGB-encoded (photographs; the default).
+    #[default]
+    Srgb,
+    /// Already linear.
+    Linear,
+}
+
+impl From<InputColor> for Encoding {
+    fn from(c: InputColor) -> Encoding {
+        match c {
+            InputColor::Srgb => Encoding::Srgb,
+            InputColor::Linear => Encoding::Linear,
+        }
+    }
+}
+
+/// Dataset-reading options shared by the commands that read OLAT data.
+#[derive(Debug, Clone, clap::Args)]
+pub struct DatasetArgs {
+    /// Transfer function of 8/16-bit images (float images are always linear).
+    #[arg(long, value_enum, default_value_t = InputColor::Srgb)]
+    pub input_color: InputColor,
+    /// Leave out lights below the horizon instead of refusing the file.
+    #[arg(long)]
+    pub drop_below_horizon: bool,
+}
+
+impl DatasetArgs {
+    /// Opens `path` with these options, printing warnings unless `quiet`.
+    pub fn open(
+        &self,
+        path: &std::path::Path,
+        quiet: bool,
+    ) -> anyhow::Result<eigenlight::dataset::Dataset> {
+        use anyhow::Context;
+        let ds = eigenlight::dataset::Dataset::open(
+            path,
+            eigenlight::dataset::OpenOptions {
+                integer_encoding: self.input_color.into(),
+                below_horizon: if self.drop_below_horizon {
+                    eigenlight::lp::BelowHorizon::Drop
+                } else {
+                    eigenlight::lp::BelowHorizon::Error
+                },
+            },
+        )
+        .with_context(|| format!("cannot open dataset {}", path.display()))?;
+        if !quiet {
+            if !ds.dropped_below_horizon.is_empty() {
+                eprintln!(
+                    "note: left out {} light(s) below the horizon ({} lines {:?})",
+                    ds.dropped_below_horizon.len(),
+                    ds.lp_path.display(),
+                    ds.dropped_below_horizon
+                );
+            }
+            for &(a, b) in ds.duplicate_directions.iter().take(10) {
+                eprintln!(
+                    "warning: {} lines {} and {} have the same light direction",
+                    ds.lp_path.display(),
+                    ds.lights[a].line,
+                    ds.lights[b].line
+                );
+            }
+            if ds.duplicate_directions.len() > 10 {
+                eprintln!(
+                    "warning: {} more pairs of duplicate light directions",
+                    ds.duplicate_directions.len() - 10
+                );
+            }
+        }
+        Ok(ds)
+    }
+}
+
+/// Parses `WxH`.
+pub fn parse_size(s: &str) -> Result<(usize, usize), String> {
+    let (w, h) = s
+        .split_once(['x', 'X'])
+        .ok_or_else(|| format!("size {s:?} should be WIDTHxHEIGHT, e.g. 320x240"))?;
+    let w: usize = w
+        .trim()
+        .parse()
+        .map_err(|_| format!("width {w:?} is not a number"))?;
+    let h: usize = h
+        .trim()
+        .parse()
+        .map_err(|_| format!("height {h:?} is not a number"))?;
+    if w == 0 || h == 0 || w > 16384 || h > 16384 {
+        return Err(format!("size {w}x{h} is out of range (1 to 16384 each)"));
+    }
+    Ok((w, h))
+}
+
+/// Runs a parsed command line.
+pub fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
+        Command::RenderOlat(a) => render_olat::run(a, cli.quiet),
+        Command::Info(a) => info::run(a, cli.quiet),
+        Command::Compress(a) => compress::run(a, cli.quiet),
+    }
+}
+
+/// Prints a JSON value on stdout.
+pub fn print_json(v: &serde_json::Value) -> anyhow::Result<()> {
+    println!("{}", serde_json::to_string_pretty(v)?);
+    Ok(())
+}

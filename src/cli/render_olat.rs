@@ -1,0 +1,169 @@
+//! `eigenlight render-olat`: the built-in ray tracer.
+
+use super::progress::Bars;
+use anyhow::{Context, Result, bail};
+use eigenlight::grid::{HemisphereGrid, Projection};
+use eigenlight::imageio::{self, Format, WriteOptions};
+use eigenlight::progress::Progress;
+use eigenlight::render::{Renderer, SceneKind};
+use eigenlight::{field, lp};
+use std::path::{Path, PathBuf};
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Output folder for the dataset (images + lights.lp); with --light-map,
+    /// the output image file (.exr, .hdr, .pfm, .png, ...).
+    #[arg(short, long)]
+    pub output: PathBuf,
+    /// Built-in scene: `spheres` (objects on a checkered plane) or `relief`
+    /// (a coin seen from above, RTI-like).
+    #[arg(long, default_value = "spheres")]
+    pub scene: String,
+    /// Image size.
+    #[arg(long, default_value = "320x240", value_parser = super::parse_size)]
+    pub size: (usize, usize),
+    /// Lights: `grid:Q` (one per cell centre of the Q×Q equidistant grid;
+    /// `grid:Q:equal-area` for that projection), `dome:N` (N lights in rings,
+    /// like an RTI dome), or a .lp file whose directions to use.
+    #[arg(long, default_value = "grid:21")]
+    pub lights: String,
+    /// Image format of the dataset: exr (f32), hdr (RGBE) or pfm.
+    #[arg(long, default_value = "exr")]
+    pub format: String,
+    /// Render one image under a weighted set of lights instead: a text file
+    /// with one light a line, `x y z r g b` (or `x y z w`).
+    #[arg(long)]
+    pub light_map: Option<PathBuf>,
+}
+
+/// Light directions from a `--lights` spec.
+pub fn light_directions(spec: &str) -> Result<Vec<[f64; 3]>> {
+    if let Some(rest) = spec.strip_prefix("grid:") {
+        let (q, proj) = match rest.split_once(':') {
+            Some((q, p)) => (
+                q,
+                Projection::from_name(p).with_context(|| {
+                    format!(
+                        "unknown projection {p:?} in --lights {spec}: use equidistant or equal-area"
+                    )
+                })?,
+            ),
+            None => (rest, Projection::Equidistant),
+        };
+        let q: usize = q
+            .parse()
+            .with_context(|| format!("--lights {spec}: Q must be a whole number, e.g. grid:21"))?;
+        let grid = HemisphereGrid::new(q, proj)?;
+        return Ok(grid.cells().iter().map(|c| c.direction).collect());
+    }
+    if let Some(n) = spec.strip_prefix("dome:") {
+        let n: usize = n
+            .parse()
+            .ok()
+            .filter(|&n| (1..=10_000).contains(&n))
+            .with_context(|| {
+                format!("--lights {spec}: N must be a whole number from 1 to 10000, e.g. dome:50")
+            })?;
+        return Ok(field::dome_directions(n));
+    }
+    let path = Path::new(spec);
+    if path
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("lp"))
+    {
+        let f = lp::read_lp(path, lp::BelowHorizon::Error)?;
+        return Ok(f.lights.iter().map(|l| l.direction).collect());
+    }
+    bail!("--lights {spec:?}: use grid:Q, dome:N or a .lp file")
+}
+
+pub fn run(args: Args, quiet: bool) -> Result<()> {
+    let scene = SceneKind::from_name(&args.scene).with_context(|| {
+        format!(
+            "unknown scene {:?}: use one of {}",
+            args.scene,
+            SceneKind::ALL.map(|s| s.name()).join(", ")
+        )
+    })?;
+    let (w, h) = args.size;
+    if let Some(map) = &args.light_map {
+        let lights = lp::read_weighted_lights(map)?;
+        if Format::from_path(&args.output).is_none() {
+            bail!(
+                "{}: with --light-map, -o names the output image (.exr, .hdr, .pfm, .png, .jpg or .tif)",
+                args.output.display()
+            );
+        }
+        let renderer = Renderer::new(scene, w, h)?;
+        let img = renderer.render_weighted(&lights);
+        imageio::write_rgb(&args.output, &img, &WriteOptions::default())?;
+        if !quiet {
+            eprintln!(
+                "wrote {} ({} lights, {w}×{h})",
+                args.output.display(),
+                lights.len()
+            );
+        }
+        return Ok(());
+    }
+    let ext = match args.format.as_str() {
+        "exr" => "exr",
+        "hdr" => "hdr",
+        "pfm" => "pfm",
+        f => bail!("unknown --format {f:?}: use exr, hdr or pfm"),
+    };
+    let lights = light_directions(&args.lights)?;
+    if let Some(i) = lights.iter().position(|d| d[2] < 0.0) {
+        bail!(
+            "--lights {}: light {} is below the horizon",
+            args.lights,
+            i + 1
+        );
+    }
+    let dir = &args.output;
+    if dir.is_file() {
+        bail!("{}: is a file; -o names the output folder", dir.display());
+    }
+    std::fs::create_dir_all(dir)
+        .with_context(|| format!("cannot create folder {}", dir.display()))?;
+    let lp_path = dir.join("lights.lp");
+    if let Some(other) = std::fs::read_dir(dir)?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .find(|p| p.extension().is_some_and(|e| e.eq_ignore_ascii_case("lp")) && *p != lp_path)
+    {
+        bail!(
+            "{} already holds another light file ({}); choose an empty folder",
+            dir.display(),
+            other.display()
+        );
+    }
+    let started = std::time::Instant::now();
+    let bars = Bars::new(quiet);
+    bars.begin("tracing camera paths", 1);
+    let renderer = Renderer::new(scene, w, h)?;
+    bars.end();
+    let digits = lights.len().to_string().len().max(3);
+    let names: Vec<String> = (0..lights.len())
+        .map(|i| format!("olat_{i:0digits$}.{ext}"))
+        .collect();
+    bars.begin("rendering lights", lights.len() as u64);
+    for (name, &d) in names.iter().zip(&lights) {
+        let img = renderer.render(d);
+        imageio::write_rgb(&dir.join(name), &img, &WriteOptions::default())?;
+        bars.advance(1);
+    }
+    bars.end();
+    // The light file last: an interrupted run leaves no dataset that looks whole.
+    let text = lp::format_lp(names.iter().map(String::as_str).zip(lights.iter().copied()));
+    eigenlight::atomic::write_bytes_atomic(&lp_path, text.as_bytes())?;
+    if !quiet {
+        eprintln!(
+            "wrote {} lights of scene {} at {w}×{h} to {} in {:.1} s",
+            lights.len(),
+            scene.name(),
+            lp_path.display(),
+            started.elapsed().as_secs_f64()
+        );
+    }
+    Ok(())
+}

@@ -1,0 +1,365 @@
+//! The paper's precomputing phase: reflection maps → alignment → PCA →
+//! coefficients, streaming the dataset in bands of rows.
+//!
+//! Pass 1 builds every pixel's reflection maps (three colour planes), finds
+//! its alignment angle, and accumulates the Gram matrix of the aligned maps in
+//! f64. The eigencomponents follow. Pass 2 builds the maps again and fits the
+//! coefficients: for unaligned models the projection κ = Φ(v − μ); for
+//! aligned ones the least-squares fit of the untouched map v by the components
+//! rotated to the pixel's angle bin, κ = argmin ‖v − Rot_θ(μ + Φᵀκ)‖, so the
+//! data are never resampled. When the whole dataset fits the memory budget it
+//! is read once and kept between the passes.
+
+use crate::align::{self, AngleBins, RotationTable};
+use crate::basis::{self, GramAccumulator, Pca};
+use crate::dataset::{Band, Dataset};
+use crate::field::{CellSampling, Interpolation};
+use crate::grid::{HemisphereGrid, Projection};
+use crate::model::{Alignment, Coefficients, Model, ModelInfo, Quantization};
+use crate::progress::Progress;
+use crate::{Error, Result};
+use nalgebra::DMatrix;
+use rayon::prelude::*;
+
+/// Settings of `compress`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CompressOptions {
+    /// Grid size Q.
+    pub q: usize,
+    /// Grid projection.
+    pub projection: Projection,
+    /// Number of eigencomponents P.
+    pub components: usize,
+    /// Alignment.
+    pub alignment: Alignment,
+    /// Alignment threshold, a fraction of each map's maximum of R+G+B.
+    pub threshold: f32,
+    /// Angle bins over the full circle for aligned models.
+    pub angle_bins: usize,
+    /// Subtract the mean map before PCA.
+    pub centred: bool,
+    /// Coefficient storage.
+    pub quantization: Quantization,
+    /// How light samples become cells.
+    pub interpolation: Interpolation,
+    /// Bytes of decoded samples held at once (sets the band height).
+    pub memory_budget: usize,
+}
+
+impl Default for CompressOptions {
+    fn default() -> Self {
+        CompressOptions {
+            q: 21,
+            projection: Projection::Equidistant,
+            components: 25,
+            alignment: Alignment::None,
+            threshold: align::DEFAULT_THRESHOLD,
+            angle_bins: align::DEFAULT_BINS,
+            centred: true,
+            quantization: Quantization::F16,
+            interpolation: Interpolation::Auto,
+            memory_budget: 1 << 30,
+        }
+    }
+}
+
+/// Pixels per work item.
+const CHUNK: usize = 256;
+
+/// Builds the three colour planes' reflection maps of pixel `px` of `band`
+/// into `out` (3 × N: R plane, G plane, B plane).
+#[inline]
+pub fn pixel_maps(sampling: &CellSampling, band: &Band, px: usize, out: &mut [f32]) {
+    let n = sampling.cells();
+    for c in 0..3 {
+        sampling.apply(|l| band.images[l][px * 3 + c], &mut out[c * n..(c + 1) * n]);
+    }
+}
+
+/// The alignment bin of a pixel from its three maps.
+#[inline]
+fn pixel_bin(
+    grid: &HemisphereGrid,
+    maps: &[f32],
+    threshold: f32,
+    bins: AngleBins,
+    scratch: &mut [f32],
+) -> usize {
+    let n = grid.len();
+    for (i, s) in scratch.iter_mut().enumerate() {
+        *s = maps[i] + maps[n + i] + maps[2 * n + i];
+    }
+    bins.bin(align::major_axis_angle(grid, scratch, threshold))
+}
+
+/// Per angle bin, the least-squares projector: κ = P_b · (v − μ_b).
+#[derive(Debug, Clone)]
+pub struct Projector {
+    /// P × N, row-major.
+    pub matrix: Vec<f32>,
+    /// μ rotated to the bin (zeros when uncentred).
+    pub mean: Vec<f32>,
+}
+
+/// Builds the projector for rotation `rot` of the basis: with B = Rot·Φᵀ,
+/// P = (BᵀB)⁻¹Bᵀ, by a pseudo-inverse that tolerates rank loss.
+pub fn projector(pca: &Pca, rot: Option<&align::Rotation>) -> Projector {
+    let n = pca.components[0].len();
+    let p = pca.components.len();
+    let rotate = |v: &[f64]| -> Vec<f64> {
+        match rot {
+            Some(r) => {
+                let mut out = vec![0.0; n];
+                r.apply_f64(v, &mut out);
+                out
+            }
+            None => v.to_vec(),
+        }
+    };
+    let mean = pca
+        .mean
+        .as_ref()
+        .map(|m| rotate(m).iter().map(|&v| v as f32).collect())
+        .unwrap_or_else(|| vec![0.0; n]);
+    if rot.is_none() {
+        let matrix = pca.components.iter().flatten().map(|&v| v as f32).collect();
+        return Projector { matrix, mean };
+    }
+    let mut b = DMatrix::<f64>::zeros(n, p);
+    for (k, comp) in pca.components.iter().enumerate() {
+        for (i, v) in rotate(comp).into_iter().enumerate() {
+            b[(i, k)] = v;
+        }
+    }
+    let svd = b.svd(true, true);
+    let tol = svd.singular_values.max() * 1e-9;
+    let pinv = svd.pseudo_inverse(tol).expect("U and V were computed");
+    let matrix = (0..p)
+        .flat_map(|k| (0..n).map(move |i| (k, i)))
+        .map(|(k, i)| pinv[(k, i)] as f32)
+        .collect();
+    Projector { matrix, mean }
+}
+
+/// Compresses a dataset into a model.
+pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -> Result<Model> {
+    let grid = HemisphereGrid::new(opts.q, opts.projection)?;
+    let n = grid.len();
+    let p = opts.components;
+    if p == 0 || p > n {
+        return Err(Error::Invalid(format!(
+            "--components {p}: the Q = {} grid has {n} cells, use 1 to {n}",
+            opts.q
+        )));
+    }
+    if !(0.0..1.0).contains(&opts.threshold) {
+        return Err(Error::Invalid(format!(
+            "--threshold {}: use a fraction in [0, 1)",
+            opts.threshold
+        )));
+    }
+    let aligned = opts.alignment == Alignment::MajorAxis;
+    let bins = AngleBins(if aligned {
+        opts.angle_bins.clamp(1, 65_535)
+    } else {
+        1
+    });
+    let sampling = CellSampling::new(&grid, &ds.directions(), opts.interpolation)?;
+    let rotations = RotationTable::new(&grid, bins);
+    let (w, h) = (ds.width, ds.height);
+    let band_rows = ds.band_rows(opts.memory_budget);
+    let bands: Vec<(usize, usize)> = (0..h)
+        .step_by(band_rows)
+        .map(|y0| (y0, band_rows.min(h - y0)))
+        .collect();
+    let single = bands.len() == 1;
+    let reads = if single { 1 } else { 2 * bands.len() };
+    progress.begin("reading images", (reads * ds.len()) as u64);
+    let mut kept: Option<Band> = None;
+    let mut pixel_bins = vec![0u16; w * h];
+    let mut acc = GramAccumulator::new(n);
+    let threads = rayon::current_num_threads().max(1);
+
+    // Pass 1: alignment angles and the Gram matrix.
+    for &(y0, rows) in &bands {
+        let band = ds.read_band(y0, rows, progress)?;
+        let npx = band.pixels();
+        let bins_out = &mut pixel_bins[y0 * w..y0 * w + npx];
+        let per = npx.div_ceil(threads);
+        let partial: Vec<GramAccumulator> = bins_out
+            .par_chunks_mut(per.max(1))
+            .enumerate()
+            .map(|(t, out_bins)| {
+                let mut local = GramAccumulator::new(n);
+                let mut maps = vec![0.0f32; 3 * n];
+                let mut scratch = vec![0.0f32; n];
+                let mut rot = vec![0.0f32; n];
+                let mut rows_f64 = Vec::with_capacity(CHUNK * 3 * n);
+                let base = t * per;
+                for (j, ob) in out_bins.iter_mut().enumerate() {
+                    pixel_maps(&sampling, &band, base + j, &mut maps);
+                    if aligned {
+                        let b = pixel_bin(&grid, &maps, opts.threshold, bins, &mut scratch);
+                        *ob = b as u16;
+                        let inv = rotations.inverse(b);
+                        for c in 0..3 {
+                            inv.apply(&maps[c * n..(c + 1) * n], &mut rot);
+                            rows_f64.extend(rot.iter().map(|&v| v as f64));
+                        }
+                    } else {
+                        rows_f64.extend(maps.iter().map(|&v| v as f64));
+                    }
+                    if rows_f64.len() >= CHUNK * 3 * n {
+                        local.add_rows(&rows_f64);
+                        rows_f64.clear();
+                    }
+                }
+                local.add_rows(&rows_f64);
+                local
+            })
+            .collect();
+        for part in &partial {
+            acc.merge(part);
+        }
+        if single {
+            kept = Some(band);
+        }
+    }
+    progress.end();
+
+    progress.begin("eigen-decomposition", 1);
+    let pca = basis::pca(&acc, p, opts.centred)?;
+    progress.advance(1);
+    progress.end();
+
+    // Projectors for the bins in use.
+    let mut used = vec![false; bins.0];
+    for &b in &pixel_bins {
+        used[b as usize] = true;
+    }
+    let used_list: Vec<usize> = (0..bins.0).filter(|&b| used[b]).collect();
+    progress.begin("rotating eigencomponents", used_list.len() as u64);
+    let built: Vec<(usize, Projector)> = used_list
+        .par_iter()
+        .map(|&b| {
+            let rot = aligned.then(|| rotations.forward(b));
+            let pr = projector(&pca, rot);
+            progress.advance(1);
+            (b, pr)
+        })
+        .collect();
+    progress.end();
+    let mut projectors: Vec<Option<Projector>> = vec![None; bins.0];
+    for (b, pr) in built {
+        projectors[b] = Some(pr);
+    }
+
+    // Pass 2: coefficients.
+    let mut coeffs = vec![0.0f32; w * h * 3 * p];
+    progress.begin("projecting", (w * h) as u64);
+    for &(y0, rows) in &bands {
+        let band = match kept.take() {
+            Some(b) => b,
+            None => ds.read_band(y0, rows, progress)?,
+        };
+        let npx = band.pixels();
+        let out = &mut coeffs[y0 * w * 3 * p..(y0 * w + npx) * 3 * p];
+        out.par_chunks_mut(CHUNK * 3 * p)
+            .enumerate()
+            .for_each(|(ci, chunk)| {
+                let mut maps = vec![0.0f32; 3 * n];
+                let mut centred = vec![0.0f32; n];
+                for (j, px_out) in chunk.chunks_exact_mut(3 * p).enumerate() {
+                    let px = ci * CHUNK + j;
+                    pixel_maps(&sampling, &band, px, &mut maps);
+                    let pr = projectors[pixel_bins[y0 * w + px] as usize]
+                        .as_ref()
+                        .expect("projector built for every used bin");
+                    for c in 0..3 {
+                        for (i, v) in centred.iter_mut().enumerate() {
+                            *v = maps[c * n + i] - pr.mean[i];
+                        }
+                        for (k, o) in px_out[c * p..(c + 1) * p].iter_mut().enumerate() {
+                            *o = pr.matrix[k * n..(k + 1) * n]
+                                .iter()
+                                .zip(&centred)
+                                .map(|(a, b)| a * b)
+                                .sum();
+                        }
+                    }
+                }
+                progress.advance((chunk.len() / (3 * p)) as u64);
+            });
+    }
+    progress.end();
+
+    let angles = if aligned {
+        pixel_bins
+            .iter()
+            .map(|&b| bins.angle(b as usize) as f32)
+            .collect()
+    } else {
+        Vec::new()
+    };
+    Ok(Model {
+        info: ModelInfo {
+            width: w,
+            height: h,
+            q: opts.q,
+            projection: opts.projection,
+            components: p,
+            alignment: opts.alignment,
+            angle_bins: bins.0,
+            threshold: opts.threshold,
+            centred: opts.centred,
+            interpolation: sampling.method,
+            input_encoding: ds.integer_encoding,
+            lights: ds.len(),
+            energy: pca.energy(),
+        },
+        basis: pca.components.iter().flatten().map(|&v| v as f32).collect(),
+        mean: pca
+            .mean
+            .as_ref()
+            .map(|m| m.iter().map(|&v| v as f32).collect()),
+        coefficients: Coefficients::quantize(coeffs, p, opts.quantization),
+        angles,
+        covered: sampling.covered.clone(),
+    })
+}
+
+/// Reconstructs pixel `px`'s three reflection maps (3 × N) from a model:
+/// Rot_θ(μ + Σ κ_k φ_k) per colour plane. `coefficients` is the model's
+/// dequantised coefficients.
+pub fn reconstruct_maps(
+    model: &Model,
+    coefficients: &[f32],
+    rotations: &RotationTable,
+    px: usize,
+    out: &mut [f32],
+) {
+    let n = model.covered.len();
+    let p = model.info.components;
+    let bin = if model.angles.is_empty() {
+        0
+    } else {
+        model.bins().bin(model.angles[px] as f64)
+    };
+    let mut plain = vec![0.0f32; n];
+    for c in 0..3 {
+        let k0 = (px * 3 + c) * p;
+        for (i, v) in plain.iter_mut().enumerate() {
+            let mean = model.mean.as_ref().map_or(0.0, |m| m[i]);
+            *v = mean
+                + (0..p)
+                    .map(|k| coefficients[k0 + k] * model.basis[k * n + i])
+                    .sum::<f32>();
+        }
+        let dst = &mut out[c * n..(c + 1) * n];
+        if model.angles.is_empty() {
+            dst.copy_from_slice(&plain);
+        } else {
+            rotations.forward(bin).apply(&plain, dst);
+        }
+    }
+}

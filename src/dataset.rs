@@ -1,0 +1,464 @@
+//! OLAT datasets: a `.lp` light file and the images it names.
+//!
+//! Opening a dataset reads only the light file and each image's header.
+//! Pixels are read in bands of rows ([`Dataset::read_band`]): each image is
+//! decoded once per band and only the band's rows are kept, so memory is
+//! bounded by the band size plus one decoded image, whatever the dataset's
+//! size.
+
+use crate::grid::{HemisphereGrid, Projection};
+use crate::imageio::{self, Encoding, Format, RgbImage};
+use crate::lp::{self, BelowHorizon, LightEntry};
+use crate::progress::Progress;
+use crate::{Error, Result};
+use rayon::prelude::*;
+use std::path::{Path, PathBuf};
+
+/// How to open a dataset.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct OpenOptions {
+    /// Transfer function of 8/16-bit images (float images are always linear).
+    pub integer_encoding: Encoding,
+    /// What to do with lights below the horizon.
+    pub below_horizon: BelowHorizon,
+}
+
+/// An opened OLAT dataset.
+#[derive(Debug, Clone)]
+pub struct Dataset {
+    /// The `.lp` file.
+    pub lp_path: PathBuf,
+    /// The lights, in file order, with their images.
+    pub lights: Vec<LightEntry>,
+    /// Image width in pixels.
+    pub width: usize,
+    /// Image height in pixels.
+    pub height: usize,
+    /// The images' formats (one entry per distinct format).
+    pub formats: Vec<Format>,
+    /// How 8/16-bit images are decoded.
+    pub integer_encoding: Encoding,
+    /// `.lp` lines left out for being below the horizon.
+    pub dropped_below_horizon: Vec<usize>,
+    /// Pairs of lights (indices) with the same direction within 0.01°.
+    pub duplicate_directions: Vec<(usize, usize)>,
+}
+
+/// Rows `y0..y0+rows` of every image of a dataset.
+#[derive(Debug, Clone)]
+pub struct Band {
+    /// First row.
+    pub y0: usize,
+    /// Number of rows.
+    pub rows: usize,
+    /// Image width.
+    pub width: usize,
+    /// Per light, `rows × width × 3` linear values.
+    pub images: Vec<Vec<f32>>,
+}
+
+impl Band {
+    /// Number of pixels in the band.
+    pub fn pixels(&self) -> usize {
+        self.rows * self.width
+    }
+}
+
+/// Where the lights sit relative to a hemisphere grid's cell centres.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GridMatch {
+    /// Grid size.
+    pub q: usize,
+    /// Projection.
+    pub projection: Projection,
+    /// Cells of the grid that hold a light.
+    pub cells_covered: usize,
+    /// Cells of the grid.
+    pub cells: usize,
+}
+
+/// Lights within this angle of a cell centre count as on it.
+pub const ON_CENTRE_TOLERANCE_RAD: f64 = 1e-3;
+
+impl Dataset {
+    /// Opens a dataset: `path` is a `.lp` file, or a folder holding exactly
+    /// one. Checks that every image exists, that its format is known and that
+    /// all share one size.
+    pub fn open(path: &Path, opts: OpenOptions) -> Result<Dataset> {
+        let lp_path = find_lp(path)?;
+        let lf = lp::read_lp(&lp_path, opts.below_horizon)?;
+        if lf.lights.is_empty() {
+            return Err(Error::format(
+                &lp_path,
+                "the light file lists no usable lights",
+            ));
+        }
+        let mut formats = Vec::new();
+        for l in &lf.lights {
+            let f = Format::from_path(&l.image).ok_or_else(|| Error::Line {
+                path: lp_path.clone(),
+                line: l.line,
+                detail: format!(
+                    "{}: unknown image format; use .exr, .hdr, .pfm, .png, .jpg or .tif",
+                    l.image.display()
+                ),
+            })?;
+            if !formats.contains(&f) {
+                formats.push(f);
+            }
+            if !l.image.is_file() {
+                return Err(Error::Line {
+                    path: lp_path.clone(),
+                    line: l.line,
+                    detail: format!("image {} does not exist", l.image.display()),
+                });
+            }
+        }
+        let dims: Vec<Result<(usize, usize)>> = lf
+            .lights
+            .par_iter()
+            .map(|l| imageio::read_dimensions(&l.image))
+            .collect();
+        let mut size = None;
+        for (l, d) in lf.lights.iter().zip(dims) {
+            let d = d?;
+            match size {
+                None => size = Some((d, &l.image)),
+                Some((s, first)) if s != d => {
+                    return Err(Error::format(
+                        &l.image,
+                        format!(
+                            "image is {}×{} but {} is {}×{}; all images of a dataset must share one size",
+                            d.0,
+                            d.1,
+                            first.display(),
+                            s.0,
+                            s.1
+                        ),
+                    ));
+                }
+                _ => {}
+            }
+        }
+        let ((width, height), _) = size.expect("at least one light");
+        let duplicate_directions = lp::duplicate_directions(&lf.lights, 1e-2f64.to_radians());
+        Ok(Dataset {
+            lp_path,
+            lights: lf.lights,
+            width,
+            height,
+            formats,
+            integer_encoding: opts.integer_encoding,
+            dropped_below_horizon: lf.dropped_below_horizon,
+            duplicate_directions,
+        })
+    }
+
+    /// Number of lights (images).
+    pub fn len(&self) -> usize {
+        self.lights.len()
+    }
+
+    /// Whether the dataset has no lights (never, once opened).
+    pub fn is_empty(&self) -> bool {
+        self.lights.is_empty()
+    }
+
+    /// Light directions.
+    pub fn directions(&self) -> Vec<[f64; 3]> {
+        self.lights.iter().map(|l| l.direction).collect()
+    }
+
+    /// Reads image `i` whole, checking its size and that it is finite.
+    pub fn read_image(&self, i: usize) -> Result<RgbImage> {
+        let path = &self.lights[i].image;
+        let img = imageio::read_rgb(path, self.integer_encoding)?;
+        if (img.width, img.height) != (self.width, self.height) {
+            return Err(Error::format(
+                path,
+                format!(
+                    "image is {}×{}, the dataset {}×{}",
+                    img.width, img.height, self.width, self.height
+                ),
+            ));
+        }
+        check_finite(path, &img)?;
+        Ok(img)
+    }
+
+    /// The number of rows per band that keeps a band within `budget_bytes`.
+    pub fn band_rows(&self, budget_bytes: usize) -> usize {
+        let row_bytes = self.len() * self.width * 3 * std::mem::size_of::<f32>();
+        (budget_bytes / row_bytes.max(1)).clamp(1, self.height)
+    }
+
+    /// Reads rows `y0..y0+rows` of every image (images decoded in parallel,
+    /// each one whole and then cut to the band).
+    pub fn read_band(&self, y0: usize, rows: usize, progress: &dyn Progress) -> Result<Band> {
+        if y0 + rows > self.height || rows == 0 {
+            return Err(Error::Invalid(format!(
+                "rows {y0}..{} are outside the images' {} rows",
+                y0 + rows,
+                self.height
+            )));
+        }
+        let w3 = self.width * 3;
+        let images = (0..self.len())
+            .into_par_iter()
+            .map(|i| {
+                let img = self.read_image(i)?;
+                progress.advance(1);
+                Ok(if rows == self.height {
+                    img.pixels
+                } else {
+                    img.pixels[y0 * w3..(y0 + rows) * w3].to_vec()
+                })
+            })
+            .collect::<Result<Vec<_>>>()?;
+        Ok(Band {
+            y0,
+            rows,
+            width: self.width,
+            images,
+        })
+    }
+
+    /// Elevation range of the lights above the horizon, in degrees.
+    pub fn elevation_range_deg(&self) -> (f64, f64) {
+        self.lights.iter().fold((90.0f64, -90.0f64), |(lo, hi), l| {
+            let e = l.direction[2].clamp(-1.0, 1.0).asin().to_degrees();
+            (lo.min(e), hi.max(e))
+        })
+    }
+
+    /// The smallest grid (Q from 3 to 64, either projection) on whose cell
+    /// centres every light sits, if any.
+    pub fn grid_match(&self) -> Option<GridMatch> {
+        grid_match(&self.directions())
+    }
+}
+
+/// The smallest grid (Q from 3 to 64, either projection) on whose cell
+/// centres every direction sits, if any.
+pub fn grid_match(directions: &[[f64; 3]]) -> Option<GridMatch> {
+    for q in 3..=64 {
+        for projection in [Projection::Equidistant, Projection::EqualArea] {
+            let mut covered = std::collections::HashSet::new();
+            let all = directions.iter().all(|&d| {
+                centre_square(q, projection, d)
+                    .map(|s| covered.insert(s))
+                    .is_some()
+            });
+            if all {
+                let g = HemisphereGrid::new(q, projection).ok()?;
+                return Some(GridMatch {
+                    q,
+                    projection,
+                    cells_covered: covered.len(),
+                    cells: g.len(),
+                });
+            }
+        }
+    }
+    None
+}
+
+/// The raster square (row, col) whose centre is direction `d` within
+/// [`ON_CENTRE_TOLERANCE_RAD`] on a Q grid, if the centre lies in the disc.
+fn centre_square(q: usize, projection: Projection, d: [f64; 3]) -> Option<(usize, usize)> {
+    if d[2] < 0.0 {
+        return None;
+    }
+    let theta = crate::grid::polar_angle(d);
+    let r = projection.radius(theta);
+    let rho = d[0].hypot(d[1]);
+    let (x, y) = if rho < 1e-15 {
+        (0.0, 0.0)
+    } else {
+        (r * d[0] / rho, r * d[1] / rho)
+    };
+    let qf = q as f64;
+    let (u, v) = ((x + 1.0) * 0.5 * qf - 0.5, (1.0 - y) * 0.5 * qf - 0.5);
+    let (cu, cv) = (u.round(), v.round());
+    if cu < 0.0 || cv < 0.0 || cu >= qf || cv >= qf {
+        return None;
+    }
+    let cx = -1.0 + (cu + 0.5) * 2.0 / qf;
+    let cy = 1.0 - (cv + 0.5) * 2.0 / qf;
+    if cx.hypot(cy) > 1.0 + 1e-12 {
+        return None;
+    }
+    let ct = projection.theta(cx.hypot(cy));
+    let cphi = cy.atan2(cx);
+    let c = [ct.sin() * cphi.cos(), ct.sin() * cphi.sin(), ct.cos()];
+    (crate::grid::angle_between(c, crate::vec3::Vec3::from_array(d).normalized().to_array())
+        <= ON_CENTRE_TOLERANCE_RAD)
+        .then_some((cv as usize, cu as usize))
+}
+
+fn check_finite(path: &Path, img: &RgbImage) -> Result<()> {
+    if let Some(i) = img.pixels.iter().position(|v| !v.is_finite()) {
+        let p = i / 3;
+        return Err(Error::format(
+            path,
+            format!(
+                "pixel ({}, {}) channel {} is {} (not finite); fix or re-export the image",
+                p % img.width,
+                p / img.width,
+                ["R", "G", "B"][i % 3],
+                img.pixels[i]
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// The `.lp` file named by `path`: the file itself, or the only `.lp` in a folder.
+pub fn find_lp(path: &Path) -> Result<PathBuf> {
+    if path.is_dir() {
+        let entries = std::fs::read_dir(path).map_err(|e| Error::io(path, e))?;
+        let mut found: Vec<PathBuf> = entries
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.is_file() && p.extension().is_some_and(|e| e.eq_ignore_ascii_case("lp")))
+            .collect();
+        found.sort();
+        match found.len() {
+            1 => Ok(found.pop().expect("one")),
+            0 => Err(Error::format(
+                path,
+                "no .lp light file in this folder; name the .lp file itself or add one",
+            )),
+            _ => Err(Error::format(
+                path,
+                format!(
+                    "{} .lp files in this folder ({}); name the one to use",
+                    found.len(),
+                    found
+                        .iter()
+                        .map(|p| p
+                            .file_name()
+                            .unwrap_or_default()
+                            .to_string_lossy()
+                            .into_owned())
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                ),
+            )),
+        }
+    } else if path.exists() {
+        Ok(path.to_path_buf())
+    } else {
+        Err(Error::io(
+            path,
+            std::io::Error::new(std::io::ErrorKind::NotFound, "no such file or folder"),
+        ))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::imageio::{WriteOptions, write_rgb};
+    use crate::progress::Silent;
+
+    fn write_set(dir: &Path, n: usize, w: usize, h: usize) {
+        let mut lp = format!("{n}\n");
+        for i in 0..n {
+            let mut img = RgbImage::new(w, h);
+            for (k, v) in img.pixels.iter_mut().enumerate() {
+                *v = (i * 1000 + k) as f32 * 1e-3;
+            }
+            let name = format!("img {i}.pfm");
+            write_rgb(&dir.join(&name), &img, &WriteOptions::default()).unwrap();
+            let a = i as f64;
+            lp.push_str(&format!("{name} {} {} 1\n", a.cos() * 0.3, a.sin() * 0.3));
+        }
+        std::fs::write(dir.join("set.lp"), lp).unwrap();
+    }
+
+    #[test]
+    fn open_folder_and_read_bands() {
+        let dir = tempfile::tempdir().unwrap();
+        write_set(dir.path(), 3, 4, 5);
+        let ds = Dataset::open(dir.path(), OpenOptions::default()).unwrap();
+        assert_eq!((ds.len(), ds.width, ds.height), (3, 4, 5));
+        let full = ds.read_band(0, 5, &Silent).unwrap();
+        let part = ds.read_band(2, 2, &Silent).unwrap();
+        assert_eq!(part.images[1], full.images[1][2 * 12..4 * 12].to_vec());
+        assert_eq!(ds.band_rows(3 * 4 * 3 * 4 * 2), 2);
+    }
+
+    #[test]
+    fn mixed_sizes_name_the_image() {
+        let dir = tempfile::tempdir().unwrap();
+        write_set(dir.path(), 3, 4, 5);
+        write_rgb(
+            &dir.path().join("img 2.pfm"),
+            &RgbImage::new(5, 5),
+            &WriteOptions::default(),
+        )
+        .unwrap();
+        let e = Dataset::open(dir.path(), OpenOptions::default())
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("img 2.pfm") && e.contains("5×5") && e.contains("4×5"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn missing_image_names_the_line() {
+        let dir = tempfile::tempdir().unwrap();
+        write_set(dir.path(), 2, 4, 5);
+        std::fs::remove_file(dir.path().join("img 1.pfm")).unwrap();
+        let e = Dataset::open(dir.path(), OpenOptions::default())
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("set.lp:3") && e.contains("img 1.pfm"), "{e}");
+    }
+
+    #[test]
+    fn non_finite_pixels_are_an_error() {
+        let dir = tempfile::tempdir().unwrap();
+        write_set(dir.path(), 2, 4, 5);
+        let mut img = RgbImage::new(4, 5);
+        img.pixels[3 * (2 * 4 + 1) + 1] = f32::NAN;
+        write_rgb(
+            &dir.path().join("img 1.pfm"),
+            &img,
+            &WriteOptions::default(),
+        )
+        .unwrap();
+        let ds = Dataset::open(dir.path(), OpenOptions::default()).unwrap();
+        let e = ds.read_band(0, 5, &Silent).unwrap_err().to_string();
+        assert!(
+            e.contains("img 1.pfm") && e.contains("(1, 2)") && e.contains("NaN"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn folder_without_or_with_two_lp_files() {
+        let dir = tempfile::tempdir().unwrap();
+        assert!(
+            find_lp(dir.path())
+                .unwrap_err()
+                .to_string()
+                .contains("no .lp")
+        );
+        std::fs::write(dir.path().join("a.lp"), "0\n").unwrap();
+        std::fs::write(dir.path().join("b.LP"), "0\n").unwrap();
+        let e = find_lp(dir.path()).unwrap_err().to_string();
+        assert!(e.contains("a.lp") && e.contains("b.LP"), "{e}");
+    }
+
+    #[test]
+    fn grid_match_finds_the_paper_grid() {
+        let g = HemisphereGrid::paper();
+        let dirs: Vec<_> = g.cells().iter().map(|c| c.direction).collect();
+        let m = grid_match(&dirs).unwrap();
+        assert_eq!((m.q, m.cells_covered, m.cells), (21, 349, 349));
+        assert!(grid_match(&crate::field::dome_directions(50)).is_none());
+    }
+}

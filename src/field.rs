@@ -1,0 +1,367 @@
+//! Reflection maps: each pixel's light samples laid onto the hemisphere grid.
+//!
+//! A pixel's reflection map R(cell) is its response to a unit distant light
+//! from the cell's direction. Lights on the cell centres go straight in;
+//! irregular light sets (RTI domes) are interpolated onto every cell. All
+//! methods are linear in the samples, so they are one matrix, [`CellSampling`],
+//! from light samples to cells, applied to every pixel and colour plane.
+//!
+//! Coverage: a cell farther from every light than the lights' typical spacing
+//! (the median angle between a light and its nearest neighbour) has no data
+//! near it. Such cells take the value of the nearest light (constant
+//! extrapolation), so an environment still lights them plausibly and nothing
+//! overshoots; [`CellSampling::covered`] records which cells had data.
+
+use crate::grid::{HemisphereGrid, angle_between};
+use crate::{Error, Result};
+use nalgebra::DMatrix;
+
+/// How light samples become cell values.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Interpolation {
+    /// Direct when every cell has a light on its centre, otherwise `Rbf`.
+    #[default]
+    Auto,
+    /// Every cell has lights on its centre; their samples go straight in.
+    Direct,
+    /// Each cell takes the sample of the nearest light.
+    Nearest,
+    /// Polyharmonic spline (φ(r) = r³ on chord distance, plus a linear
+    /// polynomial): smooth, exact at the lights, reproduces linear functions.
+    Rbf,
+}
+
+impl Interpolation {
+    /// Name as used on the command line and in model files.
+    pub fn name(self) -> &'static str {
+        match self {
+            Interpolation::Auto => "auto",
+            Interpolation::Direct => "direct",
+            Interpolation::Nearest => "nearest",
+            Interpolation::Rbf => "rbf",
+        }
+    }
+
+    /// Parses [`Interpolation::name`].
+    pub fn from_name(s: &str) -> Option<Self> {
+        match s {
+            "auto" => Some(Interpolation::Auto),
+            "direct" => Some(Interpolation::Direct),
+            "nearest" => Some(Interpolation::Nearest),
+            "rbf" => Some(Interpolation::Rbf),
+            _ => None,
+        }
+    }
+}
+
+/// The linear map from a pixel's light samples to its reflection map.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CellSampling {
+    /// The method used (never `Auto`).
+    pub method: Interpolation,
+    /// Per cell, (light index, weight) pairs.
+    pub rows: Vec<Vec<(u32, f32)>>,
+    /// Per cell, whether a light lies within the lights' typical spacing.
+    pub covered: Vec<bool>,
+    /// Number of lights.
+    pub lights: usize,
+}
+
+/// Angle within which a light counts as sitting on a cell centre.
+const CENTRE_TOLERANCE_RAD: f64 = 1e-3;
+
+impl CellSampling {
+    /// Builds the sampling of `lights` (unit directions, z ≥ 0) onto `grid`.
+    pub fn new(grid: &HemisphereGrid, lights: &[[f64; 3]], method: Interpolation) -> Result<Self> {
+        if lights.is_empty() {
+            return Err(Error::Invalid(
+                "no lights to build reflection maps from".into(),
+            ));
+        }
+        let direct = direct_rows(grid, lights);
+        let method = match method {
+            Interpolation::Auto if direct.is_some() => Interpolation::Direct,
+            Interpolation::Auto => Interpolation::Rbf,
+            m => m,
+        };
+        let spacing = typical_spacing(lights);
+        let nearest: Vec<(usize, f64)> = grid
+            .cells()
+            .iter()
+            .map(|c| nearest_light(lights, c.direction))
+            .collect();
+        let covered: Vec<bool> = nearest
+            .iter()
+            .map(|&(_, a)| a <= spacing.max(CENTRE_TOLERANCE_RAD) * 1.0001)
+            .collect();
+        let rows = match method {
+            Interpolation::Direct => direct.ok_or_else(|| {
+                Error::Invalid(format!(
+                    "--interpolation direct needs a light on every one of the grid's {} cell centres; \
+                     use --interpolation rbf or nearest for these lights",
+                    grid.len()
+                ))
+            })?,
+            Interpolation::Nearest => nearest.iter().map(|&(l, _)| vec![(l as u32, 1.0)]).collect(),
+            Interpolation::Rbf => rbf_rows(grid, lights, &nearest, &covered)?,
+            Interpolation::Auto => unreachable!("resolved above"),
+        };
+        Ok(CellSampling {
+            method,
+            rows,
+            covered,
+            lights: lights.len(),
+        })
+    }
+
+    /// Number of cells.
+    pub fn cells(&self) -> usize {
+        self.rows.len()
+    }
+
+    /// Writes the reflection map of one colour plane: `out[cell] = Σ w·sample`,
+    /// where `sample(light)` gives the pixel's value under that light.
+    #[inline]
+    pub fn apply(&self, sample: impl Fn(usize) -> f32, out: &mut [f32]) {
+        for (o, row) in out.iter_mut().zip(&self.rows) {
+            *o = row.iter().map(|&(l, w)| w * sample(l as usize)).sum();
+        }
+    }
+}
+
+/// Per cell, the lights on its centre (averaged if several), if every cell has one.
+fn direct_rows(grid: &HemisphereGrid, lights: &[[f64; 3]]) -> Option<Vec<Vec<(u32, f32)>>> {
+    let mut rows: Vec<Vec<(u32, f32)>> = vec![Vec::new(); grid.len()];
+    for (i, &d) in lights.iter().enumerate() {
+        rows[grid.cell_at_centre(d, CENTRE_TOLERANCE_RAD)?].push((i as u32, 1.0));
+    }
+    for row in &mut rows {
+        if row.is_empty() {
+            return None;
+        }
+        let w = 1.0 / row.len() as f32;
+        row.iter_mut().for_each(|p| p.1 = w);
+    }
+    Some(rows)
+}
+
+fn nearest_light(lights: &[[f64; 3]], d: [f64; 3]) -> (usize, f64) {
+    lights
+        .iter()
+        .enumerate()
+        .map(|(i, &l)| (i, angle_between(l, d)))
+        .fold((0, f64::INFINITY), |a, b| if b.1 < a.1 { b } else { a })
+}
+
+/// Median angle from a light to its nearest other light (ignoring duplicates).
+fn typical_spacing(lights: &[[f64; 3]]) -> f64 {
+    if lights.len() < 2 {
+        return std::f64::consts::PI;
+    }
+    let mut nn: Vec<f64> = lights
+        .iter()
+        .enumerate()
+        .map(|(i, &a)| {
+            lights
+                .iter()
+                .enumerate()
+                .filter(|&(j, _)| j != i)
+                .map(|(_, &b)| angle_between(a, b))
+                .filter(|&x| x > 1e-6)
+                .fold(f64::INFINITY, f64::min)
+        })
+        .filter(|x| x.is_finite())
+        .collect();
+    if nn.is_empty() {
+        return std::f64::consts::PI;
+    }
+    nn.sort_by(f64::total_cmp);
+    nn[nn.len() / 2]
+}
+
+/// Polyharmonic spline interpolation weights: for the covered cells, the row
+/// of the interpolation operator [φ(cell, lights) p(cell)] · A⁺ restricted to
+/// the lights, A = [[Φ, P], [Pᵀ, 0]]. The pseudo-inverse tolerates duplicate
+/// lights. Uncovered cells take their nearest light.
+fn rbf_rows(
+    grid: &HemisphereGrid,
+    lights: &[[f64; 3]],
+    nearest: &[(usize, f64)],
+    covered: &[bool],
+) -> Result<Vec<Vec<(u32, f32)>>> {
+    let m = lights.len();
+    if m < 4 {
+        // Too few lights for the linear term: fall back to nearest.
+        return Ok(nearest
+            .iter()
+            .map(|&(l, _)| vec![(l as u32, 1.0)])
+            .collect());
+    }
+    let phi = |a: [f64; 3], b: [f64; 3]| {
+        let r = ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt();
+        r * r * r
+    };
+    let n = m + 4;
+    let mut a = DMatrix::<f64>::zeros(n, n);
+    for i in 0..m {
+        for j in 0..m {
+            a[(i, j)] = phi(lights[i], lights[j]);
+        }
+        let p = [1.0, lights[i][0], lights[i][1], lights[i][2]];
+        for k in 0..4 {
+            a[(i, m + k)] = p[k];
+            a[(m + k, i)] = p[k];
+        }
+    }
+    let svd = a.svd(true, true);
+    let tol = svd.singular_values.max() * 1e-10;
+    let pinv = svd
+        .pseudo_inverse(tol)
+        .map_err(|e| Error::Invalid(format!("light interpolation failed: {e}")))?;
+    let mut rows = Vec::with_capacity(grid.len());
+    for (c, cell) in grid.cells().iter().enumerate() {
+        if !covered[c] {
+            rows.push(vec![(nearest[c].0 as u32, 1.0)]);
+            continue;
+        }
+        let d = cell.direction;
+        let mut b = vec![0.0f64; n];
+        for (j, &l) in lights.iter().enumerate() {
+            b[j] = phi(d, l);
+        }
+        b[m..].copy_from_slice(&[1.0, d[0], d[1], d[2]]);
+        // weights over lights = b · pinv[:, 0..m]
+        let mut row = Vec::with_capacity(m);
+        for j in 0..m {
+            let w: f64 = (0..n).map(|k| b[k] * pinv[(k, j)]).sum();
+            if w.abs() > 1e-7 {
+                row.push((j as u32, w as f32));
+            }
+        }
+        rows.push(row);
+    }
+    Ok(rows)
+}
+
+/// Directions of an RTI-like dome: `n` lights in rings of rising elevation
+/// (from 15° to the zenith), roughly evenly spread, staggered between rings.
+pub fn dome_directions(n: usize) -> Vec<[f64; 3]> {
+    if n == 0 {
+        return Vec::new();
+    }
+    if n == 1 {
+        return vec![[0.0, 0.0, 1.0]];
+    }
+    let rings = ((n as f64 / 6.0).sqrt().round() as usize).max(1);
+    let (lo, hi) = (15f64.to_radians(), 80f64.to_radians());
+    let elevations: Vec<f64> = (0..rings)
+        .map(|k| lo + (hi - lo) * k as f64 / (rings.max(2) - 1) as f64)
+        .collect();
+    // Share lights among rings in proportion to the ring's circumference.
+    let weights: Vec<f64> = elevations.iter().map(|e| e.cos()).collect();
+    let total: f64 = weights.iter().sum();
+    let budget = n - 1; // one light at the zenith
+    let mut counts: Vec<usize> = weights
+        .iter()
+        .map(|w| ((w / total) * budget as f64).floor() as usize)
+        .collect();
+    let mut left = budget - counts.iter().sum::<usize>();
+    let mut k = 0;
+    while left > 0 {
+        counts[k % rings] += 1;
+        left -= 1;
+        k += 1;
+    }
+    let mut out = Vec::with_capacity(n);
+    for (k, (&e, &count)) in elevations.iter().zip(&counts).enumerate() {
+        for j in 0..count {
+            let az = 2.0 * std::f64::consts::PI * (j as f64 + 0.5 * (k % 2) as f64) / count as f64;
+            out.push([e.cos() * az.cos(), e.cos() * az.sin(), e.sin()]);
+        }
+    }
+    out.push([0.0, 0.0, 1.0]);
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::grid::Projection;
+
+    fn grid_lights(g: &HemisphereGrid) -> Vec<[f64; 3]> {
+        g.cells().iter().map(|c| c.direction).collect()
+    }
+
+    #[test]
+    fn direct_on_cell_centres() {
+        let g = HemisphereGrid::new(7, Projection::Equidistant).unwrap();
+        let mut lights = grid_lights(&g);
+        lights.reverse();
+        let s = CellSampling::new(&g, &lights, Interpolation::Auto).unwrap();
+        assert_eq!(s.method, Interpolation::Direct);
+        let n = lights.len();
+        for (c, row) in s.rows.iter().enumerate() {
+            assert_eq!(row, &vec![((n - 1 - c) as u32, 1.0)]);
+        }
+        assert!(s.covered.iter().all(|&c| c));
+    }
+
+    #[test]
+    fn direct_refused_for_irregular_lights() {
+        let g = HemisphereGrid::new(7, Projection::Equidistant).unwrap();
+        let e = CellSampling::new(&g, &dome_directions(20), Interpolation::Direct).unwrap_err();
+        assert!(e.to_string().contains("rbf"));
+    }
+
+    #[test]
+    fn rbf_is_exact_at_lights_and_reproduces_linear_functions() {
+        let g = HemisphereGrid::paper();
+        let lights = dome_directions(50);
+        let s = CellSampling::new(&g, &lights, Interpolation::Auto).unwrap();
+        assert_eq!(s.method, Interpolation::Rbf);
+        let f = |d: [f64; 3]| (0.3 + 0.5 * d[0] - 0.2 * d[1] + 0.7 * d[2]) as f32;
+        let samples: Vec<f32> = lights.iter().map(|&d| f(d)).collect();
+        let mut out = vec![0.0; g.len()];
+        s.apply(|l| samples[l], &mut out);
+        for (c, cell) in g.cells().iter().enumerate() {
+            if s.covered[c] {
+                assert!((out[c] - f(cell.direction)).abs() < 1e-3, "cell {c}");
+            }
+        }
+        // Lights on the zenith cell centre reproduce their own sample.
+        let zen = g.cell_of_direction([0.0, 0.0, 1.0]).unwrap();
+        let only: Vec<f32> = (0..lights.len())
+            .map(|i| (i == lights.len() - 1) as u8 as f32)
+            .collect();
+        s.apply(|l| only[l], &mut out);
+        assert!((out[zen] - 1.0).abs() < 1e-4);
+    }
+
+    #[test]
+    fn nearest_takes_one_light_and_coverage_is_reported() {
+        let g = HemisphereGrid::paper();
+        // A dome that covers only the cap above 45° elevation.
+        let lights: Vec<[f64; 3]> = dome_directions(60).into_iter().filter(|d| d[2] > 0.7).collect();
+        let s = CellSampling::new(&g, &lights, Interpolation::Nearest).unwrap();
+        assert!(s.rows.iter().all(|r| r.len() == 1 && r[0].1 == 1.0));
+        // Near-horizon cells lie outside it.
+        let low = g
+            .cells()
+            .iter()
+            .position(|c| c.direction[2] < 0.05)
+            .unwrap();
+        assert!(!s.covered[low]);
+        assert!(s.covered[g.cell_of_direction([0.0, 0.0, 1.0]).unwrap()]);
+    }
+
+    #[test]
+    fn dome_has_n_lights_above_horizon() {
+        for n in [1, 2, 12, 50, 97] {
+            let d = dome_directions(n);
+            assert_eq!(d.len(), n);
+            assert!(d.iter().all(
+                |v| v[2] > 0.2 && (v[0] * v[0] + v[1] * v[1] + v[2] * v[2] - 1.0).abs() < 1e-12
+            ));
+        }
+    }
+}

@@ -1,0 +1,35 @@
+//! # eigenlight
+//!
+//! PCA-compressed relightable images from one-light-at-a-time (OLAT) image
+//! stacks, after Olsson, Hast and Ynnerman, "A Novel Approach to Compress
+//! Reflection Functions Based on PCA" (SIGRAD 2005).
+//!
+//! The pipeline flows one way, one module per stage:
+//!
+//! ```text
+//! dataset (images + lights) → grid (hemisphere cells) → field (reflection maps)
+//!   → align → basis (PCA) → model (coefficients, file)
+//! ```
+//!
+//! Numeric kernels take and return plain typed data; file formats live at the
+//! edges ([`imageio`], [`lp`], [`model`]). Conventions (frames, grid, colour)
+//! are those of the project's `DESIGN.md`.
+
+pub mod align;
+pub mod atomic;
+pub mod basis;
+pub mod color;
+pub mod compress;
+pub mod dataset;
+pub mod error;
+pub mod field;
+pub mod grid;
+pub mod imageio;
+pub mod lp;
+pub mod metrics;
+pub mod model;
+pub mod progress;
+pub mod render;
+pub mod vec3;
+
+pub use error::{Error, Result};

@@ -1,0 +1,756 @@
+//! The model file: one self-describing safetensors file, readable from Python
+//! with `safetensors.numpy.load_file`.
+//!
+//! Tensors (little-endian):
+//! - `basis` f32 [P, N]: eigencomponents over the N cells (aligned frame).
+//! - `mean` f32 [N]: the mean map, when the PCA was centred.
+//! - `coefficients` [H, W, 3, P]: f32, f16, or u8 with
+//!   `coefficient_scale` / `coefficient_offset` f32 [P]: value = offset + scale·q.
+//! - `angles` f32 [H, W]: per-pixel alignment angle in radians (aligned models),
+//!   a multiple of 2π/`angle_bins`; the pixel's map ≈ Rot(angle)(mean + Σ κ φ).
+//! - `cell_directions` f32 [N, 3], `cell_solid_angles` f32 [N].
+//! - `cell_covered` u8 [N]: 1 where the input lights covered the cell.
+//!
+//! Metadata (strings) names the format and version, Q, projection, P,
+//! alignment, colour space, image size and how the maps were made.
+
+use crate::align::AngleBins;
+use crate::field::Interpolation;
+use crate::grid::{HemisphereGrid, Projection};
+use crate::imageio::Encoding;
+use crate::{Error, Result};
+use half::f16;
+use safetensors::tensor::{Dtype, SafeTensors, TensorView};
+use std::collections::HashMap;
+use std::path::Path;
+
+/// The `format` metadata value.
+pub const FORMAT_NAME: &str = "eigenlight-model";
+/// The `format_version` this library writes and reads.
+pub const FORMAT_VERSION: u32 = 1;
+
+/// How coefficients are stored.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Quantization {
+    /// 32-bit floats.
+    F32,
+    /// 16-bit floats.
+    #[default]
+    F16,
+    /// 8 bits per coefficient with a per-component scale and offset.
+    U8,
+}
+
+impl Quantization {
+    /// Name as used on the command line and in model files.
+    pub fn name(self) -> &'static str {
+        match self {
+            Quantization::F32 => "f32",
+            Quantization::F16 => "f16",
+            Quantization::U8 => "u8",
+        }
+    }
+    /// Parses [`Quantization::name`] (also `8bit`).
+    pub fn from_name(s: &str) -> Option<Self> {
+        match s {
+            "f32" => Some(Quantization::F32),
+            "f16" => Some(Quantization::F16),
+            "u8" | "8bit" | "8-bit" => Some(Quantization::U8),
+            _ => None,
+        }
+    }
+    /// Bytes per stored coefficient.
+    pub fn bytes(self) -> usize {
+        match self {
+            Quantization::F32 => 4,
+            Quantization::F16 => 2,
+            Quantization::U8 => 1,
+        }
+    }
+}
+
+/// Whether maps were rotated to their major axis before PCA.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Alignment {
+    /// Plain PCA.
+    None,
+    /// The paper's major-axis alignment.
+    #[default]
+    MajorAxis,
+}
+
+impl Alignment {
+    /// Name as used on the command line and in model files.
+    pub fn name(self) -> &'static str {
+        match self {
+            Alignment::None => "none",
+            Alignment::MajorAxis => "major-axis",
+        }
+    }
+    /// Parses [`Alignment::name`].
+    pub fn from_name(s: &str) -> Option<Self> {
+        match s {
+            "none" => Some(Alignment::None),
+            "major-axis" => Some(Alignment::MajorAxis),
+            _ => None,
+        }
+    }
+}
+
+/// Stored coefficients, [H, W, 3, P] in row-major order.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Coefficients {
+    /// 32-bit floats.
+    F32(Vec<f32>),
+    /// 16-bit floats.
+    F16(Vec<f16>),
+    /// 8-bit codes: value = offset[k] + scale[k]·code.
+    U8 {
+        /// Codes.
+        codes: Vec<u8>,
+        /// Per-component scale.
+        scale: Vec<f32>,
+        /// Per-component offset.
+        offset: Vec<f32>,
+    },
+}
+
+impl Coefficients {
+    /// Quantises f32 coefficients ([.., P] with P innermost).
+    pub fn quantize(values: Vec<f32>, p: usize, q: Quantization) -> Coefficients {
+        match q {
+            Quantization::F32 => Coefficients::F32(values),
+            Quantization::F16 => {
+                Coefficients::F16(values.iter().map(|&v| f16::from_f32(v)).collect())
+            }
+            Quantization::U8 => {
+                let mut lo = vec![f32::INFINITY; p];
+                let mut hi = vec![f32::NEG_INFINITY; p];
+                for chunk in values.chunks_exact(p) {
+                    for k in 0..p {
+                        lo[k] = lo[k].min(chunk[k]);
+                        hi[k] = hi[k].max(chunk[k]);
+                    }
+                }
+                let scale: Vec<f32> = lo
+                    .iter()
+                    .zip(&hi)
+                    .map(|(&l, &h)| if h > l { (h - l) / 255.0 } else { 1.0 })
+                    .collect();
+                let offset: Vec<f32> = lo
+                    .iter()
+                    .map(|&l| if l.is_finite() { l } else { 0.0 })
+                    .collect();
+                let codes = values
+                    .chunks_exact(p)
+                    .flat_map(|chunk| {
+                        (0..p)
+                            .map(|k| {
+                                ((chunk[k] - offset[k]) / scale[k])
+                                    .round()
+                                    .clamp(0.0, 255.0) as u8
+                            })
+                            .collect::<Vec<_>>()
+                    })
+                    .collect();
+                Coefficients::U8 {
+                    codes,
+                    scale,
+                    offset,
+                }
+            }
+        }
+    }
+
+    /// The quantisation.
+    pub fn quantization(&self) -> Quantization {
+        match self {
+            Coefficients::F32(_) => Quantization::F32,
+            Coefficients::F16(_) => Quantization::F16,
+            Coefficients::U8 { .. } => Quantization::U8,
+        }
+    }
+
+    /// Number of stored values.
+    pub fn len(&self) -> usize {
+        match self {
+            Coefficients::F32(v) => v.len(),
+            Coefficients::F16(v) => v.len(),
+            Coefficients::U8 { codes, .. } => codes.len(),
+        }
+    }
+
+    /// Whether there are none.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// All values as f32 (P innermost).
+    pub fn to_f32(&self, p: usize) -> Vec<f32> {
+        match self {
+            Coefficients::F32(v) => v.clone(),
+            Coefficients::F16(v) => v.iter().map(|x| x.to_f32()).collect(),
+            Coefficients::U8 {
+                codes,
+                scale,
+                offset,
+            } => codes
+                .iter()
+                .enumerate()
+                .map(|(i, &c)| offset[i % p] + scale[i % p] * c as f32)
+                .collect(),
+        }
+    }
+}
+
+/// What a model is: its metadata.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ModelInfo {
+    /// Image width.
+    pub width: usize,
+    /// Image height.
+    pub height: usize,
+    /// Grid size Q.
+    pub q: usize,
+    /// Grid projection.
+    pub projection: Projection,
+    /// Number of eigencomponents P.
+    pub components: usize,
+    /// Alignment.
+    pub alignment: Alignment,
+    /// Angle bins (1 for unaligned models).
+    pub angle_bins: usize,
+    /// Alignment threshold (fraction of the map's maximum intensity).
+    pub threshold: f32,
+    /// Whether the PCA was centred (a `mean` tensor exists).
+    pub centred: bool,
+    /// How light samples were laid onto the cells.
+    pub interpolation: Interpolation,
+    /// Transfer function the 8/16-bit input images had (outputs may match it).
+    pub input_encoding: Encoding,
+    /// Number of input lights.
+    pub lights: usize,
+    /// Fraction of variance captured by each component.
+    pub energy: Vec<f64>,
+}
+
+/// A compressed relightable image.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Model {
+    /// Metadata.
+    pub info: ModelInfo,
+    /// Eigencomponents, [P, N].
+    pub basis: Vec<f32>,
+    /// Mean map [N] when centred.
+    pub mean: Option<Vec<f32>>,
+    /// Coefficients [H, W, 3, P].
+    pub coefficients: Coefficients,
+    /// Per-pixel alignment angles [H, W] in radians (empty when unaligned).
+    pub angles: Vec<f32>,
+    /// Cells the input lights covered, [N].
+    pub covered: Vec<bool>,
+}
+
+impl Model {
+    /// The model's hemisphere grid.
+    pub fn grid(&self) -> Result<HemisphereGrid> {
+        HemisphereGrid::new(self.info.q, self.info.projection)
+    }
+
+    /// Angle bins.
+    pub fn bins(&self) -> AngleBins {
+        AngleBins(self.info.angle_bins)
+    }
+
+    /// Per-pixel angle bin (all 0 for unaligned models).
+    pub fn pixel_bins(&self) -> Vec<u16> {
+        let n = self.info.width * self.info.height;
+        if self.angles.is_empty() {
+            return vec![0; n];
+        }
+        let b = self.bins();
+        self.angles
+            .iter()
+            .map(|&a| b.bin(a as f64) as u16)
+            .collect()
+    }
+
+    /// Bytes stored per pixel: coefficients plus angle.
+    pub fn bytes_per_pixel(&self) -> f64 {
+        let q = self.coefficients.quantization().bytes();
+        let angle = if self.angles.is_empty() { 0 } else { 4 };
+        (3 * self.info.components * q + angle) as f64
+    }
+
+    /// Serialises the model into safetensors bytes.
+    pub fn to_bytes(&self) -> Result<Vec<u8>> {
+        let i = &self.info;
+        let grid = self.grid()?;
+        let n = grid.len();
+        let (h, w, p) = (i.height, i.width, i.components);
+        let mut owned: Vec<(String, Dtype, Vec<usize>, Vec<u8>)> = vec![
+            (
+                "basis".into(),
+                Dtype::F32,
+                vec![p, n],
+                f32_bytes(&self.basis),
+            ),
+            (
+                "cell_directions".into(),
+                Dtype::F32,
+                vec![n, 3],
+                f32_bytes(&grid.directions_f32()),
+            ),
+            (
+                "cell_solid_angles".into(),
+                Dtype::F32,
+                vec![n],
+                f32_bytes(&grid.solid_angles_f32()),
+            ),
+            (
+                "cell_covered".into(),
+                Dtype::U8,
+                vec![n],
+                self.covered.iter().map(|&c| c as u8).collect(),
+            ),
+        ];
+        if let Some(mean) = &self.mean {
+            owned.push(("mean".into(), Dtype::F32, vec![n], f32_bytes(mean)));
+        }
+        if !self.angles.is_empty() {
+            owned.push((
+                "angles".into(),
+                Dtype::F32,
+                vec![h, w],
+                f32_bytes(&self.angles),
+            ));
+        }
+        let shape = vec![h, w, 3, p];
+        match &self.coefficients {
+            Coefficients::F32(v) => {
+                owned.push(("coefficients".into(), Dtype::F32, shape, f32_bytes(v)))
+            }
+            Coefficients::F16(v) => owned.push((
+                "coefficients".into(),
+                Dtype::F16,
+                shape,
+                v.iter().flat_map(|x| x.to_le_bytes()).collect(),
+            )),
+            Coefficients::U8 {
+                codes,
+                scale,
+                offset,
+            } => {
+                owned.push(("coefficients".into(), Dtype::U8, shape, codes.clone()));
+                owned.push((
+                    "coefficient_scale".into(),
+                    Dtype::F32,
+                    vec![p],
+                    f32_bytes(scale),
+                ));
+                owned.push((
+                    "coefficient_offset".into(),
+                    Dtype::F32,
+                    vec![p],
+                    f32_bytes(offset),
+                ));
+            }
+        }
+        let views = owned
+            .iter()
+            .map(|(name, dt, shape, data)| {
+                TensorView::new(*dt, shape.clone(), data)
+                    .map(|v| (name.clone(), v))
+                    .map_err(|e| Error::Invalid(format!("tensor {name}: {e}")))
+            })
+            .collect::<Result<Vec<_>>>()?;
+        safetensors::serialize(views, Some(self.metadata()))
+            .map_err(|e| Error::Invalid(format!("serialising the model: {e}")))
+    }
+
+    fn metadata(&self) -> HashMap<String, String> {
+        let i = &self.info;
+        let mut m = HashMap::new();
+        let mut put = |k: &str, v: String| {
+            m.insert(k.to_string(), v);
+        };
+        put("format", FORMAT_NAME.into());
+        put("format_version", FORMAT_VERSION.to_string());
+        put("width", i.width.to_string());
+        put("height", i.height.to_string());
+        put("q", i.q.to_string());
+        put("projection", i.projection.name().into());
+        put("components", i.components.to_string());
+        put("alignment", i.alignment.name().into());
+        put("angle_bins", i.angle_bins.to_string());
+        put("threshold", i.threshold.to_string());
+        put("centred", i.centred.to_string());
+        put("interpolation", i.interpolation.name().into());
+        put("colour_space", "linear Rec.709/sRGB primaries".into());
+        put(
+            "input_encoding",
+            match i.input_encoding {
+                Encoding::Srgb => "srgb",
+                Encoding::Linear => "linear",
+            }
+            .into(),
+        );
+        put(
+            "quantization",
+            self.coefficients.quantization().name().into(),
+        );
+        put("lights", i.lights.to_string());
+        put(
+            "energy",
+            serde_json::to_string(&i.energy).unwrap_or_else(|_| "[]".into()),
+        );
+        put(
+            "created_by",
+            format!("eigenlight {}", env!("CARGO_PKG_VERSION")),
+        );
+        m
+    }
+
+    /// Writes the model atomically.
+    pub fn save(&self, path: &Path) -> Result<()> {
+        let bytes = self.to_bytes()?;
+        crate::atomic::write_bytes_atomic(path, &bytes)
+    }
+
+    /// Reads and validates a model file.
+    pub fn load(path: &Path) -> Result<Model> {
+        let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+        Model::from_bytes(&bytes, path)
+    }
+
+    /// Parses and validates model bytes; `path` names the file in errors.
+    /// Any truncated or edited file gives an error, never a panic.
+    pub fn from_bytes(bytes: &[u8], path: &Path) -> Result<Model> {
+        let bad = |d: String| Error::format(path, d);
+        let (_, header) = SafeTensors::read_metadata(bytes).map_err(|e| {
+            bad(format!(
+                "not a readable safetensors model ({e}); the file may be truncated: compress again"
+            ))
+        })?;
+        let st = SafeTensors::deserialize(bytes)
+            .map_err(|e| bad(format!("corrupt safetensors data ({e}); compress again")))?;
+        let meta = header
+            .metadata()
+            .clone()
+            .ok_or_else(|| bad("no metadata: not an eigenlight model".into()))?;
+        let get = |k: &str| {
+            meta.get(k).map(String::as_str).ok_or_else(|| {
+                bad(format!(
+                    "metadata lacks `{k}`: not an eigenlight model, or edited"
+                ))
+            })
+        };
+        let num = |k: &str| -> Result<usize> {
+            get(k)?
+                .parse::<usize>()
+                .map_err(|_| bad(format!("metadata `{k}` is not a whole number")))
+        };
+        if get("format")? != FORMAT_NAME {
+            return Err(bad(format!(
+                "format is {:?}, not {FORMAT_NAME}",
+                get("format")?
+            )));
+        }
+        let version = num("format_version")?;
+        if version != FORMAT_VERSION as usize {
+            return Err(bad(format!(
+                "model format version {version}; this eigenlight reads version {FORMAT_VERSION}: \
+                 compress again or use a matching eigenlight"
+            )));
+        }
+        let (width, height) = (num("width")?, num("height")?);
+        let (q, p) = (num("q")?, num("components")?);
+        if width == 0 || height == 0 || width.saturating_mul(height) > crate::imageio::MAX_PIXELS {
+            return Err(bad(format!("image size {width}×{height} is not valid")));
+        }
+        let projection = named(
+            get("projection")?,
+            "projection",
+            Projection::from_name,
+            path,
+        )?;
+        let grid = HemisphereGrid::new(q, projection).map_err(|e| bad(e.to_string()))?;
+        let n = grid.len();
+        if p == 0 || p > n {
+            return Err(bad(format!("{p} components for {n} cells")));
+        }
+        let alignment = named(get("alignment")?, "alignment", Alignment::from_name, path)?;
+        let angle_bins = num("angle_bins")?;
+        if angle_bins == 0 || angle_bins > 65_535 {
+            return Err(bad(format!("angle_bins {angle_bins} out of range")));
+        }
+        let threshold: f32 = get("threshold")?
+            .parse()
+            .map_err(|_| bad("metadata `threshold` is not a number".into()))?;
+        let centred = match get("centred")? {
+            "true" => true,
+            "false" => false,
+            v => return Err(bad(format!("metadata `centred` is {v:?}"))),
+        };
+        let interpolation = named(
+            get("interpolation")?,
+            "interpolation",
+            Interpolation::from_name,
+            path,
+        )?;
+        let input_encoding = match get("input_encoding")? {
+            "srgb" => Encoding::Srgb,
+            "linear" => Encoding::Linear,
+            v => return Err(bad(format!("unknown input_encoding {v:?}"))),
+        };
+        let lights = num("lights")?;
+        let energy: Vec<f64> = serde_json::from_str(get("energy")?)
+            .map_err(|_| bad("metadata `energy` is not a list of numbers".into()))?;
+        if energy.len() != p {
+            return Err(bad(format!("{} energies for {p} components", energy.len())));
+        }
+
+        let tensor = |name: &str, dtype: Dtype, shape: &[usize]| -> Result<&[u8]> {
+            let t = st
+                .tensor(name)
+                .map_err(|_| bad(format!("tensor `{name}` is missing")))?;
+            if t.dtype() != dtype || t.shape() != shape {
+                return Err(bad(format!(
+                    "tensor `{name}` is {:?} {:?}, expected {dtype:?} {shape:?}",
+                    t.dtype(),
+                    t.shape()
+                )));
+            }
+            Ok(t.data())
+        };
+        let floats = |name: &str, shape: &[usize]| -> Result<Vec<f32>> {
+            let v = read_f32(tensor(name, Dtype::F32, shape)?);
+            if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+                return Err(bad(format!(
+                    "tensor `{name}` holds a non-finite value at {i}"
+                )));
+            }
+            Ok(v)
+        };
+        let basis = floats("basis", &[p, n])?;
+        let dirs = floats("cell_directions", &[n, 3])?;
+        let expect = grid.directions_f32();
+        if dirs.iter().zip(&expect).any(|(a, b)| (a - b).abs() > 1e-4) {
+            return Err(bad(
+                "cell_directions do not match the grid named in the metadata".into(),
+            ));
+        }
+        floats("cell_solid_angles", &[n])?;
+        let covered = tensor("cell_covered", Dtype::U8, &[n])?
+            .iter()
+            .map(|&c| c != 0)
+            .collect();
+        let mean = if centred {
+            Some(floats("mean", &[n])?)
+        } else {
+            None
+        };
+        let angles = match alignment {
+            Alignment::MajorAxis => {
+                let a = floats("angles", &[height, width])?;
+                if let Some(i) = a.iter().position(|&x| !(0.0..7.0).contains(&x)) {
+                    return Err(bad(format!(
+                        "angle {} at pixel {i} is outside [0, 2π)",
+                        a[i]
+                    )));
+                }
+                a
+            }
+            Alignment::None => Vec::new(),
+        };
+        let shape = [height, width, 3, p];
+        let quant = named(
+            get("quantization")?,
+            "quantization",
+            Quantization::from_name,
+            path,
+        )?;
+        let coefficients = match quant {
+            Quantization::F32 => Coefficients::F32(floats("coefficients", &shape)?),
+            Quantization::F16 => {
+                let raw = tensor("coefficients", Dtype::F16, &shape)?;
+                let v: Vec<f16> = raw
+                    .chunks_exact(2)
+                    .map(|b| f16::from_le_bytes([b[0], b[1]]))
+                    .collect();
+                if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+                    return Err(bad(format!(
+                        "tensor `coefficients` holds a non-finite value at {i}"
+                    )));
+                }
+                Coefficients::F16(v)
+            }
+            Quantization::U8 => Coefficients::U8 {
+                codes: tensor("coefficients", Dtype::U8, &shape)?.to_vec(),
+                scale: floats("coefficient_scale", &[p])?,
+                offset: floats("coefficient_offset", &[p])?,
+            },
+        };
+        Ok(Model {
+            info: ModelInfo {
+                width,
+                height,
+                q,
+                projection,
+                components: p,
+                alignment,
+                angle_bins,
+                threshold,
+                centred,
+                interpolation,
+                input_encoding,
+                lights,
+                energy,
+            },
+            basis,
+            mean,
+            coefficients,
+            angles,
+            covered,
+        })
+    }
+}
+
+fn named<T>(value: &str, key: &str, parse: impl Fn(&str) -> Option<T>, path: &Path) -> Result<T> {
+    parse(value)
+        .ok_or_else(|| Error::format(path, format!("unknown {key} {value:?} in the metadata")))
+}
+
+fn f32_bytes(v: &[f32]) -> Vec<u8> {
+    v.iter().flat_map(|x| x.to_le_bytes()).collect()
+}
+
+fn read_f32(b: &[u8]) -> Vec<f32> {
+    b.chunks_exact(4)
+        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+        .collect()
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+
+    /// A small valid model for tests.
+    pub(crate) fn tiny_model(quant: Quantization, alignment: Alignment) -> Model {
+        let grid = HemisphereGrid::new(5, Projection::Equidistant).unwrap();
+        let n = grid.len();
+        let (w, h, p) = (3, 2, 4);
+        let basis: Vec<f32> = (0..p * n)
+            .map(|i| ((i * 37 % 17) as f32 - 8.0) * 0.01)
+            .collect();
+        let values: Vec<f32> = (0..h * w * 3 * p)
+            .map(|i| (i as f32 * 0.37).sin())
+            .collect();
+        Model {
+            info: ModelInfo {
+                width: w,
+                height: h,
+                q: 5,
+                projection: Projection::Equidistant,
+                components: p,
+                alignment,
+                angle_bins: if alignment == Alignment::None { 1 } else { 360 },
+                threshold: 0.5,
+                centred: true,
+                interpolation: Interpolation::Direct,
+                input_encoding: Encoding::Srgb,
+                lights: n,
+                energy: vec![0.5, 0.3, 0.1, 0.05],
+            },
+            basis,
+            mean: Some(vec![0.25; n]),
+            coefficients: Coefficients::quantize(values, p, quant),
+            angles: if alignment == Alignment::None {
+                Vec::new()
+            } else {
+                (0..w * h)
+                    .map(|i| AngleBins(360).angle(i * 50) as f32)
+                    .collect()
+            },
+            covered: vec![true; n],
+        }
+    }
+
+    #[test]
+    fn round_trip_every_quantization() {
+        for q in [Quantization::F32, Quantization::F16, Quantization::U8] {
+            for a in [Alignment::None, Alignment::MajorAxis] {
+                let m = tiny_model(q, a);
+                let bytes = m.to_bytes().unwrap();
+                let back = Model::from_bytes(&bytes, Path::new("m.safetensors")).unwrap();
+                assert_eq!(back, m);
+            }
+        }
+    }
+
+    #[test]
+    fn quantization_error_is_bounded() {
+        let values: Vec<f32> = (0..400)
+            .map(|i| (i as f32 * 0.1).sin() * (1 + i % 4) as f32)
+            .collect();
+        let u8 = Coefficients::quantize(values.clone(), 4, Quantization::U8).to_f32(4);
+        let f16 = Coefficients::quantize(values.clone(), 4, Quantization::F16).to_f32(4);
+        for (i, v) in values.iter().enumerate() {
+            let range = 2.0 * (1 + i % 4) as f32;
+            assert!((u8[i] - v).abs() <= range / 255.0 * 0.5 + 1e-6);
+            assert!((f16[i] - v).abs() <= v.abs() * 1e-3 + 1e-4);
+        }
+    }
+
+    #[test]
+    fn save_is_atomic_and_loads() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("m.safetensors");
+        let m = tiny_model(Quantization::F16, Alignment::MajorAxis);
+        m.save(&p).unwrap();
+        assert_eq!(Model::load(&p).unwrap(), m);
+        let e = Model::load(&dir.path().join("none.safetensors"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("none.safetensors"));
+    }
+
+    #[test]
+    fn truncated_and_edited_files_are_errors() {
+        let m = tiny_model(Quantization::U8, Alignment::MajorAxis);
+        let bytes = m.to_bytes().unwrap();
+        for cut in [0, 4, 8, 20, bytes.len() / 2, bytes.len() - 1] {
+            let e = Model::from_bytes(&bytes[..cut], Path::new("cut.safetensors")).unwrap_err();
+            assert!(e.to_string().contains("cut.safetensors"), "{e}");
+        }
+        // Edit the metadata: a different grid size no longer matches the tensors.
+        let text = String::from_utf8_lossy(&bytes).replace("\"q\":\"5\"", "\"q\":\"7\"");
+        assert!(Model::from_bytes(text.as_bytes(), Path::new("e")).is_err());
+    }
+
+    /// Property test: any single-byte change or truncation of a model file
+    /// gives a model or an error, never a panic.
+    #[test]
+    fn mutated_files_never_panic() {
+        let m = tiny_model(Quantization::F16, Alignment::MajorAxis);
+        let bytes = m.to_bytes().unwrap();
+        let mut state = 0x2545_f491_4f6c_dd1du64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        };
+        for _ in 0..3000 {
+            let mut b = bytes.clone();
+            for _ in 0..(1 + next() % 3) {
+                let i = (next() as usize) % b.len();
+                b[i] = next() as u8;
+            }
+            if next() % 4 == 0 {
+                b.truncate((next() as usize) % b.len());
+            }
+            let _ = Model::from_bytes(&b, Path::new("fuzz"));
+        }
+    }
+}

@@ -1,0 +1,300 @@
+use super::*;
+use std::f64::consts::FRAC_1_PI;
+
+const W: usize = 40;
+const H: usize = 30;
+
+fn dir(elevation_deg: f64, azimuth_deg: f64) -> [f64; 3] {
+    let (e, a) = (elevation_deg.to_radians(), azimuth_deg.to_radians());
+    [e.cos() * a.cos(), e.cos() * a.sin(), e.sin()]
+}
+
+fn px(img: &RgbImage, i: usize, j: usize) -> [f32; 3] {
+    let k = (j * img.width + i) * 3;
+    [img.pixels[k], img.pixels[k + 1], img.pixels[k + 2]]
+}
+
+fn lum(c: [f32; 3]) -> f32 {
+    c[0] + c[1] + c[2]
+}
+
+#[test]
+fn scene_names_round_trip() {
+    for k in SceneKind::ALL {
+        assert_eq!(SceneKind::from_name(k.name()), Some(k));
+    }
+    assert_eq!(SceneKind::from_name("Relief"), Some(SceneKind::Relief));
+    assert_eq!(SceneKind::from_name("cornell"), None);
+}
+
+#[test]
+fn bad_sizes_are_rejected() {
+    for (w, h) in [(0, 10), (10, 0), (MAX_SIDE + 1, 10), (10, MAX_SIDE + 1)] {
+        match Renderer::new(SceneKind::Relief, w, h) {
+            Err(Error::Invalid(_)) => {}
+            other => panic!("{w}x{h}: expected Error::Invalid, got {other:?}"),
+        }
+    }
+    let r = Renderer::new(SceneKind::Spheres, 3, 2).unwrap();
+    assert_eq!((r.width(), r.height()), (3, 2));
+    let img = r.render([0.0, 0.0, 1.0]);
+    assert_eq!((img.width, img.height, img.pixels.len()), (3, 2, 18));
+}
+
+#[test]
+fn render_is_linear() {
+    for kind in SceneKind::ALL {
+        let r = Renderer::new(kind, W, H).unwrap();
+        let (a, b) = (dir(35.0, 20.0), dir(60.0, 200.0));
+        let (wa, wb) = ([0.7f32, 1.3, 0.2], [2.0f32, 0.5, 1.0]);
+        let (ia, ib) = (r.render(a), r.render(b));
+        // A below-horizon light in the set must add nothing.
+        let mix = r.render_weighted(&[(a, wa), ([0.0, 1.0, -0.2], [5.0; 3]), (b, wb)]);
+        let mut max = 0.0f32;
+        for k in 0..mix.pixels.len() {
+            let c = k % 3;
+            let want = wa[c] * ia.pixels[k] + wb[c] * ib.pixels[k];
+            max = max.max(want.abs());
+            let err = (mix.pixels[k] - want).abs();
+            assert!(
+                err <= 1e-5 * want.abs() + 1e-9,
+                "{kind:?} value {k}: {} vs {want}",
+                mix.pixels[k]
+            );
+        }
+        assert!(max > 0.0, "{kind:?}: image is black");
+        assert!(r.render_weighted(&[]).pixels.iter().all(|&v| v == 0.0));
+    }
+}
+
+#[test]
+fn below_horizon_is_black_and_values_are_sane() {
+    for kind in SceneKind::ALL {
+        let r = Renderer::new(kind, W, H).unwrap();
+        for l in [
+            [0.0, 0.0, -1.0],
+            [1.0, 0.0, 0.0],
+            [0.3, -0.9, -0.1],
+            [0.0; 3],
+        ] {
+            assert!(
+                r.render(l).pixels.iter().all(|&v| v == 0.0),
+                "{kind:?} {l:?}"
+            );
+        }
+        for l in [dir(90.0, 0.0), dir(3.0, 45.0), dir(40.0, 250.0)] {
+            let img = r.render(l);
+            assert!(
+                img.pixels.iter().all(|v| v.is_finite() && *v >= 0.0),
+                "{kind:?} {l:?}"
+            );
+            assert!(img.pixels.iter().any(|&v| v > 0.0), "{kind:?} {l:?}");
+        }
+    }
+}
+
+#[test]
+fn renders_are_deterministic() {
+    for kind in SceneKind::ALL {
+        let r1 = Renderer::new(kind, W, H).unwrap();
+        let r2 = Renderer::new(kind, W, H).unwrap();
+        let l = dir(25.0, 130.0);
+        let a = r1.render(l);
+        let b = r1.render(l);
+        let c = r2.render(l);
+        assert!(
+            a.pixels
+                .iter()
+                .zip(&b.pixels)
+                .all(|(x, y)| x.to_bits() == y.to_bits())
+        );
+        assert!(
+            a.pixels
+                .iter()
+                .zip(&c.pixels)
+                .all(|(x, y)| x.to_bits() == y.to_bits())
+        );
+    }
+}
+
+#[test]
+fn lambertian_units() {
+    // The relief's cloth far from the coin, lit from straight above.
+    let r = Renderer::new(SceneKind::Relief, W, H).unwrap();
+    let img = r.render([0.0, 0.0, 1.0]);
+    let c = px(&img, 0, 0);
+    for k in 0..3 {
+        let want = (relief::CLOTH_ALBEDO[k] * FRAC_1_PI) as f32;
+        assert!((c[k] - want).abs() < 1e-6, "{c:?}");
+    }
+    // At 60° elevation it is cos(30°) of that.
+    let img = r.render(dir(60.0, 10.0));
+    let c2 = px(&img, 0, 0);
+    assert!((c2[1] / c[1] - 0.75f32.sqrt()).abs() < 1e-5);
+}
+
+#[test]
+fn relief_grazing_light_casts_shadows() {
+    let r = Renderer::new(SceneKind::Relief, W, H).unwrap();
+    let top = r.render([0.0, 0.0, 1.0]);
+    // The coin's centre is lit from above.
+    assert!(lum(px(&top, W / 2, H / 2)) > 0.05);
+    let graze = r.render(dir(10.0, 0.0));
+    // Cloth just left of the coin lies in the coin's shadow (light from +x);
+    // cloth further left is lit.
+    let (near, far) = (px(&graze, 6, 14), px(&graze, 1, 14));
+    assert_eq!(lum(near), 0.0, "{near:?}");
+    assert!(lum(far) > 0.02, "{far:?}");
+    assert!(lum(px(&top, 6, 14)) > 0.2);
+    // On the whole image, some pixels lit from above are in full shadow.
+    let shadowed = (0..W * H)
+        .filter(|&p| {
+            let (i, j) = (p % W, p / W);
+            lum(px(&top, i, j)) > 0.05 && lum(px(&graze, i, j)) == 0.0
+        })
+        .count();
+    assert!(shadowed >= 10, "{shadowed} shadowed pixels");
+}
+
+#[test]
+fn spheres_cast_shadows_under_overhead_light() {
+    let (w, h) = (80, 60);
+    let r = Renderer::new(SceneKind::Spheres, w, h).unwrap();
+    let SceneData::Spheres(scene) = &r.scene else {
+        unreachable!()
+    };
+    let spheres = scene.sphere_list();
+    let img = r.render([0.0, 0.0, 1.0]);
+    let (mut under, mut far) = (Vec::new(), Vec::new());
+    for p in 0..w * h {
+        let verts = &r.vertices[r.starts[p]..r.starts[p + 1]];
+        if verts.len() != 4 || verts.iter().any(|v| v.normal != [0.0, 0.0, 1.0]) {
+            continue; // not purely ground
+        }
+        // Horizontal distance of each vertex to the nearest sphere axis, in radii.
+        let d = |v: &Vertex| {
+            spheres
+                .iter()
+                .map(|(c, rad)| {
+                    let (dx, dy) = (v.pos[0] as f64 - c.x, v.pos[1] as f64 - c.y);
+                    (dx * dx + dy * dy).sqrt() / rad
+                })
+                .fold(f64::INFINITY, f64::min)
+        };
+        let l = lum(px(&img, p % w, p / w));
+        if verts.iter().all(|v| d(v) < 0.8) {
+            under.push(l);
+        } else if verts.iter().all(|v| d(v) > 3.0 && (v.pos[1] as f64) < -2.5) {
+            far.push(l);
+        }
+    }
+    assert!(
+        under.len() >= 4,
+        "{} ground pixels under spheres",
+        under.len()
+    );
+    assert!(far.len() >= 20, "{} far ground pixels", far.len());
+    assert!(under.iter().all(|&l| l == 0.0), "{under:?}");
+    let dark = 3.0 * 0.18 * FRAC_1_PI as f32;
+    assert!(far.iter().all(|&l| l >= 0.9 * dark), "{far:?}");
+}
+
+#[test]
+fn spheres_scene_is_in_frame() {
+    // Every sphere's centre projects inside the 4:3 frame, away from the edge.
+    let scene = spheres::SpheresScene::new(320, 240);
+    for (c, rad) in scene.sphere_list() {
+        let (x, y) = scene.project(c).unwrap();
+        assert!(
+            x > 20.0 && x < 300.0 && y > 20.0 && y < 220.0,
+            "{c:?} r {rad} at {x},{y}"
+        );
+    }
+}
+
+// THROWAWAY: previews and timing.
+fn grid_lights() -> Vec<[f64; 3]> {
+    let q = 21;
+    let mut v = Vec::new();
+    for b in 0..q {
+        for a in 0..q {
+            let x = 2.0 * (a as f64 + 0.5) / q as f64 - 1.0;
+            let y = 1.0 - 2.0 * (b as f64 + 0.5) / q as f64;
+            let r = (x * x + y * y).sqrt();
+            if r <= 1.0 {
+                let th = r * std::f64::consts::FRAC_PI_2;
+                let ph = y.atan2(x);
+                v.push([th.sin() * ph.cos(), th.sin() * ph.sin(), th.cos()]);
+            }
+        }
+    }
+    v
+}
+
+fn save(img: &RgbImage, path: &str, gain: f32) {
+    let enc = |v: f32| {
+        let v = (v * gain).clamp(0.0, 1.0);
+        let s = if v <= 0.0031308 {
+            12.92 * v
+        } else {
+            1.055 * v.powf(1.0 / 2.4) - 0.055
+        };
+        (s * 255.0 + 0.5) as u8
+    };
+    let buf: Vec<u8> = img.pixels.iter().map(|&v| enc(v)).collect();
+    image::save_buffer(
+        path,
+        &buf,
+        img.width as u32,
+        img.height as u32,
+        image::ColorType::Rgb8,
+    )
+    .unwrap();
+}
+
+#[test]
+#[ignore]
+fn throwaway_preview_and_timing() {
+    let lights = grid_lights();
+    assert_eq!(lights.len(), 349);
+    std::fs::create_dir_all("/tmp/preview").unwrap();
+    for kind in SceneKind::ALL {
+        let t0 = std::time::Instant::now();
+        let r = Renderer::new(kind, 320, 240).unwrap();
+        let t1 = t0.elapsed();
+        let mut sum = 0.0f64;
+        for l in &lights {
+            let img = r.render(*l);
+            sum += img.pixels[1000] as f64;
+        }
+        let t2 = t0.elapsed();
+        let ws: Vec<_> = lights.iter().map(|l| (*l, [0.01f32; 3])).collect();
+        let t3 = std::time::Instant::now();
+        let env = r.render_weighted(&ws);
+        let t4 = t3.elapsed();
+        println!(
+            "{:?}: new {:?}, new+349 renders {:?}, weighted-349 {:?}, verts {} (sum {sum})",
+            kind,
+            t1,
+            t2,
+            t4,
+            r.vertices.len()
+        );
+        let n = kind.name();
+        save(&env, &format!("/tmp/preview/{n}_env.png"), 2.0);
+        for (tag, l) in [
+            ("top", dir(90.0, 0.0)),
+            ("e45", dir(45.0, 135.0)),
+            ("e10", dir(10.0, 30.0)),
+            ("e25", dir(25.0, 250.0)),
+        ] {
+            save(&r.render(l), &format!("/tmp/preview/{n}_{tag}.png"), 2.5);
+        }
+        let big = Renderer::new(kind, 640, 480).unwrap();
+        save(
+            &big.render(dir(30.0, 120.0)),
+            &format!("/tmp/preview/{n}_big.png"),
+            2.5,
+        );
+    }
+}

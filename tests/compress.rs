@@ -1,0 +1,115 @@
+//! End-to-end tests of the precomputing phase on small rendered data.
+
+mod common;
+
+use eigenlight::align::{AngleBins, RotationTable};
+use eigenlight::compress::{CompressOptions, compress, pixel_maps, reconstruct_maps};
+use eigenlight::dataset::{Dataset, OpenOptions};
+use eigenlight::field::CellSampling;
+use eigenlight::metrics::psnr_paper;
+use eigenlight::model::{Alignment, Model, Quantization};
+use eigenlight::progress::Silent;
+use eigenlight::render::SceneKind;
+
+/// All pixels' reflection maps straight from the data, and as the model gives them back.
+fn maps_and_reconstruction(ds: &Dataset, model: &Model) -> (Vec<f32>, Vec<f32>) {
+    let grid = model.grid().unwrap();
+    let n = grid.len();
+    let sampling = CellSampling::new(&grid, &ds.directions(), model.info.interpolation).unwrap();
+    let band = ds.read_band(0, ds.height, &Silent).unwrap();
+    let coeffs = model.coefficients.to_f32(model.info.components);
+    let rot = RotationTable::new(&grid, AngleBins(model.info.angle_bins));
+    let (mut truth, mut back) = (Vec::new(), Vec::new());
+    let (mut a, mut b) = (vec![0.0; 3 * n], vec![0.0; 3 * n]);
+    for px in 0..ds.width * ds.height {
+        pixel_maps(&sampling, &band, px, &mut a);
+        reconstruct_maps(model, &coeffs, &rot, px, &mut b);
+        // Interleave as RGB "pixels" (one per cell) for eq. 17.
+        for i in 0..n {
+            truth.extend([a[i], a[n + i], a[2 * n + i]]);
+            back.extend([b[i], b[n + i], b[2 * n + i]]);
+        }
+    }
+    (truth, back)
+}
+
+fn spheres_dataset(w: usize, h: usize) -> (tempfile::TempDir, Dataset) {
+    let dir = tempfile::tempdir().unwrap();
+    common::render_dataset(
+        dir.path(),
+        SceneKind::Spheres,
+        w,
+        h,
+        &common::paper_grid_lights(),
+    );
+    let ds = Dataset::open(dir.path(), OpenOptions::default()).unwrap();
+    (dir, ds)
+}
+
+#[test]
+fn unaligned_full_basis_gives_the_maps_back_exactly() {
+    let (_dir, ds) = spheres_dataset(16, 12);
+    for centred in [true, false] {
+        let opts = CompressOptions {
+            components: 349,
+            alignment: Alignment::None,
+            quantization: Quantization::F32,
+            centred,
+            ..Default::default()
+        };
+        let model = compress(&ds, &opts, &Silent).unwrap();
+        let (truth, back) = maps_and_reconstruction(&ds, &model);
+        let err: f64 = truth
+            .iter()
+            .zip(&back)
+            .map(|(a, b)| ((a - b) as f64).powi(2))
+            .sum();
+        let norm: f64 = truth.iter().map(|a| (*a as f64).powi(2)).sum();
+        let rel = (err / norm).sqrt();
+        assert!(rel < 1e-5, "centred {centred}: relative error {rel}");
+    }
+}
+
+#[test]
+fn alignment_round_trip_does_not_blur() {
+    let (_dir, ds) = spheres_dataset(16, 12);
+    let opts = CompressOptions {
+        components: 349,
+        alignment: Alignment::MajorAxis,
+        quantization: Quantization::F32,
+        ..Default::default()
+    };
+    let model = compress(&ds, &opts, &Silent).unwrap();
+    let distinct: std::collections::HashSet<u32> =
+        model.angles.iter().map(|a| a.to_bits()).collect();
+    assert!(distinct.len() > 10, "the scene should give many angles");
+    let (truth, back) = maps_and_reconstruction(&ds, &model);
+    let psnr = psnr_paper(&truth, &back);
+    eprintln!("align → un-align round trip: {psnr:.1} dB");
+    assert!(psnr >= 50.0, "round trip PSNR {psnr:.1} dB");
+}
+
+#[test]
+fn fewer_components_lose_gracefully_and_alignment_helps_at_small_p() {
+    let (_dir, ds) = spheres_dataset(40, 30);
+    let mut results = Vec::new();
+    for p in [3, 10] {
+        for alignment in [Alignment::None, Alignment::MajorAxis] {
+            let opts = CompressOptions {
+                components: p,
+                alignment,
+                quantization: Quantization::F32,
+                ..Default::default()
+            };
+            let model = compress(&ds, &opts, &Silent).unwrap();
+            let (truth, back) = maps_and_reconstruction(&ds, &model);
+            let psnr = psnr_paper(&truth, &back);
+            eprintln!("P = {p}, {}: {psnr:.2} dB", alignment.name());
+            results.push(psnr);
+        }
+    }
+    assert!(
+        results[2] > results[0] && results[3] > results[1],
+        "{results:?}"
+    );
+}
