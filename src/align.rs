@@ -158,20 +158,19 @@ impl Rotation {
         let phi = angle - quarter_f * std::f64::consts::FRAC_PI_2;
         let (t, sn) = ((phi / 2.0).tan(), phi.sin());
         let c = (q as f64 - 1.0) / 2.0 + pad as f64;
-        let kernels = |amount: f64| -> Vec<f32> {
-            // Line i (row for x-shears, column for y-shears) at coordinate
-            // u_i is shifted by amount·u_i.
-            let mut k = Vec::with_capacity(s * s);
-            for i in 0..s {
-                let d = amount * (i as f64 - c);
-                k.extend((0..s).map(|j| dirichlet(j as f64 - d, s) as f32));
-            }
-            k
-        };
-        // Sx(a): row at height y = c − row moves right by a·y = −a·(row − c).
-        let shear_x = kernels(t); // a = −tan(φ/2) → shift = −a·y = t·(row − c)
-        // Sy(b): column at x = col − c moves up by b·x, i.e. by −b·x rows.
-        let shear_y = kernels(-sn);
+        // Line i (row for x-shears, column for y-shears) at coordinate
+        // u_i = i − c is shifted by amount·u_i; tap j is D(j − shift).
+        let tap = |amount: f64, i: usize, j: usize| dirichlet(j as f64 - amount * (i as f64 - c), s) as f32;
+        // Sx(−tan(φ/2)): the row at height y = c − row moves right by
+        // −tan(φ/2)·y = t·(row − c). Stored per row, taps twice over.
+        let shear_x = (0..s)
+            .flat_map(|i| (0..2 * s).map(move |j| tap(t, i, j % s)))
+            .collect();
+        // Sy(sin φ): the column at x = col − c moves up by sin φ·x, i.e. by
+        // −sin φ·x rows. Stored per tap, then column.
+        let shear_y = (0..s)
+            .flat_map(|j| (0..s).map(move |i| tap(-sn, i, j)))
+            .collect();
         let cells = grid
             .cells()
             .iter()
@@ -190,22 +189,38 @@ impl Rotation {
 
     /// `out = Rot · input` for one function on the cells.
     pub fn apply(&self, input: &[f32], out: &mut [f32]) {
-        let mut a = vec![0.0f32; self.s * self.s];
-        let mut b = vec![0.0f32; self.s * self.s];
-        self.rotate_raster(input.iter().copied(), &mut a, &mut b);
-        for (o, &(r, c)) in out.iter_mut().zip(&self.cells) {
-            *o = a[(r as usize + self.pad) * self.s + c as usize + self.pad];
-        }
+        self.with_rotated(input.iter().copied(), |a| {
+            for (o, &(r, c)) in out.iter_mut().zip(&self.cells) {
+                *o = a[(r as usize + self.pad) * self.s + c as usize + self.pad];
+            }
+        });
     }
 
     /// `Rot · input` for f64 data (computed in f32 internally).
     pub fn apply_f64(&self, input: &[f64], out: &mut [f64]) {
-        let mut a = vec![0.0f32; self.s * self.s];
-        let mut b = vec![0.0f32; self.s * self.s];
-        self.rotate_raster(input.iter().map(|&v| v as f32), &mut a, &mut b);
-        for (o, &(r, c)) in out.iter_mut().zip(&self.cells) {
-            *o = a[(r as usize + self.pad) * self.s + c as usize + self.pad] as f64;
+        self.with_rotated(input.iter().map(|&v| v as f32), |a| {
+            for (o, &(r, c)) in out.iter_mut().zip(&self.cells) {
+                *o = a[(r as usize + self.pad) * self.s + c as usize + self.pad] as f64;
+            }
+        });
+    }
+
+    /// Rotates cell values on the padded raster and hands the raster to `read`.
+    /// The rasters are per-thread scratch, so the hot loop never allocates.
+    fn with_rotated(&self, input: impl Iterator<Item = f32>, read: impl FnOnce(&[f32])) {
+        thread_local! {
+            static SCRATCH: std::cell::RefCell<(Vec<f32>, Vec<f32>)> =
+                const { std::cell::RefCell::new((Vec::new(), Vec::new())) };
         }
+        SCRATCH.with(|cell| {
+            let mut guard = cell.borrow_mut();
+            let (a, b) = &mut *guard;
+            let n = self.s * self.s;
+            a.resize(n, 0.0);
+            b.resize(n, 0.0);
+            self.rotate_raster(input, a, b);
+            read(a);
+        });
     }
 
     /// Rotates cell values into the padded raster `a` (using `b` as scratch).
@@ -220,7 +235,7 @@ impl Rotation {
             }
             a[(r + pad) * s + c + pad] = v;
         }
-        // Three shears: x, y, x. Lines that are all zero stay zero.
+        // Three shears: x, y, x.
         shear_rows(a, b, &self.shear_x, s);
         shear_cols(b, a, &self.shear_y, s);
         shear_rows(a, b, &self.shear_x, s);
@@ -228,42 +243,42 @@ impl Rotation {
     }
 }
 
-/// out[row][m] = Σ_n input[row][n] · k[row][(m − n) mod s].
+/// out[row][m] = Σ_n input[row][n] · k[row][(m − n) mod s], with the kernel
+/// of each row stored twice over (2s taps) so every term is one contiguous
+/// multiply-add run.
 fn shear_rows(input: &[f32], out: &mut [f32], k: &[f32], s: usize) {
     for row in 0..s {
         let src = &input[row * s..(row + 1) * s];
         let dst = &mut out[row * s..(row + 1) * s];
         dst.iter_mut().for_each(|v| *v = 0.0);
-        let ker = &k[row * s..(row + 1) * s];
+        let ker = &k[row * 2 * s..(row + 1) * 2 * s];
         for (n, &v) in src.iter().enumerate() {
             if v == 0.0 {
                 continue;
             }
-            // m − n ranges over 0..s with wrap: split the kernel in two runs.
-            let (head, tail) = ker.split_at(s - n);
-            for (d, &kv) in dst[n..].iter_mut().zip(head) {
-                *d += v * kv;
-            }
-            for (d, &kv) in dst[..n].iter_mut().zip(tail) {
+            for (d, &kv) in dst.iter_mut().zip(&ker[s - n..2 * s - n]) {
                 *d += v * kv;
             }
         }
     }
 }
 
-/// The column version of [`shear_rows`].
+/// out[m][col] = Σ_n input[n][col] · k[(m − n) mod s][col]: the column
+/// version of [`shear_rows`], with kernels stored by tap then column so the
+/// inner loop runs along rows.
 fn shear_cols(input: &[f32], out: &mut [f32], k: &[f32], s: usize) {
     out.iter_mut().for_each(|v| *v = 0.0);
-    for row_in in 0..s {
-        for col in 0..s {
-            let v = input[row_in * s + col];
-            if v == 0.0 {
-                continue;
-            }
-            let ker = &k[col * s..(col + 1) * s];
-            for row_out in 0..s {
-                let j = (row_out + s - row_in) % s;
-                out[row_out * s + col] += v * ker[j];
+    for n in 0..s {
+        let src = &input[n * s..(n + 1) * s];
+        if src.iter().all(|&v| v == 0.0) {
+            continue;
+        }
+        for m in 0..s {
+            let j = (m + s - n) % s;
+            let ker = &k[j * s..(j + 1) * s];
+            let dst = &mut out[m * s..(m + 1) * s];
+            for ((d, &v), &kv) in dst.iter_mut().zip(src).zip(ker) {
+                *d += v * kv;
             }
         }
     }
@@ -382,12 +397,11 @@ mod tests {
         for deg in [17.0f64, 44.0, 100.0, 233.0] {
             let a = deg.to_radians();
             Rotation::new(&g, a).apply(&m, &mut turned);
-            // The lobe's axis turned by the angle.
-            let got = major_axis_angle(&g, &turned, 0.5);
-            let err = ((got - 0.3 - a + std::f64::consts::PI).rem_euclid(TAU)
-                - std::f64::consts::PI)
-                .abs();
-            assert!(err < 3f64.to_radians(), "{deg}: {}", got.to_degrees());
+            // The lobe turned by the angle: compare with the lobe made there.
+            let want = lobe(&g, 0.3 + a, 0.4);
+            let err: f32 = want.iter().zip(&turned).map(|(a, b)| (a - b).powi(2)).sum();
+            let norm: f32 = want.iter().map(|a| a * a).sum();
+            assert!(err / norm < 1e-3, "{deg}: turned lobe differs by {}", err / norm);
             Rotation::new(&g, -a).apply(&turned, &mut back);
             let err: f32 = m.iter().zip(&back).map(|(a, b)| (a - b).powi(2)).sum();
             let norm: f32 = m.iter().map(|a| a * a).sum();

@@ -20,14 +20,23 @@ where
         .prefix(".eigenlight-")
         .suffix(".tmp")
         .tempfile_in(dir)
-        .map_err(|e| Error::io(path, e))?;
+        // tempfile's message names a temporary file that never came to be.
+        .map_err(|e| {
+            Error::io(
+                path,
+                std::io::Error::new(
+                    e.kind(),
+                    format!("cannot write in folder {}: {}", dir.display(), e.kind()),
+                ),
+            )
+        })?;
     {
         let mut w = BufWriter::new(tmp.as_file());
         write(&mut w)?;
         w.flush().map_err(|e| Error::io(path, e))?;
     }
     tmp.as_file().sync_all().map_err(|e| Error::io(path, e))?;
-    tmp.persist(path).map_err(|e| Error::io(path, e.error))?;
+    tmp.persist(path).map_err(|e| Error::io(path, std::io::Error::new(e.error.kind(), e.error.kind().to_string())))?;
     Ok(())
 }
 

@@ -29,6 +29,29 @@ pub fn aces_filmic(v: f32) -> f32 {
     ((v * (a * v + b)) / (v * (c * v + d) + e)).clamp(0.0, 1.0)
 }
 
+/// Rec.709 luminance of linear RGB.
+#[inline]
+pub fn luminance(rgb: &[f32]) -> f32 {
+    0.2126 * rgb[0] + 0.7152 * rgb[1] + 0.0722 * rgb[2]
+}
+
+/// Exposure in stops that brings the 99th percentile of the luminance of
+/// `pixels` (interleaved RGB) to 0.8: a sensible default for previews of
+/// scene-referred images. 0 for a black image.
+pub fn auto_exposure_ev(pixels: &[f32]) -> f32 {
+    let mut lum: Vec<f32> = pixels
+        .chunks_exact(3)
+        .map(luminance)
+        .filter(|v| v.is_finite() && *v > 0.0)
+        .collect();
+    if lum.is_empty() {
+        return 0.0;
+    }
+    let k = ((lum.len() - 1) as f64 * 0.99) as usize;
+    let (_, p99, _) = lum.select_nth_unstable_by(k, f32::total_cmp);
+    (0.8 / *p99).log2()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -41,6 +64,14 @@ mod tests {
             assert!((back - e).abs() < 1e-5, "{e} -> {back}");
         }
         assert!((srgb_to_linear(0.5) - 0.214_041).abs() < 1e-5);
+    }
+
+    #[test]
+    fn auto_exposure_maps_the_99th_percentile_to_0_8() {
+        let px: Vec<f32> = (0..300).map(|i| (i / 3) as f32 * 0.1).collect();
+        let ev = auto_exposure_ev(&px);
+        assert!((9.8 * 2f32.powf(ev) - 0.8).abs() < 1e-4, "{ev}");
+        assert_eq!(auto_exposure_ev(&[0.0; 6]), 0.0);
     }
 
     #[test]

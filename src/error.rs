@@ -5,8 +5,9 @@ use std::path::PathBuf;
 /// Errors of the eigenlight library.
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
-    /// The operating system refused to read or write a file.
-    #[error("{}: {source}", path.display())]
+    /// The operating system refused to read or write a file (the OS error
+    /// is the source, so `{:#}` printing shows it once).
+    #[error("{}", path.display())]
     Io {
         /// The file concerned.
         path: PathBuf,

@@ -25,11 +25,14 @@ pub mod error;
 pub mod field;
 pub mod grid;
 pub mod imageio;
+pub mod light;
 pub mod lp;
 pub mod metrics;
 pub mod model;
 pub mod progress;
+pub mod relight;
 pub mod render;
+pub mod sky;
 pub mod vec3;
 
 pub use error::{Error, Result};

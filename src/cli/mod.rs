@@ -1,8 +1,10 @@
 //! Command-line arguments and dispatch.
 
 mod compress;
+mod demo;
 mod info;
 mod progress;
+mod relight;
 mod render_olat;
 
 use clap::{Parser, Subcommand, ValueEnum};
@@ -28,6 +30,13 @@ pub enum Command {
     Info(info::Args),
     /// Compress a dataset into a relightable model (.safetensors).
     Compress(compress::Args),
+    /// Relight a model under an environment map, a sky or distant lights.
+    Relight(relight::Args),
+    /// Write the procedural sky as a lat-long environment map.
+    Sky(relight::SkyArgs),
+    /// Render the built-in scene, compress it, relight it under skies and a
+    /// light, and print a Table-1-like summary (no input needed).
+    Demo(demo::Args),
 }
 
 /// Transfer function of 8/16-bit input images.
@@ -133,6 +142,9 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::RenderOlat(a) => render_olat::run(a, cli.quiet),
         Command::Info(a) => info::run(a, cli.quiet),
         Command::Compress(a) => compress::run(a, cli.quiet),
+        Command::Relight(a) => relight::run(a, cli.quiet),
+        Command::Sky(a) => relight::run_sky(a, cli.quiet),
+        Command::Demo(a) => demo::run(a, cli.quiet),
     }
 }
 

@@ -77,6 +77,38 @@ pub fn light_directions(spec: &str) -> Result<Vec<[f64; 3]>> {
     bail!("--lights {spec:?}: use grid:Q, dome:N or a .lp file")
 }
 
+/// Renders `scene` under each of `lights` into `dir` (images `olat_NNN.ext`,
+/// then `lights.lp`, written last so an interrupted run leaves no dataset
+/// that looks whole). Returns the light file's path.
+pub fn render_dataset(
+    scene: SceneKind,
+    w: usize,
+    h: usize,
+    lights: &[[f64; 3]],
+    dir: &Path,
+    ext: &str,
+    bars: &dyn Progress,
+) -> Result<PathBuf> {
+    let lp_path = dir.join("lights.lp");
+    bars.begin("tracing camera paths", 1);
+    let renderer = Renderer::new(scene, w, h)?;
+    bars.end();
+    let digits = lights.len().to_string().len().max(3);
+    let names: Vec<String> = (0..lights.len())
+        .map(|i| format!("olat_{i:0digits$}.{ext}"))
+        .collect();
+    bars.begin("rendering lights", lights.len() as u64);
+    for (name, &d) in names.iter().zip(lights) {
+        let img = renderer.render(d);
+        imageio::write_rgb(&dir.join(name), &img, &WriteOptions::default())?;
+        bars.advance(1);
+    }
+    bars.end();
+    let text = lp::format_lp(names.iter().map(String::as_str).zip(lights.iter().copied()));
+    eigenlight::atomic::write_bytes_atomic(&lp_path, text.as_bytes())?;
+    Ok(lp_path)
+}
+
 pub fn run(args: Args, quiet: bool) -> Result<()> {
     let scene = SceneKind::from_name(&args.scene).with_context(|| {
         format!(
@@ -138,24 +170,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         );
     }
     let started = std::time::Instant::now();
-    let bars = Bars::new(quiet);
-    bars.begin("tracing camera paths", 1);
-    let renderer = Renderer::new(scene, w, h)?;
-    bars.end();
-    let digits = lights.len().to_string().len().max(3);
-    let names: Vec<String> = (0..lights.len())
-        .map(|i| format!("olat_{i:0digits$}.{ext}"))
-        .collect();
-    bars.begin("rendering lights", lights.len() as u64);
-    for (name, &d) in names.iter().zip(&lights) {
-        let img = renderer.render(d);
-        imageio::write_rgb(&dir.join(name), &img, &WriteOptions::default())?;
-        bars.advance(1);
-    }
-    bars.end();
-    // The light file last: an interrupted run leaves no dataset that looks whole.
-    let text = lp::format_lp(names.iter().map(String::as_str).zip(lights.iter().copied()));
-    eigenlight::atomic::write_bytes_atomic(&lp_path, text.as_bytes())?;
+    render_dataset(scene, w, h, &lights, dir, ext, &Bars::new(quiet))?;
     if !quiet {
         eprintln!(
             "wrote {} lights of scene {} at {w}×{h} to {} in {:.1} s",

@@ -94,8 +94,12 @@ struct Vertex {
     diffuse: [f32; 3],
     /// Specular lobe scale ks·(e+8)/(8π) × throughput × sub-sample weight.
     spec: [f32; 3],
-    /// Normalized Blinn-Phong exponent e (0: no specular lobe).
+    /// Normalized Blinn-Phong exponent e, an integer (0: no specular lobe).
     exponent: f32,
+    /// A light whose rise per unit horizontal distance (z / |(x, y)|)
+    /// exceeds this is certainly not blocked (a scene's conservative bound;
+    /// infinity when unknown).
+    escape: f32,
 }
 
 fn to_f32(v: Vec3) -> [f32; 3] {
@@ -109,7 +113,8 @@ fn to_vec(a: [f32; 3]) -> Vec3 {
 impl Vertex {
     /// A vertex of a surface with diffuse albedo `albedo`, specular
     /// reflectance `ks` with normalized Blinn-Phong exponent `exponent`,
-    /// reached with path `throughput` (sub-sample weight included).
+    /// reached with path `throughput` (sub-sample weight included). The
+    /// exponent is rounded to an integer (evaluated by `powi`).
     fn new(
         pos: Vec3,
         normal: Vec3,
@@ -119,6 +124,7 @@ impl Vertex {
         exponent: f64,
         throughput: [f64; 3],
     ) -> Vertex {
+        let exponent = exponent.round().clamp(0.0, 1e6);
         let lobe = if exponent > 0.0 {
             (exponent + 8.0) / (8.0 * std::f64::consts::PI)
         } else {
@@ -137,6 +143,7 @@ impl Vertex {
             diffuse,
             spec,
             exponent: exponent as f32,
+            escape: f32::INFINITY,
         }
     }
 
@@ -159,9 +166,13 @@ trait PathTracer: Sync {
 
 /// The light-dependent half of a scene: shadow rays.
 trait Occluder: Sync {
-    /// Whether the distant light in unit direction `light` (z > 0) is blocked
-    /// as seen from the surface point `pos` with unit normal `normal`.
-    fn occluded(&self, pos: Vec3, normal: Vec3, light: Vec3) -> bool;
+    /// What the scene precomputes once per light direction.
+    type Prepared: Sync;
+    /// Prepares shadow rays towards the unit direction `light` (z > 0).
+    fn prepare(&self, light: Vec3) -> Self::Prepared;
+    /// Whether the light prepared as `light` is blocked as seen from the
+    /// vertex `v` (its position and normal).
+    fn occluded(&self, light: &Self::Prepared, v: &Vertex) -> bool;
 }
 
 /// The scene geometry kept for shadow rays.
@@ -289,6 +300,7 @@ impl Renderer {
         if lights.is_empty() {
             return img;
         }
+        let prepared: Vec<O::Prepared> = lights.iter().map(|l| occ.prepare(l.dir)).collect();
         let w = self.width;
         img.pixels
             .par_chunks_mut(w * 3)
@@ -298,10 +310,10 @@ impl Renderer {
                     let p = j * w + i;
                     let verts = &self.vertices[self.starts[p]..self.starts[p + 1]];
                     let mut acc = [0.0f64; 3];
-                    for light in lights {
+                    for (light, prep) in lights.iter().zip(&prepared) {
                         let mut c = [0.0f64; 3];
                         for v in verts {
-                            shade(occ, v, light.dir, &mut c);
+                            shade(occ, prep, v, light.dir, &mut c);
                         }
                         for k in 0..3 {
                             acc[k] += light.weight[k] * c[k];
@@ -317,9 +329,9 @@ impl Renderer {
 }
 
 /// Adds the light reflected by vertex `v` from the unit light direction `l`
-/// (z > 0) to `acc`.
+/// (z > 0, prepared for `occ` as `prep`) to `acc`.
 #[inline]
-fn shade<O: Occluder>(occ: &O, v: &Vertex, l: Vec3, acc: &mut [f64; 3]) {
+fn shade<O: Occluder>(occ: &O, prep: &O::Prepared, v: &Vertex, l: Vec3, acc: &mut [f64; 3]) {
     let n = to_vec(v.normal);
     let ndl = n.dot(l);
     if ndl <= 0.0 {
@@ -334,13 +346,13 @@ fn shade<O: Occluder>(occ: &O, v: &Vertex, l: Vec3, acc: &mut [f64; 3]) {
         let h = (l + to_vec(v.view)).normalized();
         let ndh = n.dot(h);
         if ndh > 0.0 {
-            let s = ndh.powf(v.exponent as f64);
-            for k in 0..3 {
-                c[k] += v.spec[k] as f64 * s;
+            let s = ndh.powi(v.exponent as i32);
+            for (c, &k) in c.iter_mut().zip(&v.spec) {
+                *c += k as f64 * s;
             }
         }
     }
-    if c == [0.0; 3] || occ.occluded(to_vec(v.pos), n, l) {
+    if c == [0.0; 3] || occ.occluded(prep, v) {
         return;
     }
     for k in 0..3 {

@@ -220,8 +220,9 @@ const BRONZE_EXP: f64 = 40.0;
 struct HeightGrid {
     /// Nodes per side.
     n: usize,
-    /// Node spacing.
+    /// Node spacing and its reciprocal.
     step: f64,
+    inv_step: f64,
     /// World coordinate of node 0 (both axes).
     origin: f64,
     /// Node heights, row-major (index b·n + a for node (a, b)).
@@ -276,6 +277,7 @@ impl HeightGrid {
         HeightGrid {
             n,
             step,
+            inv_step: 1.0 / step,
             origin,
             h,
             m,
@@ -294,8 +296,8 @@ impl HeightGrid {
     /// Bilinear height at (x, y); 0 outside the grid.
     #[inline]
     fn at(&self, x: f64, y: f64) -> f64 {
-        let fx = (x - self.origin) / self.step;
-        let fy = (y - self.origin) / self.step;
+        let fx = (x - self.origin) * self.inv_step;
+        let fy = (y - self.origin) * self.inv_step;
         let last = (self.n - 1) as f64;
         if !(fx >= 0.0 && fy >= 0.0 && fx <= last && fy <= last) {
             return 0.0;
@@ -341,23 +343,31 @@ struct Dda {
 impl Dda {
     /// Starts at parameter `t` on the ray, in the lattice of cell `size`
     /// anchored at `origin`, the cell index clamped to [lo, hi] on both axes.
-    #[allow(clippy::too_many_arguments)]
-    fn new(ray: &ShadowRay, t: f64, origin: f64, size: f64, lo: [i64; 2], hi: [i64; 2]) -> Dda {
-        let axis = |p0: f64, d: f64, lo: i64, hi: i64| {
+    fn new(
+        ray: &ShadowRay,
+        t: f64,
+        origin: f64,
+        size: f64,
+        inv_size: f64,
+        lo: [i64; 2],
+        hi: [i64; 2],
+    ) -> Dda {
+        let axis = |p0: f64, d: f64, inv_d: f64, lo: i64, hi: i64| {
             let p = p0 + d * t;
-            let i = (((p - origin) / size).floor() as i64).clamp(lo, hi);
+            // Truncation is floor here: the argument is clamped to ≥ 0 first.
+            let i = (((p - origin) * inv_size).max(0.0) as i64).clamp(lo, hi);
             if d > 0.0 {
                 let edge = origin + (i + 1) as f64 * size;
-                (i, 1, t + (edge - p) / d, size / d)
+                (i, 1, t + (edge - p) * inv_d, size * inv_d)
             } else if d < 0.0 {
                 let edge = origin + i as f64 * size;
-                (i, -1, t + (edge - p) / d, -size / d)
+                (i, -1, t + (edge - p) * inv_d, -size * inv_d)
             } else {
                 (i, 0, f64::INFINITY, f64::INFINITY)
             }
         };
-        let (ix, sx, tx, dtx) = axis(ray.x0, ray.dx, lo[0], hi[0]);
-        let (iy, sy, ty, dty) = axis(ray.y0, ray.dy, lo[1], hi[1]);
+        let (ix, sx, tx, dtx) = axis(ray.x0, ray.dx, ray.inv_dx, lo[0], hi[0]);
+        let (iy, sy, ty, dty) = axis(ray.y0, ray.dy, ray.inv_dy, lo[1], hi[1]);
         Dda {
             ix,
             iy,
@@ -395,6 +405,8 @@ struct ShadowRay {
     z0: f64,
     dx: f64,
     dy: f64,
+    inv_dx: f64,
+    inv_dy: f64,
     slope: f64,
 }
 
@@ -405,7 +417,7 @@ impl ShadowRay {
     #[inline]
     fn below_patch(&self, g: &HeightGrid, a: usize, b: usize, t0: f64, t1: f64) -> bool {
         let (ox, oy) = (g.origin + a as f64 * g.step, g.origin + b as f64 * g.step);
-        let inv = 1.0 / g.step;
+        let inv = g.inv_step;
         let f = |t: f64| {
             let tx = (self.x0 + self.dx * t - ox) * inv;
             let ty = (self.y0 + self.dy * t - oy) * inv;
@@ -428,6 +440,121 @@ impl ShadowRay {
     }
 }
 
+/// Height levels above the coin's field used by [`escape_slopes`].
+const ESCAPE_LEVELS: usize = 24;
+
+/// The exact 1D squared distance transform (Felzenszwalb and Huttenlocher):
+/// `d[q] = min_p (q − p)² + f[p]`. `v` and `z` are scratch of length n and n + 1.
+fn distance_1d(f: &[f64], d: &mut [f64], v: &mut [usize], z: &mut [f64]) {
+    let n = f.len();
+    let mut k = 0usize;
+    v[0] = 0;
+    z[0] = f64::NEG_INFINITY;
+    z[1] = f64::INFINITY;
+    for q in 1..n {
+        let fq = f[q] + (q * q) as f64;
+        let s = loop {
+            let p = v[k];
+            let s = (fq - (f[p] + (p * p) as f64)) / (2.0 * (q - p) as f64);
+            if s <= z[k] {
+                k -= 1; // never below 0: z[0] is −∞
+            } else {
+                break s;
+            }
+        };
+        k += 1;
+        v[k] = q;
+        z[k] = s;
+        z[k + 1] = f64::INFINITY;
+    }
+    k = 0;
+    for (q, dq) in d.iter_mut().enumerate() {
+        while z[k + 1] < q as f64 {
+            k += 1;
+        }
+        let p = v[k];
+        *dq = ((q as f64) - p as f64).powi(2) + f[p];
+    }
+}
+
+/// Squared distances (in cells, centre to centre) from every cell of an
+/// m × m lattice to the nearest cell where `inside` holds (≥ 1e20 if none).
+fn distance_2d(m: usize, inside: impl Fn(usize) -> bool) -> Vec<f64> {
+    const FAR: f64 = 1e20;
+    let mut grid: Vec<f64> = (0..m * m)
+        .map(|i| if inside(i) { 0.0 } else { FAR })
+        .collect();
+    let (mut f, mut d) = (vec![0.0; m], vec![0.0; m]);
+    let (mut v, mut z) = (vec![0usize; m], vec![0.0; m + 1]);
+    for row in grid.chunks_exact_mut(m) {
+        f.copy_from_slice(row);
+        distance_1d(&f, row, &mut v, &mut z);
+    }
+    for a in 0..m {
+        for b in 0..m {
+            f[b] = grid[b * m + a];
+        }
+        distance_1d(&f, &mut d, &mut v, &mut z);
+        for b in 0..m {
+            grid[b * m + a] = d[b];
+        }
+    }
+    grid
+}
+
+/// Per grid cell, a rise per unit horizontal distance above which no shadow
+/// ray starting in the cell (at or above its lowest node) can be blocked;
+/// infinity where no bound is known (next to higher ground).
+///
+/// Heights are cut into levels L₀ = 0 < L₁ = field < … < L_K = max. A point q
+/// with L_j < h(q) ≤ L_{j+1} lies in a cell whose maximum exceeds L_j, so at
+/// least D_j − √2·step from any point of a cell whose centre is D_j from the
+/// nearest such cell; its slope as seen from height z is at most
+/// (L_{j+1} − z) / (D_j − √2·step). The bound is the maximum over levels.
+fn escape_slopes(g: &HeightGrid) -> Vec<f32> {
+    use rayon::prelude::*;
+    let m = g.m;
+    let field = H_BASE as f32 as f64;
+    let mut levels = vec![0.0, field];
+    for k in 1..=ESCAPE_LEVELS {
+        levels.push(field + (g.hmax - field) * k as f64 / ESCAPE_LEVELS as f64);
+    }
+    let zmin: Vec<f64> = (0..m * m)
+        .map(|c| {
+            let (a, b) = (c % m, c / m);
+            let i = b * g.n + a;
+            let h = &g.h;
+            h[i].min(h[i + 1]).min(h[i + g.n]).min(h[i + g.n + 1]) as f64
+        })
+        .collect();
+    let diag = std::f64::consts::SQRT_2 * g.step;
+    (0..levels.len() - 1)
+        .into_par_iter()
+        .map(|j| {
+            let (lo, hi) = (levels[j], levels[j + 1]);
+            let d2 = distance_2d(m, |c| g.cmax[c] as f64 > lo);
+            (0..m * m)
+                .map(|c| {
+                    if zmin[c] >= hi {
+                        return 0.0f32;
+                    }
+                    let gap = d2[c].sqrt() * g.step - diag;
+                    if gap <= 0.0 {
+                        f32::INFINITY
+                    } else {
+                        // Round up so the f32 bound stays conservative.
+                        let s = ((hi - zmin[c]) / gap) as f32;
+                        s * (1.0 + 4.0 * f32::EPSILON)
+                    }
+                })
+                .collect::<Vec<f32>>()
+        })
+        .reduce(
+            || vec![0.0f32; m * m],
+            |a, b| a.iter().zip(&b).map(|(x, y)| x.max(*y)).collect(),
+        )
+}
+
 /// Lift of a shadow ray's origin above the grid surface.
 const SHADOW_BIAS: f64 = 2e-5;
 
@@ -439,17 +566,21 @@ pub(super) struct ReliefScene {
     width: f64,
     height: f64,
     grid: HeightGrid,
+    /// Per grid cell: see [`escape_slopes`].
+    escape: Vec<f32>,
 }
 
 impl ReliefScene {
     /// The scene for an image of `width` × `height` pixels.
     pub(super) fn new(width: usize, height: usize) -> ReliefScene {
         let pixel = 2.0 / width.min(height) as f64;
+        let grid = HeightGrid::new(pixel);
         ReliefScene {
             pixel,
             width: width as f64,
             height: height as f64,
-            grid: HeightGrid::new(pixel),
+            escape: escape_slopes(&grid),
+            grid,
         }
     }
 
@@ -479,51 +610,112 @@ impl PathTracer for ReliefScene {
         } else {
             Vertex::new(p, n, view, CLOTH_ALBEDO, [0.0; 3], 0.0, tp)
         };
-        out.push(v);
+        // Outside the grid the nearest border cell's bound holds too: the
+        // distances to every cell only grow.
+        let g = &self.grid;
+        let cell = |c: f64| (((c - g.origin) * g.inv_step).max(0.0) as usize).min(g.m - 1);
+        let escape = self.escape[cell(y) * g.m + cell(x)];
+        out.push(Vertex { escape, ..v });
     }
 }
 
+/// A light direction prepared for marching: horizontal unit direction,
+/// rise per unit horizontal distance, and reciprocals.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct ShadowDir {
+    dx: f64,
+    dy: f64,
+    inv_dx: f64,
+    inv_dy: f64,
+    slope: f64,
+    inv_slope: f64,
+    /// The light is (numerically) straight up: no shadows.
+    zenith: bool,
+}
+
 impl super::Occluder for ReliefScene {
-    fn occluded(&self, pos: Vec3, _normal: Vec3, l: Vec3) -> bool {
+    type Prepared = ShadowDir;
+
+    fn prepare(&self, l: Vec3) -> ShadowDir {
+        let lh = (l.x * l.x + l.y * l.y).sqrt();
+        let zenith = lh < 1e-9;
+        let lh = lh.max(1e-9);
+        let (dx, dy, slope) = (l.x / lh, l.y / lh, l.z / lh);
+        let inv = |v: f64| if v == 0.0 { f64::INFINITY } else { 1.0 / v };
+        ShadowDir {
+            dx,
+            dy,
+            inv_dx: inv(dx),
+            inv_dy: inv(dy),
+            slope,
+            inv_slope: 1.0 / slope,
+            zenith,
+        }
+    }
+
+    fn occluded(&self, l: &ShadowDir, v: &Vertex) -> bool {
+        if l.slope > v.escape as f64 {
+            return false; // steeper than anything around can block
+        }
+        if std::env::var_os("NOMARCH").is_some() { return false; }
+        self.march(l, super::to_vec(v.pos))
+    }
+}
+
+impl ReliefScene {
+    /// Whether the ray from `pos` (on the grid surface) towards `l` passes
+    /// below the height grid anywhere.
+    fn march(&self, l: &ShadowDir, pos: Vec3) -> bool {
         let g = &self.grid;
         let z0 = pos.z + SHADOW_BIAS;
-        if z0 >= g.hmax {
-            return false;
-        }
-        let lh = (l.x * l.x + l.y * l.y).sqrt();
-        if lh < 1e-9 {
-            return false; // straight up: a height field cannot shadow itself
+        if l.zenith || z0 >= g.hmax {
+            return false; // a height field cannot shadow itself from straight up
         }
         let ray = ShadowRay {
             x0: pos.x,
             y0: pos.y,
             z0,
-            dx: l.x / lh,
-            dy: l.y / lh,
-            slope: l.z / lh,
+            dx: l.dx,
+            dy: l.dy,
+            inv_dx: l.inv_dx,
+            inv_dy: l.inv_dy,
+            slope: l.slope,
         };
         // The t range inside the grid and below its highest point.
-        let mut t_end = (g.hmax - z0) / ray.slope;
+        let mut t_end = (g.hmax - z0) * l.inv_slope;
         let mut t = 0.0f64;
         let (lo, hi) = g.bounds();
-        for (o, d) in [(ray.x0, ray.dx), (ray.y0, ray.dy)] {
+        for (o, d, inv) in [(ray.x0, ray.dx, ray.inv_dx), (ray.y0, ray.dy, ray.inv_dy)] {
             if d == 0.0 {
                 if o < lo || o > hi {
                     return false;
                 }
                 continue;
             }
-            let (a, b) = ((lo - o) / d, (hi - o) / d);
+            let (a, b) = ((lo - o) * inv, (hi - o) * inv);
             let (a, b) = if a < b { (a, b) } else { (b, a) };
             t = t.max(a);
             t_end = t_end.min(b);
+        }
+        if t >= t_end {
+            return false;
         }
         // Walk the blocks the ray crosses; inside a block that rises above
         // the ray's entry height walk its cells, skipping those lower than the
         // ray (it only rises) and testing the others exactly.
         let (m, nb) = (g.m as i64, g.nb as i64);
         let bsize = g.step * BLOCK as f64;
-        let mut blocks = Dda::new(&ray, t, g.origin, bsize, [0, 0], [nb - 1, nb - 1]);
+        let inv_bsize = 1.0 / bsize;
+        let inv_step = g.inv_step;
+        let mut blocks = Dda::new(
+            &ray,
+            t,
+            g.origin,
+            bsize,
+            inv_bsize,
+            [0, 0],
+            [nb - 1, nb - 1],
+        );
         while t < t_end {
             let (bx, by) = (blocks.ix, blocks.iy);
             if bx < 0 || by < 0 || bx >= nb || by >= nb {
@@ -534,7 +726,7 @@ impl super::Occluder for ReliefScene {
                 let b = BLOCK as i64;
                 let lo = [bx * b, by * b];
                 let hi = [(bx * b + b - 1).min(m - 1), (by * b + b - 1).min(m - 1)];
-                let mut cells = Dda::new(&ray, t, g.origin, g.step, lo, hi);
+                let mut cells = Dda::new(&ray, t, g.origin, g.step, inv_step, lo, hi);
                 let mut tc = t;
                 loop {
                     let (cx, cy) = (cells.ix, cells.iy);
@@ -565,6 +757,46 @@ impl super::Occluder for ReliefScene {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::render::Occluder;
+
+    #[test]
+    fn distance_transform_is_exact() {
+        let m = 9;
+        let inside = |c: usize| c == 3 * m + 2 || c == 7 * m + 6;
+        let d2 = distance_2d(m, inside);
+        for c in 0..m * m {
+            let (a, b) = ((c % m) as f64, (c / m) as f64);
+            let want =
+                ((a - 2.0).powi(2) + (b - 3.0).powi(2)).min((a - 6.0).powi(2) + (b - 7.0).powi(2));
+            assert_eq!(d2[c], want, "cell {c}");
+        }
+    }
+
+    #[test]
+    fn escape_bound_never_hides_a_shadow() {
+        let scene = ReliefScene::new(48, 36);
+        let mut verts = Vec::new();
+        for j in 0..36 {
+            for i in 0..48 {
+                scene.trace(i as f64 + 0.5, j as f64 + 0.5, 1.0, &mut verts);
+            }
+        }
+        let (mut skipped, mut blocked) = (0, 0);
+        for k in 0..60 {
+            let e = (1.0 + 40.0 * (k as f64 / 59.0).powi(2)).to_radians();
+            let a = (k as f64 * 137.5).to_radians();
+            let l = scene.prepare(Vec3::new(e.cos() * a.cos(), e.cos() * a.sin(), e.sin()));
+            for v in &verts {
+                let marched = scene.march(&l, crate::render::to_vec(v.pos));
+                assert_eq!(scene.occluded(&l, v), marched);
+                skipped += usize::from(l.slope > v.escape as f64);
+                blocked += usize::from(marched);
+            }
+        }
+        // The bound must also be useful, and the test must see shadows.
+        assert!(skipped > verts.len() * 60 / 4, "{skipped} skipped");
+        assert!(blocked > 100, "{blocked} blocked");
+    }
 
     #[test]
     fn heights_are_small_and_bounded() {

@@ -65,14 +65,14 @@ struct OrientedBox {
 }
 
 impl OrientedBox {
-    fn to_local(&self, v: Vec3) -> Vec3 {
+    fn local_dir(&self, v: Vec3) -> Vec3 {
         Vec3::new(
             self.cos * v.x + self.sin * v.y,
             -self.sin * v.x + self.cos * v.y,
             v.z,
         )
     }
-    fn to_world(&self, v: Vec3) -> Vec3 {
+    fn world_dir(&self, v: Vec3) -> Vec3 {
         Vec3::new(
             self.cos * v.x - self.sin * v.y,
             self.sin * v.x + self.cos * v.y,
@@ -82,8 +82,8 @@ impl OrientedBox {
     /// Entry distance and local entry axis (0..3) of the ray, if it enters
     /// beyond `tmin`.
     fn hit(&self, o: Vec3, d: Vec3, tmin: f64) -> Option<(f64, usize, f64)> {
-        let o = self.to_local(o - self.center).to_array();
-        let d = self.to_local(d).to_array();
+        let o = self.local_dir(o - self.center).to_array();
+        let d = self.local_dir(d).to_array();
         let h = self.half.to_array();
         let mut tnear = f64::NEG_INFINITY;
         let mut tfar = f64::INFINITY;
@@ -203,6 +203,8 @@ impl Camera {
 #[derive(Debug, Clone)]
 pub(super) struct SpheresScene {
     spheres: Vec<Sphere>,
+    /// Centres and squared radii, compact for shadow rays.
+    shadow_spheres: Vec<(Vec3, f64)>,
     boxes: Vec<OrientedBox>,
     camera: Camera,
     /// Angular spacing of sub-samples (radians), for the ground's filter.
@@ -301,6 +303,10 @@ impl SpheresScene {
         }];
         let camera = Camera::new(width, height);
         SpheresScene {
+            shadow_spheres: spheres
+                .iter()
+                .map(|s| (s.center, s.radius * s.radius))
+                .collect(),
             spheres,
             boxes,
             sample_angle: camera.tan_half_h / height as f64,
@@ -450,7 +456,7 @@ impl PathTracer for SpheresScene {
                     let b = &self.boxes[k];
                     let mut a = [0.0; 3];
                     a[axis] = sign;
-                    let n = b.to_world(Vec3::from_array(a));
+                    let n = b.world_dir(Vec3::from_array(a));
                     (n, b.material, n)
                 }
                 Hit::Ground => (Vec3::new(0.0, 0.0, 1.0), Material::Ground, Vec3::default()),
@@ -463,8 +469,8 @@ impl PathTracer for SpheresScene {
             if s.mirror == [0.0; 3] || depth == MAX_BOUNCES {
                 return;
             }
-            for k in 0..3 {
-                throughput[k] *= s.mirror[k];
+            for (t, m) in throughput.iter_mut().zip(s.mirror) {
+                *t *= m;
             }
             o = p + n * EPS;
             d = d.reflect(n).normalized();
@@ -473,12 +479,19 @@ impl PathTracer for SpheresScene {
 }
 
 impl super::Occluder for SpheresScene {
+    type Prepared = Vec3;
+    fn prepare(&self, light: Vec3) -> Vec3 {
+        light
+    }
     #[inline]
-    fn occluded(&self, pos: Vec3, normal: Vec3, light: Vec3) -> bool {
-        let o = pos + normal * EPS;
-        self.spheres
-            .iter()
-            .any(|s| sphere_hit(s, o, light, 0.0).is_some())
-            || self.boxes.iter().any(|b| b.hit(o, light, 0.0).is_some())
+    fn occluded(&self, &light: &Vec3, v: &Vertex) -> bool {
+        let o = super::to_vec(v.pos) + super::to_vec(v.normal) * EPS;
+        // The ray o + t·l (t > 0) meets the sphere iff the centre lies ahead
+        // and within one radius of the ray's line.
+        self.shadow_spheres.iter().any(|&(c, r2)| {
+            let oc = c - o;
+            let b = oc.dot(light);
+            b > 0.0 && oc.dot(oc) - b * b < r2
+        }) || self.boxes.iter().any(|b| b.hit(o, light, 0.0).is_some())
     }
 }

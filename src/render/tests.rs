@@ -252,6 +252,13 @@ fn save(img: &RgbImage, path: &str, gain: f32) {
     .unwrap();
 }
 
+fn cpu_s() -> f64 {
+    let st = std::fs::read_to_string("/proc/self/stat").unwrap();
+    let rest = &st[st.rfind(')').unwrap() + 2..];
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    (f[11].parse::<f64>().unwrap() + f[12].parse::<f64>().unwrap()) / 100.0
+}
+
 #[test]
 #[ignore]
 fn throwaway_preview_and_timing() {
@@ -259,6 +266,7 @@ fn throwaway_preview_and_timing() {
     assert_eq!(lights.len(), 349);
     std::fs::create_dir_all("/tmp/preview").unwrap();
     for kind in SceneKind::ALL {
+        let c0 = cpu_s();
         let t0 = std::time::Instant::now();
         let r = Renderer::new(kind, 320, 240).unwrap();
         let t1 = t0.elapsed();
@@ -268,6 +276,7 @@ fn throwaway_preview_and_timing() {
             sum += img.pixels[1000] as f64;
         }
         let t2 = t0.elapsed();
+        println!("cpu seconds for new+349: {:.2}", cpu_s() - c0);
         let ws: Vec<_> = lights.iter().map(|l| (*l, [0.01f32; 3])).collect();
         let t3 = std::time::Instant::now();
         let env = r.render_weighted(&ws);

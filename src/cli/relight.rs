@@ -1,0 +1,509 @@
+//! `eigenlight relight` and `eigenlight sky`: light sources → light map →
+//! eigen-numbers → image.
+
+use super::progress::Bars;
+use anyhow::{Context, Result, bail};
+use eigenlight::color::auto_exposure_ev;
+use eigenlight::field::CellSampling;
+use eigenlight::grid::HemisphereGrid;
+use eigenlight::imageio::{self, Encoding, Format, RgbImage, ToneMap, WriteOptions};
+use eigenlight::light::{EnvFormat, LightMap, ProbeStats};
+use eigenlight::metrics;
+use eigenlight::model::Model;
+use eigenlight::progress::Silent;
+use eigenlight::relight::{Relighter, uncompressed};
+use eigenlight::sky::{self, Sky, SkyParams};
+use serde_json::json;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// Where the light comes from. Sources add up: an environment, a sky and
+/// directional lights may be given together.
+#[derive(Debug, Clone, clap::Args)]
+pub struct LightArgs {
+    /// An HDR environment map (.hdr, .exr, .pfm).
+    #[arg(long)]
+    pub env: Option<PathBuf>,
+    /// Layout of --env: auto (2:1 is lat-long), latlong, fisheye, angular or mirror-ball.
+    #[arg(long, default_value = "auto")]
+    pub env_format: String,
+    /// Turn the environment (and sky and lights) about the zenith by this many
+    /// degrees, from +x towards +y.
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    pub env_rotate: f64,
+    /// Multiply the environment's radiance by this factor.
+    #[arg(long, default_value_t = 1.0)]
+    pub env_scale: f64,
+    /// A distant light from direction x,y,z (towards the light; z > 0), like
+    /// an RTI viewer's light. May be given several times.
+    #[arg(long, value_parser = parse_vec3, allow_hyphen_values = true)]
+    pub light: Vec<[f64; 3]>,
+    /// Colour (intensity) of the --light lights: one number or r,g,b. At 1 a
+    /// light at an input light's direction gives back that input image.
+    #[arg(long, value_parser = parse_rgb, default_value = "1")]
+    pub light_color: [f64; 3],
+    /// Angular radius of the --light lights in degrees (0: a point light).
+    #[arg(long, default_value_t = 0.0)]
+    pub light_radius: f64,
+    /// A procedural clear sky (Preetham 1999) with a sun disc; place the sun
+    /// with --sun-elevation/--sun-azimuth, or with --date, --time and --latitude.
+    #[arg(long)]
+    pub sky: bool,
+    /// Sun elevation above the horizon in degrees.
+    #[arg(long, default_value_t = 45.0, allow_hyphen_values = true)]
+    pub sun_elevation: f64,
+    /// Sun compass azimuth in degrees (0 north = +y, 90 east = +x).
+    #[arg(long, default_value_t = 180.0, allow_hyphen_values = true)]
+    pub sun_azimuth: f64,
+    /// Atmospheric turbidity (2 very clear … 10 hazy).
+    #[arg(long, default_value_t = 3.0)]
+    pub turbidity: f64,
+    /// Date for the sun's position, YYYY-MM-DD.
+    #[arg(long)]
+    pub date: Option<String>,
+    /// Local clock time for the sun's position, HH:MM (with --date).
+    #[arg(long)]
+    pub time: Option<String>,
+    /// End time of a sky time-lapse with --frames, HH:MM.
+    #[arg(long)]
+    pub time_end: Option<String>,
+    /// Latitude in degrees north (with --date).
+    #[arg(long, allow_hyphen_values = true)]
+    pub latitude: Option<f64>,
+    /// Longitude in degrees east (with --date; default 0).
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    pub longitude: f64,
+    /// Time zone of --time, hours from UTC (default: 0, or longitude/15 when
+    /// the longitude is given, i.e. local solar time).
+    #[arg(long, allow_hyphen_values = true)]
+    pub utc_offset: Option<f64>,
+}
+
+/// One prepared environment probe.
+struct Probe {
+    image: RgbImage,
+    format: EnvFormat,
+    path: PathBuf,
+}
+
+impl LightArgs {
+    fn any(&self) -> bool {
+        self.env.is_some() || self.sky || !self.light.is_empty()
+    }
+
+    fn load_probe(&self) -> Result<Option<Probe>> {
+        let Some(path) = &self.env else { return Ok(None) };
+        let image = imageio::read_rgb(path, Encoding::Linear)
+            .with_context(|| format!("cannot read environment map {}", path.display()))?;
+        let format = if self.env_format == "auto" {
+            EnvFormat::guess(image.width, image.height).with_context(|| {
+                format!(
+                    "{}: a {}×{} image could be a fisheye, angular map or mirror ball; say which with --env-format",
+                    path.display(),
+                    image.width,
+                    image.height
+                )
+            })?
+        } else {
+            EnvFormat::from_name(&self.env_format).with_context(|| {
+                format!(
+                    "unknown --env-format {:?}: use auto, latlong, fisheye, angular or mirror-ball",
+                    self.env_format
+                )
+            })?
+        };
+        if format != EnvFormat::LatLong && image.width != image.height {
+            bail!(
+                "{}: a {} map must be square, this one is {}×{}",
+                path.display(),
+                format.name(),
+                image.width,
+                image.height
+            );
+        }
+        Ok(Some(Probe {
+            image,
+            format,
+            path: path.clone(),
+        }))
+    }
+
+    /// The sky parameters for frame `i` of `frames` (a time-lapse when
+    /// --date/--time/--time-end are given).
+    fn sky_params(&self, i: usize, frames: usize) -> Result<Option<SkyParams>> {
+        if !self.sky {
+            if self.date.is_some() || self.time.is_some() {
+                bail!("--date and --time place the sun of --sky; add --sky");
+            }
+            return Ok(None);
+        }
+        if let Some(date) = &self.date {
+            let (y, m, d) = sky::parse_date(date)?;
+            let t0 = sky::parse_time(self.time.as_deref().context("--date needs --time HH:MM")?)?;
+            let t1 = match &self.time_end {
+                Some(t) => sky::parse_time(t)?,
+                None => t0,
+            };
+            let lat = self.latitude.context("--date needs --latitude (degrees north)")?;
+            let offset = self.utc_offset.unwrap_or(self.longitude / 15.0);
+            let hour = if frames > 1 {
+                t0 + (t1 - t0) * i as f64 / (frames - 1) as f64
+            } else {
+                t0
+            };
+            let (elev, az) = sky::solar_position(y, m, d, hour, lat, self.longitude, offset)?;
+            return Ok(Some(SkyParams::new(elev.max(-10.0), az, self.turbidity)?));
+        }
+        if self.time_end.is_some() {
+            bail!("--time-end makes a time-lapse of --date/--time; give those too");
+        }
+        Ok(Some(SkyParams::new(self.sun_elevation, self.sun_azimuth, self.turbidity)?))
+    }
+
+    /// The light map of frame `i` of `frames`: all sources turned by
+    /// --env-rotate, plus a full turn over the frames (except for a sky
+    /// time-lapse, which moves the sun instead).
+    fn light_map(
+        &self,
+        grid: &HemisphereGrid,
+        probe: Option<&Probe>,
+        i: usize,
+        frames: usize,
+        stats: &mut ProbeStats,
+    ) -> Result<LightMap> {
+        let timelapse = self.sky && self.date.is_some() && self.time_end.is_some();
+        let spin = if frames > 1 && !timelapse {
+            360.0 * i as f64 / frames as f64
+        } else {
+            0.0
+        };
+        let rotate = (self.env_rotate + spin).to_radians();
+        let mut map = LightMap::zero(grid.len());
+        if let Some(p) = probe {
+            let (mut m, s) = LightMap::from_probe(grid, &p.image, p.format, rotate, &p.path)?;
+            m.scale(self.env_scale);
+            map.add(&m);
+            *stats = s;
+        }
+        if let Some(params) = self.sky_params(i, frames)? {
+            map.add(&LightMap::from_sky(grid, &Sky::new(params), rotate));
+        }
+        if !(0.0..=90.0).contains(&self.light_radius) {
+            bail!("--light-radius {}: use 0 to 90 degrees", self.light_radius);
+        }
+        for &d in &self.light {
+            if d[2] <= 0.0 {
+                bail!(
+                    "--light {},{},{} is below the horizon (z ≤ 0): no data lights the scene from there",
+                    d[0],
+                    d[1],
+                    d[2]
+                );
+            }
+            let d = eigenlight::light::rotate_z(d, rotate);
+            map.add_directional(grid, d, self.light_color, self.light_radius.to_radians());
+        }
+        Ok(map)
+    }
+}
+
+/// Display options shared by commands that write pictures.
+#[derive(Debug, Clone, clap::Args)]
+pub struct DisplayArgs {
+    /// Exposure in stops for PNG/JPEG/TIFF outputs, or `auto` (the 99th
+    /// percentile of luminance to 0.8, from the first frame).
+    #[arg(long, default_value = "0", allow_hyphen_values = true)]
+    pub exposure: String,
+    /// Tone map for PNG/JPEG/TIFF outputs: clamp or aces.
+    #[arg(long, default_value = "clamp")]
+    pub tonemap: String,
+}
+
+impl DisplayArgs {
+    /// Write options for `img` (which sets the exposure when `auto`).
+    pub fn write_options(&self, img: &RgbImage, encoding: Encoding) -> Result<WriteOptions> {
+        let exposure_ev = if self.exposure == "auto" {
+            auto_exposure_ev(&img.pixels)
+        } else {
+            self.exposure
+                .parse::<f32>()
+                .ok()
+                .filter(|v| v.is_finite())
+                .with_context(|| format!("--exposure {:?}: give stops (e.g. -2.5) or auto", self.exposure))?
+        };
+        let tonemap = match self.tonemap.as_str() {
+            "clamp" => ToneMap::Clamp,
+            "aces" => ToneMap::Aces,
+            t => bail!("unknown --tonemap {t:?}: use clamp or aces"),
+        };
+        Ok(WriteOptions {
+            exposure_ev,
+            tonemap,
+            encoding,
+        })
+    }
+}
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// The model (.safetensors) made by `eigenlight compress`.
+    pub model: PathBuf,
+    /// Output image (.exr/.hdr/.pfm linear; .png/.jpg/.tif with exposure and
+    /// sRGB). With --frames, `#` runs in the name become the frame number
+    /// (else _0000 is added before the extension).
+    #[arg(short, long)]
+    pub output: PathBuf,
+    #[command(flatten)]
+    pub light: LightArgs,
+    #[command(flatten)]
+    pub display: DisplayArgs,
+    /// Use only the first K eigencomponents (default: all).
+    #[arg(long, short = 'k')]
+    pub components: Option<usize>,
+    /// Also relight the uncompressed dataset (the model's own) under the same
+    /// light and report the PSNR (eq. 17) against it.
+    #[arg(long)]
+    pub reference: Option<PathBuf>,
+    /// Write the uncompressed reference image here (with --reference).
+    #[arg(long)]
+    pub reference_output: Option<PathBuf>,
+    /// Render a sequence: the light turns a full circle about the zenith
+    /// over the frames, or the sky runs from --time to --time-end.
+    #[arg(long, default_value_t = 1)]
+    pub frames: usize,
+    /// Write the light map as a weighted light set (`x y z r g b` a line, the
+    /// cell directions), e.g. for `render-olat --light-map`.
+    #[arg(long)]
+    pub write_light_map: Option<PathBuf>,
+    /// Print a JSON summary on stdout.
+    #[arg(long)]
+    pub json: bool,
+    #[command(flatten)]
+    pub dataset_args: super::DatasetArgs,
+}
+
+/// The output path of frame `i`.
+pub fn frame_path(pattern: &Path, i: usize, frames: usize) -> PathBuf {
+    if frames <= 1 {
+        return pattern.to_path_buf();
+    }
+    let name = pattern.file_name().unwrap_or_default().to_string_lossy().into_owned();
+    let new = if let Some(start) = name.find('#') {
+        let len = name[start..].chars().take_while(|&c| c == '#').count();
+        format!("{}{:0len$}{}", &name[..start], i, &name[start + len..])
+    } else {
+        match name.rfind('.') {
+            Some(dot) => format!("{}_{:04}{}", &name[..dot], i, &name[dot..]),
+            None => format!("{name}_{i:04}"),
+        }
+    };
+    pattern.with_file_name(new)
+}
+
+pub fn run(args: Args, quiet: bool) -> Result<()> {
+    if !args.light.any() {
+        bail!("no light given: use --env FILE, --sky, or --light x,y,z (see eigenlight relight --help)");
+    }
+    if args.frames == 0 || args.frames > 100_000 {
+        bail!("--frames {}: use 1 to 100000", args.frames);
+    }
+    if Format::from_path(&args.output).is_none() {
+        bail!(
+            "{}: unknown output format; use .exr, .hdr, .pfm, .png, .jpg or .tif",
+            args.output.display()
+        );
+    }
+    let model = Model::load(&args.model).with_context(|| format!("cannot read model {}", args.model.display()))?;
+    let grid = model.grid()?;
+    let k = args.components.unwrap_or(model.info.components);
+    let probe = args.light.load_probe()?;
+    let t_prep = Instant::now();
+    let relighter = Relighter::new(&model)?;
+    let prep_seconds = t_prep.elapsed().as_secs_f64();
+    let reference = match &args.reference {
+        Some(path) => {
+            let ds = args.dataset_args.open(path, quiet || args.json)?;
+            if (ds.width, ds.height) != (model.info.width, model.info.height) {
+                bail!(
+                    "{}: the dataset is {}×{}, the model {}×{}",
+                    path.display(),
+                    ds.width,
+                    ds.height,
+                    model.info.width,
+                    model.info.height
+                );
+            }
+            let sampling = CellSampling::new(&grid, &ds.directions(), model.info.interpolation)?;
+            Some((ds, sampling))
+        }
+        None => None,
+    };
+    let bars = Bars::new(quiet || args.frames == 1);
+    let mut stats = ProbeStats::default();
+    let mut frames = Vec::new();
+    let mut opts: Option<WriteOptions> = None;
+    let mut img = RgbImage::new(model.info.width, model.info.height);
+    eigenlight::progress::Progress::begin(&bars, "relighting", args.frames as u64);
+    for i in 0..args.frames {
+        let map = args.light.light_map(&grid, probe.as_ref(), i, args.frames, &mut stats)?;
+        if i == 0
+            && let Some(path) = &args.write_light_map
+        {
+            let lights: Vec<_> = grid
+                .cells()
+                .iter()
+                .zip(&map.cells)
+                .map(|(c, l)| (c.direction, [l[0] as f32, l[1] as f32, l[2] as f32]))
+                .collect();
+            eigenlight::atomic::write_bytes_atomic(path, eigenlight::lp::format_weighted_lights(&lights).as_bytes())?;
+        }
+        let t0 = Instant::now();
+        let e = relighter.eigen_numbers(&map, k)?;
+        let t1 = Instant::now();
+        relighter.render_into(&e, &mut img.pixels);
+        let t2 = Instant::now();
+        let o = match opts {
+            Some(o) => o,
+            None => *opts.insert(args.display.write_options(&img, model.info.input_encoding)?),
+        };
+        let out = frame_path(&args.output, i, args.frames);
+        imageio::write_rgb(&out, &img, &o).with_context(|| format!("cannot write {}", out.display()))?;
+        let mut frame = json!({
+            "output": out,
+            "seconds_eigen_numbers": (t1 - t0).as_secs_f64(),
+            "seconds_sum": (t2 - t1).as_secs_f64(),
+        });
+        if let Some((ds, sampling)) = &reference {
+            let r = uncompressed(ds, sampling, &map, &Silent)?;
+            frame["psnr_eq17_db"] = json!(metrics::psnr_paper(&r.pixels, &img.pixels));
+            frame["psnr_db"] = json!(metrics::psnr(&r.pixels, &img.pixels));
+            if let Some(rp) = &args.reference_output {
+                let rp = frame_path(rp, i, args.frames);
+                imageio::write_rgb(&rp, &r, &o).with_context(|| format!("cannot write {}", rp.display()))?;
+            }
+        }
+        frames.push(frame);
+        eigenlight::progress::Progress::advance(&bars, 1);
+    }
+    eigenlight::progress::Progress::end(&bars);
+    let o = opts.expect("at least one frame");
+    let summary = json!({
+        "model": args.model,
+        "width": model.info.width,
+        "height": model.info.height,
+        "components": k,
+        "bins_used": relighter.bins_used(),
+        "seconds_prepare": prep_seconds,
+        "exposure_ev": o.exposure_ev,
+        "negative_texels_clamped": stats.negative_clamped,
+        "frames": frames,
+    });
+    if stats.negative_clamped > 0 && !quiet && !args.json {
+        eprintln!(
+            "note: {} negative probe values clamped to 0",
+            stats.negative_clamped
+        );
+    }
+    if args.json {
+        return super::print_json(&summary);
+    }
+    if !quiet {
+        for f in &frames {
+            let mut line = format!(
+                "wrote {} (K = {k}, χ {:.2} ms, sum {:.2} ms)",
+                f["output"].as_str().unwrap_or_default(),
+                f["seconds_eigen_numbers"].as_f64().unwrap_or(0.0) * 1e3,
+                f["seconds_sum"].as_f64().unwrap_or(0.0) * 1e3
+            );
+            if let Some(p) = f["psnr_eq17_db"].as_f64() {
+                line.push_str(&format!(", PSNR {p:.2} dB against the uncompressed image"));
+            }
+            eprintln!("{line}");
+        }
+    }
+    Ok(())
+}
+
+#[derive(Debug, clap::Args)]
+pub struct SkyArgs {
+    /// Output lat-long image (.exr, .hdr, .pfm; .png with exposure).
+    #[arg(short, long)]
+    pub output: PathBuf,
+    /// Image size (2:1).
+    #[arg(long, default_value = "1024x512", value_parser = super::parse_size)]
+    pub size: (usize, usize),
+    #[command(flatten)]
+    pub light: LightArgs,
+    #[command(flatten)]
+    pub display: DisplayArgs,
+}
+
+/// `eigenlight sky`: the procedural sky as a lat-long map.
+pub fn run_sky(mut args: SkyArgs, quiet: bool) -> Result<()> {
+    args.light.sky = true;
+    let params = args.light.sky_params(0, 1)?.expect("sky is on");
+    let (w, h) = args.size;
+    let mut img = Sky::new(params).latlong(w, h);
+    if args.light.env_rotate != 0.0 {
+        // Turning by α moves azimuth φ to φ + α: shift the columns.
+        let shift = ((args.light.env_rotate / 360.0 * w as f64).round() as isize).rem_euclid(w as isize) as usize;
+        let src = img.pixels.clone();
+        for row in 0..h {
+            for col in 0..w {
+                let (a, b) = ((row * w + col) * 3, (row * w + (col + shift) % w) * 3);
+                img.pixels[b..b + 3].copy_from_slice(&src[a..a + 3]);
+            }
+        }
+    }
+    let opts = args.display.write_options(&img, Encoding::Srgb)?;
+    imageio::write_rgb(&args.output, &img, &opts)?;
+    if !quiet {
+        eprintln!(
+            "wrote {} ({w}×{h} lat-long, sun at {:.1}° elevation, {:.1}° azimuth, turbidity {})",
+            args.output.display(),
+            params.sun_elevation_deg,
+            params.sun_azimuth_deg,
+            params.turbidity
+        );
+    }
+    Ok(())
+}
+
+fn parse_vec3(s: &str) -> Result<[f64; 3], String> {
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|t| t.trim().parse::<f64>().map_err(|_| format!("{t:?} is not a number")))
+        .collect::<Result<_, _>>()?;
+    if v.len() != 3 || v.iter().any(|x| !x.is_finite()) {
+        return Err(format!("{s:?}: give three finite numbers x,y,z"));
+    }
+    let n = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+    if n < 1e-9 {
+        return Err(format!("{s:?} is a zero vector: give the direction towards the light"));
+    }
+    Ok([v[0] / n, v[1] / n, v[2] / n])
+}
+
+fn parse_rgb(s: &str) -> Result<[f64; 3], String> {
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|t| t.trim().parse::<f64>().map_err(|_| format!("{t:?} is not a number")))
+        .collect::<Result<_, _>>()?;
+    match v.as_slice() {
+        [g] if g.is_finite() && *g >= 0.0 => Ok([*g; 3]),
+        [r, g, b] if [r, g, b].iter().all(|x| x.is_finite() && **x >= 0.0) => Ok([*r, *g, *b]),
+        _ => Err(format!("{s:?}: give one number or r,g,b, none negative")),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn frame_paths() {
+        assert_eq!(frame_path(Path::new("a/out.png"), 3, 1), PathBuf::from("a/out.png"));
+        assert_eq!(frame_path(Path::new("a/out.png"), 3, 10), PathBuf::from("a/out_0003.png"));
+        assert_eq!(frame_path(Path::new("f###.exr"), 7, 10), PathBuf::from("f007.exr"));
+    }
+}
