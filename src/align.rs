@@ -36,7 +36,7 @@ const MIN_ANISOTROPY: f64 = 0.05;
 /// `intensity` holds I per cell of `grid`.
 pub fn major_axis_angle(grid: &HemisphereGrid, intensity: &[f32], threshold: f32) -> f64 {
     let max = intensity.iter().copied().fold(f32::MIN, f32::max);
-    if !(max > 0.0) {
+    if max.is_nan() || max <= 0.0 {
         return 0.0;
     }
     let t = max * threshold;
@@ -160,7 +160,9 @@ impl Rotation {
         let c = (q as f64 - 1.0) / 2.0 + pad as f64;
         // Line i (row for x-shears, column for y-shears) at coordinate
         // u_i = i − c is shifted by amount·u_i; tap j is D(j − shift).
-        let tap = |amount: f64, i: usize, j: usize| dirichlet(j as f64 - amount * (i as f64 - c), s) as f32;
+        let tap = |amount: f64, i: usize, j: usize| {
+            dirichlet(j as f64 - amount * (i as f64 - c), s) as f32
+        };
         // Sx(−tan(φ/2)): the row at height y = c − row moves right by
         // −tan(φ/2)·y = t·(row − c). Stored per row, taps twice over.
         let shear_x = (0..s)
@@ -401,7 +403,11 @@ mod tests {
             let want = lobe(&g, 0.3 + a, 0.4);
             let err: f32 = want.iter().zip(&turned).map(|(a, b)| (a - b).powi(2)).sum();
             let norm: f32 = want.iter().map(|a| a * a).sum();
-            assert!(err / norm < 1e-3, "{deg}: turned lobe differs by {}", err / norm);
+            assert!(
+                err / norm < 1e-3,
+                "{deg}: turned lobe differs by {}",
+                err / norm
+            );
             Rotation::new(&g, -a).apply(&turned, &mut back);
             let err: f32 = m.iter().zip(&back).map(|(a, b)| (a - b).powi(2)).sum();
             let norm: f32 = m.iter().map(|a| a * a).sum();

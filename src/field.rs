@@ -341,7 +341,10 @@ mod tests {
     fn nearest_takes_one_light_and_coverage_is_reported() {
         let g = HemisphereGrid::paper();
         // A dome that covers only the cap above 45° elevation.
-        let lights: Vec<[f64; 3]> = dome_directions(60).into_iter().filter(|d| d[2] > 0.7).collect();
+        let lights: Vec<[f64; 3]> = dome_directions(60)
+            .into_iter()
+            .filter(|d| d[2] > 0.7)
+            .collect();
         let s = CellSampling::new(&g, &lights, Interpolation::Nearest).unwrap();
         assert!(s.rows.iter().all(|r| r.len() == 1 && r[0].1 == 1.0));
         // Near-horizon cells lie outside it.

@@ -15,6 +15,9 @@
 //! edges ([`imageio`], [`lp`], [`model`]). Conventions (frames, grid, colour)
 //! are those of the project's `DESIGN.md`.
 
+// Numeric kernels index several arrays in step; ranges read better there.
+#![allow(clippy::needless_range_loop)]
+
 pub mod align;
 pub mod atomic;
 pub mod basis;

@@ -77,7 +77,11 @@ impl EnvFormat {
         match self {
             EnvFormat::LatLong => {
                 let (theta, phi) = (PI * t, TAU * s);
-                Some([theta.sin() * phi.cos(), theta.sin() * phi.sin(), theta.cos()])
+                Some([
+                    theta.sin() * phi.cos(),
+                    theta.sin() * phi.sin(),
+                    theta.cos(),
+                ])
             }
             EnvFormat::Fisheye => {
                 let (x, y) = (2.0 * s - 1.0, 1.0 - 2.0 * t);
@@ -87,7 +91,11 @@ impl EnvFormat {
                 }
                 let theta = r.min(1.0) * std::f64::consts::FRAC_PI_2;
                 let phi = y.atan2(x);
-                Some([theta.sin() * phi.cos(), theta.sin() * phi.sin(), theta.cos()])
+                Some([
+                    theta.sin() * phi.cos(),
+                    theta.sin() * phi.sin(),
+                    theta.cos(),
+                ])
             }
             EnvFormat::Angular => {
                 let (a, b) = (2.0 * s - 1.0, 1.0 - 2.0 * t);
@@ -112,7 +120,11 @@ impl EnvFormat {
                     return None;
                 }
                 let nz = (1.0 - r2).max(0.0).sqrt();
-                Some(from_debevec([2.0 * nz * a, 2.0 * nz * b, 2.0 * nz * nz - 1.0]))
+                Some(from_debevec([
+                    2.0 * nz * a,
+                    2.0 * nz * b,
+                    2.0 * nz * nz - 1.0,
+                ]))
             }
         }
     }
@@ -134,14 +146,22 @@ impl EnvFormat {
                 }
                 let r = d[2].clamp(-1.0, 1.0).acos() / std::f64::consts::FRAC_PI_2;
                 let rho = d[0].hypot(d[1]);
-                let (x, y) = if rho < 1e-15 { (0.0, 0.0) } else { (r * d[0] / rho, r * d[1] / rho) };
+                let (x, y) = if rho < 1e-15 {
+                    (0.0, 0.0)
+                } else {
+                    (r * d[0] / rho, r * d[1] / rho)
+                };
                 Some(((x + 1.0) / 2.0, (1.0 - y) / 2.0))
             }
             EnvFormat::Angular => {
                 let [x, y, z] = to_debevec(d);
                 let r = (-z).clamp(-1.0, 1.0).acos() / PI;
                 let rho = x.hypot(y);
-                let (a, b) = if rho < 1e-15 { (0.0, 0.0) } else { (r * x / rho, r * y / rho) };
+                let (a, b) = if rho < 1e-15 {
+                    (0.0, 0.0)
+                } else {
+                    (r * x / rho, r * y / rho)
+                };
                 Some(((a + 1.0) / 2.0, (1.0 - b) / 2.0))
             }
             EnvFormat::MirrorBall => {
@@ -203,7 +223,9 @@ impl LightMap {
 
     /// Sum over the cells.
     pub fn total(&self) -> [f64; 3] {
-        self.cells.iter().fold([0.0; 3], |a, c| [a[0] + c[0], a[1] + c[1], a[2] + c[2]])
+        self.cells
+            .iter()
+            .fold([0.0; 3], |a, c| [a[0] + c[0], a[1] + c[1], a[2] + c[2]])
     }
 
     /// Multiplies every cell by `s`.
@@ -257,7 +279,11 @@ impl LightMap {
         let texel = max_texel_solid_angle(format, w, h);
         let k = ((16.0 * texel / min_cell).sqrt().ceil() as usize).clamp(1, 16);
         // Disc-shaped layouts have a rim that cuts texels: sample it finer.
-        let k = if format == EnvFormat::LatLong { k } else { k.max(4) };
+        let k = if format == EnvFormat::LatLong {
+            k
+        } else {
+            k.max(4)
+        };
         let n = grid.len();
         let rows: Vec<(Vec<[f64; 3]>, [f64; 3])> = (0..h)
             .into_par_iter()
@@ -266,7 +292,11 @@ impl LightMap {
                 |(mut acc, mut below), row| {
                     for col in 0..w {
                         let px = &probe.pixels[(row * w + col) * 3..(row * w + col) * 3 + 3];
-                        let rad = [px[0].max(0.0) as f64, px[1].max(0.0) as f64, px[2].max(0.0) as f64];
+                        let rad = [
+                            px[0].max(0.0) as f64,
+                            px[1].max(0.0) as f64,
+                            px[2].max(0.0) as f64,
+                        ];
                         if rad == [0.0; 3] {
                             continue;
                         }
@@ -274,8 +304,16 @@ impl LightMap {
                             for b in 0..k {
                                 let s = (col as f64 + (b as f64 + 0.5) / k as f64) / w as f64;
                                 let t = (row as f64 + (a as f64 + 0.5) / k as f64) / h as f64;
-                                let Some(d) = format.direction(s, t) else { continue };
-                                let omega = solid_angle(format, s, t, 1.0 / (k * w) as f64, 1.0 / (k * h) as f64);
+                                let Some(d) = format.direction(s, t) else {
+                                    continue;
+                                };
+                                let omega = solid_angle(
+                                    format,
+                                    s,
+                                    t,
+                                    1.0 / (k * w) as f64,
+                                    1.0 / (k * h) as f64,
+                                );
                                 let d = rotate_z(d, rotate);
                                 match grid.cell_of_direction(d) {
                                     Some(c) => {
@@ -323,8 +361,18 @@ impl LightMap {
     /// over the cells by bilinear weights so a moving light moves smoothly.
     /// With `radius` > 0 (radians) the light is a uniform disc of that
     /// angular radius. Lights below the horizon add nothing.
-    pub fn add_directional(&mut self, grid: &HemisphereGrid, d: [f64; 3], rgb: [f64; 3], radius: f64) {
-        let dirs = if radius > 0.0 { cone_directions(d, radius, 64) } else { vec![d] };
+    pub fn add_directional(
+        &mut self,
+        grid: &HemisphereGrid,
+        d: [f64; 3],
+        rgb: [f64; 3],
+        radius: f64,
+    ) {
+        let dirs = if radius > 0.0 {
+            cone_directions(d, radius, 64)
+        } else {
+            vec![d]
+        };
         let share = 1.0 / dirs.len() as f64;
         for dir in dirs {
             for (c, w) in grid.interpolate(dir) {
@@ -353,10 +401,15 @@ impl LightMap {
                     let (t0, t1) = (row as f64 / H as f64, (row + 1) as f64 / H as f64);
                     let theta = (row as f64 + 0.5) / H as f64 * std::f64::consts::FRAC_PI_2;
                     let omega = TAU / W as f64
-                        * ((t0 * std::f64::consts::FRAC_PI_2).cos() - (t1 * std::f64::consts::FRAC_PI_2).cos());
+                        * ((t0 * std::f64::consts::FRAC_PI_2).cos()
+                            - (t1 * std::f64::consts::FRAC_PI_2).cos());
                     for col in 0..W {
                         let phi = TAU * (col as f64 + 0.5) / W as f64;
-                        let d = [theta.sin() * phi.cos(), theta.sin() * phi.sin(), theta.cos()];
+                        let d = [
+                            theta.sin() * phi.cos(),
+                            theta.sin() * phi.sin(),
+                            theta.cos(),
+                        ];
                         let rad = sky.radiance(d);
                         if let Some(c) = grid.cell_of_direction(rotate_z(d, rotate)) {
                             for ch in 0..3 {
@@ -406,21 +459,35 @@ fn solid_angle(format: EnvFormat, s: f64, t: f64, ds: f64, dt: f64) -> f64 {
         // At the rim: fall back to one-sided differences.
         return one_sided_solid_angle(format, s, t, ds, dt);
     };
-    let du = [(b[0] - a[0]) / (2.0 * e), (b[1] - a[1]) / (2.0 * e), (b[2] - a[2]) / (2.0 * e)];
-    let dv = [(d[0] - c[0]) / (2.0 * e), (d[1] - c[1]) / (2.0 * e), (d[2] - c[2]) / (2.0 * e)];
+    let du = [
+        (b[0] - a[0]) / (2.0 * e),
+        (b[1] - a[1]) / (2.0 * e),
+        (b[2] - a[2]) / (2.0 * e),
+    ];
+    let dv = [
+        (d[0] - c[0]) / (2.0 * e),
+        (d[1] - c[1]) / (2.0 * e),
+        (d[2] - c[2]) / (2.0 * e),
+    ];
     cross_norm(du, dv)
 }
 
 fn one_sided_solid_angle(format: EnvFormat, s: f64, t: f64, ds: f64, dt: f64) -> f64 {
     let e = 1e-4;
-    let Some(o) = format.direction(s, t) else { return 0.0 };
+    let Some(o) = format.direction(s, t) else {
+        return 0.0;
+    };
     let pick = |ds2: f64, dt2: f64| format.direction(s + ds2, t + dt2);
     let du = pick(-e * ds, 0.0)
         .map(|a| [(o[0] - a[0]) / e, (o[1] - a[1]) / e, (o[2] - a[2]) / e])
-        .or_else(|| pick(e * ds, 0.0).map(|b| [(b[0] - o[0]) / e, (b[1] - o[1]) / e, (b[2] - o[2]) / e]));
+        .or_else(|| {
+            pick(e * ds, 0.0).map(|b| [(b[0] - o[0]) / e, (b[1] - o[1]) / e, (b[2] - o[2]) / e])
+        });
     let dv = pick(0.0, -e * dt)
         .map(|a| [(o[0] - a[0]) / e, (o[1] - a[1]) / e, (o[2] - a[2]) / e])
-        .or_else(|| pick(0.0, e * dt).map(|b| [(b[0] - o[0]) / e, (b[1] - o[1]) / e, (b[2] - o[2]) / e]));
+        .or_else(|| {
+            pick(0.0, e * dt).map(|b| [(b[0] - o[0]) / e, (b[1] - o[1]) / e, (b[2] - o[2]) / e])
+        });
     match (du, dv) {
         (Some(du), Some(dv)) => cross_norm(du, dv),
         _ => 0.0,
@@ -467,14 +534,20 @@ pub fn cone_directions(axis: [f64; 3], radius: f64, count: usize) -> Vec<[f64; 3
             let z = 1.0 - (1.0 - cos_r) * (i as f64 + 0.5) / count as f64;
             let r = (1.0 - z * z).max(0.0).sqrt();
             let phi = golden * i as f64;
-            (a * z + u * (r * phi.cos()) + v * (r * phi.sin())).normalized().to_array()
+            (a * z + u * (r * phi.cos()) + v * (r * phi.sin()))
+                .normalized()
+                .to_array()
         })
         .collect()
 }
 
 /// Renders a lat-long picture of a radiance function (for tests and for
 /// writing procedural environments).
-pub fn latlong_of(width: usize, height: usize, radiance: impl Fn([f64; 3]) -> [f32; 3] + Sync) -> RgbImage {
+pub fn latlong_of(
+    width: usize,
+    height: usize,
+    radiance: impl Fn([f64; 3]) -> [f32; 3] + Sync,
+) -> RgbImage {
     let mut img = RgbImage::new(width, height);
     img.pixels
         .par_chunks_mut(width * 3)
@@ -482,7 +555,10 @@ pub fn latlong_of(width: usize, height: usize, radiance: impl Fn([f64; 3]) -> [f
         .for_each(|(row, line)| {
             for col in 0..width {
                 let d = EnvFormat::LatLong
-                    .direction((col as f64 + 0.5) / width as f64, (row as f64 + 0.5) / height as f64)
+                    .direction(
+                        (col as f64 + 0.5) / width as f64,
+                        (row as f64 + 0.5) / height as f64,
+                    )
                     .expect("lat-long covers the sphere");
                 line[col * 3..col * 3 + 3].copy_from_slice(&radiance(d));
             }
@@ -492,16 +568,29 @@ pub fn latlong_of(width: usize, height: usize, radiance: impl Fn([f64; 3]) -> [f
 
 /// Resamples a radiance function into any probe format (square for all but
 /// lat-long), by point sampling each texel centre.
-pub fn probe_of(format: EnvFormat, size: usize, radiance: impl Fn([f64; 3]) -> [f32; 3] + Sync) -> RgbImage {
-    let (w, h) = if format == EnvFormat::LatLong { (2 * size, size) } else { (size, size) };
+pub fn probe_of(
+    format: EnvFormat,
+    size: usize,
+    radiance: impl Fn([f64; 3]) -> [f32; 3] + Sync,
+) -> RgbImage {
+    let (w, h) = if format == EnvFormat::LatLong {
+        (2 * size, size)
+    } else {
+        (size, size)
+    };
     let mut img = RgbImage::new(w, h);
-    img.pixels.par_chunks_mut(w * 3).enumerate().for_each(|(row, line)| {
-        for col in 0..w {
-            if let Some(d) = format.direction((col as f64 + 0.5) / w as f64, (row as f64 + 0.5) / h as f64) {
-                line[col * 3..col * 3 + 3].copy_from_slice(&radiance(d));
+    img.pixels
+        .par_chunks_mut(w * 3)
+        .enumerate()
+        .for_each(|(row, line)| {
+            for col in 0..w {
+                if let Some(d) =
+                    format.direction((col as f64 + 0.5) / w as f64, (row as f64 + 0.5) / h as f64)
+                {
+                    line[col * 3..col * 3 + 3].copy_from_slice(&radiance(d));
+                }
             }
-        }
-    });
+        });
     img
 }
 
@@ -528,7 +617,9 @@ mod tests {
                     {
                         continue; // the rim is one point, straight behind
                     }
-                    let (s2, t2) = f.image_point(d).unwrap_or_else(|| panic!("{f:?} ({s}, {t}) → {d:?}"));
+                    let (s2, t2) = f
+                        .image_point(d)
+                        .unwrap_or_else(|| panic!("{f:?} ({s}, {t}) → {d:?}"));
                     let d2 = f.direction(s2, t2).unwrap();
                     let err = crate::grid::angle_between(d, d2);
                     assert!(err < 1e-6, "{f:?} ({s}, {t}) → {d:?} → ({s2}, {t2})");
@@ -566,14 +657,20 @@ mod tests {
             let t = m.total();
             assert!((t[0] / TAU - 1.0).abs() < 0.01, "{f:?}: {t:?}");
             if f != EnvFormat::Fisheye {
-                assert!((stats.below_horizon[1] / TAU - 1.0).abs() < 0.02, "{f:?}: {stats:?}");
+                assert!(
+                    (stats.below_horizon[1] / TAU - 1.0).abs() < 0.02,
+                    "{f:?}: {stats:?}"
+                );
             }
             for (c, v) in g.cells().iter().zip(&m.cells) {
                 // A mirror ball squeezes what lies behind it (+y) into its rim.
                 if f == EnvFormat::MirrorBall && c.direction[1] > 30f64.to_radians().cos() {
                     continue;
                 }
-                assert!((v[0] - c.solid_angle).abs() < 0.1 * c.solid_angle, "{f:?} {c:?} {v:?}");
+                assert!(
+                    (v[0] - c.solid_angle).abs() < 0.1 * c.solid_angle,
+                    "{f:?} {c:?} {v:?}"
+                );
             }
         }
     }
@@ -585,11 +682,27 @@ mod tests {
             let v = (1.0 + 2.0 * d[0].max(0.0) + d[2] * d[2] + 0.5 * d[1]) as f32;
             [v, 0.5 * v, 0.25 * v]
         };
-        let (reference, _) =
-            LightMap::from_probe(&g, &latlong_of(1024, 512, sky), EnvFormat::LatLong, 0.0, Path::new("l")).unwrap();
-        for f in [EnvFormat::Fisheye, EnvFormat::Angular, EnvFormat::MirrorBall] {
-            let (m, _) = LightMap::from_probe(&g, &probe_of(f, 512, sky), f, 0.0, Path::new("p")).unwrap();
-            let err: f64 = m.cells.iter().zip(&reference.cells).map(|(a, b)| (a[0] - b[0]).abs()).sum();
+        let (reference, _) = LightMap::from_probe(
+            &g,
+            &latlong_of(1024, 512, sky),
+            EnvFormat::LatLong,
+            0.0,
+            Path::new("l"),
+        )
+        .unwrap();
+        for f in [
+            EnvFormat::Fisheye,
+            EnvFormat::Angular,
+            EnvFormat::MirrorBall,
+        ] {
+            let (m, _) =
+                LightMap::from_probe(&g, &probe_of(f, 512, sky), f, 0.0, Path::new("p")).unwrap();
+            let err: f64 = m
+                .cells
+                .iter()
+                .zip(&reference.cells)
+                .map(|(a, b)| (a[0] - b[0]).abs())
+                .sum();
             let tot: f64 = reference.cells.iter().map(|a| a[0]).sum();
             assert!(err / tot < 0.02, "{f:?}: relative error {}", err / tot);
         }
@@ -609,10 +722,21 @@ mod tests {
                 shifted.pixels[dst..dst + 3].copy_from_slice(&img.pixels[src..src + 3]);
             }
         }
-        let (a, _) = LightMap::from_probe(&g, &img, EnvFormat::LatLong, 30f64.to_radians(), Path::new("a")).unwrap();
-        let (b, _) = LightMap::from_probe(&g, &shifted, EnvFormat::LatLong, 0.0, Path::new("b")).unwrap();
+        let (a, _) = LightMap::from_probe(
+            &g,
+            &img,
+            EnvFormat::LatLong,
+            30f64.to_radians(),
+            Path::new("a"),
+        )
+        .unwrap();
+        let (b, _) =
+            LightMap::from_probe(&g, &shifted, EnvFormat::LatLong, 0.0, Path::new("b")).unwrap();
         for (x, y) in a.cells.iter().zip(&b.cells) {
-            assert!((x[0] - y[0]).abs() < 1e-9 * (1.0 + x[0].abs()), "{x:?} {y:?}");
+            assert!(
+                (x[0] - y[0]).abs() < 1e-9 * (1.0 + x[0].abs()),
+                "{x:?} {y:?}"
+            );
         }
     }
 
@@ -621,8 +745,14 @@ mod tests {
         let g = HemisphereGrid::paper();
         let sky = crate::sky::Sky::new(crate::sky::SkyParams::new(30.0, 120.0, 3.0).unwrap());
         let direct = LightMap::from_sky(&g, &sky, 0.0);
-        let (probe, _) =
-            LightMap::from_probe(&g, &sky.latlong(1440, 720), EnvFormat::LatLong, 0.0, Path::new("s")).unwrap();
+        let (probe, _) = LightMap::from_probe(
+            &g,
+            &sky.latlong(1440, 720),
+            EnvFormat::LatLong,
+            0.0,
+            Path::new("s"),
+        )
+        .unwrap();
         let (a, b) = (direct.total(), probe.total());
         assert!((a[1] / b[1] - 1.0).abs() < 0.01, "{a:?} {b:?}");
     }
@@ -632,7 +762,8 @@ mod tests {
         let g = HemisphereGrid::paper();
         let mut img = latlong_of(64, 32, |_| [1.0; 3]);
         img.pixels[5] = -3.0;
-        let (_, s) = LightMap::from_probe(&g, &img, EnvFormat::LatLong, 0.0, Path::new("p")).unwrap();
+        let (_, s) =
+            LightMap::from_probe(&g, &img, EnvFormat::LatLong, 0.0, Path::new("p")).unwrap();
         assert_eq!(s.negative_clamped, 1);
         assert!(s.supersampling > 1);
         img.pixels[7] = f32::INFINITY;

@@ -24,7 +24,11 @@ use rayon::prelude::*;
 enum Store {
     F32(Vec<f32>),
     F16(Vec<f16>),
-    U8 { codes: Vec<u8>, scale: Vec<f32>, offset: Vec<f32> },
+    U8 {
+        codes: Vec<u8>,
+        scale: Vec<f32>,
+        offset: Vec<f32>,
+    },
 }
 
 /// A model made ready for relighting.
@@ -76,7 +80,11 @@ impl Relighter {
             .map(|&b| {
                 let mut out = vec![0.0f32; (p + 1) * n];
                 for k in 0..=p {
-                    let src = if k < p { &model.basis[k * n..(k + 1) * n] } else { &mean[..] };
+                    let src = if k < p {
+                        &model.basis[k * n..(k + 1) * n]
+                    } else {
+                        &mean[..]
+                    };
                     let dst = &mut out[k * n..(k + 1) * n];
                     if aligned {
                         rotations.forward(b).apply(src, dst);
@@ -90,7 +98,11 @@ impl Relighter {
         let store = match &model.coefficients {
             Coefficients::F32(v) => Store::F32(v.clone()),
             Coefficients::F16(v) => Store::F16(v.clone()),
-            Coefficients::U8 { codes, scale, offset } => Store::U8 {
+            Coefficients::U8 {
+                codes,
+                scale,
+                offset,
+            } => Store::U8 {
                 codes: codes.clone(),
                 scale: scale.clone(),
                 offset: offset.clone(),
@@ -146,7 +158,10 @@ impl Relighter {
             .par_iter()
             .map(|rot| {
                 let dot = |v: &[f32], ch: usize| -> f64 {
-                    v.iter().zip(&light.cells).map(|(&a, l)| a as f64 * l[ch]).sum()
+                    v.iter()
+                        .zip(&light.cells)
+                        .map(|(&a, l)| a as f64 * l[ch])
+                        .sum()
                 };
                 let mut base = [0.0f32; 3];
                 let mut chi = vec![0.0f32; 3 * k];
@@ -181,28 +196,41 @@ impl Relighter {
     }
 
     /// The per-pixel sum into `out` (`width × height × 3`, linear RGB).
+    /// Rows run in parallel; f16 and 8-bit coefficients are widened a row at
+    /// a time into a per-thread buffer (F16C where the CPU has it).
     pub fn render_into(&self, e: &EigenNumbers, out: &mut [f32]) {
         assert_eq!(out.len(), self.width * self.height * 3, "output buffer size");
-        let (p, k) = (self.components, e.k);
-        let row = self.width * 3;
-        out.par_chunks_mut(row * 8).enumerate().for_each(|(ci, chunk)| {
-            let px0 = ci * 8 * self.width;
-            for (j, o) in chunk.chunks_exact_mut(3).enumerate() {
-                let px = px0 + j;
-                let slot = self.pixel_slot[px] as usize;
-                let base = &e.base[slot];
-                for ch in 0..3 {
-                    let chi = &e.chi[(slot * 3 + ch) * k..(slot * 3 + ch + 1) * k];
-                    let at = (px * 3 + ch) * p;
-                    let sum: f32 = match &self.store {
-                        Store::F32(v) => dot_f32(&v[at..at + k], chi),
-                        Store::F16(v) => v[at..at + k].iter().zip(chi).map(|(a, b)| a.to_f32() * b).sum(),
-                        Store::U8 { codes, .. } => codes[at..at + k].iter().zip(chi).map(|(&a, b)| a as f32 * b).sum(),
-                    };
-                    o[ch] = base[ch] + sum;
+        let (p, k, w) = (self.components, e.k, self.width);
+        let row_len = w * 3 * p;
+        out.par_chunks_mut(w * 3).enumerate().for_each_init(
+            || vec![0.0f32; row_len],
+            |wide, (y, line)| {
+                let at = y * row_len;
+                let coeffs: &[f32] = match &self.store {
+                    Store::F32(v) => &v[at..at + row_len],
+                    Store::F16(v) => {
+                        use half::slice::HalfFloatSliceExt;
+                        v[at..at + row_len].convert_to_f32_slice(wide);
+                        wide
+                    }
+                    Store::U8 { codes, .. } => {
+                        for (o, &c) in wide.iter_mut().zip(&codes[at..at + row_len]) {
+                            *o = c as f32;
+                        }
+                        wide
+                    }
+                };
+                for (x, o) in line.chunks_exact_mut(3).enumerate() {
+                    let slot = self.pixel_slot[y * w + x] as usize;
+                    let base = &e.base[slot];
+                    for ch in 0..3 {
+                        let chi = &e.chi[(slot * 3 + ch) * k..(slot * 3 + ch + 1) * k];
+                        let c0 = (x * 3 + ch) * p;
+                        o[ch] = base[ch] + dot_f32(&coeffs[c0..c0 + k], chi);
+                    }
                 }
-            }
-        });
+            },
+        );
     }
 
     /// Relights into a new image.
@@ -214,9 +242,19 @@ impl Relighter {
     }
 }
 
+/// Dot product with eight independent sums, so the compiler can vectorise
+/// (a plain fold is one serial chain of float adds).
 #[inline]
 fn dot_f32(a: &[f32], b: &[f32]) -> f32 {
-    a.iter().zip(b).map(|(x, y)| x * y).sum()
+    let mut acc = [0.0f32; 8];
+    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    let tail: f32 = ca.remainder().iter().zip(cb.remainder()).map(|(x, y)| x * y).sum();
+    for (x, y) in ca.zip(cb) {
+        for i in 0..8 {
+            acc[i] += x[i] * y[i];
+        }
+    }
+    acc.iter().sum::<f32>() + tail
 }
 
 /// The uncompressed relighting straight from a dataset (the paper's

@@ -50,16 +50,21 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
     let t_all = Instant::now();
     let dir = &args.output;
     let olat = dir.join("olat");
-    std::fs::create_dir_all(&olat).with_context(|| format!("cannot create folder {}", olat.display()))?;
+    std::fs::create_dir_all(&olat)
+        .with_context(|| format!("cannot create folder {}", olat.display()))?;
     let (w, h) = args.size;
     let bars = Bars::new(quiet);
     let grid = HemisphereGrid::paper();
     let lights: Vec<[f64; 3]> = grid.cells().iter().map(|c| c.direction).collect();
     if !quiet {
-        eprintln!("1/3 rendering the spheres scene under {} lights at {w}×{h} …", lights.len());
+        eprintln!(
+            "1/3 rendering the spheres scene under {} lights at {w}×{h} …",
+            lights.len()
+        );
     }
     let t = Instant::now();
-    let lp = super::render_olat::render_dataset(SceneKind::Spheres, w, h, &lights, &olat, "exr", &bars)?;
+    let lp =
+        super::render_olat::render_dataset(SceneKind::Spheres, w, h, &lights, &olat, "exr", &bars)?;
     let render_s = t.elapsed().as_secs_f64();
 
     if !quiet {
@@ -80,7 +85,11 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         eprintln!("3/3 relighting …");
     }
     let sky = |elev: f64, az: f64| -> Result<LightMap> {
-        Ok(LightMap::from_sky(&grid, &Sky::new(SkyParams::new(elev, az, 3.0)?), 0.0))
+        Ok(LightMap::from_sky(
+            &grid,
+            &Sky::new(SkyParams::new(elev, az, 3.0)?),
+            0.0,
+        ))
     };
     let mut directional = LightMap::zero(grid.len());
     directional.add_directional(&grid, [0.5, -0.45, 0.74], [std::f64::consts::PI; 3], 0.0);
@@ -93,7 +102,11 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
     let relighter = Relighter::new(&model)?;
     let sampling = CellSampling::new(&grid, &ds.directions(), model.info.interpolation)?;
     let p = model.info.components;
-    let ks: Vec<usize> = [1, 5, 10, 25].into_iter().filter(|&k| k < p).chain([p]).collect();
+    let ks: Vec<usize> = [1, 5, 10, 25]
+        .into_iter()
+        .filter(|&k| k < p)
+        .chain([p])
+        .collect();
     let mut img = RgbImage::new(w, h);
     let mut rows = Vec::new();
     let mut pictures = Vec::new();
@@ -142,7 +155,9 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         model.coefficients.quantization().name(),
         rayon::current_num_threads()
     );
-    println!("PSNR (eq. 17) against the uncompressed image, and frames per second (χ + per-pixel sum):\n");
+    println!(
+        "PSNR (eq. 17) against the uncompressed image, and frames per second (χ + per-pixel sum):\n"
+    );
     print!("{:>4} {:>9}", "P", "fps");
     for (name, _) in &scenes {
         print!(" {name:>10}");
@@ -150,10 +165,16 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
     println!();
     for &k in &ks {
         let of_k: Vec<&serde_json::Value> = rows.iter().filter(|r| r["components"] == k).collect();
-        let fps = of_k.iter().map(|r| r["fps"].as_f64().unwrap_or(0.0)).fold(f64::INFINITY, f64::min);
+        let fps = of_k
+            .iter()
+            .map(|r| r["fps"].as_f64().unwrap_or(0.0))
+            .fold(f64::INFINITY, f64::min);
         print!("{k:>4} {fps:>9.0}");
         for r in &of_k {
-            print!(" {:>7.2} dB", r["psnr_eq17_db"].as_f64().unwrap_or(f64::NAN));
+            print!(
+                " {:>7.2} dB",
+                r["psnr_eq17_db"].as_f64().unwrap_or(f64::NAN)
+            );
         }
         println!();
     }

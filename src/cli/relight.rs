@@ -92,7 +92,9 @@ impl LightArgs {
     }
 
     fn load_probe(&self) -> Result<Option<Probe>> {
-        let Some(path) = &self.env else { return Ok(None) };
+        let Some(path) = &self.env else {
+            return Ok(None);
+        };
         let image = imageio::read_rgb(path, Encoding::Linear)
             .with_context(|| format!("cannot read environment map {}", path.display()))?;
         let format = if self.env_format == "auto" {
@@ -144,7 +146,9 @@ impl LightArgs {
                 Some(t) => sky::parse_time(t)?,
                 None => t0,
             };
-            let lat = self.latitude.context("--date needs --latitude (degrees north)")?;
+            let lat = self
+                .latitude
+                .context("--date needs --latitude (degrees north)")?;
             let offset = self.utc_offset.unwrap_or(self.longitude / 15.0);
             let hour = if frames > 1 {
                 t0 + (t1 - t0) * i as f64 / (frames - 1) as f64
@@ -157,7 +161,11 @@ impl LightArgs {
         if self.time_end.is_some() {
             bail!("--time-end makes a time-lapse of --date/--time; give those too");
         }
-        Ok(Some(SkyParams::new(self.sun_elevation, self.sun_azimuth, self.turbidity)?))
+        Ok(Some(SkyParams::new(
+            self.sun_elevation,
+            self.sun_azimuth,
+            self.turbidity,
+        )?))
     }
 
     /// The light map of frame `i` of `frames`: all sources turned by
@@ -229,7 +237,12 @@ impl DisplayArgs {
                 .parse::<f32>()
                 .ok()
                 .filter(|v| v.is_finite())
-                .with_context(|| format!("--exposure {:?}: give stops (e.g. -2.5) or auto", self.exposure))?
+                .with_context(|| {
+                    format!(
+                        "--exposure {:?}: give stops (e.g. -2.5) or auto",
+                        self.exposure
+                    )
+                })?
         };
         let tonemap = match self.tonemap.as_str() {
             "clamp" => ToneMap::Clamp,
@@ -287,7 +300,11 @@ pub fn frame_path(pattern: &Path, i: usize, frames: usize) -> PathBuf {
     if frames <= 1 {
         return pattern.to_path_buf();
     }
-    let name = pattern.file_name().unwrap_or_default().to_string_lossy().into_owned();
+    let name = pattern
+        .file_name()
+        .unwrap_or_default()
+        .to_string_lossy()
+        .into_owned();
     let new = if let Some(start) = name.find('#') {
         let len = name[start..].chars().take_while(|&c| c == '#').count();
         format!("{}{:0len$}{}", &name[..start], i, &name[start + len..])
@@ -302,7 +319,9 @@ pub fn frame_path(pattern: &Path, i: usize, frames: usize) -> PathBuf {
 
 pub fn run(args: Args, quiet: bool) -> Result<()> {
     if !args.light.any() {
-        bail!("no light given: use --env FILE, --sky, or --light x,y,z (see eigenlight relight --help)");
+        bail!(
+            "no light given: use --env FILE, --sky, or --light x,y,z (see eigenlight relight --help)"
+        );
     }
     if args.frames == 0 || args.frames > 100_000 {
         bail!("--frames {}: use 1 to 100000", args.frames);
@@ -313,7 +332,8 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
             args.output.display()
         );
     }
-    let model = Model::load(&args.model).with_context(|| format!("cannot read model {}", args.model.display()))?;
+    let model = Model::load(&args.model)
+        .with_context(|| format!("cannot read model {}", args.model.display()))?;
     let grid = model.grid()?;
     let k = args.components.unwrap_or(model.info.components);
     let probe = args.light.load_probe()?;
@@ -345,7 +365,9 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
     let mut img = RgbImage::new(model.info.width, model.info.height);
     eigenlight::progress::Progress::begin(&bars, "relighting", args.frames as u64);
     for i in 0..args.frames {
-        let map = args.light.light_map(&grid, probe.as_ref(), i, args.frames, &mut stats)?;
+        let map = args
+            .light
+            .light_map(&grid, probe.as_ref(), i, args.frames, &mut stats)?;
         if i == 0
             && let Some(path) = &args.write_light_map
         {
@@ -355,7 +377,10 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
                 .zip(&map.cells)
                 .map(|(c, l)| (c.direction, [l[0] as f32, l[1] as f32, l[2] as f32]))
                 .collect();
-            eigenlight::atomic::write_bytes_atomic(path, eigenlight::lp::format_weighted_lights(&lights).as_bytes())?;
+            eigenlight::atomic::write_bytes_atomic(
+                path,
+                eigenlight::lp::format_weighted_lights(&lights).as_bytes(),
+            )?;
         }
         let t0 = Instant::now();
         let e = relighter.eigen_numbers(&map, k)?;
@@ -364,10 +389,14 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         let t2 = Instant::now();
         let o = match opts {
             Some(o) => o,
-            None => *opts.insert(args.display.write_options(&img, model.info.input_encoding)?),
+            None => *opts.insert(
+                args.display
+                    .write_options(&img, model.info.input_encoding)?,
+            ),
         };
         let out = frame_path(&args.output, i, args.frames);
-        imageio::write_rgb(&out, &img, &o).with_context(|| format!("cannot write {}", out.display()))?;
+        imageio::write_rgb(&out, &img, &o)
+            .with_context(|| format!("cannot write {}", out.display()))?;
         let mut frame = json!({
             "output": out,
             "seconds_eigen_numbers": (t1 - t0).as_secs_f64(),
@@ -379,7 +408,8 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
             frame["psnr_db"] = json!(metrics::psnr(&r.pixels, &img.pixels));
             if let Some(rp) = &args.reference_output {
                 let rp = frame_path(rp, i, args.frames);
-                imageio::write_rgb(&rp, &r, &o).with_context(|| format!("cannot write {}", rp.display()))?;
+                imageio::write_rgb(&rp, &r, &o)
+                    .with_context(|| format!("cannot write {}", rp.display()))?;
             }
         }
         frames.push(frame);
@@ -446,7 +476,8 @@ pub fn run_sky(mut args: SkyArgs, quiet: bool) -> Result<()> {
     let mut img = Sky::new(params).latlong(w, h);
     if args.light.env_rotate != 0.0 {
         // Turning by α moves azimuth φ to φ + α: shift the columns.
-        let shift = ((args.light.env_rotate / 360.0 * w as f64).round() as isize).rem_euclid(w as isize) as usize;
+        let shift = ((args.light.env_rotate / 360.0 * w as f64).round() as isize)
+            .rem_euclid(w as isize) as usize;
         let src = img.pixels.clone();
         for row in 0..h {
             for col in 0..w {
@@ -472,14 +503,20 @@ pub fn run_sky(mut args: SkyArgs, quiet: bool) -> Result<()> {
 fn parse_vec3(s: &str) -> Result<[f64; 3], String> {
     let v: Vec<f64> = s
         .split(',')
-        .map(|t| t.trim().parse::<f64>().map_err(|_| format!("{t:?} is not a number")))
+        .map(|t| {
+            t.trim()
+                .parse::<f64>()
+                .map_err(|_| format!("{t:?} is not a number"))
+        })
         .collect::<Result<_, _>>()?;
     if v.len() != 3 || v.iter().any(|x| !x.is_finite()) {
         return Err(format!("{s:?}: give three finite numbers x,y,z"));
     }
     let n = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
     if n < 1e-9 {
-        return Err(format!("{s:?} is a zero vector: give the direction towards the light"));
+        return Err(format!(
+            "{s:?} is a zero vector: give the direction towards the light"
+        ));
     }
     Ok([v[0] / n, v[1] / n, v[2] / n])
 }
@@ -487,7 +524,11 @@ fn parse_vec3(s: &str) -> Result<[f64; 3], String> {
 fn parse_rgb(s: &str) -> Result<[f64; 3], String> {
     let v: Vec<f64> = s
         .split(',')
-        .map(|t| t.trim().parse::<f64>().map_err(|_| format!("{t:?} is not a number")))
+        .map(|t| {
+            t.trim()
+                .parse::<f64>()
+                .map_err(|_| format!("{t:?} is not a number"))
+        })
         .collect::<Result<_, _>>()?;
     match v.as_slice() {
         [g] if g.is_finite() && *g >= 0.0 => Ok([*g; 3]),
@@ -502,8 +543,17 @@ mod tests {
 
     #[test]
     fn frame_paths() {
-        assert_eq!(frame_path(Path::new("a/out.png"), 3, 1), PathBuf::from("a/out.png"));
-        assert_eq!(frame_path(Path::new("a/out.png"), 3, 10), PathBuf::from("a/out_0003.png"));
-        assert_eq!(frame_path(Path::new("f###.exr"), 7, 10), PathBuf::from("f007.exr"));
+        assert_eq!(
+            frame_path(Path::new("a/out.png"), 3, 1),
+            PathBuf::from("a/out.png")
+        );
+        assert_eq!(
+            frame_path(Path::new("a/out.png"), 3, 10),
+            PathBuf::from("a/out_0003.png")
+        );
+        assert_eq!(
+            frame_path(Path::new("f###.exr"), 7, 10),
+            PathBuf::from("f007.exr")
+        );
     }
 }

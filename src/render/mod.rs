@@ -96,10 +96,6 @@ struct Vertex {
     spec: [f32; 3],
     /// Normalized Blinn-Phong exponent e, an integer (0: no specular lobe).
     exponent: f32,
-    /// A light whose rise per unit horizontal distance (z / |(x, y)|)
-    /// exceeds this is certainly not blocked (a scene's conservative bound;
-    /// infinity when unknown).
-    escape: f32,
 }
 
 fn to_f32(v: Vec3) -> [f32; 3] {
@@ -143,7 +139,6 @@ impl Vertex {
             diffuse,
             spec,
             exponent: exponent as f32,
-            escape: f32::INFINITY,
         }
     }
 

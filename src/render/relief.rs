@@ -440,121 +440,6 @@ impl ShadowRay {
     }
 }
 
-/// Height levels above the coin's field used by [`escape_slopes`].
-const ESCAPE_LEVELS: usize = 24;
-
-/// The exact 1D squared distance transform (Felzenszwalb and Huttenlocher):
-/// `d[q] = min_p (q − p)² + f[p]`. `v` and `z` are scratch of length n and n + 1.
-fn distance_1d(f: &[f64], d: &mut [f64], v: &mut [usize], z: &mut [f64]) {
-    let n = f.len();
-    let mut k = 0usize;
-    v[0] = 0;
-    z[0] = f64::NEG_INFINITY;
-    z[1] = f64::INFINITY;
-    for q in 1..n {
-        let fq = f[q] + (q * q) as f64;
-        let s = loop {
-            let p = v[k];
-            let s = (fq - (f[p] + (p * p) as f64)) / (2.0 * (q - p) as f64);
-            if s <= z[k] {
-                k -= 1; // never below 0: z[0] is −∞
-            } else {
-                break s;
-            }
-        };
-        k += 1;
-        v[k] = q;
-        z[k] = s;
-        z[k + 1] = f64::INFINITY;
-    }
-    k = 0;
-    for (q, dq) in d.iter_mut().enumerate() {
-        while z[k + 1] < q as f64 {
-            k += 1;
-        }
-        let p = v[k];
-        *dq = ((q as f64) - p as f64).powi(2) + f[p];
-    }
-}
-
-/// Squared distances (in cells, centre to centre) from every cell of an
-/// m × m lattice to the nearest cell where `inside` holds (≥ 1e20 if none).
-fn distance_2d(m: usize, inside: impl Fn(usize) -> bool) -> Vec<f64> {
-    const FAR: f64 = 1e20;
-    let mut grid: Vec<f64> = (0..m * m)
-        .map(|i| if inside(i) { 0.0 } else { FAR })
-        .collect();
-    let (mut f, mut d) = (vec![0.0; m], vec![0.0; m]);
-    let (mut v, mut z) = (vec![0usize; m], vec![0.0; m + 1]);
-    for row in grid.chunks_exact_mut(m) {
-        f.copy_from_slice(row);
-        distance_1d(&f, row, &mut v, &mut z);
-    }
-    for a in 0..m {
-        for b in 0..m {
-            f[b] = grid[b * m + a];
-        }
-        distance_1d(&f, &mut d, &mut v, &mut z);
-        for b in 0..m {
-            grid[b * m + a] = d[b];
-        }
-    }
-    grid
-}
-
-/// Per grid cell, a rise per unit horizontal distance above which no shadow
-/// ray starting in the cell (at or above its lowest node) can be blocked;
-/// infinity where no bound is known (next to higher ground).
-///
-/// Heights are cut into levels L₀ = 0 < L₁ = field < … < L_K = max. A point q
-/// with L_j < h(q) ≤ L_{j+1} lies in a cell whose maximum exceeds L_j, so at
-/// least D_j − √2·step from any point of a cell whose centre is D_j from the
-/// nearest such cell; its slope as seen from height z is at most
-/// (L_{j+1} − z) / (D_j − √2·step). The bound is the maximum over levels.
-fn escape_slopes(g: &HeightGrid) -> Vec<f32> {
-    use rayon::prelude::*;
-    let m = g.m;
-    let field = H_BASE as f32 as f64;
-    let mut levels = vec![0.0, field];
-    for k in 1..=ESCAPE_LEVELS {
-        levels.push(field + (g.hmax - field) * k as f64 / ESCAPE_LEVELS as f64);
-    }
-    let zmin: Vec<f64> = (0..m * m)
-        .map(|c| {
-            let (a, b) = (c % m, c / m);
-            let i = b * g.n + a;
-            let h = &g.h;
-            h[i].min(h[i + 1]).min(h[i + g.n]).min(h[i + g.n + 1]) as f64
-        })
-        .collect();
-    let diag = std::f64::consts::SQRT_2 * g.step;
-    (0..levels.len() - 1)
-        .into_par_iter()
-        .map(|j| {
-            let (lo, hi) = (levels[j], levels[j + 1]);
-            let d2 = distance_2d(m, |c| g.cmax[c] as f64 > lo);
-            (0..m * m)
-                .map(|c| {
-                    if zmin[c] >= hi {
-                        return 0.0f32;
-                    }
-                    let gap = d2[c].sqrt() * g.step - diag;
-                    if gap <= 0.0 {
-                        f32::INFINITY
-                    } else {
-                        // Round up so the f32 bound stays conservative.
-                        let s = ((hi - zmin[c]) / gap) as f32;
-                        s * (1.0 + 4.0 * f32::EPSILON)
-                    }
-                })
-                .collect::<Vec<f32>>()
-        })
-        .reduce(
-            || vec![0.0f32; m * m],
-            |a, b| a.iter().zip(&b).map(|(x, y)| x.max(*y)).collect(),
-        )
-}
-
 /// Lift of a shadow ray's origin above the grid surface.
 const SHADOW_BIAS: f64 = 2e-5;
 
@@ -566,8 +451,6 @@ pub(super) struct ReliefScene {
     width: f64,
     height: f64,
     grid: HeightGrid,
-    /// Per grid cell: see [`escape_slopes`].
-    escape: Vec<f32>,
 }
 
 impl ReliefScene {
@@ -579,7 +462,6 @@ impl ReliefScene {
             pixel,
             width: width as f64,
             height: height as f64,
-            escape: escape_slopes(&grid),
             grid,
         }
     }
@@ -610,12 +492,7 @@ impl PathTracer for ReliefScene {
         } else {
             Vertex::new(p, n, view, CLOTH_ALBEDO, [0.0; 3], 0.0, tp)
         };
-        // Outside the grid the nearest border cell's bound holds too: the
-        // distances to every cell only grow.
-        let g = &self.grid;
-        let cell = |c: f64| (((c - g.origin) * g.inv_step).max(0.0) as usize).min(g.m - 1);
-        let escape = self.escape[cell(y) * g.m + cell(x)];
-        out.push(Vertex { escape, ..v });
+        out.push(v);
     }
 }
 
@@ -654,10 +531,6 @@ impl super::Occluder for ReliefScene {
     }
 
     fn occluded(&self, l: &ShadowDir, v: &Vertex) -> bool {
-        if l.slope > v.escape as f64 {
-            return false; // steeper than anything around can block
-        }
-        if std::env::var_os("NOMARCH").is_some() { return false; }
         self.march(l, super::to_vec(v.pos))
     }
 }
@@ -757,45 +630,56 @@ impl ReliefScene {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::render::Occluder;
 
-    #[test]
-    fn distance_transform_is_exact() {
-        let m = 9;
-        let inside = |c: usize| c == 3 * m + 2 || c == 7 * m + 6;
-        let d2 = distance_2d(m, inside);
-        for c in 0..m * m {
-            let (a, b) = ((c % m) as f64, (c / m) as f64);
-            let want =
-                ((a - 2.0).powi(2) + (b - 3.0).powi(2)).min((a - 6.0).powi(2) + (b - 7.0).powi(2));
-            assert_eq!(d2[c], want, "cell {c}");
+    /// Brute force: samples the ray every step/8 until it clears the grid.
+    fn reference_march(g: &HeightGrid, l: &ShadowDir, pos: Vec3) -> bool {
+        let z0 = pos.z + SHADOW_BIAS;
+        if l.zenith {
+            return false;
         }
+        let dt = g.step / 8.0;
+        let mut t = dt;
+        while z0 + l.slope * t < g.hmax && t < 4.0 {
+            if z0 + l.slope * t < g.at(pos.x + l.dx * t, pos.y + l.dy * t) {
+                return true;
+            }
+            t += dt;
+        }
+        false
     }
 
     #[test]
-    fn escape_bound_never_hides_a_shadow() {
+    fn exact_march_agrees_with_brute_force() {
+        use crate::render::Occluder;
         let scene = ReliefScene::new(48, 36);
         let mut verts = Vec::new();
         for j in 0..36 {
             for i in 0..48 {
-                scene.trace(i as f64 + 0.5, j as f64 + 0.5, 1.0, &mut verts);
+                scene.trace(i as f64 + 0.3, j as f64 + 0.6, 1.0, &mut verts);
             }
         }
-        let (mut skipped, mut blocked) = (0, 0);
-        for k in 0..60 {
-            let e = (1.0 + 40.0 * (k as f64 / 59.0).powi(2)).to_radians();
+        let (mut both, mut exact_only, mut pairs) = (0, 0, 0);
+        for k in 0..40 {
+            let e = (2.0 + 60.0 * (k as f64 / 39.0).powi(2)).to_radians();
             let a = (k as f64 * 137.5).to_radians();
             let l = scene.prepare(Vec3::new(e.cos() * a.cos(), e.cos() * a.sin(), e.sin()));
             for v in &verts {
-                let marched = scene.march(&l, crate::render::to_vec(v.pos));
-                assert_eq!(scene.occluded(&l, v), marched);
-                skipped += usize::from(l.slope > v.escape as f64);
-                blocked += usize::from(marched);
+                let p = crate::render::to_vec(v.pos);
+                let (exact, brute) = (scene.march(&l, p), reference_march(&scene.grid, &l, p));
+                assert!(
+                    exact || !brute,
+                    "brute force finds a blocker the march missed at {p:?}"
+                );
+                both += usize::from(exact && brute);
+                exact_only += usize::from(exact && !brute);
+                pairs += 1;
             }
         }
-        // The bound must also be useful, and the test must see shadows.
-        assert!(skipped > verts.len() * 60 / 4, "{skipped} skipped");
-        assert!(blocked > 100, "{blocked} blocked");
+        assert!(both > pairs / 50, "{both} of {pairs} blocked");
+        assert!(
+            exact_only * 200 < pairs,
+            "{exact_only} of {pairs} only found exactly"
+        );
     }
 
     #[test]
