@@ -36,12 +36,7 @@ where
         w.flush().map_err(|e| Error::io(path, e))?;
     }
     tmp.as_file().sync_all().map_err(|e| Error::io(path, e))?;
-    tmp.persist(path).map_err(|e| {
-        Error::io(
-            path,
-            std::io::Error::new(e.error.kind(), e.error.kind().to_string()),
-        )
-    })?;
+    tmp.persist(path).map_err(|e| Error::io(path, e.error))?;
     Ok(())
 }
 

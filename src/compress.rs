@@ -52,7 +52,7 @@ impl Default for CompressOptions {
             q: 21,
             projection: Projection::Equidistant,
             components: 25,
-            alignment: Alignment::None,
+            alignment: Alignment::MajorAxis,
             threshold: align::DEFAULT_THRESHOLD,
             angle_bins: align::DEFAULT_BINS,
             centred: true,
@@ -293,14 +293,7 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
     }
     progress.end();
 
-    let angles = if aligned {
-        pixel_bins
-            .iter()
-            .map(|&b| bins.angle(b as usize) as f32)
-            .collect()
-    } else {
-        Vec::new()
-    };
+    let angle_bins = if aligned { pixel_bins } else { Vec::new() };
     Ok(Model {
         info: ModelInfo {
             width: w,
@@ -323,7 +316,7 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
             .as_ref()
             .map(|m| m.iter().map(|&v| v as f32).collect()),
         coefficients: Coefficients::quantize(coeffs, p, opts.quantization),
-        angles,
+        angle_bins,
         covered: sampling.covered.clone(),
     })
 }
@@ -340,11 +333,7 @@ pub fn reconstruct_maps(
 ) {
     let n = model.covered.len();
     let p = model.info.components;
-    let bin = if model.angles.is_empty() {
-        0
-    } else {
-        model.bins().bin(model.angles[px] as f64)
-    };
+    let bin = model.angle_bins.get(px).map_or(0, |&b| b as usize);
     let mut plain = vec![0.0f32; n];
     for c in 0..3 {
         let k0 = (px * 3 + c) * p;
@@ -356,7 +345,7 @@ pub fn reconstruct_maps(
                     .sum::<f32>();
         }
         let dst = &mut out[c * n..(c + 1) * n];
-        if model.angles.is_empty() {
+        if model.angle_bins.is_empty() {
             dst.copy_from_slice(&plain);
         } else {
             rotations.forward(bin).apply(&plain, dst);

@@ -6,8 +6,9 @@
 //! - `mean` f32 [N]: the mean map, when the PCA was centred.
 //! - `coefficients` [H, W, 3, P]: f32, f16, or u8 with
 //!   `coefficient_scale` / `coefficient_offset` f32 [P]: value = offset + scale·q.
-//! - `angles` f32 [H, W]: per-pixel alignment angle in radians (aligned models),
-//!   a multiple of 2π/`angle_bins`; the pixel's map ≈ Rot(angle)(mean + Σ κ φ).
+//! - `angle_bin` u16 [H, W]: per-pixel alignment angle (aligned models) as a
+//!   bin: angle = 2π·bin/`angle_bins` radians; the pixel's map ≈
+//!   Rot(angle)(mean + Σ κ φ).
 //! - `cell_directions` f32 [N, 3], `cell_solid_angles` f32 [N].
 //! - `cell_covered` u8 [N]: 1 where the input lights covered the cell.
 //!
@@ -245,8 +246,8 @@ pub struct Model {
     pub mean: Option<Vec<f32>>,
     /// Coefficients [H, W, 3, P].
     pub coefficients: Coefficients,
-    /// Per-pixel alignment angles [H, W] in radians (empty when unaligned).
-    pub angles: Vec<f32>,
+    /// Per-pixel alignment angle bins [H, W] (empty when unaligned).
+    pub angle_bins: Vec<u16>,
     /// Cells the input lights covered, [N].
     pub covered: Vec<bool>,
 }
@@ -265,20 +266,16 @@ impl Model {
     /// Per-pixel angle bin (all 0 for unaligned models).
     pub fn pixel_bins(&self) -> Vec<u16> {
         let n = self.info.width * self.info.height;
-        if self.angles.is_empty() {
+        if self.angle_bins.is_empty() {
             return vec![0; n];
         }
-        let b = self.bins();
-        self.angles
-            .iter()
-            .map(|&a| b.bin(a as f64) as u16)
-            .collect()
+        self.angle_bins.clone()
     }
 
     /// Bytes stored per pixel: coefficients plus angle.
     pub fn bytes_per_pixel(&self) -> f64 {
         let q = self.coefficients.quantization().bytes();
-        let angle = if self.angles.is_empty() { 0 } else { 4 };
+        let angle = if self.angle_bins.is_empty() { 0 } else { 2 };
         (3 * self.info.components * q + angle) as f64
     }
 
@@ -317,12 +314,15 @@ impl Model {
         if let Some(mean) = &self.mean {
             owned.push(("mean".into(), Dtype::F32, vec![n], f32_bytes(mean)));
         }
-        if !self.angles.is_empty() {
+        if !self.angle_bins.is_empty() {
             owned.push((
-                "angles".into(),
-                Dtype::F32,
+                "angle_bin".into(),
+                Dtype::U16,
                 vec![h, w],
-                f32_bytes(&self.angles),
+                self.angle_bins
+                    .iter()
+                    .flat_map(|b| b.to_le_bytes())
+                    .collect(),
             ));
         }
         let shape = vec![h, w, 3, p];
@@ -550,12 +550,15 @@ impl Model {
         } else {
             None
         };
-        let angles = match alignment {
+        let angle_bins_px = match alignment {
             Alignment::MajorAxis => {
-                let a = floats("angles", &[height, width])?;
-                if let Some(i) = a.iter().position(|&x| !(0.0..7.0).contains(&x)) {
+                let a: Vec<u16> = tensor("angle_bin", Dtype::U16, &[height, width])?
+                    .chunks_exact(2)
+                    .map(|b| u16::from_le_bytes([b[0], b[1]]))
+                    .collect();
+                if let Some(i) = a.iter().position(|&x| x as usize >= angle_bins) {
                     return Err(bad(format!(
-                        "angle {} at pixel {i} is outside [0, 2π)",
+                        "angle bin {} at pixel {i} is not below angle_bins = {angle_bins}",
                         a[i]
                     )));
                 }
@@ -610,7 +613,7 @@ impl Model {
             basis,
             mean,
             coefficients,
-            angles,
+            angle_bins: angle_bins_px,
             covered,
         })
     }
@@ -665,12 +668,10 @@ pub(crate) mod tests {
             basis,
             mean: Some(vec![0.25; n]),
             coefficients: Coefficients::quantize(values, p, quant),
-            angles: if alignment == Alignment::None {
+            angle_bins: if alignment == Alignment::None {
                 Vec::new()
             } else {
-                (0..w * h)
-                    .map(|i| AngleBins(360).angle(i * 50) as f32)
-                    .collect()
+                (0..w * h).map(|i| (i * 50 % 360) as u16).collect()
             },
             covered: vec![true; n],
         }

@@ -64,7 +64,7 @@ impl Relighter {
         let n = grid.len();
         let p = model.info.components;
         let bins = model.pixel_bins();
-        let aligned = !model.angles.is_empty();
+        let aligned = !model.angle_bins.is_empty();
         let mut slot_of = vec![u16::MAX; model.info.angle_bins.max(1)];
         let mut used = Vec::new();
         for &b in &bins {
@@ -153,23 +153,23 @@ impl Relighter {
                 light.cells.len()
             )));
         }
+        // The light map as three f32 planes; sums over cells in f32 with
+        // eight partial sums (cells ≤ a few thousand, values of one scale).
+        let planes: Vec<Vec<f32>> = (0..3)
+            .map(|ch| light.cells.iter().map(|l| l[ch] as f32).collect())
+            .collect();
         let per: Vec<([f32; 3], Vec<f32>)> = self
             .rotated
             .par_iter()
             .map(|rot| {
-                let dot = |v: &[f32], ch: usize| -> f64 {
-                    v.iter()
-                        .zip(&light.cells)
-                        .map(|(&a, l)| a as f64 * l[ch])
-                        .sum()
-                };
                 let mut base = [0.0f32; 3];
                 let mut chi = vec![0.0f32; 3 * k];
                 let mean = &rot[p * n..(p + 1) * n];
                 for ch in 0..3 {
-                    let mut b = dot(mean, ch);
+                    let plane = &planes[ch];
+                    let mut b = dot_f32(mean, plane) as f64;
                     for kk in 0..k {
-                        let x = dot(&rot[kk * n..(kk + 1) * n], ch);
+                        let x = dot_f32(&rot[kk * n..(kk + 1) * n], plane) as f64;
                         // 8-bit codes: κ = offset + scale·code, so fold the
                         // offsets into the constant and the scales into χ.
                         let x = match &self.store {
@@ -199,7 +199,11 @@ impl Relighter {
     /// Rows run in parallel; f16 and 8-bit coefficients are widened a row at
     /// a time into a per-thread buffer (F16C where the CPU has it).
     pub fn render_into(&self, e: &EigenNumbers, out: &mut [f32]) {
-        assert_eq!(out.len(), self.width * self.height * 3, "output buffer size");
+        assert_eq!(
+            out.len(),
+            self.width * self.height * 3,
+            "output buffer size"
+        );
         let (p, k, w) = (self.components, e.k, self.width);
         let row_len = w * 3 * p;
         out.par_chunks_mut(w * 3).enumerate().for_each_init(
@@ -248,7 +252,12 @@ impl Relighter {
 fn dot_f32(a: &[f32], b: &[f32]) -> f32 {
     let mut acc = [0.0f32; 8];
     let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
-    let tail: f32 = ca.remainder().iter().zip(cb.remainder()).map(|(x, y)| x * y).sum();
+    let tail: f32 = ca
+        .remainder()
+        .iter()
+        .zip(cb.remainder())
+        .map(|(x, y)| x * y)
+        .sum();
     for (x, y) in ca.zip(cb) {
         for i in 0..8 {
             acc[i] += x[i] * y[i];

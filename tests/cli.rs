@@ -1199,8 +1199,6 @@ fn count(haystack: &str, needle: &str) -> usize {
 }
 
 #[test]
-#[ignore = "bug: Error::Io prints its OS error twice (src/error.rs:9 puts {source} in the \
-            message and line 14 marks it #[source]; src/main.rs:13 prints the chain with {:#})"]
 fn io_errors_state_the_os_error_once() {
     let t = tempfile::tempdir().unwrap();
     let r = run(t.path(), &["info", "missing_folder"]);
@@ -1235,8 +1233,6 @@ fn io_errors_state_the_os_error_once() {
 }
 
 #[test]
-#[ignore = "bug: a model write into a missing folder names a temporary file that never \
-            existed (src/atomic.rs:22 wraps tempfile's error, whose text holds the temp path)"]
 fn write_errors_do_not_name_temporary_files() {
     let t = tempfile::tempdir().unwrap();
     good_dataset(t.path());

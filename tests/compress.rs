@@ -80,8 +80,7 @@ fn alignment_round_trip_does_not_blur() {
         ..Default::default()
     };
     let model = compress(&ds, &opts, &Silent).unwrap();
-    let distinct: std::collections::HashSet<u32> =
-        model.angles.iter().map(|a| a.to_bits()).collect();
+    let distinct: std::collections::HashSet<u16> = model.angle_bins.iter().copied().collect();
     assert!(distinct.len() > 10, "the scene should give many angles");
     let (truth, back) = maps_and_reconstruction(&ds, &model);
     let psnr = psnr_paper(&truth, &back);

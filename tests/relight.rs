@@ -20,7 +20,10 @@ fn run(args: &[&str]) -> String {
         .output()
         .expect("runs");
     let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
-    assert!(out.status.success(), "eigenlight {args:?} failed:\n{stderr}");
+    assert!(
+        out.status.success(),
+        "eigenlight {args:?} failed:\n{stderr}"
+    );
     String::from_utf8_lossy(&out.stdout).into_owned()
 }
 
@@ -52,7 +55,10 @@ fn setup(dir: &Path) -> (String, String) {
         "none",
         "--quiet",
     ]);
-    (data.to_str().unwrap().to_string(), model.to_str().unwrap().to_string())
+    (
+        data.to_str().unwrap().to_string(),
+        model.to_str().unwrap().to_string(),
+    )
 }
 
 fn read(p: &Path) -> RgbImage {
@@ -64,9 +70,22 @@ fn constant_probe_gives_the_solid_angle_weighted_sum() {
     let dir = tempfile::tempdir().unwrap();
     let (data, model) = setup(dir.path());
     let probe = dir.path().join("white.pfm");
-    write_rgb(&probe, &latlong_of(512, 256, |_| [1.0; 3]), &WriteOptions::default()).unwrap();
+    write_rgb(
+        &probe,
+        &latlong_of(512, 256, |_| [1.0; 3]),
+        &WriteOptions::default(),
+    )
+    .unwrap();
     let out = dir.path().join("out.pfm");
-    run(&["relight", &model, "--env", probe.to_str().unwrap(), "-o", out.to_str().unwrap(), "-q"]);
+    run(&[
+        "relight",
+        &model,
+        "--env",
+        probe.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+        "-q",
+    ]);
     // Σ_cells R(cell)·ΔΩ(cell) straight from the images.
     let g = grid();
     let mut want = RgbImage::new(W, H);
@@ -102,8 +121,18 @@ fn one_bright_texel_gives_the_olat_image_of_its_direction() {
     let probe_path = dir.path().join("texel.exr");
     write_rgb(&probe_path, &probe, &WriteOptions::default()).unwrap();
     let out = dir.path().join("out.exr");
-    run(&["relight", &model, "--env", probe_path.to_str().unwrap(), "-o", out.to_str().unwrap(), "-q"]);
-    let olat = Renderer::new(SceneKind::Spheres, W, H).unwrap().render(texel_dir);
+    run(&[
+        "relight",
+        &model,
+        "--env",
+        probe_path.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+        "-q",
+    ]);
+    let olat = Renderer::new(SceneKind::Spheres, W, H)
+        .unwrap()
+        .render(texel_dir);
     let psnr = psnr_paper(&olat.pixels, &read(&out).pixels);
     assert!(psnr > 30.0, "PSNR {psnr:.1} dB");
 }
@@ -125,8 +154,26 @@ fn env_rotate_equals_shifting_the_probe_columns() {
     write_rgb(&p1, &img, &WriteOptions::default()).unwrap();
     write_rgb(&p2, &shifted, &WriteOptions::default()).unwrap();
     let (o1, o2) = (dir.path().join("o1.pfm"), dir.path().join("o2.pfm"));
-    run(&["relight", &model, "--env", p1.to_str().unwrap(), "--env-rotate", "90", "-o", o1.to_str().unwrap(), "-q"]);
-    run(&["relight", &model, "--env", p2.to_str().unwrap(), "-o", o2.to_str().unwrap(), "-q"]);
+    run(&[
+        "relight",
+        &model,
+        "--env",
+        p1.to_str().unwrap(),
+        "--env-rotate",
+        "90",
+        "-o",
+        o1.to_str().unwrap(),
+        "-q",
+    ]);
+    run(&[
+        "relight",
+        &model,
+        "--env",
+        p2.to_str().unwrap(),
+        "-o",
+        o2.to_str().unwrap(),
+        "-q",
+    ]);
     let psnr = psnr_paper(&read(&o1).pixels, &read(&o2).pixels);
     assert!(psnr > 80.0, "PSNR {psnr:.1} dB");
 }
@@ -161,7 +208,10 @@ fn uncompressed_relight_matches_the_renderer_under_the_same_lights() {
     ]);
     let v: serde_json::Value = serde_json::from_str(&json).unwrap();
     let psnr_model = v["frames"][0]["psnr_eq17_db"].as_f64().unwrap();
-    assert!(psnr_model > 60.0, "lossless model vs reference: {psnr_model:.1} dB");
+    assert!(
+        psnr_model > 60.0,
+        "lossless model vs reference: {psnr_model:.1} dB"
+    );
     run(&[
         "render-olat",
         "--size",
@@ -182,7 +232,17 @@ fn relit_png_is_exposure_and_srgb_of_the_linear_result() {
     let (_, model) = setup(dir.path());
     let (exr, png) = (dir.path().join("a.exr"), dir.path().join("a.png"));
     for out in [&exr, &png] {
-        run(&["relight", &model, "--light", "0.3,-0.4,0.8", "--exposure", "1.5", "-o", out.to_str().unwrap(), "-q"]);
+        run(&[
+            "relight",
+            &model,
+            "--light",
+            "0.3,-0.4,0.8",
+            "--exposure",
+            "1.5",
+            "-o",
+            out.to_str().unwrap(),
+            "-q",
+        ]);
     }
     let linear = read(&exr);
     let encoded = read_rgb(&png, Encoding::Linear).unwrap();
@@ -191,7 +251,10 @@ fn relit_png_is_exposure_and_srgb_of_the_linear_result() {
         ..Default::default()
     };
     for (l, e) in linear.pixels.iter().zip(&encoded.pixels) {
-        assert!((display_value(*l, &opts) - e).abs() <= 0.5 / 255.0 + 1e-6, "{l} → {e}");
+        assert!(
+            (display_value(*l, &opts) - e).abs() <= 0.5 / 255.0 + 1e-6,
+            "{l} → {e}"
+        );
     }
 }
 
@@ -211,16 +274,43 @@ fn light_at_an_input_direction_gives_back_the_input_photograph() {
         write_rgb(&data.join(&name), &img, &WriteOptions::default()).unwrap();
         names.push(name);
     }
-    let lp = eigenlight::lp::format_lp(names.iter().map(String::as_str).zip(g.cells().iter().map(|c| c.direction)));
+    let lp = eigenlight::lp::format_lp(
+        names
+            .iter()
+            .map(String::as_str)
+            .zip(g.cells().iter().map(|c| c.direction)),
+    );
     std::fs::write(data.join("photos.lp"), lp).unwrap();
     let model = dir.path().join("m.safetensors");
     let p = g.len().to_string();
-    run(&["compress", data.to_str().unwrap(), "-o", model.to_str().unwrap(), "--grid", "7", "-p", &p, "--quantize", "f32", "--align", "none", "-q"]);
+    run(&[
+        "compress",
+        data.to_str().unwrap(),
+        "-o",
+        model.to_str().unwrap(),
+        "--grid",
+        "7",
+        "-p",
+        &p,
+        "--quantize",
+        "f32",
+        "--align",
+        "none",
+        "-q",
+    ]);
     let k = 5;
     let d = g.cells()[k].direction;
     let out = dir.path().join("relit.png");
     let light = format!("{},{},{}", d[0], d[1], d[2]);
-    run(&["relight", model.to_str().unwrap(), "--light", &light, "-o", out.to_str().unwrap(), "-q"]);
+    run(&[
+        "relight",
+        model.to_str().unwrap(),
+        "--light",
+        &light,
+        "-o",
+        out.to_str().unwrap(),
+        "-q",
+    ]);
     let want = read_rgb(&data.join(&names[k]), Encoding::Linear).unwrap();
     let got = read_rgb(&out, Encoding::Linear).unwrap();
     let worst = want
@@ -229,7 +319,11 @@ fn light_at_an_input_direction_gives_back_the_input_photograph() {
         .zip(&got.pixels)
         .map(|(a, b)| (a - b).abs())
         .fold(0.0f32, f32::max);
-    assert!(worst <= 1.0 / 255.0 + 1e-6, "largest difference {} codes", worst * 255.0);
+    assert!(
+        worst <= 1.0 / 255.0 + 1e-6,
+        "largest difference {} codes",
+        worst * 255.0
+    );
 }
 
 #[test]
@@ -237,18 +331,55 @@ fn sequences_and_sky_maps() {
     let dir = tempfile::tempdir().unwrap();
     let (_, model) = setup(dir.path());
     let pattern = dir.path().join("spin_##.png");
-    run(&["relight", &model, "--light", "0.5,0,0.8", "--frames", "4", "-o", pattern.to_str().unwrap(), "-q"]);
+    run(&[
+        "relight",
+        &model,
+        "--light",
+        "0.5,0,0.8",
+        "--frames",
+        "4",
+        "-o",
+        pattern.to_str().unwrap(),
+        "-q",
+    ]);
     for i in 0..4 {
         assert!(dir.path().join(format!("spin_{i:02}.png")).is_file());
     }
     let sky = dir.path().join("sky.exr");
-    run(&["sky", "-o", sky.to_str().unwrap(), "--size", "128x64", "--date", "2026-06-21", "--time", "09:00", "--latitude", "48", "-q"]);
+    run(&[
+        "sky",
+        "-o",
+        sky.to_str().unwrap(),
+        "--size",
+        "128x64",
+        "--date",
+        "2026-06-21",
+        "--time",
+        "09:00",
+        "--latitude",
+        "48",
+        "-q",
+    ]);
     let img = read(&sky);
     assert_eq!((img.width, img.height), (128, 64));
     let lapse = dir.path().join("day.exr");
     run(&[
-        "relight", &model, "--sky", "--date", "2026-06-21", "--time", "06:00", "--time-end", "18:00", "--latitude", "48",
-        "--frames", "3", "-o", lapse.to_str().unwrap(), "-q",
+        "relight",
+        &model,
+        "--sky",
+        "--date",
+        "2026-06-21",
+        "--time",
+        "06:00",
+        "--time-end",
+        "18:00",
+        "--latitude",
+        "48",
+        "--frames",
+        "3",
+        "-o",
+        lapse.to_str().unwrap(),
+        "-q",
     ]);
     let noon = read(&dir.path().join("day_0001.exr"));
     let morning = read(&dir.path().join("day_0000.exr"));

@@ -25,8 +25,9 @@ pub struct Args {
     /// Number of eigencomponents P.
     #[arg(long, short = 'p', default_value_t = 25)]
     pub components: usize,
-    /// Alignment: major-axis (the paper's) or none (plain PCA).
-    #[arg(long, default_value = "none")]
+    /// Alignment: major-axis (the paper's; the default, measured better at
+    /// P = 5 and 25) or none (plain PCA).
+    #[arg(long, default_value = "major-axis")]
     pub align: String,
     /// Alignment threshold: cells with R+G+B at least this fraction of the map's maximum.
     #[arg(long, default_value_t = eigenlight::align::DEFAULT_THRESHOLD)]

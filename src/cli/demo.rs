@@ -67,17 +67,28 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         super::render_olat::render_dataset(SceneKind::Spheres, w, h, &lights, &olat, "exr", &bars)?;
     let render_s = t.elapsed().as_secs_f64();
 
-    if !quiet {
-        eprintln!("2/3 compressing to P = {} …", args.components);
-    }
     let ds = Dataset::open(&lp, OpenOptions::default())?;
-    let opts = CompressOptions {
-        components: args.components,
-        ..Default::default()
-    };
+    let ks: Vec<usize> = [1, 5, 10, 25]
+        .into_iter()
+        .filter(|&k| k < args.components)
+        .chain([args.components])
+        .collect();
+    // One model per P, as in the paper's Table 1 (aligned coefficients are
+    // least-squares fits, so P = 5 is not the first 5 of P = 25).
+    let mut models = Vec::new();
     let t = Instant::now();
-    let model = compress(&ds, &opts, &bars)?;
+    for &k in &ks {
+        if !quiet {
+            eprintln!("2/3 compressing to P = {k} …");
+        }
+        let opts = CompressOptions {
+            components: k,
+            ..Default::default()
+        };
+        models.push(compress(&ds, &opts, &bars)?);
+    }
     let compress_s = t.elapsed().as_secs_f64();
+    let model = models.last().expect("at least one P").clone();
     let model_path = dir.join("model.safetensors");
     model.save(&model_path)?;
 
@@ -99,14 +110,12 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         ("sunset", sky(3.0, 265.0)?),
         ("light", directional),
     ];
-    let relighter = Relighter::new(&model)?;
+    let relighters = models
+        .iter()
+        .map(Relighter::new)
+        .collect::<eigenlight::Result<Vec<_>>>()?;
     let sampling = CellSampling::new(&grid, &ds.directions(), model.info.interpolation)?;
     let p = model.info.components;
-    let ks: Vec<usize> = [1, 5, 10, 25]
-        .into_iter()
-        .filter(|&k| k < p)
-        .chain([p])
-        .collect();
     let mut img = RgbImage::new(w, h);
     let mut rows = Vec::new();
     let mut pictures = Vec::new();
@@ -119,8 +128,8 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         };
         let ref_path = dir.join(format!("{name}_reference.png"));
         imageio::write_rgb(&ref_path, &reference, &write)?;
-        for &k in &ks {
-            let fps = frames_per_second(&relighter, map, k, &mut img)?;
+        for (&k, relighter) in ks.iter().zip(&relighters) {
+            let fps = frames_per_second(relighter, map, k, &mut img)?;
             let psnr = psnr_paper(&reference.pixels, &img.pixels);
             rows.push(json!({"light": name, "components": k, "fps": fps, "psnr_eq17_db": psnr}));
             if k == p {
@@ -136,6 +145,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         "lights": ds.len(),
         "model": model_path,
         "model_bytes_per_pixel": model.bytes_per_pixel(),
+        "alignment": model.info.alignment.name(),
         "seconds": {"render": render_s, "compress": compress_s, "total": t_all.elapsed().as_secs_f64()},
         "threads": rayon::current_num_threads(),
         "table": rows,
@@ -149,10 +159,11 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         return super::print_json(&summary);
     }
     println!(
-        "\nRelighting {w}×{h}, {} lights, {} bytes/pixel ({}), {} threads",
+        "\nRelighting {w}×{h}, {} lights, alignment {}, {} coefficients ({} bytes/pixel at P = {p}), {} threads",
         ds.len(),
-        model.bytes_per_pixel(),
+        model.info.alignment.name(),
         model.coefficients.quantization().name(),
+        model.bytes_per_pixel(),
         rayon::current_num_threads()
     );
     println!(

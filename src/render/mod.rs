@@ -14,7 +14,10 @@
 //! keeps a compact list of *path vertices* (position, shading normal, view
 //! direction, BRDF parameters premultiplied by the path throughput and the
 //! sub-sample weight). [`Renderer::render`] then only evaluates, per vertex,
-//! BRDF × max(0, n·l) × visibility (one shadow ray towards the light).
+//! BRDF × max(0, n·l) × visibility towards the light: a shadow ray against
+//! the objects for `spheres`; for `relief` a lookup in a shadow map that is
+//! made once per light by marching the height field along lines parallel to
+//! the light (exact to within one height-grid step, half a pixel).
 //!
 //! # Units and conventions
 //!
@@ -76,6 +79,9 @@ const MAX_SIDE: usize = 16384;
 
 /// Fixed 2×2 sub-sample offsets inside a pixel (in pixel units).
 const SUBSAMPLES: [(f64, f64); 4] = [(0.25, 0.25), (0.75, 0.25), (0.25, 0.75), (0.75, 0.75)];
+
+/// Memory for lights prepared at once by [`Renderer::render_weighted`].
+const PREPARED_BUDGET: usize = 256 << 20;
 
 /// Weight of one sub-sample in its pixel.
 const SUBSAMPLE_WEIGHT: f64 = 1.0 / SUBSAMPLES.len() as f64;
@@ -162,9 +168,14 @@ trait PathTracer: Sync {
 /// The light-dependent half of a scene: shadow rays.
 trait Occluder: Sync {
     /// What the scene precomputes once per light direction.
-    type Prepared: Sync;
+    type Prepared: Send + Sync;
     /// Prepares shadow rays towards the unit direction `light` (z > 0).
     fn prepare(&self, light: Vec3) -> Self::Prepared;
+    /// About how many bytes one prepared light holds (to bound memory when
+    /// many lights are rendered in one pass).
+    fn prepared_bytes(&self) -> usize {
+        std::mem::size_of::<Self::Prepared>()
+    }
     /// Whether the light prepared as `light` is blocked as seen from the
     /// vertex `v` (its position and normal).
     fn occluded(&self, light: &Self::Prepared, v: &Vertex) -> bool;
@@ -185,8 +196,9 @@ struct Light {
 /// Renders OLAT images of one built-in scene at one resolution.
 ///
 /// The light-independent part of every path is traced once, by
-/// [`Renderer::new`]; each [`Renderer::render`] then costs one shadow ray per
-/// stored path vertex.
+/// [`Renderer::new`]; each [`Renderer::render`] then costs one visibility
+/// test per stored path vertex. The vertices take about 64 bytes × 4
+/// sub-samples × (1 + mirror bounces) per pixel: 20 MB at 320×240.
 pub struct Renderer {
     kind: SceneKind,
     width: usize,
@@ -289,36 +301,40 @@ impl Renderer {
         }
     }
 
-    /// Evaluates every pixel under `lights`, parallel over rows.
+    /// Evaluates every pixel under `lights`, parallel over rows. Lights are
+    /// prepared in groups bounded by [`PREPARED_BUDGET`]; each pixel sums its
+    /// lights in the given order, so the result does not depend on grouping
+    /// or threads.
     fn shade_all<O: Occluder>(&self, occ: &O, lights: &[Light]) -> RgbImage {
         let mut img = RgbImage::new(self.width, self.height);
         if lights.is_empty() {
             return img;
         }
-        let prepared: Vec<O::Prepared> = lights.iter().map(|l| occ.prepare(l.dir)).collect();
         let w = self.width;
-        img.pixels
-            .par_chunks_mut(w * 3)
-            .enumerate()
-            .for_each(|(j, row)| {
+        let group = (PREPARED_BUDGET / occ.prepared_bytes().max(1)).clamp(1, 64);
+        let mut acc = vec![0.0f64; img.pixels.len()];
+        for lights in lights.chunks(group) {
+            let prepared: Vec<O::Prepared> =
+                lights.par_iter().map(|l| occ.prepare(l.dir)).collect();
+            acc.par_chunks_mut(w * 3).enumerate().for_each(|(j, row)| {
                 for (i, out) in row.chunks_exact_mut(3).enumerate() {
                     let p = j * w + i;
                     let verts = &self.vertices[self.starts[p]..self.starts[p + 1]];
-                    let mut acc = [0.0f64; 3];
                     for (light, prep) in lights.iter().zip(&prepared) {
                         let mut c = [0.0f64; 3];
                         for v in verts {
                             shade(occ, prep, v, light.dir, &mut c);
                         }
                         for k in 0..3 {
-                            acc[k] += light.weight[k] * c[k];
+                            out[k] += light.weight[k] * c[k];
                         }
-                    }
-                    for k in 0..3 {
-                        out[k] = acc[k] as f32;
                     }
                 }
             });
+        }
+        for (o, a) in img.pixels.iter_mut().zip(&acc) {
+            *o = *a as f32;
+        }
         img
     }
 }

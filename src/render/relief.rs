@@ -6,13 +6,15 @@
 //! field z = h(x, y) written once with [`Dual`] numbers, so normals come from
 //! its exact analytic gradient. Its features: a raised disc, an embossed rim,
 //! a ring of beads, a raised ring, the legends "EIGEN" and "LIGHT" in stroke
-//! letters and a faceted five-point star. Cast shadows trace the light's ray
-//! over a fine grid of the same heights (bilinear between nodes, each grid
-//! cell tested exactly), skipping empty space with a maximum mipmap.
+//! letters and a faceted five-point star. Cast shadows march a fine grid of
+//! the same heights (half a pixel, bilinear between nodes) towards the light,
+//! once per light along lines parallel to it ([`ShadowMap`]), so each pixel
+//! only looks its shadow up.
 
 use super::dual::Dual;
 use super::{PathTracer, Vertex};
 use crate::vec3::Vec3;
+use rayon::prelude::*;
 use std::f64::consts::{PI, TAU};
 
 /// Coin radius.
@@ -214,8 +216,7 @@ const BRONZE_DIFFUSE: [f64; 3] = [0.42, 0.25, 0.12];
 const BRONZE_SPEC: [f64; 3] = [0.40, 0.30, 0.20];
 const BRONZE_EXP: f64 = 40.0;
 
-/// Heights on a regular grid, bilinear in between, with the maximum of every
-/// grid cell and of every block of [`BLOCK`]² cells for skipping empty space.
+/// Heights on a regular grid, bilinear in between.
 #[derive(Debug, Clone)]
 struct HeightGrid {
     /// Nodes per side.
@@ -227,14 +228,6 @@ struct HeightGrid {
     origin: f64,
     /// Node heights, row-major (index b·n + a for node (a, b)).
     h: Vec<f32>,
-    /// Cells per side (n − 1).
-    m: usize,
-    /// Per cell (row-major, m²): the maximum of its 4 nodes.
-    cmax: Vec<f32>,
-    /// Blocks per side.
-    nb: usize,
-    /// Per block (row-major, nb²): the maximum over its cells.
-    bmax: Vec<f32>,
     /// The maximum height.
     hmax: f64,
 }
@@ -246,7 +239,6 @@ impl HeightGrid {
         let n = ((2.0 * half / (0.5 * pixel)).ceil() as usize + 1).clamp(64, 4096);
         let step = 2.0 * half / (n - 1) as f64;
         let origin = -half;
-        use rayon::prelude::*;
         let h: Vec<f32> = (0..n)
             .into_par_iter()
             .flat_map_iter(|b| {
@@ -257,33 +249,13 @@ impl HeightGrid {
                 })
             })
             .collect();
-        let m = n - 1;
-        let mut cmax = vec![0.0f32; m * m];
-        for b in 0..m {
-            for a in 0..m {
-                let i = b * n + a;
-                cmax[b * m + a] = h[i].max(h[i + 1]).max(h[i + n]).max(h[i + n + 1]);
-            }
-        }
-        let nb = m.div_ceil(BLOCK);
-        let mut bmax = vec![0.0f32; nb * nb];
-        for b in 0..m {
-            for a in 0..m {
-                let k = (b / BLOCK) * nb + a / BLOCK;
-                bmax[k] = bmax[k].max(cmax[b * m + a]);
-            }
-        }
-        let hmax = bmax.iter().fold(0.0f32, |v, &w| v.max(w)) as f64;
+        let hmax = h.iter().fold(0.0f32, |m, &v| m.max(v)) as f64;
         HeightGrid {
             n,
             step,
             inv_step: 1.0 / step,
             origin,
             h,
-            m,
-            cmax,
-            nb,
-            bmax,
             hmax,
         }
     }
@@ -304,12 +276,7 @@ impl HeightGrid {
         }
         let a = (fx as usize).min(self.n - 2);
         let b = (fy as usize).min(self.n - 2);
-        self.bilinear(a, b, fx - a as f64, fy - b as f64)
-    }
-
-    /// The bilinear patch of grid cell (a, b) at local coordinates (tx, ty).
-    #[inline]
-    fn bilinear(&self, a: usize, b: usize, tx: f64, ty: f64) -> f64 {
+        let (tx, ty) = (fx - a as f64, fy - b as f64);
         let i = b * self.n + a;
         let h00 = self.h[i] as f64;
         let h10 = self.h[i + 1] as f64;
@@ -321,127 +288,66 @@ impl HeightGrid {
     }
 }
 
-/// Grid cells per block side.
-const BLOCK: usize = 8;
+/// Shadow excess above which a point counts as shadowed (guards lit
+/// surfaces against rounding).
+const SHADOW_BIAS: f64 = 2e-5;
 
-/// A 2D digital differential analyser: the cells of a square lattice that a
-/// ray crosses, in order, found incrementally.
-struct Dda {
-    /// Current cell.
-    ix: i64,
-    iy: i64,
-    /// Steps (±1) and ray parameter at the next x / y cell boundary.
-    sx: i64,
-    sy: i64,
-    tx: f64,
-    ty: f64,
-    /// Parameter increment per cell along x / y.
-    dtx: f64,
-    dty: f64,
-}
+/// Excess stored for "nothing ahead" (any negative value would do).
+const NOTHING_AHEAD: f32 = -1.0;
 
-impl Dda {
-    /// Starts at parameter `t` on the ray, in the lattice of cell `size`
-    /// anchored at `origin`, the cell index clamped to [lo, hi] on both axes.
-    fn new(
-        ray: &ShadowRay,
-        t: f64,
-        origin: f64,
-        size: f64,
-        inv_size: f64,
-        lo: [i64; 2],
-        hi: [i64; 2],
-    ) -> Dda {
-        let axis = |p0: f64, d: f64, inv_d: f64, lo: i64, hi: i64| {
-            let p = p0 + d * t;
-            // Truncation is floor here: the argument is clamped to ≥ 0 first.
-            let i = (((p - origin) * inv_size).max(0.0) as i64).clamp(lo, hi);
-            if d > 0.0 {
-                let edge = origin + (i + 1) as f64 * size;
-                (i, 1, t + (edge - p) * inv_d, size * inv_d)
-            } else if d < 0.0 {
-                let edge = origin + i as f64 * size;
-                (i, -1, t + (edge - p) * inv_d, -size * inv_d)
-            } else {
-                (i, 0, f64::INFINITY, f64::INFINITY)
-            }
-        };
-        let (ix, sx, tx, dtx) = axis(ray.x0, ray.dx, ray.inv_dx, lo[0], hi[0]);
-        let (iy, sy, ty, dty) = axis(ray.y0, ray.dy, ray.inv_dy, lo[1], hi[1]);
-        Dda {
-            ix,
-            iy,
-            sx,
-            sy,
-            tx,
-            ty,
-            dtx,
-            dty,
-        }
-    }
-    /// Ray parameter where the current cell is left.
-    #[inline]
-    fn exit(&self) -> f64 {
-        self.tx.min(self.ty)
-    }
-    /// Moves to the next cell.
-    #[inline]
-    fn advance(&mut self) {
-        if self.tx < self.ty {
-            self.ix += self.sx;
-            self.tx += self.dtx;
-        } else {
-            self.iy += self.sy;
-            self.ty += self.dty;
-        }
-    }
-}
-
-/// A shadow ray over the height grid: horizontal unit direction (dx, dy),
-/// parameter t = horizontal distance, height z0 + slope·t.
-struct ShadowRay {
-    x0: f64,
-    y0: f64,
-    z0: f64,
+/// The shadows of one distant light, found by marching the height grid along
+/// lines parallel to the light's horizontal direction.
+///
+/// Coordinates: u along the horizontal direction towards the light, w across
+/// it. On each line (fixed w, spacing = the grid's) the heights are sampled
+/// every grid step; with G = h − slope·u, a sample is shadowed when some
+/// sample further towards the light has a larger G, i.e. the ray towards the
+/// light passes below the surface there. The map keeps that *excess*
+/// max_{u' > u} G(u') − G(u) (relative to each line's own surface, so steep
+/// slopes across the light do not shadow themselves) and a point is shadowed
+/// where the bilinear interpolation of the excess is positive. Lines cover
+/// the image only where shadows are possible: across the height grid, from
+/// where a ray from the cloth could still reach its highest point up to
+/// where it leaves the grid.
+#[derive(Debug, Clone)]
+pub(super) struct ShadowMap {
+    /// Horizontal unit direction towards the light.
     dx: f64,
     dy: f64,
-    inv_dx: f64,
-    inv_dy: f64,
-    slope: f64,
+    /// u and w of sample (0, 0), reciprocal spacing, samples per line, lines.
+    u0: f64,
+    w0: f64,
+    inv_spacing: f64,
+    nu: usize,
+    nw: usize,
+    /// Excess per sample, line by line.
+    excess: Vec<f32>,
 }
 
-impl ShadowRay {
-    /// Whether the ray passes below the bilinear patch of grid cell (a, b)
-    /// anywhere for t in [t0, t1]. Along the ray the patch is a quadratic in
-    /// t, so its difference to the (linear) ray height is tested exactly.
+impl ShadowMap {
+    /// Whether the point (x, y) is in shadow.
     #[inline]
-    fn below_patch(&self, g: &HeightGrid, a: usize, b: usize, t0: f64, t1: f64) -> bool {
-        let (ox, oy) = (g.origin + a as f64 * g.step, g.origin + b as f64 * g.step);
-        let inv = g.inv_step;
-        let f = |t: f64| {
-            let tx = (self.x0 + self.dx * t - ox) * inv;
-            let ty = (self.y0 + self.dy * t - oy) * inv;
-            g.bilinear(a, b, tx, ty) - (self.z0 + self.slope * t)
-        };
-        let (f0, fm, f1) = (f(t0), f(0.5 * (t0 + t1)), f(t1));
-        if f0 > 0.0 || f1 > 0.0 {
-            return true;
+    fn shadowed(&self, x: f64, y: f64) -> bool {
+        let u = x * self.dx + y * self.dy;
+        let w = y * self.dx - x * self.dy;
+        let fu = (u - self.u0) * self.inv_spacing;
+        let fw = (w - self.w0) * self.inv_spacing;
+        let (lu, lw) = ((self.nu - 1) as f64, (self.nw - 1) as f64);
+        if !(fu >= 0.0 && fw >= 0.0 && fu <= lu && fw <= lw) {
+            return false; // outside the lines: no blocker can reach it
         }
-        // f(s) = f0 + bs + as² on s ∈ [0, 1].
-        let qa = 2.0 * (f0 + f1 - 2.0 * fm);
-        let qb = f1 - f0 - qa;
-        if qa < 0.0 {
-            let s = -qb / (2.0 * qa);
-            if s > 0.0 && s < 1.0 && f0 + s * (qb + qa * s) > 0.0 {
-                return true;
-            }
-        }
-        false
+        let a = (fu as usize).min(self.nu - 2);
+        let b = (fw as usize).min(self.nw - 2);
+        let (tu, tw) = (fu - a as f64, fw - b as f64);
+        let i = b * self.nu + a;
+        let e = &self.excess;
+        let (e00, e10) = (e[i] as f64, e[i + 1] as f64);
+        let (e01, e11) = (e[i + self.nu] as f64, e[i + self.nu + 1] as f64);
+        let near = e00 + (e10 - e00) * tu;
+        let far = e01 + (e11 - e01) * tu;
+        near + (far - near) * tw > SHADOW_BIAS
     }
 }
-
-/// Lift of a shadow ray's origin above the grid surface.
-const SHADOW_BIAS: f64 = 2e-5;
 
 /// The `relief` scene.
 #[derive(Debug, Clone)]
@@ -473,6 +379,14 @@ impl ReliefScene {
             (0.5 * self.height - py) * self.pixel,
         )
     }
+
+    /// Half the image's world extent in x and y, plus a pixel.
+    fn half_extent(&self) -> (f64, f64) {
+        (
+            (0.5 * self.width + 1.0) * self.pixel,
+            (0.5 * self.height + 1.0) * self.pixel,
+        )
+    }
 }
 
 impl PathTracer for ReliefScene {
@@ -480,7 +394,6 @@ impl PathTracer for ReliefScene {
         let (x, y) = self.world(px, py);
         let h = height(Dual::x(x), Dual::y(y));
         let n = Vec3::new(-h.dx, -h.dy, 1.0).normalized();
-        // The grid's height, so shadow marching starts on its own surface.
         let p = Vec3::new(x, y, self.grid.at(x, y));
         let view = Vec3::new(0.0, 0.0, 1.0);
         let tp = [weight; 3];
@@ -496,134 +409,87 @@ impl PathTracer for ReliefScene {
     }
 }
 
-/// A light direction prepared for marching: horizontal unit direction,
-/// rise per unit horizontal distance, and reciprocals.
-#[derive(Debug, Clone, Copy)]
-pub(super) struct ShadowDir {
-    dx: f64,
-    dy: f64,
-    inv_dx: f64,
-    inv_dy: f64,
-    slope: f64,
-    inv_slope: f64,
-    /// The light is (numerically) straight up: no shadows.
-    zenith: bool,
-}
-
 impl super::Occluder for ReliefScene {
-    type Prepared = ShadowDir;
+    /// `None`: the light casts no shadow inside the image (it is straight
+    /// up, or no line from the image towards it meets raised ground).
+    type Prepared = Option<ShadowMap>;
 
-    fn prepare(&self, l: Vec3) -> ShadowDir {
+    fn prepare(&self, l: Vec3) -> Option<ShadowMap> {
+        let g = &self.grid;
         let lh = (l.x * l.x + l.y * l.y).sqrt();
-        let zenith = lh < 1e-9;
-        let lh = lh.max(1e-9);
+        if lh < 1e-9 || g.hmax <= 0.0 {
+            return None; // a height field cannot shadow itself from straight up
+        }
         let (dx, dy, slope) = (l.x / lh, l.y / lh, l.z / lh);
-        let inv = |v: f64| if v == 0.0 { f64::INFINITY } else { 1.0 / v };
-        ShadowDir {
+        let rot = |x: f64, y: f64| (x * dx + y * dy, y * dx - x * dy);
+        let range = |pts: [(f64, f64); 4]| {
+            pts.iter().fold(
+                [
+                    f64::INFINITY,
+                    f64::NEG_INFINITY,
+                    f64::INFINITY,
+                    f64::NEG_INFINITY,
+                ],
+                |r, &(x, y)| {
+                    let (u, w) = rot(x, y);
+                    [r[0].min(u), r[1].max(u), r[2].min(w), r[3].max(w)]
+                },
+            )
+        };
+        let (lo, hi) = g.bounds();
+        let grid_r = range([(lo, lo), (hi, lo), (lo, hi), (hi, hi)]);
+        let (ex, ey) = self.half_extent();
+        let image_r = range([(-ex, -ey), (ex, -ey), (-ex, ey), (ex, ey)]);
+        // A point further than hmax/slope before the grid cannot be reached
+        // by anything; beyond the grid nothing lies ahead.
+        let reach = g.hmax / slope;
+        let u_lo = (grid_r[0] - reach).max(image_r[0]);
+        let u_hi = grid_r[1].min(image_r[1]);
+        let w_lo = grid_r[2].max(image_r[2]);
+        let w_hi = grid_r[3].min(image_r[3]);
+        if !(u_lo < u_hi && w_lo < w_hi) {
+            return None;
+        }
+        let spacing = g.step;
+        let nu = ((u_hi - u_lo) / spacing).ceil() as usize + 2;
+        let nw = ((w_hi - w_lo) / spacing).ceil() as usize + 2;
+        let mut excess = vec![0.0f32; nu * nw];
+        excess.par_chunks_mut(nu).enumerate().for_each(|(k, line)| {
+            let w = w_lo + k as f64 * spacing;
+            let mut ahead = f64::NEG_INFINITY;
+            for (i, e) in line.iter_mut().enumerate().rev() {
+                let u = u_lo + i as f64 * spacing;
+                let gi = g.at(u * dx - w * dy, u * dy + w * dx) - slope * u;
+                *e = if ahead == f64::NEG_INFINITY {
+                    NOTHING_AHEAD
+                } else {
+                    ((ahead - gi) as f32).max(NOTHING_AHEAD)
+                };
+                ahead = ahead.max(gi);
+            }
+        });
+        Some(ShadowMap {
             dx,
             dy,
-            inv_dx: inv(dx),
-            inv_dy: inv(dy),
-            slope,
-            inv_slope: 1.0 / slope,
-            zenith,
-        }
+            u0: u_lo,
+            w0: w_lo,
+            inv_spacing: 1.0 / spacing,
+            nu,
+            nw,
+            excess,
+        })
     }
 
-    fn occluded(&self, l: &ShadowDir, v: &Vertex) -> bool {
-        self.march(l, super::to_vec(v.pos))
+    fn prepared_bytes(&self) -> usize {
+        let (ex, ey) = self.half_extent();
+        let side = (2.0 * (ex * ex + ey * ey).sqrt() / self.grid.step) as usize + 2;
+        side * side * std::mem::size_of::<f32>()
     }
-}
 
-impl ReliefScene {
-    /// Whether the ray from `pos` (on the grid surface) towards `l` passes
-    /// below the height grid anywhere.
-    fn march(&self, l: &ShadowDir, pos: Vec3) -> bool {
-        let g = &self.grid;
-        let z0 = pos.z + SHADOW_BIAS;
-        if l.zenith || z0 >= g.hmax {
-            return false; // a height field cannot shadow itself from straight up
-        }
-        let ray = ShadowRay {
-            x0: pos.x,
-            y0: pos.y,
-            z0,
-            dx: l.dx,
-            dy: l.dy,
-            inv_dx: l.inv_dx,
-            inv_dy: l.inv_dy,
-            slope: l.slope,
-        };
-        // The t range inside the grid and below its highest point.
-        let mut t_end = (g.hmax - z0) * l.inv_slope;
-        let mut t = 0.0f64;
-        let (lo, hi) = g.bounds();
-        for (o, d, inv) in [(ray.x0, ray.dx, ray.inv_dx), (ray.y0, ray.dy, ray.inv_dy)] {
-            if d == 0.0 {
-                if o < lo || o > hi {
-                    return false;
-                }
-                continue;
-            }
-            let (a, b) = ((lo - o) * inv, (hi - o) * inv);
-            let (a, b) = if a < b { (a, b) } else { (b, a) };
-            t = t.max(a);
-            t_end = t_end.min(b);
-        }
-        if t >= t_end {
-            return false;
-        }
-        // Walk the blocks the ray crosses; inside a block that rises above
-        // the ray's entry height walk its cells, skipping those lower than the
-        // ray (it only rises) and testing the others exactly.
-        let (m, nb) = (g.m as i64, g.nb as i64);
-        let bsize = g.step * BLOCK as f64;
-        let inv_bsize = 1.0 / bsize;
-        let inv_step = g.inv_step;
-        let mut blocks = Dda::new(
-            &ray,
-            t,
-            g.origin,
-            bsize,
-            inv_bsize,
-            [0, 0],
-            [nb - 1, nb - 1],
-        );
-        while t < t_end {
-            let (bx, by) = (blocks.ix, blocks.iy);
-            if bx < 0 || by < 0 || bx >= nb || by >= nb {
-                break;
-            }
-            let t_out = blocks.exit().min(t_end);
-            if ray.z0 + ray.slope * t <= g.bmax[(by * nb + bx) as usize] as f64 {
-                let b = BLOCK as i64;
-                let lo = [bx * b, by * b];
-                let hi = [(bx * b + b - 1).min(m - 1), (by * b + b - 1).min(m - 1)];
-                let mut cells = Dda::new(&ray, t, g.origin, g.step, inv_step, lo, hi);
-                let mut tc = t;
-                loop {
-                    let (cx, cy) = (cells.ix, cells.iy);
-                    if cx < lo[0] || cy < lo[1] || cx > hi[0] || cy > hi[1] {
-                        break;
-                    }
-                    let tc_out = cells.exit().min(t_out).max(tc);
-                    let k = (cy * m + cx) as usize;
-                    if ray.z0 + ray.slope * tc <= g.cmax[k] as f64
-                        && ray.below_patch(g, cx as usize, cy as usize, tc, tc_out)
-                    {
-                        return true;
-                    }
-                    if tc_out >= t_out {
-                        break;
-                    }
-                    tc = tc_out;
-                    cells.advance();
-                }
-            }
-            t = blocks.exit();
-            blocks.advance();
-        }
-        false
+    #[inline]
+    fn occluded(&self, map: &Option<ShadowMap>, v: &Vertex) -> bool {
+        map.as_ref()
+            .is_some_and(|m| m.shadowed(v.pos[0] as f64, v.pos[1] as f64))
     }
 }
 
@@ -631,16 +497,16 @@ impl ReliefScene {
 mod tests {
     use super::*;
 
-    /// Brute force: samples the ray every step/8 until it clears the grid.
-    fn reference_march(g: &HeightGrid, l: &ShadowDir, pos: Vec3) -> bool {
+    /// Brute force: samples the ray from `pos` (on the grid surface) every
+    /// step/8 until it clears the grid's highest point.
+    fn reference_march(g: &HeightGrid, l: Vec3, pos: Vec3) -> bool {
+        let lh = (l.x * l.x + l.y * l.y).sqrt();
+        let (dx, dy, slope) = (l.x / lh, l.y / lh, l.z / lh);
         let z0 = pos.z + SHADOW_BIAS;
-        if l.zenith {
-            return false;
-        }
         let dt = g.step / 8.0;
         let mut t = dt;
-        while z0 + l.slope * t < g.hmax && t < 4.0 {
-            if z0 + l.slope * t < g.at(pos.x + l.dx * t, pos.y + l.dy * t) {
+        while z0 + slope * t < g.hmax && t < 4.0 {
+            if z0 + slope * t < g.at(pos.x + dx * t, pos.y + dy * t) {
                 return true;
             }
             t += dt;
@@ -649,36 +515,49 @@ mod tests {
     }
 
     #[test]
-    fn exact_march_agrees_with_brute_force() {
+    fn shadow_map_agrees_with_brute_force_marching() {
         use crate::render::Occluder;
-        let scene = ReliefScene::new(48, 36);
+        let scene = ReliefScene::new(160, 120);
         let mut verts = Vec::new();
-        for j in 0..36 {
-            for i in 0..48 {
+        for j in (0..120).step_by(3) {
+            for i in (0..160).step_by(3) {
                 scene.trace(i as f64 + 0.3, j as f64 + 0.6, 1.0, &mut verts);
             }
         }
-        let (mut both, mut exact_only, mut pairs) = (0, 0, 0);
+        let (mut blocked, mut differ, mut pairs, mut fp) = (0, 0, 0, 0);
         for k in 0..40 {
             let e = (2.0 + 60.0 * (k as f64 / 39.0).powi(2)).to_radians();
             let a = (k as f64 * 137.5).to_radians();
-            let l = scene.prepare(Vec3::new(e.cos() * a.cos(), e.cos() * a.sin(), e.sin()));
+            let l = Vec3::new(e.cos() * a.cos(), e.cos() * a.sin(), e.sin());
+            let map = scene.prepare(l);
             for v in &verts {
-                let p = crate::render::to_vec(v.pos);
-                let (exact, brute) = (scene.march(&l, p), reference_march(&scene.grid, &l, p));
-                assert!(
-                    exact || !brute,
-                    "brute force finds a blocker the march missed at {p:?}"
-                );
-                both += usize::from(exact && brute);
-                exact_only += usize::from(exact && !brute);
+                let brute = reference_march(&scene.grid, l, crate::render::to_vec(v.pos));
+                let fast = scene.occluded(&map, v);
+                blocked += usize::from(brute);
+                if brute != fast {
+                    // Accept a difference only at a shadow boundary: within a
+                    // grid step some point gives the map's answer.
+                    let p = crate::render::to_vec(v.pos);
+                    let d = scene.grid.step;
+                    let near = (0..9).any(|q| {
+                        let (x, y) = (
+                            p.x + d * ((q % 3) as f64 - 1.0),
+                            p.y + d * ((q / 3) as f64 - 1.0),
+                        );
+                        let z = scene.grid.at(x, y);
+                        reference_march(&scene.grid, l, Vec3::new(x, y, z)) == fast
+                    });
+                    differ += usize::from(!near);
+                    fp += usize::from(fast && !brute && !near);
+                }
                 pairs += 1;
             }
         }
-        assert!(both > pairs / 50, "{both} of {pairs} blocked");
+        assert!(blocked > pairs / 50, "{blocked} of {pairs} blocked");
+        // Only shadow boundaries (within a grid step) may differ.
         assert!(
-            exact_only * 200 < pairs,
-            "{exact_only} of {pairs} only found exactly"
+            differ * 500 < blocked,
+            "{differ} of {blocked} differ ({fp} false shadows)"
         );
     }
 

@@ -492,6 +492,14 @@ impl super::Occluder for SpheresScene {
             let oc = c - o;
             let b = oc.dot(light);
             b > 0.0 && oc.dot(oc) - b * b < r2
-        }) || self.boxes.iter().any(|b| b.hit(o, light, 0.0).is_some())
+        }) || self.boxes.iter().any(|b| {
+            // Bounding sphere first: most shadow rays miss the box by far.
+            let oc = b.center - o;
+            let t = oc.dot(light);
+            let r2 = b.half.dot(b.half);
+            (t > 0.0 || oc.dot(oc) <= r2)
+                && oc.dot(oc) - t * t <= r2
+                && b.hit(o, light, 0.0).is_some()
+        })
     }
 }
