@@ -309,6 +309,7 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
             input_encoding: ds.integer_encoding,
             lights: ds.len(),
             energy: pca.energy(),
+            basis_kind: crate::model::BasisKind::Pca,
         },
         basis: pca.components.iter().flatten().map(|&v| v as f32).collect(),
         mean: pca

@@ -98,6 +98,44 @@ impl Alignment {
     }
 }
 
+/// What the basis functions are.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum BasisKind {
+    /// Eigencomponents of the reflection maps (the paper's method).
+    #[default]
+    Pca,
+    /// Polynomial texture map (Malzbender et al. 2001): 6 biquadratic terms.
+    Ptm,
+    /// Hemispherical harmonics (Gautron et al. 2004) of this order, (order+1)² terms.
+    Hsh(u8),
+    /// Real spherical harmonics of this order, (order+1)² terms.
+    Sh(u8),
+}
+
+impl BasisKind {
+    /// Name as used on the command line and in model files: pca, ptm, hsh2, sh4, ….
+    pub fn name(self) -> String {
+        match self {
+            BasisKind::Pca => "pca".into(),
+            BasisKind::Ptm => "ptm".into(),
+            BasisKind::Hsh(o) => format!("hsh{o}"),
+            BasisKind::Sh(o) => format!("sh{o}"),
+        }
+    }
+
+    /// Parses [`BasisKind::name`].
+    pub fn from_name(s: &str) -> Option<Self> {
+        let order = |rest: &str| rest.parse::<u8>().ok().filter(|o| (1..=8).contains(o));
+        match s {
+            "pca" => Some(BasisKind::Pca),
+            "ptm" => Some(BasisKind::Ptm),
+            _ if s.starts_with("hsh") => order(&s[3..]).map(BasisKind::Hsh),
+            _ if s.starts_with("sh") => order(&s[2..]).map(BasisKind::Sh),
+            _ => None,
+        }
+    }
+}
+
 /// Stored coefficients, [H, W, 3, P] in row-major order.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Coefficients {
@@ -233,6 +271,9 @@ pub struct ModelInfo {
     pub lights: usize,
     /// Fraction of variance captured by each component.
     pub energy: Vec<f64>,
+    /// What the basis functions are (PCA, or a classical RTI basis fitted
+    /// per pixel and evaluated at the cells).
+    pub basis_kind: BasisKind,
 }
 
 /// A compressed relightable image.
@@ -504,6 +545,7 @@ impl Model {
             v => return Err(bad(format!("unknown input_encoding {v:?}"))),
         };
         let lights = num("lights")?;
+        let basis_kind = named(get("basis")?, "basis", BasisKind::from_name, path)?;
         let energy: Vec<f64> = serde_json::from_str(get("energy")?)
             .map_err(|_| bad("metadata `energy` is not a list of numbers".into()))?;
         if energy.len() != p {
@@ -609,6 +651,7 @@ impl Model {
                 input_encoding,
                 lights,
                 energy,
+                basis_kind,
             },
             basis,
             mean,
@@ -664,6 +707,7 @@ pub(crate) mod tests {
                 input_encoding: Encoding::Srgb,
                 lights: n,
                 energy: vec![0.5, 0.3, 0.1, 0.05],
+                basis_kind: BasisKind::Pca,
             },
             basis,
             mean: Some(vec![0.25; n]),

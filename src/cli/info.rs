@@ -91,6 +91,7 @@ fn model_info(args: &Args, m: &Model) -> Result<()> {
             "projection": i.projection.name(),
             "cells": m.covered.len(),
             "components": i.components,
+            "basis": i.basis_kind.name(),
             "alignment": i.alignment.name(),
             "angle_bins": i.angle_bins,
             "threshold": i.threshold,
@@ -116,8 +117,9 @@ fn model_info(args: &Args, m: &Model) -> Result<()> {
         i.interpolation.name()
     );
     println!(
-        "components   P = {} ({}), {}",
+        "components   P = {} {} ({}), {}",
         i.components,
+        i.basis_kind.name(),
         if i.centred { "centred" } else { "uncentred" },
         m.coefficients.quantization().name()
     );

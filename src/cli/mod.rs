@@ -6,6 +6,7 @@ mod info;
 mod progress;
 mod relight;
 mod render_olat;
+mod web;
 
 use clap::{Parser, Subcommand, ValueEnum};
 use eigenlight::imageio::Encoding;
@@ -37,6 +38,10 @@ pub enum Command {
     /// Render the built-in scene, compress it, relight it under skies and a
     /// light, and print a Table-1-like summary (no input needed).
     Demo(demo::Args),
+    /// Export a model as a static web viewer folder (WebGL2).
+    ExportWeb(web::ExportArgs),
+    /// Serve a model's web viewer on 127.0.0.1.
+    View(web::ViewArgs),
 }
 
 /// Transfer function of 8/16-bit input images.
@@ -145,6 +150,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Relight(a) => relight::run(a, cli.quiet),
         Command::Sky(a) => relight::run_sky(a, cli.quiet),
         Command::Demo(a) => demo::run(a, cli.quiet),
+        Command::ExportWeb(a) => web::run_export(a, cli.quiet),
+        Command::View(a) => web::run_view(a, cli.quiet),
     }
 }
 
