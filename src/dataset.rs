@@ -164,6 +164,27 @@ impl Dataset {
         self.lights.is_empty()
     }
 
+    /// The dataset with only the lights at `indices` (in that order), e.g.
+    /// to fit on some lights and test on the others.
+    pub fn subset(&self, indices: &[usize]) -> Result<Dataset> {
+        if let Some(&bad) = indices.iter().find(|&&i| i >= self.len()) {
+            return Err(Error::Invalid(format!(
+                "light {bad} does not exist: the dataset has {} lights",
+                self.len()
+            )));
+        }
+        if indices.is_empty() {
+            return Err(Error::Invalid("a dataset needs at least one light".into()));
+        }
+        let lights: Vec<LightEntry> = indices.iter().map(|&i| self.lights[i].clone()).collect();
+        let duplicate_directions = lp::duplicate_directions(&lights, 1e-2f64.to_radians());
+        Ok(Dataset {
+            lights,
+            duplicate_directions,
+            ..self.clone()
+        })
+    }
+
     /// Light directions.
     pub fn directions(&self) -> Vec<[f64; 3]> {
         self.lights.iter().map(|l| l.direction).collect()

@@ -25,6 +25,7 @@ pub mod color;
 pub mod compress;
 pub mod dataset;
 pub mod error;
+pub mod eval;
 pub mod field;
 pub mod grid;
 pub mod imageio;
@@ -35,7 +36,9 @@ pub mod model;
 pub mod progress;
 pub mod relight;
 pub mod render;
+pub mod rti;
 pub mod sky;
 pub mod vec3;
+pub mod web;
 
 pub use error::{Error, Result};

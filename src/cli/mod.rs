@@ -2,6 +2,7 @@
 
 mod compress;
 mod demo;
+mod eval;
 mod info;
 mod progress;
 mod relight;
@@ -38,6 +39,9 @@ pub enum Command {
     /// Render the built-in scene, compress it, relight it under skies and a
     /// light, and print a Table-1-like summary (no input needed).
     Demo(demo::Args),
+    /// Evaluate the method against plain PCA and the RTI bases: the paper's
+    /// Table 1, leave-lights-out, a markdown report with pictures and plots.
+    Eval(eval::Args),
     /// Export a model as a static web viewer folder (WebGL2).
     ExportWeb(web::ExportArgs),
     /// Serve a model's web viewer on 127.0.0.1.
@@ -150,6 +154,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Relight(a) => relight::run(a, cli.quiet),
         Command::Sky(a) => relight::run_sky(a, cli.quiet),
         Command::Demo(a) => demo::run(a, cli.quiet),
+        Command::Eval(a) => eval::run(a, cli.quiet),
         Command::ExportWeb(a) => web::run_export(a, cli.quiet),
         Command::View(a) => web::run_view(a, cli.quiet),
     }

@@ -211,37 +211,3 @@ fn spheres_scene_is_in_frame() {
         );
     }
 }
-
-#[test]
-#[ignore]
-fn throwaway_timing() {
-    let q = 21;
-    let mut lights = Vec::new();
-    for b in 0..q {
-        for a in 0..q {
-            let x = 2.0 * (a as f64 + 0.5) / q as f64 - 1.0;
-            let y = 1.0 - 2.0 * (b as f64 + 0.5) / q as f64;
-            let r = (x * x + y * y).sqrt();
-            if r <= 1.0 {
-                let (th, ph) = (r * std::f64::consts::FRAC_PI_2, y.atan2(x));
-                lights.push([th.sin() * ph.cos(), th.sin() * ph.sin(), th.cos()]);
-            }
-        }
-    }
-    assert_eq!(lights.len(), 349);
-    let cpu = || {
-        let st = std::fs::read_to_string("/proc/self/stat").unwrap();
-        let f: Vec<String> = st[st.rfind(')').unwrap() + 2..].split_whitespace().map(String::from).collect();
-        (f[11].parse::<f64>().unwrap() + f[12].parse::<f64>().unwrap()) / 100.0
-    };
-    for kind in SceneKind::ALL {
-        let (c0, t0) = (cpu(), std::time::Instant::now());
-        let r = Renderer::new(kind, 320, 240).unwrap();
-        let tn = t0.elapsed();
-        let mut s = 0.0;
-        for l in &lights {
-            s += r.render(*l).pixels[5000];
-        }
-        println!("TIMING {}: new {:.3} s, new+349 renders {:.2} s wall, {:.2} s CPU ({s})", kind.name(), tn.as_secs_f64(), t0.elapsed().as_secs_f64(), cpu() - c0);
-    }
-}

@@ -1,0 +1,434 @@
+//! `eigenlight eval`: the paper's Table 1 and more, as a report.
+
+use super::progress::Bars;
+use anyhow::{Context, Result, bail};
+use eigenlight::dataset::Dataset;
+use eigenlight::eval::{self, BuildOptions, Series, Variant};
+use eigenlight::field::CellSampling;
+use eigenlight::grid::{HemisphereGrid, Projection};
+use eigenlight::imageio::{self, Encoding, RgbImage};
+use eigenlight::light::{EnvFormat, LightMap};
+use eigenlight::model::Quantization;
+use eigenlight::relight::{Relighter, uncompressed};
+use eigenlight::sky::{Sky, SkyParams};
+use serde_json::{Value, json};
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// The dataset: a folder holding one .lp file, or the .lp file.
+    pub dataset: PathBuf,
+    /// Lighting to relight under, several times: an HDR probe file, or
+    /// `sky:morning`, `sky:noon`, `sky:sunset`, `sky:ELEVATION,AZIMUTH`.
+    /// Default: the three built-in skies.
+    #[arg(long)]
+    pub env: Vec<String>,
+    /// Layout of probe files: auto (2:1 is lat-long), latlong, fisheye, angular, mirror-ball.
+    #[arg(long, default_value = "auto")]
+    pub env_format: String,
+    /// Numbers of components for the PCA variants.
+    #[arg(long, value_delimiter = ',', default_value = "1,2,3,5,10,25")]
+    pub components: Vec<usize>,
+    /// Variants: paper (major-axis aligned PCA), pca (plain), ptm, hsh2, hsh3, sh4.
+    #[arg(long, value_delimiter = ',', default_value = "paper,pca,ptm,hsh2,hsh3,sh4")]
+    pub variants: Vec<String>,
+    /// Leave-lights-out: hold out the lights of this .lp (matched by
+    /// direction), fit on the rest, compare relit and held-out images.
+    #[arg(long)]
+    pub holdout: Option<PathBuf>,
+    /// Leave-lights-out: hold out every N-th light.
+    #[arg(long)]
+    pub holdout_every: Option<usize>,
+    /// Grid size Q.
+    #[arg(long, default_value_t = 21)]
+    pub grid: usize,
+    /// Coefficient storage of every variant.
+    #[arg(long, default_value = "f16")]
+    pub quantize: String,
+    /// Report folder (report.md, results.json, pictures, plots).
+    #[arg(short, long, default_value = "eval-report")]
+    pub output: PathBuf,
+    /// Report title.
+    #[arg(long)]
+    pub title: Option<String>,
+    /// Memory for decoded samples, MiB.
+    #[arg(long, default_value_t = 1024)]
+    pub memory: usize,
+    /// Prefix for the links to pictures and plots in report.md (default:
+    /// relative to report.md itself), for including the report elsewhere.
+    #[arg(long, default_value = "")]
+    pub link_prefix: String,
+    /// Print the results as JSON on stdout.
+    #[arg(long)]
+    pub json: bool,
+    #[command(flatten)]
+    pub dataset_args: super::DatasetArgs,
+}
+
+/// A named lighting.
+struct Env {
+    name: String,
+    map: LightMap,
+}
+
+fn load_env(spec: &str, format: &str, grid: &HemisphereGrid) -> Result<Env> {
+    if let Some(rest) = spec.strip_prefix("sky:") {
+        let (elev, az) = match rest {
+            "morning" => (12.0, 100.0),
+            "noon" => (62.0, 180.0),
+            "sunset" => (3.0, 265.0),
+            other => {
+                let (e, a) = other
+                    .split_once(',')
+                    .with_context(|| format!("--env {spec}: use sky:morning, sky:noon, sky:sunset or sky:ELEV,AZ"))?;
+                (
+                    e.trim().parse().with_context(|| format!("--env {spec}: {e:?} is not a number"))?,
+                    a.trim().parse().with_context(|| format!("--env {spec}: {a:?} is not a number"))?,
+                )
+            }
+        };
+        let sky = Sky::new(SkyParams::new(elev, az, 3.0)?);
+        return Ok(Env {
+            name: rest.replace(',', "_"),
+            map: LightMap::from_sky(grid, &sky, 0.0),
+        });
+    }
+    let path = Path::new(spec);
+    let img = imageio::read_rgb(path, Encoding::Linear).with_context(|| format!("cannot read probe {spec}"))?;
+    let f = if format == "auto" {
+        EnvFormat::guess(img.width, img.height)
+            .with_context(|| format!("{spec}: a square probe needs --env-format fisheye, angular or mirror-ball"))?
+    } else {
+        EnvFormat::from_name(format).with_context(|| format!("unknown --env-format {format:?}"))?
+    };
+    let (map, _) = LightMap::from_probe(grid, &img, f, 0.0, path)?;
+    let name = path.file_stem().unwrap_or_default().to_string_lossy().into_owned();
+    Ok(Env { name, map })
+}
+
+fn write_png(path: &Path, img: &RgbImage, reference: &RgbImage) -> Result<()> {
+    imageio::write_rgb(path, img, &eval::display_options(reference))
+        .with_context(|| format!("cannot write {}", path.display()))
+}
+
+pub fn run(args: Args, quiet: bool) -> Result<()> {
+    let variants: Vec<Variant> = args
+        .variants
+        .iter()
+        .map(|v| {
+            Variant::from_name(v.trim()).with_context(|| {
+                format!("unknown variant {v:?}: use paper, pca, ptm, hsh2, hsh3, sh4")
+            })
+        })
+        .collect::<Result<_>>()?;
+    let quantization = Quantization::from_name(&args.quantize)
+        .with_context(|| format!("unknown --quantize {:?}: use f32, f16 or u8", args.quantize))?;
+    let grid = HemisphereGrid::new(args.grid, Projection::Equidistant)?;
+    if let Some(&bad) = args.components.iter().find(|&&p| p == 0 || p > grid.len()) {
+        bail!("--components {bad}: use 1 to {} (the grid's cells)", grid.len());
+    }
+    let ds_all = args.dataset_args.open(&args.dataset, quiet || args.json)?;
+    // Leave-lights-out split.
+    let held: Vec<usize> = match (&args.holdout, args.holdout_every) {
+        (Some(_), Some(_)) => bail!("give --holdout or --holdout-every, not both"),
+        (Some(lp), None) => {
+            let f = eigenlight::lp::read_lp(lp, eigenlight::lp::BelowHorizon::Error)?;
+            f.lights
+                .iter()
+                .map(|l| {
+                    ds_all
+                        .lights
+                        .iter()
+                        .position(|d| eigenlight::grid::angle_between(d.direction, l.direction) < 1e-4)
+                        .with_context(|| {
+                            format!("{}:{}: no light of the dataset has this direction", lp.display(), l.line)
+                        })
+                })
+                .collect::<Result<_>>()?
+        }
+        (None, Some(n)) => eval::holdout_every(ds_all.len(), n)?,
+        (None, None) => Vec::new(),
+    };
+    let train: Vec<usize> = (0..ds_all.len()).filter(|i| !held.contains(i)).collect();
+    let ds: Dataset = if held.is_empty() { ds_all.clone() } else { ds_all.subset(&train)? };
+    let env_specs: Vec<String> = if args.env.is_empty() {
+        ["sky:morning", "sky:noon", "sky:sunset"].map(String::from).to_vec()
+    } else {
+        args.env.clone()
+    };
+    let envs: Vec<Env> = env_specs
+        .iter()
+        .map(|s| load_env(s, &args.env_format, &grid))
+        .collect::<Result<_>>()?;
+    std::fs::create_dir_all(&args.output).with_context(|| format!("cannot create {}", args.output.display()))?;
+    let pics = args.output.join("pictures");
+    std::fs::create_dir_all(&pics)?;
+    let bars = Bars::new(quiet);
+    let opts = BuildOptions {
+        q: args.grid,
+        projection: Projection::Equidistant,
+        quantization,
+        memory_budget: args.memory.max(1) << 20,
+    };
+
+    // References: the uncompressed relighting of the fitted lights.
+    let sampling = CellSampling::new(&grid, &ds.directions(), eigenlight::field::Interpolation::Auto)?;
+    let references: Vec<RgbImage> = envs
+        .iter()
+        .map(|e| uncompressed(&ds, &sampling, &e.map, &bars))
+        .collect::<eigenlight::Result<_>>()?;
+    for (e, r) in envs.iter().zip(&references) {
+        write_png(&pics.join(format!("{}_reference.png", e.name)), r, r)?;
+    }
+    let held_images: Vec<RgbImage> = held
+        .iter()
+        .map(|&i| ds_all.read_image(i))
+        .collect::<eigenlight::Result<_>>()?;
+
+    let mut rows: Vec<Value> = Vec::new();
+    for &v in &variants {
+        let ps: Vec<usize> = match v.fixed_terms() {
+            Some(j) => vec![j],
+            None => args.components.clone(),
+        };
+        let max_p = *ps.iter().max().expect("components given");
+        for &p in &ps {
+            if !quiet {
+                eprintln!("{} P = {p} …", v.name());
+            }
+            let model = eval::build(&ds, v, p, &opts, &bars)
+                .with_context(|| format!("variant {} with P = {p}", v.name()))?;
+            let relighter = Relighter::new(&model)?;
+            let k = model.info.components;
+            let mut per_env = Vec::new();
+            for (ei, (e, reference)) in envs.iter().zip(&references).enumerate() {
+                let (fps, img) = eval::time_relight(&relighter, &e.map, k)?;
+                let s = eval::score(reference, &img);
+                if p == max_p && (ei == 0 || v == (Variant::Pca { aligned: true })) {
+                    write_png(&pics.join(format!("{}_{}.png", e.name, v.name())), &img, reference)?;
+                    let heat = eval::heat_map(reference, &img);
+                    imageio::write_rgb(
+                        &pics.join(format!("{}_{}_error.png", e.name, v.name())),
+                        &heat,
+                        &imageio::WriteOptions {
+                            encoding: Encoding::Linear,
+                            ..Default::default()
+                        },
+                    )?;
+                }
+                per_env.push(json!({"env": e.name, "fps": fps, "psnr_eq17_db": s.psnr_eq17, "psnr_db": s.psnr, "ssim": s.ssim}));
+            }
+            let mut holdout = Value::Null;
+            if !held.is_empty() {
+                let mut scores = Vec::new();
+                for (&i, truth) in held.iter().zip(&held_images) {
+                    let mut map = LightMap::zero(grid.len());
+                    map.add_directional(&grid, ds_all.lights[i].direction, [1.0; 3], 0.0);
+                    let img = relighter.render(&map, k)?;
+                    scores.push(eval::score(truth, &img));
+                }
+                let n = scores.len() as f64;
+                holdout = json!({
+                    "lights": held.len(),
+                    "psnr_eq17_db": scores.iter().map(|s| s.psnr_eq17).sum::<f64>() / n,
+                    "psnr_db": scores.iter().map(|s| s.psnr).sum::<f64>() / n,
+                    "ssim": scores.iter().map(|s| s.ssim).sum::<f64>() / n,
+                });
+            }
+            rows.push(json!({
+                "variant": v.name(),
+                "components": k,
+                "bytes_per_pixel": model.bytes_per_pixel(),
+                "envs": per_env,
+                "holdout": holdout,
+            }));
+        }
+    }
+
+    // Plots.
+    let mean_psnr = |r: &Value| -> f64 {
+        let e = r["envs"].as_array().map(Vec::as_slice).unwrap_or(&[]);
+        e.iter().filter_map(|x| x["psnr_eq17_db"].as_f64()).sum::<f64>() / e.len().max(1) as f64
+    };
+    let series = |x: &dyn Fn(&Value) -> f64, y: &dyn Fn(&Value) -> f64| -> Vec<Series> {
+        variants
+            .iter()
+            .map(|v| Series {
+                name: v.name(),
+                points: rows.iter().filter(|r| r["variant"] == v.name().as_str()).map(|r| (x(r), y(r))).collect(),
+            })
+            .collect()
+    };
+    let p_of = |r: &Value| r["components"].as_f64().unwrap_or(0.0);
+    let bytes_of = |r: &Value| r["bytes_per_pixel"].as_f64().unwrap_or(0.0);
+    eval::plot_svg(
+        &args.output.join("psnr_vs_components.svg"),
+        "PSNR (eq. 17, mean over the lightings) against components",
+        "components P (per colour channel)",
+        "PSNR [dB]",
+        &series(&p_of, &mean_psnr),
+        true,
+    )?;
+    eval::plot_svg(
+        &args.output.join("psnr_vs_bytes.svg"),
+        "PSNR (eq. 17, mean over the lightings) against stored bytes per pixel",
+        "bytes per pixel",
+        "PSNR [dB]",
+        &series(&bytes_of, &mean_psnr),
+        true,
+    )?;
+    if !held.is_empty() {
+        let h = |r: &Value| r["holdout"]["psnr_eq17_db"].as_f64().unwrap_or(f64::NAN);
+        eval::plot_svg(
+            &args.output.join("holdout_psnr.svg"),
+            "Leave-lights-out PSNR (eq. 17) against stored bytes per pixel",
+            "bytes per pixel",
+            "PSNR [dB]",
+            &series(&bytes_of, &h),
+            true,
+        )?;
+    }
+
+    let results = json!({
+        "dataset": ds_all.lp_path,
+        "width": ds.width, "height": ds.height,
+        "lights_fitted": ds.len(), "lights_held_out": held.len(),
+        "grid": args.grid, "quantization": quantization.name(),
+        "threads": rayon::current_num_threads(),
+        "envs": envs.iter().map(|e| e.name.clone()).collect::<Vec<_>>(),
+        "rows": rows,
+    });
+    eigenlight::atomic::write_bytes_atomic(
+        &args.output.join("results.json"),
+        serde_json::to_string_pretty(&results)?.as_bytes(),
+    )?;
+    let md = markdown(&args, &results, &envs, &variants, !held.is_empty());
+    eigenlight::atomic::write_bytes_atomic(&args.output.join("report.md"), md.as_bytes())?;
+    if args.json {
+        return super::print_json(&results);
+    }
+    print!("{}", table_text(&results, &envs));
+    if !quiet {
+        eprintln!("report: {}", args.output.join("report.md").display());
+    }
+    Ok(())
+}
+
+fn table_text(results: &Value, envs: &[Env]) -> String {
+    let mut s = String::new();
+    let _ = write!(s, "{:<8} {:>4} {:>9} {:>8}", "variant", "P", "bytes/px", "fps");
+    for e in envs {
+        let _ = write!(s, " {:>12}", e.name);
+    }
+    let _ = writeln!(s, " {:>10}", "held-out");
+    for r in results["rows"].as_array().into_iter().flatten() {
+        let _ = write!(
+            s,
+            "{:<8} {:>4} {:>9} {:>8.0}",
+            r["variant"].as_str().unwrap_or(""),
+            r["components"].as_u64().unwrap_or(0),
+            r["bytes_per_pixel"].as_f64().unwrap_or(0.0),
+            r["envs"][0]["fps"].as_f64().unwrap_or(0.0)
+        );
+        for e in r["envs"].as_array().into_iter().flatten() {
+            let _ = write!(s, " {:>9.2} dB", e["psnr_eq17_db"].as_f64().unwrap_or(f64::NAN));
+        }
+        match r["holdout"]["psnr_eq17_db"].as_f64() {
+            Some(h) => {
+                let _ = writeln!(s, " {h:>7.2} dB");
+            }
+            None => {
+                let _ = writeln!(s, " {:>10}", "-");
+            }
+        }
+    }
+    s
+}
+
+fn markdown(args: &Args, results: &Value, envs: &[Env], variants: &[Variant], holdout: bool) -> String {
+    let mut s = String::new();
+    let title = args.title.clone().unwrap_or_else(|| "eigenlight evaluation".into());
+    let _ = writeln!(s, "## {title}\n");
+    let _ = writeln!(
+        s,
+        "Dataset `{}`: {}×{}, {} lights fitted{}; grid Q = {}; coefficients {}; {} threads. \
+         PSNR is the paper's eq. 17 (MAX of the reference, squared error summed over the three \
+         channels per pixel) against the uncompressed relighting of the same data; SSIM is on the \
+         tone-mapped luminance. Frames per second: eigen-numbers + per-pixel sum, median frame.\n",
+        results["dataset"].as_str().unwrap_or(""),
+        results["width"],
+        results["height"],
+        results["lights_fitted"],
+        if holdout {
+            format!(", {} held out", results["lights_held_out"])
+        } else {
+            String::new()
+        },
+        results["grid"],
+        results["quantization"].as_str().unwrap_or(""),
+        results["threads"]
+    );
+    let _ = write!(s, "| variant | P | bytes/pixel | fps |");
+    for e in envs {
+        let _ = write!(s, " PSNR {} | SSIM {} |", e.name, e.name);
+    }
+    if holdout {
+        let _ = write!(s, " held-out PSNR | held-out SSIM |");
+    }
+    let _ = writeln!(s);
+    let cols = 4 + 2 * envs.len() + if holdout { 2 } else { 0 };
+    let _ = writeln!(s, "|{}", "---|".repeat(cols));
+    for r in results["rows"].as_array().into_iter().flatten() {
+        let _ = write!(
+            s,
+            "| {} | {} | {} | {:.0} |",
+            r["variant"].as_str().unwrap_or(""),
+            r["components"],
+            r["bytes_per_pixel"],
+            r["envs"][0]["fps"].as_f64().unwrap_or(0.0)
+        );
+        for e in r["envs"].as_array().into_iter().flatten() {
+            let _ = write!(
+                s,
+                " {:.2} dB | {:.4} |",
+                e["psnr_eq17_db"].as_f64().unwrap_or(f64::NAN),
+                e["ssim"].as_f64().unwrap_or(f64::NAN)
+            );
+        }
+        if holdout {
+            let _ = write!(
+                s,
+                " {:.2} dB | {:.4} |",
+                r["holdout"]["psnr_eq17_db"].as_f64().unwrap_or(f64::NAN),
+                r["holdout"]["ssim"].as_f64().unwrap_or(f64::NAN)
+            );
+        }
+        let _ = writeln!(s);
+    }
+    let dir = args.link_prefix.trim_end_matches('/');
+    let dir = if dir.is_empty() { ".".to_string() } else { dir.to_string() };
+    let _ = writeln!(
+        s,
+        "\n![PSNR against components]({dir}/psnr_vs_components.svg)\n![PSNR against bytes per pixel]({dir}/psnr_vs_bytes.svg)\n"
+    );
+    if holdout {
+        let _ = writeln!(s, "![Leave-lights-out PSNR]({dir}/holdout_psnr.svg)\n");
+    }
+    if let Some(e0) = envs.first() {
+        let _ = writeln!(
+            s,
+            "Under `{}` (left to right: uncompressed reference, relit, error ×10 of the 99th-percentile luminance):\n",
+            e0.name
+        );
+        for v in variants {
+            let n = v.name();
+            let _ = writeln!(
+                s,
+                "{n}: ![reference]({dir}/pictures/{e}_reference.png) ![{n}]({dir}/pictures/{e}_{n}.png) ![error]({dir}/pictures/{e}_{n}_error.png)\n",
+                e = e0.name
+            );
+        }
+    }
+    s
+}

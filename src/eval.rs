@@ -1,0 +1,319 @@
+//! Evaluation: variants of the method on the same data, scored against the
+//! uncompressed relighting, with pictures and plots.
+//!
+//! Every variant is a [`Model`] and is relit through the same light-map
+//! machinery ([`Relighter`]), so the numbers compare methods, not code paths.
+
+use crate::color::{auto_exposure_ev, luminance};
+use crate::compress::{CompressOptions, compress};
+use crate::dataset::Dataset;
+use crate::grid::Projection;
+use crate::imageio::{Encoding, RgbImage, ToneMap, WriteOptions, display_value};
+use crate::light::LightMap;
+use crate::metrics;
+use crate::model::{Alignment, BasisKind, Model, Quantization};
+use crate::progress::Progress;
+use crate::relight::Relighter;
+use crate::{Error, Result};
+use std::path::Path;
+use std::time::Instant;
+
+/// A method under evaluation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Variant {
+    /// PCA of the reflection maps, with or without the paper's major-axis alignment.
+    Pca {
+        /// Major-axis alignment (the paper's method) or plain PCA.
+        aligned: bool,
+    },
+    /// A classical RTI basis fitted per pixel (PTM, HSH, SH).
+    Rti(BasisKind),
+}
+
+impl Variant {
+    /// Name in reports and on the command line: `paper` (aligned PCA),
+    /// `pca` (plain), `ptm`, `hsh2`, `hsh3`, `sh4`.
+    pub fn name(self) -> String {
+        match self {
+            Variant::Pca { aligned: true } => "paper".into(),
+            Variant::Pca { aligned: false } => "pca".into(),
+            Variant::Rti(k) => k.name(),
+        }
+    }
+
+    /// Parses [`Variant::name`].
+    pub fn from_name(s: &str) -> Option<Self> {
+        match s {
+            "paper" | "aligned" | "major-axis" => Some(Variant::Pca { aligned: true }),
+            "pca" | "plain" => Some(Variant::Pca { aligned: false }),
+            _ => match BasisKind::from_name(s)? {
+                BasisKind::Pca => Some(Variant::Pca { aligned: false }),
+                k => Some(Variant::Rti(k)),
+            },
+        }
+    }
+
+    /// Whether the number of components is free (PCA) or fixed by the basis.
+    pub fn fixed_terms(self) -> Option<usize> {
+        match self {
+            Variant::Pca { .. } => None,
+            Variant::Rti(k) => Some(crate::rti::terms(k)),
+        }
+    }
+}
+
+/// Settings shared by the variants.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BuildOptions {
+    /// Grid size Q.
+    pub q: usize,
+    /// Grid projection.
+    pub projection: Projection,
+    /// Coefficient storage.
+    pub quantization: Quantization,
+    /// Memory for decoded samples.
+    pub memory_budget: usize,
+}
+
+/// Builds the model of `variant` with `p` components (ignored for fixed bases).
+pub fn build(ds: &Dataset, variant: Variant, p: usize, o: &BuildOptions, progress: &dyn Progress) -> Result<Model> {
+    match variant {
+        Variant::Pca { aligned } => compress(
+            ds,
+            &CompressOptions {
+                q: o.q,
+                projection: o.projection,
+                components: p,
+                alignment: if aligned { Alignment::MajorAxis } else { Alignment::None },
+                quantization: o.quantization,
+                memory_budget: o.memory_budget,
+                ..Default::default()
+            },
+            progress,
+        ),
+        Variant::Rti(kind) => crate::rti::fit(ds, kind, o.q, o.projection, o.quantization, o.memory_budget, progress),
+    }
+}
+
+/// Image quality of a relit image against its reference.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Score {
+    /// The paper's PSNR (eq. 17–18), dB.
+    pub psnr_eq17: f64,
+    /// Conventional PSNR (MSE per sample), dB.
+    pub psnr: f64,
+    /// SSIM of the tone-mapped luminance.
+    pub ssim: f64,
+}
+
+/// The display mapping used for SSIM and pictures: exposure from the
+/// reference (its 99th percentile of luminance to 0.8), clamp, sRGB.
+pub fn display_options(reference: &RgbImage) -> WriteOptions {
+    WriteOptions {
+        exposure_ev: auto_exposure_ev(&reference.pixels),
+        tonemap: ToneMap::Clamp,
+        encoding: Encoding::Srgb,
+    }
+}
+
+/// Scores `test` against `reference`.
+pub fn score(reference: &RgbImage, test: &RgbImage) -> Score {
+    let opts = display_options(reference);
+    let tone = |img: &RgbImage| -> Vec<f32> {
+        img.pixels
+            .chunks_exact(3)
+            .map(|p| luminance(&[display_value(p[0], &opts), display_value(p[1], &opts), display_value(p[2], &opts)]))
+            .collect()
+    };
+    Score {
+        psnr_eq17: metrics::psnr_paper(&reference.pixels, &test.pixels),
+        psnr: metrics::psnr(&reference.pixels, &test.pixels),
+        ssim: metrics::ssim(&tone(reference), &tone(test), reference.width, reference.height),
+    }
+}
+
+/// Frames per second of relighting (eigen-numbers + per-pixel sum), the
+/// median of several timed frames; also returns the last image.
+pub fn time_relight(r: &Relighter, light: &LightMap, k: usize) -> Result<(f64, RgbImage)> {
+    let mut img = RgbImage::new(r.width(), r.height());
+    let mut times = Vec::new();
+    let start = Instant::now();
+    while times.len() < 5 || (start.elapsed().as_secs_f64() < 0.2 && times.len() < 200) {
+        let t = Instant::now();
+        let e = r.eigen_numbers(light, k)?;
+        r.render_into(&e, &mut img.pixels);
+        times.push(t.elapsed().as_secs_f64());
+    }
+    times.sort_by(f64::total_cmp);
+    Ok((1.0 / times[times.len() / 2].max(1e-9), img))
+}
+
+/// An error heat map: |test − reference| in luminance, scaled so that 10 %
+/// of the reference's 99th-percentile luminance is full scale, black → red →
+/// yellow → white.
+pub fn heat_map(reference: &RgbImage, test: &RgbImage) -> RgbImage {
+    let scale = 0.8 / 2f32.powf(auto_exposure_ev(&reference.pixels)) * 0.1;
+    let mut out = RgbImage::new(reference.width, reference.height);
+    for ((o, a), b) in out
+        .pixels
+        .chunks_exact_mut(3)
+        .zip(reference.pixels.chunks_exact(3))
+        .zip(test.pixels.chunks_exact(3))
+    {
+        let e = ((luminance(a) - luminance(b)).abs() / scale.max(1e-12)).clamp(0.0, 1.0);
+        o.copy_from_slice(&[(3.0 * e).min(1.0), (3.0 * e - 1.0).clamp(0.0, 1.0), (3.0 * e - 2.0).clamp(0.0, 1.0)]);
+    }
+    out
+}
+
+/// Light indices held out for a leave-lights-out test: every `every`-th
+/// light, starting with the second, so the first light stays in the fit.
+pub fn holdout_every(lights: usize, every: usize) -> Result<Vec<usize>> {
+    if every < 2 {
+        return Err(Error::Invalid(format!(
+            "--holdout-every {every}: use 2 or more (every N-th light is held out)"
+        )));
+    }
+    let held: Vec<usize> = (1..lights).step_by(every).collect();
+    if held.is_empty() {
+        return Err(Error::Invalid(format!(
+            "--holdout-every {every} holds out no light of {lights}"
+        )));
+    }
+    Ok(held)
+}
+
+/// One line of a plot.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Series {
+    /// Legend entry.
+    pub name: String,
+    /// (x, y) points, drawn in order.
+    pub points: Vec<(f64, f64)>,
+}
+
+/// Draws `series` as lines with markers into an SVG file (atomic write).
+pub fn plot_svg(path: &Path, title: &str, x_label: &str, y_label: &str, series: &[Series], log_x: bool) -> Result<()> {
+    use plotters::prelude::*;
+    let pts: Vec<(f64, f64)> = series
+        .iter()
+        .flat_map(|s| s.points.iter().copied())
+        .filter(|p| p.0.is_finite() && p.1.is_finite())
+        .collect();
+    if pts.is_empty() {
+        return Err(Error::Invalid(format!("nothing to plot in {}", path.display())));
+    }
+    let (mut x0, mut x1, mut y0, mut y1) = pts.iter().fold(
+        (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY),
+        |(a, b, c, d), p| (a.min(p.0), b.max(p.0), c.min(p.1), d.max(p.1)),
+    );
+    if x1 <= x0 {
+        x1 = x0 + 1.0;
+    }
+    let pad = ((y1 - y0) * 0.08).max(0.5);
+    y0 -= pad;
+    y1 += pad;
+    if log_x {
+        x0 = x0.max(1e-3);
+    }
+    let mut svg = String::new();
+    {
+        let root = SVGBackend::with_string(&mut svg, (720, 460)).into_drawing_area();
+        let err = |e: &dyn std::fmt::Display| Error::Invalid(format!("plot {}: {e}", path.display()));
+        root.fill(&WHITE).map_err(|e| err(&e))?;
+        let colors = [
+            RGBColor(31, 119, 180),
+            RGBColor(214, 39, 40),
+            RGBColor(44, 160, 44),
+            RGBColor(148, 103, 189),
+            RGBColor(255, 127, 14),
+            RGBColor(140, 86, 75),
+            RGBColor(23, 190, 207),
+        ];
+        macro_rules! draw {
+            ($chart:expr) => {{
+                let mut chart = $chart;
+                chart
+                    .configure_mesh()
+                    .x_desc(x_label)
+                    .y_desc(y_label)
+                    .draw()
+                    .map_err(|e| err(&e))?;
+                for (i, s) in series.iter().enumerate() {
+                    let c = colors[i % colors.len()];
+                    let p: Vec<(f64, f64)> = s.points.iter().copied().filter(|p| p.1.is_finite()).collect();
+                    chart
+                        .draw_series(LineSeries::new(p.clone(), c.stroke_width(2)))
+                        .map_err(|e| err(&e))?
+                        .label(s.name.clone())
+                        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2)));
+                    chart
+                        .draw_series(p.iter().map(|&q| Circle::new(q, 3, c.filled())))
+                        .map_err(|e| err(&e))?;
+                }
+                chart
+                    .configure_series_labels()
+                    .background_style(WHITE.mix(0.85))
+                    .border_style(BLACK)
+                    .position(SeriesLabelPosition::LowerRight)
+                    .draw()
+                    .map_err(|e| err(&e))?;
+            }};
+        }
+        let mut builder = ChartBuilder::on(&root);
+        builder
+            .caption(title, ("sans-serif", 20))
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(56);
+        if log_x {
+            draw!(builder.build_cartesian_2d((x0 * 0.8..x1 * 1.25).log_scale(), y0..y1).map_err(|e| err(&e))?);
+        } else {
+            draw!(builder.build_cartesian_2d(x0..x1, y0..y1).map_err(|e| err(&e))?);
+        }
+        root.present().map_err(|e| err(&e))?;
+    }
+    crate::atomic::write_bytes_atomic(path, svg.as_bytes())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn variant_names_round_trip() {
+        for n in ["paper", "pca", "ptm", "hsh2", "hsh3", "sh4"] {
+            assert_eq!(Variant::from_name(n).unwrap().name(), n);
+        }
+        assert!(Variant::from_name("jpeg").is_none());
+    }
+
+    #[test]
+    fn holdout_takes_every_nth_but_the_first() {
+        assert_eq!(holdout_every(10, 3).unwrap(), vec![1, 4, 7]);
+        assert!(holdout_every(10, 1).is_err());
+    }
+
+    #[test]
+    fn score_of_identical_images_is_perfect() {
+        let mut img = RgbImage::new(16, 16);
+        img.pixels.iter_mut().enumerate().for_each(|(i, v)| *v = (i % 7) as f32 * 0.1);
+        let s = score(&img, &img);
+        assert!(s.psnr.is_infinite() && (s.ssim - 1.0).abs() < 1e-9);
+        let h = heat_map(&img, &img);
+        assert!(h.pixels.iter().all(|&v| v == 0.0));
+    }
+
+    #[test]
+    fn plots_are_svg() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("p.svg");
+        let s = vec![
+            Series { name: "a".into(), points: vec![(1.0, 20.0), (5.0, 30.0), (25.0, 35.0)] },
+            Series { name: "b".into(), points: vec![(6.0, 28.0)] },
+        ];
+        plot_svg(&p, "PSNR", "P", "dB", &s, true).unwrap();
+        let text = std::fs::read_to_string(&p).unwrap();
+        assert!(text.starts_with("<svg") && text.contains("PSNR"));
+    }
+}

@@ -1,0 +1,1145 @@
+//! The interactive web viewer: a model exported as a static folder that any
+//! plain static web server can serve (a WebGL2 page, its script and style,
+//! a JSON description and a few binary arrays), and the small static file
+//! server behind `eigenlight view`.
+//!
+//! # The exported folder
+//!
+//! - `index.html`, `viewer.js`, `style.css`: the page (embedded in the
+//!   binary; no CDN, no build step).
+//! - `model.json`: size, P, N, Q, projection, the grid's cells (raster row
+//!   and column, map point, direction, solid angle), the angle bins in use,
+//!   the quantisation, the input encoding, the bundled skies and the names,
+//!   types and shapes of the binary files below.
+//! - `rotated.bin` (f16 or f32): for each used angle bin (in the order of
+//!   `bins_used`) the P rotated eigencomponents and then the rotated mean,
+//!   `[slots][P + 1][N]` (the mean row is zero for an uncentred model). The
+//!   page computes the eigen-numbers from these, so it never rotates.
+//! - `coefficients.bin` (f16, or u8 codes for 8-bit models): the
+//!   coefficients as `3·G` RGBA texture layers, G = ⌈P/4⌉: layer `c·G + j`
+//!   holds, at texel (x, y), κ(c, 4j … 4j + 3) of pixel (x, y), row 0 the top
+//!   of the image, components past P zero. `[3G][H][W][4]`.
+//! - `bins.bin` (u16): every pixel's angle bin, `[H][W]` (all 0 for an
+//!   unaligned model).
+//!
+//! All binary files are little-endian. Light maps of the bundled skies are
+//! stored in the JSON as the sky without its sun (per cell RGB, integrated
+//! over the cell as [`LightMap`] holds it) plus the sun's direction and
+//! irradiance, so the page adds the sun exactly as
+//! [`LightMap::add_directional`] does, also when it turns the environment.
+
+use crate::align::{AngleBins, RotationTable};
+use crate::color::auto_exposure_ev;
+use crate::grid::HemisphereGrid;
+use crate::light::LightMap;
+use crate::model::{Coefficients, Model};
+use crate::relight::Relighter;
+use crate::sky::{Sky, SkyParams};
+use crate::{Error, Result};
+use half::f16;
+use rayon::prelude::*;
+use serde_json::json;
+use std::collections::BTreeMap;
+use std::io::{Read, Write};
+use std::net::{TcpListener, TcpStream};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::Duration;
+
+/// The page.
+pub const INDEX_HTML: &str = include_str!("../web/index.html");
+/// The page's script (WebGL2 renderer, light maps, eigen-numbers, controls).
+pub const VIEWER_JS: &str = include_str!("../web/viewer.js");
+/// The page's style sheet.
+pub const STYLE_CSS: &str = include_str!("../web/style.css");
+
+/// The `format` value of `model.json`.
+pub const WEB_FORMAT_NAME: &str = "eigenlight-web";
+/// The `format_version` of `model.json` this library writes.
+pub const WEB_FORMAT_VERSION: u32 = 1;
+
+/// Storage of the rotated components in `rotated.bin`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Precision {
+    /// 16-bit floats (half the download; about 3 significant digits).
+    #[default]
+    F16,
+    /// 32-bit floats.
+    F32,
+}
+
+impl Precision {
+    /// Name as used on the command line and in `model.json`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Precision::F16 => "f16",
+            Precision::F32 => "f32",
+        }
+    }
+}
+
+/// A procedural sky bundled with the page.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NamedSky {
+    /// Short name shown in the page and used in its URL (`?sky=noon`).
+    pub name: String,
+    /// The sky.
+    pub params: SkyParams,
+}
+
+/// The skies bundled by default: those of `eigenlight demo` (turbidity 3):
+/// morning (sun 12° high, azimuth 100°), noon (62°, 180°), sunset (3°, 265°).
+pub fn default_skies() -> Vec<NamedSky> {
+    [("morning", 12.0, 100.0), ("noon", 62.0, 180.0), ("sunset", 3.0, 265.0)]
+        .into_iter()
+        .map(|(name, elevation, azimuth)| NamedSky {
+            name: name.into(),
+            params: SkyParams {
+                sun_elevation_deg: elevation,
+                sun_azimuth_deg: azimuth,
+                turbidity: 3.0,
+            },
+        })
+        .collect()
+}
+
+/// What to export.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ExportOptions {
+    /// Storage of the rotated components.
+    pub rotated: Precision,
+    /// Skies the page offers.
+    pub skies: Vec<NamedSky>,
+    /// The model's name as the page shows it (and uses in the command line
+    /// it offers), e.g. its file name.
+    pub model_name: Option<String>,
+}
+
+impl Default for ExportOptions {
+    fn default() -> Self {
+        ExportOptions {
+            rotated: Precision::F16,
+            skies: default_skies(),
+            model_name: None,
+        }
+    }
+}
+
+/// The eigencomponents and mean rotated to every angle bin a model's pixels
+/// use, computed as [`Relighter::new`] does.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RotatedComponents {
+    /// Cells N.
+    pub cells: usize,
+    /// Components P.
+    pub components: usize,
+    /// The bins in use, ascending; a bin's index here is its *slot*.
+    pub bins_used: Vec<u16>,
+    /// Per pixel, its slot.
+    pub pixel_slot: Vec<u16>,
+    /// `[slot][P + 1][N]`: the P rotated components, then the rotated mean
+    /// (zero for an uncentred model).
+    pub data: Vec<f32>,
+}
+
+impl RotatedComponents {
+    /// Rotates `model`'s components and mean to each angle bin its pixels use.
+    pub fn new(model: &Model) -> Result<Self> {
+        let grid = model.grid()?;
+        let n = grid.len();
+        let p = model.info.components;
+        let bins = model.pixel_bins();
+        let nbins = model.info.angle_bins.max(1);
+        let mut in_use = vec![false; nbins];
+        for &b in &bins {
+            let b = b as usize;
+            if b >= nbins {
+                return Err(Error::Invalid(format!(
+                    "a pixel has angle bin {b}, the model only {nbins} bins"
+                )));
+            }
+            in_use[b] = true;
+        }
+        let bins_used: Vec<u16> = (0..nbins).filter(|&b| in_use[b]).map(|b| b as u16).collect();
+        let mut slot_of = vec![0u16; nbins];
+        for (slot, &b) in bins_used.iter().enumerate() {
+            slot_of[b as usize] = slot as u16;
+        }
+        let aligned = !model.angle_bins.is_empty();
+        let rotations = RotationTable::new(&grid, AngleBins(nbins));
+        let mean = model.mean.clone().unwrap_or_else(|| vec![0.0; n]);
+        let per_bin: Vec<Vec<f32>> = bins_used
+            .par_iter()
+            .map(|&b| {
+                let mut out = vec![0.0f32; (p + 1) * n];
+                for k in 0..=p {
+                    let src = if k < p {
+                        &model.basis[k * n..(k + 1) * n]
+                    } else {
+                        &mean[..]
+                    };
+                    let dst = &mut out[k * n..(k + 1) * n];
+                    if aligned {
+                        rotations.forward(b as usize).apply(src, dst);
+                    } else {
+                        dst.copy_from_slice(src);
+                    }
+                }
+                out
+            })
+            .collect();
+        Ok(RotatedComponents {
+            cells: n,
+            components: p,
+            pixel_slot: bins.iter().map(|&b| slot_of[b as usize]).collect(),
+            bins_used,
+            data: per_bin.concat(),
+        })
+    }
+
+    /// The rotated component `k` (k = P: the mean) of slot `slot`.
+    pub fn component(&self, slot: usize, k: usize) -> &[f32] {
+        let (n, p) = (self.cells, self.components);
+        let at = (slot * (p + 1) + k) * n;
+        &self.data[at..at + n]
+    }
+}
+
+/// The coefficients as the page's texture layers (see the module docs).
+#[derive(Debug, Clone, PartialEq)]
+pub enum CoefficientPlanes {
+    /// f16 values (from f32 and f16 models).
+    F16(Vec<f16>),
+    /// 8-bit codes with per-component scale and offset (value = offset + scale·code).
+    U8 {
+        /// Codes.
+        codes: Vec<u8>,
+        /// Per-component scale.
+        scale: Vec<f32>,
+        /// Per-component offset.
+        offset: Vec<f32>,
+    },
+}
+
+/// Groups of four components: G = ⌈P/4⌉.
+pub fn groups(p: usize) -> usize {
+    p.div_ceil(4)
+}
+
+/// Lays a model's coefficients `[H, W, 3, P]` out as `[3G][H][W][4]`.
+pub fn coefficient_planes(model: &Model) -> CoefficientPlanes {
+    let p = model.info.components;
+    let px = model.info.width * model.info.height;
+    let g = groups(p);
+    fn lay<T: Copy + Send + Sync>(src: &[T], zero: T, px: usize, p: usize, g: usize) -> Vec<T> {
+        let mut out = vec![zero; 3 * g * px * 4];
+        out.par_chunks_mut(px * 4)
+            .enumerate()
+            .for_each(|(layer, plane)| {
+                let (c, j) = (layer / g, layer % g);
+                for (i, texel) in plane.chunks_exact_mut(4).enumerate() {
+                    for (t, v) in texel.iter_mut().enumerate() {
+                        let k = 4 * j + t;
+                        if k < p {
+                            *v = src[(i * 3 + c) * p + k];
+                        }
+                    }
+                }
+            });
+        out
+    }
+    match &model.coefficients {
+        Coefficients::F32(v) => {
+            let h: Vec<f16> = v.par_iter().map(|&x| f16::from_f32(x)).collect();
+            CoefficientPlanes::F16(lay(&h, f16::ZERO, px, p, g))
+        }
+        Coefficients::F16(v) => CoefficientPlanes::F16(lay(v, f16::ZERO, px, p, g)),
+        Coefficients::U8 {
+            codes,
+            scale,
+            offset,
+        } => CoefficientPlanes::U8 {
+            codes: lay(codes, 0u8, px, p, g),
+            scale: scale.clone(),
+            offset: offset.clone(),
+        },
+    }
+}
+
+/// One file of the exported folder.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct WebFile {
+    /// Name inside the folder.
+    pub name: String,
+    /// Contents.
+    pub bytes: Vec<u8>,
+}
+
+/// A sky's light map split as the page uses it.
+struct SkyMaps {
+    /// Sky without the sun, per cell RGB.
+    sky: Vec<[f64; 3]>,
+    /// Sky and sun, as [`LightMap::from_sky`] gives it.
+    full: LightMap,
+    sun_direction: [f64; 3],
+    sun_rgb: [f32; 3],
+}
+
+fn sky_maps(grid: &HemisphereGrid, params: SkyParams) -> SkyMaps {
+    let sky = Sky::new(params);
+    let full = LightMap::from_sky(grid, &sky, 0.0);
+    let (sun_direction, sun_rgb) = sky.sun();
+    let mut sun = LightMap::zero(grid.len());
+    if sun_rgb != [0.0; 3] {
+        sun.add_directional(
+            grid,
+            sun_direction,
+            sun_rgb.map(|v| v as f64),
+            0.0,
+        );
+    }
+    let sky_only = full
+        .cells
+        .iter()
+        .zip(&sun.cells)
+        .map(|(a, b)| [0, 1, 2].map(|ch| (a[ch] - b[ch]).max(0.0)))
+        .collect();
+    SkyMaps {
+        sky: sky_only,
+        full,
+        sun_direction,
+        sun_rgb,
+    }
+}
+
+fn f32s(v: impl IntoIterator<Item = f64>) -> Vec<f32> {
+    v.into_iter().map(|x| x as f32).collect()
+}
+
+/// The exported folder's files, in memory: the page, `model.json` and the
+/// binary arrays (see the module docs).
+pub fn export_files(model: &Model, opts: &ExportOptions) -> Result<Vec<WebFile>> {
+    let i = &model.info;
+    let grid = model.grid()?;
+    let n = grid.len();
+    let p = i.components;
+    let g = groups(p);
+    let rotated = RotatedComponents::new(model)?;
+    let planes = coefficient_planes(model);
+
+    let mut names = std::collections::BTreeSet::new();
+    for s in &opts.skies {
+        let ok = !s.name.is_empty()
+            && s.name.len() <= 32
+            && s.name.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
+        if !ok || !names.insert(s.name.as_str()) {
+            return Err(Error::Invalid(format!(
+                "sky name {:?}: use a unique name of letters, digits, - and _",
+                s.name
+            )));
+        }
+    }
+    let needs_relighter = !opts.skies.is_empty();
+    let relighter = if needs_relighter {
+        Some(Relighter::new(model)?)
+    } else {
+        None
+    };
+    let skies: Vec<serde_json::Value> = opts
+        .skies
+        .iter()
+        .map(|s| -> Result<serde_json::Value> {
+            let maps = sky_maps(&grid, s.params);
+            let exposure = match &relighter {
+                Some(r) => auto_exposure_ev(&r.render(&maps.full, p)?.pixels),
+                None => 0.0,
+            };
+            Ok(json!({
+                "name": s.name,
+                "sun_elevation_deg": s.params.sun_elevation_deg,
+                "sun_azimuth_deg": s.params.sun_azimuth_deg,
+                "turbidity": s.params.turbidity,
+                "sky": f32s(maps.sky.iter().flatten().copied()),
+                "sun_direction": f32s(maps.sun_direction),
+                "sun_rgb": maps.sun_rgb,
+                "exposure_ev": exposure,
+            }))
+        })
+        .collect::<Result<_>>()?;
+
+    let cells = grid.cells();
+    let (coeff_dtype, coeff_bytes, scale, offset) = match &planes {
+        CoefficientPlanes::F16(v) => (
+            "f16",
+            v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>(),
+            None,
+            None,
+        ),
+        CoefficientPlanes::U8 {
+            codes,
+            scale,
+            offset,
+        } => ("u8", codes.clone(), Some(scale.clone()), Some(offset.clone())),
+    };
+    let rotated_bytes: Vec<u8> = match opts.rotated {
+        Precision::F16 => rotated
+            .data
+            .iter()
+            .flat_map(|&x| f16::from_f32(x).to_le_bytes())
+            .collect(),
+        Precision::F32 => rotated.data.iter().flat_map(|x| x.to_le_bytes()).collect(),
+    };
+    let bins_bytes: Vec<u8> = model
+        .pixel_bins()
+        .iter()
+        .flat_map(|b| b.to_le_bytes())
+        .collect();
+    let slots = rotated.bins_used.len();
+    let description = json!({
+        "format": WEB_FORMAT_NAME,
+        "format_version": WEB_FORMAT_VERSION,
+        "created_by": format!("eigenlight {}", env!("CARGO_PKG_VERSION")),
+        "model_name": opts.model_name,
+        "width": i.width,
+        "height": i.height,
+        "components": p,
+        "cells": n,
+        "q": i.q,
+        "projection": i.projection.name(),
+        "alignment": i.alignment.name(),
+        "angle_bins": i.angle_bins.max(1),
+        "bins_used": rotated.bins_used,
+        "centred": i.centred,
+        "basis": i.basis_kind.name(),
+        "interpolation": i.interpolation.name(),
+        "lights": i.lights,
+        "energy": i.energy,
+        "quantization": model.coefficients.quantization().name(),
+        "input_encoding": match i.input_encoding {
+            crate::imageio::Encoding::Srgb => "srgb",
+            crate::imageio::Encoding::Linear => "linear",
+        },
+        "grid": {
+            "q": i.q,
+            "projection": i.projection.name(),
+            "rows": cells.iter().map(|c| c.row).collect::<Vec<_>>(),
+            "cols": cells.iter().map(|c| c.col).collect::<Vec<_>>(),
+            "map": f32s(cells.iter().flat_map(|c| c.map)),
+            "directions": f32s(cells.iter().flat_map(|c| c.direction)),
+            "solid_angles": f32s(cells.iter().map(|c| c.solid_angle)),
+            "covered": model.covered.iter().map(|&c| c as u8).collect::<Vec<_>>(),
+        },
+        "files": {
+            "rotated": {
+                "name": "rotated.bin",
+                "dtype": opts.rotated.name(),
+                "shape": [slots, p + 1, n],
+            },
+            "coefficients": {
+                "name": "coefficients.bin",
+                "dtype": coeff_dtype,
+                "groups": g,
+                "shape": [3 * g, i.height, i.width, 4],
+                "scale": scale,
+                "offset": offset,
+            },
+            "bins": {
+                "name": "bins.bin",
+                "dtype": "u16",
+                "shape": [i.height, i.width],
+            },
+        },
+        "skies": skies,
+        "default_light": [0.5, -0.45, 0.74],
+    });
+    let json_bytes = serde_json::to_vec(&description)
+        .map_err(|e| Error::Invalid(format!("model.json: {e}")))?;
+    Ok(vec![
+        WebFile {
+            name: "index.html".into(),
+            bytes: INDEX_HTML.as_bytes().to_vec(),
+        },
+        WebFile {
+            name: "viewer.js".into(),
+            bytes: VIEWER_JS.as_bytes().to_vec(),
+        },
+        WebFile {
+            name: "style.css".into(),
+            bytes: STYLE_CSS.as_bytes().to_vec(),
+        },
+        WebFile {
+            name: "model.json".into(),
+            bytes: json_bytes,
+        },
+        WebFile {
+            name: "rotated.bin".into(),
+            bytes: rotated_bytes,
+        },
+        WebFile {
+            name: "coefficients.bin".into(),
+            bytes: coeff_bytes,
+        },
+        WebFile {
+            name: "bins.bin".into(),
+            bytes: bins_bytes,
+        },
+    ])
+}
+
+/// What [`export`] wrote.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ExportSummary {
+    /// Files written, with their sizes in bytes.
+    pub files: Vec<(PathBuf, u64)>,
+    /// Angle bins in use (rotated component sets exported).
+    pub bins_used: usize,
+}
+
+impl ExportSummary {
+    /// Bytes written in all.
+    pub fn bytes(&self) -> u64 {
+        self.files.iter().map(|f| f.1).sum()
+    }
+}
+
+/// Exports `model` into folder `dir` (created if missing), each file written
+/// atomically. Errors name the file or folder.
+pub fn export(model: &Model, dir: &Path, opts: &ExportOptions) -> Result<ExportSummary> {
+    let files = export_files(model, opts)?;
+    let bins_used = bins_in_use(model);
+    write_files(dir, &files)?;
+    Ok(ExportSummary {
+        files: files
+            .iter()
+            .map(|f| (dir.join(&f.name), f.bytes.len() as u64))
+            .collect(),
+        bins_used,
+    })
+}
+
+/// How many angle bins the pixels use (without rotating anything).
+fn bins_in_use(model: &Model) -> usize {
+    let mut seen = vec![false; model.info.angle_bins.max(1)];
+    for b in model.pixel_bins() {
+        if let Some(s) = seen.get_mut(b as usize) {
+            *s = true;
+        }
+    }
+    seen.iter().filter(|&&s| s).count()
+}
+
+/// Writes `files` into `dir` (created if missing), each atomically.
+pub fn write_files(dir: &Path, files: &[WebFile]) -> Result<()> {
+    if dir.exists() && !dir.is_dir() {
+        return Err(Error::io(
+            dir,
+            std::io::Error::new(
+                std::io::ErrorKind::AlreadyExists,
+                "exists and is not a folder; choose another output folder",
+            ),
+        ));
+    }
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    for f in files {
+        crate::atomic::write_bytes_atomic(&dir.join(&f.name), &f.bytes)?;
+    }
+    Ok(())
+}
+
+// ---------------------------------------------------------------------------
+// The static file server.
+
+/// The most bytes of a request head (request line and headers) accepted.
+pub const MAX_REQUEST_HEAD: usize = 16 * 1024;
+/// Connections served at once; more are refused with 503.
+pub const MAX_CONNECTIONS: usize = 64;
+
+/// A folder's files held in memory, as the server answers them: only these
+/// exact names are ever served.
+#[derive(Debug, Clone, Default)]
+pub struct Site {
+    files: BTreeMap<String, Vec<u8>>,
+    /// Port of a loopback bind: requests must then name a loopback `Host`
+    /// (guards against DNS rebinding).
+    loopback_port: Option<u16>,
+}
+
+impl Site {
+    /// A site of in-memory files.
+    pub fn from_files(files: Vec<WebFile>) -> Site {
+        Site {
+            files: files.into_iter().map(|f| (f.name, f.bytes)).collect(),
+            loopback_port: None,
+        }
+    }
+
+    /// Reads every regular file under `dir` (sub-folders too; links and
+    /// names that are not plain UTF-8 are left out).
+    pub fn from_dir(dir: &Path) -> Result<Site> {
+        fn walk(dir: &Path, prefix: &str, out: &mut BTreeMap<String, Vec<u8>>) -> Result<()> {
+            let entries = std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?;
+            for entry in entries {
+                let entry = entry.map_err(|e| Error::io(dir, e))?;
+                let path = entry.path();
+                let kind = entry.file_type().map_err(|e| Error::io(&path, e))?;
+                let Some(name) = entry.file_name().to_str().map(str::to_string) else {
+                    continue;
+                };
+                if name.starts_with('.') || !safe_segment(&name) {
+                    continue;
+                }
+                let rel = format!("{prefix}{name}");
+                if kind.is_dir() {
+                    walk(&path, &format!("{rel}/"), out)?;
+                } else if kind.is_file() {
+                    let bytes = std::fs::read(&path).map_err(|e| Error::io(&path, e))?;
+                    out.insert(rel, bytes);
+                }
+            }
+            Ok(())
+        }
+        let mut files = BTreeMap::new();
+        walk(dir, "", &mut files)?;
+        Ok(Site {
+            files,
+            loopback_port: None,
+        })
+    }
+
+    /// Requires a loopback `Host` header (`127.0.0.1`, `localhost`, `[::1]`,
+    /// with this port) on requests that carry one.
+    pub fn require_loopback_host(&mut self, port: u16) {
+        self.loopback_port = Some(port);
+    }
+
+    /// Names of the files served.
+    pub fn names(&self) -> impl Iterator<Item = &str> {
+        self.files.keys().map(String::as_str)
+    }
+
+    /// The answer to one request head (request line and headers, without
+    /// the body). Never panics, whatever the bytes.
+    pub fn respond(&self, head: &[u8]) -> Response<'_> {
+        let Ok(text) = std::str::from_utf8(head) else {
+            return Response::error(400, "the request is not text");
+        };
+        let mut lines = text.split('\n').map(|l| l.strip_suffix('\r').unwrap_or(l));
+        let request_line = lines.next().unwrap_or("");
+        let mut parts = request_line.split(' ');
+        let (Some(method), Some(target), Some(version), None) =
+            (parts.next(), parts.next(), parts.next(), parts.next())
+        else {
+            return Response::error(400, "malformed request line");
+        };
+        if !version.starts_with("HTTP/1.") {
+            return Response::error(505, "only HTTP/1.x is served");
+        }
+        let token = |s: &str| {
+            !s.is_empty()
+                && s.bytes()
+                    .all(|b| b.is_ascii_alphanumeric() || b"!#$%&'*+-.^_`|~".contains(&b))
+        };
+        if !token(method) {
+            return Response::error(400, "malformed method");
+        }
+        let head_only = match method {
+            "GET" => false,
+            "HEAD" => true,
+            _ => {
+                let mut r = Response::error(405, "only GET and HEAD are allowed");
+                r.allow = true;
+                return r;
+            }
+        };
+        if let Some(port) = self.loopback_port {
+            for line in lines {
+                if let Some((name, value)) = line.split_once(':')
+                    && name.trim().eq_ignore_ascii_case("host")
+                    && !loopback_host(value.trim(), port)
+                {
+                    return Response::error(403, "unexpected Host header");
+                }
+            }
+        }
+        let name = match resolve_path(target) {
+            Ok(name) => name,
+            Err(status) => return Response::error(status, "that path is not served"),
+        };
+        match self.files.get_key_value(&name) {
+            Some((name, body)) => Response {
+                status: 200,
+                content_type: content_type(name),
+                body,
+                head_only,
+                allow: false,
+            },
+            None => {
+                let mut r = Response::error(404, "no such file");
+                r.head_only = head_only;
+                r
+            }
+        }
+    }
+}
+
+fn loopback_host(value: &str, port: u16) -> bool {
+    let with_port = |h: &str| value == h || value == format!("{h}:{port}");
+    with_port("127.0.0.1") || with_port("localhost") || with_port("[::1]")
+}
+
+/// Whether one path segment may name a served file.
+fn safe_segment(s: &str) -> bool {
+    !s.is_empty()
+        && s != "."
+        && s != ".."
+        && !s.chars().any(|c| c.is_control() || matches!(c, '\\' | ':' | '/'))
+}
+
+/// The file name a request target asks for (`/` is `index.html`; query and
+/// fragment are ignored), or the status to refuse it with: 400 for a
+/// malformed target, 403 for anything that could leave the folder (`..` or
+/// `.` segments, also percent-encoded, backslashes, absolute or empty
+/// segments, drive letters, control characters).
+pub fn resolve_path(target: &str) -> std::result::Result<String, u16> {
+    let path = target.split(['?', '#']).next().unwrap_or("");
+    let Some(rest) = path.strip_prefix('/') else {
+        return Err(400); // absolute-form or garbage
+    };
+    let mut bytes = Vec::with_capacity(rest.len());
+    let raw = rest.as_bytes();
+    let mut i = 0;
+    while i < raw.len() {
+        if raw[i] == b'%' {
+            let hex = |b: u8| (b as char).to_digit(16);
+            match (raw.get(i + 1).and_then(|&b| hex(b)), raw.get(i + 2).and_then(|&b| hex(b))) {
+                (Some(a), Some(b)) => bytes.push((a * 16 + b) as u8),
+                _ => return Err(400),
+            }
+            i += 3;
+        } else {
+            bytes.push(raw[i]);
+            i += 1;
+        }
+    }
+    let decoded = String::from_utf8(bytes).map_err(|_| 400u16)?;
+    if decoded.is_empty() {
+        return Ok("index.html".into());
+    }
+    let (dir, file) = match decoded.strip_suffix('/') {
+        Some(d) => (d, "index.html"),
+        None => ("", decoded.as_str()),
+    };
+    let segments: Vec<&str> = if dir.is_empty() {
+        file.split('/').collect()
+    } else {
+        dir.split('/').chain([file]).collect()
+    };
+    if segments.iter().all(|s| safe_segment(s)) {
+        Ok(segments.join("/"))
+    } else {
+        Err(403)
+    }
+}
+
+/// Content type by file name.
+pub fn content_type(name: &str) -> &'static str {
+    let ext = name.rsplit_once('.').map(|(_, e)| e).unwrap_or("");
+    match ext.to_ascii_lowercase().as_str() {
+        "html" | "htm" => "text/html; charset=utf-8",
+        "js" | "mjs" => "text/javascript; charset=utf-8",
+        "css" => "text/css; charset=utf-8",
+        "json" => "application/json",
+        "png" => "image/png",
+        "jpg" | "jpeg" => "image/jpeg",
+        "svg" => "image/svg+xml",
+        "txt" => "text/plain; charset=utf-8",
+        _ => "application/octet-stream",
+    }
+}
+
+/// An HTTP response of the static server.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Response<'a> {
+    /// Status code.
+    pub status: u16,
+    /// `Content-Type`.
+    pub content_type: &'static str,
+    /// The body (sent for GET, left out for HEAD).
+    pub body: &'a [u8],
+    /// Whether the request was HEAD.
+    pub head_only: bool,
+    /// Whether to send `Allow: GET, HEAD` (with 405).
+    pub allow: bool,
+}
+
+impl Response<'_> {
+    fn error(status: u16, message: &'static str) -> Response<'static> {
+        Response {
+            status,
+            content_type: "text/plain; charset=utf-8",
+            body: message.as_bytes(),
+            head_only: false,
+            allow: false,
+        }
+    }
+
+    /// The status line's reason phrase.
+    pub fn reason(&self) -> &'static str {
+        match self.status {
+            200 => "OK",
+            400 => "Bad Request",
+            403 => "Forbidden",
+            404 => "Not Found",
+            405 => "Method Not Allowed",
+            408 => "Request Timeout",
+            431 => "Request Header Fields Too Large",
+            503 => "Service Unavailable",
+            505 => "HTTP Version Not Supported",
+            _ => "Error",
+        }
+    }
+
+    /// Status line and headers.
+    pub fn head(&self) -> String {
+        let mut h = format!(
+            "HTTP/1.1 {} {}\r\nContent-Type: {}\r\nContent-Length: {}\r\n\
+             Cache-Control: no-cache\r\nX-Content-Type-Options: nosniff\r\n\
+             Referrer-Policy: no-referrer\r\nConnection: close\r\n",
+            self.status,
+            self.reason(),
+            self.content_type,
+            self.body.len()
+        );
+        if self.allow {
+            h.push_str("Allow: GET, HEAD\r\n");
+        }
+        h.push_str("\r\n");
+        h
+    }
+
+    /// Writes the response.
+    pub fn write_to(&self, w: &mut dyn Write) -> std::io::Result<()> {
+        w.write_all(self.head().as_bytes())?;
+        if !self.head_only {
+            w.write_all(self.body)?;
+        }
+        w.flush()
+    }
+}
+
+/// Reads a request head (up to the blank line) from `r`: `Ok(None)` when the
+/// peer closed first, `Err(431)` when it is too long, `Err(408)` on a timeout.
+fn read_head(r: &mut dyn Read) -> std::result::Result<Option<Vec<u8>>, u16> {
+    let mut buf = Vec::with_capacity(1024);
+    let mut chunk = [0u8; 2048];
+    loop {
+        let got = match r.read(&mut chunk) {
+            Ok(0) => return if buf.is_empty() { Ok(None) } else { Err(400) },
+            Ok(n) => n,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                ) =>
+            {
+                return Err(408);
+            }
+            Err(_) => return Ok(None),
+        };
+        let from = buf.len().saturating_sub(3);
+        buf.extend_from_slice(&chunk[..got]);
+        let end = find_end(&buf[from..]).map(|e| from + e);
+        if let Some(end) = end {
+            buf.truncate(end);
+            return Ok(Some(buf));
+        }
+        if buf.len() > MAX_REQUEST_HEAD {
+            return Err(431);
+        }
+    }
+}
+
+/// The end of the head: the index after `\r\n\r\n` or `\n\n`.
+fn find_end(b: &[u8]) -> Option<usize> {
+    (0..b.len()).find_map(|i| {
+        if b[i..].starts_with(b"\r\n\r\n") {
+            Some(i + 4)
+        } else if b[i..].starts_with(b"\n\n") {
+            Some(i + 2)
+        } else {
+            None
+        }
+    })
+}
+
+/// Serves one connection: one request, one response, then close.
+pub fn handle_connection(mut stream: TcpStream, site: &Site) {
+    let _ = stream.set_read_timeout(Some(Duration::from_secs(10)));
+    let _ = stream.set_write_timeout(Some(Duration::from_secs(60)));
+    let _ = stream.set_nodelay(true);
+    let response = match read_head(&mut stream) {
+        Ok(Some(head)) => site.respond(&head),
+        Ok(None) => return,
+        Err(status) => Response::error(status, "bad request"),
+    };
+    let _ = response.write_to(&mut stream);
+    linger_close(stream);
+}
+
+/// Half-closes and drains what the client still sends (briefly), so unread
+/// request bytes do not turn the close into a reset that loses the response.
+fn linger_close(mut stream: TcpStream) {
+    let _ = stream.shutdown(std::net::Shutdown::Write);
+    let _ = stream.set_read_timeout(Some(Duration::from_millis(500)));
+    let mut sink = [0u8; 4096];
+    let mut left = 1 << 20;
+    while left > 0 {
+        match stream.read(&mut sink) {
+            Ok(0) | Err(_) => break,
+            Ok(n) => left -= n.min(left),
+        }
+    }
+}
+
+/// Serves `site` on `listener` until the process ends: a thread per
+/// connection (at most [`MAX_CONNECTIONS`] at once; beyond that 503).
+pub fn serve(listener: TcpListener, site: Arc<Site>) -> ! {
+    let active = Arc::new(AtomicUsize::new(0));
+    loop {
+        let stream = match listener.accept() {
+            Ok((s, _)) => s,
+            Err(_) => {
+                // E.g. out of file descriptors: wait instead of spinning.
+                std::thread::sleep(Duration::from_millis(50));
+                continue;
+            }
+        };
+        if active.fetch_add(1, Ordering::SeqCst) >= MAX_CONNECTIONS {
+            active.fetch_sub(1, Ordering::SeqCst);
+            let mut s = stream;
+            let _ = s.set_write_timeout(Some(Duration::from_secs(1)));
+            let _ = Response::error(503, "busy").write_to(&mut s);
+            continue;
+        }
+        let (site, active) = (site.clone(), active.clone());
+        let spawned = std::thread::Builder::new()
+            .name("eigenlight-http".into())
+            .spawn(move || {
+                handle_connection(stream, &site);
+                active.fetch_sub(1, Ordering::SeqCst);
+            });
+        if spawned.is_err() {
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::tests::tiny_model;
+    use crate::model::{Alignment, Quantization};
+
+    #[test]
+    fn paths_resolve_or_are_refused() {
+        assert_eq!(resolve_path("/").unwrap(), "index.html");
+        assert_eq!(resolve_path("/index.html?x=1#a").unwrap(), "index.html");
+        assert_eq!(resolve_path("/model.json").unwrap(), "model.json");
+        assert_eq!(resolve_path("/a%20b.txt").unwrap(), "a b.txt");
+        assert_eq!(resolve_path("/sub/").unwrap(), "sub/index.html");
+        for bad in [
+            "/../Cargo.toml",
+            "/%2e%2e/Cargo.toml",
+            "/%2E%2E/Cargo.toml",
+            "/.%2e/x",
+            "/a/../../b",
+            "/..%2fCargo.toml",
+            "/..%5cCargo.toml",
+            "/..\\Cargo.toml",
+            "//etc/passwd",
+            "/%2fetc/passwd",
+            "/C:/x",
+            "/./index.html",
+            "/a%00b",
+        ] {
+            assert_eq!(resolve_path(bad), Err(403), "{bad}");
+        }
+        for bad in ["Cargo.toml", "http://x/y", "*", "/%zz", "/%2", "/%ff"] {
+            assert_eq!(resolve_path(bad), Err(400), "{bad}");
+        }
+    }
+
+    #[test]
+    fn responses() {
+        let mut site = Site::from_files(vec![WebFile {
+            name: "index.html".into(),
+            bytes: b"<p>hi".to_vec(),
+        }]);
+        let r = site.respond(b"GET / HTTP/1.1\r\nHost: x\r\n");
+        assert_eq!((r.status, r.body), (200, &b"<p>hi"[..]));
+        assert!(r.content_type.starts_with("text/html"));
+        let r = site.respond(b"HEAD /index.html HTTP/1.0");
+        assert!(r.head_only && r.status == 200);
+        assert!(r.head().contains("Content-Length: 5\r\n"));
+        assert_eq!(site.respond(b"GET /nope HTTP/1.1").status, 404);
+        let r = site.respond(b"POST / HTTP/1.1");
+        assert!(r.status == 405 && r.head().contains("Allow: GET, HEAD"));
+        assert_eq!(site.respond(b"GET /../x HTTP/1.1").status, 403);
+        assert_eq!(site.respond(b"\xff\xfe garbage").status, 400);
+        assert_eq!(site.respond(b"GET / HTTP/2").status, 505);
+        assert_eq!(site.respond(b"").status, 400);
+        assert_eq!(site.respond(b"G(T / HTTP/1.1").status, 400);
+        site.require_loopback_host(8080);
+        assert_eq!(site.respond(b"GET / HTTP/1.1\r\nHost: evil.com\r\n").status, 403);
+        let ok = site.respond(b"GET / HTTP/1.1\r\nhost: 127.0.0.1:8080\r\n");
+        assert_eq!(ok.status, 200);
+        // Random bytes never panic.
+        let mut state = 0x9e37_79b9_7f4a_7c15u64;
+        for _ in 0..2000 {
+            let len = (state % 64) as usize;
+            let bytes: Vec<u8> = (0..len)
+                .map(|_| {
+                    state ^= state << 13;
+                    state ^= state >> 7;
+                    state ^= state << 17;
+                    b"GET /%.2e\\ HTTP/1.\r\n\xff"[(state % 22) as usize]
+                })
+                .collect();
+            let _ = site.respond(&bytes);
+        }
+    }
+
+    #[test]
+    fn head_reading() {
+        let mut r: &[u8] = b"GET / HTTP/1.1\r\nA: b\r\n\r\nbody";
+        assert_eq!(
+            read_head(&mut r).unwrap().unwrap(),
+            b"GET / HTTP/1.1\r\nA: b\r\n\r\n"
+        );
+        let mut r: &[u8] = b"";
+        assert_eq!(read_head(&mut r), Ok(None));
+        let long = vec![b'a'; MAX_REQUEST_HEAD + 10];
+        assert_eq!(read_head(&mut &long[..]), Err(431));
+        let mut r: &[u8] = b"GET / HTTP/1.1\r\n";
+        assert_eq!(read_head(&mut r), Err(400));
+    }
+
+    /// The page's per-pixel sum, done in Rust on the exported arrays, gives
+    /// the relit image of [`Relighter`] for every quantisation and alignment.
+    #[test]
+    fn exported_layout_reproduces_the_relighter() {
+        for q in [Quantization::F32, Quantization::F16, Quantization::U8] {
+            for a in [Alignment::None, Alignment::MajorAxis] {
+                let model = tiny_model(q, a);
+                let grid = model.grid().unwrap();
+                let n = grid.len();
+                let p = model.info.components;
+                let g = groups(p);
+                let (w, h) = (model.info.width, model.info.height);
+                let rot = RotatedComponents::new(&model).unwrap();
+                let planes = coefficient_planes(&model);
+                let mut light = LightMap::zero(n);
+                light.add_directional(&grid, [0.3, -0.4, 0.8], [1.0, 0.5, 0.25], 0.0);
+                light.add_directional(&grid, [-0.6, 0.1, 0.5], [0.2, 0.9, 0.4], 0.0);
+                for k in [1, p] {
+                    let want = Relighter::new(&model).unwrap().render(&light, k).unwrap();
+                    for y in 0..h {
+                        for x in 0..w {
+                            let px = y * w + x;
+                            let slot = rot.pixel_slot[px] as usize;
+                            for c in 0..3 {
+                                let plane: Vec<f64> =
+                                    light.cells.iter().map(|l| l[c]).collect();
+                                let dot = |v: &[f32]| -> f64 {
+                                    v.iter().zip(&plane).map(|(&a, &b)| a as f64 * b).sum()
+                                };
+                                let mut sum = dot(rot.component(slot, p));
+                                for kk in 0..k {
+                                    let chi = dot(rot.component(slot, kk));
+                                    let at = ((c * g + kk / 4) * w * h + px) * 4 + kk % 4;
+                                    let coeff = match &planes {
+                                        CoefficientPlanes::F16(v) => v[at].to_f32() as f64,
+                                        CoefficientPlanes::U8 {
+                                            codes,
+                                            scale,
+                                            offset,
+                                        } => {
+                                            offset[kk] as f64
+                                                + scale[kk] as f64 * codes[at] as f64
+                                        }
+                                    };
+                                    sum += coeff * chi;
+                                }
+                                let r = want.pixels[px * 3 + c] as f64;
+                                let tol = 1e-3 * (1.0 + r.abs());
+                                assert!(
+                                    (sum - r).abs() < tol,
+                                    "{q:?} {a:?} k={k} px {px} c {c}: {sum} vs {r}"
+                                );
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn export_writes_every_file_atomically() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("site");
+        let model = tiny_model(Quantization::U8, Alignment::MajorAxis);
+        let s = export(&model, &out, &ExportOptions::default()).unwrap();
+        let names: Vec<String> = s
+            .files
+            .iter()
+            .map(|f| f.0.file_name().unwrap().to_string_lossy().into_owned())
+            .collect();
+        for n in ["index.html", "viewer.js", "style.css", "model.json", "rotated.bin"] {
+            assert!(names.iter().any(|x| x == n), "{n}");
+        }
+        for (path, size) in &s.files {
+            assert_eq!(std::fs::metadata(path).unwrap().len(), *size);
+        }
+        let leftovers = std::fs::read_dir(&out)
+            .unwrap()
+            .filter(|e| e.as_ref().unwrap().file_name().to_string_lossy().starts_with('.'))
+            .count();
+        assert_eq!(leftovers, 0);
+        let j: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(out.join("model.json")).unwrap()).unwrap();
+        assert_eq!(j["components"], 4);
+        assert_eq!(j["skies"].as_array().unwrap().len(), 3);
+        let slots = j["bins_used"].as_array().unwrap().len();
+        assert_eq!(slots, s.bins_used);
+        assert_eq!(
+            std::fs::metadata(out.join("rotated.bin")).unwrap().len() as usize,
+            slots * 5 * j["cells"].as_u64().unwrap() as usize * 2
+        );
+        let site = Site::from_dir(&out).unwrap();
+        assert_eq!(site.names().count(), 7);
+        // A file in the way of the folder is an error naming it.
+        let file = dir.path().join("file");
+        std::fs::write(&file, b"x").unwrap();
+        let e = export(&model, &file, &ExportOptions::default()).unwrap_err();
+        assert!(e.to_string().contains("file"), "{e}");
+    }
+
+    #[test]
+    fn sky_split_adds_up() {
+        let grid = HemisphereGrid::new(9, crate::grid::Projection::Equidistant).unwrap();
+        let m = sky_maps(&grid, default_skies()[1].params);
+        let mut again = LightMap::zero(grid.len());
+        for (a, s) in again.cells.iter_mut().zip(&m.sky) {
+            *a = *s;
+        }
+        again.add_directional(&grid, m.sun_direction, m.sun_rgb.map(|v| v as f64), 0.0);
+        for (a, b) in again.cells.iter().zip(&m.full.cells) {
+            for c in 0..3 {
+                assert!((a[c] - b[c]).abs() <= 1e-9 * (1.0 + b[c].abs()));
+            }
+        }
+    }
+}
