@@ -52,7 +52,7 @@ impl Default for CompressOptions {
             q: 21,
             projection: Projection::Equidistant,
             components: 25,
-            alignment: Alignment::MajorAxis,
+            alignment: Alignment::Auto,
             threshold: align::DEFAULT_THRESHOLD,
             angle_bins: align::DEFAULT_BINS,
             centred: true,
@@ -158,13 +158,18 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
             opts.threshold
         )));
     }
-    let aligned = opts.alignment == Alignment::MajorAxis;
+    let sampling = CellSampling::new(&grid, &ds.directions(), opts.interpolation)?;
+    let alignment = match opts.alignment {
+        Alignment::Auto if sampling.method == Interpolation::Direct => Alignment::MajorAxis,
+        Alignment::Auto => Alignment::None,
+        a => a,
+    };
+    let aligned = alignment == Alignment::MajorAxis;
     let bins = AngleBins(if aligned {
         opts.angle_bins.clamp(1, 65_535)
     } else {
         1
     });
-    let sampling = CellSampling::new(&grid, &ds.directions(), opts.interpolation)?;
     let rotations = RotationTable::new(&grid, bins);
     let (w, h) = (ds.width, ds.height);
     let band_rows = ds.band_rows(opts.memory_budget);
@@ -301,7 +306,7 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
             q: opts.q,
             projection: opts.projection,
             components: p,
-            alignment: opts.alignment,
+            alignment,
             angle_bins: bins.0,
             threshold: opts.threshold,
             centred: opts.centred,

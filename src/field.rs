@@ -252,7 +252,9 @@ pub fn dome_directions(n: usize) -> Vec<[f64; 3]> {
     if n == 1 {
         return vec![[0.0, 0.0, 1.0]];
     }
-    let rings = ((n as f64 / 6.0).sqrt().round() as usize).max(1);
+    // About √(n/4) rings (50 lights: 4 rings and the zenith), at least three
+    // once there are enough lights, as on real domes.
+    let rings = ((n as f64 / 4.0).sqrt().round() as usize).max(if n >= 12 { 3 } else { 1 });
     let (lo, hi) = (15f64.to_radians(), 80f64.to_radians());
     let elevations: Vec<f64> = (0..rings)
         .map(|k| lo + (hi - lo) * k as f64 / (rings.max(2) - 1) as f64)

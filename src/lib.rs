@@ -29,6 +29,7 @@ pub mod eval;
 pub mod field;
 pub mod grid;
 pub mod imageio;
+pub mod kernel;
 pub mod light;
 pub mod lp;
 pub mod metrics;

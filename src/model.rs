@@ -76,8 +76,15 @@ pub enum Alignment {
     /// Plain PCA.
     None,
     /// The paper's major-axis alignment.
-    #[default]
     MajorAxis,
+    /// Let `compress` choose (never stored in a model): major-axis when the
+    /// lights sit on the cell centres, none when they are interpolated.
+    /// Measured (docs/results.md): alignment gains 1–6 dB on grid-lit data,
+    /// and loses up to 19 dB on interpolated dome data, whose maps all lie
+    /// in the span of the few input lights — a subspace that plain PCA finds
+    /// and that rotation breaks.
+    #[default]
+    Auto,
 }
 
 impl Alignment {
@@ -86,6 +93,7 @@ impl Alignment {
         match self {
             Alignment::None => "none",
             Alignment::MajorAxis => "major-axis",
+            Alignment::Auto => "auto",
         }
     }
     /// Parses [`Alignment::name`].
@@ -93,6 +101,7 @@ impl Alignment {
         match s {
             "none" => Some(Alignment::None),
             "major-axis" => Some(Alignment::MajorAxis),
+            "auto" => Some(Alignment::Auto),
             _ => None,
         }
     }
@@ -445,6 +454,7 @@ impl Model {
             "energy",
             serde_json::to_string(&i.energy).unwrap_or_else(|_| "[]".into()),
         );
+        put("basis", i.basis_kind.name());
         put(
             "created_by",
             format!("eigenlight {}", env!("CARGO_PKG_VERSION")),
@@ -607,6 +617,7 @@ impl Model {
                 a
             }
             Alignment::None => Vec::new(),
+            Alignment::Auto => return Err(bad("alignment `auto` is not a stored alignment".into())),
         };
         let shape = [height, width, 3, p];
         let quant = named(

@@ -12,24 +12,12 @@ use crate::align::{AngleBins, RotationTable};
 use crate::dataset::Dataset;
 use crate::field::CellSampling;
 use crate::imageio::RgbImage;
+use crate::kernel::{self, Frame, Kernel, Layout};
 use crate::light::LightMap;
 use crate::model::{Coefficients, Model};
 use crate::progress::Progress;
 use crate::{Error, Result};
-use half::f16;
 use rayon::prelude::*;
-
-/// Coefficients as the kernel reads them.
-#[derive(Debug, Clone)]
-enum Store {
-    F32(Vec<f32>),
-    F16(Vec<f16>),
-    U8 {
-        codes: Vec<u8>,
-        scale: Vec<f32>,
-        offset: Vec<f32>,
-    },
-}
 
 /// A model made ready for relighting.
 #[derive(Debug, Clone)]
@@ -38,11 +26,14 @@ pub struct Relighter {
     height: usize,
     cells: usize,
     components: usize,
-    /// Per pixel, its slot in the used-bin tables.
-    pixel_slot: Vec<u16>,
-    /// Per used bin: the P rotated components (P × N), then the rotated mean (N).
-    rotated: Vec<Vec<f32>>,
-    store: Store,
+    slots: usize,
+    /// `[slot][P + 1][N]`: per used bin the P rotated components, then the
+    /// rotated mean (zeros when uncentred).
+    rotated: Vec<f32>,
+    /// 8-bit models: per-component scale and offset, folded into χ.
+    dequant: Option<(Vec<f32>, Vec<f32>)>,
+    layout: Layout,
+    kernel: Kernel,
 }
 
 /// Eigen-numbers of one light map: per used bin and channel, the constant
@@ -53,32 +44,60 @@ pub struct EigenNumbers {
     pub k: usize,
     /// [slot][channel] constant term.
     base: Vec<[f32; 3]>,
-    /// [slot][channel][k].
+    /// [slot][k][channel].
     chi: Vec<f32>,
 }
 
+impl EigenNumbers {
+    fn frame(&self) -> Frame<'_> {
+        Frame {
+            k: self.k,
+            base: &self.base,
+            chi: &self.chi,
+        }
+    }
+}
+
 impl Relighter {
-    /// Prepares `model`: rotates its components to every angle bin in use.
+    /// Prepares `model`: rotates its components to every angle bin in use
+    /// and lays the coefficients out for the kernel (see [`crate::kernel`]).
     pub fn new(model: &Model) -> Result<Self> {
         let grid = model.grid()?;
         let n = grid.len();
         let p = model.info.components;
         let bins = model.pixel_bins();
         let aligned = !model.angle_bins.is_empty();
-        let mut slot_of = vec![u16::MAX; model.info.angle_bins.max(1)];
+        let nbins = model.info.angle_bins.max(1);
+        let mut slot_of = vec![u16::MAX; nbins];
         let mut used = Vec::new();
         for &b in &bins {
-            if slot_of[b as usize] == u16::MAX {
-                slot_of[b as usize] = used.len() as u16;
-                used.push(b as usize);
+            let b = b as usize;
+            if b >= nbins {
+                return Err(Error::Invalid(format!(
+                    "a pixel has angle bin {b}, the model only {nbins} bins"
+                )));
+            }
+            if slot_of[b] == u16::MAX {
+                slot_of[b] = used.len() as u16;
+                used.push(b);
             }
         }
-        let rotations = RotationTable::new(&grid, AngleBins(model.info.angle_bins.max(1)));
+        let expected = model.info.width * model.info.height * 3 * p;
+        if model.coefficients.len() != expected || bins.len() * 3 * p != expected {
+            return Err(Error::Invalid(format!(
+                "the model holds {} coefficients for {}×{} pixels and P = {p}",
+                model.coefficients.len(),
+                model.info.width,
+                model.info.height
+            )));
+        }
+        let rotations = RotationTable::new(&grid, AngleBins(nbins));
         let mean = model.mean.clone().unwrap_or_else(|| vec![0.0; n]);
-        let rotated: Vec<Vec<f32>> = used
-            .par_iter()
-            .map(|&b| {
-                let mut out = vec![0.0f32; (p + 1) * n];
+        let mut rotated = vec![0.0f32; used.len() * (p + 1) * n];
+        rotated
+            .par_chunks_mut((p + 1) * n)
+            .zip(&used)
+            .for_each(|(out, &b)| {
                 for k in 0..=p {
                     let src = if k < p {
                         &model.basis[k * n..(k + 1) * n]
@@ -92,31 +111,43 @@ impl Relighter {
                         dst.copy_from_slice(src);
                     }
                 }
-                out
-            })
-            .collect();
-        let store = match &model.coefficients {
-            Coefficients::F32(v) => Store::F32(v.clone()),
-            Coefficients::F16(v) => Store::F16(v.clone()),
+            });
+        let slots: Vec<u16> = bins.iter().map(|&b| slot_of[b as usize]).collect();
+        let (layout, dequant) = match &model.coefficients {
+            Coefficients::F32(v) => (Layout::from_f32(&slots, p, v), None),
+            Coefficients::F16(v) => (Layout::from_f16(&slots, p, v), None),
             Coefficients::U8 {
                 codes,
                 scale,
                 offset,
-            } => Store::U8 {
-                codes: codes.clone(),
-                scale: scale.clone(),
-                offset: offset.clone(),
-            },
+            } => (
+                Layout::from_u8(&slots, p, codes),
+                Some((scale.clone(), offset.clone())),
+            ),
         };
         Ok(Relighter {
             width: model.info.width,
             height: model.info.height,
             cells: n,
             components: p,
-            pixel_slot: bins.iter().map(|&b| slot_of[b as usize]).collect(),
+            slots: used.len(),
             rotated,
-            store,
+            dequant,
+            layout,
+            kernel: Kernel::Auto.resolve(),
         })
+    }
+
+    /// The same relighter running `kernel` (for tests and benchmarks; a path
+    /// the CPU lacks falls back to [`Kernel::Scalar`]).
+    pub fn with_kernel(mut self, kernel: Kernel) -> Self {
+        self.kernel = kernel.resolve();
+        self
+    }
+
+    /// The inner loop in use.
+    pub fn kernel(&self) -> Kernel {
+        self.kernel
     }
 
     /// Image width.
@@ -136,11 +167,21 @@ impl Relighter {
 
     /// Angle bins in use.
     pub fn bins_used(&self) -> usize {
-        self.rotated.len()
+        self.slots
     }
 
-    /// Eigen-numbers of `light` with the first `k` components (k ≤ P).
-    pub fn eigen_numbers(&self, light: &LightMap, k: usize) -> Result<EigenNumbers> {
+    /// Bytes the kernel reads per frame: coefficient codes (with the padding
+    /// of the last block of each group) and pixel indices.
+    pub fn kernel_bytes(&self) -> usize {
+        self.layout.code_bytes() + self.layout.index_bytes()
+    }
+
+    /// Block lanes over real pixels (≥ 1): the share of padding.
+    pub fn padding_ratio(&self) -> f64 {
+        self.layout.padded_pixels() as f64 / (self.width * self.height).max(1) as f64
+    }
+
+    fn check(&self, light: &LightMap, k: usize) -> Result<()> {
         let (n, p) = (self.cells, self.components);
         if k == 0 || k > p {
             return Err(Error::Invalid(format!(
@@ -153,88 +194,180 @@ impl Relighter {
                 light.cells.len()
             )));
         }
-        // The light map as three f32 planes; sums over cells in f32 with
-        // eight partial sums (cells ≤ a few thousand, values of one scale).
-        let planes: Vec<Vec<f32>> = (0..3)
-            .map(|ch| light.cells.iter().map(|l| l[ch] as f32).collect())
-            .collect();
-        let per: Vec<([f32; 3], Vec<f32>)> = self
-            .rotated
-            .par_iter()
-            .map(|rot| {
-                let mut base = [0.0f32; 3];
-                let mut chi = vec![0.0f32; 3 * k];
-                let mean = &rot[p * n..(p + 1) * n];
-                for ch in 0..3 {
-                    let plane = &planes[ch];
-                    let mut b = dot_f32(mean, plane) as f64;
-                    for kk in 0..k {
-                        let x = dot_f32(&rot[kk * n..(kk + 1) * n], plane) as f64;
-                        // 8-bit codes: κ = offset + scale·code, so fold the
-                        // offsets into the constant and the scales into χ.
-                        let x = match &self.store {
-                            Store::U8 { scale, offset, .. } => {
-                                b += offset[kk] as f64 * x;
-                                x * scale[kk] as f64
-                            }
-                            _ => x,
-                        };
-                        chi[ch * k + kk] = x as f32;
+        Ok(())
+    }
+
+    /// Folds raw sums `x` ([k][3], f32) and the mean term into one slot's
+    /// eigen-numbers: 8-bit codes are κ = offset + scale·code, so the
+    /// offsets go into the constant and the scales into χ.
+    fn fold(&self, k: usize, mean: [f32; 3], x: impl Fn(usize, usize) -> f32, chi: &mut [f32]) -> [f32; 3] {
+        let mut base = [0.0f32; 3];
+        for ch in 0..3 {
+            let mut b = mean[ch] as f64;
+            for kk in 0..k {
+                let v = x(kk, ch) as f64;
+                let v = match &self.dequant {
+                    Some((scale, offset)) => {
+                        b += offset[kk] as f64 * v;
+                        v * scale[kk] as f64
                     }
-                    base[ch] = b as f32;
-                }
-                (base, chi)
-            })
-            .collect();
-        let mut base = Vec::with_capacity(per.len());
-        let mut chi = Vec::with_capacity(per.len() * 3 * k);
-        for (b, c) in per {
-            base.push(b);
-            chi.extend(c);
+                    None => v,
+                };
+                chi[kk * 3 + ch] = v as f32;
+            }
+            base[ch] = b as f32;
         }
+        base
+    }
+
+    /// Eigen-numbers of `light` with the first `k` components (k ≤ P).
+    pub fn eigen_numbers(&self, light: &LightMap, k: usize) -> Result<EigenNumbers> {
+        self.check(light, k)?;
+        let (n, p) = (self.cells, self.components);
+        // The light map as three f32 planes, one after another.
+        let mut planes = vec![0.0f32; 3 * n];
+        for (i, l) in light.cells.iter().enumerate() {
+            for ch in 0..3 {
+                planes[ch * n + i] = l[ch] as f32;
+            }
+        }
+        let mut base = vec![[0.0f32; 3]; self.slots];
+        let mut chi = vec![0.0f32; self.slots * k * 3];
+        let kernel = self.kernel;
+        base.par_iter_mut()
+            .zip(chi.par_chunks_mut(k * 3))
+            .zip(self.rotated.par_chunks((p + 1) * n))
+            .with_min_len(8)
+            .for_each(|((b, c), rot)| {
+                let mut raw = vec![[0.0f32; 3]; k];
+                for (kk, r) in raw.iter_mut().enumerate() {
+                    *r = kernel::dot3(kernel, &rot[kk * n..(kk + 1) * n], &planes);
+                }
+                let mean = kernel::dot3(kernel, &rot[p * n..(p + 1) * n], &planes);
+                *b = self.fold(k, mean, |kk, ch| raw[kk][ch], c);
+            });
         Ok(EigenNumbers { k, base, chi })
     }
 
-    /// The per-pixel sum into `out` (`width × height × 3`, linear RGB).
-    /// Rows run in parallel; f16 and 8-bit coefficients are widened a row at
-    /// a time into a per-thread buffer (F16C where the CPU has it).
-    pub fn render_into(&self, e: &EigenNumbers, out: &mut [f32]) {
-        assert_eq!(
-            out.len(),
-            self.width * self.height * 3,
-            "output buffer size"
-        );
-        let (p, k, w) = (self.components, e.k, self.width);
-        let row_len = w * 3 * p;
-        out.par_chunks_mut(w * 3).enumerate().for_each_init(
-            || vec![0.0f32; row_len],
-            |wide, (y, line)| {
-                let at = y * row_len;
-                let coeffs: &[f32] = match &self.store {
-                    Store::F32(v) => &v[at..at + row_len],
-                    Store::F16(v) => {
-                        use half::slice::HalfFloatSliceExt;
-                        v[at..at + row_len].convert_to_f32_slice(wide);
-                        wide
-                    }
-                    Store::U8 { codes, .. } => {
-                        for (o, &c) in wide.iter_mut().zip(&codes[at..at + row_len]) {
-                            *o = c as f32;
-                        }
-                        wide
-                    }
-                };
-                for (x, o) in line.chunks_exact_mut(3).enumerate() {
-                    let slot = self.pixel_slot[y * w + x] as usize;
-                    let base = &e.base[slot];
-                    for ch in 0..3 {
-                        let chi = &e.chi[(slot * 3 + ch) * k..(slot * 3 + ch + 1) * k];
-                        let c0 = (x * 3 + ch) * p;
-                        o[ch] = base[ch] + dot_f32(&coeffs[c0..c0 + k], chi);
-                    }
+    /// Eigen-numbers of a sequence of light maps (a turning environment, a
+    /// day of sky) as one matrix product: the rotated components of every
+    /// bin in use, (bins·(P+1)) × N, times the light maps, N × 3F.
+    pub fn eigen_numbers_batch(&self, lights: &[LightMap], k: usize) -> Result<Vec<EigenNumbers>> {
+        for l in lights {
+            self.check(l, k)?;
+        }
+        let (n, p, f) = (self.cells, self.components, lights.len());
+        if f == 0 {
+            return Ok(Vec::new());
+        }
+        let cols = 3 * f;
+        // B: N × 3F, row-major, column = frame·3 + channel.
+        let mut b = vec![0.0f32; n * cols];
+        for (fi, l) in lights.iter().enumerate() {
+            for (i, c) in l.cells.iter().enumerate() {
+                for ch in 0..3 {
+                    b[i * cols + fi * 3 + ch] = c[ch] as f32;
                 }
-            },
-        );
+            }
+        }
+        let rows = p + 1;
+        // C: (slots·(P+1)) × 3F; the slots split among the threads, each
+        // part one sgemm.
+        let mut c = vec![0.0f32; self.slots * rows * cols];
+        let per = self
+            .slots
+            .div_ceil(rayon::current_num_threads().max(1) * 4)
+            .max(1);
+        c.par_chunks_mut(per * rows * cols)
+            .zip(self.rotated.par_chunks(per * rows * n))
+            .for_each(|(cpart, apart)| {
+                let m = apart.len() / n;
+                // SAFETY: A is m × N row-major (apart), B is N × cols
+                // row-major (b), C is m × cols row-major (cpart); the slices
+                // cover those extents and C aliases neither.
+                unsafe {
+                    matrixmultiply::sgemm(
+                        m,
+                        n,
+                        cols,
+                        1.0,
+                        apart.as_ptr(),
+                        n as isize,
+                        1,
+                        b.as_ptr(),
+                        cols as isize,
+                        1,
+                        0.0,
+                        cpart.as_mut_ptr(),
+                        cols as isize,
+                        1,
+                    );
+                }
+            });
+        let out = (0..f)
+            .into_par_iter()
+            .map(|fi| {
+                let mut base = vec![[0.0f32; 3]; self.slots];
+                let mut chi = vec![0.0f32; self.slots * k * 3];
+                for s in 0..self.slots {
+                    let at = |row: usize, ch: usize| c[(s * rows + row) * cols + fi * 3 + ch];
+                    let mean = [at(p, 0), at(p, 1), at(p, 2)];
+                    base[s] = self.fold(k, mean, at, &mut chi[s * k * 3..(s + 1) * k * 3]);
+                }
+                EigenNumbers { k, base, chi }
+            })
+            .collect();
+        Ok(out)
+    }
+
+    /// The per-pixel sum into `out` (`width × height × 3`, linear RGB).
+    /// Blocks of pixels run in parallel; f16 and 8-bit coefficients are
+    /// widened in registers (F16C / AVX2 where the CPU has them); nothing
+    /// is allocated but one small per-thread buffer.
+    pub fn render_into(&self, e: &EigenNumbers, out: &mut [f32]) {
+        self.render_batch_into(std::slice::from_ref(e), &mut [out]);
+    }
+
+    /// The per-pixel sums of several frames in one pass over the
+    /// coefficients: each run of blocks is read once and, while in cache,
+    /// summed for every frame. `outs[i]` receives frame `es[i]`.
+    pub fn render_batch_into(&self, es: &[EigenNumbers], outs: &mut [&mut [f32]]) {
+        assert_eq!(es.len(), outs.len(), "one output buffer per frame");
+        for (e, o) in es.iter().zip(outs.iter()) {
+            assert_eq!(o.len(), self.width * self.height * 3, "output buffer size");
+            assert!(
+                e.k >= 1 && e.k <= self.components && e.base.len() == self.slots,
+                "eigen-numbers of another model"
+            );
+        }
+        let frames: Vec<Frame<'_>> = es.iter().map(EigenNumbers::frame).collect();
+        self.layout.render(self.kernel, &frames, outs);
+    }
+
+    /// Relights a sequence of light maps: eigen-numbers of all of them as
+    /// one matrix product, then the per-pixel sums `chunk` frames per pass
+    /// over the coefficients (memory: `chunk` images). `sink(i, pixels)`
+    /// receives frame i in order.
+    pub fn render_sequence(
+        &self,
+        lights: &[LightMap],
+        k: usize,
+        chunk: usize,
+        mut sink: impl FnMut(usize, &[f32]) -> Result<()>,
+    ) -> Result<()> {
+        let es = self.eigen_numbers_batch(lights, k)?;
+        let chunk = chunk.max(1).min(es.len().max(1));
+        let len = self.width * self.height * 3;
+        let mut bufs: Vec<Vec<f32>> = (0..chunk).map(|_| vec![0.0f32; len]).collect();
+        for (ci, part) in es.chunks(chunk).enumerate() {
+            let mut outs: Vec<&mut [f32]> =
+                bufs[..part.len()].iter_mut().map(|b| &mut b[..]).collect();
+            self.render_batch_into(part, &mut outs);
+            for (j, b) in bufs[..part.len()].iter().enumerate() {
+                sink(ci * chunk + j, b)?;
+            }
+        }
+        Ok(())
     }
 
     /// Relights into a new image.
@@ -244,26 +377,6 @@ impl Relighter {
         self.render_into(&e, &mut img.pixels);
         Ok(img)
     }
-}
-
-/// Dot product with eight independent sums, so the compiler can vectorise
-/// (a plain fold is one serial chain of float adds).
-#[inline]
-fn dot_f32(a: &[f32], b: &[f32]) -> f32 {
-    let mut acc = [0.0f32; 8];
-    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
-    let tail: f32 = ca
-        .remainder()
-        .iter()
-        .zip(cb.remainder())
-        .map(|(x, y)| x * y)
-        .sum();
-    for (x, y) in ca.zip(cb) {
-        for i in 0..8 {
-            acc[i] += x[i] * y[i];
-        }
-    }
-    acc.iter().sum::<f32>() + tail
 }
 
 /// The uncompressed relighting straight from a dataset (the paper's
@@ -321,4 +434,235 @@ pub fn uncompressed(
         }
     }
     Ok(img)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::field::Interpolation;
+    use crate::grid::{HemisphereGrid, Projection};
+    use crate::imageio::Encoding;
+    use crate::model::tests::tiny_model;
+    use crate::model::{Alignment, BasisKind, ModelInfo, Quantization};
+
+    /// A model of `w × h` pixels with P = `p`, pseudo-random coefficients
+    /// and (aligned) bins that come in runs, noise and one big region, so
+    /// groups are both contiguous and scattered and the image spans tiles.
+    fn synthetic(w: usize, h: usize, p: usize, q: Quantization, aligned: bool) -> Model {
+        let grid = HemisphereGrid::new(7, Projection::Equidistant).unwrap();
+        let n = grid.len();
+        let mut state = 0x9e37_79b9_7f4a_7c15u64;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let basis: Vec<f32> = (0..p * n).map(|_| next() as f32 - 0.5).collect();
+        let values: Vec<f32> = (0..w * h * 3 * p)
+            .map(|_| (next() as f32 - 0.3) * 2.0)
+            .collect();
+        let bins = 360;
+        let angle_bins = if aligned {
+            (0..w * h)
+                .map(|i| {
+                    let (x, y) = (i % w, i / w);
+                    if x < w / 3 {
+                        7
+                    } else if y % 3 == 0 {
+                        ((x / 5) % bins) as u16
+                    } else {
+                        (next() * bins as f64) as u16 % bins as u16
+                    }
+                })
+                .collect()
+        } else {
+            Vec::new()
+        };
+        Model {
+            info: ModelInfo {
+                width: w,
+                height: h,
+                q: 7,
+                projection: Projection::Equidistant,
+                components: p,
+                alignment: if aligned {
+                    Alignment::MajorAxis
+                } else {
+                    Alignment::None
+                },
+                angle_bins: if aligned { bins } else { 1 },
+                threshold: 0.5,
+                centred: true,
+                interpolation: Interpolation::Direct,
+                input_encoding: Encoding::Linear,
+                lights: n,
+                energy: vec![0.0; p],
+                basis_kind: BasisKind::Pca,
+            },
+            basis,
+            mean: Some((0..n).map(|i| 0.1 + 0.01 * i as f32).collect()),
+            coefficients: Coefficients::quantize(values, p, q),
+            angle_bins,
+            covered: vec![true; n],
+        }
+    }
+
+    fn light(n: usize, seed: f64) -> LightMap {
+        LightMap {
+            cells: (0..n)
+                .map(|i| {
+                    let t = i as f64 * 0.7 + seed;
+                    [1.0 + t.sin(), 0.5 + 0.5 * t.cos(), (0.3 * t).sin().abs()]
+                })
+                .collect(),
+        }
+    }
+
+    /// The relit image straight from the definition, in f64.
+    fn reference(model: &Model, light: &LightMap, k: usize) -> Vec<f32> {
+        let grid = model.grid().unwrap();
+        let n = grid.len();
+        let p = model.info.components;
+        let rot = RotationTable::new(&grid, AngleBins(model.info.angle_bins.max(1)));
+        let kappa = model.coefficients.to_f32(p);
+        let bins = model.pixel_bins();
+        let mut cache: std::collections::HashMap<u16, (Vec<[f64; 3]>, [f64; 3])> =
+            Default::default();
+        let mut out = vec![0.0f32; bins.len() * 3];
+        for (px, &b) in bins.iter().enumerate() {
+            let (chi, base) = cache.entry(b).or_insert_with(|| {
+                let dot = |v: &[f32]| {
+                    let mut r = vec![0.0f32; n];
+                    if model.angle_bins.is_empty() {
+                        r.copy_from_slice(v);
+                    } else {
+                        rot.forward(b as usize).apply(v, &mut r);
+                    }
+                    let mut s = [0.0f64; 3];
+                    for (x, l) in r.iter().zip(&light.cells) {
+                        for ch in 0..3 {
+                            s[ch] += *x as f64 * l[ch];
+                        }
+                    }
+                    s
+                };
+                let chi = (0..p).map(|kk| dot(&model.basis[kk * n..(kk + 1) * n])).collect();
+                let base = dot(model.mean.as_ref().unwrap());
+                (chi, base)
+            });
+            for ch in 0..3 {
+                let mut s = base[ch];
+                for kk in 0..k {
+                    s += kappa[(px * 3 + ch) * p + kk] as f64 * chi[kk][ch];
+                }
+                out[px * 3 + ch] = s as f32;
+            }
+        }
+        out
+    }
+
+    fn assert_close(a: &[f32], b: &[f32], what: &str) {
+        assert_eq!(a.len(), b.len());
+        let scale = b.iter().fold(1e-3f32, |m, v| m.max(v.abs()));
+        for (i, (x, y)) in a.iter().zip(b).enumerate() {
+            assert!(
+                (x - y).abs() <= 2e-5 * scale + 1e-6,
+                "{what}: value {i}: {x} vs {y} (scale {scale})"
+            );
+        }
+    }
+
+    fn models() -> Vec<(String, Model)> {
+        let mut v = Vec::new();
+        for q in [Quantization::F32, Quantization::F16, Quantization::U8] {
+            for a in [Alignment::None, Alignment::MajorAxis] {
+                v.push((format!("tiny {q:?} {a:?}"), tiny_model(q, a)));
+            }
+            for aligned in [false, true] {
+                // More than one tile (TILE pixels), P odd.
+                v.push((
+                    format!("synthetic {q:?} aligned={aligned}"),
+                    synthetic(331, 203, 5, q, aligned),
+                ));
+            }
+        }
+        v
+    }
+
+    #[test]
+    fn simd_and_scalar_kernels_agree_with_the_definition() {
+        for (name, m) in models() {
+            let n = m.covered.len();
+            let map = light(n, 0.3);
+            let r = Relighter::new(&m).unwrap();
+            let pad = r.padding_ratio();
+            assert!(pad >= 1.0 && (name.starts_with("tiny") || pad < 1.2), "{name}: {pad}");
+            for k in [1, m.info.components - 1, m.info.components] {
+                let want = reference(&m, &map, k);
+                let scalar = r.clone().with_kernel(Kernel::Scalar);
+                assert_eq!(scalar.kernel(), Kernel::Scalar);
+                let s = scalar.render(&map, k).unwrap();
+                assert_close(&s.pixels, &want, &format!("{name} scalar k={k}"));
+                if Kernel::Avx2.available() {
+                    let simd = r.clone().with_kernel(Kernel::Avx2);
+                    assert_eq!(simd.kernel(), Kernel::Avx2);
+                    let v = simd.render(&map, k).unwrap();
+                    assert_close(&v.pixels, &s.pixels, &format!("{name} avx2 vs scalar k={k}"));
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn batch_matches_frame_by_frame() {
+        for (name, m) in models().into_iter().step_by(2) {
+            let n = m.covered.len();
+            let maps: Vec<LightMap> = (0..5).map(|i| light(n, i as f64)).collect();
+            let r = Relighter::new(&m).unwrap();
+            let k = m.info.components;
+            let batch = r.eigen_numbers_batch(&maps, k).unwrap();
+            let mut seen = 0;
+            r.render_sequence(&maps, k, 2, |i, px| {
+                let single = r.eigen_numbers(&maps[i], k).unwrap();
+                assert_eq!(single.k, batch[i].k);
+                assert_close(&batch[i].chi, &single.chi, &format!("{name} χ {i}"));
+                assert_close(
+                    &batch[i].base.concat(),
+                    &single.base.concat(),
+                    &format!("{name} base {i}"),
+                );
+                let mut one = vec![0.0; px.len()];
+                r.render_into(&single, &mut one);
+                assert_close(px, &one, &format!("{name} frame {i}"));
+                seen += 1;
+                Ok(())
+            })
+            .unwrap();
+            assert_eq!(seen, maps.len());
+        }
+    }
+
+    #[test]
+    fn bad_components_and_light_maps_are_errors() {
+        let m = tiny_model(Quantization::F16, Alignment::MajorAxis);
+        let r = Relighter::new(&m).unwrap();
+        let n = m.covered.len();
+        assert!(r.eigen_numbers(&light(n, 0.0), 0).is_err());
+        assert!(r.eigen_numbers(&light(n, 0.0), 5).is_err());
+        assert!(r.eigen_numbers(&light(n + 1, 0.0), 2).is_err());
+        assert!(r.eigen_numbers_batch(&[light(n + 1, 0.0)], 2).is_err());
+        assert!(r.eigen_numbers_batch(&[], 2).unwrap().is_empty());
+    }
+
+    #[test]
+    fn read_once_sums_every_byte() {
+        let bytes: Vec<u8> = (0..200_003u32).map(|i| (i * 7 % 251) as u8).collect();
+        // Same on any path: compare against a plain word sum.
+        let words: u64 = bytes
+            .chunks(1 << 16)
+            .map(kernel::sum_words)
+            .fold(0, u64::wrapping_add);
+        assert_eq!(kernel::read_once(&bytes), words);
+    }
 }

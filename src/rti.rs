@@ -182,7 +182,8 @@ fn solver(design: &DMatrix<f64>) -> Vec<f64> {
 ///
 /// The dataset is streamed in bands of rows that fit `memory_budget` bytes
 /// of decoded samples ([`Dataset::band_rows`]); pixels are fitted in
-/// parallel. The model has `basis[j][cell] = B_j(d_cell)` (J × N),
+/// parallel. The model has `basis[j][cell] = B_j(d_cell)` (J × N; for cells
+/// outside the lights' coverage, B_j at the nearest light),
 /// coefficients [H, W, 3, J] stored per `quantization`, no mean, no
 /// alignment (`angle_bins` = 1), `centred` false and `basis_kind` = `kind`.
 /// `interpolation` only records how the lights sit on the grid (`Direct`
@@ -243,14 +244,23 @@ pub fn fit(
         .map(|a| design.column(a).iter().map(|v| v * v).sum())
         .collect();
 
-    // The basis evaluated at the cells.
+    // The basis evaluated at the cells. Cells outside the lights' coverage
+    // take the basis at their nearest light, the same constant extrapolation
+    // the reflection maps of PCA models get (polynomials extrapolated to the
+    // horizon would otherwise light the scene with values no data supports).
+    let nearest = CellSampling::new(&grid, &dirs, Interpolation::Nearest)?;
+    let covered = nearest.covered.clone();
     let mut basis = vec![0.0f32; j * n];
     for (c, cell) in grid.cells().iter().enumerate() {
-        for (a, v) in basis_values(kind, cell.direction).into_iter().enumerate() {
+        let d = if covered[c] {
+            cell.direction
+        } else {
+            dirs[nearest.rows[c][0].0 as usize]
+        };
+        for (a, v) in basis_values(kind, d).into_iter().enumerate() {
             basis[a * n + c] = v as f32;
         }
     }
-    let covered = CellSampling::new(&grid, &dirs, Interpolation::Nearest)?.covered;
     let interpolation = if lights_on_every_centre(&grid, &dirs) {
         Interpolation::Direct
     } else {
@@ -602,7 +612,13 @@ mod tests {
             )
             .unwrap();
             let back = Model::from_bytes(&model.to_bytes().unwrap(), Path::new("m")).unwrap();
-            assert_eq!(back, model);
+            // Energies go through JSON text (within an ulp); all else is exact.
+            for (a, b) in back.info.energy.iter().zip(&model.info.energy) {
+                assert!((a - b).abs() <= 1e-12 * b.abs().max(1e-300), "{a} vs {b}");
+            }
+            let mut same = back.clone();
+            same.info.energy = model.info.energy.clone();
+            assert!(same == model, "{quant:?} model changed in the round trip");
             let mut map = LightMap::zero(grid.len());
             map.add_directional(&grid, lights[7], [1.0; 3], 0.0);
             let relit = Relighter::new(&back).unwrap().render(&map, 25).unwrap();

@@ -91,17 +91,21 @@ pub struct NamedSky {
 /// The skies bundled by default: those of `eigenlight demo` (turbidity 3):
 /// morning (sun 12° high, azimuth 100°), noon (62°, 180°), sunset (3°, 265°).
 pub fn default_skies() -> Vec<NamedSky> {
-    [("morning", 12.0, 100.0), ("noon", 62.0, 180.0), ("sunset", 3.0, 265.0)]
-        .into_iter()
-        .map(|(name, elevation, azimuth)| NamedSky {
-            name: name.into(),
-            params: SkyParams {
-                sun_elevation_deg: elevation,
-                sun_azimuth_deg: azimuth,
-                turbidity: 3.0,
-            },
-        })
-        .collect()
+    [
+        ("morning", 12.0, 100.0),
+        ("noon", 62.0, 180.0),
+        ("sunset", 3.0, 265.0),
+    ]
+    .into_iter()
+    .map(|(name, elevation, azimuth)| NamedSky {
+        name: name.into(),
+        params: SkyParams {
+            sun_elevation_deg: elevation,
+            sun_azimuth_deg: azimuth,
+            turbidity: 3.0,
+        },
+    })
+    .collect()
 }
 
 /// What to export.
@@ -161,7 +165,10 @@ impl RotatedComponents {
             }
             in_use[b] = true;
         }
-        let bins_used: Vec<u16> = (0..nbins).filter(|&b| in_use[b]).map(|b| b as u16).collect();
+        let bins_used: Vec<u16> = (0..nbins)
+            .filter(|&b| in_use[b])
+            .map(|b| b as u16)
+            .collect();
         let mut slot_of = vec![0u16; nbins];
         for (slot, &b) in bins_used.iter().enumerate() {
             slot_of[b as usize] = slot as u16;
@@ -292,12 +299,7 @@ fn sky_maps(grid: &HemisphereGrid, params: SkyParams) -> SkyMaps {
     let (sun_direction, sun_rgb) = sky.sun();
     let mut sun = LightMap::zero(grid.len());
     if sun_rgb != [0.0; 3] {
-        sun.add_directional(
-            grid,
-            sun_direction,
-            sun_rgb.map(|v| v as f64),
-            0.0,
-        );
+        sun.add_directional(grid, sun_direction, sun_rgb.map(|v| v as f64), 0.0);
     }
     let sky_only = full
         .cells
@@ -332,7 +334,9 @@ pub fn export_files(model: &Model, opts: &ExportOptions) -> Result<Vec<WebFile>>
     for s in &opts.skies {
         let ok = !s.name.is_empty()
             && s.name.len() <= 32
-            && s.name.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
+            && s.name
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
         if !ok || !names.insert(s.name.as_str()) {
             return Err(Error::Invalid(format!(
                 "sky name {:?}: use a unique name of letters, digits, - and _",
@@ -380,7 +384,12 @@ pub fn export_files(model: &Model, opts: &ExportOptions) -> Result<Vec<WebFile>>
             codes,
             scale,
             offset,
-        } => ("u8", codes.clone(), Some(scale.clone()), Some(offset.clone())),
+        } => (
+            "u8",
+            codes.clone(),
+            Some(scale.clone()),
+            Some(offset.clone()),
+        ),
     };
     let rotated_bytes: Vec<u8> = match opts.rotated {
         Precision::F16 => rotated
@@ -453,8 +462,8 @@ pub fn export_files(model: &Model, opts: &ExportOptions) -> Result<Vec<WebFile>>
         "skies": skies,
         "default_light": [0.5, -0.45, 0.74],
     });
-    let json_bytes = serde_json::to_vec(&description)
-        .map_err(|e| Error::Invalid(format!("model.json: {e}")))?;
+    let json_bytes =
+        serde_json::to_vec(&description).map_err(|e| Error::Invalid(format!("model.json: {e}")))?;
     Ok(vec![
         WebFile {
             name: "index.html".into(),
@@ -542,7 +551,16 @@ pub fn write_files(dir: &Path, files: &[WebFile]) -> Result<()> {
     }
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     for f in files {
-        crate::atomic::write_bytes_atomic(&dir.join(&f.name), &f.bytes)?;
+        let path = dir.join(&f.name);
+        crate::atomic::write_bytes_atomic(&path, &f.bytes)?;
+        // Temporary files are private (0600); a web server may run as
+        // another user, so make the files world-readable as usual.
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::PermissionsExt;
+            std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o644))
+                .map_err(|e| Error::io(&path, e))?;
+        }
     }
     Ok(())
 }
@@ -551,7 +569,7 @@ pub fn write_files(dir: &Path, files: &[WebFile]) -> Result<()> {
 // The static file server.
 
 /// The most bytes of a request head (request line and headers) accepted.
-pub const MAX_REQUEST_HEAD: usize = 16 * 1024;
+pub const MAX_REQUEST_HEAD: usize = 32 * 1024;
 /// Connections served at once; more are refused with 503.
 pub const MAX_CONNECTIONS: usize = 64;
 
@@ -693,7 +711,9 @@ fn safe_segment(s: &str) -> bool {
     !s.is_empty()
         && s != "."
         && s != ".."
-        && !s.chars().any(|c| c.is_control() || matches!(c, '\\' | ':' | '/'))
+        && !s
+            .chars()
+            .any(|c| c.is_control() || matches!(c, '\\' | ':' | '/'))
 }
 
 /// The file name a request target asks for (`/` is `index.html`; query and
@@ -712,7 +732,10 @@ pub fn resolve_path(target: &str) -> std::result::Result<String, u16> {
     while i < raw.len() {
         if raw[i] == b'%' {
             let hex = |b: u8| (b as char).to_digit(16);
-            match (raw.get(i + 1).and_then(|&b| hex(b)), raw.get(i + 2).and_then(|&b| hex(b))) {
+            match (
+                raw.get(i + 1).and_then(|&b| hex(b)),
+                raw.get(i + 2).and_then(|&b| hex(b)),
+            ) {
                 (Some(a), Some(b)) => bytes.push((a * 16 + b) as u8),
                 _ => return Err(400),
             }
@@ -992,7 +1015,10 @@ mod tests {
         assert_eq!(site.respond(b"").status, 400);
         assert_eq!(site.respond(b"G(T / HTTP/1.1").status, 400);
         site.require_loopback_host(8080);
-        assert_eq!(site.respond(b"GET / HTTP/1.1\r\nHost: evil.com\r\n").status, 403);
+        assert_eq!(
+            site.respond(b"GET / HTTP/1.1\r\nHost: evil.com\r\n").status,
+            403
+        );
         let ok = site.respond(b"GET / HTTP/1.1\r\nhost: 127.0.0.1:8080\r\n");
         assert_eq!(ok.status, 200);
         // Random bytes never panic.
@@ -1004,7 +1030,8 @@ mod tests {
                     state ^= state << 13;
                     state ^= state >> 7;
                     state ^= state << 17;
-                    b"GET /%.2e\\ HTTP/1.\r\n\xff"[(state % 22) as usize]
+                    let alphabet = b"GET /%.2e\\ HTTP/1.\r\n\xff";
+                    alphabet[(state % alphabet.len() as u64) as usize]
                 })
                 .collect();
             let _ = site.respond(&bytes);
@@ -1050,8 +1077,7 @@ mod tests {
                             let px = y * w + x;
                             let slot = rot.pixel_slot[px] as usize;
                             for c in 0..3 {
-                                let plane: Vec<f64> =
-                                    light.cells.iter().map(|l| l[c]).collect();
+                                let plane: Vec<f64> = light.cells.iter().map(|l| l[c]).collect();
                                 let dot = |v: &[f32]| -> f64 {
                                     v.iter().zip(&plane).map(|(&a, &b)| a as f64 * b).sum()
                                 };
@@ -1066,8 +1092,7 @@ mod tests {
                                             scale,
                                             offset,
                                         } => {
-                                            offset[kk] as f64
-                                                + scale[kk] as f64 * codes[at] as f64
+                                            offset[kk] as f64 + scale[kk] as f64 * codes[at] as f64
                                         }
                                     };
                                     sum += coeff * chi;
@@ -1097,7 +1122,13 @@ mod tests {
             .iter()
             .map(|f| f.0.file_name().unwrap().to_string_lossy().into_owned())
             .collect();
-        for n in ["index.html", "viewer.js", "style.css", "model.json", "rotated.bin"] {
+        for n in [
+            "index.html",
+            "viewer.js",
+            "style.css",
+            "model.json",
+            "rotated.bin",
+        ] {
             assert!(names.iter().any(|x| x == n), "{n}");
         }
         for (path, size) in &s.files {
@@ -1105,7 +1136,13 @@ mod tests {
         }
         let leftovers = std::fs::read_dir(&out)
             .unwrap()
-            .filter(|e| e.as_ref().unwrap().file_name().to_string_lossy().starts_with('.'))
+            .filter(|e| {
+                e.as_ref()
+                    .unwrap()
+                    .file_name()
+                    .to_string_lossy()
+                    .starts_with('.')
+            })
             .count();
         assert_eq!(leftovers, 0);
         let j: serde_json::Value =

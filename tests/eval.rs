@@ -14,7 +14,7 @@ fn eval_writes_table_report_plots_and_holdout_scores() {
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("coin");
     std::fs::create_dir(&data).unwrap();
-    common::render_dataset(&data, SceneKind::Relief, 20, 16, &eigenlight::field::dome_directions(30));
+    common::render_dataset(&data, SceneKind::Relief, 20, 16, &eigenlight::field::dome_directions(45));
     let report = dir.path().join("report");
     let out = eigenlight(&[
         "eval",
@@ -40,7 +40,7 @@ fn eval_writes_table_report_plots_and_holdout_scores() {
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     let rows = v["rows"].as_array().unwrap();
     assert_eq!(rows.len(), 2 + 2 + 1 + 1);
-    assert_eq!(v["lights_held_out"], 6);
+    assert_eq!(v["lights_held_out"], 9);
     for r in rows {
         let psnr = r["envs"][1]["psnr_eq17_db"].as_f64().unwrap();
         assert!(psnr.is_finite() && psnr > 10.0, "{r}");

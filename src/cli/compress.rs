@@ -25,9 +25,10 @@ pub struct Args {
     /// Number of eigencomponents P.
     #[arg(long, short = 'p', default_value_t = 25)]
     pub components: usize,
-    /// Alignment: major-axis (the paper's; the default, measured better at
-    /// P = 5 and 25) or none (plain PCA).
-    #[arg(long, default_value = "major-axis")]
+    /// Alignment: auto (major-axis when the lights sit on the cell centres,
+    /// none when they are interpolated — the better one in our measurements),
+    /// major-axis (the paper's) or none (plain PCA).
+    #[arg(long, default_value = "auto")]
     pub align: String,
     /// Alignment threshold: cells with R+G+B at least this fraction of the map's maximum.
     #[arg(long, default_value_t = eigenlight::align::DEFAULT_THRESHOLD)]
@@ -66,7 +67,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         })?,
         components: args.components,
         alignment: Alignment::from_name(&args.align)
-            .with_context(|| format!("unknown --align {:?}: use major-axis or none", args.align))?,
+            .with_context(|| format!("unknown --align {:?}: use auto, major-axis or none", args.align))?,
         threshold: args.threshold,
         angle_bins: args.angle_bins,
         centred: !args.uncentred,

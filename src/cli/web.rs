@@ -71,9 +71,7 @@ fn load(path: &Path) -> Result<Model> {
 fn options(model: &Path, rotated: RotatedPrecision) -> ExportOptions {
     ExportOptions {
         rotated: rotated.into(),
-        model_name: model
-            .file_name()
-            .map(|n| n.to_string_lossy().into_owned()),
+        model_name: model.file_name().map(|n| n.to_string_lossy().into_owned()),
         ..ExportOptions::default()
     }
 }
@@ -126,7 +124,9 @@ pub fn run_view(a: ViewArgs, quiet: bool) -> Result<()> {
             format!("cannot listen on {addr}")
         }
     })?;
-    let local = listener.local_addr().context("cannot read the listening address")?;
+    let local = listener
+        .local_addr()
+        .context("cannot read the listening address")?;
     if a.host.is_loopback() {
         site.require_loopback_host(local.port());
     } else if !quiet {
@@ -142,7 +142,10 @@ pub fn run_view(a: ViewArgs, quiet: bool) -> Result<()> {
     let url = format!("http://{shown}/");
     println!("{url}");
     if !quiet {
-        eprintln!("serving the viewer of {} at {url} (Ctrl-C stops)", a.model.display());
+        eprintln!(
+            "serving the viewer of {} at {url} (Ctrl-C stops)",
+            a.model.display()
+        );
     }
     if a.open {
         match std::process::Command::new("xdg-open")

@@ -1,0 +1,662 @@
+//! The synthesis kernel's data layout and inner loops, scalar and SIMD.
+//!
+//! # Layout
+//!
+//! A model stores its coefficients [H, W, 3, P], pixel by pixel. The kernel
+//! wants every multiply-add of a SIMD register to use *one* eigen-number, so
+//! it regroups the pixels:
+//!
+//! - The image is cut into *tiles* of at most [`TILE`] consecutive pixels
+//!   (so a tile's output, 12 bytes a pixel, stays in the core's L2 cache
+//!   while its pixels are written in scattered order).
+//! - Within a tile the pixels are sorted by angle-bin slot (stable, so in
+//!   raster order within a slot). The pixels of one tile and one slot form a
+//!   *group*; they all use the same eigen-numbers χ(·, θ, ·).
+//! - A group is cut into *blocks* of [`LANES`] pixels (the last block padded
+//!   with zeros). A block stores its coefficients planar:
+//!   `[k][channel][lane]`, P·3·LANES values, so the first K components of a
+//!   block are one contiguous run and one SIMD load fetches component k of
+//!   one channel for eight pixels.
+//!
+//! The kernel then computes, per block and channel, eight sums
+//! `base + Σ_k κ_k·χ_k` with one broadcast χ_k per FMA, and writes the eight
+//! results to their pixels (their tile-local index is kept as `u16`; groups
+//! whose pixels are one run, like every group of an unaligned model, need no
+//! index at all). f16 codes are widened with F16C, 8-bit codes with
+//! `vpmovzxbd`/`vcvtdq2ps`, in registers: the kernel never writes a widened
+//! copy of the coefficients.
+//!
+//! # Paths
+//!
+//! [`Kernel::Avx2`] (AVX2 + FMA + F16C, chosen at run time by
+//! `is_x86_feature_detected!`) and [`Kernel::Scalar`] (plain Rust, any CPU)
+//! read the same layout; tests check that they agree.
+
+use half::f16;
+use rayon::prelude::*;
+
+/// Pixels per block: one AVX2 register of f32.
+pub const LANES: usize = 8;
+/// Most pixels per tile (tile-local indices are `u16`).
+pub const TILE: usize = 1 << 16;
+/// Blocks per work item handed to a thread.
+const UNIT_BLOCKS: usize = 32;
+
+/// Which inner loop renders.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Kernel {
+    /// The fastest the CPU supports.
+    #[default]
+    Auto,
+    /// Plain Rust, any CPU (the reference for the SIMD path).
+    Scalar,
+    /// AVX2 + FMA + F16C (x86-64).
+    Avx2,
+}
+
+impl Kernel {
+    /// Whether this CPU can run `self` (`Auto` and `Scalar` always can).
+    pub fn available(self) -> bool {
+        match self {
+            Kernel::Auto | Kernel::Scalar => true,
+            Kernel::Avx2 => avx2_available(),
+        }
+    }
+
+    /// `Auto` resolved to what this CPU runs; a path the CPU lacks falls
+    /// back to `Scalar`.
+    pub fn resolve(self) -> Kernel {
+        match self {
+            Kernel::Auto if avx2_available() => Kernel::Avx2,
+            Kernel::Avx2 if avx2_available() => Kernel::Avx2,
+            _ => Kernel::Scalar,
+        }
+    }
+
+    /// Name for logs and benchmark ids.
+    pub fn name(self) -> &'static str {
+        match self {
+            Kernel::Auto => "auto",
+            Kernel::Scalar => "scalar",
+            Kernel::Avx2 => "avx2",
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+fn avx2_available() -> bool {
+    is_x86_feature_detected!("avx2")
+        && is_x86_feature_detected!("fma")
+        && is_x86_feature_detected!("f16c")
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+fn avx2_available() -> bool {
+    false
+}
+
+/// Coefficient codes in block layout.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) enum Codes {
+    F32(Vec<f32>),
+    /// f16 bit patterns.
+    F16(Vec<u16>),
+    U8(Vec<u8>),
+}
+
+impl Codes {
+    fn bytes(&self) -> usize {
+        match self {
+            Codes::F32(v) => v.len() * 4,
+            Codes::F16(v) => v.len() * 2,
+            Codes::U8(v) => v.len(),
+        }
+    }
+}
+
+/// The pixels of one tile that share one slot.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Group {
+    slot: u32,
+    /// First pixel of the tile.
+    tile_base: u32,
+    /// First block of the group.
+    first_block: u32,
+    /// Real pixels (the last block may be partly padding).
+    pixels: u32,
+    /// Start of the group's tile-local pixel indices, or `CONTIGUOUS` when
+    /// its pixels are `tile_base + run_start ..` in order (stored in `run`).
+    index: u32,
+    /// For contiguous groups, the tile-local first pixel.
+    run: u32,
+}
+
+const CONTIGUOUS: u32 = u32::MAX;
+
+/// A run of blocks of one group: the work one thread does at a time.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Unit {
+    group: u32,
+    /// First block, relative to the group.
+    block0: u32,
+    blocks: u32,
+}
+
+/// Coefficients laid out for the kernel.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct Layout {
+    p: usize,
+    pixels: usize,
+    codes: Codes,
+    groups: Vec<Group>,
+    index: Vec<u16>,
+    units: Vec<Unit>,
+}
+
+/// Raw pointer to the output, shared by the threads; each pixel belongs to
+/// exactly one block of the layout, so no two threads write one value.
+#[derive(Clone, Copy)]
+struct OutPtr(*mut f32);
+// SAFETY: writes through it go to disjoint pixels (see `Layout::render`).
+unsafe impl Send for OutPtr {}
+unsafe impl Sync for OutPtr {}
+
+/// One frame's eigen-numbers as the kernel reads them.
+pub(crate) struct Frame<'a> {
+    pub k: usize,
+    /// [slot][3] constant terms.
+    pub base: &'a [[f32; 3]],
+    /// [slot][k][3].
+    pub chi: &'a [f32],
+}
+
+impl Layout {
+    /// Lays out coefficients `src` ([pixel][3][P], as `get(i)` gives value i)
+    /// for pixels whose slots are `slots`.
+    fn build<T: Copy + Default + Send + Sync>(
+        slots: &[u16],
+        p: usize,
+        src: &[T],
+        wrap: impl Fn(Vec<T>) -> Codes,
+    ) -> Layout {
+        let npx = slots.len();
+        assert_eq!(src.len(), npx * 3 * p, "coefficient count");
+        let nslots = slots.iter().map(|&s| s as usize + 1).max().unwrap_or(1);
+        let tiles = npx.div_ceil(TILE).max(1);
+        let tile_px = npx.div_ceil(tiles).max(1);
+        let mut groups = Vec::new();
+        let mut index: Vec<u16> = Vec::with_capacity(npx);
+        let mut order: Vec<u32> = Vec::with_capacity(npx); // pixel per group position
+        let mut blocks = 0usize;
+        let mut count = vec![0u32; nslots];
+        for t0 in (0..npx).step_by(tile_px) {
+            let t1 = (t0 + tile_px).min(npx);
+            count.iter_mut().for_each(|c| *c = 0);
+            for &s in &slots[t0..t1] {
+                count[s as usize] += 1;
+            }
+            // Counting sort of the tile's pixels by slot.
+            let mut start = vec![0u32; nslots];
+            let mut acc = 0u32;
+            for s in 0..nslots {
+                start[s] = acc;
+                acc += count[s];
+            }
+            let mut sorted = vec![0u32; t1 - t0];
+            let mut fill = start.clone();
+            for (i, &s) in slots[t0..t1].iter().enumerate() {
+                sorted[fill[s as usize] as usize] = i as u32;
+                fill[s as usize] += 1;
+            }
+            for s in 0..nslots {
+                let c = count[s] as usize;
+                if c == 0 {
+                    continue;
+                }
+                let members = &sorted[start[s] as usize..start[s] as usize + c];
+                let contiguous = members[c - 1] - members[0] == c as u32 - 1;
+                let g = Group {
+                    slot: s as u32,
+                    tile_base: t0 as u32,
+                    first_block: blocks as u32,
+                    pixels: c as u32,
+                    index: if contiguous {
+                        CONTIGUOUS
+                    } else {
+                        index.len() as u32
+                    },
+                    run: members[0],
+                };
+                if !contiguous {
+                    index.extend(members.iter().map(|&m| m as u16));
+                }
+                order.extend(members.iter().map(|&m| t0 as u32 + m));
+                groups.push(g);
+                blocks += c.div_ceil(LANES);
+            }
+        }
+        // Pixel of every block lane (u32::MAX for padding).
+        let mut lane_px = vec![u32::MAX; blocks * LANES];
+        let mut at = 0usize;
+        for g in &groups {
+            let b0 = g.first_block as usize * LANES;
+            for j in 0..g.pixels as usize {
+                lane_px[b0 + j] = order[at + j];
+            }
+            at += g.pixels as usize;
+        }
+        let block_len = p * 3 * LANES;
+        let mut codes = vec![T::default(); blocks * block_len];
+        codes
+            .par_chunks_mut(block_len)
+            .zip(lane_px.par_chunks(LANES))
+            .for_each(|(dst, lanes)| {
+                for (lane, &px) in lanes.iter().enumerate() {
+                    if px == u32::MAX {
+                        continue;
+                    }
+                    let s = &src[px as usize * 3 * p..(px as usize + 1) * 3 * p];
+                    for ch in 0..3 {
+                        for k in 0..p {
+                            dst[(k * 3 + ch) * LANES + lane] = s[ch * p + k];
+                        }
+                    }
+                }
+            });
+        let mut units = Vec::new();
+        for (gi, g) in groups.iter().enumerate() {
+            let nb = (g.pixels as usize).div_ceil(LANES);
+            for b0 in (0..nb).step_by(UNIT_BLOCKS) {
+                units.push(Unit {
+                    group: gi as u32,
+                    block0: b0 as u32,
+                    blocks: UNIT_BLOCKS.min(nb - b0) as u32,
+                });
+            }
+        }
+        Layout {
+            p,
+            pixels: npx,
+            codes: wrap(codes),
+            groups,
+            index,
+            units,
+        }
+    }
+
+    /// f32 coefficients.
+    pub fn from_f32(slots: &[u16], p: usize, src: &[f32]) -> Layout {
+        Self::build(slots, p, src, Codes::F32)
+    }
+
+    /// f16 coefficients.
+    pub fn from_f16(slots: &[u16], p: usize, src: &[f16]) -> Layout {
+        // SAFETY-free reinterpretation: f16 is a u16 bit pattern.
+        let bits: Vec<u16> = src.iter().map(|h| h.to_bits()).collect();
+        Self::build(slots, p, &bits, Codes::F16)
+    }
+
+    /// 8-bit codes (the scale and offset are folded into the eigen-numbers).
+    pub fn from_u8(slots: &[u16], p: usize, src: &[u8]) -> Layout {
+        Self::build(slots, p, src, Codes::U8)
+    }
+
+    /// Bytes of coefficient codes, padding included.
+    pub fn code_bytes(&self) -> usize {
+        self.codes.bytes()
+    }
+
+    /// Bytes of pixel indices.
+    pub fn index_bytes(&self) -> usize {
+        self.index.len() * 2
+    }
+
+    /// Padded pixels (block lanes) over real pixels.
+    pub fn padded_pixels(&self) -> usize {
+        self.groups
+            .iter()
+            .map(|g| (g.pixels as usize).div_ceil(LANES) * LANES)
+            .sum()
+    }
+
+    /// Renders frames `frames` into `outs` (one buffer each, pixels × 3), in
+    /// one pass over the coefficients: each work unit's blocks are read once
+    /// and, while in cache, summed for every frame.
+    pub fn render(&self, kernel: Kernel, frames: &[Frame<'_>], outs: &mut [&mut [f32]]) {
+        assert_eq!(frames.len(), outs.len(), "one output per frame");
+        for (f, o) in frames.iter().zip(outs.iter()) {
+            assert_eq!(o.len(), self.pixels * 3, "output buffer size");
+            assert!(f.k >= 1 && f.k <= self.p, "components");
+        }
+        let ptrs: Vec<OutPtr> = outs.iter_mut().map(|o| OutPtr(o.as_mut_ptr())).collect();
+        let kernel = kernel.resolve();
+        self.units.par_iter().for_each_init(
+            || vec![0.0f32; UNIT_BLOCKS * 3 * LANES],
+            |res, u| {
+                let g = &self.groups[u.group as usize];
+                let first = g.first_block as usize + u.block0 as usize;
+                let nb = u.blocks as usize;
+                for (f, out) in frames.iter().zip(&ptrs) {
+                    let slot = g.slot as usize;
+                    let chi = &f.chi[slot * f.k * 3..(slot + 1) * f.k * 3];
+                    let base = f.base[slot];
+                    self.blocks(kernel, first, nb, f.k, chi, base, res);
+                    // SAFETY: see `scatter`.
+                    if std::env::var_os("NOSCATTER").is_none() { unsafe { self.scatter(g, u, res, *out) }; }
+                }
+            },
+        );
+    }
+
+    /// Sums `nb` blocks from `first` into `res` ([block][channel][lane]).
+    #[allow(clippy::too_many_arguments)]
+    fn blocks(
+        &self,
+        kernel: Kernel,
+        first: usize,
+        nb: usize,
+        k: usize,
+        chi: &[f32],
+        base: [f32; 3],
+        res: &mut [f32],
+    ) {
+        let bl = self.p * 3 * LANES;
+        let r = first * bl..(first + nb) * bl;
+        let res = &mut res[..nb * 3 * LANES];
+        match (&self.codes, kernel) {
+            #[cfg(target_arch = "x86_64")]
+            (Codes::F32(v), Kernel::Avx2) => {
+                // SAFETY: `Avx2` is only resolved when the CPU has AVX2, FMA, F16C.
+                unsafe { avx2::blocks::<0>(v[r].as_ptr().cast(), bl, nb, k, chi, base, res) }
+            }
+            #[cfg(target_arch = "x86_64")]
+            (Codes::F16(v), Kernel::Avx2) => unsafe {
+                avx2::blocks::<1>(v[r].as_ptr().cast(), bl, nb, k, chi, base, res)
+            },
+            #[cfg(target_arch = "x86_64")]
+            (Codes::U8(v), Kernel::Avx2) => unsafe {
+                avx2::blocks::<2>(v[r].as_ptr(), bl, nb, k, chi, base, res)
+            },
+            (Codes::F32(v), _) => scalar_blocks(&v[r], bl, k, chi, base, res, |x| x),
+            (Codes::F16(v), _) => scalar_blocks(&v[r], bl, k, chi, base, res, |x| {
+                f16::from_bits(x).to_f32()
+            }),
+            (Codes::U8(v), _) => scalar_blocks(&v[r], bl, k, chi, base, res, |x| x as f32),
+        }
+    }
+
+    /// Writes a unit's results to its pixels.
+    ///
+    /// # Safety
+    /// `out` points to a buffer of `pixels × 3` floats that no one else
+    /// reads or writes meanwhile, except other units of this layout, which
+    /// write other pixels (every pixel lies in exactly one block lane).
+    unsafe fn scatter(&self, g: &Group, u: &Unit, res: &[f32], out: OutPtr) {
+        let base = g.tile_base as usize;
+        for bi in 0..u.blocks as usize {
+            let j0 = (u.block0 as usize + bi) * LANES;
+            let lanes = LANES.min(g.pixels as usize - j0);
+            let r = &res[bi * 3 * LANES..(bi + 1) * 3 * LANES];
+            for lane in 0..lanes {
+                let px = base
+                    + if g.index == CONTIGUOUS {
+                        g.run as usize + j0 + lane
+                    } else {
+                        self.index[g.index as usize + j0 + lane] as usize
+                    };
+                debug_assert!(px < self.pixels);
+                // SAFETY: px < pixels (by construction), see above.
+                unsafe {
+                    let o = out.0.add(px * 3);
+                    *o = r[lane];
+                    *o.add(1) = r[LANES + lane];
+                    *o.add(2) = r[2 * LANES + lane];
+                }
+            }
+        }
+    }
+}
+
+/// The scalar path: the same sums as the SIMD path, lane by lane.
+fn scalar_blocks<T: Copy>(
+    codes: &[T],
+    block_len: usize,
+    k: usize,
+    chi: &[f32],
+    base: [f32; 3],
+    res: &mut [f32],
+    widen: impl Fn(T) -> f32,
+) {
+    for (blk, r) in codes
+        .chunks_exact(block_len)
+        .zip(res.chunks_exact_mut(3 * LANES))
+    {
+        for ch in 0..3 {
+            let mut acc = [base[ch]; LANES];
+            for kk in 0..k {
+                let x = chi[kk * 3 + ch];
+                let row = &blk[(kk * 3 + ch) * LANES..(kk * 3 + ch + 1) * LANES];
+                for (a, &c) in acc.iter_mut().zip(row) {
+                    *a += widen(c) * x;
+                }
+            }
+            r[ch * LANES..(ch + 1) * LANES].copy_from_slice(&acc);
+        }
+    }
+}
+
+/// `[Σ a·l₀, Σ a·l₁, Σ a·l₂]` over cells: one row of rotated components
+/// against the light map's three planes (`planes` holds them one after
+/// another, `a.len()` each).
+pub(crate) fn dot3(kernel: Kernel, a: &[f32], planes: &[f32]) -> [f32; 3] {
+    let n = a.len();
+    assert_eq!(planes.len(), 3 * n);
+    #[cfg(target_arch = "x86_64")]
+    if kernel == Kernel::Avx2 {
+        // SAFETY: `Avx2` is only resolved when the CPU has it; lengths checked.
+        return unsafe { avx2::dot3(a, planes) };
+    }
+    let _ = kernel;
+    let mut acc = [[0.0f32; 8]; 3];
+    let (ca, rest) = a.split_at(n / 8 * 8);
+    for (i, x) in ca.chunks_exact(8).enumerate() {
+        for ch in 0..3 {
+            let l = &planes[ch * n + i * 8..ch * n + i * 8 + 8];
+            for j in 0..8 {
+                acc[ch][j] += x[j] * l[j];
+            }
+        }
+    }
+    let mut out = [0.0f32; 3];
+    for ch in 0..3 {
+        out[ch] = acc[ch].iter().sum::<f32>()
+            + rest
+                .iter()
+                .zip(&planes[ch * n + n / 8 * 8..(ch + 1) * n])
+                .map(|(x, l)| x * l)
+                .sum::<f32>();
+    }
+    out
+}
+
+/// Reads every byte of `bytes` once (a wrapping sum of 64-bit words, on
+/// all threads of the pool) and returns the sum: the memory-bound time a
+/// kernel over those bytes is measured against.
+pub fn read_once(bytes: &[u8]) -> u64 {
+    const CHUNK: usize = 1 << 16;
+    let avx2 = avx2_available();
+    bytes
+        .par_chunks(CHUNK)
+        .map(|c| {
+            #[cfg(target_arch = "x86_64")]
+            if avx2 {
+                // SAFETY: checked above.
+                return unsafe { avx2::sum_bytes(c) };
+            }
+            let _ = avx2;
+            sum_words(c)
+        })
+        .reduce(|| 0, u64::wrapping_add)
+}
+
+pub(crate) fn sum_words(c: &[u8]) -> u64 {
+    let mut acc = [0u64; 4];
+    let words = c.chunks_exact(32);
+    let tail: u64 = words.remainder().iter().map(|&b| b as u64).sum();
+    for w in words {
+        for j in 0..4 {
+            let v = u64::from_le_bytes(w[j * 8..j * 8 + 8].try_into().expect("8 bytes"));
+            acc[j] = acc[j].wrapping_add(v);
+        }
+    }
+    acc.iter().fold(tail, |a, &b| a.wrapping_add(b))
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use super::LANES;
+    use std::arch::x86_64::*;
+
+    /// Eight lanes of row `row` of a block, widened to f32. `Q`: 0 f32,
+    /// 1 f16, 2 u8 codes; `p` points at the block's first code.
+    #[inline]
+    #[target_feature(enable = "avx2,fma,f16c")]
+    unsafe fn load<const Q: u8>(p: *const u8, row: usize) -> __m256 {
+        // SAFETY: the caller keeps `row` inside the block.
+        unsafe {
+            match Q {
+                0 => _mm256_loadu_ps(p.cast::<f32>().add(row * LANES)),
+                1 => _mm256_cvtph_ps(_mm_loadu_si128(p.cast::<u16>().add(row * LANES).cast())),
+                _ => _mm256_cvtepi32_ps(_mm256_cvtepu8_epi32(_mm_loadl_epi64(
+                    p.add(row * LANES).cast(),
+                ))),
+            }
+        }
+    }
+
+    /// The AVX2 path of `Layout::blocks`: `codes` points at `nb` blocks of
+    /// `block_len` codes of kind `Q`.
+    ///
+    /// # Safety
+    /// The CPU has AVX2, FMA and F16C; `codes` covers `nb · block_len`
+    /// codes; `k · 3 ≤ block_len / LANES`; `chi.len() ≥ 3k`; `res.len() ≥ 24·nb`.
+    #[target_feature(enable = "avx2,fma,f16c")]
+    pub(super) unsafe fn blocks<const Q: u8>(
+        codes: *const u8,
+        block_len: usize,
+        nb: usize,
+        k: usize,
+        chi: &[f32],
+        base: [f32; 3],
+        res: &mut [f32],
+    ) {
+        assert!(chi.len() >= 3 * k && res.len() >= nb * 3 * LANES && 3 * k * LANES <= block_len);
+        let size = match Q {
+            0 => 4,
+            1 => 2,
+            _ => 1,
+        };
+        let c = chi.as_ptr();
+        for b in 0..nb {
+            // SAFETY: within the caller's guarantees.
+            unsafe {
+                let blk = codes.add(b * block_len * size);
+                let mut a0 = _mm256_set1_ps(base[0]);
+                let mut a1 = _mm256_set1_ps(base[1]);
+                let mut a2 = _mm256_set1_ps(base[2]);
+                let mut z0 = _mm256_setzero_ps();
+                let mut z1 = _mm256_setzero_ps();
+                let mut z2 = _mm256_setzero_ps();
+                let mut kk = 0;
+                // Two components a step: six independent sums hide the FMA latency.
+                while kk + 2 <= k {
+                    let r = kk * 3;
+                    a0 = _mm256_fmadd_ps(load::<Q>(blk, r), _mm256_set1_ps(*c.add(r)), a0);
+                    a1 = _mm256_fmadd_ps(load::<Q>(blk, r + 1), _mm256_set1_ps(*c.add(r + 1)), a1);
+                    a2 = _mm256_fmadd_ps(load::<Q>(blk, r + 2), _mm256_set1_ps(*c.add(r + 2)), a2);
+                    z0 = _mm256_fmadd_ps(load::<Q>(blk, r + 3), _mm256_set1_ps(*c.add(r + 3)), z0);
+                    z1 = _mm256_fmadd_ps(load::<Q>(blk, r + 4), _mm256_set1_ps(*c.add(r + 4)), z1);
+                    z2 = _mm256_fmadd_ps(load::<Q>(blk, r + 5), _mm256_set1_ps(*c.add(r + 5)), z2);
+                    kk += 2;
+                }
+                if kk < k {
+                    let r = kk * 3;
+                    a0 = _mm256_fmadd_ps(load::<Q>(blk, r), _mm256_set1_ps(*c.add(r)), a0);
+                    a1 = _mm256_fmadd_ps(load::<Q>(blk, r + 1), _mm256_set1_ps(*c.add(r + 1)), a1);
+                    a2 = _mm256_fmadd_ps(load::<Q>(blk, r + 2), _mm256_set1_ps(*c.add(r + 2)), a2);
+                }
+                let o = res.as_mut_ptr().add(b * 3 * LANES);
+                _mm256_storeu_ps(o, _mm256_add_ps(a0, z0));
+                _mm256_storeu_ps(o.add(LANES), _mm256_add_ps(a1, z1));
+                _mm256_storeu_ps(o.add(2 * LANES), _mm256_add_ps(a2, z2));
+            }
+        }
+    }
+
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn hsum(v: __m256) -> f32 {
+        let s = _mm_add_ps(_mm256_castps256_ps128(v), _mm256_extractf128_ps(v, 1));
+        let s = _mm_add_ps(s, _mm_movehl_ps(s, s));
+        let s = _mm_add_ss(s, _mm_shuffle_ps(s, s, 1));
+        _mm_cvtss_f32(s)
+    }
+
+    /// See `super::dot3`.
+    ///
+    /// # Safety
+    /// The CPU has AVX2 and FMA; `planes.len() == 3 · a.len()`.
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn dot3(a: &[f32], planes: &[f32]) -> [f32; 3] {
+        let n = a.len();
+        assert_eq!(planes.len(), 3 * n);
+        let (pa, pl) = (a.as_ptr(), planes.as_ptr());
+        let mut acc = [_mm256_setzero_ps(); 3];
+        let mut i = 0;
+        // SAFETY: i + 8 ≤ n in the loop; the planes hold 3n values.
+        unsafe {
+            while i + 8 <= n {
+                let x = _mm256_loadu_ps(pa.add(i));
+                acc[0] = _mm256_fmadd_ps(x, _mm256_loadu_ps(pl.add(i)), acc[0]);
+                acc[1] = _mm256_fmadd_ps(x, _mm256_loadu_ps(pl.add(n + i)), acc[1]);
+                acc[2] = _mm256_fmadd_ps(x, _mm256_loadu_ps(pl.add(2 * n + i)), acc[2]);
+                i += 8;
+            }
+            let mut out = [hsum(acc[0]), hsum(acc[1]), hsum(acc[2])];
+            for j in i..n {
+                for ch in 0..3 {
+                    out[ch] += a[j] * planes[ch * n + j];
+                }
+            }
+            out
+        }
+    }
+
+    /// See `super::read_once`.
+    ///
+    /// # Safety
+    /// The CPU has AVX2.
+    #[target_feature(enable = "avx2")]
+    pub(super) unsafe fn sum_bytes(c: &[u8]) -> u64 {
+        let mut acc = [_mm256_setzero_si256(); 4];
+        let blocks = c.len() / 128;
+        let p = c.as_ptr();
+        // SAFETY: every load lies within the first blocks·128 bytes.
+        unsafe {
+            for b in 0..blocks {
+                for j in 0..4 {
+                    let v = _mm256_loadu_si256(p.add(b * 128 + j * 32).cast());
+                    acc[j] = _mm256_add_epi64(acc[j], v);
+                }
+            }
+            let mut lanes = [0u64; 4];
+            let s = _mm256_add_epi64(
+                _mm256_add_epi64(acc[0], acc[1]),
+                _mm256_add_epi64(acc[2], acc[3]),
+            );
+            _mm256_storeu_si256(lanes.as_mut_ptr().cast(), s);
+            let tail = super::sum_words(&c[blocks * 128..]);
+            lanes.iter().fold(tail, |a, &b| a.wrapping_add(b))
+        }
+    }
+}

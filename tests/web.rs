@@ -1,0 +1,649 @@
+//! The web viewer end to end: `eigenlight view` serves the exported folder
+//! (and nothing else), and the page, rendered by headless Chromium with
+//! WebGL2 on SwiftShader, matches `eigenlight relight` pixel for pixel
+//! within PSNR 35 dB.
+//!
+//! The browser tests need Chromium (`apt-get install -y chromium`; CI
+//! installs it). Without it they fail with a message saying so; set
+//! `EIGENLIGHT_CHROMIUM` to use another Chromium-like binary.
+
+mod common;
+
+use eigenlight::grid::{HemisphereGrid, Projection};
+use eigenlight::imageio::{Encoding, RgbImage, read_rgb};
+use eigenlight::render::SceneKind;
+use std::io::{BufRead, BufReader, Read, Write};
+use std::net::TcpStream;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::OnceLock;
+use std::time::{Duration, Instant};
+
+const W: usize = 48;
+const H: usize = 36;
+
+/// A small model, made once per test binary: 48×36 spheres lit from the
+/// cell centres of the Q = 7 grid, compressed to P = 10.
+struct Fixture {
+    _dir: tempfile::TempDir,
+    root: PathBuf,
+    model: PathBuf,
+}
+
+fn fixture() -> &'static Fixture {
+    static F: OnceLock<Fixture> = OnceLock::new();
+    F.get_or_init(|| {
+        let dir = tempfile::tempdir().unwrap();
+        let root = dir.path().to_path_buf();
+        let data = root.join("data");
+        std::fs::create_dir(&data).unwrap();
+        let lights: Vec<[f64; 3]> = HemisphereGrid::new(7, Projection::Equidistant)
+            .unwrap()
+            .cells()
+            .iter()
+            .map(|c| c.direction)
+            .collect();
+        common::render_dataset(&data, SceneKind::Spheres, W, H, &lights);
+        let model = root.join("m.safetensors");
+        let out = eigenlight_cmd(&root)
+            .args([
+                "compress",
+                "data",
+                "-o",
+                "m.safetensors",
+                "--grid",
+                "7",
+                "-p",
+                "10",
+            ])
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "compress failed: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        Fixture {
+            _dir: dir,
+            root,
+            model,
+        }
+    })
+}
+
+fn eigenlight_cmd(dir: &Path) -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_eigenlight"));
+    c.current_dir(dir)
+        .arg("--quiet")
+        .env_remove("RUST_BACKTRACE");
+    c
+}
+
+/// A running `eigenlight view`, stopped when dropped.
+struct Server {
+    child: Child,
+    url: String,
+    addr: String,
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn start_view() -> Server {
+    let f = fixture();
+    let mut child = eigenlight_cmd(&f.root)
+        .args(["view", "m.safetensors", "--port", "0"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("cannot start eigenlight view");
+    let mut line = String::new();
+    BufReader::new(child.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    let url = line.trim().to_string();
+    if !url.starts_with("http://127.0.0.1:") {
+        let _ = child.kill();
+        let mut err = String::new();
+        let _ = child.stderr.take().unwrap().read_to_string(&mut err);
+        panic!("view printed {url:?}, not a loopback URL; stderr: {err}");
+    }
+    let addr = url
+        .trim_start_matches("http://")
+        .trim_end_matches('/')
+        .to_string();
+    Server { child, url, addr }
+}
+
+/// Sends raw bytes, returns the raw answer (empty if the server just closed).
+fn raw(addr: &str, request: &[u8]) -> Vec<u8> {
+    let mut s = TcpStream::connect(addr).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
+    let _ = s.write_all(request);
+    let _ = s.shutdown(std::net::Shutdown::Write);
+    let mut out = Vec::new();
+    let _ = s.read_to_end(&mut out);
+    out
+}
+
+/// Status code and the answer as text.
+fn get(addr: &str, request: &str) -> (u16, String) {
+    let answer = String::from_utf8_lossy(&raw(addr, request.as_bytes())).into_owned();
+    let status = answer
+        .split(' ')
+        .nth(1)
+        .and_then(|s| s.parse().ok())
+        .unwrap_or_else(|| panic!("no status line in {answer:?} for {request:?}"));
+    (status, answer)
+}
+
+fn header<'a>(answer: &'a str, name: &str) -> Option<&'a str> {
+    let head = answer.split("\r\n\r\n").next()?;
+    head.lines().find_map(|l| {
+        let (n, v) = l.split_once(':')?;
+        n.eq_ignore_ascii_case(name).then(|| v.trim())
+    })
+}
+
+#[test]
+fn server_serves_only_the_export() {
+    let s = start_view();
+    let host = format!("Host: {}\r\n", s.addr);
+    let req = |line: &str| format!("{line}\r\n{host}\r\n");
+
+    let (status, answer) = get(&s.addr, &req("GET / HTTP/1.1"));
+    assert_eq!(status, 200, "{answer}");
+    assert!(
+        header(&answer, "content-type")
+            .unwrap()
+            .starts_with("text/html")
+    );
+    assert!(answer.contains("<canvas"));
+    for (path, ty) in [
+        ("/index.html", "text/html"),
+        ("/viewer.js", "text/javascript"),
+        ("/style.css", "text/css"),
+        ("/model.json", "application/json"),
+        ("/rotated.bin", "application/octet-stream"),
+        ("/coefficients.bin?x=1", "application/octet-stream"),
+    ] {
+        let (status, answer) = get(&s.addr, &req(&format!("GET {path} HTTP/1.1")));
+        assert_eq!(status, 200, "{path}");
+        assert!(
+            header(&answer, "content-type").unwrap().starts_with(ty),
+            "{path}"
+        );
+    }
+    // HEAD: headers only.
+    let (status, answer) = get(&s.addr, &req("HEAD /model.json HTTP/1.1"));
+    assert_eq!(status, 200);
+    let len: usize = header(&answer, "content-length").unwrap().parse().unwrap();
+    assert!(len > 100 && answer.ends_with("\r\n\r\n"), "{answer}");
+
+    // Nothing outside the folder, however it is spelled.
+    for path in [
+        "/../Cargo.toml",
+        "/%2e%2e/Cargo.toml",
+        "/%2E%2E/m.safetensors",
+        "/..%2fm.safetensors",
+        "/%2e%2e%5cm.safetensors",
+        "/..\\m.safetensors",
+        "/a/../../m.safetensors",
+        "//etc/passwd",
+        "/%2fetc/passwd",
+        "/./index.html",
+        "/C:/Windows/win.ini",
+        "/data/lights.lp",
+        "/m.safetensors",
+        "/%00",
+        "http://evil.example/../m.safetensors",
+    ] {
+        let (status, answer) = get(&s.addr, &req(&format!("GET {path} HTTP/1.1")));
+        assert!(
+            [400, 403, 404].contains(&status),
+            "{path}: status {status}\n{answer}"
+        );
+        assert!(
+            !answer.contains("[package]") && !answer.contains("root:"),
+            "{path}"
+        );
+    }
+    let (status, _) = get(&s.addr, &req("GET /missing.png HTTP/1.1"));
+    assert_eq!(status, 404);
+    // Other methods.
+    for method in ["POST", "PUT", "DELETE", "OPTIONS", "PATCH"] {
+        let r = format!("{method} /index.html HTTP/1.1\r\n{host}Content-Length: 5\r\n\r\nhello");
+        let (status, answer) = get(&s.addr, &r);
+        assert_eq!(status, 405, "{method}");
+        assert_eq!(header(&answer, "allow"), Some("GET, HEAD"));
+    }
+    // A foreign Host (DNS rebinding) is refused.
+    let (status, _) = get(&s.addr, "GET / HTTP/1.1\r\nHost: evil.example\r\n\r\n");
+    assert_eq!(status, 403);
+
+    // Garbage of every kind, then the server still answers.
+    let mut junk: Vec<Vec<u8>> = vec![
+        b"\r\n\r\n".to_vec(),
+        b"GET\r\n\r\n".to_vec(),
+        b"GET / HTTP/9.9\r\n\r\n".to_vec(),
+        b"GET /%zz HTTP/1.1\r\n\r\n".to_vec(),
+        vec![0xff; 1000],
+        vec![b'A'; 100_000],
+        b"GET / HTTP/1.1\r\nHost: x".to_vec(), // closed mid-head
+        Vec::new(),
+    ];
+    let mut state = 0x2545_f491_4f6c_dd1du64;
+    for _ in 0..20 {
+        let len = (state % 300) as usize;
+        junk.push(
+            (0..len)
+                .map(|_| {
+                    state ^= state << 13;
+                    state ^= state >> 7;
+                    state ^= state << 17;
+                    state as u8
+                })
+                .collect(),
+        );
+    }
+    for j in &junk {
+        let answer = raw(&s.addr, j);
+        if let Some(status) = String::from_utf8_lossy(&answer).split(' ').nth(1) {
+            assert!(!status.starts_with('2'), "junk got {status}");
+        }
+    }
+    let (status, _) = get(&s.addr, &req("GET /index.html HTTP/1.0"));
+    assert_eq!(status, 200, "the server stopped answering after garbage");
+}
+
+/// The Chromium binary, or a failure that says how to install it.
+fn chromium() -> PathBuf {
+    if let Some(p) = std::env::var_os("EIGENLIGHT_CHROMIUM") {
+        return PathBuf::from(p);
+    }
+    let path = std::env::var_os("PATH").unwrap_or_default();
+    for name in [
+        "chromium",
+        "chromium-browser",
+        "google-chrome",
+        "google-chrome-stable",
+    ] {
+        for dir in std::env::split_paths(&path) {
+            let p = dir.join(name);
+            if p.is_file() {
+                return p;
+            }
+        }
+    }
+    panic!(
+        "Chromium is not installed, so the web viewer cannot be tested in a browser: \
+         install it (Debian/Ubuntu: apt-get install -y chromium; CI's .ci/run does) \
+         or set EIGENLIGHT_CHROMIUM to a Chromium binary"
+    );
+}
+
+/// Runs headless Chromium on `url` with `extra` arguments; its stdout.
+fn run_chromium(url: &str, extra: &[String]) -> String {
+    let profile = tempfile::tempdir().unwrap();
+    let mut child = Command::new(chromium())
+        .args([
+            "--headless",
+            "--no-sandbox",
+            "--use-angle=swiftshader",
+            "--enable-unsafe-swiftshader",
+            "--disable-background-networking",
+            "--disable-component-update",
+            "--disable-sync",
+            "--disable-extensions",
+            "--no-first-run",
+            "--no-default-browser-check",
+            "--force-device-scale-factor=1",
+            "--hide-scrollbars",
+            "--virtual-time-budget=15000",
+        ])
+        .arg(format!("--user-data-dir={}", profile.path().display()))
+        .args(extra)
+        .arg(url)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("cannot start chromium");
+    let mut stdout = child.stdout.take().unwrap();
+    let reader = std::thread::spawn(move || {
+        let mut s = String::new();
+        let _ = stdout.read_to_string(&mut s);
+        s
+    });
+    let started = Instant::now();
+    loop {
+        if child.try_wait().unwrap().is_some() {
+            break;
+        }
+        if started.elapsed() > Duration::from_secs(90) {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("chromium took over 90 s on {url}");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    reader.join().unwrap()
+}
+
+fn dump_dom(url: &str) -> String {
+    run_chromium(url, &["--dump-dom".to_string()])
+}
+
+/// The text of `<pre id="selftest">` (where the page also reports errors).
+fn selftest_text(dom: &str) -> String {
+    let start = dom
+        .find("id=\"selftest\"")
+        .and_then(|i| dom[i..].find('>').map(|j| i + j + 1))
+        .unwrap_or_else(|| panic!("no #selftest in the page: {dom}"));
+    let end = dom[start..].find("</pre>").unwrap() + start;
+    dom[start..end]
+        .replace("&quot;", "\"")
+        .replace("&lt;", "<")
+        .replace("&gt;", ">")
+        .replace("&amp;", "&")
+}
+
+/// A screenshot of the page in test mode, cropped to the image.
+fn screenshot(url: &str, dir: &Path, name: &str) -> RgbImage {
+    let path = dir.join(format!("{name}.png"));
+    run_chromium(
+        url,
+        &[
+            format!("--window-size={},{}", W.max(320), H.max(240)),
+            format!("--screenshot={}", path.display()),
+        ],
+    );
+    let shot = read_rgb(&path, Encoding::Linear)
+        .unwrap_or_else(|e| panic!("chromium wrote no screenshot of {url}: {e}"));
+    assert!(shot.width >= W && shot.height >= H, "screenshot too small");
+    let mut out = RgbImage::new(W, H);
+    for y in 0..H {
+        let src = &shot.pixels[(y * shot.width) * 3..(y * shot.width + W) * 3];
+        out.pixels[y * W * 3..(y + 1) * W * 3].copy_from_slice(src);
+    }
+    out
+}
+
+/// `eigenlight relight` of the fixture with `args`, as display values.
+fn cli_relight(args: &[&str], dir: &Path, name: &str) -> RgbImage {
+    let f = fixture();
+    let out = dir.join(format!("{name}_cli.png"));
+    let run = eigenlight_cmd(&f.root)
+        .args(["relight", "m.safetensors"])
+        .args(args)
+        .arg("-o")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(
+        run.status.success(),
+        "relight {args:?}: {}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    read_rgb(&out, Encoding::Linear).unwrap()
+}
+
+#[test]
+fn browser_matches_cli_relight() {
+    let s = start_view();
+    let dir = tempfile::tempdir().unwrap();
+    let f = fixture();
+    let json: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(exported_json(&f.model)).unwrap()).unwrap();
+    let sky_ev = |name: &str| -> String {
+        let s = json["skies"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|s| s["name"] == name)
+            .unwrap();
+        format!("{:.1}", s["exposure_ev"].as_f64().unwrap())
+    };
+    let noon = sky_ev("noon");
+    let sunset = sky_ev("sunset");
+    // (query, CLI arguments, PSNR floor in dB)
+    let cases: Vec<(String, Vec<String>, f64)> = vec![
+        (
+            "light=0.3,-0.4,0.8&exposure=0&k=10".into(),
+            vec![
+                "--light".into(),
+                "0.3,-0.4,0.8".into(),
+                "--exposure".into(),
+                "0".into(),
+            ],
+            35.0,
+        ),
+        (
+            "light=-0.5,0.2,0.6&exposure=1&k=4&intensity=0.7".into(),
+            [
+                "--light",
+                "-0.5,0.2,0.6",
+                "--light-color",
+                "0.7",
+                "--exposure",
+                "1",
+                "-k",
+                "4",
+            ]
+            .map(String::from)
+            .to_vec(),
+            35.0,
+        ),
+        (
+            format!("sky=noon&exposure={noon}"),
+            vec![
+                "--sky".into(),
+                "--sun-elevation".into(),
+                "62".into(),
+                "--sun-azimuth".into(),
+                "180".into(),
+                "--exposure".into(),
+                noon.clone(),
+            ],
+            35.0,
+        ),
+        // A turned environment: the sun exactly, the sky resampled (approximate).
+        (
+            format!("sky=sunset&rotate=40&exposure={sunset}"),
+            vec![
+                "--sky".into(),
+                "--sun-elevation".into(),
+                "3".into(),
+                "--sun-azimuth".into(),
+                "265".into(),
+                "--env-rotate".into(),
+                "40".into(),
+                "--exposure".into(),
+                sunset.clone(),
+            ],
+            30.0,
+        ),
+    ];
+    let mut report = Vec::new();
+    for (i, (query, args, floor)) in cases.iter().enumerate() {
+        let url = format!("{}index.html?{query}&test=1", s.url);
+        let name = format!("case{i}");
+        let page = screenshot(&url, dir.path(), &name);
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        let want = cli_relight(&args, dir.path(), &name);
+        let psnr = eigenlight::metrics::psnr(&want.pixels, &page.pixels);
+        report.push(format!("{query}: PSNR {psnr:.2} dB"));
+        eprintln!("browser vs CLI, {query}: PSNR {psnr:.2} dB");
+        if psnr < *floor {
+            let dom = dump_dom(&url);
+            panic!(
+                "{query}: the page differs from `eigenlight relight {}`: PSNR {psnr:.2} dB < {floor} dB; \
+                 page says {:?}",
+                args.join(" "),
+                selftest_text(&dom)
+            );
+        }
+    }
+    eprintln!("{}", report.join("\n"));
+}
+
+/// The exported model.json of the fixture (written once by export-web).
+fn exported_json(model: &Path) -> PathBuf {
+    static P: OnceLock<PathBuf> = OnceLock::new();
+    P.get_or_init(|| {
+        let out = model.parent().unwrap().join("export");
+        let run = eigenlight_cmd(model.parent().unwrap())
+            .args(["export-web", "m.safetensors", "-o", "export"])
+            .output()
+            .unwrap();
+        assert!(
+            run.status.success(),
+            "export-web: {}",
+            String::from_utf8_lossy(&run.stderr)
+        );
+        out.join("model.json")
+    })
+    .clone()
+}
+
+#[test]
+fn export_web_writes_a_static_folder() {
+    let f = fixture();
+    let json_path = exported_json(&f.model);
+    let dir = json_path.parent().unwrap();
+    for name in [
+        "index.html",
+        "viewer.js",
+        "style.css",
+        "model.json",
+        "rotated.bin",
+        "coefficients.bin",
+        "bins.bin",
+    ] {
+        assert!(dir.join(name).is_file(), "{name} missing");
+    }
+    let j: serde_json::Value = serde_json::from_slice(&std::fs::read(&json_path).unwrap()).unwrap();
+    assert_eq!(j["width"], W);
+    assert_eq!(j["height"], H);
+    assert_eq!(j["components"], 10);
+    assert_eq!(j["q"], 7);
+    assert_eq!(
+        j["cells"].as_u64().unwrap() as usize,
+        j["grid"]["rows"].as_array().unwrap().len()
+    );
+    let html = std::fs::read_to_string(dir.join("index.html")).unwrap();
+    assert!(
+        !html.contains("http://") && !html.contains("https://"),
+        "the page must not load anything from elsewhere"
+    );
+    // An output path that is a file is an error naming it.
+    std::fs::write(f.root.join("afile"), b"x").unwrap();
+    let run = eigenlight_cmd(&f.root)
+        .args(["export-web", "m.safetensors", "-o", "afile"])
+        .output()
+        .unwrap();
+    assert!(!run.status.success());
+    assert!(String::from_utf8_lossy(&run.stderr).contains("afile"));
+}
+
+/// Directions to test the page's interpolation with: cell centres, points
+/// between them, the pole, the rim, below the horizon, unnormalised.
+fn test_directions() -> Vec<[f64; 3]> {
+    let mut dirs: Vec<[f64; 3]> = vec![
+        [0.0, 0.0, 1.0],
+        [0.0, 0.0, 3.0],
+        [1.0, 0.0, 0.0],
+        [0.0, -1.0, 0.0],
+        [0.7071, 0.7071, 0.0],
+        [0.3, -0.4, 0.8],
+        [0.999, 0.01, 0.0447],
+        [-0.6, 0.6, 0.01],
+        [0.2, 0.1, -0.3],
+        [1e-17, 0.0, 1.0],
+    ];
+    for c in HemisphereGrid::new(7, Projection::Equidistant)
+        .unwrap()
+        .cells()
+        .iter()
+        .step_by(3)
+    {
+        dirs.push(c.direction);
+    }
+    let mut state = 0x9e37_79b9_7f4a_7c15u64;
+    let mut next = || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        (state >> 11) as f64 / (1u64 << 53) as f64
+    };
+    for _ in 0..70 {
+        let z = next();
+        let phi = next() * std::f64::consts::TAU;
+        let r = (1.0 - z * z).sqrt();
+        dirs.push([r * phi.cos(), r * phi.sin(), z]);
+    }
+    dirs
+}
+
+#[test]
+fn browser_interpolation_matches_the_grid() {
+    let s = start_view();
+    let dirs = test_directions();
+    let list: Vec<String> = dirs
+        .iter()
+        .map(|d| format!("{:e},{:e},{:e}", d[0], d[1], d[2]))
+        .collect();
+    let grids = [
+        ("model", 7, Projection::Equidistant),
+        ("21,equal-area", 21, Projection::EqualArea),
+        ("21,equidistant", 21, Projection::Equidistant),
+        ("4,equidistant", 4, Projection::Equidistant),
+    ];
+    let spec: Vec<&str> = grids.iter().map(|g| g.0).collect();
+    let url = format!(
+        "{}index.html?selftest=interp&grid={}&dirs={}",
+        s.url,
+        spec.join("%7C"),
+        list.join(";")
+    );
+    let text = selftest_text(&dump_dom(&url));
+    let got: serde_json::Value = serde_json::from_str(&text)
+        .unwrap_or_else(|e| panic!("the page's self test gave {text:?} ({e})"));
+    let got = got.as_array().unwrap();
+    assert_eq!(got.len(), grids.len());
+    for ((label, q, projection), page) in grids.iter().zip(got) {
+        let grid = HemisphereGrid::new(*q, *projection).unwrap();
+        assert_eq!(
+            page["cells"].as_u64().unwrap() as usize,
+            grid.len(),
+            "{label}"
+        );
+        let weights = page["weights"].as_array().unwrap();
+        assert_eq!(weights.len(), dirs.len());
+        for (d, w) in dirs.iter().zip(weights) {
+            let want = grid.interpolate(*d);
+            let w: Vec<(usize, f64)> = w
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|p| (p[0].as_u64().unwrap() as usize, p[1].as_f64().unwrap()))
+                .collect();
+            assert_eq!(
+                w.len(),
+                want.len(),
+                "{label} {d:?}: page {w:?}, grid {want:?}"
+            );
+            for ((c, x), (cw, xw)) in w.iter().zip(&want) {
+                assert_eq!(c, cw, "{label} {d:?}: page {w:?}, grid {want:?}");
+                assert!(
+                    (x - xw).abs() < 1e-9,
+                    "{label} {d:?}: page {w:?}, grid {want:?}"
+                );
+            }
+        }
+    }
+}
