@@ -22,8 +22,10 @@ use std::time::{Duration, Instant};
 const W: usize = 48;
 const H: usize = 36;
 
-/// A small model, made once per test binary: 48×36 spheres lit from the
-/// cell centres of the Q = 7 grid, compressed to P = 10.
+/// Small models, made once per test binary: 48×36 spheres lit from the
+/// cell centres of the Q = 7 grid, compressed to P = 10: `m.safetensors`
+/// (the defaults: major-axis alignment, f16) and `m8.safetensors` (plain
+/// PCA, 8-bit coefficients).
 struct Fixture {
     _dir: tempfile::TempDir,
     root: PathBuf,
@@ -45,24 +47,28 @@ fn fixture() -> &'static Fixture {
             .collect();
         common::render_dataset(&data, SceneKind::Spheres, W, H, &lights);
         let model = root.join("m.safetensors");
-        let out = eigenlight_cmd(&root)
-            .args([
-                "compress",
-                "data",
+        for extra in [
+            &["-o", "m.safetensors"][..],
+            &[
                 "-o",
-                "m.safetensors",
-                "--grid",
-                "7",
-                "-p",
-                "10",
-            ])
-            .output()
-            .unwrap();
-        assert!(
-            out.status.success(),
-            "compress failed: {}",
-            String::from_utf8_lossy(&out.stderr)
-        );
+                "m8.safetensors",
+                "--quantize",
+                "u8",
+                "--align",
+                "none",
+            ][..],
+        ] {
+            let out = eigenlight_cmd(&root)
+                .args(["compress", "data", "--grid", "7", "-p", "10"])
+                .args(extra)
+                .output()
+                .unwrap();
+            assert!(
+                out.status.success(),
+                "compress {extra:?} failed: {}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+        }
         Fixture {
             _dir: dir,
             root,
@@ -93,10 +99,10 @@ impl Drop for Server {
     }
 }
 
-fn start_view() -> Server {
+fn start_view(model: &str) -> Server {
     let f = fixture();
     let mut child = eigenlight_cmd(&f.root)
-        .args(["view", "m.safetensors", "--port", "0"])
+        .args(["view", model, "--port", "0"])
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
@@ -151,7 +157,7 @@ fn header<'a>(answer: &'a str, name: &str) -> Option<&'a str> {
 
 #[test]
 fn server_serves_only_the_export() {
-    let s = start_view();
+    let s = start_view("m.safetensors");
     let host = format!("Host: {}\r\n", s.addr);
     let req = |line: &str| format!("{line}\r\n{host}\r\n");
 
@@ -260,10 +266,19 @@ fn server_serves_only_the_export() {
     assert_eq!(status, 200, "the server stopped answering after garbage");
 }
 
+const INSTALL_HINT: &str = "install Chromium (Debian/Ubuntu: apt-get install -y chromium; \
+     CI's .ci/run does) or set EIGENLIGHT_CHROMIUM to a Chromium binary";
+
 /// The Chromium binary, or a failure that says how to install it.
 fn chromium() -> PathBuf {
     if let Some(p) = std::env::var_os("EIGENLIGHT_CHROMIUM") {
-        return PathBuf::from(p);
+        let p = PathBuf::from(p);
+        assert!(
+            p.is_file(),
+            "EIGENLIGHT_CHROMIUM={} is not a file: {INSTALL_HINT}",
+            p.display()
+        );
+        return p;
     }
     let path = std::env::var_os("PATH").unwrap_or_default();
     for name in [
@@ -280,9 +295,7 @@ fn chromium() -> PathBuf {
         }
     }
     panic!(
-        "Chromium is not installed, so the web viewer cannot be tested in a browser: \
-         install it (Debian/Ubuntu: apt-get install -y chromium; CI's .ci/run does) \
-         or set EIGENLIGHT_CHROMIUM to a Chromium binary"
+        "Chromium is not installed, so the web viewer cannot be tested in a browser: {INSTALL_HINT}"
     );
 }
 
@@ -312,7 +325,7 @@ fn run_chromium(url: &str, extra: &[String]) -> String {
         .stdout(Stdio::piped())
         .stderr(Stdio::null())
         .spawn()
-        .expect("cannot start chromium");
+        .unwrap_or_else(|e| panic!("cannot start Chromium ({e}): {INSTALL_HINT}"));
     let mut stdout = child.stdout.take().unwrap();
     let reader = std::thread::spawn(move || {
         let mut s = String::new();
@@ -373,12 +386,12 @@ fn screenshot(url: &str, dir: &Path, name: &str) -> RgbImage {
     out
 }
 
-/// `eigenlight relight` of the fixture with `args`, as display values.
-fn cli_relight(args: &[&str], dir: &Path, name: &str) -> RgbImage {
+/// `eigenlight relight` of a fixture model with `args`, as display values.
+fn cli_relight(model: &str, args: &[&str], dir: &Path, name: &str) -> RgbImage {
     let f = fixture();
     let out = dir.join(format!("{name}_cli.png"));
     let run = eigenlight_cmd(&f.root)
-        .args(["relight", "m.safetensors"])
+        .args(["relight", model])
         .args(args)
         .arg("-o")
         .arg(&out)
@@ -392,10 +405,52 @@ fn cli_relight(args: &[&str], dir: &Path, name: &str) -> RgbImage {
     read_rgb(&out, Encoding::Linear).unwrap()
 }
 
+/// Screenshots the page for each (query, CLI arguments, PSNR floor) and
+/// compares it with `eigenlight relight` of the same model.
+fn compare_with_cli(model: &str, cases: &[(String, Vec<String>, f64)]) {
+    let s = start_view(model);
+    let dir = tempfile::tempdir().unwrap();
+    // One Chromium per case, all at once (each mostly waits on start-up).
+    std::thread::scope(|scope| {
+        let runs: Vec<_> = cases
+            .iter()
+            .enumerate()
+            .map(|(i, (query, args, floor))| {
+                let (s, dir) = (&s, dir.path());
+                scope.spawn(move || {
+                    let url = format!("{}index.html?{query}&test=1", s.url);
+                    let name = format!("case{i}");
+                    let page = screenshot(&url, dir, &name);
+                    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+                    let want = cli_relight(model, &args, dir, &name);
+                    let psnr = eigenlight::metrics::psnr(&want.pixels, &page.pixels);
+                    eprintln!("browser vs CLI, {model} ?{query}: PSNR {psnr:.2} dB");
+                    if psnr < *floor {
+                        let dom = dump_dom(&url);
+                        panic!(
+                            "{model} ?{query}: the page differs from `eigenlight relight \
+                             {model} {}`: PSNR {psnr:.2} dB < {floor} dB; the page says {:?}",
+                            args.join(" "),
+                            selftest_text(&dom)
+                        );
+                    }
+                })
+            })
+            .collect();
+        for r in runs {
+            if let Err(e) = r.join() {
+                std::panic::resume_unwind(e);
+            }
+        }
+    });
+}
+
+fn strings(v: &[&str]) -> Vec<String> {
+    v.iter().map(|s| s.to_string()).collect()
+}
+
 #[test]
 fn browser_matches_cli_relight() {
-    let s = start_view();
-    let dir = tempfile::tempdir().unwrap();
     let f = fixture();
     let json: serde_json::Value =
         serde_json::from_slice(&std::fs::read(exported_json(&f.model)).unwrap()).unwrap();
@@ -410,85 +465,70 @@ fn browser_matches_cli_relight() {
     };
     let noon = sky_ev("noon");
     let sunset = sky_ev("sunset");
-    // (query, CLI arguments, PSNR floor in dB)
-    let cases: Vec<(String, Vec<String>, f64)> = vec![
-        (
-            "light=0.3,-0.4,0.8&exposure=0&k=10".into(),
-            vec![
-                "--light".into(),
-                "0.3,-0.4,0.8".into(),
-                "--exposure".into(),
-                "0".into(),
-            ],
-            35.0,
-        ),
-        (
-            "light=-0.5,0.2,0.6&exposure=1&k=4&intensity=0.7".into(),
-            [
-                "--light",
-                "-0.5,0.2,0.6",
-                "--light-color",
-                "0.7",
-                "--exposure",
-                "1",
-                "-k",
-                "4",
-            ]
-            .map(String::from)
-            .to_vec(),
-            35.0,
-        ),
-        (
-            format!("sky=noon&exposure={noon}"),
-            vec![
-                "--sky".into(),
-                "--sun-elevation".into(),
-                "62".into(),
-                "--sun-azimuth".into(),
-                "180".into(),
-                "--exposure".into(),
-                noon.clone(),
-            ],
-            35.0,
-        ),
-        // A turned environment: the sun exactly, the sky resampled (approximate).
-        (
-            format!("sky=sunset&rotate=40&exposure={sunset}"),
-            vec![
-                "--sky".into(),
-                "--sun-elevation".into(),
-                "3".into(),
-                "--sun-azimuth".into(),
-                "265".into(),
-                "--env-rotate".into(),
-                "40".into(),
-                "--exposure".into(),
-                sunset.clone(),
-            ],
-            30.0,
-        ),
-    ];
-    let mut report = Vec::new();
-    for (i, (query, args, floor)) in cases.iter().enumerate() {
-        let url = format!("{}index.html?{query}&test=1", s.url);
-        let name = format!("case{i}");
-        let page = screenshot(&url, dir.path(), &name);
-        let args: Vec<&str> = args.iter().map(String::as_str).collect();
-        let want = cli_relight(&args, dir.path(), &name);
-        let psnr = eigenlight::metrics::psnr(&want.pixels, &page.pixels);
-        report.push(format!("{query}: PSNR {psnr:.2} dB"));
-        eprintln!("browser vs CLI, {query}: PSNR {psnr:.2} dB");
-        if psnr < *floor {
-            let dom = dump_dom(&url);
-            panic!(
-                "{query}: the page differs from `eigenlight relight {}`: PSNR {psnr:.2} dB < {floor} dB; \
-                 page says {:?}",
-                args.join(" "),
-                selftest_text(&dom)
-            );
-        }
-    }
-    eprintln!("{}", report.join("\n"));
+    let light = "light=0.3,-0.4,0.8&exposure=0&k=10".to_string();
+    let light_args = strings(&["--light", "0.3,-0.4,0.8", "--exposure", "0"]);
+    compare_with_cli(
+        "m.safetensors",
+        &[
+            (light.clone(), light_args.clone(), 35.0),
+            (
+                "light=-0.5,0.2,0.6&exposure=1&k=4&intensity=0.7".into(),
+                strings(&[
+                    "--light",
+                    "-0.5,0.2,0.6",
+                    "--light-color",
+                    "0.7",
+                    "--exposure",
+                    "1",
+                    "-k",
+                    "4",
+                ]),
+                35.0,
+            ),
+            (
+                format!("sky=noon&exposure={noon}"),
+                strings(&[
+                    "--sky",
+                    "--sun-elevation",
+                    "62",
+                    "--sun-azimuth",
+                    "180",
+                    "--exposure",
+                    &noon,
+                ]),
+                35.0,
+            ),
+            // A turned environment: the sun exactly, the sky resampled
+            // cell by cell (an approximation).
+            (
+                format!("sky=sunset&rotate=40&exposure={sunset}"),
+                strings(&[
+                    "--sky",
+                    "--sun-elevation",
+                    "3",
+                    "--sun-azimuth",
+                    "265",
+                    "--env-rotate",
+                    "40",
+                    "--exposure",
+                    &sunset,
+                ]),
+                30.0,
+            ),
+        ],
+    );
+    // 8-bit coefficients (scale and offset folded into χ), plain PCA.
+    compare_with_cli(
+        "m8.safetensors",
+        &[
+            (light, light_args, 35.0),
+            (
+                "light=0.1,0.6,0.5&exposure=0.5&k=3".into(),
+                strings(&["--light", "0.1,0.6,0.5", "--exposure", "0.5", "-k", "3"]),
+                35.0,
+            ),
+        ],
+    );
 }
 
 /// The exported model.json of the fixture (written once by export-web).
@@ -558,7 +598,7 @@ fn test_directions() -> Vec<[f64; 3]> {
         [0.0, 0.0, 3.0],
         [1.0, 0.0, 0.0],
         [0.0, -1.0, 0.0],
-        [0.7071, 0.7071, 0.0],
+        [0.6, 0.8, 0.0],
         [0.3, -0.4, 0.8],
         [0.999, 0.01, 0.0447],
         [-0.6, 0.6, 0.01],
@@ -591,7 +631,7 @@ fn test_directions() -> Vec<[f64; 3]> {
 
 #[test]
 fn browser_interpolation_matches_the_grid() {
-    let s = start_view();
+    let s = start_view("m.safetensors");
     let dirs = test_directions();
     let list: Vec<String> = dirs
         .iter()

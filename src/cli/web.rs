@@ -116,6 +116,9 @@ pub fn run_view(a: ViewArgs, quiet: bool) -> Result<()> {
     let mut site = Site::from_dir(dir.path())
         .with_context(|| format!("cannot read back {}", dir.path().display()))?;
     drop(dir);
+    if site.names().next().is_none() {
+        bail!("the export is empty");
+    }
     let addr = SocketAddr::new(a.host, a.port);
     let listener = TcpListener::bind(addr).with_context(|| {
         if a.port != 0 {
@@ -160,9 +163,6 @@ pub fn run_view(a: ViewArgs, quiet: bool) -> Result<()> {
             }
             Err(e) => eprintln!("warning: cannot run xdg-open ({e}); open {url} yourself"),
         }
-    }
-    if site.names().next().is_none() {
-        bail!("the export is empty");
     }
     web::serve(listener, Arc::new(site))
 }
