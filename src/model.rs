@@ -78,11 +78,12 @@ pub enum Alignment {
     /// The paper's major-axis alignment.
     MajorAxis,
     /// Let `compress` choose (never stored in a model): major-axis when the
-    /// lights sit on the cell centres, none when they are interpolated.
-    /// Measured (docs/results.md): alignment gains 1–6 dB on grid-lit data,
-    /// and loses up to 19 dB on interpolated dome data, whose maps all lie
-    /// in the span of the few input lights — a subspace that plain PCA finds
-    /// and that rotation breaks.
+    /// lights sit on the cell centres, or when P ≤ 10; none for interpolated
+    /// lights with P > 10. Measured (docs/results.md): alignment gains at
+    /// every P on grid-lit data, and on interpolated dome data up to P = 10
+    /// and on held-out lights, but loses 3–7 dB under skies at P = 25 there:
+    /// interpolated maps lie in the span of the few input lights, a subspace
+    /// plain PCA finds and rotation breaks.
     #[default]
     Auto,
 }

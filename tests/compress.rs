@@ -72,7 +72,7 @@ fn unaligned_full_basis_gives_the_maps_back_exactly() {
 
 #[test]
 fn alignment_round_trip_does_not_blur() {
-    let (_dir, ds) = spheres_dataset(16, 12);
+    let (_dir, ds) = spheres_dataset(12, 9);
     let opts = CompressOptions {
         components: 349,
         alignment: Alignment::MajorAxis,
