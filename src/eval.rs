@@ -76,7 +76,13 @@ pub struct BuildOptions {
 }
 
 /// Builds the model of `variant` with `p` components (ignored for fixed bases).
-pub fn build(ds: &Dataset, variant: Variant, p: usize, o: &BuildOptions, progress: &dyn Progress) -> Result<Model> {
+pub fn build(
+    ds: &Dataset,
+    variant: Variant,
+    p: usize,
+    o: &BuildOptions,
+    progress: &dyn Progress,
+) -> Result<Model> {
     match variant {
         Variant::Pca { aligned } => compress(
             ds,
@@ -84,14 +90,26 @@ pub fn build(ds: &Dataset, variant: Variant, p: usize, o: &BuildOptions, progres
                 q: o.q,
                 projection: o.projection,
                 components: p,
-                alignment: if aligned { Alignment::MajorAxis } else { Alignment::None },
+                alignment: if aligned {
+                    Alignment::MajorAxis
+                } else {
+                    Alignment::None
+                },
                 quantization: o.quantization,
                 memory_budget: o.memory_budget,
                 ..Default::default()
             },
             progress,
         ),
-        Variant::Rti(kind) => crate::rti::fit(ds, kind, o.q, o.projection, o.quantization, o.memory_budget, progress),
+        Variant::Rti(kind) => crate::rti::fit(
+            ds,
+            kind,
+            o.q,
+            o.projection,
+            o.quantization,
+            o.memory_budget,
+            progress,
+        ),
     }
 }
 
@@ -122,13 +140,24 @@ pub fn score(reference: &RgbImage, test: &RgbImage) -> Score {
     let tone = |img: &RgbImage| -> Vec<f32> {
         img.pixels
             .chunks_exact(3)
-            .map(|p| luminance(&[display_value(p[0], &opts), display_value(p[1], &opts), display_value(p[2], &opts)]))
+            .map(|p| {
+                luminance(&[
+                    display_value(p[0], &opts),
+                    display_value(p[1], &opts),
+                    display_value(p[2], &opts),
+                ])
+            })
             .collect()
     };
     Score {
         psnr_eq17: metrics::psnr_paper(&reference.pixels, &test.pixels),
         psnr: metrics::psnr(&reference.pixels, &test.pixels),
-        ssim: metrics::ssim(&tone(reference), &tone(test), reference.width, reference.height),
+        ssim: metrics::ssim(
+            &tone(reference),
+            &tone(test),
+            reference.width,
+            reference.height,
+        ),
     }
 }
 
@@ -161,7 +190,11 @@ pub fn heat_map(reference: &RgbImage, test: &RgbImage) -> RgbImage {
         .zip(test.pixels.chunks_exact(3))
     {
         let e = ((luminance(a) - luminance(b)).abs() / scale.max(1e-12)).clamp(0.0, 1.0);
-        o.copy_from_slice(&[(3.0 * e).min(1.0), (3.0 * e - 1.0).clamp(0.0, 1.0), (3.0 * e - 2.0).clamp(0.0, 1.0)]);
+        o.copy_from_slice(&[
+            (3.0 * e).min(1.0),
+            (3.0 * e - 1.0).clamp(0.0, 1.0),
+            (3.0 * e - 2.0).clamp(0.0, 1.0),
+        ]);
     }
     out
 }
@@ -193,7 +226,14 @@ pub struct Series {
 }
 
 /// Draws `series` as lines with markers into an SVG file (atomic write).
-pub fn plot_svg(path: &Path, title: &str, x_label: &str, y_label: &str, series: &[Series], log_x: bool) -> Result<()> {
+pub fn plot_svg(
+    path: &Path,
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    series: &[Series],
+    log_x: bool,
+) -> Result<()> {
     use plotters::prelude::*;
     let pts: Vec<(f64, f64)> = series
         .iter()
@@ -201,10 +241,18 @@ pub fn plot_svg(path: &Path, title: &str, x_label: &str, y_label: &str, series: 
         .filter(|p| p.0.is_finite() && p.1.is_finite())
         .collect();
     if pts.is_empty() {
-        return Err(Error::Invalid(format!("nothing to plot in {}", path.display())));
+        return Err(Error::Invalid(format!(
+            "nothing to plot in {}",
+            path.display()
+        )));
     }
     let (mut x0, mut x1, mut y0, mut y1) = pts.iter().fold(
-        (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY),
+        (
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+        ),
         |(a, b, c, d), p| (a.min(p.0), b.max(p.0), c.min(p.1), d.max(p.1)),
     );
     if x1 <= x0 {
@@ -219,7 +267,8 @@ pub fn plot_svg(path: &Path, title: &str, x_label: &str, y_label: &str, series: 
     let mut svg = String::new();
     {
         let root = SVGBackend::with_string(&mut svg, (720, 460)).into_drawing_area();
-        let err = |e: &dyn std::fmt::Display| Error::Invalid(format!("plot {}: {e}", path.display()));
+        let err =
+            |e: &dyn std::fmt::Display| Error::Invalid(format!("plot {}: {e}", path.display()));
         root.fill(&WHITE).map_err(|e| err(&e))?;
         let colors = [
             RGBColor(31, 119, 180),
@@ -241,12 +290,19 @@ pub fn plot_svg(path: &Path, title: &str, x_label: &str, y_label: &str, series: 
                     .map_err(|e| err(&e))?;
                 for (i, s) in series.iter().enumerate() {
                     let c = colors[i % colors.len()];
-                    let p: Vec<(f64, f64)> = s.points.iter().copied().filter(|p| p.1.is_finite()).collect();
+                    let p: Vec<(f64, f64)> = s
+                        .points
+                        .iter()
+                        .copied()
+                        .filter(|p| p.1.is_finite())
+                        .collect();
                     chart
                         .draw_series(LineSeries::new(p.clone(), c.stroke_width(2)))
                         .map_err(|e| err(&e))?
                         .label(s.name.clone())
-                        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2)));
+                        .legend(move |(x, y)| {
+                            PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2))
+                        });
                     chart
                         .draw_series(p.iter().map(|&q| Circle::new(q, 3, c.filled())))
                         .map_err(|e| err(&e))?;
@@ -267,9 +323,17 @@ pub fn plot_svg(path: &Path, title: &str, x_label: &str, y_label: &str, series: 
             .x_label_area_size(40)
             .y_label_area_size(56);
         if log_x {
-            draw!(builder.build_cartesian_2d((x0 * 0.8..x1 * 1.25).log_scale(), y0..y1).map_err(|e| err(&e))?);
+            draw!(
+                builder
+                    .build_cartesian_2d((x0 * 0.8..x1 * 1.25).log_scale(), y0..y1)
+                    .map_err(|e| err(&e))?
+            );
         } else {
-            draw!(builder.build_cartesian_2d(x0..x1, y0..y1).map_err(|e| err(&e))?);
+            draw!(
+                builder
+                    .build_cartesian_2d(x0..x1, y0..y1)
+                    .map_err(|e| err(&e))?
+            );
         }
         root.present().map_err(|e| err(&e))?;
     }
@@ -297,7 +361,10 @@ mod tests {
     #[test]
     fn score_of_identical_images_is_perfect() {
         let mut img = RgbImage::new(16, 16);
-        img.pixels.iter_mut().enumerate().for_each(|(i, v)| *v = (i % 7) as f32 * 0.1);
+        img.pixels
+            .iter_mut()
+            .enumerate()
+            .for_each(|(i, v)| *v = (i % 7) as f32 * 0.1);
         let s = score(&img, &img);
         assert!(s.psnr.is_infinite() && (s.ssim - 1.0).abs() < 1e-9);
         let h = heat_map(&img, &img);
@@ -309,8 +376,14 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("p.svg");
         let s = vec![
-            Series { name: "a".into(), points: vec![(1.0, 20.0), (5.0, 30.0), (25.0, 35.0)] },
-            Series { name: "b".into(), points: vec![(6.0, 28.0)] },
+            Series {
+                name: "a".into(),
+                points: vec![(1.0, 20.0), (5.0, 30.0), (25.0, 35.0)],
+            },
+            Series {
+                name: "b".into(),
+                points: vec![(6.0, 28.0)],
+            },
         ];
         plot_svg(&p, "PSNR", "P", "dB", &s, true).unwrap();
         let text = std::fs::read_to_string(&p).unwrap();

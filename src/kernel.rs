@@ -240,9 +240,8 @@ impl Layout {
         let mut at = 0usize;
         for g in &groups {
             let b0 = g.first_block as usize * LANES;
-            for j in 0..g.pixels as usize {
-                lane_px[b0 + j] = order[at + j];
-            }
+            let n = g.pixels as usize;
+            lane_px[b0..b0 + n].copy_from_slice(&order[at..at + n]);
             at += g.pixels as usize;
         }
         let block_len = p * 3 * LANES;
@@ -342,7 +341,9 @@ impl Layout {
                     let base = f.base[slot];
                     self.blocks(kernel, first, nb, f.k, chi, base, res);
                     // SAFETY: see `scatter`.
-                    if std::env::var_os("NOSCATTER").is_none() { unsafe { self.scatter(g, u, res, *out) }; }
+                    if std::env::var_os("NOSCATTER").is_none() {
+                        unsafe { self.scatter(g, u, res, *out) };
+                    }
                 }
             },
         );
@@ -378,9 +379,9 @@ impl Layout {
                 avx2::blocks::<2>(v[r].as_ptr(), bl, nb, k, chi, base, res)
             },
             (Codes::F32(v), _) => scalar_blocks(&v[r], bl, k, chi, base, res, |x| x),
-            (Codes::F16(v), _) => scalar_blocks(&v[r], bl, k, chi, base, res, |x| {
-                f16::from_bits(x).to_f32()
-            }),
+            (Codes::F16(v), _) => {
+                scalar_blocks(&v[r], bl, k, chi, base, res, |x| f16::from_bits(x).to_f32())
+            }
             (Codes::U8(v), _) => scalar_blocks(&v[r], bl, k, chi, base, res, |x| x as f32),
         }
     }

@@ -36,22 +36,29 @@ pub fn ssim(a: &[f32], b: &[f32], width: usize, height: usize) -> f64 {
     assert_eq!(a.len(), width * height);
     assert_eq!(b.len(), width * height);
     const R: isize = 5;
-    let kernel: Vec<f64> = (-R..=R).map(|i| (-(i * i) as f64 / (2.0 * 1.5 * 1.5)).exp()).collect();
+    let kernel: Vec<f64> = (-R..=R)
+        .map(|i| (-(i * i) as f64 / (2.0 * 1.5 * 1.5)).exp())
+        .collect();
     let ksum: f64 = kernel.iter().sum();
     let kernel: Vec<f64> = kernel.iter().map(|k| k / ksum).collect();
     let (w, h) = (width as isize, height as isize);
-    let at = |img: &[f64], x: isize, y: isize| img[(y.clamp(0, h - 1) * w + x.clamp(0, w - 1)) as usize];
+    let at =
+        |img: &[f64], x: isize, y: isize| img[(y.clamp(0, h - 1) * w + x.clamp(0, w - 1)) as usize];
     let blur = |img: &[f64]| -> Vec<f64> {
         let mut tmp = vec![0.0; img.len()];
         for y in 0..h {
             for x in 0..w {
-                tmp[(y * w + x) as usize] = (-R..=R).map(|i| kernel[(i + R) as usize] * at(img, x + i, y)).sum();
+                tmp[(y * w + x) as usize] = (-R..=R)
+                    .map(|i| kernel[(i + R) as usize] * at(img, x + i, y))
+                    .sum();
             }
         }
         let mut out = vec![0.0; img.len()];
         for y in 0..h {
             for x in 0..w {
-                out[(y * w + x) as usize] = (-R..=R).map(|i| kernel[(i + R) as usize] * at(&tmp, x, y + i)).sum();
+                out[(y * w + x) as usize] = (-R..=R)
+                    .map(|i| kernel[(i + R) as usize] * at(&tmp, x, y + i))
+                    .sum();
             }
         }
         out
@@ -60,7 +67,11 @@ pub fn ssim(a: &[f32], b: &[f32], width: usize, height: usize) -> f64 {
     let b: Vec<f64> = b.iter().map(|&v| v as f64).collect();
     let prod = |p: &[f64], q: &[f64]| p.iter().zip(q).map(|(x, y)| x * y).collect::<Vec<f64>>();
     let (ma, mb) = (blur(&a), blur(&b));
-    let (saa, sbb, sab) = (blur(&prod(&a, &a)), blur(&prod(&b, &b)), blur(&prod(&a, &b)));
+    let (saa, sbb, sab) = (
+        blur(&prod(&a, &a)),
+        blur(&prod(&b, &b)),
+        blur(&prod(&a, &b)),
+    );
     let (c1, c2) = (0.01f64.powi(2), 0.03f64.powi(2));
     let (x0, x1) = if w > 2 * R { (R, w - R) } else { (0, w) };
     let (y0, y1) = if h > 2 * R { (R, h - R) } else { (0, h) };
@@ -71,7 +82,8 @@ pub fn ssim(a: &[f32], b: &[f32], width: usize, height: usize) -> f64 {
             let i = (y * w + x) as usize;
             let (mx, my) = (ma[i], mb[i]);
             let (vx, vy, cxy) = (saa[i] - mx * mx, sbb[i] - my * my, sab[i] - mx * my);
-            sum += ((2.0 * mx * my + c1) * (2.0 * cxy + c2)) / ((mx * mx + my * my + c1) * (vx + vy + c2));
+            sum += ((2.0 * mx * my + c1) * (2.0 * cxy + c2))
+                / ((mx * mx + my * my + c1) * (vx + vy + c2));
             count += 1;
         }
     }
@@ -93,10 +105,20 @@ mod tests {
     #[test]
     fn ssim_is_one_for_equal_images_and_falls_with_noise() {
         let (w, h) = (32, 24);
-        let a: Vec<f32> = (0..w * h).map(|i| ((i % w) as f32 / w as f32) * 0.8 + 0.1).collect();
+        let a: Vec<f32> = (0..w * h)
+            .map(|i| ((i % w) as f32 / w as f32) * 0.8 + 0.1)
+            .collect();
         assert!((ssim(&a, &a, w, h) - 1.0).abs() < 1e-12);
-        let noisy: Vec<f32> = a.iter().enumerate().map(|(i, v)| v + if i % 2 == 0 { 0.05 } else { -0.05 }).collect();
-        let very: Vec<f32> = a.iter().enumerate().map(|(i, v)| v + if i % 2 == 0 { 0.2 } else { -0.2 }).collect();
+        let noisy: Vec<f32> = a
+            .iter()
+            .enumerate()
+            .map(|(i, v)| v + if i % 2 == 0 { 0.05 } else { -0.05 })
+            .collect();
+        let very: Vec<f32> = a
+            .iter()
+            .enumerate()
+            .map(|(i, v)| v + if i % 2 == 0 { 0.2 } else { -0.2 })
+            .collect();
         let (s1, s2) = (ssim(&a, &noisy, w, h), ssim(&a, &very, w, h));
         assert!(s1 < 0.99 && s2 < s1 && s2 > -1.0, "{s1} {s2}");
     }

@@ -618,7 +618,9 @@ impl Model {
                 a
             }
             Alignment::None => Vec::new(),
-            Alignment::Auto => return Err(bad("alignment `auto` is not a stored alignment".into())),
+            Alignment::Auto => {
+                return Err(bad("alignment `auto` is not a stored alignment".into()));
+            }
         };
         let shape = [height, width, 3, p];
         let quant = named(

@@ -200,7 +200,13 @@ impl Relighter {
     /// Folds raw sums `x` ([k][3], f32) and the mean term into one slot's
     /// eigen-numbers: 8-bit codes are κ = offset + scale·code, so the
     /// offsets go into the constant and the scales into χ.
-    fn fold(&self, k: usize, mean: [f32; 3], x: impl Fn(usize, usize) -> f32, chi: &mut [f32]) -> [f32; 3] {
+    fn fold(
+        &self,
+        k: usize,
+        mean: [f32; 3],
+        x: impl Fn(usize, usize) -> f32,
+        chi: &mut [f32],
+    ) -> [f32; 3] {
         let mut base = [0.0f32; 3];
         for ch in 0..3 {
             let mut b = mean[ch] as f64;
@@ -547,7 +553,9 @@ mod tests {
                     }
                     s
                 };
-                let chi = (0..p).map(|kk| dot(&model.basis[kk * n..(kk + 1) * n])).collect();
+                let chi = (0..p)
+                    .map(|kk| dot(&model.basis[kk * n..(kk + 1) * n]))
+                    .collect();
                 let base = dot(model.mean.as_ref().unwrap());
                 (chi, base)
             });
@@ -597,7 +605,10 @@ mod tests {
             let map = light(n, 0.3);
             let r = Relighter::new(&m).unwrap();
             let pad = r.padding_ratio();
-            assert!(pad >= 1.0 && (name.starts_with("tiny") || pad < 1.2), "{name}: {pad}");
+            assert!(
+                pad >= 1.0 && (name.starts_with("tiny") || pad < 1.2),
+                "{name}: {pad}"
+            );
             for k in [1, m.info.components - 1, m.info.components] {
                 let want = reference(&m, &map, k);
                 let scalar = r.clone().with_kernel(Kernel::Scalar);
@@ -608,7 +619,11 @@ mod tests {
                     let simd = r.clone().with_kernel(Kernel::Avx2);
                     assert_eq!(simd.kernel(), Kernel::Avx2);
                     let v = simd.render(&map, k).unwrap();
-                    assert_close(&v.pixels, &s.pixels, &format!("{name} avx2 vs scalar k={k}"));
+                    assert_close(
+                        &v.pixels,
+                        &s.pixels,
+                        &format!("{name} avx2 vs scalar k={k}"),
+                    );
                 }
             }
         }

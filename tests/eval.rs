@@ -6,7 +6,10 @@ use eigenlight::render::SceneKind;
 use std::process::Command;
 
 fn eigenlight(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_eigenlight")).args(args).output().expect("runs")
+    Command::new(env!("CARGO_BIN_EXE_eigenlight"))
+        .args(args)
+        .output()
+        .expect("runs")
 }
 
 #[test]
@@ -14,7 +17,13 @@ fn eval_writes_table_report_plots_and_holdout_scores() {
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("coin");
     std::fs::create_dir(&data).unwrap();
-    common::render_dataset(&data, SceneKind::Relief, 20, 16, &eigenlight::field::dome_directions(45));
+    common::render_dataset(
+        &data,
+        SceneKind::Relief,
+        20,
+        16,
+        &eigenlight::field::dome_directions(45),
+    );
     let report = dir.path().join("report");
     let out = eigenlight(&[
         "eval",
@@ -36,7 +45,11 @@ fn eval_writes_table_report_plots_and_holdout_scores() {
         "--json",
         "-q",
     ]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     let rows = v["rows"].as_array().unwrap();
     assert_eq!(rows.len(), 2 + 2 + 1 + 1);
@@ -55,11 +68,20 @@ fn eval_writes_table_report_plots_and_holdout_scores() {
         .map(|r| r["envs"][0]["psnr_eq17_db"].as_f64().unwrap())
         .collect();
     assert!(pca[1] > pca[0], "{pca:?}");
-    for f in ["report.md", "results.json", "psnr_vs_components.svg", "psnr_vs_bytes.svg", "holdout_psnr.svg"] {
+    for f in [
+        "report.md",
+        "results.json",
+        "psnr_vs_components.svg",
+        "psnr_vs_bytes.svg",
+        "holdout_psnr.svg",
+    ] {
         assert!(report.join(f).is_file(), "{f}");
     }
     let md = std::fs::read_to_string(report.join("report.md")).unwrap();
-    assert!(md.contains("| paper | 4 |") && md.contains("held-out PSNR"), "{md}");
+    assert!(
+        md.contains("| paper | 4 |") && md.contains("held-out PSNR"),
+        "{md}"
+    );
     assert!(report.join("pictures/noon_reference.png").is_file());
     assert!(report.join("pictures/noon_hsh2_error.png").is_file());
 }
@@ -69,7 +91,13 @@ fn eval_refuses_bad_arguments() {
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("d");
     std::fs::create_dir(&data).unwrap();
-    common::render_dataset(&data, SceneKind::Relief, 8, 6, &eigenlight::field::dome_directions(12));
+    common::render_dataset(
+        &data,
+        SceneKind::Relief,
+        8,
+        6,
+        &eigenlight::field::dome_directions(12),
+    );
     let d = data.to_str().unwrap();
     for (args, needle) in [
         (vec!["--variants", "jpeg"], "jpeg"),
@@ -84,7 +112,10 @@ fn eval_refuses_bad_arguments() {
         let out = eigenlight(&all);
         let err = String::from_utf8_lossy(&out.stderr);
         assert!(!out.status.success(), "{args:?} should fail");
-        assert!(err.contains(needle) && !err.contains("panicked"), "{args:?}: {err}");
+        assert!(
+            err.contains(needle) && !err.contains("panicked"),
+            "{args:?}: {err}"
+        );
         assert!(!report.join("report.md").exists());
     }
 }

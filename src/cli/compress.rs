@@ -66,8 +66,12 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
             )
         })?,
         components: args.components,
-        alignment: Alignment::from_name(&args.align)
-            .with_context(|| format!("unknown --align {:?}: use auto, major-axis or none", args.align))?,
+        alignment: Alignment::from_name(&args.align).with_context(|| {
+            format!(
+                "unknown --align {:?}: use auto, major-axis or none",
+                args.align
+            )
+        })?,
         threshold: args.threshold,
         angle_bins: args.angle_bins,
         centred: !args.uncentred,

@@ -31,7 +31,11 @@ pub struct Args {
     #[arg(long, value_delimiter = ',', default_value = "1,2,3,5,10,25")]
     pub components: Vec<usize>,
     /// Variants: paper (major-axis aligned PCA), pca (plain), ptm, hsh2, hsh3, sh4.
-    #[arg(long, value_delimiter = ',', default_value = "paper,pca,ptm,hsh2,hsh3,sh4")]
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "paper,pca,ptm,hsh2,hsh3,sh4"
+    )]
     pub variants: Vec<String>,
     /// Leave-lights-out: hold out the lights of this .lp (matched by
     /// direction), fit on the rest, compare relit and held-out images.
@@ -79,12 +83,16 @@ fn load_env(spec: &str, format: &str, grid: &HemisphereGrid) -> Result<Env> {
             "noon" => (62.0, 180.0),
             "sunset" => (3.0, 265.0),
             other => {
-                let (e, a) = other
-                    .split_once(',')
-                    .with_context(|| format!("--env {spec}: use sky:morning, sky:noon, sky:sunset or sky:ELEV,AZ"))?;
+                let (e, a) = other.split_once(',').with_context(|| {
+                    format!("--env {spec}: use sky:morning, sky:noon, sky:sunset or sky:ELEV,AZ")
+                })?;
                 (
-                    e.trim().parse().with_context(|| format!("--env {spec}: {e:?} is not a number"))?,
-                    a.trim().parse().with_context(|| format!("--env {spec}: {a:?} is not a number"))?,
+                    e.trim()
+                        .parse()
+                        .with_context(|| format!("--env {spec}: {e:?} is not a number"))?,
+                    a.trim()
+                        .parse()
+                        .with_context(|| format!("--env {spec}: {a:?} is not a number"))?,
                 )
             }
         };
@@ -95,15 +103,21 @@ fn load_env(spec: &str, format: &str, grid: &HemisphereGrid) -> Result<Env> {
         });
     }
     let path = Path::new(spec);
-    let img = imageio::read_rgb(path, Encoding::Linear).with_context(|| format!("cannot read probe {spec}"))?;
+    let img = imageio::read_rgb(path, Encoding::Linear)
+        .with_context(|| format!("cannot read probe {spec}"))?;
     let f = if format == "auto" {
-        EnvFormat::guess(img.width, img.height)
-            .with_context(|| format!("{spec}: a square probe needs --env-format fisheye, angular or mirror-ball"))?
+        EnvFormat::guess(img.width, img.height).with_context(|| {
+            format!("{spec}: a square probe needs --env-format fisheye, angular or mirror-ball")
+        })?
     } else {
         EnvFormat::from_name(format).with_context(|| format!("unknown --env-format {format:?}"))?
     };
     let (map, _) = LightMap::from_probe(grid, &img, f, 0.0, path)?;
-    let name = path.file_stem().unwrap_or_default().to_string_lossy().into_owned();
+    let name = path
+        .file_stem()
+        .unwrap_or_default()
+        .to_string_lossy()
+        .into_owned();
     Ok(Env { name, map })
 }
 
@@ -126,7 +140,10 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         .with_context(|| format!("unknown --quantize {:?}: use f32, f16 or u8", args.quantize))?;
     let grid = HemisphereGrid::new(args.grid, Projection::Equidistant)?;
     if let Some(&bad) = args.components.iter().find(|&&p| p == 0 || p > grid.len()) {
-        bail!("--components {bad}: use 1 to {} (the grid's cells)", grid.len());
+        bail!(
+            "--components {bad}: use 1 to {} (the grid's cells)",
+            grid.len()
+        );
     }
     let ds_all = args.dataset_args.open(&args.dataset, quiet || args.json)?;
     // Leave-lights-out split.
@@ -140,9 +157,15 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
                     ds_all
                         .lights
                         .iter()
-                        .position(|d| eigenlight::grid::angle_between(d.direction, l.direction) < 1e-4)
+                        .position(|d| {
+                            eigenlight::grid::angle_between(d.direction, l.direction) < 1e-4
+                        })
                         .with_context(|| {
-                            format!("{}:{}: no light of the dataset has this direction", lp.display(), l.line)
+                            format!(
+                                "{}:{}: no light of the dataset has this direction",
+                                lp.display(),
+                                l.line
+                            )
                         })
                 })
                 .collect::<Result<_>>()?
@@ -151,9 +174,15 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         (None, None) => Vec::new(),
     };
     let train: Vec<usize> = (0..ds_all.len()).filter(|i| !held.contains(i)).collect();
-    let ds: Dataset = if held.is_empty() { ds_all.clone() } else { ds_all.subset(&train)? };
+    let ds: Dataset = if held.is_empty() {
+        ds_all.clone()
+    } else {
+        ds_all.subset(&train)?
+    };
     let env_specs: Vec<String> = if args.env.is_empty() {
-        ["sky:morning", "sky:noon", "sky:sunset"].map(String::from).to_vec()
+        ["sky:morning", "sky:noon", "sky:sunset"]
+            .map(String::from)
+            .to_vec()
     } else {
         args.env.clone()
     };
@@ -161,7 +190,8 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         .iter()
         .map(|s| load_env(s, &args.env_format, &grid))
         .collect::<Result<_>>()?;
-    std::fs::create_dir_all(&args.output).with_context(|| format!("cannot create {}", args.output.display()))?;
+    std::fs::create_dir_all(&args.output)
+        .with_context(|| format!("cannot create {}", args.output.display()))?;
     let pics = args.output.join("pictures");
     std::fs::create_dir_all(&pics)?;
     let bars = Bars::new(quiet);
@@ -173,7 +203,11 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
     };
 
     // References: the uncompressed relighting of the fitted lights.
-    let sampling = CellSampling::new(&grid, &ds.directions(), eigenlight::field::Interpolation::Auto)?;
+    let sampling = CellSampling::new(
+        &grid,
+        &ds.directions(),
+        eigenlight::field::Interpolation::Auto,
+    )?;
     let references: Vec<RgbImage> = envs
         .iter()
         .map(|e| uncompressed(&ds, &sampling, &e.map, &bars))
@@ -206,7 +240,11 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
                 let (fps, img) = eval::time_relight(&relighter, &e.map, k)?;
                 let s = eval::score(reference, &img);
                 if p == max_p && (ei == 0 || v == (Variant::Pca { aligned: true })) {
-                    write_png(&pics.join(format!("{}_{}.png", e.name, v.name())), &img, reference)?;
+                    write_png(
+                        &pics.join(format!("{}_{}.png", e.name, v.name())),
+                        &img,
+                        reference,
+                    )?;
                     let heat = eval::heat_map(reference, &img);
                     imageio::write_rgb(
                         &pics.join(format!("{}_{}_error.png", e.name, v.name())),
@@ -249,14 +287,21 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
     // Plots.
     let mean_psnr = |r: &Value| -> f64 {
         let e = r["envs"].as_array().map(Vec::as_slice).unwrap_or(&[]);
-        e.iter().filter_map(|x| x["psnr_eq17_db"].as_f64()).sum::<f64>() / e.len().max(1) as f64
+        e.iter()
+            .filter_map(|x| x["psnr_eq17_db"].as_f64())
+            .sum::<f64>()
+            / e.len().max(1) as f64
     };
     let series = |x: &dyn Fn(&Value) -> f64, y: &dyn Fn(&Value) -> f64| -> Vec<Series> {
         variants
             .iter()
             .map(|v| Series {
                 name: v.name(),
-                points: rows.iter().filter(|r| r["variant"] == v.name().as_str()).map(|r| (x(r), y(r))).collect(),
+                points: rows
+                    .iter()
+                    .filter(|r| r["variant"] == v.name().as_str())
+                    .map(|r| (x(r), y(r)))
+                    .collect(),
             })
             .collect()
     };
@@ -317,7 +362,11 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
 
 fn table_text(results: &Value, envs: &[Env]) -> String {
     let mut s = String::new();
-    let _ = write!(s, "{:<8} {:>4} {:>9} {:>8}", "variant", "P", "bytes/px", "fps");
+    let _ = write!(
+        s,
+        "{:<8} {:>4} {:>9} {:>8}",
+        "variant", "P", "bytes/px", "fps"
+    );
     for e in envs {
         let _ = write!(s, " {:>12}", e.name);
     }
@@ -332,7 +381,11 @@ fn table_text(results: &Value, envs: &[Env]) -> String {
             r["envs"][0]["fps"].as_f64().unwrap_or(0.0)
         );
         for e in r["envs"].as_array().into_iter().flatten() {
-            let _ = write!(s, " {:>9.2} dB", e["psnr_eq17_db"].as_f64().unwrap_or(f64::NAN));
+            let _ = write!(
+                s,
+                " {:>9.2} dB",
+                e["psnr_eq17_db"].as_f64().unwrap_or(f64::NAN)
+            );
         }
         match r["holdout"]["psnr_eq17_db"].as_f64() {
             Some(h) => {
@@ -346,9 +399,18 @@ fn table_text(results: &Value, envs: &[Env]) -> String {
     s
 }
 
-fn markdown(args: &Args, results: &Value, envs: &[Env], variants: &[Variant], holdout: bool) -> String {
+fn markdown(
+    args: &Args,
+    results: &Value,
+    envs: &[Env],
+    variants: &[Variant],
+    holdout: bool,
+) -> String {
     let mut s = String::new();
-    let title = args.title.clone().unwrap_or_else(|| "eigenlight evaluation".into());
+    let title = args
+        .title
+        .clone()
+        .unwrap_or_else(|| "eigenlight evaluation".into());
     let _ = writeln!(s, "## {title}\n");
     let _ = writeln!(
         s,
@@ -407,7 +469,11 @@ fn markdown(args: &Args, results: &Value, envs: &[Env], variants: &[Variant], ho
         let _ = writeln!(s);
     }
     let dir = args.link_prefix.trim_end_matches('/');
-    let dir = if dir.is_empty() { ".".to_string() } else { dir.to_string() };
+    let dir = if dir.is_empty() {
+        ".".to_string()
+    } else {
+        dir.to_string()
+    };
     let _ = writeln!(
         s,
         "\n![PSNR against components]({dir}/psnr_vs_components.svg)\n![PSNR against bytes per pixel]({dir}/psnr_vs_bytes.svg)\n"
