@@ -77,6 +77,56 @@ impl GramAccumulator {
         self.count += k as u64;
     }
 
+    /// Adds `count` vectors given as the columns of `cols` (`dim × count`,
+    /// row-major: `cols[i * count + j]` is entry i of vector j), the layout
+    /// in which reflection maps are built a chunk of pixels at a time. The
+    /// same sums as [`GramAccumulator::add_rows`] of the transpose, but the
+    /// Gram matrix is symmetric, so only its upper block triangle is
+    /// multiplied (about 58 % of the work for 349 cells) and then mirrored.
+    pub fn add_columns(&mut self, cols: &[f64], count: usize) {
+        let n = self.dim;
+        assert_eq!(cols.len(), n * count, "cols must be dim × count");
+        if count == 0 {
+            return;
+        }
+        const BLOCK: usize = 64;
+        for i0 in (0..n).step_by(BLOCK) {
+            let m = BLOCK.min(n - i0);
+            // SAFETY: A is rows i0..i0+m of cols (m × count, row stride
+            // count); B is cols read transposed from column block i0 on
+            // (count × (n − i0)); C is gram[i0.., i0..] (m × (n − i0), row
+            // stride n). All lie within the slices; C aliases neither.
+            unsafe {
+                matrixmultiply::dgemm(
+                    m,
+                    count,
+                    n - i0,
+                    1.0,
+                    cols.as_ptr().add(i0 * count),
+                    count as isize,
+                    1,
+                    cols.as_ptr().add(i0 * count),
+                    1,
+                    count as isize,
+                    1.0,
+                    self.gram.as_mut_ptr().add(i0 * n + i0),
+                    n as isize,
+                    1,
+                );
+            }
+        }
+        // Mirror the upper blocks into the lower ones.
+        for i in 0..n {
+            for j in 0..i / BLOCK * BLOCK {
+                self.gram[i * n + j] = self.gram[j * n + i];
+            }
+        }
+        for (s, row) in self.sum.iter_mut().zip(cols.chunks_exact(count)) {
+            *s += row.iter().sum::<f64>();
+        }
+        self.count += count as u64;
+    }
+
     /// Adds another accumulator's sums (for parallel accumulation).
     pub fn merge(&mut self, other: &GramAccumulator) {
         assert_eq!(self.dim, other.dim);
@@ -197,6 +247,25 @@ mod tests {
             }
         }
         assert_eq!(a.count(), 5);
+    }
+
+    #[test]
+    fn columns_give_the_same_sums_as_rows() {
+        // 150 vectors of length 70 (more than one block of 64).
+        let (n, k) = (70, 150);
+        let rows: Vec<f64> = (0..n * k).map(|i| ((i * 37) % 23) as f64 - 11.0).collect();
+        let mut cols = vec![0.0; n * k];
+        for j in 0..k {
+            for i in 0..n {
+                cols[i * k + j] = rows[j * n + i];
+            }
+        }
+        let mut a = GramAccumulator::new(n);
+        a.add_rows(&rows);
+        let mut b = GramAccumulator::new(n);
+        b.add_columns(&cols[..], k);
+        b.add_columns(&[], 0);
+        assert_eq!(a, b);
     }
 
     #[test]

@@ -76,6 +76,90 @@ pub fn pixel_maps(sampling: &CellSampling, band: &Band, px: usize, out: &mut [f3
     }
 }
 
+/// Coefficients as pass 2 writes them.
+enum CoeffStore {
+    F32(Vec<f32>),
+    F16(Vec<half::f16>),
+}
+
+/// The reflection maps of pixels `p0 .. p0 + cnt` of `band`, cell-major:
+/// `mt[cell · 3cnt + 3j + c]` is cell `cell` of colour plane c of pixel
+/// p0 + j. Each cell is a weighted sum of contiguous runs of the band's
+/// images, so the reads stream.
+fn chunk_maps(sampling: &CellSampling, band: &Band, p0: usize, cnt: usize, mt: &mut Vec<f32>) {
+    let m = 3 * cnt;
+    mt.resize(sampling.cells() * m, 0.0);
+    for (dst, row) in mt.chunks_exact_mut(m).zip(&sampling.rows) {
+        match row.as_slice() {
+            [(l, wt)] if *wt == 1.0 => {
+                dst.copy_from_slice(&band.images[*l as usize][p0 * 3..p0 * 3 + m])
+            }
+            _ => {
+                dst.iter_mut().for_each(|v| *v = 0.0);
+                for &(l, wt) in row {
+                    let src = &band.images[l as usize][p0 * 3..p0 * 3 + m];
+                    for (d, &s) in dst.iter_mut().zip(src) {
+                        *d += wt * s;
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Pixel j's three maps (3 × N: R, G, B planes) from [`chunk_maps`]'s
+/// cell-major buffer of `m` = 3·count columns.
+fn pixel_of_chunk(mt: &[f32], m: usize, j: usize, maps: &mut [f32]) {
+    let n = mt.len() / m;
+    for (i, col) in mt.chunks_exact(m).enumerate() {
+        for c in 0..3 {
+            maps[c * n + i] = col[j * 3 + c];
+        }
+    }
+}
+
+/// Unaligned projection of a chunk of pixels: κ = Φ(v − μ) for all their
+/// maps as one matrix product, into `out` ([pixel][3][P]).
+fn project_chunk(
+    sampling: &CellSampling,
+    band: &Band,
+    pr: &Projector,
+    p0: usize,
+    cnt: usize,
+    mt: &mut Vec<f32>,
+    out: &mut [f32],
+) {
+    let n = sampling.cells();
+    let p = pr.matrix.len() / n;
+    let m = 3 * cnt;
+    chunk_maps(sampling, band, p0, cnt, mt);
+    for (row, &mu) in mt.chunks_exact_mut(m).zip(&pr.mean) {
+        row.iter_mut().for_each(|v| *v -= mu);
+    }
+    assert_eq!(out.len(), m * p);
+    // SAFETY: A = mtᵀ (m × n: element (r, i) at mt[i·m + r]), B = Φᵀ
+    // (n × p: element (i, k) at matrix[k·n + i]), C = out (m × p,
+    // row-major); the slices cover those extents and out aliases neither.
+    unsafe {
+        matrixmultiply::sgemm(
+            m,
+            n,
+            p,
+            1.0,
+            mt.as_ptr(),
+            1,
+            m as isize,
+            pr.matrix.as_ptr(),
+            1,
+            n as isize,
+            0.0,
+            out.as_mut_ptr(),
+            p as isize,
+            1,
+        );
+    }
+}
+
 /// The alignment bin of a pixel from its three maps.
 #[inline]
 fn pixel_bin(
@@ -201,30 +285,40 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
             .enumerate()
             .map(|(t, out_bins)| {
                 let mut local = GramAccumulator::new(n);
+                // The maps of a chunk of pixels, built cell by cell from
+                // contiguous runs of the band (cell-major), rotated into the
+                // aligned frame when aligning, are the columns of one Gram
+                // update.
+                let mut mt = Vec::new();
+                let mut cols = Vec::new();
                 let mut maps = vec![0.0f32; 3 * n];
                 let mut scratch = vec![0.0f32; n];
                 let mut rot = vec![0.0f32; n];
-                let mut rows_f64 = Vec::with_capacity(CHUNK * 3 * n);
-                let base = t * per;
-                for (j, ob) in out_bins.iter_mut().enumerate() {
-                    pixel_maps(&sampling, &band, base + j, &mut maps);
-                    if aligned {
-                        let b = pixel_bin(&grid, &maps, opts.threshold, bins, &mut scratch);
-                        *ob = b as u16;
-                        let inv = rotations.inverse(b);
-                        for c in 0..3 {
-                            inv.apply(&maps[c * n..(c + 1) * n], &mut rot);
-                            rows_f64.extend(rot.iter().map(|&v| v as f64));
-                        }
+                let (start, end) = (t * per, t * per + out_bins.len());
+                for p0 in (start..end).step_by(CHUNK) {
+                    let cnt = CHUNK.min(end - p0);
+                    let m = 3 * cnt;
+                    chunk_maps(&sampling, &band, p0, cnt, &mut mt);
+                    cols.clear();
+                    if !aligned {
+                        cols.extend(mt.iter().map(|&v| v as f64));
                     } else {
-                        rows_f64.extend(maps.iter().map(|&v| v as f64));
+                        cols.resize(n * m, 0.0f64);
+                        for j in 0..cnt {
+                            pixel_of_chunk(&mt, m, j, &mut maps);
+                            let b = pixel_bin(&grid, &maps, opts.threshold, bins, &mut scratch);
+                            out_bins[p0 - start + j] = b as u16;
+                            let inv = rotations.inverse(b);
+                            for c in 0..3 {
+                                inv.apply(&maps[c * n..(c + 1) * n], &mut rot);
+                                for (i, &v) in rot.iter().enumerate() {
+                                    cols[i * m + j * 3 + c] = v as f64;
+                                }
+                            }
+                        }
                     }
-                    if rows_f64.len() >= CHUNK * 3 * n {
-                        local.add_rows(&rows_f64);
-                        rows_f64.clear();
-                    }
+                    local.add_columns(&cols, m);
                 }
-                local.add_rows(&rows_f64);
                 local
             })
             .collect();
@@ -264,44 +358,79 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
         projectors[b] = Some(pr);
     }
 
-    // Pass 2: coefficients.
-    let mut coeffs = vec![0.0f32; w * h * 3 * p];
+    // Pass 2: coefficients, stored as they are made when the storage is
+    // f32 or f16 (8-bit codes need every value's range first).
+    let len = w * h * 3 * p;
+    let mut store = match opts.quantization {
+        Quantization::F16 => CoeffStore::F16(vec![half::f16::ZERO; len]),
+        _ => CoeffStore::F32(vec![0.0f32; len]),
+    };
     progress.begin("projecting", (w * h) as u64);
+    let kernel = crate::kernel::Kernel::Auto.resolve();
     for &(y0, rows) in &bands {
         let band = match kept.take() {
             Some(b) => b,
             None => ds.read_band(y0, rows, progress)?,
         };
         let npx = band.pixels();
-        let out = &mut coeffs[y0 * w * 3 * p..(y0 * w + npx) * 3 * p];
-        out.par_chunks_mut(CHUNK * 3 * p)
-            .enumerate()
-            .for_each(|(ci, chunk)| {
-                let mut maps = vec![0.0f32; 3 * n];
-                let mut centred = vec![0.0f32; n];
-                for (j, px_out) in chunk.chunks_exact_mut(3 * p).enumerate() {
-                    let px = ci * CHUNK + j;
-                    pixel_maps(&sampling, &band, px, &mut maps);
+        let range = y0 * w * 3 * p..(y0 * w + npx) * 3 * p;
+        let project = |ci: usize, out: &mut [f32], mt: &mut Vec<f32>, maps: &mut Vec<f32>| {
+            let p0 = ci * CHUNK;
+            let cnt = out.len() / (3 * p);
+            if !aligned {
+                let pr = projectors[0].as_ref().expect("the unaligned projector");
+                project_chunk(&sampling, &band, pr, p0, cnt, mt, out);
+            } else {
+                maps.resize(3 * n, 0.0);
+                chunk_maps(&sampling, &band, p0, cnt, mt);
+                for (j, px_out) in out.chunks_exact_mut(3 * p).enumerate() {
+                    let px = p0 + j;
+                    pixel_of_chunk(mt, 3 * cnt, j, maps);
                     let pr = projectors[pixel_bins[y0 * w + px] as usize]
                         .as_ref()
                         .expect("projector built for every used bin");
                     for c in 0..3 {
-                        for (i, v) in centred.iter_mut().enumerate() {
-                            *v = maps[c * n + i] - pr.mean[i];
+                        for (v, m) in maps[c * n..(c + 1) * n].iter_mut().zip(&pr.mean) {
+                            *v -= m;
                         }
-                        for (k, o) in px_out[c * p..(c + 1) * p].iter_mut().enumerate() {
-                            *o = pr.matrix[k * n..(k + 1) * n]
-                                .iter()
-                                .zip(&centred)
-                                .map(|(a, b)| a * b)
-                                .sum();
+                    }
+                    for k in 0..p {
+                        let x = crate::kernel::dot3(kernel, &pr.matrix[k * n..(k + 1) * n], maps);
+                        for c in 0..3 {
+                            px_out[c * p + k] = x[c];
                         }
                     }
                 }
-                progress.advance((chunk.len() / (3 * p)) as u64);
-            });
+            }
+            progress.advance(cnt as u64);
+        };
+        match &mut store {
+            CoeffStore::F32(v) => v[range]
+                .par_chunks_mut(CHUNK * 3 * p)
+                .enumerate()
+                .for_each_init(
+                    || (Vec::new(), Vec::new()),
+                    |(mt, maps), (ci, chunk)| project(ci, chunk, mt, maps),
+                ),
+            CoeffStore::F16(v) => v[range]
+                .par_chunks_mut(CHUNK * 3 * p)
+                .enumerate()
+                .for_each_init(
+                    || (Vec::new(), Vec::new(), Vec::new()),
+                    |(mt, maps, tmp), (ci, chunk)| {
+                        tmp.resize(chunk.len(), 0.0f32);
+                        project(ci, tmp, mt, maps);
+                        use half::slice::HalfFloatSliceExt;
+                        chunk.convert_from_f32_slice(tmp);
+                    },
+                ),
+        }
     }
     progress.end();
+    let coefficients = match store {
+        CoeffStore::F16(v) => Coefficients::F16(v),
+        CoeffStore::F32(v) => Coefficients::quantize(v, p, opts.quantization),
+    };
 
     let angle_bins = if aligned { pixel_bins } else { Vec::new() };
     Ok(Model {
@@ -326,7 +455,7 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
             .mean
             .as_ref()
             .map(|m| m.iter().map(|&v| v as f32).collect()),
-        coefficients: Coefficients::quantize(coeffs, p, opts.quantization),
+        coefficients,
         angle_bins,
         covered: sampling.covered.clone(),
     })

@@ -227,6 +227,16 @@ impl Dataset {
         let images = (0..self.len())
             .into_par_iter()
             .map(|i| {
+                let path = &self.lights[i].image;
+                // PFM stores raw rows: read just the band's.
+                if rows < self.height
+                    && Format::from_path(path) == Some(Format::Pfm)
+                    && let Some(px) = read_pfm_rows(path, self.width, self.height, y0, rows)?
+                {
+                    check_finite_rows(path, self.width, y0, &px)?;
+                    progress.advance(1);
+                    return Ok(px);
+                }
                 let img = self.read_image(i)?;
                 progress.advance(1);
                 Ok(if rows == self.height {
@@ -315,6 +325,100 @@ fn centre_square(q: usize, projection: Projection, d: [f64; 3]) -> Option<(usize
     (crate::grid::angle_between(c, crate::vec3::Vec3::from_array(d).normalized().to_array())
         <= ON_CENTRE_TOLERANCE_RAD)
         .then_some((cv as usize, cu as usize))
+}
+
+/// Rows `y0..y0 + rows` of an RGB PFM file of the dataset's size, read
+/// straight from the file (PFM rows run bottom to top). `None` when the file
+/// is not a plain RGB PFM of that size (the caller then decodes it whole, and
+/// that reports what is wrong).
+fn read_pfm_rows(
+    path: &Path,
+    width: usize,
+    height: usize,
+    y0: usize,
+    rows: usize,
+) -> Result<Option<Vec<f32>>> {
+    use std::io::{Read, Seek, SeekFrom};
+    let mut file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+    let mut head = [0u8; 256];
+    let mut got = 0;
+    while got < head.len() {
+        match file.read(&mut head[got..]) {
+            Ok(0) => break,
+            Ok(n) => got += n,
+            Err(e) => return Err(Error::io(path, e)),
+        }
+    }
+    // "PF", width, height, scale, each ended by white space; one white
+    // space byte ends the header.
+    let mut fields = Vec::new();
+    let mut pos = 0;
+    while fields.len() < 4 {
+        while pos < got && head[pos].is_ascii_whitespace() {
+            pos += 1;
+        }
+        let start = pos;
+        while pos < got && !head[pos].is_ascii_whitespace() {
+            pos += 1;
+        }
+        if pos == start || pos >= got {
+            return Ok(None);
+        }
+        fields.push(String::from_utf8_lossy(&head[start..pos]).into_owned());
+    }
+    let header_len = pos as u64 + 1;
+    let (Ok(w), Ok(h), Ok(scale)) = (
+        fields[1].parse::<usize>(),
+        fields[2].parse::<usize>(),
+        fields[3].parse::<f32>(),
+    ) else {
+        return Ok(None);
+    };
+    if fields[0] != "PF" || (w, h) != (width, height) || !scale.is_finite() || scale == 0.0 {
+        return Ok(None);
+    }
+    let row_bytes = width * 12;
+    let len = file.metadata().map_err(|e| Error::io(path, e))?.len();
+    if len < header_len + (row_bytes * height) as u64 {
+        return Ok(None);
+    }
+    let first = height - y0 - rows; // file row of the band's last image row
+    file.seek(SeekFrom::Start(header_len + (first * row_bytes) as u64))
+        .map_err(|e| Error::io(path, e))?;
+    let mut raw = vec![0u8; rows * row_bytes];
+    file.read_exact(&mut raw).map_err(|e| Error::io(path, e))?;
+    let mut px = vec![0.0f32; rows * width * 3];
+    for (r, src) in raw.chunks_exact(row_bytes).enumerate() {
+        let y = rows - 1 - r; // band row
+        let dst = &mut px[y * width * 3..(y + 1) * width * 3];
+        for (d, b) in dst.iter_mut().zip(src.chunks_exact(4)) {
+            let b = [b[0], b[1], b[2], b[3]];
+            *d = if scale < 0.0 {
+                f32::from_le_bytes(b)
+            } else {
+                f32::from_be_bytes(b)
+            };
+        }
+    }
+    Ok(Some(px))
+}
+
+/// [`check_finite`] for rows from `y0` of an image `width` wide.
+fn check_finite_rows(path: &Path, width: usize, y0: usize, px: &[f32]) -> Result<()> {
+    if let Some(i) = px.iter().position(|v| !v.is_finite()) {
+        let p = i / 3;
+        return Err(Error::format(
+            path,
+            format!(
+                "pixel ({}, {}) channel {} is {} (not finite); fix or re-export the image",
+                p % width,
+                y0 + p / width,
+                ["R", "G", "B"][i % 3],
+                px[i]
+            ),
+        ));
+    }
+    Ok(())
 }
 
 fn check_finite(path: &Path, img: &RgbImage) -> Result<()> {
@@ -406,6 +510,16 @@ mod tests {
         let full = ds.read_band(0, 5, &Silent).unwrap();
         let part = ds.read_band(2, 2, &Silent).unwrap();
         assert_eq!(part.images[1], full.images[1][2 * 12..4 * 12].to_vec());
+        // PFM bands are read from the file's rows; every band matches.
+        for (y0, rows) in [(0, 1), (4, 1), (1, 3), (0, 4)] {
+            let b = ds.read_band(y0, rows, &Silent).unwrap();
+            for i in 0..3 {
+                assert_eq!(
+                    b.images[i],
+                    full.images[i][y0 * 12..(y0 + rows) * 12].to_vec()
+                );
+            }
+        }
         assert_eq!(ds.band_rows(3 * 4 * 3 * 4 * 2), 2);
     }
 
@@ -457,6 +571,10 @@ mod tests {
             e.contains("img 1.pfm") && e.contains("(1, 2)") && e.contains("NaN"),
             "{e}"
         );
+        // A band read from the file's rows names the same pixel.
+        let e = ds.read_band(1, 3, &Silent).unwrap_err().to_string();
+        assert!(e.contains("img 1.pfm") && e.contains("(1, 2)"), "{e}");
+        assert!(ds.read_band(3, 2, &Silent).is_ok());
     }
 
     #[test]

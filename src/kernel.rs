@@ -22,9 +22,17 @@
 //! `base + Σ_k κ_k·χ_k` with one broadcast χ_k per FMA, and writes the eight
 //! results to their pixels (their tile-local index is kept as `u16`; groups
 //! whose pixels are one run, like every group of an unaligned model, need no
-//! index at all). f16 codes are widened with F16C, 8-bit codes with
-//! `vpmovzxbd`/`vcvtdq2ps`, in registers: the kernel never writes a widened
-//! copy of the coefficients.
+//! index at all). f16 codes are widened with F16C in registers: the kernel
+//! never writes a widened copy of the coefficients.
+//!
+//! 8-bit codes are summed in integers: per slot and channel, χ (already
+//! scaled by the per-component scale) is rounded to 16 bits
+//! (χ ≈ s·q, |q| ≤ 32767, fewer bits when K > 257 so that no sum of
+//! K·255·|q| overflows i32), codes of two components sit side by side
+//! (`[k/2][channel][lane][2]`, an odd last component `[channel][lane]`),
+//! and `vpmaddwd` multiplies and pairs them: one instruction per sixteen
+//! codes. The result is `base + s·Σ code·q`; the rounding of χ adds at most
+//! s/2 per code unit, some 128 times less than the codes' own rounding.
 //!
 //! # Paths
 //!
@@ -151,6 +159,22 @@ pub(crate) struct Layout {
     groups: Vec<Group>,
     index: Vec<u16>,
     units: Vec<Unit>,
+    /// Per tile, its range of `units`: a tile is one thread's work, so no
+    /// two threads write pixels of one tile (no false sharing).
+    tiles: Vec<(u32, u32)>,
+}
+
+/// Where code (component k, channel, lane) sits in a block: `[k][channel]
+/// [lane]`, or for 8-bit codes (`paired`) `[k/2][channel][lane][2]` with an
+/// odd last component `[channel][lane]` after the pairs.
+fn code_at(paired: bool, p: usize, k: usize, ch: usize, lane: usize) -> usize {
+    if !paired {
+        (k * 3 + ch) * LANES + lane
+    } else if k < p / 2 * 2 {
+        ((k / 2) * 3 + ch) * 2 * LANES + lane * 2 + k % 2
+    } else {
+        (p / 2) * 6 * LANES + ch * LANES + lane
+    }
 }
 
 /// Raw pointer to the output, shared by the threads; each pixel belongs to
@@ -168,6 +192,45 @@ pub(crate) struct Frame<'a> {
     pub base: &'a [[f32; 3]],
     /// [slot][k][3].
     pub chi: &'a [f32],
+    /// 8-bit models: [slot][⌈k/2⌉][3] χ rounded to i16, two components
+    /// packed per i32 (low half the even one); see [`quantize_chi`].
+    pub chi_q: &'a [i32],
+    /// 8-bit models: [slot][3] the step s of `chi_q`.
+    pub q_scale: &'a [[f32; 3]],
+}
+
+/// Rounds one slot's χ ([k][3], f32) to 16-bit integers per channel for the
+/// 8-bit kernel: `out` ([⌈k/2⌉][3]) receives pairs packed as i32, the return
+/// value is the step per channel (χ ≈ step·q).
+pub(crate) fn quantize_chi(k: usize, chi: &[f32], out: &mut [i32]) -> [f32; 3] {
+    assert!(chi.len() >= 3 * k && out.len() >= 3 * k.div_ceil(2));
+    // Σ 255·|q| over k components stays within i32.
+    let qmax = (32767usize).min(i32::MAX as usize / (255 * k.max(1))) as f32;
+    let mut step = [0.0f32; 3];
+    for ch in 0..3 {
+        let m = (0..k).fold(0.0f32, |m, kk| m.max(chi[kk * 3 + ch].abs()));
+        step[ch] = if m > 0.0 && m.is_finite() {
+            m / qmax
+        } else {
+            0.0
+        };
+    }
+    let inv = step.map(|s| if s > 0.0 { 1.0 / s } else { 0.0 });
+    for j in 0..k.div_ceil(2) {
+        for ch in 0..3 {
+            let q = |kk: usize| -> i32 {
+                if kk >= k || step[ch] == 0.0 {
+                    0
+                } else {
+                    // Round half away from zero without a libm call.
+                    let v = (chi[kk * 3 + ch] * inv[ch]).clamp(-qmax, qmax);
+                    (v + 0.5f32.copysign(v)) as i32
+                }
+            };
+            out[j * 3 + ch] = (q(2 * j) & 0xffff) | (q(2 * j + 1) << 16);
+        }
+    }
+    step
 }
 
 impl Layout {
@@ -177,12 +240,17 @@ impl Layout {
         slots: &[u16],
         p: usize,
         src: &[T],
+        paired: bool,
         wrap: impl Fn(Vec<T>) -> Codes,
     ) -> Layout {
         let npx = slots.len();
         assert_eq!(src.len(), npx * 3 * p, "coefficient count");
         let nslots = slots.iter().map(|&s| s as usize + 1).max().unwrap_or(1);
-        let tiles = npx.div_ceil(TILE).max(1);
+        // At least a tile per thread where tiles keep 4096 pixels or more.
+        let tiles = npx
+            .div_ceil(TILE)
+            .max(rayon::current_num_threads().min(npx / 4096))
+            .max(1);
         let tile_px = npx.div_ceil(tiles).max(1);
         let mut groups = Vec::new();
         let mut index: Vec<u16> = Vec::with_capacity(npx);
@@ -240,8 +308,8 @@ impl Layout {
         let mut at = 0usize;
         for g in &groups {
             let b0 = g.first_block as usize * LANES;
-            let n = g.pixels as usize;
-            lane_px[b0..b0 + n].copy_from_slice(&order[at..at + n]);
+            let c = g.pixels as usize;
+            lane_px[b0..b0 + c].copy_from_slice(&order[at..at + c]);
             at += g.pixels as usize;
         }
         let block_len = p * 3 * LANES;
@@ -257,13 +325,17 @@ impl Layout {
                     let s = &src[px as usize * 3 * p..(px as usize + 1) * 3 * p];
                     for ch in 0..3 {
                         for k in 0..p {
-                            dst[(k * 3 + ch) * LANES + lane] = s[ch * p + k];
+                            dst[code_at(paired, p, k, ch, lane)] = s[ch * p + k];
                         }
                     }
                 }
             });
         let mut units = Vec::new();
+        let mut tile_ranges: Vec<(u32, u32)> = Vec::new();
         for (gi, g) in groups.iter().enumerate() {
+            if gi == 0 || g.tile_base != groups[gi - 1].tile_base {
+                tile_ranges.push((units.len() as u32, units.len() as u32));
+            }
             let nb = (g.pixels as usize).div_ceil(LANES);
             for b0 in (0..nb).step_by(UNIT_BLOCKS) {
                 units.push(Unit {
@@ -271,6 +343,9 @@ impl Layout {
                     block0: b0 as u32,
                     blocks: UNIT_BLOCKS.min(nb - b0) as u32,
                 });
+            }
+            if let Some(t) = tile_ranges.last_mut() {
+                t.1 = units.len() as u32;
             }
         }
         Layout {
@@ -280,24 +355,24 @@ impl Layout {
             groups,
             index,
             units,
+            tiles: tile_ranges,
         }
     }
 
     /// f32 coefficients.
     pub fn from_f32(slots: &[u16], p: usize, src: &[f32]) -> Layout {
-        Self::build(slots, p, src, Codes::F32)
+        Self::build(slots, p, src, false, Codes::F32)
     }
 
     /// f16 coefficients.
     pub fn from_f16(slots: &[u16], p: usize, src: &[f16]) -> Layout {
-        // SAFETY-free reinterpretation: f16 is a u16 bit pattern.
         let bits: Vec<u16> = src.iter().map(|h| h.to_bits()).collect();
-        Self::build(slots, p, &bits, Codes::F16)
+        Self::build(slots, p, &bits, false, Codes::F16)
     }
 
     /// 8-bit codes (the scale and offset are folded into the eigen-numbers).
     pub fn from_u8(slots: &[u16], p: usize, src: &[u8]) -> Layout {
-        Self::build(slots, p, src, Codes::U8)
+        Self::build(slots, p, src, true, Codes::U8)
     }
 
     /// Bytes of coefficient codes, padding included.
@@ -329,19 +404,16 @@ impl Layout {
         }
         let ptrs: Vec<OutPtr> = outs.iter_mut().map(|o| OutPtr(o.as_mut_ptr())).collect();
         let kernel = kernel.resolve();
-        self.units.par_iter().for_each_init(
+        self.tiles.par_iter().with_max_len(1).for_each_init(
             || vec![0.0f32; UNIT_BLOCKS * 3 * LANES],
-            |res, u| {
-                let g = &self.groups[u.group as usize];
-                let first = g.first_block as usize + u.block0 as usize;
-                let nb = u.blocks as usize;
-                for (f, out) in frames.iter().zip(&ptrs) {
-                    let slot = g.slot as usize;
-                    let chi = &f.chi[slot * f.k * 3..(slot + 1) * f.k * 3];
-                    let base = f.base[slot];
-                    self.blocks(kernel, first, nb, f.k, chi, base, res);
-                    // SAFETY: see `scatter`.
-                    if std::env::var_os("NOSCATTER").is_none() {
+            |res, &(u0, u1)| {
+                for u in &self.units[u0 as usize..u1 as usize] {
+                    let g = &self.groups[u.group as usize];
+                    let first = g.first_block as usize + u.block0 as usize;
+                    let nb = u.blocks as usize;
+                    for (f, out) in frames.iter().zip(&ptrs) {
+                        self.blocks(kernel, first, nb, f, g.slot as usize, res);
+                        // SAFETY: see `scatter`.
                         unsafe { self.scatter(g, u, res, *out) };
                     }
                 }
@@ -349,25 +421,32 @@ impl Layout {
         );
     }
 
-    /// Sums `nb` blocks from `first` into `res` ([block][channel][lane]).
-    #[allow(clippy::too_many_arguments)]
+    /// Sums `nb` blocks from `first` into `res` ([block][channel][lane])
+    /// with frame `f`'s eigen-numbers of `slot`.
     fn blocks(
         &self,
         kernel: Kernel,
         first: usize,
         nb: usize,
-        k: usize,
-        chi: &[f32],
-        base: [f32; 3],
+        f: &Frame<'_>,
+        slot: usize,
         res: &mut [f32],
     ) {
+        let k = f.k;
         let bl = self.p * 3 * LANES;
         let r = first * bl..(first + nb) * bl;
         let res = &mut res[..nb * 3 * LANES];
+        let chi = &f.chi[slot * k * 3..(slot + 1) * k * 3];
+        let base = f.base[slot];
+        let q = || {
+            let kq = k.div_ceil(2) * 3;
+            (&f.chi_q[slot * kq..(slot + 1) * kq], f.q_scale[slot])
+        };
         match (&self.codes, kernel) {
             #[cfg(target_arch = "x86_64")]
             (Codes::F32(v), Kernel::Avx2) => {
-                // SAFETY: `Avx2` is only resolved when the CPU has AVX2, FMA, F16C.
+                // SAFETY: `Avx2` is only resolved when the CPU has AVX2, FMA,
+                // F16C; the range covers nb blocks of bl codes; 3k·LANES ≤ bl.
                 unsafe { avx2::blocks::<0>(v[r].as_ptr().cast(), bl, nb, k, chi, base, res) }
             }
             #[cfg(target_arch = "x86_64")]
@@ -375,14 +454,19 @@ impl Layout {
                 avx2::blocks::<1>(v[r].as_ptr().cast(), bl, nb, k, chi, base, res)
             },
             #[cfg(target_arch = "x86_64")]
-            (Codes::U8(v), Kernel::Avx2) => unsafe {
-                avx2::blocks::<2>(v[r].as_ptr(), bl, nb, k, chi, base, res)
-            },
+            (Codes::U8(v), Kernel::Avx2) => {
+                let (cq, step) = q();
+                // SAFETY: as above.
+                unsafe { avx2::blocks_u8(&v[r], self.p, nb, k, cq, base, step, res) }
+            }
             (Codes::F32(v), _) => scalar_blocks(&v[r], bl, k, chi, base, res, |x| x),
             (Codes::F16(v), _) => {
                 scalar_blocks(&v[r], bl, k, chi, base, res, |x| f16::from_bits(x).to_f32())
             }
-            (Codes::U8(v), _) => scalar_blocks(&v[r], bl, k, chi, base, res, |x| x as f32),
+            (Codes::U8(v), _) => {
+                let (cq, step) = q();
+                scalar_blocks_u8(&v[r], self.p, k, cq, base, step, res)
+            }
         }
     }
 
@@ -442,6 +526,38 @@ fn scalar_blocks<T: Copy>(
                 }
             }
             r[ch * LANES..(ch + 1) * LANES].copy_from_slice(&acc);
+        }
+    }
+}
+
+/// The scalar 8-bit path: exactly the integer sums of the SIMD path.
+fn scalar_blocks_u8(
+    codes: &[u8],
+    p: usize,
+    k: usize,
+    chi_q: &[i32],
+    base: [f32; 3],
+    step: [f32; 3],
+    res: &mut [f32],
+) {
+    for (blk, r) in codes
+        .chunks_exact(p * 3 * LANES)
+        .zip(res.chunks_exact_mut(3 * LANES))
+    {
+        for ch in 0..3 {
+            for lane in 0..LANES {
+                let mut acc = 0i32;
+                for kk in 0..k {
+                    let packed = chi_q[(kk / 2) * 3 + ch];
+                    let q = if kk % 2 == 0 {
+                        packed as i16 as i32
+                    } else {
+                        packed >> 16
+                    };
+                    acc += blk[code_at(true, p, kk, ch, lane)] as i32 * q;
+                }
+                r[ch * LANES + lane] = base[ch] + step[ch] * acc as f32;
+            }
         }
     }
 }
@@ -518,6 +634,22 @@ mod avx2 {
     use super::LANES;
     use std::arch::x86_64::*;
 
+    /// How far ahead of the kernel the codes are fetched into cache.
+    const PREFETCH_BYTES: usize = 4096;
+
+    /// Asks for the `len` bytes from `p` in cache (a hint: addresses need
+    /// not be valid).
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    fn prefetch(p: *const u8, len: usize) {
+        let mut off = 0;
+        while off < len {
+            // SAFETY: a prefetch never faults, whatever the address.
+            _mm_prefetch::<_MM_HINT_T0>(p.wrapping_add(off).cast());
+            off += 64;
+        }
+    }
+
     /// Eight lanes of row `row` of a block, widened to f32. `Q`: 0 f32,
     /// 1 f16, 2 u8 codes; `p` points at the block's first code.
     #[inline]
@@ -535,8 +667,9 @@ mod avx2 {
         }
     }
 
-    /// The AVX2 path of `Layout::blocks`: `codes` points at `nb` blocks of
-    /// `block_len` codes of kind `Q`.
+    /// The AVX2 path of `Layout::blocks` for f32 (`Q` = 0) and f16 (1)
+    /// codes: `codes` points at `nb` blocks of `block_len` codes. Two blocks
+    /// a step share each broadcast χ.
     ///
     /// # Safety
     /// The CPU has AVX2, FMA and F16C; `codes` covers `nb · block_len`
@@ -552,16 +685,45 @@ mod avx2 {
         res: &mut [f32],
     ) {
         assert!(chi.len() >= 3 * k && res.len() >= nb * 3 * LANES && 3 * k * LANES <= block_len);
-        let size = match Q {
-            0 => 4,
-            1 => 2,
-            _ => 1,
-        };
+        let bytes = block_len * if Q == 0 { 4 } else { 2 };
         let c = chi.as_ptr();
-        for b in 0..nb {
-            // SAFETY: within the caller's guarantees.
-            unsafe {
-                let blk = codes.add(b * block_len * size);
+        let o = res.as_mut_ptr();
+        let mut b = 0;
+        // SAFETY: within the caller's guarantees (b + 1 < nb in the loop).
+        unsafe {
+            while b + 2 <= nb {
+                let x = codes.add(b * bytes);
+                let y = x.add(bytes);
+                prefetch(x.wrapping_add(PREFETCH_BYTES), 2 * bytes);
+                let mut a0 = _mm256_set1_ps(base[0]);
+                let mut a1 = _mm256_set1_ps(base[1]);
+                let mut a2 = _mm256_set1_ps(base[2]);
+                let (mut b0, mut b1, mut b2) = (a0, a1, a2);
+                for kk in 0..k {
+                    let r = kk * 3;
+                    let (c0, c1, c2) = (
+                        _mm256_set1_ps(*c.add(r)),
+                        _mm256_set1_ps(*c.add(r + 1)),
+                        _mm256_set1_ps(*c.add(r + 2)),
+                    );
+                    a0 = _mm256_fmadd_ps(load::<Q>(x, r), c0, a0);
+                    a1 = _mm256_fmadd_ps(load::<Q>(x, r + 1), c1, a1);
+                    a2 = _mm256_fmadd_ps(load::<Q>(x, r + 2), c2, a2);
+                    b0 = _mm256_fmadd_ps(load::<Q>(y, r), c0, b0);
+                    b1 = _mm256_fmadd_ps(load::<Q>(y, r + 1), c1, b1);
+                    b2 = _mm256_fmadd_ps(load::<Q>(y, r + 2), c2, b2);
+                }
+                let ob = o.add(b * 3 * LANES);
+                _mm256_storeu_ps(ob, a0);
+                _mm256_storeu_ps(ob.add(LANES), a1);
+                _mm256_storeu_ps(ob.add(2 * LANES), a2);
+                _mm256_storeu_ps(ob.add(3 * LANES), b0);
+                _mm256_storeu_ps(ob.add(4 * LANES), b1);
+                _mm256_storeu_ps(ob.add(5 * LANES), b2);
+                b += 2;
+            }
+            if b < nb {
+                let x = codes.add(b * bytes);
                 let mut a0 = _mm256_set1_ps(base[0]);
                 let mut a1 = _mm256_set1_ps(base[1]);
                 let mut a2 = _mm256_set1_ps(base[2]);
@@ -572,24 +734,120 @@ mod avx2 {
                 // Two components a step: six independent sums hide the FMA latency.
                 while kk + 2 <= k {
                     let r = kk * 3;
-                    a0 = _mm256_fmadd_ps(load::<Q>(blk, r), _mm256_set1_ps(*c.add(r)), a0);
-                    a1 = _mm256_fmadd_ps(load::<Q>(blk, r + 1), _mm256_set1_ps(*c.add(r + 1)), a1);
-                    a2 = _mm256_fmadd_ps(load::<Q>(blk, r + 2), _mm256_set1_ps(*c.add(r + 2)), a2);
-                    z0 = _mm256_fmadd_ps(load::<Q>(blk, r + 3), _mm256_set1_ps(*c.add(r + 3)), z0);
-                    z1 = _mm256_fmadd_ps(load::<Q>(blk, r + 4), _mm256_set1_ps(*c.add(r + 4)), z1);
-                    z2 = _mm256_fmadd_ps(load::<Q>(blk, r + 5), _mm256_set1_ps(*c.add(r + 5)), z2);
+                    a0 = _mm256_fmadd_ps(load::<Q>(x, r), _mm256_set1_ps(*c.add(r)), a0);
+                    a1 = _mm256_fmadd_ps(load::<Q>(x, r + 1), _mm256_set1_ps(*c.add(r + 1)), a1);
+                    a2 = _mm256_fmadd_ps(load::<Q>(x, r + 2), _mm256_set1_ps(*c.add(r + 2)), a2);
+                    z0 = _mm256_fmadd_ps(load::<Q>(x, r + 3), _mm256_set1_ps(*c.add(r + 3)), z0);
+                    z1 = _mm256_fmadd_ps(load::<Q>(x, r + 4), _mm256_set1_ps(*c.add(r + 4)), z1);
+                    z2 = _mm256_fmadd_ps(load::<Q>(x, r + 5), _mm256_set1_ps(*c.add(r + 5)), z2);
                     kk += 2;
                 }
                 if kk < k {
                     let r = kk * 3;
-                    a0 = _mm256_fmadd_ps(load::<Q>(blk, r), _mm256_set1_ps(*c.add(r)), a0);
-                    a1 = _mm256_fmadd_ps(load::<Q>(blk, r + 1), _mm256_set1_ps(*c.add(r + 1)), a1);
-                    a2 = _mm256_fmadd_ps(load::<Q>(blk, r + 2), _mm256_set1_ps(*c.add(r + 2)), a2);
+                    a0 = _mm256_fmadd_ps(load::<Q>(x, r), _mm256_set1_ps(*c.add(r)), a0);
+                    a1 = _mm256_fmadd_ps(load::<Q>(x, r + 1), _mm256_set1_ps(*c.add(r + 1)), a1);
+                    a2 = _mm256_fmadd_ps(load::<Q>(x, r + 2), _mm256_set1_ps(*c.add(r + 2)), a2);
                 }
-                let o = res.as_mut_ptr().add(b * 3 * LANES);
-                _mm256_storeu_ps(o, _mm256_add_ps(a0, z0));
-                _mm256_storeu_ps(o.add(LANES), _mm256_add_ps(a1, z1));
-                _mm256_storeu_ps(o.add(2 * LANES), _mm256_add_ps(a2, z2));
+                let ob = o.add(b * 3 * LANES);
+                _mm256_storeu_ps(ob, _mm256_add_ps(a0, z0));
+                _mm256_storeu_ps(ob.add(LANES), _mm256_add_ps(a1, z1));
+                _mm256_storeu_ps(ob.add(2 * LANES), _mm256_add_ps(a2, z2));
+            }
+        }
+    }
+
+    /// The 8-bit AVX2 path (see the module docs): `codes` holds `nb` blocks
+    /// of `p · 24` codes, `chi_q` the packed 16-bit χ ([⌈k/2⌉][3]).
+    ///
+    /// # Safety
+    /// The CPU has AVX2; `1 ≤ k ≤ p`.
+    #[allow(clippy::too_many_arguments)]
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn blocks_u8(
+        codes: &[u8],
+        p: usize,
+        nb: usize,
+        k: usize,
+        chi_q: &[i32],
+        base: [f32; 3],
+        step: [f32; 3],
+        res: &mut [f32],
+    ) {
+        let bl = p * 3 * LANES;
+        assert!(k >= 1 && k <= p && codes.len() >= nb * bl && res.len() >= nb * 3 * LANES);
+        assert!(chi_q.len() >= k.div_ceil(2) * 3);
+        let pairs = p / 2;
+        // Components 0..2·full come from whole pairs; an odd k uses one more
+        // row: half a pair (its partner's χ is 0) or the odd last component.
+        let full = k / 2;
+        let tail_pair = k % 2 == 1 && k - 1 < 2 * pairs;
+        let tail_single = k % 2 == 1 && !tail_pair;
+        let q = chi_q.as_ptr();
+        let finish = |acc: __m256i, ch: usize| {
+            // base + step·acc, as the scalar path rounds it.
+            _mm256_add_ps(
+                _mm256_set1_ps(base[ch]),
+                _mm256_mul_ps(_mm256_set1_ps(step[ch]), _mm256_cvtepi32_ps(acc)),
+            )
+        };
+        let o = res.as_mut_ptr();
+        let mut b = 0;
+        // SAFETY: every row read lies in blocks b, b + 1 < nb; chi_q holds
+        // ⌈k/2⌉·3 values.
+        unsafe {
+            let pair_row = |blk: *const u8, j: usize, ch: usize| {
+                _mm256_cvtepu8_epi16(_mm_loadu_si128(blk.add((j * 3 + ch) * 16).cast()))
+            };
+            let single_row = |blk: *const u8, ch: usize| {
+                _mm256_cvtepu8_epi32(_mm_loadl_epi64(blk.add(pairs * 48 + ch * 8).cast()))
+            };
+            let cp = codes.as_ptr();
+            while b + 2 <= nb {
+                let x = cp.add(b * bl);
+                let y = x.add(bl);
+                prefetch(x.wrapping_add(PREFETCH_BYTES), 2 * bl);
+                let mut a = [_mm256_setzero_si256(); 3];
+                let mut c = [_mm256_setzero_si256(); 3];
+                for j in 0..full + tail_pair as usize {
+                    for ch in 0..3 {
+                        let w = _mm256_set1_epi32(*q.add(j * 3 + ch));
+                        a[ch] = _mm256_add_epi32(a[ch], _mm256_madd_epi16(pair_row(x, j, ch), w));
+                        c[ch] = _mm256_add_epi32(c[ch], _mm256_madd_epi16(pair_row(y, j, ch), w));
+                    }
+                }
+                if tail_single {
+                    for ch in 0..3 {
+                        let w = _mm256_set1_epi32(*q.add(full * 3 + ch));
+                        a[ch] = _mm256_add_epi32(a[ch], _mm256_madd_epi16(single_row(x, ch), w));
+                        c[ch] = _mm256_add_epi32(c[ch], _mm256_madd_epi16(single_row(y, ch), w));
+                    }
+                }
+                let ob = o.add(b * 3 * LANES);
+                for ch in 0..3 {
+                    _mm256_storeu_ps(ob.add(ch * LANES), finish(a[ch], ch));
+                    _mm256_storeu_ps(ob.add((3 + ch) * LANES), finish(c[ch], ch));
+                }
+                b += 2;
+            }
+            if b < nb {
+                let x = cp.add(b * bl);
+                let mut a = [_mm256_setzero_si256(); 3];
+                for j in 0..full + tail_pair as usize {
+                    for ch in 0..3 {
+                        let w = _mm256_set1_epi32(*q.add(j * 3 + ch));
+                        a[ch] = _mm256_add_epi32(a[ch], _mm256_madd_epi16(pair_row(x, j, ch), w));
+                    }
+                }
+                if tail_single {
+                    for ch in 0..3 {
+                        let w = _mm256_set1_epi32(*q.add(full * 3 + ch));
+                        a[ch] = _mm256_add_epi32(a[ch], _mm256_madd_epi16(single_row(x, ch), w));
+                    }
+                }
+                let ob = o.add(b * 3 * LANES);
+                for ch in 0..3 {
+                    _mm256_storeu_ps(ob.add(ch * LANES), finish(a[ch], ch));
+                }
             }
         }
     }

@@ -46,6 +46,10 @@ pub struct EigenNumbers {
     base: Vec<[f32; 3]>,
     /// [slot][k][channel].
     chi: Vec<f32>,
+    /// 8-bit models: χ rounded to 16 bits for the integer kernel,
+    /// [slot][⌈k/2⌉][channel], and its step per slot and channel.
+    chi_q: Vec<i32>,
+    q_scale: Vec<[f32; 3]>,
 }
 
 impl EigenNumbers {
@@ -54,6 +58,23 @@ impl EigenNumbers {
             k: self.k,
             base: &self.base,
             chi: &self.chi,
+            chi_q: &self.chi_q,
+            q_scale: &self.q_scale,
+        }
+    }
+
+    /// Fills the 8-bit kernel's integer χ from `chi`.
+    fn quantize(&mut self) {
+        let (k, slots) = (self.k, self.base.len());
+        let kq = k.div_ceil(2) * 3;
+        self.chi_q = vec![0; slots * kq];
+        self.q_scale = vec![[0.0; 3]; slots];
+        for s in 0..slots {
+            self.q_scale[s] = kernel::quantize_chi(
+                k,
+                &self.chi[s * k * 3..(s + 1) * k * 3],
+                &mut self.chi_q[s * kq..(s + 1) * kq],
+            );
         }
     }
 }
@@ -226,6 +247,13 @@ impl Relighter {
         base
     }
 
+    fn finish(&self, mut e: EigenNumbers) -> EigenNumbers {
+        if self.dequant.is_some() {
+            e.quantize();
+        }
+        e
+    }
+
     /// Eigen-numbers of `light` with the first `k` components (k ≤ P).
     pub fn eigen_numbers(&self, light: &LightMap, k: usize) -> Result<EigenNumbers> {
         self.check(light, k)?;
@@ -252,7 +280,13 @@ impl Relighter {
                 let mean = kernel::dot3(kernel, &rot[p * n..(p + 1) * n], &planes);
                 *b = self.fold(k, mean, |kk, ch| raw[kk][ch], c);
             });
-        Ok(EigenNumbers { k, base, chi })
+        Ok(self.finish(EigenNumbers {
+            k,
+            base,
+            chi,
+            chi_q: Vec::new(),
+            q_scale: Vec::new(),
+        }))
     }
 
     /// Eigen-numbers of a sequence of light maps (a turning environment, a
@@ -320,7 +354,13 @@ impl Relighter {
                     let mean = [at(p, 0), at(p, 1), at(p, 2)];
                     base[s] = self.fold(k, mean, at, &mut chi[s * k * 3..(s + 1) * k * 3]);
                 }
-                EigenNumbers { k, base, chi }
+                self.finish(EigenNumbers {
+                    k,
+                    base,
+                    chi,
+                    chi_q: Vec::new(),
+                    q_scale: Vec::new(),
+                })
             })
             .collect();
         Ok(out)
@@ -352,8 +392,9 @@ impl Relighter {
 
     /// Relights a sequence of light maps: eigen-numbers of all of them as
     /// one matrix product, then the per-pixel sums `chunk` frames per pass
-    /// over the coefficients (memory: `chunk` images). `sink(i, pixels)`
-    /// receives frame i in order.
+    /// over the coefficients (memory: `chunk` images; 0 picks
+    /// [`Relighter::sequence_chunk`]). `sink(i, pixels)` receives frame i in
+    /// order.
     pub fn render_sequence(
         &self,
         lights: &[LightMap],
@@ -362,7 +403,12 @@ impl Relighter {
         mut sink: impl FnMut(usize, &[f32]) -> Result<()>,
     ) -> Result<()> {
         let es = self.eigen_numbers_batch(lights, k)?;
-        let chunk = chunk.max(1).min(es.len().max(1));
+        let chunk = if chunk == 0 {
+            self.sequence_chunk()
+        } else {
+            chunk
+        };
+        let chunk = chunk.min(es.len()).max(1);
         let len = self.width * self.height * 3;
         let mut bufs: Vec<Vec<f32>> = (0..chunk).map(|_| vec![0.0f32; len]).collect();
         for (ci, part) in es.chunks(chunk).enumerate() {
@@ -374,6 +420,18 @@ impl Relighter {
             }
         }
         Ok(())
+    }
+
+    /// Frames per pass that [`Relighter::render_sequence`] uses by default:
+    /// 8 for f32/f16 coefficients of 16 MiB or more (reading them is what
+    /// costs, so one read serves eight frames), else 1 (the sums cost more
+    /// than the reading, and one image's scattered writes stay in cache).
+    pub fn sequence_chunk(&self) -> usize {
+        if self.dequant.is_none() && self.layout.code_bytes() >= 16 << 20 {
+            8
+        } else {
+            1
+        }
     }
 
     /// Relights into a new image.
@@ -571,14 +629,29 @@ mod tests {
     }
 
     fn assert_close(a: &[f32], b: &[f32], what: &str) {
+        assert_within(a, b, 0.0, what)
+    }
+
+    /// |a − b| ≤ 2e-5·max|b| + `extra` everywhere.
+    fn assert_within(a: &[f32], b: &[f32], extra: f64, what: &str) {
         assert_eq!(a.len(), b.len());
         let scale = b.iter().fold(1e-3f32, |m, v| m.max(v.abs()));
         for (i, (x, y)) in a.iter().zip(b).enumerate() {
             assert!(
-                (x - y).abs() <= 2e-5 * scale + 1e-6,
-                "{what}: value {i}: {x} vs {y} (scale {scale})"
+                ((x - y).abs() as f64) <= 2e-5 * scale as f64 + 1e-6 + extra,
+                "{what}: value {i}: {x} vs {y} (scale {scale}, extra {extra})"
             );
         }
+    }
+
+    /// What rounding χ to 16 bits may add for 8-bit models: half a step
+    /// per code unit, the step being max|χ·scale| / 32767.
+    fn u8_allowance(m: &Model, e: &EigenNumbers) -> f64 {
+        if !matches!(m.coefficients, Coefficients::U8 { .. }) {
+            return 0.0;
+        }
+        let big = e.chi.iter().fold(0.0f32, |a, v| a.max(v.abs())) as f64;
+        e.k as f64 * 255.0 * big / 32767.0 * 0.5
     }
 
     fn models() -> Vec<(String, Model)> {
@@ -593,6 +666,10 @@ mod tests {
                     format!("synthetic {q:?} aligned={aligned}"),
                     synthetic(331, 203, 5, q, aligned),
                 ));
+                v.push((
+                    format!("synthetic P=6 {q:?} aligned={aligned}"),
+                    synthetic(45, 31, 6, q, aligned),
+                ));
             }
         }
         v
@@ -605,25 +682,36 @@ mod tests {
             let map = light(n, 0.3);
             let r = Relighter::new(&m).unwrap();
             let pad = r.padding_ratio();
-            assert!(
-                pad >= 1.0 && (name.starts_with("tiny") || pad < 1.2),
-                "{name}: {pad}"
-            );
-            for k in [1, m.info.components - 1, m.info.components] {
+            let big = m.info.width * m.info.height > 10_000;
+            assert!(pad >= 1.0 && (!big || pad < 1.2), "{name}: {pad}");
+            let p = m.info.components;
+            for k in [1, 2, p / 2 + 1, p - 1, p] {
                 let want = reference(&m, &map, k);
                 let scalar = r.clone().with_kernel(Kernel::Scalar);
                 assert_eq!(scalar.kernel(), Kernel::Scalar);
                 let s = scalar.render(&map, k).unwrap();
-                assert_close(&s.pixels, &want, &format!("{name} scalar k={k}"));
+                let extra = u8_allowance(&m, &r.eigen_numbers(&map, k).unwrap());
+                assert_within(&s.pixels, &want, extra, &format!("{name} scalar k={k}"));
                 if Kernel::Avx2.available() {
                     let simd = r.clone().with_kernel(Kernel::Avx2);
                     assert_eq!(simd.kernel(), Kernel::Avx2);
                     let v = simd.render(&map, k).unwrap();
-                    assert_close(
-                        &v.pixels,
-                        &s.pixels,
-                        &format!("{name} avx2 vs scalar k={k}"),
-                    );
+                    if extra > 0.0 {
+                        // With the same eigen-numbers the 8-bit paths do the
+                        // same integer sums.
+                        let e = simd.eigen_numbers(&map, k).unwrap();
+                        let (mut a, mut b) = (vec![0.0; v.pixels.len()], vec![0.0; v.pixels.len()]);
+                        simd.render_into(&e, &mut a);
+                        scalar.render_into(&e, &mut b);
+                        assert_eq!(a, b, "{name} avx2 vs scalar k={k}");
+                        assert_within(&v.pixels, &want, extra, &format!("{name} avx2 k={k}"));
+                    } else {
+                        assert_close(
+                            &v.pixels,
+                            &s.pixels,
+                            &format!("{name} avx2 vs scalar k={k}"),
+                        );
+                    }
                 }
             }
         }
@@ -649,7 +737,8 @@ mod tests {
                 );
                 let mut one = vec![0.0; px.len()];
                 r.render_into(&single, &mut one);
-                assert_close(px, &one, &format!("{name} frame {i}"));
+                let extra = 2.0 * u8_allowance(&m, &single);
+                assert_within(px, &one, extra, &format!("{name} frame {i}"));
                 seen += 1;
                 Ok(())
             })

@@ -1,0 +1,171 @@
+#!/usr/bin/env python3
+"""Builds the tables of bench/README.md from one run of bench/run.sh:
+criterion's estimates (target/criterion), the benchmark's metadata
+(bench/out/meta.jsonl), the numpy timings (bench/out/numpy_kernel.json) and
+the compress timings (bench/out/compress.json, if bench/compress.sh ran).
+Times are the fastest of criterion's samples (see `median`); every ratio is
+of two numbers of the same run.
+
+    python3 bench/table.py > bench/out/tables.md
+"""
+
+import json
+import os
+import sys
+
+ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..")
+CRIT = os.path.join(ROOT, "target", "criterion")
+OUT = os.path.join(ROOT, "bench", "out")
+
+
+def median(group, fn, ident):
+    """Seconds per iteration: the fastest of criterion's samples (each the
+    mean of many iterations). On a shared 2-core machine the fastest sample
+    is the one least disturbed by other work; numpy is timed the same way
+    (best of several runs). Set EIGENLIGHT_TABLE_STAT=median for medians."""
+    d = os.path.join(CRIT, group, fn, ident, "new")
+    if not os.path.exists(os.path.join(d, "estimates.json")):
+        return None
+    if os.environ.get("EIGENLIGHT_TABLE_STAT") == "median":
+        with open(os.path.join(d, "estimates.json")) as f:
+            return json.load(f)["median"]["point_estimate"] * 1e-9
+    with open(os.path.join(d, "sample.json")) as f:
+        s = json.load(f)
+    return min(t / n for t, n in zip(s["times"], s["iters"])) * 1e-9
+
+
+def ms(t):
+    return "–" if t is None else (f"{t * 1e3:.3f}" if t < 0.01 else f"{t * 1e3:.1f}")
+
+
+def fps(t):
+    return "–" if t is None else f"{1 / t:,.0f}"
+
+
+def ratio(a, b, fmt="{:.2f}×"):
+    if a is None or b is None:
+        return "–"
+    if fmt == "{:.0f}×" and a / b < 10:
+        fmt = "{:.1f}×"
+    return fmt.format(a / b)
+
+
+def main():
+    meta = {}
+    mp = os.path.join(OUT, "meta.jsonl")
+    if os.path.exists(mp):
+        for line in open(mp):
+            m = json.loads(line)
+            meta[m["id"]] = m
+    numpy = {}
+    npp = os.path.join(OUT, "numpy_kernel.json")
+    if os.path.exists(npp):
+        numpy = {r["id"]: r["seconds"] for r in json.load(open(npp))["results"]}
+    ids = sorted(
+        meta,
+        key=lambda i: (
+            [int(x) for x in i.split("_")[0].split("x")][::-1],
+            i.split("_")[2] != "u8",
+            ["f32", "f16", "u8"].index(i.split("_")[2]),
+            i.split("_")[3] != "aligned",
+            int(i.split("_")[1][1:]),
+        ),
+    )
+    out = sys.stdout
+    any_meta = next(iter(meta.values()), {})
+    out.write(
+        f"Kernel path: {any_meta.get('kernel', '?')}, {any_meta.get('threads', '?')} threads. "
+        "`read`: read the model's coefficient bytes once (memory bound); "
+        "`kernel`: `render_into` (eigen-numbers made); `frame`: `eigen_numbers` + `render_into`; "
+        "`numpy`: the einsum of the same sum.\n\n"
+    )
+    for align in ["aligned", "none"]:
+        title = (
+            "aligned models (360 angle bins, the default)"
+            if align == "aligned"
+            else "unaligned models (one basis, `--align none`)"
+        )
+        out.write(f"### {title}\n\n")
+        out.write(
+            "| size | P | coeffs | MB | read ms | kernel ms | kernel fps | kernel / read | "
+            "frame ms | frame fps | numpy ms | numpy / kernel | numpy / frame |\n"
+        )
+        out.write("|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n")
+        for i in ids:
+            size, p, q, al = i.split("_")
+            if al != align:
+                continue
+            r = median("synthesis", "read", i)
+            k = median("synthesis", "kernel", i)
+            fr = median("synthesis", "frame", i)
+            n = numpy.get(i)
+            mb = meta[i]["coefficient_bytes"] / 1e6
+            out.write(
+                f"| {size} | {p[1:]} | {q} | {mb:.1f} | {ms(r)} | {ms(k)} | {fps(k)} | "
+                f"{ratio(k, r)} | {ms(fr)} | {fps(fr)} | {ms(n)} | {ratio(n, k, '{:.0f}×')} | "
+                f"{ratio(n, fr, '{:.0f}×')} |\n"
+            )
+        out.write("\n")
+    # One thread and the scalar path.
+    rows = []
+    for i in ids:
+        k1, r1 = median("synthesis", "kernel_1t", i), median("synthesis", "read_1t", i)
+        sc, k = median("synthesis", "scalar", i), median("synthesis", "kernel", i)
+        if k1 or sc:
+            rows.append(
+                f"| {i} | {ms(r1)} | {ms(k1)} | {ratio(k1, r1)} | {ms(numpy.get(i))} | "
+                f"{ratio(numpy.get(i), k1, '{:.0f}×')} | {ms(sc)} | {ratio(sc, k)} |\n"
+            )
+    if rows:
+        out.write("### One thread, and the scalar path\n\n")
+        out.write(
+            "| model | read ms (1 thread) | kernel ms (1 thread) | kernel / read | numpy ms | "
+            "numpy / kernel (1 thread) | scalar ms (all threads) | scalar / SIMD |\n"
+        )
+        out.write("|---|---:|---:|---:|---:|---:|---:|---:|\n")
+        out.writelines(rows)
+        out.write("\n")
+    # Layout overheads.
+    out.write("### Layout\n\n| model | coefficient MB | kernel reads MB | padding | bins used |\n")
+    out.write("|---|---:|---:|---:|---:|\n")
+    for i in ids:
+        if "_P25_" in i:
+            m = meta[i]
+            out.write(
+                f"| {i} | {m['coefficient_bytes'] / 1e6:.1f} | {m['kernel_bytes'] / 1e6:.1f} | "
+                f"{(m['padding'] - 1) * 100:.1f} % | {m['bins_used']} |\n"
+            )
+    out.write("\n")
+    # Batch.
+    bdir = os.path.join(CRIT, "batch", "loop")
+    if os.path.isdir(bdir):
+        out.write("### Batch relighting: 360 frames of a turning environment, P = 25, aligned\n\n")
+        out.write(
+            "| model | frame by frame: s | fps | sequence: s | fps | speed-up | "
+            "eigen-numbers frame by frame s | as one matrix product s |\n"
+        )
+        out.write("|---|---:|---:|---:|---:|---:|---:|---:|\n")
+        bids = sorted(
+            os.listdir(bdir),
+            key=lambda i: ([int(x) for x in i.split("_")[0].split("x")][::-1], i),
+        )
+        for i in bids:
+            lo, ba = median("batch", "loop", i), median("batch", "batch", i)
+            el, eb = median("batch", "eigen_loop", i), median("batch", "eigen_batch", i)
+            out.write(
+                f"| {i} | {lo:.3f} | {360 / lo:,.0f} | {ba:.3f} | {360 / ba:,.0f} | "
+                f"{ratio(lo, ba)} | {el:.3f} | {eb:.3f} |\n"
+            )
+        out.write("\n")
+    cp = os.path.join(OUT, "compress.json")
+    if os.path.exists(cp):
+        c = json.load(open(cp))
+        out.write(f"### Precompute at scale: {c.get('dataset', '')}\n\n")
+        out.write("| run | wall s | peak RSS MB |\n|---|---:|---:|\n")
+        for r in c["runs"]:
+            out.write(f"| {r['name']} | {r['seconds']:.1f} | {r['rss_mb']:.0f} |\n")
+        out.write("\n")
+
+
+if __name__ == "__main__":
+    main()
