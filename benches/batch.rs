@@ -43,10 +43,15 @@ fn bench(c: &mut Criterion) {
             });
             g.bench_function(BenchmarkId::new("batch", &id), |b| {
                 b.iter(|| {
-                    r.render_sequence(black_box(&maps), P, chunk, |_, px| {
-                        black_box(px[0]);
-                        Ok(())
-                    })
+                    r.render_sequence(
+                        black_box(&maps),
+                        P,
+                        chunk,
+                        |_, px| -> eigenlight::Result<()> {
+                            black_box(px[0]);
+                            Ok(())
+                        },
+                    )
                     .expect("sequence")
                 })
             });

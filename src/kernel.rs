@@ -414,7 +414,7 @@ impl Layout {
                     for (f, out) in frames.iter().zip(&ptrs) {
                         self.blocks(kernel, first, nb, f, g.slot as usize, res);
                         // SAFETY: see `scatter`.
-                        unsafe { self.scatter(g, u, res, *out) };
+                        unsafe { self.scatter(kernel, g, u, res, *out) };
                     }
                 }
             },
@@ -476,29 +476,51 @@ impl Layout {
     /// `out` points to a buffer of `pixels × 3` floats that no one else
     /// reads or writes meanwhile, except other units of this layout, which
     /// write other pixels (every pixel lies in exactly one block lane).
-    unsafe fn scatter(&self, g: &Group, u: &Unit, res: &[f32], out: OutPtr) {
+    unsafe fn scatter(&self, kernel: Kernel, g: &Group, u: &Unit, res: &[f32], out: OutPtr) {
         let base = g.tile_base as usize;
         for bi in 0..u.blocks as usize {
             let j0 = (u.block0 as usize + bi) * LANES;
             let lanes = LANES.min(g.pixels as usize - j0);
             let r = &res[bi * 3 * LANES..(bi + 1) * 3 * LANES];
-            for lane in 0..lanes {
-                let px = base
-                    + if g.index == CONTIGUOUS {
-                        g.run as usize + j0 + lane
-                    } else {
-                        self.index[g.index as usize + j0 + lane] as usize
-                    };
-                debug_assert!(px < self.pixels);
-                // SAFETY: px < pixels (by construction), see above.
-                unsafe {
-                    let o = out.0.add(px * 3);
-                    *o = r[lane];
-                    *o.add(1) = r[LANES + lane];
-                    *o.add(2) = r[2 * LANES + lane];
+            if g.index == CONTIGUOUS {
+                let px0 = base + g.run as usize + j0;
+                debug_assert!(px0 + lanes <= self.pixels);
+                #[cfg(target_arch = "x86_64")]
+                if kernel == Kernel::Avx2 && lanes == LANES {
+                    // SAFETY: `Avx2` is only resolved when the CPU has it;
+                    // pixels px0 .. px0 + 8 lie in the buffer (see above).
+                    unsafe { avx2::store_rgb8(r.as_ptr(), out.0.add(px0 * 3)) };
+                    continue;
+                }
+                for lane in 0..lanes {
+                    // SAFETY: px0 + lane < pixels (by construction), see above.
+                    unsafe { store_rgb(out, px0 + lane, r, lane) };
+                }
+            } else {
+                let idx = &self.index[g.index as usize + j0..g.index as usize + j0 + lanes];
+                for (lane, &i) in idx.iter().enumerate() {
+                    debug_assert!(base + (i as usize) < self.pixels);
+                    // SAFETY: as above.
+                    unsafe { store_rgb(out, base + i as usize, r, lane) };
                 }
             }
         }
+        let _ = kernel;
+    }
+}
+
+/// Writes lane `lane` of a block's results `r` ([channel][lane]) to pixel `px`.
+///
+/// # Safety
+/// `px` lies in the buffer `out` points to, and no one else writes it.
+#[inline(always)]
+unsafe fn store_rgb(out: OutPtr, px: usize, r: &[f32], lane: usize) {
+    // SAFETY: the caller's guarantee.
+    unsafe {
+        let o = out.0.add(px * 3);
+        *o = r[lane];
+        *o.add(1) = r[LANES + lane];
+        *o.add(2) = r[2 * LANES + lane];
     }
 }
 
@@ -852,6 +874,47 @@ mod avx2 {
         }
     }
 
+    /// Writes one block's results, planar `[channel][lane]` (24 floats at
+    /// `r`), to eight consecutive RGB pixels at `o` (24 interleaved floats):
+    /// a 3 × 8 transpose by three lane permutes and two blends per vector.
+    ///
+    /// # Safety
+    /// The CPU has AVX2; `r` and `o` each cover 24 floats.
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    pub(super) unsafe fn store_rgb8(r: *const f32, o: *mut f32) {
+        // SAFETY: the caller's guarantee.
+        unsafe {
+            let (a, b, c) = (
+                _mm256_loadu_ps(r),
+                _mm256_loadu_ps(r.add(LANES)),
+                _mm256_loadu_ps(r.add(2 * LANES)),
+            );
+            // Output vector j holds the pixel lanes idx_j, alternating R G B
+            // from channel (j·2) mod 3 on (R0 G0 B0 R1 …, B2 R3 G3 …, G5 B5 R6 …).
+            let i0 = _mm256_setr_epi32(0, 0, 0, 1, 1, 1, 2, 2);
+            let i1 = _mm256_setr_epi32(2, 3, 3, 3, 4, 4, 4, 5);
+            let i2 = _mm256_setr_epi32(5, 5, 6, 6, 6, 7, 7, 7);
+            let p = |i| {
+                (
+                    _mm256_permutevar8x32_ps(a, i),
+                    _mm256_permutevar8x32_ps(b, i),
+                    _mm256_permutevar8x32_ps(c, i),
+                )
+            };
+            let (r0, g0, b0) = p(i0);
+            let (r1, g1, b1) = p(i1);
+            let (r2, g2, b2) = p(i2);
+            // Blend masks: bit i set takes the second operand at position i.
+            let v0 = _mm256_blend_ps::<0x24>(_mm256_blend_ps::<0x92>(r0, g0), b0);
+            let v1 = _mm256_blend_ps::<0x49>(_mm256_blend_ps::<0x24>(r1, g1), b1);
+            let v2 = _mm256_blend_ps::<0x92>(_mm256_blend_ps::<0x49>(r2, g2), b2);
+            _mm256_storeu_ps(o, v0);
+            _mm256_storeu_ps(o.add(LANES), v1);
+            _mm256_storeu_ps(o.add(2 * LANES), v2);
+        }
+    }
+
     #[inline]
     #[target_feature(enable = "avx2,fma")]
     unsafe fn hsum(v: __m256) -> f32 {
@@ -917,5 +980,39 @@ mod avx2 {
             let tail = super::sum_words(&c[blocks * 128..]);
             lanes.iter().fold(tail, |a, &b| a.wrapping_add(b))
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rgb_transpose_interleaves_the_channels() {
+        if !Kernel::Avx2.available() {
+            return;
+        }
+        #[cfg(target_arch = "x86_64")]
+        {
+            let planar: Vec<f32> = (0..24).map(|i| i as f32).collect();
+            let mut out = [0.0f32; 24];
+            // SAFETY: the CPU has AVX2 (checked); both cover 24 floats.
+            unsafe { avx2::store_rgb8(planar.as_ptr(), out.as_mut_ptr()) };
+            for lane in 0..LANES {
+                for ch in 0..3 {
+                    assert_eq!(out[lane * 3 + ch], planar[ch * LANES + lane]);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn read_once_sums_every_byte() {
+        let bytes: Vec<u8> = (0..100_003u32).map(|i| (i * 7 % 251) as u8).collect();
+        let words = sum_words(&bytes);
+        assert_eq!(read_once(&bytes), words);
+        // The same sum however the bytes are cut.
+        let (a, b) = bytes.split_at(65_536);
+        assert_eq!(sum_words(a).wrapping_add(sum_words(b)), words);
     }
 }

@@ -395,13 +395,13 @@ impl Relighter {
     /// over the coefficients (memory: `chunk` images; 0 picks
     /// [`Relighter::sequence_chunk`]). `sink(i, pixels)` receives frame i in
     /// order.
-    pub fn render_sequence(
+    pub fn render_sequence<E: From<Error>>(
         &self,
         lights: &[LightMap],
         k: usize,
         chunk: usize,
-        mut sink: impl FnMut(usize, &[f32]) -> Result<()>,
-    ) -> Result<()> {
+        mut sink: impl FnMut(usize, &[f32]) -> std::result::Result<(), E>,
+    ) -> std::result::Result<(), E> {
         let es = self.eigen_numbers_batch(lights, k)?;
         let chunk = if chunk == 0 {
             self.sequence_chunk()
@@ -726,7 +726,7 @@ mod tests {
             let k = m.info.components;
             let batch = r.eigen_numbers_batch(&maps, k).unwrap();
             let mut seen = 0;
-            r.render_sequence(&maps, k, 2, |i, px| {
+            r.render_sequence(&maps, k, 2, |i, px| -> Result<()> {
                 let single = r.eigen_numbers(&maps[i], k).unwrap();
                 assert_eq!(single.k, batch[i].k);
                 assert_close(&batch[i].chi, &single.chi, &format!("{name} χ {i}"));

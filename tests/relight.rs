@@ -386,3 +386,88 @@ fn sequences_and_sky_maps() {
     let sum = |i: &RgbImage| i.pixels.iter().map(|&v| v as f64).sum::<f64>();
     assert!(sum(&noon) > sum(&morning));
 }
+
+/// A sequence is relit as one (eigen-numbers as one matrix product): each
+/// frame must equal the same turn relit on its own.
+#[test]
+fn sequence_frames_equal_single_frames() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_, model) = setup(dir.path());
+    let pattern = dir.path().join("seq_#.exr");
+    run(&[
+        "relight",
+        &model,
+        "--sky",
+        "--light",
+        "0.5,0,0.8",
+        "--frames",
+        "4",
+        "-o",
+        pattern.to_str().unwrap(),
+        "-q",
+    ]);
+    for i in 0..4 {
+        let one = dir.path().join(format!("one_{i}.exr"));
+        let turn = (90 * i).to_string();
+        run(&[
+            "relight",
+            &model,
+            "--sky",
+            "--light",
+            "0.5,0,0.8",
+            "--env-rotate",
+            &turn,
+            "-o",
+            one.to_str().unwrap(),
+            "-q",
+        ]);
+        let (a, b) = (read(&dir.path().join(format!("seq_{i}.exr"))), read(&one));
+        let scale = b.pixels.iter().fold(1e-6f32, |m, v| m.max(v.abs()));
+        for (x, y) in a.pixels.iter().zip(&b.pixels) {
+            assert!((x - y).abs() <= 1e-4 * scale, "frame {i}: {x} vs {y}");
+        }
+    }
+}
+
+#[test]
+fn bench_reports_frames_per_second_and_writes_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_, model) = setup(dir.path());
+    let before: Vec<_> = std::fs::read_dir(dir.path()).unwrap().collect();
+    let out = run(&[
+        "relight",
+        &model,
+        "--light",
+        "0.5,0,0.8",
+        "--frames",
+        "3",
+        "--bench",
+        "--json",
+    ]);
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["frames"], 3);
+    assert!(v["frame_by_frame_fps"].as_f64().unwrap() > 0.0);
+    assert!(v["sequence_fps"].as_f64().unwrap() > 0.0);
+    assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), before.len());
+    // Without --bench an output is needed; --bench with --reference is refused.
+    let no_out = Command::new(env!("CARGO_BIN_EXE_eigenlight"))
+        .args(["relight", &model, "--light", "0.5,0,0.8"])
+        .output()
+        .unwrap();
+    assert!(!no_out.status.success());
+    assert!(String::from_utf8_lossy(&no_out.stderr).contains("--output"));
+    let both = Command::new(env!("CARGO_BIN_EXE_eigenlight"))
+        .args([
+            "relight",
+            &model,
+            "--light",
+            "0.5,0,0.8",
+            "--bench",
+            "--reference",
+            "x",
+        ])
+        .output()
+        .unwrap();
+    assert!(!both.status.success());
+    assert!(String::from_utf8_lossy(&both.stderr).contains("--reference"));
+}

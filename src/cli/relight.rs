@@ -264,12 +264,18 @@ pub struct Args {
     /// Output image (.exr/.hdr/.pfm linear; .png/.jpg/.tif with exposure and
     /// sRGB). With --frames, `#` runs in the name become the frame number
     /// (else _0000 is added before the extension).
-    #[arg(short, long)]
-    pub output: PathBuf,
+    #[arg(short, long, required_unless_present = "bench")]
+    pub output: Option<PathBuf>,
     #[command(flatten)]
     pub light: LightArgs,
     #[command(flatten)]
     pub display: DisplayArgs,
+    /// Time the relighting instead of writing images: the frames (see
+    /// --frames; 360 is a good sequence) are relit frame by frame and then
+    /// as one sequence (eigen-numbers of all frames as one matrix product),
+    /// each for a second or more, and the frames per second are reported.
+    #[arg(long, conflicts_with_all = ["reference", "reference_output"])]
+    pub bench: bool,
     /// Use only the first K eigencomponents (default: all).
     #[arg(long, short = 'k')]
     pub components: Option<usize>,
@@ -326,10 +332,12 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
     if args.frames == 0 || args.frames > 100_000 {
         bail!("--frames {}: use 1 to 100000", args.frames);
     }
-    if Format::from_path(&args.output).is_none() {
+    if let Some(out) = &args.output
+        && Format::from_path(out).is_none()
+    {
         bail!(
             "{}: unknown output format; use .exr, .hdr, .pfm, .png, .jpg or .tif",
-            args.output.display()
+            out.display()
         );
     }
     let model = Model::load(&args.model)
@@ -358,35 +366,47 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         }
         None => None,
     };
-    let bars = Bars::new(quiet || args.frames == 1);
     let mut stats = ProbeStats::default();
+    let maps = (0..args.frames)
+        .map(|i| {
+            args.light
+                .light_map(&grid, probe.as_ref(), i, args.frames, &mut stats)
+        })
+        .collect::<Result<Vec<_>>>()?;
+    if let Some(path) = &args.write_light_map {
+        let lights: Vec<_> = grid
+            .cells()
+            .iter()
+            .zip(&maps[0].cells)
+            .map(|(c, l)| (c.direction, [l[0] as f32, l[1] as f32, l[2] as f32]))
+            .collect();
+        eigenlight::atomic::write_bytes_atomic(
+            path,
+            eigenlight::lp::format_weighted_lights(&lights).as_bytes(),
+        )?;
+    }
+    if stats.negative_clamped > 0 && !quiet && !args.json {
+        eprintln!(
+            "note: {} negative probe values clamped to 0",
+            stats.negative_clamped
+        );
+    }
+    let Some(output) = &args.output else {
+        return bench(&args, &model, &relighter, &maps, k, quiet);
+    };
+    let bars = Bars::new(quiet || args.frames == 1);
     let mut frames = Vec::new();
     let mut opts: Option<WriteOptions> = None;
     let mut img = RgbImage::new(model.info.width, model.info.height);
     eigenlight::progress::Progress::begin(&bars, "relighting", args.frames as u64);
-    for i in 0..args.frames {
-        let map = args
-            .light
-            .light_map(&grid, probe.as_ref(), i, args.frames, &mut stats)?;
-        if i == 0
-            && let Some(path) = &args.write_light_map
-        {
-            let lights: Vec<_> = grid
-                .cells()
-                .iter()
-                .zip(&map.cells)
-                .map(|(c, l)| (c.direction, [l[0] as f32, l[1] as f32, l[2] as f32]))
-                .collect();
-            eigenlight::atomic::write_bytes_atomic(
-                path,
-                eigenlight::lp::format_weighted_lights(&lights).as_bytes(),
-            )?;
-        }
-        let t0 = Instant::now();
-        let e = relighter.eigen_numbers(&map, k)?;
-        let t1 = Instant::now();
-        relighter.render_into(&e, &mut img.pixels);
-        let t2 = Instant::now();
+    // A single frame is timed in its two steps; a sequence is relit as one
+    // (eigen-numbers as one matrix product, then the sums), and the time
+    // spent writing images is kept apart from the relighting time.
+    let t_start = Instant::now();
+    let mut t_sink = 0.0;
+    let mut write_frame = |i: usize, pixels: &[f32]| -> Result<()> {
+        let t = Instant::now();
+        img.pixels.copy_from_slice(pixels);
         let o = match opts {
             Some(o) => o,
             None => *opts.insert(
@@ -394,16 +414,12 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
                     .write_options(&img, model.info.input_encoding)?,
             ),
         };
-        let out = frame_path(&args.output, i, args.frames);
+        let out = frame_path(output, i, args.frames);
         imageio::write_rgb(&out, &img, &o)
             .with_context(|| format!("cannot write {}", out.display()))?;
-        let mut frame = json!({
-            "output": out,
-            "seconds_eigen_numbers": (t1 - t0).as_secs_f64(),
-            "seconds_sum": (t2 - t1).as_secs_f64(),
-        });
+        let mut frame = json!({ "output": out });
         if let Some((ds, sampling)) = &reference {
-            let r = uncompressed(ds, sampling, &map, &Silent)?;
+            let r = uncompressed(ds, sampling, &maps[i], &Silent)?;
             frame["psnr_eq17_db"] = json!(metrics::psnr_paper(&r.pixels, &img.pixels));
             frame["psnr_db"] = json!(metrics::psnr(&r.pixels, &img.pixels));
             if let Some(rp) = &args.reference_output {
@@ -414,42 +430,139 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         }
         frames.push(frame);
         eigenlight::progress::Progress::advance(&bars, 1);
+        t_sink += t.elapsed().as_secs_f64();
+        Ok(())
+    };
+    let mut split = None;
+    if maps.len() == 1 {
+        let t0 = Instant::now();
+        let e = relighter.eigen_numbers(&maps[0], k)?;
+        let t1 = Instant::now();
+        let mut px = vec![0.0f32; model.info.width * model.info.height * 3];
+        relighter.render_into(&e, &mut px);
+        split = Some(((t1 - t0).as_secs_f64(), t1.elapsed().as_secs_f64()));
+        write_frame(0, &px)?;
+    } else {
+        relighter.render_sequence(&maps, k, 0, &mut write_frame)?;
     }
+    let relight_seconds = t_start.elapsed().as_secs_f64() - t_sink;
     eigenlight::progress::Progress::end(&bars);
     let o = opts.expect("at least one frame");
-    let summary = json!({
+    let mut summary = json!({
         "model": args.model,
         "width": model.info.width,
         "height": model.info.height,
         "components": k,
         "bins_used": relighter.bins_used(),
         "seconds_prepare": prep_seconds,
+        "seconds_relight": relight_seconds,
+        "seconds_write": t_sink,
         "exposure_ev": o.exposure_ev,
         "negative_texels_clamped": stats.negative_clamped,
         "frames": frames,
     });
-    if stats.negative_clamped > 0 && !quiet && !args.json {
-        eprintln!(
-            "note: {} negative probe values clamped to 0",
-            stats.negative_clamped
-        );
+    if let Some((chi, sum)) = split {
+        summary["seconds_eigen_numbers"] = json!(chi);
+        summary["seconds_sum"] = json!(sum);
     }
     if args.json {
         return super::print_json(&summary);
     }
     if !quiet {
         for f in &frames {
-            let mut line = format!(
-                "wrote {} (K = {k}, χ {:.2} ms, sum {:.2} ms)",
-                f["output"].as_str().unwrap_or_default(),
-                f["seconds_eigen_numbers"].as_f64().unwrap_or(0.0) * 1e3,
-                f["seconds_sum"].as_f64().unwrap_or(0.0) * 1e3
-            );
+            let mut line = format!("wrote {}", f["output"].as_str().unwrap_or_default());
             if let Some(p) = f["psnr_eq17_db"].as_f64() {
-                line.push_str(&format!(", PSNR {p:.2} dB against the uncompressed image"));
+                line.push_str(&format!(" (PSNR {p:.2} dB against the uncompressed image)"));
             }
             eprintln!("{line}");
         }
+        match split {
+            Some((chi, sum)) => eprintln!(
+                "K = {k}: eigen-numbers {:.2} ms, per-pixel sums {:.2} ms",
+                chi * 1e3,
+                sum * 1e3
+            ),
+            None => eprintln!(
+                "K = {k}: {} frames relit in {:.3} s ({:.0} frames/s; writing took {:.2} s)",
+                maps.len(),
+                relight_seconds,
+                maps.len() as f64 / relight_seconds.max(1e-9),
+                t_sink
+            ),
+        }
+    }
+    Ok(())
+}
+
+/// `relight --bench`: frames per second of the relighting alone, frame by
+/// frame and as a sequence, each repeated for at least a second.
+fn bench(
+    args: &Args,
+    model: &Model,
+    relighter: &Relighter,
+    maps: &[LightMap],
+    k: usize,
+    quiet: bool,
+) -> Result<()> {
+    let mut out = vec![0.0f32; model.info.width * model.info.height * 3];
+    let mut checksum = 0.0f64;
+    let time = |run: &mut dyn FnMut() -> Result<()>| -> Result<(usize, f64)> {
+        run()?; // warm-up
+        let t = Instant::now();
+        let mut reps = 0;
+        while reps == 0 || t.elapsed().as_secs_f64() < 1.0 {
+            run()?;
+            reps += 1;
+        }
+        Ok((reps, t.elapsed().as_secs_f64()))
+    };
+    let (reps_f, s_f) = time(&mut || {
+        for m in maps {
+            let e = relighter.eigen_numbers(m, k)?;
+            relighter.render_into(&e, &mut out);
+        }
+        checksum += out[0] as f64;
+        Ok(())
+    })?;
+    let (reps_s, s_s) = time(&mut || {
+        relighter.render_sequence(maps, k, 0, |_, px| -> eigenlight::Result<()> {
+            checksum += px[0] as f64;
+            Ok(())
+        })?;
+        Ok(())
+    })?;
+    std::hint::black_box(checksum);
+    let n = maps.len() as f64;
+    let fps_f = n * reps_f as f64 / s_f;
+    let fps_s = n * reps_s as f64 / s_s;
+    let summary = json!({
+        "model": args.model,
+        "width": model.info.width,
+        "height": model.info.height,
+        "components": k,
+        "coefficients": model.coefficients.quantization().name(),
+        "bins_used": relighter.bins_used(),
+        "kernel": relighter.kernel().name(),
+        "threads": rayon::current_num_threads(),
+        "frames": maps.len(),
+        "frame_by_frame_fps": fps_f,
+        "sequence_fps": fps_s,
+    });
+    if args.json {
+        return super::print_json(&summary);
+    }
+    if !quiet {
+        println!(
+            "{}×{}, K = {k}, {} coefficients, {} kernel, {} threads, {} frames:",
+            model.info.width,
+            model.info.height,
+            model.coefficients.quantization().name(),
+            relighter.kernel().name(),
+            rayon::current_num_threads(),
+            maps.len()
+        );
+        println!("  frame by frame: {fps_f:.0} frames/s");
+        println!("  as a sequence:  {fps_s:.0} frames/s");
     }
     Ok(())
 }
