@@ -18,20 +18,43 @@ CRIT = os.path.join(ROOT, "target", "criterion")
 OUT = os.path.join(ROOT, "bench", "out")
 
 
+RUNS = os.path.join(ROOT, "target", "bench-runs")
+
+
+def runs_of(group):
+    """Criterion folders of `group`: one per run of bench/run.sh (kept in
+    target/bench-runs) and the latest in target/criterion."""
+    dirs = [os.path.join(CRIT, group)]
+    if os.path.isdir(RUNS):
+        dirs += sorted(
+            os.path.join(RUNS, d) for d in os.listdir(RUNS) if d.startswith(group + "_")
+        )
+    return dirs
+
+
 def median(group, fn, ident):
     """Seconds per iteration: the fastest of criterion's samples (each the
-    mean of many iterations). On a shared 2-core machine the fastest sample
-    is the one least disturbed by other work; numpy is timed the same way
-    (best of several runs). Set EIGENLIGHT_TABLE_STAT=median for medians."""
-    d = os.path.join(CRIT, group, fn, ident, "new")
-    if not os.path.exists(os.path.join(d, "estimates.json")):
+    mean of many iterations) over every run. On a shared 2-core machine the
+    fastest sample is the one least disturbed by other work; numpy is timed
+    the same way (best of several runs). Set EIGENLIGHT_TABLE_STAT=median
+    for the median of the runs' medians."""
+    found = []
+    for g in runs_of(group):
+        d = os.path.join(g, fn, ident, "new")
+        if not os.path.exists(os.path.join(d, "estimates.json")):
+            continue
+        if os.environ.get("EIGENLIGHT_TABLE_STAT") == "median":
+            with open(os.path.join(d, "estimates.json")) as f:
+                found.append(json.load(f)["median"]["point_estimate"] * 1e-9)
+            continue
+        with open(os.path.join(d, "sample.json")) as f:
+            s = json.load(f)
+        found.append(min(t / n for t, n in zip(s["times"], s["iters"])) * 1e-9)
+    if not found:
         return None
     if os.environ.get("EIGENLIGHT_TABLE_STAT") == "median":
-        with open(os.path.join(d, "estimates.json")) as f:
-            return json.load(f)["median"]["point_estimate"] * 1e-9
-    with open(os.path.join(d, "sample.json")) as f:
-        s = json.load(f)
-    return min(t / n for t, n in zip(s["times"], s["iters"])) * 1e-9
+        return sorted(found)[len(found) // 2]
+    return min(found)
 
 
 def ms(t):
@@ -56,11 +79,18 @@ def main():
     if os.path.exists(mp):
         for line in open(mp):
             m = json.loads(line)
+            old = meta.get(m["id"], {})
+            for key in ["paired_kernel_over_read", "paired_kernel_over_read_write"]:
+                m[key + "_runs"] = old.get(key + "_runs", []) + ([m[key]] if key in m else [])
             meta[m["id"]] = m
     numpy = {}
-    npp = os.path.join(OUT, "numpy_kernel.json")
-    if os.path.exists(npp):
-        numpy = {r["id"]: r["seconds"] for r in json.load(open(npp))["results"]}
+    npps = [os.path.join(OUT, "numpy_kernel.json")]
+    if os.path.isdir(RUNS):
+        npps += [os.path.join(RUNS, f) for f in os.listdir(RUNS) if f.startswith("numpy_kernel")]
+    for npp in npps:
+        if os.path.exists(npp):
+            for r in json.load(open(npp))["results"]:
+                numpy[r["id"]] = min(r["seconds"], numpy.get(r["id"], float("inf")))
     ids = sorted(
         meta,
         key=lambda i: (
@@ -72,13 +102,31 @@ def main():
         ),
     )
     out = sys.stdout
+    sp = os.path.join(RUNS, "stolen.jsonl")
+    if os.path.exists(sp):
+        st = [json.loads(line)["stolen_percent"] for line in open(sp)]
+        out.write(
+            "CPU time stolen by other guests during the kernel runs: "
+            + ", ".join(f"{v:.0f} %" for v in st)
+            + ".\n\n"
+        )
     any_meta = next(iter(meta.values()), {})
     out.write(
         f"Kernel path: {any_meta.get('kernel', '?')}, {any_meta.get('threads', '?')} threads. "
         "`read`: read the model's coefficient bytes once (memory bound); "
+        "the ratios to `read` and `read+write` are medians of 31 paired rounds (each round "
+        "times both, one right after the other), the median over the runs; "
+        "`read+write`: that, and write the 12-byte-a-pixel image once; "
         "`kernel`: `render_into` (eigen-numbers made); `frame`: `eigen_numbers` + `render_into`; "
         "`numpy`: the einsum of the same sum.\n\n"
     )
+    def paired(i, key):
+        """A ratio of the kernel to a bound: the median over paired rounds
+        (benches/kernel.rs `paired_ratios`) of each run, and of those the
+        median over the runs."""
+        v = sorted(meta.get(i, {}).get(key + "_runs", []))
+        return "–" if not v else f"{v[len(v) // 2]:.2f}×"
+
     for align in ["aligned", "none"]:
         title = (
             "aligned models (360 angle bins, the default)"
@@ -88,21 +136,24 @@ def main():
         out.write(f"### {title}\n\n")
         out.write(
             "| size | P | coeffs | MB | read ms | kernel ms | kernel fps | kernel / read | "
+            "read+write ms | kernel / (read+write) | "
             "frame ms | frame fps | numpy ms | numpy / kernel | numpy / frame |\n"
         )
-        out.write("|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n")
+        out.write("|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n")
         for i in ids:
             size, p, q, al = i.split("_")
             if al != align:
                 continue
             r = median("synthesis", "read", i)
+            rw = median("synthesis", "read_write", i)
             k = median("synthesis", "kernel", i)
             fr = median("synthesis", "frame", i)
             n = numpy.get(i)
             mb = meta[i]["coefficient_bytes"] / 1e6
             out.write(
                 f"| {size} | {p[1:]} | {q} | {mb:.1f} | {ms(r)} | {ms(k)} | {fps(k)} | "
-                f"{ratio(k, r)} | {ms(fr)} | {fps(fr)} | {ms(n)} | {ratio(n, k, '{:.0f}×')} | "
+                f"{paired(i, 'paired_kernel_over_read')} | {ms(rw)} | "
+                f"{paired(i, 'paired_kernel_over_read_write')} | {ms(fr)} | {fps(fr)} | {ms(n)} | {ratio(n, k, '{:.0f}×')} | "
                 f"{ratio(n, fr, '{:.0f}×')} |\n"
             )
         out.write("\n")
@@ -151,6 +202,8 @@ def main():
         )
         for i in bids:
             lo, ba = median("batch", "loop", i), median("batch", "batch", i)
+            if lo is None or ba is None:
+                continue
             el, eb = median("batch", "eigen_loop", i), median("batch", "eigen_batch", i)
             out.write(
                 f"| {i} | {lo:.3f} | {360 / lo:,.0f} | {ba:.3f} | {360 / ba:,.0f} | "

@@ -387,44 +387,61 @@ fn sequences_and_sky_maps() {
     assert!(sum(&noon) > sum(&morning));
 }
 
-/// A sequence is relit as one (eigen-numbers as one matrix product): each
-/// frame must equal the same turn relit on its own.
+/// A sequence is relit as one (eigen-numbers as one matrix product), 240
+/// frames at a time: each frame must equal the same turn relit on its own.
 #[test]
 fn sequence_frames_equal_single_frames() {
     let dir = tempfile::tempdir().unwrap();
     let (_, model) = setup(dir.path());
-    let pattern = dir.path().join("seq_#.exr");
-    run(&[
-        "relight",
-        &model,
-        "--sky",
-        "--light",
-        "0.5,0,0.8",
-        "--frames",
-        "4",
-        "-o",
-        pattern.to_str().unwrap(),
-        "-q",
-    ]);
-    for i in 0..4 {
-        let one = dir.path().join(format!("one_{i}.exr"));
-        let turn = (90 * i).to_string();
+    for (frames, check) in [
+        (4usize, vec![0usize, 1, 2, 3]),
+        (245, vec![0, 239, 240, 244]),
+    ] {
+        let pattern = dir.path().join(format!("seq{frames}_###.exr"));
         run(&[
             "relight",
             &model,
             "--sky",
             "--light",
             "0.5,0,0.8",
-            "--env-rotate",
-            &turn,
+            "--frames",
+            &frames.to_string(),
             "-o",
-            one.to_str().unwrap(),
+            pattern.to_str().unwrap(),
             "-q",
         ]);
-        let (a, b) = (read(&dir.path().join(format!("seq_{i}.exr"))), read(&one));
-        let scale = b.pixels.iter().fold(1e-6f32, |m, v| m.max(v.abs()));
-        for (x, y) in a.pixels.iter().zip(&b.pixels) {
-            assert!((x - y).abs() <= 1e-4 * scale, "frame {i}: {x} vs {y}");
+        let written = std::fs::read_dir(dir.path())
+            .unwrap()
+            .filter(|e| {
+                let name = e.as_ref().unwrap().file_name();
+                name.to_string_lossy().starts_with(&format!("seq{frames}_"))
+            })
+            .count();
+        assert_eq!(written, frames);
+        for i in check {
+            let one = dir.path().join(format!("one_{frames}_{i}.exr"));
+            let turn = (360.0 * i as f64 / frames as f64).to_string();
+            run(&[
+                "relight",
+                &model,
+                "--sky",
+                "--light",
+                "0.5,0,0.8",
+                "--env-rotate",
+                &turn,
+                "-o",
+                one.to_str().unwrap(),
+                "-q",
+            ]);
+            let seq = read(&dir.path().join(format!("seq{frames}_{i:03}.exr")));
+            let b = read(&one);
+            let scale = b.pixels.iter().fold(1e-6f32, |m, v| m.max(v.abs()));
+            for (x, y) in seq.pixels.iter().zip(&b.pixels) {
+                assert!(
+                    (x - y).abs() <= 1e-4 * scale,
+                    "frame {i} of {frames}: {x} vs {y}"
+                );
+            }
         }
     }
 }

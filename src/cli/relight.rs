@@ -367,17 +367,20 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         None => None,
     };
     let mut stats = ProbeStats::default();
-    let maps = (0..args.frames)
-        .map(|i| {
-            args.light
-                .light_map(&grid, probe.as_ref(), i, args.frames, &mut stats)
-        })
-        .collect::<Result<Vec<_>>>()?;
+    let mut light_maps = |from: usize, count: usize| -> Result<Vec<LightMap>> {
+        (from..from + count)
+            .map(|i| {
+                args.light
+                    .light_map(&grid, probe.as_ref(), i, args.frames, &mut stats)
+            })
+            .collect()
+    };
+    let first = light_maps(0, args.frames.min(SEQUENCE_CHUNK))?;
     if let Some(path) = &args.write_light_map {
         let lights: Vec<_> = grid
             .cells()
             .iter()
-            .zip(&maps[0].cells)
+            .zip(&first[0].cells)
             .map(|(c, l)| (c.direction, [l[0] as f32, l[1] as f32, l[2] as f32]))
             .collect();
         eigenlight::atomic::write_bytes_atomic(
@@ -385,26 +388,31 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
             eigenlight::lp::format_weighted_lights(&lights).as_bytes(),
         )?;
     }
-    if stats.negative_clamped > 0 && !quiet && !args.json {
-        eprintln!(
-            "note: {} negative probe values clamped to 0",
-            stats.negative_clamped
-        );
-    }
     let Some(output) = &args.output else {
-        return bench(&args, &model, &relighter, &maps, k, quiet);
+        if args.frames > SEQUENCE_CHUNK * 15 {
+            bail!(
+                "--frames {} with --bench: use at most {} (every frame's light map is held)",
+                args.frames,
+                SEQUENCE_CHUNK * 15
+            );
+        }
+        let mut maps = first;
+        maps.extend(light_maps(maps.len(), args.frames - maps.len())?);
+        note_clamped(&stats, quiet || args.json);
+        return bench(&args, &model, &relighter, &maps, k);
     };
     let bars = Bars::new(quiet || args.frames == 1);
     let mut frames = Vec::new();
     let mut opts: Option<WriteOptions> = None;
     let mut img = RgbImage::new(model.info.width, model.info.height);
     eigenlight::progress::Progress::begin(&bars, "relighting", args.frames as u64);
-    // A single frame is timed in its two steps; a sequence is relit as one
-    // (eigen-numbers as one matrix product, then the sums), and the time
-    // spent writing images is kept apart from the relighting time.
+    // A single frame is timed in its two steps; a sequence is relit
+    // SEQUENCE_CHUNK frames at a time as one (eigen-numbers as one matrix
+    // product, then the sums), and the time spent making light maps and
+    // writing images is kept apart from the relighting time.
     let t_start = Instant::now();
-    let mut t_sink = 0.0;
-    let mut write_frame = |i: usize, pixels: &[f32]| -> Result<()> {
+    let mut t_other = 0.0;
+    let mut write_frame = |i: usize, pixels: &[f32], map: &LightMap| -> Result<()> {
         let t = Instant::now();
         img.pixels.copy_from_slice(pixels);
         let o = match opts {
@@ -419,7 +427,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
             .with_context(|| format!("cannot write {}", out.display()))?;
         let mut frame = json!({ "output": out });
         if let Some((ds, sampling)) = &reference {
-            let r = uncompressed(ds, sampling, &maps[i], &Silent)?;
+            let r = uncompressed(ds, sampling, map, &Silent)?;
             frame["psnr_eq17_db"] = json!(metrics::psnr_paper(&r.pixels, &img.pixels));
             frame["psnr_db"] = json!(metrics::psnr(&r.pixels, &img.pixels));
             if let Some(rp) = &args.reference_output {
@@ -430,22 +438,36 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         }
         frames.push(frame);
         eigenlight::progress::Progress::advance(&bars, 1);
-        t_sink += t.elapsed().as_secs_f64();
+        t_other += t.elapsed().as_secs_f64();
         Ok(())
     };
+    let mut t_maps = 0.0;
     let mut split = None;
-    if maps.len() == 1 {
+    if args.frames == 1 {
         let t0 = Instant::now();
-        let e = relighter.eigen_numbers(&maps[0], k)?;
+        let e = relighter.eigen_numbers(&first[0], k)?;
         let t1 = Instant::now();
         let mut px = vec![0.0f32; model.info.width * model.info.height * 3];
         relighter.render_into(&e, &mut px);
         split = Some(((t1 - t0).as_secs_f64(), t1.elapsed().as_secs_f64()));
-        write_frame(0, &px)?;
+        write_frame(0, &px, &first[0])?;
     } else {
-        relighter.render_sequence(&maps, k, 0, &mut write_frame)?;
+        let mut maps = first;
+        let mut i0 = 0;
+        loop {
+            relighter.render_sequence(&maps, k, 0, |j, px| write_frame(i0 + j, px, &maps[j]))?;
+            i0 += maps.len();
+            if i0 == args.frames {
+                break;
+            }
+            let t = Instant::now();
+            maps = light_maps(i0, SEQUENCE_CHUNK.min(args.frames - i0))?;
+            t_maps += t.elapsed().as_secs_f64();
+        }
     }
-    let relight_seconds = t_start.elapsed().as_secs_f64() - t_sink;
+    note_clamped(&stats, quiet || args.json);
+    let t_other = t_other + t_maps;
+    let relight_seconds = t_start.elapsed().as_secs_f64() - t_other;
     eigenlight::progress::Progress::end(&bars);
     let o = opts.expect("at least one frame");
     let mut summary = json!({
@@ -456,7 +478,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         "bins_used": relighter.bins_used(),
         "seconds_prepare": prep_seconds,
         "seconds_relight": relight_seconds,
-        "seconds_write": t_sink,
+        "seconds_other": t_other,
         "exposure_ev": o.exposure_ev,
         "negative_texels_clamped": stats.negative_clamped,
         "frames": frames,
@@ -483,15 +505,28 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
                 sum * 1e3
             ),
             None => eprintln!(
-                "K = {k}: {} frames relit in {:.3} s ({:.0} frames/s; writing took {:.2} s)",
-                maps.len(),
+                "K = {k}: {} frames relit in {:.3} s ({:.0} frames/s; light maps and writing took {:.2} s)",
+                args.frames,
                 relight_seconds,
-                maps.len() as f64 / relight_seconds.max(1e-9),
-                t_sink
+                args.frames as f64 / relight_seconds.max(1e-9),
+                t_other
             ),
         }
     }
     Ok(())
+}
+
+/// Frames relit as one sequence at a time (their eigen-numbers are held:
+/// some 100 kB a frame at P = 25 with 360 angle bins).
+const SEQUENCE_CHUNK: usize = 240;
+
+fn note_clamped(stats: &ProbeStats, quiet: bool) {
+    if stats.negative_clamped > 0 && !quiet {
+        eprintln!(
+            "note: {} negative probe values clamped to 0",
+            stats.negative_clamped
+        );
+    }
 }
 
 /// `relight --bench`: frames per second of the relighting alone, frame by
@@ -502,7 +537,6 @@ fn bench(
     relighter: &Relighter,
     maps: &[LightMap],
     k: usize,
-    quiet: bool,
 ) -> Result<()> {
     let mut out = vec![0.0f32; model.info.width * model.info.height * 3];
     let mut checksum = 0.0f64;
@@ -551,19 +585,17 @@ fn bench(
     if args.json {
         return super::print_json(&summary);
     }
-    if !quiet {
-        println!(
-            "{}×{}, K = {k}, {} coefficients, {} kernel, {} threads, {} frames:",
-            model.info.width,
-            model.info.height,
-            model.coefficients.quantization().name(),
-            relighter.kernel().name(),
-            rayon::current_num_threads(),
-            maps.len()
-        );
-        println!("  frame by frame: {fps_f:.0} frames/s");
-        println!("  as a sequence:  {fps_s:.0} frames/s");
-    }
+    println!(
+        "{}×{}, K = {k}, {} coefficients, {} kernel, {} threads, {} frames:",
+        model.info.width,
+        model.info.height,
+        model.coefficients.quantization().name(),
+        relighter.kernel().name(),
+        rayon::current_num_threads(),
+        maps.len()
+    );
+    println!("  frame by frame: {fps_f:.0} frames/s");
+    println!("  as a sequence:  {fps_s:.0} frames/s");
     Ok(())
 }
 
