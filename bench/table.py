@@ -114,8 +114,9 @@ def main():
     out.write(
         f"Kernel path: {any_meta.get('kernel', '?')}, {any_meta.get('threads', '?')} threads. "
         "`read`: read the model's coefficient bytes once (memory bound); "
-        "the ratios to `read` and `read+write` are medians of 31 paired rounds (each round "
-        "times both, one right after the other), the median over the runs; "
+        "in the two main tables the ratios to `read` and `read+write` are medians of 31 "
+        "paired rounds (each round times all three, one right after the other), the median "
+        "over the runs (of two runs, the larger); "
         "`read+write`: that, and write the 12-byte-a-pixel image once; "
         "`kernel`: `render_into` (eigen-numbers made); `frame`: `eigen_numbers` + `render_into`; "
         "`numpy`: the einsum of the same sum.\n\n"
