@@ -487,4 +487,20 @@ fn bench_reports_frames_per_second_and_writes_nothing() {
         .unwrap();
     assert!(!both.status.success());
     assert!(String::from_utf8_lossy(&both.stderr).contains("--reference"));
+    let with_out = Command::new(env!("CARGO_BIN_EXE_eigenlight"))
+        .args([
+            "relight",
+            &model,
+            "--light",
+            "0.5,0,0.8",
+            "--bench",
+            "-o",
+            "x.png",
+        ])
+        .current_dir(dir.path())
+        .output()
+        .unwrap();
+    assert!(!with_out.status.success());
+    assert!(String::from_utf8_lossy(&with_out.stderr).contains("--output"));
+    assert!(!dir.path().join("x.png").exists());
 }

@@ -274,7 +274,7 @@ pub struct Args {
     /// --frames; 360 is a good sequence) are relit frame by frame and then
     /// as one sequence (eigen-numbers of all frames as one matrix product),
     /// each for a second or more, and the frames per second are reported.
-    #[arg(long, conflicts_with_all = ["reference", "reference_output"])]
+    #[arg(long, conflicts_with_all = ["output", "reference", "reference_output"])]
     pub bench: bool,
     /// Use only the first K eigencomponents (default: all).
     #[arg(long, short = 'k')]
