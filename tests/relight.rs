@@ -466,41 +466,27 @@ fn bench_reports_frames_per_second_and_writes_nothing() {
     assert!(v["frame_by_frame_fps"].as_f64().unwrap() > 0.0);
     assert!(v["sequence_fps"].as_f64().unwrap() > 0.0);
     assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), before.len());
-    // Without --bench an output is needed; --bench with --reference is refused.
-    let no_out = Command::new(env!("CARGO_BIN_EXE_eigenlight"))
-        .args(["relight", &model, "--light", "0.5,0,0.8"])
-        .output()
-        .unwrap();
-    assert!(!no_out.status.success());
-    assert!(String::from_utf8_lossy(&no_out.stderr).contains("--output"));
-    let both = Command::new(env!("CARGO_BIN_EXE_eigenlight"))
-        .args([
-            "relight",
-            &model,
-            "--light",
-            "0.5,0,0.8",
-            "--bench",
-            "--reference",
-            "x",
-        ])
-        .output()
-        .unwrap();
-    assert!(!both.status.success());
-    assert!(String::from_utf8_lossy(&both.stderr).contains("--reference"));
-    let with_out = Command::new(env!("CARGO_BIN_EXE_eigenlight"))
-        .args([
-            "relight",
-            &model,
-            "--light",
-            "0.5,0,0.8",
-            "--bench",
-            "-o",
-            "x.png",
-        ])
-        .current_dir(dir.path())
-        .output()
-        .unwrap();
-    assert!(!with_out.status.success());
-    assert!(String::from_utf8_lossy(&with_out.stderr).contains("--output"));
+    // Without --bench an output is needed; --bench refuses what it would not
+    // use, and more frames than it holds.
+    let fails = |args: &[&str]| {
+        let out = Command::new(env!("CARGO_BIN_EXE_eigenlight"))
+            .args(args)
+            .current_dir(dir.path())
+            .output()
+            .unwrap();
+        assert!(!out.status.success(), "{args:?} should fail");
+        String::from_utf8_lossy(&out.stderr).into_owned()
+    };
+    let light = ["relight", model.as_str(), "--light", "0.5,0,0.8"];
+    assert!(fails(&light).contains("--output"));
+    assert!(
+        fails(&[&light[..], &["--bench", "--reference", "x"]].concat()).contains("--reference")
+    );
+    assert!(fails(&[&light[..], &["--bench", "-o", "x.png"]].concat()).contains("--output"));
     assert!(!dir.path().join("x.png").exists());
+    let e = fails(&[&light[..], &["--bench", "--frames", "4000"]].concat());
+    assert!(
+        e.contains("--frames 4000") && e.contains("at most 3600"),
+        "{e}"
+    );
 }
