@@ -36,6 +36,10 @@ pub struct Relighter {
     kernel: Kernel,
 }
 
+/// Frames whose eigen-numbers [`Relighter::render_sequence`] makes as one
+/// matrix product, and holds, at a time.
+pub const SEQUENCE_FRAMES: usize = 240;
+
 /// Eigen-numbers of one light map: per used bin and channel, the constant
 /// term and the K factors the coefficients multiply.
 #[derive(Debug, Clone, PartialEq)]
@@ -390,10 +394,12 @@ impl Relighter {
         self.layout.render(self.kernel, &frames, outs);
     }
 
-    /// Relights a sequence of light maps: eigen-numbers of all of them as
-    /// one matrix product, then the per-pixel sums `chunk` frames per pass
-    /// over the coefficients (memory: `chunk` images; 0 picks
-    /// [`Relighter::sequence_chunk`]). `sink(i, pixels)` receives frame i in
+    /// Relights a sequence of light maps: eigen-numbers of up to
+    /// [`SEQUENCE_FRAMES`] of them at a time as one matrix product (memory:
+    /// some 100 kB a frame at P = 25 with 360 angle bins), then the per-pixel
+    /// sums `chunk` frames per pass over the coefficients (memory: `chunk`
+    /// images; 0 picks [`Relighter::sequence_chunk`]). Every light map is
+    /// checked before the first frame. `sink(i, pixels)` receives frame i in
     /// order.
     pub fn render_sequence<E: From<Error>>(
         &self,
@@ -402,21 +408,26 @@ impl Relighter {
         chunk: usize,
         mut sink: impl FnMut(usize, &[f32]) -> std::result::Result<(), E>,
     ) -> std::result::Result<(), E> {
-        let es = self.eigen_numbers_batch(lights, k)?;
+        for l in lights {
+            self.check(l, k)?;
+        }
         let chunk = if chunk == 0 {
             self.sequence_chunk()
         } else {
             chunk
         };
-        let chunk = chunk.min(es.len()).max(1);
+        let chunk = chunk.min(lights.len()).clamp(1, SEQUENCE_FRAMES);
         let len = self.width * self.height * 3;
         let mut bufs: Vec<Vec<f32>> = (0..chunk).map(|_| vec![0.0f32; len]).collect();
-        for (ci, part) in es.chunks(chunk).enumerate() {
-            let mut outs: Vec<&mut [f32]> =
-                bufs[..part.len()].iter_mut().map(|b| &mut b[..]).collect();
-            self.render_batch_into(part, &mut outs);
-            for (j, b) in bufs[..part.len()].iter().enumerate() {
-                sink(ci * chunk + j, b)?;
+        for (si, segment) in lights.chunks(SEQUENCE_FRAMES).enumerate() {
+            let es = self.eigen_numbers_batch(segment, k)?;
+            for (ci, part) in es.chunks(chunk).enumerate() {
+                let mut outs: Vec<&mut [f32]> =
+                    bufs[..part.len()].iter_mut().map(|b| &mut b[..]).collect();
+                self.render_batch_into(part, &mut outs);
+                for (j, b) in bufs[..part.len()].iter().enumerate() {
+                    sink(si * SEQUENCE_FRAMES + ci * chunk + j, b)?;
+                }
             }
         }
         Ok(())
@@ -570,6 +581,36 @@ mod tests {
             angle_bins,
             covered: vec![true; n],
         }
+    }
+
+    #[test]
+    fn sequences_longer_than_one_batch_keep_their_order() {
+        let m = synthetic(9, 7, 3, Quantization::F32, true);
+        let r = Relighter::new(&m).unwrap();
+        let n = m.info.lights;
+        let maps: Vec<_> = (0..SEQUENCE_FRAMES + 3)
+            .map(|i| light(n, i as f64 * 0.01))
+            .collect();
+        let mut seen = Vec::new();
+        r.render_sequence(&maps, 3, 4, |i, px| -> Result<()> {
+            let mut one = vec![0.0; px.len()];
+            r.render_into(&r.eigen_numbers(&maps[i], 3).unwrap(), &mut one);
+            assert_close(px, &one, &format!("frame {i}"));
+            seen.push(i);
+            Ok(())
+        })
+        .unwrap();
+        assert_eq!(seen, (0..maps.len()).collect::<Vec<_>>());
+        // A bad map anywhere is refused before any frame is made.
+        let mut bad = maps.clone();
+        bad[SEQUENCE_FRAMES + 1] = light(n - 1, 0.0);
+        let mut frames = 0;
+        let e = r.render_sequence(&bad, 3, 0, |_, _| -> Result<()> {
+            frames += 1;
+            Ok(())
+        });
+        assert!(e.is_err());
+        assert_eq!(frames, 0);
     }
 
     fn light(n: usize, seed: f64) -> LightMap {

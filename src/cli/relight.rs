@@ -406,10 +406,10 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
     let mut opts: Option<WriteOptions> = None;
     let mut img = RgbImage::new(model.info.width, model.info.height);
     eigenlight::progress::Progress::begin(&bars, "relighting", args.frames as u64);
-    // A single frame is timed in its two steps; a sequence is relit
-    // SEQUENCE_CHUNK frames at a time as one (eigen-numbers as one matrix
-    // product, then the sums), and the time spent making light maps and
-    // writing images is kept apart from the relighting time.
+    // A single frame is timed in its two steps; a sequence's light maps are
+    // made SEQUENCE_CHUNK at a time and relit as one (eigen-numbers as one
+    // matrix product, then the sums), and the time spent making light maps
+    // and writing images is kept apart from the relighting time.
     let t_start = Instant::now();
     let mut t_other = 0.0;
     let mut write_frame = |i: usize, pixels: &[f32], map: &LightMap| -> Result<()> {
@@ -516,9 +516,9 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
     Ok(())
 }
 
-/// Frames relit as one sequence at a time (their eigen-numbers are held:
-/// some 100 kB a frame at P = 25 with 360 angle bins).
-const SEQUENCE_CHUNK: usize = 240;
+/// Light maps made and relit at a time (as many as the relighter takes as
+/// one sequence).
+const SEQUENCE_CHUNK: usize = eigenlight::relight::SEQUENCE_FRAMES;
 
 fn note_clamped(stats: &ProbeStats, quiet: bool) {
     if stats.negative_clamped > 0 && !quiet {
