@@ -39,17 +39,43 @@ pub fn luminance(rgb: &[f32]) -> f32 {
 /// `pixels` (interleaved RGB) to 0.8: a sensible default for previews of
 /// scene-referred images. 0 for a black image.
 pub fn auto_exposure_ev(pixels: &[f32]) -> f32 {
-    let mut lum: Vec<f32> = pixels
+    let mut lum: Vec<f32> = luminance_sample(pixels, 1).collect();
+    exposure_for_luminances(&mut lum)
+}
+
+/// Every `stride`-th pixel's luminance (interleaved RGB), the finite
+/// positive ones: a sample for [`exposure_for_luminances`], e.g. pooled
+/// over the frames of a sequence.
+pub fn luminance_sample(pixels: &[f32], stride: usize) -> impl Iterator<Item = f32> + '_ {
+    pixels
         .chunks_exact(3)
+        .step_by(stride.max(1))
         .map(luminance)
         .filter(|v| v.is_finite() && *v > 0.0)
-        .collect();
+}
+
+/// [`auto_exposure_ev`] of a luminance sample (reordered in place).
+pub fn exposure_for_luminances(lum: &mut [f32]) -> f32 {
     if lum.is_empty() {
         return 0.0;
     }
     let k = ((lum.len() - 1) as f64 * 0.99) as usize;
     let (_, p99, _) = lum.select_nth_unstable_by(k, f32::total_cmp);
     (0.8 / *p99).log2()
+}
+
+/// Per-frame exposures smoothed in time: the mean of each frame's own
+/// exposure and its neighbours' within `radius` frames (a box filter in
+/// stops), so a time-lapse brightens and darkens without flicker.
+pub fn smoothed_exposures(per_frame_ev: &[f32], radius: usize) -> Vec<f32> {
+    (0..per_frame_ev.len())
+        .map(|i| {
+            let lo = i.saturating_sub(radius);
+            let hi = (i + radius + 1).min(per_frame_ev.len());
+            let w = &per_frame_ev[lo..hi];
+            w.iter().sum::<f32>() / w.len() as f32
+        })
+        .collect()
 }
 
 #[cfg(test)]
@@ -82,5 +108,20 @@ mod tests {
             assert!(y >= last && (0.0..=1.0).contains(&y));
             last = y;
         }
+    }
+
+    #[test]
+    fn pooled_and_smoothed_exposures() {
+        // A dark frame and a bright one: pooled, the bright one decides.
+        let dark = vec![0.001f32; 300];
+        let bright = vec![10.0f32; 300];
+        let mut lum: Vec<f32> = luminance_sample(&dark, 1)
+            .chain(luminance_sample(&bright, 1))
+            .collect();
+        let ev = exposure_for_luminances(&mut lum);
+        assert!((ev - (0.8f32 / 10.0).log2()).abs() < 1e-4, "{ev}");
+        assert_eq!(luminance_sample(&bright, 10).count(), 10);
+        let s = smoothed_exposures(&[0.0, 3.0, 0.0, 3.0], 1);
+        assert_eq!(s, vec![1.5, 1.0, 2.0, 1.5]);
     }
 }

@@ -66,6 +66,42 @@ impl Default for CompressOptions {
 /// Pixels per work item.
 const CHUNK: usize = 256;
 
+/// Pixels a partial Gram sum covers: fixed, so the sums (and the model's
+/// bytes) do not depend on the thread count.
+const GRAM_PART: usize = 16 * CHUNK;
+
+/// The largest finite f16 value.
+const F16_LARGEST: f32 = 65504.0;
+
+/// A zeroed vector of `len` values, or an error naming `what` when the
+/// memory cannot be had (instead of aborting the process).
+fn zeroed<T: Clone + Default>(len: usize, what: &str) -> Result<Vec<T>> {
+    let mut v = Vec::new();
+    v.try_reserve_exact(len).map_err(|_| {
+        Error::Invalid(format!(
+            "not enough memory for {what} ({:.1} GB): use smaller images or fewer components",
+            (len as f64 * std::mem::size_of::<T>() as f64) / 1e9
+        ))
+    })?;
+    v.resize(len, T::default());
+    Ok(v)
+}
+
+/// Whether every component's range of values gives a finite 8-bit scale.
+fn u8_range_fits(values: &[f32], p: usize) -> bool {
+    let mut lo = vec![f32::INFINITY; p];
+    let mut hi = vec![f32::NEG_INFINITY; p];
+    for chunk in values.chunks_exact(p) {
+        for k in 0..p {
+            lo[k] = lo[k].min(chunk[k]);
+            hi[k] = hi[k].max(chunk[k]);
+        }
+    }
+    lo.iter()
+        .zip(&hi)
+        .all(|(&l, &h)| ((h as f64 - l as f64) / 255.0) < f32::MAX as f64)
+}
+
 /// Builds the three colour planes' reflection maps of pixel `px` of `band`
 /// into `out` (3 × N: R plane, G plane, B plane).
 #[inline]
@@ -74,12 +110,6 @@ pub fn pixel_maps(sampling: &CellSampling, band: &Band, px: usize, out: &mut [f3
     for c in 0..3 {
         sampling.apply(|l| band.images[l][px * 3 + c], &mut out[c * n..(c + 1) * n]);
     }
-}
-
-/// Coefficients as pass 2 writes them.
-enum CoeffStore {
-    F32(Vec<f32>),
-    F16(Vec<half::f16>),
 }
 
 /// The reflection maps of pixels `p0 .. p0 + cnt` of `band`, cell-major:
@@ -261,27 +291,39 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
     });
     let rotations = RotationTable::new(&grid, bins);
     let (w, h) = (ds.width, ds.height);
-    let band_rows = ds.band_rows(opts.memory_budget);
-    let bands: Vec<(usize, usize)> = (0..h)
-        .step_by(band_rows)
-        .map(|y0| (y0, band_rows.min(h - y0)))
-        .collect();
+    let plan = ds.band_plan(opts.memory_budget)?;
+    let bands = ds.bands(&plan);
     let single = bands.len() == 1;
     let reads = if single { 1 } else { 2 * bands.len() };
+    // Everything the model holds is allocated up front, with a clear error
+    // instead of an abort when it does not fit.
+    let len = w
+        .checked_mul(h)
+        .and_then(|px| px.checked_mul(3 * p))
+        .ok_or_else(|| Error::Invalid(format!("{w}×{h} pixels × {p} components overflow")))?;
+    let mut pixel_bins: Vec<u16> = zeroed(w * h, "the per-pixel angles")?;
+    let mut coefficients_f32: Vec<f32> = Vec::new();
+    let mut coefficients_f16: Vec<half::f16> = Vec::new();
+    match opts.quantization {
+        Quantization::F16 => coefficients_f16 = zeroed(len, "the coefficients")?,
+        _ => coefficients_f32 = zeroed(len, "the coefficients")?,
+    }
     progress.begin("reading images", (reads * ds.len()) as u64);
     let mut kept: Option<Band> = None;
-    let mut pixel_bins = vec![0u16; w * h];
     let mut acc = GramAccumulator::new(n);
-    let threads = rayon::current_num_threads().max(1);
+    let mut negative_clamped = 0usize;
 
     // Pass 1: alignment angles and the Gram matrix.
     for &(y0, rows) in &bands {
-        let band = ds.read_band(y0, rows, progress)?;
+        let band = ds.read_band(y0, rows, plan.decoders, progress)?;
+        negative_clamped += band.negative_clamped;
         let npx = band.pixels();
         let bins_out = &mut pixel_bins[y0 * w..y0 * w + npx];
-        let per = npx.div_ceil(threads);
+        // Partial Gram sums over fixed runs of pixels, merged in order: the
+        // same sums whatever the thread count (deterministic model bytes).
+        let per = GRAM_PART;
         let partial: Vec<GramAccumulator> = bins_out
-            .par_chunks_mut(per.max(1))
+            .par_chunks_mut(per)
             .enumerate()
             .map(|(t, out_bins)| {
                 let mut local = GramAccumulator::new(n);
@@ -330,6 +372,11 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
         }
     }
     progress.end();
+    if negative_clamped > 0 {
+        progress.note(&format!(
+            "{negative_clamped} negative sample values (float images) were clamped to 0"
+        ));
+    }
 
     progress.begin("eigen-decomposition", 1);
     let pca = basis::pca(&acc, p, opts.centred)?;
@@ -359,77 +406,121 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
     }
 
     // Pass 2: coefficients, stored as they are made when the storage is
-    // f32 or f16 (8-bit codes need every value's range first).
-    let len = w * h * 3 * p;
-    let mut store = match opts.quantization {
-        Quantization::F16 => CoeffStore::F16(vec![half::f16::ZERO; len]),
-        _ => CoeffStore::F32(vec![0.0f32; len]),
-    };
-    progress.begin("projecting", (w * h) as u64);
+    // f32 or f16 (8-bit codes need every value's range first). Values past
+    // the f16 range (very bright HDR data) are found as they are made; the
+    // pass is then repeated into f32, so no stored value is infinite.
     let kernel = crate::kernel::Kernel::Auto.resolve();
-    for &(y0, rows) in &bands {
-        let band = match kept.take() {
-            Some(b) => b,
-            None => ds.read_band(y0, rows, progress)?,
-        };
-        let npx = band.pixels();
-        let range = y0 * w * 3 * p..(y0 * w + npx) * 3 * p;
-        let project = |ci: usize, out: &mut [f32], mt: &mut Vec<f32>, maps: &mut Vec<f32>| {
-            let p0 = ci * CHUNK;
-            let cnt = out.len() / (3 * p);
-            if !aligned {
-                let pr = projectors[0].as_ref().expect("the unaligned projector");
-                project_chunk(&sampling, &band, pr, p0, cnt, mt, out);
-            } else {
-                maps.resize(3 * n, 0.0);
-                chunk_maps(&sampling, &band, p0, cnt, mt);
-                for (j, px_out) in out.chunks_exact_mut(3 * p).enumerate() {
-                    let px = p0 + j;
-                    pixel_of_chunk(mt, 3 * cnt, j, maps);
-                    let pr = projectors[pixel_bins[y0 * w + px] as usize]
-                        .as_ref()
-                        .expect("projector built for every used bin");
-                    for c in 0..3 {
-                        for (v, m) in maps[c * n..(c + 1) * n].iter_mut().zip(&pr.mean) {
-                            *v -= m;
-                        }
-                    }
-                    for k in 0..p {
-                        let x = crate::kernel::dot3(kernel, &pr.matrix[k * n..(k + 1) * n], maps);
+    let mut quantization = opts.quantization;
+    let overflow = std::sync::atomic::AtomicBool::new(false);
+    let largest = std::sync::atomic::AtomicU32::new(0);
+    for attempt in 0..2 {
+        if attempt == 1 {
+            if !overflow.load(std::sync::atomic::Ordering::Relaxed) {
+                break;
+            }
+            coefficients_f16 = Vec::new();
+            coefficients_f32 = zeroed(len, "the coefficients")?;
+        }
+        progress.begin("projecting", (w * h) as u64);
+        for &(y0, rows) in &bands {
+            let read;
+            let band = match &kept {
+                Some(b) => b,
+                None => {
+                    read = ds.read_band(y0, rows, plan.decoders, progress)?;
+                    &read
+                }
+            };
+            let npx = band.pixels();
+            let range = y0 * w * 3 * p..(y0 * w + npx) * 3 * p;
+            let project = |ci: usize, out: &mut [f32], mt: &mut Vec<f32>, maps: &mut Vec<f32>| {
+                let p0 = ci * CHUNK;
+                let cnt = out.len() / (3 * p);
+                if !aligned {
+                    let pr = projectors[0].as_ref().expect("the unaligned projector");
+                    project_chunk(&sampling, band, pr, p0, cnt, mt, out);
+                } else {
+                    maps.resize(3 * n, 0.0);
+                    chunk_maps(&sampling, band, p0, cnt, mt);
+                    for (j, px_out) in out.chunks_exact_mut(3 * p).enumerate() {
+                        let px = p0 + j;
+                        pixel_of_chunk(mt, 3 * cnt, j, maps);
+                        let pr = projectors[pixel_bins[y0 * w + px] as usize]
+                            .as_ref()
+                            .expect("projector built for every used bin");
                         for c in 0..3 {
-                            px_out[c * p + k] = x[c];
+                            for (v, m) in maps[c * n..(c + 1) * n].iter_mut().zip(&pr.mean) {
+                                *v -= m;
+                            }
+                        }
+                        for k in 0..p {
+                            let x =
+                                crate::kernel::dot3(kernel, &pr.matrix[k * n..(k + 1) * n], maps);
+                            for c in 0..3 {
+                                px_out[c * p + k] = x[c];
+                            }
                         }
                     }
                 }
+                progress.advance(cnt as u64);
+            };
+            if attempt == 0 && quantization == Quantization::F16 {
+                coefficients_f16[range]
+                    .par_chunks_mut(CHUNK * 3 * p)
+                    .enumerate()
+                    .for_each_init(
+                        || (Vec::new(), Vec::new(), Vec::new()),
+                        |(mt, maps, tmp), (ci, chunk)| {
+                            tmp.resize(chunk.len(), 0.0f32);
+                            project(ci, tmp, mt, maps);
+                            let big = tmp.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+                            if big.is_nan() || big > F16_LARGEST {
+                                overflow.store(true, std::sync::atomic::Ordering::Relaxed);
+                                largest.fetch_max(
+                                    if big.is_finite() { big } else { f32::MAX }.to_bits(),
+                                    std::sync::atomic::Ordering::Relaxed,
+                                );
+                            }
+                            use half::slice::HalfFloatSliceExt;
+                            chunk.convert_from_f32_slice(tmp);
+                        },
+                    );
+            } else {
+                coefficients_f32[range]
+                    .par_chunks_mut(CHUNK * 3 * p)
+                    .enumerate()
+                    .for_each_init(
+                        || (Vec::new(), Vec::new()),
+                        |(mt, maps), (ci, chunk)| project(ci, chunk, mt, maps),
+                    );
             }
-            progress.advance(cnt as u64);
-        };
-        match &mut store {
-            CoeffStore::F32(v) => v[range]
-                .par_chunks_mut(CHUNK * 3 * p)
-                .enumerate()
-                .for_each_init(
-                    || (Vec::new(), Vec::new()),
-                    |(mt, maps), (ci, chunk)| project(ci, chunk, mt, maps),
-                ),
-            CoeffStore::F16(v) => v[range]
-                .par_chunks_mut(CHUNK * 3 * p)
-                .enumerate()
-                .for_each_init(
-                    || (Vec::new(), Vec::new(), Vec::new()),
-                    |(mt, maps, tmp), (ci, chunk)| {
-                        tmp.resize(chunk.len(), 0.0f32);
-                        project(ci, tmp, mt, maps);
-                        use half::slice::HalfFloatSliceExt;
-                        chunk.convert_from_f32_slice(tmp);
-                    },
-                ),
+        }
+        progress.end();
+        if attempt == 0 && overflow.load(std::sync::atomic::Ordering::Relaxed) {
+            progress.note(&format!(
+                "coefficients reach {:.4e}, past the f16 range (±65504): stored as f32 instead \
+                 (or scale the input images down)",
+                f32::from_bits(largest.load(std::sync::atomic::Ordering::Relaxed))
+            ));
+            quantization = Quantization::F32;
         }
     }
-    progress.end();
-    let coefficients = match store {
-        CoeffStore::F16(v) => Coefficients::F16(v),
-        CoeffStore::F32(v) => Coefficients::quantize(v, p, opts.quantization),
+    drop(kept);
+    if let Some(bad) = coefficients_f32.iter().position(|v| !v.is_finite()) {
+        return Err(Error::Invalid(format!(
+            "coefficient {bad} is not finite: the input values are too large for f32 sums; \
+             scale the input images down"
+        )));
+    }
+    if quantization == Quantization::U8 && !u8_range_fits(&coefficients_f32, p) {
+        progress.note(
+            "the coefficients' range is too wide for 8-bit codes with an f32 scale: stored as f32",
+        );
+        quantization = Quantization::F32;
+    }
+    let coefficients = match quantization {
+        Quantization::F16 => Coefficients::F16(coefficients_f16),
+        q => Coefficients::quantize(coefficients_f32, p, q),
     };
 
     let angle_bins = if aligned { pixel_bins } else { Vec::new() };

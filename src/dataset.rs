@@ -40,6 +40,9 @@ pub struct Dataset {
     pub integer_encoding: Encoding,
     /// `.lp` lines left out for being below the horizon.
     pub dropped_below_horizon: Vec<usize>,
+    /// `.lp` lines whose light was a hair below the horizon and was moved
+    /// onto it.
+    pub moved_to_horizon: Vec<usize>,
     /// Pairs of lights (indices) with the same direction within 0.01°.
     pub duplicate_directions: Vec<(usize, usize)>,
 }
@@ -55,7 +58,23 @@ pub struct Band {
     pub width: usize,
     /// Per light, `rows × width × 3` linear values.
     pub images: Vec<Vec<f32>>,
+    /// Negative values (float images) clamped to 0 while reading.
+    pub negative_clamped: usize,
 }
+
+/// How [`Dataset::read_band`] is called within a memory budget: see
+/// [`Dataset::band_plan`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct BandPlan {
+    /// Rows per band.
+    pub rows: usize,
+    /// Images decoded at once.
+    pub decoders: usize,
+}
+
+/// Bytes a pixel that decoding one image may hold at once: the decoder's own
+/// buffer (up to 12 bytes for float RGB) and the linear f32 RGB copy.
+pub const DECODE_BYTES_PER_PIXEL: usize = 24;
 
 impl Band {
     /// Number of pixels in the band.
@@ -106,11 +125,11 @@ impl Dataset {
             if !formats.contains(&f) {
                 formats.push(f);
             }
-            if !l.image.is_file() {
+            if let Some(problem) = not_a_file(&l.image) {
                 return Err(Error::Line {
                     path: lp_path.clone(),
                     line: l.line,
-                    detail: format!("image {} does not exist", l.image.display()),
+                    detail: format!("image {} {problem}", l.image.display()),
                 });
             }
         }
@@ -150,6 +169,7 @@ impl Dataset {
             formats,
             integer_encoding: opts.integer_encoding,
             dropped_below_horizon: lf.dropped_below_horizon,
+            moved_to_horizon: lf.moved_to_horizon,
             duplicate_directions,
         })
     }
@@ -207,15 +227,68 @@ impl Dataset {
         Ok(img)
     }
 
-    /// The number of rows per band that keeps a band within `budget_bytes`.
-    pub fn band_rows(&self, budget_bytes: usize) -> usize {
-        let row_bytes = self.len() * self.width * 3 * std::mem::size_of::<f32>();
-        (budget_bytes / row_bytes.max(1)).clamp(1, self.height)
+    /// How to read the dataset in bands within `budget_bytes` of memory:
+    /// rows per band and how many images to decode at once. The rows depend
+    /// on the budget alone (never on the thread count), so results do not
+    /// either. When the whole dataset fits, one band holds it; otherwise
+    /// half the budget holds the band and half the images being decoded
+    /// (each whole, [`DECODE_BYTES_PER_PIXEL`] bytes a pixel), and an image
+    /// too large for that half is an error saying what budget would do.
+    pub fn band_plan(&self, budget_bytes: usize) -> Result<BandPlan> {
+        let px = self.width.saturating_mul(self.height);
+        let row_bytes = self
+            .len()
+            .saturating_mul(self.width)
+            .saturating_mul(3 * std::mem::size_of::<f32>())
+            .max(1);
+        let threads = rayon::current_num_threads().max(1);
+        let decode = px.saturating_mul(DECODE_BYTES_PER_PIXEL).max(1);
+        if row_bytes.saturating_mul(self.height) <= budget_bytes {
+            // One band: each decoded image becomes part of the band.
+            let spare = budget_bytes - row_bytes * self.height;
+            let transient = px.saturating_mul(DECODE_BYTES_PER_PIXEL / 2).max(1);
+            return Ok(BandPlan {
+                rows: self.height,
+                decoders: (spare / transient).clamp(1, threads),
+            });
+        }
+        let half = budget_bytes / 2;
+        if decode > half {
+            let need_mib = (decode.saturating_mul(2) >> 20) + 1;
+            return Err(Error::Invalid(format!(
+                "one {}×{} image takes {} MiB to decode, more than half of the memory budget \
+                 of {} MiB: raise the budget (--memory) to at least {need_mib} MiB, or use smaller images",
+                self.width,
+                self.height,
+                decode >> 20,
+                budget_bytes >> 20,
+            )));
+        }
+        Ok(BandPlan {
+            rows: (half / row_bytes).clamp(1, self.height),
+            decoders: (half / decode).clamp(1, threads),
+        })
     }
 
-    /// Reads rows `y0..y0+rows` of every image (images decoded in parallel,
-    /// each one whole and then cut to the band).
-    pub fn read_band(&self, y0: usize, rows: usize, progress: &dyn Progress) -> Result<Band> {
+    /// The bands `(first row, rows)` that cover the images under `plan`.
+    pub fn bands(&self, plan: &BandPlan) -> Vec<(usize, usize)> {
+        (0..self.height)
+            .step_by(plan.rows.max(1))
+            .map(|y0| (y0, plan.rows.min(self.height - y0)))
+            .collect()
+    }
+
+    /// Reads rows `y0..y0+rows` of every image, `decoders` images at a time
+    /// (each decoded whole and then cut to the band, except PFM, whose rows
+    /// are read straight from the file). Negative values (float images) are
+    /// clamped to 0 and counted in [`Band::negative_clamped`].
+    pub fn read_band(
+        &self,
+        y0: usize,
+        rows: usize,
+        decoders: usize,
+        progress: &dyn Progress,
+    ) -> Result<Band> {
         if y0 + rows > self.height || rows == 0 {
             return Err(Error::Invalid(format!(
                 "rows {y0}..{} are outside the images' {} rows",
@@ -224,33 +297,53 @@ impl Dataset {
             )));
         }
         let w3 = self.width * 3;
-        let images = (0..self.len())
-            .into_par_iter()
-            .map(|i| {
-                let path = &self.lights[i].image;
-                // PFM stores raw rows: read just the band's.
-                if rows < self.height
-                    && Format::from_path(path) == Some(Format::Pfm)
-                    && let Some(px) = read_pfm_rows(path, self.width, self.height, y0, rows)?
-                {
-                    check_finite_rows(path, self.width, y0, &px)?;
-                    progress.advance(1);
-                    return Ok(px);
-                }
-                let img = self.read_image(i)?;
+        let read_one = |i: usize| -> Result<Vec<f32>> {
+            let path = &self.lights[i].image;
+            // PFM stores raw rows: read just the band's.
+            if rows < self.height
+                && Format::from_path(path) == Some(Format::Pfm)
+                && let Some(px) = read_pfm_rows(path, self.width, self.height, y0, rows)?
+            {
+                check_finite_rows(path, self.width, y0, &px)?;
                 progress.advance(1);
-                Ok(if rows == self.height {
-                    img.pixels
-                } else {
-                    img.pixels[y0 * w3..(y0 + rows) * w3].to_vec()
-                })
+                return Ok(px);
+            }
+            let img = self.read_image(i)?;
+            progress.advance(1);
+            Ok(if rows == self.height {
+                img.pixels
+            } else {
+                img.pixels[y0 * w3..(y0 + rows) * w3].to_vec()
             })
-            .collect::<Result<Vec<_>>>()?;
+        };
+        let mut images = Vec::with_capacity(self.len());
+        let all: Vec<usize> = (0..self.len()).collect();
+        for group in all.chunks(decoders.max(1)) {
+            let got = group
+                .par_iter()
+                .map(|&i| read_one(i))
+                .collect::<Result<Vec<_>>>()?;
+            images.extend(got);
+        }
+        let negative_clamped = images
+            .par_iter_mut()
+            .map(|px| {
+                let mut n = 0usize;
+                for v in px.iter_mut() {
+                    if *v < 0.0 {
+                        *v = 0.0;
+                        n += 1;
+                    }
+                }
+                n
+            })
+            .sum();
         Ok(Band {
             y0,
             rows,
             width: self.width,
             images,
+            negative_clamped,
         })
     }
 
@@ -403,6 +496,29 @@ fn read_pfm_rows(
     Ok(Some(px))
 }
 
+/// Why `path` cannot be read as an image file, or `None` when it is a
+/// regular file (following links).
+pub fn not_a_file(path: &Path) -> Option<String> {
+    match std::fs::metadata(path) {
+        Ok(m) if m.is_file() => None,
+        Ok(m) if m.is_dir() => Some("is a folder, not an image file".into()),
+        Ok(_) => {
+            Some("is not a regular file (a FIFO, socket or device); give an image file".into())
+        }
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            if std::fs::symlink_metadata(path).is_ok() {
+                Some("is a symbolic link to nothing (dangling); fix the link".into())
+            } else {
+                Some("does not exist".into())
+            }
+        }
+        Err(e) if e.raw_os_error() == Some(libc::ELOOP) => {
+            Some("is a loop of symbolic links; fix the link".into())
+        }
+        Err(e) => Some(format!("cannot be read ({e})")),
+    }
+}
+
 /// [`check_finite`] for rows from `y0` of an image `width` wide.
 fn check_finite_rows(path: &Path, width: usize, y0: usize, px: &[f32]) -> Result<()> {
     if let Some(i) = px.iter().position(|v| !v.is_finite()) {
@@ -507,12 +623,12 @@ mod tests {
         write_set(dir.path(), 3, 4, 5);
         let ds = Dataset::open(dir.path(), OpenOptions::default()).unwrap();
         assert_eq!((ds.len(), ds.width, ds.height), (3, 4, 5));
-        let full = ds.read_band(0, 5, &Silent).unwrap();
-        let part = ds.read_band(2, 2, &Silent).unwrap();
+        let full = ds.read_band(0, 5, 1, &Silent).unwrap();
+        let part = ds.read_band(2, 2, 1, &Silent).unwrap();
         assert_eq!(part.images[1], full.images[1][2 * 12..4 * 12].to_vec());
         // PFM bands are read from the file's rows; every band matches.
         for (y0, rows) in [(0, 1), (4, 1), (1, 3), (0, 4)] {
-            let b = ds.read_band(y0, rows, &Silent).unwrap();
+            let b = ds.read_band(y0, rows, 1, &Silent).unwrap();
             for i in 0..3 {
                 assert_eq!(
                     b.images[i],
@@ -520,7 +636,33 @@ mod tests {
                 );
             }
         }
-        assert_eq!(ds.band_rows(3 * 4 * 3 * 4 * 2), 2);
+        // Decoding two images at once gives the same band.
+        assert_eq!(
+            ds.read_band(1, 3, 2, &Silent).unwrap().images,
+            ds.read_band(1, 3, 1, &Silent).unwrap().images
+        );
+        // The plan: all in one band when it fits; otherwise half the budget
+        // for the band, half for decoding, and an image too large for its
+        // half is refused, naming what budget would do.
+        let plan = ds.band_plan(1 << 20).unwrap();
+        assert_eq!((plan.rows, ds.bands(&plan)), (5, vec![(0, 5)]));
+        let e = ds.band_plan(700).unwrap_err().to_string();
+        assert!(e.contains("4×5") && e.contains("memory"), "{e}");
+        let big = Dataset {
+            width: 4000,
+            height: 3000,
+            lights: ds.lights.iter().cycle().take(10).cloned().collect(),
+            ..ds.clone()
+        };
+        // 10 lights × 4000 × 12 B = 480 kB a row; an image decodes in 288 MB.
+        let plan = big.band_plan(1 << 30).unwrap();
+        assert_eq!(plan.rows, (1usize << 29) / 480_000);
+        // 536 MB for decoding holds one 288 MB image at a time.
+        assert_eq!(plan.decoders, 1);
+        assert_eq!(
+            big.bands(&plan).last().unwrap().0 + big.bands(&plan).last().unwrap().1,
+            3000
+        );
     }
 
     #[test]
@@ -566,15 +708,15 @@ mod tests {
         )
         .unwrap();
         let ds = Dataset::open(dir.path(), OpenOptions::default()).unwrap();
-        let e = ds.read_band(0, 5, &Silent).unwrap_err().to_string();
+        let e = ds.read_band(0, 5, 1, &Silent).unwrap_err().to_string();
         assert!(
             e.contains("img 1.pfm") && e.contains("(1, 2)") && e.contains("NaN"),
             "{e}"
         );
         // A band read from the file's rows names the same pixel.
-        let e = ds.read_band(1, 3, &Silent).unwrap_err().to_string();
+        let e = ds.read_band(1, 3, 1, &Silent).unwrap_err().to_string();
         assert!(e.contains("img 1.pfm") && e.contains("(1, 2)"), "{e}");
-        assert!(ds.read_band(3, 2, &Silent).is_ok());
+        assert!(ds.read_band(3, 2, 1, &Silent).is_ok());
     }
 
     #[test]

@@ -293,12 +293,20 @@ fn image_reader(path: &Path, format: Format, file: File) -> Result<ImageReader<B
     Ok(reader)
 }
 
-/// Reads width and height from the header only, without decoding pixels (cheap).
+/// Reads width and height from the header only, without decoding pixels
+/// (cheap), and checks them against [`MAX_PIXELS`] (checked arithmetic), so
+/// an absurd header is refused before anything is allocated.
 ///
-/// Errors as [`read_rgb`]; the size is not checked against [`MAX_PIXELS`].
+/// Errors as [`read_rgb`].
 pub fn read_dimensions(path: &Path) -> Result<(usize, usize)> {
     let format = format_of(path)?;
     let file = open(path)?;
+    let (width, height) = header_dimensions(path, format, file)?;
+    check_size(path, format, width, height)?;
+    Ok((width, height))
+}
+
+fn header_dimensions(path: &Path, format: Format, file: File) -> Result<(usize, usize)> {
     guarded(path, format, || match format {
         Format::Exr => {
             let meta = exr::meta::MetaData::read_from_buffered(BufReader::new(file), false)
@@ -360,6 +368,9 @@ pub fn read_rgb(path: &Path, integer_encoding: Encoding) -> Result<RgbImage> {
             Ok(dynamic_to_rgb(image, integer_encoding))
         }
         Format::Png | Format::Jpeg | Format::Tiff => {
+            // JPEG decoders fill a cut-off scan with grey and report no
+            // error: walk the file's segments first.
+            check_jpeg_complete(path)?;
             let decoder = image_reader(path, format, file)?
                 .into_decoder()
                 .map_err(|e| image_error(path, format, e))?;
@@ -370,6 +381,83 @@ pub fn read_rgb(path: &Path, integer_encoding: Encoding) -> Result<RgbImage> {
             Ok(dynamic_to_rgb(image, integer_encoding))
         }
     })
+}
+
+/// When `path` holds JPEG data (by its magic bytes, whatever its name),
+/// checks that its segments run from the start-of-image to the
+/// end-of-image marker: a truncated file is an error naming it.
+fn check_jpeg_complete(path: &Path) -> Result<()> {
+    let mut file = open(path)?;
+    let mut magic = [0u8; 2];
+    if file.read_exact(&mut magic).is_err() || magic != [0xFF, 0xD8] {
+        return Ok(());
+    }
+    let mut bytes = magic.to_vec();
+    file.read_to_end(&mut bytes)
+        .map_err(|e| Error::io(path, e))?;
+    jpeg_structure(&bytes).map_err(|what| {
+        Error::format(
+            path,
+            format!("JPEG file is damaged: {what}; re-copy or re-export the image"),
+        )
+    })
+}
+
+/// Walks a JPEG's marker segments (and the entropy-coded data after each
+/// start-of-scan) up to the end-of-image marker; `Err` says what is wrong.
+/// Bytes after the end-of-image marker (camera trailers) are ignored.
+pub fn jpeg_structure(b: &[u8]) -> std::result::Result<(), &'static str> {
+    const CUT: &str = "the data end before the end-of-image marker (the file is truncated)";
+    if b.len() < 2 || b[0] != 0xFF || b[1] != 0xD8 {
+        return Err("no start-of-image marker");
+    }
+    let mut i = 2;
+    loop {
+        if i >= b.len() {
+            return Err(CUT);
+        }
+        if b[i] != 0xFF {
+            return Err("a segment marker is missing (corrupt data)");
+        }
+        while i < b.len() && b[i] == 0xFF {
+            i += 1; // fill bytes
+        }
+        let Some(&marker) = b.get(i) else {
+            return Err(CUT);
+        };
+        i += 1;
+        match marker {
+            0xD9 => return Ok(()),
+            0x01 | 0xD0..=0xD7 => continue, // no length
+            0xD8 => return Err("a second start-of-image marker (corrupt data)"),
+            _ => {
+                let (Some(&hi), Some(&lo)) = (b.get(i), b.get(i + 1)) else {
+                    return Err(CUT);
+                };
+                let len = u16::from_be_bytes([hi, lo]) as usize;
+                if len < 2 {
+                    return Err("a segment length is below 2 (corrupt data)");
+                }
+                if i + len > b.len() {
+                    return Err(CUT);
+                }
+                i += len;
+                if marker == 0xDA {
+                    // Entropy-coded data run to the next marker: 0xFF then
+                    // a byte that is not a stuffed 0x00, a restart or fill.
+                    loop {
+                        if i + 1 >= b.len() {
+                            return Err(CUT);
+                        }
+                        if b[i] == 0xFF && !matches!(b[i + 1], 0x00 | 0xD0..=0xD7 | 0xFF) {
+                            break;
+                        }
+                        i += 1;
+                    }
+                }
+            }
+        }
+    }
 }
 
 /// Integer code → linear value for 8-bit samples.
@@ -1414,6 +1502,99 @@ mod tests {
     }
 
     #[test]
+    fn jpeg_cut_anywhere_is_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = file(&dir, "big.jpg");
+        write_rgb(&path, &gradient(320, 240, 1.0), &WriteOptions::default()).unwrap();
+        let bytes = std::fs::read(&path).unwrap();
+        assert_eq!(jpeg_structure(&bytes), Ok(()));
+        // A trailer after the end-of-image marker is fine.
+        let mut trailer = bytes.clone();
+        trailer.extend_from_slice(b"camera trailer \xff\x00");
+        assert_eq!(jpeg_structure(&trailer), Ok(()));
+        for cut in [
+            bytes.len() / 10,
+            bytes.len() / 2,
+            bytes.len() * 9 / 10,
+            bytes.len() - 2,
+        ] {
+            assert!(jpeg_structure(&bytes[..cut]).is_err(), "cut at {cut}");
+            let cut_path = file(&dir, "cut.jpg");
+            std::fs::write(&cut_path, &bytes[..cut]).unwrap();
+            let err = read_rgb(&cut_path, Encoding::Srgb).unwrap_err();
+            assert!(err.to_string().contains("cut.jpg"), "{err}");
+        }
+    }
+
+    #[test]
+    fn absurd_header_sizes_are_refused_before_allocation() {
+        let dir = tempfile::tempdir().unwrap();
+        for (name, header) in [
+            ("wide.pfm", "PF\n9223372036854775807 1\n-1.0\n"),
+            ("huge.pfm", "PF\n1048576 1048576\n-1.0\n"),
+            (
+                "over.pfm",
+                "PF\n18446744073709551615 18446744073709551615\n-1.0\n",
+            ),
+        ] {
+            let path = file(&dir, name);
+            let mut bytes = header.as_bytes().to_vec();
+            bytes.extend_from_slice(&[0u8; 64]);
+            std::fs::write(&path, bytes).unwrap();
+            for err in [
+                read_dimensions(&path).unwrap_err(),
+                read_rgb(&path, Encoding::Srgb).unwrap_err(),
+            ] {
+                assert!(err.to_string().contains(name), "{err}");
+            }
+        }
+    }
+
+    #[test]
+    fn header_parsers_never_panic_on_damaged_files() {
+        // A fuzz-style property test like the model loader's: random byte
+        // edits and cuts of valid files of every format give an image or
+        // an error naming the file, never a panic or an abort.
+        let dir = tempfile::tempdir().unwrap();
+        let image = gradient(24, 16, 2.0);
+        let mut state = 0x9E37_79B9_7F4A_7C15u64;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        };
+        for name in ["f.png", "f.exr", "f.pfm", "f.jpg", "f.hdr", "f.tif"] {
+            let path = file(&dir, name);
+            write_rgb(&path, &image, &WriteOptions::default()).unwrap();
+            let good = std::fs::read(&path).unwrap();
+            for _ in 0..150 {
+                let mut b = good.clone();
+                // Edits fall mostly in the header, where sizes live.
+                for _ in 0..(1 + next() % 4) {
+                    let span = if next() % 4 == 0 {
+                        b.len()
+                    } else {
+                        b.len().min(64)
+                    };
+                    let i = (next() as usize) % span;
+                    b[i] = next() as u8;
+                }
+                if next() % 3 == 0 {
+                    b.truncate((next() as usize) % b.len());
+                }
+                std::fs::write(&path, &b).unwrap();
+                if let Err(e) = read_dimensions(&path) {
+                    assert!(e.to_string().contains(name), "{e}");
+                }
+                if let Err(e) = read_rgb(&path, Encoding::Srgb) {
+                    assert!(e.to_string().contains(name), "{e}");
+                }
+            }
+        }
+    }
+
+    #[test]
     fn truncated_files_are_errors_naming_the_path() {
         let dir = tempfile::tempdir().unwrap();
         let image = gradient(40, 30, 1.5);
@@ -1482,7 +1663,8 @@ mod tests {
         std::fs::write(&path, b"PF\n100000 100000\n-1.0\n\0\0\0\0").unwrap();
         let err = read_rgb(&path, Encoding::Srgb).unwrap_err().to_string();
         assert!(err.contains("huge.pfm") && err.contains("limit"), "{err}");
-        assert_eq!(read_dimensions(&path).unwrap(), (100_000, 100_000));
+        let err = read_dimensions(&path).unwrap_err().to_string();
+        assert!(err.contains("huge.pfm") && err.contains("limit"), "{err}");
         // Within the limit but with too few bytes: truncated, not allocated.
         std::fs::write(&path, b"PF\n10000 10000\n-1.0\n\0\0\0\0").unwrap();
         let err = read_rgb(&path, Encoding::Srgb).unwrap_err().to_string();

@@ -35,6 +35,29 @@ pub struct LightFile {
     pub lights: Vec<LightEntry>,
     /// Lines dropped because their light was below the horizon.
     pub dropped_below_horizon: Vec<usize>,
+    /// Lines whose light was a hair below the horizon (within
+    /// [`HORIZON_TOLERANCE_DEG`]) and was moved onto it.
+    pub moved_to_horizon: Vec<usize>,
+}
+
+/// Lights this far below the horizon, in degrees, are moved onto it with a
+/// note (real dome calibrations give z = −0.0012); farther is an error
+/// unless dropped.
+pub const HORIZON_TOLERANCE_DEG: f64 = 2.0;
+
+/// At most this many characters of a bad line are quoted in messages.
+const QUOTE_CHARS: usize = 100;
+
+/// `text` for an error message: quoted, cut to [`QUOTE_CHARS`] characters.
+pub fn quote(text: &str) -> String {
+    let mut chars = text.chars();
+    let head: String = chars.by_ref().take(QUOTE_CHARS).collect();
+    let rest = chars.count();
+    if rest == 0 {
+        format!("{head:?}")
+    } else {
+        format!("{head:?}… ({rest} more characters)")
+    }
 }
 
 /// Vectors shorter than this are refused as having no direction.
@@ -77,12 +100,13 @@ pub fn parse_lp(text: &str, path: &Path, below: BelowHorizon) -> Result<LightFil
         .ok_or_else(|| {
             line_err(
                 count_line,
-                format!("expected the number of lights, found {count_text:?}"),
+                format!("expected the number of lights, found {}", quote(count_text)),
             )
         })?;
 
     let mut lights = Vec::with_capacity(count.min(100_000));
     let mut dropped = Vec::new();
+    let mut moved = Vec::new();
     let mut seen = 0usize;
     for (line, content) in lines {
         seen += 1;
@@ -94,16 +118,26 @@ pub fn parse_lp(text: &str, path: &Path, below: BelowHorizon) -> Result<LightFil
                 ),
             ));
         }
-        let entry = parse_light_line(content, line, &folder).map_err(|d| line_err(line, d))?;
+        let mut entry = parse_light_line(content, line, &folder).map_err(|d| line_err(line, d))?;
+        let horizon_z = -HORIZON_TOLERANCE_DEG.to_radians().sin();
+        if entry.direction[2] < 0.0 && entry.direction[2] >= horizon_z {
+            let d = entry.direction;
+            entry.direction =
+                crate::vec3::unit_direction([d[0], d[1], 0.0], MIN_NORM).unwrap_or([1.0, 0.0, 0.0]);
+            moved.push(line);
+        }
         if entry.direction[2] < 0.0 {
             match below {
                 BelowHorizon::Error => {
                     return Err(line_err(
                         line,
                         format!(
-                            "light direction ({:.4}, {:.4}, {:.4}) is below the horizon (z < 0); \
-                             use --drop-below-horizon to leave such lights out",
-                            entry.direction[0], entry.direction[1], entry.direction[2]
+                            "light direction ({:.4}, {:.4}, {:.4}) is {:.1}° below the horizon \
+                             (more than {HORIZON_TOLERANCE_DEG}°); use --drop-below-horizon to leave such lights out",
+                            entry.direction[0],
+                            entry.direction[1],
+                            entry.direction[2],
+                            -entry.direction[2].asin().to_degrees()
                         ),
                     ));
                 }
@@ -127,6 +161,7 @@ pub fn parse_lp(text: &str, path: &Path, below: BelowHorizon) -> Result<LightFil
         path: path.to_path_buf(),
         lights,
         dropped_below_horizon: dropped,
+        moved_to_horizon: moved,
     })
 }
 
@@ -138,27 +173,33 @@ fn parse_light_line(content: &str, line: usize, folder: &Path) -> Result<LightEn
         let t = rest.trim_end();
         let split = t
             .rfind(char::is_whitespace)
-            .ok_or_else(|| format!("expected `filename x y z`, found {content:?}"))?;
+            .ok_or_else(|| format!("expected `filename x y z`, found {}", quote(content)))?;
         let field = &t[split + 1..];
         nums[k] = field.parse::<f64>().map_err(|_| {
-            format!("expected a number for the light direction, found {field:?} in {content:?}")
+            format!(
+                "expected a number for the light direction, found {} in {}",
+                quote(field),
+                quote(content)
+            )
         })?;
         if !nums[k].is_finite() {
-            return Err(format!("light direction component {field:?} is not finite"));
+            return Err(format!(
+                "light direction component {} is not finite",
+                quote(field)
+            ));
         }
         rest = &t[..split];
     }
     let name = rest.trim();
     if name.is_empty() {
-        return Err(format!("missing image file name in {content:?}"));
+        return Err(format!("missing image file name in {}", quote(content)));
     }
-    let norm = (nums[0] * nums[0] + nums[1] * nums[1] + nums[2] * nums[2]).sqrt();
-    if norm < MIN_NORM {
+    let Some(direction) = crate::vec3::unit_direction(nums, MIN_NORM) else {
         return Err(format!(
             "light direction ({}, {}, {}) is a zero vector; give the direction towards the light",
             nums[0], nums[1], nums[2]
         ));
-    }
+    };
     // Windows-made .lp files use backslashes; on Unix treat them as separators.
     let name = if std::path::MAIN_SEPARATOR == '/' {
         name.replace('\\', "/")
@@ -172,7 +213,7 @@ fn parse_light_line(content: &str, line: usize, folder: &Path) -> Result<LightEn
     };
     Ok(LightEntry {
         image,
-        direction: [nums[0] / norm, nums[1] / norm, nums[2] / norm],
+        direction,
         line,
     })
 }
@@ -236,23 +277,35 @@ pub fn parse_weighted_lights(text: &str, path: &Path) -> Result<Vec<WeightedLigh
                 t.parse::<f64>()
                     .ok()
                     .filter(|v| v.is_finite())
-                    .ok_or_else(|| err(format!("{t:?} is not a finite number")))
+                    .ok_or_else(|| err(format!("{} is not a finite number", quote(t))))
             })
             .collect::<Result<_>>()?;
         let weight = match nums.len() {
             4 => [nums[3] as f32; 3],
             6 => [nums[3] as f32, nums[4] as f32, nums[5] as f32],
+            k if k > 6 => {
+                return Err(err(format!(
+                    "expected `x y z r g b` or `x y z w`, found {k} numbers in {}",
+                    quote(line)
+                )));
+            }
             k => {
                 return Err(err(format!(
                     "expected `x y z r g b` or `x y z w`, found {k} numbers"
                 )));
             }
         };
-        let norm = (nums[0] * nums[0] + nums[1] * nums[1] + nums[2] * nums[2]).sqrt();
-        if norm < MIN_NORM {
-            return Err(err("light direction is a zero vector".into()));
+        if weight.iter().any(|w| !w.is_finite()) {
+            return Err(err(format!(
+                "the weight {:?} is out of range (beyond 3.4e38)",
+                &nums[3..]
+            )));
         }
-        out.push(([nums[0] / norm, nums[1] / norm, nums[2] / norm], weight));
+        let Some(direction) = crate::vec3::unit_direction([nums[0], nums[1], nums[2]], MIN_NORM)
+        else {
+            return Err(err("light direction is a zero vector".into()));
+        };
+        out.push((direction, weight));
     }
     if out.is_empty() {
         return Err(Error::format(path, "no lights in the weighted light set"));
@@ -390,5 +443,103 @@ mod tests {
     fn duplicates_found() {
         let f = parse("3\na 0 0 1\nb 0 0.0001 1\nc 1 0 1\n").unwrap();
         assert_eq!(duplicate_directions(&f.lights, 1e-3), vec![(0, 1)]);
+    }
+
+    #[test]
+    fn parser_never_panics_and_errors_name_the_file() {
+        // A fuzz-style property test like the model loader's: random edits
+        // of a valid file (bytes, whole numbers, long lines) parse or fail
+        // with an error naming the file; a kept light is a unit vector on
+        // or above the horizon; quoted text stays short.
+        let good = "3\na.png 0 0 1\nb c.png 0.5 0 0.8\nd.png -0.3 0.2 0.9\n";
+        let mut state = 0x2545_F491_4F6C_DD1Du64;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        };
+        let pieces = [
+            "1e308",
+            "-1e308",
+            "nan",
+            "inf",
+            "-0",
+            "1e-320",
+            "0",
+            "18446744073709551616",
+            " ",
+            "\t",
+            "\r\n",
+            "\n",
+            "é",
+            "\u{feff}",
+            "-0.0012",
+            "x",
+        ];
+        for round in 0..4000 {
+            let mut text: Vec<char> = good.chars().collect();
+            for _ in 0..(1 + next() % 4) {
+                let i = (next() as usize) % (text.len() + 1);
+                match next() % 3 {
+                    0 if !text.is_empty() => {
+                        text.remove(i.min(text.len() - 1));
+                    }
+                    1 => {
+                        let p = pieces[(next() as usize) % pieces.len()];
+                        for (k, c) in p.chars().enumerate() {
+                            text.insert((i + k).min(text.len()), c);
+                        }
+                    }
+                    _ => text.insert(i.min(text.len()), char::from(next() as u8 % 128)),
+                }
+            }
+            let mut text: String = text.into_iter().collect();
+            if round % 500 == 0 {
+                text.push_str(&"9".repeat(5000));
+            }
+            for below in [BelowHorizon::Error, BelowHorizon::Drop] {
+                match parse_lp(&text, Path::new("/d/fuzz.lp"), below) {
+                    Ok(f) => {
+                        for l in &f.lights {
+                            let n = l.direction.iter().map(|v| v * v).sum::<f64>().sqrt();
+                            assert!((n - 1.0).abs() < 1e-9, "{text:?}: {l:?}");
+                            assert!(l.direction[2] >= 0.0, "{text:?}: {l:?}");
+                        }
+                    }
+                    Err(e) => {
+                        let m = e.to_string();
+                        assert!(m.contains("fuzz.lp"), "{m}");
+                        assert!(m.len() < 600, "message of {} bytes: {m}", m.len());
+                    }
+                }
+            }
+            let _ = parse_weighted_lights(&text, Path::new("/d/fuzz.txt"));
+        }
+    }
+
+    #[test]
+    fn lights_a_hair_below_the_horizon_move_onto_it() {
+        let f = parse_lp(
+            "2\na.png 0.6 0.8 -0.0012\nb.png 0 0 1\n",
+            Path::new("/d/l.lp"),
+            BelowHorizon::Error,
+        )
+        .unwrap();
+        assert_eq!(f.moved_to_horizon, vec![2]);
+        let d = f.lights[0].direction;
+        assert!(d[2] == 0.0 && (d[0] - 0.6).abs() < 1e-12 && (d[1] - 0.8).abs() < 1e-12);
+        // Farther than 2° stays an error naming the line.
+        let e = parse_lp(
+            "1\na.png 1 0 -0.05\n",
+            Path::new("/d/l.lp"),
+            BelowHorizon::Error,
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.contains("l.lp:2") && e.contains("below the horizon"),
+            "{e}"
+        );
     }
 }

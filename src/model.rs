@@ -184,7 +184,13 @@ impl Coefficients {
                 let scale: Vec<f32> = lo
                     .iter()
                     .zip(&hi)
-                    .map(|(&l, &h)| if h > l { (h - l) / 255.0 } else { 1.0 })
+                    .map(|(&l, &h)| {
+                        if h > l {
+                            ((h as f64 - l as f64) / 255.0) as f32
+                        } else {
+                            1.0
+                        }
+                    })
                     .collect();
                 let offset: Vec<f32> = lo
                     .iter()
@@ -250,6 +256,35 @@ impl Coefficients {
                 .collect(),
         }
     }
+}
+
+/// Rewrites a safetensors file's JSON header with its keys sorted (the
+/// crate writes metadata from a hash map, in a random order), padded with
+/// spaces to a multiple of 8 bytes as the format asks: the same model gives
+/// the same bytes. The tensor data are untouched (offsets are relative to
+/// the end of the header).
+fn canonical_header(bytes: Vec<u8>) -> Result<Vec<u8>> {
+    let bad = |what: &str| Error::Invalid(format!("serialising the model: {what}"));
+    let len_bytes: [u8; 8] = bytes
+        .get(..8)
+        .and_then(|b| b.try_into().ok())
+        .ok_or_else(|| bad("no header"))?;
+    let header_len = u64::from_le_bytes(len_bytes) as usize;
+    let header = bytes
+        .get(8..8 + header_len)
+        .ok_or_else(|| bad("short header"))?;
+    // serde_json's map is ordered by key (BTreeMap), at every level.
+    let value: serde_json::Value =
+        serde_json::from_slice(header).map_err(|e| bad(&e.to_string()))?;
+    let mut text = serde_json::to_vec(&value).map_err(|e| bad(&e.to_string()))?;
+    while text.len() % 8 != 0 {
+        text.push(b' ');
+    }
+    let mut out = Vec::with_capacity(8 + text.len() + bytes.len() - 8 - header_len);
+    out.extend_from_slice(&(text.len() as u64).to_le_bytes());
+    out.extend_from_slice(&text);
+    out.extend_from_slice(&bytes[8 + header_len..]);
+    Ok(out)
 }
 
 /// What a model is: its metadata.
@@ -415,8 +450,9 @@ impl Model {
                     .map_err(|e| Error::Invalid(format!("tensor {name}: {e}")))
             })
             .collect::<Result<Vec<_>>>()?;
-        safetensors::serialize(views, Some(self.metadata()))
-            .map_err(|e| Error::Invalid(format!("serialising the model: {e}")))
+        let bytes = safetensors::serialize(views, Some(self.metadata()))
+            .map_err(|e| Error::Invalid(format!("serialising the model: {e}")))?;
+        canonical_header(bytes)
     }
 
     fn metadata(&self) -> HashMap<String, String> {
@@ -463,9 +499,17 @@ impl Model {
         m
     }
 
-    /// Writes the model atomically.
+    /// Writes the model atomically, after checking the bytes against this
+    /// library's own loader: a model that could not be read back is never
+    /// written (the error says why).
     pub fn save(&self, path: &Path) -> Result<()> {
         let bytes = self.to_bytes()?;
+        Model::from_bytes(&bytes, path).map_err(|e| {
+            Error::Invalid(format!(
+                "the model for {} would not load back, so it was not written: {e}",
+                path.display()
+            ))
+        })?;
         crate::atomic::write_bytes_atomic(path, &bytes)
     }
 

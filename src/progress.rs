@@ -10,6 +10,9 @@ pub trait Progress: Sync {
     fn advance(&self, steps: u64);
     /// The current stage is done.
     fn end(&self);
+    /// A note for the user on what was done (e.g. values clamped, a
+    /// storage changed); shown by the CLI unless quiet. Ignored by default.
+    fn note(&self, _text: &str) {}
 }
 
 /// A [`Progress`] that shows nothing.

@@ -181,7 +181,7 @@ fn solver(design: &DMatrix<f64>) -> Vec<f64> {
 /// grid (`q`, `projection`).
 ///
 /// The dataset is streamed in bands of rows that fit `memory_budget` bytes
-/// of decoded samples ([`Dataset::band_rows`]); pixels are fitted in
+/// of decoded samples ([`Dataset::band_plan`]); pixels are fitted in
 /// parallel. The model has `basis[j][cell] = B_j(d_cell)` (J × N; for cells
 /// outside the lights' coverage, B_j at the nearest light),
 /// coefficients [H, W, 3, J] stored per `quantization`, no mean, no
@@ -268,11 +268,8 @@ pub fn fit(
     };
 
     let (w, h) = (ds.width, ds.height);
-    let band_rows = ds.band_rows(memory_budget);
-    let bands: Vec<(usize, usize)> = (0..h)
-        .step_by(band_rows)
-        .map(|y0| (y0, band_rows.min(h - y0)))
-        .collect();
+    let plan = ds.band_plan(memory_budget)?;
+    let bands = ds.bands(&plan);
     progress.begin(
         &format!("fitting {}", kind.name()),
         (bands.len() * m + h) as u64,
@@ -280,7 +277,7 @@ pub fn fit(
     let mut coeffs = vec![0.0f32; w * h * 3 * j];
     let mut energy = vec![0.0f64; j];
     for &(y0, rows) in &bands {
-        let band = ds.read_band(y0, rows, progress)?;
+        let band = ds.read_band(y0, rows, plan.decoders, progress)?;
         let npx = band.pixels();
         let out = &mut coeffs[y0 * w * 3 * j..(y0 * w + npx) * 3 * j];
         let part = out

@@ -101,3 +101,39 @@ impl Neg for Vec3 {
         Vec3::new(-self.x, -self.y, -self.z)
     }
 }
+
+/// `v` scaled to unit length, robust to huge or tiny components (scaled by
+/// the largest magnitude first, so `1e200, 1e200, 1e200` does not overflow
+/// to an infinite length). `None` when `v` is not finite or shorter than
+/// `min_norm`.
+pub fn unit_direction(v: [f64; 3], min_norm: f64) -> Option<[f64; 3]> {
+    if v.iter().any(|x| !x.is_finite()) {
+        return None;
+    }
+    let big = v.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+    if big < min_norm || big == 0.0 {
+        return None;
+    }
+    let s = [v[0] / big, v[1] / big, v[2] / big];
+    let n = (s[0] * s[0] + s[1] * s[1] + s[2] * s[2]).sqrt();
+    if n * big < min_norm {
+        return None;
+    }
+    Some([s[0] / n, s[1] / n, s[2] / n])
+}
+
+#[cfg(test)]
+mod unit_direction_tests {
+    use super::unit_direction;
+
+    #[test]
+    fn huge_tiny_and_bad_vectors() {
+        let d = unit_direction([1e200, 1e200, 1e200], 1e-6).unwrap();
+        assert!((d[0] - 1.0 / 3f64.sqrt()).abs() < 1e-12);
+        assert!(unit_direction([1e-300, 0.0, 0.0], 1e-6).is_none());
+        assert!(unit_direction([0.0; 3], 1e-6).is_none());
+        assert!(unit_direction([f64::NAN, 0.0, 1.0], 1e-6).is_none());
+        assert!(unit_direction([f64::INFINITY, 0.0, 1.0], 1e-6).is_none());
+        assert_eq!(unit_direction([0.0, 0.0, 2.0], 1e-6), Some([0.0, 0.0, 1.0]));
+    }
+}

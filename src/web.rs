@@ -552,15 +552,9 @@ pub fn write_files(dir: &Path, files: &[WebFile]) -> Result<()> {
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     for f in files {
         let path = dir.join(&f.name);
+        // New files get the usual mode (0666 less the umask), so a web
+        // server running as another user can read them.
         crate::atomic::write_bytes_atomic(&path, &f.bytes)?;
-        // Temporary files are private (0600); a web server may run as
-        // another user, so make the files world-readable as usual.
-        #[cfg(unix)]
-        {
-            use std::os::unix::fs::PermissionsExt;
-            std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o644))
-                .map_err(|e| Error::io(&path, e))?;
-        }
     }
     Ok(())
 }

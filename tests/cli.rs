@@ -1228,8 +1228,8 @@ fn io_errors_state_the_os_error_once() {
     good_dataset(t.path());
     std::fs::create_dir(t.path().join("m.safetensors")).unwrap();
     let r = compress(t.path(), &[]);
-    r.fails_with(&["m.safetensors"]);
-    assert_eq!(count(&r.stderr, "os error"), 1, "{}", r.dump());
+    r.fails_with(&["m.safetensors", "is a folder"]);
+    assert!(count(&r.stderr, "os error") <= 1, "{}", r.dump());
 }
 
 #[test]
@@ -1251,4 +1251,877 @@ fn write_errors_do_not_name_temporary_files() {
     );
     r.fails_with(&["nowhere/m.safetensors"]);
     assert!(!r.stderr.contains(".eigenlight-"), "{}", r.dump());
+}
+
+// ---------------------------------------------------------------------------
+// Issue 11: a corpus of bad inputs. Every case makes its input, runs one
+// command, and asserts a clean refusal: exit status 1–99 (no abort, no
+// panic, no signal), a message naming the culprit, no output written and
+// no temporary file left.
+
+/// A PNG of only a header (IHDR, an empty IDAT, IEND) claiming `w`×`h`.
+fn png_header_only(path: &Path, w: u32, h: u32) {
+    fn chunk(out: &mut Vec<u8>, kind: &[u8], data: &[u8]) {
+        out.extend((data.len() as u32).to_be_bytes());
+        let start = out.len();
+        out.extend_from_slice(kind);
+        out.extend_from_slice(data);
+        out.extend(crc32(&out[start..]).to_be_bytes());
+    }
+    fn crc32(bytes: &[u8]) -> u32 {
+        let mut crc = !0u32;
+        for &b in bytes {
+            crc ^= b as u32;
+            for _ in 0..8 {
+                crc = if crc & 1 != 0 {
+                    (crc >> 1) ^ 0xEDB8_8320
+                } else {
+                    crc >> 1
+                };
+            }
+        }
+        !crc
+    }
+    let mut ihdr = Vec::new();
+    ihdr.extend(w.to_be_bytes());
+    ihdr.extend(h.to_be_bytes());
+    ihdr.extend([8, 2, 0, 0, 0]);
+    let mut out = b"\x89PNG\r\n\x1a\n".to_vec();
+    chunk(&mut out, b"IHDR", &ihdr);
+    chunk(
+        &mut out,
+        b"IDAT",
+        &[0x78, 0x9c, 0x03, 0x00, 0x00, 0x00, 0x00, 0x01],
+    );
+    chunk(&mut out, b"IEND", &[]);
+    std::fs::write(path, out).unwrap();
+}
+
+/// A photograph-like 8-bit image (noise and gradients, so JPEG keeps many bytes).
+fn write_photo(path: &Path, w: u32, h: u32) {
+    let img = image::RgbImage::from_fn(w, h, |x, y| {
+        let n = (x.wrapping_mul(73_856_093) ^ y.wrapping_mul(19_349_663)) % 97;
+        image::Rgb([(x % 256) as u8, (y % 256) as u8, (n * 2) as u8])
+    });
+    img.save(path).unwrap();
+}
+
+/// A dataset `D` of one light whose image `name` is written by `make`.
+fn one_image_dataset(dir: &Path, name: &str, make: impl FnOnce(&Path)) {
+    let d = write_lp(dir, &format!("1\n{name} 0 0 1\n"));
+    make(&d.join(name));
+}
+
+/// The dataset of [`good_dataset`] with image `c.pfm` replaced by `make`.
+fn dataset_with_bad_image(dir: &Path, make: impl FnOnce(&Path)) {
+    let d = good_dataset(dir);
+    std::fs::remove_file(d.join("c.pfm")).unwrap();
+    make(&d.join("c.pfm"));
+}
+
+/// A model `m.safetensors` of [`good_dataset`] in `dir`.
+fn with_model(dir: &Path) {
+    good_dataset(dir);
+    compress(dir, &[]).succeeds();
+}
+
+/// Runs one bad-input case (see the section's comment). `outputs` are paths
+/// (relative to the case's folder) that must not exist afterwards.
+fn bad_input(
+    case: &str,
+    setup: impl FnOnce(&Path),
+    args: &[&str],
+    needles: &[&str],
+    outputs: &[&str],
+) {
+    let t = tempfile::tempdir().unwrap();
+    setup(t.path());
+    let r = run(t.path(), args);
+    let code = r.status.code();
+    assert!(
+        matches!(code, Some(1..=99)),
+        "{case}: expected an exit status from 1 to 99\n{}",
+        r.dump()
+    );
+    assert!(
+        !r.stderr.contains("panicked"),
+        "{case}: panic\n{}",
+        r.dump()
+    );
+    assert!(r.stderr.contains("error"), "{case}: no error\n{}", r.dump());
+    for n in needles {
+        assert!(
+            r.stderr.contains(n),
+            "{case}: stderr lacks {n:?}\n{}",
+            r.dump()
+        );
+    }
+    for o in outputs {
+        assert!(
+            !t.path().join(o).exists(),
+            "{case}: {o} was written\n{}",
+            r.dump()
+        );
+    }
+    no_temp_files(t.path());
+    if t.path().join("D").is_dir() {
+        no_temp_files(&t.path().join("D"));
+    }
+}
+
+const MODEL_OUT: &[&str] = &["m.safetensors"];
+
+#[test]
+fn corpus_of_bad_light_files() {
+    let compress_args = &COMPRESS[..];
+    let lp_cases: [(&str, &str, &[&str]); 9] = [
+        (
+            "count not a number",
+            "many\na.pfm 0 0 1\n",
+            &["lights.lp:1", "\"many\""],
+        ),
+        (
+            "nan component",
+            "1\na.pfm 0 nan 1\n",
+            &["lights.lp:2", "not finite"],
+        ),
+        (
+            "inf component",
+            "1\na.pfm inf 0 1\n",
+            &["lights.lp:2", "not finite"],
+        ),
+        (
+            "overflowing number",
+            "1\na.pfm 1e999 0 1\n",
+            &["lights.lp:2", "not finite"],
+        ),
+        (
+            "zero vector",
+            "1\na.pfm 0 0 0\n",
+            &["lights.lp:2", "zero vector"],
+        ),
+        (
+            "tiny vector",
+            "1\na.pfm 1e-300 0 1e-300\n",
+            &["lights.lp:2", "zero vector"],
+        ),
+        (
+            "far below the horizon",
+            "1\na.pfm 1 0 -0.2\n",
+            &["lights.lp:2", "below the horizon"],
+        ),
+        ("no file name", "1\n0 0 1\n", &["lights.lp:2"]),
+        (
+            "count too large",
+            "3\na.pfm 0 0 1\n",
+            &["lights.lp", "3 lights"],
+        ),
+    ];
+    for (case, text, needles) in lp_cases {
+        bad_input(
+            case,
+            |dir| {
+                let d = write_lp(dir, text);
+                write_olat(&d.join("a.pfm"), W, H, [0.0, 0.0, 1.0]);
+            },
+            compress_args,
+            needles,
+            MODEL_OUT,
+        );
+    }
+    // A 10 MB garbage line is quoted in part, not echoed whole.
+    let t = tempfile::tempdir().unwrap();
+    let d = write_lp(t.path(), "");
+    let garbage = "x".repeat(10 << 20);
+    std::fs::write(d.join("lights.lp"), format!("1\n{garbage}\n")).unwrap();
+    let r = compress(t.path(), &[]);
+    r.fails_with(&["lights.lp:2", "more characters"]);
+    assert!(r.stderr.len() < 2000, "message of {} bytes", r.stderr.len());
+    assert!(!t.path().join("m.safetensors").exists());
+}
+
+#[test]
+fn corpus_of_bad_image_files() {
+    type Make = Box<dyn Fn(&Path)>;
+    let cases: Vec<(&str, Make, &[&str])> = vec![
+        (
+            "pfm of width 2^63-1",
+            Box::new(|p: &Path| {
+                std::fs::write(p, b"PF\n9223372036854775807 1\n-1.0\n\0\0\0\0").unwrap()
+            }),
+            &["c.pfm", "over the limit"],
+        ),
+        (
+            "pfm of 1048576x1048576",
+            Box::new(|p: &Path| std::fs::write(p, b"PF\n1048576 1048576\n-1.0\n\0\0\0\0").unwrap()),
+            &["c.pfm", "over the limit"],
+        ),
+        (
+            "pfm of width 2^64",
+            Box::new(|p: &Path| {
+                std::fs::write(p, b"PF\n18446744073709551616 1\n-1.0\n\0\0\0\0").unwrap()
+            }),
+            &["c.pfm", "width and height"],
+        ),
+        (
+            "pfm with a word for the width",
+            Box::new(|p: &Path| std::fs::write(p, b"PF\nwide 6\n-1.0\n").unwrap()),
+            &["c.pfm", "width and height"],
+        ),
+        (
+            "pfm with scale 0",
+            Box::new(|p: &Path| std::fs::write(p, b"PF\n8 6\n0\n").unwrap()),
+            &["c.pfm", "scale"],
+        ),
+        (
+            "image is a folder",
+            Box::new(|p: &Path| std::fs::create_dir(p).unwrap()),
+            &["c.pfm", "is a folder"],
+        ),
+        (
+            "image is a loop of links",
+            Box::new(|p: &Path| {
+                let other = p.with_file_name("loop.pfm");
+                std::os::unix::fs::symlink(&other, p).unwrap();
+                std::os::unix::fs::symlink(p, &other).unwrap();
+            }),
+            &["c.pfm", "loop of symbolic links"],
+        ),
+        (
+            "image is a dangling link",
+            Box::new(|p: &Path| {
+                std::os::unix::fs::symlink(p.with_file_name("gone.pfm"), p).unwrap()
+            }),
+            &["c.pfm", "dangling"],
+        ),
+        (
+            "image is a FIFO",
+            Box::new(|p: &Path| {
+                let c = std::ffi::CString::new(p.to_str().unwrap()).unwrap();
+                // SAFETY: a valid NUL-terminated path.
+                assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o644) }, 0);
+            }),
+            &["c.pfm", "not a regular file"],
+        ),
+        (
+            "image of another size",
+            Box::new(|p: &Path| write_olat(p, W + 1, H, [0.0, 0.0, 1.0])),
+            &["c.pfm", "9×6"],
+        ),
+        (
+            "image with a NaN pixel",
+            Box::new(|p: &Path| write_pfm(p, W, H, |x, _, _| if x == 3 { f32::NAN } else { 0.5 })),
+            &["c.pfm", "not finite"],
+        ),
+        (
+            "image with an infinite pixel",
+            Box::new(|p: &Path| {
+                write_pfm(p, W, H, |x, _, _| if x == 2 { f32::INFINITY } else { 0.5 })
+            }),
+            &["c.pfm", "not finite"],
+        ),
+        (
+            "empty image file",
+            Box::new(|p: &Path| std::fs::write(p, b"").unwrap()),
+            &["c.pfm"],
+        ),
+    ];
+    bad_input(
+        "png claiming 1048576x1048576",
+        |dir| one_image_dataset(dir, "c.png", |p| png_header_only(p, 1 << 20, 1 << 20)),
+        &COMPRESS,
+        &["c.png", "over the limit"],
+        MODEL_OUT,
+    );
+    for (case, make, needles) in cases {
+        bad_input(
+            case,
+            |dir| dataset_with_bad_image(dir, make),
+            &COMPRESS,
+            needles,
+            MODEL_OUT,
+        );
+    }
+}
+
+#[test]
+fn corpus_of_damaged_8_bit_images() {
+    // Truncated or corrupt JPEG, PNG and TIFF files: the README promises an
+    // error naming the file. A truncated JPEG decodes with grey filling in
+    // most decoders; it must be refused here.
+    let cut = |name: &'static str, keep: f64| {
+        move |dir: &Path| {
+            one_image_dataset(dir, name, |p| {
+                write_photo(p, 320, 240);
+                let b = std::fs::read(p).unwrap();
+                std::fs::write(p, &b[..(b.len() as f64 * keep) as usize]).unwrap();
+            })
+        }
+    };
+    for (case, name, keep) in [
+        ("jpeg cut in half", "a.jpg", 0.5),
+        ("jpeg missing its last bytes", "a.jpg", 0.98),
+        ("png cut in half", "a.png", 0.5),
+        ("tiff cut in half", "a.tif", 0.5),
+    ] {
+        bad_input(case, cut(name, keep), &COMPRESS, &[name], MODEL_OUT);
+    }
+    // A JPEG whose scan data has a marker byte pattern broken.
+    bad_input(
+        "jpeg with a bad segment length",
+        |dir| {
+            one_image_dataset(dir, "a.jpg", |p| {
+                write_photo(p, 64, 48);
+                let mut b = std::fs::read(p).unwrap();
+                // The first segment after SOI: make its length run off the end.
+                b[4] = 0xFF;
+                b[5] = 0xFF;
+                std::fs::write(p, b).unwrap();
+            })
+        },
+        &COMPRESS,
+        &["a.jpg"],
+        MODEL_OUT,
+    );
+    // A whole JPEG compresses.
+    let t = tempfile::tempdir().unwrap();
+    one_image_dataset(t.path(), "a.jpg", |p| write_photo(p, 32, 24));
+    run(
+        t.path(),
+        &[
+            "compress",
+            "D",
+            "-o",
+            "m.safetensors",
+            "--grid",
+            "5",
+            "-p",
+            "1",
+        ],
+    )
+    .succeeds();
+}
+
+#[test]
+fn corpus_of_images_over_the_memory_budget() {
+    // Within the pixel limit, but one image alone takes more than half of
+    // --memory to decode: refused before decoding, naming the budget.
+    bad_input(
+        "16384x8192 png under --memory 1024",
+        |dir| one_image_dataset(dir, "bomb.png", |p| png_header_only(p, 16384, 8192)),
+        &[
+            "compress",
+            "D",
+            "-o",
+            "m.safetensors",
+            "--grid",
+            "5",
+            "-p",
+            "1",
+            "--memory",
+            "1024",
+        ],
+        &["16384×8192", "--memory", "1024 MiB"],
+        MODEL_OUT,
+    );
+    bad_input(
+        "eval of the same",
+        |dir| one_image_dataset(dir, "bomb.png", |p| png_header_only(p, 16384, 8192)),
+        &["eval", "D", "-o", "report", "--memory", "1024"],
+        &["16384×8192", "--memory"],
+        &["report"],
+    );
+}
+
+#[test]
+fn corpus_of_bad_relight_options() {
+    let out: &[&str] = &["out.png"];
+    let base = ["relight", "m.safetensors", "-o", "out.png"];
+    let cases: [(&[&str], &[&str]); 24] = [
+        (&["--sky", "--env-rotate", "NaN"], &["--env-rotate", "NaN"]),
+        (&["--sky", "--env-rotate", "inf"], &["--env-rotate", "inf"]),
+        (&["--sky", "--env-scale", "NaN"], &["--env-scale"]),
+        (&["--sky", "--env-scale", "inf"], &["--env-scale"]),
+        (&["--sky", "--env-scale", "-1"], &["--env-scale", "-1"]),
+        (
+            &["--light", "0,0,1", "--light-color", "1e308"],
+            &["--light-color", "1e308"],
+        ),
+        (
+            &["--light", "0,0,1", "--light-color", "-1"],
+            &["--light-color"],
+        ),
+        (
+            &["--light", "0,0,1", "--light-color", "1,2"],
+            &["--light-color"],
+        ),
+        (&["--light", "1,1,nan"], &["--light", "finite"]),
+        (&["--light", "0,0,0"], &["--light", "zero vector"]),
+        (&["--light", "1e-300,0,1e-300"], &["--light", "zero vector"]),
+        (&["--light", "0,0,-1"], &["--light", "below the horizon"]),
+        (&["--light", "0,0"], &["--light", "three numbers"]),
+        (
+            &["--light", "0,0,1", "--light-radius", "100"],
+            &["--light-radius", "100"],
+        ),
+        (
+            &["--light", "0,0,1", "--light-radius", "nan"],
+            &["--light-radius"],
+        ),
+        (&["--sky", "--exposure", "nan"], &["--exposure"]),
+        (&["--sky", "--exposure", "1e9"], &["--exposure"]),
+        (&["--sky", "--sun-elevation", "inf"], &["--sun-elevation"]),
+        (&["--sky", "--sun-azimuth", "nan"], &["--sun-azimuth"]),
+        (&["--sky", "--turbidity", "nan"], &["--turbidity"]),
+        (
+            &[
+                "--sky",
+                "--date",
+                "2026-06-21",
+                "--time",
+                "12:00",
+                "--latitude",
+                "91",
+            ],
+            &["--latitude", "91"],
+        ),
+        (
+            &[
+                "--sky",
+                "--date",
+                "2026-06-21",
+                "--time",
+                "12:00",
+                "--latitude",
+                "45",
+                "--utc-offset",
+                "99",
+            ],
+            &["--utc-offset", "99"],
+        ),
+        (&["--sky", "--frames", "0"], &["--frames"]),
+        (&["--sky", "--tonemap", "bogus"], &["--tonemap", "bogus"]),
+    ];
+    for (extra, needles) in cases {
+        let mut args = base.to_vec();
+        args.extend_from_slice(extra);
+        bad_input(
+            &format!("relight {extra:?}"),
+            with_model,
+            &args,
+            needles,
+            out,
+        );
+    }
+    // Into a missing folder: refused before any work.
+    bad_input(
+        "relight into a missing folder",
+        with_model,
+        &["relight", "m.safetensors", "--sky", "-o", "nowhere/out.png"],
+        &["nowhere/out.png", "does not exist"],
+        &["nowhere"],
+    );
+    // A model that is a folder, a probe with a NaN texel.
+    bad_input(
+        "model is a folder",
+        |dir| std::fs::create_dir(dir.join("m.safetensors")).unwrap(),
+        &["relight", "m.safetensors", "--sky", "-o", "out.png"],
+        &["m.safetensors"],
+        out,
+    );
+    bad_input(
+        "probe with a NaN texel",
+        |dir| {
+            with_model(dir);
+            write_pfm(&dir.join("env.pfm"), 16, 8, |x, y, _| {
+                if (x, y) == (5, 2) { f32::NAN } else { 1.0 }
+            });
+        },
+        &[
+            "relight",
+            "m.safetensors",
+            "--env",
+            "env.pfm",
+            "-o",
+            "out.png",
+        ],
+        &["env.pfm", "not finite"],
+        out,
+    );
+}
+
+#[test]
+fn corpus_of_options_a_command_does_not_use() {
+    // `sky` writes the sky alone: light options are refused, not ignored.
+    for (extra, needle) in [
+        (&["--env", "probe.hdr"][..], "--env"),
+        (&["--light", "0,0,1"][..], "--light"),
+        (&["--light-color", "2"][..], "--light-color"),
+        (&["--env-scale", "2"][..], "--env-scale"),
+        (&["--light-radius", "5"][..], "--light-radius"),
+    ] {
+        let mut args = vec!["sky", "-o", "sky.exr", "--size", "16x8"];
+        args.extend_from_slice(extra);
+        bad_input(
+            &format!("sky {extra:?}"),
+            |_| {},
+            &args,
+            &[needle, "does not use"],
+            &["sky.exr"],
+        );
+    }
+    // Weighted light sets with values out of range.
+    for (case, text, needle) in [
+        ("weight beyond f32", "0 0 1 1e39\n", "out of range"),
+        ("nan weight", "0 0 1 nan\n", "not a finite number"),
+        ("zero direction", "0 0 0 1\n", "zero vector"),
+        ("seven numbers", "0 0 1 1 1 1 1\n", "7 numbers"),
+    ] {
+        bad_input(
+            case,
+            |dir| std::fs::write(dir.join("lm.txt"), text).unwrap(),
+            &[
+                "render-olat",
+                "--light-map",
+                "lm.txt",
+                "--size",
+                "8x6",
+                "-o",
+                "one.exr",
+            ],
+            &["lm.txt:1", needle],
+            &["one.exr"],
+        );
+    }
+}
+
+// ---------------------------------------------------------------------------
+// Issue 11: what was accepted silently or wrongly, now right.
+
+/// A dataset `D` of four copies of one image rendered under a light of
+/// weight `weight` (bright HDR data).
+fn bright_dataset(dir: &Path, weight: f64) {
+    std::fs::write(dir.join("lm.txt"), format!("0 0 1 {weight}\n")).unwrap();
+    run(
+        dir,
+        &[
+            "render-olat",
+            "--light-map",
+            "lm.txt",
+            "--size",
+            "16x12",
+            "-o",
+            "b.exr",
+            "-q",
+        ],
+    )
+    .succeeds();
+    let d = write_lp(
+        dir,
+        "4\ni0.exr 0 0 1\ni1.exr 0.5 0 0.8\ni2.exr 0 0.5 0.8\ni3.exr -0.5 0 0.8\n",
+    );
+    for i in 0..4 {
+        std::fs::copy(dir.join("b.exr"), d.join(format!("i{i}.exr"))).unwrap();
+    }
+}
+
+#[test]
+fn bright_hdr_data_gives_a_model_that_loads() {
+    let t = tempfile::tempdir().unwrap();
+    bright_dataset(t.path(), 1e5);
+    for q in ["f16", "u8", "f32"] {
+        let r = run(
+            t.path(),
+            &[
+                "compress",
+                "D",
+                "-o",
+                "m.safetensors",
+                "--grid",
+                "9",
+                "-p",
+                "3",
+                "--quantize",
+                q,
+            ],
+        );
+        r.succeeds();
+        if q == "f16" {
+            assert!(
+                r.stderr.contains("f16 range") && r.stderr.contains("f32"),
+                "{}",
+                r.dump()
+            );
+        }
+        let v = run(t.path(), &["info", "m.safetensors", "--json"])
+            .succeeds()
+            .json();
+        assert_eq!(v["components"], 3, "{v}");
+        run(
+            t.path(),
+            &[
+                "relight",
+                "m.safetensors",
+                "--light",
+                "0,0,1",
+                "-o",
+                "o.exr",
+            ],
+        )
+        .succeeds();
+    }
+}
+
+#[test]
+fn model_bytes_do_not_depend_on_the_thread_count() {
+    let t = tempfile::tempdir().unwrap();
+    render(t.path(), "S", "40x30", "dome:30", "exr");
+    let mut models = Vec::new();
+    for (threads, align) in [
+        ("1", "major-axis"),
+        ("2", "major-axis"),
+        ("3", "major-axis"),
+        ("1", "none"),
+        ("2", "none"),
+    ] {
+        let out = format!("m{threads}{align}.safetensors");
+        let r = Command::new(env!("CARGO_BIN_EXE_eigenlight"))
+            .args([
+                "compress", "S", "-o", &out, "-p", "4", "--align", align, "-q",
+            ])
+            .current_dir(t.path())
+            .env("RAYON_NUM_THREADS", threads)
+            .output()
+            .unwrap();
+        assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+        models.push((align, std::fs::read(t.path().join(&out)).unwrap()));
+    }
+    for w in models.windows(2) {
+        if w[0].0 == w[1].0 {
+            assert!(
+                w[0].1 == w[1].1,
+                "{} models differ between thread counts",
+                w[0].0
+            );
+        }
+    }
+}
+
+#[cfg(unix)]
+#[test]
+fn outputs_get_the_usual_file_mode() {
+    use std::os::unix::fs::PermissionsExt;
+    let t = tempfile::tempdir().unwrap();
+    with_model(t.path());
+    run(
+        t.path(),
+        &["relight", "m.safetensors", "--sky", "-o", "o.png"],
+    )
+    .succeeds();
+    render(t.path(), "S", "8x6", "dome:5", "pfm");
+    std::fs::File::create(t.path().join("plain")).unwrap();
+    let mode = |p: &str| {
+        std::fs::metadata(t.path().join(p))
+            .unwrap()
+            .permissions()
+            .mode()
+            & 0o777
+    };
+    let usual = mode("plain");
+    for p in ["m.safetensors", "o.png", "S/lights.lp", "S/olat_000.pfm"] {
+        assert_eq!(mode(p), usual, "{p}: {:o} instead of {usual:o}", mode(p));
+    }
+    // Replacing a file keeps its mode.
+    std::fs::set_permissions(
+        t.path().join("o.png"),
+        std::fs::Permissions::from_mode(0o640),
+    )
+    .unwrap();
+    run(
+        t.path(),
+        &["relight", "m.safetensors", "--sky", "-o", "o.png"],
+    )
+    .succeeds();
+    assert_eq!(mode("o.png"), 0o640);
+}
+
+#[test]
+fn interrupting_a_write_leaves_no_temporary_file() {
+    // Large EXR frames take a while to write: interrupt one while its
+    // temporary file exists, then look for leftovers.
+    let t = tempfile::tempdir().unwrap();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_eigenlight"))
+        .args([
+            "render-olat",
+            "-o",
+            "S",
+            "--size",
+            "2048x1536",
+            "--lights",
+            "dome:40",
+            "-q",
+        ])
+        .current_dir(t.path())
+        .spawn()
+        .unwrap();
+    let dir = t.path().join("S");
+    let start = std::time::Instant::now();
+    let mut seen_tmp = false;
+    while start.elapsed().as_secs() < 60 {
+        if dir.is_dir() && names(&dir).iter().any(|n| n.starts_with(".eigenlight-")) {
+            seen_tmp = true;
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    // SAFETY: signalling our own child process.
+    unsafe {
+        libc::kill(child.id() as i32, libc::SIGINT);
+    }
+    let status = child.wait().unwrap();
+    assert!(seen_tmp, "no temporary file was seen within 60 s");
+    assert!(!status.success());
+    no_temp_files(&dir);
+}
+
+#[test]
+fn a_closed_stderr_pipe_ends_quietly() {
+    use std::process::Stdio;
+    let t = tempfile::tempdir().unwrap();
+    good_dataset(t.path());
+    let mut child = Command::new(env!("CARGO_BIN_EXE_eigenlight"))
+        .args(["info", "NOPE"])
+        .current_dir(t.path())
+        .stderr(Stdio::piped())
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(child.stderr.take()); // the reader goes away before the error is written
+    let out = child.wait_with_output().unwrap();
+    // Ended by SIGPIPE or an error status, never a panic (101).
+    assert_ne!(out.status.code(), Some(101), "{:?}", out.status);
+    assert!(!String::from_utf8_lossy(&out.stdout).contains("panicked"));
+}
+
+#[test]
+fn huge_light_vectors_normalise_and_near_horizon_lights_move_onto_it() {
+    let t = tempfile::tempdir().unwrap();
+    let d = good_dataset(t.path());
+    let text = std::fs::read_to_string(d.join("lights.lp")).unwrap();
+    let text = text
+        .replace("b.pfm 0.5 0 0.866", "b.pfm 5e199 0 8.66e199")
+        .replace("d.pfm -0.5 0 0.866", "d.pfm -0.5 0 -0.001");
+    std::fs::write(d.join("lights.lp"), text).unwrap();
+    let r = run(t.path(), &["info", "D", "--json"]);
+    r.succeeds();
+    let v = r.json();
+    assert_eq!(v["moved_to_horizon"], serde_json::json!([5]), "{v}");
+    let r = compress(t.path(), &[]);
+    r.succeeds();
+    assert!(
+        r.stderr.contains("onto it") && r.stderr.contains("[5]"),
+        "{}",
+        r.dump()
+    );
+}
+
+#[test]
+fn negative_float_samples_are_clamped_and_counted() {
+    let t = tempfile::tempdir().unwrap();
+    dataset_with_bad_image(t.path(), |p| {
+        write_pfm(p, W, H, |x, _, _| if x < 2 { -0.5 } else { 0.5 })
+    });
+    let r = compress(t.path(), &[]);
+    r.succeeds();
+    assert!(
+        r.stderr
+            .contains(&format!("{} negative sample values", 2 * H * 3)),
+        "{}",
+        r.dump()
+    );
+}
+
+#[test]
+fn a_failed_sequence_says_which_frames_were_written() {
+    let t = tempfile::tempdir().unwrap();
+    with_model(t.path());
+    // Frame 3's name is taken by a folder: frames 0–2 are written.
+    std::fs::create_dir(t.path().join("f_0003.exr")).unwrap();
+    let r = run(
+        t.path(),
+        &[
+            "relight",
+            "m.safetensors",
+            "--sky",
+            "--frames",
+            "6",
+            "-o",
+            "f.exr",
+        ],
+    );
+    r.fails_with(&[
+        "frames 0 to 2 of 6 were written",
+        "f_0000.exr",
+        "f_0002.exr",
+    ]);
+    no_temp_files(t.path());
+}
+
+#[test]
+fn auto_exposure_over_a_time_lapse_keeps_noon_in_range() {
+    // The README's day time-lapse starts before sunrise: an exposure taken
+    // from that first frame blows every later frame out to white.
+    let t = tempfile::tempdir().unwrap();
+    render(t.path(), "S", "48x36", "grid:9", "exr");
+    run(
+        t.path(),
+        &["compress", "S", "-o", "m.safetensors", "-p", "8", "-q"],
+    )
+    .succeeds();
+    let mean = |p: &str| {
+        let img = image::open(t.path().join(p)).unwrap().to_rgb8();
+        img.pixels()
+            .map(|px| px.0.iter().map(|&v| v as f64).sum::<f64>() / 3.0)
+            .sum::<f64>()
+            / (img.width() * img.height()) as f64
+    };
+    for mode in ["auto", "auto-frame"] {
+        run(
+            t.path(),
+            &[
+                "relight",
+                "m.safetensors",
+                "--sky",
+                "--date",
+                "2026-06-21",
+                "--time",
+                "05:00",
+                "--time-end",
+                "21:00",
+                "--latitude",
+                "48.1",
+                "--longitude",
+                "11.6",
+                "--utc-offset",
+                "2",
+                "--frames",
+                "17",
+                "--exposure",
+                mode,
+                "-o",
+                "day_##.png",
+                "-q",
+            ],
+        )
+        .succeeds();
+        let noon = mean("day_08.png");
+        assert!(
+            (20.0..200.0).contains(&noon),
+            "{mode}: noon frame mean {noon}"
+        );
+        if mode == "auto" {
+            // One exposure: the dawn frame is darker than noon.
+            assert!(mean("day_00.png") < noon, "{mode}");
+        }
+    }
 }

@@ -16,7 +16,7 @@ fn maps_and_reconstruction(ds: &Dataset, model: &Model) -> (Vec<f32>, Vec<f32>) 
     let grid = model.grid().unwrap();
     let n = grid.len();
     let sampling = CellSampling::new(&grid, &ds.directions(), model.info.interpolation).unwrap();
-    let band = ds.read_band(0, ds.height, &Silent).unwrap();
+    let band = ds.read_band(0, ds.height, 1, &Silent).unwrap();
     let coeffs = model.coefficients.to_f32(model.info.components);
     let rot = RotationTable::new(&grid, AngleBins(model.info.angle_bins));
     let (mut truth, mut back) = (Vec::new(), Vec::new());

@@ -89,6 +89,8 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
     if args.angle_bins == 0 {
         bail!("--angle-bins must be at least 1");
     }
+    // Refuse an output that cannot be written before the work, not after.
+    super::check_output_file(&args.output)?;
     let ds = args.dataset_args.open(&args.dataset, quiet || args.json)?;
     let started = std::time::Instant::now();
     let bars = Bars::new(quiet);

@@ -146,6 +146,10 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         );
     }
     let ds_all = args.dataset_args.open(&args.dataset, quiet || args.json)?;
+    // Refuse images too large for the memory budget before any work.
+    ds_all
+        .band_plan(args.memory.max(1) << 20)
+        .with_context(|| format!("cannot evaluate {}", args.dataset.display()))?;
     // Leave-lights-out split.
     let held: Vec<usize> = match (&args.holdout, args.holdout_every) {
         (Some(_), Some(_)) => bail!("give --holdout or --holdout-every, not both"),

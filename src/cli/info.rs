@@ -46,6 +46,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
                 "cells_covered": g.cells_covered, "cells": g.cells,
             })),
             "dropped_below_horizon": ds.dropped_below_horizon,
+            "moved_to_horizon": ds.moved_to_horizon,
             "duplicate_directions": ds.duplicate_directions.len(),
         }));
     }

@@ -99,6 +99,15 @@ impl DatasetArgs {
         )
         .with_context(|| format!("cannot open dataset {}", path.display()))?;
         if !quiet {
+            if !ds.moved_to_horizon.is_empty() {
+                eprintln!(
+                    "note: moved {} light(s) a hair below the horizon (within {}°) onto it ({} lines {:?})",
+                    ds.moved_to_horizon.len(),
+                    eigenlight::lp::HORIZON_TOLERANCE_DEG,
+                    ds.lp_path.display(),
+                    ds.moved_to_horizon
+                );
+            }
             if !ds.dropped_below_horizon.is_empty() {
                 eprintln!(
                     "note: left out {} light(s) below the horizon ({} lines {:?})",
@@ -124,6 +133,43 @@ impl DatasetArgs {
         }
         Ok(ds)
     }
+}
+
+/// Checks, before any work, that an output file can be written at `path`:
+/// not a folder, its folder exists and takes new files (a temporary file is
+/// made and removed there). The error names the path and what to do.
+pub fn check_output_file(path: &std::path::Path) -> anyhow::Result<()> {
+    use anyhow::bail;
+    if path.is_dir() {
+        bail!(
+            "{} is a folder: give a file name for the output",
+            path.display()
+        );
+    }
+    let dir = match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p,
+        _ => std::path::Path::new("."),
+    };
+    if !dir.is_dir() {
+        bail!(
+            "cannot write {}: the folder {} does not exist; create it first",
+            path.display(),
+            dir.display()
+        );
+    }
+    if let Err(e) = tempfile::Builder::new()
+        .prefix(".eigenlight-")
+        .suffix(".tmp")
+        .tempfile_in(dir)
+    {
+        bail!(
+            "cannot write {}: the folder {} does not take new files ({}); choose another output",
+            path.display(),
+            dir.display(),
+            e.kind()
+        );
+    }
+    Ok(())
 }
 
 /// Parses `WxH`.

@@ -9,6 +9,7 @@ use std::sync::Mutex;
 /// A [`Progress`] that draws one bar per stage on stderr.
 pub struct Bars {
     visible: bool,
+    quiet: bool,
     bar: Mutex<Option<ProgressBar>>,
 }
 
@@ -17,6 +18,7 @@ impl Bars {
     pub fn new(quiet: bool) -> Self {
         Bars {
             visible: !quiet && std::io::stderr().is_terminal(),
+            quiet,
             bar: Mutex::new(None),
         }
     }
@@ -57,6 +59,16 @@ impl Progress for Bars {
             && let Some(bar) = b.take()
         {
             bar.finish_and_clear();
+        }
+    }
+
+    fn note(&self, text: &str) {
+        if self.quiet {
+            return;
+        }
+        match self.bar.lock().as_deref() {
+            Ok(Some(bar)) => bar.suspend(|| eprintln!("note: {text}")),
+            _ => eprintln!("note: {text}"),
         }
     }
 }

@@ -3,7 +3,9 @@
 
 use super::progress::Bars;
 use anyhow::{Context, Result, bail};
-use eigenlight::color::auto_exposure_ev;
+use eigenlight::color::{
+    auto_exposure_ev, exposure_for_luminances, luminance_sample, smoothed_exposures,
+};
 use eigenlight::field::CellSampling;
 use eigenlight::grid::HemisphereGrid;
 use eigenlight::imageio::{self, Encoding, Format, RgbImage, ToneMap, WriteOptions};
@@ -29,34 +31,35 @@ pub struct LightArgs {
     pub env_format: String,
     /// Turn the environment (and sky and lights) about the zenith by this many
     /// degrees, from +x towards +y.
-    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true, value_parser = angle_deg)]
     pub env_rotate: f64,
-    /// Multiply the environment's radiance by this factor.
-    #[arg(long, default_value_t = 1.0)]
+    /// Multiply the environment's radiance by this factor (0 to 1e9).
+    #[arg(long, default_value_t = 1.0, allow_hyphen_values = true, value_parser = radiance_scale)]
     pub env_scale: f64,
     /// A distant light from direction x,y,z (towards the light; z > 0), like
     /// an RTI viewer's light. May be given several times.
     #[arg(long, value_parser = parse_vec3, allow_hyphen_values = true)]
     pub light: Vec<[f64; 3]>,
-    /// Colour (intensity) of the --light lights: one number or r,g,b. At 1 a
-    /// light at an input light's direction gives back that input image.
-    #[arg(long, value_parser = parse_rgb, default_value = "1")]
+    /// Colour (intensity) of the --light lights: one number or r,g,b (0 to
+    /// 1e9 each). At 1 a light at an input light's direction gives back that
+    /// input image.
+    #[arg(long, value_parser = parse_rgb, default_value = "1", allow_hyphen_values = true)]
     pub light_color: [f64; 3],
-    /// Angular radius of the --light lights in degrees (0: a point light).
-    #[arg(long, default_value_t = 0.0)]
+    /// Angular radius of the --light lights in degrees (0: a point light; up to 90).
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true, value_parser = light_radius_deg)]
     pub light_radius: f64,
     /// A procedural clear sky (Preetham 1999) with a sun disc; place the sun
     /// with --sun-elevation/--sun-azimuth, or with --date, --time and --latitude.
     #[arg(long)]
     pub sky: bool,
     /// Sun elevation above the horizon in degrees.
-    #[arg(long, default_value_t = 45.0, allow_hyphen_values = true)]
+    #[arg(long, default_value_t = 45.0, allow_hyphen_values = true, value_parser = latitude_deg)]
     pub sun_elevation: f64,
     /// Sun compass azimuth in degrees (0 north = +y, 90 east = +x).
-    #[arg(long, default_value_t = 180.0, allow_hyphen_values = true)]
+    #[arg(long, default_value_t = 180.0, allow_hyphen_values = true, value_parser = angle_deg)]
     pub sun_azimuth: f64,
     /// Atmospheric turbidity (2 very clear … 10 hazy).
-    #[arg(long, default_value_t = 3.0)]
+    #[arg(long, default_value_t = 3.0, allow_hyphen_values = true, value_parser = finite)]
     pub turbidity: f64,
     /// Date for the sun's position, YYYY-MM-DD.
     #[arg(long)]
@@ -68,14 +71,14 @@ pub struct LightArgs {
     #[arg(long)]
     pub time_end: Option<String>,
     /// Latitude in degrees north (with --date).
-    #[arg(long, allow_hyphen_values = true)]
+    #[arg(long, allow_hyphen_values = true, value_parser = latitude_deg)]
     pub latitude: Option<f64>,
     /// Longitude in degrees east (with --date; default 0).
-    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true, value_parser = longitude_deg)]
     pub longitude: f64,
     /// Time zone of --time, hours from UTC (default: 0, or longitude/15 when
     /// the longitude is given, i.e. local solar time).
-    #[arg(long, allow_hyphen_values = true)]
+    #[arg(long, allow_hyphen_values = true, value_parser = utc_offset_hours)]
     pub utc_offset: Option<f64>,
 }
 
@@ -196,9 +199,6 @@ impl LightArgs {
         if let Some(params) = self.sky_params(i, frames)? {
             map.add(&LightMap::from_sky(grid, &Sky::new(params), rotate));
         }
-        if !(0.0..=90.0).contains(&self.light_radius) {
-            bail!("--light-radius {}: use 0 to 90 degrees", self.light_radius);
-        }
         for &d in &self.light {
             if d[2] <= 0.0 {
                 bail!(
@@ -218,8 +218,11 @@ impl LightArgs {
 /// Display options shared by commands that write pictures.
 #[derive(Debug, Clone, clap::Args)]
 pub struct DisplayArgs {
-    /// Exposure in stops for PNG/JPEG/TIFF outputs, or `auto` (the 99th
-    /// percentile of luminance to 0.8, from the first frame).
+    /// Exposure in stops for PNG/JPEG/TIFF outputs; or `auto`: the 99th
+    /// percentile of luminance to 0.8, over all frames of a sequence
+    /// together (one exposure for the whole sequence); or `auto-frame`: each
+    /// frame its own, smoothed over ±3 frames (a time-lapse that brightens
+    /// and darkens without flicker).
     #[arg(long, default_value = "0", allow_hyphen_values = true)]
     pub exposure: String,
     /// Tone map for PNG/JPEG/TIFF outputs: clamp or aces.
@@ -227,23 +230,41 @@ pub struct DisplayArgs {
     pub tonemap: String,
 }
 
+/// How `--exposure` is chosen.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Exposure {
+    /// Fixed, in stops.
+    Stops(f32),
+    /// From the whole sequence.
+    Auto,
+    /// Per frame, smoothed in time.
+    AutoFrame,
+}
+
+/// Frames on each side over which `--exposure auto-frame` is smoothed.
+const EXPOSURE_SMOOTHING_FRAMES: usize = 3;
+
 impl DisplayArgs {
-    /// Write options for `img` (which sets the exposure when `auto`).
-    pub fn write_options(&self, img: &RgbImage, encoding: Encoding) -> Result<WriteOptions> {
-        let exposure_ev = if self.exposure == "auto" {
-            auto_exposure_ev(&img.pixels)
-        } else {
-            self.exposure
+    /// The parsed `--exposure`.
+    pub fn exposure(&self) -> Result<Exposure> {
+        match self.exposure.as_str() {
+            "auto" => Ok(Exposure::Auto),
+            "auto-frame" => Ok(Exposure::AutoFrame),
+            text => text
                 .parse::<f32>()
                 .ok()
-                .filter(|v| v.is_finite())
+                .filter(|v| v.is_finite() && v.abs() <= 100.0)
+                .map(Exposure::Stops)
                 .with_context(|| {
                     format!(
-                        "--exposure {:?}: give stops (e.g. -2.5) or auto",
-                        self.exposure
+                        "--exposure {text:?}: give stops from -100 to 100 (e.g. -2.5), auto or auto-frame"
                     )
-                })?
-        };
+                }),
+        }
+    }
+
+    /// Write options with exposure `exposure_ev`.
+    pub fn options_with_ev(&self, exposure_ev: f32, encoding: Encoding) -> Result<WriteOptions> {
         let tonemap = match self.tonemap.as_str() {
             "clamp" => ToneMap::Clamp,
             "aces" => ToneMap::Aces,
@@ -254,6 +275,16 @@ impl DisplayArgs {
             tonemap,
             encoding,
         })
+    }
+
+    /// Write options for the single image `img` (which sets the exposure
+    /// when automatic).
+    pub fn write_options(&self, img: &RgbImage, encoding: Encoding) -> Result<WriteOptions> {
+        let ev = match self.exposure()? {
+            Exposure::Stops(ev) => ev,
+            Exposure::Auto | Exposure::AutoFrame => auto_exposure_ev(&img.pixels),
+        };
+        self.options_with_ev(ev, encoding)
     }
 }
 
@@ -340,6 +371,12 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
             out.display()
         );
     }
+    for out in [&args.output, &args.reference_output, &args.write_light_map]
+        .into_iter()
+        .flatten()
+    {
+        super::check_output_file(out)?;
+    }
     let model = Model::load(&args.model)
         .with_context(|| format!("cannot read model {}", args.model.display()))?;
     let grid = model.grid()?;
@@ -401,6 +438,25 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         note_clamped(&stats, quiet || args.json);
         return bench(&args, &model, &relighter, &maps, k);
     };
+    let display_output = Format::from_path(output).is_some_and(|f| !f.is_float());
+    let exposure = args.display.exposure()?;
+    // An automatic exposure over a sequence needs every frame first: they
+    // are relit once to measure them (relighting is fast), then written.
+    let exposures = if args.frames > 1 && display_output {
+        match exposure {
+            Exposure::Stops(_) => None,
+            mode => Some(sequence_exposures(
+                &relighter,
+                k,
+                args.frames,
+                &first,
+                &mut light_maps,
+                mode,
+            )?),
+        }
+    } else {
+        None
+    };
     let bars = Bars::new(quiet || args.frames == 1);
     let mut frames = Vec::new();
     let mut opts: Option<WriteOptions> = None;
@@ -414,10 +470,19 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
     let mut t_other = 0.0;
     let mut write_frame = |i: usize, pixels: &[f32], map: &LightMap| -> Result<()> {
         let t = Instant::now();
+        if let Some(v) = pixels.iter().find(|v| !v.is_finite()) {
+            bail!(
+                "frame {i}: the relit image holds {v} (overflow): lower --env-scale or --light-color"
+            );
+        }
         img.pixels.copy_from_slice(pixels);
-        let o = match opts {
-            Some(o) => o,
-            None => *opts.insert(
+        let o = match (&exposures, opts) {
+            (Some(ev), _) => *opts.insert(
+                args.display
+                    .options_with_ev(ev[i], model.info.input_encoding)?,
+            ),
+            (None, Some(o)) => o,
+            (None, None) => *opts.insert(
                 args.display
                     .write_options(&img, model.info.input_encoding)?,
             ),
@@ -454,16 +519,33 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
     } else {
         let mut maps = first;
         let mut i0 = 0;
-        loop {
-            relighter.render_sequence(&maps, k, 0, |j, px| write_frame(i0 + j, px, &maps[j]))?;
-            i0 += maps.len();
-            if i0 == args.frames {
-                break;
+        let written = std::cell::Cell::new(0usize);
+        let result = (|| -> Result<()> {
+            loop {
+                relighter.render_sequence(&maps, k, 0, |j, px| {
+                    write_frame(i0 + j, px, &maps[j])?;
+                    written.set(i0 + j + 1);
+                    Ok::<(), anyhow::Error>(())
+                })?;
+                i0 += maps.len();
+                if i0 == args.frames {
+                    return Ok(());
+                }
+                let t = Instant::now();
+                maps = light_maps(i0, SEQUENCE_CHUNK.min(args.frames - i0))?;
+                t_maps += t.elapsed().as_secs_f64();
             }
-            let t = Instant::now();
-            maps = light_maps(i0, SEQUENCE_CHUNK.min(args.frames - i0))?;
-            t_maps += t.elapsed().as_secs_f64();
-        }
+        })();
+        result.with_context(|| match written.get() {
+            0 => format!("no frame of the {} was written", args.frames),
+            n => format!(
+                "frames 0 to {} of {} were written ({} … {}); the rest were not",
+                n - 1,
+                args.frames,
+                frame_path(output, 0, args.frames).display(),
+                frame_path(output, n - 1, args.frames).display()
+            ),
+        })?;
     }
     note_clamped(&stats, quiet || args.json);
     let t_other = t_other + t_maps;
@@ -514,6 +596,44 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         }
     }
     Ok(())
+}
+
+/// The exposure of every frame of a sequence under `mode` (automatic): the
+/// frames are relit once and measured. `Auto` pools a luminance sample of
+/// all frames (one exposure); `AutoFrame` smooths each frame's own.
+fn sequence_exposures(
+    relighter: &Relighter,
+    k: usize,
+    frames: usize,
+    first: &[LightMap],
+    light_maps: &mut dyn FnMut(usize, usize) -> Result<Vec<LightMap>>,
+    mode: Exposure,
+) -> Result<Vec<f32>> {
+    let pixels = relighter.width() * relighter.height();
+    // About 4 million luminances pooled over the sequence at most.
+    let stride = (pixels * frames / 4_000_000).max(1);
+    let mut pooled = Vec::new();
+    let mut per_frame = Vec::with_capacity(frames);
+    let mut i0 = 0;
+    while i0 < frames {
+        let maps = if i0 == 0 {
+            first.to_vec()
+        } else {
+            light_maps(i0, SEQUENCE_CHUNK.min(frames - i0))?
+        };
+        relighter.render_sequence(&maps, k, 0, |_, px| -> eigenlight::Result<()> {
+            match mode {
+                Exposure::AutoFrame => per_frame.push(auto_exposure_ev(px)),
+                _ => pooled.extend(luminance_sample(px, stride)),
+            }
+            Ok(())
+        })?;
+        i0 += maps.len();
+    }
+    Ok(match mode {
+        Exposure::AutoFrame => smoothed_exposures(&per_frame, EXPOSURE_SMOOTHING_FRAMES),
+        _ => vec![exposure_for_luminances(&mut pooled); frames],
+    })
 }
 
 /// Light maps made and relit at a time (as many as the relighter takes as
@@ -615,6 +735,24 @@ pub struct SkyArgs {
 
 /// `eigenlight sky`: the procedural sky as a lat-long map.
 pub fn run_sky(mut args: SkyArgs, quiet: bool) -> Result<()> {
+    let l = &args.light;
+    let unused = [
+        (l.env.is_some(), "--env"),
+        (l.env_format != "auto", "--env-format"),
+        (l.env_scale != 1.0, "--env-scale"),
+        (!l.light.is_empty(), "--light"),
+        (l.light_color != [1.0; 3], "--light-color"),
+        (l.light_radius != 0.0, "--light-radius"),
+    ];
+    let named: Vec<&str> = unused.iter().filter(|u| u.0).map(|u| u.1).collect();
+    if !named.is_empty() {
+        bail!(
+            "`eigenlight sky` writes the procedural sky alone and does not use {}; \
+             to light a model with them use `eigenlight relight`",
+            named.join(", ")
+        );
+    }
+    super::check_output_file(&args.output)?;
     args.light.sky = true;
     let params = args.light.sky_params(0, 1)?.expect("sky is on");
     let (w, h) = args.size;
@@ -651,20 +789,32 @@ fn parse_vec3(s: &str) -> Result<[f64; 3], String> {
         .map(|t| {
             t.trim()
                 .parse::<f64>()
-                .map_err(|_| format!("{t:?} is not a number"))
+                .map_err(|_| format!("{} is not a number", eigenlight::lp::quote(t)))
         })
         .collect::<Result<_, _>>()?;
-    if v.len() != 3 || v.iter().any(|x| !x.is_finite()) {
-        return Err(format!("{s:?}: give three finite numbers x,y,z"));
-    }
-    let n = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
-    if n < 1e-9 {
+    let [x, y, z] = v[..] else {
         return Err(format!(
-            "{s:?} is a zero vector: give the direction towards the light"
+            "{}: give three numbers x,y,z",
+            eigenlight::lp::quote(s)
+        ));
+    };
+    if v.iter().any(|x| !x.is_finite()) {
+        return Err(format!(
+            "{}: give three finite numbers x,y,z",
+            eigenlight::lp::quote(s)
         ));
     }
-    Ok([v[0] / n, v[1] / n, v[2] / n])
+    eigenlight::vec3::unit_direction([x, y, z], 1e-9).ok_or_else(|| {
+        format!(
+            "{} is a zero vector: give the direction towards the light",
+            eigenlight::lp::quote(s)
+        )
+    })
 }
+
+/// The largest light intensity or radiance scale accepted: beyond it the
+/// relit values overflow towards infinity.
+const MAX_INTENSITY: f64 = 1e9;
 
 fn parse_rgb(s: &str) -> Result<[f64; 3], String> {
     let v: Vec<f64> = s
@@ -672,14 +822,60 @@ fn parse_rgb(s: &str) -> Result<[f64; 3], String> {
         .map(|t| {
             t.trim()
                 .parse::<f64>()
-                .map_err(|_| format!("{t:?} is not a number"))
+                .map_err(|_| format!("{} is not a number", eigenlight::lp::quote(t)))
         })
         .collect::<Result<_, _>>()?;
+    let ok = |x: &f64| x.is_finite() && (0.0..=MAX_INTENSITY).contains(x);
     match v.as_slice() {
-        [g] if g.is_finite() && *g >= 0.0 => Ok([*g; 3]),
-        [r, g, b] if [r, g, b].iter().all(|x| x.is_finite() && **x >= 0.0) => Ok([*r, *g, *b]),
-        _ => Err(format!("{s:?}: give one number or r,g,b, none negative")),
+        [g] if ok(g) => Ok([*g; 3]),
+        [r, g, b] if [r, g, b].into_iter().all(ok) => Ok([*r, *g, *b]),
+        _ => Err(format!(
+            "{}: give one number or r,g,b, each from 0 to {MAX_INTENSITY:e}",
+            eigenlight::lp::quote(s)
+        )),
     }
+}
+
+/// A finite number within `lo..=hi`, for clap value parsers.
+fn number_in(s: &str, lo: f64, hi: f64, what: &str) -> Result<f64, String> {
+    let v: f64 = s
+        .trim()
+        .parse()
+        .map_err(|_| format!("{} is not a number", eigenlight::lp::quote(s)))?;
+    if !v.is_finite() || !(lo..=hi).contains(&v) {
+        return Err(format!(
+            "{v} is out of range: give {what} from {lo} to {hi}"
+        ));
+    }
+    Ok(v)
+}
+
+fn finite(s: &str) -> Result<f64, String> {
+    number_in(s, -1e6, 1e6, "a finite number")
+}
+
+fn angle_deg(s: &str) -> Result<f64, String> {
+    number_in(s, -36_000.0, 36_000.0, "degrees")
+}
+
+fn radiance_scale(s: &str) -> Result<f64, String> {
+    number_in(s, 0.0, MAX_INTENSITY, "a factor")
+}
+
+fn light_radius_deg(s: &str) -> Result<f64, String> {
+    number_in(s, 0.0, 90.0, "degrees")
+}
+
+fn latitude_deg(s: &str) -> Result<f64, String> {
+    number_in(s, -90.0, 90.0, "degrees north")
+}
+
+fn longitude_deg(s: &str) -> Result<f64, String> {
+    number_in(s, -180.0, 180.0, "degrees east")
+}
+
+fn utc_offset_hours(s: &str) -> Result<f64, String> {
+    number_in(s, -14.0, 14.0, "hours")
 }
 
 #[cfg(test)]
