@@ -8,9 +8,13 @@
 //!
 //! Coverage: a cell farther from every light than the lights' typical spacing
 //! (the median angle between a light and its nearest neighbour) has no data
-//! near it. Such cells take the value of the nearest light (constant
-//! extrapolation), so an environment still lights them plausibly and nothing
-//! overshoots; [`CellSampling::covered`] records which cells had data.
+//! near it; [`CellSampling::covered`] records which cells had data, as
+//! information only. The spline is evaluated at every cell, covered or not:
+//! it is smooth everywhere and extrapolates linearly towards the pole and
+//! the horizon. Taking the nearest light's value there instead (constant
+//! extrapolation, what this module did first) was measured on real dome
+//! captures to cost up to 6.5 dB at held-out lights, which sit between the
+//! rings and near the pole and horizon, exactly in those cells.
 
 use crate::grid::{HemisphereGrid, angle_between};
 use crate::{Error, Result};
@@ -103,7 +107,7 @@ impl CellSampling {
                 ))
             })?,
             Interpolation::Nearest => nearest.iter().map(|&(l, _)| vec![(l as u32, 1.0)]).collect(),
-            Interpolation::Rbf => rbf_rows(grid, lights, &nearest, &covered)?,
+            Interpolation::Rbf => rbf_rows(grid, lights, &nearest)?,
             Interpolation::Auto => unreachable!("resolved above"),
         };
         Ok(CellSampling {
@@ -179,15 +183,14 @@ fn typical_spacing(lights: &[[f64; 3]]) -> f64 {
     nn[nn.len() / 2]
 }
 
-/// Polyharmonic spline interpolation weights: for the covered cells, the row
-/// of the interpolation operator [φ(cell, lights) p(cell)] · A⁺ restricted to
-/// the lights, A = [[Φ, P], [Pᵀ, 0]]. The pseudo-inverse tolerates duplicate
-/// lights. Uncovered cells take their nearest light.
+/// Polyharmonic spline interpolation weights: for every cell, the row of the
+/// interpolation operator [φ(cell, lights) p(cell)] · A⁺ restricted to the
+/// lights, A = [[Φ, P], [Pᵀ, 0]]. The pseudo-inverse tolerates duplicate
+/// lights.
 fn rbf_rows(
     grid: &HemisphereGrid,
     lights: &[[f64; 3]],
     nearest: &[(usize, f64)],
-    covered: &[bool],
 ) -> Result<Vec<Vec<(u32, f32)>>> {
     let m = lights.len();
     if m < 4 {
@@ -219,11 +222,7 @@ fn rbf_rows(
         .pseudo_inverse(tol)
         .map_err(|e| Error::Invalid(format!("light interpolation failed: {e}")))?;
     let mut rows = Vec::with_capacity(grid.len());
-    for (c, cell) in grid.cells().iter().enumerate() {
-        if !covered[c] {
-            rows.push(vec![(nearest[c].0 as u32, 1.0)]);
-            continue;
-        }
+    for cell in grid.cells() {
         let d = cell.direction;
         let mut b = vec![0.0f64; n];
         for (j, &l) in lights.iter().enumerate() {
@@ -318,17 +317,22 @@ mod tests {
     #[test]
     fn rbf_is_exact_at_lights_and_reproduces_linear_functions() {
         let g = HemisphereGrid::paper();
-        let lights = dome_directions(50);
+        // A dome covering the cap above 30° elevation only.
+        let lights: Vec<[f64; 3]> = dome_directions(60)
+            .into_iter()
+            .filter(|d| d[2] > 0.5)
+            .collect();
         let s = CellSampling::new(&g, &lights, Interpolation::Auto).unwrap();
         assert_eq!(s.method, Interpolation::Rbf);
         let f = |d: [f64; 3]| (0.3 + 0.5 * d[0] - 0.2 * d[1] + 0.7 * d[2]) as f32;
         let samples: Vec<f32> = lights.iter().map(|&d| f(d)).collect();
         let mut out = vec![0.0; g.len()];
         s.apply(|l| samples[l], &mut out);
+        // Everywhere, also in cells far from every light (towards the
+        // horizon): no constant extrapolation.
+        assert!(s.covered.iter().any(|c| !c));
         for (c, cell) in g.cells().iter().enumerate() {
-            if s.covered[c] {
-                assert!((out[c] - f(cell.direction)).abs() < 1e-3, "cell {c}");
-            }
+            assert!((out[c] - f(cell.direction)).abs() < 1e-3, "cell {c}");
         }
         // Lights on the zenith cell centre reproduce their own sample.
         let zen = g.cell_of_direction([0.0, 0.0, 1.0]).unwrap();
@@ -367,6 +371,49 @@ mod tests {
             assert!(d.iter().all(
                 |v| v[2] > 0.2 && (v[0] * v[0] + v[1] * v[1] + v[2] * v[2] - 1.0).abs() < 1e-12
             ));
+        }
+    }
+
+    #[test]
+    fn rbf_is_smooth_and_bounded_on_rough_data() {
+        // Rough samples in [0, 1] at dome lights: neighbouring cells never
+        // jump by more than the data's range, and extrapolation towards the
+        // horizon stays within a bounded overshoot of it.
+        let g = HemisphereGrid::paper();
+        for lights in [dome_directions(50), dome_directions(40)] {
+            let s = CellSampling::new(&g, &lights, Interpolation::Rbf).unwrap();
+            let mut state = 0x1234_5678_9ABC_DEF1u64;
+            for _ in 0..20 {
+                let samples: Vec<f32> = lights
+                    .iter()
+                    .map(|_| {
+                        state ^= state << 13;
+                        state ^= state >> 7;
+                        state ^= state << 17;
+                        (state % 1000) as f32 / 999.0
+                    })
+                    .collect();
+                let mut out = vec![0.0; g.len()];
+                s.apply(|l| samples[l], &mut out);
+                let q = g.q();
+                let mut worst = 0.0f32;
+                for (c, cell) in g.cells().iter().enumerate() {
+                    for (d, e) in g.cells().iter().enumerate() {
+                        let (dx, dy) = (cell.col.abs_diff(e.col), cell.row.abs_diff(e.row));
+                        if dx + dy == 1 {
+                            worst = worst.max((out[c] - out[d]).abs());
+                        }
+                    }
+                }
+                assert!(worst <= 1.0, "neighbouring cells jump by {worst} (Q = {q})");
+                let (lo, hi) = out
+                    .iter()
+                    .fold((f32::MAX, f32::MIN), |a, &v| (a.0.min(v), a.1.max(v)));
+                assert!(
+                    lo > -1.0 && hi < 2.0,
+                    "values {lo}..{hi} for data in [0, 1]"
+                );
+            }
         }
     }
 }

@@ -28,6 +28,34 @@ pub fn psnr(reference: &[f32], test: &[f32]) -> f64 {
     psnr_from(max, sse / reference.len().max(1) as f64)
 }
 
+/// The RTI field's PSNR of 8-bit pictures: both images (linear values) are
+/// encoded as the 8-bit photographs were (sRGB, or linear ×255), rounded to
+/// codes 0–255, and PSNR = 10·log10(255² / MSE) with the MSE over all
+/// values (every pixel and channel). This is the figure held-out
+/// comparisons of RTI tools report.
+pub fn psnr_8bit(reference: &[f32], test: &[f32], srgb: bool) -> f64 {
+    assert_eq!(reference.len(), test.len());
+    let code = |v: f32| -> f64 {
+        let v = if v.is_finite() {
+            v.clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        let e = if srgb {
+            crate::color::linear_to_srgb(v)
+        } else {
+            v
+        };
+        (e * 255.0).round() as f64
+    };
+    let sse: f64 = reference
+        .iter()
+        .zip(test)
+        .map(|(&a, &b)| (code(a) - code(b)).powi(2))
+        .sum();
+    psnr_from(255.0, sse / reference.len().max(1) as f64)
+}
+
 /// Mean SSIM (Wang et al. 2004) of two single-channel `width × height`
 /// images with values in [0, 1]: 11-tap Gaussian window (σ = 1.5),
 /// K1 = 0.01, K2 = 0.03, averaged over the positions where the window fits
@@ -132,5 +160,18 @@ mod tests {
         assert_eq!(psnr_paper(&a, &a), f64::INFINITY);
         // MSE (sum over channels / pixels) = (0.01 + 0.01) / 2 = 0.01 → 20 dB.
         assert!((psnr_paper(&a, &b) - 20.0).abs() < 1e-5);
+    }
+
+    #[test]
+    fn psnr_8bit_counts_codes() {
+        // One code off in every value: MSE 1, 48.13 dB.
+        let a: Vec<f32> = (0..30).map(|i| i as f32 / 255.0).collect();
+        let b: Vec<f32> = a.iter().map(|v| v + 1.0 / 255.0).collect();
+        assert!((psnr_8bit(&a, &b, false) - 20.0 * 255f64.log10()).abs() < 1e-9);
+        assert!(psnr_8bit(&a, &a, true).is_infinite());
+        // sRGB: dark linear differences weigh more than in linear codes.
+        let d = [0.001f32, 0.001, 0.001];
+        let e = [0.002f32, 0.002, 0.002];
+        assert!(psnr_8bit(&d, &e, true) < psnr_8bit(&d, &e, false));
     }
 }

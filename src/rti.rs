@@ -182,8 +182,8 @@ fn solver(design: &DMatrix<f64>) -> Vec<f64> {
 ///
 /// The dataset is streamed in bands of rows that fit `memory_budget` bytes
 /// of decoded samples ([`Dataset::band_plan`]); pixels are fitted in
-/// parallel. The model has `basis[j][cell] = B_j(d_cell)` (J × N; for cells
-/// outside the lights' coverage, B_j at the nearest light),
+/// parallel. The model has `basis[j][cell] = B_j(d_cell)` (J × N, at every
+/// cell, as RTI viewers evaluate the fit at any direction),
 /// coefficients [H, W, 3, J] stored per `quantization`, no mean, no
 /// alignment (`angle_bins` = 1), `centred` false and `basis_kind` = `kind`.
 /// `interpolation` only records how the lights sit on the grid (`Direct`
@@ -244,19 +244,13 @@ pub fn fit(
         .map(|a| design.column(a).iter().map(|v| v * v).sum())
         .collect();
 
-    // The basis evaluated at the cells. Cells outside the lights' coverage
-    // take the basis at their nearest light, the same constant extrapolation
-    // the reflection maps of PCA models get (polynomials extrapolated to the
-    // horizon would otherwise light the scene with values no data supports).
-    let nearest = CellSampling::new(&grid, &dirs, Interpolation::Nearest)?;
-    let covered = nearest.covered.clone();
+    // The basis evaluated at every cell, as RTI viewers evaluate the fitted
+    // functions at any light direction (the honest baseline: no constant
+    // extrapolation beyond the lights, as PCA models no longer get either).
+    let covered = CellSampling::new(&grid, &dirs, Interpolation::Nearest)?.covered;
     let mut basis = vec![0.0f32; j * n];
     for (c, cell) in grid.cells().iter().enumerate() {
-        let d = if covered[c] {
-            cell.direction
-        } else {
-            dirs[nearest.rows[c][0].0 as usize]
-        };
+        let d = cell.direction;
         for (a, v) in basis_values(kind, d).into_iter().enumerate() {
             basis[a * n + c] = v as f32;
         }

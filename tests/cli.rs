@@ -2125,3 +2125,44 @@ fn auto_exposure_over_a_time_lapse_keeps_noon_in_range() {
         }
     }
 }
+
+#[test]
+fn eval_reports_the_8_bit_held_out_psnr_of_8_bit_data() {
+    let t = tempfile::tempdir().unwrap();
+    let d = write_lp(t.path(), "");
+    let mut text = format!("{}\n", LIGHTS.len() + 1);
+    for (i, l) in LIGHTS.iter().chain(&[[0.3, 0.3, 0.9]]).enumerate() {
+        let name = format!("{i}.png");
+        let img = image::RgbImage::from_fn(W as u32, H as u32, |x, y| {
+            let v = (40.0 + 150.0 * l[2] + 10.0 * (x as f64 * l[0] + y as f64 * l[1])) as u8;
+            image::Rgb([v, v / 2, v / 3])
+        });
+        img.save(d.join(&name)).unwrap();
+        text.push_str(&format!("{name} {} {} {}\n", l[0], l[1], l[2]));
+    }
+    std::fs::write(d.join("lights.lp"), text).unwrap();
+    let args = [
+        "eval",
+        "D",
+        "--holdout-every",
+        "3",
+        "--variants",
+        "pca",
+        "--components",
+        "2",
+        "--grid",
+        "5",
+        "-o",
+        "r",
+        "--json",
+    ];
+    let v = run(t.path(), &args).succeeds().json();
+    let h = &v["rows"][0]["holdout"];
+    let p8 = h["psnr_8bit_db"].as_f64().unwrap_or_else(|| panic!("{v}"));
+    assert!(p8 > 10.0 && p8 < 99.0, "{h}");
+    // Float data have no 8-bit figure.
+    let t = tempfile::tempdir().unwrap();
+    good_dataset(t.path());
+    let v = run(t.path(), &args).succeeds().json();
+    assert!(v["rows"][0]["holdout"]["psnr_8bit_db"].is_null(), "{v}");
+}

@@ -219,6 +219,9 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
     for (e, r) in envs.iter().zip(&references) {
         write_png(&pics.join(format!("{}_reference.png", e.name)), r, r)?;
     }
+    // 8-bit photographs (PNG/JPEG, or TIFF of 8 bits) are also scored in
+    // their own 8-bit codes, as RTI tools report held-out quality.
+    let eight_bit = ds_all.formats.iter().all(|f| !f.is_float());
     let held_images: Vec<RgbImage> = held
         .iter()
         .map(|&i| ds_all.read_image(i))
@@ -264,11 +267,19 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
             let mut holdout = Value::Null;
             if !held.is_empty() {
                 let mut scores = Vec::new();
+                let mut psnr8 = Vec::new();
                 for (&i, truth) in held.iter().zip(&held_images) {
                     let mut map = LightMap::zero(grid.len());
                     map.add_directional(&grid, ds_all.lights[i].direction, [1.0; 3], 0.0);
                     let img = relighter.render(&map, k)?;
                     scores.push(eval::score(truth, &img));
+                    if eight_bit {
+                        psnr8.push(eigenlight::metrics::psnr_8bit(
+                            &truth.pixels,
+                            &img.pixels,
+                            ds_all.integer_encoding == eigenlight::imageio::Encoding::Srgb,
+                        ));
+                    }
                 }
                 let n = scores.len() as f64;
                 holdout = json!({
@@ -277,6 +288,10 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
                     "psnr_db": scores.iter().map(|s| s.psnr).sum::<f64>() / n,
                     "ssim": scores.iter().map(|s| s.ssim).sum::<f64>() / n,
                 });
+                if eight_bit {
+                    // The field's figure: PSNR of the 8-bit pictures, averaged over lights.
+                    holdout["psnr_8bit_db"] = json!(psnr8.iter().sum::<f64>() / n);
+                }
             }
             rows.push(json!({
                 "variant": v.name(),
@@ -392,9 +407,14 @@ fn table_text(results: &Value, envs: &[Env]) -> String {
             );
         }
         match r["holdout"]["psnr_eq17_db"].as_f64() {
-            Some(h) => {
-                let _ = writeln!(s, " {h:>7.2} dB");
-            }
+            Some(h) => match r["holdout"]["psnr_8bit_db"].as_f64() {
+                Some(h8) => {
+                    let _ = writeln!(s, " {h:>7.2} dB (8-bit {h8:.2} dB)");
+                }
+                None => {
+                    let _ = writeln!(s, " {h:>7.2} dB");
+                }
+            },
             None => {
                 let _ = writeln!(s, " {:>10}", "-");
             }
@@ -440,10 +460,10 @@ fn markdown(
         let _ = write!(s, " PSNR {} | SSIM {} |", e.name, e.name);
     }
     if holdout {
-        let _ = write!(s, " held-out PSNR | held-out SSIM |");
+        let _ = write!(s, " held-out PSNR | held-out 8-bit PSNR | held-out SSIM |");
     }
     let _ = writeln!(s);
-    let cols = 4 + 2 * envs.len() + if holdout { 2 } else { 0 };
+    let cols = 4 + 2 * envs.len() + if holdout { 3 } else { 0 };
     let _ = writeln!(s, "|{}", "---|".repeat(cols));
     for r in results["rows"].as_array().into_iter().flatten() {
         let _ = write!(
@@ -463,9 +483,13 @@ fn markdown(
             );
         }
         if holdout {
+            let eight = match r["holdout"]["psnr_8bit_db"].as_f64() {
+                Some(v) => format!("{v:.2} dB"),
+                None => "–".into(),
+            };
             let _ = write!(
                 s,
-                " {:.2} dB | {:.4} |",
+                " {:.2} dB | {eight} | {:.4} |",
                 r["holdout"]["psnr_eq17_db"].as_f64().unwrap_or(f64::NAN),
                 r["holdout"]["ssim"].as_f64().unwrap_or(f64::NAN)
             );
