@@ -2023,6 +2023,18 @@ fn huge_light_vectors_normalise_and_near_horizon_lights_move_onto_it() {
         "{}",
         r.dump()
     );
+    // The same for --light: a huge vector is a direction, not "0,0,0".
+    for (light, out) in [("1e200,1e200,1e200", "h.exr"), ("1,1,1", "u.exr")] {
+        run(
+            t.path(),
+            &["relight", "m.safetensors", "--light", light, "-o", out],
+        )
+        .succeeds();
+    }
+    assert_eq!(
+        std::fs::read(t.path().join("h.exr")).unwrap(),
+        std::fs::read(t.path().join("u.exr")).unwrap()
+    );
 }
 
 #[test]
