@@ -321,51 +321,57 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
         let bins_out = &mut pixel_bins[y0 * w..y0 * w + npx];
         // Partial Gram sums over fixed runs of pixels, merged in order: the
         // same sums whatever the thread count (deterministic model bytes).
+        // Partials are made a group at a time (a few per thread) so that
+        // memory stays at a few N×N matrices; the merge order is the same.
         let per = GRAM_PART;
-        let partial: Vec<GramAccumulator> = bins_out
-            .par_chunks_mut(per)
-            .enumerate()
-            .map(|(t, out_bins)| {
-                let mut local = GramAccumulator::new(n);
-                // The maps of a chunk of pixels, built cell by cell from
-                // contiguous runs of the band (cell-major), rotated into the
-                // aligned frame when aligning, are the columns of one Gram
-                // update.
-                let mut mt = Vec::new();
-                let mut cols = Vec::new();
-                let mut maps = vec![0.0f32; 3 * n];
-                let mut scratch = vec![0.0f32; n];
-                let mut rot = vec![0.0f32; n];
-                let (start, end) = (t * per, t * per + out_bins.len());
-                for p0 in (start..end).step_by(CHUNK) {
-                    let cnt = CHUNK.min(end - p0);
-                    let m = 3 * cnt;
-                    chunk_maps(&sampling, &band, p0, cnt, &mut mt);
-                    cols.clear();
-                    if !aligned {
-                        cols.extend(mt.iter().map(|&v| v as f64));
-                    } else {
-                        cols.resize(n * m, 0.0f64);
-                        for j in 0..cnt {
-                            pixel_of_chunk(&mt, m, j, &mut maps);
-                            let b = pixel_bin(&grid, &maps, opts.threshold, bins, &mut scratch);
-                            out_bins[p0 - start + j] = b as u16;
-                            let inv = rotations.inverse(b);
-                            for c in 0..3 {
-                                inv.apply(&maps[c * n..(c + 1) * n], &mut rot);
-                                for (i, &v) in rot.iter().enumerate() {
-                                    cols[i * m + j * 3 + c] = v as f64;
+        let group = 2 * rayon::current_num_threads().max(1);
+        for (g, group_bins) in bins_out.chunks_mut(per * group).enumerate() {
+            let partial: Vec<GramAccumulator> = group_bins
+                .par_chunks_mut(per)
+                .enumerate()
+                .map(|(t, out_bins)| {
+                    let t = g * group + t;
+                    let mut local = GramAccumulator::new(n);
+                    // The maps of a chunk of pixels, built cell by cell from
+                    // contiguous runs of the band (cell-major), rotated into the
+                    // aligned frame when aligning, are the columns of one Gram
+                    // update.
+                    let mut mt = Vec::new();
+                    let mut cols = Vec::new();
+                    let mut maps = vec![0.0f32; 3 * n];
+                    let mut scratch = vec![0.0f32; n];
+                    let mut rot = vec![0.0f32; n];
+                    let (start, end) = (t * per, t * per + out_bins.len());
+                    for p0 in (start..end).step_by(CHUNK) {
+                        let cnt = CHUNK.min(end - p0);
+                        let m = 3 * cnt;
+                        chunk_maps(&sampling, &band, p0, cnt, &mut mt);
+                        cols.clear();
+                        if !aligned {
+                            cols.extend(mt.iter().map(|&v| v as f64));
+                        } else {
+                            cols.resize(n * m, 0.0f64);
+                            for j in 0..cnt {
+                                pixel_of_chunk(&mt, m, j, &mut maps);
+                                let b = pixel_bin(&grid, &maps, opts.threshold, bins, &mut scratch);
+                                out_bins[p0 - start + j] = b as u16;
+                                let inv = rotations.inverse(b);
+                                for c in 0..3 {
+                                    inv.apply(&maps[c * n..(c + 1) * n], &mut rot);
+                                    for (i, &v) in rot.iter().enumerate() {
+                                        cols[i * m + j * 3 + c] = v as f64;
+                                    }
                                 }
                             }
                         }
+                        local.add_columns(&cols, m);
                     }
-                    local.add_columns(&cols, m);
-                }
-                local
-            })
-            .collect();
-        for part in &partial {
-            acc.merge(part);
+                    local
+                })
+                .collect();
+            for part in &partial {
+                acc.merge(part);
+            }
         }
         if single {
             kept = Some(band);

@@ -1875,7 +1875,9 @@ fn bright_hdr_data_gives_a_model_that_loads() {
 #[test]
 fn model_bytes_do_not_depend_on_the_thread_count() {
     let t = tempfile::tempdir().unwrap();
-    render(t.path(), "S", "40x30", "dome:30", "exr");
+    // 19,200 pixels: several partial Gram sums, merged in groups that
+    // depend on the thread count.
+    render(t.path(), "S", "160x120", "dome:30", "exr");
     let mut models = Vec::new();
     for (threads, align) in [
         ("1", "major-axis"),
