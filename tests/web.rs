@@ -266,6 +266,94 @@ fn server_serves_only_the_export() {
     assert_eq!(status, 200, "the server stopped answering after garbage");
 }
 
+/// Slow-loris clients do not lock others out: 70 connections from
+/// loopback (more than the server answers at once), each sending
+/// `GET / HTTP/1.1` and then a header line every 1.5 s, never the blank line
+/// that ends the head, each reconnecting at once when the server drops it.
+/// Meanwhile a normal request from another connection is answered 200
+/// within 3 s, again and again.
+#[test]
+fn slow_clients_do_not_lock_out_others() {
+    use std::sync::Arc;
+    use std::sync::atomic::{AtomicBool, Ordering};
+    const SLOW: usize = 70;
+    let s = start_view("m.safetensors");
+    let addr: std::net::SocketAddr = s.addr.parse().unwrap();
+    let stop = Arc::new(AtomicBool::new(false));
+    let lorises = {
+        let stop = stop.clone();
+        std::thread::spawn(move || {
+            let started = Instant::now();
+            let connect = || {
+                let mut c = TcpStream::connect_timeout(&addr, Duration::from_secs(1)).ok()?;
+                c.write_all(b"GET / HTTP/1.1\r\n").ok()?;
+                c.set_nonblocking(true).ok()?;
+                Some(c)
+            };
+            // Still waiting on its head: nothing to read, not closed.
+            let open = |c: &mut TcpStream| {
+                matches!(c.read(&mut [0u8; 512]),
+                    Err(e) if e.kind() == std::io::ErrorKind::WouldBlock)
+            };
+            let mut conns: Vec<Option<TcpStream>> = (0..SLOW).map(|_| connect()).collect();
+            let mut opened = SLOW;
+            // Bounded: 20 s, 3000 connections.
+            while !stop.load(Ordering::Relaxed) && started.elapsed() < Duration::from_secs(20) {
+                for _ in 0..15 {
+                    std::thread::sleep(Duration::from_millis(100));
+                    if stop.load(Ordering::Relaxed) {
+                        break;
+                    }
+                }
+                for c in conns.iter_mut() {
+                    let alive = c
+                        .as_mut()
+                        .is_some_and(|c| open(c) && c.write_all(b"X-a: b\r\n").is_ok());
+                    if !alive && opened < 3000 {
+                        *c = connect();
+                        opened += 1;
+                    }
+                }
+            }
+            opened
+        })
+    };
+    // Let the slow ones settle in.
+    std::thread::sleep(Duration::from_secs(2));
+    let request = format!("GET / HTTP/1.1\r\nHost: {}\r\n\r\n", s.addr);
+    let mut answers = Vec::new();
+    for round in 0..3 {
+        if round > 0 {
+            std::thread::sleep(Duration::from_secs(3));
+        }
+        let t = Instant::now();
+        let answer = String::from_utf8_lossy(&raw(&s.addr, request.as_bytes())).into_owned();
+        let took = t.elapsed();
+        eprintln!(
+            "with {SLOW} slow clients, GET / answered in {took:?}: {:?}",
+            answer.lines().next().unwrap_or("(nothing)")
+        );
+        answers.push((took, answer));
+    }
+    stop.store(true, Ordering::Relaxed);
+    let opened = lorises.join().unwrap();
+    eprintln!("the slow clients opened {opened} connections");
+    for (took, answer) in &answers {
+        assert!(
+            answer.starts_with("HTTP/1.1 200 ") && answer.contains("<canvas"),
+            "a normal request was not served while slow clients went on (after {took:?}): {:?}",
+            answer
+                .lines()
+                .next()
+                .unwrap_or("(nothing: reset or closed)")
+        );
+        assert!(
+            *took < Duration::from_secs(3),
+            "a normal request waited {took:?} on slow clients"
+        );
+    }
+}
+
 const INSTALL_HINT: &str = "install Chromium (Debian/Ubuntu: apt-get install -y chromium; \
      CI's .ci/run does) or set EIGENLIGHT_CHROMIUM to a Chromium binary";
 
