@@ -21,6 +21,33 @@ pub fn linear_to_srgb(v: f32) -> f32 {
     }
 }
 
+/// The sRGB curve extended to every real value, for interpolating in
+/// encoded values: as [`linear_to_srgb`] on [0, 1], continued by the same
+/// formula above 1 (HDR values) and mirrored for negative values (an odd
+/// function, so a spline's undershoot stays smooth).
+#[inline]
+pub fn encode_extended(v: f32) -> f32 {
+    let a = v.abs();
+    let e = if a <= 0.003_130_8 {
+        a * 12.92
+    } else {
+        1.055 * a.powf(1.0 / 2.4) - 0.055
+    };
+    e.copysign(v)
+}
+
+/// The inverse of [`encode_extended`].
+#[inline]
+pub fn decode_extended(e: f32) -> f32 {
+    let a = e.abs();
+    let v = if a <= 0.04045 {
+        a / 12.92
+    } else {
+        ((a + 0.055) / 1.055).powf(2.4)
+    };
+    v.copysign(e)
+}
+
 /// The ACES filmic curve (Narkowicz 2015 fit), linear → display-linear [0, 1].
 #[inline]
 pub fn aces_filmic(v: f32) -> f32 {
@@ -108,6 +135,15 @@ mod tests {
             assert!(y >= last && (0.0..=1.0).contains(&y));
             last = y;
         }
+    }
+
+    #[test]
+    fn extended_encoding_round_trips_everywhere() {
+        for v in [-3.0f32, -0.5, -0.001, 0.0, 0.002, 0.2, 0.9, 1.0, 4.0, 1e4] {
+            let back = decode_extended(encode_extended(v));
+            assert!((back - v).abs() <= 1e-5 * v.abs().max(1.0), "{v} -> {back}");
+        }
+        assert!((encode_extended(0.5) - linear_to_srgb(0.5)).abs() < 1e-7);
     }
 
     #[test]

@@ -13,7 +13,7 @@
 use crate::align::{self, AngleBins, RotationTable};
 use crate::basis::{self, GramAccumulator, Pca};
 use crate::dataset::{Band, Dataset};
-use crate::field::{CellSampling, Interpolation};
+use crate::field::{CellSampling, Interpolation, InterpolationSpace};
 use crate::grid::{HemisphereGrid, Projection};
 use crate::model::{Alignment, Coefficients, Model, ModelInfo, Quantization};
 use crate::progress::Progress;
@@ -42,6 +42,8 @@ pub struct CompressOptions {
     pub quantization: Quantization,
     /// How light samples become cells.
     pub interpolation: Interpolation,
+    /// What is interpolated between lights: linear or encoded values.
+    pub interpolation_space: InterpolationSpace,
     /// Bytes of decoded samples held at once (sets the band height).
     pub memory_budget: usize,
 }
@@ -58,6 +60,7 @@ impl Default for CompressOptions {
             centred: true,
             quantization: Quantization::F16,
             interpolation: Interpolation::Auto,
+            interpolation_space: InterpolationSpace::Linear,
             memory_budget: 1 << 30,
         }
     }
@@ -112,6 +115,25 @@ pub fn pixel_maps(sampling: &CellSampling, band: &Band, px: usize, out: &mut [f3
     }
 }
 
+// `pixel_maps` takes a band of linear values (it encodes as it goes);
+// compress's own passes encode each band once (`read_band_for`).
+
+/// Reads a band for `sampling`: with encoded interpolation its values are
+/// encoded once here, and [`chunk_maps`] decodes the cell values.
+fn read_band_for(
+    ds: &Dataset,
+    sampling: &CellSampling,
+    (y0, rows): (usize, usize),
+    decoders: usize,
+    progress: &dyn Progress,
+) -> Result<Band> {
+    let mut band = ds.read_band(y0, rows, decoders, progress)?;
+    if sampling.space != InterpolationSpace::Linear {
+        band.map_in_place(|v| sampling.encode(v));
+    }
+    Ok(band)
+}
+
 /// The reflection maps of pixels `p0 .. p0 + cnt` of `band`, cell-major:
 /// `mt[cell · 3cnt + 3j + c]` is cell `cell` of colour plane c of pixel
 /// p0 + j. Each cell is a weighted sum of contiguous runs of the band's
@@ -133,6 +155,10 @@ fn chunk_maps(sampling: &CellSampling, band: &Band, p0: usize, cnt: usize, mt: &
                     }
                 }
             }
+        }
+        // The band holds encoded values when interpolating in them.
+        if sampling.space != InterpolationSpace::Linear {
+            dst.iter_mut().for_each(|v| *v = sampling.decode(*v));
         }
     }
 }
@@ -272,7 +298,8 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
             opts.threshold
         )));
     }
-    let sampling = CellSampling::new(&grid, &ds.directions(), opts.interpolation)?;
+    let sampling = CellSampling::new(&grid, &ds.directions(), opts.interpolation)?
+        .in_space(opts.interpolation_space);
     let alignment = match opts.alignment {
         // Measured (docs/results.md): alignment wins on grid-lit data at
         // every P, and on interpolated data up to P = 10 (and on held-out
@@ -315,7 +342,7 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
 
     // Pass 1: alignment angles and the Gram matrix.
     for &(y0, rows) in &bands {
-        let band = ds.read_band(y0, rows, plan.decoders, progress)?;
+        let band = read_band_for(ds, &sampling, (y0, rows), plan.decoders, progress)?;
         negative_clamped += band.negative_clamped;
         let npx = band.pixels();
         let bins_out = &mut pixel_bins[y0 * w..y0 * w + npx];
@@ -433,7 +460,7 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
             let band = match &kept {
                 Some(b) => b,
                 None => {
-                    read = ds.read_band(y0, rows, plan.decoders, progress)?;
+                    read = read_band_for(ds, &sampling, (y0, rows), plan.decoders, progress)?;
                     &read
                 }
             };
@@ -542,6 +569,7 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
             threshold: opts.threshold,
             centred: opts.centred,
             interpolation: sampling.method,
+            interpolation_space: sampling.space,
             input_encoding: ds.integer_encoding,
             lights: ds.len(),
             energy: pca.energy(),

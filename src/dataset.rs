@@ -81,6 +81,13 @@ impl Band {
     pub fn pixels(&self) -> usize {
         self.rows * self.width
     }
+
+    /// Replaces every value `v` by `f(v)` (e.g. encoding for interpolation).
+    pub fn map_in_place(&mut self, f: impl Fn(f32) -> f32 + Sync) {
+        self.images
+            .par_iter_mut()
+            .for_each(|img| img.iter_mut().for_each(|v| *v = f(*v)));
+    }
 }
 
 /// Where the lights sit relative to a hemisphere grid's cell centres.

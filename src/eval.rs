@@ -71,6 +71,8 @@ pub struct BuildOptions {
     pub projection: Projection,
     /// Coefficient storage.
     pub quantization: Quantization,
+    /// What the PCA variants interpolate between lights.
+    pub interpolation_space: crate::field::InterpolationSpace,
     /// Memory for decoded samples.
     pub memory_budget: usize,
 }
@@ -96,6 +98,7 @@ pub fn build(
                     Alignment::None
                 },
                 quantization: o.quantization,
+                interpolation_space: o.interpolation_space,
                 memory_budget: o.memory_budget,
                 ..Default::default()
             },

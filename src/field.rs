@@ -58,11 +58,48 @@ impl Interpolation {
     }
 }
 
-/// The linear map from a pixel's light samples to its reflection map.
+/// The values that are interpolated between lights.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum InterpolationSpace {
+    /// Linear radiance (right for data rendered or captured linearly).
+    #[default]
+    Linear,
+    /// The photographs' encoded values (the sRGB curve,
+    /// [`crate::color::encode_extended`]): samples are encoded, interpolated
+    /// and the cell values decoded back to linear. Measured on real 8-bit
+    /// dome captures: +1.5 to +3.6 dB held-out on 6 of 7; −4.8 dB on a set
+    /// rendered in linear light, hence a choice per dataset. Cells on a
+    /// light's centre are unchanged.
+    Encoded,
+}
+
+impl InterpolationSpace {
+    /// Name as used on the command line and in model files.
+    pub fn name(self) -> &'static str {
+        match self {
+            InterpolationSpace::Linear => "linear",
+            InterpolationSpace::Encoded => "encoded",
+        }
+    }
+
+    /// Parses [`InterpolationSpace::name`].
+    pub fn from_name(s: &str) -> Option<Self> {
+        match s {
+            "linear" => Some(InterpolationSpace::Linear),
+            "encoded" => Some(InterpolationSpace::Encoded),
+            _ => None,
+        }
+    }
+}
+
+/// The map from a pixel's light samples to its reflection map: linear in
+/// the samples, or in their encoded values ([`InterpolationSpace`]).
 #[derive(Debug, Clone, PartialEq)]
 pub struct CellSampling {
     /// The method used (never `Auto`).
     pub method: Interpolation,
+    /// What is interpolated: linear values, or encoded ones.
+    pub space: InterpolationSpace,
     /// Per cell, (light index, weight) pairs.
     pub rows: Vec<Vec<(u32, f32)>>,
     /// Per cell, whether a light lies within the lights' typical spacing.
@@ -112,10 +149,17 @@ impl CellSampling {
         };
         Ok(CellSampling {
             method,
+            space: InterpolationSpace::Linear,
             rows,
             covered,
             lights: lights.len(),
         })
+    }
+
+    /// This sampling interpolating in `space`.
+    pub fn in_space(mut self, space: InterpolationSpace) -> Self {
+        self.space = space;
+        self
     }
 
     /// Number of cells.
@@ -123,12 +167,35 @@ impl CellSampling {
         self.rows.len()
     }
 
-    /// Writes the reflection map of one colour plane: `out[cell] = Σ w·sample`,
-    /// where `sample(light)` gives the pixel's value under that light.
+    /// A linear sample as the values this sampling interpolates.
+    #[inline]
+    pub fn encode(&self, v: f32) -> f32 {
+        match self.space {
+            InterpolationSpace::Linear => v,
+            InterpolationSpace::Encoded => crate::color::encode_extended(v),
+        }
+    }
+
+    /// An interpolated value back to linear.
+    #[inline]
+    pub fn decode(&self, v: f32) -> f32 {
+        match self.space {
+            InterpolationSpace::Linear => v,
+            InterpolationSpace::Encoded => crate::color::decode_extended(v),
+        }
+    }
+
+    /// Writes the reflection map of one colour plane: `out[cell] = Σ w·sample`
+    /// (in the sampling's space: decode(Σ w·encode(sample))), where
+    /// `sample(light)` gives the pixel's linear value under that light.
     #[inline]
     pub fn apply(&self, sample: impl Fn(usize) -> f32, out: &mut [f32]) {
         for (o, row) in out.iter_mut().zip(&self.rows) {
-            *o = row.iter().map(|&(l, w)| w * sample(l as usize)).sum();
+            let v: f32 = row
+                .iter()
+                .map(|&(l, w)| w * self.encode(sample(l as usize)))
+                .sum();
+            *o = self.decode(v);
         }
     }
 }
@@ -415,5 +482,33 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn encoded_interpolation_leaves_lights_on_centres_and_interpolates_encoded_values() {
+        let g = HemisphereGrid::new(7, Projection::Equidistant).unwrap();
+        let lights = grid_lights(&g);
+        let s = CellSampling::new(&g, &lights, Interpolation::Auto)
+            .unwrap()
+            .in_space(InterpolationSpace::Encoded);
+        let samples: Vec<f32> = (0..lights.len()).map(|i| i as f32 * 0.01).collect();
+        let mut out = vec![0.0; g.len()];
+        s.apply(|l| samples[l], &mut out);
+        for (o, r) in out.iter().zip(&s.rows) {
+            assert!((o - samples[r[0].0 as usize]).abs() < 1e-5);
+        }
+        // Between two lights: the mean of the encoded values, decoded.
+        let two = CellSampling {
+            method: Interpolation::Rbf,
+            space: InterpolationSpace::Encoded,
+            rows: vec![vec![(0, 0.5), (1, 0.5)]],
+            covered: vec![true],
+            lights: 2,
+        };
+        let mut one = [0.0f32];
+        two.apply(|l| [0.01f32, 0.5][l], &mut one);
+        let e = 0.5 * (crate::color::encode_extended(0.01) + crate::color::encode_extended(0.5));
+        assert!((one[0] - crate::color::decode_extended(e)).abs() < 1e-6);
+        assert!(one[0] < 0.255, "below the linear mean");
     }
 }

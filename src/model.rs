@@ -16,7 +16,7 @@
 //! alignment, colour space, image size and how the maps were made.
 
 use crate::align::AngleBins;
-use crate::field::Interpolation;
+use crate::field::{Interpolation, InterpolationSpace};
 use crate::grid::{HemisphereGrid, Projection};
 use crate::imageio::Encoding;
 use crate::{Error, Result};
@@ -310,6 +310,8 @@ pub struct ModelInfo {
     pub centred: bool,
     /// How light samples were laid onto the cells.
     pub interpolation: Interpolation,
+    /// What was interpolated between lights (linear or encoded values).
+    pub interpolation_space: InterpolationSpace,
     /// Transfer function the 8/16-bit input images had (outputs may match it).
     pub input_encoding: Encoding,
     /// Number of input lights.
@@ -473,6 +475,7 @@ impl Model {
         put("threshold", i.threshold.to_string());
         put("centred", i.centred.to_string());
         put("interpolation", i.interpolation.name().into());
+        put("interpolation_space", i.interpolation_space.name().into());
         put("colour_space", "linear Rec.709/sRGB primaries".into());
         put(
             "input_encoding",
@@ -594,6 +597,16 @@ impl Model {
             Interpolation::from_name,
             path,
         )?;
+        // Optional: models written before it interpolated linear values.
+        let interpolation_space = match meta.get("interpolation_space") {
+            None => InterpolationSpace::Linear,
+            Some(v) => named(
+                v,
+                "interpolation_space",
+                InterpolationSpace::from_name,
+                path,
+            )?,
+        };
         let input_encoding = match get("input_encoding")? {
             "srgb" => Encoding::Srgb,
             "linear" => Encoding::Linear,
@@ -706,6 +719,7 @@ impl Model {
                 threshold,
                 centred,
                 interpolation,
+                interpolation_space,
                 input_encoding,
                 lights,
                 energy,
@@ -762,6 +776,7 @@ pub(crate) mod tests {
                 threshold: 0.5,
                 centred: true,
                 interpolation: Interpolation::Direct,
+                interpolation_space: InterpolationSpace::Linear,
                 input_encoding: Encoding::Srgb,
                 lights: n,
                 energy: vec![0.5, 0.3, 0.1, 0.05],

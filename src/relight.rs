@@ -454,6 +454,48 @@ impl Relighter {
     }
 }
 
+/// [`uncompressed`] when the maps are not linear in the images (encoded
+/// interpolation): each pixel's maps are made from its samples, in bands of
+/// rows within 1 GiB of decoded samples.
+fn uncompressed_per_pixel(
+    ds: &Dataset,
+    sampling: &CellSampling,
+    light: &LightMap,
+    progress: &dyn Progress,
+) -> Result<RgbImage> {
+    let plan = ds.band_plan(1 << 30)?;
+    let bands = ds.bands(&plan);
+    let w = ds.width;
+    let mut out = RgbImage::new(ds.width, ds.height);
+    progress.begin("reference (uncompressed)", (bands.len() * ds.len()) as u64);
+    for (y0, rows) in bands {
+        let mut band = ds.read_band(y0, rows, plan.decoders, progress)?;
+        band.map_in_place(|v| sampling.encode(v));
+        let npx = band.pixels();
+        out.pixels[y0 * w * 3..(y0 * w + npx) * 3]
+            .par_chunks_mut(3)
+            .enumerate()
+            .for_each(|(px, o)| {
+                for (c, oc) in o.iter_mut().enumerate() {
+                    let mut acc = 0.0f64;
+                    for (row, l) in sampling.rows.iter().zip(&light.cells) {
+                        if l[c] == 0.0 {
+                            continue;
+                        }
+                        let v: f32 = row
+                            .iter()
+                            .map(|&(i, wt)| wt * band.images[i as usize][px * 3 + c])
+                            .sum();
+                        acc += sampling.decode(v) as f64 * l[c];
+                    }
+                    *oc = acc as f32;
+                }
+            });
+    }
+    progress.end();
+    Ok(out)
+}
+
 /// The uncompressed relighting straight from a dataset (the paper's
 /// comparison image): C = Σ_cells R(cell)·Lmap(cell) with R from the same
 /// cell sampling as the model. Since R is linear in the images, this is a
@@ -470,6 +512,9 @@ pub fn uncompressed(
             ds.len(),
             sampling.lights
         )));
+    }
+    if sampling.space != crate::field::InterpolationSpace::Linear {
+        return uncompressed_per_pixel(ds, sampling, light, progress);
     }
     let mut weights = vec![[0.0f64; 3]; ds.len()];
     for (row, l) in sampling.rows.iter().zip(&light.cells) {
@@ -570,6 +615,7 @@ mod tests {
                 threshold: 0.5,
                 centred: true,
                 interpolation: Interpolation::Direct,
+                interpolation_space: crate::field::InterpolationSpace::Linear,
                 input_encoding: Encoding::Linear,
                 lights: n,
                 energy: vec![0.0; p],

@@ -334,6 +334,7 @@ pub fn fit(
             threshold: 0.0,
             centred: false,
             interpolation,
+            interpolation_space: crate::field::InterpolationSpace::Linear,
             input_encoding: ds.integer_encoding,
             lights: m,
             energy,

@@ -2180,3 +2180,65 @@ fn eval_reports_the_8_bit_held_out_psnr_of_8_bit_data() {
     let v = run(t.path(), &args).succeeds().json();
     assert!(v["rows"][0]["holdout"]["psnr_8bit_db"].is_null(), "{v}");
 }
+
+#[test]
+fn encoded_interpolation_is_recorded_and_matches_its_reference() {
+    let t = tempfile::tempdir().unwrap();
+    good_dataset(t.path());
+    let mut psnrs = Vec::new();
+    for space in ["linear", "encoded"] {
+        let out = format!("{space}.safetensors");
+        let r = run(
+            t.path(),
+            &[
+                "compress",
+                "D",
+                "-o",
+                &out,
+                "--grid",
+                "5",
+                "-p",
+                "21",
+                "--align",
+                "none",
+                "--quantize",
+                "f32",
+                "--interpolate-in",
+                space,
+            ],
+        );
+        r.succeeds();
+        let v = run(t.path(), &["info", &out, "--json"]).succeeds().json();
+        assert_eq!(v["interpolation_space"], space, "{v}");
+        // All components: the model gives back its own uncompressed relight.
+        let v = run(
+            t.path(),
+            &[
+                "relight",
+                &out,
+                "--sky",
+                "--reference",
+                "D",
+                "-o",
+                &format!("{space}.exr"),
+                "--reference-output",
+                &format!("{space}_ref.exr"),
+                "--json",
+            ],
+        )
+        .succeeds()
+        .json();
+        let p = v["frames"][0]["psnr_eq17_db"].as_f64().unwrap();
+        assert!(p > 60.0, "{space}: {p} dB against its own reference");
+        psnrs.push(std::fs::read(t.path().join(format!("{space}_ref.exr"))).unwrap());
+    }
+    assert!(
+        psnrs[0] != psnrs[1],
+        "encoded and linear interpolation gave the same reference"
+    );
+    compress_fails(
+        t.path(),
+        &["--interpolate-in", "gamma"],
+        &["--interpolate-in", "gamma"],
+    );
+}

@@ -78,6 +78,7 @@ pub fn model(w: usize, h: usize, p: usize, q: Quantization, aligned: bool) -> Mo
             threshold: 0.5,
             centred: true,
             interpolation: Interpolation::Direct,
+            interpolation_space: eigenlight::field::InterpolationSpace::Linear,
             input_encoding: Encoding::Linear,
             lights: n,
             energy: vec![0.0; p],

@@ -3,7 +3,7 @@
 use super::progress::Bars;
 use anyhow::{Context, Result, bail};
 use eigenlight::compress::{self as comp, CompressOptions};
-use eigenlight::field::Interpolation;
+use eigenlight::field::{Interpolation, InterpolationSpace};
 use eigenlight::grid::Projection;
 use eigenlight::model::{Alignment, Quantization};
 use serde_json::json;
@@ -45,6 +45,11 @@ pub struct Args {
     /// How lights become grid cells: auto, direct, nearest or rbf.
     #[arg(long, default_value = "auto")]
     pub interpolation: String,
+    /// What is interpolated between irregular lights: `linear` values, or
+    /// the images' `encoded` (sRGB) values, decoded to linear afterwards
+    /// (often better for 8-bit photographs; the model stays linear).
+    #[arg(long, default_value = "linear")]
+    pub interpolate_in: String,
     /// Memory for decoded samples held at once, in MiB (larger datasets are
     /// streamed in bands of rows, each image decoded once per band and pass).
     #[arg(long, default_value_t = 1024)]
@@ -84,6 +89,14 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
                 args.interpolation
             )
         })?,
+        interpolation_space: InterpolationSpace::from_name(&args.interpolate_in).with_context(
+            || {
+                format!(
+                    "unknown --interpolate-in {:?}: use linear or encoded",
+                    args.interpolate_in
+                )
+            },
+        )?,
         memory_budget: args.memory.max(1) << 20,
     };
     if args.angle_bins == 0 {
@@ -110,6 +123,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
             "q": i.q, "cells": model.covered.len(), "components": i.components,
             "alignment": i.alignment.name(), "centred": i.centred,
             "interpolation": i.interpolation.name(),
+            "interpolation_space": i.interpolation_space.name(),
             "quantization": model.coefficients.quantization().name(),
             "bytes_per_pixel": model.bytes_per_pixel(),
             "energy": i.energy, "energy_total": energy_total,

@@ -114,7 +114,8 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         .iter()
         .map(Relighter::new)
         .collect::<eigenlight::Result<Vec<_>>>()?;
-    let sampling = CellSampling::new(&grid, &ds.directions(), model.info.interpolation)?;
+    let sampling = CellSampling::new(&grid, &ds.directions(), model.info.interpolation)?
+        .in_space(model.info.interpolation_space);
     let p = model.info.components;
     let mut img = RgbImage::new(w, h);
     let mut rows = Vec::new();

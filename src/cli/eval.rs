@@ -5,6 +5,7 @@ use anyhow::{Context, Result, bail};
 use eigenlight::dataset::Dataset;
 use eigenlight::eval::{self, BuildOptions, Series, Variant};
 use eigenlight::field::CellSampling;
+use eigenlight::field::InterpolationSpace;
 use eigenlight::grid::{HemisphereGrid, Projection};
 use eigenlight::imageio::{self, Encoding, RgbImage};
 use eigenlight::light::{EnvFormat, LightMap};
@@ -56,6 +57,10 @@ pub struct Args {
     /// Report title.
     #[arg(long)]
     pub title: Option<String>,
+    /// What the PCA variants interpolate between irregular lights: linear
+    /// or encoded (sRGB) values (see `compress --interpolate-in`).
+    #[arg(long, default_value = "linear")]
+    pub interpolate_in: String,
     /// Memory for decoded samples, MiB.
     #[arg(long, default_value_t = 1024)]
     pub memory: usize,
@@ -203,6 +208,14 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         q: args.grid,
         projection: Projection::Equidistant,
         quantization,
+        interpolation_space: InterpolationSpace::from_name(&args.interpolate_in).with_context(
+            || {
+                format!(
+                    "unknown --interpolate-in {:?}: use linear or encoded",
+                    args.interpolate_in
+                )
+            },
+        )?,
         memory_budget: args.memory.max(1) << 20,
     };
 
@@ -211,7 +224,8 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         &grid,
         &ds.directions(),
         eigenlight::field::Interpolation::Auto,
-    )?;
+    )?
+    .in_space(opts.interpolation_space);
     let references: Vec<RgbImage> = envs
         .iter()
         .map(|e| uncompressed(&ds, &sampling, &e.map, &bars))

@@ -98,6 +98,7 @@ fn model_info(args: &Args, m: &Model) -> Result<()> {
             "threshold": i.threshold,
             "centred": i.centred,
             "interpolation": i.interpolation.name(),
+            "interpolation_space": i.interpolation_space.name(),
             "quantization": m.coefficients.quantization().name(),
             "lights": i.lights,
             "bytes_per_pixel": m.bytes_per_pixel(),
@@ -115,7 +116,10 @@ fn model_info(args: &Args, m: &Model) -> Result<()> {
         m.covered.len(),
         m.covered.iter().filter(|&&c| c).count(),
         i.lights,
-        i.interpolation.name()
+        match i.interpolation_space {
+            eigenlight::field::InterpolationSpace::Linear => i.interpolation.name().to_string(),
+            s => format!("{}, in {} values", i.interpolation.name(), s.name()),
+        }
     );
     println!(
         "components   P = {} {} ({}), {}",

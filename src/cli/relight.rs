@@ -398,7 +398,8 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
                     model.info.height
                 );
             }
-            let sampling = CellSampling::new(&grid, &ds.directions(), model.info.interpolation)?;
+            let sampling = CellSampling::new(&grid, &ds.directions(), model.info.interpolation)?
+                .in_space(model.info.interpolation_space);
             Some((ds, sampling))
         }
         None => None,
