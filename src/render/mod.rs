@@ -2,10 +2,11 @@
 //! datasets of test scenes, so every feature and test has real data without
 //! downloads.
 //!
-//! Two scenes are built in (see [`SceneKind`]): `spheres`, a few objects of
+//! Three scenes are built in (see [`SceneKind`]): `spheres`, a few objects of
 //! different materials on a checkered ground (after Figure 1 of Olsson et al.
-//! 2005), and `relief`, a bronze coin seen from straight above like a subject
-//! under an RTI dome.
+//! 2005), `relief`, a bronze coin seen from straight above like a subject
+//! under an RTI dome, and `tabletop`, objects on a table seen from straight
+//! above (hard cast shadows, a sharp highlight, a printed card).
 //!
 //! # How it is fast
 //!
@@ -15,14 +16,15 @@
 //! direction, BRDF parameters premultiplied by the path throughput and the
 //! sub-sample weight). [`Renderer::render`] then only evaluates, per vertex,
 //! BRDF × max(0, n·l) × visibility towards the light: a shadow ray against
-//! the objects for `spheres`; for `relief` a lookup in a shadow map that is
+//! the objects for `spheres` and `tabletop`; for `relief` a lookup in a shadow map that is
 //! made once per light by marching the height field along lines parallel to
 //! the light (exact to within one height-grid step, half a pixel).
 //!
 //! # Units and conventions
 //!
 //! Frame: right-handed, +z up (the sky's zenith for `spheres`, towards the
-//! camera for `relief`). A light is distant, given by the unit direction from
+//! camera for `relief` and `tabletop`, whose images have x to the right and
+//! y up). A light is distant, given by the unit direction from
 //! the scene towards it, and delivers irradiance 1 on a surface facing it: a
 //! white Lambertian surface facing the light shows 1/π. Lights with z ≤ 0 are
 //! below the captured hemisphere and give black.
@@ -35,6 +37,7 @@
 mod dual;
 mod relief;
 mod spheres;
+mod tabletop;
 
 use crate::imageio::RgbImage;
 use crate::vec3::Vec3;
@@ -42,6 +45,7 @@ use crate::{Error, Result};
 use rayon::prelude::*;
 use relief::ReliefScene;
 use spheres::SpheresScene;
+use tabletop::TabletopScene;
 
 /// Built-in scenes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -52,17 +56,24 @@ pub enum SceneKind {
     /// A bronze coin with an embossed rim, a star, rings, beads and lettering,
     /// seen from straight above with an orthographic camera (an RTI subject).
     Relief,
+    /// A glossy ball, a tall pillar, a tall block, a satin-steel disc and a
+    /// printed card on a matte table, seen from straight above with an
+    /// orthographic camera (an RTI subject with long hard cast shadows under
+    /// low lights and a sharp highlight).
+    Tabletop,
 }
 
 impl SceneKind {
     /// Every built-in scene, in a fixed order.
-    pub const ALL: [SceneKind; 2] = [SceneKind::Spheres, SceneKind::Relief];
+    pub const ALL: [SceneKind; 3] = [SceneKind::Spheres, SceneKind::Relief, SceneKind::Tabletop];
 
-    /// The scene's name as used on the command line (`spheres`, `relief`).
+    /// The scene's name as used on the command line (`spheres`, `relief`,
+    /// `tabletop`).
     pub fn name(self) -> &'static str {
         match self {
             SceneKind::Spheres => "spheres",
             SceneKind::Relief => "relief",
+            SceneKind::Tabletop => "tabletop",
         }
     }
 
@@ -185,6 +196,7 @@ trait Occluder: Sync {
 enum SceneData {
     Spheres(SpheresScene),
     Relief(ReliefScene),
+    Tabletop(TabletopScene),
 }
 
 /// A light prepared for evaluation: unit direction above the horizon and RGB weight.
@@ -237,10 +249,12 @@ impl Renderer {
         let data = match scene {
             SceneKind::Spheres => SceneData::Spheres(SpheresScene::new(width, height)),
             SceneKind::Relief => SceneData::Relief(ReliefScene::new(width, height)),
+            SceneKind::Tabletop => SceneData::Tabletop(TabletopScene::new(width, height)),
         };
         let (starts, vertices) = match &data {
             SceneData::Spheres(s) => trace_all(s, width, height),
             SceneData::Relief(s) => trace_all(s, width, height),
+            SceneData::Tabletop(s) => trace_all(s, width, height),
         };
         Ok(Renderer {
             kind: scene,
@@ -298,6 +312,7 @@ impl Renderer {
         match &self.scene {
             SceneData::Spheres(s) => self.shade_all(s, &prepared),
             SceneData::Relief(s) => self.shade_all(s, &prepared),
+            SceneData::Tabletop(s) => self.shade_all(s, &prepared),
         }
     }
 

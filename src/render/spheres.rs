@@ -17,14 +17,14 @@ use crate::vec3::Vec3;
 pub(super) const MAX_BOUNCES: usize = 3;
 
 /// Offset of secondary and shadow ray origins along the normal.
-const EPS: f64 = 1e-4;
+pub(super) const EPS: f64 = 1e-4;
 
 /// RGB triple.
-type Rgb = [f64; 3];
+pub(super) type Rgb = [f64; 3];
 
 /// What a surface is made of.
 #[derive(Debug, Clone, Copy)]
-enum Material {
+pub(super) enum Material {
     /// Lambertian.
     Diffuse(Rgb),
     /// Lambertian plus a normalized Blinn-Phong lobe.
@@ -39,11 +39,61 @@ enum Material {
 }
 
 /// The resolved BRDF at a hit point.
-struct Surface {
-    albedo: Rgb,
-    ks: Rgb,
-    exponent: f64,
-    mirror: Rgb,
+pub(super) struct Surface {
+    /// Diffuse albedo.
+    pub(super) albedo: Rgb,
+    /// Specular reflectance of the normalized Blinn-Phong lobe.
+    pub(super) ks: Rgb,
+    /// Its exponent (0: no lobe).
+    pub(super) exponent: f64,
+    /// Reflectance of the perfect mirror reflection.
+    pub(super) mirror: Rgb,
+}
+
+impl Surface {
+    /// A Lambertian surface.
+    fn plain(albedo: Rgb) -> Surface {
+        Surface {
+            albedo,
+            ks: [0.0; 3],
+            exponent: 0.0,
+            mirror: [0.0; 3],
+        }
+    }
+}
+
+impl Material {
+    /// The BRDF of the material where it has no texture: exact for
+    /// `Diffuse`, `Glossy` and `Metal`; the textured `Checks` and `Ground`
+    /// give their first (light) colour (their texture needs the hit point:
+    /// [`SpheresScene`]'s `surface`).
+    pub(super) fn untextured(self) -> Surface {
+        match self {
+            Material::Diffuse(a) => Surface::plain(a),
+            Material::Glossy {
+                albedo,
+                ks,
+                exponent,
+            } => Surface {
+                albedo,
+                ks,
+                exponent,
+                mirror: [0.0; 3],
+            },
+            Material::Metal {
+                mirror,
+                ks,
+                exponent,
+            } => Surface {
+                albedo: [0.0; 3],
+                ks,
+                exponent,
+                mirror,
+            },
+            Material::Checks { a, .. } => Surface::plain(a),
+            Material::Ground => Surface::plain(GROUND_LIGHT),
+        }
+    }
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -55,16 +105,36 @@ struct Sphere {
 
 /// A box rotated about +z.
 #[derive(Debug, Clone, Copy)]
-struct OrientedBox {
-    center: Vec3,
-    half: Vec3,
+pub(super) struct OrientedBox {
+    /// Centre.
+    pub(super) center: Vec3,
+    /// Half the extents along the box's own axes.
+    pub(super) half: Vec3,
     /// Cosine and sine of the rotation about +z.
     cos: f64,
     sin: f64,
-    material: Material,
+    /// What it is made of.
+    pub(super) material: Material,
 }
 
 impl OrientedBox {
+    /// The box of half extents `half` centred at `center`, turned by `angle`
+    /// radians about +z.
+    pub(super) fn new(center: Vec3, half: Vec3, angle: f64, material: Material) -> OrientedBox {
+        OrientedBox {
+            center,
+            half,
+            cos: angle.cos(),
+            sin: angle.sin(),
+            material,
+        }
+    }
+    /// Whether the world point (x, y, any z) lies inside the box's
+    /// footprint as seen from above.
+    pub(super) fn covers_xy(&self, x: f64, y: f64) -> bool {
+        let l = self.local_dir(Vec3::new(x - self.center.x, y - self.center.y, 0.0));
+        l.x.abs() <= self.half.x && l.y.abs() <= self.half.y
+    }
     fn local_dir(&self, v: Vec3) -> Vec3 {
         Vec3::new(
             self.cos * v.x + self.sin * v.y,
@@ -293,14 +363,12 @@ impl SpheresScene {
                 },
             ),
         ];
-        let angle: f64 = 30f64.to_radians();
-        let boxes = vec![OrientedBox {
-            center: Vec3::new(-1.5, 2.3, 0.55),
-            half: Vec3::new(0.5, 0.5, 0.55),
-            cos: angle.cos(),
-            sin: angle.sin(),
-            material: Material::Diffuse([0.75, 0.7, 0.55]),
-        }];
+        let boxes = vec![OrientedBox::new(
+            Vec3::new(-1.5, 2.3, 0.55),
+            Vec3::new(0.5, 0.5, 0.55),
+            30f64.to_radians(),
+            Material::Diffuse([0.75, 0.7, 0.55]),
+        )];
         let camera = Camera::new(width, height);
         SpheresScene {
             shadow_spheres: spheres
@@ -345,34 +413,11 @@ impl SpheresScene {
     /// unit vector from the object's centre (for textures); `dir` the
     /// incoming ray and `dist` the path length so far (for the ground filter).
     fn surface(&self, material: Material, p: Vec3, local: Vec3, dir: Vec3, dist: f64) -> Surface {
-        let plain = |albedo| Surface {
-            albedo,
-            ks: [0.0; 3],
-            exponent: 0.0,
-            mirror: [0.0; 3],
-        };
+        let plain = Surface::plain;
         match material {
-            Material::Diffuse(a) => plain(a),
-            Material::Glossy {
-                albedo,
-                ks,
-                exponent,
-            } => Surface {
-                albedo,
-                ks,
-                exponent,
-                mirror: [0.0; 3],
-            },
-            Material::Metal {
-                mirror,
-                ks,
-                exponent,
-            } => Surface {
-                albedo: [0.0; 3],
-                ks,
-                exponent,
-                mirror,
-            },
+            Material::Diffuse(_) | Material::Glossy { .. } | Material::Metal { .. } => {
+                material.untextured()
+            }
             Material::Checks { a, b, bands } => {
                 // Tilt the texture's pole so the checks read as on a sphere.
                 let (c, s) = (0.8f64, 0.6f64);
@@ -421,7 +466,7 @@ impl SpheresScene {
 
 /// The unit square wave (+1 on [0, 1), −1 on [1, 2), period 2) box-filtered
 /// over width `w` centred at `x`.
-fn filtered_square(x: f64, w: f64) -> f64 {
+pub(super) fn filtered_square(x: f64, w: f64) -> f64 {
     // Integral of the square wave: a triangle wave.
     let tri = |x: f64| {
         let f = (x * 0.5).rem_euclid(1.0);
@@ -485,21 +530,32 @@ impl super::Occluder for SpheresScene {
     }
     #[inline]
     fn occluded(&self, &light: &Vec3, v: &Vertex) -> bool {
-        let o = super::to_vec(v.pos) + super::to_vec(v.normal) * EPS;
-        // The ray o + t·l (t > 0) meets the sphere iff the centre lies ahead
-        // and within one radius of the ray's line.
-        self.shadow_spheres.iter().any(|&(c, r2)| {
-            let oc = c - o;
-            let b = oc.dot(light);
-            b > 0.0 && oc.dot(oc) - b * b < r2
-        }) || self.boxes.iter().any(|b| {
-            // Bounding sphere first: most shadow rays miss the box by far.
-            let oc = b.center - o;
-            let t = oc.dot(light);
-            let r2 = b.half.dot(b.half);
-            (t > 0.0 || oc.dot(oc) <= r2)
-                && oc.dot(oc) - t * t <= r2
-                && b.hit(o, light, 0.0).is_some()
-        })
+        shadow_ray_blocked(&self.shadow_spheres, &self.boxes, v, light)
     }
+}
+
+/// Whether the shadow ray from vertex `v` (its position moved [`EPS`] along
+/// its normal) towards the unit direction `light` meets one of `spheres`
+/// (centres and squared radii) or `boxes`.
+#[inline]
+pub(super) fn shadow_ray_blocked(
+    spheres: &[(Vec3, f64)],
+    boxes: &[OrientedBox],
+    v: &Vertex,
+    light: Vec3,
+) -> bool {
+    let o = super::to_vec(v.pos) + super::to_vec(v.normal) * EPS;
+    // The ray o + t·l (t > 0) meets the sphere iff the centre lies ahead
+    // and within one radius of the ray's line.
+    spheres.iter().any(|&(c, r2)| {
+        let oc = c - o;
+        let b = oc.dot(light);
+        b > 0.0 && oc.dot(oc) - b * b < r2
+    }) || boxes.iter().any(|b| {
+        // Bounding sphere first: most shadow rays miss the box by far.
+        let oc = b.center - o;
+        let t = oc.dot(light);
+        let r2 = b.half.dot(b.half);
+        (t > 0.0 || oc.dot(oc) <= r2) && oc.dot(oc) - t * t <= r2 && b.hit(o, light, 0.0).is_some()
+    })
 }

@@ -211,3 +211,113 @@ fn spheres_scene_is_in_frame() {
         );
     }
 }
+
+/// The tabletop renderer at `w`×`h` and its scene.
+fn tabletop(w: usize, h: usize) -> Renderer {
+    Renderer::new(SceneKind::Tabletop, w, h).unwrap()
+}
+
+/// Whether pixel `p` of `r` shows only the table (every sub-sample on z = 0).
+fn on_table(r: &Renderer, p: usize) -> bool {
+    let verts = &r.vertices[r.starts[p]..r.starts[p + 1]];
+    verts.len() == 4
+        && verts
+            .iter()
+            .all(|v| v.normal == [0.0, 0.0, 1.0] && v.pos[2] == 0.0)
+}
+
+#[test]
+fn tabletop_table_is_lambertian() {
+    let r = tabletop(W, H);
+    // The top-right corner is bare table, right of every object.
+    let top = px(&r.render([0.0, 0.0, 1.0]), W - 1, 0);
+    let low = px(&r.render(dir(10.0, 0.0)), W - 1, 0);
+    for k in 0..3 {
+        let want = (tabletop::TABLE_ALBEDO[k] * FRAC_1_PI) as f32;
+        assert!((top[k] - want).abs() < 1e-6, "{top:?}");
+        let want = want * 10f32.to_radians().sin();
+        assert!((low[k] - want).abs() < 1e-6, "{low:?}");
+    }
+}
+
+#[test]
+fn tabletop_low_light_casts_long_hard_shadows() {
+    let r = tabletop(W, H);
+    let SceneData::Tabletop(scene) = &r.scene else {
+        unreachable!()
+    };
+    let top = r.render([0.0, 0.0, 1.0]);
+    let at = |img: &RgbImage, x: f64, y: f64| {
+        let (i, j) = scene.pixel_of(x, y);
+        lum(px(img, i, j))
+    };
+    // The pillar stands at (0.3, 0.55), 0.75 high. A light from +x (image
+    // right) at 10° throws its shadow to the left, 4 units long; one from +y
+    // (image up) throws it downwards.
+    let from_right = r.render(dir(10.0, 0.0));
+    assert_eq!(at(&from_right, 0.05, 0.55), 0.0);
+    assert_eq!(at(&from_right, -1.2, 0.55), 0.0);
+    assert!(at(&from_right, 0.55, 0.55) > 0.02);
+    let from_top = r.render(dir(10.0, 90.0));
+    assert_eq!(at(&from_top, 0.3, 0.3), 0.0);
+    assert!(at(&from_top, 0.3, 0.8) > 0.02);
+    for (x, y) in [(0.05, 0.55), (0.55, 0.55), (0.3, 0.3), (0.3, 0.8)] {
+        assert!(at(&top, x, y) > 0.3, "({x}, {y}) unlit from above");
+    }
+    // Over the whole image: many table pixels lit from the zenith are in
+    // full shadow under the low light, far fewer under a high one.
+    let shadowed = |img: &RgbImage| {
+        (0..W * H)
+            .filter(|&p| {
+                on_table(&r, p)
+                    && lum(px(&top, p % W, p / W)) > 0.3
+                    && lum(px(img, p % W, p / W)) == 0.0
+            })
+            .count()
+    };
+    let (low, high) = (shadowed(&from_right), shadowed(&r.render(dir(70.0, 0.0))));
+    assert!(low >= W * H / 5, "{low} shadowed table pixels at 10°");
+    assert!(high >= 5 && high * 4 < low, "{high} at 70°, {low} at 10°");
+}
+
+#[test]
+fn tabletop_glossy_ball_has_a_sharp_highlight_where_the_light_mirrors() {
+    let (w, h) = (80, 60);
+    let r = tabletop(w, h);
+    let SceneData::Tabletop(scene) = &r.scene else {
+        unreachable!()
+    };
+    let (bx, by, br) = tabletop::BALL;
+    for (elevation, azimuth) in [(40.0, 200.0), (60.0, 30.0), (25.0, 290.0)] {
+        let l = dir(elevation, azimuth);
+        let img = r.render(l);
+        let (mut ball_max, mut ball_at, mut table_max) = (0.0f32, 0, 0.0f32);
+        for p in 0..w * h {
+            let verts = &r.vertices[r.starts[p]..r.starts[p + 1]];
+            let v = lum(px(&img, p % w, p / w));
+            if on_table(&r, p) {
+                table_max = table_max.max(v);
+            } else if verts
+                .iter()
+                .all(|v| (v.pos[0] as f64 - bx).hypot(v.pos[1] as f64 - by) < br)
+                && v > ball_max
+            {
+                (ball_max, ball_at) = (v, p);
+            }
+        }
+        assert!(
+            ball_max > 5.0 * table_max,
+            "{elevation}° {azimuth}°: ball {ball_max}, table {table_max}"
+        );
+        // The brightest ball pixel sits where the normal halves the light
+        // and the view (+z): r·h projected, within a pixel and a half.
+        let half = (Vec3::from_array(l) + Vec3::new(0.0, 0.0, 1.0)).normalized();
+        let want = scene.pixel_of(bx + br * half.x, by + br * half.y);
+        let got = (ball_at % w, ball_at / w);
+        let d = (got.0 as f64 - want.0 as f64).hypot(got.1 as f64 - want.1 as f64);
+        assert!(
+            d <= 1.5,
+            "{elevation}° {azimuth}°: highlight at {got:?}, want {want:?}"
+        );
+    }
+}
