@@ -815,7 +815,28 @@ fn check_image(path: &Path, image: &RgbImage) -> Result<()> {
 /// values become 0 in integer outputs. Errors: unknown extension (names it,
 /// lists the supported ones), I/O.
 pub fn write_rgb(path: &Path, image: &RgbImage, opts: &WriteOptions) -> Result<()> {
+    write_rgb_with_quality(path, image, opts, JPEG_QUALITY)
+}
+
+/// The JPEG quality of [`write_rgb`].
+pub const JPEG_QUALITY: u8 = 95;
+
+/// [`write_rgb`] with JPEG quality `jpeg_quality` (1–100; the other formats
+/// ignore it). Errors: as [`write_rgb`], and [`Error::Invalid`] for a quality
+/// outside 1–100.
+pub fn write_rgb_with_quality(
+    path: &Path,
+    image: &RgbImage,
+    opts: &WriteOptions,
+    jpeg_quality: u8,
+) -> Result<()> {
     let format = format_of(path)?;
+    if !(1..=100).contains(&jpeg_quality) {
+        return Err(Error::Invalid(format!(
+            "cannot write {}: JPEG quality {jpeg_quality} is out of range (1 to 100)",
+            path.display()
+        )));
+    }
     check_image(path, image)?;
     match format {
         Format::Exr => write_exr_with(path, image, exr::compression::Compression::ZIP16, false),
@@ -837,7 +858,7 @@ pub fn write_rgb(path: &Path, image: &RgbImage, opts: &WriteOptions) -> Result<(
         Format::Jpeg => {
             let data = quantize8(image, opts);
             crate::atomic::write_atomic(path, |w| {
-                image::codecs::jpeg::JpegEncoder::new_with_quality(w, 95)
+                image::codecs::jpeg::JpegEncoder::new_with_quality(w, jpeg_quality)
                     .write_image(
                         &data,
                         dim32(path, image.width)?,

@@ -24,6 +24,7 @@ pub mod basis;
 pub mod color;
 pub mod compress;
 pub mod dataset;
+pub mod dome;
 pub mod error;
 pub mod eval;
 pub mod field;

@@ -2125,3 +2125,347 @@ fn auto_exposure_over_a_time_lapse_keeps_noon_in_range() {
         }
     }
 }
+
+// ---------------------------------------------------------------------------
+// Issue 12: the dome protocol — `rings:` light layouts, 8-bit datasets and
+// the tabletop scene.
+
+/// The 49-light dome of a public synthetic RTI benchmark.
+const BENCHMARK_RINGS: &str = "rings:10x18,30x12,50x10,70x8,90x1";
+
+/// The directions of `rings` (elevation in degrees, count) as the CLI's
+/// `--lights rings:` documents them, with `shift` extra steps (½ for `@half`).
+fn ring_layout(rings: &[(f64, usize)], shift: f64) -> Vec<[f64; 3]> {
+    let mut out = Vec::new();
+    for (k, &(e, n)) in rings.iter().enumerate() {
+        for j in 0..n {
+            let a = (360.0 * (j as f64 + 0.5 * (k % 2) as f64 + shift) / n as f64).to_radians();
+            let e = e.to_radians();
+            out.push([e.cos() * a.cos(), e.cos() * a.sin(), e.sin()]);
+        }
+    }
+    out
+}
+
+/// The lines of `D/lights.lp` after the count: (name, direction).
+fn lp_lights(path: &Path) -> Vec<(String, [f64; 3])> {
+    let text = std::fs::read_to_string(path).unwrap();
+    let mut lines = text.lines();
+    let n: usize = lines.next().unwrap().trim().parse().unwrap();
+    let lights: Vec<(String, [f64; 3])> = lines
+        .map(|l| {
+            let f: Vec<&str> = l.split_whitespace().collect();
+            let v = |i: usize| f[i].parse::<f64>().unwrap();
+            (f[0].to_string(), [v(1), v(2), v(3)])
+        })
+        .collect();
+    assert_eq!(lights.len(), n, "{text}");
+    lights
+}
+
+/// A safetensors file's `__metadata__` entry `key`.
+fn model_metadata(path: &Path, key: &str) -> String {
+    let b = std::fs::read(path).unwrap();
+    let n = u64::from_le_bytes(b[..8].try_into().unwrap()) as usize;
+    let header: serde_json::Value = serde_json::from_slice(&b[8..8 + n]).unwrap();
+    header["__metadata__"][key]
+        .as_str()
+        .unwrap_or_else(|| panic!("no {key} in {header}"))
+        .to_string()
+}
+
+/// `render-olat --scene tabletop` of `lights` at 64×48 as JPEG into `dir/name`.
+fn render_tabletop_jpeg(dir: &Path, name: &str, lights: &str) {
+    run(
+        dir,
+        &[
+            "render-olat",
+            "--scene",
+            "tabletop",
+            "--size",
+            "64x48",
+            "--lights",
+            lights,
+            "--format",
+            "jpg",
+            "-o",
+            name,
+            "--quiet",
+        ],
+    )
+    .succeeds();
+}
+
+/// Mean absolute difference of two 8-bit pictures of the same size, in codes.
+fn mean_abs_8bit(a: &Path, b: &Path) -> f64 {
+    let (a, b) = (
+        image::open(a).unwrap().to_rgb8(),
+        image::open(b).unwrap().to_rgb8(),
+    );
+    assert_eq!(a.dimensions(), b.dimensions());
+    let sum: f64 = a
+        .as_raw()
+        .iter()
+        .zip(b.as_raw())
+        .map(|(&x, &y)| (x as f64 - y as f64).abs())
+        .sum();
+    sum / a.as_raw().len() as f64
+}
+
+#[test]
+fn dome_protocol_renders_jpeg_rings_that_compress_and_relight() {
+    let t = tempfile::tempdir().unwrap();
+    render_tabletop_jpeg(t.path(), "D", BENCHMARK_RINGS);
+    let d = t.path().join("D");
+    let mut want: BTreeSet<String> = (0..49).map(|i| format!("olat_{i:03}.jpg")).collect();
+    want.insert("lights.lp".into());
+    assert_eq!(names(&d), want);
+    // The light file holds the ring layout, ring by ring.
+    let lights = lp_lights(&d.join("lights.lp"));
+    let layout = ring_layout(
+        &[(10.0, 18), (30.0, 12), (50.0, 10), (70.0, 8), (90.0, 1)],
+        0.0,
+    );
+    assert_eq!(lights.len(), 49);
+    for (i, ((name, got), want)) in lights.iter().zip(&layout).enumerate() {
+        assert_eq!(name, &format!("olat_{i:03}.jpg"));
+        for k in 0..3 {
+            assert!(
+                (got[k] - want[k]).abs() < 1e-8,
+                "light {i}: {got:?} vs {want:?}"
+            );
+        }
+        let bytes = std::fs::read(d.join(name)).unwrap();
+        assert_eq!(&bytes[..3], &[0xFF, 0xD8, 0xFF], "{name} is not a JPEG");
+    }
+    let v = run(t.path(), &["info", "D", "--json"]).succeeds().json();
+    assert_eq!(v["images"], 49, "{v}");
+    assert_eq!(v["formats"], serde_json::json!(["JPEG"]), "{v}");
+    assert_eq!(
+        (v["width"].as_u64(), v["height"].as_u64()),
+        (Some(64), Some(48))
+    );
+
+    // The held-out set: 20 lights between the rings.
+    render_tabletop_jpeg(t.path(), "H", "rings:20x8,40x4,60x4,80x4@half");
+    let held = lp_lights(&t.path().join("H/lights.lp"));
+    let layout = ring_layout(&[(20.0, 8), (40.0, 4), (60.0, 4), (80.0, 4)], 0.5);
+    assert_eq!(held.len(), 20);
+    for ((_, got), want) in held.iter().zip(&layout) {
+        assert!(
+            (0..3).all(|k| (got[k] - want[k]).abs() < 1e-8),
+            "{got:?} vs {want:?}"
+        );
+    }
+
+    // Compress: the images are read back as sRGB, and the model says so.
+    // 49 components span the interpolated maps of 49 lights: the model
+    // loses nothing the interpolation kept (P = 25 costs this scene's hard
+    // shadows about 6 codes of mean error at an input light).
+    let c = run(
+        t.path(),
+        &[
+            "compress",
+            "D",
+            "-o",
+            "m.safetensors",
+            "-p",
+            "49",
+            "--align",
+            "none",
+            "--json",
+        ],
+    )
+    .succeeds()
+    .json();
+    assert_eq!(c["lights"], 49, "{c}");
+    assert_eq!(
+        model_metadata(&t.path().join("m.safetensors"), "input_encoding"),
+        "srgb"
+    );
+    no_temp_files(t.path());
+
+    // Relit at an input light (50°, on +x) the PNG is close to the JPEG in
+    // the same encoding (measured: 1.2 codes of mean error); at a held-out
+    // light (40°, on −y) interpolation blends the neighbours' hard shadows
+    // (7.0); a different light's image is far off (53).
+    let relight = |dir: [f64; 3], out: &str| {
+        let l = format!("{},{},{}", dir[0], dir[1], dir[2]);
+        run(
+            t.path(),
+            &["relight", "m.safetensors", "--light", &l, "-o", out, "-q"],
+        )
+        .succeeds();
+        t.path().join(out)
+    };
+    let fit = relight(lights[30].1, "fit.png");
+    let fit_err = mean_abs_8bit(&fit, &d.join("olat_030.jpg"));
+    let other_err = mean_abs_8bit(&fit, &d.join("olat_009.jpg"));
+    let held_png = relight(held[10].1, "held.png");
+    let held_err = mean_abs_8bit(&held_png, &t.path().join("H/olat_010.jpg"));
+    assert!(fit_err < 2.5, "fit light: mean error {fit_err} codes");
+    assert!(
+        held_err < 12.0,
+        "held-out light: mean error {held_err} codes"
+    );
+    assert!(other_err > 4.0 * fit_err, "{other_err} vs {fit_err}");
+}
+
+#[test]
+fn dome_protocol_png_tif_and_jpeg_quality() {
+    let t = tempfile::tempdir().unwrap();
+    for (format, ext, name) in [
+        ("png", "png", "PNG"),
+        ("tif", "tif", "TIFF"),
+        ("jpeg", "jpg", "JPEG"),
+    ] {
+        render(t.path(), format, "16x12", "rings:45x3,90x1", format);
+        let d = t.path().join(format);
+        assert!(
+            d.join(format!("olat_003.{ext}")).is_file(),
+            "{:?}",
+            names(&d)
+        );
+        let v = run(t.path(), &["info", format, "--json"]).succeeds().json();
+        assert_eq!(v["formats"], serde_json::json!([name]), "{v}");
+        assert_eq!(v["images"], 4, "{v}");
+    }
+    // 8-bit values are the sRGB encoding of the linear render, clipped: the
+    // PNG decodes to the EXR within half a code.
+    render(t.path(), "exr", "16x12", "rings:45x3,90x1", "exr");
+    let png = image::open(t.path().join("png/olat_001.png"))
+        .unwrap()
+        .to_rgb8();
+    let linear = eigenlight::imageio::read_rgb(
+        &t.path().join("exr/olat_001.exr"),
+        eigenlight::imageio::Encoding::Linear,
+    )
+    .unwrap();
+    for (&code, &v) in png.as_raw().iter().zip(&linear.pixels) {
+        let want = eigenlight::imageio::display_value(v, &Default::default()) * 255.0;
+        assert!(
+            (code as f32 - want).abs() <= 0.5 + 1e-3,
+            "{code} vs {want} ({v})"
+        );
+    }
+    // --quality: lower gives smaller files; the default is 92.
+    let size = |q: Option<&str>, out: &str| {
+        let mut args = vec![
+            "render-olat",
+            "--size",
+            "64x48",
+            "--lights",
+            "rings:90x1",
+            "--format",
+            "jpg",
+            "-o",
+            out,
+            "-q",
+        ];
+        if let Some(q) = q {
+            args.extend(["--quality", q]);
+        }
+        run(t.path(), &args).succeeds();
+        std::fs::metadata(t.path().join(out).join("olat_000.jpg"))
+            .unwrap()
+            .len()
+    };
+    let (q30, q92, default, q100) = (
+        size(Some("30"), "q30"),
+        size(Some("92"), "q92"),
+        size(None, "qd"),
+        size(Some("100"), "q100"),
+    );
+    assert!(q30 < q92 && q92 < q100, "{q30} {q92} {q100}");
+    assert_eq!(default, q92);
+    no_temp_files(t.path());
+}
+
+#[test]
+fn dome_protocol_bad_rings_and_quality_are_refused() {
+    let t = tempfile::tempdir().unwrap();
+    let specs: [(&str, &str); 9] = [
+        ("rings:", "no rings"),
+        ("rings:10", "not ExN"),
+        ("rings:0x5", "elevation 0"),
+        ("rings:95x3", "elevation 95"),
+        ("rings:90x2", "zenith"),
+        ("rings:10x0", "count \"0\""),
+        ("rings:nanx3", "elevation \"nan\""),
+        ("rings:10x5000,20x5001", "more than 10000"),
+        ("rings:10x3@third", "@third"),
+    ];
+    for (spec, why) in specs {
+        let r = run(
+            t.path(),
+            &["render-olat", "-o", "X", "--size", "8x6", "--lights", spec],
+        );
+        r.fails_with(&[&format!("{spec:?}"), why, "--lights", "e.g. rings:10x18"]);
+        assert!(
+            !t.path().join("X").exists(),
+            "{spec} created X\n{}",
+            r.dump()
+        );
+    }
+    let cases: [(&[&str], &[&str]); 5] = [
+        (
+            &["--quality", "0", "--format", "jpg"],
+            &["--quality", "\"0\"", "1 to 100"],
+        ),
+        (
+            &["--quality", "101", "--format", "jpg"],
+            &["--quality", "\"101\"", "1 to 100"],
+        ),
+        (
+            &["--quality", "high", "--format", "jpg"],
+            &["--quality", "\"high\""],
+        ),
+        (
+            &["--quality", "50", "--format", "exr"],
+            &["--quality 50", "--format exr"],
+        ),
+        (&["--quality", "50"], &["--quality 50", "--format exr"]),
+    ];
+    for (extra, needles) in cases {
+        let mut args = vec![
+            "render-olat",
+            "-o",
+            "X",
+            "--size",
+            "8x6",
+            "--lights",
+            "rings:30x3",
+        ];
+        args.extend_from_slice(extra);
+        let r = run(t.path(), &args);
+        r.fails_with(needles);
+        assert!(
+            !t.path().join("X").exists(),
+            "{extra:?} created X\n{}",
+            r.dump()
+        );
+    }
+    // With --light-map, --quality needs a .jpg output.
+    std::fs::write(t.path().join("l.txt"), "0 0 1 1\n").unwrap();
+    let one = |out: &str| {
+        run(
+            t.path(),
+            &[
+                "render-olat",
+                "--size",
+                "8x6",
+                "--light-map",
+                "l.txt",
+                "--quality",
+                "60",
+                "-o",
+                out,
+            ],
+        )
+    };
+    one("one.exr").fails_with(&["--quality 60", "one.exr"]);
+    assert!(!t.path().join("one.exr").exists());
+    one("one.jpg").succeeds();
+    assert!(t.path().join("one.jpg").is_file());
+    no_temp_files(t.path());
+}

@@ -15,8 +15,10 @@ pub struct Args {
     /// the output image file (.exr, .hdr, .pfm, .png, ...).
     #[arg(short, long)]
     pub output: PathBuf,
-    /// Built-in scene: `spheres` (objects on a checkered plane) or `relief`
-    /// (a coin seen from above, RTI-like).
+    /// Built-in scene: `spheres` (objects on a checkered plane), `relief`
+    /// (a coin seen from above, RTI-like) or `tabletop` (objects on a table
+    /// seen from above: hard cast shadows, a glossy ball, a steel disc, a
+    /// printed card).
     #[arg(long, default_value = "spheres")]
     pub scene: String,
     /// Image size.
@@ -24,20 +26,46 @@ pub struct Args {
     pub size: (usize, usize),
     /// Lights: `grid:Q` (one per cell centre of the Q×Q equidistant grid;
     /// `grid:Q:equal-area` for that projection), `dome:N` (N lights in rings,
-    /// like an RTI dome), or a .lp file whose directions to use.
+    /// like an RTI dome), `rings:E1xN1,E2xN2,...` (rings of N lights at
+    /// elevation E degrees, light j of ring k at azimuth
+    /// 360°·(j + ½·(k mod 2))/N from +x towards +y; `@half` at the end turns
+    /// every ring by another half step; e.g. the RTI benchmark's
+    /// `rings:10x18,30x12,50x10,70x8,90x1` and its held-out
+    /// `rings:20x8,40x4,60x4,80x4@half`), or a .lp file whose directions to use.
     #[arg(long, default_value = "grid:21")]
     pub lights: String,
-    /// Image format of the dataset: exr (f32), hdr (RGBE) or pfm.
+    /// Image format of the dataset: exr (f32), hdr (RGBE), pfm (linear), or
+    /// png, jpg (8-bit) or tif (16-bit): sRGB-encoded with exposure 0,
+    /// clipped at 1, as a camera would store them.
     #[arg(long, default_value = "exr")]
     pub format: String,
+    /// JPEG quality, 1 to 100: only with --format jpg (default 92) or a .jpg
+    /// output of --light-map (default 95, as every JPEG eigenlight writes).
+    #[arg(long, value_name = "Q", value_parser = parse_quality)]
+    pub quality: Option<u8>,
     /// Render one image under a weighted set of lights instead: a text file
     /// with one light a line, `x y z r g b` (or `x y z w`).
     #[arg(long)]
     pub light_map: Option<PathBuf>,
 }
 
+/// JPEG quality of a dataset when `--quality` is not given.
+pub const DEFAULT_QUALITY: u8 = 92;
+
+/// A `--quality` value: a whole number from 1 to 100.
+fn parse_quality(s: &str) -> Result<u8, String> {
+    s.trim()
+        .parse::<u8>()
+        .ok()
+        .filter(|q| (1..=100).contains(q))
+        .ok_or_else(|| format!("JPEG quality {s:?} is not a whole number from 1 to 100, e.g. 92"))
+}
+
 /// Light directions from a `--lights` spec.
 pub fn light_directions(spec: &str) -> Result<Vec<[f64; 3]>> {
+    if spec.trim_start().starts_with("rings:") {
+        return eigenlight::dome::ring_directions(spec).context("--lights");
+    }
     if let Some(rest) = spec.strip_prefix("grid:") {
         let (q, proj) = match rest.split_once(':') {
             Some((q, p)) => (
@@ -74,12 +102,14 @@ pub fn light_directions(spec: &str) -> Result<Vec<[f64; 3]>> {
         let f = lp::read_lp(path, lp::BelowHorizon::Error)?;
         return Ok(f.lights.iter().map(|l| l.direction).collect());
     }
-    bail!("--lights {spec:?}: use grid:Q, dome:N or a .lp file")
+    bail!("--lights {spec:?}: use grid:Q, dome:N, rings:ExN,... or a .lp file")
 }
 
 /// Renders `scene` under each of `lights` into `dir` (images `olat_NNN.ext`,
 /// then `lights.lp`, written last so an interrupted run leaves no dataset
-/// that looks whole). Returns the light file's path.
+/// that looks whole). 8/16-bit formats are written sRGB-encoded with
+/// exposure 0 and clipping (`WriteOptions::default()`), JPEG at quality
+/// [`DEFAULT_QUALITY`]. Returns the light file's path.
 pub fn render_dataset(
     scene: SceneKind,
     w: usize,
@@ -87,6 +117,19 @@ pub fn render_dataset(
     lights: &[[f64; 3]],
     dir: &Path,
     ext: &str,
+    bars: &dyn Progress,
+) -> Result<PathBuf> {
+    render_dataset_with_quality(scene, (w, h), lights, dir, ext, DEFAULT_QUALITY, bars)
+}
+
+/// [`render_dataset`] at image size (w, h) with JPEG quality `jpeg_quality`.
+pub fn render_dataset_with_quality(
+    scene: SceneKind,
+    (w, h): (usize, usize),
+    lights: &[[f64; 3]],
+    dir: &Path,
+    ext: &str,
+    jpeg_quality: u8,
     bars: &dyn Progress,
 ) -> Result<PathBuf> {
     let lp_path = dir.join("lights.lp");
@@ -100,7 +143,12 @@ pub fn render_dataset(
     bars.begin("rendering lights", lights.len() as u64);
     for (name, &d) in names.iter().zip(lights) {
         let img = renderer.render(d);
-        imageio::write_rgb(&dir.join(name), &img, &WriteOptions::default())?;
+        imageio::write_rgb_with_quality(
+            &dir.join(name),
+            &img,
+            &WriteOptions::default(),
+            jpeg_quality,
+        )?;
         bars.advance(1);
     }
     bars.end();
@@ -126,9 +174,23 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
                 args.output.display()
             );
         }
+        let format = Format::from_path(&args.output);
+        if let Some(q) = args.quality
+            && format != Some(Format::Jpeg)
+        {
+            bail!(
+                "--quality {q} applies to JPEG only, and {} is not a .jpg: drop --quality",
+                args.output.display()
+            );
+        }
         let renderer = Renderer::new(scene, w, h)?;
         let img = renderer.render_weighted(&lights);
-        imageio::write_rgb(&args.output, &img, &WriteOptions::default())?;
+        imageio::write_rgb_with_quality(
+            &args.output,
+            &img,
+            &WriteOptions::default(),
+            args.quality.unwrap_or(imageio::JPEG_QUALITY),
+        )?;
         if !quiet {
             eprintln!(
                 "wrote {} ({} lights, {w}×{h})",
@@ -138,12 +200,26 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         }
         return Ok(());
     }
-    let ext = match args.format.as_str() {
+    let ext = match args.format.to_ascii_lowercase().as_str() {
         "exr" => "exr",
         "hdr" => "hdr",
         "pfm" => "pfm",
-        f => bail!("unknown --format {f:?}: use exr, hdr or pfm"),
+        "png" => "png",
+        "jpg" | "jpeg" => "jpg",
+        "tif" | "tiff" => "tif",
+        _ => bail!(
+            "unknown --format {:?}: use exr, hdr, pfm, png, jpg or tif",
+            args.format
+        ),
     };
+    if let Some(q) = args.quality
+        && ext != "jpg"
+    {
+        bail!(
+            "--quality {q} applies to JPEG only, not --format {}: drop --quality or use --format jpg",
+            args.format
+        );
+    }
     let lights = light_directions(&args.lights)?;
     if let Some(i) = lights.iter().position(|d| d[2] < 0.0) {
         bail!(
@@ -170,7 +246,8 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         );
     }
     let started = std::time::Instant::now();
-    render_dataset(scene, w, h, &lights, dir, ext, &Bars::new(quiet))?;
+    let quality = args.quality.unwrap_or(DEFAULT_QUALITY);
+    render_dataset_with_quality(scene, (w, h), &lights, dir, ext, quality, &Bars::new(quiet))?;
     if !quiet {
         eprintln!(
             "wrote {} lights of scene {} at {w}×{h} to {} in {:.1} s",
