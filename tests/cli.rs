@@ -2241,6 +2241,7 @@ fn encoded_interpolation_is_recorded_and_matches_its_reference() {
         &["--interpolate-in", "gamma"],
         &["--interpolate-in", "gamma"],
     );
+}
 
 // ---------------------------------------------------------------------------
 // Issue 12: the dome protocol — `rings:` light layouts, 8-bit datasets and
