@@ -5,7 +5,8 @@
 #
 # Renders the built-in data (the spheres scene at the defaults: 349 lights on
 # the Q = 21 grid, 320×240; and a relief coin under an RTI-like dome of 50
-# lights), then runs `eigenlight eval` on each. About 5 minutes on 2 cores.
+# lights), and the RTI dome protocol on the relief coin and the tabletop
+# scene, then runs `eigenlight eval` on each. About 10 minutes on 2 cores.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 cargo build --release --quiet
@@ -14,11 +15,26 @@ T=$(mktemp -d)
 trap 'rm -rf "$T"' EXIT
 "$B" render-olat -o "$T/spheres" -q
 "$B" render-olat -o "$T/coin" --scene relief --lights dome:50 -q
+# The RTI dome protocol (a public synthetic benchmark's layout): 49 fit
+# lights in rings, 20 held-out lights between them, 8-bit JPEG (q 92); one
+# dataset holds both (`A+B`), eval holds out the second set by direction.
+FIT=rings:10x18,30x12,50x10,70x8,90x1
+HELD=rings:20x8,40x4,60x4,80x4@half
+for scene in relief tabletop; do
+  "$B" render-olat -o "$T/$scene-dome" --scene "$scene" --lights "$FIT+$HELD" --format jpg -q
+  "$B" render-olat -o "$T/$scene-held" --scene "$scene" --lights "$HELD" --format jpg -q
+done
 rm -rf docs/results
 "$B" eval "$T/spheres" -o docs/results/spheres --link-prefix results/spheres -q \
     --title "Spheres, 349 lights on the Q = 21 grid, under three built-in skies"
 "$B" eval "$T/coin" -o docs/results/coin --link-prefix results/coin -q --holdout-every 5 \
     --title "Relief coin, RTI-like dome of 50 lights, every 5th light held out"
+for scene in relief tabletop; do
+  "$B" eval "$T/$scene-dome" -o "docs/results/$scene-dome" --link-prefix "results/$scene-dome" -q \
+      --holdout "$T/$scene-held/lights.lp" --components 9,25 \
+      --variants default,pca,paper,ptm,hsh2,hsh3 \
+      --title "$scene, RTI dome protocol: 49 JPEG lights in rings, 20 held out between them"
+done
 {
   echo "# Results"
   echo
@@ -28,5 +44,16 @@ rm -rf docs/results
   cat docs/results/spheres/report.md
   echo
   cat docs/results/coin/report.md
+  echo
+  echo "## The RTI dome protocol"
+  echo
+  echo "The held-out column is the field's figure for 8-bit data: relit at each held-out"
+  echo "direction, PSNR of the 8-bit picture against the held-out JPEG (MSE over all values)."
+  echo "\\`default\\` is what \\`compress\\` makes with no options: settings chosen by"
+  echo "cross-validation within 27 bytes per pixel."
+  echo
+  cat docs/results/relief-dome/report.md
+  echo
+  cat docs/results/tabletop-dome/report.md
 } > docs/results.md
 echo "wrote docs/results.md"

@@ -574,6 +574,7 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
             lights: ds.len(),
             energy: pca.energy(),
             basis_kind: crate::model::BasisKind::Pca,
+            selection: None,
         },
         basis: pca.components.iter().flatten().map(|&v| v as f32).collect(),
         mean: pca

@@ -45,6 +45,9 @@ pub struct Dataset {
     pub moved_to_horizon: Vec<usize>,
     /// Pairs of lights (indices) with the same direction within 0.01°.
     pub duplicate_directions: Vec<(usize, usize)>,
+    /// Images held in memory instead of files (per light, linear RGB of
+    /// width × height), as [`Dataset::pixel_sample`] makes them.
+    pub in_memory: Option<Vec<std::sync::Arc<Vec<f32>>>>,
 }
 
 /// Rows `y0..y0+rows` of every image of a dataset.
@@ -178,6 +181,7 @@ impl Dataset {
             dropped_below_horizon: lf.dropped_below_horizon,
             moved_to_horizon: lf.moved_to_horizon,
             duplicate_directions,
+            in_memory: None,
         })
     }
 
@@ -205,9 +209,46 @@ impl Dataset {
         }
         let lights: Vec<LightEntry> = indices.iter().map(|&i| self.lights[i].clone()).collect();
         let duplicate_directions = lp::duplicate_directions(&lights, 1e-2f64.to_radians());
+        let in_memory = self
+            .in_memory
+            .as_ref()
+            .map(|m| indices.iter().map(|&i| m[i].clone()).collect());
         Ok(Dataset {
             lights,
             duplicate_directions,
+            in_memory,
+            ..self.clone()
+        })
+    }
+
+    /// At most `max_pixels` pixels of the dataset, taken at a fixed stride in
+    /// raster order, held in memory as a dataset one row high (for scoring
+    /// choices by cross-validation: every stage works per pixel). Reads the
+    /// images once, in bands within `budget_bytes`.
+    pub fn pixel_sample(
+        &self,
+        max_pixels: usize,
+        budget_bytes: usize,
+        progress: &dyn Progress,
+    ) -> Result<Dataset> {
+        let total = self.width * self.height;
+        let stride = total.div_ceil(max_pixels.max(1)).max(1);
+        let picked: Vec<usize> = (0..total).step_by(stride).collect();
+        let mut images = vec![Vec::with_capacity(picked.len() * 3); self.len()];
+        let plan = self.band_plan(budget_bytes)?;
+        for (y0, rows) in self.bands(&plan) {
+            let band = self.read_band(y0, rows, plan.decoders, progress)?;
+            let (lo, hi) = (y0 * self.width, (y0 + rows) * self.width);
+            for &px in picked.iter().filter(|&&p| p >= lo && p < hi) {
+                for (img, src) in images.iter_mut().zip(&band.images) {
+                    img.extend_from_slice(&src[(px - lo) * 3..(px - lo) * 3 + 3]);
+                }
+            }
+        }
+        Ok(Dataset {
+            width: picked.len(),
+            height: 1,
+            in_memory: Some(images.into_iter().map(std::sync::Arc::new).collect()),
             ..self.clone()
         })
     }
@@ -219,6 +260,13 @@ impl Dataset {
 
     /// Reads image `i` whole, checking its size and that it is finite.
     pub fn read_image(&self, i: usize) -> Result<RgbImage> {
+        if let Some(m) = &self.in_memory {
+            return Ok(RgbImage {
+                width: self.width,
+                height: self.height,
+                pixels: m[i].to_vec(),
+            });
+        }
         let path = &self.lights[i].image;
         let img = imageio::read_rgb(path, self.integer_encoding)?;
         if (img.width, img.height) != (self.width, self.height) {
@@ -305,6 +353,10 @@ impl Dataset {
         }
         let w3 = self.width * 3;
         let read_one = |i: usize| -> Result<Vec<f32>> {
+            if let Some(m) = &self.in_memory {
+                progress.advance(1);
+                return Ok(m[i][y0 * w3..(y0 + rows) * w3].to_vec());
+            }
             let path = &self.lights[i].image;
             // PFM stores raw rows: read just the band's.
             if rows < self.height

@@ -28,6 +28,9 @@ pub enum Variant {
     },
     /// A classical RTI basis fitted per pixel (PTM, HSH, SH).
     Rti(BasisKind),
+    /// What `compress` makes by default: every setting chosen by
+    /// cross-validation within the byte budget ([`crate::choose`]).
+    Default,
 }
 
 impl Variant {
@@ -38,6 +41,7 @@ impl Variant {
             Variant::Pca { aligned: true } => "paper".into(),
             Variant::Pca { aligned: false } => "pca".into(),
             Variant::Rti(k) => k.name(),
+            Variant::Default => "default".into(),
         }
     }
 
@@ -46,6 +50,7 @@ impl Variant {
         match s {
             "paper" | "aligned" | "major-axis" => Some(Variant::Pca { aligned: true }),
             "pca" | "plain" => Some(Variant::Pca { aligned: false }),
+            "default" => Some(Variant::Default),
             _ => match BasisKind::from_name(s)? {
                 BasisKind::Pca => Some(Variant::Pca { aligned: false }),
                 k => Some(Variant::Rti(k)),
@@ -58,6 +63,8 @@ impl Variant {
         match self {
             Variant::Pca { .. } => None,
             Variant::Rti(k) => Some(crate::rti::terms(k)),
+            // Chosen within the budget: reported from the model.
+            Variant::Default => Some(0),
         }
     }
 }
@@ -73,6 +80,9 @@ pub struct BuildOptions {
     pub quantization: Quantization,
     /// What the PCA variants interpolate between lights.
     pub interpolation_space: crate::field::InterpolationSpace,
+    /// Bytes per pixel of the `default` variant (None: 27 for 8-bit
+    /// images, 78 for float).
+    pub budget: Option<usize>,
     /// Memory for decoded samples.
     pub memory_budget: usize,
 }
@@ -102,6 +112,18 @@ pub fn build(
                 memory_budget: o.memory_budget,
                 ..Default::default()
             },
+            progress,
+        ),
+        Variant::Default => crate::choose::default_model(
+            ds,
+            &CompressOptions {
+                q: o.q,
+                projection: o.projection,
+                memory_budget: o.memory_budget,
+                ..Default::default()
+            },
+            o.budget
+                .unwrap_or_else(|| crate::choose::default_budget(ds)),
             progress,
         ),
         Variant::Rti(kind) => crate::rti::fit(

@@ -9,6 +9,7 @@
 //! ```text
 //! dataset (images + lights) → grid (hemisphere cells) → field (reflection maps)
 //!   → align → basis (PCA) → model (coefficients, file)
+//! choose: cross-validation over lights picks the settings within a byte budget
 //! ```
 //!
 //! Numeric kernels take and return plain typed data; file formats live at the
@@ -21,6 +22,7 @@
 pub mod align;
 pub mod atomic;
 pub mod basis;
+pub mod choose;
 pub mod color;
 pub mod compress;
 pub mod dataset;

@@ -321,6 +321,9 @@ pub struct ModelInfo {
     /// What the basis functions are (PCA, or a classical RTI basis fitted
     /// per pixel and evaluated at the cells).
     pub basis_kind: BasisKind,
+    /// How the settings were chosen (cross-validation scores, JSON text),
+    /// when they were; stored as the `selection` metadata.
+    pub selection: Option<String>,
 }
 
 /// A compressed relightable image.
@@ -495,6 +498,9 @@ impl Model {
             serde_json::to_string(&i.energy).unwrap_or_else(|_| "[]".into()),
         );
         put("basis", i.basis_kind.name());
+        if let Some(sel) = &i.selection {
+            put("selection", sel.clone());
+        }
         put(
             "created_by",
             format!("eigenlight {}", env!("CARGO_PKG_VERSION")),
@@ -724,6 +730,7 @@ impl Model {
                 lights,
                 energy,
                 basis_kind,
+                selection: meta.get("selection").cloned(),
             },
             basis,
             mean,
@@ -781,6 +788,7 @@ pub(crate) mod tests {
                 lights: n,
                 energy: vec![0.5, 0.3, 0.1, 0.05],
                 basis_kind: BasisKind::Pca,
+                selection: None,
             },
             basis,
             mean: Some(vec![0.25; n]),

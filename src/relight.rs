@@ -620,6 +620,7 @@ mod tests {
                 lights: n,
                 energy: vec![0.0; p],
                 basis_kind: BasisKind::Pca,
+                selection: None,
             },
             basis,
             mean: Some((0..n).map(|i| 0.1 + 0.01 * i as f32).collect()),

@@ -339,6 +339,7 @@ pub fn fit(
             lights: m,
             energy,
             basis_kind: kind,
+            selection: None,
         },
         basis,
         mean: None,

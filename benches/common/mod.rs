@@ -83,6 +83,7 @@ pub fn model(w: usize, h: usize, p: usize, q: Quantization, aligned: bool) -> Mo
             lights: n,
             energy: vec![0.0; p],
             basis_kind: BasisKind::Pca,
+            selection: None,
         },
         basis,
         mean: Some(vec![0.05; n]),

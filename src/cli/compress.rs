@@ -2,6 +2,7 @@
 
 use super::progress::Bars;
 use anyhow::{Context, Result, bail};
+use eigenlight::choose;
 use eigenlight::compress::{self as comp, CompressOptions};
 use eigenlight::field::{Interpolation, InterpolationSpace};
 use eigenlight::grid::Projection;
@@ -22,14 +23,14 @@ pub struct Args {
     /// Grid projection: equidistant (the paper's) or equal-area.
     #[arg(long, default_value = "equidistant")]
     pub projection: String,
-    /// Number of eigencomponents P.
-    #[arg(long, short = 'p', default_value_t = 25)]
-    pub components: usize,
-    /// Alignment: auto (major-axis when the lights sit on the cell centres,
-    /// none when they are interpolated — the better one in our measurements),
-    /// major-axis (the paper's) or none (plain PCA).
-    #[arg(long, default_value = "auto")]
-    pub align: String,
+    /// Number of eigencomponents P (default: the most the --budget allows).
+    #[arg(long, short = 'p')]
+    pub components: Option<usize>,
+    /// Alignment: major-axis (the paper's), none (plain PCA), or auto
+    /// (chosen by cross-validation; with --choose off, major-axis when the
+    /// lights sit on the cell centres or P ≤ 10, else none). Default auto.
+    #[arg(long)]
+    pub align: Option<String>,
     /// Alignment threshold: cells with R+G+B at least this fraction of the map's maximum.
     #[arg(long, default_value_t = eigenlight::align::DEFAULT_THRESHOLD)]
     pub threshold: f32,
@@ -39,17 +40,31 @@ pub struct Args {
     /// Do not subtract the mean map before PCA (the paper's plain PCA).
     #[arg(long)]
     pub uncentred: bool,
-    /// Coefficient storage: f32, f16 or u8 (8-bit with per-component scale and offset).
-    #[arg(long, default_value = "f16")]
-    pub quantize: String,
+    /// Coefficient storage: f32, f16 or u8 (8-bit with per-component scale
+    /// and offset). Default: chosen between u8 and f16 (f16 with --choose off).
+    #[arg(long)]
+    pub quantize: Option<String>,
     /// How lights become grid cells: auto, direct, nearest or rbf.
     #[arg(long, default_value = "auto")]
     pub interpolation: String,
     /// What is interpolated between irregular lights: `linear` values, or
     /// the images' `encoded` (sRGB) values, decoded to linear afterwards
     /// (often better for 8-bit photographs; the model stays linear).
-    #[arg(long, default_value = "linear")]
-    pub interpolate_in: String,
+    /// Default: chosen (linear with --choose off).
+    #[arg(long)]
+    pub interpolate_in: Option<String>,
+    /// Bytes per pixel the stored model may take (coefficients and angle
+    /// bins). Default: 27 for 8-bit images (CNR relight's largest common
+    /// setting), 78 for float images (the paper's 3·(P+1) at P = 25).
+    #[arg(long)]
+    pub budget: Option<usize>,
+    /// `auto`: the settings not given (alignment, interpolation space,
+    /// storage, P within the budget) are chosen by cross-validation over
+    /// the lights (5 folds, every 5th light held out, scored in the data's
+    /// own encoding on a sample of 4096 pixels), then fitted on all lights;
+    /// `off`: fixed defaults.
+    #[arg(long, default_value = "auto")]
+    pub choose: String,
     /// Memory for decoded samples held at once, in MiB (larger datasets are
     /// streamed in bands of rows, each image decoded once per band and pass).
     #[arg(long, default_value_t = 1024)]
@@ -62,6 +77,38 @@ pub struct Args {
 }
 
 pub fn run(args: Args, quiet: bool) -> Result<()> {
+    let alignment = args
+        .align
+        .as_deref()
+        .map(|a| {
+            Alignment::from_name(a)
+                .with_context(|| format!("unknown --align {a:?}: use auto, major-axis or none"))
+        })
+        .transpose()?;
+    let quantization = args
+        .quantize
+        .as_deref()
+        .map(|q| {
+            Quantization::from_name(q)
+                .with_context(|| format!("unknown --quantize {q:?}: use f32, f16 or u8"))
+        })
+        .transpose()?;
+    let interpolation_space = args
+        .interpolate_in
+        .as_deref()
+        .map(|v| {
+            InterpolationSpace::from_name(v)
+                .with_context(|| format!("unknown --interpolate-in {v:?}: use linear or encoded"))
+        })
+        .transpose()?;
+    let choose = match args.choose.as_str() {
+        "auto" => true,
+        "off" => false,
+        c => bail!("unknown --choose {c:?}: use auto or off"),
+    };
+    if args.budget == Some(0) {
+        bail!("--budget 0: give bytes per pixel, at least 3");
+    }
     let opts = CompressOptions {
         q: args.grid,
         projection: Projection::from_name(&args.projection).with_context(|| {
@@ -70,33 +117,19 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
                 args.projection
             )
         })?,
-        components: args.components,
-        alignment: Alignment::from_name(&args.align).with_context(|| {
-            format!(
-                "unknown --align {:?}: use auto, major-axis or none",
-                args.align
-            )
-        })?,
+        components: args.components.unwrap_or(25),
+        alignment: alignment.unwrap_or(Alignment::Auto),
         threshold: args.threshold,
         angle_bins: args.angle_bins,
         centred: !args.uncentred,
-        quantization: Quantization::from_name(&args.quantize).with_context(|| {
-            format!("unknown --quantize {:?}: use f32, f16 or u8", args.quantize)
-        })?,
+        quantization: quantization.unwrap_or(Quantization::F16),
         interpolation: Interpolation::from_name(&args.interpolation).with_context(|| {
             format!(
                 "unknown --interpolation {:?}: use auto, direct, nearest or rbf",
                 args.interpolation
             )
         })?,
-        interpolation_space: InterpolationSpace::from_name(&args.interpolate_in).with_context(
-            || {
-                format!(
-                    "unknown --interpolate-in {:?}: use linear or encoded",
-                    args.interpolate_in
-                )
-            },
-        )?,
+        interpolation_space: interpolation_space.unwrap_or_default(),
         memory_budget: args.memory.max(1) << 20,
     };
     if args.angle_bins == 0 {
@@ -107,8 +140,52 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
     let ds = args.dataset_args.open(&args.dataset, quiet || args.json)?;
     let started = std::time::Instant::now();
     let bars = Bars::new(quiet);
-    let model = comp::compress(&ds, &opts, &bars)
+    let budget = args.budget.unwrap_or(choose::default_budget(&ds));
+    let space = choose::Space {
+        budget,
+        alignment,
+        interpolation_space,
+        quantization,
+        components: args.components,
+    };
+    let (opts, choice) = choose::settle(&ds, &opts, &space, choose, &bars)
+        .with_context(|| format!("cannot choose the settings for {}", args.dataset.display()))?;
+    let mut selection = None;
+    let mut choice_json = serde_json::Value::Null;
+    match &choice {
+        Ok(c) => {
+            choice_json = choose::choice_json(c, budget);
+            selection = Some(choice_json.to_string());
+            if !quiet && !args.json {
+                eprintln!(
+                    "chose {} ({} B/px of a {budget} B/px budget) by {}-fold cross-validation over the lights on {} pixels:",
+                    c.best.describe(),
+                    c.best.bytes_per_pixel(),
+                    c.folds,
+                    c.pixels
+                );
+                for s in &c.scored {
+                    let folds: Vec<String> = s.folds_db.iter().map(|f| format!("{f:.2}")).collect();
+                    eprintln!(
+                        "  {:>7.2} dB  {:<40} {:>3} B/px  folds {}",
+                        s.psnr_db,
+                        s.candidate.describe(),
+                        s.candidate.bytes_per_pixel(),
+                        folds.join(" ")
+                    );
+                }
+            }
+        }
+        Err(choose::Skipped::TooFewLights) if !quiet && !args.json => eprintln!(
+            "note: {} lights are too few to choose settings by cross-validation (at least {}): defaults used",
+            ds.len(),
+            choose::MIN_LIGHTS
+        ),
+        Err(_) => {}
+    }
+    let mut model = comp::compress(&ds, &opts, &bars)
         .with_context(|| format!("cannot compress {}", args.dataset.display()))?;
+    model.info.selection = selection;
     let seconds = started.elapsed().as_secs_f64();
     model
         .save(&args.output)
@@ -128,6 +205,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
             "bytes_per_pixel": model.bytes_per_pixel(),
             "energy": i.energy, "energy_total": energy_total,
             "seconds": seconds,
+            "choice": choice_json,
         }));
     }
     if !quiet {

@@ -31,11 +31,13 @@ pub struct Args {
     /// Numbers of components for the PCA variants.
     #[arg(long, value_delimiter = ',', default_value = "1,2,3,5,10,25")]
     pub components: Vec<usize>,
-    /// Variants: paper (major-axis aligned PCA), pca (plain), ptm, hsh2, hsh3, sh4.
+    /// Variants: default (what `compress` makes: settings chosen by
+    /// cross-validation within --budget), paper (major-axis aligned PCA),
+    /// pca (plain), ptm, hsh2, hsh3, sh4.
     #[arg(
         long,
         value_delimiter = ',',
-        default_value = "paper,pca,ptm,hsh2,hsh3,sh4"
+        default_value = "default,paper,pca,ptm,hsh2,hsh3,sh4"
     )]
     pub variants: Vec<String>,
     /// Leave-lights-out: hold out the lights of this .lp (matched by
@@ -61,6 +63,10 @@ pub struct Args {
     /// or encoded (sRGB) values (see `compress --interpolate-in`).
     #[arg(long, default_value = "linear")]
     pub interpolate_in: String,
+    /// Bytes per pixel of the `default` variant's model (default: 27 for
+    /// 8-bit images, 78 for float).
+    #[arg(long)]
+    pub budget: Option<usize>,
     /// Memory for decoded samples, MiB.
     #[arg(long, default_value_t = 1024)]
     pub memory: usize,
@@ -216,6 +222,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
                 )
             },
         )?,
+        budget: args.budget,
         memory_budget: args.memory.max(1) << 20,
     };
 

@@ -31,7 +31,9 @@ pub struct Args {
     /// 360°·(j + ½·(k mod 2))/N from +x towards +y; `@half` at the end turns
     /// every ring by another half step; e.g. the RTI benchmark's
     /// `rings:10x18,30x12,50x10,70x8,90x1` and its held-out
-    /// `rings:20x8,40x4,60x4,80x4@half`), or a .lp file whose directions to use.
+    /// `rings:20x8,40x4,60x4,80x4@half`), or a .lp file whose directions to
+    /// use. `A+B` joins two sets (a fit set and its held-out set in one
+    /// dataset, for `eval --holdout`).
     #[arg(long, default_value = "grid:21")]
     pub lights: String,
     /// Image format of the dataset: exr (f32), hdr (RGBE), pfm (linear), or
@@ -63,6 +65,15 @@ fn parse_quality(s: &str) -> Result<u8, String> {
 
 /// Light directions from a `--lights` spec.
 pub fn light_directions(spec: &str) -> Result<Vec<[f64; 3]>> {
+    // `A+B`: the lights of A, then those of B (e.g. a fit set and its
+    // held-out set in one dataset, for `eval --holdout`).
+    if spec.contains('+') && !spec.ends_with(".lp") {
+        let mut all = Vec::new();
+        for part in spec.split('+') {
+            all.extend(light_directions(part.trim())?);
+        }
+        return Ok(all);
+    }
     if spec.trim_start().starts_with("rings:") {
         return eigenlight::dome::ring_directions(spec).context("--lights");
     }

@@ -1,0 +1,548 @@
+//! Choices made by cross-validation on the user's own data.
+//!
+//! A model has settings no single default gets right on every dataset
+//! (measured: alignment wins on grid-lit renders and loses on interpolated
+//! domes at high P; encoded-value interpolation wins on most 8-bit
+//! photographs and loses on linearly rendered sets). [`choose`] lets the
+//! data decide: the candidates that fit a byte budget are each fitted on
+//! all but one fold of the lights and scored at the held-out lights, in
+//! the data's own encoding (8-bit codes for 8-bit photographs, linear
+//! values otherwise), on a pixel sample; the best is then fitted on all
+//! lights by the caller.
+
+use crate::compress::{CompressOptions, compress};
+use crate::dataset::Dataset;
+use crate::field::InterpolationSpace;
+use crate::grid::HemisphereGrid;
+use crate::light::LightMap;
+use crate::model::{Alignment, Quantization};
+use crate::progress::{Progress, Silent};
+use crate::relight::Relighter;
+use crate::{Error, Result};
+
+/// One set of settings scored by [`choose`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Candidate {
+    /// Alignment (never `Auto`).
+    pub alignment: Alignment,
+    /// What is interpolated between lights.
+    pub interpolation_space: InterpolationSpace,
+    /// Coefficient storage.
+    pub quantization: Quantization,
+    /// Components P.
+    pub components: usize,
+}
+
+impl Candidate {
+    /// Bytes a pixel of a model with these settings stores: 3·P
+    /// coefficients, and a 2-byte angle bin when aligned.
+    pub fn bytes_per_pixel(&self) -> usize {
+        3 * self.components * self.quantization.bytes()
+            + if self.alignment == Alignment::MajorAxis {
+                2
+            } else {
+                0
+            }
+    }
+
+    /// A short text, e.g. `major-axis, encoded, u8, P = 8`.
+    pub fn describe(&self) -> String {
+        format!(
+            "{}, {}, {}, P = {}",
+            self.alignment.name(),
+            self.interpolation_space.name(),
+            self.quantization.name(),
+            self.components
+        )
+    }
+}
+
+/// What may vary, and the budget: `None` fields are chosen.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Space {
+    /// Bytes per pixel of the stored model at most.
+    pub budget: usize,
+    /// Alignment, or `None`/`Some(Auto)` to choose.
+    pub alignment: Option<Alignment>,
+    /// Interpolation space, or `None` to choose (only for irregular lights).
+    pub interpolation_space: Option<InterpolationSpace>,
+    /// Storage, or `None` to choose between u8 and f16.
+    pub quantization: Option<Quantization>,
+    /// Components, or `None` for the most the budget allows.
+    pub components: Option<usize>,
+}
+
+/// A candidate's cross-validation score.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Scored {
+    /// The settings.
+    pub candidate: Candidate,
+    /// PSNR in dB over all held-out lights of all folds (MSE pooled).
+    pub psnr_db: f64,
+    /// Per fold, PSNR in dB.
+    pub folds_db: Vec<f64>,
+}
+
+/// The outcome of [`choose`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct Choice {
+    /// The best candidate.
+    pub best: Candidate,
+    /// Every candidate scored, best first.
+    pub scored: Vec<Scored>,
+    /// Number of folds.
+    pub folds: usize,
+    /// Pixels scored.
+    pub pixels: usize,
+    /// Whether scores are on 8-bit codes (else linear values).
+    pub eight_bit: bool,
+}
+
+/// Fewest lights for cross-validation (each fold holds out a fifth).
+pub const MIN_LIGHTS: usize = 10;
+/// Folds over the lights (light i is held out in fold i mod FOLDS).
+pub const FOLDS: usize = 5;
+/// Pixels scored at most.
+pub const SAMPLE_PIXELS: usize = 4096;
+
+/// The candidates of `space` for `ds` on the grid of `base`: every
+/// combination of the free settings, each with the most components the
+/// budget allows (at most the grid's cells). Empty when none fits.
+pub fn candidates(ds: &Dataset, base: &CompressOptions, space: &Space) -> Result<Vec<Candidate>> {
+    let cells = HemisphereGrid::new(base.q, base.projection)?.len();
+    let on_grid = ds
+        .grid_match()
+        .is_some_and(|g| g.q == base.q && g.cells_covered == g.cells);
+    let alignments = match space.alignment {
+        Some(Alignment::Auto) | None => vec![Alignment::None, Alignment::MajorAxis],
+        Some(a) => vec![a],
+    };
+    let spaces = match space.interpolation_space {
+        Some(s) => vec![s],
+        // Lights on every cell centre are not interpolated.
+        None if on_grid => vec![InterpolationSpace::Linear],
+        None => vec![InterpolationSpace::Linear, InterpolationSpace::Encoded],
+    };
+    let storages = match space.quantization {
+        Some(q) => vec![q],
+        None => vec![Quantization::U8, Quantization::F16],
+    };
+    let mut out = Vec::new();
+    for &alignment in &alignments {
+        for &interpolation_space in &spaces {
+            for &quantization in &storages {
+                let extra = if alignment == Alignment::MajorAxis {
+                    2
+                } else {
+                    0
+                };
+                let components = match space.components {
+                    Some(p) => p,
+                    None => {
+                        (space.budget.saturating_sub(extra) / (3 * quantization.bytes())).min(cells)
+                    }
+                };
+                let c = Candidate {
+                    alignment,
+                    interpolation_space,
+                    quantization,
+                    components,
+                };
+                // A P the user fixed is kept whatever the budget.
+                if components >= 1
+                    && (space.components.is_some() || c.bytes_per_pixel() <= space.budget)
+                {
+                    out.push(c);
+                }
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// Scores every candidate of `space` by leave-lights-out cross-validation
+/// on a pixel sample of `ds` and returns them, best first. `base` gives the
+/// grid and the other settings. Errors: no candidate fits the budget, fewer
+/// than [`MIN_LIGHTS`] lights, and any error reading or fitting.
+pub fn choose(
+    ds: &Dataset,
+    base: &CompressOptions,
+    space: &Space,
+    progress: &dyn Progress,
+) -> Result<Choice> {
+    let list = candidates(ds, base, space)?;
+    if list.is_empty() {
+        return Err(Error::Invalid(format!(
+            "no model fits a budget of {} bytes per pixel: the smallest needs 3 (one 8-bit coefficient a channel)",
+            space.budget
+        )));
+    }
+    if ds.len() < MIN_LIGHTS {
+        return Err(Error::Invalid(format!(
+            "cross-validation needs at least {MIN_LIGHTS} lights; the dataset has {}",
+            ds.len()
+        )));
+    }
+    let eight_bit = ds.formats.iter().all(|f| !f.is_float());
+    let srgb = ds.integer_encoding == crate::imageio::Encoding::Srgb;
+    progress.begin("sampling pixels for cross-validation", ds.len() as u64);
+    let sample = ds.pixel_sample(SAMPLE_PIXELS, base.memory_budget, progress)?;
+    progress.end();
+    let grid = HemisphereGrid::new(base.q, base.projection)?;
+    let folds: Vec<(Vec<usize>, Vec<usize>)> = (0..FOLDS)
+        .map(|f| {
+            let (held, train): (Vec<usize>, Vec<usize>) =
+                (0..ds.len()).partition(|i| i % FOLDS == f);
+            (train, held)
+        })
+        .collect();
+    progress.begin("cross-validating", (list.len() * FOLDS) as u64);
+    let mut scored = Vec::with_capacity(list.len());
+    for c in &list {
+        let opts = CompressOptions {
+            components: c.components,
+            alignment: c.alignment,
+            quantization: c.quantization,
+            interpolation_space: c.interpolation_space,
+            ..base.clone()
+        };
+        let (mut sse_all, mut n_all) = (0.0f64, 0usize);
+        let mut folds_db = Vec::with_capacity(FOLDS);
+        for (train, held) in &folds {
+            let fit = sample.subset(train)?;
+            let model = compress(&fit, &opts, &Silent)?;
+            let relighter = Relighter::new(&model)?;
+            let (mut sse, mut n) = (0.0f64, 0usize);
+            for &i in held {
+                let mut map = LightMap::zero(grid.len());
+                map.add_directional(&grid, sample.lights[i].direction, [1.0; 3], 0.0);
+                let img = relighter.render(&map, c.components)?;
+                let truth = sample.read_image(i)?;
+                let (e, m) = squared_error(&truth.pixels, &img.pixels, eight_bit, srgb);
+                sse += e;
+                n += m;
+            }
+            folds_db.push(psnr(sse, n, eight_bit, &sample));
+            sse_all += sse;
+            n_all += n;
+            progress.advance(1);
+        }
+        scored.push(Scored {
+            candidate: *c,
+            psnr_db: psnr(sse_all, n_all, eight_bit, &sample),
+            folds_db,
+        });
+    }
+    progress.end();
+    scored.sort_by(|a, b| b.psnr_db.total_cmp(&a.psnr_db));
+    Ok(Choice {
+        best: scored[0].candidate,
+        scored,
+        folds: FOLDS,
+        pixels: sample.width,
+        eight_bit,
+    })
+}
+
+/// Why [`settle`] did not cross-validate.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Skipped {
+    /// Every setting was given (one candidate).
+    NothingToChoose,
+    /// Choosing was turned off.
+    Off,
+    /// Fewer than [`MIN_LIGHTS`] lights.
+    TooFewLights,
+}
+
+/// The settings `compress` uses for `ds`: those given in `space`, the rest
+/// chosen by [`choose`] when `enabled` (and there is something to choose
+/// and lights enough), else fixed defaults (f16, alignment `Auto`, linear
+/// interpolation) with P the most the budget allows. Returns the options
+/// and either the choice or why there was none.
+pub fn settle(
+    ds: &Dataset,
+    base: &CompressOptions,
+    space: &Space,
+    enabled: bool,
+    progress: &dyn Progress,
+) -> Result<(CompressOptions, std::result::Result<Choice, Skipped>)> {
+    let list = candidates(ds, base, space)?;
+    let mut opts = base.clone();
+    let why = if list.len() <= 1 {
+        Skipped::NothingToChoose
+    } else if !enabled {
+        Skipped::Off
+    } else if ds.len() < MIN_LIGHTS {
+        Skipped::TooFewLights
+    } else {
+        let c = choose(ds, base, space, progress)?;
+        let b = c.best;
+        opts.components = b.components;
+        opts.alignment = b.alignment;
+        opts.quantization = b.quantization;
+        opts.interpolation_space = b.interpolation_space;
+        return Ok((opts, Ok(c)));
+    };
+    let storage = space.quantization.unwrap_or(Quantization::F16);
+    let alignment = space.alignment.unwrap_or(Alignment::Auto);
+    opts.quantization = storage;
+    opts.alignment = alignment;
+    opts.interpolation_space = space.interpolation_space.unwrap_or_default();
+    opts.components = match space.components {
+        Some(p) => p,
+        None => {
+            let cells = HemisphereGrid::new(base.q, base.projection)?.len();
+            let extra = if alignment == Alignment::MajorAxis {
+                2
+            } else {
+                0
+            };
+            (space.budget.saturating_sub(extra) / (3 * storage.bytes())).clamp(1, cells)
+        }
+    };
+    Ok((opts, Err(why)))
+}
+
+/// The choice as JSON (for `--json` and the model's `selection` metadata).
+pub fn choice_json(c: &Choice, budget: usize) -> serde_json::Value {
+    serde_json::json!({
+        "budget_bytes_per_pixel": budget,
+        "folds": c.folds,
+        "pixels": c.pixels,
+        "score": if c.eight_bit { "8-bit PSNR at held-out lights" } else { "PSNR at held-out lights" },
+        "chosen": c.best.describe(),
+        "candidates": c.scored.iter().map(|s| serde_json::json!({
+            "settings": s.candidate.describe(),
+            "alignment": s.candidate.alignment.name(),
+            "interpolation_space": s.candidate.interpolation_space.name(),
+            "quantization": s.candidate.quantization.name(),
+            "components": s.candidate.components,
+            "bytes_per_pixel": s.candidate.bytes_per_pixel(),
+            "psnr_db": s.psnr_db,
+            "folds_db": s.folds_db,
+        })).collect::<Vec<_>>(),
+    })
+}
+
+/// The default model of `ds` under `budget` bytes per pixel: every setting
+/// chosen ([`settle`] with nothing given), fitted on all lights, with the
+/// choice recorded in its `selection` metadata.
+pub fn default_model(
+    ds: &Dataset,
+    base: &CompressOptions,
+    budget: usize,
+    progress: &dyn Progress,
+) -> Result<crate::model::Model> {
+    let space = Space {
+        budget,
+        alignment: None,
+        interpolation_space: None,
+        quantization: None,
+        components: None,
+    };
+    let (opts, choice) = settle(ds, base, &space, true, progress)?;
+    let mut model = compress(ds, &opts, progress)?;
+    if let Ok(c) = choice {
+        model.info.selection = Some(choice_json(&c, budget).to_string());
+    }
+    Ok(model)
+}
+
+/// The default budget in bytes per pixel: 27 for 8-bit images, 78 for float.
+pub fn default_budget(ds: &Dataset) -> usize {
+    if ds.formats.iter().all(|f| !f.is_float()) {
+        27
+    } else {
+        78
+    }
+}
+
+/// Squared error and count of values, on 8-bit codes or linear values.
+fn squared_error(truth: &[f32], test: &[f32], eight_bit: bool, srgb: bool) -> (f64, usize) {
+    let code = |v: f32| -> f64 {
+        let v = if v.is_finite() {
+            v.clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        let e = if srgb {
+            crate::color::linear_to_srgb(v)
+        } else {
+            v
+        };
+        (e * 255.0).round() as f64
+    };
+    let sse = truth
+        .iter()
+        .zip(test)
+        .map(|(&a, &b)| {
+            if eight_bit {
+                (code(a) - code(b)).powi(2)
+            } else {
+                (a as f64 - b as f64).powi(2)
+            }
+        })
+        .sum();
+    (sse, truth.len())
+}
+
+/// PSNR of a pooled squared error: peak 255 for codes, else the sample's
+/// largest value.
+fn psnr(sse: f64, n: usize, eight_bit: bool, sample: &Dataset) -> f64 {
+    let peak = if eight_bit {
+        255.0
+    } else {
+        sample
+            .in_memory
+            .iter()
+            .flatten()
+            .flat_map(|img| img.iter())
+            .fold(0.0f32, |m, &v| m.max(v)) as f64
+    };
+    let mse = sse / n.max(1) as f64;
+    if mse <= 0.0 {
+        f64::INFINITY
+    } else {
+        10.0 * (peak * peak / mse).log10()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::imageio::{Encoding, Format};
+    use crate::lp::LightEntry;
+
+    /// An in-memory dataset of `w` pixels under a 30-light dome, pixel x
+    /// colour c under light d given by `f(x, c, d)`.
+    fn synthetic(w: usize, format: Format, f: impl Fn(usize, usize, [f64; 3]) -> f32) -> Dataset {
+        let dirs = crate::field::dome_directions(30);
+        let images = dirs
+            .iter()
+            .map(|&d| {
+                std::sync::Arc::new(
+                    (0..w)
+                        .flat_map(|x| (0..3).map(move |c| (x, c)))
+                        .map(|(x, c)| f(x, c, d))
+                        .collect::<Vec<f32>>(),
+                )
+            })
+            .collect();
+        Dataset {
+            lp_path: "synthetic.lp".into(),
+            lights: dirs
+                .iter()
+                .enumerate()
+                .map(|(i, &direction)| LightEntry {
+                    image: format!("{i}.x").into(),
+                    direction,
+                    line: i + 2,
+                })
+                .collect(),
+            width: w,
+            height: 1,
+            formats: vec![format],
+            integer_encoding: Encoding::Srgb,
+            dropped_below_horizon: Vec::new(),
+            moved_to_horizon: Vec::new(),
+            duplicate_directions: Vec::new(),
+            in_memory: Some(images),
+        }
+    }
+
+    /// Per pixel and channel, a function linear in the light direction.
+    fn linear_in_direction(x: usize, c: usize, d: [f64; 3]) -> f64 {
+        let t = x as f64 * 0.37 + c as f64;
+        0.15 + 0.1 * t.sin() + 0.3 * d[2] + 0.1 * t.cos() * d[0] + 0.05 * (2.0 * t).sin() * d[1]
+    }
+
+    fn space_chosen(ds: &Dataset) -> InterpolationSpace {
+        let base = CompressOptions::default();
+        let space = Space {
+            budget: default_budget(ds),
+            alignment: Some(Alignment::None),
+            interpolation_space: None,
+            quantization: Some(Quantization::F32),
+            components: Some(8),
+        };
+        let c = choose(ds, &base, &space, &Silent).unwrap();
+        assert_eq!(c.scored.len(), 2);
+        assert!(c.scored[0].psnr_db >= c.scored[1].psnr_db);
+        assert_eq!(c.scored[0].folds_db.len(), FOLDS);
+        c.best.interpolation_space
+    }
+
+    #[test]
+    fn cross_validation_picks_the_space_the_data_are_smooth_in() {
+        // Rendered in linear light: linear interpolation is exact.
+        let linear = synthetic(48, Format::Exr, |x, c, d| {
+            linear_in_direction(x, c, d) as f32
+        });
+        assert_eq!(space_chosen(&linear), InterpolationSpace::Linear);
+        // Photograph-like: smooth in the encoded values, stored as 8-bit codes.
+        let photo = synthetic(48, Format::Jpeg, |x, c, d| {
+            let code = (linear_in_direction(x, c, d) * 2.0 * 255.0)
+                .round()
+                .clamp(0.0, 255.0);
+            crate::color::srgb_to_linear(code as f32 / 255.0)
+        });
+        assert_eq!(space_chosen(&photo), InterpolationSpace::Encoded);
+    }
+
+    #[test]
+    fn candidates_fill_the_budget() {
+        let ds = synthetic(8, Format::Jpeg, |_, _, d| d[2] as f32);
+        let base = CompressOptions::default();
+        let all = Space {
+            budget: 27,
+            alignment: None,
+            interpolation_space: None,
+            quantization: None,
+            components: None,
+        };
+        let list = candidates(&ds, &base, &all).unwrap();
+        assert_eq!(list.len(), 8);
+        assert!(list.iter().all(|c| c.bytes_per_pixel() <= 27));
+        assert!(list.contains(&Candidate {
+            alignment: Alignment::None,
+            interpolation_space: InterpolationSpace::Encoded,
+            quantization: Quantization::U8,
+            components: 9,
+        }));
+        // Everything given: one candidate, nothing to choose.
+        let fixed = Space {
+            alignment: Some(Alignment::None),
+            interpolation_space: Some(InterpolationSpace::Linear),
+            quantization: Some(Quantization::F16),
+            components: Some(3),
+            ..all
+        };
+        let (opts, why) = settle(&ds, &base, &fixed, true, &Silent).unwrap();
+        assert_eq!(why, Err(Skipped::NothingToChoose));
+        assert_eq!(opts.components, 3);
+        // Too few lights for folds: defaults within the budget.
+        let few = ds.subset(&[0, 1, 2, 3, 4]).unwrap();
+        let (opts, why) = settle(&few, &base, &all, true, &Silent).unwrap();
+        assert_eq!(why, Err(Skipped::TooFewLights));
+        assert_eq!((opts.quantization, opts.components), (Quantization::F16, 4));
+    }
+
+    #[test]
+    fn bytes_per_pixel_of_candidates() {
+        let c = Candidate {
+            alignment: Alignment::MajorAxis,
+            interpolation_space: InterpolationSpace::Linear,
+            quantization: Quantization::U8,
+            components: 8,
+        };
+        assert_eq!(c.bytes_per_pixel(), 26);
+        let c = Candidate {
+            alignment: Alignment::None,
+            quantization: Quantization::F16,
+            components: 13,
+            ..c
+        };
+        assert_eq!(c.bytes_per_pixel(), 78);
+    }
+}
