@@ -49,8 +49,8 @@ done
   echo
   echo "The held-out column is the field's figure for 8-bit data: relit at each held-out"
   echo "direction, PSNR of the 8-bit picture against the held-out JPEG (MSE over all values)."
-  echo "\\`default\\` is what \\`compress\\` makes with no options: settings chosen by"
-  echo "cross-validation within 27 bytes per pixel."
+  echo '`default` is what `compress` makes with no options: settings chosen by cross-validation'
+  echo 'within the budget (27 bytes per pixel for 8-bit data, 78 for float).'
   echo
   cat docs/results/relief-dome/report.md
   echo

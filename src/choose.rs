@@ -293,11 +293,8 @@ pub fn settle(
         Some(p) => p,
         None => {
             let cells = HemisphereGrid::new(base.q, base.projection)?.len();
-            let extra = if alignment == Alignment::MajorAxis {
-                2
-            } else {
-                0
-            };
+            // `Auto` may align: keep room for the angle bin.
+            let extra = if alignment == Alignment::None { 0 } else { 2 };
             (space.budget.saturating_sub(extra) / (3 * storage.bytes())).clamp(1, cells)
         }
     };

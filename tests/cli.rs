@@ -2586,3 +2586,89 @@ fn dome_protocol_bad_rings_and_quality_are_refused() {
     assert!(t.path().join("one.jpg").is_file());
     no_temp_files(t.path());
 }
+
+#[test]
+fn compress_chooses_within_the_budget_by_cross_validation() {
+    let t = tempfile::tempdir().unwrap();
+    render(t.path(), "S", "24x18", "dome:12", "png");
+    let r = run(
+        t.path(),
+        &["compress", "S", "-o", "m.safetensors", "--json"],
+    );
+    r.succeeds();
+    let v = r.json();
+    let c = &v["choice"];
+    assert_eq!(c["budget_bytes_per_pixel"], 27, "{v}");
+    let list = c["candidates"].as_array().unwrap();
+    assert_eq!(list.len(), 8, "{c}");
+    assert!(
+        list.iter()
+            .all(|x| x["bytes_per_pixel"].as_u64().unwrap() <= 27),
+        "{c}"
+    );
+    assert!(
+        list.iter()
+            .all(|x| x["folds_db"].as_array().unwrap().len() == 5),
+        "{c}"
+    );
+    assert_eq!(c["chosen"], list[0]["settings"], "{c}");
+    assert!(v["bytes_per_pixel"].as_f64().unwrap() <= 27.0, "{v}");
+    let info = run(t.path(), &["info", "m.safetensors", "--json"])
+        .succeeds()
+        .json();
+    assert_eq!(info["selection"]["chosen"], c["chosen"], "{info}");
+    // Given settings are kept; only the rest are chosen.
+    let v = run(
+        t.path(),
+        &[
+            "compress",
+            "S",
+            "-o",
+            "n.safetensors",
+            "--json",
+            "--quantize",
+            "f16",
+            "--budget",
+            "40",
+        ],
+    )
+    .succeeds()
+    .json();
+    let list = v["choice"]["candidates"].as_array().unwrap();
+    assert_eq!(list.len(), 4, "{v}");
+    assert!(list.iter().all(|x| x["quantization"] == "f16"), "{v}");
+    // Off: fixed defaults, P from the budget (f16: 78 / 6 = 13 for float data).
+    let v = run(
+        t.path(),
+        &[
+            "compress",
+            "S",
+            "-o",
+            "o.safetensors",
+            "--json",
+            "--choose",
+            "off",
+        ],
+    )
+    .succeeds()
+    .json();
+    assert!(v["choice"].is_null(), "{v}");
+    assert_eq!(v["components"], 4, "{v}");
+    compress_fails_in(
+        t.path(),
+        &["compress", "S", "-o", "m2.safetensors", "--choose", "maybe"],
+        "--choose",
+    );
+    compress_fails_in(
+        t.path(),
+        &["compress", "S", "-o", "m2.safetensors", "--budget", "0"],
+        "--budget",
+    );
+}
+
+fn compress_fails_in(dir: &Path, args: &[&str], needle: &str) {
+    let r = run(dir, args);
+    r.fails_with(&[needle]);
+    assert!(!dir.join("m2.safetensors").exists());
+    no_temp_files(dir);
+}

@@ -105,6 +105,10 @@ fn model_info(args: &Args, m: &Model) -> Result<()> {
             "file_bytes": file_bytes,
             "energy": i.energy,
             "energy_total": cumulative,
+            "selection": i
+                .selection
+                .as_deref()
+                .and_then(|t| serde_json::from_str::<serde_json::Value>(t).ok()),
         }));
     }
     println!("model        {}", args.path.display());
