@@ -12,7 +12,7 @@
 
 use crate::compress::{CompressOptions, compress};
 use crate::dataset::Dataset;
-use crate::field::InterpolationSpace;
+use crate::field::{Interpolation, InterpolationSpace};
 use crate::grid::HemisphereGrid;
 use crate::light::LightMap;
 use crate::model::{Alignment, Quantization};
@@ -31,6 +31,9 @@ pub struct Candidate {
     pub quantization: Quantization,
     /// Components P.
     pub components: usize,
+    /// How samples become cells (`Auto`: direct on grid lights, else the
+    /// spline).
+    pub interpolation: Interpolation,
 }
 
 impl Candidate {
@@ -45,10 +48,15 @@ impl Candidate {
             }
     }
 
-    /// A short text, e.g. `major-axis, encoded, u8, P = 8`.
+    /// A short text, e.g. `major-axis, encoded, u8, P = 8` (and the
+    /// interpolation when it is not the default spline).
     pub fn describe(&self) -> String {
+        let interp = match self.interpolation {
+            Interpolation::Auto => String::new(),
+            m => format!(", {}", m.name()),
+        };
         format!(
-            "{}, {}, {}, P = {}",
+            "{}, {}, {}, P = {}{interp}",
             self.alignment.name(),
             self.interpolation_space.name(),
             self.quantization.name(),
@@ -147,6 +155,7 @@ pub fn candidates(ds: &Dataset, base: &CompressOptions, space: &Space) -> Result
                     interpolation_space,
                     quantization,
                     components,
+                    interpolation: base.interpolation,
                 };
                 // A P the user fixed is kept whatever the budget.
                 if components >= 1
@@ -196,14 +205,13 @@ pub fn choose(
             (train, held)
         })
         .collect();
-    progress.begin("cross-validating", (list.len() * FOLDS) as u64);
-    let mut scored = Vec::with_capacity(list.len());
-    for c in &list {
+    let score = |c: &Candidate| -> Result<Scored> {
         let opts = CompressOptions {
             components: c.components,
             alignment: c.alignment,
             quantization: c.quantization,
             interpolation_space: c.interpolation_space,
+            interpolation: c.interpolation,
             ..base.clone()
         };
         let (mut sse_all, mut n_all) = (0.0f64, 0usize);
@@ -227,11 +235,39 @@ pub fn choose(
             n_all += n;
             progress.advance(1);
         }
-        scored.push(Scored {
+        Ok(Scored {
             candidate: *c,
             psnr_db: psnr(sse_all, n_all, eight_bit, &sample),
             folds_db,
-        });
+        })
+    };
+    // Irregular lights and the interpolation left to choose: the best of
+    // the spline candidates is also tried with the 9-term HSH fit as the
+    // interpolant (one more candidate, not every combination again).
+    let try_hsh = base.interpolation == Interpolation::Auto
+        && ds.len() - ds.len().div_ceil(FOLDS)
+            >= crate::rti::terms(crate::model::BasisKind::Hsh(2))
+        && !ds
+            .grid_match()
+            .is_some_and(|g| g.q == base.q && g.cells_covered == g.cells);
+    progress.begin(
+        "cross-validating",
+        ((list.len() + try_hsh as usize) * FOLDS) as u64,
+    );
+    let mut scored = Vec::with_capacity(list.len() + 1);
+    for c in &list {
+        scored.push(score(c)?);
+    }
+    if try_hsh {
+        let best = scored
+            .iter()
+            .max_by(|a, b| a.psnr_db.total_cmp(&b.psnr_db))
+            .expect("at least one candidate")
+            .candidate;
+        scored.push(score(&Candidate {
+            interpolation: Interpolation::Hsh2,
+            ..best
+        })?);
     }
     progress.end();
     scored.sort_by(|a, b| b.psnr_db.total_cmp(&a.psnr_db));
@@ -282,6 +318,7 @@ pub fn settle(
         opts.alignment = b.alignment;
         opts.quantization = b.quantization;
         opts.interpolation_space = b.interpolation_space;
+        opts.interpolation = b.interpolation;
         return Ok((opts, Ok(c)));
     };
     let storage = space.quantization.unwrap_or(Quantization::F16);
@@ -315,6 +352,7 @@ pub fn choice_json(c: &Choice, budget: usize) -> serde_json::Value {
             "interpolation_space": s.candidate.interpolation_space.name(),
             "quantization": s.candidate.quantization.name(),
             "components": s.candidate.components,
+            "interpolation": s.candidate.interpolation.name(),
             "bytes_per_pixel": s.candidate.bytes_per_pixel(),
             "psnr_db": s.psnr_db,
             "folds_db": s.folds_db,
@@ -464,7 +502,8 @@ mod tests {
             components: Some(8),
         };
         let c = choose(ds, &base, &space, &Silent).unwrap();
-        assert_eq!(c.scored.len(), 2);
+        // Two spaces, and the better one with the HSH interpolant.
+        assert_eq!(c.scored.len(), 3);
         assert!(c.scored[0].psnr_db >= c.scored[1].psnr_db);
         assert_eq!(c.scored[0].folds_db.len(), FOLDS);
         c.best.interpolation_space
@@ -506,6 +545,7 @@ mod tests {
             interpolation_space: InterpolationSpace::Encoded,
             quantization: Quantization::U8,
             components: 9,
+            interpolation: Interpolation::Auto,
         }));
         // Everything given: one candidate, nothing to choose.
         let fixed = Space {
@@ -532,6 +572,7 @@ mod tests {
             interpolation_space: InterpolationSpace::Linear,
             quantization: Quantization::U8,
             components: 8,
+            interpolation: Interpolation::Auto,
         };
         assert_eq!(c.bytes_per_pixel(), 26);
         let c = Candidate {

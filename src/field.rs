@@ -33,6 +33,12 @@ pub enum Interpolation {
     /// Polyharmonic spline (φ(r) = r³ on chord distance, plus a linear
     /// polynomial): smooth, exact at the lights, reproduces linear functions.
     Rbf,
+    /// A least-squares fit of the 9 second-order hemispherical harmonics
+    /// (Gautron et al. 2004, as RTI tools fit them; lightly ridge-regularised)
+    /// to the samples, evaluated at each cell: not exact at the lights, but
+    /// on some real captures it generalises to unseen lights better than any
+    /// exact interpolant. Needs at least 9 lights.
+    Hsh2,
 }
 
 impl Interpolation {
@@ -43,6 +49,7 @@ impl Interpolation {
             Interpolation::Direct => "direct",
             Interpolation::Nearest => "nearest",
             Interpolation::Rbf => "rbf",
+            Interpolation::Hsh2 => "hsh2",
         }
     }
 
@@ -53,6 +60,7 @@ impl Interpolation {
             "direct" => Some(Interpolation::Direct),
             "nearest" => Some(Interpolation::Nearest),
             "rbf" => Some(Interpolation::Rbf),
+            "hsh2" => Some(Interpolation::Hsh2),
             _ => None,
         }
     }
@@ -145,6 +153,7 @@ impl CellSampling {
             })?,
             Interpolation::Nearest => nearest.iter().map(|&(l, _)| vec![(l as u32, 1.0)]).collect(),
             Interpolation::Rbf => rbf_rows(grid, lights, &nearest)?,
+            Interpolation::Hsh2 => hsh_rows(grid, lights)?,
             Interpolation::Auto => unreachable!("resolved above"),
         };
         Ok(CellSampling {
@@ -307,6 +316,40 @@ fn rbf_rows(
         rows.push(row);
     }
     Ok(rows)
+}
+
+/// Hemispherical-harmonics fit weights: row c = B(cell c) · S, with S the
+/// 9 × M least-squares solver of the design matrix B(lights).
+fn hsh_rows(grid: &HemisphereGrid, lights: &[[f64; 3]]) -> Result<Vec<Vec<(u32, f32)>>> {
+    use crate::model::BasisKind;
+    let kind = BasisKind::Hsh(2);
+    let j = crate::rti::terms(kind);
+    let m = lights.len();
+    if m < j {
+        return Err(Error::Invalid(format!(
+            "the hsh2 interpolation fits {j} terms and needs at least {j} lights; there are {m}: use rbf"
+        )));
+    }
+    let mut design = DMatrix::<f64>::zeros(m, j);
+    for (i, &d) in lights.iter().enumerate() {
+        for (a, v) in crate::rti::basis_values(kind, d).into_iter().enumerate() {
+            design[(i, a)] = v;
+        }
+    }
+    let solve = crate::rti::solver(&design);
+    Ok(grid
+        .cells()
+        .iter()
+        .map(|cell| {
+            let b = crate::rti::basis_values(kind, cell.direction);
+            (0..m)
+                .filter_map(|i| {
+                    let w: f64 = (0..j).map(|a| b[a] * solve[a * m + i]).sum();
+                    (w.abs() > 1e-9).then_some((i as u32, w as f32))
+                })
+                .collect()
+        })
+        .collect())
 }
 
 /// Directions of an RTI-like dome: `n` lights in rings of rising elevation
@@ -510,5 +553,33 @@ mod tests {
         let e = 0.5 * (crate::color::encode_extended(0.01) + crate::color::encode_extended(0.5));
         assert!((one[0] - crate::color::decode_extended(e)).abs() < 1e-6);
         assert!(one[0] < 0.255, "below the linear mean");
+    }
+
+    #[test]
+    fn hsh2_interpolation_fits_the_harmonics_and_smooths() {
+        let g = HemisphereGrid::paper();
+        let lights = dome_directions(40);
+        let s = CellSampling::new(&g, &lights, Interpolation::Hsh2).unwrap();
+        assert_eq!(s.method, Interpolation::Hsh2);
+        // A function in the span of the 9 terms comes back in every cell
+        // (up to the light ridge).
+        let kind = crate::model::BasisKind::Hsh(2);
+        let f = |d: [f64; 3]| {
+            let b = crate::rti::basis_values(kind, d);
+            (0.5 * b[0] + 0.2 * b[2] - 0.1 * b[5] + 0.05 * b[8]) as f32
+        };
+        let samples: Vec<f32> = lights.iter().map(|&d| f(d)).collect();
+        let mut out = vec![0.0; g.len()];
+        s.apply(|l| samples[l], &mut out);
+        for (c, cell) in g.cells().iter().enumerate() {
+            assert!(
+                (out[c] - f(cell.direction)).abs() < 2e-2,
+                "cell {c}: {} vs {}",
+                out[c],
+                f(cell.direction)
+            );
+        }
+        assert_eq!(Interpolation::from_name("hsh2"), Some(Interpolation::Hsh2));
+        assert!(CellSampling::new(&g, &lights[..5], Interpolation::Hsh2).is_err());
     }
 }

@@ -153,7 +153,7 @@ fn legendre(order: usize, x: f64, s: f64) -> Vec<f64> {
 /// The J × M (row-major) matrix that takes a pixel's M samples to its J
 /// coefficients: (AᵀA + λI)⁻¹Aᵀ with the ridge of the module docs, computed
 /// from the SVD of A as V·diag(σ/(σ² + λ))·Uᵀ.
-fn solver(design: &DMatrix<f64>) -> Vec<f64> {
+pub(crate) fn solver(design: &DMatrix<f64>) -> Vec<f64> {
     let (m, j) = design.shape();
     let svd = design.clone().svd(true, true);
     let u = svd.u.as_ref().expect("U was computed");

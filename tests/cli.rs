@@ -2600,7 +2600,8 @@ fn compress_chooses_within_the_budget_by_cross_validation() {
     let c = &v["choice"];
     assert_eq!(c["budget_bytes_per_pixel"], 27, "{v}");
     let list = c["candidates"].as_array().unwrap();
-    assert_eq!(list.len(), 8, "{c}");
+    // 8 combinations and the best with the HSH interpolant.
+    assert_eq!(list.len(), 9, "{c}");
     assert!(
         list.iter()
             .all(|x| x["bytes_per_pixel"].as_u64().unwrap() <= 27),
@@ -2635,7 +2636,7 @@ fn compress_chooses_within_the_budget_by_cross_validation() {
     .succeeds()
     .json();
     let list = v["choice"]["candidates"].as_array().unwrap();
-    assert_eq!(list.len(), 4, "{v}");
+    assert_eq!(list.len(), 5, "{v}");
     assert!(list.iter().all(|x| x["quantization"] == "f16"), "{v}");
     // Off: fixed defaults, P from the budget (f16: 78 / 6 = 13 for float data).
     let v = run(

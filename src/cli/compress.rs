@@ -44,7 +44,9 @@ pub struct Args {
     /// and offset). Default: chosen between u8 and f16 (f16 with --choose off).
     #[arg(long)]
     pub quantize: Option<String>,
-    /// How lights become grid cells: auto, direct, nearest or rbf.
+    /// How lights become grid cells: direct (lights on the cell centres),
+    /// rbf (spline), hsh2 (9-term hemispherical-harmonics fit), nearest, or
+    /// auto (direct or rbf; with --choose auto, hsh2 is tried too).
     #[arg(long, default_value = "auto")]
     pub interpolation: String,
     /// What is interpolated between irregular lights: `linear` values, or
@@ -125,7 +127,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         quantization: quantization.unwrap_or(Quantization::F16),
         interpolation: Interpolation::from_name(&args.interpolation).with_context(|| {
             format!(
-                "unknown --interpolation {:?}: use auto, direct, nearest or rbf",
+                "unknown --interpolation {:?}: use auto, direct, nearest, rbf or hsh2",
                 args.interpolation
             )
         })?,
