@@ -264,7 +264,25 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
             let relighter = Relighter::new(&model)?;
             let k = model.info.components;
             let mut per_env = Vec::new();
-            for (ei, (e, reference)) in envs.iter().zip(&references).enumerate() {
+            // A model whose maps were made otherwise (the default variant
+            // may choose encoded values or the HSH fit) is scored against
+            // the uncompressed relight of its own maps: the columns measure
+            // compression; the held-out column measures everything.
+            let own = (model.info.basis_kind == eigenlight::model::BasisKind::Pca
+                && (model.info.interpolation_space != sampling.space
+                    || (model.info.interpolation != sampling.method
+                        && model.info.interpolation != eigenlight::field::Interpolation::Auto)))
+                .then(|| -> Result<Vec<RgbImage>> {
+                    let own = CellSampling::new(&grid, &ds.directions(), model.info.interpolation)?
+                        .in_space(model.info.interpolation_space);
+                    Ok(envs
+                        .iter()
+                        .map(|e| uncompressed(&ds, &own, &e.map, &bars))
+                        .collect::<eigenlight::Result<_>>()?)
+                })
+                .transpose()?;
+            let refs = own.as_ref().unwrap_or(&references);
+            for (ei, (e, reference)) in envs.iter().zip(refs).enumerate() {
                 let (fps, img) = eval::time_relight(&relighter, &e.map, k)?;
                 let s = eval::score(reference, &img);
                 if p == max_p && (ei == 0 || v == (Variant::Pca { aligned: true })) {
