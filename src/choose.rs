@@ -395,30 +395,15 @@ pub fn default_budget(ds: &Dataset) -> usize {
 
 /// Squared error and count of values, on 8-bit codes or linear values.
 fn squared_error(truth: &[f32], test: &[f32], eight_bit: bool, srgb: bool) -> (f64, usize) {
-    let code = |v: f32| -> f64 {
-        let v = if v.is_finite() {
-            v.clamp(0.0, 1.0)
-        } else {
-            0.0
-        };
-        let e = if srgb {
-            crate::color::linear_to_srgb(v)
-        } else {
-            v
-        };
-        (e * 255.0).round() as f64
+    let sse = if eight_bit {
+        crate::metrics::squared_error_8bit(truth, test, srgb)
+    } else {
+        truth
+            .iter()
+            .zip(test)
+            .map(|(&a, &b)| (a as f64 - b as f64).powi(2))
+            .sum()
     };
-    let sse = truth
-        .iter()
-        .zip(test)
-        .map(|(&a, &b)| {
-            if eight_bit {
-                (code(a) - code(b)).powi(2)
-            } else {
-                (a as f64 - b as f64).powi(2)
-            }
-        })
-        .sum();
     (sse, truth.len())
 }
 

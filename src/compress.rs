@@ -92,14 +92,7 @@ fn zeroed<T: Clone + Default>(len: usize, what: &str) -> Result<Vec<T>> {
 
 /// Whether every component's range of values gives a finite 8-bit scale.
 fn u8_range_fits(values: &[f32], p: usize) -> bool {
-    let mut lo = vec![f32::INFINITY; p];
-    let mut hi = vec![f32::NEG_INFINITY; p];
-    for chunk in values.chunks_exact(p) {
-        for k in 0..p {
-            lo[k] = lo[k].min(chunk[k]);
-            hi[k] = hi[k].max(chunk[k]);
-        }
-    }
+    let (lo, hi) = crate::model::component_ranges(values, p);
     lo.iter()
         .zip(&hi)
         .all(|(&l, &h)| ((h as f64 - l as f64) / 255.0) < f32::MAX as f64)

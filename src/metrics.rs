@@ -35,25 +35,34 @@ pub fn psnr(reference: &[f32], test: &[f32]) -> f64 {
 /// comparisons of RTI tools report.
 pub fn psnr_8bit(reference: &[f32], test: &[f32], srgb: bool) -> f64 {
     assert_eq!(reference.len(), test.len());
-    let code = |v: f32| -> f64 {
-        let v = if v.is_finite() {
-            v.clamp(0.0, 1.0)
-        } else {
-            0.0
-        };
-        let e = if srgb {
-            crate::color::linear_to_srgb(v)
-        } else {
-            v
-        };
-        (e * 255.0).round() as f64
+    let sse = squared_error_8bit(reference, test, srgb);
+    psnr_from(255.0, sse / reference.len().max(1) as f64)
+}
+
+/// A linear value as the 8-bit code a photograph would store (sRGB or
+/// linear ×255, clamped, rounded); non-finite values give 0.
+#[inline]
+pub fn code_8bit(v: f32, srgb: bool) -> f64 {
+    let v = if v.is_finite() {
+        v.clamp(0.0, 1.0)
+    } else {
+        0.0
     };
-    let sse: f64 = reference
+    let e = if srgb {
+        crate::color::linear_to_srgb(v)
+    } else {
+        v
+    };
+    (e * 255.0).round() as f64
+}
+
+/// Σ (code(a) − code(b))² over all values (see [`code_8bit`]).
+pub fn squared_error_8bit(reference: &[f32], test: &[f32], srgb: bool) -> f64 {
+    reference
         .iter()
         .zip(test)
-        .map(|(&a, &b)| (code(a) - code(b)).powi(2))
-        .sum();
-    psnr_from(255.0, sse / reference.len().max(1) as f64)
+        .map(|(&a, &b)| (code_8bit(a, srgb) - code_8bit(b, srgb)).powi(2))
+        .sum()
 }
 
 /// Mean SSIM (Wang et al. 2004) of two single-channel `width × height`

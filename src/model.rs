@@ -173,14 +173,7 @@ impl Coefficients {
                 Coefficients::F16(values.iter().map(|&v| f16::from_f32(v)).collect())
             }
             Quantization::U8 => {
-                let mut lo = vec![f32::INFINITY; p];
-                let mut hi = vec![f32::NEG_INFINITY; p];
-                for chunk in values.chunks_exact(p) {
-                    for k in 0..p {
-                        lo[k] = lo[k].min(chunk[k]);
-                        hi[k] = hi[k].max(chunk[k]);
-                    }
-                }
+                let (lo, hi) = component_ranges(&values, p);
                 let scale: Vec<f32> = lo
                     .iter()
                     .zip(&hi)
@@ -256,6 +249,20 @@ impl Coefficients {
                 .collect(),
         }
     }
+}
+
+/// Per component k of coefficients laid out `[..][P]`, the least and
+/// greatest value (±∞ when there are none).
+pub fn component_ranges(values: &[f32], p: usize) -> (Vec<f32>, Vec<f32>) {
+    let mut lo = vec![f32::INFINITY; p];
+    let mut hi = vec![f32::NEG_INFINITY; p];
+    for chunk in values.chunks_exact(p) {
+        for k in 0..p {
+            lo[k] = lo[k].min(chunk[k]);
+            hi[k] = hi[k].max(chunk[k]);
+        }
+    }
+    (lo, hi)
 }
 
 /// Rewrites a safetensors file's JSON header with its keys sorted (the
