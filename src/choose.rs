@@ -110,6 +110,8 @@ pub struct Choice {
 pub const MIN_LIGHTS: usize = 10;
 /// Folds over the lights (light i is held out in fold i mod FOLDS).
 pub const FOLDS: usize = 5;
+/// Angle bins of the aligned scoring fits at most (5° steps).
+pub const CV_ANGLE_BINS: usize = 72;
 /// Pixels scored at most.
 pub const SAMPLE_PIXELS: usize = 4096;
 
@@ -212,6 +214,9 @@ pub fn choose(
             quantization: c.quantization,
             interpolation_space: c.interpolation_space,
             interpolation: c.interpolation,
+            // Scoring fits use at most CV_ANGLE_BINS bins: most of an aligned
+            // fit's cost is per bin (projectors, rotated components).
+            angle_bins: base.angle_bins.min(CV_ANGLE_BINS),
             ..base.clone()
         };
         let (mut sse_all, mut n_all) = (0.0f64, 0usize);
