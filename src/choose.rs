@@ -42,7 +42,7 @@ impl Candidate {
     pub fn bytes_per_pixel(&self) -> usize {
         3 * self.components * self.quantization.bytes()
             + if self.alignment == Alignment::MajorAxis {
-                2
+                ANGLE_BIN_BYTES
             } else {
                 0
             }
@@ -106,6 +106,8 @@ pub struct Choice {
     pub eight_bit: bool,
 }
 
+/// Bytes a pixel's angle bin takes in an aligned model (u16).
+const ANGLE_BIN_BYTES: usize = 2;
 /// Fewest lights for cross-validation (each fold holds out a fifth).
 pub const MIN_LIGHTS: usize = 10;
 /// Folds over the lights (light i is held out in fold i mod FOLDS).
@@ -115,14 +117,36 @@ pub const CV_ANGLE_BINS: usize = 72;
 /// Pixels scored at most.
 pub const SAMPLE_PIXELS: usize = 4096;
 
+/// The most components P whose model fits `budget` bytes per pixel with
+/// `storage`, leaving room for the angle bin unless `alignment` is `None`
+/// (`Auto` may align); at most `cells`.
+fn components_within(
+    budget: usize,
+    storage: Quantization,
+    alignment: Alignment,
+    cells: usize,
+) -> usize {
+    let extra = if alignment == Alignment::None {
+        0
+    } else {
+        ANGLE_BIN_BYTES
+    };
+    (budget.saturating_sub(extra) / (3 * storage.bytes())).min(cells)
+}
+
+/// Whether every cell of `base`'s grid has a light on its centre (the
+/// lights are not interpolated then).
+fn lights_on_grid(ds: &Dataset, base: &CompressOptions) -> bool {
+    ds.grid_match()
+        .is_some_and(|g| g.q == base.q && g.cells_covered == g.cells)
+}
+
 /// The candidates of `space` for `ds` on the grid of `base`: every
 /// combination of the free settings, each with the most components the
 /// budget allows (at most the grid's cells). Empty when none fits.
 pub fn candidates(ds: &Dataset, base: &CompressOptions, space: &Space) -> Result<Vec<Candidate>> {
     let cells = HemisphereGrid::new(base.q, base.projection)?.len();
-    let on_grid = ds
-        .grid_match()
-        .is_some_and(|g| g.q == base.q && g.cells_covered == g.cells);
+    let on_grid = lights_on_grid(ds, base);
     let alignments = match space.alignment {
         Some(Alignment::Auto) | None => vec![Alignment::None, Alignment::MajorAxis],
         Some(a) => vec![a],
@@ -141,17 +165,9 @@ pub fn candidates(ds: &Dataset, base: &CompressOptions, space: &Space) -> Result
     for &alignment in &alignments {
         for &interpolation_space in &spaces {
             for &quantization in &storages {
-                let extra = if alignment == Alignment::MajorAxis {
-                    2
-                } else {
-                    0
-                };
-                let components = match space.components {
-                    Some(p) => p,
-                    None => {
-                        (space.budget.saturating_sub(extra) / (3 * quantization.bytes())).min(cells)
-                    }
-                };
+                let components = space.components.unwrap_or_else(|| {
+                    components_within(space.budget, quantization, alignment, cells)
+                });
                 let c = Candidate {
                     alignment,
                     interpolation_space,
@@ -194,11 +210,23 @@ pub fn choose(
             ds.len()
         )));
     }
-    let eight_bit = ds.formats.iter().all(|f| !f.is_float());
+    let eight_bit = ds.integer_images();
     let srgb = ds.integer_encoding == crate::imageio::Encoding::Srgb;
     progress.begin("sampling pixels for cross-validation", ds.len() as u64);
     let sample = ds.pixel_sample(SAMPLE_PIXELS, base.memory_budget, progress)?;
     progress.end();
+    // Peak of the scores: 255 for codes, else the sample's largest value.
+    let peak = if eight_bit {
+        255.0
+    } else {
+        sample
+            .in_memory
+            .iter()
+            .flatten()
+            .flat_map(|img| img.iter())
+            .fold(0.0f32, |m, &v| m.max(v)) as f64
+    };
+    let psnr = |sse: f64, n: usize| crate::metrics::psnr_from(peak, sse / n.max(1) as f64);
     let grid = HemisphereGrid::new(base.q, base.projection)?;
     let folds: Vec<(Vec<usize>, Vec<usize>)> = (0..FOLDS)
         .map(|f| {
@@ -235,14 +263,14 @@ pub fn choose(
                 sse += e;
                 n += m;
             }
-            folds_db.push(psnr(sse, n, eight_bit, &sample));
+            folds_db.push(psnr(sse, n));
             sse_all += sse;
             n_all += n;
             progress.advance(1);
         }
         Ok(Scored {
             candidate: *c,
-            psnr_db: psnr(sse_all, n_all, eight_bit, &sample),
+            psnr_db: psnr(sse_all, n_all),
             folds_db,
         })
     };
@@ -252,9 +280,7 @@ pub fn choose(
     let try_hsh = base.interpolation == Interpolation::Auto
         && ds.len() - ds.len().div_ceil(FOLDS)
             >= crate::rti::terms(crate::model::BasisKind::Hsh(2))
-        && !ds
-            .grid_match()
-            .is_some_and(|g| g.q == base.q && g.cells_covered == g.cells);
+        && !lights_on_grid(ds, base);
     progress.begin(
         "cross-validating",
         ((list.len() + try_hsh as usize) * FOLDS) as u64,
@@ -335,9 +361,7 @@ pub fn settle(
         Some(p) => p,
         None => {
             let cells = HemisphereGrid::new(base.q, base.projection)?.len();
-            // `Auto` may align: keep room for the angle bin.
-            let extra = if alignment == Alignment::None { 0 } else { 2 };
-            (space.budget.saturating_sub(extra) / (3 * storage.bytes())).clamp(1, cells)
+            components_within(space.budget, storage, alignment, cells).max(1)
         }
     };
     Ok((opts, Err(why)))
@@ -391,11 +415,7 @@ pub fn default_model(
 
 /// The default budget in bytes per pixel: 27 for 8-bit images, 78 for float.
 pub fn default_budget(ds: &Dataset) -> usize {
-    if ds.formats.iter().all(|f| !f.is_float()) {
-        27
-    } else {
-        78
-    }
+    if ds.integer_images() { 27 } else { 78 }
 }
 
 /// Squared error and count of values, on 8-bit codes or linear values.
@@ -410,27 +430,6 @@ fn squared_error(truth: &[f32], test: &[f32], eight_bit: bool, srgb: bool) -> (f
             .sum()
     };
     (sse, truth.len())
-}
-
-/// PSNR of a pooled squared error: peak 255 for codes, else the sample's
-/// largest value.
-fn psnr(sse: f64, n: usize, eight_bit: bool, sample: &Dataset) -> f64 {
-    let peak = if eight_bit {
-        255.0
-    } else {
-        sample
-            .in_memory
-            .iter()
-            .flatten()
-            .flat_map(|img| img.iter())
-            .fold(0.0f32, |m, &v| m.max(v)) as f64
-    };
-    let mse = sse / n.max(1) as f64;
-    if mse <= 0.0 {
-        f64::INFINITY
-    } else {
-        10.0 * (peak * peak / mse).log10()
-    }
 }
 
 #[cfg(test)]

@@ -406,6 +406,12 @@ impl Dataset {
         })
     }
 
+    /// Whether every image is 8/16-bit (photographs), none float: such data
+    /// are scored in 8-bit codes and get the 8-bit byte budget.
+    pub fn integer_images(&self) -> bool {
+        self.formats.iter().all(|f| !f.is_float())
+    }
+
     /// Elevation range of the lights above the horizon, in degrees.
     pub fn elevation_range_deg(&self) -> (f64, f64) {
         self.lights.iter().fold((90.0f64, -90.0f64), |(lo, hi), l| {

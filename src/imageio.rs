@@ -9,7 +9,7 @@ use crate::{Error, Result};
 use image::{DynamicImage, ImageDecoder, ImageEncoder, ImageReader};
 use rayon::prelude::*;
 use std::fs::File;
-use std::io::{BufReader, Cursor, ErrorKind, Read, Seek, SeekFrom, Write};
+use std::io::{BufRead, BufReader, Cursor, ErrorKind, Read, Seek, SeekFrom, Write};
 use std::panic::{AssertUnwindSafe, catch_unwind};
 use std::path::Path;
 
@@ -284,8 +284,12 @@ fn exr_error(path: &Path, err: exr::error::Error) -> Error {
 
 /// An `image` crate reader for PNG/JPEG/TIFF. The extension picks the format,
 /// but the file's magic bytes win (a PNG named `.jpg` still reads).
-fn image_reader(path: &Path, format: Format, file: File) -> Result<ImageReader<BufReader<File>>> {
-    let reader = ImageReader::with_format(BufReader::new(file), format.image_format());
+fn image_reader<R: BufRead + Seek>(
+    path: &Path,
+    format: Format,
+    source: R,
+) -> Result<ImageReader<R>> {
+    let reader = ImageReader::with_format(source, format.image_format());
     let mut reader = reader
         .with_guessed_format()
         .map_err(|e| Error::io(path, e))?;
@@ -328,7 +332,7 @@ fn header_dimensions(path: &Path, format: Format, file: File) -> Result<(usize, 
             Ok((w as usize, h as usize))
         }
         Format::Png | Format::Jpeg | Format::Tiff => {
-            let (w, h) = image_reader(path, format, file)?
+            let (w, h) = image_reader(path, format, BufReader::new(file))?
                 .into_dimensions()
                 .map_err(|e| image_error(path, format, e))?;
             Ok((w as usize, h as usize))
@@ -368,39 +372,40 @@ pub fn read_rgb(path: &Path, integer_encoding: Encoding) -> Result<RgbImage> {
             Ok(dynamic_to_rgb(image, integer_encoding))
         }
         Format::Png | Format::Jpeg | Format::Tiff => {
-            // JPEG decoders fill a cut-off scan with grey and report no
-            // error: walk the file's segments first.
-            check_jpeg_complete(path)?;
-            let decoder = image_reader(path, format, file)?
-                .into_decoder()
-                .map_err(|e| image_error(path, format, e))?;
-            let (w, h) = decoder.dimensions();
-            check_size(path, format, w as usize, h as usize)?;
-            let image =
-                DynamicImage::from_decoder(decoder).map_err(|e| image_error(path, format, e))?;
+            let mut source = BufReader::new(file);
+            let magic = source.fill_buf().map_err(|e| Error::io(path, e))?;
+            let image = if magic.starts_with(&[0xFF, 0xD8]) {
+                // JPEG data (whatever the name): decoders fill a cut-off
+                // scan with grey and report no error, so the file is read
+                // once, its segments walked, then decoded from memory.
+                let mut bytes = Vec::new();
+                source
+                    .read_to_end(&mut bytes)
+                    .map_err(|e| Error::io(path, e))?;
+                jpeg_structure(&bytes).map_err(|what| {
+                    Error::format(
+                        path,
+                        format!("JPEG file is damaged: {what}; re-copy or re-export the image"),
+                    )
+                })?;
+                decode_image(path, format, Cursor::new(bytes))?
+            } else {
+                decode_image(path, format, source)?
+            };
             Ok(dynamic_to_rgb(image, integer_encoding))
         }
     })
 }
 
-/// When `path` holds JPEG data (by its magic bytes, whatever its name),
-/// checks that its segments run from the start-of-image to the
-/// end-of-image marker: a truncated file is an error naming it.
-fn check_jpeg_complete(path: &Path) -> Result<()> {
-    let mut file = open(path)?;
-    let mut magic = [0u8; 2];
-    if file.read_exact(&mut magic).is_err() || magic != [0xFF, 0xD8] {
-        return Ok(());
-    }
-    let mut bytes = magic.to_vec();
-    file.read_to_end(&mut bytes)
-        .map_err(|e| Error::io(path, e))?;
-    jpeg_structure(&bytes).map_err(|what| {
-        Error::format(
-            path,
-            format!("JPEG file is damaged: {what}; re-copy or re-export the image"),
-        )
-    })
+/// Decodes a PNG/JPEG/TIFF from `source`, its size checked against
+/// [`MAX_PIXELS`] before the pixels are decoded.
+fn decode_image<R: BufRead + Seek>(path: &Path, format: Format, source: R) -> Result<DynamicImage> {
+    let decoder = image_reader(path, format, source)?
+        .into_decoder()
+        .map_err(|e| image_error(path, format, e))?;
+    let (w, h) = decoder.dimensions();
+    check_size(path, format, w as usize, h as usize)?;
+    DynamicImage::from_decoder(decoder).map_err(|e| image_error(path, format, e))
 }
 
 /// Walks a JPEG's marker segments (and the entropy-coded data after each

@@ -127,7 +127,8 @@ pub fn ssim(a: &[f32], b: &[f32], width: usize, height: usize) -> f64 {
     sum / count.max(1) as f64
 }
 
-fn psnr_from(max: f64, mse: f64) -> f64 {
+/// PSNR of a mean squared error for peak value `max` (∞ for no error).
+pub fn psnr_from(max: f64, mse: f64) -> f64 {
     if mse <= 0.0 {
         f64::INFINITY
     } else {

@@ -242,7 +242,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
     }
     // 8-bit photographs (PNG/JPEG, or TIFF of 8 bits) are also scored in
     // their own 8-bit codes, as RTI tools report held-out quality.
-    let eight_bit = ds_all.formats.iter().all(|f| !f.is_float());
+    let eight_bit = ds_all.integer_images();
     let held_images: Vec<RgbImage> = held
         .iter()
         .map(|&i| ds_all.read_image(i))

@@ -53,7 +53,7 @@ pub struct LightArgs {
     #[arg(long)]
     pub sky: bool,
     /// Sun elevation above the horizon in degrees.
-    #[arg(long, default_value_t = 45.0, allow_hyphen_values = true, value_parser = latitude_deg)]
+    #[arg(long, default_value_t = 45.0, allow_hyphen_values = true, value_parser = elevation_deg)]
     pub sun_elevation: f64,
     /// Sun compass azimuth in degrees (0 north = +y, 90 east = +x).
     #[arg(long, default_value_t = 180.0, allow_hyphen_values = true, value_parser = angle_deg)]
@@ -865,6 +865,10 @@ fn radiance_scale(s: &str) -> Result<f64, String> {
 
 fn light_radius_deg(s: &str) -> Result<f64, String> {
     number_in(s, 0.0, 90.0, "degrees")
+}
+
+fn elevation_deg(s: &str) -> Result<f64, String> {
+    number_in(s, -90.0, 90.0, "degrees above the horizon")
 }
 
 fn latitude_deg(s: &str) -> Result<f64, String> {
