@@ -15,7 +15,7 @@ use crate::dataset::Dataset;
 use crate::field::{Interpolation, InterpolationSpace};
 use crate::grid::HemisphereGrid;
 use crate::light::LightMap;
-use crate::model::{Alignment, Quantization};
+use crate::model::{Alignment, ColorBasis, Quantization};
 use crate::progress::{Progress, Silent};
 use crate::relight::Relighter;
 use crate::{Error, Result};
@@ -31,6 +31,8 @@ pub struct Candidate {
     pub quantization: Quantization,
     /// Components P.
     pub components: usize,
+    /// Grey components per colour plane, or coloured ones.
+    pub color: ColorBasis,
     /// How samples become cells (`Auto`: direct on grid lights, else the
     /// spline).
     pub interpolation: Interpolation,
@@ -38,9 +40,9 @@ pub struct Candidate {
 
 impl Candidate {
     /// Bytes a pixel of a model with these settings stores: 3·P
-    /// coefficients, and a 2-byte angle bin when aligned.
+    /// coefficients (P for joint colour), and a 2-byte angle bin when aligned.
     pub fn bytes_per_pixel(&self) -> usize {
-        3 * self.components * self.quantization.bytes()
+        self.color.sets() * self.components * self.quantization.bytes()
             + if self.alignment == Alignment::MajorAxis {
                 ANGLE_BIN_BYTES
             } else {
@@ -48,15 +50,16 @@ impl Candidate {
             }
     }
 
-    /// A short text, e.g. `major-axis, encoded, u8, P = 8` (and the
-    /// interpolation when it is not the default spline).
+    /// A short text, e.g. `joint, major-axis, encoded, u8, P = 25` (and
+    /// the interpolation when it is not the default spline).
     pub fn describe(&self) -> String {
         let interp = match self.interpolation {
             Interpolation::Auto => String::new(),
             m => format!(", {}", m.name()),
         };
         format!(
-            "{}, {}, {}, P = {}{interp}",
+            "{}, {}, {}, {}, P = {}{interp}",
+            self.color.name(),
             self.alignment.name(),
             self.interpolation_space.name(),
             self.quantization.name(),
@@ -78,6 +81,8 @@ pub struct Space {
     pub quantization: Option<Quantization>,
     /// Components, or `None` for the most the budget allows.
     pub components: Option<usize>,
+    /// Colour basis, or `None` to choose.
+    pub color: Option<ColorBasis>,
 }
 
 /// A candidate's cross-validation score.
@@ -118,12 +123,14 @@ pub const CV_ANGLE_BINS: usize = 72;
 pub const SAMPLE_PIXELS: usize = 4096;
 
 /// The most components P whose model fits `budget` bytes per pixel with
-/// `storage`, leaving room for the angle bin unless `alignment` is `None`
-/// (`Auto` may align); at most `cells`.
+/// `storage` and `color`, leaving room for the angle bin unless `alignment`
+/// is `None` (`Auto` may align); at most the vector length (cells, or 3 ×
+/// cells for joint colour).
 fn components_within(
     budget: usize,
     storage: Quantization,
     alignment: Alignment,
+    color: ColorBasis,
     cells: usize,
 ) -> usize {
     let extra = if alignment == Alignment::None {
@@ -131,7 +138,7 @@ fn components_within(
     } else {
         ANGLE_BIN_BYTES
     };
-    (budget.saturating_sub(extra) / (3 * storage.bytes())).min(cells)
+    (budget.saturating_sub(extra) / (color.sets() * storage.bytes())).min(cells * color.planes())
 }
 
 /// Whether every cell of `base`'s grid has a light on its centre (the
@@ -161,25 +168,33 @@ pub fn candidates(ds: &Dataset, base: &CompressOptions, space: &Space) -> Result
         Some(q) => vec![q],
         None => vec![Quantization::U8, Quantization::F16],
     };
+    let colors = match space.color {
+        Some(c) => vec![c],
+        None => vec![ColorBasis::Joint, ColorBasis::PerChannel],
+    };
     let mut out = Vec::new();
-    for &alignment in &alignments {
-        for &interpolation_space in &spaces {
-            for &quantization in &storages {
-                let components = space.components.unwrap_or_else(|| {
-                    components_within(space.budget, quantization, alignment, cells)
-                });
-                let c = Candidate {
-                    alignment,
-                    interpolation_space,
-                    quantization,
-                    components,
-                    interpolation: base.interpolation,
-                };
-                // A P the user fixed is kept whatever the budget.
-                if components >= 1
-                    && (space.components.is_some() || c.bytes_per_pixel() <= space.budget)
-                {
-                    out.push(c);
+    for &color in &colors {
+        for &alignment in &alignments {
+            for &interpolation_space in &spaces {
+                for &quantization in &storages {
+                    let components = space.components.unwrap_or_else(|| {
+                        components_within(space.budget, quantization, alignment, color, cells)
+                    });
+                    let c = Candidate {
+                        alignment,
+                        interpolation_space,
+                        quantization,
+                        components,
+                        color,
+                        interpolation: base.interpolation,
+                    };
+                    // A P the user fixed is kept whatever the budget.
+                    if components >= 1
+                        && components <= cells * color.planes()
+                        && (space.components.is_some() || c.bytes_per_pixel() <= space.budget)
+                    {
+                        out.push(c);
+                    }
                 }
             }
         }
@@ -238,6 +253,7 @@ pub fn choose(
     let score = |c: &Candidate| -> Result<Scored> {
         let opts = CompressOptions {
             components: c.components,
+            color: c.color,
             alignment: c.alignment,
             quantization: c.quantization,
             interpolation_space: c.interpolation_space,
@@ -346,6 +362,7 @@ pub fn settle(
         let c = choose(ds, base, space, progress)?;
         let b = c.best;
         opts.components = b.components;
+        opts.color = b.color;
         opts.alignment = b.alignment;
         opts.quantization = b.quantization;
         opts.interpolation_space = b.interpolation_space;
@@ -354,6 +371,8 @@ pub fn settle(
     };
     let storage = space.quantization.unwrap_or(Quantization::F16);
     let alignment = space.alignment.unwrap_or(Alignment::Auto);
+    let color = space.color.unwrap_or(ColorBasis::PerChannel);
+    opts.color = color;
     opts.quantization = storage;
     opts.alignment = alignment;
     opts.interpolation_space = space.interpolation_space.unwrap_or_default();
@@ -361,7 +380,7 @@ pub fn settle(
         Some(p) => p,
         None => {
             let cells = HemisphereGrid::new(base.q, base.projection)?.len();
-            components_within(space.budget, storage, alignment, cells).max(1)
+            components_within(space.budget, storage, alignment, color, cells).max(1)
         }
     };
     Ok((opts, Err(why)))
@@ -377,6 +396,7 @@ pub fn choice_json(c: &Choice, budget: usize) -> serde_json::Value {
         "chosen": c.best.describe(),
         "candidates": c.scored.iter().map(|s| serde_json::json!({
             "settings": s.candidate.describe(),
+            "color_basis": s.candidate.color.name(),
             "alignment": s.candidate.alignment.name(),
             "interpolation_space": s.candidate.interpolation_space.name(),
             "quantization": s.candidate.quantization.name(),
@@ -404,6 +424,7 @@ pub fn default_model(
         interpolation_space: None,
         quantization: None,
         components: None,
+        color: None,
     };
     let (opts, choice) = settle(ds, base, &space, true, progress)?;
     let mut model = compress(ds, &opts, progress)?;
@@ -489,6 +510,7 @@ mod tests {
             interpolation_space: None,
             quantization: Some(Quantization::F32),
             components: Some(8),
+            color: Some(ColorBasis::PerChannel),
         };
         let c = choose(ds, &base, &space, &Silent).unwrap();
         // Two spaces, and the better one with the HSH interpolant.
@@ -525,15 +547,25 @@ mod tests {
             interpolation_space: None,
             quantization: None,
             components: None,
+            color: None,
         };
         let list = candidates(&ds, &base, &all).unwrap();
-        assert_eq!(list.len(), 8);
+        assert_eq!(list.len(), 16);
         assert!(list.iter().all(|c| c.bytes_per_pixel() <= 27));
         assert!(list.contains(&Candidate {
             alignment: Alignment::None,
             interpolation_space: InterpolationSpace::Encoded,
             quantization: Quantization::U8,
             components: 9,
+            color: ColorBasis::PerChannel,
+            interpolation: Interpolation::Auto,
+        }));
+        assert!(list.contains(&Candidate {
+            alignment: Alignment::MajorAxis,
+            interpolation_space: InterpolationSpace::Encoded,
+            quantization: Quantization::U8,
+            components: 25,
+            color: ColorBasis::Joint,
             interpolation: Interpolation::Auto,
         }));
         // Everything given: one candidate, nothing to choose.
@@ -542,6 +574,7 @@ mod tests {
             interpolation_space: Some(InterpolationSpace::Linear),
             quantization: Some(Quantization::F16),
             components: Some(3),
+            color: Some(ColorBasis::Joint),
             ..all
         };
         let (opts, why) = settle(&ds, &base, &fixed, true, &Silent).unwrap();
@@ -561,9 +594,16 @@ mod tests {
             interpolation_space: InterpolationSpace::Linear,
             quantization: Quantization::U8,
             components: 8,
+            color: ColorBasis::PerChannel,
             interpolation: Interpolation::Auto,
         };
         assert_eq!(c.bytes_per_pixel(), 26);
+        let joint = Candidate {
+            color: ColorBasis::Joint,
+            components: 25,
+            ..c
+        };
+        assert_eq!(joint.bytes_per_pixel(), 27);
         let c = Candidate {
             alignment: Alignment::None,
             quantization: Quantization::F16,

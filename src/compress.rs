@@ -15,7 +15,7 @@ use crate::basis::{self, GramAccumulator, Pca};
 use crate::dataset::{Band, Dataset};
 use crate::field::{CellSampling, Interpolation, InterpolationSpace};
 use crate::grid::{HemisphereGrid, Projection};
-use crate::model::{Alignment, Coefficients, Model, ModelInfo, Quantization};
+use crate::model::{Alignment, Coefficients, ColorBasis, Model, ModelInfo, Quantization};
 use crate::progress::Progress;
 use crate::{Error, Result};
 use nalgebra::DMatrix;
@@ -30,6 +30,8 @@ pub struct CompressOptions {
     pub projection: Projection,
     /// Number of eigencomponents P.
     pub components: usize,
+    /// Grey components shared by the colour planes, or coloured ones.
+    pub color: ColorBasis,
     /// Alignment.
     pub alignment: Alignment,
     /// Alignment threshold, a fraction of each map's maximum of R+G+B.
@@ -54,6 +56,7 @@ impl Default for CompressOptions {
             q: 21,
             projection: Projection::Equidistant,
             components: 25,
+            color: ColorBasis::PerChannel,
             alignment: Alignment::Auto,
             threshold: align::DEFAULT_THRESHOLD,
             angle_bins: align::DEFAULT_BINS,
@@ -156,6 +159,23 @@ fn chunk_maps(sampling: &CellSampling, band: &Band, p0: usize, cnt: usize, mt: &
     }
 }
 
+/// The joint colour vectors of a chunk from [`chunk_maps`]'s cell-major
+/// buffer `mt` of `cnt` pixels: `out[(c·N + i)·cnt + j]` is cell i of plane c
+/// of pixel j, so that each column is one pixel's coloured map (3N values).
+fn joint_columns(mt: &[f32], cnt: usize, out: &mut Vec<f32>) {
+    let m = 3 * cnt;
+    let n = mt.len() / m;
+    out.resize(3 * n * cnt, 0.0);
+    for (i, col) in mt.chunks_exact(m).enumerate() {
+        for c in 0..3 {
+            let dst = &mut out[(c * n + i) * cnt..(c * n + i + 1) * cnt];
+            for (j, d) in dst.iter_mut().enumerate() {
+                *d = col[j * 3 + c];
+            }
+        }
+    }
+}
+
 /// Pixel j's three maps (3 × N: R, G, B planes) from [`chunk_maps`]'s
 /// cell-major buffer of `m` = 3·count columns.
 fn pixel_of_chunk(mt: &[f32], m: usize, j: usize, maps: &mut [f32]) {
@@ -168,26 +188,40 @@ fn pixel_of_chunk(mt: &[f32], m: usize, j: usize, maps: &mut [f32]) {
 }
 
 /// Unaligned projection of a chunk of pixels: κ = Φ(v − μ) for all their
-/// maps as one matrix product, into `out` ([pixel][3][P]).
+/// maps as one matrix product, into `out` ([pixel][3][P], joint colour
+/// [pixel][P]). `jt` is scratch for the joint colour vectors.
+#[allow(clippy::too_many_arguments)]
 fn project_chunk(
     sampling: &CellSampling,
     band: &Band,
     pr: &Projector,
+    color: ColorBasis,
     p0: usize,
     cnt: usize,
     mt: &mut Vec<f32>,
+    jt: &mut Vec<f32>,
     out: &mut [f32],
 ) {
-    let n = sampling.cells();
-    let p = pr.matrix.len() / n;
-    let m = 3 * cnt;
     chunk_maps(sampling, band, p0, cnt, mt);
-    for (row, &mu) in mt.chunks_exact_mut(m).zip(&pr.mean) {
-        row.iter_mut().for_each(|v| *v -= mu);
+    // The vectors as the rows of a (dim × m) matrix: dim = N cells of one
+    // plane, m = 3·cnt vectors; or dim = 3N, m = cnt for joint colour.
+    let (v, m) = match color {
+        ColorBasis::PerChannel => (&mut *mt, 3 * cnt),
+        ColorBasis::Joint => {
+            joint_columns(mt, cnt, jt);
+            (&mut *jt, cnt)
+        }
+    };
+    let dim = v.len() / m;
+    let p = pr.matrix.len() / dim;
+    for (row, &mu) in v.chunks_exact_mut(m).zip(&pr.mean) {
+        row.iter_mut().for_each(|x| *x -= mu);
     }
     assert_eq!(out.len(), m * p);
-    // SAFETY: A = mtᵀ (m × n: element (r, i) at mt[i·m + r]), B = Φᵀ
-    // (n × p: element (i, k) at matrix[k·n + i]), C = out (m × p,
+    let n = dim;
+    let mt = v;
+    // SAFETY: A = vᵀ (m × dim: element (r, i) at v[i·m + r]), B = Φᵀ
+    // (dim × p: element (i, k) at matrix[k·dim + i]), C = out (m × p,
     // row-major); the slices cover those extents and out aliases neither.
     unsafe {
         matrixmultiply::sgemm(
@@ -228,22 +262,26 @@ fn pixel_bin(
 /// Per angle bin, the least-squares projector: κ = P_b · (v − μ_b).
 #[derive(Debug, Clone)]
 pub struct Projector {
-    /// P × N, row-major.
+    /// P × D, row-major (D = N, or 3N for joint colour).
     pub matrix: Vec<f32>,
     /// μ rotated to the bin (zeros when uncentred).
     pub mean: Vec<f32>,
 }
 
 /// Builds the projector for rotation `rot` of the basis: with B = Rot·Φᵀ,
-/// P = (BᵀB)⁻¹Bᵀ, by a pseudo-inverse that tolerates rank loss.
-pub fn projector(pca: &Pca, rot: Option<&align::Rotation>) -> Projector {
+/// P = (BᵀB)⁻¹Bᵀ, by a pseudo-inverse that tolerates rank loss. Vectors
+/// of `planes` colour planes (1, or 3 for joint colour) rotate plane by plane.
+pub fn projector(pca: &Pca, rot: Option<&align::Rotation>, planes: usize) -> Projector {
     let n = pca.components[0].len();
     let p = pca.components.len();
+    let cells = n / planes;
     let rotate = |v: &[f64]| -> Vec<f64> {
         match rot {
             Some(r) => {
                 let mut out = vec![0.0; n];
-                r.apply_f64(v, &mut out);
+                for (src, dst) in v.chunks_exact(cells).zip(out.chunks_exact_mut(cells)) {
+                    r.apply_f64(src, dst);
+                }
                 out
             }
             None => v.to_vec(),
@@ -279,10 +317,16 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
     let grid = HemisphereGrid::new(opts.q, opts.projection)?;
     let n = grid.len();
     let p = opts.components;
-    if p == 0 || p > n {
+    let color = opts.color;
+    let joint = color == ColorBasis::Joint;
+    // Values of one vector of the PCA, and vectors (coefficient sets) a pixel.
+    let dim = color.planes() * n;
+    let sets = color.sets();
+    if p == 0 || p > dim {
         return Err(Error::Invalid(format!(
-            "--components {p}: the Q = {} grid has {n} cells, use 1 to {n}",
-            opts.q
+            "--components {p}: the Q = {} grid has {n} cells, use 1 to {dim} with {} colour",
+            opts.q,
+            color.name()
         )));
     }
     if !(0.0..1.0).contains(&opts.threshold) {
@@ -319,7 +363,7 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
     // instead of an abort when it does not fit.
     let len = w
         .checked_mul(h)
-        .and_then(|px| px.checked_mul(3 * p))
+        .and_then(|px| px.checked_mul(sets * p))
         .ok_or_else(|| Error::Invalid(format!("{w}×{h} pixels × {p} components overflow")))?;
     let mut pixel_bins: Vec<u16> = zeroed(w * h, "the per-pixel angles")?;
     let mut coefficients_f32: Vec<f32> = Vec::new();
@@ -330,7 +374,7 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
     }
     progress.begin("reading images", (reads * ds.len()) as u64);
     let mut kept: Option<Band> = None;
-    let mut acc = GramAccumulator::new(n);
+    let mut acc = GramAccumulator::new(dim);
     let mut negative_clamped = 0usize;
 
     // Pass 1: alignment angles and the Gram matrix.
@@ -351,12 +395,13 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
                 .enumerate()
                 .map(|(t, out_bins)| {
                     let t = g * group + t;
-                    let mut local = GramAccumulator::new(n);
+                    let mut local = GramAccumulator::new(dim);
                     // The maps of a chunk of pixels, built cell by cell from
                     // contiguous runs of the band (cell-major), rotated into the
                     // aligned frame when aligning, are the columns of one Gram
                     // update.
                     let mut mt = Vec::new();
+                    let mut jt = Vec::new();
                     let mut cols = Vec::new();
                     let mut maps = vec![0.0f32; 3 * n];
                     let mut scratch = vec![0.0f32; n];
@@ -366,9 +411,14 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
                         let cnt = CHUNK.min(end - p0);
                         let m = 3 * cnt;
                         chunk_maps(&sampling, &band, p0, cnt, &mut mt);
+                        // Vectors in this chunk: 3 a pixel, or 1 (joint).
+                        let count = sets * cnt;
                         cols.clear();
-                        if !aligned {
+                        if !aligned && !joint {
                             cols.extend(mt.iter().map(|&v| v as f64));
+                        } else if !aligned {
+                            joint_columns(&mt, cnt, &mut jt);
+                            cols.extend(jt.iter().map(|&v| v as f64));
                         } else {
                             cols.resize(n * m, 0.0f64);
                             for j in 0..cnt {
@@ -379,12 +429,17 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
                                 for c in 0..3 {
                                     inv.apply(&maps[c * n..(c + 1) * n], &mut rot);
                                     for (i, &v) in rot.iter().enumerate() {
-                                        cols[i * m + j * 3 + c] = v as f64;
+                                        let at = if joint {
+                                            (c * n + i) * cnt + j
+                                        } else {
+                                            i * m + j * 3 + c
+                                        };
+                                        cols[at] = v as f64;
                                     }
                                 }
                             }
                         }
-                        local.add_columns(&cols, m);
+                        local.add_columns(&cols, count);
                     }
                     local
                 })
@@ -420,7 +475,7 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
         .par_iter()
         .map(|&b| {
             let rot = aligned.then(|| rotations.forward(b));
-            let pr = projector(&pca, rot);
+            let pr = projector(&pca, rot, color.planes());
             progress.advance(1);
             (b, pr)
         })
@@ -458,32 +513,38 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
                 }
             };
             let npx = band.pixels();
-            let range = y0 * w * 3 * p..(y0 * w + npx) * 3 * p;
+            let range = y0 * w * sets * p..(y0 * w + npx) * sets * p;
             let project = |ci: usize, out: &mut [f32], mt: &mut Vec<f32>, maps: &mut Vec<f32>| {
                 let p0 = ci * CHUNK;
-                let cnt = out.len() / (3 * p);
+                let cnt = out.len() / (sets * p);
                 if !aligned {
                     let pr = projectors[0].as_ref().expect("the unaligned projector");
-                    project_chunk(&sampling, band, pr, p0, cnt, mt, out);
+                    // `maps` serves as the joint colour scratch here.
+                    project_chunk(&sampling, band, pr, color, p0, cnt, mt, maps, out);
                 } else {
                     maps.resize(3 * n, 0.0);
                     chunk_maps(&sampling, band, p0, cnt, mt);
-                    for (j, px_out) in out.chunks_exact_mut(3 * p).enumerate() {
+                    for (j, px_out) in out.chunks_exact_mut(sets * p).enumerate() {
                         let px = p0 + j;
                         pixel_of_chunk(mt, 3 * cnt, j, maps);
                         let pr = projectors[pixel_bins[y0 * w + px] as usize]
                             .as_ref()
                             .expect("projector built for every used bin");
-                        for c in 0..3 {
-                            for (v, m) in maps[c * n..(c + 1) * n].iter_mut().zip(&pr.mean) {
-                                *v -= m;
-                            }
+                        // The rotated mean: one grey map for every plane, or
+                        // the coloured map's own planes.
+                        for (i, v) in maps.iter_mut().enumerate() {
+                            *v -= pr.mean[if joint { i } else { i % n }];
                         }
                         for k in 0..p {
-                            let x =
-                                crate::kernel::dot3(kernel, &pr.matrix[k * n..(k + 1) * n], maps);
-                            for c in 0..3 {
-                                px_out[c * p + k] = x[c];
+                            if joint {
+                                let row = &pr.matrix[k * dim..(k + 1) * dim];
+                                px_out[k] = crate::kernel::dot(kernel, row, maps);
+                            } else {
+                                let row = &pr.matrix[k * n..(k + 1) * n];
+                                let x = crate::kernel::dot3(kernel, row, maps);
+                                for c in 0..3 {
+                                    px_out[c * p + k] = x[c];
+                                }
                             }
                         }
                     }
@@ -492,7 +553,7 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
             };
             if attempt == 0 && quantization == Quantization::F16 {
                 coefficients_f16[range]
-                    .par_chunks_mut(CHUNK * 3 * p)
+                    .par_chunks_mut(CHUNK * sets * p)
                     .enumerate()
                     .for_each_init(
                         || (Vec::new(), Vec::new(), Vec::new()),
@@ -513,7 +574,7 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
                     );
             } else {
                 coefficients_f32[range]
-                    .par_chunks_mut(CHUNK * 3 * p)
+                    .par_chunks_mut(CHUNK * sets * p)
                     .enumerate()
                     .for_each_init(
                         || (Vec::new(), Vec::new()),
@@ -557,6 +618,7 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
             q: opts.q,
             projection: opts.projection,
             components: p,
+            color,
             alignment,
             angle_bins: bins.0,
             threshold: opts.threshold,
@@ -592,15 +654,22 @@ pub fn reconstruct_maps(
 ) {
     let n = model.covered.len();
     let p = model.info.components;
+    let joint = model.info.color == ColorBasis::Joint;
+    let d = model.component_len();
     let bin = model.angle_bins.get(px).map_or(0, |&b| b as usize);
     let mut plain = vec![0.0f32; n];
     for c in 0..3 {
-        let k0 = (px * 3 + c) * p;
+        // Plane c's coefficients and the offset of its cells in a component.
+        let (k0, off) = if joint {
+            (px * p, c * n)
+        } else {
+            ((px * 3 + c) * p, 0)
+        };
         for (i, v) in plain.iter_mut().enumerate() {
-            let mean = model.mean.as_ref().map_or(0.0, |m| m[i]);
+            let mean = model.mean.as_ref().map_or(0.0, |m| m[off + i]);
             *v = mean
                 + (0..p)
-                    .map(|k| coefficients[k0 + k] * model.basis[k * n + i])
+                    .map(|k| coefficients[k0 + k] * model.basis[k * d + off + i])
                     .sum::<f32>();
         }
         let dst = &mut out[c * n..(c + 1) * n];

@@ -2,7 +2,9 @@
 //!
 //! # Layout
 //!
-//! A model stores its coefficients [H, W, 3, P], pixel by pixel. The kernel
+//! A model stores its coefficients [H, W, S, P], pixel by pixel, with S = 3
+//! sets (one per colour plane) or, for joint colour models, S = 1 set that
+//! all three channels share (with eigen-numbers χ(k, c) per channel). The kernel
 //! wants every multiply-add of a SIMD register to use *one* eigen-number, so
 //! it regroups the pixels:
 //!
@@ -14,9 +16,9 @@
 //!   *group*; they all use the same eigen-numbers χ(·, θ, ·).
 //! - A group is cut into *blocks* of [`LANES`] pixels (the last block padded
 //!   with zeros). A block stores its coefficients planar:
-//!   `[k][channel][lane]`, P·3·LANES values, so the first K components of a
+//!   `[k][set][lane]`, P·S·LANES values, so the first K components of a
 //!   block are one contiguous run and one SIMD load fetches component k of
-//!   one channel for eight pixels.
+//!   one set for eight pixels (a joint model's load serves three FMAs).
 //!
 //! The kernel then computes, per block and channel, eight sums
 //! `base + Σ_k κ_k·χ_k` with one broadcast χ_k per FMA, and writes the eight
@@ -29,7 +31,7 @@
 //! scaled by the per-component scale) is rounded to 16 bits
 //! (χ ≈ s·q, |q| ≤ 32767, fewer bits when K > 257 so that no sum of
 //! K·255·|q| overflows i32), codes of two components sit side by side
-//! (`[k/2][channel][lane][2]`, an odd last component `[channel][lane]`),
+//! (`[k/2][set][lane][2]`, an odd last component `[set][lane]`),
 //! and `vpmaddwd` multiplies and pairs them: one instruction per sixteen
 //! codes. The result is `base + s·Σ code·q`; the rounding of χ adds at most
 //! s/2 per code unit, some 128 times less than the codes' own rounding.
@@ -154,6 +156,8 @@ struct Unit {
 #[derive(Debug, Clone, PartialEq)]
 pub(crate) struct Layout {
     p: usize,
+    /// Coefficient sets per pixel: 3 (per colour plane) or 1 (joint colour).
+    sets: usize,
     pixels: usize,
     codes: Codes,
     groups: Vec<Group>,
@@ -164,17 +168,23 @@ pub(crate) struct Layout {
     tiles: Vec<(u32, u32)>,
 }
 
-/// Where code (component k, channel, lane) sits in a block: `[k][channel]
-/// [lane]`, or for 8-bit codes (`paired`) `[k/2][channel][lane][2]` with an
-/// odd last component `[channel][lane]` after the pairs.
-fn code_at(paired: bool, p: usize, k: usize, ch: usize, lane: usize) -> usize {
+/// Where code (component k, set, lane) sits in a block of `sets` sets:
+/// `[k][set][lane]`, or for 8-bit codes (`paired`) `[k/2][set][lane][2]`
+/// with an odd last component `[set][lane]` after the pairs.
+fn code_at(paired: bool, p: usize, sets: usize, k: usize, set: usize, lane: usize) -> usize {
     if !paired {
-        (k * 3 + ch) * LANES + lane
+        (k * sets + set) * LANES + lane
     } else if k < p / 2 * 2 {
-        ((k / 2) * 3 + ch) * 2 * LANES + lane * 2 + k % 2
+        ((k / 2) * sets + set) * 2 * LANES + lane * 2 + k % 2
     } else {
-        (p / 2) * 6 * LANES + ch * LANES + lane
+        (p / 2) * 2 * sets * LANES + set * LANES + lane
     }
+}
+
+/// The coefficient set channel `ch` reads: its own, or the joint one.
+#[inline(always)]
+fn set_of(sets: usize, ch: usize) -> usize {
+    if sets == 3 { ch } else { 0 }
 }
 
 /// Raw pointer to the output, shared by the threads; each pixel belongs to
@@ -234,17 +244,19 @@ pub(crate) fn quantize_chi(k: usize, chi: &[f32], out: &mut [i32]) -> [f32; 3] {
 }
 
 impl Layout {
-    /// Lays out coefficients `src` ([pixel][3][P], as `get(i)` gives value i)
-    /// for pixels whose slots are `slots`.
+    /// Lays out coefficients `src` ([pixel][sets][P]) for pixels whose
+    /// slots are `slots`.
     fn build<T: Copy + Default + Send + Sync>(
         slots: &[u16],
         p: usize,
+        sets: usize,
         src: &[T],
         paired: bool,
         wrap: impl Fn(Vec<T>) -> Codes,
     ) -> Layout {
+        assert!(sets == 1 || sets == 3, "1 or 3 coefficient sets");
         let npx = slots.len();
-        assert_eq!(src.len(), npx * 3 * p, "coefficient count");
+        assert_eq!(src.len(), npx * sets * p, "coefficient count");
         let nslots = slots.iter().map(|&s| s as usize + 1).max().unwrap_or(1);
         // At least a tile per thread where tiles keep 4096 pixels or more.
         let tiles = npx
@@ -312,7 +324,7 @@ impl Layout {
             lane_px[b0..b0 + c].copy_from_slice(&order[at..at + c]);
             at += g.pixels as usize;
         }
-        let block_len = p * 3 * LANES;
+        let block_len = p * sets * LANES;
         let mut codes = vec![T::default(); blocks * block_len];
         codes
             .par_chunks_mut(block_len)
@@ -322,10 +334,10 @@ impl Layout {
                     if px == u32::MAX {
                         continue;
                     }
-                    let s = &src[px as usize * 3 * p..(px as usize + 1) * 3 * p];
-                    for ch in 0..3 {
+                    let s = &src[px as usize * sets * p..(px as usize + 1) * sets * p];
+                    for set in 0..sets {
                         for k in 0..p {
-                            dst[code_at(paired, p, k, ch, lane)] = s[ch * p + k];
+                            dst[code_at(paired, p, sets, k, set, lane)] = s[set * p + k];
                         }
                     }
                 }
@@ -350,6 +362,7 @@ impl Layout {
         }
         Layout {
             p,
+            sets,
             pixels: npx,
             codes: wrap(codes),
             groups,
@@ -359,20 +372,20 @@ impl Layout {
         }
     }
 
-    /// f32 coefficients.
-    pub fn from_f32(slots: &[u16], p: usize, src: &[f32]) -> Layout {
-        Self::build(slots, p, src, false, Codes::F32)
+    /// f32 coefficients, `sets` (3, or 1 for joint colour) sets of P a pixel.
+    pub fn from_f32(slots: &[u16], p: usize, sets: usize, src: &[f32]) -> Layout {
+        Self::build(slots, p, sets, src, false, Codes::F32)
     }
 
     /// f16 coefficients.
-    pub fn from_f16(slots: &[u16], p: usize, src: &[f16]) -> Layout {
+    pub fn from_f16(slots: &[u16], p: usize, sets: usize, src: &[f16]) -> Layout {
         let bits: Vec<u16> = src.iter().map(|h| h.to_bits()).collect();
-        Self::build(slots, p, &bits, false, Codes::F16)
+        Self::build(slots, p, sets, &bits, false, Codes::F16)
     }
 
     /// 8-bit codes (the scale and offset are folded into the eigen-numbers).
-    pub fn from_u8(slots: &[u16], p: usize, src: &[u8]) -> Layout {
-        Self::build(slots, p, src, true, Codes::U8)
+    pub fn from_u8(slots: &[u16], p: usize, sets: usize, src: &[u8]) -> Layout {
+        Self::build(slots, p, sets, src, true, Codes::U8)
     }
 
     /// Bytes of coefficient codes, padding included.
@@ -433,7 +446,8 @@ impl Layout {
         res: &mut [f32],
     ) {
         let k = f.k;
-        let bl = self.p * 3 * LANES;
+        let sets = self.sets;
+        let bl = self.p * sets * LANES;
         let r = first * bl..(first + nb) * bl;
         let res = &mut res[..nb * 3 * LANES];
         let chi = &f.chi[slot * k * 3..(slot + 1) * k * 3];
@@ -443,29 +457,37 @@ impl Layout {
             (&f.chi_q[slot * kq..(slot + 1) * kq], f.q_scale[slot])
         };
         match (&self.codes, kernel) {
+            // SAFETY (every AVX2 arm): `Avx2` is only resolved when the CPU
+            // has AVX2, FMA, F16C; the range covers nb blocks of bl codes;
+            // sets·k·LANES ≤ bl.
             #[cfg(target_arch = "x86_64")]
-            (Codes::F32(v), Kernel::Avx2) => {
-                // SAFETY: `Avx2` is only resolved when the CPU has AVX2, FMA,
-                // F16C; the range covers nb blocks of bl codes; 3k·LANES ≤ bl.
-                unsafe { avx2::blocks::<0>(v[r].as_ptr().cast(), bl, nb, k, chi, base, res) }
-            }
+            (Codes::F32(v), Kernel::Avx2) => unsafe {
+                let x = v[r].as_ptr().cast();
+                match sets {
+                    3 => avx2::blocks::<0, 3>(x, bl, nb, k, chi, base, res),
+                    _ => avx2::blocks::<0, 1>(x, bl, nb, k, chi, base, res),
+                }
+            },
             #[cfg(target_arch = "x86_64")]
             (Codes::F16(v), Kernel::Avx2) => unsafe {
-                avx2::blocks::<1>(v[r].as_ptr().cast(), bl, nb, k, chi, base, res)
+                let x = v[r].as_ptr().cast();
+                match sets {
+                    3 => avx2::blocks::<1, 3>(x, bl, nb, k, chi, base, res),
+                    _ => avx2::blocks::<1, 1>(x, bl, nb, k, chi, base, res),
+                }
             },
             #[cfg(target_arch = "x86_64")]
             (Codes::U8(v), Kernel::Avx2) => {
                 let (cq, step) = q();
-                // SAFETY: as above.
-                unsafe { avx2::blocks_u8(&v[r], self.p, nb, k, cq, base, step, res) }
+                unsafe { avx2::blocks_u8(&v[r], self.p, sets, nb, k, cq, base, step, res) }
             }
-            (Codes::F32(v), _) => scalar_blocks(&v[r], bl, k, chi, base, res, |x| x),
-            (Codes::F16(v), _) => {
-                scalar_blocks(&v[r], bl, k, chi, base, res, |x| f16::from_bits(x).to_f32())
-            }
+            (Codes::F32(v), _) => scalar_blocks(&v[r], bl, sets, k, chi, base, res, |x| x),
+            (Codes::F16(v), _) => scalar_blocks(&v[r], bl, sets, k, chi, base, res, |x| {
+                f16::from_bits(x).to_f32()
+            }),
             (Codes::U8(v), _) => {
                 let (cq, step) = q();
-                scalar_blocks_u8(&v[r], self.p, k, cq, base, step, res)
+                scalar_blocks_u8(&v[r], self.p, sets, k, cq, base, step, res)
             }
         }
     }
@@ -525,9 +547,11 @@ unsafe fn store_rgb(out: OutPtr, px: usize, r: &[f32], lane: usize) {
 }
 
 /// The scalar path: the same sums as the SIMD path, lane by lane.
+#[allow(clippy::too_many_arguments)]
 fn scalar_blocks<T: Copy>(
     codes: &[T],
     block_len: usize,
+    sets: usize,
     k: usize,
     chi: &[f32],
     base: [f32; 3],
@@ -542,7 +566,8 @@ fn scalar_blocks<T: Copy>(
             let mut acc = [base[ch]; LANES];
             for kk in 0..k {
                 let x = chi[kk * 3 + ch];
-                let row = &blk[(kk * 3 + ch) * LANES..(kk * 3 + ch + 1) * LANES];
+                let at = kk * sets + set_of(sets, ch);
+                let row = &blk[at * LANES..(at + 1) * LANES];
                 for (a, &c) in acc.iter_mut().zip(row) {
                     *a += widen(c) * x;
                 }
@@ -553,9 +578,11 @@ fn scalar_blocks<T: Copy>(
 }
 
 /// The scalar 8-bit path: exactly the integer sums of the SIMD path.
+#[allow(clippy::too_many_arguments)]
 fn scalar_blocks_u8(
     codes: &[u8],
     p: usize,
+    sets: usize,
     k: usize,
     chi_q: &[i32],
     base: [f32; 3],
@@ -563,10 +590,11 @@ fn scalar_blocks_u8(
     res: &mut [f32],
 ) {
     for (blk, r) in codes
-        .chunks_exact(p * 3 * LANES)
+        .chunks_exact(p * sets * LANES)
         .zip(res.chunks_exact_mut(3 * LANES))
     {
         for ch in 0..3 {
+            let set = set_of(sets, ch);
             for lane in 0..LANES {
                 let mut acc = 0i32;
                 for kk in 0..k {
@@ -576,7 +604,7 @@ fn scalar_blocks_u8(
                     } else {
                         packed >> 16
                     };
-                    acc += blk[code_at(true, p, kk, ch, lane)] as i32 * q;
+                    acc += blk[code_at(true, p, sets, kk, set, lane)] as i32 * q;
                 }
                 r[ch * LANES + lane] = base[ch] + step[ch] * acc as f32;
             }
@@ -616,6 +644,22 @@ pub(crate) fn dot3(kernel: Kernel, a: &[f32], planes: &[f32]) -> [f32; 3] {
                 .sum::<f32>();
     }
     out
+}
+
+/// `Σ a·b` over cells (a plane of a coloured component against its light
+/// plane), in eight partial sums the compiler keeps in one register.
+pub(crate) fn dot(kernel: Kernel, a: &[f32], b: &[f32]) -> f32 {
+    assert_eq!(a.len(), b.len());
+    let _ = kernel;
+    let mut acc = [0.0f32; 8];
+    let (ca, ra) = a.split_at(a.len() / 8 * 8);
+    let (cb, rb) = b.split_at(ca.len());
+    for (x, y) in ca.chunks_exact(8).zip(cb.chunks_exact(8)) {
+        for j in 0..8 {
+            acc[j] += x[j] * y[j];
+        }
+    }
+    acc.iter().sum::<f32>() + ra.iter().zip(rb).map(|(x, y)| x * y).sum::<f32>()
 }
 
 /// Reads every byte of `bytes` once (a wrapping sum of 64-bit words, on
@@ -690,14 +734,15 @@ mod avx2 {
     }
 
     /// The AVX2 path of `Layout::blocks` for f32 (`Q` = 0) and f16 (1)
-    /// codes: `codes` points at `nb` blocks of `block_len` codes. Two blocks
-    /// a step share each broadcast χ.
+    /// codes in `S` sets (3, or 1 for joint colour, whose one load per
+    /// component serves the three channels): `codes` points at `nb` blocks
+    /// of `block_len` codes. Two blocks a step share each broadcast χ.
     ///
     /// # Safety
     /// The CPU has AVX2, FMA and F16C; `codes` covers `nb · block_len`
-    /// codes; `k · 3 ≤ block_len / LANES`; `chi.len() ≥ 3k`; `res.len() ≥ 24·nb`.
+    /// codes; `k · S ≤ block_len / LANES`; `chi.len() ≥ 3k`; `res.len() ≥ 24·nb`.
     #[target_feature(enable = "avx2,fma,f16c")]
-    pub(super) unsafe fn blocks<const Q: u8>(
+    pub(super) unsafe fn blocks<const Q: u8, const S: usize>(
         codes: *const u8,
         block_len: usize,
         nb: usize,
@@ -706,8 +751,10 @@ mod avx2 {
         base: [f32; 3],
         res: &mut [f32],
     ) {
-        assert!(chi.len() >= 3 * k && res.len() >= nb * 3 * LANES && 3 * k * LANES <= block_len);
+        assert!(chi.len() >= 3 * k && res.len() >= nb * 3 * LANES && S * k * LANES <= block_len);
         let bytes = block_len * if Q == 0 { 4 } else { 2 };
+        // Row of component kk, channel ch.
+        let row = |kk: usize, ch: usize| kk * S + if S == 3 { ch } else { 0 };
         let c = chi.as_ptr();
         let o = res.as_mut_ptr();
         let mut b = 0;
@@ -728,12 +775,22 @@ mod avx2 {
                         _mm256_set1_ps(*c.add(r + 1)),
                         _mm256_set1_ps(*c.add(r + 2)),
                     );
-                    a0 = _mm256_fmadd_ps(load::<Q>(x, r), c0, a0);
-                    a1 = _mm256_fmadd_ps(load::<Q>(x, r + 1), c1, a1);
-                    a2 = _mm256_fmadd_ps(load::<Q>(x, r + 2), c2, a2);
-                    b0 = _mm256_fmadd_ps(load::<Q>(y, r), c0, b0);
-                    b1 = _mm256_fmadd_ps(load::<Q>(y, r + 1), c1, b1);
-                    b2 = _mm256_fmadd_ps(load::<Q>(y, r + 2), c2, b2);
+                    if S == 3 {
+                        a0 = _mm256_fmadd_ps(load::<Q>(x, r), c0, a0);
+                        a1 = _mm256_fmadd_ps(load::<Q>(x, r + 1), c1, a1);
+                        a2 = _mm256_fmadd_ps(load::<Q>(x, r + 2), c2, a2);
+                        b0 = _mm256_fmadd_ps(load::<Q>(y, r), c0, b0);
+                        b1 = _mm256_fmadd_ps(load::<Q>(y, r + 1), c1, b1);
+                        b2 = _mm256_fmadd_ps(load::<Q>(y, r + 2), c2, b2);
+                    } else {
+                        let (u, v) = (load::<Q>(x, kk), load::<Q>(y, kk));
+                        a0 = _mm256_fmadd_ps(u, c0, a0);
+                        a1 = _mm256_fmadd_ps(u, c1, a1);
+                        a2 = _mm256_fmadd_ps(u, c2, a2);
+                        b0 = _mm256_fmadd_ps(v, c0, b0);
+                        b1 = _mm256_fmadd_ps(v, c1, b1);
+                        b2 = _mm256_fmadd_ps(v, c2, b2);
+                    }
                 }
                 let ob = o.add(b * 3 * LANES);
                 _mm256_storeu_ps(ob, a0);
@@ -754,21 +811,26 @@ mod avx2 {
                 let mut z2 = _mm256_setzero_ps();
                 let mut kk = 0;
                 // Two components a step: six independent sums hide the FMA latency.
+                let fma = |acc, kk: usize, ch: usize| {
+                    _mm256_fmadd_ps(
+                        load::<Q>(x, row(kk, ch)),
+                        _mm256_set1_ps(*c.add(kk * 3 + ch)),
+                        acc,
+                    )
+                };
                 while kk + 2 <= k {
-                    let r = kk * 3;
-                    a0 = _mm256_fmadd_ps(load::<Q>(x, r), _mm256_set1_ps(*c.add(r)), a0);
-                    a1 = _mm256_fmadd_ps(load::<Q>(x, r + 1), _mm256_set1_ps(*c.add(r + 1)), a1);
-                    a2 = _mm256_fmadd_ps(load::<Q>(x, r + 2), _mm256_set1_ps(*c.add(r + 2)), a2);
-                    z0 = _mm256_fmadd_ps(load::<Q>(x, r + 3), _mm256_set1_ps(*c.add(r + 3)), z0);
-                    z1 = _mm256_fmadd_ps(load::<Q>(x, r + 4), _mm256_set1_ps(*c.add(r + 4)), z1);
-                    z2 = _mm256_fmadd_ps(load::<Q>(x, r + 5), _mm256_set1_ps(*c.add(r + 5)), z2);
+                    a0 = fma(a0, kk, 0);
+                    a1 = fma(a1, kk, 1);
+                    a2 = fma(a2, kk, 2);
+                    z0 = fma(z0, kk + 1, 0);
+                    z1 = fma(z1, kk + 1, 1);
+                    z2 = fma(z2, kk + 1, 2);
                     kk += 2;
                 }
                 if kk < k {
-                    let r = kk * 3;
-                    a0 = _mm256_fmadd_ps(load::<Q>(x, r), _mm256_set1_ps(*c.add(r)), a0);
-                    a1 = _mm256_fmadd_ps(load::<Q>(x, r + 1), _mm256_set1_ps(*c.add(r + 1)), a1);
-                    a2 = _mm256_fmadd_ps(load::<Q>(x, r + 2), _mm256_set1_ps(*c.add(r + 2)), a2);
+                    a0 = fma(a0, kk, 0);
+                    a1 = fma(a1, kk, 1);
+                    a2 = fma(a2, kk, 2);
                 }
                 let ob = o.add(b * 3 * LANES);
                 _mm256_storeu_ps(ob, _mm256_add_ps(a0, z0));
@@ -779,15 +841,16 @@ mod avx2 {
     }
 
     /// The 8-bit AVX2 path (see the module docs): `codes` holds `nb` blocks
-    /// of `p · 24` codes, `chi_q` the packed 16-bit χ ([⌈k/2⌉][3]).
+    /// of `p · sets · 8` codes, `chi_q` the packed 16-bit χ ([⌈k/2⌉][3]).
     ///
     /// # Safety
-    /// The CPU has AVX2; `1 ≤ k ≤ p`.
+    /// The CPU has AVX2; `1 ≤ k ≤ p`; `sets` is 1 or 3.
     #[allow(clippy::too_many_arguments)]
     #[target_feature(enable = "avx2,fma")]
     pub(super) unsafe fn blocks_u8(
         codes: &[u8],
         p: usize,
+        sets: usize,
         nb: usize,
         k: usize,
         chi_q: &[i32],
@@ -795,8 +858,9 @@ mod avx2 {
         step: [f32; 3],
         res: &mut [f32],
     ) {
-        let bl = p * 3 * LANES;
+        let bl = p * sets * LANES;
         assert!(k >= 1 && k <= p && codes.len() >= nb * bl && res.len() >= nb * 3 * LANES);
+        assert!(sets == 1 || sets == 3);
         assert!(chi_q.len() >= k.div_ceil(2) * 3);
         let pairs = p / 2;
         // Components 0..2·full come from whole pairs; an odd k uses one more
@@ -818,10 +882,12 @@ mod avx2 {
         // ⌈k/2⌉·3 values.
         unsafe {
             let pair_row = |blk: *const u8, j: usize, ch: usize| {
-                _mm256_cvtepu8_epi16(_mm_loadu_si128(blk.add((j * 3 + ch) * 16).cast()))
+                let at = (j * sets + super::set_of(sets, ch)) * 16;
+                _mm256_cvtepu8_epi16(_mm_loadu_si128(blk.add(at).cast()))
             };
             let single_row = |blk: *const u8, ch: usize| {
-                _mm256_cvtepu8_epi32(_mm_loadl_epi64(blk.add(pairs * 48 + ch * 8).cast()))
+                let at = pairs * 16 * sets + super::set_of(sets, ch) * 8;
+                _mm256_cvtepu8_epi32(_mm_loadl_epi64(blk.add(at).cast()))
             };
             let cp = codes.as_ptr();
             while b + 2 <= nb {

@@ -2,9 +2,12 @@
 //! with `safetensors.numpy.load_file`.
 //!
 //! Tensors (little-endian):
-//! - `basis` f32 [P, N]: eigencomponents over the N cells (aligned frame).
-//! - `mean` f32 [N]: the mean map, when the PCA was centred.
-//! - `coefficients` [H, W, 3, P]: f32, f16, or u8 with
+//! - `basis` f32 [P, N]: eigencomponents over the N cells (aligned frame),
+//!   shared by the three colour planes; for a *joint colour* model
+//!   (`color_basis` = `joint`) [P, 3, N]: each eigencomponent a coloured
+//!   map (R, G, B planes).
+//! - `mean` f32 [N] (joint: [3, N]): the mean map, when the PCA was centred.
+//! - `coefficients` [H, W, 3, P] (joint: [H, W, P]): f32, f16, or u8 with
 //!   `coefficient_scale` / `coefficient_offset` f32 [P]: value = offset + scale·q.
 //! - `angle_bin` u16 [H, W]: per-pixel alignment angle (aligned models) as a
 //!   bin: angle = 2π·bin/`angle_bins` radians; the pixel's map ≈
@@ -67,6 +70,49 @@ impl Quantization {
             Quantization::F16 => 2,
             Quantization::U8 => 1,
         }
+    }
+}
+
+/// How the eigencomponents treat colour.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum ColorBasis {
+    /// One basis of grey maps shared by the three colour planes, P
+    /// coefficients per plane (3P a pixel), as in the paper.
+    #[default]
+    PerChannel,
+    /// Each eigencomponent a coloured map (R, G, B planes), P coefficients
+    /// a pixel; χ(k, c) per channel, still P multiply-adds per output
+    /// channel. Colour correlations are shared, so fewer numbers carry the
+    /// same quality (relight's PCA bases work this way).
+    Joint,
+}
+
+impl ColorBasis {
+    /// Name as used on the command line and in model files.
+    pub fn name(self) -> &'static str {
+        match self {
+            ColorBasis::PerChannel => "per-channel",
+            ColorBasis::Joint => "joint",
+        }
+    }
+    /// Parses [`ColorBasis::name`].
+    pub fn from_name(s: &str) -> Option<Self> {
+        match s {
+            "per-channel" => Some(ColorBasis::PerChannel),
+            "joint" => Some(ColorBasis::Joint),
+            _ => None,
+        }
+    }
+    /// Colour planes of one eigencomponent: 1 (grey, per-channel) or 3.
+    pub fn planes(self) -> usize {
+        match self {
+            ColorBasis::PerChannel => 1,
+            ColorBasis::Joint => 3,
+        }
+    }
+    /// Coefficient sets of one pixel: 3 (one per plane) or 1.
+    pub fn sets(self) -> usize {
+        3 / self.planes()
     }
 }
 
@@ -146,7 +192,8 @@ impl BasisKind {
     }
 }
 
-/// Stored coefficients, [H, W, 3, P] in row-major order.
+/// Stored coefficients, [H, W, 3, P] (joint colour: [H, W, P]) in
+/// row-major order.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Coefficients {
     /// 32-bit floats.
@@ -307,6 +354,8 @@ pub struct ModelInfo {
     pub projection: Projection,
     /// Number of eigencomponents P.
     pub components: usize,
+    /// Grey eigencomponents shared by the planes, or coloured ones.
+    pub color: ColorBasis,
     /// Alignment.
     pub alignment: Alignment,
     /// Angle bins (1 for unaligned models).
@@ -338,11 +387,11 @@ pub struct ModelInfo {
 pub struct Model {
     /// Metadata.
     pub info: ModelInfo,
-    /// Eigencomponents, [P, N].
+    /// Eigencomponents, [P, N] (joint colour: [P, 3, N]).
     pub basis: Vec<f32>,
-    /// Mean map [N] when centred.
+    /// Mean map [N] (joint colour: [3, N]) when centred.
     pub mean: Option<Vec<f32>>,
-    /// Coefficients [H, W, 3, P].
+    /// Coefficients [H, W, 3, P] (joint colour: [H, W, P]).
     pub coefficients: Coefficients,
     /// Per-pixel alignment angle bins [H, W] (empty when unaligned).
     pub angle_bins: Vec<u16>,
@@ -374,7 +423,18 @@ impl Model {
     pub fn bytes_per_pixel(&self) -> f64 {
         let q = self.coefficients.quantization().bytes();
         let angle = if self.angle_bins.is_empty() { 0 } else { 2 };
-        (3 * self.info.components * q + angle) as f64
+        (self.coefficients_per_pixel() * q + angle) as f64
+    }
+
+    /// Values of one eigencomponent (and of the mean): N, or 3N for joint
+    /// colour (R, G, B planes one after another).
+    pub fn component_len(&self) -> usize {
+        self.covered.len() * self.info.color.planes()
+    }
+
+    /// Coefficients of one pixel: 3P, or P for joint colour.
+    pub fn coefficients_per_pixel(&self) -> usize {
+        self.info.color.sets() * self.info.components
     }
 
     /// Serialises the model into safetensors bytes.
@@ -383,11 +443,13 @@ impl Model {
         let grid = self.grid()?;
         let n = grid.len();
         let (h, w, p) = (i.height, i.width, i.components);
+        let joint = i.color == ColorBasis::Joint;
+        let map_shape = if joint { vec![3, n] } else { vec![n] };
         let mut owned: Vec<(String, Dtype, Vec<usize>, Vec<u8>)> = vec![
             (
                 "basis".into(),
                 Dtype::F32,
-                vec![p, n],
+                [vec![p], map_shape.clone()].concat(),
                 f32_bytes(&self.basis),
             ),
             (
@@ -410,7 +472,7 @@ impl Model {
             ),
         ];
         if let Some(mean) = &self.mean {
-            owned.push(("mean".into(), Dtype::F32, vec![n], f32_bytes(mean)));
+            owned.push(("mean".into(), Dtype::F32, map_shape, f32_bytes(mean)));
         }
         if !self.angle_bins.is_empty() {
             owned.push((
@@ -423,7 +485,11 @@ impl Model {
                     .collect(),
             ));
         }
-        let shape = vec![h, w, 3, p];
+        let shape = if joint {
+            vec![h, w, p]
+        } else {
+            vec![h, w, 3, p]
+        };
         match &self.coefficients {
             Coefficients::F32(v) => {
                 owned.push(("coefficients".into(), Dtype::F32, shape, f32_bytes(v)))
@@ -480,6 +546,7 @@ impl Model {
         put("q", i.q.to_string());
         put("projection", i.projection.name().into());
         put("components", i.components.to_string());
+        put("color_basis", i.color.name().into());
         put("alignment", i.alignment.name().into());
         put("angle_bins", i.angle_bins.to_string());
         put("threshold", i.threshold.to_string());
@@ -588,7 +655,13 @@ impl Model {
         )?;
         let grid = HemisphereGrid::new(q, projection).map_err(|e| bad(e.to_string()))?;
         let n = grid.len();
-        if p == 0 || p > n {
+        // Optional: models written before joint colour were per-channel.
+        let color = match meta.get("color_basis") {
+            None => ColorBasis::PerChannel,
+            Some(v) => named(v, "color_basis", ColorBasis::from_name, path)?,
+        };
+        let joint = color == ColorBasis::Joint;
+        if p == 0 || p > n * color.planes() {
             return Err(bad(format!("{p} components for {n} cells")));
         }
         let alignment = named(get("alignment")?, "alignment", Alignment::from_name, path)?;
@@ -655,7 +728,8 @@ impl Model {
             }
             Ok(v)
         };
-        let basis = floats("basis", &[p, n])?;
+        let map_shape: &[usize] = if joint { &[3, n] } else { &[n] };
+        let basis = floats("basis", &[&[p], map_shape].concat())?;
         let dirs = floats("cell_directions", &[n, 3])?;
         let expect = grid.directions_f32();
         if dirs.iter().zip(&expect).any(|(a, b)| (a - b).abs() > 1e-4) {
@@ -669,7 +743,7 @@ impl Model {
             .map(|&c| c != 0)
             .collect();
         let mean = if centred {
-            Some(floats("mean", &[n])?)
+            Some(floats("mean", map_shape)?)
         } else {
             None
         };
@@ -692,7 +766,11 @@ impl Model {
                 return Err(bad("alignment `auto` is not a stored alignment".into()));
             }
         };
-        let shape = [height, width, 3, p];
+        let shape: &[usize] = if joint {
+            &[height, width, p]
+        } else {
+            &[height, width, 3, p]
+        };
         let quant = named(
             get("quantization")?,
             "quantization",
@@ -700,9 +778,9 @@ impl Model {
             path,
         )?;
         let coefficients = match quant {
-            Quantization::F32 => Coefficients::F32(floats("coefficients", &shape)?),
+            Quantization::F32 => Coefficients::F32(floats("coefficients", shape)?),
             Quantization::F16 => {
-                let raw = tensor("coefficients", Dtype::F16, &shape)?;
+                let raw = tensor("coefficients", Dtype::F16, shape)?;
                 let v: Vec<f16> = raw
                     .chunks_exact(2)
                     .map(|b| f16::from_le_bytes([b[0], b[1]]))
@@ -715,7 +793,7 @@ impl Model {
                 Coefficients::F16(v)
             }
             Quantization::U8 => Coefficients::U8 {
-                codes: tensor("coefficients", Dtype::U8, &shape)?.to_vec(),
+                codes: tensor("coefficients", Dtype::U8, shape)?.to_vec(),
                 scale: floats("coefficient_scale", &[p])?,
                 offset: floats("coefficient_offset", &[p])?,
             },
@@ -727,6 +805,7 @@ impl Model {
                 q,
                 projection,
                 components: p,
+                color,
                 alignment,
                 angle_bins,
                 threshold,
@@ -785,6 +864,7 @@ pub(crate) mod tests {
                 q: 5,
                 projection: Projection::Equidistant,
                 components: p,
+                color: ColorBasis::PerChannel,
                 alignment,
                 angle_bins: if alignment == Alignment::None { 1 } else { 360 },
                 threshold: 0.5,

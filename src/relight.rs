@@ -4,6 +4,9 @@
 //! eigencomponent rotated to angle bin θ, and the mean term
 //! m(θ, c) = Σ_cells μ(θ)·Lmap_c. A pixel with bin θ and coefficients κ then
 //! costs P multiply-adds per colour plane: C = m(θ) + Σ_k κ_k χ(k, θ).
+//! A joint colour model's components are coloured maps φ_c(k, θ), so
+//! χ(k, θ, c) = Σ_cells φ_c(k, θ)·Lmap_c, and its pixel has one κ for the
+//! three channels: C_c = m_c(θ) + Σ_k κ_k χ(k, θ, c).
 //! The rotated components are precomputed once per model for the bins in
 //! use; each frame recomputes only χ, and the per-pixel sum writes into a
 //! caller's buffer without allocating.
@@ -26,9 +29,11 @@ pub struct Relighter {
     height: usize,
     cells: usize,
     components: usize,
+    /// Colour planes of a component: 1, or 3 for joint colour.
+    planes: usize,
     slots: usize,
-    /// `[slot][P + 1][N]`: per used bin the P rotated components, then the
-    /// rotated mean (zeros when uncentred).
+    /// `[slot][P + 1][planes · N]`: per used bin the P rotated components,
+    /// then the rotated mean (zeros when uncentred).
     rotated: Vec<f32>,
     /// 8-bit models: per-component scale and offset, folded into χ.
     dequant: Option<(Vec<f32>, Vec<f32>)>,
@@ -90,6 +95,8 @@ impl Relighter {
         let grid = model.grid()?;
         let n = grid.len();
         let p = model.info.components;
+        let planes = model.info.color.planes();
+        let d = planes * n;
         let bins = model.pixel_bins();
         let aligned = !model.angle_bins.is_empty();
         let nbins = model.info.angle_bins.max(1);
@@ -107,8 +114,13 @@ impl Relighter {
                 used.push(b);
             }
         }
-        let expected = model.info.width * model.info.height * 3 * p;
-        if model.coefficients.len() != expected || bins.len() * 3 * p != expected {
+        let sets = model.info.color.sets();
+        let expected = model.info.width * model.info.height * sets * p;
+        if model.coefficients.len() != expected
+            || bins.len() * sets * p != expected
+            || model.basis.len() != p * d
+            || model.mean.as_ref().is_some_and(|m| m.len() != d)
+        {
             return Err(Error::Invalid(format!(
                 "the model holds {} coefficients for {}×{} pixels and P = {p}",
                 model.coefficients.len(),
@@ -117,19 +129,15 @@ impl Relighter {
             )));
         }
         let rotations = RotationTable::new(&grid, AngleBins(nbins));
-        let mean = model.mean.clone().unwrap_or_else(|| vec![0.0; n]);
-        let mut rotated = vec![0.0f32; used.len() * (p + 1) * n];
+        let mean = model.mean.clone().unwrap_or_else(|| vec![0.0; d]);
+        let mut rotated = vec![0.0f32; used.len() * (p + 1) * d];
+        // Every plane of a component is one row of N cells.
         rotated
-            .par_chunks_mut((p + 1) * n)
+            .par_chunks_mut((p + 1) * d)
             .zip(&used)
             .for_each(|(out, &b)| {
-                for k in 0..=p {
-                    let src = if k < p {
-                        &model.basis[k * n..(k + 1) * n]
-                    } else {
-                        &mean[..]
-                    };
-                    let dst = &mut out[k * n..(k + 1) * n];
+                let src_rows = model.basis.chunks_exact(n).chain(mean.chunks_exact(n));
+                for (src, dst) in src_rows.zip(out.chunks_exact_mut(n)) {
                     if aligned {
                         rotations.forward(b).apply(src, dst);
                     } else {
@@ -139,14 +147,14 @@ impl Relighter {
             });
         let slots: Vec<u16> = bins.iter().map(|&b| slot_of[b as usize]).collect();
         let (layout, dequant) = match &model.coefficients {
-            Coefficients::F32(v) => (Layout::from_f32(&slots, p, v), None),
-            Coefficients::F16(v) => (Layout::from_f16(&slots, p, v), None),
+            Coefficients::F32(v) => (Layout::from_f32(&slots, p, sets, v), None),
+            Coefficients::F16(v) => (Layout::from_f16(&slots, p, sets, v), None),
             Coefficients::U8 {
                 codes,
                 scale,
                 offset,
             } => (
-                Layout::from_u8(&slots, p, codes),
+                Layout::from_u8(&slots, p, sets, codes),
                 Some((scale.clone(), offset.clone())),
             ),
         };
@@ -155,6 +163,7 @@ impl Relighter {
             height: model.info.height,
             cells: n,
             components: p,
+            planes,
             slots: used.len(),
             rotated,
             dequant,
@@ -272,16 +281,32 @@ impl Relighter {
         let mut base = vec![[0.0f32; 3]; self.slots];
         let mut chi = vec![0.0f32; self.slots * k * 3];
         let kernel = self.kernel;
+        let d = self.planes * n;
+        // One grey component against the three planes, or each plane of a
+        // coloured one against its own.
+        let dot = |a: &[f32]| -> [f32; 3] {
+            if self.planes == 1 {
+                kernel::dot3(kernel, a, &planes)
+            } else {
+                [0, 1, 2].map(|ch| {
+                    kernel::dot(
+                        kernel,
+                        &a[ch * n..(ch + 1) * n],
+                        &planes[ch * n..(ch + 1) * n],
+                    )
+                })
+            }
+        };
         base.par_iter_mut()
             .zip(chi.par_chunks_mut(k * 3))
-            .zip(self.rotated.par_chunks((p + 1) * n))
+            .zip(self.rotated.par_chunks((p + 1) * d))
             .with_min_len(8)
             .for_each(|((b, c), rot)| {
                 let mut raw = vec![[0.0f32; 3]; k];
                 for (kk, r) in raw.iter_mut().enumerate() {
-                    *r = kernel::dot3(kernel, &rot[kk * n..(kk + 1) * n], &planes);
+                    *r = dot(&rot[kk * d..(kk + 1) * d]);
                 }
-                let mean = kernel::dot3(kernel, &rot[p * n..(p + 1) * n], &planes);
+                let mean = dot(&rot[p * d..(p + 1) * d]);
                 *b = self.fold(k, mean, |kk, ch| raw[kk][ch], c);
             });
         Ok(self.finish(EigenNumbers {
@@ -314,8 +339,12 @@ impl Relighter {
                 }
             }
         }
-        let rows = p + 1;
-        // C: (slots·(P+1)) × 3F; the slots split among the threads, each
+        // Rows of N cells: P + 1 per slot, each a component's plane (3 a
+        // component for joint colour, whose plane c is then read in the
+        // columns of channel c only).
+        let planes = self.planes;
+        let rows = (p + 1) * planes;
+        // C: (slots·rows) × 3F; the slots split among the threads, each
         // part one sgemm.
         let mut c = vec![0.0f32; self.slots * rows * cols];
         let per = self
@@ -354,7 +383,10 @@ impl Relighter {
                 let mut base = vec![[0.0f32; 3]; self.slots];
                 let mut chi = vec![0.0f32; self.slots * k * 3];
                 for s in 0..self.slots {
-                    let at = |row: usize, ch: usize| c[(s * rows + row) * cols + fi * 3 + ch];
+                    let at = |row: usize, ch: usize| {
+                        let r = row * planes + if planes == 3 { ch } else { 0 };
+                        c[(s * rows + r) * cols + fi * 3 + ch]
+                    };
                     let mean = [at(p, 0), at(p, 1), at(p, 2)];
                     base[s] = self.fold(k, mean, at, &mut chi[s * k * 3..(s + 1) * k * 3]);
                 }
@@ -563,14 +595,27 @@ mod tests {
     use crate::grid::{HemisphereGrid, Projection};
     use crate::imageio::Encoding;
     use crate::model::tests::tiny_model;
-    use crate::model::{Alignment, BasisKind, ModelInfo, Quantization};
+    use crate::model::{Alignment, BasisKind, ColorBasis, ModelInfo, Quantization};
 
     /// A model of `w × h` pixels with P = `p`, pseudo-random coefficients
     /// and (aligned) bins that come in runs, noise and one big region, so
     /// groups are both contiguous and scattered and the image spans tiles.
     fn synthetic(w: usize, h: usize, p: usize, q: Quantization, aligned: bool) -> Model {
+        synthetic_in(w, h, p, q, aligned, ColorBasis::PerChannel)
+    }
+
+    /// [`synthetic`] with a colour basis.
+    fn synthetic_in(
+        w: usize,
+        h: usize,
+        p: usize,
+        q: Quantization,
+        aligned: bool,
+        color: ColorBasis,
+    ) -> Model {
         let grid = HemisphereGrid::new(7, Projection::Equidistant).unwrap();
         let n = grid.len();
+        let (d, sets) = (color.planes() * n, color.sets());
         let mut state = 0x9e37_79b9_7f4a_7c15u64;
         let mut next = move || {
             state ^= state << 13;
@@ -578,8 +623,8 @@ mod tests {
             state ^= state << 17;
             (state >> 11) as f64 / (1u64 << 53) as f64
         };
-        let basis: Vec<f32> = (0..p * n).map(|_| next() as f32 - 0.5).collect();
-        let values: Vec<f32> = (0..w * h * 3 * p)
+        let basis: Vec<f32> = (0..p * d).map(|_| next() as f32 - 0.5).collect();
+        let values: Vec<f32> = (0..w * h * sets * p)
             .map(|_| (next() as f32 - 0.3) * 2.0)
             .collect();
         let bins = 360;
@@ -606,6 +651,7 @@ mod tests {
                 q: 7,
                 projection: Projection::Equidistant,
                 components: p,
+                color,
                 alignment: if aligned {
                     Alignment::MajorAxis
                 } else {
@@ -623,7 +669,7 @@ mod tests {
                 selection: None,
             },
             basis,
-            mean: Some((0..n).map(|i| 0.1 + 0.01 * i as f32).collect()),
+            mean: Some((0..d).map(|i| 0.1 + 0.01 * (i % 50) as f32).collect()),
             coefficients: Coefficients::quantize(values, p, q),
             angle_bins,
             covered: vec![true; n],
@@ -678,29 +724,33 @@ mod tests {
         let p = model.info.components;
         let rot = RotationTable::new(&grid, AngleBins(model.info.angle_bins.max(1)));
         let kappa = model.coefficients.to_f32(p);
+        let joint = model.info.color == ColorBasis::Joint;
+        let d = model.component_len();
         let bins = model.pixel_bins();
         let mut cache: std::collections::HashMap<u16, (Vec<[f64; 3]>, [f64; 3])> =
             Default::default();
         let mut out = vec![0.0f32; bins.len() * 3];
         for (px, &b) in bins.iter().enumerate() {
             let (chi, base) = cache.entry(b).or_insert_with(|| {
+                // Channel ch of a component: its one grey plane, or plane ch.
                 let dot = |v: &[f32]| {
-                    let mut r = vec![0.0f32; n];
-                    if model.angle_bins.is_empty() {
-                        r.copy_from_slice(v);
-                    } else {
-                        rot.forward(b as usize).apply(v, &mut r);
-                    }
                     let mut s = [0.0f64; 3];
-                    for (x, l) in r.iter().zip(&light.cells) {
-                        for ch in 0..3 {
+                    for ch in 0..3 {
+                        let plane = if joint { &v[ch * n..(ch + 1) * n] } else { v };
+                        let mut r = vec![0.0f32; n];
+                        if model.angle_bins.is_empty() {
+                            r.copy_from_slice(plane);
+                        } else {
+                            rot.forward(b as usize).apply(plane, &mut r);
+                        }
+                        for (x, l) in r.iter().zip(&light.cells) {
                             s[ch] += *x as f64 * l[ch];
                         }
                     }
                     s
                 };
                 let chi = (0..p)
-                    .map(|kk| dot(&model.basis[kk * n..(kk + 1) * n]))
+                    .map(|kk| dot(&model.basis[kk * d..(kk + 1) * d]))
                     .collect();
                 let base = dot(model.mean.as_ref().unwrap());
                 (chi, base)
@@ -708,7 +758,8 @@ mod tests {
             for ch in 0..3 {
                 let mut s = base[ch];
                 for kk in 0..k {
-                    s += kappa[(px * 3 + ch) * p + kk] as f64 * chi[kk][ch];
+                    let at = if joint { px * p } else { (px * 3 + ch) * p };
+                    s += kappa[at + kk] as f64 * chi[kk][ch];
                 }
                 out[px * 3 + ch] = s as f32;
             }
@@ -758,6 +809,11 @@ mod tests {
                     format!("synthetic P=6 {q:?} aligned={aligned}"),
                     synthetic(45, 31, 6, q, aligned),
                 ));
+                // Joint colour: one coefficient set, coloured components.
+                v.push((
+                    format!("joint P=7 {q:?} aligned={aligned}"),
+                    synthetic_in(97, 71, 7, q, aligned, ColorBasis::Joint),
+                ));
             }
         }
         v
@@ -802,6 +858,44 @@ mod tests {
                     }
                 }
             }
+        }
+    }
+
+    /// A per-channel model as the joint colour model it equals: component
+    /// (k, c) is φ_k in plane c and zero elsewhere, κ(k, c) its coefficient.
+    fn as_joint(m: &Model) -> Model {
+        let (n, p) = (m.covered.len(), m.info.components);
+        let kappa = m.coefficients.to_f32(p);
+        let mut basis = vec![0.0f32; 3 * p * 3 * n];
+        for k in 0..p {
+            for c in 0..3 {
+                let row = &mut basis[(c * p + k) * 3 * n..(c * p + k + 1) * 3 * n];
+                row[c * n..(c + 1) * n].copy_from_slice(&m.basis[k * n..(k + 1) * n]);
+            }
+        }
+        let mut j = m.clone();
+        j.info.color = ColorBasis::Joint;
+        j.info.components = 3 * p;
+        j.info.energy = vec![0.0; 3 * p];
+        j.basis = basis;
+        j.mean = m.mean.as_ref().map(|mu| mu.repeat(3));
+        // [pixel][3][P] is [pixel][(c, k)] already.
+        j.coefficients = Coefficients::F32(kappa);
+        j
+    }
+
+    #[test]
+    fn joint_and_per_channel_models_relight_alike() {
+        for aligned in [false, true] {
+            let m = synthetic(41, 23, 4, Quantization::F32, aligned);
+            let j = as_joint(&m);
+            let back = Model::from_bytes(&j.to_bytes().unwrap(), "j".as_ref()).unwrap();
+            assert_eq!(back, j);
+            let map = light(m.covered.len(), 0.9);
+            let a = Relighter::new(&m).unwrap().render(&map, 4).unwrap();
+            let b = Relighter::new(&j).unwrap().render(&map, 12).unwrap();
+            assert_close(&b.pixels, &a.pixels, &format!("aligned={aligned}"));
+            assert_eq!(j.bytes_per_pixel(), m.bytes_per_pixel());
         }
     }
 

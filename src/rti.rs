@@ -329,6 +329,7 @@ pub fn fit(
             q,
             projection,
             components: j,
+            color: crate::model::ColorBasis::PerChannel,
             alignment: Alignment::None,
             angle_bins: 1,
             threshold: 0.0,

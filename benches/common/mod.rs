@@ -69,6 +69,7 @@ pub fn model(w: usize, h: usize, p: usize, q: Quantization, aligned: bool) -> Mo
             q: 21,
             projection: Projection::Equidistant,
             components: p,
+            color: eigenlight::model::ColorBasis::PerChannel,
             alignment: if aligned {
                 Alignment::MajorAxis
             } else {

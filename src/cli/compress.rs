@@ -6,7 +6,7 @@ use eigenlight::choose;
 use eigenlight::compress::{self as comp, CompressOptions};
 use eigenlight::field::{Interpolation, InterpolationSpace};
 use eigenlight::grid::Projection;
-use eigenlight::model::{Alignment, Quantization};
+use eigenlight::model::{Alignment, ColorBasis, Quantization};
 use serde_json::json;
 use std::path::PathBuf;
 
@@ -26,6 +26,12 @@ pub struct Args {
     /// Number of eigencomponents P (default: the most the --budget allows).
     #[arg(long, short = 'p')]
     pub components: Option<usize>,
+    /// Colour basis: joint (each eigencomponent a coloured map, P
+    /// coefficients a pixel) or per-channel (grey components shared by the
+    /// colour planes, 3P coefficients a pixel, the paper's). Default: chosen
+    /// by cross-validation (per-channel with --choose off).
+    #[arg(long)]
+    pub color: Option<String>,
     /// Alignment: major-axis (the paper's), none (plain PCA), or auto
     /// (chosen by cross-validation; with --choose off, major-axis when the
     /// lights sit on the cell centres or P ≤ 10, else none). Default auto.
@@ -103,6 +109,14 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
                 .with_context(|| format!("unknown --interpolate-in {v:?}: use linear or encoded"))
         })
         .transpose()?;
+    let color = args
+        .color
+        .as_deref()
+        .map(|c| {
+            ColorBasis::from_name(c)
+                .with_context(|| format!("unknown --color {c:?}: use joint or per-channel"))
+        })
+        .transpose()?;
     let choose = match args.choose.as_str() {
         "auto" => true,
         "off" => false,
@@ -120,6 +134,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
             )
         })?,
         components: args.components.unwrap_or(25),
+        color: color.unwrap_or_default(),
         alignment: alignment.unwrap_or(Alignment::Auto),
         threshold: args.threshold,
         angle_bins: args.angle_bins,
@@ -149,6 +164,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         interpolation_space,
         quantization,
         components: args.components,
+        color,
     };
     let (opts, choice) = choose::settle(&ds, &opts, &space, choose, &bars)
         .with_context(|| format!("cannot choose the settings for {}", args.dataset.display()))?;
@@ -200,6 +216,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
             "dataset": ds.lp_path,
             "width": i.width, "height": i.height, "lights": i.lights,
             "q": i.q, "cells": model.covered.len(), "components": i.components,
+            "color_basis": i.color.name(),
             "alignment": i.alignment.name(), "centred": i.centred,
             "interpolation": i.interpolation.name(),
             "interpolation_space": i.interpolation_space.name(),
@@ -212,11 +229,12 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
     }
     if !quiet {
         eprintln!(
-            "wrote {}: {}×{}, P = {}, {} ({}), {:.6} of the energy, {} bytes/pixel, in {:.1} s",
+            "wrote {}: {}×{}, P = {} ({}), {} ({}), {:.6} of the energy, {} bytes/pixel, in {:.1} s",
             args.output.display(),
             i.width,
             i.height,
             i.components,
+            i.color.name(),
             i.alignment.name(),
             model.coefficients.quantization().name(),
             energy_total,
