@@ -7,18 +7,24 @@
 //!
 //! - `index.html`, `viewer.js`, `style.css`: the page (embedded in the
 //!   binary; no CDN, no build step).
-//! - `model.json`: size, P, N, Q, projection, the grid's cells (raster row
+//! - `model.json`: size, P, N, Q, projection, the colour basis
+//!   (`color_basis`: `per-channel` or `joint`), the grid's cells (raster row
 //!   and column, map point, direction, solid angle), the angle bins in use,
 //!   the quantisation, the input encoding, the bundled skies and the names,
 //!   types and shapes of the binary files below.
 //! - `rotated.bin` (f16 or f32): for each used angle bin (in the order of
 //!   `bins_used`) the P rotated eigencomponents and then the rotated mean,
-//!   `[slots][P + 1][N]` (the mean row is zero for an uncentred model). The
-//!   page computes the eigen-numbers from these, so it never rotates.
+//!   `[slots][P + 1][N]` (the mean row is zero for an uncentred model). A
+//!   joint colour model's components and mean are coloured maps, each plane
+//!   rotated alike: `[slots][P + 1][3][N]`, planes R, G, B. The page
+//!   computes the eigen-numbers from these, so it never rotates.
 //! - `coefficients.bin` (f16, or u8 codes for 8-bit models): the
-//!   coefficients as `3·G` RGBA texture layers, G = ⌈P/4⌉: layer `c·G + j`
-//!   holds, at texel (x, y), κ(c, 4j … 4j + 3) of pixel (x, y), row 0 the top
-//!   of the image, components past P zero. `[3G][H][W][4]`.
+//!   coefficients as RGBA texture layers, G = ⌈P/4⌉ per coefficient set,
+//!   row 0 the top of the image, components past P zero. Per-channel
+//!   models have a set per channel, `3·G` layers: layer `c·G + j` holds, at
+//!   texel (x, y), κ(c, 4j … 4j + 3) of pixel (x, y), `[3G][H][W][4]`. Joint
+//!   colour models have one set serving all three channels, `G` layers:
+//!   layer `j` holds κ(4j … 4j + 3), `[G][H][W][4]`.
 //! - `bins.bin` (u16): every pixel's angle bin, `[H][W]` (all 0 for an
 //!   unaligned model).
 //!
@@ -32,7 +38,7 @@ use crate::align::{AngleBins, RotationTable};
 use crate::color::auto_exposure_ev;
 use crate::grid::HemisphereGrid;
 use crate::light::LightMap;
-use crate::model::{Coefficients, Model};
+use crate::model::{Coefficients, ColorBasis, Model};
 use crate::relight::Relighter;
 use crate::sky::{Sky, SkyParams};
 use crate::{Error, Result};
@@ -138,21 +144,33 @@ pub struct RotatedComponents {
     pub cells: usize,
     /// Components P.
     pub components: usize,
+    /// Colour planes of a component: 1 (per-channel), or 3 (joint colour).
+    pub planes: usize,
     /// The bins in use, ascending; a bin's index here is its *slot*.
     pub bins_used: Vec<u16>,
     /// Per pixel, its slot.
     pub pixel_slot: Vec<u16>,
-    /// `[slot][P + 1][N]`: the P rotated components, then the rotated mean
-    /// (zero for an uncentred model).
+    /// `[slot][P + 1][planes · N]`: the P rotated components, then the
+    /// rotated mean (zero for an uncentred model); each plane a row of N.
     pub data: Vec<f32>,
 }
 
 impl RotatedComponents {
-    /// Rotates `model`'s components and mean to each angle bin its pixels use.
+    /// Rotates `model`'s components and mean, plane by plane, to each angle
+    /// bin its pixels use.
     pub fn new(model: &Model) -> Result<Self> {
         let grid = model.grid()?;
         let n = grid.len();
         let p = model.info.components;
+        let planes = model.info.color.planes();
+        let d = planes * n;
+        if model.basis.len() != p * d || model.mean.as_ref().is_some_and(|m| m.len() != d) {
+            return Err(Error::Invalid(format!(
+                "the model's basis holds {} values, not P·{planes}·N = {}",
+                model.basis.len(),
+                p * d
+            )));
+        }
         let bins = model.pixel_bins();
         let nbins = model.info.angle_bins.max(1);
         let mut in_use = vec![false; nbins];
@@ -175,18 +193,14 @@ impl RotatedComponents {
         }
         let aligned = !model.angle_bins.is_empty();
         let rotations = RotationTable::new(&grid, AngleBins(nbins));
-        let mean = model.mean.clone().unwrap_or_else(|| vec![0.0; n]);
+        let mean = model.mean.clone().unwrap_or_else(|| vec![0.0; d]);
         let per_bin: Vec<Vec<f32>> = bins_used
             .par_iter()
             .map(|&b| {
-                let mut out = vec![0.0f32; (p + 1) * n];
-                for k in 0..=p {
-                    let src = if k < p {
-                        &model.basis[k * n..(k + 1) * n]
-                    } else {
-                        &mean[..]
-                    };
-                    let dst = &mut out[k * n..(k + 1) * n];
+                let mut out = vec![0.0f32; (p + 1) * d];
+                // Every plane of a component (and of the mean) is a row of N.
+                let src_rows = model.basis.chunks_exact(n).chain(mean.chunks_exact(n));
+                for (src, dst) in src_rows.zip(out.chunks_exact_mut(n)) {
                     if aligned {
                         rotations.forward(b as usize).apply(src, dst);
                     } else {
@@ -199,17 +213,28 @@ impl RotatedComponents {
         Ok(RotatedComponents {
             cells: n,
             components: p,
+            planes,
             pixel_slot: bins.iter().map(|&b| slot_of[b as usize]).collect(),
             bins_used,
             data: per_bin.concat(),
         })
     }
 
-    /// The rotated component `k` (k = P: the mean) of slot `slot`.
+    /// The rotated component `k` (k = P: the mean) of slot `slot`, all its
+    /// planes (`planes · N` values).
     pub fn component(&self, slot: usize, k: usize) -> &[f32] {
-        let (n, p) = (self.cells, self.components);
-        let at = (slot * (p + 1) + k) * n;
-        &self.data[at..at + n]
+        let (d, p) = (self.planes * self.cells, self.components);
+        let at = (slot * (p + 1) + k) * d;
+        &self.data[at..at + d]
+    }
+
+    /// The plane that colour channel `c` (0, 1, 2) of component `k` (k = P:
+    /// the mean) meets the light with: plane `c`, or the one grey plane of a
+    /// per-channel model.
+    pub fn plane(&self, slot: usize, k: usize, c: usize) -> &[f32] {
+        let n = self.cells;
+        let at = if self.planes == 1 { 0 } else { c * n };
+        &self.component(slot, k)[at..at + n]
     }
 }
 
@@ -234,40 +259,58 @@ pub fn groups(p: usize) -> usize {
     p.div_ceil(4)
 }
 
-/// Lays a model's coefficients `[H, W, 3, P]` out as `[3G][H][W][4]`.
+/// `src` (`[px][sets][P]`) as `sets·G` layers `[sets·G][px][4]`: layer
+/// `c·G + j` holds κ(c, 4j … 4j + 3), components past P zero.
+fn lay_layers<T: Copy + Send + Sync>(
+    src: &[T],
+    zero: T,
+    px: usize,
+    p: usize,
+    g: usize,
+    sets: usize,
+) -> Vec<T> {
+    let mut out = vec![zero; sets * g * px * 4];
+    out.par_chunks_mut(px * 4)
+        .enumerate()
+        .for_each(|(layer, plane)| {
+            let (c, j) = (layer / g, layer % g);
+            for (i, texel) in plane.chunks_exact_mut(4).enumerate() {
+                for (t, v) in texel.iter_mut().enumerate() {
+                    let k = 4 * j + t;
+                    if k < p {
+                        *v = src[(i * sets + c) * p + k];
+                    }
+                }
+            }
+        });
+    out
+}
+
+/// Texture layers of a model's coefficients: G per coefficient set, so 3G
+/// (per-channel) or G (joint colour).
+pub fn coefficient_layers(model: &Model) -> usize {
+    model.info.color.sets() * groups(model.info.components)
+}
+
+/// Lays a model's coefficients `[H, W, 3, P]` out as `[3G][H][W][4]`, or a
+/// joint colour model's `[H, W, P]` as `[G][H][W][4]`.
 pub fn coefficient_planes(model: &Model) -> CoefficientPlanes {
     let p = model.info.components;
     let px = model.info.width * model.info.height;
     let g = groups(p);
-    fn lay<T: Copy + Send + Sync>(src: &[T], zero: T, px: usize, p: usize, g: usize) -> Vec<T> {
-        let mut out = vec![zero; 3 * g * px * 4];
-        out.par_chunks_mut(px * 4)
-            .enumerate()
-            .for_each(|(layer, plane)| {
-                let (c, j) = (layer / g, layer % g);
-                for (i, texel) in plane.chunks_exact_mut(4).enumerate() {
-                    for (t, v) in texel.iter_mut().enumerate() {
-                        let k = 4 * j + t;
-                        if k < p {
-                            *v = src[(i * 3 + c) * p + k];
-                        }
-                    }
-                }
-            });
-        out
-    }
+    let sets = model.info.color.sets();
     match &model.coefficients {
         Coefficients::F32(v) => {
             let h: Vec<f16> = v.par_iter().map(|&x| f16::from_f32(x)).collect();
-            CoefficientPlanes::F16(lay(&h, f16::ZERO, px, p, g))
+            CoefficientPlanes::F16(lay_layers(&h, f16::ZERO, px, p, g, sets))
         }
-        Coefficients::F16(v) => CoefficientPlanes::F16(lay(v, f16::ZERO, px, p, g)),
+        Coefficients::F16(v) => CoefficientPlanes::F16(lay_layers(v, f16::ZERO, px, p, g, sets)),
         Coefficients::U8 {
             codes,
             scale,
             offset,
         } => CoefficientPlanes::U8 {
-            codes: lay(codes, 0u8, px, p, g),
+            codes: lay_layers(codes, 0u8, px, p, g, sets),
             scale: scale.clone(),
             offset: offset.clone(),
         },
@@ -405,6 +448,10 @@ pub fn export_files(model: &Model, opts: &ExportOptions) -> Result<Vec<WebFile>>
         .flat_map(|b| b.to_le_bytes())
         .collect();
     let slots = rotated.bins_used.len();
+    let rotated_shape = match i.color {
+        ColorBasis::PerChannel => vec![slots, p + 1, n],
+        ColorBasis::Joint => vec![slots, p + 1, rotated.planes, n],
+    };
     let description = json!({
         "format": WEB_FORMAT_NAME,
         "format_version": WEB_FORMAT_VERSION,
@@ -413,6 +460,7 @@ pub fn export_files(model: &Model, opts: &ExportOptions) -> Result<Vec<WebFile>>
         "width": i.width,
         "height": i.height,
         "components": p,
+        "color_basis": i.color.name(),
         "cells": n,
         "q": i.q,
         "projection": i.projection.name(),
@@ -443,13 +491,13 @@ pub fn export_files(model: &Model, opts: &ExportOptions) -> Result<Vec<WebFile>>
             "rotated": {
                 "name": "rotated.bin",
                 "dtype": opts.rotated.name(),
-                "shape": [slots, p + 1, n],
+                "shape": rotated_shape,
             },
             "coefficients": {
                 "name": "coefficients.bin",
                 "dtype": coeff_dtype,
                 "groups": g,
-                "shape": [3 * g, i.height, i.width, 4],
+                "shape": [coefficient_layers(model), i.height, i.width, 4],
                 "scale": scale,
                 "offset": offset,
             },
@@ -1722,62 +1770,150 @@ mod tests {
         assert!(s.per_client.is_empty() && s.total == 0);
     }
 
+    /// A small joint colour model: P = 5 (the last group of four half
+    /// empty), coloured components and mean whose R, G, B planes differ.
+    fn tiny_joint_model(quant: Quantization, alignment: Alignment) -> Model {
+        let mut m = tiny_model(quant, alignment);
+        let n = m.covered.len();
+        let (w, h, p) = (m.info.width, m.info.height, 5);
+        m.info.color = ColorBasis::Joint;
+        m.info.components = p;
+        m.info.energy = vec![0.4, 0.2, 0.1, 0.05, 0.02];
+        m.basis = (0..p * 3 * n)
+            .map(|i| ((i * 29 % 23) as f32 - 11.0) * 0.01)
+            .collect();
+        m.mean = Some(
+            (0..3 * n)
+                .map(|i| 0.1 + 0.2 * (i / n) as f32 + 0.01 * (i % 7) as f32)
+                .collect(),
+        );
+        let values: Vec<f32> = (0..h * w * p).map(|i| (i as f32 * 0.53).cos()).collect();
+        m.coefficients = Coefficients::quantize(values, p, quant);
+        m
+    }
+
     /// The page's per-pixel sum, done in Rust on the exported arrays, gives
-    /// the relit image of [`Relighter`] for every quantisation and alignment.
+    /// the relit image of [`Relighter`] for every quantisation and alignment,
+    /// per-channel and joint colour: channel c of a pixel is the mean term
+    /// plus Σ_k κ·χ(k, c), χ from the plane channel c meets the light with,
+    /// κ from layer `c·G + j` (per-channel) or `j` (joint).
     #[test]
     fn exported_layout_reproduces_the_relighter() {
         for q in [Quantization::F32, Quantization::F16, Quantization::U8] {
             for a in [Alignment::None, Alignment::MajorAxis] {
-                let model = tiny_model(q, a);
-                let grid = model.grid().unwrap();
-                let n = grid.len();
-                let p = model.info.components;
-                let g = groups(p);
-                let (w, h) = (model.info.width, model.info.height);
-                let rot = RotatedComponents::new(&model).unwrap();
-                let planes = coefficient_planes(&model);
-                let mut light = LightMap::zero(n);
-                light.add_directional(&grid, [0.3, -0.4, 0.8], [1.0, 0.5, 0.25], 0.0);
-                light.add_directional(&grid, [-0.6, 0.1, 0.5], [0.2, 0.9, 0.4], 0.0);
-                for k in [1, p] {
-                    let want = Relighter::new(&model).unwrap().render(&light, k).unwrap();
-                    for y in 0..h {
-                        for x in 0..w {
-                            let px = y * w + x;
-                            let slot = rot.pixel_slot[px] as usize;
-                            for c in 0..3 {
-                                let plane: Vec<f64> = light.cells.iter().map(|l| l[c]).collect();
-                                let dot = |v: &[f32]| -> f64 {
-                                    v.iter().zip(&plane).map(|(&a, &b)| a as f64 * b).sum()
-                                };
-                                let mut sum = dot(rot.component(slot, p));
-                                for kk in 0..k {
-                                    let chi = dot(rot.component(slot, kk));
-                                    let at = ((c * g + kk / 4) * w * h + px) * 4 + kk % 4;
-                                    let coeff = match &planes {
-                                        CoefficientPlanes::F16(v) => v[at].to_f32() as f64,
-                                        CoefficientPlanes::U8 {
-                                            codes,
-                                            scale,
-                                            offset,
-                                        } => {
-                                            offset[kk] as f64 + scale[kk] as f64 * codes[at] as f64
-                                        }
+                for model in [tiny_model(q, a), tiny_joint_model(q, a)] {
+                    let color = model.info.color;
+                    let grid = model.grid().unwrap();
+                    let n = grid.len();
+                    let p = model.info.components;
+                    let g = groups(p);
+                    let sets = color.sets();
+                    let (w, h) = (model.info.width, model.info.height);
+                    let rot = RotatedComponents::new(&model).unwrap();
+                    let slots = rot.bins_used.len();
+                    assert_eq!(rot.data.len(), slots * (p + 1) * color.planes() * n);
+                    let planes = coefficient_planes(&model);
+                    let texels = match &planes {
+                        CoefficientPlanes::F16(v) => v.len(),
+                        CoefficientPlanes::U8 { codes, .. } => codes.len(),
+                    };
+                    assert_eq!(texels, coefficient_layers(&model) * w * h * 4);
+                    assert_eq!(coefficient_layers(&model), sets * g);
+                    let mut light = LightMap::zero(n);
+                    light.add_directional(&grid, [0.3, -0.4, 0.8], [1.0, 0.5, 0.25], 0.0);
+                    light.add_directional(&grid, [-0.6, 0.1, 0.5], [0.2, 0.9, 0.4], 0.0);
+                    for k in [1, p] {
+                        let want = Relighter::new(&model).unwrap().render(&light, k).unwrap();
+                        for y in 0..h {
+                            for x in 0..w {
+                                let px = y * w + x;
+                                let slot = rot.pixel_slot[px] as usize;
+                                for c in 0..3 {
+                                    let plane: Vec<f64> =
+                                        light.cells.iter().map(|l| l[c]).collect();
+                                    let dot = |v: &[f32]| -> f64 {
+                                        assert_eq!(v.len(), n);
+                                        v.iter().zip(&plane).map(|(&a, &b)| a as f64 * b).sum()
                                     };
-                                    sum += coeff * chi;
+                                    let set = if sets == 3 { c } else { 0 };
+                                    let mut sum = dot(rot.plane(slot, p, c));
+                                    for kk in 0..k {
+                                        let chi = dot(rot.plane(slot, kk, c));
+                                        let at = ((set * g + kk / 4) * w * h + px) * 4 + kk % 4;
+                                        let coeff = match &planes {
+                                            CoefficientPlanes::F16(v) => v[at].to_f32() as f64,
+                                            CoefficientPlanes::U8 {
+                                                codes,
+                                                scale,
+                                                offset,
+                                            } => {
+                                                offset[kk] as f64
+                                                    + scale[kk] as f64 * codes[at] as f64
+                                            }
+                                        };
+                                        sum += coeff * chi;
+                                    }
+                                    let r = want.pixels[px * 3 + c] as f64;
+                                    let tol = 1e-3 * (1.0 + r.abs());
+                                    assert!(
+                                        (sum - r).abs() < tol,
+                                        "{color:?} {q:?} {a:?} k={k} px {px} c {c}: {sum} vs {r}"
+                                    );
                                 }
-                                let r = want.pixels[px * 3 + c] as f64;
-                                let tol = 1e-3 * (1.0 + r.abs());
-                                assert!(
-                                    (sum - r).abs() < tol,
-                                    "{q:?} {a:?} k={k} px {px} c {c}: {sum} vs {r}"
-                                );
                             }
                         }
                     }
                 }
             }
         }
+    }
+
+    /// A joint colour export says so in model.json and its files have the
+    /// shapes it gives: `[slots][P + 1][3][N]` rotated maps, G layers.
+    #[test]
+    fn joint_export_describes_its_layout() {
+        let model = tiny_joint_model(Quantization::F16, Alignment::MajorAxis);
+        let opts = ExportOptions {
+            rotated: Precision::F32,
+            ..ExportOptions::default()
+        };
+        let files = export_files(&model, &opts).unwrap();
+        let file = |name: &str| &files.iter().find(|f| f.name == name).unwrap().bytes;
+        let j: serde_json::Value = serde_json::from_slice(file("model.json")).unwrap();
+        let n = model.covered.len();
+        let slots = bins_in_use(&model);
+        assert_eq!(j["color_basis"], "joint");
+        assert_eq!(j["components"], 5);
+        assert_eq!(j["files"]["coefficients"]["groups"], 2);
+        let shape = |name: &str| -> Vec<usize> {
+            j["files"][name]["shape"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|v| v.as_u64().unwrap() as usize)
+                .collect()
+        };
+        assert_eq!(shape("rotated"), [slots, 6, 3, n]);
+        assert_eq!(shape("coefficients"), [2, 2, 3, 4]);
+        assert_eq!(file("rotated.bin").len(), slots * 6 * 3 * n * 4);
+        assert_eq!(file("coefficients.bin").len(), 2 * 2 * 3 * 4 * 2);
+        // The rotated file is RotatedComponents' table, plane by plane.
+        let rot = RotatedComponents::new(&model).unwrap();
+        let back: Vec<f32> = file("rotated.bin")
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .collect();
+        assert_eq!(back, rot.data);
+        // Per-channel exports keep their shapes.
+        let pc = tiny_model(Quantization::F16, Alignment::MajorAxis);
+        let files = export_files(&pc, &opts).unwrap();
+        let j: serde_json::Value =
+            serde_json::from_slice(&files.iter().find(|f| f.name == "model.json").unwrap().bytes)
+                .unwrap();
+        assert_eq!(j["color_basis"], "per-channel");
+        assert_eq!(j["files"]["rotated"]["shape"][2], n);
+        assert_eq!(j["files"]["rotated"]["shape"].as_array().unwrap().len(), 3);
+        assert_eq!(j["files"]["coefficients"]["shape"][0], 3);
     }
 
     #[test]

@@ -24,8 +24,10 @@ const H: usize = 36;
 
 /// Small models, made once per test binary: 48×36 spheres lit from the
 /// cell centres of the Q = 7 grid, compressed to P = 10: `m.safetensors`
-/// (the defaults: major-axis alignment, f16) and `m8.safetensors` (plain
-/// PCA, 8-bit coefficients).
+/// (the defaults: major-axis alignment, f16), `m8.safetensors` (plain
+/// PCA, 8-bit coefficients), and the same two with a joint colour basis,
+/// `mj.safetensors` (aligned, named: auto picks none for joint colour here)
+/// and `mj8.safetensors`.
 struct Fixture {
     _dir: tempfile::TempDir,
     root: PathBuf,
@@ -52,6 +54,24 @@ fn fixture() -> &'static Fixture {
             &[
                 "-o",
                 "m8.safetensors",
+                "--quantize",
+                "u8",
+                "--align",
+                "none",
+            ][..],
+            &[
+                "-o",
+                "mj.safetensors",
+                "--color",
+                "joint",
+                "--align",
+                "major-axis",
+            ][..],
+            &[
+                "-o",
+                "mj8.safetensors",
+                "--color",
+                "joint",
                 "--quantize",
                 "u8",
                 "--align",
@@ -608,6 +628,95 @@ fn browser_matches_cli_relight() {
     // 8-bit coefficients (scale and offset folded into χ), plain PCA.
     compare_with_cli(
         "m8.safetensors",
+        &[
+            (light, light_args, 35.0),
+            (
+                "light=0.1,0.6,0.5&exposure=0.5&k=3".into(),
+                strings(&["--light", "0.1,0.6,0.5", "--exposure", "0.5", "-k", "3"]),
+                35.0,
+            ),
+        ],
+    );
+}
+
+/// The `model.json` a running `eigenlight view` serves.
+fn served_json(s: &Server) -> serde_json::Value {
+    let (status, answer) = get(
+        &s.addr,
+        &format!("GET /model.json HTTP/1.1\r\nHost: {}\r\n\r\n", s.addr),
+    );
+    assert_eq!(status, 200, "{answer}");
+    let body = answer.split_once("\r\n\r\n").unwrap().1;
+    serde_json::from_str(body).unwrap()
+}
+
+/// Joint colour models (coloured eigencomponents, one coefficient set a
+/// pixel, G texture layers) render as `eigenlight relight` renders them,
+/// under white lights and a coloured sky, f16 and 8-bit.
+#[test]
+fn browser_matches_cli_relight_for_joint_colour() {
+    let json = {
+        let s = start_view("mj.safetensors");
+        served_json(&s)
+    };
+    assert_eq!(json["color_basis"], "joint");
+    let n = json["cells"].as_u64().unwrap();
+    let slots = json["bins_used"].as_array().unwrap().len() as u64;
+    assert!(slots > 1, "the joint fixture should be aligned");
+    assert_eq!(
+        json["files"]["rotated"]["shape"],
+        serde_json::json!([slots, 11, 3, n])
+    );
+    assert_eq!(
+        json["files"]["coefficients"]["shape"],
+        serde_json::json!([3, H, W, 4])
+    );
+    let noon = json["skies"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|s| s["name"] == "noon")
+        .unwrap()["exposure_ev"]
+        .as_f64()
+        .unwrap();
+    let noon = format!("{noon:.1}");
+    let light = "light=0.3,-0.4,0.8&exposure=0&k=10".to_string();
+    let light_args = strings(&["--light", "0.3,-0.4,0.8", "--exposure", "0"]);
+    compare_with_cli(
+        "mj.safetensors",
+        &[
+            (light.clone(), light_args.clone(), 35.0),
+            (
+                "light=-0.5,0.2,0.6&exposure=1&k=4&intensity=0.7".into(),
+                strings(&[
+                    "--light",
+                    "-0.5,0.2,0.6",
+                    "--light-color",
+                    "0.7",
+                    "--exposure",
+                    "1",
+                    "-k",
+                    "4",
+                ]),
+                35.0,
+            ),
+            (
+                format!("sky=noon&exposure={noon}"),
+                strings(&[
+                    "--sky",
+                    "--sun-elevation",
+                    "62",
+                    "--sun-azimuth",
+                    "180",
+                    "--exposure",
+                    &noon,
+                ]),
+                35.0,
+            ),
+        ],
+    );
+    compare_with_cli(
+        "mj8.safetensors",
         &[
             (light, light_args, 35.0),
             (

@@ -4,8 +4,11 @@
 // with slot the pixel's angle bin among those in use. χ comes from the light
 // map L (radiance integrated per grid cell) and the exported rotated
 // components φ(k, bin): χ(k, bin, c) = Σ_cells φ(k, bin)·L_c, base the same
-// with the rotated mean. χ is computed here each time the light changes; the
-// fragment shader does the per-pixel sum.
+// with the rotated mean. A joint colour model's components are coloured
+// (planes φ_c) and its pixels hold one κ for the three channels:
+// χ(k, bin, c) = Σ_cells φ_c(k, bin)·L_c and C = base[slot][c] + Σ_k κ[px][k]·χ[slot][c][k].
+// χ is computed here each time the light changes; the fragment shader does
+// the per-pixel sum.
 //
 // URL parameters: light=x,y,z | none, intensity=I, sky=NAME, rotate=DEG,
 // exposure=EV, k=K, test=1 (only the canvas, 1:1, top left: for screenshots),
@@ -232,6 +235,7 @@
   // directional light touches at most four); else dense, four rows at a
   // time so each light value loaded serves four components.
   function rawChi(model, map) {
+    if (model.planes === 3) return rawChiJoint(model, map);
     const { slots, P, N, rotated } = model;
     const P1 = P + 1;
     const out = new Float64Array(slots * 3 * P1);
@@ -314,6 +318,43 @@
     return out;
   }
 
+  // rawChi of a joint colour model: rotated is [slot][P + 1][3][N], and
+  // plane c of a component meets only channel c of the light, so each
+  // χ(k, c) is one row's dot product with L_c (over the non-zero cells only
+  // when they are few).
+  function rawChiJoint(model, map) {
+    const { slots, P, N, rotated } = model;
+    const P1 = P + 1;
+    const out = new Float64Array(slots * 3 * P1);
+    const nz = [];
+    for (let i = 0; i < N; i++) {
+      if (map[3 * i] !== 0 || map[3 * i + 1] !== 0 || map[3 * i + 2] !== 0) nz.push(i);
+    }
+    if (nz.length === 0) return out;
+    const sparse = nz.length * 4 < N;
+    const L = [0, 1, 2].map((c) => {
+      const l = new Float64Array(N);
+      for (let i = 0; i < N; i++) l[i] = map[3 * i + c];
+      return l;
+    });
+    for (let s = 0; s < slots; s++) {
+      for (let k = 0; k < P1; k++) {
+        for (let c = 0; c < 3; c++) {
+          const at = ((s * P1 + k) * 3 + c) * N;
+          const l = L[c];
+          let x = 0;
+          if (sparse) {
+            for (const i of nz) x += rotated[at + i] * l[i];
+          } else {
+            for (let i = 0; i < N; i++) x += rotated[at + i] * l[i];
+          }
+          out[(s * 3 + c) * P1 + k] = x;
+        }
+      }
+    }
+    return out;
+  }
+
   // The χ texture: per slot (row) 3G texels of four χ each (channel c,
   // group j at column c·G + j), then one texel with the constant terms.
   // χ past K are zero; 8-bit coefficients fold scale and offset in, as the
@@ -360,6 +401,9 @@ uniform usampler2D uSlots;
 uniform sampler2D uChi;
 uniform int uGroups;
 uniform int uG;
+// Coefficient layer of channel c, group j: c·uSetStride + j (uSetStride = G
+// for per-channel models, 0 for joint colour ones: one set for all three).
+uniform int uSetStride;
 uniform ivec2 uSize;
 uniform vec2 uOffset;
 uniform float uZoom;
@@ -385,8 +429,8 @@ void main() {
   vec3 c = texelFetch(uChi, ivec2(3 * uG, slot), 0).rgb;
   for (int j = 0; j < uGroups; ++j) {
     c.r += dot(texelFetch(uCoeffs, ivec3(px, j), 0), texelFetch(uChi, ivec2(j, slot), 0));
-    c.g += dot(texelFetch(uCoeffs, ivec3(px, uG + j), 0), texelFetch(uChi, ivec2(uG + j, slot), 0));
-    c.b += dot(texelFetch(uCoeffs, ivec3(px, 2 * uG + j), 0), texelFetch(uChi, ivec2(2 * uG + j, slot), 0));
+    c.g += dot(texelFetch(uCoeffs, ivec3(px, uSetStride + j), 0), texelFetch(uChi, ivec2(uG + j, slot), 0));
+    c.b += dot(texelFetch(uCoeffs, ivec3(px, 2 * uSetStride + j), 0), texelFetch(uChi, ivec2(2 * uG + j, slot), 0));
   }
   vec3 v = clamp(c * uGain, 0.0, 1.0);
   if (uSrgb == 1) v = srgb(v);
@@ -421,7 +465,7 @@ void main() {
       if (model.W > maxSize || model.H > maxSize) {
         throw new Error(`the image (${model.W}×${model.H}) exceeds this GPU's texture size ${maxSize}`);
       }
-      if (3 * model.G > maxLayers) throw new Error(`P = ${model.P} needs ${3 * model.G} texture layers, the GPU has ${maxLayers}`);
+      if (model.layers > maxLayers) throw new Error(`P = ${model.P} needs ${model.layers} texture layers, the GPU has ${maxLayers}`);
       if (model.slots > maxSize) throw new Error(`${model.slots} angle bins in use exceed the texture size ${maxSize}`);
 
       const prog = gl.createProgram();
@@ -432,7 +476,7 @@ void main() {
       this.prog = prog;
       gl.useProgram(prog);
       this.u = {};
-      for (const name of ['uCoeffs', 'uSlots', 'uChi', 'uGroups', 'uG', 'uSize', 'uOffset', 'uZoom', 'uCanvasH', 'uGain', 'uSrgb', 'uBackground']) {
+      for (const name of ['uCoeffs', 'uSlots', 'uChi', 'uGroups', 'uG', 'uSetStride', 'uSize', 'uOffset', 'uZoom', 'uCanvasH', 'uGain', 'uSrgb', 'uBackground']) {
         this.u[name] = gl.getUniformLocation(prog, name);
       }
       gl.pixelStorei(gl.UNPACK_ALIGNMENT, 1);
@@ -442,14 +486,14 @@ void main() {
         gl.texParameteri(target, gl.TEXTURE_WRAP_S, gl.CLAMP_TO_EDGE);
         gl.texParameteri(target, gl.TEXTURE_WRAP_T, gl.CLAMP_TO_EDGE);
       };
-      // Coefficients: 3G layers of RGBA.
+      // Coefficients: 3G (per-channel) or G (joint colour) layers of RGBA.
       this.coeffs = gl.createTexture();
       gl.activeTexture(gl.TEXTURE0);
       gl.bindTexture(gl.TEXTURE_2D_ARRAY, this.coeffs);
       nearest(gl.TEXTURE_2D_ARRAY);
       const u8 = model.coefficients instanceof Uint8Array;
-      gl.texStorage3D(gl.TEXTURE_2D_ARRAY, 1, u8 ? gl.RGBA8 : gl.RGBA16F, model.W, model.H, 3 * model.G);
-      gl.texSubImage3D(gl.TEXTURE_2D_ARRAY, 0, 0, 0, 0, model.W, model.H, 3 * model.G, gl.RGBA,
+      gl.texStorage3D(gl.TEXTURE_2D_ARRAY, 1, u8 ? gl.RGBA8 : gl.RGBA16F, model.W, model.H, model.layers);
+      gl.texSubImage3D(gl.TEXTURE_2D_ARRAY, 0, 0, 0, 0, model.W, model.H, model.layers, gl.RGBA,
         u8 ? gl.UNSIGNED_BYTE : gl.HALF_FLOAT, model.coefficients);
       // Per-pixel slot.
       this.slots = gl.createTexture();
@@ -468,6 +512,7 @@ void main() {
       gl.uniform1i(this.u.uSlots, 1);
       gl.uniform1i(this.u.uChi, 2);
       gl.uniform1i(this.u.uG, model.G);
+      gl.uniform1i(this.u.uSetStride, model.planes === 3 ? 0 : model.G);
       gl.uniform2i(this.u.uSize, model.W, model.H);
       gl.uniform1i(this.u.uSrgb, model.srgb ? 1 : 0);
       gl.uniform3f(this.u.uBackground, 0.086, 0.094, 0.11);
@@ -524,14 +569,19 @@ void main() {
     const N = j.cells;
     const G = f.coefficients.groups;
     const slots = j.bins_used.length;
+    // Exports from before joint colour models say nothing: per-channel.
+    const color = j.color_basis || 'per-channel';
+    if (color !== 'per-channel' && color !== 'joint') throw new Error(`model.json: unknown color_basis ${color}`);
+    const planes = color === 'joint' ? 3 : 1;
+    const layers = color === 'joint' ? G : 3 * G;
     const check = (name, got, want) => {
       if (got !== want) throw new Error(`${name}: ${got} bytes, expected ${want}`);
     };
     const rb = f.rotated.dtype === 'f16' ? 2 : 4;
-    check(f.rotated.name, rotBuf.byteLength, slots * (P + 1) * N * rb);
+    check(f.rotated.name, rotBuf.byteLength, slots * (P + 1) * planes * N * rb);
     const rotated = rb === 2 ? halfToFloat(new Uint16Array(rotBuf)) : new Float32Array(rotBuf);
     const u8 = f.coefficients.dtype === 'u8';
-    check(f.coefficients.name, coefBuf.byteLength, 3 * G * W * H * 4 * (u8 ? 1 : 2));
+    check(f.coefficients.name, coefBuf.byteLength, layers * W * H * 4 * (u8 ? 1 : 2));
     const coefficients = u8 ? new Uint8Array(coefBuf) : new Uint16Array(coefBuf);
     check(f.bins.name, binBuf.byteLength, W * H * 2);
     const bins = new Uint16Array(binBuf);
@@ -546,7 +596,7 @@ void main() {
     const skies = j.skies.map((s) => ({ ...s, sky: Float64Array.from(s.sky) }));
     return {
       json: j,
-      W, H, P, N, G, slots,
+      W, H, P, N, G, slots, planes, layers,
       texW: 3 * G + 1,
       rotated,
       coefficients,
@@ -800,7 +850,7 @@ void main() {
 
     const fmt = (v, d) => (Math.abs(v) < 0.5 * Math.pow(10, -d) ? 0 : v).toFixed(d);
     const name = j.model_name || 'MODEL';
-    $('info').textContent = `${name} · ${model.W}×${model.H} · P = ${model.P} · N = ${model.N} cells (Q = ${j.q}, ${j.projection}) · ${j.alignment}${j.alignment !== 'none' ? `, ${model.slots} of ${j.angle_bins} bins` : ''} · ${j.quantization}`;
+    $('info').textContent = `${name} · ${model.W}×${model.H} · P = ${model.P}${model.planes === 3 ? ' (joint colour)' : ''} · N = ${model.N} cells (Q = ${j.q}, ${j.projection}) · ${j.alignment}${j.alignment !== 'none' ? `, ${model.slots} of ${j.angle_bins} bins` : ''} · ${j.quantization}`;
     document.title = `${name} · eigenlight viewer`;
 
     const kIn = $('k');
