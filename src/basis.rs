@@ -154,15 +154,19 @@ pub struct Pca {
     /// The first P eigencomponents, each of the accumulator's length,
     /// orthonormal, in order of falling eigenvalue.
     pub components: Vec<Vec<f64>>,
-    /// All eigenvalues (per vector: covariance or second moment), falling.
+    /// The leading eigenvalues (per vector: covariance or second moment),
+    /// falling: all of them, or at least P when only the leading ones were
+    /// computed ([`pca`] on long vectors).
     pub eigenvalues: Vec<f64>,
+    /// The sum of all eigenvalues (the trace): the total variance.
+    pub total: f64,
 }
 
 impl Pca {
     /// The fraction of the total variance (or energy, uncentred) that each
     /// kept component captures.
     pub fn energy(&self) -> Vec<f64> {
-        let total: f64 = self.eigenvalues.iter().map(|v| v.max(0.0)).sum();
+        let total = self.total;
         self.eigenvalues[..self.components.len()]
             .iter()
             .map(|v| if total > 0.0 { v.max(0.0) / total } else { 0.0 })
@@ -199,14 +203,26 @@ pub fn pca(acc: &GramAccumulator, p: usize, centred: bool) -> Result<Pca> {
             "the reflection maps hold non-finite values".into(),
         ));
     }
-    let eig = SymmetricEigen::new(m);
-    let mut order: Vec<usize> = (0..n).collect();
-    order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
-    let eigenvalues: Vec<f64> = order.iter().map(|&i| eig.eigenvalues[i]).collect();
+    let (values, vectors) = if n >= SUBSPACE_MIN_DIM && p + SUBSPACE_EXTRA <= n / 2 {
+        leading_eigen(&m, p)
+    } else {
+        let eig = SymmetricEigen::new(m.clone());
+        (eig.eigenvalues, eig.eigenvectors)
+    };
+    let mut order: Vec<usize> = (0..values.len()).collect();
+    order.sort_by(|&a, &b| values[b].total_cmp(&values[a]));
+    let eigenvalues: Vec<f64> = order.iter().map(|&i| values[i]).collect();
+    // Negative eigenvalues are rounding; the total variance is the trace
+    // (the sum of all eigenvalues) without them when all are known.
+    let total = if values.len() == n {
+        eigenvalues.iter().map(|v| v.max(0.0)).sum()
+    } else {
+        m.trace().max(0.0)
+    };
     let components = order[..p]
         .iter()
         .map(|&i| {
-            let mut v: Vec<f64> = eig.eigenvectors.column(i).iter().copied().collect();
+            let mut v: Vec<f64> = vectors.column(i).iter().copied().collect();
             // A fixed sign so that files are reproducible: positive sum, or a
             // positive largest entry when the sum is nearly zero.
             let s: f64 = v.iter().sum();
@@ -225,7 +241,63 @@ pub fn pca(acc: &GramAccumulator, p: usize, centred: bool) -> Result<Pca> {
         mean: centred.then_some(mean),
         components,
         eigenvalues,
+        total,
     })
+}
+
+/// Vectors at least this long (joint colour maps: 3 × 349 at Q = 21) get
+/// their leading eigenvectors by subspace iteration instead of a full
+/// decomposition (measured: 0.7 s for all 1047, some 30 ms for 25).
+const SUBSPACE_MIN_DIM: usize = 600;
+/// Extra vectors the subspace iteration carries beyond P (they speed its
+/// convergence: the rate is λ_{P+extra}/λ_P per step).
+const SUBSPACE_EXTRA: usize = 16;
+/// Steps of subspace iteration at most.
+const SUBSPACE_STEPS: usize = 300;
+
+/// The `p` leading eigenpairs of the symmetric positive semi-definite `m`
+/// by block subspace iteration with Rayleigh–Ritz (Golub & Van Loan §8.3):
+/// Q ← qr(M Q) from a fixed start, until every wanted Ritz pair's residual
+/// ‖M v − λ v‖ is below 1e-6·λ₁ (or SUBSPACE_STEPS steps). Deterministic:
+/// the start is a fixed pseudo-random matrix. Returns (values, vectors as
+/// columns), `p + SUBSPACE_EXTRA` of them, unsorted.
+fn leading_eigen(m: &DMatrix<f64>, p: usize) -> (nalgebra::DVector<f64>, DMatrix<f64>) {
+    let n = m.nrows();
+    let l = (p + SUBSPACE_EXTRA).min(n);
+    let mut state = 0x853c_49e6_748f_ea9bu64;
+    let start = DMatrix::<f64>::from_fn(n, l, |_, _| {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+    });
+    let mut q = (m * start).qr().q();
+    let mut ritz = (nalgebra::DVector::zeros(l), DMatrix::zeros(n, l));
+    for step in 0..SUBSPACE_STEPS {
+        let y = m * &q;
+        // Rayleigh–Ritz every few steps: T = Qᵀ M Q, its eigenpairs give
+        // the Ritz pairs; stop when the wanted ones have converged.
+        if step % 4 == 3 || step + 1 == SUBSPACE_STEPS {
+            let t = q.transpose() * &y;
+            let t = (&t + t.transpose()) * 0.5;
+            let eig = SymmetricEigen::new(t);
+            let v = &q * &eig.eigenvectors;
+            let mv = &y * &eig.eigenvectors;
+            let top = eig.eigenvalues.iter().fold(0.0f64, |a, &b| a.max(b));
+            let mut order: Vec<usize> = (0..l).collect();
+            order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
+            let converged = order[..p].iter().all(|&i| {
+                let r = mv.column(i) - v.column(i) * eig.eigenvalues[i];
+                r.norm() <= 1e-6 * top.max(f64::MIN_POSITIVE)
+            });
+            ritz = (eig.eigenvalues, v);
+            if converged {
+                break;
+            }
+        }
+        q = y.qr().q();
+    }
+    ritz
 }
 
 #[cfg(test)]
@@ -292,6 +364,50 @@ mod tests {
             let norm: f64 = p.components[1].iter().map(|x| x * x).sum();
             assert!((norm - 1.0).abs() < 1e-9);
         }
+    }
+
+    #[test]
+    fn subspace_iteration_finds_the_leading_eigenpairs() {
+        // A 700 × 700 covariance with a decaying spectrum (as reflection
+        // maps have), from 900 pseudo-random vectors.
+        let n = 700;
+        let mut state = 0x1234_5678_9abc_def1u64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        let mut acc = GramAccumulator::new(n);
+        let mut rows = Vec::new();
+        for _ in 0..900 {
+            let r: Vec<f64> = (0..n).map(|i| next() / (1.0 + 0.05 * i as f64)).collect();
+            rows.extend(r);
+        }
+        acc.add_rows(&rows);
+        let p = 20;
+        let fast = pca(&acc, p, true).unwrap();
+        assert!(fast.eigenvalues.len() < n, "the subspace path ran");
+        // The full decomposition of the same matrix.
+        let count = acc.count as f64;
+        let mean = acc.mean();
+        let m = DMatrix::from_fn(n, n, |i, j| acc.gram[i * n + j] / count - mean[i] * mean[j]);
+        let m = (&m + m.transpose()) * 0.5;
+        let full = SymmetricEigen::new(m.clone());
+        let mut vals: Vec<f64> = full.eigenvalues.iter().copied().collect();
+        vals.sort_by(|a, b| b.total_cmp(a));
+        for k in 0..p {
+            assert!(
+                (fast.eigenvalues[k] - vals[k]).abs() <= 1e-6 * vals[0],
+                "λ{k}"
+            );
+            // Each vector is an eigenvector: ‖M v − λ v‖ small.
+            let v = nalgebra::DVector::from_column_slice(&fast.components[k]);
+            let r = &m * &v - &v * fast.eigenvalues[k];
+            assert!(r.norm() <= 1e-5 * vals[0], "residual {k}: {}", r.norm());
+        }
+        let total: f64 = vals.iter().map(|v| v.max(0.0)).sum();
+        assert!((fast.total - total).abs() <= 1e-9 * total);
     }
 
     #[test]

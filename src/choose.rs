@@ -19,6 +19,7 @@ use crate::model::{Alignment, ColorBasis, Quantization};
 use crate::progress::{Progress, Silent};
 use crate::relight::Relighter;
 use crate::{Error, Result};
+use rayon::prelude::*;
 
 /// One set of settings scored by [`choose`].
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -263,26 +264,34 @@ pub fn choose(
             angle_bins: base.angle_bins.min(CV_ANGLE_BINS),
             ..base.clone()
         };
+        // The folds in parallel: a fit of a few thousand pixels keeps few
+        // threads busy. Their sums are added in fold order (deterministic).
+        let per_fold = folds
+            .par_iter()
+            .map(|(train, held)| -> Result<(f64, usize)> {
+                let fit = sample.subset(train)?;
+                let model = compress(&fit, &opts, &Silent)?;
+                let relighter = Relighter::new(&model)?;
+                let (mut sse, mut n) = (0.0f64, 0usize);
+                for &i in held {
+                    let mut map = LightMap::zero(grid.len());
+                    map.add_directional(&grid, sample.lights[i].direction, [1.0; 3], 0.0);
+                    let img = relighter.render(&map, c.components)?;
+                    let truth = sample.read_image(i)?;
+                    let (e, m) = squared_error(&truth.pixels, &img.pixels, eight_bit, srgb);
+                    sse += e;
+                    n += m;
+                }
+                progress.advance(1);
+                Ok((sse, n))
+            })
+            .collect::<Result<Vec<_>>>()?;
         let (mut sse_all, mut n_all) = (0.0f64, 0usize);
         let mut folds_db = Vec::with_capacity(FOLDS);
-        for (train, held) in &folds {
-            let fit = sample.subset(train)?;
-            let model = compress(&fit, &opts, &Silent)?;
-            let relighter = Relighter::new(&model)?;
-            let (mut sse, mut n) = (0.0f64, 0usize);
-            for &i in held {
-                let mut map = LightMap::zero(grid.len());
-                map.add_directional(&grid, sample.lights[i].direction, [1.0; 3], 0.0);
-                let img = relighter.render(&map, c.components)?;
-                let truth = sample.read_image(i)?;
-                let (e, m) = squared_error(&truth.pixels, &img.pixels, eight_bit, srgb);
-                sse += e;
-                n += m;
-            }
+        for &(sse, n) in &per_fold {
             folds_db.push(psnr(sse, n));
             sse_all += sse;
             n_all += n;
-            progress.advance(1);
         }
         Ok(Scored {
             candidate: *c,
@@ -297,20 +306,45 @@ pub fn choose(
         && ds.len() - ds.len().div_ceil(FOLDS)
             >= crate::rti::terms(crate::model::BasisKind::Hsh(2))
         && !lights_on_grid(ds, base);
-    progress.begin(
-        "cross-validating",
-        ((list.len() + try_hsh as usize) * FOLDS) as u64,
-    );
-    let mut scored = Vec::with_capacity(list.len() + 1);
-    for c in &list {
-        scored.push(score(c)?);
-    }
-    if try_hsh {
-        let best = scored
+    // In two stages when the storage is free: every other combination with
+    // 8-bit codes first, then the best of them with the other storages (the
+    // same bytes hold about twice as many 8-bit components; measured on the
+    // tabletop dome, u8 beat f16 in all eight combinations by 0.2–0.9 dB),
+    // so the cost grows with the other settings only.
+    let staged =
+        space.quantization.is_none() && list.iter().any(|c| c.quantization == Quantization::U8);
+    let (first, second): (Vec<Candidate>, Vec<Candidate>) = list
+        .iter()
+        .partition(|c| !staged || c.quantization == Quantization::U8);
+    let same_but_storage = |a: &Candidate, b: &Candidate| {
+        (a.color, a.alignment, a.interpolation_space)
+            == (b.color, b.alignment, b.interpolation_space)
+    };
+    let best_of = |scored: &[Scored]| {
+        scored
             .iter()
             .max_by(|a, b| a.psnr_db.total_cmp(&b.psnr_db))
             .expect("at least one candidate")
-            .candidate;
+            .candidate
+    };
+    let later = |best: &Candidate| second.iter().filter(|c| same_but_storage(c, best)).count();
+    progress.begin(
+        "cross-validating",
+        ((first.len() + try_hsh as usize + staged as usize) * FOLDS) as u64,
+    );
+    let mut scored = Vec::with_capacity(first.len() + 2);
+    for c in &first {
+        scored.push(score(c)?);
+    }
+    let best = best_of(&scored);
+    if staged && later(&best) == 0 {
+        progress.advance(FOLDS as u64);
+    }
+    for c in second.iter().filter(|c| same_but_storage(c, &best)) {
+        scored.push(score(c)?);
+    }
+    if try_hsh {
+        let best = best_of(&scored);
         scored.push(score(&Candidate {
             interpolation: Interpolation::Hsh2,
             ..best

@@ -21,10 +21,13 @@ use std::time::Instant;
 /// A method under evaluation.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Variant {
-    /// PCA of the reflection maps, with or without the paper's major-axis alignment.
+    /// PCA of the reflection maps, with or without the paper's major-axis
+    /// alignment, per colour plane or with a joint colour basis.
     Pca {
         /// Major-axis alignment (the paper's method) or plain PCA.
         aligned: bool,
+        /// Coloured eigencomponents, P coefficients a pixel (else 3P).
+        joint: bool,
     },
     /// A classical RTI basis fitted per pixel (PTM, HSH, SH).
     Rti(BasisKind),
@@ -35,11 +38,26 @@ pub enum Variant {
 
 impl Variant {
     /// Name in reports and on the command line: `paper` (aligned PCA),
-    /// `pca` (plain), `ptm`, `hsh2`, `hsh3`, `sh4`.
+    /// `pca` (plain), `joint` and `joint-paper` (joint colour, plain and
+    /// aligned), `ptm`, `hsh2`, `hsh3`, `sh4`.
     pub fn name(self) -> String {
         match self {
-            Variant::Pca { aligned: true } => "paper".into(),
-            Variant::Pca { aligned: false } => "pca".into(),
+            Variant::Pca {
+                aligned: true,
+                joint: false,
+            } => "paper".into(),
+            Variant::Pca {
+                aligned: false,
+                joint: false,
+            } => "pca".into(),
+            Variant::Pca {
+                aligned: false,
+                joint: true,
+            } => "joint".into(),
+            Variant::Pca {
+                aligned: true,
+                joint: true,
+            } => "joint-paper".into(),
             Variant::Rti(k) => k.name(),
             Variant::Default => "default".into(),
         }
@@ -47,12 +65,15 @@ impl Variant {
 
     /// Parses [`Variant::name`].
     pub fn from_name(s: &str) -> Option<Self> {
+        let pca = |aligned, joint| Some(Variant::Pca { aligned, joint });
         match s {
-            "paper" | "aligned" | "major-axis" => Some(Variant::Pca { aligned: true }),
-            "pca" | "plain" => Some(Variant::Pca { aligned: false }),
+            "paper" | "aligned" | "major-axis" => pca(true, false),
+            "pca" | "plain" => pca(false, false),
+            "joint" => pca(false, true),
+            "joint-paper" => pca(true, true),
             "default" => Some(Variant::Default),
             _ => match BasisKind::from_name(s)? {
-                BasisKind::Pca => Some(Variant::Pca { aligned: false }),
+                BasisKind::Pca => pca(false, false),
                 k => Some(Variant::Rti(k)),
             },
         }
@@ -96,12 +117,17 @@ pub fn build(
     progress: &dyn Progress,
 ) -> Result<Model> {
     match variant {
-        Variant::Pca { aligned } => compress(
+        Variant::Pca { aligned, joint } => compress(
             ds,
             &CompressOptions {
                 q: o.q,
                 projection: o.projection,
                 components: p,
+                color: if joint {
+                    crate::model::ColorBasis::Joint
+                } else {
+                    crate::model::ColorBasis::PerChannel
+                },
                 alignment: if aligned {
                     Alignment::MajorAxis
                 } else {

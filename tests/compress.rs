@@ -7,7 +7,7 @@ use eigenlight::compress::{CompressOptions, compress, pixel_maps, reconstruct_ma
 use eigenlight::dataset::{Dataset, OpenOptions};
 use eigenlight::field::CellSampling;
 use eigenlight::metrics::psnr_paper;
-use eigenlight::model::{Alignment, Model, Quantization};
+use eigenlight::model::{Alignment, ColorBasis, Model, Quantization};
 use eigenlight::progress::Silent;
 use eigenlight::render::SceneKind;
 
@@ -67,6 +67,53 @@ fn unaligned_full_basis_gives_the_maps_back_exactly() {
         let norm: f64 = truth.iter().map(|a| (*a as f64).powi(2)).sum();
         let rel = (err / norm).sqrt();
         assert!(rel < 1e-5, "centred {centred}: relative error {rel}");
+    }
+}
+
+#[test]
+fn joint_colour_full_basis_gives_the_maps_back_and_beats_per_channel_per_number() {
+    let (_dir, ds) = spheres_dataset(16, 12);
+    for alignment in [Alignment::None, Alignment::MajorAxis] {
+        // All 3 × 349 coloured components: the maps come back exactly
+        // (unaligned: an aligned full basis costs a 1047-column projector
+        // per angle bin).
+        if alignment == Alignment::None {
+            let full = CompressOptions {
+                components: 3 * 349,
+                color: ColorBasis::Joint,
+                alignment,
+                quantization: Quantization::F32,
+                ..Default::default()
+            };
+            let model = compress(&ds, &full, &Silent).unwrap();
+            assert_eq!(model.coefficients.len(), 16 * 12 * 3 * 349);
+            let (truth, back) = maps_and_reconstruction(&ds, &model);
+            let psnr = psnr_paper(&truth, &back);
+            assert!(psnr >= 90.0, "full joint basis {psnr:.1} dB");
+        }
+        // The same 30 numbers a pixel: joint P = 30 against per-channel P = 10.
+        let psnr_of = |color, p| {
+            let opts = CompressOptions {
+                components: p,
+                color,
+                alignment,
+                quantization: Quantization::F32,
+                angle_bins: 36,
+                ..Default::default()
+            };
+            let model = compress(&ds, &opts, &Silent).unwrap();
+            let (truth, back) = maps_and_reconstruction(&ds, &model);
+            psnr_paper(&truth, &back)
+        };
+        let (joint, per_channel) = (
+            psnr_of(ColorBasis::Joint, 30),
+            psnr_of(ColorBasis::PerChannel, 10),
+        );
+        eprintln!(
+            "{}: joint P = 30 {joint:.2} dB, per-channel P = 10 {per_channel:.2} dB",
+            alignment.name()
+        );
+        assert!(joint > per_channel, "{joint} vs {per_channel}");
     }
 }
 

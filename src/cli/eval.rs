@@ -33,7 +33,8 @@ pub struct Args {
     pub components: Vec<usize>,
     /// Variants: default (what `compress` makes: settings chosen by
     /// cross-validation within --budget), paper (major-axis aligned PCA),
-    /// pca (plain), ptm, hsh2, hsh3, sh4.
+    /// pca (plain), joint and joint-paper (joint colour basis, plain and
+    /// aligned: P coefficients a pixel instead of 3P), ptm, hsh2, hsh3, sh4.
     #[arg(
         long,
         value_delimiter = ',',
@@ -143,18 +144,26 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         .iter()
         .map(|v| {
             Variant::from_name(v.trim()).with_context(|| {
-                format!("unknown variant {v:?}: use paper, pca, ptm, hsh2, hsh3, sh4")
+                format!(
+                    "unknown variant {v:?}: use default, paper, pca, joint, joint-paper, ptm, hsh2, hsh3 or sh4"
+                )
             })
         })
         .collect::<Result<_>>()?;
     let quantization = Quantization::from_name(&args.quantize)
         .with_context(|| format!("unknown --quantize {:?}: use f32, f16 or u8", args.quantize))?;
     let grid = HemisphereGrid::new(args.grid, Projection::Equidistant)?;
-    if let Some(&bad) = args.components.iter().find(|&&p| p == 0 || p > grid.len()) {
-        bail!(
-            "--components {bad}: use 1 to {} (the grid's cells)",
-            grid.len()
-        );
+    // Joint colour components are coloured maps: up to 3 × cells of them.
+    let most = if variants
+        .iter()
+        .any(|v| matches!(v, Variant::Pca { joint: true, .. }))
+    {
+        3 * grid.len()
+    } else {
+        grid.len()
+    };
+    if let Some(&bad) = args.components.iter().find(|&&p| p == 0 || p > most) {
+        bail!("--components {bad}: use 1 to {most} (the grid's cells, 3 × for joint colour)");
     }
     let ds_all = args.dataset_args.open(&args.dataset, quiet || args.json)?;
     // Refuse images too large for the memory budget before any work.
@@ -285,7 +294,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
             for (ei, (e, reference)) in envs.iter().zip(refs).enumerate() {
                 let (fps, img) = eval::time_relight(&relighter, &e.map, k)?;
                 let s = eval::score(reference, &img);
-                if p == max_p && (ei == 0 || v == (Variant::Pca { aligned: true })) {
+                if p == max_p && (ei == 0 || matches!(v, Variant::Pca { aligned: true, .. })) {
                     write_png(
                         &pics.join(format!("{}_{}.png", e.name, v.name())),
                         &img,
