@@ -7,7 +7,7 @@
 #
 #     bash bench/choose-vs-fixed.sh [scene ...]     # default: relief tabletop
 #
-# Prints one table per scene; about 3 minutes a scene on 2 cores.
+# Prints one table per scene; about 5 minutes a scene on 2 cores.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 cargo build --release --quiet
@@ -26,8 +26,10 @@ for scene in "${scenes[@]}"; do
       --variants default --json -q | python3 bench/holdout_row.py
   for space in linear encoded; do
     for q in u8 f16; do
-      if [ $q = u8 ]; then pn=9; pa=8; else pn=4; pa=4; fi
-      for v in pca:$pn paper:$pa; do
+      # The most components within 27 B/px (an aligned model stores a
+      # 2-byte angle per pixel): per-channel 3·P numbers, joint colour P.
+      if [ $q = u8 ]; then pn=9; pa=8; jn=27; ja=25; else pn=4; pa=4; jn=13; ja=12; fi
+      for v in pca:$pn paper:$pa joint:$jn joint-paper:$ja; do
         "$B" eval "$T/$scene" -o "$T/r" --holdout "$T/$scene-held/lights.lp" --variants "${v%%:*}" \
             --components "${v##*:}" --quantize $q --interpolate-in $space --json -q |
             python3 bench/holdout_row.py $space $q

@@ -6,6 +6,6 @@ import sys
 row = json.load(sys.stdin)["rows"][0]
 labels = " ".join(f"{a:<7}" for a in sys.argv[1:])
 print(
-    f"{row['variant']:<8} {labels} P={row['components']:<3} "
+    f"{row['variant']:<11} {labels} P={row['components']:<3} "
     f"{row['bytes_per_pixel']:5.1f} B/px  {row['holdout']['psnr_8bit_db']:.2f}"
 )

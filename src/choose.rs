@@ -300,8 +300,9 @@ pub fn choose(
         })
     };
     // Irregular lights and the interpolation left to choose: the best of
-    // the spline candidates is also tried with the 9-term HSH fit as the
-    // interpolant (one more candidate, not every combination again).
+    // the spline candidates is also tried with the smoothing spline and
+    // with the 9-term HSH fit as the interpolant (two more candidates, not
+    // every combination again).
     let try_hsh = base.interpolation == Interpolation::Auto
         && ds.len() - ds.len().div_ceil(FOLDS)
             >= crate::rti::terms(crate::model::BasisKind::Hsh(2))
@@ -330,7 +331,7 @@ pub fn choose(
     let later = |best: &Candidate| second.iter().filter(|c| same_but_storage(c, best)).count();
     progress.begin(
         "cross-validating",
-        ((first.len() + try_hsh as usize + staged as usize) * FOLDS) as u64,
+        ((first.len() + 2 * try_hsh as usize + staged as usize) * FOLDS) as u64,
     );
     let mut scored = Vec::with_capacity(first.len() + 2);
     for c in &first {
@@ -345,10 +346,12 @@ pub fn choose(
     }
     if try_hsh {
         let best = best_of(&scored);
-        scored.push(score(&Candidate {
-            interpolation: Interpolation::Hsh2,
-            ..best
-        })?);
+        for interpolation in [Interpolation::SmoothRbf, Interpolation::Hsh2] {
+            scored.push(score(&Candidate {
+                interpolation,
+                ..best
+            })?);
+        }
     }
     progress.end();
     scored.sort_by(|a, b| b.psnr_db.total_cmp(&a.psnr_db));
@@ -374,8 +377,8 @@ pub enum Skipped {
 
 /// The settings `compress` uses for `ds`: those given in `space`, the rest
 /// chosen by [`choose`] when `enabled` (and there is something to choose
-/// and lights enough), else fixed defaults (f16, alignment `Auto`, linear
-/// interpolation) with P the most the budget allows. Returns the options
+/// and lights enough), else fixed defaults (joint colour, f16, alignment
+/// `Auto`, linear interpolation) with P the most the budget allows. Returns the options
 /// and either the choice or why there was none.
 pub fn settle(
     ds: &Dataset,
@@ -405,7 +408,9 @@ pub fn settle(
     };
     let storage = space.quantization.unwrap_or(Quantization::F16);
     let alignment = space.alignment.unwrap_or(Alignment::Auto);
-    let color = space.color.unwrap_or(ColorBasis::PerChannel);
+    // Joint colour: at the same bytes it beat per-channel on every dataset
+    // measured (bench/README.md), by 0.5–2 dB held-out on the RTI domes.
+    let color = space.color.unwrap_or(ColorBasis::Joint);
     opts.color = color;
     opts.quantization = storage;
     opts.alignment = alignment;
@@ -547,8 +552,8 @@ mod tests {
             color: Some(ColorBasis::PerChannel),
         };
         let c = choose(ds, &base, &space, &Silent).unwrap();
-        // Two spaces, and the better one with the HSH interpolant.
-        assert_eq!(c.scored.len(), 3);
+        // Two spaces, and the better one with the smoothing spline and the HSH interpolant.
+        assert_eq!(c.scored.len(), 4);
         assert!(c.scored[0].psnr_db >= c.scored[1].psnr_db);
         assert_eq!(c.scored[0].folds_db.len(), FOLDS);
         c.best.interpolation_space
@@ -618,7 +623,10 @@ mod tests {
         let few = ds.subset(&[0, 1, 2, 3, 4]).unwrap();
         let (opts, why) = settle(&few, &base, &all, true, &Silent).unwrap();
         assert_eq!(why, Err(Skipped::TooFewLights));
-        assert_eq!((opts.quantization, opts.components), (Quantization::F16, 4));
+        assert_eq!(
+            (opts.color, opts.quantization, opts.components),
+            (ColorBasis::Joint, Quantization::F16, 12)
+        );
     }
 
     #[test]

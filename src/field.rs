@@ -33,6 +33,12 @@ pub enum Interpolation {
     /// Polyharmonic spline (φ(r) = r³ on chord distance, plus a linear
     /// polynomial): smooth, exact at the lights, reproduces linear functions.
     Rbf,
+    /// The same spline regularised (a smoothing spline, Wahba 1990): it
+    /// no longer passes through the samples but trades closeness to them
+    /// for smoothness, (Φ + λI)w + Pc = y, with λ = [`SMOOTHING`] times the
+    /// kernel at the lights' typical spacing. Noise (JPEG, sensor,
+    /// calibration) and hard shadow edges are followed less.
+    SmoothRbf,
     /// A least-squares fit of the 9 second-order hemispherical harmonics
     /// (Gautron et al. 2004, as RTI tools fit them; lightly ridge-regularised)
     /// to the samples, evaluated at each cell: not exact at the lights, but
@@ -49,6 +55,7 @@ impl Interpolation {
             Interpolation::Direct => "direct",
             Interpolation::Nearest => "nearest",
             Interpolation::Rbf => "rbf",
+            Interpolation::SmoothRbf => "smooth-rbf",
             Interpolation::Hsh2 => "hsh2",
         }
     }
@@ -60,6 +67,7 @@ impl Interpolation {
             "direct" => Some(Interpolation::Direct),
             "nearest" => Some(Interpolation::Nearest),
             "rbf" => Some(Interpolation::Rbf),
+            "smooth-rbf" => Some(Interpolation::SmoothRbf),
             "hsh2" => Some(Interpolation::Hsh2),
             _ => None,
         }
@@ -152,7 +160,12 @@ impl CellSampling {
                 ))
             })?,
             Interpolation::Nearest => nearest.iter().map(|&(l, _)| vec![(l as u32, 1.0)]).collect(),
-            Interpolation::Rbf => rbf_rows(grid, lights, &nearest)?,
+            Interpolation::Rbf => rbf_rows(grid, lights, &nearest, 0.0)?,
+            Interpolation::SmoothRbf => {
+                // r³ on the chord of the typical angular spacing.
+                let chord = 2.0 * (spacing / 2.0).sin();
+                rbf_rows(grid, lights, &nearest, SMOOTHING * chord.powi(3))?
+            }
             Interpolation::Hsh2 => hsh_rows(grid, lights)?,
             Interpolation::Auto => unreachable!("resolved above"),
         };
@@ -259,14 +272,23 @@ fn typical_spacing(lights: &[[f64; 3]]) -> f64 {
     nn[nn.len() / 2]
 }
 
+/// The smoothing of [`Interpolation::SmoothRbf`], relative to the kernel at
+/// the lights' typical spacing. Measured held-out (8-bit PSNR) against the
+/// exact spline for λ = 0.1, 0.3, 1, 3: +0.15 dB at best on the tabletop
+/// dome and +0.4 dB on the POV-Ray dome (both best near 1), −1.5 dB on the
+/// smooth relief coin at 1; so it is a candidate cross-validation tries,
+/// not the default.
+pub const SMOOTHING: f64 = 1.0;
+
 /// Polyharmonic spline interpolation weights: for every cell, the row of the
 /// interpolation operator [φ(cell, lights) p(cell)] · A⁺ restricted to the
-/// lights, A = [[Φ, P], [Pᵀ, 0]]. The pseudo-inverse tolerates duplicate
-/// lights.
+/// lights, A = [[Φ + λI, P], [Pᵀ, 0]] (λ = 0: exact at the lights). The
+/// pseudo-inverse tolerates duplicate lights.
 fn rbf_rows(
     grid: &HemisphereGrid,
     lights: &[[f64; 3]],
     nearest: &[(usize, f64)],
+    lambda: f64,
 ) -> Result<Vec<Vec<(u32, f32)>>> {
     let m = lights.len();
     if m < 4 {
@@ -286,6 +308,7 @@ fn rbf_rows(
         for j in 0..m {
             a[(i, j)] = phi(lights[i], lights[j]);
         }
+        a[(i, i)] += lambda;
         let p = [1.0, lights[i][0], lights[i][1], lights[i][2]];
         for k in 0..4 {
             a[(i, m + k)] = p[k];
@@ -482,6 +505,41 @@ mod tests {
                 |v| v[2] > 0.2 && (v[0] * v[0] + v[1] * v[1] + v[2] * v[2] - 1.0).abs() < 1e-12
             ));
         }
+    }
+
+    #[test]
+    fn smoothing_spline_keeps_linear_functions_and_damps_noise() {
+        let g = HemisphereGrid::paper();
+        let lights = dome_directions(50);
+        let exact = CellSampling::new(&g, &lights, Interpolation::Rbf).unwrap();
+        let smooth = CellSampling::new(&g, &lights, Interpolation::SmoothRbf).unwrap();
+        assert_eq!(smooth.method, Interpolation::SmoothRbf);
+        // A linear function is in the spline's polynomial part: kept exactly.
+        let f = |d: [f64; 3]| (0.3 + 0.2 * d[0] - 0.1 * d[1] + 0.4 * d[2]) as f32;
+        let mut out = vec![0.0; g.len()];
+        smooth.apply(|l| f(lights[l]), &mut out);
+        for (c, cell) in g.cells().iter().enumerate() {
+            assert!((out[c] - f(cell.direction)).abs() < 1e-4, "cell {c}");
+        }
+        // Alternating noise on the lights: the smoothing spline's cells vary
+        // less from cell to cell than the exact spline's.
+        let noise: Vec<f32> = (0..lights.len()).map(|i| (i % 2) as f32).collect();
+        let roughness = |s: &CellSampling| {
+            let mut out = vec![0.0; g.len()];
+            s.apply(|l| noise[l], &mut out);
+            let cells = g.cells();
+            let mut sum = 0.0f32;
+            for (c, a) in cells.iter().enumerate() {
+                for (d, b) in cells.iter().enumerate() {
+                    if a.col.abs_diff(b.col) + a.row.abs_diff(b.row) == 1 {
+                        sum += (out[c] - out[d]).abs();
+                    }
+                }
+            }
+            sum
+        };
+        let (r_exact, r_smooth) = (roughness(&exact), roughness(&smooth));
+        assert!(r_smooth < 0.8 * r_exact, "{r_smooth} vs {r_exact}");
     }
 
     #[test]

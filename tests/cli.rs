@@ -2376,9 +2376,10 @@ fn dome_protocol_renders_jpeg_rings_that_compress_and_relight() {
     }
 
     // Compress: the images are read back as sRGB, and the model says so.
-    // 49 components span the interpolated maps of 49 lights: the model
-    // loses nothing the interpolation kept (P = 25 costs this scene's hard
-    // shadows about 6 codes of mean error at an input light).
+    // 49 per-channel components span the maps the exact spline makes of 49
+    // lights: the model loses nothing the interpolation kept (P = 25 costs
+    // this scene's hard shadows about 6 codes of mean error at an input
+    // light).
     let c = run(
         t.path(),
         &[
@@ -2390,6 +2391,10 @@ fn dome_protocol_renders_jpeg_rings_that_compress_and_relight() {
             "49",
             "--align",
             "none",
+            "--color",
+            "per-channel",
+            "--interpolation",
+            "rbf",
             "--json",
         ],
     )
@@ -2600,8 +2605,10 @@ fn compress_chooses_within_the_budget_by_cross_validation() {
     let c = &v["choice"];
     assert_eq!(c["budget_bytes_per_pixel"], 27, "{v}");
     let list = c["candidates"].as_array().unwrap();
-    // 8 combinations and the best with the HSH interpolant.
-    assert_eq!(list.len(), 9, "{c}");
+    // 8 combinations with 8-bit codes (colour basis × alignment × space),
+    // the best with f16, then the best with the smoothing spline and the
+    // HSH interpolant.
+    assert_eq!(list.len(), 11, "{c}");
     assert!(
         list.iter()
             .all(|x| x["bytes_per_pixel"].as_u64().unwrap() <= 27),
@@ -2636,9 +2643,11 @@ fn compress_chooses_within_the_budget_by_cross_validation() {
     .succeeds()
     .json();
     let list = v["choice"]["candidates"].as_array().unwrap();
-    assert_eq!(list.len(), 5, "{v}");
+    // Storage given: the 8 other combinations, smooth-rbf and hsh2.
+    assert_eq!(list.len(), 10, "{v}");
     assert!(list.iter().all(|x| x["quantization"] == "f16"), "{v}");
-    // Off: fixed defaults, P from the budget (f16: 78 / 6 = 13 for float data).
+    // Off: fixed defaults (joint colour, f16), P from the budget: 8-bit
+    // images, 27 B/px less an angle bin, 2 bytes a component.
     let v = run(
         t.path(),
         &[
@@ -2654,7 +2663,8 @@ fn compress_chooses_within_the_budget_by_cross_validation() {
     .succeeds()
     .json();
     assert!(v["choice"].is_null(), "{v}");
-    assert_eq!(v["components"], 4, "{v}");
+    assert_eq!(v["components"], 12, "{v}");
+    assert_eq!(v["color_basis"], "joint", "{v}");
     compress_fails_in(
         t.path(),
         &["compress", "S", "-o", "m2.safetensors", "--choose", "maybe"],

@@ -29,7 +29,7 @@ pub struct Args {
     /// Colour basis: joint (each eigencomponent a coloured map, P
     /// coefficients a pixel) or per-channel (grey components shared by the
     /// colour planes, 3P coefficients a pixel, the paper's). Default: chosen
-    /// by cross-validation (per-channel with --choose off).
+    /// by cross-validation (joint with --choose off).
     #[arg(long)]
     pub color: Option<String>,
     /// Alignment: major-axis (the paper's), none (plain PCA), or auto
@@ -51,8 +51,10 @@ pub struct Args {
     #[arg(long)]
     pub quantize: Option<String>,
     /// How lights become grid cells: direct (lights on the cell centres),
-    /// rbf (spline), hsh2 (9-term hemispherical-harmonics fit), nearest, or
-    /// auto (direct or rbf; with --choose auto, hsh2 is tried too).
+    /// rbf (spline, exact at the lights), smooth-rbf (a smoothing spline:
+    /// follows noise and shadow edges less), hsh2 (9-term
+    /// hemispherical-harmonics fit), nearest, or auto (direct or rbf; with
+    /// --choose auto, smooth-rbf and hsh2 are tried too).
     #[arg(long, default_value = "auto")]
     pub interpolation: String,
     /// What is interpolated between irregular lights: `linear` values, or
@@ -142,7 +144,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         quantization: quantization.unwrap_or(Quantization::F16),
         interpolation: Interpolation::from_name(&args.interpolation).with_context(|| {
             format!(
-                "unknown --interpolation {:?}: use auto, direct, nearest, rbf or hsh2",
+                "unknown --interpolation {:?}: use auto, direct, nearest, rbf, smooth-rbf or hsh2",
                 args.interpolation
             )
         })?,
