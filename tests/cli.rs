@@ -2625,6 +2625,8 @@ fn compress_chooses_within_the_budget_by_cross_validation() {
         .succeeds()
         .json();
     assert_eq!(info["selection"]["chosen"], c["chosen"], "{info}");
+    assert_eq!(info["color_basis"], v["color_basis"], "{info}");
+    assert_eq!(info["bytes_per_pixel"], v["bytes_per_pixel"], "{info}");
     // Given settings are kept; only the rest are chosen.
     let v = run(
         t.path(),

@@ -92,6 +92,7 @@ fn model_info(args: &Args, m: &Model) -> Result<()> {
             "projection": i.projection.name(),
             "cells": m.covered.len(),
             "components": i.components,
+            "color_basis": i.color.name(),
             "basis": i.basis_kind.name(),
             "alignment": i.alignment.name(),
             "angle_bins": i.angle_bins,
@@ -126,9 +127,13 @@ fn model_info(args: &Args, m: &Model) -> Result<()> {
         }
     );
     println!(
-        "components   P = {} {} ({}), {}",
+        "components   P = {} {} ({}, {}), {}",
         i.components,
         i.basis_kind.name(),
+        match i.color {
+            eigenlight::model::ColorBasis::Joint => "joint colour",
+            eigenlight::model::ColorBasis::PerChannel => "per channel",
+        },
         if i.centred { "centred" } else { "uncentred" },
         m.coefficients.quantization().name()
     );
