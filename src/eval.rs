@@ -101,6 +101,8 @@ pub struct BuildOptions {
     pub quantization: Quantization,
     /// What the PCA variants interpolate between lights.
     pub interpolation_space: crate::field::InterpolationSpace,
+    /// How the PCA variants lay light samples onto the cells.
+    pub interpolation: crate::field::Interpolation,
     /// Bytes per pixel of the `default` variant (None: 27 for 8-bit
     /// images, 78 for float).
     pub budget: Option<usize>,
@@ -135,6 +137,7 @@ pub fn build(
                 },
                 quantization: o.quantization,
                 interpolation_space: o.interpolation_space,
+                interpolation: o.interpolation,
                 memory_budget: o.memory_budget,
                 ..Default::default()
             },
@@ -173,6 +176,8 @@ pub struct Score {
     pub psnr: f64,
     /// SSIM of the tone-mapped luminance.
     pub ssim: f64,
+    /// Mean ꟻLIP of the tone-mapped 8-bit pictures (0: no visible difference).
+    pub flip: f64,
 }
 
 /// The display mapping used for SSIM and pictures: exposure from the
@@ -200,7 +205,19 @@ pub fn score(reference: &RgbImage, test: &RgbImage) -> Score {
             })
             .collect()
     };
+    let picture = |img: &RgbImage| -> Vec<u8> {
+        img.pixels
+            .iter()
+            .map(|&v| (display_value(v, &opts).clamp(0.0, 1.0) * 255.0).round() as u8)
+            .collect()
+    };
     Score {
+        flip: metrics::flip(
+            &picture(reference),
+            &picture(test),
+            reference.width,
+            reference.height,
+        ),
         psnr_eq17: metrics::psnr_paper(&reference.pixels, &test.pixels),
         psnr: metrics::psnr(&reference.pixels, &test.pixels),
         ssim: metrics::ssim(
@@ -418,6 +435,15 @@ mod tests {
             .for_each(|(i, v)| *v = (i % 7) as f32 * 0.1);
         let s = score(&img, &img);
         assert!(s.psnr.is_infinite() && (s.ssim - 1.0).abs() < 1e-9);
+        assert_eq!(s.flip, 0.0);
+        // Speckle (every 7th value off) is seen, and more of it is seen more.
+        let speckled = |amount: f32| {
+            let mut t = img.clone();
+            t.pixels.iter_mut().step_by(7).for_each(|v| *v += amount);
+            score(&img, &t).flip
+        };
+        let (a, b) = (speckled(0.05), speckled(0.3));
+        assert!(a > 0.0 && a < b && b <= 1.0, "{a} {b}");
         let h = heat_map(&img, &img);
         assert!(h.pixels.iter().all(|&v| v == 0.0));
     }

@@ -65,6 +65,24 @@ pub fn squared_error_8bit(reference: &[f32], test: &[f32], srgb: bool) -> f64 {
         .sum()
 }
 
+/// Mean ꟻLIP (Andersson et al. 2020, NVIDIA's implementation through the
+/// `nv-flip` crate) of two 8-bit sRGB `width × height` RGB pictures: the
+/// perceived difference per pixel in [0, 1] (0: none), averaged; at the
+/// crate's default 67 pixels per degree (a 0.7 m viewing distance from a
+/// 24-inch 4K monitor). Unlike PSNR it weighs what the eye sees: speckle and
+/// lost edges count, a faint error in a highlight does not. Sizes must agree.
+pub fn flip(reference: &[u8], test: &[u8], width: usize, height: usize) -> f64 {
+    assert_eq!(reference.len(), width * height * 3);
+    assert_eq!(test.len(), width * height * 3);
+    let (w, h) = (width as u32, height as u32);
+    let error = nv_flip::flip(
+        nv_flip::FlipImageRgb8::with_data(w, h, reference),
+        nv_flip::FlipImageRgb8::with_data(w, h, test),
+        nv_flip::DEFAULT_PIXELS_PER_DEGREE,
+    );
+    nv_flip::FlipPool::from_image(&error).mean() as f64
+}
+
 /// Mean SSIM (Wang et al. 2004) of two single-channel `width × height`
 /// images with values in [0, 1]: 11-tap Gaussian window (σ = 1.5),
 /// K1 = 0.01, K2 = 0.03, averaged over the positions where the window fits

@@ -64,6 +64,11 @@ pub struct Args {
     /// or encoded (sRGB) values (see `compress --interpolate-in`).
     #[arg(long, default_value = "linear")]
     pub interpolate_in: String,
+    /// How the PCA variants lay irregular lights onto the cells: auto
+    /// (direct or rbf), rbf, smooth-rbf, hsh2 or nearest (see `compress
+    /// --interpolation`).
+    #[arg(long, default_value = "auto")]
+    pub interpolation: String,
     /// Bytes per pixel of the `default` variant's model (default: 27 for
     /// 8-bit images, 78 for float).
     #[arg(long)]
@@ -231,17 +236,20 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
                 )
             },
         )?,
+        interpolation: eigenlight::field::Interpolation::from_name(&args.interpolation)
+            .with_context(|| {
+                format!(
+                    "unknown --interpolation {:?}: use auto, direct, nearest, rbf, smooth-rbf or hsh2",
+                    args.interpolation
+                )
+            })?,
         budget: args.budget,
         memory_budget: args.memory.max(1) << 20,
     };
 
     // References: the uncompressed relighting of the fitted lights.
-    let sampling = CellSampling::new(
-        &grid,
-        &ds.directions(),
-        eigenlight::field::Interpolation::Auto,
-    )?
-    .in_space(opts.interpolation_space);
+    let sampling = CellSampling::new(&grid, &ds.directions(), opts.interpolation)?
+        .in_space(opts.interpolation_space);
     let references: Vec<RgbImage> = envs
         .iter()
         .map(|e| uncompressed(&ds, &sampling, &e.map, &bars))
@@ -310,7 +318,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
                         },
                     )?;
                 }
-                per_env.push(json!({"env": e.name, "fps": fps, "psnr_eq17_db": s.psnr_eq17, "psnr_db": s.psnr, "ssim": s.ssim}));
+                per_env.push(json!({"env": e.name, "fps": fps, "psnr_eq17_db": s.psnr_eq17, "psnr_db": s.psnr, "ssim": s.ssim, "flip": s.flip}));
             }
             let mut holdout = Value::Null;
             if !held.is_empty() {
@@ -335,6 +343,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
                     "psnr_eq17_db": scores.iter().map(|s| s.psnr_eq17).sum::<f64>() / n,
                     "psnr_db": scores.iter().map(|s| s.psnr).sum::<f64>() / n,
                     "ssim": scores.iter().map(|s| s.ssim).sum::<f64>() / n,
+                    "flip": scores.iter().map(|s| s.flip).sum::<f64>() / n,
                 });
                 if eight_bit {
                     // The field's figure: PSNR of the 8-bit pictures, averaged over lights.
@@ -505,13 +514,16 @@ fn markdown(
     );
     let _ = write!(s, "| variant | P | bytes/pixel | fps |");
     for e in envs {
-        let _ = write!(s, " PSNR {} | SSIM {} |", e.name, e.name);
+        let _ = write!(s, " PSNR {0} | SSIM {0} | ꟻLIP {0} |", e.name);
     }
     if holdout {
-        let _ = write!(s, " held-out PSNR | held-out 8-bit PSNR | held-out SSIM |");
+        let _ = write!(
+            s,
+            " held-out PSNR | held-out 8-bit PSNR | held-out SSIM | held-out ꟻLIP |"
+        );
     }
     let _ = writeln!(s);
-    let cols = 4 + 2 * envs.len() + if holdout { 3 } else { 0 };
+    let cols = 4 + 3 * envs.len() + if holdout { 4 } else { 0 };
     let _ = writeln!(s, "|{}", "---|".repeat(cols));
     for r in results["rows"].as_array().into_iter().flatten() {
         let _ = write!(
@@ -525,9 +537,10 @@ fn markdown(
         for e in r["envs"].as_array().into_iter().flatten() {
             let _ = write!(
                 s,
-                " {:.2} dB | {:.4} |",
+                " {:.2} dB | {:.4} | {:.4} |",
                 e["psnr_eq17_db"].as_f64().unwrap_or(f64::NAN),
-                e["ssim"].as_f64().unwrap_or(f64::NAN)
+                e["ssim"].as_f64().unwrap_or(f64::NAN),
+                e["flip"].as_f64().unwrap_or(f64::NAN)
             );
         }
         if holdout {
@@ -537,9 +550,10 @@ fn markdown(
             };
             let _ = write!(
                 s,
-                " {:.2} dB | {eight} | {:.4} |",
+                " {:.2} dB | {eight} | {:.4} | {:.4} |",
                 r["holdout"]["psnr_eq17_db"].as_f64().unwrap_or(f64::NAN),
-                r["holdout"]["ssim"].as_f64().unwrap_or(f64::NAN)
+                r["holdout"]["ssim"].as_f64().unwrap_or(f64::NAN),
+                r["holdout"]["flip"].as_f64().unwrap_or(f64::NAN)
             );
         }
         let _ = writeln!(s);
