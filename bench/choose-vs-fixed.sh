@@ -36,4 +36,12 @@ for scene in "${scenes[@]}"; do
       done
     done
   done
+  # The interpolants cross-validation tries on its best setting.
+  for interp in smooth-rbf hsh2; do
+    for v in joint:27 joint-paper:25; do
+      "$B" eval "$T/$scene" -o "$T/r" --holdout "$T/$scene-held/lights.lp" --variants "${v%%:*}" \
+          --components "${v##*:}" --quantize u8 --interpolate-in encoded --interpolation $interp \
+          --json -q | python3 bench/holdout_row.py encoded u8 $interp
+    done
+  done
 done
