@@ -205,19 +205,8 @@ pub fn score(reference: &RgbImage, test: &RgbImage) -> Score {
             })
             .collect()
     };
-    let picture = |img: &RgbImage| -> Vec<u8> {
-        img.pixels
-            .iter()
-            .map(|&v| (display_value(v, &opts).clamp(0.0, 1.0) * 255.0).round() as u8)
-            .collect()
-    };
     Score {
-        flip: metrics::flip(
-            &picture(reference),
-            &picture(test),
-            reference.width,
-            reference.height,
-        ),
+        flip: flip_score(reference, test),
         psnr_eq17: metrics::psnr_paper(&reference.pixels, &test.pixels),
         psnr: metrics::psnr(&reference.pixels, &test.pixels),
         ssim: metrics::ssim(
@@ -245,24 +234,39 @@ pub fn time_relight(r: &Relighter, light: &LightMap, k: usize) -> Result<(f64, R
     Ok((1.0 / times[times.len() / 2].max(1e-9), img))
 }
 
-/// An error heat map: |test − reference| in luminance, scaled so that 10 %
-/// of the reference's 99th-percentile luminance is full scale, black → red →
-/// yellow → white.
+/// An image as the 8-bit sRGB picture [`display_options`] of `reference`
+/// shows, RGB bytes.
+fn picture(img: &RgbImage, opts: &WriteOptions) -> Vec<u8> {
+    img.pixels
+        .iter()
+        .map(|&v| (display_value(v, opts).clamp(0.0, 1.0) * 255.0).round() as u8)
+        .collect()
+}
+
+/// Mean ꟻLIP of `test` against `reference`, both shown as 8-bit pictures
+/// with the reference's display mapping ([`display_options`]).
+pub fn flip_score(reference: &RgbImage, test: &RgbImage) -> f64 {
+    flip_and_map(reference, test).0
+}
+
+fn flip_and_map(reference: &RgbImage, test: &RgbImage) -> (f64, Vec<u8>) {
+    let opts = display_options(reference);
+    metrics::flip_with_map(
+        &picture(reference, &opts),
+        &picture(test, &opts),
+        reference.width,
+        reference.height,
+    )
+}
+
+/// The error heat map: ꟻLIP's per-pixel perceived difference of the two
+/// displayed pictures in its magma colours (black: none). Values are
+/// display-referred (0–1), to be written without further encoding.
 pub fn heat_map(reference: &RgbImage, test: &RgbImage) -> RgbImage {
-    let scale = 0.8 / 2f32.powf(auto_exposure_ev(&reference.pixels)) * 0.1;
+    let (_, map) = flip_and_map(reference, test);
     let mut out = RgbImage::new(reference.width, reference.height);
-    for ((o, a), b) in out
-        .pixels
-        .chunks_exact_mut(3)
-        .zip(reference.pixels.chunks_exact(3))
-        .zip(test.pixels.chunks_exact(3))
-    {
-        let e = ((luminance(a) - luminance(b)).abs() / scale.max(1e-12)).clamp(0.0, 1.0);
-        o.copy_from_slice(&[
-            (3.0 * e).min(1.0),
-            (3.0 * e - 1.0).clamp(0.0, 1.0),
-            (3.0 * e - 2.0).clamp(0.0, 1.0),
-        ]);
+    for (o, &b) in out.pixels.iter_mut().zip(&map) {
+        *o = b as f32 / 255.0;
     }
     out
 }
@@ -444,8 +448,18 @@ mod tests {
         };
         let (a, b) = (speckled(0.05), speckled(0.3));
         assert!(a > 0.0 && a < b && b <= 1.0, "{a} {b}");
+        // The heat map: one colour (magma's darkest) where nothing differs.
         let h = heat_map(&img, &img);
-        assert!(h.pixels.iter().all(|&v| v == 0.0));
+        assert!(h.pixels.chunks(3).all(|p| p == &h.pixels[..3]));
+        assert!(
+            h.pixels[..3].iter().all(|&v| v < 0.1),
+            "{:?}",
+            &h.pixels[..3]
+        );
+        let mut t = img.clone();
+        t.pixels.iter_mut().step_by(7).for_each(|v| *v += 0.3);
+        let h = heat_map(&img, &t);
+        assert!(h.pixels.iter().any(|&v| v > 0.3));
     }
 
     #[test]

@@ -72,6 +72,12 @@ pub fn squared_error_8bit(reference: &[f32], test: &[f32], srgb: bool) -> f64 {
 /// 24-inch 4K monitor). Unlike PSNR it weighs what the eye sees: speckle and
 /// lost edges count, a faint error in a highlight does not. Sizes must agree.
 pub fn flip(reference: &[u8], test: &[u8], width: usize, height: usize) -> f64 {
+    flip_with_map(reference, test, width, height).0
+}
+
+/// [`flip`] and its error map in ꟻLIP's own colours (the magma colour
+/// map: black for no difference to pale yellow for the largest), RGB bytes.
+pub fn flip_with_map(reference: &[u8], test: &[u8], width: usize, height: usize) -> (f64, Vec<u8>) {
     assert_eq!(reference.len(), width * height * 3);
     assert_eq!(test.len(), width * height * 3);
     let (w, h) = (width as u32, height as u32);
@@ -80,7 +86,8 @@ pub fn flip(reference: &[u8], test: &[u8], width: usize, height: usize) -> f64 {
         nv_flip::FlipImageRgb8::with_data(w, h, test),
         nv_flip::DEFAULT_PIXELS_PER_DEGREE,
     );
-    nv_flip::FlipPool::from_image(&error).mean() as f64
+    let mean = nv_flip::FlipPool::from_image(&error).mean() as f64;
+    (mean, error.apply_color_lut(&nv_flip::magma_lut()).to_vec())
 }
 
 /// Mean SSIM (Wang et al. 2004) of two single-channel `width × height`

@@ -2230,6 +2230,9 @@ fn encoded_interpolation_is_recorded_and_matches_its_reference() {
         .json();
         let p = v["frames"][0]["psnr_eq17_db"].as_f64().unwrap();
         assert!(p > 60.0, "{space}: {p} dB against its own reference");
+        // ꟻLIP of the displayed pictures: near nothing to see.
+        let flip = v["frames"][0]["flip"].as_f64().unwrap();
+        assert!((0.0..0.02).contains(&flip), "{space}: ꟻLIP {flip}");
         psnrs.push(std::fs::read(t.path().join(format!("{space}_ref.exr"))).unwrap());
     }
     assert!(

@@ -496,6 +496,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
             let r = uncompressed(ds, sampling, map, &Silent)?;
             frame["psnr_eq17_db"] = json!(metrics::psnr_paper(&r.pixels, &img.pixels));
             frame["psnr_db"] = json!(metrics::psnr(&r.pixels, &img.pixels));
+            frame["flip"] = json!(eigenlight::eval::flip_score(&r, &img));
             if let Some(rp) = &args.reference_output {
                 let rp = frame_path(rp, i, args.frames);
                 imageio::write_rgb(&rp, &r, &o)
@@ -577,7 +578,10 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         for f in &frames {
             let mut line = format!("wrote {}", f["output"].as_str().unwrap_or_default());
             if let Some(p) = f["psnr_eq17_db"].as_f64() {
-                line.push_str(&format!(" (PSNR {p:.2} dB against the uncompressed image)"));
+                line.push_str(&format!(
+                    " (PSNR {p:.2} dB, ꟻLIP {:.4} against the uncompressed image)",
+                    f["flip"].as_f64().unwrap_or(f64::NAN)
+                ));
             }
             eprintln!("{line}");
         }
