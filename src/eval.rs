@@ -178,6 +178,9 @@ pub struct Score {
     pub ssim: f64,
     /// Mean ꟻLIP of the tone-mapped 8-bit pictures (0: no visible difference).
     pub flip: f64,
+    /// Share of isolated outlier pixels (speckle) of the tone-mapped
+    /// pictures ([`metrics::isolated_outliers`], errors above one 8-bit code).
+    pub outliers: f64,
 }
 
 /// The display mapping used for SSIM and pictures: exposure from the
@@ -205,8 +208,21 @@ pub fn score(reference: &RgbImage, test: &RgbImage) -> Score {
             })
             .collect()
     };
+    let shown = |img: &RgbImage| -> Vec<f32> {
+        img.pixels
+            .iter()
+            .map(|&v| display_value(v, &opts).clamp(0.0, 1.0))
+            .collect()
+    };
     Score {
         flip: flip_score(reference, test),
+        outliers: metrics::isolated_outliers(
+            &shown(reference),
+            &shown(test),
+            reference.width,
+            reference.height,
+            1.0 / 255.0,
+        ),
         psnr_eq17: metrics::psnr_paper(&reference.pixels, &test.pixels),
         psnr: metrics::psnr(&reference.pixels, &test.pixels),
         ssim: metrics::ssim(

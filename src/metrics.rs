@@ -90,6 +90,49 @@ pub fn flip_with_map(reference: &[u8], test: &[u8], width: usize, height: usize)
     (mean, error.apply_color_lut(&nv_flip::magma_lut()).to_vec())
 }
 
+/// The share of isolated outlier pixels of `test` against `reference`
+/// (interleaved RGB, `width × height`): pixels whose error (the largest of
+/// their three channels' absolute errors) exceeds 4× the median error of
+/// their 3×3 neighbourhood (edge pixels use the neighbours they have) and
+/// is above `floor` (so that exact images do not count). Speckle from
+/// per-pixel alignment angles shows here while PSNR hardly moves.
+pub fn isolated_outliers(
+    reference: &[f32],
+    test: &[f32],
+    width: usize,
+    height: usize,
+    floor: f32,
+) -> f64 {
+    assert_eq!(reference.len(), width * height * 3);
+    assert_eq!(test.len(), width * height * 3);
+    let err: Vec<f32> = reference
+        .chunks_exact(3)
+        .zip(test.chunks_exact(3))
+        .map(|(a, b)| (0..3).fold(0.0f32, |m, c| m.max((a[c] - b[c]).abs())))
+        .collect();
+    let mut count = 0usize;
+    let mut near = Vec::with_capacity(9);
+    for y in 0..height {
+        for x in 0..width {
+            let e = err[y * width + x];
+            if e <= floor {
+                continue;
+            }
+            near.clear();
+            for yy in y.saturating_sub(1)..(y + 2).min(height) {
+                for xx in x.saturating_sub(1)..(x + 2).min(width) {
+                    near.push(err[yy * width + xx]);
+                }
+            }
+            near.sort_by(f32::total_cmp);
+            if e > 4.0 * near[near.len() / 2] {
+                count += 1;
+            }
+        }
+    }
+    count as f64 / (width * height).max(1) as f64
+}
+
 /// Mean SSIM (Wang et al. 2004) of two single-channel `width × height`
 /// images with values in [0, 1]: 11-tap Gaussian window (σ = 1.5),
 /// K1 = 0.01, K2 = 0.03, averaged over the positions where the window fits
@@ -164,6 +207,23 @@ pub fn psnr_from(max: f64, mse: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn isolated_outliers_count_speckle_not_smooth_error() {
+        let (w, h) = (20, 10);
+        let reference: Vec<f32> = (0..w * h * 3).map(|i| (i % 13) as f32 * 0.05).collect();
+        assert_eq!(isolated_outliers(&reference, &reference, w, h, 1e-6), 0.0);
+        // A smooth error (the same everywhere) has no outliers.
+        let shifted: Vec<f32> = reference.iter().map(|v| v + 0.1).collect();
+        assert_eq!(isolated_outliers(&reference, &shifted, w, h, 1e-6), 0.0);
+        // Five single pixels far off: five outliers of 200 pixels.
+        let mut speckled = shifted.clone();
+        for px in [0, 23, 77, 150, 199] {
+            speckled[px * 3 + 1] += 2.0;
+        }
+        let share = isolated_outliers(&reference, &speckled, w, h, 1e-6);
+        assert!((share - 5.0 / 200.0).abs() < 1e-12, "{share}");
+    }
 
     #[test]
     fn ssim_is_one_for_equal_images_and_falls_with_noise() {

@@ -22,7 +22,8 @@ pub struct Args {
     pub dataset: PathBuf,
     /// Lighting to relight under, several times: an HDR probe file, or
     /// `sky:morning`, `sky:noon`, `sky:sunset`, `sky:ELEVATION,AZIMUTH`.
-    /// Default: the three built-in skies.
+    /// `light:X,Y,Z` is a directional light of unit intensity (where speckle
+    /// and ghost shadows show). Default: the three built-in skies.
     #[arg(long)]
     pub env: Vec<String>,
     /// Layout of probe files: auto (2:1 is lat-long), latlong, fisheye, angular, mirror-ball.
@@ -117,6 +118,27 @@ fn load_env(spec: &str, format: &str, grid: &HemisphereGrid) -> Result<Env> {
         return Ok(Env {
             name: rest.replace(',', "_"),
             map: LightMap::from_sky(grid, &sky, 0.0),
+        });
+    }
+    if let Some(rest) = spec.strip_prefix("light:") {
+        // A directional light: where speckle and ghost shadows show.
+        let v: Vec<f64> = rest
+            .split(',')
+            .map(|x| x.trim().parse::<f64>())
+            .collect::<std::result::Result<_, _>>()
+            .ok()
+            .filter(|v: &Vec<f64>| v.len() == 3)
+            .with_context(|| format!("--env {spec}: use light:X,Y,Z (a direction)"))?;
+        let d = eigenlight::vec3::unit_direction([v[0], v[1], v[2]], 1e-9)
+            .filter(|d| d[2] >= 0.0)
+            .with_context(|| {
+                format!("--env {spec}: give a direction on the upper hemisphere (z ≥ 0)")
+            })?;
+        let mut map = LightMap::zero(grid.len());
+        map.add_directional(grid, d, [1.0; 3], 0.0);
+        return Ok(Env {
+            name: format!("light_{}", rest.replace([',', ' '], "_")),
+            map,
         });
     }
     let path = Path::new(spec);
@@ -318,7 +340,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
                         },
                     )?;
                 }
-                per_env.push(json!({"env": e.name, "fps": fps, "psnr_eq17_db": s.psnr_eq17, "psnr_db": s.psnr, "ssim": s.ssim, "flip": s.flip}));
+                per_env.push(json!({"env": e.name, "fps": fps, "psnr_eq17_db": s.psnr_eq17, "psnr_db": s.psnr, "ssim": s.ssim, "flip": s.flip, "outliers": s.outliers}));
             }
             let mut holdout = Value::Null;
             if !held.is_empty() {
@@ -344,6 +366,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
                     "psnr_db": scores.iter().map(|s| s.psnr).sum::<f64>() / n,
                     "ssim": scores.iter().map(|s| s.ssim).sum::<f64>() / n,
                     "flip": scores.iter().map(|s| s.flip).sum::<f64>() / n,
+                    "outliers": scores.iter().map(|s| s.outliers).sum::<f64>() / n,
                 });
                 if eight_bit {
                     // The field's figure: PSNR of the 8-bit pictures, averaged over lights.
