@@ -26,9 +26,12 @@ pub struct Args {
     /// Image size of the built-in scene.
     #[arg(long, default_value = "320x240", value_parser = super::parse_size)]
     pub size: (usize, usize),
-    /// Eigencomponents stored (the table also shows fewer).
+    /// Eigencomponents of the paper's method (the table also shows fewer).
     #[arg(long, short = 'p', default_value_t = 25)]
     pub components: usize,
+    /// Bytes per pixel of the default model (what `compress` makes).
+    #[arg(long, default_value_t = 78)]
+    pub budget: usize,
     /// Print the summary as JSON on stdout.
     #[arg(long)]
     pub json: bool,
@@ -73,22 +76,32 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         .filter(|&k| k < args.components)
         .chain([args.components])
         .collect();
-    // One model per P, as in the paper's Table 1 (aligned coefficients are
-    // least-squares fits, so P = 5 is not the first 5 of P = 25).
-    let mut models = Vec::new();
+    // The paper's method, one model per P as in its Table 1 (aligned
+    // coefficients are least-squares fits, so P = 5 is not the first 5 of
+    // P = 25), then the default model within the budget.
+    let mut cases: Vec<(&str, eigenlight::model::Model)> = Vec::new();
     let t = Instant::now();
     for &k in &ks {
         if !quiet {
-            eprintln!("2/3 compressing to P = {k} …");
+            eprintln!("2/3 compressing with the paper's method to P = {k} …");
         }
         let opts = CompressOptions {
             components: k,
+            alignment: eigenlight::model::Alignment::MajorAxis,
             ..Default::default()
         };
-        models.push(compress(&ds, &opts, &bars)?);
+        cases.push(("paper", compress(&ds, &opts, &bars)?));
     }
+    if !quiet {
+        eprintln!(
+            "2/3 compressing with the default settings (chosen by cross-validation within {} B/px) …",
+            args.budget
+        );
+    }
+    let model =
+        eigenlight::choose::default_model(&ds, &CompressOptions::default(), args.budget, &bars)?;
+    cases.push(("default", model.clone()));
     let compress_s = t.elapsed().as_secs_f64();
-    let model = models.last().expect("at least one P").clone();
     let model_path = dir.join("model.safetensors");
     model.save(&model_path)?;
 
@@ -110,13 +123,13 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         ("sunset", sky(3.0, 265.0)?),
         ("light", directional),
     ];
-    let relighters = models
+    let relighters = cases
         .iter()
-        .map(Relighter::new)
+        .map(|(_, m)| Relighter::new(m))
         .collect::<eigenlight::Result<Vec<_>>>()?;
+    // Lights on the cell centres: every model's maps are the samples.
     let sampling = CellSampling::new(&grid, &ds.directions(), model.info.interpolation)?
         .in_space(model.info.interpolation_space);
-    let p = model.info.components;
     let mut img = RgbImage::new(w, h);
     let mut rows = Vec::new();
     let mut pictures = Vec::new();
@@ -129,14 +142,32 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         };
         let ref_path = dir.join(format!("{name}_reference.png"));
         imageio::write_rgb(&ref_path, &reference, &write)?;
-        for (&k, relighter) in ks.iter().zip(&relighters) {
+        for ((case, m), relighter) in cases.iter().zip(&relighters) {
+            let k = m.info.components;
             let fps = frames_per_second(relighter, map, k, &mut img)?;
             let psnr = psnr_paper(&reference.pixels, &img.pixels);
-            rows.push(json!({"light": name, "components": k, "fps": fps, "psnr_eq17_db": psnr}));
-            if k == p {
-                let out = dir.join(format!("{name}.png"));
+            let flip = eigenlight::eval::flip_score(&reference, &img);
+            rows.push(json!({
+                "case": case, "light": name, "components": k,
+                "bytes_per_pixel": m.bytes_per_pixel(), "fps": fps,
+                "psnr_eq17_db": psnr, "flip": flip,
+            }));
+            // Pictures of the default model and of the paper's at its largest P.
+            let largest = *case == "paper" && k == *ks.last().expect("at least one P");
+            if *case == "default" || largest {
+                let out = dir.join(format!("{name}_{case}.png"));
                 imageio::write_rgb(&out, &img, &write)?;
+                let heat = dir.join(format!("{name}_{case}_error.png"));
+                imageio::write_rgb(
+                    &heat,
+                    &eigenlight::eval::heat_map(&reference, &img),
+                    &WriteOptions {
+                        encoding: Encoding::Linear,
+                        ..Default::default()
+                    },
+                )?;
                 pictures.push(out);
+                pictures.push(heat);
             }
         }
     }
@@ -146,6 +177,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         "lights": ds.len(),
         "model": model_path,
         "model_bytes_per_pixel": model.bytes_per_pixel(),
+        "model_settings": model.info.selection.as_deref().and_then(|t| serde_json::from_str::<serde_json::Value>(t).ok()),
         "alignment": model.info.alignment.name(),
         "seconds": {"render": render_s, "compress": compress_s, "total": t_all.elapsed().as_secs_f64()},
         "threads": rayon::current_num_threads(),
@@ -160,32 +192,40 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         return super::print_json(&summary);
     }
     println!(
-        "\nRelighting {w}×{h}, {} lights, alignment {}, {} coefficients ({} bytes/pixel at P = {p}), {} threads",
+        "\nRelighting {w}×{h}, {} lights, {} threads. `paper`: the paper's method (major-axis aligned, \
+         per-channel, f16); `default`: what `compress` makes within {} B/px ({}, {}, {}).",
         ds.len(),
+        rayon::current_num_threads(),
+        args.budget,
+        model.info.color.name(),
         model.info.alignment.name(),
         model.coefficients.quantization().name(),
-        model.bytes_per_pixel(),
-        rayon::current_num_threads()
     );
     println!(
-        "PSNR (eq. 17) against the uncompressed image, and frames per second (χ + per-pixel sum):\n"
+        "PSNR (eq. 17) and ꟻLIP (0 = no visible difference) against the uncompressed image, \
+         frames per second (χ + per-pixel sum):\n"
     );
-    print!("{:>4} {:>9}", "P", "fps");
+    print!("{:<8} {:>4} {:>5} {:>7}", "case", "P", "B/px", "fps");
     for (name, _) in &scenes {
-        print!(" {name:>10}");
+        print!(" {:>17}", name);
     }
     println!();
-    for &k in &ks {
-        let of_k: Vec<&serde_json::Value> = rows.iter().filter(|r| r["components"] == k).collect();
-        let fps = of_k
+    for (ci, (case, m)) in cases.iter().enumerate() {
+        let of_case: Vec<&serde_json::Value> = rows.iter().skip(ci).step_by(cases.len()).collect();
+        let fps = of_case
             .iter()
             .map(|r| r["fps"].as_f64().unwrap_or(0.0))
             .fold(f64::INFINITY, f64::min);
-        print!("{k:>4} {fps:>9.0}");
-        for r in &of_k {
+        print!(
+            "{case:<8} {:>4} {:>5} {fps:>7.0}",
+            m.info.components,
+            m.bytes_per_pixel()
+        );
+        for r in &of_case {
             print!(
-                " {:>7.2} dB",
-                r["psnr_eq17_db"].as_f64().unwrap_or(f64::NAN)
+                " {:>6.2} dB {:>6.4}",
+                r["psnr_eq17_db"].as_f64().unwrap_or(f64::NAN),
+                r["flip"].as_f64().unwrap_or(f64::NAN)
             );
         }
         println!();
