@@ -29,6 +29,19 @@ impl GramAccumulator {
         }
     }
 
+    /// [`GramAccumulator::new`], or `None` when the memory cannot be had.
+    pub fn try_new(dim: usize) -> Option<Self> {
+        let mut gram = Vec::new();
+        gram.try_reserve_exact(dim.checked_mul(dim)?).ok()?;
+        gram.resize(dim * dim, 0.0);
+        Some(GramAccumulator {
+            dim,
+            gram,
+            sum: vec![0.0; dim],
+            count: 0,
+        })
+    }
+
     /// Vector length.
     pub fn dim(&self) -> usize {
         self.dim

@@ -9,6 +9,15 @@
 //! rotated to the pixel's angle bin, κ = argmin ‖v − Rot_θ(μ + Φᵀκ)‖, so the
 //! data are never resampled. When the whole dataset fits the memory budget it
 //! is read once and kept between the passes.
+//!
+//! Clustered PCA (Sloan et al. 2003; `clusters` K > 1): after pass 1, every
+//! pixel's first D = 16 global PCA coefficients are its features; k-means
+//! ([`crate::cluster`]) on a deterministic subsample of at most 65 536
+//! pixels gives K centres and every pixel joins the nearest. Each cluster
+//! then accumulates its own Gram matrix (of the aligned maps, in pixel
+//! order) and gets its own mean and P components; pass 2 projects every
+//! pixel with its (cluster, angle bin) projector. 8-bit codes get a scale
+//! and offset per cluster and component.
 
 use crate::align::{self, AngleBins, RotationTable};
 use crate::basis::{self, GramAccumulator, Pca};
@@ -48,6 +57,8 @@ pub struct CompressOptions {
     pub interpolation_space: InterpolationSpace,
     /// Bytes of decoded samples held at once (sets the band height).
     pub memory_budget: usize,
+    /// Clusters K of clustered PCA (1: one basis for all pixels).
+    pub clusters: usize,
 }
 
 impl Default for CompressOptions {
@@ -65,6 +76,7 @@ impl Default for CompressOptions {
             interpolation: Interpolation::Auto,
             interpolation_space: InterpolationSpace::Linear,
             memory_budget: 1 << 30,
+            clusters: 1,
         }
     }
 }
@@ -93,9 +105,18 @@ fn zeroed<T: Clone + Default>(len: usize, what: &str) -> Result<Vec<T>> {
     Ok(v)
 }
 
+/// Global PCA components that make a pixel's clustering features.
+pub const CLUSTER_FEATURES: usize = 16;
+
+/// Pixels k-means sees at most (the rest are assigned to the nearest centre).
+pub const CLUSTER_SAMPLE: usize = 65_536;
+
+/// Pixels whose aligned maps are held at once for the per-cluster Gram sums.
+const CLUSTER_SEGMENT: usize = 8192;
+
 /// Whether every component's range of values gives a finite 8-bit scale.
-fn u8_range_fits(values: &[f32], p: usize) -> bool {
-    let (lo, hi) = crate::model::component_ranges(values, p);
+fn u8_range_fits(values: &[f32], p: usize, sets: usize, clusters: &[u16], k: usize) -> bool {
+    let (lo, hi) = crate::model::group_ranges(values, p, sets, clusters, k);
     lo.iter()
         .zip(&hi)
         .all(|(&l, &h)| ((h as f64 - l as f64) / 255.0) < f32::MAX as f64)
@@ -312,6 +333,304 @@ pub fn projector(pca: &Pca, rot: Option<&align::Rotation>, planes: usize) -> Pro
     Projector { matrix, mean }
 }
 
+/// Projects the pixels `p0 ..` of `band` into `out` ([pixel][sets][P], as
+/// many pixels as `out` holds): by one matrix product with `uniform` when
+/// every pixel uses it, else pixel by pixel with `pick(px)`'s projector
+/// (`px` the pixel's index in the band). `mt` and `maps` are scratch.
+#[allow(clippy::too_many_arguments)]
+fn project_pixels<'a>(
+    sampling: &CellSampling,
+    band: &Band,
+    color: ColorBasis,
+    p: usize,
+    uniform: Option<&Projector>,
+    pick: &(dyn Fn(usize) -> &'a Projector + Sync),
+    kernel: crate::kernel::Kernel,
+    p0: usize,
+    out: &mut [f32],
+    mt: &mut Vec<f32>,
+    maps: &mut Vec<f32>,
+) {
+    let n = sampling.cells();
+    let joint = color == ColorBasis::Joint;
+    let (sets, dim) = (color.sets(), color.planes() * n);
+    let cnt = out.len() / (sets * p);
+    if let Some(pr) = uniform {
+        // `maps` serves as the joint colour scratch here.
+        project_chunk(sampling, band, pr, color, p0, cnt, mt, maps, out);
+        return;
+    }
+    maps.resize(3 * n, 0.0);
+    chunk_maps(sampling, band, p0, cnt, mt);
+    for (j, px_out) in out.chunks_exact_mut(sets * p).enumerate() {
+        pixel_of_chunk(mt, 3 * cnt, j, maps);
+        let pr = pick(p0 + j);
+        // The rotated mean: one grey map for every plane, or the coloured
+        // map's own planes.
+        for (i, v) in maps.iter_mut().enumerate() {
+            *v -= pr.mean[if joint { i } else { i % n }];
+        }
+        for k in 0..p {
+            if joint {
+                let row = &pr.matrix[k * dim..(k + 1) * dim];
+                px_out[k] = crate::kernel::dot(kernel, row, maps);
+            } else {
+                let row = &pr.matrix[k * n..(k + 1) * n];
+                let x = crate::kernel::dot3(kernel, row, maps);
+                for c in 0..3 {
+                    px_out[c * p + k] = x[c];
+                }
+            }
+        }
+    }
+}
+
+/// The maps of pixels `p0 ..` of `band` in the aligned frame (rotated back
+/// by their angle bin `bins[px]` when `rotations` is given) into `out`,
+/// 3N values a pixel in plane order: a pixel's 3 vectors of N (per-channel)
+/// or its one vector of 3N (joint colour).
+fn aligned_maps(
+    sampling: &CellSampling,
+    band: &Band,
+    rotations: Option<(&RotationTable, &[u16])>,
+    p0: usize,
+    out: &mut [f32],
+    mt: &mut Vec<f32>,
+) {
+    let n = sampling.cells();
+    let cnt = out.len() / (3 * n);
+    chunk_maps(sampling, band, p0, cnt, mt);
+    let mut maps = vec![0.0f32; 3 * n];
+    for (j, dst) in out.chunks_exact_mut(3 * n).enumerate() {
+        match rotations {
+            None => pixel_of_chunk(mt, 3 * cnt, j, dst),
+            Some((rot, bins)) => {
+                pixel_of_chunk(mt, 3 * cnt, j, &mut maps);
+                let inv = rot.inverse(bins[p0 + j] as usize);
+                for (src, d) in maps.chunks_exact(n).zip(dst.chunks_exact_mut(n)) {
+                    inv.apply(src, d);
+                }
+            }
+        }
+    }
+}
+
+/// The bands of `ds`, from `kept` when it holds the only one.
+fn with_bands(
+    ds: &Dataset,
+    sampling: &CellSampling,
+    bands: &[(usize, usize)],
+    decoders: usize,
+    kept: Option<&Band>,
+    progress: &dyn Progress,
+    mut f: impl FnMut(usize, &Band) -> Result<()>,
+) -> Result<()> {
+    for &(y0, rows) in bands {
+        let read;
+        let band = match kept {
+            Some(b) => b,
+            None => {
+                read = read_band_for(ds, sampling, (y0, rows), decoders, progress)?;
+                &read
+            }
+        };
+        f(y0, band)?;
+    }
+    Ok(())
+}
+
+/// Clustered PCA's per-cluster bases: features from the global `pca`,
+/// k-means, one Gram matrix and PCA per cluster. Returns each pixel's
+/// cluster and the clusters' PCAs (P components each).
+#[allow(clippy::too_many_arguments)]
+fn cluster_bases(
+    ds: &Dataset,
+    sampling: &CellSampling,
+    opts: &CompressOptions,
+    pca: &Pca,
+    bins_px: &[u16],
+    rotations: Option<&RotationTable>,
+    bands: &[(usize, usize)],
+    decoders: usize,
+    kept: Option<&Band>,
+    progress: &dyn Progress,
+) -> Result<(Vec<u16>, Vec<Pca>)> {
+    let k = opts.clusters;
+    let p = opts.components;
+    let color = opts.color;
+    let n = sampling.cells();
+    let (sets, dim) = (color.sets(), color.planes() * n);
+    let w = ds.width;
+    let px_total = ds.width * ds.height;
+    let kernel = crate::kernel::Kernel::Auto.resolve();
+    // Features: the first D global components, projected per angle bin.
+    let nd = CLUSTER_FEATURES.min(pca.components.len());
+    let feature_pca = Pca {
+        mean: pca.mean.clone(),
+        components: pca.components[..nd].to_vec(),
+        eigenvalues: pca.eigenvalues.clone(),
+        total: pca.total,
+    };
+    let nbins = rotations.map_or(1, |r| r.bins().0);
+    let mut used = vec![false; nbins];
+    for &b in bins_px {
+        used[b as usize] = true;
+    }
+    let feature_projectors: Vec<Option<Projector>> = (0..nbins)
+        .into_par_iter()
+        .map(|b| {
+            used[b].then(|| {
+                projector(
+                    &feature_pca,
+                    rotations.map(|r| r.forward(b)),
+                    color.planes(),
+                )
+            })
+        })
+        .collect();
+    let fl = sets * nd;
+    let mut features: Vec<f32> = zeroed(px_total * fl, "the clustering features")?;
+    progress.begin("clustering features", px_total as u64);
+    with_bands(ds, sampling, bands, decoders, kept, progress, |y0, band| {
+        let npx = band.pixels();
+        let bins = &bins_px[y0 * w..y0 * w + npx];
+        let uniform = rotations.is_none().then(|| {
+            feature_projectors[0]
+                .as_ref()
+                .expect("the unaligned feature projector")
+        });
+        let pick = |px: usize| {
+            feature_projectors[bins[px] as usize]
+                .as_ref()
+                .expect("feature projector for every used bin")
+        };
+        features[y0 * w * fl..(y0 * w + npx) * fl]
+            .par_chunks_mut(CHUNK * fl)
+            .enumerate()
+            .for_each_init(
+                || (Vec::new(), Vec::new()),
+                |(mt, maps), (ci, out)| {
+                    project_pixels(
+                        sampling,
+                        band,
+                        color,
+                        nd,
+                        uniform,
+                        &pick,
+                        kernel,
+                        ci * CHUNK,
+                        out,
+                        mt,
+                        maps,
+                    );
+                    progress.advance((out.len() / fl) as u64);
+                },
+            );
+        Ok(())
+    })?;
+    progress.end();
+    if let Some(i) = features.iter().position(|v| !v.is_finite()) {
+        return Err(Error::Invalid(format!(
+            "clustering feature {i} is not finite: scale the input images down"
+        )));
+    }
+
+    progress.begin("k-means", 1);
+    let sample = crate::cluster::subsample(px_total, CLUSTER_SAMPLE);
+    let mut points = Vec::with_capacity(sample.len() * fl);
+    for &i in &sample {
+        points.extend_from_slice(&features[i * fl..(i + 1) * fl]);
+    }
+    let km = crate::cluster::kmeans(&points, fl, k)?;
+    drop(points);
+    let cluster = km.assign(&features);
+    drop(features);
+    progress.advance(1);
+    progress.end();
+
+    // Per-cluster Gram matrices of the aligned maps, each in pixel order.
+    let mut accs = Vec::with_capacity(k);
+    for _ in 0..k {
+        accs.push(GramAccumulator::try_new(dim).ok_or_else(|| {
+            Error::Invalid(format!(
+                "--clusters {k}: not enough memory for {k} Gram matrices of {dim}² values \
+                 ({:.1} GB): use fewer clusters or a smaller --grid",
+                (k * dim * dim * 8) as f64 / 1e9
+            ))
+        })?);
+    }
+    progress.begin("cluster statistics", px_total as u64);
+    let mut seg: Vec<f32> = Vec::new();
+    with_bands(ds, sampling, bands, decoders, kept, progress, |y0, band| {
+        let npx = band.pixels();
+        let bins = &bins_px[y0 * w..y0 * w + npx];
+        let ids = &cluster[y0 * w..y0 * w + npx];
+        for s0 in (0..npx).step_by(CLUSTER_SEGMENT) {
+            let cnt = CLUSTER_SEGMENT.min(npx - s0);
+            seg.resize(cnt * 3 * n, 0.0);
+            seg.par_chunks_mut(CHUNK * 3 * n).enumerate().for_each_init(
+                Vec::new,
+                |mt, (ci, out)| {
+                    aligned_maps(
+                        sampling,
+                        band,
+                        rotations.map(|r| (r, bins)),
+                        s0 + ci * CHUNK,
+                        out,
+                        mt,
+                    )
+                },
+            );
+            let seg = &seg;
+            accs.par_iter_mut().enumerate().for_each(|(c, acc)| {
+                let mine: Vec<usize> = (0..cnt).filter(|&j| ids[s0 + j] as usize == c).collect();
+                let mut cols = Vec::new();
+                for run in mine.chunks(CHUNK) {
+                    let count = run.len() * sets;
+                    cols.clear();
+                    cols.resize(dim * count, 0.0f64);
+                    for (jj, &j) in run.iter().enumerate() {
+                        let px = &seg[j * 3 * n..(j + 1) * 3 * n];
+                        for (set, v) in px.chunks_exact(dim).enumerate() {
+                            let col = jj * sets + set;
+                            for (i, &x) in v.iter().enumerate() {
+                                cols[i * count + col] = x as f64;
+                            }
+                        }
+                    }
+                    acc.add_columns(&cols, count);
+                }
+            });
+            progress.advance(cnt as u64);
+        }
+        Ok(())
+    })?;
+    progress.end();
+
+    progress.begin("eigen-decomposition of the clusters", k as u64);
+    let pcas: Vec<Result<Pca>> = accs
+        .par_iter()
+        .map(|acc| {
+            let r = if acc.count() == 0 {
+                // No pixel joined it: the global basis stands in.
+                Ok(Pca {
+                    mean: pca.mean.clone(),
+                    components: pca.components[..p].to_vec(),
+                    eigenvalues: pca.eigenvalues.clone(),
+                    total: pca.total,
+                })
+            } else {
+                basis::pca(acc, p, opts.centred)
+            };
+            progress.advance(1);
+            r
+        })
+        .collect();
+    progress.end();
+    let pcas = pcas.into_iter().collect::<Result<Vec<_>>>()?;
+    Ok((cluster, pcas))
+}
+
 /// Compresses a dataset into a model.
 pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -> Result<Model> {
     let grid = HemisphereGrid::new(opts.q, opts.projection)?;
@@ -327,6 +646,20 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
             "--components {p}: the Q = {} grid has {n} cells, use 1 to {dim} with {} colour",
             opts.q,
             color.name()
+        )));
+    }
+    if opts.clusters == 0 || opts.clusters > u16::MAX as usize {
+        return Err(Error::Invalid(format!(
+            "--clusters {}: use 1 to {}",
+            opts.clusters,
+            u16::MAX
+        )));
+    }
+    if opts.clusters > ds.width * ds.height {
+        return Err(Error::Invalid(format!(
+            "--clusters {}: the images have only {} pixels",
+            opts.clusters,
+            ds.width * ds.height
         )));
     }
     if !(0.0..1.0).contains(&opts.threshold) {
@@ -358,7 +691,9 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
     let plan = ds.band_plan(opts.memory_budget)?;
     let bands = ds.bands(&plan);
     let single = bands.len() == 1;
-    let reads = if single { 1 } else { 2 * bands.len() };
+    // Clustering reads the bands twice more (features, cluster sums).
+    let passes = if opts.clusters > 1 { 4 } else { 2 };
+    let reads = if single { 1 } else { passes * bands.len() };
     // Everything the model holds is allocated up front, with a clear error
     // instead of an abort when it does not fit.
     let len = w
@@ -459,32 +794,71 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
         ));
     }
 
+    let clusters = opts.clusters;
+    // Clustering wants at least the feature components from the global PCA.
+    let global_p = if clusters > 1 {
+        p.max(CLUSTER_FEATURES.min(dim))
+    } else {
+        p
+    };
     progress.begin("eigen-decomposition", 1);
-    let pca = basis::pca(&acc, p, opts.centred)?;
+    let pca = basis::pca(&acc, global_p, opts.centred)?;
     progress.advance(1);
     progress.end();
+    drop(acc);
 
-    // Projectors for the bins in use.
-    let mut used = vec![false; bins.0];
-    for &b in &pixel_bins {
-        used[b as usize] = true;
-    }
-    let used_list: Vec<usize> = (0..bins.0).filter(|&b| used[b]).collect();
-    progress.begin("rotating eigencomponents", used_list.len() as u64);
-    let built: Vec<(usize, Projector)> = used_list
+    // Clustered PCA: each pixel's cluster and every cluster's basis.
+    let (pixel_cluster, pcas): (Vec<u16>, Vec<Pca>) = if clusters > 1 {
+        cluster_bases(
+            ds,
+            &sampling,
+            opts,
+            &pca,
+            &pixel_bins,
+            aligned.then_some(&rotations),
+            &bands,
+            plan.decoders,
+            kept.as_ref(),
+            progress,
+        )?
+    } else {
+        (Vec::new(), vec![pca])
+    };
+
+    // Projectors for the (cluster, bin) pairs in use, in the order of the
+    // pairs; `slot_of` gives a pixel's.
+    let mut pairs: Vec<(u16, u16)> = pixel_bins
+        .iter()
+        .enumerate()
+        .map(|(i, &b)| (pixel_cluster.get(i).copied().unwrap_or(0), b))
+        .collect();
+    pairs.sort_unstable();
+    pairs.dedup();
+    progress.begin("rotating eigencomponents", pairs.len() as u64);
+    let projectors: Vec<Projector> = pairs
         .par_iter()
-        .map(|&b| {
-            let rot = aligned.then(|| rotations.forward(b));
-            let pr = projector(&pca, rot, color.planes());
+        .map(|&(c, b)| {
+            let rot = aligned.then(|| rotations.forward(b as usize));
+            let pr = projector(&pcas[c as usize], rot, color.planes());
             progress.advance(1);
-            (b, pr)
+            pr
         })
         .collect();
     progress.end();
-    let mut projectors: Vec<Option<Projector>> = vec![None; bins.0];
-    for (b, pr) in built {
-        projectors[b] = Some(pr);
-    }
+    let slot_of = |px: usize| -> usize {
+        let key = (pixel_cluster.get(px).copied().unwrap_or(0), pixel_bins[px]);
+        pairs
+            .binary_search(&key)
+            .expect("every pair has a projector")
+    };
+    let pixel_slot: Vec<u32> = if pairs.len() > 1 {
+        (0..w * h)
+            .into_par_iter()
+            .map(|px| slot_of(px) as u32)
+            .collect()
+    } else {
+        Vec::new()
+    };
 
     // Pass 2: coefficients, stored as they are made when the storage is
     // f32 or f16 (8-bit codes need every value's range first). Values past
@@ -514,42 +888,31 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
             };
             let npx = band.pixels();
             let range = y0 * w * sets * p..(y0 * w + npx) * sets * p;
-            let project = |ci: usize, out: &mut [f32], mt: &mut Vec<f32>, maps: &mut Vec<f32>| {
-                let p0 = ci * CHUNK;
-                let cnt = out.len() / (sets * p);
-                if !aligned {
-                    let pr = projectors[0].as_ref().expect("the unaligned projector");
-                    // `maps` serves as the joint colour scratch here.
-                    project_chunk(&sampling, band, pr, color, p0, cnt, mt, maps, out);
+            // One projector for all (unaligned, unclustered), else each
+            // pixel's own.
+            let uniform = (!aligned && clusters == 1).then(|| &projectors[0]);
+            let pick = |px: usize| -> &Projector {
+                if pixel_slot.is_empty() {
+                    &projectors[0]
                 } else {
-                    maps.resize(3 * n, 0.0);
-                    chunk_maps(&sampling, band, p0, cnt, mt);
-                    for (j, px_out) in out.chunks_exact_mut(sets * p).enumerate() {
-                        let px = p0 + j;
-                        pixel_of_chunk(mt, 3 * cnt, j, maps);
-                        let pr = projectors[pixel_bins[y0 * w + px] as usize]
-                            .as_ref()
-                            .expect("projector built for every used bin");
-                        // The rotated mean: one grey map for every plane, or
-                        // the coloured map's own planes.
-                        for (i, v) in maps.iter_mut().enumerate() {
-                            *v -= pr.mean[if joint { i } else { i % n }];
-                        }
-                        for k in 0..p {
-                            if joint {
-                                let row = &pr.matrix[k * dim..(k + 1) * dim];
-                                px_out[k] = crate::kernel::dot(kernel, row, maps);
-                            } else {
-                                let row = &pr.matrix[k * n..(k + 1) * n];
-                                let x = crate::kernel::dot3(kernel, row, maps);
-                                for c in 0..3 {
-                                    px_out[c * p + k] = x[c];
-                                }
-                            }
-                        }
-                    }
+                    &projectors[pixel_slot[y0 * w + px] as usize]
                 }
-                progress.advance(cnt as u64);
+            };
+            let project = |ci: usize, out: &mut [f32], mt: &mut Vec<f32>, maps: &mut Vec<f32>| {
+                project_pixels(
+                    &sampling,
+                    band,
+                    color,
+                    p,
+                    uniform,
+                    &pick,
+                    kernel,
+                    ci * CHUNK,
+                    out,
+                    mt,
+                    maps,
+                );
+                progress.advance((out.len() / (sets * p)) as u64);
             };
             if attempt == 0 && quantization == Quantization::F16 {
                 coefficients_f16[range]
@@ -599,7 +962,10 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
              scale the input images down"
         )));
     }
-    if quantization == Quantization::U8 && !u8_range_fits(&coefficients_f32, p) {
+    let k_clusters = pcas.len();
+    if quantization == Quantization::U8
+        && !u8_range_fits(&coefficients_f32, p, sets, &pixel_cluster, k_clusters)
+    {
         progress.note(
             "the coefficients' range is too wide for 8-bit codes with an f32 scale: stored as f32",
         );
@@ -607,7 +973,35 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
     }
     let coefficients = match quantization {
         Quantization::F16 => Coefficients::F16(coefficients_f16),
-        q => Coefficients::quantize(coefficients_f32, p, q),
+        q => Coefficients::quantize_clustered(
+            coefficients_f32,
+            p,
+            sets,
+            &pixel_cluster,
+            k_clusters,
+            q,
+        ),
+    };
+    // The share of variance each component captures: for clusters, of the
+    // variance within the clusters, weighted by their sizes.
+    let energy = if k_clusters == 1 {
+        pcas[0].energy()
+    } else {
+        let mut sizes = vec![0.0f64; k_clusters];
+        for &c in &pixel_cluster {
+            sizes[c as usize] += 1.0;
+        }
+        let total: f64 = pcas.iter().zip(&sizes).map(|(q, s)| q.total * s).sum();
+        (0..p)
+            .map(|kk| {
+                let part: f64 = pcas
+                    .iter()
+                    .zip(&sizes)
+                    .map(|(q, s)| q.eigenvalues.get(kk).map_or(0.0, |v| v.max(0.0)) * s)
+                    .sum();
+                if total > 0.0 { part / total } else { 0.0 }
+            })
+            .collect()
     };
 
     let angle_bins = if aligned { pixel_bins } else { Vec::new() };
@@ -627,24 +1021,33 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
             interpolation_space: sampling.space,
             input_encoding: ds.integer_encoding,
             lights: ds.len(),
-            energy: pca.energy(),
+            energy,
             basis_kind: crate::model::BasisKind::Pca,
             selection: None,
+            clusters: k_clusters,
         },
-        basis: pca.components.iter().flatten().map(|&v| v as f32).collect(),
-        mean: pca
-            .mean
-            .as_ref()
-            .map(|m| m.iter().map(|&v| v as f32).collect()),
+        basis: pcas
+            .iter()
+            .flat_map(|q| q.components.iter().flatten())
+            .map(|&v| v as f32)
+            .collect(),
+        mean: opts.centred.then(|| {
+            pcas.iter()
+                .flat_map(|q| q.mean.iter().flatten())
+                .map(|&v| v as f32)
+                .collect()
+        }),
         coefficients,
         angle_bins,
+        cluster: pixel_cluster,
         covered: sampling.covered.clone(),
     })
 }
 
 /// Reconstructs pixel `px`'s three reflection maps (3 × N) from a model:
-/// Rot_θ(μ + Σ κ_k φ_k) per colour plane. `coefficients` is the model's
-/// dequantised coefficients.
+/// Rot_θ(μ + Σ κ_k φ_k) per colour plane, with the mean and components of
+/// the pixel's cluster. `coefficients` is the model's dequantised
+/// coefficients ([`Model::coefficients_f32`]).
 pub fn reconstruct_maps(
     model: &Model,
     coefficients: &[f32],
@@ -657,6 +1060,12 @@ pub fn reconstruct_maps(
     let joint = model.info.color == ColorBasis::Joint;
     let d = model.component_len();
     let bin = model.angle_bins.get(px).map_or(0, |&b| b as usize);
+    let cluster = model.cluster.get(px).map_or(0, |&c| c as usize);
+    let basis = &model.basis[cluster * p * d..(cluster + 1) * p * d];
+    let mean = model
+        .mean
+        .as_ref()
+        .map(|m| &m[cluster * d..(cluster + 1) * d]);
     let mut plain = vec![0.0f32; n];
     for c in 0..3 {
         // Plane c's coefficients and the offset of its cells in a component.
@@ -666,10 +1075,10 @@ pub fn reconstruct_maps(
             ((px * 3 + c) * p, 0)
         };
         for (i, v) in plain.iter_mut().enumerate() {
-            let mean = model.mean.as_ref().map_or(0.0, |m| m[off + i]);
+            let mean = mean.map_or(0.0, |m| m[off + i]);
             *v = mean
                 + (0..p)
-                    .map(|k| coefficients[k0 + k] * model.basis[k * d + off + i])
+                    .map(|k| coefficients[k0 + k] * basis[k * d + off + i])
                     .sum::<f32>();
         }
         let dst = &mut out[c * n..(c + 1) * n];

@@ -23,6 +23,7 @@ pub mod align;
 pub mod atomic;
 pub mod basis;
 pub mod choose;
+pub mod cluster;
 pub mod color;
 pub mod compress;
 pub mod dataset;

@@ -14,6 +14,11 @@
 //!   Rot(angle)(mean + Σ κ φ).
 //! - `cell_directions` f32 [N, 3], `cell_solid_angles` f32 [N].
 //! - `cell_covered` u8 [N]: 1 where the input lights covered the cell.
+//! - Clustered models (`clusters` = K > 1 in the metadata; absent means 1,
+//!   and such files are unchanged): `basis` [K, P, (3,) N], `mean`
+//!   [K, (3,) N], `cluster` u16 [H, W] (each pixel's cluster), 8-bit
+//!   `coefficient_scale` / `coefficient_offset` [K, P]: one basis, mean and
+//!   8-bit range per cluster (Sloan et al. 2003's clustered PCA).
 //!
 //! Metadata (strings) names the format and version, Q, projection, P,
 //! alignment, colour space, image size and how the maps were made.
@@ -214,13 +219,28 @@ pub enum Coefficients {
 impl Coefficients {
     /// Quantises f32 coefficients ([.., P] with P innermost).
     pub fn quantize(values: Vec<f32>, p: usize, q: Quantization) -> Coefficients {
+        Coefficients::quantize_clustered(values, p, 1, &[], 1, q)
+    }
+
+    /// Quantises the f32 coefficients of a clustered model: `values`
+    /// [pixel][sets][P], `clusters` each pixel's cluster (empty: all 0) of
+    /// `k`; 8-bit codes get a scale and offset per cluster and component
+    /// ([K, P]).
+    pub fn quantize_clustered(
+        values: Vec<f32>,
+        p: usize,
+        sets: usize,
+        clusters: &[u16],
+        k: usize,
+        q: Quantization,
+    ) -> Coefficients {
         match q {
             Quantization::F32 => Coefficients::F32(values),
             Quantization::F16 => {
                 Coefficients::F16(values.iter().map(|&v| f16::from_f32(v)).collect())
             }
             Quantization::U8 => {
-                let (lo, hi) = component_ranges(&values, p);
+                let (lo, hi) = group_ranges(&values, p, sets, clusters, k);
                 let scale: Vec<f32> = lo
                     .iter()
                     .zip(&hi)
@@ -238,7 +258,10 @@ impl Coefficients {
                     .collect();
                 let codes = values
                     .chunks_exact(p)
-                    .flat_map(|chunk| {
+                    .enumerate()
+                    .flat_map(|(set, chunk)| {
+                        let g = cluster_of(clusters, set / sets.max(1)) * p;
+                        let (offset, scale) = (&offset[g..g + p], &scale[g..g + p]);
                         (0..p)
                             .map(|k| {
                                 ((chunk[k] - offset[k]) / scale[k])
@@ -280,8 +303,15 @@ impl Coefficients {
         self.len() == 0
     }
 
-    /// All values as f32 (P innermost).
+    /// All values as f32 (P innermost) of an unclustered model.
     pub fn to_f32(&self, p: usize) -> Vec<f32> {
+        self.to_f32_clustered(p, 1, &[])
+    }
+
+    /// All values as f32 (P innermost), 8-bit codes with the scale and
+    /// offset of each pixel's cluster (`clusters`, empty: all 0; `sets`
+    /// coefficient sets a pixel).
+    pub fn to_f32_clustered(&self, p: usize, sets: usize, clusters: &[u16]) -> Vec<f32> {
         match self {
             Coefficients::F32(v) => v.clone(),
             Coefficients::F16(v) => v.iter().map(|x| x.to_f32()).collect(),
@@ -292,7 +322,10 @@ impl Coefficients {
             } => codes
                 .iter()
                 .enumerate()
-                .map(|(i, &c)| offset[i % p] + scale[i % p] * c as f32)
+                .map(|(i, &c)| {
+                    let g = cluster_of(clusters, i / (p * sets.max(1))) * p + i % p;
+                    offset[g] + scale[g] * c as f32
+                })
                 .collect(),
         }
     }
@@ -301,12 +334,32 @@ impl Coefficients {
 /// Per component k of coefficients laid out `[..][P]`, the least and
 /// greatest value (±∞ when there are none).
 pub fn component_ranges(values: &[f32], p: usize) -> (Vec<f32>, Vec<f32>) {
-    let mut lo = vec![f32::INFINITY; p];
-    let mut hi = vec![f32::NEG_INFINITY; p];
-    for chunk in values.chunks_exact(p) {
-        for k in 0..p {
-            lo[k] = lo[k].min(chunk[k]);
-            hi[k] = hi[k].max(chunk[k]);
+    group_ranges(values, p, 1, &[], 1)
+}
+
+/// Pixel `px`'s cluster (0 when `clusters` is empty).
+#[inline]
+fn cluster_of(clusters: &[u16], px: usize) -> usize {
+    clusters.get(px).map_or(0, |&c| c as usize)
+}
+
+/// Per cluster and component ([K, P]) of coefficients laid out
+/// `[pixel][sets][P]`, the least and greatest value (±∞ when there are
+/// none); `clusters` gives each pixel's cluster (empty: all 0).
+pub fn group_ranges(
+    values: &[f32],
+    p: usize,
+    sets: usize,
+    clusters: &[u16],
+    k: usize,
+) -> (Vec<f32>, Vec<f32>) {
+    let mut lo = vec![f32::INFINITY; k * p];
+    let mut hi = vec![f32::NEG_INFINITY; k * p];
+    for (set, chunk) in values.chunks_exact(p).enumerate() {
+        let g = cluster_of(clusters, set / sets.max(1)) * p;
+        for kk in 0..p {
+            lo[g + kk] = lo[g + kk].min(chunk[kk]);
+            hi[g + kk] = hi[g + kk].max(chunk[kk]);
         }
     }
     (lo, hi)
@@ -380,6 +433,9 @@ pub struct ModelInfo {
     /// How the settings were chosen (cross-validation scores, JSON text),
     /// when they were; stored as the `selection` metadata.
     pub selection: Option<String>,
+    /// Clusters K of clustered PCA, each with its own basis and mean (1:
+    /// one basis for all pixels).
+    pub clusters: usize,
 }
 
 /// A compressed relightable image.
@@ -387,14 +443,17 @@ pub struct ModelInfo {
 pub struct Model {
     /// Metadata.
     pub info: ModelInfo,
-    /// Eigencomponents, [P, N] (joint colour: [P, 3, N]).
+    /// Eigencomponents, [P, N] (joint colour: [P, 3, N]); clustered:
+    /// [K, P, ..].
     pub basis: Vec<f32>,
-    /// Mean map [N] (joint colour: [3, N]) when centred.
+    /// Mean map [N] (joint colour: [3, N]) when centred; clustered: [K, ..].
     pub mean: Option<Vec<f32>>,
     /// Coefficients [H, W, 3, P] (joint colour: [H, W, P]).
     pub coefficients: Coefficients,
     /// Per-pixel alignment angle bins [H, W] (empty when unaligned).
     pub angle_bins: Vec<u16>,
+    /// Per-pixel cluster [H, W] (empty when the model has one cluster).
+    pub cluster: Vec<u16>,
     /// Cells the input lights covered, [N].
     pub covered: Vec<bool>,
 }
@@ -419,11 +478,35 @@ impl Model {
         self.angle_bins.clone()
     }
 
-    /// Bytes stored per pixel: coefficients plus angle.
+    /// Per-pixel cluster (all 0 for unclustered models).
+    pub fn pixel_clusters(&self) -> Vec<u16> {
+        if self.cluster.is_empty() {
+            return vec![0; self.info.width * self.info.height];
+        }
+        self.cluster.clone()
+    }
+
+    /// Clusters K (1: unclustered).
+    pub fn clusters(&self) -> usize {
+        self.info.clusters.max(1)
+    }
+
+    /// All coefficients as f32, [pixel][sets][P], 8-bit codes dequantised
+    /// with their cluster's scale and offset.
+    pub fn coefficients_f32(&self) -> Vec<f32> {
+        self.coefficients.to_f32_clustered(
+            self.info.components,
+            self.info.color.sets(),
+            &self.cluster,
+        )
+    }
+
+    /// Bytes stored per pixel: coefficients plus angle and cluster id.
     pub fn bytes_per_pixel(&self) -> f64 {
         let q = self.coefficients.quantization().bytes();
         let angle = if self.angle_bins.is_empty() { 0 } else { 2 };
-        (self.coefficients_per_pixel() * q + angle) as f64
+        let cluster = if self.cluster.is_empty() { 0 } else { 2 };
+        (self.coefficients_per_pixel() * q + angle + cluster) as f64
     }
 
     /// Values of one eigencomponent (and of the mean): N, or 3N for joint
@@ -444,12 +527,15 @@ impl Model {
         let n = grid.len();
         let (h, w, p) = (i.height, i.width, i.components);
         let joint = i.color == ColorBasis::Joint;
+        let k = self.clusters();
+        // Clustered models lead every per-cluster tensor with K.
+        let lead = if k > 1 { vec![k] } else { Vec::new() };
         let map_shape = if joint { vec![3, n] } else { vec![n] };
         let mut owned: Vec<(String, Dtype, Vec<usize>, Vec<u8>)> = vec![
             (
                 "basis".into(),
                 Dtype::F32,
-                [vec![p], map_shape.clone()].concat(),
+                [lead.clone(), vec![p], map_shape.clone()].concat(),
                 f32_bytes(&self.basis),
             ),
             (
@@ -472,7 +558,20 @@ impl Model {
             ),
         ];
         if let Some(mean) = &self.mean {
-            owned.push(("mean".into(), Dtype::F32, map_shape, f32_bytes(mean)));
+            owned.push((
+                "mean".into(),
+                Dtype::F32,
+                [lead.clone(), map_shape].concat(),
+                f32_bytes(mean),
+            ));
+        }
+        if k > 1 {
+            owned.push((
+                "cluster".into(),
+                Dtype::U16,
+                vec![h, w],
+                self.cluster.iter().flat_map(|b| b.to_le_bytes()).collect(),
+            ));
         }
         if !self.angle_bins.is_empty() {
             owned.push((
@@ -509,13 +608,13 @@ impl Model {
                 owned.push((
                     "coefficient_scale".into(),
                     Dtype::F32,
-                    vec![p],
+                    [lead.clone(), vec![p]].concat(),
                     f32_bytes(scale),
                 ));
                 owned.push((
                     "coefficient_offset".into(),
                     Dtype::F32,
-                    vec![p],
+                    [lead, vec![p]].concat(),
                     f32_bytes(offset),
                 ));
             }
@@ -574,6 +673,10 @@ impl Model {
         put("basis", i.basis_kind.name());
         if let Some(sel) = &i.selection {
             put("selection", sel.clone());
+        }
+        // Written only when clustered: unclustered files stay as they were.
+        if i.clusters > 1 {
+            put("clusters", i.clusters.to_string());
         }
         put(
             "created_by",
@@ -728,8 +831,23 @@ impl Model {
             }
             Ok(v)
         };
+        // Optional: absent means one cluster.
+        let clusters = match meta.get("clusters") {
+            None => 1,
+            Some(v) => v
+                .parse::<usize>()
+                .ok()
+                .filter(|k| (1..=u16::MAX as usize).contains(k))
+                .ok_or_else(|| {
+                    bad(format!(
+                        "metadata `clusters` is {v:?}, not a number from 1 to {}",
+                        u16::MAX
+                    ))
+                })?,
+        };
+        let lead: &[usize] = if clusters > 1 { &[clusters] } else { &[] };
         let map_shape: &[usize] = if joint { &[3, n] } else { &[n] };
-        let basis = floats("basis", &[&[p], map_shape].concat())?;
+        let basis = floats("basis", &[lead, &[p], map_shape].concat())?;
         let dirs = floats("cell_directions", &[n, 3])?;
         let expect = grid.directions_f32();
         if dirs.iter().zip(&expect).any(|(a, b)| (a - b).abs() > 1e-4) {
@@ -743,7 +861,7 @@ impl Model {
             .map(|&c| c != 0)
             .collect();
         let mean = if centred {
-            Some(floats("mean", map_shape)?)
+            Some(floats("mean", &[lead, map_shape].concat())?)
         } else {
             None
         };
@@ -765,6 +883,21 @@ impl Model {
             Alignment::Auto => {
                 return Err(bad("alignment `auto` is not a stored alignment".into()));
             }
+        };
+        let cluster = if clusters > 1 {
+            let c: Vec<u16> = tensor("cluster", Dtype::U16, &[height, width])?
+                .chunks_exact(2)
+                .map(|b| u16::from_le_bytes([b[0], b[1]]))
+                .collect();
+            if let Some(i) = c.iter().position(|&x| x as usize >= clusters) {
+                return Err(bad(format!(
+                    "cluster {} at pixel {i} is not below clusters = {clusters}",
+                    c[i]
+                )));
+            }
+            c
+        } else {
+            Vec::new()
         };
         let shape: &[usize] = if joint {
             &[height, width, p]
@@ -794,8 +927,8 @@ impl Model {
             }
             Quantization::U8 => Coefficients::U8 {
                 codes: tensor("coefficients", Dtype::U8, shape)?.to_vec(),
-                scale: floats("coefficient_scale", &[p])?,
-                offset: floats("coefficient_offset", &[p])?,
+                scale: floats("coefficient_scale", &[lead, &[p]].concat())?,
+                offset: floats("coefficient_offset", &[lead, &[p]].concat())?,
             },
         };
         Ok(Model {
@@ -817,11 +950,13 @@ impl Model {
                 energy,
                 basis_kind,
                 selection: meta.get("selection").cloned(),
+                clusters,
             },
             basis,
             mean,
             coefficients,
             angle_bins: angle_bins_px,
+            cluster,
             covered,
         })
     }
@@ -876,6 +1011,7 @@ pub(crate) mod tests {
                 energy: vec![0.5, 0.3, 0.1, 0.05],
                 basis_kind: BasisKind::Pca,
                 selection: None,
+                clusters: 1,
             },
             basis,
             mean: Some(vec![0.25; n]),
@@ -885,8 +1021,116 @@ pub(crate) mod tests {
             } else {
                 (0..w * h).map(|i| (i * 50 % 360) as u16).collect()
             },
+            cluster: Vec::new(),
             covered: vec![true; n],
         }
+    }
+
+    /// `m` made into a model of `k` clusters: cluster c's basis and mean
+    /// are m's, scaled and shifted by c; pixels take clusters in a pattern
+    /// that mixes runs and scatter; the coefficients are re-stored with
+    /// per-cluster 8-bit ranges.
+    pub(crate) fn clustered(m: &Model, k: usize) -> Model {
+        let mut out = m.clone();
+        let px = m.info.width * m.info.height;
+        out.info.clusters = k;
+        out.cluster = (0..px)
+            .map(|i| {
+                if i % 7 < 3 {
+                    (i / 7 % k) as u16
+                } else {
+                    (i * 31 / 5 % k) as u16
+                }
+            })
+            .collect();
+        out.basis = (0..k)
+            .flat_map(|c| {
+                m.basis
+                    .iter()
+                    .enumerate()
+                    .map(move |(i, &v)| v * (1.0 + 0.3 * c as f32) + 0.01 * ((i + c) % 5) as f32)
+            })
+            .collect();
+        out.mean = m.mean.as_ref().map(|mu| {
+            (0..k)
+                .flat_map(|c| mu.iter().map(move |&v| v + 0.05 * c as f32))
+                .collect()
+        });
+        let sets = m.info.color.sets();
+        let values: Vec<f32> = m
+            .coefficients_f32()
+            .iter()
+            .enumerate()
+            .map(|(i, &v)| v * (1.0 + out.cluster[i / (sets * m.info.components)] as f32))
+            .collect();
+        out.coefficients = Coefficients::quantize_clustered(
+            values,
+            m.info.components,
+            sets,
+            &out.cluster,
+            k,
+            m.coefficients.quantization(),
+        );
+        out
+    }
+
+    #[test]
+    fn clustered_models_round_trip_and_are_validated() {
+        for q in [Quantization::F32, Quantization::F16, Quantization::U8] {
+            for a in [Alignment::None, Alignment::MajorAxis] {
+                let m = clustered(&tiny_model(q, a), 3);
+                let bytes = m.to_bytes().unwrap();
+                let back = Model::from_bytes(&bytes, Path::new("m.safetensors")).unwrap();
+                assert_eq!(back, m);
+                assert_eq!(back.clusters(), 3);
+                assert_eq!(
+                    m.bytes_per_pixel(),
+                    tiny_model(q, a).bytes_per_pixel() + 2.0
+                );
+                let st = SafeTensors::deserialize(&bytes).unwrap();
+                assert_eq!(
+                    st.tensor("basis").unwrap().shape(),
+                    &[3, 4, m.covered.len()]
+                );
+                assert_eq!(st.tensor("mean").unwrap().shape(), &[3, m.covered.len()]);
+                assert_eq!(st.tensor("cluster").unwrap().shape(), &[2, 3]);
+                if q == Quantization::U8 {
+                    assert_eq!(st.tensor("coefficient_scale").unwrap().shape(), &[3, 4]);
+                    // 8-bit codes dequantise with their own cluster's range.
+                    let want = tiny_model(Quantization::F32, a).coefficients_f32();
+                    let got = back.coefficients_f32();
+                    for (i, (g, w)) in got.iter().zip(&want).enumerate() {
+                        let w = w * (1.0 + m.cluster[i / 12] as f32);
+                        assert!((g - w).abs() < 0.02, "{i}: {g} vs {w}");
+                    }
+                }
+                // A cluster id past K is refused.
+                let mut bad = m.clone();
+                bad.cluster[4] = 3;
+                let e = Model::from_bytes(&bad.to_bytes().unwrap(), Path::new("b"))
+                    .unwrap_err()
+                    .to_string();
+                assert!(e.contains("cluster 3 at pixel 4"), "{e}");
+                let dir = tempfile::tempdir().unwrap();
+                let path = dir.path().join("bad.safetensors");
+                let e = bad.save(&path).unwrap_err().to_string();
+                assert!(e.contains("would not load back"), "{e}");
+                assert!(!path.exists());
+                // Metadata that disagrees with the tensors is refused.
+                let text = String::from_utf8_lossy(&bytes)
+                    .replace("\"clusters\":\"3\"", "\"clusters\":\"2\"");
+                assert!(Model::from_bytes(text.as_bytes(), Path::new("e")).is_err());
+                let text = String::from_utf8_lossy(&bytes)
+                    .replace("\"clusters\":\"3\"", "\"clusters\":\"x\"");
+                assert!(Model::from_bytes(text.as_bytes(), Path::new("e")).is_err());
+            }
+        }
+        // One cluster writes no `clusters` metadata and no `cluster` tensor.
+        let bytes = tiny_model(Quantization::U8, Alignment::None)
+            .to_bytes()
+            .unwrap();
+        let text = String::from_utf8_lossy(&bytes);
+        assert!(!text.contains("\"cluster"), "{text}");
     }
 
     #[test]

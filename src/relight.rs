@@ -10,6 +10,11 @@
 //! The rotated components are precomputed once per model for the bins in
 //! use; each frame recomputes only χ, and the per-pixel sum writes into a
 //! caller's buffer without allocating.
+//!
+//! A clustered model (Sloan et al. 2003) has a basis and mean per cluster:
+//! the kernel's *slot* is then a distinct (cluster, angle bin) pair in use,
+//! with that cluster's components rotated to that bin and, for 8-bit codes,
+//! that cluster's scale and offset folded into its eigen-numbers.
 
 use crate::align::{AngleBins, RotationTable};
 use crate::dataset::Dataset;
@@ -32,11 +37,15 @@ pub struct Relighter {
     /// Colour planes of a component: 1, or 3 for joint colour.
     planes: usize,
     slots: usize,
-    /// `[slot][P + 1][planes · N]`: per used bin the P rotated components,
-    /// then the rotated mean (zeros when uncentred).
+    /// `[slot][P + 1][planes · N]`: per used (cluster, bin) the P rotated
+    /// components of that cluster, then its rotated mean (zeros when
+    /// uncentred).
     rotated: Vec<f32>,
-    /// 8-bit models: per-component scale and offset, folded into χ.
+    /// 8-bit models: per-cluster and component scale and offset ([K, P]),
+    /// folded into χ.
     dequant: Option<(Vec<f32>, Vec<f32>)>,
+    /// Each slot's cluster.
+    slot_cluster: Vec<u16>,
     layout: Layout,
     kernel: Kernel,
 }
@@ -100,26 +109,81 @@ impl Relighter {
         let bins = model.pixel_bins();
         let aligned = !model.angle_bins.is_empty();
         let nbins = model.info.angle_bins.max(1);
-        let mut slot_of = vec![u16::MAX; nbins];
-        let mut used = Vec::new();
-        for &b in &bins {
-            let b = b as usize;
+        let kc = model.clusters();
+        let clusters = model.pixel_clusters();
+        if clusters.len() != bins.len() {
+            return Err(Error::Invalid(format!(
+                "the model holds {} cluster ids for {} pixels",
+                clusters.len(),
+                bins.len()
+            )));
+        }
+        // Slots: the distinct (cluster, bin) pairs, in order of first use;
+        // a table when it is small, else a hash map.
+        let keys = kc * nbins;
+        let mut table = if keys <= 1 << 20 {
+            vec![u16::MAX; keys]
+        } else {
+            Vec::new()
+        };
+        let mut map = std::collections::HashMap::new();
+        let mut used: Vec<(usize, usize)> = Vec::new();
+        for (&b, &c) in bins.iter().zip(&clusters) {
+            let (b, c) = (b as usize, c as usize);
             if b >= nbins {
                 return Err(Error::Invalid(format!(
                     "a pixel has angle bin {b}, the model only {nbins} bins"
                 )));
             }
-            if slot_of[b] == u16::MAX {
-                slot_of[b] = used.len() as u16;
-                used.push(b);
+            if c >= kc {
+                return Err(Error::Invalid(format!(
+                    "a pixel has cluster {c}, the model only {kc} clusters"
+                )));
+            }
+            let key = c * nbins + b;
+            let slot = if table.is_empty() {
+                map.get(&key).copied().unwrap_or(u16::MAX)
+            } else {
+                table[key]
+            };
+            if slot == u16::MAX {
+                if used.len() >= u16::MAX as usize {
+                    return Err(Error::Invalid(format!(
+                        "the model uses more than {} (cluster, angle bin) pairs: \
+                         compress with fewer --clusters or --angle-bins",
+                        u16::MAX
+                    )));
+                }
+                let s = used.len() as u16;
+                if table.is_empty() {
+                    map.insert(key, s);
+                } else {
+                    table[key] = s;
+                }
+                used.push((c, b));
             }
         }
+        let slot_of = |c: u16, b: u16| {
+            let key = c as usize * nbins + b as usize;
+            if table.is_empty() {
+                map[&key]
+            } else {
+                table[key]
+            }
+        };
         let sets = model.info.color.sets();
         let expected = model.info.width * model.info.height * sets * p;
+        let scales_ok = match &model.coefficients {
+            Coefficients::U8 { scale, offset, .. } => {
+                scale.len() == kc * p && offset.len() == kc * p
+            }
+            _ => true,
+        };
         if model.coefficients.len() != expected
             || bins.len() * sets * p != expected
-            || model.basis.len() != p * d
-            || model.mean.as_ref().is_some_and(|m| m.len() != d)
+            || model.basis.len() != kc * p * d
+            || model.mean.as_ref().is_some_and(|m| m.len() != kc * d)
+            || !scales_ok
         {
             return Err(Error::Invalid(format!(
                 "the model holds {} coefficients for {}×{} pixels and P = {p}",
@@ -129,14 +193,16 @@ impl Relighter {
             )));
         }
         let rotations = RotationTable::new(&grid, AngleBins(nbins));
-        let mean = model.mean.clone().unwrap_or_else(|| vec![0.0; d]);
+        let mean = model.mean.clone().unwrap_or_else(|| vec![0.0; kc * d]);
         let mut rotated = vec![0.0f32; used.len() * (p + 1) * d];
         // Every plane of a component is one row of N cells.
         rotated
             .par_chunks_mut((p + 1) * d)
             .zip(&used)
-            .for_each(|(out, &b)| {
-                let src_rows = model.basis.chunks_exact(n).chain(mean.chunks_exact(n));
+            .for_each(|(out, &(c, b))| {
+                let basis = &model.basis[c * p * d..(c + 1) * p * d];
+                let mean = &mean[c * d..(c + 1) * d];
+                let src_rows = basis.chunks_exact(n).chain(mean.chunks_exact(n));
                 for (src, dst) in src_rows.zip(out.chunks_exact_mut(n)) {
                     if aligned {
                         rotations.forward(b).apply(src, dst);
@@ -145,7 +211,11 @@ impl Relighter {
                     }
                 }
             });
-        let slots: Vec<u16> = bins.iter().map(|&b| slot_of[b as usize]).collect();
+        let slots: Vec<u16> = bins
+            .iter()
+            .zip(&clusters)
+            .map(|(&b, &c)| slot_of(c, b))
+            .collect();
         let (layout, dequant) = match &model.coefficients {
             Coefficients::F32(v) => (Layout::from_f32(&slots, p, sets, v), None),
             Coefficients::F16(v) => (Layout::from_f16(&slots, p, sets, v), None),
@@ -167,6 +237,7 @@ impl Relighter {
             slots: used.len(),
             rotated,
             dequant,
+            slot_cluster: used.iter().map(|&(c, _)| c as u16).collect(),
             layout,
             kernel: Kernel::Auto.resolve(),
         })
@@ -199,7 +270,8 @@ impl Relighter {
         self.components
     }
 
-    /// Angle bins in use.
+    /// Slots in use: angle bins, or distinct (cluster, angle bin) pairs of
+    /// a clustered model.
     pub fn bins_used(&self) -> usize {
         self.slots
     }
@@ -236,20 +308,22 @@ impl Relighter {
     /// offsets go into the constant and the scales into χ.
     fn fold(
         &self,
+        slot: usize,
         k: usize,
         mean: [f32; 3],
         x: impl Fn(usize, usize) -> f32,
         chi: &mut [f32],
     ) -> [f32; 3] {
         let mut base = [0.0f32; 3];
+        let g = self.slot_cluster[slot] as usize * self.components;
         for ch in 0..3 {
             let mut b = mean[ch] as f64;
             for kk in 0..k {
                 let v = x(kk, ch) as f64;
                 let v = match &self.dequant {
                     Some((scale, offset)) => {
-                        b += offset[kk] as f64 * v;
-                        v * scale[kk] as f64
+                        b += offset[g + kk] as f64 * v;
+                        v * scale[g + kk] as f64
                     }
                     None => v,
                 };
@@ -300,14 +374,15 @@ impl Relighter {
         base.par_iter_mut()
             .zip(chi.par_chunks_mut(k * 3))
             .zip(self.rotated.par_chunks((p + 1) * d))
+            .enumerate()
             .with_min_len(8)
-            .for_each(|((b, c), rot)| {
+            .for_each(|(s, ((b, c), rot))| {
                 let mut raw = vec![[0.0f32; 3]; k];
                 for (kk, r) in raw.iter_mut().enumerate() {
                     *r = dot(&rot[kk * d..(kk + 1) * d]);
                 }
                 let mean = dot(&rot[p * d..(p + 1) * d]);
-                *b = self.fold(k, mean, |kk, ch| raw[kk][ch], c);
+                *b = self.fold(s, k, mean, |kk, ch| raw[kk][ch], c);
             });
         Ok(self.finish(EigenNumbers {
             k,
@@ -388,7 +463,7 @@ impl Relighter {
                         c[(s * rows + r) * cols + fi * 3 + ch]
                     };
                     let mean = [at(p, 0), at(p, 1), at(p, 2)];
-                    base[s] = self.fold(k, mean, at, &mut chi[s * k * 3..(s + 1) * k * 3]);
+                    base[s] = self.fold(s, k, mean, at, &mut chi[s * k * 3..(s + 1) * k * 3]);
                 }
                 self.finish(EigenNumbers {
                     k,
@@ -594,7 +669,7 @@ mod tests {
     use crate::field::Interpolation;
     use crate::grid::{HemisphereGrid, Projection};
     use crate::imageio::Encoding;
-    use crate::model::tests::tiny_model;
+    use crate::model::tests::{clustered, tiny_model};
     use crate::model::{Alignment, BasisKind, ColorBasis, ModelInfo, Quantization};
 
     /// A model of `w × h` pixels with P = `p`, pseudo-random coefficients
@@ -667,11 +742,13 @@ mod tests {
                 energy: vec![0.0; p],
                 basis_kind: BasisKind::Pca,
                 selection: None,
+                clusters: 1,
             },
             basis,
             mean: Some((0..d).map(|i| 0.1 + 0.01 * (i % 50) as f32).collect()),
             coefficients: Coefficients::quantize(values, p, q),
             angle_bins,
+            cluster: Vec::new(),
             covered: vec![true; n],
         }
     }
@@ -723,15 +800,19 @@ mod tests {
         let n = grid.len();
         let p = model.info.components;
         let rot = RotationTable::new(&grid, AngleBins(model.info.angle_bins.max(1)));
-        let kappa = model.coefficients.to_f32(p);
+        let kappa = model.coefficients_f32();
         let joint = model.info.color == ColorBasis::Joint;
         let d = model.component_len();
         let bins = model.pixel_bins();
-        let mut cache: std::collections::HashMap<u16, (Vec<[f64; 3]>, [f64; 3])> =
-            Default::default();
+        let clusters = model.pixel_clusters();
+        type Entry = (Vec<[f64; 3]>, [f64; 3]);
+        let mut cache: std::collections::HashMap<(u16, u16), Entry> = Default::default();
         let mut out = vec![0.0f32; bins.len() * 3];
-        for (px, &b) in bins.iter().enumerate() {
-            let (chi, base) = cache.entry(b).or_insert_with(|| {
+        for (px, (&b, &cl)) in bins.iter().zip(&clusters).enumerate() {
+            let cl = cl as usize;
+            let basis = &model.basis[cl * p * d..(cl + 1) * p * d];
+            let mean = &model.mean.as_ref().unwrap()[cl * d..(cl + 1) * d];
+            let (chi, base) = cache.entry((cl as u16, b)).or_insert_with(|| {
                 // Channel ch of a component: its one grey plane, or plane ch.
                 let dot = |v: &[f32]| {
                     let mut s = [0.0f64; 3];
@@ -749,10 +830,8 @@ mod tests {
                     }
                     s
                 };
-                let chi = (0..p)
-                    .map(|kk| dot(&model.basis[kk * d..(kk + 1) * d]))
-                    .collect();
-                let base = dot(model.mean.as_ref().unwrap());
+                let chi = (0..p).map(|kk| dot(&basis[kk * d..(kk + 1) * d])).collect();
+                let base = dot(mean);
                 (chi, base)
             });
             for ch in 0..3 {
@@ -813,6 +892,16 @@ mod tests {
                 v.push((
                     format!("joint P=7 {q:?} aligned={aligned}"),
                     synthetic_in(97, 71, 7, q, aligned, ColorBasis::Joint),
+                ));
+                // Clustered: a basis, mean and 8-bit range per cluster;
+                // slots are (cluster, bin) pairs.
+                v.push((
+                    format!("clustered K=5 P=5 {q:?} aligned={aligned}"),
+                    clustered(&synthetic(97, 71, 5, q, aligned), 5),
+                ));
+                v.push((
+                    format!("clustered K=3 joint P=6 {q:?} aligned={aligned}"),
+                    clustered(&synthetic_in(45, 31, 6, q, aligned, ColorBasis::Joint), 3),
                 ));
             }
         }
@@ -927,6 +1016,28 @@ mod tests {
             .unwrap();
             assert_eq!(seen, maps.len());
         }
+    }
+
+    #[test]
+    fn clustered_slots_are_cluster_bin_pairs() {
+        let m = synthetic(40, 20, 4, Quantization::U8, true);
+        let c = clustered(&m, 4);
+        let pairs: std::collections::HashSet<(u16, u16)> = c
+            .cluster
+            .iter()
+            .copied()
+            .zip(c.angle_bins.iter().copied())
+            .collect();
+        let r = Relighter::new(&c).unwrap();
+        assert_eq!(r.bins_used(), pairs.len());
+        assert!(r.bins_used() > Relighter::new(&m).unwrap().bins_used());
+        // A cluster id past K, or a basis of the wrong size, is an error.
+        let mut bad = c.clone();
+        bad.cluster[3] = 4;
+        assert!(Relighter::new(&bad).is_err());
+        let mut bad = c.clone();
+        bad.info.clusters = 5;
+        assert!(Relighter::new(&bad).is_err());
     }
 
     #[test]

@@ -341,11 +341,13 @@ pub fn fit(
             energy,
             basis_kind: kind,
             selection: None,
+            clusters: 1,
         },
         basis,
         mean: None,
         coefficients: Coefficients::quantize(coeffs, j, quantization),
         angle_bins: Vec::new(),
+        cluster: Vec::new(),
         covered,
     })
 }

@@ -164,6 +164,7 @@ impl RotatedComponents {
         let p = model.info.components;
         let planes = model.info.color.planes();
         let d = planes * n;
+        refuse_clusters(model)?;
         if model.basis.len() != p * d || model.mean.as_ref().is_some_and(|m| m.len() != d) {
             return Err(Error::Invalid(format!(
                 "the model's basis holds {} values, not P·{planes}·N = {}",
@@ -358,6 +359,19 @@ fn sky_maps(grid: &HemisphereGrid, params: SkyParams) -> SkyMaps {
     }
 }
 
+/// The viewer shares one basis between all pixels: clustered models
+/// (`compress --clusters K`, K > 1) are refused with an error saying so.
+fn refuse_clusters(model: &Model) -> Result<()> {
+    let k = model.clusters();
+    if k > 1 || !model.cluster.is_empty() {
+        return Err(Error::Invalid(format!(
+            "the web viewer does not support clustered models yet (this one has \
+             {k} clusters): compress with --clusters 1 for export-web"
+        )));
+    }
+    Ok(())
+}
+
 fn f32s(v: impl IntoIterator<Item = f64>) -> Vec<f32> {
     v.into_iter().map(|x| x as f32).collect()
 }
@@ -365,6 +379,7 @@ fn f32s(v: impl IntoIterator<Item = f64>) -> Vec<f32> {
 /// The exported folder's files, in memory: the page, `model.json` and the
 /// binary arrays (see the module docs).
 pub fn export_files(model: &Model, opts: &ExportOptions) -> Result<Vec<WebFile>> {
+    refuse_clusters(model)?;
     let i = &model.info;
     let grid = model.grid()?;
     let n = grid.len();

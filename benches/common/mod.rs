@@ -85,11 +85,13 @@ pub fn model(w: usize, h: usize, p: usize, q: Quantization, aligned: bool) -> Mo
             energy: vec![0.0; p],
             basis_kind: BasisKind::Pca,
             selection: None,
+            clusters: 1,
         },
         basis,
         mean: Some(vec![0.05; n]),
         coefficients: Coefficients::quantize(values, p, q),
         angle_bins,
+        cluster: Vec::new(),
         covered: vec![true; n],
     }
 }

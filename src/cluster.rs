@@ -1,0 +1,304 @@
+//! Deterministic k-means for clustered PCA (Sloan et al. 2003, "Clustered
+//! principal components for precomputed radiance transfer").
+//!
+//! Points are f32 feature vectors (a pixel's first few global PCA
+//! coefficients). Seeding is k-means++ driven by a fixed xorshift seed;
+//! Lloyd iterations follow until no assignment changes or
+//! [`MAX_ITERATIONS`] steps; a cluster left empty is re-seeded with the
+//! point farthest from its centre. Assignment runs in parallel, one point at
+//! a time (ties go to the lowest centre index), and every sum is made in
+//! point order, so the result does not depend on the thread count.
+
+use crate::{Error, Result};
+use rayon::prelude::*;
+
+/// Lloyd iterations at most.
+pub const MAX_ITERATIONS: usize = 50;
+
+/// The seed of the k-means++ choices.
+pub const SEED: u64 = 0x2545_f491_4f6c_dd1d;
+
+/// The result of [`kmeans`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct KMeans {
+    /// Feature length.
+    pub dim: usize,
+    /// `k × dim` centres, row-major.
+    pub centres: Vec<f32>,
+    /// Lloyd iterations run.
+    pub iterations: usize,
+}
+
+impl KMeans {
+    /// Number of centres.
+    pub fn k(&self) -> usize {
+        self.centres.len() / self.dim.max(1)
+    }
+
+    /// The nearest centre of every point (`points`: `count × dim`).
+    pub fn assign(&self, points: &[f32]) -> Vec<u16> {
+        assign(points, self.dim, &self.centres)
+    }
+}
+
+/// A xorshift64 generator: uniform numbers in [0, 1).
+struct XorShift(u64);
+
+impl XorShift {
+    fn next(&mut self) -> f64 {
+        let mut s = self.0;
+        s ^= s << 13;
+        s ^= s >> 7;
+        s ^= s << 17;
+        self.0 = s;
+        (s >> 11) as f64 / (1u64 << 53) as f64
+    }
+}
+
+#[inline]
+fn dist2(a: &[f32], b: &[f32]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(&x, &y)| {
+            let d = x as f64 - y as f64;
+            d * d
+        })
+        .sum()
+}
+
+/// The nearest of `centres` (`k × dim`) and its squared distance.
+#[inline]
+fn nearest(point: &[f32], centres: &[f32], dim: usize) -> (u16, f64) {
+    let mut best = (0u16, f64::INFINITY);
+    for (c, centre) in centres.chunks_exact(dim).enumerate() {
+        let d = dist2(point, centre);
+        if d < best.1 {
+            best = (c as u16, d);
+        }
+    }
+    best
+}
+
+/// The nearest centre of every point (ties: the lowest index).
+pub fn assign(points: &[f32], dim: usize, centres: &[f32]) -> Vec<u16> {
+    points
+        .par_chunks_exact(dim)
+        .with_min_len(256)
+        .map(|p| nearest(p, centres, dim).0)
+        .collect()
+}
+
+/// At most `max` indices of `0..count`, evenly spread (all when
+/// `count ≤ max`): a deterministic subsample.
+pub fn subsample(count: usize, max: usize) -> Vec<usize> {
+    if count <= max {
+        return (0..count).collect();
+    }
+    (0..max)
+        .map(|i| (i as u128 * count as u128 / max as u128) as usize)
+        .collect()
+}
+
+/// k-means of the `points` (`count × dim`, row-major) into `k` clusters.
+pub fn kmeans(points: &[f32], dim: usize, k: usize) -> Result<KMeans> {
+    if dim == 0 || points.len() % dim != 0 {
+        return Err(Error::Invalid(format!(
+            "k-means: {} values are not whole points of {dim}",
+            points.len()
+        )));
+    }
+    let count = points.len() / dim;
+    if k == 0 || k > u16::MAX as usize {
+        return Err(Error::Invalid(format!(
+            "--clusters {k}: use 1 to {}",
+            u16::MAX
+        )));
+    }
+    if k > count {
+        return Err(Error::Invalid(format!(
+            "--clusters {k}: only {count} pixels to cluster"
+        )));
+    }
+    if let Some(i) = points.iter().position(|v| !v.is_finite()) {
+        return Err(Error::Invalid(format!(
+            "k-means: feature value {i} is not finite"
+        )));
+    }
+    let point = |i: usize| &points[i * dim..(i + 1) * dim];
+    // k-means++ seeding.
+    let mut rng = XorShift(SEED);
+    let mut centres = Vec::with_capacity(k * dim);
+    let first = ((rng.next() * count as f64) as usize).min(count - 1);
+    centres.extend_from_slice(point(first));
+    let mut d2: Vec<f64> = points
+        .par_chunks_exact(dim)
+        .with_min_len(256)
+        .map(|p| dist2(p, point(first)))
+        .collect();
+    for _ in 1..k {
+        let total: f64 = d2.iter().sum();
+        let chosen = if total > 0.0 {
+            let target = rng.next() * total;
+            let mut acc = 0.0;
+            let mut pick = count - 1;
+            for (i, &d) in d2.iter().enumerate() {
+                acc += d;
+                if acc > target && d > 0.0 {
+                    pick = i;
+                    break;
+                }
+            }
+            pick
+        } else {
+            // Every point sits on a centre: any point will do.
+            ((rng.next() * count as f64) as usize).min(count - 1)
+        };
+        let c = point(chosen).to_vec();
+        d2.par_iter_mut()
+            .zip(points.par_chunks_exact(dim))
+            .with_min_len(256)
+            .for_each(|(d, p)| *d = d.min(dist2(p, &c)));
+        centres.extend_from_slice(&c);
+    }
+    // Lloyd iterations.
+    let mut labels: Vec<u16> = vec![u16::MAX; count];
+    let mut iterations = 0;
+    for step in 0..MAX_ITERATIONS {
+        let assigned: Vec<(u16, f64)> = points
+            .par_chunks_exact(dim)
+            .with_min_len(256)
+            .map(|p| nearest(p, &centres, dim))
+            .collect();
+        let changed = assigned.iter().zip(&labels).any(|((a, _), &b)| *a != b);
+        for (l, (a, _)) in labels.iter_mut().zip(&assigned) {
+            *l = *a;
+        }
+        iterations = step + 1;
+        if !changed && step > 0 {
+            break;
+        }
+        // New centres: the means of their points, summed in point order.
+        let mut sums = vec![0.0f64; k * dim];
+        let mut sizes = vec![0usize; k];
+        for (i, &l) in labels.iter().enumerate() {
+            let l = l as usize;
+            sizes[l] += 1;
+            for (s, &v) in sums[l * dim..(l + 1) * dim].iter_mut().zip(point(i)) {
+                *s += v as f64;
+            }
+        }
+        // Empty clusters take the points farthest from their centres.
+        let mut far: Vec<usize> = Vec::new();
+        if sizes.contains(&0) {
+            far = (0..count).collect();
+            far.sort_by(|&a, &b| assigned[b].1.total_cmp(&assigned[a].1).then(a.cmp(&b)));
+        }
+        let mut next_far = 0;
+        for c in 0..k {
+            let centre = &mut centres[c * dim..(c + 1) * dim];
+            if sizes[c] > 0 {
+                let n = sizes[c] as f64;
+                for (x, &s) in centre.iter_mut().zip(&sums[c * dim..(c + 1) * dim]) {
+                    *x = (s / n) as f32;
+                }
+            } else if next_far < far.len() {
+                centre.copy_from_slice(point(far[next_far]));
+                next_far += 1;
+            }
+        }
+    }
+    Ok(KMeans {
+        dim,
+        centres,
+        iterations,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Points around `centres` with a small deterministic jitter.
+    fn blobs(centres: &[[f32; 2]], per: usize) -> Vec<f32> {
+        let mut rng = XorShift(7);
+        let mut v = Vec::new();
+        for i in 0..per {
+            for c in centres {
+                let _ = i;
+                v.push(c[0] + (rng.next() as f32 - 0.5) * 0.2);
+                v.push(c[1] + (rng.next() as f32 - 0.5) * 0.2);
+            }
+        }
+        v
+    }
+
+    #[test]
+    fn finds_separated_blobs() {
+        let truth = [[0.0, 0.0], [5.0, 0.0], [0.0, 5.0], [5.0, 5.0]];
+        let pts = blobs(&truth, 50);
+        let km = kmeans(&pts, 2, 4).unwrap();
+        assert_eq!(km.k(), 4);
+        let labels = km.assign(&pts);
+        // Points of one blob share a label, different blobs different ones.
+        for b in 0..4 {
+            let l = labels[b];
+            for i in 0..50 {
+                assert_eq!(labels[i * 4 + b], l, "blob {b} point {i}");
+            }
+        }
+        let mut seen: Vec<u16> = labels[..4].to_vec();
+        seen.sort();
+        seen.dedup();
+        assert_eq!(seen.len(), 4);
+        for c in km.centres.chunks_exact(2) {
+            assert!(
+                truth
+                    .iter()
+                    .any(|t| (t[0] - c[0]).abs() < 0.1 && (t[1] - c[1]).abs() < 0.1),
+                "{c:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn independent_of_the_thread_count() {
+        let truth: Vec<[f32; 2]> = (0..9).map(|i| [i as f32, (i * i % 7) as f32]).collect();
+        let pts = blobs(&truth, 300);
+        let one = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .unwrap()
+            .install(|| kmeans(&pts, 2, 6).unwrap());
+        let many = rayon::ThreadPoolBuilder::new()
+            .num_threads(5)
+            .build()
+            .unwrap()
+            .install(|| kmeans(&pts, 2, 6).unwrap());
+        assert_eq!(one, many);
+        assert!(one.iterations <= MAX_ITERATIONS);
+    }
+
+    #[test]
+    fn identical_points_and_bad_input() {
+        // All points equal: k-means still ends, every point in one cluster.
+        let pts = vec![1.5f32; 3 * 20];
+        let km = kmeans(&pts, 3, 4).unwrap();
+        assert!(km.assign(&pts).iter().all(|&l| l == 0));
+        assert!(kmeans(&pts, 3, 21).is_err());
+        assert!(kmeans(&pts, 3, 0).is_err());
+        assert!(kmeans(&pts[..5], 3, 1).is_err());
+        let mut nan = pts.clone();
+        nan[4] = f32::NAN;
+        assert!(kmeans(&nan, 3, 2).is_err());
+        // One cluster: the centre is the mean.
+        let km = kmeans(&[0.0, 2.0, 4.0], 1, 1).unwrap();
+        assert_eq!(km.centres, vec![2.0]);
+    }
+
+    #[test]
+    fn subsample_is_even_and_bounded() {
+        assert_eq!(subsample(5, 10), vec![0, 1, 2, 3, 4]);
+        let s = subsample(1000, 10);
+        assert_eq!(s, (0..10).map(|i| i * 100).collect::<Vec<_>>());
+    }
+}
