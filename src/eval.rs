@@ -106,6 +106,8 @@ pub struct BuildOptions {
     pub budget: Option<usize>,
     /// Memory for decoded samples.
     pub memory_budget: usize,
+    /// Clusters of clustered PCA for the PCA variants (1: none).
+    pub clusters: usize,
 }
 
 /// Builds the model of `variant` with `p` components (ignored for fixed bases).
@@ -136,6 +138,7 @@ pub fn build(
                 quantization: o.quantization,
                 interpolation_space: o.interpolation_space,
                 memory_budget: o.memory_budget,
+                clusters: o.clusters,
                 ..Default::default()
             },
             progress,

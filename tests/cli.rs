@@ -2685,3 +2685,53 @@ fn compress_fails_in(dir: &Path, args: &[&str], needle: &str) {
     assert!(!dir.join("m2.safetensors").exists());
     no_temp_files(dir);
 }
+
+// ---------------------------------------------------------------------------
+// Clustered PCA.
+
+#[test]
+fn clustered_models_compress_relight_and_show_in_info() {
+    let t = tempfile::tempdir().unwrap();
+    good_dataset(t.path());
+    for color in ["joint", "per-channel"] {
+        compress(
+            t.path(),
+            &["--clusters", "4", "--color", color, "--quantize", "u8"],
+        )
+        .succeeds();
+        let v = run(t.path(), &["info", "m.safetensors", "--json"])
+            .succeeds()
+            .json();
+        assert_eq!(v["clusters"], 4, "{v}");
+        assert_eq!(v["color_basis"], color, "{v}");
+        run(t.path(), &["info", "m.safetensors"])
+            .succeeds()
+            .stdout
+            .contains("clusters     4")
+            .then_some(())
+            .expect("info shows the clusters");
+        run(
+            t.path(),
+            &["relight", "m.safetensors", "--sky", "-o", "out.png"],
+        )
+        .succeeds();
+        assert!(t.path().join("out.png").is_file());
+        // The web viewer refuses them, naming the option.
+        run(t.path(), &["export-web", "m.safetensors", "-o", "site"]).fails_with(&["--clusters"]);
+        std::fs::remove_file(t.path().join("m.safetensors")).unwrap();
+    }
+    // One cluster: no `clusters` in the file; out of range: refused by clap.
+    compress(t.path(), &["--clusters", "1"]).succeeds();
+    let v = run(t.path(), &["info", "m.safetensors", "--json"])
+        .succeeds()
+        .json();
+    assert_eq!(v["clusters"], 1, "{v}");
+    std::fs::remove_file(t.path().join("m.safetensors")).unwrap();
+    compress_fails(t.path(), &["--clusters", "0"], &["--clusters"]);
+    compress_fails(t.path(), &["--clusters", "257"], &["--clusters"]);
+    compress_fails(
+        t.path(),
+        &["--clusters", "49"],
+        &["--clusters 49", "48 pixels"],
+    );
+}

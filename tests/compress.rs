@@ -17,7 +17,7 @@ fn maps_and_reconstruction(ds: &Dataset, model: &Model) -> (Vec<f32>, Vec<f32>) 
     let n = grid.len();
     let sampling = CellSampling::new(&grid, &ds.directions(), model.info.interpolation).unwrap();
     let band = ds.read_band(0, ds.height, 1, &Silent).unwrap();
-    let coeffs = model.coefficients.to_f32(model.info.components);
+    let coeffs = model.coefficients_f32();
     let rot = RotationTable::new(&grid, AngleBins(model.info.angle_bins));
     let (mut truth, mut back) = (Vec::new(), Vec::new());
     let (mut a, mut b) = (vec![0.0; 3 * n], vec![0.0; 3 * n]);
@@ -158,4 +158,87 @@ fn fewer_components_lose_gracefully_and_alignment_helps_at_small_p() {
         results[2] > results[0] && results[3] > results[1],
         "{results:?}"
     );
+}
+
+#[test]
+fn clustered_pca_reconstructs_better_than_one_basis() {
+    let (_dir, ds) = spheres_dataset(40, 30);
+    for alignment in [Alignment::None, Alignment::MajorAxis] {
+        let psnr_of = |clusters, quantization| {
+            let opts = CompressOptions {
+                components: 10,
+                color: ColorBasis::Joint,
+                alignment,
+                quantization,
+                angle_bins: 36,
+                clusters,
+                ..Default::default()
+            };
+            let model = compress(&ds, &opts, &Silent).unwrap();
+            assert_eq!(model.clusters(), clusters);
+            if clusters > 1 {
+                assert_eq!(model.cluster.len(), 40 * 30);
+                assert_eq!(model.basis.len(), clusters * 10 * 3 * 349);
+                // Every cluster has pixels.
+                for c in 0..clusters as u16 {
+                    assert!(model.cluster.contains(&c), "cluster {c} is empty");
+                }
+            }
+            // The file round trip keeps it.
+            // (The energies pass through JSON text: equal to rounding.)
+            let mut back = Model::from_bytes(&model.to_bytes().unwrap(), "m".as_ref()).unwrap();
+            for (a, b) in back.info.energy.iter().zip(&model.info.energy) {
+                assert!((a - b).abs() <= 1e-15, "{a} vs {b}");
+            }
+            back.info.energy = model.info.energy.clone();
+            assert!(back == model, "the model changed in its file");
+            let (truth, back) = maps_and_reconstruction(&ds, &model);
+            psnr_paper(&truth, &back)
+        };
+        let one = psnr_of(1, Quantization::F32);
+        let four = psnr_of(4, Quantization::F32);
+        let four_u8 = psnr_of(4, Quantization::U8);
+        eprintln!(
+            "{}: joint P = 10, K = 1 {one:.2} dB, K = 4 {four:.2} dB (u8 {four_u8:.2} dB)",
+            alignment.name()
+        );
+        assert!(four > one + 1.0, "{four} vs {one}");
+        assert!(four_u8 > four - 3.0, "{four_u8} vs {four}");
+    }
+}
+
+#[test]
+fn clustered_models_do_not_depend_on_the_thread_count() {
+    let (_dir, ds) = spheres_dataset(20, 15);
+    let opts = CompressOptions {
+        components: 4,
+        color: ColorBasis::PerChannel,
+        alignment: Alignment::MajorAxis,
+        angle_bins: 36,
+        quantization: Quantization::U8,
+        clusters: 3,
+        ..Default::default()
+    };
+    let run = |threads| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+            .install(|| compress(&ds, &opts, &Silent).unwrap().to_bytes().unwrap())
+    };
+    assert!(run(1) == run(3));
+    // Bad counts are errors naming the option.
+    for bad in [0, 20 * 15 + 1] {
+        let e = compress(
+            &ds,
+            &CompressOptions {
+                clusters: bad,
+                ..opts.clone()
+            },
+            &Silent,
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("--clusters"), "{e}");
+    }
 }

@@ -46,6 +46,12 @@ pub struct Args {
     /// Do not subtract the mean map before PCA (the paper's plain PCA).
     #[arg(long)]
     pub uncentred: bool,
+    /// Clustered PCA (Sloan et al. 2003): group the pixels into K clusters
+    /// (k-means on their first 16 global PCA coefficients), each with its
+    /// own mean and P components; a pixel stores its cluster (2 bytes).
+    /// 1: one basis for all pixels. Cross-validation keeps this K.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u16).range(1..=256))]
+    pub clusters: u16,
     /// Coefficient storage: f32, f16 or u8 (8-bit with per-component scale
     /// and offset). Default: chosen between u8 and f16 (f16 with --choose off).
     #[arg(long)]
@@ -150,6 +156,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         })?,
         interpolation_space: interpolation_space.unwrap_or_default(),
         memory_budget: args.memory.max(1) << 20,
+        clusters: args.clusters as usize,
     };
     if args.angle_bins == 0 {
         bail!("--angle-bins must be at least 1");
@@ -219,6 +226,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
             "width": i.width, "height": i.height, "lights": i.lights,
             "q": i.q, "cells": model.covered.len(), "components": i.components,
             "color_basis": i.color.name(),
+            "clusters": model.clusters(),
             "alignment": i.alignment.name(), "centred": i.centred,
             "interpolation": i.interpolation.name(),
             "interpolation_space": i.interpolation_space.name(),
@@ -231,12 +239,17 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
     }
     if !quiet {
         eprintln!(
-            "wrote {}: {}×{}, P = {} ({}), {} ({}), {:.6} of the energy, {} bytes/pixel, in {:.1} s",
+            "wrote {}: {}×{}, P = {} ({}{}), {} ({}), {:.6} of the energy, {} bytes/pixel, in {:.1} s",
             args.output.display(),
             i.width,
             i.height,
             i.components,
             i.color.name(),
+            if model.clusters() > 1 {
+                format!(", {} clusters", model.clusters())
+            } else {
+                String::new()
+            },
             i.alignment.name(),
             model.coefficients.quantization().name(),
             energy_total,

@@ -68,6 +68,10 @@ pub struct Args {
     /// 8-bit images, 78 for float).
     #[arg(long)]
     pub budget: Option<usize>,
+    /// Clusters of clustered PCA for the PCA variants (paper, pca, joint,
+    /// joint-paper; see `compress --clusters`).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u16).range(1..=256))]
+    pub clusters: u16,
     /// Memory for decoded samples, MiB.
     #[arg(long, default_value_t = 1024)]
     pub memory: usize,
@@ -233,6 +237,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         )?,
         budget: args.budget,
         memory_budget: args.memory.max(1) << 20,
+        clusters: args.clusters as usize,
     };
 
     // References: the uncompressed relighting of the fitted lights.
@@ -268,8 +273,10 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
             if !quiet {
                 eprintln!("{} P = {p} …", v.name());
             }
+            let built = std::time::Instant::now();
             let model = eval::build(&ds, v, p, &opts, &bars)
                 .with_context(|| format!("variant {} with P = {p}", v.name()))?;
+            let build_seconds = built.elapsed().as_secs_f64();
             let relighter = Relighter::new(&model)?;
             let k = model.info.components;
             let mut per_env = Vec::new();
@@ -344,7 +351,9 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
             rows.push(json!({
                 "variant": v.name(),
                 "components": k,
+                "clusters": model.clusters(),
                 "bytes_per_pixel": model.bytes_per_pixel(),
+                "build_seconds": build_seconds,
                 "envs": per_env,
                 "holdout": holdout,
             }));

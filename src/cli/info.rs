@@ -93,6 +93,7 @@ fn model_info(args: &Args, m: &Model) -> Result<()> {
             "cells": m.covered.len(),
             "components": i.components,
             "color_basis": i.color.name(),
+            "clusters": m.clusters(),
             "basis": i.basis_kind.name(),
             "alignment": i.alignment.name(),
             "angle_bins": i.angle_bins,
@@ -146,6 +147,12 @@ fn model_info(args: &Args, m: &Model) -> Result<()> {
             String::new()
         }
     );
+    if m.clusters() > 1 {
+        println!(
+            "clusters     {} (clustered PCA: a mean and P components each)",
+            m.clusters()
+        );
+    }
     println!("bytes/pixel  {}", m.bytes_per_pixel());
     println!("file         {file_bytes} bytes");
     let shown: Vec<String> = i
