@@ -108,6 +108,8 @@ pub struct BuildOptions {
     pub budget: Option<usize>,
     /// Memory for decoded samples.
     pub memory_budget: usize,
+    /// Clusters of clustered PCA for the PCA variants (1: none).
+    pub clusters: usize,
 }
 
 /// Builds the model of `variant` with `p` components (ignored for fixed bases).
@@ -139,6 +141,7 @@ pub fn build(
                 interpolation_space: o.interpolation_space,
                 interpolation: o.interpolation,
                 memory_budget: o.memory_budget,
+                clusters: o.clusters,
                 ..Default::default()
             },
             progress,
