@@ -37,6 +37,8 @@ pub struct Candidate {
     /// How samples become cells (`Auto`: direct on grid lights, else the
     /// spline).
     pub interpolation: Interpolation,
+    /// Clusters of the final fit (K > 1 stores a 2-byte cluster id a pixel).
+    pub clusters: usize,
 }
 
 impl Candidate {
@@ -46,6 +48,11 @@ impl Candidate {
         self.color.sets() * self.components * self.quantization.bytes()
             + if self.alignment == Alignment::MajorAxis {
                 ANGLE_BIN_BYTES
+            } else {
+                0
+            }
+            + if self.clusters > 1 {
+                CLUSTER_ID_BYTES
             } else {
                 0
             }
@@ -114,6 +121,8 @@ pub struct Choice {
 
 /// Bytes a pixel's angle bin takes in an aligned model (u16).
 const ANGLE_BIN_BYTES: usize = 2;
+/// Bytes a pixel's cluster id takes in a clustered model (u16).
+const CLUSTER_ID_BYTES: usize = 2;
 /// Fewest lights for cross-validation (each fold holds out a fifth).
 pub const MIN_LIGHTS: usize = 10;
 /// Folds over the lights (light i is held out in fold i mod FOLDS).
@@ -133,12 +142,13 @@ fn components_within(
     alignment: Alignment,
     color: ColorBasis,
     cells: usize,
+    clusters: usize,
 ) -> usize {
     let extra = if alignment == Alignment::None {
         0
     } else {
         ANGLE_BIN_BYTES
-    };
+    } + if clusters > 1 { CLUSTER_ID_BYTES } else { 0 };
     (budget.saturating_sub(extra) / (color.sets() * storage.bytes())).min(cells * color.planes())
 }
 
@@ -179,7 +189,14 @@ pub fn candidates(ds: &Dataset, base: &CompressOptions, space: &Space) -> Result
             for &interpolation_space in &spaces {
                 for &quantization in &storages {
                     let components = space.components.unwrap_or_else(|| {
-                        components_within(space.budget, quantization, alignment, color, cells)
+                        components_within(
+                            space.budget,
+                            quantization,
+                            alignment,
+                            color,
+                            cells,
+                            base.clusters,
+                        )
                     });
                     let c = Candidate {
                         alignment,
@@ -188,6 +205,7 @@ pub fn candidates(ds: &Dataset, base: &CompressOptions, space: &Space) -> Result
                         components,
                         color,
                         interpolation: base.interpolation,
+                        clusters: base.clusters,
                     };
                     // A P the user fixed is kept whatever the budget.
                     if components >= 1
@@ -262,6 +280,10 @@ pub fn choose(
             // Scoring fits use at most CV_ANGLE_BINS bins: most of an aligned
             // fit's cost is per bin (projectors, rotated components).
             angle_bins: base.angle_bins.min(CV_ANGLE_BINS),
+            // …and one basis: the sample's 4096 pixels are too few to fit a
+            // basis per cluster as the whole image would (the clusters'
+            // gain is measured on whole images, see `default_clusters`).
+            clusters: 1,
             ..base.clone()
         };
         // The folds in parallel: a fit of a few thousand pixels keeps few
@@ -419,7 +441,15 @@ pub fn settle(
         Some(p) => p,
         None => {
             let cells = HemisphereGrid::new(base.q, base.projection)?.len();
-            components_within(space.budget, storage, alignment, color, cells).max(1)
+            components_within(
+                space.budget,
+                storage,
+                alignment,
+                color,
+                cells,
+                base.clusters,
+            )
+            .max(1)
         }
     };
     Ok((opts, Err(why)))
@@ -449,8 +479,8 @@ pub fn choice_json(c: &Choice, budget: usize) -> serde_json::Value {
 }
 
 /// The default model of `ds` under `budget` bytes per pixel: every setting
-/// chosen ([`settle`] with nothing given), fitted on all lights, with the
-/// choice recorded in its `selection` metadata.
+/// chosen ([`settle`] with nothing given) with [`default_clusters`], fitted
+/// on all lights, with the choice recorded in its `selection` metadata.
 pub fn default_model(
     ds: &Dataset,
     base: &CompressOptions,
@@ -465,12 +495,24 @@ pub fn default_model(
         components: None,
         color: None,
     };
-    let (opts, choice) = settle(ds, base, &space, true, progress)?;
+    let base = CompressOptions {
+        clusters: default_clusters(ds),
+        ..base.clone()
+    };
+    let (opts, choice) = settle(ds, &base, &space, true, progress)?;
     let mut model = compress(ds, &opts, progress)?;
     if let Ok(c) = choice {
         model.info.selection = Some(choice_json(&c, budget).to_string());
     }
     Ok(model)
+}
+
+/// Clusters the default model uses: 16 (measured with joint colour at the
+/// default budgets: +6 dB eq. 17 on the HDR spheres at 78 B/px, +0.2 to
+/// +0.35 dB held-out and lower ꟻLIP on the RTI domes at 27 B/px), fewer
+/// where the image has fewer than 4096 pixels a cluster, 1 below that.
+pub fn default_clusters(ds: &Dataset) -> usize {
+    (ds.width * ds.height / 4096).clamp(1, 16)
 }
 
 /// The default budget in bytes per pixel: 27 for 8-bit images, 78 for float.
@@ -598,6 +640,7 @@ mod tests {
             components: 9,
             color: ColorBasis::PerChannel,
             interpolation: Interpolation::Auto,
+            clusters: 1,
         }));
         assert!(list.contains(&Candidate {
             alignment: Alignment::MajorAxis,
@@ -606,6 +649,7 @@ mod tests {
             components: 25,
             color: ColorBasis::Joint,
             interpolation: Interpolation::Auto,
+            clusters: 1,
         }));
         // Everything given: one candidate, nothing to choose.
         let fixed = Space {
@@ -638,6 +682,7 @@ mod tests {
             components: 8,
             color: ColorBasis::PerChannel,
             interpolation: Interpolation::Auto,
+            clusters: 1,
         };
         assert_eq!(c.bytes_per_pixel(), 26);
         let joint = Candidate {
@@ -646,6 +691,12 @@ mod tests {
             ..c
         };
         assert_eq!(joint.bytes_per_pixel(), 27);
+        let clustered = Candidate {
+            clusters: 16,
+            components: 23,
+            ..joint
+        };
+        assert_eq!(clustered.bytes_per_pixel(), 27);
         let c = Candidate {
             alignment: Alignment::None,
             quantization: Quantization::F16,

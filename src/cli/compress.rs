@@ -49,9 +49,11 @@ pub struct Args {
     /// Clustered PCA (Sloan et al. 2003): group the pixels into K clusters
     /// (k-means on their first 16 global PCA coefficients), each with its
     /// own mean and P components; a pixel stores its cluster (2 bytes).
-    /// 1: one basis for all pixels. Cross-validation keeps this K.
-    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u16).range(1..=256))]
-    pub clusters: u16,
+    /// 1: one basis for all pixels. Default: 16 where the image has 4096
+    /// pixels a cluster or more (fewer clusters on smaller images); the
+    /// cluster id counts in the budget. Cross-validation keeps this K.
+    #[arg(long, value_parser = clap::value_parser!(u16).range(1..=256))]
+    pub clusters: Option<u16>,
     /// Coefficient storage: f32, f16 or u8 (8-bit with per-component scale
     /// and offset). Default: chosen between u8 and f16 (f16 with --choose off).
     #[arg(long)]
@@ -156,7 +158,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         })?,
         interpolation_space: interpolation_space.unwrap_or_default(),
         memory_budget: args.memory.max(1) << 20,
-        clusters: args.clusters as usize,
+        clusters: 1,
     };
     if args.angle_bins == 0 {
         bail!("--angle-bins must be at least 1");
@@ -167,6 +169,12 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
     let started = std::time::Instant::now();
     let bars = Bars::new(quiet);
     let budget = args.budget.unwrap_or(choose::default_budget(&ds));
+    let opts = CompressOptions {
+        clusters: args
+            .clusters
+            .map_or_else(|| choose::default_clusters(&ds), usize::from),
+        ..opts
+    };
     let space = choose::Space {
         budget,
         alignment,
