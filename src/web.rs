@@ -146,8 +146,12 @@ pub struct RotatedComponents {
     pub components: usize,
     /// Colour planes of a component: 1 (per-channel), or 3 (joint colour).
     pub planes: usize,
-    /// The bins in use, ascending; a bin's index here is its *slot*.
+    /// The bins in use, ascending; a bin's index here is its *slot*. For a
+    /// clustered model a slot is a (cluster, bin) pair in use, ascending by
+    /// cluster then bin, and this holds each slot's bin.
     pub bins_used: Vec<u16>,
+    /// Per slot, its cluster (all 0 for unclustered models).
+    pub slot_cluster: Vec<u16>,
     /// Per pixel, its slot.
     pub pixel_slot: Vec<u16>,
     /// `[slot][P + 1][planes · N]`: the P rotated components, then the
@@ -164,46 +168,67 @@ impl RotatedComponents {
         let p = model.info.components;
         let planes = model.info.color.planes();
         let d = planes * n;
-        refuse_clusters(model)?;
-        if model.basis.len() != p * d || model.mean.as_ref().is_some_and(|m| m.len() != d) {
+        let k_clusters = model.clusters();
+        if model.basis.len() != k_clusters * p * d
+            || model
+                .mean
+                .as_ref()
+                .is_some_and(|m| m.len() != k_clusters * d)
+        {
             return Err(Error::Invalid(format!(
-                "the model's basis holds {} values, not P·{planes}·N = {}",
+                "the model's basis holds {} values, not K·P·{planes}·N = {}",
                 model.basis.len(),
-                p * d
+                k_clusters * p * d
             )));
         }
         let bins = model.pixel_bins();
+        let clusters = model.pixel_clusters();
         let nbins = model.info.angle_bins.max(1);
-        let mut in_use = vec![false; nbins];
-        for &b in &bins {
-            let b = b as usize;
-            if b >= nbins {
+        // Slots: the (cluster, bin) pairs in use, as keys cluster·bins + bin.
+        let mut in_use = std::collections::BTreeSet::new();
+        for (&b, &c) in bins.iter().zip(&clusters) {
+            if b as usize >= nbins || c as usize >= k_clusters {
                 return Err(Error::Invalid(format!(
-                    "a pixel has angle bin {b}, the model only {nbins} bins"
+                    "a pixel has angle bin {b} and cluster {c}, the model only {nbins} bins \
+                     and {k_clusters} clusters"
                 )));
             }
-            in_use[b] = true;
+            in_use.insert(c as usize * nbins + b as usize);
         }
-        let bins_used: Vec<u16> = (0..nbins)
-            .filter(|&b| in_use[b])
-            .map(|b| b as u16)
+        let keys: Vec<usize> = in_use.into_iter().collect();
+        if keys.len() > u16::MAX as usize {
+            return Err(Error::Invalid(format!(
+                "{} (cluster, angle bin) pairs in use, more than the viewer's {}",
+                keys.len(),
+                u16::MAX
+            )));
+        }
+        let slot_of: HashMap<usize, u16> = keys
+            .iter()
+            .enumerate()
+            .map(|(s, &k)| (k, s as u16))
             .collect();
-        let mut slot_of = vec![0u16; nbins];
-        for (slot, &b) in bins_used.iter().enumerate() {
-            slot_of[b as usize] = slot as u16;
-        }
+        let bins_used: Vec<u16> = keys.iter().map(|&k| (k % nbins) as u16).collect();
+        let slot_cluster: Vec<u16> = keys.iter().map(|&k| (k / nbins) as u16).collect();
         let aligned = !model.angle_bins.is_empty();
         let rotations = RotationTable::new(&grid, AngleBins(nbins));
-        let mean = model.mean.clone().unwrap_or_else(|| vec![0.0; d]);
-        let per_bin: Vec<Vec<f32>> = bins_used
+        let mean = model
+            .mean
+            .clone()
+            .unwrap_or_else(|| vec![0.0; k_clusters * d]);
+        let per_bin: Vec<Vec<f32>> = keys
             .par_iter()
-            .map(|&b| {
+            .map(|&key| {
+                let (c, b) = (key / nbins, key % nbins);
                 let mut out = vec![0.0f32; (p + 1) * d];
                 // Every plane of a component (and of the mean) is a row of N.
-                let src_rows = model.basis.chunks_exact(n).chain(mean.chunks_exact(n));
+                let basis = &model.basis[c * p * d..(c + 1) * p * d];
+                let src_rows = basis
+                    .chunks_exact(n)
+                    .chain(mean[c * d..(c + 1) * d].chunks_exact(n));
                 for (src, dst) in src_rows.zip(out.chunks_exact_mut(n)) {
                     if aligned {
-                        rotations.forward(b as usize).apply(src, dst);
+                        rotations.forward(b).apply(src, dst);
                     } else {
                         dst.copy_from_slice(src);
                     }
@@ -215,8 +240,13 @@ impl RotatedComponents {
             cells: n,
             components: p,
             planes,
-            pixel_slot: bins.iter().map(|&b| slot_of[b as usize]).collect(),
+            pixel_slot: bins
+                .iter()
+                .zip(&clusters)
+                .map(|(&b, &c)| slot_of[&(c as usize * nbins + b as usize)])
+                .collect(),
             bins_used,
+            slot_cluster,
             data: per_bin.concat(),
         })
     }
@@ -300,6 +330,16 @@ pub fn coefficient_planes(model: &Model) -> CoefficientPlanes {
     let px = model.info.width * model.info.height;
     let g = groups(p);
     let sets = model.info.color.sets();
+    // A clustered model's 8-bit codes have a scale and offset per cluster;
+    // the page folds one per component into χ, so they go as f16 values.
+    if model.clusters() > 1 && matches!(model.coefficients, Coefficients::U8 { .. }) {
+        let h: Vec<f16> = model
+            .coefficients_f32()
+            .par_iter()
+            .map(|&x| f16::from_f32(x))
+            .collect();
+        return CoefficientPlanes::F16(lay_layers(&h, f16::ZERO, px, p, g, sets));
+    }
     match &model.coefficients {
         Coefficients::F32(v) => {
             let h: Vec<f16> = v.par_iter().map(|&x| f16::from_f32(x)).collect();
@@ -359,19 +399,6 @@ fn sky_maps(grid: &HemisphereGrid, params: SkyParams) -> SkyMaps {
     }
 }
 
-/// The viewer shares one basis between all pixels: clustered models
-/// (`compress --clusters K`, K > 1) are refused with an error saying so.
-fn refuse_clusters(model: &Model) -> Result<()> {
-    let k = model.clusters();
-    if k > 1 || !model.cluster.is_empty() {
-        return Err(Error::Invalid(format!(
-            "the web viewer does not support clustered models yet (this one has \
-             {k} clusters): compress with --clusters 1 for export-web"
-        )));
-    }
-    Ok(())
-}
-
 fn f32s(v: impl IntoIterator<Item = f64>) -> Vec<f32> {
     v.into_iter().map(|x| x as f32).collect()
 }
@@ -379,7 +406,6 @@ fn f32s(v: impl IntoIterator<Item = f64>) -> Vec<f32> {
 /// The exported folder's files, in memory: the page, `model.json` and the
 /// binary arrays (see the module docs).
 pub fn export_files(model: &Model, opts: &ExportOptions) -> Result<Vec<WebFile>> {
-    refuse_clusters(model)?;
     let i = &model.info;
     let grid = model.grid()?;
     let n = grid.len();
@@ -457,12 +483,21 @@ pub fn export_files(model: &Model, opts: &ExportOptions) -> Result<Vec<WebFile>>
             .collect(),
         Precision::F32 => rotated.data.iter().flat_map(|x| x.to_le_bytes()).collect(),
     };
-    let bins_bytes: Vec<u8> = model
-        .pixel_bins()
-        .iter()
-        .flat_map(|b| b.to_le_bytes())
-        .collect();
+    // A clustered model's pixels name their slot directly (the page maps
+    // a pixel's "bin" to its slot through `bins_used`: here 0, 1, 2, …).
+    let clustered = model.clusters() > 1;
+    let pixel_bins = if clustered {
+        rotated.pixel_slot.clone()
+    } else {
+        model.pixel_bins()
+    };
+    let bins_bytes: Vec<u8> = pixel_bins.iter().flat_map(|b| b.to_le_bytes()).collect();
     let slots = rotated.bins_used.len();
+    let (bins_used, angle_bins) = if clustered {
+        ((0..slots as u16).collect::<Vec<u16>>(), slots.max(1))
+    } else {
+        (rotated.bins_used.clone(), i.angle_bins.max(1))
+    };
     let rotated_shape = match i.color {
         ColorBasis::PerChannel => vec![slots, p + 1, n],
         ColorBasis::Joint => vec![slots, p + 1, rotated.planes, n],
@@ -480,8 +515,9 @@ pub fn export_files(model: &Model, opts: &ExportOptions) -> Result<Vec<WebFile>>
         "q": i.q,
         "projection": i.projection.name(),
         "alignment": i.alignment.name(),
-        "angle_bins": i.angle_bins.max(1),
-        "bins_used": rotated.bins_used,
+        "angle_bins": angle_bins,
+        "bins_used": bins_used,
+        "clusters": model.clusters(),
         "centred": i.centred,
         "basis": i.basis_kind.name(),
         "interpolation": i.interpolation.name(),
@@ -1816,7 +1852,13 @@ mod tests {
     fn exported_layout_reproduces_the_relighter() {
         for q in [Quantization::F32, Quantization::F16, Quantization::U8] {
             for a in [Alignment::None, Alignment::MajorAxis] {
-                for model in [tiny_model(q, a), tiny_joint_model(q, a)] {
+                let clustered = |m: Model, k| crate::model::tests::clustered(&m, k);
+                for model in [
+                    tiny_model(q, a),
+                    tiny_joint_model(q, a),
+                    clustered(tiny_model(q, a), 3),
+                    clustered(tiny_joint_model(q, a), 2),
+                ] {
                     let color = model.info.color;
                     let grid = model.grid().unwrap();
                     let n = grid.len();

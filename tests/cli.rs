@@ -2719,8 +2719,17 @@ fn clustered_models_compress_relight_and_show_in_info() {
         )
         .succeeds();
         assert!(t.path().join("out.png").is_file());
-        // The web viewer refuses them, naming the option.
-        run(t.path(), &["export-web", "m.safetensors", "-o", "site"]).fails_with(&["--clusters"]);
+        // The web viewer takes them: one slot per (cluster, bin) pair.
+        run(
+            t.path(),
+            &["export-web", "m.safetensors", "-o", "site", "-q"],
+        )
+        .succeeds();
+        let site: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(t.path().join("site/model.json")).unwrap())
+                .unwrap();
+        assert_eq!(site["clusters"], 4, "{site}");
+        std::fs::remove_dir_all(t.path().join("site")).unwrap();
         std::fs::remove_file(t.path().join("m.safetensors")).unwrap();
     }
     // One cluster: no `clusters` in the file; out of range: refused by clap.

@@ -77,6 +77,18 @@ fn fixture() -> &'static Fixture {
                 "--align",
                 "none",
             ][..],
+            &[
+                "-o",
+                "mc8.safetensors",
+                "--color",
+                "joint",
+                "--quantize",
+                "u8",
+                "--align",
+                "major-axis",
+                "--clusters",
+                "4",
+            ][..],
         ] {
             let out = eigenlight_cmd(&root)
                 .args(["compress", "data", "--grid", "7", "-p", "10"])
@@ -722,6 +734,34 @@ fn browser_matches_cli_relight_for_joint_colour() {
             (
                 "light=0.1,0.6,0.5&exposure=0.5&k=3".into(),
                 strings(&["--light", "0.1,0.6,0.5", "--exposure", "0.5", "-k", "3"]),
+                35.0,
+            ),
+        ],
+    );
+}
+
+/// A clustered model (4 clusters, joint colour, aligned, 8-bit) in the page
+/// relights as the CLI does: its slots are (cluster, bin) pairs.
+#[test]
+fn browser_matches_cli_relight_for_clustered_models() {
+    let json = {
+        let s = start_view("mc8.safetensors");
+        served_json(&s)
+    };
+    assert_eq!(json["clusters"], 4);
+    let slots = json["bins_used"].as_array().unwrap().len();
+    assert_eq!(json["angle_bins"], slots);
+    compare_with_cli(
+        "mc8.safetensors",
+        &[
+            (
+                "light=0.3,-0.4,0.8&exposure=0&k=10".into(),
+                strings(&["--light", "0.3,-0.4,0.8", "--exposure", "0"]),
+                35.0,
+            ),
+            (
+                "light=-0.5,0.2,0.6&exposure=1&k=4".into(),
+                strings(&["--light", "-0.5,0.2,0.6", "--exposure", "1", "-k", "4"]),
                 35.0,
             ),
         ],
