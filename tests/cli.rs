@@ -2747,3 +2747,37 @@ fn clustered_models_compress_relight_and_show_in_info() {
         &["--clusters 49", "48 pixels"],
     );
 }
+
+/// `demo` (the README's quick start) runs the whole pipeline without input
+/// and prints a row per case with bytes per pixel, eq. 17 and ꟻLIP, and
+/// writes the pictures and error maps it names.
+#[test]
+fn demo_runs_the_pipeline_and_reports_flip() {
+    let t = tempfile::tempdir().unwrap();
+    let r = run(
+        t.path(),
+        &["demo", "-o", "d", "--size", "32x24", "-p", "5", "--json"],
+    );
+    r.succeeds();
+    let v = r.json();
+    let rows = v["table"].as_array().unwrap();
+    // P = 1 and 5 of the paper's method and the default, under 4 lightings.
+    assert_eq!(rows.len(), 3 * 4, "{v}");
+    for row in rows {
+        let flip = row["flip"].as_f64().unwrap();
+        assert!((0.0..1.0).contains(&flip), "{row}");
+        assert!(row["bytes_per_pixel"].as_f64().unwrap() > 0.0, "{row}");
+        assert!(row["psnr_eq17_db"].as_f64().unwrap() > 10.0, "{row}");
+    }
+    let default = rows.iter().find(|r| r["case"] == "default").unwrap();
+    assert!(
+        default["bytes_per_pixel"].as_f64().unwrap() <= 78.0,
+        "{default}"
+    );
+    for p in v["pictures"].as_array().unwrap() {
+        // Relative to the folder it ran in (`join` keeps an absolute path).
+        assert!(t.path().join(p.as_str().unwrap()).is_file(), "{p}");
+    }
+    assert!(t.path().join("d/light_default_error.png").is_file());
+    assert!(t.path().join("d/model.safetensors").is_file());
+}
