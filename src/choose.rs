@@ -107,9 +107,10 @@ pub struct Scored {
 /// The outcome of [`choose`].
 #[derive(Debug, Clone, PartialEq)]
 pub struct Choice {
-    /// The best candidate.
+    /// The chosen candidate (see [`Choice::scored`]).
     pub best: Candidate,
-    /// Every candidate scored, best first.
+    /// Every candidate scored: the chosen first (the best, or one scored
+    /// earlier within one standard error of it), then by score.
     pub scored: Vec<Scored>,
     /// Number of folds.
     pub folds: usize,
@@ -166,6 +167,12 @@ pub fn candidates(ds: &Dataset, base: &CompressOptions, space: &Space) -> Result
     let cells = HemisphereGrid::new(base.q, base.projection)?.len();
     let on_grid = lights_on_grid(ds, base);
     let alignments = match space.alignment {
+        // Inside clusters alignment was measured to gain nothing held-out
+        // (16 clusters, joint u8 at 27 B/px: 25.43 against 25.44 dB on the
+        // tabletop dome, 34.50 against 34.49 on the relief coin) while it
+        // costs 2 B/px and multiplies the eigen-numbers of a frame by the
+        // angle bins in use (per cluster): clustered defaults are unaligned.
+        Some(Alignment::Auto) | None if base.clusters > 1 => vec![Alignment::None],
         Some(Alignment::Auto) | None => vec![Alignment::None, Alignment::MajorAxis],
         Some(a) => vec![a],
     };
@@ -376,7 +383,10 @@ pub fn choose(
         }
     }
     progress.end();
+    let chosen = one_standard_error(&scored);
+    let first = scored.remove(chosen);
     scored.sort_by(|a, b| b.psnr_db.total_cmp(&a.psnr_db));
+    scored.insert(0, first);
     Ok(Choice {
         best: scored[0].candidate,
         scored,
@@ -384,6 +394,39 @@ pub fn choose(
         pixels: sample.width,
         eight_bit,
     })
+}
+
+/// The one-standard-error rule (Hastie, Tibshirani & Friedman, *The
+/// Elements of Statistical Learning*, §7.10): of the candidates whose mean
+/// fold score is within one standard error of the best's (the error of the
+/// mean of their paired per-fold differences), the first in the order they
+/// were scored, which lists the settings measured best on whole images
+/// first (joint colour, unaligned, linear, 8-bit codes; then storages and
+/// interpolants tried on the best). Differences smaller than the folds
+/// disagree by are noise of a 4096-pixel sample: on the tabletop dome's 49
+/// lights it ranked per-channel P = 8 0.04 dB above joint P = 25, which
+/// scored 0.8 dB higher held-out on the whole image. Returns an index.
+fn one_standard_error(scored: &[Scored]) -> usize {
+    let best = (0..scored.len())
+        .max_by(|&a, &b| scored[a].psnr_db.total_cmp(&scored[b].psnr_db))
+        .expect("at least one candidate");
+    let b = &scored[best].folds_db;
+    (0..scored.len())
+        .find(|&i| {
+            let d: Vec<f64> = b
+                .iter()
+                .zip(&scored[i].folds_db)
+                .map(|(x, y)| x - y)
+                .collect();
+            let n = d.len() as f64;
+            if n < 2.0 {
+                return i == best;
+            }
+            let mean = d.iter().sum::<f64>() / n;
+            let var = d.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0);
+            mean <= (var / n).sqrt()
+        })
+        .unwrap_or(best)
 }
 
 /// Why [`settle`] did not cross-validate.
@@ -429,7 +472,12 @@ pub fn settle(
         return Ok((opts, Ok(c)));
     };
     let storage = space.quantization.unwrap_or(Quantization::F16);
-    let alignment = space.alignment.unwrap_or(Alignment::Auto);
+    // Unaligned inside clusters (see `candidates`).
+    let alignment = space.alignment.unwrap_or(if base.clusters > 1 {
+        Alignment::None
+    } else {
+        Alignment::Auto
+    });
     // Joint colour: at the same bytes it beat per-channel on every dataset
     // measured (bench/README.md), by 0.5–2 dB held-out on the RTI domes.
     let color = space.color.unwrap_or(ColorBasis::Joint);
@@ -596,7 +644,11 @@ mod tests {
         let c = choose(ds, &base, &space, &Silent).unwrap();
         // Two spaces, and the better one with the smoothing spline and the HSH interpolant.
         assert_eq!(c.scored.len(), 4);
-        assert!(c.scored[0].psnr_db >= c.scored[1].psnr_db);
+        assert!(
+            c.scored[1..]
+                .windows(2)
+                .all(|w| w[0].psnr_db >= w[1].psnr_db)
+        );
         assert_eq!(c.scored[0].folds_db.len(), FOLDS);
         c.best.interpolation_space
     }
@@ -671,6 +723,36 @@ mod tests {
             (opts.color, opts.quantization, opts.components),
             (ColorBasis::Joint, Quantization::F16, 12)
         );
+    }
+
+    #[test]
+    fn within_one_standard_error_the_first_scored_wins() {
+        let c = Candidate {
+            alignment: Alignment::None,
+            interpolation_space: InterpolationSpace::Linear,
+            quantization: Quantization::U8,
+            components: 8,
+            color: ColorBasis::Joint,
+            interpolation: Interpolation::Auto,
+            clusters: 1,
+        };
+        let s = |folds: [f64; 5]| Scored {
+            candidate: c,
+            psnr_db: folds.iter().sum::<f64>() / 5.0,
+            folds_db: folds.to_vec(),
+        };
+        // The second is 0.04 dB better on average, the folds disagree by more.
+        let close = [
+            s([23.05, 23.20, 23.55, 23.20, 22.77]),
+            s([23.21, 23.36, 23.48, 23.13, 22.79]),
+        ];
+        assert_eq!(one_standard_error(&close), 0);
+        // Better in every fold by 0.3 dB: the better one.
+        let clear = [
+            s([23.0, 23.1, 23.2, 23.3, 23.4]),
+            s([23.3, 23.45, 23.5, 23.55, 23.7]),
+        ];
+        assert_eq!(one_standard_error(&clear), 1);
     }
 
     #[test]
