@@ -36,6 +36,12 @@ for scene in "${scenes[@]}"; do
       done
     done
   done
+  # The default's own family: joint colour, 16 clusters (cluster id 2 B/px).
+  for interp in auto smooth-rbf; do
+    "$B" eval "$T/$scene" -o "$T/r" --holdout "$T/$scene-held/lights.lp" --variants joint \
+        --components 25 --clusters 16 --quantize u8 --interpolate-in encoded --interpolation $interp \
+        --json -q | python3 bench/holdout_row.py encoded u8 K=16 $interp
+  done
   # The interpolants cross-validation tries on its best setting.
   for interp in smooth-rbf hsh2; do
     for v in joint:27 joint-paper:25; do
