@@ -193,11 +193,12 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
     }
     println!(
         "\nRelighting {w}×{h}, {} lights, {} threads. `paper`: the paper's method (major-axis aligned, \
-         per-channel, f16); `default`: what `compress` makes within {} B/px ({}, {}, {}).",
+         per-channel, f16); `default`: what `compress` makes within {} B/px ({}, {} clusters, {}, {}).",
         ds.len(),
         rayon::current_num_threads(),
         args.budget,
         model.info.color.name(),
+        model.clusters(),
         model.info.alignment.name(),
         model.coefficients.quantization().name(),
     );
