@@ -877,74 +877,76 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
             coefficients_f32 = zeroed(len, "the coefficients")?;
         }
         progress.begin("projecting", (w * h) as u64);
-        for &(y0, rows) in &bands {
-            let read;
-            let band = match &kept {
-                Some(b) => b,
-                None => {
-                    read = read_band_for(ds, &sampling, (y0, rows), plan.decoders, progress)?;
-                    &read
-                }
-            };
-            let npx = band.pixels();
-            let range = y0 * w * sets * p..(y0 * w + npx) * sets * p;
-            // One projector for all (unaligned, unclustered), else each
-            // pixel's own.
-            let uniform = (!aligned && clusters == 1).then(|| &projectors[0]);
-            let pick = |px: usize| -> &Projector {
-                if pixel_slot.is_empty() {
-                    &projectors[0]
+        with_bands(
+            ds,
+            &sampling,
+            &bands,
+            plan.decoders,
+            kept.as_ref(),
+            progress,
+            |y0, band| {
+                let npx = band.pixels();
+                let range = y0 * w * sets * p..(y0 * w + npx) * sets * p;
+                // One projector for all (unaligned, unclustered), else each
+                // pixel's own.
+                let uniform = (!aligned && clusters == 1).then(|| &projectors[0]);
+                let pick = |px: usize| -> &Projector {
+                    if pixel_slot.is_empty() {
+                        &projectors[0]
+                    } else {
+                        &projectors[pixel_slot[y0 * w + px] as usize]
+                    }
+                };
+                let project =
+                    |ci: usize, out: &mut [f32], mt: &mut Vec<f32>, maps: &mut Vec<f32>| {
+                        project_pixels(
+                            &sampling,
+                            band,
+                            color,
+                            p,
+                            uniform,
+                            &pick,
+                            kernel,
+                            ci * CHUNK,
+                            out,
+                            mt,
+                            maps,
+                        );
+                        progress.advance((out.len() / (sets * p)) as u64);
+                    };
+                if attempt == 0 && quantization == Quantization::F16 {
+                    coefficients_f16[range]
+                        .par_chunks_mut(CHUNK * sets * p)
+                        .enumerate()
+                        .for_each_init(
+                            || (Vec::new(), Vec::new(), Vec::new()),
+                            |(mt, maps, tmp), (ci, chunk)| {
+                                tmp.resize(chunk.len(), 0.0f32);
+                                project(ci, tmp, mt, maps);
+                                let big = tmp.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+                                if big.is_nan() || big > F16_LARGEST {
+                                    overflow.store(true, std::sync::atomic::Ordering::Relaxed);
+                                    largest.fetch_max(
+                                        if big.is_finite() { big } else { f32::MAX }.to_bits(),
+                                        std::sync::atomic::Ordering::Relaxed,
+                                    );
+                                }
+                                use half::slice::HalfFloatSliceExt;
+                                chunk.convert_from_f32_slice(tmp);
+                            },
+                        );
                 } else {
-                    &projectors[pixel_slot[y0 * w + px] as usize]
+                    coefficients_f32[range]
+                        .par_chunks_mut(CHUNK * sets * p)
+                        .enumerate()
+                        .for_each_init(
+                            || (Vec::new(), Vec::new()),
+                            |(mt, maps), (ci, chunk)| project(ci, chunk, mt, maps),
+                        );
                 }
-            };
-            let project = |ci: usize, out: &mut [f32], mt: &mut Vec<f32>, maps: &mut Vec<f32>| {
-                project_pixels(
-                    &sampling,
-                    band,
-                    color,
-                    p,
-                    uniform,
-                    &pick,
-                    kernel,
-                    ci * CHUNK,
-                    out,
-                    mt,
-                    maps,
-                );
-                progress.advance((out.len() / (sets * p)) as u64);
-            };
-            if attempt == 0 && quantization == Quantization::F16 {
-                coefficients_f16[range]
-                    .par_chunks_mut(CHUNK * sets * p)
-                    .enumerate()
-                    .for_each_init(
-                        || (Vec::new(), Vec::new(), Vec::new()),
-                        |(mt, maps, tmp), (ci, chunk)| {
-                            tmp.resize(chunk.len(), 0.0f32);
-                            project(ci, tmp, mt, maps);
-                            let big = tmp.iter().fold(0.0f32, |m, v| m.max(v.abs()));
-                            if big.is_nan() || big > F16_LARGEST {
-                                overflow.store(true, std::sync::atomic::Ordering::Relaxed);
-                                largest.fetch_max(
-                                    if big.is_finite() { big } else { f32::MAX }.to_bits(),
-                                    std::sync::atomic::Ordering::Relaxed,
-                                );
-                            }
-                            use half::slice::HalfFloatSliceExt;
-                            chunk.convert_from_f32_slice(tmp);
-                        },
-                    );
-            } else {
-                coefficients_f32[range]
-                    .par_chunks_mut(CHUNK * sets * p)
-                    .enumerate()
-                    .for_each_init(
-                        || (Vec::new(), Vec::new()),
-                        |(mt, maps), (ci, chunk)| project(ci, chunk, mt, maps),
-                    );
-            }
-        }
+                Ok(())
+            },
+        )?;
         progress.end();
         if attempt == 0 && overflow.load(std::sync::atomic::Ordering::Relaxed) {
             progress.note(&format!(
