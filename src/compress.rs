@@ -25,6 +25,7 @@ use crate::dataset::{Band, Dataset};
 use crate::field::{CellSampling, Interpolation, InterpolationSpace};
 use crate::grid::{HemisphereGrid, Projection};
 use crate::model::{Alignment, Coefficients, ColorBasis, Model, ModelInfo, Quantization};
+use crate::nonnegative::{self, Reconstruction};
 use crate::progress::Progress;
 use crate::{Error, Result};
 use nalgebra::DMatrix;
@@ -59,6 +60,9 @@ pub struct CompressOptions {
     pub memory_budget: usize,
     /// Clusters K of clustered PCA (1: one basis for all pixels).
     pub clusters: usize,
+    /// Fit coefficients whose reflection maps hold no negative light
+    /// ([`crate::nonnegative`]) instead of the plain least-squares ones.
+    pub nonnegative: bool,
 }
 
 impl Default for CompressOptions {
@@ -77,6 +81,7 @@ impl Default for CompressOptions {
             interpolation_space: InterpolationSpace::Linear,
             memory_budget: 1 << 30,
             clusters: 1,
+            nonnegative: false,
         }
     }
 }
@@ -287,6 +292,20 @@ pub struct Projector {
     pub matrix: Vec<f32>,
     /// μ rotated to the bin (zeros when uncentred).
     pub mean: Vec<f32>,
+    /// The rotated components Bᵀ (P × D) when they are not `matrix`
+    /// itself (aligned bins: `matrix` is then B's pseudo-inverse).
+    pub rotated: Option<Vec<f32>>,
+}
+
+impl Projector {
+    /// The reconstruction y = μ + Bκ this projector fits.
+    pub fn reconstruction(&self) -> Reconstruction<'_> {
+        Reconstruction {
+            components: self.rotated.as_deref().unwrap_or(&self.matrix),
+            pinv: &self.matrix,
+            mean: &self.mean,
+        }
+    }
 }
 
 /// Builds the projector for rotation `rot` of the basis: with B = Rot·Φᵀ,
@@ -315,7 +334,11 @@ pub fn projector(pca: &Pca, rot: Option<&align::Rotation>, planes: usize) -> Pro
         .unwrap_or_else(|| vec![0.0; n]);
     if rot.is_none() {
         let matrix = pca.components.iter().flatten().map(|&v| v as f32).collect();
-        return Projector { matrix, mean };
+        return Projector {
+            matrix,
+            mean,
+            rotated: None,
+        };
     }
     let mut b = DMatrix::<f64>::zeros(n, p);
     for (k, comp) in pca.components.iter().enumerate() {
@@ -323,20 +346,32 @@ pub fn projector(pca: &Pca, rot: Option<&align::Rotation>, planes: usize) -> Pro
             b[(i, k)] = v;
         }
     }
-    let svd = b.svd(true, true);
+    let svd = b.clone().svd(true, true);
     let tol = svd.singular_values.max() * 1e-9;
     let pinv = svd.pseudo_inverse(tol).expect("U and V were computed");
     let matrix = (0..p)
         .flat_map(|k| (0..n).map(move |i| (k, i)))
         .map(|(k, i)| pinv[(k, i)] as f32)
         .collect();
-    Projector { matrix, mean }
+    let rotated = (0..p)
+        .flat_map(|k| (0..n).map(move |i| (k, i)))
+        .map(|(k, i)| b[(i, k)] as f32)
+        .collect();
+    Projector {
+        matrix,
+        mean,
+        rotated: Some(rotated),
+    }
 }
 
 /// Projects the pixels `p0 ..` of `band` into `out` ([pixel][sets][P], as
 /// many pixels as `out` holds): by one matrix product with `uniform` when
-/// every pixel uses it, else pixel by pixel with `pick(px)`'s projector
-/// (`px` the pixel's index in the band). `mt` and `maps` are scratch.
+/// every pixel uses it, else pixel by pixel: `pick(px, list)` gives the
+/// candidate projectors of pixel `px` (its index in the band) with their
+/// slots, the first its own; with several, the one that fits the pixel's
+/// maps best is used and its slot written to `chosen` (one a pixel of
+/// `out`). Then the coefficients are refitted without negative light when
+/// `nonnegative` holds scratch for it. `mt` and `maps` are scratch.
 #[allow(clippy::too_many_arguments)]
 fn project_pixels<'a>(
     sampling: &CellSampling,
@@ -344,12 +379,14 @@ fn project_pixels<'a>(
     color: ColorBasis,
     p: usize,
     uniform: Option<&Projector>,
-    pick: &(dyn Fn(usize) -> &'a Projector + Sync),
+    pick: &(dyn Fn(usize, &mut Vec<(u32, &'a Projector)>) + Sync),
     kernel: crate::kernel::Kernel,
     p0: usize,
     out: &mut [f32],
     mt: &mut Vec<f32>,
     maps: &mut Vec<f32>,
+    mut nonnegative: Option<&mut nonnegative::Scratch>,
+    mut chosen: Option<&mut [u32]>,
 ) {
     let n = sampling.cells();
     let joint = color == ColorBasis::Joint;
@@ -358,31 +395,95 @@ fn project_pixels<'a>(
     if let Some(pr) = uniform {
         // `maps` serves as the joint colour scratch here.
         project_chunk(sampling, band, pr, color, p0, cnt, mt, maps, out);
+        if let Some(s) = nonnegative {
+            let rec = pr.reconstruction();
+            for kappa in out.chunks_exact_mut(p) {
+                nonnegative::refit(&rec, kappa, s);
+            }
+        }
         return;
     }
     maps.resize(3 * n, 0.0);
     chunk_maps(sampling, band, p0, cnt, mt);
+    let mut raw = vec![0.0f32; 3 * n];
+    let mut candidates: Vec<(u32, &Projector)> = Vec::new();
+    let mut trial = vec![0.0f32; sets * p];
+    let mut recon = vec![0.0f32; dim];
     for (j, px_out) in out.chunks_exact_mut(sets * p).enumerate() {
-        pixel_of_chunk(mt, 3 * cnt, j, maps);
-        let pr = pick(p0 + j);
-        // The rotated mean: one grey map for every plane, or the coloured
-        // map's own planes.
-        for (i, v) in maps.iter_mut().enumerate() {
-            *v -= pr.mean[if joint { i } else { i % n }];
-        }
-        for k in 0..p {
-            if joint {
-                let row = &pr.matrix[k * dim..(k + 1) * dim];
-                px_out[k] = crate::kernel::dot(kernel, row, maps);
-            } else {
-                let row = &pr.matrix[k * n..(k + 1) * n];
-                let x = crate::kernel::dot3(kernel, row, maps);
-                for c in 0..3 {
-                    px_out[c * p + k] = x[c];
+        pixel_of_chunk(mt, 3 * cnt, j, &mut raw);
+        candidates.clear();
+        pick(p0 + j, &mut candidates);
+        let mut best = (f32::INFINITY, 0usize);
+        for (ci, &(_, pr)) in candidates.iter().enumerate() {
+            // The rotated mean: one grey map for every plane, or the
+            // coloured map's own planes.
+            for (i, (v, &r)) in maps.iter_mut().zip(&raw).enumerate() {
+                *v = r - pr.mean[if joint { i } else { i % n }];
+            }
+            for k in 0..p {
+                if joint {
+                    let row = &pr.matrix[k * dim..(k + 1) * dim];
+                    trial[k] = crate::kernel::dot(kernel, row, maps);
+                } else {
+                    let row = &pr.matrix[k * n..(k + 1) * n];
+                    let x = crate::kernel::dot3(kernel, row, maps);
+                    for c in 0..3 {
+                        trial[c * p + k] = x[c];
+                    }
                 }
+            }
+            // With several candidate angles, the one whose fit of this
+            // pixel's own maps leaves the least error.
+            let err = if candidates.len() == 1 {
+                0.0
+            } else {
+                fit_error(&pr.reconstruction(), &trial, maps, &mut recon)
+            };
+            if err < best.0 || ci == 0 {
+                best = (err, ci);
+                px_out.copy_from_slice(&trial);
+            }
+        }
+        let pr = candidates[best.1].1;
+        if let Some(c) = chosen.as_deref_mut() {
+            c[j] = candidates[best.1].0;
+        }
+        if let Some(s) = nonnegative.as_deref_mut() {
+            let rec = pr.reconstruction();
+            for kappa in px_out.chunks_exact_mut(p) {
+                nonnegative::refit(&rec, kappa, s);
             }
         }
     }
+}
+
+/// Gives a candidate list closure of [`project_pixels`] its projectors'
+/// lifetime (a closure's own annotations cannot name one).
+fn candidates<'a, F: Fn(usize, &mut Vec<(u32, &'a Projector)>) + Sync>(f: F) -> F {
+    f
+}
+
+/// ‖v − Bκ‖² over a pixel's coefficient sets (`kappa` holds `sets` of P,
+/// `centred` the maps less the mean: one vector of D, or three of D for
+/// per-channel sets). `recon` is scratch of D values.
+fn fit_error(rec: &Reconstruction, kappa: &[f32], centred: &[f32], recon: &mut [f32]) -> f32 {
+    let d = rec.mean.len();
+    let p = rec.components.len() / d;
+    let mut err = 0.0f32;
+    for (set, v) in kappa.chunks_exact(p).zip(centred.chunks_exact(d)) {
+        recon.fill(0.0);
+        for (&k, row) in set.iter().zip(rec.components.chunks_exact(d)) {
+            for (r, &b) in recon.iter_mut().zip(row) {
+                *r += k * b;
+            }
+        }
+        err += recon
+            .iter()
+            .zip(v)
+            .map(|(r, v)| (v - r) * (v - r))
+            .sum::<f32>();
+    }
+    err
 }
 
 /// The maps of pixels `p0 ..` of `band` in the aligned frame (rotated back
@@ -499,11 +600,14 @@ fn cluster_bases(
                 .as_ref()
                 .expect("the unaligned feature projector")
         });
-        let pick = |px: usize| {
-            feature_projectors[bins[px] as usize]
-                .as_ref()
-                .expect("feature projector for every used bin")
-        };
+        let pick = candidates(|px, list| {
+            list.push((
+                0,
+                feature_projectors[bins[px] as usize]
+                    .as_ref()
+                    .expect("feature projector for every used bin"),
+            ));
+        });
         features[y0 * w * fl..(y0 * w + npx) * fl]
             .par_chunks_mut(CHUNK * fl)
             .enumerate()
@@ -522,6 +626,8 @@ fn cluster_bases(
                         out,
                         mt,
                         maps,
+                        None,
+                        None,
                     );
                     progress.advance((out.len() / fl) as u64);
                 },
@@ -860,6 +966,12 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
         Vec::new()
     };
 
+    // Each pixel's slot as pass 2 chooses it among its neighbours' angles.
+    let mut chosen_slot: Vec<u32> = if aligned {
+        zeroed(w * h, "the chosen angles")?
+    } else {
+        vec![0; w * h]
+    };
     // Pass 2: coefficients, stored as they are made when the storage is
     // f32 or f16 (8-bit codes need every value's range first). Values past
     // the f16 range (very bright HDR data) are found as they are made; the
@@ -890,39 +1002,68 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
                 // One projector for all (unaligned, unclustered), else each
                 // pixel's own.
                 let uniform = (!aligned && clusters == 1).then(|| &projectors[0]);
-                let pick = |px: usize| -> &Projector {
+                let pick = candidates(|px, list| {
                     if pixel_slot.is_empty() {
-                        &projectors[0]
-                    } else {
-                        &projectors[pixel_slot[y0 * w + px] as usize]
+                        list.push((0, &projectors[0]));
+                        return;
                     }
+                    let g = y0 * w + px;
+                    let own = pixel_slot[g];
+                    list.push((own, &projectors[own as usize]));
+                    if aligned {
+                        // The angles of the 8 neighbours are candidates too: a
+                        // near-isotropic map's major axis is unstable, and an
+                        // angle that fits it worse than its neighbours' shows
+                        // as an isolated outlier pixel (speckle).
+                        let cluster = pairs[own as usize].0;
+                        let (x, y) = (g % w, g / w);
+                        for yy in y.saturating_sub(1)..(y + 2).min(h) {
+                            for xx in x.saturating_sub(1)..(x + 2).min(w) {
+                                let key = (cluster, pixel_bins[yy * w + xx]);
+                                if let Ok(slot) = pairs.binary_search(&key) {
+                                    let slot = slot as u32;
+                                    if list.iter().all(|&(s, _)| s != slot) {
+                                        list.push((slot, &projectors[slot as usize]));
+                                    }
+                                }
+                            }
+                        }
+                    }
+                });
+                let project = |ci: usize,
+                               out: &mut [f32],
+                               chosen: &mut [u32],
+                               mt: &mut Vec<f32>,
+                               maps: &mut Vec<f32>,
+                               nn: &mut nonnegative::Scratch| {
+                    project_pixels(
+                        &sampling,
+                        band,
+                        color,
+                        p,
+                        uniform,
+                        &pick,
+                        kernel,
+                        ci * CHUNK,
+                        out,
+                        mt,
+                        maps,
+                        opts.nonnegative.then_some(nn),
+                        aligned.then_some(chosen),
+                    );
+                    progress.advance((out.len() / (sets * p)) as u64);
                 };
-                let project =
-                    |ci: usize, out: &mut [f32], mt: &mut Vec<f32>, maps: &mut Vec<f32>| {
-                        project_pixels(
-                            &sampling,
-                            band,
-                            color,
-                            p,
-                            uniform,
-                            &pick,
-                            kernel,
-                            ci * CHUNK,
-                            out,
-                            mt,
-                            maps,
-                        );
-                        progress.advance((out.len() / (sets * p)) as u64);
-                    };
+                let chosen = &mut chosen_slot[y0 * w..y0 * w + npx];
                 if attempt == 0 && quantization == Quantization::F16 {
                     coefficients_f16[range]
                         .par_chunks_mut(CHUNK * sets * p)
+                        .zip(chosen.par_chunks_mut(CHUNK))
                         .enumerate()
                         .for_each_init(
-                            || (Vec::new(), Vec::new(), Vec::new()),
-                            |(mt, maps, tmp), (ci, chunk)| {
+                            || (Vec::new(), Vec::new(), Vec::new(), Default::default()),
+                            |(mt, maps, tmp, nn), (ci, (chunk, chosen))| {
                                 tmp.resize(chunk.len(), 0.0f32);
-                                project(ci, tmp, mt, maps);
+                                project(ci, tmp, chosen, mt, maps, nn);
                                 let big = tmp.iter().fold(0.0f32, |m, v| m.max(v.abs()));
                                 if big.is_nan() || big > F16_LARGEST {
                                     overflow.store(true, std::sync::atomic::Ordering::Relaxed);
@@ -938,10 +1079,13 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
                 } else {
                     coefficients_f32[range]
                         .par_chunks_mut(CHUNK * sets * p)
+                        .zip(chosen.par_chunks_mut(CHUNK))
                         .enumerate()
                         .for_each_init(
-                            || (Vec::new(), Vec::new()),
-                            |(mt, maps), (ci, chunk)| project(ci, chunk, mt, maps),
+                            || (Vec::new(), Vec::new(), Default::default()),
+                            |(mt, maps, nn), (ci, (chunk, chosen))| {
+                                project(ci, chunk, chosen, mt, maps, nn)
+                            },
                         );
                 }
                 Ok(())
@@ -1006,7 +1150,11 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
             .collect()
     };
 
-    let angle_bins = if aligned { pixel_bins } else { Vec::new() };
+    let angle_bins = if aligned {
+        chosen_slot.iter().map(|&s| pairs[s as usize].1).collect()
+    } else {
+        Vec::new()
+    };
     Ok(Model {
         info: ModelInfo {
             width: w,

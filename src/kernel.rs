@@ -408,8 +408,14 @@ impl Layout {
 
     /// Renders frames `frames` into `outs` (one buffer each, pixels × 3), in
     /// one pass over the coefficients: each work unit's blocks are read once
-    /// and, while in cache, summed for every frame.
-    pub fn render(&self, kernel: Kernel, frames: &[Frame<'_>], outs: &mut [&mut [f32]]) {
+    /// and, while in cache, summed for every frame. Negative sums are
+    /// written as 0 and counted, per frame (see [`Clamped`]).
+    pub fn render(
+        &self,
+        kernel: Kernel,
+        frames: &[Frame<'_>],
+        outs: &mut [&mut [f32]],
+    ) -> Vec<Clamped> {
         assert_eq!(frames.len(), outs.len(), "one output per frame");
         for (f, o) in frames.iter().zip(outs.iter()) {
             assert_eq!(o.len(), self.pixels * 3, "output buffer size");
@@ -417,6 +423,7 @@ impl Layout {
         }
         let ptrs: Vec<OutPtr> = outs.iter_mut().map(|o| OutPtr(o.as_mut_ptr())).collect();
         let kernel = kernel.resolve();
+        let counts: Vec<ClampCounter> = frames.iter().map(|_| ClampCounter::default()).collect();
         self.tiles.par_iter().with_max_len(1).for_each_init(
             || vec![0.0f32; UNIT_BLOCKS * 3 * LANES],
             |res, &(u0, u1)| {
@@ -424,14 +431,16 @@ impl Layout {
                     let g = &self.groups[u.group as usize];
                     let first = g.first_block as usize + u.block0 as usize;
                     let nb = u.blocks as usize;
-                    for (f, out) in frames.iter().zip(&ptrs) {
+                    for ((f, out), count) in frames.iter().zip(&ptrs).zip(&counts) {
                         self.blocks(kernel, first, nb, f, g.slot as usize, res);
+                        clamp_blocks(g, u, res, count);
                         // SAFETY: see `scatter`.
                         unsafe { self.scatter(kernel, g, u, res, *out) };
                     }
                 }
             },
         );
+        counts.iter().map(ClampCounter::get).collect()
     }
 
     /// Sums `nb` blocks from `first` into `res` ([block][channel][lane])
@@ -528,6 +537,80 @@ impl Layout {
             }
         }
         let _ = kernel;
+    }
+}
+
+/// Pixels of a relit frame whose sum came out negative and was written as
+/// 0: light reflected towards the camera is never negative, and the
+/// uncompressed relight of non-negative data under non-negative light has
+/// none; a truncated basis rings below zero where a pixel's reflection map
+/// is 0 (cast shadows, beside highlights). See [`crate::nonnegative`] for
+/// the fit that avoids it at the source, at a cost in fidelity.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Clamped {
+    /// Pixels with at least one negative channel.
+    pub pixels: usize,
+    /// The most negative value (0 when none).
+    pub min: f32,
+}
+
+impl Clamped {
+    /// The counts of two frames (or parts of one) together.
+    pub fn merge(self, other: Clamped) -> Clamped {
+        Clamped {
+            pixels: self.pixels + other.pixels,
+            min: self.min.min(other.min),
+        }
+    }
+}
+
+/// [`Clamped`] gathered from the threads.
+#[derive(Debug, Default)]
+struct ClampCounter {
+    pixels: std::sync::atomic::AtomicUsize,
+    /// Bits of the most negative value seen: for negative f32 the bit
+    /// patterns grow with the magnitude, so `fetch_max` keeps the least.
+    min_bits: std::sync::atomic::AtomicU32,
+}
+
+impl ClampCounter {
+    fn get(&self) -> Clamped {
+        let bits = self.min_bits.load(std::sync::atomic::Ordering::Relaxed);
+        Clamped {
+            pixels: self.pixels.load(std::sync::atomic::Ordering::Relaxed),
+            min: if bits == 0 { 0.0 } else { f32::from_bits(bits) },
+        }
+    }
+}
+
+/// Clamps a unit's block results ([block][channel][lane]) at 0, counting
+/// the pixels (lanes that hold one) with a negative channel.
+#[inline]
+fn clamp_blocks(g: &Group, u: &Unit, res: &mut [f32], count: &ClampCounter) {
+    let nb = u.blocks as usize;
+    let (mut pixels, mut least) = (0usize, 0.0f32);
+    for (bi, r) in res[..nb * 3 * LANES]
+        .chunks_exact_mut(3 * LANES)
+        .enumerate()
+    {
+        if r.iter().all(|&v| v >= 0.0) {
+            continue;
+        }
+        let j0 = (u.block0 as usize + bi) * LANES;
+        let lanes = LANES.min(g.pixels as usize - j0);
+        for lane in 0..lanes {
+            let m = r[lane].min(r[LANES + lane]).min(r[2 * LANES + lane]);
+            if m < 0.0 {
+                pixels += 1;
+                least = least.min(m);
+            }
+        }
+        r.iter_mut().for_each(|v| *v = v.max(0.0));
+    }
+    if pixels > 0 {
+        use std::sync::atomic::Ordering::Relaxed;
+        count.pixels.fetch_add(pixels, Relaxed);
+        count.min_bits.fetch_max(least.to_bits(), Relaxed);
     }
 }
 

@@ -38,6 +38,7 @@ pub mod light;
 pub mod lp;
 pub mod metrics;
 pub mod model;
+pub mod nonnegative;
 pub mod progress;
 pub mod relight;
 pub mod render;

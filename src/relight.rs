@@ -20,6 +20,7 @@ use crate::align::{AngleBins, RotationTable};
 use crate::dataset::Dataset;
 use crate::field::CellSampling;
 use crate::imageio::RgbImage;
+pub use crate::kernel::Clamped;
 use crate::kernel::{self, Frame, Kernel, Layout};
 use crate::light::LightMap;
 use crate::model::{Coefficients, Model};
@@ -481,14 +482,15 @@ impl Relighter {
     /// Blocks of pixels run in parallel; f16 and 8-bit coefficients are
     /// widened in registers (F16C / AVX2 where the CPU has them); nothing
     /// is allocated but one small per-thread buffer.
-    pub fn render_into(&self, e: &EigenNumbers, out: &mut [f32]) {
-        self.render_batch_into(std::slice::from_ref(e), &mut [out]);
+    /// Negative sums are written as 0 and counted in the result.
+    pub fn render_into(&self, e: &EigenNumbers, out: &mut [f32]) -> Clamped {
+        self.render_batch_into(std::slice::from_ref(e), &mut [out])[0]
     }
 
     /// The per-pixel sums of several frames in one pass over the
     /// coefficients: each run of blocks is read once and, while in cache,
     /// summed for every frame. `outs[i]` receives frame `es[i]`.
-    pub fn render_batch_into(&self, es: &[EigenNumbers], outs: &mut [&mut [f32]]) {
+    pub fn render_batch_into(&self, es: &[EigenNumbers], outs: &mut [&mut [f32]]) -> Vec<Clamped> {
         assert_eq!(es.len(), outs.len(), "one output buffer per frame");
         for (e, o) in es.iter().zip(outs.iter()) {
             assert_eq!(o.len(), self.width * self.height * 3, "output buffer size");
@@ -498,7 +500,7 @@ impl Relighter {
             );
         }
         let frames: Vec<Frame<'_>> = es.iter().map(EigenNumbers::frame).collect();
-        self.layout.render(self.kernel, &frames, outs);
+        self.layout.render(self.kernel, &frames, outs)
     }
 
     /// Relights a sequence of light maps: eigen-numbers of up to
@@ -507,14 +509,14 @@ impl Relighter {
     /// sums `chunk` frames per pass over the coefficients (memory: `chunk`
     /// images; 0 picks [`Relighter::sequence_chunk`]). Every light map is
     /// checked before the first frame. `sink(i, pixels)` receives frame i in
-    /// order.
+    /// order. Returns the negative sums clamped to 0 over all frames.
     pub fn render_sequence<E: From<Error>>(
         &self,
         lights: &[LightMap],
         k: usize,
         chunk: usize,
         mut sink: impl FnMut(usize, &[f32]) -> std::result::Result<(), E>,
-    ) -> std::result::Result<(), E> {
+    ) -> std::result::Result<Clamped, E> {
         for l in lights {
             self.check(l, k)?;
         }
@@ -526,18 +528,21 @@ impl Relighter {
         let chunk = chunk.min(lights.len()).clamp(1, SEQUENCE_FRAMES);
         let len = self.width * self.height * 3;
         let mut bufs: Vec<Vec<f32>> = (0..chunk).map(|_| vec![0.0f32; len]).collect();
+        let mut clamped = Clamped::default();
         for (si, segment) in lights.chunks(SEQUENCE_FRAMES).enumerate() {
             let es = self.eigen_numbers_batch(segment, k)?;
             for (ci, part) in es.chunks(chunk).enumerate() {
                 let mut outs: Vec<&mut [f32]> =
                     bufs[..part.len()].iter_mut().map(|b| &mut b[..]).collect();
-                self.render_batch_into(part, &mut outs);
+                for c in self.render_batch_into(part, &mut outs) {
+                    clamped = clamped.merge(c);
+                }
                 for (j, b) in bufs[..part.len()].iter().enumerate() {
                     sink(si * SEQUENCE_FRAMES + ci * chunk + j, b)?;
                 }
             }
         }
-        Ok(())
+        Ok(clamped)
     }
 
     /// Frames per pass that [`Relighter::render_sequence`] uses by default:
@@ -552,12 +557,18 @@ impl Relighter {
         }
     }
 
-    /// Relights into a new image.
+    /// Relights into a new image (negative sums written as 0).
     pub fn render(&self, light: &LightMap, k: usize) -> Result<RgbImage> {
+        Ok(self.render_clamped(light, k)?.0)
+    }
+
+    /// Relights into a new image, with the count of negative sums that
+    /// were written as 0.
+    pub fn render_clamped(&self, light: &LightMap, k: usize) -> Result<(RgbImage, Clamped)> {
         let e = self.eigen_numbers(light, k)?;
         let mut img = RgbImage::new(self.width, self.height);
-        self.render_into(&e, &mut img.pixels);
-        Ok(img)
+        let clamped = self.render_into(&e, &mut img.pixels);
+        Ok((img, clamped))
     }
 }
 
@@ -796,6 +807,21 @@ mod tests {
 
     /// The relit image straight from the definition, in f64.
     fn reference(model: &Model, light: &LightMap, k: usize) -> Vec<f32> {
+        let mut out = reference_unclamped(model, light, k);
+        out.iter_mut().for_each(|v| *v = v.max(0.0));
+        out
+    }
+
+    /// The pixels with a negative channel in an unclamped relight, and the least value.
+    fn negatives(raw: &[f32]) -> (usize, f32) {
+        let pixels = raw
+            .chunks_exact(3)
+            .filter(|p| p.iter().any(|&v| v < 0.0))
+            .count();
+        (pixels, raw.iter().fold(0.0f32, |m, &v| m.min(v)))
+    }
+
+    fn reference_unclamped(model: &Model, light: &LightMap, k: usize) -> Vec<f32> {
         let grid = model.grid().unwrap();
         let n = grid.len();
         let p = model.info.components;
@@ -910,6 +936,7 @@ mod tests {
 
     #[test]
     fn simd_and_scalar_kernels_agree_with_the_definition() {
+        let mut counted = 0;
         for (name, m) in models() {
             let n = m.covered.len();
             let map = light(n, 0.3);
@@ -922,7 +949,17 @@ mod tests {
                 let want = reference(&m, &map, k);
                 let scalar = r.clone().with_kernel(Kernel::Scalar);
                 assert_eq!(scalar.kernel(), Kernel::Scalar);
-                let s = scalar.render(&map, k).unwrap();
+                let (s, clamped) = scalar.render_clamped(&map, k).unwrap();
+                // Negative sums are written as 0 and counted: the count is
+                // the definition's where no value sits at rounding distance
+                // from 0.
+                let raw = reference_unclamped(&m, &map, k);
+                let (neg, least) = negatives(&raw);
+                if raw.iter().all(|v| v.abs() > 1e-3) {
+                    counted += usize::from(neg > 0);
+                    assert_eq!(clamped.pixels, neg, "{name} k={k} negative pixels");
+                    assert!((clamped.min - least).abs() <= 1e-3 * least.abs().max(1.0));
+                }
                 let extra = u8_allowance(&m, &r.eigen_numbers(&map, k).unwrap());
                 assert_within(&s.pixels, &want, extra, &format!("{name} scalar k={k}"));
                 if Kernel::Avx2.available() {
@@ -948,6 +985,7 @@ mod tests {
                 }
             }
         }
+        assert!(counted > 0, "no model relit a negative pixel");
     }
 
     /// A per-channel model as the joint colour model it equals: component

@@ -242,3 +242,105 @@ fn clustered_models_do_not_depend_on_the_thread_count() {
         assert!(e.contains("--clusters"), "{e}");
     }
 }
+
+#[test]
+fn the_nonnegative_fit_leaves_no_negative_light_in_the_maps() {
+    let (_dir, ds) = spheres_dataset(40, 30);
+    let least_over_peak = |model: &Model| -> f32 {
+        let (_, back) = maps_and_reconstruction(&ds, model);
+        let n = model.covered.len();
+        // Per pixel (3N values each), its least value over its peak.
+        back.chunks_exact(3 * n)
+            .map(|px| {
+                let peak = px.iter().fold(1e-9f32, |m, &v| m.max(v));
+                px.iter().fold(0.0f32, |m, &v| m.min(v)) / peak
+            })
+            .fold(0.0f32, f32::min)
+    };
+    for color in [ColorBasis::PerChannel, ColorBasis::Joint] {
+        for alignment in [Alignment::None, Alignment::MajorAxis] {
+            let opts = |nonnegative| CompressOptions {
+                components: 6,
+                color,
+                alignment,
+                quantization: Quantization::F32,
+                clusters: 2,
+                nonnegative,
+                ..Default::default()
+            };
+            let plain = compress(&ds, &opts(false), &Silent).unwrap();
+            let fitted = compress(&ds, &opts(true), &Silent).unwrap();
+            let (before, after) = (least_over_peak(&plain), least_over_peak(&fitted));
+            eprintln!("{color:?} {alignment:?}: least/peak {before:.4} → {after:.4}");
+            assert!(
+                before < -0.05,
+                "{color:?} {alignment:?}: the plain fit rings ({before})"
+            );
+            // A few pixels may stop at the iteration limit a little below.
+            assert!(
+                after > 0.1 * before,
+                "{color:?} {alignment:?}: {before} → {after}"
+            );
+            let (truth, back) = maps_and_reconstruction(&ds, &fitted);
+            let (_, back_plain) = maps_and_reconstruction(&ds, &plain);
+            // The constraint costs fidelity, but it stays the same map.
+            assert!(psnr_paper(&truth, &back) > psnr_paper(&truth, &back_plain) - 6.0);
+        }
+    }
+}
+
+#[test]
+fn aligned_pixels_take_the_angle_that_fits_them_best() {
+    // Each pixel's angle is its major axis or one of its 8 neighbours',
+    // whichever fits its own maps best: the fit can only improve on the
+    // major axis alone, which the pixel's own candidate list starts with.
+    let (_dir, ds) = spheres_dataset(40, 30);
+    let opts = CompressOptions {
+        components: 5,
+        alignment: Alignment::MajorAxis,
+        quantization: Quantization::F32,
+        ..Default::default()
+    };
+    let model = compress(&ds, &opts, &Silent).unwrap();
+    let grid = model.grid().unwrap();
+    let sampling = CellSampling::new(&grid, &ds.directions(), model.info.interpolation).unwrap();
+    let band = ds.read_band(0, ds.height, 1, &Silent).unwrap();
+    let n = grid.len();
+    let mut maps = vec![0.0f32; 3 * n];
+    let mut scratch = vec![0.0f32; n];
+    let bins = AngleBins(model.info.angle_bins);
+    let mut differs = 0;
+    for px in 0..ds.width * ds.height {
+        pixel_maps(&sampling, &band, px, &mut maps);
+        for (i, s) in scratch.iter_mut().enumerate() {
+            *s = maps[i] + maps[n + i] + maps[2 * n + i];
+        }
+        let own = bins.bin(eigenlight::align::major_axis_angle(
+            &grid,
+            &scratch,
+            opts.threshold,
+        ));
+        let (x, y) = (px % ds.width, px / ds.width);
+        let stored = model.angle_bins[px] as usize;
+        differs += usize::from(stored != own);
+        // The stored angle is the pixel's own or a neighbour's major axis.
+        let mut found = stored == own;
+        for yy in y.saturating_sub(1)..(y + 2).min(ds.height) {
+            for xx in x.saturating_sub(1)..(x + 2).min(ds.width) {
+                pixel_maps(&sampling, &band, yy * ds.width + xx, &mut maps);
+                for (i, s) in scratch.iter_mut().enumerate() {
+                    *s = maps[i] + maps[n + i] + maps[2 * n + i];
+                }
+                let b = bins.bin(eigenlight::align::major_axis_angle(
+                    &grid,
+                    &scratch,
+                    opts.threshold,
+                ));
+                found |= b == stored;
+            }
+        }
+        assert!(found, "pixel {px}: bin {stored} is no candidate's");
+    }
+    // Some pixels (near-isotropic maps) are better off with a neighbour's.
+    assert!(differs > 0, "every pixel kept its own angle");
+}

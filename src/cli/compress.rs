@@ -54,6 +54,14 @@ pub struct Args {
     /// cluster id counts in the budget. Cross-validation keeps this K.
     #[arg(long, value_parser = clap::value_parser!(u16).range(1..=256))]
     pub clusters: Option<u16>,
+    /// Refit each pixel's coefficients so that its reflection maps, and so
+    /// every relight under non-negative light, hold no negative light (the
+    /// plain least-squares maps ring below zero where the data are 0:
+    /// shadows, beside highlights). Measured on `spheres`, it costs 4 dB
+    /// (eq. 17) and raises ꟻLIP, so by default `relight` clamps and counts
+    /// the negative pixels instead.
+    #[arg(long)]
+    pub nonnegative: bool,
     /// Coefficient storage: f32, f16 or u8 (8-bit with per-component scale
     /// and offset). Default: chosen between u8 and f16 (f16 with --choose off).
     #[arg(long)]
@@ -159,6 +167,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         interpolation_space: interpolation_space.unwrap_or_default(),
         memory_budget: args.memory.max(1) << 20,
         clusters: 1,
+        nonnegative: args.nonnegative,
     };
     if args.angle_bins == 0 {
         bail!("--angle-bins must be at least 1");

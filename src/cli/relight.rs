@@ -13,7 +13,7 @@ use eigenlight::light::{EnvFormat, LightMap, ProbeStats};
 use eigenlight::metrics;
 use eigenlight::model::Model;
 use eigenlight::progress::Silent;
-use eigenlight::relight::{Relighter, uncompressed};
+use eigenlight::relight::{Clamped, Relighter, uncompressed};
 use eigenlight::sky::{self, Sky, SkyParams};
 use serde_json::json;
 use std::path::{Path, PathBuf};
@@ -510,12 +510,13 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
     };
     let mut t_maps = 0.0;
     let mut split = None;
+    let mut clamped = Clamped::default();
     if args.frames == 1 {
         let t0 = Instant::now();
         let e = relighter.eigen_numbers(&first[0], k)?;
         let t1 = Instant::now();
         let mut px = vec![0.0f32; model.info.width * model.info.height * 3];
-        relighter.render_into(&e, &mut px);
+        clamped = relighter.render_into(&e, &mut px);
         split = Some(((t1 - t0).as_secs_f64(), t1.elapsed().as_secs_f64()));
         write_frame(0, &px, &first[0])?;
     } else {
@@ -524,11 +525,12 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         let written = std::cell::Cell::new(0usize);
         let result = (|| -> Result<()> {
             loop {
-                relighter.render_sequence(&maps, k, 0, |j, px| {
+                let c = relighter.render_sequence(&maps, k, 0, |j, px| {
                     write_frame(i0 + j, px, &maps[j])?;
                     written.set(i0 + j + 1);
                     Ok::<(), anyhow::Error>(())
                 })?;
+                clamped = clamped.merge(c);
                 i0 += maps.len();
                 if i0 == args.frames {
                     return Ok(());
@@ -550,6 +552,22 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         })?;
     }
     note_clamped(&stats, quiet || args.json);
+    if clamped.pixels > 0 && !(quiet || args.json) {
+        let total = model.info.width * model.info.height * args.frames;
+        eprintln!(
+            "note: {} pixels ({:.2} % of {}) relit below 0 (down to {:.4}) were written as 0: \
+             the model's reflection maps ring below zero where the data are dark \
+             (`compress --nonnegative` fits maps without it, at a cost in fidelity)",
+            clamped.pixels,
+            100.0 * clamped.pixels as f64 / total as f64,
+            if args.frames == 1 {
+                "the image"
+            } else {
+                "the frames"
+            },
+            clamped.min
+        );
+    }
     let t_other = t_other + t_maps;
     let relight_seconds = t_start.elapsed().as_secs_f64() - t_other;
     eigenlight::progress::Progress::end(&bars);
@@ -565,6 +583,8 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         "seconds_other": t_other,
         "exposure_ev": o.exposure_ev,
         "negative_texels_clamped": stats.negative_clamped,
+        "negative_pixels_clamped": clamped.pixels,
+        "negative_min": clamped.min,
         "frames": frames,
     });
     if let Some((chi, sum)) = split {
