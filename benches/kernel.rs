@@ -62,7 +62,9 @@ fn bench(c: &mut Criterion) {
                             let s = read_once(black_box(&bytes)) as f32;
                             buf.par_chunks_mut(1 << 14).for_each(|c| c.fill(s));
                         },
-                        &mut |o: &mut [f32]| r.render_into(black_box(&e0), o),
+                        &mut |o: &mut [f32]| {
+                            r.render_into(black_box(&e0), o);
+                        },
                         w * h * 3,
                     );
                     if let Some(f) = &mut meta {

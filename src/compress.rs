@@ -379,7 +379,7 @@ fn project_pixels<'a>(
     color: ColorBasis,
     p: usize,
     uniform: Option<&Projector>,
-    pick: &(dyn Fn(usize, &mut Vec<(u32, &'a Projector)>) + Sync),
+    pick: &(dyn Fn(usize, &mut Candidates<'a>) + Sync),
     kernel: crate::kernel::Kernel,
     p0: usize,
     out: &mut [f32],
@@ -406,7 +406,7 @@ fn project_pixels<'a>(
     maps.resize(3 * n, 0.0);
     chunk_maps(sampling, band, p0, cnt, mt);
     let mut raw = vec![0.0f32; 3 * n];
-    let mut candidates: Vec<(u32, &Projector)> = Vec::new();
+    let mut candidates: Candidates = Vec::new();
     let mut trial = vec![0.0f32; sets * p];
     let mut recon = vec![0.0f32; dim];
     for (j, px_out) in out.chunks_exact_mut(sets * p).enumerate() {
@@ -457,9 +457,12 @@ fn project_pixels<'a>(
     }
 }
 
+/// A pixel's candidate projectors with their slots, its own first.
+type Candidates<'a> = Vec<(u32, &'a Projector)>;
+
 /// Gives a candidate list closure of [`project_pixels`] its projectors'
 /// lifetime (a closure's own annotations cannot name one).
-fn candidates<'a, F: Fn(usize, &mut Vec<(u32, &'a Projector)>) + Sync>(f: F) -> F {
+fn candidates<'a, F: Fn(usize, &mut Candidates<'a>) + Sync>(f: F) -> F {
     f
 }
 

@@ -2760,9 +2760,12 @@ fn demo_runs_the_pipeline_and_reports_flip() {
     );
     r.succeeds();
     let v = r.json();
+    assert_eq!(v["scene"], "spheres", "{v}");
     let rows = v["table"].as_array().unwrap();
-    // P = 1 and 5 of the paper's method and the default, under 4 lightings.
-    assert_eq!(rows.len(), 3 * 4, "{v}");
+    // P = 1 and 5 of the paper's method, plain PCA and the default, under
+    // 4 lightings.
+    assert_eq!(rows.len(), 4 * 4, "{v}");
+    assert!(rows.iter().any(|r| r["case"] == "plain"), "{v}");
     for row in rows {
         let flip = row["flip"].as_f64().unwrap();
         assert!((0.0..1.0).contains(&flip), "{row}");
@@ -2779,5 +2782,82 @@ fn demo_runs_the_pipeline_and_reports_flip() {
         assert!(t.path().join(p.as_str().unwrap()).is_file(), "{p}");
     }
     assert!(t.path().join("d/light_default_error.png").is_file());
+    assert!(t.path().join("d/light_plain_error.png").is_file());
     assert!(t.path().join("d/model.safetensors").is_file());
+}
+
+#[test]
+fn demo_runs_on_the_second_scene_and_refuses_an_unknown_one() {
+    let t = tempfile::tempdir().unwrap();
+    let args = [
+        "demo", "-o", "d", "--size", "24x18", "-p", "2", "--scene", "tabletop", "--json",
+    ];
+    let v = run(t.path(), &args).succeeds().json();
+    assert_eq!(v["scene"], "tabletop", "{v}");
+    // P = 1 and 2 of the paper's method, plain PCA and the default.
+    assert_eq!(v["table"].as_array().unwrap().len(), 4 * 4, "{v}");
+    run(t.path(), &["demo", "-o", "e", "--scene", "moon"]).fails_with(&["moon", "tabletop"]);
+    assert!(
+        !t.path().join("e").exists(),
+        "a refused demo wrote its folder"
+    );
+}
+
+#[test]
+fn negative_light_is_clamped_and_counted_and_the_nonnegative_fit_avoids_it() {
+    let t = tempfile::tempdir().unwrap();
+    render(t.path(), "S", "48x36", "grid:21", "exr");
+    let relight = |model: &str| -> serde_json::Value {
+        let args = [
+            "relight",
+            model,
+            "--light",
+            "0.5,-0.45,0.74",
+            "-o",
+            "o.exr",
+            "--json",
+        ];
+        let v = run(t.path(), &args).succeeds().json();
+        let img = eigenlight::imageio::read_rgb(
+            &t.path().join("o.exr"),
+            eigenlight::imageio::Encoding::Linear,
+        )
+        .unwrap();
+        assert!(
+            img.pixels.iter().all(|&x| x >= 0.0),
+            "negative light written"
+        );
+        v
+    };
+    // A few plain components ring below zero in the shadows.
+    let fit = [
+        "compress", "S", "-p", "3", "--choose", "off", "--align", "none", "-q",
+    ];
+    run(t.path(), &[&fit[..], &["-o", "plain.safetensors"]].concat()).succeeds();
+    let plain = relight("plain.safetensors");
+    let before = plain["negative_pixels_clamped"].as_u64().unwrap();
+    assert!(before > 0, "{plain}");
+    assert!(plain["negative_min"].as_f64().unwrap() < 0.0, "{plain}");
+    // Without --json the count is a note.
+    let r = run(
+        t.path(),
+        &[
+            "relight",
+            "plain.safetensors",
+            "--light",
+            "0.5,-0.45,0.74",
+            "-o",
+            "o.png",
+        ],
+    );
+    r.succeeds();
+    assert!(r.stderr.contains("were written as 0"), "{}", r.dump());
+    run(
+        t.path(),
+        &[&fit[..], &["-o", "nn.safetensors", "--nonnegative"]].concat(),
+    )
+    .succeeds();
+    let nn = relight("nn.safetensors");
+    let after = nn["negative_pixels_clamped"].as_u64().unwrap();
+    assert!(after * 10 <= before, "{before} → {after}");
 }

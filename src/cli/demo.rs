@@ -1,4 +1,4 @@
-//! `eigenlight demo`: the whole pipeline on the built-in scene, no input.
+//! `eigenlight demo`: the whole pipeline on a built-in scene, no input.
 
 use super::progress::Bars;
 use anyhow::{Context, Result};
@@ -23,6 +23,13 @@ pub struct Args {
     /// Folder for everything the demo writes.
     #[arg(short, long, default_value = "eigenlight-demo")]
     pub output: PathBuf,
+    /// The built-in scene: `spheres` (the paper's kind of scene: glossy,
+    /// mirror and diffuse spheres on a checkered plane, seen in
+    /// perspective) or `tabletop` (objects on a table seen from above, hard
+    /// cast shadows, a sharp highlight, metal and a printed card); both lit
+    /// from the 349 cells of the grid, in floats.
+    #[arg(long, default_value = "spheres")]
+    pub scene: String,
     /// Image size of the built-in scene.
     #[arg(long, default_value = "320x240", value_parser = super::parse_size)]
     pub size: (usize, usize),
@@ -50,6 +57,11 @@ fn frames_per_second(r: &Relighter, map: &LightMap, k: usize, out: &mut RgbImage
 }
 
 pub fn run(args: Args, quiet: bool) -> Result<()> {
+    let scene = match args.scene.as_str() {
+        "spheres" => SceneKind::Spheres,
+        "tabletop" => SceneKind::Tabletop,
+        other => anyhow::bail!("unknown --scene {other:?}: use spheres or tabletop"),
+    };
     let t_all = Instant::now();
     let dir = &args.output;
     let olat = dir.join("olat");
@@ -61,13 +73,13 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
     let lights: Vec<[f64; 3]> = grid.cells().iter().map(|c| c.direction).collect();
     if !quiet {
         eprintln!(
-            "1/3 rendering the spheres scene under {} lights at {w}×{h} …",
+            "1/3 rendering the {} scene under {} lights at {w}×{h} …",
+            scene.name(),
             lights.len()
         );
     }
     let t = Instant::now();
-    let lp =
-        super::render_olat::render_dataset(SceneKind::Spheres, w, h, &lights, &olat, "exr", &bars)?;
+    let lp = super::render_olat::render_dataset(scene, w, h, &lights, &olat, "exr", &bars)?;
     let render_s = t.elapsed().as_secs_f64();
 
     let ds = Dataset::open(&lp, OpenOptions::default())?;
@@ -98,6 +110,21 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
             args.budget
         );
     }
+    // Plain PCA (per-channel, unaligned, one basis) in the same bytes.
+    let plain = CompressOptions {
+        components: (args.budget / 3).max(1),
+        alignment: eigenlight::model::Alignment::None,
+        quantization: eigenlight::model::Quantization::U8,
+        ..Default::default()
+    };
+    if !quiet {
+        eprintln!(
+            "2/3 compressing with plain PCA to P = {} (8-bit, {} B/px) …",
+            plain.components,
+            3 * plain.components
+        );
+    }
+    cases.push(("plain", compress(&ds, &plain, &bars)?));
     let model =
         eigenlight::choose::default_model(&ds, &CompressOptions::default(), args.budget, &bars)?;
     cases.push(("default", model.clone()));
@@ -152,9 +179,9 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
                 "bytes_per_pixel": m.bytes_per_pixel(), "fps": fps,
                 "psnr_eq17_db": psnr, "flip": flip,
             }));
-            // Pictures of the default model and of the paper's at its largest P.
+            // Pictures of the default model, plain PCA and the paper's at its largest P.
             let largest = *case == "paper" && k == *ks.last().expect("at least one P");
-            if *case == "default" || largest {
+            if *case != "paper" || largest {
                 let out = dir.join(format!("{name}_{case}.png"));
                 imageio::write_rgb(&out, &img, &write)?;
                 let heat = dir.join(format!("{name}_{case}_error.png"));
@@ -173,6 +200,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
     }
     let summary = json!({
         "folder": dir,
+        "scene": scene.name(),
         "size": [w, h],
         "lights": ds.len(),
         "model": model_path,
@@ -192,8 +220,10 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         return super::print_json(&summary);
     }
     println!(
-        "\nRelighting {w}×{h}, {} lights, {} threads. `paper`: the paper's method (major-axis aligned, \
-         per-channel, f16); `default`: what `compress` makes within {} B/px ({}, {} clusters, {}, {}).",
+        "\nRelighting {} at {w}×{h}, {} lights, {} threads. `paper`: the paper's method (major-axis aligned, \
+         per-channel, f16); `plain`: plain PCA (unaligned, per-channel, 8-bit); `default`: what \
+         `compress` makes within {} B/px ({}, {} clusters, {}, {}).",
+        scene.name(),
         ds.len(),
         rayon::current_num_threads(),
         args.budget,
