@@ -331,7 +331,10 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
             for (ei, (e, reference)) in envs.iter().zip(refs).enumerate() {
                 let (fps, img) = eval::time_relight(&relighter, &e.map, k)?;
                 let s = eval::score(reference, &img);
-                if p == max_p && (ei == 0 || matches!(v, Variant::Pca { aligned: true, .. })) {
+                // Pictures under the first lighting and every distant light
+                // (where speckle and ghost shadows show) for every variant.
+                let pictured = ei == 0 || e.name.starts_with("light");
+                if p == max_p && (pictured || matches!(v, Variant::Pca { aligned: true, .. })) {
                     write_png(
                         &pics.join(format!("{}_{}.png", e.name, v.name())),
                         &img,
@@ -603,10 +606,14 @@ fn markdown(
     if holdout {
         let _ = writeln!(s, "![Leave-lights-out PSNR]({dir}/holdout_psnr.svg)\n");
     }
-    if let Some(e0) = envs.first() {
+    let pictured = envs
+        .iter()
+        .enumerate()
+        .filter(|(i, e)| *i == 0 || e.name.starts_with("light"));
+    for (_, e0) in pictured {
         let _ = writeln!(
             s,
-            "Under `{}` (left to right: uncompressed reference, relit, error ×10 of the 99th-percentile luminance):\n",
+            "Under `{}` (left to right: uncompressed reference, relit, ꟻLIP error map):\n",
             e0.name
         );
         for v in variants {
