@@ -8,9 +8,9 @@
 mod common;
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
-use eigenlight::light::LightMap;
-use eigenlight::model::Quantization;
-use eigenlight::relight::Relighter;
+use eigenlight::precompute::model::Quantization;
+use eigenlight::synthesis::light::LightMap;
+use eigenlight::synthesis::relight::Relighter;
 use std::hint::black_box;
 use std::time::Duration;
 

@@ -15,9 +15,9 @@
 mod common;
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
-use eigenlight::kernel::{Kernel, read_once};
-use eigenlight::model::Quantization;
-use eigenlight::relight::Relighter;
+use eigenlight::precompute::model::Quantization;
+use eigenlight::synthesis::kernel::{Kernel, read_once};
+use eigenlight::synthesis::relight::Relighter;
 use rayon::prelude::*;
 use std::hint::black_box;
 use std::io::Write;

@@ -2461,13 +2461,13 @@ fn dome_protocol_png_tif_and_jpeg_quality() {
     let png = image::open(t.path().join("png/olat_001.png"))
         .unwrap()
         .to_rgb8();
-    let linear = eigenlight::imageio::read_rgb(
+    let linear = eigenlight::input::imageio::read_rgb(
         &t.path().join("exr/olat_001.exr"),
-        eigenlight::imageio::Encoding::Linear,
+        eigenlight::input::imageio::Encoding::Linear,
     )
     .unwrap();
     for (&code, &v) in png.as_raw().iter().zip(&linear.pixels) {
-        let want = eigenlight::imageio::display_value(v, &Default::default()) * 255.0;
+        let want = eigenlight::input::imageio::display_value(v, &Default::default()) * 255.0;
         assert!(
             (code as f32 - want).abs() <= 0.5 + 1e-3,
             "{code} vs {want} ({v})"
@@ -2818,9 +2818,9 @@ fn negative_light_is_clamped_and_counted_and_the_nonnegative_fit_avoids_it() {
             "--json",
         ];
         let v = run(t.path(), &args).succeeds().json();
-        let img = eigenlight::imageio::read_rgb(
+        let img = eigenlight::input::imageio::read_rgb(
             &t.path().join("o.exr"),
-            eigenlight::imageio::Encoding::Linear,
+            eigenlight::input::imageio::Encoding::Linear,
         )
         .unwrap();
         assert!(

@@ -2,14 +2,14 @@
 
 mod common;
 
-use eigenlight::align::{AngleBins, RotationTable};
-use eigenlight::compress::{CompressOptions, compress, pixel_maps, reconstruct_maps};
-use eigenlight::dataset::{Dataset, OpenOptions};
-use eigenlight::field::CellSampling;
-use eigenlight::metrics::psnr_paper;
-use eigenlight::model::{Alignment, ColorBasis, Model, Quantization};
+use eigenlight::eval::metrics::psnr_paper;
+use eigenlight::input::dataset::{Dataset, OpenOptions};
+use eigenlight::precompute::align::{AngleBins, RotationTable};
+use eigenlight::precompute::compress::{CompressOptions, compress, pixel_maps, reconstruct_maps};
+use eigenlight::precompute::interpolate::CellSampling;
+use eigenlight::precompute::model::{Alignment, ColorBasis, Model, Quantization};
 use eigenlight::progress::Silent;
-use eigenlight::render::SceneKind;
+use eigenlight::scene::SceneKind;
 
 /// All pixels' reflection maps straight from the data, and as the model gives them back.
 fn maps_and_reconstruction(ds: &Dataset, model: &Model) -> (Vec<f32>, Vec<f32>) {
@@ -315,7 +315,7 @@ fn aligned_pixels_take_the_angle_that_fits_them_best() {
         for (i, s) in scratch.iter_mut().enumerate() {
             *s = maps[i] + maps[n + i] + maps[2 * n + i];
         }
-        let own = bins.bin(eigenlight::align::major_axis_angle(
+        let own = bins.bin(eigenlight::precompute::align::major_axis_angle(
             &grid,
             &scratch,
             opts.threshold,
@@ -331,7 +331,7 @@ fn aligned_pixels_take_the_angle_that_fits_them_best() {
                 for (i, s) in scratch.iter_mut().enumerate() {
                     *s = maps[i] + maps[n + i] + maps[2 * n + i];
                 }
-                let b = bins.bin(eigenlight::align::major_axis_angle(
+                let b = bins.bin(eigenlight::precompute::align::major_axis_angle(
                     &grid,
                     &scratch,
                     opts.threshold,

@@ -2,11 +2,13 @@
 
 mod common;
 
-use eigenlight::grid::{HemisphereGrid, Projection};
-use eigenlight::imageio::{Encoding, RgbImage, WriteOptions, display_value, read_rgb, write_rgb};
-use eigenlight::light::{EnvFormat, latlong_of};
-use eigenlight::metrics::psnr_paper;
-use eigenlight::render::{Renderer, SceneKind};
+use eigenlight::eval::metrics::psnr_paper;
+use eigenlight::input::imageio::{
+    Encoding, RgbImage, WriteOptions, display_value, read_rgb, write_rgb,
+};
+use eigenlight::precompute::grid::{HemisphereGrid, Projection};
+use eigenlight::scene::{Renderer, SceneKind};
+use eigenlight::synthesis::light::{EnvFormat, latlong_of};
 use std::path::Path;
 use std::process::Command;
 
@@ -274,7 +276,7 @@ fn light_at_an_input_direction_gives_back_the_input_photograph() {
         write_rgb(&data.join(&name), &img, &WriteOptions::default()).unwrap();
         names.push(name);
     }
-    let lp = eigenlight::lp::format_lp(
+    let lp = eigenlight::input::lp::format_lp(
         names
             .iter()
             .map(String::as_str)

@@ -9,9 +9,9 @@
 
 mod common;
 
-use eigenlight::grid::{HemisphereGrid, Projection};
-use eigenlight::imageio::{Encoding, RgbImage, read_rgb};
-use eigenlight::render::SceneKind;
+use eigenlight::input::imageio::{Encoding, RgbImage, read_rgb};
+use eigenlight::precompute::grid::{HemisphereGrid, Projection};
+use eigenlight::scene::SceneKind;
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::TcpStream;
 use std::path::{Path, PathBuf};
@@ -543,7 +543,7 @@ fn compare_with_cli(model: &str, cases: &[(String, Vec<String>, f64)]) {
                     let page = screenshot(&url, dir, &name);
                     let args: Vec<&str> = args.iter().map(String::as_str).collect();
                     let want = cli_relight(model, &args, dir, &name);
-                    let psnr = eigenlight::metrics::psnr(&want.pixels, &page.pixels);
+                    let psnr = eigenlight::eval::metrics::psnr(&want.pixels, &page.pixels);
                     eprintln!("browser vs CLI, {model} ?{query}: PSNR {psnr:.2} dB");
                     if psnr < *floor {
                         let dom = dump_dom(&url);

@@ -6,11 +6,13 @@
 
 #![allow(dead_code)]
 
-use eigenlight::field::Interpolation;
-use eigenlight::grid::{HemisphereGrid, Projection};
-use eigenlight::imageio::Encoding;
-use eigenlight::light::{EnvFormat, LightMap, latlong_of};
-use eigenlight::model::{Alignment, BasisKind, Coefficients, Model, ModelInfo, Quantization};
+use eigenlight::input::imageio::Encoding;
+use eigenlight::precompute::grid::{HemisphereGrid, Projection};
+use eigenlight::precompute::interpolate::Interpolation;
+use eigenlight::precompute::model::{
+    Alignment, BasisKind, Coefficients, Model, ModelInfo, Quantization,
+};
+use eigenlight::synthesis::light::{EnvFormat, LightMap, latlong_of};
 use std::path::Path;
 
 /// Angle bins of aligned models.
@@ -69,7 +71,7 @@ pub fn model(w: usize, h: usize, p: usize, q: Quantization, aligned: bool) -> Mo
             q: 21,
             projection: Projection::Equidistant,
             components: p,
-            color: eigenlight::model::ColorBasis::PerChannel,
+            color: eigenlight::precompute::model::ColorBasis::PerChannel,
             alignment: if aligned {
                 Alignment::MajorAxis
             } else {
@@ -79,7 +81,7 @@ pub fn model(w: usize, h: usize, p: usize, q: Quantization, aligned: bool) -> Mo
             threshold: 0.5,
             centred: true,
             interpolation: Interpolation::Direct,
-            interpolation_space: eigenlight::field::InterpolationSpace::Linear,
+            interpolation_space: eigenlight::precompute::interpolate::InterpolationSpace::Linear,
             input_encoding: Encoding::Linear,
             lights: n,
             energy: vec![0.0; p],

@@ -2,11 +2,11 @@
 
 use super::progress::Bars;
 use anyhow::{Context, Result, bail};
-use eigenlight::choose;
-use eigenlight::compress::{self as comp, CompressOptions};
-use eigenlight::field::{Interpolation, InterpolationSpace};
-use eigenlight::grid::Projection;
-use eigenlight::model::{Alignment, ColorBasis, Quantization};
+use eigenlight::precompute::choose;
+use eigenlight::precompute::compress::{self as comp, CompressOptions};
+use eigenlight::precompute::grid::Projection;
+use eigenlight::precompute::interpolate::{Interpolation, InterpolationSpace};
+use eigenlight::precompute::model::{Alignment, ColorBasis, Quantization};
 use serde_json::json;
 use std::path::PathBuf;
 
@@ -38,10 +38,10 @@ pub struct Args {
     #[arg(long)]
     pub align: Option<String>,
     /// Alignment threshold: cells with R+G+B at least this fraction of the map's maximum.
-    #[arg(long, default_value_t = eigenlight::align::DEFAULT_THRESHOLD)]
+    #[arg(long, default_value_t = eigenlight::precompute::align::DEFAULT_THRESHOLD)]
     pub threshold: f32,
     /// Alignment angle bins over the full circle (360: 1° steps).
-    #[arg(long, default_value_t = eigenlight::align::DEFAULT_BINS)]
+    #[arg(long, default_value_t = eigenlight::precompute::align::DEFAULT_BINS)]
     pub angle_bins: usize,
     /// Do not subtract the mean map before PCA (the paper's plain PCA).
     #[arg(long)]

@@ -2,18 +2,18 @@
 
 use super::progress::Bars;
 use anyhow::{Context, Result};
-use eigenlight::color::auto_exposure_ev;
-use eigenlight::compress::{CompressOptions, compress};
-use eigenlight::dataset::{Dataset, OpenOptions};
-use eigenlight::field::CellSampling;
-use eigenlight::grid::HemisphereGrid;
-use eigenlight::imageio::{self, Encoding, RgbImage, ToneMap, WriteOptions};
-use eigenlight::light::LightMap;
-use eigenlight::metrics::psnr_paper;
+use eigenlight::eval::metrics::psnr_paper;
+use eigenlight::input::dataset::{Dataset, OpenOptions};
+use eigenlight::input::imageio::color::auto_exposure_ev;
+use eigenlight::input::imageio::{self, Encoding, RgbImage, ToneMap, WriteOptions};
+use eigenlight::precompute::compress::{CompressOptions, compress};
+use eigenlight::precompute::grid::HemisphereGrid;
+use eigenlight::precompute::interpolate::CellSampling;
 use eigenlight::progress::Silent;
-use eigenlight::relight::{Relighter, uncompressed};
-use eigenlight::render::SceneKind;
-use eigenlight::sky::{Sky, SkyParams};
+use eigenlight::scene::SceneKind;
+use eigenlight::synthesis::light::LightMap;
+use eigenlight::synthesis::light::sky::{Sky, SkyParams};
+use eigenlight::synthesis::relight::{Relighter, uncompressed};
 use serde_json::json;
 use std::path::PathBuf;
 use std::time::Instant;
@@ -91,7 +91,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
     // The paper's method, one model per P as in its Table 1 (aligned
     // coefficients are least-squares fits, so P = 5 is not the first 5 of
     // P = 25), then the default model within the budget.
-    let mut cases: Vec<(&str, eigenlight::model::Model)> = Vec::new();
+    let mut cases: Vec<(&str, eigenlight::precompute::model::Model)> = Vec::new();
     let t = Instant::now();
     for &k in &ks {
         if !quiet {
@@ -99,7 +99,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         }
         let opts = CompressOptions {
             components: k,
-            alignment: eigenlight::model::Alignment::MajorAxis,
+            alignment: eigenlight::precompute::model::Alignment::MajorAxis,
             ..Default::default()
         };
         cases.push(("paper", compress(&ds, &opts, &bars)?));
@@ -113,8 +113,8 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
     // Plain PCA (per-channel, unaligned, one basis) in the same bytes.
     let plain = CompressOptions {
         components: (args.budget / 3).max(1),
-        alignment: eigenlight::model::Alignment::None,
-        quantization: eigenlight::model::Quantization::U8,
+        alignment: eigenlight::precompute::model::Alignment::None,
+        quantization: eigenlight::precompute::model::Quantization::U8,
         ..Default::default()
     };
     if !quiet {
@@ -125,8 +125,12 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         );
     }
     cases.push(("plain", compress(&ds, &plain, &bars)?));
-    let model =
-        eigenlight::choose::default_model(&ds, &CompressOptions::default(), args.budget, &bars)?;
+    let model = eigenlight::precompute::choose::default_model(
+        &ds,
+        &CompressOptions::default(),
+        args.budget,
+        &bars,
+    )?;
     cases.push(("default", model.clone()));
     let compress_s = t.elapsed().as_secs_f64();
     let model_path = dir.join("model.safetensors");

@@ -2,16 +2,16 @@
 
 use super::progress::Bars;
 use anyhow::{Context, Result, bail};
-use eigenlight::dataset::Dataset;
 use eigenlight::eval::{self, BuildOptions, Series, Variant};
-use eigenlight::field::CellSampling;
-use eigenlight::field::InterpolationSpace;
-use eigenlight::grid::{HemisphereGrid, Projection};
-use eigenlight::imageio::{self, Encoding, RgbImage};
-use eigenlight::light::{EnvFormat, LightMap};
-use eigenlight::model::Quantization;
-use eigenlight::relight::{Relighter, uncompressed};
-use eigenlight::sky::{Sky, SkyParams};
+use eigenlight::input::dataset::Dataset;
+use eigenlight::input::imageio::{self, Encoding, RgbImage};
+use eigenlight::precompute::grid::{HemisphereGrid, Projection};
+use eigenlight::precompute::interpolate::CellSampling;
+use eigenlight::precompute::interpolate::InterpolationSpace;
+use eigenlight::precompute::model::Quantization;
+use eigenlight::synthesis::light::sky::{Sky, SkyParams};
+use eigenlight::synthesis::light::{EnvFormat, LightMap};
+use eigenlight::synthesis::relight::{Relighter, uncompressed};
 use serde_json::{Value, json};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -205,7 +205,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
     let held: Vec<usize> = match (&args.holdout, args.holdout_every) {
         (Some(_), Some(_)) => bail!("give --holdout or --holdout-every, not both"),
         (Some(lp), None) => {
-            let f = eigenlight::lp::read_lp(lp, eigenlight::lp::BelowHorizon::Error)?;
+            let f = eigenlight::input::lp::read_lp(lp, eigenlight::input::lp::BelowHorizon::Error)?;
             f.lights
                 .iter()
                 .map(|l| {
@@ -213,7 +213,8 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
                         .lights
                         .iter()
                         .position(|d| {
-                            eigenlight::grid::angle_between(d.direction, l.direction) < 1e-4
+                            eigenlight::precompute::grid::angle_between(d.direction, l.direction)
+                                < 1e-4
                         })
                         .with_context(|| {
                             format!(
@@ -262,13 +263,15 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
                 )
             },
         )?,
-        interpolation: eigenlight::field::Interpolation::from_name(&args.interpolation)
-            .with_context(|| {
-                format!(
-                    "unknown --interpolation {:?}: use auto, direct, nearest, rbf, smooth-rbf or hsh2",
-                    args.interpolation
-                )
-            })?,
+        interpolation: eigenlight::precompute::interpolate::Interpolation::from_name(
+            &args.interpolation,
+        )
+        .with_context(|| {
+            format!(
+                "unknown --interpolation {:?}: use auto, direct, nearest, rbf, smooth-rbf or hsh2",
+                args.interpolation
+            )
+        })?,
         budget: args.budget,
         memory_budget: args.memory.max(1) << 20,
         clusters: args.clusters as usize,
@@ -314,10 +317,11 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
             // may choose encoded values or the HSH fit) is scored against
             // the uncompressed relight of its own maps: the columns measure
             // compression; the held-out column measures everything.
-            let own = (model.info.basis_kind == eigenlight::model::BasisKind::Pca
+            let own = (model.info.basis_kind == eigenlight::precompute::model::BasisKind::Pca
                 && (model.info.interpolation_space != sampling.space
                     || (model.info.interpolation != sampling.method
-                        && model.info.interpolation != eigenlight::field::Interpolation::Auto)))
+                        && model.info.interpolation
+                            != eigenlight::precompute::interpolate::Interpolation::Auto)))
                 .then(|| -> Result<Vec<RgbImage>> {
                     let own = CellSampling::new(&grid, &ds.directions(), model.info.interpolation)?
                         .in_space(model.info.interpolation_space);
@@ -362,10 +366,10 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
                     let img = relighter.render(&map, k)?;
                     scores.push(eval::score(truth, &img));
                     if eight_bit {
-                        psnr8.push(eigenlight::metrics::psnr_8bit(
+                        psnr8.push(eigenlight::eval::metrics::psnr_8bit(
                             &truth.pixels,
                             &img.pixels,
-                            ds_all.integer_encoding == eigenlight::imageio::Encoding::Srgb,
+                            ds_all.integer_encoding == eigenlight::input::imageio::Encoding::Srgb,
                         ));
                     }
                 }

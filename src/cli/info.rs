@@ -1,7 +1,7 @@
 //! `eigenlight info`: describe a dataset or a model.
 
 use anyhow::{Context, Result};
-use eigenlight::model::Model;
+use eigenlight::precompute::model::Model;
 use serde_json::json;
 use std::path::PathBuf;
 
@@ -123,7 +123,8 @@ fn model_info(args: &Args, m: &Model) -> Result<()> {
         m.covered.iter().filter(|&&c| c).count(),
         i.lights,
         match i.interpolation_space {
-            eigenlight::field::InterpolationSpace::Linear => i.interpolation.name().to_string(),
+            eigenlight::precompute::interpolate::InterpolationSpace::Linear =>
+                i.interpolation.name().to_string(),
             s => format!("{}, in {} values", i.interpolation.name(), s.name()),
         }
     );
@@ -132,8 +133,8 @@ fn model_info(args: &Args, m: &Model) -> Result<()> {
         i.components,
         i.basis_kind.name(),
         match i.color {
-            eigenlight::model::ColorBasis::Joint => "joint colour",
-            eigenlight::model::ColorBasis::PerChannel => "per channel",
+            eigenlight::precompute::model::ColorBasis::Joint => "joint colour",
+            eigenlight::precompute::model::ColorBasis::PerChannel => "per channel",
         },
         if i.centred { "centred" } else { "uncentred" },
         m.coefficients.quantization().name()

@@ -10,7 +10,7 @@ mod render_olat;
 mod web;
 
 use clap::{Parser, Subcommand, ValueEnum};
-use eigenlight::imageio::Encoding;
+use eigenlight::input::imageio::Encoding;
 
 /// eigenlight: PCA-compressed relightable images from OLAT image stacks.
 #[derive(Debug, Parser)]
@@ -84,16 +84,16 @@ impl DatasetArgs {
         &self,
         path: &std::path::Path,
         quiet: bool,
-    ) -> anyhow::Result<eigenlight::dataset::Dataset> {
+    ) -> anyhow::Result<eigenlight::input::dataset::Dataset> {
         use anyhow::Context;
-        let ds = eigenlight::dataset::Dataset::open(
+        let ds = eigenlight::input::dataset::Dataset::open(
             path,
-            eigenlight::dataset::OpenOptions {
+            eigenlight::input::dataset::OpenOptions {
                 integer_encoding: self.input_color.into(),
                 below_horizon: if self.drop_below_horizon {
-                    eigenlight::lp::BelowHorizon::Drop
+                    eigenlight::input::lp::BelowHorizon::Drop
                 } else {
-                    eigenlight::lp::BelowHorizon::Error
+                    eigenlight::input::lp::BelowHorizon::Error
                 },
             },
         )
@@ -103,7 +103,7 @@ impl DatasetArgs {
                 eprintln!(
                     "note: moved {} light(s) a hair below the horizon (within {}°) onto it ({} lines {:?})",
                     ds.moved_to_horizon.len(),
-                    eigenlight::lp::HORIZON_TOLERANCE_DEG,
+                    eigenlight::input::lp::HORIZON_TOLERANCE_DEG,
                     ds.lp_path.display(),
                     ds.moved_to_horizon
                 );

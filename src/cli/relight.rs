@@ -3,18 +3,18 @@
 
 use super::progress::Bars;
 use anyhow::{Context, Result, bail};
-use eigenlight::color::{
+use eigenlight::eval::metrics;
+use eigenlight::input::imageio::color::{
     auto_exposure_ev, exposure_for_luminances, luminance_sample, smoothed_exposures,
 };
-use eigenlight::field::CellSampling;
-use eigenlight::grid::HemisphereGrid;
-use eigenlight::imageio::{self, Encoding, Format, RgbImage, ToneMap, WriteOptions};
-use eigenlight::light::{EnvFormat, LightMap, ProbeStats};
-use eigenlight::metrics;
-use eigenlight::model::Model;
+use eigenlight::input::imageio::{self, Encoding, Format, RgbImage, ToneMap, WriteOptions};
+use eigenlight::precompute::grid::HemisphereGrid;
+use eigenlight::precompute::interpolate::CellSampling;
+use eigenlight::precompute::model::Model;
 use eigenlight::progress::Silent;
-use eigenlight::relight::{Clamped, Relighter, uncompressed};
-use eigenlight::sky::{self, Sky, SkyParams};
+use eigenlight::synthesis::light::sky::{self, Sky, SkyParams};
+use eigenlight::synthesis::light::{EnvFormat, LightMap, ProbeStats};
+use eigenlight::synthesis::relight::{Clamped, Relighter, uncompressed};
 use serde_json::json;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -208,7 +208,7 @@ impl LightArgs {
                     d[2]
                 );
             }
-            let d = eigenlight::light::rotate_z(d, rotate);
+            let d = eigenlight::synthesis::light::rotate_z(d, rotate);
             map.add_directional(grid, d, self.light_color, self.light_radius.to_radians());
         }
         Ok(map)
@@ -423,7 +423,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
             .collect();
         eigenlight::atomic::write_bytes_atomic(
             path,
-            eigenlight::lp::format_weighted_lights(&lights).as_bytes(),
+            eigenlight::input::lp::format_weighted_lights(&lights).as_bytes(),
         )?;
     }
     let Some(output) = &args.output else {
@@ -663,7 +663,7 @@ fn sequence_exposures(
 
 /// Light maps made and relit at a time (as many as the relighter takes as
 /// one sequence).
-const SEQUENCE_CHUNK: usize = eigenlight::relight::SEQUENCE_FRAMES;
+const SEQUENCE_CHUNK: usize = eigenlight::synthesis::relight::SEQUENCE_FRAMES;
 
 fn note_clamped(stats: &ProbeStats, quiet: bool) {
     if stats.negative_clamped > 0 && !quiet {
@@ -814,25 +814,25 @@ fn parse_vec3(s: &str) -> Result<[f64; 3], String> {
         .map(|t| {
             t.trim()
                 .parse::<f64>()
-                .map_err(|_| format!("{} is not a number", eigenlight::lp::quote(t)))
+                .map_err(|_| format!("{} is not a number", eigenlight::input::lp::quote(t)))
         })
         .collect::<Result<_, _>>()?;
     let [x, y, z] = v[..] else {
         return Err(format!(
             "{}: give three numbers x,y,z",
-            eigenlight::lp::quote(s)
+            eigenlight::input::lp::quote(s)
         ));
     };
     if v.iter().any(|x| !x.is_finite()) {
         return Err(format!(
             "{}: give three finite numbers x,y,z",
-            eigenlight::lp::quote(s)
+            eigenlight::input::lp::quote(s)
         ));
     }
     eigenlight::vec3::unit_direction([x, y, z], 1e-9).ok_or_else(|| {
         format!(
             "{} is a zero vector: give the direction towards the light",
-            eigenlight::lp::quote(s)
+            eigenlight::input::lp::quote(s)
         )
     })
 }
@@ -847,7 +847,7 @@ fn parse_rgb(s: &str) -> Result<[f64; 3], String> {
         .map(|t| {
             t.trim()
                 .parse::<f64>()
-                .map_err(|_| format!("{} is not a number", eigenlight::lp::quote(t)))
+                .map_err(|_| format!("{} is not a number", eigenlight::input::lp::quote(t)))
         })
         .collect::<Result<_, _>>()?;
     let ok = |x: &f64| x.is_finite() && (0.0..=MAX_INTENSITY).contains(x);
@@ -856,7 +856,7 @@ fn parse_rgb(s: &str) -> Result<[f64; 3], String> {
         [r, g, b] if [r, g, b].into_iter().all(ok) => Ok([*r, *g, *b]),
         _ => Err(format!(
             "{}: give one number or r,g,b, each from 0 to {MAX_INTENSITY:e}",
-            eigenlight::lp::quote(s)
+            eigenlight::input::lp::quote(s)
         )),
     }
 }
@@ -866,7 +866,7 @@ fn number_in(s: &str, lo: f64, hi: f64, what: &str) -> Result<f64, String> {
     let v: f64 = s
         .trim()
         .parse()
-        .map_err(|_| format!("{} is not a number", eigenlight::lp::quote(s)))?;
+        .map_err(|_| format!("{} is not a number", eigenlight::input::lp::quote(s)))?;
     if !v.is_finite() || !(lo..=hi).contains(&v) {
         return Err(format!(
             "{v} is out of range: give {what} from {lo} to {hi}"

@@ -2,11 +2,12 @@
 
 use super::progress::Bars;
 use anyhow::{Context, Result, bail};
-use eigenlight::grid::{HemisphereGrid, Projection};
-use eigenlight::imageio::{self, Format, WriteOptions};
+use eigenlight::input::imageio::{self, Format, WriteOptions};
+use eigenlight::input::lp;
+use eigenlight::precompute::grid::{HemisphereGrid, Projection};
+use eigenlight::precompute::interpolate as field;
 use eigenlight::progress::Progress;
-use eigenlight::render::{Renderer, SceneKind};
-use eigenlight::{field, lp};
+use eigenlight::scene::{Renderer, SceneKind};
 use std::path::{Path, PathBuf};
 
 #[derive(Debug, clap::Args)]
@@ -75,7 +76,7 @@ pub fn light_directions(spec: &str) -> Result<Vec<[f64; 3]>> {
         return Ok(all);
     }
     if spec.trim_start().starts_with("rings:") {
-        return eigenlight::dome::ring_directions(spec).context("--lights");
+        return eigenlight::input::dome::ring_directions(spec).context("--lights");
     }
     if let Some(rest) = spec.strip_prefix("grid:") {
         let (q, proj) = match rest.split_once(':') {

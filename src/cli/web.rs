@@ -3,7 +3,7 @@
 
 use anyhow::{Context, Result, bail};
 use clap::ValueEnum;
-use eigenlight::model::Model;
+use eigenlight::precompute::model::Model;
 use eigenlight::web::{self, ExportOptions, Precision, Site};
 use serde_json::json;
 use std::net::{IpAddr, SocketAddr, TcpListener};

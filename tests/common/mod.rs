@@ -1,8 +1,8 @@
 //! Helpers shared by the integration tests: small rendered datasets.
 #![allow(dead_code)]
 
-use eigenlight::imageio::{WriteOptions, write_rgb};
-use eigenlight::render::{Renderer, SceneKind};
+use eigenlight::input::imageio::{WriteOptions, write_rgb};
+use eigenlight::scene::{Renderer, SceneKind};
 use std::path::Path;
 
 /// Renders an OLAT dataset of `scene` at `w`×`h` for `lights` into `dir`
@@ -15,14 +15,15 @@ pub fn render_dataset(dir: &Path, scene: SceneKind, w: usize, h: usize, lights: 
         write_rgb(&dir.join(&name), &r.render(d), &WriteOptions::default()).unwrap();
         names.push(name);
     }
-    let text =
-        eigenlight::lp::format_lp(names.iter().map(String::as_str).zip(lights.iter().copied()));
+    let text = eigenlight::input::lp::format_lp(
+        names.iter().map(String::as_str).zip(lights.iter().copied()),
+    );
     std::fs::write(dir.join("lights.lp"), text).unwrap();
 }
 
 /// Cell-centre directions of the paper's grid.
 pub fn paper_grid_lights() -> Vec<[f64; 3]> {
-    eigenlight::grid::HemisphereGrid::paper()
+    eigenlight::precompute::grid::HemisphereGrid::paper()
         .cells()
         .iter()
         .map(|c| c.direction)

@@ -16,7 +16,7 @@
 //! captures to cost up to 6.5 dB at held-out lights, which sit between the
 //! rings and near the pole and horizon, exactly in those cells.
 
-use crate::grid::{HemisphereGrid, angle_between};
+use crate::precompute::grid::{HemisphereGrid, angle_between};
 use crate::{Error, Result};
 use nalgebra::DMatrix;
 
@@ -81,7 +81,7 @@ pub enum InterpolationSpace {
     #[default]
     Linear,
     /// The photographs' encoded values (the sRGB curve,
-    /// [`crate::color::encode_extended`]): samples are encoded, interpolated
+    /// [`crate::input::imageio::color::encode_extended`]): samples are encoded, interpolated
     /// and the cell values decoded back to linear. Measured on real 8-bit
     /// dome captures: +1.5 to +3.6 dB held-out on 6 of 7; −4.8 dB on a set
     /// rendered in linear light, hence a choice per dataset. Cells on a
@@ -194,7 +194,7 @@ impl CellSampling {
     pub fn encode(&self, v: f32) -> f32 {
         match self.space {
             InterpolationSpace::Linear => v,
-            InterpolationSpace::Encoded => crate::color::encode_extended(v),
+            InterpolationSpace::Encoded => crate::input::imageio::color::encode_extended(v),
         }
     }
 
@@ -203,7 +203,7 @@ impl CellSampling {
     pub fn decode(&self, v: f32) -> f32 {
         match self.space {
             InterpolationSpace::Linear => v,
-            InterpolationSpace::Encoded => crate::color::decode_extended(v),
+            InterpolationSpace::Encoded => crate::input::imageio::color::decode_extended(v),
         }
     }
 
@@ -344,9 +344,9 @@ fn rbf_rows(
 /// Hemispherical-harmonics fit weights: row c = B(cell c) · S, with S the
 /// 9 × M least-squares solver of the design matrix B(lights).
 fn hsh_rows(grid: &HemisphereGrid, lights: &[[f64; 3]]) -> Result<Vec<Vec<(u32, f32)>>> {
-    use crate::model::BasisKind;
+    use crate::precompute::model::BasisKind;
     let kind = BasisKind::Hsh(2);
-    let j = crate::rti::terms(kind);
+    let j = crate::eval::rti::terms(kind);
     let m = lights.len();
     if m < j {
         return Err(Error::Invalid(format!(
@@ -355,16 +355,19 @@ fn hsh_rows(grid: &HemisphereGrid, lights: &[[f64; 3]]) -> Result<Vec<Vec<(u32, 
     }
     let mut design = DMatrix::<f64>::zeros(m, j);
     for (i, &d) in lights.iter().enumerate() {
-        for (a, v) in crate::rti::basis_values(kind, d).into_iter().enumerate() {
+        for (a, v) in crate::eval::rti::basis_values(kind, d)
+            .into_iter()
+            .enumerate()
+        {
             design[(i, a)] = v;
         }
     }
-    let solve = crate::rti::solver(&design);
+    let solve = crate::eval::rti::solver(&design);
     Ok(grid
         .cells()
         .iter()
         .map(|cell| {
-            let b = crate::rti::basis_values(kind, cell.direction);
+            let b = crate::eval::rti::basis_values(kind, cell.direction);
             (0..m)
                 .filter_map(|i| {
                     let w: f64 = (0..j).map(|a| b[a] * solve[a * m + i]).sum();
@@ -420,7 +423,7 @@ pub fn dome_directions(n: usize) -> Vec<[f64; 3]> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::grid::Projection;
+    use crate::precompute::grid::Projection;
 
     fn grid_lights(g: &HemisphereGrid) -> Vec<[f64; 3]> {
         g.cells().iter().map(|c| c.direction).collect()
@@ -608,8 +611,10 @@ mod tests {
         };
         let mut one = [0.0f32];
         two.apply(|l| [0.01f32, 0.5][l], &mut one);
-        let e = 0.5 * (crate::color::encode_extended(0.01) + crate::color::encode_extended(0.5));
-        assert!((one[0] - crate::color::decode_extended(e)).abs() < 1e-6);
+        let e = 0.5
+            * (crate::input::imageio::color::encode_extended(0.01)
+                + crate::input::imageio::color::encode_extended(0.5));
+        assert!((one[0] - crate::input::imageio::color::decode_extended(e)).abs() < 1e-6);
         assert!(one[0] < 0.255, "below the linear mean");
     }
 
@@ -621,9 +626,9 @@ mod tests {
         assert_eq!(s.method, Interpolation::Hsh2);
         // A function in the span of the 9 terms comes back in every cell
         // (up to the light ridge).
-        let kind = crate::model::BasisKind::Hsh(2);
+        let kind = crate::precompute::model::BasisKind::Hsh(2);
         let f = |d: [f64; 3]| {
-            let b = crate::rti::basis_values(kind, d);
+            let b = crate::eval::rti::basis_values(kind, d);
             (0.5 * b[0] + 0.2 * b[2] - 0.1 * b[5] + 0.05 * b[8]) as f32
         };
         let samples: Vec<f32> = lights.iter().map(|&d| f(d)).collect();

@@ -39,7 +39,7 @@ mod relief;
 mod spheres;
 mod tabletop;
 
-use crate::imageio::RgbImage;
+use crate::input::imageio::RgbImage;
 use crate::vec3::Vec3;
 use crate::{Error, Result};
 use rayon::prelude::*;

@@ -10,14 +10,14 @@
 //! values otherwise), on a pixel sample; the best is then fitted on all
 //! lights by the caller.
 
-use crate::compress::{CompressOptions, compress};
-use crate::dataset::Dataset;
-use crate::field::{Interpolation, InterpolationSpace};
-use crate::grid::HemisphereGrid;
-use crate::light::LightMap;
-use crate::model::{Alignment, ColorBasis, Quantization};
+use crate::input::dataset::Dataset;
+use crate::precompute::compress::{CompressOptions, compress};
+use crate::precompute::grid::HemisphereGrid;
+use crate::precompute::interpolate::{Interpolation, InterpolationSpace};
+use crate::precompute::model::{Alignment, ColorBasis, Quantization};
 use crate::progress::{Progress, Silent};
-use crate::relight::Relighter;
+use crate::synthesis::light::LightMap;
+use crate::synthesis::relight::Relighter;
 use crate::{Error, Result};
 use rayon::prelude::*;
 
@@ -252,7 +252,7 @@ pub fn choose(
         )));
     }
     let eight_bit = ds.integer_images();
-    let srgb = ds.integer_encoding == crate::imageio::Encoding::Srgb;
+    let srgb = ds.integer_encoding == crate::input::imageio::Encoding::Srgb;
     progress.begin("sampling pixels for cross-validation", ds.len() as u64);
     let sample = ds.pixel_sample(SAMPLE_PIXELS, base.memory_budget, progress)?;
     progress.end();
@@ -267,7 +267,7 @@ pub fn choose(
             .flat_map(|img| img.iter())
             .fold(0.0f32, |m, &v| m.max(v)) as f64
     };
-    let psnr = |sse: f64, n: usize| crate::metrics::psnr_from(peak, sse / n.max(1) as f64);
+    let psnr = |sse: f64, n: usize| crate::eval::metrics::psnr_from(peak, sse / n.max(1) as f64);
     let grid = HemisphereGrid::new(base.q, base.projection)?;
     let folds: Vec<(Vec<usize>, Vec<usize>)> = (0..FOLDS)
         .map(|f| {
@@ -334,7 +334,7 @@ pub fn choose(
     // every combination again).
     let try_hsh = base.interpolation == Interpolation::Auto
         && ds.len() - ds.len().div_ceil(FOLDS)
-            >= crate::rti::terms(crate::model::BasisKind::Hsh(2))
+            >= crate::eval::rti::terms(crate::precompute::model::BasisKind::Hsh(2))
         && !lights_on_grid(ds, base);
     // In two stages when the storage is free: every other combination with
     // 8-bit codes first, then the best of them with the other storages (the
@@ -534,7 +534,7 @@ pub fn default_model(
     base: &CompressOptions,
     budget: usize,
     progress: &dyn Progress,
-) -> Result<crate::model::Model> {
+) -> Result<crate::precompute::model::Model> {
     let space = Space {
         budget,
         alignment: None,
@@ -571,7 +571,7 @@ pub fn default_budget(ds: &Dataset) -> usize {
 /// Squared error and count of values, on 8-bit codes or linear values.
 fn squared_error(truth: &[f32], test: &[f32], eight_bit: bool, srgb: bool) -> (f64, usize) {
     let sse = if eight_bit {
-        crate::metrics::squared_error_8bit(truth, test, srgb)
+        crate::eval::metrics::squared_error_8bit(truth, test, srgb)
     } else {
         truth
             .iter()
@@ -585,13 +585,13 @@ fn squared_error(truth: &[f32], test: &[f32], eight_bit: bool, srgb: bool) -> (f
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::imageio::{Encoding, Format};
-    use crate::lp::LightEntry;
+    use crate::input::imageio::{Encoding, Format};
+    use crate::input::lp::LightEntry;
 
     /// An in-memory dataset of `w` pixels under a 30-light dome, pixel x
     /// colour c under light d given by `f(x, c, d)`.
     fn synthetic(w: usize, format: Format, f: impl Fn(usize, usize, [f64; 3]) -> f32) -> Dataset {
-        let dirs = crate::field::dome_directions(30);
+        let dirs = crate::precompute::interpolate::dome_directions(30);
         let images = dirs
             .iter()
             .map(|&d| {
@@ -665,7 +665,7 @@ mod tests {
             let code = (linear_in_direction(x, c, d) * 2.0 * 255.0)
                 .round()
                 .clamp(0.0, 255.0);
-            crate::color::srgb_to_linear(code as f32 / 255.0)
+            crate::input::imageio::color::srgb_to_linear(code as f32 / 255.0)
         });
         assert_eq!(space_chosen(&photo), InterpolationSpace::Encoded);
     }

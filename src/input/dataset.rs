@@ -6,9 +6,9 @@
 //! bounded by the band size plus one decoded image, whatever the dataset's
 //! size.
 
-use crate::grid::{HemisphereGrid, Projection};
-use crate::imageio::{self, Encoding, Format, RgbImage};
-use crate::lp::{self, BelowHorizon, LightEntry};
+use crate::input::imageio::{self, Encoding, Format, RgbImage};
+use crate::input::lp::{self, BelowHorizon, LightEntry};
+use crate::precompute::grid::{HemisphereGrid, Projection};
 use crate::progress::Progress;
 use crate::{Error, Result};
 use rayon::prelude::*;
@@ -458,7 +458,7 @@ fn centre_square(q: usize, projection: Projection, d: [f64; 3]) -> Option<(usize
     if d[2] < 0.0 {
         return None;
     }
-    let theta = crate::grid::polar_angle(d);
+    let theta = crate::precompute::grid::polar_angle(d);
     let r = projection.radius(theta);
     let rho = d[0].hypot(d[1]);
     let (x, y) = if rho < 1e-15 {
@@ -480,8 +480,10 @@ fn centre_square(q: usize, projection: Projection, d: [f64; 3]) -> Option<(usize
     let ct = projection.theta(cx.hypot(cy));
     let cphi = cy.atan2(cx);
     let c = [ct.sin() * cphi.cos(), ct.sin() * cphi.sin(), ct.cos()];
-    (crate::grid::angle_between(c, crate::vec3::Vec3::from_array(d).normalized().to_array())
-        <= ON_CENTRE_TOLERANCE_RAD)
+    (crate::precompute::grid::angle_between(
+        c,
+        crate::vec3::Vec3::from_array(d).normalized().to_array(),
+    ) <= ON_CENTRE_TOLERANCE_RAD)
         .then_some((cv as usize, cu as usize))
 }
 
@@ -664,7 +666,7 @@ pub fn find_lp(path: &Path) -> Result<PathBuf> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::imageio::{WriteOptions, write_rgb};
+    use crate::input::imageio::{WriteOptions, write_rgb};
     use crate::progress::Silent;
 
     fn write_set(dir: &Path, n: usize, w: usize, h: usize) {
@@ -805,6 +807,6 @@ mod tests {
         let dirs: Vec<_> = g.cells().iter().map(|c| c.direction).collect();
         let m = grid_match(&dirs).unwrap();
         assert_eq!((m.q, m.cells_covered, m.cells), (21, 349, 349));
-        assert!(grid_match(&crate::field::dome_directions(50)).is_none());
+        assert!(grid_match(&crate::precompute::interpolate::dome_directions(50)).is_none());
     }
 }

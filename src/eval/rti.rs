@@ -12,7 +12,7 @@
 //!
 //! so a fit *is* a [`Model`] whose basis is `basis[j][cell] = B_j(d_cell)`
 //! (no mean, no alignment), and it relights through
-//! [`crate::relight::Relighter`] unchanged: the eigen-numbers χ_j are the
+//! [`crate::synthesis::relight::Relighter`] unchanged: the eigen-numbers χ_j are the
 //! basis functions integrated against the light map.
 //!
 //! Bases, over the unit light direction d = (x, y, z), z ≥ 0, with polar
@@ -40,10 +40,12 @@
 //! 10⁻⁶ × the condition number of AᵀA. The J × M solution matrix is computed
 //! once from the SVD of A, so each pixel and channel costs J·M multiply-adds.
 
-use crate::dataset::{Dataset, ON_CENTRE_TOLERANCE_RAD};
-use crate::field::{CellSampling, Interpolation};
-use crate::grid::{HemisphereGrid, Projection};
-use crate::model::{Alignment, BasisKind, Coefficients, Model, ModelInfo, Quantization};
+use crate::input::dataset::{Dataset, ON_CENTRE_TOLERANCE_RAD};
+use crate::precompute::grid::{HemisphereGrid, Projection};
+use crate::precompute::interpolate::{CellSampling, Interpolation};
+use crate::precompute::model::{
+    Alignment, BasisKind, Coefficients, Model, ModelInfo, Quantization,
+};
 use crate::progress::Progress;
 use crate::{Error, Result};
 use nalgebra::DMatrix;
@@ -329,13 +331,13 @@ pub fn fit(
             q,
             projection,
             components: j,
-            color: crate::model::ColorBasis::PerChannel,
+            color: crate::precompute::model::ColorBasis::PerChannel,
             alignment: Alignment::None,
             angle_bins: 1,
             threshold: 0.0,
             centred: false,
             interpolation,
-            interpolation_space: crate::field::InterpolationSpace::Linear,
+            interpolation_space: crate::precompute::interpolate::InterpolationSpace::Linear,
             input_encoding: ds.integer_encoding,
             lights: m,
             energy,
@@ -368,11 +370,11 @@ fn lights_on_every_centre(grid: &HemisphereGrid, dirs: &[[f64; 3]]) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::dataset::OpenOptions;
-    use crate::imageio::{RgbImage, WriteOptions};
-    use crate::light::LightMap;
+    use crate::input::dataset::OpenOptions;
+    use crate::input::imageio::{RgbImage, WriteOptions};
     use crate::progress::Silent;
-    use crate::relight::Relighter;
+    use crate::synthesis::light::LightMap;
+    use crate::synthesis::relight::Relighter;
     use std::path::Path;
 
     /// Gram matrix of `kind` by midpoint quadrature over θ ∈ [0, θmax].
@@ -452,11 +454,12 @@ mod tests {
     fn write_dataset(dir: &Path, lights: &[[f64; 3]], image: impl Fn([f64; 3]) -> RgbImage) {
         let names: Vec<String> = (0..lights.len()).map(|i| format!("l{i:03}.pfm")).collect();
         for (name, &l) in names.iter().zip(lights) {
-            crate::imageio::write_rgb(&dir.join(name), &image(l), &WriteOptions::default())
+            crate::input::imageio::write_rgb(&dir.join(name), &image(l), &WriteOptions::default())
                 .unwrap();
         }
-        let text =
-            crate::lp::format_lp(names.iter().map(String::as_str).zip(lights.iter().copied()));
+        let text = crate::input::lp::format_lp(
+            names.iter().map(String::as_str).zip(lights.iter().copied()),
+        );
         std::fs::write(dir.join("lights.lp"), text).unwrap();
     }
 
@@ -571,9 +574,8 @@ mod tests {
 
     #[test]
     fn hsh3_beats_hsh2_on_a_relief_and_round_trips() {
-        let renderer =
-            crate::render::Renderer::new(crate::render::SceneKind::Relief, 12, 9).unwrap();
-        let lights = crate::field::dome_directions(40);
+        let renderer = crate::scene::Renderer::new(crate::scene::SceneKind::Relief, 12, 9).unwrap();
+        let lights = crate::precompute::interpolate::dome_directions(40);
         let dir = tempfile::tempdir().unwrap();
         write_dataset(dir.path(), &lights, |l| renderer.render(l));
         let ds = open(dir.path());
@@ -631,7 +633,7 @@ mod tests {
 
     #[test]
     fn too_few_lights_is_an_error() {
-        let lights = crate::field::dome_directions(12);
+        let lights = crate::precompute::interpolate::dome_directions(12);
         let dir = tempfile::tempdir().unwrap();
         write_dataset(dir.path(), &lights, |_| RgbImage::new(2, 2));
         let ds = open(dir.path());

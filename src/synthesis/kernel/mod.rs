@@ -544,7 +544,7 @@ impl Layout {
 /// 0: light reflected towards the camera is never negative, and the
 /// uncompressed relight of non-negative data under non-negative light has
 /// none; a truncated basis rings below zero where a pixel's reflection map
-/// is 0 (cast shadows, beside highlights). See [`crate::nonnegative`] for
+/// is 0 (cast shadows, beside highlights). See [`crate::precompute::nonnegative`] for
 /// the fit that avoids it at the source, at a cost in fidelity.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct Clamped {

@@ -23,8 +23,10 @@
 //!   2n_z² − 1), the centre reflecting back towards the camera. Into our
 //!   frame as for the angular map: image up is the zenith.
 
-use crate::grid::HemisphereGrid;
-use crate::imageio::RgbImage;
+pub mod sky;
+
+use crate::input::imageio::RgbImage;
+use crate::precompute::grid::HemisphereGrid;
 use crate::{Error, Result};
 use rayon::prelude::*;
 use std::f64::consts::{PI, TAU};
@@ -389,7 +391,11 @@ impl LightMap {
     /// the sky integrated over each cell by sampling it at ½° steps, and the
     /// sun added as a distant light (interpolated between cells, so a moving
     /// sun moves smoothly).
-    pub fn from_sky(grid: &HemisphereGrid, sky: &crate::sky::Sky, rotate: f64) -> LightMap {
+    pub fn from_sky(
+        grid: &HemisphereGrid,
+        sky: &crate::synthesis::light::sky::Sky,
+        rotate: f64,
+    ) -> LightMap {
         const W: usize = 720;
         const H: usize = 180; // the upper hemisphere only
         let n = grid.len();
@@ -621,7 +627,7 @@ mod tests {
                         .image_point(d)
                         .unwrap_or_else(|| panic!("{f:?} ({s}, {t}) → {d:?}"));
                     let d2 = f.direction(s2, t2).unwrap();
-                    let err = crate::grid::angle_between(d, d2);
+                    let err = crate::precompute::grid::angle_between(d, d2);
                     assert!(err < 1e-6, "{f:?} ({s}, {t}) → {d:?} → ({s2}, {t2})");
                 }
             }
@@ -743,7 +749,9 @@ mod tests {
     #[test]
     fn sky_light_map_matches_its_lat_long_picture() {
         let g = HemisphereGrid::paper();
-        let sky = crate::sky::Sky::new(crate::sky::SkyParams::new(30.0, 120.0, 3.0).unwrap());
+        let sky = crate::synthesis::light::sky::Sky::new(
+            crate::synthesis::light::sky::SkyParams::new(30.0, 120.0, 3.0).unwrap(),
+        );
         let direct = LightMap::from_sky(&g, &sky, 0.0);
         let (probe, _) = LightMap::from_probe(
             &g,

@@ -516,7 +516,7 @@ mod tests {
 
     #[test]
     fn shadow_map_agrees_with_brute_force_marching() {
-        use crate::render::Occluder;
+        use crate::scene::Occluder;
         let scene = ReliefScene::new(160, 120);
         let mut verts = Vec::new();
         for j in (0..120).step_by(3) {
@@ -531,13 +531,13 @@ mod tests {
             let l = Vec3::new(e.cos() * a.cos(), e.cos() * a.sin(), e.sin());
             let map = scene.prepare(l);
             for v in &verts {
-                let brute = reference_march(&scene.grid, l, crate::render::to_vec(v.pos));
+                let brute = reference_march(&scene.grid, l, crate::scene::to_vec(v.pos));
                 let fast = scene.occluded(&map, v);
                 blocked += usize::from(brute);
                 if brute != fast {
                     // Accept a difference only at a shadow boundary: within a
                     // grid step some point gives the map's answer.
-                    let p = crate::render::to_vec(v.pos);
+                    let p = crate::scene::to_vec(v.pos);
                     let d = scene.grid.step;
                     let near = (0..9).any(|q| {
                         let (x, y) = (

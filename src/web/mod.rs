@@ -34,13 +34,13 @@
 //! irradiance, so the page adds the sun exactly as
 //! [`LightMap::add_directional`] does, also when it turns the environment.
 
-use crate::align::{AngleBins, RotationTable};
-use crate::color::auto_exposure_ev;
-use crate::grid::HemisphereGrid;
-use crate::light::LightMap;
-use crate::model::{Coefficients, ColorBasis, Model};
-use crate::relight::Relighter;
-use crate::sky::{Sky, SkyParams};
+use crate::input::imageio::color::auto_exposure_ev;
+use crate::precompute::align::{AngleBins, RotationTable};
+use crate::precompute::grid::HemisphereGrid;
+use crate::precompute::model::{Coefficients, ColorBasis, Model};
+use crate::synthesis::light::LightMap;
+use crate::synthesis::light::sky::{Sky, SkyParams};
+use crate::synthesis::relight::Relighter;
 use crate::{Error, Result};
 use half::f16;
 use rayon::prelude::*;
@@ -54,11 +54,11 @@ use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
 /// The page.
-pub const INDEX_HTML: &str = include_str!("../web/index.html");
+pub const INDEX_HTML: &str = include_str!("../../web/index.html");
 /// The page's script (WebGL2 renderer, light maps, eigen-numbers, controls).
-pub const VIEWER_JS: &str = include_str!("../web/viewer.js");
+pub const VIEWER_JS: &str = include_str!("../../web/viewer.js");
 /// The page's style sheet.
-pub const STYLE_CSS: &str = include_str!("../web/style.css");
+pub const STYLE_CSS: &str = include_str!("../../web/style.css");
 
 /// The `format` value of `model.json`.
 pub const WEB_FORMAT_NAME: &str = "eigenlight-web";
@@ -525,8 +525,8 @@ pub fn export_files(model: &Model, opts: &ExportOptions) -> Result<Vec<WebFile>>
         "energy": i.energy,
         "quantization": model.coefficients.quantization().name(),
         "input_encoding": match i.input_encoding {
-            crate::imageio::Encoding::Srgb => "srgb",
-            crate::imageio::Encoding::Linear => "linear",
+            crate::input::imageio::Encoding::Srgb => "srgb",
+            crate::input::imageio::Encoding::Linear => "linear",
         },
         "grid": {
             "q": i.q,
@@ -1545,8 +1545,8 @@ pub fn serve(listener: TcpListener, site: Arc<Site>) -> ! {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::tests::tiny_model;
-    use crate::model::{Alignment, Quantization};
+    use crate::precompute::model::tests::tiny_model;
+    use crate::precompute::model::{Alignment, Quantization};
 
     #[test]
     fn paths_resolve_or_are_refused() {
@@ -1852,7 +1852,7 @@ mod tests {
     fn exported_layout_reproduces_the_relighter() {
         for q in [Quantization::F32, Quantization::F16, Quantization::U8] {
             for a in [Alignment::None, Alignment::MajorAxis] {
-                let clustered = |m: Model, k| crate::model::tests::clustered(&m, k);
+                let clustered = |m: Model, k| crate::precompute::model::tests::clustered(&m, k);
                 for model in [
                     tiny_model(q, a),
                     tiny_joint_model(q, a),
@@ -2028,7 +2028,8 @@ mod tests {
 
     #[test]
     fn sky_split_adds_up() {
-        let grid = HemisphereGrid::new(9, crate::grid::Projection::Equidistant).unwrap();
+        let grid =
+            HemisphereGrid::new(9, crate::precompute::grid::Projection::Equidistant).unwrap();
         let m = sky_maps(&grid, default_skies()[1].params);
         let mut again = LightMap::zero(grid.len());
         for (a, s) in again.cells.iter_mut().zip(&m.sky) {

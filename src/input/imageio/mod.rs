@@ -4,7 +4,9 @@
 //! Float formats (.exr, .hdr, .pfm, float TIFF) are linear. 8/16-bit integer
 //! formats are sRGB-encoded unless the caller says [`Encoding::Linear`].
 
-use crate::color::{aces_filmic, linear_to_srgb, srgb_to_linear};
+pub mod color;
+
+use crate::input::imageio::color::{aces_filmic, linear_to_srgb, srgb_to_linear};
 use crate::{Error, Result};
 use image::{DynamicImage, ImageDecoder, ImageEncoder, ImageReader};
 use rayon::prelude::*;

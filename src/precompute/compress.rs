@@ -12,20 +12,22 @@
 //!
 //! Clustered PCA (Sloan et al. 2003; `clusters` K > 1): after pass 1, every
 //! pixel's first D = 16 global PCA coefficients are its features; k-means
-//! ([`crate::cluster`]) on a deterministic subsample of at most 65 536
+//! ([`crate::precompute::cluster`]) on a deterministic subsample of at most 65 536
 //! pixels gives K centres and every pixel joins the nearest. Each cluster
 //! then accumulates its own Gram matrix (of the aligned maps, in pixel
 //! order) and gets its own mean and P components; pass 2 projects every
 //! pixel with its (cluster, angle bin) projector. 8-bit codes get a scale
 //! and offset per cluster and component.
 
-use crate::align::{self, AngleBins, RotationTable};
-use crate::basis::{self, GramAccumulator, Pca};
-use crate::dataset::{Band, Dataset};
-use crate::field::{CellSampling, Interpolation, InterpolationSpace};
-use crate::grid::{HemisphereGrid, Projection};
-use crate::model::{Alignment, Coefficients, ColorBasis, Model, ModelInfo, Quantization};
-use crate::nonnegative::{self, Reconstruction};
+use crate::input::dataset::{Band, Dataset};
+use crate::precompute::align::{self, AngleBins, RotationTable};
+use crate::precompute::basis::{self, GramAccumulator, Pca};
+use crate::precompute::grid::{HemisphereGrid, Projection};
+use crate::precompute::interpolate::{CellSampling, Interpolation, InterpolationSpace};
+use crate::precompute::model::{
+    Alignment, Coefficients, ColorBasis, Model, ModelInfo, Quantization,
+};
+use crate::precompute::nonnegative::{self, Reconstruction};
 use crate::progress::Progress;
 use crate::{Error, Result};
 use nalgebra::DMatrix;
@@ -61,7 +63,7 @@ pub struct CompressOptions {
     /// Clusters K of clustered PCA (1: one basis for all pixels).
     pub clusters: usize,
     /// Fit coefficients whose reflection maps hold no negative light
-    /// ([`crate::nonnegative`]) instead of the plain least-squares ones.
+    /// ([`crate::precompute::nonnegative`]) instead of the plain least-squares ones.
     pub nonnegative: bool,
 }
 
@@ -121,7 +123,7 @@ const CLUSTER_SEGMENT: usize = 8192;
 
 /// Whether every component's range of values gives a finite 8-bit scale.
 fn u8_range_fits(values: &[f32], p: usize, sets: usize, clusters: &[u16], k: usize) -> bool {
-    let (lo, hi) = crate::model::group_ranges(values, p, sets, clusters, k);
+    let (lo, hi) = crate::precompute::model::group_ranges(values, p, sets, clusters, k);
     lo.iter()
         .zip(&hi)
         .all(|(&l, &h)| ((h as f64 - l as f64) / 255.0) < f32::MAX as f64)
@@ -380,7 +382,7 @@ fn project_pixels<'a>(
     p: usize,
     uniform: Option<&Projector>,
     pick: &(dyn Fn(usize, &mut Candidates<'a>) + Sync),
-    kernel: crate::kernel::Kernel,
+    kernel: crate::synthesis::kernel::Kernel,
     p0: usize,
     out: &mut [f32],
     mt: &mut Vec<f32>,
@@ -423,10 +425,10 @@ fn project_pixels<'a>(
             for k in 0..p {
                 if joint {
                     let row = &pr.matrix[k * dim..(k + 1) * dim];
-                    trial[k] = crate::kernel::dot(kernel, row, maps);
+                    trial[k] = crate::synthesis::kernel::dot(kernel, row, maps);
                 } else {
                     let row = &pr.matrix[k * n..(k + 1) * n];
-                    let x = crate::kernel::dot3(kernel, row, maps);
+                    let x = crate::synthesis::kernel::dot3(kernel, row, maps);
                     for c in 0..3 {
                         trial[c * p + k] = x[c];
                     }
@@ -566,7 +568,7 @@ fn cluster_bases(
     let (sets, dim) = (color.sets(), color.planes() * n);
     let w = ds.width;
     let px_total = ds.width * ds.height;
-    let kernel = crate::kernel::Kernel::Auto.resolve();
+    let kernel = crate::synthesis::kernel::Kernel::Auto.resolve();
     // Features: the first D global components, projected per angle bin.
     let nd = CLUSTER_FEATURES.min(pca.components.len());
     let feature_pca = Pca {
@@ -645,12 +647,12 @@ fn cluster_bases(
     }
 
     progress.begin("k-means", 1);
-    let sample = crate::cluster::subsample(px_total, CLUSTER_SAMPLE);
+    let sample = crate::precompute::cluster::subsample(px_total, CLUSTER_SAMPLE);
     let mut points = Vec::with_capacity(sample.len() * fl);
     for &i in &sample {
         points.extend_from_slice(&features[i * fl..(i + 1) * fl]);
     }
-    let km = crate::cluster::kmeans(&points, fl, k)?;
+    let km = crate::precompute::cluster::kmeans(&points, fl, k)?;
     drop(points);
     let cluster = km.assign(&features);
     drop(features);
@@ -979,7 +981,7 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
     // f32 or f16 (8-bit codes need every value's range first). Values past
     // the f16 range (very bright HDR data) are found as they are made; the
     // pass is then repeated into f32, so no stored value is infinite.
-    let kernel = crate::kernel::Kernel::Auto.resolve();
+    let kernel = crate::synthesis::kernel::Kernel::Auto.resolve();
     let mut quantization = opts.quantization;
     let overflow = std::sync::atomic::AtomicBool::new(false);
     let largest = std::sync::atomic::AtomicU32::new(0);
@@ -1175,7 +1177,7 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
             input_encoding: ds.integer_encoding,
             lights: ds.len(),
             energy,
-            basis_kind: crate::model::BasisKind::Pca,
+            basis_kind: crate::precompute::model::BasisKind::Pca,
             selection: None,
             clusters: k_clusters,
         },

@@ -17,9 +17,9 @@
 //! for the coefficients: the eigencomponents are rotated instead, per angle
 //! bin, and each pixel's coefficients are the least-squares fit of its own,
 //! untouched reflection map by the rotated components (see
-//! [`crate::compress`]). Rotated data serve only to learn the basis.
+//! [`crate::precompute::compress`]). Rotated data serve only to learn the basis.
 
-use crate::grid::HemisphereGrid;
+use crate::precompute::grid::HemisphereGrid;
 use std::f64::consts::TAU;
 
 /// Default threshold: cells with I ≥ this fraction of the map's maximum count.

@@ -23,10 +23,10 @@
 //! Metadata (strings) names the format and version, Q, projection, P,
 //! alignment, colour space, image size and how the maps were made.
 
-use crate::align::AngleBins;
-use crate::field::{Interpolation, InterpolationSpace};
-use crate::grid::{HemisphereGrid, Projection};
-use crate::imageio::Encoding;
+use crate::input::imageio::Encoding;
+use crate::precompute::align::AngleBins;
+use crate::precompute::grid::{HemisphereGrid, Projection};
+use crate::precompute::interpolate::{Interpolation, InterpolationSpace};
 use crate::{Error, Result};
 use half::f16;
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
@@ -747,7 +747,10 @@ impl Model {
         }
         let (width, height) = (num("width")?, num("height")?);
         let (q, p) = (num("q")?, num("components")?);
-        if width == 0 || height == 0 || width.saturating_mul(height) > crate::imageio::MAX_PIXELS {
+        if width == 0
+            || height == 0
+            || width.saturating_mul(height) > crate::input::imageio::MAX_PIXELS
+        {
             return Err(bad(format!("image size {width}×{height} is not valid")));
         }
         let projection = named(

@@ -4,16 +4,18 @@
 //! Every variant is a [`Model`] and is relit through the same light-map
 //! machinery ([`Relighter`]), so the numbers compare methods, not code paths.
 
-use crate::color::{auto_exposure_ev, luminance};
-use crate::compress::{CompressOptions, compress};
-use crate::dataset::Dataset;
-use crate::grid::Projection;
-use crate::imageio::{Encoding, RgbImage, ToneMap, WriteOptions, display_value};
-use crate::light::LightMap;
-use crate::metrics;
-use crate::model::{Alignment, BasisKind, Model, Quantization};
+pub mod metrics;
+pub mod rti;
+
+use crate::input::dataset::Dataset;
+use crate::input::imageio::color::{auto_exposure_ev, luminance};
+use crate::input::imageio::{Encoding, RgbImage, ToneMap, WriteOptions, display_value};
+use crate::precompute::compress::{CompressOptions, compress};
+use crate::precompute::grid::Projection;
+use crate::precompute::model::{Alignment, BasisKind, Model, Quantization};
 use crate::progress::Progress;
-use crate::relight::Relighter;
+use crate::synthesis::light::LightMap;
+use crate::synthesis::relight::Relighter;
 use crate::{Error, Result};
 use std::path::Path;
 use std::time::Instant;
@@ -32,7 +34,7 @@ pub enum Variant {
     /// A classical RTI basis fitted per pixel (PTM, HSH, SH).
     Rti(BasisKind),
     /// What `compress` makes by default: every setting chosen by
-    /// cross-validation within the byte budget ([`crate::choose`]).
+    /// cross-validation within the byte budget ([`crate::precompute::choose`]).
     Default,
 }
 
@@ -83,7 +85,7 @@ impl Variant {
     pub fn fixed_terms(self) -> Option<usize> {
         match self {
             Variant::Pca { .. } => None,
-            Variant::Rti(k) => Some(crate::rti::terms(k)),
+            Variant::Rti(k) => Some(crate::eval::rti::terms(k)),
             // Chosen within the budget: reported from the model.
             Variant::Default => Some(0),
         }
@@ -100,9 +102,9 @@ pub struct BuildOptions {
     /// Coefficient storage.
     pub quantization: Quantization,
     /// What the PCA variants interpolate between lights.
-    pub interpolation_space: crate::field::InterpolationSpace,
+    pub interpolation_space: crate::precompute::interpolate::InterpolationSpace,
     /// How the PCA variants lay light samples onto the cells.
-    pub interpolation: crate::field::Interpolation,
+    pub interpolation: crate::precompute::interpolate::Interpolation,
     /// Bytes per pixel of the `default` variant (None: 27 for 8-bit
     /// images, 78 for float).
     pub budget: Option<usize>,
@@ -128,9 +130,9 @@ pub fn build(
                 projection: o.projection,
                 components: p,
                 color: if joint {
-                    crate::model::ColorBasis::Joint
+                    crate::precompute::model::ColorBasis::Joint
                 } else {
-                    crate::model::ColorBasis::PerChannel
+                    crate::precompute::model::ColorBasis::PerChannel
                 },
                 alignment: if aligned {
                     Alignment::MajorAxis
@@ -146,7 +148,7 @@ pub fn build(
             },
             progress,
         ),
-        Variant::Default => crate::choose::default_model(
+        Variant::Default => crate::precompute::choose::default_model(
             ds,
             &CompressOptions {
                 q: o.q,
@@ -155,10 +157,10 @@ pub fn build(
                 ..Default::default()
             },
             o.budget
-                .unwrap_or_else(|| crate::choose::default_budget(ds)),
+                .unwrap_or_else(|| crate::precompute::choose::default_budget(ds)),
             progress,
         ),
-        Variant::Rti(kind) => crate::rti::fit(
+        Variant::Rti(kind) => crate::eval::rti::fit(
             ds,
             kind,
             o.q,

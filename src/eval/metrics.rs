@@ -49,7 +49,7 @@ pub fn code_8bit(v: f32, srgb: bool) -> f64 {
         0.0
     };
     let e = if srgb {
-        crate::color::linear_to_srgb(v)
+        crate::input::imageio::color::linear_to_srgb(v)
     } else {
         v
     };

@@ -16,15 +16,15 @@
 //! with that cluster's components rotated to that bin and, for 8-bit codes,
 //! that cluster's scale and offset folded into its eigen-numbers.
 
-use crate::align::{AngleBins, RotationTable};
-use crate::dataset::Dataset;
-use crate::field::CellSampling;
-use crate::imageio::RgbImage;
-pub use crate::kernel::Clamped;
-use crate::kernel::{self, Frame, Kernel, Layout};
-use crate::light::LightMap;
-use crate::model::{Coefficients, Model};
+use crate::input::dataset::Dataset;
+use crate::input::imageio::RgbImage;
+use crate::precompute::align::{AngleBins, RotationTable};
+use crate::precompute::interpolate::CellSampling;
+use crate::precompute::model::{Coefficients, Model};
 use crate::progress::Progress;
+pub use crate::synthesis::kernel::Clamped;
+use crate::synthesis::kernel::{self, Frame, Kernel, Layout};
+use crate::synthesis::light::LightMap;
 use crate::{Error, Result};
 use rayon::prelude::*;
 
@@ -100,7 +100,7 @@ impl EigenNumbers {
 
 impl Relighter {
     /// Prepares `model`: rotates its components to every angle bin in use
-    /// and lays the coefficients out for the kernel (see [`crate::kernel`]).
+    /// and lays the coefficients out for the kernel (see [`crate::synthesis::kernel`]).
     pub fn new(model: &Model) -> Result<Self> {
         let grid = model.grid()?;
         let n = grid.len();
@@ -631,7 +631,7 @@ pub fn uncompressed(
             sampling.lights
         )));
     }
-    if sampling.space != crate::field::InterpolationSpace::Linear {
+    if sampling.space != crate::precompute::interpolate::InterpolationSpace::Linear {
         return uncompressed_per_pixel(ds, sampling, light, progress);
     }
     let mut weights = vec![[0.0f64; 3]; ds.len()];
@@ -677,11 +677,11 @@ pub fn uncompressed(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::field::Interpolation;
-    use crate::grid::{HemisphereGrid, Projection};
-    use crate::imageio::Encoding;
-    use crate::model::tests::{clustered, tiny_model};
-    use crate::model::{Alignment, BasisKind, ColorBasis, ModelInfo, Quantization};
+    use crate::input::imageio::Encoding;
+    use crate::precompute::grid::{HemisphereGrid, Projection};
+    use crate::precompute::interpolate::Interpolation;
+    use crate::precompute::model::tests::{clustered, tiny_model};
+    use crate::precompute::model::{Alignment, BasisKind, ColorBasis, ModelInfo, Quantization};
 
     /// A model of `w × h` pixels with P = `p`, pseudo-random coefficients
     /// and (aligned) bins that come in runs, noise and one big region, so
@@ -747,7 +747,7 @@ mod tests {
                 threshold: 0.5,
                 centred: true,
                 interpolation: Interpolation::Direct,
-                interpolation_space: crate::field::InterpolationSpace::Linear,
+                interpolation_space: crate::precompute::interpolate::InterpolationSpace::Linear,
                 input_encoding: Encoding::Linear,
                 lights: n,
                 energy: vec![0.0; p],

@@ -1,0 +1,19 @@
+//! The paper's precomputing phase: an OLAT dataset becomes a model.
+//!
+//! ```text
+//! grid (Q×Q hemisphere disc, cells) → interpolate (lights → cells: reflection maps)
+//!   → align (major-axis angle per pixel) → basis (Gram matrix → PCA)
+//!   → cluster (k-means, a basis per cluster) → compress (coefficients,
+//!     nonnegative refit) → model (the file)
+//! choose: cross-validation over the lights picks the settings within a byte budget
+//! ```
+
+pub mod align;
+pub mod basis;
+pub mod choose;
+pub mod cluster;
+pub mod compress;
+pub mod grid;
+pub mod interpolate;
+pub mod model;
+pub mod nonnegative;
