@@ -6,15 +6,18 @@
 # Renders the built-in data (the spheres scene at the defaults: 349 lights on
 # the Q = 21 grid, 320×240; and a relief coin under an RTI-like dome of 50
 # lights), and the RTI dome protocol on the relief coin and the tabletop
-# scene, then runs `eigenlight eval` on each. About 10 minutes on 2 cores.
+# scene, and the tabletop scene on the grid, then runs `eigenlight eval` on
+# each. About 20 minutes on 2 cores. EIGENLIGHT=path uses that binary as it
+# is (no build).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-cargo build --release --quiet
-B=target/release/eigenlight
+if [ -z "${EIGENLIGHT:-}" ]; then cargo build --release --quiet; fi
+B=${EIGENLIGHT:-target/release/eigenlight}
 T=$(mktemp -d)
 trap 'rm -rf "$T"' EXIT
 "$B" render-olat -o "$T/spheres" -q
 "$B" render-olat -o "$T/coin" --scene relief --lights dome:50 -q
+"$B" render-olat -o "$T/tabletop" --scene tabletop -q
 # The RTI dome protocol (a public synthetic benchmark's layout): 49 fit
 # lights in rings, 20 held-out lights between them, 8-bit JPEG (q 92); one
 # dataset holds both (`A+B`), eval holds out the second set by direction.
@@ -29,6 +32,20 @@ rm -rf docs/results
     --title "Spheres, 349 lights on the Q = 21 grid, under three built-in skies"
 "$B" eval "$T/coin" -o docs/results/coin --link-prefix results/coin -q --holdout-every 5 \
     --title "Relief coin, RTI-like dome of 50 lights, every 5th light held out"
+# The second float scene, with the directional light where speckle and
+# ghost shadows show.
+SKIES="--env sky:morning --env sky:noon --env sky:sunset --env light:0.5,-0.45,0.74"
+"$B" eval "$T/tabletop" -o docs/results/tabletop --link-prefix results/tabletop -q \
+    --components 25 --variants default,paper,pca,joint,ptm,hsh2 $SKIES \
+    --title "Tabletop, 349 lights on the Q = 21 grid, under three skies and a distant light"
+# Clustered PCA (K clusters, 8-bit coefficients, P = 25) on both float scenes.
+for scene in spheres tabletop; do
+  for k in 4 16 64; do
+    "$B" eval "$T/$scene" -o "docs/results/$scene-k$k" --link-prefix "results/$scene-k$k" -q \
+        --components 25 --variants pca,joint --quantize u8 --clusters "$k" $SKIES \
+        --title "$scene, clustered PCA with K = $k (8-bit, P = 25)"
+  done
+done
 for scene in relief tabletop; do
   "$B" eval "$T/$scene-dome" -o "docs/results/$scene-dome" --link-prefix "results/$scene-dome" -q \
       --holdout "$T/$scene-held/lights.lp" --components 9,25 \
@@ -44,6 +61,19 @@ done
   cat docs/results/spheres/report.md
   echo
   cat docs/results/coin/report.md
+  echo
+  cat docs/results/tabletop/report.md
+  echo
+  echo "## Clustered PCA"
+  echo
+  echo "Per-channel (\`pca\`: 3·25 coefficients a pixel) and joint colour (\`joint\`: 25) PCA with"
+  echo "K clusters, 8-bit coefficients; the cluster id adds 2 bytes a pixel."
+  for scene in spheres tabletop; do
+    for k in 4 16 64; do
+      echo
+      sed 's/^## /### /' "docs/results/$scene-k$k/report.md"
+    done
+  done
   echo
   echo "## The RTI dome protocol"
   echo

@@ -36,6 +36,18 @@ pub enum Error {
     /// An argument or value is out of range or inconsistent.
     #[error("{0}")]
     Invalid(String),
+    /// A parameter of a library call is out of range or does not suit the
+    /// data. `name` is the parameter's name (the command line's option of
+    /// the same name, with `-` for `_`, adds its `--` when it prints it).
+    #[error("{name} {value}: {detail}")]
+    Parameter {
+        /// The parameter, e.g. `components`.
+        name: &'static str,
+        /// Its value as given.
+        value: String,
+        /// What is wrong and what to do about it.
+        detail: String,
+    },
 }
 
 impl Error {
@@ -44,6 +56,19 @@ impl Error {
         Error::Io {
             path: path.into(),
             source,
+        }
+    }
+
+    /// An [`Error::Parameter`]: parameter `name` with `value` is wrong.
+    pub fn parameter(
+        name: &'static str,
+        value: impl std::fmt::Display,
+        detail: impl Into<String>,
+    ) -> Self {
+        Error::Parameter {
+            name,
+            value: value.to_string(),
+            detail: detail.into(),
         }
     }
 

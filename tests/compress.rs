@@ -227,7 +227,7 @@ fn clustered_models_do_not_depend_on_the_thread_count() {
             .install(|| compress(&ds, &opts, &Silent).unwrap().to_bytes().unwrap())
     };
     assert!(run(1) == run(3));
-    // Bad counts are errors naming the option.
+    // Bad counts are errors naming the parameter (the CLI adds the flag).
     for bad in [0, 20 * 15 + 1] {
         let e = compress(
             &ds,
@@ -239,7 +239,10 @@ fn clustered_models_do_not_depend_on_the_thread_count() {
         )
         .unwrap_err()
         .to_string();
-        assert!(e.contains("--clusters"), "{e}");
+        assert!(
+            e.contains(&format!("clusters {bad}")) && !e.contains("--"),
+            "{e}"
+        );
     }
 }
 

@@ -102,39 +102,45 @@ pub struct Args {
     pub dataset_args: super::DatasetArgs,
 }
 
+/// An optional named choice of option `--flag`, parsed by `parse`; an
+/// unknown name is an error listing the `choices`.
+fn parse_named<T>(
+    value: &Option<String>,
+    flag: &str,
+    choices: &str,
+    parse: fn(&str) -> Option<T>,
+) -> Result<Option<T>> {
+    value
+        .as_deref()
+        .map(|v| parse(v).with_context(|| format!("unknown --{flag} {v:?}: use {choices}")))
+        .transpose()
+}
+
 pub fn run(args: Args, quiet: bool) -> Result<()> {
-    let alignment = args
-        .align
-        .as_deref()
-        .map(|a| {
-            Alignment::from_name(a)
-                .with_context(|| format!("unknown --align {a:?}: use auto, major-axis or none"))
-        })
-        .transpose()?;
-    let quantization = args
-        .quantize
-        .as_deref()
-        .map(|q| {
-            Quantization::from_name(q)
-                .with_context(|| format!("unknown --quantize {q:?}: use f32, f16 or u8"))
-        })
-        .transpose()?;
-    let interpolation_space = args
-        .interpolate_in
-        .as_deref()
-        .map(|v| {
-            InterpolationSpace::from_name(v)
-                .with_context(|| format!("unknown --interpolate-in {v:?}: use linear or encoded"))
-        })
-        .transpose()?;
-    let color = args
-        .color
-        .as_deref()
-        .map(|c| {
-            ColorBasis::from_name(c)
-                .with_context(|| format!("unknown --color {c:?}: use joint or per-channel"))
-        })
-        .transpose()?;
+    let alignment = parse_named(
+        &args.align,
+        "align",
+        "auto, major-axis or none",
+        Alignment::from_name,
+    )?;
+    let quantization = parse_named(
+        &args.quantize,
+        "quantize",
+        "f32, f16 or u8",
+        Quantization::from_name,
+    )?;
+    let interpolation_space = parse_named(
+        &args.interpolate_in,
+        "interpolate-in",
+        "linear or encoded",
+        InterpolationSpace::from_name,
+    )?;
+    let color = parse_named(
+        &args.color,
+        "color",
+        "joint or per-channel",
+        ColorBasis::from_name,
+    )?;
     let choose = match args.choose.as_str() {
         "auto" => true,
         "off" => false,

@@ -211,3 +211,21 @@ pub fn print_json(v: &serde_json::Value) -> anyhow::Result<()> {
     println!("{}", serde_json::to_string_pretty(v)?);
     Ok(())
 }
+
+/// An error chain as `error: a: b: c`, with the library's parameter names
+/// given back their option: a library error names the parameter
+/// (`components 0: …`), the command line says which option that was
+/// (`--components 0: …`).
+pub fn describe(e: &anyhow::Error) -> String {
+    e.chain()
+        .map(|cause| match cause.downcast_ref::<eigenlight::Error>() {
+            Some(eigenlight::Error::Parameter {
+                name,
+                value,
+                detail,
+            }) => format!("--{} {value}: {detail}", name.replace('_', "-")),
+            _ => cause.to_string(),
+        })
+        .collect::<Vec<_>>()
+        .join(": ")
+}

@@ -11,8 +11,8 @@
 //! Nearly round maps have no defined axis: they use the direction of their
 //! centroid, or 0 when that too is at the centre.
 //!
-//! Rotation must not blur (DESIGN.md measured that bilinear resampling of
-//! 21×21 maps caps PSNR at 30–43 dB). [`Rotation`] is band-limited and
+//! Rotation must not blur (measured on a POV-Ray scene: bilinear resampling
+//! of 21×21 maps caps PSNR at 30–43 dB). [`Rotation`] is band-limited and
 //! unitary on a padded raster. On top of that the *data* are never resampled
 //! for the coefficients: the eigencomponents are rotated instead, per angle
 //! bin, and each pixel's coefficients are the least-squares fit of its own,

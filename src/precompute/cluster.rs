@@ -109,15 +109,18 @@ pub fn kmeans(points: &[f32], dim: usize, k: usize) -> Result<KMeans> {
     }
     let count = points.len() / dim;
     if k == 0 || k > u16::MAX as usize {
-        return Err(Error::Invalid(format!(
-            "--clusters {k}: use 1 to {}",
-            u16::MAX
-        )));
+        return Err(Error::parameter(
+            "clusters",
+            k,
+            format!("use 1 to {}", u16::MAX),
+        ));
     }
     if k > count {
-        return Err(Error::Invalid(format!(
-            "--clusters {k}: only {count} pixels to cluster"
-        )));
+        return Err(Error::parameter(
+            "clusters",
+            k,
+            format!("only {count} pixels to cluster"),
+        ));
     }
     if let Some(i) = points.iter().position(|v| !v.is_finite()) {
         return Err(Error::Invalid(format!(

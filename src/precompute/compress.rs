@@ -366,23 +366,28 @@ pub fn projector(pca: &Pca, rot: Option<&align::Rotation>, planes: usize) -> Pro
     }
 }
 
-/// Projects the pixels `p0 ..` of `band` into `out` ([pixel][sets][P], as
-/// many pixels as `out` holds): by one matrix product with `uniform` when
-/// every pixel uses it, else pixel by pixel: `pick(px, list)` gives the
-/// candidate projectors of pixel `px` (its index in the band) with their
-/// slots, the first its own; with several, the one that fits the pixel's
-/// maps best is used and its slot written to `chosen` (one a pixel of
-/// `out`). Then the coefficients are refitted without negative light when
-/// `nonnegative` holds scratch for it. `mt` and `maps` are scratch.
-#[allow(clippy::too_many_arguments)]
-fn project_pixels<'a>(
-    sampling: &CellSampling,
-    band: &Band,
+/// What [`project_pixels`] projects with: the band's maps, the colour
+/// basis, P, and the projectors (`uniform` when every pixel uses it, else
+/// `pick(px, list)`: the candidate projectors of pixel `px`, its index in
+/// the band, with their slots, the first its own).
+struct ProjectionJob<'a, 'p> {
+    sampling: &'a CellSampling,
+    band: &'a Band,
     color: ColorBasis,
     p: usize,
-    uniform: Option<&Projector>,
-    pick: &(dyn Fn(usize, &mut Candidates<'a>) + Sync),
+    uniform: Option<&'p Projector>,
+    pick: &'a (dyn Fn(usize, &mut Candidates<'p>) + Sync),
     kernel: crate::synthesis::kernel::Kernel,
+}
+
+/// Projects the pixels `p0 ..` of the band into `out` ([pixel][sets][P], as
+/// many pixels as `out` holds): by one matrix product with the uniform
+/// projector, else pixel by pixel; with several candidates, the one that
+/// fits the pixel's maps best is used and its slot written to `chosen` (one
+/// a pixel of `out`). Then the coefficients are refitted without negative
+/// light when `nonnegative` holds scratch for it. `mt` and `maps` are scratch.
+fn project_pixels(
+    job: &ProjectionJob,
     p0: usize,
     out: &mut [f32],
     mt: &mut Vec<f32>,
@@ -390,6 +395,15 @@ fn project_pixels<'a>(
     mut nonnegative: Option<&mut nonnegative::Scratch>,
     mut chosen: Option<&mut [u32]>,
 ) {
+    let ProjectionJob {
+        sampling,
+        band,
+        color,
+        p,
+        uniform,
+        pick,
+        kernel,
+    } = *job;
     let n = sampling.cells();
     let joint = color == ColorBasis::Joint;
     let (sets, dim) = (color.sets(), color.planes() * n);
@@ -613,27 +627,22 @@ fn cluster_bases(
                     .expect("feature projector for every used bin"),
             ));
         });
+        let job = ProjectionJob {
+            sampling,
+            band,
+            color,
+            p: nd,
+            uniform,
+            pick: &pick,
+            kernel,
+        };
         features[y0 * w * fl..(y0 * w + npx) * fl]
             .par_chunks_mut(CHUNK * fl)
             .enumerate()
             .for_each_init(
                 || (Vec::new(), Vec::new()),
                 |(mt, maps), (ci, out)| {
-                    project_pixels(
-                        sampling,
-                        band,
-                        color,
-                        nd,
-                        uniform,
-                        &pick,
-                        kernel,
-                        ci * CHUNK,
-                        out,
-                        mt,
-                        maps,
-                        None,
-                        None,
-                    );
+                    project_pixels(&job, ci * CHUNK, out, mt, maps, None, None);
                     progress.advance((out.len() / fl) as u64);
                 },
             );
@@ -663,11 +672,15 @@ fn cluster_bases(
     let mut accs = Vec::with_capacity(k);
     for _ in 0..k {
         accs.push(GramAccumulator::try_new(dim).ok_or_else(|| {
-            Error::Invalid(format!(
-                "--clusters {k}: not enough memory for {k} Gram matrices of {dim}² values \
-                 ({:.1} GB): use fewer clusters or a smaller --grid",
-                (k * dim * dim * 8) as f64 / 1e9
-            ))
+            Error::parameter(
+                "clusters",
+                k,
+                format!(
+                    "not enough memory for {k} Gram matrices of {dim}² values ({:.1} GB): \
+                     use fewer clusters or a smaller grid",
+                    (k * dim * dim * 8) as f64 / 1e9
+                ),
+            )
         })?);
     }
     progress.begin("cluster statistics", px_total as u64);
@@ -753,31 +766,36 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
     let dim = color.planes() * n;
     let sets = color.sets();
     if p == 0 || p > dim {
-        return Err(Error::Invalid(format!(
-            "--components {p}: the Q = {} grid has {n} cells, use 1 to {dim} with {} colour",
-            opts.q,
-            color.name()
-        )));
+        return Err(Error::parameter(
+            "components",
+            p,
+            format!(
+                "the Q = {} grid has {n} cells, use 1 to {dim} with {} colour",
+                opts.q,
+                color.name()
+            ),
+        ));
     }
     if opts.clusters == 0 || opts.clusters > u16::MAX as usize {
-        return Err(Error::Invalid(format!(
-            "--clusters {}: use 1 to {}",
+        return Err(Error::parameter(
+            "clusters",
             opts.clusters,
-            u16::MAX
-        )));
+            format!("use 1 to {}", u16::MAX),
+        ));
     }
     if opts.clusters > ds.width * ds.height {
-        return Err(Error::Invalid(format!(
-            "--clusters {}: the images have only {} pixels",
+        return Err(Error::parameter(
+            "clusters",
             opts.clusters,
-            ds.width * ds.height
-        )));
+            format!("the images have only {} pixels", ds.width * ds.height),
+        ));
     }
     if !(0.0..1.0).contains(&opts.threshold) {
-        return Err(Error::Invalid(format!(
-            "--threshold {}: use a fraction in [0, 1)",
-            opts.threshold
-        )));
+        return Err(Error::parameter(
+            "threshold",
+            opts.threshold,
+            "use a fraction in [0, 1)",
+        ));
     }
     let sampling = CellSampling::new(&grid, &ds.directions(), opts.interpolation)?
         .in_space(opts.interpolation_space);
@@ -1035,6 +1053,15 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
                         }
                     }
                 });
+                let job = ProjectionJob {
+                    sampling: &sampling,
+                    band,
+                    color,
+                    p,
+                    uniform,
+                    pick: &pick,
+                    kernel,
+                };
                 let project = |ci: usize,
                                out: &mut [f32],
                                chosen: &mut [u32],
@@ -1042,13 +1069,7 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
                                maps: &mut Vec<f32>,
                                nn: &mut nonnegative::Scratch| {
                     project_pixels(
-                        &sampling,
-                        band,
-                        color,
-                        p,
-                        uniform,
-                        &pick,
-                        kernel,
+                        &job,
                         ci * CHUNK,
                         out,
                         mt,

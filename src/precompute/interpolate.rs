@@ -153,13 +153,20 @@ impl CellSampling {
             .collect();
         let rows = match method {
             Interpolation::Direct => direct.ok_or_else(|| {
-                Error::Invalid(format!(
-                    "--interpolation direct needs a light on every one of the grid's {} cell centres; \
-                     use --interpolation rbf or nearest for these lights",
-                    grid.len()
-                ))
+                Error::parameter(
+                    "interpolation",
+                    "direct",
+                    format!(
+                        "needs a light on every one of the grid's {} cell centres; \
+                         use rbf or nearest for these lights",
+                        grid.len()
+                    ),
+                )
             })?,
-            Interpolation::Nearest => nearest.iter().map(|&(l, _)| vec![(l as u32, 1.0)]).collect(),
+            Interpolation::Nearest => nearest
+                .iter()
+                .map(|&(l, _)| vec![(l as u32, 1.0)])
+                .collect(),
             Interpolation::Rbf => rbf_rows(grid, lights, &nearest, 0.0)?,
             Interpolation::SmoothRbf => {
                 // r³ on the chord of the typical angular spacing.
