@@ -3,6 +3,7 @@
 use super::progress::Bars;
 use anyhow::{Context, Result};
 use eigenlight::eval::metrics::psnr_paper;
+use eigenlight::eval::reference::uncompressed;
 use eigenlight::input::dataset::{Dataset, OpenOptions};
 use eigenlight::input::imageio::color::auto_exposure_ev;
 use eigenlight::input::imageio::{self, Encoding, RgbImage, ToneMap, WriteOptions};
@@ -13,7 +14,7 @@ use eigenlight::progress::Silent;
 use eigenlight::scene::SceneKind;
 use eigenlight::synthesis::light::LightMap;
 use eigenlight::synthesis::light::sky::{Sky, SkyParams};
-use eigenlight::synthesis::relight::{Relighter, uncompressed};
+use eigenlight::synthesis::relight::Relighter;
 use serde_json::json;
 use std::path::PathBuf;
 use std::time::Instant;

@@ -4,6 +4,7 @@
 use super::progress::Bars;
 use anyhow::{Context, Result, bail};
 use eigenlight::eval::metrics;
+use eigenlight::eval::reference::uncompressed;
 use eigenlight::input::imageio::color::{
     auto_exposure_ev, exposure_for_luminances, luminance_sample, smoothed_exposures,
 };
@@ -14,7 +15,7 @@ use eigenlight::precompute::model::Model;
 use eigenlight::progress::Silent;
 use eigenlight::synthesis::light::sky::{self, Sky, SkyParams};
 use eigenlight::synthesis::light::{EnvFormat, LightMap, ProbeStats};
-use eigenlight::synthesis::relight::{Clamped, Relighter, uncompressed};
+use eigenlight::synthesis::relight::{Clamped, Relighter};
 use serde_json::json;
 use std::path::{Path, PathBuf};
 use std::time::Instant;

@@ -5,26 +5,26 @@
 /// channels and divided by the pixel count (not by 3× the pixel count).
 /// `reference` and `test` are interleaved RGB of equal length.
 pub fn psnr_paper(reference: &[f32], test: &[f32]) -> f64 {
+    let (max, sse) = peak_and_squared_error(reference, test);
+    psnr_from(max, sse / (reference.len() / 3).max(1) as f64)
+}
+
+/// The maximum of `reference` and the squared error of `test` against it,
+/// summed over every value: what both PSNRs are made of.
+fn peak_and_squared_error(reference: &[f32], test: &[f32]) -> (f64, f64) {
     assert_eq!(reference.len(), test.len());
-    let pixels = (reference.len() / 3).max(1) as f64;
     let max = reference.iter().copied().fold(0.0f32, f32::max) as f64;
     let sse: f64 = reference
         .iter()
         .zip(test)
         .map(|(&a, &b)| (a as f64 - b as f64).powi(2))
         .sum();
-    psnr_from(max, sse / pixels)
+    (max, sse)
 }
 
 /// Conventional PSNR: MAX of the reference, MSE per sample (all channels).
 pub fn psnr(reference: &[f32], test: &[f32]) -> f64 {
-    assert_eq!(reference.len(), test.len());
-    let max = reference.iter().copied().fold(0.0f32, f32::max) as f64;
-    let sse: f64 = reference
-        .iter()
-        .zip(test)
-        .map(|(&a, &b)| (a as f64 - b as f64).powi(2))
-        .sum();
+    let (max, sse) = peak_and_squared_error(reference, test);
     psnr_from(max, sse / reference.len().max(1) as f64)
 }
 

@@ -1,10 +1,19 @@
 //! Evaluation: variants of the method on the same data, scored against the
 //! uncompressed relighting, with pictures and plots.
 //!
+//! [`experiment`] runs the experiment and returns its results as plain
+//! structs; [`report`] writes them as report.md and results.json text,
+//! [`plot`] as SVG plots; [`reference`] is the uncompressed relight they are
+//! scored against.
+//!
 //! Every variant is a [`Model`] and is relit through the same light-map
 //! machinery ([`Relighter`]), so the numbers compare methods, not code paths.
 
+pub mod experiment;
 pub mod metrics;
+pub mod plot;
+pub mod reference;
+pub mod report;
 pub mod rti;
 
 use crate::input::dataset::Dataset;
@@ -17,7 +26,6 @@ use crate::progress::Progress;
 use crate::synthesis::light::LightMap;
 use crate::synthesis::relight::Relighter;
 use crate::{Error, Result};
-use std::path::Path;
 use std::time::Instant;
 
 /// A method under evaluation.
@@ -44,22 +52,13 @@ impl Variant {
     /// aligned), `ptm`, `hsh2`, `hsh3`, `sh4`.
     pub fn name(self) -> String {
         match self {
-            Variant::Pca {
-                aligned: true,
-                joint: false,
-            } => "paper".into(),
-            Variant::Pca {
-                aligned: false,
-                joint: false,
-            } => "pca".into(),
-            Variant::Pca {
-                aligned: false,
-                joint: true,
-            } => "joint".into(),
-            Variant::Pca {
-                aligned: true,
-                joint: true,
-            } => "joint-paper".into(),
+            Variant::Pca { aligned, joint } => match (aligned, joint) {
+                (true, false) => "paper",
+                (false, false) => "pca",
+                (false, true) => "joint",
+                (true, true) => "joint-paper",
+            }
+            .into(),
             Variant::Rti(k) => k.name(),
             Variant::Default => "default".into(),
         }
@@ -297,140 +296,16 @@ pub fn heat_map(reference: &RgbImage, test: &RgbImage) -> RgbImage {
 pub fn holdout_every(lights: usize, every: usize) -> Result<Vec<usize>> {
     if every < 2 {
         return Err(Error::Invalid(format!(
-            "--holdout-every {every}: use 2 or more (every N-th light is held out)"
+            "holdout every {every}: use 2 or more (every N-th light is held out)"
         )));
     }
     let held: Vec<usize> = (1..lights).step_by(every).collect();
     if held.is_empty() {
         return Err(Error::Invalid(format!(
-            "--holdout-every {every} holds out no light of {lights}"
+            "holdout every {every} holds out no light of {lights}"
         )));
     }
     Ok(held)
-}
-
-/// One line of a plot.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Series {
-    /// Legend entry.
-    pub name: String,
-    /// (x, y) points, drawn in order.
-    pub points: Vec<(f64, f64)>,
-}
-
-/// Draws `series` as lines with markers into an SVG file (atomic write).
-pub fn plot_svg(
-    path: &Path,
-    title: &str,
-    x_label: &str,
-    y_label: &str,
-    series: &[Series],
-    log_x: bool,
-) -> Result<()> {
-    use plotters::prelude::*;
-    let pts: Vec<(f64, f64)> = series
-        .iter()
-        .flat_map(|s| s.points.iter().copied())
-        .filter(|p| p.0.is_finite() && p.1.is_finite())
-        .collect();
-    if pts.is_empty() {
-        return Err(Error::Invalid(format!(
-            "nothing to plot in {}",
-            path.display()
-        )));
-    }
-    let (mut x0, mut x1, mut y0, mut y1) = pts.iter().fold(
-        (
-            f64::INFINITY,
-            f64::NEG_INFINITY,
-            f64::INFINITY,
-            f64::NEG_INFINITY,
-        ),
-        |(a, b, c, d), p| (a.min(p.0), b.max(p.0), c.min(p.1), d.max(p.1)),
-    );
-    if x1 <= x0 {
-        x1 = x0 + 1.0;
-    }
-    let pad = ((y1 - y0) * 0.08).max(0.5);
-    y0 -= pad;
-    y1 += pad;
-    if log_x {
-        x0 = x0.max(1e-3);
-    }
-    let mut svg = String::new();
-    {
-        let root = SVGBackend::with_string(&mut svg, (720, 460)).into_drawing_area();
-        let err =
-            |e: &dyn std::fmt::Display| Error::Invalid(format!("plot {}: {e}", path.display()));
-        root.fill(&WHITE).map_err(|e| err(&e))?;
-        let colors = [
-            RGBColor(31, 119, 180),
-            RGBColor(214, 39, 40),
-            RGBColor(44, 160, 44),
-            RGBColor(148, 103, 189),
-            RGBColor(255, 127, 14),
-            RGBColor(140, 86, 75),
-            RGBColor(23, 190, 207),
-        ];
-        macro_rules! draw {
-            ($chart:expr) => {{
-                let mut chart = $chart;
-                chart
-                    .configure_mesh()
-                    .x_desc(x_label)
-                    .y_desc(y_label)
-                    .draw()
-                    .map_err(|e| err(&e))?;
-                for (i, s) in series.iter().enumerate() {
-                    let c = colors[i % colors.len()];
-                    let p: Vec<(f64, f64)> = s
-                        .points
-                        .iter()
-                        .copied()
-                        .filter(|p| p.1.is_finite())
-                        .collect();
-                    chart
-                        .draw_series(LineSeries::new(p.clone(), c.stroke_width(2)))
-                        .map_err(|e| err(&e))?
-                        .label(s.name.clone())
-                        .legend(move |(x, y)| {
-                            PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2))
-                        });
-                    chart
-                        .draw_series(p.iter().map(|&q| Circle::new(q, 3, c.filled())))
-                        .map_err(|e| err(&e))?;
-                }
-                chart
-                    .configure_series_labels()
-                    .background_style(WHITE.mix(0.85))
-                    .border_style(BLACK)
-                    .position(SeriesLabelPosition::LowerRight)
-                    .draw()
-                    .map_err(|e| err(&e))?;
-            }};
-        }
-        let mut builder = ChartBuilder::on(&root);
-        builder
-            .caption(title, ("sans-serif", 20))
-            .margin(12)
-            .x_label_area_size(40)
-            .y_label_area_size(56);
-        if log_x {
-            draw!(
-                builder
-                    .build_cartesian_2d((x0 * 0.8..x1 * 1.25).log_scale(), y0..y1)
-                    .map_err(|e| err(&e))?
-            );
-        } else {
-            draw!(
-                builder
-                    .build_cartesian_2d(x0..x1, y0..y1)
-                    .map_err(|e| err(&e))?
-            );
-        }
-        root.present().map_err(|e| err(&e))?;
-    }
-    crate::atomic::write_bytes_atomic(path, svg.as_bytes())
 }
 
 #[cfg(test)]
@@ -481,24 +356,5 @@ mod tests {
         t.pixels.iter_mut().step_by(7).for_each(|v| *v += 0.3);
         let h = heat_map(&img, &t);
         assert!(h.pixels.iter().any(|&v| v > 0.3));
-    }
-
-    #[test]
-    fn plots_are_svg() {
-        let dir = tempfile::tempdir().unwrap();
-        let p = dir.path().join("p.svg");
-        let s = vec![
-            Series {
-                name: "a".into(),
-                points: vec![(1.0, 20.0), (5.0, 30.0), (25.0, 35.0)],
-            },
-            Series {
-                name: "b".into(),
-                points: vec![(6.0, 28.0)],
-            },
-        ];
-        plot_svg(&p, "PSNR", "P", "dB", &s, true).unwrap();
-        let text = std::fs::read_to_string(&p).unwrap();
-        assert!(text.starts_with("<svg") && text.contains("PSNR"));
     }
 }

@@ -1,0 +1,431 @@
+//! The evaluation experiment (the paper's Table 1 and more): every variant
+//! fitted to the same data with each number of components, relit under each
+//! lighting, timed and scored against the uncompressed relight of the raw
+//! data, with pictures, and, when lights are held out, relit under each
+//! held-out light and scored against its photograph.
+//!
+//! [`run`] does the work and returns [`Results`], plain structs;
+//! [`crate::eval::report`] and [`crate::eval::plot`] turn them into
+//! report.md, results.json and the plots.
+
+use crate::eval::reference::uncompressed;
+use crate::eval::{self, BuildOptions, Score, Variant};
+use crate::input::dataset::Dataset;
+use crate::input::imageio::{self, Encoding, RgbImage, WriteOptions};
+use crate::precompute::grid::{HemisphereGrid, angle_between};
+use crate::precompute::interpolate::{CellSampling, Interpolation};
+use crate::precompute::model::{BasisKind, Quantization};
+use crate::progress::Progress;
+use crate::synthesis::light::sky::{Sky, SkyParams};
+use crate::synthesis::light::{EnvFormat, LightMap};
+use crate::synthesis::relight::Relighter;
+use crate::{Error, Result};
+use std::path::{Path, PathBuf};
+
+/// A named lighting to relight under.
+#[derive(Debug, Clone)]
+pub struct Lighting {
+    /// Name in reports and picture file names.
+    pub name: String,
+    /// The light map on the experiment's grid.
+    pub map: LightMap,
+}
+
+/// The lightings an experiment uses when none are given: the three
+/// built-in skies.
+pub const DEFAULT_LIGHTINGS: [&str; 3] = ["sky:morning", "sky:noon", "sky:sunset"];
+
+/// The lighting `spec` names, on `grid`: `sky:morning`, `sky:noon`,
+/// `sky:sunset` or `sky:ELEVATION,AZIMUTH` (degrees); `light:X,Y,Z`, a
+/// directional light of unit intensity (where speckle and ghost shadows
+/// show); else an HDR probe file, of layout `format` (None: guessed from its
+/// shape, 2:1 is lat-long).
+pub fn lighting(spec: &str, format: Option<EnvFormat>, grid: &HemisphereGrid) -> Result<Lighting> {
+    let invalid = |what: &str| Error::Invalid(format!("{spec}: {what}"));
+    if let Some(rest) = spec.strip_prefix("sky:") {
+        let (elev, az) = match rest {
+            "morning" => (12.0, 100.0),
+            "noon" => (62.0, 180.0),
+            "sunset" => (3.0, 265.0),
+            other => {
+                let (e, a) = other.split_once(',').ok_or_else(|| {
+                    invalid("use sky:morning, sky:noon, sky:sunset or sky:ELEV,AZ")
+                })?;
+                let number = |x: &str| {
+                    x.trim()
+                        .parse::<f64>()
+                        .map_err(|_| invalid(&format!("{x:?} is not a number")))
+                };
+                (number(e)?, number(a)?)
+            }
+        };
+        let sky = Sky::new(SkyParams::new(elev, az, 3.0)?);
+        return Ok(Lighting {
+            name: rest.replace(',', "_"),
+            map: LightMap::from_sky(grid, &sky, 0.0),
+        });
+    }
+    if let Some(rest) = spec.strip_prefix("light:") {
+        // A directional light: where speckle and ghost shadows show.
+        let v: Vec<f64> = rest
+            .split(',')
+            .map(|x| x.trim().parse::<f64>())
+            .collect::<std::result::Result<_, _>>()
+            .ok()
+            .filter(|v: &Vec<f64>| v.len() == 3)
+            .ok_or_else(|| invalid("use light:X,Y,Z (a direction)"))?;
+        let d = crate::vec3::unit_direction([v[0], v[1], v[2]], 1e-9)
+            .filter(|d| d[2] >= 0.0)
+            .ok_or_else(|| invalid("give a direction on the upper hemisphere (z ≥ 0)"))?;
+        let mut map = LightMap::zero(grid.len());
+        map.add_directional(grid, d, [1.0; 3], 0.0);
+        return Ok(Lighting {
+            name: format!("light_{}", rest.replace([',', ' '], "_")),
+            map,
+        });
+    }
+    let path = Path::new(spec);
+    let img = imageio::read_rgb(path, Encoding::Linear)?;
+    let f = match format {
+        Some(f) => f,
+        None => EnvFormat::guess(img.width, img.height).ok_or_else(|| {
+            invalid("a square probe needs its layout given: fisheye, angular or mirror-ball")
+        })?,
+    };
+    let (map, _) = LightMap::from_probe(grid, &img, f, 0.0, path)?;
+    let name = path
+        .file_stem()
+        .unwrap_or_default()
+        .to_string_lossy()
+        .into_owned();
+    Ok(Lighting { name, map })
+}
+
+/// The dataset's lights (indices) that the lights of the .lp file `lp`
+/// are, matched by direction: the lights to hold out.
+pub fn lights_of(ds: &Dataset, lp: &Path) -> Result<Vec<usize>> {
+    let f = crate::input::lp::read_lp(lp, crate::input::lp::BelowHorizon::Error)?;
+    f.lights
+        .iter()
+        .map(|l| {
+            ds.lights
+                .iter()
+                .position(|d| angle_between(d.direction, l.direction) < 1e-4)
+                .ok_or_else(|| Error::Line {
+                    path: lp.to_path_buf(),
+                    line: l.line,
+                    detail: "no light of the dataset has this direction".into(),
+                })
+        })
+        .collect()
+}
+
+/// Checks the numbers of components for the PCA variants: 1 to the grid's
+/// `cells` (3 × for joint colour).
+pub fn check_components(variants: &[Variant], components: &[usize], cells: usize) -> Result<()> {
+    // Joint colour components are coloured maps: up to 3 × cells of them.
+    let joint = variants
+        .iter()
+        .any(|v| matches!(v, Variant::Pca { joint: true, .. }));
+    let most = if joint { 3 * cells } else { cells };
+    if let Some(&bad) = components.iter().find(|&&p| p == 0 || p > most) {
+        return Err(Error::Invalid(format!(
+            "components {bad}: use 1 to {most} (the grid's cells, 3 × for joint colour)"
+        )));
+    }
+    if components.is_empty() && variants.iter().any(|v| v.fixed_terms().is_none()) {
+        return Err(Error::Invalid(
+            "components: give at least one number of components for the PCA variants".into(),
+        ));
+    }
+    Ok(())
+}
+
+/// What to evaluate.
+#[derive(Debug, Clone)]
+pub struct Options {
+    /// The variants, in report order.
+    pub variants: Vec<Variant>,
+    /// Numbers of components of the PCA variants.
+    pub components: Vec<usize>,
+    /// Settings shared by the variants (grid, storage, interpolation, …).
+    pub build: BuildOptions,
+    /// Lights (dataset indices) held out of the fit and scored against
+    /// their photographs; empty: none.
+    pub held_out: Vec<usize>,
+}
+
+/// One lighting's scores of one model.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LightingScore {
+    /// The lighting's name.
+    pub lighting: String,
+    /// Frames per second of relighting ([`eval::time_relight`]).
+    pub fps: f64,
+    /// Quality against the uncompressed relight.
+    pub score: Score,
+}
+
+/// Leave-lights-out scores of one model.
+#[derive(Debug, Clone, PartialEq)]
+pub struct HoldoutScore {
+    /// How many lights were held out.
+    pub lights: usize,
+    /// Quality against the held-out photographs, each field the mean over
+    /// the held-out lights.
+    pub mean: Score,
+    /// The RTI field's PSNR of the 8-bit pictures, mean over the lights
+    /// (only for 8-bit photographs).
+    pub psnr_8bit: Option<f64>,
+}
+
+/// One model of the experiment: a variant with a number of components.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Row {
+    /// The variant.
+    pub variant: Variant,
+    /// Components of the model (per colour channel, or joint).
+    pub components: usize,
+    /// Clusters of the model (1: none).
+    pub clusters: usize,
+    /// Stored bytes per pixel.
+    pub bytes_per_pixel: f64,
+    /// Seconds to build the model.
+    pub build_seconds: f64,
+    /// Scores under each lighting, in the lightings' order.
+    pub lightings: Vec<LightingScore>,
+    /// Leave-lights-out scores (None: no light held out).
+    pub holdout: Option<HoldoutScore>,
+}
+
+/// The experiment's results.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Results {
+    /// The dataset's .lp file.
+    pub dataset: PathBuf,
+    /// Image width.
+    pub width: usize,
+    /// Image height.
+    pub height: usize,
+    /// Lights the models were fitted to.
+    pub lights_fitted: usize,
+    /// Lights held out of the fit.
+    pub lights_held_out: usize,
+    /// Grid size Q.
+    pub grid: usize,
+    /// Coefficient storage of every variant.
+    pub quantization: Quantization,
+    /// Worker threads (for the frame rates).
+    pub threads: usize,
+    /// The lightings' names.
+    pub lightings: Vec<String>,
+    /// The variants, in report order.
+    pub variants: Vec<Variant>,
+    /// One row a model, variant by variant.
+    pub rows: Vec<Row>,
+}
+
+/// Whether the pictures of every variant are written under this lighting
+/// (the first, and every distant light, where speckle and ghost shadows
+/// show); the aligned variants are pictured under every lighting.
+pub fn pictured(index: usize, lighting: &str) -> bool {
+    index == 0 || lighting.starts_with("light")
+}
+
+fn write_png(path: &Path, img: &RgbImage, reference: &RgbImage) -> Result<()> {
+    imageio::write_rgb(path, img, &eval::display_options(reference))
+}
+
+/// Runs the experiment on `ds` (all its lights; those of
+/// [`Options::held_out`] are left out of the fit) under `lightings` (made on
+/// the grid of [`Options::build`]), writing the pictures into the folder
+/// `pictures` (created): `{lighting}_reference.png`,
+/// `{lighting}_{variant}.png` and `{lighting}_{variant}_error.png` (the ꟻLIP
+/// error map) for the most components of each variant.
+pub fn run(
+    ds: &Dataset,
+    lightings: &[Lighting],
+    o: &Options,
+    pictures: &Path,
+    progress: &dyn Progress,
+) -> Result<Results> {
+    let opts = &o.build;
+    let grid = HemisphereGrid::new(opts.q, opts.projection)?;
+    check_components(&o.variants, &o.components, grid.len())?;
+    if let Some(l) = lightings.iter().find(|l| l.map.cells.len() != grid.len()) {
+        return Err(Error::Invalid(format!(
+            "lighting {} has {} cells; the grid has {}",
+            l.name,
+            l.map.cells.len(),
+            grid.len()
+        )));
+    }
+    // Refuse images too large for the memory budget before any work.
+    ds.band_plan(opts.memory_budget)?;
+    let held = &o.held_out;
+    if let Some(&bad) = held.iter().find(|&&i| i >= ds.len()) {
+        return Err(Error::Invalid(format!(
+            "held-out light {bad}: the dataset has {} lights",
+            ds.len()
+        )));
+    }
+    // Leave-lights-out split.
+    let fitted: Dataset = if held.is_empty() {
+        ds.clone()
+    } else {
+        let train: Vec<usize> = (0..ds.len()).filter(|i| !held.contains(i)).collect();
+        ds.subset(&train)?
+    };
+    std::fs::create_dir_all(pictures).map_err(|e| Error::io(pictures, e))?;
+
+    // References: the uncompressed relighting of the fitted lights.
+    let sampling = CellSampling::new(&grid, &fitted.directions(), opts.interpolation)?
+        .in_space(opts.interpolation_space);
+    let references: Vec<RgbImage> = lightings
+        .iter()
+        .map(|e| uncompressed(&fitted, &sampling, &e.map, progress))
+        .collect::<Result<_>>()?;
+    for (e, r) in lightings.iter().zip(&references) {
+        write_png(&pictures.join(format!("{}_reference.png", e.name)), r, r)?;
+    }
+    // 8-bit photographs (PNG/JPEG, or TIFF of 8 bits) are also scored in
+    // their own 8-bit codes, as RTI tools report held-out quality.
+    let eight_bit = ds.integer_images();
+    let held_images: Vec<RgbImage> = held
+        .iter()
+        .map(|&i| ds.read_image(i))
+        .collect::<Result<_>>()?;
+
+    let mut rows = Vec::new();
+    for &v in &o.variants {
+        let ps: Vec<usize> = match v.fixed_terms() {
+            Some(j) => vec![j],
+            None => o.components.clone(),
+        };
+        let max_p = ps.iter().copied().max().unwrap_or(0);
+        for &p in &ps {
+            progress.note(&format!("{} P = {p} …", v.name()));
+            let built = std::time::Instant::now();
+            let model = eval::build(&fitted, v, p, opts, progress).map_err(|e| match e {
+                Error::Invalid(m) => {
+                    Error::Invalid(format!("variant {} with P = {p}: {m}", v.name()))
+                }
+                other => other,
+            })?;
+            let build_seconds = built.elapsed().as_secs_f64();
+            let relighter = Relighter::new(&model)?;
+            let k = model.info.components;
+            // A model whose maps were made otherwise (the default variant
+            // may choose encoded values or the HSH fit) is scored against
+            // the uncompressed relight of its own maps: the columns measure
+            // compression; the held-out column measures everything.
+            let own = (model.info.basis_kind == BasisKind::Pca
+                && (model.info.interpolation_space != sampling.space
+                    || (model.info.interpolation != sampling.method
+                        && model.info.interpolation != Interpolation::Auto)))
+                .then(|| -> Result<Vec<RgbImage>> {
+                    let own =
+                        CellSampling::new(&grid, &fitted.directions(), model.info.interpolation)?
+                            .in_space(model.info.interpolation_space);
+                    lightings
+                        .iter()
+                        .map(|e| uncompressed(&fitted, &own, &e.map, progress))
+                        .collect()
+                })
+                .transpose()?;
+            let refs = own.as_ref().unwrap_or(&references);
+            let mut scores = Vec::new();
+            for (ei, (e, reference)) in lightings.iter().zip(refs).enumerate() {
+                let (fps, img) = eval::time_relight(&relighter, &e.map, k)?;
+                let score = eval::score(reference, &img);
+                let aligned = matches!(v, Variant::Pca { aligned: true, .. });
+                if p == max_p && (pictured(ei, &e.name) || aligned) {
+                    let name = |suffix: &str| {
+                        pictures.join(format!("{}_{}{suffix}.png", e.name, v.name()))
+                    };
+                    write_png(&name(""), &img, reference)?;
+                    imageio::write_rgb(
+                        &name("_error"),
+                        &eval::heat_map(reference, &img),
+                        &WriteOptions {
+                            encoding: Encoding::Linear,
+                            ..Default::default()
+                        },
+                    )?;
+                }
+                scores.push(LightingScore {
+                    lighting: e.name.clone(),
+                    fps,
+                    score,
+                });
+            }
+            let holdout = (!held.is_empty())
+                .then(|| holdout_score(ds, held, &held_images, &grid, &relighter, k, eight_bit))
+                .transpose()?;
+            rows.push(Row {
+                variant: v,
+                components: k,
+                clusters: model.clusters(),
+                bytes_per_pixel: model.bytes_per_pixel(),
+                build_seconds,
+                lightings: scores,
+                holdout,
+            });
+        }
+    }
+    Ok(Results {
+        dataset: ds.lp_path.clone(),
+        width: fitted.width,
+        height: fitted.height,
+        lights_fitted: fitted.len(),
+        lights_held_out: held.len(),
+        grid: opts.q,
+        quantization: opts.quantization,
+        threads: rayon::current_num_threads(),
+        lightings: lightings.iter().map(|e| e.name.clone()).collect(),
+        variants: o.variants.clone(),
+        rows,
+    })
+}
+
+/// Relights under each held-out light of `ds` and scores against its
+/// photograph (`truths`, in the order of `held`).
+fn holdout_score(
+    ds: &Dataset,
+    held: &[usize],
+    truths: &[RgbImage],
+    grid: &HemisphereGrid,
+    relighter: &Relighter,
+    k: usize,
+    eight_bit: bool,
+) -> Result<HoldoutScore> {
+    let mut scores = Vec::new();
+    let mut psnr8 = Vec::new();
+    for (&i, truth) in held.iter().zip(truths) {
+        let mut map = LightMap::zero(grid.len());
+        map.add_directional(grid, ds.lights[i].direction, [1.0; 3], 0.0);
+        let img = relighter.render(&map, k)?;
+        scores.push(eval::score(truth, &img));
+        if eight_bit {
+            psnr8.push(eval::metrics::psnr_8bit(
+                &truth.pixels,
+                &img.pixels,
+                ds.integer_encoding == Encoding::Srgb,
+            ));
+        }
+    }
+    let n = scores.len() as f64;
+    let mean = |f: fn(&Score) -> f64| scores.iter().map(f).sum::<f64>() / n;
+    Ok(HoldoutScore {
+        lights: held.len(),
+        mean: Score {
+            psnr_eq17: mean(|s| s.psnr_eq17),
+            psnr: mean(|s| s.psnr),
+            ssim: mean(|s| s.ssim),
+            flip: mean(|s| s.flip),
+            outliers: mean(|s| s.outliers),
+        },
+        // The field's figure: PSNR of the 8-bit pictures, averaged over lights.
+        psnr_8bit: eight_bit.then(|| psnr8.iter().sum::<f64>() / n),
+    })
+}
