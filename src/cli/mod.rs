@@ -6,7 +6,9 @@ mod eval;
 mod info;
 mod progress;
 mod relight;
+mod relight_bench;
 mod render_olat;
+mod sky;
 mod web;
 
 use clap::{Parser, Subcommand, ValueEnum};
@@ -35,7 +37,7 @@ pub enum Command {
     /// Relight a model under an environment map, a sky or distant lights.
     Relight(relight::Args),
     /// Write the procedural sky as a lat-long environment map.
-    Sky(relight::SkyArgs),
+    Sky(sky::SkyArgs),
     /// Render the built-in scene, compress it, relight it under skies and a
     /// light, and print a Table-1-like summary (no input needed).
     Demo(demo::Args),
@@ -198,7 +200,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Info(a) => info::run(a, cli.quiet),
         Command::Compress(a) => compress::run(a, cli.quiet),
         Command::Relight(a) => relight::run(a, cli.quiet),
-        Command::Sky(a) => relight::run_sky(a, cli.quiet),
+        Command::Sky(a) => sky::run(a, cli.quiet),
         Command::Demo(a) => demo::run(a, cli.quiet),
         Command::Eval(a) => eval::run(a, cli.quiet),
         Command::ExportWeb(a) => web::run_export(a, cli.quiet),

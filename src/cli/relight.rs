@@ -1,10 +1,14 @@
-//! `eigenlight relight` and `eigenlight sky`: light sources → light map →
-//! eigen-numbers → image.
+//! `eigenlight relight`: light sources → light map → eigen-numbers → image.
+//! The argument groups of the light ([`LightArgs`], filled into the
+//! library's [`LightRecipe`]) and of the pictures ([`DisplayArgs`]) are
+//! shared with `eigenlight sky` (`sky.rs`); `--bench` is `relight_bench.rs`.
 
 use super::progress::Bars;
+use super::sky;
 use anyhow::{Context, Result, bail};
 use eigenlight::eval::metrics;
 use eigenlight::eval::reference::uncompressed;
+use eigenlight::input::dataset::Dataset;
 use eigenlight::input::imageio::color::{
     auto_exposure_ev, exposure_for_luminances, luminance_sample, smoothed_exposures,
 };
@@ -13,7 +17,9 @@ use eigenlight::precompute::grid::HemisphereGrid;
 use eigenlight::precompute::interpolate::CellSampling;
 use eigenlight::precompute::model::Model;
 use eigenlight::progress::Silent;
-use eigenlight::synthesis::light::sky::{self, Sky, SkyParams};
+use eigenlight::synthesis::light::recipe::{
+    DistantLights, EnvProbe, LightRecipe, SkyRecipe, Sun, SunClock,
+};
 use eigenlight::synthesis::light::{EnvFormat, LightMap, ProbeStats};
 use eigenlight::synthesis::relight::{Clamped, Relighter};
 use serde_json::json;
@@ -83,19 +89,12 @@ pub struct LightArgs {
     pub utc_offset: Option<f64>,
 }
 
-/// One prepared environment probe.
-struct Probe {
-    image: RgbImage,
-    format: EnvFormat,
-    path: PathBuf,
-}
-
 impl LightArgs {
     fn any(&self) -> bool {
         self.env.is_some() || self.sky || !self.light.is_empty()
     }
 
-    fn load_probe(&self) -> Result<Option<Probe>> {
+    fn load_probe(&self) -> Result<Option<EnvProbe>> {
         let Some(path) = &self.env else {
             return Ok(None);
         };
@@ -127,92 +126,69 @@ impl LightArgs {
                 image.height
             );
         }
-        Ok(Some(Probe {
+        Ok(Some(EnvProbe {
             image,
             format,
             path: path.clone(),
+            scale: self.env_scale,
         }))
     }
 
-    /// The sky parameters for frame `i` of `frames` (a time-lapse when
-    /// --date/--time/--time-end are given).
-    fn sky_params(&self, i: usize, frames: usize) -> Result<Option<SkyParams>> {
+    /// The sky of `--sky`, its sun placed by --sun-elevation/--sun-azimuth
+    /// or by --date/--time(/--time-end)/--latitude.
+    pub fn sky_recipe(&self) -> Result<Option<SkyRecipe>> {
         if !self.sky {
             if self.date.is_some() || self.time.is_some() {
                 bail!("--date and --time place the sun of --sky; add --sky");
             }
             return Ok(None);
         }
-        if let Some(date) = &self.date {
-            let (y, m, d) = sky::parse_date(date)?;
-            let t0 = sky::parse_time(self.time.as_deref().context("--date needs --time HH:MM")?)?;
-            let t1 = match &self.time_end {
-                Some(t) => sky::parse_time(t)?,
-                None => t0,
-            };
-            let lat = self
+        let sun = if let Some(date) = &self.date {
+            let date = sky::parse_date(date)?;
+            let start_hour =
+                sky::parse_time(self.time.as_deref().context("--date needs --time HH:MM")?)?;
+            let end_hour = self.time_end.as_deref().map(sky::parse_time).transpose()?;
+            let latitude_deg = self
                 .latitude
                 .context("--date needs --latitude (degrees north)")?;
-            let offset = self.utc_offset.unwrap_or(self.longitude / 15.0);
-            let hour = if frames > 1 {
-                t0 + (t1 - t0) * i as f64 / (frames - 1) as f64
-            } else {
-                t0
-            };
-            let (elev, az) = sky::solar_position(y, m, d, hour, lat, self.longitude, offset)?;
-            return Ok(Some(SkyParams::new(elev.max(-10.0), az, self.turbidity)?));
-        }
-        if self.time_end.is_some() {
+            Sun::Clock(SunClock {
+                date,
+                start_hour,
+                end_hour,
+                latitude_deg,
+                longitude_deg: self.longitude,
+                utc_offset_hours: self.utc_offset.unwrap_or(self.longitude / 15.0),
+            })
+        } else if self.time_end.is_some() {
             bail!("--time-end makes a time-lapse of --date/--time; give those too");
-        }
-        Ok(Some(SkyParams::new(
-            self.sun_elevation,
-            self.sun_azimuth,
-            self.turbidity,
-        )?))
+        } else {
+            Sun::Placed {
+                elevation_deg: self.sun_elevation,
+                azimuth_deg: self.sun_azimuth,
+            }
+        };
+        Ok(Some(SkyRecipe {
+            sun,
+            turbidity: self.turbidity,
+        }))
     }
 
-    /// The light map of frame `i` of `frames`: all sources turned by
-    /// --env-rotate, plus a full turn over the frames (except for a sky
-    /// time-lapse, which moves the sun instead).
-    fn light_map(
-        &self,
-        grid: &HemisphereGrid,
-        probe: Option<&Probe>,
-        i: usize,
-        frames: usize,
-        stats: &mut ProbeStats,
-    ) -> Result<LightMap> {
-        let timelapse = self.sky && self.date.is_some() && self.time_end.is_some();
-        let spin = if frames > 1 && !timelapse {
-            360.0 * i as f64 / frames as f64
-        } else {
-            0.0
+    /// The light sources as the library's recipe (reads the probe).
+    pub fn recipe(&self) -> Result<LightRecipe> {
+        let lights = DistantLights {
+            directions: self.light.clone(),
+            color: self.light_color,
+            radius_deg: self.light_radius,
         };
-        let rotate = (self.env_rotate + spin).to_radians();
-        let mut map = LightMap::zero(grid.len());
-        if let Some(p) = probe {
-            let (mut m, s) = LightMap::from_probe(grid, &p.image, p.format, rotate, &p.path)?;
-            m.scale(self.env_scale);
-            map.add(&m);
-            *stats = s;
-        }
-        if let Some(params) = self.sky_params(i, frames)? {
-            map.add(&LightMap::from_sky(grid, &Sky::new(params), rotate));
-        }
-        for &d in &self.light {
-            if d[2] <= 0.0 {
-                bail!(
-                    "--light {},{},{} is below the horizon (z ≤ 0): no data lights the scene from there",
-                    d[0],
-                    d[1],
-                    d[2]
-                );
-            }
-            let d = eigenlight::synthesis::light::rotate_z(d, rotate);
-            map.add_directional(grid, d, self.light_color, self.light_radius.to_radians());
-        }
-        Ok(map)
+        let probe = self.load_probe()?;
+        let sky = self.sky_recipe()?;
+        lights.check().context("--light")?;
+        Ok(LightRecipe {
+            probe,
+            sky,
+            lights,
+            rotate_deg: self.env_rotate,
+        })
     }
 }
 
@@ -356,76 +332,29 @@ pub fn frame_path(pattern: &Path, i: usize, frames: usize) -> PathBuf {
 }
 
 pub fn run(args: Args, quiet: bool) -> Result<()> {
-    if !args.light.any() {
-        bail!(
-            "no light given: use --env FILE, --sky, or --light x,y,z (see eigenlight relight --help)"
-        );
-    }
-    if args.frames == 0 || args.frames > 100_000 {
-        bail!("--frames {}: use 1 to 100000", args.frames);
-    }
-    if let Some(out) = &args.output
-        && Format::from_path(out).is_none()
-    {
-        bail!(
-            "{}: unknown output format; use .exr, .hdr, .pfm, .png, .jpg or .tif",
-            out.display()
-        );
-    }
-    for out in [&args.output, &args.reference_output, &args.write_light_map]
-        .into_iter()
-        .flatten()
-    {
-        super::check_output_file(out)?;
-    }
+    check_args(&args)?;
     let model = Model::load(&args.model)
         .with_context(|| format!("cannot read model {}", args.model.display()))?;
     let grid = model.grid()?;
     let k = args.components.unwrap_or(model.info.components);
-    let probe = args.light.load_probe()?;
+    let p = model.info.components;
+    if k == 0 || k > p {
+        bail!("--components {k}: the model has {p}, use 1 to {p}");
+    }
+    let recipe = args.light.recipe()?;
     let t_prep = Instant::now();
     let relighter = Relighter::new(&model)?;
     let prep_seconds = t_prep.elapsed().as_secs_f64();
-    let reference = match &args.reference {
-        Some(path) => {
-            let ds = args.dataset_args.open(path, quiet || args.json)?;
-            if (ds.width, ds.height) != (model.info.width, model.info.height) {
-                bail!(
-                    "{}: the dataset is {}×{}, the model {}×{}",
-                    path.display(),
-                    ds.width,
-                    ds.height,
-                    model.info.width,
-                    model.info.height
-                );
-            }
-            let sampling = CellSampling::new(&grid, &ds.directions(), model.info.interpolation)?
-                .in_space(model.info.interpolation_space);
-            Some((ds, sampling))
-        }
-        None => None,
-    };
+    let reference = open_reference(&args, &model, &grid, quiet)?;
     let mut stats = ProbeStats::default();
     let mut light_maps = |from: usize, count: usize| -> Result<Vec<LightMap>> {
         (from..from + count)
-            .map(|i| {
-                args.light
-                    .light_map(&grid, probe.as_ref(), i, args.frames, &mut stats)
-            })
+            .map(|i| Ok(recipe.light_map(&grid, i, args.frames, &mut stats)?))
             .collect()
     };
     let first = light_maps(0, args.frames.min(SEQUENCE_CHUNK))?;
     if let Some(path) = &args.write_light_map {
-        let lights: Vec<_> = grid
-            .cells()
-            .iter()
-            .zip(&first[0].cells)
-            .map(|(c, l)| (c.direction, [l[0] as f32, l[1] as f32, l[2] as f32]))
-            .collect();
-        eigenlight::atomic::write_bytes_atomic(
-            path,
-            eigenlight::input::lp::format_weighted_lights(&lights).as_bytes(),
-        )?;
+        write_light_map(path, &grid, &first[0])?;
     }
     let Some(output) = &args.output else {
         if args.frames > SEQUENCE_CHUNK * 15 {
@@ -438,7 +367,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         let mut maps = first;
         maps.extend(light_maps(maps.len(), args.frames - maps.len())?);
         note_clamped(&stats, quiet || args.json);
-        return bench(&args, &model, &relighter, &maps, k);
+        return super::relight_bench::run(&args, &model, &relighter, &maps, k);
     };
     let display_output = Format::from_path(output).is_some_and(|f| !f.is_float());
     let exposure = args.display.exposure()?;
@@ -464,10 +393,8 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
     let mut opts: Option<WriteOptions> = None;
     let mut img = RgbImage::new(model.info.width, model.info.height);
     eigenlight::progress::Progress::begin(&bars, "relighting", args.frames as u64);
-    // A single frame is timed in its two steps; a sequence's light maps are
-    // made SEQUENCE_CHUNK at a time and relit as one (eigen-numbers as one
-    // matrix product, then the sums), and the time spent making light maps
-    // and writing images is kept apart from the relighting time.
+    // The time spent making light maps and writing images is kept apart
+    // from the relighting time.
     let t_start = Instant::now();
     let mut t_other = 0.0;
     let mut write_frame = |i: usize, pixels: &[f32], map: &LightMap| -> Result<()> {
@@ -509,67 +436,18 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         t_other += t.elapsed().as_secs_f64();
         Ok(())
     };
-    let mut t_maps = 0.0;
-    let mut split = None;
-    let mut clamped = Clamped::default();
-    if args.frames == 1 {
-        let t0 = Instant::now();
-        let e = relighter.eigen_numbers(&first[0], k)?;
-        let t1 = Instant::now();
-        let mut px = vec![0.0f32; model.info.width * model.info.height * 3];
-        clamped = relighter.render_into(&e, &mut px);
-        split = Some(((t1 - t0).as_secs_f64(), t1.elapsed().as_secs_f64()));
-        write_frame(0, &px, &first[0])?;
-    } else {
-        let mut maps = first;
-        let mut i0 = 0;
-        let written = std::cell::Cell::new(0usize);
-        let result = (|| -> Result<()> {
-            loop {
-                let c = relighter.render_sequence(&maps, k, 0, |j, px| {
-                    write_frame(i0 + j, px, &maps[j])?;
-                    written.set(i0 + j + 1);
-                    Ok::<(), anyhow::Error>(())
-                })?;
-                clamped = clamped.merge(c);
-                i0 += maps.len();
-                if i0 == args.frames {
-                    return Ok(());
-                }
-                let t = Instant::now();
-                maps = light_maps(i0, SEQUENCE_CHUNK.min(args.frames - i0))?;
-                t_maps += t.elapsed().as_secs_f64();
-            }
-        })();
-        result.with_context(|| match written.get() {
-            0 => format!("no frame of the {} was written", args.frames),
-            n => format!(
-                "frames 0 to {} of {} were written ({} … {}); the rest were not",
-                n - 1,
-                args.frames,
-                frame_path(output, 0, args.frames).display(),
-                frame_path(output, n - 1, args.frames).display()
-            ),
-        })?;
-    }
+    let relit = relight_frames(
+        &relighter,
+        k,
+        args.frames,
+        output,
+        first,
+        &mut light_maps,
+        &mut write_frame,
+    )?;
     note_clamped(&stats, quiet || args.json);
-    if clamped.pixels > 0 && !(quiet || args.json) {
-        let total = model.info.width * model.info.height * args.frames;
-        eprintln!(
-            "note: {} pixels ({:.2} % of {}) relit below 0 (down to {:.4}) were written as 0: \
-             the model's reflection maps ring below zero where the data are dark \
-             (`compress --nonnegative` fits maps without it, at a cost in fidelity)",
-            clamped.pixels,
-            100.0 * clamped.pixels as f64 / total as f64,
-            if args.frames == 1 {
-                "the image"
-            } else {
-                "the frames"
-            },
-            clamped.min
-        );
-    }
-    let t_other = t_other + t_maps;
+    note_negative(&relit.clamped, &model, args.frames, quiet || args.json);
+    let t_other = t_other + relit.seconds_maps;
     let relight_seconds = t_start.elapsed().as_secs_f64() - t_other;
     eigenlight::progress::Progress::end(&bars);
     let o = opts.expect("at least one frame");
@@ -584,11 +462,11 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         "seconds_other": t_other,
         "exposure_ev": o.exposure_ev,
         "negative_texels_clamped": stats.negative_clamped,
-        "negative_pixels_clamped": clamped.pixels,
-        "negative_min": clamped.min,
+        "negative_pixels_clamped": relit.clamped.pixels,
+        "negative_min": relit.clamped.min,
         "frames": frames,
     });
-    if let Some((chi, sum)) = split {
+    if let Some((chi, sum)) = relit.split {
         summary["seconds_eigen_numbers"] = json!(chi);
         summary["seconds_sum"] = json!(sum);
     }
@@ -596,32 +474,206 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         return super::print_json(&summary);
     }
     if !quiet {
-        for f in &frames {
-            let mut line = format!("wrote {}", f["output"].as_str().unwrap_or_default());
-            if let Some(p) = f["psnr_eq17_db"].as_f64() {
-                line.push_str(&format!(
-                    " (PSNR {p:.2} dB, ꟻLIP {:.4} against the uncompressed image)",
-                    f["flip"].as_f64().unwrap_or(f64::NAN)
-                ));
-            }
-            eprintln!("{line}");
-        }
-        match split {
-            Some((chi, sum)) => eprintln!(
-                "K = {k}: eigen-numbers {:.2} ms, per-pixel sums {:.2} ms",
-                chi * 1e3,
-                sum * 1e3
-            ),
-            None => eprintln!(
-                "K = {k}: {} frames relit in {:.3} s ({:.0} frames/s; light maps and writing took {:.2} s)",
-                args.frames,
-                relight_seconds,
-                args.frames as f64 / relight_seconds.max(1e-9),
-                t_other
-            ),
-        }
+        print_report(&summary, k, args.frames, relight_seconds, t_other);
     }
     Ok(())
+}
+
+/// The checks of `relight`'s arguments that need no file read.
+fn check_args(args: &Args) -> Result<()> {
+    if !args.light.any() {
+        bail!(
+            "no light given: use --env FILE, --sky, or --light x,y,z (see eigenlight relight --help)"
+        );
+    }
+    if args.frames == 0 || args.frames > 100_000 {
+        bail!("--frames {}: use 1 to 100000", args.frames);
+    }
+    if let Some(out) = &args.output
+        && Format::from_path(out).is_none()
+    {
+        bail!(
+            "{}: unknown output format; use .exr, .hdr, .pfm, .png, .jpg or .tif",
+            out.display()
+        );
+    }
+    for out in [&args.output, &args.reference_output, &args.write_light_map]
+        .into_iter()
+        .flatten()
+    {
+        super::check_output_file(out)?;
+    }
+    Ok(())
+}
+
+/// The dataset of `--reference` and its cell sampling on the model's grid.
+fn open_reference(
+    args: &Args,
+    model: &Model,
+    grid: &HemisphereGrid,
+    quiet: bool,
+) -> Result<Option<(Dataset, CellSampling)>> {
+    let Some(path) = &args.reference else {
+        return Ok(None);
+    };
+    let ds = args.dataset_args.open(path, quiet || args.json)?;
+    if (ds.width, ds.height) != (model.info.width, model.info.height) {
+        bail!(
+            "{}: the dataset is {}×{}, the model {}×{}",
+            path.display(),
+            ds.width,
+            ds.height,
+            model.info.width,
+            model.info.height
+        );
+    }
+    let sampling = CellSampling::new(grid, &ds.directions(), model.info.interpolation)?
+        .in_space(model.info.interpolation_space);
+    Ok(Some((ds, sampling)))
+}
+
+/// `--write-light-map`: the light map as a weighted light set.
+fn write_light_map(path: &Path, grid: &HemisphereGrid, map: &LightMap) -> Result<()> {
+    let lights: Vec<_> = grid
+        .cells()
+        .iter()
+        .zip(&map.cells)
+        .map(|(c, l)| (c.direction, [l[0] as f32, l[1] as f32, l[2] as f32]))
+        .collect();
+    eigenlight::atomic::write_bytes_atomic(
+        path,
+        eigenlight::input::lp::format_weighted_lights(&lights).as_bytes(),
+    )?;
+    Ok(())
+}
+
+/// Receives frame `i`'s pixels and its light map.
+type FrameSink<'a> = dyn FnMut(usize, &[f32], &LightMap) -> Result<()> + 'a;
+
+/// What [`relight_frames`] measured.
+struct Relit {
+    /// Negative sums written as 0, over all frames.
+    clamped: Clamped,
+    /// A single frame's seconds of eigen-numbers and of per-pixel sums.
+    split: Option<(f64, f64)>,
+    /// Seconds spent making light maps after the first batch.
+    seconds_maps: f64,
+}
+
+/// Relights the frames and hands each to `write_frame` in order: a single
+/// frame timed in its two steps; a sequence's light maps made
+/// SEQUENCE_CHUNK at a time and relit as one (eigen-numbers as one matrix
+/// product, then the sums). A failure says which frames were written.
+fn relight_frames(
+    relighter: &Relighter,
+    k: usize,
+    frames: usize,
+    output: &Path,
+    first: Vec<LightMap>,
+    light_maps: &mut dyn FnMut(usize, usize) -> Result<Vec<LightMap>>,
+    write_frame: &mut FrameSink<'_>,
+) -> Result<Relit> {
+    let mut relit = Relit {
+        clamped: Clamped::default(),
+        split: None,
+        seconds_maps: 0.0,
+    };
+    if frames == 1 {
+        let t0 = Instant::now();
+        let e = relighter.eigen_numbers(&first[0], k)?;
+        let t1 = Instant::now();
+        let mut px = vec![0.0f32; relighter.width() * relighter.height() * 3];
+        relit.clamped = relighter.render_into(&e, &mut px);
+        relit.split = Some(((t1 - t0).as_secs_f64(), t1.elapsed().as_secs_f64()));
+        write_frame(0, &px, &first[0])?;
+        return Ok(relit);
+    }
+    let mut maps = first;
+    let mut i0 = 0;
+    let written = std::cell::Cell::new(0usize);
+    let result = (|| -> Result<()> {
+        loop {
+            let c = relighter.render_sequence(&maps, k, 0, |j, px| {
+                write_frame(i0 + j, px, &maps[j])?;
+                written.set(i0 + j + 1);
+                Ok::<(), anyhow::Error>(())
+            })?;
+            relit.clamped = relit.clamped.merge(c);
+            i0 += maps.len();
+            if i0 == frames {
+                return Ok(());
+            }
+            let t = Instant::now();
+            maps = light_maps(i0, SEQUENCE_CHUNK.min(frames - i0))?;
+            relit.seconds_maps += t.elapsed().as_secs_f64();
+        }
+    })();
+    result.with_context(|| match written.get() {
+        0 => format!("no frame of the {frames} was written"),
+        n => format!(
+            "frames 0 to {} of {frames} were written ({} … {}); the rest were not",
+            n - 1,
+            frame_path(output, 0, frames).display(),
+            frame_path(output, n - 1, frames).display()
+        ),
+    })?;
+    Ok(relit)
+}
+
+/// The note on sums below 0 written as 0, if any.
+fn note_negative(clamped: &Clamped, model: &Model, frames: usize, quiet: bool) {
+    if clamped.pixels > 0 && !quiet {
+        let total = model.info.width * model.info.height * frames;
+        eprintln!(
+            "note: {} pixels ({:.2} % of {}) relit below 0 (down to {:.4}) were written as 0: \
+             the model's reflection maps ring below zero where the data are dark \
+             (`compress --nonnegative` fits maps without it, at a cost in fidelity)",
+            clamped.pixels,
+            100.0 * clamped.pixels as f64 / total as f64,
+            if frames == 1 {
+                "the image"
+            } else {
+                "the frames"
+            },
+            clamped.min
+        );
+    }
+}
+
+/// The lines `relight` prints on stderr from its JSON summary.
+fn print_report(
+    summary: &serde_json::Value,
+    k: usize,
+    frames: usize,
+    relight_seconds: f64,
+    t_other: f64,
+) {
+    for f in summary["frames"].as_array().into_iter().flatten() {
+        let mut line = format!("wrote {}", f["output"].as_str().unwrap_or_default());
+        if let Some(p) = f["psnr_eq17_db"].as_f64() {
+            line.push_str(&format!(
+                " (PSNR {p:.2} dB, ꟻLIP {:.4} against the uncompressed image)",
+                f["flip"].as_f64().unwrap_or(f64::NAN)
+            ));
+        }
+        eprintln!("{line}");
+    }
+    match (
+        summary["seconds_eigen_numbers"].as_f64(),
+        summary["seconds_sum"].as_f64(),
+    ) {
+        (Some(chi), Some(sum)) => eprintln!(
+            "K = {k}: eigen-numbers {:.2} ms, per-pixel sums {:.2} ms",
+            chi * 1e3,
+            sum * 1e3
+        ),
+        _ => eprintln!(
+            "K = {k}: {frames} frames relit in {:.3} s ({:.0} frames/s; light maps and writing took {:.2} s)",
+            relight_seconds,
+            frames as f64 / relight_seconds.max(1e-9),
+            t_other
+        ),
+    }
 }
 
 /// The exposure of every frame of a sequence under `mode` (automatic): the
@@ -675,149 +727,19 @@ fn note_clamped(stats: &ProbeStats, quiet: bool) {
     }
 }
 
-/// `relight --bench`: frames per second of the relighting alone, frame by
-/// frame and as a sequence, each repeated for at least a second.
-fn bench(
-    args: &Args,
-    model: &Model,
-    relighter: &Relighter,
-    maps: &[LightMap],
-    k: usize,
-) -> Result<()> {
-    let mut out = vec![0.0f32; model.info.width * model.info.height * 3];
-    let mut checksum = 0.0f64;
-    let time = |run: &mut dyn FnMut() -> Result<()>| -> Result<(usize, f64)> {
-        run()?; // warm-up
-        let t = Instant::now();
-        let mut reps = 0;
-        while reps == 0 || t.elapsed().as_secs_f64() < 1.0 {
-            run()?;
-            reps += 1;
-        }
-        Ok((reps, t.elapsed().as_secs_f64()))
-    };
-    let (reps_f, s_f) = time(&mut || {
-        for m in maps {
-            let e = relighter.eigen_numbers(m, k)?;
-            relighter.render_into(&e, &mut out);
-        }
-        checksum += out[0] as f64;
-        Ok(())
-    })?;
-    let (reps_s, s_s) = time(&mut || {
-        relighter.render_sequence(maps, k, 0, |_, px| -> eigenlight::Result<()> {
-            checksum += px[0] as f64;
-            Ok(())
-        })?;
-        Ok(())
-    })?;
-    std::hint::black_box(checksum);
-    let n = maps.len() as f64;
-    let fps_f = n * reps_f as f64 / s_f;
-    let fps_s = n * reps_s as f64 / s_s;
-    let summary = json!({
-        "model": args.model,
-        "width": model.info.width,
-        "height": model.info.height,
-        "components": k,
-        "coefficients": model.coefficients.quantization().name(),
-        "bins_used": relighter.bins_used(),
-        "kernel": relighter.kernel().name(),
-        "threads": rayon::current_num_threads(),
-        "frames": maps.len(),
-        "frame_by_frame_fps": fps_f,
-        "sequence_fps": fps_s,
-    });
-    if args.json {
-        return super::print_json(&summary);
-    }
-    println!(
-        "{}×{}, K = {k}, {} coefficients, {} kernel, {} threads, {} frames:",
-        model.info.width,
-        model.info.height,
-        model.coefficients.quantization().name(),
-        relighter.kernel().name(),
-        rayon::current_num_threads(),
-        maps.len()
-    );
-    println!("  frame by frame: {fps_f:.0} frames/s");
-    println!("  as a sequence:  {fps_s:.0} frames/s");
-    Ok(())
-}
-
-#[derive(Debug, clap::Args)]
-pub struct SkyArgs {
-    /// Output lat-long image (.exr, .hdr, .pfm; .png with exposure).
-    #[arg(short, long)]
-    pub output: PathBuf,
-    /// Image size (2:1).
-    #[arg(long, default_value = "1024x512", value_parser = super::parse_size)]
-    pub size: (usize, usize),
-    #[command(flatten)]
-    pub light: LightArgs,
-    #[command(flatten)]
-    pub display: DisplayArgs,
-}
-
-/// `eigenlight sky`: the procedural sky as a lat-long map.
-pub fn run_sky(mut args: SkyArgs, quiet: bool) -> Result<()> {
-    let l = &args.light;
-    let unused = [
-        (l.env.is_some(), "--env"),
-        (l.env_format != "auto", "--env-format"),
-        (l.env_scale != 1.0, "--env-scale"),
-        (!l.light.is_empty(), "--light"),
-        (l.light_color != [1.0; 3], "--light-color"),
-        (l.light_radius != 0.0, "--light-radius"),
-    ];
-    let named: Vec<&str> = unused.iter().filter(|u| u.0).map(|u| u.1).collect();
-    if !named.is_empty() {
-        bail!(
-            "`eigenlight sky` writes the procedural sky alone and does not use {}; \
-             to light a model with them use `eigenlight relight`",
-            named.join(", ")
-        );
-    }
-    super::check_output_file(&args.output)?;
-    args.light.sky = true;
-    let params = args.light.sky_params(0, 1)?.expect("sky is on");
-    let (w, h) = args.size;
-    let mut img = Sky::new(params).latlong(w, h);
-    if args.light.env_rotate != 0.0 {
-        // Turning by α moves azimuth φ to φ + α: shift the columns.
-        let shift = ((args.light.env_rotate / 360.0 * w as f64).round() as isize)
-            .rem_euclid(w as isize) as usize;
-        let src = img.pixels.clone();
-        for row in 0..h {
-            for col in 0..w {
-                let (a, b) = ((row * w + col) * 3, (row * w + (col + shift) % w) * 3);
-                img.pixels[b..b + 3].copy_from_slice(&src[a..a + 3]);
-            }
-        }
-    }
-    let opts = args.display.write_options(&img, Encoding::Srgb)?;
-    imageio::write_rgb(&args.output, &img, &opts)?;
-    if !quiet {
-        eprintln!(
-            "wrote {} ({w}×{h} lat-long, sun at {:.1}° elevation, {:.1}° azimuth, turbidity {})",
-            args.output.display(),
-            params.sun_elevation_deg,
-            params.sun_azimuth_deg,
-            params.turbidity
-        );
-    }
-    Ok(())
-}
-
-fn parse_vec3(s: &str) -> Result<[f64; 3], String> {
-    let v: Vec<f64> = s
-        .split(',')
+/// The comma-separated numbers of `s`; the error quotes the first that is not one.
+fn numbers(s: &str) -> Result<Vec<f64>, String> {
+    s.split(',')
         .map(|t| {
             t.trim()
                 .parse::<f64>()
                 .map_err(|_| format!("{} is not a number", eigenlight::input::lp::quote(t)))
         })
-        .collect::<Result<_, _>>()?;
+        .collect()
+}
+
+fn parse_vec3(s: &str) -> Result<[f64; 3], String> {
+    let v = numbers(s)?;
     let [x, y, z] = v[..] else {
         return Err(format!(
             "{}: give three numbers x,y,z",
@@ -843,14 +765,7 @@ fn parse_vec3(s: &str) -> Result<[f64; 3], String> {
 const MAX_INTENSITY: f64 = 1e9;
 
 fn parse_rgb(s: &str) -> Result<[f64; 3], String> {
-    let v: Vec<f64> = s
-        .split(',')
-        .map(|t| {
-            t.trim()
-                .parse::<f64>()
-                .map_err(|_| format!("{} is not a number", eigenlight::input::lp::quote(t)))
-        })
-        .collect::<Result<_, _>>()?;
+    let v = numbers(s)?;
     let ok = |x: &f64| x.is_finite() && (0.0..=MAX_INTENSITY).contains(x);
     match v.as_slice() {
         [g] if ok(g) => Ok([*g; 3]),

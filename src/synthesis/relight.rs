@@ -17,11 +17,11 @@
 //! that cluster's scale and offset folded into its eigen-numbers.
 
 use crate::input::imageio::RgbImage;
-use crate::precompute::align::{AngleBins, RotationTable};
 use crate::precompute::model::{Coefficients, Model};
 pub use crate::synthesis::kernel::Clamped;
 use crate::synthesis::kernel::{self, Frame, Kernel, Layout};
 use crate::synthesis::light::LightMap;
+use crate::synthesis::rotated::RotatedComponents;
 use crate::{Error, Result};
 use rayon::prelude::*;
 
@@ -37,7 +37,7 @@ pub struct Relighter {
     slots: usize,
     /// `[slot][P + 1][planes · N]`: per used (cluster, bin) the P rotated
     /// components of that cluster, then its rotated mean (zeros when
-    /// uncentred).
+    /// uncentred): [`RotatedComponents::data`].
     rotated: Vec<f32>,
     /// 8-bit models: per-cluster and component scale and offset ([K, P]),
     /// folded into χ.
@@ -103,72 +103,8 @@ impl Relighter {
         let n = grid.len();
         let p = model.info.components;
         let planes = model.info.color.planes();
-        let d = planes * n;
         let bins = model.pixel_bins();
-        let aligned = !model.angle_bins.is_empty();
-        let nbins = model.info.angle_bins.max(1);
         let kc = model.clusters();
-        let clusters = model.pixel_clusters();
-        if clusters.len() != bins.len() {
-            return Err(Error::Invalid(format!(
-                "the model holds {} cluster ids for {} pixels",
-                clusters.len(),
-                bins.len()
-            )));
-        }
-        // Slots: the distinct (cluster, bin) pairs, in order of first use;
-        // a table when it is small, else a hash map.
-        let keys = kc * nbins;
-        let mut table = if keys <= 1 << 20 {
-            vec![u16::MAX; keys]
-        } else {
-            Vec::new()
-        };
-        let mut map = std::collections::HashMap::new();
-        let mut used: Vec<(usize, usize)> = Vec::new();
-        for (&b, &c) in bins.iter().zip(&clusters) {
-            let (b, c) = (b as usize, c as usize);
-            if b >= nbins {
-                return Err(Error::Invalid(format!(
-                    "a pixel has angle bin {b}, the model only {nbins} bins"
-                )));
-            }
-            if c >= kc {
-                return Err(Error::Invalid(format!(
-                    "a pixel has cluster {c}, the model only {kc} clusters"
-                )));
-            }
-            let key = c * nbins + b;
-            let slot = if table.is_empty() {
-                map.get(&key).copied().unwrap_or(u16::MAX)
-            } else {
-                table[key]
-            };
-            if slot == u16::MAX {
-                if used.len() >= u16::MAX as usize {
-                    return Err(Error::Invalid(format!(
-                        "the model uses more than {} (cluster, angle bin) pairs: \
-                         compress with fewer --clusters or --angle-bins",
-                        u16::MAX
-                    )));
-                }
-                let s = used.len() as u16;
-                if table.is_empty() {
-                    map.insert(key, s);
-                } else {
-                    table[key] = s;
-                }
-                used.push((c, b));
-            }
-        }
-        let slot_of = |c: u16, b: u16| {
-            let key = c as usize * nbins + b as usize;
-            if table.is_empty() {
-                map[&key]
-            } else {
-                table[key]
-            }
-        };
         let sets = model.info.color.sets();
         let expected = model.info.width * model.info.height * sets * p;
         let scales_ok = match &model.coefficients {
@@ -177,12 +113,7 @@ impl Relighter {
             }
             _ => true,
         };
-        if model.coefficients.len() != expected
-            || bins.len() * sets * p != expected
-            || model.basis.len() != kc * p * d
-            || model.mean.as_ref().is_some_and(|m| m.len() != kc * d)
-            || !scales_ok
-        {
+        if model.coefficients.len() != expected || bins.len() * sets * p != expected || !scales_ok {
             return Err(Error::Invalid(format!(
                 "the model holds {} coefficients for {}×{} pixels and P = {p}",
                 model.coefficients.len(),
@@ -190,30 +121,8 @@ impl Relighter {
                 model.info.height
             )));
         }
-        let rotations = RotationTable::new(&grid, AngleBins(nbins));
-        let mean = model.mean.clone().unwrap_or_else(|| vec![0.0; kc * d]);
-        let mut rotated = vec![0.0f32; used.len() * (p + 1) * d];
-        // Every plane of a component is one row of N cells.
-        rotated
-            .par_chunks_mut((p + 1) * d)
-            .zip(&used)
-            .for_each(|(out, &(c, b))| {
-                let basis = &model.basis[c * p * d..(c + 1) * p * d];
-                let mean = &mean[c * d..(c + 1) * d];
-                let src_rows = basis.chunks_exact(n).chain(mean.chunks_exact(n));
-                for (src, dst) in src_rows.zip(out.chunks_exact_mut(n)) {
-                    if aligned {
-                        rotations.forward(b).apply(src, dst);
-                    } else {
-                        dst.copy_from_slice(src);
-                    }
-                }
-            });
-        let slots: Vec<u16> = bins
-            .iter()
-            .zip(&clusters)
-            .map(|(&b, &c)| slot_of(c, b))
-            .collect();
+        let mut rotated = RotatedComponents::new(model)?;
+        let slots = std::mem::take(&mut rotated.pixel_slot);
         let (layout, dequant) = match &model.coefficients {
             Coefficients::F32(v) => (Layout::from_f32(&slots, p, sets, v), None),
             Coefficients::F16(v) => (Layout::from_f16(&slots, p, sets, v), None),
@@ -232,10 +141,10 @@ impl Relighter {
             cells: n,
             components: p,
             planes,
-            slots: used.len(),
-            rotated,
+            slots: rotated.slots(),
+            slot_cluster: std::mem::take(&mut rotated.slot_cluster),
+            rotated: rotated.data,
             dequant,
-            slot_cluster: used.iter().map(|&(c, _)| c as u16).collect(),
             layout,
             kernel: Kernel::Auto.resolve(),
         })
@@ -289,7 +198,7 @@ impl Relighter {
         let (n, p) = (self.cells, self.components);
         if k == 0 || k > p {
             return Err(Error::Invalid(format!(
-                "--components {k}: the model has {p}, use 1 to {p}"
+                "{k} components asked for: the model has {p}, use 1 to {p}"
             )));
         }
         if light.cells.len() != n {
@@ -570,9 +479,10 @@ impl Relighter {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::input::imageio::Encoding;
+    use crate::precompute::align::{AngleBins, RotationTable};
     use crate::precompute::grid::{HemisphereGrid, Projection};
     use crate::precompute::interpolate::Interpolation;
     use crate::precompute::model::tests::{clustered, tiny_model};
@@ -581,12 +491,12 @@ mod tests {
     /// A model of `w × h` pixels with P = `p`, pseudo-random coefficients
     /// and (aligned) bins that come in runs, noise and one big region, so
     /// groups are both contiguous and scattered and the image spans tiles.
-    fn synthetic(w: usize, h: usize, p: usize, q: Quantization, aligned: bool) -> Model {
+    pub(crate) fn synthetic(w: usize, h: usize, p: usize, q: Quantization, aligned: bool) -> Model {
         synthetic_in(w, h, p, q, aligned, ColorBasis::PerChannel)
     }
 
     /// [`synthetic`] with a colour basis.
-    fn synthetic_in(
+    pub(crate) fn synthetic_in(
         w: usize,
         h: usize,
         p: usize,
@@ -689,7 +599,7 @@ mod tests {
         assert_eq!(frames, 0);
     }
 
-    fn light(n: usize, seed: f64) -> LightMap {
+    pub(crate) fn light(n: usize, seed: f64) -> LightMap {
         LightMap {
             cells: (0..n)
                 .map(|i| {
@@ -701,14 +611,14 @@ mod tests {
     }
 
     /// The relit image straight from the definition, in f64.
-    fn reference(model: &Model, light: &LightMap, k: usize) -> Vec<f32> {
+    pub(crate) fn reference(model: &Model, light: &LightMap, k: usize) -> Vec<f32> {
         let mut out = reference_unclamped(model, light, k);
         out.iter_mut().for_each(|v| *v = v.max(0.0));
         out
     }
 
     /// The pixels with a negative channel in an unclamped relight, and the least value.
-    fn negatives(raw: &[f32]) -> (usize, f32) {
+    pub(crate) fn negatives(raw: &[f32]) -> (usize, f32) {
         let pixels = raw
             .chunks_exact(3)
             .filter(|p| p.iter().any(|&v| v < 0.0))
@@ -716,7 +626,7 @@ mod tests {
         (pixels, raw.iter().fold(0.0f32, |m, &v| m.min(v)))
     }
 
-    fn reference_unclamped(model: &Model, light: &LightMap, k: usize) -> Vec<f32> {
+    pub(crate) fn reference_unclamped(model: &Model, light: &LightMap, k: usize) -> Vec<f32> {
         let grid = model.grid().unwrap();
         let n = grid.len();
         let p = model.info.components;
@@ -767,12 +677,12 @@ mod tests {
         out
     }
 
-    fn assert_close(a: &[f32], b: &[f32], what: &str) {
+    pub(crate) fn assert_close(a: &[f32], b: &[f32], what: &str) {
         assert_within(a, b, 0.0, what)
     }
 
     /// |a − b| ≤ 2e-5·max|b| + `extra` everywhere.
-    fn assert_within(a: &[f32], b: &[f32], extra: f64, what: &str) {
+    pub(crate) fn assert_within(a: &[f32], b: &[f32], extra: f64, what: &str) {
         assert_eq!(a.len(), b.len());
         let scale = b.iter().fold(1e-3f32, |m, v| m.max(v.abs()));
         for (i, (x, y)) in a.iter().zip(b).enumerate() {
@@ -785,7 +695,7 @@ mod tests {
 
     /// What rounding χ to 16 bits may add for 8-bit models: half a step
     /// per code unit, the step being max|χ·scale| / 32767.
-    fn u8_allowance(m: &Model, e: &EigenNumbers) -> f64 {
+    pub(crate) fn u8_allowance(m: &Model, e: &EigenNumbers) -> f64 {
         if !matches!(m.coefficients, Coefficients::U8 { .. }) {
             return 0.0;
         }
@@ -793,7 +703,7 @@ mod tests {
         e.k as f64 * 255.0 * big / 32767.0 * 0.5
     }
 
-    fn models() -> Vec<(String, Model)> {
+    pub(crate) fn models() -> Vec<(String, Model)> {
         let mut v = Vec::new();
         for q in [Quantization::F32, Quantization::F16, Quantization::U8] {
             for a in [Alignment::None, Alignment::MajorAxis] {
@@ -827,60 +737,6 @@ mod tests {
             }
         }
         v
-    }
-
-    #[test]
-    fn simd_and_scalar_kernels_agree_with_the_definition() {
-        let mut counted = 0;
-        for (name, m) in models() {
-            let n = m.covered.len();
-            let map = light(n, 0.3);
-            let r = Relighter::new(&m).unwrap();
-            let pad = r.padding_ratio();
-            let big = m.info.width * m.info.height > 10_000;
-            assert!(pad >= 1.0 && (!big || pad < 1.2), "{name}: {pad}");
-            let p = m.info.components;
-            for k in [1, 2, p / 2 + 1, p - 1, p] {
-                let want = reference(&m, &map, k);
-                let scalar = r.clone().with_kernel(Kernel::Scalar);
-                assert_eq!(scalar.kernel(), Kernel::Scalar);
-                let (s, clamped) = scalar.render_clamped(&map, k).unwrap();
-                // Negative sums are written as 0 and counted: the count is
-                // the definition's where no value sits at rounding distance
-                // from 0.
-                let raw = reference_unclamped(&m, &map, k);
-                let (neg, least) = negatives(&raw);
-                if raw.iter().all(|v| v.abs() > 1e-3) {
-                    counted += usize::from(neg > 0);
-                    assert_eq!(clamped.pixels, neg, "{name} k={k} negative pixels");
-                    assert!((clamped.min - least).abs() <= 1e-3 * least.abs().max(1.0));
-                }
-                let extra = u8_allowance(&m, &r.eigen_numbers(&map, k).unwrap());
-                assert_within(&s.pixels, &want, extra, &format!("{name} scalar k={k}"));
-                if Kernel::Avx2.available() {
-                    let simd = r.clone().with_kernel(Kernel::Avx2);
-                    assert_eq!(simd.kernel(), Kernel::Avx2);
-                    let v = simd.render(&map, k).unwrap();
-                    if extra > 0.0 {
-                        // With the same eigen-numbers the 8-bit paths do the
-                        // same integer sums.
-                        let e = simd.eigen_numbers(&map, k).unwrap();
-                        let (mut a, mut b) = (vec![0.0; v.pixels.len()], vec![0.0; v.pixels.len()]);
-                        simd.render_into(&e, &mut a);
-                        scalar.render_into(&e, &mut b);
-                        assert_eq!(a, b, "{name} avx2 vs scalar k={k}");
-                        assert_within(&v.pixels, &want, extra, &format!("{name} avx2 k={k}"));
-                    } else {
-                        assert_close(
-                            &v.pixels,
-                            &s.pixels,
-                            &format!("{name} avx2 vs scalar k={k}"),
-                        );
-                    }
-                }
-            }
-        }
-        assert!(counted > 0, "no model relit a negative pixel");
     }
 
     /// A per-channel model as the joint colour model it equals: component
@@ -983,16 +839,5 @@ mod tests {
         assert!(r.eigen_numbers(&light(n + 1, 0.0), 2).is_err());
         assert!(r.eigen_numbers_batch(&[light(n + 1, 0.0)], 2).is_err());
         assert!(r.eigen_numbers_batch(&[], 2).unwrap().is_empty());
-    }
-
-    #[test]
-    fn read_once_sums_every_byte() {
-        let bytes: Vec<u8> = (0..200_003u32).map(|i| (i * 7 % 251) as u8).collect();
-        // Same on any path: compare against a plain word sum.
-        let words: u64 = bytes
-            .chunks(1 << 16)
-            .map(kernel::sum_words)
-            .fold(0, u64::wrapping_add);
-        assert_eq!(kernel::read_once(&bytes), words);
     }
 }

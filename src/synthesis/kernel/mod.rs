@@ -1,49 +1,90 @@
-//! The synthesis kernel's data layout and inner loops, scalar and SIMD.
+//! The synthesis kernel: the data layout the per-pixel sum reads, and the
+//! dispatch to its inner loops ([`scalar`], any CPU; `avx2`, x86-64 with
+//! AVX2 + FMA + F16C). Tests of both paths against the definition are in
+//! `tests.rs`.
 //!
 //! # Layout
 //!
 //! A model stores its coefficients [H, W, S, P], pixel by pixel, with S = 3
-//! sets (one per colour plane) or, for joint colour models, S = 1 set that
+//! *sets* (one per colour plane) or, for joint colour models, S = 1 set that
 //! all three channels share (with eigen-numbers χ(k, c) per channel). The kernel
 //! wants every multiply-add of a SIMD register to use *one* eigen-number, so
 //! it regroups the pixels:
 //!
 //! - The image is cut into *tiles* of at most [`TILE`] consecutive pixels
 //!   (so a tile's output, 12 bytes a pixel, stays in the core's L2 cache
-//!   while its pixels are written in scattered order).
-//! - Within a tile the pixels are sorted by angle-bin slot (stable, so in
-//!   raster order within a slot). The pixels of one tile and one slot form a
-//!   *group*; they all use the same eigen-numbers χ(·, θ, ·).
-//! - A group is cut into *blocks* of [`LANES`] pixels (the last block padded
-//!   with zeros). A block stores its coefficients planar:
-//!   `[k][set][lane]`, P·S·LANES values, so the first K components of a
-//!   block are one contiguous run and one SIMD load fetches component k of
-//!   one set for eight pixels (a joint model's load serves three FMAs).
+//!   while its pixels are written in scattered order). A tile is one
+//!   thread's work, so no two threads write pixels of one tile.
+//! - Within a tile the pixels are sorted by *slot* (stable, so in raster
+//!   order within a slot): a slot is a distinct (cluster, angle bin) pair in
+//!   use (see [`crate::synthesis::rotated`]). The pixels of one tile and one
+//!   slot form a *group*; they all use the same eigen-numbers χ(·, θ, ·).
+//! - A group is cut into *blocks* of [`LANES`] = 8 pixels (one AVX2 register
+//!   of f32; the last block padded with zeros). A block stores its
+//!   coefficients planar: `[k][set][lane]`, P·S·LANES values, so the first K
+//!   components of a block are one contiguous run and one SIMD load fetches
+//!   component k of one set for eight pixels (a joint model's load serves
+//!   three FMAs).
 //!
 //! The kernel then computes, per block and channel, eight sums
 //! `base + Σ_k κ_k·χ_k` with one broadcast χ_k per FMA, and writes the eight
 //! results to their pixels (their tile-local index is kept as `u16`; groups
 //! whose pixels are one run, like every group of an unaligned model, need no
-//! index at all). f16 codes are widened with F16C in registers: the kernel
-//! never writes a widened copy of the coefficients.
+//! index at all).
 //!
-//! 8-bit codes are summed in integers: per slot and channel, χ (already
-//! scaled by the per-component scale) is rounded to 16 bits
-//! (χ ≈ s·q, |q| ≤ 32767, fewer bits when K > 257 so that no sum of
-//! K·255·|q| overflows i32), codes of two components sit side by side
-//! (`[k/2][set][lane][2]`, an odd last component `[set][lane]`),
-//! and `vpmaddwd` multiplies and pairs them: one instruction per sixteen
-//! codes. The result is `base + s·Σ code·q`; the rounding of χ adds at most
-//! s/2 per code unit, some 128 times less than the codes' own rounding.
+//! # Code types
+//!
+//! - f32 codes are read as they are.
+//! - f16 codes are widened with F16C in registers: the kernel never writes
+//!   a widened copy of the coefficients.
+//! - 8-bit codes are summed in integers: per slot and channel, χ (already
+//!   scaled by the per-component scale) is rounded to 16 bits
+//!   (χ ≈ s·q, |q| ≤ 32767, fewer bits when K > 257 so that no sum of
+//!   K·255·|q| overflows i32), codes of two components sit side by side
+//!   (`[k/2][set][lane][2]`, an odd last component `[set][lane]`),
+//!   and `vpmaddwd` multiplies and pairs them: one instruction per sixteen
+//!   codes. The result is `base + s·Σ code·q`; the rounding of χ adds at most
+//!   s/2 per code unit, some 128 times less than the codes' own rounding.
+//!
+//! # Why (measured, `bench/README.md`, 2-core Sapphire Rapids guest)
+//!
+//! - SIMD at all: the scalar path (the reference the tests hold the AVX2
+//!   path to) is 1.1–4.5× slower for f32 and 8–50× slower for f16 and 8-bit
+//!   codes, where it converts in software and unpacks the paired 16-bit χ
+//!   code by code.
+//! - Integer sums for 8-bit codes: they are a quarter of f32's bytes for the
+//!   same multiply-adds, and the integer kernel (a widen, a `vpmaddwd` and
+//!   an add per 16 codes) is the fastest kernel in absolute terms (320×240,
+//!   P = 25, aligned: 2,615 fps against 1,866 for f16 and 1,300 for f32),
+//!   though bound by the core rather than the cache.
+//! - Blocks sorted by slot within tiles: unaligned P = 25 models run at
+//!   1.03–1.86× the time of reading their coefficient bytes once (the memory
+//!   bound) and 0.89–1.48× of reading them and writing the image; aligned
+//!   models reach 1.24–3.10×, because a third of the pixels of a real aligned
+//!   model change bin from pixel to pixel and their blocks are stored one
+//!   pixel at a time. The padding of groups' last blocks costs 2–3 % more
+//!   bytes read.
+//! - Contiguous blocks are stored by an AVX2 3 × 8 transpose, 20 % faster
+//!   than pixel by pixel.
+//! - Frames in one pass (`Layout::render` of several frames): a sequence of
+//!   f32 models at 1024×1024 shares each pass over the coefficients among
+//!   eight frames (batch relighting 2.36× faster than frame by frame).
 //!
 //! # Paths
 //!
 //! [`Kernel::Avx2`] (AVX2 + FMA + F16C, chosen at run time by
 //! `is_x86_feature_detected!`) and [`Kernel::Scalar`] (plain Rust, any CPU)
-//! read the same layout; tests check that they agree.
+//! read the same layout; `tests.rs` checks that they agree with each other
+//! and with the relit image computed from the definition.
 
 use half::f16;
 use rayon::prelude::*;
+
+#[cfg(target_arch = "x86_64")]
+mod avx2;
+pub(crate) mod scalar;
+#[cfg(test)]
+mod tests;
 
 /// Pixels per block: one AVX2 register of f32.
 pub const LANES: usize = 8;
@@ -471,32 +512,24 @@ impl Layout {
             // sets·k·LANES ≤ bl.
             #[cfg(target_arch = "x86_64")]
             (Codes::F32(v), Kernel::Avx2) => unsafe {
-                let x = v[r].as_ptr().cast();
-                match sets {
-                    3 => avx2::blocks::<0, 3>(x, bl, nb, k, chi, base, res),
-                    _ => avx2::blocks::<0, 1>(x, bl, nb, k, chi, base, res),
-                }
+                avx2::blocks_of::<0>(v[r].as_ptr().cast(), sets, bl, nb, k, chi, base, res)
             },
             #[cfg(target_arch = "x86_64")]
             (Codes::F16(v), Kernel::Avx2) => unsafe {
-                let x = v[r].as_ptr().cast();
-                match sets {
-                    3 => avx2::blocks::<1, 3>(x, bl, nb, k, chi, base, res),
-                    _ => avx2::blocks::<1, 1>(x, bl, nb, k, chi, base, res),
-                }
+                avx2::blocks_of::<1>(v[r].as_ptr().cast(), sets, bl, nb, k, chi, base, res)
             },
             #[cfg(target_arch = "x86_64")]
             (Codes::U8(v), Kernel::Avx2) => {
                 let (cq, step) = q();
                 unsafe { avx2::blocks_u8(&v[r], self.p, sets, nb, k, cq, base, step, res) }
             }
-            (Codes::F32(v), _) => scalar_blocks(&v[r], bl, sets, k, chi, base, res, |x| x),
-            (Codes::F16(v), _) => scalar_blocks(&v[r], bl, sets, k, chi, base, res, |x| {
+            (Codes::F32(v), _) => scalar::blocks(&v[r], bl, sets, k, chi, base, res, |x| x),
+            (Codes::F16(v), _) => scalar::blocks(&v[r], bl, sets, k, chi, base, res, |x| {
                 f16::from_bits(x).to_f32()
             }),
             (Codes::U8(v), _) => {
                 let (cq, step) = q();
-                scalar_blocks_u8(&v[r], self.p, sets, k, cq, base, step, res)
+                scalar::blocks_u8(&v[r], self.p, sets, k, cq, base, step, res)
             }
         }
     }
@@ -629,120 +662,25 @@ unsafe fn store_rgb(out: OutPtr, px: usize, r: &[f32], lane: usize) {
     }
 }
 
-/// The scalar path: the same sums as the SIMD path, lane by lane.
-#[allow(clippy::too_many_arguments)]
-fn scalar_blocks<T: Copy>(
-    codes: &[T],
-    block_len: usize,
-    sets: usize,
-    k: usize,
-    chi: &[f32],
-    base: [f32; 3],
-    res: &mut [f32],
-    widen: impl Fn(T) -> f32,
-) {
-    for (blk, r) in codes
-        .chunks_exact(block_len)
-        .zip(res.chunks_exact_mut(3 * LANES))
-    {
-        for ch in 0..3 {
-            let mut acc = [base[ch]; LANES];
-            for kk in 0..k {
-                let x = chi[kk * 3 + ch];
-                let at = kk * sets + set_of(sets, ch);
-                let row = &blk[at * LANES..(at + 1) * LANES];
-                for (a, &c) in acc.iter_mut().zip(row) {
-                    *a += widen(c) * x;
-                }
-            }
-            r[ch * LANES..(ch + 1) * LANES].copy_from_slice(&acc);
-        }
-    }
-}
-
-/// The scalar 8-bit path: exactly the integer sums of the SIMD path.
-#[allow(clippy::too_many_arguments)]
-fn scalar_blocks_u8(
-    codes: &[u8],
-    p: usize,
-    sets: usize,
-    k: usize,
-    chi_q: &[i32],
-    base: [f32; 3],
-    step: [f32; 3],
-    res: &mut [f32],
-) {
-    for (blk, r) in codes
-        .chunks_exact(p * sets * LANES)
-        .zip(res.chunks_exact_mut(3 * LANES))
-    {
-        for ch in 0..3 {
-            let set = set_of(sets, ch);
-            for lane in 0..LANES {
-                let mut acc = 0i32;
-                for kk in 0..k {
-                    let packed = chi_q[(kk / 2) * 3 + ch];
-                    let q = if kk % 2 == 0 {
-                        packed as i16 as i32
-                    } else {
-                        packed >> 16
-                    };
-                    acc += blk[code_at(true, p, sets, kk, set, lane)] as i32 * q;
-                }
-                r[ch * LANES + lane] = base[ch] + step[ch] * acc as f32;
-            }
-        }
-    }
-}
-
 /// `[Σ a·l₀, Σ a·l₁, Σ a·l₂]` over cells: one row of rotated components
 /// against the light map's three planes (`planes` holds them one after
 /// another, `a.len()` each).
 pub(crate) fn dot3(kernel: Kernel, a: &[f32], planes: &[f32]) -> [f32; 3] {
-    let n = a.len();
-    assert_eq!(planes.len(), 3 * n);
+    assert_eq!(planes.len(), 3 * a.len());
     #[cfg(target_arch = "x86_64")]
     if kernel == Kernel::Avx2 {
         // SAFETY: `Avx2` is only resolved when the CPU has it; lengths checked.
         return unsafe { avx2::dot3(a, planes) };
     }
     let _ = kernel;
-    let mut acc = [[0.0f32; 8]; 3];
-    let (ca, rest) = a.split_at(n / 8 * 8);
-    for (i, x) in ca.chunks_exact(8).enumerate() {
-        for ch in 0..3 {
-            let l = &planes[ch * n + i * 8..ch * n + i * 8 + 8];
-            for j in 0..8 {
-                acc[ch][j] += x[j] * l[j];
-            }
-        }
-    }
-    let mut out = [0.0f32; 3];
-    for ch in 0..3 {
-        out[ch] = acc[ch].iter().sum::<f32>()
-            + rest
-                .iter()
-                .zip(&planes[ch * n + n / 8 * 8..(ch + 1) * n])
-                .map(|(x, l)| x * l)
-                .sum::<f32>();
-    }
-    out
+    scalar::dot3(a, planes)
 }
 
 /// `Σ a·b` over cells (a plane of a coloured component against its light
 /// plane), in eight partial sums the compiler keeps in one register.
 pub(crate) fn dot(kernel: Kernel, a: &[f32], b: &[f32]) -> f32 {
-    assert_eq!(a.len(), b.len());
     let _ = kernel;
-    let mut acc = [0.0f32; 8];
-    let (ca, ra) = a.split_at(a.len() / 8 * 8);
-    let (cb, rb) = b.split_at(ca.len());
-    for (x, y) in ca.chunks_exact(8).zip(cb.chunks_exact(8)) {
-        for j in 0..8 {
-            acc[j] += x[j] * y[j];
-        }
-    }
-    acc.iter().sum::<f32>() + ra.iter().zip(rb).map(|(x, y)| x * y).sum::<f32>()
+    scalar::dot(a, b)
 }
 
 /// Reads every byte of `bytes` once (a wrapping sum of 64-bit words, on
@@ -760,408 +698,7 @@ pub fn read_once(bytes: &[u8]) -> u64 {
                 return unsafe { avx2::sum_bytes(c) };
             }
             let _ = avx2;
-            sum_words(c)
+            scalar::sum_words(c)
         })
         .reduce(|| 0, u64::wrapping_add)
-}
-
-pub(crate) fn sum_words(c: &[u8]) -> u64 {
-    let mut acc = [0u64; 4];
-    let words = c.chunks_exact(32);
-    let tail: u64 = words.remainder().iter().map(|&b| b as u64).sum();
-    for w in words {
-        for j in 0..4 {
-            let v = u64::from_le_bytes(w[j * 8..j * 8 + 8].try_into().expect("8 bytes"));
-            acc[j] = acc[j].wrapping_add(v);
-        }
-    }
-    acc.iter().fold(tail, |a, &b| a.wrapping_add(b))
-}
-
-#[cfg(target_arch = "x86_64")]
-mod avx2 {
-    use super::LANES;
-    use std::arch::x86_64::*;
-
-    /// How far ahead of the kernel the codes are fetched into cache.
-    const PREFETCH_BYTES: usize = 4096;
-
-    /// Asks for the `len` bytes from `p` in cache (a hint: addresses need
-    /// not be valid).
-    #[inline]
-    #[target_feature(enable = "avx2")]
-    fn prefetch(p: *const u8, len: usize) {
-        let mut off = 0;
-        while off < len {
-            // SAFETY: a prefetch never faults, whatever the address.
-            _mm_prefetch::<_MM_HINT_T0>(p.wrapping_add(off).cast());
-            off += 64;
-        }
-    }
-
-    /// Eight lanes of row `row` of a block, widened to f32. `Q`: 0 f32,
-    /// 1 f16, 2 u8 codes; `p` points at the block's first code.
-    #[inline]
-    #[target_feature(enable = "avx2,fma,f16c")]
-    unsafe fn load<const Q: u8>(p: *const u8, row: usize) -> __m256 {
-        // SAFETY: the caller keeps `row` inside the block.
-        unsafe {
-            match Q {
-                0 => _mm256_loadu_ps(p.cast::<f32>().add(row * LANES)),
-                1 => _mm256_cvtph_ps(_mm_loadu_si128(p.cast::<u16>().add(row * LANES).cast())),
-                _ => _mm256_cvtepi32_ps(_mm256_cvtepu8_epi32(_mm_loadl_epi64(
-                    p.add(row * LANES).cast(),
-                ))),
-            }
-        }
-    }
-
-    /// The AVX2 path of `Layout::blocks` for f32 (`Q` = 0) and f16 (1)
-    /// codes in `S` sets (3, or 1 for joint colour, whose one load per
-    /// component serves the three channels): `codes` points at `nb` blocks
-    /// of `block_len` codes. Two blocks a step share each broadcast χ.
-    ///
-    /// # Safety
-    /// The CPU has AVX2, FMA and F16C; `codes` covers `nb · block_len`
-    /// codes; `k · S ≤ block_len / LANES`; `chi.len() ≥ 3k`; `res.len() ≥ 24·nb`.
-    #[target_feature(enable = "avx2,fma,f16c")]
-    pub(super) unsafe fn blocks<const Q: u8, const S: usize>(
-        codes: *const u8,
-        block_len: usize,
-        nb: usize,
-        k: usize,
-        chi: &[f32],
-        base: [f32; 3],
-        res: &mut [f32],
-    ) {
-        assert!(chi.len() >= 3 * k && res.len() >= nb * 3 * LANES && S * k * LANES <= block_len);
-        let bytes = block_len * if Q == 0 { 4 } else { 2 };
-        // Row of component kk, channel ch.
-        let row = |kk: usize, ch: usize| kk * S + if S == 3 { ch } else { 0 };
-        let c = chi.as_ptr();
-        let o = res.as_mut_ptr();
-        let mut b = 0;
-        // SAFETY: within the caller's guarantees (b + 1 < nb in the loop).
-        unsafe {
-            while b + 2 <= nb {
-                let x = codes.add(b * bytes);
-                let y = x.add(bytes);
-                prefetch(x.wrapping_add(PREFETCH_BYTES), 2 * bytes);
-                let mut a0 = _mm256_set1_ps(base[0]);
-                let mut a1 = _mm256_set1_ps(base[1]);
-                let mut a2 = _mm256_set1_ps(base[2]);
-                let (mut b0, mut b1, mut b2) = (a0, a1, a2);
-                for kk in 0..k {
-                    let r = kk * 3;
-                    let (c0, c1, c2) = (
-                        _mm256_set1_ps(*c.add(r)),
-                        _mm256_set1_ps(*c.add(r + 1)),
-                        _mm256_set1_ps(*c.add(r + 2)),
-                    );
-                    if S == 3 {
-                        a0 = _mm256_fmadd_ps(load::<Q>(x, r), c0, a0);
-                        a1 = _mm256_fmadd_ps(load::<Q>(x, r + 1), c1, a1);
-                        a2 = _mm256_fmadd_ps(load::<Q>(x, r + 2), c2, a2);
-                        b0 = _mm256_fmadd_ps(load::<Q>(y, r), c0, b0);
-                        b1 = _mm256_fmadd_ps(load::<Q>(y, r + 1), c1, b1);
-                        b2 = _mm256_fmadd_ps(load::<Q>(y, r + 2), c2, b2);
-                    } else {
-                        let (u, v) = (load::<Q>(x, kk), load::<Q>(y, kk));
-                        a0 = _mm256_fmadd_ps(u, c0, a0);
-                        a1 = _mm256_fmadd_ps(u, c1, a1);
-                        a2 = _mm256_fmadd_ps(u, c2, a2);
-                        b0 = _mm256_fmadd_ps(v, c0, b0);
-                        b1 = _mm256_fmadd_ps(v, c1, b1);
-                        b2 = _mm256_fmadd_ps(v, c2, b2);
-                    }
-                }
-                let ob = o.add(b * 3 * LANES);
-                _mm256_storeu_ps(ob, a0);
-                _mm256_storeu_ps(ob.add(LANES), a1);
-                _mm256_storeu_ps(ob.add(2 * LANES), a2);
-                _mm256_storeu_ps(ob.add(3 * LANES), b0);
-                _mm256_storeu_ps(ob.add(4 * LANES), b1);
-                _mm256_storeu_ps(ob.add(5 * LANES), b2);
-                b += 2;
-            }
-            if b < nb {
-                let x = codes.add(b * bytes);
-                let mut a0 = _mm256_set1_ps(base[0]);
-                let mut a1 = _mm256_set1_ps(base[1]);
-                let mut a2 = _mm256_set1_ps(base[2]);
-                let mut z0 = _mm256_setzero_ps();
-                let mut z1 = _mm256_setzero_ps();
-                let mut z2 = _mm256_setzero_ps();
-                let mut kk = 0;
-                // Two components a step: six independent sums hide the FMA latency.
-                let fma = |acc, kk: usize, ch: usize| {
-                    _mm256_fmadd_ps(
-                        load::<Q>(x, row(kk, ch)),
-                        _mm256_set1_ps(*c.add(kk * 3 + ch)),
-                        acc,
-                    )
-                };
-                while kk + 2 <= k {
-                    a0 = fma(a0, kk, 0);
-                    a1 = fma(a1, kk, 1);
-                    a2 = fma(a2, kk, 2);
-                    z0 = fma(z0, kk + 1, 0);
-                    z1 = fma(z1, kk + 1, 1);
-                    z2 = fma(z2, kk + 1, 2);
-                    kk += 2;
-                }
-                if kk < k {
-                    a0 = fma(a0, kk, 0);
-                    a1 = fma(a1, kk, 1);
-                    a2 = fma(a2, kk, 2);
-                }
-                let ob = o.add(b * 3 * LANES);
-                _mm256_storeu_ps(ob, _mm256_add_ps(a0, z0));
-                _mm256_storeu_ps(ob.add(LANES), _mm256_add_ps(a1, z1));
-                _mm256_storeu_ps(ob.add(2 * LANES), _mm256_add_ps(a2, z2));
-            }
-        }
-    }
-
-    /// The 8-bit AVX2 path (see the module docs): `codes` holds `nb` blocks
-    /// of `p · sets · 8` codes, `chi_q` the packed 16-bit χ ([⌈k/2⌉][3]).
-    ///
-    /// # Safety
-    /// The CPU has AVX2; `1 ≤ k ≤ p`; `sets` is 1 or 3.
-    #[allow(clippy::too_many_arguments)]
-    #[target_feature(enable = "avx2,fma")]
-    pub(super) unsafe fn blocks_u8(
-        codes: &[u8],
-        p: usize,
-        sets: usize,
-        nb: usize,
-        k: usize,
-        chi_q: &[i32],
-        base: [f32; 3],
-        step: [f32; 3],
-        res: &mut [f32],
-    ) {
-        let bl = p * sets * LANES;
-        assert!(k >= 1 && k <= p && codes.len() >= nb * bl && res.len() >= nb * 3 * LANES);
-        assert!(sets == 1 || sets == 3);
-        assert!(chi_q.len() >= k.div_ceil(2) * 3);
-        let pairs = p / 2;
-        // Components 0..2·full come from whole pairs; an odd k uses one more
-        // row: half a pair (its partner's χ is 0) or the odd last component.
-        let full = k / 2;
-        let tail_pair = k % 2 == 1 && k - 1 < 2 * pairs;
-        let tail_single = k % 2 == 1 && !tail_pair;
-        let q = chi_q.as_ptr();
-        let finish = |acc: __m256i, ch: usize| {
-            // base + step·acc, as the scalar path rounds it.
-            _mm256_add_ps(
-                _mm256_set1_ps(base[ch]),
-                _mm256_mul_ps(_mm256_set1_ps(step[ch]), _mm256_cvtepi32_ps(acc)),
-            )
-        };
-        let o = res.as_mut_ptr();
-        let mut b = 0;
-        // SAFETY: every row read lies in blocks b, b + 1 < nb; chi_q holds
-        // ⌈k/2⌉·3 values.
-        unsafe {
-            let pair_row = |blk: *const u8, j: usize, ch: usize| {
-                let at = (j * sets + super::set_of(sets, ch)) * 16;
-                _mm256_cvtepu8_epi16(_mm_loadu_si128(blk.add(at).cast()))
-            };
-            let single_row = |blk: *const u8, ch: usize| {
-                let at = pairs * 16 * sets + super::set_of(sets, ch) * 8;
-                _mm256_cvtepu8_epi32(_mm_loadl_epi64(blk.add(at).cast()))
-            };
-            let cp = codes.as_ptr();
-            while b + 2 <= nb {
-                let x = cp.add(b * bl);
-                let y = x.add(bl);
-                prefetch(x.wrapping_add(PREFETCH_BYTES), 2 * bl);
-                let mut a = [_mm256_setzero_si256(); 3];
-                let mut c = [_mm256_setzero_si256(); 3];
-                for j in 0..full + tail_pair as usize {
-                    for ch in 0..3 {
-                        let w = _mm256_set1_epi32(*q.add(j * 3 + ch));
-                        a[ch] = _mm256_add_epi32(a[ch], _mm256_madd_epi16(pair_row(x, j, ch), w));
-                        c[ch] = _mm256_add_epi32(c[ch], _mm256_madd_epi16(pair_row(y, j, ch), w));
-                    }
-                }
-                if tail_single {
-                    for ch in 0..3 {
-                        let w = _mm256_set1_epi32(*q.add(full * 3 + ch));
-                        a[ch] = _mm256_add_epi32(a[ch], _mm256_madd_epi16(single_row(x, ch), w));
-                        c[ch] = _mm256_add_epi32(c[ch], _mm256_madd_epi16(single_row(y, ch), w));
-                    }
-                }
-                let ob = o.add(b * 3 * LANES);
-                for ch in 0..3 {
-                    _mm256_storeu_ps(ob.add(ch * LANES), finish(a[ch], ch));
-                    _mm256_storeu_ps(ob.add((3 + ch) * LANES), finish(c[ch], ch));
-                }
-                b += 2;
-            }
-            if b < nb {
-                let x = cp.add(b * bl);
-                let mut a = [_mm256_setzero_si256(); 3];
-                for j in 0..full + tail_pair as usize {
-                    for ch in 0..3 {
-                        let w = _mm256_set1_epi32(*q.add(j * 3 + ch));
-                        a[ch] = _mm256_add_epi32(a[ch], _mm256_madd_epi16(pair_row(x, j, ch), w));
-                    }
-                }
-                if tail_single {
-                    for ch in 0..3 {
-                        let w = _mm256_set1_epi32(*q.add(full * 3 + ch));
-                        a[ch] = _mm256_add_epi32(a[ch], _mm256_madd_epi16(single_row(x, ch), w));
-                    }
-                }
-                let ob = o.add(b * 3 * LANES);
-                for ch in 0..3 {
-                    _mm256_storeu_ps(ob.add(ch * LANES), finish(a[ch], ch));
-                }
-            }
-        }
-    }
-
-    /// Writes one block's results, planar `[channel][lane]` (24 floats at
-    /// `r`), to eight consecutive RGB pixels at `o` (24 interleaved floats):
-    /// a 3 × 8 transpose by three lane permutes and two blends per vector.
-    ///
-    /// # Safety
-    /// The CPU has AVX2; `r` and `o` each cover 24 floats.
-    #[inline]
-    #[target_feature(enable = "avx2")]
-    pub(super) unsafe fn store_rgb8(r: *const f32, o: *mut f32) {
-        // SAFETY: the caller's guarantee.
-        unsafe {
-            let (a, b, c) = (
-                _mm256_loadu_ps(r),
-                _mm256_loadu_ps(r.add(LANES)),
-                _mm256_loadu_ps(r.add(2 * LANES)),
-            );
-            // Output vector j holds the pixel lanes idx_j, alternating R G B
-            // from channel (j·2) mod 3 on (R0 G0 B0 R1 …, B2 R3 G3 …, G5 B5 R6 …).
-            let i0 = _mm256_setr_epi32(0, 0, 0, 1, 1, 1, 2, 2);
-            let i1 = _mm256_setr_epi32(2, 3, 3, 3, 4, 4, 4, 5);
-            let i2 = _mm256_setr_epi32(5, 5, 6, 6, 6, 7, 7, 7);
-            let p = |i| {
-                (
-                    _mm256_permutevar8x32_ps(a, i),
-                    _mm256_permutevar8x32_ps(b, i),
-                    _mm256_permutevar8x32_ps(c, i),
-                )
-            };
-            let (r0, g0, b0) = p(i0);
-            let (r1, g1, b1) = p(i1);
-            let (r2, g2, b2) = p(i2);
-            // Blend masks: bit i set takes the second operand at position i.
-            let v0 = _mm256_blend_ps::<0x24>(_mm256_blend_ps::<0x92>(r0, g0), b0);
-            let v1 = _mm256_blend_ps::<0x49>(_mm256_blend_ps::<0x24>(r1, g1), b1);
-            let v2 = _mm256_blend_ps::<0x92>(_mm256_blend_ps::<0x49>(r2, g2), b2);
-            _mm256_storeu_ps(o, v0);
-            _mm256_storeu_ps(o.add(LANES), v1);
-            _mm256_storeu_ps(o.add(2 * LANES), v2);
-        }
-    }
-
-    #[inline]
-    #[target_feature(enable = "avx2,fma")]
-    unsafe fn hsum(v: __m256) -> f32 {
-        let s = _mm_add_ps(_mm256_castps256_ps128(v), _mm256_extractf128_ps(v, 1));
-        let s = _mm_add_ps(s, _mm_movehl_ps(s, s));
-        let s = _mm_add_ss(s, _mm_shuffle_ps(s, s, 1));
-        _mm_cvtss_f32(s)
-    }
-
-    /// See `super::dot3`.
-    ///
-    /// # Safety
-    /// The CPU has AVX2 and FMA; `planes.len() == 3 · a.len()`.
-    #[target_feature(enable = "avx2,fma")]
-    pub(super) unsafe fn dot3(a: &[f32], planes: &[f32]) -> [f32; 3] {
-        let n = a.len();
-        assert_eq!(planes.len(), 3 * n);
-        let (pa, pl) = (a.as_ptr(), planes.as_ptr());
-        let mut acc = [_mm256_setzero_ps(); 3];
-        let mut i = 0;
-        // SAFETY: i + 8 ≤ n in the loop; the planes hold 3n values.
-        unsafe {
-            while i + 8 <= n {
-                let x = _mm256_loadu_ps(pa.add(i));
-                acc[0] = _mm256_fmadd_ps(x, _mm256_loadu_ps(pl.add(i)), acc[0]);
-                acc[1] = _mm256_fmadd_ps(x, _mm256_loadu_ps(pl.add(n + i)), acc[1]);
-                acc[2] = _mm256_fmadd_ps(x, _mm256_loadu_ps(pl.add(2 * n + i)), acc[2]);
-                i += 8;
-            }
-            let mut out = [hsum(acc[0]), hsum(acc[1]), hsum(acc[2])];
-            for j in i..n {
-                for ch in 0..3 {
-                    out[ch] += a[j] * planes[ch * n + j];
-                }
-            }
-            out
-        }
-    }
-
-    /// See `super::read_once`.
-    ///
-    /// # Safety
-    /// The CPU has AVX2.
-    #[target_feature(enable = "avx2")]
-    pub(super) unsafe fn sum_bytes(c: &[u8]) -> u64 {
-        let mut acc = [_mm256_setzero_si256(); 4];
-        let blocks = c.len() / 128;
-        let p = c.as_ptr();
-        // SAFETY: every load lies within the first blocks·128 bytes.
-        unsafe {
-            for b in 0..blocks {
-                for j in 0..4 {
-                    let v = _mm256_loadu_si256(p.add(b * 128 + j * 32).cast());
-                    acc[j] = _mm256_add_epi64(acc[j], v);
-                }
-            }
-            let mut lanes = [0u64; 4];
-            let s = _mm256_add_epi64(
-                _mm256_add_epi64(acc[0], acc[1]),
-                _mm256_add_epi64(acc[2], acc[3]),
-            );
-            _mm256_storeu_si256(lanes.as_mut_ptr().cast(), s);
-            let tail = super::sum_words(&c[blocks * 128..]);
-            lanes.iter().fold(tail, |a, &b| a.wrapping_add(b))
-        }
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn rgb_transpose_interleaves_the_channels() {
-        if !Kernel::Avx2.available() {
-            return;
-        }
-        #[cfg(target_arch = "x86_64")]
-        {
-            let planar: Vec<f32> = (0..24).map(|i| i as f32).collect();
-            let mut out = [0.0f32; 24];
-            // SAFETY: the CPU has AVX2 (checked); both cover 24 floats.
-            unsafe { avx2::store_rgb8(planar.as_ptr(), out.as_mut_ptr()) };
-            for lane in 0..LANES {
-                for ch in 0..3 {
-                    assert_eq!(out[lane * 3 + ch], planar[ch * LANES + lane]);
-                }
-            }
-        }
-    }
-
-    #[test]
-    fn read_once_sums_every_byte() {
-        let bytes: Vec<u8> = (0..100_003u32).map(|i| (i * 7 % 251) as u8).collect();
-        let words = sum_words(&bytes);
-        assert_eq!(read_once(&bytes), words);
-        // The same sum however the bytes are cut.
-        let (a, b) = bytes.split_at(65_536);
-        assert_eq!(sum_words(a).wrapping_add(sum_words(b)), words);
-    }
 }

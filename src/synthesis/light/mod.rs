@@ -23,7 +23,9 @@
 //!   2n_z² − 1), the centre reflecting back towards the camera. Into our
 //!   frame as for the angular map: image up is the zenith.
 
+pub mod recipe;
 pub mod sky;
+pub mod sun;
 
 use crate::input::imageio::RgbImage;
 use crate::precompute::grid::HemisphereGrid;
@@ -31,6 +33,16 @@ use crate::{Error, Result};
 use rayon::prelude::*;
 use std::f64::consts::{PI, TAU};
 use std::path::Path;
+
+/// The unit direction at polar angle `theta` from +z and azimuth `phi`
+/// from +x towards +y.
+fn polar(theta: f64, phi: f64) -> [f64; 3] {
+    [
+        theta.sin() * phi.cos(),
+        theta.sin() * phi.sin(),
+        theta.cos(),
+    ]
+}
 
 /// Environment map layouts.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -79,11 +91,7 @@ impl EnvFormat {
         match self {
             EnvFormat::LatLong => {
                 let (theta, phi) = (PI * t, TAU * s);
-                Some([
-                    theta.sin() * phi.cos(),
-                    theta.sin() * phi.sin(),
-                    theta.cos(),
-                ])
+                Some(polar(theta, phi))
             }
             EnvFormat::Fisheye => {
                 let (x, y) = (2.0 * s - 1.0, 1.0 - 2.0 * t);
@@ -93,11 +101,7 @@ impl EnvFormat {
                 }
                 let theta = r.min(1.0) * std::f64::consts::FRAC_PI_2;
                 let phi = y.atan2(x);
-                Some([
-                    theta.sin() * phi.cos(),
-                    theta.sin() * phi.sin(),
-                    theta.cos(),
-                ])
+                Some(polar(theta, phi))
             }
             EnvFormat::Angular => {
                 let (a, b) = (2.0 * s - 1.0, 1.0 - 2.0 * t);
@@ -411,11 +415,7 @@ impl LightMap {
                             - (t1 * std::f64::consts::FRAC_PI_2).cos());
                     for col in 0..W {
                         let phi = TAU * (col as f64 + 0.5) / W as f64;
-                        let d = [
-                            theta.sin() * phi.cos(),
-                            theta.sin() * phi.sin(),
-                            theta.cos(),
-                        ];
+                        let d = polar(theta, phi);
                         let rad = sky.radiance(d);
                         if let Some(c) = grid.cell_of_direction(rotate_z(d, rotate)) {
                             for ch in 0..3 {

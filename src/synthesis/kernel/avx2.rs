@@ -1,0 +1,382 @@
+//! The kernel's AVX2 path (x86-64 with AVX2 + FMA + F16C, chosen at run
+//! time): the block layout of the [parent module](super) read eight lanes a
+//! register, one broadcast χ per FMA, two blocks a step so that each
+//! broadcast serves both; f16 codes widened by F16C, 8-bit codes summed by
+//! `vpmaddwd` against 16-bit χ, contiguous blocks stored by a 3 × 8
+//! transpose.
+
+use super::LANES;
+use std::arch::x86_64::*;
+
+/// How far ahead of the kernel the codes are fetched into cache.
+const PREFETCH_BYTES: usize = 4096;
+
+/// Asks for the `len` bytes from `p` in cache (a hint: addresses need
+/// not be valid).
+#[inline]
+#[target_feature(enable = "avx2")]
+fn prefetch(p: *const u8, len: usize) {
+    let mut off = 0;
+    while off < len {
+        // SAFETY: a prefetch never faults, whatever the address.
+        _mm_prefetch::<_MM_HINT_T0>(p.wrapping_add(off).cast());
+        off += 64;
+    }
+}
+
+/// Eight lanes of row `row` of a block, widened to f32. `Q`: 0 f32,
+/// 1 f16, 2 u8 codes; `p` points at the block's first code.
+#[inline]
+#[target_feature(enable = "avx2,fma,f16c")]
+unsafe fn load<const Q: u8>(p: *const u8, row: usize) -> __m256 {
+    // SAFETY: the caller keeps `row` inside the block.
+    unsafe {
+        match Q {
+            0 => _mm256_loadu_ps(p.cast::<f32>().add(row * LANES)),
+            1 => _mm256_cvtph_ps(_mm_loadu_si128(p.cast::<u16>().add(row * LANES).cast())),
+            _ => _mm256_cvtepi32_ps(_mm256_cvtepu8_epi32(_mm_loadl_epi64(
+                p.add(row * LANES).cast(),
+            ))),
+        }
+    }
+}
+
+/// The AVX2 path of `Layout::blocks` for f32 (`Q` = 0) and f16 (1)
+/// codes in `S` sets (3, or 1 for joint colour, whose one load per
+/// component serves the three channels): `codes` points at `nb` blocks
+/// of `block_len` codes. Two blocks a step share each broadcast χ.
+///
+/// # Safety
+/// The CPU has AVX2, FMA and F16C; `codes` covers `nb · block_len`
+/// codes; `k · S ≤ block_len / LANES`; `chi.len() ≥ 3k`; `res.len() ≥ 24·nb`.
+#[target_feature(enable = "avx2,fma,f16c")]
+pub(super) unsafe fn blocks<const Q: u8, const S: usize>(
+    codes: *const u8,
+    block_len: usize,
+    nb: usize,
+    k: usize,
+    chi: &[f32],
+    base: [f32; 3],
+    res: &mut [f32],
+) {
+    assert!(chi.len() >= 3 * k && res.len() >= nb * 3 * LANES && S * k * LANES <= block_len);
+    let bytes = block_len * if Q == 0 { 4 } else { 2 };
+    // Row of component kk, channel ch.
+    let row = |kk: usize, ch: usize| kk * S + if S == 3 { ch } else { 0 };
+    let c = chi.as_ptr();
+    let o = res.as_mut_ptr();
+    let mut b = 0;
+    // SAFETY: within the caller's guarantees (b + 1 < nb in the loop).
+    unsafe {
+        while b + 2 <= nb {
+            let x = codes.add(b * bytes);
+            let y = x.add(bytes);
+            prefetch(x.wrapping_add(PREFETCH_BYTES), 2 * bytes);
+            let mut a0 = _mm256_set1_ps(base[0]);
+            let mut a1 = _mm256_set1_ps(base[1]);
+            let mut a2 = _mm256_set1_ps(base[2]);
+            let (mut b0, mut b1, mut b2) = (a0, a1, a2);
+            for kk in 0..k {
+                let r = kk * 3;
+                let (c0, c1, c2) = (
+                    _mm256_set1_ps(*c.add(r)),
+                    _mm256_set1_ps(*c.add(r + 1)),
+                    _mm256_set1_ps(*c.add(r + 2)),
+                );
+                if S == 3 {
+                    a0 = _mm256_fmadd_ps(load::<Q>(x, r), c0, a0);
+                    a1 = _mm256_fmadd_ps(load::<Q>(x, r + 1), c1, a1);
+                    a2 = _mm256_fmadd_ps(load::<Q>(x, r + 2), c2, a2);
+                    b0 = _mm256_fmadd_ps(load::<Q>(y, r), c0, b0);
+                    b1 = _mm256_fmadd_ps(load::<Q>(y, r + 1), c1, b1);
+                    b2 = _mm256_fmadd_ps(load::<Q>(y, r + 2), c2, b2);
+                } else {
+                    let (u, v) = (load::<Q>(x, kk), load::<Q>(y, kk));
+                    a0 = _mm256_fmadd_ps(u, c0, a0);
+                    a1 = _mm256_fmadd_ps(u, c1, a1);
+                    a2 = _mm256_fmadd_ps(u, c2, a2);
+                    b0 = _mm256_fmadd_ps(v, c0, b0);
+                    b1 = _mm256_fmadd_ps(v, c1, b1);
+                    b2 = _mm256_fmadd_ps(v, c2, b2);
+                }
+            }
+            let ob = o.add(b * 3 * LANES);
+            _mm256_storeu_ps(ob, a0);
+            _mm256_storeu_ps(ob.add(LANES), a1);
+            _mm256_storeu_ps(ob.add(2 * LANES), a2);
+            _mm256_storeu_ps(ob.add(3 * LANES), b0);
+            _mm256_storeu_ps(ob.add(4 * LANES), b1);
+            _mm256_storeu_ps(ob.add(5 * LANES), b2);
+            b += 2;
+        }
+        if b < nb {
+            let x = codes.add(b * bytes);
+            let mut a0 = _mm256_set1_ps(base[0]);
+            let mut a1 = _mm256_set1_ps(base[1]);
+            let mut a2 = _mm256_set1_ps(base[2]);
+            let mut z0 = _mm256_setzero_ps();
+            let mut z1 = _mm256_setzero_ps();
+            let mut z2 = _mm256_setzero_ps();
+            let mut kk = 0;
+            // Two components a step: six independent sums hide the FMA latency.
+            let fma = |acc, kk: usize, ch: usize| {
+                _mm256_fmadd_ps(
+                    load::<Q>(x, row(kk, ch)),
+                    _mm256_set1_ps(*c.add(kk * 3 + ch)),
+                    acc,
+                )
+            };
+            while kk + 2 <= k {
+                a0 = fma(a0, kk, 0);
+                a1 = fma(a1, kk, 1);
+                a2 = fma(a2, kk, 2);
+                z0 = fma(z0, kk + 1, 0);
+                z1 = fma(z1, kk + 1, 1);
+                z2 = fma(z2, kk + 1, 2);
+                kk += 2;
+            }
+            if kk < k {
+                a0 = fma(a0, kk, 0);
+                a1 = fma(a1, kk, 1);
+                a2 = fma(a2, kk, 2);
+            }
+            let ob = o.add(b * 3 * LANES);
+            _mm256_storeu_ps(ob, _mm256_add_ps(a0, z0));
+            _mm256_storeu_ps(ob.add(LANES), _mm256_add_ps(a1, z1));
+            _mm256_storeu_ps(ob.add(2 * LANES), _mm256_add_ps(a2, z2));
+        }
+    }
+}
+
+/// [`blocks`] for `sets` (3, or 1 for joint colour) chosen at run time.
+///
+/// # Safety
+/// As [`blocks`].
+#[allow(clippy::too_many_arguments)]
+#[target_feature(enable = "avx2,fma,f16c")]
+pub(super) unsafe fn blocks_of<const Q: u8>(
+    codes: *const u8,
+    sets: usize,
+    block_len: usize,
+    nb: usize,
+    k: usize,
+    chi: &[f32],
+    base: [f32; 3],
+    res: &mut [f32],
+) {
+    // SAFETY: the caller's guarantees, passed on.
+    unsafe {
+        match sets {
+            3 => blocks::<Q, 3>(codes, block_len, nb, k, chi, base, res),
+            _ => blocks::<Q, 1>(codes, block_len, nb, k, chi, base, res),
+        }
+    }
+}
+
+/// The 8-bit AVX2 path (see the module docs): `codes` holds `nb` blocks
+/// of `p · sets · 8` codes, `chi_q` the packed 16-bit χ ([⌈k/2⌉][3]).
+///
+/// # Safety
+/// The CPU has AVX2; `1 ≤ k ≤ p`; `sets` is 1 or 3.
+#[allow(clippy::too_many_arguments)]
+#[target_feature(enable = "avx2,fma")]
+pub(super) unsafe fn blocks_u8(
+    codes: &[u8],
+    p: usize,
+    sets: usize,
+    nb: usize,
+    k: usize,
+    chi_q: &[i32],
+    base: [f32; 3],
+    step: [f32; 3],
+    res: &mut [f32],
+) {
+    let bl = p * sets * LANES;
+    assert!(k >= 1 && k <= p && codes.len() >= nb * bl && res.len() >= nb * 3 * LANES);
+    assert!(sets == 1 || sets == 3);
+    assert!(chi_q.len() >= k.div_ceil(2) * 3);
+    let pairs = p / 2;
+    // Components 0..2·full come from whole pairs; an odd k uses one more
+    // row: half a pair (its partner's χ is 0) or the odd last component.
+    let full = k / 2;
+    let tail_pair = k % 2 == 1 && k - 1 < 2 * pairs;
+    let tail_single = k % 2 == 1 && !tail_pair;
+    let q = chi_q.as_ptr();
+    let finish = |acc: __m256i, ch: usize| {
+        // base + step·acc, as the scalar path rounds it.
+        _mm256_add_ps(
+            _mm256_set1_ps(base[ch]),
+            _mm256_mul_ps(_mm256_set1_ps(step[ch]), _mm256_cvtepi32_ps(acc)),
+        )
+    };
+    let o = res.as_mut_ptr();
+    let mut b = 0;
+    // SAFETY: every row read lies in blocks b, b + 1 < nb; chi_q holds
+    // ⌈k/2⌉·3 values.
+    unsafe {
+        let pair_row = |blk: *const u8, j: usize, ch: usize| {
+            let at = (j * sets + super::set_of(sets, ch)) * 16;
+            _mm256_cvtepu8_epi16(_mm_loadu_si128(blk.add(at).cast()))
+        };
+        let single_row = |blk: *const u8, ch: usize| {
+            let at = pairs * 16 * sets + super::set_of(sets, ch) * 8;
+            _mm256_cvtepu8_epi32(_mm_loadl_epi64(blk.add(at).cast()))
+        };
+        let cp = codes.as_ptr();
+        while b + 2 <= nb {
+            let x = cp.add(b * bl);
+            let y = x.add(bl);
+            prefetch(x.wrapping_add(PREFETCH_BYTES), 2 * bl);
+            let mut a = [_mm256_setzero_si256(); 3];
+            let mut c = [_mm256_setzero_si256(); 3];
+            for j in 0..full + tail_pair as usize {
+                for ch in 0..3 {
+                    let w = _mm256_set1_epi32(*q.add(j * 3 + ch));
+                    a[ch] = _mm256_add_epi32(a[ch], _mm256_madd_epi16(pair_row(x, j, ch), w));
+                    c[ch] = _mm256_add_epi32(c[ch], _mm256_madd_epi16(pair_row(y, j, ch), w));
+                }
+            }
+            if tail_single {
+                for ch in 0..3 {
+                    let w = _mm256_set1_epi32(*q.add(full * 3 + ch));
+                    a[ch] = _mm256_add_epi32(a[ch], _mm256_madd_epi16(single_row(x, ch), w));
+                    c[ch] = _mm256_add_epi32(c[ch], _mm256_madd_epi16(single_row(y, ch), w));
+                }
+            }
+            let ob = o.add(b * 3 * LANES);
+            for ch in 0..3 {
+                _mm256_storeu_ps(ob.add(ch * LANES), finish(a[ch], ch));
+                _mm256_storeu_ps(ob.add((3 + ch) * LANES), finish(c[ch], ch));
+            }
+            b += 2;
+        }
+        if b < nb {
+            let x = cp.add(b * bl);
+            let mut a = [_mm256_setzero_si256(); 3];
+            for j in 0..full + tail_pair as usize {
+                for ch in 0..3 {
+                    let w = _mm256_set1_epi32(*q.add(j * 3 + ch));
+                    a[ch] = _mm256_add_epi32(a[ch], _mm256_madd_epi16(pair_row(x, j, ch), w));
+                }
+            }
+            if tail_single {
+                for ch in 0..3 {
+                    let w = _mm256_set1_epi32(*q.add(full * 3 + ch));
+                    a[ch] = _mm256_add_epi32(a[ch], _mm256_madd_epi16(single_row(x, ch), w));
+                }
+            }
+            let ob = o.add(b * 3 * LANES);
+            for ch in 0..3 {
+                _mm256_storeu_ps(ob.add(ch * LANES), finish(a[ch], ch));
+            }
+        }
+    }
+}
+
+/// Writes one block's results, planar `[channel][lane]` (24 floats at
+/// `r`), to eight consecutive RGB pixels at `o` (24 interleaved floats):
+/// a 3 × 8 transpose by three lane permutes and two blends per vector.
+///
+/// # Safety
+/// The CPU has AVX2; `r` and `o` each cover 24 floats.
+#[inline]
+#[target_feature(enable = "avx2")]
+pub(super) unsafe fn store_rgb8(r: *const f32, o: *mut f32) {
+    // SAFETY: the caller's guarantee.
+    unsafe {
+        let (a, b, c) = (
+            _mm256_loadu_ps(r),
+            _mm256_loadu_ps(r.add(LANES)),
+            _mm256_loadu_ps(r.add(2 * LANES)),
+        );
+        // Output vector j holds the pixel lanes idx_j, alternating R G B
+        // from channel (j·2) mod 3 on (R0 G0 B0 R1 …, B2 R3 G3 …, G5 B5 R6 …).
+        let i0 = _mm256_setr_epi32(0, 0, 0, 1, 1, 1, 2, 2);
+        let i1 = _mm256_setr_epi32(2, 3, 3, 3, 4, 4, 4, 5);
+        let i2 = _mm256_setr_epi32(5, 5, 6, 6, 6, 7, 7, 7);
+        let p = |i| {
+            (
+                _mm256_permutevar8x32_ps(a, i),
+                _mm256_permutevar8x32_ps(b, i),
+                _mm256_permutevar8x32_ps(c, i),
+            )
+        };
+        let (r0, g0, b0) = p(i0);
+        let (r1, g1, b1) = p(i1);
+        let (r2, g2, b2) = p(i2);
+        // Blend masks: bit i set takes the second operand at position i.
+        let v0 = _mm256_blend_ps::<0x24>(_mm256_blend_ps::<0x92>(r0, g0), b0);
+        let v1 = _mm256_blend_ps::<0x49>(_mm256_blend_ps::<0x24>(r1, g1), b1);
+        let v2 = _mm256_blend_ps::<0x92>(_mm256_blend_ps::<0x49>(r2, g2), b2);
+        _mm256_storeu_ps(o, v0);
+        _mm256_storeu_ps(o.add(LANES), v1);
+        _mm256_storeu_ps(o.add(2 * LANES), v2);
+    }
+}
+
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn hsum(v: __m256) -> f32 {
+    let s = _mm_add_ps(_mm256_castps256_ps128(v), _mm256_extractf128_ps(v, 1));
+    let s = _mm_add_ps(s, _mm_movehl_ps(s, s));
+    let s = _mm_add_ss(s, _mm_shuffle_ps(s, s, 1));
+    _mm_cvtss_f32(s)
+}
+
+/// See `super::dot3`.
+///
+/// # Safety
+/// The CPU has AVX2 and FMA; `planes.len() == 3 · a.len()`.
+#[target_feature(enable = "avx2,fma")]
+pub(super) unsafe fn dot3(a: &[f32], planes: &[f32]) -> [f32; 3] {
+    let n = a.len();
+    assert_eq!(planes.len(), 3 * n);
+    let (pa, pl) = (a.as_ptr(), planes.as_ptr());
+    let mut acc = [_mm256_setzero_ps(); 3];
+    let mut i = 0;
+    // SAFETY: i + 8 ≤ n in the loop; the planes hold 3n values.
+    unsafe {
+        while i + 8 <= n {
+            let x = _mm256_loadu_ps(pa.add(i));
+            acc[0] = _mm256_fmadd_ps(x, _mm256_loadu_ps(pl.add(i)), acc[0]);
+            acc[1] = _mm256_fmadd_ps(x, _mm256_loadu_ps(pl.add(n + i)), acc[1]);
+            acc[2] = _mm256_fmadd_ps(x, _mm256_loadu_ps(pl.add(2 * n + i)), acc[2]);
+            i += 8;
+        }
+        let mut out = [hsum(acc[0]), hsum(acc[1]), hsum(acc[2])];
+        for j in i..n {
+            for ch in 0..3 {
+                out[ch] += a[j] * planes[ch * n + j];
+            }
+        }
+        out
+    }
+}
+
+/// See `super::read_once`.
+///
+/// # Safety
+/// The CPU has AVX2.
+#[target_feature(enable = "avx2")]
+pub(super) unsafe fn sum_bytes(c: &[u8]) -> u64 {
+    let mut acc = [_mm256_setzero_si256(); 4];
+    let blocks = c.len() / 128;
+    let p = c.as_ptr();
+    // SAFETY: every load lies within the first blocks·128 bytes.
+    unsafe {
+        for b in 0..blocks {
+            for j in 0..4 {
+                let v = _mm256_loadu_si256(p.add(b * 128 + j * 32).cast());
+                acc[j] = _mm256_add_epi64(acc[j], v);
+            }
+        }
+        let mut lanes = [0u64; 4];
+        let s = _mm256_add_epi64(
+            _mm256_add_epi64(acc[0], acc[1]),
+            _mm256_add_epi64(acc[2], acc[3]),
+        );
+        _mm256_storeu_si256(lanes.as_mut_ptr().cast(), s);
+        let tail = super::scalar::sum_words(&c[blocks * 128..]);
+        lanes.iter().fold(tail, |a, &b| a.wrapping_add(b))
+    }
+}

@@ -1,0 +1,128 @@
+//! The kernel's scalar path: plain Rust on any CPU, the same sums as the
+//! AVX2 path over the same block layout (see the [parent module](super)),
+//! lane by lane. It is the reference the tests hold the SIMD path to; the
+//! 8-bit sums are exactly the SIMD path's integer sums.
+
+use super::{LANES, code_at, set_of};
+
+/// The scalar path: the same sums as the SIMD path, lane by lane.
+#[allow(clippy::too_many_arguments)]
+pub(super) fn blocks<T: Copy>(
+    codes: &[T],
+    block_len: usize,
+    sets: usize,
+    k: usize,
+    chi: &[f32],
+    base: [f32; 3],
+    res: &mut [f32],
+    widen: impl Fn(T) -> f32,
+) {
+    for (blk, r) in codes
+        .chunks_exact(block_len)
+        .zip(res.chunks_exact_mut(3 * LANES))
+    {
+        for ch in 0..3 {
+            let mut acc = [base[ch]; LANES];
+            for kk in 0..k {
+                let x = chi[kk * 3 + ch];
+                let at = kk * sets + set_of(sets, ch);
+                let row = &blk[at * LANES..(at + 1) * LANES];
+                for (a, &c) in acc.iter_mut().zip(row) {
+                    *a += widen(c) * x;
+                }
+            }
+            r[ch * LANES..(ch + 1) * LANES].copy_from_slice(&acc);
+        }
+    }
+}
+
+/// The scalar 8-bit path: exactly the integer sums of the SIMD path.
+#[allow(clippy::too_many_arguments)]
+pub(super) fn blocks_u8(
+    codes: &[u8],
+    p: usize,
+    sets: usize,
+    k: usize,
+    chi_q: &[i32],
+    base: [f32; 3],
+    step: [f32; 3],
+    res: &mut [f32],
+) {
+    for (blk, r) in codes
+        .chunks_exact(p * sets * LANES)
+        .zip(res.chunks_exact_mut(3 * LANES))
+    {
+        for ch in 0..3 {
+            let set = set_of(sets, ch);
+            for lane in 0..LANES {
+                let mut acc = 0i32;
+                for kk in 0..k {
+                    let packed = chi_q[(kk / 2) * 3 + ch];
+                    let q = if kk % 2 == 0 {
+                        packed as i16 as i32
+                    } else {
+                        packed >> 16
+                    };
+                    acc += blk[code_at(true, p, sets, kk, set, lane)] as i32 * q;
+                }
+                r[ch * LANES + lane] = base[ch] + step[ch] * acc as f32;
+            }
+        }
+    }
+}
+
+/// `[Σ a·l₀, Σ a·l₁, Σ a·l₂]` in eight partial sums a channel (see
+/// [`super::dot3`]).
+pub(super) fn dot3(a: &[f32], planes: &[f32]) -> [f32; 3] {
+    let n = a.len();
+    assert_eq!(planes.len(), 3 * n);
+    let mut acc = [[0.0f32; 8]; 3];
+    let (ca, rest) = a.split_at(n / 8 * 8);
+    for (i, x) in ca.chunks_exact(8).enumerate() {
+        for ch in 0..3 {
+            let l = &planes[ch * n + i * 8..ch * n + i * 8 + 8];
+            for j in 0..8 {
+                acc[ch][j] += x[j] * l[j];
+            }
+        }
+    }
+    let mut out = [0.0f32; 3];
+    for ch in 0..3 {
+        out[ch] = acc[ch].iter().sum::<f32>()
+            + rest
+                .iter()
+                .zip(&planes[ch * n + n / 8 * 8..(ch + 1) * n])
+                .map(|(x, l)| x * l)
+                .sum::<f32>();
+    }
+    out
+}
+
+/// `Σ a·b` in eight partial sums (see [`super::dot`]).
+pub(super) fn dot(a: &[f32], b: &[f32]) -> f32 {
+    assert_eq!(a.len(), b.len());
+    let mut acc = [0.0f32; 8];
+    let (ca, ra) = a.split_at(a.len() / 8 * 8);
+    let (cb, rb) = b.split_at(ca.len());
+    for (x, y) in ca.chunks_exact(8).zip(cb.chunks_exact(8)) {
+        for j in 0..8 {
+            acc[j] += x[j] * y[j];
+        }
+    }
+    acc.iter().sum::<f32>() + ra.iter().zip(rb).map(|(x, y)| x * y).sum::<f32>()
+}
+
+/// A wrapping sum of the bytes as 64-bit little-endian words (the tail
+/// byte by byte): what [`super::read_once`] reads without AVX2.
+pub(crate) fn sum_words(c: &[u8]) -> u64 {
+    let mut acc = [0u64; 4];
+    let words = c.chunks_exact(32);
+    let tail: u64 = words.remainder().iter().map(|&b| b as u64).sum();
+    for w in words {
+        for j in 0..4 {
+            let v = u64::from_le_bytes(w[j * 8..j * 8 + 8].try_into().expect("8 bytes"));
+            acc[j] = acc[j].wrapping_add(v);
+        }
+    }
+    acc.iter().fold(tail, |a, &b| a.wrapping_add(b))
+}

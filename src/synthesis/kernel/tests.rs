@@ -1,0 +1,95 @@
+//! Tests of the kernel: the AVX2 transpose, the memory-bound reader, and
+//! the scalar and AVX2 paths against each other and against the relit image
+//! computed from the definition (through [`Relighter`], whose test models
+//! and reference live in `relight.rs`'s tests).
+
+use super::scalar::sum_words;
+use super::*;
+use crate::synthesis::relight::Relighter;
+use crate::synthesis::relight::tests::{
+    assert_close, assert_within, light, models, negatives, reference, reference_unclamped,
+    u8_allowance,
+};
+
+#[test]
+fn rgb_transpose_interleaves_the_channels() {
+    if !Kernel::Avx2.available() {
+        return;
+    }
+    #[cfg(target_arch = "x86_64")]
+    {
+        let planar: Vec<f32> = (0..24).map(|i| i as f32).collect();
+        let mut out = [0.0f32; 24];
+        // SAFETY: the CPU has AVX2 (checked); both cover 24 floats.
+        unsafe { avx2::store_rgb8(planar.as_ptr(), out.as_mut_ptr()) };
+        for lane in 0..LANES {
+            for ch in 0..3 {
+                assert_eq!(out[lane * 3 + ch], planar[ch * LANES + lane]);
+            }
+        }
+    }
+}
+
+#[test]
+fn read_once_sums_every_byte() {
+    let bytes: Vec<u8> = (0..100_003u32).map(|i| (i * 7 % 251) as u8).collect();
+    let words = sum_words(&bytes);
+    assert_eq!(read_once(&bytes), words);
+    // The same sum however the bytes are cut.
+    let (a, b) = bytes.split_at(65_536);
+    assert_eq!(sum_words(a).wrapping_add(sum_words(b)), words);
+}
+
+#[test]
+fn simd_and_scalar_kernels_agree_with_the_definition() {
+    let mut counted = 0;
+    for (name, m) in models() {
+        let n = m.covered.len();
+        let map = light(n, 0.3);
+        let r = Relighter::new(&m).unwrap();
+        let pad = r.padding_ratio();
+        let big = m.info.width * m.info.height > 10_000;
+        assert!(pad >= 1.0 && (!big || pad < 1.2), "{name}: {pad}");
+        let p = m.info.components;
+        for k in [1, 2, p / 2 + 1, p - 1, p] {
+            let want = reference(&m, &map, k);
+            let scalar = r.clone().with_kernel(Kernel::Scalar);
+            assert_eq!(scalar.kernel(), Kernel::Scalar);
+            let (s, clamped) = scalar.render_clamped(&map, k).unwrap();
+            // Negative sums are written as 0 and counted: the count is
+            // the definition's where no value sits at rounding distance
+            // from 0.
+            let raw = reference_unclamped(&m, &map, k);
+            let (neg, least) = negatives(&raw);
+            if raw.iter().all(|v| v.abs() > 1e-3) {
+                counted += usize::from(neg > 0);
+                assert_eq!(clamped.pixels, neg, "{name} k={k} negative pixels");
+                assert!((clamped.min - least).abs() <= 1e-3 * least.abs().max(1.0));
+            }
+            let extra = u8_allowance(&m, &r.eigen_numbers(&map, k).unwrap());
+            assert_within(&s.pixels, &want, extra, &format!("{name} scalar k={k}"));
+            if Kernel::Avx2.available() {
+                let simd = r.clone().with_kernel(Kernel::Avx2);
+                assert_eq!(simd.kernel(), Kernel::Avx2);
+                let v = simd.render(&map, k).unwrap();
+                if extra > 0.0 {
+                    // With the same eigen-numbers the 8-bit paths do the
+                    // same integer sums.
+                    let e = simd.eigen_numbers(&map, k).unwrap();
+                    let (mut a, mut b) = (vec![0.0; v.pixels.len()], vec![0.0; v.pixels.len()]);
+                    simd.render_into(&e, &mut a);
+                    scalar.render_into(&e, &mut b);
+                    assert_eq!(a, b, "{name} avx2 vs scalar k={k}");
+                    assert_within(&v.pixels, &want, extra, &format!("{name} avx2 k={k}"));
+                } else {
+                    assert_close(
+                        &v.pixels,
+                        &s.pixels,
+                        &format!("{name} avx2 vs scalar k={k}"),
+                    );
+                }
+            }
+        }
+    }
+    assert!(counted > 0, "no model relit a negative pixel");
+}

@@ -1,0 +1,189 @@
+//! The slot table: a model's eigencomponents and mean rotated to every
+//! (cluster, angle bin) pair its pixels use.
+//!
+//! Eigen-numbers χ(k, θ, c) = Σ_cells φ(k, θ)·Lmap_c need the k-th component
+//! rotated to angle bin θ; a clustered model (Sloan et al. 2003) has a basis
+//! and mean per cluster. A *slot* is a distinct (cluster, angle bin) pair in
+//! use, numbered in ascending order of cluster, then bin. Both the relighter
+//! ([`crate::synthesis::relight::Relighter`]) and the web viewer's export
+//! ([`crate::web`], whose `rotated.bin` is this table and whose `bins.bin`
+//! is [`RotatedComponents::pixel_slot`]) read this one table, so a slot means
+//! the same in both.
+
+use crate::precompute::align::{AngleBins, RotationTable};
+use crate::precompute::model::Model;
+use crate::{Error, Result};
+use rayon::prelude::*;
+
+/// The eigencomponents and mean rotated to every (cluster, angle bin) pair
+/// a model's pixels use.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RotatedComponents {
+    /// Cells N.
+    pub cells: usize,
+    /// Components P.
+    pub components: usize,
+    /// Colour planes of a component: 1 (per-channel), or 3 (joint colour).
+    pub planes: usize,
+    /// Each slot's angle bin. Slots are the (cluster, bin) pairs in use,
+    /// ascending by cluster then bin (for an unclustered model: the bins in
+    /// use, ascending).
+    pub bins_used: Vec<u16>,
+    /// Per slot, its cluster (all 0 for unclustered models).
+    pub slot_cluster: Vec<u16>,
+    /// Per pixel, its slot.
+    pub pixel_slot: Vec<u16>,
+    /// `[slot][P + 1][planes · N]`: the P rotated components, then the
+    /// rotated mean (zero for an uncentred model); each plane a row of N.
+    pub data: Vec<f32>,
+}
+
+/// Most (cluster, angle bin) pairs a model may use: slots are `u16`.
+pub const MAX_SLOTS: usize = u16::MAX as usize;
+
+impl RotatedComponents {
+    /// Rotates `model`'s components and mean, plane by plane, to each
+    /// (cluster, angle bin) pair its pixels use.
+    pub fn new(model: &Model) -> Result<Self> {
+        let grid = model.grid()?;
+        let n = grid.len();
+        let p = model.info.components;
+        let planes = model.info.color.planes();
+        let d = planes * n;
+        let kc = model.clusters();
+        if model.basis.len() != kc * p * d || model.mean.as_ref().is_some_and(|m| m.len() != kc * d)
+        {
+            return Err(Error::Invalid(format!(
+                "the model's basis holds {} values, not K·P·{planes}·N = {}",
+                model.basis.len(),
+                kc * p * d
+            )));
+        }
+        let bins = model.pixel_bins();
+        let clusters = model.pixel_clusters();
+        if clusters.len() != bins.len() {
+            return Err(Error::Invalid(format!(
+                "the model holds {} cluster ids for {} pixels",
+                clusters.len(),
+                bins.len()
+            )));
+        }
+        let nbins = model.info.angle_bins.max(1);
+        let mut keys = Vec::with_capacity(bins.len());
+        for (&b, &c) in bins.iter().zip(&clusters) {
+            if b as usize >= nbins || c as usize >= kc {
+                return Err(Error::Invalid(format!(
+                    "a pixel has angle bin {b} and cluster {c}, the model only {nbins} bins \
+                     and {kc} clusters"
+                )));
+            }
+            keys.push(c as usize * nbins + b as usize);
+        }
+        let (used, pixel_slot) = slots(&keys, kc * nbins)?;
+        let aligned = !model.angle_bins.is_empty();
+        let rotations = RotationTable::new(&grid, AngleBins(nbins));
+        let mean = model.mean.clone().unwrap_or_else(|| vec![0.0; kc * d]);
+        let mut data = vec![0.0f32; used.len() * (p + 1) * d];
+        data.par_chunks_mut((p + 1) * d)
+            .zip(&used)
+            .for_each(|(out, &key)| {
+                let (c, b) = (key / nbins, key % nbins);
+                let basis = &model.basis[c * p * d..(c + 1) * p * d];
+                // Every plane of a component (and of the mean) is a row of N.
+                let src_rows = basis
+                    .chunks_exact(n)
+                    .chain(mean[c * d..(c + 1) * d].chunks_exact(n));
+                for (src, dst) in src_rows.zip(out.chunks_exact_mut(n)) {
+                    if aligned {
+                        rotations.forward(b).apply(src, dst);
+                    } else {
+                        dst.copy_from_slice(src);
+                    }
+                }
+            });
+        Ok(RotatedComponents {
+            cells: n,
+            components: p,
+            planes,
+            bins_used: used.iter().map(|&k| (k % nbins) as u16).collect(),
+            slot_cluster: used.iter().map(|&k| (k / nbins) as u16).collect(),
+            pixel_slot,
+            data,
+        })
+    }
+
+    /// Slots in the table.
+    pub fn slots(&self) -> usize {
+        self.bins_used.len()
+    }
+
+    /// The rotated component `k` (k = P: the mean) of slot `slot`, all its
+    /// planes (`planes · N` values).
+    pub fn component(&self, slot: usize, k: usize) -> &[f32] {
+        let (d, p) = (self.planes * self.cells, self.components);
+        let at = (slot * (p + 1) + k) * d;
+        &self.data[at..at + d]
+    }
+
+    /// The plane that colour channel `c` (0, 1, 2) of component `k` (k = P:
+    /// the mean) meets the light with: plane `c`, or the one grey plane of a
+    /// per-channel model.
+    pub fn plane(&self, slot: usize, k: usize, c: usize) -> &[f32] {
+        let n = self.cells;
+        let at = if self.planes == 1 { 0 } else { c * n };
+        &self.component(slot, k)[at..at + n]
+    }
+}
+
+/// The distinct `keys` (each below `range`) ascending, and each key's index
+/// among them: a table when `range` is small, else a sorted list.
+fn slots(keys: &[usize], range: usize) -> Result<(Vec<usize>, Vec<u16>)> {
+    let too_many = |count: usize| {
+        Error::Invalid(format!(
+            "the model uses {count} (cluster, angle bin) pairs, more than {MAX_SLOTS}: \
+             compress with fewer clusters or angle bins"
+        ))
+    };
+    if range <= 1 << 20 {
+        let mut table = vec![u16::MAX; range];
+        for &k in keys {
+            table[k] = 0;
+        }
+        let mut used = Vec::new();
+        for (k, t) in table.iter_mut().enumerate() {
+            if *t == 0 {
+                if used.len() >= MAX_SLOTS {
+                    return Err(too_many(used.len() + 1));
+                }
+                *t = used.len() as u16;
+                used.push(k);
+            }
+        }
+        Ok((used, keys.iter().map(|&k| table[k]).collect()))
+    } else {
+        let mut used = keys.to_vec();
+        used.par_sort_unstable();
+        used.dedup();
+        if used.len() > MAX_SLOTS {
+            return Err(too_many(used.len()));
+        }
+        let slot = |k: usize| used.binary_search(&k).expect("a key in use") as u16;
+        let pixel_slot = keys.iter().map(|&k| slot(k)).collect();
+        Ok((used, pixel_slot))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn slots_are_the_keys_in_use_ascending() {
+        let keys = [7, 3, 7, 0, 3, 12];
+        for range in [13, (1 << 20) + 1] {
+            let (used, px) = slots(&keys, range).unwrap();
+            assert_eq!(used, vec![0, 3, 7, 12]);
+            assert_eq!(px, vec![2, 1, 2, 0, 1, 3]);
+        }
+    }
+}

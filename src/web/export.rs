@@ -1,0 +1,747 @@
+//! Export of a model as the web viewer's static folder.
+//!
+//! # The exported folder
+//!
+//! - `index.html`, `viewer.js`, `style.css`: the page (embedded in the
+//!   binary; no CDN, no build step).
+//! - `model.json`: size, P, N, Q, projection, the colour basis
+//!   (`color_basis`: `per-channel` or `joint`), the grid's cells (raster row
+//!   and column, map point, direction, solid angle), the angle bins in use,
+//!   the quantisation, the input encoding, the bundled skies and the names,
+//!   types and shapes of the binary files below.
+//! - `rotated.bin` (f16 or f32): for each used angle bin (in the order of
+//!   `bins_used`) the P rotated eigencomponents and then the rotated mean,
+//!   `[slots][P + 1][N]` (the mean row is zero for an uncentred model). A
+//!   joint colour model's components and mean are coloured maps, each plane
+//!   rotated alike: `[slots][P + 1][3][N]`, planes R, G, B. The page
+//!   computes the eigen-numbers from these, so it never rotates.
+//! - `coefficients.bin` (f16, or u8 codes for 8-bit models): the
+//!   coefficients as RGBA texture layers, G = ⌈P/4⌉ per coefficient set,
+//!   row 0 the top of the image, components past P zero. Per-channel
+//!   models have a set per channel, `3·G` layers: layer `c·G + j` holds, at
+//!   texel (x, y), κ(c, 4j … 4j + 3) of pixel (x, y), `[3G][H][W][4]`. Joint
+//!   colour models have one set serving all three channels, `G` layers:
+//!   layer `j` holds κ(4j … 4j + 3), `[G][H][W][4]`.
+//! - `bins.bin` (u16): every pixel's angle bin, `[H][W]` (all 0 for an
+//!   unaligned model).
+//!
+//! All binary files are little-endian. Light maps of the bundled skies are
+//! stored in the JSON as the sky without its sun (per cell RGB, integrated
+//! over the cell as [`LightMap`] holds it) plus the sun's direction and
+//! irradiance, so the page adds the sun exactly as
+//! [`LightMap::add_directional`] does, also when it turns the environment.
+
+use crate::input::imageio::color::auto_exposure_ev;
+use crate::precompute::grid::HemisphereGrid;
+use crate::precompute::model::{Coefficients, ColorBasis, Model};
+use crate::synthesis::light::LightMap;
+use crate::synthesis::light::sky::{Sky, SkyParams};
+use crate::synthesis::relight::Relighter;
+pub use crate::synthesis::rotated::RotatedComponents;
+use crate::{Error, Result};
+use half::f16;
+use rayon::prelude::*;
+use serde_json::json;
+use std::path::{Path, PathBuf};
+
+/// The page.
+pub const INDEX_HTML: &str = include_str!("../../web/index.html");
+/// The page's script (WebGL2 renderer, light maps, eigen-numbers, controls).
+pub const VIEWER_JS: &str = include_str!("../../web/viewer.js");
+/// The page's style sheet.
+pub const STYLE_CSS: &str = include_str!("../../web/style.css");
+
+/// The `format` value of `model.json`.
+pub const WEB_FORMAT_NAME: &str = "eigenlight-web";
+/// The `format_version` of `model.json` this library writes.
+pub const WEB_FORMAT_VERSION: u32 = 1;
+
+/// Storage of the rotated components in `rotated.bin`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Precision {
+    /// 16-bit floats (half the download; about 3 significant digits).
+    #[default]
+    F16,
+    /// 32-bit floats.
+    F32,
+}
+
+impl Precision {
+    /// Name as used on the command line and in `model.json`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Precision::F16 => "f16",
+            Precision::F32 => "f32",
+        }
+    }
+}
+
+/// A procedural sky bundled with the page.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NamedSky {
+    /// Short name shown in the page and used in its URL (`?sky=noon`).
+    pub name: String,
+    /// The sky.
+    pub params: SkyParams,
+}
+
+/// The skies bundled by default: those of `eigenlight demo` (turbidity 3):
+/// morning (sun 12° high, azimuth 100°), noon (62°, 180°), sunset (3°, 265°).
+pub fn default_skies() -> Vec<NamedSky> {
+    [
+        ("morning", 12.0, 100.0),
+        ("noon", 62.0, 180.0),
+        ("sunset", 3.0, 265.0),
+    ]
+    .into_iter()
+    .map(|(name, elevation, azimuth)| NamedSky {
+        name: name.into(),
+        params: SkyParams {
+            sun_elevation_deg: elevation,
+            sun_azimuth_deg: azimuth,
+            turbidity: 3.0,
+        },
+    })
+    .collect()
+}
+
+/// What to export.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ExportOptions {
+    /// Storage of the rotated components.
+    pub rotated: Precision,
+    /// Skies the page offers.
+    pub skies: Vec<NamedSky>,
+    /// The model's name as the page shows it (and uses in the command line
+    /// it offers), e.g. its file name.
+    pub model_name: Option<String>,
+}
+
+impl Default for ExportOptions {
+    fn default() -> Self {
+        ExportOptions {
+            rotated: Precision::F16,
+            skies: default_skies(),
+            model_name: None,
+        }
+    }
+}
+
+/// The coefficients as the page's texture layers (see the module docs).
+#[derive(Debug, Clone, PartialEq)]
+pub enum CoefficientPlanes {
+    /// f16 values (from f32 and f16 models).
+    F16(Vec<f16>),
+    /// 8-bit codes with per-component scale and offset (value = offset + scale·code).
+    U8 {
+        /// Codes.
+        codes: Vec<u8>,
+        /// Per-component scale.
+        scale: Vec<f32>,
+        /// Per-component offset.
+        offset: Vec<f32>,
+    },
+}
+
+/// Groups of four components: G = ⌈P/4⌉.
+pub fn groups(p: usize) -> usize {
+    p.div_ceil(4)
+}
+
+/// `src` (`[px][sets][P]`) as `sets·G` layers `[sets·G][px][4]`: layer
+/// `c·G + j` holds κ(c, 4j … 4j + 3), components past P zero.
+fn lay_layers<T: Copy + Send + Sync>(
+    src: &[T],
+    zero: T,
+    px: usize,
+    p: usize,
+    g: usize,
+    sets: usize,
+) -> Vec<T> {
+    let mut out = vec![zero; sets * g * px * 4];
+    out.par_chunks_mut(px * 4)
+        .enumerate()
+        .for_each(|(layer, plane)| {
+            let (c, j) = (layer / g, layer % g);
+            for (i, texel) in plane.chunks_exact_mut(4).enumerate() {
+                for (t, v) in texel.iter_mut().enumerate() {
+                    let k = 4 * j + t;
+                    if k < p {
+                        *v = src[(i * sets + c) * p + k];
+                    }
+                }
+            }
+        });
+    out
+}
+
+/// Texture layers of a model's coefficients: G per coefficient set, so 3G
+/// (per-channel) or G (joint colour).
+pub fn coefficient_layers(model: &Model) -> usize {
+    model.info.color.sets() * groups(model.info.components)
+}
+
+/// Lays a model's coefficients `[H, W, 3, P]` out as `[3G][H][W][4]`, or a
+/// joint colour model's `[H, W, P]` as `[G][H][W][4]`.
+pub fn coefficient_planes(model: &Model) -> CoefficientPlanes {
+    let p = model.info.components;
+    let px = model.info.width * model.info.height;
+    let g = groups(p);
+    let sets = model.info.color.sets();
+    // A clustered model's 8-bit codes have a scale and offset per cluster;
+    // the page folds one per component into χ, so they go as f16 values.
+    if model.clusters() > 1 && matches!(model.coefficients, Coefficients::U8 { .. }) {
+        let h: Vec<f16> = model
+            .coefficients_f32()
+            .par_iter()
+            .map(|&x| f16::from_f32(x))
+            .collect();
+        return CoefficientPlanes::F16(lay_layers(&h, f16::ZERO, px, p, g, sets));
+    }
+    match &model.coefficients {
+        Coefficients::F32(v) => {
+            let h: Vec<f16> = v.par_iter().map(|&x| f16::from_f32(x)).collect();
+            CoefficientPlanes::F16(lay_layers(&h, f16::ZERO, px, p, g, sets))
+        }
+        Coefficients::F16(v) => CoefficientPlanes::F16(lay_layers(v, f16::ZERO, px, p, g, sets)),
+        Coefficients::U8 {
+            codes,
+            scale,
+            offset,
+        } => CoefficientPlanes::U8 {
+            codes: lay_layers(codes, 0u8, px, p, g, sets),
+            scale: scale.clone(),
+            offset: offset.clone(),
+        },
+    }
+}
+
+/// One file of the exported folder.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct WebFile {
+    /// Name inside the folder.
+    pub name: String,
+    /// Contents.
+    pub bytes: Vec<u8>,
+}
+
+/// A sky's light map split as the page uses it.
+struct SkyMaps {
+    /// Sky without the sun, per cell RGB.
+    sky: Vec<[f64; 3]>,
+    /// Sky and sun, as [`LightMap::from_sky`] gives it.
+    full: LightMap,
+    sun_direction: [f64; 3],
+    sun_rgb: [f32; 3],
+}
+
+fn sky_maps(grid: &HemisphereGrid, params: SkyParams) -> SkyMaps {
+    let sky = Sky::new(params);
+    let full = LightMap::from_sky(grid, &sky, 0.0);
+    let (sun_direction, sun_rgb) = sky.sun();
+    let mut sun = LightMap::zero(grid.len());
+    if sun_rgb != [0.0; 3] {
+        sun.add_directional(grid, sun_direction, sun_rgb.map(|v| v as f64), 0.0);
+    }
+    let sky_only = full
+        .cells
+        .iter()
+        .zip(&sun.cells)
+        .map(|(a, b)| [0, 1, 2].map(|ch| (a[ch] - b[ch]).max(0.0)))
+        .collect();
+    SkyMaps {
+        sky: sky_only,
+        full,
+        sun_direction,
+        sun_rgb,
+    }
+}
+
+fn f32s(v: impl IntoIterator<Item = f64>) -> Vec<f32> {
+    v.into_iter().map(|x| x as f32).collect()
+}
+
+/// The exported folder's files, in memory: the page, `model.json` and the
+/// binary arrays (see the module docs).
+pub fn export_files(model: &Model, opts: &ExportOptions) -> Result<Vec<WebFile>> {
+    let i = &model.info;
+    let grid = model.grid()?;
+    let n = grid.len();
+    let p = i.components;
+    let g = groups(p);
+    let rotated = RotatedComponents::new(model)?;
+    let planes = coefficient_planes(model);
+
+    let mut names = std::collections::BTreeSet::new();
+    for s in &opts.skies {
+        let ok = !s.name.is_empty()
+            && s.name.len() <= 32
+            && s.name
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
+        if !ok || !names.insert(s.name.as_str()) {
+            return Err(Error::Invalid(format!(
+                "sky name {:?}: use a unique name of letters, digits, - and _",
+                s.name
+            )));
+        }
+    }
+    let needs_relighter = !opts.skies.is_empty();
+    let relighter = if needs_relighter {
+        Some(Relighter::new(model)?)
+    } else {
+        None
+    };
+    let skies: Vec<serde_json::Value> = opts
+        .skies
+        .iter()
+        .map(|s| -> Result<serde_json::Value> {
+            let maps = sky_maps(&grid, s.params);
+            let exposure = match &relighter {
+                Some(r) => auto_exposure_ev(&r.render(&maps.full, p)?.pixels),
+                None => 0.0,
+            };
+            Ok(json!({
+                "name": s.name,
+                "sun_elevation_deg": s.params.sun_elevation_deg,
+                "sun_azimuth_deg": s.params.sun_azimuth_deg,
+                "turbidity": s.params.turbidity,
+                "sky": f32s(maps.sky.iter().flatten().copied()),
+                "sun_direction": f32s(maps.sun_direction),
+                "sun_rgb": maps.sun_rgb,
+                "exposure_ev": exposure,
+            }))
+        })
+        .collect::<Result<_>>()?;
+
+    let cells = grid.cells();
+    let (coeff_dtype, coeff_bytes, scale, offset) = match &planes {
+        CoefficientPlanes::F16(v) => (
+            "f16",
+            v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>(),
+            None,
+            None,
+        ),
+        CoefficientPlanes::U8 {
+            codes,
+            scale,
+            offset,
+        } => (
+            "u8",
+            codes.clone(),
+            Some(scale.clone()),
+            Some(offset.clone()),
+        ),
+    };
+    let rotated_bytes: Vec<u8> = match opts.rotated {
+        Precision::F16 => rotated
+            .data
+            .iter()
+            .flat_map(|&x| f16::from_f32(x).to_le_bytes())
+            .collect(),
+        Precision::F32 => rotated.data.iter().flat_map(|x| x.to_le_bytes()).collect(),
+    };
+    // A clustered model's pixels name their slot directly (the page maps
+    // a pixel's "bin" to its slot through `bins_used`: here 0, 1, 2, …).
+    let clustered = model.clusters() > 1;
+    let pixel_bins = if clustered {
+        rotated.pixel_slot.clone()
+    } else {
+        model.pixel_bins()
+    };
+    let bins_bytes: Vec<u8> = pixel_bins.iter().flat_map(|b| b.to_le_bytes()).collect();
+    let slots = rotated.bins_used.len();
+    let (bins_used, angle_bins) = if clustered {
+        ((0..slots as u16).collect::<Vec<u16>>(), slots.max(1))
+    } else {
+        (rotated.bins_used.clone(), i.angle_bins.max(1))
+    };
+    let rotated_shape = match i.color {
+        ColorBasis::PerChannel => vec![slots, p + 1, n],
+        ColorBasis::Joint => vec![slots, p + 1, rotated.planes, n],
+    };
+    let description = json!({
+        "format": WEB_FORMAT_NAME,
+        "format_version": WEB_FORMAT_VERSION,
+        "created_by": format!("eigenlight {}", env!("CARGO_PKG_VERSION")),
+        "model_name": opts.model_name,
+        "width": i.width,
+        "height": i.height,
+        "components": p,
+        "color_basis": i.color.name(),
+        "cells": n,
+        "q": i.q,
+        "projection": i.projection.name(),
+        "alignment": i.alignment.name(),
+        "angle_bins": angle_bins,
+        "bins_used": bins_used,
+        "clusters": model.clusters(),
+        "centred": i.centred,
+        "basis": i.basis_kind.name(),
+        "interpolation": i.interpolation.name(),
+        "lights": i.lights,
+        "energy": i.energy,
+        "quantization": model.coefficients.quantization().name(),
+        "input_encoding": match i.input_encoding {
+            crate::input::imageio::Encoding::Srgb => "srgb",
+            crate::input::imageio::Encoding::Linear => "linear",
+        },
+        "grid": {
+            "q": i.q,
+            "projection": i.projection.name(),
+            "rows": cells.iter().map(|c| c.row).collect::<Vec<_>>(),
+            "cols": cells.iter().map(|c| c.col).collect::<Vec<_>>(),
+            "map": f32s(cells.iter().flat_map(|c| c.map)),
+            "directions": f32s(cells.iter().flat_map(|c| c.direction)),
+            "solid_angles": f32s(cells.iter().map(|c| c.solid_angle)),
+            "covered": model.covered.iter().map(|&c| c as u8).collect::<Vec<_>>(),
+        },
+        "files": {
+            "rotated": {
+                "name": "rotated.bin",
+                "dtype": opts.rotated.name(),
+                "shape": rotated_shape,
+            },
+            "coefficients": {
+                "name": "coefficients.bin",
+                "dtype": coeff_dtype,
+                "groups": g,
+                "shape": [coefficient_layers(model), i.height, i.width, 4],
+                "scale": scale,
+                "offset": offset,
+            },
+            "bins": {
+                "name": "bins.bin",
+                "dtype": "u16",
+                "shape": [i.height, i.width],
+            },
+        },
+        "skies": skies,
+        "default_light": [0.5, -0.45, 0.74],
+    });
+    let json_bytes =
+        serde_json::to_vec(&description).map_err(|e| Error::Invalid(format!("model.json: {e}")))?;
+    Ok(vec![
+        WebFile {
+            name: "index.html".into(),
+            bytes: INDEX_HTML.as_bytes().to_vec(),
+        },
+        WebFile {
+            name: "viewer.js".into(),
+            bytes: VIEWER_JS.as_bytes().to_vec(),
+        },
+        WebFile {
+            name: "style.css".into(),
+            bytes: STYLE_CSS.as_bytes().to_vec(),
+        },
+        WebFile {
+            name: "model.json".into(),
+            bytes: json_bytes,
+        },
+        WebFile {
+            name: "rotated.bin".into(),
+            bytes: rotated_bytes,
+        },
+        WebFile {
+            name: "coefficients.bin".into(),
+            bytes: coeff_bytes,
+        },
+        WebFile {
+            name: "bins.bin".into(),
+            bytes: bins_bytes,
+        },
+    ])
+}
+
+/// What [`export`] wrote.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ExportSummary {
+    /// Files written, with their sizes in bytes.
+    pub files: Vec<(PathBuf, u64)>,
+    /// Angle bins in use (rotated component sets exported).
+    pub bins_used: usize,
+}
+
+impl ExportSummary {
+    /// Bytes written in all.
+    pub fn bytes(&self) -> u64 {
+        self.files.iter().map(|f| f.1).sum()
+    }
+}
+
+/// Exports `model` into folder `dir` (created if missing), each file written
+/// atomically. Errors name the file or folder.
+pub fn export(model: &Model, dir: &Path, opts: &ExportOptions) -> Result<ExportSummary> {
+    let files = export_files(model, opts)?;
+    let bins_used = bins_in_use(model);
+    write_files(dir, &files)?;
+    Ok(ExportSummary {
+        files: files
+            .iter()
+            .map(|f| (dir.join(&f.name), f.bytes.len() as u64))
+            .collect(),
+        bins_used,
+    })
+}
+
+/// How many angle bins the pixels use (without rotating anything).
+fn bins_in_use(model: &Model) -> usize {
+    let mut seen = vec![false; model.info.angle_bins.max(1)];
+    for b in model.pixel_bins() {
+        if let Some(s) = seen.get_mut(b as usize) {
+            *s = true;
+        }
+    }
+    seen.iter().filter(|&&s| s).count()
+}
+
+/// Writes `files` into `dir` (created if missing), each atomically.
+pub fn write_files(dir: &Path, files: &[WebFile]) -> Result<()> {
+    if dir.exists() && !dir.is_dir() {
+        return Err(Error::io(
+            dir,
+            std::io::Error::new(
+                std::io::ErrorKind::AlreadyExists,
+                "exists and is not a folder; choose another output folder",
+            ),
+        ));
+    }
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    for f in files {
+        let path = dir.join(&f.name);
+        // New files get the usual mode (0666 less the umask), so a web
+        // server running as another user can read them.
+        crate::atomic::write_bytes_atomic(&path, &f.bytes)?;
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::precompute::model::tests::tiny_model;
+    use crate::precompute::model::{Alignment, Quantization};
+    use crate::web::serve::Site;
+
+    /// A small joint colour model: P = 5 (the last group of four half
+    /// empty), coloured components and mean whose R, G, B planes differ.
+    fn tiny_joint_model(quant: Quantization, alignment: Alignment) -> Model {
+        let mut m = tiny_model(quant, alignment);
+        let n = m.covered.len();
+        let (w, h, p) = (m.info.width, m.info.height, 5);
+        m.info.color = ColorBasis::Joint;
+        m.info.components = p;
+        m.info.energy = vec![0.4, 0.2, 0.1, 0.05, 0.02];
+        m.basis = (0..p * 3 * n)
+            .map(|i| ((i * 29 % 23) as f32 - 11.0) * 0.01)
+            .collect();
+        m.mean = Some(
+            (0..3 * n)
+                .map(|i| 0.1 + 0.2 * (i / n) as f32 + 0.01 * (i % 7) as f32)
+                .collect(),
+        );
+        let values: Vec<f32> = (0..h * w * p).map(|i| (i as f32 * 0.53).cos()).collect();
+        m.coefficients = Coefficients::quantize(values, p, quant);
+        m
+    }
+
+    /// The page's per-pixel sum, done in Rust on the exported arrays, gives
+    /// the relit image of [`Relighter`] for every quantisation and alignment,
+    /// per-channel and joint colour: channel c of a pixel is the mean term
+    /// plus Σ_k κ·χ(k, c), χ from the plane channel c meets the light with,
+    /// κ from layer `c·G + j` (per-channel) or `j` (joint).
+    #[test]
+    fn exported_layout_reproduces_the_relighter() {
+        for q in [Quantization::F32, Quantization::F16, Quantization::U8] {
+            for a in [Alignment::None, Alignment::MajorAxis] {
+                let clustered = |m: Model, k| crate::precompute::model::tests::clustered(&m, k);
+                for model in [
+                    tiny_model(q, a),
+                    tiny_joint_model(q, a),
+                    clustered(tiny_model(q, a), 3),
+                    clustered(tiny_joint_model(q, a), 2),
+                ] {
+                    let color = model.info.color;
+                    let grid = model.grid().unwrap();
+                    let n = grid.len();
+                    let p = model.info.components;
+                    let g = groups(p);
+                    let sets = color.sets();
+                    let (w, h) = (model.info.width, model.info.height);
+                    let rot = RotatedComponents::new(&model).unwrap();
+                    let slots = rot.bins_used.len();
+                    assert_eq!(rot.data.len(), slots * (p + 1) * color.planes() * n);
+                    let planes = coefficient_planes(&model);
+                    let texels = match &planes {
+                        CoefficientPlanes::F16(v) => v.len(),
+                        CoefficientPlanes::U8 { codes, .. } => codes.len(),
+                    };
+                    assert_eq!(texels, coefficient_layers(&model) * w * h * 4);
+                    assert_eq!(coefficient_layers(&model), sets * g);
+                    let mut light = LightMap::zero(n);
+                    light.add_directional(&grid, [0.3, -0.4, 0.8], [1.0, 0.5, 0.25], 0.0);
+                    light.add_directional(&grid, [-0.6, 0.1, 0.5], [0.2, 0.9, 0.4], 0.0);
+                    for k in [1, p] {
+                        let want = Relighter::new(&model).unwrap().render(&light, k).unwrap();
+                        for y in 0..h {
+                            for x in 0..w {
+                                let px = y * w + x;
+                                let slot = rot.pixel_slot[px] as usize;
+                                for c in 0..3 {
+                                    let plane: Vec<f64> =
+                                        light.cells.iter().map(|l| l[c]).collect();
+                                    let dot = |v: &[f32]| -> f64 {
+                                        assert_eq!(v.len(), n);
+                                        v.iter().zip(&plane).map(|(&a, &b)| a as f64 * b).sum()
+                                    };
+                                    let set = if sets == 3 { c } else { 0 };
+                                    let mut sum = dot(rot.plane(slot, p, c));
+                                    for kk in 0..k {
+                                        let chi = dot(rot.plane(slot, kk, c));
+                                        let at = ((set * g + kk / 4) * w * h + px) * 4 + kk % 4;
+                                        let coeff = match &planes {
+                                            CoefficientPlanes::F16(v) => v[at].to_f32() as f64,
+                                            CoefficientPlanes::U8 {
+                                                codes,
+                                                scale,
+                                                offset,
+                                            } => {
+                                                offset[kk] as f64
+                                                    + scale[kk] as f64 * codes[at] as f64
+                                            }
+                                        };
+                                        sum += coeff * chi;
+                                    }
+                                    let r = want.pixels[px * 3 + c] as f64;
+                                    let tol = 1e-3 * (1.0 + r.abs());
+                                    assert!(
+                                        (sum - r).abs() < tol,
+                                        "{color:?} {q:?} {a:?} k={k} px {px} c {c}: {sum} vs {r}"
+                                    );
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// A joint colour export says so in model.json and its files have the
+    /// shapes it gives: `[slots][P + 1][3][N]` rotated maps, G layers.
+    #[test]
+    fn joint_export_describes_its_layout() {
+        let model = tiny_joint_model(Quantization::F16, Alignment::MajorAxis);
+        let opts = ExportOptions {
+            rotated: Precision::F32,
+            ..ExportOptions::default()
+        };
+        let files = export_files(&model, &opts).unwrap();
+        let file = |name: &str| &files.iter().find(|f| f.name == name).unwrap().bytes;
+        let j: serde_json::Value = serde_json::from_slice(file("model.json")).unwrap();
+        let n = model.covered.len();
+        let slots = bins_in_use(&model);
+        assert_eq!(j["color_basis"], "joint");
+        assert_eq!(j["components"], 5);
+        assert_eq!(j["files"]["coefficients"]["groups"], 2);
+        let shape = |name: &str| -> Vec<usize> {
+            j["files"][name]["shape"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|v| v.as_u64().unwrap() as usize)
+                .collect()
+        };
+        assert_eq!(shape("rotated"), [slots, 6, 3, n]);
+        assert_eq!(shape("coefficients"), [2, 2, 3, 4]);
+        assert_eq!(file("rotated.bin").len(), slots * 6 * 3 * n * 4);
+        assert_eq!(file("coefficients.bin").len(), 2 * 2 * 3 * 4 * 2);
+        // The rotated file is RotatedComponents' table, plane by plane.
+        let rot = RotatedComponents::new(&model).unwrap();
+        let back: Vec<f32> = file("rotated.bin")
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .collect();
+        assert_eq!(back, rot.data);
+        // Per-channel exports keep their shapes.
+        let pc = tiny_model(Quantization::F16, Alignment::MajorAxis);
+        let files = export_files(&pc, &opts).unwrap();
+        let j: serde_json::Value =
+            serde_json::from_slice(&files.iter().find(|f| f.name == "model.json").unwrap().bytes)
+                .unwrap();
+        assert_eq!(j["color_basis"], "per-channel");
+        assert_eq!(j["files"]["rotated"]["shape"][2], n);
+        assert_eq!(j["files"]["rotated"]["shape"].as_array().unwrap().len(), 3);
+        assert_eq!(j["files"]["coefficients"]["shape"][0], 3);
+    }
+
+    #[test]
+    fn export_writes_every_file_atomically() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("site");
+        let model = tiny_model(Quantization::U8, Alignment::MajorAxis);
+        let s = export(&model, &out, &ExportOptions::default()).unwrap();
+        let names: Vec<String> = s
+            .files
+            .iter()
+            .map(|f| f.0.file_name().unwrap().to_string_lossy().into_owned())
+            .collect();
+        for n in [
+            "index.html",
+            "viewer.js",
+            "style.css",
+            "model.json",
+            "rotated.bin",
+        ] {
+            assert!(names.iter().any(|x| x == n), "{n}");
+        }
+        for (path, size) in &s.files {
+            assert_eq!(std::fs::metadata(path).unwrap().len(), *size);
+        }
+        let leftovers = std::fs::read_dir(&out)
+            .unwrap()
+            .filter(|e| {
+                e.as_ref()
+                    .unwrap()
+                    .file_name()
+                    .to_string_lossy()
+                    .starts_with('.')
+            })
+            .count();
+        assert_eq!(leftovers, 0);
+        let j: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(out.join("model.json")).unwrap()).unwrap();
+        assert_eq!(j["components"], 4);
+        assert_eq!(j["skies"].as_array().unwrap().len(), 3);
+        let slots = j["bins_used"].as_array().unwrap().len();
+        assert_eq!(slots, s.bins_used);
+        assert_eq!(
+            std::fs::metadata(out.join("rotated.bin")).unwrap().len() as usize,
+            slots * 5 * j["cells"].as_u64().unwrap() as usize * 2
+        );
+        let site = Site::from_dir(&out).unwrap();
+        assert_eq!(site.names().count(), 7);
+        // A file in the way of the folder is an error naming it.
+        let file = dir.path().join("file");
+        std::fs::write(&file, b"x").unwrap();
+        let e = export(&model, &file, &ExportOptions::default()).unwrap_err();
+        assert!(e.to_string().contains("file"), "{e}");
+    }
+
+    #[test]
+    fn sky_split_adds_up() {
+        let grid =
+            HemisphereGrid::new(9, crate::precompute::grid::Projection::Equidistant).unwrap();
+        let m = sky_maps(&grid, default_skies()[1].params);
+        let mut again = LightMap::zero(grid.len());
+        for (a, s) in again.cells.iter_mut().zip(&m.sky) {
+            *a = *s;
+        }
+        again.add_directional(&grid, m.sun_direction, m.sun_rgb.map(|v| v as f64), 0.0);
+        for (a, b) in again.cells.iter().zip(&m.full.cells) {
+            for c in 0..3 {
+                assert!((a[c] - b[c]).abs() <= 1e-9 * (1.0 + b[c].abs()));
+            }
+        }
+    }
+}
