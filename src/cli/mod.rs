@@ -87,7 +87,6 @@ impl DatasetArgs {
         path: &std::path::Path,
         quiet: bool,
     ) -> anyhow::Result<eigenlight::input::dataset::Dataset> {
-        use anyhow::Context;
         let ds = eigenlight::input::dataset::Dataset::open(
             path,
             eigenlight::input::dataset::OpenOptions {
@@ -99,7 +98,15 @@ impl DatasetArgs {
                 },
             },
         )
-        .with_context(|| format!("cannot open dataset {}", path.display()))?;
+        .map_err(|e| {
+            // The library names no flag: say which one drops such lights.
+            let hint = if !self.drop_below_horizon && eigenlight::input::lp::is_below_horizon(&e) {
+                " (--drop-below-horizon leaves lights below the horizon out)"
+            } else {
+                ""
+            };
+            anyhow::Error::new(e).context(format!("cannot open dataset {}{hint}", path.display()))
+        })?;
         if !quiet {
             if !ds.moved_to_horizon.is_empty() {
                 eprintln!(

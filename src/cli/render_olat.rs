@@ -2,6 +2,7 @@
 
 use super::progress::Bars;
 use anyhow::{Context, Result, bail};
+use eigenlight::input::dataset::{ImageFiles, LIGHT_FILE, write_dataset};
 use eigenlight::input::imageio::{self, Format, WriteOptions};
 use eigenlight::input::lp;
 use eigenlight::precompute::grid::{HemisphereGrid, Projection};
@@ -144,28 +145,17 @@ pub fn render_dataset_with_quality(
     jpeg_quality: u8,
     bars: &dyn Progress,
 ) -> Result<PathBuf> {
-    let lp_path = dir.join("lights.lp");
     bars.begin("tracing camera paths", 1);
     let renderer = Renderer::new(scene, w, h)?;
     bars.end();
-    let digits = lights.len().to_string().len().max(3);
-    let names: Vec<String> = (0..lights.len())
-        .map(|i| format!("olat_{i:0digits$}.{ext}"))
-        .collect();
     bars.begin("rendering lights", lights.len() as u64);
-    for (name, &d) in names.iter().zip(lights) {
-        let img = renderer.render(d);
-        imageio::write_rgb_with_quality(
-            &dir.join(name),
-            &img,
-            &WriteOptions::default(),
-            jpeg_quality,
-        )?;
-        bars.advance(1);
-    }
+    let files = ImageFiles {
+        prefix: "olat_",
+        ext,
+        jpeg_quality,
+    };
+    let lp_path = write_dataset(dir, lights, &files, |d| renderer.render(d), bars)?;
     bars.end();
-    let text = lp::format_lp(names.iter().map(String::as_str).zip(lights.iter().copied()));
-    eigenlight::atomic::write_bytes_atomic(&lp_path, text.as_bytes())?;
     Ok(lp_path)
 }
 
@@ -246,7 +236,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
     }
     std::fs::create_dir_all(dir)
         .with_context(|| format!("cannot create folder {}", dir.display()))?;
-    let lp_path = dir.join("lights.lp");
+    let lp_path = dir.join(LIGHT_FILE);
     if let Some(other) = std::fs::read_dir(dir)?
         .filter_map(|e| e.ok().map(|e| e.path()))
         .find(|p| p.extension().is_some_and(|e| e.eq_ignore_ascii_case("lp")) && *p != lp_path)

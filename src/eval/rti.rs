@@ -371,7 +371,7 @@ fn lights_on_every_centre(grid: &HemisphereGrid, dirs: &[[f64; 3]]) -> bool {
 mod tests {
     use super::*;
     use crate::input::dataset::OpenOptions;
-    use crate::input::imageio::{RgbImage, WriteOptions};
+    use crate::input::imageio::RgbImage;
     use crate::progress::Silent;
     use crate::synthesis::light::LightMap;
     use crate::synthesis::relight::Relighter;
@@ -452,15 +452,12 @@ mod tests {
 
     /// Writes a PFM dataset with one image per light into `dir`.
     fn write_dataset(dir: &Path, lights: &[[f64; 3]], image: impl Fn([f64; 3]) -> RgbImage) {
-        let names: Vec<String> = (0..lights.len()).map(|i| format!("l{i:03}.pfm")).collect();
-        for (name, &l) in names.iter().zip(lights) {
-            crate::input::imageio::write_rgb(&dir.join(name), &image(l), &WriteOptions::default())
-                .unwrap();
-        }
-        let text = crate::input::lp::format_lp(
-            names.iter().map(String::as_str).zip(lights.iter().copied()),
-        );
-        std::fs::write(dir.join("lights.lp"), text).unwrap();
+        let files = crate::input::dataset::ImageFiles {
+            prefix: "l",
+            ext: "pfm",
+            jpeg_quality: crate::input::imageio::JPEG_QUALITY,
+        };
+        crate::input::dataset::write_dataset(dir, lights, &files, image, &Silent).unwrap();
     }
 
     fn open(dir: &Path) -> Dataset {

@@ -5,10 +5,13 @@
 //! decoded once per band and only the band's rows are kept, so memory is
 //! bounded by the band size plus one decoded image, whatever the dataset's
 //! size.
+//!
+//! [`write_dataset`] writes one (images, then the light file), for the
+//! built-in ray tracer and for tests.
 
 use crate::input::imageio::{self, Encoding, Format, RgbImage};
 use crate::input::lp::{self, BelowHorizon, LightEntry};
-use crate::precompute::grid::{HemisphereGrid, Projection};
+use crate::precompute::grid::{self, HemisphereGrid, Projection};
 use crate::progress::Progress;
 use crate::{Error, Result};
 use rayon::prelude::*;
@@ -361,7 +364,7 @@ impl Dataset {
             // PFM stores raw rows: read just the band's.
             if rows < self.height
                 && Format::from_path(path) == Some(Format::Pfm)
-                && let Some(px) = read_pfm_rows(path, self.width, self.height, y0, rows)?
+                && let Some(px) = imageio::read_pfm_rows(path, self.width, self.height, y0, rows)?
             {
                 check_finite_rows(path, self.width, y0, &px)?;
                 progress.advance(1);
@@ -458,7 +461,7 @@ fn centre_square(q: usize, projection: Projection, d: [f64; 3]) -> Option<(usize
     if d[2] < 0.0 {
         return None;
     }
-    let theta = crate::precompute::grid::polar_angle(d);
+    let theta = grid::polar_angle(d);
     let r = projection.radius(theta);
     let rho = d[0].hypot(d[1]);
     let (x, y) = if rho < 1e-15 {
@@ -472,95 +475,14 @@ fn centre_square(q: usize, projection: Projection, d: [f64; 3]) -> Option<(usize
     if cu < 0.0 || cv < 0.0 || cu >= qf || cv >= qf {
         return None;
     }
-    let cx = -1.0 + (cu + 0.5) * 2.0 / qf;
-    let cy = 1.0 - (cv + 0.5) * 2.0 / qf;
-    if cx.hypot(cy) > 1.0 + 1e-12 {
+    let (row, col) = (cv as usize, cu as usize);
+    let centre = grid::square_centre(q, row, col);
+    if centre[0].hypot(centre[1]) > 1.0 + 1e-12 {
         return None;
     }
-    let ct = projection.theta(cx.hypot(cy));
-    let cphi = cy.atan2(cx);
-    let c = [ct.sin() * cphi.cos(), ct.sin() * cphi.sin(), ct.cos()];
-    (crate::precompute::grid::angle_between(
-        c,
-        crate::vec3::Vec3::from_array(d).normalized().to_array(),
-    ) <= ON_CENTRE_TOLERANCE_RAD)
-        .then_some((cv as usize, cu as usize))
-}
-
-/// Rows `y0..y0 + rows` of an RGB PFM file of the dataset's size, read
-/// straight from the file (PFM rows run bottom to top). `None` when the file
-/// is not a plain RGB PFM of that size (the caller then decodes it whole, and
-/// that reports what is wrong).
-fn read_pfm_rows(
-    path: &Path,
-    width: usize,
-    height: usize,
-    y0: usize,
-    rows: usize,
-) -> Result<Option<Vec<f32>>> {
-    use std::io::{Read, Seek, SeekFrom};
-    let mut file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
-    let mut head = [0u8; 256];
-    let mut got = 0;
-    while got < head.len() {
-        match file.read(&mut head[got..]) {
-            Ok(0) => break,
-            Ok(n) => got += n,
-            Err(e) => return Err(Error::io(path, e)),
-        }
-    }
-    // "PF", width, height, scale, each ended by white space; one white
-    // space byte ends the header.
-    let mut fields = Vec::new();
-    let mut pos = 0;
-    while fields.len() < 4 {
-        while pos < got && head[pos].is_ascii_whitespace() {
-            pos += 1;
-        }
-        let start = pos;
-        while pos < got && !head[pos].is_ascii_whitespace() {
-            pos += 1;
-        }
-        if pos == start || pos >= got {
-            return Ok(None);
-        }
-        fields.push(String::from_utf8_lossy(&head[start..pos]).into_owned());
-    }
-    let header_len = pos as u64 + 1;
-    let (Ok(w), Ok(h), Ok(scale)) = (
-        fields[1].parse::<usize>(),
-        fields[2].parse::<usize>(),
-        fields[3].parse::<f32>(),
-    ) else {
-        return Ok(None);
-    };
-    if fields[0] != "PF" || (w, h) != (width, height) || !scale.is_finite() || scale == 0.0 {
-        return Ok(None);
-    }
-    let row_bytes = width * 12;
-    let len = file.metadata().map_err(|e| Error::io(path, e))?.len();
-    if len < header_len + (row_bytes * height) as u64 {
-        return Ok(None);
-    }
-    let first = height - y0 - rows; // file row of the band's last image row
-    file.seek(SeekFrom::Start(header_len + (first * row_bytes) as u64))
-        .map_err(|e| Error::io(path, e))?;
-    let mut raw = vec![0u8; rows * row_bytes];
-    file.read_exact(&mut raw).map_err(|e| Error::io(path, e))?;
-    let mut px = vec![0.0f32; rows * width * 3];
-    for (r, src) in raw.chunks_exact(row_bytes).enumerate() {
-        let y = rows - 1 - r; // band row
-        let dst = &mut px[y * width * 3..(y + 1) * width * 3];
-        for (d, b) in dst.iter_mut().zip(src.chunks_exact(4)) {
-            let b = [b[0], b[1], b[2], b[3]];
-            *d = if scale < 0.0 {
-                f32::from_le_bytes(b)
-            } else {
-                f32::from_be_bytes(b)
-            };
-        }
-    }
-    Ok(Some(px))
+    let c = grid::map_to_direction(projection, centre);
+    let d = crate::vec3::Vec3::from_array(d).normalized().to_array();
+    (grid::angle_between(c, d) <= ON_CENTRE_TOLERANCE_RAD).then_some((row, col))
 }
 
 /// Why `path` cannot be read as an image file, or `None` when it is a
@@ -586,7 +508,8 @@ pub fn not_a_file(path: &Path) -> Option<String> {
     }
 }
 
-/// [`check_finite`] for rows from `y0` of an image `width` wide.
+/// Checks that rows from `y0` of an image `width` wide (interleaved RGB) are
+/// finite, naming the first pixel that is not.
 fn check_finite_rows(path: &Path, width: usize, y0: usize, px: &[f32]) -> Result<()> {
     if let Some(i) = px.iter().position(|v| !v.is_finite()) {
         let p = i / 3;
@@ -604,21 +527,9 @@ fn check_finite_rows(path: &Path, width: usize, y0: usize, px: &[f32]) -> Result
     Ok(())
 }
 
+/// Checks that every value of `img` is finite, naming the first that is not.
 fn check_finite(path: &Path, img: &RgbImage) -> Result<()> {
-    if let Some(i) = img.pixels.iter().position(|v| !v.is_finite()) {
-        let p = i / 3;
-        return Err(Error::format(
-            path,
-            format!(
-                "pixel ({}, {}) channel {} is {} (not finite); fix or re-export the image",
-                p % img.width,
-                p / img.width,
-                ["R", "G", "B"][i % 3],
-                img.pixels[i]
-            ),
-        ));
-    }
-    Ok(())
+    check_finite_rows(path, img.width, 0, &img.pixels)
 }
 
 /// The `.lp` file named by `path`: the file itself, or the only `.lp` in a folder.
@@ -661,6 +572,58 @@ pub fn find_lp(path: &Path) -> Result<PathBuf> {
             std::io::Error::new(std::io::ErrorKind::NotFound, "no such file or folder"),
         ))
     }
+}
+
+/// The light file's name in a dataset [`write_dataset`] writes.
+pub const LIGHT_FILE: &str = "lights.lp";
+
+/// How [`write_dataset`] names and encodes a dataset's images.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ImageFiles<'a> {
+    /// The start of each image's name, before its light's number (e.g.
+    /// `olat_` for `olat_000.exr`).
+    pub prefix: &'a str,
+    /// The extension, which picks the format (e.g. `exr`, `png`, `jpg`).
+    pub ext: &'a str,
+    /// JPEG quality, 1 to 100 (the other formats ignore it).
+    pub jpeg_quality: u8,
+}
+
+/// Writes an OLAT dataset into the existing folder `dir`: for each light,
+/// the image `image_for_light(direction)` as `{prefix}{i}.{ext}` (`i` the
+/// light's index, zero-padded to at least three digits), then the light
+/// file [`LIGHT_FILE`] naming them, written last so that an interrupted run
+/// leaves no dataset that looks whole. Every file is written atomically;
+/// 8/16-bit formats are written sRGB-encoded with exposure 0 and clipping
+/// (`WriteOptions::default()`). `progress` advances once per image written
+/// (the caller begins and ends the stage). Returns the light file's path.
+///
+/// Errors: as [`imageio::write_rgb_with_quality`] (an unknown extension, a
+/// JPEG quality outside 1–100, I/O).
+pub fn write_dataset(
+    dir: &Path,
+    lights: &[[f64; 3]],
+    files: &ImageFiles,
+    mut image_for_light: impl FnMut([f64; 3]) -> RgbImage,
+    progress: &dyn Progress,
+) -> Result<PathBuf> {
+    let digits = lights.len().to_string().len().max(3);
+    let names: Vec<String> = (0..lights.len())
+        .map(|i| format!("{}{i:0digits$}.{}", files.prefix, files.ext))
+        .collect();
+    for (name, &d) in names.iter().zip(lights) {
+        imageio::write_rgb_with_quality(
+            &dir.join(name),
+            &image_for_light(d),
+            &imageio::WriteOptions::default(),
+            files.jpeg_quality,
+        )?;
+        progress.advance(1);
+    }
+    let lp_path = dir.join(LIGHT_FILE);
+    let text = lp::format_lp(names.iter().map(String::as_str).zip(lights.iter().copied()));
+    crate::atomic::write_bytes_atomic(&lp_path, text.as_bytes())?;
+    Ok(lp_path)
 }
 
 #[cfg(test)]
@@ -808,5 +771,41 @@ mod tests {
         let m = grid_match(&dirs).unwrap();
         assert_eq!((m.q, m.cells_covered, m.cells), (21, 349, 349));
         assert!(grid_match(&crate::precompute::interpolate::dome_directions(50)).is_none());
+    }
+
+    #[test]
+    fn written_datasets_open_with_their_lights() {
+        let dir = tempfile::tempdir().unwrap();
+        let lights = [[0.0, 0.0, 1.0], [0.6, 0.0, 0.8], [0.0, -0.6, 0.8]];
+        let files = ImageFiles {
+            prefix: "olat_",
+            ext: "png",
+            jpeg_quality: 90,
+        };
+        let lp_path = write_dataset(
+            dir.path(),
+            &lights,
+            &files,
+            |d| RgbImage {
+                width: 2,
+                height: 1,
+                pixels: vec![d[0] as f32, d[1] as f32, d[2] as f32, 0.0, 0.5, 1.0],
+            },
+            &Silent,
+        )
+        .unwrap();
+        assert_eq!(lp_path, dir.path().join(LIGHT_FILE));
+        assert!(dir.path().join("olat_002.png").is_file());
+        let ds = Dataset::open(dir.path(), OpenOptions::default()).unwrap();
+        assert_eq!((ds.len(), ds.width, ds.height), (3, 2, 1));
+        for (l, d) in ds.lights.iter().zip(&lights) {
+            assert!(crate::precompute::grid::angle_between(l.direction, *d) < 1e-6);
+        }
+        let bad = ImageFiles {
+            ext: "bmp",
+            ..files
+        };
+        let e = write_dataset(dir.path(), &lights, &bad, |_| RgbImage::new(1, 1), &Silent);
+        assert!(e.unwrap_err().to_string().contains(".bmp"));
     }
 }

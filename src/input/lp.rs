@@ -40,6 +40,16 @@ pub struct LightFile {
     pub moved_to_horizon: Vec<usize>,
 }
 
+/// The words of [`read_lp`]'s refusal of a light below the horizon, which
+/// [`is_below_horizon`] looks for.
+const BELOW_HORIZON: &str = "below the horizon";
+
+/// Whether `err` is [`read_lp`]'s refusal of a light below the horizon (under
+/// [`BelowHorizon::Error`]), for callers that offer a way to drop such lights.
+pub fn is_below_horizon(err: &Error) -> bool {
+    matches!(err, Error::Line { detail, .. } if detail.contains(BELOW_HORIZON))
+}
+
 /// Lights this far below the horizon, in degrees, are moved onto it with a
 /// note (real dome calibrations give z = −0.0012); farther is an error
 /// unless dropped.
@@ -132,8 +142,9 @@ pub fn parse_lp(text: &str, path: &Path, below: BelowHorizon) -> Result<LightFil
                     return Err(line_err(
                         line,
                         format!(
-                            "light direction ({:.4}, {:.4}, {:.4}) is {:.1}° below the horizon \
-                             (more than {HORIZON_TOLERANCE_DEG}°); use --drop-below-horizon to leave such lights out",
+                            "light direction ({:.4}, {:.4}, {:.4}) is {:.1}° {BELOW_HORIZON} \
+                             (more than {HORIZON_TOLERANCE_DEG}°); fix the direction, or read the file \
+                             with lights below the horizon dropped (BelowHorizon::Drop)",
                             entry.direction[0],
                             entry.direction[1],
                             entry.direction[2],
@@ -452,13 +463,7 @@ mod tests {
         // with an error naming the file; a kept light is a unit vector on
         // or above the horizon; quoted text stays short.
         let good = "3\na.png 0 0 1\nb c.png 0.5 0 0.8\nd.png -0.3 0.2 0.9\n";
-        let mut state = 0x2545_F491_4F6C_DD1Du64;
-        let mut next = move || {
-            state ^= state << 13;
-            state ^= state >> 7;
-            state ^= state << 17;
-            state
-        };
+        let mut next = crate::input::xorshift(0x2545_F491_4F6C_DD1Du64);
         let pieces = [
             "1e308",
             "-1e308",

@@ -329,7 +329,7 @@ impl HemisphereGrid {
     }
 }
 
-fn square_centre(q: usize, row: usize, col: usize) -> [f64; 2] {
+pub(crate) fn square_centre(q: usize, row: usize, col: usize) -> [f64; 2] {
     let side = 2.0 / q as f64;
     [
         -1.0 + (col as f64 + 0.5) * side,
@@ -337,7 +337,7 @@ fn square_centre(q: usize, row: usize, col: usize) -> [f64; 2] {
     ]
 }
 
-fn map_to_direction(projection: Projection, m: [f64; 2]) -> [f64; 3] {
+pub(crate) fn map_to_direction(projection: Projection, m: [f64; 2]) -> [f64; 3] {
     let r = m[0].hypot(m[1]).min(1.0);
     let theta = projection.theta(r);
     let phi = m[1].atan2(m[0]);
