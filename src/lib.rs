@@ -8,24 +8,41 @@
 //! read, and what measures and shows their results.
 //!
 //! ```text
-//!  input/                 precompute/                              synthesis/
-//!  lp, dome ─┐            grid ─ interpolate ─ align ─ basis        light/ (probe, sky)
-//!  imageio ──┴─ dataset ─▶  cluster ─ compress (nonnegative) ─▶ model ─▶ relight ─ kernel ─▶ image
-//!                         choose (cross-validation, budget) ┘
+//!  input/                precompute/                          synthesis/
+//!  lp ─┐                 grid ─ interpolate ─ align ─ basis    light/ (probe, sky, sun, recipe)
+//!  dome┼─ dataset ──────▶ cluster ─ compress ─ nonnegative ─▶ model ─▶ rotated ─ relight ─ kernel ─▶ image
+//!  imageio ┘ (exr, pfm,  choose (cross-validation, budget) ┘
+//!           hdr, display)
 //!  scene/ (built-in ray tracer: datasets with known truth)
-//!  eval/ (metrics, rti baselines: PTM/HSH/SH, experiments)   web/ (viewer export, server)
+//!  eval/  reference (uncompressed relight) ─ experiment ─ report, plot; metrics; rti (PTM/HSH/SH)
+//!  web/   export (viewer folder) ─ serve (static server)
 //! ```
 //!
-//! - [`input`]: [`input::lp`], [`input::dome`], [`input::dataset`], [`input::imageio`];
-//! - [`precompute`]: [`precompute::grid`], [`precompute::interpolate`],
-//!   [`precompute::align`], [`precompute::basis`], [`precompute::cluster`],
-//!   [`precompute::choose`], [`precompute::compress`], [`precompute::nonnegative`],
-//!   [`precompute::model`];
-//! - [`synthesis`]: [`synthesis::light`], [`synthesis::relight`], [`synthesis::kernel`];
-//! - [`eval`]: experiments, [`eval::metrics`], [`eval::rti`];
-//! - [`web`]: the WebGL viewer's export and server;
-//! - [`scene`]: the built-in ray tracer;
-//! - infrastructure: [`atomic`] (file writes), [`error`], [`progress`], [`vec3`].
+//! - [`input`] reads what users have: [`input::lp`] (light files),
+//!   [`input::dome`] (RTI dome geometry), [`input::dataset`] (an OLAT stack,
+//!   read band by band, and writing one), [`input::imageio`] (picture files;
+//!   [`input::imageio::color`] exposure and colour helpers).
+//! - [`precompute`] is the paper's first half: [`precompute::grid`] (the
+//!   Q×Q hemisphere disc), [`precompute::interpolate`] (samples → reflection
+//!   maps), [`precompute::align`] (major-axis rotation), [`precompute::basis`]
+//!   (PCA), [`precompute::cluster`] (clustered PCA), [`precompute::choose`]
+//!   (cross-validated choice under a byte budget), [`precompute::compress`]
+//!   (the pipeline), [`precompute::nonnegative`] (the non-negative refit),
+//!   [`precompute::model`] (the model and its file).
+//! - [`synthesis`] is the second half: [`synthesis::light`] (light maps from
+//!   probes, [`synthesis::light::sky`], [`synthesis::light::sun`] and
+//!   [`synthesis::light::recipe`], the lighting a command asks for),
+//!   [`synthesis::rotated`] (the components rotated to each angle bin),
+//!   [`synthesis::relight`] (eigen-numbers and frames), [`synthesis::kernel`]
+//!   (the per-pixel sum, scalar and AVX2).
+//! - [`eval`] measures: [`eval::reference`], [`eval::experiment`],
+//!   [`eval::report`], [`eval::plot`], [`eval::metrics`] (PSNR, SSIM, ꟻLIP),
+//!   [`eval::rti`] (PTM/HSH/SH baselines).
+//! - [`web`] shows: [`web::export`](mod@web::export) (the WebGL viewer's folder) and
+//!   [`web::serve`](mod@web::serve) (the server behind `eigenlight view`).
+//! - [`scene`]: the built-in ray tracer.
+//! - Shared types and infrastructure: [`image`] (the RGB picture both halves
+//!   use), [`atomic`] (file writes), [`error`], [`progress`], [`vec3`].
 //!
 //! Numeric kernels take and return plain typed data; file formats live at the
 //! edges ([`input::imageio`], [`input::lp`], [`precompute::model`]). Conventions
@@ -37,6 +54,7 @@
 pub mod atomic;
 pub mod error;
 pub mod eval;
+pub mod image;
 pub mod input;
 pub mod precompute;
 pub mod progress;

@@ -102,6 +102,37 @@ impl Neg for Vec3 {
     }
 }
 
+/// The comma-separated numbers of `s` (command lines, light specs); the
+/// error quotes the first that is not one.
+pub fn parse_numbers(s: &str) -> Result<Vec<f64>, String> {
+    s.split(',')
+        .map(|t| {
+            t.trim()
+                .parse::<f64>()
+                .map_err(|_| format!("{} is not a number", crate::input::lp::quote(t)))
+        })
+        .collect()
+}
+
+/// `x,y,z` as a unit direction; the error says what is wrong with the text
+/// (not three numbers, not finite, a zero vector).
+pub fn parse_direction(s: &str) -> Result<[f64; 3], String> {
+    let quoted = || crate::input::lp::quote(s);
+    let v = parse_numbers(s)?;
+    let [x, y, z] = v[..] else {
+        return Err(format!("{}: give three numbers x,y,z", quoted()));
+    };
+    if v.iter().any(|x| !x.is_finite()) {
+        return Err(format!("{}: give three finite numbers x,y,z", quoted()));
+    }
+    unit_direction([x, y, z], 1e-9).ok_or_else(|| {
+        format!(
+            "{} is a zero vector: give the direction towards the light",
+            quoted()
+        )
+    })
+}
+
 /// `v` scaled to unit length, robust to huge or tiny components (scaled by
 /// the largest magnitude first, so `1e200, 1e200, 1e200` does not overflow
 /// to an infinite length). `None` when `v` is not finite or shorter than

@@ -1,17 +1,13 @@
 //! Synthetic models for the benchmarks: the real model's shapes (Q = 21,
-//! 349 cells, 360 angle bins) with pseudo-random coefficients and an angle
+//! 349 cells, 360 angle bins) with the library's synthetic coefficients and an angle
 //! map with the statistics of a real aligned model (one large region of one
 //! bin, smooth regions whose bins come in runs, and regions where the bin
 //! changes from pixel to pixel). `bench/numpy_kernel.py` builds the same map.
 
 #![allow(dead_code)]
 
-use eigenlight::input::imageio::Encoding;
-use eigenlight::precompute::grid::{HemisphereGrid, Projection};
-use eigenlight::precompute::interpolate::Interpolation;
-use eigenlight::precompute::model::{
-    Alignment, BasisKind, Coefficients, Model, ModelInfo, Quantization,
-};
+use eigenlight::precompute::grid::HemisphereGrid;
+use eigenlight::precompute::model::{Alignment, Coefficients, Model, Quantization};
 use eigenlight::synthesis::light::{EnvFormat, LightMap, latlong_of};
 use std::path::Path;
 
@@ -46,56 +42,15 @@ pub fn bin_of(x: usize, y: usize) -> u16 {
     }
 }
 
-/// A model of `w × h` pixels, `p` components, stored as `q`.
+/// A model of `w × h` pixels, `p` components, stored as `q` (the library's
+/// synthetic fixture on the paper's Q = 21 grid, with the angle map above).
 pub fn model(w: usize, h: usize, p: usize, q: Quantization, aligned: bool) -> Model {
-    let grid = HemisphereGrid::paper();
-    let n = grid.len();
-    let mut state = 0x2545_f491_4f6c_dd1du64 ^ (p as u64) << 32;
-    let mut next = move || {
-        state ^= state << 13;
-        state ^= state >> 7;
-        state ^= state << 17;
-        ((state >> 40) as f32) / (1u32 << 24) as f32
-    };
-    let basis: Vec<f32> = (0..p * n).map(|_| (next() - 0.5) * 0.1).collect();
-    let values: Vec<f32> = (0..w * h * 3 * p).map(|_| next() * 2.0 - 1.0).collect();
-    let angle_bins = if aligned {
-        (0..w * h).map(|i| bin_of(i % w, i / w)).collect()
+    let alignment = if aligned {
+        Alignment::MajorAxis
     } else {
-        Vec::new()
+        Alignment::None
     };
-    Model {
-        info: ModelInfo {
-            width: w,
-            height: h,
-            q: 21,
-            projection: Projection::Equidistant,
-            components: p,
-            color: eigenlight::precompute::model::ColorBasis::PerChannel,
-            alignment: if aligned {
-                Alignment::MajorAxis
-            } else {
-                Alignment::None
-            },
-            angle_bins: if aligned { BINS } else { 1 },
-            threshold: 0.5,
-            centred: true,
-            interpolation: Interpolation::Direct,
-            interpolation_space: eigenlight::precompute::interpolate::InterpolationSpace::Linear,
-            input_encoding: Encoding::Linear,
-            lights: n,
-            energy: vec![0.0; p],
-            basis_kind: BasisKind::Pca,
-            selection: None,
-            clusters: 1,
-        },
-        basis,
-        mean: Some(vec![0.05; n]),
-        coefficients: Coefficients::quantize(values, p, q),
-        angle_bins,
-        cluster: Vec::new(),
-        covered: vec![true; n],
-    }
+    eigenlight::precompute::model::synthetic((w, h), 21, p, q, alignment, bin_of)
 }
 
 /// The model's coefficient bytes as stored (what "reading them once" reads).

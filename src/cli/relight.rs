@@ -727,37 +727,9 @@ fn note_clamped(stats: &ProbeStats, quiet: bool) {
     }
 }
 
-/// The comma-separated numbers of `s`; the error quotes the first that is not one.
-fn numbers(s: &str) -> Result<Vec<f64>, String> {
-    s.split(',')
-        .map(|t| {
-            t.trim()
-                .parse::<f64>()
-                .map_err(|_| format!("{} is not a number", eigenlight::input::lp::quote(t)))
-        })
-        .collect()
-}
-
+/// `x,y,z` as a unit direction (see [`eigenlight::vec3::parse_direction`]).
 fn parse_vec3(s: &str) -> Result<[f64; 3], String> {
-    let v = numbers(s)?;
-    let [x, y, z] = v[..] else {
-        return Err(format!(
-            "{}: give three numbers x,y,z",
-            eigenlight::input::lp::quote(s)
-        ));
-    };
-    if v.iter().any(|x| !x.is_finite()) {
-        return Err(format!(
-            "{}: give three finite numbers x,y,z",
-            eigenlight::input::lp::quote(s)
-        ));
-    }
-    eigenlight::vec3::unit_direction([x, y, z], 1e-9).ok_or_else(|| {
-        format!(
-            "{} is a zero vector: give the direction towards the light",
-            eigenlight::input::lp::quote(s)
-        )
-    })
+    eigenlight::vec3::parse_direction(s)
 }
 
 /// The largest light intensity or radiance scale accepted: beyond it the
@@ -765,7 +737,7 @@ fn parse_vec3(s: &str) -> Result<[f64; 3], String> {
 const MAX_INTENSITY: f64 = 1e9;
 
 fn parse_rgb(s: &str) -> Result<[f64; 3], String> {
-    let v = numbers(s)?;
+    let v = eigenlight::vec3::parse_numbers(s)?;
     let ok = |x: &f64| x.is_finite() && (0.0..=MAX_INTENSITY).contains(x);
     match v.as_slice() {
         [g] if ok(g) => Ok([*g; 3]),

@@ -67,16 +67,11 @@ pub fn lighting(spec: &str, format: Option<EnvFormat>, grid: &HemisphereGrid) ->
     }
     if let Some(rest) = spec.strip_prefix("light:") {
         // A directional light: where speckle and ghost shadows show.
-        let v: Vec<f64> = rest
-            .split(',')
-            .map(|x| x.trim().parse::<f64>())
-            .collect::<std::result::Result<_, _>>()
-            .ok()
-            .filter(|v: &Vec<f64>| v.len() == 3)
-            .ok_or_else(|| invalid("use light:X,Y,Z (a direction)"))?;
-        let d = crate::vec3::unit_direction([v[0], v[1], v[2]], 1e-9)
-            .filter(|d| d[2] >= 0.0)
-            .ok_or_else(|| invalid("give a direction on the upper hemisphere (z ≥ 0)"))?;
+        let d = crate::vec3::parse_direction(rest)
+            .map_err(|e| invalid(&format!("use light:X,Y,Z (a direction): {e}")))?;
+        if d[2] < 0.0 {
+            return Err(invalid("give a direction on the upper hemisphere (z ≥ 0)"));
+        }
         let mut map = LightMap::zero(grid.len());
         map.add_directional(grid, d, [1.0; 3], 0.0);
         return Ok(Lighting {

@@ -3,7 +3,7 @@
 //!
 //! [`experiment`] runs the experiment and returns its results as plain
 //! structs; [`report`] writes them as report.md and results.json text,
-//! [`plot`] as SVG plots; [`reference`] is the uncompressed relight they are
+//! [`plot`] as SVG plots; [`reference`](mod@reference) is the uncompressed relight they are
 //! scored against.
 //!
 //! Every variant is a [`Model`] and is relit through the same light-map

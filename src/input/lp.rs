@@ -58,7 +58,7 @@ pub const HORIZON_TOLERANCE_DEG: f64 = 2.0;
 /// At most this many characters of a bad line are quoted in messages.
 const QUOTE_CHARS: usize = 100;
 
-/// `text` for an error message: quoted, cut to [`QUOTE_CHARS`] characters.
+/// `text` for an error message: quoted, cut to `QUOTE_CHARS` characters.
 pub fn quote(text: &str) -> String {
     let mut chars = text.chars();
     let head: String = chars.by_ref().take(QUOTE_CHARS).collect();

@@ -6,14 +6,14 @@
 //!   shared by the three colour planes; for a *joint colour* model
 //!   (`color_basis` = `joint`) [P, 3, N]: each eigencomponent a coloured
 //!   map (R, G, B planes).
-//! - `mean` f32 [N] (joint: [3, N]): the mean map, when the PCA was centred.
-//! - `coefficients` [H, W, 3, P] (joint: [H, W, P]): f32, f16, or u8 with
-//!   `coefficient_scale` / `coefficient_offset` f32 [P]: value = offset + scale·q.
+//! - `mean` f32 `[N]` (joint: [3, N]): the mean map, when the PCA was centred.
+//! - `coefficients` `[H, W, 3, P]` (joint: [H, W, P]): f32, f16, or u8 with
+//!   `coefficient_scale` / `coefficient_offset` f32 `[P]`: value = offset + scale·q.
 //! - `angle_bin` u16 [H, W]: per-pixel alignment angle (aligned models) as a
 //!   bin: angle = 2π·bin/`angle_bins` radians; the pixel's map ≈
 //!   Rot(angle)(mean + Σ κ φ).
-//! - `cell_directions` f32 [N, 3], `cell_solid_angles` f32 [N].
-//! - `cell_covered` u8 [N]: 1 where the input lights covered the cell.
+//! - `cell_directions` f32 [N, 3], `cell_solid_angles` f32 `[N]`.
+//! - `cell_covered` u8 `[N]`: 1 where the input lights covered the cell.
 //! - Clustered models (`clusters` = K > 1 in the metadata; absent means 1,
 //!   and such files are unchanged): `basis` [K, P, (3,) N], `mean`
 //!   [K, (3,) N], `cluster` u16 [H, W] (each pixel's cluster), 8-bit
@@ -23,7 +23,7 @@
 //! Metadata (strings) names the format and version, Q, projection, P,
 //! alignment, colour space, image size and how the maps were made.
 
-use crate::input::imageio::Encoding;
+use crate::image::Encoding;
 use crate::precompute::align::AngleBins;
 use crate::precompute::grid::{HemisphereGrid, Projection};
 use crate::precompute::interpolate::{Interpolation, InterpolationSpace};
@@ -197,7 +197,7 @@ impl BasisKind {
     }
 }
 
-/// Stored coefficients, [H, W, 3, P] (joint colour: [H, W, P]) in
+/// Stored coefficients, `[H, W, 3, P]` (joint colour: [H, W, P]) in
 /// row-major order.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Coefficients {
@@ -205,7 +205,7 @@ pub enum Coefficients {
     F32(Vec<f32>),
     /// 16-bit floats.
     F16(Vec<f16>),
-    /// 8-bit codes: value = offset[k] + scale[k]·code.
+    /// 8-bit codes: value = `offset[k]` + `scale[k]`·code.
     U8 {
         /// Codes.
         codes: Vec<u8>,
@@ -223,7 +223,7 @@ impl Coefficients {
     }
 
     /// Quantises the f32 coefficients of a clustered model: `values`
-    /// [pixel][sets][P], `clusters` each pixel's cluster (empty: all 0) of
+    /// `[pixel][sets][P]`, `clusters` each pixel's cluster (empty: all 0) of
     /// `k`; 8-bit codes get a scale and offset per cluster and component
     /// ([K, P]).
     pub fn quantize_clustered(
@@ -446,16 +446,78 @@ pub struct Model {
     /// Eigencomponents, [P, N] (joint colour: [P, 3, N]); clustered:
     /// [K, P, ..].
     pub basis: Vec<f32>,
-    /// Mean map [N] (joint colour: [3, N]) when centred; clustered: [K, ..].
+    /// Mean map `[N]` (joint colour: [3, N]) when centred; clustered: [K, ..].
     pub mean: Option<Vec<f32>>,
-    /// Coefficients [H, W, 3, P] (joint colour: [H, W, P]).
+    /// Coefficients `[H, W, 3, P]` (joint colour: [H, W, P]).
     pub coefficients: Coefficients,
     /// Per-pixel alignment angle bins [H, W] (empty when unaligned).
     pub angle_bins: Vec<u16>,
     /// Per-pixel cluster [H, W] (empty when the model has one cluster).
     pub cluster: Vec<u16>,
-    /// Cells the input lights covered, [N].
+    /// Cells the input lights covered, `[N]`.
     pub covered: Vec<bool>,
+}
+
+/// A synthetic model, the one fixture of the unit tests, the integration
+/// tests and the benchmarks: `width × height` pixels, P = `components`
+/// per-channel coefficients on the Q = `q` grid, centred, stored as
+/// `quantization`, with a deterministic pattern of basis values and
+/// coefficients (no data behind it) and, unless `alignment` is
+/// [`Alignment::None`], 360 angle bins with pixel (x, y) in bin `bin(x, y)`.
+#[doc(hidden)]
+pub fn synthetic(
+    (width, height): (usize, usize),
+    q: usize,
+    components: usize,
+    quantization: Quantization,
+    alignment: Alignment,
+    bin: impl Fn(usize, usize) -> u16,
+) -> Model {
+    let n = HemisphereGrid::new(q, Projection::Equidistant)
+        .expect("the fixture's grid is valid")
+        .len();
+    let p = components;
+    let aligned = alignment != Alignment::None;
+    let basis: Vec<f32> = (0..p * n)
+        .map(|i| ((i * 37 % 17) as f32 - 8.0) * 0.01)
+        .collect();
+    let values: Vec<f32> = (0..height * width * 3 * p)
+        .map(|i| (i as f32 * 0.37).sin())
+        .collect();
+    Model {
+        info: ModelInfo {
+            width,
+            height,
+            q,
+            projection: Projection::Equidistant,
+            components: p,
+            color: ColorBasis::PerChannel,
+            alignment,
+            angle_bins: if aligned { 360 } else { 1 },
+            threshold: 0.5,
+            centred: true,
+            interpolation: Interpolation::Direct,
+            interpolation_space: InterpolationSpace::Linear,
+            input_encoding: Encoding::Srgb,
+            lights: n,
+            energy: (0..p).map(|k| 0.5 * 0.6f64.powi(k as i32)).collect(),
+            basis_kind: BasisKind::Pca,
+            selection: None,
+            clusters: 1,
+        },
+        basis,
+        mean: Some(vec![0.25; n]),
+        coefficients: Coefficients::quantize(values, p, quantization),
+        angle_bins: if aligned {
+            (0..width * height)
+                .map(|i| bin(i % width, i / width))
+                .collect()
+        } else {
+            Vec::new()
+        },
+        cluster: Vec::new(),
+        covered: vec![true; n],
+    }
 }
 
 impl Model {
@@ -491,7 +553,7 @@ impl Model {
         self.info.clusters.max(1)
     }
 
-    /// All coefficients as f32, [pixel][sets][P], 8-bit codes dequantised
+    /// All coefficients as f32, `[pixel][sets][P]`, 8-bit codes dequantised
     /// with their cluster's scale and offset.
     pub fn coefficients_f32(&self) -> Vec<f32> {
         self.coefficients.to_f32_clustered(
@@ -984,49 +1046,11 @@ fn read_f32(b: &[u8]) -> Vec<f32> {
 pub(crate) mod tests {
     use super::*;
 
-    /// A small valid model for tests.
+    /// A small valid model for tests: 3 × 2 pixels, P = 4, Q = 5.
     pub(crate) fn tiny_model(quant: Quantization, alignment: Alignment) -> Model {
-        let grid = HemisphereGrid::new(5, Projection::Equidistant).unwrap();
-        let n = grid.len();
-        let (w, h, p) = (3, 2, 4);
-        let basis: Vec<f32> = (0..p * n)
-            .map(|i| ((i * 37 % 17) as f32 - 8.0) * 0.01)
-            .collect();
-        let values: Vec<f32> = (0..h * w * 3 * p)
-            .map(|i| (i as f32 * 0.37).sin())
-            .collect();
-        Model {
-            info: ModelInfo {
-                width: w,
-                height: h,
-                q: 5,
-                projection: Projection::Equidistant,
-                components: p,
-                color: ColorBasis::PerChannel,
-                alignment,
-                angle_bins: if alignment == Alignment::None { 1 } else { 360 },
-                threshold: 0.5,
-                centred: true,
-                interpolation: Interpolation::Direct,
-                interpolation_space: InterpolationSpace::Linear,
-                input_encoding: Encoding::Srgb,
-                lights: n,
-                energy: vec![0.5, 0.3, 0.1, 0.05],
-                basis_kind: BasisKind::Pca,
-                selection: None,
-                clusters: 1,
-            },
-            basis,
-            mean: Some(vec![0.25; n]),
-            coefficients: Coefficients::quantize(values, p, quant),
-            angle_bins: if alignment == Alignment::None {
-                Vec::new()
-            } else {
-                (0..w * h).map(|i| (i * 50 % 360) as u16).collect()
-            },
-            cluster: Vec::new(),
-            covered: vec![true; n],
-        }
+        synthetic((3, 2), 5, 4, quant, alignment, |x, y| {
+            ((y * 3 + x) * 50 % 360) as u16
+        })
     }
 
     /// `m` made into a model of `k` clusters: cluster c's basis and mean

@@ -16,7 +16,7 @@
 //! with that cluster's components rotated to that bin and, for 8-bit codes,
 //! that cluster's scale and offset folded into its eigen-numbers.
 
-use crate::input::imageio::RgbImage;
+use crate::image::RgbImage;
 use crate::precompute::model::{Coefficients, Model};
 pub use crate::synthesis::kernel::Clamped;
 use crate::synthesis::kernel::{self, Frame, Kernel, Layout};
@@ -481,7 +481,7 @@ impl Relighter {
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
-    use crate::input::imageio::Encoding;
+    use crate::image::Encoding;
     use crate::precompute::align::{AngleBins, RotationTable};
     use crate::precompute::grid::{HemisphereGrid, Projection};
     use crate::precompute::interpolate::Interpolation;

@@ -3,8 +3,8 @@
 //! a JSON description and a few binary arrays), and the small static file
 //! server behind `eigenlight view`.
 //!
-//! [`export`] writes the folder (its format is documented there);
-//! [`serve`] is the server.
+//! [`export`](mod@export) writes the folder (its format is documented there);
+//! [`serve`](mod@serve) is the server.
 
 pub mod export;
 pub mod serve;

@@ -243,7 +243,7 @@ pub(super) fn dynamic_to_rgb(image: DynamicImage, encoding: Encoding) -> RgbImag
 }
 
 /// 16-bit PNG output (for tests and users who want more depth). The PNG
-/// format is used whatever the extension; `opts` apply as in [`write_rgb`].
+/// format is used whatever the extension; `opts` apply as in [`write_rgb`](super::write_rgb).
 pub fn write_png16(path: &Path, image: &RgbImage, opts: &WriteOptions) -> Result<()> {
     check_image(path, image)?;
     let buffer = rgb16_buffer(path, image, opts)?;
@@ -255,7 +255,7 @@ pub fn write_png16(path: &Path, image: &RgbImage, opts: &WriteOptions) -> Result
 }
 
 /// The encoded display value of one linear value under `opts` (exposure, tone
-/// map, transfer), in [0,1]; used by writers and by tests elsewhere that check
+/// map, transfer), in \[0, 1\]; used by writers and by tests elsewhere that check
 /// a PNG against the linear result. NaN and negative values give 0.
 pub fn display_value(linear: f32, opts: &WriteOptions) -> f32 {
     display_scaled(linear * opts.exposure_ev.exp2(), opts)

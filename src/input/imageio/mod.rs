@@ -6,7 +6,7 @@
 //!
 //! This file holds the public API (the types, [`read_rgb`], [`read_dimensions`],
 //! [`write_rgb`]) and what every format shares: the format from the file
-//! extension, one [`Codec`] per format, the size limit checked on every
+//! extension, one `Codec` per format, the size limit checked on every
 //! header before anything is allocated, decoder panics turned into errors and
 //! the buffer check before writing. Each format's code lives beside its tests:
 //!
@@ -35,38 +35,7 @@ use std::io::ErrorKind;
 use std::panic::{AssertUnwindSafe, catch_unwind};
 use std::path::Path;
 
-/// A linear RGB picture, row-major, row 0 at the top, pixels interleaved RGB.
-#[derive(Debug, Clone, PartialEq)]
-pub struct RgbImage {
-    /// Width in pixels.
-    pub width: usize,
-    /// Height in pixels.
-    pub height: usize,
-    /// `width * height * 3` linear values.
-    pub pixels: Vec<f32>,
-}
-
-impl RgbImage {
-    /// A black picture.
-    pub fn new(width: usize, height: usize) -> Self {
-        RgbImage {
-            width,
-            height,
-            pixels: vec![0.0; width * height * 3],
-        }
-    }
-}
-
-/// How 8/16-bit integer samples map to linear values (reading), or how
-/// display-referred outputs are encoded (writing).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub enum Encoding {
-    /// The sRGB transfer function (the default for PNG/JPEG/TIFF).
-    #[default]
-    Srgb,
-    /// Samples are linear already.
-    Linear,
-}
+pub use crate::image::{Encoding, RgbImage};
 
 /// Tone map for display-referred outputs (PNG/JPEG).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]

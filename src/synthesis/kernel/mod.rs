@@ -1,5 +1,5 @@
 //! The synthesis kernel: the data layout the per-pixel sum reads, and the
-//! dispatch to its inner loops ([`scalar`], any CPU; `avx2`, x86-64 with
+//! dispatch to its inner loops (`scalar`, any CPU; `avx2`, x86-64 with
 //! AVX2 + FMA + F16C). Tests of both paths against the definition are in
 //! `tests.rs`.
 //!

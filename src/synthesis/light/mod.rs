@@ -27,7 +27,7 @@ pub mod recipe;
 pub mod sky;
 pub mod sun;
 
-use crate::input::imageio::RgbImage;
+use crate::image::RgbImage;
 use crate::precompute::grid::HemisphereGrid;
 use crate::{Error, Result};
 use rayon::prelude::*;

@@ -11,7 +11,7 @@
 //!   placed by date and clock with an end time), which moves the sun from
 //!   the start to the end time instead, evenly over the frames.
 
-use crate::input::imageio::RgbImage;
+use crate::image::RgbImage;
 use crate::precompute::grid::HemisphereGrid;
 use crate::synthesis::light::sky::{MIN_SUN_ELEVATION_DEG, Sky, SkyParams};
 use crate::synthesis::light::sun::solar_position;

@@ -29,7 +29,7 @@
 //! 0°, ×7·10⁻⁴ at −6° (end of civil twilight) and ×1.1·10⁻⁵ at −10°. The sun disc itself
 //! contributes only while its centre is above the horizon.
 
-use crate::input::imageio::RgbImage;
+use crate::image::RgbImage;
 use crate::{Error, Result};
 use rayon::prelude::*;
 use std::f64::consts::PI;
