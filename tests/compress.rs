@@ -347,3 +347,99 @@ fn aligned_pixels_take_the_angle_that_fits_them_best() {
     // Some pixels (near-isotropic maps) are better off with a neighbour's.
     assert!(differs > 0, "every pixel kept its own angle");
 }
+
+/// A dataset written from `image(light, x, y)`, `w × h`, lights on the grid.
+fn dataset_of(
+    w: usize,
+    h: usize,
+    image: impl Fn([f64; 3], usize, usize) -> [f32; 3],
+) -> (tempfile::TempDir, Dataset) {
+    use eigenlight::image::RgbImage;
+    use eigenlight::input::dataset::{ImageFiles, write_dataset};
+    let dir = tempfile::tempdir().unwrap();
+    let files = ImageFiles {
+        prefix: "olat_",
+        ext: "pfm",
+        jpeg_quality: 92,
+    };
+    write_dataset(
+        dir.path(),
+        &common::paper_grid_lights(),
+        &files,
+        |d| {
+            let mut img = RgbImage::new(w, h);
+            for (i, px) in img.pixels.chunks_exact_mut(3).enumerate() {
+                px.copy_from_slice(&image(d, i % w, i / w));
+            }
+            img
+        },
+        &Silent,
+    )
+    .unwrap();
+    let ds = Dataset::open(dir.path(), OpenOptions::default()).unwrap();
+    (dir, ds)
+}
+
+#[test]
+fn clusters_of_one_pixel_and_empty_clusters_are_handled() {
+    // Four pixels with four different reflectances, four clusters: each
+    // cluster is one pixel, its mean is that pixel's map, so even P = 1
+    // gives every map back; every pixel belongs to exactly one cluster.
+    let lobe = |d: [f64; 3], x: usize, y: usize| -> [f32; 3] {
+        let k = (y * 2 + x) as f64;
+        let v = (d[2].max(0.0).powf(1.0 + 20.0 * k) + 0.1 * k * d[0].max(0.0)) as f32;
+        [v, 0.5 * v, (0.2 + 0.2 * k as f32) * v]
+    };
+    let (_d1, ds) = dataset_of(2, 2, lobe);
+    let opts = CompressOptions {
+        components: 1,
+        color: ColorBasis::Joint,
+        quantization: Quantization::F32,
+        clusters: 4,
+        ..Default::default()
+    };
+    let model = compress(&ds, &opts, &Silent).unwrap();
+    let mut seen = model.cluster.clone();
+    seen.sort_unstable();
+    assert_eq!(seen, vec![0, 1, 2, 3], "one pixel a cluster");
+    let (truth, back) = maps_and_reconstruction(&ds, &model);
+    let peak = truth.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+    let worst = truth
+        .iter()
+        .zip(&back)
+        .fold(0.0f32, |m, (a, b)| m.max((a - b).abs()));
+    assert!(worst <= 1e-4 * peak, "worst {worst} of peak {peak}");
+
+    // Every pixel alike: k-means can fill one cluster only; the others are
+    // empty, and the model is still valid, relights and gives the maps back.
+    let (_d2, flat) = dataset_of(5, 4, |d, _, _| {
+        let v = d[2].max(0.0) as f32;
+        [v, v, v]
+    });
+    for quantization in [Quantization::F32, Quantization::U8] {
+        let model = compress(
+            &flat,
+            &CompressOptions {
+                quantization,
+                ..opts.clone()
+            },
+            &Silent,
+        )
+        .unwrap();
+        assert_eq!(model.cluster.len(), 20);
+        assert!(
+            model
+                .cluster
+                .iter()
+                .all(|&c| (c as usize) < model.clusters())
+        );
+        let back = Model::from_bytes(&model.to_bytes().unwrap(), "m".as_ref()).unwrap();
+        let (truth, maps) = maps_and_reconstruction(&flat, &back);
+        let worst = truth
+            .iter()
+            .zip(&maps)
+            .fold(0.0f32, |m, (a, b)| m.max((a - b).abs()));
+        assert!(worst <= 1e-2, "{}: worst {worst}", quantization.name());
+        eigenlight::synthesis::relight::Relighter::new(&back).unwrap();
+    }
+}
