@@ -52,6 +52,28 @@ for scene in relief tabletop; do
       --variants default,pca,paper,ptm,hsh2,hsh3 \
       --title "$scene, RTI dome protocol: 49 JPEG lights in rings, 20 held out between them"
 done
+# Photometric stereo (`normals`) against the scenes' true normals, on the
+# 49-light JPEG domes: the robust default, trimming only, plain least squares.
+mkdir -p docs/results/normals
+NORMALS_ROWS=""
+for scene in relief tabletop; do
+  "$B" render-olat -o "$T/$scene-ps" --scene "$scene" --lights "$FIT" --format jpg \
+      --normals "docs/results/normals/$scene-truth.png" -q
+  for fit in robust trimmed plain; do
+    case $fit in
+      robust) opts="" ;;
+      trimmed) opts="--iterations 0" ;;
+      plain) opts="--dark 0 --bright 0 --iterations 0" ;;
+    esac
+    # shellcheck disable=SC2086
+    j=$("$B" normals "$T/$scene-ps" -o "docs/results/normals/$scene-$fit.png" \
+        --truth "docs/results/normals/$scene-truth.png" --json -q $opts)
+    row=$(printf '%s' "$j" | python3 -c 'import json,sys; j=json.load(sys.stdin); print("%.2f° | %.2f° | %.2f s" % (j["median_angular_error_deg"], j["mean_angular_error_deg"], j["seconds"]))')
+    label="$fit (default)"
+    if [ -n "$opts" ]; then label="$fit (\`$opts\`)"; fi
+    NORMALS_ROWS="$NORMALS_ROWS| $scene | $label | $row |"$'\n'
+  done
+done
 {
   echo "# Results"
   echo
@@ -85,5 +107,21 @@ done
   cat docs/results/relief-dome/report.md
   echo
   cat docs/results/tabletop-dome/report.md
+  echo
+  echo "## Normals (photometric stereo)"
+  echo
+  echo '`eigenlight normals` on the 49-light JPEG domes (320×240) against the true normals'
+  echo 'that `render-olat --normals` writes; angular error over all pixels. `robust` is the'
+  echo 'default (the darkest 25 % and brightest 10 % of each pixel'"'"'s samples left out, then'
+  echo "three passes of Tukey's biweight); \`plain\` is least squares on every sample."
+  echo
+  echo "| scene | fit | median | mean | time |"
+  echo "|---|---|---|---|---|"
+  printf '%s' "$NORMALS_ROWS"
+  echo
+  for scene in relief tabletop; do
+    echo "$scene (true, robust, plain): ![true](results/normals/$scene-truth.png) ![robust](results/normals/$scene-robust.png) ![plain](results/normals/$scene-plain.png)"
+    echo
+  done
 } > docs/results.md
 echo "wrote docs/results.md"

@@ -28,7 +28,8 @@
 //!   (PCA), [`precompute::cluster`] (clustered PCA), [`precompute::choose`]
 //!   (cross-validated choice under a byte budget), [`precompute::compress`]
 //!   (the pipeline), [`precompute::nonnegative`] (the non-negative refit),
-//!   [`precompute::model`] (the model and its file).
+//!   [`precompute::model`] (the model and its file), [`precompute::normals`]
+//!   (photometric stereo: normal and albedo maps).
 //! - [`synthesis`] is the second half: [`synthesis::light`] (light maps from
 //!   probes, [`synthesis::light::sky`], [`synthesis::light::sun`] and
 //!   [`synthesis::light::recipe`], the lighting a command asks for),

@@ -2861,3 +2861,103 @@ fn negative_light_is_clamped_and_counted_and_the_nonnegative_fit_avoids_it() {
     let after = nn["negative_pixels_clamped"].as_u64().unwrap();
     assert!(after * 10 <= before, "{before} → {after}");
 }
+
+/// `normals` on a JPEG dome of a scene with cast shadows, a glossy ball and
+/// known normals (`render-olat --normals`): the robust fit recovers them and
+/// beats plain least squares, whose normals the shadows tilt.
+#[test]
+fn normals_recover_the_true_normals_and_resist_shadows() {
+    let t = tempfile::tempdir().unwrap();
+    run(
+        t.path(),
+        &[
+            "render-olat",
+            "--scene",
+            "tabletop",
+            "--size",
+            "96x72",
+            "--lights",
+            "rings:10x18,30x12,50x10,70x8,90x1",
+            "--format",
+            "jpg",
+            "-o",
+            "D",
+            "--normals",
+            "truth.png",
+            "-q",
+        ],
+    )
+    .succeeds();
+    let error_of = |extra: &[&str], out: &str| -> (f64, f64) {
+        let r = run(
+            t.path(),
+            &[
+                &["normals", "D", "-o", out, "--truth", "truth.png", "--json"],
+                extra,
+            ]
+            .concat(),
+        );
+        r.succeeds();
+        let j: serde_json::Value = serde_json::from_str(&r.stdout).unwrap();
+        assert!(t.path().join(out).is_file());
+        (
+            j["median_angular_error_deg"].as_f64().unwrap(),
+            j["mean_angular_error_deg"].as_f64().unwrap(),
+        )
+    };
+    let robust = error_of(&["--albedo", "albedo.png"], "n.png");
+    let plain = error_of(
+        &["--dark", "0", "--bright", "0", "--iterations", "0"],
+        "plain.exr",
+    );
+    eprintln!("median/mean angular error: robust {robust:?}, plain {plain:?}");
+    assert!(robust.0 < 1.5 && robust.1 < 4.0, "robust {robust:?}");
+    assert!(
+        robust.1 < 0.6 * plain.1,
+        "robust {robust:?} vs plain {plain:?}"
+    );
+    // The albedo of the white disc and the grey table is written.
+    let albedo = image::open(t.path().join("albedo.png")).unwrap().to_rgb8();
+    assert_eq!(albedo.dimensions(), (96, 72));
+    // The float map holds the components: a flat table points up.
+    let raw = eigenlight::input::imageio::read_rgb(
+        &t.path().join("plain.exr"),
+        eigenlight::image::Encoding::Linear,
+    )
+    .unwrap();
+    let corner = &raw.pixels[..3];
+    assert!(corner[2] > 0.9 && corner[0].abs() < 0.3, "{corner:?}");
+
+    // Bad values name the option and write nothing.
+    for (extra, needle) in [
+        (&["--dark", "1.5"][..], "--dark 1.5"),
+        (&["--dark", "0.6", "--bright", "0.39"][..], "--dark 0.6"),
+        (&["--truth", "missing.png"][..], "missing.png"),
+    ] {
+        run(
+            t.path(),
+            &[&["normals", "D", "-o", "bad.png"], extra].concat(),
+        )
+        .fails_with(&[needle]);
+        assert!(!t.path().join("bad.png").exists());
+    }
+    run(t.path(), &["normals", "D", "-o", "n.txt"]).fails_with(&["n.txt", ".png"]);
+    // Fewer than three lights cannot give a normal.
+    let one = tempfile::tempdir().unwrap();
+    one_image_dataset(one.path(), "a.pfm", |p| write_pfm(p, 4, 3, |_, _, _| 0.5));
+    run(one.path(), &["normals", "D", "-o", "n.png"]).fails_with(&["at least 3 lights"]);
+    assert!(!one.path().join("n.png").exists());
+    run(
+        t.path(),
+        &[
+            "render-olat",
+            "--light-map",
+            "x.txt",
+            "-o",
+            "a.png",
+            "--normals",
+            "b.png",
+        ],
+    )
+    .fails_with(&["--normals"]);
+}

@@ -4,6 +4,7 @@ mod compress;
 mod demo;
 mod eval;
 mod info;
+mod normals;
 mod progress;
 mod relight;
 mod relight_bench;
@@ -41,6 +42,9 @@ pub enum Command {
     /// Render the built-in scene, compress it, relight it under skies and a
     /// light, and print a Table-1-like summary (no input needed).
     Demo(demo::Args),
+    /// Surface normals and albedo by photometric stereo (robust to shadows
+    /// and highlights), as a normal map.
+    Normals(normals::Args),
     /// Evaluate the method against plain PCA and the RTI bases: the paper's
     /// Table 1, leave-lights-out, a markdown report with pictures and plots.
     Eval(eval::Args),
@@ -206,6 +210,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::RenderOlat(a) => render_olat::run(a, cli.quiet),
         Command::Info(a) => info::run(a, cli.quiet),
         Command::Compress(a) => compress::run(a, cli.quiet),
+        Command::Normals(a) => normals::run(a, cli.quiet),
         Command::Relight(a) => relight::run(a, cli.quiet),
         Command::Sky(a) => sky::run(a, cli.quiet),
         Command::Demo(a) => demo::run(a, cli.quiet),

@@ -51,6 +51,11 @@ pub struct Args {
     /// with one light a line, `x y z r g b` (or `x y z w`).
     #[arg(long)]
     pub light_map: Option<PathBuf>,
+    /// Also write the scene's true surface normals here, in the lights'
+    /// frame (.png: (n+1)/2 encoded; .exr/.pfm: the components), to score
+    /// `eigenlight normals` against.
+    #[arg(long, value_name = "FILE")]
+    pub normals: Option<PathBuf>,
 }
 
 /// JPEG quality of a dataset when `--quality` is not given.
@@ -132,10 +137,12 @@ pub fn render_dataset(
     ext: &str,
     bars: &dyn Progress,
 ) -> Result<PathBuf> {
-    render_dataset_with_quality(scene, (w, h), lights, dir, ext, DEFAULT_QUALITY, bars)
+    render_dataset_with_quality(scene, (w, h), lights, dir, ext, DEFAULT_QUALITY, None, bars)
 }
 
-/// [`render_dataset`] at image size (w, h) with JPEG quality `jpeg_quality`.
+/// [`render_dataset`] at image size (w, h) with JPEG quality `jpeg_quality`,
+/// and the true normals written to `normals` when given.
+#[allow(clippy::too_many_arguments)]
 pub fn render_dataset_with_quality(
     scene: SceneKind,
     (w, h): (usize, usize),
@@ -143,11 +150,15 @@ pub fn render_dataset_with_quality(
     dir: &Path,
     ext: &str,
     jpeg_quality: u8,
+    normals: Option<&Path>,
     bars: &dyn Progress,
 ) -> Result<PathBuf> {
     bars.begin("tracing camera paths", 1);
     let renderer = Renderer::new(scene, w, h)?;
     bars.end();
+    if let Some(path) = normals {
+        super::normals::write_normal_picture(path, w, h, &renderer.normals())?;
+    }
     bars.begin("rendering lights", lights.len() as u64);
     let files = ImageFiles {
         prefix: "olat_",
@@ -169,6 +180,9 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
     })?;
     let (w, h) = args.size;
     if let Some(map) = &args.light_map {
+        if args.normals.is_some() {
+            bail!("--normals goes with a dataset, not with --light-map: drop one of them");
+        }
         let lights = lp::read_weighted_lights(map)?;
         if Format::from_path(&args.output).is_none() {
             bail!(
@@ -249,7 +263,24 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
     }
     let started = std::time::Instant::now();
     let quality = args.quality.unwrap_or(DEFAULT_QUALITY);
-    render_dataset_with_quality(scene, (w, h), &lights, dir, ext, quality, &Bars::new(quiet))?;
+    if let Some(n) = &args.normals
+        && Format::from_path(n).is_none()
+    {
+        bail!(
+            "--normals {}: name a picture file (.png, .exr, .pfm, .tif)",
+            n.display()
+        );
+    }
+    render_dataset_with_quality(
+        scene,
+        (w, h),
+        &lights,
+        dir,
+        ext,
+        quality,
+        args.normals.as_deref(),
+        &Bars::new(quiet),
+    )?;
     if !quiet {
         eprintln!(
             "wrote {} lights of scene {} at {w}×{h} to {} in {:.1} s",

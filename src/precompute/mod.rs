@@ -6,6 +6,7 @@
 //!   → cluster (k-means, a basis per cluster) → compress (coefficients,
 //!     nonnegative refit) → model (the file)
 //! choose: cross-validation over the lights picks the settings within a byte budget
+//! normals: photometric stereo on the same samples (normal and albedo maps)
 //! ```
 
 pub mod align;
@@ -17,3 +18,4 @@ pub mod grid;
 pub mod interpolate;
 pub mod model;
 pub mod nonnegative;
+pub mod normals;

@@ -276,6 +276,42 @@ impl Renderer {
         self.height
     }
 
+    /// The true surface normal of every pixel (row-major, row 0 at the
+    /// top), in the frame of the light directions: the mean of the shading
+    /// normals at the primary hits of the pixel's sub-samples, normalised.
+    /// A pixel whose rays hit nothing gets (0, 0, 1). What `normals`
+    /// estimates is scored against this.
+    pub fn normals(&self) -> Vec<[f32; 3]> {
+        match &self.scene {
+            SceneData::Spheres(s) => self.primary_normals(s),
+            SceneData::Relief(s) => self.primary_normals(s),
+            SceneData::Tabletop(s) => self.primary_normals(s),
+        }
+    }
+
+    fn primary_normals<S: PathTracer>(&self, scene: &S) -> Vec<[f32; 3]> {
+        let w = self.width;
+        (0..w * self.height)
+            .into_par_iter()
+            .map_init(Vec::new, |verts, p| {
+                let mut sum = Vec3::default();
+                for &(sx, sy) in &SUBSAMPLES {
+                    verts.clear();
+                    scene.trace((p % w) as f64 + sx, (p / w) as f64 + sy, 1.0, verts);
+                    if let Some(v) = verts.first() {
+                        sum = sum + to_vec(v.normal);
+                    }
+                }
+                let len = sum.length();
+                if len > 1e-12 {
+                    to_f32(sum / len)
+                } else {
+                    [0.0, 0.0, 1.0]
+                }
+            })
+            .collect()
+    }
+
     /// The OLAT image for a distant light from unit direction `light`
     /// (pointing from the scene to the light, z > 0), delivering irradiance 1
     /// on a surface facing it. Parallel over rows.

@@ -1,0 +1,181 @@
+//! `eigenlight normals`: photometric stereo, dataset → normal map (and albedo).
+
+use super::progress::Bars;
+use anyhow::{Context, Result, bail};
+use eigenlight::image::Encoding;
+use eigenlight::input::imageio::{self, Format, WriteOptions};
+use eigenlight::precompute::normals::{self, NormalOptions};
+use serde_json::json;
+use std::path::{Path, PathBuf};
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// The dataset: a folder holding one .lp file, or the .lp file.
+    pub dataset: PathBuf,
+    /// The normal map to write: .png (or .tif, .jpg) holds (n+1)/2 per
+    /// channel, x red, y green, z blue, unencoded; .exr or .pfm the
+    /// components themselves. Normals are in the lights' frame: for RTI
+    /// data x image right, y image up, z towards the camera.
+    #[arg(short, long)]
+    pub output: PathBuf,
+    /// Also write the diffuse albedo (linear; PNG/JPEG sRGB-encoded).
+    #[arg(long, value_name = "FILE")]
+    pub albedo: Option<PathBuf>,
+    /// Share of each pixel's samples, the darkest, left out as shadowed.
+    #[arg(long, default_value_t = NormalOptions::default().dark)]
+    pub dark: f64,
+    /// Share of each pixel's samples, the brightest, left out as highlights.
+    #[arg(long, default_value_t = NormalOptions::default().bright)]
+    pub bright: f64,
+    /// Reweighting passes (Tukey's biweight) after the trimmed fit; 0 for
+    /// plain trimmed least squares.
+    #[arg(long, default_value_t = NormalOptions::default().iterations)]
+    pub iterations: usize,
+    /// A true normal map to score against (as written by
+    /// `render-olat --normals`): prints the median and mean angular error.
+    #[arg(long, value_name = "FILE")]
+    pub truth: Option<PathBuf>,
+    /// Memory for decoded samples held at once, in MiB.
+    #[arg(long, default_value_t = 1024)]
+    pub memory: usize,
+    /// Print a JSON summary on stdout.
+    #[arg(long)]
+    pub json: bool,
+    #[command(flatten)]
+    pub dataset_args: super::DatasetArgs,
+}
+
+/// Whether a normal map at `path` holds the components (float formats that
+/// keep negative values) rather than (n+1)/2.
+fn holds_components(path: &Path) -> bool {
+    matches!(Format::from_path(path), Some(Format::Exr | Format::Pfm))
+}
+
+fn picture_format(path: &Path, what: &str) -> Result<()> {
+    if Format::from_path(path).is_none() {
+        bail!(
+            "{what} {}: name a picture file (.png, .tif, .jpg, .exr, .pfm)",
+            path.display()
+        );
+    }
+    Ok(())
+}
+
+/// Writes unit normals as a picture, by the extension of `path`.
+pub fn write_normal_picture(
+    path: &Path,
+    width: usize,
+    height: usize,
+    normals: &[[f32; 3]],
+) -> Result<()> {
+    let img = normals::normal_picture(width, height, normals, holds_components(path));
+    // The encoding is the data: no exposure, no sRGB curve.
+    let opts = WriteOptions {
+        encoding: Encoding::Linear,
+        ..WriteOptions::default()
+    };
+    imageio::write_rgb(path, &img, &opts)
+        .with_context(|| format!("cannot write the normal map {}", path.display()))
+}
+
+/// Reads a normal map written by [`write_normal_picture`] back as unit normals.
+fn read_normal_picture(path: &Path) -> Result<(usize, usize, Vec<[f32; 3]>)> {
+    let img = imageio::read_rgb(path, Encoding::Linear)
+        .with_context(|| format!("cannot read the normal map {}", path.display()))?;
+    let raw = holds_components(path);
+    let normals = img
+        .pixels
+        .chunks_exact(3)
+        .map(|p| {
+            let v = if raw {
+                [p[0], p[1], p[2]]
+            } else {
+                [p[0] * 2.0 - 1.0, p[1] * 2.0 - 1.0, p[2] * 2.0 - 1.0]
+            };
+            let len = v.iter().map(|x| x * x).sum::<f32>().sqrt();
+            if len > 1e-6 {
+                v.map(|x| x / len)
+            } else {
+                [0.0, 0.0, 1.0]
+            }
+        })
+        .collect();
+    Ok((img.width, img.height, normals))
+}
+
+pub fn run(args: Args, quiet: bool) -> Result<()> {
+    picture_format(&args.output, "-o")?;
+    super::check_output_file(&args.output)?;
+    if let Some(a) = &args.albedo {
+        picture_format(a, "--albedo")?;
+        super::check_output_file(a)?;
+    }
+    let truth = match &args.truth {
+        Some(t) => Some(read_normal_picture(t)?),
+        None => None,
+    };
+    let ds = args.dataset_args.open(&args.dataset, quiet || args.json)?;
+    if let Some((w, h, _)) = &truth
+        && (*w, *h) != (ds.width, ds.height)
+    {
+        bail!(
+            "--truth {} is {w}×{h} but the dataset's images are {}×{}",
+            args.truth
+                .as_ref()
+                .map(|p| p.display().to_string())
+                .unwrap_or_default(),
+            ds.width,
+            ds.height
+        );
+    }
+    let opts = NormalOptions {
+        dark: args.dark,
+        bright: args.bright,
+        iterations: args.iterations,
+        memory_budget: args.memory.max(1) << 20,
+    };
+    let started = std::time::Instant::now();
+    let map = normals::estimate(&ds, &opts, &Bars::new(quiet || args.json))
+        .with_context(|| format!("cannot estimate normals of {}", args.dataset.display()))?;
+    let seconds = started.elapsed().as_secs_f64();
+    write_normal_picture(&args.output, map.width, map.height, &map.normals)?;
+    if let Some(a) = &args.albedo {
+        imageio::write_rgb(a, &normals::albedo_image(&map), &WriteOptions::default())
+            .with_context(|| format!("cannot write the albedo {}", a.display()))?;
+    }
+    let error = truth
+        .as_ref()
+        .map(|(_, _, t)| normals::angular_error(&map.normals, t));
+    if args.json {
+        println!(
+            "{}",
+            json!({
+                "output": args.output,
+                "width": map.width, "height": map.height, "lights": ds.len(),
+                "unsolved_pixels": map.unsolved,
+                "seconds": seconds,
+                "median_angular_error_deg": error.map(|e| e.0),
+                "mean_angular_error_deg": error.map(|e| e.1),
+            })
+        );
+    } else if !quiet {
+        eprintln!(
+            "wrote {}: {}×{} normals from {} lights in {seconds:.1} s",
+            args.output.display(),
+            map.width,
+            map.height,
+            ds.len()
+        );
+        if map.unsolved > 0 {
+            eprintln!(
+                "note: {} pixels could not be solved (black, or their kept lights lie in one plane): \
+                 they hold (0, 0, 1)",
+                map.unsolved
+            );
+        }
+        if let Some((median, mean)) = error {
+            eprintln!("angular error against the truth: median {median:.2}°, mean {mean:.2}°");
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,419 @@
+//! Surface normals and albedo from the OLAT samples (photometric stereo,
+//! Woodham 1980), robust to cast shadows and highlights.
+//!
+//! A Lambertian pixel under a distant light l of unit irradiance shows
+//! I = (ρ/π)·max(0, n·l) per channel. With the pixel's luminance samples
+//! Y_i under lights l_i, g = (ρ_Y/π)·n solves the least-squares problem
+//! min Σ w_i (Y_i − l_i·g)²; n = g/|g|. Real samples break the model in two
+//! ways, and the fit discards both:
+//!
+//! - **Cast and attached shadows** are darker than the model: the darkest
+//!   [`NormalOptions::dark`] share of a pixel's samples is left out, and so
+//!   is every sample whose light is behind the current estimate (n·l ≤ 0).
+//! - **Highlights** are brighter: the brightest [`NormalOptions::bright`]
+//!   share is left out.
+//!
+//! The kept samples are then refitted a few times with Tukey's biweight
+//! on the residuals (iteratively reweighted least squares, the scale the
+//! median absolute residual), which down-weights what the trimming missed.
+//! Albedo per channel is the weighted least-squares ρ_c/π for the final
+//! normal: Σ w I_c (n·l) / Σ w (n·l)², times π.
+//!
+//! Normals are in the frame of the light directions: for RTI data x image
+//! right, y image up, z towards the camera (`docs/design.md`).
+
+use crate::input::dataset::Dataset;
+use crate::progress::Progress;
+use crate::{Error, Result};
+use nalgebra::{Matrix3, Vector3};
+use rayon::prelude::*;
+
+/// How [`estimate`] fits.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NormalOptions {
+    /// Share of each pixel's samples, the darkest, left out as shadowed
+    /// (0 to below 1; with `bright`, at least three samples must remain).
+    pub dark: f64,
+    /// Share of each pixel's samples, the brightest, left out as highlights.
+    pub bright: f64,
+    /// Reweighting passes after the first fit (0: plain trimmed least squares).
+    pub iterations: usize,
+    /// Bytes the decoded samples of one band may hold.
+    pub memory_budget: usize,
+}
+
+impl Default for NormalOptions {
+    fn default() -> Self {
+        NormalOptions {
+            dark: 0.25,
+            bright: 0.1,
+            iterations: 3,
+            memory_budget: 1 << 30,
+        }
+    }
+}
+
+/// Normals and albedo of every pixel, row-major, row 0 at the top.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NormalMap {
+    /// Image width.
+    pub width: usize,
+    /// Image height.
+    pub height: usize,
+    /// Unit normal per pixel.
+    pub normals: Vec<[f32; 3]>,
+    /// Diffuse albedo ρ per pixel and channel (the Lambertian reflectance,
+    /// 1 for a white surface, in the data's linear units).
+    pub albedo: Vec<[f32; 3]>,
+    /// Pixels the fit could not solve (too dark, or their kept lights span
+    /// no plane); they get the normal (0, 0, 1) and albedo 0.
+    pub unsolved: usize,
+}
+
+/// Luminance weights of linear RGB (Rec. 709).
+const LUMA: [f64; 3] = [0.2126, 0.7152, 0.0722];
+
+/// Tukey's biweight tuning constant (95 % efficiency at the normal law).
+const TUKEY_C: f64 = 4.685;
+
+/// Estimates normals and albedo from the dataset's images, band by band.
+///
+/// Errors: `dark` or `bright` outside [0, 1) or leaving fewer than three
+/// samples a pixel, fewer than three lights, and any error reading images.
+pub fn estimate(ds: &Dataset, opts: &NormalOptions, progress: &dyn Progress) -> Result<NormalMap> {
+    let m = ds.len();
+    for (name, v) in [("dark", opts.dark), ("bright", opts.bright)] {
+        if !(0.0..1.0).contains(&v) {
+            return Err(Error::parameter(
+                name,
+                v,
+                "give a share of the samples from 0 to below 1",
+            ));
+        }
+    }
+    if m < 3 {
+        return Err(Error::Invalid(format!(
+            "photometric stereo needs at least 3 lights; the dataset has {m}"
+        )));
+    }
+    let (lo, hi) = kept_range(m, opts.dark, opts.bright);
+    if hi - lo < 3 {
+        return Err(Error::parameter(
+            "dark",
+            opts.dark,
+            format!(
+                "with bright {} it leaves {} of the {m} samples a pixel; at least 3 are needed: \
+                 leave out fewer",
+                opts.bright,
+                hi - lo
+            ),
+        ));
+    }
+    let dirs = ds.directions();
+    let (w, h) = (ds.width, ds.height);
+    let plan = ds.band_plan(opts.memory_budget)?;
+    let bands = ds.bands(&plan);
+    progress.begin("normals", (bands.len() * m + h) as u64);
+    let mut normals = vec![[0.0f32, 0.0, 1.0]; w * h];
+    let mut albedo = vec![[0.0f32; 3]; w * h];
+    let mut unsolved = 0;
+    for &(y0, rows) in &bands {
+        let band = ds.read_band(y0, rows, plan.decoders, progress)?;
+        let npx = band.pixels();
+        let fits: Vec<Option<([f32; 3], [f32; 3])>> = (0..npx)
+            .into_par_iter()
+            .map_init(
+                || (vec![[0.0f64; 3]; m], Vec::with_capacity(m)),
+                |(rgb, order), px| {
+                    for (i, img) in band.images.iter().enumerate() {
+                        rgb[i] = [0, 1, 2].map(|c| img[px * 3 + c] as f64);
+                    }
+                    fit_pixel(&dirs, rgb, order, lo..hi, opts.iterations)
+                },
+            )
+            .collect();
+        for (px, fit) in fits.into_iter().enumerate() {
+            match fit {
+                Some((n, a)) => {
+                    normals[y0 * w + px] = n;
+                    albedo[y0 * w + px] = a;
+                }
+                None => unsolved += 1,
+            }
+        }
+        progress.advance(rows as u64);
+    }
+    progress.end();
+    Ok(NormalMap {
+        width: w,
+        height: h,
+        normals,
+        albedo,
+        unsolved,
+    })
+}
+
+/// The ranks of a pixel's samples (darkest first) kept by the trimming.
+fn kept_range(m: usize, dark: f64, bright: f64) -> (usize, usize) {
+    let lo = (dark * m as f64).floor() as usize;
+    let hi = m - (bright * m as f64).floor() as usize;
+    (lo.min(m), hi.max(lo))
+}
+
+/// Weighted least squares g = argmin Σ w (y − l·g)²; None when the kept
+/// lights span no plane.
+fn solve(dirs: &[[f64; 3]], y: &[f64], weight: &[f64]) -> Option<Vector3<f64>> {
+    let mut ata = Matrix3::<f64>::zeros();
+    let mut aty = Vector3::<f64>::zeros();
+    for ((d, &yi), &wi) in dirs.iter().zip(y).zip(weight) {
+        if wi <= 0.0 {
+            continue;
+        }
+        let l = Vector3::new(d[0], d[1], d[2]);
+        ata += wi * l * l.transpose();
+        aty += wi * yi * l;
+    }
+    // Lights in (nearly) one plane leave the normal undetermined.
+    let trace = ata.trace();
+    if trace <= 0.0 || ata.determinant() <= 1e-9 * trace.powi(3) {
+        return None;
+    }
+    ata.try_inverse().map(|inv| inv * aty)
+}
+
+/// One pixel: trimmed, then reweighted least squares on the luminance;
+/// albedo per channel for the final normal. None: unsolvable.
+fn fit_pixel(
+    dirs: &[[f64; 3]],
+    rgb: &[[f64; 3]],
+    order: &mut Vec<usize>,
+    kept: std::ops::Range<usize>,
+    iterations: usize,
+) -> Option<([f32; 3], [f32; 3])> {
+    let m = dirs.len();
+    let y: Vec<f64> = rgb
+        .iter()
+        .map(|c| c.iter().zip(LUMA).map(|(v, l)| v * l).sum())
+        .collect();
+    order.clear();
+    order.extend(0..m);
+    order.sort_by(|&a, &b| y[a].total_cmp(&y[b]).then(a.cmp(&b)));
+    let mut weight = vec![0.0f64; m];
+    for &i in &order[kept] {
+        weight[i] = 1.0;
+    }
+    let trimmed = weight.clone();
+    let mut g = solve(dirs, &y, &weight)?;
+    for _ in 0..iterations {
+        let n = g.normalize();
+        // Residuals of the kept samples whose light faces the surface.
+        let mut residuals = Vec::with_capacity(m);
+        for i in 0..m {
+            let l = Vector3::new(dirs[i][0], dirs[i][1], dirs[i][2]);
+            if trimmed[i] > 0.0 && n.dot(&l) > 0.0 {
+                residuals.push((i, y[i] - l.dot(&g)));
+            }
+        }
+        let mut abs: Vec<f64> = residuals.iter().map(|r| r.1.abs()).collect();
+        if abs.len() < 3 {
+            break;
+        }
+        let mid = abs.len() / 2;
+        let (_, median, _) = abs.select_nth_unstable_by(mid, f64::total_cmp);
+        let scale = (*median / 0.6745).max(1e-6 * g.norm());
+        weight.iter_mut().for_each(|w| *w = 0.0);
+        for &(i, r) in &residuals {
+            let u = r / (TUKEY_C * scale);
+            if u.abs() < 1.0 {
+                weight[i] = (1.0 - u * u).powi(2);
+            }
+        }
+        match solve(dirs, &y, &weight) {
+            Some(next) => g = next,
+            None => break,
+        }
+    }
+    let norm = g.norm();
+    if !norm.is_finite() || norm <= 0.0 {
+        return None;
+    }
+    let n = g / norm;
+    let mut albedo = [0.0f32; 3];
+    for (c, a) in albedo.iter_mut().enumerate() {
+        let (mut num, mut den) = (0.0f64, 0.0f64);
+        for i in 0..m {
+            let s = n.dot(&Vector3::new(dirs[i][0], dirs[i][1], dirs[i][2]));
+            if weight[i] > 0.0 && s > 0.0 {
+                num += weight[i] * rgb[i][c] * s;
+                den += weight[i] * s * s;
+            }
+        }
+        *a = if den > 0.0 {
+            (std::f64::consts::PI * num / den) as f32
+        } else {
+            0.0
+        };
+    }
+    Some(([n.x as f32, n.y as f32, n.z as f32], albedo))
+}
+
+/// Angle in degrees between two unit normals.
+pub fn angle_deg(a: [f32; 3], b: [f32; 3]) -> f64 {
+    let dot: f64 = (0..3).map(|i| a[i] as f64 * b[i] as f64).sum();
+    dot.clamp(-1.0, 1.0).acos().to_degrees()
+}
+
+/// Median and mean angular error in degrees of `estimated` against `truth`.
+pub fn angular_error(estimated: &[[f32; 3]], truth: &[[f32; 3]]) -> (f64, f64) {
+    let mut e: Vec<f64> = estimated
+        .iter()
+        .zip(truth)
+        .map(|(a, b)| angle_deg(*a, *b))
+        .collect();
+    if e.is_empty() {
+        return (0.0, 0.0);
+    }
+    let mean = e.iter().sum::<f64>() / e.len() as f64;
+    let mid = e.len() / 2;
+    let (_, median, _) = e.select_nth_unstable_by(mid, f64::total_cmp);
+    (*median, mean)
+}
+
+/// Normals as a picture, `width × height`: with `raw`, the components
+/// themselves (−1 to 1, for float formats); else the usual encoding
+/// (n + 1)/2 per channel (x red, y green, z blue), to be written linear (no
+/// sRGB curve), as normal-map tools read it.
+pub fn normal_picture(
+    width: usize,
+    height: usize,
+    normals: &[[f32; 3]],
+    raw: bool,
+) -> crate::image::RgbImage {
+    let f = |v: f32| if raw { v } else { (v + 1.0) * 0.5 };
+    crate::image::RgbImage {
+        width,
+        height,
+        pixels: normals.iter().flat_map(|n| n.map(f)).collect(),
+    }
+}
+
+/// The albedo as a linear picture.
+pub fn albedo_image(map: &NormalMap) -> crate::image::RgbImage {
+    crate::image::RgbImage {
+        width: map.width,
+        height: map.height,
+        pixels: map.albedo.iter().flatten().copied().collect(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Lights on rings, like an RTI dome.
+    fn dome() -> Vec<[f64; 3]> {
+        let mut d = Vec::new();
+        for (elev, count) in [(15.0f64, 12), (35.0, 10), (55.0, 8), (75.0, 5)] {
+            for j in 0..count {
+                let az = (j as f64 + 0.3 * elev / 15.0) * std::f64::consts::TAU / count as f64;
+                let e = elev.to_radians();
+                d.push([e.cos() * az.cos(), e.cos() * az.sin(), e.sin()]);
+            }
+        }
+        d
+    }
+
+    fn lambert(n: [f64; 3], rho: [f64; 3], l: [f64; 3]) -> [f64; 3] {
+        let s = (n[0] * l[0] + n[1] * l[1] + n[2] * l[2]).max(0.0);
+        rho.map(|r| r / std::f64::consts::PI * s)
+    }
+
+    fn unit(v: [f64; 3]) -> [f64; 3] {
+        let l = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+        v.map(|x| x / l)
+    }
+
+    #[test]
+    fn lambertian_pixels_give_their_normal_and_albedo_back() {
+        let dirs = dome();
+        let mut order = Vec::new();
+        for n in [[0.0, 0.0, 1.0], [0.4, -0.3, 0.8], [-0.6, 0.2, 0.5]] {
+            let n = unit(n);
+            let rho = [0.8, 0.5, 0.2];
+            let rgb: Vec<[f64; 3]> = dirs.iter().map(|&l| lambert(n, rho, l)).collect();
+            let (lo, hi) = kept_range(dirs.len(), 0.25, 0.1);
+            let (est, a) = fit_pixel(&dirs, &rgb, &mut order, lo..hi, 3).unwrap();
+            let nf = n.map(|v| v as f32);
+            assert!(angle_deg(est, nf) < 0.01, "{est:?} vs {n:?}");
+            for c in 0..3 {
+                assert!((a[c] as f64 - rho[c]).abs() < 1e-4, "{a:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn shadows_and_highlights_are_left_out() {
+        let dirs = dome();
+        let n = unit([0.3, 0.2, 0.9]);
+        let rho = [0.6, 0.6, 0.6];
+        // A cast shadow from one side and a specular highlight near the
+        // mirror direction of the view (+z).
+        let rgb: Vec<[f64; 3]> = dirs
+            .iter()
+            .map(|&l| {
+                let mut c = lambert(n, rho, l);
+                if l[0] < -0.6 {
+                    c = [0.0; 3];
+                }
+                let h = unit([l[0], l[1], l[2] + 1.0]);
+                let nh = (n[0] * h[0] + n[1] * h[1] + n[2] * h[2]).max(0.0);
+                c.map(|v| v + 2.0 * nh.powi(200))
+            })
+            .collect();
+        let mut order = Vec::new();
+        let m = dirs.len();
+        let plain = fit_pixel(&dirs, &rgb, &mut order, 0..m, 0).unwrap().0;
+        let (lo, hi) = kept_range(m, 0.25, 0.1);
+        let robust = fit_pixel(&dirs, &rgb, &mut order, lo..hi, 3).unwrap().0;
+        let nf = n.map(|v| v as f32);
+        let (e_plain, e_robust) = (angle_deg(plain, nf), angle_deg(robust, nf));
+        eprintln!("plain {e_plain}°, robust {e_robust}°");
+        assert!(e_robust < 2.0, "robust {e_robust}°");
+        assert!(
+            e_robust < e_plain / 3.0,
+            "robust {e_robust}° vs plain {e_plain}°"
+        );
+    }
+
+    #[test]
+    fn black_pixels_and_coplanar_lights_are_unsolved() {
+        let dirs = dome();
+        let mut order = Vec::new();
+        let black = vec![[0.0; 3]; dirs.len()];
+        assert!(fit_pixel(&dirs, &black, &mut order, 0..dirs.len(), 3).is_none());
+        // All lights on one great circle through the pole (the xz plane).
+        let plane: Vec<[f64; 3]> = (0..9)
+            .map(|i| {
+                let a = 0.2 + 0.3 * i as f64;
+                [a.cos(), 0.0, a.sin()]
+            })
+            .collect();
+        let rgb: Vec<[f64; 3]> = plane
+            .iter()
+            .map(|&l| lambert([0.0, 0.0, 1.0], [1.0; 3], l))
+            .collect();
+        assert!(fit_pixel(&plane, &rgb, &mut order, 0..9, 3).is_none());
+    }
+
+    #[test]
+    fn the_trimming_keeps_the_middle_ranks() {
+        assert_eq!(kept_range(49, 0.25, 0.1), (12, 45));
+        assert_eq!(kept_range(10, 0.0, 0.0), (0, 10));
+        assert_eq!(
+            angular_error(&[[0.0, 0.0, 1.0]], &[[0.0, 1.0, 0.0]])
+                .0
+                .round(),
+            90.0
+        );
+    }
+}
