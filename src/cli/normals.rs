@@ -51,14 +51,16 @@ fn holds_components(path: &Path) -> bool {
     matches!(Format::from_path(path), Some(Format::Exr | Format::Pfm))
 }
 
-fn picture_format(path: &Path, what: &str) -> Result<()> {
+/// Refuses, before any work, an output `path` (given as option `what`)
+/// that is no picture file or cannot be written.
+pub fn check_picture_output(path: &Path, what: &str) -> Result<()> {
     if Format::from_path(path).is_none() {
         bail!(
             "{what} {}: name a picture file (.png, .tif, .jpg, .exr, .pfm)",
             path.display()
         );
     }
-    Ok(())
+    super::check_output_file(path)
 }
 
 /// Writes unit normals as a picture, by the extension of `path`.
@@ -87,28 +89,18 @@ fn read_normal_picture(path: &Path) -> Result<(usize, usize, Vec<[f32; 3]>)> {
         .pixels
         .chunks_exact(3)
         .map(|p| {
-            let v = if raw {
-                [p[0], p[1], p[2]]
-            } else {
-                [p[0] * 2.0 - 1.0, p[1] * 2.0 - 1.0, p[2] * 2.0 - 1.0]
-            };
-            let len = v.iter().map(|x| x * x).sum::<f32>().sqrt();
-            if len > 1e-6 {
-                v.map(|x| x / len)
-            } else {
-                [0.0, 0.0, 1.0]
-            }
+            let v = [p[0], p[1], p[2]].map(|x| if raw { x } else { x * 2.0 - 1.0 });
+            eigenlight::vec3::unit_direction(v.map(f64::from), 1e-6)
+                .map_or([0.0, 0.0, 1.0], |u| u.map(|x| x as f32))
         })
         .collect();
     Ok((img.width, img.height, normals))
 }
 
 pub fn run(args: Args, quiet: bool) -> Result<()> {
-    picture_format(&args.output, "-o")?;
-    super::check_output_file(&args.output)?;
+    check_picture_output(&args.output, "-o")?;
     if let Some(a) = &args.albedo {
-        picture_format(a, "--albedo")?;
-        super::check_output_file(a)?;
+        check_picture_output(a, "--albedo")?;
     }
     let truth = match &args.truth {
         Some(t) => Some(read_normal_picture(t)?),

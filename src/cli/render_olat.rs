@@ -263,13 +263,8 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
     }
     let started = std::time::Instant::now();
     let quality = args.quality.unwrap_or(DEFAULT_QUALITY);
-    if let Some(n) = &args.normals
-        && Format::from_path(n).is_none()
-    {
-        bail!(
-            "--normals {}: name a picture file (.png, .exr, .pfm, .tif)",
-            n.display()
-        );
+    if let Some(n) = &args.normals {
+        super::normals::check_picture_output(n, "--normals")?;
     }
     render_dataset_with_quality(
         scene,

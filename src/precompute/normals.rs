@@ -109,7 +109,7 @@ pub fn estimate(ds: &Dataset, opts: &NormalOptions, progress: &dyn Progress) -> 
             ),
         ));
     }
-    let dirs = ds.directions();
+    let dirs: Vec<Vector3<f64>> = ds.directions().iter().map(|&d| d.into()).collect();
     let (w, h) = (ds.width, ds.height);
     let plan = ds.band_plan(opts.memory_budget)?;
     let bands = ds.bands(&plan);
@@ -120,27 +120,27 @@ pub fn estimate(ds: &Dataset, opts: &NormalOptions, progress: &dyn Progress) -> 
     for &(y0, rows) in &bands {
         let band = ds.read_band(y0, rows, plan.decoders, progress)?;
         let npx = band.pixels();
-        let fits: Vec<Option<([f32; 3], [f32; 3])>> = (0..npx)
-            .into_par_iter()
+        let at = y0 * w..y0 * w + npx;
+        unsolved += normals[at.clone()]
+            .par_iter_mut()
+            .zip(albedo[at].par_iter_mut())
+            .enumerate()
             .map_init(
-                || (vec![[0.0f64; 3]; m], Vec::with_capacity(m)),
-                |(rgb, order), px| {
+                || (vec![[0.0f64; 3]; m], Scratch::default()),
+                |(rgb, scratch), (px, (normal, rho))| {
                     for (i, img) in band.images.iter().enumerate() {
                         rgb[i] = [0, 1, 2].map(|c| img[px * 3 + c] as f64);
                     }
-                    fit_pixel(&dirs, rgb, order, lo..hi, opts.iterations)
+                    match fit_pixel(&dirs, rgb, scratch, lo..hi, opts.iterations) {
+                        Some((n, a)) => {
+                            (*normal, *rho) = (n, a);
+                            0
+                        }
+                        None => 1,
+                    }
                 },
             )
-            .collect();
-        for (px, fit) in fits.into_iter().enumerate() {
-            match fit {
-                Some((n, a)) => {
-                    normals[y0 * w + px] = n;
-                    albedo[y0 * w + px] = a;
-                }
-                None => unsolved += 1,
-            }
-        }
+            .sum::<usize>();
         progress.advance(rows as u64);
     }
     progress.end();
@@ -162,14 +162,13 @@ fn kept_range(m: usize, dark: f64, bright: f64) -> (usize, usize) {
 
 /// Weighted least squares g = argmin Σ w (y − l·g)²; None when the kept
 /// lights span no plane.
-fn solve(dirs: &[[f64; 3]], y: &[f64], weight: &[f64]) -> Option<Vector3<f64>> {
+fn solve(dirs: &[Vector3<f64>], y: &[f64], weight: &[f64]) -> Option<Vector3<f64>> {
     let mut ata = Matrix3::<f64>::zeros();
     let mut aty = Vector3::<f64>::zeros();
-    for ((d, &yi), &wi) in dirs.iter().zip(y).zip(weight) {
+    for ((l, &yi), &wi) in dirs.iter().zip(y).zip(weight) {
         if wi <= 0.0 {
             continue;
         }
-        let l = Vector3::new(d[0], d[1], d[2]);
         ata += wi * l * l.transpose();
         aty += wi * yi * l;
     }
@@ -181,40 +180,66 @@ fn solve(dirs: &[[f64; 3]], y: &[f64], weight: &[f64]) -> Option<Vector3<f64>> {
     ata.try_inverse().map(|inv| inv * aty)
 }
 
+/// One thread's buffers for [`fit_pixel`], reused from pixel to pixel.
+#[derive(Debug, Default)]
+struct Scratch {
+    /// Luminance per sample.
+    y: Vec<f64>,
+    /// Sample indices, darkest first.
+    order: Vec<usize>,
+    /// Current weight per sample.
+    weight: Vec<f64>,
+    /// 1 for the samples the trimming kept.
+    trimmed: Vec<f64>,
+    /// (sample, residual) of the kept samples facing the surface.
+    residuals: Vec<(usize, f64)>,
+    /// Their absolute residuals, for the median.
+    abs: Vec<f64>,
+}
+
 /// One pixel: trimmed, then reweighted least squares on the luminance;
 /// albedo per channel for the final normal. None: unsolvable.
 fn fit_pixel(
-    dirs: &[[f64; 3]],
+    dirs: &[Vector3<f64>],
     rgb: &[[f64; 3]],
-    order: &mut Vec<usize>,
+    scratch: &mut Scratch,
     kept: std::ops::Range<usize>,
     iterations: usize,
 ) -> Option<([f32; 3], [f32; 3])> {
     let m = dirs.len();
-    let y: Vec<f64> = rgb
-        .iter()
-        .map(|c| c.iter().zip(LUMA).map(|(v, l)| v * l).sum())
-        .collect();
+    let Scratch {
+        y,
+        order,
+        weight,
+        trimmed,
+        residuals,
+        abs,
+    } = scratch;
+    y.clear();
+    y.extend(
+        rgb.iter()
+            .map(|c| c.iter().zip(LUMA).map(|(v, l)| v * l).sum::<f64>()),
+    );
     order.clear();
     order.extend(0..m);
     order.sort_by(|&a, &b| y[a].total_cmp(&y[b]).then(a.cmp(&b)));
-    let mut weight = vec![0.0f64; m];
+    weight.clear();
+    weight.resize(m, 0.0);
     for &i in &order[kept] {
         weight[i] = 1.0;
     }
-    let trimmed = weight.clone();
-    let mut g = solve(dirs, &y, &weight)?;
+    trimmed.clone_from(weight);
+    let mut g = solve(dirs, y, weight)?;
     for _ in 0..iterations {
         let n = g.normalize();
-        // Residuals of the kept samples whose light faces the surface.
-        let mut residuals = Vec::with_capacity(m);
-        for i in 0..m {
-            let l = Vector3::new(dirs[i][0], dirs[i][1], dirs[i][2]);
-            if trimmed[i] > 0.0 && n.dot(&l) > 0.0 {
-                residuals.push((i, y[i] - l.dot(&g)));
-            }
-        }
-        let mut abs: Vec<f64> = residuals.iter().map(|r| r.1.abs()).collect();
+        residuals.clear();
+        residuals.extend(
+            (0..m)
+                .filter(|&i| trimmed[i] > 0.0 && n.dot(&dirs[i]) > 0.0)
+                .map(|i| (i, y[i] - dirs[i].dot(&g))),
+        );
+        abs.clear();
+        abs.extend(residuals.iter().map(|r| r.1.abs()));
         if abs.len() < 3 {
             break;
         }
@@ -222,13 +247,13 @@ fn fit_pixel(
         let (_, median, _) = abs.select_nth_unstable_by(mid, f64::total_cmp);
         let scale = (*median / 0.6745).max(1e-6 * g.norm());
         weight.iter_mut().for_each(|w| *w = 0.0);
-        for &(i, r) in &residuals {
+        for &(i, r) in residuals.iter() {
             let u = r / (TUKEY_C * scale);
             if u.abs() < 1.0 {
                 weight[i] = (1.0 - u * u).powi(2);
             }
         }
-        match solve(dirs, &y, &weight) {
+        match solve(dirs, y, weight) {
             Some(next) => g = next,
             None => break,
         }
@@ -242,7 +267,7 @@ fn fit_pixel(
     for (c, a) in albedo.iter_mut().enumerate() {
         let (mut num, mut den) = (0.0f64, 0.0f64);
         for i in 0..m {
-            let s = n.dot(&Vector3::new(dirs[i][0], dirs[i][1], dirs[i][2]));
+            let s = n.dot(&dirs[i]);
             if weight[i] > 0.0 && s > 0.0 {
                 num += weight[i] * rgb[i][c] * s;
                 den += weight[i] * s * s;
@@ -259,8 +284,7 @@ fn fit_pixel(
 
 /// Angle in degrees between two unit normals.
 pub fn angle_deg(a: [f32; 3], b: [f32; 3]) -> f64 {
-    let dot: f64 = (0..3).map(|i| a[i] as f64 * b[i] as f64).sum();
-    dot.clamp(-1.0, 1.0).acos().to_degrees()
+    crate::precompute::grid::angle_between(a.map(f64::from), b.map(f64::from)).to_degrees()
 }
 
 /// Median and mean angular error in degrees of `estimated` against `truth`.
@@ -310,6 +334,10 @@ pub fn albedo_image(map: &NormalMap) -> crate::image::RgbImage {
 mod tests {
     use super::*;
 
+    fn vectors(d: &[[f64; 3]]) -> Vec<Vector3<f64>> {
+        d.iter().map(|&v| v.into()).collect()
+    }
+
     /// Lights on rings, like an RTI dome.
     fn dome() -> Vec<[f64; 3]> {
         let mut d = Vec::new();
@@ -336,13 +364,13 @@ mod tests {
     #[test]
     fn lambertian_pixels_give_their_normal_and_albedo_back() {
         let dirs = dome();
-        let mut order = Vec::new();
+        let mut scratch = Scratch::default();
         for n in [[0.0, 0.0, 1.0], [0.4, -0.3, 0.8], [-0.6, 0.2, 0.5]] {
             let n = unit(n);
             let rho = [0.8, 0.5, 0.2];
             let rgb: Vec<[f64; 3]> = dirs.iter().map(|&l| lambert(n, rho, l)).collect();
             let (lo, hi) = kept_range(dirs.len(), 0.25, 0.1);
-            let (est, a) = fit_pixel(&dirs, &rgb, &mut order, lo..hi, 3).unwrap();
+            let (est, a) = fit_pixel(&vectors(&dirs), &rgb, &mut scratch, lo..hi, 3).unwrap();
             let nf = n.map(|v| v as f32);
             assert!(angle_deg(est, nf) < 0.01, "{est:?} vs {n:?}");
             for c in 0..3 {
@@ -370,11 +398,15 @@ mod tests {
                 c.map(|v| v + 2.0 * nh.powi(200))
             })
             .collect();
-        let mut order = Vec::new();
+        let mut scratch = Scratch::default();
         let m = dirs.len();
-        let plain = fit_pixel(&dirs, &rgb, &mut order, 0..m, 0).unwrap().0;
+        let plain = fit_pixel(&vectors(&dirs), &rgb, &mut scratch, 0..m, 0)
+            .unwrap()
+            .0;
         let (lo, hi) = kept_range(m, 0.25, 0.1);
-        let robust = fit_pixel(&dirs, &rgb, &mut order, lo..hi, 3).unwrap().0;
+        let robust = fit_pixel(&vectors(&dirs), &rgb, &mut scratch, lo..hi, 3)
+            .unwrap()
+            .0;
         let nf = n.map(|v| v as f32);
         let (e_plain, e_robust) = (angle_deg(plain, nf), angle_deg(robust, nf));
         eprintln!("plain {e_plain}°, robust {e_robust}°");
@@ -388,9 +420,9 @@ mod tests {
     #[test]
     fn black_pixels_and_coplanar_lights_are_unsolved() {
         let dirs = dome();
-        let mut order = Vec::new();
+        let mut scratch = Scratch::default();
         let black = vec![[0.0; 3]; dirs.len()];
-        assert!(fit_pixel(&dirs, &black, &mut order, 0..dirs.len(), 3).is_none());
+        assert!(fit_pixel(&vectors(&dirs), &black, &mut scratch, 0..dirs.len(), 3).is_none());
         // All lights on one great circle through the pole (the xz plane).
         let plane: Vec<[f64; 3]> = (0..9)
             .map(|i| {
@@ -402,7 +434,7 @@ mod tests {
             .iter()
             .map(|&l| lambert([0.0, 0.0, 1.0], [1.0; 3], l))
             .collect();
-        assert!(fit_pixel(&plane, &rgb, &mut order, 0..9, 3).is_none());
+        assert!(fit_pixel(&vectors(&plane), &rgb, &mut scratch, 0..9, 3).is_none());
     }
 
     #[test]
