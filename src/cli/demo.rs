@@ -13,7 +13,7 @@ use eigenlight::precompute::interpolate::CellSampling;
 use eigenlight::progress::Silent;
 use eigenlight::scene::SceneKind;
 use eigenlight::synthesis::light::LightMap;
-use eigenlight::synthesis::light::sky::{Sky, SkyParams};
+use eigenlight::synthesis::light::sky::{Sky, built_in_skies};
 use eigenlight::synthesis::relight::Relighter;
 use serde_json::json;
 use std::path::PathBuf;
@@ -140,21 +140,12 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
     if !quiet {
         eprintln!("3/3 relighting …");
     }
-    let sky = |elev: f64, az: f64| -> Result<LightMap> {
-        Ok(LightMap::from_sky(
-            &grid,
-            &Sky::new(SkyParams::new(elev, az, 3.0)?),
-            0.0,
-        ))
-    };
     let mut directional = LightMap::zero(grid.len());
     directional.add_directional(&grid, [0.5, -0.45, 0.74], [std::f64::consts::PI; 3], 0.0);
-    let scenes: Vec<(&str, LightMap)> = vec![
-        ("morning", sky(12.0, 100.0)?),
-        ("noon", sky(62.0, 180.0)?),
-        ("sunset", sky(3.0, 265.0)?),
-        ("light", directional),
-    ];
+    let mut scenes: Vec<(&str, LightMap)> = built_in_skies()
+        .map(|(name, params)| (name, LightMap::from_sky(&grid, &Sky::new(params), 0.0)))
+        .collect();
+    scenes.push(("light", directional));
     let relighters = cases
         .iter()
         .map(|(_, m)| Relighter::new(m))

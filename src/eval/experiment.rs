@@ -16,7 +16,7 @@ use crate::precompute::grid::{HemisphereGrid, angle_between};
 use crate::precompute::interpolate::{CellSampling, Interpolation};
 use crate::precompute::model::{BasisKind, Quantization};
 use crate::progress::Progress;
-use crate::synthesis::light::sky::{Sky, SkyParams};
+use crate::synthesis::light::sky::{DEFAULT_TURBIDITY, Sky, SkyParams};
 use crate::synthesis::light::{EnvFormat, LightMap};
 use crate::synthesis::relight::Relighter;
 use crate::{Error, Result};
@@ -43,12 +43,10 @@ pub const DEFAULT_LIGHTINGS: [&str; 3] = ["sky:morning", "sky:noon", "sky:sunset
 pub fn lighting(spec: &str, format: Option<EnvFormat>, grid: &HemisphereGrid) -> Result<Lighting> {
     let invalid = |what: &str| Error::Invalid(format!("{spec}: {what}"));
     if let Some(rest) = spec.strip_prefix("sky:") {
-        let (elev, az) = match rest {
-            "morning" => (12.0, 100.0),
-            "noon" => (62.0, 180.0),
-            "sunset" => (3.0, 265.0),
-            other => {
-                let (e, a) = other.split_once(',').ok_or_else(|| {
+        let params = match SkyParams::built_in(rest) {
+            Some(p) => p,
+            None => {
+                let (e, a) = rest.split_once(',').ok_or_else(|| {
                     invalid("use sky:morning, sky:noon, sky:sunset or sky:ELEV,AZ")
                 })?;
                 let number = |x: &str| {
@@ -56,10 +54,10 @@ pub fn lighting(spec: &str, format: Option<EnvFormat>, grid: &HemisphereGrid) ->
                         .parse::<f64>()
                         .map_err(|_| invalid(&format!("{x:?} is not a number")))
                 };
-                (number(e)?, number(a)?)
+                SkyParams::new(number(e)?, number(a)?, DEFAULT_TURBIDITY)?
             }
         };
-        let sky = Sky::new(SkyParams::new(elev, az, 3.0)?);
+        let sky = Sky::new(params);
         return Ok(Lighting {
             name: rest.replace(',', "_"),
             map: LightMap::from_sky(grid, &sky, 0.0),

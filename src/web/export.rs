@@ -88,21 +88,12 @@ pub struct NamedSky {
 /// The skies bundled by default: those of `eigenlight demo` (turbidity 3):
 /// morning (sun 12° high, azimuth 100°), noon (62°, 180°), sunset (3°, 265°).
 pub fn default_skies() -> Vec<NamedSky> {
-    [
-        ("morning", 12.0, 100.0),
-        ("noon", 62.0, 180.0),
-        ("sunset", 3.0, 265.0),
-    ]
-    .into_iter()
-    .map(|(name, elevation, azimuth)| NamedSky {
-        name: name.into(),
-        params: SkyParams {
-            sun_elevation_deg: elevation,
-            sun_azimuth_deg: azimuth,
-            turbidity: 3.0,
-        },
-    })
-    .collect()
+    crate::synthesis::light::sky::built_in_skies()
+        .map(|(name, params)| NamedSky {
+            name: name.into(),
+            params,
+        })
+        .collect()
 }
 
 /// What to export.

@@ -130,6 +130,38 @@ impl SkyParams {
     }
 }
 
+/// The built-in skies of `demo`, `eval` (`sky:NAME`) and the web viewer:
+/// name, sun elevation and compass azimuth in degrees; turbidity
+/// [`DEFAULT_TURBIDITY`].
+pub const BUILT_IN_SKIES: [(&str, f64, f64); 3] = [
+    ("morning", 12.0, 100.0),
+    ("noon", 62.0, 180.0),
+    ("sunset", 3.0, 265.0),
+];
+
+/// [`BUILT_IN_SKIES`] as parameters, in their order.
+pub fn built_in_skies() -> impl Iterator<Item = (&'static str, SkyParams)> {
+    BUILT_IN_SKIES
+        .into_iter()
+        .map(|(name, elevation, azimuth)| {
+            (
+                name,
+                SkyParams {
+                    sun_elevation_deg: elevation,
+                    sun_azimuth_deg: azimuth,
+                    turbidity: DEFAULT_TURBIDITY,
+                },
+            )
+        })
+}
+
+impl SkyParams {
+    /// The built-in sky `name` of [`BUILT_IN_SKIES`]; None for another name.
+    pub fn built_in(name: &str) -> Option<SkyParams> {
+        built_in_skies().find(|s| s.0 == name).map(|s| s.1)
+    }
+}
+
 /// Unit direction for an elevation and a compass azimuth, both in degrees.
 fn direction_from(elevation_deg: f64, azimuth_deg: f64) -> [f64; 3] {
     let el = elevation_deg.to_radians();
