@@ -219,7 +219,51 @@ def main():
         for r in c["runs"]:
             out.write(f"| {r['name']} | {r['seconds']:.1f} | {r['rss_mb']:.0f} |\n")
         out.write("\n")
+    frame_table(out)
+
+
+def frame_table(out):
+    """bench/frame.sh: per model, each side's fastest run (all runs in
+    bench/out/frame.jsonl alternate eigenlight and numpy)."""
+    fp = os.path.join(OUT, "frame.jsonl")
+    if not os.path.exists(fp):
+        return
+    rows = {}
+    for line in open(fp):
+        if not line.strip():
+            continue
+        r = json.loads(line)
+        e, n = r["eigenlight"], r["numpy"]
+        key = e["model"]
+        best = rows.setdefault(key, {"e": e, "n": n, "stolen": [], "runs": 0})
+        if e["frame_by_frame_fps"] > best["e"]["frame_by_frame_fps"]:
+            best["e"] = e
+        if n["fps"] > best["n"]["fps"]:
+            best["n"] = n
+        best["stolen"].append(r["stolen_percent"])
+        best["runs"] += 1
+    out.write(
+        "### The whole frame of the default model (eigen-numbers + per-pixel sum), "
+        "360 frames of a turning sky\n\n"
+        "| model | size | P | coeffs | clusters (slots) | eigen-numbers ms | sum ms | "
+        "frame by frame fps | sequence fps | numpy fps | eigenlight / numpy | runs | stolen CPU % |\n"
+        "|---|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---|\n"
+    )
+    for key, b in rows.items():
+        e, n = b["e"], b["n"]
+        st = b["stolen"]
+        out.write(
+            f"| {os.path.basename(key)} | {e['width']}x{e['height']} | {e['components']} | "
+            f"{e['coefficients']} | {e['bins_used']} | {e['eigen_numbers_ms']:.3f} | "
+            f"{e['sum_ms']:.3f} | {e['frame_by_frame_fps']:,.0f} | {e['sequence_fps']:,.0f} | "
+            f"{n['fps']:,.0f} | {e['frame_by_frame_fps'] / n['fps']:.0f}× | {b['runs']} | "
+            f"{min(st):.0f}–{max(st):.0f} |\n"
+        )
+    out.write("\n")
 
 
 if __name__ == "__main__":
-    main()
+    if sys.argv[1:] == ["--frame"]:
+        frame_table(sys.stdout)
+    else:
+        main()

@@ -443,3 +443,59 @@ fn clusters_of_one_pixel_and_empty_clusters_are_handled() {
         eigenlight::synthesis::relight::Relighter::new(&back).unwrap();
     }
 }
+
+#[test]
+fn statistics_from_a_pixel_sample_lose_little_and_stay_deterministic() {
+    use eigenlight::precompute::compress::StatisticsSample;
+    // The sample: about `max` pixels, the same every time, all when small.
+    let s = StatisticsSample::new(100_000, 10_000);
+    let inside = (0..100_000).filter(|&i| s.contains(i)).count();
+    assert!((9_000..11_000).contains(&inside), "{inside}");
+    assert!(StatisticsSample::new(500, 500).is_all());
+    assert!(StatisticsSample::new(500, 0).is_all());
+    // No stride: every column of a 64-wide image has sampled pixels.
+    let cols: std::collections::HashSet<usize> = (0..100_000)
+        .filter(|&i| s.contains(i))
+        .map(|i| i % 64)
+        .collect();
+    assert_eq!(cols.len(), 64);
+
+    let (_dir, ds) = spheres_dataset(48, 32);
+    for (alignment, clusters) in [(Alignment::None, 4), (Alignment::MajorAxis, 1)] {
+        let opts = |statistics_pixels| CompressOptions {
+            components: 12,
+            color: ColorBasis::Joint,
+            alignment,
+            angle_bins: 36,
+            quantization: Quantization::F32,
+            clusters,
+            statistics_pixels,
+            ..Default::default()
+        };
+        let psnr_of = |m: &Model| {
+            let (truth, back) = maps_and_reconstruction(&ds, m);
+            psnr_paper(&truth, &back)
+        };
+        let all = compress(&ds, &opts(0), &Silent).unwrap();
+        // Half the 1536 pixels feed the Gram matrices (a few hundred a
+        // cluster: the loss shrinks with the sample's size, not its share).
+        let sampled = compress(&ds, &opts(768), &Silent).unwrap();
+        let (a, b) = (psnr_of(&all), psnr_of(&sampled));
+        eprintln!("{alignment:?} K = {clusters}: all pixels {a:.2} dB, 768 sampled {b:.2} dB");
+        assert!(b > a - 1.0 && b < a + 0.01, "{b} vs {a}");
+        assert!(all != sampled, "the sample changed nothing");
+        let run = |threads| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap()
+                .install(|| {
+                    compress(&ds, &opts(768), &Silent)
+                        .unwrap()
+                        .to_bytes()
+                        .unwrap()
+                })
+        };
+        assert!(run(1) == run(2));
+    }
+}

@@ -467,6 +467,9 @@ fn bench_reports_frames_per_second_and_writes_nothing() {
     assert_eq!(v["frames"], 3);
     assert!(v["frame_by_frame_fps"].as_f64().unwrap() > 0.0);
     assert!(v["sequence_fps"].as_f64().unwrap() > 0.0);
+    // The frame's two halves, timed apart.
+    assert!(v["eigen_numbers_ms"].as_f64().unwrap() > 0.0);
+    assert!(v["sum_ms"].as_f64().unwrap() > 0.0);
     assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), before.len());
     // Without --bench an output is needed; --bench refuses what it would not
     // use, and more frames than it holds.

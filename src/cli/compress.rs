@@ -54,6 +54,13 @@ pub struct Args {
     /// cluster id counts in the budget. Cross-validation keeps this K.
     #[arg(long, value_parser = clap::value_parser!(u16).range(1..=256))]
     pub clusters: Option<u16>,
+    /// Gather the PCA statistics (the Gram matrices, global and per
+    /// cluster) from a deterministic random sample of about this many
+    /// pixels; every pixel is still projected. Images up to this size use
+    /// every pixel; 0: every pixel whatever the size (slower on big images:
+    /// a joint colour Gram costs ~640 k multiply-adds a pixel).
+    #[arg(long, default_value_t = eigenlight::precompute::compress::STATISTICS_PIXELS)]
+    pub statistics_pixels: usize,
     /// Refit each pixel's coefficients so that its reflection maps, and so
     /// every relight under non-negative light, hold no negative light (the
     /// plain least-squares maps ring below zero where the data are 0:
@@ -174,6 +181,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         memory_budget: args.memory.max(1) << 20,
         clusters: 1,
         nonnegative: args.nonnegative,
+        statistics_pixels: args.statistics_pixels,
     };
     if args.angle_bins == 0 {
         bail!("--angle-bins must be at least 1");

@@ -1,16 +1,21 @@
 //! Progress bars on a terminal (indicatif), hidden when stderr is not a
-//! terminal or with `--quiet`.
+//! terminal or with `--quiet`. With `EIGENLIGHT_TIMINGS=1` in the
+//! environment each stage's wall time is printed on stderr as it ends (for
+//! the benchmarks in `bench/`).
 
 use eigenlight::progress::Progress;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use std::io::IsTerminal;
 use std::sync::Mutex;
+use std::time::Instant;
 
 /// A [`Progress`] that draws one bar per stage on stderr.
 pub struct Bars {
     visible: bool,
     quiet: bool,
     bar: Mutex<Option<ProgressBar>>,
+    /// `EIGENLIGHT_TIMINGS` set: the stage running and when it began.
+    timings: Option<Mutex<Option<(String, Instant)>>>,
 }
 
 impl Bars {
@@ -20,12 +25,20 @@ impl Bars {
             visible: !quiet && std::io::stderr().is_terminal(),
             quiet,
             bar: Mutex::new(None),
+            timings: std::env::var_os("EIGENLIGHT_TIMINGS")
+                .is_some_and(|v| v != "0")
+                .then(|| Mutex::new(None)),
         }
     }
 }
 
 impl Progress for Bars {
     fn begin(&self, stage: &str, total: u64) {
+        if let Some(t) = &self.timings
+            && let Ok(mut t) = t.lock()
+        {
+            *t = Some((stage.to_string(), Instant::now()));
+        }
         if !self.visible {
             return;
         }
@@ -55,6 +68,12 @@ impl Progress for Bars {
     }
 
     fn end(&self) {
+        if let Some(t) = &self.timings
+            && let Ok(mut t) = t.lock()
+            && let Some((stage, started)) = t.take()
+        {
+            eprintln!("timing: {stage}: {:.2} s", started.elapsed().as_secs_f64());
+        }
         if let Ok(mut b) = self.bar.lock()
             && let Some(bar) = b.take()
         {

@@ -21,35 +21,61 @@ pub fn run(
 ) -> Result<()> {
     let mut out = vec![0.0f32; model.info.width * model.info.height * 3];
     let mut checksum = 0.0f64;
-    let time = |run: &mut dyn FnMut() -> Result<()>| -> Result<(usize, f64)> {
+    // Each measurement repeats its pass over the frames for at least a
+    // second and keeps the fastest pass: the least disturbed on a shared
+    // machine (returns seconds a pass).
+    let time = |run: &mut dyn FnMut() -> Result<()>| -> Result<f64> {
         run()?; // warm-up
         let t = Instant::now();
-        let mut reps = 0;
-        while reps == 0 || t.elapsed().as_secs_f64() < 1.0 {
+        let mut best = f64::INFINITY;
+        while best.is_infinite() || t.elapsed().as_secs_f64() < 1.0 {
+            let pass = Instant::now();
             run()?;
-            reps += 1;
+            best = best.min(pass.elapsed().as_secs_f64());
         }
-        Ok((reps, t.elapsed().as_secs_f64()))
+        Ok(best)
     };
-    let (reps_f, s_f) = time(&mut || {
+    // One set of eigen-numbers reused from frame to frame, as an
+    // interactive viewer keeps it: no allocation per frame.
+    let mut e = relighter.eigen_numbers(&maps[0], k)?;
+    let s_f = time(&mut || {
         for m in maps {
-            let e = relighter.eigen_numbers(m, k)?;
+            relighter.eigen_numbers_into(m, k, &mut e)?;
             relighter.render_into(&e, &mut out);
         }
         checksum += out[0] as f64;
         Ok(())
     })?;
-    let (reps_s, s_s) = time(&mut || {
+    let s_s = time(&mut || {
         relighter.render_sequence(maps, k, 0, |_, px| -> eigenlight::Result<()> {
             checksum += px[0] as f64;
             Ok(())
         })?;
         Ok(())
     })?;
+    // The two halves of a frame, apart: eigen-numbers of every map, and the
+    // sum with one frame's eigen-numbers.
+    let s_e = time(&mut || {
+        for m in maps {
+            relighter.eigen_numbers_into(m, k, &mut e)?;
+        }
+        checksum += e.k as f64;
+        Ok(())
+    })?;
+    let e0 = relighter.eigen_numbers(&maps[0], k)?;
+    let s_r = time(&mut || {
+        for _ in maps {
+            relighter.render_into(&e0, &mut out);
+        }
+        checksum += out[0] as f64;
+        Ok(())
+    })?;
     std::hint::black_box(checksum);
     let n = maps.len() as f64;
-    let fps_f = n * reps_f as f64 / s_f;
-    let fps_s = n * reps_s as f64 / s_s;
+    let ms_e = 1e3 * s_e / n;
+    let ms_r = 1e3 * s_r / n;
+    let fps_f = n / s_f;
+    let fps_s = n / s_s;
     let summary = json!({
         "model": args.model,
         "width": model.info.width,
@@ -62,6 +88,8 @@ pub fn run(
         "frames": maps.len(),
         "frame_by_frame_fps": fps_f,
         "sequence_fps": fps_s,
+        "eigen_numbers_ms": ms_e,
+        "sum_ms": ms_r,
     });
     if args.json {
         return super::print_json(&summary);
@@ -77,5 +105,6 @@ pub fn run(
     );
     println!("  frame by frame: {fps_f:.0} frames/s");
     println!("  as a sequence:  {fps_s:.0} frames/s");
+    println!("  a frame's parts: eigen-numbers {ms_e:.3} ms, per-pixel sum {ms_r:.3} ms");
     Ok(())
 }

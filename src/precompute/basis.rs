@@ -9,6 +9,9 @@
 use crate::{Error, Result};
 use nalgebra::{DMatrix, SymmetricEigen};
 
+/// Rows (and columns) of the blocks [`GramAccumulator::add_columns`] sums.
+const GRAM_BLOCK: usize = 64;
+
 /// Streaming accumulator of Σ v vᵀ and Σ v over vectors of length `dim`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct GramAccumulator {
@@ -102,9 +105,8 @@ impl GramAccumulator {
         if count == 0 {
             return;
         }
-        const BLOCK: usize = 64;
-        for i0 in (0..n).step_by(BLOCK) {
-            let m = BLOCK.min(n - i0);
+        for i0 in (0..n).step_by(GRAM_BLOCK) {
+            let m = GRAM_BLOCK.min(n - i0);
             // SAFETY: A is rows i0..i0+m of cols (m × count, row stride
             // count); B is cols read transposed from column block i0 on
             // (count × (n − i0)); C is gram[i0.., i0..] (m × (n − i0), row
@@ -128,12 +130,9 @@ impl GramAccumulator {
                 );
             }
         }
-        // Mirror the upper blocks into the lower ones.
-        for i in 0..n {
-            for j in 0..i / BLOCK * BLOCK {
-                self.gram[i * n + j] = self.gram[j * n + i];
-            }
-        }
+        // The lower blocks are left as they are: [`GramAccumulator::gram`]
+        // mirrors the upper ones once, when the sums are read (mirroring
+        // after every chunk cost a tenth of a compress).
         for (s, row) in self.sum.iter_mut().zip(cols.chunks_exact(count)) {
             *s += row.iter().sum::<f64>();
         }
@@ -150,6 +149,21 @@ impl GramAccumulator {
             *a += b;
         }
         self.count += other.count;
+    }
+
+    /// The Gram matrix Σ v vᵀ (`dim × dim`, row-major): the upper blocks as
+    /// summed, the lower ones their mirror ([`GramAccumulator::add_columns`]
+    /// sums only the upper block triangle; for [`GramAccumulator::add_rows`]
+    /// the mirror changes nothing).
+    pub fn gram(&self) -> Vec<f64> {
+        let n = self.dim;
+        let mut g = self.gram.clone();
+        for i in 0..n {
+            for j in 0..i / GRAM_BLOCK * GRAM_BLOCK {
+                g[i * n + j] = g[j * n + i];
+            }
+        }
+        g
     }
 
     /// The mean vector.
@@ -201,7 +215,7 @@ pub fn pca(acc: &GramAccumulator, p: usize, centred: bool) -> Result<Pca> {
     }
     let count = acc.count as f64;
     let mean = acc.mean();
-    let mut m = DMatrix::<f64>::from_row_slice(n, n, &acc.gram) / count;
+    let mut m = DMatrix::<f64>::from_row_slice(n, n, &acc.gram()) / count;
     if centred {
         for i in 0..n {
             for j in 0..n {
@@ -328,7 +342,7 @@ mod tests {
         for i in 0..3 {
             for j in 0..3 {
                 let naive: f64 = rows.chunks(3).map(|r| r[i] * r[j]).sum();
-                assert_eq!(a.gram[i * 3 + j], naive);
+                assert_eq!(a.gram()[i * 3 + j], naive);
             }
         }
         assert_eq!(a.count(), 5);
@@ -350,7 +364,8 @@ mod tests {
         let mut b = GramAccumulator::new(n);
         b.add_columns(&cols[..], k);
         b.add_columns(&[], 0);
-        assert_eq!(a, b);
+        assert_eq!(a.gram(), b.gram());
+        assert_eq!((a.sum, a.count), (b.sum, b.count));
     }
 
     #[test]
@@ -404,7 +419,8 @@ mod tests {
         // The full decomposition of the same matrix.
         let count = acc.count as f64;
         let mean = acc.mean();
-        let m = DMatrix::from_fn(n, n, |i, j| acc.gram[i * n + j] / count - mean[i] * mean[j]);
+        let g = acc.gram();
+        let m = DMatrix::from_fn(n, n, |i, j| g[i * n + j] / count - mean[i] * mean[j]);
         let m = (&m + m.transpose()) * 0.5;
         let full = SymmetricEigen::new(m.clone());
         let mut vals: Vec<f64> = full.eigenvalues.iter().copied().collect();

@@ -65,6 +65,11 @@ pub struct CompressOptions {
     /// Fit coefficients whose reflection maps hold no negative light
     /// ([`crate::precompute::nonnegative`]) instead of the plain least-squares ones.
     pub nonnegative: bool,
+    /// Pixels the PCA statistics (the Gram matrices, global and per
+    /// cluster) are gathered from at most: larger images contribute a
+    /// deterministic random sample of about this many ([`StatisticsSample`]);
+    /// every pixel is still projected. 0: every pixel.
+    pub statistics_pixels: usize,
 }
 
 impl Default for CompressOptions {
@@ -84,8 +89,73 @@ impl Default for CompressOptions {
             memory_budget: 1 << 30,
             clusters: 1,
             nonnegative: false,
+            statistics_pixels: STATISTICS_PIXELS,
         }
     }
+}
+
+/// Default of [`CompressOptions::statistics_pixels`]: images up to 2¹⁷
+/// pixels (e.g. 320×240, 512×256) use every pixel; a joint colour Gram
+/// matrix costs some 640 k multiply-adds a pixel, so a 1024×1024 image's
+/// would cost 0.7 T: a sample of 2¹⁷ pixels estimates 76 components of
+/// 1047 values with the sampling error of the whole 320×240 image, which
+/// measured no loss there (docs/results.md).
+pub const STATISTICS_PIXELS: usize = 1 << 17;
+
+/// Which pixels feed the PCA statistics: a Bernoulli sample of rate
+/// `max / count` decided by a hash of the pixel index, so it is the same
+/// for every band plan and thread count, and has no stride that could
+/// alias with image columns or a checkerboard.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StatisticsSample {
+    /// Hash values below this are in (u64::MAX: every pixel).
+    below: u64,
+}
+
+impl StatisticsSample {
+    /// About `max` of `count` pixels (every pixel when `max` is 0 or
+    /// `count ≤ max`).
+    pub fn new(count: usize, max: usize) -> Self {
+        let below = if max == 0 || count <= max {
+            u64::MAX
+        } else {
+            (max as f64 / count as f64 * u64::MAX as f64) as u64
+        };
+        StatisticsSample { below }
+    }
+
+    /// Every pixel is in.
+    pub fn is_all(&self) -> bool {
+        self.below == u64::MAX
+    }
+
+    /// Whether pixel `px` (row-major index) is in.
+    #[inline]
+    pub fn contains(&self, px: usize) -> bool {
+        if self.below == u64::MAX {
+            return true;
+        }
+        // splitmix64's finaliser: a bijection whose outputs look uniform.
+        let mut z = (px as u64).wrapping_add(0x9E37_79B9_7F4A_7C15);
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^= z >> 31;
+        z < self.below
+    }
+}
+
+/// Keeps the pixels `sel` of [`chunk_maps`]'s cell-major buffer `mt` of
+/// `cnt` pixels, in order, as a buffer of `sel.len()` pixels.
+fn compact_chunk(mt: &mut Vec<f32>, cnt: usize, sel: &[usize]) {
+    let (m, ms) = (3 * cnt, 3 * sel.len());
+    let n = mt.len() / m.max(1);
+    let mut out = vec![0.0f32; n * ms];
+    for (src, dst) in mt.chunks_exact(m).zip(out.chunks_exact_mut(ms)) {
+        for (jj, &j) in sel.iter().enumerate() {
+            dst[3 * jj..3 * jj + 3].copy_from_slice(&src[3 * j..3 * j + 3]);
+        }
+    }
+    *mt = out;
 }
 
 /// Pixels per work item.
@@ -231,6 +301,19 @@ fn project_chunk(
     out: &mut [f32],
 ) {
     chunk_maps(sampling, band, p0, cnt, mt);
+    project_built(pr, color, cnt, mt, jt, out);
+}
+
+/// [`project_chunk`] of maps already built by [`chunk_maps`] into `mt`
+/// (`cnt` pixels; their values are changed).
+fn project_built(
+    pr: &Projector,
+    color: ColorBasis,
+    cnt: usize,
+    mt: &mut Vec<f32>,
+    jt: &mut Vec<f32>,
+    out: &mut [f32],
+) {
     // The vectors as the rows of a (dim × m) matrix: dim = N cells of one
     // plane, m = 3·cnt vectors; or dim = 3N, m = cnt for joint colour.
     let (v, m) = match color {
@@ -421,8 +504,50 @@ fn project_pixels(
     }
     maps.resize(3 * n, 0.0);
     chunk_maps(sampling, band, p0, cnt, mt);
-    let mut raw = vec![0.0f32; 3 * n];
     let mut candidates: Candidates = Vec::new();
+    // One candidate a pixel (clusters without alignment): the chunk's
+    // pixels grouped by slot, each group one matrix product, as for a
+    // uniform projector (pixel by pixel it took 4× as long).
+    let mut own = Vec::with_capacity(cnt);
+    for j in 0..cnt {
+        candidates.clear();
+        pick(p0 + j, &mut candidates);
+        if candidates.len() != 1 {
+            break;
+        }
+        own.push(candidates[0]);
+    }
+    if own.len() == cnt {
+        let mut slots: Vec<u32> = own.iter().map(|&(slot, _)| slot).collect();
+        slots.sort_unstable();
+        slots.dedup();
+        let (mut sub, mut jt, mut kappa) = (Vec::new(), Vec::new(), Vec::new());
+        for slot in slots {
+            let sel: Vec<usize> = (0..cnt).filter(|&j| own[j].0 == slot).collect();
+            let pr = own[sel[0]].1;
+            sub.clone_from(mt);
+            if sel.len() < cnt {
+                compact_chunk(&mut sub, cnt, &sel);
+            }
+            kappa.resize(sel.len() * sets * p, 0.0);
+            project_built(pr, color, sel.len(), &mut sub, &mut jt, &mut kappa);
+            for (jj, &j) in sel.iter().enumerate() {
+                let px_out = &mut out[j * sets * p..(j + 1) * sets * p];
+                px_out.copy_from_slice(&kappa[jj * sets * p..(jj + 1) * sets * p]);
+                if let Some(c) = chosen.as_deref_mut() {
+                    c[j] = slot;
+                }
+                if let Some(s) = nonnegative.as_deref_mut() {
+                    let rec = pr.reconstruction();
+                    for kp in px_out.chunks_exact_mut(p) {
+                        nonnegative::refit(&rec, kp, s);
+                    }
+                }
+            }
+        }
+        return;
+    }
+    let mut raw = vec![0.0f32; 3 * n];
     let mut trial = vec![0.0f32; sets * p];
     let mut recon = vec![0.0f32; dim];
     for (j, px_out) in out.chunks_exact_mut(sets * p).enumerate() {
@@ -582,6 +707,7 @@ fn cluster_bases(
     let (sets, dim) = (color.sets(), color.planes() * n);
     let w = ds.width;
     let px_total = ds.width * ds.height;
+    let stats = StatisticsSample::new(px_total, opts.statistics_pixels);
     let kernel = crate::synthesis::kernel::Kernel::Auto.resolve();
     // Features: the first D global components, projected per angle bin.
     let nd = CLUSTER_FEATURES.min(pca.components.len());
@@ -707,7 +833,9 @@ fn cluster_bases(
             );
             let seg = &seg;
             accs.par_iter_mut().enumerate().for_each(|(c, acc)| {
-                let mine: Vec<usize> = (0..cnt).filter(|&j| ids[s0 + j] as usize == c).collect();
+                let mine: Vec<usize> = (0..cnt)
+                    .filter(|&j| ids[s0 + j] as usize == c && stats.contains(y0 * w + s0 + j))
+                    .collect();
                 let mut cols = Vec::new();
                 for run in mine.chunks(CHUNK) {
                     let count = run.len() * sets;
@@ -840,6 +968,7 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
     let mut kept: Option<Band> = None;
     let mut acc = GramAccumulator::new(dim);
     let mut negative_clamped = 0usize;
+    let stats = StatisticsSample::new(w * h, opts.statistics_pixels);
 
     // Pass 1: alignment angles and the Gram matrix.
     for &(y0, rows) in &bands {
@@ -871,10 +1000,39 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
                     let mut scratch = vec![0.0f32; n];
                     let mut rot = vec![0.0f32; n];
                     let (start, end) = (t * per, t * per + out_bins.len());
+                    let mut chunk_bins = Vec::new();
                     for p0 in (start..end).step_by(CHUNK) {
                         let cnt = CHUNK.min(end - p0);
-                        let m = 3 * cnt;
                         chunk_maps(&sampling, &band, p0, cnt, &mut mt);
+                        if aligned {
+                            // Every pixel's angle, sampled or not.
+                            chunk_bins.clear();
+                            for j in 0..cnt {
+                                pixel_of_chunk(&mt, 3 * cnt, j, &mut maps);
+                                let b = pixel_bin(&grid, &maps, opts.threshold, bins, &mut scratch);
+                                out_bins[p0 - start + j] = b as u16;
+                                chunk_bins.push(b);
+                            }
+                        }
+                        // Only the statistics sample's pixels enter the Gram sums.
+                        let cnt = if stats.is_all() {
+                            cnt
+                        } else {
+                            let sel: Vec<usize> = (0..cnt)
+                                .filter(|&j| stats.contains((y0 * w) + p0 + j))
+                                .collect();
+                            if sel.len() < cnt {
+                                compact_chunk(&mut mt, cnt, &sel);
+                                if aligned {
+                                    chunk_bins = sel.iter().map(|&j| chunk_bins[j]).collect();
+                                }
+                            }
+                            sel.len()
+                        };
+                        if cnt == 0 {
+                            continue;
+                        }
+                        let m = 3 * cnt;
                         // Vectors in this chunk: 3 a pixel, or 1 (joint).
                         let count = sets * cnt;
                         cols.clear();
@@ -887,9 +1045,7 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
                             cols.resize(n * m, 0.0f64);
                             for j in 0..cnt {
                                 pixel_of_chunk(&mt, m, j, &mut maps);
-                                let b = pixel_bin(&grid, &maps, opts.threshold, bins, &mut scratch);
-                                out_bins[p0 - start + j] = b as u16;
-                                let inv = rotations.inverse(b);
+                                let inv = rotations.inverse(chunk_bins[j]);
                                 for c in 0..3 {
                                     inv.apply(&maps[c * n..(c + 1) * n], &mut rot);
                                     for (i, &v) in rot.iter().enumerate() {

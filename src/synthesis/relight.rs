@@ -35,9 +35,11 @@ pub struct Relighter {
     /// Colour planes of a component: 1, or 3 for joint colour.
     planes: usize,
     slots: usize,
-    /// `[slot][P + 1][planes · N]`: per used (cluster, bin) the P rotated
+    /// Cells of a row padded to the SIMD width ([`kernel::padded_cells`]).
+    npad: usize,
+    /// `[slot][P + 1][planes][npad]`: per used (cluster, bin) the P rotated
     /// components of that cluster, then its rotated mean (zeros when
-    /// uncentred): [`RotatedComponents::data`].
+    /// uncentred): [`RotatedComponents::data`] with each row padded.
     rotated: Vec<f32>,
     /// 8-bit models: per-cluster and component scale and offset ([K, P]),
     /// folded into χ.
@@ -83,8 +85,8 @@ impl EigenNumbers {
     fn quantize(&mut self) {
         let (k, slots) = (self.k, self.base.len());
         let kq = k.div_ceil(2) * 3;
-        self.chi_q = vec![0; slots * kq];
-        self.q_scale = vec![[0.0; 3]; slots];
+        self.chi_q.resize(slots * kq, 0);
+        self.q_scale.resize(slots, [0.0; 3]);
         for s in 0..slots {
             self.q_scale[s] = kernel::quantize_chi(
                 k,
@@ -123,6 +125,14 @@ impl Relighter {
         }
         let mut rotated = RotatedComponents::new(model)?;
         let slots = std::mem::take(&mut rotated.pixel_slot);
+        let npad = kernel::padded_cells(n);
+        let mut padded = vec![0.0f32; rotated.data.len() / n.max(1) * npad];
+        for (dst, src) in padded
+            .chunks_exact_mut(npad)
+            .zip(rotated.data.chunks_exact(n))
+        {
+            dst[..n].copy_from_slice(src);
+        }
         let (layout, dequant) = match &model.coefficients {
             Coefficients::F32(v) => (Layout::from_f32(&slots, p, sets, v), None),
             Coefficients::F16(v) => (Layout::from_f16(&slots, p, sets, v), None),
@@ -143,7 +153,8 @@ impl Relighter {
             planes,
             slots: rotated.slots(),
             slot_cluster: std::mem::take(&mut rotated.slot_cluster),
-            rotated: rotated.data,
+            npad,
+            rotated: padded,
             dequant,
             layout,
             kernel: Kernel::Auto.resolve(),
@@ -250,54 +261,80 @@ impl Relighter {
 
     /// Eigen-numbers of `light` with the first `k` components (k ≤ P).
     pub fn eigen_numbers(&self, light: &LightMap, k: usize) -> Result<EigenNumbers> {
-        self.check(light, k)?;
-        let (n, p) = (self.cells, self.components);
-        // The light map as three f32 planes, one after another.
-        let mut planes = vec![0.0f32; 3 * n];
-        for (i, l) in light.cells.iter().enumerate() {
-            for ch in 0..3 {
-                planes[ch * n + i] = l[ch] as f32;
-            }
-        }
-        let mut base = vec![[0.0f32; 3]; self.slots];
-        let mut chi = vec![0.0f32; self.slots * k * 3];
-        let kernel = self.kernel;
-        let d = self.planes * n;
-        // One grey component against the three planes, or each plane of a
-        // coloured one against its own.
-        let dot = |a: &[f32]| -> [f32; 3] {
-            if self.planes == 1 {
-                kernel::dot3(kernel, a, &planes)
-            } else {
-                [0, 1, 2].map(|ch| {
-                    kernel::dot(
-                        kernel,
-                        &a[ch * n..(ch + 1) * n],
-                        &planes[ch * n..(ch + 1) * n],
-                    )
-                })
-            }
-        };
-        base.par_iter_mut()
-            .zip(chi.par_chunks_mut(k * 3))
-            .zip(self.rotated.par_chunks((p + 1) * d))
-            .enumerate()
-            .with_min_len(8)
-            .for_each(|(s, ((b, c), rot))| {
-                let mut raw = vec![[0.0f32; 3]; k];
-                for (kk, r) in raw.iter_mut().enumerate() {
-                    *r = dot(&rot[kk * d..(kk + 1) * d]);
-                }
-                let mean = dot(&rot[p * d..(p + 1) * d]);
-                *b = self.fold(s, k, mean, |kk, ch| raw[kk][ch], c);
-            });
-        Ok(self.finish(EigenNumbers {
+        let mut e = EigenNumbers {
             k,
-            base,
-            chi,
+            base: Vec::new(),
+            chi: Vec::new(),
             chi_q: Vec::new(),
             q_scale: Vec::new(),
-        }))
+        };
+        self.eigen_numbers_into(light, k, &mut e)?;
+        Ok(e)
+    }
+
+    /// [`Relighter::eigen_numbers`] into `e`, reusing its buffers: a frame
+    /// loop that keeps one `EigenNumbers` allocates nothing once they have
+    /// grown to this model's size.
+    pub fn eigen_numbers_into(
+        &self,
+        light: &LightMap,
+        k: usize,
+        e: &mut EigenNumbers,
+    ) -> Result<()> {
+        self.check(light, k)?;
+        let (p, npad) = (self.components, self.npad);
+        e.k = k;
+        e.base.resize(self.slots, [0.0; 3]);
+        e.chi.resize(self.slots * k * 3, 0.0);
+        let kernel = self.kernel;
+        let planes = self.planes;
+        // Per thread: the light map as three padded f32 planes, one after
+        // another, and one slot's raw sums [P + 1][3].
+        let init = || {
+            let mut l = vec![0.0f32; 3 * npad];
+            for (i, c) in light.cells.iter().enumerate() {
+                for ch in 0..3 {
+                    l[ch * npad + i] = c[ch] as f32;
+                }
+            }
+            (l, vec![0.0f32; (p + 1) * 3], vec![0.0f32; p + 1])
+        };
+        let rows = (p + 1) * planes * npad;
+        e.base
+            .par_iter_mut()
+            .zip(e.chi.par_chunks_mut(k * 3))
+            .zip(self.rotated.par_chunks(rows))
+            .enumerate()
+            .with_min_len(4)
+            .for_each_init(init, |(l, raw, col), (s, ((b, c), rot))| {
+                if planes == 1 {
+                    // One grey row against the three planes.
+                    kernel::row_dots(kernel, rot, p + 1, npad, npad, l, 3, raw);
+                } else {
+                    // Plane c of every coloured row against light plane c.
+                    for ch in 0..3 {
+                        kernel::row_dots(
+                            kernel,
+                            &rot[ch * npad..],
+                            p + 1,
+                            3 * npad,
+                            npad,
+                            &l[ch * npad..(ch + 1) * npad],
+                            1,
+                            col,
+                        );
+                        for (kk, v) in col.iter().enumerate() {
+                            raw[kk * 3 + ch] = *v;
+                        }
+                    }
+                }
+                let mean = [raw[p * 3], raw[p * 3 + 1], raw[p * 3 + 2]];
+                *b = self.fold(s, k, mean, |kk, ch| raw[kk * 3 + ch], c);
+            });
+        if self.dequant.is_some() {
+            e.quantize();
+        }
+        Ok(())
     }
 
     /// Eigen-numbers of a sequence of light maps (a turning environment, a
@@ -307,12 +344,13 @@ impl Relighter {
         for l in lights {
             self.check(l, k)?;
         }
-        let (n, p, f) = (self.cells, self.components, lights.len());
+        let (n, p, f) = (self.npad, self.components, lights.len());
         if f == 0 {
             return Ok(Vec::new());
         }
         let cols = 3 * f;
-        // B: N × 3F, row-major, column = frame·3 + channel.
+        // B: N × 3F, row-major, column = frame·3 + channel (N padded: the
+        // rows past the cells stay 0).
         let mut b = vec![0.0f32; n * cols];
         for (fi, l) in lights.iter().enumerate() {
             for (i, c) in l.cells.iter().enumerate() {

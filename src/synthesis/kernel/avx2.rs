@@ -191,9 +191,33 @@ pub(super) unsafe fn blocks_u8(
     step: [f32; 3],
     res: &mut [f32],
 ) {
-    let bl = p * sets * LANES;
-    assert!(k >= 1 && k <= p && codes.len() >= nb * bl && res.len() >= nb * 3 * LANES);
     assert!(sets == 1 || sets == 3);
+    // SAFETY: the caller's guarantees, passed on.
+    unsafe {
+        if sets == 3 {
+            blocks_u8_sets::<3>(codes, p, nb, k, chi_q, base, step, res)
+        } else {
+            blocks_u8_sets::<1>(codes, p, nb, k, chi_q, base, step, res)
+        }
+    }
+}
+
+/// [`blocks_u8`] for `S` sets known at compile time: a joint model's
+/// (S = 1) row of codes is loaded and widened once for its three channels.
+#[allow(clippy::too_many_arguments)]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn blocks_u8_sets<const S: usize>(
+    codes: &[u8],
+    p: usize,
+    nb: usize,
+    k: usize,
+    chi_q: &[i32],
+    base: [f32; 3],
+    step: [f32; 3],
+    res: &mut [f32],
+) {
+    let bl = p * S * LANES;
+    assert!(k >= 1 && k <= p && codes.len() >= nb * bl && res.len() >= nb * 3 * LANES);
     assert!(chi_q.len() >= k.div_ceil(2) * 3);
     let pairs = p / 2;
     // Components 0..2·full come from whole pairs; an odd k uses one more
@@ -201,6 +225,7 @@ pub(super) unsafe fn blocks_u8(
     let full = k / 2;
     let tail_pair = k % 2 == 1 && k - 1 < 2 * pairs;
     let tail_single = k % 2 == 1 && !tail_pair;
+    let rows = full + tail_pair as usize;
     let q = chi_q.as_ptr();
     let finish = |acc: __m256i, ch: usize| {
         // base + step·acc, as the scalar path rounds it.
@@ -209,19 +234,35 @@ pub(super) unsafe fn blocks_u8(
             _mm256_mul_ps(_mm256_set1_ps(step[ch]), _mm256_cvtepi32_ps(acc)),
         )
     };
+    let set = |ch: usize| if S == 3 { ch } else { 0 };
     let o = res.as_mut_ptr();
     let mut b = 0;
     // SAFETY: every row read lies in blocks b, b + 1 < nb; chi_q holds
     // ⌈k/2⌉·3 values.
     unsafe {
         let pair_row = |blk: *const u8, j: usize, ch: usize| {
-            let at = (j * sets + super::set_of(sets, ch)) * 16;
+            let at = (j * S + set(ch)) * 16;
             _mm256_cvtepu8_epi16(_mm_loadu_si128(blk.add(at).cast()))
         };
         let single_row = |blk: *const u8, ch: usize| {
-            let at = pairs * 16 * sets + super::set_of(sets, ch) * 8;
+            let at = pairs * 16 * S + set(ch) * 8;
             _mm256_cvtepu8_epi32(_mm_loadl_epi64(blk.add(at).cast()))
         };
+        // One row's three channel sums into `acc`: a joint row is widened
+        // once, a per-channel model's three rows each once.
+        let madd3 = |acc: &mut [__m256i; 3], row: &dyn Fn(usize) -> __m256i, w: &[__m256i; 3]| {
+            if S == 1 {
+                let r = row(0);
+                for ch in 0..3 {
+                    acc[ch] = _mm256_add_epi32(acc[ch], _mm256_madd_epi16(r, w[ch]));
+                }
+            } else {
+                for ch in 0..3 {
+                    acc[ch] = _mm256_add_epi32(acc[ch], _mm256_madd_epi16(row(ch), w[ch]));
+                }
+            }
+        };
+        let weights = |j: usize| [0, 1, 2].map(|ch| _mm256_set1_epi32(*q.add(j * 3 + ch)));
         let cp = codes.as_ptr();
         while b + 2 <= nb {
             let x = cp.add(b * bl);
@@ -229,19 +270,15 @@ pub(super) unsafe fn blocks_u8(
             prefetch(x.wrapping_add(PREFETCH_BYTES), 2 * bl);
             let mut a = [_mm256_setzero_si256(); 3];
             let mut c = [_mm256_setzero_si256(); 3];
-            for j in 0..full + tail_pair as usize {
-                for ch in 0..3 {
-                    let w = _mm256_set1_epi32(*q.add(j * 3 + ch));
-                    a[ch] = _mm256_add_epi32(a[ch], _mm256_madd_epi16(pair_row(x, j, ch), w));
-                    c[ch] = _mm256_add_epi32(c[ch], _mm256_madd_epi16(pair_row(y, j, ch), w));
-                }
+            for j in 0..rows {
+                let w = weights(j);
+                madd3(&mut a, &|ch| pair_row(x, j, ch), &w);
+                madd3(&mut c, &|ch| pair_row(y, j, ch), &w);
             }
             if tail_single {
-                for ch in 0..3 {
-                    let w = _mm256_set1_epi32(*q.add(full * 3 + ch));
-                    a[ch] = _mm256_add_epi32(a[ch], _mm256_madd_epi16(single_row(x, ch), w));
-                    c[ch] = _mm256_add_epi32(c[ch], _mm256_madd_epi16(single_row(y, ch), w));
-                }
+                let w = weights(full);
+                madd3(&mut a, &|ch| single_row(x, ch), &w);
+                madd3(&mut c, &|ch| single_row(y, ch), &w);
             }
             let ob = o.add(b * 3 * LANES);
             for ch in 0..3 {
@@ -253,17 +290,11 @@ pub(super) unsafe fn blocks_u8(
         if b < nb {
             let x = cp.add(b * bl);
             let mut a = [_mm256_setzero_si256(); 3];
-            for j in 0..full + tail_pair as usize {
-                for ch in 0..3 {
-                    let w = _mm256_set1_epi32(*q.add(j * 3 + ch));
-                    a[ch] = _mm256_add_epi32(a[ch], _mm256_madd_epi16(pair_row(x, j, ch), w));
-                }
+            for j in 0..rows {
+                madd3(&mut a, &|ch| pair_row(x, j, ch), &weights(j));
             }
             if tail_single {
-                for ch in 0..3 {
-                    let w = _mm256_set1_epi32(*q.add(full * 3 + ch));
-                    a[ch] = _mm256_add_epi32(a[ch], _mm256_madd_epi16(single_row(x, ch), w));
-                }
+                madd3(&mut a, &|ch| single_row(x, ch), &weights(full));
             }
             let ob = o.add(b * 3 * LANES);
             for ch in 0..3 {
@@ -350,6 +381,65 @@ pub(super) unsafe fn dot3(a: &[f32], planes: &[f32]) -> [f32; 3] {
             }
         }
         out
+    }
+}
+
+/// See `super::row_dots`: rows four at a time, so each load of a light
+/// plane serves four FMAs (`L` = 1 or 3 planes).
+///
+/// # Safety
+/// The CPU has AVX2 and FMA; `npad` is a multiple of 8; `rows` covers
+/// `(m − 1)·stride + npad` values, `lights` `L·npad`, `out` `m·L`.
+#[target_feature(enable = "avx2,fma")]
+pub(super) unsafe fn row_dots<const L: usize>(
+    rows: &[f32],
+    m: usize,
+    stride: usize,
+    npad: usize,
+    lights: &[f32],
+    out: &mut [f32],
+) {
+    assert!(npad % 8 == 0 && lights.len() >= L * npad && out.len() >= m * L);
+    assert!(m == 0 || rows.len() >= (m - 1) * stride + npad);
+    let (pr, pl) = (rows.as_ptr(), lights.as_ptr());
+    let mut r = 0;
+    // SAFETY: every load lies in the extents asserted above.
+    unsafe {
+        while r + 4 <= m {
+            let mut acc = [[_mm256_setzero_ps(); L]; 4];
+            let mut i = 0;
+            while i < npad {
+                let x = [0, 1, 2, 3].map(|j| _mm256_loadu_ps(pr.add((r + j) * stride + i)));
+                for l in 0..L {
+                    let y = _mm256_loadu_ps(pl.add(l * npad + i));
+                    for j in 0..4 {
+                        acc[j][l] = _mm256_fmadd_ps(x[j], y, acc[j][l]);
+                    }
+                }
+                i += 8;
+            }
+            for j in 0..4 {
+                for l in 0..L {
+                    out[(r + j) * L + l] = hsum(acc[j][l]);
+                }
+            }
+            r += 4;
+        }
+        while r < m {
+            let mut acc = [_mm256_setzero_ps(); L];
+            let mut i = 0;
+            while i < npad {
+                let x = _mm256_loadu_ps(pr.add(r * stride + i));
+                for (l, a) in acc.iter_mut().enumerate() {
+                    *a = _mm256_fmadd_ps(x, _mm256_loadu_ps(pl.add(l * npad + i)), *a);
+                }
+                i += 8;
+            }
+            for l in 0..L {
+                out[r * L + l] = hsum(acc[l]);
+            }
+            r += 1;
+        }
     }
 }
 

@@ -683,6 +683,49 @@ pub(crate) fn dot(kernel: Kernel, a: &[f32], b: &[f32]) -> f32 {
     scalar::dot(a, b)
 }
 
+/// Cells of a row of rotated components and of a light plane, padded with
+/// zeros to a multiple of the SIMD width so the dot products need no tail.
+pub(crate) fn padded_cells(n: usize) -> usize {
+    n.div_ceil(LANES) * LANES
+}
+
+/// Eigen-number sums of `m` rows of rotated components against `nl` (1 or
+/// 3) light planes: `out[r·nl + l] = Σ_i rows[r·stride + i]·lights[l·npad + i]`,
+/// rows and planes [`padded_cells`] long (`npad`). The AVX2 path takes
+/// four rows a step against each load of a plane.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn row_dots(
+    kernel: Kernel,
+    rows: &[f32],
+    m: usize,
+    stride: usize,
+    npad: usize,
+    lights: &[f32],
+    nl: usize,
+    out: &mut [f32],
+) {
+    assert!(nl == 1 || nl == 3, "1 or 3 light planes");
+    assert!(npad % LANES == 0 && lights.len() >= nl * npad && out.len() >= m * nl);
+    assert!(
+        m == 0 || rows.len() >= (m - 1) * stride + npad,
+        "rows extent"
+    );
+    #[cfg(target_arch = "x86_64")]
+    if kernel == Kernel::Avx2 {
+        // SAFETY: `Avx2` is only resolved when the CPU has it; extents checked.
+        unsafe {
+            if nl == 3 {
+                avx2::row_dots::<3>(rows, m, stride, npad, lights, out)
+            } else {
+                avx2::row_dots::<1>(rows, m, stride, npad, lights, out)
+            }
+        }
+        return;
+    }
+    let _ = kernel;
+    scalar::row_dots(rows, m, stride, npad, lights, nl, out)
+}
+
 /// Reads every byte of `bytes` once (a wrapping sum of 64-bit words, on
 /// all threads of the pool) and returns the sum: the memory-bound time a
 /// kernel over those bytes is measured against.

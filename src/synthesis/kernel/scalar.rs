@@ -112,6 +112,25 @@ pub(super) fn dot(a: &[f32], b: &[f32]) -> f32 {
     acc.iter().sum::<f32>() + ra.iter().zip(rb).map(|(x, y)| x * y).sum::<f32>()
 }
 
+/// Row by row dots against `nl` light planes in eight partial sums (see
+/// [`super::row_dots`]).
+pub(super) fn row_dots(
+    rows: &[f32],
+    m: usize,
+    stride: usize,
+    npad: usize,
+    lights: &[f32],
+    nl: usize,
+    out: &mut [f32],
+) {
+    for r in 0..m {
+        let a = &rows[r * stride..r * stride + npad];
+        for l in 0..nl {
+            out[r * nl + l] = dot(a, &lights[l * npad..(l + 1) * npad]);
+        }
+    }
+}
+
 /// A wrapping sum of the bytes as 64-bit little-endian words (the tail
 /// byte by byte): what [`super::read_once`] reads without AVX2.
 pub(crate) fn sum_words(c: &[u8]) -> u64 {

@@ -93,3 +93,43 @@ fn simd_and_scalar_kernels_agree_with_the_definition() {
     }
     assert!(counted > 0, "no model relit a negative pixel");
 }
+
+#[test]
+fn row_dots_agree_with_the_definition_on_every_path() {
+    let npad = padded_cells(349);
+    assert_eq!(npad, 352);
+    let lights: Vec<f32> = (0..3 * npad)
+        .map(|i| {
+            if i % npad < 349 {
+                ((i * 13 % 97) as f32) / 97.0
+            } else {
+                0.0
+            }
+        })
+        .collect();
+    for (nl, stride) in [(1, npad), (1, 3 * npad), (3, npad)] {
+        // Row counts below, at and past the AVX2 path's four a step.
+        for m in [0, 1, 3, 4, 5, 9] {
+            let len = if m == 0 { 0 } else { (m - 1) * stride + npad };
+            let rows: Vec<f32> = (0..len)
+                .map(|i| ((i * 31 % 53) as f32 - 26.0) / 53.0)
+                .collect();
+            let want: Vec<f32> = (0..m * nl)
+                .map(|o| {
+                    let (r, l) = (o / nl, o % nl);
+                    (0..npad)
+                        .map(|i| rows[r * stride + i] as f64 * lights[l * npad + i] as f64)
+                        .sum::<f64>() as f32
+                })
+                .collect();
+            for kernel in [Kernel::Scalar, Kernel::Avx2] {
+                if !kernel.available() {
+                    continue;
+                }
+                let mut out = vec![f32::NAN; m * nl];
+                row_dots(kernel, &rows, m, stride, npad, &lights, nl, &mut out);
+                assert_within(&out, &want, 1e-5, &format!("{kernel:?} nl={nl} m={m}"));
+            }
+        }
+    }
+}
