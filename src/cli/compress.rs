@@ -191,6 +191,10 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
     let ds = args.dataset_args.open(&args.dataset, quiet || args.json)?;
     let started = std::time::Instant::now();
     let bars = Bars::new(quiet);
+    // Images too big for one band are decoded once, not once per band and pass.
+    let ds = ds
+        .staged(opts.memory_budget, &bars)
+        .with_context(|| format!("cannot read dataset {}", args.dataset.display()))?;
     let budget = args.budget.unwrap_or(choose::default_budget(&ds));
     let opts = CompressOptions {
         clusters: args

@@ -51,6 +51,67 @@ pub struct Dataset {
     /// Images held in memory instead of files (per light, linear RGB of
     /// width × height), as [`Dataset::pixel_sample`] makes them.
     pub in_memory: Option<Vec<std::sync::Arc<Vec<f32>>>>,
+    /// Images decoded once into a temporary file ([`Dataset::staged`]),
+    /// and per light its image's place there.
+    pub staged: Option<(std::sync::Arc<StagedImages>, Vec<usize>)>,
+}
+
+/// A dataset's images decoded once into an unnamed temporary file (f16 for
+/// 8/16-bit images, whose decoded values f16 holds to better than a code
+/// step; f32 for float ones), so that reading the images band by band, pass
+/// after pass, costs a read of the band's rows instead of decoding every
+/// image again: a 4000×3000 × 49-light JPEG dome within a 1 GiB budget is
+/// 7 bands, and compress makes up to 4 passes.
+#[derive(Debug)]
+pub struct StagedImages {
+    file: std::sync::Mutex<std::fs::File>,
+    width: usize,
+    height: usize,
+    /// Values stored as f16 (else f32).
+    half: bool,
+}
+
+impl StagedImages {
+    fn value_bytes(&self) -> usize {
+        if self.half { 2 } else { 4 }
+    }
+
+    fn image_bytes(&self) -> usize {
+        self.width * self.height * 3 * self.value_bytes()
+    }
+
+    /// Rows `y0..y0+rows` of stored image `slot`, as f32.
+    fn read_rows(&self, slot: usize, y0: usize, rows: usize) -> Result<Vec<f32>> {
+        use std::io::{Read, Seek, SeekFrom};
+        let row = self.width * 3 * self.value_bytes();
+        let mut bytes = vec![0u8; rows * row];
+        {
+            let mut f = self
+                .file
+                .lock()
+                .map_err(|_| Error::Invalid("the staged images' file lock was poisoned".into()))?;
+            f.seek(SeekFrom::Start(
+                (slot * self.image_bytes() + y0 * row) as u64,
+            ))
+            .and_then(|_| f.read_exact(&mut bytes))
+            .map_err(|e| {
+                Error::Invalid(format!(
+                    "cannot read the decoded images' temporary file: {e}"
+                ))
+            })?;
+        }
+        Ok(if self.half {
+            bytes
+                .par_chunks_exact(2)
+                .map(|b| half::f16::from_le_bytes([b[0], b[1]]).to_f32())
+                .collect()
+        } else {
+            bytes
+                .par_chunks_exact(4)
+                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                .collect()
+        })
+    }
 }
 
 /// Rows `y0..y0+rows` of every image of a dataset.
@@ -185,6 +246,7 @@ impl Dataset {
             moved_to_horizon: lf.moved_to_horizon,
             duplicate_directions,
             in_memory: None,
+            staged: None,
         })
     }
 
@@ -216,10 +278,15 @@ impl Dataset {
             .in_memory
             .as_ref()
             .map(|m| indices.iter().map(|&i| m[i].clone()).collect());
+        let staged = self
+            .staged
+            .as_ref()
+            .map(|(f, slot)| (f.clone(), indices.iter().map(|&i| slot[i]).collect()));
         Ok(Dataset {
             lights,
             duplicate_directions,
             in_memory,
+            staged,
             ..self.clone()
         })
     }
@@ -252,6 +319,79 @@ impl Dataset {
             width: picked.len(),
             height: 1,
             in_memory: Some(images.into_iter().map(std::sync::Arc::new).collect()),
+            staged: None,
+            ..self.clone()
+        })
+    }
+
+    /// The dataset with its images decoded once into a temporary file, when
+    /// reading it within `budget_bytes` takes more than one band and its
+    /// images must be decoded whole for every band (all formats but PFM,
+    /// whose rows are read as they are); else the dataset as it is. The file
+    /// (deleted when the last copy of the dataset goes) takes 6 bytes a pixel
+    /// and light for 8/16-bit images, 12 for float ones, on the disk of the
+    /// temporary directory (`TMPDIR`).
+    pub fn staged(&self, budget_bytes: usize, progress: &dyn Progress) -> Result<Dataset> {
+        let plan = self.band_plan(budget_bytes)?;
+        let pfm = self.formats.iter().all(|&f| f == Format::Pfm);
+        if self.in_memory.is_some() || self.staged.is_some() || pfm || plan.rows >= self.height {
+            return Ok(self.clone());
+        }
+        let half = self.integer_images();
+        let store = StagedImages {
+            file: std::sync::Mutex::new(tempfile::tempfile().map_err(|e| {
+                Error::Invalid(format!(
+                    "cannot create a temporary file for the decoded images in {}: {e}; \
+                     set TMPDIR to a folder on a disk with room",
+                    std::env::temp_dir().display()
+                ))
+            })?),
+            width: self.width,
+            height: self.height,
+            half,
+        };
+        let total = store.image_bytes() as f64 * self.len() as f64;
+        progress.begin("decoding images once", self.len() as u64);
+        let all: Vec<usize> = (0..self.len()).collect();
+        for group in all.chunks(plan.decoders.max(1)) {
+            let decoded = group
+                .par_iter()
+                .map(|&i| {
+                    let img = self.read_image(i)?;
+                    let bytes: Vec<u8> = if half {
+                        img.pixels
+                            .iter()
+                            .flat_map(|&v| half::f16::from_f32(v).to_le_bytes())
+                            .collect()
+                    } else {
+                        img.pixels.iter().flat_map(|v| v.to_le_bytes()).collect()
+                    };
+                    Ok((i, bytes))
+                })
+                .collect::<Result<Vec<_>>>()?;
+            use std::io::{Seek, SeekFrom, Write};
+            let mut f = store
+                .file
+                .lock()
+                .map_err(|_| Error::Invalid("the staged images' file lock was poisoned".into()))?;
+            for (i, bytes) in decoded {
+                f.seek(SeekFrom::Start((i * store.image_bytes()) as u64))
+                    .and_then(|_| f.write_all(&bytes))
+                    .map_err(|e| {
+                        Error::Invalid(format!(
+                            "cannot write the decoded images ({:.1} GB) to a temporary file in \
+                             {}: {e}; set TMPDIR to a folder on a disk with room, or raise \
+                             --memory so that the images fit in memory",
+                            total / 1e9,
+                            std::env::temp_dir().display()
+                        ))
+                    })?;
+                progress.advance(1);
+            }
+        }
+        progress.end();
+        Ok(Dataset {
+            staged: Some((std::sync::Arc::new(store), all)),
             ..self.clone()
         })
     }
@@ -359,6 +499,11 @@ impl Dataset {
             if let Some(m) = &self.in_memory {
                 progress.advance(1);
                 return Ok(m[i][y0 * w3..(y0 + rows) * w3].to_vec());
+            }
+            if let Some((store, slot)) = &self.staged {
+                let px = store.read_rows(slot[i], y0, rows)?;
+                progress.advance(1);
+                return Ok(px);
             }
             let path = &self.lights[i].image;
             // PFM stores raw rows: read just the band's.
@@ -807,5 +952,69 @@ mod tests {
         };
         let e = write_dataset(dir.path(), &lights, &bad, |_| RgbImage::new(1, 1), &Silent);
         assert!(e.unwrap_err().to_string().contains(".bmp"));
+    }
+}
+
+#[cfg(test)]
+mod staged_tests {
+    use super::*;
+    use crate::input::imageio::{WriteOptions, write_rgb};
+    use crate::progress::Silent;
+
+    #[test]
+    fn staged_images_give_the_same_bands_as_decoding_again() {
+        for ext in ["png", "exr", "pfm"] {
+            let dir = tempfile::tempdir().unwrap();
+            let (n, w, h) = (6, 16, 12);
+            let mut lp = format!("{n}\n");
+            for i in 0..n {
+                let mut img = RgbImage::new(w, h);
+                for (k, v) in img.pixels.iter_mut().enumerate() {
+                    *v = ((i * 37 + k * 11) % 256) as f32 / 255.0;
+                }
+                let name = format!("img{i}.{ext}");
+                write_rgb(&dir.path().join(&name), &img, &WriteOptions::default()).unwrap();
+                let a = i as f64;
+                lp.push_str(&format!("{name} {} {} 1\n", a.cos() * 0.3, a.sin() * 0.3));
+            }
+            std::fs::write(dir.path().join("set.lp"), lp).unwrap();
+            let ds = Dataset::open(dir.path(), OpenOptions::default()).unwrap();
+            // A budget of a few rows a band: the images are staged, except
+            // PFM (whose rows are read as they are) and when all fits.
+            let budget = 2 * (w * h * DECODE_BYTES_PER_PIXEL) + n * w * 12;
+            let plan = ds.band_plan(budget).unwrap();
+            assert!(plan.rows < h, "{ext}: {plan:?}");
+            let staged = ds.staged(budget, &Silent).unwrap();
+            assert_eq!(staged.staged.is_some(), ext != "pfm", "{ext}");
+            assert!(ds.staged(1 << 30, &Silent).unwrap().staged.is_none());
+            // Every band as decoding gives it (f16 for 8-bit images: far
+            // within a code step), and a subset keeps each light's image.
+            let tol = if ext == "png" { 1e-3 } else { 0.0 };
+            for (y0, rows) in ds.bands(&plan) {
+                let a = ds.read_band(y0, rows, 1, &Silent).unwrap();
+                let b = staged.read_band(y0, rows, 2, &Silent).unwrap();
+                for (x, y) in a.images.iter().zip(&b.images) {
+                    assert!(
+                        x.iter()
+                            .zip(y)
+                            .all(|(p, q)| (p - q).abs() <= tol * p.max(1e-3))
+                    );
+                }
+            }
+            let sub = staged.subset(&[2, 0]).unwrap();
+            let a = ds
+                .subset(&[2, 0])
+                .unwrap()
+                .read_band(3, 2, 1, &Silent)
+                .unwrap();
+            let b = sub.read_band(3, 2, 1, &Silent).unwrap();
+            for (x, y) in a.images.iter().zip(&b.images) {
+                assert!(
+                    x.iter()
+                        .zip(y)
+                        .all(|(p, q)| (p - q).abs() <= tol * p.max(1e-3))
+                );
+            }
+        }
     }
 }

@@ -622,6 +622,7 @@ mod tests {
             moved_to_horizon: Vec::new(),
             duplicate_directions: Vec::new(),
             in_memory: Some(images),
+            staged: None,
         }
     }
 
