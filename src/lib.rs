@@ -13,6 +13,7 @@
 //!  dome┼─ dataset ──────▶ cluster ─ compress ─ nonnegative ─▶ model ─▶ rotated ─ relight ─ kernel ─▶ image
 //!  imageio ┘ (exr, pfm,  choose (cross-validation, budget) ┘
 //!           hdr, display)
+//!  legacy (.ptm, .rti: RTI fits as models) ─────────────────────▶ model
 //!  scene/ (built-in ray tracer: datasets with known truth)
 //!  eval/  reference (uncompressed relight) ─ experiment ─ report, plot; metrics; rti (PTM/HSH/SH)
 //!  web/   export (viewer folder) ─ serve (static server)
@@ -21,7 +22,8 @@
 //! - [`input`] reads what users have: [`input::lp`] (light files),
 //!   [`input::dome`] (RTI dome geometry), [`input::dataset`] (an OLAT stack,
 //!   read band by band, and writing one), [`input::imageio`] (picture files;
-//!   [`input::imageio::color`] exposure and colour helpers).
+//!   [`input::imageio::color`] exposure and colour helpers), [`input::legacy`]
+//!   (legacy RTI files, `.ptm` and HSH `.rti`, as models).
 //! - [`precompute`] is the paper's first half: [`precompute::grid`] (the
 //!   Q×Q hemisphere disc), [`precompute::interpolate`] (samples → reflection
 //!   maps), [`precompute::align`] (major-axis rotation), [`precompute::basis`]
@@ -46,8 +48,9 @@
 //!   use), [`atomic`] (file writes), [`error`], [`progress`], [`vec3`].
 //!
 //! Numeric kernels take and return plain typed data; file formats live at the
-//! edges ([`input::imageio`], [`input::lp`], [`precompute::model`]). Conventions
-//! (frames, grid, colour, the model file) are in `docs/design.md`.
+//! edges ([`input::imageio`], [`input::lp`], [`input::legacy`],
+//! [`precompute::model`]). Conventions (frames, grid, colour, the model file)
+//! are in `docs/design.md`.
 
 // Numeric kernels index several arrays in step; ranges read better there.
 #![allow(clippy::needless_range_loop)]

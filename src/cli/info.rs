@@ -1,6 +1,7 @@
 //! `eigenlight info`: describe a dataset or a model.
 
 use anyhow::{Context, Result};
+use eigenlight::input::legacy::load_model;
 use eigenlight::precompute::model::Model;
 use serde_json::json;
 use std::path::PathBuf;
@@ -8,7 +9,7 @@ use std::path::PathBuf;
 #[derive(Debug, clap::Args)]
 pub struct Args {
     /// A dataset (folder holding one .lp file, or the .lp itself) or a model
-    /// (.safetensors).
+    /// (.safetensors, or a legacy .ptm or HSH .rti file).
     pub path: PathBuf,
     /// Print a JSON object on stdout instead of text.
     #[arg(long)]
@@ -19,12 +20,13 @@ pub struct Args {
 
 pub fn run(args: Args, quiet: bool) -> Result<()> {
     let is_model = args.path.is_file()
-        && args
-            .path
-            .extension()
-            .is_some_and(|e| e.eq_ignore_ascii_case("safetensors"));
+        && args.path.extension().is_some_and(|e| {
+            ["safetensors", "ptm", "rti"]
+                .iter()
+                .any(|m| e.eq_ignore_ascii_case(m))
+        });
     if is_model {
-        let m = Model::load(&args.path)
+        let m = load_model(&args.path)
             .with_context(|| format!("cannot read model {}", args.path.display()))?;
         return model_info(&args, &m);
     }
@@ -115,19 +117,29 @@ fn model_info(args: &Args, m: &Model) -> Result<()> {
     }
     println!("model        {}", args.path.display());
     println!("size         {}×{}", i.width, i.height);
-    println!(
-        "grid         Q = {} ({}), {} cells, {} covered by the {} input lights ({})",
-        i.q,
-        i.projection.name(),
-        m.covered.len(),
-        m.covered.iter().filter(|&&c| c).count(),
-        i.lights,
-        match i.interpolation_space {
-            eigenlight::precompute::interpolate::InterpolationSpace::Linear =>
-                i.interpolation.name().to_string(),
-            s => format!("{}, in {} values", i.interpolation.name(), s.name()),
-        }
-    );
+    if i.lights == 0 {
+        // A legacy RTI file: a fitted basis, but no record of its lights.
+        println!(
+            "grid         Q = {} ({}), {} cells, the basis evaluated at each (the file records no lights)",
+            i.q,
+            i.projection.name(),
+            m.covered.len()
+        );
+    } else {
+        println!(
+            "grid         Q = {} ({}), {} cells, {} covered by the {} input lights ({})",
+            i.q,
+            i.projection.name(),
+            m.covered.len(),
+            m.covered.iter().filter(|&&c| c).count(),
+            i.lights,
+            match i.interpolation_space {
+                eigenlight::precompute::interpolate::InterpolationSpace::Linear =>
+                    i.interpolation.name().to_string(),
+                s => format!("{}, in {} values", i.interpolation.name(), s.name()),
+            }
+        );
+    }
     println!(
         "components   P = {} {} ({}, {}), {}",
         i.components,

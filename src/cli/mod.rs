@@ -31,11 +31,13 @@ pub enum Command {
     /// Render an OLAT dataset of a built-in scene (images + .lp), or one image
     /// under a weighted set of lights (--light-map).
     RenderOlat(render_olat::Args),
-    /// Describe a dataset (folder or .lp) or a model (.safetensors).
+    /// Describe a dataset (folder or .lp) or a model (.safetensors, or a
+    /// legacy .ptm or HSH .rti).
     Info(info::Args),
     /// Compress a dataset into a relightable model (.safetensors).
     Compress(compress::Args),
-    /// Relight a model under an environment map, a sky or distant lights.
+    /// Relight a model (or a legacy .ptm or HSH .rti file) under an
+    /// environment map, a sky or distant lights.
     Relight(relight::Args),
     /// Write the procedural sky as a lat-long environment map.
     Sky(sky::SkyArgs),

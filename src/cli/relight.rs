@@ -13,6 +13,7 @@ use eigenlight::input::imageio::color::{
     auto_exposure_ev, exposure_for_luminances, luminance_sample, smoothed_exposures,
 };
 use eigenlight::input::imageio::{self, Encoding, Format, RgbImage, ToneMap, WriteOptions};
+use eigenlight::input::legacy::load_model;
 use eigenlight::precompute::grid::HemisphereGrid;
 use eigenlight::precompute::interpolate::CellSampling;
 use eigenlight::precompute::model::Model;
@@ -267,7 +268,9 @@ impl DisplayArgs {
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// The model (.safetensors) made by `eigenlight compress`.
+    /// The model (.safetensors) made by `eigenlight compress`, or a legacy
+    /// RTI file: a PTM (.ptm, RGB or LRGB) or an HSH .rti, relit as
+    /// RTIViewer shows it.
     pub model: PathBuf,
     /// Output image (.exr/.hdr/.pfm linear; .png/.jpg/.tif with exposure and
     /// sRGB). With --frames, `#` runs in the name become the frame number
@@ -333,7 +336,7 @@ pub fn frame_path(pattern: &Path, i: usize, frames: usize) -> PathBuf {
 
 pub fn run(args: Args, quiet: bool) -> Result<()> {
     check_args(&args)?;
-    let model = Model::load(&args.model)
+    let model = load_model(&args.model)
         .with_context(|| format!("cannot read model {}", args.model.display()))?;
     let grid = model.grid()?;
     let k = args.components.unwrap_or(model.info.components);
@@ -624,10 +627,17 @@ fn relight_frames(
 fn note_negative(clamped: &Clamped, model: &Model, frames: usize, quiet: bool) {
     if clamped.pixels > 0 && !quiet {
         let total = model.info.width * model.info.height * frames;
+        // A fitted basis (a legacy PTM or HSH file) dips below zero by
+        // itself; only PCA models have the refit below.
+        let why = if model.info.basis_kind == eigenlight::precompute::model::BasisKind::Pca {
+            "the model's reflection maps ring below zero where the data are dark \
+             (`compress --nonnegative` fits maps without it, at a cost in fidelity)"
+        } else {
+            "the fitted basis functions dip below zero at some light directions, \
+             where RTI viewers show black too"
+        };
         eprintln!(
-            "note: {} pixels ({:.2} % of {}) relit below 0 (down to {:.4}) were written as 0: \
-             the model's reflection maps ring below zero where the data are dark \
-             (`compress --nonnegative` fits maps without it, at a cost in fidelity)",
+            "note: {} pixels ({:.2} % of {}) relit below 0 (down to {:.4}) were written as 0: {why}",
             clamped.pixels,
             100.0 * clamped.pixels as f64 / total as f64,
             if frames == 1 {

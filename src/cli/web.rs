@@ -31,7 +31,7 @@ impl From<RotatedPrecision> for Precision {
 
 #[derive(Debug, clap::Args)]
 pub struct ExportArgs {
-    /// The model.
+    /// The model (.safetensors), or a legacy RTI file (.ptm, HSH .rti).
     pub model: PathBuf,
     /// Output folder (created if missing; the viewer's files in it are
     /// replaced). Serve it with any static web server.
@@ -47,7 +47,7 @@ pub struct ExportArgs {
 
 #[derive(Debug, clap::Args)]
 pub struct ViewArgs {
-    /// The model.
+    /// The model (.safetensors), or a legacy RTI file (.ptm, HSH .rti).
     pub model: PathBuf,
     /// Port to listen on (0: any free port).
     #[arg(long, default_value_t = 0)]
@@ -65,7 +65,8 @@ pub struct ViewArgs {
 }
 
 fn load(path: &Path) -> Result<Model> {
-    Model::load(path).with_context(|| format!("cannot read model {}", path.display()))
+    eigenlight::input::legacy::load_model(path)
+        .with_context(|| format!("cannot read model {}", path.display()))
 }
 
 fn options(model: &Path, rotated: RotatedPrecision) -> ExportOptions {

@@ -5,11 +5,15 @@
 //! - [`dataset`]: an OLAT stack (images + light directions) opened, checked
 //!   and read in bands of rows within a memory budget;
 //! - [`imageio`]: image files (EXR, PFM, Radiance HDR, PNG/JPEG/TIFF) in and
-//!   out, colour encodings and display tone mapping.
+//!   out, colour encodings and display tone mapping;
+//! - [`legacy`]: legacy RTI files (HP's `.ptm`, RTIBuilder's HSH `.rti`)
+//!   read as relightable models (and written), and [`legacy::load_model`],
+//!   which reads any model file by its extension.
 
 pub mod dataset;
 pub mod dome;
 pub mod imageio;
+pub mod legacy;
 pub mod lp;
 
 /// A xorshift64 generator from `seed` (non-zero): the random edits of the
