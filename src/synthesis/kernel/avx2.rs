@@ -249,19 +249,25 @@ unsafe fn blocks_u8_sets<const S: usize>(
             _mm256_cvtepu8_epi32(_mm_loadl_epi64(blk.add(at).cast()))
         };
         // One row's three channel sums into `acc`: a joint row is widened
-        // once, a per-channel model's three rows each once.
-        let madd3 = |acc: &mut [__m256i; 3], row: &dyn Fn(usize) -> __m256i, w: &[__m256i; 3]| {
-            if S == 1 {
-                let r = row(0);
-                for ch in 0..3 {
-                    acc[ch] = _mm256_add_epi32(acc[ch], _mm256_madd_epi16(r, w[ch]));
+        // once, a per-channel model's three rows each once. (A macro: a
+        // closure taking the row loader as `&dyn Fn` was not inlined.)
+        macro_rules! madd3 {
+            ($acc:expr, |$ch:ident| $row:expr, $w:expr) => {{
+                let acc: &mut [__m256i; 3] = $acc;
+                let w: &[__m256i; 3] = $w;
+                if S == 1 {
+                    let $ch = 0;
+                    let r = $row;
+                    for c in 0..3 {
+                        acc[c] = _mm256_add_epi32(acc[c], _mm256_madd_epi16(r, w[c]));
+                    }
+                } else {
+                    for $ch in 0..3 {
+                        acc[$ch] = _mm256_add_epi32(acc[$ch], _mm256_madd_epi16($row, w[$ch]));
+                    }
                 }
-            } else {
-                for ch in 0..3 {
-                    acc[ch] = _mm256_add_epi32(acc[ch], _mm256_madd_epi16(row(ch), w[ch]));
-                }
-            }
-        };
+            }};
+        }
         let weights = |j: usize| [0, 1, 2].map(|ch| _mm256_set1_epi32(*q.add(j * 3 + ch)));
         let cp = codes.as_ptr();
         while b + 2 <= nb {
@@ -272,13 +278,13 @@ unsafe fn blocks_u8_sets<const S: usize>(
             let mut c = [_mm256_setzero_si256(); 3];
             for j in 0..rows {
                 let w = weights(j);
-                madd3(&mut a, &|ch| pair_row(x, j, ch), &w);
-                madd3(&mut c, &|ch| pair_row(y, j, ch), &w);
+                madd3!(&mut a, |ch| pair_row(x, j, ch), &w);
+                madd3!(&mut c, |ch| pair_row(y, j, ch), &w);
             }
             if tail_single {
                 let w = weights(full);
-                madd3(&mut a, &|ch| single_row(x, ch), &w);
-                madd3(&mut c, &|ch| single_row(y, ch), &w);
+                madd3!(&mut a, |ch| single_row(x, ch), &w);
+                madd3!(&mut c, |ch| single_row(y, ch), &w);
             }
             let ob = o.add(b * 3 * LANES);
             for ch in 0..3 {
@@ -291,10 +297,10 @@ unsafe fn blocks_u8_sets<const S: usize>(
             let x = cp.add(b * bl);
             let mut a = [_mm256_setzero_si256(); 3];
             for j in 0..rows {
-                madd3(&mut a, &|ch| pair_row(x, j, ch), &weights(j));
+                madd3!(&mut a, |ch| pair_row(x, j, ch), &weights(j));
             }
             if tail_single {
-                madd3(&mut a, &|ch| single_row(x, ch), &weights(full));
+                madd3!(&mut a, |ch| single_row(x, ch), &weights(full));
             }
             let ob = o.add(b * 3 * LANES);
             for ch in 0..3 {
