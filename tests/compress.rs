@@ -497,5 +497,8 @@ fn statistics_from_a_pixel_sample_lose_little_and_stay_deterministic() {
                 })
         };
         assert!(run(1) == run(2));
+        // A sample so small that most chunks of 256 pixels hold none of it.
+        let tiny = compress(&ds, &opts(2), &Silent).unwrap();
+        assert!(psnr_of(&tiny).is_finite());
     }
 }

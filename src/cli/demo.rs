@@ -45,16 +45,12 @@ pub struct Args {
     pub json: bool,
 }
 
-/// Frames per second of χ + per-pixel sum, timed over at least 0.25 s.
+/// Frames per second of χ + per-pixel sum: the whole-frame figure of
+/// `relight --bench` (frame by frame, fastest pass of 30 frames within
+/// 0.25 s).
 fn frames_per_second(r: &Relighter, map: &LightMap, k: usize, out: &mut RgbImage) -> Result<f64> {
-    let start = Instant::now();
-    let mut frames = 0u32;
-    while frames < 3 || start.elapsed().as_secs_f64() < 0.25 {
-        let e = r.eigen_numbers(map, k)?;
-        r.render_into(&e, &mut out.pixels);
-        frames += 1;
-    }
-    Ok(frames as f64 / start.elapsed().as_secs_f64())
+    let maps = vec![map.clone(); 30];
+    Ok(1.0 / super::relight_bench::whole_frames(r, &maps, k, &mut out.pixels, 0.25)?)
 }
 
 pub fn run(args: Args, quiet: bool) -> Result<()> {

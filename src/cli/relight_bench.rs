@@ -21,31 +21,8 @@ pub fn run(
 ) -> Result<()> {
     let mut out = vec![0.0f32; model.info.width * model.info.height * 3];
     let mut checksum = 0.0f64;
-    // Each measurement repeats its pass over the frames for at least a
-    // second and keeps the fastest pass: the least disturbed on a shared
-    // machine (returns seconds a pass).
-    let time = |run: &mut dyn FnMut() -> Result<()>| -> Result<f64> {
-        run()?; // warm-up
-        let t = Instant::now();
-        let mut best = f64::INFINITY;
-        while best.is_infinite() || t.elapsed().as_secs_f64() < 1.0 {
-            let pass = Instant::now();
-            run()?;
-            best = best.min(pass.elapsed().as_secs_f64());
-        }
-        Ok(best)
-    };
-    // One set of eigen-numbers reused from frame to frame, as an
-    // interactive viewer keeps it: no allocation per frame.
-    let mut e = relighter.eigen_numbers(&maps[0], k)?;
-    let s_f = time(&mut || {
-        for m in maps {
-            relighter.eigen_numbers_into(m, k, &mut e)?;
-            relighter.render_into(&e, &mut out);
-        }
-        checksum += out[0] as f64;
-        Ok(())
-    })?;
+    let time = |run: &mut dyn FnMut() -> Result<()>| fastest_pass(1.0, run);
+    let s_f = whole_frames(relighter, maps, k, &mut out, 1.0)?;
     let s_s = time(&mut || {
         relighter.render_sequence(maps, k, 0, |_, px| -> eigenlight::Result<()> {
             checksum += px[0] as f64;
@@ -55,6 +32,8 @@ pub fn run(
     })?;
     // The two halves of a frame, apart: eigen-numbers of every map, and the
     // sum with one frame's eigen-numbers.
+    let mut e = relighter.eigen_numbers(&maps[0], k)?;
+    let e0 = e.clone();
     let s_e = time(&mut || {
         for m in maps {
             relighter.eigen_numbers_into(m, k, &mut e)?;
@@ -62,7 +41,6 @@ pub fn run(
         checksum += e.k as f64;
         Ok(())
     })?;
-    let e0 = relighter.eigen_numbers(&maps[0], k)?;
     let s_r = time(&mut || {
         for _ in maps {
             relighter.render_into(&e0, &mut out);
@@ -74,7 +52,7 @@ pub fn run(
     let n = maps.len() as f64;
     let ms_e = 1e3 * s_e / n;
     let ms_r = 1e3 * s_r / n;
-    let fps_f = n / s_f;
+    let fps_f = 1.0 / s_f;
     let fps_s = n / s_s;
     let summary = json!({
         "model": args.model,
@@ -107,4 +85,42 @@ pub fn run(
     println!("  as a sequence:  {fps_s:.0} frames/s");
     println!("  a frame's parts: eigen-numbers {ms_e:.3} ms, per-pixel sum {ms_r:.3} ms");
     Ok(())
+}
+
+/// Repeats `run` (one pass over some frames) for at least `seconds` after a
+/// warm-up and returns the fastest pass's seconds: the least disturbed on a
+/// shared machine.
+pub fn fastest_pass(seconds: f64, run: &mut dyn FnMut() -> Result<()>) -> Result<f64> {
+    run()?; // warm-up
+    let t = Instant::now();
+    let mut best = f64::INFINITY;
+    while best.is_infinite() || t.elapsed().as_secs_f64() < seconds {
+        let pass = Instant::now();
+        run()?;
+        best = best.min(pass.elapsed().as_secs_f64());
+    }
+    Ok(best)
+}
+
+/// The whole frame as an interactive viewer makes it (eigen-numbers into
+/// one reused set, then the per-pixel sum into `out`), over `maps` frame
+/// by frame: seconds a frame of the fastest pass (see [`fastest_pass`]).
+/// The figure `relight --bench` reports as "frame by frame" and `demo` as
+/// its fps.
+pub fn whole_frames(
+    relighter: &Relighter,
+    maps: &[LightMap],
+    k: usize,
+    out: &mut [f32],
+    seconds: f64,
+) -> Result<f64> {
+    let mut e = relighter.eigen_numbers(&maps[0], k)?;
+    let pass = fastest_pass(seconds, &mut || {
+        for m in maps {
+            relighter.eigen_numbers_into(m, k, &mut e)?;
+            relighter.render_into(&e, out);
+        }
+        Ok(())
+    })?;
+    Ok(pass / maps.len() as f64)
 }

@@ -150,6 +150,10 @@ fn compact_chunk(mt: &mut Vec<f32>, cnt: usize, sel: &[usize]) {
     let (m, ms) = (3 * cnt, 3 * sel.len());
     let n = mt.len() / m.max(1);
     let mut out = vec![0.0f32; n * ms];
+    if ms == 0 {
+        *mt = out;
+        return;
+    }
     for (src, dst) in mt.chunks_exact(m).zip(out.chunks_exact_mut(ms)) {
         for (jj, &j) in sel.iter().enumerate() {
             dst[3 * jj..3 * jj + 3].copy_from_slice(&src[3 * j..3 * j + 3]);

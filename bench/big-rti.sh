@@ -1,0 +1,66 @@
+#!/usr/bin/env bash
+# Big RTI photographs (issue 15, target 3): a JPEG dome at the size of a
+# camera's photographs, made by upscaling a rendered one (no GB-sized files
+# in the repository), then `compress` (default settings, --memory 1024),
+# a relit frame and `export-web`, each under /usr/bin/time -v for wall time
+# and peak RSS. Writes bench/out/big-rti.jsonl (one line per size).
+#
+#   bench/big-rti.sh                 # 4000x3000, 49 lights
+#   EIGENLIGHT_BIG_SIZES="4000x3000:49 10000x8000:60" bench/big-rti.sh
+#
+# Needs python3 with numpy and pillow (installed if missing) and some disk:
+# the JPEGs (~0.3 GB at 4000x3000) and compress's staged images (6 bytes a
+# pixel and light in TMPDIR: 3.5 GB at 4000x3000 x 49).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+out=bench/out
+mkdir -p "$out"
+python3 -c 'import numpy, PIL' 2>/dev/null || python3 -m pip install --quiet numpy pillow
+cargo build --release --quiet
+bin=$PWD/target/release/eigenlight
+work=${EIGENLIGHT_BENCH_WORK:-/tmp/eigenlight-big-rti}
+mkdir -p "$work"
+measure() { # name, log, command...
+    local name=$1 log=$2
+    shift 2
+    /usr/bin/time -v "$@" >"$log.out" 2>"$log"
+    local wall rss
+    wall=$(grep 'Elapsed (wall clock)' "$log" | awk '{print $NF}' |
+        awk -F: '{ if (NF == 3) print $1 * 3600 + $2 * 60 + $3; else print $1 * 60 + $2 }')
+    rss=$(grep 'Maximum resident set size' "$log" | awk '{print $NF / 1024}')
+    echo "$name: $wall s, peak RSS $rss MB" >&2
+    printf '"%s": {"seconds": %s, "rss_mb": %s}' "$name" "$wall" "$rss"
+}
+: >"$out/big-rti.jsonl"
+for spec in ${EIGENLIGHT_BIG_SIZES:-4000x3000:49}; do
+    size=${spec%%:*}
+    lights=${spec##*:}
+    w=${size%x*}
+    h=${size#*x}
+    data="$work/dome-$size-$lights"
+    if [ ! -f "$data/lights.lp" ]; then
+        small="$work/small-$lights"
+        [ -f "$small/lights.lp" ] || "$bin" render-olat -q --scene relief --lights "dome:$lights" \
+            --size 1000x750 --format jpg -o "$small"
+        mkdir -p "$data"
+        cp "$small/lights.lp" "$data/"
+        python3 - "$small" "$data" "$w" "$h" <<'EOF'
+import os, sys
+from PIL import Image
+src, dst, w, h = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4])
+for f in sorted(os.listdir(src)):
+    if f.endswith(".jpg"):
+        Image.open(os.path.join(src, f)).resize((w, h), Image.BICUBIC).save(
+            os.path.join(dst, f), quality=92)
+EOF
+    fi
+    log=$(mktemp)
+    c=$(measure compress "$log" "$bin" compress -q "$data" -o "$work/m.safetensors" --memory 1024)
+    r=$(measure relight "$log" "$bin" relight -q "$work/m.safetensors" --sky -o "$work/relit.jpg")
+    x=$(measure export_web "$log" "$bin" export-web -q "$work/m.safetensors" -o "$work/web")
+    rm -f "$log" "$log.out"
+    bytes=$(stat -c %s "$work/m.safetensors")
+    echo "{\"size\": \"$size\", \"lights\": $lights, \"model_bytes\": $bytes, $c, $r, $x}" >>"$out/big-rti.jsonl"
+    rm -rf "$work/web"
+done
+cat "$out/big-rti.jsonl"
