@@ -239,6 +239,48 @@ fn read_band_for(
 fn chunk_maps(sampling: &CellSampling, band: &Band, p0: usize, cnt: usize, mt: &mut Vec<f32>) {
     let m = 3 * cnt;
     mt.resize(sampling.cells() * m, 0.0);
+    let lights = sampling.lights;
+    let weights: usize = sampling.rows.iter().map(Vec::len).sum();
+    if lights > 0 && weights > 4 * sampling.cells() && band.images.len() == lights {
+        // Dense weights (an RBF spreads every light over many cells): the
+        // cells as one matrix product, W (cells × lights) times the samples
+        // (lights × 3·cnt), instead of an axpy per weight.
+        let n = sampling.cells();
+        let mut w = vec![0.0f32; n * lights];
+        for (i, row) in sampling.rows.iter().enumerate() {
+            for &(l, wt) in row {
+                w[i * lights + l as usize] += wt;
+            }
+        }
+        let mut b = vec![0.0f32; lights * m];
+        for (dst, img) in b.chunks_exact_mut(m).zip(&band.images) {
+            dst.copy_from_slice(&img[p0 * 3..p0 * 3 + m]);
+        }
+        // SAFETY: W is n × lights, B lights × m, C = mt n × m, all
+        // row-major and within their slices; mt aliases neither.
+        unsafe {
+            matrixmultiply::sgemm(
+                n,
+                lights,
+                m,
+                1.0,
+                w.as_ptr(),
+                lights as isize,
+                1,
+                b.as_ptr(),
+                m as isize,
+                1,
+                0.0,
+                mt.as_mut_ptr(),
+                m as isize,
+                1,
+            );
+        }
+        if sampling.space != InterpolationSpace::Linear {
+            mt.iter_mut().for_each(|v| *v = sampling.decode(*v));
+        }
+        return;
+    }
     for (dst, row) in mt.chunks_exact_mut(m).zip(&sampling.rows) {
         match row.as_slice() {
             [(l, wt)] if *wt == 1.0 => {
@@ -1422,6 +1464,63 @@ pub fn reconstruct_maps(
             dst.copy_from_slice(&plain);
         } else {
             rotations.forward(bin).apply(&plain, dst);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn dense_interpolation_weights_give_the_maps_of_the_definition() {
+        let grid = HemisphereGrid::new(9, Projection::Equidistant).unwrap();
+        // 30 lights in rings: the RBF spreads each over many cells.
+        let lights: Vec<[f64; 3]> = (0..30)
+            .map(|i| {
+                let (el, az) = ((15.0 + 20.0 * (i / 10) as f64).to_radians(), i as f64 * 0.9);
+                [el.cos() * az.cos(), el.cos() * az.sin(), el.sin()]
+            })
+            .collect();
+        let (w, rows) = (7, 3);
+        let band = Band {
+            y0: 0,
+            rows,
+            width: w,
+            images: (0..30)
+                .map(|l| {
+                    (0..w * rows * 3)
+                        .map(|k| ((l * 31 + k * 7) % 97) as f32 / 97.0)
+                        .collect()
+                })
+                .collect(),
+            negative_clamped: 0,
+        };
+        for space in [InterpolationSpace::Linear, InterpolationSpace::Encoded] {
+            let sampling = CellSampling::new(&grid, &lights, Interpolation::Rbf)
+                .unwrap()
+                .in_space(space);
+            let weights: usize = sampling.rows.iter().map(Vec::len).sum();
+            assert!(weights > 4 * sampling.cells(), "the dense path runs");
+            let (p0, cnt) = (2, 15);
+            let mut mt = Vec::new();
+            chunk_maps(&sampling, &band, p0, cnt, &mut mt);
+            for j in 0..cnt {
+                for c in 0..3 {
+                    for (i, row) in sampling.rows.iter().enumerate() {
+                        let v: f32 = row
+                            .iter()
+                            .map(|&(l, wt)| wt * band.images[l as usize][(p0 + j) * 3 + c])
+                            .sum();
+                        let want = sampling.decode(v);
+                        let got = mt[i * 3 * cnt + 3 * j + c];
+                        assert!(
+                            (got - want).abs() <= 1e-5 * want.abs().max(1.0),
+                            "{got} vs {want}"
+                        );
+                    }
+                }
+            }
         }
     }
 }

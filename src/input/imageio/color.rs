@@ -36,12 +36,34 @@ pub fn encode_extended(v: f32) -> f32 {
     e.copysign(v)
 }
 
-/// The inverse of [`encode_extended`].
+/// Entries of [`decode_extended`]'s table over [0, 1].
+const DECODE_TABLE: usize = 4096;
+
+/// `((x + 0.055) / 1.055)^2.4` at `x = i / DECODE_TABLE`, one entry past the
+/// end for the interpolation.
+static DECODE_POW: std::sync::LazyLock<Vec<f32>> = std::sync::LazyLock::new(|| {
+    (0..=DECODE_TABLE + 1)
+        .map(|i| ((i as f64 / DECODE_TABLE as f64 + 0.055) / 1.055).powf(2.4) as f32)
+        .collect()
+});
+
+/// The inverse of [`encode_extended`]. On [0.04045, 1] (every value an
+/// 8-bit photograph's interpolation makes) by linear interpolation in a
+/// table of 4096 steps (relative error ≤ 3·10⁻⁶, at the low end; a
+/// thousandth of an 8-bit code step): compress decodes every interpolated
+/// cell value of every pixel, and `powf` there took a third of the time on
+/// a JPEG dome.
 #[inline]
 pub fn decode_extended(e: f32) -> f32 {
     let a = e.abs();
     let v = if a <= 0.04045 {
         a / 12.92
+    } else if a <= 1.0 {
+        let x = a * DECODE_TABLE as f32;
+        let i = x as usize;
+        let t = DECODE_POW.as_slice();
+        let f = x - i as f32;
+        t[i] + f * (t[i + 1] - t[i])
     } else {
         ((a + 0.055) / 1.055).powf(2.4)
     };
@@ -159,5 +181,29 @@ mod tests {
         assert_eq!(luminance_sample(&bright, 10).count(), 10);
         let s = smoothed_exposures(&[0.0, 3.0, 0.0, 3.0], 1);
         assert_eq!(s, vec![1.5, 1.0, 2.0, 1.5]);
+    }
+
+    #[test]
+    fn the_decoding_table_matches_the_curve() {
+        // Every 8-bit code and 10⁵ values between, against the curve in f64.
+        let exact = |e: f64| ((e + 0.055) / 1.055).powf(2.4);
+        let mut worst = 0.0f64;
+        for i in 0..=100_000 {
+            let e = 0.04046 + (1.0 - 0.04046) * i as f64 / 100_000.0;
+            let got = decode_extended(e as f32) as f64;
+            worst = worst.max((got - exact(e as f32 as f64)).abs() / exact(e as f32 as f64));
+        }
+        assert!(worst < 3e-6, "worst relative error {worst}");
+        for code in 0..=255u8 {
+            let e = code as f32 / 255.0;
+            let want = srgb_to_linear(e);
+            assert!(
+                (decode_extended(e) - want).abs() <= 3e-6 * want.max(1e-3),
+                "code {code}"
+            );
+        }
+        // Past the table, the formula.
+        assert_eq!(decode_extended(2.0), ((2.0f32 + 0.055) / 1.055).powf(2.4));
+        assert_eq!(decode_extended(-0.5), -decode_extended(0.5));
     }
 }
