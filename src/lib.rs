@@ -41,7 +41,8 @@
 //! - [`eval`] measures: [`eval::reference`], [`eval::experiment`],
 //!   [`eval::report`], [`eval::plot`], [`eval::metrics`] (PSNR, SSIM, ꟻLIP),
 //!   [`eval::rti`] (PTM/HSH/SH baselines).
-//! - [`web`] shows: [`web::export`](mod@web::export) (the WebGL viewer's folder) and
+//! - [`web`] shows: [`web::export`](mod@web::export) (the WebGL viewer's folder),
+//!   [`web::relight_format`] (the relight / OpenLIME folder, and its reader) and
 //!   [`web::serve`](mod@web::serve) (the server behind `eigenlight view`).
 //! - [`scene`]: the built-in ray tracer.
 //! - Shared types and infrastructure: [`image`] (the RGB picture both halves

@@ -3,6 +3,7 @@
 mod compress;
 mod demo;
 mod eval;
+mod export_relight;
 mod info;
 mod normals;
 mod progress;
@@ -52,6 +53,9 @@ pub enum Command {
     Eval(eval::Args),
     /// Export a model as a static web viewer folder (WebGL2).
     ExportWeb(web::ExportArgs),
+    /// Export a model as a relight / OpenLIME web folder (info.json and
+    /// JPEG planes, type bilinear, colour space mrgb).
+    ExportRelight(export_relight::Args),
     /// Serve a model's web viewer on 127.0.0.1.
     View(web::ViewArgs),
 }
@@ -218,6 +222,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Demo(a) => demo::run(a, cli.quiet),
         Command::Eval(a) => eval::run(a, cli.quiet),
         Command::ExportWeb(a) => web::run_export(a, cli.quiet),
+        Command::ExportRelight(a) => export_relight::run(a, cli.quiet),
         Command::View(a) => web::run_view(a, cli.quiet),
     }
 }

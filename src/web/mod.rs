@@ -4,9 +4,11 @@
 //! server behind `eigenlight view`.
 //!
 //! [`export`](mod@export) writes the folder (its format is documented there);
-//! [`serve`](mod@serve) is the server.
+//! [`serve`](mod@serve) is the server. [`relight_format`] writes (and reads)
+//! the relight / OpenLIME web format instead, for CNR-ISTI's viewers.
 
 pub mod export;
+pub mod relight_format;
 pub mod serve;
 
 pub use export::*;

@@ -1,0 +1,78 @@
+//! `eigenlight export-relight`: a model as a relight / OpenLIME web folder
+//! (type bilinear, colour space mrgb; `eigenlight::web::relight_format`).
+
+use super::progress::Bars;
+use anyhow::{Context, Result};
+use eigenlight::web::relight_format::{
+    self, DEFAULT_PLANES, DEFAULT_QUALITY, DEFAULT_RESOLUTION, DEFAULT_SAMPLE_PIXELS,
+    RelightOptions,
+};
+use serde_json::json;
+use std::path::PathBuf;
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// The model (.safetensors), or a legacy RTI file (.ptm, HSH .rti).
+    pub model: PathBuf,
+    /// Output folder (created if missing; info.json, plane_*.jpg and
+    /// materials.bin in it are replaced). OpenLIME and relight open it.
+    #[arg(short, long)]
+    pub output: PathBuf,
+    /// Coefficient planes (a multiple of 3; three to a JPEG).
+    #[arg(long, default_value_t = DEFAULT_PLANES)]
+    pub planes: usize,
+    /// Nodes a side of the octahedral light grid the basis samples.
+    #[arg(long, default_value_t = DEFAULT_RESOLUTION)]
+    pub resolution: usize,
+    /// JPEG quality of the planes (1-100).
+    #[arg(long, default_value_t = DEFAULT_QUALITY)]
+    pub quality: u8,
+    /// Pixels sampled for the shared basis (0: all).
+    #[arg(long, default_value_t = DEFAULT_SAMPLE_PIXELS)]
+    pub sample_pixels: usize,
+    /// Print a JSON summary on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn run(a: Args, quiet: bool) -> Result<()> {
+    let opts = RelightOptions {
+        planes: a.planes,
+        resolution: a.resolution,
+        quality: a.quality,
+        sample_pixels: a.sample_pixels,
+    };
+    // Option errors before the model is read.
+    opts.check()?;
+    let model = eigenlight::input::legacy::load_model(&a.model)
+        .with_context(|| format!("cannot read model {}", a.model.display()))?;
+    let bars = Bars::new(quiet);
+    let summary = relight_format::export_relight(&model, &a.output, &opts, &bars)
+        .with_context(|| format!("cannot export the relight folder {}", a.output.display()))?;
+    if a.json {
+        return super::print_json(&json!({
+            "output": a.output,
+            "type": "bilinear",
+            "colorspace": "mrgb",
+            "planes": summary.planes,
+            "resolution": summary.resolution,
+            "energy": summary.energy,
+            "sampled_pixels": summary.sampled_pixels,
+            "bytes": summary.bytes(),
+            "files": summary.files.iter().map(|(p, n)| json!({"path": p, "bytes": n})).collect::<Vec<_>>(),
+        }));
+    }
+    if !quiet {
+        eprintln!(
+            "wrote {} (relight bilinear mrgb, {} planes, {}×{} light grid, {:.2}% of the \
+             variance kept, {:.1} MB); open it in OpenLIME or relight",
+            a.output.display(),
+            summary.planes,
+            summary.resolution,
+            summary.resolution,
+            100.0 * summary.energy,
+            summary.bytes() as f64 / 1e6
+        );
+    }
+    Ok(())
+}

@@ -1,0 +1,785 @@
+//! Export of a model in the relight / OpenLIME web format, the folder that
+//! CNR-ISTI's relight tools (`relight-cli`, RelightLab) and the OpenLIME
+//! viewer (`LayerRTI`, `ShaderRTI`) open; and a reader of it
+//! ([`read_relight`]) that relights the folder by the format's own rule.
+//!
+//! # What is written
+//!
+//! Type `bilinear`, colour space `mrgb`: one PCA basis shared by every
+//! pixel, whose vectors hold, for each of R² light directions on an
+//! octahedral grid, an R, G, B triple; a pixel's colour under a light is
+//! the basis mixed bilinearly between the four grid nodes around the light,
+//! dotted with the pixel's coefficients.
+//!
+//! - `info.json`: `width`, `height`, `format` (`"jpg"`), `type`
+//!   (`"bilinear"`), `resolution` (R), `colorspace` (`"mrgb"`), `lights`
+//!   (the R² node directions, flat x, y, z), `nplanes` (a multiple of 3),
+//!   `quality` (of the JPEGs), `basis` ((nplanes + 1)·R²·3 bytes) and
+//!   `materials: [{range[], scale[], bias[]}]` (nplanes values each).
+//! - `plane_j.jpg`, j < nplanes/3: coefficient planes 3j, 3j + 1, 3j + 2 in
+//!   R, G, B, row 0 the top of the image.
+//! - `materials.bin`: the same basis bytes, as older relight versions read
+//!   them.
+//!
+//! # The rule (relight `src/rti.cpp`, OpenLIME `src/ShaderRTI.js`)
+//!
+//! Values are display values 0–255. The basis byte at
+//! `(p·R² + node)·3 + k` decodes for p = 0 as the mean colour (the byte
+//! itself) and for p ≥ 1 as the eigenvector entry (b − 127)/range[p − 1].
+//! Node (x, y), index x + y·R, lies in the direction
+//! `fromOcta`: oX = 2x/(R − 1) − 1, oY = 2y/(R − 1) − 1, X = (oX − oY)/2,
+//! Y = (oX + oY)/2, d = normalise(X, Y, 1 − |X| − |Y|). A light l maps back
+//! by s = |lx| + |ly| + |lz|, u = ((lx + ly)/s + 1)/2·(R − 1),
+//! v = ((ly − lx)/s + 1)/2·(R − 1), the cell (sx, sy) = floor, clamped to
+//! 0 … R − 2, and the bilinear weights of (u − sx, v − sy). The mixed basis
+//! w\[3p + k\] gives RGB_k = w\[k\] + Σ_p c_p·w\[3(p + 1) + k\] with the
+//! coefficient of a plane byte b: c = 255·(b/255 − bias)·scale.
+//!
+//! # From a model to the format
+//!
+//! Each node's value of a pixel is what `relight` gives for a unit distant
+//! light from the node's direction ([`LightMap::add_directional`], so the
+//! light spreads over the grid cells exactly as there), written as the
+//! display value the PNG of `relight` holds (exposure 0, clamp, the
+//! model's input encoding: sRGB for photographs, none for linear models),
+//! unrounded, on 0–255. A PCA of these 3·R² values over a sample of pixels
+//! gives the shared basis (so clustered and aligned models export alike);
+//! the mean and eigenvectors are quantised to bytes first, and each pixel's
+//! coefficients are the least-squares fit against the quantised basis, so
+//! the byte rounding of the basis is partly absorbed. The losses: the
+//! bilinear interpolation between nodes (between nodes the format mixes
+//! encoded values, relight mixes linear light), the PCA truncation,
+//! the byte quantisation of the basis and coefficients, and JPEG.
+
+use crate::image::RgbImage;
+use crate::input::imageio::{ToneMap, WriteOptions, display_value};
+use crate::precompute::basis::{GramAccumulator, pca};
+use crate::precompute::model::Model;
+use crate::progress::Progress;
+use crate::synthesis::light::LightMap;
+use crate::synthesis::relight::Relighter;
+use crate::{Error, Result};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// Default coefficient planes (9 JPEGs). Measured on the default 64×48
+/// spheres model at R = 16: 18 planes 28–31 dB, 27 planes 29.5–33 dB, 54
+/// planes 31.5–35 dB (8-bit PSNR against `relight --light`).
+pub const DEFAULT_PLANES: usize = 27;
+/// Default octahedral grid resolution R. relight's own default is 8, but
+/// at 8 the bilinear mix between nodes (some 25° apart) alone limits a
+/// specular model to about 29 dB; 16 gives 35–42 dB before the PCA.
+pub const DEFAULT_RESOLUTION: usize = 16;
+/// Default JPEG quality of the planes.
+pub const DEFAULT_QUALITY: u8 = 95;
+/// Most coefficient planes accepted (27 JPEGs; OpenLIME's shader keeps
+/// three uniform arrays of nplanes + 1 colours).
+pub const MAX_PLANES: usize = 81;
+/// Largest grid resolution accepted.
+pub const MAX_RESOLUTION: usize = 32;
+/// Pixels whose sampled functions go into the PCA by default (a
+/// deterministic, evenly spread sample; all pixels of smaller images).
+pub const DEFAULT_SAMPLE_PIXELS: usize = 1 << 16;
+
+/// Options of [`export_relight`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct RelightOptions {
+    /// Coefficient planes: a multiple of 3, 3 to [`MAX_PLANES`] and at most
+    /// 3·R².
+    pub planes: usize,
+    /// Octahedral grid resolution R, 2 to [`MAX_RESOLUTION`].
+    pub resolution: usize,
+    /// JPEG quality of the planes, 1–100.
+    pub quality: u8,
+    /// Pixels sampled for the PCA (0: all).
+    pub sample_pixels: usize,
+}
+
+impl Default for RelightOptions {
+    fn default() -> Self {
+        RelightOptions {
+            planes: DEFAULT_PLANES,
+            resolution: DEFAULT_RESOLUTION,
+            quality: DEFAULT_QUALITY,
+            sample_pixels: DEFAULT_SAMPLE_PIXELS,
+        }
+    }
+}
+
+impl RelightOptions {
+    /// Checks the options; errors name the parameter.
+    pub fn check(&self) -> Result<()> {
+        let r = self.resolution;
+        if !(2..=MAX_RESOLUTION).contains(&r) {
+            return Err(Error::parameter(
+                "resolution",
+                r,
+                format!("the octahedral light grid needs 2 to {MAX_RESOLUTION} nodes a side"),
+            ));
+        }
+        let max = MAX_PLANES.min(3 * r * r) / 3 * 3;
+        if self.planes == 0 || self.planes % 3 != 0 || self.planes > max {
+            return Err(Error::parameter(
+                "planes",
+                self.planes,
+                format!(
+                    "give a multiple of 3 from 3 to {max} (three planes a JPEG; at most \
+                     {MAX_PLANES} and at most 3·resolution² = {})",
+                    3 * r * r
+                ),
+            ));
+        }
+        if !(1..=100).contains(&self.quality) {
+            return Err(Error::parameter(
+                "quality",
+                self.quality,
+                "JPEG quality is 1 to 100",
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// The direction of octahedral node (x, y) of a grid of `resolution` a side
+/// (relight's `fromOcta`), a unit vector with z ≥ 0.
+pub fn octa_direction(x: usize, y: usize, resolution: usize) -> [f64; 3] {
+    let r1 = (resolution - 1) as f64;
+    let ox = 2.0 * x as f64 / r1 - 1.0;
+    let oy = 2.0 * y as f64 / r1 - 1.0;
+    let a = (ox - oy) / 2.0;
+    let b = (ox + oy) / 2.0;
+    let z = (1.0 - a.abs() - b.abs()).max(0.0);
+    let n = (a * a + b * b + z * z).sqrt();
+    [a / n, b / n, z / n]
+}
+
+/// The four nodes (index x + y·R) and bilinear weights that mix the basis
+/// for light direction `l` (relight's `lightWeightsBilinear`, OpenLIME's
+/// `BLN.lightWeights`). `l` need not be normalised; z < 0 is read as
+/// its mirror above the horizon, as the formula does (|lz|).
+pub fn octa_weights(l: [f64; 3], resolution: usize) -> [(usize, f64); 4] {
+    let r1 = resolution as f64 - 1.0;
+    let s = l[0].abs() + l[1].abs() + l[2].abs();
+    let (u, v) = if s > 0.0 {
+        ((l[0] + l[1]) / s, (l[1] - l[0]) / s)
+    } else {
+        (0.0, 0.0)
+    };
+    let x = (u + 1.0) / 2.0 * r1;
+    let y = (v + 1.0) / 2.0 * r1;
+    let top = resolution as i64 - 2;
+    let sx = (x.floor() as i64).clamp(0, top) as usize;
+    let sy = (y.floor() as i64).clamp(0, top) as usize;
+    let dx = x - sx as f64;
+    let dy = y - sy as f64;
+    let at = |x: usize, y: usize| x + y * resolution;
+    [
+        (at(sx, sy), (1.0 - dx) * (1.0 - dy)),
+        (at(sx + 1, sy), dx * (1.0 - dy)),
+        (at(sx, sy + 1), (1.0 - dx) * dy),
+        (at(sx + 1, sy + 1), dx * dy),
+    ]
+}
+
+/// Per-plane dequantisation of `info.json`'s material.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RelightMaterial {
+    /// Per plane: the eigenvector entries e were stored as 127 + range·e.
+    #[serde(default)]
+    pub range: Vec<f64>,
+    /// Per plane: coefficient = 255·(byte/255 − bias)·scale.
+    pub scale: Vec<f64>,
+    /// Per plane, see `scale`.
+    pub bias: Vec<f64>,
+}
+
+/// `info.json` of a relight folder (the fields this crate writes and reads).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RelightInfo {
+    /// Image width.
+    pub width: usize,
+    /// Image height.
+    pub height: usize,
+    /// Plane image format (`jpg`).
+    pub format: String,
+    /// Basis type: `bilinear` here (relight also knows ptm, hsh, sh, rbf).
+    #[serde(rename = "type")]
+    pub kind: String,
+    /// Octahedral grid resolution R (bilinear).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub resolution: Option<usize>,
+    /// Colour space: `mrgb` here.
+    pub colorspace: String,
+    /// Light directions, flat x, y, z (here the grid's node directions).
+    #[serde(default)]
+    pub lights: Vec<f64>,
+    /// Coefficient planes.
+    pub nplanes: usize,
+    /// JPEG quality of the planes.
+    #[serde(default)]
+    pub quality: u32,
+    /// The basis bytes, (nplanes + 1)·R²·3.
+    #[serde(default)]
+    pub basis: Vec<u8>,
+    /// One material (relight's segmented multi-material files are not written).
+    pub materials: Vec<RelightMaterial>,
+}
+
+/// What [`export_relight`] wrote.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RelightSummary {
+    /// Files written, with their sizes in bytes.
+    pub files: Vec<(PathBuf, u64)>,
+    /// Coefficient planes.
+    pub planes: usize,
+    /// Grid resolution.
+    pub resolution: usize,
+    /// Fraction of the sampled functions' variance the planes keep.
+    pub energy: f64,
+    /// Pixels that went into the PCA.
+    pub sampled_pixels: usize,
+}
+
+impl RelightSummary {
+    /// Bytes written in all.
+    pub fn bytes(&self) -> u64 {
+        self.files.iter().map(|f| f.1).sum()
+    }
+}
+
+/// The display value (0–255, unrounded) of a linear relit value, as the PNG
+/// of a relight with exposure 0 and clamp holds it, for `model`.
+fn display_options(model: &Model) -> WriteOptions {
+    WriteOptions {
+        exposure_ev: 0.0,
+        tonemap: ToneMap::Clamp,
+        encoding: model.info.input_encoding,
+    }
+}
+
+/// The relit image of `model` under a unit distant light from `d`, into
+/// `buf` as display values 0–255.
+fn node_image(
+    relighter: &Relighter,
+    grid: &crate::precompute::grid::HemisphereGrid,
+    d: [f64; 3],
+    opts: &WriteOptions,
+    buf: &mut [f32],
+) -> Result<()> {
+    let mut light = LightMap::zero(grid.len());
+    light.add_directional(grid, d, [1.0; 3], 0.0);
+    let e = relighter.eigen_numbers(&light, relighter.components())?;
+    relighter.render_into(&e, buf);
+    buf.par_iter_mut()
+        .for_each(|v| *v = display_value(*v, opts) * 255.0);
+    Ok(())
+}
+
+/// A quantised shared basis.
+struct Basis {
+    /// (nplanes + 1)·ndim·3 bytes.
+    bytes: Vec<u8>,
+    /// Per plane 127/max|e|.
+    range: Vec<f64>,
+    /// The decoded mean, ndim·3.
+    mean: Vec<f64>,
+    /// The decoded eigenvectors, nplanes × ndim·3.
+    vectors: Vec<Vec<f64>>,
+}
+
+fn quantise_basis(mean: &[f64], components: &[Vec<f64>]) -> Basis {
+    let mut bytes: Vec<u8> = mean
+        .iter()
+        .map(|&m| m.round().clamp(0.0, 255.0) as u8)
+        .collect();
+    let dmean = bytes.iter().map(|&b| b as f64).collect();
+    let mut range = Vec::with_capacity(components.len());
+    let mut vectors = Vec::with_capacity(components.len());
+    for e in components {
+        let big = e.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+        let r = if big > 0.0 { 127.0 / big } else { 1.0 };
+        let q: Vec<u8> = e
+            .iter()
+            .map(|&v| (127.0 + r * v).round().clamp(0.0, 255.0) as u8)
+            .collect();
+        vectors.push(q.iter().map(|&b| (b as f64 - 127.0) / r).collect());
+        bytes.extend_from_slice(&q);
+        range.push(r);
+    }
+    Basis {
+        bytes,
+        range,
+        mean: dmean,
+        vectors,
+    }
+}
+
+/// Evenly spread pixel indices, `count` of `n` (all when count is 0 or ≥ n).
+fn sample_indices(n: usize, count: usize) -> Vec<usize> {
+    if count == 0 || count >= n {
+        return (0..n).collect();
+    }
+    (0..count).map(|i| i * n / count).collect()
+}
+
+/// A file of the folder: its name and contents.
+pub type RelightFile = (String, Vec<u8>);
+
+/// The files of the relight folder of `model` (`info.json` first), in
+/// memory, and what they hold.
+pub fn relight_files(
+    model: &Model,
+    opts: &RelightOptions,
+    progress: &dyn Progress,
+) -> Result<(Vec<RelightFile>, RelightSummary)> {
+    opts.check()?;
+    let (w, h) = (model.info.width, model.info.height);
+    let npx = w * h;
+    let res = opts.resolution;
+    let ndim = res * res;
+    let dim = 3 * ndim;
+    let np = opts.planes;
+    let grid = model.grid()?;
+    let relighter = Relighter::new(model)?;
+    let dopts = display_options(model);
+    let nodes: Vec<[f64; 3]> = (0..ndim)
+        .map(|i| octa_direction(i % res, i / res, res))
+        .collect();
+    let sample = sample_indices(npx, opts.sample_pixels);
+    let ns = sample.len();
+    if ns == 0 {
+        return Err(Error::Invalid("the model has no pixels to export".into()));
+    }
+
+    // Pass 1: the sampled pixels' functions, [sample][node·3 + k].
+    let mut img = vec![0.0f32; npx * 3];
+    let mut rows = vec![0.0f32; ns * dim];
+    progress.begin("sampling light directions", ndim as u64);
+    for (j, &d) in nodes.iter().enumerate() {
+        node_image(&relighter, &grid, d, &dopts, &mut img)?;
+        rows.par_chunks_mut(dim)
+            .zip(sample.par_iter())
+            .for_each(|(row, &p)| row[j * 3..j * 3 + 3].copy_from_slice(&img[p * 3..p * 3 + 3]));
+        progress.advance(1);
+    }
+    progress.end();
+
+    let mut acc = GramAccumulator::new(dim);
+    for chunk in rows.chunks(4096 * dim) {
+        let c: Vec<f64> = chunk.iter().map(|&v| v as f64).collect();
+        acc.add_rows(&c);
+    }
+    drop(rows);
+    let fit = pca(&acc, np, true)?;
+    let energy: f64 = fit.energy().iter().sum();
+    let mean = fit.mean.clone().unwrap_or_else(|| acc.mean());
+    let basis = quantise_basis(&mean, &fit.components);
+
+    // Least squares against the decoded basis: c = (ÊᵀÊ)⁻¹ Êᵀ (f − m̂).
+    let mut g = nalgebra::DMatrix::<f64>::zeros(np, np);
+    for a in 0..np {
+        for b in 0..np {
+            g[(a, b)] = basis.vectors[a]
+                .iter()
+                .zip(&basis.vectors[b])
+                .map(|(x, y)| x * y)
+                .sum();
+        }
+    }
+    let ginv = g.try_inverse().ok_or_else(|| {
+        Error::parameter(
+            "planes",
+            np,
+            "the quantised basis is degenerate (the model varies too little with the light); \
+             use fewer planes",
+        )
+    })?;
+    let ginv: Vec<f32> = (0..np * np)
+        .map(|i| ginv[(i / np, i % np)] as f32)
+        .collect();
+
+    // Pass 2: Êᵀ(f − m̂) for every pixel, one node at a time.
+    let mut proj = vec![0.0f32; npx * np];
+    progress.begin("coefficients", ndim as u64);
+    for (j, &d) in nodes.iter().enumerate() {
+        node_image(&relighter, &grid, d, &dopts, &mut img)?;
+        let e: Vec<[f32; 3]> = (0..np)
+            .map(|p| {
+                let v = &basis.vectors[p];
+                [v[j * 3] as f32, v[j * 3 + 1] as f32, v[j * 3 + 2] as f32]
+            })
+            .collect();
+        let m = [
+            basis.mean[j * 3] as f32,
+            basis.mean[j * 3 + 1] as f32,
+            basis.mean[j * 3 + 2] as f32,
+        ];
+        proj.par_chunks_mut(np)
+            .zip(img.par_chunks(3))
+            .for_each(|(c, f)| {
+                let r = [f[0] - m[0], f[1] - m[1], f[2] - m[2]];
+                for (cp, ep) in c.iter_mut().zip(&e) {
+                    *cp += ep[0] * r[0] + ep[1] * r[1] + ep[2] * r[2];
+                }
+            });
+        progress.advance(1);
+    }
+    progress.end();
+    drop(img);
+    proj.par_chunks_mut(np).for_each(|c| {
+        let y: Vec<f32> = c.to_vec();
+        for (a, ca) in c.iter_mut().enumerate() {
+            *ca = (0..np).map(|b| ginv[a * np + b] * y[b]).sum();
+        }
+    });
+
+    // Per plane min/max → scale, bias (relight's finalizeMaterial).
+    let (mut lo, mut hi) = (vec![f32::INFINITY; np], vec![f32::NEG_INFINITY; np]);
+    for c in proj.chunks(np) {
+        for p in 0..np {
+            lo[p] = lo[p].min(c[p]);
+            hi[p] = hi[p].max(c[p]);
+        }
+    }
+    let mut scale = Vec::with_capacity(np);
+    let mut bias = Vec::with_capacity(np);
+    for p in 0..np {
+        let min = lo[p] as f64;
+        let mut max = hi[p] as f64;
+        if max - min < 1e-3 {
+            max = min + 1e-3;
+        }
+        scale.push((max - min) / 255.0);
+        bias.push(-min / (max - min));
+    }
+
+    // The JPEG planes.
+    let njpegs = np / 3;
+    progress.begin("writing planes", njpegs as u64);
+    let jpegs: Vec<Result<Vec<u8>>> = (0..njpegs)
+        .into_par_iter()
+        .map(|jp| {
+            let mut px = vec![0u8; npx * 3];
+            for (i, out) in px.chunks_mut(3).enumerate() {
+                for k in 0..3 {
+                    let p = jp * 3 + k;
+                    let v = proj[i * np + p] as f64;
+                    // byte = 255·(c/255/scale + bias), rounded.
+                    let b = 255.0 * (v / 255.0 / scale[p] + bias[p]);
+                    out[k] = b.round().clamp(0.0, 255.0) as u8;
+                }
+            }
+            let mut bytes = Vec::new();
+            let enc = image::codecs::jpeg::JpegEncoder::new_with_quality(&mut bytes, opts.quality);
+            image::ImageEncoder::write_image(
+                enc,
+                &px,
+                w as u32,
+                h as u32,
+                image::ExtendedColorType::Rgb8,
+            )
+            .map_err(|e| Error::Invalid(format!("cannot encode plane_{jp}.jpg: {e}")))?;
+            progress.advance(1);
+            Ok(bytes)
+        })
+        .collect();
+    progress.end();
+
+    let info = RelightInfo {
+        width: w,
+        height: h,
+        format: "jpg".into(),
+        kind: "bilinear".into(),
+        resolution: Some(res),
+        colorspace: "mrgb".into(),
+        lights: nodes
+            .iter()
+            .flat_map(|d| d.iter().map(|v| (v * 1000.0).round() / 1000.0))
+            .collect(),
+        nplanes: np,
+        quality: opts.quality as u32,
+        basis: basis.bytes.clone(),
+        materials: vec![RelightMaterial {
+            range: basis.range.clone(),
+            scale,
+            bias,
+        }],
+    };
+    let json = serde_json::to_vec_pretty(&info)
+        .map_err(|e| Error::Invalid(format!("cannot write info.json: {e}")))?;
+    let mut files = vec![("info.json".to_string(), json)];
+    for (jp, b) in jpegs.into_iter().enumerate() {
+        files.push((format!("plane_{jp}.jpg"), b?));
+    }
+    files.push(("materials.bin".to_string(), basis.bytes));
+    let summary = RelightSummary {
+        files: files
+            .iter()
+            .map(|(n, b)| (PathBuf::from(n), b.len() as u64))
+            .collect(),
+        planes: np,
+        resolution: res,
+        energy,
+        sampled_pixels: ns,
+    };
+    Ok((files, summary))
+}
+
+/// Exports `model` into folder `dir` in the relight web format (created if
+/// missing; the format's files in it are replaced, each written
+/// atomically, and `plane_j.jpg` files of an earlier export with more
+/// planes are removed). Errors name the file or folder.
+pub fn export_relight(
+    model: &Model,
+    dir: &Path,
+    opts: &RelightOptions,
+    progress: &dyn Progress,
+) -> Result<RelightSummary> {
+    let (files, mut summary) = relight_files(model, opts, progress)?;
+    if dir.exists() && !dir.is_dir() {
+        return Err(Error::io(
+            dir,
+            std::io::Error::new(
+                std::io::ErrorKind::AlreadyExists,
+                "exists and is not a folder; choose another output folder",
+            ),
+        ));
+    }
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    // Planes first, info.json last: a reader never sees an info.json that
+    // names planes not yet written.
+    for (name, bytes) in files.iter().skip(1).chain(files.iter().take(1)) {
+        crate::atomic::write_bytes_atomic(&dir.join(name), bytes)?;
+    }
+    let mut j = opts.planes / 3;
+    loop {
+        let stale = dir.join(format!("plane_{j}.jpg"));
+        if !stale.is_file() {
+            break;
+        }
+        std::fs::remove_file(&stale).map_err(|e| Error::io(&stale, e))?;
+        j += 1;
+    }
+    for f in &mut summary.files {
+        f.0 = dir.join(&f.0);
+    }
+    Ok(summary)
+}
+
+/// A relight folder read back: its `info.json` and the decoded basis and
+/// coefficient planes.
+#[derive(Debug, Clone)]
+pub struct RelightImage {
+    /// The description.
+    pub info: RelightInfo,
+    /// The decoded basis: (nplanes + 1)·R²·3 values (p = 0 the mean, 0–255).
+    pub basis: Vec<f64>,
+    /// Plane bytes, `[pixel][nplanes]`, pixel = x + y·width, row 0 the top.
+    pub planes: Vec<u8>,
+}
+
+/// Reads a relight folder of type `bilinear` and colour space `mrgb` (what
+/// [`export_relight`] writes). Errors name the file and what is wrong.
+pub fn read_relight(dir: &Path) -> Result<RelightImage> {
+    let info_path = dir.join("info.json");
+    let text = std::fs::read(&info_path).map_err(|e| Error::io(&info_path, e))?;
+    let info: RelightInfo = serde_json::from_slice(&text)
+        .map_err(|e| Error::format(&info_path, format!("not a relight info.json: {e}")))?;
+    let bad = |d: String| Error::format(&info_path, d);
+    if info.kind != "bilinear" || info.colorspace != "mrgb" {
+        return Err(bad(format!(
+            "type {:?} colorspace {:?}: only bilinear mrgb is read",
+            info.kind, info.colorspace
+        )));
+    }
+    let res = info
+        .resolution
+        .filter(|r| (2..=MAX_RESOLUTION * 8).contains(r))
+        .ok_or_else(|| bad("bilinear needs a resolution of at least 2".into()))?;
+    let np = info.nplanes;
+    let ndim = res * res;
+    if np == 0 || info.basis.len() != (np + 1) * ndim * 3 {
+        return Err(bad(format!(
+            "basis holds {} bytes; nplanes {np} and resolution {res} need {}",
+            info.basis.len(),
+            (np + 1) * ndim * 3
+        )));
+    }
+    let mat = info
+        .materials
+        .first()
+        .ok_or_else(|| bad("no material".into()))?;
+    if mat.range.len() < np || mat.scale.len() < np || mat.bias.len() < np {
+        return Err(bad(format!(
+            "the material needs {np} range, scale and bias values"
+        )));
+    }
+    let basis: Vec<f64> = info
+        .basis
+        .iter()
+        .enumerate()
+        .map(|(o, &b)| {
+            let p = o / (ndim * 3);
+            if p == 0 {
+                b as f64
+            } else {
+                (b as f64 - 127.0) / mat.range[p - 1]
+            }
+        })
+        .collect();
+    let (w, h) = (info.width, info.height);
+    let mut planes = vec![0u8; w * h * np];
+    for jp in 0..np.div_ceil(3) {
+        let path = dir.join(format!("plane_{jp}.jpg"));
+        let img = image::open(&path)
+            .map_err(|e| Error::format(&path, format!("cannot decode: {e}")))?
+            .to_rgb8();
+        if img.width() as usize != w || img.height() as usize != h {
+            return Err(Error::format(
+                &path,
+                format!(
+                    "is {}×{}, info.json says {w}×{h}",
+                    img.width(),
+                    img.height()
+                ),
+            ));
+        }
+        for (i, px) in img.pixels().enumerate() {
+            for k in 0..3 {
+                let p = jp * 3 + k;
+                if p < np {
+                    planes[i * np + p] = px.0[k];
+                }
+            }
+        }
+    }
+    Ok(RelightImage {
+        info,
+        basis,
+        planes,
+    })
+}
+
+impl RelightImage {
+    /// The basis mixed for light `l` (relight's `lightWeightsBilinear`):
+    /// (nplanes + 1)·3 values.
+    pub fn light_weights(&self, l: [f64; 3]) -> Vec<f64> {
+        let res = self.info.resolution.unwrap_or(DEFAULT_RESOLUTION);
+        let ndim = res * res;
+        let np = self.info.nplanes;
+        let mut w = vec![0.0; (np + 1) * 3];
+        for (node, s) in octa_weights(l, res) {
+            for p in 0..=np {
+                for k in 0..3 {
+                    w[3 * p + k] += s * self.basis[(p * ndim + node) * 3 + k];
+                }
+            }
+        }
+        w
+    }
+
+    /// The picture under a distant light from `l`, by the format's rule, as
+    /// display values on 0–1 (clamped, as a viewer shows them), in an
+    /// [`RgbImage`] (its values are display-encoded, not linear).
+    pub fn render(&self, l: [f64; 3]) -> RgbImage {
+        let (w, h) = (self.info.width, self.info.height);
+        let np = self.info.nplanes;
+        let lw = self.light_weights(l);
+        let m = &self.info.materials[0];
+        let mut img = RgbImage::new(w, h);
+        img.pixels
+            .par_chunks_mut(3)
+            .zip(self.planes.par_chunks(np))
+            .for_each(|(out, bytes)| {
+                let mut c = [lw[0], lw[1], lw[2]];
+                for (p, &b) in bytes.iter().enumerate() {
+                    let v = 255.0 * (b as f64 / 255.0 - m.bias[p]) * m.scale[p];
+                    for k in 0..3 {
+                        c[k] += v * lw[3 * (p + 1) + k];
+                    }
+                }
+                for k in 0..3 {
+                    out[k] = (c[k] / 255.0).clamp(0.0, 1.0) as f32;
+                }
+            });
+        img
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn octa_nodes_map_back_to_themselves() {
+        for res in [2, 3, 8, 13] {
+            for y in 0..res {
+                for x in 0..res {
+                    let d = octa_direction(x, y, res);
+                    assert!(d[2] >= 0.0);
+                    assert!(((d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt() - 1.0).abs() < 1e-12);
+                    let w = octa_weights(d, res);
+                    let total: f64 = w.iter().map(|p| p.1).sum();
+                    assert!((total - 1.0).abs() < 1e-9);
+                    let at: f64 = w.iter().filter(|p| p.0 == x + y * res).map(|p| p.1).sum();
+                    assert!((at - 1.0).abs() < 1e-9, "node ({x}, {y}) of {res}: {w:?}");
+                }
+            }
+        }
+        // The pole is the centre of the square; +x is node (R-1, 0)'s corner side.
+        let w = octa_weights([0.0, 0.0, 1.0], 3);
+        assert!(w.iter().any(|p| p.0 == 4 && (p.1 - 1.0).abs() < 1e-12));
+        let d = octa_direction(2, 0, 3);
+        assert!((d[0] - 1.0).abs() < 1e-12 && d[1].abs() < 1e-12);
+    }
+
+    #[test]
+    fn options_are_checked() {
+        let ok = RelightOptions::default();
+        assert!(ok.check().is_ok());
+        for bad in [
+            RelightOptions {
+                planes: 0,
+                ..ok.clone()
+            },
+            RelightOptions {
+                planes: 10,
+                ..ok.clone()
+            },
+            RelightOptions {
+                planes: 84,
+                ..ok.clone()
+            },
+            RelightOptions {
+                planes: 15,
+                resolution: 2,
+                ..ok.clone()
+            },
+            RelightOptions {
+                resolution: 1,
+                ..ok.clone()
+            },
+            RelightOptions {
+                quality: 0,
+                ..ok.clone()
+            },
+        ] {
+            let e = bad.check().unwrap_err();
+            assert!(matches!(e, Error::Parameter { .. }), "{e}");
+        }
+    }
+
+    #[test]
+    fn basis_bytes_decode_within_half_a_step() {
+        let mean = vec![12.4, 300.0, -3.0];
+        let comps = vec![vec![0.5, -0.25, 0.1], vec![0.0, 0.0, 0.0]];
+        let b = quantise_basis(&mean, &comps);
+        assert_eq!(&b.bytes[..3], &[12, 255, 0]);
+        assert_eq!(b.bytes[3], 254);
+        assert_eq!(b.bytes.len(), 9);
+        for (e, d) in comps[0].iter().zip(&b.vectors[0]) {
+            assert!((e - d).abs() <= 0.5 / b.range[0] + 1e-12);
+        }
+    }
+}

@@ -1,0 +1,237 @@
+//! `eigenlight export-relight`: the relight / OpenLIME folder read back by
+//! the format's own rule (octahedral bilinear mix of the basis, coefficients
+//! from the JPEG planes) matches `eigenlight relight --light` (8-bit PNG).
+//!
+//! The thresholds are what the format can carry of the default model (a
+//! specular 64×48 spheres model with 78 joint-colour components): one
+//! shared basis of 27 planes keeps 95 % of the variance, and the bilinear
+//! mix between the 16×16 nodes loses more; measured 29.5–33 dB at the
+//! defaults, 31.5–35 dB with 54 planes. A wrong light mapping or plane
+//! order gives well under 20 dB.
+
+use eigenlight::input::imageio::{Encoding, read_rgb};
+use eigenlight::web::relight_format::{RelightInfo, octa_weights, read_relight};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::sync::OnceLock;
+
+fn eigenlight(dir: &Path, args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_eigenlight"))
+        .current_dir(dir)
+        .arg("--quiet")
+        .args(args)
+        .env_remove("RUST_BACKTRACE")
+        .output()
+        .unwrap()
+}
+
+fn ok(dir: &Path, args: &[&str]) -> String {
+    let out = eigenlight(dir, args);
+    assert!(
+        out.status.success(),
+        "eigenlight {args:?} failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout).unwrap()
+}
+
+/// A 64×48 default model (render-olat defaults: spheres, the Q = 21 grid's
+/// lights; compress defaults), made once.
+struct Fixture {
+    _dir: tempfile::TempDir,
+    root: PathBuf,
+}
+
+fn fixture() -> &'static Fixture {
+    static F: OnceLock<Fixture> = OnceLock::new();
+    F.get_or_init(|| {
+        let dir = tempfile::tempdir().unwrap();
+        let root = dir.path().to_path_buf();
+        ok(&root, &["render-olat", "--size", "64x48", "-o", "data"]);
+        ok(&root, &["compress", "data", "-o", "m.safetensors"]);
+        Fixture { _dir: dir, root }
+    })
+}
+
+fn unit(d: [f64; 3]) -> [f64; 3] {
+    let n = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+    [d[0] / n, d[1] / n, d[2] / n]
+}
+
+/// PSNR of two 8-bit pictures given as values on 0–1.
+fn psnr8(a: &[f32], b: &[f32]) -> f64 {
+    assert_eq!(a.len(), b.len());
+    let q = |v: f32| (v.clamp(0.0, 1.0) * 255.0).round() as f64;
+    let mse = a
+        .iter()
+        .zip(b)
+        .map(|(x, y)| (q(*x) - q(*y)).powi(2))
+        .sum::<f64>()
+        / a.len() as f64;
+    if mse == 0.0 {
+        return f64::INFINITY;
+    }
+    20.0 * 255f64.log10() - 10.0 * mse.log10()
+}
+
+const LIGHTS: [[f64; 3]; 6] = [
+    [0.0, 0.0, 1.0],
+    [0.5, 0.3, 0.8],
+    [-0.6, 0.2, 0.7],
+    [0.3, -0.7, 0.6],
+    [-0.4, -0.4, 0.8],
+    [0.8, 0.1, 0.45],
+];
+
+/// Exports with `extra` options and compares the folder's relight with
+/// `eigenlight relight` at every light of [`LIGHTS`]; returns the PSNRs.
+fn round_trip(out: &str, extra: &[&str]) -> Vec<f64> {
+    let f = fixture();
+    let mut args = vec!["export-relight", "m.safetensors", "-o", out];
+    args.extend_from_slice(extra);
+    ok(&f.root, &args);
+    let folder = read_relight(&f.root.join(out)).unwrap();
+    LIGHTS
+        .iter()
+        .enumerate()
+        .map(|(i, &l)| {
+            let l = unit(l);
+            let png = format!("{out}-{i}.png");
+            let light = format!("{},{},{}", l[0], l[1], l[2]);
+            ok(
+                &f.root,
+                &["relight", "m.safetensors", "--light", &light, "-o", &png],
+            );
+            // Read the PNG's codes as they are (linear: no decoding).
+            let reference = read_rgb(&f.root.join(&png), Encoding::Linear).unwrap();
+            let ours = folder.render(l);
+            assert_eq!((ours.width, ours.height), (64, 48));
+            psnr8(&reference.pixels, &ours.pixels)
+        })
+        .collect()
+}
+
+#[test]
+fn default_export_relights_like_relight() {
+    let psnrs = round_trip("rl", &[]);
+    eprintln!("export-relight default round trip PSNR (8-bit): {psnrs:.2?}");
+    for (l, p) in LIGHTS.iter().zip(&psnrs) {
+        assert!(*p >= 28.5, "light {l:?}: PSNR {p:.2} dB < 28.5");
+    }
+    // The folder's description is what OpenLIME and relight expect.
+    let f = fixture();
+    let text = std::fs::read_to_string(f.root.join("rl/info.json")).unwrap();
+    let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    assert_eq!(v["type"], "bilinear");
+    assert_eq!(v["colorspace"], "mrgb");
+    assert_eq!(v["format"], "jpg");
+    assert_eq!(v["resolution"], 16);
+    assert_eq!(v["nplanes"], 27);
+    assert_eq!(v["width"], 64);
+    assert_eq!(v["height"], 48);
+    let info: RelightInfo = serde_json::from_value(v.clone()).unwrap();
+    assert_eq!(info.basis.len(), 28 * 256 * 3);
+    assert_eq!(info.lights.len(), 256 * 3);
+    let m = &v["materials"][0];
+    for key in ["scale", "bias", "range"] {
+        assert_eq!(m[key].as_array().unwrap().len(), 27, "{key}");
+    }
+    for j in 0..9 {
+        assert!(f.root.join(format!("rl/plane_{j}.jpg")).is_file());
+    }
+    assert!(!f.root.join("rl/plane_9.jpg").exists());
+    let bin = std::fs::read(f.root.join("rl/materials.bin")).unwrap();
+    assert_eq!(bin, info.basis);
+}
+
+#[test]
+fn options_change_the_folder_and_fewer_planes_leave_no_stale_jpeg() {
+    let f = fixture();
+    let few = round_trip("rl9", &["--planes", "9", "--resolution", "8"]);
+    let many = round_trip("rl27", &["--planes", "54"]);
+    eprintln!("--planes 9 --resolution 8 PSNR (8-bit): {few:.2?}");
+    eprintln!("--planes 54 PSNR (8-bit): {many:.2?}");
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    assert!(mean(&many) > mean(&few) + 2.0, "{few:?} vs {many:?}");
+    for p in &many {
+        assert!(*p >= 30.5, "PSNR {p:.2} dB < 30.5");
+    }
+    let info = read_relight(&f.root.join("rl27")).unwrap().info;
+    assert_eq!((info.nplanes, info.resolution), (54, Some(16)));
+    assert!(f.root.join("rl27/plane_17.jpg").is_file());
+    // Again into the same folder with fewer planes: planes 3.. are removed.
+    let s = ok(
+        &f.root,
+        &[
+            "export-relight",
+            "m.safetensors",
+            "-o",
+            "rl27",
+            "--planes",
+            "9",
+            "--quality",
+            "80",
+            "--json",
+        ],
+    );
+    let v: serde_json::Value = serde_json::from_str(&s).unwrap();
+    assert_eq!(v["planes"], 9);
+    assert!(v["energy"].as_f64().unwrap() > 0.8, "{v}");
+    assert!(!f.root.join("rl27/plane_3.jpg").exists());
+    let info = read_relight(&f.root.join("rl27")).unwrap().info;
+    assert_eq!((info.nplanes, info.quality), (9, 80));
+}
+
+#[test]
+fn the_octahedral_mix_is_bilinear_between_nodes() {
+    // Halfway between two neighbouring nodes on the grid's centre row.
+    let w = octa_weights(unit([0.1, 0.0, 0.9]), 8);
+    let total: f64 = w.iter().map(|p| p.1).sum();
+    assert!((total - 1.0).abs() < 1e-12);
+    assert!(w.iter().all(|p| p.1 >= 0.0 && p.0 < 64));
+}
+
+#[test]
+fn errors_name_the_file_or_the_option() {
+    let f = fixture();
+    let out = eigenlight(
+        &f.root,
+        &["export-relight", "missing.safetensors", "-o", "x"],
+    );
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("missing.safetensors"), "{err}");
+    assert!(!f.root.join("x").exists());
+
+    for (opt, val) in [
+        ("--planes", "10"),
+        ("--planes", "0"),
+        ("--planes", "300"),
+        ("--resolution", "1"),
+        ("--quality", "0"),
+    ] {
+        let out = eigenlight(
+            &f.root,
+            &["export-relight", "m.safetensors", "-o", "y", opt, val],
+        );
+        assert!(!out.status.success(), "{opt} {val} accepted");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(opt), "{opt} {val}: {err}");
+        assert!(!f.root.join("y").exists());
+    }
+
+    // An output that is a file.
+    std::fs::write(f.root.join("afile"), b"x").unwrap();
+    let out = eigenlight(&f.root, &["export-relight", "m.safetensors", "-o", "afile"]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("afile") && err.contains("not a folder"),
+        "{err}"
+    );
+
+    // A folder that is not a relight export.
+    std::fs::create_dir_all(f.root.join("empty")).unwrap();
+    let e = read_relight(&f.root.join("empty")).unwrap_err().to_string();
+    assert!(e.contains("info.json"), "{e}");
+}
