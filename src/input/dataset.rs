@@ -129,6 +129,31 @@ pub struct Band {
     pub negative_clamped: usize,
 }
 
+impl Band {
+    /// A band of one row holding only the pixels `pixels` (band-local
+    /// indices, in that order) of every image.
+    pub fn pick_pixels(&self, pixels: impl Iterator<Item = usize> + Clone) -> Band {
+        let images: Vec<Vec<f32>> = self
+            .images
+            .iter()
+            .map(|img| {
+                pixels
+                    .clone()
+                    .flat_map(|px| img[px * 3..px * 3 + 3].iter().copied())
+                    .collect()
+            })
+            .collect();
+        let width = images.first().map_or(0, |i| i.len() / 3);
+        Band {
+            y0: 0,
+            rows: 1,
+            width,
+            images,
+            negative_clamped: 0,
+        }
+    }
+}
+
 /// How [`Dataset::read_band`] is called within a memory budget: see
 /// [`Dataset::band_plan`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -858,9 +858,24 @@ fn cluster_bases(
     progress.begin("cluster statistics", px_total as u64);
     let mut seg: Vec<f32> = Vec::new();
     with_bands(ds, sampling, bands, decoders, kept, progress, |y0, band| {
+        let all = band.pixels();
+        let (bins, ids) = (
+            &bins_px[y0 * w..y0 * w + all],
+            &cluster[y0 * w..y0 * w + all],
+        );
+        // Only the statistics sample's pixels enter the sums: only their
+        // maps are made, from the band's sampled pixels picked out.
+        let picked = (!stats.is_all()).then(|| {
+            let sel: Vec<usize> = (0..all).filter(|&j| stats.contains(y0 * w + j)).collect();
+            let pick = |v: &[u16]| sel.iter().map(|&j| v[j]).collect::<Vec<u16>>();
+            (band.pick_pixels(sel.iter().copied()), pick(bins), pick(ids))
+        });
+        let (band, bins, ids) = match &picked {
+            Some((b, bi, id)) => (b, &bi[..], &id[..]),
+            None => (band, bins, ids),
+        };
         let npx = band.pixels();
-        let bins = &bins_px[y0 * w..y0 * w + npx];
-        let ids = &cluster[y0 * w..y0 * w + npx];
+        progress.advance((all - npx) as u64);
         for s0 in (0..npx).step_by(CLUSTER_SEGMENT) {
             let cnt = CLUSTER_SEGMENT.min(npx - s0);
             seg.resize(cnt * 3 * n, 0.0);
@@ -879,9 +894,7 @@ fn cluster_bases(
             );
             let seg = &seg;
             accs.par_iter_mut().enumerate().for_each(|(c, acc)| {
-                let mine: Vec<usize> = (0..cnt)
-                    .filter(|&j| ids[s0 + j] as usize == c && stats.contains(y0 * w + s0 + j))
-                    .collect();
+                let mine: Vec<usize> = (0..cnt).filter(|&j| ids[s0 + j] as usize == c).collect();
                 let mut cols = Vec::new();
                 for run in mine.chunks(CHUNK) {
                     let count = run.len() * sets;
@@ -1049,6 +1062,29 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
                     let mut chunk_bins = Vec::new();
                     for p0 in (start..end).step_by(CHUNK) {
                         let cnt = CHUNK.min(end - p0);
+                        if !aligned && !stats.is_all() {
+                            // Unaligned, only the statistics sample is
+                            // needed here: only its maps are made.
+                            let sel: Vec<usize> = (0..cnt)
+                                .filter(|&j| stats.contains((y0 * w) + p0 + j))
+                                .collect();
+                            if sel.is_empty() {
+                                continue;
+                            }
+                            let picked = band.pick_pixels(sel.iter().map(|&j| p0 + j));
+                            chunk_maps(&sampling, &picked, 0, sel.len(), &mut mt);
+                            let cnt = sel.len();
+                            let count = sets * cnt;
+                            cols.clear();
+                            if joint {
+                                joint_columns(&mt, cnt, &mut jt);
+                                cols.extend(jt.iter().map(|&v| v as f64));
+                            } else {
+                                cols.extend(mt.iter().map(|&v| v as f64));
+                            }
+                            local.add_columns(&cols, count);
+                            continue;
+                        }
                         chunk_maps(&sampling, &band, p0, cnt, &mut mt);
                         if aligned {
                             // Every pixel's angle, sampled or not.
