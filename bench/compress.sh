@@ -33,13 +33,14 @@ measure() { # name, command...
 model=$(mktemp -d)
 # Page cache warm for both (the first read of 4.4 GB would favour the second).
 cat "$data"/*.pfm >/dev/null
-measure "eigenlight compress --align none (plain PCA, f16)" \
-    "$bin" compress "$data" -o "$model/none.safetensors" --align none --quiet
+measure "eigenlight compress --choose off --align none --color per-channel --clusters 1 -p 25 --statistics-pixels 0 (plain PCA of every pixel, f16: numpy's counterpart)" \
+    "$bin" compress "$data" -o "$model/none.safetensors" --choose off --align none \
+    --color per-channel --clusters 1 -p 25 --statistics-pixels 0 --quiet
 measure "numpy: Gram (f64), eigh, projection (f16)" \
     env -u OPENBLAS_CORETYPE -u OPENBLAS_L2_SIZE python3 bench/numpy_pca.py "$data" -p 25 \
     --out "$model/numpy.npy"
-measure "eigenlight compress (default: major-axis alignment, f16)" \
-    "$bin" compress "$data" -o "$model/aligned.safetensors" --quiet
+measure "eigenlight compress (the default: cross-validated choice, 16 clusters, statistics from 2^17 pixels)" \
+    "$bin" compress "$data" -o "$model/default.safetensors" --quiet
 rm -rf "$model"
 {
     echo "{\"dataset\": \"render-olat --size 1024x1024 --format pfm (349 lights, P = 25)\", \"runs\": ["

@@ -80,6 +80,35 @@ impl StagedImages {
         self.width * self.height * 3 * self.value_bytes()
     }
 
+    /// Pixels `pixels` (row-major indices) of stored image `slot`, RGB, as f32.
+    fn read_pixels(&self, slot: usize, pixels: &[usize]) -> Result<Vec<f32>> {
+        use std::io::{Read, Seek, SeekFrom};
+        let vb = self.value_bytes();
+        let mut out = Vec::with_capacity(pixels.len() * 3);
+        let mut f = self
+            .file
+            .lock()
+            .map_err(|_| Error::Invalid("the staged images' file lock was poisoned".into()))?;
+        let mut b = [0u8; 12];
+        for &px in pixels {
+            f.seek(SeekFrom::Start((slot * self.image_bytes() + px * 3 * vb) as u64))
+                .and_then(|_| f.read_exact(&mut b[..3 * vb]))
+                .map_err(|e| {
+                    Error::Invalid(format!("cannot read the decoded images' temporary file: {e}"))
+                })?;
+            for c in 0..3 {
+                let v = if self.half {
+                    half::f16::from_le_bytes([b[2 * c], b[2 * c + 1]]).to_f32()
+                } else {
+                    f32::from_le_bytes([b[4 * c], b[4 * c + 1], b[4 * c + 2], b[4 * c + 3]])
+                };
+                // As a band would hold it: negative float samples read as 0.
+                out.push(v.max(0.0));
+            }
+        }
+        Ok(out)
+    }
+
     /// Rows `y0..y0+rows` of stored image `slot`, as f32.
     fn read_rows(&self, slot: usize, y0: usize, rows: usize) -> Result<Vec<f32>> {
         use std::io::{Read, Seek, SeekFrom};
@@ -330,6 +359,23 @@ impl Dataset {
         let stride = total.div_ceil(max_pixels.max(1)).max(1);
         let picked: Vec<usize> = (0..total).step_by(stride).collect();
         let mut images = vec![Vec::with_capacity(picked.len() * 3); self.len()];
+        if let Some((store, slot)) = &self.staged {
+            // Staged images: each picked pixel read from the file, not
+            // every band decoded.
+            progress.begin("sampling pixels", self.len() as u64);
+            for (img, &s) in images.iter_mut().zip(slot) {
+                *img = store.read_pixels(s, &picked)?;
+                progress.advance(1);
+            }
+            progress.end();
+            return Ok(Dataset {
+                width: picked.len(),
+                height: 1,
+                in_memory: Some(images.into_iter().map(std::sync::Arc::new).collect()),
+                staged: None,
+                ..self.clone()
+            });
+        }
         let plan = self.band_plan(budget_bytes)?;
         for (y0, rows) in self.bands(&plan) {
             let band = self.read_band(y0, rows, plan.decoders, progress)?;
@@ -1025,6 +1071,15 @@ mod staged_tests {
                             .all(|(p, q)| (p - q).abs() <= tol * p.max(1e-3))
                     );
                 }
+            }
+            // The cross-validation sample reads the same pixels.
+            let (a, b) = (
+                ds.pixel_sample(50, budget, &Silent).unwrap(),
+                staged.pixel_sample(50, budget, &Silent).unwrap(),
+            );
+            for (x, y) in a.in_memory.unwrap().iter().zip(b.in_memory.unwrap().iter()) {
+                assert_eq!(x.len(), y.len());
+                assert!(x.iter().zip(y.iter()).all(|(p, q)| (p - q).abs() <= tol * p.max(1e-3)));
             }
             let sub = staged.subset(&[2, 0]).unwrap();
             let a = ds
