@@ -91,11 +91,15 @@ impl StagedImages {
             .map_err(|_| Error::Invalid("the staged images' file lock was poisoned".into()))?;
         let mut b = [0u8; 12];
         for &px in pixels {
-            f.seek(SeekFrom::Start((slot * self.image_bytes() + px * 3 * vb) as u64))
-                .and_then(|_| f.read_exact(&mut b[..3 * vb]))
-                .map_err(|e| {
-                    Error::Invalid(format!("cannot read the decoded images' temporary file: {e}"))
-                })?;
+            f.seek(SeekFrom::Start(
+                (slot * self.image_bytes() + px * 3 * vb) as u64,
+            ))
+            .and_then(|_| f.read_exact(&mut b[..3 * vb]))
+            .map_err(|e| {
+                Error::Invalid(format!(
+                    "cannot read the decoded images' temporary file: {e}"
+                ))
+            })?;
             for c in 0..3 {
                 let v = if self.half {
                     half::f16::from_le_bytes([b[2 * c], b[2 * c + 1]]).to_f32()
@@ -1079,7 +1083,11 @@ mod staged_tests {
             );
             for (x, y) in a.in_memory.unwrap().iter().zip(b.in_memory.unwrap().iter()) {
                 assert_eq!(x.len(), y.len());
-                assert!(x.iter().zip(y.iter()).all(|(p, q)| (p - q).abs() <= tol * p.max(1e-3)));
+                assert!(
+                    x.iter()
+                        .zip(y.iter())
+                        .all(|(p, q)| (p - q).abs() <= tol * p.max(1e-3))
+                );
             }
             let sub = staged.subset(&[2, 0]).unwrap();
             let a = ds
