@@ -142,6 +142,11 @@ impl StatisticsSample {
         z ^= z >> 31;
         z < self.below
     }
+
+    /// The offsets `j < count` of the pixels `first + j` that are in.
+    pub fn offsets_in(&self, first: usize, count: usize) -> Vec<usize> {
+        (0..count).filter(|&j| self.contains(first + j)).collect()
+    }
 }
 
 /// Keeps the pixels `sel` of [`chunk_maps`]'s cell-major buffer `mt` of
@@ -866,7 +871,7 @@ fn cluster_bases(
         // Only the statistics sample's pixels enter the sums: only their
         // maps are made, from the band's sampled pixels picked out.
         let picked = (!stats.is_all()).then(|| {
-            let sel: Vec<usize> = (0..all).filter(|&j| stats.contains(y0 * w + j)).collect();
+            let sel = stats.offsets_in(y0 * w, all);
             let pick = |v: &[u16]| sel.iter().map(|&j| v[j]).collect::<Vec<u16>>();
             (band.pick_pixels(sel.iter().copied()), pick(bins), pick(ids))
         });
@@ -1062,54 +1067,38 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
                     let mut chunk_bins = Vec::new();
                     for p0 in (start..end).step_by(CHUNK) {
                         let cnt = CHUNK.min(end - p0);
-                        if !aligned && !stats.is_all() {
-                            // Unaligned, only the statistics sample is
-                            // needed here: only its maps are made.
-                            let sel: Vec<usize> = (0..cnt)
-                                .filter(|&j| stats.contains((y0 * w) + p0 + j))
-                                .collect();
-                            if sel.is_empty() {
-                                continue;
-                            }
-                            let picked = band.pick_pixels(sel.iter().map(|&j| p0 + j));
-                            chunk_maps(&sampling, &picked, 0, sel.len(), &mut mt);
-                            let cnt = sel.len();
-                            let count = sets * cnt;
-                            cols.clear();
-                            if joint {
-                                joint_columns(&mt, cnt, &mut jt);
-                                cols.extend(jt.iter().map(|&v| v as f64));
-                            } else {
-                                cols.extend(mt.iter().map(|&v| v as f64));
-                            }
-                            local.add_columns(&cols, count);
-                            continue;
-                        }
-                        chunk_maps(&sampling, &band, p0, cnt, &mut mt);
-                        if aligned {
-                            // Every pixel's angle, sampled or not.
-                            chunk_bins.clear();
-                            for j in 0..cnt {
-                                pixel_of_chunk(&mt, 3 * cnt, j, &mut maps);
-                                let b = pixel_bin(&grid, &maps, opts.threshold, bins, &mut scratch);
-                                out_bins[p0 - start + j] = b as u16;
-                                chunk_bins.push(b);
-                            }
-                        }
-                        // Only the statistics sample's pixels enter the Gram sums.
-                        let cnt = if stats.is_all() {
-                            cnt
-                        } else {
-                            let sel: Vec<usize> = (0..cnt)
-                                .filter(|&j| stats.contains((y0 * w) + p0 + j))
-                                .collect();
-                            if sel.len() < cnt {
-                                compact_chunk(&mut mt, cnt, &sel);
-                                if aligned {
-                                    chunk_bins = sel.iter().map(|&j| chunk_bins[j]).collect();
-                                }
+                        // Only the statistics sample's pixels enter the Gram
+                        // sums: unaligned, only their maps are made; aligned,
+                        // every pixel's map gives its angle first.
+                        let cnt = if !aligned && !stats.is_all() {
+                            let sel = stats.offsets_in(y0 * w + p0, cnt);
+                            if !sel.is_empty() {
+                                let picked = band.pick_pixels(sel.iter().map(|&j| p0 + j));
+                                chunk_maps(&sampling, &picked, 0, sel.len(), &mut mt);
                             }
                             sel.len()
+                        } else {
+                            chunk_maps(&sampling, &band, p0, cnt, &mut mt);
+                            if aligned {
+                                chunk_bins.clear();
+                                for j in 0..cnt {
+                                    pixel_of_chunk(&mt, 3 * cnt, j, &mut maps);
+                                    let b =
+                                        pixel_bin(&grid, &maps, opts.threshold, bins, &mut scratch);
+                                    out_bins[p0 - start + j] = b as u16;
+                                    chunk_bins.push(b);
+                                }
+                            }
+                            if stats.is_all() {
+                                cnt
+                            } else {
+                                let sel = stats.offsets_in(y0 * w + p0, cnt);
+                                if sel.len() < cnt {
+                                    compact_chunk(&mut mt, cnt, &sel);
+                                    chunk_bins = sel.iter().map(|&j| chunk_bins[j]).collect();
+                                }
+                                sel.len()
+                            }
                         };
                         if cnt == 0 {
                             continue;

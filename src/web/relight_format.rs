@@ -58,6 +58,7 @@ use crate::precompute::model::Model;
 use crate::progress::Progress;
 use crate::synthesis::light::LightMap;
 use crate::synthesis::relight::Relighter;
+use crate::web::export::{WebFile, write_files};
 use crate::{Error, Result};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -323,16 +324,13 @@ fn sample_indices(n: usize, count: usize) -> Vec<usize> {
     (0..count).map(|i| i * n / count).collect()
 }
 
-/// A file of the folder: its name and contents.
-pub type RelightFile = (String, Vec<u8>);
-
 /// The files of the relight folder of `model` (`info.json` first), in
 /// memory, and what they hold.
 pub fn relight_files(
     model: &Model,
     opts: &RelightOptions,
     progress: &dyn Progress,
-) -> Result<(Vec<RelightFile>, RelightSummary)> {
+) -> Result<(Vec<WebFile>, RelightSummary)> {
     opts.check()?;
     let (w, h) = (model.info.width, model.info.height);
     let npx = w * h;
@@ -508,15 +506,16 @@ pub fn relight_files(
     };
     let json = serde_json::to_vec_pretty(&info)
         .map_err(|e| Error::Invalid(format!("cannot write info.json: {e}")))?;
-    let mut files = vec![("info.json".to_string(), json)];
+    let file = |name: String, bytes| WebFile { name, bytes };
+    let mut files = vec![file("info.json".into(), json)];
     for (jp, b) in jpegs.into_iter().enumerate() {
-        files.push((format!("plane_{jp}.jpg"), b?));
+        files.push(file(format!("plane_{jp}.jpg"), b?));
     }
-    files.push(("materials.bin".to_string(), basis.bytes));
+    files.push(file("materials.bin".into(), basis.bytes));
     let summary = RelightSummary {
         files: files
             .iter()
-            .map(|(n, b)| (PathBuf::from(n), b.len() as u64))
+            .map(|f| (PathBuf::from(&f.name), f.bytes.len() as u64))
             .collect(),
         planes: np,
         resolution: res,
@@ -536,22 +535,11 @@ pub fn export_relight(
     opts: &RelightOptions,
     progress: &dyn Progress,
 ) -> Result<RelightSummary> {
-    let (files, mut summary) = relight_files(model, opts, progress)?;
-    if dir.exists() && !dir.is_dir() {
-        return Err(Error::io(
-            dir,
-            std::io::Error::new(
-                std::io::ErrorKind::AlreadyExists,
-                "exists and is not a folder; choose another output folder",
-            ),
-        ));
-    }
-    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    let (mut files, mut summary) = relight_files(model, opts, progress)?;
     // Planes first, info.json last: a reader never sees an info.json that
     // names planes not yet written.
-    for (name, bytes) in files.iter().skip(1).chain(files.iter().take(1)) {
-        crate::atomic::write_bytes_atomic(&dir.join(name), bytes)?;
-    }
+    files.rotate_left(1);
+    write_files(dir, &files)?;
     let mut j = opts.planes / 3;
     loop {
         let stale = dir.join(format!("plane_{j}.jpg"));
