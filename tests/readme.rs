@@ -43,7 +43,8 @@ fn old_ptm(w: usize, h: usize) -> Ptm {
 }
 
 fn image_size(path: &Path) -> (usize, usize) {
-    let img = read_rgb(path, Encoding::Linear).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let img =
+        read_rgb(path, Encoding::Linear).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     assert!(
         img.pixels.iter().any(|&v| v > 0.02),
         "{} is black",
@@ -60,7 +61,10 @@ fn the_rti_users_walk_through_runs_as_written() {
     write_ptm(&dir.path().join("old.ptm"), &old_ptm(40, 30)).unwrap();
     for line in &commands {
         let words: Vec<&str> = line.split_whitespace().collect();
-        assert_eq!(words[0], "eigenlight", "a README line that is not a command: {line}");
+        assert_eq!(
+            words[0], "eigenlight",
+            "a README line that is not a command: {line}"
+        );
         assert!(
             !line.contains(['"', '\'', '\\', '|', '>', '$']),
             "this test splits lines at spaces only: {line}"

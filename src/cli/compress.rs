@@ -3,7 +3,7 @@
 use super::progress::Bars;
 use anyhow::{Context, Result, bail};
 use eigenlight::precompute::choose;
-use eigenlight::precompute::compress::{self as comp, CompressOptions};
+use eigenlight::precompute::compress::CompressOptions;
 use eigenlight::precompute::grid::Projection;
 use eigenlight::precompute::interpolate::{Interpolation, InterpolationSpace};
 use eigenlight::precompute::model::{Alignment, ColorBasis, Quantization};
@@ -156,68 +156,53 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
     if args.budget == Some(0) {
         bail!("--budget 0: give bytes per pixel, at least 3");
     }
-    let opts = CompressOptions {
-        q: args.grid,
-        projection: Projection::from_name(&args.projection).with_context(|| {
-            format!(
-                "unknown --projection {:?}: use equidistant or equal-area",
-                args.projection
-            )
-        })?,
-        components: args.components.unwrap_or(25),
-        color: color.unwrap_or_default(),
-        alignment: alignment.unwrap_or(Alignment::Auto),
-        threshold: args.threshold,
-        angle_bins: args.angle_bins,
-        centred: !args.uncentred,
-        quantization: quantization.unwrap_or(Quantization::F16),
-        interpolation: Interpolation::from_name(&args.interpolation).with_context(|| {
-            format!(
-                "unknown --interpolation {:?}: use auto, direct, nearest, rbf, smooth-rbf or hsh2",
-                args.interpolation
-            )
-        })?,
-        interpolation_space: interpolation_space.unwrap_or_default(),
-        memory_budget: args.memory.max(1) << 20,
-        clusters: 1,
-        nonnegative: args.nonnegative,
-        statistics_pixels: args.statistics_pixels,
-    };
     if args.angle_bins == 0 {
         bail!("--angle-bins must be at least 1");
     }
+    let request = choose::Request {
+        base: CompressOptions {
+            q: args.grid,
+            projection: Projection::from_name(&args.projection).with_context(|| {
+                format!(
+                    "unknown --projection {:?}: use equidistant or equal-area",
+                    args.projection
+                )
+            })?,
+            threshold: args.threshold,
+            angle_bins: args.angle_bins,
+            centred: !args.uncentred,
+            interpolation: Interpolation::from_name(&args.interpolation).with_context(|| {
+                format!(
+                    "unknown --interpolation {:?}: use auto, direct, nearest, rbf, smooth-rbf or hsh2",
+                    args.interpolation
+                )
+            })?,
+            memory_budget: args.memory.max(1) << 20,
+            nonnegative: args.nonnegative,
+            statistics_pixels: args.statistics_pixels,
+            ..CompressOptions::default()
+        },
+        components: args.components,
+        color,
+        alignment,
+        quantization,
+        interpolation_space,
+        clusters: args.clusters.map(usize::from),
+        budget: args.budget,
+        choose,
+    };
     // Refuse an output that cannot be written before the work, not after.
     super::check_output_file(&args.output)?;
     let ds = args.dataset_args.open(&args.dataset, quiet || args.json)?;
     let started = std::time::Instant::now();
     let bars = Bars::new(quiet);
-    // Images too big for one band are decoded once, not once per band and pass.
-    let ds = ds
-        .staged(opts.memory_budget, &bars)
-        .with_context(|| format!("cannot read dataset {}", args.dataset.display()))?;
-    let budget = args.budget.unwrap_or(choose::default_budget(&ds));
-    let opts = CompressOptions {
-        clusters: args
-            .clusters
-            .map_or_else(|| choose::default_clusters(&ds), usize::from),
-        ..opts
-    };
-    let space = choose::Space {
-        budget,
-        alignment,
-        interpolation_space,
-        quantization,
-        components: args.components,
-        color,
-    };
-    let (opts, choice) = choose::settle(&ds, &opts, &space, choose, &bars)
-        .with_context(|| format!("cannot choose the settings for {}", args.dataset.display()))?;
-    let mut selection = None;
+    let made = choose::compress_request(&ds, &request, &bars)
+        .with_context(|| format!("cannot compress {}", args.dataset.display()))?;
+    let (model, budget) = (made.model, made.budget);
     let mut choice_json = serde_json::Value::Null;
-    match &choice {
+    match &made.choice {
         Ok(c) => {
             choice_json = choose::choice_json(c, budget);
-            selection = Some(choice_json.to_string());
             if !quiet && !args.json {
                 eprintln!(
                     "chose {} ({} B/px of a {budget} B/px budget) by {}-fold cross-validation over the lights on {} pixels:",
@@ -245,9 +230,6 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         ),
         Err(_) => {}
     }
-    let mut model = comp::compress(&ds, &opts, &bars)
-        .with_context(|| format!("cannot compress {}", args.dataset.display()))?;
-    model.info.selection = selection;
     let seconds = started.elapsed().as_secs_f64();
     model
         .save(&args.output)

@@ -308,6 +308,107 @@ impl Dataset {
         })
     }
 
+    /// A dataset of images held in memory (for callers with arrays, such as
+    /// the Python package): `images[i]` is the linear RGB of `width ×
+    /// height` pixels lit from `directions[i]` (any length; made unit, and
+    /// moved onto the horizon when a hair below, as `.lp` files are read).
+    /// `eight_bit`: `Some(encoding)` when the images were decoded from 8-bit
+    /// codes with that transfer function (they are then treated as
+    /// photographs: 8-bit budget and scores, as for PNG or JPEG files),
+    /// `None` for float data. Errors name the light (0-based) and pixel.
+    pub fn from_memory(
+        images: Vec<Vec<f32>>,
+        directions: &[[f64; 3]],
+        width: usize,
+        height: usize,
+        eight_bit: Option<Encoding>,
+    ) -> Result<Dataset> {
+        if images.len() != directions.len() {
+            return Err(Error::Invalid(format!(
+                "{} images but {} light directions: give one direction per image",
+                images.len(),
+                directions.len()
+            )));
+        }
+        if images.is_empty() {
+            return Err(Error::Invalid("a dataset needs at least one light".into()));
+        }
+        if width == 0 || height == 0 {
+            return Err(Error::Invalid(format!(
+                "images of {width}×{height} pixels: give at least one pixel"
+            )));
+        }
+        let len = width * height * 3;
+        let mut lights = Vec::with_capacity(images.len());
+        let mut moved_to_horizon = Vec::new();
+        for (i, (img, &d)) in images.iter().zip(directions).enumerate() {
+            if img.len() != len {
+                return Err(Error::Invalid(format!(
+                    "image {i} holds {} values, not {width}×{height}×3 = {len}",
+                    img.len()
+                )));
+            }
+            if let Some(k) = img.iter().position(|v| !v.is_finite()) {
+                let p = k / 3;
+                return Err(Error::Invalid(format!(
+                    "image {i} pixel (x {}, y {}) channel {} is {} (not finite): fix or leave out that image",
+                    p % width,
+                    p / width,
+                    ["R", "G", "B"][k % 3],
+                    img[k]
+                )));
+            }
+            let Some(mut direction) = lp::unit_light_direction(d) else {
+                return Err(Error::Invalid(format!(
+                    "light direction {i} ({}, {}, {}) is not finite or is a zero vector: \
+                     give the direction towards the light",
+                    d[0], d[1], d[2]
+                )));
+            };
+            if let Some(h) = lp::onto_horizon(direction) {
+                direction = h;
+                moved_to_horizon.push(i);
+            }
+            if direction[2] < 0.0 {
+                return Err(Error::Invalid(format!(
+                    "light direction {i} ({:.4}, {:.4}, {:.4}) is {:.1}° below the horizon \
+                     (more than {}°): no such light lights the scene's upper hemisphere; \
+                     fix the direction or leave that image out",
+                    direction[0],
+                    direction[1],
+                    direction[2],
+                    -direction[2].asin().to_degrees(),
+                    lp::HORIZON_TOLERANCE_DEG
+                )));
+            }
+            lights.push(LightEntry {
+                image: PathBuf::from(format!("image {i}")),
+                direction,
+                line: i,
+            });
+        }
+        let duplicate_directions = lp::duplicate_directions(&lights, 1e-2f64.to_radians());
+        Ok(Dataset {
+            lp_path: PathBuf::from("(images in memory)"),
+            lights,
+            width,
+            height,
+            // The readers' formats whose samples these are: what decides
+            // the 8-bit budget and scores.
+            formats: vec![if eight_bit.is_some() {
+                Format::Png
+            } else {
+                Format::Exr
+            }],
+            integer_encoding: eight_bit.unwrap_or_default(),
+            dropped_below_horizon: Vec::new(),
+            moved_to_horizon,
+            duplicate_directions,
+            in_memory: Some(images.into_iter().map(std::sync::Arc::new).collect()),
+            staged: None,
+        })
+    }
+
     /// Number of lights (images).
     pub fn len(&self) -> usize {
         self.lights.len()
@@ -865,6 +966,84 @@ mod tests {
             lp.push_str(&format!("{name} {} {} 1\n", a.cos() * 0.3, a.sin() * 0.3));
         }
         std::fs::write(dir.join("set.lp"), lp).unwrap();
+    }
+
+    #[test]
+    fn images_in_memory_compress_as_the_same_files_do() {
+        let dir = tempfile::tempdir().unwrap();
+        write_set(dir.path(), 12, 6, 5);
+        let files = Dataset::open(dir.path(), OpenOptions::default()).unwrap();
+        let images: Vec<Vec<f32>> = (0..files.len())
+            .map(|i| files.read_image(i).unwrap().pixels)
+            .collect();
+        // Directions of any length are made unit.
+        let long: Vec<[f64; 3]> = files
+            .directions()
+            .iter()
+            .map(|d| [d[0] * 3.0, d[1] * 3.0, d[2] * 3.0])
+            .collect();
+        let scaled = Dataset::from_memory(images.clone(), &long, 6, 5, None).unwrap();
+        for (a, b) in scaled.lights.iter().zip(&files.lights) {
+            for k in 0..3 {
+                assert!((a.direction[k] - b.direction[k]).abs() < 1e-15);
+            }
+        }
+        // The numbers the light file holds (normalising a unit vector again
+        // may change its last bit, and so the model's).
+        let dirs: Vec<[f64; 3]> = (0..12)
+            .map(|i| [(i as f64).cos() * 0.3, (i as f64).sin() * 0.3, 1.0])
+            .collect();
+        let memory = Dataset::from_memory(images.clone(), &dirs, 6, 5, None).unwrap();
+        assert!(!memory.integer_images());
+        let request = crate::precompute::choose::Request::default();
+        let made = |ds: &Dataset| {
+            crate::precompute::choose::compress_request(ds, &request, &Silent)
+                .unwrap()
+                .model
+                .to_bytes()
+                .unwrap()
+        };
+        assert!(made(&memory) == made(&files), "the models differ");
+        let eight = Dataset::from_memory(images.clone(), &dirs, 6, 5, Some(Encoding::Srgb));
+        assert!(eight.unwrap().integer_images());
+    }
+
+    #[test]
+    fn images_in_memory_are_checked() {
+        let img = || vec![0.5f32; 2 * 2 * 3];
+        let up = [0.0, 0.0, 1.0];
+        let err = |images: Vec<Vec<f32>>, dirs: &[[f64; 3]]| {
+            Dataset::from_memory(images, dirs, 2, 2, None)
+                .unwrap_err()
+                .to_string()
+        };
+        assert!(err(vec![img(), img()], &[up]).contains("2 images but 1 light directions"));
+        assert!(err(vec![vec![0.5; 5]], &[up]).contains("image 0 holds 5 values"));
+        let mut nan = img();
+        nan[4] = f32::NAN;
+        let e = err(vec![img(), nan], &[up, up]);
+        assert!(
+            e.contains("image 1 pixel (x 1, y 0) channel G is NaN"),
+            "{e}"
+        );
+        let e = err(vec![img()], &[[0.0, 0.0, 0.0]]);
+        assert!(
+            e.contains("light direction 0") && e.contains("zero vector"),
+            "{e}"
+        );
+        let e = err(vec![img()], &[[f64::NAN, 0.0, 1.0]]);
+        assert!(e.contains("not finite"), "{e}");
+        let e = err(vec![img(), img()], &[up, [0.0, 0.8, -0.6]]);
+        assert!(
+            e.contains("light direction 1") && e.contains("below the horizon"),
+            "{e}"
+        );
+        // A hair below is moved onto the horizon, as in `.lp` files.
+        let ds =
+            Dataset::from_memory(vec![img(), img()], &[up, [1.0, 0.0, -0.01]], 2, 2, None).unwrap();
+        assert_eq!(ds.moved_to_horizon, vec![1]);
+        assert_eq!(ds.lights[1].direction, [1.0, 0.0, 0.0]);
+        assert!(err(vec![], &[]).contains("at least one light"));
     }
 
     #[test]

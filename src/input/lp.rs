@@ -129,11 +129,8 @@ pub fn parse_lp(text: &str, path: &Path, below: BelowHorizon) -> Result<LightFil
             ));
         }
         let mut entry = parse_light_line(content, line, &folder).map_err(|d| line_err(line, d))?;
-        let horizon_z = -HORIZON_TOLERANCE_DEG.to_radians().sin();
-        if entry.direction[2] < 0.0 && entry.direction[2] >= horizon_z {
-            let d = entry.direction;
-            entry.direction =
-                crate::vec3::unit_direction([d[0], d[1], 0.0], MIN_NORM).unwrap_or([1.0, 0.0, 0.0]);
+        if let Some(d) = onto_horizon(entry.direction) {
+            entry.direction = d;
             moved.push(line);
         }
         if entry.direction[2] < 0.0 {
@@ -174,6 +171,22 @@ pub fn parse_lp(text: &str, path: &Path, below: BelowHorizon) -> Result<LightFil
         dropped_below_horizon: dropped,
         moved_to_horizon: moved,
     })
+}
+
+/// A unit direction a hair below the horizon (within
+/// [`HORIZON_TOLERANCE_DEG`]) moved onto it; `None` for any other direction
+/// (above the horizon, or farther below).
+pub fn onto_horizon(d: [f64; 3]) -> Option<[f64; 3]> {
+    let horizon_z = -HORIZON_TOLERANCE_DEG.to_radians().sin();
+    (d[2] < 0.0 && d[2] >= horizon_z).then(|| {
+        crate::vec3::unit_direction([d[0], d[1], 0.0], MIN_NORM).unwrap_or([1.0, 0.0, 0.0])
+    })
+}
+
+/// A light direction as given (any length) made a unit vector, `None` when
+/// it is not finite or (nearly) zero.
+pub fn unit_light_direction(v: [f64; 3]) -> Option<[f64; 3]> {
+    crate::vec3::unit_direction(v, MIN_NORM)
 }
 
 /// Parses `filename x y z`, where the file name may contain spaces.

@@ -526,6 +526,114 @@ pub fn choice_json(c: &Choice, budget: usize) -> serde_json::Value {
     })
 }
 
+/// What a user asks of `compress`: the fixed settings in `base` (grid,
+/// threshold, interpolation, memory, statistics sample, non-negative refit;
+/// its `components`, `color`, `alignment`, `quantization`,
+/// `interpolation_space` and `clusters` are ignored), and for each setting
+/// that may be chosen, `Some` to fix it or `None` to leave it to [`settle`].
+/// The command line and the Python package both fill one, so that the same
+/// request gives the same model byte for byte.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Request {
+    /// The fixed settings.
+    pub base: CompressOptions,
+    /// Eigencomponents P, or `None` for the most the budget allows.
+    pub components: Option<usize>,
+    /// Colour basis, or `None` to choose.
+    pub color: Option<ColorBasis>,
+    /// Alignment (`Auto` and `None` are chosen).
+    pub alignment: Option<Alignment>,
+    /// Coefficient storage, or `None` to choose.
+    pub quantization: Option<Quantization>,
+    /// Interpolation space, or `None` to choose.
+    pub interpolation_space: Option<InterpolationSpace>,
+    /// Clusters K, or `None` for [`default_clusters`].
+    pub clusters: Option<usize>,
+    /// Bytes per pixel, or `None` for [`default_budget`].
+    pub budget: Option<usize>,
+    /// Whether to choose by cross-validation (else fixed defaults).
+    pub choose: bool,
+}
+
+impl Default for Request {
+    fn default() -> Self {
+        Request {
+            base: CompressOptions::default(),
+            components: None,
+            color: None,
+            alignment: None,
+            quantization: None,
+            interpolation_space: None,
+            clusters: None,
+            budget: None,
+            choose: true,
+        }
+    }
+}
+
+/// What [`compress_request`] made.
+#[derive(Debug, Clone)]
+pub struct Compressed {
+    /// The model, with the choice in its `selection` metadata.
+    pub model: crate::precompute::model::Model,
+    /// The choice, or why there was none.
+    pub choice: std::result::Result<Choice, Skipped>,
+    /// The budget in bytes per pixel it was made under.
+    pub budget: usize,
+    /// The settings it was fitted with.
+    pub options: CompressOptions,
+}
+
+/// `compress` as a user asks for it: the dataset staged when it takes more
+/// than one band ([`Dataset::staged`]), the budget and clusters defaulted,
+/// the settings settled ([`settle`]), the model fitted on all lights and the
+/// choice recorded in its `selection` metadata.
+pub fn compress_request(
+    ds: &Dataset,
+    request: &Request,
+    progress: &dyn Progress,
+) -> Result<Compressed> {
+    if request.budget == Some(0) {
+        return Err(Error::Invalid(
+            "a budget of 0 bytes per pixel: give at least 3".into(),
+        ));
+    }
+    if request.base.angle_bins == 0 {
+        return Err(Error::Invalid("angle bins must be at least 1".into()));
+    }
+    // Images too big for one band are decoded once, not once per band and pass.
+    let ds = ds.staged(request.base.memory_budget, progress)?;
+    let budget = request.budget.unwrap_or(default_budget(&ds));
+    let base = CompressOptions {
+        components: request.components.unwrap_or(25),
+        color: request.color.unwrap_or_default(),
+        alignment: request.alignment.unwrap_or(Alignment::Auto),
+        quantization: request.quantization.unwrap_or(Quantization::F16),
+        interpolation_space: request.interpolation_space.unwrap_or_default(),
+        clusters: request.clusters.unwrap_or_else(|| default_clusters(&ds)),
+        ..request.base.clone()
+    };
+    let space = Space {
+        budget,
+        alignment: request.alignment,
+        interpolation_space: request.interpolation_space,
+        quantization: request.quantization,
+        components: request.components,
+        color: request.color,
+    };
+    let (options, choice) = settle(&ds, &base, &space, request.choose, progress)?;
+    let mut model = compress(&ds, &options, progress)?;
+    if let Ok(c) = &choice {
+        model.info.selection = Some(choice_json(c, budget).to_string());
+    }
+    Ok(Compressed {
+        model,
+        choice,
+        budget,
+        options,
+    })
+}
+
 /// The default model of `ds` under `budget` bytes per pixel: every setting
 /// chosen ([`settle`] with nothing given) with [`default_clusters`], fitted
 /// on all lights, with the choice recorded in its `selection` metadata.
@@ -535,24 +643,12 @@ pub fn default_model(
     budget: usize,
     progress: &dyn Progress,
 ) -> Result<crate::precompute::model::Model> {
-    let space = Space {
-        budget,
-        alignment: None,
-        interpolation_space: None,
-        quantization: None,
-        components: None,
-        color: None,
+    let request = Request {
+        base: base.clone(),
+        budget: Some(budget),
+        ..Request::default()
     };
-    let base = CompressOptions {
-        clusters: default_clusters(ds),
-        ..base.clone()
-    };
-    let (opts, choice) = settle(ds, &base, &space, true, progress)?;
-    let mut model = compress(ds, &opts, progress)?;
-    if let Ok(c) = choice {
-        model.info.selection = Some(choice_json(&c, budget).to_string());
-    }
-    Ok(model)
+    Ok(compress_request(ds, &request, progress)?.model)
 }
 
 /// Clusters the default model uses: 16 (measured with joint colour at the

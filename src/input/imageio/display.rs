@@ -204,6 +204,14 @@ fn decode_integer(v: f32, encoding: Encoding) -> f32 {
     }
 }
 
+/// 8-bit samples decoded to linear values as the image readers decode
+/// 8-bit pictures (one table for all 256 codes), e.g. for images that come
+/// as arrays instead of files.
+pub fn decode_8bit(samples: &[u8], encoding: Encoding) -> Vec<f32> {
+    let lut = lut(u8::MAX as u16, encoding);
+    samples.iter().map(|&v| lut[v as usize]).collect()
+}
+
 /// Appends `raw` (interleaved, `channels` per pixel) as RGB to `out`: one or
 /// two channels are grey (+alpha), three or more are RGB (+alpha).
 fn expand<T: Copy>(raw: &[T], channels: usize, f: impl Fn(T) -> f32, out: &mut Vec<f32>) {

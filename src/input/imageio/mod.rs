@@ -25,7 +25,7 @@ mod exr;
 mod hdr;
 mod pfm;
 
-pub use display::{display_value, jpeg_structure, write_png16};
+pub use display::{decode_8bit, display_value, jpeg_structure, write_png16};
 pub use exr::write_exr_with;
 pub(crate) use pfm::read_pfm_rows;
 
