@@ -1164,10 +1164,18 @@ pub(crate) mod tests {
     fn round_trip_every_quantization() {
         for q in [Quantization::F32, Quantization::F16, Quantization::U8] {
             for a in [Alignment::None, Alignment::MajorAxis] {
-                let m = tiny_model(q, a);
+                let mut m = tiny_model(q, a);
+                // Energies that a fast (not round-trip) float parser reads a
+                // bit off, as a model made from data has.
+                let seen = [0.028893547998360518, 0.022346334266722702];
+                for (k, e) in m.info.energy.iter_mut().enumerate() {
+                    *e = seen[k % 2];
+                }
                 let bytes = m.to_bytes().unwrap();
                 let back = Model::from_bytes(&bytes, Path::new("m.safetensors")).unwrap();
                 assert_eq!(back, m);
+                // Load and save is byte for byte.
+                assert!(back.to_bytes().unwrap() == bytes);
             }
         }
     }

@@ -201,6 +201,10 @@ pub fn rotate_z(d: [f64; 3], angle: f64) -> [f64; 3] {
     [c * d[0] - s * d[1], s * d[0] + c * d[1], d[2]]
 }
 
+/// Rows of a probe (or of the sampled sky) summed together before the runs
+/// are added in order ([`LightMap::from_probe`], [`LightMap::from_sky`]).
+const ROWS_PER_PART: usize = 8;
+
 /// What prefiltering a probe found.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct ProbeStats {
@@ -291,9 +295,13 @@ impl LightMap {
             k.max(4)
         };
         let n = grid.len();
+        // Fixed runs of rows summed in order: the same light map whatever
+        // the thread count or scheduling (a plain parallel fold splits the
+        // rows as the threads happen to steal them).
         let rows: Vec<(Vec<[f64; 3]>, [f64; 3])> = (0..h)
             .into_par_iter()
-            .fold(
+            .fold_chunks(
+                ROWS_PER_PART,
                 || (vec![[0.0f64; 3]; n], [0.0f64; 3]),
                 |(mut acc, mut below), row| {
                     for col in 0..w {
@@ -405,7 +413,8 @@ impl LightMap {
         let n = grid.len();
         let parts: Vec<Vec<[f64; 3]>> = (0..H)
             .into_par_iter()
-            .fold(
+            .fold_chunks(
+                ROWS_PER_PART,
                 || vec![[0.0f64; 3]; n],
                 |mut acc, row| {
                     let (t0, t1) = (row as f64 / H as f64, (row + 1) as f64 / H as f64);
@@ -610,6 +619,39 @@ mod tests {
         EnvFormat::Angular,
         EnvFormat::MirrorBall,
     ];
+
+    #[test]
+    fn light_maps_do_not_depend_on_the_thread_count() {
+        let grid =
+            HemisphereGrid::new(21, crate::precompute::grid::Projection::Equidistant).unwrap();
+        let (w, h) = (96, 48);
+        let probe = RgbImage {
+            width: w,
+            height: h,
+            pixels: (0..w * h * 3)
+                .map(|i| ((i as f32 * 0.618).fract() * 3.0).powi(2))
+                .collect(),
+        };
+        let sky = crate::synthesis::light::sky::Sky::new(
+            crate::synthesis::light::sky::SkyParams::new(30.0, 100.0, 3.0).unwrap(),
+        );
+        let maps = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            pool.install(|| {
+                let (p, _) =
+                    LightMap::from_probe(&grid, &probe, EnvFormat::LatLong, 0.3, Path::new("p"))
+                        .unwrap();
+                (p, LightMap::from_sky(&grid, &sky, 0.3))
+            })
+        };
+        let one = maps(1);
+        for threads in [2, 3, 5] {
+            assert!(maps(threads) == one, "{threads} threads");
+        }
+    }
 
     #[test]
     fn mappings_round_trip() {

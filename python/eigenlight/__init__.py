@@ -1,0 +1,386 @@
+"""eigenlight: PCA-compressed relightable images from OLAT stacks.
+
+Compress a one-light-at-a-time (OLAT) image stack -- a static scene, one
+fixed camera, one image per light direction -- into a small relightable
+image (a :class:`Model`), and relight it in real time under HDR environment
+maps, procedural skies and distant lights. The work is done by the Rust
+library; arrays go in and come out as numpy arrays, without copies where
+the layout allows, and the GIL is released while compressing and relighting.
+
+Conventions (those of the command-line tool, ``docs/design.md``):
+
+- Light directions point from the scene towards the light, in the RTI
+  frame: x image right, y image up, z towards the viewer (the camera looks
+  down -z). Lights lie in the upper hemisphere (z > 0).
+- Images are (H, W, 3) RGB, row 0 at the top. Float images are linear
+  radiance; 8-bit images are decoded with their transfer function
+  (sRGB by default).
+- A *light map* is an array (cells, 3) float64: per cell of the model's
+  hemisphere grid, the radiance integrated over the cell (its solid angle
+  times the radiance). :attr:`Model.cell_directions` and
+  :attr:`Model.cell_solid_angles` say where the cells lie.
+
+Example::
+
+    import numpy as np, eigenlight as el
+    model = el.compress(images, directions)            # (N, H, W, 3), (N, 3)
+    frame = model.relight(el.light_map_directional([0.3, 0.2, 0.9], grid=model))
+    env = model.relight(el.light_map_from_probe("probe.hdr", grid=model))
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Optional, Sequence, Union
+
+import numpy as np
+
+from . import _eigenlight
+from ._eigenlight import Grid, Model, __version__, sun_position
+
+__all__ = [
+    "Grid",
+    "Model",
+    "compress",
+    "compress_dataset",
+    "light_map_directional",
+    "light_map_from_probe",
+    "read_image",
+    "sky",
+    "sun_position",
+    "write_image",
+    "__version__",
+]
+
+PathLike = Union[str, "os.PathLike[str]"]
+GridLike = Union[Model, Grid, None]
+
+# The command line's defaults, from the library.
+_DEFAULT_THRESHOLD = _eigenlight.DEFAULT_THRESHOLD
+_DEFAULT_ANGLE_BINS = _eigenlight.DEFAULT_ANGLE_BINS
+_DEFAULT_STATISTICS_PIXELS = _eigenlight.DEFAULT_STATISTICS_PIXELS
+
+
+def _images(images) -> np.ndarray:
+    """(N, H, W, 3) float32 or uint8, C-contiguous (no copy when it is one)."""
+    a = np.asarray(images)
+    if a.ndim != 4 or a.shape[3] != 3:
+        raise ValueError(
+            f"images of shape {a.shape}: give (N, H, W, 3), one RGB image per light"
+            " (stack grey images to 3 channels)"
+        )
+    if a.dtype == np.uint8 or a.dtype == np.float32:
+        return np.ascontiguousarray(a)
+    if np.issubdtype(a.dtype, np.floating):
+        return np.ascontiguousarray(a, dtype=np.float32)
+    raise ValueError(
+        f"images of dtype {a.dtype}: give float32 (linear values) or uint8 (8-bit codes);"
+        " scale other integer images to float32 linear values first"
+    )
+
+
+def _directions(directions, n: Optional[int] = None) -> np.ndarray:
+    d = np.asarray(directions, dtype=np.float64)
+    if d.ndim == 1 and d.shape[0] == 3 and n is None:
+        d = d[None, :]
+    if d.ndim != 2 or d.shape[1] != 3:
+        raise ValueError(f"directions of shape {d.shape}: give (N, 3), x y z towards the light")
+    if n is not None and d.shape[0] != n:
+        raise ValueError(f"{n} images but {d.shape[0]} light directions: give one direction per image")
+    if not np.all(np.isfinite(d)):
+        i = int(np.argwhere(~np.isfinite(d))[0][0])
+        raise ValueError(f"light direction {i} {d[i].tolist()} is not finite")
+    return np.ascontiguousarray(d)
+
+
+def _choose(choose: Union[bool, str]) -> str:
+    if choose is True:
+        return "auto"
+    if choose is False:
+        return "off"
+    return choose
+
+
+def compress(
+    images,
+    directions,
+    *,
+    encoding: str = "srgb",
+    budget: Optional[int] = None,
+    clusters: Optional[int] = None,
+    components: Optional[int] = None,
+    color: Optional[str] = None,
+    align: Optional[str] = None,
+    quantize: Optional[str] = None,
+    interpolation: str = "auto",
+    interpolate_in: Optional[str] = None,
+    choose: Union[bool, str] = "auto",
+    grid: int = 21,
+    projection: str = "equidistant",
+    threshold: float = _DEFAULT_THRESHOLD,
+    angle_bins: int = _DEFAULT_ANGLE_BINS,
+    uncentred: bool = False,
+    nonnegative: bool = False,
+    statistics_pixels: int = _DEFAULT_STATISTICS_PIXELS,
+    memory: int = 1024,
+) -> Model:
+    """Compresses an OLAT stack held in arrays into a :class:`Model`.
+
+    Gives the same model, byte for byte, as ``eigenlight compress`` of the
+    same images written as files (float32 as EXR/PFM, uint8 as PNG) with the
+    same options.
+
+    Args:
+        images: (N, H, W, 3) array, one image per light. float32: linear
+            values (other float dtypes are converted); uint8: 8-bit codes,
+            decoded with ``encoding`` and treated as photographs (8-bit
+            budget, cross-validation scored on 8-bit codes).
+        directions: (N, 3) directions towards the lights (any length; made
+            unit). Directions a hair below the horizon (within 2 degrees)
+            are moved onto it; farther below is an error.
+        encoding: transfer function of uint8 images, ``'srgb'`` or ``'linear'``.
+        budget: bytes per pixel the model may take (default 27 for uint8,
+            78 for float images).
+        clusters: clustered PCA with K clusters, 1 to 256 (default 16 where
+            the image has 4096 pixels a cluster or more).
+        components: eigencomponents P (default: the most the budget allows).
+        color: ``'joint'`` or ``'per-channel'`` (default: chosen).
+        align: ``'auto'``, ``'major-axis'`` or ``'none'`` (default: chosen).
+        quantize: ``'f32'``, ``'f16'`` or ``'u8'`` (default: chosen).
+        interpolation: ``'auto'``, ``'direct'``, ``'nearest'``, ``'rbf'``,
+            ``'smooth-rbf'`` or ``'hsh2'``.
+        interpolate_in: ``'linear'`` or ``'encoded'`` (default: chosen).
+        choose: ``'auto'`` (or True): settings not given are chosen by
+            5-fold cross-validation over the lights; ``'off'`` (or False):
+            fixed defaults.
+        grid, projection, threshold, angle_bins, uncentred, nonnegative,
+        statistics_pixels, memory: as the command line's options of the
+            same names (``eigenlight compress --help``).
+
+    Raises:
+        ValueError: bad shapes, dtypes, non-finite values, directions below
+            the horizon, unknown option values.
+    """
+    imgs = _images(images)
+    dirs = _directions(directions, imgs.shape[0])
+    return _eigenlight.compress(
+        imgs,
+        dirs,
+        encoding=encoding,
+        grid=grid,
+        projection=projection,
+        components=components,
+        color=color,
+        align=align,
+        threshold=threshold,
+        angle_bins=angle_bins,
+        uncentred=uncentred,
+        clusters=clusters,
+        statistics_pixels=statistics_pixels,
+        nonnegative=nonnegative,
+        quantize=quantize,
+        interpolation=interpolation,
+        interpolate_in=interpolate_in,
+        budget=budget,
+        choose=_choose(choose),
+        memory=memory,
+    )
+
+
+def compress_dataset(
+    path: PathLike,
+    *,
+    input_color: str = "srgb",
+    drop_below_horizon: bool = False,
+    budget: Optional[int] = None,
+    clusters: Optional[int] = None,
+    components: Optional[int] = None,
+    color: Optional[str] = None,
+    align: Optional[str] = None,
+    quantize: Optional[str] = None,
+    interpolation: str = "auto",
+    interpolate_in: Optional[str] = None,
+    choose: Union[bool, str] = "auto",
+    grid: int = 21,
+    projection: str = "equidistant",
+    threshold: float = _DEFAULT_THRESHOLD,
+    angle_bins: int = _DEFAULT_ANGLE_BINS,
+    uncentred: bool = False,
+    nonnegative: bool = False,
+    statistics_pixels: int = _DEFAULT_STATISTICS_PIXELS,
+    memory: int = 1024,
+) -> Model:
+    """Compresses a dataset on disk -- a folder holding one ``.lp`` light
+    file, or the ``.lp`` file -- as ``eigenlight compress`` does (images
+    read band by band within ``memory`` MiB). Options as :func:`compress`;
+    ``input_color`` is the transfer function of 8/16-bit images and
+    ``drop_below_horizon`` leaves lights below the horizon out instead of
+    refusing the file.
+
+    Raises:
+        FileNotFoundError, OSError: files that cannot be read.
+        ValueError: malformed light files or images (the message names the
+            file and line), bad option values.
+    """
+    return _eigenlight.compress_dataset(
+        os.fspath(path),
+        input_color=input_color,
+        drop_below_horizon=drop_below_horizon,
+        grid=grid,
+        projection=projection,
+        components=components,
+        color=color,
+        align=align,
+        threshold=threshold,
+        angle_bins=angle_bins,
+        uncentred=uncentred,
+        clusters=clusters,
+        statistics_pixels=statistics_pixels,
+        nonnegative=nonnegative,
+        quantize=quantize,
+        interpolation=interpolation,
+        interpolate_in=interpolate_in,
+        budget=budget,
+        choose=_choose(choose),
+        memory=memory,
+    )
+
+
+def light_map_from_probe(
+    probe,
+    grid: GridLike = None,
+    *,
+    format: Optional[str] = None,
+    rotate_deg: float = 0.0,
+    scale: float = 1.0,
+) -> np.ndarray:
+    """An HDR environment map prefiltered onto a grid: (cells, 3) float64.
+
+    Args:
+        probe: a picture file (``.hdr``, ``.exr``, ``.pfm``, ...; 8-bit
+            files are read as linear values, as the command line does) or an
+            (H, W, 3) array of linear radiance.
+        grid: the model (or :class:`Grid`) the light map is for; None: the
+            default grid (Q = 21, equidistant).
+        format: ``'latlong'``, ``'fisheye'``, ``'angular'`` or
+            ``'mirror-ball'``; None guesses from the size (2:1 is latlong;
+            a square image must be named).
+        rotate_deg: turns the environment about the zenith (from +x
+            towards +y).
+        scale: factor on the radiance.
+    """
+    if isinstance(probe, (str, os.PathLike)):
+        name = os.fspath(probe)
+        image = _eigenlight.read_image(name, encoding="linear")
+    else:
+        name = "probe array"
+        image = np.asarray(probe)
+        if image.ndim != 3 or image.shape[2] != 3:
+            raise ValueError(f"probe of shape {image.shape}: give (H, W, 3), RGB last")
+        if not np.issubdtype(image.dtype, np.floating):
+            raise ValueError(f"probe of dtype {image.dtype}: give linear radiance as floats")
+        image = np.ascontiguousarray(image, dtype=np.float32)
+    return _eigenlight.light_map_from_probe(
+        image, format=format, grid=grid, rotate_deg=rotate_deg, scale=scale, name=name
+    )
+
+
+def light_map_directional(
+    directions,
+    color: Sequence[float] = (1.0, 1.0, 1.0),
+    *,
+    radius_deg: float = 0.0,
+    grid: GridLike = None,
+) -> np.ndarray:
+    """Distant lights as a light map: (cells, 3) float64.
+
+    Args:
+        directions: one direction (3,) or several (N, 3) towards the lights
+            (any length; z > 0).
+        color: RGB intensity of each light, in the unit of the input lights
+            (1: as bright as one light of the dataset).
+        radius_deg: angular radius of each light (0: a point light).
+        grid: as for :func:`light_map_from_probe`.
+
+    This is what ``eigenlight relight --light x,y,z --light-color r,g,b
+    --light-radius deg`` lights with.
+    """
+    d = _directions(directions)
+    c = [float(v) for v in color]
+    if len(c) != 3:
+        raise ValueError(f"color {color!r}: give three numbers, R G B")
+    return _eigenlight.light_map_directional(d, color=c, radius_deg=radius_deg, grid=grid)
+
+
+def sky(
+    sun_elevation_deg: Optional[float] = None,
+    sun_azimuth_deg: Optional[float] = None,
+    *,
+    turbidity: float = _eigenlight.DEFAULT_TURBIDITY,
+    date: Optional[Sequence[int]] = None,
+    hour: Optional[float] = None,
+    latitude_deg: Optional[float] = None,
+    longitude_deg: Optional[float] = None,
+    utc_offset_hours: float = 0.0,
+    grid: GridLike = None,
+    rotate_deg: float = 0.0,
+) -> np.ndarray:
+    """A procedural daylight sky (Preetham et al.) with its sun, as a light
+    map: (cells, 3) float64, in the scene's radiance units (absolute: a noon
+    sky is very bright; scale the result or expose the image).
+
+    The sun stands at ``sun_elevation_deg`` (above the horizon) and
+    ``sun_azimuth_deg`` (compass degrees: 0 north = +y, 90 east = +x), or
+    where it stands at ``date`` (year, month, day), local clock ``hour``
+    (fractional), ``latitude_deg``, ``longitude_deg`` (east positive) and
+    ``utc_offset_hours`` (see :func:`sun_position`).
+    """
+    if date is not None or hour is not None:
+        if sun_elevation_deg is not None or sun_azimuth_deg is not None:
+            raise ValueError("give either the sun's elevation and azimuth or a date and hour, not both")
+        if date is None or hour is None or latitude_deg is None or longitude_deg is None:
+            raise ValueError("a sun placed by the clock needs date, hour, latitude_deg and longitude_deg")
+        y, m, d = date
+        sun_elevation_deg, sun_azimuth_deg = sun_position(
+            int(y), int(m), int(d), float(hour), float(latitude_deg), float(longitude_deg),
+            float(utc_offset_hours),
+        )
+    if sun_elevation_deg is None or sun_azimuth_deg is None:
+        raise ValueError("give the sun's elevation and azimuth (degrees), or a date and hour")
+    return _eigenlight.sky(
+        float(sun_elevation_deg), float(sun_azimuth_deg), turbidity=turbidity, grid=grid,
+        rotate_deg=rotate_deg,
+    )
+
+
+def read_image(path: PathLike, encoding: str = "srgb") -> np.ndarray:
+    """A picture file as (H, W, 3) float32 linear RGB, read as the command
+    line reads dataset images (EXR, HDR, PFM, PNG, JPEG, TIFF; 8/16-bit
+    files decoded with ``encoding``, ``'srgb'`` or ``'linear'``)."""
+    return _eigenlight.read_image(os.fspath(path), encoding=encoding)
+
+
+def write_image(
+    path: PathLike,
+    image,
+    *,
+    exposure_ev: float = 0.0,
+    tonemap: str = "clamp",
+    encoding: str = "srgb",
+) -> None:
+    """Writes (H, W, 3) linear RGB as a picture, format from the extension.
+    EXR, HDR and PFM keep the linear values; PNG, JPEG and TIFF are exposed
+    by 2^exposure_ev, tone-mapped (``'clamp'`` or ``'aces'``) and encoded
+    (``'srgb'`` or ``'linear'``). The file is written atomically."""
+    a = np.asarray(image)
+    if a.ndim != 3 or a.shape[2] != 3:
+        raise ValueError(f"image of shape {a.shape}: give (H, W, 3), RGB last")
+    if not np.issubdtype(a.dtype, np.floating):
+        raise ValueError(f"image of dtype {a.dtype}: give linear values as floats")
+    _eigenlight.write_image(
+        os.fspath(path),
+        np.ascontiguousarray(a, dtype=np.float32),
+        exposure_ev=exposure_ev,
+        tonemap=tonemap,
+        encoding=encoding,
+    )

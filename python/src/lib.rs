@@ -1,0 +1,1109 @@
+//! The native half of the `eigenlight` Python package (`eigenlight._eigenlight`):
+//! thin wrappers over the library that take and give numpy arrays. The
+//! package's `__init__.py` converts what users pass (dtypes, layouts, paths)
+//! and documents the API; this module checks shapes again, releases the GIL
+//! for the work, and turns library errors into Python exceptions carrying
+//! the library's messages.
+
+// pyo3's generated wrappers convert errors with `?` in ways clippy flags.
+#![allow(clippy::useless_conversion)]
+
+use eigenlight::input::dataset::{Dataset, OpenOptions};
+use eigenlight::input::imageio::{self, Encoding, RgbImage, ToneMap, WriteOptions};
+use eigenlight::input::legacy;
+use eigenlight::input::lp::BelowHorizon;
+use eigenlight::precompute::choose::{self, Request};
+use eigenlight::precompute::compress::CompressOptions;
+use eigenlight::precompute::grid::{HemisphereGrid, Projection};
+use eigenlight::precompute::interpolate::{Interpolation, InterpolationSpace};
+use eigenlight::precompute::model::{Alignment, ColorBasis, Model, Quantization};
+use eigenlight::progress::Silent;
+use eigenlight::synthesis::light::sky::{Sky, SkyParams};
+use eigenlight::synthesis::light::{EnvFormat, LightMap};
+use eigenlight::synthesis::relight::{EigenNumbers, Relighter, SEQUENCE_FRAMES};
+use numpy::ndarray::{ArrayView3, Axis};
+use numpy::{
+    PyArray1, PyArray2, PyArray3, PyArray4, PyArrayMethods, PyReadonlyArray2, PyReadonlyArray3,
+    PyReadonlyArray4, PyUntypedArrayMethods,
+};
+use pyo3::exceptions::{PyFileNotFoundError, PyOSError, PyPermissionError, PyValueError};
+use pyo3::prelude::*;
+use pyo3::types::PyBytes;
+use std::path::{Path, PathBuf};
+use std::sync::{Mutex, OnceLock};
+
+/// A library error as the Python exception a caller expects: files that
+/// cannot be read are `OSError` (`FileNotFoundError`, `PermissionError`),
+/// bad contents and bad values `ValueError`; the message is the library's,
+/// with its cause.
+fn py_err(e: eigenlight::Error) -> PyErr {
+    let mut msg = e.to_string();
+    let mut source = std::error::Error::source(&e);
+    while let Some(s) = source {
+        msg.push_str(": ");
+        msg.push_str(&s.to_string());
+        source = s.source();
+    }
+    match &e {
+        eigenlight::Error::Io { source, .. } => match source.kind() {
+            std::io::ErrorKind::NotFound => PyFileNotFoundError::new_err(msg),
+            std::io::ErrorKind::PermissionDenied => PyPermissionError::new_err(msg),
+            _ => PyOSError::new_err(msg),
+        },
+        _ => PyValueError::new_err(msg),
+    }
+}
+
+fn value_err(msg: impl Into<String>) -> PyErr {
+    PyValueError::new_err(msg.into())
+}
+
+/// `value` parsed by `parse`, or a `ValueError` naming the parameter and
+/// listing the `choices`.
+fn named<T>(value: &str, param: &str, choices: &str, parse: fn(&str) -> Option<T>) -> PyResult<T> {
+    parse(value).ok_or_else(|| value_err(format!("unknown {param}='{value}': use {choices}")))
+}
+
+fn optional<T>(
+    value: Option<&str>,
+    param: &str,
+    choices: &str,
+    parse: fn(&str) -> Option<T>,
+) -> PyResult<Option<T>> {
+    value.map(|v| named(v, param, choices, parse)).transpose()
+}
+
+fn projection(name: &str) -> PyResult<Projection> {
+    named(
+        name,
+        "projection",
+        "'equidistant' or 'equal-area'",
+        Projection::from_name,
+    )
+}
+
+fn encoding(name: &str, param: &str) -> PyResult<Encoding> {
+    named(name, param, "'srgb' or 'linear'", |s| match s {
+        "srgb" => Some(Encoding::Srgb),
+        "linear" => Some(Encoding::Linear),
+        _ => None,
+    })
+}
+
+/// The hemisphere grid of light maps: Q×Q cells of a disc over the upper
+/// hemisphere, with a direction and a solid angle each.
+#[pyclass(name = "Grid", module = "eigenlight", frozen)]
+struct PyGrid {
+    grid: HemisphereGrid,
+}
+
+#[pymethods]
+impl PyGrid {
+    #[new]
+    #[pyo3(signature = (q = 21, projection = "equidistant"))]
+    fn new(q: usize, projection: &str) -> PyResult<Self> {
+        let p = self::projection(projection)?;
+        Ok(PyGrid {
+            grid: HemisphereGrid::new(q, p).map_err(py_err)?,
+        })
+    }
+
+    /// Grid size Q.
+    #[getter]
+    fn q(&self) -> usize {
+        self.grid.q()
+    }
+
+    /// `'equidistant'` or `'equal-area'`.
+    #[getter]
+    fn projection(&self) -> &'static str {
+        self.grid.projection().name()
+    }
+
+    /// Number of cells (the length of a light map).
+    fn __len__(&self) -> usize {
+        self.grid.len()
+    }
+
+    /// Unit directions of the cells' centres, (cells, 3) float64.
+    #[getter]
+    fn directions<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        cell_directions(py, &self.grid)
+    }
+
+    /// Solid angles of the cells in steradians, (cells,) float64.
+    #[getter]
+    fn solid_angles<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        cell_solid_angles(py, &self.grid)
+    }
+
+    fn __repr__(&self) -> String {
+        format!(
+            "Grid(q={}, projection={:?}) with {} cells",
+            self.grid.q(),
+            self.grid.projection().name(),
+            self.grid.len()
+        )
+    }
+}
+
+fn cell_directions<'py>(
+    py: Python<'py>,
+    grid: &HemisphereGrid,
+) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    let flat: Vec<f64> = grid.cells().iter().flat_map(|c| c.direction).collect();
+    PyArray1::from_vec(py, flat).reshape([grid.len(), 3])
+}
+
+fn cell_solid_angles<'py>(py: Python<'py>, grid: &HemisphereGrid) -> Bound<'py, PyArray1<f64>> {
+    PyArray1::from_vec(py, grid.cells().iter().map(|c| c.solid_angle).collect())
+}
+
+/// The grid a light-map function works on: a model's, a `Grid`'s, or the
+/// default (Q = 21, equidistant) for `None`.
+fn grid_of(grid: Option<&Bound<'_, PyAny>>) -> PyResult<HemisphereGrid> {
+    let Some(g) = grid else {
+        return HemisphereGrid::new(21, Projection::Equidistant).map_err(py_err);
+    };
+    if let Ok(m) = g.cast::<PyModel>() {
+        return m.get().model.grid().map_err(py_err);
+    }
+    if let Ok(g) = g.cast::<PyGrid>() {
+        return Ok(g.get().grid.clone());
+    }
+    Err(value_err(format!(
+        "grid must be a Model, a Grid or None, not {}",
+        g.get_type().name()?
+    )))
+}
+
+fn light_map_array<'py>(py: Python<'py>, map: &LightMap) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    let flat: Vec<f64> = map.cells.iter().flatten().copied().collect();
+    PyArray1::from_vec(py, flat).reshape([map.cells.len(), 3])
+}
+
+/// A relightable image: the model `compress` makes (or a legacy `.ptm` /
+/// `.rti` file read as one).
+#[pyclass(name = "Model", module = "eigenlight", frozen)]
+struct PyModel {
+    model: Model,
+    /// Made on the first relight (rotating the components to every angle
+    /// bin in use takes a while on aligned models).
+    relighter: OnceLock<Relighter>,
+    /// Eigen-numbers reused from frame to frame (no allocation per frame).
+    scratch: Mutex<Option<EigenNumbers>>,
+}
+
+impl PyModel {
+    fn wrap(model: Model) -> Self {
+        PyModel {
+            model,
+            relighter: OnceLock::new(),
+            scratch: Mutex::new(None),
+        }
+    }
+
+    fn relighter(&self) -> PyResult<&Relighter> {
+        if let Some(r) = self.relighter.get() {
+            return Ok(r);
+        }
+        let r = Relighter::new(&self.model).map_err(py_err)?;
+        Ok(self.relighter.get_or_init(|| r))
+    }
+
+    fn components_arg(&self, components: Option<usize>) -> PyResult<usize> {
+        let p = self.model.info.components;
+        let k = components.unwrap_or(p);
+        if k == 0 || k > p {
+            return Err(value_err(format!(
+                "components={k}: the model has {p}, use 1 to {p}"
+            )));
+        }
+        Ok(k)
+    }
+
+    /// Light maps of an (N, cells, 3) array, checked.
+    fn light_maps(&self, view: ArrayView3<'_, f64>) -> PyResult<Vec<LightMap>> {
+        let cells = self.model.grid().map_err(py_err)?.len();
+        let shape = view.shape();
+        if shape[1] != cells || shape[2] != 3 {
+            return Err(value_err(format!(
+                "light maps of shape {shape:?}: this model's grid has {cells} cells, give (N, {cells}, 3)"
+            )));
+        }
+        let mut out = Vec::with_capacity(shape[0]);
+        for (f, frame) in view.axis_iter(Axis(0)).enumerate() {
+            let mut map = LightMap::zero(cells);
+            for (i, row) in frame.axis_iter(Axis(0)).enumerate() {
+                for c in 0..3 {
+                    let v = row[c];
+                    if !v.is_finite() {
+                        return Err(value_err(format!(
+                            "light map {f} cell {i} channel {c} is {v} (not finite)"
+                        )));
+                    }
+                    map.cells[i][c] = v;
+                }
+            }
+            out.push(map);
+        }
+        Ok(out)
+    }
+}
+
+#[pymethods]
+impl PyModel {
+    /// Reads a model file: eigenlight's `.safetensors`, or a legacy RTI
+    /// file (`.ptm` PTM 1.2, `.rti` HSH) read as a model.
+    #[staticmethod]
+    fn load(py: Python<'_>, path: PathBuf) -> PyResult<Self> {
+        let model = py.detach(|| legacy::load_model(&path)).map_err(py_err)?;
+        Ok(PyModel::wrap(model))
+    }
+
+    /// A model from the bytes of a model file (`to_bytes`).
+    #[staticmethod]
+    fn from_bytes(py: Python<'_>, data: &[u8]) -> PyResult<Self> {
+        let model = py
+            .detach(|| Model::from_bytes(data, Path::new("(bytes)")))
+            .map_err(py_err)?;
+        Ok(PyModel::wrap(model))
+    }
+
+    /// Writes the model file (`.safetensors`), atomically.
+    fn save(&self, py: Python<'_>, path: PathBuf) -> PyResult<()> {
+        py.detach(|| self.model.save(&path)).map_err(py_err)
+    }
+
+    /// The bytes of the model file.
+    fn to_bytes<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyBytes>> {
+        let bytes = py.detach(|| self.model.to_bytes()).map_err(py_err)?;
+        Ok(PyBytes::new(py, &bytes))
+    }
+
+    #[getter]
+    fn width(&self) -> usize {
+        self.model.info.width
+    }
+
+    #[getter]
+    fn height(&self) -> usize {
+        self.model.info.height
+    }
+
+    /// Eigencomponents P.
+    #[getter]
+    fn components(&self) -> usize {
+        self.model.info.components
+    }
+
+    /// Clusters K (1: one basis for all pixels).
+    #[getter]
+    fn clusters(&self) -> usize {
+        self.model.clusters()
+    }
+
+    /// Lights of the dataset it was made from.
+    #[getter]
+    fn lights(&self) -> usize {
+        self.model.info.lights
+    }
+
+    #[getter]
+    fn bytes_per_pixel(&self) -> f64 {
+        self.model.bytes_per_pixel()
+    }
+
+    /// `'joint'` or `'per-channel'`.
+    #[getter]
+    fn color_basis(&self) -> &'static str {
+        self.model.info.color.name()
+    }
+
+    /// `'major-axis'` or `'none'`.
+    #[getter]
+    fn alignment(&self) -> &'static str {
+        self.model.info.alignment.name()
+    }
+
+    /// `'f32'`, `'f16'` or `'u8'`.
+    #[getter]
+    fn quantization(&self) -> &'static str {
+        self.model.coefficients.quantization().name()
+    }
+
+    #[getter]
+    fn interpolation(&self) -> &'static str {
+        self.model.info.interpolation.name()
+    }
+
+    #[getter]
+    fn interpolation_space(&self) -> &'static str {
+        self.model.info.interpolation_space.name()
+    }
+
+    /// The transfer function of the images it was made from (`'srgb'`,
+    /// `'linear'`): what display outputs are encoded with.
+    #[getter]
+    fn input_encoding(&self) -> &'static str {
+        match self.model.info.input_encoding {
+            Encoding::Srgb => "srgb",
+            Encoding::Linear => "linear",
+        }
+    }
+
+    #[getter]
+    fn centred(&self) -> bool {
+        self.model.info.centred
+    }
+
+    /// Fraction of the energy per eigencomponent.
+    #[getter]
+    fn energy(&self) -> Vec<f64> {
+        self.model.info.energy.clone()
+    }
+
+    /// The model's settings and figures as a dict (`selection`: the
+    /// cross-validated choice, parsed, or None).
+    #[getter]
+    fn info<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, pyo3::types::PyDict>> {
+        let i = &self.model.info;
+        let d = pyo3::types::PyDict::new(py);
+        d.set_item("width", i.width)?;
+        d.set_item("height", i.height)?;
+        d.set_item("lights", i.lights)?;
+        d.set_item("q", i.q)?;
+        d.set_item("projection", i.projection.name())?;
+        d.set_item("cells", self.model.covered.len())?;
+        d.set_item("components", i.components)?;
+        d.set_item("color_basis", i.color.name())?;
+        d.set_item("clusters", self.model.clusters())?;
+        d.set_item("alignment", i.alignment.name())?;
+        d.set_item("angle_bins", i.angle_bins)?;
+        d.set_item("centred", i.centred)?;
+        d.set_item("interpolation", i.interpolation.name())?;
+        d.set_item("interpolation_space", i.interpolation_space.name())?;
+        d.set_item("input_encoding", self.input_encoding())?;
+        d.set_item("quantization", self.quantization())?;
+        d.set_item("bytes_per_pixel", self.model.bytes_per_pixel())?;
+        d.set_item("energy", i.energy.clone())?;
+        let selection = match &i.selection {
+            Some(text) => py.import("json")?.call_method1("loads", (text,))?,
+            None => py.None().into_bound(py),
+        };
+        d.set_item("selection", selection)?;
+        Ok(d)
+    }
+
+    /// The model's light-map grid.
+    #[getter]
+    fn grid(&self) -> PyResult<PyGrid> {
+        Ok(PyGrid {
+            grid: self.model.grid().map_err(py_err)?,
+        })
+    }
+
+    /// Unit directions of the grid cells' centres, (cells, 3) float64.
+    #[getter]
+    fn cell_directions<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        cell_directions(py, &self.model.grid().map_err(py_err)?)
+    }
+
+    /// Solid angles of the grid cells in steradians, (cells,) float64.
+    #[getter]
+    fn cell_solid_angles<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        Ok(cell_solid_angles(py, &self.model.grid().map_err(py_err)?))
+    }
+
+    /// Relights under one light map (cells, 3) float64: (H, W, 3) float32
+    /// linear RGB, written into `out` when given (C-contiguous float32 of
+    /// that shape; nothing is allocated then).
+    #[pyo3(signature = (light_map, components = None, out = None))]
+    fn relight<'py>(
+        &self,
+        py: Python<'py>,
+        light_map: &Bound<'py, PyAny>,
+        components: Option<usize>,
+        out: Option<Bound<'py, PyArray3<f32>>>,
+    ) -> PyResult<Bound<'py, PyArray3<f32>>> {
+        let k = self.components_arg(components)?;
+        let light_map = float64_array::<numpy::Ix2>(light_map, "light_map", "(cells, 3)")?;
+        let cells = self.model.grid().map_err(py_err)?.len();
+        if light_map.shape() != [cells, 3] {
+            return Err(value_err(format!(
+                "a light map of shape {:?}: this model's grid has {cells} cells, give ({cells}, 3)",
+                light_map.shape()
+            )));
+        }
+        let maps = self.light_maps(light_map.as_array().insert_axis(Axis(0)))?;
+        let (w, h) = (self.model.info.width, self.model.info.height);
+        let out = output(py, out, &[h, w, 3])?;
+        let relighter = py.detach(|| self.relighter())?;
+        {
+            let mut rw = out.readwrite();
+            let pixels = rw.as_slice_mut().map_err(|e| value_err(e.to_string()))?;
+            py.detach(|| -> PyResult<()> {
+                let mut guard = self.scratch.try_lock().ok();
+                let mut local = None;
+                let slot = match guard.as_deref_mut() {
+                    Some(s) => s,
+                    None => &mut local,
+                };
+                let e = match slot {
+                    Some(e) => {
+                        relighter
+                            .eigen_numbers_into(&maps[0], k, e)
+                            .map_err(py_err)?;
+                        e
+                    }
+                    None => slot.insert(relighter.eigen_numbers(&maps[0], k).map_err(py_err)?),
+                };
+                relighter.render_into(e, pixels);
+                Ok(())
+            })?;
+        }
+        Ok(out)
+    }
+
+    /// Relights under N light maps (N, cells, 3) float64: (N, H, W, 3)
+    /// float32, the eigen-numbers of many frames as one matrix product and
+    /// several frames summed per pass over the coefficients.
+    #[pyo3(signature = (light_maps, components = None, out = None))]
+    fn relight_batch<'py>(
+        &self,
+        py: Python<'py>,
+        light_maps: &Bound<'py, PyAny>,
+        components: Option<usize>,
+        out: Option<Bound<'py, PyArray4<f32>>>,
+    ) -> PyResult<Bound<'py, PyArray4<f32>>> {
+        let k = self.components_arg(components)?;
+        let light_maps = float64_array::<numpy::Ix3>(light_maps, "light_maps", "(N, cells, 3)")?;
+        let maps = self.light_maps(light_maps.as_array())?;
+        let (w, h) = (self.model.info.width, self.model.info.height);
+        let out = output(py, out, &[maps.len(), h, w, 3])?;
+        let relighter = py.detach(|| self.relighter())?;
+        {
+            let mut rw = out.readwrite();
+            let pixels = rw.as_slice_mut().map_err(|e| value_err(e.to_string()))?;
+            py.detach(|| -> PyResult<()> {
+                let len = w * h * 3;
+                let chunk = relighter.sequence_chunk().clamp(1, SEQUENCE_FRAMES);
+                for (segment, frames) in maps
+                    .chunks(SEQUENCE_FRAMES)
+                    .zip(pixels.chunks_mut(SEQUENCE_FRAMES * len.max(1)))
+                {
+                    let es = relighter.eigen_numbers_batch(segment, k).map_err(py_err)?;
+                    for (part, px) in es.chunks(chunk).zip(frames.chunks_mut(chunk * len.max(1))) {
+                        let mut outs: Vec<&mut [f32]> = px.chunks_mut(len.max(1)).collect();
+                        relighter.render_batch_into(part, &mut outs);
+                    }
+                }
+                Ok(())
+            })?;
+        }
+        Ok(out)
+    }
+
+    fn __reduce__<'py>(
+        slf: &Bound<'py, Self>,
+    ) -> PyResult<(Bound<'py, PyAny>, (Bound<'py, PyBytes>,))> {
+        let py = slf.py();
+        let from_bytes = slf.get_type().getattr("from_bytes")?;
+        Ok((from_bytes, (slf.get().to_bytes(py)?,)))
+    }
+
+    fn __repr__(&self) -> String {
+        let i = &self.model.info;
+        format!(
+            "Model({}×{}, P = {}, {}, {} cluster(s), {}, {}, {} B/px)",
+            i.width,
+            i.height,
+            i.components,
+            i.color.name(),
+            self.model.clusters(),
+            i.alignment.name(),
+            self.model.coefficients.quantization().name(),
+            self.model.bytes_per_pixel()
+        )
+    }
+}
+
+/// `obj` as a C-contiguous float64 array of `D` dimensions (no copy when it
+/// is one already), or a `ValueError` naming the parameter and its `shape`.
+fn float64_array<'py, D: numpy::ndarray::Dimension>(
+    obj: &Bound<'py, PyAny>,
+    param: &str,
+    shape: &str,
+) -> PyResult<numpy::PyReadonlyArray<'py, f64, D>> {
+    let py = obj.py();
+    let converted = py
+        .import("numpy")?
+        .call_method1("ascontiguousarray", (obj, "float64"))
+        .map_err(|e| value_err(format!("{param} must be a float array {shape}: {e}")))?;
+    converted.extract().map_err(|_| {
+        let got: Vec<usize> = converted
+            .cast::<numpy::PyUntypedArray>()
+            .map(|a| a.shape().to_vec())
+            .unwrap_or_default();
+        value_err(format!("{param} of shape {got:?}: give {shape}"))
+    })
+}
+
+/// `out` checked to be a C-contiguous float32 array of `shape`, or a new
+/// one of that shape.
+fn output<'py, D: numpy::ndarray::Dimension>(
+    py: Python<'py>,
+    out: Option<Bound<'py, numpy::PyArray<f32, D>>>,
+    shape: &[usize],
+) -> PyResult<Bound<'py, numpy::PyArray<f32, D>>> {
+    match out {
+        Some(o) => {
+            if o.shape() != shape || !o.is_c_contiguous() {
+                return Err(value_err(format!(
+                    "out must be a C-contiguous float32 array of shape {shape:?}, not {:?}{}",
+                    o.shape(),
+                    if o.is_c_contiguous() {
+                        ""
+                    } else {
+                        " (not contiguous)"
+                    }
+                )));
+            }
+            Ok(o)
+        }
+        None => {
+            let dim = D::from_dimension(&numpy::ndarray::IxDyn(shape))
+                .ok_or_else(|| value_err("output shape"))?;
+            Ok(numpy::PyArray::zeros(py, dim, false))
+        }
+    }
+}
+
+/// The settings of a compress call, named as the command line's options.
+#[allow(clippy::too_many_arguments)]
+fn request(
+    grid: usize,
+    projection: &str,
+    components: Option<usize>,
+    color: Option<&str>,
+    align: Option<&str>,
+    threshold: f32,
+    angle_bins: usize,
+    uncentred: bool,
+    clusters: Option<usize>,
+    statistics_pixels: usize,
+    nonnegative: bool,
+    quantize: Option<&str>,
+    interpolation: &str,
+    interpolate_in: Option<&str>,
+    budget: Option<usize>,
+    choose: &str,
+    memory: usize,
+) -> PyResult<Request> {
+    if let Some(k) = clusters
+        && !(1..=256).contains(&k)
+    {
+        return Err(value_err(format!("clusters={k}: use 1 to 256")));
+    }
+    if components == Some(0) {
+        return Err(value_err(
+            "components=0: give at least 1 (or None for the most the budget allows)",
+        ));
+    }
+    Ok(Request {
+        base: CompressOptions {
+            q: grid,
+            projection: self::projection(projection)?,
+            threshold,
+            angle_bins,
+            centred: !uncentred,
+            interpolation: named(
+                interpolation,
+                "interpolation",
+                "'auto', 'direct', 'nearest', 'rbf', 'smooth-rbf' or 'hsh2'",
+                Interpolation::from_name,
+            )?,
+            memory_budget: memory.max(1) << 20,
+            nonnegative,
+            statistics_pixels,
+            ..CompressOptions::default()
+        },
+        components,
+        color: optional(
+            color,
+            "color",
+            "'joint' or 'per-channel'",
+            ColorBasis::from_name,
+        )?,
+        alignment: optional(
+            align,
+            "align",
+            "'auto', 'major-axis' or 'none'",
+            Alignment::from_name,
+        )?,
+        quantization: optional(
+            quantize,
+            "quantize",
+            "'f32', 'f16' or 'u8'",
+            Quantization::from_name,
+        )?,
+        interpolation_space: optional(
+            interpolate_in,
+            "interpolate_in",
+            "'linear' or 'encoded'",
+            InterpolationSpace::from_name,
+        )?,
+        clusters,
+        budget,
+        choose: match choose {
+            "auto" => true,
+            "off" => false,
+            c => {
+                return Err(value_err(format!(
+                    "unknown choose='{c}': use 'auto' or 'off'"
+                )));
+            }
+        },
+    })
+}
+
+fn compressed(py: Python<'_>, ds: &Dataset, request: &Request) -> PyResult<PyModel> {
+    let made = py
+        .detach(|| choose::compress_request(ds, request, &Silent))
+        .map_err(py_err)?;
+    Ok(PyModel::wrap(made.model))
+}
+
+/// Images (N, H, W, 3), float32 linear or uint8 codes decoded with
+/// `encoding`, one `Vec` a light; and whether they were 8-bit.
+fn images_of(
+    py: Python<'_>,
+    images: &Bound<'_, PyAny>,
+    encoding: Encoding,
+) -> PyResult<(Vec<Vec<f32>>, usize, usize, bool)> {
+    fn shape_of(shape: &[usize]) -> PyResult<(usize, usize)> {
+        if shape[3] != 3 {
+            return Err(value_err(format!(
+                "images of shape {shape:?}: give (N, H, W, 3), RGB last"
+            )));
+        }
+        Ok((shape[1], shape[2]))
+    }
+    if let Ok(a) = images.extract::<PyReadonlyArray4<'_, f32>>() {
+        let (h, w) = shape_of(a.shape())?;
+        let view = a.as_array();
+        let out = py.detach(|| {
+            view.axis_iter(Axis(0))
+                .map(|img| match img.as_slice() {
+                    Some(s) => s.to_vec(),
+                    None => img.iter().copied().collect(),
+                })
+                .collect()
+        });
+        return Ok((out, w, h, false));
+    }
+    if let Ok(a) = images.extract::<PyReadonlyArray4<'_, u8>>() {
+        let (h, w) = shape_of(a.shape())?;
+        let view = a.as_array();
+        let out = py.detach(|| {
+            view.axis_iter(Axis(0))
+                .map(|img| match img.as_slice() {
+                    Some(s) => imageio::decode_8bit(s, encoding),
+                    None => {
+                        imageio::decode_8bit(&img.iter().copied().collect::<Vec<u8>>(), encoding)
+                    }
+                })
+                .collect()
+        });
+        return Ok((out, w, h, true));
+    }
+    Err(value_err(
+        "images must be a 4-d numpy array (N, H, W, 3) of float32 (linear values) or uint8 (8-bit codes)",
+    ))
+}
+
+/// Compresses images held in arrays; see the package's `compress`.
+#[pyfunction]
+#[pyo3(signature = (
+    images, directions, *, encoding = "srgb", grid = 21, projection = "equidistant",
+    components = None, color = None, align = None, threshold = eigenlight::precompute::align::DEFAULT_THRESHOLD,
+    angle_bins = eigenlight::precompute::align::DEFAULT_BINS, uncentred = false, clusters = None,
+    statistics_pixels = eigenlight::precompute::compress::STATISTICS_PIXELS, nonnegative = false,
+    quantize = None, interpolation = "auto", interpolate_in = None, budget = None, choose = "auto",
+    memory = 1024
+))]
+#[allow(clippy::too_many_arguments)]
+fn compress(
+    py: Python<'_>,
+    images: &Bound<'_, PyAny>,
+    directions: PyReadonlyArray2<'_, f64>,
+    encoding: &str,
+    grid: usize,
+    projection: &str,
+    components: Option<usize>,
+    color: Option<&str>,
+    align: Option<&str>,
+    threshold: f32,
+    angle_bins: usize,
+    uncentred: bool,
+    clusters: Option<usize>,
+    statistics_pixels: usize,
+    nonnegative: bool,
+    quantize: Option<&str>,
+    interpolation: &str,
+    interpolate_in: Option<&str>,
+    budget: Option<usize>,
+    choose: &str,
+    memory: usize,
+) -> PyResult<PyModel> {
+    let request = request(
+        grid,
+        projection,
+        components,
+        color,
+        align,
+        threshold,
+        angle_bins,
+        uncentred,
+        clusters,
+        statistics_pixels,
+        nonnegative,
+        quantize,
+        interpolation,
+        interpolate_in,
+        budget,
+        choose,
+        memory,
+    )?;
+    let enc = self::encoding(encoding, "encoding")?;
+    let d = directions.shape();
+    if d.len() != 2 || d[1] != 3 {
+        return Err(value_err(format!(
+            "directions of shape {d:?}: give (N, 3), one direction towards the light per image"
+        )));
+    }
+    let dirs: Vec<[f64; 3]> = directions
+        .as_array()
+        .axis_iter(Axis(0))
+        .map(|r| [r[0], r[1], r[2]])
+        .collect();
+    let (images, w, h, eight_bit) = images_of(py, images, enc)?;
+    let ds = py
+        .detach(|| Dataset::from_memory(images, &dirs, w, h, eight_bit.then_some(enc)))
+        .map_err(py_err)?;
+    compressed(py, &ds, &request)
+}
+
+/// Compresses a dataset folder or `.lp` file; see the package's `compress_dataset`.
+#[pyfunction]
+#[pyo3(signature = (
+    path, *, input_color = "srgb", drop_below_horizon = false, grid = 21, projection = "equidistant",
+    components = None, color = None, align = None, threshold = eigenlight::precompute::align::DEFAULT_THRESHOLD,
+    angle_bins = eigenlight::precompute::align::DEFAULT_BINS, uncentred = false, clusters = None,
+    statistics_pixels = eigenlight::precompute::compress::STATISTICS_PIXELS, nonnegative = false,
+    quantize = None, interpolation = "auto", interpolate_in = None, budget = None, choose = "auto",
+    memory = 1024
+))]
+#[allow(clippy::too_many_arguments)]
+fn compress_dataset(
+    py: Python<'_>,
+    path: PathBuf,
+    input_color: &str,
+    drop_below_horizon: bool,
+    grid: usize,
+    projection: &str,
+    components: Option<usize>,
+    color: Option<&str>,
+    align: Option<&str>,
+    threshold: f32,
+    angle_bins: usize,
+    uncentred: bool,
+    clusters: Option<usize>,
+    statistics_pixels: usize,
+    nonnegative: bool,
+    quantize: Option<&str>,
+    interpolation: &str,
+    interpolate_in: Option<&str>,
+    budget: Option<usize>,
+    choose: &str,
+    memory: usize,
+) -> PyResult<PyModel> {
+    let request = request(
+        grid,
+        projection,
+        components,
+        color,
+        align,
+        threshold,
+        angle_bins,
+        uncentred,
+        clusters,
+        statistics_pixels,
+        nonnegative,
+        quantize,
+        interpolation,
+        interpolate_in,
+        budget,
+        choose,
+        memory,
+    )?;
+    let opts = OpenOptions {
+        integer_encoding: self::encoding(input_color, "input_color")?,
+        below_horizon: if drop_below_horizon {
+            BelowHorizon::Drop
+        } else {
+            BelowHorizon::Error
+        },
+    };
+    let ds = py.detach(|| Dataset::open(&path, opts)).map_err(py_err)?;
+    compressed(py, &ds, &request)
+}
+
+/// An environment map (H, W, 3) float32 prefiltered onto a grid; see the
+/// package's `light_map_from_probe`.
+#[pyfunction]
+#[pyo3(signature = (probe, format = None, grid = None, rotate_deg = 0.0, scale = 1.0, name = "probe"))]
+fn light_map_from_probe<'py>(
+    py: Python<'py>,
+    probe: PyReadonlyArray3<'py, f32>,
+    format: Option<&str>,
+    grid: Option<&Bound<'py, PyAny>>,
+    rotate_deg: f64,
+    scale: f64,
+    name: &str,
+) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    let grid = grid_of(grid)?;
+    let shape = probe.shape();
+    if shape[2] != 3 {
+        return Err(value_err(format!(
+            "{name} of shape {shape:?}: give (H, W, 3), RGB last"
+        )));
+    }
+    let (h, w) = (shape[0], shape[1]);
+    let format = match format {
+        None | Some("auto") => EnvFormat::guess(w, h).ok_or_else(|| {
+            value_err(format!(
+                "{name}: a {w}×{h} image could be a fisheye, angular map or mirror ball; say which with format="
+            ))
+        })?,
+        Some(f) => named(
+            f,
+            "format",
+            "'auto', 'latlong', 'fisheye', 'angular' or 'mirror-ball'",
+            EnvFormat::from_name,
+        )?,
+    };
+    if format != EnvFormat::LatLong && w != h {
+        return Err(value_err(format!(
+            "{name}: a {} map must be square, this one is {w}×{h}",
+            format.name()
+        )));
+    }
+    if !(rotate_deg.is_finite() && scale.is_finite()) {
+        return Err(value_err(format!(
+            "rotate_deg={rotate_deg}, scale={scale}: give finite numbers"
+        )));
+    }
+    let image = RgbImage {
+        width: w,
+        height: h,
+        pixels: match probe.as_slice() {
+            Ok(s) => s.to_vec(),
+            Err(_) => probe.as_array().iter().copied().collect(),
+        },
+    };
+    let map = py
+        .detach(|| -> eigenlight::Result<LightMap> {
+            let (mut m, _) = LightMap::from_probe(
+                &grid,
+                &image,
+                format,
+                rotate_deg.to_radians(),
+                Path::new(name),
+            )?;
+            m.scale(scale);
+            Ok(m)
+        })
+        .map_err(py_err)?;
+    light_map_array(py, &map)
+}
+
+/// Distant lights on a grid; see the package's `light_map_directional`.
+#[pyfunction]
+#[pyo3(signature = (directions, color = [1.0, 1.0, 1.0], radius_deg = 0.0, grid = None))]
+fn light_map_directional<'py>(
+    py: Python<'py>,
+    directions: PyReadonlyArray2<'py, f64>,
+    color: [f64; 3],
+    radius_deg: f64,
+    grid: Option<&Bound<'py, PyAny>>,
+) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    let grid = grid_of(grid)?;
+    if directions.shape()[1] != 3 {
+        return Err(value_err(format!(
+            "directions of shape {:?}: give (3,) or (N, 3)",
+            directions.shape()
+        )));
+    }
+    if !color.iter().all(|c| c.is_finite()) {
+        return Err(value_err(format!("color={color:?}: give finite numbers")));
+    }
+    if !(radius_deg.is_finite() && (0.0..=90.0).contains(&radius_deg)) {
+        return Err(value_err(format!("radius_deg={radius_deg}: use 0 to 90")));
+    }
+    let mut map = LightMap::zero(grid.len());
+    for (i, r) in directions.as_array().axis_iter(Axis(0)).enumerate() {
+        let raw = [r[0], r[1], r[2]];
+        let d = eigenlight::input::lp::unit_light_direction(raw).ok_or_else(|| {
+            value_err(format!(
+                "direction {i} {raw:?} is not finite or is a zero vector: give the direction towards the light"
+            ))
+        })?;
+        if d[2] <= 0.0 {
+            return Err(value_err(format!(
+                "direction {i} {raw:?} is below the horizon (z ≤ 0): no data lights the scene from there"
+            )));
+        }
+        map.add_directional(&grid, d, color, radius_deg.to_radians());
+    }
+    light_map_array(py, &map)
+}
+
+/// A procedural sky (Preetham) with its sun on a grid; see the package's `sky`.
+#[pyfunction]
+#[pyo3(signature = (sun_elevation_deg, sun_azimuth_deg, turbidity = eigenlight::synthesis::light::sky::DEFAULT_TURBIDITY, grid = None, rotate_deg = 0.0))]
+fn sky<'py>(
+    py: Python<'py>,
+    sun_elevation_deg: f64,
+    sun_azimuth_deg: f64,
+    turbidity: f64,
+    grid: Option<&Bound<'py, PyAny>>,
+    rotate_deg: f64,
+) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    let grid = grid_of(grid)?;
+    if !rotate_deg.is_finite() {
+        return Err(value_err(format!(
+            "rotate_deg={rotate_deg}: give a finite number"
+        )));
+    }
+    let params = SkyParams::new(sun_elevation_deg, sun_azimuth_deg, turbidity).map_err(py_err)?;
+    let map = py.detach(|| LightMap::from_sky(&grid, &Sky::new(params), rotate_deg.to_radians()));
+    light_map_array(py, &map)
+}
+
+/// The sun's (elevation, azimuth) in degrees at a date, local clock time
+/// and place; see the package's `sun_position`.
+#[pyfunction]
+#[pyo3(signature = (year, month, day, hour, latitude_deg, longitude_deg, utc_offset_hours = 0.0))]
+fn sun_position(
+    year: i32,
+    month: u32,
+    day: u32,
+    hour: f64,
+    latitude_deg: f64,
+    longitude_deg: f64,
+    utc_offset_hours: f64,
+) -> PyResult<(f64, f64)> {
+    eigenlight::synthesis::light::sun::solar_position(
+        year,
+        month,
+        day,
+        hour,
+        latitude_deg,
+        longitude_deg,
+        utc_offset_hours,
+    )
+    .map_err(py_err)
+}
+
+/// A picture file as (H, W, 3) float32 linear RGB; see the package's `read_image`.
+#[pyfunction]
+#[pyo3(signature = (path, encoding = "srgb"))]
+fn read_image<'py>(
+    py: Python<'py>,
+    path: PathBuf,
+    encoding: &str,
+) -> PyResult<Bound<'py, PyArray3<f32>>> {
+    let enc = self::encoding(encoding, "encoding")?;
+    let img = py
+        .detach(|| imageio::read_rgb(&path, enc))
+        .map_err(py_err)?;
+    let (w, h) = (img.width, img.height);
+    PyArray1::from_vec(py, img.pixels).reshape([h, w, 3])
+}
+
+/// Writes (H, W, 3) float32 linear RGB as a picture; see the package's `write_image`.
+#[pyfunction]
+#[pyo3(signature = (path, image, exposure_ev = 0.0, tonemap = "clamp", encoding = "srgb"))]
+fn write_image(
+    py: Python<'_>,
+    path: PathBuf,
+    image: PyReadonlyArray3<'_, f32>,
+    exposure_ev: f32,
+    tonemap: &str,
+    encoding: &str,
+) -> PyResult<()> {
+    let shape = image.shape();
+    if shape[2] != 3 {
+        return Err(value_err(format!(
+            "image of shape {shape:?}: give (H, W, 3), RGB last"
+        )));
+    }
+    if !exposure_ev.is_finite() {
+        return Err(value_err(format!(
+            "exposure_ev={exposure_ev}: give a finite number"
+        )));
+    }
+    let opts = WriteOptions {
+        exposure_ev,
+        tonemap: named(tonemap, "tonemap", "'clamp' or 'aces'", |t| match t {
+            "clamp" => Some(ToneMap::Clamp),
+            "aces" => Some(ToneMap::Aces),
+            _ => None,
+        })?,
+        encoding: self::encoding(encoding, "encoding")?,
+    };
+    let img = RgbImage {
+        width: shape[1],
+        height: shape[0],
+        pixels: match image.as_slice() {
+            Ok(s) => s.to_vec(),
+            Err(_) => image.as_array().iter().copied().collect(),
+        },
+    };
+    py.detach(|| imageio::write_rgb(&path, &img, &opts))
+        .map_err(py_err)
+}
+
+/// The native module; the package `eigenlight` re-exports it.
+#[pymodule]
+fn _eigenlight(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<PyModel>()?;
+    m.add_class::<PyGrid>()?;
+    m.add_function(wrap_pyfunction!(compress, m)?)?;
+    m.add_function(wrap_pyfunction!(compress_dataset, m)?)?;
+    m.add_function(wrap_pyfunction!(light_map_from_probe, m)?)?;
+    m.add_function(wrap_pyfunction!(light_map_directional, m)?)?;
+    m.add_function(wrap_pyfunction!(sky, m)?)?;
+    m.add_function(wrap_pyfunction!(sun_position, m)?)?;
+    m.add_function(wrap_pyfunction!(read_image, m)?)?;
+    m.add_function(wrap_pyfunction!(write_image, m)?)?;
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    m.add(
+        "DEFAULT_THRESHOLD",
+        eigenlight::precompute::align::DEFAULT_THRESHOLD,
+    )?;
+    m.add(
+        "DEFAULT_ANGLE_BINS",
+        eigenlight::precompute::align::DEFAULT_BINS,
+    )?;
+    m.add(
+        "DEFAULT_STATISTICS_PIXELS",
+        eigenlight::precompute::compress::STATISTICS_PIXELS,
+    )?;
+    m.add(
+        "DEFAULT_TURBIDITY",
+        eigenlight::synthesis::light::sky::DEFAULT_TURBIDITY,
+    )?;
+    Ok(())
+}

@@ -1,0 +1,376 @@
+"""The Python package against the command line: same inputs, same results.
+
+The command-line binary is found at $EIGENLIGHT_BIN, else target/release or
+target/debug of the repository (built with `cargo build` if neither exists).
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+import shutil
+import subprocess
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import eigenlight as el
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _binary() -> Path:
+    env = os.environ.get("EIGENLIGHT_BIN")
+    if env:
+        return Path(env)
+    for profile in ("release", "debug"):
+        p = ROOT / "target" / profile / "eigenlight"
+        if p.exists():
+            return p
+    subprocess.run(["cargo", "build", "--quiet"], cwd=ROOT, check=True)
+    return ROOT / "target" / "debug" / "eigenlight"
+
+
+BIN = _binary()
+
+
+def cli(*args) -> str:
+    r = subprocess.run([str(BIN), "--quiet", *map(str, args)], capture_output=True, text=True)
+    assert r.returncode == 0, f"eigenlight {' '.join(map(str, args))} failed: {r.stderr}"
+    return r.stdout
+
+
+def read_lp(folder: Path):
+    """Image paths and the directions exactly as the .lp file writes them."""
+    lines = [l for l in (folder / "lights.lp").read_text().splitlines() if l.strip()]
+    names, dirs = [], []
+    for line in lines[1 : 1 + int(lines[0].split()[0])]:
+        *name, x, y, z = line.split()
+        names.append(folder / " ".join(name))
+        dirs.append([float(x), float(y), float(z)])
+    return names, np.array(dirs)
+
+
+@pytest.fixture(scope="module")
+def work(tmp_path_factory) -> Path:
+    return tmp_path_factory.mktemp("eigenlight")
+
+
+@pytest.fixture(scope="module")
+def dome_png(work) -> Path:
+    """A small 8-bit dome of 30 lights (irregular: interpolated, chosen by
+    cross-validation)."""
+    d = work / "dome-png"
+    cli("render-olat", "-o", d, "--scene", "relief", "--lights", "dome:30", "--format", "png",
+        "--size", "40x30")
+    return d
+
+
+@pytest.fixture(scope="module")
+def dome_exr(work) -> Path:
+    d = work / "dome-exr"
+    cli("render-olat", "-o", d, "--scene", "tabletop", "--lights", "dome:24", "--format", "exr",
+        "--size", "36x28")
+    return d
+
+
+@pytest.fixture(scope="module")
+def model_path(work, dome_exr) -> Path:
+    p = work / "exr.safetensors"
+    cli("compress", dome_exr, "-o", p)
+    return p
+
+
+@pytest.fixture(scope="module")
+def model(model_path) -> el.Model:
+    return el.Model.load(model_path)
+
+
+# ---- compress equals the command line -------------------------------------------------
+
+
+def test_compress_of_uint8_arrays_equals_the_cli_on_the_png_files(work, dome_png):
+    from PIL import Image
+
+    names, dirs = read_lp(dome_png)
+    images = np.stack([np.asarray(Image.open(n).convert("RGB")) for n in names])
+    assert images.dtype == np.uint8 and images.shape == (30, 30, 40, 3)
+    m = el.compress(images, dirs)
+    cli_model = work / "png.safetensors"
+    cli("compress", dome_png, "-o", cli_model)
+    assert m.to_bytes() == cli_model.read_bytes()
+    # 8-bit data get the 8-bit budget and 8-bit scores, as from files.
+    assert m.info["selection"]["budget_bytes_per_pixel"] == 27
+    assert m.info["selection"]["score"].startswith("8-bit")
+
+
+def test_compress_of_float_arrays_equals_the_cli_on_the_exr_files(model_path, dome_exr):
+    names, dirs = read_lp(dome_exr)
+    images = np.stack([el.read_image(n) for n in names])
+    assert images.dtype == np.float32
+    m = el.compress(images, dirs)
+    assert m.to_bytes() == model_path.read_bytes()
+    assert m.info["selection"]["budget_bytes_per_pixel"] == 78
+
+
+def test_options_equal_the_clis(work, dome_exr):
+    names, dirs = read_lp(dome_exr)
+    images = np.stack([el.read_image(n) for n in names])
+    args = dict(components=6, color="per-channel", align="major-axis", quantize="u8", clusters=1,
+                choose="off")
+    m = el.compress(images, dirs, **args)
+    p = work / "options.safetensors"
+    cli("compress", dome_exr, "-o", p, "--components", 6, "--color", "per-channel", "--align",
+        "major-axis", "--quantize", "u8", "--clusters", 1, "--choose", "off")
+    assert m.to_bytes() == p.read_bytes()
+    assert (m.components, m.color_basis, m.alignment, m.quantization, m.clusters) == (
+        6, "per-channel", "major-axis", "u8", 1)
+    assert el.compress_dataset(dome_exr, **args).to_bytes() == p.read_bytes()
+
+
+def test_compress_dataset_equals_the_cli(model_path, dome_exr):
+    assert el.compress_dataset(dome_exr).to_bytes() == model_path.read_bytes()
+    assert el.compress_dataset(dome_exr / "lights.lp").to_bytes() == model_path.read_bytes()
+
+
+# ---- relight equals the command line --------------------------------------------------
+
+
+def relit_by_cli(work, model_path, name, *args) -> np.ndarray:
+    out = work / f"{name}.pfm"
+    cli("relight", model_path, "-o", out, *args)
+    return el.read_image(out)
+
+
+def test_relight_under_a_light_equals_the_cli(work, model, model_path):
+    lm = el.light_map_directional([0.5, 0.3, 0.8], grid=model)
+    img = model.relight(lm)
+    assert img.shape == (model.height, model.width, 3) and img.dtype == np.float32
+    assert np.array_equal(img, relit_by_cli(work, model_path, "light", "--light", "0.5,0.3,0.8"))
+    lm = el.light_map_directional([[0.5, 0.3, 0.8], [-0.4, 0.1, 0.6]], color=(2.0, 1.0, 0.5),
+                                  radius_deg=5.0, grid=model)
+    cli_img = relit_by_cli(work, model_path, "lights", "--light", "0.5,0.3,0.8", "--light",
+                           "-0.4,0.1,0.6", "--light-color", "2,1,0.5", "--light-radius", 5)
+    assert np.array_equal(model.relight(lm), cli_img)
+    assert np.array_equal(model.relight(lm, components=3),
+                          relit_by_cli(work, model_path, "lights3", "--light", "0.5,0.3,0.8",
+                                       "--light", "-0.4,0.1,0.6", "--light-color", "2,1,0.5",
+                                       "--light-radius", 5, "--components", 3))
+
+
+def test_relight_under_a_probe_equals_the_cli(work, model, model_path):
+    rng = np.random.default_rng(7)
+    probe = rng.random((32, 64, 3), dtype=np.float32) * 4.0
+    path = work / "probe.pfm"
+    el.write_image(path, probe)
+    assert np.array_equal(el.read_image(path), probe)
+    lm_path = el.light_map_from_probe(path, grid=model, rotate_deg=30.0, scale=0.5)
+    lm_array = el.light_map_from_probe(probe, grid=model, rotate_deg=30.0, scale=0.5)
+    assert np.array_equal(lm_path, lm_array)
+    cli_img = relit_by_cli(work, model_path, "probe", "--env", path, "--env-rotate", 30,
+                           "--env-scale", 0.5)
+    assert np.array_equal(model.relight(lm_path), cli_img)
+
+
+def test_relight_under_a_sky_equals_the_cli(work, model, model_path):
+    lm = el.sky(25.0, 120.0, turbidity=4.0, grid=model)
+    cli_img = relit_by_cli(work, model_path, "sky", "--sky", "--sun-elevation", 25,
+                           "--sun-azimuth", 120, "--turbidity", 4)
+    assert np.array_equal(model.relight(lm), cli_img)
+    by_clock = el.sky(date=(2026, 6, 21), hour=17.5, latitude_deg=43.8, longitude_deg=11.2,
+                      utc_offset_hours=2.0, grid=model)
+    cli_img = relit_by_cli(work, model_path, "evening", "--sky", "--date", "2026-06-21", "--time",
+                           "17:30", "--latitude", 43.8, "--longitude", 11.2, "--utc-offset", 2)
+    assert np.array_equal(model.relight(by_clock), cli_img)
+
+
+def test_a_legacy_ptm_relights_as_the_cli_does(work):
+    # An LRGB PTM 1.2 written from the format's description.
+    w, h = 12, 8
+    rng = np.random.default_rng(3)
+    coeff = rng.integers(0, 256, size=(h, w, 6), dtype=np.uint8)
+    rgb = rng.integers(0, 256, size=(h, w, 3), dtype=np.uint8)
+    header = b"PTM_1.2\nPTM_FORMAT_LRGB\n%d\n%d\n0.003 0.003 0.002 0.004 0.004 0.5\n0 0 0 128 128 0\n" % (w, h)
+    path = work / "old.ptm"
+    # Rows bottom to top.
+    path.write_bytes(header + coeff[::-1].tobytes() + rgb[::-1].tobytes())
+    m = el.Model.load(path)
+    assert (m.width, m.height) == (w, h)
+    img = m.relight(el.light_map_directional([0.3, 0.2, 0.9], grid=m))
+    assert np.array_equal(img, relit_by_cli(work, path, "ptm", "--light", "0.3,0.2,0.9"))
+
+
+# ---- the batch, out=, pickling, threads -----------------------------------------------
+
+
+def test_the_batch_form_gives_each_frames_relight(model):
+    maps = np.stack([el.sky(e, a, grid=model) for e, a in [(10, 90), (40, 180), (70, 300)]]
+                    + [el.light_map_directional([0.2, -0.3, 0.9], grid=model)])
+    batch = model.relight_batch(maps)
+    assert batch.shape == (4, model.height, model.width, 3) and batch.dtype == np.float32
+    for frame, lm in zip(batch, maps):
+        np.testing.assert_allclose(frame, model.relight(lm), rtol=1e-5, atol=1e-6 * frame.max())
+    out = np.empty_like(batch)
+    assert model.relight_batch(maps, out=out) is out
+    assert np.array_equal(out, batch)
+    assert model.relight_batch(maps[:0]).shape == (0, model.height, model.width, 3)
+
+
+def test_out_receives_the_image_without_a_new_array(model):
+    lm = el.light_map_directional([0.1, 0.4, 0.8], grid=model)
+    out = np.full((model.height, model.width, 3), -1.0, dtype=np.float32)
+    assert model.relight(lm, out=out) is out
+    assert np.array_equal(out, model.relight(lm))
+    # float32 light maps (as from torch) are taken too.
+    assert np.array_equal(model.relight(lm.astype(np.float32)),
+                          model.relight(lm.astype(np.float32).astype(np.float64)))
+
+
+def test_models_pickle_and_round_trip_through_files(work, model, model_path):
+    again = pickle.loads(pickle.dumps(model))
+    assert again.to_bytes() == model.to_bytes()
+    p = work / "saved.safetensors"
+    model.save(p)
+    assert p.read_bytes() == model_path.read_bytes()
+    assert el.Model.from_bytes(p.read_bytes()).to_bytes() == model.to_bytes()
+    info = model.info
+    assert info["width"] == model.width and info["components"] == model.components
+    assert info["lights"] == 24 and info["selection"]["candidates"]
+
+
+def test_threads_relighting_one_model_agree(model):
+    maps = [el.sky(e, 200.0, grid=model) for e in (5, 20, 35, 50, 65, 80)]
+    want = [model.relight(m) for m in maps]
+    got = [None] * len(maps)
+
+    def run(i):
+        for _ in range(20):
+            got[i] = model.relight(maps[i])
+
+    threads = [threading.Thread(target=run, args=(i,)) for i in range(len(maps))]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    for a, b in zip(got, want):
+        assert np.array_equal(a, b)
+
+
+def test_the_grid_describes_the_cells(model):
+    d, sa = model.cell_directions, model.cell_solid_angles
+    assert d.shape == (len(model.grid), 3) and sa.shape == (len(model.grid),)
+    np.testing.assert_allclose(np.linalg.norm(d, axis=1), 1.0, rtol=1e-12)
+    assert np.all(d[:, 2] >= 0.0)
+    # The cells tile the upper hemisphere (their solid angles are integrated numerically).
+    assert abs(sa.sum() - 2 * np.pi) < 1e-3
+    g = el.Grid(9, "equal-area")
+    assert (g.q, g.projection) == (9, "equal-area")
+    assert el.light_map_directional([0, 0, 1], grid=g).shape == (len(g), 3)
+    # A light's map sums to its colour (the weights of a light add to 1).
+    np.testing.assert_allclose(el.light_map_directional([0.3, 0.1, 0.9], color=(1, 2, 3),
+                                                        grid=model).sum(0), [1, 2, 3])
+
+
+# ---- bad input raises ValueError with the library's message ---------------------------
+
+
+def test_bad_image_arrays_raise_value_errors():
+    dirs = np.array([[0, 0, 1.0], [0.3, 0, 1.0]])
+    good = np.full((2, 4, 5, 3), 0.5, dtype=np.float32)
+    with pytest.raises(ValueError, match=r"give \(N, H, W, 3\)"):
+        el.compress(good[..., 0], dirs)
+    with pytest.raises(ValueError, match=r"give \(N, H, W, 3\)"):
+        el.compress(np.zeros((2, 4, 5, 4), np.float32), dirs)
+    with pytest.raises(ValueError, match="dtype int64"):
+        el.compress(good.astype(np.int64), dirs)
+    with pytest.raises(ValueError, match="dtype complex"):
+        el.compress(good.astype(np.complex64), dirs)
+    bad = good.copy()
+    bad[1, 2, 3, 1] = np.nan
+    with pytest.raises(ValueError, match=r"image 1 pixel \(x 3, y 2\) channel G is NaN"):
+        el.compress(bad, dirs)
+    bad[1, 2, 3, 1] = np.inf
+    with pytest.raises(ValueError, match="not finite"):
+        el.compress(bad, dirs)
+    with pytest.raises(ValueError, match="2 images but 3 light directions"):
+        el.compress(good, np.vstack([dirs, dirs[:1]]))
+    with pytest.raises(ValueError, match=r"give \(N, 3\)"):
+        el.compress(good, dirs[:, :2])
+    with pytest.raises(ValueError, match="light direction 1 .* is not finite"):
+        el.compress(good, np.array([[0, 0, 1.0], [np.nan, 0, 1]]))
+    with pytest.raises(ValueError, match="light direction 1 .*below the horizon"):
+        el.compress(good, np.array([[0, 0, 1.0], [0, 0.8, -0.6]]))
+    with pytest.raises(ValueError, match="zero vector"):
+        el.compress(good, np.array([[0, 0, 1.0], [0, 0, 0]]))
+    with pytest.raises(ValueError, match="unknown quantize='f8'"):
+        el.compress(good, dirs, quantize="f8")
+    with pytest.raises(ValueError, match="unknown choose='maybe'"):
+        el.compress(good, dirs, choose="maybe")
+    with pytest.raises(ValueError, match="clusters=0"):
+        el.compress(good, dirs, clusters=0)
+    with pytest.raises(ValueError, match="budget of 0"):
+        el.compress(good, dirs, budget=0)
+
+
+def test_bad_light_maps_and_outputs_raise_value_errors(model):
+    cells = len(model.grid)
+    with pytest.raises(ValueError, match=rf"grid has {cells} cells, give \({cells}, 3\)"):
+        model.relight(np.zeros((cells + 1, 3)))
+    with pytest.raises(ValueError, match="light_map"):
+        model.relight(np.zeros(cells))
+    lm = np.zeros((cells, 3))
+    lm[5, 2] = np.nan
+    with pytest.raises(ValueError, match="light map 0 cell 5 channel 2 is NaN"):
+        model.relight(lm)
+    with pytest.raises(ValueError, match="light_map must be a float array"):
+        model.relight([["a", "b", "c"]] * cells)
+    with pytest.raises(ValueError, match="components=0"):
+        model.relight(np.zeros((cells, 3)), components=0)
+    with pytest.raises(ValueError, match=f"components={model.components + 1}"):
+        model.relight(np.zeros((cells, 3)), components=model.components + 1)
+    with pytest.raises(ValueError, match="out must be a C-contiguous float32 array"):
+        model.relight(np.zeros((cells, 3)), out=np.zeros((2, 2, 3), np.float32))
+    with pytest.raises(ValueError, match="not contiguous"):
+        wide = np.zeros((model.height, model.width * 2, 3), np.float32)
+        model.relight(np.zeros((cells, 3)), out=wide[:, ::2])
+    with pytest.raises(ValueError, match=r"give \(N, 21, 3\)|give \(N, \d+, 3\)"):
+        model.relight_batch(np.zeros((2, cells - 1, 3)))
+    with pytest.raises(ValueError, match="below the horizon"):
+        el.light_map_directional([0.0, 0.5, -0.5], grid=model)
+    with pytest.raises(ValueError, match="radius_deg=120"):
+        el.light_map_directional([0.0, 0.0, 1.0], radius_deg=120.0)
+    with pytest.raises(ValueError, match="sun elevation 95"):
+        el.sky(95.0, 0.0)
+    with pytest.raises(ValueError, match="turbidity 20"):
+        el.sky(30.0, 0.0, turbidity=20.0)
+    with pytest.raises(ValueError, match="say which with format="):
+        el.light_map_from_probe(np.ones((16, 16, 3), np.float32))
+    with pytest.raises(ValueError, match="unknown format='cube'"):
+        el.light_map_from_probe(np.ones((16, 32, 3), np.float32), format="cube")
+    bad = np.ones((16, 32, 3), np.float32)
+    bad[3, 4, 0] = np.inf
+    with pytest.raises(ValueError, match=r"probe texel \(4, 3\)"):
+        el.light_map_from_probe(bad)
+    with pytest.raises(ValueError, match="grid must be a Model, a Grid or None"):
+        el.sky(30.0, 0.0, grid="21")
+
+
+def test_bad_files_raise_with_the_file_named(work, dome_exr):
+    with pytest.raises(FileNotFoundError, match="nothing.safetensors"):
+        el.Model.load(work / "nothing.safetensors")
+    junk = work / "junk.safetensors"
+    junk.write_bytes(b"not a model at all")
+    with pytest.raises(ValueError, match="junk.safetensors"):
+        el.Model.load(junk)
+    broken = work / "broken"
+    shutil.copytree(dome_exr, broken)
+    lp = broken / "lights.lp"
+    lines = lp.read_text().splitlines()
+    lines[3] = lines[3].rsplit(" ", 1)[0] + " zzz"
+    lp.write_text("\n".join(lines) + "\n")
+    with pytest.raises(ValueError, match=r"lights.lp:4: .*zzz"):
+        el.compress_dataset(broken)
+    with pytest.raises(FileNotFoundError):
+        el.read_image(work / "missing.exr")
