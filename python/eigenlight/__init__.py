@@ -364,14 +364,18 @@ def write_image(
     path: PathLike,
     image,
     *,
-    exposure_ev: float = 0.0,
+    exposure_ev: Union[float, str] = 0.0,
     tonemap: str = "clamp",
     encoding: str = "srgb",
 ) -> None:
     """Writes (H, W, 3) linear RGB as a picture, format from the extension.
     EXR, HDR and PFM keep the linear values; PNG, JPEG and TIFF are exposed
-    by 2^exposure_ev, tone-mapped (``'clamp'`` or ``'aces'``) and encoded
+    by 2^exposure_ev (``'auto'``: as ``relight --exposure auto``, from the
+    image's luminances), tone-mapped (``'clamp'`` or ``'aces'``) and encoded
     (``'srgb'`` or ``'linear'``). The file is written atomically."""
+    auto = exposure_ev == "auto"
+    if isinstance(exposure_ev, str) and not auto:
+        raise ValueError(f"exposure_ev={exposure_ev!r}: give stops (a number) or 'auto'")
     a = np.asarray(image)
     if a.ndim != 3 or a.shape[2] != 3:
         raise ValueError(f"image of shape {a.shape}: give (H, W, 3), RGB last")
@@ -380,7 +384,8 @@ def write_image(
     _eigenlight.write_image(
         os.fspath(path),
         np.ascontiguousarray(a, dtype=np.float32),
-        exposure_ev=exposure_ev,
+        exposure_ev=0.0 if auto else float(exposure_ev),
         tonemap=tonemap,
         encoding=encoding,
+        auto_exposure=auto,
     )

@@ -158,4 +158,5 @@ def write_image(
     exposure_ev: float = 0.0,
     tonemap: str = "clamp",
     encoding: str = "srgb",
+    auto_exposure: bool = False,
 ) -> None: ...

@@ -30,7 +30,7 @@ use pyo3::exceptions::{PyFileNotFoundError, PyOSError, PyPermissionError, PyValu
 use pyo3::prelude::*;
 use pyo3::types::PyBytes;
 use std::path::{Path, PathBuf};
-use std::sync::{Mutex, OnceLock};
+use std::sync::{Arc, Mutex, OnceLock};
 
 /// A library error as the Python exception a caller expects: files that
 /// cannot be read are `OSError` (`FileNotFoundError`, `PermissionError`),
@@ -94,7 +94,7 @@ fn encoding(name: &str, param: &str) -> PyResult<Encoding> {
 /// hemisphere, with a direction and a solid angle each.
 #[pyclass(name = "Grid", module = "eigenlight", frozen)]
 struct PyGrid {
-    grid: HemisphereGrid,
+    grid: Arc<HemisphereGrid>,
 }
 
 #[pymethods]
@@ -104,7 +104,7 @@ impl PyGrid {
     fn new(q: usize, projection: &str) -> PyResult<Self> {
         let p = self::projection(projection)?;
         Ok(PyGrid {
-            grid: HemisphereGrid::new(q, p).map_err(py_err)?,
+            grid: Arc::new(HemisphereGrid::new(q, p).map_err(py_err)?),
         })
     }
 
@@ -161,12 +161,17 @@ fn cell_solid_angles<'py>(py: Python<'py>, grid: &HemisphereGrid) -> Bound<'py, 
 
 /// The grid a light-map function works on: a model's, a `Grid`'s, or the
 /// default (Q = 21, equidistant) for `None`.
-fn grid_of(grid: Option<&Bound<'_, PyAny>>) -> PyResult<HemisphereGrid> {
+fn grid_of(grid: Option<&Bound<'_, PyAny>>) -> PyResult<Arc<HemisphereGrid>> {
+    static DEFAULT: OnceLock<Arc<HemisphereGrid>> = OnceLock::new();
     let Some(g) = grid else {
-        return HemisphereGrid::new(21, Projection::Equidistant).map_err(py_err);
+        if let Some(d) = DEFAULT.get() {
+            return Ok(d.clone());
+        }
+        let d = Arc::new(HemisphereGrid::new(21, Projection::Equidistant).map_err(py_err)?);
+        return Ok(DEFAULT.get_or_init(|| d).clone());
     };
     if let Ok(m) = g.cast::<PyModel>() {
-        return m.get().model.grid().map_err(py_err);
+        return Ok(m.get().grid.clone());
     }
     if let Ok(g) = g.cast::<PyGrid>() {
         return Ok(g.get().grid.clone());
@@ -187,6 +192,8 @@ fn light_map_array<'py>(py: Python<'py>, map: &LightMap) -> PyResult<Bound<'py, 
 #[pyclass(name = "Model", module = "eigenlight", frozen)]
 struct PyModel {
     model: Model,
+    /// The model's grid (made once: a grid takes milliseconds to make).
+    grid: Arc<HemisphereGrid>,
     /// Made on the first relight (rotating the components to every angle
     /// bin in use takes a while on aligned models).
     relighter: OnceLock<Relighter>,
@@ -195,19 +202,21 @@ struct PyModel {
 }
 
 impl PyModel {
-    fn wrap(model: Model) -> Self {
-        PyModel {
+    fn wrap(model: Model) -> PyResult<Self> {
+        Ok(PyModel {
+            grid: Arc::new(model.grid().map_err(py_err)?),
             model,
             relighter: OnceLock::new(),
             scratch: Mutex::new(None),
-        }
+        })
     }
 
-    fn relighter(&self) -> PyResult<&Relighter> {
+    /// The relighter, made on first use with the GIL released.
+    fn relighter(&self, py: Python<'_>) -> PyResult<&Relighter> {
         if let Some(r) = self.relighter.get() {
             return Ok(r);
         }
-        let r = Relighter::new(&self.model).map_err(py_err)?;
+        let r = py.detach(|| Relighter::new(&self.model)).map_err(py_err)?;
         Ok(self.relighter.get_or_init(|| r))
     }
 
@@ -224,7 +233,7 @@ impl PyModel {
 
     /// Light maps of an (N, cells, 3) array, checked.
     fn light_maps(&self, view: ArrayView3<'_, f64>) -> PyResult<Vec<LightMap>> {
-        let cells = self.model.grid().map_err(py_err)?.len();
+        let cells = self.grid.len();
         let shape = view.shape();
         if shape[1] != cells || shape[2] != 3 {
             return Err(value_err(format!(
@@ -258,7 +267,7 @@ impl PyModel {
     #[staticmethod]
     fn load(py: Python<'_>, path: PathBuf) -> PyResult<Self> {
         let model = py.detach(|| legacy::load_model(&path)).map_err(py_err)?;
-        Ok(PyModel::wrap(model))
+        PyModel::wrap(model)
     }
 
     /// A model from the bytes of a model file (`to_bytes`).
@@ -267,7 +276,7 @@ impl PyModel {
         let model = py
             .detach(|| Model::from_bytes(data, Path::new("(bytes)")))
             .map_err(py_err)?;
-        Ok(PyModel::wrap(model))
+        PyModel::wrap(model)
     }
 
     /// Writes the model file (`.safetensors`), atomically.
@@ -399,20 +408,20 @@ impl PyModel {
     #[getter]
     fn grid(&self) -> PyResult<PyGrid> {
         Ok(PyGrid {
-            grid: self.model.grid().map_err(py_err)?,
+            grid: self.grid.clone(),
         })
     }
 
     /// Unit directions of the grid cells' centres, (cells, 3) float64.
     #[getter]
     fn cell_directions<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
-        cell_directions(py, &self.model.grid().map_err(py_err)?)
+        cell_directions(py, &self.grid)
     }
 
     /// Solid angles of the grid cells in steradians, (cells,) float64.
     #[getter]
     fn cell_solid_angles<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<f64>>> {
-        Ok(cell_solid_angles(py, &self.model.grid().map_err(py_err)?))
+        Ok(cell_solid_angles(py, &self.grid))
     }
 
     /// Relights under one light map (cells, 3) float64: (H, W, 3) float32
@@ -428,7 +437,7 @@ impl PyModel {
     ) -> PyResult<Bound<'py, PyArray3<f32>>> {
         let k = self.components_arg(components)?;
         let light_map = float64_array::<numpy::Ix2>(light_map, "light_map", "(cells, 3)")?;
-        let cells = self.model.grid().map_err(py_err)?.len();
+        let cells = self.grid.len();
         if light_map.shape() != [cells, 3] {
             return Err(value_err(format!(
                 "a light map of shape {:?}: this model's grid has {cells} cells, give ({cells}, 3)",
@@ -438,7 +447,7 @@ impl PyModel {
         let maps = self.light_maps(light_map.as_array().insert_axis(Axis(0)))?;
         let (w, h) = (self.model.info.width, self.model.info.height);
         let out = output(py, out, &[h, w, 3])?;
-        let relighter = py.detach(|| self.relighter())?;
+        let relighter = self.relighter(py)?;
         {
             let mut rw = out.readwrite();
             let pixels = rw.as_slice_mut().map_err(|e| value_err(e.to_string()))?;
@@ -449,17 +458,22 @@ impl PyModel {
                     Some(s) => s,
                     None => &mut local,
                 };
-                let e = match slot {
-                    Some(e) => {
-                        relighter
-                            .eigen_numbers_into(&maps[0], k, e)
-                            .map_err(py_err)?;
-                        e
-                    }
-                    None => slot.insert(relighter.eigen_numbers(&maps[0], k).map_err(py_err)?),
-                };
-                relighter.render_into(e, pixels);
-                Ok(())
+                // Both halves of the frame on one trip into the thread
+                // pool: a call from outside the pool hands each parallel
+                // loop over and waits for it, which costs tens of µs.
+                rayon::scope(|_| -> PyResult<()> {
+                    let e = match slot {
+                        Some(e) => {
+                            relighter
+                                .eigen_numbers_into(&maps[0], k, e)
+                                .map_err(py_err)?;
+                            e
+                        }
+                        None => slot.insert(relighter.eigen_numbers(&maps[0], k).map_err(py_err)?),
+                    };
+                    relighter.render_into(e, pixels);
+                    Ok(())
+                })
             })?;
         }
         Ok(out)
@@ -481,27 +495,63 @@ impl PyModel {
         let maps = self.light_maps(light_maps.as_array())?;
         let (w, h) = (self.model.info.width, self.model.info.height);
         let out = output(py, out, &[maps.len(), h, w, 3])?;
-        let relighter = py.detach(|| self.relighter())?;
+        let relighter = self.relighter(py)?;
         {
             let mut rw = out.readwrite();
             let pixels = rw.as_slice_mut().map_err(|e| value_err(e.to_string()))?;
             py.detach(|| -> PyResult<()> {
-                let len = w * h * 3;
-                let chunk = relighter.sequence_chunk().clamp(1, SEQUENCE_FRAMES);
-                for (segment, frames) in maps
-                    .chunks(SEQUENCE_FRAMES)
-                    .zip(pixels.chunks_mut(SEQUENCE_FRAMES * len.max(1)))
-                {
-                    let es = relighter.eigen_numbers_batch(segment, k).map_err(py_err)?;
-                    for (part, px) in es.chunks(chunk).zip(frames.chunks_mut(chunk * len.max(1))) {
-                        let mut outs: Vec<&mut [f32]> = px.chunks_mut(len.max(1)).collect();
-                        relighter.render_batch_into(part, &mut outs);
+                rayon::scope(|_| -> PyResult<()> {
+                    let len = w * h * 3;
+                    let chunk = relighter.sequence_chunk().clamp(1, SEQUENCE_FRAMES);
+                    for (segment, frames) in maps
+                        .chunks(SEQUENCE_FRAMES)
+                        .zip(pixels.chunks_mut(SEQUENCE_FRAMES * len.max(1)))
+                    {
+                        let es = relighter.eigen_numbers_batch(segment, k).map_err(py_err)?;
+                        for (part, px) in
+                            es.chunks(chunk).zip(frames.chunks_mut(chunk * len.max(1)))
+                        {
+                            let mut outs: Vec<&mut [f32]> = px.chunks_mut(len.max(1)).collect();
+                            relighter.render_batch_into(part, &mut outs);
+                        }
                     }
-                }
-                Ok(())
+                    Ok(())
+                })
             })?;
         }
         Ok(out)
+    }
+
+    /// Benchmarks only: seconds of one pass over `light_maps` (N, cells, 3)
+    /// frame by frame in Rust alone, as `eigenlight relight --bench` times
+    /// its "frame by frame" figure (eigen-numbers into one reused set, then
+    /// the per-pixel sum into one buffer), so that a Python loop and the Rust
+    /// loop can be timed in turns in one process.
+    #[pyo3(signature = (light_maps, components = None))]
+    fn _rust_frames_seconds(
+        &self,
+        py: Python<'_>,
+        light_maps: &Bound<'_, PyAny>,
+        components: Option<usize>,
+    ) -> PyResult<f64> {
+        let k = self.components_arg(components)?;
+        let light_maps = float64_array::<numpy::Ix3>(light_maps, "light_maps", "(N, cells, 3)")?;
+        let maps = self.light_maps(light_maps.as_array())?;
+        let relighter = self.relighter(py)?;
+        py.detach(|| -> PyResult<f64> {
+            let Some(first) = maps.first() else {
+                return Ok(0.0);
+            };
+            let mut out = vec![0.0f32; self.model.info.width * self.model.info.height * 3];
+            let mut e = relighter.eigen_numbers(first, k).map_err(py_err)?;
+            let t = std::time::Instant::now();
+            for m in &maps {
+                relighter.eigen_numbers_into(m, k, &mut e).map_err(py_err)?;
+                relighter.render_into(&e, &mut out);
+            }
+            std::hint::black_box(&out);
+            Ok(t.elapsed().as_secs_f64())
+        })
     }
 
     fn __reduce__<'py>(
@@ -535,6 +585,13 @@ fn float64_array<'py, D: numpy::ndarray::Dimension>(
     param: &str,
     shape: &str,
 ) -> PyResult<numpy::PyReadonlyArray<'py, f64, D>> {
+    // A C-contiguous float64 array (what the light-map functions return)
+    // is taken as it is, without a call into numpy.
+    if let Ok(a) = obj.extract::<numpy::PyReadonlyArray<'py, f64, D>>()
+        && a.is_c_contiguous()
+    {
+        return Ok(a);
+    }
     let py = obj.py();
     let converted = py
         .import("numpy")?
@@ -671,7 +728,7 @@ fn compressed(py: Python<'_>, ds: &Dataset, request: &Request) -> PyResult<PyMod
     let made = py
         .detach(|| choose::compress_request(ds, request, &Silent))
         .map_err(py_err)?;
-    Ok(PyModel::wrap(made.model))
+    PyModel::wrap(made.model)
 }
 
 /// Images (N, H, W, 3), float32 linear or uint8 codes decoded with
@@ -1034,7 +1091,7 @@ fn read_image<'py>(
 
 /// Writes (H, W, 3) float32 linear RGB as a picture; see the package's `write_image`.
 #[pyfunction]
-#[pyo3(signature = (path, image, exposure_ev = 0.0, tonemap = "clamp", encoding = "srgb"))]
+#[pyo3(signature = (path, image, exposure_ev = 0.0, tonemap = "clamp", encoding = "srgb", auto_exposure = false))]
 fn write_image(
     py: Python<'_>,
     path: PathBuf,
@@ -1042,6 +1099,7 @@ fn write_image(
     exposure_ev: f32,
     tonemap: &str,
     encoding: &str,
+    auto_exposure: bool,
 ) -> PyResult<()> {
     let shape = image.shape();
     if shape[2] != 3 {
@@ -1054,7 +1112,7 @@ fn write_image(
             "exposure_ev={exposure_ev}: give a finite number"
         )));
     }
-    let opts = WriteOptions {
+    let mut opts = WriteOptions {
         exposure_ev,
         tonemap: named(tonemap, "tonemap", "'clamp' or 'aces'", |t| match t {
             "clamp" => Some(ToneMap::Clamp),
@@ -1071,6 +1129,10 @@ fn write_image(
             Err(_) => image.as_array().iter().copied().collect(),
         },
     };
+    if auto_exposure {
+        // As `relight --exposure auto` sets it.
+        opts.exposure_ev = imageio::color::auto_exposure_ev(&img.pixels);
+    }
     py.detach(|| imageio::write_rgb(&path, &img, &opts))
         .map_err(py_err)
 }

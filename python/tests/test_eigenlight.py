@@ -184,6 +184,15 @@ def test_relight_under_a_sky_equals_the_cli(work, model, model_path):
     cli_img = relit_by_cli(work, model_path, "evening", "--sky", "--date", "2026-06-21", "--time",
                            "17:30", "--latitude", 43.8, "--longitude", 11.2, "--utc-offset", 2)
     assert np.array_equal(model.relight(by_clock), cli_img)
+    # Display pictures exposed as `relight --exposure auto` exposes them.
+    png = work / "evening.png"
+    el.write_image(png, model.relight(by_clock), exposure_ev="auto")
+    cli_png = work / "evening-cli.png"
+    cli("relight", model_path, "-o", cli_png, "--sky", "--date", "2026-06-21", "--time", "17:30",
+        "--latitude", 43.8, "--longitude", 11.2, "--utc-offset", 2, "--exposure", "auto")
+    assert png.read_bytes() == cli_png.read_bytes()
+    with pytest.raises(ValueError, match="exposure_ev='bright'"):
+        el.write_image(png, cli_img, exposure_ev="bright")
 
 
 def test_a_legacy_ptm_relights_as_the_cli_does(work):
