@@ -78,8 +78,11 @@ def dome_exr(work) -> Path:
 
 @pytest.fixture(scope="module")
 def model_path(work, dome_exr) -> Path:
+    """The float dome's model, the rest of the settings chosen by
+    cross-validation (unaligned: the aligned candidates' fits take most of
+    the time; the PNG test below chooses everything)."""
     p = work / "exr.safetensors"
-    cli("compress", dome_exr, "-o", p)
+    cli("compress", dome_exr, "-o", p, "--align", "none")
     return p
 
 
@@ -110,7 +113,7 @@ def test_compress_of_float_arrays_equals_the_cli_on_the_exr_files(model_path, do
     names, dirs = read_lp(dome_exr)
     images = np.stack([el.read_image(n) for n in names])
     assert images.dtype == np.float32
-    m = el.compress(images, dirs)
+    m = el.compress(images, dirs, align="none")
     assert m.to_bytes() == model_path.read_bytes()
     assert m.info["selection"]["budget_bytes_per_pixel"] == 78
 
@@ -131,8 +134,9 @@ def test_options_equal_the_clis(work, dome_exr):
 
 
 def test_compress_dataset_equals_the_cli(model_path, dome_exr):
-    assert el.compress_dataset(dome_exr).to_bytes() == model_path.read_bytes()
-    assert el.compress_dataset(dome_exr / "lights.lp").to_bytes() == model_path.read_bytes()
+    assert el.compress_dataset(dome_exr, align="none").to_bytes() == model_path.read_bytes()
+    lp = dome_exr / "lights.lp"
+    assert el.compress_dataset(lp, align="none").to_bytes() == model_path.read_bytes()
 
 
 # ---- relight equals the command line --------------------------------------------------
