@@ -93,12 +93,23 @@ def _directions(directions, n: Optional[int] = None) -> np.ndarray:
     return np.ascontiguousarray(d)
 
 
-def _choose(choose: Union[bool, str]) -> str:
-    if choose is True:
-        return "auto"
-    if choose is False:
-        return "off"
-    return choose
+# The options `compress` and `compress_dataset` share, named as the CLI's flags.
+_OPTIONS = (
+    "grid", "projection", "components", "color", "align", "threshold", "angle_bins", "uncentred",
+    "clusters", "statistics_pixels", "nonnegative", "quantize", "interpolation", "interpolate_in",
+    "budget", "choose", "memory",
+)
+
+
+def _options(arguments: dict) -> dict:
+    """The shared options out of a call's arguments (``locals()``), as the
+    native module takes them; ``choose`` may be a bool."""
+    options = {k: arguments[k] for k in _OPTIONS}
+    if options["choose"] is True:
+        options["choose"] = "auto"
+    elif options["choose"] is False:
+        options["choose"] = "off"
+    return options
 
 
 def compress(
@@ -161,30 +172,10 @@ def compress(
         ValueError: bad shapes, dtypes, non-finite values, directions below
             the horizon, unknown option values.
     """
+    options = _options(locals())
     imgs = _images(images)
     dirs = _directions(directions, imgs.shape[0])
-    return _eigenlight.compress(
-        imgs,
-        dirs,
-        encoding=encoding,
-        grid=grid,
-        projection=projection,
-        components=components,
-        color=color,
-        align=align,
-        threshold=threshold,
-        angle_bins=angle_bins,
-        uncentred=uncentred,
-        clusters=clusters,
-        statistics_pixels=statistics_pixels,
-        nonnegative=nonnegative,
-        quantize=quantize,
-        interpolation=interpolation,
-        interpolate_in=interpolate_in,
-        budget=budget,
-        choose=_choose(choose),
-        memory=memory,
-    )
+    return _eigenlight.compress(imgs, dirs, encoding, options)
 
 
 def compress_dataset(
@@ -223,26 +214,7 @@ def compress_dataset(
             file and line), bad option values.
     """
     return _eigenlight.compress_dataset(
-        os.fspath(path),
-        input_color=input_color,
-        drop_below_horizon=drop_below_horizon,
-        grid=grid,
-        projection=projection,
-        components=components,
-        color=color,
-        align=align,
-        threshold=threshold,
-        angle_bins=angle_bins,
-        uncentred=uncentred,
-        clusters=clusters,
-        statistics_pixels=statistics_pixels,
-        nonnegative=nonnegative,
-        quantize=quantize,
-        interpolation=interpolation,
-        interpolate_in=interpolate_in,
-        budget=budget,
-        choose=_choose(choose),
-        memory=memory,
+        os.fspath(path), input_color, drop_below_horizon, _options(locals())
     )
 
 

@@ -117,8 +117,15 @@ class Model:
         """Relights under N light maps (N, cells, 3): (N, H, W, 3) float32.
         Faster per frame than N calls of :meth:`relight`."""
 
-def compress(images: Any, directions: Any, **options: Any) -> Model: ...
-def compress_dataset(path: str, **options: Any) -> Model: ...
+def compress(
+    images: npt.NDArray[Any], directions: npt.NDArray[np.float64], encoding: str,
+    options: dict[str, Any],
+) -> Model:
+    """See eigenlight.compress; `options` holds every shared option by name."""
+def compress_dataset(
+    path: str, input_color: str, drop_below_horizon: bool, options: dict[str, Any]
+) -> Model:
+    """See eigenlight.compress_dataset."""
 def light_map_from_probe(
     probe: npt.NDArray[np.float32],
     format: Optional[str] = None,

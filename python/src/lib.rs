@@ -636,92 +636,99 @@ fn output<'py, D: numpy::ndarray::Dimension>(
     }
 }
 
-/// The settings of a compress call, named as the command line's options.
-#[allow(clippy::too_many_arguments)]
-fn request(
+/// The settings of a compress call, named as the command line's options:
+/// a dict with every key (the package's `compress` and `compress_dataset`
+/// fill it from their keyword arguments).
+#[derive(FromPyObject)]
+#[pyo3(from_item_all)]
+struct CompressArgs {
     grid: usize,
-    projection: &str,
+    projection: String,
     components: Option<usize>,
-    color: Option<&str>,
-    align: Option<&str>,
+    color: Option<String>,
+    align: Option<String>,
     threshold: f32,
     angle_bins: usize,
     uncentred: bool,
     clusters: Option<usize>,
     statistics_pixels: usize,
     nonnegative: bool,
-    quantize: Option<&str>,
-    interpolation: &str,
-    interpolate_in: Option<&str>,
+    quantize: Option<String>,
+    interpolation: String,
+    interpolate_in: Option<String>,
     budget: Option<usize>,
-    choose: &str,
+    choose: String,
     memory: usize,
-) -> PyResult<Request> {
-    if let Some(k) = clusters
-        && !(1..=256).contains(&k)
-    {
-        return Err(value_err(format!("clusters={k}: use 1 to 256")));
-    }
-    if components == Some(0) {
-        return Err(value_err(
-            "components=0: give at least 1 (or None for the most the budget allows)",
-        ));
-    }
-    Ok(Request {
-        base: CompressOptions {
-            q: grid,
-            projection: self::projection(projection)?,
-            threshold,
-            angle_bins,
-            centred: !uncentred,
-            interpolation: named(
-                interpolation,
-                "interpolation",
-                "'auto', 'direct', 'nearest', 'rbf', 'smooth-rbf' or 'hsh2'",
-                Interpolation::from_name,
+}
+
+impl CompressArgs {
+    fn request(&self) -> PyResult<Request> {
+        if let Some(k) = self.clusters
+            && !(1..=256).contains(&k)
+        {
+            return Err(value_err(format!("clusters={k}: use 1 to 256")));
+        }
+        if self.components == Some(0) {
+            return Err(value_err(
+                "components=0: give at least 1 (or None for the most the budget allows)",
+            ));
+        }
+        Ok(Request {
+            base: CompressOptions {
+                q: self.grid,
+                projection: self::projection(&self.projection)?,
+                threshold: self.threshold,
+                angle_bins: self.angle_bins,
+                centred: !self.uncentred,
+                interpolation: named(
+                    &self.interpolation,
+                    "interpolation",
+                    "'auto', 'direct', 'nearest', 'rbf', 'smooth-rbf' or 'hsh2'",
+                    Interpolation::from_name,
+                )?,
+                memory_budget: self.memory.max(1) << 20,
+                nonnegative: self.nonnegative,
+                statistics_pixels: self.statistics_pixels,
+                ..CompressOptions::default()
+            },
+            components: self.components,
+            color: optional(
+                self.color.as_deref(),
+                "color",
+                "'joint' or 'per-channel'",
+                ColorBasis::from_name,
             )?,
-            memory_budget: memory.max(1) << 20,
-            nonnegative,
-            statistics_pixels,
-            ..CompressOptions::default()
-        },
-        components,
-        color: optional(
-            color,
-            "color",
-            "'joint' or 'per-channel'",
-            ColorBasis::from_name,
-        )?,
-        alignment: optional(
-            align,
-            "align",
-            "'auto', 'major-axis' or 'none'",
-            Alignment::from_name,
-        )?,
-        quantization: optional(
-            quantize,
-            "quantize",
-            "'f32', 'f16' or 'u8'",
-            Quantization::from_name,
-        )?,
-        interpolation_space: optional(
-            interpolate_in,
-            "interpolate_in",
-            "'linear' or 'encoded'",
-            InterpolationSpace::from_name,
-        )?,
-        clusters,
-        budget,
-        choose: match choose {
-            "auto" => true,
-            "off" => false,
-            c => {
-                return Err(value_err(format!(
-                    "unknown choose='{c}': use 'auto' or 'off'"
-                )));
-            }
-        },
-    })
+            alignment: optional(
+                self.align.as_deref(),
+                "align",
+                "'auto', 'major-axis' or 'none'",
+                Alignment::from_name,
+            )?,
+            quantization: optional(
+                self.quantize.as_deref(),
+                "quantize",
+                "'f32', 'f16' or 'u8'",
+                Quantization::from_name,
+            )?,
+            interpolation_space: optional(
+                self.interpolate_in.as_deref(),
+                "interpolate_in",
+                "'linear' or 'encoded'",
+                InterpolationSpace::from_name,
+            )?,
+            clusters: self.clusters,
+            budget: self.budget,
+            choose: match self.choose.as_str() {
+                "auto" => true,
+                "off" => false,
+                c => {
+                    return Err(value_err(format!(
+                        "unknown choose='{c}': use 'auto' or 'off'"
+                    )));
+                }
+            },
+        })
+    }
 }
 
 fn compressed(py: Python<'_>, ds: &Dataset, request: &Request) -> PyResult<PyModel> {
@@ -781,60 +788,17 @@ fn images_of(
 
 /// Compresses images held in arrays; see the package's `compress`.
 #[pyfunction]
-#[pyo3(signature = (
-    images, directions, *, encoding = "srgb", grid = 21, projection = "equidistant",
-    components = None, color = None, align = None, threshold = eigenlight::precompute::align::DEFAULT_THRESHOLD,
-    angle_bins = eigenlight::precompute::align::DEFAULT_BINS, uncentred = false, clusters = None,
-    statistics_pixels = eigenlight::precompute::compress::STATISTICS_PIXELS, nonnegative = false,
-    quantize = None, interpolation = "auto", interpolate_in = None, budget = None, choose = "auto",
-    memory = 1024
-))]
-#[allow(clippy::too_many_arguments)]
 fn compress(
     py: Python<'_>,
     images: &Bound<'_, PyAny>,
     directions: PyReadonlyArray2<'_, f64>,
     encoding: &str,
-    grid: usize,
-    projection: &str,
-    components: Option<usize>,
-    color: Option<&str>,
-    align: Option<&str>,
-    threshold: f32,
-    angle_bins: usize,
-    uncentred: bool,
-    clusters: Option<usize>,
-    statistics_pixels: usize,
-    nonnegative: bool,
-    quantize: Option<&str>,
-    interpolation: &str,
-    interpolate_in: Option<&str>,
-    budget: Option<usize>,
-    choose: &str,
-    memory: usize,
+    options: CompressArgs,
 ) -> PyResult<PyModel> {
-    let request = request(
-        grid,
-        projection,
-        components,
-        color,
-        align,
-        threshold,
-        angle_bins,
-        uncentred,
-        clusters,
-        statistics_pixels,
-        nonnegative,
-        quantize,
-        interpolation,
-        interpolate_in,
-        budget,
-        choose,
-        memory,
-    )?;
+    let request = options.request()?;
     let enc = self::encoding(encoding, "encoding")?;
     let d = directions.shape();
-    if d.len() != 2 || d[1] != 3 {
+    if d[1] != 3 {
         return Err(value_err(format!(
             "directions of shape {d:?}: give (N, 3), one direction towards the light per image"
         )));
@@ -853,57 +817,14 @@ fn compress(
 
 /// Compresses a dataset folder or `.lp` file; see the package's `compress_dataset`.
 #[pyfunction]
-#[pyo3(signature = (
-    path, *, input_color = "srgb", drop_below_horizon = false, grid = 21, projection = "equidistant",
-    components = None, color = None, align = None, threshold = eigenlight::precompute::align::DEFAULT_THRESHOLD,
-    angle_bins = eigenlight::precompute::align::DEFAULT_BINS, uncentred = false, clusters = None,
-    statistics_pixels = eigenlight::precompute::compress::STATISTICS_PIXELS, nonnegative = false,
-    quantize = None, interpolation = "auto", interpolate_in = None, budget = None, choose = "auto",
-    memory = 1024
-))]
-#[allow(clippy::too_many_arguments)]
 fn compress_dataset(
     py: Python<'_>,
     path: PathBuf,
     input_color: &str,
     drop_below_horizon: bool,
-    grid: usize,
-    projection: &str,
-    components: Option<usize>,
-    color: Option<&str>,
-    align: Option<&str>,
-    threshold: f32,
-    angle_bins: usize,
-    uncentred: bool,
-    clusters: Option<usize>,
-    statistics_pixels: usize,
-    nonnegative: bool,
-    quantize: Option<&str>,
-    interpolation: &str,
-    interpolate_in: Option<&str>,
-    budget: Option<usize>,
-    choose: &str,
-    memory: usize,
+    options: CompressArgs,
 ) -> PyResult<PyModel> {
-    let request = request(
-        grid,
-        projection,
-        components,
-        color,
-        align,
-        threshold,
-        angle_bins,
-        uncentred,
-        clusters,
-        statistics_pixels,
-        nonnegative,
-        quantize,
-        interpolation,
-        interpolate_in,
-        budget,
-        choose,
-        memory,
-    )?;
+    let request = options.request()?;
     let opts = OpenOptions {
         integer_encoding: self::encoding(input_color, "input_color")?,
         below_horizon: if drop_below_horizon {
