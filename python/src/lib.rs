@@ -433,7 +433,7 @@ impl PyModel {
         py: Python<'py>,
         light_map: &Bound<'py, PyAny>,
         components: Option<usize>,
-        out: Option<Bound<'py, PyArray3<f32>>>,
+        out: Option<&Bound<'py, PyAny>>,
     ) -> PyResult<Bound<'py, PyArray3<f32>>> {
         let k = self.components_arg(components)?;
         let light_map = float64_array::<numpy::Ix2>(light_map, "light_map", "(cells, 3)")?;
@@ -449,7 +449,9 @@ impl PyModel {
         let out = output(py, out, &[h, w, 3])?;
         let relighter = self.relighter(py)?;
         {
-            let mut rw = out.readwrite();
+            let mut rw = out
+                .try_readwrite()
+                .map_err(|e| value_err(format!("out cannot be written: {e}")))?;
             let pixels = rw.as_slice_mut().map_err(|e| value_err(e.to_string()))?;
             py.detach(|| -> PyResult<()> {
                 let mut guard = self.scratch.try_lock().ok();
@@ -488,7 +490,7 @@ impl PyModel {
         py: Python<'py>,
         light_maps: &Bound<'py, PyAny>,
         components: Option<usize>,
-        out: Option<Bound<'py, PyArray4<f32>>>,
+        out: Option<&Bound<'py, PyAny>>,
     ) -> PyResult<Bound<'py, PyArray4<f32>>> {
         let k = self.components_arg(components)?;
         let light_maps = float64_array::<numpy::Ix3>(light_maps, "light_maps", "(N, cells, 3)")?;
@@ -497,7 +499,9 @@ impl PyModel {
         let out = output(py, out, &[maps.len(), h, w, 3])?;
         let relighter = self.relighter(py)?;
         {
-            let mut rw = out.readwrite();
+            let mut rw = out
+                .try_readwrite()
+                .map_err(|e| value_err(format!("out cannot be written: {e}")))?;
             let pixels = rw.as_slice_mut().map_err(|e| value_err(e.to_string()))?;
             py.detach(|| -> PyResult<()> {
                 rayon::scope(|_| -> PyResult<()> {
@@ -610,30 +614,35 @@ fn float64_array<'py, D: numpy::ndarray::Dimension>(
 /// one of that shape.
 fn output<'py, D: numpy::ndarray::Dimension>(
     py: Python<'py>,
-    out: Option<Bound<'py, numpy::PyArray<f32, D>>>,
+    out: Option<&Bound<'py, PyAny>>,
     shape: &[usize],
 ) -> PyResult<Bound<'py, numpy::PyArray<f32, D>>> {
-    match out {
-        Some(o) => {
-            if o.shape() != shape || !o.is_c_contiguous() {
-                return Err(value_err(format!(
-                    "out must be a C-contiguous float32 array of shape {shape:?}, not {:?}{}",
-                    o.shape(),
-                    if o.is_c_contiguous() {
-                        ""
-                    } else {
-                        " (not contiguous)"
-                    }
-                )));
+    let want = || format!("out must be a C-contiguous float32 array of shape {shape:?}");
+    let Some(o) = out else {
+        let dim = D::from_dimension(&numpy::ndarray::IxDyn(shape))
+            .ok_or_else(|| value_err("output shape"))?;
+        return Ok(numpy::PyArray::zeros(py, dim, false));
+    };
+    let Ok(a) = o.cast::<numpy::PyArray<f32, D>>() else {
+        let what = match o.cast::<numpy::PyUntypedArray>() {
+            Ok(u) => format!("an array of dtype {} and shape {:?}", u.dtype(), u.shape()),
+            Err(_) => format!("a {}", o.get_type().name()?),
+        };
+        return Err(value_err(format!("{}, not {what}", want())));
+    };
+    if a.shape() != shape || !a.is_c_contiguous() {
+        return Err(value_err(format!(
+            "{}, not {:?}{}",
+            want(),
+            a.shape(),
+            if a.is_c_contiguous() {
+                ""
+            } else {
+                " (not contiguous)"
             }
-            Ok(o)
-        }
-        None => {
-            let dim = D::from_dimension(&numpy::ndarray::IxDyn(shape))
-                .ok_or_else(|| value_err("output shape"))?;
-            Ok(numpy::PyArray::zeros(py, dim, false))
-        }
+        )));
     }
+    Ok(a.clone())
 }
 
 /// The settings of a compress call, named as the command line's options:
@@ -686,7 +695,7 @@ impl CompressArgs {
                     "'auto', 'direct', 'nearest', 'rbf', 'smooth-rbf' or 'hsh2'",
                     Interpolation::from_name,
                 )?,
-                memory_budget: self.memory.max(1) << 20,
+                memory_budget: self.memory.clamp(1, usize::MAX >> 20) << 20,
                 nonnegative: self.nonnegative,
                 statistics_pixels: self.statistics_pixels,
                 ..CompressOptions::default()

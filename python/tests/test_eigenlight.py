@@ -345,6 +345,14 @@ def test_bad_light_maps_and_outputs_raise_value_errors(model):
         model.relight(np.zeros((cells, 3)), components=model.components + 1)
     with pytest.raises(ValueError, match="out must be a C-contiguous float32 array"):
         model.relight(np.zeros((cells, 3)), out=np.zeros((2, 2, 3), np.float32))
+    with pytest.raises(ValueError, match="not an array of dtype float64"):
+        model.relight(np.zeros((cells, 3)), out=np.zeros((model.height, model.width, 3)))
+    with pytest.raises(ValueError, match="not a list"):
+        model.relight(np.zeros((cells, 3)), out=[0.0])
+    frozen = np.zeros((model.height, model.width, 3), np.float32)
+    frozen.flags.writeable = False
+    with pytest.raises(ValueError, match="out cannot be written"):
+        model.relight(np.zeros((cells, 3)), out=frozen)
     with pytest.raises(ValueError, match="not contiguous"):
         wide = np.zeros((model.height, model.width * 2, 3), np.float32)
         model.relight(np.zeros((cells, 3)), out=wide[:, ::2])

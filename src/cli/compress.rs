@@ -177,7 +177,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
                     args.interpolation
                 )
             })?,
-            memory_budget: args.memory.max(1) << 20,
+            memory_budget: args.memory.clamp(1, usize::MAX >> 20) << 20,
             nonnegative: args.nonnegative,
             statistics_pixels: args.statistics_pixels,
             ..CompressOptions::default()

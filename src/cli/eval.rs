@@ -128,7 +128,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
             )
         })?,
         budget: args.budget,
-        memory_budget: args.memory.max(1) << 20,
+        memory_budget: args.memory.clamp(1, usize::MAX >> 20) << 20,
         clusters: args.clusters as usize,
     };
     let format = if args.env_format == "auto" {
