@@ -34,3 +34,22 @@ pub enum Encoding {
     /// Samples are linear already.
     Linear,
 }
+
+impl Encoding {
+    /// The name the model file and the front ends use: `srgb` or `linear`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Encoding::Srgb => "srgb",
+            Encoding::Linear => "linear",
+        }
+    }
+
+    /// The encoding of a [`Encoding::name`].
+    pub fn from_name(name: &str) -> Option<Self> {
+        match name {
+            "srgb" => Some(Encoding::Srgb),
+            "linear" => Some(Encoding::Linear),
+            _ => None,
+        }
+    }
+}

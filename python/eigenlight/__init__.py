@@ -85,11 +85,11 @@ def _directions(directions, n: Optional[int] = None) -> np.ndarray:
         d = d[None, :]
     if d.ndim != 2 or d.shape[1] != 3:
         raise ValueError(f"directions of shape {d.shape}: give (N, 3), x y z towards the light")
+    # The library checks the count too, but only after the images are
+    # copied and decoded: a big stack would take that memory first.
     if n is not None and d.shape[0] != n:
         raise ValueError(f"{n} images but {d.shape[0]} light directions: give one direction per image")
-    if not np.all(np.isfinite(d)):
-        i = int(np.argwhere(~np.isfinite(d))[0][0])
-        raise ValueError(f"light direction {i} {d[i].tolist()} is not finite")
+    # Finite, non-zero, above the horizon: checked by the library.
     return np.ascontiguousarray(d)
 
 

@@ -83,11 +83,7 @@ fn projection(name: &str) -> PyResult<Projection> {
 }
 
 fn encoding(name: &str, param: &str) -> PyResult<Encoding> {
-    named(name, param, "'srgb' or 'linear'", |s| match s {
-        "srgb" => Some(Encoding::Srgb),
-        "linear" => Some(Encoding::Linear),
-        _ => None,
-    })
+    named(name, param, "'srgb' or 'linear'", Encoding::from_name)
 }
 
 /// The hemisphere grid of light maps: Q×Q cells of a disc over the upper
@@ -355,10 +351,7 @@ impl PyModel {
     /// `'linear'`): what display outputs are encoded with.
     #[getter]
     fn input_encoding(&self) -> &'static str {
-        match self.model.info.input_encoding {
-            Encoding::Srgb => "srgb",
-            Encoding::Linear => "linear",
-        }
+        self.model.info.input_encoding.name()
     }
 
     #[getter]
@@ -846,6 +839,20 @@ fn compress_dataset(
     compressed(py, &ds, &request)
 }
 
+/// An (H, W, 3) array (its shape checked by the caller) as the library's
+/// picture: one copy, in row order whatever the array's strides.
+fn rgb_image(array: &PyReadonlyArray3<'_, f32>) -> RgbImage {
+    let shape = array.shape();
+    RgbImage {
+        width: shape[1],
+        height: shape[0],
+        pixels: match array.as_slice() {
+            Ok(s) => s.to_vec(),
+            Err(_) => array.as_array().iter().copied().collect(),
+        },
+    }
+}
+
 /// An environment map (H, W, 3) float32 prefiltered onto a grid; see the
 /// package's `light_map_from_probe`.
 #[pyfunction]
@@ -880,25 +887,12 @@ fn light_map_from_probe<'py>(
             EnvFormat::from_name,
         )?,
     };
-    if format != EnvFormat::LatLong && w != h {
-        return Err(value_err(format!(
-            "{name}: a {} map must be square, this one is {w}×{h}",
-            format.name()
-        )));
-    }
     if !(rotate_deg.is_finite() && scale.is_finite()) {
         return Err(value_err(format!(
             "rotate_deg={rotate_deg}, scale={scale}: give finite numbers"
         )));
     }
-    let image = RgbImage {
-        width: w,
-        height: h,
-        pixels: match probe.as_slice() {
-            Ok(s) => s.to_vec(),
-            Err(_) => probe.as_array().iter().copied().collect(),
-        },
-    };
+    let image = rgb_image(&probe);
     let map = py
         .detach(|| -> eigenlight::Result<LightMap> {
             let (mut m, _) = LightMap::from_probe(
@@ -1044,21 +1038,10 @@ fn write_image(
     }
     let mut opts = WriteOptions {
         exposure_ev,
-        tonemap: named(tonemap, "tonemap", "'clamp' or 'aces'", |t| match t {
-            "clamp" => Some(ToneMap::Clamp),
-            "aces" => Some(ToneMap::Aces),
-            _ => None,
-        })?,
+        tonemap: named(tonemap, "tonemap", "'clamp' or 'aces'", ToneMap::from_name)?,
         encoding: self::encoding(encoding, "encoding")?,
     };
-    let img = RgbImage {
-        width: shape[1],
-        height: shape[0],
-        pixels: match image.as_slice() {
-            Ok(s) => s.to_vec(),
-            Err(_) => image.as_array().iter().copied().collect(),
-        },
-    };
+    let img = rgb_image(&image);
     if auto_exposure {
         // As `relight --exposure auto` sets it.
         opts.exposure_ev = imageio::color::auto_exposure_ev(&img.pixels);

@@ -323,7 +323,7 @@ def test_bad_image_arrays_raise_value_errors():
         el.compress(good, dirs, choose="maybe")
     with pytest.raises(ValueError, match="clusters=0"):
         el.compress(good, dirs, clusters=0)
-    with pytest.raises(ValueError, match="budget of 0"):
+    with pytest.raises(ValueError, match="budget 0: give bytes per pixel, at least 3"):
         el.compress(good, dirs, budget=0)
 
 
@@ -368,6 +368,8 @@ def test_bad_light_maps_and_outputs_raise_value_errors(model):
         el.sky(30.0, 0.0, turbidity=20.0)
     with pytest.raises(ValueError, match="say which with format="):
         el.light_map_from_probe(np.ones((16, 16, 3), np.float32))
+    with pytest.raises(ValueError, match="probe array: a fisheye map must be square, this one is 32×16"):
+        el.light_map_from_probe(np.ones((16, 32, 3), np.float32), format="fisheye")
     with pytest.raises(ValueError, match="unknown format='cube'"):
         el.light_map_from_probe(np.ones((16, 32, 3), np.float32), format="cube")
     bad = np.ones((16, 32, 3), np.float32)

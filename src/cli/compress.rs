@@ -153,12 +153,6 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         "off" => false,
         c => bail!("unknown --choose {c:?}: use auto or off"),
     };
-    if args.budget == Some(0) {
-        bail!("--budget 0: give bytes per pixel, at least 3");
-    }
-    if args.angle_bins == 0 {
-        bail!("--angle-bins must be at least 1");
-    }
     let request = choose::Request {
         base: CompressOptions {
             q: args.grid,

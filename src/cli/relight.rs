@@ -21,7 +21,7 @@ use eigenlight::progress::Silent;
 use eigenlight::synthesis::light::recipe::{
     DistantLights, EnvProbe, LightRecipe, SkyRecipe, Sun, SunClock,
 };
-use eigenlight::synthesis::light::{EnvFormat, LightMap, ProbeStats};
+use eigenlight::synthesis::light::{EnvFormat, LightMap, ProbeStats, check_probe_size};
 use eigenlight::synthesis::relight::{Clamped, Relighter};
 use serde_json::json;
 use std::path::{Path, PathBuf};
@@ -118,15 +118,8 @@ impl LightArgs {
                 )
             })?
         };
-        if format != EnvFormat::LatLong && image.width != image.height {
-            bail!(
-                "{}: a {} map must be square, this one is {}×{}",
-                path.display(),
-                format.name(),
-                image.width,
-                image.height
-            );
-        }
+        // Refused before the model is made ready, not when the light map is.
+        check_probe_size(format, image.width, image.height, path)?;
         Ok(Some(EnvProbe {
             image,
             format,
@@ -243,11 +236,9 @@ impl DisplayArgs {
 
     /// Write options with exposure `exposure_ev`.
     pub fn options_with_ev(&self, exposure_ev: f32, encoding: Encoding) -> Result<WriteOptions> {
-        let tonemap = match self.tonemap.as_str() {
-            "clamp" => ToneMap::Clamp,
-            "aces" => ToneMap::Aces,
-            t => bail!("unknown --tonemap {t:?}: use clamp or aces"),
-        };
+        let t = self.tonemap.as_str();
+        let tonemap = ToneMap::from_name(t)
+            .with_context(|| format!("unknown --tonemap {t:?}: use clamp or aces"))?;
         Ok(WriteOptions {
             exposure_ev,
             tonemap,

@@ -594,12 +594,14 @@ pub fn compress_request(
     progress: &dyn Progress,
 ) -> Result<Compressed> {
     if request.budget == Some(0) {
-        return Err(Error::Invalid(
-            "a budget of 0 bytes per pixel: give at least 3".into(),
+        return Err(Error::parameter(
+            "budget",
+            0,
+            "give bytes per pixel, at least 3",
         ));
     }
     if request.base.angle_bins == 0 {
-        return Err(Error::Invalid("angle bins must be at least 1".into()));
+        return Err(Error::parameter("angle_bins", 0, "use at least 1"));
     }
     // Images too big for one band are decoded once, not once per band and pass.
     let ds = ds.staged(request.base.memory_budget, progress)?;

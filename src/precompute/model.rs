@@ -715,14 +715,7 @@ impl Model {
         put("interpolation", i.interpolation.name().into());
         put("interpolation_space", i.interpolation_space.name().into());
         put("colour_space", "linear Rec.709/sRGB primaries".into());
-        put(
-            "input_encoding",
-            match i.input_encoding {
-                Encoding::Srgb => "srgb",
-                Encoding::Linear => "linear",
-            }
-            .into(),
-        );
+        put("input_encoding", i.input_encoding.name().into());
         put(
             "quantization",
             self.coefficients.quantization().name().into(),
@@ -861,11 +854,9 @@ impl Model {
                 path,
             )?,
         };
-        let input_encoding = match get("input_encoding")? {
-            "srgb" => Encoding::Srgb,
-            "linear" => Encoding::Linear,
-            v => return Err(bad(format!("unknown input_encoding {v:?}"))),
-        };
+        let v = get("input_encoding")?;
+        let input_encoding =
+            Encoding::from_name(v).ok_or_else(|| bad(format!("unknown input_encoding {v:?}")))?;
         let lights = num("lights")?;
         let basis_kind = named(get("basis")?, "basis", BasisKind::from_name, path)?;
         let energy: Vec<f64> = serde_json::from_str(get("energy")?)

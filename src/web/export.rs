@@ -373,10 +373,7 @@ pub fn export_files(model: &Model, opts: &ExportOptions) -> Result<Vec<WebFile>>
         "lights": i.lights,
         "energy": i.energy,
         "quantization": model.coefficients.quantization().name(),
-        "input_encoding": match i.input_encoding {
-            crate::input::imageio::Encoding::Srgb => "srgb",
-            crate::input::imageio::Encoding::Linear => "linear",
-        },
+        "input_encoding": i.input_encoding.name(),
         "grid": {
             "q": i.q,
             "projection": i.projection.name(),

@@ -47,6 +47,17 @@ pub enum ToneMap {
     Aces,
 }
 
+impl ToneMap {
+    /// The tone map named `clamp` or `aces`.
+    pub fn from_name(name: &str) -> Option<Self> {
+        match name {
+            "clamp" => Some(ToneMap::Clamp),
+            "aces" => Some(ToneMap::Aces),
+            _ => None,
+        }
+    }
+}
+
 /// Options for writing pictures. They affect only 8/16-bit outputs; EXR, HDR,
 /// PFM and float TIFF are written linear and unchanged.
 #[derive(Debug, Clone, Copy, PartialEq)]

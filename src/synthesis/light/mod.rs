@@ -201,6 +201,21 @@ pub fn rotate_z(d: [f64; 3], angle: f64) -> [f64; 3] {
     [c * d[0] - s * d[1], s * d[0] + c * d[1], d[2]]
 }
 
+/// Refuses a `width × height` probe that `format` cannot be: every layout
+/// but lat-long is a disc in a square. `path` names the probe.
+pub fn check_probe_size(format: EnvFormat, width: usize, height: usize, path: &Path) -> Result<()> {
+    if format != EnvFormat::LatLong && width != height {
+        return Err(Error::format(
+            path,
+            format!(
+                "a {} map must be square, this one is {width}×{height}",
+                format.name()
+            ),
+        ));
+    }
+    Ok(())
+}
+
 /// Rows of a probe (or of the sampled sky) summed together before the runs
 /// are added in order ([`LightMap::from_probe`], [`LightMap::from_sky`]).
 const ROWS_PER_PART: usize = 8;
@@ -255,7 +270,8 @@ impl LightMap {
     }
 
     /// Prefilters an environment map onto `grid`, the environment turned by
-    /// `rotate` radians about +z. `path` names the probe in errors.
+    /// `rotate` radians about +z. `path` names the probe in errors; a probe
+    /// whose size does not suit `format` is refused ([`check_probe_size`]).
     pub fn from_probe(
         grid: &HemisphereGrid,
         probe: &RgbImage,
@@ -267,6 +283,7 @@ impl LightMap {
         if w == 0 || h == 0 {
             return Err(Error::format(path, "the probe image is empty"));
         }
+        check_probe_size(format, w, h, path)?;
         if let Some(i) = probe.pixels.iter().position(|v| !v.is_finite()) {
             let p = i / 3;
             return Err(Error::format(
@@ -619,6 +636,29 @@ mod tests {
         EnvFormat::Angular,
         EnvFormat::MirrorBall,
     ];
+
+    #[test]
+    fn probes_of_the_wrong_shape_are_refused() {
+        let grid =
+            HemisphereGrid::new(5, crate::precompute::grid::Projection::Equidistant).unwrap();
+        let probe = RgbImage::new(8, 4);
+        for f in [
+            EnvFormat::Fisheye,
+            EnvFormat::Angular,
+            EnvFormat::MirrorBall,
+        ] {
+            let e = LightMap::from_probe(&grid, &probe, f, 0.0, Path::new("p.hdr"))
+                .unwrap_err()
+                .to_string();
+            assert_eq!(
+                e,
+                format!("p.hdr: a {} map must be square, this one is 8×4", f.name())
+            );
+        }
+        assert!(
+            LightMap::from_probe(&grid, &probe, EnvFormat::LatLong, 0.0, Path::new("p")).is_ok()
+        );
+    }
 
     #[test]
     fn light_maps_do_not_depend_on_the_thread_count() {
