@@ -3,11 +3,11 @@
 //! from the JPEG planes) matches `eigenlight relight --light` (8-bit PNG).
 //!
 //! The thresholds are what the format can carry of the default model (a
-//! specular 64×48 spheres model with 78 joint-colour components): one
-//! shared basis of 27 planes keeps 95 % of the variance, and the bilinear
-//! mix between the 16×16 nodes loses more; measured 29.5–33 dB at the
-//! defaults, 31.5–35 dB with 54 planes. A wrong light mapping or plane
-//! order gives well under 20 dB.
+//! specular 64×48 spheres model with 78 joint-colour components): the
+//! default export chooses 81 planes (the most; their shared basis keeps
+//! the node values at 39.8 dB) on a 24×24 light grid, measured 36.5–38.8 dB
+//! at the six lights; 54 planes on 16×16 nodes 31.5–35 dB. A wrong light
+//! mapping or plane order gives well under 20 dB.
 
 use eigenlight::input::imageio::{Encoding, read_rgb};
 use eigenlight::web::relight_format::{RelightInfo, octa_weights, read_relight};
@@ -86,11 +86,15 @@ const LIGHTS: [[f64; 3]; 6] = [
 /// Exports with `extra` options and compares the folder's relight with
 /// `eigenlight relight` at every light of [`LIGHTS`]; returns the PSNRs.
 fn round_trip(out: &str, extra: &[&str]) -> Vec<f64> {
-    let f = fixture();
-    let mut args = vec!["export-relight", "m.safetensors", "-o", out];
+    round_trip_in(&fixture().root, "m.safetensors", out, extra)
+}
+
+/// [`round_trip`] of `model` in folder `root`.
+fn round_trip_in(root: &Path, model: &str, out: &str, extra: &[&str]) -> Vec<f64> {
+    let mut args = vec!["export-relight", model, "-o", out];
     args.extend_from_slice(extra);
-    ok(&f.root, &args);
-    let folder = read_relight(&f.root.join(out)).unwrap();
+    ok(root, &args);
+    let folder = read_relight(&root.join(out)).unwrap();
     LIGHTS
         .iter()
         .enumerate()
@@ -98,17 +102,53 @@ fn round_trip(out: &str, extra: &[&str]) -> Vec<f64> {
             let l = unit(l);
             let png = format!("{out}-{i}.png");
             let light = format!("{},{},{}", l[0], l[1], l[2]);
-            ok(
-                &f.root,
-                &["relight", "m.safetensors", "--light", &light, "-o", &png],
-            );
+            ok(root, &["relight", model, "--light", &light, "-o", &png]);
             // Read the PNG's codes as they are (linear: no decoding).
-            let reference = read_rgb(&f.root.join(&png), Encoding::Linear).unwrap();
+            let reference = read_rgb(&root.join(&png), Encoding::Linear).unwrap();
             let ours = folder.render(l);
-            assert_eq!((ours.width, ours.height), (64, 48));
+            assert_eq!(
+                (ours.width, ours.height),
+                (reference.width, reference.height)
+            );
             psnr8(&reference.pixels, &ours.pixels)
         })
         .collect()
+}
+
+/// The POV-Ray dome of the project's shared data (480×320, 37 lights; a
+/// renderer other than ours), when present beside the repository:
+/// `cargo test --release --test export_relight -- --ignored --nocapture`.
+#[test]
+#[ignore = "needs ../shared/data/povray-dome"]
+fn shared_dome_export_relights_like_relight() {
+    let data = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/povray-dome/fit");
+    assert!(data.is_dir(), "{} is missing", data.display());
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path();
+    ok(
+        root,
+        &["compress", data.to_str().unwrap(), "-o", "dome.safetensors"],
+    );
+    let s = ok(
+        root,
+        &[
+            "export-relight",
+            "dome.safetensors",
+            "-o",
+            "probe",
+            "--json",
+        ],
+    );
+    let v: serde_json::Value = serde_json::from_str(&s).unwrap();
+    let psnrs = round_trip_in(root, "dome.safetensors", "rl", &[]);
+    eprintln!(
+        "shared dome: {} planes ({:.1} dB at the nodes), PSNR (8-bit): {psnrs:.2?}",
+        v["planes"],
+        v["node_psnr_db"].as_f64().unwrap()
+    );
+    for p in &psnrs {
+        assert!(*p >= 35.0, "PSNR {p:.2} dB < 35");
+    }
 }
 
 #[test]
@@ -116,7 +156,7 @@ fn default_export_relights_like_relight() {
     let psnrs = round_trip("rl", &[]);
     eprintln!("export-relight default round trip PSNR (8-bit): {psnrs:.2?}");
     for (l, p) in LIGHTS.iter().zip(&psnrs) {
-        assert!(*p >= 28.5, "light {l:?}: PSNR {p:.2} dB < 28.5");
+        assert!(*p >= 35.0, "light {l:?}: PSNR {p:.2} dB < 35");
     }
     // The folder's description is what OpenLIME and relight expect.
     let f = fixture();
@@ -125,21 +165,24 @@ fn default_export_relights_like_relight() {
     assert_eq!(v["type"], "bilinear");
     assert_eq!(v["colorspace"], "mrgb");
     assert_eq!(v["format"], "jpg");
-    assert_eq!(v["resolution"], 16);
-    assert_eq!(v["nplanes"], 27);
+    assert_eq!(v["resolution"], 24);
+    assert_eq!(v["nplanes"], 81);
+    assert_eq!(v["quality"], 98);
     assert_eq!(v["width"], 64);
     assert_eq!(v["height"], 48);
     let info: RelightInfo = serde_json::from_value(v.clone()).unwrap();
-    assert_eq!(info.basis.len(), 28 * 256 * 3);
-    assert_eq!(info.lights.len(), 256 * 3);
+    assert_eq!(info.basis.len(), 82 * 576 * 3);
+    assert_eq!(info.lights.len(), 576 * 3);
     let m = &v["materials"][0];
     for key in ["scale", "bias", "range"] {
-        assert_eq!(m[key].as_array().unwrap().len(), 27, "{key}");
+        assert_eq!(m[key].as_array().unwrap().len(), 81, "{key}");
     }
-    for j in 0..9 {
+    for j in 0..27 {
         assert!(f.root.join(format!("rl/plane_{j}.jpg")).is_file());
     }
-    assert!(!f.root.join("rl/plane_9.jpg").exists());
+    assert!(!f.root.join("rl/plane_27.jpg").exists());
+    // Compact: the basis is not one byte a line.
+    assert!(text.len() < 5 * info.basis.len(), "{} bytes", text.len());
     let bin = std::fs::read(f.root.join("rl/materials.bin")).unwrap();
     assert_eq!(bin, info.basis);
 }
@@ -148,9 +191,12 @@ fn default_export_relights_like_relight() {
 fn options_change_the_folder_and_fewer_planes_leave_no_stale_jpeg() {
     let f = fixture();
     let few = round_trip("rl9", &["--planes", "9", "--resolution", "8"]);
-    let many = round_trip("rl27", &["--planes", "54"]);
+    let many = round_trip(
+        "rl27",
+        &["--planes", "54", "--resolution", "16", "--quality", "95"],
+    );
     eprintln!("--planes 9 --resolution 8 PSNR (8-bit): {few:.2?}");
-    eprintln!("--planes 54 PSNR (8-bit): {many:.2?}");
+    eprintln!("--planes 54 --resolution 16 --quality 95 PSNR (8-bit): {many:.2?}");
     let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
     assert!(mean(&many) > mean(&few) + 2.0, "{few:?} vs {many:?}");
     for p in &many {
@@ -207,6 +253,7 @@ fn errors_name_the_file_or_the_option() {
         ("--planes", "10"),
         ("--planes", "0"),
         ("--planes", "300"),
+        ("--planes", "many"),
         ("--resolution", "1"),
         ("--quality", "0"),
     ] {

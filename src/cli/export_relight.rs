@@ -4,7 +4,7 @@
 use super::progress::Bars;
 use anyhow::{Context, Result};
 use eigenlight::web::relight_format::{
-    self, DEFAULT_PLANES, DEFAULT_QUALITY, DEFAULT_RESOLUTION, DEFAULT_SAMPLE_PIXELS,
+    self, AUTO_PLANES_NODE_PSNR_DB, DEFAULT_QUALITY, DEFAULT_RESOLUTION, DEFAULT_SAMPLE_PIXELS,
     RelightOptions,
 };
 use serde_json::json;
@@ -18,9 +18,10 @@ pub struct Args {
     /// materials.bin in it are replaced). OpenLIME and relight open it.
     #[arg(short, long)]
     pub output: PathBuf,
-    /// Coefficient planes (a multiple of 3; three to a JPEG).
-    #[arg(long, default_value_t = DEFAULT_PLANES)]
-    pub planes: usize,
+    /// Coefficient planes (a multiple of 3; three to a JPEG), or `auto`: the
+    /// fewest whose shared basis keeps the model's node values at 40 dB.
+    #[arg(long, default_value = "auto", value_parser = parse_planes)]
+    pub planes: Planes,
     /// Nodes a side of the octahedral light grid the basis samples.
     #[arg(long, default_value_t = DEFAULT_RESOLUTION)]
     pub resolution: usize,
@@ -35,9 +36,22 @@ pub struct Args {
     pub json: bool,
 }
 
+/// `--planes`: a count, or chosen from the model's data.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Planes(Option<usize>);
+
+fn parse_planes(s: &str) -> std::result::Result<Planes, String> {
+    if s.eq_ignore_ascii_case("auto") {
+        return Ok(Planes(None));
+    }
+    s.parse()
+        .map(|n| Planes(Some(n)))
+        .map_err(|_| format!("{s:?}: give a multiple of 3 (e.g. 27) or auto"))
+}
+
 pub fn run(a: Args, quiet: bool) -> Result<()> {
     let opts = RelightOptions {
-        planes: a.planes,
+        planes: a.planes.0,
         resolution: a.resolution,
         quality: a.quality,
         sample_pixels: a.sample_pixels,
@@ -57,6 +71,7 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
             "planes": summary.planes,
             "resolution": summary.resolution,
             "energy": summary.energy,
+            "node_psnr_db": summary.node_psnr_db,
             "sampled_pixels": summary.sampled_pixels,
             "bytes": summary.bytes(),
             "files": summary.files.iter().map(|(p, n)| json!({"path": p, "bytes": n})).collect::<Vec<_>>(),
@@ -64,13 +79,19 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
     }
     if !quiet {
         eprintln!(
-            "wrote {} (relight bilinear mrgb, {} planes, {}×{} light grid, {:.2}% of the \
-             variance kept, {:.1} MB); open it in OpenLIME or relight",
+            "wrote {} (relight bilinear mrgb, {} planes{}, {}×{} light grid, {:.2}% of the \
+             variance kept, {:.1} dB at the grid's nodes, {:.1} MB); open it in OpenLIME or relight",
             a.output.display(),
             summary.planes,
+            if a.planes.0.is_none() {
+                format!(" (chosen for {AUTO_PLANES_NODE_PSNR_DB} dB)")
+            } else {
+                String::new()
+            },
             summary.resolution,
             summary.resolution,
             100.0 * summary.energy,
+            summary.node_psnr_db,
             summary.bytes() as f64 / 1e6
         );
     }

@@ -43,7 +43,9 @@
 //! display value the PNG of `relight` holds (exposure 0, clamp, the
 //! model's input encoding: sRGB for photographs, none for linear models),
 //! unrounded, on 0–255. A PCA of these 3·R² values over a sample of pixels
-//! gives the shared basis (so clustered and aligned models export alike);
+//! gives the shared basis (so clustered and aligned models export alike),
+//! of the fewest planes that keep the sampled node values at
+//! [`AUTO_PLANES_NODE_PSNR_DB`] unless the caller sets them;
 //! the mean and eigenvectors are quantised to bytes first, and each pixel's
 //! coefficients are the least-squares fit against the quantised basis, so
 //! the byte rounding of the basis is partly absorbed. The losses: the
@@ -64,16 +66,24 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
-/// Default coefficient planes (9 JPEGs). Measured on the default 64×48
-/// spheres model at R = 16: 18 planes 28–31 dB, 27 planes 29.5–33 dB, 54
-/// planes 31.5–35 dB (8-bit PSNR against `relight --light`).
-pub const DEFAULT_PLANES: usize = 27;
+/// Without `planes`, the fewest planes (a multiple of 3, up to
+/// [`MAX_PLANES`]) whose shared basis reproduces the sampled pixels' node
+/// values at this PSNR (display values, before bytes and JPEG): the planes
+/// a model needs follow its data. The shared basis is the format's largest
+/// loss: on the default 64×48 spheres model (specular, 78 joint-colour
+/// components) 27 planes give 31.8 dB at the nodes and 29.5–33 dB relit,
+/// 81 planes 39.8 dB and 36.5–38.8 dB relit; a diffuse model needs far fewer.
+pub const AUTO_PLANES_NODE_PSNR_DB: f64 = 40.0;
 /// Default octahedral grid resolution R. relight's own default is 8, but
 /// at 8 the bilinear mix between nodes (some 25° apart) alone limits a
-/// specular model to about 29 dB; 16 gives 35–42 dB before the PCA.
-pub const DEFAULT_RESOLUTION: usize = 16;
-/// Default JPEG quality of the planes.
-pub const DEFAULT_QUALITY: u8 = 95;
+/// specular model to about 29 dB; measured on the spheres model, exact
+/// node values mixed bilinearly give 34.7–42.8 dB at 16 and 41.9–46.5 dB
+/// at 24 (8-bit PSNR against `relight --light`, six lights).
+pub const DEFAULT_RESOLUTION: usize = 24;
+/// Default JPEG quality of the planes. Measured on the spheres model with
+/// 81 planes: quality 95 costs 2.8 dB against floats, 98 1.1 dB, 100 0.6 dB
+/// (the folder grows 3 % from 95 to 98).
+pub const DEFAULT_QUALITY: u8 = 98;
 /// Most coefficient planes accepted (27 JPEGs; OpenLIME's shader keeps
 /// three uniform arrays of nplanes + 1 colours).
 pub const MAX_PLANES: usize = 81;
@@ -87,8 +97,8 @@ pub const DEFAULT_SAMPLE_PIXELS: usize = 1 << 16;
 #[derive(Debug, Clone, PartialEq)]
 pub struct RelightOptions {
     /// Coefficient planes: a multiple of 3, 3 to [`MAX_PLANES`] and at most
-    /// 3·R².
-    pub planes: usize,
+    /// 3·R²; `None`: the fewest that reach [`AUTO_PLANES_NODE_PSNR_DB`].
+    pub planes: Option<usize>,
     /// Octahedral grid resolution R, 2 to [`MAX_RESOLUTION`].
     pub resolution: usize,
     /// JPEG quality of the planes, 1–100.
@@ -100,7 +110,7 @@ pub struct RelightOptions {
 impl Default for RelightOptions {
     fn default() -> Self {
         RelightOptions {
-            planes: DEFAULT_PLANES,
+            planes: None,
             resolution: DEFAULT_RESOLUTION,
             quality: DEFAULT_QUALITY,
             sample_pixels: DEFAULT_SAMPLE_PIXELS,
@@ -119,11 +129,13 @@ impl RelightOptions {
                 format!("the octahedral light grid needs 2 to {MAX_RESOLUTION} nodes a side"),
             ));
         }
-        let max = MAX_PLANES.min(3 * r * r) / 3 * 3;
-        if self.planes == 0 || self.planes % 3 != 0 || self.planes > max {
+        let max = max_planes(r);
+        if let Some(planes) = self.planes
+            && (planes == 0 || planes % 3 != 0 || planes > max)
+        {
             return Err(Error::parameter(
                 "planes",
-                self.planes,
+                planes,
                 format!(
                     "give a multiple of 3 from 3 to {max} (three planes a JPEG; at most \
                      {MAX_PLANES} and at most 3·resolution² = {})",
@@ -140,6 +152,38 @@ impl RelightOptions {
         }
         Ok(())
     }
+}
+
+/// The most planes a grid of `resolution` nodes a side carries.
+fn max_planes(resolution: usize) -> usize {
+    MAX_PLANES.min(3 * resolution * resolution) / 3 * 3
+}
+
+/// The fewest planes (a multiple of 3, at most `max`) whose PCA leaves a
+/// mean squared error per value of at most that of `target_db` on 0–255,
+/// from the eigenvalues (falling; their `total`) of vectors of `dim`
+/// values; `max` if none does. With it, the PSNR that many planes reach.
+fn planes_for_psnr(
+    eigenvalues: &[f64],
+    total: f64,
+    dim: usize,
+    max: usize,
+    target_db: f64,
+) -> (usize, f64) {
+    let psnr = |kept: usize| {
+        let rest = (total - eigenvalues[..kept].iter().map(|v| v.max(0.0)).sum::<f64>()).max(0.0);
+        let mse = rest / dim as f64;
+        if mse > 0.0 {
+            10.0 * (255.0f64 * 255.0 / mse).log10()
+        } else {
+            f64::INFINITY
+        }
+    };
+    let mut planes = 3;
+    while planes < max && psnr(planes.min(eigenvalues.len())) < target_db {
+        planes += 3;
+    }
+    (planes, psnr(planes.min(eigenvalues.len())))
 }
 
 /// The direction of octahedral node (x, y) of a grid of `resolution` a side
@@ -238,6 +282,10 @@ pub struct RelightSummary {
     pub resolution: usize,
     /// Fraction of the sampled functions' variance the planes keep.
     pub energy: f64,
+    /// PSNR (dB, display values 0–255) at which the planes reproduce the
+    /// sampled pixels' node values, before bytes and JPEG: an estimate of
+    /// what the format keeps (relit values lose the bilinear mix besides).
+    pub node_psnr_db: f64,
     /// Pixels that went into the PCA.
     pub sampled_pixels: usize,
 }
@@ -260,21 +308,24 @@ fn display_options(model: &Model) -> WriteOptions {
 }
 
 /// The relit image of `model` under a unit distant light from `d`, into
-/// `buf` as display values 0–255.
+/// `buf` as linear values; [`to_display`] makes them what the PNG holds.
 fn node_image(
     relighter: &Relighter,
     grid: &crate::precompute::grid::HemisphereGrid,
     d: [f64; 3],
-    opts: &WriteOptions,
     buf: &mut [f32],
 ) -> Result<()> {
     let mut light = LightMap::zero(grid.len());
     light.add_directional(grid, d, [1.0; 3], 0.0);
     let e = relighter.eigen_numbers(&light, relighter.components())?;
     relighter.render_into(&e, buf);
-    buf.par_iter_mut()
-        .for_each(|v| *v = display_value(*v, opts) * 255.0);
     Ok(())
+}
+
+/// A linear relit value as the display value 0–255 (unrounded) of `opts`.
+#[inline]
+fn to_display(v: f32, opts: &WriteOptions) -> f32 {
+    display_value(v, opts) * 255.0
 }
 
 /// A quantised shared basis.
@@ -337,7 +388,6 @@ pub fn relight_files(
     let res = opts.resolution;
     let ndim = res * res;
     let dim = 3 * ndim;
-    let np = opts.planes;
     let grid = model.grid()?;
     let relighter = Relighter::new(model)?;
     let dopts = display_options(model);
@@ -355,10 +405,16 @@ pub fn relight_files(
     let mut rows = vec![0.0f32; ns * dim];
     progress.begin("sampling light directions", ndim as u64);
     for (j, &d) in nodes.iter().enumerate() {
-        node_image(&relighter, &grid, d, &dopts, &mut img)?;
+        node_image(&relighter, &grid, d, &mut img)?;
+        // Only the sampled pixels are encoded (the encoding's powf is much
+        // of an export's time).
         rows.par_chunks_mut(dim)
             .zip(sample.par_iter())
-            .for_each(|(row, &p)| row[j * 3..j * 3 + 3].copy_from_slice(&img[p * 3..p * 3 + 3]));
+            .for_each(|(row, &p)| {
+                for k in 0..3 {
+                    row[j * 3 + k] = to_display(img[p * 3 + k], &dopts);
+                }
+            });
         progress.advance(1);
     }
     progress.end();
@@ -369,7 +425,16 @@ pub fn relight_files(
         acc.add_rows(&c);
     }
     drop(rows);
-    let fit = pca(&acc, np, true)?;
+    let mut fit = pca(&acc, opts.planes.unwrap_or(max_planes(res)), true)?;
+    let (np, node_psnr_db) = planes_for_psnr(
+        &fit.eigenvalues,
+        fit.total,
+        dim,
+        fit.components.len(),
+        opts.planes
+            .map_or(AUTO_PLANES_NODE_PSNR_DB, |_| f64::INFINITY),
+    );
+    fit.components.truncate(np);
     let energy: f64 = fit.energy().iter().sum();
     let mean = fit.mean.clone().unwrap_or_else(|| acc.mean());
     let basis = quantise_basis(&mean, &fit.components);
@@ -401,7 +466,7 @@ pub fn relight_files(
     let mut proj = vec![0.0f32; npx * np];
     progress.begin("coefficients", ndim as u64);
     for (j, &d) in nodes.iter().enumerate() {
-        node_image(&relighter, &grid, d, &dopts, &mut img)?;
+        node_image(&relighter, &grid, d, &mut img)?;
         let e: Vec<[f32; 3]> = (0..np)
             .map(|p| {
                 let v = &basis.vectors[p];
@@ -416,7 +481,11 @@ pub fn relight_files(
         proj.par_chunks_mut(np)
             .zip(img.par_chunks(3))
             .for_each(|(c, f)| {
-                let r = [f[0] - m[0], f[1] - m[1], f[2] - m[2]];
+                let r = [
+                    to_display(f[0], &dopts) - m[0],
+                    to_display(f[1], &dopts) - m[1],
+                    to_display(f[2], &dopts) - m[2],
+                ];
                 for (cp, ep) in c.iter_mut().zip(&e) {
                     *cp += ep[0] * r[0] + ep[1] * r[1] + ep[2] * r[2];
                 }
@@ -504,7 +573,9 @@ pub fn relight_files(
             bias,
         }],
     };
-    let json = serde_json::to_vec_pretty(&info)
+    // Compact: pretty-printing puts each of the basis' bytes on a line of
+    // its own (4× the size of the file for a browser to fetch).
+    let json = serde_json::to_vec(&info)
         .map_err(|e| Error::Invalid(format!("cannot write info.json: {e}")))?;
     let file = |name: String, bytes| WebFile { name, bytes };
     let mut files = vec![file("info.json".into(), json)];
@@ -520,6 +591,7 @@ pub fn relight_files(
         planes: np,
         resolution: res,
         energy,
+        node_psnr_db,
         sampled_pixels: ns,
     };
     Ok((files, summary))
@@ -540,7 +612,7 @@ pub fn export_relight(
     // names planes not yet written.
     files.rotate_left(1);
     write_files(dir, &files)?;
-    let mut j = opts.planes / 3;
+    let mut j = summary.planes / 3;
     loop {
         let stale = dir.join(format!("plane_{j}.jpg"));
         if !stale.is_file() {
@@ -728,19 +800,19 @@ mod tests {
         assert!(ok.check().is_ok());
         for bad in [
             RelightOptions {
-                planes: 0,
+                planes: Some(0),
                 ..ok.clone()
             },
             RelightOptions {
-                planes: 10,
+                planes: Some(10),
                 ..ok.clone()
             },
             RelightOptions {
-                planes: 84,
+                planes: Some(84),
                 ..ok.clone()
             },
             RelightOptions {
-                planes: 15,
+                planes: Some(15),
                 resolution: 2,
                 ..ok.clone()
             },
@@ -756,6 +828,25 @@ mod tests {
             let e = bad.check().unwrap_err();
             assert!(matches!(e, Error::Parameter { .. }), "{e}");
         }
+    }
+
+    #[test]
+    fn auto_planes_are_the_fewest_that_reach_the_target() {
+        // 12 values a vector; eigenvalues 1000, 100, 10, 1, … (total 1111.1…).
+        let ev: Vec<f64> = (0..12).map(|i| 1000.0 * 0.1f64.powi(i)).collect();
+        let total: f64 = ev.iter().sum();
+        let db = |rest: f64| 10.0 * (255.0f64 * 255.0 * 12.0 / rest).log10();
+        // 3 planes leave 1.11…, 6 planes 0.00111…
+        let (p, psnr) = planes_for_psnr(&ev, total, 12, 12, db(1.2));
+        assert_eq!(p, 3);
+        assert!((psnr - db(total - 1110.0)).abs() < 1e-6, "{psnr}");
+        assert_eq!(planes_for_psnr(&ev, total, 12, 12, db(1.0)).0, 6);
+        // Capped at the most planes allowed, which then reach less.
+        let (p, psnr) = planes_for_psnr(&ev, total, 12, 6, 200.0);
+        assert_eq!(p, 6);
+        assert!(psnr < 200.0);
+        // Fewer eigenvalues known than planes: the rest counts as lost.
+        assert_eq!(planes_for_psnr(&ev[..4], total, 12, 12, db(1.2)).0, 3);
     }
 
     #[test]
