@@ -2,11 +2,12 @@
 //! the format's own rule (octahedral bilinear mix of the basis, coefficients
 //! from the JPEG planes) matches `eigenlight relight --light` (8-bit PNG).
 //!
-//! The thresholds are what the format can carry of the default model (a
-//! specular 64×48 spheres model with 78 joint-colour components): the
-//! default export chooses 81 planes (the most; their shared basis keeps
-//! the node values at 39.8 dB) on a 24×24 light grid, measured 36.5–38.8 dB
-//! at the six lights; 54 planes on 16×16 nodes 31.5–35 dB. A wrong light
+//! The thresholds are what the format can carry. An RTI-like model (the
+//! `relief` coin under a 49-light JPEG dome, 64×48) takes 18 planes by
+//! default and relights at 38.2–42.3 dB at the six lights. The specular
+//! spheres model (the default 64×48 scene, 78 joint-colour components)
+//! needs more than one shared basis of OpenLIME's 48 planes holds: 48
+//! planes give 32.3–36.1 dB, `--planes 81` 36.5–38.8 dB. A wrong light
 //! mapping or plane order gives well under 20 dB.
 
 use eigenlight::input::imageio::{Encoding, read_rgb};
@@ -152,11 +153,42 @@ fn shared_dome_export_relights_like_relight() {
 }
 
 #[test]
+fn an_rti_dome_model_exports_at_35_db_with_few_planes() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path();
+    ok(
+        root,
+        &[
+            "render-olat",
+            "--scene",
+            "relief",
+            "--lights",
+            "dome:49",
+            "--format",
+            "jpg",
+            "--size",
+            "64x48",
+            "-o",
+            "dome",
+        ],
+    );
+    ok(root, &["compress", "dome", "-o", "dome.safetensors"]);
+    let psnrs = round_trip_in(root, "dome.safetensors", "rl", &[]);
+    eprintln!("export-relight of a relief dome model PSNR (8-bit): {psnrs:.2?}");
+    for (l, p) in LIGHTS.iter().zip(&psnrs) {
+        assert!(*p >= 35.0, "light {l:?}: PSNR {p:.2} dB < 35");
+    }
+    // The data chose the planes: far fewer than the specular spheres need.
+    let info = read_relight(&root.join("rl")).unwrap().info;
+    assert!(info.nplanes < 40, "{} planes", info.nplanes);
+}
+
+#[test]
 fn default_export_relights_like_relight() {
     let psnrs = round_trip("rl", &[]);
     eprintln!("export-relight default round trip PSNR (8-bit): {psnrs:.2?}");
     for (l, p) in LIGHTS.iter().zip(&psnrs) {
-        assert!(*p >= 35.0, "light {l:?}: PSNR {p:.2} dB < 35");
+        assert!(*p >= 31.5, "light {l:?}: PSNR {p:.2} dB < 31.5");
     }
     // The folder's description is what OpenLIME and relight expect.
     let f = fixture();
@@ -166,21 +198,22 @@ fn default_export_relights_like_relight() {
     assert_eq!(v["colorspace"], "mrgb");
     assert_eq!(v["format"], "jpg");
     assert_eq!(v["resolution"], 24);
-    assert_eq!(v["nplanes"], 81);
+    // The specular model takes the most planes OpenLIME shows everywhere.
+    assert_eq!(v["nplanes"], 48);
     assert_eq!(v["quality"], 98);
     assert_eq!(v["width"], 64);
     assert_eq!(v["height"], 48);
     let info: RelightInfo = serde_json::from_value(v.clone()).unwrap();
-    assert_eq!(info.basis.len(), 82 * 576 * 3);
+    assert_eq!(info.basis.len(), 49 * 576 * 3);
     assert_eq!(info.lights.len(), 576 * 3);
     let m = &v["materials"][0];
     for key in ["scale", "bias", "range"] {
-        assert_eq!(m[key].as_array().unwrap().len(), 81, "{key}");
+        assert_eq!(m[key].as_array().unwrap().len(), 48, "{key}");
     }
-    for j in 0..27 {
+    for j in 0..16 {
         assert!(f.root.join(format!("rl/plane_{j}.jpg")).is_file());
     }
-    assert!(!f.root.join("rl/plane_27.jpg").exists());
+    assert!(!f.root.join("rl/plane_16.jpg").exists());
     // Compact: the basis is not one byte a line.
     assert!(text.len() < 5 * info.basis.len(), "{} bytes", text.len());
     let bin = std::fs::read(f.root.join("rl/materials.bin")).unwrap();
@@ -191,20 +224,17 @@ fn default_export_relights_like_relight() {
 fn options_change_the_folder_and_fewer_planes_leave_no_stale_jpeg() {
     let f = fixture();
     let few = round_trip("rl9", &["--planes", "9", "--resolution", "8"]);
-    let many = round_trip(
-        "rl27",
-        &["--planes", "54", "--resolution", "16", "--quality", "95"],
-    );
+    let many = round_trip("rl27", &["--planes", "81"]);
     eprintln!("--planes 9 --resolution 8 PSNR (8-bit): {few:.2?}");
-    eprintln!("--planes 54 --resolution 16 --quality 95 PSNR (8-bit): {many:.2?}");
+    eprintln!("--planes 81 PSNR (8-bit): {many:.2?}");
     let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
     assert!(mean(&many) > mean(&few) + 2.0, "{few:?} vs {many:?}");
     for p in &many {
-        assert!(*p >= 30.5, "PSNR {p:.2} dB < 30.5");
+        assert!(*p >= 35.0, "PSNR {p:.2} dB < 35");
     }
     let info = read_relight(&f.root.join("rl27")).unwrap().info;
-    assert_eq!((info.nplanes, info.resolution), (54, Some(16)));
-    assert!(f.root.join("rl27/plane_17.jpg").is_file());
+    assert_eq!((info.nplanes, info.resolution), (81, Some(24)));
+    assert!(f.root.join("rl27/plane_26.jpg").is_file());
     // Again into the same folder with fewer planes: planes 3.. are removed.
     let s = ok(
         &f.root,

@@ -4,8 +4,8 @@
 use super::progress::Bars;
 use anyhow::{Context, Result};
 use eigenlight::web::relight_format::{
-    self, AUTO_PLANES_NODE_PSNR_DB, DEFAULT_QUALITY, DEFAULT_RESOLUTION, DEFAULT_SAMPLE_PIXELS,
-    RelightOptions,
+    self, AUTO_MAX_PLANES, AUTO_PLANES_NODE_PSNR_DB, DEFAULT_QUALITY, DEFAULT_RESOLUTION,
+    DEFAULT_SAMPLE_PIXELS, RelightOptions,
 };
 use serde_json::json;
 use std::path::PathBuf;
@@ -18,8 +18,9 @@ pub struct Args {
     /// materials.bin in it are replaced). OpenLIME and relight open it.
     #[arg(short, long)]
     pub output: PathBuf,
-    /// Coefficient planes (a multiple of 3; three to a JPEG), or `auto`: the
-    /// fewest whose shared basis keeps the model's node values at 40 dB.
+    /// Coefficient planes (a multiple of 3, up to 81; three to a JPEG), or
+    /// `auto`: the fewest (up to 48, what OpenLIME shows on every WebGL 2
+    /// GPU) whose shared basis keeps the model's node values at 40 dB.
     #[arg(long, default_value = "auto", value_parser = parse_planes)]
     pub planes: Planes,
     /// Nodes a side of the octahedral light grid the basis samples.
@@ -58,6 +59,14 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
     };
     // Option errors before the model is read.
     opts.check()?;
+    if !quiet && a.planes.0.is_some_and(|p| p > AUTO_MAX_PLANES) {
+        eprintln!(
+            "note: {} planes are {} JPEGs; OpenLIME samples them all at once and needs as many \
+             texture units (most browsers give 16, i.e. {AUTO_MAX_PLANES} planes)",
+            a.planes.0.unwrap_or_default(),
+            a.planes.0.unwrap_or_default() / 3
+        );
+    }
     let model = eigenlight::input::legacy::load_model(&a.model)
         .with_context(|| format!("cannot read model {}", a.model.display()))?;
     let bars = Bars::new(quiet);

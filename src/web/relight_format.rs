@@ -67,13 +67,20 @@ use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
 /// Without `planes`, the fewest planes (a multiple of 3, up to
-/// [`MAX_PLANES`]) whose shared basis reproduces the sampled pixels' node
+/// [`AUTO_MAX_PLANES`]) whose shared basis reproduces the sampled pixels' node
 /// values at this PSNR (display values, before bytes and JPEG): the planes
 /// a model needs follow its data. The shared basis is the format's largest
 /// loss: on the default 64×48 spheres model (specular, 78 joint-colour
 /// components) 27 planes give 31.8 dB at the nodes and 29.5–33 dB relit,
-/// 81 planes 39.8 dB and 36.5–38.8 dB relit; a diffuse model needs far fewer.
+/// 48 planes 35.1 dB and 32.3–36.1 dB relit, 81 planes 39.8 dB and
+/// 36.5–38.8 dB relit; a diffuse model needs far fewer.
 pub const AUTO_PLANES_NODE_PSNR_DB: f64 = 40.0;
+/// The most planes chosen without `planes`: 16 JPEGs. OpenLIME's shader
+/// samples every plane JPEG at once, and WebGL 2 promises 16 texture units
+/// (what most browsers give); its uniforms (5·(planes + 1) vectors) stay
+/// within the 256 of small GPUs. More planes (to [`MAX_PLANES`]) suit
+/// relight's desktop tools and GPUs with more units.
+pub const AUTO_MAX_PLANES: usize = 48;
 /// Default octahedral grid resolution R. relight's own default is 8, but
 /// at 8 the bilinear mix between nodes (some 25° apart) alone limits a
 /// specular model to about 29 dB; measured on the spheres model, exact
@@ -84,8 +91,8 @@ pub const DEFAULT_RESOLUTION: usize = 24;
 /// 81 planes: quality 95 costs 2.8 dB against floats, 98 1.1 dB, 100 0.6 dB
 /// (the folder grows 3 % from 95 to 98).
 pub const DEFAULT_QUALITY: u8 = 98;
-/// Most coefficient planes accepted (27 JPEGs; OpenLIME's shader keeps
-/// three uniform arrays of nplanes + 1 colours).
+/// Most coefficient planes accepted (27 JPEGs; beyond
+/// [`AUTO_MAX_PLANES`] OpenLIME needs a GPU with 27 texture units).
 pub const MAX_PLANES: usize = 81;
 /// Largest grid resolution accepted.
 pub const MAX_RESOLUTION: usize = 32;
@@ -425,7 +432,10 @@ pub fn relight_files(
         acc.add_rows(&c);
     }
     drop(rows);
-    let mut fit = pca(&acc, opts.planes.unwrap_or(max_planes(res)), true)?;
+    let most = opts
+        .planes
+        .unwrap_or_else(|| AUTO_MAX_PLANES.min(max_planes(res)));
+    let mut fit = pca(&acc, most, true)?;
     let (np, node_psnr_db) = planes_for_psnr(
         &fit.eigenvalues,
         fit.total,
