@@ -5,6 +5,7 @@
 use super::relight::Args;
 use anyhow::Result;
 use eigenlight::precompute::model::Model;
+use eigenlight::synthesis::kernel::Kernel;
 use eigenlight::synthesis::light::LightMap;
 use eigenlight::synthesis::relight::Relighter;
 use serde_json::json;
@@ -48,6 +49,31 @@ pub fn run(
         checksum += out[0] as f64;
         Ok(())
     })?;
+    // The sum on each SIMD path the CPU has, timed in turns (paired: the
+    // machine's load changes between runs, seldom within a turn).
+    let paths: Vec<Kernel> = [Kernel::Avx2, Kernel::Vnni]
+        .into_iter()
+        .filter(|k| k.available())
+        .collect();
+    let mut by_path = vec![f64::INFINITY; paths.len()];
+    if paths.len() > 1 {
+        let relighters: Vec<Relighter> = paths
+            .iter()
+            .map(|&p| relighter.clone().with_kernel(p))
+            .collect();
+        for _ in 0..3 {
+            for (r, best) in relighters.iter().zip(&mut by_path) {
+                let s = fastest_pass(0.3, &mut || {
+                    for _ in maps {
+                        r.render_into(&e0, &mut out);
+                    }
+                    checksum += out[0] as f64;
+                    Ok(())
+                })?;
+                *best = best.min(s);
+            }
+        }
+    }
     std::hint::black_box(checksum);
     let n = maps.len() as f64;
     let ms_e = 1e3 * s_e / n;
@@ -68,6 +94,12 @@ pub fn run(
         "sequence_fps": fps_s,
         "eigen_numbers_ms": ms_e,
         "sum_ms": ms_r,
+        "sum_ms_by_kernel": paths
+            .iter()
+            .zip(&by_path)
+            .filter(|(_, s)| s.is_finite())
+            .map(|(k, s)| (k.name().to_string(), json!(1e3 * s / n)))
+            .collect::<serde_json::Map<_, _>>(),
     });
     if args.json {
         return super::print_json(&summary);
@@ -84,6 +116,14 @@ pub fn run(
     println!("  frame by frame: {fps_f:.0} frames/s");
     println!("  as a sequence:  {fps_s:.0} frames/s");
     println!("  a frame's parts: eigen-numbers {ms_e:.3} ms, per-pixel sum {ms_r:.3} ms");
+    if by_path.iter().all(|s| s.is_finite()) && paths.len() > 1 {
+        let parts: Vec<String> = paths
+            .iter()
+            .zip(&by_path)
+            .map(|(k, s)| format!("{} {:.3} ms", k.name(), 1e3 * s / n))
+            .collect();
+        println!("  the sum by path, timed in turns: {}", parts.join(", "));
+    }
     Ok(())
 }
 

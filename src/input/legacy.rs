@@ -1713,7 +1713,7 @@ mod tests {
             let mut b = src.clone();
             for _ in 0..(1 + next() % 3) {
                 // Three edits in four land in the header's first 80 bytes.
-                let span = if next() % 4 == 0 {
+                let span = if next().is_multiple_of(4) {
                     b.len()
                 } else {
                     80.min(b.len())
@@ -1726,7 +1726,7 @@ mod tests {
                     _ => next() as u8,
                 };
             }
-            if next() % 5 == 0 {
+            if next().is_multiple_of(5) {
                 b.truncate((next() as usize) % b.len());
             }
             let path = Path::new("/d/fuzz.bin");

@@ -101,7 +101,7 @@ pub fn subsample(count: usize, max: usize) -> Vec<usize> {
 
 /// k-means of the `points` (`count × dim`, row-major) into `k` clusters.
 pub fn kmeans(points: &[f32], dim: usize, k: usize) -> Result<KMeans> {
-    if dim == 0 || points.len() % dim != 0 {
+    if dim == 0 || !points.len().is_multiple_of(dim) {
         return Err(Error::Invalid(format!(
             "k-means: {} values are not whole points of {dim}",
             points.len()

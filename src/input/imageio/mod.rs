@@ -481,7 +481,7 @@ mod tests {
                 let mut b = good.clone();
                 // Edits fall mostly in the header, where sizes live.
                 for _ in 0..(1 + next() % 4) {
-                    let span = if next() % 4 == 0 {
+                    let span = if next().is_multiple_of(4) {
                         b.len()
                     } else {
                         b.len().min(64)
@@ -489,7 +489,7 @@ mod tests {
                     let i = (next() as usize) % span;
                     b[i] = next() as u8;
                 }
-                if next() % 3 == 0 {
+                if next().is_multiple_of(3) {
                     b.truncate((next() as usize) % b.len());
                 }
                 std::fs::write(&path, &b).unwrap();

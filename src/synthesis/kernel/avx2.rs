@@ -2,8 +2,9 @@
 //! time): the block layout of the [parent module](super) read eight lanes a
 //! register, one broadcast χ per FMA, two blocks a step so that each
 //! broadcast serves both; f16 codes widened by F16C, 8-bit codes summed by
-//! `vpmaddwd` against 16-bit χ, contiguous blocks stored by a 3 × 8
-//! transpose.
+//! `vpmaddwd` against 16-bit χ (or by AVX-512 VNNI's `vpdpwssd`, which adds
+//! in the same instruction: 1.1–1.3× faster sums, the same results),
+//! contiguous blocks stored by a 3 × 8 transpose.
 
 use super::LANES;
 use std::arch::x86_64::*;
@@ -176,11 +177,15 @@ pub(super) unsafe fn blocks_of<const Q: u8>(
 /// The 8-bit AVX2 path (see the module docs): `codes` holds `nb` blocks
 /// of `p · sets · 8` codes, `chi_q` the packed 16-bit χ ([⌈k/2⌉][3]).
 ///
+/// `vnni`: multiply and add by AVX-512 VNNI's `vpdpwssd` (same results).
+///
 /// # Safety
-/// The CPU has AVX2; `1 ≤ k ≤ p`; `sets` is 1 or 3.
+/// The CPU has AVX2 (and AVX-512 VNNI + VL with `vnni`); `1 ≤ k ≤ p`;
+/// `sets` is 1 or 3.
 #[allow(clippy::too_many_arguments)]
 #[target_feature(enable = "avx2,fma")]
 pub(super) unsafe fn blocks_u8(
+    vnni: bool,
     codes: &[u8],
     p: usize,
     sets: usize,
@@ -194,121 +199,151 @@ pub(super) unsafe fn blocks_u8(
     assert!(sets == 1 || sets == 3);
     // SAFETY: the caller's guarantees, passed on.
     unsafe {
-        if sets == 3 {
-            blocks_u8_sets::<3>(codes, p, nb, k, chi_q, base, step, res)
-        } else {
-            blocks_u8_sets::<1>(codes, p, nb, k, chi_q, base, step, res)
+        match (vnni, sets) {
+            (false, 3) => blocks_u8_sets::<3>(codes, p, nb, k, chi_q, base, step, res),
+            (false, _) => blocks_u8_sets::<1>(codes, p, nb, k, chi_q, base, step, res),
+            (true, 3) => blocks_u8_sets_vnni::<3>(codes, p, nb, k, chi_q, base, step, res),
+            (true, _) => blocks_u8_sets_vnni::<1>(codes, p, nb, k, chi_q, base, step, res),
         }
     }
 }
 
-/// [`blocks_u8`] for `S` sets known at compile time: a joint model's
-/// (S = 1) row of codes is loaded and widened once for its three channels.
-#[allow(clippy::too_many_arguments)]
-#[target_feature(enable = "avx2,fma")]
-unsafe fn blocks_u8_sets<const S: usize>(
-    codes: &[u8],
-    p: usize,
-    nb: usize,
-    k: usize,
-    chi_q: &[i32],
-    base: [f32; 3],
-    step: [f32; 3],
-    res: &mut [f32],
-) {
-    let bl = p * S * LANES;
-    assert!(k >= 1 && k <= p && codes.len() >= nb * bl && res.len() >= nb * 3 * LANES);
-    assert!(chi_q.len() >= k.div_ceil(2) * 3);
-    let pairs = p / 2;
-    // Components 0..2·full come from whole pairs; an odd k uses one more
-    // row: half a pair (its partner's χ is 0) or the odd last component.
-    let full = k / 2;
-    let tail_pair = k % 2 == 1 && k - 1 < 2 * pairs;
-    let tail_single = k % 2 == 1 && !tail_pair;
-    let rows = full + tail_pair as usize;
-    let q = chi_q.as_ptr();
-    let finish = |acc: __m256i, ch: usize| {
-        // base + step·acc, as the scalar path rounds it.
-        _mm256_add_ps(
-            _mm256_set1_ps(base[ch]),
-            _mm256_mul_ps(_mm256_set1_ps(step[ch]), _mm256_cvtepi32_ps(acc)),
-        )
-    };
-    let set = |ch: usize| if S == 3 { ch } else { 0 };
-    let o = res.as_mut_ptr();
-    let mut b = 0;
-    // SAFETY: every row read lies in blocks b, b + 1 < nb; chi_q holds
-    // ⌈k/2⌉·3 values.
-    unsafe {
-        let pair_row = |blk: *const u8, j: usize, ch: usize| {
-            let at = (j * S + set(ch)) * 16;
-            _mm256_cvtepu8_epi16(_mm_loadu_si128(blk.add(at).cast()))
-        };
-        let single_row = |blk: *const u8, ch: usize| {
-            let at = pairs * 16 * S + set(ch) * 8;
-            _mm256_cvtepu8_epi32(_mm_loadl_epi64(blk.add(at).cast()))
-        };
-        // One row's three channel sums into `acc`: a joint row is widened
-        // once, a per-channel model's three rows each once. (A macro: a
-        // closure taking the row loader as `&dyn Fn` was not inlined.)
-        macro_rules! madd3 {
-            ($acc:expr, |$ch:ident| $row:expr, $w:expr) => {{
-                let acc: &mut [__m256i; 3] = $acc;
-                let w: &[__m256i; 3] = $w;
-                if S == 1 {
-                    let $ch = 0;
-                    let r = $row;
-                    for c in 0..3 {
-                        acc[c] = _mm256_add_epi32(acc[c], _mm256_madd_epi16(r, w[c]));
+/// One row's three channel sums into `acc` with `$madd` (acc + pairs of
+/// 16-bit products): a joint row (`$s` = 1) is widened once, a per-channel
+/// model's three rows each once. (A macro: a closure taking the row loader
+/// as `&dyn Fn` was not inlined.)
+macro_rules! madd3 {
+    ($madd:ident, $s:expr, $acc:expr, |$ch:ident| $row:expr, $w:expr) => {{
+        let acc: &mut [__m256i; 3] = $acc;
+        let w: &[__m256i; 3] = $w;
+        if $s == 1 {
+            let $ch = 0;
+            let r = $row;
+            for c in 0..3 {
+                acc[c] = $madd(acc[c], r, w[c]);
+            }
+        } else {
+            for $ch in 0..3 {
+                acc[$ch] = $madd(acc[$ch], $row, w[$ch]);
+            }
+        }
+    }};
+}
+
+/// acc + `vpmaddwd`(a, b): AVX2's two instructions.
+#[inline]
+#[target_feature(enable = "avx2")]
+fn madd_add(acc: __m256i, a: __m256i, b: __m256i) -> __m256i {
+    _mm256_add_epi32(acc, _mm256_madd_epi16(a, b))
+}
+
+/// acc + `vpmaddwd`(a, b) in one `vpdpwssd` (AVX-512 VNNI on 256 bits):
+/// the same wrapping i32 sums, so the same results bit for bit.
+#[inline]
+#[target_feature(enable = "avx2,avx512vnni,avx512vl")]
+fn madd_vnni(acc: __m256i, a: __m256i, b: __m256i) -> __m256i {
+    _mm256_dpwssd_epi32(acc, a, b)
+}
+
+/// [`blocks_u8`] for `S` sets known at compile time (a joint model's
+/// (S = 1) row of codes is loaded and widened once for its three
+/// channels), once per way of multiplying and adding.
+macro_rules! blocks_u8_sets {
+    ($name:ident, $features:literal, $madd:ident) => {
+        #[allow(clippy::too_many_arguments)]
+        #[target_feature(enable = $features)]
+        unsafe fn $name<const S: usize>(
+            codes: &[u8],
+            p: usize,
+            nb: usize,
+            k: usize,
+            chi_q: &[i32],
+            base: [f32; 3],
+            step: [f32; 3],
+            res: &mut [f32],
+        ) {
+            let bl = p * S * LANES;
+            assert!(k >= 1 && k <= p && codes.len() >= nb * bl && res.len() >= nb * 3 * LANES);
+            assert!(chi_q.len() >= k.div_ceil(2) * 3);
+            let pairs = p / 2;
+            // Components 0..2·full come from whole pairs; an odd k uses one more
+            // row: half a pair (its partner's χ is 0) or the odd last component.
+            let full = k / 2;
+            let tail_pair = k % 2 == 1 && k - 1 < 2 * pairs;
+            let tail_single = k % 2 == 1 && !tail_pair;
+            let rows = full + tail_pair as usize;
+            let q = chi_q.as_ptr();
+            let finish = |acc: __m256i, ch: usize| {
+                // base + step·acc, as the scalar path rounds it.
+                _mm256_add_ps(
+                    _mm256_set1_ps(base[ch]),
+                    _mm256_mul_ps(_mm256_set1_ps(step[ch]), _mm256_cvtepi32_ps(acc)),
+                )
+            };
+            let set = |ch: usize| if S == 3 { ch } else { 0 };
+            let o = res.as_mut_ptr();
+            let mut b = 0;
+            // SAFETY: every row read lies in blocks b, b + 1 < nb; chi_q holds
+            // ⌈k/2⌉·3 values.
+            unsafe {
+                let pair_row = |blk: *const u8, j: usize, ch: usize| {
+                    let at = (j * S + set(ch)) * 16;
+                    _mm256_cvtepu8_epi16(_mm_loadu_si128(blk.add(at).cast()))
+                };
+                let single_row = |blk: *const u8, ch: usize| {
+                    let at = pairs * 16 * S + set(ch) * 8;
+                    _mm256_cvtepu8_epi32(_mm_loadl_epi64(blk.add(at).cast()))
+                };
+                let weights = |j: usize| [0, 1, 2].map(|ch| _mm256_set1_epi32(*q.add(j * 3 + ch)));
+                let cp = codes.as_ptr();
+                while b + 2 <= nb {
+                    let x = cp.add(b * bl);
+                    let y = x.add(bl);
+                    prefetch(x.wrapping_add(PREFETCH_BYTES), 2 * bl);
+                    let mut a = [_mm256_setzero_si256(); 3];
+                    let mut c = [_mm256_setzero_si256(); 3];
+                    for j in 0..rows {
+                        let w = weights(j);
+                        madd3!($madd, S, &mut a, |ch| pair_row(x, j, ch), &w);
+                        madd3!($madd, S, &mut c, |ch| pair_row(y, j, ch), &w);
                     }
-                } else {
-                    for $ch in 0..3 {
-                        acc[$ch] = _mm256_add_epi32(acc[$ch], _mm256_madd_epi16($row, w[$ch]));
+                    if tail_single {
+                        let w = weights(full);
+                        madd3!($madd, S, &mut a, |ch| single_row(x, ch), &w);
+                        madd3!($madd, S, &mut c, |ch| single_row(y, ch), &w);
+                    }
+                    let ob = o.add(b * 3 * LANES);
+                    for ch in 0..3 {
+                        _mm256_storeu_ps(ob.add(ch * LANES), finish(a[ch], ch));
+                        _mm256_storeu_ps(ob.add((3 + ch) * LANES), finish(c[ch], ch));
+                    }
+                    b += 2;
+                }
+                if b < nb {
+                    let x = cp.add(b * bl);
+                    let mut a = [_mm256_setzero_si256(); 3];
+                    for j in 0..rows {
+                        madd3!($madd, S, &mut a, |ch| pair_row(x, j, ch), &weights(j));
+                    }
+                    if tail_single {
+                        madd3!($madd, S, &mut a, |ch| single_row(x, ch), &weights(full));
+                    }
+                    let ob = o.add(b * 3 * LANES);
+                    for ch in 0..3 {
+                        _mm256_storeu_ps(ob.add(ch * LANES), finish(a[ch], ch));
                     }
                 }
-            }};
-        }
-        let weights = |j: usize| [0, 1, 2].map(|ch| _mm256_set1_epi32(*q.add(j * 3 + ch)));
-        let cp = codes.as_ptr();
-        while b + 2 <= nb {
-            let x = cp.add(b * bl);
-            let y = x.add(bl);
-            prefetch(x.wrapping_add(PREFETCH_BYTES), 2 * bl);
-            let mut a = [_mm256_setzero_si256(); 3];
-            let mut c = [_mm256_setzero_si256(); 3];
-            for j in 0..rows {
-                let w = weights(j);
-                madd3!(&mut a, |ch| pair_row(x, j, ch), &w);
-                madd3!(&mut c, |ch| pair_row(y, j, ch), &w);
-            }
-            if tail_single {
-                let w = weights(full);
-                madd3!(&mut a, |ch| single_row(x, ch), &w);
-                madd3!(&mut c, |ch| single_row(y, ch), &w);
-            }
-            let ob = o.add(b * 3 * LANES);
-            for ch in 0..3 {
-                _mm256_storeu_ps(ob.add(ch * LANES), finish(a[ch], ch));
-                _mm256_storeu_ps(ob.add((3 + ch) * LANES), finish(c[ch], ch));
-            }
-            b += 2;
-        }
-        if b < nb {
-            let x = cp.add(b * bl);
-            let mut a = [_mm256_setzero_si256(); 3];
-            for j in 0..rows {
-                madd3!(&mut a, |ch| pair_row(x, j, ch), &weights(j));
-            }
-            if tail_single {
-                madd3!(&mut a, |ch| single_row(x, ch), &weights(full));
-            }
-            let ob = o.add(b * 3 * LANES);
-            for ch in 0..3 {
-                _mm256_storeu_ps(ob.add(ch * LANES), finish(a[ch], ch));
             }
         }
-    }
+    };
 }
+
+blocks_u8_sets!(blocks_u8_sets, "avx2,fma", madd_add);
+blocks_u8_sets!(
+    blocks_u8_sets_vnni,
+    "avx2,fma,avx512vnni,avx512vl",
+    madd_vnni
+);
 
 /// Writes one block's results, planar `[channel][lane]` (24 floats at
 /// `r`), to eight consecutive RGB pixels at `o` (24 interleaved floats):
@@ -405,7 +440,7 @@ pub(super) unsafe fn row_dots<const L: usize>(
     lights: &[f32],
     out: &mut [f32],
 ) {
-    assert!(npad % 8 == 0 && lights.len() >= L * npad && out.len() >= m * L);
+    assert!(npad.is_multiple_of(8) && lights.len() >= L * npad && out.len() >= m * L);
     assert!(m == 0 || rows.len() >= (m - 1) * stride + npad);
     let (pr, pl) = (rows.as_ptr(), lights.as_ptr());
     let mut r = 0;

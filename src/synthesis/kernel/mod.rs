@@ -72,9 +72,10 @@
 //!
 //! # Paths
 //!
-//! [`Kernel::Avx2`] (AVX2 + FMA + F16C, chosen at run time by
-//! `is_x86_feature_detected!`) and [`Kernel::Scalar`] (plain Rust, any CPU)
-//! read the same layout; `tests.rs` checks that they agree with each other
+//! [`Kernel::Vnni`] (the AVX2 path with AVX-512 VNNI's one-instruction
+//! multiply-add for 8-bit codes), [`Kernel::Avx2`] (AVX2 + FMA + F16C),
+//! chosen at run time by `is_x86_feature_detected!`, and
+//! [`Kernel::Scalar`] (plain Rust, any CPU) read the same layout; `tests.rs` checks that they agree with each other
 //! and with the relit image computed from the definition.
 
 use half::f16;
@@ -103,6 +104,10 @@ pub enum Kernel {
     Scalar,
     /// AVX2 + FMA + F16C (x86-64).
     Avx2,
+    /// [`Kernel::Avx2`] whose 8-bit sums multiply and add in one AVX-512
+    /// VNNI instruction (`vpdpwssd` on 256 bits, AVX-512 VL): the same
+    /// integer sums, so the same images bit for bit.
+    Vnni,
 }
 
 impl Kernel {
@@ -111,6 +116,7 @@ impl Kernel {
         match self {
             Kernel::Auto | Kernel::Scalar => true,
             Kernel::Avx2 => avx2_available(),
+            Kernel::Vnni => vnni_available(),
         }
     }
 
@@ -118,8 +124,8 @@ impl Kernel {
     /// back to `Scalar`.
     pub fn resolve(self) -> Kernel {
         match self {
-            Kernel::Auto if avx2_available() => Kernel::Avx2,
-            Kernel::Avx2 if avx2_available() => Kernel::Avx2,
+            Kernel::Auto | Kernel::Vnni if vnni_available() => Kernel::Vnni,
+            Kernel::Auto | Kernel::Avx2 | Kernel::Vnni if avx2_available() => Kernel::Avx2,
             _ => Kernel::Scalar,
         }
     }
@@ -130,7 +136,13 @@ impl Kernel {
             Kernel::Auto => "auto",
             Kernel::Scalar => "scalar",
             Kernel::Avx2 => "avx2",
+            Kernel::Vnni => "avx2+vnni",
         }
+    }
+
+    /// Whether `self` runs the AVX2 inner loops (with or without VNNI).
+    fn avx2(self) -> bool {
+        matches!(self, Kernel::Avx2 | Kernel::Vnni)
     }
 }
 
@@ -143,6 +155,18 @@ fn avx2_available() -> bool {
 
 #[cfg(not(target_arch = "x86_64"))]
 fn avx2_available() -> bool {
+    false
+}
+
+#[cfg(target_arch = "x86_64")]
+fn vnni_available() -> bool {
+    avx2_available()
+        && is_x86_feature_detected!("avx512vnni")
+        && is_x86_feature_detected!("avx512vl")
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+fn vnni_available() -> bool {
     false
 }
 
@@ -511,17 +535,20 @@ impl Layout {
             // has AVX2, FMA, F16C; the range covers nb blocks of bl codes;
             // sets·k·LANES ≤ bl.
             #[cfg(target_arch = "x86_64")]
-            (Codes::F32(v), Kernel::Avx2) => unsafe {
+            (Codes::F32(v), Kernel::Avx2 | Kernel::Vnni) => unsafe {
                 avx2::blocks_of::<0>(v[r].as_ptr().cast(), sets, bl, nb, k, chi, base, res)
             },
             #[cfg(target_arch = "x86_64")]
-            (Codes::F16(v), Kernel::Avx2) => unsafe {
+            (Codes::F16(v), Kernel::Avx2 | Kernel::Vnni) => unsafe {
                 avx2::blocks_of::<1>(v[r].as_ptr().cast(), sets, bl, nb, k, chi, base, res)
             },
             #[cfg(target_arch = "x86_64")]
-            (Codes::U8(v), Kernel::Avx2) => {
+            (Codes::U8(v), Kernel::Avx2 | Kernel::Vnni) => {
                 let (cq, step) = q();
-                unsafe { avx2::blocks_u8(&v[r], self.p, sets, nb, k, cq, base, step, res) }
+                let vnni = kernel == Kernel::Vnni;
+                // SAFETY: also, `Vnni` is only resolved when the CPU has
+                // AVX-512 VNNI and VL.
+                unsafe { avx2::blocks_u8(vnni, &v[r], self.p, sets, nb, k, cq, base, step, res) }
             }
             (Codes::F32(v), _) => scalar::blocks(&v[r], bl, sets, k, chi, base, res, |x| x),
             (Codes::F16(v), _) => scalar::blocks(&v[r], bl, sets, k, chi, base, res, |x| {
@@ -550,7 +577,7 @@ impl Layout {
                 let px0 = base + g.run as usize + j0;
                 debug_assert!(px0 + lanes <= self.pixels);
                 #[cfg(target_arch = "x86_64")]
-                if kernel == Kernel::Avx2 && lanes == LANES {
+                if kernel.avx2() && lanes == LANES {
                     // SAFETY: `Avx2` is only resolved when the CPU has it;
                     // pixels px0 .. px0 + 8 lie in the buffer (see above).
                     unsafe { avx2::store_rgb8(r.as_ptr(), out.0.add(px0 * 3)) };
@@ -668,7 +695,7 @@ unsafe fn store_rgb(out: OutPtr, px: usize, r: &[f32], lane: usize) {
 pub(crate) fn dot3(kernel: Kernel, a: &[f32], planes: &[f32]) -> [f32; 3] {
     assert_eq!(planes.len(), 3 * a.len());
     #[cfg(target_arch = "x86_64")]
-    if kernel == Kernel::Avx2 {
+    if kernel.avx2() {
         // SAFETY: `Avx2` is only resolved when the CPU has it; lengths checked.
         return unsafe { avx2::dot3(a, planes) };
     }
@@ -705,13 +732,13 @@ pub(crate) fn row_dots(
     out: &mut [f32],
 ) {
     assert!(nl == 1 || nl == 3, "1 or 3 light planes");
-    assert!(npad % LANES == 0 && lights.len() >= nl * npad && out.len() >= m * nl);
+    assert!(npad.is_multiple_of(LANES) && lights.len() >= nl * npad && out.len() >= m * nl);
     assert!(
         m == 0 || rows.len() >= (m - 1) * stride + npad,
         "rows extent"
     );
     #[cfg(target_arch = "x86_64")]
-    if kernel == Kernel::Avx2 {
+    if kernel.avx2() {
         // SAFETY: `Avx2` is only resolved when the CPU has it; extents checked.
         unsafe {
             if nl == 3 {

@@ -31,6 +31,23 @@ fn rgb_transpose_interleaves_the_channels() {
 }
 
 #[test]
+fn kernels_resolve_to_what_the_cpu_runs() {
+    assert_eq!(Kernel::Scalar.resolve(), Kernel::Scalar);
+    let auto = Kernel::Auto.resolve();
+    assert!(auto.available());
+    if Kernel::Vnni.available() {
+        assert_eq!(auto, Kernel::Vnni);
+        assert_eq!(Kernel::Avx2.resolve(), Kernel::Avx2);
+    } else if Kernel::Avx2.available() {
+        assert_eq!(auto, Kernel::Avx2);
+        assert_eq!(Kernel::Vnni.resolve(), Kernel::Avx2);
+    } else {
+        assert_eq!(auto, Kernel::Scalar);
+        assert_eq!(Kernel::Vnni.resolve(), Kernel::Scalar);
+    }
+}
+
+#[test]
 fn read_once_sums_every_byte() {
     let bytes: Vec<u8> = (0..100_003u32).map(|i| (i * 7 % 251) as u8).collect();
     let words = sum_words(&bytes);
@@ -68,9 +85,12 @@ fn simd_and_scalar_kernels_agree_with_the_definition() {
             }
             let extra = u8_allowance(&m, &r.eigen_numbers(&map, k).unwrap());
             assert_within(&s.pixels, &want, extra, &format!("{name} scalar k={k}"));
-            if Kernel::Avx2.available() {
-                let simd = r.clone().with_kernel(Kernel::Avx2);
-                assert_eq!(simd.kernel(), Kernel::Avx2);
+            for path in [Kernel::Avx2, Kernel::Vnni] {
+                if !path.available() {
+                    continue;
+                }
+                let simd = r.clone().with_kernel(path);
+                assert_eq!(simd.kernel(), path);
                 let v = simd.render(&map, k).unwrap();
                 if extra > 0.0 {
                     // With the same eigen-numbers the 8-bit paths do the
@@ -79,13 +99,13 @@ fn simd_and_scalar_kernels_agree_with_the_definition() {
                     let (mut a, mut b) = (vec![0.0; v.pixels.len()], vec![0.0; v.pixels.len()]);
                     simd.render_into(&e, &mut a);
                     scalar.render_into(&e, &mut b);
-                    assert_eq!(a, b, "{name} avx2 vs scalar k={k}");
-                    assert_within(&v.pixels, &want, extra, &format!("{name} avx2 k={k}"));
+                    assert_eq!(a, b, "{name} {path:?} vs scalar k={k}");
+                    assert_within(&v.pixels, &want, extra, &format!("{name} {path:?} k={k}"));
                 } else {
                     assert_close(
                         &v.pixels,
                         &s.pixels,
-                        &format!("{name} avx2 vs scalar k={k}"),
+                        &format!("{name} {path:?} vs scalar k={k}"),
                     );
                 }
             }
@@ -122,7 +142,7 @@ fn row_dots_agree_with_the_definition_on_every_path() {
                         .sum::<f64>() as f32
                 })
                 .collect();
-            for kernel in [Kernel::Scalar, Kernel::Avx2] {
+            for kernel in [Kernel::Scalar, Kernel::Avx2, Kernel::Vnni] {
                 if !kernel.available() {
                     continue;
                 }
