@@ -832,7 +832,21 @@ pub fn not_a_file(path: &Path) -> Option<String> {
 /// Checks that rows from `y0` of an image `width` wide (interleaved RGB) are
 /// finite, naming the first pixel that is not.
 fn check_finite_rows(path: &Path, width: usize, y0: usize, px: &[f32]) -> Result<()> {
-    if let Some(i) = px.iter().position(|v| !v.is_finite()) {
+    // Every pass over a big float dataset checks gigabytes: a branch-free
+    // test of the exponent bits a run of values at a time (vectorised),
+    // and the first bad value looked up only when a run has one.
+    const RUN: usize = 256;
+    let bad = |v: &f32| (v.to_bits() & 0x7f80_0000) == 0x7f80_0000;
+    let first_run = px
+        .chunks(RUN)
+        .position(|run| run.iter().fold(false, |any, v| any | bad(v)));
+    let found = first_run.and_then(|r| {
+        px[r * RUN..]
+            .iter()
+            .position(|v| !v.is_finite())
+            .map(|i| r * RUN + i)
+    });
+    if let Some(i) = found {
         let p = i / 3;
         return Err(Error::format(
             path,
@@ -952,6 +966,30 @@ mod tests {
     use super::*;
     use crate::input::imageio::{WriteOptions, write_rgb};
     use crate::progress::Silent;
+
+    #[test]
+    fn the_first_value_that_is_not_finite_is_named() {
+        let path = Path::new("x.pfm");
+        let mut px = vec![0.5f32; 3 * 10 * 40];
+        assert!(check_finite_rows(path, 10, 0, &px).is_ok());
+        // Past the first runs the check looks at, and two bad values: the
+        // first is named, with its pixel and channel.
+        px[3 * 37 + 2] = f32::NAN;
+        px[3 * 38] = f32::INFINITY;
+        let e = check_finite_rows(path, 10, 5, &px).unwrap_err().to_string();
+        assert!(
+            e.contains("(7, 8)") && e.contains("channel B") && e.contains("NaN"),
+            "{e}"
+        );
+        let mut px = vec![1.0f32; 300];
+        px[0] = f32::NEG_INFINITY;
+        let e = check_finite_rows(path, 100, 0, &px)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("(0, 0)") && e.contains("-inf"), "{e}");
+        // Huge and tiny finite values pass.
+        assert!(check_finite_rows(path, 1, 0, &[f32::MAX, f32::MIN_POSITIVE, -0.0]).is_ok());
+    }
 
     fn write_set(dir: &Path, n: usize, w: usize, h: usize) {
         let mut lp = format!("{n}\n");

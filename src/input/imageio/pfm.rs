@@ -187,15 +187,28 @@ fn read_rows(
         ))
         .map_err(|e| Error::io(path, e))?;
     let mut pixels = vec![0.0f32; rows * width * 3];
-    let mut row = vec![0u8; row_bytes];
-    for file_row in 0..rows {
-        reader.read_exact(&mut row).map_err(|e| {
+    let read = |reader: &mut dyn Read, buf: &mut [u8]| {
+        reader.read_exact(buf).map_err(|e| {
             if e.kind() == ErrorKind::UnexpectedEof {
                 Error::format(path, "truncated PFM data: re-export or re-copy the image")
             } else {
                 Error::io(path, e)
             }
-        })?;
+        })
+    };
+    if channels == 3 && header.little_endian == cfg!(target_endian = "little") {
+        // The file's bytes are the values as they lie in memory: read each
+        // row straight into its place (no copy, no conversion).
+        for file_row in 0..rows {
+            let y = rows - 1 - file_row;
+            let dst = &mut pixels[y * width * 3..(y + 1) * width * 3];
+            read(reader, bytemuck::cast_slice_mut(dst))?;
+        }
+        return Ok(pixels);
+    }
+    let mut row = vec![0u8; row_bytes];
+    for file_row in 0..rows {
+        read(reader, &mut row)?;
         let y = rows - 1 - file_row;
         let dst = &mut pixels[y * width * 3..(y + 1) * width * 3];
         let values = row.chunks_exact(4).map(|b| {
@@ -269,6 +282,39 @@ mod tests {
             [3.0, 3.0, 3.0, 4.0, 4.0, 4.0, 1.0, 1.0, 1.0, 2.0, 2.0, 2.0]
         );
         assert_eq!(read_dimensions(&path).unwrap(), (2, 2));
+    }
+
+    #[test]
+    fn rgb_rows_read_alike_in_either_byte_order() {
+        let dir = tempfile::tempdir().unwrap();
+        // 3×4 RGB; value of (x, y, c) with y the top-down row.
+        let (w, h) = (3usize, 4usize);
+        let value = |x: usize, y: usize, c: usize| (100 * y + 10 * x + c) as f32 + 0.25;
+        for (name, scale, little) in [("le.pfm", "-1.0", true), ("be.pfm", "1.0", false)] {
+            let mut bytes = format!("PF\n{w} {h}\n{scale}\n").into_bytes();
+            for file_row in 0..h {
+                let y = h - 1 - file_row;
+                for x in 0..w {
+                    for c in 0..3 {
+                        let v = value(x, y, c);
+                        bytes.extend_from_slice(&if little {
+                            v.to_le_bytes()
+                        } else {
+                            v.to_be_bytes()
+                        });
+                    }
+                }
+            }
+            let path = file(&dir, name);
+            std::fs::write(&path, &bytes).unwrap();
+            for (y0, rows) in [(0, 4), (1, 2), (3, 1)] {
+                let px = read_pfm_rows(&path, w, h, y0, rows).unwrap().unwrap();
+                let want: Vec<f32> = (y0..y0 + rows)
+                    .flat_map(|y| (0..w).flat_map(move |x| (0..3).map(move |c| value(x, y, c))))
+                    .collect();
+                assert_eq!(px, want, "{name} rows {y0}+{rows}");
+            }
+        }
     }
 
     #[test]
