@@ -444,6 +444,26 @@ impl Projector {
     }
 }
 
+/// (BᵀB)⁻¹Bᵀ by a Cholesky factor of BᵀB: a rotated orthonormal basis
+/// stays nearly orthonormal, so the normal equations are well conditioned
+/// and this is an order of magnitude cheaper than an SVD (which made most of
+/// the time of compressing small aligned datasets: a projector per angle
+/// bin, per candidate and fold of the cross-validation). `None` when BᵀB is
+/// far from that (a condition number past 10⁸, as when the rotation pushes
+/// a component off the disc), for the SVD to handle.
+fn normal_pseudo_inverse(b: &DMatrix<f64>) -> Option<DMatrix<f64>> {
+    let gram = b.transpose() * b;
+    let chol = gram.clone().cholesky()?;
+    let d = chol.l_dirty().diagonal();
+    let (lo, hi) = d.iter().fold((f64::INFINITY, 0.0f64), |(lo, hi), &v| {
+        (lo.min(v), hi.max(v))
+    });
+    if !(lo > 0.0 && (hi / lo).powi(2) < 1e8) {
+        return None;
+    }
+    Some(chol.solve(&b.transpose()))
+}
+
 /// Builds the projector for rotation `rot` of the basis: with B = Rot·Φᵀ,
 /// P = (BᵀB)⁻¹Bᵀ, by a pseudo-inverse that tolerates rank loss. Vectors
 /// of `planes` colour planes (1, or 3 for joint colour) rotate plane by plane.
@@ -482,9 +502,11 @@ pub fn projector(pca: &Pca, rot: Option<&align::Rotation>, planes: usize) -> Pro
             b[(i, k)] = v;
         }
     }
-    let svd = b.clone().svd(true, true);
-    let tol = svd.singular_values.max() * 1e-9;
-    let pinv = svd.pseudo_inverse(tol).expect("U and V were computed");
+    let pinv = normal_pseudo_inverse(&b).unwrap_or_else(|| {
+        let svd = b.clone().svd(true, true);
+        let tol = svd.singular_values.max() * 1e-9;
+        svd.pseudo_inverse(tol).expect("U and V were computed")
+    });
     let matrix = (0..p)
         .flat_map(|k| (0..n).map(move |i| (k, i)))
         .map(|(k, i)| pinv[(k, i)] as f32)
@@ -1496,6 +1518,27 @@ pub fn reconstruct_maps(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_normal_equations_give_the_pseudo_inverse_or_leave_it_to_the_svd() {
+        // A nearly orthonormal 6×3 basis: the same as the SVD's pseudo-inverse.
+        let b = DMatrix::<f64>::from_fn(6, 3, |i, k| {
+            let e = if i == 2 * k { 1.0 } else { 0.0 };
+            e + 0.01 * ((i * 7 + k * 3) % 5) as f64
+        });
+        let fast = normal_pseudo_inverse(&b).expect("well conditioned");
+        let svd = b.clone().svd(true, true).pseudo_inverse(1e-12).unwrap();
+        assert!((&fast - &svd).abs().max() < 1e-12, "{fast} vs {svd}");
+        // Rank-deficient (two equal columns): left to the SVD.
+        let mut bad = b.clone();
+        let c0 = bad.column(0).clone_owned();
+        bad.set_column(1, &c0);
+        assert!(normal_pseudo_inverse(&bad).is_none());
+        // Badly conditioned (a column 10⁻⁵ of the others): also the SVD's.
+        let mut weak = b;
+        weak.column_mut(2).scale_mut(1e-5);
+        assert!(normal_pseudo_inverse(&weak).is_none());
+    }
 
     #[test]
     fn dense_interpolation_weights_give_the_maps_of_the_definition() {
