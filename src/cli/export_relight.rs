@@ -59,12 +59,11 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
     };
     // Option errors before the model is read.
     opts.check()?;
-    if !quiet && a.planes.0.is_some_and(|p| p > AUTO_MAX_PLANES) {
+    if let Some(p) = a.planes.0.filter(|&p| !quiet && p > AUTO_MAX_PLANES) {
         eprintln!(
-            "note: {} planes are {} JPEGs; OpenLIME samples them all at once and needs as many \
+            "note: {p} planes are {} JPEGs; OpenLIME samples them all at once and needs as many \
              texture units (most browsers give 16, i.e. {AUTO_MAX_PLANES} planes)",
-            a.planes.0.unwrap_or_default(),
-            a.planes.0.unwrap_or_default() / 3
+            p / 3
         );
     }
     let model = eigenlight::input::legacy::load_model(&a.model)
