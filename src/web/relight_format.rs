@@ -98,7 +98,11 @@ pub const MAX_PLANES: usize = 81;
 pub const MAX_RESOLUTION: usize = 32;
 /// Pixels whose sampled functions go into the PCA by default (a
 /// deterministic, evenly spread sample; all pixels of smaller images).
-pub const DEFAULT_SAMPLE_PIXELS: usize = 1 << 16;
+/// The Gram matrix of the sample (R²·3 values a pixel) was half of an
+/// export's time at 65,536; measured at 16,384 against 65,536 (six lights,
+/// 8-bit PSNR): the shared POV-Ray dome 39.96 dB mean either way, the
+/// 320×240 spheres model 32.29 against 32.24 dB.
+pub const DEFAULT_SAMPLE_PIXELS: usize = 1 << 14;
 
 /// Options of [`export_relight`].
 #[derive(Debug, Clone, PartialEq)]
@@ -304,18 +308,45 @@ impl RelightSummary {
     }
 }
 
+/// Steps of [`Display`]'s table over 0–1.
+const DISPLAY_STEPS: usize = 4096;
+
 /// The display value (0–255, unrounded) of a linear relit value, as the PNG
-/// of a relight with exposure 0 and clamp holds it, for `model`.
-fn display_options(model: &Model) -> WriteOptions {
-    WriteOptions {
-        exposure_ev: 0.0,
-        tonemap: ToneMap::Clamp,
-        encoding: model.info.input_encoding,
+/// of a relight with exposure 0 and clamp holds it, for `model`: the
+/// encoding tabulated at 4,097 points and interpolated linearly (within
+/// 0.006 of a code step of the exact sRGB curve), because an export encodes
+/// every pixel under every node (R² = 576 times) and `powf` was a tenth of
+/// its time.
+struct Display {
+    table: Vec<f32>,
+}
+
+impl Display {
+    fn new(model: &Model) -> Display {
+        let opts = WriteOptions {
+            exposure_ev: 0.0,
+            tonemap: ToneMap::Clamp,
+            encoding: model.info.input_encoding,
+        };
+        Display {
+            table: (0..=DISPLAY_STEPS)
+                .map(|i| display_value(i as f32 / DISPLAY_STEPS as f32, &opts) * 255.0)
+                .collect(),
+        }
+    }
+
+    /// Display value 0–255 of linear `v` (NaN as 0, clamped to 0–1 first).
+    #[inline]
+    fn of(&self, v: f32) -> f32 {
+        let x = if v > 0.0 { v.min(1.0) } else { 0.0 } * DISPLAY_STEPS as f32;
+        let i = (x as usize).min(DISPLAY_STEPS - 1);
+        let f = x - i as f32;
+        self.table[i] * (1.0 - f) + self.table[i + 1] * f
     }
 }
 
 /// The relit image of `model` under a unit distant light from `d`, into
-/// `buf` as linear values; [`to_display`] makes them what the PNG holds.
+/// `buf` as linear values; [`Display`] makes them what the PNG holds.
 fn node_image(
     relighter: &Relighter,
     grid: &crate::precompute::grid::HemisphereGrid,
@@ -327,12 +358,6 @@ fn node_image(
     let e = relighter.eigen_numbers(&light, relighter.components())?;
     relighter.render_into(&e, buf);
     Ok(())
-}
-
-/// A linear relit value as the display value 0–255 (unrounded) of `opts`.
-#[inline]
-fn to_display(v: f32, opts: &WriteOptions) -> f32 {
-    display_value(v, opts) * 255.0
 }
 
 /// A quantised shared basis.
@@ -397,7 +422,7 @@ pub fn relight_files(
     let dim = 3 * ndim;
     let grid = model.grid()?;
     let relighter = Relighter::new(model)?;
-    let dopts = display_options(model);
+    let display = Display::new(model);
     let nodes: Vec<[f64; 3]> = (0..ndim)
         .map(|i| octa_direction(i % res, i / res, res))
         .collect();
@@ -419,7 +444,7 @@ pub fn relight_files(
             .zip(sample.par_iter())
             .for_each(|(row, &p)| {
                 for k in 0..3 {
-                    row[j * 3 + k] = to_display(img[p * 3 + k], &dopts);
+                    row[j * 3 + k] = display.of(img[p * 3 + k]);
                 }
             });
         progress.advance(1);
@@ -492,9 +517,9 @@ pub fn relight_files(
             .zip(img.par_chunks(3))
             .for_each(|(c, f)| {
                 let r = [
-                    to_display(f[0], &dopts) - m[0],
-                    to_display(f[1], &dopts) - m[1],
-                    to_display(f[2], &dopts) - m[2],
+                    display.of(f[0]) - m[0],
+                    display.of(f[1]) - m[1],
+                    display.of(f[2]) - m[2],
                 ];
                 for (cp, ep) in c.iter_mut().zip(&e) {
                     *cp += ep[0] * r[0] + ep[1] * r[1] + ep[2] * r[2];
@@ -837,6 +862,36 @@ mod tests {
         ] {
             let e = bad.check().unwrap_err();
             assert!(matches!(e, Error::Parameter { .. }), "{e}");
+        }
+    }
+
+    #[test]
+    fn the_display_table_follows_the_encoding() {
+        for encoding in [
+            crate::input::imageio::Encoding::Srgb,
+            crate::input::imageio::Encoding::Linear,
+        ] {
+            let opts = WriteOptions {
+                exposure_ev: 0.0,
+                tonemap: ToneMap::Clamp,
+                encoding,
+            };
+            let mut model = crate::precompute::model::tests::tiny_model(
+                crate::precompute::model::Quantization::F32,
+                crate::precompute::model::Alignment::None,
+            );
+            model.info.input_encoding = encoding;
+            let d = Display::new(&model);
+            let mut worst = 0.0f32;
+            for i in 0..=100_000 {
+                let v = i as f32 / 90_000.0 - 0.05;
+                let exact = display_value(v, &opts) * 255.0;
+                worst = worst.max((d.of(v) - exact).abs());
+            }
+            assert!(worst < 0.006, "{encoding:?}: {worst}");
+            assert_eq!(d.of(f32::NAN), 0.0);
+            assert_eq!(d.of(f32::INFINITY), display_value(1.0, &opts) * 255.0);
+            assert_eq!(d.of(-3.0), 0.0);
         }
     }
 
