@@ -308,6 +308,14 @@ impl RelightSummary {
     }
 }
 
+/// Most node images relit at once in an export's second pass, and the
+/// memory they may take.
+const NODE_BATCH: usize = 8;
+const NODE_BATCH_BYTES: usize = 256 << 20;
+
+/// Pixels a parallel task of an export's per-pixel loops takes.
+const PIXELS_A_TASK: usize = 1024;
+
 /// Steps of [`Display`]'s table over 0–1.
 const DISPLAY_STEPS: usize = 4096;
 
@@ -497,42 +505,68 @@ pub fn relight_files(
         .map(|i| ginv[(i / np, i % np)] as f32)
         .collect();
 
-    // Pass 2: Êᵀ(f − m̂) for every pixel, one node at a time.
+    // Pass 2: Êᵀ(f − m̂) for every pixel, a batch of nodes at a time (the
+    // pixels' coefficient sums, 4·planes bytes a pixel, are read and
+    // written once a batch instead of once a node).
+    let image_bytes = npx * 3 * std::mem::size_of::<f32>();
+    let batch = (NODE_BATCH_BYTES / image_bytes.max(1)).clamp(1, NODE_BATCH);
+    let mut imgs = vec![img];
+    imgs.resize(batch, vec![0.0f32; npx * 3]);
     let mut proj = vec![0.0f32; npx * np];
     progress.begin("coefficients", ndim as u64);
-    for (j, &d) in nodes.iter().enumerate() {
-        node_image(&relighter, &grid, d, &mut img)?;
-        let e: Vec<[f32; 3]> = (0..np)
-            .map(|p| {
-                let v = &basis.vectors[p];
-                [v[j * 3] as f32, v[j * 3 + 1] as f32, v[j * 3 + 2] as f32]
+    for j0 in (0..ndim).step_by(batch) {
+        let js: Vec<usize> = (j0..(j0 + batch).min(ndim)).collect();
+        for (&j, img) in js.iter().zip(imgs.iter_mut()) {
+            node_image(&relighter, &grid, nodes[j], img)?;
+        }
+        // Each node's basis entries by channel (e_k[p]): the sum over the
+        // planes then runs along contiguous rows (vectorised).
+        let e: Vec<[Vec<f32>; 3]> = js
+            .iter()
+            .map(|&j| {
+                [0, 1, 2].map(|k| {
+                    (0..np)
+                        .map(|p| basis.vectors[p][j * 3 + k] as f32)
+                        .collect()
+                })
             })
             .collect();
-        let m = [
-            basis.mean[j * 3] as f32,
-            basis.mean[j * 3 + 1] as f32,
-            basis.mean[j * 3 + 2] as f32,
-        ];
-        proj.par_chunks_mut(np)
-            .zip(img.par_chunks(3))
-            .for_each(|(c, f)| {
-                let r = [
-                    display.of(f[0]) - m[0],
-                    display.of(f[1]) - m[1],
-                    display.of(f[2]) - m[2],
-                ];
-                for (cp, ep) in c.iter_mut().zip(&e) {
-                    *cp += ep[0] * r[0] + ep[1] * r[1] + ep[2] * r[2];
+        let m: Vec<[f32; 3]> = js
+            .iter()
+            .map(|&j| [0, 1, 2].map(|k| basis.mean[j * 3 + k] as f32))
+            .collect();
+        let imgs = &imgs[..js.len()];
+        proj.par_chunks_mut(np * PIXELS_A_TASK)
+            .enumerate()
+            .for_each(|(t, cs)| {
+                let px0 = t * PIXELS_A_TASK;
+                for (i, c) in cs.chunks_exact_mut(np).enumerate() {
+                    let at = (px0 + i) * 3;
+                    for ((img, e), m) in imgs.iter().zip(&e).zip(&m) {
+                        let f = &img[at..at + 3];
+                        let r = [0, 1, 2].map(|k| display.of(f[k]) - m[k]);
+                        for (((cp, &e0), &e1), &e2) in c.iter_mut().zip(&e[0]).zip(&e[1]).zip(&e[2])
+                        {
+                            *cp += e0 * r[0] + e1 * r[1] + e2 * r[2];
+                        }
+                    }
                 }
             });
-        progress.advance(1);
+        progress.advance(js.len() as u64);
     }
     progress.end();
-    drop(img);
-    proj.par_chunks_mut(np).for_each(|c| {
-        let y: Vec<f32> = c.to_vec();
-        for (a, ca) in c.iter_mut().enumerate() {
-            *ca = (0..np).map(|b| ginv[a * np + b] * y[b]).sum();
+    drop(imgs);
+    proj.par_chunks_mut(np * PIXELS_A_TASK).for_each(|cs| {
+        let mut y = [0.0f32; MAX_PLANES];
+        for c in cs.chunks_exact_mut(np) {
+            y[..np].copy_from_slice(c);
+            for (a, ca) in c.iter_mut().enumerate() {
+                *ca = ginv[a * np..(a + 1) * np]
+                    .iter()
+                    .zip(&y[..np])
+                    .map(|(g, v)| g * v)
+                    .sum();
+            }
         }
     });
 
