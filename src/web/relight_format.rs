@@ -460,9 +460,19 @@ pub fn relight_files(
     progress.end();
 
     let mut acc = GramAccumulator::new(dim);
+    // As columns (dim × count): the accumulator then multiplies only the
+    // upper block triangle of the symmetric Gram matrix.
+    let mut cols = Vec::new();
     for chunk in rows.chunks(4096 * dim) {
-        let c: Vec<f64> = chunk.iter().map(|&v| v as f64).collect();
-        acc.add_rows(&c);
+        let count = chunk.len() / dim;
+        cols.clear();
+        cols.resize(dim * count, 0.0f64);
+        for (j, row) in chunk.chunks_exact(dim).enumerate() {
+            for (i, &v) in row.iter().enumerate() {
+                cols[i * count + j] = v as f64;
+            }
+        }
+        acc.add_columns(&cols, count);
     }
     drop(rows);
     let most = opts
