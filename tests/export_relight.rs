@@ -87,16 +87,16 @@ const LIGHTS: [[f64; 3]; 6] = [
 /// Exports with `extra` options and compares the folder's relight with
 /// `eigenlight relight` at every light of [`LIGHTS`]; returns the PSNRs.
 fn round_trip(out: &str, extra: &[&str]) -> Vec<f64> {
-    round_trip_in(&fixture().root, "m.safetensors", out, extra)
+    round_trip_in(&fixture().root, "m.safetensors", out, extra).0
 }
 
-/// [`round_trip`] of `model` in folder `root`.
-fn round_trip_in(root: &Path, model: &str, out: &str, extra: &[&str]) -> Vec<f64> {
+/// [`round_trip`] of `model` in folder `root`; also what the export printed.
+fn round_trip_in(root: &Path, model: &str, out: &str, extra: &[&str]) -> (Vec<f64>, String) {
     let mut args = vec!["export-relight", model, "-o", out];
     args.extend_from_slice(extra);
-    ok(root, &args);
+    let printed = ok(root, &args);
     let folder = read_relight(&root.join(out)).unwrap();
-    LIGHTS
+    let psnrs = LIGHTS
         .iter()
         .enumerate()
         .map(|(i, &l)| {
@@ -113,7 +113,8 @@ fn round_trip_in(root: &Path, model: &str, out: &str, extra: &[&str]) -> Vec<f64
             );
             psnr8(&reference.pixels, &ours.pixels)
         })
-        .collect()
+        .collect();
+    (psnrs, printed)
 }
 
 /// The POV-Ray dome of the project's shared data (480×320, 37 lights; a
@@ -130,18 +131,8 @@ fn shared_dome_export_relights_like_relight() {
         root,
         &["compress", data.to_str().unwrap(), "-o", "dome.safetensors"],
     );
-    let s = ok(
-        root,
-        &[
-            "export-relight",
-            "dome.safetensors",
-            "-o",
-            "probe",
-            "--json",
-        ],
-    );
+    let (psnrs, s) = round_trip_in(root, "dome.safetensors", "rl", &["--json"]);
     let v: serde_json::Value = serde_json::from_str(&s).unwrap();
-    let psnrs = round_trip_in(root, "dome.safetensors", "rl", &[]);
     eprintln!(
         "shared dome: {} planes ({:.1} dB at the nodes), PSNR (8-bit): {psnrs:.2?}",
         v["planes"],
@@ -173,7 +164,7 @@ fn an_rti_dome_model_exports_at_35_db_with_few_planes() {
         ],
     );
     ok(root, &["compress", "dome", "-o", "dome.safetensors"]);
-    let psnrs = round_trip_in(root, "dome.safetensors", "rl", &[]);
+    let (psnrs, _) = round_trip_in(root, "dome.safetensors", "rl", &[]);
     eprintln!("export-relight of a relief dome model PSNR (8-bit): {psnrs:.2?}");
     for (l, p) in LIGHTS.iter().zip(&psnrs) {
         assert!(*p >= 35.0, "light {l:?}: PSNR {p:.2} dB < 35");

@@ -688,7 +688,7 @@ impl CompressArgs {
                     "'auto', 'direct', 'nearest', 'rbf', 'smooth-rbf' or 'hsh2'",
                     Interpolation::from_name,
                 )?,
-                memory_budget: self.memory.clamp(1, usize::MAX >> 20) << 20,
+                memory_budget: eigenlight::input::dataset::memory_budget_bytes(self.memory),
                 nonnegative: self.nonnegative,
                 statistics_pixels: self.statistics_pixels,
                 ..CompressOptions::default()

@@ -171,7 +171,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
                     args.interpolation
                 )
             })?,
-            memory_budget: args.memory.clamp(1, usize::MAX >> 20) << 20,
+            memory_budget: eigenlight::input::dataset::memory_budget_bytes(args.memory),
             nonnegative: args.nonnegative,
             statistics_pixels: args.statistics_pixels,
             ..CompressOptions::default()

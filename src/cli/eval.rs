@@ -128,7 +128,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
             )
         })?,
         budget: args.budget,
-        memory_budget: args.memory.clamp(1, usize::MAX >> 20) << 20,
+        memory_budget: eigenlight::input::dataset::memory_budget_bytes(args.memory),
         clusters: args.clusters as usize,
     };
     let format = if args.env_format == "auto" {

@@ -124,7 +124,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         dark: args.dark,
         bright: args.bright,
         iterations: args.iterations,
-        memory_budget: args.memory.clamp(1, usize::MAX >> 20) << 20,
+        memory_budget: eigenlight::input::dataset::memory_budget_bytes(args.memory),
     };
     let started = std::time::Instant::now();
     let map = normals::estimate(&ds, &opts, &Bars::new(quiet || args.json))

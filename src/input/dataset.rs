@@ -867,6 +867,12 @@ fn check_finite(path: &Path, img: &RgbImage) -> Result<()> {
     check_finite_rows(path, img.width, 0, &img.pixels)
 }
 
+/// A memory budget given in MiB (as `--memory` takes it) in bytes: at
+/// least 1 MiB, and saturating instead of wrapping for absurd values.
+pub fn memory_budget_bytes(mib: usize) -> usize {
+    mib.clamp(1, usize::MAX >> 20) << 20
+}
+
 /// The `.lp` file named by `path`: the file itself, or the only `.lp` in a folder.
 pub fn find_lp(path: &Path) -> Result<PathBuf> {
     if path.is_dir() {
@@ -966,6 +972,13 @@ mod tests {
     use super::*;
     use crate::input::imageio::{WriteOptions, write_rgb};
     use crate::progress::Silent;
+
+    #[test]
+    fn memory_budgets_in_mib_saturate() {
+        assert_eq!(memory_budget_bytes(0), 1 << 20);
+        assert_eq!(memory_budget_bytes(1024), 1 << 30);
+        assert_eq!(memory_budget_bytes(usize::MAX), (usize::MAX >> 20) << 20);
+    }
 
     #[test]
     fn the_first_value_that_is_not_finite_is_named() {

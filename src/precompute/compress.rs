@@ -452,8 +452,7 @@ impl Projector {
 /// far from that (a condition number past 10⁸, as when the rotation pushes
 /// a component off the disc), for the SVD to handle.
 fn normal_pseudo_inverse(b: &DMatrix<f64>) -> Option<DMatrix<f64>> {
-    let gram = b.transpose() * b;
-    let chol = gram.clone().cholesky()?;
+    let chol = (b.transpose() * b).cholesky()?;
     let d = chol.l_dirty().diagonal();
     let (lo, hi) = d.iter().fold((f64::INFINITY, 0.0f64), |(lo, hi), &v| {
         (lo.min(v), hi.max(v))

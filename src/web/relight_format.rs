@@ -446,8 +446,7 @@ pub fn relight_files(
     progress.begin("sampling light directions", ndim as u64);
     for (j, &d) in nodes.iter().enumerate() {
         node_image(&relighter, &grid, d, &mut img)?;
-        // Only the sampled pixels are encoded (the encoding's powf is much
-        // of an export's time).
+        // Only the sampled pixels are encoded: pass 2 encodes them all.
         rows.par_chunks_mut(dim)
             .zip(sample.par_iter())
             .for_each(|(row, &p)| {
