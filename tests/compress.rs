@@ -247,6 +247,69 @@ fn clustered_models_do_not_depend_on_the_thread_count() {
 }
 
 #[test]
+fn clusters_fitted_on_the_gathered_sample_fit_as_well_and_do_not_depend_on_threads() {
+    // Unaligned clusters over several bands: pass 1 gathers the statistics
+    // sample, the clustering is fitted on it and pass 2 assigns each pixel
+    // as it projects it (two passes over the data instead of four). One
+    // band (the whole image held): the clustering of every pixel's features.
+    let (_dir, ds) = spheres_dataset(40, 30);
+    let opts = |memory_budget| CompressOptions {
+        components: 3,
+        color: ColorBasis::Joint,
+        alignment: Alignment::None,
+        quantization: Quantization::F32,
+        clusters: 4,
+        statistics_pixels: 300,
+        memory_budget,
+        ..Default::default()
+    };
+    let banded = 2 << 20;
+    assert!(ds.bands(&ds.band_plan(banded).unwrap()).len() > 1);
+    let whole = compress(&ds, &opts(1 << 30), &Silent).unwrap();
+    let gathered = compress(&ds, &opts(banded), &Silent).unwrap();
+    let one = compress(
+        &ds,
+        &CompressOptions {
+            clusters: 1,
+            ..opts(banded)
+        },
+        &Silent,
+    )
+    .unwrap();
+    let fit = |m: &Model| {
+        let (truth, back) = maps_and_reconstruction(&ds, m);
+        psnr_paper(&truth, &back)
+    };
+    let (w, g, o) = (fit(&whole), fit(&gathered), fit(&one));
+    eprintln!(
+        "K = 4: every pixel's features {w:.2} dB, the gathered sample's {g:.2} dB; K = 1 {o:.2} dB"
+    );
+    // Measured: 28.74, 28.78 and 28.35 dB (clusters win little on so small an image).
+    assert!(g > w - 0.5 && g > o + 0.2, "{g} vs {w} (K = 1: {o})");
+    let mut used = gathered.cluster.clone();
+    used.sort_unstable();
+    used.dedup();
+    assert_eq!(
+        used,
+        vec![0, 1, 2, 3],
+        "every pixel assigned, every cluster used"
+    );
+    let run = |threads| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+            .install(|| {
+                compress(&ds, &opts(banded), &Silent)
+                    .unwrap()
+                    .to_bytes()
+                    .unwrap()
+            })
+    };
+    assert!(run(1) == run(3));
+}
+
+#[test]
 fn the_nonnegative_fit_leaves_no_negative_light_in_the_maps() {
     let (_dir, ds) = spheres_dataset(40, 30);
     let least_over_peak = |model: &Model| -> f32 {

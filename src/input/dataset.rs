@@ -187,6 +187,37 @@ impl Band {
     }
 }
 
+impl Band {
+    /// An empty band of one row for `lights` images, to gather pixels into
+    /// with [`Band::append_pixels`].
+    pub fn gathering(lights: usize) -> Band {
+        Band {
+            y0: 0,
+            rows: 1,
+            width: 0,
+            images: vec![Vec::new(); lights],
+            negative_clamped: 0,
+        }
+    }
+
+    /// Appends the pixels `pixels` (band-local indices, in that order) of
+    /// every image of `band` to this one-row band.
+    pub fn append_pixels(&mut self, band: &Band, pixels: &[usize]) {
+        assert_eq!(self.rows, 1, "pixels gather into a band of one row");
+        assert_eq!(self.images.len(), band.images.len(), "images of both bands");
+        self.images
+            .par_iter_mut()
+            .zip(&band.images)
+            .for_each(|(dst, img)| {
+                dst.reserve(pixels.len() * 3);
+                for &px in pixels {
+                    dst.extend_from_slice(&img[px * 3..px * 3 + 3]);
+                }
+            });
+        self.width += pixels.len();
+    }
+}
+
 /// How [`Dataset::read_band`] is called within a memory budget: see
 /// [`Dataset::band_plan`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -1286,11 +1286,18 @@ mod tests {
             .collect()
     }
 
+    /// How far a relit legacy model may lie from its own basis spread over
+    /// the cells: the f16 rounding of its rotated components (2⁻¹¹ of a
+    /// value, summed over the cells; a sixteenth of an 8-bit step).
+    const SPREAD_TOLERANCE: f64 = 2.5e-4;
+
     /// Relights `model` under a unit directional light from each of `dirs`
     /// and returns the largest differences, over pixels and channels, of the
     /// relit value from (a) `truth` interpolated over the cells as the light
     /// map spreads the light, (b) `truth` at the light itself (negative
     /// values clamped to 0, as the relighter writes them).
+    /// (a) is within [`SPREAD_TOLERANCE`]: the relighter holds an 8-bit
+    /// model's rotated components in f16.
     fn relight_errors(
         model: &Model,
         dirs: &[[f64; 3]],
@@ -1389,7 +1396,7 @@ mod tests {
         assert_storable(&model);
         let (spread, direct) = relight_errors(&model, &lights(10.0), |px, l| ptm.value(px, l));
         eprintln!("PTM RGB: relit vs spread {spread:.2e}, vs at the light {direct:.2e} (10°+)");
-        assert!(spread < 2e-5, "{spread}");
+        assert!(spread < SPREAD_TOLERANCE, "{spread}");
         assert!(direct < 0.5 / 255.0, "{direct}");
         let (_, grazing) = relight_errors(&model, &lights(2.0), |px, l| ptm.value(px, l));
         eprintln!("PTM RGB: relit vs at the light {grazing:.2e} (2°+)");
@@ -1433,7 +1440,7 @@ mod tests {
         }
         let (spread, direct) = relight_errors(&model, &lights(10.0), |px, l| ptm.value(px, l));
         eprintln!("PTM LRGB: relit vs spread {spread:.2e}, vs at the light {direct:.2e} (10°+)");
-        assert!(spread < 2e-5, "{spread}");
+        assert!(spread < SPREAD_TOLERANCE, "{spread}");
         assert!(direct < 0.5 / 255.0, "{direct}");
     }
 
@@ -1510,10 +1517,13 @@ mod tests {
             eprintln!(
                 "HSH {terms}: relit vs spread {spread:.2e}, vs at the light {direct:.2e} (10°+)"
             );
-            assert!(spread < 2e-5, "{terms} terms: {spread}");
+            assert!(spread < SPREAD_TOLERANCE, "{terms} terms: {spread}");
             assert!(direct < 0.5 / 255.0, "{terms} terms: {direct}");
             let (spread, _) = relight_errors(&model, &lights(1.0), |px, l| hsh.value(px, l));
-            assert!(spread < 2e-5, "{terms} terms near the horizon: {spread}");
+            assert!(
+                spread < SPREAD_TOLERANCE,
+                "{terms} terms near the horizon: {spread}"
+            );
         }
     }
 

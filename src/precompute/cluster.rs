@@ -18,6 +18,10 @@ pub const MAX_ITERATIONS: usize = 50;
 /// The seed of the k-means++ choices.
 pub const SEED: u64 = 0x2545_f491_4f6c_dd1d;
 
+/// k-means++ seedings tried; the clustering with the least sum of squared
+/// distances is kept.
+pub const RESTARTS: usize = 4;
+
 /// The result of [`kmeans`].
 #[derive(Debug, Clone, PartialEq)]
 pub struct KMeans {
@@ -27,6 +31,8 @@ pub struct KMeans {
     pub centres: Vec<f32>,
     /// Lloyd iterations run.
     pub iterations: usize,
+    /// The sum of the points' squared distances to their nearest centre.
+    pub inertia: f64,
 }
 
 impl KMeans {
@@ -127,9 +133,33 @@ pub fn kmeans(points: &[f32], dim: usize, k: usize) -> Result<KMeans> {
             "k-means: feature value {i} is not finite"
         )));
     }
+    // Lloyd's iterations end in a local optimum that depends on the seeding
+    // (measured on a 2000×1500 dome: clusterings of two samples of the same
+    // image 0.6 % of the energy and up to 2 dB apart at a light): the best
+    // of several seedings, by the sum of squared distances.
+    let mut best: Option<KMeans> = None;
+    for run in 0..RESTARTS {
+        let km = seeded(points, dim, k, run_seed(run));
+        if best.as_ref().is_none_or(|b| km.inertia < b.inertia) {
+            best = Some(km);
+        }
+    }
+    Ok(best.expect("at least one run"))
+}
+
+/// The seed of run `run` of [`kmeans`] (nonzero, as xorshift needs).
+fn run_seed(run: usize) -> u64 {
+    SEED.wrapping_add(run as u64)
+        .wrapping_mul(0x9E37_79B9_7F4A_7C15)
+        | 1
+}
+
+/// One k-means++ seeding (from `seed`) and its Lloyd iterations.
+fn seeded(points: &[f32], dim: usize, k: usize, seed: u64) -> KMeans {
+    let count = points.len() / dim;
     let point = |i: usize| &points[i * dim..(i + 1) * dim];
     // k-means++ seeding.
-    let mut rng = XorShift(SEED);
+    let mut rng = XorShift(seed);
     let mut centres = Vec::with_capacity(k * dim);
     let first = ((rng.next() * count as f64) as usize).min(count - 1);
     centres.extend_from_slice(point(first));
@@ -210,11 +240,20 @@ pub fn kmeans(points: &[f32], dim: usize, k: usize) -> Result<KMeans> {
             }
         }
     }
-    Ok(KMeans {
+    // Summed in point order: the same choice of run whatever the threads.
+    let inertia = points
+        .par_chunks_exact(dim)
+        .with_min_len(256)
+        .map(|p| nearest(p, &centres, dim).1)
+        .collect::<Vec<f64>>()
+        .iter()
+        .sum();
+    KMeans {
         dim,
         centres,
         iterations,
-    })
+        inertia,
+    }
 }
 
 #[cfg(test)]
@@ -233,6 +272,28 @@ mod tests {
             }
         }
         v
+    }
+
+    #[test]
+    fn the_best_of_the_seedings_is_kept() {
+        // Overlapping blobs, more clusters than blobs: seedings end in
+        // different local optima.
+        let pts = blobs(&[[0.0, 0.0], [0.3, 0.1], [1.0, 0.9], [0.2, 1.0]], 60);
+        let km = kmeans(&pts, 2, 7).unwrap();
+        let runs: Vec<f64> = (0..RESTARTS)
+            .map(|run| seeded(&pts, 2, 7, run_seed(run)).inertia)
+            .collect();
+        let least = runs.iter().copied().fold(f64::INFINITY, f64::min);
+        assert_eq!(km.inertia, least, "{runs:?}");
+        let direct: f64 = pts
+            .chunks_exact(2)
+            .map(|p| nearest(p, &km.centres, 2).1)
+            .sum();
+        assert!(
+            (direct - km.inertia).abs() <= 1e-9 * direct,
+            "{direct} vs {}",
+            km.inertia
+        );
     }
 
     #[test]

@@ -194,6 +194,12 @@ fn zeroed<T: Clone + Default>(len: usize, what: &str) -> Result<Vec<T>> {
 /// Global PCA components that make a pixel's clustering features.
 pub const CLUSTER_FEATURES: usize = 16;
 
+/// Pixels whose maps give a clustered model's global components, from
+/// which the clustering's features are made (a part of the statistics
+/// sample: a Gram matrix of 2¹⁷ pixels' joint maps was a seventh of a
+/// compress, and features need less).
+pub const FEATURE_STATISTICS_PIXELS: usize = 1 << 17;
+
 /// Pixels k-means sees at most (the rest are assigned to the nearest centre).
 pub const CLUSTER_SAMPLE: usize = 65_536;
 
@@ -231,8 +237,10 @@ fn read_band_for(
     progress: &dyn Progress,
 ) -> Result<Band> {
     let mut band = ds.read_band(y0, rows, decoders, progress)?;
-    if sampling.space != InterpolationSpace::Linear {
-        band.map_in_place(|v| sampling.encode(v));
+    if sampling.space == InterpolationSpace::Encoded {
+        band.images
+            .par_iter_mut()
+            .for_each(|img| crate::input::imageio::color::encode_extended_in_place(img));
     }
     Ok(band)
 }
@@ -281,8 +289,8 @@ fn chunk_maps(sampling: &CellSampling, band: &Band, p0: usize, cnt: usize, mt: &
                 1,
             );
         }
-        if sampling.space != InterpolationSpace::Linear {
-            mt.iter_mut().for_each(|v| *v = sampling.decode(*v));
+        if sampling.space == InterpolationSpace::Encoded {
+            crate::input::imageio::color::decode_extended_in_place(mt);
         }
         return;
     }
@@ -302,8 +310,8 @@ fn chunk_maps(sampling: &CellSampling, band: &Band, p0: usize, cnt: usize, mt: &
             }
         }
         // The band holds encoded values when interpolating in them.
-        if sampling.space != InterpolationSpace::Linear {
-            dst.iter_mut().for_each(|v| *v = sampling.decode(*v));
+        if sampling.space == InterpolationSpace::Encoded {
+            crate::input::imageio::color::decode_extended_in_place(dst);
         }
     }
 }
@@ -535,6 +543,89 @@ struct ProjectionJob<'a, 'p> {
     kernel: crate::synthesis::kernel::Kernel,
 }
 
+/// Projects the pixels of [`chunk_maps`]'s buffer `mt` (`own.len()` of
+/// them) each with its one projector `own[j]`: the pixels grouped by slot,
+/// each group one matrix product, as for a uniform projector (pixel by
+/// pixel it took 4× as long). Writes `out` ([pixel][sets][P]), each pixel's
+/// slot into `chosen` and, with `nonnegative`, refits without negative light.
+fn project_grouped(
+    mt: &[f32],
+    own: &[(u32, &Projector)],
+    color: ColorBasis,
+    p: usize,
+    out: &mut [f32],
+    mut chosen: Option<&mut [u32]>,
+    mut nonnegative: Option<&mut nonnegative::Scratch>,
+) {
+    let cnt = own.len();
+    let sets = color.sets();
+    let mut slots: Vec<u32> = own.iter().map(|&(slot, _)| slot).collect();
+    slots.sort_unstable();
+    slots.dedup();
+    let (mut sub, mut jt, mut kappa) = (Vec::new(), Vec::new(), Vec::new());
+    for slot in slots {
+        let sel: Vec<usize> = (0..cnt).filter(|&j| own[j].0 == slot).collect();
+        let pr = own[sel[0]].1;
+        sub.clear();
+        sub.extend_from_slice(mt);
+        if sel.len() < cnt {
+            compact_chunk(&mut sub, cnt, &sel);
+        }
+        kappa.resize(sel.len() * sets * p, 0.0);
+        project_built(pr, color, sel.len(), &mut sub, &mut jt, &mut kappa);
+        for (jj, &j) in sel.iter().enumerate() {
+            let px_out = &mut out[j * sets * p..(j + 1) * sets * p];
+            px_out.copy_from_slice(&kappa[jj * sets * p..(jj + 1) * sets * p]);
+            if let Some(c) = chosen.as_deref_mut() {
+                c[j] = slot;
+            }
+            if let Some(s) = nonnegative.as_deref_mut() {
+                let rec = pr.reconstruction();
+                for kp in px_out.chunks_exact_mut(p) {
+                    nonnegative::refit(&rec, kp, s);
+                }
+            }
+        }
+    }
+}
+
+/// Projects the pixels `p0 ..` of the band into `out` ([pixel][sets][P]),
+/// each with the projector of its cluster, found as it goes: the features
+/// of its maps (the global components' projection) and the nearest centre.
+/// Writes each pixel's cluster into `clusters` (its slot: `projectors`
+/// holds one a cluster, in order).
+#[allow(clippy::too_many_arguments)]
+fn project_assigned(
+    job: &ProjectionJob,
+    assignment: &ClusterAssignment,
+    projectors: &[Projector],
+    p0: usize,
+    out: &mut [f32],
+    clusters: &mut [u32],
+    mt: &mut Vec<f32>,
+    nonnegative: Option<&mut nonnegative::Scratch>,
+) {
+    let (color, p) = (job.color, job.p);
+    let cnt = out.len() / (color.sets() * p);
+    chunk_maps(job.sampling, job.band, p0, cnt, mt);
+    let mut sub = mt.clone();
+    let (mut jt, mut features) = (Vec::new(), vec![0.0f32; cnt * assignment.km.dim]);
+    project_built(
+        &assignment.features,
+        color,
+        cnt,
+        &mut sub,
+        &mut jt,
+        &mut features,
+    );
+    let own: Vec<(u32, &Projector)> =
+        crate::precompute::cluster::assign(&features, assignment.km.dim, &assignment.km.centres)
+            .into_iter()
+            .map(|c| (c as u32, &projectors[c as usize]))
+            .collect();
+    project_grouped(mt, &own, color, p, out, Some(clusters), nonnegative);
+}
+
 /// Projects the pixels `p0 ..` of the band into `out` ([pixel][sets][P], as
 /// many pixels as `out` holds): by one matrix product with the uniform
 /// projector, else pixel by pixel; with several candidates, the one that
@@ -577,9 +668,7 @@ fn project_pixels(
     maps.resize(3 * n, 0.0);
     chunk_maps(sampling, band, p0, cnt, mt);
     let mut candidates: Candidates = Vec::new();
-    // One candidate a pixel (clusters without alignment): the chunk's
-    // pixels grouped by slot, each group one matrix product, as for a
-    // uniform projector (pixel by pixel it took 4× as long).
+    // One candidate a pixel (clusters without alignment): grouped by slot.
     let mut own = Vec::with_capacity(cnt);
     for j in 0..cnt {
         candidates.clear();
@@ -590,33 +679,7 @@ fn project_pixels(
         own.push(candidates[0]);
     }
     if own.len() == cnt {
-        let mut slots: Vec<u32> = own.iter().map(|&(slot, _)| slot).collect();
-        slots.sort_unstable();
-        slots.dedup();
-        let (mut sub, mut jt, mut kappa) = (Vec::new(), Vec::new(), Vec::new());
-        for slot in slots {
-            let sel: Vec<usize> = (0..cnt).filter(|&j| own[j].0 == slot).collect();
-            let pr = own[sel[0]].1;
-            sub.clone_from(mt);
-            if sel.len() < cnt {
-                compact_chunk(&mut sub, cnt, &sel);
-            }
-            kappa.resize(sel.len() * sets * p, 0.0);
-            project_built(pr, color, sel.len(), &mut sub, &mut jt, &mut kappa);
-            for (jj, &j) in sel.iter().enumerate() {
-                let px_out = &mut out[j * sets * p..(j + 1) * sets * p];
-                px_out.copy_from_slice(&kappa[jj * sets * p..(jj + 1) * sets * p]);
-                if let Some(c) = chosen.as_deref_mut() {
-                    c[j] = slot;
-                }
-                if let Some(s) = nonnegative.as_deref_mut() {
-                    let rec = pr.reconstruction();
-                    for kp in px_out.chunks_exact_mut(p) {
-                        nonnegative::refit(&rec, kp, s);
-                    }
-                }
-            }
-        }
+        project_grouped(mt, &own, color, p, out, chosen, nonnegative);
         return;
     }
     let mut raw = vec![0.0f32; 3 * n];
@@ -756,9 +819,22 @@ fn with_bands(
     Ok(())
 }
 
+/// How pass 2 finds a pixel's cluster when the clustering was fitted on
+/// the statistics sample alone: its features, the projection on the global
+/// components `features`, and the nearest of `km`'s centres.
+struct ClusterAssignment {
+    km: crate::precompute::cluster::KMeans,
+    features: Projector,
+}
+
 /// Clustered PCA's per-cluster bases: features from the global `pca`,
 /// k-means, one Gram matrix and PCA per cluster. Returns each pixel's
 /// cluster and the clusters' PCAs (P components each).
+///
+/// With `sample` (unaligned models: the statistics sample's light samples,
+/// gathered in pass 1) the features, k-means and cluster sums are of the
+/// sample alone, no band is read, and instead of each pixel's cluster the
+/// assignment pass 2 applies to every pixel is returned.
 #[allow(clippy::too_many_arguments)]
 fn cluster_bases(
     ds: &Dataset,
@@ -770,8 +846,13 @@ fn cluster_bases(
     bands: &[(usize, usize)],
     decoders: usize,
     kept: Option<&Band>,
+    sample: Option<&Band>,
     progress: &dyn Progress,
-) -> Result<(Vec<u16>, Vec<Pca>)> {
+) -> Result<(Vec<u16>, Vec<Pca>, Option<ClusterAssignment>)> {
+    assert!(
+        sample.is_none() || rotations.is_none(),
+        "a gathered sample serves unaligned models"
+    );
     let k = opts.clusters;
     let p = opts.components;
     let color = opts.color;
@@ -807,11 +888,16 @@ fn cluster_bases(
         })
         .collect();
     let fl = sets * nd;
-    let mut features: Vec<f32> = zeroed(px_total * fl, "the clustering features")?;
-    progress.begin("clustering features", px_total as u64);
-    with_bands(ds, sampling, bands, decoders, kept, progress, |y0, band| {
+    // Pixels whose features are made: every pixel, or the gathered sample's.
+    let source_px = sample.map_or(px_total, Band::pixels);
+    let mut features: Vec<f32> = zeroed(source_px * fl, "the clustering features")?;
+    progress.begin("clustering features", source_px as u64);
+    let mut feature_band = |y0: usize, band: &Band| -> Result<()> {
         let npx = band.pixels();
-        let bins = &bins_px[y0 * w..y0 * w + npx];
+        let bins = match sample {
+            Some(_) => &[][..],
+            None => &bins_px[y0 * w..y0 * w + npx],
+        };
         let uniform = rotations.is_none().then(|| {
             feature_projectors[0]
                 .as_ref()
@@ -845,7 +931,11 @@ fn cluster_bases(
                 },
             );
         Ok(())
-    })?;
+    };
+    match sample {
+        Some(band) => feature_band(0, band)?,
+        None => with_bands(ds, sampling, bands, decoders, kept, progress, feature_band)?,
+    }
     progress.end();
     if let Some(i) = features.iter().position(|v| !v.is_finite()) {
         return Err(Error::Invalid(format!(
@@ -854,9 +944,9 @@ fn cluster_bases(
     }
 
     progress.begin("k-means", 1);
-    let sample = crate::precompute::cluster::subsample(px_total, CLUSTER_SAMPLE);
-    let mut points = Vec::with_capacity(sample.len() * fl);
-    for &i in &sample {
+    let picked = crate::precompute::cluster::subsample(source_px, CLUSTER_SAMPLE);
+    let mut points = Vec::with_capacity(picked.len() * fl);
+    for &i in &picked {
         points.extend_from_slice(&features[i * fl..(i + 1) * fl]);
     }
     let km = crate::precompute::cluster::kmeans(&points, fl, k)?;
@@ -881,17 +971,21 @@ fn cluster_bases(
             )
         })?);
     }
-    progress.begin("cluster statistics", px_total as u64);
+    progress.begin("cluster statistics", source_px as u64);
     let mut seg: Vec<f32> = Vec::new();
-    with_bands(ds, sampling, bands, decoders, kept, progress, |y0, band| {
+    let mut statistics_band = |y0: usize, band: &Band| -> Result<()> {
         let all = band.pixels();
-        let (bins, ids) = (
-            &bins_px[y0 * w..y0 * w + all],
-            &cluster[y0 * w..y0 * w + all],
-        );
+        let (bins, ids) = match sample {
+            Some(_) => (&[][..], &cluster[..]),
+            None => (
+                &bins_px[y0 * w..y0 * w + all],
+                &cluster[y0 * w..y0 * w + all],
+            ),
+        };
         // Only the statistics sample's pixels enter the sums: only their
-        // maps are made, from the band's sampled pixels picked out.
-        let picked = (!stats.is_all()).then(|| {
+        // maps are made, from the band's sampled pixels picked out (a
+        // gathered sample is all in).
+        let picked = (!stats.is_all() && sample.is_none()).then(|| {
             let sel = stats.offsets_in(y0 * w, all);
             let pick = |v: &[u16]| sel.iter().map(|&j| v[j]).collect::<Vec<u16>>();
             (band.pick_pixels(sel.iter().copied()), pick(bins), pick(ids))
@@ -941,7 +1035,19 @@ fn cluster_bases(
             progress.advance(cnt as u64);
         }
         Ok(())
-    })?;
+    };
+    match sample {
+        Some(band) => statistics_band(0, band)?,
+        None => with_bands(
+            ds,
+            sampling,
+            bands,
+            decoders,
+            kept,
+            progress,
+            statistics_band,
+        )?,
+    }
     progress.end();
 
     progress.begin("eigen-decomposition of the clusters", k as u64);
@@ -965,7 +1071,19 @@ fn cluster_bases(
         .collect();
     progress.end();
     let pcas = pcas.into_iter().collect::<Result<Vec<_>>>()?;
-    Ok((cluster, pcas))
+    Ok(match sample {
+        Some(_) => (
+            Vec::new(),
+            pcas,
+            Some(ClusterAssignment {
+                km,
+                features: feature_projectors[0]
+                    .clone()
+                    .expect("the unaligned feature projector"),
+            }),
+        ),
+        None => (cluster, pcas, None),
+    })
 }
 
 /// Compresses a dataset into a model.
@@ -1030,11 +1148,28 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
     });
     let rotations = RotationTable::new(&grid, bins);
     let (w, h) = (ds.width, ds.height);
-    let plan = ds.band_plan(opts.memory_budget)?;
+    let stats = StatisticsSample::new(w * h, opts.statistics_pixels);
+    let mut plan = ds.band_plan(opts.memory_budget)?;
+    // Clustering without alignment, in several bands: pass 1 gathers the
+    // statistics sample's light samples (within the memory budget: the
+    // bands get what the sample leaves), the clustering is fitted on them,
+    // and pass 2 assigns every pixel its cluster as it projects it. Else
+    // the clustering reads the bands twice more (features, cluster sums).
+    let sample_bytes = (w * h).min(opts.statistics_pixels) * ds.len() * 3 * 4 / 64 * 65;
+    let mut gather = opts.clusters > 1
+        && !aligned
+        && !stats.is_all()
+        && ds.bands(&plan).len() > 1
+        && sample_bytes <= opts.memory_budget / 4 * 3;
+    if gather {
+        match ds.band_plan(opts.memory_budget - sample_bytes) {
+            Ok(p) => plan = p,
+            Err(_) => gather = false,
+        }
+    }
     let bands = ds.bands(&plan);
     let single = bands.len() == 1;
-    // Clustering reads the bands twice more (features, cluster sums).
-    let passes = if opts.clusters > 1 { 4 } else { 2 };
+    let passes = if opts.clusters > 1 && !gather { 4 } else { 2 };
     let reads = if single { 1 } else { passes * bands.len() };
     // Everything the model holds is allocated up front, with a clear error
     // instead of an abort when it does not fit.
@@ -1053,7 +1188,15 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
     let mut kept: Option<Band> = None;
     let mut acc = GramAccumulator::new(dim);
     let mut negative_clamped = 0usize;
-    let stats = StatisticsSample::new(w * h, opts.statistics_pixels);
+    let mut sample = gather.then(|| Band::gathering(ds.len()));
+    // The pixels of pass 1's Gram matrix: the statistics sample, or with
+    // clusters a part of it (the global components are then the clustering's
+    // features only; each cluster's own come from the whole sample).
+    let gram_stats = if opts.clusters > 1 {
+        StatisticsSample::new(w * h, opts.statistics_pixels.min(FEATURE_STATISTICS_PIXELS))
+    } else {
+        stats
+    };
 
     // Pass 1: alignment angles and the Gram matrix.
     for &(y0, rows) in &bands {
@@ -1091,8 +1234,8 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
                         // Only the statistics sample's pixels enter the Gram
                         // sums: unaligned, only their maps are made; aligned,
                         // every pixel's map gives its angle first.
-                        let cnt = if !aligned && !stats.is_all() {
-                            let sel = stats.offsets_in(y0 * w + p0, cnt);
+                        let cnt = if !aligned && !gram_stats.is_all() {
+                            let sel = gram_stats.offsets_in(y0 * w + p0, cnt);
                             if !sel.is_empty() {
                                 let picked = band.pick_pixels(sel.iter().map(|&j| p0 + j));
                                 chunk_maps(&sampling, &picked, 0, sel.len(), &mut mt);
@@ -1110,10 +1253,10 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
                                     chunk_bins.push(b);
                                 }
                             }
-                            if stats.is_all() {
+                            if gram_stats.is_all() {
                                 cnt
                             } else {
-                                let sel = stats.offsets_in(y0 * w + p0, cnt);
+                                let sel = gram_stats.offsets_in(y0 * w + p0, cnt);
                                 if sel.len() < cnt {
                                     compact_chunk(&mut mt, cnt, &sel);
                                     chunk_bins = sel.iter().map(|&j| chunk_bins[j]).collect();
@@ -1160,6 +1303,9 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
                 acc.merge(part);
             }
         }
+        if let Some(sample) = &mut sample {
+            sample.append_pixels(&band, &stats.offsets_in(y0 * w, npx));
+        }
         if single {
             kept = Some(band);
         }
@@ -1185,7 +1331,7 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
     drop(acc);
 
     // Clustered PCA: each pixel's cluster and every cluster's basis.
-    let (pixel_cluster, pcas): (Vec<u16>, Vec<Pca>) = if clusters > 1 {
+    let (mut pixel_cluster, pcas, assignment) = if clusters > 1 {
         cluster_bases(
             ds,
             &sampling,
@@ -1196,21 +1342,29 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
             &bands,
             plan.decoders,
             kept.as_ref(),
+            sample.as_ref(),
             progress,
         )?
     } else {
-        (Vec::new(), vec![pca])
+        (Vec::new(), vec![pca], None)
     };
+    drop(sample);
 
     // Projectors for the (cluster, bin) pairs in use, in the order of the
-    // pairs; `slot_of` gives a pixel's.
-    let mut pairs: Vec<(u16, u16)> = pixel_bins
-        .iter()
-        .enumerate()
-        .map(|(i, &b)| (pixel_cluster.get(i).copied().unwrap_or(0), b))
-        .collect();
-    pairs.sort_unstable();
-    pairs.dedup();
+    // pairs; `slot_of` gives a pixel's. Clusters assigned in pass 2: every
+    // cluster (their slots are then the cluster numbers).
+    let pairs: Vec<(u16, u16)> = if assignment.is_some() {
+        (0..pcas.len() as u16).map(|c| (c, 0)).collect()
+    } else {
+        let mut pairs: Vec<(u16, u16)> = pixel_bins
+            .iter()
+            .enumerate()
+            .map(|(i, &b)| (pixel_cluster.get(i).copied().unwrap_or(0), b))
+            .collect();
+        pairs.sort_unstable();
+        pairs.dedup();
+        pairs
+    };
     progress.begin("rotating eigencomponents", pairs.len() as u64);
     let projectors: Vec<Projector> = pairs
         .par_iter()
@@ -1228,7 +1382,7 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
             .binary_search(&key)
             .expect("every pair has a projector")
     };
-    let pixel_slot: Vec<u32> = if pairs.len() > 1 {
+    let pixel_slot: Vec<u32> = if pairs.len() > 1 && assignment.is_none() {
         (0..w * h)
             .into_par_iter()
             .map(|px| slot_of(px) as u32)
@@ -1237,8 +1391,9 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
         Vec::new()
     };
 
-    // Each pixel's slot as pass 2 chooses it among its neighbours' angles.
-    let mut chosen_slot: Vec<u32> = if aligned {
+    // Each pixel's slot as pass 2 chooses it among its neighbours' angles,
+    // or its cluster as pass 2 assigns it.
+    let mut chosen_slot: Vec<u32> = if aligned || assignment.is_some() {
         zeroed(w * h, "the chosen angles")?
     } else {
         vec![0; w * h]
@@ -1316,15 +1471,28 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
                                mt: &mut Vec<f32>,
                                maps: &mut Vec<f32>,
                                nn: &mut nonnegative::Scratch| {
-                    project_pixels(
-                        &job,
-                        ci * CHUNK,
-                        out,
-                        mt,
-                        maps,
-                        opts.nonnegative.then_some(nn),
-                        aligned.then_some(chosen),
-                    );
+                    if let Some(a) = &assignment {
+                        project_assigned(
+                            &job,
+                            a,
+                            &projectors,
+                            ci * CHUNK,
+                            out,
+                            chosen,
+                            mt,
+                            opts.nonnegative.then_some(nn),
+                        );
+                    } else {
+                        project_pixels(
+                            &job,
+                            ci * CHUNK,
+                            out,
+                            mt,
+                            maps,
+                            opts.nonnegative.then_some(nn),
+                            aligned.then_some(chosen),
+                        );
+                    }
                     progress.advance((out.len() / (sets * p)) as u64);
                 };
                 let chosen = &mut chosen_slot[y0 * w..y0 * w + npx];
@@ -1376,6 +1544,9 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
         }
     }
     drop(kept);
+    if assignment.is_some() {
+        pixel_cluster = chosen_slot.iter().map(|&c| c as u16).collect();
+    }
     if let Some(bad) = coefficients_f32.iter().position(|v| !v.is_finite()) {
         return Err(Error::Invalid(format!(
             "coefficient {bad} is not finite: the input values are too large for f32 sums; \

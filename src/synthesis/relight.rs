@@ -15,15 +15,29 @@
 //! the kernel's *slot* is then a distinct (cluster, angle bin) pair in use,
 //! with that cluster's components rotated to that bin and, for 8-bit codes,
 //! that cluster's scale and offset folded into its eigen-numbers.
+//!
+//! An 8-bit model's rotated components are held in f16: they are then half
+//! the bytes a frame reads (with the coefficient codes, what bounds a frame
+//! on a CPU whose caches do not hold them), and their rounding (2⁻¹¹ of a
+//! value) stays far below the codes' own (half a step of 255).
 
 use crate::image::RgbImage;
 use crate::precompute::model::{Coefficients, Model};
 pub use crate::synthesis::kernel::Clamped;
-use crate::synthesis::kernel::{self, Frame, Kernel, Layout};
+use crate::synthesis::kernel::{self, Frame, Kernel, Layout, RowValue};
 use crate::synthesis::light::LightMap;
 use crate::synthesis::rotated::RotatedComponents;
 use crate::{Error, Result};
+use half::f16;
 use rayon::prelude::*;
+
+/// The rows of rotated components as the eigen-numbers read them.
+#[derive(Debug, Clone)]
+enum Rows {
+    F32(Vec<f32>),
+    /// 8-bit models (see the module docs).
+    F16(Vec<f16>),
+}
 
 /// A model made ready for relighting.
 #[derive(Debug, Clone)]
@@ -40,7 +54,7 @@ pub struct Relighter {
     /// `[slot][P + 1][planes][npad]`: per used (cluster, bin) the P rotated
     /// components of that cluster, then its rotated mean (zeros when
     /// uncentred): [`RotatedComponents::data`] with each row padded.
-    rotated: Vec<f32>,
+    rotated: Rows,
     /// 8-bit models: per-cluster and component scale and offset ([K, P]),
     /// folded into χ.
     dequant: Option<(Vec<f32>, Vec<f32>)>,
@@ -133,6 +147,12 @@ impl Relighter {
         {
             dst[..n].copy_from_slice(src);
         }
+        let rotated_rows = match &model.coefficients {
+            Coefficients::U8 { .. } => {
+                Rows::F16(padded.iter().map(|&v| f16::from_f32(v)).collect())
+            }
+            _ => Rows::F32(padded),
+        };
         let (layout, dequant) = match &model.coefficients {
             Coefficients::F32(v) => (Layout::from_f32(&slots, p, sets, v), None),
             Coefficients::F16(v) => (Layout::from_f16(&slots, p, sets, v), None),
@@ -154,7 +174,7 @@ impl Relighter {
             slots: rotated.slots(),
             slot_cluster: std::mem::take(&mut rotated.slot_cluster),
             npad,
-            rotated: padded,
+            rotated: rotated_rows,
             dequant,
             layout,
             kernel: Kernel::Auto.resolve(),
@@ -282,6 +302,25 @@ impl Relighter {
         e: &mut EigenNumbers,
     ) -> Result<()> {
         self.check(light, k)?;
+        match &self.rotated {
+            Rows::F32(r) => self.eigen_numbers_of(r, light, k, e),
+            Rows::F16(r) => self.eigen_numbers_of(r, light, k, e),
+        }
+        if self.dequant.is_some() {
+            e.quantize();
+        }
+        Ok(())
+    }
+
+    /// [`Relighter::eigen_numbers_into`] over the rows `rotated`, before
+    /// the 8-bit models' rounding of χ.
+    fn eigen_numbers_of<T: RowValue>(
+        &self,
+        rotated: &[T],
+        light: &LightMap,
+        k: usize,
+        e: &mut EigenNumbers,
+    ) {
         let (p, npad) = (self.components, self.npad);
         e.k = k;
         e.base.resize(self.slots, [0.0; 3]);
@@ -303,7 +342,7 @@ impl Relighter {
         e.base
             .par_iter_mut()
             .zip(e.chi.par_chunks_mut(k * 3))
-            .zip(self.rotated.par_chunks(rows))
+            .zip(rotated.par_chunks(rows))
             .enumerate()
             .with_min_len(4)
             .for_each_init(init, |(l, raw, col), (s, ((b, c), rot))| {
@@ -331,10 +370,6 @@ impl Relighter {
                 let mean = [raw[p * 3], raw[p * 3 + 1], raw[p * 3 + 2]];
                 *b = self.fold(s, k, mean, |kk, ch| raw[kk * 3 + ch], c);
             });
-        if self.dequant.is_some() {
-            e.quantize();
-        }
-        Ok(())
     }
 
     /// Eigen-numbers of a sequence of light maps (a turning environment, a
@@ -372,9 +407,18 @@ impl Relighter {
             .div_ceil(rayon::current_num_threads().max(1) * 4)
             .max(1);
         c.par_chunks_mut(per * rows * cols)
-            .zip(self.rotated.par_chunks(per * rows * n))
-            .for_each(|(cpart, apart)| {
-                let m = apart.len() / n;
+            .enumerate()
+            .for_each(|(part, cpart)| {
+                let m = cpart.len() / cols;
+                let at = part * per * rows * n;
+                let widened: Vec<f32>;
+                let apart: &[f32] = match &self.rotated {
+                    Rows::F32(r) => &r[at..at + m * n],
+                    Rows::F16(r) => {
+                        widened = r[at..at + m * n].iter().map(|v| v.to_f32()).collect();
+                        &widened
+                    }
+                };
                 // SAFETY: A is m × N row-major (apart), B is N × cols
                 // row-major (b), C is m × cols row-major (cpart); the slices
                 // cover those extents and C aliases neither.
@@ -664,7 +708,16 @@ pub(crate) mod tests {
         (pixels, raw.iter().fold(0.0f32, |m, &v| m.min(v)))
     }
 
+    /// [`reference`] before the clamp of negative values, with the rotated
+    /// components of 8-bit models rounded to f16 as the relighter holds them.
     pub(crate) fn reference_unclamped(model: &Model, light: &LightMap, k: usize) -> Vec<f32> {
+        let half_rows = matches!(model.coefficients, Coefficients::U8 { .. });
+        reference_with_rows(model, light, k, half_rows)
+    }
+
+    /// The unclamped relit image from the definition, the rotated components
+    /// rounded to f16 (`half_rows`) or not.
+    fn reference_with_rows(model: &Model, light: &LightMap, k: usize, half_rows: bool) -> Vec<f32> {
         let grid = model.grid().unwrap();
         let n = grid.len();
         let p = model.info.components;
@@ -693,6 +746,10 @@ pub(crate) mod tests {
                         } else {
                             rot.forward(b as usize).apply(plane, &mut r);
                         }
+                        if half_rows {
+                            // The relighter's rows of an 8-bit model.
+                            r.iter_mut().for_each(|v| *v = f16::from_f32(*v).to_f32());
+                        }
                         for (x, l) in r.iter().zip(&light.cells) {
                             s[ch] += *x as f64 * l[ch];
                         }
@@ -713,6 +770,50 @@ pub(crate) mod tests {
             }
         }
         out
+    }
+
+    /// What holding an 8-bit model's rotated components in f16 costs: the
+    /// relighter's images against the definition with f32 components, next
+    /// to what the 8-bit codes themselves cost (the same model with its
+    /// coefficients unquantised).
+    #[test]
+    fn half_rows_of_8_bit_models_cost_far_less_than_their_codes() {
+        let rms = |a: &[f32], b: &[f32]| {
+            let s: f64 = a
+                .iter()
+                .zip(b)
+                .map(|(&x, &y)| (x as f64 - y as f64).powi(2))
+                .sum();
+            (s / a.len() as f64).sqrt()
+        };
+        for (aligned, color) in [
+            (false, ColorBasis::PerChannel),
+            (true, ColorBasis::PerChannel),
+            (true, ColorBasis::Joint),
+        ] {
+            let codes = synthetic_in(45, 31, 6, Quantization::U8, aligned, color);
+            let floats = synthetic_in(45, 31, 6, Quantization::F32, aligned, color);
+            let light = light(codes.grid().unwrap().len(), 0.4);
+            let mut got = vec![0.0f32; 45 * 31 * 3];
+            let r = Relighter::new(&codes).unwrap();
+            let e = r.eigen_numbers(&light, 6).unwrap();
+            r.render_into(&e, &mut got);
+            // Both references clamped as the relighter clamps.
+            let clamped = |m: &Model| -> Vec<f32> {
+                let mut v = reference_with_rows(m, &light, 6, false);
+                v.iter_mut().for_each(|x| *x = x.max(0.0));
+                v
+            };
+            let exact = clamped(&codes);
+            let of_rows = rms(&got, &exact);
+            let of_codes = rms(&exact, &clamped(&floats));
+            // Random bases are the worst case (their χ are sums of random
+            // signs, so the rows' rounding is large beside them): 9× here.
+            assert!(
+                of_rows * 5.0 < of_codes,
+                "aligned={aligned} {color:?}: rows {of_rows}, codes {of_codes}"
+            );
+        }
     }
 
     pub(crate) fn assert_close(a: &[f32], b: &[f32], what: &str) {

@@ -36,6 +36,50 @@ pub fn encode_extended(v: f32) -> f32 {
     e.copysign(v)
 }
 
+/// The power segment of [`encode_extended`], 1.055·a^(1/2.4) − 0.055, at
+/// the start of every bucket of f32 values that share their top 16 bits
+/// (sign clear: exponent and 7 mantissa bits), one past the last finite
+/// bucket for the interpolation. (Below the segment's start the linear one
+/// is computed, so no bucket straddles the kink.)
+static ENCODE_BUCKETS: std::sync::LazyLock<Vec<f32>> = std::sync::LazyLock::new(|| {
+    (0..=0x7F80u32)
+        .map(|i| {
+            // The end of the last finite bucket is 2¹²⁸ (as f32, infinity).
+            let a = if i == 0x7F80 {
+                2f64.powi(128)
+            } else {
+                f32::from_bits(i << 16) as f64
+            };
+            (1.055 * a.powf(1.0 / 2.4) - 0.055) as f32
+        })
+        .collect()
+});
+
+/// [`encode_extended`] of every value in place, by linear interpolation in
+/// a table of the f32 values' top 16 bits (error ≤ 2·10⁻⁶ of |e| + 0.055,
+/// at any magnitude: 10⁻⁷ at the low end, 3·10⁻⁵ of an 8-bit code step):
+/// compress encodes every sample of every
+/// band it reads when interpolating in encoded values, and `powf` there was
+/// a sixteenth of a JPEG dome's time. Non-finite values go the exact way.
+pub fn encode_extended_in_place(values: &mut [f32]) {
+    let t = ENCODE_BUCKETS.as_slice();
+    for v in values {
+        let a = v.abs();
+        if a <= 0.003_130_8 {
+            *v = (a * 12.92).copysign(*v);
+        } else if a < f32::INFINITY {
+            let bits = a.to_bits();
+            let i = (bits >> 16) as usize;
+            let f = (bits & 0xFFFF) as f32 * (1.0 / 65536.0);
+            // A finite value's bucket is below 0x7F80, so i + 1 is in the table.
+            let e = t[i] + f * (t[i + 1] - t[i]);
+            *v = e.copysign(*v);
+        } else {
+            *v = encode_extended(*v);
+        }
+    }
+}
+
 /// Entries of [`decode_extended`]'s table over [0, 1].
 const DECODE_TABLE: usize = 4096;
 
@@ -55,13 +99,78 @@ static DECODE_POW: std::sync::LazyLock<Vec<f32>> = std::sync::LazyLock::new(|| {
 /// a JPEG dome.
 #[inline]
 pub fn decode_extended(e: f32) -> f32 {
+    decode_in(DECODE_POW.as_slice(), e)
+}
+
+/// [`decode_extended`] of every value in place, the same values bit for
+/// bit: eight at a time by AVX2 gathers from the table where the CPU has
+/// them (compress decodes every cell of every pixel's interpolated maps:
+/// one value at a time this was a fifth of a JPEG dome's time).
+pub fn decode_extended_in_place(values: &mut [f32]) {
+    let t = DECODE_POW.as_slice();
+    #[cfg(target_arch = "x86_64")]
+    if is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2.
+        unsafe { decode_avx2(t, values) };
+        return;
+    }
+    for v in values {
+        *v = decode_in(t, *v);
+    }
+}
+
+/// [`decode_extended_in_place`] on AVX2: the two table entries of eight
+/// values gathered at once; a group holding a value past 1 or NaN goes the
+/// scalar way. The same operations in the same order as [`decode_in`].
+///
+/// # Safety
+/// The CPU has AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn decode_avx2(t: &[f32], values: &mut [f32]) {
+    use std::arch::x86_64::*;
+    assert!(t.len() == DECODE_TABLE + 2);
+    let mut groups = values.chunks_exact_mut(8);
+    let sign_bit = _mm256_set1_ps(-0.0);
+    for g in &mut groups {
+        // SAFETY: g holds eight values; every index is ≤ DECODE_TABLE (a ≤ 1),
+        // so both gathers stay within the table.
+        unsafe {
+            let e = _mm256_loadu_ps(g.as_ptr());
+            let a = _mm256_andnot_ps(sign_bit, e);
+            let past_one = _mm256_cmp_ps::<_CMP_NLE_UQ>(a, _mm256_set1_ps(1.0));
+            if _mm256_movemask_ps(past_one) != 0 {
+                for v in g {
+                    *v = decode_in(t, *v);
+                }
+                continue;
+            }
+            let x = _mm256_mul_ps(a, _mm256_set1_ps(DECODE_TABLE as f32));
+            let i = _mm256_cvttps_epi32(x);
+            let f = _mm256_sub_ps(x, _mm256_cvtepi32_ps(i));
+            let t0 = _mm256_i32gather_ps::<4>(t.as_ptr(), i);
+            let t1 = _mm256_i32gather_ps::<4>(t.as_ptr().add(1), i);
+            let table = _mm256_add_ps(t0, _mm256_mul_ps(f, _mm256_sub_ps(t1, t0)));
+            let linear = _mm256_div_ps(a, _mm256_set1_ps(12.92));
+            let low = _mm256_cmp_ps::<_CMP_LE_OQ>(a, _mm256_set1_ps(0.04045));
+            let v = _mm256_blendv_ps(table, linear, low);
+            _mm256_storeu_ps(g.as_mut_ptr(), _mm256_or_ps(v, _mm256_and_ps(e, sign_bit)));
+        }
+    }
+    for v in groups.into_remainder() {
+        *v = decode_in(t, *v);
+    }
+}
+
+/// [`decode_extended`] with its table `t`.
+#[inline(always)]
+fn decode_in(t: &[f32], e: f32) -> f32 {
     let a = e.abs();
     let v = if a <= 0.04045 {
         a / 12.92
     } else if a <= 1.0 {
         let x = a * DECODE_TABLE as f32;
         let i = x as usize;
-        let t = DECODE_POW.as_slice();
         let f = x - i as f32;
         t[i] + f * (t[i + 1] - t[i])
     } else {
@@ -130,6 +239,50 @@ pub fn smoothed_exposures(per_frame_ev: &[f32], radius: usize) -> Vec<f32> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn tabulated_encoding_follows_the_formula() {
+        let mut values: Vec<f32> = (0..200_000)
+            .map(|i| {
+                // Every magnitude from 1e-9 to 1e3, both signs, and the ends.
+                let x = 10f32.powf(-9.0 + 12.0 * i as f32 / 200_000.0);
+                if i % 2 == 0 { x } else { -x }
+            })
+            .chain([0.0, -0.0, 0.003_130_8, 1.0, f32::MAX, f32::INFINITY])
+            .collect();
+        let want: Vec<f32> = values.iter().map(|&v| encode_extended(v)).collect();
+        encode_extended_in_place(&mut values);
+        for (&got, &w) in values.iter().zip(&want) {
+            assert!(
+                got == w || (got - w).abs() <= 2e-6 * (w.abs() + 0.055),
+                "{got} vs {w}"
+            );
+        }
+        let mut nan = [f32::NAN];
+        encode_extended_in_place(&mut nan);
+        assert!(nan[0].is_nan());
+        // And back, as the in-place decoding does it (eight at a time on
+        // AVX2: groups with values past 1 and a tail of 5 included).
+        let mut encoded = want.clone();
+        encoded
+            .extend((0..4101).map(|i| (i as f32 / 4096.0) * if i % 3 == 0 { -1.0 } else { 1.0 }));
+        let mut back = encoded.clone();
+        decode_extended_in_place(&mut back);
+        for (&b, &w) in back.iter().zip(&encoded) {
+            assert_eq!(b.to_bits(), decode_extended(w).to_bits(), "{w}");
+        }
+        let mut odd = [f32::NAN, 0.5, -0.01, 2.0, 0.3, 0.2, 0.1, 0.04];
+        let want_odd = odd.map(decode_extended);
+        decode_extended_in_place(&mut odd);
+        assert!(odd[0].is_nan());
+        assert_eq!(
+            odd[1..].iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+            want_odd[1..]
+                .iter()
+                .map(|v| v.to_bits())
+                .collect::<Vec<_>>()
+        );
+    }
 
     #[test]
     fn srgb_round_trip() {

@@ -431,9 +431,9 @@ pub(super) unsafe fn dot3(a: &[f32], planes: &[f32]) -> [f32; 3] {
 /// # Safety
 /// The CPU has AVX2 and FMA; `npad` is a multiple of 8; `rows` covers
 /// `(m − 1)·stride + npad` values, `lights` `L·npad`, `out` `m·L`.
-#[target_feature(enable = "avx2,fma")]
-pub(super) unsafe fn row_dots<const L: usize>(
-    rows: &[f32],
+#[target_feature(enable = "avx2,fma,f16c")]
+pub(super) unsafe fn row_dots<const L: usize, T: super::RowValue>(
+    rows: &[T],
     m: usize,
     stride: usize,
     npad: usize,
@@ -450,7 +450,7 @@ pub(super) unsafe fn row_dots<const L: usize>(
             let mut acc = [[_mm256_setzero_ps(); L]; 4];
             let mut i = 0;
             while i < npad {
-                let x = [0, 1, 2, 3].map(|j| _mm256_loadu_ps(pr.add((r + j) * stride + i)));
+                let x = [0, 1, 2, 3].map(|j| T::load8(pr.add((r + j) * stride + i)));
                 for l in 0..L {
                     let y = _mm256_loadu_ps(pl.add(l * npad + i));
                     for j in 0..4 {
@@ -470,7 +470,7 @@ pub(super) unsafe fn row_dots<const L: usize>(
             let mut acc = [_mm256_setzero_ps(); L];
             let mut i = 0;
             while i < npad {
-                let x = _mm256_loadu_ps(pr.add(r * stride + i));
+                let x = T::load8(pr.add(r * stride + i));
                 for (l, a) in acc.iter_mut().enumerate() {
                     *a = _mm256_fmadd_ps(x, _mm256_loadu_ps(pl.add(l * npad + i)), *a);
                 }

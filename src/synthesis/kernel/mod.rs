@@ -716,14 +716,56 @@ pub(crate) fn padded_cells(n: usize) -> usize {
     n.div_ceil(LANES) * LANES
 }
 
+/// A value of the rows of rotated components the eigen-numbers read: f32,
+/// or f16 where the model's coefficients are 8-bit (the rows are then half
+/// the bytes a frame reads; see [`crate::synthesis::relight`]).
+pub(crate) trait RowValue: Copy + Send + Sync + 'static {
+    /// The value widened to f32 (exact for both).
+    fn to_f32(self) -> f32;
+    /// Eight values from `p` widened to f32 lanes.
+    ///
+    /// # Safety
+    /// The CPU has AVX2 and F16C; `p` points at eight readable values.
+    #[cfg(target_arch = "x86_64")]
+    unsafe fn load8(p: *const Self) -> std::arch::x86_64::__m256;
+}
+
+impl RowValue for f32 {
+    #[inline(always)]
+    fn to_f32(self) -> f32 {
+        self
+    }
+    #[cfg(target_arch = "x86_64")]
+    #[inline(always)]
+    unsafe fn load8(p: *const f32) -> std::arch::x86_64::__m256 {
+        // SAFETY: the caller's contract.
+        unsafe { std::arch::x86_64::_mm256_loadu_ps(p) }
+    }
+}
+
+impl RowValue for f16 {
+    #[inline(always)]
+    fn to_f32(self) -> f32 {
+        f16::to_f32(self)
+    }
+    #[cfg(target_arch = "x86_64")]
+    #[inline(always)]
+    unsafe fn load8(p: *const f16) -> std::arch::x86_64::__m256 {
+        use std::arch::x86_64::*;
+        // SAFETY: the caller's contract (F16C widens the eight halves).
+        unsafe { _mm256_cvtph_ps(_mm_loadu_si128(p.cast())) }
+    }
+}
+
 /// Eigen-number sums of `m` rows of rotated components against `nl` (1 or
 /// 3) light planes: `out[r·nl + l] = Σ_i rows[r·stride + i]·lights[l·npad + i]`,
-/// rows and planes [`padded_cells`] long (`npad`). The AVX2 path takes
-/// four rows a step against each load of a plane.
+/// rows and planes [`padded_cells`] long (`npad`); the rows f32 or f16
+/// ([`RowValue`]), the sums in f32. The AVX2 path takes four rows a step
+/// against each load of a plane.
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn row_dots(
+pub(crate) fn row_dots<T: RowValue>(
     kernel: Kernel,
-    rows: &[f32],
+    rows: &[T],
     m: usize,
     stride: usize,
     npad: usize,
@@ -742,9 +784,9 @@ pub(crate) fn row_dots(
         // SAFETY: `Avx2` is only resolved when the CPU has it; extents checked.
         unsafe {
             if nl == 3 {
-                avx2::row_dots::<3>(rows, m, stride, npad, lights, out)
+                avx2::row_dots::<3, T>(rows, m, stride, npad, lights, out)
             } else {
-                avx2::row_dots::<1>(rows, m, stride, npad, lights, out)
+                avx2::row_dots::<1, T>(rows, m, stride, npad, lights, out)
             }
         }
         return;

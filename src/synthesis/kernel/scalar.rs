@@ -114,8 +114,8 @@ pub(super) fn dot(a: &[f32], b: &[f32]) -> f32 {
 
 /// Row by row dots against `nl` light planes in eight partial sums (see
 /// [`super::row_dots`]).
-pub(super) fn row_dots(
-    rows: &[f32],
+pub(super) fn row_dots<T: super::RowValue>(
+    rows: &[T],
     m: usize,
     stride: usize,
     npad: usize,
@@ -126,7 +126,15 @@ pub(super) fn row_dots(
     for r in 0..m {
         let a = &rows[r * stride..r * stride + npad];
         for l in 0..nl {
-            out[r * nl + l] = dot(a, &lights[l * npad..(l + 1) * npad]);
+            // As `dot` (npad is a multiple of 8: no tail), widening as it goes.
+            let b = &lights[l * npad..(l + 1) * npad];
+            let mut acc = [0.0f32; 8];
+            for (x, y) in a.chunks_exact(8).zip(b.chunks_exact(8)) {
+                for j in 0..8 {
+                    acc[j] += x[j].to_f32() * y[j];
+                }
+            }
+            out[r * nl + l] = acc.iter().sum::<f32>();
         }
     }
 }

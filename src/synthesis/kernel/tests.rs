@@ -132,7 +132,7 @@ fn row_dots_agree_with_the_definition_on_every_path() {
         for m in [0, 1, 3, 4, 5, 9] {
             let len = if m == 0 { 0 } else { (m - 1) * stride + npad };
             let rows: Vec<f32> = (0..len)
-                .map(|i| ((i * 31 % 53) as f32 - 26.0) / 53.0)
+                .map(|i| ((i * 31 % 53) as f32 - 26.0) / 64.0)
                 .collect();
             let want: Vec<f32> = (0..m * nl)
                 .map(|o| {
@@ -142,6 +142,9 @@ fn row_dots_agree_with_the_definition_on_every_path() {
                         .sum::<f64>() as f32
                 })
                 .collect();
+            // The same rows held in f16 (these values are exact in f16).
+            let halves: Vec<f16> = rows.iter().map(|&v| f16::from_f32(v)).collect();
+            assert!(halves.iter().zip(&rows).all(|(h, &v)| h.to_f32() == v));
             for kernel in [Kernel::Scalar, Kernel::Avx2, Kernel::Vnni] {
                 if !kernel.available() {
                     continue;
@@ -149,6 +152,9 @@ fn row_dots_agree_with_the_definition_on_every_path() {
                 let mut out = vec![f32::NAN; m * nl];
                 row_dots(kernel, &rows, m, stride, npad, &lights, nl, &mut out);
                 assert_within(&out, &want, 1e-5, &format!("{kernel:?} nl={nl} m={m}"));
+                let mut out_half = vec![f32::NAN; m * nl];
+                row_dots(kernel, &halves, m, stride, npad, &lights, nl, &mut out_half);
+                assert_eq!(out_half, out, "{kernel:?} nl={nl} m={m}: f16 rows");
             }
         }
     }
