@@ -46,6 +46,15 @@ fn spheres_dataset(w: usize, h: usize) -> (tempfile::TempDir, Dataset) {
     (dir, ds)
 }
 
+/// The model file `compress` makes on a pool of `threads` threads.
+fn model_bytes(threads: usize, ds: &Dataset, opts: &CompressOptions) -> Vec<u8> {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .unwrap()
+        .install(|| compress(ds, opts, &Silent).unwrap().to_bytes().unwrap())
+}
+
 #[test]
 fn unaligned_full_basis_gives_the_maps_back_exactly() {
     let (_dir, ds) = spheres_dataset(16, 12);
@@ -219,14 +228,7 @@ fn clustered_models_do_not_depend_on_the_thread_count() {
         clusters: 3,
         ..Default::default()
     };
-    let run = |threads| {
-        rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .build()
-            .unwrap()
-            .install(|| compress(&ds, &opts, &Silent).unwrap().to_bytes().unwrap())
-    };
-    assert!(run(1) == run(3));
+    assert!(model_bytes(1, &ds, &opts) == model_bytes(3, &ds, &opts));
     // Bad counts are errors naming the parameter (the CLI adds the flag).
     for bad in [0, 20 * 15 + 1] {
         let e = compress(
@@ -294,19 +296,7 @@ fn clusters_fitted_on_the_gathered_sample_fit_as_well_and_do_not_depend_on_threa
         vec![0, 1, 2, 3],
         "every pixel assigned, every cluster used"
     );
-    let run = |threads| {
-        rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .build()
-            .unwrap()
-            .install(|| {
-                compress(&ds, &opts(banded), &Silent)
-                    .unwrap()
-                    .to_bytes()
-                    .unwrap()
-            })
-    };
-    assert!(run(1) == run(3));
+    assert!(model_bytes(1, &ds, &opts(banded)) == model_bytes(3, &ds, &opts(banded)));
 }
 
 #[test]
@@ -547,19 +537,7 @@ fn statistics_from_a_pixel_sample_lose_little_and_stay_deterministic() {
         eprintln!("{alignment:?} K = {clusters}: all pixels {a:.2} dB, 768 sampled {b:.2} dB");
         assert!(b > a - 1.0 && b < a + 0.01, "{b} vs {a}");
         assert!(all != sampled, "the sample changed nothing");
-        let run = |threads| {
-            rayon::ThreadPoolBuilder::new()
-                .num_threads(threads)
-                .build()
-                .unwrap()
-                .install(|| {
-                    compress(&ds, &opts(768), &Silent)
-                        .unwrap()
-                        .to_bytes()
-                        .unwrap()
-                })
-        };
-        assert!(run(1) == run(2));
+        assert!(model_bytes(1, &ds, &opts(768)) == model_bytes(2, &ds, &opts(768)));
         // A sample so small that most chunks of 256 pixels hold none of it.
         let tiny = compress(&ds, &opts(2), &Silent).unwrap();
         assert!(psnr_of(&tiny).is_finite());
