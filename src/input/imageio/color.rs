@@ -58,9 +58,9 @@ static ENCODE_BUCKETS: std::sync::LazyLock<Vec<f32>> = std::sync::LazyLock::new(
 /// [`encode_extended`] of every value in place, by linear interpolation in
 /// a table of the f32 values' top 16 bits (error ≤ 2·10⁻⁶ of |e| + 0.055,
 /// at any magnitude: 10⁻⁷ at the low end, 3·10⁻⁵ of an 8-bit code step):
-/// compress encodes every sample of every
-/// band it reads when interpolating in encoded values, and `powf` there was
-/// a sixteenth of a JPEG dome's time. Non-finite values go the exact way.
+/// compress encodes every sample of every band it reads when interpolating
+/// in encoded values, and `powf` there was a sixteenth of a JPEG dome's
+/// time. Non-finite values go the exact way.
 pub fn encode_extended_in_place(values: &mut [f32]) {
     let t = ENCODE_BUCKETS.as_slice();
     for v in values {
