@@ -72,6 +72,16 @@ pub fn write_atomic<F>(path: &Path, write: F) -> Result<()>
 where
     F: FnOnce(&mut dyn Write) -> Result<()>,
 {
+    write_atomic_checked(path, write, |_| Ok(()))
+}
+
+/// [`write_atomic`], with `check` reading the written temporary file before
+/// it is renamed over `path`: on its error nothing is written.
+pub fn write_atomic_checked<F, C>(path: &Path, write: F, check: C) -> Result<()>
+where
+    F: FnOnce(&mut dyn Write) -> Result<()>,
+    C: FnOnce(&std::fs::File) -> Result<()>,
+{
     let dir = match path.parent() {
         Some(p) if !p.as_os_str().is_empty() => p,
         _ => Path::new("."),
@@ -109,6 +119,7 @@ where
         w.flush().map_err(|e| Error::io(path, e))?;
     }
     tmp.as_file().sync_all().map_err(|e| Error::io(path, e))?;
+    check(tmp.as_file())?;
     tmp.persist(path).map_err(|e| Error::io(path, e.error))?;
     Ok(())
 }

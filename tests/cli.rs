@@ -1603,12 +1603,78 @@ fn corpus_of_damaged_8_bit_images() {
 }
 
 #[test]
+fn eight_bit_coefficients_read_in_bands_wait_in_tmpdir() {
+    // An 8-bit model of a dataset read in bands keeps its f32 coefficients
+    // in a temporary file until their ranges are known: with no TMPDIR to
+    // write to, a clear error and no model; with one, the model.
+    let t = tempfile::tempdir().unwrap();
+    run(
+        t.path(),
+        &[
+            "render-olat",
+            "-q",
+            "--scene",
+            "relief",
+            "--size",
+            "96x72",
+            "--lights",
+            "dome:24",
+            "--format",
+            "pfm",
+            "-o",
+            "D",
+        ],
+    )
+    .succeeds();
+    let args = [
+        "compress",
+        "-q",
+        "D",
+        "-o",
+        "m.safetensors",
+        "--memory",
+        "1",
+        "--choose",
+        "off",
+        "-p",
+        "3",
+        "--clusters",
+        "1",
+        "--quantize",
+        "u8",
+        "--grid",
+        "5",
+    ];
+    let out = Command::new(env!("CARGO_BIN_EXE_eigenlight"))
+        .args(args)
+        .current_dir(t.path())
+        .env("TMPDIR", t.path().join("missing"))
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains("TMPDIR") && stderr.contains("missing"),
+        "{stderr}"
+    );
+    assert!(!t.path().join("m.safetensors").exists());
+    run(t.path(), &args).succeeds();
+    let info = run(t.path(), &["info", "m.safetensors", "--json"])
+        .succeeds()
+        .stdout
+        .clone();
+    assert!(info.contains("\"u8\""), "{info}");
+}
+
+#[test]
 fn corpus_of_images_over_the_memory_budget() {
-    // Within the pixel limit, but one image alone takes more than half of
-    // --memory to decode: refused before decoding, naming the budget.
+    // Within the pixel limit (2^28), but one image alone takes more than
+    // --memory to decode (8 bytes a pixel when staged, 24 when decoded
+    // whole, against half the budget): refused before decoding, naming
+    // the budget.
     bad_input(
-        "16384x8192 png under --memory 1024",
-        |dir| one_image_dataset(dir, "bomb.png", |p| png_header_only(p, 16384, 8192)),
+        "16384x16384 png under --memory 1024",
+        |dir| one_image_dataset(dir, "bomb.png", |p| png_header_only(p, 16384, 16384)),
         &[
             "compress",
             "D",
@@ -1621,14 +1687,14 @@ fn corpus_of_images_over_the_memory_budget() {
             "--memory",
             "1024",
         ],
-        &["16384×8192", "--memory", "1024 MiB"],
+        &["16384×16384", "--memory", "1024 MiB"],
         MODEL_OUT,
     );
     bad_input(
         "eval of the same",
-        |dir| one_image_dataset(dir, "bomb.png", |p| png_header_only(p, 16384, 8192)),
+        |dir| one_image_dataset(dir, "bomb.png", |p| png_header_only(p, 16384, 16384)),
         &["eval", "D", "-o", "report", "--memory", "1024"],
-        &["16384×8192", "--memory"],
+        &["16384×16384", "--memory"],
         &["report"],
     );
 }

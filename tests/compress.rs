@@ -7,7 +7,7 @@ use eigenlight::input::dataset::{Dataset, OpenOptions};
 use eigenlight::precompute::align::{AngleBins, RotationTable};
 use eigenlight::precompute::compress::{CompressOptions, compress, pixel_maps, reconstruct_maps};
 use eigenlight::precompute::interpolate::CellSampling;
-use eigenlight::precompute::model::{Alignment, ColorBasis, Model, Quantization};
+use eigenlight::precompute::model::{Alignment, Coefficients, ColorBasis, Model, Quantization};
 use eigenlight::progress::Silent;
 use eigenlight::scene::SceneKind;
 
@@ -245,6 +245,45 @@ fn clustered_models_do_not_depend_on_the_thread_count() {
             e.contains(&format!("clusters {bad}")) && !e.contains("--"),
             "{e}"
         );
+    }
+}
+
+#[test]
+fn eight_bit_codes_of_an_image_read_in_bands_are_those_of_its_f32_coefficients() {
+    // Read in bands, an 8-bit model's f32 coefficients wait in a temporary
+    // file until every value's range is known, then are encoded band by
+    // band: the codes, scales and offsets must be those of quantising the
+    // f32 model's coefficients at once (clustered or not).
+    let (_dir, ds) = spheres_dataset(40, 30);
+    let banded = 2 << 20;
+    assert!(ds.bands(&ds.band_plan(banded).unwrap()).len() > 1);
+    for clusters in [1, 4] {
+        let opts = |quantization| CompressOptions {
+            components: 3,
+            color: ColorBasis::Joint,
+            alignment: Alignment::None,
+            quantization,
+            clusters,
+            statistics_pixels: 300,
+            memory_budget: banded,
+            ..Default::default()
+        };
+        let f32_model = compress(&ds, &opts(Quantization::F32), &Silent).unwrap();
+        let u8_model = compress(&ds, &opts(Quantization::U8), &Silent).unwrap();
+        let Coefficients::F32(values) = &f32_model.coefficients else {
+            panic!("f32 asked for")
+        };
+        let expected = Coefficients::quantize_clustered(
+            values.clone(),
+            3,
+            1,
+            &f32_model.cluster,
+            f32_model.clusters(),
+            Quantization::U8,
+        );
+        assert_eq!(u8_model.cluster, f32_model.cluster, "K = {clusters}");
+        assert!(u8_model.coefficients == expected, "K = {clusters}");
+        assert!(matches!(u8_model.coefficients, Coefficients::U8 { .. }));
     }
 }
 

@@ -16,7 +16,7 @@ use eigenlight::input::imageio::{self, Encoding, Format, RgbImage, ToneMap, Writ
 use eigenlight::input::legacy::load_model;
 use eigenlight::precompute::grid::HemisphereGrid;
 use eigenlight::precompute::interpolate::CellSampling;
-use eigenlight::precompute::model::Model;
+use eigenlight::precompute::model::{Model, ModelInfo};
 use eigenlight::progress::Silent;
 use eigenlight::synthesis::light::recipe::{
     DistantLights, EnvProbe, LightRecipe, SkyRecipe, Sun, SunClock,
@@ -363,6 +363,10 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         note_clamped(&stats, quiet || args.json);
         return super::relight_bench::run(&args, &model, &relighter, &maps, k);
     };
+    // The relighter holds the coefficients in its own layout: the model's
+    // are let go (2 GB at 80 Mpx).
+    let info = model.info.clone();
+    drop(model);
     let display_output = Format::from_path(output).is_some_and(|f| !f.is_float());
     let exposure = args.display.exposure()?;
     // An automatic exposure over a sequence needs every frame first: they
@@ -385,7 +389,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
     let bars = Bars::new(quiet || args.frames == 1);
     let mut frames = Vec::new();
     let mut opts: Option<WriteOptions> = None;
-    let mut img = RgbImage::new(model.info.width, model.info.height);
+    let mut img = RgbImage::new(info.width, info.height);
     eigenlight::progress::Progress::begin(&bars, "relighting", args.frames as u64);
     // The time spent making light maps and writing images is kept apart
     // from the relighting time.
@@ -400,15 +404,11 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         }
         img.pixels.copy_from_slice(pixels);
         let o = match (&exposures, opts) {
-            (Some(ev), _) => *opts.insert(
-                args.display
-                    .options_with_ev(ev[i], model.info.input_encoding)?,
-            ),
+            (Some(ev), _) => {
+                *opts.insert(args.display.options_with_ev(ev[i], info.input_encoding)?)
+            }
             (None, Some(o)) => o,
-            (None, None) => *opts.insert(
-                args.display
-                    .write_options(&img, model.info.input_encoding)?,
-            ),
+            (None, None) => *opts.insert(args.display.write_options(&img, info.input_encoding)?),
         };
         let out = frame_path(output, i, args.frames);
         imageio::write_rgb(&out, &img, &o)
@@ -440,15 +440,15 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         &mut write_frame,
     )?;
     note_clamped(&stats, quiet || args.json);
-    note_negative(&relit.clamped, &model, args.frames, quiet || args.json);
+    note_negative(&relit.clamped, &info, args.frames, quiet || args.json);
     let t_other = t_other + relit.seconds_maps;
     let relight_seconds = t_start.elapsed().as_secs_f64() - t_other;
     eigenlight::progress::Progress::end(&bars);
     let o = opts.expect("at least one frame");
     let mut summary = json!({
         "model": args.model,
-        "width": model.info.width,
-        "height": model.info.height,
+        "width": info.width,
+        "height": info.height,
         "components": k,
         "bins_used": relighter.bins_used(),
         "seconds_prepare": prep_seconds,
@@ -615,12 +615,12 @@ fn relight_frames(
 }
 
 /// The note on sums below 0 written as 0, if any.
-fn note_negative(clamped: &Clamped, model: &Model, frames: usize, quiet: bool) {
+fn note_negative(clamped: &Clamped, info: &ModelInfo, frames: usize, quiet: bool) {
     if clamped.pixels > 0 && !quiet {
-        let total = model.info.width * model.info.height * frames;
+        let total = info.width * info.height * frames;
         // A fitted basis (a legacy PTM or HSH file) dips below zero by
         // itself; only PCA models have the refit below.
-        let why = if model.info.basis_kind == eigenlight::precompute::model::BasisKind::Pca {
+        let why = if info.basis_kind == eigenlight::precompute::model::BasisKind::Pca {
             "the model's reflection maps ring below zero where the data are dark \
              (`compress --nonnegative` fits maps without it, at a cost in fidelity)"
         } else {

@@ -232,6 +232,11 @@ pub struct BandPlan {
 /// buffer (up to 12 bytes for float RGB) and the linear f32 RGB copy.
 pub const DECODE_BYTES_PER_PIXEL: usize = 24;
 
+/// Bytes a pixel that staging one 8/16-bit image may hold at once
+/// ([`Dataset::staged`]): the decoder's buffer, up to 8 bytes for 16-bit
+/// RGBA, converted a piece of rows at a time.
+pub const STAGING_BYTES_PER_PIXEL: usize = 8;
+
 impl Band {
     /// Number of pixels in the band.
     pub fn pixels(&self) -> usize {
@@ -539,12 +544,31 @@ impl Dataset {
     /// and light for 8/16-bit images, 12 for float ones, on the disk of the
     /// temporary directory (`TMPDIR`).
     pub fn staged(&self, budget_bytes: usize, progress: &dyn Progress) -> Result<Dataset> {
-        let plan = self.band_plan(budget_bytes)?;
         let pfm = self.formats.iter().all(|&f| f == Format::Pfm);
-        if self.in_memory.is_some() || self.staged.is_some() || pfm || plan.rows >= self.height {
+        let half = self.integer_images();
+        let px = self.width.saturating_mul(self.height);
+        let one_band = self
+            .len()
+            .saturating_mul(px)
+            .saturating_mul(3 * std::mem::size_of::<f32>())
+            <= budget_bytes;
+        if self.in_memory.is_some() || self.staged.is_some() || pfm || one_band {
             return Ok(self.clone());
         }
-        let half = self.integer_images();
+        // 8/16-bit images are staged from the decoder's buffer a piece of
+        // rows at a time; float ones are decoded whole. Nothing else is held
+        // yet: the decoders get the whole budget.
+        let decode = px
+            .saturating_mul(if half {
+                STAGING_BYTES_PER_PIXEL
+            } else {
+                DECODE_BYTES_PER_PIXEL
+            })
+            .max(1);
+        if decode > budget_bytes {
+            return Err(self.too_big_to_decode(decode, budget_bytes, 1));
+        }
+        let decoders = (budget_bytes / decode).clamp(1, rayon::current_num_threads().max(1));
         let store = StagedImages {
             file: std::sync::Mutex::new(tempfile::tempfile().map_err(|e| {
                 Error::Invalid(format!(
@@ -560,41 +584,47 @@ impl Dataset {
         let total = store.image_bytes() as f64 * self.len() as f64;
         progress.begin("decoding images once", self.len() as u64);
         let all: Vec<usize> = (0..self.len()).collect();
-        for group in all.chunks(plan.decoders.max(1)) {
-            let decoded = group
-                .par_iter()
-                .map(|&i| {
-                    let img = self.read_image(i)?;
-                    let bytes: Vec<u8> = if half {
-                        img.pixels
-                            .iter()
-                            .flat_map(|&v| half::f16::from_f32(v).to_le_bytes())
-                            .collect()
+        let value_bytes = if half { 2 } else { 4 };
+        for group in all.chunks(decoders) {
+            group.par_iter().try_for_each(|&i| {
+                let path = &self.lights[i].image;
+                let mut bytes = Vec::new();
+                let mut piece = |w: usize, h: usize, y0: usize, values: &[f32]| {
+                    if (w, h) != (self.width, self.height) {
+                        return Err(self.wrong_size(path, w, h));
+                    }
+                    check_finite_rows(path, w, y0, values)?;
+                    bytes.clear();
+                    if half {
+                        bytes.extend(
+                            values
+                                .iter()
+                                .flat_map(|&v| half::f16::from_f32(v).to_le_bytes()),
+                        );
                     } else {
-                        img.pixels.iter().flat_map(|v| v.to_le_bytes()).collect()
-                    };
-                    Ok((i, bytes))
-                })
-                .collect::<Result<Vec<_>>>()?;
-            use std::io::{Seek, SeekFrom, Write};
-            let mut f = store
-                .file
-                .lock()
-                .map_err(|_| Error::Invalid("the staged images' file lock was poisoned".into()))?;
-            for (i, bytes) in decoded {
-                f.seek(SeekFrom::Start((i * store.image_bytes()) as u64))
-                    .and_then(|_| f.write_all(&bytes))
-                    .map_err(|e| {
-                        Error::Invalid(format!(
-                            "cannot write the decoded images ({:.1} GB) to a temporary file in \
-                             {}: {e}; set TMPDIR to a folder on a disk with room, or raise \
-                             --memory so that the images fit in memory",
-                            total / 1e9,
-                            std::env::temp_dir().display()
-                        ))
+                        bytes.extend(values.iter().flat_map(|v| v.to_le_bytes()));
+                    }
+                    use std::io::{Seek, SeekFrom, Write};
+                    let at = i * store.image_bytes() + y0 * w * 3 * value_bytes;
+                    let mut f = store.file.lock().map_err(|_| {
+                        Error::Invalid("the staged images' file lock was poisoned".into())
                     })?;
+                    f.seek(SeekFrom::Start(at as u64))
+                        .and_then(|_| f.write_all(&bytes))
+                        .map_err(|e| {
+                            Error::Invalid(format!(
+                                "cannot write the decoded images ({:.1} GB) to a temporary file \
+                                 in {}: {e}; set TMPDIR to a folder on a disk with room, or \
+                                 raise --memory so that the images fit in memory",
+                                total / 1e9,
+                                std::env::temp_dir().display()
+                            ))
+                        })
+                };
+                imageio::read_rgb_pieces(path, self.integer_encoding, &mut piece)?;
                 progress.advance(1);
-            }
+                Ok::<(), Error>(())
+            })?;
         }
         progress.end();
         Ok(Dataset {
@@ -620,16 +650,36 @@ impl Dataset {
         let path = &self.lights[i].image;
         let img = imageio::read_rgb(path, self.integer_encoding)?;
         if (img.width, img.height) != (self.width, self.height) {
-            return Err(Error::format(
-                path,
-                format!(
-                    "image is {}×{}, the dataset {}×{}",
-                    img.width, img.height, self.width, self.height
-                ),
-            ));
+            return Err(self.wrong_size(path, img.width, img.height));
         }
         check_finite(path, &img)?;
         Ok(img)
+    }
+
+    /// The error of image `path`, `w`×`h`, in a dataset of another size.
+    fn wrong_size(&self, path: &Path, w: usize, h: usize) -> Error {
+        Error::format(
+            path,
+            format!(
+                "image is {w}×{h}, the dataset {}×{}",
+                self.width, self.height
+            ),
+        )
+    }
+
+    /// The error of an image that takes `decode` bytes to decode, more than
+    /// its share (1: all, 2: half) of a budget of `budget_bytes`.
+    fn too_big_to_decode(&self, decode: usize, budget_bytes: usize, share: usize) -> Error {
+        let need_mib = (decode.saturating_mul(share) >> 20) + 1;
+        Error::Invalid(format!(
+            "one {}×{} image takes {} MiB to decode, more than {}the memory budget \
+             of {} MiB: raise the budget (--memory) to at least {need_mib} MiB, or use smaller images",
+            self.width,
+            self.height,
+            decode >> 20,
+            if share == 1 { "" } else { "half of " },
+            budget_bytes >> 20,
+        ))
     }
 
     /// How to read the dataset in bands within `budget_bytes` of memory:
@@ -658,16 +708,10 @@ impl Dataset {
             });
         }
         let half = budget_bytes / 2;
-        if decode > half {
-            let need_mib = (decode.saturating_mul(2) >> 20) + 1;
-            return Err(Error::Invalid(format!(
-                "one {}×{} image takes {} MiB to decode, more than half of the memory budget \
-                 of {} MiB: raise the budget (--memory) to at least {need_mib} MiB, or use smaller images",
-                self.width,
-                self.height,
-                decode >> 20,
-                budget_bytes >> 20,
-            )));
+        // Staged images are read a band at a time from their file: nothing
+        // is decoded whole.
+        if decode > half && self.staged.is_none() {
+            return Err(self.too_big_to_decode(decode, budget_bytes, 2));
         }
         Ok(BandPlan {
             rows: (half / row_bytes).clamp(1, self.height),
@@ -1296,6 +1340,43 @@ mod staged_tests {
     use super::*;
     use crate::input::imageio::{WriteOptions, write_rgb};
     use crate::progress::Silent;
+
+    #[test]
+    fn images_staged_in_pieces_of_rows_give_the_same_bands() {
+        // Images of more rows than one piece of the 8-bit decoder's
+        // conversion: each piece lands at its own rows of its own image.
+        let dir = tempfile::tempdir().unwrap();
+        let (n, w, h) = (6, 1500, 1000);
+        let mut lp = format!("{n}\n");
+        for i in 0..n {
+            let mut img = RgbImage::new(w, h);
+            for (k, v) in img.pixels.iter_mut().enumerate() {
+                *v = ((i * 37 + k * 11 + k / (3 * w)) % 256) as f32 / 255.0;
+            }
+            let name = format!("img{i}.png");
+            write_rgb(&dir.path().join(&name), &img, &WriteOptions::default()).unwrap();
+            lp.push_str(&format!("{name} {} 0.2 1\n", i as f64 * 0.2));
+        }
+        std::fs::write(dir.path().join("set.lp"), lp).unwrap();
+        let ds = Dataset::open(dir.path(), OpenOptions::default()).unwrap();
+        // Two bands, and room to decode an image whole for the comparison.
+        let budget = 80 << 20;
+        let staged = ds.staged(budget, &Silent).unwrap();
+        assert!(staged.staged.is_some());
+        let plan = ds.band_plan(budget).unwrap();
+        assert!(ds.bands(&plan).len() > 1);
+        for (y0, rows) in ds.bands(&plan) {
+            let a = ds.read_band(y0, rows, 1, &Silent).unwrap();
+            let b = staged.read_band(y0, rows, 1, &Silent).unwrap();
+            for (x, y) in a.images.iter().zip(&b.images) {
+                assert!(
+                    x.iter()
+                        .zip(y)
+                        .all(|(p, q)| (p - q).abs() <= 1e-3 * p.max(1e-3))
+                );
+            }
+        }
+    }
 
     #[test]
     fn staged_images_give_the_same_bands_as_decoding_again() {

@@ -206,12 +206,178 @@ pub const CLUSTER_SAMPLE: usize = 65_536;
 /// Pixels whose aligned maps are held at once for the per-cluster Gram sums.
 const CLUSTER_SEGMENT: usize = 8192;
 
-/// Whether every component's range of values gives a finite 8-bit scale.
-fn u8_range_fits(values: &[f32], p: usize, sets: usize, clusters: &[u16], k: usize) -> bool {
-    let (lo, hi) = crate::precompute::model::group_ranges(values, p, sets, clusters, k);
+/// Whether every group's range of values ([`group_ranges`]) gives a finite
+/// 8-bit scale.
+///
+/// [`group_ranges`]: crate::precompute::model::group_ranges
+fn u8_range_fits(lo: &[f32], hi: &[f32]) -> bool {
     lo.iter()
-        .zip(&hi)
+        .zip(hi)
         .all(|(&l, &h)| ((h as f64 - l as f64) / 255.0) < f32::MAX as f64)
+}
+
+/// The error of a coefficient (index `at`, P innermost) that is not finite.
+fn not_finite(at: usize) -> Error {
+    Error::Invalid(format!(
+        "coefficient {at} is not finite: the input values are too large for f32 sums; \
+         scale the input images down"
+    ))
+}
+
+/// Pass 2's f32 coefficients of an 8-bit model read in bands: held in a
+/// temporary file (in `TMPDIR`, removed when dropped) with the range of
+/// every cluster's components, until the whole image's ranges give the
+/// codes' scales. Memory: one band's values, then the codes.
+struct CoefficientSpill {
+    file: std::fs::File,
+    /// Values a pixel (sets × P).
+    per_pixel: usize,
+    p: usize,
+    /// Per cluster and component, the least and greatest value so far.
+    lo: Vec<f32>,
+    hi: Vec<f32>,
+    /// The first value that was not finite.
+    not_finite: Option<usize>,
+}
+
+/// Bytes of f32 values read back at a time when encoding.
+const SPILL_READ_BYTES: usize = 32 << 20;
+
+impl CoefficientSpill {
+    fn new(per_pixel: usize, p: usize) -> Result<Self> {
+        let file = tempfile::tempfile().map_err(|e| {
+            Error::Invalid(format!(
+                "cannot make a temporary file for the coefficients in {} ({e}): \
+                 set TMPDIR to a folder with room for 4 bytes × {per_pixel} a pixel",
+                std::env::temp_dir().display()
+            ))
+        })?;
+        Ok(CoefficientSpill {
+            file,
+            per_pixel,
+            p,
+            lo: Vec::new(),
+            hi: Vec::new(),
+            not_finite: None,
+        })
+    }
+
+    fn io(e: std::io::Error) -> Error {
+        Error::Invalid(format!(
+            "the coefficients' temporary file in {}: {e} (set TMPDIR to a folder with room)",
+            std::env::temp_dir().display()
+        ))
+    }
+
+    /// Stores the values of the pixels from `first_pixel` on, whose
+    /// clusters are `clusters` (empty: all 0).
+    fn put(&mut self, first_pixel: usize, values: &[f32], clusters: &[u16]) -> Result<()> {
+        use std::io::{Seek, SeekFrom, Write};
+        if self.not_finite.is_none()
+            && let Some(i) = values.iter().position(|v| !v.is_finite())
+        {
+            self.not_finite = Some(first_pixel * self.per_pixel + i);
+        }
+        let groups = clusters.iter().map(|&c| c as usize + 1).max().unwrap_or(1) * self.p;
+        if self.lo.len() < groups {
+            self.lo.resize(groups, f32::INFINITY);
+            self.hi.resize(groups, f32::NEG_INFINITY);
+        }
+        let sets = self.per_pixel / self.p;
+        crate::precompute::model::widen_ranges(
+            values,
+            self.p,
+            sets,
+            clusters,
+            &mut self.lo,
+            &mut self.hi,
+        );
+        self.file
+            .seek(SeekFrom::Start((first_pixel * self.per_pixel * 4) as u64))
+            .map_err(Self::io)?;
+        self.file
+            .write_all(bytemuck::cast_slice(values))
+            .map_err(Self::io)
+    }
+
+    /// The ranges of `k` clusters.
+    fn ranges(&self, k: usize) -> (Vec<f32>, Vec<f32>) {
+        let mut lo = self.lo.clone();
+        let mut hi = self.hi.clone();
+        lo.resize(k * self.p, f32::INFINITY);
+        hi.resize(k * self.p, f32::NEG_INFINITY);
+        (lo, hi)
+    }
+
+    /// Reads the `len` values back in pieces of whole pixels, handing each
+    /// piece and its first pixel to `f`.
+    fn read_back(&mut self, len: usize, mut f: impl FnMut(usize, &[f32])) -> Result<()> {
+        use std::io::{Read, Seek, SeekFrom};
+        self.file.seek(SeekFrom::Start(0)).map_err(Self::io)?;
+        let step = (SPILL_READ_BYTES / 4 / self.per_pixel).max(1) * self.per_pixel;
+        let mut piece = vec![0.0f32; step.min(len)];
+        let mut done = 0;
+        while done < len {
+            let n = step.min(len - done);
+            self.file
+                .read_exact(bytemuck::cast_slice_mut(&mut piece[..n]))
+                .map_err(Self::io)?;
+            f(done / self.per_pixel, &piece[..n]);
+            done += n;
+        }
+        Ok(())
+    }
+
+    /// The 8-bit codes of all `len` values, with the scales of `lo`..`hi`.
+    fn encode(
+        mut self,
+        len: usize,
+        clusters: &[u16],
+        lo: &[f32],
+        hi: &[f32],
+    ) -> Result<Coefficients> {
+        let (scale, offset) = crate::precompute::model::u8_parameters(lo, hi);
+        let mut codes: Vec<u8> = zeroed(len, "the coefficients")?;
+        let (p, per_pixel) = (self.p, self.per_pixel);
+        self.read_back(len, |px, values| {
+            let out = &mut codes[px * per_pixel..px * per_pixel + values.len()];
+            out.par_chunks_mut(CHUNK * per_pixel)
+                .zip(values.par_chunks(CHUNK * per_pixel))
+                .enumerate()
+                .for_each(|(ci, (out, values))| {
+                    let first = px + ci * CHUNK;
+                    let own = if clusters.is_empty() {
+                        &[][..]
+                    } else {
+                        &clusters[first..first + values.len() / per_pixel]
+                    };
+                    crate::precompute::model::encode_u8(
+                        values,
+                        p,
+                        per_pixel / p,
+                        own,
+                        &scale,
+                        &offset,
+                        out,
+                    );
+                });
+        })?;
+        Ok(Coefficients::U8 {
+            codes,
+            scale,
+            offset,
+        })
+    }
+
+    /// All `len` values (for a range too wide for 8-bit codes).
+    fn into_f32(mut self, len: usize) -> Result<Vec<f32>> {
+        let mut all: Vec<f32> = zeroed(len, "the coefficients")?;
+        let per_pixel = self.per_pixel;
+        self.read_back(len, |px, values| {
+            all[px * per_pixel..px * per_pixel + values.len()].copy_from_slice(values)
+        })?;
+        Ok(all)
+    }
 }
 
 /// Builds the three colour planes' reflection maps of pixel `px` of `band`
@@ -1180,8 +1346,17 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
     let mut pixel_bins: Vec<u16> = zeroed(w * h, "the per-pixel angles")?;
     let mut coefficients_f32: Vec<f32> = Vec::new();
     let mut coefficients_f16: Vec<half::f16> = Vec::new();
+    // 8-bit codes need every value's range first: read in bands, pass 2's
+    // f32 values wait in a temporary file (4 bytes × P a pixel, 8 GB at
+    // 80 Mpx) and are encoded band by band when the ranges are known.
+    let mut spill = if opts.quantization == Quantization::U8 && !single {
+        Some(CoefficientSpill::new(sets * p, p)?)
+    } else {
+        None
+    };
     match opts.quantization {
         Quantization::F16 => coefficients_f16 = zeroed(len, "the coefficients")?,
+        _ if spill.is_some() => {}
         _ => coefficients_f32 = zeroed(len, "the coefficients")?,
     }
     progress.begin("reading images", (reads * ds.len()) as u64);
@@ -1406,6 +1581,7 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
     let mut quantization = opts.quantization;
     let overflow = std::sync::atomic::AtomicBool::new(false);
     let largest = std::sync::atomic::AtomicU32::new(0);
+    let mut band_values: Vec<f32> = Vec::new();
     for attempt in 0..2 {
         if attempt == 1 {
             if !overflow.load(std::sync::atomic::Ordering::Relaxed) {
@@ -1518,6 +1694,28 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
                                 chunk.convert_from_f32_slice(tmp);
                             },
                         );
+                } else if let Some(spill) = spill.as_mut() {
+                    band_values.clear();
+                    band_values.resize(npx * sets * p, 0.0);
+                    band_values
+                        .par_chunks_mut(CHUNK * sets * p)
+                        .zip(chosen.par_chunks_mut(CHUNK))
+                        .enumerate()
+                        .for_each_init(
+                            || (Vec::new(), Vec::new(), Default::default()),
+                            |(mt, maps, nn), (ci, (chunk, chosen))| {
+                                project(ci, chunk, chosen, mt, maps, nn)
+                            },
+                        );
+                    // Each pixel's cluster: pass 2's own when it assigns them.
+                    let band_clusters: Vec<u16> = if assignment.is_some() {
+                        chosen.iter().map(|&c| c as u16).collect()
+                    } else if pixel_cluster.is_empty() {
+                        Vec::new()
+                    } else {
+                        pixel_cluster[y0 * w..y0 * w + npx].to_vec()
+                    };
+                    spill.put(y0 * w, &band_values, &band_clusters)?;
                 } else {
                     coefficients_f32[range]
                         .par_chunks_mut(CHUNK * sets * p)
@@ -1544,34 +1742,55 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
         }
     }
     drop(kept);
+    drop(band_values);
     if assignment.is_some() {
         pixel_cluster = chosen_slot.iter().map(|&c| c as u16).collect();
     }
-    if let Some(bad) = coefficients_f32.iter().position(|v| !v.is_finite()) {
-        return Err(Error::Invalid(format!(
-            "coefficient {bad} is not finite: the input values are too large for f32 sums; \
-             scale the input images down"
-        )));
-    }
     let k_clusters = pcas.len();
-    if quantization == Quantization::U8
-        && !u8_range_fits(&coefficients_f32, p, sets, &pixel_cluster, k_clusters)
-    {
-        progress.note(
-            "the coefficients' range is too wide for 8-bit codes with an f32 scale: stored as f32",
-        );
-        quantization = Quantization::F32;
-    }
-    let coefficients = match quantization {
-        Quantization::F16 => Coefficients::F16(coefficients_f16),
-        q => Coefficients::quantize_clustered(
-            coefficients_f32,
-            p,
-            sets,
-            &pixel_cluster,
-            k_clusters,
-            q,
-        ),
+    let coefficients = if let Some(spill) = spill {
+        if let Some(bad) = spill.not_finite {
+            return Err(not_finite(bad));
+        }
+        let (lo, hi) = spill.ranges(k_clusters);
+        if u8_range_fits(&lo, &hi) {
+            spill.encode(len, &pixel_cluster, &lo, &hi)?
+        } else {
+            progress.note(
+                "the coefficients' range is too wide for 8-bit codes with an f32 scale: stored as f32",
+            );
+            Coefficients::F32(spill.into_f32(len)?)
+        }
+    } else {
+        if let Some(bad) = coefficients_f32.iter().position(|v| !v.is_finite()) {
+            return Err(not_finite(bad));
+        }
+        if quantization == Quantization::U8 {
+            let (lo, hi) = crate::precompute::model::group_ranges(
+                &coefficients_f32,
+                p,
+                sets,
+                &pixel_cluster,
+                k_clusters,
+            );
+            if !u8_range_fits(&lo, &hi) {
+                progress.note(
+                    "the coefficients' range is too wide for 8-bit codes with an f32 scale: \
+                     stored as f32",
+                );
+                quantization = Quantization::F32;
+            }
+        }
+        match quantization {
+            Quantization::F16 => Coefficients::F16(coefficients_f16),
+            q => Coefficients::quantize_clustered(
+                coefficients_f32,
+                p,
+                sets,
+                &pixel_cluster,
+                k_clusters,
+                q,
+            ),
+        }
     };
     // The share of variance each component captures: for clusters, of the
     // variance within the clusters, weighted by their sizes.

@@ -29,7 +29,8 @@ use crate::precompute::grid::{HemisphereGrid, Projection};
 use crate::precompute::interpolate::{Interpolation, InterpolationSpace};
 use crate::{Error, Result};
 use half::f16;
-use safetensors::tensor::{Dtype, SafeTensors, TensorView};
+use safetensors::tensor::{Dtype, Metadata, SafeTensors};
+use std::borrow::Cow;
 use std::collections::HashMap;
 use std::path::Path;
 
@@ -241,36 +242,9 @@ impl Coefficients {
             }
             Quantization::U8 => {
                 let (lo, hi) = group_ranges(&values, p, sets, clusters, k);
-                let scale: Vec<f32> = lo
-                    .iter()
-                    .zip(&hi)
-                    .map(|(&l, &h)| {
-                        if h > l {
-                            ((h as f64 - l as f64) / 255.0) as f32
-                        } else {
-                            1.0
-                        }
-                    })
-                    .collect();
-                let offset: Vec<f32> = lo
-                    .iter()
-                    .map(|&l| if l.is_finite() { l } else { 0.0 })
-                    .collect();
-                let codes = values
-                    .chunks_exact(p)
-                    .enumerate()
-                    .flat_map(|(set, chunk)| {
-                        let g = cluster_of(clusters, set / sets.max(1)) * p;
-                        let (offset, scale) = (&offset[g..g + p], &scale[g..g + p]);
-                        (0..p)
-                            .map(|k| {
-                                ((chunk[k] - offset[k]) / scale[k])
-                                    .round()
-                                    .clamp(0.0, 255.0) as u8
-                            })
-                            .collect::<Vec<_>>()
-                    })
-                    .collect();
+                let (scale, offset) = u8_parameters(&lo, &hi);
+                let mut codes = vec![0u8; values.len()];
+                encode_u8(&values, p, sets, clusters, &scale, &offset, &mut codes);
                 Coefficients::U8 {
                     codes,
                     scale,
@@ -343,6 +317,55 @@ fn cluster_of(clusters: &[u16], px: usize) -> usize {
     clusters.get(px).map_or(0, |&c| c as usize)
 }
 
+/// The 8-bit codes' scale and offset of each group (cluster and component)
+/// from its range of values `lo`..`hi` (±∞ when empty: scale 1, offset 0).
+pub fn u8_parameters(lo: &[f32], hi: &[f32]) -> (Vec<f32>, Vec<f32>) {
+    let scale = lo
+        .iter()
+        .zip(hi)
+        .map(|(&l, &h)| {
+            if h > l {
+                ((h as f64 - l as f64) / 255.0) as f32
+            } else {
+                1.0
+            }
+        })
+        .collect();
+    let offset = lo
+        .iter()
+        .map(|&l| if l.is_finite() { l } else { 0.0 })
+        .collect();
+    (scale, offset)
+}
+
+/// Encodes coefficients `values` laid out `[pixel][sets][P]` as 8-bit codes
+/// into `out` (as long), with each pixel's cluster from `clusters` (as many
+/// as the pixels of `values`; empty: all 0) and the `[K, P]` scale and
+/// offset of [`u8_parameters`]. A band of pixels can be encoded at a time.
+pub fn encode_u8(
+    values: &[f32],
+    p: usize,
+    sets: usize,
+    clusters: &[u16],
+    scale: &[f32],
+    offset: &[f32],
+    out: &mut [u8],
+) {
+    for (set, (chunk, codes)) in values
+        .chunks_exact(p)
+        .zip(out.chunks_exact_mut(p))
+        .enumerate()
+    {
+        let g = cluster_of(clusters, set / sets.max(1)) * p;
+        let (offset, scale) = (&offset[g..g + p], &scale[g..g + p]);
+        for k in 0..p {
+            codes[k] = ((chunk[k] - offset[k]) / scale[k])
+                .round()
+                .clamp(0.0, 255.0) as u8;
+        }
+    }
+}
+
 /// Per cluster and component ([K, P]) of coefficients laid out
 /// `[pixel][sets][P]`, the least and greatest value (±∞ when there are
 /// none); `clusters` gives each pixel's cluster (empty: all 0).
@@ -355,6 +378,20 @@ pub fn group_ranges(
 ) -> (Vec<f32>, Vec<f32>) {
     let mut lo = vec![f32::INFINITY; k * p];
     let mut hi = vec![f32::NEG_INFINITY; k * p];
+    widen_ranges(values, p, sets, clusters, &mut lo, &mut hi);
+    (lo, hi)
+}
+
+/// Widens the ranges `lo`, `hi` of [`group_ranges`] by more coefficients:
+/// the ranges of a whole image, band by band.
+pub fn widen_ranges(
+    values: &[f32],
+    p: usize,
+    sets: usize,
+    clusters: &[u16],
+    lo: &mut [f32],
+    hi: &mut [f32],
+) {
     for (set, chunk) in values.chunks_exact(p).enumerate() {
         let g = cluster_of(clusters, set / sets.max(1)) * p;
         for kk in 0..p {
@@ -362,36 +399,6 @@ pub fn group_ranges(
             hi[g + kk] = hi[g + kk].max(chunk[kk]);
         }
     }
-    (lo, hi)
-}
-
-/// Rewrites a safetensors file's JSON header with its keys sorted (the
-/// crate writes metadata from a hash map, in a random order), padded with
-/// spaces to a multiple of 8 bytes as the format asks: the same model gives
-/// the same bytes. The tensor data are untouched (offsets are relative to
-/// the end of the header).
-fn canonical_header(bytes: Vec<u8>) -> Result<Vec<u8>> {
-    let bad = |what: &str| Error::Invalid(format!("serialising the model: {what}"));
-    let len_bytes: [u8; 8] = bytes
-        .get(..8)
-        .and_then(|b| b.try_into().ok())
-        .ok_or_else(|| bad("no header"))?;
-    let header_len = u64::from_le_bytes(len_bytes) as usize;
-    let header = bytes
-        .get(8..8 + header_len)
-        .ok_or_else(|| bad("short header"))?;
-    // serde_json's map is ordered by key (BTreeMap), at every level.
-    let value: serde_json::Value =
-        serde_json::from_slice(header).map_err(|e| bad(&e.to_string()))?;
-    let mut text = serde_json::to_vec(&value).map_err(|e| bad(&e.to_string()))?;
-    while text.len() % 8 != 0 {
-        text.push(b' ');
-    }
-    let mut out = Vec::with_capacity(8 + text.len() + bytes.len() - 8 - header_len);
-    out.extend_from_slice(&(text.len() as u64).to_le_bytes());
-    out.extend_from_slice(&text);
-    out.extend_from_slice(&bytes[8 + header_len..]);
-    Ok(out)
 }
 
 /// What a model is: its metadata.
@@ -584,6 +591,14 @@ impl Model {
 
     /// Serialises the model into safetensors bytes.
     pub fn to_bytes(&self) -> Result<Vec<u8>> {
+        let mut out = Vec::new();
+        self.write_to(&mut out, Path::new("the model"))?;
+        Ok(out)
+    }
+
+    /// The model's tensors, borrowing the big ones: what [`Model::write_to`]
+    /// writes.
+    fn tensors(&self) -> Result<Vec<Tensor<'_>>> {
         let i = &self.info;
         let grid = self.grid()?;
         let n = grid.len();
@@ -593,57 +608,48 @@ impl Model {
         // Clustered models lead every per-cluster tensor with K.
         let lead = if k > 1 { vec![k] } else { Vec::new() };
         let map_shape = if joint { vec![3, n] } else { vec![n] };
-        let mut owned: Vec<(String, Dtype, Vec<usize>, Vec<u8>)> = vec![
-            (
-                "basis".into(),
-                Dtype::F32,
+        let tensor = |name, shape: Vec<usize>, data| Tensor { name, shape, data };
+        let mut out = vec![
+            tensor(
+                "basis",
                 [lead.clone(), vec![p], map_shape.clone()].concat(),
-                f32_bytes(&self.basis),
+                TensorData::F32(self.basis.as_slice().into()),
             ),
-            (
-                "cell_directions".into(),
-                Dtype::F32,
+            tensor(
+                "cell_directions",
                 vec![n, 3],
-                f32_bytes(&grid.directions_f32()),
+                TensorData::F32(grid.directions_f32().into()),
             ),
-            (
-                "cell_solid_angles".into(),
-                Dtype::F32,
+            tensor(
+                "cell_solid_angles",
                 vec![n],
-                f32_bytes(&grid.solid_angles_f32()),
+                TensorData::F32(grid.solid_angles_f32().into()),
             ),
-            (
-                "cell_covered".into(),
-                Dtype::U8,
+            tensor(
+                "cell_covered",
                 vec![n],
-                self.covered.iter().map(|&c| c as u8).collect(),
+                TensorData::U8(self.covered.iter().map(|&c| c as u8).collect()),
             ),
         ];
         if let Some(mean) = &self.mean {
-            owned.push((
-                "mean".into(),
-                Dtype::F32,
+            out.push(tensor(
+                "mean",
                 [lead.clone(), map_shape].concat(),
-                f32_bytes(mean),
+                TensorData::F32(mean.as_slice().into()),
             ));
         }
         if k > 1 {
-            owned.push((
-                "cluster".into(),
-                Dtype::U16,
+            out.push(tensor(
+                "cluster",
                 vec![h, w],
-                self.cluster.iter().flat_map(|b| b.to_le_bytes()).collect(),
+                TensorData::U16(&self.cluster),
             ));
         }
         if !self.angle_bins.is_empty() {
-            owned.push((
-                "angle_bin".into(),
-                Dtype::U16,
+            out.push(tensor(
+                "angle_bin",
                 vec![h, w],
-                self.angle_bins
-                    .iter()
-                    .flat_map(|b| b.to_le_bytes())
-                    .collect(),
+                TensorData::U16(&self.angle_bins),
             ));
         }
         let shape = if joint {
@@ -652,46 +658,90 @@ impl Model {
             vec![h, w, 3, p]
         };
         match &self.coefficients {
-            Coefficients::F32(v) => {
-                owned.push(("coefficients".into(), Dtype::F32, shape, f32_bytes(v)))
-            }
-            Coefficients::F16(v) => owned.push((
-                "coefficients".into(),
-                Dtype::F16,
+            Coefficients::F32(v) => out.push(tensor(
+                "coefficients",
                 shape,
-                v.iter().flat_map(|x| x.to_le_bytes()).collect(),
+                TensorData::F32(v.as_slice().into()),
             )),
+            Coefficients::F16(v) => out.push(tensor("coefficients", shape, TensorData::F16(v))),
             Coefficients::U8 {
                 codes,
                 scale,
                 offset,
             } => {
-                owned.push(("coefficients".into(), Dtype::U8, shape, codes.clone()));
-                owned.push((
-                    "coefficient_scale".into(),
-                    Dtype::F32,
-                    [lead.clone(), vec![p]].concat(),
-                    f32_bytes(scale),
+                out.push(tensor(
+                    "coefficients",
+                    shape,
+                    TensorData::U8(codes.as_slice().into()),
                 ));
-                owned.push((
-                    "coefficient_offset".into(),
-                    Dtype::F32,
+                out.push(tensor(
+                    "coefficient_scale",
+                    [lead.clone(), vec![p]].concat(),
+                    TensorData::F32(scale.as_slice().into()),
+                ));
+                out.push(tensor(
+                    "coefficient_offset",
                     [lead, vec![p]].concat(),
-                    f32_bytes(offset),
+                    TensorData::F32(offset.as_slice().into()),
                 ));
             }
         }
-        let views = owned
-            .iter()
-            .map(|(name, dt, shape, data)| {
-                TensorView::new(*dt, shape.clone(), data)
-                    .map(|v| (name.clone(), v))
-                    .map_err(|e| Error::Invalid(format!("tensor {name}: {e}")))
-            })
-            .collect::<Result<Vec<_>>>()?;
-        let bytes = safetensors::serialize(views, Some(self.metadata()))
+        for t in &out {
+            let count: usize = t.shape.iter().product();
+            if count != t.data.len() {
+                return Err(Error::Invalid(format!(
+                    "serialising the model: tensor {} holds {} values for shape {:?}",
+                    t.name,
+                    t.data.len(),
+                    t.shape
+                )));
+            }
+        }
+        Ok(out)
+    }
+
+    /// Writes the model as safetensors to `w` (`path` names it in errors),
+    /// streaming the tensors without copying them whole: the layout of the
+    /// `safetensors` crate (tensors by descending dtype alignment, then
+    /// name) with a header whose keys are sorted at every level (the crate
+    /// writes metadata from a hash map, in a random order), padded with
+    /// spaces to a multiple of 8 bytes: the same model gives the same bytes.
+    pub fn write_to(&self, w: &mut dyn std::io::Write, path: &Path) -> Result<()> {
+        let mut tensors = self.tensors()?;
+        tensors.sort_by(|a, b| b.data.dtype().cmp(&a.data.dtype()).then(a.name.cmp(b.name)));
+        let mut header = serde_json::Map::new();
+        header.insert(
+            "__metadata__".into(),
+            serde_json::to_value(self.metadata())
+                .map_err(|e| Error::Invalid(format!("serialising the model: {e}")))?,
+        );
+        let mut offset = 0usize;
+        for t in &tensors {
+            let end = offset + t.data.len() * t.data.dtype().bitsize() / 8;
+            header.insert(
+                t.name.into(),
+                serde_json::json!({
+                    "dtype": t.data.dtype(),
+                    "shape": t.shape,
+                    "data_offsets": [offset, end],
+                }),
+            );
+            offset = end;
+        }
+        // serde_json's map is ordered by key (BTreeMap), at every level.
+        let mut text = serde_json::to_vec(&serde_json::Value::Object(header))
             .map_err(|e| Error::Invalid(format!("serialising the model: {e}")))?;
-        canonical_header(bytes)
+        while text.len() % 8 != 0 {
+            text.push(b' ');
+        }
+        let io = |e| Error::io(path, e);
+        w.write_all(&(text.len() as u64).to_le_bytes())
+            .map_err(io)?;
+        w.write_all(&text).map_err(io)?;
+        for t in &tensors {
+            t.data.write(w).map_err(io)?;
+        }
+        Ok(())
     }
 
     fn metadata(&self) -> HashMap<String, String> {
@@ -740,37 +790,59 @@ impl Model {
         m
     }
 
-    /// Writes the model atomically, after checking the bytes against this
-    /// library's own loader: a model that could not be read back is never
-    /// written (the error says why).
+    /// Writes the model atomically, after checking the written file with
+    /// this library's own loader: a model that could not be read back is
+    /// never written (the error says why). The tensors are streamed to the
+    /// file, and the check reads every tensor but the 8-bit codes (any byte
+    /// is a code), so saving holds no second copy of the model.
     pub fn save(&self, path: &Path) -> Result<()> {
-        let bytes = self.to_bytes()?;
-        Model::from_bytes(&bytes, path).map_err(|e| {
-            Error::Invalid(format!(
-                "the model for {} would not load back, so it was not written: {e}",
-                path.display()
-            ))
-        })?;
-        crate::atomic::write_bytes_atomic(path, &bytes)
+        crate::atomic::write_atomic_checked(
+            path,
+            |w| self.write_to(w, path),
+            |file| {
+                Model::parse(&FileTensors::new(file, path)?, path, false)
+                    .map(drop)
+                    .map_err(|e| {
+                        Error::Invalid(format!(
+                            "the model for {} would not load back, so it was not written: {e}",
+                            path.display()
+                        ))
+                    })
+            },
+        )
     }
 
-    /// Reads and validates a model file.
+    /// Reads and validates a model file, each tensor straight from the file.
     pub fn load(path: &Path) -> Result<Model> {
-        let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-        Model::from_bytes(&bytes, path)
+        let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+        Model::parse(&FileTensors::new(&file, path)?, path, true)
     }
 
     /// Parses and validates model bytes; `path` names the file in errors.
     /// Any truncated or edited file gives an error, never a panic.
     pub fn from_bytes(bytes: &[u8], path: &Path) -> Result<Model> {
-        let bad = |d: String| Error::format(path, d);
-        let (_, header) = SafeTensors::read_metadata(bytes).map_err(|e| {
-            bad(format!(
-                "not a readable safetensors model ({e}); the file may be truncated: compress again"
-            ))
+        let (n, header) = SafeTensors::read_metadata(bytes).map_err(|e| {
+            Error::format(
+                path,
+                format!(
+                    "not a readable safetensors model ({e}); the file may be truncated: \
+                     compress again"
+                ),
+            )
         })?;
-        let st = SafeTensors::deserialize(bytes)
-            .map_err(|e| bad(format!("corrupt safetensors data ({e}); compress again")))?;
+        let source = SliceTensors {
+            header,
+            data: &bytes[8 + n..],
+        };
+        Model::parse(&source, path, true)
+    }
+
+    /// Parses and validates a model from its tensors; without `values` the
+    /// 8-bit codes are checked for their shape only and left out (the
+    /// model is then only good for the check).
+    fn parse(source: &dyn TensorSource, path: &Path, values: bool) -> Result<Model> {
+        let bad = |d: String| Error::format(path, d);
+        let header = source.header();
         let meta = header
             .metadata()
             .clone()
@@ -865,21 +937,24 @@ impl Model {
             return Err(bad(format!("{} energies for {p} components", energy.len())));
         }
 
-        let tensor = |name: &str, dtype: Dtype, shape: &[usize]| -> Result<&[u8]> {
-            let t = st
-                .tensor(name)
-                .map_err(|_| bad(format!("tensor `{name}` is missing")))?;
-            if t.dtype() != dtype || t.shape() != shape {
+        let info = |name: &str, dtype: Dtype, shape: &[usize]| {
+            let t = header
+                .info(name)
+                .ok_or_else(|| bad(format!("tensor `{name}` is missing")))?;
+            if t.dtype != dtype || t.shape != shape {
                 return Err(bad(format!(
                     "tensor `{name}` is {:?} {:?}, expected {dtype:?} {shape:?}",
-                    t.dtype(),
-                    t.shape()
+                    t.dtype, t.shape
                 )));
             }
-            Ok(t.data())
+            Ok(t.data_offsets)
+        };
+        let tensor = |name: &str, dtype: Dtype, shape: &[usize]| -> Result<Cow<'_, [u8]>> {
+            let (start, end) = info(name, dtype, shape)?;
+            source.read(start, end - start)
         };
         let floats = |name: &str, shape: &[usize]| -> Result<Vec<f32>> {
-            let v = read_f32(tensor(name, Dtype::F32, shape)?);
+            let v = read_f32(&tensor(name, Dtype::F32, shape)?);
             if let Some(i) = v.iter().position(|x| !x.is_finite()) {
                 return Err(bad(format!(
                     "tensor `{name}` holds a non-finite value at {i}"
@@ -982,7 +1057,12 @@ impl Model {
                 Coefficients::F16(v)
             }
             Quantization::U8 => Coefficients::U8 {
-                codes: tensor("coefficients", Dtype::U8, shape)?.to_vec(),
+                codes: if values {
+                    tensor("coefficients", Dtype::U8, shape)?.into_owned()
+                } else {
+                    info("coefficients", Dtype::U8, shape)?;
+                    Vec::new()
+                },
                 scale: floats("coefficient_scale", &[lead, &[p]].concat())?,
                 offset: floats("coefficient_offset", &[lead, &[p]].concat())?,
             },
@@ -1018,13 +1098,185 @@ impl Model {
     }
 }
 
+/// A tensor's values as [`Model::write_to`] writes them (little-endian).
+enum TensorData<'a> {
+    F32(Cow<'a, [f32]>),
+    F16(&'a [f16]),
+    U16(&'a [u16]),
+    U8(Cow<'a, [u8]>),
+}
+
+/// A named tensor of a model file.
+struct Tensor<'a> {
+    name: &'static str,
+    shape: Vec<usize>,
+    data: TensorData<'a>,
+}
+
+impl TensorData<'_> {
+    fn dtype(&self) -> Dtype {
+        match self {
+            TensorData::F32(_) => Dtype::F32,
+            TensorData::F16(_) => Dtype::F16,
+            TensorData::U16(_) => Dtype::U16,
+            TensorData::U8(_) => Dtype::U8,
+        }
+    }
+
+    fn len(&self) -> usize {
+        match self {
+            TensorData::F32(v) => v.len(),
+            TensorData::F16(v) => v.len(),
+            TensorData::U16(v) => v.len(),
+            TensorData::U8(v) => v.len(),
+        }
+    }
+
+    fn write(&self, w: &mut dyn std::io::Write) -> std::io::Result<()> {
+        /// Values converted to bytes at a time.
+        const STEP: usize = 1 << 14;
+        fn each<T: Copy, const N: usize>(
+            w: &mut dyn std::io::Write,
+            values: &[T],
+            bytes: impl Fn(T) -> [u8; N],
+        ) -> std::io::Result<()> {
+            let mut buf = Vec::with_capacity(STEP * N);
+            for part in values.chunks(STEP) {
+                buf.clear();
+                buf.extend(part.iter().flat_map(|&v| bytes(v)));
+                w.write_all(&buf)?;
+            }
+            Ok(())
+        }
+        match self {
+            TensorData::F32(v) => each(w, v, f32::to_le_bytes),
+            TensorData::F16(v) => each(w, v, f16::to_le_bytes),
+            TensorData::U16(v) => each(w, v, u16::to_le_bytes),
+            TensorData::U8(v) => w.write_all(v),
+        }
+    }
+}
+
+/// Where a model's tensors are read from: its parsed header and the bytes
+/// of its data section.
+trait TensorSource {
+    fn header(&self) -> &Metadata;
+    /// `len` bytes from `start` of the data section.
+    fn read(&self, start: usize, len: usize) -> Result<Cow<'_, [u8]>>;
+}
+
+/// The tensors of a model's bytes in memory.
+struct SliceTensors<'a> {
+    header: Metadata,
+    data: &'a [u8],
+}
+
+impl TensorSource for SliceTensors<'_> {
+    fn header(&self) -> &Metadata {
+        &self.header
+    }
+    fn read(&self, start: usize, len: usize) -> Result<Cow<'_, [u8]>> {
+        // The header was validated against the buffer's length.
+        Ok(Cow::Borrowed(&self.data[start..start + len]))
+    }
+}
+
+/// The tensors of a model file, each read when asked for.
+struct FileTensors<'a> {
+    header: Metadata,
+    file: &'a std::fs::File,
+    /// Where the data section starts.
+    data_start: u64,
+    path: &'a Path,
+}
+
+/// The longest header read (the crate's own limit).
+const MAX_HEADER_BYTES: usize = 100_000_000;
+
+impl<'a> FileTensors<'a> {
+    /// Reads and validates the header of `file` (named `path` in errors):
+    /// offsets contiguous from 0 and ending where the file ends.
+    fn new(file: &'a std::fs::File, path: &'a Path) -> Result<Self> {
+        let bad = |d: String| {
+            Error::format(
+                path,
+                format!(
+                    "not a readable safetensors model ({d}); the file may be truncated: \
+                     compress again"
+                ),
+            )
+        };
+        let file_len = file.metadata().map_err(|e| Error::io(path, e))?.len();
+        let mut len = [0u8; 8];
+        read_at(file, 0, &mut len).map_err(|_| bad("no header".into()))?;
+        let n = u64::from_le_bytes(len);
+        if n as usize > MAX_HEADER_BYTES || n + 8 > file_len {
+            return Err(bad(format!(
+                "a header of {n} bytes in a file of {file_len}"
+            )));
+        }
+        let mut text = vec![0u8; n as usize];
+        read_at(file, 8, &mut text).map_err(|e| bad(e.to_string()))?;
+        let header: Metadata = serde_json::from_slice(&text).map_err(|e| bad(e.to_string()))?;
+        // Metadata's own validation made the offsets contiguous from 0.
+        let end = header
+            .tensors()
+            .values()
+            .map(|t| t.data_offsets.1)
+            .max()
+            .unwrap_or(0) as u64;
+        if 8 + n + end != file_len {
+            return Err(bad(format!(
+                "the header describes {} bytes, the file holds {file_len}",
+                8 + n + end
+            )));
+        }
+        Ok(FileTensors {
+            header,
+            file,
+            data_start: 8 + n,
+            path,
+        })
+    }
+}
+
+impl TensorSource for FileTensors<'_> {
+    fn header(&self) -> &Metadata {
+        &self.header
+    }
+    fn read(&self, start: usize, len: usize) -> Result<Cow<'_, [u8]>> {
+        let mut out: Vec<u8> = Vec::new();
+        out.try_reserve_exact(len).map_err(|_| {
+            Error::Invalid(format!(
+                "{}: {len} bytes of a tensor do not fit in memory",
+                self.path.display()
+            ))
+        })?;
+        out.resize(len, 0);
+        read_at(self.file, self.data_start + start as u64, &mut out)
+            .map_err(|e| Error::io(self.path, e))?;
+        Ok(Cow::Owned(out))
+    }
+}
+
+/// Fills `buf` from `file` at `offset`.
+fn read_at(file: &std::fs::File, offset: u64, buf: &mut [u8]) -> std::io::Result<()> {
+    #[cfg(unix)]
+    {
+        std::os::unix::fs::FileExt::read_exact_at(file, buf, offset)
+    }
+    #[cfg(not(unix))]
+    {
+        use std::io::{Read, Seek, SeekFrom};
+        let mut f = file;
+        f.seek(SeekFrom::Start(offset))?;
+        f.read_exact(buf)
+    }
+}
+
 fn named<T>(value: &str, key: &str, parse: impl Fn(&str) -> Option<T>, path: &Path) -> Result<T> {
     parse(value)
         .ok_or_else(|| Error::format(path, format!("unknown {key} {value:?} in the metadata")))
-}
-
-fn f32_bytes(v: &[f32]) -> Vec<u8> {
-    v.iter().flat_map(|x| x.to_le_bytes()).collect()
 }
 
 fn read_f32(b: &[u8]) -> Vec<f32> {
@@ -1185,10 +1437,64 @@ pub(crate) mod tests {
         }
     }
 
+    /// Rewrites a safetensors file's JSON header with its keys sorted (the
+    /// crate writes metadata from a hash map, in a random order), padded with
+    /// spaces to a multiple of 8 bytes as the format asks: the same model gives
+    /// the same bytes. The tensor data are untouched (offsets are relative to
+    /// the end of the header).
+    fn canonical_header(bytes: Vec<u8>) -> Result<Vec<u8>> {
+        let bad = |what: &str| Error::Invalid(format!("serialising the model: {what}"));
+        let len_bytes: [u8; 8] = bytes
+            .get(..8)
+            .and_then(|b| b.try_into().ok())
+            .ok_or_else(|| bad("no header"))?;
+        let header_len = u64::from_le_bytes(len_bytes) as usize;
+        let header = bytes
+            .get(8..8 + header_len)
+            .ok_or_else(|| bad("short header"))?;
+        // serde_json's map is ordered by key (BTreeMap), at every level.
+        let value: serde_json::Value =
+            serde_json::from_slice(header).map_err(|e| bad(&e.to_string()))?;
+        let mut text = serde_json::to_vec(&value).map_err(|e| bad(&e.to_string()))?;
+        while text.len() % 8 != 0 {
+            text.push(b' ');
+        }
+        let mut out = Vec::with_capacity(8 + text.len() + bytes.len() - 8 - header_len);
+        out.extend_from_slice(&(text.len() as u64).to_le_bytes());
+        out.extend_from_slice(&text);
+        out.extend_from_slice(&bytes[8 + header_len..]);
+        Ok(out)
+    }
+
+    #[test]
+    fn written_files_are_the_crates_layout_with_a_sorted_header() {
+        // The streaming writer lays the tensors out as `safetensors::serialize`
+        // does, with the header's keys sorted: the crate reads the bytes, and
+        // serialising what it read (then sorting its header) gives them back.
+        for q in [Quantization::F32, Quantization::F16, Quantization::U8] {
+            for a in [Alignment::None, Alignment::MajorAxis] {
+                for m in [tiny_model(q, a), clustered(&tiny_model(q, a), 3)] {
+                    let bytes = m.to_bytes().unwrap();
+                    let st = SafeTensors::deserialize(&bytes).unwrap();
+                    let (_, header) = SafeTensors::read_metadata(&bytes).unwrap();
+                    let again =
+                        safetensors::serialize(st.tensors(), header.metadata().clone()).unwrap();
+                    assert!(canonical_header(again).unwrap() == bytes, "{q:?} {a:?}");
+                }
+            }
+        }
+    }
+
     #[test]
     fn save_is_atomic_and_loads() {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("m.safetensors");
+        for q in [Quantization::F32, Quantization::F16, Quantization::U8] {
+            let m = clustered(&tiny_model(q, Alignment::None), 2);
+            m.save(&p).unwrap();
+            assert_eq!(Model::load(&p).unwrap(), m);
+            assert!(std::fs::read(&p).unwrap() == m.to_bytes().unwrap());
+        }
         let m = tiny_model(Quantization::F16, Alignment::MajorAxis);
         m.save(&p).unwrap();
         assert_eq!(Model::load(&p).unwrap(), m);
@@ -1202,10 +1508,22 @@ pub(crate) mod tests {
     fn truncated_and_edited_files_are_errors() {
         let m = tiny_model(Quantization::U8, Alignment::MajorAxis);
         let bytes = m.to_bytes().unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("cut.safetensors");
         for cut in [0, 4, 8, 20, bytes.len() / 2, bytes.len() - 1] {
             let e = Model::from_bytes(&bytes[..cut], Path::new("cut.safetensors")).unwrap_err();
             assert!(e.to_string().contains("cut.safetensors"), "{e}");
+            // The same from a file, read tensor by tensor.
+            std::fs::write(&file, &bytes[..cut]).unwrap();
+            let e = Model::load(&file).unwrap_err().to_string();
+            assert!(
+                e.contains("cut.safetensors") && e.contains("truncated"),
+                "{cut}: {e}"
+            );
         }
+        // Bytes past the last tensor are refused too.
+        std::fs::write(&file, [&bytes[..], b"x"].concat()).unwrap();
+        assert!(Model::load(&file).is_err());
         // Edit the metadata: a different grid size no longer matches the tensors.
         let text = String::from_utf8_lossy(&bytes).replace("\"q\":\"5\"", "\"q\":\"7\"");
         assert!(Model::from_bytes(text.as_bytes(), Path::new("e")).is_err());
@@ -1224,7 +1542,9 @@ pub(crate) mod tests {
             state ^= state << 17;
             state
         };
-        for _ in 0..3000 {
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("fuzz.safetensors");
+        for i in 0..3000 {
             let mut b = bytes.clone();
             for _ in 0..(1 + next() % 3) {
                 let i = (next() as usize) % b.len();
@@ -1234,6 +1554,10 @@ pub(crate) mod tests {
                 b.truncate((next() as usize) % b.len());
             }
             let _ = Model::from_bytes(&b, Path::new("fuzz"));
+            if i % 10 == 0 {
+                std::fs::write(&file, &b).unwrap();
+                let _ = Model::load(&file);
+            }
         }
     }
 }

@@ -120,9 +120,10 @@ impl Default for ExportOptions {
 
 /// The coefficients as the page's texture layers (see the module docs).
 #[derive(Debug, Clone, PartialEq)]
-pub enum CoefficientPlanes {
-    /// f16 values (from f32 and f16 models).
-    F16(Vec<f16>),
+pub enum CoefficientPlanes<T = f16> {
+    /// f16 values (from f32 and f16 models, and clustered 8-bit ones), or
+    /// their little-endian bytes (`T = [u8; 2]`).
+    F16(Vec<T>),
     /// 8-bit codes with per-component scale and offset (value = offset + scale·code).
     U8 {
         /// Codes.
@@ -139,15 +140,17 @@ pub fn groups(p: usize) -> usize {
     p.div_ceil(4)
 }
 
-/// `src` (`[px][sets][P]`) as `sets·G` layers `[sets·G][px][4]`: layer
-/// `c·G + j` holds κ(c, 4j … 4j + 3), components past P zero.
+/// Values `get(i)` of coefficients `[px][sets][P]` (i their index there) as
+/// `sets·G` layers `[sets·G][px][4]`: layer `c·G + j` holds
+/// κ(c, 4j … 4j + 3), components past P `zero`. Made straight from the
+/// model's storage: a 12 Mpx model's f32 values would be 1.2 GB more.
 fn lay_layers<T: Copy + Send + Sync>(
-    src: &[T],
-    zero: T,
     px: usize,
     p: usize,
     g: usize,
     sets: usize,
+    zero: T,
+    get: impl Fn(usize) -> T + Sync,
 ) -> Vec<T> {
     let mut out = vec![zero; sets * g * px * 4];
     out.par_chunks_mut(px * 4)
@@ -158,7 +161,7 @@ fn lay_layers<T: Copy + Send + Sync>(
                 for (t, v) in texel.iter_mut().enumerate() {
                     let k = 4 * j + t;
                     if k < p {
-                        *v = src[(i * sets + c) * p + k];
+                        *v = get((i * sets + c) * p + k);
                     }
                 }
             }
@@ -175,32 +178,46 @@ pub fn coefficient_layers(model: &Model) -> usize {
 /// Lays a model's coefficients `[H, W, 3, P]` out as `[3G][H][W][4]`, or a
 /// joint colour model's `[H, W, P]` as `[G][H][W][4]`.
 pub fn coefficient_planes(model: &Model) -> CoefficientPlanes {
+    planes_as(model, f16::ZERO, |h| h)
+}
+
+/// [`coefficient_planes`] with each f16 value as `half` makes it (the value
+/// or its bytes).
+fn planes_as<T: Copy + Send + Sync>(
+    model: &Model,
+    zero: T,
+    half: impl Fn(f16) -> T + Sync,
+) -> CoefficientPlanes<T> {
     let p = model.info.components;
     let px = model.info.width * model.info.height;
     let g = groups(p);
     let sets = model.info.color.sets();
-    // A clustered model's 8-bit codes have a scale and offset per cluster;
-    // the page folds one per component into χ, so they go as f16 values.
-    if model.clusters() > 1 && matches!(model.coefficients, Coefficients::U8 { .. }) {
-        let h: Vec<f16> = model
-            .coefficients_f32()
-            .par_iter()
-            .map(|&x| f16::from_f32(x))
-            .collect();
-        return CoefficientPlanes::F16(lay_layers(&h, f16::ZERO, px, p, g, sets));
-    }
+    let lay = |get: &(dyn Fn(usize) -> f16 + Sync)| {
+        CoefficientPlanes::F16(lay_layers(px, p, g, sets, zero, |i| half(get(i))))
+    };
     match &model.coefficients {
-        Coefficients::F32(v) => {
-            let h: Vec<f16> = v.par_iter().map(|&x| f16::from_f32(x)).collect();
-            CoefficientPlanes::F16(lay_layers(&h, f16::ZERO, px, p, g, sets))
+        // A clustered model's 8-bit codes have a scale and offset per
+        // cluster; the page folds one per component into χ, so they go as
+        // f16 values.
+        Coefficients::U8 {
+            codes,
+            scale,
+            offset,
+        } if model.clusters() > 1 => {
+            let cluster = &model.cluster;
+            lay(&|i| {
+                let at = cluster[i / (sets * p)] as usize * p + i % p;
+                f16::from_f32(offset[at] + scale[at] * codes[i] as f32)
+            })
         }
-        Coefficients::F16(v) => CoefficientPlanes::F16(lay_layers(v, f16::ZERO, px, p, g, sets)),
+        Coefficients::F32(v) => lay(&|i| f16::from_f32(v[i])),
+        Coefficients::F16(v) => lay(&|i| v[i]),
         Coefficients::U8 {
             codes,
             scale,
             offset,
         } => CoefficientPlanes::U8 {
-            codes: lay_layers(codes, 0u8, px, p, g, sets),
+            codes: lay_layers(px, p, g, sets, 0u8, |i| codes[i]),
             scale: scale.clone(),
             offset: offset.clone(),
         },
@@ -261,7 +278,6 @@ pub fn export_files(model: &Model, opts: &ExportOptions) -> Result<Vec<WebFile>>
     let p = i.components;
     let g = groups(p);
     let rotated = RotatedComponents::new(model)?;
-    let planes = coefficient_planes(model);
 
     let mut names = std::collections::BTreeSet::new();
     for s in &opts.skies {
@@ -304,25 +320,19 @@ pub fn export_files(model: &Model, opts: &ExportOptions) -> Result<Vec<WebFile>>
             }))
         })
         .collect::<Result<_>>()?;
+    // The relighter's copy of the coefficients goes before the page's
+    // layers are made (at 80 Mpx each is some 2–5 GB).
+    drop(relighter);
+    let planes = planes_as(model, [0u8; 2], f16::to_le_bytes);
 
     let cells = grid.cells();
-    let (coeff_dtype, coeff_bytes, scale, offset) = match &planes {
-        CoefficientPlanes::F16(v) => (
-            "f16",
-            v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>(),
-            None,
-            None,
-        ),
+    let (coeff_dtype, coeff_bytes, scale, offset) = match planes {
+        CoefficientPlanes::F16(v) => ("f16", v.into_flattened(), None, None),
         CoefficientPlanes::U8 {
             codes,
             scale,
             offset,
-        } => (
-            "u8",
-            codes.clone(),
-            Some(scale.clone()),
-            Some(offset.clone()),
-        ),
+        } => ("u8", codes, Some(scale), Some(offset)),
     };
     let rotated_bytes: Vec<u8> = match opts.rotated {
         Precision::F16 => rotated

@@ -37,6 +37,63 @@ impl Codec for Integer {
     }
 
     fn read(&self, path: &Path, file: File, integer_encoding: Encoding) -> Result<RgbImage> {
+        Ok(dynamic_to_rgb(self.decode(path, file)?, integer_encoding))
+    }
+
+    fn read_pieces(
+        &self,
+        path: &Path,
+        file: File,
+        integer_encoding: Encoding,
+        piece: &mut super::RowPieces<'_>,
+    ) -> Result<()> {
+        let image = self.decode(path, file)?;
+        let (width, height) = (image.width() as usize, image.height() as usize);
+        let channels = image.color().channel_count() as usize;
+        let rows = (PIECE_VALUES / (3 * width)).clamp(1, height);
+        let mut out = Vec::with_capacity(rows * width * 3);
+        let mut each = |samples_per_row: usize, convert: &dyn Fn(usize, usize, &mut Vec<f32>)| {
+            for y0 in (0..height).step_by(rows) {
+                let n = rows.min(height - y0);
+                out.clear();
+                convert(y0 * samples_per_row, (y0 + n) * samples_per_row, &mut out);
+                piece(width, height, y0, &out)?;
+            }
+            Ok(())
+        };
+        if let Some(s) = image.as_flat_samples_u8() {
+            let lut = lut(u8::MAX as u16, integer_encoding);
+            each(width * channels, &|a, b, out| {
+                expand(&s.samples[a..b], channels, |v| lut[v as usize], out)
+            })
+        } else if let Some(s) = image.as_flat_samples_u16() {
+            let lut = lut(u16::MAX, integer_encoding);
+            each(width * channels, &|a, b, out| {
+                expand(&s.samples[a..b], channels, |v| lut[v as usize], out)
+            })
+        } else {
+            let img = dynamic_to_rgb(image, integer_encoding);
+            piece(img.width, img.height, 0, &img.pixels)
+        }
+    }
+
+    fn write(
+        &self,
+        path: &Path,
+        image: &RgbImage,
+        opts: &WriteOptions,
+        jpeg_quality: u8,
+    ) -> Result<()> {
+        self.write_image(path, image, opts, jpeg_quality)
+    }
+}
+
+/// Values converted at a time by [`Integer`]'s `read_pieces` (16 MB of f32).
+const PIECE_VALUES: usize = 1 << 22;
+
+impl Integer {
+    /// Decodes the file (a JPEG's segments walked first).
+    fn decode(&self, path: &Path, file: File) -> Result<DynamicImage> {
         let format = self.0;
         let mut source = BufReader::new(file);
         let magic = source.fill_buf().map_err(|e| Error::io(path, e))?;
@@ -58,10 +115,10 @@ impl Codec for Integer {
         } else {
             decode_image(path, format, source)?
         };
-        Ok(dynamic_to_rgb(image, integer_encoding))
+        Ok(image)
     }
 
-    fn write(
+    fn write_image(
         &self,
         path: &Path,
         image: &RgbImage,
@@ -325,6 +382,41 @@ mod tests {
     use super::*;
     use crate::input::imageio::tests::{file, gradient, small};
     use crate::input::imageio::{read_dimensions, read_rgb, write_rgb};
+
+    #[test]
+    fn pieces_of_rows_are_the_picture_read_whole() {
+        // Tall enough for several pieces of PIECE_VALUES: 8-bit and 16-bit
+        // PNG, JPEG; EXR comes as one piece. In order, every row once, the
+        // values of read_rgb exactly.
+        let dir = tempfile::tempdir().unwrap();
+        let (w, h) = (1500, 2000);
+        let img = gradient(w, h, 0.9);
+        assert!(PIECE_VALUES < 3 * w * h / 2);
+        for (name, pieces) in [("a.png", 3), ("b.jpg", 3), ("c.tif", 3), ("d.exr", 1)] {
+            let path = file(&dir, name);
+            write_rgb(&path, &img, &WriteOptions::default()).unwrap();
+            let whole = read_rgb(&path, Encoding::Srgb).unwrap();
+            let mut got = Vec::new();
+            let mut starts = Vec::new();
+            crate::input::imageio::read_rgb_pieces(&path, Encoding::Srgb, &mut |pw, ph, y0, v| {
+                assert_eq!((pw, ph), (w, h));
+                assert_eq!(y0 * w * 3, got.len(), "{name}: pieces in order");
+                starts.push(y0);
+                got.extend_from_slice(v);
+                Ok(())
+            })
+            .unwrap();
+            assert!(got == whole.pixels, "{name}");
+            assert_eq!(starts.len(), pieces, "{name}: {starts:?}");
+        }
+        // An error of the piece's handler stops the reading and comes back.
+        let path = file(&dir, "a.png");
+        let e = crate::input::imageio::read_rgb_pieces(&path, Encoding::Srgb, &mut |_, _, _, _| {
+            Err(Error::Invalid("stop".into()))
+        })
+        .unwrap_err();
+        assert!(e.to_string().contains("stop"));
+    }
 
     #[test]
     fn png8_round_trip_srgb() {

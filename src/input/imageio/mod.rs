@@ -268,6 +268,21 @@ trait Codec: Sync {
     /// on the header's size before allocating the pixels.
     fn read(&self, path: &Path, file: File, integer_encoding: Encoding) -> Result<RgbImage>;
 
+    /// The picture as linear RGB in pieces of whole rows, each handed to
+    /// `piece` as (width, height, first row, values). By default the whole
+    /// picture is one piece; codecs whose decoded buffer is smaller than
+    /// f32 RGB convert it piece by piece (a fraction of the memory).
+    fn read_pieces(
+        &self,
+        path: &Path,
+        file: File,
+        integer_encoding: Encoding,
+        piece: &mut RowPieces<'_>,
+    ) -> Result<()> {
+        let img = self.read(path, file, integer_encoding)?;
+        piece(img.width, img.height, 0, &img.pixels)
+    }
+
     /// Writes `image` (already checked by [`check_image`]) atomically.
     fn write(
         &self,
@@ -321,6 +336,27 @@ pub fn read_rgb(path: &Path, integer_encoding: Encoding) -> Result<RgbImage> {
     let file = open(path)?;
     guarded(path, format, || {
         codec(format).read(path, file, integer_encoding)
+    })
+}
+
+/// What [`read_rgb_pieces`] hands each piece of rows to: (width, height,
+/// first row, the piece's linear RGB values).
+pub type RowPieces<'a> = dyn FnMut(usize, usize, usize, &[f32]) -> Result<()> + 'a;
+
+/// [`read_rgb`] in pieces of whole rows, each handed to `piece` as (width,
+/// height, first row, values) in order: 8- and 16-bit pictures are
+/// converted a piece at a time from the decoder's buffer (3 to 8 bytes a
+/// pixel instead of 12 more for f32 RGB), other formats come as one piece.
+/// Errors as [`read_rgb`], and whatever `piece` returns.
+pub fn read_rgb_pieces(
+    path: &Path,
+    integer_encoding: Encoding,
+    piece: &mut RowPieces<'_>,
+) -> Result<()> {
+    let format = format_of(path)?;
+    let file = open(path)?;
+    guarded(path, format, || {
+        codec(format).read_pieces(path, file, integer_encoding, piece)
     })
 }
 
