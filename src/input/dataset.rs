@@ -542,7 +542,11 @@ impl Dataset {
     /// whose rows are read as they are); else the dataset as it is. The file
     /// (deleted when the last copy of the dataset goes) takes 6 bytes a pixel
     /// and light for 8/16-bit images, 12 for float ones, on the disk of the
-    /// temporary directory (`TMPDIR`).
+    /// temporary directory (`TMPDIR`). Staging holds at most
+    /// [`STAGING_BYTES_PER_PIXEL`] a pixel of each 8/16-bit image being
+    /// decoded ([`DECODE_BYTES_PER_PIXEL`] of a float one), as many images
+    /// at once as `budget_bytes` allows; an image that needs more is an
+    /// error saying what budget would do.
     pub fn staged(&self, budget_bytes: usize, progress: &dyn Progress) -> Result<Dataset> {
         let pfm = self.formats.iter().all(|&f| f == Format::Pfm);
         let half = self.integer_images();

@@ -216,6 +216,10 @@ fn u8_range_fits(lo: &[f32], hi: &[f32]) -> bool {
         .all(|(&l, &h)| ((h as f64 - l as f64) / 255.0) < f32::MAX as f64)
 }
 
+/// The note of coefficients whose range is too wide for 8-bit codes.
+const TOO_WIDE_FOR_U8: &str =
+    "the coefficients' range is too wide for 8-bit codes with an f32 scale: stored as f32";
+
 /// The error of a coefficient (index `at`, P innermost) that is not finite.
 fn not_finite(at: usize) -> Error {
     Error::Invalid(format!(
@@ -1694,31 +1698,17 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
                                 chunk.convert_from_f32_slice(tmp);
                             },
                         );
-                } else if let Some(spill) = spill.as_mut() {
-                    band_values.clear();
-                    band_values.resize(npx * sets * p, 0.0);
-                    band_values
-                        .par_chunks_mut(CHUNK * sets * p)
-                        .zip(chosen.par_chunks_mut(CHUNK))
-                        .enumerate()
-                        .for_each_init(
-                            || (Vec::new(), Vec::new(), Default::default()),
-                            |(mt, maps, nn), (ci, (chunk, chosen))| {
-                                project(ci, chunk, chosen, mt, maps, nn)
-                            },
-                        );
-                    // Each pixel's cluster: pass 2's own when it assigns them.
-                    let band_clusters: Vec<u16> = if assignment.is_some() {
-                        chosen.iter().map(|&c| c as u16).collect()
-                    } else if pixel_cluster.is_empty() {
-                        Vec::new()
-                    } else {
-                        pixel_cluster[y0 * w..y0 * w + npx].to_vec()
-                    };
-                    spill.put(y0 * w, &band_values, &band_clusters)?;
                 } else {
-                    coefficients_f32[range]
-                        .par_chunks_mut(CHUNK * sets * p)
+                    // 8-bit codes of an image read in bands: the band's values
+                    // go to the spill file; else straight into the image's.
+                    let out: &mut [f32] = if spill.is_some() {
+                        band_values.clear();
+                        band_values.resize(npx * sets * p, 0.0);
+                        &mut band_values
+                    } else {
+                        &mut coefficients_f32[range]
+                    };
+                    out.par_chunks_mut(CHUNK * sets * p)
                         .zip(chosen.par_chunks_mut(CHUNK))
                         .enumerate()
                         .for_each_init(
@@ -1727,6 +1717,17 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
                                 project(ci, chunk, chosen, mt, maps, nn)
                             },
                         );
+                    if let Some(spill) = spill.as_mut() {
+                        // Each pixel's cluster: pass 2's own when it assigns them.
+                        let band_clusters: Vec<u16> = if assignment.is_some() {
+                            chosen.iter().map(|&c| c as u16).collect()
+                        } else if pixel_cluster.is_empty() {
+                            Vec::new()
+                        } else {
+                            pixel_cluster[y0 * w..y0 * w + npx].to_vec()
+                        };
+                        spill.put(y0 * w, &band_values, &band_clusters)?;
+                    }
                 }
                 Ok(())
             },
@@ -1755,9 +1756,7 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
         if u8_range_fits(&lo, &hi) {
             spill.encode(len, &pixel_cluster, &lo, &hi)?
         } else {
-            progress.note(
-                "the coefficients' range is too wide for 8-bit codes with an f32 scale: stored as f32",
-            );
+            progress.note(TOO_WIDE_FOR_U8);
             Coefficients::F32(spill.into_f32(len)?)
         }
     } else {
@@ -1773,10 +1772,7 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
                 k_clusters,
             );
             if !u8_range_fits(&lo, &hi) {
-                progress.note(
-                    "the coefficients' range is too wide for 8-bit codes with an f32 scale: \
-                     stored as f32",
-                );
+                progress.note(TOO_WIDE_FOR_U8);
                 quantization = Quantization::F32;
             }
         }

@@ -84,7 +84,33 @@ impl Codec for Integer {
         opts: &WriteOptions,
         jpeg_quality: u8,
     ) -> Result<()> {
-        self.write_image(path, image, opts, jpeg_quality)
+        let format = self.0;
+        match format {
+            Format::Png | Format::Jpeg => {
+                let data = quantize8(image, opts);
+                crate::atomic::write_atomic(path, |w| {
+                    let (width, height) = (dim32(path, image.width)?, dim32(path, image.height)?);
+                    let rgb8 = image::ExtendedColorType::Rgb8;
+                    if format == Format::Png {
+                        image::codecs::png::PngEncoder::new(w)
+                            .write_image(&data, width, height, rgb8)
+                    } else {
+                        image::codecs::jpeg::JpegEncoder::new_with_quality(w, jpeg_quality)
+                            .write_image(&data, width, height, rgb8)
+                    }
+                    .map_err(|e| image_write_error(path, format, e))
+                })
+            }
+            Format::Tiff => {
+                let buffer = rgb16_buffer(path, image, opts)?;
+                let mut bytes = Cursor::new(Vec::new());
+                buffer
+                    .write_with_encoder(image::codecs::tiff::TiffEncoder::new(&mut bytes))
+                    .map_err(|e| image_write_error(path, format, e))?;
+                crate::atomic::write_bytes_atomic(path, bytes.get_ref())
+            }
+            Format::Exr | Format::Hdr | Format::Pfm => unreachable!("not an integer format"),
+        }
     }
 }
 
@@ -116,42 +142,6 @@ impl Integer {
             decode_image(path, format, source)?
         };
         Ok(image)
-    }
-
-    fn write_image(
-        &self,
-        path: &Path,
-        image: &RgbImage,
-        opts: &WriteOptions,
-        jpeg_quality: u8,
-    ) -> Result<()> {
-        let format = self.0;
-        match format {
-            Format::Png | Format::Jpeg => {
-                let data = quantize8(image, opts);
-                crate::atomic::write_atomic(path, |w| {
-                    let (width, height) = (dim32(path, image.width)?, dim32(path, image.height)?);
-                    let rgb8 = image::ExtendedColorType::Rgb8;
-                    if format == Format::Png {
-                        image::codecs::png::PngEncoder::new(w)
-                            .write_image(&data, width, height, rgb8)
-                    } else {
-                        image::codecs::jpeg::JpegEncoder::new_with_quality(w, jpeg_quality)
-                            .write_image(&data, width, height, rgb8)
-                    }
-                    .map_err(|e| image_write_error(path, format, e))
-                })
-            }
-            Format::Tiff => {
-                let buffer = rgb16_buffer(path, image, opts)?;
-                let mut bytes = Cursor::new(Vec::new());
-                buffer
-                    .write_with_encoder(image::codecs::tiff::TiffEncoder::new(&mut bytes))
-                    .map_err(|e| image_write_error(path, format, e))?;
-                crate::atomic::write_bytes_atomic(path, bytes.get_ref())
-            }
-            Format::Exr | Format::Hdr | Format::Pfm => unreachable!("not an integer format"),
-        }
     }
 }
 
