@@ -12,7 +12,7 @@
 //!
 //! Clustered PCA (Sloan et al. 2003; `clusters` K > 1): after pass 1, every
 //! pixel's first D = 16 global PCA coefficients are its features; k-means
-//! ([`crate::precompute::cluster`]) on a deterministic subsample of at most 65 536
+//! ([`crate::precompute::cluster`]) on a deterministic subsample of at most 2¹⁷
 //! pixels gives K centres and every pixel joins the nearest. Each cluster
 //! then accumulates its own Gram matrix (of the aligned maps, in pixel
 //! order) and gets its own mean and P components; pass 2 projects every
@@ -200,8 +200,13 @@ pub const CLUSTER_FEATURES: usize = 16;
 /// compress, and features need less).
 pub const FEATURE_STATISTICS_PIXELS: usize = 1 << 17;
 
-/// Pixels k-means sees at most (the rest are assigned to the nearest centre).
-pub const CLUSTER_SAMPLE: usize = 65_536;
+/// Pixels k-means sees at most (the rest are assigned to the nearest
+/// centre): the whole statistics sample by default. Measured on a 2000×1500
+/// × 49 JPEG dome read in bands, four statistics samples (2¹⁷ pixels and
+/// three near sizes): mean 8-bit PSNR of three relit dataset lights 39.87,
+/// 39.59, 38.66, 39.98 dB against 38.69, 37.61, 38.64, 38.62 with 65,536
+/// (k-means 1.9–2.6 → 4.7–5.6 s).
+pub const CLUSTER_SAMPLE: usize = 1 << 17;
 
 /// Pixels whose aligned maps are held at once for the per-cluster Gram sums.
 const CLUSTER_SEGMENT: usize = 8192;
