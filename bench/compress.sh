@@ -5,6 +5,9 @@
 # bench/out/compress.json (bench/table.py turns it into a table).
 #
 #   bench/compress.sh [DATA_DIR]      # default /tmp/eigenlight-big (4.4 GB)
+#
+# EIGENLIGHT_BASE_BIN=path/to/other/eigenlight also times that binary's
+# default compress, first and last (a pair in turns, on the same files).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 data=${1:-/tmp/eigenlight-big}
@@ -39,8 +42,19 @@ measure "eigenlight compress --choose off --align none --color per-channel --clu
 measure "numpy: Gram (f64), eigh, projection (f16)" \
     env -u OPENBLAS_CORETYPE -u OPENBLAS_L2_SIZE python3 bench/numpy_pca.py "$data" -p 25 \
     --out "$model/numpy.npy"
+base=${EIGENLIGHT_BASE_BIN:-}
+if [ -n "$base" ]; then
+    measure "base binary: compress (the default)" \
+        "$base" compress "$data" -o "$model/base.safetensors" --quiet
+fi
 measure "eigenlight compress (the default: cross-validated choice, 16 clusters, statistics from 2^17 pixels)" \
     "$bin" compress "$data" -o "$model/default.safetensors" --quiet
+if [ -n "$base" ]; then
+    measure "base binary: compress (the default), again" \
+        "$base" compress "$data" -o "$model/base.safetensors" --quiet
+    measure "eigenlight compress (the default), again" \
+        "$bin" compress "$data" -o "$model/default.safetensors" --quiet
+fi
 rm -rf "$model"
 {
     echo "{\"dataset\": \"render-olat --size 1024x1024 --format pfm (349 lights, P = 25)\", \"runs\": ["

@@ -2,7 +2,8 @@
 //! colour planes (as in the paper).
 //!
 //! The Gram matrix Σ v vᵀ and the sum Σ v are accumulated in f64 while pixels
-//! stream past, so memory does not grow with the image; the covariance
+//! stream past (the products of a batch in f32, of vectors shifted near
+//! their mean), so memory does not grow with the image; the covariance
 //! (centred) or the second-moment matrix (uncentred) is then decomposed with
 //! nalgebra's symmetric eigensolver.
 
@@ -19,6 +20,12 @@ pub struct GramAccumulator {
     gram: Vec<f64>,
     sum: Vec<f64>,
     count: u64,
+    /// The vector subtracted before f32 products
+    /// ([`GramAccumulator::add_columns_f32`]): the mean of the first
+    /// columns added, empty until then.
+    shift: Vec<f32>,
+    /// The f32 products of one [`GramAccumulator::add_columns_f32`].
+    scratch: Vec<f32>,
 }
 
 impl GramAccumulator {
@@ -29,6 +36,8 @@ impl GramAccumulator {
             gram: vec![0.0; dim * dim],
             sum: vec![0.0; dim],
             count: 0,
+            shift: Vec::new(),
+            scratch: Vec::new(),
         }
     }
 
@@ -42,6 +51,8 @@ impl GramAccumulator {
             gram,
             sum: vec![0.0; dim],
             count: 0,
+            shift: Vec::new(),
+            scratch: Vec::new(),
         })
     }
 
@@ -139,6 +150,112 @@ impl GramAccumulator {
         self.count += count as u64;
     }
 
+    /// [`GramAccumulator::add_columns`] of f32 columns (`cols[i * stride +
+    /// j]` is entry i of vector j, j < `count`), with the products in f32:
+    /// twice the SIMD lanes and half the bytes of f64. The vectors are
+    /// shifted first by one near their mean (the mean of the first vectors
+    /// this accumulator saw; `cols` is left shifted) and the f32 products
+    /// are of the shifted vectors, so their rounding is relative to the
+    /// spread of the data, not to its mean (unshifted, an f32 Gram matrix
+    /// would lose the covariance of data far from the origin to
+    /// cancellation). The sums kept are still the unshifted ones, in f64:
+    /// Σ v vᵀ = Σ (v−s)(v−s)ᵀ + s dᵀ + d sᵀ + n s sᵀ with d = Σ (v−s).
+    pub fn add_columns_f32(&mut self, cols: &mut [f32], stride: usize, count: usize) {
+        assert!(count <= stride, "count within the stride");
+        assert!(cols.len() >= self.dim * stride, "cols must be dim × stride");
+        self.add_f32(cols, stride, 1, count);
+    }
+
+    /// [`GramAccumulator::add_columns_f32`] of vectors given one after
+    /// another (`rows[j * dim + i]` is entry i of vector j).
+    pub fn add_rows_f32(&mut self, rows: &mut [f32]) {
+        let n = self.dim;
+        assert_eq!(rows.len() % n, 0, "rows must hold whole vectors");
+        self.add_f32(rows, 1, n, rows.len() / n);
+    }
+
+    /// The f32 sums of `count` vectors, entry i of vector j at
+    /// `data[i * rs + j * cs]` (one of the strides is 1).
+    fn add_f32(&mut self, data: &mut [f32], rs: usize, cs: usize, count: usize) {
+        let n = self.dim;
+        if count == 0 {
+            return;
+        }
+        let _flush = FlushDenormals::new();
+        let mut d = vec![0.0f64; n];
+        if self.shift.is_empty() {
+            for j in 0..count {
+                for (i, d) in d.iter_mut().enumerate() {
+                    *d += data[i * rs + j * cs] as f64;
+                }
+            }
+            self.shift = d.iter().map(|&s| (s / count as f64) as f32).collect();
+            d.iter_mut().for_each(|d| *d = 0.0);
+        }
+        if cs == 1 {
+            for (i, (&s, d)) in self.shift.iter().zip(&mut d).enumerate() {
+                let mut acc = 0.0f64;
+                for v in &mut data[i * rs..i * rs + count] {
+                    *v -= s;
+                    acc += *v as f64;
+                }
+                *d = acc;
+            }
+        } else {
+            for v in data.chunks_exact_mut(cs).take(count) {
+                for ((v, &s), d) in v[..n].iter_mut().zip(&self.shift).zip(&mut d) {
+                    *v -= s;
+                    *d += *v as f64;
+                }
+            }
+        }
+        self.scratch.resize(n * n, 0.0);
+        let c = count as f64;
+        for i0 in (0..n).step_by(GRAM_BLOCK) {
+            let m = GRAM_BLOCK.min(n - i0);
+            // SAFETY: A is entries i0..i0+m of the vectors (m × count,
+            // strides rs and cs), B the same vectors' entries from i0 on read
+            // transposed (count × (n − i0)), C is scratch[i0.., i0..] (m × (n
+            // − i0), row stride n); β = 0, so C is only written. All lie
+            // within the slices (the callers check the extents); C aliases
+            // neither.
+            unsafe {
+                matrixmultiply::sgemm(
+                    m,
+                    count,
+                    n - i0,
+                    1.0,
+                    data.as_ptr().add(i0 * rs),
+                    rs as isize,
+                    cs as isize,
+                    data.as_ptr().add(i0 * rs),
+                    cs as isize,
+                    rs as isize,
+                    0.0,
+                    self.scratch.as_mut_ptr().add(i0 * n + i0),
+                    n as isize,
+                    1,
+                );
+            }
+            let shift = &self.shift;
+            for i in i0..i0 + m {
+                // s_i d_j + d_i s_j + n s_i s_j = s_i d_j + (d_i + n s_i) s_j.
+                let (si, ei) = (shift[i] as f64, d[i] + c * shift[i] as f64);
+                let row = &mut self.gram[i * n + i0..(i + 1) * n];
+                let products = &self.scratch[i * n + i0..(i + 1) * n];
+                for (((g, &x), &dj), &sj) in
+                    row.iter_mut().zip(products).zip(&d[i0..]).zip(&shift[i0..])
+                {
+                    *g += x as f64 + si * dj + ei * sj as f64;
+                }
+            }
+        }
+        for ((s, &d), &sh) in self.sum.iter_mut().zip(&d).zip(&self.shift) {
+            *s += d + c * sh as f64;
+        }
+        self.count += count as u64;
+    }
+
     /// Adds another accumulator's sums (for parallel accumulation).
     pub fn merge(&mut self, other: &GramAccumulator) {
         assert_eq!(self.dim, other.dim);
@@ -170,6 +287,102 @@ impl GramAccumulator {
     pub fn mean(&self) -> Vec<f64> {
         let n = self.count.max(1) as f64;
         self.sum.iter().map(|s| s / n).collect()
+    }
+}
+
+/// While it lives, the current thread takes denormal floats as zero and
+/// flushes denormal results to zero (x86-64's MXCSR DAZ and FTZ bits; the
+/// previous state comes back when it is dropped). Rendered images hold
+/// values down to 1e-45, and f32 products of values below 1e-19 are
+/// denormal: each takes a microcode assist on Intel cores, which made the
+/// f32 Gram products 3–4× slower than f64 ones on a rendered set. Such values
+/// are 10⁻³⁸ of any light a sensor or renderer reports.
+struct FlushDenormals {
+    #[cfg(target_arch = "x86_64")]
+    saved: u32,
+}
+
+impl FlushDenormals {
+    #[cfg(target_arch = "x86_64")]
+    fn new() -> Self {
+        let mut saved = 0u32;
+        // SAFETY: stmxcsr/ldmxcsr read and write the SSE control register
+        // through a pointer to a live u32; only the DAZ (bit 6) and FTZ (bit
+        // 15) modes change, and `drop` restores the saved state.
+        unsafe {
+            std::arch::asm!("stmxcsr [{}]", in(reg) &mut saved as *mut u32, options(nostack));
+            let flush = saved | 0x8040;
+            std::arch::asm!("ldmxcsr [{}]", in(reg) &flush as *const u32, options(nostack));
+        }
+        FlushDenormals { saved }
+    }
+
+    #[cfg(not(target_arch = "x86_64"))]
+    fn new() -> Self {
+        FlushDenormals {}
+    }
+}
+
+impl Drop for FlushDenormals {
+    fn drop(&mut self) {
+        // SAFETY: restores the state saved in `new` (see there).
+        #[cfg(target_arch = "x86_64")]
+        unsafe {
+            std::arch::asm!("ldmxcsr [{}]", in(reg) &self.saved as *const u32, options(nostack));
+        }
+    }
+}
+
+/// Columns gathered for [`GramAccumulator::add_columns_f32`] until `cap` of
+/// them are there: its f32 products then run on blocks long enough to pay
+/// for their packing (a chunk of a sampled band can hold a few dozen
+/// pixels).
+#[derive(Debug, Clone)]
+pub struct ColumnBatch {
+    dim: usize,
+    cap: usize,
+    cols: Vec<f32>,
+    filled: usize,
+}
+
+impl ColumnBatch {
+    /// An empty batch of at most `cap` columns of length `dim`.
+    pub fn new(dim: usize, cap: usize) -> Self {
+        let cap = cap.max(1);
+        ColumnBatch {
+            dim,
+            cap,
+            cols: vec![0.0; dim * cap],
+            filled: 0,
+        }
+    }
+
+    /// Appends `count` columns (`cols[i * count + j]` is entry i of column
+    /// j), adding the batch to `acc` whenever it is full.
+    pub fn push(&mut self, cols: &[f32], count: usize, acc: &mut GramAccumulator) {
+        assert_eq!(cols.len(), self.dim * count, "cols must be dim × count");
+        let mut j0 = 0;
+        while j0 < count {
+            let t = (self.cap - self.filled).min(count - j0);
+            for (dst, src) in self
+                .cols
+                .chunks_exact_mut(self.cap)
+                .zip(cols.chunks_exact(count))
+            {
+                dst[self.filled..self.filled + t].copy_from_slice(&src[j0..j0 + t]);
+            }
+            self.filled += t;
+            j0 += t;
+            if self.filled == self.cap {
+                self.flush(acc);
+            }
+        }
+    }
+
+    /// Adds the columns gathered so far to `acc`.
+    pub fn flush(&mut self, acc: &mut GramAccumulator) {
+        acc.add_columns_f32(&mut self.cols, self.cap, self.filled);
+        self.filled = 0;
     }
 }
 
@@ -366,6 +579,109 @@ mod tests {
         b.add_columns(&[], 0);
         assert_eq!(a.gram(), b.gram());
         assert_eq!((a.sum, a.count), (b.sum, b.count));
+    }
+
+    /// `k` pseudo-random vectors of length `n` around `offset`: spread 1
+    /// in a decaying spectrum.
+    fn vectors_far_from_the_origin(n: usize, k: usize, offset: f64) -> Vec<f64> {
+        let mut state = 0x9e37_79b9_7f4a_7c15u64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        (0..n * k)
+            .map(|i| offset + next() / (1.0 + 0.1 * (i % n) as f64))
+            .map(|v| v as f32 as f64)
+            .collect()
+    }
+
+    /// Covariance from an accumulator's sums.
+    fn covariance(acc: &GramAccumulator) -> Vec<f64> {
+        let (n, c, mean) = (acc.dim, acc.count as f64, acc.mean());
+        let g = acc.gram();
+        (0..n * n)
+            .map(|ij| g[ij] / c - mean[ij / n] * mean[ij % n])
+            .collect()
+    }
+
+    #[test]
+    fn f32_products_of_shifted_vectors_keep_the_covariance_of_data_far_from_the_origin() {
+        // 150 vectors of 70 (more than a block) around 1000 with a spread of
+        // 1: unshifted, f32 products would lose the covariance (ε·10⁶ ≫ 1).
+        let (n, k) = (70, 150);
+        let rows = vectors_far_from_the_origin(n, k, 1000.0);
+        let mut exact = GramAccumulator::new(n);
+        exact.add_rows(&rows);
+        let want = covariance(&exact);
+        let scale = (0..n).map(|i| want[i * n + i]).fold(0.0f64, f64::max);
+        let close = |acc: &GramAccumulator, what: &str| {
+            let got = covariance(acc);
+            let worst = got
+                .iter()
+                .zip(&want)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0f64, f64::max);
+            assert!(worst <= 1e-4 * scale, "{what}: {worst} of {scale}");
+            assert_eq!(acc.count, exact.count, "{what}");
+            for (a, b) in acc.sum.iter().zip(&exact.sum) {
+                assert!((a - b).abs() <= 1e-9 * b.abs(), "{what}: sums {a} {b}");
+            }
+        };
+        // Vectors one after another, in two calls (the shift from the first).
+        let mut f32_rows: Vec<f32> = rows.iter().map(|&v| v as f32).collect();
+        let mut by_rows = GramAccumulator::new(n);
+        let (a, b) = f32_rows.split_at_mut(40 * n);
+        by_rows.add_rows_f32(a);
+        by_rows.add_rows_f32(b);
+        close(&by_rows, "rows");
+        // Columns, through a batch of 64 (three flushes, the last partial).
+        let mut cols = vec![0.0f32; n * k];
+        for j in 0..k {
+            for i in 0..n {
+                cols[i * k + j] = rows[j * n + i] as f32;
+            }
+        }
+        let mut batched = GramAccumulator::new(n);
+        let mut batch = ColumnBatch::new(n, 64);
+        batch.push(&cols, k, &mut batched);
+        batch.flush(&mut batched);
+        close(&batched, "columns");
+        // A merge of a shifted and an f64 accumulator is the whole set's.
+        let mut half = GramAccumulator::new(n);
+        half.add_rows(&rows[..75 * n]);
+        let mut rest: Vec<f32> = rows[75 * n..].iter().map(|&v| v as f32).collect();
+        let mut other = GramAccumulator::new(n);
+        other.add_rows_f32(&mut rest);
+        half.merge(&other);
+        close(&half, "merged");
+    }
+
+    #[test]
+    fn denormal_values_count_as_zero_and_the_float_mode_comes_back() {
+        #[cfg(target_arch = "x86_64")]
+        let mode = || {
+            let mut m = 0u32;
+            // SAFETY: stores the SSE control register into a live u32.
+            unsafe { std::arch::asm!("stmxcsr [{}]", in(reg) &mut m as *mut u32) };
+            m
+        };
+        #[cfg(target_arch = "x86_64")]
+        let before = mode();
+        // Rendered images hold values like 1e-45 next to ordinary ones.
+        let n = 3;
+        let mut rows = vec![1e-45f32, 0.5, 2.0, 0.0, 0.25, 1e-40, 1e-45, 1.0, 3.0];
+        let mut acc = GramAccumulator::new(n);
+        acc.add_rows_f32(&mut rows);
+        let plain = [0.0, 0.5, 2.0, 0.0, 0.25, 0.0, 0.0, 1.0, 3.0];
+        let mut exact = GramAccumulator::new(n);
+        exact.add_rows(&plain);
+        for (a, b) in acc.gram().iter().zip(exact.gram()) {
+            assert!((a - b).abs() <= 1e-6, "{a} vs {b}");
+        }
+        #[cfg(target_arch = "x86_64")]
+        assert_eq!(mode(), before, "the MXCSR flags are restored");
     }
 
     #[test]

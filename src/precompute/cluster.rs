@@ -72,25 +72,99 @@ fn dist2(a: &[f32], b: &[f32]) -> f64 {
         .sum()
 }
 
-/// The nearest of `centres` (`k × dim`) and its squared distance.
-#[inline]
-fn nearest(point: &[f32], centres: &[f32], dim: usize) -> (u16, f64) {
-    let mut best = (0u16, f64::INFINITY);
-    for (c, centre) in centres.chunks_exact(dim).enumerate() {
-        let d = dist2(point, centre);
-        if d < best.1 {
-            best = (c as u16, d);
+/// Centres laid out for [`Centres::nearest`]: blocks of [`LANES`] centres,
+/// each block feature-major (`[block][feature][lane]`, f64), so that one
+/// point's distances to a block's centres are computed side by side in SIMD
+/// lanes. Each lane does the scalar definition's operations in its order
+/// (difference, square, sum over features in order), so the distances, and
+/// the choices, are bit for bit those of [`dist2`] one centre at a time.
+struct Centres {
+    dim: usize,
+    k: usize,
+    blocks: Vec<[f64; LANES]>,
+}
+
+/// Centres a block of [`Centres`] holds (8 f64: one AVX-512 register).
+const LANES: usize = 8;
+
+impl Centres {
+    fn new(centres: &[f32], dim: usize) -> Self {
+        let k = centres.len() / dim;
+        let nblocks = k.div_ceil(LANES);
+        // Padding lanes are infinitely far: never chosen.
+        let mut blocks = vec![[f64::INFINITY; LANES]; nblocks * dim];
+        for (c, centre) in centres.chunks_exact(dim).enumerate() {
+            for (d, &v) in centre.iter().enumerate() {
+                blocks[(c / LANES) * dim + d][c % LANES] = v as f64;
+            }
+        }
+        Centres { dim, k, blocks }
+    }
+
+    /// The nearest centre of `point` and its squared distance (ties: the
+    /// lowest index).
+    #[inline(always)]
+    fn nearest(&self, point: &[f32]) -> (u16, f64) {
+        let mut best = (0u16, f64::INFINITY);
+        for (b, block) in self.blocks.chunks_exact(self.dim).enumerate() {
+            let mut acc = [0.0f64; LANES];
+            for (row, &x) in block.iter().zip(point) {
+                let x = x as f64;
+                for (a, &c) in acc.iter_mut().zip(row) {
+                    let t = x - c;
+                    *a += t * t;
+                }
+            }
+            for (l, &d) in acc.iter().enumerate().take(self.k - b * LANES) {
+                if d < best.1 {
+                    best = ((b * LANES + l) as u16, d);
+                }
+            }
+        }
+        best
+    }
+
+    /// [`Centres::nearest`] of every point of `points` into `out`.
+    fn nearest_all(&self, points: &[f32], out: &mut [(u16, f64)]) {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2. (Rust never fuses a multiply and an
+            // add on its own, so the sums are those of the plain path.)
+            return unsafe { self.nearest_all_avx2(points, out) };
+        }
+        self.nearest_each(points, out);
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn nearest_all_avx2(&self, points: &[f32], out: &mut [(u16, f64)]) {
+        self.nearest_each(points, out);
+    }
+
+    #[inline(always)]
+    fn nearest_each(&self, points: &[f32], out: &mut [(u16, f64)]) {
+        for (o, p) in out.iter_mut().zip(points.chunks_exact(self.dim)) {
+            *o = self.nearest(p);
         }
     }
-    best
+
+    /// The nearest centre of every point, in parallel.
+    fn nearest_par(&self, points: &[f32]) -> Vec<(u16, f64)> {
+        let mut out = vec![(0u16, 0.0f64); points.len() / self.dim];
+        out.par_chunks_mut(256)
+            .zip(points.par_chunks(256 * self.dim))
+            .for_each(|(o, p)| self.nearest_all(p, o));
+        out
+    }
 }
 
 /// The nearest centre of every point (ties: the lowest index).
 pub fn assign(points: &[f32], dim: usize, centres: &[f32]) -> Vec<u16> {
-    points
-        .par_chunks_exact(dim)
-        .with_min_len(256)
-        .map(|p| nearest(p, centres, dim).0)
+    let centres = Centres::new(centres, dim);
+    centres
+        .nearest_par(points)
+        .into_iter()
+        .map(|(c, _)| c)
         .collect()
 }
 
@@ -197,11 +271,7 @@ fn seeded(points: &[f32], dim: usize, k: usize, seed: u64) -> KMeans {
     let mut labels: Vec<u16> = vec![u16::MAX; count];
     let mut iterations = 0;
     for step in 0..MAX_ITERATIONS {
-        let assigned: Vec<(u16, f64)> = points
-            .par_chunks_exact(dim)
-            .with_min_len(256)
-            .map(|p| nearest(p, &centres, dim))
-            .collect();
+        let assigned = Centres::new(&centres, dim).nearest_par(points);
         let changed = assigned.iter().zip(&labels).any(|((a, _), &b)| *a != b);
         for (l, (a, _)) in labels.iter_mut().zip(&assigned) {
             *l = *a;
@@ -241,12 +311,10 @@ fn seeded(points: &[f32], dim: usize, k: usize, seed: u64) -> KMeans {
         }
     }
     // Summed in point order: the same choice of run whatever the threads.
-    let inertia = points
-        .par_chunks_exact(dim)
-        .with_min_len(256)
-        .map(|p| nearest(p, &centres, dim).1)
-        .collect::<Vec<f64>>()
+    let inertia = Centres::new(&centres, dim)
+        .nearest_par(points)
         .iter()
+        .map(|&(_, d)| d)
         .sum();
     KMeans {
         dim,
@@ -259,6 +327,41 @@ fn seeded(points: &[f32], dim: usize, k: usize, seed: u64) -> KMeans {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The nearest of `centres` (`k × dim`) and its squared distance, one
+    /// centre at a time: the definition.
+    fn nearest(point: &[f32], centres: &[f32], dim: usize) -> (u16, f64) {
+        let mut best = (0u16, f64::INFINITY);
+        for (c, centre) in centres.chunks_exact(dim).enumerate() {
+            let d = dist2(point, centre);
+            if d < best.1 {
+                best = (c as u16, d);
+            }
+        }
+        best
+    }
+
+    #[test]
+    fn centres_side_by_side_give_the_distances_of_the_definition() {
+        // 13 centres (two blocks, the second part padding), 16 features,
+        // points with repeats and ties (a point twice among the centres).
+        let dim = 16;
+        let mut rng = XorShift(11);
+        let mut v = || (rng.next() as f32 - 0.5) * 3.0;
+        let mut centres: Vec<f32> = (0..13 * dim).map(|_| v()).collect();
+        let dup = centres[2 * dim..3 * dim].to_vec();
+        centres[9 * dim..10 * dim].copy_from_slice(&dup);
+        let mut points: Vec<f32> = (0..1000 * dim).map(|_| v()).collect();
+        points[5 * dim..6 * dim].copy_from_slice(&dup);
+        let blocked = Centres::new(&centres, dim).nearest_par(&points);
+        for (i, p) in points.chunks_exact(dim).enumerate() {
+            let (c, d) = nearest(p, &centres, dim);
+            assert_eq!(blocked[i].0, c, "point {i}");
+            assert_eq!(blocked[i].1.to_bits(), d.to_bits(), "point {i}");
+        }
+        assert_eq!(blocked[5], (2, 0.0), "ties go to the lowest index");
+        assert_eq!(assign(&points, dim, &centres)[5], 2);
+    }
 
     /// Points around `centres` with a small deterministic jitter.
     fn blobs(centres: &[[f32; 2]], per: usize) -> Vec<f32> {

@@ -21,7 +21,7 @@
 
 use crate::input::dataset::{Band, Dataset};
 use crate::precompute::align::{self, AngleBins, RotationTable};
-use crate::precompute::basis::{self, GramAccumulator, Pca};
+use crate::precompute::basis::{self, ColumnBatch, GramAccumulator, Pca};
 use crate::precompute::grid::{HemisphereGrid, Projection};
 use crate::precompute::interpolate::{CellSampling, Interpolation, InterpolationSpace};
 use crate::precompute::model::{
@@ -174,6 +174,15 @@ const CHUNK: usize = 256;
 /// bytes) do not depend on the thread count.
 const GRAM_PART: usize = 16 * CHUNK;
 
+/// Pixels a work item of pass 2 projects when it assigns clusters: a
+/// cluster's share of 256 pixels was a matrix product too short to pay for
+/// packing its projector (packing was 28 % of pass 2).
+const ASSIGNED_CHUNK: usize = 8 * CHUNK;
+
+/// Columns (vectors) a Gram matrix's f32 products take at once
+/// ([`ColumnBatch`]).
+const GRAM_BATCH: usize = 1024;
+
 /// The largest finite f16 value.
 const F16_LARGEST: f32 = 65504.0;
 
@@ -196,8 +205,9 @@ pub const CLUSTER_FEATURES: usize = 16;
 
 /// Pixels whose maps give a clustered model's global components, from
 /// which the clustering's features are made (a part of the statistics
-/// sample: a Gram matrix of 2¹⁷ pixels' joint maps was a seventh of a
-/// compress, and features need less).
+/// sample). 2¹⁵ saved 1–2 s at 1024×1024 but moved the 2000×1500 dome's
+/// clustering to a fit 0.3 dB lower (mean of three relit lights); the
+/// clustering is that sensitive to its features' basis.
 pub const FEATURE_STATISTICS_PIXELS: usize = 1 << 17;
 
 /// Pixels k-means sees at most (the rest are assigned to the nearest
@@ -718,13 +728,81 @@ struct ProjectionJob<'a, 'p> {
     kernel: crate::synthesis::kernel::Kernel,
 }
 
-/// Projects the pixels of [`chunk_maps`]'s buffer `mt` (`own.len()` of
+/// The vectors of [`chunk_maps`]'s cell-major buffer `mt` (N × `m`) one
+/// after another: `out[r·N + i] = mt[i·m + r]`. For per-channel colour these
+/// are the 3 vectors of N a pixel, for joint colour its one vector of 3N: the
+/// same bytes either way.
+fn chunk_vectors(mt: &[f32], m: usize, out: &mut Vec<f32>) {
+    let n = mt.len() / m.max(1);
+    out.resize(n * m, 0.0);
+    // Eight columns of mt at a time: one contiguous read of each row feeds
+    // eight output vectors, whose cache lines stay in L1 while 16 rows pass.
+    const W: usize = 8;
+    let whole = m / W * W;
+    for r0 in (0..whole).step_by(W) {
+        let dst = &mut out[r0 * n..(r0 + W) * n];
+        for (i, row) in mt.chunks_exact(m).enumerate() {
+            let src: &[f32; W] = row[r0..r0 + W].try_into().expect("eight columns");
+            for (q, &v) in src.iter().enumerate() {
+                dst[q * n + i] = v;
+            }
+        }
+    }
+    for r in whole..m {
+        for (i, d) in out[r * n..(r + 1) * n].iter_mut().enumerate() {
+            *d = mt[i * m + r];
+        }
+    }
+}
+
+/// κ = Φ(v − μ) of `rows` vectors already less their mean (`centred`, one
+/// vector after another) into `out` (`rows` × P).
+fn project_centred(pr: &Projector, centred: &[f32], rows: usize, out: &mut [f32]) {
+    let dim = pr.mean.len();
+    let p = pr.matrix.len() / dim;
+    assert_eq!(centred.len(), rows * dim);
+    assert_eq!(out.len(), rows * p);
+    if rows == 0 {
+        return;
+    }
+    // SAFETY: A = centred (rows × dim, row-major), B = Φᵀ (dim × p: element
+    // (i, k) at matrix[k·dim + i]), C = out (rows × p, row-major); the slices
+    // cover those extents (checked above) and out aliases neither.
+    unsafe {
+        matrixmultiply::sgemm(
+            rows,
+            dim,
+            p,
+            1.0,
+            centred.as_ptr(),
+            dim as isize,
+            1,
+            pr.matrix.as_ptr(),
+            1,
+            dim as isize,
+            0.0,
+            out.as_mut_ptr(),
+            p as isize,
+            1,
+        );
+    }
+}
+
+/// Appends the vectors of `pixel` (its `sets` vectors, from
+/// [`chunk_vectors`]) less the projector's mean to `centred`.
+fn push_centred(pr: &Projector, pixel: &[f32], centred: &mut Vec<f32>) {
+    for v in pixel.chunks_exact(pr.mean.len()) {
+        centred.extend(v.iter().zip(&pr.mean).map(|(&x, &mu)| x - mu));
+    }
+}
+
+/// Projects the pixels of [`chunk_vectors`]'s buffer `x` (`own.len()` of
 /// them) each with its one projector `own[j]`: the pixels grouped by slot,
 /// each group one matrix product, as for a uniform projector (pixel by
 /// pixel it took 4× as long). Writes `out` ([pixel][sets][P]), each pixel's
 /// slot into `chosen` and, with `nonnegative`, refits without negative light.
 fn project_grouped(
-    mt: &[f32],
+    x: &[f32],
     own: &[(u32, &Projector)],
     color: ColorBasis,
     p: usize,
@@ -734,23 +812,22 @@ fn project_grouped(
 ) {
     let cnt = own.len();
     let sets = color.sets();
-    let mut slots: Vec<u32> = own.iter().map(|&(slot, _)| slot).collect();
-    slots.sort_unstable();
-    slots.dedup();
-    let (mut sub, mut jt, mut kappa) = (Vec::new(), Vec::new(), Vec::new());
-    for slot in slots {
-        let sel: Vec<usize> = (0..cnt).filter(|&j| own[j].0 == slot).collect();
-        let pr = own[sel[0]].1;
-        sub.clear();
-        sub.extend_from_slice(mt);
-        if sel.len() < cnt {
-            compact_chunk(&mut sub, cnt, &sel);
+    let per_px = x.len() / cnt.max(1);
+    // Pixels by slot, in pixel order within a slot.
+    let mut order: Vec<usize> = (0..cnt).collect();
+    order.sort_by_key(|&j| own[j].0);
+    let (mut centred, mut kappa) = (Vec::new(), Vec::new());
+    for group in order.chunk_by(|&a, &b| own[a].0 == own[b].0) {
+        let (slot, pr) = own[group[0]];
+        centred.clear();
+        for &j in group {
+            push_centred(pr, &x[j * per_px..(j + 1) * per_px], &mut centred);
         }
-        kappa.resize(sel.len() * sets * p, 0.0);
-        project_built(pr, color, sel.len(), &mut sub, &mut jt, &mut kappa);
-        for (jj, &j) in sel.iter().enumerate() {
+        kappa.resize(group.len() * sets * p, 0.0);
+        project_centred(pr, &centred, group.len() * sets, &mut kappa);
+        for (&j, kp) in group.iter().zip(kappa.chunks_exact(sets * p)) {
             let px_out = &mut out[j * sets * p..(j + 1) * sets * p];
-            px_out.copy_from_slice(&kappa[jj * sets * p..(jj + 1) * sets * p]);
+            px_out.copy_from_slice(kp);
             if let Some(c) = chosen.as_deref_mut() {
                 c[j] = slot;
             }
@@ -782,23 +859,30 @@ fn project_assigned(
 ) {
     let (color, p) = (job.color, job.p);
     let cnt = out.len() / (color.sets() * p);
-    chunk_maps(job.sampling, job.band, p0, cnt, mt);
-    let mut sub = mt.clone();
-    let (mut jt, mut features) = (Vec::new(), vec![0.0f32; cnt * assignment.km.dim]);
-    project_built(
-        &assignment.features,
-        color,
-        cnt,
-        &mut sub,
-        &mut jt,
-        &mut features,
-    );
+    // The maps a piece of CHUNK pixels at a time (a cell-major piece stays
+    // in L2 while it is turned into vectors).
+    let mut x = Vec::with_capacity(cnt * 3 * job.sampling.cells());
+    let mut piece = Vec::new();
+    for q0 in (0..cnt).step_by(CHUNK) {
+        let q = CHUNK.min(cnt - q0);
+        chunk_maps(job.sampling, job.band, p0 + q0, q, mt);
+        chunk_vectors(mt, 3 * q, &mut piece);
+        x.extend_from_slice(&piece);
+    }
+    let fp = &assignment.features;
+    let mut centred = Vec::with_capacity(x.len());
+    for px in x.chunks_exact(3 * job.sampling.cells()) {
+        push_centred(fp, px, &mut centred);
+    }
+    let mut features = vec![0.0f32; cnt * assignment.km.dim];
+    project_centred(fp, &centred, cnt * color.sets(), &mut features);
+    drop(centred);
     let own: Vec<(u32, &Projector)> =
         crate::precompute::cluster::assign(&features, assignment.km.dim, &assignment.km.centres)
             .into_iter()
             .map(|c| (c as u32, &projectors[c as usize]))
             .collect();
-    project_grouped(mt, &own, color, p, out, Some(clusters), nonnegative);
+    project_grouped(&x, &own, color, p, out, Some(clusters), nonnegative);
 }
 
 /// Projects the pixels `p0 ..` of the band into `out` ([pixel][sets][P], as
@@ -854,7 +938,9 @@ fn project_pixels(
         own.push(candidates[0]);
     }
     if own.len() == cnt {
-        project_grouped(mt, &own, color, p, out, chosen, nonnegative);
+        let mut x = Vec::new();
+        chunk_vectors(mt, 3 * cnt, &mut x);
+        project_grouped(&x, &own, color, p, out, chosen, nonnegative);
         return;
     }
     let mut raw = vec![0.0f32; 3 * n];
@@ -1000,6 +1086,66 @@ fn with_bands(
 struct ClusterAssignment {
     km: crate::precompute::cluster::KMeans,
     features: Projector,
+}
+
+/// Adds to `acc` the Gram sums of the unaligned maps of the band's pixels
+/// `sel` (offsets in the band, rising; `None`: every pixel). Partial sums
+/// over fixed runs of [`GRAM_PART`] selected pixels are merged in order: the
+/// same sums whatever the thread count (deterministic model bytes); every
+/// run is a whole part of work however sparse the selection (runs of pixel
+/// offsets allocated an N×N matrix for a few dozen sampled pixels each).
+/// Partials are made a group at a time (a few per thread), so memory stays
+/// at a few N×N matrices.
+fn unaligned_gram(
+    sampling: &CellSampling,
+    band: &Band,
+    sel: Option<&[usize]>,
+    color: ColorBasis,
+    acc: &mut GramAccumulator,
+) {
+    let n = sampling.cells();
+    let dim = color.planes() * n;
+    let count = sel.map_or(band.pixels(), <[usize]>::len);
+    let pixel = |q: usize| sel.map_or(q, |s| s[q]);
+    let group = 2 * rayon::current_num_threads().max(1);
+    for g0 in (0..count).step_by(GRAM_PART * group) {
+        let parts: Vec<usize> = (g0..count.min(g0 + GRAM_PART * group))
+            .step_by(GRAM_PART)
+            .collect();
+        let partial: Vec<GramAccumulator> = parts
+            .par_iter()
+            .map(|&q0| {
+                let mut local = GramAccumulator::new(dim);
+                let (mut mt, mut jt) = (Vec::new(), Vec::new());
+                let mut batch = ColumnBatch::new(dim, GRAM_BATCH);
+                let end = count.min(q0 + GRAM_PART);
+                for r0 in (q0..end).step_by(CHUNK) {
+                    let cnt = CHUNK.min(end - r0);
+                    let (first, last) = (pixel(r0), pixel(r0 + cnt - 1));
+                    if last - first + 1 == cnt {
+                        chunk_maps(sampling, band, first, cnt, &mut mt);
+                    } else {
+                        let picked = band.pick_pixels((r0..r0 + cnt).map(pixel));
+                        chunk_maps(sampling, &picked, 0, cnt, &mut mt);
+                    }
+                    match color {
+                        ColorBasis::PerChannel => {
+                            batch.push(&mt[..3 * n * cnt], 3 * cnt, &mut local)
+                        }
+                        ColorBasis::Joint => {
+                            joint_columns(&mt, cnt, &mut jt);
+                            batch.push(&jt, cnt, &mut local);
+                        }
+                    }
+                }
+                batch.flush(&mut local);
+                local
+            })
+            .collect();
+        for part in &partial {
+            acc.merge(part);
+        }
+    }
 }
 
 /// Clustered PCA's per-cluster bases: features from the global `pca`,
@@ -1190,21 +1336,14 @@ fn cluster_bases(
             let seg = &seg;
             accs.par_iter_mut().enumerate().for_each(|(c, acc)| {
                 let mine: Vec<usize> = (0..cnt).filter(|&j| ids[s0 + j] as usize == c).collect();
-                let mut cols = Vec::new();
-                for run in mine.chunks(CHUNK) {
-                    let count = run.len() * sets;
-                    cols.clear();
-                    cols.resize(dim * count, 0.0f64);
-                    for (jj, &j) in run.iter().enumerate() {
-                        let px = &seg[j * 3 * n..(j + 1) * 3 * n];
-                        for (set, v) in px.chunks_exact(dim).enumerate() {
-                            let col = jj * sets + set;
-                            for (i, &x) in v.iter().enumerate() {
-                                cols[i * count + col] = x as f64;
-                            }
-                        }
+                // A pixel's maps are its `sets` vectors one after another.
+                let mut rows = Vec::new();
+                for run in mine.chunks(GRAM_BATCH / sets) {
+                    rows.clear();
+                    for &j in run {
+                        rows.extend_from_slice(&seg[j * 3 * n..(j + 1) * 3 * n]);
                     }
-                    acc.add_columns(&cols, count);
+                    acc.add_rows_f32(&mut rows);
                 }
             });
             progress.advance(cnt as u64);
@@ -1387,57 +1526,53 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
         let band = read_band_for(ds, &sampling, (y0, rows), plan.decoders, progress)?;
         negative_clamped += band.negative_clamped;
         let npx = band.pixels();
-        let bins_out = &mut pixel_bins[y0 * w..y0 * w + npx];
-        // Partial Gram sums over fixed runs of pixels, merged in order: the
-        // same sums whatever the thread count (deterministic model bytes).
-        // Partials are made a group at a time (a few per thread) so that
-        // memory stays at a few N×N matrices; the merge order is the same.
-        let per = GRAM_PART;
-        let group = 2 * rayon::current_num_threads().max(1);
-        for (g, group_bins) in bins_out.chunks_mut(per * group).enumerate() {
-            let partial: Vec<GramAccumulator> = group_bins
-                .par_chunks_mut(per)
-                .enumerate()
-                .map(|(t, out_bins)| {
-                    let t = g * group + t;
-                    let mut local = GramAccumulator::new(dim);
-                    // The maps of a chunk of pixels, built cell by cell from
-                    // contiguous runs of the band (cell-major), rotated into the
-                    // aligned frame when aligning, are the columns of one Gram
-                    // update.
-                    let mut mt = Vec::new();
-                    let mut jt = Vec::new();
-                    let mut cols = Vec::new();
-                    let mut maps = vec![0.0f32; 3 * n];
-                    let mut scratch = vec![0.0f32; n];
-                    let mut rot = vec![0.0f32; n];
-                    let (start, end) = (t * per, t * per + out_bins.len());
-                    let mut chunk_bins = Vec::new();
-                    for p0 in (start..end).step_by(CHUNK) {
-                        let cnt = CHUNK.min(end - p0);
-                        // Only the statistics sample's pixels enter the Gram
-                        // sums: unaligned, only their maps are made; aligned,
-                        // every pixel's map gives its angle first.
-                        let cnt = if !aligned && !gram_stats.is_all() {
-                            let sel = gram_stats.offsets_in(y0 * w + p0, cnt);
-                            if !sel.is_empty() {
-                                let picked = band.pick_pixels(sel.iter().map(|&j| p0 + j));
-                                chunk_maps(&sampling, &picked, 0, sel.len(), &mut mt);
-                            }
-                            sel.len()
-                        } else {
+        if let Some(sample) = &mut sample {
+            sample.append_pixels(&band, &stats.offsets_in(y0 * w, npx));
+        }
+        if !aligned {
+            let sel = (!gram_stats.is_all()).then(|| gram_stats.offsets_in(y0 * w, npx));
+            unaligned_gram(&sampling, &band, sel.as_deref(), color, &mut acc);
+        }
+        if aligned {
+            let bins_out = &mut pixel_bins[y0 * w..y0 * w + npx];
+            // Partial Gram sums over fixed runs of pixels, merged in order: the
+            // same sums whatever the thread count (deterministic model bytes).
+            // Partials are made a group at a time (a few per thread) so that
+            // memory stays at a few N×N matrices; the merge order is the same.
+            let per = GRAM_PART;
+            let group = 2 * rayon::current_num_threads().max(1);
+            for (g, group_bins) in bins_out.chunks_mut(per * group).enumerate() {
+                let partial: Vec<GramAccumulator> = group_bins
+                    .par_chunks_mut(per)
+                    .enumerate()
+                    .map(|(t, out_bins)| {
+                        let t = g * group + t;
+                        let mut local = GramAccumulator::new(dim);
+                        // The maps of a chunk of pixels, built cell by cell from
+                        // contiguous runs of the band (cell-major), rotated into the
+                        // aligned frame when aligning, are the columns of one Gram
+                        // update.
+                        let mut mt = Vec::new();
+                        let mut cols = Vec::new();
+                        let mut batch = ColumnBatch::new(dim, GRAM_BATCH);
+                        let mut maps = vec![0.0f32; 3 * n];
+                        let mut scratch = vec![0.0f32; n];
+                        let mut rot = vec![0.0f32; n];
+                        let (start, end) = (t * per, t * per + out_bins.len());
+                        let mut chunk_bins = Vec::new();
+                        for p0 in (start..end).step_by(CHUNK) {
+                            let cnt = CHUNK.min(end - p0);
+                            // Every pixel's map gives its angle; only the
+                            // statistics sample's pixels enter the Gram sums.
                             chunk_maps(&sampling, &band, p0, cnt, &mut mt);
-                            if aligned {
-                                chunk_bins.clear();
-                                for j in 0..cnt {
-                                    pixel_of_chunk(&mt, 3 * cnt, j, &mut maps);
-                                    let b =
-                                        pixel_bin(&grid, &maps, opts.threshold, bins, &mut scratch);
-                                    out_bins[p0 - start + j] = b as u16;
-                                    chunk_bins.push(b);
-                                }
+                            chunk_bins.clear();
+                            for j in 0..cnt {
+                                pixel_of_chunk(&mt, 3 * cnt, j, &mut maps);
+                                let b = pixel_bin(&grid, &maps, opts.threshold, bins, &mut scratch);
+                                out_bins[p0 - start + j] = b as u16;
+                                chunk_bins.push(b);
                             }
-                            if gram_stats.is_all() {
+                            let cnt = if gram_stats.is_all() {
                                 cnt
                             } else {
                                 let sel = gram_stats.offsets_in(y0 * w + p0, cnt);
@@ -1446,22 +1581,15 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
                                     chunk_bins = sel.iter().map(|&j| chunk_bins[j]).collect();
                                 }
                                 sel.len()
+                            };
+                            if cnt == 0 {
+                                continue;
                             }
-                        };
-                        if cnt == 0 {
-                            continue;
-                        }
-                        let m = 3 * cnt;
-                        // Vectors in this chunk: 3 a pixel, or 1 (joint).
-                        let count = sets * cnt;
-                        cols.clear();
-                        if !aligned && !joint {
-                            cols.extend(mt.iter().map(|&v| v as f64));
-                        } else if !aligned {
-                            joint_columns(&mt, cnt, &mut jt);
-                            cols.extend(jt.iter().map(|&v| v as f64));
-                        } else {
-                            cols.resize(n * m, 0.0f64);
+                            let m = 3 * cnt;
+                            // Vectors in this chunk: 3 a pixel, or 1 (joint).
+                            let count = sets * cnt;
+                            cols.clear();
+                            cols.resize(n * m, 0.0f32);
                             for j in 0..cnt {
                                 pixel_of_chunk(&mt, m, j, &mut maps);
                                 let inv = rotations.inverse(chunk_bins[j]);
@@ -1473,22 +1601,20 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
                                         } else {
                                             i * m + j * 3 + c
                                         };
-                                        cols[at] = v as f64;
+                                        cols[at] = v;
                                     }
                                 }
                             }
+                            batch.push(&cols, count, &mut local);
                         }
-                        local.add_columns(&cols, count);
-                    }
-                    local
-                })
-                .collect();
-            for part in &partial {
-                acc.merge(part);
+                        batch.flush(&mut local);
+                        local
+                    })
+                    .collect();
+                for part in &partial {
+                    acc.merge(part);
+                }
             }
-        }
-        if let Some(sample) = &mut sample {
-            sample.append_pixels(&band, &stats.offsets_in(y0 * w, npx));
         }
         if single {
             kept = Some(band);
@@ -1610,6 +1736,14 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
             |y0, band| {
                 let npx = band.pixels();
                 let range = y0 * w * sets * p..(y0 * w + npx) * sets * p;
+                // Pixels a work item projects: clusters assigned here take
+                // larger items, so that each cluster's matrix product has
+                // enough pixels to pay for packing its projector.
+                let item = if assignment.is_some() {
+                    ASSIGNED_CHUNK
+                } else {
+                    CHUNK
+                };
                 // One projector for all (unaligned, unclustered), else each
                 // pixel's own.
                 let uniform = (!aligned && clusters == 1).then(|| &projectors[0]);
@@ -1661,7 +1795,7 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
                             &job,
                             a,
                             &projectors,
-                            ci * CHUNK,
+                            ci * item,
                             out,
                             chosen,
                             mt,
@@ -1670,7 +1804,7 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
                     } else {
                         project_pixels(
                             &job,
-                            ci * CHUNK,
+                            ci * item,
                             out,
                             mt,
                             maps,
@@ -1683,8 +1817,8 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
                 let chosen = &mut chosen_slot[y0 * w..y0 * w + npx];
                 if attempt == 0 && quantization == Quantization::F16 {
                     coefficients_f16[range]
-                        .par_chunks_mut(CHUNK * sets * p)
-                        .zip(chosen.par_chunks_mut(CHUNK))
+                        .par_chunks_mut(item * sets * p)
+                        .zip(chosen.par_chunks_mut(item))
                         .enumerate()
                         .for_each_init(
                             || (Vec::new(), Vec::new(), Vec::new(), Default::default()),
@@ -1713,8 +1847,8 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
                     } else {
                         &mut coefficients_f32[range]
                     };
-                    out.par_chunks_mut(CHUNK * sets * p)
-                        .zip(chosen.par_chunks_mut(CHUNK))
+                    out.par_chunks_mut(item * sets * p)
+                        .zip(chosen.par_chunks_mut(item))
                         .enumerate()
                         .for_each_init(
                             || (Vec::new(), Vec::new(), Default::default()),
@@ -1908,6 +2042,21 @@ pub fn reconstruct_maps(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn chunk_vectors_are_the_transpose_of_the_cell_major_maps() {
+        // 5 cells × 3·7 columns (21: two blocks of eight and a rest).
+        let (n, m) = (5, 21);
+        let mt: Vec<f32> = (0..n * m).map(|v| v as f32).collect();
+        let mut out = vec![9.0; 3];
+        chunk_vectors(&mt, m, &mut out);
+        assert_eq!(out.len(), n * m);
+        for r in 0..m {
+            for i in 0..n {
+                assert_eq!(out[r * n + i], mt[i * m + r], "vector {r}, cell {i}");
+            }
+        }
+    }
 
     #[test]
     fn the_normal_equations_give_the_pseudo_inverse_or_leave_it_to_the_svd() {

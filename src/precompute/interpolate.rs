@@ -322,23 +322,43 @@ fn rbf_rows(
             a[(m + k, i)] = p[k];
         }
     }
-    let svd = a.svd(true, true);
-    let tol = svd.singular_values.max() * 1e-10;
-    let pinv = svd
-        .pseudo_inverse(tol)
-        .map_err(|e| Error::Invalid(format!("light interpolation failed: {e}")))?;
-    let mut rows = Vec::with_capacity(grid.len());
-    for cell in grid.cells() {
-        let d = cell.direction;
-        let mut b = vec![0.0f64; n];
-        for (j, &l) in lights.iter().enumerate() {
-            b[j] = phi(d, l);
+    // A is symmetric: its pseudo-inverse from the symmetric eigensolver
+    // (V Λ⁺ Vᵀ, |λ| past the tolerance) is the SVD's, at a fraction of the
+    // cost (the SVD was a third of a cross-validation's time on 349 lights).
+    let eig = nalgebra::SymmetricEigen::new(a);
+    let tol = eig.eigenvalues.amax() * 1e-10;
+    let inv: Vec<f64> = eig
+        .eigenvalues
+        .iter()
+        .map(|&l| if l.abs() > tol { 1.0 / l } else { 0.0 })
+        .collect();
+    if inv.iter().any(|v| !v.is_finite()) {
+        return Err(Error::Invalid(
+            "light interpolation failed: the lights' distance matrix is not finite".into(),
+        ));
+    }
+    let v = &eig.eigenvectors;
+    // Weights over the lights for every cell: B (cells × n) · V Λ⁺ Vᵀ[:, 0..m],
+    // as two matrix products.
+    let cells = grid.cells();
+    let b = DMatrix::<f64>::from_fn(cells.len(), n, |c, k| {
+        let d = cells[c].direction;
+        if k < m {
+            phi(d, lights[k])
+        } else {
+            [1.0, d[0], d[1], d[2]][k - m]
         }
-        b[m..].copy_from_slice(&[1.0, d[0], d[1], d[2]]);
-        // weights over lights = b · pinv[:, 0..m]
+    });
+    let mut vl = v.rows(0, m).transpose();
+    for (k, mut row) in vl.row_iter_mut().enumerate() {
+        row *= inv[k];
+    }
+    let weights = (&b * v) * vl;
+    let mut rows = Vec::with_capacity(cells.len());
+    for c in 0..cells.len() {
         let mut row = Vec::with_capacity(m);
         for j in 0..m {
-            let w: f64 = (0..n).map(|k| b[k] * pinv[(k, j)]).sum();
+            let w = weights[(c, j)];
             if w.abs() > 1e-7 {
                 row.push((j as u32, w as f32));
             }
@@ -484,6 +504,56 @@ mod tests {
             .collect();
         s.apply(|l| only[l], &mut out);
         assert!((out[zen] - 1.0).abs() < 1e-4);
+    }
+
+    #[test]
+    fn rbf_weights_are_those_of_the_svd_pseudo_inverse() {
+        // The operator's definition: b(cell) · A⁺ by nalgebra's SVD, on a
+        // dome with a light given twice (A singular: the pseudo-inverse
+        // matters).
+        let g = HemisphereGrid::paper();
+        let mut lights = dome_directions(49);
+        lights.push(lights[7]);
+        let nearest: Vec<(usize, f64)> = g
+            .cells()
+            .iter()
+            .map(|c| nearest_light(&lights, c.direction))
+            .collect();
+        let rows = rbf_rows(&g, &lights, &nearest, 0.0).unwrap();
+        let (m, n) = (lights.len(), lights.len() + 4);
+        let phi = |a: [f64; 3], b: [f64; 3]| {
+            let r = ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt();
+            r * r * r
+        };
+        let a = DMatrix::<f64>::from_fn(n, n, |i, j| match (i < m, j < m) {
+            (true, true) => phi(lights[i], lights[j]),
+            (true, false) => [1.0, lights[i][0], lights[i][1], lights[i][2]][j - m],
+            (false, true) => [1.0, lights[j][0], lights[j][1], lights[j][2]][i - m],
+            (false, false) => 0.0,
+        });
+        let svd = a.svd(true, true);
+        let tol = svd.singular_values.max() * 1e-10;
+        let pinv = svd.pseudo_inverse(tol).unwrap();
+        let mut worst = 0.0f64;
+        for (cell, row) in g.cells().iter().zip(&rows) {
+            let d = cell.direction;
+            let mut dense = vec![0.0f64; m];
+            for &(l, w) in row {
+                dense[l as usize] = w as f64;
+            }
+            for (j, &got) in dense.iter().enumerate() {
+                let b = |k: usize| {
+                    if k < m {
+                        phi(d, lights[k])
+                    } else {
+                        [1.0, d[0], d[1], d[2]][k - m]
+                    }
+                };
+                let want: f64 = (0..n).map(|k| b(k) * pinv[(k, j)]).sum();
+                worst = worst.max((got - want).abs());
+            }
+        }
+        assert!(worst < 1e-5, "largest weight difference {worst}");
     }
 
     #[test]
