@@ -24,8 +24,13 @@ pub struct GramAccumulator {
     /// ([`GramAccumulator::add_columns_f32`]): the mean of the first
     /// columns added, empty until then.
     shift: Vec<f32>,
-    /// The f32 products of one [`GramAccumulator::add_columns_f32`].
-    scratch: Vec<f32>,
+}
+
+std::thread_local! {
+    /// The f32 products of one [`GramAccumulator::add_columns_f32`]: one
+    /// buffer a thread, not one an accumulator (a clustered model holds K
+    /// accumulators at once).
+    static PRODUCTS: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };
 }
 
 impl GramAccumulator {
@@ -37,7 +42,6 @@ impl GramAccumulator {
             sum: vec![0.0; dim],
             count: 0,
             shift: Vec::new(),
-            scratch: Vec::new(),
         }
     }
 
@@ -52,7 +56,6 @@ impl GramAccumulator {
             sum: vec![0.0; dim],
             count: 0,
             shift: Vec::new(),
-            scratch: Vec::new(),
         })
     }
 
@@ -209,47 +212,49 @@ impl GramAccumulator {
                 }
             }
         }
-        self.scratch.resize(n * n, 0.0);
         let c = count as f64;
-        for i0 in (0..n).step_by(GRAM_BLOCK) {
-            let m = GRAM_BLOCK.min(n - i0);
-            // SAFETY: A is entries i0..i0+m of the vectors (m × count,
-            // strides rs and cs), B the same vectors' entries from i0 on read
-            // transposed (count × (n − i0)), C is scratch[i0.., i0..] (m × (n
-            // − i0), row stride n); β = 0, so C is only written. All lie
-            // within the slices (the callers check the extents); C aliases
-            // neither.
-            unsafe {
-                matrixmultiply::sgemm(
-                    m,
-                    count,
-                    n - i0,
-                    1.0,
-                    data.as_ptr().add(i0 * rs),
-                    rs as isize,
-                    cs as isize,
-                    data.as_ptr().add(i0 * rs),
-                    cs as isize,
-                    rs as isize,
-                    0.0,
-                    self.scratch.as_mut_ptr().add(i0 * n + i0),
-                    n as isize,
-                    1,
-                );
-            }
-            let shift = &self.shift;
-            for i in i0..i0 + m {
-                // s_i d_j + d_i s_j + n s_i s_j = s_i d_j + (d_i + n s_i) s_j.
-                let (si, ei) = (shift[i] as f64, d[i] + c * shift[i] as f64);
-                let row = &mut self.gram[i * n + i0..(i + 1) * n];
-                let products = &self.scratch[i * n + i0..(i + 1) * n];
-                for (((g, &x), &dj), &sj) in
-                    row.iter_mut().zip(products).zip(&d[i0..]).zip(&shift[i0..])
-                {
-                    *g += x as f64 + si * dj + ei * sj as f64;
+        PRODUCTS.with_borrow_mut(|scratch| {
+            scratch.resize(n * n, 0.0);
+            for i0 in (0..n).step_by(GRAM_BLOCK) {
+                let m = GRAM_BLOCK.min(n - i0);
+                // SAFETY: A is entries i0..i0+m of the vectors (m × count,
+                // strides rs and cs), B the same vectors' entries from i0 on read
+                // transposed (count × (n − i0)), C is scratch[i0.., i0..] (m × (n
+                // − i0), row stride n); β = 0, so C is only written. All lie
+                // within the slices (the callers check the extents); C aliases
+                // neither.
+                unsafe {
+                    matrixmultiply::sgemm(
+                        m,
+                        count,
+                        n - i0,
+                        1.0,
+                        data.as_ptr().add(i0 * rs),
+                        rs as isize,
+                        cs as isize,
+                        data.as_ptr().add(i0 * rs),
+                        cs as isize,
+                        rs as isize,
+                        0.0,
+                        scratch.as_mut_ptr().add(i0 * n + i0),
+                        n as isize,
+                        1,
+                    );
+                }
+                let shift = &self.shift;
+                for i in i0..i0 + m {
+                    // s_i d_j + d_i s_j + n s_i s_j = s_i d_j + (d_i + n s_i) s_j.
+                    let (si, ei) = (shift[i] as f64, d[i] + c * shift[i] as f64);
+                    let row = &mut self.gram[i * n + i0..(i + 1) * n];
+                    let products = &scratch[i * n + i0..(i + 1) * n];
+                    for (((g, &x), &dj), &sj) in
+                        row.iter_mut().zip(products).zip(&d[i0..]).zip(&shift[i0..])
+                    {
+                        *g += x as f64 + si * dj + ei * sj as f64;
+                    }
                 }
             }
-        }
+        });
         for ((s, &d), &sh) in self.sum.iter_mut().zip(&d).zip(&self.shift) {
             *s += d + c * sh as f64;
         }
