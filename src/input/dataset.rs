@@ -1345,24 +1345,30 @@ mod staged_tests {
     use crate::input::imageio::{WriteOptions, write_rgb};
     use crate::progress::Silent;
 
-    #[test]
-    fn images_staged_in_pieces_of_rows_give_the_same_bands() {
-        // Images of more rows than one piece of the 8-bit decoder's
-        // conversion: each piece lands at its own rows of its own image.
-        let dir = tempfile::tempdir().unwrap();
-        let (n, w, h) = (6, 1500, 1000);
+    /// A dataset of `n` patterned `w × h` images (`img{i}.{ext}`, values
+    /// that change along rows and between rows) and its `.lp`.
+    fn write_patterned_set(dir: &Path, n: usize, w: usize, h: usize, ext: &str) -> Dataset {
         let mut lp = format!("{n}\n");
         for i in 0..n {
             let mut img = RgbImage::new(w, h);
             for (k, v) in img.pixels.iter_mut().enumerate() {
                 *v = ((i * 37 + k * 11 + k / (3 * w)) % 256) as f32 / 255.0;
             }
-            let name = format!("img{i}.png");
-            write_rgb(&dir.path().join(&name), &img, &WriteOptions::default()).unwrap();
-            lp.push_str(&format!("{name} {} 0.2 1\n", i as f64 * 0.2));
+            let name = format!("img{i}.{ext}");
+            write_rgb(&dir.join(&name), &img, &WriteOptions::default()).unwrap();
+            let a = i as f64;
+            lp.push_str(&format!("{name} {} {} 1\n", a.cos() * 0.3, a.sin() * 0.3));
         }
-        std::fs::write(dir.path().join("set.lp"), lp).unwrap();
-        let ds = Dataset::open(dir.path(), OpenOptions::default()).unwrap();
+        std::fs::write(dir.join("set.lp"), lp).unwrap();
+        Dataset::open(dir, OpenOptions::default()).unwrap()
+    }
+
+    #[test]
+    fn images_staged_in_pieces_of_rows_give_the_same_bands() {
+        // Images of more rows than one piece of the 8-bit decoder's
+        // conversion: each piece lands at its own rows of its own image.
+        let dir = tempfile::tempdir().unwrap();
+        let ds = write_patterned_set(dir.path(), 6, 1500, 1000, "png");
         // Two bands, and room to decode an image whole for the comparison.
         let budget = 80 << 20;
         let staged = ds.staged(budget, &Silent).unwrap();
@@ -1387,19 +1393,7 @@ mod staged_tests {
         for ext in ["png", "exr", "pfm"] {
             let dir = tempfile::tempdir().unwrap();
             let (n, w, h) = (6, 16, 12);
-            let mut lp = format!("{n}\n");
-            for i in 0..n {
-                let mut img = RgbImage::new(w, h);
-                for (k, v) in img.pixels.iter_mut().enumerate() {
-                    *v = ((i * 37 + k * 11) % 256) as f32 / 255.0;
-                }
-                let name = format!("img{i}.{ext}");
-                write_rgb(&dir.path().join(&name), &img, &WriteOptions::default()).unwrap();
-                let a = i as f64;
-                lp.push_str(&format!("{name} {} {} 1\n", a.cos() * 0.3, a.sin() * 0.3));
-            }
-            std::fs::write(dir.path().join("set.lp"), lp).unwrap();
-            let ds = Dataset::open(dir.path(), OpenOptions::default()).unwrap();
+            let ds = write_patterned_set(dir.path(), n, w, h, ext);
             // A budget of a few rows a band: the images are staged, except
             // PFM (whose rows are read as they are) and when all fits.
             let budget = 2 * (w * h * DECODE_BYTES_PER_PIXEL) + n * w * 12;
