@@ -135,12 +135,7 @@ impl StatisticsSample {
         if self.below == u64::MAX {
             return true;
         }
-        // splitmix64's finaliser: a bijection whose outputs look uniform.
-        let mut z = (px as u64).wrapping_add(0x9E37_79B9_7F4A_7C15);
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^= z >> 31;
-        z < self.below
+        crate::input::dataset::splitmix64(px as u64) < self.below
     }
 
     /// The offsets `j < count` of the pixels `first + j` that are in.

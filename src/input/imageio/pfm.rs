@@ -167,6 +167,39 @@ pub(crate) fn read_pfm_rows(
     read_rows(path, &mut reader, &header, y0, rows).map(Some)
 }
 
+/// Image rows `rows` (any order) of the PFM at `path`, each as interleaved
+/// RGB, one after another in the order given; `None` where
+/// [`read_pfm_rows`] gives it (not a colour PFM of `width × height`: the
+/// caller decodes it whole, for the image or the error). One open and a seek a row: a sparse pixel sample
+/// reads its rows, not the image.
+pub(crate) fn read_pfm_row_list(
+    path: &Path,
+    width: usize,
+    height: usize,
+    rows: &[usize],
+) -> Result<Option<Vec<f32>>> {
+    let file = File::open(path).map_err(|e| Error::io(path, e))?;
+    let file_len = file.metadata().map_err(|e| Error::io(path, e))?.len();
+    let mut reader = BufReader::new(file);
+    let header = match pfm_header(path, &mut reader) {
+        Ok(header) => header,
+        Err(e @ Error::Io { .. }) => return Err(e),
+        Err(_) => return Ok(None),
+    };
+    if header.channels != 3
+        || (header.width, header.height) != (width, height)
+        || file_len < header.header_len as u64 + header.data_len()
+        || rows.iter().any(|&y| y >= height)
+    {
+        return Ok(None);
+    }
+    let mut out = Vec::with_capacity(rows.len() * width * 3);
+    for &y in rows {
+        out.extend(read_rows(path, &mut reader, &header, y, 1)?);
+    }
+    Ok(Some(out))
+}
+
 /// Image rows `y0..y0 + rows` of the PFM whose header is `header`, as
 /// interleaved RGB (grey expanded), top row first. The file stores rows
 /// bottom to top, so this reads file rows `height - y0 - rows` onwards and
@@ -378,14 +411,26 @@ mod tests {
             let got = read_pfm_rows(&path, 7, 5, y0, rows).unwrap().unwrap();
             assert_eq!(got, image.pixels[y0 * w3..(y0 + rows) * w3], "{y0} {rows}");
         }
+        // A list of rows, in the order given.
+        let got = read_pfm_row_list(&path, 7, 5, &[3, 0, 4]).unwrap().unwrap();
+        let want: Vec<f32> = [3, 0, 4]
+            .iter()
+            .flat_map(|&y| image.pixels[y * w3..(y + 1) * w3].iter().copied())
+            .collect();
+        assert_eq!(got, want);
+        assert_eq!(read_pfm_row_list(&path, 7, 5, &[5]).unwrap(), None);
+        assert_eq!(read_pfm_row_list(&path, 5, 7, &[0]).unwrap(), None);
         // Another size, a grey file or a cut one: left to the whole decode.
         assert_eq!(read_pfm_rows(&path, 5, 7, 0, 1).unwrap(), None);
         let grey = file(&dir, "g.pfm");
         std::fs::write(&grey, b"Pf\n7 5\n-1.0\n").unwrap();
         assert_eq!(read_pfm_rows(&grey, 7, 5, 0, 1).unwrap(), None);
+        assert_eq!(read_pfm_row_list(&grey, 7, 5, &[0]).unwrap(), None);
         let bytes = std::fs::read(&path).unwrap();
         std::fs::write(&path, &bytes[..bytes.len() - 1]).unwrap();
         assert_eq!(read_pfm_rows(&path, 7, 5, 0, 1).unwrap(), None);
+        assert_eq!(read_pfm_row_list(&path, 7, 5, &[0]).unwrap(), None);
         assert!(read_pfm_rows(&file(&dir, "none.pfm"), 7, 5, 0, 1).is_err());
+        assert!(read_pfm_row_list(&file(&dir, "none.pfm"), 7, 5, &[0]).is_err());
     }
 }
