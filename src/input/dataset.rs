@@ -170,10 +170,9 @@ impl Band {
             .images
             .iter()
             .map(|img| {
-                pixels
-                    .clone()
-                    .flat_map(|px| img[px * 3..px * 3 + 3].iter().copied())
-                    .collect()
+                let mut dst = Vec::new();
+                gather_pixels(img, pixels.clone(), &mut dst);
+                dst
             })
             .collect();
         let width = images.first().map_or(0, |i| i.len() / 3);
@@ -208,13 +207,19 @@ impl Band {
         self.images
             .par_iter_mut()
             .zip(&band.images)
-            .for_each(|(dst, img)| {
-                dst.reserve(pixels.len() * 3);
-                for &px in pixels {
-                    dst.extend_from_slice(&img[px * 3..px * 3 + 3]);
-                }
-            });
+            .for_each(|(dst, img)| gather_pixels(img, pixels.iter().copied(), dst));
         self.width += pixels.len();
+    }
+}
+
+/// Appends to `dst` the RGB values of the pixels `pixels` of the interleaved
+/// image `img`. (A `flat_map` of each pixel's slice collected value by value
+/// was a sixteenth of pass 1 at 1024×1024 × 349.)
+fn gather_pixels(img: &[f32], pixels: impl Iterator<Item = usize>, dst: &mut Vec<f32>) {
+    dst.reserve(3 * pixels.size_hint().0);
+    for px in pixels {
+        let rgb: &[f32; 3] = img[px * 3..px * 3 + 3].try_into().expect("three values");
+        dst.extend_from_slice(rgb);
     }
 }
 
