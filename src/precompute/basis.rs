@@ -516,7 +516,7 @@ fn leading_eigen(m: &DMatrix<f64>, p: usize) -> (nalgebra::DVector<f64>, DMatrix
         state ^= state << 17;
         (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
     });
-    let mut q = (m * start).qr().q();
+    let mut q = orthonormal_basis(m * start);
     let mut ritz = (nalgebra::DVector::zeros(l), DMatrix::zeros(n, l));
     for step in 0..SUBSPACE_STEPS {
         let y = m * &q;
@@ -540,9 +540,39 @@ fn leading_eigen(m: &DMatrix<f64>, p: usize) -> (nalgebra::DVector<f64>, DMatrix
                 break;
             }
         }
-        q = y.qr().q();
+        q = orthonormal_basis(y);
     }
     ritz
+}
+
+/// An orthonormal basis of the span of `y`'s columns (n × l, n ≥ l): by
+/// CholeskyQR2 (Fukaya et al. 2014: Q = Y R⁻¹ with RᵀR = YᵀY, twice), whose
+/// work is three matrix products (`dgemm`) and an l × l Cholesky factor a
+/// pass; nalgebra's Householder QR, column by column, was a third of the
+/// subspace iteration's time. The second pass makes the basis orthonormal
+/// to rounding where cond(Y) < 10⁸ or so; where the first pass's columns
+/// are far from orthonormal (the second Gram matrix more than ½ from I), or
+/// a factor fails (Y of lower rank: a cluster of few pixels), Householder
+/// QR gives the basis instead.
+fn orthonormal_basis(y: DMatrix<f64>) -> DMatrix<f64> {
+    fn pass(y: &DMatrix<f64>, bound: f64) -> Option<DMatrix<f64>> {
+        let gram = y.transpose() * y;
+        let l = gram.ncols();
+        let off = (0..l)
+            .flat_map(|i| (0..l).map(move |j| (i, j)))
+            .map(|(i, j)| (gram[(i, j)] - f64::from(u8::from(i == j))).abs())
+            .fold(0.0f64, f64::max);
+        if off > bound || !off.is_finite() {
+            return None;
+        }
+        let lower = gram.cholesky()?.unpack();
+        // Q = Y L⁻ᵀ: L⁻¹ of the small triangle, then one product.
+        let inverse = lower.solve_lower_triangular(&DMatrix::identity(l, l))?;
+        Some(y * inverse.transpose())
+    }
+    pass(&y, f64::INFINITY)
+        .and_then(|q| pass(&q, 0.5))
+        .unwrap_or_else(|| y.qr().q())
 }
 
 #[cfg(test)]
@@ -712,6 +742,42 @@ mod tests {
             assert!(p.energy()[0] > 0.99);
             let norm: f64 = p.components[1].iter().map(|x| x * x).sum();
             assert!((norm - 1.0).abs() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn cholesky_qr2_gives_an_orthonormal_basis_of_the_same_span() {
+        // Columns of very different lengths (condition number about 10⁶,
+        // as M·Q has in subspace iteration), and columns that depend on
+        // each other (Householder QR then).
+        let (n, l) = (300, 12);
+        let mut state = 0x2545_f491_4f6c_dd1du64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        let y = DMatrix::from_fn(n, l, |_, j| next() * 10f64.powi(-(j as i32) / 2));
+        let mut dependent = y.clone();
+        let first = dependent.column(0).clone_owned();
+        dependent.set_column(3, &(first * 2.0));
+        for (y, full_rank) in [(y, true), (dependent, false)] {
+            let q = orthonormal_basis(y.clone());
+            assert_eq!(q.shape(), (n, l));
+            let err = (q.transpose() * &q - DMatrix::<f64>::identity(l, l))
+                .abs()
+                .max();
+            assert!(err < 1e-12, "QᵀQ − I = {err:e}");
+            if full_rank {
+                // The same span: Y projected on Q is Y.
+                let rest = &y - &q * (q.transpose() * &y);
+                assert!(
+                    rest.abs().max() < 1e-12 * y.abs().max(),
+                    "{}",
+                    rest.abs().max()
+                );
+            }
         }
     }
 
