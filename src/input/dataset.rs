@@ -553,6 +553,58 @@ impl Dataset {
         Ok(sampled(images))
     }
 
+    /// The pixels `pixels` (raster indices, rising) of every image, as a
+    /// band of one row in that order (as [`Band::append_pixels`] would
+    /// gather them from every band: negative values clamped to 0 and
+    /// counted), read straight from the files when every image is a colour
+    /// PFM of the dataset's size (`None` otherwise, or for images in memory
+    /// or staged: read bands then). Only the gathered values are checked
+    /// for values that are not finite; the bands of a later pass check the
+    /// rest.
+    pub fn gather_pfm_pixels(
+        &self,
+        pixels: &[usize],
+        progress: &dyn Progress,
+    ) -> Result<Option<Band>> {
+        let pfm = self.formats.iter().all(|&f| f == Format::Pfm);
+        if !pfm || self.in_memory.is_some() || self.staged.is_some() {
+            return Ok(None);
+        }
+        let images = (0..self.len())
+            .into_par_iter()
+            .map(|i| -> Result<Option<(Vec<f32>, usize)>> {
+                let path = &self.lights[i].image;
+                let Some(mut values) =
+                    imageio::read_pfm_pixels(path, self.width, self.height, pixels)?
+                else {
+                    return Ok(None);
+                };
+                if let Some(k) = values.iter().position(|v| !v.is_finite()) {
+                    let p = pixels[k / 3];
+                    let (x, y) = (p % self.width, p / self.width);
+                    return Err(not_finite(path, x, y, k % 3, values[k]));
+                }
+                let mut negative = 0;
+                for v in values.iter_mut().filter(|v| **v < 0.0) {
+                    *v = 0.0;
+                    negative += 1;
+                }
+                progress.advance(1);
+                Ok(Some((values, negative)))
+            })
+            .collect::<Result<Option<Vec<_>>>>()?;
+        Ok(images.map(|images| {
+            let negative_clamped = images.iter().map(|(_, n)| n).sum();
+            Band {
+                y0: 0,
+                rows: 1,
+                width: pixels.len(),
+                images: images.into_iter().map(|(v, _)| v).collect(),
+                negative_clamped,
+            }
+        }))
+    }
+
     /// The pixels `picked` (rising) of image `i`, read as the rows `rows`
     /// (the picked pixels' rows, rising) of its PFM file, checked and
     /// clamped as [`Dataset::read_band`] does; an image that is not a
@@ -1009,6 +1061,18 @@ pub fn splitmix64(x: u64) -> u64 {
     z ^ (z >> 31)
 }
 
+/// The error for channel `channel` of pixel (x, y) of the image at `path`
+/// holding `value`, which is not finite.
+fn not_finite(path: &Path, x: usize, y: usize, channel: usize, value: f32) -> Error {
+    Error::format(
+        path,
+        format!(
+            "pixel ({x}, {y}) channel {} is {value} (not finite); fix or re-export the image",
+            ["R", "G", "B"][channel]
+        ),
+    )
+}
+
 fn check_finite_rows(path: &Path, width: usize, y0: usize, px: &[f32]) -> Result<()> {
     // Every pass over a big float dataset checks gigabytes: a branch-free
     // test of the exponent bits a run of values at a time (vectorised),
@@ -1026,16 +1090,7 @@ fn check_finite_rows(path: &Path, width: usize, y0: usize, px: &[f32]) -> Result
     });
     if let Some(i) = found {
         let p = i / 3;
-        return Err(Error::format(
-            path,
-            format!(
-                "pixel ({}, {}) channel {} is {} (not finite); fix or re-export the image",
-                p % width,
-                y0 + p / width,
-                ["R", "G", "B"][i % 3],
-                px[i]
-            ),
-        ));
+        return Err(not_finite(path, p % width, y0 + p / width, i % 3, px[i]));
     }
     Ok(())
 }
@@ -1538,6 +1593,25 @@ mod staged_tests {
             assert_eq!(**img, want);
         }
         assert!(got.iter().flat_map(|i| i.iter()).any(|&v| v == 0.0));
+        // The same pixels gathered straight from the files, as from a band,
+        // negative values counted.
+        let direct = ds.gather_pfm_pixels(&picked, &Silent).unwrap().unwrap();
+        let mut banded = Band::gathering(n);
+        banded.append_pixels(&whole, &picked);
+        assert_eq!(direct.images, banded.images);
+        assert_eq!(direct.width, picked.len());
+        let negatives = (0..n)
+            .map(|i| ds.read_image(i).unwrap().pixels)
+            .map(|px| {
+                picked
+                    .iter()
+                    .flat_map(|&p| &px[3 * p..3 * p + 3])
+                    .filter(|v| **v < 0.0)
+                    .count()
+            })
+            .sum::<usize>();
+        assert!(negatives > 0);
+        assert_eq!(direct.negative_clamped, negatives);
         // A value that is not finite in a sampled row names its file.
         let mut img = RgbImage::new(w, h);
         img.pixels[3 * picked[7] + 1] = f32::NAN;
@@ -1550,6 +1624,91 @@ mod staged_tests {
             err.contains("i2.pfm") && err.contains("not finite"),
             "{err}"
         );
+        let err = ds
+            .gather_pfm_pixels(&picked, &Silent)
+            .unwrap_err()
+            .to_string();
+        let (x, y) = (picked[7] % w, picked[7] / w);
+        assert!(
+            err.contains("i2.pfm") && err.contains(&format!("pixel ({x}, {y}) channel G")),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn a_pfm_sample_gathered_from_the_files_fits_the_model_of_the_bands() {
+        // Clusters without alignment in several bands: pass 1 gathers the
+        // statistics sample, straight from PFM files, from bands for the
+        // same images in memory. The same model, byte for byte.
+        let dir = tempfile::tempdir().unwrap();
+        let (n, w, h) = (12, 120, 100);
+        let files = write_patterned_set(dir.path(), n, w, h, "pfm");
+        // Pixels of their own (a hash): k-means then depends on the global
+        // components, so a different Gram matrix shows in the model.
+        for i in 0..n {
+            let mut img = RgbImage::new(w, h);
+            for (k, v) in img.pixels.iter_mut().enumerate() {
+                let u = splitmix64((i * 7919 + k / 3) as u64) >> 40;
+                *v = u as f32 / (1u64 << 24) as f32 * (1.0 + (k % 3) as f32) - 0.1;
+            }
+            let path = dir.path().join(format!("img{i}.pfm"));
+            write_rgb(&path, &img, &WriteOptions::default()).unwrap();
+        }
+        let images: Vec<Vec<f32>> = (0..n)
+            .map(|i| files.read_image(i).unwrap().pixels)
+            .collect();
+        let dirs: Vec<[f64; 3]> = (0..n)
+            .map(|i| [(i as f64).cos() * 0.3, (i as f64).sin() * 0.3, 1.0])
+            .collect();
+        let memory = Dataset::from_memory(images.clone(), &dirs, w, h, None).unwrap();
+        use crate::precompute::compress::{CompressOptions, compress};
+        use crate::precompute::model::{Alignment, ColorBasis, Quantization};
+        let opts = CompressOptions {
+            components: 4,
+            color: ColorBasis::Joint,
+            alignment: Alignment::None,
+            quantization: Quantization::U8,
+            clusters: 3,
+            statistics_pixels: 3000,
+            memory_budget: 1400 << 10,
+            ..CompressOptions::default()
+        };
+        assert!(
+            files
+                .bands(&files.band_plan(opts.memory_budget).unwrap())
+                .len()
+                > 1
+        );
+        let px: Vec<usize> = (0..w * h).step_by(7).collect();
+        assert!(files.gather_pfm_pixels(&px, &Silent).unwrap().is_some());
+        assert!(memory.gather_pfm_pixels(&px, &Silent).unwrap().is_none());
+        // Every negative value is counted once (pass 2 counts them when
+        // pass 1 read only the sample).
+        #[derive(Default)]
+        struct Notes(std::sync::Mutex<Vec<String>>);
+        impl Progress for Notes {
+            fn begin(&self, _: &str, _: u64) {}
+            fn advance(&self, _: u64) {}
+            fn end(&self) {}
+            fn note(&self, text: &str) {
+                self.0.lock().unwrap().push(text.to_owned());
+            }
+        }
+        let negatives = images.iter().flatten().filter(|v| **v < 0.0).count();
+        assert!(negatives > 0);
+        let made = |ds: &Dataset| {
+            let notes = Notes::default();
+            let model = compress(ds, &opts, &notes).unwrap().to_bytes().unwrap();
+            let notes = notes.0.into_inner().unwrap();
+            let said = format!("{negatives} negative sample values");
+            assert_eq!(
+                notes.iter().filter(|n| n.starts_with(&said)).count(),
+                1,
+                "{notes:?}"
+            );
+            model
+        };
+        assert!(made(&files) == made(&memory), "the models differ");
     }
 
     #[test]

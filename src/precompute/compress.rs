@@ -1516,8 +1516,42 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
         stats
     };
 
+    // A gathered sample of PFM images is read straight from the files (a
+    // few rows at a time: no band of the images in memory, 4.4 GB of band
+    // copies fewer at 1024×1024 × 349), and pass 1's Gram matrix is made
+    // from it band by band over the pixels and parts the bands would give:
+    // the same sums. Negative values are then counted in pass 2, which reads
+    // every value.
+    let gathered = match &sample {
+        Some(_) => {
+            let pixels = stats.offsets_in(0, w * h);
+            ds.gather_pfm_pixels(&pixels, progress)?
+                .map(|g| (g, pixels))
+        }
+        None => None,
+    };
+    let negatives_in_pass_2 = gathered.is_some();
+    let pass_1_bands: &[(usize, usize)] = if gathered.is_some() { &[] } else { &bands };
+    if let Some((mut got, pixels)) = gathered {
+        progress.advance(((bands.len() - 1) * ds.len()) as u64);
+        if sampling.space == InterpolationSpace::Encoded {
+            got.images
+                .par_iter_mut()
+                .for_each(|img| crate::input::imageio::color::encode_extended_in_place(img));
+        }
+        for &(y0, rows) in &bands {
+            let lo = pixels.partition_point(|&q| q < y0 * w);
+            let hi = pixels.partition_point(|&q| q < (y0 + rows) * w);
+            let sel: Vec<usize> = (lo..hi)
+                .filter(|&i| gram_stats.contains(pixels[i]))
+                .collect();
+            unaligned_gram(&sampling, &got, Some(&sel), color, &mut acc);
+        }
+        sample = Some(got);
+    }
+
     // Pass 1: alignment angles and the Gram matrix.
-    for &(y0, rows) in &bands {
+    for &(y0, rows) in pass_1_bands {
         let band = read_band_for(ds, &sampling, (y0, rows), plan.decoders, progress)?;
         negative_clamped += band.negative_clamped;
         let npx = band.pixels();
@@ -1616,10 +1650,15 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
         }
     }
     progress.end();
-    if negative_clamped > 0 {
-        progress.note(&format!(
-            "{negative_clamped} negative sample values (float images) were clamped to 0"
-        ));
+    let note_negatives = |n: usize| {
+        if n > 0 {
+            progress.note(&format!(
+                "{n} negative sample values (float images) were clamped to 0"
+            ));
+        }
+    };
+    if !negatives_in_pass_2 {
+        note_negatives(negative_clamped);
     }
 
     let clusters = opts.clusters;
@@ -1729,6 +1768,9 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
             kept.as_ref(),
             progress,
             |y0, band| {
+                if attempt == 0 {
+                    negative_clamped += band.negative_clamped;
+                }
                 let npx = band.pixels();
                 let range = y0 * w * sets * p..(y0 * w + npx) * sets * p;
                 // Pixels a work item projects: clusters assigned here take
@@ -1867,6 +1909,9 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
             },
         )?;
         progress.end();
+        if attempt == 0 && negatives_in_pass_2 {
+            note_negatives(negative_clamped);
+        }
         if attempt == 0 && overflow.load(std::sync::atomic::Ordering::Relaxed) {
             progress.note(&format!(
                 "coefficients reach {:.4e}, past the f16 range (±65504): stored as f32 instead \

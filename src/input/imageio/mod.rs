@@ -27,7 +27,7 @@ mod pfm;
 
 pub use display::{decode_8bit, display_value, jpeg_structure, write_png16};
 pub use exr::write_exr_with;
-pub(crate) use pfm::{read_pfm_row_list, read_pfm_rows};
+pub(crate) use pfm::{read_pfm_pixels, read_pfm_row_list, read_pfm_rows};
 
 use crate::{Error, Result};
 use std::fs::File;

@@ -200,6 +200,76 @@ pub(crate) fn read_pfm_row_list(
     Ok(Some(out))
 }
 
+/// The RGB values of the pixels `pixels` (raster indices, rising, top row
+/// first) of the colour PFM at `path`, in that order; `None` where
+/// [`read_pfm_rows`] gives it. The file streams through a buffer of a few
+/// rows (it stays in the cache), so a sparse sample of a big image costs one
+/// sequential read of the file and no band of it in memory: at 1024×1024 ×
+/// 349 lights, 4.4 GB were copied into bands and out again for 2¹⁷ pixels.
+pub(crate) fn read_pfm_pixels(
+    path: &Path,
+    width: usize,
+    height: usize,
+    pixels: &[usize],
+) -> Result<Option<Vec<f32>>> {
+    let file = File::open(path).map_err(|e| Error::io(path, e))?;
+    let file_len = file.metadata().map_err(|e| Error::io(path, e))?.len();
+    let mut reader = BufReader::new(file);
+    let header = match pfm_header(path, &mut reader) {
+        Ok(header) => header,
+        Err(e @ Error::Io { .. }) => return Err(e),
+        Err(_) => return Ok(None),
+    };
+    if header.channels != 3
+        || (header.width, header.height) != (width, height)
+        || file_len < header.header_len as u64 + header.data_len()
+        || pixels.last().is_some_and(|&p| p >= width * height)
+    {
+        return Ok(None);
+    }
+    // The file's rows run bottom to top: block by block from the bottom,
+    // each block's rows placing their pixels' values.
+    const BLOCK_BYTES: usize = 256 << 10;
+    let row_bytes = width * 12;
+    let block_rows = (BLOCK_BYTES / row_bytes).clamp(1, height);
+    let first_of_row = |y: usize| pixels.partition_point(|&p| p < y * width);
+    let mut out = vec![0.0f32; 3 * pixels.len()];
+    let mut buf = vec![0u8; block_rows * row_bytes];
+    reader
+        .seek(SeekFrom::Start(header.header_len as u64))
+        .map_err(|e| Error::io(path, e))?;
+    let value = |b: &[u8]| {
+        let b = [b[0], b[1], b[2], b[3]];
+        if header.little_endian {
+            f32::from_le_bytes(b)
+        } else {
+            f32::from_be_bytes(b)
+        }
+    };
+    for f0 in (0..height).step_by(block_rows) {
+        let rows = block_rows.min(height - f0);
+        let block = &mut buf[..rows * row_bytes];
+        reader.read_exact(block).map_err(|e| {
+            if e.kind() == ErrorKind::UnexpectedEof {
+                Error::format(path, "truncated PFM data: re-export or re-copy the image")
+            } else {
+                Error::io(path, e)
+            }
+        })?;
+        for r in 0..rows {
+            let y = height - 1 - (f0 + r);
+            let row = &block[r * row_bytes..(r + 1) * row_bytes];
+            for i in first_of_row(y)..first_of_row(y + 1) {
+                let x = pixels[i] % width;
+                for c in 0..3 {
+                    out[3 * i + c] = value(&row[12 * x + 4 * c..]);
+                }
+            }
+        }
+    }
+    Ok(Some(out))
+}
+
 /// Image rows `y0..y0 + rows` of the PFM whose header is `header`, as
 /// interleaved RGB (grey expanded), top row first. The file stores rows
 /// bottom to top, so this reads file rows `height - y0 - rows` onwards and
@@ -419,6 +489,16 @@ mod tests {
             .collect();
         assert_eq!(got, want);
         assert_eq!(read_pfm_row_list(&path, 7, 5, &[5]).unwrap(), None);
+        // Pixels here and there, as the image holds them.
+        let picked = [0, 1, 9, 13, 14, 20, 34];
+        let got = read_pfm_pixels(&path, 7, 5, &picked).unwrap().unwrap();
+        let want: Vec<f32> = picked
+            .iter()
+            .flat_map(|&p| image.pixels[3 * p..3 * p + 3].iter().copied())
+            .collect();
+        assert_eq!(got, want);
+        assert_eq!(read_pfm_pixels(&path, 7, 5, &[35]).unwrap(), None);
+        assert_eq!(read_pfm_pixels(&path, 7, 5, &[]).unwrap(), Some(vec![]));
         assert_eq!(read_pfm_row_list(&path, 5, 7, &[0]).unwrap(), None);
         // Another size, a grey file or a cut one: left to the whole decode.
         assert_eq!(read_pfm_rows(&path, 5, 7, 0, 1).unwrap(), None);
@@ -426,10 +506,12 @@ mod tests {
         std::fs::write(&grey, b"Pf\n7 5\n-1.0\n").unwrap();
         assert_eq!(read_pfm_rows(&grey, 7, 5, 0, 1).unwrap(), None);
         assert_eq!(read_pfm_row_list(&grey, 7, 5, &[0]).unwrap(), None);
+        assert_eq!(read_pfm_pixels(&grey, 7, 5, &[0]).unwrap(), None);
         let bytes = std::fs::read(&path).unwrap();
         std::fs::write(&path, &bytes[..bytes.len() - 1]).unwrap();
         assert_eq!(read_pfm_rows(&path, 7, 5, 0, 1).unwrap(), None);
         assert_eq!(read_pfm_row_list(&path, 7, 5, &[0]).unwrap(), None);
+        assert_eq!(read_pfm_pixels(&path, 7, 5, &[0]).unwrap(), None);
         assert!(read_pfm_rows(&file(&dir, "none.pfm"), 7, 5, 0, 1).is_err());
         assert!(read_pfm_row_list(&file(&dir, "none.pfm"), 7, 5, &[0]).is_err());
     }
