@@ -113,6 +113,31 @@ impl StagedImages {
         Ok(out)
     }
 
+    /// The values as stored (negative float samples too) of many pixels
+    /// (rising) of stored image `slot`: the image's rows read a block of
+    /// 256 KB at a time (the lock held for one read) and the pixels placed
+    /// as their rows pass, not a seek a pixel as in
+    /// [`StagedImages::read_pixels`].
+    fn gather_pixels(&self, slot: usize, pixels: &[usize]) -> Result<Vec<f32>> {
+        let row = self.width * 3 * self.value_bytes();
+        let block_rows = ((256usize << 10) / row).clamp(1, self.height);
+        let first_of_row = |y: usize| pixels.partition_point(|&p| p < y * self.width);
+        let mut out = vec![0.0f32; 3 * pixels.len()];
+        for y0 in (0..self.height).step_by(block_rows) {
+            let rows = block_rows.min(self.height - y0);
+            let (lo, hi) = (first_of_row(y0), first_of_row(y0 + rows));
+            if lo == hi {
+                continue;
+            }
+            let values = self.read_rows(slot, y0, rows)?;
+            for i in lo..hi {
+                let at = 3 * (pixels[i] - y0 * self.width);
+                out[3 * i..3 * i + 3].copy_from_slice(&values[at..at + 3]);
+            }
+        }
+        Ok(out)
+    }
+
     /// Rows `y0..y0+rows` of stored image `slot`, as f32.
     fn read_rows(&self, slot: usize, y0: usize, rows: usize) -> Result<Vec<f32>> {
         use std::io::{Read, Seek, SeekFrom};
@@ -171,7 +196,7 @@ impl Band {
             .iter()
             .map(|img| {
                 let mut dst = Vec::new();
-                gather_pixels(img, pixels.clone(), &mut dst);
+                push_pixels(img, pixels.clone(), &mut dst);
                 dst
             })
             .collect();
@@ -207,7 +232,7 @@ impl Band {
         self.images
             .par_iter_mut()
             .zip(&band.images)
-            .for_each(|(dst, img)| gather_pixels(img, pixels.iter().copied(), dst));
+            .for_each(|(dst, img)| push_pixels(img, pixels.iter().copied(), dst));
         self.width += pixels.len();
     }
 }
@@ -215,7 +240,7 @@ impl Band {
 /// Appends to `dst` the RGB values of the pixels `pixels` of the interleaved
 /// image `img`. (A `flat_map` of each pixel's slice collected value by value
 /// was a sixteenth of pass 1 at 1024×1024 × 349.)
-fn gather_pixels(img: &[f32], pixels: impl Iterator<Item = usize>, dst: &mut Vec<f32>) {
+fn push_pixels(img: &[f32], pixels: impl Iterator<Item = usize>, dst: &mut Vec<f32>) {
     dst.reserve(3 * pixels.size_hint().0);
     for px in pixels {
         let rgb: &[f32; 3] = img[px * 3..px * 3 + 3].try_into().expect("three values");
@@ -556,27 +581,26 @@ impl Dataset {
     /// The pixels `pixels` (raster indices, rising) of every image, as a
     /// band of one row in that order (as [`Band::append_pixels`] would
     /// gather them from every band: negative values clamped to 0 and
-    /// counted), read straight from the files when every image is a colour
-    /// PFM of the dataset's size (`None` otherwise, or for images in memory
-    /// or staged: read bands then). Only the gathered values are checked
-    /// for values that are not finite; the bands of a later pass check the
-    /// rest.
-    pub fn gather_pfm_pixels(
-        &self,
-        pixels: &[usize],
-        progress: &dyn Progress,
-    ) -> Result<Option<Band>> {
+    /// counted), read straight from the files, each streamed once through a
+    /// small buffer, when the images are staged or every image is a colour
+    /// PFM of the dataset's size (`None` otherwise, or for images in memory:
+    /// read bands then). Only the gathered values of PFM files are checked
+    /// for values that are not finite (staged ones were when staged); the
+    /// bands of a later pass check the rest.
+    pub fn gather_pixels(&self, pixels: &[usize], progress: &dyn Progress) -> Result<Option<Band>> {
         let pfm = self.formats.iter().all(|&f| f == Format::Pfm);
-        if !pfm || self.in_memory.is_some() || self.staged.is_some() {
+        if self.in_memory.is_some() || (!pfm && self.staged.is_none()) {
             return Ok(None);
         }
         let images = (0..self.len())
             .into_par_iter()
             .map(|i| -> Result<Option<(Vec<f32>, usize)>> {
                 let path = &self.lights[i].image;
-                let Some(mut values) =
-                    imageio::read_pfm_pixels(path, self.width, self.height, pixels)?
-                else {
+                let read = match &self.staged {
+                    Some((store, slot)) => Some(store.gather_pixels(slot[i], pixels)?),
+                    None => imageio::read_pfm_pixels(path, self.width, self.height, pixels)?,
+                };
+                let Some(mut values) = read else {
                     return Ok(None);
                 };
                 if let Some(k) = values.iter().position(|v| !v.is_finite()) {
@@ -1595,7 +1619,7 @@ mod staged_tests {
         assert!(got.iter().flat_map(|i| i.iter()).any(|&v| v == 0.0));
         // The same pixels gathered straight from the files, as from a band,
         // negative values counted.
-        let direct = ds.gather_pfm_pixels(&picked, &Silent).unwrap().unwrap();
+        let direct = ds.gather_pixels(&picked, &Silent).unwrap().unwrap();
         let mut banded = Band::gathering(n);
         banded.append_pixels(&whole, &picked);
         assert_eq!(direct.images, banded.images);
@@ -1624,10 +1648,7 @@ mod staged_tests {
             err.contains("i2.pfm") && err.contains("not finite"),
             "{err}"
         );
-        let err = ds
-            .gather_pfm_pixels(&picked, &Silent)
-            .unwrap_err()
-            .to_string();
+        let err = ds.gather_pixels(&picked, &Silent).unwrap_err().to_string();
         let (x, y) = (picked[7] % w, picked[7] / w);
         assert!(
             err.contains("i2.pfm") && err.contains(&format!("pixel ({x}, {y}) channel G")),
@@ -1680,8 +1701,8 @@ mod staged_tests {
                 > 1
         );
         let px: Vec<usize> = (0..w * h).step_by(7).collect();
-        assert!(files.gather_pfm_pixels(&px, &Silent).unwrap().is_some());
-        assert!(memory.gather_pfm_pixels(&px, &Silent).unwrap().is_none());
+        assert!(files.gather_pixels(&px, &Silent).unwrap().is_some());
+        assert!(memory.gather_pixels(&px, &Silent).unwrap().is_none());
         // Every negative value is counted once (pass 2 counts them when
         // pass 1 read only the sample).
         #[derive(Default)]
@@ -1763,6 +1784,25 @@ mod staged_tests {
                             .all(|(p, q)| (p - q).abs() <= tol * p.max(1e-3))
                     );
                 }
+            }
+            // Pixels gathered straight from the staged file (or the PFM
+            // files) are those the staged bands hold.
+            let px: Vec<usize> = (0..w * h).filter(|p| p % 5 < 2).collect();
+            let mut banded = Band::gathering(n);
+            for (y0, rows) in staged.bands(&plan) {
+                let band = staged.read_band(y0, rows, 1, &Silent).unwrap();
+                let lo = y0 * w;
+                let own: Vec<usize> = px
+                    .iter()
+                    .filter(|&&p| p >= lo && p < lo + rows * w)
+                    .map(|&p| p - lo)
+                    .collect();
+                banded.append_pixels(&band, &own);
+            }
+            let direct = staged.gather_pixels(&px, &Silent).unwrap().unwrap();
+            assert_eq!(direct.images, banded.images, "{ext}");
+            if ext != "pfm" {
+                assert!(ds.gather_pixels(&px, &Silent).unwrap().is_none());
             }
             // The cross-validation sample reads the same pixels.
             let (a, b) = (

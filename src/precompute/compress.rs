@@ -1516,17 +1516,16 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
         stats
     };
 
-    // A gathered sample of PFM images is read straight from the files (a
-    // few rows at a time: no band of the images in memory, 4.4 GB of band
-    // copies fewer at 1024×1024 × 349), and pass 1's Gram matrix is made
+    // A gathered sample of PFM or staged images is read straight from the
+    // files (a few rows at a time: no band of the images in memory, 4.4 GB
+    // of band copies fewer at 1024×1024 × 349), and pass 1's Gram matrix is made
     // from it band by band over the pixels and parts the bands would give:
     // the same sums. Negative values are then counted in pass 2, which reads
     // every value.
     let gathered = match &sample {
         Some(_) => {
             let pixels = stats.offsets_in(0, w * h);
-            ds.gather_pfm_pixels(&pixels, progress)?
-                .map(|g| (g, pixels))
+            ds.gather_pixels(&pixels, progress)?.map(|g| (g, pixels))
         }
         None => None,
     };
