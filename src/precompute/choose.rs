@@ -405,11 +405,21 @@ pub fn choose(
 /// interpolants tried on the best). Differences smaller than the folds
 /// disagree by are noise of a 4096-pixel sample: on the tabletop dome's 49
 /// lights it ranked per-channel P = 8 0.04 dB above joint P = 25, which
-/// scored 0.8 dB higher held-out on the whole image. Returns an index.
+/// scored 0.8 dB higher held-out on the whole image. An interpolant that
+/// does not pass through the samples (the smoothing spline, the HSH fit)
+/// must win by two standard errors: on the relief dome at 4000×3000 the
+/// folds put the smoothing spline 0.05 dB above the exact one with one
+/// 4096-pixel sample and 0.01 dB below with another, while 20 held-out
+/// lights put it 1.9 dB behind (1000×750, 49 dome lights; 1.6 dB on the
+/// rings protocol of `bench/choose-vs-fixed.sh`). Returns an index.
 fn one_standard_error(scored: &[Scored]) -> usize {
     let best = (0..scored.len())
         .max_by(|&a, &b| scored[a].psnr_db.total_cmp(&scored[b].psnr_db))
         .expect("at least one candidate");
+    let errors = match scored[best].candidate.interpolation {
+        Interpolation::SmoothRbf | Interpolation::Hsh2 => 2.0,
+        _ => 1.0,
+    };
     let b = &scored[best].folds_db;
     (0..scored.len())
         .find(|&i| {
@@ -424,7 +434,7 @@ fn one_standard_error(scored: &[Scored]) -> usize {
             }
             let mean = d.iter().sum::<f64>() / n;
             let var = d.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0);
-            mean <= (var / n).sqrt()
+            mean <= errors * (var / n).sqrt()
         })
         .unwrap_or(best)
 }
@@ -852,6 +862,27 @@ mod tests {
             s([23.3, 23.45, 23.5, 23.55, 23.7]),
         ];
         assert_eq!(one_standard_error(&clear), 1);
+        // The smoothing spline ahead of the exact one by 1.5 standard
+        // errors (the 4000×3000 relief dome's folds): the exact one; by
+        // 0.3 dB in every fold: the smoothing spline.
+        let smooth = |mut x: Scored| {
+            x.candidate.interpolation = Interpolation::SmoothRbf;
+            x
+        };
+        let edge = [
+            s([31.80, 31.83, 31.81, 31.79, 31.48]),
+            smooth(s([31.76, 31.90, 31.81, 31.86, 31.65])),
+        ];
+        assert_eq!(one_standard_error(&edge), 0);
+        assert_eq!(
+            one_standard_error(&[
+                edge[0].clone(),
+                s(edge[1].folds_db.clone().try_into().unwrap())
+            ]),
+            1
+        );
+        let ahead = [clear[0].clone(), smooth(clear[1].clone())];
+        assert_eq!(one_standard_error(&ahead), 1);
     }
 
     #[test]
