@@ -616,16 +616,20 @@ mod tests {
         assert_eq!((a.sum, a.count), (b.sum, b.count));
     }
 
-    /// `k` pseudo-random vectors of length `n` around `offset`: spread 1
-    /// in a decaying spectrum.
-    fn vectors_far_from_the_origin(n: usize, k: usize, offset: f64) -> Vec<f64> {
-        let mut state = 0x9e37_79b9_7f4a_7c15u64;
-        let mut next = || {
+    /// A xorshift generator of values uniform in [−½, ½) from `seed`.
+    fn uniform_around_zero(mut state: u64) -> impl FnMut() -> f64 {
+        move || {
             state ^= state << 13;
             state ^= state >> 7;
             state ^= state << 17;
             (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
-        };
+        }
+    }
+
+    /// `k` pseudo-random vectors of length `n` around `offset`: spread 1
+    /// in a decaying spectrum.
+    fn vectors_far_from_the_origin(n: usize, k: usize, offset: f64) -> Vec<f64> {
+        let mut next = uniform_around_zero(0x9e37_79b9_7f4a_7c15u64);
         (0..n * k)
             .map(|i| offset + next() / (1.0 + 0.1 * (i % n) as f64))
             .map(|v| v as f32 as f64)
@@ -751,13 +755,7 @@ mod tests {
         // as M·Q has in subspace iteration), and columns that depend on
         // each other (Householder QR then).
         let (n, l) = (300, 12);
-        let mut state = 0x2545_f491_4f6c_dd1du64;
-        let mut next = || {
-            state ^= state << 13;
-            state ^= state >> 7;
-            state ^= state << 17;
-            (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
-        };
+        let mut next = uniform_around_zero(0x2545_f491_4f6c_dd1du64);
         let y = DMatrix::from_fn(n, l, |_, j| next() * 10f64.powi(-(j as i32) / 2));
         let mut dependent = y.clone();
         let first = dependent.column(0).clone_owned();
@@ -786,13 +784,7 @@ mod tests {
         // A 700 × 700 covariance with a decaying spectrum (as reflection
         // maps have), from 900 pseudo-random vectors.
         let n = 700;
-        let mut state = 0x1234_5678_9abc_def1u64;
-        let mut next = || {
-            state ^= state << 13;
-            state ^= state >> 7;
-            state ^= state << 17;
-            (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
-        };
+        let mut next = uniform_around_zero(0x1234_5678_9abc_def1u64);
         let mut acc = GramAccumulator::new(n);
         let mut rows = Vec::new();
         for _ in 0..900 {

@@ -137,6 +137,28 @@ fn read_pfm(path: &Path, file: File) -> Result<RgbImage> {
     })
 }
 
+/// The file at `path` opened past its header, when it is a whole colour
+/// PFM of `width × height` (`None` otherwise: the caller decodes it whole,
+/// and that reports what is wrong); `Err` only for I/O errors.
+fn open_colour_pfm(
+    path: &Path,
+    width: usize,
+    height: usize,
+) -> Result<Option<(BufReader<File>, PfmHeader)>> {
+    let file = File::open(path).map_err(|e| Error::io(path, e))?;
+    let file_len = file.metadata().map_err(|e| Error::io(path, e))?.len();
+    let mut reader = BufReader::new(file);
+    let header = match pfm_header(path, &mut reader) {
+        Ok(header) => header,
+        Err(e @ Error::Io { .. }) => return Err(e),
+        Err(_) => return Ok(None),
+    };
+    let whole = header.channels == 3
+        && (header.width, header.height) == (width, height)
+        && file_len >= header.header_len as u64 + header.data_len();
+    Ok(whole.then_some((reader, header)))
+}
+
 /// Rows `y0..y0 + rows` (top-down) of an RGB PFM file `width` × `height`
 /// pixels, read straight from the file, as interleaved linear RGB. `None`
 /// when the file is not a whole colour PFM of that size (the caller then
@@ -149,50 +171,32 @@ pub(crate) fn read_pfm_rows(
     y0: usize,
     rows: usize,
 ) -> Result<Option<Vec<f32>>> {
-    let file = File::open(path).map_err(|e| Error::io(path, e))?;
-    let file_len = file.metadata().map_err(|e| Error::io(path, e))?.len();
-    let mut reader = BufReader::new(file);
-    let header = match pfm_header(path, &mut reader) {
-        Ok(header) => header,
-        Err(e @ Error::Io { .. }) => return Err(e),
-        Err(_) => return Ok(None),
-    };
-    if header.channels != 3
-        || (header.width, header.height) != (width, height)
-        || file_len < header.header_len as u64 + header.data_len()
-        || y0 + rows > height
-    {
+    if y0 + rows > height {
         return Ok(None);
     }
+    let Some((mut reader, header)) = open_colour_pfm(path, width, height)? else {
+        return Ok(None);
+    };
     read_rows(path, &mut reader, &header, y0, rows).map(Some)
 }
 
 /// Image rows `rows` (any order) of the PFM at `path`, each as interleaved
 /// RGB, one after another in the order given; `None` where
 /// [`read_pfm_rows`] gives it (not a colour PFM of `width × height`: the
-/// caller decodes it whole, for the image or the error). One open and a seek a row: a sparse pixel sample
-/// reads its rows, not the image.
+/// caller decodes it whole, for the image or the error). One open and a
+/// seek a row: a sparse pixel sample reads its rows, not the image.
 pub(crate) fn read_pfm_row_list(
     path: &Path,
     width: usize,
     height: usize,
     rows: &[usize],
 ) -> Result<Option<Vec<f32>>> {
-    let file = File::open(path).map_err(|e| Error::io(path, e))?;
-    let file_len = file.metadata().map_err(|e| Error::io(path, e))?.len();
-    let mut reader = BufReader::new(file);
-    let header = match pfm_header(path, &mut reader) {
-        Ok(header) => header,
-        Err(e @ Error::Io { .. }) => return Err(e),
-        Err(_) => return Ok(None),
-    };
-    if header.channels != 3
-        || (header.width, header.height) != (width, height)
-        || file_len < header.header_len as u64 + header.data_len()
-        || rows.iter().any(|&y| y >= height)
-    {
+    if rows.iter().any(|&y| y >= height) {
         return Ok(None);
     }
+    let Some((mut reader, header)) = open_colour_pfm(path, width, height)? else {
+        return Ok(None);
+    };
     let mut out = Vec::with_capacity(rows.len() * width * 3);
     for &y in rows {
         out.extend(read_rows(path, &mut reader, &header, y, 1)?);
@@ -212,21 +216,12 @@ pub(crate) fn read_pfm_pixels(
     height: usize,
     pixels: &[usize],
 ) -> Result<Option<Vec<f32>>> {
-    let file = File::open(path).map_err(|e| Error::io(path, e))?;
-    let file_len = file.metadata().map_err(|e| Error::io(path, e))?.len();
-    let mut reader = BufReader::new(file);
-    let header = match pfm_header(path, &mut reader) {
-        Ok(header) => header,
-        Err(e @ Error::Io { .. }) => return Err(e),
-        Err(_) => return Ok(None),
-    };
-    if header.channels != 3
-        || (header.width, header.height) != (width, height)
-        || file_len < header.header_len as u64 + header.data_len()
-        || pixels.last().is_some_and(|&p| p >= width * height)
-    {
+    if pixels.last().is_some_and(|&p| p >= width * height) {
         return Ok(None);
     }
+    let Some((mut reader, header)) = open_colour_pfm(path, width, height)? else {
+        return Ok(None);
+    };
     // The file's rows run bottom to top: block by block from the bottom,
     // each block's rows placing their pixels' values.
     const BLOCK_BYTES: usize = 256 << 10;
