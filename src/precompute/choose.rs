@@ -11,7 +11,7 @@
 //! lights by the caller.
 
 use crate::input::dataset::Dataset;
-use crate::precompute::compress::{CompressOptions, compress};
+use crate::precompute::compress::{CompressOptions, SharedBases, compress, compress_sharing};
 use crate::precompute::grid::HemisphereGrid;
 use crate::precompute::interpolate::{Interpolation, InterpolationSpace};
 use crate::precompute::model::{Alignment, ColorBasis, Quantization};
@@ -276,6 +276,8 @@ pub fn choose(
             (train, held)
         })
         .collect();
+    // Candidates that differ only in storage and P share a fold's basis.
+    let shared: Vec<SharedBases> = (0..FOLDS).map(|_| SharedBases::default()).collect();
     let score = |c: &Candidate| -> Result<Scored> {
         let opts = CompressOptions {
             components: c.components,
@@ -297,9 +299,10 @@ pub fn choose(
         // threads busy. Their sums are added in fold order (deterministic).
         let per_fold = folds
             .par_iter()
-            .map(|(train, held)| -> Result<(f64, usize)> {
+            .enumerate()
+            .map(|(fold, (train, held))| -> Result<(f64, usize)> {
                 let fit = sample.subset(train)?;
-                let model = compress(&fit, &opts, &Silent)?;
+                let model = compress_sharing(&fit, &opts, &Silent, Some(&shared[fold]))?;
                 let relighter = Relighter::new(&model)?;
                 let (mut sse, mut n) = (0.0f64, 0usize);
                 for &i in held {
@@ -732,6 +735,56 @@ mod tests {
             in_memory: Some(images),
             staged: None,
         }
+    }
+
+    #[test]
+    fn fits_that_differ_in_storage_and_components_share_one_basis() {
+        let ds = synthetic(300, Format::Png, |x, c, d| {
+            (linear_in_direction(x, c, d) + 0.2 * (x as f64 * 0.11 + d[0] * 3.0).sin().powi(2))
+                as f32
+        });
+        let wide = CompressOptions {
+            components: 8,
+            color: ColorBasis::Joint,
+            alignment: Alignment::None,
+            quantization: Quantization::U8,
+            clusters: 1,
+            ..CompressOptions::default()
+        };
+        let shared = SharedBases::default();
+        let first = compress_sharing(&ds, &wide, &Silent, Some(&shared)).unwrap();
+        assert_eq!(
+            first,
+            compress(&ds, &wide, &Silent).unwrap(),
+            "the first fit is its own"
+        );
+        let narrow = CompressOptions {
+            components: 3,
+            quantization: Quantization::F16,
+            ..wide.clone()
+        };
+        let second = compress_sharing(&ds, &narrow, &Silent, Some(&shared)).unwrap();
+        let dim = first.basis.len() / 8;
+        assert_eq!(
+            second.basis,
+            first.basis[..3 * dim],
+            "the wide fit's leading components"
+        );
+        assert_eq!(second.mean, first.mean);
+        // …as a fit of its own finds them (to the iteration's tolerance).
+        let alone = compress(&ds, &narrow, &Silent).unwrap();
+        for (a, b) in second.basis.iter().zip(&alone.basis) {
+            assert!((a - b).abs() < 1e-4, "{a} vs {b}");
+        }
+        // Another colour basis is another basis.
+        let per_channel = CompressOptions {
+            color: ColorBasis::PerChannel,
+            ..narrow
+        };
+        assert_eq!(
+            compress_sharing(&ds, &per_channel, &Silent, Some(&shared)).unwrap(),
+            compress(&ds, &per_channel, &Silent).unwrap()
+        );
     }
 
     /// Per pixel and channel, a function linear in the light direction.

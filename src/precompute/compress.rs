@@ -32,6 +32,7 @@ use crate::progress::Progress;
 use crate::{Error, Result};
 use nalgebra::DMatrix;
 use rayon::prelude::*;
+use std::sync::Mutex;
 
 /// Settings of `compress`.
 #[derive(Debug, Clone, PartialEq)]
@@ -1397,6 +1398,66 @@ fn cluster_bases(
 
 /// Compresses a dataset into a model.
 pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -> Result<Model> {
+    compress_sharing(ds, opts, progress, None)
+}
+
+/// The bases of fits of one dataset that differ only in their storage and
+/// number of components (cross-validation's candidates on one fold: 8-bit
+/// codes at P = 76, f16 at P = 38 …): one Gram matrix and PCA, at the
+/// largest P asked for first, serves them all (its leading components,
+/// converged as tightly). Single-basis fits only (no clusters).
+#[derive(Debug, Default)]
+pub struct SharedBases {
+    made: Mutex<Vec<(CompressOptions, Pca)>>,
+}
+
+impl SharedBases {
+    /// The options with what the basis does not depend on set aside, and
+    /// the alignment as resolved (`Auto` depends on P).
+    fn key(opts: &CompressOptions, alignment: Alignment) -> CompressOptions {
+        CompressOptions {
+            components: 0,
+            quantization: Quantization::F32,
+            alignment,
+            ..opts.clone()
+        }
+    }
+
+    /// The basis made for options like `opts`, truncated to `p`
+    /// components, if one of at least `p` was made.
+    fn get(&self, opts: &CompressOptions, alignment: Alignment, p: usize) -> Option<Pca> {
+        let key = Self::key(opts, alignment);
+        let made = self.made.lock().unwrap_or_else(|e| e.into_inner());
+        let (_, pca) = made
+            .iter()
+            .find(|(k, pca)| *k == key && pca.components.len() >= p)?;
+        Some(Pca {
+            mean: pca.mean.clone(),
+            components: pca.components[..p].to_vec(),
+            eigenvalues: pca.eigenvalues.clone(),
+            total: pca.total,
+        })
+    }
+
+    fn put(&self, opts: &CompressOptions, alignment: Alignment, pca: &Pca) {
+        let key = Self::key(opts, alignment);
+        let mut made = self.made.lock().unwrap_or_else(|e| e.into_inner());
+        match made.iter_mut().find(|(k, _)| *k == key) {
+            Some((_, known)) if known.components.len() >= pca.components.len() => {}
+            Some((_, known)) => *known = pca.clone(),
+            None => made.push((key, pca.clone())),
+        }
+    }
+}
+
+/// [`compress`], taking the basis from `shared` when a fit like this one
+/// made it (and leaving its own there).
+pub fn compress_sharing(
+    ds: &Dataset,
+    opts: &CompressOptions,
+    progress: &dyn Progress,
+    shared: Option<&SharedBases>,
+) -> Result<Model> {
     let grid = HemisphereGrid::new(opts.q, opts.projection)?;
     let n = grid.len();
     let p = opts.components;
@@ -1502,6 +1563,9 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
         _ if spill.is_some() => {}
         _ => coefficients_f32 = zeroed(len, "the coefficients")?,
     }
+    // A basis another fit made, when the fit shares one (no clusters).
+    let shared = shared.filter(|_| opts.clusters == 1);
+    let known_basis = shared.and_then(|s| s.get(opts, alignment, p));
     progress.begin("reading images", (reads * ds.len()) as u64);
     let mut kept: Option<Band> = None;
     let mut acc = GramAccumulator::new(dim);
@@ -1557,7 +1621,7 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
         if let Some(sample) = &mut sample {
             sample.append_pixels(&band, &stats.offsets_in(y0 * w, npx));
         }
-        if !aligned {
+        if !aligned && known_basis.is_none() {
             let sel = (!gram_stats.is_all()).then(|| gram_stats.offsets_in(y0 * w, npx));
             unaligned_gram(&sampling, &band, sel.as_deref(), color, &mut acc);
         }
@@ -1668,7 +1732,16 @@ pub fn compress(ds: &Dataset, opts: &CompressOptions, progress: &dyn Progress) -
         p
     };
     progress.begin("eigen-decomposition", 1);
-    let pca = basis::pca(&acc, global_p, opts.centred)?;
+    let pca = match known_basis {
+        Some(pca) => pca,
+        None => {
+            let pca = basis::pca(&acc, global_p, opts.centred)?;
+            if let Some(s) = shared {
+                s.put(opts, alignment, &pca);
+            }
+            pca
+        }
+    };
     progress.advance(1);
     progress.end();
     drop(acc);

@@ -117,7 +117,30 @@ const SOLID_ANGLE_SUBSAMPLES: usize = 32;
 
 impl HemisphereGrid {
     /// Builds the grid. `q` must be at least 3.
+    ///
+    /// Grids are remembered by (Q, projection): integrating the cells'
+    /// solid angles takes a million direction mappings (some 15 ms at
+    /// Q = 21), and a model's fit, its relighter and its rotated components
+    /// each want the grid (cross-validation makes them 15 times or more).
     pub fn new(q: usize, projection: Projection) -> Result<Self> {
+        static MADE: std::sync::Mutex<Vec<HemisphereGrid>> = std::sync::Mutex::new(Vec::new());
+        let known = |made: &[HemisphereGrid]| {
+            made.iter()
+                .find(|g| g.q == q && g.projection == projection)
+                .cloned()
+        };
+        if let Some(g) = known(&MADE.lock().unwrap_or_else(|e| e.into_inner())) {
+            return Ok(g);
+        }
+        let grid = Self::build(q, projection)?;
+        let mut made = MADE.lock().unwrap_or_else(|e| e.into_inner());
+        if known(&made).is_none() {
+            made.push(grid.clone());
+        }
+        Ok(grid)
+    }
+
+    fn build(q: usize, projection: Projection) -> Result<Self> {
         if !(3..=255).contains(&q) {
             return Err(Error::Invalid(format!(
                 "grid size {q} is out of range: use a Q from 3 to 255 (the paper uses 21)"
@@ -375,6 +398,18 @@ pub fn polar_angle(d: [f64; 3]) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn remembered_grids_are_the_grids_built() {
+        for proj in [Projection::Equidistant, Projection::EqualArea] {
+            for q in [5, 21] {
+                let first = HemisphereGrid::new(q, proj).unwrap();
+                assert_eq!(first, HemisphereGrid::build(q, proj).unwrap());
+                assert_eq!(HemisphereGrid::new(q, proj).unwrap(), first);
+            }
+        }
+        assert!(HemisphereGrid::new(2, Projection::Equidistant).is_err());
+    }
     use std::f64::consts::PI;
 
     #[test]

@@ -16,9 +16,11 @@
 //! captures to cost up to 6.5 dB at held-out lights, which sit between the
 //! rings and near the pole and horizon, exactly in those cells.
 
-use crate::precompute::grid::{HemisphereGrid, angle_between};
+use crate::precompute::grid::{HemisphereGrid, Projection, angle_between};
 use crate::{Error, Result};
 use nalgebra::DMatrix;
+use std::collections::VecDeque;
+use std::sync::Mutex;
 
 /// How light samples become cell values.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -129,7 +131,39 @@ const CENTRE_TOLERANCE_RAD: f64 = 1e-3;
 
 impl CellSampling {
     /// Builds the sampling of `lights` (unit directions, z ≥ 0) onto `grid`.
+    ///
+    /// The last few samplings made are remembered by (grid, lights, method):
+    /// cross-validation fits every candidate to the same folds of lights, and
+    /// a spline's weights take an eigen-decomposition of the lights' distance
+    /// matrix (a tenth of the cross-validation's time at 280 lights).
     pub fn new(grid: &HemisphereGrid, lights: &[[f64; 3]], method: Interpolation) -> Result<Self> {
+        type Key = (usize, Projection, Interpolation, Vec<u64>);
+        const REMEMBERED: usize = 16;
+        static MADE: Mutex<VecDeque<(Key, CellSampling)>> = Mutex::new(VecDeque::new());
+        let key: Key = (
+            grid.q(),
+            grid.projection(),
+            method,
+            lights.iter().flatten().map(|v| v.to_bits()).collect(),
+        );
+        let known = |made: &VecDeque<(Key, CellSampling)>| {
+            made.iter().find(|(k, _)| *k == key).map(|(_, s)| s.clone())
+        };
+        if let Some(s) = known(&MADE.lock().unwrap_or_else(|e| e.into_inner())) {
+            return Ok(s);
+        }
+        let sampling = Self::build(grid, lights, method)?;
+        let mut made = MADE.lock().unwrap_or_else(|e| e.into_inner());
+        if known(&made).is_none() {
+            if made.len() == REMEMBERED {
+                made.pop_front();
+            }
+            made.push_back((key, sampling.clone()));
+        }
+        Ok(sampling)
+    }
+
+    fn build(grid: &HemisphereGrid, lights: &[[f64; 3]], method: Interpolation) -> Result<Self> {
         if lights.is_empty() {
             return Err(Error::Invalid(
                 "no lights to build reflection maps from".into(),
@@ -450,6 +484,24 @@ pub fn dome_directions(n: usize) -> Vec<[f64; 3]> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn remembered_samplings_are_the_samplings_built() {
+        let g = HemisphereGrid::paper();
+        let lights = dome_directions(30);
+        for method in [
+            Interpolation::Rbf,
+            Interpolation::SmoothRbf,
+            Interpolation::Hsh2,
+        ] {
+            let first = CellSampling::new(&g, &lights, method).unwrap();
+            assert_eq!(first, CellSampling::build(&g, &lights, method).unwrap());
+            assert_eq!(CellSampling::new(&g, &lights, method).unwrap(), first);
+        }
+        // Other lights are other samplings.
+        let fewer = CellSampling::new(&g, &lights[..29], Interpolation::Rbf).unwrap();
+        assert_eq!(fewer.lights, 29);
+    }
     use crate::precompute::grid::Projection;
 
     fn grid_lights(g: &HemisphereGrid) -> Vec<[f64; 3]> {

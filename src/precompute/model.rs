@@ -359,11 +359,19 @@ pub fn encode_u8(
         let g = cluster_of(clusters, set / sets.max(1)) * p;
         let (offset, scale) = (&offset[g..g + p], &scale[g..g + p]);
         for k in 0..p {
-            codes[k] = ((chunk[k] - offset[k]) / scale[k])
-                .round()
-                .clamp(0.0, 255.0) as u8;
+            codes[k] = code_u8((chunk[k] - offset[k]) / scale[k]);
         }
     }
+}
+
+/// The 8-bit code of `r` (in code units): `r.round().clamp(0, 255)`, the
+/// same for every `f32`, as `trunc(r + pred(½))`: `f32::round` is a libm
+/// call on x86-64 without SSE4.1 (40 % of the end of a 1024×1024 compress),
+/// this vectorises. Adding the float below ½ instead of ½ keeps values just
+/// under k + ½ from rounding up in the sum.
+#[inline]
+fn code_u8(r: f32) -> u8 {
+    (r + 0.499_999_97).clamp(0.0, 255.0) as u8
 }
 
 /// Per cluster and component ([K, P]) of coefficients laid out
@@ -1288,6 +1296,41 @@ fn read_f32(b: &[u8]) -> Vec<f32> {
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
+
+    #[test]
+    fn codes_round_half_away_from_zero_as_f32_round_does() {
+        let check = |r: f32| {
+            let reference = r.round().clamp(0.0, 255.0) as u8;
+            assert_eq!(code_u8(r), reference, "r = {r:e}");
+        };
+        // Every value within 8 ulps of each k and k + ½ (the boundaries),
+        // the specials, and a sweep of the bit patterns up to ±300.
+        for k in -3..=260 {
+            for base in [k as f32, k as f32 + 0.5] {
+                let (mut up, mut down) = (base, base);
+                for _ in 0..8 {
+                    check(up);
+                    check(down);
+                    up = up.next_up();
+                    down = down.next_down();
+                }
+            }
+        }
+        for r in [
+            f32::NAN,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            f32::MAX,
+            f32::MIN,
+            -0.0,
+        ] {
+            check(r);
+        }
+        for bits in (0..300.0f32.to_bits()).step_by(4099) {
+            check(f32::from_bits(bits));
+            check(-f32::from_bits(bits));
+        }
+    }
 
     /// A small valid model for tests: 3 × 2 pixels, P = 4, Q = 5.
     pub(crate) fn tiny_model(quant: Quantization, alignment: Alignment) -> Model {
