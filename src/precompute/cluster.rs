@@ -6,8 +6,10 @@
 //! Lloyd iterations follow until no assignment changes or
 //! [`MAX_ITERATIONS`] steps; a cluster left empty is re-seeded with the
 //! point farthest from its centre. Assignment runs in parallel, one point at
-//! a time (ties go to the lowest centre index), and every sum is made in
-//! point order, so the result does not depend on the thread count.
+//! a time (ties go to the lowest centre index), skipping by Hamerly's bounds
+//! the points whose centre cannot have changed (the same labels as a full
+//! search), and every sum is made in point order, so the result does not
+//! depend on the thread count.
 
 use crate::{Error, Result};
 use rayon::prelude::*;
@@ -124,6 +126,86 @@ impl Centres {
         best
     }
 
+    /// The nearest centre of `point`, its squared distance (both as
+    /// [`Centres::nearest`] gives them) and the squared distance of the
+    /// second nearest (∞ with one centre).
+    #[inline(always)]
+    fn nearest_two(&self, point: &[f32]) -> (u16, f64, f64) {
+        let (mut best, mut second) = ((0u16, f64::INFINITY), f64::INFINITY);
+        for (b, block) in self.blocks.chunks_exact(self.dim).enumerate() {
+            let mut acc = [0.0f64; LANES];
+            for (row, &x) in block.iter().zip(point) {
+                let x = x as f64;
+                for (a, &c) in acc.iter_mut().zip(row) {
+                    let t = x - c;
+                    *a += t * t;
+                }
+            }
+            for (l, &d) in acc.iter().enumerate().take(self.k - b * LANES) {
+                if d < best.1 {
+                    second = best.1;
+                    best = ((b * LANES + l) as u16, d);
+                } else if d < second {
+                    second = d;
+                }
+            }
+        }
+        (best.0, best.1, second)
+    }
+
+    /// One Lloyd assignment of `points` with Hamerly's bounds (see
+    /// [`Bounds`]): each point's label, and its bounds, brought up to date
+    /// for these centres. Returns whether a label changed.
+    fn assign_bounded(&self, points: &[f32], b: BoundsChunk, half: &[f64]) -> bool {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2 (the sums stay those of the plain
+            // path, as in `nearest_all`).
+            return unsafe { self.assign_bounded_avx2(points, b, half) };
+        }
+        self.assign_bounded_each(points, b, half)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn assign_bounded_avx2(&self, points: &[f32], b: BoundsChunk, half: &[f64]) -> bool {
+        self.assign_bounded_each(points, b, half)
+    }
+
+    #[inline(always)]
+    fn assign_bounded_each(&self, points: &[f32], b: BoundsChunk, half: &[f64]) -> bool {
+        let mut changed = false;
+        for (j, x) in points.chunks_exact(self.dim).enumerate() {
+            let own = b.labels[j];
+            if own != u16::MAX {
+                let a = own as usize;
+                let z = b.lower[j].max(half[a]) * (1.0 - BOUND_SLACK);
+                if b.upper[j] < z {
+                    continue;
+                }
+                let centre = &self.blocks[(a / LANES) * self.dim..(a / LANES + 1) * self.dim];
+                let d: f64 = centre
+                    .iter()
+                    .zip(x)
+                    .map(|(row, &v)| {
+                        let t = v as f64 - row[a % LANES];
+                        t * t
+                    })
+                    .sum();
+                b.upper[j] = d.sqrt() * (1.0 + BOUND_SLACK);
+                if b.upper[j] < z {
+                    continue;
+                }
+            }
+            let (best, d1, d2) = self.nearest_two(x);
+            changed |= best != own;
+            b.labels[j] = best;
+            b.upper[j] = d1.sqrt() * (1.0 + BOUND_SLACK);
+            b.lower[j] = d2.sqrt() * (1.0 - BOUND_SLACK);
+        }
+        changed
+    }
+
     /// [`Centres::nearest`] of every point of `points` into `out`.
     fn nearest_all(&self, points: &[f32], out: &mut [(u16, f64)]) {
         #[cfg(target_arch = "x86_64")]
@@ -155,6 +237,109 @@ impl Centres {
             .zip(points.par_chunks(256 * self.dim))
             .for_each(|(o, p)| self.nearest_all(p, o));
         out
+    }
+}
+
+/// Relative slack of Hamerly's bounds: each is moved outward by this much
+/// whenever it is set, so that rounding (the distances' relative error is
+/// some 10⁻¹⁵) never lets a bound cut off a centre the full search would
+/// choose. A point is skipped only when its own centre is nearer than every
+/// other by the slack: the full search would choose it too, ties included.
+const BOUND_SLACK: f64 = 1e-9;
+
+/// Hamerly's bounds (2010, "Making k-means even faster"), per point: its
+/// label, an upper bound on its distance to its centre and a lower bound on
+/// its distance to every other. A point whose upper bound is below both its
+/// lower bound and half the distance from its centre to the nearest other
+/// centre keeps its centre without a search; after the first iterations
+/// that is most points, so Lloyd's steps cost a fraction of a full
+/// assignment, with the same labels.
+struct Bounds {
+    labels: Vec<u16>,
+    upper: Vec<f64>,
+    lower: Vec<f64>,
+}
+
+/// A run of points' part of [`Bounds`].
+struct BoundsChunk<'a> {
+    labels: &'a mut [u16],
+    upper: &'a mut [f64],
+    lower: &'a mut [f64],
+}
+
+impl Bounds {
+    fn new(count: usize) -> Self {
+        Bounds {
+            labels: vec![u16::MAX; count],
+            upper: vec![f64::INFINITY; count],
+            lower: vec![0.0; count],
+        }
+    }
+
+    /// One Lloyd assignment of every point to `centres`, in parallel.
+    /// Returns whether a label changed.
+    fn assign(&mut self, points: &[f32], centres: &[f32], dim: usize) -> bool {
+        let layout = Centres::new(centres, dim);
+        let k = layout.k;
+        let centre = |c: usize| &centres[c * dim..(c + 1) * dim];
+        let half: Vec<f64> = (0..k)
+            .map(|a| {
+                let nearest = (0..k)
+                    .filter(|&b| b != a)
+                    .map(|b| dist2(centre(a), centre(b)))
+                    .fold(f64::INFINITY, f64::min);
+                nearest.sqrt() / 2.0
+            })
+            .collect();
+        const RUN: usize = 256;
+        self.labels
+            .par_chunks_mut(RUN)
+            .zip(self.upper.par_chunks_mut(RUN))
+            .zip(self.lower.par_chunks_mut(RUN))
+            .zip(points.par_chunks(RUN * dim))
+            .map(|(((labels, upper), lower), p)| {
+                let chunk = BoundsChunk {
+                    labels,
+                    upper,
+                    lower,
+                };
+                layout.assign_bounded(p, chunk, &half)
+            })
+            .reduce(|| false, |a, b| a | b)
+    }
+
+    /// The bounds after the centres moved from `old` to `new`.
+    fn moved(&mut self, old: &[f32], new: &[f32], dim: usize) {
+        let shift: Vec<f64> = old
+            .chunks_exact(dim)
+            .zip(new.chunks_exact(dim))
+            .map(|(a, b)| dist2(a, b).sqrt() * (1.0 + BOUND_SLACK))
+            .collect();
+        // The largest shift, and the largest of the others (for the points
+        // of the centre that moved most).
+        let (mut first, mut second) = ((usize::MAX, 0.0f64), 0.0f64);
+        for (c, &d) in shift.iter().enumerate() {
+            if d > first.1 {
+                second = first.1;
+                first = (c, d);
+            } else if d > second {
+                second = d;
+            }
+        }
+        self.labels
+            .par_iter()
+            .zip(self.upper.par_iter_mut())
+            .zip(self.lower.par_iter_mut())
+            .with_min_len(4096)
+            .for_each(|((&l, u), lo)| {
+                if l == u16::MAX {
+                    return;
+                }
+                let l = l as usize;
+                *u = (*u + shift[l]) * (1.0 + BOUND_SLACK);
+                let others = if l == first.0 { second } else { first.1 };
+                *lo = (*lo - others) * (1.0 - BOUND_SLACK);
+            });
     }
 }
 
@@ -267,49 +452,7 @@ fn seeded(points: &[f32], dim: usize, k: usize, seed: u64) -> KMeans {
             .for_each(|(d, p)| *d = d.min(dist2(p, &c)));
         centres.extend_from_slice(&c);
     }
-    // Lloyd iterations.
-    let mut labels: Vec<u16> = vec![u16::MAX; count];
-    let mut iterations = 0;
-    for step in 0..MAX_ITERATIONS {
-        let assigned = Centres::new(&centres, dim).nearest_par(points);
-        let changed = assigned.iter().zip(&labels).any(|((a, _), &b)| *a != b);
-        for (l, (a, _)) in labels.iter_mut().zip(&assigned) {
-            *l = *a;
-        }
-        iterations = step + 1;
-        if !changed && step > 0 {
-            break;
-        }
-        // New centres: the means of their points, summed in point order.
-        let mut sums = vec![0.0f64; k * dim];
-        let mut sizes = vec![0usize; k];
-        for (i, &l) in labels.iter().enumerate() {
-            let l = l as usize;
-            sizes[l] += 1;
-            for (s, &v) in sums[l * dim..(l + 1) * dim].iter_mut().zip(point(i)) {
-                *s += v as f64;
-            }
-        }
-        // Empty clusters take the points farthest from their centres.
-        let mut far: Vec<usize> = Vec::new();
-        if sizes.contains(&0) {
-            far = (0..count).collect();
-            far.sort_by(|&a, &b| assigned[b].1.total_cmp(&assigned[a].1).then(a.cmp(&b)));
-        }
-        let mut next_far = 0;
-        for c in 0..k {
-            let centre = &mut centres[c * dim..(c + 1) * dim];
-            if sizes[c] > 0 {
-                let n = sizes[c] as f64;
-                for (x, &s) in centre.iter_mut().zip(&sums[c * dim..(c + 1) * dim]) {
-                    *x = (s / n) as f32;
-                }
-            } else if next_far < far.len() {
-                centre.copy_from_slice(point(far[next_far]));
-                next_far += 1;
-            }
-        }
-    }
+    let (centres, iterations) = lloyd(points, dim, k, centres);
     // Summed in point order: the same choice of run whatever the threads.
     let inertia = Centres::new(&centres, dim)
         .nearest_par(points)
@@ -324,9 +467,155 @@ fn seeded(points: &[f32], dim: usize, k: usize, seed: u64) -> KMeans {
     }
 }
 
+/// Lloyd's iterations from `centres` until no label changes (or
+/// [`MAX_ITERATIONS`]): the centres and the iterations run. Assignment by
+/// Hamerly's bounds ([`Bounds`]): the labels of a full search each step.
+fn lloyd(points: &[f32], dim: usize, k: usize, mut centres: Vec<f32>) -> (Vec<f32>, usize) {
+    let count = points.len() / dim;
+    let point = |i: usize| &points[i * dim..(i + 1) * dim];
+    let mut bounds = Bounds::new(count);
+    let mut iterations = 0;
+    for step in 0..MAX_ITERATIONS {
+        let changed = bounds.assign(points, &centres, dim);
+        iterations = step + 1;
+        if !changed && step > 0 {
+            break;
+        }
+        let labels = &bounds.labels;
+        // New centres: the means of their points, summed in point order.
+        let mut sums = vec![0.0f64; k * dim];
+        let mut sizes = vec![0usize; k];
+        for (i, &l) in labels.iter().enumerate() {
+            let l = l as usize;
+            sizes[l] += 1;
+            for (s, &v) in sums[l * dim..(l + 1) * dim].iter_mut().zip(point(i)) {
+                *s += v as f64;
+            }
+        }
+        // Empty clusters take the points farthest from their centres.
+        let mut far: Vec<usize> = Vec::new();
+        if sizes.contains(&0) {
+            let assigned = Centres::new(&centres, dim).nearest_par(points);
+            far = (0..count).collect();
+            far.sort_by(|&a, &b| assigned[b].1.total_cmp(&assigned[a].1).then(a.cmp(&b)));
+        }
+        let old = centres.clone();
+        let mut next_far = 0;
+        for c in 0..k {
+            let centre = &mut centres[c * dim..(c + 1) * dim];
+            if sizes[c] > 0 {
+                let n = sizes[c] as f64;
+                for (x, &s) in centre.iter_mut().zip(&sums[c * dim..(c + 1) * dim]) {
+                    *x = (s / n) as f32;
+                }
+            } else if next_far < far.len() {
+                centre.copy_from_slice(point(far[next_far]));
+                next_far += 1;
+            }
+        }
+        bounds.moved(&old, &centres, dim);
+    }
+    (centres, iterations)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Lloyd's iterations with a full search of every point each step: the
+    /// definition [`lloyd`] must match.
+    fn lloyd_full(
+        points: &[f32],
+        dim: usize,
+        k: usize,
+        mut centres: Vec<f32>,
+    ) -> (Vec<f32>, usize) {
+        let count = points.len() / dim;
+        let point = |i: usize| &points[i * dim..(i + 1) * dim];
+        let mut labels = vec![u16::MAX; count];
+        let mut iterations = 0;
+        for step in 0..MAX_ITERATIONS {
+            let assigned: Vec<(u16, f64)> = (0..count)
+                .map(|i| nearest(point(i), &centres, dim))
+                .collect();
+            let changed = assigned.iter().zip(&labels).any(|((a, _), &b)| *a != b);
+            labels = assigned.iter().map(|&(a, _)| a).collect();
+            iterations = step + 1;
+            if !changed && step > 0 {
+                break;
+            }
+            let mut sums = vec![0.0f64; k * dim];
+            let mut sizes = vec![0usize; k];
+            for (i, &l) in labels.iter().enumerate() {
+                sizes[l as usize] += 1;
+                for (s, &v) in sums[l as usize * dim..(l as usize + 1) * dim]
+                    .iter_mut()
+                    .zip(point(i))
+                {
+                    *s += v as f64;
+                }
+            }
+            let mut far: Vec<usize> = (0..count).collect();
+            far.sort_by(|&a, &b| assigned[b].1.total_cmp(&assigned[a].1).then(a.cmp(&b)));
+            let mut next_far = 0;
+            for c in 0..k {
+                let centre = &mut centres[c * dim..(c + 1) * dim];
+                if sizes[c] > 0 {
+                    for (x, &s) in centre.iter_mut().zip(&sums[c * dim..(c + 1) * dim]) {
+                        *x = (s / sizes[c] as f64) as f32;
+                    }
+                } else {
+                    centre.copy_from_slice(point(far[next_far]));
+                    next_far += 1;
+                }
+            }
+        }
+        (centres, iterations)
+    }
+
+    #[test]
+    fn bounded_lloyd_steps_are_the_full_search_steps() {
+        let mut rng = XorShift(0x1234_5678_9abc_def1);
+        // Blobs with noise; every point given twice (exact ties between
+        // centres seeded on duplicates); one value in a few decimals (ties
+        // of distance); more clusters than distinct blobs (empty ones).
+        for (count, dim, k, blobs) in [
+            (5000, 16, 16, 6),
+            (3000, 4, 24, 3),
+            (800, 1, 8, 8),
+            (600, 3, 40, 2),
+        ] {
+            let centres_true: Vec<f32> = (0..blobs * dim)
+                .map(|_| (rng.next() * 10.0) as f32)
+                .collect();
+            let mut points = Vec::with_capacity(count * dim);
+            for i in 0..count / 2 {
+                let b = i % blobs;
+                let p: Vec<f32> = (0..dim)
+                    .map(|d| {
+                        let v = centres_true[b * dim + d] + (rng.next() - 0.5) as f32;
+                        if d == 0 { (v * 4.0).round() / 4.0 } else { v }
+                    })
+                    .collect();
+                points.extend_from_slice(&p);
+                points.extend_from_slice(&p);
+            }
+            for seed in 1..4u64 {
+                let mut r = XorShift(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1);
+                let n = points.len() / dim;
+                let start: Vec<f32> = (0..k)
+                    .flat_map(|_| {
+                        let i = ((r.next() * n as f64) as usize).min(n - 1);
+                        points[i * dim..(i + 1) * dim].to_vec()
+                    })
+                    .collect();
+                let full = lloyd_full(&points, dim, k, start.clone());
+                let bounded = lloyd(&points, dim, k, start);
+                assert_eq!(bounded.1, full.1, "iterations, {count}×{dim}, k {k}");
+                assert_eq!(bounded.0, full.0, "centres, {count}×{dim}, k {k}");
+            }
+        }
+    }
 
     /// The nearest of `centres` (`k × dim`) and its squared distance, one
     /// centre at a time: the definition.

@@ -865,14 +865,29 @@ fn project_assigned(
         chunk_vectors(mt, 3 * q, &mut piece);
         x.extend_from_slice(&piece);
     }
+    // The features Φ(v − μ) as Φv − Φμ: the vectors straight from `x`, no
+    // centred copy of them (a tenth of pass 2); they only choose clusters.
     let fp = &assignment.features;
-    let mut centred = Vec::with_capacity(x.len());
-    for px in x.chunks_exact(3 * job.sampling.cells()) {
-        push_centred(fp, px, &mut centred);
-    }
     let mut features = vec![0.0f32; cnt * assignment.km.dim];
-    project_centred(fp, &centred, cnt * color.sets(), &mut features);
-    drop(centred);
+    project_centred(fp, &x, cnt * color.sets(), &mut features);
+    let dim = fp.mean.len();
+    let projected_mean: Vec<f32> = fp
+        .matrix
+        .chunks_exact(dim)
+        .map(|row| {
+            let dot: f64 = row
+                .iter()
+                .zip(&fp.mean)
+                .map(|(&a, &m)| a as f64 * m as f64)
+                .sum();
+            dot as f32
+        })
+        .collect();
+    for f in features.chunks_exact_mut(projected_mean.len()) {
+        for (f, &m) in f.iter_mut().zip(&projected_mean) {
+            *f -= m;
+        }
+    }
     let own: Vec<(u32, &Projector)> =
         crate::precompute::cluster::assign(&features, assignment.km.dim, &assignment.km.centres)
             .into_iter()
