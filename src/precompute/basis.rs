@@ -495,8 +495,10 @@ pub fn pca(acc: &GramAccumulator, p: usize, centred: bool) -> Result<Pca> {
 /// decomposition (measured: 0.7 s for all 1047, some 30 ms for 25).
 const SUBSPACE_MIN_DIM: usize = 600;
 /// Extra vectors the subspace iteration carries beyond P (they speed its
-/// convergence: the rate is λ_{P+extra}/λ_P per step).
-const SUBSPACE_EXTRA: usize = 16;
+/// convergence: the rate is λ_{P+extra}/λ_P per step). 32 rather than 16:
+/// the 16 clusters' PCAs of a 1024×1024 × 349 set (P = 76 of 1047) took
+/// 1.07–1.13 s against 1.28–1.39 s, the relit lights the same to 0.01 dB.
+const SUBSPACE_EXTRA: usize = 32;
 /// Steps of subspace iteration at most.
 const SUBSPACE_STEPS: usize = 300;
 
