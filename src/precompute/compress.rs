@@ -434,22 +434,12 @@ fn chunk_maps(sampling: &CellSampling, band: &Band, p0: usize, cnt: usize, mt: &
     let m = 3 * cnt;
     mt.resize(sampling.cells() * m, 0.0);
     let lights = sampling.lights;
-    let weights: usize = sampling.rows.iter().map(Vec::len).sum();
-    if lights > 0 && weights > 4 * sampling.cells() && band.images.len() == lights {
+    if let Some(w) = dense_weights(sampling, band) {
         // Dense weights (an RBF spreads every light over many cells): the
         // cells as one matrix product, W (cells × lights) times the samples
         // (lights × 3·cnt), instead of an axpy per weight.
         let n = sampling.cells();
-        let mut w = vec![0.0f32; n * lights];
-        for (i, row) in sampling.rows.iter().enumerate() {
-            for &(l, wt) in row {
-                w[i * lights + l as usize] += wt;
-            }
-        }
-        let mut b = vec![0.0f32; lights * m];
-        for (dst, img) in b.chunks_exact_mut(m).zip(&band.images) {
-            dst.copy_from_slice(&img[p0 * 3..p0 * 3 + m]);
-        }
+        let b = light_samples(band, p0, cnt);
         // SAFETY: W is n × lights, B lights × m, C = mt n × m, all
         // row-major and within their slices; mt aliases neither.
         unsafe {
@@ -494,6 +484,87 @@ fn chunk_maps(sampling: &CellSampling, band: &Band, p0: usize, cnt: usize, mt: &
         if sampling.space == InterpolationSpace::Encoded {
             crate::input::imageio::color::decode_extended_in_place(dst);
         }
+    }
+}
+
+/// The interpolation matrix W (cells × lights, row-major) when the weights
+/// are dense (an RBF spreads every light over many cells: more than four
+/// weights a cell) and the band holds every light; else `None` (an axpy per
+/// weight is then cheaper).
+fn dense_weights(sampling: &CellSampling, band: &Band) -> Option<Vec<f32>> {
+    let (n, lights) = (sampling.cells(), sampling.lights);
+    let weights: usize = sampling.rows.iter().map(Vec::len).sum();
+    if lights == 0 || weights <= 4 * n || band.images.len() != lights {
+        return None;
+    }
+    let mut w = vec![0.0f32; n * lights];
+    for (i, row) in sampling.rows.iter().enumerate() {
+        for &(l, wt) in row {
+            w[i * lights + l as usize] += wt;
+        }
+    }
+    Some(w)
+}
+
+/// The light samples of pixels `p0 .. p0 + cnt` of the band, lights × 3·cnt
+/// (row l: light l's R, G, B of each pixel in turn).
+fn light_samples(band: &Band, p0: usize, cnt: usize) -> Vec<f32> {
+    let m = 3 * cnt;
+    let mut b = vec![0.0f32; band.images.len() * m];
+    for (dst, img) in b.chunks_exact_mut(m).zip(&band.images) {
+        dst.copy_from_slice(&img[p0 * 3..p0 * 3 + m]);
+    }
+    b
+}
+
+/// The vectors of pixels `p0 .. p0 + cnt` (as [`chunk_maps`] then
+/// [`chunk_vectors`] give them: `x[(3j + c)·N + i]` is cell i of plane c of
+/// pixel j) appended to `x`, for dense weights `w` ([`dense_weights`]): one
+/// matrix product a colour plane, the samples (pixels × lights, strided)
+/// times Wᵀ, written straight into the vectors, then decoded when
+/// interpolating in encoded values. No cell-major copy, transpose or
+/// append: on a 2000×1500 × 49 dome these moved each pixel's 1047 values
+/// three times more than the products read them.
+fn append_dense_vectors(
+    sampling: &CellSampling,
+    band: &Band,
+    w: &[f32],
+    p0: usize,
+    cnt: usize,
+    x: &mut Vec<f32>,
+) {
+    let (n, lights, m) = (sampling.cells(), sampling.lights, 3 * cnt);
+    let b = light_samples(band, p0, cnt);
+    let at = x.len();
+    x.resize(at + n * m, 0.0);
+    for c in 0..3 {
+        // SAFETY: A = pixel j's samples of plane c under light l at
+        // b[l·m + 3j + c] (cnt × lights: strides 3 and m), B = Wᵀ (lights ×
+        // n: element (l, i) at w[i·lights + l]), C = x[at + (3j + c)·n + i]
+        // (cnt × n: strides 3n and 1). All lie within their slices (b is
+        // lights × m, w n × lights, x holds cnt·3n from at); x aliases
+        // neither.
+        unsafe {
+            matrixmultiply::sgemm(
+                cnt,
+                lights,
+                n,
+                1.0,
+                b.as_ptr().add(c),
+                3,
+                m as isize,
+                w.as_ptr(),
+                1,
+                lights as isize,
+                0.0,
+                x.as_mut_ptr().add(at + c * n),
+                3 * n as isize,
+                1,
+            );
+        }
+    }
+    if sampling.space == InterpolationSpace::Encoded {
+        crate::input::imageio::color::decode_extended_in_place(&mut x[at..]);
     }
 }
 
@@ -858,12 +929,16 @@ fn project_assigned(
     // The maps a piece of CHUNK pixels at a time (a cell-major piece stays
     // in L2 while it is turned into vectors).
     let mut x = Vec::with_capacity(cnt * 3 * job.sampling.cells());
-    let mut piece = Vec::new();
-    for q0 in (0..cnt).step_by(CHUNK) {
-        let q = CHUNK.min(cnt - q0);
-        chunk_maps(job.sampling, job.band, p0 + q0, q, mt);
-        chunk_vectors(mt, 3 * q, &mut piece);
-        x.extend_from_slice(&piece);
+    if let Some(w) = dense_weights(job.sampling, job.band) {
+        append_dense_vectors(job.sampling, job.band, &w, p0, cnt, &mut x);
+    } else {
+        let mut piece = Vec::new();
+        for q0 in (0..cnt).step_by(CHUNK) {
+            let q = CHUNK.min(cnt - q0);
+            chunk_maps(job.sampling, job.band, p0 + q0, q, mt);
+            chunk_vectors(mt, 3 * q, &mut piece);
+            x.extend_from_slice(&piece);
+        }
     }
     // The features Φ(v − μ) as Φv − Φμ: the vectors straight from `x`, no
     // centred copy of them (a tenth of pass 2); they only choose clusters.
@@ -2239,6 +2314,14 @@ mod tests {
             let (p0, cnt) = (2, 15);
             let mut mt = Vec::new();
             chunk_maps(&sampling, &band, p0, cnt, &mut mt);
+            // Straight into pixel-major vectors: the same values.
+            let mut vectors = Vec::new();
+            chunk_vectors(&mt, 3 * cnt, &mut vectors);
+            let w = dense_weights(&sampling, &band).expect("dense weights");
+            let mut x = vec![7.0; 4];
+            append_dense_vectors(&sampling, &band, &w, p0, cnt, &mut x);
+            assert_eq!(&x[..4], &[7.0; 4], "appended after what x held");
+            assert_eq!(&x[4..], &vectors[..], "{space:?}");
             for j in 0..cnt {
                 for c in 0..3 {
                     for (i, row) in sampling.rows.iter().enumerate() {
