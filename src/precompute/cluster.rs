@@ -109,14 +109,7 @@ impl Centres {
     fn nearest(&self, point: &[f32]) -> (u16, f64) {
         let mut best = (0u16, f64::INFINITY);
         for (b, block) in self.blocks.chunks_exact(self.dim).enumerate() {
-            let mut acc = [0.0f64; LANES];
-            for (row, &x) in block.iter().zip(point) {
-                let x = x as f64;
-                for (a, &c) in acc.iter_mut().zip(row) {
-                    let t = x - c;
-                    *a += t * t;
-                }
-            }
+            let acc = block_distances(block, point);
             for (l, &d) in acc.iter().enumerate().take(self.k - b * LANES) {
                 if d < best.1 {
                     best = ((b * LANES + l) as u16, d);
@@ -133,14 +126,7 @@ impl Centres {
     fn nearest_two(&self, point: &[f32]) -> (u16, f64, f64) {
         let (mut best, mut second) = ((0u16, f64::INFINITY), f64::INFINITY);
         for (b, block) in self.blocks.chunks_exact(self.dim).enumerate() {
-            let mut acc = [0.0f64; LANES];
-            for (row, &x) in block.iter().zip(point) {
-                let x = x as f64;
-                for (a, &c) in acc.iter_mut().zip(row) {
-                    let t = x - c;
-                    *a += t * t;
-                }
-            }
+            let acc = block_distances(block, point);
             for (l, &d) in acc.iter().enumerate().take(self.k - b * LANES) {
                 if d < best.1 {
                     second = best.1;
@@ -240,6 +226,21 @@ impl Centres {
     }
 }
 
+/// The squared distances of `point` to a block's [`LANES`] centres
+/// (`block`: feature-major, one row of lanes a feature), side by side.
+#[inline(always)]
+fn block_distances(block: &[[f64; LANES]], point: &[f32]) -> [f64; LANES] {
+    let mut acc = [0.0f64; LANES];
+    for (row, &x) in block.iter().zip(point) {
+        let x = x as f64;
+        for (a, &c) in acc.iter_mut().zip(row) {
+            let t = x - c;
+            *a += t * t;
+        }
+    }
+    acc
+}
+
 /// Relative slack of Hamerly's bounds: each is moved outward by this much
 /// whenever it is set, so that rounding (the distances' relative error is
 /// some 10⁻¹⁵) never lets a bound cut off a centre the full search would
@@ -249,9 +250,9 @@ const BOUND_SLACK: f64 = 1e-9;
 
 /// Hamerly's bounds (2010, "Making k-means even faster"), per point: its
 /// label, an upper bound on its distance to its centre and a lower bound on
-/// its distance to every other. A point whose upper bound is below both its
-/// lower bound and half the distance from its centre to the nearest other
-/// centre keeps its centre without a search; after the first iterations
+/// its distance to every other. A point whose upper bound is below its
+/// lower bound, or below half the distance from its centre to the nearest
+/// other centre, keeps its centre without a search; after the first iterations
 /// that is most points, so Lloyd's steps cost a fraction of a full
 /// assignment, with the same labels.
 struct Bounds {

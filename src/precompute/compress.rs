@@ -523,8 +523,7 @@ fn light_samples(band: &Band, p0: usize, cnt: usize) -> Vec<f32> {
 /// matrix product a colour plane, the samples (pixels × lights, strided)
 /// times Wᵀ, written straight into the vectors, then decoded when
 /// interpolating in encoded values. No cell-major copy, transpose or
-/// append: on a 2000×1500 × 49 dome these moved each pixel's 1047 values
-/// three times more than the products read them.
+/// append (on a 2000×1500 × 49 dome 9 % of pass 2 by perf).
 fn append_dense_vectors(
     sampling: &CellSampling,
     band: &Band,
