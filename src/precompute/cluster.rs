@@ -139,29 +139,30 @@ impl Centres {
         (best.0, best.1, second)
     }
 
-    /// One Lloyd assignment of `points` with Hamerly's bounds (see
+    /// One Lloyd assignment of a run of points with Hamerly's bounds (see
     /// [`Bounds`]): each point's label, and its bounds, brought up to date
     /// for these centres. Returns whether a label changed.
-    fn assign_bounded(&self, points: &[f32], b: BoundsChunk, half: &[f64]) -> bool {
+    fn assign_bounded(&self, b: BoundsChunk) -> bool {
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx2") {
             // SAFETY: the CPU has AVX2 (the sums stay those of the plain
             // path, as in `nearest_all`).
-            return unsafe { self.assign_bounded_avx2(points, b, half) };
+            return unsafe { self.assign_bounded_avx2(b) };
         }
-        self.assign_bounded_each(points, b, half)
+        self.assign_bounded_each(b)
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    unsafe fn assign_bounded_avx2(&self, points: &[f32], b: BoundsChunk, half: &[f64]) -> bool {
-        self.assign_bounded_each(points, b, half)
+    unsafe fn assign_bounded_avx2(&self, b: BoundsChunk) -> bool {
+        self.assign_bounded_each(b)
     }
 
     #[inline(always)]
-    fn assign_bounded_each(&self, points: &[f32], b: BoundsChunk, half: &[f64]) -> bool {
+    fn assign_bounded_each(&self, b: BoundsChunk) -> bool {
+        let (centres, half) = (b.centres, b.half);
         let mut changed = false;
-        for (j, x) in points.chunks_exact(self.dim).enumerate() {
+        for (j, x) in b.points.chunks_exact(self.dim).enumerate() {
             let own = b.labels[j];
             if own != u16::MAX {
                 let a = own as usize;
@@ -169,15 +170,7 @@ impl Centres {
                 if b.upper[j] < z {
                     continue;
                 }
-                let centre = &self.blocks[(a / LANES) * self.dim..(a / LANES + 1) * self.dim];
-                let d: f64 = centre
-                    .iter()
-                    .zip(x)
-                    .map(|(row, &v)| {
-                        let t = v as f64 - row[a % LANES];
-                        t * t
-                    })
-                    .sum();
+                let d = dist2(x, &centres[a * self.dim..(a + 1) * self.dim]);
                 b.upper[j] = d.sqrt() * (1.0 + BOUND_SLACK);
                 if b.upper[j] < z {
                     continue;
@@ -261,11 +254,16 @@ struct Bounds {
     lower: Vec<f64>,
 }
 
-/// A run of points' part of [`Bounds`].
+/// A run of points with their part of [`Bounds`], and the centres they are
+/// assigned to (row-major f32, as laid out in the [`Centres`] at work) with
+/// half of each one's distance to the nearest other.
 struct BoundsChunk<'a> {
+    points: &'a [f32],
     labels: &'a mut [u16],
     upper: &'a mut [f64],
     lower: &'a mut [f64],
+    centres: &'a [f32],
+    half: &'a [f64],
 }
 
 impl Bounds {
@@ -299,12 +297,14 @@ impl Bounds {
             .zip(self.lower.par_chunks_mut(RUN))
             .zip(points.par_chunks(RUN * dim))
             .map(|(((labels, upper), lower), p)| {
-                let chunk = BoundsChunk {
+                layout.assign_bounded(BoundsChunk {
+                    points: p,
                     labels,
                     upper,
                     lower,
-                };
-                layout.assign_bounded(p, chunk, &half)
+                    centres,
+                    half: &half,
+                })
             })
             .reduce(|| false, |a, b| a | b)
     }

@@ -418,12 +418,18 @@ fn read_band_for(
     progress: &dyn Progress,
 ) -> Result<Band> {
     let mut band = ds.read_band(y0, rows, decoders, progress)?;
+    encode_for(sampling, &mut band);
+    Ok(band)
+}
+
+/// A band's values encoded in place when `sampling` interpolates encoded
+/// values ([`chunk_maps`] decodes the cells).
+fn encode_for(sampling: &CellSampling, band: &mut Band) {
     if sampling.space == InterpolationSpace::Encoded {
         band.images
             .par_iter_mut()
             .for_each(|img| crate::input::imageio::color::encode_extended_in_place(img));
     }
-    Ok(band)
 }
 
 /// The reflection maps of pixels `p0 .. p0 + cnt` of `band`, cell-major:
@@ -1686,11 +1692,7 @@ pub fn compress_sharing(
     let pass_1_bands: &[(usize, usize)] = if gathered.is_some() { &[] } else { &bands };
     if let Some((mut got, pixels)) = gathered {
         progress.advance(((bands.len() - 1) * ds.len()) as u64);
-        if sampling.space == InterpolationSpace::Encoded {
-            got.images
-                .par_iter_mut()
-                .for_each(|img| crate::input::imageio::color::encode_extended_in_place(img));
-        }
+        encode_for(&sampling, &mut got);
         for &(y0, rows) in &bands {
             let lo = pixels.partition_point(|&q| q < y0 * w);
             let hi = pixels.partition_point(|&q| q < (y0 + rows) * w);
@@ -1929,7 +1931,7 @@ pub fn compress_sharing(
             kept.as_ref(),
             progress,
             |y0, band| {
-                if attempt == 0 {
+                if attempt == 0 && negatives_in_pass_2 {
                     negative_clamped += band.negative_clamped;
                 }
                 let npx = band.pixels();

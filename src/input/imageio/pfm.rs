@@ -109,6 +109,29 @@ impl PfmHeader {
     fn data_len(&self) -> u64 {
         (self.width * self.channels * 4) as u64 * self.height as u64
     }
+
+    /// The sample whose four bytes start `b`, in the file's byte order.
+    #[inline]
+    fn sample(&self, b: &[u8]) -> f32 {
+        let b = [b[0], b[1], b[2], b[3]];
+        if self.little_endian {
+            f32::from_le_bytes(b)
+        } else {
+            f32::from_be_bytes(b)
+        }
+    }
+}
+
+/// Fills `buf` from the PFM data of `path` (a short file is truncated
+/// data, an error that says so).
+fn read_data(path: &Path, reader: &mut dyn Read, buf: &mut [u8]) -> Result<()> {
+    reader.read_exact(buf).map_err(|e| {
+        if e.kind() == ErrorKind::UnexpectedEof {
+            Error::format(path, "truncated PFM data: re-export or re-copy the image")
+        } else {
+            Error::io(path, e)
+        }
+    })
 }
 
 /// Reads a PFM file (bottom row first in the file).
@@ -233,31 +256,17 @@ pub(crate) fn read_pfm_pixels(
     reader
         .seek(SeekFrom::Start(header.header_len as u64))
         .map_err(|e| Error::io(path, e))?;
-    let value = |b: &[u8]| {
-        let b = [b[0], b[1], b[2], b[3]];
-        if header.little_endian {
-            f32::from_le_bytes(b)
-        } else {
-            f32::from_be_bytes(b)
-        }
-    };
     for f0 in (0..height).step_by(block_rows) {
         let rows = block_rows.min(height - f0);
         let block = &mut buf[..rows * row_bytes];
-        reader.read_exact(block).map_err(|e| {
-            if e.kind() == ErrorKind::UnexpectedEof {
-                Error::format(path, "truncated PFM data: re-export or re-copy the image")
-            } else {
-                Error::io(path, e)
-            }
-        })?;
+        read_data(path, &mut reader, block)?;
         for r in 0..rows {
             let y = height - 1 - (f0 + r);
             let row = &block[r * row_bytes..(r + 1) * row_bytes];
             for i in first_of_row(y)..first_of_row(y + 1) {
                 let x = pixels[i] % width;
                 for c in 0..3 {
-                    out[3 * i + c] = value(&row[12 * x + 4 * c..]);
+                    out[3 * i + c] = header.sample(&row[12 * x + 4 * c..]);
                 }
             }
         }
@@ -285,38 +294,22 @@ fn read_rows(
         ))
         .map_err(|e| Error::io(path, e))?;
     let mut pixels = vec![0.0f32; rows * width * 3];
-    let read = |reader: &mut dyn Read, buf: &mut [u8]| {
-        reader.read_exact(buf).map_err(|e| {
-            if e.kind() == ErrorKind::UnexpectedEof {
-                Error::format(path, "truncated PFM data: re-export or re-copy the image")
-            } else {
-                Error::io(path, e)
-            }
-        })
-    };
     if channels == 3 && header.little_endian == cfg!(target_endian = "little") {
         // The file's bytes are the values as they lie in memory: read each
         // row straight into its place (no copy, no conversion).
         for file_row in 0..rows {
             let y = rows - 1 - file_row;
             let dst = &mut pixels[y * width * 3..(y + 1) * width * 3];
-            read(reader, bytemuck::cast_slice_mut(dst))?;
+            read_data(path, reader, bytemuck::cast_slice_mut(dst))?;
         }
         return Ok(pixels);
     }
     let mut row = vec![0u8; row_bytes];
     for file_row in 0..rows {
-        read(reader, &mut row)?;
+        read_data(path, reader, &mut row)?;
         let y = rows - 1 - file_row;
         let dst = &mut pixels[y * width * 3..(y + 1) * width * 3];
-        let values = row.chunks_exact(4).map(|b| {
-            let b = [b[0], b[1], b[2], b[3]];
-            if header.little_endian {
-                f32::from_le_bytes(b)
-            } else {
-                f32::from_be_bytes(b)
-            }
-        });
+        let values = row.chunks_exact(4).map(|b| header.sample(b));
         if channels == 3 {
             dst.iter_mut().zip(values).for_each(|(d, v)| *d = v);
         } else {
