@@ -28,6 +28,7 @@ use crate::precompute::model::{
     Alignment, Coefficients, ColorBasis, Model, ModelInfo, Quantization,
 };
 use crate::precompute::nonnegative::{self, Reconstruction};
+use crate::precompute::project_rows::{PackedComponents, project_rows};
 use crate::progress::Progress;
 use crate::{Error, Result};
 use nalgebra::DMatrix;
@@ -696,6 +697,9 @@ pub struct Projector {
     /// The rotated components Bᵀ (P × D) when they are not `matrix`
     /// itself (aligned bins: `matrix` is then B's pseudo-inverse).
     pub rotated: Option<Vec<f32>>,
+    /// `matrix` packed for projecting chosen vectors in place (unaligned
+    /// projectors, which project pixels grouped by cluster).
+    pub packed: Option<PackedComponents>,
 }
 
 impl Projector {
@@ -753,8 +757,9 @@ pub fn projector(pca: &Pca, rot: Option<&align::Rotation>, planes: usize) -> Pro
         .map(|m| rotate(m).iter().map(|&v| v as f32).collect())
         .unwrap_or_else(|| vec![0.0; n]);
     if rot.is_none() {
-        let matrix = pca.components.iter().flatten().map(|&v| v as f32).collect();
+        let matrix: Vec<f32> = pca.components.iter().flatten().map(|&v| v as f32).collect();
         return Projector {
+            packed: Some(PackedComponents::new(&matrix, p)),
             matrix,
             mean,
             rotated: None,
@@ -783,6 +788,7 @@ pub fn projector(pca: &Pca, rot: Option<&align::Rotation>, planes: usize) -> Pro
         matrix,
         mean,
         rotated: Some(rotated),
+        packed: None,
     }
 }
 
@@ -870,11 +876,12 @@ fn push_centred(pr: &Projector, pixel: &[f32], centred: &mut Vec<f32>) {
 
 /// Projects the pixels of [`chunk_vectors`]'s buffer `x` (`own.len()` of
 /// them) each with its one projector `own[j]`: the pixels grouped by slot,
-/// each group one matrix product, as for a uniform projector (pixel by
-/// pixel it took 4× as long). Writes `out` ([pixel][sets][P]), each pixel's
-/// slot into `chosen` and, with `nonnegative`, refits without negative light.
+/// each group one product (pixel by pixel it took 4× as long); unaligned
+/// projectors centre the vectors in `x` in place. Writes `out`
+/// ([pixel][sets][P]), each pixel's slot into `chosen` and, with
+/// `nonnegative`, refits without negative light.
 fn project_grouped(
-    x: &[f32],
+    x: &mut [f32],
     own: &[(u32, &Projector)],
     color: ColorBasis,
     p: usize,
@@ -888,15 +895,31 @@ fn project_grouped(
     // Pixels by slot, in pixel order within a slot.
     let mut order: Vec<usize> = (0..cnt).collect();
     order.sort_by_key(|&j| own[j].0);
-    let (mut centred, mut kappa) = (Vec::new(), Vec::new());
+    let (mut centred, mut kappa, mut rows) = (Vec::new(), Vec::new(), Vec::new());
     for group in order.chunk_by(|&a, &b| own[a].0 == own[b].0) {
         let (slot, pr) = own[group[0]];
-        centred.clear();
-        for &j in group {
-            push_centred(pr, &x[j * per_px..(j + 1) * per_px], &mut centred);
-        }
         kappa.resize(group.len() * sets * p, 0.0);
-        project_centred(pr, &centred, group.len() * sets, &mut kappa);
+        if let Some(packed) = &pr.packed {
+            // The group's vectors centred and projected where they lie (a
+            // gathered copy cost as much again to pack for a matrix product).
+            rows.clear();
+            for &j in group {
+                for (s, v) in x[j * per_px..(j + 1) * per_px]
+                    .chunks_exact_mut(pr.mean.len())
+                    .enumerate()
+                {
+                    v.iter_mut().zip(&pr.mean).for_each(|(v, &mu)| *v -= mu);
+                    rows.push((j * sets + s) as u32);
+                }
+            }
+            project_rows(packed, x, &rows, &mut kappa);
+        } else {
+            centred.clear();
+            for &j in group {
+                push_centred(pr, &x[j * per_px..(j + 1) * per_px], &mut centred);
+            }
+            project_centred(pr, &centred, group.len() * sets, &mut kappa);
+        }
         for (&j, kp) in group.iter().zip(kappa.chunks_exact(sets * p)) {
             let px_out = &mut out[j * sets * p..(j + 1) * sets * p];
             px_out.copy_from_slice(kp);
@@ -945,11 +968,17 @@ fn project_assigned(
             x.extend_from_slice(&piece);
         }
     }
-    // The features Φ(v − μ) as Φv − Φμ: the vectors straight from `x`, no
-    // centred copy of them (a tenth of pass 2); they only choose clusters.
+    // The features Φ(v − μ) as Φv − Φμ: the vectors where they lie in `x`
+    // (centred in place below, by their cluster's mean); they only choose
+    // clusters.
     let fp = &assignment.features;
     let mut features = vec![0.0f32; cnt * assignment.km.dim];
-    project_centred(fp, &x, cnt * color.sets(), &mut features);
+    let rows: Vec<u32> = (0..(cnt * color.sets()) as u32).collect();
+    let packed = fp
+        .packed
+        .as_ref()
+        .expect("an unaligned projector is packed");
+    project_rows(packed, &x, &rows, &mut features);
     let dim = fp.mean.len();
     let projected_mean: Vec<f32> = fp
         .matrix
@@ -973,7 +1002,7 @@ fn project_assigned(
             .into_iter()
             .map(|c| (c as u32, &projectors[c as usize]))
             .collect();
-    project_grouped(&x, &own, color, p, out, Some(clusters), nonnegative);
+    project_grouped(&mut x, &own, color, p, out, Some(clusters), nonnegative);
 }
 
 /// Projects the pixels `p0 ..` of the band into `out` ([pixel][sets][P], as
@@ -1031,7 +1060,7 @@ fn project_pixels(
     if own.len() == cnt {
         let mut x = Vec::new();
         chunk_vectors(mt, 3 * cnt, &mut x);
-        project_grouped(&x, &own, color, p, out, chosen, nonnegative);
+        project_grouped(&mut x, &own, color, p, out, chosen, nonnegative);
         return;
     }
     let mut raw = vec![0.0f32; 3 * n];

@@ -19,3 +19,4 @@ pub mod interpolate;
 pub mod model;
 pub mod nonnegative;
 pub mod normals;
+pub mod project_rows;

@@ -80,99 +80,138 @@ pub fn encode_extended_in_place(values: &mut [f32]) {
     }
 }
 
-/// Entries of [`decode_extended`]'s table over [0, 1].
-const DECODE_TABLE: usize = 4096;
+/// Pieces of [`decode_extended`]'s power segment over [0, 1], each 1/8 wide.
+const DECODE_PIECES: usize = 8;
 
-/// `((x + 0.055) / 1.055)^2.4` at `x = i / DECODE_TABLE`, one entry past the
-/// end for the interpolation.
-static DECODE_POW: std::sync::LazyLock<Vec<f32>> = std::sync::LazyLock::new(|| {
-    (0..=DECODE_TABLE + 1)
-        .map(|i| ((i as f64 / DECODE_TABLE as f64 + 0.055) / 1.055).powf(2.4) as f32)
-        .collect()
-});
+/// Terms of each piece's polynomial (degree 5).
+const DECODE_TERMS: usize = 6;
+
+/// `((x + 0.055) / 1.055)^2.4` on piece k = ⌊8x⌋ (x in [0.04045, 1]) as a
+/// polynomial in u = x − k/8: `c[j][k]` is the coefficient of uʲ, the
+/// interpolant at six Chebyshev nodes of the piece (solved in f64; relative
+/// error ≤ 5·10⁻⁷ in f32, tested). Stored coefficient-major so that AVX2
+/// picks a piece's coefficient for eight values by one permute.
+static DECODE_POLY: std::sync::LazyLock<[[f32; DECODE_PIECES]; DECODE_TERMS]> =
+    std::sync::LazyLock::new(|| {
+        let f = |x: f64| ((x + 0.055) / 1.055).powf(2.4);
+        let mut c = [[0.0f32; DECODE_PIECES]; DECODE_TERMS];
+        for k in 0..DECODE_PIECES {
+            let origin = k as f64 / DECODE_PIECES as f64;
+            // Piece 0 is fitted where it is used, from the linear segment's end.
+            let lo = if k == 0 { 0.04045 } else { origin };
+            let hi = (k + 1) as f64 / DECODE_PIECES as f64;
+            let nodes: Vec<f64> = (0..DECODE_TERMS)
+                .map(|j| {
+                    let t = ((2 * j + 1) as f64 * std::f64::consts::PI / (2 * DECODE_TERMS) as f64)
+                        .cos();
+                    (lo + hi) / 2.0 + (hi - lo) / 2.0 * t
+                })
+                .collect();
+            let v = nalgebra::DMatrix::from_fn(DECODE_TERMS, DECODE_TERMS, |r, j| {
+                (nodes[r] - origin).powi(j as i32)
+            });
+            let y = nalgebra::DVector::from_iterator(DECODE_TERMS, nodes.iter().map(|&x| f(x)));
+            let sol = v.lu().solve(&y).expect("Chebyshev nodes are distinct");
+            for j in 0..DECODE_TERMS {
+                c[j][k] = sol[j] as f32;
+            }
+        }
+        c
+    });
 
 /// The inverse of [`encode_extended`]. On [0.04045, 1] (every value an
-/// 8-bit photograph's interpolation makes) by linear interpolation in a
-/// table of 4096 steps (relative error ≤ 3·10⁻⁶, at the low end; a
-/// thousandth of an 8-bit code step): compress decodes every interpolated
-/// cell value of every pixel, and `powf` there took a third of the time on
-/// a JPEG dome.
+/// 8-bit photograph's interpolation makes) by a piecewise polynomial
+/// (relative error ≤ 5·10⁻⁷): compress decodes every interpolated cell
+/// value of every pixel, and `powf` there took a third of the time on a JPEG
+/// dome (a table with gathers, after it, a fifth).
 #[inline]
 pub fn decode_extended(e: f32) -> f32 {
-    decode_in(DECODE_POW.as_slice(), e)
+    decode_in(&DECODE_POLY, e)
 }
 
 /// [`decode_extended`] of every value in place, the same values bit for
-/// bit: eight at a time by AVX2 gathers from the table where the CPU has
-/// them (compress decodes every cell of every pixel's interpolated maps:
-/// one value at a time this was a fifth of a JPEG dome's time).
+/// bit: eight at a time by AVX2 and FMA where the CPU has them.
 pub fn decode_extended_in_place(values: &mut [f32]) {
-    let t = DECODE_POW.as_slice();
+    let c = &*DECODE_POLY;
     #[cfg(target_arch = "x86_64")]
-    if is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU has AVX2.
-        unsafe { decode_avx2(t, values) };
+    if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
+        // SAFETY: the CPU has AVX2 and FMA.
+        unsafe { decode_avx2(c, values) };
         return;
     }
     for v in values {
-        *v = decode_in(t, *v);
+        *v = decode_in(c, *v);
     }
 }
 
-/// [`decode_extended_in_place`] on AVX2: the two table entries of eight
-/// values gathered at once; a group holding a value past 1 or NaN goes the
-/// scalar way. The same operations in the same order as [`decode_in`].
+/// [`decode_extended_in_place`] on AVX2: each coefficient of eight values'
+/// pieces picked by one permute, Horner's rule by fused multiply-adds; a
+/// group holding a value past 1 or NaN goes the scalar way. The same
+/// operations in the same order as [`decode_in`].
 ///
 /// # Safety
-/// The CPU has AVX2.
+/// The CPU has AVX2 and FMA.
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-unsafe fn decode_avx2(t: &[f32], values: &mut [f32]) {
+#[target_feature(enable = "avx2,fma")]
+unsafe fn decode_avx2(c: &[[f32; DECODE_PIECES]; DECODE_TERMS], values: &mut [f32]) {
     use std::arch::x86_64::*;
-    assert!(t.len() == DECODE_TABLE + 2);
     let mut groups = values.chunks_exact_mut(8);
     let sign_bit = _mm256_set1_ps(-0.0);
+    // SAFETY: each row of c holds eight values.
+    let coef: [__m256; DECODE_TERMS] =
+        std::array::from_fn(|j| unsafe { _mm256_loadu_ps(c[j].as_ptr()) });
     for g in &mut groups {
-        // SAFETY: g holds eight values; every index is ≤ DECODE_TABLE (a ≤ 1),
-        // so both gathers stay within the table.
+        // SAFETY: g holds eight values.
         unsafe {
             let e = _mm256_loadu_ps(g.as_ptr());
             let a = _mm256_andnot_ps(sign_bit, e);
             let past_one = _mm256_cmp_ps::<_CMP_NLE_UQ>(a, _mm256_set1_ps(1.0));
             if _mm256_movemask_ps(past_one) != 0 {
                 for v in g {
-                    *v = decode_in(t, *v);
+                    *v = decode_in(c, *v);
                 }
                 continue;
             }
-            let x = _mm256_mul_ps(a, _mm256_set1_ps(DECODE_TABLE as f32));
-            let i = _mm256_cvttps_epi32(x);
-            let f = _mm256_sub_ps(x, _mm256_cvtepi32_ps(i));
-            let t0 = _mm256_i32gather_ps::<4>(t.as_ptr(), i);
-            let t1 = _mm256_i32gather_ps::<4>(t.as_ptr().add(1), i);
-            let table = _mm256_add_ps(t0, _mm256_mul_ps(f, _mm256_sub_ps(t1, t0)));
-            let linear = _mm256_div_ps(a, _mm256_set1_ps(12.92));
+            let k = _mm256_min_epi32(
+                _mm256_cvttps_epi32(_mm256_mul_ps(a, _mm256_set1_ps(DECODE_PIECES as f32))),
+                _mm256_set1_epi32(DECODE_PIECES as i32 - 1),
+            );
+            let u = _mm256_sub_ps(
+                a,
+                _mm256_mul_ps(
+                    _mm256_cvtepi32_ps(k),
+                    _mm256_set1_ps(1.0 / DECODE_PIECES as f32),
+                ),
+            );
+            let mut y = _mm256_permutevar8x32_ps(coef[DECODE_TERMS - 1], k);
+            for j in (0..DECODE_TERMS - 1).rev() {
+                y = _mm256_fmadd_ps(y, u, _mm256_permutevar8x32_ps(coef[j], k));
+            }
+            let linear = _mm256_mul_ps(a, _mm256_set1_ps(1.0 / 12.92));
             let low = _mm256_cmp_ps::<_CMP_LE_OQ>(a, _mm256_set1_ps(0.04045));
-            let v = _mm256_blendv_ps(table, linear, low);
+            let v = _mm256_blendv_ps(y, linear, low);
             _mm256_storeu_ps(g.as_mut_ptr(), _mm256_or_ps(v, _mm256_and_ps(e, sign_bit)));
         }
     }
     for v in groups.into_remainder() {
-        *v = decode_in(t, *v);
+        *v = decode_in(c, *v);
     }
 }
 
-/// [`decode_extended`] with its table `t`.
+/// [`decode_extended`] with its polynomial pieces `c`.
 #[inline(always)]
-fn decode_in(t: &[f32], e: f32) -> f32 {
+fn decode_in(c: &[[f32; DECODE_PIECES]; DECODE_TERMS], e: f32) -> f32 {
     let a = e.abs();
     let v = if a <= 0.04045 {
-        a / 12.92
+        a * (1.0 / 12.92)
     } else if a <= 1.0 {
-        let x = a * DECODE_TABLE as f32;
-        let i = x as usize;
-        let f = x - i as f32;
-        t[i] + f * (t[i + 1] - t[i])
+        let k = ((a * DECODE_PIECES as f32) as usize).min(DECODE_PIECES - 1);
+        let u = a - k as f32 * (1.0 / DECODE_PIECES as f32);
+        let mut y = c[DECODE_TERMS - 1][k];
+        for j in (0..DECODE_TERMS - 1).rev() {
+            y = y.mul_add(u, c[j][k]);
+        }
+        y
     } else {
         ((a + 0.055) / 1.055).powf(2.4)
     };
@@ -337,7 +376,7 @@ mod tests {
     }
 
     #[test]
-    fn the_decoding_table_matches_the_curve() {
+    fn the_decoding_polynomial_matches_the_curve() {
         // Every 8-bit code and 10⁵ values between, against the curve in f64.
         let exact = |e: f64| ((e + 0.055) / 1.055).powf(2.4);
         let mut worst = 0.0f64;
@@ -346,16 +385,16 @@ mod tests {
             let got = decode_extended(e as f32) as f64;
             worst = worst.max((got - exact(e as f32 as f64)).abs() / exact(e as f32 as f64));
         }
-        assert!(worst < 3e-6, "worst relative error {worst}");
+        assert!(worst < 5e-7, "worst relative error {worst}");
         for code in 0..=255u8 {
             let e = code as f32 / 255.0;
             let want = srgb_to_linear(e);
             assert!(
-                (decode_extended(e) - want).abs() <= 3e-6 * want.max(1e-3),
+                (decode_extended(e) - want).abs() <= 5e-7 * want.max(1e-3),
                 "code {code}"
             );
         }
-        // Past the table, the formula.
+        // Past 1, the formula.
         assert_eq!(decode_extended(2.0), ((2.0f32 + 0.055) / 1.055).powf(2.4));
         assert_eq!(decode_extended(-0.5), -decode_extended(0.5));
     }

@@ -1,0 +1,220 @@
+//! Projection of chosen vectors onto a basis where they lie: κ_r = Φx_r for
+//! the vectors `rows` of a buffer, in place of gathering the rows and a
+//! matrix product (whose packing of the gathered rows cost as much as its
+//! arithmetic: a 2000×1500 × 49 dome's pass 2 spent 15 % packing them and
+//! 5 % gathering and centring them, by perf).
+//!
+//! The components are stored transposed with P padded to whole 16-lane
+//! blocks ([`PackedComponents`]); the AVX2 path takes six vectors and 16
+//! components a step (twelve accumulators, each component row loaded once
+//! for the six), the scalar path the same sums in the same order (one fused
+//! multiply-add a term, i rising), so both give the same bits.
+
+/// Components in a block of the packed layout.
+const BLOCK: usize = 16;
+
+/// Φ (P × D) stored for [`project_rows`]: `t[i·pp + k]` = Φ[k][i], with
+/// pp = P rounded up to 16 and zeros past P.
+#[derive(Debug, Clone)]
+pub struct PackedComponents {
+    t: Vec<f32>,
+    dim: usize,
+    p: usize,
+    pp: usize,
+}
+
+impl PackedComponents {
+    /// Packs `matrix` (P × D, row-major) of `p` components.
+    pub fn new(matrix: &[f32], p: usize) -> Self {
+        let dim = matrix.len().checked_div(p).unwrap_or(0);
+        assert_eq!(dim * p, matrix.len(), "a P × D matrix");
+        let pp = p.div_ceil(BLOCK) * BLOCK;
+        let mut t = vec![0.0f32; dim * pp];
+        for (k, row) in matrix.chunks_exact(dim.max(1)).enumerate().take(p) {
+            for (i, &v) in row.iter().enumerate() {
+                t[i * pp + k] = v;
+            }
+        }
+        Self { t, dim, p, pp }
+    }
+
+    /// The number of components, P.
+    pub fn components(&self) -> usize {
+        self.p
+    }
+
+    /// The length of a vector, D.
+    pub fn dim(&self) -> usize {
+        self.dim
+    }
+}
+
+/// `out[r·P + k]` = Σᵢ Φ[k][i]·x_{rows[r]}[i] for each listed vector
+/// (vector v of `x` is `x[v·D .. (v + 1)·D]`), summed i rising with a fused
+/// multiply-add a term; the same bits on every path. (Centring is the
+/// caller's: in place, or Φμ subtracted.)
+pub fn project_rows(pk: &PackedComponents, x: &[f32], rows: &[u32], out: &mut [f32]) {
+    let (dim, p) = (pk.dim, pk.p);
+    assert_eq!(out.len(), rows.len() * p, "P outputs a vector");
+    assert!(
+        rows.iter().all(|&r| (r as usize + 1) * dim <= x.len()),
+        "every listed vector lies in x"
+    );
+    if rows.is_empty() || p == 0 {
+        return;
+    }
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+        // SAFETY: the CPU has AVX2 and FMA; every vector read lies in x and
+        // every row of `t` has pp values (checked above and by construction).
+        unsafe { avx2::project_rows(pk, x, rows, out) };
+        return;
+    }
+    project_rows_scalar(pk, x, rows, out);
+}
+
+/// The scalar path of [`project_rows`] (also its reference in the tests).
+fn project_rows_scalar(pk: &PackedComponents, x: &[f32], rows: &[u32], out: &mut [f32]) {
+    let (dim, p, pp) = (pk.dim, pk.p, pk.pp);
+    let mut acc = vec![0.0f32; pp];
+    for (&r, o) in rows.iter().zip(out.chunks_exact_mut(p)) {
+        let v = &x[r as usize * dim..(r as usize + 1) * dim];
+        acc.fill(0.0);
+        for (i, &c) in v.iter().enumerate() {
+            for (a, &w) in acc.iter_mut().zip(&pk.t[i * pp..(i + 1) * pp]) {
+                *a = w.mul_add(c, *a);
+            }
+        }
+        o.copy_from_slice(&acc[..p]);
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use super::{BLOCK, PackedComponents};
+    use std::arch::x86_64::*;
+
+    /// Vectors a step: six of them × 16 components hold twelve
+    /// accumulators, each value broadcast straight from memory (a load, no
+    /// arithmetic) serving two multiply-adds.
+    const ROWS: usize = 6;
+
+    /// See [`super::project_rows`] (a short last step repeats its last
+    /// vector and keeps only its own results).
+    ///
+    /// # Safety
+    /// The CPU has AVX2 and FMA; the arguments passed `project_rows`'
+    /// checks.
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn project_rows(
+        pk: &PackedComponents,
+        x: &[f32],
+        rows: &[u32],
+        out: &mut [f32],
+    ) {
+        let (dim, p, pp) = (pk.dim, pk.p, pk.pp);
+        let t = pk.t.as_ptr();
+        let mut lanes = [0.0f32; ROWS * BLOCK];
+        for (step, group) in rows.chunks(ROWS).enumerate() {
+            let last = group[group.len() - 1];
+            let v: [*const f32; ROWS] = std::array::from_fn(|q| {
+                x.as_ptr()
+                    .wrapping_add(*group.get(q).unwrap_or(&last) as usize * dim)
+            });
+            for k0 in (0..pp).step_by(BLOCK) {
+                // SAFETY: i < dim reads inside each listed vector and row i of
+                // t (pp values from k0 + 16 ≤ pp).
+                unsafe {
+                    let mut a = [_mm256_setzero_ps(); 2 * ROWS];
+                    for i in 0..dim {
+                        let w = t.add(i * pp + k0);
+                        let (w0, w1) = (_mm256_loadu_ps(w), _mm256_loadu_ps(w.add(8)));
+                        for q in 0..ROWS {
+                            let c = _mm256_broadcast_ss(&*v[q].add(i));
+                            a[2 * q] = _mm256_fmadd_ps(w0, c, a[2 * q]);
+                            a[2 * q + 1] = _mm256_fmadd_ps(w1, c, a[2 * q + 1]);
+                        }
+                    }
+                    for (q, pair) in a.chunks_exact(2).enumerate() {
+                        _mm256_storeu_ps(lanes.as_mut_ptr().add(q * BLOCK), pair[0]);
+                        _mm256_storeu_ps(lanes.as_mut_ptr().add(q * BLOCK + 8), pair[1]);
+                    }
+                }
+                let n = BLOCK.min(p - k0);
+                for q in 0..group.len() {
+                    let o = (step * ROWS + q) * p + k0;
+                    out[o..o + n].copy_from_slice(&lanes[q * BLOCK..q * BLOCK + n]);
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn lcg(seed: &mut u64) -> f32 {
+        *seed = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((*seed >> 40) as f32 / (1u64 << 24) as f32) - 0.5
+    }
+
+    /// Φx in f64, the definition.
+    fn reference(m: &[f32], p: usize, dim: usize, x: &[f32], rows: &[u32]) -> Vec<f64> {
+        let mut out = Vec::new();
+        for &r in rows {
+            let v = &x[r as usize * dim..(r as usize + 1) * dim];
+            for k in 0..p {
+                out.push((0..dim).map(|i| m[k * dim + i] as f64 * v[i] as f64).sum());
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn rows_are_projected_as_defined_and_every_path_gives_the_same_bits() {
+        let mut seed = 7;
+        // P below, at and past a block; D odd; row counts with every tail.
+        for &(p, dim, vectors) in &[
+            (1, 5, 3),
+            (16, 33, 9),
+            (25, 1047, 11),
+            (38, 349, 6),
+            (76, 64, 13),
+        ] {
+            let m: Vec<f32> = (0..p * dim).map(|_| lcg(&mut seed)).collect();
+            let x: Vec<f32> = (0..vectors * dim).map(|_| lcg(&mut seed)).collect();
+            let pk = PackedComponents::new(&m, p);
+            assert_eq!((pk.components(), pk.dim()), (p, dim));
+            for n in 0..=vectors.min(13) {
+                // Out of order, with a repeat: any list of vectors.
+                let rows: Vec<u32> = (0..n).map(|q| ((q * 5 + 3) % vectors) as u32).collect();
+                let mut fast = vec![f32::NAN; n * p];
+                let mut scalar = vec![f32::NAN; n * p];
+                project_rows(&pk, &x, &rows, &mut fast);
+                project_rows_scalar(&pk, &x, &rows, &mut scalar);
+                assert_eq!(
+                    fast.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                    scalar.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                    "P = {p}, D = {dim}, {n} rows"
+                );
+                let want = reference(&m, p, dim, &x, &rows);
+                for (got, want) in fast.iter().zip(&want) {
+                    assert!(
+                        (*got as f64 - want).abs() <= 1e-5 * (1.0 + dim as f64).sqrt(),
+                        "P = {p}, D = {dim}: {got} vs {want}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    #[should_panic(expected = "every listed vector lies in x")]
+    fn a_row_past_the_buffer_is_refused() {
+        let pk = PackedComponents::new(&[1.0, 2.0], 1);
+        project_rows(&pk, &[1.0, 2.0], &[1], &mut [0.0]);
+    }
+}
