@@ -246,16 +246,25 @@ def frame_table(out):
         "### The whole frame of the default model (eigen-numbers + per-pixel sum), "
         "360 frames of a turning sky\n\n"
         "| model | size | P | coeffs | clusters (slots) | eigen-numbers ms | sum ms | "
+        "memory alone ms (MB read) | sum / memory | "
         "frame by frame fps | sequence fps | numpy fps | eigenlight / numpy | runs | stolen CPU % |\n"
-        "|---|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---|\n"
+        "|---|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|\n"
     )
     for key, b in rows.items():
         e, n = b["e"], b["n"]
         st = b["stolen"]
+        # Reading the sum's bytes and writing the image once (in the same
+        # run as the sum; absent from older runs' lines).
+        if "memory_floor_ms" in e:
+            floor = f"{e['memory_floor_ms']:.3f} ({e['kernel_bytes'] / 1e6:.1f})"
+            ratio = f"{e['sum_ms'] / e['memory_floor_ms']:.2f}×"
+        else:
+            floor = ratio = "—"
         out.write(
             f"| {os.path.basename(key)} | {e['width']}x{e['height']} | {e['components']} | "
             f"{e['coefficients']} | {e['bins_used']} | {e['eigen_numbers_ms']:.3f} | "
-            f"{e['sum_ms']:.3f} | {e['frame_by_frame_fps']:,.0f} | {e['sequence_fps']:,.0f} | "
+            f"{e['sum_ms']:.3f} | {floor} | {ratio} | "
+            f"{e['frame_by_frame_fps']:,.0f} | {e['sequence_fps']:,.0f} | "
             f"{n['fps']:,.0f} | {e['frame_by_frame_fps'] / n['fps']:.0f}× | {b['runs']} | "
             f"{min(st):.0f}–{max(st):.0f} |\n"
         )

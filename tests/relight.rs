@@ -470,6 +470,9 @@ fn bench_reports_frames_per_second_and_writes_nothing() {
     // The frame's two halves, timed apart.
     assert!(v["eigen_numbers_ms"].as_f64().unwrap() > 0.0);
     assert!(v["sum_ms"].as_f64().unwrap() > 0.0);
+    // Beside them, what reading the sum's bytes and writing the image cost.
+    assert!(v["memory_floor_ms"].as_f64().unwrap() > 0.0);
+    assert!(v["kernel_bytes"].as_u64().unwrap() > 0);
     assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), before.len());
     // Without --bench an output is needed; --bench refuses what it would not
     // use, and more frames than it holds.

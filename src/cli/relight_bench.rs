@@ -49,6 +49,13 @@ pub fn run(
         checksum += out[0] as f64;
         Ok(())
     })?;
+    // Memory alone: the sum's bytes read once and the image written once.
+    let s_m = time(&mut || {
+        for _ in maps {
+            checksum += relighter.stream_floor(&mut out) as f64;
+        }
+        Ok(())
+    })?;
     // The sum on each SIMD path the CPU has, timed in turns (paired: the
     // machine's load changes between runs, seldom within a turn).
     let paths: Vec<Kernel> = [Kernel::Avx2, Kernel::Vnni]
@@ -78,6 +85,7 @@ pub fn run(
     let n = maps.len() as f64;
     let ms_e = 1e3 * s_e / n;
     let ms_r = 1e3 * s_r / n;
+    let ms_m = 1e3 * s_m / n;
     let fps_f = 1.0 / s_f;
     let fps_s = n / s_s;
     let summary = json!({
@@ -94,6 +102,8 @@ pub fn run(
         "sequence_fps": fps_s,
         "eigen_numbers_ms": ms_e,
         "sum_ms": ms_r,
+        "memory_floor_ms": ms_m,
+        "kernel_bytes": relighter.kernel_bytes(),
         "sum_ms_by_kernel": paths
             .iter()
             .zip(&by_path)
@@ -116,6 +126,11 @@ pub fn run(
     println!("  frame by frame: {fps_f:.0} frames/s");
     println!("  as a sequence:  {fps_s:.0} frames/s");
     println!("  a frame's parts: eigen-numbers {ms_e:.3} ms, per-pixel sum {ms_r:.3} ms");
+    println!(
+        "  memory alone (the sum's {:.1} MB read, the image written): {ms_m:.3} ms, the sum {:.2}× it",
+        relighter.kernel_bytes() as f64 / 1e6,
+        ms_r / ms_m
+    );
     if by_path.iter().all(|s| s.is_finite()) && paths.len() > 1 {
         let parts: Vec<String> = paths
             .iter()

@@ -220,6 +220,15 @@ impl Relighter {
         self.layout.code_bytes() + self.layout.index_bytes()
     }
 
+    /// Reads every byte the per-pixel sum reads once and writes every value
+    /// of `out` (an image, RGB) once, doing nothing else: the memory floor
+    /// of [`Relighter::render_into`] on this machine (`relight --bench`
+    /// times it beside the sum). Returns a fold of the bytes read.
+    pub fn stream_floor(&self, out: &mut [f32]) -> u64 {
+        assert_eq!(out.len(), self.width * self.height * 3, "output buffer size");
+        self.layout.stream_floor(out)
+    }
+
     /// Block lanes over real pixels (≥ 1): the share of padding.
     pub fn padding_ratio(&self) -> f64 {
         self.layout.padded_pixels() as f64 / (self.width * self.height).max(1) as f64

@@ -463,6 +463,22 @@ impl Layout {
         self.index.len() * 2
     }
 
+    /// What memory alone costs a frame: reads every byte [`Layout::render`]
+    /// reads (the codes and the pixel indices) once by [`read_once`] and
+    /// writes every value of `out` once, on all threads, doing nothing else.
+    /// No per-pixel sum reads less, so its time over this one says how far
+    /// from the machine's memory a frame is. Returns the sum read.
+    pub fn stream_floor(&self, out: &mut [f32]) -> u64 {
+        let codes: &[u8] = match &self.codes {
+            Codes::F32(v) => bytemuck::cast_slice(v),
+            Codes::F16(v) => bytemuck::cast_slice(v),
+            Codes::U8(v) => v,
+        };
+        let sum = read_once(codes).wrapping_add(read_once(bytemuck::cast_slice(&self.index)));
+        out.par_chunks_mut(1 << 14).for_each(|c| c.fill((sum & 1) as f32));
+        sum
+    }
+
     /// Padded pixels (block lanes) over real pixels.
     pub fn padded_pixels(&self) -> usize {
         self.groups

@@ -159,3 +159,14 @@ fn row_dots_agree_with_the_definition_on_every_path() {
         }
     }
 }
+
+#[test]
+fn the_memory_floor_writes_the_whole_image() {
+    for (name, model) in models() {
+        let r = Relighter::new(&model).unwrap();
+        let mut out = vec![f32::NAN; model.info.width * model.info.height * 3];
+        let sum = r.stream_floor(&mut out);
+        assert!(out.iter().all(|&v| v == (sum & 1) as f32), "{name}");
+        assert!(r.kernel_bytes() > 0, "{name}");
+    }
+}
