@@ -2207,6 +2207,60 @@ fn auto_exposure_over_a_time_lapse_keeps_noon_in_range() {
 }
 
 #[test]
+fn exposure_defaults_to_auto_under_a_sky_or_environment_and_to_0_under_lights() {
+    // A clear sky's radiance is some 30x the dataset's scale: at 0 stops the
+    // picture is white, so a sky or probe picks its exposure unless told.
+    let t = tempfile::tempdir().unwrap();
+    render(t.path(), "S", "48x36", "grid:9", "exr");
+    run(
+        t.path(),
+        &["compress", "S", "-o", "m.safetensors", "-p", "8", "-q"],
+    )
+    .succeeds();
+    let relit = |extra: &[&str], out: &str| {
+        let mut args = vec!["relight", "m.safetensors", "-o", out, "-q"];
+        args.extend_from_slice(extra);
+        run(t.path(), &args).succeeds();
+        std::fs::read(t.path().join(out)).unwrap()
+    };
+    let probe = t.path().join("probe.pfm");
+    let sky = relit(&["--sky"], "sky.png");
+    assert_eq!(sky, relit(&["--sky", "--exposure", "auto"], "sky-auto.png"));
+    assert_ne!(sky, relit(&["--sky", "--exposure", "0"], "sky-0.png"));
+    let img = image::load_from_memory(&sky).unwrap().to_rgb8();
+    let white = img
+        .pixels()
+        .filter(|p| p.0.iter().all(|&v| v == 255))
+        .count();
+    assert!(
+        white * 10 < (img.width() * img.height()) as usize,
+        "{white} white pixels of the default sky picture"
+    );
+    run(
+        t.path(),
+        &[
+            "sky",
+            "-o",
+            probe.to_str().unwrap(),
+            "--size",
+            "64x32",
+            "-q",
+        ],
+    )
+    .succeeds();
+    let env = ["--env", probe.to_str().unwrap()];
+    assert_eq!(
+        relit(&env, "env.png"),
+        relit(&[env[0], env[1], "--exposure", "auto"], "env-auto.png")
+    );
+    let light = ["--light", "0.3,0.2,0.9"];
+    assert_eq!(
+        relit(&light, "light.png"),
+        relit(&[light[0], light[1], "--exposure", "0"], "light-0.png")
+    );
+}
+
+#[test]
 fn eval_reports_the_8_bit_held_out_psnr_of_8_bit_data() {
     let t = tempfile::tempdir().unwrap();
     let d = write_lp(t.path(), "");

@@ -95,6 +95,17 @@ impl LightArgs {
         self.env.is_some() || self.sky || !self.light.is_empty()
     }
 
+    /// The exposure when --exposure is not given: 0 stops under lights
+    /// alone (the dataset's own scale), automatic when an environment or
+    /// sky brings radiance of its own scale.
+    pub fn default_exposure(&self) -> Exposure {
+        if self.env.is_some() || self.sky {
+            Exposure::Auto
+        } else {
+            Exposure::Stops(0.0)
+        }
+    }
+
     fn load_probe(&self) -> Result<Option<EnvProbe>> {
         let Some(path) = &self.env else {
             return Ok(None);
@@ -193,9 +204,12 @@ pub struct DisplayArgs {
     /// percentile of luminance to 0.8, over all frames of a sequence
     /// together (one exposure for the whole sequence); or `auto-frame`: each
     /// frame its own, smoothed over ±3 frames (a time-lapse that brightens
-    /// and darkens without flicker).
-    #[arg(long, default_value = "0", allow_hyphen_values = true)]
-    pub exposure: String,
+    /// and darkens without flicker). Default: 0 under --light alone (the
+    /// photographs' own scale), `auto` when an --env or --sky lights the
+    /// scene (their radiance has a scale of its own: a clear sky at 0 stops
+    /// is some 30× too bright and comes out white).
+    #[arg(long, allow_hyphen_values = true)]
+    pub exposure: Option<String>,
     /// Tone map for PNG/JPEG/TIFF outputs: clamp or aces.
     #[arg(long, default_value = "clamp")]
     pub tonemap: String,
@@ -216,9 +230,12 @@ pub enum Exposure {
 const EXPOSURE_SMOOTHING_FRAMES: usize = 3;
 
 impl DisplayArgs {
-    /// The parsed `--exposure`.
-    pub fn exposure(&self) -> Result<Exposure> {
-        match self.exposure.as_str() {
+    /// The parsed `--exposure`, `default` when it is not given.
+    pub fn exposure(&self, default: Exposure) -> Result<Exposure> {
+        let Some(text) = self.exposure.as_deref() else {
+            return Ok(default);
+        };
+        match text {
             "auto" => Ok(Exposure::Auto),
             "auto-frame" => Ok(Exposure::AutoFrame),
             text => text
@@ -247,9 +264,14 @@ impl DisplayArgs {
     }
 
     /// Write options for the single image `img` (which sets the exposure
-    /// when automatic).
-    pub fn write_options(&self, img: &RgbImage, encoding: Encoding) -> Result<WriteOptions> {
-        let ev = match self.exposure()? {
+    /// when automatic; `default` when --exposure is not given).
+    pub fn write_options(
+        &self,
+        img: &RgbImage,
+        encoding: Encoding,
+        default: Exposure,
+    ) -> Result<WriteOptions> {
+        let ev = match self.exposure(default)? {
             Exposure::Stops(ev) => ev,
             Exposure::Auto | Exposure::AutoFrame => auto_exposure_ev(&img.pixels),
         };
@@ -368,7 +390,8 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
     let info = model.info.clone();
     drop(model);
     let display_output = Format::from_path(output).is_some_and(|f| !f.is_float());
-    let exposure = args.display.exposure()?;
+    let default_exposure = args.light.default_exposure();
+    let exposure = args.display.exposure(default_exposure)?;
     // An automatic exposure over a sequence needs every frame first: they
     // are relit once to measure them (relighting is fast), then written.
     let exposures = if args.frames > 1 && display_output {
@@ -408,7 +431,11 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
                 *opts.insert(args.display.options_with_ev(ev[i], info.input_encoding)?)
             }
             (None, Some(o)) => o,
-            (None, None) => *opts.insert(args.display.write_options(&img, info.input_encoding)?),
+            (None, None) => *opts.insert(args.display.write_options(
+                &img,
+                info.input_encoding,
+                default_exposure,
+            )?),
         };
         let out = frame_path(output, i, args.frames);
         imageio::write_rgb(&out, &img, &o)

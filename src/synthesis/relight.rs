@@ -225,7 +225,11 @@ impl Relighter {
     /// of [`Relighter::render_into`] on this machine (`relight --bench`
     /// times it beside the sum). Returns a fold of the bytes read.
     pub fn stream_floor(&self, out: &mut [f32]) -> u64 {
-        assert_eq!(out.len(), self.width * self.height * 3, "output buffer size");
+        assert_eq!(
+            out.len(),
+            self.width * self.height * 3,
+            "output buffer size"
+        );
         self.layout.stream_floor(out)
     }
 

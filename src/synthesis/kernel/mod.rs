@@ -475,7 +475,8 @@ impl Layout {
             Codes::U8(v) => v,
         };
         let sum = read_once(codes).wrapping_add(read_once(bytemuck::cast_slice(&self.index)));
-        out.par_chunks_mut(1 << 14).for_each(|c| c.fill((sum & 1) as f32));
+        out.par_chunks_mut(1 << 14)
+            .for_each(|c| c.fill((sum & 1) as f32));
         sum
     }
 
