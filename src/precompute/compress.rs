@@ -807,12 +807,14 @@ struct ProjectionJob<'a, 'p> {
 }
 
 /// The vectors of [`chunk_maps`]'s cell-major buffer `mt` (N × `m`) one
-/// after another: `out[r·N + i] = mt[i·m + r]`. For per-channel colour these
-/// are the 3 vectors of N a pixel, for joint colour its one vector of 3N: the
-/// same bytes either way.
+/// after another, appended to `out`: `out[at + r·N + i] = mt[i·m + r]`. For
+/// per-channel colour these are the 3 vectors of N a pixel, for joint colour
+/// its one vector of 3N: the same bytes either way.
 fn chunk_vectors(mt: &[f32], m: usize, out: &mut Vec<f32>) {
     let n = mt.len() / m.max(1);
-    out.resize(n * m, 0.0);
+    let at = out.len();
+    out.resize(at + n * m, 0.0);
+    let out = &mut out[at..];
     // Eight columns of mt at a time: one contiguous read of each row feeds
     // eight output vectors, whose cache lines stay in L1 while 16 rows pass.
     const W: usize = 8;
@@ -960,12 +962,10 @@ fn project_assigned(
     if let Some(w) = dense_weights(job.sampling, job.band) {
         append_dense_vectors(job.sampling, job.band, &w, p0, cnt, &mut x);
     } else {
-        let mut piece = Vec::new();
         for q0 in (0..cnt).step_by(CHUNK) {
             let q = CHUNK.min(cnt - q0);
             chunk_maps(job.sampling, job.band, p0 + q0, q, mt);
-            chunk_vectors(mt, 3 * q, &mut piece);
-            x.extend_from_slice(&piece);
+            chunk_vectors(mt, 3 * q, &mut x);
         }
     }
     // The features Φ(v − μ) as Φv − Φμ: the vectors where they lie in `x`
@@ -2280,12 +2280,14 @@ mod tests {
         // 5 cells × 3·7 columns (21: two blocks of eight and a rest).
         let (n, m) = (5, 21);
         let mt: Vec<f32> = (0..n * m).map(|v| v as f32).collect();
+        // Appended after what the buffer holds.
         let mut out = vec![9.0; 3];
         chunk_vectors(&mt, m, &mut out);
-        assert_eq!(out.len(), n * m);
+        assert_eq!(out.len(), 3 + n * m);
+        assert_eq!(out[..3], [9.0; 3]);
         for r in 0..m {
             for i in 0..n {
-                assert_eq!(out[r * n + i], mt[i * m + r], "vector {r}, cell {i}");
+                assert_eq!(out[3 + r * n + i], mt[i * m + r], "vector {r}, cell {i}");
             }
         }
     }
