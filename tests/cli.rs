@@ -2147,17 +2147,22 @@ fn a_failed_sequence_says_which_frames_were_written() {
     no_temp_files(t.path());
 }
 
+/// A 48×36 × 9-light grid set compressed to `m.safetensors` (P = 8) in `dir`.
+fn small_grid_model(dir: &std::path::Path) {
+    render(dir, "S", "48x36", "grid:9", "exr");
+    run(
+        dir,
+        &["compress", "S", "-o", "m.safetensors", "-p", "8", "-q"],
+    )
+    .succeeds();
+}
+
 #[test]
 fn auto_exposure_over_a_time_lapse_keeps_noon_in_range() {
     // The README's day time-lapse starts before sunrise: an exposure taken
     // from that first frame blows every later frame out to white.
     let t = tempfile::tempdir().unwrap();
-    render(t.path(), "S", "48x36", "grid:9", "exr");
-    run(
-        t.path(),
-        &["compress", "S", "-o", "m.safetensors", "-p", "8", "-q"],
-    )
-    .succeeds();
+    small_grid_model(t.path());
     let mean = |p: &str| {
         let img = image::open(t.path().join(p)).unwrap().to_rgb8();
         img.pixels()
@@ -2211,12 +2216,7 @@ fn exposure_defaults_to_auto_under_a_sky_or_environment_and_to_0_under_lights() 
     // A clear sky's radiance is some 30x the dataset's scale: at 0 stops the
     // picture is white, so a sky or probe picks its exposure unless told.
     let t = tempfile::tempdir().unwrap();
-    render(t.path(), "S", "48x36", "grid:9", "exr");
-    run(
-        t.path(),
-        &["compress", "S", "-o", "m.safetensors", "-p", "8", "-q"],
-    )
-    .succeeds();
+    small_grid_model(t.path());
     let relit = |extra: &[&str], out: &str| {
         let mut args = vec!["relight", "m.safetensors", "-o", out, "-q"];
         args.extend_from_slice(extra);
