@@ -13,7 +13,7 @@
 /// Components in a block of the packed layout.
 const BLOCK: usize = 16;
 
-/// Φ (P × D) stored for [`project_rows`]: `t[i·pp + k]` = Φ[k][i], with
+/// Φ (P × D) stored for [`project_rows`]: `t[i·pp + k]` = `Φ[k][i]`, with
 /// pp = P rounded up to 16 and zeros past P.
 #[derive(Debug, Clone)]
 pub struct PackedComponents {
@@ -49,7 +49,7 @@ impl PackedComponents {
     }
 }
 
-/// `out[r·P + k]` = Σᵢ Φ[k][i]·x_{rows[r]}[i] for each listed vector
+/// `out[r·P + k]` = Σᵢ `Φ[k][i] · x_{rows[r]}[i]` for each listed vector
 /// (vector v of `x` is `x[v·D .. (v + 1)·D]`), summed i rising with a fused
 /// multiply-add a term; the same bits on every path. (Centring is the
 /// caller's: in place, or Φμ subtracted.)
