@@ -29,7 +29,8 @@
 //!   maps), [`precompute::align`] (major-axis rotation), [`precompute::basis`]
 //!   (PCA), [`precompute::cluster`] (clustered PCA), [`precompute::choose`]
 //!   (cross-validated choice under a byte budget), [`precompute::compress`]
-//!   (the pipeline), [`precompute::nonnegative`] (the non-negative refit),
+//!   (the pipeline), [`precompute::project_rows`] (the clustered pixels'
+//!   projection kernel), [`precompute::nonnegative`] (the non-negative refit),
 //!   [`precompute::model`] (the model and its file), [`precompute::normals`]
 //!   (photometric stereo: normal and albedo maps).
 //! - [`synthesis`] is the second half: [`synthesis::light`] (light maps from
