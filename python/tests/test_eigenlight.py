@@ -223,8 +223,13 @@ def test_the_batch_form_gives_each_frames_relight(model):
                     + [el.light_map_directional([0.2, -0.3, 0.9], grid=model)])
     batch = model.relight_batch(maps)
     assert batch.shape == (4, model.height, model.width, 3) and batch.dtype == np.float32
+    # An 8-bit model's sum takes χ rounded to 16 bits (a step of 1/32767 of the
+    # largest), and the batch's χ (one matrix product) may round apart from a
+    # frame's own by a step: the Rust test allows two halves of the steps the
+    # codes can reach (u8_allowance); here 10⁻⁴ of the frame's largest value.
+    atol = (1e-4 if model.quantization == "u8" else 1e-6)
     for frame, lm in zip(batch, maps):
-        np.testing.assert_allclose(frame, model.relight(lm), rtol=1e-5, atol=1e-6 * frame.max())
+        np.testing.assert_allclose(frame, model.relight(lm), rtol=1e-5, atol=atol * frame.max())
     out = np.empty_like(batch)
     assert model.relight_batch(maps, out=out) is out
     assert np.array_equal(out, batch)
