@@ -2,7 +2,7 @@
 //! text of dates and clock times (`--date`, `--time`, `--time-end`) that
 //! place the sun of `--sky` here and in `eigenlight relight`.
 
-use super::relight::{DisplayArgs, Exposure, LightArgs};
+use super::relight::{DisplayArgs, LightArgs};
 use anyhow::{Result, anyhow, bail};
 use eigenlight::input::imageio::{self, Encoding};
 use eigenlight::synthesis::light::sky::Sky;
@@ -61,7 +61,7 @@ pub fn run(mut args: SkyArgs, quiet: bool) -> Result<()> {
     }
     let opts = args
         .display
-        .write_options(&img, Encoding::Srgb, Exposure::Auto)?;
+        .write_options(&img, Encoding::Srgb, args.light.default_exposure())?;
     imageio::write_rgb(&args.output, &img, &opts)?;
     if !quiet {
         eprintln!(

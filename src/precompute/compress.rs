@@ -697,12 +697,26 @@ pub struct Projector {
     /// The rotated components Bᵀ (P × D) when they are not `matrix`
     /// itself (aligned bins: `matrix` is then B's pseudo-inverse).
     pub rotated: Option<Vec<f32>>,
-    /// `matrix` packed for projecting chosen vectors in place (unaligned
-    /// projectors, which project pixels grouped by cluster).
-    pub packed: Option<PackedComponents>,
+    /// `matrix` packed for projecting chosen vectors in place, made on first
+    /// use by [`Projector::packed`] (most projectors never need it).
+    packed: std::sync::OnceLock<PackedComponents>,
 }
 
 impl Projector {
+    /// The components packed for [`project_rows`] (vectors projected where
+    /// they lie), for unaligned projectors (whose `matrix` is the components
+    /// themselves); `None` for aligned ones.
+    pub fn packed(&self) -> Option<&PackedComponents> {
+        if self.rotated.is_some() {
+            return None;
+        }
+        let p = self.matrix.len() / self.mean.len().max(1);
+        Some(
+            self.packed
+                .get_or_init(|| PackedComponents::new(&self.matrix, p)),
+        )
+    }
+
     /// The reconstruction y = μ + Bκ this projector fits.
     pub fn reconstruction(&self) -> Reconstruction<'_> {
         Reconstruction {
@@ -757,12 +771,12 @@ pub fn projector(pca: &Pca, rot: Option<&align::Rotation>, planes: usize) -> Pro
         .map(|m| rotate(m).iter().map(|&v| v as f32).collect())
         .unwrap_or_else(|| vec![0.0; n]);
     if rot.is_none() {
-        let matrix: Vec<f32> = pca.components.iter().flatten().map(|&v| v as f32).collect();
+        let matrix = pca.components.iter().flatten().map(|&v| v as f32).collect();
         return Projector {
-            packed: Some(PackedComponents::new(&matrix, p)),
             matrix,
             mean,
             rotated: None,
+            packed: Default::default(),
         };
     }
     let mut b = DMatrix::<f64>::zeros(n, p);
@@ -788,7 +802,7 @@ pub fn projector(pca: &Pca, rot: Option<&align::Rotation>, planes: usize) -> Pro
         matrix,
         mean,
         rotated: Some(rotated),
-        packed: None,
+        packed: Default::default(),
     }
 }
 
@@ -901,7 +915,7 @@ fn project_grouped(
     for group in order.chunk_by(|&a, &b| own[a].0 == own[b].0) {
         let (slot, pr) = own[group[0]];
         kappa.resize(group.len() * sets * p, 0.0);
-        if let Some(packed) = &pr.packed {
+        if let Some(packed) = pr.packed() {
             // The group's vectors centred and projected where they lie (a
             // gathered copy cost as much again to pack for a matrix product).
             rows.clear();
@@ -974,26 +988,10 @@ fn project_assigned(
     let fp = &assignment.features;
     let mut features = vec![0.0f32; cnt * assignment.km.dim];
     let rows: Vec<u32> = (0..(cnt * color.sets()) as u32).collect();
-    let packed = fp
-        .packed
-        .as_ref()
-        .expect("an unaligned projector is packed");
+    let packed = fp.packed().expect("an unaligned projector is packed");
     project_rows(packed, &x, &rows, &mut features);
-    let dim = fp.mean.len();
-    let projected_mean: Vec<f32> = fp
-        .matrix
-        .chunks_exact(dim)
-        .map(|row| {
-            let dot: f64 = row
-                .iter()
-                .zip(&fp.mean)
-                .map(|(&a, &m)| a as f64 * m as f64)
-                .sum();
-            dot as f32
-        })
-        .collect();
-    for f in features.chunks_exact_mut(projected_mean.len()) {
-        for (f, &m) in f.iter_mut().zip(&projected_mean) {
+    for f in features.chunks_exact_mut(assignment.projected_mean.len()) {
+        for (f, &m) in f.iter_mut().zip(&assignment.projected_mean) {
             *f -= m;
         }
     }
@@ -1206,6 +1204,32 @@ fn with_bands(
 struct ClusterAssignment {
     km: crate::precompute::cluster::KMeans,
     features: Projector,
+    /// Φμ of `features` (in f64, then f32): pass 2 makes the features as
+    /// Φv − Φμ.
+    projected_mean: Vec<f32>,
+}
+
+impl ClusterAssignment {
+    fn new(km: crate::precompute::cluster::KMeans, features: Projector) -> Self {
+        let dim = features.mean.len();
+        let projected_mean = features
+            .matrix
+            .chunks_exact(dim)
+            .map(|row| {
+                let dot: f64 = row
+                    .iter()
+                    .zip(&features.mean)
+                    .map(|(&a, &m)| a as f64 * m as f64)
+                    .sum();
+                dot as f32
+            })
+            .collect();
+        Self {
+            km,
+            features,
+            projected_mean,
+        }
+    }
 }
 
 /// Adds to `acc` the Gram sums of the unaligned maps of the band's pixels
@@ -1509,12 +1533,12 @@ fn cluster_bases(
         Some(_) => (
             Vec::new(),
             pcas,
-            Some(ClusterAssignment {
+            Some(ClusterAssignment::new(
                 km,
-                features: feature_projectors[0]
+                feature_projectors[0]
                     .clone()
                     .expect("the unaligned feature projector"),
-            }),
+            )),
         ),
         None => (cluster, pcas, None),
     })
