@@ -386,6 +386,107 @@ pub(super) unsafe fn store_rgb8(r: *const f32, o: *mut f32) {
     }
 }
 
+/// See `super::scalar::clamp_blocks` (the same counts and values): three
+/// comparisons, a mask and a popcount a block instead of a pass over its
+/// 24 values.
+///
+/// # Safety
+/// The CPU has AVX2; `res` holds whole blocks; `1 ≤ last_lanes ≤ 8`.
+#[target_feature(enable = "avx2")]
+pub(super) unsafe fn clamp_blocks(res: &mut [f32], last_lanes: usize) -> (usize, f32) {
+    let nb = res.len() / (3 * LANES);
+    let zero = _mm256_setzero_ps();
+    let mut least = zero;
+    let mut pixels = 0u32;
+    let p = res.as_mut_ptr();
+    // SAFETY: every access lies in the nb whole blocks.
+    unsafe {
+        for b in 0..nb {
+            let r = p.add(b * 3 * LANES);
+            let mut v = [0, 1, 2].map(|ch| _mm256_loadu_ps(r.add(ch * LANES)));
+            // Lanes with a channel not ≥ 0 (below 0 or NaN): the block
+            // needs clamping.
+            let nge = [0, 1, 2].map(|ch| _mm256_cmp_ps::<_CMP_NGE_UQ>(v[ch], zero));
+            let nge = _mm256_or_ps(_mm256_or_ps(nge[0], nge[1]), nge[2]);
+            if _mm256_movemask_ps(nge) == 0 {
+                continue;
+            }
+            let lt = [0, 1, 2].map(|ch| _mm256_cmp_ps::<_CMP_LT_OQ>(v[ch], zero));
+            let lt = _mm256_or_ps(_mm256_or_ps(lt[0], lt[1]), lt[2]);
+            let mut mask = _mm256_movemask_ps(lt) as u32;
+            if b + 1 == nb {
+                // Padding lanes neither count nor lower the least value.
+                mask &= (1u32 << last_lanes) - 1;
+                let real = _mm256_castsi256_ps(_mm256_cmpgt_epi32(
+                    _mm256_set1_epi32(last_lanes as i32),
+                    _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7),
+                ));
+                for x in &mut v {
+                    let m = _mm256_and_ps(*x, real);
+                    least = _mm256_min_ps(m, least);
+                }
+            } else {
+                // min(x, least) keeps `least` where x is NaN, as f32::min.
+                for x in &v {
+                    least = _mm256_min_ps(*x, least);
+                }
+            }
+            pixels += mask.count_ones();
+            for (ch, x) in v.iter().enumerate() {
+                // max(x, 0) is 0 where x is NaN, as f32::max.
+                _mm256_storeu_ps(r.add(ch * LANES), _mm256_max_ps(*x, zero));
+            }
+        }
+        let mut lanes = [0.0f32; LANES];
+        _mm256_storeu_ps(lanes.as_mut_ptr(), least);
+        (pixels as usize, lanes.iter().fold(0.0f32, |a, &b| a.min(b)))
+    }
+}
+
+/// Writes one full block's results, planar `[channel][lane]` (24 floats at
+/// `r`), to the eight pixels `o + 3·idx[lane]` (any order, no two alike):
+/// the block's values are read once, regrouped by pixel in registers
+/// (`[R G B ·]` in each 128-bit half, four unpacks and four shuffles), and
+/// each pixel takes an 8-byte and a 4-byte store (no 16-byte store: the
+/// fourth float would overwrite a pixel another block writes).
+///
+/// # Safety
+/// The CPU has AVX2; `r` covers 24 floats, `o + 3·i .. + 3` lies in one
+/// buffer for every `i` of `idx`.
+#[inline]
+#[target_feature(enable = "avx2")]
+pub(super) unsafe fn scatter_rgb8(r: *const f32, o: *mut f32, base: usize, idx: &[u16; LANES]) {
+    // SAFETY: the caller's guarantee.
+    unsafe {
+        let (red, green, blue) = (
+            _mm256_loadu_ps(r),
+            _mm256_loadu_ps(r.add(LANES)),
+            _mm256_loadu_ps(r.add(2 * LANES)),
+        );
+        // [r0 g0 r1 g1 | r4 g4 r5 g5], [r2 g2 r3 g3 | r6 g6 r7 g7], and b doubled.
+        let rg_lo = _mm256_unpacklo_ps(red, green);
+        let rg_hi = _mm256_unpackhi_ps(red, green);
+        let bb_lo = _mm256_unpacklo_ps(blue, blue);
+        let bb_hi = _mm256_unpackhi_ps(blue, blue);
+        // Pixel pairs (j, j + 4) as [R G B B] halves.
+        let q = [
+            _mm256_shuffle_ps::<0b01_00_01_00>(rg_lo, bb_lo),
+            _mm256_shuffle_ps::<0b11_10_11_10>(rg_lo, bb_lo),
+            _mm256_shuffle_ps::<0b01_00_01_00>(rg_hi, bb_hi),
+            _mm256_shuffle_ps::<0b11_10_11_10>(rg_hi, bb_hi),
+        ];
+        let put = |x: __m128, i: u16| {
+            let px = o.add(3 * (base + i as usize));
+            _mm_storel_pd(px.cast(), _mm_castps_pd(x));
+            *px.add(2).cast::<i32>() = _mm_extract_ps::<2>(x);
+        };
+        for (j, v) in q.iter().enumerate() {
+            put(_mm256_castps256_ps128(*v), idx[j]);
+            put(_mm256_extractf128_ps::<1>(*v), idx[j + 4]);
+        }
+    }
+}
+
 #[inline]
 #[target_feature(enable = "avx2,fma")]
 unsafe fn hsum(v: __m256) -> f32 {

@@ -515,7 +515,7 @@ impl Layout {
                     let nb = u.blocks as usize;
                     for ((f, out), count) in frames.iter().zip(&ptrs).zip(&counts) {
                         self.blocks(kernel, first, nb, f, g.slot as usize, res);
-                        clamp_blocks(g, u, res, count);
+                        clamp_blocks(kernel, g, u, res, count);
                         // SAFETY: see `scatter`.
                         unsafe { self.scatter(kernel, g, u, res, *out) };
                     }
@@ -606,6 +606,14 @@ impl Layout {
                 }
             } else {
                 let idx = &self.index[g.index as usize + j0..g.index as usize + j0 + lanes];
+                #[cfg(target_arch = "x86_64")]
+                if kernel.avx2() && lanes == LANES {
+                    let idx: &[u16; LANES] = idx.try_into().expect("a block of indices");
+                    // SAFETY: `Avx2` is only resolved when the CPU has it;
+                    // every base + i is a pixel of the buffer (see above).
+                    unsafe { avx2::scatter_rgb8(r.as_ptr(), out.0, base, idx) };
+                    continue;
+                }
                 for (lane, &i) in idx.iter().enumerate() {
                     debug_assert!(base + (i as usize) < self.pixels);
                     // SAFETY: as above.
@@ -663,27 +671,24 @@ impl ClampCounter {
 /// Clamps a unit's block results ([block][channel][lane]) at 0, counting
 /// the pixels (lanes that hold one) with a negative channel.
 #[inline]
-fn clamp_blocks(g: &Group, u: &Unit, res: &mut [f32], count: &ClampCounter) {
+fn clamp_blocks(kernel: Kernel, g: &Group, u: &Unit, res: &mut [f32], count: &ClampCounter) {
     let nb = u.blocks as usize;
-    let (mut pixels, mut least) = (0usize, 0.0f32);
-    for (bi, r) in res[..nb * 3 * LANES]
-        .chunks_exact_mut(3 * LANES)
-        .enumerate()
-    {
-        if r.iter().all(|&v| v >= 0.0) {
-            continue;
-        }
-        let j0 = (u.block0 as usize + bi) * LANES;
-        let lanes = LANES.min(g.pixels as usize - j0);
-        for lane in 0..lanes {
-            let m = r[lane].min(r[LANES + lane]).min(r[2 * LANES + lane]);
-            if m < 0.0 {
-                pixels += 1;
-                least = least.min(m);
-            }
-        }
-        r.iter_mut().for_each(|v| *v = v.max(0.0));
-    }
+    // Real pixels in the unit's last block (earlier blocks are full).
+    let last = (u.block0 as usize + nb - 1) * LANES;
+    let last_lanes = LANES.min(g.pixels as usize - last);
+    let res = &mut res[..nb * 3 * LANES];
+    #[cfg(target_arch = "x86_64")]
+    let (pixels, least) = if kernel.avx2() {
+        // SAFETY: `Avx2` is only resolved when the CPU has it.
+        unsafe { avx2::clamp_blocks(res, last_lanes) }
+    } else {
+        scalar::clamp_blocks(res, last_lanes)
+    };
+    #[cfg(not(target_arch = "x86_64"))]
+    let (pixels, least) = {
+        let _ = kernel;
+        scalar::clamp_blocks(res, last_lanes)
+    };
     if pixels > 0 {
         use std::sync::atomic::Ordering::Relaxed;
         count.pixels.fetch_add(pixels, Relaxed);

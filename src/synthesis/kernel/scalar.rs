@@ -141,6 +141,30 @@ pub(super) fn row_dots<T: super::RowValue>(
 
 /// A wrapping sum of the bytes as 64-bit little-endian words (the tail
 /// byte by byte): what [`super::read_once`] reads without AVX2.
+/// Clamps blocks of results (`[block][channel][lane]`, whole blocks) at 0
+/// (NaN too) and returns how many pixels had a channel below 0 and the
+/// least such value (0 when none). Lanes past `last_lanes` of the last
+/// block are padding: clamped but not counted.
+pub(crate) fn clamp_blocks(res: &mut [f32], last_lanes: usize) -> (usize, f32) {
+    let nb = res.len() / (3 * LANES);
+    let (mut pixels, mut least) = (0usize, 0.0f32);
+    for (bi, r) in res.chunks_exact_mut(3 * LANES).enumerate() {
+        if r.iter().all(|&v| v >= 0.0) {
+            continue;
+        }
+        let lanes = if bi + 1 == nb { last_lanes } else { LANES };
+        for lane in 0..lanes {
+            let m = r[lane].min(r[LANES + lane]).min(r[2 * LANES + lane]);
+            if m < 0.0 {
+                pixels += 1;
+                least = least.min(m);
+            }
+        }
+        r.iter_mut().for_each(|v| *v = v.max(0.0));
+    }
+    (pixels, least)
+}
+
 pub(crate) fn sum_words(c: &[u8]) -> u64 {
     let mut acc = [0u64; 4];
     let words = c.chunks_exact(32);

@@ -31,6 +31,59 @@ fn rgb_transpose_interleaves_the_channels() {
 }
 
 #[test]
+fn the_block_scatter_writes_each_lane_to_its_pixel() {
+    if !Kernel::Avx2.available() {
+        return;
+    }
+    #[cfg(target_arch = "x86_64")]
+    {
+        let planar: Vec<f32> = (0..24).map(|i| 1.0 + i as f32).collect();
+        // Pixels out of order and apart, some neighbours: each gets its
+        // three values and no other pixel is touched.
+        let idx: [u16; LANES] = [9, 3, 4, 0, 15, 7, 8, 12];
+        let base = 2;
+        let mut out = vec![-1.0f32; 3 * 20];
+        // SAFETY: the CPU has AVX2 (checked); every pixel lies in `out`.
+        unsafe { avx2::scatter_rgb8(planar.as_ptr(), out.as_mut_ptr(), base, &idx) };
+        for px in 0..20 {
+            let lane = idx.iter().position(|&i| base + i as usize == px);
+            for ch in 0..3 {
+                let want = lane.map_or(-1.0, |l| planar[ch * LANES + l]);
+                assert_eq!(out[px * 3 + ch], want, "pixel {px} channel {ch}");
+            }
+        }
+    }
+}
+
+#[test]
+fn simd_and_scalar_clamps_agree() {
+    if !Kernel::Avx2.available() {
+        return;
+    }
+    #[cfg(target_arch = "x86_64")]
+    for last_lanes in [1, 3, 8] {
+        // Four blocks: all ≥ 0; negatives in the first lanes; a NaN alone;
+        // the last with negatives in and past its real lanes.
+        let mut res: Vec<f32> = (0..4 * 24).map(|i| (i % 7) as f32 * 0.5).collect();
+        res[24 + 2] = -0.25;
+        res[24 + 8 + 5] = -3.0;
+        res[24 + 16 + 5] = -1.0;
+        res[48 + 9] = f32::NAN;
+        res[72] = -0.5;
+        res[72 + 16 + 6] = -7.0;
+        let mut a = res.clone();
+        let want = scalar::clamp_blocks(&mut res, last_lanes);
+        // SAFETY: the CPU has AVX2 (checked); whole blocks.
+        let got = unsafe { avx2::clamp_blocks(&mut a, last_lanes) };
+        assert_eq!(got, want, "last_lanes {last_lanes}");
+        assert_eq!(want.0, if last_lanes > 6 { 4 } else { 3 });
+        assert_eq!(want.1, if last_lanes > 6 { -7.0 } else { -3.0 });
+        assert!(res.iter().all(|v| *v >= 0.0));
+        assert_eq!(a, res);
+    }
+}
+
+#[test]
 fn kernels_resolve_to_what_the_cpu_runs() {
     assert_eq!(Kernel::Scalar.resolve(), Kernel::Scalar);
     let auto = Kernel::Auto.resolve();
@@ -91,7 +144,14 @@ fn simd_and_scalar_kernels_agree_with_the_definition() {
                 }
                 let simd = r.clone().with_kernel(path);
                 assert_eq!(simd.kernel(), path);
-                let v = simd.render(&map, k).unwrap();
+                let (v, simd_clamped) = simd.render_clamped(&map, k).unwrap();
+                if raw.iter().all(|v| v.abs() > 1e-3) {
+                    assert_eq!(
+                        simd_clamped.pixels, neg,
+                        "{name} {path:?} k={k} negative pixels"
+                    );
+                    assert!((simd_clamped.min - least).abs() <= 1e-3 * least.abs().max(1.0));
+                }
                 if extra > 0.0 {
                     // With the same eigen-numbers the 8-bit paths do the
                     // same integer sums.
