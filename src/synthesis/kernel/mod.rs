@@ -11,9 +11,10 @@
 //! wants every multiply-add of a SIMD register to use *one* eigen-number, so
 //! it regroups the pixels:
 //!
-//! - The image is cut into *tiles* of at most [`TILE`] consecutive pixels
-//!   (so a tile's output, 12 bytes a pixel, stays in the core's L2 cache
-//!   while its pixels are written in scattered order). A tile is one
+//! - The image is cut into *tiles* of at most [`TILE`] consecutive pixels,
+//!   16,384 where the slots are few (so a tile's output, 12 bytes a pixel,
+//!   stays in the core's L2 cache while its pixels are written in scattered
+//!   order). A tile is one
 //!   thread's work, so no two threads write pixels of one tile.
 //! - Within a tile the pixels are sorted by *slot* (stable, so in raster
 //!   order within a slot): a slot is a distinct (cluster, angle bin) pair in
@@ -91,6 +92,8 @@ mod tests;
 pub const LANES: usize = 8;
 /// Most pixels per tile (tile-local indices are `u16`).
 pub const TILE: usize = 1 << 16;
+/// Pixels per tile of a layout with few slots: 192 KB of output.
+const SMALL_TILE: usize = 1 << 14;
 /// Blocks per work item handed to a thread.
 const UNIT_BLOCKS: usize = 32;
 
@@ -323,10 +326,20 @@ impl Layout {
         let npx = slots.len();
         assert_eq!(src.len(), npx * sets * p, "coefficient count");
         let nslots = slots.iter().map(|&s| s as usize + 1).max().unwrap_or(1);
-        // At least a tile per thread where tiles keep 4096 pixels or more.
+        // Tiles of some SMALL_TILE pixels keep their output in L2 while
+        // their groups' blocks write it in scattered order (a 1024×1024
+        // clustered frame: the sum 10 % faster than with 65,536), unless
+        // the slots are many (aligned models): then up to TILE pixels, so
+        // that groups average 512 pixels and padding stays small. At least
+        // a tile per thread, and a multiple of the threads (each a tile's
+        // work: five tiles on two threads took 1.18× the time of six),
+        // where tiles keep 4096 pixels or more.
+        let tile_target = (nslots * 512).clamp(SMALL_TILE, TILE);
         let tiles = npx
-            .div_ceil(TILE)
-            .max(rayon::current_num_threads().min(npx / 4096))
+            .div_ceil(tile_target)
+            .next_multiple_of(rayon::current_num_threads().max(1))
+            .min(npx / 4096)
+            .max(npx.div_ceil(TILE))
             .max(1);
         let tile_px = npx.div_ceil(tiles).max(1);
         let mut groups = Vec::new();
