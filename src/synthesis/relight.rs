@@ -349,7 +349,7 @@ impl Relighter {
                     l[ch * npad + i] = c[ch] as f32;
                 }
             }
-            (l, vec![0.0f32; (p + 1) * 3], vec![0.0f32; p + 1])
+            (l, vec![0.0f32; (p + 1) * 3])
         };
         let rows = (p + 1) * planes * npad;
         e.base
@@ -358,27 +358,14 @@ impl Relighter {
             .zip(rotated.par_chunks(rows))
             .enumerate()
             .with_min_len(4)
-            .for_each_init(init, |(l, raw, col), (s, ((b, c), rot))| {
+            .for_each_init(init, |(l, raw), (s, ((b, c), rot))| {
                 if planes == 1 {
                     // One grey row against the three planes.
                     kernel::row_dots(kernel, rot, p + 1, npad, npad, l, 3, raw);
                 } else {
-                    // Plane c of every coloured row against light plane c.
-                    for ch in 0..3 {
-                        kernel::row_dots(
-                            kernel,
-                            &rot[ch * npad..],
-                            p + 1,
-                            3 * npad,
-                            npad,
-                            &l[ch * npad..(ch + 1) * npad],
-                            1,
-                            col,
-                        );
-                        for (kk, v) in col.iter().enumerate() {
-                            raw[kk * 3 + ch] = *v;
-                        }
-                    }
+                    // Plane c of every coloured row against light plane c:
+                    // raw[kk·3 + c], as the rows lie.
+                    kernel::coloured_row_dots(kernel, rot, (p + 1) * 3, npad, l, raw);
                 }
                 let mean = [raw[p * 3], raw[p * 3 + 1], raw[p * 3 + 2]];
                 *b = self.fold(s, k, mean, |kk, ch| raw[kk * 3 + ch], c);

@@ -585,6 +585,63 @@ pub(super) unsafe fn row_dots<const L: usize, T: super::RowValue>(
     }
 }
 
+/// See `super::coloured_row_dots`: twelve rows (four components' R, G, B)
+/// a step, each of the three plane loads serving four FMAs.
+///
+/// # Safety
+/// The CPU has AVX2, FMA and F16C; `npad` is a multiple of 8; `m` of 3;
+/// `rows` covers `m·npad` values, `lights` `3·npad`, `out` `m`.
+#[target_feature(enable = "avx2,fma,f16c")]
+pub(super) unsafe fn coloured_row_dots<T: super::RowValue>(
+    rows: &[T],
+    m: usize,
+    npad: usize,
+    lights: &[f32],
+    out: &mut [f32],
+) {
+    assert!(npad.is_multiple_of(8) && m.is_multiple_of(3));
+    assert!(lights.len() >= 3 * npad && out.len() >= m && rows.len() >= m * npad);
+    let (pr, pl) = (rows.as_ptr(), lights.as_ptr());
+    let mut r = 0;
+    // SAFETY: every load lies in the extents asserted above.
+    unsafe {
+        while r + 12 <= m {
+            let mut acc = [_mm256_setzero_ps(); 12];
+            let mut i = 0;
+            while i < npad {
+                for l in 0..3 {
+                    let y = _mm256_loadu_ps(pl.add(l * npad + i));
+                    for c in 0..4 {
+                        let j = c * 3 + l;
+                        let x = T::load8(pr.add((r + j) * npad + i));
+                        acc[j] = _mm256_fmadd_ps(x, y, acc[j]);
+                    }
+                }
+                i += 8;
+            }
+            for (j, a) in acc.iter().enumerate() {
+                out[r + j] = hsum(*a);
+            }
+            r += 12;
+        }
+        while r < m {
+            let mut acc = [_mm256_setzero_ps(); 3];
+            let mut i = 0;
+            while i < npad {
+                for (l, a) in acc.iter_mut().enumerate() {
+                    let x = T::load8(pr.add((r + l) * npad + i));
+                    *a = _mm256_fmadd_ps(x, _mm256_loadu_ps(pl.add(l * npad + i)), *a);
+                }
+                i += 8;
+            }
+            for (l, a) in acc.iter().enumerate() {
+                out[r + l] = hsum(*a);
+            }
+            r += 3;
+        }
+    }
+}
+
 /// See `super::read_once`.
 ///
 /// # Safety

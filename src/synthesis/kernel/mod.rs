@@ -830,6 +830,35 @@ pub(crate) fn row_dots<T: RowValue>(
     scalar::row_dots(rows, m, stride, npad, lights, nl, out)
 }
 
+/// Eigen-number sums of coloured rows against the light's three planes,
+/// each row against its own plane: `out[r] = Σ_i rows[r·npad + i]·lights[(r mod 3)·npad + i]`
+/// for the `m` rows (a multiple of 3: a component's rows for R, G, B, one
+/// after another, as rotated components of a joint colour model are held).
+/// One pass over the rows in the order they lie, so the hardware fetches
+/// them ahead (a pass per plane over every third row was bound by the
+/// wait for each 704-byte row from L3). The AVX2 path takes twelve rows a
+/// step against each load of the three planes.
+pub(crate) fn coloured_row_dots<T: RowValue>(
+    kernel: Kernel,
+    rows: &[T],
+    m: usize,
+    npad: usize,
+    lights: &[f32],
+    out: &mut [f32],
+) {
+    assert!(m.is_multiple_of(3), "rows in threes");
+    assert!(npad.is_multiple_of(LANES) && lights.len() >= 3 * npad && out.len() >= m);
+    assert!(rows.len() >= m * npad, "rows extent");
+    #[cfg(target_arch = "x86_64")]
+    if kernel.avx2() {
+        // SAFETY: `Avx2` is only resolved when the CPU has it; extents checked.
+        unsafe { avx2::coloured_row_dots(rows, m, npad, lights, out) };
+        return;
+    }
+    let _ = kernel;
+    scalar::coloured_row_dots(rows, m, npad, lights, out)
+}
+
 /// Reads every byte of `bytes` once (a wrapping sum of 64-bit words, on
 /// all threads of the pool) and returns the sum: the memory-bound time a
 /// kernel over those bytes is measured against.

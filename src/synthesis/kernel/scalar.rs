@@ -139,8 +139,28 @@ pub(super) fn row_dots<T: super::RowValue>(
     }
 }
 
-/// A wrapping sum of the bytes as 64-bit little-endian words (the tail
-/// byte by byte): what [`super::read_once`] reads without AVX2.
+/// See `super::coloured_row_dots`.
+pub(super) fn coloured_row_dots<T: super::RowValue>(
+    rows: &[T],
+    m: usize,
+    npad: usize,
+    lights: &[f32],
+    out: &mut [f32],
+) {
+    for r in 0..m {
+        let a = &rows[r * npad..(r + 1) * npad];
+        let l = r % 3;
+        let b = &lights[l * npad..(l + 1) * npad];
+        let mut acc = [0.0f32; 8];
+        for (x, y) in a.chunks_exact(8).zip(b.chunks_exact(8)) {
+            for j in 0..8 {
+                acc[j] += x[j].to_f32() * y[j];
+            }
+        }
+        out[r] = acc.iter().sum::<f32>();
+    }
+}
+
 /// Clamps blocks of results (`[block][channel][lane]`, whole blocks) at 0
 /// (NaN too) and returns how many pixels had a channel below 0 and the
 /// least such value (0 when none). Lanes past `last_lanes` of the last
@@ -165,6 +185,8 @@ pub(crate) fn clamp_blocks(res: &mut [f32], last_lanes: usize) -> (usize, f32) {
     (pixels, least)
 }
 
+/// A wrapping sum of the bytes as 64-bit little-endian words (the tail
+/// byte by byte): what [`super::read_once`] reads without AVX2.
 pub(crate) fn sum_words(c: &[u8]) -> u64 {
     let mut acc = [0u64; 4];
     let words = c.chunks_exact(32);

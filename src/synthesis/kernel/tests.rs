@@ -221,6 +221,62 @@ fn row_dots_agree_with_the_definition_on_every_path() {
 }
 
 #[test]
+fn coloured_row_dots_agree_with_the_definition_on_every_path() {
+    let npad = padded_cells(349);
+    let lights: Vec<f32> = (0..3 * npad)
+        .map(|i| {
+            if i % npad < 349 {
+                ((i * 13 % 97) as f32) / 97.0
+            } else {
+                0.0
+            }
+        })
+        .collect();
+    // Row counts below, at and past the AVX2 path's twelve a step.
+    for m in [0, 3, 9, 12, 15, 27] {
+        let rows: Vec<f32> = (0..m * npad)
+            .map(|i| ((i * 31 % 53) as f32 - 26.0) / 64.0)
+            .collect();
+        let want: Vec<f32> = (0..m)
+            .map(|r| {
+                (0..npad)
+                    .map(|i| rows[r * npad + i] as f64 * lights[(r % 3) * npad + i] as f64)
+                    .sum::<f64>() as f32
+            })
+            .collect();
+        let halves: Vec<f16> = rows.iter().map(|&v| f16::from_f32(v)).collect();
+        for kernel in [Kernel::Scalar, Kernel::Avx2, Kernel::Vnni] {
+            if !kernel.available() {
+                continue;
+            }
+            let mut out = vec![f32::NAN; m];
+            coloured_row_dots(kernel, &rows, m, npad, &lights, &mut out);
+            assert_within(&out, &want, 1e-5, &format!("{kernel:?} m={m}"));
+            // The per-plane form over every third row gives the same sums.
+            for ch in 0..3.min(m) {
+                let mut col = vec![0.0f32; m / 3];
+                let plane = &lights[ch * npad..(ch + 1) * npad];
+                row_dots(
+                    kernel,
+                    &rows[ch * npad..],
+                    m / 3,
+                    3 * npad,
+                    npad,
+                    plane,
+                    1,
+                    &mut col,
+                );
+                let every_third: Vec<f32> = out.iter().skip(ch).step_by(3).copied().collect();
+                assert_eq!(every_third, col, "{kernel:?} m={m} plane {ch}");
+            }
+            let mut out_half = vec![f32::NAN; m];
+            coloured_row_dots(kernel, &halves, m, npad, &lights, &mut out_half);
+            assert_eq!(out_half, out, "{kernel:?} m={m}: f16 rows");
+        }
+    }
+}
+
+#[test]
 fn the_memory_floor_writes_the_whole_image() {
     for (name, model) in models() {
         let r = Relighter::new(&model).unwrap();
