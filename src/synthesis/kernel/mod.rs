@@ -14,8 +14,8 @@
 //! - The image is cut into *tiles* of at most [`TILE`] consecutive pixels,
 //!   16,384 where the slots are few (so a tile's output, 12 bytes a pixel,
 //!   stays in the core's L2 cache while its pixels are written in scattered
-//!   order). A tile is one
-//!   thread's work, so no two threads write pixels of one tile.
+//!   order). A tile is one thread's work, so no two threads write pixels of
+//!   one tile.
 //! - Within a tile the pixels are sorted by *slot* (stable, so in raster
 //!   order within a slot): a slot is a distinct (cluster, angle bin) pair in
 //!   use (see [`crate::synthesis::rotated`]). The pixels of one tile and one
@@ -66,7 +66,10 @@
 //!   pixel at a time. The padding of groups' last blocks costs 2–3 % more
 //!   bytes read.
 //! - Contiguous blocks are stored by an AVX2 3 × 8 transpose, 20 % faster
-//!   than pixel by pixel.
+//!   than pixel by pixel; indexed blocks are regrouped by pixel in registers
+//!   and stored 12 bytes a pixel, and the clamp at 0 takes a mask a block
+//!   (2-core AMD EPYC guest, a clustered 320×240 model: the two had been a
+//!   quarter of the sum's time as scalar loops).
 //! - Frames in one pass (`Layout::render` of several frames): a sequence of
 //!   f32 models at 1024×1024 shares each pass over the coefficients among
 //!   eight frames (batch relighting 2.36× faster than frame by frame).
@@ -834,10 +837,10 @@ pub(crate) fn row_dots<T: RowValue>(
 /// each row against its own plane: `out[r] = Σ_i rows[r·npad + i]·lights[(r mod 3)·npad + i]`
 /// for the `m` rows (a multiple of 3: a component's rows for R, G, B, one
 /// after another, as rotated components of a joint colour model are held).
-/// One pass over the rows in the order they lie, so the hardware fetches
-/// them ahead (a pass per plane over every third row was bound by the
-/// wait for each 704-byte row from L3). The AVX2 path takes twelve rows a
-/// step against each load of the three planes.
+/// One pass over the rows in the order they lie (a pass per plane over
+/// every third row took some 1.15× as long: the rows come from L3). The
+/// AVX2 path takes twelve rows a step against each load of the three
+/// planes; each row's sum is the one [`row_dots`] gives.
 pub(crate) fn coloured_row_dots<T: RowValue>(
     kernel: Kernel,
     rows: &[T],
