@@ -174,11 +174,9 @@ fn simd_and_scalar_kernels_agree_with_the_definition() {
     assert!(counted > 0, "no model relit a negative pixel");
 }
 
-#[test]
-fn row_dots_agree_with_the_definition_on_every_path() {
-    let npad = padded_cells(349);
-    assert_eq!(npad, 352);
-    let lights: Vec<f32> = (0..3 * npad)
+/// Three light planes of 349 cells, padded to `npad` with zeros.
+fn light_planes(npad: usize) -> Vec<f32> {
+    (0..3 * npad)
         .map(|i| {
             if i % npad < 349 {
                 ((i * 13 % 97) as f32) / 97.0
@@ -186,7 +184,14 @@ fn row_dots_agree_with_the_definition_on_every_path() {
                 0.0
             }
         })
-        .collect();
+        .collect()
+}
+
+#[test]
+fn row_dots_agree_with_the_definition_on_every_path() {
+    let npad = padded_cells(349);
+    assert_eq!(npad, 352);
+    let lights = light_planes(npad);
     for (nl, stride) in [(1, npad), (1, 3 * npad), (3, npad)] {
         // Row counts below, at and past the AVX2 path's four a step.
         for m in [0, 1, 3, 4, 5, 9] {
@@ -223,15 +228,7 @@ fn row_dots_agree_with_the_definition_on_every_path() {
 #[test]
 fn coloured_row_dots_agree_with_the_definition_on_every_path() {
     let npad = padded_cells(349);
-    let lights: Vec<f32> = (0..3 * npad)
-        .map(|i| {
-            if i % npad < 349 {
-                ((i * 13 % 97) as f32) / 97.0
-            } else {
-                0.0
-            }
-        })
-        .collect();
+    let lights = light_planes(npad);
     // Row counts below, at and past the AVX2 path's twelve a step.
     for m in [0, 3, 9, 12, 15, 27] {
         let rows: Vec<f32> = (0..m * npad)
