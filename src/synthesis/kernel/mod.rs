@@ -29,9 +29,11 @@
 //!
 //! The kernel then computes, per block and channel, eight sums
 //! `base + Σ_k κ_k·χ_k` with one broadcast χ_k per FMA, and writes the eight
-//! results to their pixels (their tile-local index is kept as `u16`; groups
-//! whose pixels are one run, like every group of an unaligned model, need no
-//! index at all).
+//! results to their pixels. A group's runs of consecutive pixels come first
+//! as whole *run blocks*, kept by their first pixel and stored by a
+//! transpose (every block of an unaligned model but its last; most of a
+//! clustered one's, whose clusters come in runs); the other blocks keep
+//! each lane's tile-local pixel as `u16`.
 //!
 //! # Code types
 //!
@@ -205,14 +207,15 @@ struct Group {
     first_block: u32,
     /// Real pixels (the last block may be partly padding).
     pixels: u32,
-    /// Start of the group's tile-local pixel indices, or `CONTIGUOUS` when
-    /// its pixels are `tile_base + run_start ..` in order (stored in `run`).
+    /// Leading blocks whose eight pixels are consecutive ("run blocks"),
+    /// each stored by a transpose at its first pixel.
+    run_blocks: u32,
+    /// Start of the run blocks' tile-local first pixels in `Layout::starts`.
+    starts: u32,
+    /// Start of the tile-local pixel indices of the pixels after the run
+    /// blocks (group positions `8·run_blocks ..`) in `Layout::index`.
     index: u32,
-    /// For contiguous groups, the tile-local first pixel.
-    run: u32,
 }
-
-const CONTIGUOUS: u32 = u32::MAX;
 
 /// A run of blocks of one group: the work one thread does at a time.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -232,6 +235,9 @@ pub(crate) struct Layout {
     pixels: usize,
     codes: Codes,
     groups: Vec<Group>,
+    /// Tile-local first pixels of run blocks.
+    starts: Vec<u16>,
+    /// Tile-local pixels of the other blocks' lanes.
     index: Vec<u16>,
     units: Vec<Unit>,
     /// Per tile, its range of `units`: a tile is one thread's work, so no
@@ -347,6 +353,8 @@ impl Layout {
         let tile_px = npx.div_ceil(tiles).max(1);
         let mut groups = Vec::new();
         let mut index: Vec<u16> = Vec::with_capacity(npx);
+        let mut starts: Vec<u16> = Vec::new();
+        let mut rest: Vec<u32> = Vec::new(); // a group's pixels outside run blocks
         let mut order: Vec<u32> = Vec::with_capacity(npx); // pixel per group position
         let mut blocks = 0usize;
         let mut count = vec![0u32; nslots];
@@ -375,24 +383,32 @@ impl Layout {
                     continue;
                 }
                 let members = &sorted[start[s] as usize..start[s] as usize + c];
-                let contiguous = members[c - 1] - members[0] == c as u32 - 1;
-                let g = Group {
+                // Runs of consecutive pixels give whole blocks stored by a
+                // transpose; the rest (runs' tails, short runs) is indexed
+                // lane by lane. A clustered model's clusters come in runs
+                // (1024×1024: 34 pixels on average, 92 % of the pixels in
+                // such blocks).
+                let first_start = starts.len();
+                rest.clear();
+                for run in members.chunk_by(|a, b| b - a == 1) {
+                    let whole = run.len() / LANES * LANES;
+                    for b in run[..whole].chunks_exact(LANES) {
+                        starts.push(b[0] as u16);
+                        order.extend(b.iter().map(|&m| t0 as u32 + m));
+                    }
+                    rest.extend_from_slice(&run[whole..]);
+                }
+                groups.push(Group {
                     slot: s as u32,
                     tile_base: t0 as u32,
                     first_block: blocks as u32,
                     pixels: c as u32,
-                    index: if contiguous {
-                        CONTIGUOUS
-                    } else {
-                        index.len() as u32
-                    },
-                    run: members[0],
-                };
-                if !contiguous {
-                    index.extend(members.iter().map(|&m| m as u16));
-                }
-                order.extend(members.iter().map(|&m| t0 as u32 + m));
-                groups.push(g);
+                    run_blocks: (starts.len() - first_start) as u32,
+                    starts: first_start as u32,
+                    index: index.len() as u32,
+                });
+                index.extend(rest.iter().map(|&m| m as u16));
+                order.extend(rest.iter().map(|&m| t0 as u32 + m));
                 blocks += c.div_ceil(LANES);
             }
         }
@@ -447,6 +463,7 @@ impl Layout {
             pixels: npx,
             codes: wrap(codes),
             groups,
+            starts,
             index,
             units,
             tiles: tile_ranges,
@@ -474,9 +491,10 @@ impl Layout {
         self.codes.bytes()
     }
 
-    /// Bytes of pixel indices.
+    /// Bytes of pixel indices (run blocks' first pixels and the other
+    /// blocks' lanes).
     pub fn index_bytes(&self) -> usize {
-        self.index.len() * 2
+        (self.starts.len() + self.index.len()) * 2
     }
 
     /// What memory alone costs a frame: reads every byte [`Layout::render`]
@@ -490,7 +508,9 @@ impl Layout {
             Codes::F16(v) => bytemuck::cast_slice(v),
             Codes::U8(v) => v,
         };
-        let sum = read_once(codes).wrapping_add(read_once(bytemuck::cast_slice(&self.index)));
+        let sum = read_once(codes)
+            .wrapping_add(read_once(bytemuck::cast_slice(&self.starts)))
+            .wrapping_add(read_once(bytemuck::cast_slice(&self.index)));
         out.par_chunks_mut(1 << 14)
             .for_each(|c| c.fill((sum & 1) as f32));
         sum
@@ -606,8 +626,9 @@ impl Layout {
             let j0 = (u.block0 as usize + bi) * LANES;
             let lanes = LANES.min(g.pixels as usize - j0);
             let r = &res[bi * 3 * LANES..(bi + 1) * 3 * LANES];
-            if g.index == CONTIGUOUS {
-                let px0 = base + g.run as usize + j0;
+            let b = u.block0 as usize + bi;
+            if b < g.run_blocks as usize {
+                let px0 = base + self.starts[g.starts as usize + b] as usize;
                 debug_assert!(px0 + lanes <= self.pixels);
                 #[cfg(target_arch = "x86_64")]
                 if kernel.avx2() && lanes == LANES {
@@ -621,7 +642,8 @@ impl Layout {
                     unsafe { store_rgb(out, px0 + lane, r, lane) };
                 }
             } else {
-                let idx = &self.index[g.index as usize + j0..g.index as usize + j0 + lanes];
+                let at = g.index as usize + j0 - g.run_blocks as usize * LANES;
+                let idx = &self.index[at..at + lanes];
                 #[cfg(target_arch = "x86_64")]
                 if kernel.avx2() && lanes == LANES {
                     let idx: &[u16; LANES] = idx.try_into().expect("a block of indices");

@@ -84,6 +84,43 @@ fn simd_and_scalar_clamps_agree() {
 }
 
 #[test]
+fn run_blocks_and_indexed_lanes_write_every_pixel_once() {
+    // Slots in runs of every length from 1 to 20 (runs' tails, short runs
+    // and whole blocks), over more than one tile; f32 codes, P = 1, each
+    // pixel's code its own index: the relit value names the pixel.
+    let npx = 40_000usize;
+    let mut slots = Vec::with_capacity(npx);
+    let (mut len, mut slot) = (1usize, 0u16);
+    while slots.len() < npx {
+        slots.extend(std::iter::repeat_n(slot, len.min(npx - slots.len())));
+        len = len % 20 + 1;
+        slot = (slot + 1) % 5;
+    }
+    let codes: Vec<f32> = (0..npx).map(|i| i as f32).collect();
+    let layout = Layout::from_f32(&slots, 1, 1, &codes);
+    assert!(layout.starts.len() > 0 && layout.index.len() > 0);
+    let (base, chi) = (vec![[0.0f32; 3]; 5], vec![1.0f32, 2.0, 3.0].repeat(5));
+    for kernel in [Kernel::Scalar, Kernel::Avx2] {
+        let frame = Frame {
+            k: 1,
+            base: &base,
+            chi: &chi,
+            chi_q: &[],
+            q_scale: &[],
+        };
+        if !kernel.available() {
+            continue;
+        }
+        let mut out = vec![-1.0f32; npx * 3];
+        layout.render(kernel, &[frame], &mut [&mut out[..]]);
+        for (px, v) in out.chunks_exact(3).enumerate() {
+            let i = px as f32;
+            assert_eq!(v, [i, 2.0 * i, 3.0 * i], "{kernel:?} pixel {px}");
+        }
+    }
+}
+
+#[test]
 fn kernels_resolve_to_what_the_cpu_runs() {
     assert_eq!(Kernel::Scalar.resolve(), Kernel::Scalar);
     let auto = Kernel::Auto.resolve();
