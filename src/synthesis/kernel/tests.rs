@@ -98,8 +98,8 @@ fn run_blocks_and_indexed_lanes_write_every_pixel_once() {
     }
     let codes: Vec<f32> = (0..npx).map(|i| i as f32).collect();
     let layout = Layout::from_f32(&slots, 1, 1, &codes);
-    assert!(layout.starts.len() > 0 && layout.index.len() > 0);
-    let (base, chi) = (vec![[0.0f32; 3]; 5], vec![1.0f32, 2.0, 3.0].repeat(5));
+    assert!(!layout.starts.is_empty() && !layout.index.is_empty());
+    let (base, chi) = (vec![[0.0f32; 3]; 5], [1.0f32, 2.0, 3.0].repeat(5));
     for kernel in [Kernel::Scalar, Kernel::Avx2] {
         let frame = Frame {
             k: 1,
