@@ -361,7 +361,7 @@ impl Relighter {
             .for_each_init(init, |(l, raw), (s, ((b, c), rot))| {
                 if planes == 1 {
                     // One grey row against the three planes.
-                    kernel::row_dots(kernel, rot, p + 1, npad, npad, l, 3, raw);
+                    kernel::row_dots(kernel, rot, p + 1, npad, l, raw);
                 } else {
                     // Plane c of every coloured row against light plane c:
                     // raw[kk·3 + c], as the rows lie.

@@ -527,32 +527,31 @@ pub(super) unsafe fn dot3(a: &[f32], planes: &[f32]) -> [f32; 3] {
 }
 
 /// See `super::row_dots`: rows four at a time, so each load of a light
-/// plane serves four FMAs (`L` = 1 or 3 planes).
+/// plane serves four FMAs.
 ///
 /// # Safety
 /// The CPU has AVX2 and FMA; `npad` is a multiple of 8; `rows` covers
-/// `(m − 1)·stride + npad` values, `lights` `L·npad`, `out` `m·L`.
+/// `m·npad` values, `lights` `3·npad`, `out` `3m`.
 #[target_feature(enable = "avx2,fma,f16c")]
-pub(super) unsafe fn row_dots<const L: usize, T: super::RowValue>(
+pub(super) unsafe fn row_dots<T: super::RowValue>(
     rows: &[T],
     m: usize,
-    stride: usize,
     npad: usize,
     lights: &[f32],
     out: &mut [f32],
 ) {
-    assert!(npad.is_multiple_of(8) && lights.len() >= L * npad && out.len() >= m * L);
-    assert!(m == 0 || rows.len() >= (m - 1) * stride + npad);
+    assert!(npad.is_multiple_of(8) && lights.len() >= 3 * npad && out.len() >= 3 * m);
+    assert!(rows.len() >= m * npad);
     let (pr, pl) = (rows.as_ptr(), lights.as_ptr());
     let mut r = 0;
     // SAFETY: every load lies in the extents asserted above.
     unsafe {
         while r + 4 <= m {
-            let mut acc = [[_mm256_setzero_ps(); L]; 4];
+            let mut acc = [[_mm256_setzero_ps(); 3]; 4];
             let mut i = 0;
             while i < npad {
-                let x = [0, 1, 2, 3].map(|j| T::load8(pr.add((r + j) * stride + i)));
-                for l in 0..L {
+                let x = [0, 1, 2, 3].map(|j| T::load8(pr.add((r + j) * npad + i)));
+                for l in 0..3 {
                     let y = _mm256_loadu_ps(pl.add(l * npad + i));
                     for j in 0..4 {
                         acc[j][l] = _mm256_fmadd_ps(x[j], y, acc[j][l]);
@@ -561,24 +560,24 @@ pub(super) unsafe fn row_dots<const L: usize, T: super::RowValue>(
                 i += 8;
             }
             for j in 0..4 {
-                for l in 0..L {
-                    out[(r + j) * L + l] = hsum(acc[j][l]);
+                for l in 0..3 {
+                    out[(r + j) * 3 + l] = hsum(acc[j][l]);
                 }
             }
             r += 4;
         }
         while r < m {
-            let mut acc = [_mm256_setzero_ps(); L];
+            let mut acc = [_mm256_setzero_ps(); 3];
             let mut i = 0;
             while i < npad {
-                let x = T::load8(pr.add(r * stride + i));
+                let x = T::load8(pr.add(r * npad + i));
                 for (l, a) in acc.iter_mut().enumerate() {
                     *a = _mm256_fmadd_ps(x, _mm256_loadu_ps(pl.add(l * npad + i)), *a);
                 }
                 i += 8;
             }
-            for l in 0..L {
-                out[r * L + l] = hsum(acc[l]);
+            for l in 0..3 {
+                out[r * 3 + l] = hsum(acc[l]);
             }
             r += 1;
         }

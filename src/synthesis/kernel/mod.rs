@@ -714,24 +714,24 @@ fn clamp_blocks(kernel: Kernel, g: &Group, u: &Unit, res: &mut [f32], count: &Cl
     // Real pixels in the unit's last block (earlier blocks are full).
     let last = (u.block0 as usize + nb - 1) * LANES;
     let last_lanes = LANES.min(g.pixels as usize - last);
-    let res = &mut res[..nb * 3 * LANES];
-    #[cfg(target_arch = "x86_64")]
-    let (pixels, least) = if kernel.avx2() {
-        // SAFETY: `Avx2` is only resolved when the CPU has it.
-        unsafe { avx2::clamp_blocks(res, last_lanes) }
-    } else {
-        scalar::clamp_blocks(res, last_lanes)
-    };
-    #[cfg(not(target_arch = "x86_64"))]
-    let (pixels, least) = {
-        let _ = kernel;
-        scalar::clamp_blocks(res, last_lanes)
-    };
+    let (pixels, least) = clamp_counts(kernel, &mut res[..nb * 3 * LANES], last_lanes);
     if pixels > 0 {
         use std::sync::atomic::Ordering::Relaxed;
         count.pixels.fetch_add(pixels, Relaxed);
         count.min_bits.fetch_max(least.to_bits(), Relaxed);
     }
+}
+
+/// Clamps whole blocks of results at 0 on `kernel`'s path; see
+/// `scalar::clamp_blocks` (the pixels below 0 and the least value).
+fn clamp_counts(kernel: Kernel, res: &mut [f32], last_lanes: usize) -> (usize, f32) {
+    #[cfg(target_arch = "x86_64")]
+    if kernel.avx2() {
+        // SAFETY: `Avx2` is only resolved when the CPU has it.
+        return unsafe { avx2::clamp_blocks(res, last_lanes) };
+    }
+    let _ = kernel;
+    scalar::clamp_blocks(res, last_lanes)
 }
 
 /// Writes lane `lane` of a block's results `r` ([channel][lane]) to pixel `px`.
@@ -817,42 +817,29 @@ impl RowValue for f16 {
     }
 }
 
-/// Eigen-number sums of `m` rows of rotated components against `nl` (1 or
-/// 3) light planes: `out[r·nl + l] = Σ_i rows[r·stride + i]·lights[l·npad + i]`,
+/// Eigen-number sums of `m` grey rows of rotated components against the
+/// light's three planes: `out[r·3 + l] = Σ_i rows[r·npad + i]·lights[l·npad + i]`,
 /// rows and planes [`padded_cells`] long (`npad`); the rows f32 or f16
 /// ([`RowValue`]), the sums in f32. The AVX2 path takes four rows a step
 /// against each load of a plane.
-#[allow(clippy::too_many_arguments)]
 pub(crate) fn row_dots<T: RowValue>(
     kernel: Kernel,
     rows: &[T],
     m: usize,
-    stride: usize,
     npad: usize,
     lights: &[f32],
-    nl: usize,
     out: &mut [f32],
 ) {
-    assert!(nl == 1 || nl == 3, "1 or 3 light planes");
-    assert!(npad.is_multiple_of(LANES) && lights.len() >= nl * npad && out.len() >= m * nl);
-    assert!(
-        m == 0 || rows.len() >= (m - 1) * stride + npad,
-        "rows extent"
-    );
+    assert!(npad.is_multiple_of(LANES) && lights.len() >= 3 * npad && out.len() >= 3 * m);
+    assert!(rows.len() >= m * npad, "rows extent");
     #[cfg(target_arch = "x86_64")]
     if kernel.avx2() {
         // SAFETY: `Avx2` is only resolved when the CPU has it; extents checked.
-        unsafe {
-            if nl == 3 {
-                avx2::row_dots::<3, T>(rows, m, stride, npad, lights, out)
-            } else {
-                avx2::row_dots::<1, T>(rows, m, stride, npad, lights, out)
-            }
-        }
+        unsafe { avx2::row_dots(rows, m, npad, lights, out) };
         return;
     }
     let _ = kernel;
-    scalar::row_dots(rows, m, stride, npad, lights, nl, out)
+    scalar::row_dots(rows, m, npad, lights, out)
 }
 
 /// Eigen-number sums of coloured rows against the light's three planes,
@@ -862,7 +849,8 @@ pub(crate) fn row_dots<T: RowValue>(
 /// One pass over the rows in the order they lie (a pass per plane over
 /// every third row took some 1.15× as long: the rows come from L3). The
 /// AVX2 path takes twelve rows a step against each load of the three
-/// planes; each row's sum is the one [`row_dots`] gives.
+/// planes; each row's sum is the one [`row_dots`] gives it against its
+/// plane.
 pub(crate) fn coloured_row_dots<T: RowValue>(
     kernel: Kernel,
     rows: &[T],

@@ -112,29 +112,31 @@ pub(super) fn dot(a: &[f32], b: &[f32]) -> f32 {
     acc.iter().sum::<f32>() + ra.iter().zip(rb).map(|(x, y)| x * y).sum::<f32>()
 }
 
-/// Row by row dots against `nl` light planes in eight partial sums (see
-/// [`super::row_dots`]).
+/// `Σ a·b` of one row and one light plane in eight partial sums, as the
+/// AVX2 path's lanes hold them (`npad` is a multiple of 8: no tail),
+/// widening the row as it goes.
+fn dot8<T: super::RowValue>(a: &[T], b: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 8];
+    for (x, y) in a.chunks_exact(8).zip(b.chunks_exact(8)) {
+        for j in 0..8 {
+            acc[j] += x[j].to_f32() * y[j];
+        }
+    }
+    acc.iter().sum::<f32>()
+}
+
+/// See [`super::row_dots`].
 pub(super) fn row_dots<T: super::RowValue>(
     rows: &[T],
     m: usize,
-    stride: usize,
     npad: usize,
     lights: &[f32],
-    nl: usize,
     out: &mut [f32],
 ) {
     for r in 0..m {
-        let a = &rows[r * stride..r * stride + npad];
-        for l in 0..nl {
-            // As `dot` (npad is a multiple of 8: no tail), widening as it goes.
-            let b = &lights[l * npad..(l + 1) * npad];
-            let mut acc = [0.0f32; 8];
-            for (x, y) in a.chunks_exact(8).zip(b.chunks_exact(8)) {
-                for j in 0..8 {
-                    acc[j] += x[j].to_f32() * y[j];
-                }
-            }
-            out[r * nl + l] = acc.iter().sum::<f32>();
+        let a = &rows[r * npad..(r + 1) * npad];
+        for l in 0..3 {
+            out[r * 3 + l] = dot8(a, &lights[l * npad..(l + 1) * npad]);
         }
     }
 }
@@ -148,16 +150,11 @@ pub(super) fn coloured_row_dots<T: super::RowValue>(
     out: &mut [f32],
 ) {
     for r in 0..m {
-        let a = &rows[r * npad..(r + 1) * npad];
         let l = r % 3;
-        let b = &lights[l * npad..(l + 1) * npad];
-        let mut acc = [0.0f32; 8];
-        for (x, y) in a.chunks_exact(8).zip(b.chunks_exact(8)) {
-            for j in 0..8 {
-                acc[j] += x[j].to_f32() * y[j];
-            }
-        }
-        out[r] = acc.iter().sum::<f32>();
+        out[r] = dot8(
+            &rows[r * npad..(r + 1) * npad],
+            &lights[l * npad..(l + 1) * npad],
+        );
     }
 }
 

@@ -229,35 +229,32 @@ fn row_dots_agree_with_the_definition_on_every_path() {
     let npad = padded_cells(349);
     assert_eq!(npad, 352);
     let lights = light_planes(npad);
-    for (nl, stride) in [(1, npad), (1, 3 * npad), (3, npad)] {
-        // Row counts below, at and past the AVX2 path's four a step.
-        for m in [0, 1, 3, 4, 5, 9] {
-            let len = if m == 0 { 0 } else { (m - 1) * stride + npad };
-            let rows: Vec<f32> = (0..len)
-                .map(|i| ((i * 31 % 53) as f32 - 26.0) / 64.0)
-                .collect();
-            let want: Vec<f32> = (0..m * nl)
-                .map(|o| {
-                    let (r, l) = (o / nl, o % nl);
-                    (0..npad)
-                        .map(|i| rows[r * stride + i] as f64 * lights[l * npad + i] as f64)
-                        .sum::<f64>() as f32
-                })
-                .collect();
-            // The same rows held in f16 (these values are exact in f16).
-            let halves: Vec<f16> = rows.iter().map(|&v| f16::from_f32(v)).collect();
-            assert!(halves.iter().zip(&rows).all(|(h, &v)| h.to_f32() == v));
-            for kernel in [Kernel::Scalar, Kernel::Avx2, Kernel::Vnni] {
-                if !kernel.available() {
-                    continue;
-                }
-                let mut out = vec![f32::NAN; m * nl];
-                row_dots(kernel, &rows, m, stride, npad, &lights, nl, &mut out);
-                assert_within(&out, &want, 1e-5, &format!("{kernel:?} nl={nl} m={m}"));
-                let mut out_half = vec![f32::NAN; m * nl];
-                row_dots(kernel, &halves, m, stride, npad, &lights, nl, &mut out_half);
-                assert_eq!(out_half, out, "{kernel:?} nl={nl} m={m}: f16 rows");
+    // Row counts below, at and past the AVX2 path's four a step.
+    for m in [0, 1, 3, 4, 5, 9] {
+        let rows: Vec<f32> = (0..m * npad)
+            .map(|i| ((i * 31 % 53) as f32 - 26.0) / 64.0)
+            .collect();
+        let want: Vec<f32> = (0..m * 3)
+            .map(|o| {
+                let (r, l) = (o / 3, o % 3);
+                (0..npad)
+                    .map(|i| rows[r * npad + i] as f64 * lights[l * npad + i] as f64)
+                    .sum::<f64>() as f32
+            })
+            .collect();
+        // The same rows held in f16 (these values are exact in f16).
+        let halves: Vec<f16> = rows.iter().map(|&v| f16::from_f32(v)).collect();
+        assert!(halves.iter().zip(&rows).all(|(h, &v)| h.to_f32() == v));
+        for kernel in [Kernel::Scalar, Kernel::Avx2, Kernel::Vnni] {
+            if !kernel.available() {
+                continue;
             }
+            let mut out = vec![f32::NAN; m * 3];
+            row_dots(kernel, &rows, m, npad, &lights, &mut out);
+            assert_within(&out, &want, 1e-5, &format!("{kernel:?} m={m}"));
+            let mut out_half = vec![f32::NAN; m * 3];
+            row_dots(kernel, &halves, m, npad, &lights, &mut out_half);
+            assert_eq!(out_half, out, "{kernel:?} m={m}: f16 rows");
         }
     }
 }
@@ -286,23 +283,11 @@ fn coloured_row_dots_agree_with_the_definition_on_every_path() {
             let mut out = vec![f32::NAN; m];
             coloured_row_dots(kernel, &rows, m, npad, &lights, &mut out);
             assert_within(&out, &want, 1e-5, &format!("{kernel:?} m={m}"));
-            // The per-plane form over every third row gives the same sums.
-            for ch in 0..3.min(m) {
-                let mut col = vec![0.0f32; m / 3];
-                let plane = &lights[ch * npad..(ch + 1) * npad];
-                row_dots(
-                    kernel,
-                    &rows[ch * npad..],
-                    m / 3,
-                    3 * npad,
-                    npad,
-                    plane,
-                    1,
-                    &mut col,
-                );
-                let every_third: Vec<f32> = out.iter().skip(ch).step_by(3).copied().collect();
-                assert_eq!(every_third, col, "{kernel:?} m={m} plane {ch}");
-            }
+            // Each row's sum is the one row_dots gives it against its plane.
+            let mut all = vec![f32::NAN; 3 * m];
+            row_dots(kernel, &rows, m, npad, &lights, &mut all);
+            let own: Vec<f32> = (0..m).map(|r| all[r * 3 + r % 3]).collect();
+            assert_eq!(out, own, "{kernel:?} m={m}: against row_dots");
             let mut out_half = vec![f32::NAN; m];
             coloured_row_dots(kernel, &halves, m, npad, &lights, &mut out_half);
             assert_eq!(out_half, out, "{kernel:?} m={m}: f16 rows");
