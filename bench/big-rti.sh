@@ -9,9 +9,9 @@
 #   EIGENLIGHT_BIG_SIZES="4000x3000:49 10000x8000:60" bench/big-rti.sh
 #
 # Needs python3 with numpy and pillow (installed if missing) and some disk:
-# the JPEGs (~0.3 GB at 4000x3000), compress's staged images (6 bytes a
-# pixel and light in TMPDIR: 3.5 GB at 4000x3000 x 49, 29 GB at
-# 10000x8000 x 60), the 8-bit model's f32 coefficients while they wait for
+# the JPEGs (~0.3 GB at 4000x3000), compress's staged images (3 bytes a
+# pixel and light, the 8-bit codes, in TMPDIR: 1.8 GB at 4000x3000 x 49,
+# 14 GB at 10000x8000 x 60), the 8-bit model's f32 coefficients while they wait for
 # their ranges (4 bytes x P a pixel in TMPDIR: 1.2 / 8 GB), the model and
 # the exported folder (2.2 and 4.6 GB at 10000x8000).
 set -euo pipefail

@@ -418,9 +418,13 @@ fn read_band_for(
     decoders: usize,
     progress: &dyn Progress,
 ) -> Result<Band> {
-    let mut band = ds.read_band(y0, rows, decoders, progress)?;
-    encode_for(sampling, &mut band);
-    Ok(band)
+    ds.read_band_as(
+        y0,
+        rows,
+        decoders,
+        sampling.space == InterpolationSpace::Encoded,
+        progress,
+    )
 }
 
 /// A band's values encoded in place when `sampling` interpolates encoded
@@ -540,9 +544,35 @@ fn append_dense_vectors(
     x: &mut Vec<f32>,
 ) {
     let (n, lights, m) = (sampling.cells(), sampling.lights, 3 * cnt);
-    let b = light_samples(band, p0, cnt);
     let at = x.len();
     x.resize(at + n * m, 0.0);
+    if sampling.space == InterpolationSpace::Encoded {
+        // Encoded samples of photographs lie in [0, 1]: the cells in 16-bit
+        // fixed point (twice the multiply-adds an instruction; within 10⁻⁴
+        // of a cell value). Vector 3j + c is row 3j + c of the samples.
+        use crate::precompute::fixed_cells::{
+            FixedWeights, cells_of_rows, in_unit_range, quantise_rows,
+        };
+        let samples: Vec<&[f32]> = band
+            .images
+            .iter()
+            .map(|img| &img[p0 * 3..p0 * 3 + m])
+            .collect();
+        if let Some(fw) = FixedWeights::new(w, n, lights).filter(|_| in_unit_range(&samples)) {
+            // A few rows at a time: their quantised samples and cells stay
+            // in L1 while the cells are made and decoded.
+            const ROWS: usize = 24;
+            let mut q = Vec::new();
+            for (r0, x) in (0..m).step_by(ROWS).zip(x[at..].chunks_mut(ROWS * n)) {
+                let rows: Vec<&[f32]> = samples.iter().map(|s| &s[r0..r0 + x.len() / n]).collect();
+                quantise_rows(&fw, &rows, &mut q);
+                cells_of_rows(&fw, &q, x);
+                crate::input::imageio::color::decode_extended_in_place(x);
+            }
+            return;
+        }
+    }
+    let b = light_samples(band, p0, cnt);
     for c in 0..3 {
         // SAFETY: A = pixel j's samples of plane c under light l at
         // b[l·m + 3j + c] (cnt × lights: strides 3 and m), B = Wᵀ (lights ×
@@ -893,11 +923,11 @@ fn push_centred(pr: &Projector, pixel: &[f32], centred: &mut Vec<f32>) {
 /// Projects the pixels of [`chunk_vectors`]'s buffer `x` (`own.len()` of
 /// them) each with its one projector `own[j]`: the pixels grouped by slot,
 /// each group one product (pixel by pixel it took 4× as long); unaligned
-/// projectors centre the vectors in `x` in place. Writes `out`
+/// (packed) projectors as Φv − Φμ. Writes `out`
 /// ([pixel][sets][P]), each pixel's slot into `chosen` and, with
 /// `nonnegative`, refits without negative light.
 fn project_grouped(
-    x: &mut [f32],
+    x: &[f32],
     own: &[(u32, &Projector)],
     color: ColorBasis,
     p: usize,
@@ -916,19 +946,17 @@ fn project_grouped(
         let (slot, pr) = own[group[0]];
         kappa.resize(group.len() * sets * p, 0.0);
         if let Some(packed) = pr.packed() {
-            // The group's vectors centred and projected where they lie (a
-            // gathered copy cost as much again to pack for a matrix product).
+            // The group's vectors projected where they lie (a gathered copy
+            // cost as much again to pack for a matrix product), as Φv − Φμ:
+            // no pass centring them (4 % of a JPEG dome's compress).
             rows.clear();
-            for &j in group {
-                for (s, v) in x[j * per_px..(j + 1) * per_px]
-                    .chunks_exact_mut(pr.mean.len())
-                    .enumerate()
-                {
-                    v.iter_mut().zip(&pr.mean).for_each(|(v, &mu)| *v -= mu);
-                    rows.push((j * sets + s) as u32);
-                }
-            }
+            rows.extend(group.iter().flat_map(|&j| (0..sets).map(move |s| (j * sets + s) as u32)));
             project_rows(packed, x, &rows, &mut kappa);
+            let mut projected_mean = vec![0.0f32; p];
+            project_rows(packed, &pr.mean, &[0], &mut projected_mean);
+            for k in kappa.chunks_exact_mut(p) {
+                k.iter_mut().zip(&projected_mean).for_each(|(k, &m)| *k -= m);
+            }
         } else {
             centred.clear();
             for &j in group {
@@ -972,8 +1000,16 @@ fn project_assigned(
     let cnt = out.len() / (color.sets() * p);
     // The maps a piece of CHUNK pixels at a time (a cell-major piece stays
     // in L2 while it is turned into vectors).
-    let mut x = Vec::with_capacity(cnt * 3 * job.sampling.cells());
-    if let Some(w) = dense_weights(job.sampling, job.band) {
+    let dense = dense_weights(job.sampling, job.band);
+    // With dense weights the thread's scratch (`chunk_maps`' otherwise)
+    // holds the vectors: no fresh 8 MB a work item to fault in.
+    let mut x = if dense.is_some() {
+        std::mem::take(mt)
+    } else {
+        Vec::with_capacity(cnt * 3 * job.sampling.cells())
+    };
+    x.clear();
+    if let Some(w) = dense {
         append_dense_vectors(job.sampling, job.band, &w, p0, cnt, &mut x);
     } else {
         for q0 in (0..cnt).step_by(CHUNK) {
@@ -982,9 +1018,8 @@ fn project_assigned(
             chunk_vectors(mt, 3 * q, &mut x);
         }
     }
-    // The features Φ(v − μ) as Φv − Φμ: the vectors where they lie in `x`
-    // (centred in place below, by their cluster's mean); they only choose
-    // clusters.
+    // The features Φ(v − μ) as Φv − Φμ, of the vectors where they lie in
+    // `x` (as the clusters' projections below); they only choose clusters.
     let fp = &assignment.features;
     let mut features = vec![0.0f32; cnt * assignment.km.dim];
     let rows: Vec<u32> = (0..(cnt * color.sets()) as u32).collect();
@@ -1000,7 +1035,10 @@ fn project_assigned(
             .into_iter()
             .map(|c| (c as u32, &projectors[c as usize]))
             .collect();
-    project_grouped(&mut x, &own, color, p, out, Some(clusters), nonnegative);
+    project_grouped(&x, &own, color, p, out, Some(clusters), nonnegative);
+    if mt.is_empty() {
+        *mt = x;
+    }
 }
 
 /// Projects the pixels `p0 ..` of the band into `out` ([pixel][sets][P], as
@@ -1058,7 +1096,7 @@ fn project_pixels(
     if own.len() == cnt {
         let mut x = Vec::new();
         chunk_vectors(mt, 3 * cnt, &mut x);
-        project_grouped(&mut x, &own, color, p, out, chosen, nonnegative);
+        project_grouped(&x, &own, color, p, out, chosen, nonnegative);
         return;
     }
     let mut raw = vec![0.0f32; 3 * n];
@@ -2340,57 +2378,99 @@ mod tests {
     #[test]
     fn dense_interpolation_weights_give_the_maps_of_the_definition() {
         let grid = HemisphereGrid::new(9, Projection::Equidistant).unwrap();
-        // 30 lights in rings: the RBF spreads each over many cells.
-        let lights: Vec<[f64; 3]> = (0..30)
-            .map(|i| {
-                let (el, az) = ((15.0 + 20.0 * (i / 10) as f64).to_radians(), i as f64 * 0.9);
-                [el.cos() * az.cos(), el.cos() * az.sin(), el.sin()]
+        // 30 lights in three uneven rings up to 55°: the RBF spreads each
+        // over many cells and extrapolates far to the top ones (weights of
+        // 9, too large for fixed point); a dome's even rings and zenith keep
+        // it tame, and the encoded samples take fixed point.
+        let ring = |i: usize| {
+            let (el, az) = ((15.0 + 20.0 * (i / 10) as f64).to_radians(), i as f64 * 0.9);
+            [el.cos() * az.cos(), el.cos() * az.sin(), el.sin()]
+        };
+        let low: Vec<[f64; 3]> = (0..30).map(ring).collect();
+        // Evenly spaced rings at 10°–70° and the zenith, as a dome's.
+        let mut full: Vec<[f64; 3]> = [(10.0f64, 12), (30.0, 10), (50.0, 8), (70.0, 6)]
+            .iter()
+            .flat_map(|&(el, k)| {
+                (0..k).map(move |a| {
+                    let (el, az) = (
+                        el.to_radians(),
+                        (a as f64 + 0.5) * std::f64::consts::TAU / k as f64,
+                    );
+                    [el.cos() * az.cos(), el.cos() * az.sin(), el.sin()]
+                })
             })
             .collect();
-        let (w, rows) = (7, 3);
-        let band = Band {
-            y0: 0,
-            rows,
-            width: w,
-            images: (0..30)
-                .map(|l| {
-                    (0..w * rows * 3)
-                        .map(|k| ((l * 31 + k * 7) % 97) as f32 / 97.0)
-                        .collect()
-                })
-                .collect(),
-            negative_clamped: 0,
-        };
-        for space in [InterpolationSpace::Linear, InterpolationSpace::Encoded] {
-            let sampling = CellSampling::new(&grid, &lights, Interpolation::Rbf)
-                .unwrap()
-                .in_space(space);
-            let weights: usize = sampling.rows.iter().map(Vec::len).sum();
-            assert!(weights > 4 * sampling.cells(), "the dense path runs");
-            let (p0, cnt) = (2, 15);
-            let mut mt = Vec::new();
-            chunk_maps(&sampling, &band, p0, cnt, &mut mt);
-            // Straight into pixel-major vectors: the same values.
-            let mut vectors = Vec::new();
-            chunk_vectors(&mt, 3 * cnt, &mut vectors);
-            let w = dense_weights(&sampling, &band).expect("dense weights");
-            let mut x = vec![7.0; 4];
-            append_dense_vectors(&sampling, &band, &w, p0, cnt, &mut x);
-            assert_eq!(&x[..4], &[7.0; 4], "appended after what x held");
-            assert_eq!(&x[4..], &vectors[..], "{space:?}");
-            for j in 0..cnt {
-                for c in 0..3 {
-                    for (i, row) in sampling.rows.iter().enumerate() {
-                        let v: f32 = row
-                            .iter()
-                            .map(|&(l, wt)| wt * band.images[l as usize][(p0 + j) * 3 + c])
-                            .sum();
-                        let want = sampling.decode(v);
-                        let got = mt[i * 3 * cnt + 3 * j + c];
-                        assert!(
-                            (got - want).abs() <= 1e-5 * want.abs().max(1.0),
-                            "{got} vs {want}"
-                        );
+        full.push([0.0, 0.0, 1.0]);
+        for (lights, fixed) in [(low, false), (full, true)] {
+            let (w, rows) = (7, 3);
+            let band = Band {
+                y0: 0,
+                rows,
+                width: w,
+                images: (0..lights.len())
+                    .map(|l| {
+                        (0..w * rows * 3)
+                            .map(|k| ((l * 31 + k * 7) % 97) as f32 / 97.0)
+                            .collect()
+                    })
+                    .collect(),
+                negative_clamped: 0,
+            };
+            for space in [InterpolationSpace::Linear, InterpolationSpace::Encoded] {
+                let sampling = CellSampling::new(&grid, &lights, Interpolation::Rbf)
+                    .unwrap()
+                    .in_space(space);
+                let weights: usize = sampling.rows.iter().map(Vec::len).sum();
+                assert!(weights > 4 * sampling.cells(), "the dense path runs");
+                let (p0, cnt) = (2, 15);
+                let mut mt = Vec::new();
+                chunk_maps(&sampling, &band, p0, cnt, &mut mt);
+                // Straight into pixel-major vectors: the same values.
+                let mut vectors = Vec::new();
+                chunk_vectors(&mt, 3 * cnt, &mut vectors);
+                let w = dense_weights(&sampling, &band).expect("dense weights");
+                let mut x = vec![7.0; 4];
+                append_dense_vectors(&sampling, &band, &w, p0, cnt, &mut x);
+                assert_eq!(&x[..4], &[7.0; 4], "appended after what x held");
+                if space == InterpolationSpace::Linear || !fixed {
+                    assert!(
+                        space == InterpolationSpace::Linear
+                            || crate::precompute::fixed_cells::FixedWeights::new(
+                                &w,
+                                sampling.cells(),
+                                lights.len()
+                            )
+                            .is_none()
+                    );
+                    assert_eq!(&x[4..], &vectors[..]);
+                } else {
+                    // Encoded samples in [0, 1] take 16-bit fixed point
+                    // (`fixed_cells`): here within 3·10⁻⁴ of the f32 cells
+                    // (6·10⁻⁵ RMS), in linear values.
+                    let (mut worst, mut sq) = (0.0f64, 0.0f64);
+                    for (&a, &b) in x[4..].iter().zip(&vectors) {
+                        let d = (a as f64 - b as f64).abs();
+                        worst = worst.max(d);
+                        sq += d * d;
+                    }
+                    let rms = (sq / vectors.len() as f64).sqrt();
+                    assert!(worst <= 1e-3 && rms <= 2e-4, "worst {worst:e}, rms {rms:e}");
+                    assert!(x[4..] != vectors[..], "the fixed-point path ran");
+                }
+                for j in 0..cnt {
+                    for c in 0..3 {
+                        for (i, row) in sampling.rows.iter().enumerate() {
+                            let v: f32 = row
+                                .iter()
+                                .map(|&(l, wt)| wt * band.images[l as usize][(p0 + j) * 3 + c])
+                                .sum();
+                            let want = sampling.decode(v);
+                            let got = mt[i * 3 * cnt + 3 * j + c];
+                            assert!(
+                                (got - want).abs() <= 1e-5 * want.abs().max(1.0),
+                                "{got} vs {want}"
+                            );
+                        }
                     }
                 }
             }

@@ -14,6 +14,7 @@ pub mod basis;
 pub mod choose;
 pub mod cluster;
 pub mod compress;
+pub mod fixed_cells;
 pub mod grid;
 pub mod interpolate;
 pub mod model;

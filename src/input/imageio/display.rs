@@ -77,6 +77,35 @@ impl Codec for Integer {
         }
     }
 
+    fn read_code_pieces(
+        &self,
+        path: &Path,
+        file: File,
+        piece: &mut super::CodePieces<'_>,
+    ) -> Result<bool> {
+        let image = self.decode(path, file)?;
+        let Some(s) = image.as_flat_samples_u8() else {
+            return Ok(false);
+        };
+        let (width, height) = (image.width() as usize, image.height() as usize);
+        let channels = image.color().channel_count() as usize;
+        let rows = (PIECE_VALUES / (3 * width)).clamp(1, height);
+        let per_row = width * channels;
+        let mut out = Vec::with_capacity(rows * width * 3);
+        for y0 in (0..height).step_by(rows) {
+            let n = rows.min(height - y0);
+            out.clear();
+            expand(
+                &s.samples[y0 * per_row..(y0 + n) * per_row],
+                channels,
+                |v| v,
+                &mut out,
+            );
+            piece(width, height, y0, &out)?;
+        }
+        Ok(true)
+    }
+
     fn write(
         &self,
         path: &Path,
@@ -251,6 +280,12 @@ fn decode_integer(v: f32, encoding: Encoding) -> f32 {
     }
 }
 
+/// The linear value of each 8-bit code (index), as the image readers
+/// decode 8-bit pictures.
+pub fn code_values(encoding: Encoding) -> Vec<f32> {
+    lut(u8::MAX as u16, encoding)
+}
+
 /// 8-bit samples decoded to linear values as the image readers decode
 /// 8-bit pictures (one table for all 256 codes), e.g. for images that come
 /// as arrays instead of files.
@@ -261,7 +296,7 @@ pub fn decode_8bit(samples: &[u8], encoding: Encoding) -> Vec<f32> {
 
 /// Appends `raw` (interleaved, `channels` per pixel) as RGB to `out`: one or
 /// two channels are grey (+alpha), three or more are RGB (+alpha).
-fn expand<T: Copy>(raw: &[T], channels: usize, f: impl Fn(T) -> f32, out: &mut Vec<f32>) {
+fn expand<T: Copy, U: Copy>(raw: &[T], channels: usize, f: impl Fn(T) -> U, out: &mut Vec<U>) {
     for px in raw.chunks_exact(channels) {
         if channels < 3 {
             let g = f(px[0]);

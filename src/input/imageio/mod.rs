@@ -25,7 +25,7 @@ mod exr;
 mod hdr;
 mod pfm;
 
-pub use display::{decode_8bit, display_value, jpeg_structure, write_png16};
+pub use display::{code_values, decode_8bit, display_value, jpeg_structure, write_png16};
 pub use exr::write_exr_with;
 pub(crate) use pfm::{read_pfm_pixels, read_pfm_row_list, read_pfm_rows};
 
@@ -283,6 +283,18 @@ trait Codec: Sync {
         piece(img.width, img.height, 0, &img.pixels)
     }
 
+    /// The picture's 8-bit codes as RGB in pieces of whole rows, as
+    /// [`Codec::read_pieces`] hands out values; `Ok(false)` (nothing handed
+    /// out) when the picture is not 8-bit, which by default none is.
+    fn read_code_pieces(
+        &self,
+        _path: &Path,
+        _file: File,
+        _piece: &mut CodePieces<'_>,
+    ) -> Result<bool> {
+        Ok(false)
+    }
+
     /// Writes `image` (already checked by [`check_image`]) atomically.
     fn write(
         &self,
@@ -342,6 +354,24 @@ pub fn read_rgb(path: &Path, integer_encoding: Encoding) -> Result<RgbImage> {
 /// What [`read_rgb_pieces`] hands each piece of rows to: (width, height,
 /// first row, the piece's linear RGB values).
 pub type RowPieces<'a> = dyn FnMut(usize, usize, usize, &[f32]) -> Result<()> + 'a;
+
+/// What [`read_code_pieces`] hands each piece of rows to: (width, height,
+/// first row, the piece's 8-bit RGB codes).
+pub type CodePieces<'a> = dyn FnMut(usize, usize, usize, &[u8]) -> Result<()> + 'a;
+
+/// An 8-bit picture's codes (RGB; grey repeated, alpha dropped, as
+/// [`read_rgb`] does) in pieces of whole rows, each handed to `piece` as
+/// (width, height, first row, codes) in order; `Ok(false)`, with nothing
+/// handed out, when the picture is not 8-bit (16-bit and float ones, the
+/// formats other than PNG, JPEG and TIFF). Errors as [`read_rgb`], and
+/// whatever `piece` returns.
+pub fn read_code_pieces(path: &Path, piece: &mut CodePieces<'_>) -> Result<bool> {
+    let format = format_of(path)?;
+    let file = open(path)?;
+    guarded(path, format, || {
+        codec(format).read_code_pieces(path, file, piece)
+    })
+}
 
 /// [`read_rgb`] in pieces of whole rows, each handed to `piece` as (width,
 /// height, first row, values) in order: 8- and 16-bit pictures are
