@@ -8,6 +8,10 @@
 #   bench/big-rti.sh                 # 4000x3000, 49 lights
 #   EIGENLIGHT_BIG_SIZES="4000x3000:49 10000x8000:60" bench/big-rti.sh
 #
+# EIGENLIGHT_BASE_BIN=path/to/other/eigenlight also times that binary's
+# compress in turns with this one's (base, this, base, this; "compress" is
+# this binary's first turn, "compress_again" its second).
+#
 # Needs python3 with numpy and pillow (installed if missing) and some disk:
 # the JPEGs (~0.3 GB at 4000x3000), compress's staged images (3 bytes a
 # pixel and light, the 8-bit codes, in TMPDIR: 1.8 GB at 4000x3000 x 49,
@@ -58,12 +62,22 @@ for f in sorted(os.listdir(src)):
 EOF
     fi
     log=$(mktemp)
+    base=""
+    if [ -n "${EIGENLIGHT_BASE_BIN:-}" ]; then
+        b1=$(measure base_compress "$log" "$EIGENLIGHT_BASE_BIN" compress -q "$data" -o "$work/base.safetensors" --memory 1024)
+    fi
     c=$(measure compress "$log" "$bin" compress -q "$data" -o "$work/m.safetensors" --memory 1024)
+    if [ -n "${EIGENLIGHT_BASE_BIN:-}" ]; then
+        b2=$(measure base_compress_again "$log" "$EIGENLIGHT_BASE_BIN" compress -q "$data" -o "$work/base.safetensors" --memory 1024)
+        c2=$(measure compress_again "$log" "$bin" compress -q "$data" -o "$work/m.safetensors" --memory 1024)
+        rm -f "$work/base.safetensors"
+        base=", $b1, $b2, $c2"
+    fi
     r=$(measure relight "$log" "$bin" relight -q "$work/m.safetensors" --sky --exposure auto -o "$work/relit.jpg")
     x=$(measure export_web "$log" "$bin" export-web -q "$work/m.safetensors" -o "$work/web")
     rm -f "$log" "$log.out"
     bytes=$(stat -c %s "$work/m.safetensors")
-    echo "{\"size\": \"$size\", \"lights\": $lights, \"model_bytes\": $bytes, $c, $r, $x}" >>"$out/big-rti.jsonl"
+    echo "{\"size\": \"$size\", \"lights\": $lights, \"model_bytes\": $bytes, $c, $r, $x$base}" >>"$out/big-rti.jsonl"
     rm -rf "$work/web"
 done
 cat "$out/big-rti.jsonl"

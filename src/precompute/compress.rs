@@ -950,12 +950,18 @@ fn project_grouped(
             // cost as much again to pack for a matrix product), as Φv − Φμ:
             // no pass centring them (4 % of a JPEG dome's compress).
             rows.clear();
-            rows.extend(group.iter().flat_map(|&j| (0..sets).map(move |s| (j * sets + s) as u32)));
+            rows.extend(
+                group
+                    .iter()
+                    .flat_map(|&j| (0..sets).map(move |s| (j * sets + s) as u32)),
+            );
             project_rows(packed, x, &rows, &mut kappa);
             let mut projected_mean = vec![0.0f32; p];
             project_rows(packed, &pr.mean, &[0], &mut projected_mean);
             for k in kappa.chunks_exact_mut(p) {
-                k.iter_mut().zip(&projected_mean).for_each(|(k, &m)| *k -= m);
+                k.iter_mut()
+                    .zip(&projected_mean)
+                    .for_each(|(k, &m)| *k -= m);
             }
         } else {
             centred.clear();

@@ -119,7 +119,9 @@ pub fn quantise_rows(fw: &FixedWeights, samples: &[&[f32]], out: &mut Vec<u32>) 
     out.clear();
     out.resize(rows * fw.pairs, 0);
     let q = |v: f32| {
-        // max/min take the number over NaN: v lies in [0, 1] after them.
+        // max/min take the number over NaN (clamp would keep the NaN): v
+        // lies in [0, 1] after them.
+        #[allow(clippy::manual_clamp)]
         let v = v.max(0.0).min(1.0) * SAMPLE_ONE + 0.5;
         // SAFETY: v is finite and within [0.5, 32767.5], an i32's range;
         // truncation of v·32767 + ½ (≥ 0) rounds to nearest. (The checked
@@ -139,7 +141,7 @@ pub fn quantise_rows(fw: &FixedWeights, samples: &[&[f32]], out: &mut Vec<u32>) 
     }
 }
 
-/// `out[r·N + i]` = Σₗ W[i][l] · s_r[l] for every row r of `q` (from
+/// `out[r·N + i]` = `Σₗ W[i][l] · s_r[l]` for every row r of `q` (from
 /// [`quantise_rows`]; N = the cells), as exact integer sums times one
 /// scale, so every path gives the same bits.
 pub fn cells_of_rows(fw: &FixedWeights, q: &[u32], out: &mut [f32]) {
@@ -333,6 +335,11 @@ mod tests {
         assert!(!inside(0.2, -0.1));
         assert!(!inside(f32::NAN, 0.1));
         assert!(inside(0.0, 1.0));
+        // Outside it, quantise_rows clamps (NaN to 0) rather than wrap.
+        let mut q = Vec::new();
+        let fw = FixedWeights::new(&[0.5f32; 4], 1, 4).unwrap();
+        quantise_rows(&fw, &[&[f32::NAN], &[1.5], &[-2.0], &[0.5]], &mut q);
+        assert_eq!(q, vec![32767 << 16, 16384 << 16]);
         assert!(FixedWeights::new(&[1e3, 0.0], 1, 2).is_none());
         // Row sums of 72 over 30 lights (a spline far past its lights).
         let wild: Vec<f32> = (0..60)
