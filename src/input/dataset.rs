@@ -1885,14 +1885,20 @@ mod staged_tests {
         assert!(staged.staged.is_some());
         let plan = ds.band_plan(budget).unwrap();
         assert!(ds.bands(&plan).len() > 1);
-        for (y0, rows) in ds.bands(&plan) {
+        // From codes: exactly the bands of decoding again.
+        assert_same_bands(&ds, &staged, &plan, 0.0);
+    }
+
+    /// Every band of `staged` within `tol` (relative) of `ds`'s own.
+    fn assert_same_bands(ds: &Dataset, staged: &Dataset, plan: &BandPlan, tol: f32) {
+        for (y0, rows) in ds.bands(plan) {
             let a = ds.read_band(y0, rows, 1, &Silent).unwrap();
             let b = staged.read_band(y0, rows, 1, &Silent).unwrap();
             for (x, y) in a.images.iter().zip(&b.images) {
                 assert!(
                     x.iter()
                         .zip(y)
-                        .all(|(p, q)| (p - q).abs() <= 1e-3 * p.max(1e-3))
+                        .all(|(p, q)| (p - q).abs() <= tol * p.max(1e-3))
                 );
             }
         }
@@ -1912,17 +1918,7 @@ mod staged_tests {
         let (store, _) = staged.staged.as_ref().expect("staged");
         assert!(!store.holds_codes());
         let plan = ds.band_plan(budget).unwrap();
-        for (y0, rows) in ds.bands(&plan) {
-            let a = ds.read_band(y0, rows, 1, &Silent).unwrap();
-            let b = staged.read_band(y0, rows, 1, &Silent).unwrap();
-            for (x, y) in a.images.iter().zip(&b.images) {
-                assert!(
-                    x.iter()
-                        .zip(y)
-                        .all(|(p, q)| (p - q).abs() <= 1e-3 * p.max(1e-3))
-                );
-            }
-        }
+        assert_same_bands(&ds, &staged, &plan, 1e-3);
     }
 
     #[test]
