@@ -30,7 +30,9 @@
 //!   (PCA), [`precompute::cluster`] (clustered PCA), [`precompute::choose`]
 //!   (cross-validated choice under a byte budget), [`precompute::compress`]
 //!   (the pipeline), [`precompute::project_rows`] (the clustered pixels'
-//!   projection kernel), [`precompute::nonnegative`] (the non-negative refit),
+//!   projection kernel), [`precompute::fixed_cells`] (dense interpolation
+//!   weights in 16-bit fixed point), [`precompute::nonnegative`] (the
+//!   non-negative refit),
 //!   [`precompute::model`] (the model and its file), [`precompute::normals`]
 //!   (photometric stereo: normal and albedo maps).
 //! - [`synthesis`] is the second half: [`synthesis::light`] (light maps from

@@ -517,6 +517,30 @@ fn dense_weights(sampling: &CellSampling, band: &Band) -> Option<Vec<f32>> {
     Some(w)
 }
 
+/// A band's dense interpolation weights ([`dense_weights`]) and, when the
+/// samples are encoded values, their 16-bit fixed-point form (`None` where
+/// that would be too coarse), made once a band instead of once a work item.
+struct DenseWeights {
+    w: Vec<f32>,
+    fixed: Option<crate::precompute::fixed_cells::FixedWeights>,
+}
+
+impl DenseWeights {
+    fn of(sampling: &CellSampling, band: &Band) -> Option<Self> {
+        let w = dense_weights(sampling, band)?;
+        let fixed = (sampling.space == InterpolationSpace::Encoded)
+            .then(|| {
+                crate::precompute::fixed_cells::FixedWeights::new(
+                    &w,
+                    sampling.cells(),
+                    sampling.lights,
+                )
+            })
+            .flatten();
+        Some(Self { w, fixed })
+    }
+}
+
 /// The light samples of pixels `p0 .. p0 + cnt` of the band, lights × 3·cnt
 /// (row l: light l's R, G, B of each pixel in turn).
 fn light_samples(band: &Band, p0: usize, cnt: usize) -> Vec<f32> {
@@ -538,35 +562,35 @@ fn light_samples(band: &Band, p0: usize, cnt: usize) -> Vec<f32> {
 fn append_dense_vectors(
     sampling: &CellSampling,
     band: &Band,
-    w: &[f32],
+    dense: &DenseWeights,
     p0: usize,
     cnt: usize,
     x: &mut Vec<f32>,
 ) {
     let (n, lights, m) = (sampling.cells(), sampling.lights, 3 * cnt);
+    let w = &dense.w;
     let at = x.len();
     x.resize(at + n * m, 0.0);
-    if sampling.space == InterpolationSpace::Encoded {
+    if let Some(fw) = &dense.fixed {
         // Encoded samples of photographs lie in [0, 1]: the cells in 16-bit
-        // fixed point (twice the multiply-adds an instruction; within 10⁻⁴
-        // of a cell value). Vector 3j + c is row 3j + c of the samples.
-        use crate::precompute::fixed_cells::{
-            FixedWeights, cells_of_rows, in_unit_range, quantise_rows,
-        };
+        // fixed point (twice the multiply-adds an instruction; about
+        // 2.5·10⁻⁴ RMS of a sample of 1 for a 49-light dome, `fixed_cells`).
+        // Vector 3j + c is row 3j + c of the samples.
+        use crate::precompute::fixed_cells::{cells_of_rows, in_unit_range, quantise_rows};
         let samples: Vec<&[f32]> = band
             .images
             .iter()
             .map(|img| &img[p0 * 3..p0 * 3 + m])
             .collect();
-        if let Some(fw) = FixedWeights::new(w, n, lights).filter(|_| in_unit_range(&samples)) {
+        if in_unit_range(&samples) {
             // A few rows at a time: their quantised samples and cells stay
             // in L1 while the cells are made and decoded.
             const ROWS: usize = 24;
             let mut q = Vec::new();
             for (r0, x) in (0..m).step_by(ROWS).zip(x[at..].chunks_mut(ROWS * n)) {
                 let rows: Vec<&[f32]> = samples.iter().map(|s| &s[r0..r0 + x.len() / n]).collect();
-                quantise_rows(&fw, &rows, &mut q);
-                cells_of_rows(&fw, &q, x);
+                quantise_rows(fw, &rows, &mut q);
+                cells_of_rows(fw, &q, x);
                 crate::input::imageio::color::decode_extended_in_place(x);
             }
             return;
@@ -848,6 +872,8 @@ struct ProjectionJob<'a, 'p> {
     uniform: Option<&'p Projector>,
     pick: &'a (dyn Fn(usize, &mut Candidates<'p>) + Sync),
     kernel: crate::synthesis::kernel::Kernel,
+    /// The band's dense weights, if any ([`DenseWeights::of`]).
+    dense: Option<&'a DenseWeights>,
 }
 
 /// The vectors of [`chunk_maps`]'s cell-major buffer `mt` (N × `m`) one
@@ -1006,7 +1032,7 @@ fn project_assigned(
     let cnt = out.len() / (color.sets() * p);
     // The maps a piece of CHUNK pixels at a time (a cell-major piece stays
     // in L2 while it is turned into vectors).
-    let dense = dense_weights(job.sampling, job.band);
+    let dense = job.dense;
     // With dense weights the thread's scratch (`chunk_maps`' otherwise)
     // holds the vectors: no fresh 8 MB a work item to fault in.
     let mut x = if dense.is_some() {
@@ -1015,8 +1041,8 @@ fn project_assigned(
         Vec::with_capacity(cnt * 3 * job.sampling.cells())
     };
     x.clear();
-    if let Some(w) = dense {
-        append_dense_vectors(job.sampling, job.band, &w, p0, cnt, &mut x);
+    if let Some(dense) = dense {
+        append_dense_vectors(job.sampling, job.band, dense, p0, cnt, &mut x);
     } else {
         for q0 in (0..cnt).step_by(CHUNK) {
             let q = CHUNK.min(cnt - q0);
@@ -1070,6 +1096,7 @@ fn project_pixels(
         uniform,
         pick,
         kernel,
+        dense: _,
     } = *job;
     let n = sampling.cells();
     let joint = color == ColorBasis::Joint;
@@ -1218,7 +1245,11 @@ fn aligned_maps(
     }
 }
 
-/// The bands of `ds`, from `kept` when it holds the only one.
+/// The bands of `ds` handed to `f` in order, from `kept` when it holds the
+/// only one. Each band is read as two halves, the next half read while `f`
+/// works on the last: no more memory than one band, and the reading (a
+/// staged file's rows through a table into fresh pages, or PFM rows) runs
+/// beside the arithmetic instead of between it.
 fn with_bands(
     ds: &Dataset,
     sampling: &CellSampling,
@@ -1228,18 +1259,34 @@ fn with_bands(
     progress: &dyn Progress,
     mut f: impl FnMut(usize, &Band) -> Result<()>,
 ) -> Result<()> {
-    for &(y0, rows) in bands {
-        let read;
-        let band = match kept {
-            Some(b) => b,
-            None => {
-                read = read_band_for(ds, sampling, (y0, rows), decoders, progress)?;
-                &read
-            }
-        };
-        f(y0, band)?;
+    if let Some(band) = kept {
+        for &(y0, _) in bands {
+            f(y0, band)?;
+        }
+        return Ok(());
     }
-    Ok(())
+    let halves: Vec<(usize, usize)> = bands
+        .iter()
+        .flat_map(|&(y0, rows)| {
+            let first = rows.div_ceil(2);
+            [(y0, first), (y0 + first, rows - first)]
+        })
+        .filter(|&(_, rows)| rows > 0)
+        .collect();
+    let read = |half: (usize, usize)| read_band_for(ds, sampling, half, decoders, progress);
+    std::thread::scope(|scope| {
+        let mut next = halves.first().map(|&h| scope.spawn(move || read(h)));
+        for (i, &(y0, _)) in halves.iter().enumerate() {
+            let band = next
+                .take()
+                .expect("the half being read")
+                .join()
+                .unwrap_or_else(|panic| std::panic::resume_unwind(panic))?;
+            next = halves.get(i + 1).map(|&h| scope.spawn(move || read(h)));
+            f(y0, &band)?;
+        }
+        Ok(())
+    })
 }
 
 /// How pass 2 finds a pixel's cluster when the clustering was fitted on
@@ -1428,6 +1475,7 @@ fn cluster_bases(
             uniform,
             pick: &pick,
             kernel,
+            dense: None,
         };
         features[y0 * w * fl..(y0 * w + npx) * fl]
             .par_chunks_mut(CHUNK * fl)
@@ -2072,6 +2120,11 @@ pub fn compress_sharing(
                         }
                     }
                 });
+                // project_assigned makes the vectors from dense weights.
+                let dense = assignment
+                    .is_some()
+                    .then(|| DenseWeights::of(&sampling, band))
+                    .flatten();
                 let job = ProjectionJob {
                     sampling: &sampling,
                     band,
@@ -2080,6 +2133,7 @@ pub fn compress_sharing(
                     uniform,
                     pick: &pick,
                     kernel,
+                    dense: dense.as_ref(),
                 };
                 let project = |ci: usize,
                                out: &mut [f32],
@@ -2434,20 +2488,16 @@ mod tests {
                 // Straight into pixel-major vectors: the same values.
                 let mut vectors = Vec::new();
                 chunk_vectors(&mt, 3 * cnt, &mut vectors);
-                let w = dense_weights(&sampling, &band).expect("dense weights");
+                let dense = DenseWeights::of(&sampling, &band).expect("dense weights");
                 let mut x = vec![7.0; 4];
-                append_dense_vectors(&sampling, &band, &w, p0, cnt, &mut x);
+                append_dense_vectors(&sampling, &band, &dense, p0, cnt, &mut x);
                 assert_eq!(&x[..4], &[7.0; 4], "appended after what x held");
-                if space == InterpolationSpace::Linear || !fixed {
-                    assert!(
-                        space == InterpolationSpace::Linear
-                            || crate::precompute::fixed_cells::FixedWeights::new(
-                                &w,
-                                sampling.cells(),
-                                lights.len()
-                            )
-                            .is_none()
-                    );
+                // Fixed point for encoded samples under tame weights only.
+                assert_eq!(
+                    dense.fixed.is_some(),
+                    fixed && space == InterpolationSpace::Encoded
+                );
+                if dense.fixed.is_none() {
                     assert_eq!(&x[4..], &vectors[..]);
                 } else {
                     // Encoded samples in [0, 1] take 16-bit fixed point
