@@ -728,16 +728,16 @@ impl Dataset {
     /// reading it within `budget_bytes` takes more than one band and its
     /// images must be decoded whole for every band (all formats but PFM,
     /// whose rows are read as they are); else the dataset as it is. The file
-    /// (deleted when the last copy of the dataset goes) takes 3 bytes a pixel
-    /// and light for 8-bit images, 6 for 16-bit, 12 for float ones, on the disk of the
-    /// temporary directory (`TMPDIR`). Staging holds at most
+    /// (deleted when the last copy of the dataset goes) takes 3 bytes a
+    /// pixel and light for 8-bit images, 6 for 16-bit, 12 for float ones, on
+    /// the disk of the temporary directory (`TMPDIR`). Staging holds at most
     /// [`STAGING_BYTES_PER_PIXEL`] a pixel of each 8/16-bit image being
     /// decoded ([`DECODE_BYTES_PER_PIXEL`] of a float one), as many images
     /// at once as `budget_bytes` allows; an image that needs more is an
     /// error saying what budget would do.
     pub fn staged(&self, budget_bytes: usize, progress: &dyn Progress) -> Result<Dataset> {
         let pfm = self.formats.iter().all(|&f| f == Format::Pfm);
-        let half = self.integer_images();
+        let integer = self.integer_images();
         let px = self.width.saturating_mul(self.height);
         let one_band = self
             .len()
@@ -751,7 +751,7 @@ impl Dataset {
         // rows at a time; float ones are decoded whole. Nothing else is held
         // yet: the decoders get the whole budget.
         let decode = px
-            .saturating_mul(if half {
+            .saturating_mul(if integer {
                 STAGING_BYTES_PER_PIXEL
             } else {
                 DECODE_BYTES_PER_PIXEL
@@ -763,7 +763,7 @@ impl Dataset {
         let decoders = (budget_bytes / decode).clamp(1, rayon::current_num_threads().max(1));
         // 8-bit pictures keep their codes; a picture that is not 8-bit
         // (a 16-bit PNG, a float TIFF) sends the whole staging to f16.
-        let mut values = if half {
+        let mut values = if integer {
             Stored::code(self.integer_encoding)
         } else {
             Stored::Float
@@ -791,7 +791,6 @@ impl Dataset {
             values = Stored::Half;
         };
         let all: Vec<usize> = (0..self.len()).collect();
-        progress.end();
         Ok(Dataset {
             staged: Some((std::sync::Arc::new(store), all)),
             ..self.clone()
