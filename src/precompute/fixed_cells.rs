@@ -7,10 +7,10 @@
 //! `compress` (349 cells × 49 lights a plane, by f32 fused multiply-adds);
 //! `vpmaddwd` does sixteen 16-bit multiply-adds an instruction against
 //! eight for an f32 FMA. Samples are quantised to 1/32767 and weights to
-//! 2⁻ˢ (s chosen so that no sum can overflow 32 bits, 14 for weights up to
-//! 1): an error of about 10⁻⁴ of a cell value, 0.02 of an 8-bit code step.
-//! The sums are exact integers, so the AVX2 and scalar paths give the same
-//! bits.
+//! 2⁻ˢ (s as large as keeps every sum within 32 bits: 13 for that dome's
+//! weights, up to 1.07 with row sums up to 5): a cell moves by about
+//! 2.5·10⁻⁴ RMS of a sample of 1, 0.06 of an 8-bit code step. The sums are
+//! exact integers, so the AVX2 and scalar paths give the same bits.
 
 /// The largest quantised sample (a sample of 1).
 const SAMPLE_ONE: f32 = 32767.0;
@@ -60,13 +60,15 @@ impl FixedWeights {
         let by_sum = ((2f64.powi(31) - 1.0) / 32767.0 - lights as f64 / 2.0).max(1.0) / row_abs;
         let by_sum = by_sum.log2();
         let s = by_weight.min(by_sum.floor()).min(24.0);
-        let unit = 2f64.powi(s as i32);
+        // A weight of 1, quantised: 2ˢ.
+        let weight_one = 2f64.powi(s as i32);
         // The rounding of weights (to 2⁻ˢ) and samples (to 1/32767) moves
         // a cell by about √(lights/12 · (2⁻²ˢ + (max|w|/32767)²)) (RMS):
         // above 5·10⁻⁴ (0.13 of an 8-bit code step) W stays f32 (a
-        // spline extrapolating far past its lights has weights of 10 and
+        // spline extrapolating far past its lights has weights of 9 and
         // row sums of 36; a 49-light dome's are 1.07 and 5, s = 13, 2.5·10⁻⁴).
-        let rms = (lights as f64 / 12.0 * (unit.powi(-2) + (max_abs / 32767.0).powi(2))).sqrt();
+        let rms =
+            (lights as f64 / 12.0 * (weight_one.powi(-2) + (max_abs / 32767.0).powi(2))).sqrt();
         if rms > MAX_RMS_ERROR {
             return None;
         }
@@ -76,7 +78,7 @@ impl FixedWeights {
         for (i, row) in w.chunks_exact(lights).enumerate() {
             let (v, k) = (i / LANES, i % LANES);
             for (l, &wt) in row.iter().enumerate() {
-                let q = (wt as f64 * unit).round().clamp(-32767.0, 32767.0) as i16;
+                let q = (wt as f64 * weight_one).round().clamp(-32767.0, 32767.0) as i16;
                 packed[((v * pairs + l / 2) * LANES + k) * 2 + l % 2] = q;
             }
         }
@@ -85,18 +87,8 @@ impl FixedWeights {
             cells,
             lights,
             pairs,
-            scale: (1.0 / (unit * SAMPLE_ONE as f64)) as f32,
+            scale: (1.0 / (weight_one * SAMPLE_ONE as f64)) as f32,
         })
-    }
-
-    /// Cells a row gives.
-    pub fn cells(&self) -> usize {
-        self.cells
-    }
-
-    /// Samples a row takes.
-    pub fn lights(&self) -> usize {
-        self.lights
     }
 }
 

@@ -50,27 +50,22 @@ impl Codec for Integer {
         let image = self.decode(path, file)?;
         let (width, height) = (image.width() as usize, image.height() as usize);
         let channels = image.color().channel_count() as usize;
-        let rows = (PIECE_VALUES / (3 * width)).clamp(1, height);
-        let mut out = Vec::with_capacity(rows * width * 3);
-        let mut each = |samples_per_row: usize, convert: &dyn Fn(usize, usize, &mut Vec<f32>)| {
-            for y0 in (0..height).step_by(rows) {
-                let n = rows.min(height - y0);
-                out.clear();
-                convert(y0 * samples_per_row, (y0 + n) * samples_per_row, &mut out);
-                piece(width, height, y0, &out)?;
-            }
-            Ok(())
-        };
         if let Some(s) = image.as_flat_samples_u8() {
             let lut = lut(u8::MAX as u16, integer_encoding);
-            each(width * channels, &|a, b, out| {
-                expand(&s.samples[a..b], channels, |v| lut[v as usize], out)
-            })
+            rgb_pieces(
+                s.samples,
+                (width, height, channels),
+                |v| lut[v as usize],
+                piece,
+            )
         } else if let Some(s) = image.as_flat_samples_u16() {
             let lut = lut(u16::MAX, integer_encoding);
-            each(width * channels, &|a, b, out| {
-                expand(&s.samples[a..b], channels, |v| lut[v as usize], out)
-            })
+            rgb_pieces(
+                s.samples,
+                (width, height, channels),
+                |v| lut[v as usize],
+                piece,
+            )
         } else {
             let img = dynamic_to_rgb(image, integer_encoding);
             piece(img.width, img.height, 0, &img.pixels)
@@ -89,20 +84,7 @@ impl Codec for Integer {
         };
         let (width, height) = (image.width() as usize, image.height() as usize);
         let channels = image.color().channel_count() as usize;
-        let rows = (PIECE_VALUES / (3 * width)).clamp(1, height);
-        let per_row = width * channels;
-        let mut out = Vec::with_capacity(rows * width * 3);
-        for y0 in (0..height).step_by(rows) {
-            let n = rows.min(height - y0);
-            out.clear();
-            expand(
-                &s.samples[y0 * per_row..(y0 + n) * per_row],
-                channels,
-                |v| v,
-                &mut out,
-            );
-            piece(width, height, y0, &out)?;
-        }
+        rgb_pieces(s.samples, (width, height, channels), |v| v, piece)?;
         Ok(true)
     }
 
@@ -292,6 +274,33 @@ pub fn code_values(encoding: Encoding) -> Vec<f32> {
 pub fn decode_8bit(samples: &[u8], encoding: Encoding) -> Vec<f32> {
     let lut = lut(u8::MAX as u16, encoding);
     samples.iter().map(|&v| lut[v as usize]).collect()
+}
+
+/// Hands a decoded picture's `samples` (interleaved, `width` × `height` ×
+/// `channels`) to `piece` as RGB ([`expand`], each sample through `f`) in
+/// pieces of whole rows of at most [`PIECE_VALUES`] values: (width, height,
+/// first row, values).
+fn rgb_pieces<T: Copy, U: Copy>(
+    samples: &[T],
+    (width, height, channels): (usize, usize, usize),
+    f: impl Fn(T) -> U,
+    piece: &mut super::Pieces<'_, U>,
+) -> Result<()> {
+    let rows = (PIECE_VALUES / (3 * width)).clamp(1, height);
+    let per_row = width * channels;
+    let mut out = Vec::with_capacity(rows * width * 3);
+    for y0 in (0..height).step_by(rows) {
+        let n = rows.min(height - y0);
+        out.clear();
+        expand(
+            &samples[y0 * per_row..(y0 + n) * per_row],
+            channels,
+            &f,
+            &mut out,
+        );
+        piece(width, height, y0, &out)?;
+    }
+    Ok(())
 }
 
 /// Appends `raw` (interleaved, `channels` per pixel) as RGB to `out`: one or

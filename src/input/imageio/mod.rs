@@ -351,13 +351,15 @@ pub fn read_rgb(path: &Path, integer_encoding: Encoding) -> Result<RgbImage> {
     })
 }
 
-/// What [`read_rgb_pieces`] hands each piece of rows to: (width, height,
-/// first row, the piece's linear RGB values).
-pub type RowPieces<'a> = dyn FnMut(usize, usize, usize, &[f32]) -> Result<()> + 'a;
+/// What a picture is handed to piece by piece: (width, height, first row,
+/// the piece's RGB values).
+pub type Pieces<'a, T> = dyn FnMut(usize, usize, usize, &[T]) -> Result<()> + 'a;
 
-/// What [`read_code_pieces`] hands each piece of rows to: (width, height,
-/// first row, the piece's 8-bit RGB codes).
-pub type CodePieces<'a> = dyn FnMut(usize, usize, usize, &[u8]) -> Result<()> + 'a;
+/// What [`read_rgb_pieces`] hands each piece of rows to: linear RGB values.
+pub type RowPieces<'a> = Pieces<'a, f32>;
+
+/// What [`read_code_pieces`] hands each piece of rows to: 8-bit RGB codes.
+pub type CodePieces<'a> = Pieces<'a, u8>;
 
 /// An 8-bit picture's codes (RGB; grey repeated, alpha dropped, as
 /// [`read_rgb`] does) in pieces of whole rows, each handed to `piece` as
