@@ -26,3 +26,5 @@ pub fn paper_grid_lights() -> Vec<[f64; 3]> {
         .map(|c| c.direction)
         .collect()
 }
+
+pub mod corpus;
