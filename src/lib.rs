@@ -49,7 +49,10 @@
 //!   [`web::serve`](mod@web::serve) (the server behind `eigenlight view`).
 //! - [`scene`]: the built-in ray tracer.
 //! - Shared types and infrastructure: [`image`] (the RGB picture both halves
-//!   use), [`atomic`] (file writes), [`error`], [`progress`], [`vec3`].
+//!   use), [`files`] (the rules for every file read or written: regular
+//!   files within a bound, outputs never over inputs, writes through
+//!   links), [`atomic`] (file and folder writes, all or nothing),
+//!   [`error`], [`progress`], [`vec3`].
 //!
 //! Numeric kernels take and return plain typed data; file formats live at the
 //! edges ([`input::imageio`], [`input::lp`], [`input::legacy`],
@@ -62,6 +65,7 @@
 pub mod atomic;
 pub mod error;
 pub mod eval;
+pub mod files;
 pub mod image;
 pub mod input;
 pub mod precompute;

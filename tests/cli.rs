@@ -2032,11 +2032,20 @@ fn interrupting_a_write_leaves_no_temporary_file() {
         .current_dir(t.path())
         .spawn()
         .unwrap();
-    let dir = t.path().join("S");
+    // The folder is written whole into a temporary sibling: look for it
+    // and the temporary files in it.
     let start = std::time::Instant::now();
     let mut seen_tmp = false;
     while start.elapsed().as_secs() < 60 {
-        if dir.is_dir() && names(&dir).iter().any(|n| n.starts_with(".eigenlight-")) {
+        let inner = names(t.path())
+            .into_iter()
+            .filter(|n| n.starts_with(".eigenlight-S-"))
+            .any(|n| {
+                names(&t.path().join(n))
+                    .iter()
+                    .any(|m| m.starts_with(".eigenlight-"))
+            });
+        if inner {
             seen_tmp = true;
             break;
         }
@@ -2049,7 +2058,8 @@ fn interrupting_a_write_leaves_no_temporary_file() {
     let status = child.wait().unwrap();
     assert!(seen_tmp, "no temporary file was seen within 60 s");
     assert!(!status.success());
-    no_temp_files(&dir);
+    no_temp_files(t.path());
+    assert!(!t.path().join("S").exists(), "a half-rendered folder");
 }
 
 #[test]
@@ -2122,10 +2132,10 @@ fn negative_float_samples_are_clamped_and_counted() {
 }
 
 #[test]
-fn a_failed_sequence_says_which_frames_were_written() {
+fn a_sequence_with_an_unwritable_frame_is_refused_before_any_frame() {
     let t = tempfile::tempdir().unwrap();
     with_model(t.path());
-    // Frame 3's name is taken by a folder: frames 0–2 are written.
+    // Frame 3's name is taken by a folder: refused before any frame.
     std::fs::create_dir(t.path().join("f_0003.exr")).unwrap();
     let r = run(
         t.path(),
@@ -2139,11 +2149,8 @@ fn a_failed_sequence_says_which_frames_were_written() {
             "f.exr",
         ],
     );
-    r.fails_with(&[
-        "frames 0 to 2 of 6 were written",
-        "f_0000.exr",
-        "f_0002.exr",
-    ]);
+    r.fails_with(&["f_0003.exr", "is a folder"]);
+    assert!(!t.path().join("f_0000.exr").exists(), "{}", r.dump());
     no_temp_files(t.path());
 }
 

@@ -186,8 +186,10 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         choose,
     };
     // Refuse an output that cannot be written before the work, not after.
+    check_model_extension(&args.output)?;
     super::check_output_file(&args.output)?;
     let ds = args.dataset_args.open(&args.dataset, quiet || args.json)?;
+    super::check_io(&super::dataset_files(&ds), &[&args.output], None)?;
     let started = std::time::Instant::now();
     let bars = Bars::new(quiet);
     let made = choose::compress_request(&ds, &request, &bars)
@@ -266,6 +268,28 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
             energy_total,
             model.bytes_per_pixel(),
             seconds
+        );
+    }
+    Ok(())
+}
+
+/// Refuses a model file name whose extension names another format (a
+/// picture, a light file, a legacy RTI file, JSON): the model would be
+/// mistaken for that format by every tool that goes by the name. Other
+/// names (`.safetensors`, `.bin`, none) are fine: readers tell a model by
+/// its content.
+fn check_model_extension(path: &std::path::Path) -> Result<()> {
+    const OTHERS: [&str; 15] = [
+        "png", "jpg", "jpeg", "tif", "tiff", "exr", "hdr", "pfm", "lp", "ptm", "rti", "json",
+        "html", "txt", "md",
+    ];
+    if let Some(ext) = path.extension()
+        && OTHERS.iter().any(|o| ext.eq_ignore_ascii_case(o))
+    {
+        bail!(
+            "{}: a model is a safetensors file, not .{}; name it .safetensors",
+            path.display(),
+            ext.to_string_lossy()
         );
     }
     Ok(())

@@ -53,17 +53,46 @@ fn frames_per_second(r: &Relighter, map: &LightMap, k: usize, out: &mut RgbImage
     Ok(1.0 / super::relight_bench::whole_frames(r, &maps, k, &mut out.pixels, 0.25)?)
 }
 
+/// The folder the demo writes (and may replace).
+const DEMO_FOLDER: eigenlight::atomic::FolderKind = eigenlight::atomic::FolderKind {
+    what: "demo folder",
+    owns: |name| {
+        matches!(name, "olat" | "model.safetensors" | "summary.json") || name.ends_with(".png")
+    },
+};
+
 pub fn run(args: Args, quiet: bool) -> Result<()> {
     let scene = match args.scene.as_str() {
         "spheres" => SceneKind::Spheres,
         "tabletop" => SceneKind::Tabletop,
         other => anyhow::bail!("unknown --scene {other:?}: use spheres or tabletop"),
     };
+    super::check_io(&[], &[], Some((&args.output, &DEMO_FOLDER)))?;
+    // The folder whole or not at all.
+    let (summary, table) = eigenlight::atomic::write_folder(&args.output, &DEMO_FOLDER, |dir| {
+        demo_in(dir, scene, &args, quiet)
+            .map_err(|e| eigenlight::Error::Invalid(super::describe(&e)))
+    })?;
+    if args.json {
+        return super::print_json(&summary);
+    }
+    print!("{table}");
+    Ok(())
+}
+
+/// The demo, written into folder `dir` (a temporary one, renamed to
+/// `args.output` when whole): the summary and the table to print.
+fn demo_in(
+    dir: &std::path::Path,
+    scene: SceneKind,
+    args: &Args,
+    quiet: bool,
+) -> Result<(serde_json::Value, String)> {
+    use std::fmt::Write;
     let t_all = Instant::now();
-    let dir = &args.output;
+    // Paths as they will be once the folder is in place.
+    let shown = |name: &str| args.output.join(name);
     let olat = dir.join("olat");
-    std::fs::create_dir_all(&olat)
-        .with_context(|| format!("cannot create folder {}", olat.display()))?;
     let (w, h) = args.size;
     let bars = Bars::new(quiet);
     let grid = HemisphereGrid::paper();
@@ -76,7 +105,8 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         );
     }
     let t = Instant::now();
-    let lp = super::render_olat::render_dataset(scene, w, h, &lights, &olat, "exr", &bars)?;
+    let lp = super::render_olat::render_dataset(scene, w, h, &lights, &olat, "exr", &bars)
+        .with_context(|| format!("cannot render into {}", shown("olat").display()))?;
     let render_s = t.elapsed().as_secs_f64();
 
     let ds = Dataset::open(&lp, OpenOptions::default())?;
@@ -185,17 +215,17 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
                         ..Default::default()
                     },
                 )?;
-                pictures.push(out);
-                pictures.push(heat);
+                pictures.push(shown(&format!("{name}_{case}.png")));
+                pictures.push(shown(&format!("{name}_{case}_error.png")));
             }
         }
     }
     let summary = json!({
-        "folder": dir,
+        "folder": args.output,
         "scene": scene.name(),
         "size": [w, h],
         "lights": ds.len(),
-        "model": model_path,
+        "model": shown("model.safetensors"),
         "model_bytes_per_pixel": model.bytes_per_pixel(),
         "model_settings": model.info.selection.as_deref().and_then(|t| serde_json::from_str::<serde_json::Value>(t).ok()),
         "alignment": model.info.alignment.name(),
@@ -208,10 +238,9 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         &dir.join("summary.json"),
         serde_json::to_string_pretty(&summary)?.as_bytes(),
     )?;
-    if args.json {
-        return super::print_json(&summary);
-    }
-    println!(
+    let mut t = String::new();
+    writeln!(
+        t,
         "\nRelighting {} at {w}×{h}, {} lights, {} threads. `paper`: the paper's method (major-axis aligned, \
          per-channel, f16); `plain`: plain PCA (unaligned, per-channel, 8-bit); `default`: what \
          `compress` makes within {} B/px ({}, {} clusters, {}, {}).",
@@ -223,43 +252,47 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         model.clusters(),
         model.info.alignment.name(),
         model.coefficients.quantization().name(),
-    );
-    println!(
+    )?;
+    writeln!(
+        t,
         "PSNR (eq. 17) and ꟻLIP (0 = no visible difference) against the uncompressed image, \
          frames per second (χ + per-pixel sum):\n"
-    );
-    print!("{:<8} {:>4} {:>5} {:>7}", "case", "P", "B/px", "fps");
+    )?;
+    write!(t, "{:<8} {:>4} {:>5} {:>7}", "case", "P", "B/px", "fps")?;
     for (name, _) in &scenes {
-        print!(" {:>17}", name);
+        write!(t, " {:>17}", name)?;
     }
-    println!();
+    writeln!(t)?;
     for (ci, (case, m)) in cases.iter().enumerate() {
         let of_case: Vec<&serde_json::Value> = rows.iter().skip(ci).step_by(cases.len()).collect();
         let fps = of_case
             .iter()
             .map(|r| r["fps"].as_f64().unwrap_or(0.0))
             .fold(f64::INFINITY, f64::min);
-        print!(
+        write!(
+            t,
             "{case:<8} {:>4} {:>5} {fps:>7.0}",
             m.info.components,
             m.bytes_per_pixel()
-        );
+        )?;
         for r in &of_case {
-            print!(
+            write!(
+                t,
                 " {:>6.2} dB {:>6.4}",
                 r["psnr_eq17_db"].as_f64().unwrap_or(f64::NAN),
                 r["flip"].as_f64().unwrap_or(f64::NAN)
-            );
+            )?;
         }
-        println!();
+        writeln!(t)?;
     }
-    println!(
+    writeln!(
+        t,
         "\n(the paper, 2005: 1.6 fps at P = 25, 320×240). Pictures and summary.json in {}; \
          took {:.0} s (render {:.0} s, compress {:.0} s).",
-        dir.display(),
+        args.output.display(),
         t_all.elapsed().as_secs_f64(),
         render_s,
         compress_s
-    );
-    Ok(())
+    )?;
+    Ok((summary, t))
 }

@@ -166,29 +166,36 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         build,
         held_out,
     };
-    let bars = Bars::new(quiet);
-    let results = experiment::run(
-        &ds,
-        &lightings,
-        &options,
-        &args.output.join("pictures"),
-        &bars,
-    )
-    .with_context(|| format!("cannot evaluate {}", args.dataset.display()))?;
-    plot::write_plots(&results, &args.output)?;
-    let json = report::results_json(&results);
-    eigenlight::atomic::write_bytes_atomic(
-        &args.output.join("results.json"),
-        serde_json::to_string_pretty(&json)?.as_bytes(),
-    )?;
-    let md = report::markdown(
-        &results,
-        &ReportOptions {
-            title: args.title.clone(),
-            link_prefix: args.link_prefix.clone(),
-        },
+    let mut inputs = super::dataset_files(&ds);
+    inputs.extend(args.holdout.clone());
+    inputs.extend(
+        specs
+            .iter()
+            .filter(|s| !s.starts_with("sky:") && !s.starts_with("light:"))
+            .map(PathBuf::from),
     );
-    eigenlight::atomic::write_bytes_atomic(&args.output.join("report.md"), md.as_bytes())?;
+    super::check_io(&inputs, &[], Some((&args.output, &report::REPORT_FOLDER)))?;
+    let bars = Bars::new(quiet);
+    // The report folder whole or not at all.
+    let (results, json) =
+        eigenlight::atomic::write_folder(&args.output, &report::REPORT_FOLDER, |dir| {
+            let results = experiment::run(&ds, &lightings, &options, &dir.join("pictures"), &bars)?;
+            plot::write_plots(&results, dir)?;
+            let json = report::results_json(&results);
+            let text = serde_json::to_string_pretty(&json)
+                .map_err(|e| eigenlight::Error::Invalid(e.to_string()))?;
+            eigenlight::atomic::write_bytes_atomic(&dir.join("results.json"), text.as_bytes())?;
+            let md = report::markdown(
+                &results,
+                &ReportOptions {
+                    title: args.title.clone(),
+                    link_prefix: args.link_prefix.clone(),
+                },
+            );
+            eigenlight::atomic::write_bytes_atomic(&dir.join("report.md"), md.as_bytes())?;
+            Ok((results, json))
+        })
+        .with_context(|| format!("cannot evaluate {}", args.dataset.display()))?;
     if args.json {
         return super::print_json(&json);
     }

@@ -59,6 +59,11 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
     };
     // Option errors before the model is read.
     opts.check()?;
+    super::check_io(
+        std::slice::from_ref(&a.model),
+        &[],
+        Some((&a.output, &relight_format::RELIGHT_FOLDER)),
+    )?;
     if let Some(p) = a.planes.0.filter(|&p| !quiet && p > AUTO_MAX_PLANES) {
         eprintln!(
             "note: {p} planes are {} JPEGs; OpenLIME samples them all at once and needs as many \

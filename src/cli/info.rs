@@ -1,7 +1,7 @@
 //! `eigenlight info`: describe a dataset or a model.
 
 use anyhow::{Context, Result};
-use eigenlight::input::legacy::load_model;
+use eigenlight::input::legacy::{ModelFormat, load_model};
 use eigenlight::precompute::model::Model;
 use serde_json::json;
 use std::path::PathBuf;
@@ -19,12 +19,19 @@ pub struct Args {
 }
 
 pub fn run(args: Args, quiet: bool) -> Result<()> {
+    // A model is told by its content (a model named `.bin` is still one);
+    // a `.lp`, a folder, or a file that is no model is a dataset.
+    let has_ext = |exts: &[&str]| {
+        args.path
+            .extension()
+            .is_some_and(|e| exts.iter().any(|m| e.eq_ignore_ascii_case(m)))
+    };
     let is_model = args.path.is_file()
-        && args.path.extension().is_some_and(|e| {
-            ["safetensors", "ptm", "rti"]
-                .iter()
-                .any(|m| e.eq_ignore_ascii_case(m))
-        });
+        && !has_ext(&["lp"])
+        && (has_ext(&["safetensors", "ptm", "rti"])
+            || ModelFormat::of_file(&args.path)
+                .with_context(|| format!("cannot read {}", args.path.display()))?
+                .is_some());
     if is_model {
         let m = load_model(&args.path)
             .with_context(|| format!("cannot read model {}", args.path.display()))?;

@@ -154,10 +154,55 @@ impl DatasetArgs {
     }
 }
 
-/// Checks, before any work, that an output file can be written at `path`:
-/// not a folder, its folder exists and takes new files (a temporary file is
-/// made and removed there). The error names the path and what to do.
+/// The files a dataset is read from: its light file and its images.
+pub fn dataset_files(ds: &eigenlight::input::dataset::Dataset) -> Vec<std::path::PathBuf> {
+    std::iter::once(ds.lp_path.clone())
+        .chain(ds.lights.iter().map(|l| l.image.clone()))
+        .collect()
+}
+
+/// Checks, before any work, a command's outputs: none is one of its
+/// `inputs` or another output (by file identity, see
+/// [`eigenlight::files::check_outputs`]), each output file can be written
+/// ([`check_output_file`]), and the output folder, if any, can be written
+/// as its kind ([`eigenlight::atomic::check_folder_output`]).
+pub fn check_io(
+    inputs: &[std::path::PathBuf],
+    files: &[&std::path::Path],
+    folder: Option<(&std::path::Path, &eigenlight::atomic::FolderKind)>,
+) -> anyhow::Result<()> {
+    use eigenlight::files::Output;
+    let outputs: Vec<Output> = files
+        .iter()
+        .map(|f| Output::File(f))
+        .chain(folder.map(|(f, _)| Output::Folder(f)))
+        .collect();
+    eigenlight::files::check_outputs(inputs, &outputs)?;
+    // A sequence's frames share a folder: it is tried once.
+    let mut tried = std::collections::HashSet::new();
+    for f in files {
+        check_output_place(f, &mut tried)?;
+    }
+    if let Some((f, kind)) = folder {
+        eigenlight::atomic::check_folder_output(f, kind)?;
+    }
+    Ok(())
+}
+
+/// Checks, before any work, that an output file can be written at `path`
+/// (or, when it is a symbolic link, at its target): not a folder, its
+/// folder exists and takes new files (a temporary file is made and removed
+/// there). The error names the path and what to do.
 pub fn check_output_file(path: &std::path::Path) -> anyhow::Result<()> {
+    check_output_place(path, &mut std::collections::HashSet::new())
+}
+
+/// [`check_output_file`], trying a folder only when it is not in `tried`
+/// (and adding it).
+fn check_output_place(
+    path: &std::path::Path,
+    tried: &mut std::collections::HashSet<std::path::PathBuf>,
+) -> anyhow::Result<()> {
     use anyhow::bail;
     if path.is_dir() {
         bail!(
@@ -165,7 +210,8 @@ pub fn check_output_file(path: &std::path::Path) -> anyhow::Result<()> {
             path.display()
         );
     }
-    let dir = match path.parent() {
+    let target = eigenlight::files::write_target(path)?;
+    let dir = match target.parent() {
         Some(p) if !p.as_os_str().is_empty() => p,
         _ => std::path::Path::new("."),
     };
@@ -175,6 +221,9 @@ pub fn check_output_file(path: &std::path::Path) -> anyhow::Result<()> {
             path.display(),
             dir.display()
         );
+    }
+    if !tried.insert(dir.to_path_buf()) {
+        return Ok(());
     }
     if let Err(e) = tempfile::Builder::new()
         .prefix(".eigenlight-")

@@ -107,6 +107,12 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         None => None,
     };
     let ds = args.dataset_args.open(&args.dataset, quiet || args.json)?;
+    let mut inputs = super::dataset_files(&ds);
+    inputs.extend(args.truth.clone());
+    let outputs: Vec<&Path> = std::iter::once(args.output.as_path())
+        .chain(args.albedo.as_deref())
+        .collect();
+    super::check_io(&inputs, &outputs, None)?;
     if let Some((w, h, _)) = &truth
         && (*w, *h) != (ds.width, ds.height)
     {

@@ -362,6 +362,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
     let relighter = Relighter::new(&model)?;
     let prep_seconds = t_prep.elapsed().as_secs_f64();
     let reference = open_reference(&args, &model, &grid, quiet)?;
+    check_files(&args, reference.as_ref().map(|(ds, _)| ds))?;
     let mut stats = ProbeStats::default();
     let mut light_maps = |from: usize, count: usize| -> Result<Vec<LightMap>> {
         (from..from + count)
@@ -525,6 +526,30 @@ fn check_args(args: &Args) -> Result<()> {
         super::check_output_file(out)?;
     }
     Ok(())
+}
+
+/// Checks the outputs (every frame's file, the reference image, the light
+/// map) against the inputs (the model, the environment map, the reference
+/// dataset's files) and each other, before any work.
+fn check_files(args: &Args, reference: Option<&Dataset>) -> Result<()> {
+    let mut inputs = vec![args.model.clone()];
+    inputs.extend(args.light.env.clone());
+    if let Some(ds) = reference {
+        inputs.extend(super::dataset_files(ds));
+    }
+    let frames: Vec<PathBuf> = match &args.output {
+        Some(o) => (0..args.frames)
+            .map(|i| frame_path(o, i, args.frames))
+            .collect(),
+        None => Vec::new(),
+    };
+    let outputs: Vec<&Path> = frames
+        .iter()
+        .map(PathBuf::as_path)
+        .chain(args.reference_output.as_deref())
+        .chain(args.write_light_map.as_deref())
+        .collect();
+    super::check_io(&inputs, &outputs, None)
 }
 
 /// The dataset of `--reference` and its cell sampling on the model's grid.

@@ -156,19 +156,33 @@ pub fn render_dataset_with_quality(
     bars.begin("tracing camera paths", 1);
     let renderer = Renderer::new(scene, w, h)?;
     bars.end();
-    if let Some(path) = normals {
-        super::normals::write_normal_picture(path, w, h, &renderer.normals())?;
-    }
     bars.begin("rendering lights", lights.len() as u64);
     let files = ImageFiles {
         prefix: "olat_",
         ext,
         jpeg_quality,
     };
-    let lp_path = write_dataset(dir, lights, &files, |d| renderer.render(d), bars)?;
+    // The folder whole or not at all: no images without their .lp.
+    eigenlight::atomic::write_folder(dir, &DATASET_FOLDER, |tmp| {
+        write_dataset(tmp, lights, &files, |d| renderer.render(d), bars)
+    })?;
     bars.end();
-    Ok(lp_path)
+    if let Some(path) = normals {
+        super::normals::write_normal_picture(path, w, h, &renderer.normals())?;
+    }
+    Ok(dir.join(LIGHT_FILE))
 }
+
+/// The dataset folder render-olat writes (and may replace): its `.lp` and
+/// its images.
+pub const DATASET_FOLDER: eigenlight::atomic::FolderKind = eigenlight::atomic::FolderKind {
+    what: "dataset folder (render-olat)",
+    owns: |name| {
+        name == LIGHT_FILE
+            || (name.starts_with("olat_")
+                && eigenlight::input::imageio::Format::from_path(Path::new(name)).is_some())
+    },
+};
 
 pub fn run(args: Args, quiet: bool) -> Result<()> {
     let scene = SceneKind::from_name(&args.scene).with_context(|| {
@@ -190,6 +204,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
                 args.output.display()
             );
         }
+        super::check_io(std::slice::from_ref(map), &[&args.output], None)?;
         let format = Format::from_path(&args.output);
         if let Some(q) = args.quality
             && format != Some(Format::Jpeg)
@@ -245,27 +260,14 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         );
     }
     let dir = &args.output;
-    if dir.is_file() {
-        bail!("{}: is a file; -o names the output folder", dir.display());
-    }
-    std::fs::create_dir_all(dir)
-        .with_context(|| format!("cannot create folder {}", dir.display()))?;
     let lp_path = dir.join(LIGHT_FILE);
-    if let Some(other) = std::fs::read_dir(dir)?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .find(|p| p.extension().is_some_and(|e| e.eq_ignore_ascii_case("lp")) && *p != lp_path)
-    {
-        bail!(
-            "{} already holds another light file ({}); choose an empty folder",
-            dir.display(),
-            other.display()
-        );
-    }
     let started = std::time::Instant::now();
     let quality = args.quality.unwrap_or(DEFAULT_QUALITY);
     if let Some(n) = &args.normals {
         super::normals::check_picture_output(n, "--normals")?;
     }
+    let normals: Vec<&Path> = args.normals.iter().map(PathBuf::as_path).collect();
+    super::check_io(&[], &normals, Some((dir, &DATASET_FOLDER)))?;
     render_dataset_with_quality(
         scene,
         (w, h),

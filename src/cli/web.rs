@@ -78,6 +78,11 @@ fn options(model: &Path, rotated: RotatedPrecision) -> ExportOptions {
 }
 
 pub fn run_export(a: ExportArgs, quiet: bool) -> Result<()> {
+    super::check_io(
+        std::slice::from_ref(&a.model),
+        &[],
+        Some((&a.output, &web::export::WEB_FOLDER)),
+    )?;
     let model = load(&a.model)?;
     let summary = web::export(&model, &a.output, &options(&a.model, a.rotated))
         .with_context(|| format!("cannot export the web viewer to {}", a.output.display()))?;

@@ -134,6 +134,51 @@ pub fn check_components(variants: &[Variant], components: &[usize], cells: usize
     Ok(())
 }
 
+/// Checks, before any work, that every variant of `o` can be made from
+/// the lights `ds` keeps for the fit (all but the held-out ones) on the
+/// grid: an RTI basis needs at least as many lights and cells as it has
+/// terms. The error names the variant and the variants that would do.
+pub fn check_variants(ds: &Dataset, o: &Options) -> Result<()> {
+    let fitted = ds.len().saturating_sub(o.held_out.len());
+    let cells = HemisphereGrid::new(o.build.q, o.build.projection)?.len();
+    let fits = |v: &Variant| match v {
+        Variant::Rti(k) => crate::eval::rti::terms(*k) <= fitted.min(cells),
+        _ => true,
+    };
+    if let Some(bad) = o.variants.iter().find(|v| !fits(v)) {
+        let Variant::Rti(k) = bad else {
+            unreachable!("only RTI bases need a number of lights")
+        };
+        let terms = crate::eval::rti::terms(*k);
+        let ok: Vec<String> = o
+            .variants
+            .iter()
+            .filter(|v| fits(v))
+            .map(|v| v.name())
+            .collect();
+        let (what, have) = if terms > fitted {
+            ("lights to fit", fitted)
+        } else {
+            ("grid cells", cells)
+        };
+        return Err(Error::Invalid(format!(
+            "variant {} has {terms} terms and needs at least {terms} {what}; there are {have}{}: {}",
+            bad.name(),
+            if o.held_out.is_empty() || terms <= fitted {
+                String::new()
+            } else {
+                format!(" ({} lights, {} held out)", ds.len(), o.held_out.len())
+            },
+            if ok.is_empty() {
+                "leave it out of the variants".to_string()
+            } else {
+                format!("leave it out of the variants, e.g. {}", ok.join(","))
+            }
+        )));
+    }
+    Ok(())
+}
+
 /// What to evaluate.
 #[derive(Debug, Clone)]
 pub struct Options {
@@ -253,8 +298,10 @@ pub fn run(
             grid.len()
         )));
     }
-    // Refuse images too large for the memory budget before any work.
+    // Refuse images too large for the memory budget, and variants the
+    // lights cannot make, before any work.
     ds.band_plan(opts.memory_budget)?;
+    check_variants(ds, o)?;
     let held = &o.held_out;
     if let Some(&bad) = held.iter().find(|&&i| i >= ds.len()) {
         return Err(Error::Invalid(format!(

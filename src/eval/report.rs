@@ -134,6 +134,14 @@ pub struct ReportOptions {
 }
 
 /// report.md: the settings, the table of every row, the plots and the
+/// The report folder `eigenlight eval` writes (and may replace).
+pub const REPORT_FOLDER: crate::atomic::FolderKind = crate::atomic::FolderKind {
+    what: "report folder (eval)",
+    owns: |name| {
+        matches!(name, "report.md" | "results.json" | "pictures") || name.ends_with(".svg")
+    },
+};
+
 /// pictures.
 pub fn markdown(results: &Results, o: &ReportOptions) -> String {
     let holdout = results.lights_held_out > 0;

@@ -117,31 +117,101 @@ const MAX_HEADER_BYTES: usize = 1 << 20;
 /// Longest header token accepted (a number or a format name).
 const MAX_TOKEN_BYTES: usize = 64;
 
-/// Reads a model from `path`, choosing the reader by the extension
-/// (case-insensitive): `.ptm` [`read_ptm`], `.rti` [`read_hsh_rti`], anything
-/// else [`Model::load`] (an eigenlight `.safetensors` model).
-pub fn load_model(path: &Path) -> Result<Model> {
-    let ext = path
-        .extension()
-        .map(|e| e.to_string_lossy().to_ascii_lowercase());
-    match ext.as_deref() {
-        Some("ptm") => read_ptm(path),
-        Some("rti") => read_hsh_rti(path),
-        _ => Model::load(path),
+/// The model files the readers take, told apart by their first bytes (a
+/// model renamed `.bin`, or an `.rti` saved as `.ptm`, still reads).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ModelFormat {
+    /// An eigenlight model (safetensors: an 8-byte header length, then JSON).
+    Eigenlight,
+    /// A PTM file (`PTM_1.2` / `PTM_1.1` on its first line).
+    Ptm,
+    /// An RTI file (RTIBuilder's `.rti`: `#` comment lines, the RTI type
+    /// alone on a line, then width, height and channels).
+    Rti,
+}
+
+impl ModelFormat {
+    /// How many bytes [`ModelFormat::of_bytes`] needs at most.
+    pub const HEAD_BYTES: usize = 4096;
+
+    /// The format of a file that begins with `head`, or `None` when it is
+    /// none of them.
+    pub fn of_bytes(head: &[u8]) -> Option<ModelFormat> {
+        if head.starts_with(b"PTM_") {
+            return Some(ModelFormat::Ptm);
+        }
+        if head.len() > 8 {
+            let n = u64::from_le_bytes(head[..8].try_into().unwrap());
+            // safetensors caps its header at 100 MB.
+            if (2..=100_000_000).contains(&n) && head[8] == b'{' {
+                return Some(ModelFormat::Eigenlight);
+            }
+        }
+        let text = String::from_utf8_lossy(head);
+        let mut lines = text
+            .lines()
+            .map(str::trim)
+            .filter(|l| !l.is_empty() && !l.starts_with('#'));
+        let rti_type = lines.next()?.parse::<u32>().ok()?;
+        let sizes: Vec<&str> = lines.next()?.split_whitespace().collect();
+        ((1..=4).contains(&rti_type)
+            && sizes.len() == 3
+            && sizes.iter().all(|t| t.parse::<u64>().is_ok()))
+        .then_some(ModelFormat::Rti)
+    }
+
+    /// The format of the file at `path` (a regular file, see
+    /// [`crate::files::open_input`]), from its first bytes.
+    pub fn of_file(path: &Path) -> Result<Option<ModelFormat>> {
+        use std::io::Read;
+        let file = crate::files::open_input(path, u64::MAX)?;
+        let mut head = Vec::with_capacity(Self::HEAD_BYTES);
+        file.take(Self::HEAD_BYTES as u64)
+            .read_to_end(&mut head)
+            .map_err(|e| Error::io(path, e))?;
+        Ok(ModelFormat::of_bytes(&head))
     }
 }
+
+/// Reads a model from `path`, choosing the reader by the file's content
+/// ([`ModelFormat`]): [`read_ptm`], [`read_hsh_rti`] or [`Model::load`]
+/// (an eigenlight model). A file none of them recognises goes to the
+/// reader its extension names (case-insensitive), whose error says what
+/// is wrong; any other extension to [`Model::load`].
+pub fn load_model(path: &Path) -> Result<Model> {
+    let by_extension = || {
+        let ext = path
+            .extension()
+            .map(|e| e.to_string_lossy().to_ascii_lowercase());
+        match ext.as_deref() {
+            Some("ptm") => ModelFormat::Ptm,
+            Some("rti") => ModelFormat::Rti,
+            _ => ModelFormat::Eigenlight,
+        }
+    };
+    match ModelFormat::of_file(path)?.unwrap_or_else(by_extension) {
+        ModelFormat::Ptm => read_ptm(path),
+        ModelFormat::Rti => read_hsh_rti(path),
+        ModelFormat::Eigenlight => Model::load(path),
+    }
+}
+
+/// The largest legacy file read: the largest picture the readers take
+/// ([`crate::input::imageio::MAX_PIXELS`]) at 64 bytes a pixel (an RGB PTM
+/// stores 18, an HSH `.rti` of order 4 48), and a megabyte of header.
+pub const LEGACY_MAX_BYTES: u64 = (crate::input::imageio::MAX_PIXELS as u64) * 64 + (1 << 20);
 
 /// Reads a PTM file as a model on the [`LEGACY_Q`] grid ([`Ptm::parse`],
 /// [`Ptm::to_model`]).
 pub fn read_ptm(path: &Path) -> Result<Model> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let bytes = crate::files::read_input(path, LEGACY_MAX_BYTES)?;
     Ptm::parse(&bytes, path)?.to_model(LEGACY_Q, Projection::Equidistant)
 }
 
 /// Reads an HSH `.rti` file as a model on the [`LEGACY_Q`] grid
 /// ([`HshRti::parse`], [`HshRti::to_model`]).
 pub fn read_hsh_rti(path: &Path) -> Result<Model> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let bytes = crate::files::read_input(path, LEGACY_MAX_BYTES)?;
     HshRti::parse(&bytes, path)?.to_model(LEGACY_Q, Projection::Equidistant)
 }
 
@@ -1758,7 +1828,26 @@ mod tests {
     }
 
     #[test]
-    fn load_model_picks_the_reader_by_extension() {
+    fn model_formats_are_told_by_their_first_bytes() {
+        let mut st = 20u64.to_le_bytes().to_vec();
+        st.extend_from_slice(b"{\"__metadata__\":{}} ");
+        assert_eq!(ModelFormat::of_bytes(&st), Some(ModelFormat::Eigenlight));
+        assert_eq!(
+            ModelFormat::of_bytes(b"PTM_1.2\nPTM_FORMAT_RGB\n"),
+            Some(ModelFormat::Ptm)
+        );
+        assert_eq!(
+            ModelFormat::of_bytes(b"#HSH1.2\n#comment\n3\n640 480 3\n9 2 1\n"),
+            Some(ModelFormat::Rti)
+        );
+        // A .lp (a count, then names and directions) is none of them.
+        assert_eq!(ModelFormat::of_bytes(b"3\na.jpg 0 0 1\n"), None);
+        assert_eq!(ModelFormat::of_bytes(b""), None);
+        assert_eq!(ModelFormat::of_bytes(&[0xff; 64]), None);
+    }
+
+    #[test]
+    fn load_model_picks_the_reader_by_content() {
         let dir = tempfile::tempdir().unwrap();
         let ptm = Ptm::rgb_from_values(W, H, &ptm_values(3)).unwrap();
         let hsh = HshRti::from_values(W, H, 16, &hsh_values(16)).unwrap();
@@ -1772,11 +1861,17 @@ mod tests {
         let s = dir.path().join("c.safetensors");
         m.save(&s).unwrap();
         assert_eq!(load_model(&s).unwrap(), Model::load(&s).unwrap());
-        // A PTM named .rti is read as an .rti, and says what it found.
+        // A PTM named .rti, and a model named .bin, are read as what they are.
         let wrong = dir.path().join("d.rti");
         std::fs::copy(&p, &wrong).unwrap();
+        assert_eq!(load_model(&wrong).unwrap().info.basis_kind, BasisKind::Ptm);
+        let bin = dir.path().join("e.bin");
+        std::fs::copy(&s, &bin).unwrap();
+        assert_eq!(load_model(&bin).unwrap(), Model::load(&s).unwrap());
+        // Neither: the reader the extension names says what is wrong.
+        std::fs::write(&wrong, b"hello").unwrap();
         let e = load_model(&wrong).unwrap_err().to_string();
-        assert!(e.contains("d.rti") && e.contains("PTM_1.2"), "{e}");
+        assert!(e.contains("d.rti"), "{e}");
         let e = load_model(&dir.path().join("none.ptm"))
             .unwrap_err()
             .to_string();

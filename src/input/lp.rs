@@ -75,7 +75,7 @@ const MIN_NORM: f64 = 1e-6;
 
 /// Reads and parses a `.lp` file.
 pub fn read_lp(path: &Path, below: BelowHorizon) -> Result<LightFile> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let bytes = crate::files::read_input(path, crate::files::TEXT_MAX_BYTES)?;
     let text = String::from_utf8_lossy(&bytes);
     parse_lp(&text, path, below)
 }
@@ -276,7 +276,7 @@ pub type WeightedLight = ([f64; 3], [f32; 3]);
 /// The direction points towards the light and is normalised; a weight
 /// multiplies that light's OLAT image.
 pub fn read_weighted_lights(path: &Path) -> Result<Vec<WeightedLight>> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let bytes = crate::files::read_input(path, crate::files::TEXT_MAX_BYTES)?;
     let text = String::from_utf8_lossy(&bytes);
     parse_weighted_lights(&text, path)
 }

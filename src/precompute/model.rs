@@ -822,7 +822,8 @@ impl Model {
 
     /// Reads and validates a model file, each tensor straight from the file.
     pub fn load(path: &Path) -> Result<Model> {
-        let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+        // Any size: tensors are read by their offsets, within the file.
+        let file = crate::files::open_input(path, u64::MAX)?;
         Model::parse(&FileTensors::new(&file, path)?, path, true)
     }
 

@@ -31,6 +31,7 @@
 //! irradiance, so the page adds the sun exactly as
 //! [`LightMap::add_directional`] does, also when it turns the environment.
 
+use crate::atomic::FolderKind;
 use crate::input::imageio::color::auto_exposure_ev;
 use crate::precompute::grid::HemisphereGrid;
 use crate::precompute::model::{Coefficients, ColorBasis, Model};
@@ -470,9 +471,11 @@ impl ExportSummary {
 /// Exports `model` into folder `dir` (created if missing), each file written
 /// atomically. Errors name the file or folder.
 pub fn export(model: &Model, dir: &Path, opts: &ExportOptions) -> Result<ExportSummary> {
+    // Refused before the work, not after.
+    crate::atomic::check_folder_output(dir, &WEB_FOLDER)?;
     let files = export_files(model, opts)?;
     let bins_used = bins_in_use(model);
-    write_files(dir, &files)?;
+    write_files(dir, &WEB_FOLDER, &files)?;
     Ok(ExportSummary {
         files: files
             .iter()
@@ -493,25 +496,29 @@ fn bins_in_use(model: &Model) -> usize {
     seen.iter().filter(|&&s| s).count()
 }
 
-/// Writes `files` into `dir` (created if missing), each atomically.
-pub fn write_files(dir: &Path, files: &[WebFile]) -> Result<()> {
-    if dir.exists() && !dir.is_dir() {
-        return Err(Error::io(
-            dir,
-            std::io::Error::new(
-                std::io::ErrorKind::AlreadyExists,
-                "exists and is not a folder; choose another output folder",
-            ),
-        ));
-    }
-    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
-    for f in files {
-        let path = dir.join(&f.name);
-        // New files get the usual mode (0666 less the umask), so a web
-        // server running as another user can read them.
-        crate::atomic::write_bytes_atomic(&path, &f.bytes)?;
-    }
-    Ok(())
+/// The web viewer's folder, as [`export`] writes it (and may replace).
+pub const WEB_FOLDER: FolderKind = FolderKind {
+    what: "web viewer folder (export-web)",
+    owns: |name| {
+        matches!(
+            name,
+            "index.html" | "viewer.js" | "style.css" | "model.json"
+        ) || name.ends_with(".bin")
+    },
+};
+
+/// Writes `files` as folder `dir`, whole ([`crate::atomic::write_folder`]):
+/// a new folder, or one of `kind` that it replaces; on any error `dir` is
+/// as it was.
+pub fn write_files(dir: &Path, kind: &FolderKind, files: &[WebFile]) -> Result<()> {
+    crate::atomic::write_folder(dir, kind, |tmp| {
+        for f in files {
+            // New files get the usual mode (0666 less the umask), so a web
+            // server running as another user can read them.
+            crate::atomic::write_bytes_atomic(&tmp.join(&f.name), &f.bytes)?;
+        }
+        Ok(())
+    })
 }
 
 #[cfg(test)]

@@ -53,6 +53,7 @@
 //! encoded values, relight mixes linear light), the PCA truncation,
 //! the byte quantisation of the basis and coefficients, and JPEG.
 
+use crate::atomic::FolderKind;
 use crate::image::RgbImage;
 use crate::input::imageio::{ToneMap, WriteOptions, display_value};
 use crate::precompute::basis::{GramAccumulator, pca};
@@ -675,30 +676,30 @@ pub fn relight_files(
     Ok((files, summary))
 }
 
-/// Exports `model` into folder `dir` in the relight web format (created if
-/// missing; the format's files in it are replaced, each written
-/// atomically, and `plane_j.jpg` files of an earlier export with more
-/// planes are removed). Errors name the file or folder.
+/// The relight web folder, as [`export_relight`] writes it (and may
+/// replace).
+pub const RELIGHT_FOLDER: FolderKind = FolderKind {
+    what: "relight folder (export-relight)",
+    owns: |name| {
+        matches!(name, "info.json" | "materials.bin" | "normals.jpg")
+            || (name.starts_with("plane_") && name.ends_with(".jpg"))
+    },
+};
+
+/// Exports `model` as folder `dir` in the relight web format, written
+/// whole ([`crate::atomic::write_folder`]: a new folder, or an earlier
+/// relight folder that it replaces, so no plane of an earlier export stays
+/// beside the new `info.json`). Errors name the file or folder.
 pub fn export_relight(
     model: &Model,
     dir: &Path,
     opts: &RelightOptions,
     progress: &dyn Progress,
 ) -> Result<RelightSummary> {
-    let (mut files, mut summary) = relight_files(model, opts, progress)?;
-    // Planes first, info.json last: a reader never sees an info.json that
-    // names planes not yet written.
-    files.rotate_left(1);
-    write_files(dir, &files)?;
-    let mut j = summary.planes / 3;
-    loop {
-        let stale = dir.join(format!("plane_{j}.jpg"));
-        if !stale.is_file() {
-            break;
-        }
-        std::fs::remove_file(&stale).map_err(|e| Error::io(&stale, e))?;
-        j += 1;
-    }
+    // Refused before the work, not after.
+    crate::atomic::check_folder_output(dir, &RELIGHT_FOLDER)?;
+    let (files, mut summary) = relight_files(model, opts, progress)?;
+    write_files(dir, &RELIGHT_FOLDER, &files)?;
     for f in &mut summary.files {
         f.0 = dir.join(&f.0);
     }
@@ -721,7 +722,7 @@ pub struct RelightImage {
 /// [`export_relight`] writes). Errors name the file and what is wrong.
 pub fn read_relight(dir: &Path) -> Result<RelightImage> {
     let info_path = dir.join("info.json");
-    let text = std::fs::read(&info_path).map_err(|e| Error::io(&info_path, e))?;
+    let text = crate::files::read_input(&info_path, crate::files::TEXT_MAX_BYTES)?;
     let info: RelightInfo = serde_json::from_slice(&text)
         .map_err(|e| Error::format(&info_path, format!("not a relight info.json: {e}")))?;
     let bad = |d: String| Error::format(&info_path, d);
@@ -770,7 +771,11 @@ pub fn read_relight(dir: &Path) -> Result<RelightImage> {
     let mut planes = vec![0u8; w * h * np];
     for jp in 0..np.div_ceil(3) {
         let path = dir.join(format!("plane_{jp}.jpg"));
-        let img = image::open(&path)
+        let file = std::io::BufReader::new(crate::files::open_input(&path, u64::MAX)?);
+        let img = image::ImageReader::new(file)
+            .with_guessed_format()
+            .map_err(|e| Error::io(&path, e))?
+            .decode()
             .map_err(|e| Error::format(&path, format!("cannot decode: {e}")))?
             .to_rgb8();
         if img.width() as usize != w || img.height() as usize != h {

@@ -108,6 +108,8 @@ impl<'a> Launch<'a> {
             }
         }
         let started = Instant::now();
+        // Reaped below by wait4 (for its rusage), not by `Child::wait`.
+        #[allow(clippy::zombie_processes)]
         let mut child = cmd.spawn().expect("cannot start the eigenlight binary");
         let pid = child.id() as libc::pid_t;
         let mut out = child.stdout.take().unwrap();

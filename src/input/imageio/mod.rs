@@ -166,8 +166,10 @@ fn format_of(path: &Path) -> Result<Format> {
     })
 }
 
+/// Opens a picture file: a regular file ([`crate::files::open_input`]; the
+/// decoders bound what they allocate).
 fn open(path: &Path) -> Result<File> {
-    File::open(path).map_err(|e| Error::io(path, e))
+    crate::files::open_input(path, u64::MAX)
 }
 
 /// Runs a decoder, turning a panic inside it into an [`Error::Format`].

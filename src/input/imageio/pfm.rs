@@ -168,7 +168,7 @@ fn open_colour_pfm(
     width: usize,
     height: usize,
 ) -> Result<Option<(BufReader<File>, PfmHeader)>> {
-    let file = File::open(path).map_err(|e| Error::io(path, e))?;
+    let file = crate::files::open_input(path, u64::MAX)?;
     let file_len = file.metadata().map_err(|e| Error::io(path, e))?.len();
     let mut reader = BufReader::new(file);
     let header = match pfm_header(path, &mut reader) {
