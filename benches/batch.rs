@@ -37,7 +37,7 @@ fn bench(c: &mut Criterion) {
                 b.iter(|| {
                     for m in &maps {
                         let e = r.eigen_numbers(black_box(m), P).expect("χ");
-                        r.render_into(&e, &mut out);
+                        r.render_into(&e, &mut out).expect("frame");
                     }
                 })
             });

@@ -63,7 +63,7 @@ fn bench(c: &mut Criterion) {
                             buf.par_chunks_mut(1 << 14).for_each(|c| c.fill(s));
                         },
                         &mut |o: &mut [f32]| {
-                            r.render_into(black_box(&e0), o);
+                            r.render_into(black_box(&e0), o).expect("frame");
                         },
                         w * h * 3,
                     );

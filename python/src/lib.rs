@@ -466,7 +466,7 @@ impl PyModel {
                         }
                         None => slot.insert(relighter.eigen_numbers(&maps[0], k).map_err(py_err)?),
                     };
-                    relighter.render_into(e, pixels);
+                    relighter.render_into(e, pixels).map_err(py_err)?;
                     Ok(())
                 })
             })?;
@@ -500,16 +500,28 @@ impl PyModel {
                 rayon::scope(|_| -> PyResult<()> {
                     let len = w * h * 3;
                     let chunk = relighter.sequence_chunk().clamp(1, SEQUENCE_FRAMES);
-                    for (segment, frames) in maps
+                    for (si, (segment, frames)) in maps
                         .chunks(SEQUENCE_FRAMES)
                         .zip(pixels.chunks_mut(SEQUENCE_FRAMES * len.max(1)))
+                        .enumerate()
                     {
                         let es = relighter.eigen_numbers_batch(segment, k).map_err(py_err)?;
-                        for (part, px) in
-                            es.chunks(chunk).zip(frames.chunks_mut(chunk * len.max(1)))
+                        for (ci, (part, px)) in es
+                            .chunks(chunk)
+                            .zip(frames.chunks_mut(chunk * len.max(1)))
+                            .enumerate()
                         {
                             let mut outs: Vec<&mut [f32]> = px.chunks_mut(len.max(1)).collect();
-                            relighter.render_batch_into(part, &mut outs);
+                            // The library names a frame by its place in
+                            // `part`; the caller's index is the one to give.
+                            let first = si * SEQUENCE_FRAMES + ci * chunk;
+                            relighter.render_batch_into(part, &mut outs).map_err(|e| {
+                                value_err(format!(
+                                    "light maps {first} to {}: {}",
+                                    first + part.len() - 1,
+                                    py_err(e)
+                                ))
+                            })?;
                         }
                     }
                     Ok(())
@@ -544,7 +556,7 @@ impl PyModel {
             let t = std::time::Instant::now();
             for m in &maps {
                 relighter.eigen_numbers_into(m, k, &mut e).map_err(py_err)?;
-                relighter.render_into(&e, &mut out);
+                relighter.render_into(&e, &mut out).map_err(py_err)?;
             }
             std::hint::black_box(&out);
             Ok(t.elapsed().as_secs_f64())

@@ -69,8 +69,14 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
     let model = eigenlight::input::legacy::load_model(&a.model)
         .with_context(|| format!("cannot read model {}", a.model.display()))?;
     let bars = Bars::new(quiet);
-    let summary = relight_format::export_relight(&model, &a.output, &opts, &bars)
-        .with_context(|| format!("cannot export the relight folder {}", a.output.display()))?;
+    let summary =
+        relight_format::export_relight(&model, &a.output, &opts, &bars).with_context(|| {
+            format!(
+                "cannot export model {} as the relight folder {}",
+                a.model.display(),
+                a.output.display()
+            )
+        })?;
     if a.json {
         return super::print_json(&json!({
             "output": a.output,

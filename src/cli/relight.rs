@@ -383,7 +383,8 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         let mut maps = first;
         maps.extend(light_maps(maps.len(), args.frames - maps.len())?);
         note_clamped(&stats, quiet || args.json);
-        return super::relight_bench::run(&args, &model, &relighter, &maps, k);
+        return super::relight_bench::run(&args, &model, &relighter, &maps, k)
+            .with_context(|| format!("cannot relight model {}", args.model.display()));
     };
     // The relighter holds the coefficients in its own layout: the model's
     // are let go (2 GB at 80 Mpx).
@@ -397,14 +398,10 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
     let exposures = if args.frames > 1 && display_output {
         match exposure {
             Exposure::Stops(_) => None,
-            mode => Some(sequence_exposures(
-                &relighter,
-                k,
-                args.frames,
-                &first,
-                &mut light_maps,
-                mode,
-            )?),
+            mode => Some(
+                sequence_exposures(&relighter, k, args.frames, &first, &mut light_maps, mode)
+                    .with_context(|| format!("cannot relight model {}", args.model.display()))?,
+            ),
         }
     } else {
         None
@@ -420,11 +417,8 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
     let mut t_other = 0.0;
     let mut write_frame = |i: usize, pixels: &[f32], map: &LightMap| -> Result<()> {
         let t = Instant::now();
-        if let Some(v) = pixels.iter().find(|v| !v.is_finite()) {
-            bail!(
-                "frame {i}: the relit image holds {v} (overflow): lower --env-scale or --light-color"
-            );
-        }
+        // Frames that overflow to ±∞ or NaN never get here: the relighter
+        // refuses them (and the models that could give them).
         img.pixels.copy_from_slice(pixels);
         let o = match (&exposures, opts) {
             (Some(ev), _) => {
@@ -465,7 +459,8 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         first,
         &mut light_maps,
         &mut write_frame,
-    )?;
+    )
+    .with_context(|| format!("cannot relight model {}", args.model.display()))?;
     note_clamped(&stats, quiet || args.json);
     note_negative(&relit.clamped, &info, args.frames, quiet || args.json);
     let t_other = t_other + relit.seconds_maps;
@@ -604,7 +599,7 @@ fn relight_frames(
         let e = relighter.eigen_numbers(&first[0], k)?;
         let t1 = Instant::now();
         let mut px = vec![0.0f32; relighter.width() * relighter.height() * 3];
-        relit.clamped = relighter.render_into(&e, &mut px);
+        relit.clamped = relighter.render_into(&e, &mut px)?;
         relit.split = Some(((t1 - t0).as_secs_f64(), t1.elapsed().as_secs_f64()));
         write_frame(0, &px, &first[0])?;
         return Ok(relit);

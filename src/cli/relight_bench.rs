@@ -44,7 +44,7 @@ pub fn run(
     })?;
     let s_r = time(&mut || {
         for _ in maps {
-            relighter.render_into(&e0, &mut out);
+            relighter.render_into(&e0, &mut out)?;
         }
         checksum += out[0] as f64;
         Ok(())
@@ -72,7 +72,7 @@ pub fn run(
             for (r, best) in relighters.iter().zip(&mut by_path) {
                 let s = fastest_pass(0.3, &mut || {
                     for _ in maps {
-                        r.render_into(&e0, &mut out);
+                        r.render_into(&e0, &mut out)?;
                     }
                     checksum += out[0] as f64;
                     Ok(())
@@ -173,7 +173,7 @@ pub fn whole_frames(
     let pass = fastest_pass(seconds, &mut || {
         for m in maps {
             relighter.eigen_numbers_into(m, k, &mut e)?;
-            relighter.render_into(&e, out);
+            relighter.render_into(&e, out)?;
         }
         Ok(())
     })?;

@@ -79,8 +79,14 @@ fn options(model: &Path, rotated: RotatedPrecision) -> ExportOptions {
 
 pub fn run_export(a: ExportArgs, quiet: bool) -> Result<()> {
     let model = load(&a.model)?;
-    let summary = web::export(&model, &a.output, &options(&a.model, a.rotated))
-        .with_context(|| format!("cannot export the web viewer to {}", a.output.display()))?;
+    let summary =
+        web::export(&model, &a.output, &options(&a.model, a.rotated)).with_context(|| {
+            format!(
+                "cannot export model {} as the web viewer {}",
+                a.model.display(),
+                a.output.display()
+            )
+        })?;
     if a.json {
         return super::print_json(&json!({
             "output": a.output,
@@ -111,8 +117,13 @@ pub fn run_view(a: ViewArgs, quiet: bool) -> Result<()> {
         .prefix("eigenlight-view-")
         .tempdir()
         .context("cannot make a temporary folder for the viewer")?;
-    web::export(&model, dir.path(), &options(&a.model, a.rotated))
-        .with_context(|| format!("cannot export the web viewer to {}", dir.path().display()))?;
+    web::export(&model, dir.path(), &options(&a.model, a.rotated)).with_context(|| {
+        format!(
+            "cannot export model {} as the web viewer {}",
+            a.model.display(),
+            dir.path().display()
+        )
+    })?;
     drop(model);
     let mut site = Site::from_dir(dir.path())
         .with_context(|| format!("cannot read back {}", dir.path().display()))?;

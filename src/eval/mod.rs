@@ -247,7 +247,7 @@ pub fn time_relight(r: &Relighter, light: &LightMap, k: usize) -> Result<(f64, R
     while times.len() < 5 || (start.elapsed().as_secs_f64() < 0.2 && times.len() < 200) {
         let t = Instant::now();
         let e = r.eigen_numbers(light, k)?;
-        r.render_into(&e, &mut img.pixels);
+        r.render_into(&e, &mut img.pixels)?;
         times.push(t.elapsed().as_secs_f64());
     }
     times.sort_by(f64::total_cmp);

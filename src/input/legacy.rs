@@ -135,14 +135,33 @@ pub fn load_model(path: &Path) -> Result<Model> {
 /// [`Ptm::to_model`]).
 pub fn read_ptm(path: &Path) -> Result<Model> {
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    Ptm::parse(&bytes, path)?.to_model(LEGACY_Q, Projection::Equidistant)
+    let model = Ptm::parse(&bytes, path)?.to_model(LEGACY_Q, Projection::Equidistant)?;
+    check_response(model, path)
 }
 
 /// Reads an HSH `.rti` file as a model on the [`LEGACY_Q`] grid
 /// ([`HshRti::parse`], [`HshRti::to_model`]).
 pub fn read_hsh_rti(path: &Path) -> Result<Model> {
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    HshRti::parse(&bytes, path)?.to_model(LEGACY_Q, Projection::Equidistant)
+    let model = HshRti::parse(&bytes, path)?.to_model(LEGACY_Q, Projection::Equidistant)?;
+    check_response(model, path)
+}
+
+/// The model of the legacy file `path`, refused when its relit values
+/// could pass the f32 range ([`Model::check_response`]): finite scales or
+/// biases such as 1e300 (which become ±∞ in the model's f32) would relight
+/// to ±∞, and −∞ would be written as a black picture.
+fn check_response(model: Model, path: &Path) -> Result<Model> {
+    model.check_response().map_err(|d| {
+        Error::format(
+            path,
+            format!(
+                "{d}: the file's scales or biases are broken; save it again from the tool \
+                 that made it, or compress the photographs with eigenlight"
+            ),
+        )
+    })?;
+    Ok(model)
 }
 
 /// Writes `ptm` to `path` as a PTM 1.2 file, atomically.

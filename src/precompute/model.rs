@@ -473,6 +473,32 @@ pub struct Model {
     pub covered: Vec<bool>,
 }
 
+/// What [`Model::response_bound`] found.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ResponseBound {
+    /// The bound on |relit value| under light of total intensity 1 (f64:
+    /// it may pass the f32 range, and is +∞ for non-finite numbers).
+    pub value: f64,
+    /// The largest term of the cluster that gives the bound (`None` for a
+    /// model without components).
+    pub term: Option<BoundTerm>,
+}
+
+/// One component's share of a [`ResponseBound`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BoundTerm {
+    /// The cluster (0 for unclustered models).
+    pub cluster: usize,
+    /// The component k.
+    pub component: usize,
+    /// The largest |coefficient| of the component.
+    pub coefficient: f64,
+    /// The Euclidean norm of the component's cells.
+    pub basis_norm: f64,
+    /// 8-bit models: the component's scale and offset.
+    pub scale_offset: Option<(f32, f32)>,
+}
+
 /// A synthetic model, the one fixture of the unit tests, the integration
 /// tests and the benchmarks: `width × height` pixels, P = `components`
 /// per-channel coefficients on the Q = `q` grid, centred, stored as
@@ -595,6 +621,153 @@ impl Model {
     /// Coefficients of one pixel: 3P, or P for joint colour.
     pub fn coefficients_per_pixel(&self) -> usize {
         self.info.color.sets() * self.info.components
+    }
+
+    /// A bound on what the model can relight a pixel to under light of
+    /// total intensity 1 (a light map whose cells' absolute values sum to
+    /// at most 1 in each channel, as a distant light of intensity 1):
+    /// |C| ≤ max_cell |μ + Σ_k κ_k φ_k| ≤ ‖μ‖ + Σ_k max|κ_k|·‖φ_k‖ per
+    /// cluster, the largest over clusters. ‖·‖ is the Euclidean norm of a
+    /// component's cells (all planes): it bounds every cell of the
+    /// component rotated to any angle bin too, as the rotation preserves
+    /// it, and is 1 for the orthonormal components of a PCA; so the bound
+    /// is within a factor of about P of the worst light. max|κ_k| is the
+    /// largest stored coefficient of component k, for 8-bit codes
+    /// |offset| + 255·|scale| (what the relighter's two partial sums can
+    /// reach). Computed in f64, so it is finite for any finite model and
+    /// tells how far past the f32 range relit values can go. Reads every
+    /// float coefficient once (in parallel).
+    pub fn response_bound(&self) -> ResponseBound {
+        use rayon::prelude::*;
+        let (p, d, kc) = (self.info.components, self.component_len(), self.clusters());
+        let norm = |v: &[f32]| v.iter().map(|&x| (x as f64).powi(2)).sum::<f64>().sqrt();
+        // Per (cluster, component): the largest |coefficient|, with the
+        // 8-bit scale and offset behind it.
+        let mut reach = vec![(0.0f64, None::<(f32, f32)>); kc * p];
+        let fold_max = |chunk: &[f32]| -> Vec<f64> {
+            let mut m = vec![0.0f64; p];
+            for set in chunk.chunks_exact(p) {
+                for (mk, &v) in m.iter_mut().zip(set) {
+                    // NaN counts as infinitely large (f64::max would skip it).
+                    let a = if v.is_nan() {
+                        f64::INFINITY
+                    } else {
+                        v.abs() as f64
+                    };
+                    *mk = mk.max(a);
+                }
+            }
+            m
+        };
+        let merge = |a: Vec<f64>, b: Vec<f64>| a.iter().zip(&b).map(|(x, y)| x.max(*y)).collect();
+        let global: Option<Vec<f64>> = match &self.coefficients {
+            Coefficients::F32(v) if p > 0 => Some(
+                v.par_chunks(p * 4096)
+                    .map(fold_max)
+                    .reduce(|| vec![0.0; p], merge),
+            ),
+            Coefficients::F16(v) if p > 0 => Some(
+                v.par_chunks(p * 4096)
+                    .map(|c| fold_max(&c.iter().map(|x| x.to_f32()).collect::<Vec<_>>()))
+                    .reduce(|| vec![0.0; p], merge),
+            ),
+            Coefficients::U8 { scale, offset, .. } => {
+                for (g, r) in reach.iter_mut().enumerate() {
+                    let (s, o) = (
+                        scale.get(g).copied().unwrap_or(0.0),
+                        offset.get(g).copied().unwrap_or(0.0),
+                    );
+                    let a = (o as f64).abs() + 255.0 * (s as f64).abs();
+                    *r = (if a.is_nan() { f64::INFINITY } else { a }, Some((s, o)));
+                }
+                None
+            }
+            _ => None,
+        };
+        if let Some(g) = global {
+            for (i, r) in reach.iter_mut().enumerate() {
+                r.0 = g[i % p];
+            }
+        }
+        let mut best = ResponseBound {
+            value: 0.0,
+            term: None,
+        };
+        for c in 0..kc {
+            let mean = self
+                .mean
+                .as_ref()
+                .and_then(|m| m.get(c * d..(c + 1) * d))
+                .map_or(0.0, norm);
+            let mut total = mean;
+            let mut largest: Option<BoundTerm> = None;
+            for k in 0..p {
+                let phi = self
+                    .basis
+                    .get((c * p + k) * d..(c * p + k + 1) * d)
+                    .map_or(0.0, norm);
+                let (coefficient, scale_offset) = reach[c * p + k];
+                // 0·∞ (an unused component of an empty range) adds nothing.
+                let term = if phi == 0.0 { 0.0 } else { coefficient * phi };
+                total += term;
+                if largest.is_none_or(|l| term > l.coefficient * l.basis_norm) {
+                    largest = Some(BoundTerm {
+                        cluster: c,
+                        component: k,
+                        coefficient,
+                        basis_norm: phi,
+                        scale_offset,
+                    });
+                }
+            }
+            if total.is_nan() || total > best.value || c == 0 {
+                best = ResponseBound {
+                    value: if total.is_nan() { f64::INFINITY } else { total },
+                    term: largest,
+                };
+            }
+        }
+        best
+    }
+
+    /// [`Model::response_bound`], or what is wrong when relit values could
+    /// pass the f32 range (±3.4·10³⁸) under light of intensity 1: then the
+    /// model's coefficients, scales or basis are broken (a damaged or
+    /// edited file, or a fit of broken data), and relighting it would give
+    /// ±∞. The text names the component; callers add the file and what to
+    /// do.
+    pub fn check_response(&self) -> std::result::Result<ResponseBound, String> {
+        let b = self.response_bound();
+        if b.value <= f32::MAX as f64 {
+            return Ok(b);
+        }
+        let what = match b.term {
+            Some(t) => {
+                let cluster = if self.clusters() > 1 {
+                    format!(" of cluster {}", t.cluster)
+                } else {
+                    String::new()
+                };
+                let reach = match t.scale_offset {
+                    Some((s, o)) => format!(
+                        "8-bit codes with scale {s:e} and offset {o:e} reach {:.3e}",
+                        t.coefficient
+                    ),
+                    None => format!("coefficients reach {:.3e}", t.coefficient),
+                };
+                format!(
+                    "component {}{cluster}'s {reach} over a basis of norm {:.3e}, so ",
+                    t.component, t.basis_norm
+                )
+            }
+            None => String::new(),
+        };
+        Err(format!(
+            "the model's numbers overflow 32-bit floats: {what}a light of intensity 1 could \
+             relight a pixel to {:.3e}, past the largest 32-bit float ({:.2e})",
+            b.value,
+            f32::MAX
+        ))
     }
 
     /// Serialises the model into safetensors bytes.
@@ -1075,7 +1248,7 @@ impl Model {
                 offset: floats("coefficient_offset", &[lead, &[p]].concat())?,
             },
         };
-        Ok(Model {
+        let model = Model {
             info: ModelInfo {
                 width,
                 height,
@@ -1102,7 +1275,16 @@ impl Model {
             angle_bins: angle_bins_px,
             cluster,
             covered,
-        })
+        };
+        // Every value is finite by now, but finite numbers can still be
+        // too large to relight: refused here, naming the file, rather than
+        // relit to ±∞ (written as a black picture or an error later).
+        model.check_response().map_err(|d| {
+            bad(format!(
+                "{d}: the file is damaged or was edited; compress the photographs again"
+            ))
+        })?;
+        Ok(model)
     }
 }
 
@@ -1545,6 +1727,104 @@ pub(crate) mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("none.safetensors"));
+    }
+
+    /// The bound holds every relit value under unit lights (a distant light
+    /// on each cell, of either sign), for every quantisation and alignment,
+    /// clustered too; and it is within a small factor of the worst of them.
+    #[test]
+    fn the_response_bound_holds_every_unit_light() {
+        use crate::synthesis::light::LightMap;
+        use crate::synthesis::relight::Relighter;
+        for q in [Quantization::F32, Quantization::F16, Quantization::U8] {
+            for a in [Alignment::None, Alignment::MajorAxis] {
+                for m in [tiny_model(q, a), clustered(&tiny_model(q, a), 2)] {
+                    let b = m.check_response().unwrap();
+                    let r = Relighter::new(&m).unwrap();
+                    let n = m.covered.len();
+                    let mut worst = 0.0f64;
+                    for cell in 0..n {
+                        for sign in [1.0, -1.0] {
+                            let mut l = LightMap::zero(n);
+                            l.cells[cell] = [sign; 3];
+                            // Unclamped: the kernel's clamp hides negatives.
+                            let e = r.eigen_numbers(&l, m.info.components).unwrap();
+                            let mut px = vec![0.0f32; m.info.width * m.info.height * 3];
+                            r.render_into(&e, &mut px).unwrap();
+                            worst = px.iter().fold(worst, |w, &v| w.max(v.abs() as f64));
+                        }
+                    }
+                    let what = format!("{q:?} {a:?} K={}", m.clusters());
+                    assert!(
+                        worst <= b.value * (1.0 + 1e-3),
+                        "{what}: {worst} > {}",
+                        b.value
+                    );
+                    assert!(worst * 40.0 > b.value, "{what}: {worst} ≪ {}", b.value);
+                }
+            }
+        }
+    }
+
+    /// Finite scales, offsets, coefficients or bases that relight past the
+    /// f32 range are refused when the file is read, naming the component;
+    /// just inside the range they are not.
+    #[test]
+    fn numbers_that_relight_past_f32_are_refused_on_load() {
+        let path = Path::new("big.safetensors");
+        let refuse = |m: &Model, words: &[&str]| {
+            let e = Model::from_bytes(&m.to_bytes().unwrap(), path)
+                .unwrap_err()
+                .to_string();
+            for w in [
+                "big.safetensors",
+                "overflow",
+                "compress the photographs again",
+            ]
+            .iter()
+            .chain(words)
+            {
+                assert!(e.contains(w), "{e:?} lacks {w:?}");
+            }
+            assert!(crate::synthesis::relight::Relighter::new(m).is_err());
+        };
+        // The basis rows' norms are about 0.2: 255·|scale| + |offset| past
+        // some 1.6e39 overflows.
+        for (scale, offset) in [(-3e38f32, 0.0f32), (3e38, 0.0), (1e37, -3e38), (1e37, 0.0)] {
+            let mut m = tiny_model(Quantization::U8, Alignment::MajorAxis);
+            if let Coefficients::U8 {
+                scale: s,
+                offset: o,
+                ..
+            } = &mut m.coefficients
+            {
+                s[2] = scale;
+                o[2] = offset;
+            }
+            refuse(&m, &["component 2", &format!("scale {scale:e}")]);
+        }
+        let mut m = tiny_model(Quantization::U8, Alignment::None);
+        if let Coefficients::U8 { scale, .. } = &mut m.coefficients {
+            // 255 × 1e35 × the basis norm stays below 3.4e38.
+            scale[1] = 1e35;
+        }
+        let back = Model::from_bytes(&m.to_bytes().unwrap(), path).unwrap();
+        assert!(back.check_response().unwrap().value < f32::MAX as f64);
+        // f32 coefficients and bases: the largest value of each counts.
+        let mut m = tiny_model(Quantization::F32, Alignment::None);
+        let n = m.covered.len();
+        if let Coefficients::F32(v) = &mut m.coefficients {
+            v[7] = -3e38;
+        }
+        // Alone, 3e38 over a row of norm 0.2 fits; over a row ten times
+        // longer it does not.
+        assert!(m.check_response().is_ok());
+        m.basis[3 * n..4 * n].iter_mut().for_each(|v| *v *= 10.0);
+        refuse(&m, &["component 3", "coefficients reach 3.000e38"]);
+        let mut m = tiny_model(Quantization::F16, Alignment::MajorAxis);
+        m.basis[n + 4] = -3e38;
+        m.basis[n + 5] = 3e38;
+        refuse(&m, &["component 1"]);
     }
 
     #[test]

@@ -62,6 +62,9 @@ pub struct Relighter {
     slot_cluster: Vec<u16>,
     layout: Layout,
     kernel: Kernel,
+    /// The model's [`Model::response_bound`]: what a light of intensity 1
+    /// can relight a pixel to at most (for the overflow error's text).
+    gain: f64,
 }
 
 /// Frames whose eigen-numbers [`Relighter::render_sequence`] makes as one
@@ -137,6 +140,13 @@ impl Relighter {
                 model.info.height
             )));
         }
+        // A model whose numbers could relight to ±∞ under a light of
+        // intensity 1 is refused before any work (the loaders refuse it
+        // too, naming the file; this covers models made in memory).
+        let gain = model
+            .check_response()
+            .map_err(|d| Error::Invalid(format!("{d}: compress or export the model again")))?
+            .value;
         let mut rotated = RotatedComponents::new(model)?;
         let slots = std::mem::take(&mut rotated.pixel_slot);
         let npad = kernel::padded_cells(n);
@@ -178,6 +188,7 @@ impl Relighter {
             dequant,
             layout,
             kernel: Kernel::Auto.resolve(),
+            gain,
         })
     }
 
@@ -251,7 +262,36 @@ impl Relighter {
                 light.cells.len()
             )));
         }
+        if let Some((i, c)) = light.cells.iter().enumerate().find(|(_, c)| {
+            !c.iter()
+                .all(|v| v.is_finite() && v.abs() <= f32::MAX as f64)
+        }) {
+            return Err(Error::Invalid(format!(
+                "light map cell {i} holds {c:?}, which is not a finite 32-bit number: \
+                 lower the light's intensity"
+            )));
+        }
         Ok(())
+    }
+
+    /// `c`, or the error for a frame whose sums overflowed to ±∞ or NaN
+    /// (`frame` names it in a batch): such a frame is no picture, and
+    /// writing its −∞ and NaN as 0 would give a black one.
+    fn checked(&self, c: Clamped, frame: Option<usize>) -> Result<Clamped> {
+        if c.non_finite == 0 {
+            return Ok(c);
+        }
+        let which = frame.map_or(String::new(), |i| format!("frame {i}: "));
+        Err(Error::Invalid(format!(
+            "{which}the relit image overflows 32-bit floats at {} of its {} pixels (±∞ or \
+             NaN, which no picture holds): the model relights light of intensity 1 to at most \
+             {:.3e}, so light past about {:.1e} can overflow it; lower the light's intensity, \
+             or, if the model's numbers are at fault, export or compress it again",
+            c.non_finite,
+            self.width * self.height,
+            self.gain,
+            f32::MAX as f64 / self.gain
+        )))
     }
 
     /// Folds raw sums `x` ([k][3], f32) and the mean term into one slot's
@@ -471,14 +511,34 @@ impl Relighter {
     /// widened in registers (F16C / AVX2 where the CPU has them); nothing
     /// is allocated but one small per-thread buffer.
     /// Negative sums are written as 0 and counted in the result.
-    pub fn render_into(&self, e: &EigenNumbers, out: &mut [f32]) -> Clamped {
-        self.render_batch_into(std::slice::from_ref(e), &mut [out])[0]
+    ///
+    /// Errors: a sum that overflows f32 (±∞ or NaN; a light far too
+    /// bright for the model). The same pass as the clamp finds them, so
+    /// the check costs nothing measurable.
+    pub fn render_into(&self, e: &EigenNumbers, out: &mut [f32]) -> Result<Clamped> {
+        let c = self.render_unchecked(std::slice::from_ref(e), &mut [out])[0];
+        self.checked(c, None)
     }
 
     /// The per-pixel sums of several frames in one pass over the
     /// coefficients: each run of blocks is read once and, while in cache,
-    /// summed for every frame. `outs[i]` receives frame `es[i]`.
-    pub fn render_batch_into(&self, es: &[EigenNumbers], outs: &mut [&mut [f32]]) -> Vec<Clamped> {
+    /// summed for every frame. `outs[i]` receives frame `es[i]`. Errors as
+    /// [`Relighter::render_into`], naming the frame (its index in `es`).
+    pub fn render_batch_into(
+        &self,
+        es: &[EigenNumbers],
+        outs: &mut [&mut [f32]],
+    ) -> Result<Vec<Clamped>> {
+        let cs = self.render_unchecked(es, outs);
+        let many = cs.len() > 1;
+        cs.into_iter()
+            .enumerate()
+            .map(|(i, c)| self.checked(c, many.then_some(i)))
+            .collect()
+    }
+
+    /// [`Relighter::render_batch_into`] without the overflow check.
+    fn render_unchecked(&self, es: &[EigenNumbers], outs: &mut [&mut [f32]]) -> Vec<Clamped> {
         assert_eq!(es.len(), outs.len(), "one output buffer per frame");
         for (e, o) in es.iter().zip(outs.iter()) {
             assert_eq!(o.len(), self.width * self.height * 3, "output buffer size");
@@ -522,8 +582,13 @@ impl Relighter {
             for (ci, part) in es.chunks(chunk).enumerate() {
                 let mut outs: Vec<&mut [f32]> =
                     bufs[..part.len()].iter_mut().map(|b| &mut b[..]).collect();
-                for c in self.render_batch_into(part, &mut outs) {
-                    clamped = clamped.merge(c);
+                let first = si * SEQUENCE_FRAMES + ci * chunk;
+                for (j, c) in self
+                    .render_unchecked(part, &mut outs)
+                    .into_iter()
+                    .enumerate()
+                {
+                    clamped = clamped.merge(self.checked(c, Some(first + j))?);
                 }
                 for (j, b) in bufs[..part.len()].iter().enumerate() {
                     sink(si * SEQUENCE_FRAMES + ci * chunk + j, b)?;
@@ -555,7 +620,7 @@ impl Relighter {
     pub fn render_clamped(&self, light: &LightMap, k: usize) -> Result<(RgbImage, Clamped)> {
         let e = self.eigen_numbers(light, k)?;
         let mut img = RgbImage::new(self.width, self.height);
-        let clamped = self.render_into(&e, &mut img.pixels);
+        let clamped = self.render_into(&e, &mut img.pixels)?;
         Ok((img, clamped))
     }
 }
@@ -662,7 +727,8 @@ pub(crate) mod tests {
         let mut seen = Vec::new();
         r.render_sequence(&maps, 3, 4, |i, px| -> Result<()> {
             let mut one = vec![0.0; px.len()];
-            r.render_into(&r.eigen_numbers(&maps[i], 3).unwrap(), &mut one);
+            r.render_into(&r.eigen_numbers(&maps[i], 3).unwrap(), &mut one)
+                .unwrap();
             assert_close(px, &one, &format!("frame {i}"));
             seen.push(i);
             Ok(())
@@ -797,7 +863,7 @@ pub(crate) mod tests {
             let mut got = vec![0.0f32; 45 * 31 * 3];
             let r = Relighter::new(&codes).unwrap();
             let e = r.eigen_numbers(&light, 6).unwrap();
-            r.render_into(&e, &mut got);
+            r.render_into(&e, &mut got).unwrap();
             // Both references clamped as the relighter clamps.
             let clamped = |m: &Model| -> Vec<f32> {
                 let mut v = reference_with_rows(m, &light, 6, false);
@@ -935,7 +1001,7 @@ pub(crate) mod tests {
                     &format!("{name} base {i}"),
                 );
                 let mut one = vec![0.0; px.len()];
-                r.render_into(&single, &mut one);
+                r.render_into(&single, &mut one).unwrap();
                 let extra = 2.0 * u8_allowance(&m, &single);
                 assert_within(px, &one, extra, &format!("{name} frame {i}"));
                 seen += 1;
@@ -966,6 +1032,60 @@ pub(crate) mod tests {
         let mut bad = c.clone();
         bad.info.clusters = 5;
         assert!(Relighter::new(&bad).is_err());
+    }
+
+    /// Sums that overflow f32, of either sign, are errors (never a picture
+    /// of zeros), for every code type and kernel path, frame by frame and
+    /// in sequences (which name the frame and stop there); light maps that
+    /// are not finite f32 numbers are refused before any work.
+    #[test]
+    fn overflowing_frames_are_errors_of_either_sign() {
+        for q in [Quantization::F32, Quantization::F16, Quantization::U8] {
+            let m = synthetic(45, 31, 5, q, true);
+            let n = m.covered.len();
+            for kernel in [Kernel::Scalar, Kernel::Avx2, Kernel::Vnni] {
+                if !kernel.available() {
+                    continue;
+                }
+                let r = Relighter::new(&m).unwrap().with_kernel(kernel);
+                assert!(r.render(&light(n, 0.2), 5).is_ok());
+                for sign in [1.0, -1.0] {
+                    // Cells of up to 2e38: the mean term alone passes f32.
+                    let mut big = light(n, 0.2);
+                    big.cells
+                        .iter_mut()
+                        .for_each(|c| c.iter_mut().for_each(|v| *v *= sign * 1e38));
+                    let what = format!("{q:?} {kernel:?} sign {sign}");
+                    let e = r.render(&big, 5).unwrap_err().to_string();
+                    assert!(e.contains("overflows 32-bit floats at"), "{what}: {e}");
+                    let maps = vec![light(n, 0.1), big, light(n, 0.3)];
+                    let mut seen = Vec::new();
+                    let e = r
+                        .render_sequence(&maps, 5, 1, |i, _| -> Result<()> {
+                            seen.push(i);
+                            Ok(())
+                        })
+                        .unwrap_err()
+                        .to_string();
+                    assert!(e.starts_with("frame 1: "), "{what}: {e}");
+                    assert_eq!(seen, vec![0], "{what}");
+                    let es = r.eigen_numbers_batch(&maps, 5).unwrap();
+                    let mut bufs = vec![vec![0.0f32; 45 * 31 * 3]; 3];
+                    let mut outs: Vec<&mut [f32]> = bufs.iter_mut().map(|b| &mut b[..]).collect();
+                    let e = r.render_batch_into(&es, &mut outs).unwrap_err().to_string();
+                    assert!(e.starts_with("frame 1: "), "{what}: {e}");
+                }
+            }
+        }
+        let m = synthetic(9, 7, 3, Quantization::U8, false);
+        let r = Relighter::new(&m).unwrap();
+        for bad in [f64::NAN, f64::INFINITY, -1e39] {
+            let mut l = light(m.covered.len(), 0.0);
+            l.cells[3][1] = bad;
+            let e = r.eigen_numbers(&l, 3).unwrap_err().to_string();
+            assert!(e.contains("light map cell 3 "), "{e}");
+            assert!(r.eigen_numbers_batch(&[l], 3).is_err());
+        }
     }
 
     #[test]

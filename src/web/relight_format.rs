@@ -364,7 +364,7 @@ fn node_image(
     let mut light = LightMap::zero(grid.len());
     light.add_directional(grid, d, [1.0; 3], 0.0);
     let e = relighter.eigen_numbers(&light, relighter.components())?;
-    relighter.render_into(&e, buf);
+    relighter.render_into(&e, buf)?;
     Ok(())
 }
 

@@ -386,37 +386,48 @@ pub(super) unsafe fn store_rgb8(r: *const f32, o: *mut f32) {
     }
 }
 
-/// See `super::scalar::clamp_blocks` (the same counts and values): three
-/// comparisons, a mask and a popcount a block instead of a pass over its
-/// 24 values.
+/// See `super::scalar::clamp_blocks` (the same counts and values): a
+/// block is let through by two unsigned maxima, a minimum and a comparison
+/// of its 24 values' bits; only blocks that hold a value outside
+/// [0, f32::MAX] are looked at lane by lane.
 ///
 /// # Safety
 /// The CPU has AVX2; `res` holds whole blocks; `1 ≤ last_lanes ≤ 8`.
 #[target_feature(enable = "avx2")]
-pub(super) unsafe fn clamp_blocks(res: &mut [f32], last_lanes: usize) -> (usize, f32) {
+pub(super) unsafe fn clamp_blocks(res: &mut [f32], last_lanes: usize) -> (usize, f32, usize) {
     let nb = res.len() / (3 * LANES);
     let zero = _mm256_setzero_ps();
+    // As unsigned integers, the bits of the values in [0, f32::MAX] are
+    // exactly those up to f32::MAX's: negatives have the sign bit, +∞ and
+    // NaN lie above.
+    let max_bits = _mm256_set1_epi32(f32::MAX.to_bits() as i32);
+    let abs_mask = _mm256_set1_epi32(0x7fff_ffff);
     let mut least = zero;
     let mut pixels = 0u32;
+    let mut non_finite = 0u32;
     let p = res.as_mut_ptr();
     // SAFETY: every access lies in the nb whole blocks.
     unsafe {
         for b in 0..nb {
             let r = p.add(b * 3 * LANES);
             let mut v = [0, 1, 2].map(|ch| _mm256_loadu_ps(r.add(ch * LANES)));
-            // Lanes with a channel not ≥ 0 (below 0 or NaN): the block
-            // needs clamping.
-            let nge = [0, 1, 2].map(|ch| _mm256_cmp_ps::<_CMP_NGE_UQ>(v[ch], zero));
-            let nge = _mm256_or_ps(_mm256_or_ps(nge[0], nge[1]), nge[2]);
-            if _mm256_movemask_ps(nge) == 0 {
+            let bits = v.map(|x| _mm256_castps_si256(x));
+            let top = _mm256_max_epu32(_mm256_max_epu32(bits[0], bits[1]), bits[2]);
+            let fine = _mm256_cmpeq_epi32(_mm256_min_epu32(top, max_bits), top);
+            if _mm256_movemask_ps(_mm256_castsi256_ps(fine)) == 0xFF {
                 continue;
             }
             let lt = [0, 1, 2].map(|ch| _mm256_cmp_ps::<_CMP_LT_OQ>(v[ch], zero));
             let lt = _mm256_or_ps(_mm256_or_ps(lt[0], lt[1]), lt[2]);
             let mut mask = _mm256_movemask_ps(lt) as u32;
+            // Lanes with a NaN or ±∞: magnitude bits above f32::MAX's.
+            let nf = bits.map(|x| _mm256_cmpgt_epi32(_mm256_and_si256(x, abs_mask), max_bits));
+            let nf = _mm256_or_si256(_mm256_or_si256(nf[0], nf[1]), nf[2]);
+            let mut nf_mask = _mm256_movemask_ps(_mm256_castsi256_ps(nf)) as u32;
             if b + 1 == nb {
                 // Padding lanes neither count nor lower the least value.
                 mask &= (1u32 << last_lanes) - 1;
+                nf_mask &= (1u32 << last_lanes) - 1;
                 let real = _mm256_castsi256_ps(_mm256_cmpgt_epi32(
                     _mm256_set1_epi32(last_lanes as i32),
                     _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7),
@@ -432,6 +443,7 @@ pub(super) unsafe fn clamp_blocks(res: &mut [f32], last_lanes: usize) -> (usize,
                 }
             }
             pixels += mask.count_ones();
+            non_finite += nf_mask.count_ones();
             for (ch, x) in v.iter().enumerate() {
                 // max(x, 0) is 0 where x is NaN, as f32::max.
                 _mm256_storeu_ps(r.add(ch * LANES), _mm256_max_ps(*x, zero));
@@ -439,7 +451,11 @@ pub(super) unsafe fn clamp_blocks(res: &mut [f32], last_lanes: usize) -> (usize,
         }
         let mut lanes = [0.0f32; LANES];
         _mm256_storeu_ps(lanes.as_mut_ptr(), least);
-        (pixels as usize, lanes.iter().fold(0.0f32, |a, &b| a.min(b)))
+        (
+            pixels as usize,
+            lanes.iter().fold(0.0f32, |a, &b| a.min(b)),
+            non_finite as usize,
+        )
     }
 }
 

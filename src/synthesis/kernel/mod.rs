@@ -295,8 +295,17 @@ pub(crate) fn quantize_chi(k: usize, chi: &[f32], out: &mut [i32]) -> [f32; 3] {
     let qmax = (32767usize).min(i32::MAX as usize / (255 * k.max(1))) as f32;
     let mut step = [0.0f32; 3];
     for ch in 0..3 {
-        let m = (0..k).fold(0.0f32, |m, kk| m.max(chi[kk * 3 + ch].abs()));
-        step[ch] = if m > 0.0 && m.is_finite() {
+        // The largest |χ|, NaN if any is NaN (f32::max would skip it).
+        let m = (0..k).fold(0.0f32, |m, kk| {
+            let a = chi[kk * 3 + ch].abs();
+            if a.is_nan() || a > m { a } else { m }
+        });
+        step[ch] = if !m.is_finite() {
+            // χ overflowed (or the light map did): a NaN step makes every
+            // pixel of the slot NaN, which the clamp pass counts, instead
+            // of dropping the components silently.
+            f32::NAN
+        } else if m > 0.0 {
             m / qmax
         } else {
             0.0
@@ -669,12 +678,19 @@ impl Layout {
 /// none; a truncated basis rings below zero where a pixel's reflection map
 /// is 0 (cast shadows, beside highlights). See [`crate::precompute::nonnegative`] for
 /// the fit that avoids it at the source, at a cost in fidelity.
+///
+/// The same pass counts the pixels whose sum is not finite (an overflow of
+/// f32 to ±∞, or NaN): those are no picture at all, and
+/// [`crate::synthesis::relight::Relighter`] answers them with an error
+/// instead of writing −∞ and NaN as 0 (a black picture).
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct Clamped {
     /// Pixels with at least one negative channel.
     pub pixels: usize,
     /// The most negative value (0 when none).
     pub min: f32,
+    /// Pixels with at least one channel that is NaN or ±∞.
+    pub non_finite: usize,
 }
 
 impl Clamped {
@@ -683,6 +699,7 @@ impl Clamped {
         Clamped {
             pixels: self.pixels + other.pixels,
             min: self.min.min(other.min),
+            non_finite: self.non_finite + other.non_finite,
         }
     }
 }
@@ -694,37 +711,45 @@ struct ClampCounter {
     /// Bits of the most negative value seen: for negative f32 the bit
     /// patterns grow with the magnitude, so `fetch_max` keeps the least.
     min_bits: std::sync::atomic::AtomicU32,
+    non_finite: std::sync::atomic::AtomicUsize,
 }
 
 impl ClampCounter {
     fn get(&self) -> Clamped {
-        let bits = self.min_bits.load(std::sync::atomic::Ordering::Relaxed);
+        use std::sync::atomic::Ordering::Relaxed;
+        let bits = self.min_bits.load(Relaxed);
         Clamped {
-            pixels: self.pixels.load(std::sync::atomic::Ordering::Relaxed),
+            pixels: self.pixels.load(Relaxed),
             min: if bits == 0 { 0.0 } else { f32::from_bits(bits) },
+            non_finite: self.non_finite.load(Relaxed),
         }
     }
 }
 
 /// Clamps a unit's block results ([block][channel][lane]) at 0, counting
-/// the pixels (lanes that hold one) with a negative channel.
+/// the pixels (lanes that hold one) with a negative channel and those with
+/// a channel that is not finite.
 #[inline]
 fn clamp_blocks(kernel: Kernel, g: &Group, u: &Unit, res: &mut [f32], count: &ClampCounter) {
     let nb = u.blocks as usize;
     // Real pixels in the unit's last block (earlier blocks are full).
     let last = (u.block0 as usize + nb - 1) * LANES;
     let last_lanes = LANES.min(g.pixels as usize - last);
-    let (pixels, least) = clamp_counts(kernel, &mut res[..nb * 3 * LANES], last_lanes);
+    let (pixels, least, non_finite) = clamp_counts(kernel, &mut res[..nb * 3 * LANES], last_lanes);
+    use std::sync::atomic::Ordering::Relaxed;
     if pixels > 0 {
-        use std::sync::atomic::Ordering::Relaxed;
         count.pixels.fetch_add(pixels, Relaxed);
         count.min_bits.fetch_max(least.to_bits(), Relaxed);
+    }
+    if non_finite > 0 {
+        count.non_finite.fetch_add(non_finite, Relaxed);
     }
 }
 
 /// Clamps whole blocks of results at 0 on `kernel`'s path; see
-/// `scalar::clamp_blocks` (the pixels below 0 and the least value).
-fn clamp_counts(kernel: Kernel, res: &mut [f32], last_lanes: usize) -> (usize, f32) {
+/// `scalar::clamp_blocks` (the pixels below 0, the least value, the
+/// pixels not finite).
+fn clamp_counts(kernel: Kernel, res: &mut [f32], last_lanes: usize) -> (usize, f32, usize) {
     #[cfg(target_arch = "x86_64")]
     if kernel.avx2() {
         // SAFETY: `Avx2` is only resolved when the CPU has it.

@@ -159,27 +159,34 @@ pub(super) fn coloured_row_dots<T: super::RowValue>(
 }
 
 /// Clamps blocks of results (`[block][channel][lane]`, whole blocks) at 0
-/// (NaN too) and returns how many pixels had a channel below 0 and the
-/// least such value (0 when none). Lanes past `last_lanes` of the last
-/// block are padding: clamped but not counted.
-pub(crate) fn clamp_blocks(res: &mut [f32], last_lanes: usize) -> (usize, f32) {
+/// (NaN too) and returns how many pixels had a channel below 0, the least
+/// such value (0 when none), and how many pixels had a channel that is not
+/// finite (NaN or ±∞: an overflow, which the relighter reports as an error;
+/// +∞ is left as it is). Lanes past `last_lanes` of the last block are
+/// padding: clamped but not counted.
+pub(crate) fn clamp_blocks(res: &mut [f32], last_lanes: usize) -> (usize, f32, usize) {
     let nb = res.len() / (3 * LANES);
-    let (mut pixels, mut least) = (0usize, 0.0f32);
+    let (mut pixels, mut least, mut non_finite) = (0usize, 0.0f32, 0usize);
     for (bi, r) in res.chunks_exact_mut(3 * LANES).enumerate() {
-        if r.iter().all(|&v| v >= 0.0) {
+        // Most blocks hold only values in [0, f32::MAX]: nothing to do.
+        if r.iter().all(|v| (0.0..=f32::MAX).contains(v)) {
             continue;
         }
         let lanes = if bi + 1 == nb { last_lanes } else { LANES };
         for lane in 0..lanes {
-            let m = r[lane].min(r[LANES + lane]).min(r[2 * LANES + lane]);
+            let px = [r[lane], r[LANES + lane], r[2 * LANES + lane]];
+            let m = px[0].min(px[1]).min(px[2]);
             if m < 0.0 {
                 pixels += 1;
                 least = least.min(m);
             }
+            if !px.iter().all(|v| v.is_finite()) {
+                non_finite += 1;
+            }
         }
         r.iter_mut().for_each(|v| *v = v.max(0.0));
     }
-    (pixels, least)
+    (pixels, least, non_finite)
 }
 
 /// A wrapping sum of the bytes as 64-bit little-endian words (the tail

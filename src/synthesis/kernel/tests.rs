@@ -84,6 +84,35 @@ fn simd_and_scalar_clamps_agree() {
 }
 
 #[test]
+fn clamps_count_pixels_that_are_not_finite() {
+    // Three blocks: +∞ in one pixel and −∞ in another; a pixel with NaN
+    // and +∞; in the last block a NaN that is padding unless all its
+    // lanes are real.
+    let mut res: Vec<f32> = (0..3 * 24).map(|i| (i % 5) as f32).collect();
+    res[3] = f32::INFINITY;
+    res[8 + 5] = f32::NEG_INFINITY;
+    res[24 + 2] = f32::INFINITY;
+    res[24 + 16 + 2] = f32::NAN;
+    res[48 + 6] = f32::NAN;
+    for last_lanes in [4, 8] {
+        let mut s = res.clone();
+        let want = scalar::clamp_blocks(&mut s, last_lanes);
+        let non_finite = if last_lanes == 8 { 4 } else { 3 };
+        assert_eq!(want, (1, f32::NEG_INFINITY, non_finite), "{last_lanes}");
+        // NaN and −∞ become 0, +∞ stays (the relighter refuses the frame).
+        assert_eq!((s[3], s[13], s[42], s[54]), (f32::INFINITY, 0.0, 0.0, 0.0));
+        #[cfg(target_arch = "x86_64")]
+        if Kernel::Avx2.available() {
+            let mut a = res.clone();
+            // SAFETY: the CPU has AVX2 (checked); whole blocks.
+            let got = unsafe { avx2::clamp_blocks(&mut a, last_lanes) };
+            assert_eq!(got, want, "{last_lanes}");
+            assert_eq!(a, s);
+        }
+    }
+}
+
+#[test]
 fn run_blocks_and_indexed_lanes_write_every_pixel_once() {
     // Slots in runs of every length from 1 to 20 (runs' tails, short runs
     // and whole blocks), over more than one tile; f32 codes, P = 1, each
@@ -194,8 +223,8 @@ fn simd_and_scalar_kernels_agree_with_the_definition() {
                     // same integer sums.
                     let e = simd.eigen_numbers(&map, k).unwrap();
                     let (mut a, mut b) = (vec![0.0; v.pixels.len()], vec![0.0; v.pixels.len()]);
-                    simd.render_into(&e, &mut a);
-                    scalar.render_into(&e, &mut b);
+                    simd.render_into(&e, &mut a).unwrap();
+                    scalar.render_into(&e, &mut b).unwrap();
                     assert_eq!(a, b, "{name} {path:?} vs scalar k={k}");
                     assert_within(&v.pixels, &want, extra, &format!("{name} {path:?} k={k}"));
                 } else {
