@@ -12,7 +12,8 @@
 //!  lp ─┐                 grid ─ interpolate ─ align ─ basis    light/ (probe, sky, sun, recipe)
 //!  dome┼─ dataset ──────▶ cluster ─ compress ─ nonnegative ─▶ model ─▶ rotated ─ relight ─ kernel ─▶ image
 //!  imageio ┘ (exr, pfm,  choose (cross-validation, budget) ┘
-//!           hdr, display)
+//!           hdr, display,
+//!           float_tiff)
 //!  legacy (.ptm, .rti: RTI fits as models) ─────────────────────▶ model
 //!  scene/ (built-in ray tracer: datasets with known truth)
 //!  eval/  reference (uncompressed relight) ─ experiment ─ report, plot; metrics; rti (PTM/HSH/SH)

@@ -59,6 +59,14 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         "tabletop" => SceneKind::Tabletop,
         other => anyhow::bail!("unknown --scene {other:?}: use spheres or tabletop"),
     };
+    // The render is the demo's largest allocation: sizes that cannot fit
+    // are refused before the folder is made.
+    super::render_olat::check_size_memory(
+        args.size,
+        eigenlight::scene::RENDER_BYTES_PER_PIXEL,
+        (None, false),
+        "render the scene",
+    )?;
     let t_all = Instant::now();
     let dir = &args.output;
     let olat = dir.join("olat");

@@ -56,6 +56,11 @@ pub struct Args {
     /// `eigenlight normals` against.
     #[arg(long, value_name = "FILE")]
     pub normals: Option<PathBuf>,
+    /// Memory the render may take, in MiB: the image size is checked
+    /// against it before any work (a render takes up to some 640 bytes a
+    /// pixel). Default: this machine's memory.
+    #[arg(long, value_name = "MIB")]
+    pub memory: Option<usize>,
 }
 
 /// JPEG quality of a dataset when `--quality` is not given.
@@ -170,6 +175,78 @@ pub fn render_dataset_with_quality(
     Ok(lp_path)
 }
 
+/// The memory a command may take, bytes, and how to name that limit:
+/// `--memory` MiB when given, else this machine's memory (its physical
+/// memory, or its control group's limit where that is lower); `None` when
+/// neither can be told.
+pub fn memory_limit(memory: Option<usize>) -> Option<(u64, String)> {
+    if let Some(mib) = memory {
+        return Some((
+            (mib as u64).saturating_mul(1 << 20),
+            format!("--memory {mib}"),
+        ));
+    }
+    machine_memory().map(|b| (b, "this machine's memory".to_string()))
+}
+
+/// Physical memory, or the control group's limit where lower.
+fn machine_memory() -> Option<u64> {
+    // SAFETY: sysconf has no preconditions.
+    let (pages, page) = unsafe {
+        (
+            libc::sysconf(libc::_SC_PHYS_PAGES),
+            libc::sysconf(libc::_SC_PAGESIZE),
+        )
+    };
+    let physical = (pages > 0 && page > 0).then(|| pages as u64 * page as u64);
+    let group = [
+        "/sys/fs/cgroup/memory.max",
+        "/sys/fs/cgroup/memory/memory.limit_in_bytes",
+    ]
+    .iter()
+    .filter_map(|p| std::fs::read_to_string(p).ok()?.trim().parse::<u64>().ok())
+    .min();
+    match (physical, group) {
+        (Some(p), Some(g)) => Some(p.min(g)),
+        (p, g) => p.or(g),
+    }
+}
+
+/// Refuses `--size` when a picture of that size, at some `bytes_per_pixel`
+/// to `what`, needs more than [`memory_limit`] allows: said before any
+/// work, with the size that would fit, instead of an abort when an
+/// allocation fails half-way. `memory` is the command's `--memory`, or
+/// `None` with `has_option` false for a command without one.
+pub fn check_size_memory(
+    (w, h): (usize, usize),
+    bytes_per_pixel: u64,
+    (memory, has_option): (Option<usize>, bool),
+    what: &str,
+) -> Result<()> {
+    let need = (w as u64 * h as u64).saturating_mul(bytes_per_pixel);
+    let Some((limit, name)) = memory_limit(memory) else {
+        return Ok(());
+    };
+    if need <= limit {
+        return Ok(());
+    }
+    let f = (limit as f64 / need as f64).sqrt();
+    let fit = |v: usize| ((v as f64 * f).floor() as usize).max(1);
+    bail!(
+        "--size {w}x{h} needs about {:.1} GB to {what} (some {bytes_per_pixel} bytes a pixel), \
+         more than {name} allows ({:.1} GB): give a smaller --size (about {}x{} fits){}",
+        need as f64 / 1e9,
+        limit as f64 / 1e9,
+        fit(w),
+        fit(h),
+        if has_option {
+            " or another --memory"
+        } else {
+            ""
+        }
+    )
+}
+
 pub fn run(args: Args, quiet: bool) -> Result<()> {
     let scene = SceneKind::from_name(&args.scene).with_context(|| {
         format!(
@@ -179,6 +256,12 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         )
     })?;
     let (w, h) = args.size;
+    check_size_memory(
+        args.size,
+        eigenlight::scene::RENDER_BYTES_PER_PIXEL,
+        (args.memory, true),
+        "render",
+    )?;
     if let Some(map) = &args.light_map {
         if args.normals.is_some() {
             bail!("--normals goes with a dataset, not with --light-map: drop one of them");

@@ -21,7 +21,17 @@ pub struct SkyArgs {
     pub light: LightArgs,
     #[command(flatten)]
     pub display: DisplayArgs,
+    /// Memory the map may take, in MiB: `--size` is checked against it
+    /// before any work (some 32 bytes a texel). Default: this machine's
+    /// memory.
+    #[arg(long, value_name = "MIB")]
+    pub memory: Option<usize>,
 }
+
+/// About the most memory `sky` takes a texel, bytes: the map in f32 RGB, a
+/// copy when it is turned, the writer's buffer (measured at 4096×2048: 15
+/// bytes a texel to write an EXR, 24 turned and written as PNG).
+const SKY_BYTES_PER_TEXEL: u64 = 32;
 
 /// `eigenlight sky`: the procedural sky as a lat-long map.
 pub fn run(mut args: SkyArgs, quiet: bool) -> Result<()> {
@@ -43,6 +53,12 @@ pub fn run(mut args: SkyArgs, quiet: bool) -> Result<()> {
         );
     }
     super::check_output_file(&args.output)?;
+    super::render_olat::check_size_memory(
+        args.size,
+        SKY_BYTES_PER_TEXEL,
+        (args.memory, true),
+        "make the sky map",
+    )?;
     args.light.sky = true;
     let params = args.light.sky_recipe()?.expect("sky is on").params(0, 1)?;
     let (w, h) = args.size;

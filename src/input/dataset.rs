@@ -418,6 +418,17 @@ impl Dataset {
             }
         }
         let ((width, height), _) = size.expect("at least one light");
+        // A TIFF may hold floats, which its name does not tell: such images
+        // are linear data, staged and scored as floats.
+        if formats.contains(&Format::Tiff) {
+            formats.clear();
+            for l in &lf.lights {
+                let f = imageio::sample_format(&l.image)?;
+                if !formats.contains(&f) {
+                    formats.push(f);
+                }
+            }
+        }
         let duplicate_directions = lp::duplicate_directions(&lf.lights, 1e-2f64.to_radians());
         Ok(Dataset {
             lp_path,
@@ -762,7 +773,7 @@ impl Dataset {
         }
         let decoders = (budget_bytes / decode).clamp(1, rayon::current_num_threads().max(1));
         // 8-bit pictures keep their codes; a picture that is not 8-bit
-        // (a 16-bit PNG, a float TIFF) sends the whole staging to f16.
+        // (a 16-bit PNG or TIFF) sends the whole staging to f16.
         let mut values = if integer {
             Stored::code(self.integer_encoding)
         } else {

@@ -88,6 +88,16 @@ impl SceneKind {
 /// Largest accepted image side in pixels.
 const MAX_SIDE: usize = 16384;
 
+/// About the most memory a render takes a pixel, bytes: the traced path
+/// vertices (64 bytes, 4 sub-samples and their mirror bounces, held twice
+/// while [`Renderer::new`] gathers the rows), their offsets, the f64 sums
+/// and the image. Measured peaks of `render-olat` at 1024×1024 and
+/// 2048×2048: 300–320 (spheres, tabletop) and 570–590 (relief) bytes a
+/// pixel, with the writers' buffers; this is the relief's with a margin,
+/// for checking a size against the memory before the work starts (at the
+/// largest size, 16384², a render would need some 170 GB).
+pub const RENDER_BYTES_PER_PIXEL: u64 = 640;
+
 /// Fixed 2×2 sub-sample offsets inside a pixel (in pixel units).
 const SUBSAMPLES: [(f64, f64); 4] = [(0.25, 0.25), (0.75, 0.25), (0.25, 0.75), (0.75, 0.75)];
 

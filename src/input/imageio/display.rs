@@ -5,6 +5,7 @@
 //! through exposure, tone map and transfer ([`display_value`]).
 
 use super::color::{aces_filmic, linear_to_srgb, srgb_to_linear};
+use super::float_tiff;
 use super::{
     Codec, Encoding, Format, RgbImage, ToneMap, WriteOptions, check_image, check_size, image_error,
     limits,
@@ -27,17 +28,34 @@ pub(super) const JPEG: Integer = Integer(Format::Jpeg);
 /// TIFF.
 pub(super) const TIFF: Integer = Integer(Format::Tiff);
 
+/// A decoded picture: what the `image` crate gives, or a float TIFF
+/// ([`float_tiff`]) as linear RGB.
+enum Decoded {
+    Image(DynamicImage),
+    Float(RgbImage),
+}
+
 impl Codec for Integer {
     fn dimensions(&self, path: &Path, file: File) -> Result<(usize, usize)> {
         let format = self.0;
-        let (w, h) = image_reader(path, format, BufReader::new(file))?
+        let mut source = BufReader::new(file);
+        let head = source.fill_buf().map_err(|e| Error::io(path, e))?;
+        if float_tiff::is_tiff(head)
+            && let Some(size) = float_tiff::dimensions(path, &mut source)?
+        {
+            return Ok(size);
+        }
+        let (w, h) = image_reader(path, format, source)?
             .into_dimensions()
             .map_err(|e| image_error(path, format, e))?;
         Ok((w as usize, h as usize))
     }
 
     fn read(&self, path: &Path, file: File, integer_encoding: Encoding) -> Result<RgbImage> {
-        Ok(dynamic_to_rgb(self.decode(path, file)?, integer_encoding))
+        Ok(match self.decode(path, file)? {
+            Decoded::Image(image) => dynamic_to_rgb(image, integer_encoding),
+            Decoded::Float(image) => image,
+        })
     }
 
     fn read_pieces(
@@ -47,7 +65,10 @@ impl Codec for Integer {
         integer_encoding: Encoding,
         piece: &mut super::RowPieces<'_>,
     ) -> Result<()> {
-        let image = self.decode(path, file)?;
+        let image = match self.decode(path, file)? {
+            Decoded::Image(image) => image,
+            Decoded::Float(img) => return piece(img.width, img.height, 0, &img.pixels),
+        };
         let (width, height) = (image.width() as usize, image.height() as usize);
         let channels = image.color().channel_count() as usize;
         if let Some(s) = image.as_flat_samples_u8() {
@@ -78,7 +99,9 @@ impl Codec for Integer {
         file: File,
         piece: &mut super::CodePieces<'_>,
     ) -> Result<bool> {
-        let image = self.decode(path, file)?;
+        let Decoded::Image(image) = self.decode(path, file)? else {
+            return Ok(false);
+        };
         let Some(s) = image.as_flat_samples_u8() else {
             return Ok(false);
         };
@@ -120,7 +143,10 @@ impl Codec for Integer {
                     .map_err(|e| image_write_error(path, format, e))?;
                 crate::atomic::write_bytes_atomic(path, bytes.get_ref())
             }
-            Format::Exr | Format::Hdr | Format::Pfm => unreachable!("not an integer format"),
+            // A float TIFF is a format of what is read, never of a name.
+            Format::Exr | Format::Hdr | Format::Pfm | Format::FloatTiff => {
+                unreachable!("not an integer format")
+            }
         }
     }
 }
@@ -129,10 +155,17 @@ impl Codec for Integer {
 const PIECE_VALUES: usize = 1 << 22;
 
 impl Integer {
-    /// Decodes the file (a JPEG's segments walked first).
-    fn decode(&self, path: &Path, file: File) -> Result<DynamicImage> {
+    /// Decodes the file (a JPEG's segments walked first; a float TIFF by
+    /// [`float_tiff`]).
+    fn decode(&self, path: &Path, file: File) -> Result<Decoded> {
         let format = self.0;
         let mut source = BufReader::new(file);
+        let magic = source.fill_buf().map_err(|e| Error::io(path, e))?;
+        if float_tiff::is_tiff(magic)
+            && let Some(image) = float_tiff::read(path, &mut source)?
+        {
+            return Ok(Decoded::Float(image));
+        }
         let magic = source.fill_buf().map_err(|e| Error::io(path, e))?;
         let image = if magic.starts_with(&[0xFF, 0xD8]) {
             // JPEG data (whatever the name): decoders fill a cut-off
@@ -152,7 +185,7 @@ impl Integer {
         } else {
             decode_image(path, format, source)?
         };
-        Ok(image)
+        Ok(Decoded::Image(image))
     }
 }
 
@@ -165,18 +198,45 @@ fn image_write_error(path: &Path, format: Format, err: image::ImageError) -> Err
 }
 
 /// An `image` crate reader for PNG/JPEG/TIFF. The extension picks the format,
-/// but the file's magic bytes win (a PNG named `.jpg` still reads).
+/// but the file's magic bytes win (a PNG named `.jpg` still reads). A PNG
+/// decoder may allocate [`PNG_METADATA_BYTES`] for what it keeps of the
+/// file's ancillary chunks, besides its row buffers ([`png_limits`]).
 fn image_reader<R: BufRead + Seek>(
     path: &Path,
     format: Format,
-    source: R,
+    mut source: R,
 ) -> Result<ImageReader<R>> {
+    let png = png_limits(source.fill_buf().map_err(|e| Error::io(path, e))?);
     let reader = ImageReader::with_format(source, format.image_format());
     let mut reader = reader
         .with_guessed_format()
         .map_err(|e| Error::io(path, e))?;
-    reader.limits(limits());
+    reader.limits(png.unwrap_or_else(limits));
     Ok(reader)
+}
+
+/// The `png` crate's decoder inflates an ICC profile (`iCCP`, zlib) when
+/// it reads the header, and keeps text chunks, as much as its allocation
+/// limit allows: 4 GiB under the `image` crate's limits for pixels, so a
+/// 3 MB file whose profile inflates to 3 GiB took 3.2 GB to open. Under
+/// this limit a larger profile is dropped by the decoder (eigenlight never
+/// uses it: 8-bit pictures are sRGB or linear as the user says) and
+/// larger text chunks are refused ([`Integer`]'s error says so).
+pub(super) const PNG_METADATA_BYTES: usize = 16 << 20;
+
+/// Decoder limits for a file whose first bytes are `head`, when it is a
+/// PNG: [`PNG_METADATA_BYTES`] and four rows of its widest pixels (RGBA,
+/// 16 bits: 8 bytes) for the rows the decoder holds. The pixels
+/// themselves are allocated by the caller, after [`check_size`].
+fn png_limits(head: &[u8]) -> Option<image::Limits> {
+    const SIGNATURE: [u8; 8] = [137, 80, 78, 71, 13, 10, 26, 10];
+    if head.len() < 24 || head[..8] != SIGNATURE || &head[12..16] != b"IHDR" {
+        return None;
+    }
+    let width = u32::from_be_bytes([head[16], head[17], head[18], head[19]]) as u64;
+    let mut l = limits();
+    l.max_alloc = Some(PNG_METADATA_BYTES as u64 + 4 * (8 * width + 1));
+    Some(l)
 }
 
 /// Decodes a PNG/JPEG/TIFF from `source`, its size checked against
@@ -305,7 +365,12 @@ fn rgb_pieces<T: Copy, U: Copy>(
 
 /// Appends `raw` (interleaved, `channels` per pixel) as RGB to `out`: one or
 /// two channels are grey (+alpha), three or more are RGB (+alpha).
-fn expand<T: Copy, U: Copy>(raw: &[T], channels: usize, f: impl Fn(T) -> U, out: &mut Vec<U>) {
+pub(super) fn expand<T: Copy, U: Copy>(
+    raw: &[T],
+    channels: usize,
+    f: impl Fn(T) -> U,
+    out: &mut Vec<U>,
+) {
     for px in raw.chunks_exact(channels) {
         if channels < 3 {
             let g = f(px[0]);
@@ -647,5 +712,65 @@ mod tests {
             assert!((0.0..=1.0).contains(&y), "{v}: {y}");
         }
         assert!((display_value(0.5, &aces) - linear_to_srgb(aces_filmic(0.5))).abs() < 1e-6);
+    }
+
+    /// A PNG chunk (length, type, data, CRC-32).
+    fn png_chunk(kind: &[u8; 4], data: &[u8]) -> Vec<u8> {
+        let mut crc = !0u32;
+        for &b in kind.iter().chain(data) {
+            crc ^= b as u32;
+            for _ in 0..8 {
+                crc = (crc >> 1) ^ (0xEDB8_8320 & (crc & 1).wrapping_neg());
+            }
+        }
+        let mut out = (data.len() as u32).to_be_bytes().to_vec();
+        out.extend_from_slice(kind);
+        out.extend_from_slice(data);
+        out.extend_from_slice(&(!crc).to_be_bytes());
+        out
+    }
+
+    #[test]
+    fn png_metadata_past_its_cap_is_refused_and_under_it_reads() {
+        // The limit follows the header's width.
+        let mut head = b"\x89PNG\r\n\x1a\n\0\0\0\x0dIHDR".to_vec();
+        head.extend_from_slice(&1000u32.to_be_bytes());
+        head.extend_from_slice(&[0, 0, 0, 1, 8, 2, 0, 0, 0]);
+        let l = png_limits(&head).unwrap();
+        assert_eq!(l.max_alloc, Some(PNG_METADATA_BYTES as u64 + 4 * 8001));
+        assert!(png_limits(&head[..20]).is_none() && png_limits(b"\xFF\xD8\xFF").is_none());
+        let dir = tempfile::tempdir().unwrap();
+        let path = file(&dir, "meta.png");
+        let image = small();
+        write_rgb(&path, &image, &WriteOptions::default()).unwrap();
+        let plain = std::fs::read(&path).unwrap();
+        // A tEXt chunk after IHDR (33 bytes in), of `n` bytes of text.
+        let with_text = |n: usize| {
+            let mut b = plain[..33].to_vec();
+            let mut text = b"Comment\0".to_vec();
+            text.resize(n, b'x');
+            b.extend(png_chunk(b"tEXt", &text));
+            b.extend_from_slice(&plain[33..]);
+            std::fs::write(&path, b).unwrap();
+        };
+        let original = file(&dir, "plain.png");
+        std::fs::write(&original, &plain).unwrap();
+        with_text(PNG_METADATA_BYTES / 4);
+        assert_eq!(
+            read_rgb(&path, Encoding::Srgb).unwrap(),
+            read_rgb(&original, Encoding::Srgb).unwrap()
+        );
+        assert_eq!(read_dimensions(&path).unwrap(), (7, 5));
+        with_text(PNG_METADATA_BYTES + 1000);
+        for e in [
+            read_rgb(&path, Encoding::Srgb).unwrap_err(),
+            read_dimensions(&path).unwrap_err(),
+        ] {
+            let e = e.to_string();
+            assert!(
+                e.contains("meta.png") && e.contains("metadata") && e.contains("16 MiB"),
+                "{e}"
+            );
+        }
     }
 }

@@ -16,12 +16,15 @@
 //!   datasets);
 //! - `display`: the display-referred 8/16-bit formats (PNG, JPEG, TIFF):
 //!   decoding through lookup tables, and exposure, tone map and transfer
-//!   when writing ([`display_value`]);
+//!   when writing ([`display_value`]); the PNG decoder's cap on metadata;
+//! - `float_tiff`: float TIFF (16/32/64-bit IEEE samples; grey, RGB, with
+//!   or without alpha), through the `tiff` crate;
 //! - [`color`]: the sRGB transfer function, tone curves and auto exposure.
 
 pub mod color;
 mod display;
 mod exr;
+mod float_tiff;
 mod hdr;
 mod pfm;
 
@@ -101,8 +104,12 @@ pub enum Format {
     Png,
     /// JPEG (`.jpg`, `.jpeg`), 8-bit integer.
     Jpeg,
-    /// TIFF (`.tif`, `.tiff`), 8/16-bit integer or 32-bit float.
+    /// TIFF (`.tif`, `.tiff`), 8/16-bit integer or 16/32-bit float.
     Tiff,
+    /// A TIFF whose samples are floats (linear, as EXR): what
+    /// [`sample_format`] tells from the file's header, never an extension
+    /// alone.
+    FloatTiff,
 }
 
 impl Format {
@@ -121,9 +128,13 @@ impl Format {
         })
     }
 
-    /// true for the float (linear, scene-referred) formats exr, hdr, pfm.
+    /// true for the float (linear, scene-referred) formats exr, hdr, pfm
+    /// (and a float TIFF, [`Format::FloatTiff`]).
     pub fn is_float(self) -> bool {
-        matches!(self, Format::Exr | Format::Hdr | Format::Pfm)
+        matches!(
+            self,
+            Format::Exr | Format::Hdr | Format::Pfm | Format::FloatTiff
+        )
     }
 
     /// A short human-readable name ("EXR", "HDR", "PFM", "PNG", "JPEG", "TIFF").
@@ -135,6 +146,7 @@ impl Format {
             Format::Png => "PNG",
             Format::Jpeg => "JPEG",
             Format::Tiff => "TIFF",
+            Format::FloatTiff => "float TIFF",
         }
     }
 
@@ -143,7 +155,7 @@ impl Format {
         match self {
             Format::Png => image::ImageFormat::Png,
             Format::Jpeg => image::ImageFormat::Jpeg,
-            Format::Tiff => image::ImageFormat::Tiff,
+            Format::Tiff | Format::FloatTiff => image::ImageFormat::Tiff,
             Format::Hdr => image::ImageFormat::Hdr,
             Format::Exr => image::ImageFormat::OpenExr,
             Format::Pfm => image::ImageFormat::Pnm,
@@ -226,6 +238,16 @@ fn image_error(path: &Path, format: Format, err: image::ImageError) -> Error {
             format!("truncated {name} data (the file ends early): re-export or re-copy the image"),
         ),
         E::IoError(io) => Error::io(path, io),
+        // A PNG's only limit is on what its decoder keeps of the
+        // metadata (the size is checked apart, before decoding).
+        E::Limits(_) if format == Format::Png => Error::format(
+            path,
+            format!(
+                "the PNG's metadata (text or other ancillary chunks) takes more than {} MiB: \
+                 re-save the image without its metadata",
+                display::PNG_METADATA_BYTES >> 20
+            ),
+        ),
         E::Limits(e) => Error::format(
             path,
             format!(
@@ -237,10 +259,15 @@ fn image_error(path: &Path, format: Format, err: image::ImageError) -> Error {
             path,
             format!(
                 "unsupported {name} variant ({e}): {}",
-                if format == Format::Hdr {
-                    "re-save it as RGBE in the standard \"-Y height +X width\" orientation"
-                } else {
-                    "re-export it as 8/16-bit RGB"
+                match format {
+                    Format::Hdr => {
+                        "re-save it as RGBE in the standard \"-Y height +X width\" orientation"
+                    }
+                    Format::Tiff => {
+                        "re-save it as an 8/16-bit grey or RGB TIFF, or a float TIFF (16 or 32 \
+                         bits)"
+                    }
+                    _ => "re-export it as 8/16-bit RGB",
                 }
             ),
         ),
@@ -313,8 +340,27 @@ fn codec(format: Format) -> &'static dyn Codec {
         Format::Pfm => &pfm::Pfm,
         Format::Png => &display::PNG,
         Format::Jpeg => &display::JPEG,
-        Format::Tiff => &display::TIFF,
+        Format::Tiff | Format::FloatTiff => &display::TIFF,
     }
+}
+
+/// The format of the picture `path` as its samples are: its extension's
+/// ([`Format::from_path`]), except that a TIFF holding float samples is
+/// [`Format::FloatTiff`] (read from its header). Errors as [`read_rgb`].
+pub fn sample_format(path: &Path) -> Result<Format> {
+    let format = format_of(path)?;
+    if format != Format::Tiff {
+        return Ok(format);
+    }
+    let mut source = std::io::BufReader::new(open(path)?);
+    guarded(path, format, || {
+        let head = std::io::BufRead::fill_buf(&mut source).map_err(|e| Error::io(path, e))?;
+        if float_tiff::is_tiff(head) && float_tiff::dimensions(path, &mut source)?.is_some() {
+            Ok(Format::FloatTiff)
+        } else {
+            Ok(Format::Tiff)
+        }
+    })
 }
 
 /// Reads width and height from the header only, without decoding pixels
