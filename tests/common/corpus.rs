@@ -77,7 +77,10 @@ impl<'a> Launch<'a> {
     }
 
     /// Runs it to the end (or kills it at the timeout) and measures its
-    /// peak memory (`wait4`'s `ru_maxrss`).
+    /// peak memory (`wait4`'s `ru_maxrss`; on Linux it includes the test
+    /// process's own peak at the spawn, so tests keep theirs small).
+    // The child is reaped by `libc::wait4`, which clippy does not see.
+    #[allow(clippy::zombie_processes)]
     pub fn run(&self) -> Run {
         let mut cmd = Command::new(env!("CARGO_BIN_EXE_eigenlight"));
         cmd.args(&self.args)
