@@ -67,6 +67,14 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         "tabletop" => SceneKind::Tabletop,
         other => anyhow::bail!("unknown --scene {other:?}: use spheres or tabletop"),
     };
+    // The render is the demo's largest allocation: sizes that cannot fit
+    // are refused before the folder is made.
+    super::render_olat::check_size_memory(
+        args.size,
+        eigenlight::scene::RENDER_BYTES_PER_PIXEL,
+        (None, false),
+        "render the scene",
+    )?;
     super::check_io(&[], &[], Some((&args.output, &DEMO_FOLDER)))?;
     // The folder whole or not at all.
     let (summary, table) = eigenlight::atomic::write_folder(&args.output, &DEMO_FOLDER, |dir| {
