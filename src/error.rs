@@ -1,13 +1,14 @@
-//! The library's error type: every variant names the file, line or value at fault.
+//! The library's error type: every variant names the file, line or value at
+//! fault; and [`escaped`], how every message prints a path.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 /// Errors of the eigenlight library.
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
     /// The operating system refused to read or write a file (the OS error
     /// is the source, so `{:#}` printing shows it once).
-    #[error("{}", path.display())]
+    #[error("{}", escaped(path))]
     Io {
         /// The file concerned.
         path: PathBuf,
@@ -16,7 +17,7 @@ pub enum Error {
         source: std::io::Error,
     },
     /// A file's contents are not what its format requires.
-    #[error("{}: {detail}", path.display())]
+    #[error("{}: {detail}", escaped(path))]
     Format {
         /// The file concerned.
         path: PathBuf,
@@ -24,7 +25,7 @@ pub enum Error {
         detail: String,
     },
     /// A line of a text file (such as a `.lp` light file) is wrong.
-    #[error("{}:{line}: {detail}", path.display())]
+    #[error("{}:{line}: {detail}", escaped(path))]
     Line {
         /// The file concerned.
         path: PathBuf,
@@ -83,3 +84,68 @@ impl Error {
 
 /// Result with the library's [`Error`].
 pub type Result<T, E = Error> = std::result::Result<T, E>;
+
+/// `path` for a message, as it is on disk: its text as is where it is valid
+/// UTF-8, and every other byte as `\xNN` (lower-case hex). A name in a
+/// legacy 8-bit encoding (Latin-1 `café.png`, é the byte 0xE9) then reads
+/// `caf\xe9.png`, which names the real file, where [`Path::display`] would
+/// print a replacement character that names none. Every message of the
+/// library and the command line prints paths through this.
+pub fn escaped(path: &Path) -> Escaped<'_> {
+    Escaped(path.as_os_str().as_encoded_bytes())
+}
+
+/// Bytes for a message: as [`escaped`] prints a path (a line of a text file
+/// in a legacy encoding, say).
+pub fn escaped_bytes(bytes: &[u8]) -> Escaped<'_> {
+    Escaped(bytes)
+}
+
+/// What [`escaped`] and [`escaped_bytes`] give: bytes that print as UTF-8
+/// text with each byte outside it as `\xNN`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Escaped<'a>(&'a [u8]);
+
+impl std::fmt::Display for Escaped<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        for chunk in self.0.utf8_chunks() {
+            f.write_str(chunk.valid())?;
+            for b in chunk.invalid() {
+                write!(f, "\\x{b:02x}")?;
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn paths_print_their_utf8_as_is_and_other_bytes_escaped() {
+        assert_eq!(
+            escaped(Path::new("dome/café 1.png")).to_string(),
+            "dome/café 1.png"
+        );
+        assert_eq!(escaped_bytes(b"caf\xe9.png").to_string(), "caf\\xe9.png");
+        // A broken sequence inside valid text: only its bytes are escaped.
+        assert_eq!(
+            escaped_bytes(b"a\xc3(\xe2\x82\xac\xff").to_string(),
+            "a\\xc3(€\\xff"
+        );
+        #[cfg(unix)]
+        {
+            use std::os::unix::ffi::OsStrExt;
+            let p = Path::new(std::ffi::OsStr::from_bytes(b"/d/caf\xe9.png"));
+            let e = Error::Line {
+                path: p.to_path_buf(),
+                line: 3,
+                detail: "x".into(),
+            };
+            assert_eq!(e.to_string(), "/d/caf\\xe9.png:3: x");
+            let e = Error::io(p, std::io::Error::other("gone"));
+            assert_eq!(e.to_string(), "/d/caf\\xe9.png");
+        }
+    }
+}

@@ -765,7 +765,7 @@ fn compress_with_unknown_option_values() {
     compress_fails(t.path(), &["--threshold", "1.5"], &["--threshold 1.5"]);
     // Options that COMPRESS already sets: replace its values.
     for (i, value, needle) in [
-        (5, "2", "grid size 2"),
+        (5, "2", "2 is not in 3..=255"),
         (5, "many", "many"),
         (7, "-3", "-3"),
         (7, "three", "three"),
@@ -1616,7 +1616,7 @@ fn eight_bit_coefficients_read_in_bands_wait_in_tmpdir() {
             "--scene",
             "relief",
             "--size",
-            "96x72",
+            "384x288",
             "--lights",
             "dome:24",
             "--format",
@@ -1633,7 +1633,7 @@ fn eight_bit_coefficients_read_in_bands_wait_in_tmpdir() {
         "-o",
         "m.safetensors",
         "--memory",
-        "1",
+        "16",
         "--choose",
         "off",
         "-p",

@@ -577,8 +577,9 @@ fn statistics_from_a_pixel_sample_lose_little_and_stay_deterministic() {
         assert!(b > a - 1.0 && b < a + 0.01, "{b} vs {a}");
         assert!(all != sampled, "the sample changed nothing");
         assert!(model_bytes(1, &ds, &opts(768)) == model_bytes(2, &ds, &opts(768)));
-        // A sample so small that most chunks of 256 pixels hold none of it.
-        let tiny = compress(&ds, &opts(2), &Silent).unwrap();
-        assert!(psnr_of(&tiny).is_finite());
+        // A sample of a handful of pixels is refused, naming the option (2
+        // pixels once gave a model of energy 0, relit at 14 dB, silently).
+        let e = compress(&ds, &opts(2), &Silent).unwrap_err().to_string();
+        assert!(e.starts_with("statistics_pixels 2: "), "{e}");
     }
 }

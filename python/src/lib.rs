@@ -688,7 +688,8 @@ impl CompressArgs {
                     "'auto', 'direct', 'nearest', 'rbf', 'smooth-rbf' or 'hsh2'",
                     Interpolation::from_name,
                 )?,
-                memory_budget: eigenlight::input::dataset::memory_budget_bytes(self.memory),
+                memory_budget: eigenlight::input::dataset::memory_budget_bytes(self.memory)
+                    .map_err(py_err)?,
                 nonnegative: self.nonnegative,
                 statistics_pixels: self.statistics_pixels,
                 ..CompressOptions::default()

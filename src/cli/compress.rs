@@ -2,13 +2,20 @@
 
 use super::progress::Bars;
 use anyhow::{Context, Result, bail};
-use eigenlight::precompute::choose;
+use eigenlight::error::escaped;
+use eigenlight::input::imageio::MAX_PIXELS;
+use eigenlight::precompute::align;
+use eigenlight::precompute::choose::{self, MAX_BUDGET};
 use eigenlight::precompute::compress::CompressOptions;
-use eigenlight::precompute::grid::Projection;
+use eigenlight::precompute::grid::{self, Projection};
 use eigenlight::precompute::interpolate::{Interpolation, InterpolationSpace};
 use eigenlight::precompute::model::{Alignment, ColorBasis, Quantization};
 use serde_json::json;
 use std::path::PathBuf;
+
+/// The most clusters `--clusters` takes (each a mean and P components in
+/// the file: more cost more bytes than they save).
+pub const MAX_CLUSTERS: usize = 256;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -17,8 +24,8 @@ pub struct Args {
     /// The model file to write (.safetensors).
     #[arg(short, long)]
     pub output: PathBuf,
-    /// Grid size Q of the reflection maps (Q×Q raster, inscribed disc).
-    #[arg(long, default_value_t = 21)]
+    /// Grid size Q of the reflection maps (Q×Q raster, inscribed disc), 3 to 255.
+    #[arg(long, default_value_t = 21, value_parser = super::count(grid::MIN_Q, grid::MAX_Q))]
     pub grid: usize,
     /// Grid projection: equidistant (the paper's) or equal-area.
     #[arg(long, default_value = "equidistant")]
@@ -40,8 +47,8 @@ pub struct Args {
     /// Alignment threshold: cells with R+G+B at least this fraction of the map's maximum.
     #[arg(long, default_value_t = eigenlight::precompute::align::DEFAULT_THRESHOLD)]
     pub threshold: f32,
-    /// Alignment angle bins over the full circle (360: 1° steps).
-    #[arg(long, default_value_t = eigenlight::precompute::align::DEFAULT_BINS)]
+    /// Alignment angle bins over the full circle (360: 1° steps), 1 to 65535.
+    #[arg(long, default_value_t = align::DEFAULT_BINS, value_parser = super::count(1, align::MAX_BINS))]
     pub angle_bins: usize,
     /// Do not subtract the mean map before PCA (the paper's plain PCA).
     #[arg(long)]
@@ -52,14 +59,20 @@ pub struct Args {
     /// 1: one basis for all pixels. Default: 16 where the image has 4096
     /// pixels a cluster or more (fewer clusters on smaller images); the
     /// cluster id counts in the budget. Cross-validation keeps this K.
-    #[arg(long, value_parser = clap::value_parser!(u16).range(1..=256))]
-    pub clusters: Option<u16>,
+    /// 1 to 256.
+    #[arg(long, value_parser = super::count(1, MAX_CLUSTERS))]
+    pub clusters: Option<usize>,
     /// Gather the PCA statistics (the Gram matrices, global and per
     /// cluster) from a deterministic random sample of about this many
     /// pixels; every pixel is still projected. Images up to this size use
     /// every pixel; 0: every pixel whatever the size (slower on big images:
-    /// a joint colour Gram costs ~640 k multiply-adds a pixel).
-    #[arg(long, default_value_t = eigenlight::precompute::compress::STATISTICS_PIXELS)]
+    /// a joint colour Gram costs ~640 k multiply-adds a pixel). A sample
+    /// holds at least 256 pixels, and P + 1 maps a cluster.
+    #[arg(
+        long,
+        default_value_t = eigenlight::precompute::compress::STATISTICS_PIXELS,
+        value_parser = super::count(0, MAX_PIXELS)
+    )]
     pub statistics_pixels: usize,
     /// Refit each pixel's coefficients so that its reflection maps, and so
     /// every relight under non-negative light, hold no negative light (the
@@ -89,7 +102,8 @@ pub struct Args {
     /// Bytes per pixel the stored model may take (coefficients and angle
     /// bins). Default: 27 for 8-bit images (CNR relight's largest common
     /// setting), 78 for float images (the paper's 3·(P+1) at P = 25).
-    #[arg(long)]
+    /// 1 to 1048576.
+    #[arg(long, value_parser = super::count(1, MAX_BUDGET))]
     pub budget: Option<usize>,
     /// `auto`: the settings not given (alignment, interpolation space,
     /// storage, P within the budget) are chosen by cross-validation over
@@ -99,8 +113,9 @@ pub struct Args {
     #[arg(long, default_value = "auto")]
     pub choose: String,
     /// Memory for decoded samples held at once, in MiB (larger datasets are
-    /// streamed in bands of rows, each image decoded once per band and pass).
-    #[arg(long, default_value_t = 1024)]
+    /// streamed in bands of rows, each image decoded once per band and
+    /// pass); 16 to 16777216.
+    #[arg(long, default_value_t = 1024, value_parser = super::memory_mib())]
     pub memory: usize,
     /// Print a JSON summary on stdout.
     #[arg(long)]
@@ -171,7 +186,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
                     args.interpolation
                 )
             })?,
-            memory_budget: eigenlight::input::dataset::memory_budget_bytes(args.memory),
+            memory_budget: eigenlight::input::dataset::memory_budget_bytes(args.memory)?,
             nonnegative: args.nonnegative,
             statistics_pixels: args.statistics_pixels,
             ..CompressOptions::default()
@@ -181,7 +196,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         alignment,
         quantization,
         interpolation_space,
-        clusters: args.clusters.map(usize::from),
+        clusters: args.clusters,
         budget: args.budget,
         choose,
     };
@@ -191,7 +206,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
     let started = std::time::Instant::now();
     let bars = Bars::new(quiet);
     let made = choose::compress_request(&ds, &request, &bars)
-        .with_context(|| format!("cannot compress {}", args.dataset.display()))?;
+        .with_context(|| format!("cannot compress {}", escaped(&args.dataset)))?;
     let (model, budget) = (made.model, made.budget);
     let mut choice_json = serde_json::Value::Null;
     match &made.choice {
@@ -227,7 +242,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
     let seconds = started.elapsed().as_secs_f64();
     model
         .save(&args.output)
-        .with_context(|| format!("cannot write model {}", args.output.display()))?;
+        .with_context(|| format!("cannot write model {}", escaped(&args.output)))?;
     let i = &model.info;
     let energy_total: f64 = i.energy.iter().sum();
     if args.json {
@@ -251,7 +266,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
     if !quiet {
         eprintln!(
             "wrote {}: {}×{}, P = {} ({}{}), {} ({}), {:.6} of the energy, {} bytes/pixel, in {:.1} s",
-            args.output.display(),
+            escaped(&args.output),
             i.width,
             i.height,
             i.components,

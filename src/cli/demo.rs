@@ -2,6 +2,7 @@
 
 use super::progress::Bars;
 use anyhow::{Context, Result};
+use eigenlight::error::escaped;
 use eigenlight::eval::metrics::psnr_paper;
 use eigenlight::eval::reference::uncompressed;
 use eigenlight::input::dataset::{Dataset, OpenOptions};
@@ -34,15 +35,23 @@ pub struct Args {
     /// Image size of the built-in scene.
     #[arg(long, default_value = "320x240", value_parser = super::parse_size)]
     pub size: (usize, usize),
-    /// Eigencomponents of the paper's method (the table also shows fewer).
-    #[arg(long, short = 'p', default_value_t = 25)]
+    /// Eigencomponents of the paper's method (the table also shows fewer):
+    /// 1 to the 349 cells of its grid.
+    #[arg(long, short = 'p', default_value_t = 25, value_parser = super::count(1, paper_cells()))]
     pub components: usize,
-    /// Bytes per pixel of the default model (what `compress` makes).
-    #[arg(long, default_value_t = 78)]
+    /// Bytes per pixel of the default model (what `compress` makes), 3 to
+    /// 1047 (plain PCA gets P = budget/3 of the 349 cells).
+    #[arg(long, default_value_t = 78, value_parser = super::count(3, 3 * paper_cells()))]
     pub budget: usize,
     /// Print the summary as JSON on stdout.
     #[arg(long)]
     pub json: bool,
+}
+
+/// Cells of the paper's grid (Q = 21), which every model of the demo has:
+/// the bound of its components (checked before the minute of rendering).
+fn paper_cells() -> usize {
+    HemisphereGrid::paper().len()
 }
 
 /// Frames per second of χ + per-pixel sum: the whole-frame figure of
@@ -63,7 +72,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
     let dir = &args.output;
     let olat = dir.join("olat");
     std::fs::create_dir_all(&olat)
-        .with_context(|| format!("cannot create folder {}", olat.display()))?;
+        .with_context(|| format!("cannot create folder {}", escaped(&olat)))?;
     let (w, h) = args.size;
     let bars = Bars::new(quiet);
     let grid = HemisphereGrid::paper();
@@ -256,7 +265,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
     println!(
         "\n(the paper, 2005: 1.6 fps at P = 25, 320×240). Pictures and summary.json in {}; \
          took {:.0} s (render {:.0} s, compress {:.0} s).",
-        dir.display(),
+        escaped(dir),
         t_all.elapsed().as_secs_f64(),
         render_s,
         compress_s

@@ -4,6 +4,7 @@
 
 use super::progress::Bars;
 use anyhow::{Context, Result, bail};
+use eigenlight::error::escaped;
 use eigenlight::eval::experiment::{self, DEFAULT_LIGHTINGS, Lighting};
 use eigenlight::eval::report::{self, ReportOptions};
 use eigenlight::eval::{self, BuildOptions, Variant, plot};
@@ -46,8 +47,12 @@ pub struct Args {
     /// Leave-lights-out: hold out every N-th light.
     #[arg(long)]
     pub holdout_every: Option<usize>,
-    /// Grid size Q.
-    #[arg(long, default_value_t = 21)]
+    /// Grid size Q, 3 to 255.
+    #[arg(
+        long,
+        default_value_t = 21,
+        value_parser = super::count(eigenlight::precompute::grid::MIN_Q, eigenlight::precompute::grid::MAX_Q)
+    )]
     pub grid: usize,
     /// Coefficient storage of every variant.
     #[arg(long, default_value = "f16")]
@@ -68,15 +73,15 @@ pub struct Args {
     #[arg(long, default_value = "auto")]
     pub interpolation: String,
     /// Bytes per pixel of the `default` variant's model (default: 27 for
-    /// 8-bit images, 78 for float).
-    #[arg(long)]
+    /// 8-bit images, 78 for float; 1 to 1048576).
+    #[arg(long, value_parser = super::count(1, eigenlight::precompute::choose::MAX_BUDGET))]
     pub budget: Option<usize>,
     /// Clusters of clustered PCA for the PCA variants (paper, pca, joint,
-    /// joint-paper; see `compress --clusters`).
-    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u16).range(1..=256))]
-    pub clusters: u16,
-    /// Memory for decoded samples, MiB.
-    #[arg(long, default_value_t = 1024)]
+    /// joint-paper; see `compress --clusters`), 1 to 256.
+    #[arg(long, default_value_t = 1, value_parser = super::count(1, super::compress::MAX_CLUSTERS))]
+    pub clusters: usize,
+    /// Memory for decoded samples, MiB (16 to 16777216).
+    #[arg(long, default_value_t = 1024, value_parser = super::memory_mib())]
     pub memory: usize,
     /// Prefix for the links to pictures and plots in report.md (default:
     /// relative to report.md itself), for including the report elsewhere.
@@ -128,8 +133,8 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
             )
         })?,
         budget: args.budget,
-        memory_budget: eigenlight::input::dataset::memory_budget_bytes(args.memory),
-        clusters: args.clusters as usize,
+        memory_budget: eigenlight::input::dataset::memory_budget_bytes(args.memory)?,
+        clusters: args.clusters,
     };
     let format = if args.env_format == "auto" {
         None
@@ -144,7 +149,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
     let held_out: Vec<usize> = match (&args.holdout, args.holdout_every) {
         (Some(_), Some(_)) => bail!("give --holdout or --holdout-every, not both"),
         (Some(lp), None) => {
-            experiment::lights_of(&ds, lp).with_context(|| format!("--holdout {}", lp.display()))?
+            experiment::lights_of(&ds, lp).with_context(|| format!("--holdout {}", escaped(lp)))?
         }
         (None, Some(n)) => {
             eval::holdout_every(ds.len(), n).with_context(|| format!("--holdout-every {n}"))?
@@ -174,7 +179,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         &args.output.join("pictures"),
         &bars,
     )
-    .with_context(|| format!("cannot evaluate {}", args.dataset.display()))?;
+    .with_context(|| format!("cannot evaluate {}", escaped(&args.dataset)))?;
     plot::write_plots(&results, &args.output)?;
     let json = report::results_json(&results);
     eigenlight::atomic::write_bytes_atomic(
@@ -194,7 +199,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
     }
     print!("{}", report::table_text(&results));
     if !quiet {
-        eprintln!("report: {}", args.output.join("report.md").display());
+        eprintln!("report: {}", escaped(&args.output.join("report.md")));
     }
     Ok(())
 }

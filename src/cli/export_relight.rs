@@ -3,9 +3,10 @@
 
 use super::progress::Bars;
 use anyhow::{Context, Result};
+use eigenlight::error::escaped;
 use eigenlight::web::relight_format::{
     self, AUTO_MAX_PLANES, AUTO_PLANES_NODE_PSNR_DB, DEFAULT_QUALITY, DEFAULT_RESOLUTION,
-    DEFAULT_SAMPLE_PIXELS, RelightOptions,
+    DEFAULT_SAMPLE_PIXELS, MAX_RESOLUTION, RelightOptions,
 };
 use serde_json::json;
 use std::path::PathBuf;
@@ -23,14 +24,19 @@ pub struct Args {
     /// GPU) whose shared basis keeps the model's node values at 40 dB.
     #[arg(long, default_value = "auto", value_parser = parse_planes)]
     pub planes: Planes,
-    /// Nodes a side of the octahedral light grid the basis samples.
-    #[arg(long, default_value_t = DEFAULT_RESOLUTION)]
+    /// Nodes a side of the octahedral light grid the basis samples, 2 to 32.
+    #[arg(long, default_value_t = DEFAULT_RESOLUTION, value_parser = super::count(2, MAX_RESOLUTION))]
     pub resolution: usize,
     /// JPEG quality of the planes (1-100).
     #[arg(long, default_value_t = DEFAULT_QUALITY)]
     pub quality: u8,
-    /// Pixels sampled for the shared basis (0: all).
-    #[arg(long, default_value_t = DEFAULT_SAMPLE_PIXELS)]
+    /// Pixels sampled for the shared basis: 0 (all), or at least 256 (fewer
+    /// give a basis of a handful of pixels).
+    #[arg(
+        long,
+        default_value_t = DEFAULT_SAMPLE_PIXELS,
+        value_parser = super::count(0, eigenlight::input::imageio::MAX_PIXELS)
+    )]
     pub sample_pixels: usize,
     /// Print a JSON summary on stdout.
     #[arg(long)]
@@ -67,10 +73,10 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
         );
     }
     let model = eigenlight::input::legacy::load_model(&a.model)
-        .with_context(|| format!("cannot read model {}", a.model.display()))?;
+        .with_context(|| format!("cannot read model {}", escaped(&a.model)))?;
     let bars = Bars::new(quiet);
     let summary = relight_format::export_relight(&model, &a.output, &opts, &bars)
-        .with_context(|| format!("cannot export the relight folder {}", a.output.display()))?;
+        .with_context(|| format!("cannot export the relight folder {}", escaped(&a.output)))?;
     if a.json {
         return super::print_json(&json!({
             "output": a.output,
@@ -89,7 +95,7 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
         eprintln!(
             "wrote {} (relight bilinear mrgb, {} planes{}, {}×{} light grid, {:.2}% of the \
              variance kept, {:.1} dB at the grid's nodes, {:.1} MB); open it in OpenLIME or relight",
-            a.output.display(),
+            escaped(&a.output),
             summary.planes,
             if a.planes.0.is_none() {
                 format!(" (chosen for {AUTO_PLANES_NODE_PSNR_DB} dB)")

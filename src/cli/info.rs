@@ -1,6 +1,7 @@
 //! `eigenlight info`: describe a dataset or a model.
 
 use anyhow::{Context, Result};
+use eigenlight::error::escaped;
 use eigenlight::input::legacy::load_model;
 use eigenlight::precompute::model::Model;
 use serde_json::json;
@@ -27,7 +28,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         });
     if is_model {
         let m = load_model(&args.path)
-            .with_context(|| format!("cannot read model {}", args.path.display()))?;
+            .with_context(|| format!("cannot read model {}", escaped(&args.path)))?;
         return model_info(&args, &m);
     }
     let ds = args.dataset.open(&args.path, quiet || args.json)?;
@@ -50,9 +51,10 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
             "dropped_below_horizon": ds.dropped_below_horizon,
             "moved_to_horizon": ds.moved_to_horizon,
             "duplicate_directions": ds.duplicate_directions.len(),
+            "duplicate_images": ds.duplicate_images.len(),
         }));
     }
-    println!("dataset      {}", ds.lp_path.display());
+    println!("dataset      {}", escaped(&ds.lp_path));
     println!("images       {}", ds.len());
     println!("size         {}×{}", ds.width, ds.height);
     println!("format       {}", formats.join(", "));
@@ -70,9 +72,20 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         ),
     }
     if !ds.duplicate_directions.is_empty() {
+        let n = ds.duplicate_directions.len();
+        // The pairs are counted up to a bound (10⁶ lights of one direction
+        // are 5·10¹¹ pairs).
+        let at_least = if n == eigenlight::input::dataset::MAX_DUPLICATE_PAIRS {
+            "at least "
+        } else {
+            ""
+        };
+        println!("duplicates   {at_least}{n} pairs of lights share a direction");
+    }
+    if !ds.duplicate_images.is_empty() {
         println!(
-            "duplicates   {} pairs of lights share a direction",
-            ds.duplicate_directions.len()
+            "duplicates   {} lines name an image an earlier line names",
+            ds.duplicate_images.len()
         );
     }
     Ok(())
@@ -115,7 +128,7 @@ fn model_info(args: &Args, m: &Model) -> Result<()> {
                 .and_then(|t| serde_json::from_str::<serde_json::Value>(t).ok()),
         }));
     }
-    println!("model        {}", args.path.display());
+    println!("model        {}", escaped(&args.path));
     println!("size         {}×{}", i.width, i.height);
     if i.lights == 0 {
         // A legacy RTI file: a fitted basis, but no record of its lights.

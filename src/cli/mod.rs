@@ -14,7 +14,25 @@ mod sky;
 mod web;
 
 use clap::{Parser, Subcommand, ValueEnum};
+use eigenlight::error::escaped;
 use eigenlight::input::imageio::Encoding;
+
+/// The value parser of every count option (frames, iterations, bins, grid,
+/// memory, samples, ...): a whole number from `lo` to `hi`. Anything else is
+/// refused before any work, by clap, naming the option, the value and the
+/// range (`invalid value '0' for '--frames <FRAMES>': 0 is not in
+/// 1..=100000`). The bounds come from the library's constants where the
+/// library has the same rule; bounds that depend on the data (a model's P,
+/// a grid's cells) are the library's errors.
+pub fn count(lo: usize, hi: usize) -> clap::builder::RangedU64ValueParser<usize> {
+    clap::builder::RangedU64ValueParser::<usize>::new().range(lo as u64..=hi as u64)
+}
+
+/// `--memory`: MiB from the library's least to its largest budget.
+pub fn memory_mib() -> clap::builder::RangedU64ValueParser<usize> {
+    use eigenlight::input::dataset::{MAX_MEMORY_MIB, MIN_MEMORY_MIB};
+    count(MIN_MEMORY_MIB, MAX_MEMORY_MIB)
+}
 
 /// eigenlight: PCA-compressed relightable images from OLAT image stacks.
 #[derive(Debug, Parser)]
@@ -115,38 +133,65 @@ impl DatasetArgs {
             } else {
                 ""
             };
-            anyhow::Error::new(e).context(format!("cannot open dataset {}{hint}", path.display()))
+            anyhow::Error::new(e).context(format!("cannot open dataset {}{hint}", escaped(path)))
         })?;
         if !quiet {
+            let lp = escaped(&ds.lp_path);
             if !ds.moved_to_horizon.is_empty() {
                 eprintln!(
-                    "note: moved {} light(s) a hair below the horizon (within {}°) onto it ({} lines {:?})",
+                    "note: moved {} light(s) a hair below the horizon (within {}°) onto it ({lp} lines {:?})",
                     ds.moved_to_horizon.len(),
                     eigenlight::input::lp::HORIZON_TOLERANCE_DEG,
-                    ds.lp_path.display(),
                     ds.moved_to_horizon
                 );
             }
             if !ds.dropped_below_horizon.is_empty() {
                 eprintln!(
-                    "note: left out {} light(s) below the horizon ({} lines {:?})",
+                    "note: left out {} light(s) below the horizon ({lp} lines {:?})",
                     ds.dropped_below_horizon.len(),
-                    ds.lp_path.display(),
                     ds.dropped_below_horizon
                 );
             }
-            for &(a, b) in ds.duplicate_directions.iter().take(10) {
+            // One image on two lines (with one direction: else the file
+            // was refused) counts twice; the pair is not also reported as
+            // two lights of one direction.
+            for &(a, b) in ds.duplicate_images.iter().take(10) {
                 eprintln!(
-                    "warning: {} lines {} and {} have the same light direction",
-                    ds.lp_path.display(),
+                    "warning: {lp} lines {} and {} both name image {} (with the same direction): \
+                     it counts twice; remove one of the lines",
                     ds.lights[a].line,
-                    ds.lights[b].line
+                    ds.lights[b].line,
+                    escaped(&ds.lights[b].image)
                 );
             }
-            if ds.duplicate_directions.len() > 10 {
+            if ds.duplicate_images.len() > 10 {
                 eprintln!(
-                    "warning: {} more pairs of duplicate light directions",
-                    ds.duplicate_directions.len() - 10
+                    "warning: {} more lines name an image named before",
+                    ds.duplicate_images.len() - 10
+                );
+            }
+            let directions: Vec<_> = ds
+                .duplicate_directions
+                .iter()
+                .filter(|&&(a, b)| ds.lights[a].image != ds.lights[b].image)
+                .collect();
+            for &&(a, b) in directions.iter().take(10) {
+                eprintln!(
+                    "warning: {lp} lines {} and {} have the same light direction",
+                    ds.lights[a].line, ds.lights[b].line
+                );
+            }
+            if directions.len() > 10 {
+                let more = if ds.duplicate_directions.len()
+                    == eigenlight::input::dataset::MAX_DUPLICATE_PAIRS
+                {
+                    " (or more)"
+                } else {
+                    ""
+                };
+                eprintln!(
+                    "warning: {} more pairs of duplicate light directions{more}",
+                    directions.len() - 10
                 );
             }
         }
@@ -162,7 +207,7 @@ pub fn check_output_file(path: &std::path::Path) -> anyhow::Result<()> {
     if path.is_dir() {
         bail!(
             "{} is a folder: give a file name for the output",
-            path.display()
+            escaped(path)
         );
     }
     let dir = match path.parent() {
@@ -172,8 +217,8 @@ pub fn check_output_file(path: &std::path::Path) -> anyhow::Result<()> {
     if !dir.is_dir() {
         bail!(
             "cannot write {}: the folder {} does not exist; create it first",
-            path.display(),
-            dir.display()
+            escaped(path),
+            escaped(dir)
         );
     }
     if let Err(e) = tempfile::Builder::new()
@@ -183,8 +228,8 @@ pub fn check_output_file(path: &std::path::Path) -> anyhow::Result<()> {
     {
         bail!(
             "cannot write {}: the folder {} does not take new files ({}); choose another output",
-            path.display(),
-            dir.display(),
+            escaped(path),
+            escaped(dir),
             e.kind()
         );
     }

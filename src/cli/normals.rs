@@ -2,6 +2,7 @@
 
 use super::progress::Bars;
 use anyhow::{Context, Result, bail};
+use eigenlight::error::escaped;
 use eigenlight::image::Encoding;
 use eigenlight::input::imageio::{self, Format, WriteOptions};
 use eigenlight::precompute::normals::{self, NormalOptions};
@@ -28,15 +29,19 @@ pub struct Args {
     #[arg(long, default_value_t = NormalOptions::default().bright)]
     pub bright: f64,
     /// Reweighting passes (Tukey's biweight) after the trimmed fit; 0 for
-    /// plain trimmed least squares.
-    #[arg(long, default_value_t = NormalOptions::default().iterations)]
+    /// plain trimmed least squares; at most 100.
+    #[arg(
+        long,
+        default_value_t = NormalOptions::default().iterations,
+        value_parser = super::count(0, normals::MAX_ITERATIONS)
+    )]
     pub iterations: usize,
     /// A true normal map to score against (as written by
     /// `render-olat --normals`): prints the median and mean angular error.
     #[arg(long, value_name = "FILE")]
     pub truth: Option<PathBuf>,
-    /// Memory for decoded samples held at once, in MiB.
-    #[arg(long, default_value_t = 1024)]
+    /// Memory for decoded samples held at once, in MiB (16 to 16777216).
+    #[arg(long, default_value_t = 1024, value_parser = super::memory_mib())]
     pub memory: usize,
     /// Print a JSON summary on stdout.
     #[arg(long)]
@@ -57,7 +62,7 @@ pub fn check_picture_output(path: &Path, what: &str) -> Result<()> {
     if Format::from_path(path).is_none() {
         bail!(
             "{what} {}: name a picture file (.png, .tif, .jpg, .exr, .pfm)",
-            path.display()
+            escaped(path)
         );
     }
     super::check_output_file(path)
@@ -77,13 +82,13 @@ pub fn write_normal_picture(
         ..WriteOptions::default()
     };
     imageio::write_rgb(path, &img, &opts)
-        .with_context(|| format!("cannot write the normal map {}", path.display()))
+        .with_context(|| format!("cannot write the normal map {}", escaped(path)))
 }
 
 /// Reads a normal map written by [`write_normal_picture`] back as unit normals.
 fn read_normal_picture(path: &Path) -> Result<(usize, usize, Vec<[f32; 3]>)> {
     let img = imageio::read_rgb(path, Encoding::Linear)
-        .with_context(|| format!("cannot read the normal map {}", path.display()))?;
+        .with_context(|| format!("cannot read the normal map {}", escaped(path)))?;
     let raw = holds_components(path);
     let normals = img
         .pixels
@@ -114,7 +119,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
             "--truth {} is {w}×{h} but the dataset's images are {}×{}",
             args.truth
                 .as_ref()
-                .map(|p| p.display().to_string())
+                .map(|p| escaped(p).to_string())
                 .unwrap_or_default(),
             ds.width,
             ds.height
@@ -124,16 +129,16 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         dark: args.dark,
         bright: args.bright,
         iterations: args.iterations,
-        memory_budget: eigenlight::input::dataset::memory_budget_bytes(args.memory),
+        memory_budget: eigenlight::input::dataset::memory_budget_bytes(args.memory)?,
     };
     let started = std::time::Instant::now();
     let map = normals::estimate(&ds, &opts, &Bars::new(quiet || args.json))
-        .with_context(|| format!("cannot estimate normals of {}", args.dataset.display()))?;
+        .with_context(|| format!("cannot estimate normals of {}", escaped(&args.dataset)))?;
     let seconds = started.elapsed().as_secs_f64();
     write_normal_picture(&args.output, map.width, map.height, &map.normals)?;
     if let Some(a) = &args.albedo {
         imageio::write_rgb(a, &normals::albedo_image(&map), &WriteOptions::default())
-            .with_context(|| format!("cannot write the albedo {}", a.display()))?;
+            .with_context(|| format!("cannot write the albedo {}", escaped(a)))?;
     }
     let error = truth
         .as_ref()
@@ -153,7 +158,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
     } else if !quiet {
         eprintln!(
             "wrote {}: {}×{} normals from {} lights in {seconds:.1} s",
-            args.output.display(),
+            escaped(&args.output),
             map.width,
             map.height,
             ds.len()

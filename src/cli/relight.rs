@@ -6,6 +6,7 @@
 use super::progress::Bars;
 use super::sky;
 use anyhow::{Context, Result, bail};
+use eigenlight::error::escaped;
 use eigenlight::eval::metrics;
 use eigenlight::eval::reference::uncompressed;
 use eigenlight::input::dataset::Dataset;
@@ -111,12 +112,12 @@ impl LightArgs {
             return Ok(None);
         };
         let image = imageio::read_rgb(path, Encoding::Linear)
-            .with_context(|| format!("cannot read environment map {}", path.display()))?;
+            .with_context(|| format!("cannot read environment map {}", escaped(path)))?;
         let format = if self.env_format == "auto" {
             EnvFormat::guess(image.width, image.height).with_context(|| {
                 format!(
                     "{}: a {}×{} image could be a fisheye, angular map or mirror ball; say which with --env-format",
-                    path.display(),
+                    escaped(path),
                     image.width,
                     image.height
                 )
@@ -311,8 +312,9 @@ pub struct Args {
     #[arg(long)]
     pub reference_output: Option<PathBuf>,
     /// Render a sequence: the light turns a full circle about the zenith
-    /// over the frames, or the sky runs from --time to --time-end.
-    #[arg(long, default_value_t = 1)]
+    /// over the frames, or the sky runs from --time to --time-end; 1 to
+    /// 100000.
+    #[arg(long, default_value_t = 1, value_parser = super::count(1, MAX_FRAMES))]
     pub frames: usize,
     /// Write the light map as a weighted light set (`x y z r g b` a line, the
     /// cell directions), e.g. for `render-olat --light-map`.
@@ -324,6 +326,10 @@ pub struct Args {
     #[command(flatten)]
     pub dataset_args: super::DatasetArgs,
 }
+
+/// The most frames of a sequence (an hour of 25 frames a second, each
+/// written as a file).
+pub const MAX_FRAMES: usize = 100_000;
 
 /// The output path of frame `i`.
 pub fn frame_path(pattern: &Path, i: usize, frames: usize) -> PathBuf {
@@ -350,7 +356,7 @@ pub fn frame_path(pattern: &Path, i: usize, frames: usize) -> PathBuf {
 pub fn run(args: Args, quiet: bool) -> Result<()> {
     check_args(&args)?;
     let model = load_model(&args.model)
-        .with_context(|| format!("cannot read model {}", args.model.display()))?;
+        .with_context(|| format!("cannot read model {}", escaped(&args.model)))?;
     let grid = model.grid()?;
     let k = args.components.unwrap_or(model.info.components);
     let p = model.info.components;
@@ -439,7 +445,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         };
         let out = frame_path(output, i, args.frames);
         imageio::write_rgb(&out, &img, &o)
-            .with_context(|| format!("cannot write {}", out.display()))?;
+            .with_context(|| format!("cannot write {}", escaped(&out)))?;
         let mut frame = json!({ "output": out });
         if let Some((ds, sampling)) = &reference {
             let r = uncompressed(ds, sampling, map, &Silent)?;
@@ -449,7 +455,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
             if let Some(rp) = &args.reference_output {
                 let rp = frame_path(rp, i, args.frames);
                 imageio::write_rgb(&rp, &r, &o)
-                    .with_context(|| format!("cannot write {}", rp.display()))?;
+                    .with_context(|| format!("cannot write {}", escaped(&rp)))?;
             }
         }
         frames.push(frame);
@@ -507,15 +513,12 @@ fn check_args(args: &Args) -> Result<()> {
             "no light given: use --env FILE, --sky, or --light x,y,z (see eigenlight relight --help)"
         );
     }
-    if args.frames == 0 || args.frames > 100_000 {
-        bail!("--frames {}: use 1 to 100000", args.frames);
-    }
     if let Some(out) = &args.output
         && Format::from_path(out).is_none()
     {
         bail!(
             "{}: unknown output format; use .exr, .hdr, .pfm, .png, .jpg or .tif",
-            out.display()
+            escaped(out)
         );
     }
     for out in [&args.output, &args.reference_output, &args.write_light_map]
@@ -541,7 +544,7 @@ fn open_reference(
     if (ds.width, ds.height) != (model.info.width, model.info.height) {
         bail!(
             "{}: the dataset is {}×{}, the model {}×{}",
-            path.display(),
+            escaped(path),
             ds.width,
             ds.height,
             model.info.width,
@@ -634,8 +637,8 @@ fn relight_frames(
         n => format!(
             "frames 0 to {} of {frames} were written ({} … {}); the rest were not",
             n - 1,
-            frame_path(output, 0, frames).display(),
-            frame_path(output, n - 1, frames).display()
+            escaped(&frame_path(output, 0, frames)),
+            escaped(&frame_path(output, n - 1, frames))
         ),
     })?;
     Ok(relit)

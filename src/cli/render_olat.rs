@@ -2,6 +2,7 @@
 
 use super::progress::Bars;
 use anyhow::{Context, Result, bail};
+use eigenlight::error::escaped;
 use eigenlight::input::dataset::{ImageFiles, LIGHT_FILE, write_dataset};
 use eigenlight::input::imageio::{self, Format, WriteOptions};
 use eigenlight::input::lp;
@@ -70,6 +71,19 @@ fn parse_quality(s: &str) -> Result<u8, String> {
         .ok_or_else(|| format!("JPEG quality {s:?} is not a whole number from 1 to 100, e.g. 92"))
 }
 
+/// The most lights `--lights` may give in all (an image each): more than
+/// the largest grid's (Q = 255, some 51,000 cells).
+pub const MAX_LIGHTS: usize = 1 << 16;
+
+/// Refuses a `--lights` spec of more than [`MAX_LIGHTS`] lights (`A+B+…`
+/// joins, a long `.lp`).
+fn check_light_count(spec: &str, lights: usize) -> Result<()> {
+    if lights > MAX_LIGHTS {
+        bail!("--lights {spec}: {lights} lights or more; use 1 to {MAX_LIGHTS}");
+    }
+    Ok(())
+}
+
 /// Light directions from a `--lights` spec.
 pub fn light_directions(spec: &str) -> Result<Vec<[f64; 3]>> {
     // `A+B`: the lights of A, then those of B (e.g. a fit set and its
@@ -78,6 +92,7 @@ pub fn light_directions(spec: &str) -> Result<Vec<[f64; 3]>> {
         let mut all = Vec::new();
         for part in spec.split('+') {
             all.extend(light_directions(part.trim())?);
+            check_light_count(spec, all.len())?;
         }
         return Ok(all);
     }
@@ -99,7 +114,7 @@ pub fn light_directions(spec: &str) -> Result<Vec<[f64; 3]>> {
         let q: usize = q
             .parse()
             .with_context(|| format!("--lights {spec}: Q must be a whole number, e.g. grid:21"))?;
-        let grid = HemisphereGrid::new(q, proj)?;
+        let grid = HemisphereGrid::new(q, proj).with_context(|| format!("--lights {spec}"))?;
         return Ok(grid.cells().iter().map(|c| c.direction).collect());
     }
     if let Some(n) = spec.strip_prefix("dome:") {
@@ -118,6 +133,7 @@ pub fn light_directions(spec: &str) -> Result<Vec<[f64; 3]>> {
         .is_some_and(|e| e.eq_ignore_ascii_case("lp"))
     {
         let f = lp::read_lp(path, lp::BelowHorizon::Error)?;
+        check_light_count(spec, f.lights.len())?;
         return Ok(f.lights.iter().map(|l| l.direction).collect());
     }
     bail!("--lights {spec:?}: use grid:Q, dome:N, rings:ExN,... or a .lp file")
@@ -187,7 +203,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         if Format::from_path(&args.output).is_none() {
             bail!(
                 "{}: with --light-map, -o names the output image (.exr, .hdr, .pfm, .png, .jpg or .tif)",
-                args.output.display()
+                escaped(&args.output)
             );
         }
         let format = Format::from_path(&args.output);
@@ -196,7 +212,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         {
             bail!(
                 "--quality {q} applies to JPEG only, and {} is not a .jpg: drop --quality",
-                args.output.display()
+                escaped(&args.output)
             );
         }
         let renderer = Renderer::new(scene, w, h)?;
@@ -210,7 +226,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         if !quiet {
             eprintln!(
                 "wrote {} ({} lights, {w}×{h})",
-                args.output.display(),
+                escaped(&args.output),
                 lights.len()
             );
         }
@@ -246,10 +262,10 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
     }
     let dir = &args.output;
     if dir.is_file() {
-        bail!("{}: is a file; -o names the output folder", dir.display());
+        bail!("{}: is a file; -o names the output folder", escaped(dir));
     }
     std::fs::create_dir_all(dir)
-        .with_context(|| format!("cannot create folder {}", dir.display()))?;
+        .with_context(|| format!("cannot create folder {}", escaped(dir)))?;
     let lp_path = dir.join(LIGHT_FILE);
     if let Some(other) = std::fs::read_dir(dir)?
         .filter_map(|e| e.ok().map(|e| e.path()))
@@ -257,8 +273,8 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
     {
         bail!(
             "{} already holds another light file ({}); choose an empty folder",
-            dir.display(),
-            other.display()
+            escaped(dir),
+            escaped(&other)
         );
     }
     let started = std::time::Instant::now();
@@ -281,7 +297,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
             "wrote {} lights of scene {} at {w}×{h} to {} in {:.1} s",
             lights.len(),
             scene.name(),
-            lp_path.display(),
+            escaped(&lp_path),
             started.elapsed().as_secs_f64()
         );
     }

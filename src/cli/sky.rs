@@ -4,6 +4,7 @@
 
 use super::relight::{DisplayArgs, LightArgs};
 use anyhow::{Result, anyhow, bail};
+use eigenlight::error::escaped;
 use eigenlight::input::imageio::{self, Encoding};
 use eigenlight::synthesis::light::sky::Sky;
 use eigenlight::synthesis::light::sun;
@@ -66,7 +67,7 @@ pub fn run(mut args: SkyArgs, quiet: bool) -> Result<()> {
     if !quiet {
         eprintln!(
             "wrote {} ({w}×{h} lat-long, sun at {:.1}° elevation, {:.1}° azimuth, turbidity {})",
-            args.output.display(),
+            escaped(&args.output),
             params.sun_elevation_deg,
             params.sun_azimuth_deg,
             params.turbidity

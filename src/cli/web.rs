@@ -3,6 +3,7 @@
 
 use anyhow::{Context, Result, bail};
 use clap::ValueEnum;
+use eigenlight::error::escaped;
 use eigenlight::precompute::model::Model;
 use eigenlight::web::{self, ExportOptions, Precision, Site};
 use serde_json::json;
@@ -66,7 +67,7 @@ pub struct ViewArgs {
 
 fn load(path: &Path) -> Result<Model> {
     eigenlight::input::legacy::load_model(path)
-        .with_context(|| format!("cannot read model {}", path.display()))
+        .with_context(|| format!("cannot read model {}", escaped(path)))
 }
 
 fn options(model: &Path, rotated: RotatedPrecision) -> ExportOptions {
@@ -80,7 +81,7 @@ fn options(model: &Path, rotated: RotatedPrecision) -> ExportOptions {
 pub fn run_export(a: ExportArgs, quiet: bool) -> Result<()> {
     let model = load(&a.model)?;
     let summary = web::export(&model, &a.output, &options(&a.model, a.rotated))
-        .with_context(|| format!("cannot export the web viewer to {}", a.output.display()))?;
+        .with_context(|| format!("cannot export the web viewer to {}", escaped(&a.output)))?;
     if a.json {
         return super::print_json(&json!({
             "output": a.output,
@@ -93,11 +94,11 @@ pub fn run_export(a: ExportArgs, quiet: bool) -> Result<()> {
         eprintln!(
             "wrote {} ({} files, {:.1} MB, {} angle bins in use); serve it with any static \
              web server, e.g. `python3 -m http.server -d {}`, or use `eigenlight view`",
-            a.output.display(),
+            escaped(&a.output),
             summary.files.len(),
             summary.bytes() as f64 / 1e6,
             summary.bins_used,
-            a.output.display()
+            escaped(&a.output)
         );
     }
     Ok(())
@@ -112,10 +113,10 @@ pub fn run_view(a: ViewArgs, quiet: bool) -> Result<()> {
         .tempdir()
         .context("cannot make a temporary folder for the viewer")?;
     web::export(&model, dir.path(), &options(&a.model, a.rotated))
-        .with_context(|| format!("cannot export the web viewer to {}", dir.path().display()))?;
+        .with_context(|| format!("cannot export the web viewer to {}", escaped(dir.path())))?;
     drop(model);
     let mut site = Site::from_dir(dir.path())
-        .with_context(|| format!("cannot read back {}", dir.path().display()))?;
+        .with_context(|| format!("cannot read back {}", escaped(dir.path())))?;
     drop(dir);
     if site.names().next().is_none() {
         bail!("the export is empty");
@@ -148,7 +149,7 @@ pub fn run_view(a: ViewArgs, quiet: bool) -> Result<()> {
     if !quiet {
         eprintln!(
             "serving the viewer of {} at {url} (Ctrl-C stops)",
-            a.model.display()
+            escaped(&a.model)
         );
     }
     if a.open {

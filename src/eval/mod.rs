@@ -294,9 +294,12 @@ pub fn heat_map(reference: &RgbImage, test: &RgbImage) -> RgbImage {
 /// Light indices held out for a leave-lights-out test: every `every`-th
 /// light, starting with the second, so the first light stays in the fit.
 pub fn holdout_every(lights: usize, every: usize) -> Result<Vec<usize>> {
-    if every < 2 {
+    // Every N ≥ lights − 1 holds out light 1 alone: larger N mean nothing more.
+    let most = lights.saturating_sub(1).max(2);
+    if !(2..=most).contains(&every) {
         return Err(Error::Invalid(format!(
-            "holdout every {every}: use 2 or more (every N-th light is held out)"
+            "holdout every {every}: use 2 to {most} for {lights} lights (every N-th light is \
+             held out, from the second)"
         )));
     }
     let held: Vec<usize> = (1..lights).step_by(every).collect();
@@ -324,6 +327,9 @@ mod tests {
     fn holdout_takes_every_nth_but_the_first() {
         assert_eq!(holdout_every(10, 3).unwrap(), vec![1, 4, 7]);
         assert!(holdout_every(10, 1).is_err());
+        assert_eq!(holdout_every(10, 9).unwrap(), vec![1]);
+        let e = holdout_every(10, 10).unwrap_err().to_string();
+        assert!(e.contains("every 10") && e.contains("2 to 9"), "{e}");
     }
 
     #[test]

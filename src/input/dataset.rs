@@ -9,6 +9,7 @@
 //! [`write_dataset`] writes one (images, then the light file), for the
 //! built-in ray tracer and for tests.
 
+use crate::error::escaped;
 use crate::input::imageio::{self, Encoding, Format, RgbImage};
 use crate::input::lp::{self, BelowHorizon, LightEntry};
 use crate::precompute::grid::{self, HemisphereGrid, Projection};
@@ -46,8 +47,14 @@ pub struct Dataset {
     /// `.lp` lines whose light was a hair below the horizon and was moved
     /// onto it.
     pub moved_to_horizon: Vec<usize>,
-    /// Pairs of lights (indices) with the same direction within 0.01°.
+    /// Pairs of lights (indices) with the same direction within
+    /// [`lp::SAME_DIRECTION_DEG`], the first [`MAX_DUPLICATE_PAIRS`] at most
+    /// ([`lp::duplicate_directions`]).
     pub duplicate_directions: Vec<(usize, usize)>,
+    /// Pairs of lights (indices) naming one image, each later light with the
+    /// first ([`lp::same_images`]); such lights share their direction (else
+    /// the `.lp` is refused).
+    pub duplicate_images: Vec<(usize, usize)>,
     /// Images held in memory instead of files (per light, linear RGB of
     /// width × height), as [`Dataset::pixel_sample`] makes them.
     pub in_memory: Option<Vec<std::sync::Arc<Vec<f32>>>>,
@@ -354,6 +361,20 @@ pub struct GridMatch {
     pub cells: usize,
 }
 
+/// At most this many pairs of duplicate directions are kept
+/// ([`Dataset::duplicate_directions`]): enough to warn and count, and a
+/// bound on the time and memory of 10⁶ lights of one direction.
+pub const MAX_DUPLICATE_PAIRS: usize = 1000;
+
+/// [`Dataset::duplicate_directions`] of `lights`.
+fn same_directions(lights: &[LightEntry]) -> Vec<(usize, usize)> {
+    lp::duplicate_directions(
+        lights,
+        lp::SAME_DIRECTION_DEG.to_radians(),
+        MAX_DUPLICATE_PAIRS,
+    )
+}
+
 /// Lights within this angle of a cell centre count as on it.
 pub const ON_CENTRE_TOLERANCE_RAD: f64 = 1e-3;
 
@@ -370,6 +391,9 @@ impl Dataset {
                 "the light file lists no usable lights",
             ));
         }
+        // The light file's own checks (in memory, linear) before one image
+        // is looked at.
+        let duplicate_directions = same_directions(&lf.lights);
         let mut formats = Vec::new();
         for l in &lf.lights {
             let f = Format::from_path(&l.image).ok_or_else(|| Error::Line {
@@ -377,7 +401,7 @@ impl Dataset {
                 line: l.line,
                 detail: format!(
                     "{}: unknown image format; use .exr, .hdr, .pfm, .png, .jpg or .tif",
-                    l.image.display()
+                    escaped(&l.image)
                 ),
             })?;
             if !formats.contains(&f) {
@@ -387,7 +411,7 @@ impl Dataset {
                 return Err(Error::Line {
                     path: lp_path.clone(),
                     line: l.line,
-                    detail: format!("image {} {problem}", l.image.display()),
+                    detail: format!("image {} {problem}", escaped(&l.image)),
                 });
             }
         }
@@ -408,7 +432,7 @@ impl Dataset {
                             "image is {}×{} but {} is {}×{}; all images of a dataset must share one size",
                             d.0,
                             d.1,
-                            first.display(),
+                            escaped(first),
                             s.0,
                             s.1
                         ),
@@ -418,7 +442,6 @@ impl Dataset {
             }
         }
         let ((width, height), _) = size.expect("at least one light");
-        let duplicate_directions = lp::duplicate_directions(&lf.lights, 1e-2f64.to_radians());
         Ok(Dataset {
             lp_path,
             lights: lf.lights,
@@ -429,6 +452,7 @@ impl Dataset {
             dropped_below_horizon: lf.dropped_below_horizon,
             moved_to_horizon: lf.moved_to_horizon,
             duplicate_directions,
+            duplicate_images: lf.duplicate_images,
             in_memory: None,
             staged: None,
         })
@@ -513,7 +537,7 @@ impl Dataset {
                 line: i,
             });
         }
-        let duplicate_directions = lp::duplicate_directions(&lights, 1e-2f64.to_radians());
+        let duplicate_directions = same_directions(&lights);
         Ok(Dataset {
             lp_path: PathBuf::from("(images in memory)"),
             lights,
@@ -530,6 +554,7 @@ impl Dataset {
             dropped_below_horizon: Vec::new(),
             moved_to_horizon,
             duplicate_directions,
+            duplicate_images: Vec::new(),
             in_memory: Some(images.into_iter().map(std::sync::Arc::new).collect()),
             staged: None,
         })
@@ -558,7 +583,8 @@ impl Dataset {
             return Err(Error::Invalid("a dataset needs at least one light".into()));
         }
         let lights: Vec<LightEntry> = indices.iter().map(|&i| self.lights[i].clone()).collect();
-        let duplicate_directions = lp::duplicate_directions(&lights, 1e-2f64.to_radians());
+        let duplicate_directions = same_directions(&lights);
+        let duplicate_images = lp::same_images(&lights);
         let in_memory = self
             .in_memory
             .as_ref()
@@ -570,6 +596,7 @@ impl Dataset {
         Ok(Dataset {
             lights,
             duplicate_directions,
+            duplicate_images,
             in_memory,
             staged,
             ..self.clone()
@@ -775,7 +802,7 @@ impl Dataset {
                     Error::Invalid(format!(
                         "cannot create a temporary file for the decoded images in {}: {e}; \
                          set TMPDIR to a folder on a disk with room",
-                        std::env::temp_dir().display()
+                        escaped(&std::env::temp_dir())
                     ))
                 })?),
                 width: self.width,
@@ -823,7 +850,7 @@ impl Dataset {
                          in {}: {e}; set TMPDIR to a folder on a disk with room, or \
                          raise --memory so that the images fit in memory",
                         total / 1e9,
-                        std::env::temp_dir().display()
+                        escaped(&std::env::temp_dir())
                     ))
                 })
         };
@@ -1259,10 +1286,30 @@ fn check_finite(path: &Path, img: &RgbImage) -> Result<()> {
     check_finite_rows(path, img.width, 0, &img.pixels)
 }
 
-/// A memory budget given in MiB (as `--memory` takes it) in bytes: at
-/// least 1 MiB, and saturating instead of wrapping for absurd values.
-pub fn memory_budget_bytes(mib: usize) -> usize {
-    mib.clamp(1, usize::MAX >> 20) << 20
+/// The least memory budget a user may give, in MiB. The budget bounds the
+/// decoded samples held at once; the process itself takes some 10–20 MB
+/// whatever the budget, so a smaller one bounds nothing and only makes the
+/// bands thin (0 was once taken as 1 MiB without a word).
+pub const MIN_MEMORY_MIB: usize = 16;
+
+/// The largest memory budget a user may give, in MiB (16 TiB: more than a
+/// machine holds, and within what the byte count can hold).
+pub const MAX_MEMORY_MIB: usize = 1 << 24;
+
+/// A memory budget given in MiB (as the `memory` option takes it) in bytes.
+/// Errors: outside [`MIN_MEMORY_MIB`] to [`MAX_MEMORY_MIB`] (an
+/// [`Error::Parameter`] naming `memory`).
+pub fn memory_budget_bytes(mib: usize) -> Result<usize> {
+    if !(MIN_MEMORY_MIB..=MAX_MEMORY_MIB).contains(&mib) {
+        return Err(Error::parameter(
+            "memory",
+            mib,
+            format!(
+                "give a budget in MiB from {MIN_MEMORY_MIB} to {MAX_MEMORY_MIB} (e.g. 1024 for 1 GiB)"
+            ),
+        ));
+    }
+    Ok(mib << 20)
 }
 
 /// The `.lp` file named by `path`: the file itself, or the only `.lp` in a folder.
@@ -1287,11 +1334,7 @@ pub fn find_lp(path: &Path) -> Result<PathBuf> {
                     found.len(),
                     found
                         .iter()
-                        .map(|p| p
-                            .file_name()
-                            .unwrap_or_default()
-                            .to_string_lossy()
-                            .into_owned())
+                        .map(|p| escaped(Path::new(p.file_name().unwrap_or_default())).to_string())
                         .collect::<Vec<_>>()
                         .join(", ")
                 ),
@@ -1366,10 +1409,17 @@ mod tests {
     use crate::progress::Silent;
 
     #[test]
-    fn memory_budgets_in_mib_saturate() {
-        assert_eq!(memory_budget_bytes(0), 1 << 20);
-        assert_eq!(memory_budget_bytes(1024), 1 << 30);
-        assert_eq!(memory_budget_bytes(usize::MAX), (usize::MAX >> 20) << 20);
+    fn memory_budgets_in_mib_are_bounded() {
+        assert_eq!(memory_budget_bytes(1024).unwrap(), 1 << 30);
+        assert_eq!(memory_budget_bytes(MIN_MEMORY_MIB).unwrap(), 16 << 20);
+        assert_eq!(memory_budget_bytes(MAX_MEMORY_MIB).unwrap(), 1 << 44);
+        for mib in [0, 1, MIN_MEMORY_MIB - 1, MAX_MEMORY_MIB + 1, usize::MAX] {
+            let e = memory_budget_bytes(mib).unwrap_err().to_string();
+            assert!(
+                e.starts_with(&format!("memory {mib}: ")) && e.contains("16 to 16777216"),
+                "{e}"
+            );
+        }
     }
 
     #[test]

@@ -2,7 +2,9 @@
 //! then N lines `filename x y z`. File names are relative to the `.lp` file's
 //! folder and may contain spaces (the last three fields are the numbers).
 
+use crate::error::{escaped, escaped_bytes};
 use crate::{Error, Result};
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
 /// One light of a light file: the image it lit and its direction.
@@ -38,6 +40,11 @@ pub struct LightFile {
     /// Lines whose light was a hair below the horizon (within
     /// [`HORIZON_TOLERANCE_DEG`]) and was moved onto it.
     pub moved_to_horizon: Vec<usize>,
+    /// Lights (indices into `lights`) that name an image an earlier light
+    /// names, each with that first light ([`same_images`]); their directions
+    /// agree (else the file is refused). Harmless but suspicious: the image
+    /// counts twice.
+    pub duplicate_images: Vec<(usize, usize)>,
 }
 
 /// The words of [`read_lp`]'s refusal of a light below the horizon, which
@@ -73,16 +80,33 @@ pub fn quote(text: &str) -> String {
 /// Vectors shorter than this are refused as having no direction.
 const MIN_NORM: f64 = 1e-6;
 
-/// Reads and parses a `.lp` file.
+/// Two lights whose directions agree within this angle, in degrees, have
+/// "the same direction": [`duplicate_directions`] pairs them, and one image
+/// named twice must have it both times ([`parse_lp`]).
+pub const SAME_DIRECTION_DEG: f64 = 0.01;
+
+/// Reads and parses a `.lp` file ([`parse_lp_bytes`]: names that are not
+/// UTF-8 are kept as the bytes they are).
 pub fn read_lp(path: &Path, below: BelowHorizon) -> Result<LightFile> {
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    let text = String::from_utf8_lossy(&bytes);
-    parse_lp(&text, path, below)
+    parse_lp_bytes(&bytes, path, below)
 }
 
 /// Parses the text of a `.lp` file; `path` names it in errors and anchors the
 /// relative image names.
 pub fn parse_lp(text: &str, path: &Path, below: BelowHorizon) -> Result<LightFile> {
+    parse_lp_bytes(text.as_bytes(), path, below)
+}
+
+/// Parses the bytes of a `.lp` file. The numbers are ASCII; a file name that
+/// is not UTF-8 (a dome PC's Latin-1 `café.jpg`, é the byte 0xE9) is kept
+/// byte for byte, so the image on disk is found (on Unix, where a file name
+/// is bytes), and messages print it with [`crate::error::escaped`].
+///
+/// Errors name the line: a malformed line, a zero vector, a light below the
+/// horizon (under [`BelowHorizon::Error`]), a count that does not match, and
+/// one image named on two lines with different directions.
+pub fn parse_lp_bytes(bytes: &[u8], path: &Path, below: BelowHorizon) -> Result<LightFile> {
     let folder = path.parent().unwrap_or(Path::new("")).to_path_buf();
     let line_err = |line: usize, detail: String| Error::Line {
         path: path.to_path_buf(),
@@ -90,11 +114,11 @@ pub fn parse_lp(text: &str, path: &Path, below: BelowHorizon) -> Result<LightFil
         detail,
     };
     // Strip a UTF-8 byte-order mark some Windows tools write.
-    let text = text.strip_prefix('\u{feff}').unwrap_or(text);
-    let mut lines = text
-        .split('\n')
+    let bytes = bytes.strip_prefix("\u{feff}".as_bytes()).unwrap_or(bytes);
+    let mut lines = bytes
+        .split(|&b| b == b'\n')
         .enumerate()
-        .map(|(i, l)| (i + 1, l.trim_end_matches('\r').trim()))
+        .map(|(i, l)| (i + 1, trim_line(l)))
         .filter(|(_, l)| !l.is_empty());
 
     let (count_line, count_text) = lines.next().ok_or_else(|| {
@@ -103,14 +127,17 @@ pub fn parse_lp(text: &str, path: &Path, below: BelowHorizon) -> Result<LightFil
             "empty light file: expected the number of lights on the first line",
         )
     })?;
-    let count: usize = count_text
-        .split_whitespace()
-        .next()
+    let count: usize = std::str::from_utf8(count_text)
+        .ok()
+        .and_then(|t| t.split_whitespace().next())
         .and_then(|t| t.parse().ok())
         .ok_or_else(|| {
             line_err(
                 count_line,
-                format!("expected the number of lights, found {}", quote(count_text)),
+                format!(
+                    "expected the number of lights, found {}",
+                    quote_bytes(count_text)
+                ),
             )
         })?;
 
@@ -165,12 +192,73 @@ pub fn parse_lp(text: &str, path: &Path, below: BelowHorizon) -> Result<LightFil
             ),
         ));
     }
+    // One photograph was taken under one light: an image named twice with
+    // two directions is a mistake in the file (a copied line whose name or
+    // numbers were not edited), and fitting both would blur the pixel's
+    // reflection function between them.
+    let duplicate_images = same_images(&lights);
+    let cos_same = SAME_DIRECTION_DEG.to_radians().cos();
+    if let Some(&(a, b)) = duplicate_images
+        .iter()
+        .find(|&&(a, b)| dot(lights[a].direction, lights[b].direction) < cos_same)
+    {
+        let (da, db) = (lights[a].direction, lights[b].direction);
+        return Err(line_err(
+            lights[b].line,
+            format!(
+                "image {} is named on lines {} and {} with different light directions \
+                 ({:.4}, {:.4}, {:.4}) and ({:.4}, {:.4}, {:.4}); an image has one light: \
+                 fix the name or the direction, or remove one of the lines",
+                escaped(&lights[b].image),
+                lights[a].line,
+                lights[b].line,
+                da[0],
+                da[1],
+                da[2],
+                db[0],
+                db[1],
+                db[2]
+            ),
+        ));
+    }
     Ok(LightFile {
         path: path.to_path_buf(),
         lights,
         dropped_below_horizon: dropped,
         moved_to_horizon: moved,
+        duplicate_images,
     })
+}
+
+/// A line without its line end and the white space around it: Unicode
+/// white space where the line is UTF-8, ASCII white space otherwise.
+fn trim_line(line: &[u8]) -> &[u8] {
+    let line = line.strip_suffix(b"\r").unwrap_or(line);
+    match std::str::from_utf8(line) {
+        Ok(text) => text.trim().as_bytes(),
+        Err(_) => line.trim_ascii(),
+    }
+}
+
+/// `bytes` for an error message as [`quote`] gives text; bytes outside
+/// UTF-8 as `\xNN` ([`crate::error::escaped_bytes`]).
+fn quote_bytes(bytes: &[u8]) -> String {
+    match std::str::from_utf8(bytes) {
+        Ok(text) => quote(text),
+        Err(_) => {
+            let head = &bytes[..bytes.len().min(QUOTE_CHARS)];
+            let rest = bytes.len() - head.len();
+            if rest == 0 {
+                format!("\"{}\"", escaped_bytes(head))
+            } else {
+                format!("\"{}\"… ({rest} more bytes)", escaped_bytes(head))
+            }
+        }
+    }
+}
+
+fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 }
 
 /// A unit direction a hair below the horizon (within
@@ -189,34 +277,43 @@ pub fn unit_light_direction(v: [f64; 3]) -> Option<[f64; 3]> {
     crate::vec3::unit_direction(v, MIN_NORM)
 }
 
-/// Parses `filename x y z`, where the file name may contain spaces.
-fn parse_light_line(content: &str, line: usize, folder: &Path) -> Result<LightEntry, String> {
+/// Parses `filename x y z`, where the file name may contain spaces. The
+/// fields are split at ASCII white space (the numbers are ASCII; splitting
+/// at any Unicode space would cut a name's multi-byte character).
+fn parse_light_line(content: &[u8], line: usize, folder: &Path) -> Result<LightEntry, String> {
     let mut rest = content;
     let mut nums = [0.0f64; 3];
     for k in (0..3).rev() {
-        let t = rest.trim_end();
+        let t = rest.trim_ascii_end();
         let split = t
-            .rfind(char::is_whitespace)
-            .ok_or_else(|| format!("expected `filename x y z`, found {}", quote(content)))?;
+            .iter()
+            .rposition(u8::is_ascii_whitespace)
+            .ok_or_else(|| format!("expected `filename x y z`, found {}", quote_bytes(content)))?;
         let field = &t[split + 1..];
-        nums[k] = field.parse::<f64>().map_err(|_| {
-            format!(
-                "expected a number for the light direction, found {} in {}",
-                quote(field),
-                quote(content)
-            )
-        })?;
+        nums[k] = std::str::from_utf8(field)
+            .ok()
+            .and_then(|f| f.parse::<f64>().ok())
+            .ok_or_else(|| {
+                format!(
+                    "expected a number for the light direction, found {} in {}",
+                    quote_bytes(field),
+                    quote_bytes(content)
+                )
+            })?;
         if !nums[k].is_finite() {
             return Err(format!(
                 "light direction component {} is not finite",
-                quote(field)
+                quote_bytes(field)
             ));
         }
         rest = &t[..split];
     }
-    let name = rest.trim();
+    let name = rest.trim_ascii();
     if name.is_empty() {
-        return Err(format!("missing image file name in {}", quote(content)));
+        return Err(format!(
+            "missing image file name in {}",
+            quote_bytes(content)
+        ));
     }
     let Some(direction) = crate::vec3::unit_direction(nums, MIN_NORM) else {
         return Err(format!(
@@ -225,13 +322,16 @@ fn parse_light_line(content: &str, line: usize, folder: &Path) -> Result<LightEn
         ));
     };
     // Windows-made .lp files use backslashes; on Unix treat them as separators.
-    let name = if std::path::MAIN_SEPARATOR == '/' {
-        name.replace('\\', "/")
+    let name: Vec<u8> = if std::path::MAIN_SEPARATOR == '/' {
+        name.iter()
+            .map(|&b| if b == b'\\' { b'/' } else { b })
+            .collect()
     } else {
-        name.to_string()
+        name.to_vec()
     };
-    let image = if Path::new(&name).is_absolute() {
-        PathBuf::from(name)
+    let name = file_name(name);
+    let image = if name.is_absolute() {
+        name
     } else {
         folder.join(name)
     };
@@ -240,6 +340,22 @@ fn parse_light_line(content: &str, line: usize, folder: &Path) -> Result<LightEn
         direction,
         line,
     })
+}
+
+/// A file name from a `.lp` line's bytes: UTF-8 as text; other bytes as
+/// they are on Unix (a file name there is bytes), through a lossy decoding
+/// elsewhere (such a name cannot be spelled there).
+fn file_name(name: Vec<u8>) -> PathBuf {
+    match String::from_utf8(name) {
+        Ok(text) => PathBuf::from(text),
+        #[cfg(unix)]
+        Err(e) => {
+            use std::os::unix::ffi::OsStringExt;
+            PathBuf::from(std::ffi::OsString::from_vec(e.into_bytes()))
+        }
+        #[cfg(not(unix))]
+        Err(e) => PathBuf::from(String::from_utf8_lossy(e.as_bytes()).into_owned()),
+    }
 }
 
 /// Formats a light file's text: the count, then `filename x y z` lines.
@@ -252,20 +368,134 @@ pub fn format_lp<'a>(entries: impl IntoIterator<Item = (&'a str, [f64; 3])>) -> 
     s
 }
 
-/// Pairs of lights whose directions agree within `tolerance_rad`, as indices
-/// into `lights` (used to warn about duplicate directions).
-pub fn duplicate_directions(lights: &[LightEntry], tolerance_rad: f64) -> Vec<(usize, usize)> {
-    let cos_tol = tolerance_rad.cos();
+/// Pairs (first, later) of lights naming one image, as indices into
+/// `lights`: every light whose image an earlier light names, with the first
+/// light naming it, in file order. One hash of the names: linear time.
+/// Names are compared as paths ([`Path`]'s equality: `a/./b.png` is
+/// `a/b.png`), not through the file system.
+pub fn same_images(lights: &[LightEntry]) -> Vec<(usize, usize)> {
+    let mut first: HashMap<&Path, usize> = HashMap::with_capacity(lights.len());
     let mut out = Vec::new();
-    for i in 0..lights.len() {
-        for j in i + 1..lights.len() {
-            let (a, b) = (lights[i].direction, lights[j].direction);
-            if a[0] * b[0] + a[1] * b[1] + a[2] * b[2] >= cos_tol {
-                out.push((i, j));
+    for (i, l) in lights.iter().enumerate() {
+        match first.entry(l.image.as_path()) {
+            std::collections::hash_map::Entry::Occupied(e) => out.push((*e.get(), i)),
+            std::collections::hash_map::Entry::Vacant(e) => {
+                e.insert(i);
             }
         }
     }
     out
+}
+
+/// Pairs (i, j), i < j, of lights whose unit directions agree within
+/// `tolerance_rad` (a · b ≥ cos tolerance), as indices into `lights` (used to
+/// warn about duplicate directions): the first `max_pairs` of them in the
+/// order (i, then j) of comparing every pair, which they equal.
+///
+/// A spatial hash instead of every pair (10⁶ lights took minutes): the
+/// directions go into cubic buckets of twice the tolerance's chord, so a
+/// light's partners lie in its own bucket or, per axis, in the one beside
+/// it on the side of the bucket it sits nearer (8 buckets, not 27). The
+/// cost is linear in the lights plus the lights that share those buckets;
+/// crowds of lights in one place are pairs, and `max_pairs` ends the search
+/// early (10⁶ lights of one direction give their first pairs at once).
+pub fn duplicate_directions(
+    lights: &[LightEntry],
+    tolerance_rad: f64,
+    max_pairs: usize,
+) -> Vec<(usize, usize)> {
+    let cos_tol = tolerance_rad.cos();
+    let mut out = Vec::new();
+    if lights.len() < 2 || max_pairs == 0 || tolerance_rad.is_nan() {
+        return out;
+    }
+    // Unit vectors at an angle t lie a chord 2·sin(t/2) apart; a hair more
+    // keeps pairs exactly at the tolerance inside the search despite
+    // rounding. At least 2/2²⁰ per bucket: 21 bits an axis pack a key into
+    // a u64 (a finer tolerance only widens the search, never misses).
+    let chord = 2.0 * (tolerance_rad.clamp(0.0, std::f64::consts::PI) / 2.0).sin();
+    let size = (2.0 * chord * (1.0 + 1e-9) + 1e-12).max(2.0 / f64::from(1u32 << 20));
+    const BIAS: i64 = 1 << 20;
+    let cell = |v: f64| ((v / size).floor() as i64).clamp(-BIAS + 1, BIAS - 2);
+    let key = |c: [i64; 3]| {
+        c.iter().fold(0u64, |k, &x| {
+            (k << 21) | (x + BIAS) as u64 & ((1 << 21) - 1)
+        })
+    };
+    let mut buckets: HashMap<u64, Vec<usize>, CellHash> =
+        HashMap::with_capacity_and_hasher(lights.len(), CellHash);
+    let mut cells = Vec::with_capacity(lights.len());
+    for (i, l) in lights.iter().enumerate() {
+        let c = l.direction.map(cell);
+        buckets.entry(key(c)).or_default().push(i);
+        cells.push(c);
+    }
+    let mut partners = Vec::new();
+    for (i, l) in lights.iter().enumerate() {
+        let d = l.direction;
+        let c = cells[i];
+        // Per axis the neighbouring bucket on the nearer side: a partner
+        // within `chord` ≤ size/2 cannot be on the farther side.
+        let side = [0, 1, 2].map(|a| {
+            if d[a] / size - c[a] as f64 >= 0.5 {
+                1
+            } else {
+                -1
+            }
+        });
+        partners.clear();
+        for corner in 0..8 {
+            let n = [0, 1, 2].map(|a| c[a] + if corner >> a & 1 == 1 { side[a] } else { 0 });
+            let Some(members) = buckets.get(&key(n)) else {
+                continue;
+            };
+            // Members are in rising order: only those after i.
+            let after = members.partition_point(|&j| j <= i);
+            partners.extend(
+                members[after..]
+                    .iter()
+                    .filter(|&&j| dot(d, lights[j].direction) >= cos_tol),
+            );
+        }
+        partners.sort_unstable();
+        for &j in partners.iter() {
+            out.push((i, j));
+            if out.len() == max_pairs {
+                return out;
+            }
+        }
+    }
+    out
+}
+
+/// The hasher of [`duplicate_directions`]' bucket keys: one multiply-xorshift
+/// of the packed key (SipHash's resistance to chosen keys buys nothing for
+/// a function's own table and cost most of its time).
+#[derive(Debug, Clone, Copy, Default)]
+struct CellHash;
+
+impl std::hash::BuildHasher for CellHash {
+    type Hasher = CellHasher;
+    fn build_hasher(&self) -> CellHasher {
+        CellHasher(0)
+    }
+}
+
+#[derive(Debug, Clone, Copy)]
+struct CellHasher(u64);
+
+impl std::hash::Hasher for CellHasher {
+    fn finish(&self) -> u64 {
+        crate::input::dataset::splitmix64(self.0)
+    }
+    fn write(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.0 = self.0.rotate_left(8) ^ u64::from(b);
+        }
+    }
+    fn write_u64(&mut self, v: u64) {
+        self.0 ^= v;
+    }
 }
 
 /// One light of a weighted light set: a direction and an RGB weight.
@@ -466,7 +696,195 @@ mod tests {
     #[test]
     fn duplicates_found() {
         let f = parse("3\na 0 0 1\nb 0 0.0001 1\nc 1 0 1\n").unwrap();
-        assert_eq!(duplicate_directions(&f.lights, 1e-3), vec![(0, 1)]);
+        assert_eq!(
+            duplicate_directions(&f.lights, 1e-3, usize::MAX),
+            vec![(0, 1)]
+        );
+    }
+
+    /// Every pair, as the spatial hash replaced it.
+    fn all_pairs(lights: &[LightEntry], tolerance_rad: f64) -> Vec<(usize, usize)> {
+        let cos_tol = tolerance_rad.cos();
+        let mut out = Vec::new();
+        for i in 0..lights.len() {
+            for j in i + 1..lights.len() {
+                if dot(lights[i].direction, lights[j].direction) >= cos_tol {
+                    out.push((i, j));
+                }
+            }
+        }
+        out
+    }
+
+    fn entries(directions: &[[f64; 3]]) -> Vec<LightEntry> {
+        directions
+            .iter()
+            .enumerate()
+            .map(|(i, &direction)| LightEntry {
+                image: PathBuf::from(format!("{i}.png")),
+                direction,
+                line: i + 2,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_spatial_hash_gives_exactly_the_pairs_of_comparing_every_pair() {
+        // Random sets with crowds: directions scattered over the hemisphere,
+        // and copies of some moved by about the tolerance (pairs just inside
+        // and just outside it), repeated ones, lights on the bucket grid's
+        // planes (0 and ±1 components, the zenith).
+        let mut next = crate::input::xorshift(0x9E37_79B9_7F4A_7C15);
+        let mut uniform = move || (next() >> 11) as f64 / (1u64 << 53) as f64;
+        for round in 0..24 {
+            let tolerance_rad = [1e-2f64.to_radians(), 1e-3, 0.05, 0.3, 1e-7, 3.2][round % 6];
+            let mut dirs: Vec<[f64; 3]> = Vec::new();
+            for _ in 0..400 {
+                let z = uniform();
+                let phi = std::f64::consts::TAU * uniform();
+                let r = (1.0 - z * z).sqrt();
+                dirs.push([r * phi.cos(), r * phi.sin(), z]);
+            }
+            for k in 0..300 {
+                let base = dirs[k % 150];
+                let spread = tolerance_rad.min(1.0) * (0.5 + uniform());
+                let jitter = [uniform() - 0.5, uniform() - 0.5, uniform() - 0.5];
+                let moved = [0, 1, 2].map(|a| base[a] + 1.2 * spread * jitter[a]);
+                dirs.push(unit_light_direction(moved).unwrap());
+                if k % 37 == 0 {
+                    dirs.push(base);
+                }
+            }
+            dirs.extend([
+                [0.0, 0.0, 1.0],
+                [0.0, 0.0, 1.0],
+                [1.0, 0.0, 0.0],
+                [0.0, -1.0, 0.0],
+            ]);
+            let lights = entries(&dirs);
+            let truth = all_pairs(&lights, tolerance_rad);
+            assert!(!truth.is_empty());
+            assert_eq!(
+                duplicate_directions(&lights, tolerance_rad, usize::MAX),
+                truth,
+                "tolerance {tolerance_rad}"
+            );
+            // A limit keeps the first pairs of that order.
+            let cut = truth.len() / 3 + 1;
+            assert_eq!(
+                duplicate_directions(&lights, tolerance_rad, cut),
+                truth[..cut]
+            );
+        }
+        assert!(duplicate_directions(&entries(&[[0.0, 0.0, 1.0]]), 0.1, 10).is_empty());
+    }
+
+    #[test]
+    fn a_million_directions_are_paired_in_linear_time() {
+        // 10⁶ scattered lights (some 7,600 pairs within 0.01°), then 10⁶
+        // of one direction (5·10¹¹ pairs): the limit ends each search. Each
+        // took minutes when every pair was compared.
+        let mut next = crate::input::xorshift(0x2545_F491_4F6C_DD1D);
+        let mut uniform = move || (next() >> 11) as f64 / (1u64 << 53) as f64;
+        let scattered: Vec<[f64; 3]> = (0..1_000_000)
+            .map(|_| {
+                let z = uniform();
+                let phi = std::f64::consts::TAU * uniform();
+                let r = (1.0 - z * z).sqrt();
+                [r * phi.cos(), r * phi.sin(), z]
+            })
+            .collect();
+        let tol = SAME_DIRECTION_DEG.to_radians();
+        let started = std::time::Instant::now();
+        let pairs = duplicate_directions(&entries(&scattered), tol, 1000);
+        assert_eq!(pairs.len(), 1000);
+        for &(i, j) in &pairs {
+            assert!(i < j && dot(scattered[i], scattered[j]) >= tol.cos());
+        }
+        let same = entries(&vec![[0.6, 0.0, 0.8]; 1_000_000]);
+        let pairs = duplicate_directions(&same, tol, 1000);
+        assert_eq!(pairs.len(), 1000);
+        assert_eq!(pairs[999], (0, 1000));
+        let seconds = started.elapsed().as_secs_f64();
+        assert!(seconds < 30.0, "{seconds} s");
+    }
+
+    #[test]
+    fn one_image_named_twice() {
+        // Different directions: refused, naming both lines and the image.
+        let e = parse("3\na.png 0 0 1\nb.png 0 1 1\n./a.png 1 0 1\n")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("lights.lp:4:")
+                && e.contains("lines 2 and 4")
+                && e.contains("image /data/set/./a.png"),
+            "{e}"
+        );
+        // The same direction: kept, and listed for a warning.
+        let f = parse("3\na.png 0 0 1\nb.png 0 1 1\na.png 0 0 2\n").unwrap();
+        assert_eq!(f.lights.len(), 3);
+        assert_eq!(f.duplicate_images, vec![(0, 2)]);
+        assert!(
+            parse("2\na.png 0 0 1\nA.png 0 1 1\n")
+                .unwrap()
+                .duplicate_images
+                .is_empty()
+        );
+        // Linear: 10⁶ lines, the copied name on the last.
+        let mut text = String::from("1000001\n");
+        for i in 0..1_000_000 {
+            text.push_str(&format!("img{i}.png 0.{} 0.5 0.5\n", i % 1000));
+        }
+        text.push_str("img0.png 0 0 1\n");
+        let started = std::time::Instant::now();
+        let e = parse(&text).unwrap_err().to_string();
+        assert!(
+            e.contains(":1000002:") && e.contains("lines 2 and 1000002"),
+            "{e}"
+        );
+        assert!(started.elapsed().as_secs_f64() < 30.0);
+    }
+
+    #[test]
+    fn names_that_are_not_utf8_are_kept_as_bytes() {
+        // Latin-1 "café 1.png": é is the byte 0xE9, alone not UTF-8.
+        let text = b"\xef\xbb\xbf2\r\ncaf\xe9 1.png 0 0 1\r\nb.png\t0 1 1\r\n";
+        let f = parse_lp_bytes(text, Path::new("/d/l.lp"), BelowHorizon::Error).unwrap();
+        assert_eq!(f.lights.len(), 2);
+        #[cfg(unix)]
+        {
+            use std::os::unix::ffi::OsStrExt;
+            assert_eq!(
+                f.lights[0].image.as_os_str().as_bytes(),
+                b"/d/caf\xe9 1.png"
+            );
+        }
+        assert_eq!(f.lights[1].image, PathBuf::from("/d/b.png"));
+        // Messages print such bytes escaped.
+        let e = parse_lp_bytes(
+            b"1\ncaf\xe9.png 0 x 1\n",
+            Path::new("/d/l.lp"),
+            BelowHorizon::Error,
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("caf\\xe9.png 0 x 1") && e.contains(":2:"), "{e}");
+        let e = parse_lp_bytes(b"\xff\n", Path::new("/d/l.lp"), BelowHorizon::Error)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("\\xff"), "{e}");
+        // Unicode white space does not split fields (it once cut a
+        // character in two); around the line it is trimmed.
+        let e = parse("1\na.png 0 0\u{3000}1\n").unwrap_err().to_string();
+        assert!(e.contains(":2:"), "{e}");
+        assert_eq!(
+            parse("1\n\u{a0}a.png 0 0 1\u{2003}\n")
+                .unwrap()
+                .lights
+                .len(),
+            1
+        );
     }
 
     #[test]

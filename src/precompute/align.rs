@@ -28,6 +28,25 @@ pub const DEFAULT_THRESHOLD: f32 = 0.5;
 /// Default number of angle bins over the full circle (1° steps, as the paper).
 pub const DEFAULT_BINS: usize = 360;
 
+/// The most angle bins: a pixel's bin is stored as a u16.
+pub const MAX_BINS: usize = u16::MAX as usize;
+
+/// Checks a number of angle bins: 1 to [`MAX_BINS`] (more were once stored
+/// as 65535 without a word). The error names the parameter `angle_bins`.
+pub fn check_bins(bins: usize) -> crate::Result<()> {
+    if !(1..=MAX_BINS).contains(&bins) {
+        return Err(crate::Error::parameter(
+            "angle_bins",
+            bins,
+            format!(
+                "use 1 to {MAX_BINS} bins over the full circle (a pixel's bin is stored in 16 bits; \
+                 {DEFAULT_BINS}: 1° steps)"
+            ),
+        ));
+    }
+    Ok(())
+}
+
 /// Anisotropy (λ₁ − λ₂)/(λ₁ + λ₂) below which a map counts as round.
 const MIN_ANISOTROPY: f64 = 0.05;
 

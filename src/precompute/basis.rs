@@ -10,6 +10,35 @@
 use crate::{Error, Result};
 use nalgebra::{DMatrix, SymmetricEigen};
 
+/// The fewest pixels a PCA's pixel sample may hold, where it is a sample
+/// (fewer than every pixel): the compress statistics' and the relight
+/// export's. A handful of pixels gives a basis of a handful of maps, and a
+/// silently degenerate model: 2 pixels gave an export whose energy was 0
+/// and a compress at 14 dB. Measured on a 96×72 relief dome: compress at
+/// P = 12 relit at 14.1 dB from 8 pixels, 34.8 from 16, 45.4 from 64, 51.7
+/// from 128, 52.4 from 256 (52.1 from every pixel); the export chose 6
+/// planes from 16 pixels, 12 from 64, and from 256 the 15 that every pixel
+/// gives.
+pub const MIN_SAMPLE_PIXELS: usize = 256;
+
+/// Checks a PCA's pixel sample option `name` (0: every pixel) against
+/// [`MIN_SAMPLE_PIXELS`] and [`crate::input::imageio::MAX_PIXELS`]; the error
+/// names the parameter, its value and the range.
+pub fn check_sample_pixels(name: &'static str, sample: usize) -> Result<()> {
+    use crate::input::imageio::MAX_PIXELS;
+    if sample != 0 && !(MIN_SAMPLE_PIXELS..=MAX_PIXELS).contains(&sample) {
+        return Err(Error::parameter(
+            name,
+            sample,
+            format!(
+                "give 0 (every pixel) or {MIN_SAMPLE_PIXELS} to {MAX_PIXELS} pixels: fewer make \
+                 a basis of a handful of pixels' maps, which fits the rest badly"
+            ),
+        ));
+    }
+    Ok(())
+}
+
 /// Rows (and columns) of the blocks [`GramAccumulator::add_columns`] sums.
 const GRAM_BLOCK: usize = 64;
 

@@ -606,16 +606,21 @@ pub fn compress_request(
     request: &Request,
     progress: &dyn Progress,
 ) -> Result<Compressed> {
-    if request.budget == Some(0) {
+    if let Some(b) = request.budget
+        && !(1..=MAX_BUDGET).contains(&b)
+    {
         return Err(Error::parameter(
             "budget",
-            0,
-            "give bytes per pixel, at least 3",
+            b,
+            format!("give bytes per pixel from 1 to {MAX_BUDGET}"),
         ));
     }
-    if request.base.angle_bins == 0 {
-        return Err(Error::parameter("angle_bins", 0, "use at least 1"));
-    }
+    // Refused before the images are staged, not when the first fit starts.
+    crate::precompute::align::check_bins(request.base.angle_bins)?;
+    crate::precompute::basis::check_sample_pixels(
+        "statistics_pixels",
+        request.base.statistics_pixels,
+    )?;
     // Images too big for one band are decoded once, not once per band and pass.
     let ds = ds.staged(request.base.memory_budget, progress)?;
     let budget = request.budget.unwrap_or(default_budget(&ds));
@@ -673,6 +678,11 @@ pub fn default_model(
 pub fn default_clusters(ds: &Dataset) -> usize {
     (ds.width * ds.height / 4096).clamp(1, 16)
 }
+
+/// The largest byte budget a pixel (1 MiB): more than any model stores
+/// (f32 coefficients of 3 colour planes × every cell of the largest grid,
+/// Q = 255, some 610 KB), so a larger one only hides a typing slip.
+pub const MAX_BUDGET: usize = 1 << 20;
 
 /// The default budget in bytes per pixel: 27 for 8-bit images, 78 for float.
 pub fn default_budget(ds: &Dataset) -> usize {
@@ -732,6 +742,7 @@ mod tests {
             dropped_below_horizon: Vec::new(),
             moved_to_horizon: Vec::new(),
             duplicate_directions: Vec::new(),
+            duplicate_images: Vec::new(),
             in_memory: Some(images),
             staged: None,
         }

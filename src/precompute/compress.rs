@@ -104,6 +104,36 @@ impl Default for CompressOptions {
 /// measured no loss there (docs/results.md).
 pub const STATISTICS_PIXELS: usize = 1 << 17;
 
+/// Checks [`CompressOptions::statistics_pixels`] for a fit of `opts` on an
+/// image of `pixels`: 0 or at least
+/// [`crate::precompute::basis::MIN_SAMPLE_PIXELS`], and, where it is a
+/// sample, room for every basis (each cluster's) to see more maps than it
+/// has components (a basis of P components learnt from fewer than P + 1
+/// maps holds components no pixel showed it; a pixel gives one map a colour
+/// set).
+pub fn check_statistics_sample(opts: &CompressOptions, pixels: usize) -> Result<()> {
+    crate::precompute::basis::check_sample_pixels("statistics_pixels", opts.statistics_pixels)?;
+    let sample = opts.statistics_pixels;
+    let maps = opts
+        .clusters
+        .saturating_mul(opts.components.saturating_add(1));
+    let needed = maps.div_ceil(opts.color.sets());
+    if sample != 0 && sample < pixels && sample < needed {
+        return Err(Error::parameter(
+            "statistics_pixels",
+            sample,
+            format!(
+                "{} cluster(s) of {} components ({} colour) need at least {needed} sampled \
+                 pixels; give at least {needed}, or 0 for every pixel",
+                opts.clusters,
+                opts.components,
+                opts.color.name()
+            ),
+        ));
+    }
+    Ok(())
+}
+
 /// Which pixels feed the PCA statistics: a Bernoulli sample of rate
 /// `max / count` decided by a hash of the pixel index, so it is the same
 /// for every band plan and thread count, and has no stride that could
@@ -1738,6 +1768,8 @@ pub fn compress_sharing(
             "use a fraction in [0, 1)",
         ));
     }
+    align::check_bins(opts.angle_bins)?;
+    check_statistics_sample(opts, ds.width * ds.height)?;
     let sampling = CellSampling::new(&grid, &ds.directions(), opts.interpolation)?
         .in_space(opts.interpolation_space);
     let alignment = match opts.alignment {
@@ -1751,11 +1783,7 @@ pub fn compress_sharing(
         a => a,
     };
     let aligned = alignment == Alignment::MajorAxis;
-    let bins = AngleBins(if aligned {
-        opts.angle_bins.clamp(1, 65_535)
-    } else {
-        1
-    });
+    let bins = AngleBins(if aligned { opts.angle_bins } else { 1 });
     let rotations = RotationTable::new(&grid, bins);
     let (w, h) = (ds.width, ds.height);
     let stats = StatisticsSample::new(w * h, opts.statistics_pixels);

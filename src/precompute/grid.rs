@@ -115,8 +115,13 @@ pub struct HemisphereGrid {
 /// Sub-samples per square side when integrating solid angles.
 const SOLID_ANGLE_SUBSAMPLES: usize = 32;
 
+/// The smallest grid size Q (a 3×3 raster: 5 cells).
+pub const MIN_Q: usize = 3;
+/// The largest grid size Q (some 51,000 cells; the paper uses 21).
+pub const MAX_Q: usize = 255;
+
 impl HemisphereGrid {
-    /// Builds the grid. `q` must be at least 3.
+    /// Builds the grid. `q` must be from [`MIN_Q`] to [`MAX_Q`].
     ///
     /// Grids are remembered by (Q, projection): integrating the cells'
     /// solid angles takes a million direction mappings (some 15 ms at
@@ -141,9 +146,9 @@ impl HemisphereGrid {
     }
 
     fn build(q: usize, projection: Projection) -> Result<Self> {
-        if !(3..=255).contains(&q) {
+        if !(MIN_Q..=MAX_Q).contains(&q) {
             return Err(Error::Invalid(format!(
-                "grid size {q} is out of range: use a Q from 3 to 255 (the paper uses 21)"
+                "grid size {q} is out of range: use a Q from {MIN_Q} to {MAX_Q} (the paper uses 21)"
             )));
         }
         let mut cells = Vec::new();

@@ -22,6 +22,7 @@
 //! Normals are in the frame of the light directions: for RTI data x image
 //! right, y image up, z towards the camera (`docs/design.md`).
 
+use crate::error::escaped;
 use crate::input::dataset::Dataset;
 use crate::progress::Progress;
 use crate::{Error, Result};
@@ -36,7 +37,8 @@ pub struct NormalOptions {
     pub dark: f64,
     /// Share of each pixel's samples, the brightest, left out as highlights.
     pub bright: f64,
-    /// Reweighting passes after the first fit (0: plain trimmed least squares).
+    /// Reweighting passes after the first fit (0: plain trimmed least
+    /// squares; at most [`MAX_ITERATIONS`]).
     pub iterations: usize,
     /// Bytes the decoded samples of one band may hold.
     pub memory_budget: usize,
@@ -76,10 +78,24 @@ const LUMA: [f64; 3] = [0.2126, 0.7152, 0.0722];
 /// Tukey's biweight tuning constant (95 % efficiency at the normal law).
 const TUKEY_C: f64 = 4.685;
 
+/// The most reweighting passes ([`NormalOptions::iterations`]): the
+/// biweight settles in a few (the default is 3); more only cost time.
+pub const MAX_ITERATIONS: usize = 100;
+
+/// The least spread of the light directions out of any plane through the
+/// scene: the smallest eigenvalue of Σ l lᵀ over its largest. Lights in one
+/// plane (one direction, a great circle, the horizon) leave the normal's
+/// component across that plane undetermined, and every pixel unsolved: a
+/// constant map. 1e-4 is lights leaving their best plane by about 0.4° rms,
+/// below a dome's calibration error; a single ring at 5° elevation has 0.015.
+pub const MIN_LIGHT_SPREAD: f64 = 1e-4;
+
 /// Estimates normals and albedo from the dataset's images, band by band.
 ///
 /// Errors: `dark` or `bright` outside [0, 1) or leaving fewer than three
-/// samples a pixel, fewer than three lights, and any error reading images.
+/// samples a pixel, `iterations` over [`MAX_ITERATIONS`], fewer than three
+/// lights or lights in one plane ([`check_light_spread`]), and any error
+/// reading images.
 pub fn estimate(ds: &Dataset, opts: &NormalOptions, progress: &dyn Progress) -> Result<NormalMap> {
     let m = ds.len();
     for (name, v) in [("dark", opts.dark), ("bright", opts.bright)] {
@@ -91,11 +107,19 @@ pub fn estimate(ds: &Dataset, opts: &NormalOptions, progress: &dyn Progress) -> 
             ));
         }
     }
+    if opts.iterations > MAX_ITERATIONS {
+        return Err(Error::parameter(
+            "iterations",
+            opts.iterations,
+            format!("use 0 to {MAX_ITERATIONS} reweighting passes (the default is 3)"),
+        ));
+    }
     if m < 3 {
         return Err(Error::Invalid(format!(
             "photometric stereo needs at least 3 lights; the dataset has {m}"
         )));
     }
+    check_light_spread(ds)?;
     let (lo, hi) = kept_range(m, opts.dark, opts.bright);
     if hi - lo < 3 {
         return Err(Error::parameter(
@@ -151,6 +175,68 @@ pub fn estimate(ds: &Dataset, opts: &NormalOptions, progress: &dyn Progress) -> 
         albedo,
         unsolved,
     })
+}
+
+/// Refuses lights that lie in one plane through the scene (their Gram
+/// matrix Σ l lᵀ nearly singular, [`MIN_LIGHT_SPREAD`]): photometric stereo
+/// needs three directions that span space, else it writes a constant map.
+/// The error names the light file, the lights and what to do.
+pub fn check_light_spread(ds: &Dataset) -> Result<()> {
+    let mut gram = Matrix3::<f64>::zeros();
+    for l in &ds.lights {
+        let v = Vector3::from(l.direction);
+        gram += v * v.transpose();
+    }
+    let eig = nalgebra::SymmetricEigen::new(gram);
+    let mut order = [0, 1, 2];
+    order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
+    let value = |k: usize| eig.eigenvalues[order[k]].max(0.0);
+    let vector = |k: usize| {
+        let v = eig.eigenvectors.column(order[k]);
+        // The sign that makes the largest component positive; rounded, and
+        // + 0.0 turns a −0 into 0.
+        let big = v
+            .iter()
+            .copied()
+            .fold(0.0f64, |a, b| if b.abs() > a.abs() { b } else { a });
+        let c = |x: f64| (x * big.signum() * 1000.0).round() / 1000.0 + 0.0;
+        format!("({:.3}, {:.3}, {:.3})", c(v[0]), c(v[1]), c(v[2]))
+    };
+    let largest = value(0);
+    if largest > 0.0 && value(2) >= MIN_LIGHT_SPREAD * largest {
+        return Ok(());
+    }
+    let lines: Vec<String> = ds
+        .lights
+        .iter()
+        .take(6)
+        .map(|l| l.line.to_string())
+        .collect();
+    let named = format!(
+        "{} (lines {}{})",
+        escaped(&ds.lp_path),
+        lines.join(", "),
+        if ds.len() > 6 { ", …" } else { "" }
+    );
+    let layout = if value(1) < MIN_LIGHT_SPREAD * largest {
+        format!(
+            "all {} lights of {named} share one direction {}",
+            ds.len(),
+            vector(0)
+        )
+    } else {
+        format!(
+            "the {} lights of {named} lie in one plane through the scene (its normal {}: \
+             one great circle, or the horizon)",
+            ds.len(),
+            vector(2)
+        )
+    };
+    Err(Error::Invalid(format!(
+        "{layout}; photometric stereo needs lights from at least three directions that are \
+         not in one plane, else no normal can be solved: add lights off that plane (an RTI \
+         dome's rings at several elevations), or fix the directions in the light file"
+    )))
 }
 
 /// The ranks of a pixel's samples (darkest first) kept by the trimming.
@@ -435,6 +521,78 @@ mod tests {
             .map(|&l| lambert([0.0, 0.0, 1.0], [1.0; 3], l))
             .collect();
         assert!(fit_pixel(&vectors(&plane), &rgb, &mut scratch, 0..9, 3).is_none());
+    }
+
+    /// A dataset of 1×1 grey images lit from `dirs`.
+    fn lit_from(dirs: &[[f64; 3]]) -> Dataset {
+        Dataset::from_memory(vec![vec![0.5; 3]; dirs.len()], dirs, 1, 1, None).unwrap()
+    }
+
+    #[test]
+    fn lights_in_one_plane_are_refused_before_any_pixel() {
+        let opts = NormalOptions::default();
+        let err = |dirs: &[[f64; 3]]| {
+            estimate(&lit_from(dirs), &opts, &crate::progress::Silent)
+                .unwrap_err()
+                .to_string()
+        };
+        // Every light from one direction: a constant map, once.
+        let e = err(&[[0.3, 0.0, 0.9]; 8]);
+        assert!(
+            e.contains("all 8 lights") && e.contains("one direction") && e.contains("in memory"),
+            "{e}"
+        );
+        assert!(
+            e.contains("(0.316, 0.000, 0.949)") && e.contains("add lights"),
+            "{e}"
+        );
+        // One great circle through the pole, and the horizon.
+        let circle: Vec<[f64; 3]> = (0..9)
+            .map(|i| {
+                let a = 0.2 + 0.3 * i as f64;
+                [a.cos(), 0.0, a.sin()]
+            })
+            .collect();
+        let e = err(&circle);
+        assert!(
+            e.contains("one plane") && e.contains("(0.000, 1.000, 0.000)"),
+            "{e}"
+        );
+        let horizon: Vec<[f64; 3]> = (0..12)
+            .map(|i| {
+                let a = std::f64::consts::TAU * i as f64 / 12.0;
+                [a.cos(), a.sin(), 0.0]
+            })
+            .collect();
+        let e = err(&horizon);
+        assert!(
+            e.contains("one plane") && e.contains("(0.000, 0.000, 1.000)"),
+            "{e}"
+        );
+        // A dome, and one low ring (a circle not through the scene), pass.
+        assert!(check_light_spread(&lit_from(&dome())).is_ok());
+        let ring: Vec<[f64; 3]> = (0..12)
+            .map(|i| {
+                let (a, e) = (std::f64::consts::TAU * i as f64 / 12.0, 5f64.to_radians());
+                [e.cos() * a.cos(), e.cos() * a.sin(), e.sin()]
+            })
+            .collect();
+        assert!(check_light_spread(&lit_from(&ring)).is_ok());
+    }
+
+    #[test]
+    fn reweighting_passes_are_bounded() {
+        let opts = NormalOptions {
+            iterations: MAX_ITERATIONS + 1,
+            ..NormalOptions::default()
+        };
+        let e = estimate(&lit_from(&dome()), &opts, &crate::progress::Silent)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.starts_with("iterations 101: ") && e.contains("0 to 100"),
+            "{e}"
+        );
     }
 
     #[test]

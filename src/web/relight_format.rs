@@ -94,6 +94,8 @@ pub const DEFAULT_QUALITY: u8 = 98;
 /// Most coefficient planes accepted (27 JPEGs; beyond
 /// [`AUTO_MAX_PLANES`] OpenLIME needs a GPU with 27 texture units).
 pub const MAX_PLANES: usize = 81;
+// A sample of the fewest pixels allowed still spans the most planes.
+const _: () = assert!(crate::precompute::basis::MIN_SAMPLE_PIXELS > MAX_PLANES);
 /// Largest grid resolution accepted.
 pub const MAX_RESOLUTION: usize = 32;
 /// Pixels whose sampled functions go into the PCA by default (a
@@ -114,7 +116,8 @@ pub struct RelightOptions {
     pub resolution: usize,
     /// JPEG quality of the planes, 1–100.
     pub quality: u8,
-    /// Pixels sampled for the PCA (0: all).
+    /// Pixels sampled for the PCA: 0 (all), or
+    /// [`crate::precompute::basis::MIN_SAMPLE_PIXELS`] or more.
     pub sample_pixels: usize,
 }
 
@@ -161,6 +164,10 @@ impl RelightOptions {
                 "JPEG quality is 1 to 100",
             ));
         }
+        // A sample of a few pixels gives a basis of their functions alone
+        // (2 pixels: a folder of energy 0): at least 256, which also
+        // exceeds the most planes (a centred PCA of n pixels has n − 1).
+        crate::precompute::basis::check_sample_pixels("sample_pixels", self.sample_pixels)?;
         Ok(())
     }
 }

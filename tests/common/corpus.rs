@@ -78,6 +78,8 @@ impl<'a> Launch<'a> {
 
     /// Runs it to the end (or kills it at the timeout) and measures its
     /// peak memory (`wait4`'s `ru_maxrss`).
+    // The child is reaped by `wait4`, which clippy does not see.
+    #[allow(clippy::zombie_processes)]
     pub fn run(&self) -> Run {
         let mut cmd = Command::new(env!("CARGO_BIN_EXE_eigenlight"));
         cmd.args(&self.args)
