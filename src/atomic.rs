@@ -117,7 +117,11 @@ where
                 path,
                 std::io::Error::new(
                     e.kind(),
-                    format!("cannot write in folder {}: {}", dir.display(), e.kind()),
+                    format!(
+                        "cannot write in folder {}: {}",
+                        crate::error::escaped(dir),
+                        e.kind()
+                    ),
                 ),
             )
         })?;
@@ -208,7 +212,7 @@ pub fn check_folder_output(target: &Path, kind: &FolderKind) -> Result<()> {
     if !parent.is_dir() {
         return Err(fail(format!(
             "its folder {} does not exist; create it first",
-            parent.display()
+            crate::error::escaped(parent)
         )));
     }
     Ok(())
@@ -313,7 +317,11 @@ pub fn write_folder<T>(
             target,
             std::io::Error::new(
                 e.kind(),
-                format!("cannot write in folder {}: {}", parent.display(), e.kind()),
+                format!(
+                    "cannot write in folder {}: {}",
+                    crate::error::escaped(parent),
+                    e.kind()
+                ),
             ),
         )
     })?;
@@ -372,9 +380,10 @@ fn relocated(e: Error, tmp: &Path, target: &Path) -> Error {
             line,
             detail,
         },
-        Error::Invalid(m) => {
-            Error::Invalid(m.replace(&tmp.display().to_string(), &target.display().to_string()))
-        }
+        Error::Invalid(m) => Error::Invalid(m.replace(
+            &crate::error::escaped(tmp).to_string(),
+            &crate::error::escaped(target).to_string(),
+        )),
         other => other,
     }
 }

@@ -304,8 +304,8 @@ pub fn check_outputs(inputs: &[PathBuf], outputs: &[Output]) -> Result<()> {
         {
             return Err(Error::Invalid(format!(
                 "output {} is the input {}: writing it would replace what this command reads; choose another output",
-                path.display(),
-                input.display()
+                crate::error::escaped(path),
+                crate::error::escaped(input)
             )));
         }
         let same = places
@@ -314,8 +314,8 @@ pub fn check_outputs(inputs: &[PathBuf], outputs: &[Output]) -> Result<()> {
         if let Some(other) = same {
             return Err(Error::Invalid(format!(
                 "outputs {} and {} are the same file: give each output its own name",
-                other.display(),
-                path.display()
+                crate::error::escaped(other),
+                crate::error::escaped(path)
             )));
         }
     }
@@ -327,8 +327,8 @@ pub fn check_outputs(inputs: &[PathBuf], outputs: &[Output]) -> Result<()> {
         if let Some(input) = inputs.iter().find(|i| location(i).starts_with(&place)) {
             return Err(Error::Invalid(format!(
                 "output folder {} holds the input {}: writing the folder would replace it; choose another output folder",
-                folder.display(),
-                input.display()
+                crate::error::escaped(folder),
+                crate::error::escaped(input)
             )));
         }
         for other in outputs {
@@ -337,8 +337,8 @@ pub fn check_outputs(inputs: &[PathBuf], outputs: &[Output]) -> Result<()> {
             {
                 return Err(Error::Invalid(format!(
                     "output {} lies in the output folder {}, which is written whole: put it elsewhere",
-                    file.display(),
-                    folder.display()
+                    crate::error::escaped(file),
+                    crate::error::escaped(folder)
                 )));
             }
         }
