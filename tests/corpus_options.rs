@@ -214,6 +214,11 @@ fn eval_count_options_are_bounded() {
             &["--holdout-every 12", "use 2 to 11"],
         ),
         (&["--components", "0"], &["--components 0"]),
+        // A repeated number only repeats work: the list is at most the cells.
+        (
+            &["--components", "2,3,2"],
+            &["--components 2,3,2", "2 is given twice"],
+        ),
     ];
     refused("eval", &base, cases, &["r"], dome);
 }

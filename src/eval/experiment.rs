@@ -114,7 +114,7 @@ pub fn lights_of(ds: &Dataset, lp: &Path) -> Result<Vec<usize>> {
 }
 
 /// Checks the numbers of components for the PCA variants: 1 to the grid's
-/// `cells` (3 × for joint colour).
+/// `cells` (3 × for joint colour), each once.
 pub fn check_components(variants: &[Variant], components: &[usize], cells: usize) -> Result<()> {
     // Joint colour components are coloured maps: up to 3 × cells of them.
     let joint = variants
@@ -124,6 +124,15 @@ pub fn check_components(variants: &[Variant], components: &[usize], cells: usize
     if let Some(&bad) = components.iter().find(|&&p| p == 0 || p > most) {
         return Err(Error::Invalid(format!(
             "components {bad}: use 1 to {most} (the grid's cells, 3 × for joint colour)"
+        )));
+    }
+    // Each number fits every PCA variant once: a repeated one only repeats
+    // work (a list of 10⁵ ones ran for days), and the distinct ones are at
+    // most `most`.
+    let mut seen = std::collections::HashSet::with_capacity(components.len());
+    if let Some(&again) = components.iter().find(|&&p| !seen.insert(p)) {
+        return Err(Error::Invalid(format!(
+            "components {again} is given twice: give each number once"
         )));
     }
     if components.is_empty() && variants.iter().any(|v| v.fixed_terms().is_none()) {
