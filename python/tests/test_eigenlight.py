@@ -328,7 +328,7 @@ def test_bad_image_arrays_raise_value_errors():
         el.compress(good, dirs, choose="maybe")
     with pytest.raises(ValueError, match="clusters=0"):
         el.compress(good, dirs, clusters=0)
-    with pytest.raises(ValueError, match="budget 0: give bytes per pixel, at least 3"):
+    with pytest.raises(ValueError, match="budget 0: give bytes per pixel from 1 to"):
         el.compress(good, dirs, budget=0)
 
 
