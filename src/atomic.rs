@@ -92,6 +92,23 @@ fn folder_of(path: &Path) -> &Path {
     }
 }
 
+/// The error for `shown` when no temporary file or folder can be made in
+/// `dir` (the OS error's kind, not the temporary's name, which never came
+/// to be).
+fn cannot_write_in(shown: &Path, dir: &Path, e: std::io::Error) -> Error {
+    Error::io(
+        shown,
+        std::io::Error::new(
+            e.kind(),
+            format!(
+                "cannot write in folder {}: {}",
+                crate::error::escaped(dir),
+                e.kind()
+            ),
+        ),
+    )
+}
+
 /// [`write_atomic`], with `check` reading the written temporary file before
 /// it is renamed over `path`: on its error nothing is written.
 pub fn write_atomic_checked<F, C>(path: &Path, write: F, check: C) -> Result<()>
@@ -112,19 +129,7 @@ where
     let tmp = builder
         .tempfile_in(dir)
         // tempfile's message names a temporary file that never came to be.
-        .map_err(|e| {
-            Error::io(
-                path,
-                std::io::Error::new(
-                    e.kind(),
-                    format!(
-                        "cannot write in folder {}: {}",
-                        crate::error::escaped(dir),
-                        e.kind()
-                    ),
-                ),
-            )
-        })?;
+        .map_err(|e| cannot_write_in(path, dir, e))?;
     let _registered = Registered::new(tmp.path());
     // Replacing a file keeps its permissions.
     if let Ok(meta) = std::fs::metadata(&target)
@@ -312,19 +317,7 @@ pub fn write_folder<T>(
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_default();
-    let tmp = new_sibling_folder(parent, &name).map_err(|e| {
-        Error::io(
-            target,
-            std::io::Error::new(
-                e.kind(),
-                format!(
-                    "cannot write in folder {}: {}",
-                    crate::error::escaped(parent),
-                    e.kind()
-                ),
-            ),
-        )
-    })?;
+    let tmp = new_sibling_folder(parent, &name).map_err(|e| cannot_write_in(target, parent, e))?;
     let registered = Registered::new(&tmp);
     let remove_tmp = |tmp: &Path| {
         let _ = std::fs::remove_dir_all(tmp);

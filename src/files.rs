@@ -30,49 +30,84 @@ pub const TEXT_MAX_BYTES: u64 = 256 << 20;
 /// loop (Linux's own limit).
 const MAX_LINKS: usize = 40;
 
-/// `path`'s metadata after following links, or an error that names the
-/// path and says what it is when it is not a regular file.
-pub fn regular_file_metadata(path: &Path) -> Result<Metadata> {
-    match std::fs::metadata(path) {
-        Ok(m) if m.is_file() => Ok(m),
-        Ok(m) => Err(not_regular(path, &m)),
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
-            if std::fs::symlink_metadata(path).is_ok() {
-                Err(invalid(
-                    path,
-                    "is a symbolic link to nothing (dangling); fix the link",
-                ))
-            } else {
-                Err(Error::io(path, e))
-            }
+/// Why a path is not a regular file (after following links).
+#[derive(Debug)]
+pub enum NotRegular {
+    /// Nothing is there.
+    Missing(std::io::Error),
+    /// A symbolic link to nothing.
+    Dangling,
+    /// A loop of symbolic links.
+    Loop,
+    /// A folder.
+    Folder,
+    /// A FIFO, socket or device: what it is, e.g. "a FIFO (named pipe)".
+    Special(&'static str),
+    /// Its metadata cannot be read.
+    Unreadable(std::io::Error),
+}
+
+impl NotRegular {
+    /// What a file of type `ft` is, when not a regular file.
+    fn of_type(ft: std::fs::FileType) -> NotRegular {
+        if ft.is_dir() {
+            NotRegular::Folder
+        } else {
+            NotRegular::Special(kind_of_special(ft))
         }
-        Err(e) if e.raw_os_error() == Some(libc::ELOOP) => {
-            Err(invalid(path, "is a loop of symbolic links; fix the link"))
+    }
+
+    /// The text after the path in a message; `wanted` is the kind of file
+    /// asked for ("a regular file", "an image file").
+    pub fn describe(&self, wanted: &str) -> String {
+        match self {
+            NotRegular::Missing(_) => "does not exist".into(),
+            NotRegular::Dangling => "is a symbolic link to nothing (dangling); fix the link".into(),
+            NotRegular::Loop => "is a loop of symbolic links; fix the link".into(),
+            NotRegular::Folder => format!("is a folder, not {wanted}"),
+            NotRegular::Special(kind) => format!("is {kind}, not a regular file; give {wanted}"),
+            NotRegular::Unreadable(e) => format!("cannot be read ({e})"),
         }
-        Err(e) => Err(Error::io(path, e)),
+    }
+
+    /// As an error for `path`: the operating system's own where it said
+    /// what is wrong (missing, unreadable), else [`NotRegular::describe`].
+    fn into_error(self, path: &Path) -> Error {
+        match self {
+            NotRegular::Missing(e) | NotRegular::Unreadable(e) => Error::io(path, e),
+            other => Error::io(
+                path,
+                std::io::Error::new(
+                    std::io::ErrorKind::InvalidInput,
+                    other.describe("a regular file"),
+                ),
+            ),
+        }
     }
 }
 
-/// An [`Error::Io`] of kind `InvalidInput` with `detail` as its message.
-fn invalid(path: &Path, detail: &str) -> Error {
-    Error::io(
-        path,
-        std::io::Error::new(std::io::ErrorKind::InvalidInput, detail.to_string()),
-    )
+/// `path`'s metadata after following links, or why it is not a regular
+/// file: the one test of every input (the dataset's images included).
+pub fn classify(path: &Path) -> std::result::Result<Metadata, NotRegular> {
+    match std::fs::metadata(path) {
+        Ok(m) if m.is_file() => Ok(m),
+        Ok(m) => Err(NotRegular::of_type(m.file_type())),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            if std::fs::symlink_metadata(path).is_ok() {
+                Err(NotRegular::Dangling)
+            } else {
+                Err(NotRegular::Missing(e))
+            }
+        }
+        Err(e) if e.raw_os_error() == Some(libc::ELOOP) => Err(NotRegular::Loop),
+        Err(e) => Err(NotRegular::Unreadable(e)),
+    }
 }
 
-/// The error for `path`, which exists and is not a regular file.
-fn not_regular(path: &Path, meta: &Metadata) -> Error {
-    let ft = meta.file_type();
-    let what = if ft.is_dir() {
-        "a folder"
-    } else {
-        kind_of_special(ft)
-    };
-    invalid(
-        path,
-        &format!("is {what}, not a regular file; give a regular file"),
-    )
+/// `path`'s metadata after following links, or an error that names the
+/// path and says what it is when it is not a regular file.
+pub fn regular_file_metadata(path: &Path) -> Result<Metadata> {
+    classify(path).map_err(|n| n.into_error(path))
 }
 
 #[cfg(unix)]
@@ -105,7 +140,7 @@ pub fn open_input(path: &Path, max_bytes: u64) -> Result<File> {
     let file = open_nonblocking(path).map_err(|e| Error::io(path, e))?;
     let meta = file.metadata().map_err(|e| Error::io(path, e))?;
     if !meta.is_file() {
-        return Err(not_regular(path, &meta));
+        return Err(NotRegular::of_type(meta.file_type()).into_error(path));
     }
     if meta.len() > max_bytes {
         return Err(too_large(path, meta.len(), max_bytes));
@@ -184,10 +219,7 @@ pub fn write_target(path: &Path) -> Result<PathBuf> {
             _ => return Ok(current),
         }
     }
-    Err(invalid(
-        path,
-        "is a loop of symbolic links; fix the link or give another output",
-    ))
+    Err(NotRegular::Loop.into_error(path))
 }
 
 /// A file's identity: its device and inode, so two names (hard links,

@@ -1187,26 +1187,11 @@ fn centre_square(q: usize, projection: Projection, d: [f64; 3]) -> Option<(usize
 }
 
 /// Why `path` cannot be read as an image file, or `None` when it is a
-/// regular file (following links).
+/// regular file (following links; [`crate::files::classify`]).
 pub fn not_a_file(path: &Path) -> Option<String> {
-    match std::fs::metadata(path) {
-        Ok(m) if m.is_file() => None,
-        Ok(m) if m.is_dir() => Some("is a folder, not an image file".into()),
-        Ok(_) => {
-            Some("is not a regular file (a FIFO, socket or device); give an image file".into())
-        }
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
-            if std::fs::symlink_metadata(path).is_ok() {
-                Some("is a symbolic link to nothing (dangling); fix the link".into())
-            } else {
-                Some("does not exist".into())
-            }
-        }
-        Err(e) if e.raw_os_error() == Some(libc::ELOOP) => {
-            Some("is a loop of symbolic links; fix the link".into())
-        }
-        Err(e) => Some(format!("cannot be read ({e})")),
-    }
+    crate::files::classify(path)
+        .err()
+        .map(|n| n.describe("an image file"))
 }
 
 /// Checks that rows from `y0` of an image `width` wide (interleaved RGB) are
