@@ -173,7 +173,7 @@ def test_relight_under_a_probe_equals_the_cli(work, model, model_path):
     lm_path = el.light_map_from_probe(path, grid=model, rotate_deg=30.0, scale=0.5)
     lm_array = el.light_map_from_probe(probe, grid=model, rotate_deg=30.0, scale=0.5)
     assert np.array_equal(lm_path, lm_array)
-    cli_img = relit_by_cli(work, model_path, "probe", "--env", path, "--env-rotate", 30,
+    cli_img = relit_by_cli(work, model_path, "probe-relit", "--env", path, "--env-rotate", 30,
                            "--env-scale", 0.5)
     assert np.array_equal(model.relight(lm_path), cli_img)
 
