@@ -86,6 +86,10 @@ pub struct Args {
     /// and offset). Default: chosen between u8 and f16 (f16 with --choose off).
     #[arg(long)]
     pub quantize: Option<String>,
+    /// WebP quality of a coded model's planes (`--quantize webp`), 0 to
+    /// 100. Default: chosen with P by the rate–distortion chooser.
+    #[arg(long, value_parser = super::count(0, 100))]
+    pub plane_quality: Option<usize>,
     /// How lights become grid cells: direct (lights on the cell centres),
     /// rbf (spline, exact at the lights), smooth-rbf (a smoothing spline:
     /// follows noise and shadow edges less), hsh2 (9-term
@@ -148,7 +152,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
     let quantization = parse_named(
         &args.quantize,
         "quantize",
-        "f32, f16 or u8",
+        "webp, u8, f16 or f32",
         Quantization::from_name,
     )?;
     let interpolation_space = parse_named(
@@ -189,6 +193,9 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
             memory_budget: eigenlight::input::dataset::memory_budget_bytes(args.memory)?,
             nonnegative: args.nonnegative,
             statistics_pixels: args.statistics_pixels,
+            plane_quality: args
+                .plane_quality
+                .map_or(eigenlight::precompute::compress::DEFAULT_PLANE_QUALITY, |q| q as u8),
             ..CompressOptions::default()
         },
         components: args.components,

@@ -351,6 +351,7 @@ pub fn fit(
         angle_bins: Vec::new(),
         cluster: Vec::new(),
         covered,
+        coded: None,
     })
 }
 

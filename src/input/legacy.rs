@@ -1090,6 +1090,7 @@ fn legacy_model(
         angle_bins: Vec::new(),
         cluster: Vec::new(),
         covered: vec![true; n],
+        coded: None,
     })
 }
 

@@ -72,6 +72,9 @@ pub struct CompressOptions {
     /// deterministic random sample of about this many ([`StatisticsSample`]);
     /// every pixel is still projected. 0: every pixel.
     pub statistics_pixels: usize,
+    /// WebP quality (0–100) of a coded model's planes
+    /// ([`Quantization::Webp`]).
+    pub plane_quality: u8,
 }
 
 impl Default for CompressOptions {
@@ -92,9 +95,14 @@ impl Default for CompressOptions {
             clusters: 1,
             nonnegative: false,
             statistics_pixels: STATISTICS_PIXELS,
+            plane_quality: DEFAULT_PLANE_QUALITY,
         }
     }
 }
+
+/// Default of [`CompressOptions::plane_quality`] (the rate–distortion
+/// chooser of `compress` picks its own).
+pub const DEFAULT_PLANE_QUALITY: u8 = 90;
 
 /// Default of [`CompressOptions::statistics_pixels`]: images up to 2¹⁷
 /// pixels (e.g. 320×240, 512×256) use every pixel; a joint colour Gram
@@ -381,8 +389,17 @@ impl CoefficientSpill {
         clusters: &[u16],
         lo: &[f32],
         hi: &[f32],
+        uniform: bool,
     ) -> Result<Coefficients> {
-        let (scale, offset) = crate::precompute::model::u8_parameters(lo, hi);
+        let (scale, offset) = if uniform {
+            crate::precompute::model::uniform_parameters(
+                lo,
+                hi,
+                crate::precompute::plane_coding::CODE_LEVELS,
+            )
+        } else {
+            crate::precompute::model::u8_parameters(lo, hi)
+        };
         let mut codes: Vec<u8> = zeroed(len, "the coefficients")?;
         let (p, per_pixel) = (self.p, self.per_pixel);
         self.read_back(len, |px, values| {
@@ -1688,6 +1705,7 @@ impl SharedBases {
         CompressOptions {
             components: 0,
             quantization: Quantization::F32,
+            plane_quality: 0,
             alignment,
             ..opts.clone()
         }
@@ -1821,7 +1839,7 @@ pub fn compress_sharing(
     // 8-bit codes need every value's range first: read in bands, pass 2's
     // f32 values wait in a temporary file (4 bytes × P a pixel, 8 GB at
     // 80 Mpx) and are encoded band by band when the ranges are known.
-    let mut spill = if opts.quantization == Quantization::U8 && !single {
+    let mut spill = if opts.quantization.is_8bit() && !single {
         Some(CoefficientSpill::new(sets * p, p)?)
     } else {
         None
@@ -2275,7 +2293,13 @@ pub fn compress_sharing(
         }
         let (lo, hi) = spill.ranges(k_clusters);
         if u8_range_fits(&lo, &hi) {
-            spill.encode(len, &pixel_cluster, &lo, &hi)?
+            spill.encode(
+                len,
+                &pixel_cluster,
+                &lo,
+                &hi,
+                opts.quantization == Quantization::Webp,
+            )?
         } else {
             progress.note(TOO_WIDE_FOR_U8);
             Coefficients::F32(spill.into_f32(len)?)
@@ -2284,7 +2308,7 @@ pub fn compress_sharing(
         if let Some(bad) = coefficients_f32.iter().position(|v| !v.is_finite()) {
             return Err(not_finite(bad));
         }
-        if quantization == Quantization::U8 {
+        if quantization.is_8bit() {
             let (lo, hi) = crate::precompute::model::group_ranges(
                 &coefficients_f32,
                 p,
@@ -2336,7 +2360,7 @@ pub fn compress_sharing(
     } else {
         Vec::new()
     };
-    Ok(Model {
+    let mut model = Model {
         info: ModelInfo {
             width: w,
             height: h,
@@ -2372,7 +2396,15 @@ pub fn compress_sharing(
         angle_bins,
         cluster: pixel_cluster,
         covered: sampling.covered.clone(),
-    })
+        coded: None,
+    };
+    // A coded model's planes (not when the range fell back to f32).
+    if opts.quantization == Quantization::Webp
+        && matches!(model.coefficients, Coefficients::U8 { .. })
+    {
+        model.code_planes(opts.plane_quality)?;
+    }
+    Ok(model)
 }
 
 /// Reconstructs pixel `px`'s three reflection maps (3 × N) from a model:

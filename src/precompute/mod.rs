@@ -4,7 +4,7 @@
 //! grid (Q×Q hemisphere disc, cells) → interpolate (lights → cells: reflection maps)
 //!   → align (major-axis angle per pixel) → basis (Gram matrix → PCA)
 //!   → cluster (k-means, a basis per cluster) → compress (coefficients,
-//!     nonnegative refit) → model (the file)
+//!     nonnegative refit) → model (the file; plane_coding: WebP planes, PNG maps)
 //! choose: cross-validation over the lights picks the settings within a byte budget
 //! normals: photometric stereo on the same samples (normal and albedo maps)
 //! ```
@@ -20,4 +20,5 @@ pub mod interpolate;
 pub mod model;
 pub mod nonnegative;
 pub mod normals;
+pub mod plane_coding;
 pub mod project_rows;

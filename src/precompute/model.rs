@@ -36,8 +36,12 @@ use std::path::Path;
 
 /// The `format` metadata value.
 pub const FORMAT_NAME: &str = "eigenlight-model";
-/// The `format_version` this library writes and reads.
-pub const FORMAT_VERSION: u32 = 1;
+/// The `format_version` this library writes (it reads 1 and 2). Version 2
+/// added coded models (`quantization` = `webp`); its other models are laid
+/// out as version 1's.
+pub const FORMAT_VERSION: u32 = 2;
+/// The oldest `format_version` this library reads.
+pub const OLDEST_FORMAT_VERSION: u32 = 1;
 
 /// How coefficients are stored.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -49,6 +53,11 @@ pub enum Quantization {
     F16,
     /// 8 bits per coefficient with a per-component scale and offset.
     U8,
+    /// A coded model: 8-bit codes of one quantiser step for every
+    /// component ([`uniform_parameters`]), each plane a lossy WebP image
+    /// ([`crate::precompute::plane_coding`]); bases and means in f16,
+    /// cluster and angle maps as PNG.
+    Webp,
 }
 
 impl Quantization {
@@ -58,6 +67,7 @@ impl Quantization {
             Quantization::F32 => "f32",
             Quantization::F16 => "f16",
             Quantization::U8 => "u8",
+            Quantization::Webp => "webp",
         }
     }
     /// Parses [`Quantization::name`] (also `8bit`).
@@ -66,16 +76,23 @@ impl Quantization {
             "f32" => Some(Quantization::F32),
             "f16" => Some(Quantization::F16),
             "u8" | "8bit" | "8-bit" => Some(Quantization::U8),
+            "webp" => Some(Quantization::Webp),
             _ => None,
         }
     }
-    /// Bytes per stored coefficient.
+    /// Bytes per coefficient held in memory (a coded plane's file bytes
+    /// depend on the picture: see [`Model::file_bytes`]).
     pub fn bytes(self) -> usize {
         match self {
             Quantization::F32 => 4,
             Quantization::F16 => 2,
-            Quantization::U8 => 1,
+            Quantization::U8 | Quantization::Webp => 1,
         }
+    }
+
+    /// Whether coefficients are held as 8-bit codes.
+    pub fn is_8bit(self) -> bool {
+        matches!(self, Quantization::U8 | Quantization::Webp)
     }
 }
 
@@ -240,9 +257,13 @@ impl Coefficients {
             Quantization::F16 => {
                 Coefficients::F16(values.iter().map(|&v| f16::from_f32(v)).collect())
             }
-            Quantization::U8 => {
+            Quantization::U8 | Quantization::Webp => {
                 let (lo, hi) = group_ranges(&values, p, sets, clusters, k);
-                let (scale, offset) = u8_parameters(&lo, &hi);
+                let (scale, offset) = if q == Quantization::Webp {
+                    uniform_parameters(&lo, &hi, crate::precompute::plane_coding::CODE_LEVELS)
+                } else {
+                    u8_parameters(&lo, &hi)
+                };
                 let mut codes = vec![0u8; values.len()];
                 encode_u8(&values, p, sets, clusters, &scale, &offset, &mut codes);
                 Coefficients::U8 {
@@ -334,6 +355,42 @@ pub fn u8_parameters(lo: &[f32], hi: &[f32]) -> (Vec<f32>, Vec<f32>) {
     let offset = lo
         .iter()
         .map(|&l| if l.is_finite() { l } else { 0.0 })
+        .collect();
+    (scale, offset)
+}
+
+/// The codes' scale and offset of each group (cluster and component) for a
+/// coded model: one quantiser step for all, the widest group's range over
+/// `levels − 1` codes, so that every component is quantised with the same
+/// error in reconstruction units (the components are orthonormal), as a
+/// transform coder does, where [`u8_parameters`] stretches each group over
+/// all 256 codes (a fine step for components that carry little). Each
+/// group's range is centred in the codes; empty groups get offset 0.
+/// Measured on the shared POV-Ray dome (joint, P = 60, WebP q90): a step
+/// half as fine for the narrow components (each group stretched to at
+/// least half the codes) gained 0.06 dB for 44 % more bytes, stretching
+/// every group 0.09 dB for 3.6× the bytes; the uniform step lies on the
+/// better curve.
+pub fn uniform_parameters(lo: &[f32], hi: &[f32], levels: usize) -> (Vec<f32>, Vec<f32>) {
+    let widest = lo
+        .iter()
+        .zip(hi)
+        .filter(|(l, h)| h >= l)
+        .map(|(&l, &h)| h as f64 - l as f64)
+        .fold(0.0f64, f64::max);
+    let span = levels.saturating_sub(1).max(1) as f64;
+    let step = if widest > 0.0 { widest / span } else { 1.0 };
+    let scale = vec![step as f32; lo.len()];
+    let offset = lo
+        .iter()
+        .zip(hi)
+        .map(|(&l, &h)| {
+            if h >= l && l.is_finite() {
+                ((l as f64 + h as f64) / 2.0 - step * span / 2.0) as f32
+            } else {
+                0.0
+            }
+        })
         .collect();
     (scale, offset)
 }
@@ -471,6 +528,29 @@ pub struct Model {
     pub cluster: Vec<u16>,
     /// Cells the input lights covered, `[N]`.
     pub covered: Vec<bool>,
+    /// A coded model's stored planes (its codes, decoded, are in
+    /// `coefficients`), `None` for every other storage.
+    pub coded: Option<CodedPlanes>,
+}
+
+/// A coded model's coefficient planes as its file stores them.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CodedPlanes {
+    /// WebP quality (0–100) they were coded at.
+    pub quality: u8,
+    /// Tile side: a plane wider or taller is cut into tiles.
+    pub tile: usize,
+    /// One WebP image per plane and tile: plane s·P + k holds colour set s,
+    /// component k; each plane's tiles in raster order
+    /// ([`crate::precompute::plane_coding::tiles`]).
+    pub images: Vec<Vec<u8>>,
+}
+
+impl CodedPlanes {
+    /// Bytes of all images.
+    pub fn bytes(&self) -> usize {
+        self.images.iter().map(Vec::len).sum()
+    }
 }
 
 /// What [`Model::response_bound`] found.
@@ -558,10 +638,144 @@ pub fn synthetic(
         },
         cluster: Vec::new(),
         covered: vec![true; n],
+        coded: None,
     }
 }
 
 impl Model {
+    /// How the coefficients are stored ([`Quantization::Webp`] for a coded
+    /// model).
+    pub fn quantization(&self) -> Quantization {
+        if self.coded.is_some() {
+            Quantization::Webp
+        } else {
+            self.coefficients.quantization()
+        }
+    }
+
+    /// Codes the coefficient planes as WebP images of `quality` (0–100):
+    /// the 8-bit codes must be those of [`Quantization::Webp`] (each below
+    /// [`CODE_LEVELS`]). The codes are replaced by the decoded ones and the
+    /// bases and means rounded to f16, so the model in memory is the one
+    /// its file holds. Planes are coded in parallel.
+    ///
+    /// [`CODE_LEVELS`]: crate::precompute::plane_coding::CODE_LEVELS
+    pub fn code_planes(&mut self, quality: u8) -> Result<()> {
+        use crate::precompute::plane_coding::{CODE_LEVELS, MAX_TILE, encode_tile, tiles};
+        use rayon::prelude::*;
+        let (w, h) = (self.info.width, self.info.height);
+        let planes = self.coefficients_per_pixel();
+        let Coefficients::U8 { codes, .. } = &mut self.coefficients else {
+            return Err(Error::Invalid(
+                "only 8-bit codes can be coded as planes".into(),
+            ));
+        };
+        if let Some(i) = codes.iter().position(|&c| c as usize >= CODE_LEVELS) {
+            return Err(Error::Invalid(format!(
+                "code {} at {i} is past the {CODE_LEVELS} levels of a coded plane",
+                codes[i]
+            )));
+        }
+        let tile = MAX_TILE;
+        let parts = tiles(w, h, tile);
+        let images = (0..planes * parts.len())
+            .into_par_iter()
+            .map(|j| {
+                let (plane, (x0, y0, tw, th)) = (j / parts.len(), parts[j % parts.len()]);
+                let mut buf = Vec::with_capacity(tw * th);
+                for y in y0..y0 + th {
+                    let row = (y * w + x0) * planes + plane;
+                    buf.extend((0..tw).map(|x| codes[row + x * planes]));
+                }
+                encode_tile(&buf, tw, th, quality)
+            })
+            .collect::<Result<Vec<_>>>()?;
+        decode_planes(&images, w, h, planes, tile, codes, "the coded planes")?;
+        let round = |v: &mut Vec<f32>| {
+            for x in v.iter_mut() {
+                *x = f16::from_f32(*x).to_f32();
+            }
+        };
+        round(&mut self.basis);
+        if let Some(m) = self.mean.as_mut() {
+            round(m);
+        }
+        self.coded = Some(CodedPlanes {
+            quality,
+            tile,
+            images,
+        });
+        Ok(())
+    }
+
+    /// The model with its first `components` components only (the PCA's
+    /// components are nested: the first P′ of a fit are the fit with P′),
+    /// for a model that is not coded.
+    pub fn truncated(&self, components: usize) -> Result<Model> {
+        let p = self.info.components;
+        if self.coded.is_some() || components == 0 || components > p {
+            return Err(Error::Invalid(format!(
+                "cannot keep {components} of {p} components of this model"
+            )));
+        }
+        let d = self.component_len();
+        let keep = |v: &[f32], inner: usize| -> Vec<f32> {
+            v.chunks_exact(p * inner)
+                .flat_map(|g| g[..components * inner].iter().copied())
+                .collect()
+        };
+        let mut out = self.clone();
+        out.info.components = components;
+        out.info.energy.truncate(components);
+        out.basis = keep(&self.basis, d);
+        let per = |c: &[u8]| -> Vec<u8> {
+            c.chunks_exact(p)
+                .flat_map(|g| g[..components].iter().copied())
+                .collect()
+        };
+        out.coefficients = match &self.coefficients {
+            Coefficients::F32(v) => Coefficients::F32(keep(v, 1)),
+            Coefficients::F16(v) => Coefficients::F16(
+                v.chunks_exact(p)
+                    .flat_map(|g| g[..components].iter().copied())
+                    .collect(),
+            ),
+            Coefficients::U8 {
+                codes,
+                scale,
+                offset,
+            } => Coefficients::U8 {
+                codes: per(codes),
+                scale: keep(scale, 1),
+                offset: keep(offset, 1),
+            },
+        };
+        Ok(out)
+    }
+
+    /// The bytes of the model's file (header and every tensor), counted
+    /// without writing it.
+    pub fn file_bytes(&self) -> Result<u64> {
+        struct Count(u64);
+        impl std::io::Write for Count {
+            fn write(&mut self, b: &[u8]) -> std::io::Result<usize> {
+                self.0 += b.len() as u64;
+                Ok(b.len())
+            }
+            fn flush(&mut self) -> std::io::Result<()> {
+                Ok(())
+            }
+        }
+        let mut c = Count(0);
+        self.write_to(&mut c, Path::new("the model"))?;
+        Ok(c.0)
+    }
+
+    /// The file's bytes per pixel ([`Model::file_bytes`] over the pixels).
+    pub fn file_bytes_per_pixel(&self) -> Result<f64> {
+        Ok(self.file_bytes()? as f64 / (self.info.width * self.info.height).max(1) as f64)
+    }
+
     /// The model's hemisphere grid.
     pub fn grid(&self) -> Result<HemisphereGrid> {
         HemisphereGrid::new(self.info.q, self.info.projection)
@@ -790,11 +1004,21 @@ impl Model {
         let lead = if k > 1 { vec![k] } else { Vec::new() };
         let map_shape = if joint { vec![3, n] } else { vec![n] };
         let tensor = |name, shape: Vec<usize>, data| Tensor { name, shape, data };
+        // A coded model's side information: f16 bases and means (the values
+        // in memory were rounded to f16 when the planes were coded).
+        let coded = self.coded.is_some();
+        fn floats(v: &[f32], coded: bool) -> TensorData<'_> {
+            if coded {
+                TensorData::F16(v.iter().map(|&x| f16::from_f32(x)).collect())
+            } else {
+                TensorData::F32(v.into())
+            }
+        }
         let mut out = vec![
             tensor(
                 "basis",
                 [lead.clone(), vec![p], map_shape.clone()].concat(),
-                TensorData::F32(self.basis.as_slice().into()),
+                floats(&self.basis, coded),
             ),
             tensor(
                 "cell_directions",
@@ -816,35 +1040,84 @@ impl Model {
             out.push(tensor(
                 "mean",
                 [lead.clone(), map_shape].concat(),
-                TensorData::F32(mean.as_slice().into()),
+                floats(mean, coded),
             ));
         }
+        // A coded model's per-pixel maps as PNG images (bytes [len]).
+        let png = |v: &[u16]| -> Result<TensorData<'_>> {
+            Ok(TensorData::U8(
+                crate::precompute::plane_coding::encode_map(v, w, h)?.into(),
+            ))
+        };
         if k > 1 {
-            out.push(tensor(
-                "cluster",
-                vec![h, w],
-                TensorData::U16(&self.cluster),
-            ));
+            out.push(match self.coded {
+                Some(_) => {
+                    let data = png(&self.cluster)?;
+                    tensor("cluster_map", vec![data.len()], data)
+                }
+                None => tensor("cluster", vec![h, w], TensorData::U16(&self.cluster)),
+            });
         }
         if !self.angle_bins.is_empty() {
-            out.push(tensor(
-                "angle_bin",
-                vec![h, w],
-                TensorData::U16(&self.angle_bins),
-            ));
+            out.push(match self.coded {
+                Some(_) => {
+                    let data = png(&self.angle_bins)?;
+                    tensor("angle_bin_map", vec![data.len()], data)
+                }
+                None => tensor("angle_bin", vec![h, w], TensorData::U16(&self.angle_bins)),
+            });
         }
         let shape = if joint {
             vec![h, w, p]
         } else {
             vec![h, w, 3, p]
         };
+        if let (Some(coded), Coefficients::U8 { scale, offset, .. }) =
+            (&self.coded, &self.coefficients)
+        {
+            // The images one after another, with where each starts (and
+            // the end of the last).
+            let mut starts = Vec::with_capacity(coded.images.len() + 1);
+            let mut at = 0u64;
+            starts.push(0);
+            for img in &coded.images {
+                at += img.len() as u64;
+                starts.push(at);
+            }
+            let all: Vec<u8> = coded.images.concat();
+            out.push(tensor(
+                "coefficient_images",
+                vec![all.len()],
+                TensorData::U8(all.into()),
+            ));
+            out.push(tensor(
+                "coefficient_image_offsets",
+                vec![starts.len()],
+                TensorData::U64(starts),
+            ));
+            out.push(tensor(
+                "coefficient_scale",
+                [lead.clone(), vec![p]].concat(),
+                TensorData::F32(scale.as_slice().into()),
+            ));
+            out.push(tensor(
+                "coefficient_offset",
+                [lead, vec![p]].concat(),
+                TensorData::F32(offset.as_slice().into()),
+            ));
+            return check_shapes(out);
+        }
         match &self.coefficients {
             Coefficients::F32(v) => out.push(tensor(
                 "coefficients",
                 shape,
                 TensorData::F32(v.as_slice().into()),
             )),
-            Coefficients::F16(v) => out.push(tensor("coefficients", shape, TensorData::F16(v))),
+            Coefficients::F16(v) => out.push(tensor(
+                "coefficients",
+                shape,
+                TensorData::F16(v.as_slice().into()),
+            )),
             Coefficients::U8 {
                 codes,
                 scale,
@@ -867,18 +1140,7 @@ impl Model {
                 ));
             }
         }
-        for t in &out {
-            let count: usize = t.shape.iter().product();
-            if count != t.data.len() {
-                return Err(Error::Invalid(format!(
-                    "serialising the model: tensor {} holds {} values for shape {:?}",
-                    t.name,
-                    t.data.len(),
-                    t.shape
-                )));
-            }
-        }
-        Ok(out)
+        check_shapes(out)
     }
 
     /// Writes the model as safetensors to `w` (`path` names it in errors),
@@ -947,10 +1209,11 @@ impl Model {
         put("interpolation_space", i.interpolation_space.name().into());
         put("colour_space", "linear Rec.709/sRGB primaries".into());
         put("input_encoding", i.input_encoding.name().into());
-        put(
-            "quantization",
-            self.coefficients.quantization().name().into(),
-        );
+        put("quantization", self.quantization().name().into());
+        if let Some(c) = &self.coded {
+            put("plane_quality", c.quality.to_string());
+            put("plane_tile", c.tile.to_string());
+        }
         put("lights", i.lights.to_string());
         put(
             "energy",
@@ -1048,10 +1311,11 @@ impl Model {
             )));
         }
         let version = num("format_version")?;
-        if version != FORMAT_VERSION as usize {
+        if !(OLDEST_FORMAT_VERSION as usize..=FORMAT_VERSION as usize).contains(&version) {
             return Err(bad(format!(
-                "model format version {version}; this eigenlight reads version {FORMAT_VERSION}: \
-                 compress again or use a matching eigenlight"
+                "model format version {version}; this eigenlight reads versions \
+                 {OLDEST_FORMAT_VERSION} to {FORMAT_VERSION}: compress again or use a matching \
+                 eigenlight"
             )));
         }
         let (width, height) = (num("width")?, num("height")?);
@@ -1136,7 +1400,16 @@ impl Model {
             source.read(start, end - start)
         };
         let floats = |name: &str, shape: &[usize]| -> Result<Vec<f32>> {
-            let v = read_f32(&tensor(name, Dtype::F32, shape)?);
+            // Coded models store their side information in f16.
+            let half = header.info(name).is_some_and(|t| t.dtype == Dtype::F16);
+            let v = if half {
+                tensor(name, Dtype::F16, shape)?
+                    .chunks_exact(2)
+                    .map(|b| f16::from_le_bytes([b[0], b[1]]).to_f32())
+                    .collect()
+            } else {
+                read_f32(&tensor(name, Dtype::F32, shape)?)
+            };
             if let Some(i) = v.iter().position(|x| !x.is_finite()) {
                 return Err(bad(format!(
                     "tensor `{name}` holds a non-finite value at {i}"
@@ -1178,12 +1451,23 @@ impl Model {
         } else {
             None
         };
+        // A per-pixel map: raw u16 [H, W], or a coded model's PNG (`name_map`).
+        let pixel_map = |name: &str| -> Result<Vec<u16>> {
+            let coded = format!("{name}_map");
+            if let Some(t) = header.info(&coded) {
+                let len = t.shape.iter().product::<usize>();
+                let data = tensor(&coded, Dtype::U8, &[len])?;
+                return crate::precompute::plane_coding::decode_map(&data, width, height, &coded)
+                    .map_err(|e| bad(e.to_string()));
+            }
+            Ok(tensor(name, Dtype::U16, &[height, width])?
+                .chunks_exact(2)
+                .map(|b| u16::from_le_bytes([b[0], b[1]]))
+                .collect())
+        };
         let angle_bins_px = match alignment {
             Alignment::MajorAxis => {
-                let a: Vec<u16> = tensor("angle_bin", Dtype::U16, &[height, width])?
-                    .chunks_exact(2)
-                    .map(|b| u16::from_le_bytes([b[0], b[1]]))
-                    .collect();
+                let a = pixel_map("angle_bin")?;
                 if let Some(i) = a.iter().position(|&x| x as usize >= angle_bins) {
                     return Err(bad(format!(
                         "angle bin {} at pixel {i} is not below angle_bins = {angle_bins}",
@@ -1198,10 +1482,7 @@ impl Model {
             }
         };
         let cluster = if clusters > 1 {
-            let c: Vec<u16> = tensor("cluster", Dtype::U16, &[height, width])?
-                .chunks_exact(2)
-                .map(|b| u16::from_le_bytes([b[0], b[1]]))
-                .collect();
+            let c = pixel_map("cluster")?;
             if let Some(i) = c.iter().position(|&x| x as usize >= clusters) {
                 return Err(bad(format!(
                     "cluster {} at pixel {i} is not below clusters = {clusters}",
@@ -1223,7 +1504,67 @@ impl Model {
             Quantization::from_name,
             path,
         )?;
+        let mut coded = None;
         let coefficients = match quant {
+            Quantization::Webp => {
+                let starts_info = header
+                    .info("coefficient_image_offsets")
+                    .ok_or_else(|| bad("tensor `coefficient_image_offsets` is missing".into()))?;
+                let count = starts_info.shape.iter().product::<usize>();
+                let starts: Vec<u64> =
+                    tensor("coefficient_image_offsets", Dtype::U64, &[count])?
+                        .chunks_exact(8)
+                        .map(|b| u64::from_le_bytes(b.try_into().expect("8 bytes")))
+                        .collect();
+                let len = header
+                    .info("coefficient_images")
+                    .map(|t| t.shape.iter().product::<usize>())
+                    .ok_or_else(|| bad("tensor `coefficient_images` is missing".into()))?;
+                let all = tensor("coefficient_images", Dtype::U8, &[len])?;
+                if starts.first() != Some(&0)
+                    || starts.last() != Some(&(len as u64))
+                    || starts.windows(2).any(|w| w[0] > w[1])
+                {
+                    return Err(bad(
+                        "`coefficient_image_offsets` do not divide `coefficient_images`".into(),
+                    ));
+                }
+                let images: Vec<Vec<u8>> = starts
+                    .windows(2)
+                    .map(|w| all[w[0] as usize..w[1] as usize].to_vec())
+                    .collect();
+                drop(all);
+                let quality = meta
+                    .get("plane_quality")
+                    .and_then(|v| v.parse::<u8>().ok())
+                    .filter(|&q| q <= 100)
+                    .ok_or_else(|| bad("metadata `plane_quality` is not from 0 to 100".into()))?;
+                let tile = meta
+                    .get("plane_tile")
+                    .and_then(|v| v.parse::<usize>().ok())
+                    .filter(|&t| (1..=crate::precompute::plane_coding::MAX_TILE).contains(&t))
+                    .ok_or_else(|| bad("metadata `plane_tile` is not a valid tile side".into()))?;
+                let planes = color.sets() * p;
+                let mut codes = Vec::new();
+                if values {
+                    codes = vec![0u8; width * height * planes];
+                    decode_planes(&images, width, height, planes, tile, &mut codes, "coded planes")
+                        .map_err(|e| bad(e.to_string()))?;
+                } else {
+                    check_images(&images, width, height, planes, tile)
+                        .map_err(|e| bad(e.to_string()))?;
+                }
+                coded = Some(CodedPlanes {
+                    quality,
+                    tile,
+                    images,
+                });
+                Coefficients::U8 {
+                    codes,
+                    scale: floats("coefficient_scale", &[lead, &[p]].concat())?,
+                    offset: floats("coefficient_offset", &[lead, &[p]].concat())?,
+                }
+            }
             Quantization::F32 => Coefficients::F32(floats("coefficients", shape)?),
             Quantization::F16 => {
                 let raw = tensor("coefficients", Dtype::F16, shape)?;
@@ -1276,6 +1617,7 @@ impl Model {
             angle_bins: angle_bins_px,
             cluster,
             covered,
+            coded,
         };
         // Every value is finite by now, but finite numbers can still be
         // too large to relight: refused here, naming the file, rather than
@@ -1289,12 +1631,116 @@ impl Model {
     }
 }
 
+/// Every tensor's values match its shape (else an error).
+fn check_shapes(out: Vec<Tensor<'_>>) -> Result<Vec<Tensor<'_>>> {
+    for t in &out {
+        let count: usize = t.shape.iter().product();
+        if count != t.data.len() {
+            return Err(Error::Invalid(format!(
+                "serialising the model: tensor {} holds {} values for shape {:?}",
+                t.name,
+                t.data.len(),
+                t.shape
+            )));
+        }
+    }
+    Ok(out)
+}
+
+/// Decodes a coded model's images (`planes` planes of `w` × `h` in tiles of
+/// side `tile`) into the codes `[pixel][plane]`; a few planes at a time in
+/// parallel, so at most that many decoded planes are held besides the
+/// codes. `what` names them in errors.
+fn decode_planes(
+    images: &[Vec<u8>],
+    w: usize,
+    h: usize,
+    planes: usize,
+    tile: usize,
+    codes: &mut [u8],
+    what: &str,
+) -> Result<()> {
+    use crate::precompute::plane_coding::{decode_tile, tiles};
+    use rayon::prelude::*;
+    let parts = tiles(w, h, tile);
+    if images.len() != planes * parts.len() || codes.len() != w * h * planes {
+        return Err(Error::Invalid(format!(
+            "{what}: {} images for {planes} planes of {} tiles",
+            images.len(),
+            parts.len()
+        )));
+    }
+    let group = rayon::current_num_threads().max(1) * 2;
+    for first in (0..planes).step_by(group) {
+        let last = (first + group).min(planes);
+        let decoded = (first..last)
+            .into_par_iter()
+            .map(|plane| -> Result<Vec<u8>> {
+                let mut out = vec![0u8; w * h];
+                let mut buf = Vec::new();
+                for (t, &(x0, y0, tw, th)) in parts.iter().enumerate() {
+                    buf.resize(tw * th, 0);
+                    decode_tile(
+                        &images[plane * parts.len() + t],
+                        tw,
+                        th,
+                        &mut buf,
+                        &format!("{what}: plane {plane}, tile {t}"),
+                    )?;
+                    for (r, row) in buf.chunks_exact(tw).enumerate() {
+                        let at = (y0 + r) * w + x0;
+                        out[at..at + tw].copy_from_slice(row);
+                    }
+                }
+                Ok(out)
+            })
+            .collect::<Result<Vec<_>>>()?;
+        codes
+            .par_chunks_mut(planes)
+            .enumerate()
+            .for_each(|(px, c)| {
+                for (i, plane) in decoded.iter().enumerate() {
+                    c[first + i] = plane[px];
+                }
+            });
+    }
+    Ok(())
+}
+
+/// Checks a coded model's images by their headers (size of each tile)
+/// without decoding them: the save check of [`Model::save`].
+fn check_images(images: &[Vec<u8>], w: usize, h: usize, planes: usize, tile: usize) -> Result<()> {
+    let parts = crate::precompute::plane_coding::tiles(w, h, tile);
+    if images.len() != planes * parts.len() {
+        return Err(Error::Invalid(format!(
+            "{} images for {planes} planes of {} tiles",
+            images.len(),
+            parts.len()
+        )));
+    }
+    for (i, img) in images.iter().enumerate() {
+        let (_, _, tw, th) = parts[i % parts.len()];
+        let (mut iw, mut ih) = (0i32, 0i32);
+        // SAFETY: libwebp reads the header within the slice's length.
+        let ok = unsafe { libwebp_sys::WebPGetInfo(img.as_ptr(), img.len(), &mut iw, &mut ih) };
+        if ok == 0 || (iw as usize, ih as usize) != (tw, th) {
+            return Err(Error::Invalid(format!(
+                "coded plane {}, tile {}: not a {tw}×{th} WebP image",
+                i / parts.len(),
+                i % parts.len()
+            )));
+        }
+    }
+    Ok(())
+}
+
 /// A tensor's values as [`Model::write_to`] writes them (little-endian).
 enum TensorData<'a> {
     F32(Cow<'a, [f32]>),
-    F16(&'a [f16]),
+    F16(Cow<'a, [f16]>),
     U16(&'a [u16]),
     U8(Cow<'a, [u8]>),
+    U64(Vec<u64>),
 }
 
 /// A named tensor of a model file.
@@ -1311,6 +1757,7 @@ impl TensorData<'_> {
             TensorData::F16(_) => Dtype::F16,
             TensorData::U16(_) => Dtype::U16,
             TensorData::U8(_) => Dtype::U8,
+            TensorData::U64(_) => Dtype::U64,
         }
     }
 
@@ -1320,6 +1767,7 @@ impl TensorData<'_> {
             TensorData::F16(v) => v.len(),
             TensorData::U16(v) => v.len(),
             TensorData::U8(v) => v.len(),
+            TensorData::U64(v) => v.len(),
         }
     }
 
@@ -1344,6 +1792,7 @@ impl TensorData<'_> {
             TensorData::F16(v) => each(w, v, f16::to_le_bytes),
             TensorData::U16(v) => each(w, v, u16::to_le_bytes),
             TensorData::U8(v) => w.write_all(v),
+            TensorData::U64(v) => each(w, v, u64::to_le_bytes),
         }
     }
 }

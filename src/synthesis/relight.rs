@@ -713,6 +713,7 @@ pub(crate) mod tests {
             angle_bins,
             cluster: Vec::new(),
             covered: vec![true; n],
+            coded: None,
         }
     }
 
