@@ -96,8 +96,8 @@ def _directions(directions, n: Optional[int] = None) -> np.ndarray:
 # The options `compress` and `compress_dataset` share, named as the CLI's flags.
 _OPTIONS = (
     "grid", "projection", "components", "color", "align", "threshold", "angle_bins", "uncentred",
-    "clusters", "statistics_pixels", "nonnegative", "quantize", "interpolation", "interpolate_in",
-    "budget", "choose", "memory",
+    "clusters", "statistics_pixels", "nonnegative", "quantize", "plane_quality", "interpolation",
+    "interpolate_in", "budget", "choose", "memory",
 )
 
 
@@ -117,12 +117,13 @@ def compress(
     directions,
     *,
     encoding: str = "srgb",
-    budget: Optional[int] = None,
+    budget: Optional[float] = None,
     clusters: Optional[int] = None,
     components: Optional[int] = None,
     color: Optional[str] = None,
     align: Optional[str] = None,
     quantize: Optional[str] = None,
+    plane_quality: Optional[int] = None,
     interpolation: str = "auto",
     interpolate_in: Optional[str] = None,
     choose: Union[bool, str] = "auto",
@@ -150,14 +151,17 @@ def compress(
             unit). Directions a hair below the horizon (within 2 degrees)
             are moved onto it; farther below is an error.
         encoding: transfer function of uint8 images, ``'srgb'`` or ``'linear'``.
-        budget: bytes per pixel the model may take (default 27 for uint8,
-            78 for float images).
+        budget: bytes per pixel of the whole model file (default 4 for
+            uint8, 24 for float images).
         clusters: clustered PCA with K clusters, 1 to 256 (default 16 where
             the image has 4096 pixels a cluster or more).
         components: eigencomponents P (default: the most the budget allows).
         color: ``'joint'`` or ``'per-channel'`` (default: chosen).
         align: ``'auto'``, ``'major-axis'`` or ``'none'`` (default: chosen).
-        quantize: ``'f32'``, ``'f16'`` or ``'u8'`` (default: chosen).
+        quantize: ``'webp'`` (a coded model, the default), ``'u8'``,
+            ``'f16'`` or ``'f32'``.
+        plane_quality: WebP quality 0 to 100 of a coded model's planes
+            (default: chosen with P by the rate-distortion chooser).
         interpolation: ``'auto'``, ``'direct'``, ``'nearest'``, ``'rbf'``,
             ``'smooth-rbf'`` or ``'hsh2'``.
         interpolate_in: ``'linear'`` or ``'encoded'`` (default: chosen).
@@ -183,12 +187,13 @@ def compress_dataset(
     *,
     input_color: str = "srgb",
     drop_below_horizon: bool = False,
-    budget: Optional[int] = None,
+    budget: Optional[float] = None,
     clusters: Optional[int] = None,
     components: Optional[int] = None,
     color: Optional[str] = None,
     align: Optional[str] = None,
     quantize: Optional[str] = None,
+    plane_quality: Optional[int] = None,
     interpolation: str = "auto",
     interpolate_in: Optional[str] = None,
     choose: Union[bool, str] = "auto",

@@ -314,9 +314,10 @@ impl PyModel {
         self.model.info.lights
     }
 
+    /// Bytes a pixel of the model's file (the whole file over the pixels).
     #[getter]
-    fn bytes_per_pixel(&self) -> f64 {
-        self.model.bytes_per_pixel()
+    fn bytes_per_pixel(&self) -> PyResult<f64> {
+        self.model.file_bytes_per_pixel().map_err(py_err)
     }
 
     /// `'joint'` or `'per-channel'`.
@@ -334,7 +335,7 @@ impl PyModel {
     /// `'f32'`, `'f16'` or `'u8'`.
     #[getter]
     fn quantization(&self) -> &'static str {
-        self.model.coefficients.quantization().name()
+        self.model.quantization().name()
     }
 
     #[getter]
@@ -387,7 +388,7 @@ impl PyModel {
         d.set_item("interpolation_space", i.interpolation_space.name())?;
         d.set_item("input_encoding", self.input_encoding())?;
         d.set_item("quantization", self.quantization())?;
-        d.set_item("bytes_per_pixel", self.model.bytes_per_pixel())?;
+        d.set_item("bytes_per_pixel", self.bytes_per_pixel()?)?;
         d.set_item("energy", i.energy.clone())?;
         let selection = match &i.selection {
             Some(text) => py.import("json")?.call_method1("loads", (text,))?,
@@ -581,8 +582,8 @@ impl PyModel {
             i.color.name(),
             self.model.clusters(),
             i.alignment.name(),
-            self.model.coefficients.quantization().name(),
-            self.model.bytes_per_pixel()
+            self.model.quantization().name(),
+            self.model.file_bytes_per_pixel().unwrap_or(f64::NAN)
         )
     }
 }
@@ -668,9 +669,10 @@ struct CompressArgs {
     statistics_pixels: usize,
     nonnegative: bool,
     quantize: Option<String>,
+    plane_quality: Option<usize>,
     interpolation: String,
     interpolate_in: Option<String>,
-    budget: Option<usize>,
+    budget: Option<f64>,
     choose: String,
     memory: usize,
 }
@@ -722,7 +724,7 @@ impl CompressArgs {
             quantization: optional(
                 self.quantize.as_deref(),
                 "quantize",
-                "'f32', 'f16' or 'u8'",
+                "'webp', 'u8', 'f16' or 'f32'",
                 Quantization::from_name,
             )?,
             interpolation_space: optional(
@@ -732,6 +734,12 @@ impl CompressArgs {
                 InterpolationSpace::from_name,
             )?,
             clusters: self.clusters,
+            plane_quality: match self.plane_quality {
+                Some(q) if q > 100 => {
+                    return Err(value_err(format!("plane_quality={q}: use 0 to 100")));
+                }
+                q => q.map(|q| q as u8),
+            },
             budget: self.budget,
             choose: match self.choose.as_str() {
                 "auto" => true,

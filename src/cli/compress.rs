@@ -5,7 +5,7 @@ use anyhow::{Context, Result, bail};
 use eigenlight::error::escaped;
 use eigenlight::input::imageio::MAX_PIXELS;
 use eigenlight::precompute::align;
-use eigenlight::precompute::choose::{self, MAX_BUDGET};
+use eigenlight::precompute::choose;
 use eigenlight::precompute::compress::CompressOptions;
 use eigenlight::precompute::grid::{self, Projection};
 use eigenlight::precompute::interpolate::{Interpolation, InterpolationSpace};
@@ -103,12 +103,14 @@ pub struct Args {
     /// Default: chosen (linear with --choose off).
     #[arg(long)]
     pub interpolate_in: Option<String>,
-    /// Bytes per pixel the stored model may take (coefficients and angle
-    /// bins). Default: 27 for 8-bit images (CNR relight's largest common
-    /// setting), 78 for float images (the paper's 3·(P+1) at P = 25).
-    /// 1 to 1048576.
-    #[arg(long, value_parser = super::count(1, MAX_BUDGET))]
-    pub budget: Option<usize>,
+    /// Bytes per pixel of the whole model file (header, side information,
+    /// every plane, over the pixels), e.g. 3.5. Default: 4 for 8-bit images
+    /// (CNR relight writes 2.5–8.7 B/px for its best basis on real domes),
+    /// 24 for float images. A coded model (the default storage) is cut to
+    /// the components and plane quality that fit by the rate–distortion
+    /// chooser; raw storages to the components that fit.
+    #[arg(long, value_parser = super::budget)]
+    pub budget: Option<f64>,
     /// `auto`: the settings not given (alignment, interpolation space,
     /// storage, P within the budget) are chosen by cross-validation over
     /// the lights (5 folds, every 5th light held out, scored in the data's
@@ -193,9 +195,6 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
             memory_budget: eigenlight::input::dataset::memory_budget_bytes(args.memory)?,
             nonnegative: args.nonnegative,
             statistics_pixels: args.statistics_pixels,
-            plane_quality: args
-                .plane_quality
-                .map_or(eigenlight::precompute::compress::DEFAULT_PLANE_QUALITY, |q| q as u8),
             ..CompressOptions::default()
         },
         components: args.components,
@@ -204,6 +203,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         quantization,
         interpolation_space,
         clusters: args.clusters,
+        plane_quality: args.plane_quality.map(|q| q as u8),
         budget: args.budget,
         choose,
     };
@@ -223,19 +223,18 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
             choice_json = choose::choice_json(c, budget);
             if !quiet && !args.json {
                 eprintln!(
-                    "chose {} ({} B/px of a {budget} B/px budget) by {}-fold cross-validation over the lights on {} pixels:",
+                    "chose {} by {}-fold cross-validation over the lights on {} pixels (a {budget} B/px budget):",
                     c.best.describe(),
-                    c.best.bytes_per_pixel(),
                     c.folds,
                     c.pixels
                 );
                 for s in &c.scored {
                     let folds: Vec<String> = s.folds_db.iter().map(|f| format!("{f:.2}")).collect();
                     eprintln!(
-                        "  {:>7.2} dB  {:<40} {:>3} B/px  folds {}",
+                        "  {:>7.2} dB  {:<40} ~{:>5.2} B/px  folds {}",
                         s.psnr_db,
                         s.candidate.describe(),
-                        s.candidate.bytes_per_pixel(),
+                        s.bytes_per_pixel,
                         folds.join(" ")
                     );
                 }
@@ -248,12 +247,26 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         ),
         Err(_) => {}
     }
+    if let Some(coding) = &made.coding
+        && !quiet
+        && !args.json
+    {
+        eprintln!(
+            "coded P = {} at WebP quality {}: estimated {:.2} dB, {:.2} B/px of file",
+            coding["components"], coding["plane_quality"], coding["estimated_psnr_db"].as_f64().unwrap_or(f64::NAN),
+            coding["file_bytes_per_pixel"].as_f64().unwrap_or(f64::NAN)
+        );
+    }
     let seconds = started.elapsed().as_secs_f64();
     model
         .save(&args.output)
         .with_context(|| format!("cannot write model {}", escaped(&args.output)))?;
     let i = &model.info;
     let energy_total: f64 = i.energy.iter().sum();
+    let file_bytes = std::fs::metadata(&args.output)
+        .map(|m| m.len())
+        .with_context(|| format!("cannot read back {}", escaped(&args.output)))?;
+    let file_bpp = file_bytes as f64 / (i.width * i.height) as f64;
     if args.json {
         return super::print_json(&json!({
             "model": args.output,
@@ -265,8 +278,11 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
             "alignment": i.alignment.name(), "centred": i.centred,
             "interpolation": i.interpolation.name(),
             "interpolation_space": i.interpolation_space.name(),
-            "quantization": model.coefficients.quantization().name(),
-            "bytes_per_pixel": model.bytes_per_pixel(),
+            "quantization": model.quantization().name(),
+            "plane_quality": model.coded.as_ref().map(|c| c.quality),
+            "file_bytes": file_bytes,
+            "bytes_per_pixel": file_bpp,
+            "budget_bytes_per_pixel": budget,
             "energy": i.energy, "energy_total": energy_total,
             "seconds": seconds,
             "choice": choice_json,
@@ -274,7 +290,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
     }
     if !quiet {
         eprintln!(
-            "wrote {}: {}×{}, P = {} ({}{}), {} ({}), {:.6} of the energy, {} bytes/pixel, in {:.1} s",
+            "wrote {}: {}×{}, P = {} ({}{}), {} ({}), {:.6} of the energy, {} bytes ({:.2} B/px), in {:.1} s",
             escaped(&args.output),
             i.width,
             i.height,
@@ -286,9 +302,10 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
                 String::new()
             },
             i.alignment.name(),
-            model.coefficients.quantization().name(),
+            model.quantization().name(),
             energy_total,
-            model.bytes_per_pixel(),
+            file_bytes,
+            file_bpp,
             seconds
         );
     }

@@ -39,10 +39,11 @@ pub struct Args {
     /// 1 to the 349 cells of its grid.
     #[arg(long, short = 'p', default_value_t = 25, value_parser = super::count(1, paper_cells()))]
     pub components: usize,
-    /// Bytes per pixel of the default model (what `compress` makes), 3 to
-    /// 1047 (plain PCA gets P = budget/3 of the 349 cells).
-    #[arg(long, default_value_t = 78, value_parser = super::count(3, 3 * paper_cells()))]
-    pub budget: usize,
+    /// Bytes per pixel of the default model's file (what `compress` makes:
+    /// the whole file over the pixels); plain PCA gets P = budget/3 of the
+    /// 349 cells in 8-bit codes (at least 1).
+    #[arg(long, default_value_t = 24.0, value_parser = super::budget)]
+    pub budget: f64,
     /// Print the summary as JSON on stdout.
     #[arg(long)]
     pub json: bool,
@@ -161,7 +162,7 @@ fn demo_in(
     }
     // Plain PCA (per-channel, unaligned, one basis) in the same bytes.
     let plain = CompressOptions {
-        components: (args.budget / 3).max(1),
+        components: ((args.budget / 3.0) as usize).clamp(1, paper_cells()),
         alignment: eigenlight::precompute::model::Alignment::None,
         quantization: eigenlight::precompute::model::Quantization::U8,
         ..Default::default()
@@ -220,7 +221,7 @@ fn demo_in(
             let flip = eigenlight::eval::flip_score(&reference, &img);
             rows.push(json!({
                 "case": case, "light": name, "components": k,
-                "bytes_per_pixel": m.bytes_per_pixel(), "fps": fps,
+                "bytes_per_pixel": m.file_bytes_per_pixel()?, "fps": fps,
                 "psnr_eq17_db": psnr, "flip": flip,
             }));
             // Pictures of the default model, plain PCA and the paper's at its largest P.
@@ -248,7 +249,7 @@ fn demo_in(
         "size": [w, h],
         "lights": ds.len(),
         "model": shown("model.safetensors"),
-        "model_bytes_per_pixel": model.bytes_per_pixel(),
+        "model_bytes_per_pixel": model.file_bytes_per_pixel()?,
         "model_settings": model.info.selection.as_deref().and_then(|t| serde_json::from_str::<serde_json::Value>(t).ok()),
         "alignment": model.info.alignment.name(),
         "seconds": {"render": render_s, "compress": compress_s, "total": t_all.elapsed().as_secs_f64()},
@@ -273,7 +274,7 @@ fn demo_in(
         model.info.color.name(),
         model.clusters(),
         model.info.alignment.name(),
-        model.coefficients.quantization().name(),
+        model.quantization().name(),
     )?;
     writeln!(
         t,
@@ -293,9 +294,9 @@ fn demo_in(
             .fold(f64::INFINITY, f64::min);
         write!(
             t,
-            "{case:<8} {:>4} {:>5} {fps:>7.0}",
+            "{case:<8} {:>4} {:>5.1} {fps:>7.0}",
             m.info.components,
-            m.bytes_per_pixel()
+            m.file_bytes_per_pixel()?
         )?;
         for r in &of_case {
             write!(

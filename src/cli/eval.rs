@@ -72,10 +72,10 @@ pub struct Args {
     /// --interpolation`).
     #[arg(long, default_value = "auto")]
     pub interpolation: String,
-    /// Bytes per pixel of the `default` variant's model (default: 27 for
-    /// 8-bit images, 78 for float; 1 to 1048576).
-    #[arg(long, value_parser = super::count(1, eigenlight::precompute::choose::MAX_BUDGET))]
-    pub budget: Option<usize>,
+    /// Bytes per pixel of the `default` variant's model file (the whole
+    /// file over the pixels; default: 4 for 8-bit images, 24 for float).
+    #[arg(long, value_parser = super::budget)]
+    pub budget: Option<f64>,
     /// Clusters of clustered PCA for the PCA variants (paper, pca, joint,
     /// joint-paper; see `compress --clusters`), 1 to 256.
     #[arg(long, default_value_t = 1, value_parser = super::count(1, super::compress::MAX_CLUSTERS))]

@@ -104,6 +104,10 @@ fn model_info(args: &Args, m: &Model) -> Result<()> {
     let file_bytes = std::fs::metadata(&args.path)
         .map(|md| md.len())
         .unwrap_or(0);
+    let file_bpp = file_bytes as f64 / (i.width * i.height).max(1) as f64;
+    // A legacy RTI file has no eigenlight format version.
+    let version = eigenlight::precompute::model::format_version(&args.path).ok();
+    let plane_quality = m.coded.as_ref().map(|c| c.quality);
     if args.json {
         return super::print_json(&json!({
             "kind": "model",
@@ -123,9 +127,12 @@ fn model_info(args: &Args, m: &Model) -> Result<()> {
             "centred": i.centred,
             "interpolation": i.interpolation.name(),
             "interpolation_space": i.interpolation_space.name(),
-            "quantization": m.coefficients.quantization().name(),
+            "quantization": m.quantization().name(),
+            "plane_quality": plane_quality,
+            "format_version": version,
             "lights": i.lights,
-            "bytes_per_pixel": m.bytes_per_pixel(),
+            "bytes_per_pixel": file_bpp,
+            "coefficient_bytes_per_pixel": m.bytes_per_pixel(),
             "file_bytes": file_bytes,
             "energy": i.energy,
             "energy_total": cumulative,
@@ -169,7 +176,10 @@ fn model_info(args: &Args, m: &Model) -> Result<()> {
             eigenlight::precompute::model::ColorBasis::PerChannel => "per channel",
         },
         if i.centred { "centred" } else { "uncentred" },
-        m.coefficients.quantization().name()
+        match plane_quality {
+            Some(q) => format!("coded: WebP planes at quality {q}, f16 bases"),
+            None => m.quantization().name().to_string(),
+        }
     );
     println!(
         "alignment    {}{}",
@@ -186,8 +196,10 @@ fn model_info(args: &Args, m: &Model) -> Result<()> {
             m.clusters()
         );
     }
-    println!("bytes/pixel  {}", m.bytes_per_pixel());
-    println!("file         {file_bytes} bytes");
+    println!("file         {file_bytes} bytes, {file_bpp:.3} bytes/pixel");
+    if let Some(v) = version {
+        println!("format       eigenlight-model version {v}");
+    }
     let shown: Vec<String> = i
         .energy
         .iter()

@@ -28,6 +28,18 @@ pub fn count(lo: usize, hi: usize) -> clap::builder::RangedU64ValueParser<usize>
     clap::builder::RangedU64ValueParser::<usize>::new().range(lo as u64..=hi as u64)
 }
 
+/// `--budget`: bytes per pixel of the whole model file, above 0 and at most
+/// [`eigenlight::precompute::choose::MAX_BUDGET`] (fractions allowed).
+pub fn budget(text: &str) -> Result<f64, String> {
+    let max = eigenlight::precompute::choose::MAX_BUDGET as f64;
+    match text.trim().parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 && v <= max => Ok(v),
+        _ => Err(format!(
+            "{text:?} is not a budget: give bytes per pixel of the model file above 0, at most {max}"
+        )),
+    }
+}
+
 /// `--memory`: MiB from the library's least to its largest budget.
 pub fn memory_mib() -> clap::builder::RangedU64ValueParser<usize> {
     use eigenlight::input::dataset::{MAX_MEMORY_MIB, MIN_MEMORY_MIB};

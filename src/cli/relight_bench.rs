@@ -93,7 +93,7 @@ pub fn run(
         "width": model.info.width,
         "height": model.info.height,
         "components": k,
-        "coefficients": model.coefficients.quantization().name(),
+        "coefficients": model.quantization().name(),
         "bins_used": relighter.bins_used(),
         "kernel": relighter.kernel().name(),
         "threads": rayon::current_num_threads(),
@@ -118,7 +118,7 @@ pub fn run(
         "{}×{}, K = {k}, {} coefficients, {} kernel, {} threads, {} frames:",
         model.info.width,
         model.info.height,
-        model.coefficients.quantization().name(),
+        model.quantization().name(),
         relighter.kernel().name(),
         rayon::current_num_threads(),
         maps.len()

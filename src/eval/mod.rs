@@ -104,9 +104,9 @@ pub struct BuildOptions {
     pub interpolation_space: crate::precompute::interpolate::InterpolationSpace,
     /// How the PCA variants lay light samples onto the cells.
     pub interpolation: crate::precompute::interpolate::Interpolation,
-    /// Bytes per pixel of the `default` variant (None: 27 for 8-bit
-    /// images, 78 for float).
-    pub budget: Option<usize>,
+    /// Bytes per pixel of the `default` variant's file (None:
+    /// [`crate::precompute::choose::default_budget`]).
+    pub budget: Option<f64>,
     /// Memory for decoded samples.
     pub memory_budget: usize,
     /// Clusters of clustered PCA for the PCA variants (1: none).

@@ -11,10 +11,12 @@
 //! lights by the caller.
 
 use crate::input::dataset::Dataset;
-use crate::precompute::compress::{CompressOptions, SharedBases, compress, compress_sharing};
+use crate::precompute::compress::{
+    CompressOptions, DEFAULT_PLANE_QUALITY, SharedBases, compress, compress_sharing,
+};
 use crate::precompute::grid::HemisphereGrid;
 use crate::precompute::interpolate::{Interpolation, InterpolationSpace};
-use crate::precompute::model::{Alignment, ColorBasis, Quantization};
+use crate::precompute::model::{Alignment, ColorBasis, Model, Quantization};
 use crate::progress::{Progress, Silent};
 use crate::synthesis::light::LightMap;
 use crate::synthesis::relight::Relighter;
@@ -42,20 +44,36 @@ pub struct Candidate {
 }
 
 impl Candidate {
-    /// Bytes a pixel of a model with these settings stores: 3·P
-    /// coefficients (P for joint colour), and a 2-byte angle bin when aligned.
-    pub fn bytes_per_pixel(&self) -> usize {
-        self.color.sets() * self.components * self.quantization.bytes()
-            + if self.alignment == Alignment::MajorAxis {
-                ANGLE_BIN_BYTES
-            } else {
-                0
-            }
-            + if self.clusters > 1 {
-                CLUSTER_ID_BYTES
-            } else {
-                0
-            }
+    /// The model file's bytes a pixel, estimated for an image of `pixels`
+    /// pixels on a grid of `cells` cells: the header, the side information
+    /// (K means and K·P components of `cells` values per colour plane, f16
+    /// in a coded model, f32 else; the grid's tables), and per pixel 3·P
+    /// coefficients (P for joint colour) with the angle bin when aligned
+    /// and the cluster id when clustered. A coded model's planes take
+    /// [`PLANE_BYTES`] a pixel each and its maps [`CODED_ANGLE_BYTES`] and
+    /// [`CODED_CLUSTER_BYTES`] (measured; the chooser then measures the
+    /// real bytes of the final model's planes). Exact but for the header
+    /// for the raw storages.
+    pub fn file_bytes_per_pixel(&self, pixels: usize, cells: usize) -> f64 {
+        let pixels = pixels.max(1) as f64;
+        let coded = self.quantization == Quantization::Webp;
+        let d = (cells * self.color.planes()) as f64;
+        let side_value = if coded { 2.0 } else { 4.0 };
+        let k = self.clusters.max(1) as f64;
+        let side = k * (self.components as f64 + 1.0) * d * side_value
+            + k * self.components as f64 * 8.0
+            + cells as f64 * 17.0;
+        let aligned = self.alignment == Alignment::MajorAxis;
+        let per_pixel = if coded {
+            self.color.sets() as f64 * self.components as f64 * PLANE_BYTES
+                + if aligned { CODED_ANGLE_BYTES } else { 0.0 }
+                + if self.clusters > 1 { CODED_CLUSTER_BYTES } else { 0.0 }
+        } else {
+            (self.color.sets() * self.components * self.quantization.bytes()) as f64
+                + if aligned { ANGLE_BIN_BYTES as f64 } else { 0.0 }
+                + if self.clusters > 1 { CLUSTER_ID_BYTES as f64 } else { 0.0 }
+        };
+        (HEADER_BYTES + side) / pixels + per_pixel
     }
 
     /// A short text, e.g. `joint, major-axis, encoded, u8, P = 25` (and
@@ -79,13 +97,14 @@ impl Candidate {
 /// What may vary, and the budget: `None` fields are chosen.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Space {
-    /// Bytes per pixel of the stored model at most.
-    pub budget: usize,
+    /// Bytes per pixel of the model file at most (the whole file over the
+    /// pixels).
+    pub budget: f64,
     /// Alignment, or `None`/`Some(Auto)` to choose.
     pub alignment: Option<Alignment>,
     /// Interpolation space, or `None` to choose (only for irregular lights).
     pub interpolation_space: Option<InterpolationSpace>,
-    /// Storage, or `None` to choose between u8 and f16.
+    /// Storage, or `None` for a coded model ([`Quantization::Webp`]).
     pub quantization: Option<Quantization>,
     /// Components, or `None` for the most the budget allows.
     pub components: Option<usize>,
@@ -98,10 +117,16 @@ pub struct Space {
 pub struct Scored {
     /// The settings.
     pub candidate: Candidate,
+    /// Estimated file bytes a pixel ([`Candidate::file_bytes_per_pixel`]).
+    pub bytes_per_pixel: f64,
     /// PSNR in dB over all held-out lights of all folds (MSE pooled).
     pub psnr_db: f64,
     /// Per fold, PSNR in dB.
     pub folds_db: Vec<f64>,
+    /// The same fits scored with their first P′ components only (the
+    /// PCA's components are nested), for the P′ of [`nested_components`]
+    /// up to P: (P′, pooled PSNR, per-fold PSNR).
+    pub nested: Vec<(usize, f64, Vec<f64>)>,
 }
 
 /// The outcome of [`choose`].
@@ -118,12 +143,39 @@ pub struct Choice {
     pub pixels: usize,
     /// Whether scores are on 8-bit codes (else linear values).
     pub eight_bit: bool,
+    /// The peak value of the scores' PSNR (255 for codes).
+    pub peak: f64,
+    /// Whether 8-bit codes are sRGB (else linear).
+    pub srgb: bool,
 }
 
 /// Bytes a pixel's angle bin takes in an aligned model (u16).
 const ANGLE_BIN_BYTES: usize = 2;
 /// Bytes a pixel's cluster id takes in a clustered model (u16).
 const CLUSTER_ID_BYTES: usize = 2;
+/// A coded plane's bytes a pixel assumed before the final model's planes
+/// are coded: measured 0.029 on the shared POV-Ray dome (joint, P = 60,
+/// WebP q90: 0.86 B/px of planes for 60 planes, 0.02–0.05 on other
+/// captures); the chooser then measures each plane.
+pub const PLANE_BYTES: f64 = 0.03;
+/// A coded model's angle-bin map (16-bit PNG) a pixel, measured on the
+/// shared dome: 1.1 B/px (angles vary from pixel to pixel).
+pub const CODED_ANGLE_BYTES: f64 = 1.1;
+/// A coded model's cluster map (8-bit PNG) a pixel, measured: 0.05–0.15.
+pub const CODED_CLUSTER_BYTES: f64 = 0.15;
+/// The header's bytes, estimated (metadata with the choice's scores).
+const HEADER_BYTES: f64 = 8192.0;
+/// The most components a coded candidate is fitted with (joint colour;
+/// per channel a third): on the shared dome held-out PSNR gains 0.05 dB
+/// from 60 to 100 components.
+pub const CODED_MAX_COMPONENTS: usize = 60;
+/// The most components of a coded candidate on images of more than
+/// [`CODED_LARGE_PIXELS`]: the projection's time grows with P (25 was the
+/// default before coded models), and held-out PSNR gains little past it
+/// on real captures (P = 12 37.74, P = 25 37.73 dB on one).
+pub const CODED_MAX_COMPONENTS_LARGE: usize = 30;
+/// Pixels above which [`CODED_MAX_COMPONENTS_LARGE`] applies.
+pub const CODED_LARGE_PIXELS: usize = 1 << 21;
 /// Fewest lights for cross-validation (each fold holds out a fifth).
 pub const MIN_LIGHTS: usize = 10;
 /// Folds over the lights (light i is held out in fold i mod FOLDS).
@@ -133,24 +185,72 @@ pub const CV_ANGLE_BINS: usize = 72;
 /// Pixels scored at most.
 pub const SAMPLE_PIXELS: usize = 4096;
 
-/// The most components P whose model fits `budget` bytes per pixel with
-/// `storage` and `color`, leaving room for the angle bin unless `alignment`
-/// is `None` (`Auto` may align); at most the vector length (cells, or 3 ×
-/// cells for joint colour).
+/// The most components P whose model file fits `budget` bytes per pixel
+/// ([`Candidate::file_bytes_per_pixel`]) with `storage` and `color`,
+/// leaving room for the angle bin unless `alignment` is `None` (`Auto` may
+/// align); at most the vector length (cells, or 3 × cells for joint
+/// colour), and for a coded model [`CODED_MAX_COMPONENTS`] (a third per
+/// channel). 0 when none fits.
 fn components_within(
-    budget: usize,
+    budget: f64,
     storage: Quantization,
     alignment: Alignment,
     color: ColorBasis,
-    cells: usize,
+    (pixels, cells): (usize, usize),
     clusters: usize,
 ) -> usize {
-    let extra = if alignment == Alignment::None {
-        0
+    let most = if storage == Quantization::Webp {
+        let cap = if pixels > CODED_LARGE_PIXELS {
+            CODED_MAX_COMPONENTS_LARGE
+        } else {
+            CODED_MAX_COMPONENTS
+        };
+        (cap / color.sets()).min(cells * color.planes())
     } else {
-        ANGLE_BIN_BYTES
-    } + if clusters > 1 { CLUSTER_ID_BYTES } else { 0 };
-    (budget.saturating_sub(extra) / (color.sets() * storage.bytes())).min(cells * color.planes())
+        cells * color.planes()
+    };
+    let alignment = if alignment == Alignment::None {
+        Alignment::None
+    } else {
+        Alignment::MajorAxis
+    };
+    let fits = |components: usize| {
+        Candidate {
+            alignment,
+            interpolation_space: InterpolationSpace::Linear,
+            quantization: storage,
+            components,
+            color,
+            interpolation: Interpolation::Auto,
+            clusters,
+        }
+        .file_bytes_per_pixel(pixels, cells)
+            <= budget
+    };
+    // The bytes grow with P: the largest that fits, by bisection.
+    let (mut lo, mut hi) = (0usize, most);
+    while lo < hi {
+        let mid = (lo + hi).div_ceil(2);
+        if fits(mid) {
+            lo = mid;
+        } else {
+            hi = mid - 1;
+        }
+    }
+    lo
+}
+
+/// The numbers of components P′ ≤ `p` whose nested fits are scored: every
+/// P′ up to 8, then steps of about an eighth.
+pub fn nested_components(p: usize) -> Vec<usize> {
+    let mut out = Vec::new();
+    let mut k = 1;
+    while k < p {
+        out.push(k);
+        k = if k < 8 { k + 1 } else { k + k.div_ceil(8) };
+    }
+    out.push(p);
+    out
 }
 
 /// Whether every cell of `base`'s grid has a light on its centre (the
@@ -184,8 +284,9 @@ pub fn candidates(ds: &Dataset, base: &CompressOptions, space: &Space) -> Result
     };
     let storages = match space.quantization {
         Some(q) => vec![q],
-        None => vec![Quantization::U8, Quantization::F16],
+        None => vec![Quantization::Webp],
     };
+    let pixels = ds.width * ds.height;
     let colors = match space.color {
         Some(c) => vec![c],
         None => vec![ColorBasis::Joint, ColorBasis::PerChannel],
@@ -201,7 +302,7 @@ pub fn candidates(ds: &Dataset, base: &CompressOptions, space: &Space) -> Result
                             quantization,
                             alignment,
                             color,
-                            cells,
+                            (pixels, cells),
                             base.clusters,
                         )
                     });
@@ -217,7 +318,8 @@ pub fn candidates(ds: &Dataset, base: &CompressOptions, space: &Space) -> Result
                     // A P the user fixed is kept whatever the budget.
                     if components >= 1
                         && components <= cells * color.planes()
-                        && (space.components.is_some() || c.bytes_per_pixel() <= space.budget)
+                        && (space.components.is_some()
+                            || c.file_bytes_per_pixel(pixels, cells) <= space.budget)
                     {
                         out.push(c);
                     }
@@ -240,10 +342,7 @@ pub fn choose(
 ) -> Result<Choice> {
     let list = candidates(ds, base, space)?;
     if list.is_empty() {
-        return Err(Error::Invalid(format!(
-            "no model fits a budget of {} bytes per pixel: the smallest needs 3 (one 8-bit coefficient a channel)",
-            space.budget
-        )));
+        return Err(no_model_fits(ds, base, space));
     }
     if ds.len() < MIN_LIGHTS {
         return Err(Error::Invalid(format!(
@@ -283,7 +382,13 @@ pub fn choose(
             components: c.components,
             color: c.color,
             alignment: c.alignment,
-            quantization: c.quantization,
+            // A coded model's coding error is measured on the final
+            // model's planes (a sample of scattered pixels is no picture).
+            quantization: if c.quantization == Quantization::Webp {
+                Quantization::F32
+            } else {
+                c.quantization
+            },
             interpolation_space: c.interpolation_space,
             interpolation: c.interpolation,
             // Scoring fits use at most CV_ANGLE_BINS bins: most of an aligned
@@ -297,38 +402,51 @@ pub fn choose(
         };
         // The folds in parallel: a fit of a few thousand pixels keeps few
         // threads busy. Their sums are added in fold order (deterministic).
+        let ks = nested_components(c.components);
+        // Per fold, the squared error and count of each nested P′ (the
+        // last is P itself).
         let per_fold = folds
             .par_iter()
             .enumerate()
-            .map(|(fold, (train, held))| -> Result<(f64, usize)> {
+            .map(|(fold, (train, held))| -> Result<Vec<(f64, usize)>> {
                 let fit = sample.subset(train)?;
                 let model = compress_sharing(&fit, &opts, &Silent, Some(&shared[fold]))?;
                 let relighter = Relighter::new(&model)?;
-                let (mut sse, mut n) = (0.0f64, 0usize);
+                let mut sums = vec![(0.0f64, 0usize); ks.len()];
                 for &i in held {
                     let mut map = LightMap::zero(grid.len());
                     map.add_directional(&grid, sample.lights[i].direction, [1.0; 3], 0.0);
-                    let img = relighter.render(&map, c.components)?;
                     let truth = sample.read_image(i)?;
-                    let (e, m) = squared_error(&truth.pixels, &img.pixels, eight_bit, srgb);
-                    sse += e;
-                    n += m;
+                    for (sum, &k) in sums.iter_mut().zip(&ks) {
+                        let img = relighter.render(&map, k)?;
+                        let (e, m) = squared_error(&truth.pixels, &img.pixels, eight_bit, srgb);
+                        sum.0 += e;
+                        sum.1 += m;
+                    }
                 }
                 progress.advance(1);
-                Ok((sse, n))
+                Ok(sums)
             })
             .collect::<Result<Vec<_>>>()?;
-        let (mut sse_all, mut n_all) = (0.0f64, 0usize);
-        let mut folds_db = Vec::with_capacity(FOLDS);
-        for &(sse, n) in &per_fold {
-            folds_db.push(psnr(sse, n));
-            sse_all += sse;
-            n_all += n;
+        let mut nested = Vec::with_capacity(ks.len());
+        for (j, &k) in ks.iter().enumerate() {
+            let (mut sse_all, mut n_all) = (0.0f64, 0usize);
+            let mut folds_db = Vec::with_capacity(FOLDS);
+            for sums in &per_fold {
+                let (sse, n) = sums[j];
+                folds_db.push(psnr(sse, n));
+                sse_all += sse;
+                n_all += n;
+            }
+            nested.push((k, psnr(sse_all, n_all), folds_db));
         }
+        let (_, psnr_db, folds_db) = nested.last().cloned().expect("P ≥ 1");
         Ok(Scored {
             candidate: *c,
-            psnr_db: psnr(sse_all, n_all),
+            bytes_per_pixel: c.file_bytes_per_pixel(ds.width * ds.height, grid.len()),
+            psnr_db,
             folds_db,
+            nested,
         })
     };
     // Irregular lights and the interpolation left to choose: the best of
@@ -386,7 +504,7 @@ pub fn choose(
         }
     }
     progress.end();
-    let chosen = one_standard_error(&scored);
+    let chosen = fewest_bytes_within_noise(&scored);
     let first = scored.remove(chosen);
     scored.sort_by(|a, b| b.psnr_db.total_cmp(&a.psnr_db));
     scored.insert(0, first);
@@ -396,48 +514,73 @@ pub fn choose(
         folds: FOLDS,
         pixels: sample.width,
         eight_bit,
+        peak,
+        srgb,
     })
 }
 
+/// The error of a budget no candidate fits, with the smallest file a
+/// model of one component takes.
+fn no_model_fits(ds: &Dataset, base: &CompressOptions, space: &Space) -> Error {
+    let cells = HemisphereGrid::new(base.q, base.projection).map_or(0, |g| g.len());
+    let smallest = Candidate {
+        alignment: Alignment::None,
+        interpolation_space: InterpolationSpace::Linear,
+        quantization: space.quantization.unwrap_or(Quantization::Webp),
+        components: 1,
+        color: ColorBasis::Joint,
+        interpolation: base.interpolation,
+        clusters: 1,
+    }
+    .file_bytes_per_pixel(ds.width * ds.height, cells);
+    Error::Invalid(format!(
+        "no model fits a budget of {} bytes per pixel for {}×{} pixels: the smallest \
+         (one component, one cluster) needs about {smallest:.2}; give a larger --budget",
+        space.budget, ds.width, ds.height
+    ))
+}
+
+/// Whether scores `a` are within noise of the better `b`: the mean of their
+/// paired per-fold differences (b − a, dB) is at most `errors` standard
+/// errors of that mean.
+fn within_noise(b: &[f64], a: &[f64], errors: f64) -> bool {
+    let d: Vec<f64> = b.iter().zip(a).map(|(x, y)| x - y).collect();
+    let n = d.len() as f64;
+    if n < 2.0 {
+        return d.iter().all(|&x| x <= 0.0);
+    }
+    let mean = d.iter().sum::<f64>() / n;
+    let var = d.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0);
+    mean <= errors * (var / n).sqrt()
+}
+
 /// The one-standard-error rule (Hastie, Tibshirani & Friedman, *The
-/// Elements of Statistical Learning*, §7.10): of the candidates whose mean
-/// fold score is within one standard error of the best's (the error of the
-/// mean of their paired per-fold differences), the first in the order they
-/// were scored, which lists the settings measured best on whole images
-/// first (joint colour, unaligned, linear, 8-bit codes; then storages and
-/// interpolants tried on the best). Differences smaller than the folds
-/// disagree by are noise of a 4096-pixel sample: on the tabletop dome's 49
-/// lights it ranked per-channel P = 8 0.04 dB above joint P = 25, which
-/// scored 0.8 dB higher held-out on the whole image. An interpolant that
-/// does not pass through the samples (the smoothing spline, the HSH fit)
-/// must win by two standard errors: on the relief dome at 4000×3000 the
-/// folds put the smoothing spline 0.05 dB above the exact one with one
-/// 4096-pixel sample and 0.01 dB below with another, while 20 held-out
-/// lights put it 1.9 dB behind (1000×750, 49 dome lights; 1.6 dB on the
-/// rings protocol of `bench/choose-vs-fixed.sh`). Returns an index.
-fn one_standard_error(scored: &[Scored]) -> usize {
+/// Elements of Statistical Learning*, §7.10) with parsimony in bytes: of
+/// the candidates whose fold scores are within one standard error of the
+/// best's (the error of the mean of their paired per-fold differences),
+/// the one whose file takes the fewest bytes; among equal bytes (within
+/// 1 %) the better score. Differences smaller than the folds disagree by
+/// are noise of a 4096-pixel sample, so they buy no bytes; but a rule that
+/// prefers anything else among them is arbitrary: the rule before this
+/// took the first candidate scored within the error (on one capture rbf,
+/// where the folds ranked the smoothing spline first: −1.2 dB held out).
+/// Returns an index.
+fn fewest_bytes_within_noise(scored: &[Scored]) -> usize {
     let best = (0..scored.len())
         .max_by(|&a, &b| scored[a].psnr_db.total_cmp(&scored[b].psnr_db))
         .expect("at least one candidate");
-    let errors = match scored[best].candidate.interpolation {
-        Interpolation::SmoothRbf | Interpolation::Hsh2 => 2.0,
-        _ => 1.0,
-    };
     let b = &scored[best].folds_db;
     (0..scored.len())
-        .find(|&i| {
-            let d: Vec<f64> = b
-                .iter()
-                .zip(&scored[i].folds_db)
-                .map(|(x, y)| x - y)
-                .collect();
-            let n = d.len() as f64;
-            if n < 2.0 {
-                return i == best;
+        .filter(|&i| i == best || within_noise(b, &scored[i].folds_db, 1.0))
+        .min_by(|&x, &y| {
+            let (a, c) = (&scored[x], &scored[y]);
+            if (a.bytes_per_pixel - c.bytes_per_pixel).abs()
+                <= 0.01 * a.bytes_per_pixel.max(c.bytes_per_pixel)
+            {
+                c.psnr_db.total_cmp(&a.psnr_db)
+            } else {
+                a.bytes_per_pixel.total_cmp(&c.bytes_per_pixel)
             }
-            let mean = d.iter().sum::<f64>() / n;
-            let var = d.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0);
-            mean <= errors * (var / n).sqrt()
         })
         .unwrap_or(best)
 }
@@ -484,7 +627,7 @@ pub fn settle(
         opts.interpolation = b.interpolation;
         return Ok((opts, Ok(c)));
     };
-    let storage = space.quantization.unwrap_or(Quantization::F16);
+    let storage = space.quantization.unwrap_or(Quantization::Webp);
     // Unaligned inside clusters (see `candidates`).
     let alignment = space.alignment.unwrap_or(if base.clusters > 1 {
         Alignment::None
@@ -507,7 +650,7 @@ pub fn settle(
                 storage,
                 alignment,
                 color,
-                cells,
+                (ds.width * ds.height, cells),
                 base.clusters,
             )
             .max(1)
@@ -517,7 +660,7 @@ pub fn settle(
 }
 
 /// The choice as JSON (for `--json` and the model's `selection` metadata).
-pub fn choice_json(c: &Choice, budget: usize) -> serde_json::Value {
+pub fn choice_json(c: &Choice, budget: f64) -> serde_json::Value {
     serde_json::json!({
         "budget_bytes_per_pixel": budget,
         "folds": c.folds,
@@ -532,7 +675,7 @@ pub fn choice_json(c: &Choice, budget: usize) -> serde_json::Value {
             "quantization": s.candidate.quantization.name(),
             "components": s.candidate.components,
             "interpolation": s.candidate.interpolation.name(),
-            "bytes_per_pixel": s.candidate.bytes_per_pixel(),
+            "estimated_bytes_per_pixel": s.bytes_per_pixel,
             "psnr_db": s.psnr_db,
             "folds_db": s.folds_db,
         })).collect::<Vec<_>>(),
@@ -562,8 +705,12 @@ pub struct Request {
     pub interpolation_space: Option<InterpolationSpace>,
     /// Clusters K, or `None` for [`default_clusters`].
     pub clusters: Option<usize>,
-    /// Bytes per pixel, or `None` for [`default_budget`].
-    pub budget: Option<usize>,
+    /// WebP quality of a coded model's planes, or `None` to choose it with
+    /// P by [`rate_distortion`].
+    pub plane_quality: Option<u8>,
+    /// Bytes per pixel of the whole model file, or `None` for
+    /// [`default_budget`].
+    pub budget: Option<f64>,
     /// Whether to choose by cross-validation (else fixed defaults).
     pub choose: bool,
 }
@@ -578,6 +725,7 @@ impl Default for Request {
             quantization: None,
             interpolation_space: None,
             clusters: None,
+            plane_quality: None,
             budget: None,
             choose: true,
         }
@@ -592,7 +740,9 @@ pub struct Compressed {
     /// The choice, or why there was none.
     pub choice: std::result::Result<Choice, Skipped>,
     /// The budget in bytes per pixel it was made under.
-    pub budget: usize,
+    pub budget: f64,
+    /// The coding chosen by [`rate_distortion`] (JSON), for coded models.
+    pub coding: Option<serde_json::Value>,
     /// The settings it was fitted with.
     pub options: CompressOptions,
 }
@@ -607,13 +757,18 @@ pub fn compress_request(
     progress: &dyn Progress,
 ) -> Result<Compressed> {
     if let Some(b) = request.budget
-        && !(1..=MAX_BUDGET).contains(&b)
+        && !(b.is_finite() && b > 0.0 && b <= MAX_BUDGET as f64)
     {
         return Err(Error::parameter(
             "budget",
             b,
-            format!("give bytes per pixel from 1 to {MAX_BUDGET}"),
+            format!("give bytes per pixel above 0, at most {MAX_BUDGET}"),
         ));
+    }
+    if let Some(q) = request.plane_quality
+        && q > 100
+    {
+        return Err(Error::parameter("plane_quality", q, "give 0 to 100"));
     }
     // Refused before the images are staged, not when the first fit starts.
     crate::precompute::align::check_bins(request.base.angle_bins)?;
@@ -624,13 +779,18 @@ pub fn compress_request(
     // Images too big for one band are decoded once, not once per band and pass.
     let ds = ds.staged(request.base.memory_budget, progress)?;
     let budget = request.budget.unwrap_or(default_budget(&ds));
+    let cells = HemisphereGrid::new(request.base.q, request.base.projection)?.len();
+    let coded = request.quantization.unwrap_or(Quantization::Webp) == Quantization::Webp;
     let base = CompressOptions {
         components: request.components.unwrap_or(25),
         color: request.color.unwrap_or_default(),
         alignment: request.alignment.unwrap_or(Alignment::Auto),
-        quantization: request.quantization.unwrap_or(Quantization::F16),
+        quantization: request.quantization.unwrap_or(Quantization::Webp),
         interpolation_space: request.interpolation_space.unwrap_or_default(),
-        clusters: request.clusters.unwrap_or_else(|| default_clusters(&ds)),
+        clusters: request
+            .clusters
+            .unwrap_or_else(|| default_clusters(&ds, budget, cells, coded)),
+        plane_quality: request.plane_quality.unwrap_or(DEFAULT_PLANE_QUALITY),
         ..request.base.clone()
     };
     let space = Space {
@@ -641,26 +801,338 @@ pub fn compress_request(
         components: request.components,
         color: request.color,
     };
+    if request.components.is_none() && candidates(&ds, &base, &space)?.is_empty() {
+        return Err(no_model_fits(&ds, &base, &space));
+    }
     let (options, choice) = settle(&ds, &base, &space, request.choose, progress)?;
-    let mut model = compress(&ds, &options, progress)?;
+    let mut coding = None;
+    let mut model = if options.quantization == Quantization::Webp {
+        // The final fit's 8-bit codes, coded once P and the quality are
+        // chosen on its own planes.
+        let fit = CompressOptions {
+            code_planes: false,
+            ..options.clone()
+        };
+        let exact = compress(&ds, &fit, progress)?;
+        let (model, json) = rate_distortion(
+            &ds,
+            &exact,
+            choice.as_ref().ok(),
+            budget,
+            request.plane_quality,
+            request.components.is_some(),
+            progress,
+        )?;
+        coding = Some(json);
+        model
+    } else {
+        let model = compress(&ds, &options, progress)?;
+        within_budget(model, budget, request.components.is_some())?
+    };
     if let Ok(c) = &choice {
-        model.info.selection = Some(choice_json(c, budget).to_string());
+        let mut json = choice_json(c, budget);
+        if let Some(coding) = &coding {
+            json["coding"] = coding.clone();
+        }
+        model.info.selection = Some(json.to_string());
+    } else if let Some(coding) = &coding {
+        model.info.selection = Some(serde_json::json!({ "coding": coding }).to_string());
     }
     Ok(Compressed {
         model,
         choice,
         budget,
         options,
+        coding,
     })
 }
 
-/// The default model of `ds` under `budget` bytes per pixel: every setting
-/// chosen ([`settle`] with nothing given) with [`default_clusters`], fitted
-/// on all lights, with the choice recorded in its `selection` metadata.
+/// A raw (not coded) model cut to the most components whose file fits
+/// `budget` bytes a pixel (the estimate it was fitted by leaves out the
+/// header's exact size); a P the user fixed is kept.
+fn within_budget(model: Model, budget: f64, fixed: bool) -> Result<Model> {
+    let limit = budget * (model.info.width * model.info.height) as f64;
+    let mut model = model;
+    while !fixed && model.info.components > 1 && model.file_bytes()? as f64 > limit {
+        let p = model.info.components - 1;
+        model = model.truncated(p)?;
+    }
+    Ok(model)
+}
+
+/// WebP qualities the rate–distortion chooser tries.
+pub const PLANE_QUALITIES: [u8; 4] = [50, 70, 85, 95];
+/// Side of the crop whose planes are coded to measure rates and coding
+/// errors (the whole image when smaller).
+pub const RATE_CROP: usize = 512;
+/// Side of the crop (at the centre of the rate crop) relit to measure
+/// coding errors.
+pub const ERROR_CROP: usize = 128;
+/// Lights the coding error is measured under at most (spread over the
+/// dataset's).
+const CODING_LIGHTS: usize = 8;
+
+/// One (P′, quality) pair the chooser measured.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Coding {
+    /// Components kept.
+    pub components: usize,
+    /// WebP quality.
+    pub quality: u8,
+    /// Estimated file bytes a pixel.
+    pub bytes_per_pixel: f64,
+    /// Estimated PSNR (the held-out error of P′ plus the coding error).
+    pub psnr_db: f64,
+    /// Per fold, the same (empty without cross-validation).
+    pub folds_db: Vec<f64>,
+}
+
+/// Chooses a coded model's components P′ ≤ P and its planes' WebP quality
+/// by their real bytes and errors, and codes it. `exact` is the final fit
+/// with 8-bit codes not yet coded. For each quality of [`PLANE_QUALITIES`]
+/// (or the one given) the planes of a crop of at most [`RATE_CROP`]²
+/// pixels at the image's centre are coded: their bytes, scaled to the
+/// image, give each plane's rate (exact when the crop is the image), and
+/// relighting the crop from exact and decoded codes under up to
+/// [`CODING_LIGHTS`] of the dataset's lights gives the coding error of
+/// each P′ (in the scores' own units: 8-bit codes, or linear values). The
+/// error of a (P′, quality) is the held-out error of P′ measured by
+/// cross-validation (the nested fits of `choice`'s chosen candidate) plus
+/// that coding error (independent errors add), and its bytes are the side
+/// information of P′ (exact) plus its planes' rates. Within the budget the
+/// best is found, then among those within one standard error of it (paired
+/// fold differences) the one with the fewest bytes. Without cross-
+/// validation, the most components the budget allows at the best quality.
+/// The coded model is then checked against the budget in real bytes and
+/// stepped down (quality, then P′) while it is over, unless P was fixed.
+/// Returns the coded model and the measurements as JSON.
+pub fn rate_distortion(
+    ds: &Dataset,
+    exact: &Model,
+    choice: Option<&Choice>,
+    budget: f64,
+    quality: Option<u8>,
+    fixed_components: bool,
+    progress: &dyn Progress,
+) -> Result<(Model, serde_json::Value)> {
+    let (w, h) = (exact.info.width, exact.info.height);
+    let pixels = (w * h) as f64;
+    let p = exact.info.components;
+    let sets = exact.info.color.sets();
+    let (cw, ch) = (w.min(RATE_CROP), h.min(RATE_CROP));
+    let crop = exact.crop((w - cw) / 2, (h - ch) / 2, cw, ch)?;
+    let scale = pixels / (cw * ch) as f64;
+    let (ew, eh) = (cw.min(ERROR_CROP), ch.min(ERROR_CROP));
+    let error_at = ((cw - ew) / 2, (ch - eh) / 2);
+    let small = crop.crop(error_at.0, error_at.1, ew, eh)?;
+    let qualities: Vec<u8> = match quality {
+        Some(q) => vec![q],
+        None => PLANE_QUALITIES.to_vec(),
+    };
+    let ks: Vec<usize> = if fixed_components {
+        vec![p]
+    } else {
+        nested_components(p)
+    };
+    let (eight_bit, srgb, peak) = match choice {
+        Some(c) => (c.eight_bit, c.srgb, c.peak),
+        None => (ds.integer_images(), ds.integer_encoding == crate::input::imageio::Encoding::Srgb, 255.0),
+    };
+    // The lights the coding error is measured under.
+    let step = ds.len().div_ceil(CODING_LIGHTS).max(1);
+    let lights: Vec<[f64; 3]> = ds.lights.iter().step_by(step).map(|l| l.direction).collect();
+    let grid = exact.grid()?;
+    let maps: Vec<LightMap> = lights
+        .iter()
+        .map(|&d| {
+            let mut m = LightMap::zero(grid.len());
+            m.add_directional(&grid, d, [1.0; 3], 0.0);
+            m
+        })
+        .collect();
+    progress.begin("choosing P and the plane quality", qualities.len() as u64);
+    let exact_relighter = Relighter::new(&small)?;
+    let mut references: Vec<Vec<crate::image::RgbImage>> = Vec::with_capacity(ks.len());
+    for &k in &ks {
+        references.push(
+            maps.iter()
+                .map(|m| exact_relighter.render(m, k))
+                .collect::<Result<_>>()?,
+        );
+    }
+    // Per quality: each plane's bytes (scaled to the image) and the coding
+    // error of each P′.
+    let mut rates: Vec<Vec<f64>> = Vec::with_capacity(qualities.len());
+    let mut coding_mse: Vec<Vec<f64>> = Vec::with_capacity(qualities.len());
+    for &q in &qualities {
+        let mut coded = crop.clone();
+        coded.code_planes(q)?;
+        let images = &coded.coded.take().expect("coded").images;
+        rates.push(images.iter().map(|i| i.len() as f64 * scale).collect());
+        let relighter = Relighter::new(&coded.crop(error_at.0, error_at.1, ew, eh)?)?;
+        let mut per_k = Vec::with_capacity(ks.len());
+        for (j, &k) in ks.iter().enumerate() {
+            let (mut sse, mut n) = (0.0f64, 0usize);
+            for (m, reference) in maps.iter().zip(&references[j]) {
+                let img = relighter.render(m, k)?;
+                sse += coding_error(&reference.pixels, &img.pixels, eight_bit, srgb);
+                n += img.pixels.len();
+            }
+            per_k.push(sse / n.max(1) as f64);
+        }
+        coding_mse.push(per_k);
+        progress.advance(1);
+    }
+    progress.end();
+    // The side information's bytes of each P′: the model's file with its
+    // planes left out (exact but for the planes' offsets).
+    let side: Vec<f64> = ks
+        .iter()
+        .map(|&k| -> Result<f64> {
+            let mut m = if k == p { exact.clone() } else { exact.truncated(k)? };
+            let planes = sets * k * crate::precompute::plane_coding::tiles(w, h, crate::precompute::plane_coding::MAX_TILE).len();
+            m.coded = Some(crate::precompute::model::CodedPlanes {
+                quality: 100,
+                tile: crate::precompute::plane_coding::MAX_TILE,
+                images: vec![Vec::new(); planes],
+            });
+            // The f16 side information a coded file holds.
+            Ok(m.file_bytes()? as f64 + 16.0 * planes as f64)
+        })
+        .collect::<Result<_>>()?;
+    // The held-out error of each P′ (per fold), from the chosen candidate's nested fits.
+    let nested = choice.and_then(|c| {
+        c.scored
+            .iter()
+            .find(|s| s.candidate == c.best)
+            .map(|s| s.nested.clone())
+    });
+    let heldout = |k: usize| -> Option<(f64, Vec<f64>)> {
+        let n = nested.as_ref()?;
+        let (_, db, folds) = n.iter().find(|(kk, _, _)| *kk == k)?;
+        Some((db_to_mse(peak, *db), folds.iter().map(|&f| db_to_mse(peak, f)).collect()))
+    };
+    let mut options = Vec::new();
+    for (qi, &q) in qualities.iter().enumerate() {
+        for (j, &k) in ks.iter().enumerate() {
+            // Planes of set s, component c are at s·P + c.
+            let planes: f64 = (0..sets)
+                .flat_map(|s| (0..k).map(move |c| s * p + c))
+                .map(|i| rates[qi][i])
+                .sum();
+            let bytes = (side[j] + planes) / pixels;
+            let code = coding_mse[qi][j];
+            let (psnr_db, folds_db) = match heldout(k) {
+                Some((mse, folds)) => (
+                    crate::eval::metrics::psnr_from(peak, mse + code),
+                    folds
+                        .iter()
+                        .map(|&f| crate::eval::metrics::psnr_from(peak, f + code))
+                        .collect(),
+                ),
+                // Without held-out scores: the most components, then the
+                // best quality, that fit.
+                None => (k as f64 + q as f64 / 1000.0, Vec::new()),
+            };
+            options.push(Coding {
+                components: k,
+                quality: q,
+                bytes_per_pixel: bytes,
+                psnr_db,
+                folds_db,
+            });
+        }
+    }
+    let pick = |limit: f64| -> Option<Coding> {
+        let fit: Vec<&Coding> = options.iter().filter(|o| o.bytes_per_pixel <= limit).collect();
+        let best = fit.iter().max_by(|a, b| a.psnr_db.total_cmp(&b.psnr_db))?;
+        if best.folds_db.is_empty() {
+            return Some((*best).clone());
+        }
+        fit.iter()
+            .filter(|o| within_noise(&best.folds_db, &o.folds_db, 1.0))
+            .min_by(|a, b| a.bytes_per_pixel.total_cmp(&b.bytes_per_pixel))
+            .map(|o| (*o).clone())
+    };
+    let smallest = options
+        .iter()
+        .min_by(|a, b| a.bytes_per_pixel.total_cmp(&b.bytes_per_pixel))
+        .cloned()
+        .expect("at least one coding");
+    // Code the choice; while its real file is over the budget, choose again
+    // under a budget shrunk by the estimate's error.
+    let mut limit = budget;
+    let mut chosen = pick(limit).unwrap_or_else(|| smallest.clone());
+    let mut model;
+    let mut attempts = 0;
+    loop {
+        model = if chosen.components == p {
+            exact.clone()
+        } else {
+            exact.truncated(chosen.components)?
+        };
+        model.code_planes(chosen.quality)?;
+        let real = model.file_bytes_per_pixel()?;
+        attempts += 1;
+        if real <= budget || attempts >= 8 || fixed_components && quality.is_some() {
+            break;
+        }
+        if chosen == smallest {
+            break;
+        }
+        limit = (limit * budget / real).min(chosen.bytes_per_pixel * 0.98);
+        chosen = pick(limit).unwrap_or_else(|| smallest.clone());
+    }
+    let real = model.file_bytes_per_pixel()?;
+    let json = serde_json::json!({
+        "components": chosen.components,
+        "plane_quality": chosen.quality,
+        "estimated_psnr_db": chosen.psnr_db,
+        "estimated_bytes_per_pixel": chosen.bytes_per_pixel,
+        "file_bytes_per_pixel": real,
+        "rate_crop": [cw, ch],
+        "options": options.iter().map(|o| serde_json::json!({
+            "components": o.components,
+            "plane_quality": o.quality,
+            "bytes_per_pixel": o.bytes_per_pixel,
+            "psnr_db": o.psnr_db,
+        })).collect::<Vec<_>>(),
+    });
+    Ok((model, json))
+}
+
+/// The MSE of a PSNR in dB with peak `peak`.
+fn db_to_mse(peak: f64, db: f64) -> f64 {
+    peak * peak / 10f64.powf(db / 10.0)
+}
+
+/// Squared error between relit values `a` and `b` in the scores' units,
+/// without rounding to codes (a coding error below half a code still adds
+/// to the held-out error): 255 × the encoded value for 8-bit data.
+fn coding_error(a: &[f32], b: &[f32], eight_bit: bool, srgb: bool) -> f64 {
+    if !eight_bit {
+        return a.iter().zip(b).map(|(&x, &y)| (x as f64 - y as f64).powi(2)).sum();
+    }
+    let enc = |v: f32| -> f64 {
+        let v = v.clamp(0.0, 1.0);
+        255.0
+            * if srgb {
+                crate::input::imageio::color::linear_to_srgb(v) as f64
+            } else {
+                v as f64
+            }
+    };
+    a.iter().zip(b).map(|(&x, &y)| (enc(x) - enc(y)).powi(2)).sum()
+}
+
+/// The default model of `ds` under `budget` bytes per pixel of file: every
+/// setting chosen ([`settle`] with nothing given) with [`default_clusters`],
+/// fitted on all lights, coded by [`rate_distortion`], with the choice
+/// recorded in its `selection` metadata.
 pub fn default_model(
     ds: &Dataset,
     base: &CompressOptions,
-    budget: usize,
+    budget: f64,
     progress: &dyn Progress,
 ) -> Result<crate::precompute::model::Model> {
     let request = Request {
@@ -671,22 +1143,39 @@ pub fn default_model(
     Ok(compress_request(ds, &request, progress)?.model)
 }
 
-/// Clusters the default model uses: 16 (measured with joint colour at the
-/// default budgets: +6 dB eq. 17 on the HDR spheres at 78 B/px, +0.2 to
-/// +0.35 dB held-out and lower ꟻLIP on the RTI domes at 27 B/px), fewer
-/// where the image has fewer than 4096 pixels a cluster, 1 below that.
-pub fn default_clusters(ds: &Dataset) -> usize {
-    (ds.width * ds.height / 4096).clamp(1, 16)
+/// Clusters the default model uses: as many as keep their side
+/// information (a mean and [`SIDE_COMPONENTS`] components each, f16 in a
+/// coded model) within [`SIDE_SHARE`] of the budget's bytes, at most 16
+/// and at most one per 4096 pixels. Measured with joint colour: 16 clusters
+/// gain +6 dB eq. 17 on the HDR spheres at 78 B/px and +0.2 to +0.35 dB
+/// held out on the RTI domes at 27 B/px of coefficients, but a cluster's
+/// side information is 54 KB in f16 at P = 25 on the 349-cell grid: on the
+/// shared 480×320 dome at 4 B/px, 16 clusters would take 1.4× the whole
+/// budget (there 1 cluster, P = 60: 22.22 dB at 2.55 B/px, against 16
+/// clusters, P = 8: 21.90 dB at 3.60 B/px).
+pub fn default_clusters(ds: &Dataset, budget: f64, cells: usize, coded: bool) -> usize {
+    let per_cluster = (SIDE_COMPONENTS + 1) as f64 * 3.0 * cells as f64 * if coded { 2.0 } else { 4.0 };
+    let share = SIDE_SHARE * budget * (ds.width * ds.height) as f64;
+    ((share / per_cluster) as usize)
+        .min(ds.width * ds.height / 4096)
+        .clamp(1, 16)
 }
+
+/// The share of the budget the default clusters' side information may take.
+pub const SIDE_SHARE: f64 = 0.25;
+/// Components a cluster is assumed to hold when its side cost is counted.
+pub const SIDE_COMPONENTS: usize = 25;
 
 /// The largest byte budget a pixel (1 MiB): more than any model stores
 /// (f32 coefficients of 3 colour planes × every cell of the largest grid,
 /// Q = 255, some 610 KB), so a larger one only hides a typing slip.
 pub const MAX_BUDGET: usize = 1 << 20;
 
-/// The default budget in bytes per pixel: 27 for 8-bit images, 78 for float.
-pub fn default_budget(ds: &Dataset) -> usize {
-    if ds.integer_images() { 27 } else { 78 }
+/// The default budget in bytes per pixel of the whole file: 4 for 8-bit
+/// images (CNR relight writes 2.5–8.7 B/px for its best basis on real
+/// domes), 24 for float images.
+pub fn default_budget(ds: &Dataset) -> f64 {
+    if ds.integer_images() { 4.0 } else { 24.0 }
 }
 
 /// Squared error and count of values, on 8-bit codes or linear values.

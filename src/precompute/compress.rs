@@ -75,6 +75,9 @@ pub struct CompressOptions {
     /// WebP quality (0–100) of a coded model's planes
     /// ([`Quantization::Webp`]).
     pub plane_quality: u8,
+    /// Whether a [`Quantization::Webp`] fit codes its planes (else its
+    /// 8-bit codes are left as they are, for the chooser to code).
+    pub code_planes: bool,
 }
 
 impl Default for CompressOptions {
@@ -96,6 +99,7 @@ impl Default for CompressOptions {
             nonnegative: false,
             statistics_pixels: STATISTICS_PIXELS,
             plane_quality: DEFAULT_PLANE_QUALITY,
+            code_planes: true,
         }
     }
 }
@@ -1706,6 +1710,7 @@ impl SharedBases {
             components: 0,
             quantization: Quantization::F32,
             plane_quality: 0,
+            code_planes: true,
             alignment,
             ..opts.clone()
         }
@@ -2400,6 +2405,7 @@ pub fn compress_sharing(
     };
     // A coded model's planes (not when the range fell back to f32).
     if opts.quantization == Quantization::Webp
+        && opts.code_planes
         && matches!(model.coefficients, Coefficients::U8 { .. })
     {
         model.code_planes(opts.plane_quality)?;

@@ -753,6 +753,46 @@ impl Model {
         Ok(out)
     }
 
+    /// The model of the pixels in the rectangle at (`x0`, `y0`) of `w` × `h`
+    /// (within the image), for a model that is not coded: what the
+    /// rate–distortion chooser codes and relights to measure a coding.
+    pub fn crop(&self, x0: usize, y0: usize, w: usize, h: usize) -> Result<Model> {
+        let (width, height) = (self.info.width, self.info.height);
+        if self.coded.is_some() || w == 0 || h == 0 || x0 + w > width || y0 + h > height {
+            return Err(Error::Invalid(format!(
+                "cannot crop {w}×{h} at ({x0}, {y0}) of this {width}×{height} model"
+            )));
+        }
+        let per = self.coefficients_per_pixel();
+        fn rows<T: Copy>(v: &[T], per: usize, width: usize, x0: usize, y0: usize, w: usize, h: usize) -> Vec<T> {
+            if v.is_empty() {
+                return Vec::new();
+            }
+            (y0..y0 + h)
+                .flat_map(|y| v[(y * width + x0) * per..(y * width + x0 + w) * per].iter().copied())
+                .collect()
+        }
+        let mut out = self.clone();
+        out.info.width = w;
+        out.info.height = h;
+        out.coefficients = match &self.coefficients {
+            Coefficients::F32(v) => Coefficients::F32(rows(v, per, width, x0, y0, w, h)),
+            Coefficients::F16(v) => Coefficients::F16(rows(v, per, width, x0, y0, w, h)),
+            Coefficients::U8 {
+                codes,
+                scale,
+                offset,
+            } => Coefficients::U8 {
+                codes: rows(codes, per, width, x0, y0, w, h),
+                scale: scale.clone(),
+                offset: offset.clone(),
+            },
+        };
+        out.angle_bins = rows(&self.angle_bins, 1, width, x0, y0, w, h);
+        out.cluster = rows(&self.cluster, 1, width, x0, y0, w, h);
+        Ok(out)
+    }
+
     /// The bytes of the model's file (header and every tensor), counted
     /// without writing it.
     pub fn file_bytes(&self) -> Result<u64> {
@@ -1705,6 +1745,18 @@ fn decode_planes(
             });
     }
     Ok(())
+}
+
+/// The `format_version` of the model file at `path` (its header only).
+pub fn format_version(path: &Path) -> Result<u32> {
+    let file = crate::files::open_input(path, u64::MAX)?;
+    let t = FileTensors::new(&file, path)?;
+    t.header
+        .metadata()
+        .as_ref()
+        .and_then(|m| m.get("format_version"))
+        .and_then(|v| v.parse().ok())
+        .ok_or_else(|| Error::format(path, "no format_version: not an eigenlight model"))
 }
 
 /// Checks a coded model's images by their headers (size of each tile)
