@@ -253,7 +253,9 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
     {
         eprintln!(
             "coded P = {} at WebP quality {}: estimated {:.2} dB, {:.2} B/px of file",
-            coding["components"], coding["plane_quality"], coding["estimated_psnr_db"].as_f64().unwrap_or(f64::NAN),
+            coding["components"],
+            coding["plane_quality"],
+            coding["estimated_psnr_db"].as_f64().unwrap_or(f64::NAN),
             coding["file_bytes_per_pixel"].as_f64().unwrap_or(f64::NAN)
         );
     }

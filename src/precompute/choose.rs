@@ -67,11 +67,19 @@ impl Candidate {
         let per_pixel = if coded {
             self.color.sets() as f64 * self.components as f64 * PLANE_BYTES
                 + if aligned { CODED_ANGLE_BYTES } else { 0.0 }
-                + if self.clusters > 1 { CODED_CLUSTER_BYTES } else { 0.0 }
+                + if self.clusters > 1 {
+                    CODED_CLUSTER_BYTES
+                } else {
+                    0.0
+                }
         } else {
             (self.color.sets() * self.components * self.quantization.bytes()) as f64
                 + if aligned { ANGLE_BIN_BYTES as f64 } else { 0.0 }
-                + if self.clusters > 1 { CLUSTER_ID_BYTES as f64 } else { 0.0 }
+                + if self.clusters > 1 {
+                    CLUSTER_ID_BYTES as f64
+                } else {
+                    0.0
+                }
         };
         (HEADER_BYTES + side) / pixels + per_pixel
     }
@@ -805,8 +813,9 @@ pub fn compress_request(
         return Err(no_model_fits(&ds, &base, &space));
     }
     let (options, choice) = settle(&ds, &base, &space, request.choose, progress)?;
+    let selection = choice.as_ref().ok().map(|c| choice_json(c, budget));
     let mut coding = None;
-    let mut model = if options.quantization == Quantization::Webp {
+    let model = if options.quantization == Quantization::Webp {
         // The final fit's 8-bit codes, coded once P and the quality are
         // chosen on its own planes.
         let fit = CompressOptions {
@@ -818,6 +827,7 @@ pub fn compress_request(
             &ds,
             &exact,
             choice.as_ref().ok(),
+            selection,
             budget,
             request.plane_quality,
             request.components.is_some(),
@@ -826,18 +836,10 @@ pub fn compress_request(
         coding = Some(json);
         model
     } else {
-        let model = compress(&ds, &options, progress)?;
+        let mut model = compress(&ds, &options, progress)?;
+        model.info.selection = selection.map(|s| s.to_string());
         within_budget(model, budget, request.components.is_some())?
     };
-    if let Ok(c) = &choice {
-        let mut json = choice_json(c, budget);
-        if let Some(coding) = &coding {
-            json["coding"] = coding.clone();
-        }
-        model.info.selection = Some(json.to_string());
-    } else if let Some(coding) = &coding {
-        model.info.selection = Some(serde_json::json!({ "coding": coding }).to_string());
-    }
     Ok(Compressed {
         model,
         choice,
@@ -857,7 +859,26 @@ fn within_budget(model: Model, budget: f64, fixed: bool) -> Result<Model> {
         let p = model.info.components - 1;
         model = model.truncated(p)?;
     }
+    let real = model.file_bytes_per_pixel()?;
+    if !fixed && real > budget {
+        return Err(over_budget(
+            budget,
+            real,
+            model.info.width,
+            model.info.height,
+        ));
+    }
     Ok(model)
+}
+
+/// The error of a budget that even the smallest model (`real` bytes a
+/// pixel) does not fit.
+fn over_budget(budget: f64, real: f64, w: usize, h: usize) -> Error {
+    Error::Invalid(format!(
+        "no model fits a budget of {budget} bytes per pixel for {w}×{h} pixels: the smallest \
+         made takes {real:.2} (its bases and header are shared by few pixels); give a larger \
+         --budget or fewer --clusters"
+    ))
 }
 
 /// WebP qualities the rate–distortion chooser tries.
@@ -905,11 +926,16 @@ pub struct Coding {
 /// validation, the most components the budget allows at the best quality.
 /// The coded model is then checked against the budget in real bytes and
 /// stepped down (quality, then P′) while it is over, unless P was fixed.
-/// Returns the coded model and the measurements as JSON.
+/// The model's `selection` metadata is `selection` (the choice's JSON)
+/// with the coding chosen added (`coding`), set before its bytes are
+/// counted. Returns the coded model and the measurements as JSON (every
+/// option measured, which the metadata leaves out).
+#[allow(clippy::too_many_arguments)]
 pub fn rate_distortion(
     ds: &Dataset,
     exact: &Model,
     choice: Option<&Choice>,
+    selection: Option<serde_json::Value>,
     budget: f64,
     quality: Option<u8>,
     fixed_components: bool,
@@ -936,11 +962,20 @@ pub fn rate_distortion(
     };
     let (eight_bit, srgb, peak) = match choice {
         Some(c) => (c.eight_bit, c.srgb, c.peak),
-        None => (ds.integer_images(), ds.integer_encoding == crate::input::imageio::Encoding::Srgb, 255.0),
+        None => (
+            ds.integer_images(),
+            ds.integer_encoding == crate::input::imageio::Encoding::Srgb,
+            255.0,
+        ),
     };
     // The lights the coding error is measured under.
     let step = ds.len().div_ceil(CODING_LIGHTS).max(1);
-    let lights: Vec<[f64; 3]> = ds.lights.iter().step_by(step).map(|l| l.direction).collect();
+    let lights: Vec<[f64; 3]> = ds
+        .lights
+        .iter()
+        .step_by(step)
+        .map(|l| l.direction)
+        .collect();
     let grid = exact.grid()?;
     let maps: Vec<LightMap> = lights
         .iter()
@@ -989,8 +1024,19 @@ pub fn rate_distortion(
     let side: Vec<f64> = ks
         .iter()
         .map(|&k| -> Result<f64> {
-            let mut m = if k == p { exact.clone() } else { exact.truncated(k)? };
-            let planes = sets * k * crate::precompute::plane_coding::tiles(w, h, crate::precompute::plane_coding::MAX_TILE).len();
+            let mut m = if k == p {
+                exact.clone()
+            } else {
+                exact.truncated(k)?
+            };
+            let planes = sets
+                * k
+                * crate::precompute::plane_coding::tiles(
+                    w,
+                    h,
+                    crate::precompute::plane_coding::MAX_TILE,
+                )
+                .len();
             m.coded = Some(crate::precompute::model::CodedPlanes {
                 quality: 100,
                 tile: crate::precompute::plane_coding::MAX_TILE,
@@ -1010,7 +1056,10 @@ pub fn rate_distortion(
     let heldout = |k: usize| -> Option<(f64, Vec<f64>)> {
         let n = nested.as_ref()?;
         let (_, db, folds) = n.iter().find(|(kk, _, _)| *kk == k)?;
-        Some((db_to_mse(peak, *db), folds.iter().map(|&f| db_to_mse(peak, f)).collect()))
+        Some((
+            db_to_mse(peak, *db),
+            folds.iter().map(|&f| db_to_mse(peak, f)).collect(),
+        ))
     };
     let mut options = Vec::new();
     for (qi, &q) in qualities.iter().enumerate() {
@@ -1044,7 +1093,10 @@ pub fn rate_distortion(
         }
     }
     let pick = |limit: f64| -> Option<Coding> {
-        let fit: Vec<&Coding> = options.iter().filter(|o| o.bytes_per_pixel <= limit).collect();
+        let fit: Vec<&Coding> = options
+            .iter()
+            .filter(|o| o.bytes_per_pixel <= limit)
+            .collect();
         let best = fit.iter().max_by(|a, b| a.psnr_db.total_cmp(&b.psnr_db))?;
         if best.folds_db.is_empty() {
             return Some((*best).clone());
@@ -1072,6 +1124,14 @@ pub fn rate_distortion(
             exact.truncated(chosen.components)?
         };
         model.code_planes(chosen.quality)?;
+        let mut meta = selection.clone().unwrap_or_else(|| serde_json::json!({}));
+        meta["coding"] = serde_json::json!({
+            "components": chosen.components,
+            "plane_quality": chosen.quality,
+            "estimated_psnr_db": chosen.psnr_db,
+            "estimated_bytes_per_pixel": chosen.bytes_per_pixel,
+        });
+        model.info.selection = Some(meta.to_string());
         let real = model.file_bytes_per_pixel()?;
         attempts += 1;
         if real <= budget || attempts >= 8 || fixed_components && quality.is_some() {
@@ -1084,6 +1144,9 @@ pub fn rate_distortion(
         chosen = pick(limit).unwrap_or_else(|| smallest.clone());
     }
     let real = model.file_bytes_per_pixel()?;
+    if real > budget && !fixed_components {
+        return Err(over_budget(budget, real, w, h));
+    }
     let json = serde_json::json!({
         "components": chosen.components,
         "plane_quality": chosen.quality,
@@ -1111,7 +1174,11 @@ fn db_to_mse(peak: f64, db: f64) -> f64 {
 /// to the held-out error): 255 × the encoded value for 8-bit data.
 fn coding_error(a: &[f32], b: &[f32], eight_bit: bool, srgb: bool) -> f64 {
     if !eight_bit {
-        return a.iter().zip(b).map(|(&x, &y)| (x as f64 - y as f64).powi(2)).sum();
+        return a
+            .iter()
+            .zip(b)
+            .map(|(&x, &y)| (x as f64 - y as f64).powi(2))
+            .sum();
     }
     let enc = |v: f32| -> f64 {
         let v = v.clamp(0.0, 1.0);
@@ -1122,7 +1189,10 @@ fn coding_error(a: &[f32], b: &[f32], eight_bit: bool, srgb: bool) -> f64 {
                 v as f64
             }
     };
-    a.iter().zip(b).map(|(&x, &y)| (enc(x) - enc(y)).powi(2)).sum()
+    a.iter()
+        .zip(b)
+        .map(|(&x, &y)| (enc(x) - enc(y)).powi(2))
+        .sum()
 }
 
 /// The default model of `ds` under `budget` bytes per pixel of file: every
@@ -1154,7 +1224,8 @@ pub fn default_model(
 /// budget (there 1 cluster, P = 60: 22.22 dB at 2.55 B/px, against 16
 /// clusters, P = 8: 21.90 dB at 3.60 B/px).
 pub fn default_clusters(ds: &Dataset, budget: f64, cells: usize, coded: bool) -> usize {
-    let per_cluster = (SIDE_COMPONENTS + 1) as f64 * 3.0 * cells as f64 * if coded { 2.0 } else { 4.0 };
+    let per_cluster =
+        (SIDE_COMPONENTS + 1) as f64 * 3.0 * cells as f64 * if coded { 2.0 } else { 4.0 };
     let share = SIDE_SHARE * budget * (ds.width * ds.height) as f64;
     ((share / per_cluster) as usize)
         .min(ds.width * ds.height / 4096)
@@ -1336,8 +1407,10 @@ mod tests {
     fn candidates_fill_the_budget() {
         let ds = synthetic(8, Format::Jpeg, |_, _, d| d[2] as f32);
         let base = CompressOptions::default();
+        let cells = HemisphereGrid::new(base.q, base.projection).unwrap().len();
+        // 8 pixels: the side information is most of the file.
         let all = Space {
-            budget: 27,
+            budget: 40_000.0,
             alignment: None,
             interpolation_space: None,
             quantization: None,
@@ -1345,26 +1418,45 @@ mod tests {
             color: None,
         };
         let list = candidates(&ds, &base, &all).unwrap();
-        assert_eq!(list.len(), 16);
-        assert!(list.iter().all(|c| c.bytes_per_pixel() <= 27));
-        assert!(list.contains(&Candidate {
-            alignment: Alignment::None,
-            interpolation_space: InterpolationSpace::Encoded,
-            quantization: Quantization::U8,
-            components: 9,
-            color: ColorBasis::PerChannel,
-            interpolation: Interpolation::Auto,
-            clusters: 1,
-        }));
-        assert!(list.contains(&Candidate {
-            alignment: Alignment::MajorAxis,
-            interpolation_space: InterpolationSpace::Encoded,
-            quantization: Quantization::U8,
-            components: 25,
-            color: ColorBasis::Joint,
-            interpolation: Interpolation::Auto,
-            clusters: 1,
-        }));
+        assert_eq!(list.len(), 8);
+        for c in &list {
+            assert_eq!(c.quantization, Quantization::Webp);
+            assert!(c.file_bytes_per_pixel(8, cells) <= all.budget);
+            // The most that fit: one more does not (or the cap is reached).
+            let more = Candidate {
+                components: c.components + 1,
+                ..*c
+            };
+            assert!(
+                more.file_bytes_per_pixel(8, cells) > all.budget
+                    || c.components == CODED_MAX_COMPONENTS / c.color.sets(),
+                "{c:?}"
+            );
+        }
+        assert!(
+            list.iter()
+                .any(|c| c.color == ColorBasis::Joint && c.components > 1)
+        );
+        // Raw 8-bit codes: the same rule with 1 byte a coefficient.
+        let raw = Space {
+            quantization: Some(Quantization::U8),
+            budget: 20_000.0,
+            ..all
+        };
+        for c in candidates(&ds, &base, &raw).unwrap() {
+            assert!(c.file_bytes_per_pixel(8, cells) <= raw.budget);
+        }
+        // Too small for any: no candidate, and compress says what it needs.
+        let tiny = Space {
+            budget: 10.0,
+            ..all
+        };
+        assert!(candidates(&ds, &base, &tiny).unwrap().is_empty());
+        let e = no_model_fits(&ds, &base, &tiny).to_string();
+        assert!(
+            e.contains("budget of 10") && e.contains("larger --budget"),
+            "{e}"
+        );
         // Everything given: one candidate, nothing to choose.
         let fixed = Space {
             alignment: Some(Alignment::None),
@@ -1382,64 +1474,138 @@ mod tests {
         let (opts, why) = settle(&few, &base, &all, true, &Silent).unwrap();
         assert_eq!(why, Err(Skipped::TooFewLights));
         assert_eq!(
-            (opts.color, opts.quantization, opts.components),
-            (ColorBasis::Joint, Quantization::F16, 12)
+            (opts.color, opts.quantization),
+            (ColorBasis::Joint, Quantization::Webp)
         );
+        assert!(opts.components >= 1);
     }
 
     #[test]
-    fn within_one_standard_error_the_first_scored_wins() {
+    fn within_noise_the_fewest_bytes_win() {
         let c = Candidate {
             alignment: Alignment::None,
             interpolation_space: InterpolationSpace::Linear,
-            quantization: Quantization::U8,
+            quantization: Quantization::Webp,
             components: 8,
             color: ColorBasis::Joint,
             interpolation: Interpolation::Auto,
             clusters: 1,
         };
-        let s = |folds: [f64; 5]| Scored {
+        let s = |folds: [f64; 5], bytes: f64| Scored {
             candidate: c,
+            bytes_per_pixel: bytes,
             psnr_db: folds.iter().sum::<f64>() / 5.0,
             folds_db: folds.to_vec(),
+            nested: Vec::new(),
         };
-        // The second is 0.04 dB better on average, the folds disagree by more.
-        let close = [
-            s([23.05, 23.20, 23.55, 23.20, 22.77]),
-            s([23.21, 23.36, 23.48, 23.13, 22.79]),
-        ];
-        assert_eq!(one_standard_error(&close), 0);
-        // Better in every fold by 0.3 dB: the better one.
-        let clear = [
-            s([23.0, 23.1, 23.2, 23.3, 23.4]),
-            s([23.3, 23.45, 23.5, 23.55, 23.7]),
-        ];
-        assert_eq!(one_standard_error(&clear), 1);
-        // The smoothing spline ahead of the exact one by 1.5 standard
-        // errors (the 4000×3000 relief dome's folds): the exact one; by
-        // 0.3 dB in every fold: the smoothing spline.
-        let smooth = |mut x: Scored| {
-            x.candidate.interpolation = Interpolation::SmoothRbf;
-            x
-        };
-        let edge = [
-            s([31.80, 31.83, 31.81, 31.79, 31.48]),
-            smooth(s([31.76, 31.90, 31.81, 31.86, 31.65])),
-        ];
-        assert_eq!(one_standard_error(&edge), 0);
-        assert_eq!(
-            one_standard_error(&[
-                edge[0].clone(),
-                s(edge[1].folds_db.clone().try_into().unwrap())
-            ]),
-            1
-        );
-        let ahead = [clear[0].clone(), smooth(clear[1].clone())];
-        assert_eq!(one_standard_error(&ahead), 1);
+        // The second is 0.04 dB better on average, the folds disagree by
+        // more: the one with fewer bytes, whichever was scored first.
+        let a = [23.05, 23.20, 23.55, 23.20, 22.77];
+        let b = [23.21, 23.36, 23.48, 23.13, 22.79];
+        assert_eq!(fewest_bytes_within_noise(&[s(a, 3.0), s(b, 2.0)]), 1);
+        assert_eq!(fewest_bytes_within_noise(&[s(a, 2.0), s(b, 3.0)]), 0);
+        // Equal bytes: the better score, in either order.
+        assert_eq!(fewest_bytes_within_noise(&[s(a, 2.0), s(b, 2.0)]), 1);
+        assert_eq!(fewest_bytes_within_noise(&[s(b, 2.0), s(a, 2.0)]), 0);
+        // Better in every fold by 0.3 dB: the better one, though larger.
+        let low = [23.0, 23.1, 23.2, 23.3, 23.4];
+        let high = [23.3, 23.45, 23.5, 23.55, 23.7];
+        assert_eq!(fewest_bytes_within_noise(&[s(low, 2.0), s(high, 3.0)]), 1);
+        // The smoothing spline ranked first by the folds at equal bytes is
+        // taken (the rule before took the first scored).
+        let mut smooth = s(b, 2.0);
+        smooth.candidate.interpolation = Interpolation::SmoothRbf;
+        assert_eq!(fewest_bytes_within_noise(&[s(a, 2.0), smooth]), 1);
+    }
+
+    /// Pixel x's value under light d of a `w`-pixel picture with some
+    /// texture (a coded plane has structure to code).
+    fn textured(x: usize, c: usize, d: [f64; 3]) -> f32 {
+        let t = ((x as f64 * 0.37).sin() * 0.3 + 0.6) * (1.0 + 0.2 * c as f64);
+        (t * (0.2 + 0.8 * d[2].max(0.0) + 0.3 * d[0] * ((x / 7) % 2) as f64)).clamp(0.0, 1.0) as f32
     }
 
     #[test]
-    fn bytes_per_pixel_of_candidates() {
+    fn the_budget_bounds_the_file() {
+        // Image sizes from a handful of pixels to thousands, budgets from
+        // below the smallest model to plenty, coded and raw storages: the
+        // file is within the budget, or compress refuses saying so.
+        for (w, budgets) in [
+            (16usize, vec![50.0, 2_000.0, 60_000.0]),
+            (700, vec![3.0, 40.0, 400.0]),
+            (6000, vec![1.0, 4.0, 24.0]),
+        ] {
+            let ds = synthetic(w, Format::Jpeg, textured);
+            for budget in budgets {
+                for quantization in [None, Some(Quantization::U8)] {
+                    let request = Request {
+                        budget: Some(budget),
+                        quantization,
+                        choose: false,
+                        ..Request::default()
+                    };
+                    match compress_request(&ds, &request, &Silent) {
+                        Ok(made) => {
+                            let bytes = made.model.to_bytes().unwrap().len() as f64;
+                            assert!(
+                                bytes <= budget * w as f64,
+                                "{w} px, budget {budget}, {quantization:?}: {} B/px",
+                                bytes / w as f64
+                            );
+                        }
+                        Err(e) => {
+                            let e = e.to_string();
+                            assert!(
+                                e.contains("no model fits a budget"),
+                                "{w} px, {budget}: {e}"
+                            );
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_default_chooser_codes_within_the_budget() {
+        // With cross-validation: the chosen P and quality, the file within
+        // the budget, the choice and the coding in the metadata.
+        let ds = synthetic(3000, Format::Jpeg, textured);
+        let made = compress_request(
+            &ds,
+            &Request {
+                budget: Some(8.0),
+                ..Request::default()
+            },
+            &Silent,
+        )
+        .unwrap();
+        let m = &made.model;
+        assert!(m.coded.is_some());
+        assert!(m.to_bytes().unwrap().len() as f64 <= 8.0 * 3000.0);
+        let sel: serde_json::Value =
+            serde_json::from_str(m.info.selection.as_ref().unwrap()).unwrap();
+        assert_eq!(sel["coding"]["components"], m.info.components);
+        assert!(sel["candidates"].as_array().is_some_and(|c| !c.is_empty()));
+        // Scored fits carry their nested curves, ending at their P.
+        let c = made.choice.as_ref().unwrap();
+        for s in &c.scored {
+            assert_eq!(s.nested.last().unwrap().0, s.candidate.components);
+        }
+    }
+
+    #[test]
+    fn nested_components_end_at_p() {
+        assert_eq!(nested_components(1), vec![1]);
+        assert_eq!(nested_components(5), vec![1, 2, 3, 4, 5]);
+        let n = nested_components(60);
+        assert_eq!(n.last(), Some(&60));
+        assert!(n.windows(2).all(|w| w[0] < w[1]));
+        assert!(n.len() < 25, "{n:?}");
+    }
+
+    #[test]
+    fn file_bytes_of_candidates() {
         let c = Candidate {
             alignment: Alignment::MajorAxis,
             interpolation_space: InterpolationSpace::Linear,
@@ -1449,25 +1615,27 @@ mod tests {
             interpolation: Interpolation::Auto,
             clusters: 1,
         };
-        assert_eq!(c.bytes_per_pixel(), 26);
-        let joint = Candidate {
-            color: ColorBasis::Joint,
-            components: 25,
-            ..c
-        };
-        assert_eq!(joint.bytes_per_pixel(), 27);
-        let clustered = Candidate {
-            clusters: 16,
-            components: 23,
-            ..joint
-        };
-        assert_eq!(clustered.bytes_per_pixel(), 27);
-        let c = Candidate {
+        // Per pixel 3·8 codes and the angle bin, plus the side information
+        // spread over the pixels.
+        let big = 1 << 30;
+        assert!((c.file_bytes_per_pixel(big, 349) - 26.0).abs() < 0.01);
+        let small = c.file_bytes_per_pixel(10_000, 349);
+        let side = (HEADER_BYTES + 9.0 * 349.0 * 4.0 + 8.0 * 8.0 + 349.0 * 17.0) / 10_000.0;
+        assert!((small - 26.0 - side).abs() < 1e-9, "{small}");
+        // Clusters multiply the side information; coded planes cost
+        // PLANE_BYTES each and f16 side information.
+        let coded = Candidate {
+            quantization: Quantization::Webp,
             alignment: Alignment::None,
-            quantization: Quantization::F16,
-            components: 13,
+            color: ColorBasis::Joint,
+            components: 60,
+            clusters: 2,
             ..c
         };
-        assert_eq!(c.bytes_per_pixel(), 78);
+        let expect = 60.0 * PLANE_BYTES
+            + CODED_CLUSTER_BYTES
+            + (HEADER_BYTES + 2.0 * 61.0 * 1047.0 * 2.0 + 2.0 * 60.0 * 8.0 + 349.0 * 17.0)
+                / 153_600.0;
+        assert!((coded.file_bytes_per_pixel(153_600, 349) - expect).abs() < 1e-9);
     }
 }

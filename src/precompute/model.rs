@@ -764,12 +764,24 @@ impl Model {
             )));
         }
         let per = self.coefficients_per_pixel();
-        fn rows<T: Copy>(v: &[T], per: usize, width: usize, x0: usize, y0: usize, w: usize, h: usize) -> Vec<T> {
+        fn rows<T: Copy>(
+            v: &[T],
+            per: usize,
+            width: usize,
+            x0: usize,
+            y0: usize,
+            w: usize,
+            h: usize,
+        ) -> Vec<T> {
             if v.is_empty() {
                 return Vec::new();
             }
             (y0..y0 + h)
-                .flat_map(|y| v[(y * width + x0) * per..(y * width + x0 + w) * per].iter().copied())
+                .flat_map(|y| {
+                    v[(y * width + x0) * per..(y * width + x0 + w) * per]
+                        .iter()
+                        .copied()
+                })
                 .collect()
         }
         let mut out = self.clone();
@@ -1551,11 +1563,10 @@ impl Model {
                     .info("coefficient_image_offsets")
                     .ok_or_else(|| bad("tensor `coefficient_image_offsets` is missing".into()))?;
                 let count = starts_info.shape.iter().product::<usize>();
-                let starts: Vec<u64> =
-                    tensor("coefficient_image_offsets", Dtype::U64, &[count])?
-                        .chunks_exact(8)
-                        .map(|b| u64::from_le_bytes(b.try_into().expect("8 bytes")))
-                        .collect();
+                let starts: Vec<u64> = tensor("coefficient_image_offsets", Dtype::U64, &[count])?
+                    .chunks_exact(8)
+                    .map(|b| u64::from_le_bytes(b.try_into().expect("8 bytes")))
+                    .collect();
                 let len = header
                     .info("coefficient_images")
                     .map(|t| t.shape.iter().product::<usize>())
@@ -1588,8 +1599,16 @@ impl Model {
                 let mut codes = Vec::new();
                 if values {
                     codes = vec![0u8; width * height * planes];
-                    decode_planes(&images, width, height, planes, tile, &mut codes, "coded planes")
-                        .map_err(|e| bad(e.to_string()))?;
+                    decode_planes(
+                        &images,
+                        width,
+                        height,
+                        planes,
+                        tile,
+                        &mut codes,
+                        "coded planes",
+                    )
+                    .map_err(|e| bad(e.to_string()))?;
                 } else {
                     check_images(&images, width, height, planes, tile)
                         .map_err(|e| bad(e.to_string()))?;
@@ -2128,6 +2147,153 @@ pub(crate) mod tests {
             .unwrap();
         let text = String::from_utf8_lossy(&bytes);
         assert!(!text.contains("\"cluster"), "{text}");
+    }
+
+    /// A model of `w` × `h` pixels with 8-bit codes of one quantiser step
+    /// (what a coded model is made from), per-channel or joint, clustered
+    /// when `k` > 1.
+    fn uniform_model(w: usize, h: usize, joint: bool, k: usize) -> Model {
+        let mut m = synthetic((w, h), 5, 4, Quantization::F32, Alignment::None, |_, _| 0);
+        if joint {
+            let n = m.covered.len();
+            m.info.color = ColorBasis::Joint;
+            m.basis = (0..4 * 3 * n)
+                .map(|i| ((i * 37 % 17) as f32 - 8.0) * 0.01)
+                .collect();
+            m.mean = Some(vec![0.25; 3 * n]);
+        }
+        let sets = m.info.color.sets();
+        let values: Vec<f32> = (0..w * h * sets * 4)
+            .map(|i| {
+                let px = i / (sets * 4);
+                let (x, y) = (px % w, px / w);
+                ((x as f32 * 0.3).sin() + (y as f32 * 0.2).cos()) * (1.0 + (i % 4) as f32)
+            })
+            .collect();
+        if k > 1 {
+            m.info.clusters = k;
+            m.cluster = (0..w * h).map(|i| ((i / 7) % k) as u16).collect();
+            m.basis = m.basis.repeat(k);
+            m.mean = m.mean.map(|v| v.repeat(k));
+        }
+        m.coefficients =
+            Coefficients::quantize_clustered(values, 4, sets, &m.cluster, k, Quantization::Webp);
+        m
+    }
+
+    #[test]
+    fn coded_models_round_trip_within_the_quantiser_error() {
+        for (joint, k) in [(false, 1), (true, 1), (true, 3), (false, 2)] {
+            let exact = uniform_model(23, 17, joint, k);
+            let Coefficients::U8 {
+                codes: before,
+                scale,
+                ..
+            } = exact.coefficients.clone()
+            else {
+                panic!("8-bit codes")
+            };
+            assert!(
+                before
+                    .iter()
+                    .all(|&c| (c as usize) < crate::precompute::plane_coding::CODE_LEVELS)
+            );
+            // One step for every component and cluster.
+            assert!(scale.iter().all(|&s| s == scale[0]));
+            let mut m = exact.clone();
+            m.code_planes(95).unwrap();
+            assert_eq!(m.quantization(), Quantization::Webp);
+            let bytes = m.to_bytes().unwrap();
+            let back = Model::from_bytes(&bytes, Path::new("coded.safetensors")).unwrap();
+            // The file holds the model in memory, exactly.
+            assert_eq!(back, m);
+            let Coefficients::U8 { codes: after, .. } = &back.coefficients else {
+                panic!("8-bit codes")
+            };
+            // Within a few quantiser steps of the exact codes (quality 95),
+            // and most within one.
+            let err: Vec<i32> = before
+                .iter()
+                .zip(after)
+                .map(|(&a, &b)| (a as i32 - b as i32).abs())
+                .collect();
+            let mean = err.iter().sum::<i32>() as f64 / err.len() as f64;
+            assert!(
+                err.iter().all(|&e| e <= 8) && mean <= 1.0,
+                "joint {joint}, K {k}: worst {:?}, mean {mean}",
+                err.iter().max()
+            );
+            // Bases in f16: within f16's rounding of the exact ones.
+            for (a, b) in exact.basis.iter().zip(&back.basis) {
+                assert!((a - b).abs() <= a.abs() * 1e-3 + 1e-7);
+            }
+            // Smaller than the raw 8-bit file; `info` reads version 2.
+            let raw = exact.to_bytes().unwrap();
+            assert!(bytes.len() < raw.len(), "{} ≥ {}", bytes.len(), raw.len());
+        }
+    }
+
+    #[test]
+    fn version_1_files_load() {
+        // A raw model's layout is version 1's: its header with version 1
+        // (the same length) loads as the same model.
+        for m in [
+            tiny_model(Quantization::U8, Alignment::MajorAxis),
+            tiny_model(Quantization::F32, Alignment::None),
+        ] {
+            let bytes = m.to_bytes().unwrap();
+            let key = b"\"format_version\":\"2\"";
+            let at = bytes
+                .windows(key.len())
+                .position(|w| w == key)
+                .expect("version 2 written");
+            let mut v1 = bytes.clone();
+            v1[at + "\"format_version\":\"".len()] = b'1';
+            let back = Model::from_bytes(&v1, Path::new("v1.safetensors")).unwrap();
+            assert_eq!(back, m);
+            let mut v9 = bytes.clone();
+            v9[at + "\"format_version\":\"".len()] = b'9';
+            let e = Model::from_bytes(&v9, Path::new("v9.safetensors"))
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains("versions 1 to 2"), "{e}");
+        }
+    }
+
+    #[test]
+    fn coded_files_refuse_damaged_images() {
+        let mut m = uniform_model(20, 12, true, 1);
+        m.code_planes(80).unwrap();
+        let mut bytes = m.to_bytes().unwrap();
+        // The last bytes are a WebP image's: damage its header's size.
+        let n = bytes.len();
+        let images = m.coded.as_ref().unwrap().images.clone();
+        let last = images.last().unwrap();
+        let start = n - last.len();
+        bytes[start + 26..start + 30].copy_from_slice(&[0xff; 4]);
+        let e = Model::from_bytes(&bytes, Path::new("bad.safetensors"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("bad.safetensors") && e.contains("plane"), "{e}");
+    }
+
+    #[test]
+    fn truncation_and_crops_keep_the_first_components_and_pixels() {
+        let m = uniform_model(9, 7, false, 2);
+        let t = m.truncated(2).unwrap();
+        assert_eq!(t.info.components, 2);
+        let full = m.coefficients_f32();
+        let cut = t.coefficients_f32();
+        for (px, chunk) in cut.chunks_exact(2).enumerate() {
+            assert_eq!(chunk, &full[px * 4..px * 4 + 2]);
+        }
+        let c = m.crop(2, 3, 4, 2).unwrap();
+        assert_eq!((c.info.width, c.info.height), (4, 2));
+        let cf = c.coefficients_f32();
+        let per = m.coefficients_per_pixel();
+        assert_eq!(&cf[..per], &full[(3 * 9 + 2) * per..(3 * 9 + 3) * per]);
+        assert_eq!(c.cluster[5], m.cluster[4 * 9 + 3]);
+        assert!(m.crop(6, 0, 4, 1).is_err());
     }
 
     #[test]
