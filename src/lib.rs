@@ -34,7 +34,9 @@
 //!   projection kernel), [`precompute::fixed_cells`] (dense interpolation
 //!   weights in 16-bit fixed point), [`precompute::nonnegative`] (the
 //!   non-negative refit),
-//!   [`precompute::model`] (the model and its file), [`precompute::normals`]
+//!   [`precompute::model`] (the model and its file),
+//!   [`precompute::plane_coding`] (a coded model's WebP planes and PNG
+//!   maps), [`precompute::normals`]
 //!   (photometric stereo: normal and albedo maps).
 //! - [`synthesis`] is the second half: [`synthesis::light`] (light maps from
 //!   probes, [`synthesis::light::sky`], [`synthesis::light::sun`] and

@@ -2733,15 +2733,17 @@ fn compress_chooses_within_the_budget_by_cross_validation() {
     r.succeeds();
     let v = r.json();
     let c = &v["choice"];
-    assert_eq!(c["budget_bytes_per_pixel"], 27, "{v}");
+    // 24×18 pixels: the default budget is raised to what 8 coded
+    // components take (their side information is shared by few pixels).
+    let budget = c["budget_bytes_per_pixel"].as_f64().unwrap();
+    assert!(budget > 4.0, "{v}");
     let list = c["candidates"].as_array().unwrap();
-    // 8 combinations with 8-bit codes (colour basis × alignment × space),
-    // the best with f16, then the best with the smoothing spline and the
-    // HSH interpolant.
-    assert_eq!(list.len(), 11, "{c}");
+    // 8 coded combinations (colour basis × alignment × space), then the
+    // best with the smoothing spline and the HSH interpolant.
+    assert_eq!(list.len(), 10, "{c}");
     assert!(
         list.iter()
-            .all(|x| x["bytes_per_pixel"].as_u64().unwrap() <= 27),
+            .all(|x| x["estimated_bytes_per_pixel"].as_f64().unwrap() <= budget),
         "{c}"
     );
     assert!(
@@ -2750,7 +2752,13 @@ fn compress_chooses_within_the_budget_by_cross_validation() {
         "{c}"
     );
     assert_eq!(c["chosen"], list[0]["settings"], "{c}");
-    assert!(v["bytes_per_pixel"].as_f64().unwrap() <= 27.0, "{v}");
+    // The whole file within the budget, coded.
+    assert!(v["bytes_per_pixel"].as_f64().unwrap() <= budget, "{v}");
+    assert_eq!(v["quantization"], "webp", "{v}");
+    let file = std::fs::metadata(t.path().join("m.safetensors"))
+        .unwrap()
+        .len();
+    assert_eq!(v["file_bytes"], file, "{v}");
     let info = run(t.path(), &["info", "m.safetensors", "--json"])
         .succeeds()
         .json();
@@ -2778,8 +2786,9 @@ fn compress_chooses_within_the_budget_by_cross_validation() {
     // Storage given: the 8 other combinations, smooth-rbf and hsh2.
     assert_eq!(list.len(), 10, "{v}");
     assert!(list.iter().all(|x| x["quantization"] == "f16"), "{v}");
-    // Off: fixed defaults (joint colour, f16), P from the budget: 8-bit
-    // images, 27 B/px less an angle bin, 2 bytes a component.
+    // The raw file within the budget too (its side information counted).
+    assert!(v["bytes_per_pixel"].as_f64().unwrap() <= 40.0, "{v}");
+    // Off: fixed defaults (joint colour, coded), P from the budget.
     let v = run(
         t.path(),
         &[
@@ -2795,8 +2804,12 @@ fn compress_chooses_within_the_budget_by_cross_validation() {
     .succeeds()
     .json();
     assert!(v["choice"].is_null(), "{v}");
-    assert_eq!(v["components"], 12, "{v}");
+    assert!(v["components"].as_u64().unwrap() >= 1, "{v}");
     assert_eq!(v["color_basis"], "joint", "{v}");
+    assert!(
+        v["bytes_per_pixel"].as_f64().unwrap() <= v["budget_bytes_per_pixel"].as_f64().unwrap(),
+        "{v}"
+    );
     compress_fails_in(
         t.path(),
         &["compress", "S", "-o", "m2.safetensors", "--choose", "maybe"],

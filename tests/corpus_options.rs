@@ -79,10 +79,10 @@ fn compress_count_options_are_bounded() {
             &["--statistics-pixels", "268435457"],
             &["--statistics-pixels", "268435457", "0..=268435456"],
         ),
-        (&["--budget", "0"], &["--budget", "0", "1..=1048576"]),
+        (&["--budget", "0"], &["--budget", "0", "above 0"]),
         (
             &["--budget", "1048577"],
-            &["--budget", "1048577", "1..=1048576"],
+            &["--budget", "1048577", "at most 1048576"],
         ),
         // Class 8 (b): 0 was taken as 1 MiB.
         (&["--memory", "0"], &["--memory", "0", "16..=16777216"]),
@@ -206,7 +206,7 @@ fn eval_count_options_are_bounded() {
     let cases: &[(&[&str], &[&str])] = &[
         (&["--grid", "256"], &["--grid", "256", "3..=255"]),
         (&["--memory", "0"], &["--memory", "0", "16..=16777216"]),
-        (&["--budget", "0"], &["--budget", "0", "1..=1048576"]),
+        (&["--budget", "0"], &["--budget", "0", "above 0"]),
         (&["--clusters", "0"], &["--clusters", "0", "1..=256"]),
         // Bounded by the lights: every 11th of 12 already holds out one.
         (
@@ -232,8 +232,8 @@ fn demo_sky_and_render_count_options_are_bounded() {
             &["--components", "350", "1..=349"],
         ),
         (&["--components", "0"], &["--components", "0", "1..=349"]),
-        (&["--budget", "2"], &["--budget", "2", "3..=1047"]),
-        (&["--budget", "1048"], &["--budget", "1048", "3..=1047"]),
+        (&["--budget", "0"], &["--budget", "0", "above 0"]),
+        (&["--budget", "x"], &["--budget", "x", "not a budget"]),
         (&["--size", "16385x10"], &["--size", "1 to 16384"]),
     ];
     refused("demo", &["demo", "-o", "dm"], cases, &["dm"], |_| {});

@@ -41,9 +41,11 @@ pub struct Args {
     pub components: usize,
     /// Bytes per pixel of the default model's file (what `compress` makes:
     /// the whole file over the pixels); plain PCA gets P = budget/3 of the
-    /// 349 cells in 8-bit codes (at least 1).
-    #[arg(long, default_value_t = 24.0, value_parser = super::budget)]
-    pub budget: f64,
+    /// 349 cells in 8-bit codes (at least 1). Default: `compress`'s, 24 for
+    /// the float scenes (more on tiny images, whose bases are shared by few
+    /// pixels).
+    #[arg(long, value_parser = super::budget)]
+    pub budget: Option<f64>,
     /// Print the summary as JSON on stdout.
     #[arg(long)]
     pub json: bool,
@@ -154,15 +156,18 @@ fn demo_in(
         };
         cases.push(("paper", compress(&ds, &opts, &bars)?));
     }
+    let budget = args.budget.unwrap_or_else(|| {
+        eigenlight::precompute::choose::default_budget_for(&ds, grid.len(), None)
+    });
     if !quiet {
         eprintln!(
             "2/3 compressing with the default settings (chosen by cross-validation within {} B/px) …",
-            args.budget
+            budget
         );
     }
     // Plain PCA (per-channel, unaligned, one basis) in the same bytes.
     let plain = CompressOptions {
-        components: ((args.budget / 3.0) as usize).clamp(1, paper_cells()),
+        components: ((budget / 3.0) as usize).clamp(1, paper_cells()),
         alignment: eigenlight::precompute::model::Alignment::None,
         quantization: eigenlight::precompute::model::Quantization::U8,
         ..Default::default()
@@ -178,7 +183,7 @@ fn demo_in(
     let model = eigenlight::precompute::choose::default_model(
         &ds,
         &CompressOptions::default(),
-        args.budget,
+        budget,
         &bars,
     )?;
     cases.push(("default", model.clone()));
@@ -270,7 +275,7 @@ fn demo_in(
         scene.name(),
         ds.len(),
         rayon::current_num_threads(),
-        args.budget,
+        budget,
         model.info.color.name(),
         model.clusters(),
         model.info.alignment.name(),

@@ -415,7 +415,7 @@ pub fn run(
                 variant: v,
                 components: k,
                 clusters: model.clusters(),
-                bytes_per_pixel: model.bytes_per_pixel(),
+                bytes_per_pixel: model.file_bytes_per_pixel()?,
                 build_seconds,
                 lightings: scores,
                 holdout,

@@ -155,8 +155,14 @@ pub fn build(
                 memory_budget: o.memory_budget,
                 ..Default::default()
             },
-            o.budget
-                .unwrap_or_else(|| crate::precompute::choose::default_budget(ds)),
+            o.budget.unwrap_or_else(|| {
+                crate::precompute::choose::default_budget_for(
+                    ds,
+                    crate::precompute::grid::HemisphereGrid::new(o.q, o.projection)
+                        .map_or(349, |g| g.len()),
+                    None,
+                )
+            }),
             progress,
         ),
         Variant::Rti(kind) => crate::eval::rti::fit(

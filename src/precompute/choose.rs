@@ -543,7 +543,7 @@ fn no_model_fits(ds: &Dataset, base: &CompressOptions, space: &Space) -> Error {
     .file_bytes_per_pixel(ds.width * ds.height, cells);
     Error::Invalid(format!(
         "no model fits a budget of {} bytes per pixel for {}×{} pixels: the smallest \
-         (one component, one cluster) needs about {smallest:.2}; give a larger --budget",
+         (one component, one cluster) needs about {smallest:.2}; give a larger budget",
         space.budget, ds.width, ds.height
     ))
 }
@@ -786,8 +786,10 @@ pub fn compress_request(
     )?;
     // Images too big for one band are decoded once, not once per band and pass.
     let ds = ds.staged(request.base.memory_budget, progress)?;
-    let budget = request.budget.unwrap_or(default_budget(&ds));
     let cells = HemisphereGrid::new(request.base.q, request.base.projection)?.len();
+    let budget = request
+        .budget
+        .unwrap_or_else(|| default_budget_for(&ds, cells, request.quantization));
     let coded = request.quantization.unwrap_or(Quantization::Webp) == Quantization::Webp;
     let base = CompressOptions {
         components: request.components.unwrap_or(25),
@@ -823,13 +825,20 @@ pub fn compress_request(
             ..options.clone()
         };
         let exact = compress(&ds, &fit, progress)?;
+        // A P the user fixed without a budget: coded at the quality given
+        // (or the default), whatever the bytes.
+        let free = request.components.is_some() && request.budget.is_none();
         let (model, json) = rate_distortion(
             &ds,
             &exact,
             choice.as_ref().ok(),
             selection,
-            budget,
-            request.plane_quality,
+            if free { f64::INFINITY } else { budget },
+            if free {
+                Some(request.plane_quality.unwrap_or(DEFAULT_PLANE_QUALITY))
+            } else {
+                request.plane_quality
+            },
             request.components.is_some(),
             progress,
         )?;
@@ -877,7 +886,7 @@ fn over_budget(budget: f64, real: f64, w: usize, h: usize) -> Error {
     Error::Invalid(format!(
         "no model fits a budget of {budget} bytes per pixel for {w}×{h} pixels: the smallest \
          made takes {real:.2} (its bases and header are shared by few pixels); give a larger \
-         --budget or fewer --clusters"
+         budget or fewer clusters"
     ))
 }
 
@@ -1249,6 +1258,28 @@ pub fn default_budget(ds: &Dataset) -> f64 {
     if ds.integer_images() { 4.0 } else { 24.0 }
 }
 
+/// Components a small image's default budget always holds.
+pub const SMALL_IMAGE_COMPONENTS: usize = 8;
+
+/// The budget `compress` uses when none is given: [`default_budget`], or
+/// on an image so small that the side information of a few components
+/// alone passes it, the bytes of a one-cluster model of
+/// [`SMALL_IMAGE_COMPONENTS`] joint components in `storage` (default:
+/// coded), aligned: a default never refuses.
+pub fn default_budget_for(ds: &Dataset, cells: usize, storage: Option<Quantization>) -> f64 {
+    let small = Candidate {
+        alignment: Alignment::MajorAxis,
+        interpolation_space: InterpolationSpace::Linear,
+        quantization: storage.unwrap_or(Quantization::Webp),
+        components: SMALL_IMAGE_COMPONENTS,
+        color: ColorBasis::Joint,
+        interpolation: Interpolation::Auto,
+        clusters: 1,
+    }
+    .file_bytes_per_pixel(ds.width * ds.height, cells);
+    default_budget(ds).max((small * 1.25).ceil())
+}
+
 /// Squared error and count of values, on 8-bit codes or linear values.
 fn squared_error(truth: &[f32], test: &[f32], eight_bit: bool, srgb: bool) -> (f64, usize) {
     let sse = if eight_bit {
@@ -1454,7 +1485,7 @@ mod tests {
         assert!(candidates(&ds, &base, &tiny).unwrap().is_empty());
         let e = no_model_fits(&ds, &base, &tiny).to_string();
         assert!(
-            e.contains("budget of 10") && e.contains("larger --budget"),
+            e.contains("budget of 10") && e.contains("larger budget"),
             "{e}"
         );
         // Everything given: one candidate, nothing to choose.
