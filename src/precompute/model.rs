@@ -1511,11 +1511,10 @@ impl Model {
                     .info("coefficient_image_offsets")
                     .ok_or_else(|| bad("tensor `coefficient_image_offsets` is missing".into()))?;
                 let count = starts_info.shape.iter().product::<usize>();
-                let starts: Vec<u64> =
-                    tensor("coefficient_image_offsets", Dtype::U64, &[count])?
-                        .chunks_exact(8)
-                        .map(|b| u64::from_le_bytes(b.try_into().expect("8 bytes")))
-                        .collect();
+                let starts: Vec<u64> = tensor("coefficient_image_offsets", Dtype::U64, &[count])?
+                    .chunks_exact(8)
+                    .map(|b| u64::from_le_bytes(b.try_into().expect("8 bytes")))
+                    .collect();
                 let len = header
                     .info("coefficient_images")
                     .map(|t| t.shape.iter().product::<usize>())
@@ -1548,8 +1547,16 @@ impl Model {
                 let mut codes = Vec::new();
                 if values {
                     codes = vec![0u8; width * height * planes];
-                    decode_planes(&images, width, height, planes, tile, &mut codes, "coded planes")
-                        .map_err(|e| bad(e.to_string()))?;
+                    decode_planes(
+                        &images,
+                        width,
+                        height,
+                        planes,
+                        tile,
+                        &mut codes,
+                        "coded planes",
+                    )
+                    .map_err(|e| bad(e.to_string()))?;
                 } else {
                     check_images(&images, width, height, planes, tile)
                         .map_err(|e| bad(e.to_string()))?;

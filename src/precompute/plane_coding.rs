@@ -176,10 +176,8 @@ pub fn encode_map(values: &[u16], w: usize, h: usize) -> Result<Vec<u8>> {
 /// Decodes a map of [`encode_map`], `w` × `h`; `what` names it in errors.
 pub fn decode_map(data: &[u8], w: usize, h: usize, what: &str) -> Result<Vec<u16>> {
     let bad = |d: String| Error::Invalid(format!("{what}: {d}"));
-    let mut reader = image::ImageReader::with_format(
-        std::io::Cursor::new(data),
-        image::ImageFormat::Png,
-    );
+    let mut reader =
+        image::ImageReader::with_format(std::io::Cursor::new(data), image::ImageFormat::Png);
     let mut limits = image::Limits::default();
     limits.max_image_width = Some(w as u32);
     limits.max_image_height = Some(h as u32);
@@ -258,7 +256,7 @@ mod tests {
         let mut out = vec![0u8; 16];
         assert!(decode_tile(b"RIFF....WEBPVP8 ", 4, 4, &mut out, "t").is_err());
         let data = encode_tile(&[5; 16], 4, 4, 80).unwrap();
-        let e = decode_tile(&data, 8, 2, &mut vec![0; 16], "plane 3")
+        let e = decode_tile(&data, 8, 2, &mut [0; 16], "plane 3")
             .unwrap_err()
             .to_string();
         assert!(e.contains("plane 3") && e.contains("4×4"), "{e}");
