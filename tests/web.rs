@@ -27,7 +27,9 @@ const H: usize = 36;
 /// (the defaults: major-axis alignment, f16), `m8.safetensors` (plain
 /// PCA, 8-bit coefficients), and the same two with a joint colour basis,
 /// `mj.safetensors` (aligned, named: auto picks none for joint colour here)
-/// and `mj8.safetensors`.
+/// and `mj8.safetensors`; coded models (WebP planes): `mw.safetensors`
+/// (per-channel, plain PCA), `mwc.safetensors` (joint colour, 3 clusters,
+/// plain) and `mwa.safetensors` (per-channel, 2 clusters, aligned).
 struct Fixture {
     _dir: tempfile::TempDir,
     root: PathBuf,
@@ -88,6 +90,38 @@ fn fixture() -> &'static Fixture {
                 "major-axis",
                 "--clusters",
                 "4",
+            ][..],
+            &[
+                "-o",
+                "mw.safetensors",
+                "--quantize",
+                "webp",
+                "--align",
+                "none",
+            ][..],
+            &[
+                "-o",
+                "mwc.safetensors",
+                "--color",
+                "joint",
+                "--quantize",
+                "webp",
+                "--align",
+                "none",
+                "--clusters",
+                "3",
+            ][..],
+            &[
+                "-o",
+                "mwa.safetensors",
+                "--quantize",
+                "webp",
+                "--plane-quality",
+                "70",
+                "--align",
+                "major-axis",
+                "--clusters",
+                "2",
             ][..],
         ] {
             let out = eigenlight_cmd(&root)
@@ -922,5 +956,210 @@ fn browser_interpolation_matches_the_grid() {
                 );
             }
         }
+    }
+}
+
+/// The fixture model `name` as the library reads it.
+fn fixture_model(name: &str) -> eigenlight::precompute::model::Model {
+    eigenlight::input::legacy::load_model(&fixture().root.join(name)).unwrap()
+}
+
+/// FNV-1a (32-bit), as the page's `?selftest=codes` computes it.
+fn fnv1a(bytes: impl IntoIterator<Item = u8>) -> u32 {
+    bytes.into_iter().fold(0x811c_9dc5u32, |h, b| {
+        (h ^ b as u32).wrapping_mul(0x0100_0193)
+    })
+}
+
+/// A coded model's codes laid out as the page's 8-bit layers
+/// (`[sets·G][H][W][4]`, layer s·G + ⌊k/4⌋, channel k mod 4).
+fn code_layers(model: &eigenlight::precompute::model::Model) -> Vec<u8> {
+    let eigenlight::precompute::model::Coefficients::U8 { codes, .. } = &model.coefficients else {
+        panic!("a coded model has 8-bit codes");
+    };
+    let p = model.info.components;
+    let sets = model.info.color.sets();
+    let g = p.div_ceil(4);
+    let px = model.info.width * model.info.height;
+    let mut out = vec![0u8; sets * g * px * 4];
+    for i in 0..px {
+        for s in 0..sets {
+            for k in 0..p {
+                out[((s * g + k / 4) * px + i) * 4 + k % 4] = codes[(i * sets + s) * p + k];
+            }
+        }
+    }
+    out
+}
+
+/// A coded model's export ships the model's own WebP images (no
+/// `coefficients.bin`), and the page, decoding them in the browser, holds
+/// exactly the CLI's codes and slots: colour management is off and its red
+/// to code table is the inverse of `plane_coding::luma_to_rgb`.
+#[test]
+fn browser_decodes_coded_planes_to_the_cli_codes() {
+    use eigenlight::precompute::plane_coding::luma_to_rgb;
+    for name in ["mw.safetensors", "mwc.safetensors", "mwa.safetensors"] {
+        let model = fixture_model(name);
+        assert!(model.coded.is_some(), "{name} is coded");
+        let s = start_view(name);
+        let json = served_json(&s);
+        assert_eq!(json["quantization"], "webp");
+        let c = &json["files"]["coefficients"];
+        assert_eq!(c["dtype"], "webp");
+        let images = c["images"].as_array().unwrap();
+        assert_eq!(images.len(), model.coded.as_ref().unwrap().images.len());
+        for (img, want) in images.iter().zip(&model.coded.as_ref().unwrap().images) {
+            let path = img.as_str().unwrap();
+            let answer = raw(
+                &s.addr,
+                format!("GET /{path} HTTP/1.1\r\nHost: {}\r\n\r\n", s.addr).as_bytes(),
+            );
+            let at = answer.windows(4).position(|w| w == b"\r\n\r\n").unwrap() + 4;
+            let head = String::from_utf8_lossy(&answer[..at]).into_owned();
+            assert!(head.starts_with("HTTP/1.1 200"), "{path}: {head}");
+            assert_eq!(header(&head, "content-type"), Some("image/webp"), "{path}");
+            assert_eq!(&answer[at..], &want[..], "{path} is not the model's image");
+        }
+        let (status, _) = get(
+            &s.addr,
+            &format!("GET /coefficients.bin HTTP/1.1\r\nHost: {}\r\n\r\n", s.addr),
+        );
+        assert_eq!(
+            status, 404,
+            "{name}: a coded export has no coefficients.bin"
+        );
+        let text = selftest_text(&dump_dom(&format!("{}index.html?selftest=codes", s.url)));
+        let got: serde_json::Value = serde_json::from_str(&text)
+            .unwrap_or_else(|e| panic!("{name}: the page's self test gave {text:?} ({e})"));
+        let table: Vec<u64> = (0..=255u8).map(|y| luma_to_rgb(y) as u64).collect();
+        assert_eq!(got["luma_to_red"], serde_json::json!(table), "{name}");
+        let layers = code_layers(&model);
+        assert_eq!(got["length"], layers.len(), "{name}");
+        assert_eq!(
+            got["codes"],
+            fnv1a(layers),
+            "{name}: the page's decoded codes are not the CLI's"
+        );
+        let rot = eigenlight::web::RotatedComponents::new(&model).unwrap();
+        assert_eq!(
+            got["slots"],
+            fnv1a(rot.pixel_slot.iter().flat_map(|v| v.to_le_bytes())),
+            "{name}: the page's slots are not the CLI's"
+        );
+    }
+}
+
+/// Coded models relight in the page as `eigenlight relight` relights them:
+/// per-channel and joint colour, clustered (scale and offset per cluster,
+/// folded into each slot's χ) and aligned.
+#[test]
+fn browser_matches_cli_relight_for_coded_models() {
+    let light = "light=0.3,-0.4,0.8&exposure=0&k=10".to_string();
+    let light_args = strings(&["--light", "0.3,-0.4,0.8", "--exposure", "0"]);
+    let dim = (
+        "light=-0.5,0.2,0.6&exposure=1&k=4&intensity=0.7".to_string(),
+        strings(&[
+            "--light",
+            "-0.5,0.2,0.6",
+            "--light-color",
+            "0.7",
+            "--exposure",
+            "1",
+            "-k",
+            "4",
+        ]),
+        35.0,
+    );
+    for name in ["mw.safetensors", "mwc.safetensors", "mwa.safetensors"] {
+        compare_with_cli(
+            name,
+            &[(light.clone(), light_args.clone(), 35.0), dim.clone()],
+        );
+    }
+    let json = {
+        let s = start_view("mwc.safetensors");
+        served_json(&s)
+    };
+    let noon = json["skies"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|s| s["name"] == "noon")
+        .unwrap()["exposure_ev"]
+        .as_f64()
+        .unwrap();
+    let noon = format!("{noon:.1}");
+    compare_with_cli(
+        "mwc.safetensors",
+        &[(
+            format!("sky=noon&exposure={noon}"),
+            strings(&[
+                "--sky",
+                "--sun-elevation",
+                "62",
+                "--sun-azimuth",
+                "180",
+                "--exposure",
+                &noon,
+            ]),
+            35.0,
+        )],
+    );
+}
+
+/// The bytes a browser downloads for a coded model's export, counted: every
+/// file of the folder but the page (index.html, viewer.js, style.css) and
+/// model.json's sky light maps (`skies`, the same for every model). For the
+/// unaligned fixture models they are at most 1.1× the model file. (An aligned
+/// model's rotated components, one set per angle bin in use, come on top.)
+#[test]
+fn coded_export_downloads_about_the_model_file() {
+    let f = fixture();
+    for name in ["mw.safetensors", "mwc.safetensors"] {
+        let out = tempfile::tempdir().unwrap();
+        let dir = out.path().join("site");
+        let run = eigenlight_cmd(&f.root)
+            .args(["export-web", name, "-o"])
+            .arg(&dir)
+            .output()
+            .unwrap();
+        assert!(
+            run.status.success(),
+            "export-web {name}: {}",
+            String::from_utf8_lossy(&run.stderr)
+        );
+        assert!(!dir.join("coefficients.bin").exists(), "{name}");
+        let mut total = 0u64;
+        let mut stack = vec![dir.clone()];
+        while let Some(d) = stack.pop() {
+            for e in std::fs::read_dir(&d).unwrap() {
+                let e = e.unwrap();
+                let path = e.path();
+                if path.is_dir() {
+                    stack.push(path);
+                    continue;
+                }
+                let file = e.file_name().to_string_lossy().into_owned();
+                if d == dir && ["index.html", "viewer.js", "style.css"].contains(&file.as_str()) {
+                    continue;
+                }
+                total += e.metadata().unwrap().len();
+            }
+        }
+        let json: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(dir.join("model.json")).unwrap()).unwrap();
+        let skies = serde_json::to_vec(&json["skies"]).unwrap().len() as u64;
+        let counted = total - skies;
+        let model_bytes = std::fs::metadata(f.root.join(name)).unwrap().len();
+        let ratio = counted as f64 / model_bytes as f64;
+        eprintln!(
+            "{name}: export {total} bytes, {counted} without the sky maps; model file \
+             {model_bytes} bytes: {ratio:.3}×"
+        );
+        assert!(
+            ratio <= 1.1,
+            "{name}: the export's download is {ratio:.3}× the model file"
+        );
     }
 }

@@ -359,11 +359,14 @@
   // group j at column c·G + j), then one texel with the constant terms.
   // χ past K are zero; 8-bit coefficients fold scale and offset in, as the
   // Rust kernel does (the texture gives code/255).
+  // A coded model's scale and offset are per cluster ([K][P]): each slot
+  // belongs to one cluster (slotCluster), whose pair it folds in.
   function chiTexture(model, raws, K, out) {
-    const { slots, P, G, texW, scale, offset } = model;
+    const { slots, P, G, texW, scale, offset, slotCluster } = model;
     const P1 = P + 1;
     out.fill(0);
     for (let s = 0; s < slots; s++) {
+      const at = slotCluster ? slotCluster[s] * P : 0;
       for (let c = 0; c < 3; c++) {
         let base = 0;
         for (const raw of raws) base += raw[(s * 3 + c) * P1 + P];
@@ -371,8 +374,8 @@
           let x = 0;
           for (const raw of raws) x += raw[(s * 3 + c) * P1 + k];
           if (scale) {
-            base += offset[k] * x;
-            x *= scale[k] * 255;
+            base += offset[at + k] * x;
+            x *= scale[at + k] * 255;
           }
           out[(s * texW + c * G + (k >> 2)) * 4 + (k & 3)] = x;
         }
@@ -549,6 +552,82 @@ void main() {
     return r.arrayBuffer();
   }
 
+  // libwebp's luma to red of a neutral-chroma pixel (VP8YUVToR with
+  // v = 128), as browsers decode a lossy WebP: a coded plane's code c is
+  // stored as luma 16 + c, so the page inverts this table on the red channel.
+  const LUMA_TO_RED = (() => {
+    const t = new Uint8Array(256);
+    for (let y = 0; y < 256; y++) {
+      const r = ((y * 19077) >> 8) + ((128 * 26149) >> 8) - 14234;
+      t[y] = Math.max(0, Math.min(255, r >> 6));
+    }
+    return t;
+  })();
+
+  // Red to code: the inverse of LUMA_TO_RED on the codes' lumas; a red no
+  // luma gives goes to the nearest code's (luma past the range clamps, as
+  // the CLI's decoder clamps it).
+  function redToCode(levels, lumaOffset) {
+    const reds = [];
+    for (let c = 0; c < levels; c++) reds.push(LUMA_TO_RED[c + lumaOffset]);
+    const t = new Uint8Array(256);
+    for (let r = 0; r < 256; r++) {
+      let best = 0;
+      for (let c = 1; c < levels; c++) if (Math.abs(reds[c] - r) < Math.abs(reds[best] - r)) best = c;
+      t[r] = best;
+    }
+    return t;
+  }
+
+  // The RGBA pixels of an image file as decoded, without colour management
+  // (no profile or gamma conversion, no premultiplied alpha).
+  async function decodePixels(buf, type, name, w, h) {
+    let bmp;
+    try {
+      bmp = await createImageBitmap(new Blob([buf], { type }), {
+        colorSpaceConversion: 'none',
+        premultiplyAlpha: 'none',
+      });
+    } catch (e) {
+      throw new Error(`${name}: this browser cannot decode it (${e && e.message ? e.message : e})`);
+    }
+    if (bmp.width !== w || bmp.height !== h) {
+      throw new Error(`${name}: a ${bmp.width}×${bmp.height} image where ${w}×${h} is expected`);
+    }
+    const canvas = typeof OffscreenCanvas !== 'undefined'
+      ? new OffscreenCanvas(w, h)
+      : Object.assign(document.createElement('canvas'), { width: w, height: h });
+    const ctx = canvas.getContext('2d', { willReadFrequently: true, alpha: false });
+    ctx.drawImage(bmp, 0, 0);
+    bmp.close();
+    return ctx.getImageData(0, 0, w, h).data;
+  }
+
+  // A coded model's plane images as 8-bit code layers, laid out as an 8-bit
+  // coefficients.bin: plane s·P + k goes to layer s·G + ⌊k/4⌋, channel k mod 4.
+  async function decodePlanes(base, c, W, H, P, G, layers) {
+    const inv = redToCode(c.code_levels, c.luma_offset);
+    const codes = new Uint8Array(layers * W * H * 4);
+    const tiles = c.tiles;
+    if (c.images.length !== c.planes * tiles.length) {
+      throw new Error(`model.json: ${c.images.length} images for ${c.planes} planes of ${tiles.length} tiles`);
+    }
+    await Promise.all(c.images.map(async (name, n) => {
+      const plane = Math.floor(n / tiles.length);
+      const [x0, y0, tw, th] = tiles[n % tiles.length];
+      const set = Math.floor(plane / P);
+      const k = plane % P;
+      const px = await decodePixels(await fetchBytes(base, name), 'image/webp', name, tw, th);
+      const layer = (set * G + (k >> 2)) * W * H;
+      for (let y = 0; y < th; y++) {
+        for (let x = 0; x < tw; x++) {
+          codes[(layer + (y0 + y) * W + x0 + x) * 4 + (k & 3)] = inv[px[(y * tw + x) * 4]];
+        }
+      }
+    }));
+    return codes;
+  }
+
   async function loadModel() {
     const base = new URL('.', location.href);
     const r = await fetch(new URL('model.json', base));
@@ -558,9 +637,10 @@ void main() {
       throw new Error('model.json is not an eigenlight-web (version 1) description');
     }
     const f = j.files;
+    const coded = f.coefficients.dtype === 'webp';
     const [rotBuf, coefBuf, binBuf] = await Promise.all([
       fetchBytes(base, f.rotated.name),
-      fetchBytes(base, f.coefficients.name),
+      coded ? null : fetchBytes(base, f.coefficients.name),
       fetchBytes(base, f.bins.name),
     ]);
     const W = j.width;
@@ -580,11 +660,25 @@ void main() {
     const rb = f.rotated.dtype === 'f16' ? 2 : 4;
     check(f.rotated.name, rotBuf.byteLength, slots * (P + 1) * planes * N * rb);
     const rotated = rb === 2 ? halfToFloat(new Uint16Array(rotBuf)) : new Float32Array(rotBuf);
-    const u8 = f.coefficients.dtype === 'u8';
-    check(f.coefficients.name, coefBuf.byteLength, layers * W * H * 4 * (u8 ? 1 : 2));
-    const coefficients = u8 ? new Uint8Array(coefBuf) : new Uint16Array(coefBuf);
-    check(f.bins.name, binBuf.byteLength, W * H * 2);
-    const bins = new Uint16Array(binBuf);
+    const u8 = coded || f.coefficients.dtype === 'u8';
+    let coefficients;
+    if (coded) {
+      coefficients = await decodePlanes(base, f.coefficients, W, H, P, G, layers);
+    } else {
+      check(f.coefficients.name, coefBuf.byteLength, layers * W * H * 4 * (u8 ? 1 : 2));
+      coefficients = u8 ? new Uint8Array(coefBuf) : new Uint16Array(coefBuf);
+    }
+    let bins;
+    if (f.bins.dtype === 'png-grey8' || f.bins.dtype === 'png-rgb16') {
+      // A coded model's slot map: grey (value = R) or RGB (value = 256·R + G).
+      const px = await decodePixels(binBuf, 'image/png', f.bins.name, W, H);
+      const wide = f.bins.dtype === 'png-rgb16';
+      bins = new Uint16Array(W * H);
+      for (let i = 0; i < W * H; i++) bins[i] = wide ? px[4 * i] * 256 + px[4 * i + 1] : px[4 * i];
+    } else {
+      check(f.bins.name, binBuf.byteLength, W * H * 2);
+      bins = new Uint16Array(binBuf);
+    }
     const slotOf = new Int32Array(j.angle_bins).fill(0);
     j.bins_used.forEach((b, s) => {
       slotOf[b] = s;
@@ -605,6 +699,7 @@ void main() {
       skies,
       scale: u8 ? f.coefficients.scale : null,
       offset: u8 ? f.coefficients.offset : null,
+      slotCluster: coded ? Int32Array.from(j.slot_cluster) : null,
       srgb: j.input_encoding === 'srgb',
     };
   }
@@ -635,6 +730,34 @@ void main() {
       weights: dirs.map((d) => g.interpolate(d)),
     }));
     out.textContent = JSON.stringify(result);
+    out.hidden = false;
+    document.title = 'ready';
+  }
+
+  // ?selftest=codes: FNV-1a (32-bit) hashes of the 8-bit coefficient
+  // layers as the page holds them and of the per-pixel slots (u16,
+  // little-endian), as JSON: a coded model's decoded planes are checked
+  // against the CLI's codes this way.
+  function fnv1a(bytes) {
+    let h = 0x811c9dc5;
+    for (let i = 0; i < bytes.length; i++) h = Math.imul(h ^ bytes[i], 0x01000193);
+    return h >>> 0;
+  }
+
+  function runCodesSelftest(model) {
+    const out = $('selftest');
+    const c = model.coefficients;
+    const slots = new Uint8Array(model.pixelSlot.length * 2);
+    model.pixelSlot.forEach((v, i) => {
+      slots[2 * i] = v & 255;
+      slots[2 * i + 1] = v >> 8;
+    });
+    out.textContent = JSON.stringify({
+      codes: c instanceof Uint8Array ? fnv1a(c) : null,
+      length: c.length,
+      slots: fnv1a(slots),
+      luma_to_red: Array.from(LUMA_TO_RED),
+    });
     out.hidden = false;
     document.title = 'ready';
   }
@@ -671,6 +794,10 @@ void main() {
     const model = await loadModel();
     if (selftest === 'interp') {
       runSelftest(model.grid);
+      return;
+    }
+    if (selftest === 'codes') {
+      runCodesSelftest(model);
       return;
     }
     const j = model.json;

@@ -324,16 +324,24 @@ pub fn export_files(model: &Model, opts: &ExportOptions) -> Result<Vec<WebFile>>
     // The relighter's copy of the coefficients goes before the page's
     // layers are made (at 80 Mpx each is some 2–5 GB).
     drop(relighter);
-    let planes = planes_as(model, [0u8; 2], f16::to_le_bytes);
-
     let cells = grid.cells();
-    let (coeff_dtype, coeff_bytes, scale, offset) = match planes {
-        CoefficientPlanes::F16(v) => ("f16", v.into_flattened(), None, None),
-        CoefficientPlanes::U8 {
-            codes,
-            scale,
-            offset,
-        } => ("u8", codes, Some(scale), Some(offset)),
+    let coded = coded_planes(model)?;
+    let (coeff_dtype, coeff_bytes, scale, offset) = match &coded {
+        // A coded model's images go as they are; no layers are made.
+        Some(c) => (
+            "webp",
+            Vec::new(),
+            Some(c.scale.clone()),
+            Some(c.offset.clone()),
+        ),
+        None => match planes_as(model, [0u8; 2], f16::to_le_bytes) {
+            CoefficientPlanes::F16(v) => ("f16", v.into_flattened(), None, None),
+            CoefficientPlanes::U8 {
+                codes,
+                scale,
+                offset,
+            } => ("u8", codes, Some(scale), Some(offset)),
+        },
     };
     let rotated_bytes: Vec<u8> = match opts.rotated {
         Precision::F16 => rotated
@@ -345,13 +353,21 @@ pub fn export_files(model: &Model, opts: &ExportOptions) -> Result<Vec<WebFile>>
     };
     // A clustered model's pixels name their slot directly (the page maps
     // a pixel's "bin" to its slot through `bins_used`: here 0, 1, 2, …).
-    let clustered = model.clusters() > 1;
+    // So does a coded model's (its slot map is then a small PNG: 8-bit
+    // while at most 256 slots are in use).
+    let clustered = model.clusters() > 1 || model.coded.is_some();
     let pixel_bins = if clustered {
         rotated.pixel_slot.clone()
     } else {
         model.pixel_bins()
     };
-    let bins_bytes: Vec<u8> = pixel_bins.iter().flat_map(|b| b.to_le_bytes()).collect();
+    let (bins_name, bins_dtype, bins_bytes) = if coded.is_some() {
+        let (dtype, png) = slot_map_png(&pixel_bins, i.width, i.height)?;
+        (SLOT_MAP_NAME, dtype, png)
+    } else {
+        let raw = pixel_bins.iter().flat_map(|b| b.to_le_bytes()).collect();
+        ("bins.bin", "u16", raw)
+    };
     let slots = rotated.bins_used.len();
     let (bins_used, angle_bins) = if clustered {
         ((0..slots as u16).collect::<Vec<u16>>(), slots.max(1))
@@ -362,6 +378,21 @@ pub fn export_files(model: &Model, opts: &ExportOptions) -> Result<Vec<WebFile>>
         ColorBasis::PerChannel => vec![slots, p + 1, n],
         ColorBasis::Joint => vec![slots, p + 1, rotated.planes, n],
     };
+    let mut grid_json = json!({
+        "q": i.q,
+        "projection": i.projection.name(),
+        "rows": cells.iter().map(|c| c.row).collect::<Vec<_>>(),
+        "cols": cells.iter().map(|c| c.col).collect::<Vec<_>>(),
+        "covered": model.covered.iter().map(|&c| c as u8).collect::<Vec<_>>(),
+    });
+    // The cells' map points, directions and solid angles follow from q and
+    // the projection and the page does not read them: a coded export, whose
+    // download is meant to stay near its model file's, leaves them out.
+    if coded.is_none() {
+        grid_json["map"] = f32s(cells.iter().flat_map(|c| c.map)).into();
+        grid_json["directions"] = f32s(cells.iter().flat_map(|c| c.direction)).into();
+        grid_json["solid_angles"] = f32s(cells.iter().map(|c| c.solid_angle)).into();
+    }
     let description = json!({
         "format": WEB_FORMAT_NAME,
         "format_version": WEB_FORMAT_VERSION,
@@ -383,44 +414,36 @@ pub fn export_files(model: &Model, opts: &ExportOptions) -> Result<Vec<WebFile>>
         "interpolation": i.interpolation.name(),
         "lights": i.lights,
         "energy": i.energy,
-        "quantization": model.coefficients.quantization().name(),
+        "quantization": model.quantization().name(),
         "input_encoding": i.input_encoding.name(),
-        "grid": {
-            "q": i.q,
-            "projection": i.projection.name(),
-            "rows": cells.iter().map(|c| c.row).collect::<Vec<_>>(),
-            "cols": cells.iter().map(|c| c.col).collect::<Vec<_>>(),
-            "map": f32s(cells.iter().flat_map(|c| c.map)),
-            "directions": f32s(cells.iter().flat_map(|c| c.direction)),
-            "solid_angles": f32s(cells.iter().map(|c| c.solid_angle)),
-            "covered": model.covered.iter().map(|&c| c as u8).collect::<Vec<_>>(),
-        },
+        "grid": grid_json,
         "files": {
             "rotated": {
                 "name": "rotated.bin",
                 "dtype": opts.rotated.name(),
                 "shape": rotated_shape,
             },
-            "coefficients": {
-                "name": "coefficients.bin",
-                "dtype": coeff_dtype,
-                "groups": g,
-                "shape": [coefficient_layers(model), i.height, i.width, 4],
-                "scale": scale,
-                "offset": offset,
-            },
+            "coefficients": coefficients_entry(
+                coded.as_ref(),
+                coeff_dtype,
+                g,
+                [coefficient_layers(model), i.height, i.width, 4],
+                scale,
+                offset,
+            ),
             "bins": {
-                "name": "bins.bin",
-                "dtype": "u16",
+                "name": bins_name,
+                "dtype": bins_dtype,
                 "shape": [i.height, i.width],
             },
         },
+        "slot_cluster": rotated.slot_cluster,
         "skies": skies,
         "default_light": [0.5, -0.45, 0.74],
     });
     let json_bytes =
         serde_json::to_vec(&description).map_err(|e| Error::Invalid(format!("model.json: {e}")))?;
-    Ok(vec![
+    let mut files = vec![
         WebFile {
             name: "index.html".into(),
             bytes: INDEX_HTML.as_bytes().to_vec(),
@@ -442,14 +465,141 @@ pub fn export_files(model: &Model, opts: &ExportOptions) -> Result<Vec<WebFile>>
             bytes: rotated_bytes,
         },
         WebFile {
-            name: "coefficients.bin".into(),
-            bytes: coeff_bytes,
-        },
-        WebFile {
-            name: "bins.bin".into(),
+            name: bins_name.into(),
             bytes: bins_bytes,
         },
-    ])
+    ];
+    match coded {
+        Some(c) => files.extend(c.files),
+        None => files.push(WebFile {
+            name: "coefficients.bin".into(),
+            bytes: coeff_bytes,
+        }),
+    }
+    Ok(files)
+}
+
+/// Folder of a coded model's plane images in the export.
+pub const PLANES_FOLDER: &str = "planes";
+/// Name of a coded model's per-pixel slot map in the export.
+pub const SLOT_MAP_NAME: &str = "bins.png";
+
+/// Name of the image of plane `plane`, tile `tile` in the export.
+pub fn plane_image_name(plane: usize, tile: usize) -> String {
+    format!("{PLANES_FOLDER}/{plane}_{tile}.webp")
+}
+
+/// A coded model's planes as the page downloads them.
+struct CodedExport {
+    /// The images, one file each, named by [`plane_image_name`].
+    files: Vec<WebFile>,
+    /// The tiles of a plane: (x, y, w, h) in raster order.
+    tiles: Vec<(usize, usize, usize, usize)>,
+    /// Scale and offset `[K][P]`.
+    scale: Vec<f32>,
+    offset: Vec<f32>,
+    planes: usize,
+}
+
+fn coded_planes(model: &Model) -> Result<Option<CodedExport>> {
+    use crate::precompute::plane_coding::tiles;
+    let Some(coded) = &model.coded else {
+        return Ok(None);
+    };
+    let Coefficients::U8 { scale, offset, .. } = &model.coefficients else {
+        return Err(Error::Invalid("a coded model without 8-bit codes".into()));
+    };
+    let planes = model.info.color.sets() * model.info.components;
+    let parts = tiles(model.info.width, model.info.height, coded.tile);
+    if coded.images.len() != planes * parts.len() {
+        return Err(Error::Invalid(format!(
+            "a coded model with {} images for {planes} planes of {} tiles",
+            coded.images.len(),
+            parts.len()
+        )));
+    }
+    let files = coded
+        .images
+        .iter()
+        .enumerate()
+        .map(|(j, img)| WebFile {
+            name: plane_image_name(j / parts.len(), j % parts.len()),
+            bytes: img.clone(),
+        })
+        .collect();
+    Ok(Some(CodedExport {
+        files,
+        tiles: parts,
+        scale: scale.clone(),
+        offset: offset.clone(),
+        planes,
+    }))
+}
+
+/// `model.json`'s `files.coefficients`: the texture layers' shape (which
+/// the page fills from the plane images of a coded model) and, for a coded
+/// model, the images and how their red channel gives the codes.
+fn coefficients_entry(
+    coded: Option<&CodedExport>,
+    dtype: &str,
+    groups: usize,
+    shape: [usize; 4],
+    scale: Option<Vec<f32>>,
+    offset: Option<Vec<f32>>,
+) -> serde_json::Value {
+    use crate::precompute::plane_coding::{CODE_LEVELS, LUMA_OFFSET};
+    let mut e = json!({
+        "name": if coded.is_some() { serde_json::Value::Null } else { "coefficients.bin".into() },
+        "dtype": dtype,
+        "groups": groups,
+        "shape": shape,
+        "scale": scale,
+        "offset": offset,
+    });
+    if let Some(c) = coded {
+        e["planes"] = c.planes.into();
+        e["tiles"] = c
+            .tiles
+            .iter()
+            .map(|t| [t.0, t.1, t.2, t.3])
+            .collect::<Vec<_>>()
+            .into();
+        e["images"] = c
+            .files
+            .iter()
+            .map(|f| f.name.clone())
+            .collect::<Vec<_>>()
+            .into();
+        e["code_levels"] = CODE_LEVELS.into();
+        e["luma_offset"] = LUMA_OFFSET.into();
+    }
+    e
+}
+
+/// A coded model's per-pixel slots (the `bins` the page maps through
+/// `bins_used`) as a lossless PNG the browser decodes: 8-bit grey
+/// (`png-grey8`: value = R) when every value is below 256, else 8-bit RGB
+/// (`png-rgb16`: value = 256·R + G, B = 0).
+fn slot_map_png(values: &[u16], w: usize, h: usize) -> Result<(&'static str, Vec<u8>)> {
+    use image::ImageEncoder;
+    if values.iter().all(|&v| v < 256) {
+        let png = crate::precompute::plane_coding::encode_map(values, w, h)?;
+        return Ok(("png-grey8", png));
+    }
+    let fail = |e: image::ImageError| Error::Invalid(format!("PNG coding of a {w}×{h} map: {e}"));
+    let mut out = Vec::new();
+    let rgb: Vec<u8> = values
+        .iter()
+        .flat_map(|&v| [(v >> 8) as u8, v as u8, 0])
+        .collect();
+    image::codecs::png::PngEncoder::new_with_quality(
+        &mut out,
+        image::codecs::png::CompressionType::Best,
+        image::codecs::png::FilterType::Adaptive,
+    )
+    .write_image(&rgb, w as u32, h as u32, image::ExtendedColorType::Rgb8)
+    .map_err(fail)?;
+    Ok(("png-rgb16", out))
 }
 
 /// What [`export`] wrote.
@@ -502,7 +652,7 @@ pub const WEB_FOLDER: FolderKind = FolderKind {
     owns: |name| {
         matches!(
             name,
-            "index.html" | "viewer.js" | "style.css" | "model.json"
+            "index.html" | "viewer.js" | "style.css" | "model.json" | PLANES_FOLDER | SLOT_MAP_NAME
         ) || name.ends_with(".bin")
     },
 };
@@ -513,6 +663,10 @@ pub const WEB_FOLDER: FolderKind = FolderKind {
 pub fn write_files(dir: &Path, kind: &FolderKind, files: &[WebFile]) -> Result<()> {
     crate::atomic::write_folder(dir, kind, |tmp| {
         for f in files {
+            if let Some((folder, _)) = f.name.rsplit_once('/') {
+                let folder = tmp.join(folder);
+                std::fs::create_dir_all(&folder).map_err(|e| Error::io(&folder, e))?;
+            }
             // New files get the usual mode (0666 less the umask), so a web
             // server running as another user can read them.
             crate::atomic::write_bytes_atomic(&tmp.join(&f.name), &f.bytes)?;
