@@ -887,6 +887,122 @@ mod tests {
         assert!(e.to_string().contains("file"), "{e}");
     }
 
+    /// `m` with its coefficients re-quantised for plane coding (one step per
+    /// cluster and component) and coded as WebP planes.
+    fn coded(mut m: Model) -> Model {
+        let values = m.coefficients_f32();
+        m.coefficients = Coefficients::quantize_clustered(
+            values,
+            m.info.components,
+            m.info.color.sets(),
+            &m.cluster,
+            m.clusters(),
+            Quantization::Webp,
+        );
+        m.code_planes(80).unwrap();
+        m
+    }
+
+    /// A coded model's export holds the model's own WebP images, byte for
+    /// byte (named `planes/S_T.webp`, listed in model.json), its scale and
+    /// offset per cluster, the slots as a PNG and each slot's cluster; no
+    /// coefficients.bin and no bins.bin.
+    #[test]
+    fn coded_export_ships_the_models_own_images() {
+        use crate::precompute::model::tests::clustered;
+        use crate::precompute::plane_coding::{decode_map, encode_tile, tiles};
+        let opts = ExportOptions {
+            skies: Vec::new(),
+            ..ExportOptions::default()
+        };
+        let mut tiled = coded(tiny_model(Quantization::F32, Alignment::None));
+        // Tiles of 2 (the images' contents do not matter to the export).
+        let parts = tiles(3, 2, 2);
+        let planes = 3 * tiled.info.components;
+        tiled.coded.as_mut().unwrap().tile = 2;
+        tiled.coded.as_mut().unwrap().images = (0..planes * parts.len())
+            .map(|j| {
+                let (_, _, w, h) = parts[j % parts.len()];
+                encode_tile(&vec![(j % 200) as u8; w * h], w, h, 50).unwrap()
+            })
+            .collect();
+        for model in [
+            coded(tiny_model(Quantization::F32, Alignment::MajorAxis)),
+            coded(clustered(
+                &tiny_joint_model(Quantization::F32, Alignment::None),
+                2,
+            )),
+            coded(clustered(
+                &tiny_model(Quantization::F32, Alignment::MajorAxis),
+                3,
+            )),
+            tiled,
+        ] {
+            let files = export_files(&model, &opts).unwrap();
+            let file = |name: &str| files.iter().find(|f| f.name == name).map(|f| &f.bytes);
+            assert!(file("coefficients.bin").is_none());
+            assert!(file("bins.bin").is_none());
+            let j: serde_json::Value = serde_json::from_slice(file("model.json").unwrap()).unwrap();
+            assert_eq!(j["quantization"], "webp");
+            let c = &j["files"]["coefficients"];
+            assert_eq!(c["dtype"], "webp");
+            let coded = model.coded.as_ref().unwrap();
+            let names = c["images"].as_array().unwrap();
+            assert_eq!(names.len(), coded.images.len());
+            let planes = model.info.color.sets() * model.info.components;
+            assert_eq!(c["planes"], planes);
+            let parts = tiles(model.info.width, model.info.height, coded.tile);
+            assert_eq!(c["tiles"].as_array().unwrap().len(), parts.len());
+            for (at, (name, image)) in names.iter().zip(&coded.images).enumerate() {
+                let name = name.as_str().unwrap();
+                assert_eq!(name, plane_image_name(at / parts.len(), at % parts.len()));
+                assert_eq!(
+                    file(name).unwrap(),
+                    image,
+                    "{name} is not the model's image"
+                );
+            }
+            // Every file of the folder is named in model.json or is the page.
+            assert_eq!(files.len(), 4 + 2 + coded.images.len());
+            let Coefficients::U8 { scale, offset, .. } = &model.coefficients else {
+                panic!("coded models hold 8-bit codes");
+            };
+            let back = |v: &serde_json::Value| -> Vec<f32> {
+                v.as_array()
+                    .unwrap()
+                    .iter()
+                    .map(|x| x.as_f64().unwrap() as f32)
+                    .collect()
+            };
+            assert_eq!(&back(&c["scale"]), scale);
+            assert_eq!(&back(&c["offset"]), offset);
+            assert_eq!(scale.len(), model.clusters() * model.info.components);
+            let rot = RotatedComponents::new(&model).unwrap();
+            assert_eq!(j["files"]["bins"]["name"], SLOT_MAP_NAME);
+            assert_eq!(j["files"]["bins"]["dtype"], "png-grey8");
+            let (w, h) = (model.info.width, model.info.height);
+            let slots = decode_map(file(SLOT_MAP_NAME).unwrap(), w, h, "slots").unwrap();
+            assert_eq!(slots, rot.pixel_slot);
+            let used: Vec<u16> = (0..rot.slots() as u16).collect();
+            assert_eq!(j["bins_used"], json!(used));
+            assert_eq!(j["slot_cluster"], json!(rot.slot_cluster));
+        }
+    }
+
+    /// Past 256 slots the slot map is RGB: value = 256·R + G.
+    #[test]
+    fn wide_slot_maps_are_rgb() {
+        let values: Vec<u16> = (0..12).map(|i| i * 97).collect();
+        let (dtype, png) = slot_map_png(&values, 4, 3).unwrap();
+        assert_eq!(dtype, "png-rgb16");
+        let img = image::load_from_memory(&png).unwrap().to_rgb8();
+        let back: Vec<u16> = img
+            .pixels()
+            .map(|p| 256 * p[0] as u16 + p[1] as u16)
+            .collect();
+        assert_eq!(back, values);
+    }
+
     #[test]
     fn sky_split_adds_up() {
         let grid =
