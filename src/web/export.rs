@@ -25,6 +25,43 @@
 //! - `bins.bin` (u16): every pixel's angle bin, `[H][W]` (all 0 for an
 //!   unaligned model).
 //!
+//! ## A coded model ([`Quantization::Webp`](crate::precompute::model::Quantization::Webp))
+//!
+//! Its planes go as the model file holds them, so the download stays near
+//! the file's size; there is no `coefficients.bin` and no `bins.bin`:
+//!
+//! - `planes/S_T.webp`: the model's own lossy WebP images
+//!   ([`CodedPlanes::images`](crate::precompute::model::CodedPlanes), byte
+//!   for byte, not re-encoded), S the plane (s·P + k: coefficient set s,
+//!   component k) and T its tile in raster order. `files.coefficients`
+//!   says `dtype` `webp` and lists them (`images`, in that order), with
+//!   `planes`, the tiles of a plane (`tiles`: x, y, w, h), `code_levels`
+//!   and `luma_offset` (16): code c is stored as luma 16 + c. The page
+//!   decodes each with colour management off, turns red into codes by the
+//!   inverse of libwebp's luma-to-red table
+//!   ([`luma_to_rgb`](crate::precompute::plane_coding::luma_to_rgb), which
+//!   the page computes with the same integer formula), lays them out as an
+//!   8-bit `coefficients.bin` would be and relights as for one:
+//!   value = `offset[g] + scale[g]·code`, g = cluster·P + k, `scale` and
+//!   `offset` `[K][P]`.
+//! - `bins.png`: the per-pixel slots as a lossless PNG (`dtype`
+//!   `png-grey8`, value = R, while at most 256 slots are in use, else
+//!   `png-rgb16`, value = 256·R + G). As for a clustered model the values
+//!   are slots (`bins_used` is 0, 1, 2, …); `slot_cluster` gives each
+//!   slot's cluster, whose scale and offset it folds into χ.
+//! - `model.json` leaves out the grid's `map`, `directions` and
+//!   `solid_angles` (they follow from `q` and the projection; the page
+//!   does not read them).
+//!
+//! What a browser downloads, counted as every file but the page's three
+//! and model.json's sky light maps (`skies`, the same for every model), is
+//! then at most 1.1× the model file for an unaligned model (`tests/web.rs`,
+//! `coded_export_downloads_about_the_model_file`; the model file holds the
+//! same images, its f16 bases and means, PNG maps and a header). An aligned
+//! model's `rotated.bin` holds a rotated set of components per slot in use
+//! (the file holds one per cluster), so its export is larger by about
+//! (slots − K)·(P + 1)·planes·N·2 bytes.
+//!
 //! All binary files are little-endian. Light maps of the bundled skies are
 //! stored in the JSON as the sky without its sun (per cell RGB, integrated
 //! over the cell as [`LightMap`] holds it) plus the sun's direction and
