@@ -256,7 +256,7 @@ mod tests {
         let mut out = vec![0u8; 16];
         assert!(decode_tile(b"RIFF....WEBPVP8 ", 4, 4, &mut out, "t").is_err());
         let data = encode_tile(&[5; 16], 4, 4, 80).unwrap();
-        let e = decode_tile(&data, 8, 2, &mut vec![0; 16], "plane 3")
+        let e = decode_tile(&data, 8, 2, &mut [0; 16], "plane 3")
             .unwrap_err()
             .to_string();
         assert!(e.contains("plane 3") && e.contains("4×4"), "{e}");

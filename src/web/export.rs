@@ -25,6 +25,43 @@
 //! - `bins.bin` (u16): every pixel's angle bin, `[H][W]` (all 0 for an
 //!   unaligned model).
 //!
+//! ## A coded model ([`Quantization::Webp`](crate::precompute::model::Quantization::Webp))
+//!
+//! Its planes go as the model file holds them, so the download stays near
+//! the file's size; there is no `coefficients.bin` and no `bins.bin`:
+//!
+//! - `planes/S_T.webp`: the model's own lossy WebP images
+//!   ([`CodedPlanes::images`](crate::precompute::model::CodedPlanes), byte
+//!   for byte, not re-encoded), S the plane (s·P + k: coefficient set s,
+//!   component k) and T its tile in raster order. `files.coefficients`
+//!   says `dtype` `webp` and lists them (`images`, in that order), with
+//!   `planes`, the tiles of a plane (`tiles`: x, y, w, h), `code_levels`
+//!   and `luma_offset` (16): code c is stored as luma 16 + c. The page
+//!   decodes each with colour management off, turns red into codes by the
+//!   inverse of libwebp's luma-to-red table
+//!   ([`luma_to_rgb`](crate::precompute::plane_coding::luma_to_rgb), which
+//!   the page computes with the same integer formula), lays them out as an
+//!   8-bit `coefficients.bin` would be and relights as for one:
+//!   value = `offset[g] + scale[g]·code`, g = cluster·P + k, `scale` and
+//!   `offset` `[K][P]`.
+//! - `bins.png`: the per-pixel slots as a lossless PNG (`dtype`
+//!   `png-grey8`, value = R, while at most 256 slots are in use, else
+//!   `png-rgb16`, value = 256·R + G). As for a clustered model the values
+//!   are slots (`bins_used` is 0, 1, 2, …); `slot_cluster` gives each
+//!   slot's cluster, whose scale and offset it folds into χ.
+//! - `model.json` leaves out the grid's `map`, `directions` and
+//!   `solid_angles` (they follow from `q` and the projection; the page
+//!   does not read them).
+//!
+//! What a browser downloads, counted as every file but the page's three
+//! and model.json's sky light maps (`skies`, the same for every model), is
+//! then at most 1.1× the model file for an unaligned model (`tests/web.rs`,
+//! `coded_export_downloads_about_the_model_file`; the model file holds the
+//! same images, its f16 bases and means, PNG maps and a header). An aligned
+//! model's `rotated.bin` holds a rotated set of components per slot in use
+//! (the file holds one per cluster), so its export is larger by about
+//! (slots − K)·(P + 1)·planes·N·2 bytes.
+//!
 //! All binary files are little-endian. Light maps of the bundled skies are
 //! stored in the JSON as the sky without its sun (per cell RGB, integrated
 //! over the cell as [`LightMap`] holds it) plus the sun's direction and
@@ -324,16 +361,24 @@ pub fn export_files(model: &Model, opts: &ExportOptions) -> Result<Vec<WebFile>>
     // The relighter's copy of the coefficients goes before the page's
     // layers are made (at 80 Mpx each is some 2–5 GB).
     drop(relighter);
-    let planes = planes_as(model, [0u8; 2], f16::to_le_bytes);
-
     let cells = grid.cells();
-    let (coeff_dtype, coeff_bytes, scale, offset) = match planes {
-        CoefficientPlanes::F16(v) => ("f16", v.into_flattened(), None, None),
-        CoefficientPlanes::U8 {
-            codes,
-            scale,
-            offset,
-        } => ("u8", codes, Some(scale), Some(offset)),
+    let coded = coded_planes(model)?;
+    let (coeff_dtype, coeff_bytes, scale, offset) = match &coded {
+        // A coded model's images go as they are; no layers are made.
+        Some(c) => (
+            "webp",
+            Vec::new(),
+            Some(c.scale.clone()),
+            Some(c.offset.clone()),
+        ),
+        None => match planes_as(model, [0u8; 2], f16::to_le_bytes) {
+            CoefficientPlanes::F16(v) => ("f16", v.into_flattened(), None, None),
+            CoefficientPlanes::U8 {
+                codes,
+                scale,
+                offset,
+            } => ("u8", codes, Some(scale), Some(offset)),
+        },
     };
     let rotated_bytes: Vec<u8> = match opts.rotated {
         Precision::F16 => rotated
@@ -345,13 +390,21 @@ pub fn export_files(model: &Model, opts: &ExportOptions) -> Result<Vec<WebFile>>
     };
     // A clustered model's pixels name their slot directly (the page maps
     // a pixel's "bin" to its slot through `bins_used`: here 0, 1, 2, …).
-    let clustered = model.clusters() > 1;
+    // So does a coded model's (its slot map is then a small PNG: 8-bit
+    // while at most 256 slots are in use).
+    let clustered = model.clusters() > 1 || model.coded.is_some();
     let pixel_bins = if clustered {
         rotated.pixel_slot.clone()
     } else {
         model.pixel_bins()
     };
-    let bins_bytes: Vec<u8> = pixel_bins.iter().flat_map(|b| b.to_le_bytes()).collect();
+    let (bins_name, bins_dtype, bins_bytes) = if coded.is_some() {
+        let (dtype, png) = slot_map_png(&pixel_bins, i.width, i.height)?;
+        (SLOT_MAP_NAME, dtype, png)
+    } else {
+        let raw = pixel_bins.iter().flat_map(|b| b.to_le_bytes()).collect();
+        ("bins.bin", "u16", raw)
+    };
     let slots = rotated.bins_used.len();
     let (bins_used, angle_bins) = if clustered {
         ((0..slots as u16).collect::<Vec<u16>>(), slots.max(1))
@@ -362,6 +415,21 @@ pub fn export_files(model: &Model, opts: &ExportOptions) -> Result<Vec<WebFile>>
         ColorBasis::PerChannel => vec![slots, p + 1, n],
         ColorBasis::Joint => vec![slots, p + 1, rotated.planes, n],
     };
+    let mut grid_json = json!({
+        "q": i.q,
+        "projection": i.projection.name(),
+        "rows": cells.iter().map(|c| c.row).collect::<Vec<_>>(),
+        "cols": cells.iter().map(|c| c.col).collect::<Vec<_>>(),
+        "covered": model.covered.iter().map(|&c| c as u8).collect::<Vec<_>>(),
+    });
+    // The cells' map points, directions and solid angles follow from q and
+    // the projection and the page does not read them: a coded export, whose
+    // download is meant to stay near its model file's, leaves them out.
+    if coded.is_none() {
+        grid_json["map"] = f32s(cells.iter().flat_map(|c| c.map)).into();
+        grid_json["directions"] = f32s(cells.iter().flat_map(|c| c.direction)).into();
+        grid_json["solid_angles"] = f32s(cells.iter().map(|c| c.solid_angle)).into();
+    }
     let description = json!({
         "format": WEB_FORMAT_NAME,
         "format_version": WEB_FORMAT_VERSION,
@@ -383,44 +451,36 @@ pub fn export_files(model: &Model, opts: &ExportOptions) -> Result<Vec<WebFile>>
         "interpolation": i.interpolation.name(),
         "lights": i.lights,
         "energy": i.energy,
-        "quantization": model.coefficients.quantization().name(),
+        "quantization": model.quantization().name(),
         "input_encoding": i.input_encoding.name(),
-        "grid": {
-            "q": i.q,
-            "projection": i.projection.name(),
-            "rows": cells.iter().map(|c| c.row).collect::<Vec<_>>(),
-            "cols": cells.iter().map(|c| c.col).collect::<Vec<_>>(),
-            "map": f32s(cells.iter().flat_map(|c| c.map)),
-            "directions": f32s(cells.iter().flat_map(|c| c.direction)),
-            "solid_angles": f32s(cells.iter().map(|c| c.solid_angle)),
-            "covered": model.covered.iter().map(|&c| c as u8).collect::<Vec<_>>(),
-        },
+        "grid": grid_json,
         "files": {
             "rotated": {
                 "name": "rotated.bin",
                 "dtype": opts.rotated.name(),
                 "shape": rotated_shape,
             },
-            "coefficients": {
-                "name": "coefficients.bin",
-                "dtype": coeff_dtype,
-                "groups": g,
-                "shape": [coefficient_layers(model), i.height, i.width, 4],
-                "scale": scale,
-                "offset": offset,
-            },
+            "coefficients": coefficients_entry(
+                coded.as_ref(),
+                coeff_dtype,
+                g,
+                [coefficient_layers(model), i.height, i.width, 4],
+                scale,
+                offset,
+            ),
             "bins": {
-                "name": "bins.bin",
-                "dtype": "u16",
+                "name": bins_name,
+                "dtype": bins_dtype,
                 "shape": [i.height, i.width],
             },
         },
+        "slot_cluster": rotated.slot_cluster,
         "skies": skies,
         "default_light": [0.5, -0.45, 0.74],
     });
     let json_bytes =
         serde_json::to_vec(&description).map_err(|e| Error::Invalid(format!("model.json: {e}")))?;
-    Ok(vec![
+    let mut files = vec![
         WebFile {
             name: "index.html".into(),
             bytes: INDEX_HTML.as_bytes().to_vec(),
@@ -442,14 +502,141 @@ pub fn export_files(model: &Model, opts: &ExportOptions) -> Result<Vec<WebFile>>
             bytes: rotated_bytes,
         },
         WebFile {
-            name: "coefficients.bin".into(),
-            bytes: coeff_bytes,
-        },
-        WebFile {
-            name: "bins.bin".into(),
+            name: bins_name.into(),
             bytes: bins_bytes,
         },
-    ])
+    ];
+    match coded {
+        Some(c) => files.extend(c.files),
+        None => files.push(WebFile {
+            name: "coefficients.bin".into(),
+            bytes: coeff_bytes,
+        }),
+    }
+    Ok(files)
+}
+
+/// Folder of a coded model's plane images in the export.
+pub const PLANES_FOLDER: &str = "planes";
+/// Name of a coded model's per-pixel slot map in the export.
+pub const SLOT_MAP_NAME: &str = "bins.png";
+
+/// Name of the image of plane `plane`, tile `tile` in the export.
+pub fn plane_image_name(plane: usize, tile: usize) -> String {
+    format!("{PLANES_FOLDER}/{plane}_{tile}.webp")
+}
+
+/// A coded model's planes as the page downloads them.
+struct CodedExport {
+    /// The images, one file each, named by [`plane_image_name`].
+    files: Vec<WebFile>,
+    /// The tiles of a plane: (x, y, w, h) in raster order.
+    tiles: Vec<(usize, usize, usize, usize)>,
+    /// Scale and offset `[K][P]`.
+    scale: Vec<f32>,
+    offset: Vec<f32>,
+    planes: usize,
+}
+
+fn coded_planes(model: &Model) -> Result<Option<CodedExport>> {
+    use crate::precompute::plane_coding::tiles;
+    let Some(coded) = &model.coded else {
+        return Ok(None);
+    };
+    let Coefficients::U8 { scale, offset, .. } = &model.coefficients else {
+        return Err(Error::Invalid("a coded model without 8-bit codes".into()));
+    };
+    let planes = model.info.color.sets() * model.info.components;
+    let parts = tiles(model.info.width, model.info.height, coded.tile);
+    if coded.images.len() != planes * parts.len() {
+        return Err(Error::Invalid(format!(
+            "a coded model with {} images for {planes} planes of {} tiles",
+            coded.images.len(),
+            parts.len()
+        )));
+    }
+    let files = coded
+        .images
+        .iter()
+        .enumerate()
+        .map(|(j, img)| WebFile {
+            name: plane_image_name(j / parts.len(), j % parts.len()),
+            bytes: img.clone(),
+        })
+        .collect();
+    Ok(Some(CodedExport {
+        files,
+        tiles: parts,
+        scale: scale.clone(),
+        offset: offset.clone(),
+        planes,
+    }))
+}
+
+/// `model.json`'s `files.coefficients`: the texture layers' shape (which
+/// the page fills from the plane images of a coded model) and, for a coded
+/// model, the images and how their red channel gives the codes.
+fn coefficients_entry(
+    coded: Option<&CodedExport>,
+    dtype: &str,
+    groups: usize,
+    shape: [usize; 4],
+    scale: Option<Vec<f32>>,
+    offset: Option<Vec<f32>>,
+) -> serde_json::Value {
+    use crate::precompute::plane_coding::{CODE_LEVELS, LUMA_OFFSET};
+    let mut e = json!({
+        "name": if coded.is_some() { serde_json::Value::Null } else { "coefficients.bin".into() },
+        "dtype": dtype,
+        "groups": groups,
+        "shape": shape,
+        "scale": scale,
+        "offset": offset,
+    });
+    if let Some(c) = coded {
+        e["planes"] = c.planes.into();
+        e["tiles"] = c
+            .tiles
+            .iter()
+            .map(|t| [t.0, t.1, t.2, t.3])
+            .collect::<Vec<_>>()
+            .into();
+        e["images"] = c
+            .files
+            .iter()
+            .map(|f| f.name.clone())
+            .collect::<Vec<_>>()
+            .into();
+        e["code_levels"] = CODE_LEVELS.into();
+        e["luma_offset"] = LUMA_OFFSET.into();
+    }
+    e
+}
+
+/// A coded model's per-pixel slots (the `bins` the page maps through
+/// `bins_used`) as a lossless PNG the browser decodes: 8-bit grey
+/// (`png-grey8`: value = R) when every value is below 256, else 8-bit RGB
+/// (`png-rgb16`: value = 256·R + G, B = 0).
+fn slot_map_png(values: &[u16], w: usize, h: usize) -> Result<(&'static str, Vec<u8>)> {
+    use image::ImageEncoder;
+    if values.iter().all(|&v| v < 256) {
+        let png = crate::precompute::plane_coding::encode_map(values, w, h)?;
+        return Ok(("png-grey8", png));
+    }
+    let fail = |e: image::ImageError| Error::Invalid(format!("PNG coding of a {w}×{h} map: {e}"));
+    let mut out = Vec::new();
+    let rgb: Vec<u8> = values
+        .iter()
+        .flat_map(|&v| [(v >> 8) as u8, v as u8, 0])
+        .collect();
+    image::codecs::png::PngEncoder::new_with_quality(
+        &mut out,
+        image::codecs::png::CompressionType::Best,
+        image::codecs::png::FilterType::Adaptive,
+    )
+    .write_image(&rgb, w as u32, h as u32, image::ExtendedColorType::Rgb8)
+    .map_err(fail)?;
+    Ok(("png-rgb16", out))
 }
 
 /// What [`export`] wrote.
@@ -502,7 +689,7 @@ pub const WEB_FOLDER: FolderKind = FolderKind {
     owns: |name| {
         matches!(
             name,
-            "index.html" | "viewer.js" | "style.css" | "model.json"
+            "index.html" | "viewer.js" | "style.css" | "model.json" | PLANES_FOLDER | SLOT_MAP_NAME
         ) || name.ends_with(".bin")
     },
 };
@@ -513,6 +700,10 @@ pub const WEB_FOLDER: FolderKind = FolderKind {
 pub fn write_files(dir: &Path, kind: &FolderKind, files: &[WebFile]) -> Result<()> {
     crate::atomic::write_folder(dir, kind, |tmp| {
         for f in files {
+            if let Some((folder, _)) = f.name.rsplit_once('/') {
+                let folder = tmp.join(folder);
+                std::fs::create_dir_all(&folder).map_err(|e| Error::io(&folder, e))?;
+            }
             // New files get the usual mode (0666 less the umask), so a web
             // server running as another user can read them.
             crate::atomic::write_bytes_atomic(&tmp.join(&f.name), &f.bytes)?;
@@ -731,6 +922,122 @@ mod tests {
         std::fs::write(&file, b"x").unwrap();
         let e = export(&model, &file, &ExportOptions::default()).unwrap_err();
         assert!(e.to_string().contains("file"), "{e}");
+    }
+
+    /// `m` with its coefficients re-quantised for plane coding (one step per
+    /// cluster and component) and coded as WebP planes.
+    fn coded(mut m: Model) -> Model {
+        let values = m.coefficients_f32();
+        m.coefficients = Coefficients::quantize_clustered(
+            values,
+            m.info.components,
+            m.info.color.sets(),
+            &m.cluster,
+            m.clusters(),
+            Quantization::Webp,
+        );
+        m.code_planes(80).unwrap();
+        m
+    }
+
+    /// A coded model's export holds the model's own WebP images, byte for
+    /// byte (named `planes/S_T.webp`, listed in model.json), its scale and
+    /// offset per cluster, the slots as a PNG and each slot's cluster; no
+    /// coefficients.bin and no bins.bin.
+    #[test]
+    fn coded_export_ships_the_models_own_images() {
+        use crate::precompute::model::tests::clustered;
+        use crate::precompute::plane_coding::{decode_map, encode_tile, tiles};
+        let opts = ExportOptions {
+            skies: Vec::new(),
+            ..ExportOptions::default()
+        };
+        let mut tiled = coded(tiny_model(Quantization::F32, Alignment::None));
+        // Tiles of 2 (the images' contents do not matter to the export).
+        let parts = tiles(3, 2, 2);
+        let planes = 3 * tiled.info.components;
+        tiled.coded.as_mut().unwrap().tile = 2;
+        tiled.coded.as_mut().unwrap().images = (0..planes * parts.len())
+            .map(|j| {
+                let (_, _, w, h) = parts[j % parts.len()];
+                encode_tile(&vec![(j % 200) as u8; w * h], w, h, 50).unwrap()
+            })
+            .collect();
+        for model in [
+            coded(tiny_model(Quantization::F32, Alignment::MajorAxis)),
+            coded(clustered(
+                &tiny_joint_model(Quantization::F32, Alignment::None),
+                2,
+            )),
+            coded(clustered(
+                &tiny_model(Quantization::F32, Alignment::MajorAxis),
+                3,
+            )),
+            tiled,
+        ] {
+            let files = export_files(&model, &opts).unwrap();
+            let file = |name: &str| files.iter().find(|f| f.name == name).map(|f| &f.bytes);
+            assert!(file("coefficients.bin").is_none());
+            assert!(file("bins.bin").is_none());
+            let j: serde_json::Value = serde_json::from_slice(file("model.json").unwrap()).unwrap();
+            assert_eq!(j["quantization"], "webp");
+            let c = &j["files"]["coefficients"];
+            assert_eq!(c["dtype"], "webp");
+            let coded = model.coded.as_ref().unwrap();
+            let names = c["images"].as_array().unwrap();
+            assert_eq!(names.len(), coded.images.len());
+            let planes = model.info.color.sets() * model.info.components;
+            assert_eq!(c["planes"], planes);
+            let parts = tiles(model.info.width, model.info.height, coded.tile);
+            assert_eq!(c["tiles"].as_array().unwrap().len(), parts.len());
+            for (at, (name, image)) in names.iter().zip(&coded.images).enumerate() {
+                let name = name.as_str().unwrap();
+                assert_eq!(name, plane_image_name(at / parts.len(), at % parts.len()));
+                assert_eq!(
+                    file(name).unwrap(),
+                    image,
+                    "{name} is not the model's image"
+                );
+            }
+            // Every file of the folder is named in model.json or is the page.
+            assert_eq!(files.len(), 4 + 2 + coded.images.len());
+            let Coefficients::U8 { scale, offset, .. } = &model.coefficients else {
+                panic!("coded models hold 8-bit codes");
+            };
+            let back = |v: &serde_json::Value| -> Vec<f32> {
+                v.as_array()
+                    .unwrap()
+                    .iter()
+                    .map(|x| x.as_f64().unwrap() as f32)
+                    .collect()
+            };
+            assert_eq!(&back(&c["scale"]), scale);
+            assert_eq!(&back(&c["offset"]), offset);
+            assert_eq!(scale.len(), model.clusters() * model.info.components);
+            let rot = RotatedComponents::new(&model).unwrap();
+            assert_eq!(j["files"]["bins"]["name"], SLOT_MAP_NAME);
+            assert_eq!(j["files"]["bins"]["dtype"], "png-grey8");
+            let (w, h) = (model.info.width, model.info.height);
+            let slots = decode_map(file(SLOT_MAP_NAME).unwrap(), w, h, "slots").unwrap();
+            assert_eq!(slots, rot.pixel_slot);
+            let used: Vec<u16> = (0..rot.slots() as u16).collect();
+            assert_eq!(j["bins_used"], json!(used));
+            assert_eq!(j["slot_cluster"], json!(rot.slot_cluster));
+        }
+    }
+
+    /// Past 256 slots the slot map is RGB: value = 256·R + G.
+    #[test]
+    fn wide_slot_maps_are_rgb() {
+        let values: Vec<u16> = (0..12).map(|i| i * 97).collect();
+        let (dtype, png) = slot_map_png(&values, 4, 3).unwrap();
+        assert_eq!(dtype, "png-rgb16");
+        let img = image::load_from_memory(&png).unwrap().to_rgb8();
+        let back: Vec<u16> = img
+            .pixels()
+            .map(|p| 256 * p[0] as u16 + p[1] as u16)
+            .collect();
+        assert_eq!(back, values);
     }
 
     #[test]
