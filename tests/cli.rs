@@ -2509,7 +2509,8 @@ fn dome_protocol_renders_jpeg_rings_that_compress_and_relight() {
     // 49 per-channel components span the maps the exact spline makes of 49
     // lights: the model loses nothing the interpolation kept (P = 25 costs
     // this scene's hard shadows about 6 codes of mean error at an input
-    // light).
+    // light). Stored as f16: the loss measured is the model's, not a
+    // coding's (coded at quality 90 it was 4.3 codes).
     let c = run(
         t.path(),
         &[
@@ -2517,6 +2518,8 @@ fn dome_protocol_renders_jpeg_rings_that_compress_and_relight() {
             "D",
             "-o",
             "m.safetensors",
+            "--quantize",
+            "f16",
             "-p",
             "49",
             "--align",
@@ -2777,7 +2780,7 @@ fn compress_chooses_within_the_budget_by_cross_validation() {
             "--quantize",
             "f16",
             "--budget",
-            "40",
+            "400",
         ],
     )
     .succeeds()
@@ -2787,7 +2790,7 @@ fn compress_chooses_within_the_budget_by_cross_validation() {
     assert_eq!(list.len(), 10, "{v}");
     assert!(list.iter().all(|x| x["quantization"] == "f16"), "{v}");
     // The raw file within the budget too (its side information counted).
-    assert!(v["bytes_per_pixel"].as_f64().unwrap() <= 40.0, "{v}");
+    assert!(v["bytes_per_pixel"].as_f64().unwrap() <= 400.0, "{v}");
     // Off: fixed defaults (joint colour, coded), P from the budget.
     let v = run(
         t.path(),

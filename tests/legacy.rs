@@ -232,9 +232,15 @@ fn info_describes_legacy_files() {
     assert_eq!(json["quantization"], "f32");
     assert_eq!(json["q"], LEGACY_Q);
     let json: serde_json::Value = serde_json::from_str(&run(&["info", s(&rgb), "--json"])).unwrap();
-    // RGB PTMs keep the file's 8-bit codes: 18 bytes a pixel, as in the file.
+    // RGB PTMs keep the file's 8-bit codes: 18 bytes a pixel, as in the
+    // file; the file's own bytes (its header too) over the pixels.
     assert_eq!(json["quantization"], "u8");
-    assert_eq!(json["bytes_per_pixel"], 18.0);
+    assert_eq!(json["coefficient_bytes_per_pixel"], 18.0);
+    let px = json["width"].as_f64().unwrap() * json["height"].as_f64().unwrap();
+    assert_eq!(
+        json["bytes_per_pixel"].as_f64().unwrap(),
+        std::fs::metadata(&rgb).unwrap().len() as f64 / px
+    );
 }
 
 #[test]

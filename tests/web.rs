@@ -52,7 +52,8 @@ fn fixture() -> &'static Fixture {
         common::render_dataset(&data, SceneKind::Spheres, W, H, &lights);
         let model = root.join("m.safetensors");
         for extra in [
-            &["-o", "m.safetensors"][..],
+            // The f16 path (coefficients.bin); coded models are `mw*`.
+            &["-o", "m.safetensors", "--quantize", "f16"][..],
             &[
                 "-o",
                 "m8.safetensors",

@@ -1,14 +1,20 @@
-//! Choices made by cross-validation on the user's own data.
+//! Choices made by cross-validation on the user's own data, within a
+//! budget of real file bytes.
 //!
 //! A model has settings no single default gets right on every dataset
 //! (measured: alignment wins on grid-lit renders and loses on interpolated
 //! domes at high P; encoded-value interpolation wins on most 8-bit
 //! photographs and loses on linearly rendered sets). [`choose`] lets the
-//! data decide: the candidates that fit a byte budget are each fitted on
-//! all but one fold of the lights and scored at the held-out lights, in
-//! the data's own encoding (8-bit codes for 8-bit photographs, linear
-//! values otherwise), on a pixel sample; the best is then fitted on all
-//! lights by the caller.
+//! data decide: the candidates whose file fits the byte budget
+//! ([`Candidate::file_bytes_per_pixel`]: header, side information, planes)
+//! are each fitted on all but one fold of the lights and scored at the
+//! held-out lights, in the data's own encoding (8-bit codes for 8-bit
+//! photographs, linear values otherwise), on a pixel sample, each also
+//! with its first P′ components only (nested fits); among those within
+//! noise of the best the one with the fewest bytes is fitted on all
+//! lights by the caller. A coded model's P′ and plane quality are then
+//! chosen on that fit's own planes by [`rate_distortion`], which codes it
+//! and bounds its real file by the budget.
 
 use crate::input::dataset::Dataset;
 use crate::precompute::compress::{
