@@ -28,6 +28,7 @@ for scene in relief tabletop; do
   "$B" render-olat -o "$T/$scene-held" --scene "$scene" --lights "$HELD" --format jpg -q
 done
 rm -rf docs/results
+mkdir -p docs/results
 "$B" eval "$T/spheres" -o docs/results/spheres --link-prefix results/spheres -q \
     --title "Spheres, 349 lights on the Q = 21 grid, under three built-in skies"
 "$B" eval "$T/coin" -o docs/results/coin --link-prefix results/coin -q --holdout-every 5 \

@@ -2741,9 +2741,9 @@ fn compress_chooses_within_the_budget_by_cross_validation() {
     let budget = c["budget_bytes_per_pixel"].as_f64().unwrap();
     assert!(budget > 4.0, "{v}");
     let list = c["candidates"].as_array().unwrap();
-    // 8 coded combinations (colour basis × alignment × space), then the
-    // best with the smoothing spline and the HSH interpolant.
-    assert_eq!(list.len(), 10, "{c}");
+    // Coded: joint colour, unaligned, both spaces, then the pick with the
+    // smoothing spline and the HSH interpolant.
+    assert_eq!(list.len(), 4, "{c}");
     assert!(
         list.iter()
             .all(|x| x["estimated_bytes_per_pixel"].as_f64().unwrap() <= budget),

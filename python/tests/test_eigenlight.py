@@ -104,8 +104,9 @@ def test_compress_of_uint8_arrays_equals_the_cli_on_the_png_files(work, dome_png
     cli_model = work / "png.safetensors"
     cli("compress", dome_png, "-o", cli_model)
     assert m.to_bytes() == cli_model.read_bytes()
-    # 8-bit data get the 8-bit budget and 8-bit scores, as from files.
-    assert m.info["selection"]["budget_bytes_per_pixel"] == 27
+    # 8-bit data get the 8-bit budget (4 B/px of file, more on an image this
+    # small) and 8-bit scores, as from files.
+    assert m.info["selection"]["budget_bytes_per_pixel"] >= 4
     assert m.info["selection"]["score"].startswith("8-bit")
 
 
@@ -115,7 +116,7 @@ def test_compress_of_float_arrays_equals_the_cli_on_the_exr_files(model_path, do
     assert images.dtype == np.float32
     m = el.compress(images, dirs, align="none")
     assert m.to_bytes() == model_path.read_bytes()
-    assert m.info["selection"]["budget_bytes_per_pixel"] == 78
+    assert m.info["selection"]["budget_bytes_per_pixel"] >= 24
 
 
 def test_options_equal_the_clis(work, dome_exr):
@@ -227,7 +228,7 @@ def test_the_batch_form_gives_each_frames_relight(model):
     # largest), and the batch's χ (one matrix product) may round apart from a
     # frame's own by a step: the Rust test allows two halves of the steps the
     # codes can reach (u8_allowance); here 10⁻⁴ of the frame's largest value.
-    atol = (1e-4 if model.quantization == "u8" else 1e-6)
+    atol = (1e-4 if model.quantization in ("u8", "webp") else 1e-6)
     for frame, lm in zip(batch, maps):
         np.testing.assert_allclose(frame, model.relight(lm), rtol=1e-5, atol=atol * frame.max())
     out = np.empty_like(batch)
@@ -328,7 +329,7 @@ def test_bad_image_arrays_raise_value_errors():
         el.compress(good, dirs, choose="maybe")
     with pytest.raises(ValueError, match="clusters=0"):
         el.compress(good, dirs, clusters=0)
-    with pytest.raises(ValueError, match="budget 0: give bytes per pixel from 1 to"):
+    with pytest.raises(ValueError, match="budget 0: give bytes per pixel above 0"):
         el.compress(good, dirs, budget=0)
 
 

@@ -71,7 +71,13 @@ impl Candidate {
             + cells as f64 * 17.0;
         let aligned = self.alignment == Alignment::MajorAxis;
         let per_pixel = if coded {
-            self.color.sets() as f64 * self.components as f64 * PLANE_BYTES
+            self.color.sets() as f64
+                * self.components as f64
+                * if aligned {
+                    ALIGNED_PLANE_BYTES
+                } else {
+                    PLANE_BYTES
+                }
                 + if aligned { CODED_ANGLE_BYTES } else { 0.0 }
                 + if self.clusters > 1 {
                     CODED_CLUSTER_BYTES
@@ -172,6 +178,10 @@ const CLUSTER_ID_BYTES: usize = 2;
 /// WebP q90: 0.86 B/px of planes for 60 planes, 0.02–0.05 on other
 /// captures); the chooser then measures each plane.
 pub const PLANE_BYTES: f64 = 0.03;
+/// A coded plane's bytes a pixel in an aligned model: its coefficients
+/// change with each pixel's angle, so the planes code less well (measured
+/// on the shared dome, per-channel P = 8 at quality 85: 0.077 B/px a plane).
+pub const ALIGNED_PLANE_BYTES: f64 = 0.08;
 /// A coded model's angle-bin map (16-bit PNG) a pixel, measured on the
 /// shared dome: 1.1 B/px (angles vary from pixel to pixel).
 pub const CODED_ANGLE_BYTES: f64 = 1.1;
@@ -287,6 +297,16 @@ pub fn candidates(ds: &Dataset, base: &CompressOptions, space: &Space) -> Result
         // costs 2 B/px and multiplies the eigen-numbers of a frame by the
         // angle bins in use (per cluster): clustered defaults are unaligned.
         Some(Alignment::Auto) | None if base.clusters > 1 => vec![Alignment::None],
+        // A coded model is unaligned unless asked: the angle map costs
+        // about 1.1 B/px and the rotated planes code 2.5× larger; on the
+        // shared POV-Ray dome at 4 B/px the folds preferred per-channel
+        // aligned P = 11 (20.13 against 19.95 dB on the sample), which held
+        // out scored 21.39 dB coded against 22.19 for joint unaligned.
+        Some(Alignment::Auto) | None
+            if space.quantization.unwrap_or(Quantization::Webp) == Quantization::Webp =>
+        {
+            vec![Alignment::None]
+        }
         Some(Alignment::Auto) | None => vec![Alignment::None, Alignment::MajorAxis],
         Some(a) => vec![a],
     };
@@ -303,6 +323,14 @@ pub fn candidates(ds: &Dataset, base: &CompressOptions, space: &Space) -> Result
     let pixels = ds.width * ds.height;
     let colors = match space.color {
         Some(c) => vec![c],
+        // A coded model is joint colour unless asked: its three planes a
+        // component code each about as large as a joint plane, and on the
+        // shared POV-Ray dome at 3.35 B/px the folds' pick by estimated
+        // bytes, per-channel P = 13, held out 21.68 dB at 3.28 B/px
+        // against joint P = 17's 21.88 at 1.83.
+        None if space.quantization.unwrap_or(Quantization::Webp) == Quantization::Webp => {
+            vec![ColorBasis::Joint]
+        }
         None => vec![ColorBasis::Joint, ColorBasis::PerChannel],
     };
     let mut out = Vec::new();
@@ -509,7 +537,9 @@ pub fn choose(
         scored.push(score(c)?);
     }
     if try_hsh {
-        let best = best_of(&scored);
+        // The interpolants on the candidate the rule would take (within
+        // noise of the best, the fewest bytes), not merely the top score.
+        let best = scored[fewest_bytes_within_noise(&scored)].candidate;
         for interpolation in [Interpolation::SmoothRbf, Interpolation::Hsh2] {
             scored.push(score(&Candidate {
                 interpolation,
@@ -643,11 +673,14 @@ pub fn settle(
     };
     let storage = space.quantization.unwrap_or(Quantization::Webp);
     // Unaligned inside clusters (see `candidates`).
-    let alignment = space.alignment.unwrap_or(if base.clusters > 1 {
-        Alignment::None
-    } else {
-        Alignment::Auto
-    });
+    let alignment =
+        space
+            .alignment
+            .unwrap_or(if base.clusters > 1 || storage == Quantization::Webp {
+                Alignment::None
+            } else {
+                Alignment::Auto
+            });
     // Joint colour: at the same bytes it beat per-channel on every dataset
     // measured (bench/README.md), by 0.5–2 dB held-out on the RTI domes.
     let color = space.color.unwrap_or(ColorBasis::Joint);
@@ -896,6 +929,14 @@ fn over_budget(budget: f64, real: f64, w: usize, h: usize) -> Error {
     ))
 }
 
+/// Standard errors within which the rate–distortion chooser takes the
+/// fewest bytes: half of one. The nested fits of one candidate differ by
+/// less than whole candidates do, and their folds agree closely: with one
+/// error, on the shared POV-Ray dome at 3.35 B/px, it took P′ = 17 (21.98
+/// dB held out at 2.38 B/px) where P′ = 60 at quality 85 scores 22.20 dB at
+/// 2.06 B/px.
+pub const RD_ERRORS: f64 = 0.5;
+
 /// WebP qualities the rate–distortion chooser tries.
 pub const PLANE_QUALITIES: [u8; 4] = [50, 70, 85, 95];
 /// Side of the crop whose planes are coded to measure rates and coding
@@ -1062,7 +1103,14 @@ pub fn rate_distortion(
         })
         .collect::<Result<_>>()?;
     // The held-out error of each P′ (per fold), from the chosen candidate's nested fits.
-    let nested = choice.and_then(|c| {
+    // A dense set (lights on every cell centre) is relit under skies and
+    // probes, which a held-out light's error does not measure (it saturates
+    // at a few components where the skies' error keeps falling): there the
+    // most components and the best quality that fit.
+    let dense = ds
+        .grid_match()
+        .is_some_and(|g| g.cells == grid.len() && g.cells_covered == g.cells);
+    let nested = choice.filter(|_| !dense).and_then(|c| {
         c.scored
             .iter()
             .find(|s| s.candidate == c.best)
@@ -1117,7 +1165,7 @@ pub fn rate_distortion(
             return Some((*best).clone());
         }
         fit.iter()
-            .filter(|o| within_noise(&best.folds_db, &o.folds_db, 1.0))
+            .filter(|o| within_noise(&best.folds_db, &o.folds_db, RD_ERRORS))
             .min_by(|a, b| a.bytes_per_pixel.total_cmp(&b.bytes_per_pixel))
             .map(|o| (*o).clone())
     };
@@ -1241,14 +1289,22 @@ pub fn default_model(
 pub fn default_clusters(ds: &Dataset, budget: f64, cells: usize, coded: bool) -> usize {
     let per_cluster =
         (SIDE_COMPONENTS + 1) as f64 * 3.0 * cells as f64 * if coded { 2.0 } else { 4.0 };
-    let share = SIDE_SHARE * budget * (ds.width * ds.height) as f64;
+    // Lights on every cell centre (a dense set relit under skies): the
+    // clusters' gain is largest there (+6 dB eq. 17 on the spheres).
+    let dense = ds
+        .grid_match()
+        .is_some_and(|g| g.cells == cells && g.cells_covered == g.cells);
+    let share =
+        if dense { DENSE_SIDE_SHARE } else { SIDE_SHARE } * budget * (ds.width * ds.height) as f64;
     ((share / per_cluster) as usize)
         .min(ds.width * ds.height / 4096)
         .clamp(1, 16)
 }
 
 /// The share of the budget the default clusters' side information may take.
-pub const SIDE_SHARE: f64 = 0.25;
+pub const SIDE_SHARE: f64 = 0.1;
+/// [`SIDE_SHARE`] of a dense set (lights on every cell centre).
+pub const DENSE_SIDE_SHARE: f64 = 0.1;
 /// Components a cluster is assumed to hold when its side cost is counted.
 pub const SIDE_COMPONENTS: usize = 25;
 
@@ -1455,7 +1511,13 @@ mod tests {
             color: None,
         };
         let list = candidates(&ds, &base, &all).unwrap();
-        assert_eq!(list.len(), 8);
+        // Coded: joint colour, unaligned (see `candidates`), both spaces.
+        assert_eq!(list.len(), 2);
+        let raw = Space {
+            quantization: Some(Quantization::U8),
+            ..all
+        };
+        assert_eq!(candidates(&ds, &base, &raw).unwrap().len(), 8);
         for c in &list {
             assert_eq!(c.quantization, Quantization::Webp);
             assert!(c.file_bytes_per_pixel(8, cells) <= all.budget);
@@ -1476,9 +1538,8 @@ mod tests {
         );
         // Raw 8-bit codes: the same rule with 1 byte a coefficient.
         let raw = Space {
-            quantization: Some(Quantization::U8),
             budget: 20_000.0,
-            ..all
+            ..raw
         };
         for c in candidates(&ds, &base, &raw).unwrap() {
             assert!(c.file_bytes_per_pixel(8, cells) <= raw.budget);
