@@ -947,7 +947,7 @@ pub const RATE_CROP: usize = 512;
 pub const ERROR_CROP: usize = 128;
 /// Lights the coding error is measured under at most (spread over the
 /// dataset's).
-const CODING_LIGHTS: usize = 8;
+pub const CODING_LIGHTS: usize = 8;
 
 /// One (P′, quality) pair the chooser measured.
 #[derive(Debug, Clone, PartialEq)]
@@ -1289,22 +1289,16 @@ pub fn default_model(
 pub fn default_clusters(ds: &Dataset, budget: f64, cells: usize, coded: bool) -> usize {
     let per_cluster =
         (SIDE_COMPONENTS + 1) as f64 * 3.0 * cells as f64 * if coded { 2.0 } else { 4.0 };
-    // Lights on every cell centre (a dense set relit under skies): the
-    // clusters' gain is largest there (+6 dB eq. 17 on the spheres).
-    let dense = ds
-        .grid_match()
-        .is_some_and(|g| g.cells == cells && g.cells_covered == g.cells);
-    let share =
-        if dense { DENSE_SIDE_SHARE } else { SIDE_SHARE } * budget * (ds.width * ds.height) as f64;
+    let share = SIDE_SHARE * budget * (ds.width * ds.height) as f64;
     ((share / per_cluster) as usize)
         .min(ds.width * ds.height / 4096)
         .clamp(1, 16)
 }
 
 /// The share of the budget the default clusters' side information may take.
+/// Measured on the spheres (dense, float) at 24 B/px: 16 clusters (half
+/// the budget) gave 43.9 dB eq. 17 in the morning, 3 (a tenth) 45.3.
 pub const SIDE_SHARE: f64 = 0.1;
-/// [`SIDE_SHARE`] of a dense set (lights on every cell centre).
-pub const DENSE_SIDE_SHARE: f64 = 0.1;
 /// Components a cluster is assumed to hold when its side cost is counted.
 pub const SIDE_COMPONENTS: usize = 25;
 
