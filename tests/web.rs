@@ -1030,7 +1030,13 @@ fn browser_decodes_coded_planes_to_the_cli_codes() {
             status, 404,
             "{name}: a coded export has no coefficients.bin"
         );
-        let text = selftest_text(&dump_dom(&format!("{}index.html?selftest=codes", s.url)));
+        // The page decodes the planes off the virtual clock: on a loaded
+        // machine the DOM can be dumped before it has (seen once in CI, an
+        // empty answer), so it is asked again.
+        let text = (0..3)
+            .map(|_| selftest_text(&dump_dom(&format!("{}index.html?selftest=codes", s.url))))
+            .find(|t| !t.is_empty())
+            .unwrap_or_default();
         let got: serde_json::Value = serde_json::from_str(&text)
             .unwrap_or_else(|e| panic!("{name}: the page's self test gave {text:?} ({e})"));
         let table: Vec<u64> = (0..=255u8).map(|y| luma_to_rgb(y) as u64).collect();

@@ -288,6 +288,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
             "energy": i.energy, "energy_total": energy_total,
             "seconds": seconds,
             "choice": choice_json,
+            "coding": made.coding,
         }));
     }
     if !quiet {
