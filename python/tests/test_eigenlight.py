@@ -159,10 +159,12 @@ def test_relight_under_a_light_equals_the_cli(work, model, model_path):
     cli_img = relit_by_cli(work, model_path, "lights", "--light", "0.5,0.3,0.8", "--light",
                            "-0.4,0.1,0.6", "--light-color", "2,1,0.5", "--light-radius", 5)
     assert np.array_equal(model.relight(lm), cli_img)
-    assert np.array_equal(model.relight(lm, components=3),
+    # The chooser may keep few components on this tiny dome: at most its P.
+    k = min(3, model.components)
+    assert np.array_equal(model.relight(lm, components=k),
                           relit_by_cli(work, model_path, "lights3", "--light", "0.5,0.3,0.8",
                                        "--light", "-0.4,0.1,0.6", "--light-color", "2,1,0.5",
-                                       "--light-radius", 5, "--components", 3))
+                                       "--light-radius", 5, "--components", k))
 
 
 def test_relight_under_a_probe_equals_the_cli(work, model, model_path):
