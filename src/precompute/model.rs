@@ -1124,41 +1124,6 @@ impl Model {
         } else {
             vec![h, w, 3, p]
         };
-        if let (Some(coded), Coefficients::U8 { scale, offset, .. }) =
-            (&self.coded, &self.coefficients)
-        {
-            // The images one after another, with where each starts (and
-            // the end of the last).
-            let mut starts = Vec::with_capacity(coded.images.len() + 1);
-            let mut at = 0u64;
-            starts.push(0);
-            for img in &coded.images {
-                at += img.len() as u64;
-                starts.push(at);
-            }
-            let all: Vec<u8> = coded.images.concat();
-            out.push(tensor(
-                "coefficient_images",
-                vec![all.len()],
-                TensorData::U8(all.into()),
-            ));
-            out.push(tensor(
-                "coefficient_image_offsets",
-                vec![starts.len()],
-                TensorData::U64(starts),
-            ));
-            out.push(tensor(
-                "coefficient_scale",
-                [lead.clone(), vec![p]].concat(),
-                TensorData::F32(scale.as_slice().into()),
-            ));
-            out.push(tensor(
-                "coefficient_offset",
-                [lead, vec![p]].concat(),
-                TensorData::F32(offset.as_slice().into()),
-            ));
-            return check_shapes(out);
-        }
         match &self.coefficients {
             Coefficients::F32(v) => out.push(tensor(
                 "coefficients",
@@ -1175,11 +1140,35 @@ impl Model {
                 scale,
                 offset,
             } => {
-                out.push(tensor(
-                    "coefficients",
-                    shape,
-                    TensorData::U8(codes.as_slice().into()),
-                ));
+                match &self.coded {
+                    // A coded model: the images one after another, with
+                    // where each starts (and the end of the last).
+                    Some(coded) => {
+                        let mut starts = Vec::with_capacity(coded.images.len() + 1);
+                        let mut at = 0u64;
+                        starts.push(0);
+                        for img in &coded.images {
+                            at += img.len() as u64;
+                            starts.push(at);
+                        }
+                        let all: Vec<u8> = coded.images.concat();
+                        out.push(tensor(
+                            "coefficient_images",
+                            vec![all.len()],
+                            TensorData::U8(all.into()),
+                        ));
+                        out.push(tensor(
+                            "coefficient_image_offsets",
+                            vec![starts.len()],
+                            TensorData::U64(starts),
+                        ));
+                    }
+                    None => out.push(tensor(
+                        "coefficients",
+                        shape,
+                        TensorData::U8(codes.as_slice().into()),
+                    )),
+                }
                 out.push(tensor(
                     "coefficient_scale",
                     [lead.clone(), vec![p]].concat(),
