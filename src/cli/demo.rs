@@ -271,13 +271,14 @@ fn demo_in(
         t,
         "\nRelighting {} at {w}×{h}, {} lights, {} threads. `paper`: the paper's method (major-axis aligned, \
          per-channel, f16); `plain`: plain PCA (unaligned, per-channel, 8-bit); `default`: what \
-         `compress` makes within {} B/px ({}, {} clusters, {}, {}).",
+         `compress` makes within {} B/px ({}, {} cluster{}, {}, {}).",
         scene.name(),
         ds.len(),
         rayon::current_num_threads(),
         budget,
         model.info.color.name(),
         model.clusters(),
+        if model.clusters() == 1 { "" } else { "s" },
         model.info.alignment.name(),
         model.quantization().name(),
     )?;

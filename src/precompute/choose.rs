@@ -61,6 +61,12 @@ impl Candidate {
     /// real bytes of the final model's planes). Exact but for the header
     /// for the raw storages.
     pub fn file_bytes_per_pixel(&self, pixels: usize, cells: usize) -> f64 {
+        self.file_bytes_per_pixel_with(pixels, cells, PLANE_BYTES)
+    }
+
+    /// [`Candidate::file_bytes_per_pixel`] with an unaligned coded plane
+    /// taking `plane_bytes` a pixel (see [`DENSE_PLANE_BYTES`]).
+    pub fn file_bytes_per_pixel_with(&self, pixels: usize, cells: usize, plane_bytes: f64) -> f64 {
         let pixels = pixels.max(1) as f64;
         let coded = self.quantization == Quantization::Webp;
         let d = (cells * self.color.planes()) as f64;
@@ -76,7 +82,7 @@ impl Candidate {
                 * if aligned {
                     ALIGNED_PLANE_BYTES
                 } else {
-                    PLANE_BYTES
+                    plane_bytes
                 }
                 + if aligned { CODED_ANGLE_BYTES } else { 0.0 }
                 + if self.clusters > 1 {
@@ -178,6 +184,16 @@ const CLUSTER_ID_BYTES: usize = 2;
 /// WebP q90: 0.86 B/px of planes for 60 planes, 0.02–0.05 on other
 /// captures); the chooser then measures each plane.
 pub const PLANE_BYTES: f64 = 0.03;
+/// A coded plane's bytes a pixel assumed for a dense set (lights on every
+/// cell, float images relit under skies: the chooser takes quality 100
+/// and many components there, whose planes hold more detail), measured on
+/// the HDR spheres at quality 100 (fineness 8): 0.12 a plane at P = 200,
+/// 0.11 at 300, 0.10 at 500.
+pub const DENSE_PLANE_BYTES: f64 = 0.11;
+/// The most components a coded candidate of a dense set is fitted with
+/// (joint colour): on the HDR spheres, eq. 17 under the skies (q100, one
+/// cluster) 52.6 dB at P = 200, 54.4 at 300, 55.2 at 400, 55.4 at 500.
+pub const DENSE_MAX_COMPONENTS: usize = 500;
 /// A coded plane's bytes a pixel in an aligned model: its coefficients
 /// change with each pixel's angle, so the planes code less well (measured
 /// on the shared dome, per-channel P = 8 at quality 85: 0.077 B/px a plane).
@@ -214,7 +230,9 @@ pub const SAMPLE_PIXELS: usize = 4096;
 /// leaving room for the angle bin unless `alignment` is `None` (`Auto` may
 /// align); at most the vector length (cells, or 3 × cells for joint
 /// colour), and for a coded model [`CODED_MAX_COMPONENTS`] (a third per
-/// channel). 0 when none fits.
+/// channel), or for a coded model of a dense set (`dense`: lights on every
+/// cell) [`DENSE_MAX_COMPONENTS`] with planes of [`DENSE_PLANE_BYTES`].
+/// 0 when none fits.
 fn components_within(
     budget: f64,
     storage: Quantization,
@@ -222,9 +240,18 @@ fn components_within(
     color: ColorBasis,
     (pixels, cells): (usize, usize),
     clusters: usize,
+    dense: bool,
 ) -> usize {
-    let most = if storage == Quantization::Webp {
-        let cap = if pixels > CODED_LARGE_PIXELS {
+    let coded = storage == Quantization::Webp;
+    let plane_bytes = if coded && dense {
+        DENSE_PLANE_BYTES
+    } else {
+        PLANE_BYTES
+    };
+    let most = if coded {
+        let cap = if dense {
+            DENSE_MAX_COMPONENTS
+        } else if pixels > CODED_LARGE_PIXELS {
             CODED_MAX_COMPONENTS_LARGE
         } else {
             CODED_MAX_COMPONENTS
@@ -248,7 +275,7 @@ fn components_within(
             interpolation: Interpolation::Auto,
             clusters,
         }
-        .file_bytes_per_pixel(pixels, cells)
+        .file_bytes_per_pixel_with(pixels, cells, plane_bytes)
             <= budget
     };
     // The bytes grow with P: the largest that fits, by bisection.
@@ -346,6 +373,7 @@ pub fn candidates(ds: &Dataset, base: &CompressOptions, space: &Space) -> Result
                             color,
                             (pixels, cells),
                             base.clusters,
+                            on_grid,
                         )
                     });
                     let c = Candidate {
@@ -699,6 +727,7 @@ pub fn settle(
                 color,
                 (ds.width * ds.height, cells),
                 base.clusters,
+                lights_on_grid(ds, base),
             )
             .max(1)
         }
@@ -939,6 +968,11 @@ pub const RD_ERRORS: f64 = 0.5;
 
 /// WebP qualities the rate–distortion chooser tries.
 pub const PLANE_QUALITIES: [u8; 4] = [50, 70, 85, 95];
+/// WebP qualities the rate–distortion chooser tries on a dense set (float
+/// images relit under skies, where quality 100 pays: on the HDR spheres at
+/// P = 200 and the step of fineness 1, 49.5 dB eq. 17 at 13.8 B/px
+/// against 48.5 at 10.1 for q95).
+pub const DENSE_PLANE_QUALITIES: [u8; 4] = [70, 85, 95, 100];
 /// Side of the crop whose planes are coded to measure rates and coding
 /// errors (the whole image when smaller).
 pub const RATE_CROP: usize = 512;
@@ -1007,8 +1041,19 @@ pub fn rate_distortion(
     let (ew, eh) = (cw.min(ERROR_CROP), ch.min(ERROR_CROP));
     let error_at = ((cw - ew) / 2, (ch - eh) / 2);
     let small = crop.crop(error_at.0, error_at.1, ew, eh)?;
+    let grid = exact.grid()?;
+    // A dense set (lights on every cell centre) is relit under skies and
+    // probes, which a held-out light's error does not measure (it saturates
+    // at a few components where the skies' error keeps falling): there the
+    // error of each (P′, quality) is measured against the fit at all its P
+    // under the built-in skies and the lights, truncation and coding
+    // together.
+    let dense = ds
+        .grid_match()
+        .is_some_and(|g| g.cells == grid.len() && g.cells_covered == g.cells);
     let qualities: Vec<u8> = match quality {
         Some(q) => vec![q],
+        None if dense => DENSE_PLANE_QUALITIES.to_vec(),
         None => PLANE_QUALITIES.to_vec(),
     };
     let ks: Vec<usize> = if fixed_components {
@@ -1032,8 +1077,7 @@ pub fn rate_distortion(
         .step_by(step)
         .map(|l| l.direction)
         .collect();
-    let grid = exact.grid()?;
-    let maps: Vec<LightMap> = lights
+    let mut maps: Vec<LightMap> = lights
         .iter()
         .map(|&d| {
             let mut m = LightMap::zero(grid.len());
@@ -1041,10 +1085,19 @@ pub fn rate_distortion(
             m
         })
         .collect();
+    if dense {
+        maps.extend(
+            crate::synthesis::light::sky::built_in_skies().map(|(_, params)| {
+                LightMap::from_sky(&grid, &crate::synthesis::light::sky::Sky::new(params), 0.0)
+            }),
+        );
+    }
     progress.begin("choosing P and the plane quality", qualities.len() as u64);
     let exact_relighter = Relighter::new(&small)?;
     let mut references: Vec<Vec<crate::image::RgbImage>> = Vec::with_capacity(ks.len());
-    for &k in &ks {
+    // Dense: one reference, the fit with all its components.
+    let reference_ks = if dense { vec![p] } else { ks.clone() };
+    for &k in &reference_ks {
         references.push(
             maps.iter()
                 .map(|m| exact_relighter.render(m, k))
@@ -1064,7 +1117,8 @@ pub fn rate_distortion(
         let mut per_k = Vec::with_capacity(ks.len());
         for (j, &k) in ks.iter().enumerate() {
             let (mut sse, mut n) = (0.0f64, 0usize);
-            for (m, reference) in maps.iter().zip(&references[j]) {
+            let reference = &references[if dense { 0 } else { j }];
+            for (m, reference) in maps.iter().zip(reference) {
                 let img = relighter.render(m, k)?;
                 sse += coding_error(&reference.pixels, &img.pixels, eight_bit, srgb);
                 n += img.pixels.len();
@@ -1102,14 +1156,8 @@ pub fn rate_distortion(
             Ok(m.file_bytes()? as f64 + 16.0 * planes as f64)
         })
         .collect::<Result<_>>()?;
-    // The held-out error of each P′ (per fold), from the chosen candidate's nested fits.
-    // A dense set (lights on every cell centre) is relit under skies and
-    // probes, which a held-out light's error does not measure (it saturates
-    // at a few components where the skies' error keeps falling): there the
-    // most components and the best quality that fit.
-    let dense = ds
-        .grid_match()
-        .is_some_and(|g| g.cells == grid.len() && g.cells_covered == g.cells);
+    // The held-out error of each P′ (per fold), from the chosen candidate's
+    // nested fits (not for a dense set, see above).
     let nested = choice.filter(|_| !dense).and_then(|c| {
         c.scored
             .iter()
@@ -1142,6 +1190,7 @@ pub fn rate_distortion(
                         .map(|&f| crate::eval::metrics::psnr_from(peak, f + code))
                         .collect(),
                 ),
+                None if dense => (crate::eval::metrics::psnr_from(peak, code), Vec::new()),
                 // Without held-out scores: the most components, then the
                 // best quality, that fit.
                 None => (k as f64 + q as f64 / 1000.0, Vec::new()),
@@ -1286,10 +1335,22 @@ pub fn default_model(
 /// shared 480×320 dome at 4 B/px, 16 clusters would take 1.4× the whole
 /// budget (there 1 cluster, P = 60: 22.22 dB at 2.55 B/px, against 16
 /// clusters, P = 8: 21.90 dB at 3.60 B/px).
+///
+/// A coded model of a dense set (lights on every cell) holds many more
+/// components (see [`DENSE_MAX_COMPONENTS`]): there the clusters'
+/// side information of [`DENSE_CLUSTER_COMPONENTS`] components each may
+/// take [`DENSE_SIDE_SHARE`] of the budget.
 pub fn default_clusters(ds: &Dataset, budget: f64, cells: usize, coded: bool) -> usize {
-    let per_cluster =
-        (SIDE_COMPONENTS + 1) as f64 * 3.0 * cells as f64 * if coded { 2.0 } else { 4.0 };
-    let share = SIDE_SHARE * budget * (ds.width * ds.height) as f64;
+    let dense = ds
+        .grid_match()
+        .is_some_and(|g| g.cells == cells && g.cells_covered == g.cells);
+    let (components, share) = if coded && dense {
+        (DENSE_CLUSTER_COMPONENTS, DENSE_SIDE_SHARE)
+    } else {
+        (SIDE_COMPONENTS, SIDE_SHARE)
+    };
+    let per_cluster = (components + 1) as f64 * 3.0 * cells as f64 * if coded { 2.0 } else { 4.0 };
+    let share = share * budget * (ds.width * ds.height) as f64;
     ((share / per_cluster) as usize)
         .min(ds.width * ds.height / 4096)
         .clamp(1, 16)
@@ -1301,6 +1362,17 @@ pub fn default_clusters(ds: &Dataset, budget: f64, cells: usize, coded: bool) ->
 pub const SIDE_SHARE: f64 = 0.1;
 /// Components a cluster is assumed to hold when its side cost is counted.
 pub const SIDE_COMPONENTS: usize = 25;
+/// The share of the budget a dense set's default clusters' side
+/// information may take, at [`DENSE_CLUSTER_COMPONENTS`] components each.
+/// Measured on the HDR spheres (320×240, coded, q100, eq. 17 under the
+/// three skies and directional ꟻLIP): at 24 B/px 1 cluster (P = 155: 51.2
+/// dB) against 3 (P = 120: 45.9 dB at 18.6); at 78 B/px 3 clusters (P =
+/// 250: 54.6 dB, ꟻLIP 0.061 at 76.8 B/px) against 1 (P = 500: 55.4 dB,
+/// ꟻLIP 0.066 at 62.9) and 5 (P = 250 at q95: 54.0 dB, 0.065).
+pub const DENSE_SIDE_SHARE: f64 = 0.3;
+/// Components a dense set's cluster is assumed to hold when its side cost
+/// is counted.
+pub const DENSE_CLUSTER_COMPONENTS: usize = 250;
 
 /// The largest byte budget a pixel (1 MiB): more than any model stores
 /// (f32 coefficients of 3 colour planes × every cell of the largest grid,
@@ -1359,7 +1431,21 @@ mod tests {
     /// An in-memory dataset of `w` pixels under a 30-light dome, pixel x
     /// colour c under light d given by `f(x, c, d)`.
     fn synthetic(w: usize, format: Format, f: impl Fn(usize, usize, [f64; 3]) -> f32) -> Dataset {
-        let dirs = crate::precompute::interpolate::dome_directions(30);
+        synthetic_at(
+            w,
+            format,
+            crate::precompute::interpolate::dome_directions(30),
+            f,
+        )
+    }
+
+    /// [`synthetic`] under the lights `dirs`.
+    fn synthetic_at(
+        w: usize,
+        format: Format,
+        dirs: Vec<[f64; 3]>,
+        f: impl Fn(usize, usize, [f64; 3]) -> f32,
+    ) -> Dataset {
         let images = dirs
             .iter()
             .map(|&d| {
@@ -1570,6 +1656,42 @@ mod tests {
             (ColorBasis::Joint, Quantization::Webp)
         );
         assert!(opts.components >= 1);
+    }
+
+    #[test]
+    fn a_dense_set_gets_many_components_and_its_own_clusters() {
+        let grid = HemisphereGrid::paper();
+        let dirs: Vec<[f64; 3]> = grid.cells().iter().map(|c| c.direction).collect();
+        let w = 76_800;
+        let dense = synthetic_at(w, Format::Exr, dirs, |x, c, d| {
+            (d[2] as f32) * (1.0 + (x % 7) as f32 * 0.1 + c as f32 * 0.01)
+        });
+        let sparse = synthetic(w, Format::Exr, |_, _, d| d[2] as f32);
+        let cells = grid.len();
+        let base = CompressOptions::default();
+        let at = |ds: &Dataset, budget: f64| {
+            components_within(
+                budget,
+                Quantization::Webp,
+                Alignment::None,
+                ColorBasis::Joint,
+                (ds.width * ds.height, cells),
+                1,
+                lights_on_grid(ds, &base),
+            )
+        };
+        assert!(lights_on_grid(&dense, &base) && !lights_on_grid(&sparse, &base));
+        // The sparse cap; a dense set buys components with its budget, up
+        // to its own cap.
+        assert_eq!(at(&sparse, 78.0), CODED_MAX_COMPONENTS);
+        let (p24, p78) = (at(&dense, 24.0), at(&dense, 78.0));
+        assert!(p24 > CODED_MAX_COMPONENTS && p24 < p78, "{p24} {p78}");
+        assert!(p78 <= DENSE_MAX_COMPONENTS);
+        // Clusters: the dense set's side information counted at its many
+        // components (one at 24 B/px where the sparse count would give 3).
+        assert_eq!(default_clusters(&dense, 24.0, cells, true), 1);
+        assert!(default_clusters(&dense, 78.0, cells, true) > 1);
+        assert!(default_clusters(&sparse, 24.0, cells, true) > 1);
     }
 
     #[test]

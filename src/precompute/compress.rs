@@ -393,13 +393,14 @@ impl CoefficientSpill {
         clusters: &[u16],
         lo: &[f32],
         hi: &[f32],
-        uniform: bool,
+        uniform: Option<f64>,
     ) -> Result<Coefficients> {
-        let (scale, offset) = if uniform {
+        let (scale, offset) = if let Some(fineness) = uniform {
             crate::precompute::model::uniform_parameters(
                 lo,
                 hi,
                 crate::precompute::plane_coding::CODE_LEVELS,
+                fineness,
             )
         } else {
             crate::precompute::model::u8_parameters(lo, hi)
@@ -2292,6 +2293,7 @@ pub fn compress_sharing(
         pixel_cluster = chosen_slot.iter().map(|&c| c as u16).collect();
     }
     let k_clusters = pcas.len();
+    let fineness = crate::precompute::model::coded_step_fineness(ds.integer_images());
     let coefficients = if let Some(spill) = spill {
         if let Some(bad) = spill.not_finite {
             return Err(not_finite(bad));
@@ -2303,7 +2305,7 @@ pub fn compress_sharing(
                 &pixel_cluster,
                 &lo,
                 &hi,
-                opts.quantization == Quantization::Webp,
+                (opts.quantization == Quantization::Webp).then_some(fineness),
             )?
         } else {
             progress.note(TOO_WIDE_FOR_U8);
@@ -2328,13 +2330,13 @@ pub fn compress_sharing(
         }
         match quantization {
             Quantization::F16 => Coefficients::F16(coefficients_f16),
-            q => Coefficients::quantize_clustered(
+            q => Coefficients::quantize_coded(
                 coefficients_f32,
-                p,
-                sets,
+                (p, sets),
                 &pixel_cluster,
                 k_clusters,
                 q,
+                fineness,
             ),
         }
     };

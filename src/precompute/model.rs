@@ -240,6 +240,38 @@ impl Coefficients {
         Coefficients::quantize_clustered(values, p, 1, &[], 1, q)
     }
 
+    /// [`Coefficients::quantize_clustered`] with the fineness of a coded
+    /// model's quantiser step ([`uniform_parameters`]; used only when `q`
+    /// is [`Quantization::Webp`]).
+    pub fn quantize_coded(
+        values: Vec<f32>,
+        (p, sets): (usize, usize),
+        clusters: &[u16],
+        k: usize,
+        q: Quantization,
+        fineness: f64,
+    ) -> Coefficients {
+        match q {
+            Quantization::Webp => {
+                let (lo, hi) = group_ranges(&values, p, sets, clusters, k);
+                let (scale, offset) = uniform_parameters(
+                    &lo,
+                    &hi,
+                    crate::precompute::plane_coding::CODE_LEVELS,
+                    fineness,
+                );
+                let mut codes = vec![0u8; values.len()];
+                encode_u8(&values, p, sets, clusters, &scale, &offset, &mut codes);
+                Coefficients::U8 {
+                    codes,
+                    scale,
+                    offset,
+                }
+            }
+            q => Coefficients::quantize_clustered(values, p, sets, clusters, k, q),
+        }
+    }
+
     /// Quantises the f32 coefficients of a clustered model: `values`
     /// `[pixel][sets][P]`, `clusters` each pixel's cluster (empty: all 0) of
     /// `k`; 8-bit codes get a scale and offset per cluster and component
@@ -257,13 +289,12 @@ impl Coefficients {
             Quantization::F16 => {
                 Coefficients::F16(values.iter().map(|&v| f16::from_f32(v)).collect())
             }
-            Quantization::U8 | Quantization::Webp => {
+            Quantization::Webp => {
+                Coefficients::quantize_coded(values, (p, sets), clusters, k, q, 1.0)
+            }
+            Quantization::U8 => {
                 let (lo, hi) = group_ranges(&values, p, sets, clusters, k);
-                let (scale, offset) = if q == Quantization::Webp {
-                    uniform_parameters(&lo, &hi, crate::precompute::plane_coding::CODE_LEVELS)
-                } else {
-                    u8_parameters(&lo, &hi)
-                };
+                let (scale, offset) = u8_parameters(&lo, &hi);
                 let mut codes = vec![0u8; values.len()];
                 encode_u8(&values, p, sets, clusters, &scale, &offset, &mut codes);
                 Coefficients::U8 {
@@ -361,38 +392,69 @@ pub fn u8_parameters(lo: &[f32], hi: &[f32]) -> (Vec<f32>, Vec<f32>) {
 
 /// The codes' scale and offset of each group (cluster and component) for a
 /// coded model: one quantiser step for all, the widest group's range over
-/// `levels − 1` codes, so that every component is quantised with the same
-/// error in reconstruction units (the components are orthonormal), as a
-/// transform coder does, where [`u8_parameters`] stretches each group over
-/// all 256 codes (a fine step for components that carry little). Each
-/// group's range is centred in the codes; empty groups get offset 0.
-/// Measured on the shared POV-Ray dome (joint, P = 60, WebP q90): a step
-/// half as fine for the narrow components (each group stretched to at
-/// least half the codes) gained 0.06 dB for 44 % more bytes, stretching
-/// every group 0.09 dB for 3.6× the bytes; the uniform step lies on the
-/// better curve.
-pub fn uniform_parameters(lo: &[f32], hi: &[f32], levels: usize) -> (Vec<f32>, Vec<f32>) {
+/// `levels − 1` codes divided by `fineness`, so that every component is
+/// quantised with the same error in reconstruction units (the components
+/// are orthonormal), as a transform coder does, where [`u8_parameters`]
+/// stretches each group over all 256 codes (a fine step for components
+/// that carry little). A group wider than the step's `levels` codes gets
+/// the step that spans it (at `fineness` 1 none is). Each group's range is
+/// centred in the codes; empty groups get offset 0. See
+/// [`coded_step_fineness`] for the fineness measured.
+pub fn uniform_parameters(
+    lo: &[f32],
+    hi: &[f32],
+    levels: usize,
+    fineness: f64,
+) -> (Vec<f32>, Vec<f32>) {
+    let range = |l: f32, h: f32| {
+        if h >= l { h as f64 - l as f64 } else { 0.0 }
+    };
     let widest = lo
         .iter()
         .zip(hi)
-        .filter(|(l, h)| h >= l)
-        .map(|(&l, &h)| h as f64 - l as f64)
+        .map(|(&l, &h)| range(l, h))
         .fold(0.0f64, f64::max);
     let span = levels.saturating_sub(1).max(1) as f64;
-    let step = if widest > 0.0 { widest / span } else { 1.0 };
-    let scale = vec![step as f32; lo.len()];
+    let step = if widest > 0.0 {
+        widest / span / fineness.max(1.0)
+    } else {
+        1.0
+    };
+    let steps: Vec<f64> = lo
+        .iter()
+        .zip(hi)
+        .map(|(&l, &h)| step.max(range(l, h) / span))
+        .collect();
+    let scale = steps.iter().map(|&s| s as f32).collect();
     let offset = lo
         .iter()
         .zip(hi)
-        .map(|(&l, &h)| {
+        .zip(&steps)
+        .map(|((&l, &h), &s)| {
             if h >= l && l.is_finite() {
-                ((l as f64 + h as f64) / 2.0 - step * span / 2.0) as f32
+                ((l as f64 + h as f64) / 2.0 - s * span / 2.0) as f32
             } else {
                 0.0
             }
         })
         .collect();
     (scale, offset)
+}
+
+/// The fineness of a coded model's quantiser step ([`uniform_parameters`])
+/// for 8-bit images (`integer`) or float images. 8-bit: 1, the widest
+/// component over the 220 codes (on the shared POV-Ray dome, joint, P =
+/// 60, WebP q90, a step half as fine for the narrow components gained
+/// 0.06 dB held out for 44 % more bytes, stretching every component 0.09
+/// dB for 3.6× the bytes: the photographs' own 8 bits bound what a finer
+/// step gives). Float: 8, the wide components (high dynamic range: a
+/// highlight sets the widest range) stretched over the codes; on the HDR
+/// spheres, P = 200 at q100, eq. 17 under the three skies rose from 49.5
+/// dB (13.8 B/px) at 1 to 51.9 (18.9) at 2, 52.4 (24.8) at 4, 52.6 (29.7)
+/// at 8 and 52.6 (30.9) with every component stretched; at the same bytes
+/// P = 300 at fineness 1 gave 49.5 dB against 51.9.
+pub fn coded_step_fineness(integer: bool) -> f64 {
+    if integer { 1.0 } else { 8.0 }
 }
 
 /// Encodes coefficients `values` laid out `[pixel][sets][P]` as 8-bit codes
@@ -2168,6 +2230,32 @@ pub(crate) mod tests {
         m.coefficients =
             Coefficients::quantize_clustered(values, 4, sets, &m.cluster, k, Quantization::Webp);
         m
+    }
+
+    #[test]
+    fn a_finer_step_stretches_only_the_wide_components() {
+        // Ranges 219, 100, 10 and an empty group, over the 220 codes.
+        let (lo, hi) = ([0.0f32, -50.0, 5.0, 1.0], [219.0f32, 50.0, 15.0, 0.0]);
+        let (scale, offset) = uniform_parameters(&lo, &hi, 220, 1.0);
+        assert_eq!(scale, vec![1.0; 4]);
+        let (scale, offset8) = uniform_parameters(&lo, &hi, 220, 8.0);
+        // A step of 1/8 where it spans the range; the widest stretched.
+        assert!((scale[0] - 1.0).abs() < 1e-6 && (scale[1] - 100.0 / 219.0).abs() < 1e-6);
+        assert!((scale[2] - 0.125).abs() < 1e-6 && (scale[3] - 0.125).abs() < 1e-6);
+        // Every group's range inside the codes 0..=219, centred.
+        for g in 0..3 {
+            let (a, b) = (
+                (lo[g] - offset8[g]) / scale[g],
+                (hi[g] - offset8[g]) / scale[g],
+            );
+            assert!(a >= -1e-3 && b <= 219.0 + 1e-3, "group {g}: {a}..{b}");
+            assert!((a + b - 219.0).abs() < 1e-3, "group {g} not centred");
+        }
+        assert_eq!(offset[3], 0.0);
+        // Fineness below 1 is 1.
+        assert_eq!(uniform_parameters(&lo, &hi, 220, 0.5).0, vec![1.0; 4]);
+        assert_eq!(coded_step_fineness(true), 1.0);
+        assert!(coded_step_fineness(false) > 1.0);
     }
 
     #[test]
