@@ -3104,3 +3104,62 @@ fn normals_recover_the_true_normals_and_resist_shadows() {
     )
     .fails_with(&["--normals"]);
 }
+
+#[test]
+fn render_olat_noise_is_a_cameras_and_repeats() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let args = |name: &'static str, extra: &'static [&'static str]| -> Vec<&'static str> {
+        let mut a = vec![
+            "render-olat",
+            "-o",
+            name,
+            "--scene",
+            "relief",
+            "--size",
+            "48x32",
+            "--lights",
+            "dome:3",
+            "--format",
+            "pfm",
+            "--quiet",
+        ];
+        a.extend_from_slice(extra);
+        a
+    };
+    run(d, &args("clean", &[])).succeeds();
+    run(d, &args("noisy", &["--noise", "1000"])).succeeds();
+    run(d, &args("again", &["--noise", "1000"])).succeeds();
+    for i in 0..3 {
+        let name = format!("olat_{i:03}.pfm");
+        let read = |set: &str| {
+            eigenlight::input::imageio::read_rgb(
+                &d.join(set).join(&name),
+                eigenlight::input::imageio::Encoding::Linear,
+            )
+            .unwrap()
+            .pixels
+        };
+        let (clean, noisy) = (read("clean"), read("noisy"));
+        assert_eq!(noisy, read("again"), "{name}: the noise does not repeat");
+        // The residual's variance is the shot noise of the clean values at
+        // 1000 e⁻ (plus 3 e⁻ of read noise), within a sampling error.
+        let n = clean.len() as f64;
+        let var = clean
+            .iter()
+            .zip(&noisy)
+            .map(|(&c, &v)| (v as f64 - c as f64).powi(2))
+            .sum::<f64>()
+            / n;
+        let expect = clean
+            .iter()
+            .map(|&c| c.max(0.0) as f64 / 1000.0)
+            .sum::<f64>()
+            / n
+            + (eigenlight::scene::noise::READ_ELECTRONS / 1000.0).powi(2);
+        assert!(
+            (var / expect - 1.0).abs() < 0.15,
+            "{name}: residual variance {var} against {expect}"
+        );
+    }
+}

@@ -255,6 +255,8 @@ fn demo_sky_and_render_count_options_are_bounded() {
             &["rings:30x20000", "more than 10000"],
         ),
         (&["--size", "8x99999"], &["--size", "1 to 16384"]),
+        (&["--noise", "0"], &["--noise", "noise", "at least 1"]),
+        (&["--noise", "nan"], &["--noise", "at least 1"]),
     ];
     refused(
         "render-olat",

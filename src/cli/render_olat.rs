@@ -9,6 +9,7 @@ use eigenlight::input::lp;
 use eigenlight::precompute::grid::{HemisphereGrid, Projection};
 use eigenlight::precompute::interpolate as field;
 use eigenlight::progress::Progress;
+use eigenlight::scene::noise::{CameraNoise, light_seed};
 use eigenlight::scene::{Renderer, SceneKind};
 use std::path::{Path, PathBuf};
 
@@ -62,6 +63,13 @@ pub struct Args {
     /// pixel). Default: this machine's memory.
     #[arg(long, value_name = "MIB")]
     pub memory: Option<usize>,
+    /// Add a camera's noise to every image, as real captures hold it: the
+    /// photo-electrons at linear value 1 (about 1000 for a phone's sensor,
+    /// 20000 or more for a full-frame camera), giving photon shot noise,
+    /// plus 3 electrons of read noise, in linear values before the image
+    /// is encoded. Seeded by the light: a render repeats.
+    #[arg(long, value_name = "ELECTRONS")]
+    pub noise: Option<f64>,
 }
 
 /// JPEG quality of a dataset when `--quality` is not given.
@@ -158,20 +166,27 @@ pub fn render_dataset(
     ext: &str,
     bars: &dyn Progress,
 ) -> Result<PathBuf> {
-    render_dataset_with_quality(scene, (w, h), lights, dir, ext, DEFAULT_QUALITY, None, bars)
+    render_dataset_with_quality(
+        scene,
+        (w, h),
+        lights,
+        dir,
+        (ext, DEFAULT_QUALITY),
+        (None, None),
+        bars,
+    )
 }
 
-/// [`render_dataset`] at image size (w, h) with JPEG quality `jpeg_quality`,
-/// and the true normals written to `normals` when given.
-#[allow(clippy::too_many_arguments)]
+/// [`render_dataset`] at image size (w, h) in format `ext` with JPEG
+/// quality `jpeg_quality`, with a camera's `noise` when given, and the true
+/// normals written to `normals` when given.
 pub fn render_dataset_with_quality(
     scene: SceneKind,
     (w, h): (usize, usize),
     lights: &[[f64; 3]],
     dir: &Path,
-    ext: &str,
-    jpeg_quality: u8,
-    normals: Option<&Path>,
+    (ext, jpeg_quality): (&str, u8),
+    (noise, normals): (Option<CameraNoise>, Option<&Path>),
     bars: &dyn Progress,
 ) -> Result<PathBuf> {
     bars.begin("tracing camera paths", 1);
@@ -185,7 +200,19 @@ pub fn render_dataset_with_quality(
     };
     // The folder whole or not at all: no images without their .lp.
     eigenlight::atomic::write_folder(dir, &DATASET_FOLDER, |tmp| {
-        write_dataset(tmp, lights, &files, |d| renderer.render(d), bars)
+        write_dataset(
+            tmp,
+            lights,
+            &files,
+            |d| {
+                let mut img = renderer.render(d);
+                if let Some(n) = noise {
+                    n.apply(&mut img, light_seed(d));
+                }
+                img
+            },
+            bars,
+        )
     })?;
     bars.end();
     if let Some(path) = normals {
@@ -313,8 +340,16 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
                 escaped(&args.output)
             );
         }
+        let noise = args
+            .noise
+            .map(CameraNoise::new)
+            .transpose()
+            .context("--noise")?;
         let renderer = Renderer::new(scene, w, h)?;
-        let img = renderer.render_weighted(&lights);
+        let mut img = renderer.render_weighted(&lights);
+        if let Some(n) = noise {
+            n.apply(&mut img, light_seed([lights.len() as f64, 0.0, 0.0]));
+        }
         imageio::write_rgb_with_quality(
             &args.output,
             &img,
@@ -367,14 +402,18 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
     }
     let normals: Vec<&Path> = args.normals.iter().map(PathBuf::as_path).collect();
     super::check_io(&[], &normals, Some((dir, &DATASET_FOLDER)))?;
+    let noise = args
+        .noise
+        .map(CameraNoise::new)
+        .transpose()
+        .context("--noise")?;
     render_dataset_with_quality(
         scene,
         (w, h),
         &lights,
         dir,
-        ext,
-        quality,
-        args.normals.as_deref(),
+        (ext, quality),
+        (noise, args.normals.as_deref()),
         &Bars::new(quiet),
     )?;
     if !quiet {

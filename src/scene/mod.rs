@@ -33,8 +33,10 @@
 //!
 //! There is no randomness; every pixel is computed on its own in a fixed order,
 //! so the same inputs give bit-identical images whatever the thread count.
+//! A camera's noise ([`noise`]) is seeded by the light, so it repeats too.
 
 mod dual;
+pub mod noise;
 mod relief;
 mod spheres;
 mod tabletop;
