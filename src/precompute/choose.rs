@@ -898,7 +898,7 @@ pub fn compress_request(
         let free = request.components.is_some() && request.budget.is_none();
         let (model, json) = rate_distortion(
             &ds,
-            &exact,
+            exact,
             choice.as_ref().ok(),
             selection,
             if free { f64::INFINITY } else { budget },
@@ -1023,7 +1023,7 @@ pub struct Coding {
 #[allow(clippy::too_many_arguments)]
 pub fn rate_distortion(
     ds: &Dataset,
-    exact: &Model,
+    exact: Model,
     choice: Option<&Choice>,
     selection: Option<serde_json::Value>,
     budget: f64,
@@ -1131,13 +1131,16 @@ pub fn rate_distortion(
     progress.end();
     // The side information's bytes of each P′: the model's file with its
     // planes left out (exact but for the planes' offsets).
+    // (From a copy without the coefficients, which a coded file does not
+    // hold: no second copy of every pixel's codes.)
+    let shell = exact.without_values();
     let side: Vec<f64> = ks
         .iter()
         .map(|&k| -> Result<f64> {
             let mut m = if k == p {
-                exact.clone()
+                shell.clone()
             } else {
-                exact.truncated(k)?
+                shell.truncated(k)?
             };
             let planes = sets
                 * k
@@ -1229,13 +1232,21 @@ pub fn rate_distortion(
     let mut chosen = pick(limit).unwrap_or_else(|| smallest.clone());
     let mut model;
     let mut attempts = 0;
+    // All P: the fit itself, its codes replaced only once its file fits
+    // (no second copy of every pixel's codes); it is given back when not.
+    let mut exact = Some(exact);
     loop {
+        let fit = exact.as_ref().expect("the fit, given back");
         model = if chosen.components == p {
-            exact.clone()
+            exact.take().expect("the fit")
         } else {
-            exact.truncated(chosen.components)?
+            fit.truncated(chosen.components)?
         };
-        model.code_planes(chosen.quality)?;
+        model.coded = Some(crate::precompute::model::CodedPlanes {
+            quality: chosen.quality,
+            tile: crate::precompute::plane_coding::MAX_TILE,
+            images: model.encode_planes(chosen.quality)?,
+        });
         let mut meta = selection.clone().unwrap_or_else(|| serde_json::json!({}));
         meta["coding"] = serde_json::json!({
             "components": chosen.components,
@@ -1246,11 +1257,18 @@ pub fn rate_distortion(
         model.info.selection = Some(meta.to_string());
         let real = model.file_bytes_per_pixel()?;
         attempts += 1;
-        if real <= budget || attempts >= 8 || fixed_components && quality.is_some() {
+        if real <= budget
+            || attempts >= 8
+            || fixed_components && quality.is_some()
+            || chosen == smallest
+        {
+            let images = model.coded.take().expect("coded above").images;
+            model.set_coded_planes(chosen.quality, images)?;
             break;
         }
-        if chosen == smallest {
-            break;
+        if chosen.components == p {
+            model.coded = None;
+            exact = Some(model);
         }
         limit = (limit * budget / real).min(chosen.bytes_per_pixel * 0.98);
         chosen = pick(limit).unwrap_or_else(|| smallest.clone());

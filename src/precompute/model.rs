@@ -723,11 +723,20 @@ impl Model {
     ///
     /// [`CODE_LEVELS`]: crate::precompute::plane_coding::CODE_LEVELS
     pub fn code_planes(&mut self, quality: u8) -> Result<()> {
+        let images = self.encode_planes(quality)?;
+        self.set_coded_planes(quality, images)
+    }
+
+    /// The WebP images of the coefficient planes at `quality`, as
+    /// [`Model::code_planes`] makes them, the model unchanged (a coded
+    /// file's bytes can be counted with them in [`Model::coded`] before the
+    /// codes are replaced).
+    pub fn encode_planes(&self, quality: u8) -> Result<Vec<Vec<u8>>> {
         use crate::precompute::plane_coding::{CODE_LEVELS, MAX_TILE, encode_tile, tiles};
         use rayon::prelude::*;
         let (w, h) = (self.info.width, self.info.height);
         let planes = self.coefficients_per_pixel();
-        let Coefficients::U8 { codes, .. } = &mut self.coefficients else {
+        let Coefficients::U8 { codes, .. } = &self.coefficients else {
             return Err(Error::Invalid(
                 "only 8-bit codes can be coded as planes".into(),
             ));
@@ -738,9 +747,8 @@ impl Model {
                 codes[i]
             )));
         }
-        let tile = MAX_TILE;
-        let parts = tiles(w, h, tile);
-        let images = (0..planes * parts.len())
+        let parts = tiles(w, h, MAX_TILE);
+        (0..planes * parts.len())
             .into_par_iter()
             .map(|j| {
                 let (plane, (x0, y0, tw, th)) = (j / parts.len(), parts[j % parts.len()]);
@@ -751,7 +759,21 @@ impl Model {
                 }
                 encode_tile(&buf, tw, th, quality)
             })
-            .collect::<Result<Vec<_>>>()?;
+            .collect()
+    }
+
+    /// Makes the model the coded one of `images` ([`Model::encode_planes`]
+    /// at `quality`): its codes replaced by the decoded ones, its bases and
+    /// means rounded to f16.
+    pub fn set_coded_planes(&mut self, quality: u8, images: Vec<Vec<u8>>) -> Result<()> {
+        let tile = crate::precompute::plane_coding::MAX_TILE;
+        let (w, h) = (self.info.width, self.info.height);
+        let planes = self.coefficients_per_pixel();
+        let Coefficients::U8 { codes, .. } = &mut self.coefficients else {
+            return Err(Error::Invalid(
+                "only 8-bit codes can be coded as planes".into(),
+            ));
+        };
         decode_planes(&images, w, h, planes, tile, codes, "the coded planes")?;
         let round = |v: &mut Vec<f32>| {
             for x in v.iter_mut() {
@@ -770,10 +792,37 @@ impl Model {
         Ok(())
     }
 
+    /// A copy of the model without its coefficient values (empty; their
+    /// scales and offsets kept) and without coded planes: what a model
+    /// made from this one starts from, without copying every pixel's values.
+    pub fn without_values(&self) -> Model {
+        let coefficients = match &self.coefficients {
+            Coefficients::F32(_) => Coefficients::F32(Vec::new()),
+            Coefficients::F16(_) => Coefficients::F16(Vec::new()),
+            Coefficients::U8 { scale, offset, .. } => Coefficients::U8 {
+                codes: Vec::new(),
+                scale: scale.clone(),
+                offset: offset.clone(),
+            },
+        };
+        Model {
+            info: self.info.clone(),
+            basis: self.basis.clone(),
+            mean: self.mean.clone(),
+            coefficients,
+            angle_bins: self.angle_bins.clone(),
+            cluster: self.cluster.clone(),
+            covered: self.covered.clone(),
+            coded: None,
+        }
+    }
+
     /// The model with its first `components` components only (the PCA's
     /// components are nested: the first P′ of a fit are the fit with P′),
     /// for a model that is not coded.
     pub fn truncated(&self, components: usize) -> Result<Model> {
+        // (No copy of the coefficients but the kept ones: on a 12 Mpx dome
+        // at P = 30 they are 360 MB.)
         let p = self.info.components;
         if self.coded.is_some() || components == 0 || components > p {
             return Err(Error::Invalid(format!(
@@ -786,7 +835,7 @@ impl Model {
                 .flat_map(|g| g[..components * inner].iter().copied())
                 .collect()
         };
-        let mut out = self.clone();
+        let mut out = self.without_values();
         out.info.components = components;
         out.info.energy.truncate(components);
         out.basis = keep(&self.basis, d);
@@ -846,7 +895,7 @@ impl Model {
                 })
                 .collect()
         }
-        let mut out = self.clone();
+        let mut out = self.without_values();
         out.info.width = w;
         out.info.height = h;
         out.coefficients = match &self.coefficients {
