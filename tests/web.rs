@@ -9,6 +9,8 @@
 
 mod common;
 
+use common::browser::run_chromium;
+
 use eigenlight::input::imageio::{Encoding, RgbImage, read_rgb};
 use eigenlight::precompute::grid::{HemisphereGrid, Projection};
 use eigenlight::scene::SceneKind;
@@ -419,87 +421,6 @@ fn slow_clients_do_not_lock_out_others() {
             "a normal request waited {took:?} on slow clients"
         );
     }
-}
-
-const INSTALL_HINT: &str = "install Chromium (Debian/Ubuntu: apt-get install -y chromium; \
-     CI's .ci/run does) or set EIGENLIGHT_CHROMIUM to a Chromium binary";
-
-/// The Chromium binary, or a failure that says how to install it.
-fn chromium() -> PathBuf {
-    if let Some(p) = std::env::var_os("EIGENLIGHT_CHROMIUM") {
-        let p = PathBuf::from(p);
-        assert!(
-            p.is_file(),
-            "EIGENLIGHT_CHROMIUM={} is not a file: {INSTALL_HINT}",
-            p.display()
-        );
-        return p;
-    }
-    let path = std::env::var_os("PATH").unwrap_or_default();
-    for name in [
-        "chromium",
-        "chromium-browser",
-        "google-chrome",
-        "google-chrome-stable",
-    ] {
-        for dir in std::env::split_paths(&path) {
-            let p = dir.join(name);
-            if p.is_file() {
-                return p;
-            }
-        }
-    }
-    panic!(
-        "Chromium is not installed, so the web viewer cannot be tested in a browser: {INSTALL_HINT}"
-    );
-}
-
-/// Runs headless Chromium on `url` with `extra` arguments; its stdout.
-fn run_chromium(url: &str, extra: &[String]) -> String {
-    let profile = tempfile::tempdir().unwrap();
-    let mut child = Command::new(chromium())
-        .args([
-            "--headless",
-            "--no-sandbox",
-            "--use-angle=swiftshader",
-            "--enable-unsafe-swiftshader",
-            "--disable-background-networking",
-            "--disable-component-update",
-            "--disable-sync",
-            "--disable-extensions",
-            "--no-first-run",
-            "--no-default-browser-check",
-            "--force-device-scale-factor=1",
-            "--hide-scrollbars",
-            "--virtual-time-budget=15000",
-        ])
-        .arg(format!("--user-data-dir={}", profile.path().display()))
-        .args(extra)
-        .arg(url)
-        .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap_or_else(|e| panic!("cannot start Chromium ({e}): {INSTALL_HINT}"));
-    let mut stdout = child.stdout.take().unwrap();
-    let reader = std::thread::spawn(move || {
-        let mut s = String::new();
-        let _ = stdout.read_to_string(&mut s);
-        s
-    });
-    let started = Instant::now();
-    loop {
-        if child.try_wait().unwrap().is_some() {
-            break;
-        }
-        if started.elapsed() > Duration::from_secs(90) {
-            let _ = child.kill();
-            let _ = child.wait();
-            panic!("chromium took over 90 s on {url}");
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    reader.join().unwrap()
 }
 
 fn dump_dom(url: &str) -> String {

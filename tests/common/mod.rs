@@ -27,4 +27,5 @@ pub fn paper_grid_lights() -> Vec<[f64; 3]> {
         .collect()
 }
 
+pub mod browser;
 pub mod corpus;
