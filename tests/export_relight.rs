@@ -3,12 +3,13 @@
 //! from the JPEG planes) matches `eigenlight relight --light` (8-bit PNG).
 //!
 //! The thresholds are what the format can carry. An RTI-like model (the
-//! `relief` coin under a 49-light JPEG dome, 64×48) takes 18 planes by
-//! default and relights at 38.2–42.3 dB at the six lights. The specular
-//! spheres model (the default 64×48 scene, 78 joint-colour components)
-//! needs more than one shared basis of OpenLIME's 48 planes holds: 48
-//! planes give 32.3–36.1 dB, `--planes 81` 36.5–38.8 dB. A wrong light
-//! mapping or plane order gives well under 20 dB.
+//! `relief` coin under a 49-light JPEG dome, 64×48) takes 12 planes by
+//! default and relights at 41.5–44.5 dB at the six lights (grid 25). The
+//! specular spheres model (the default 64×48 scene) takes the most planes
+//! chosen by default, 48: 37.5–39.5 dB, `--planes 81` 39.0–40.9 dB
+//! (measured 2026-12-23; with the compress defaults of before, 32.3–36.1
+//! and 36.5–38.8 dB at grid 24). A wrong light mapping or plane order
+//! gives well under 20 dB.
 
 use eigenlight::input::imageio::{Encoding, read_rgb};
 use eigenlight::web::relight_format::{RelightInfo, octa_weights, read_relight};
@@ -188,15 +189,15 @@ fn default_export_relights_like_relight() {
     assert_eq!(v["type"], "bilinear");
     assert_eq!(v["colorspace"], "mrgb");
     assert_eq!(v["format"], "jpg");
-    assert_eq!(v["resolution"], 24);
+    assert_eq!(v["resolution"], 25);
     // The specular model takes the most planes OpenLIME shows everywhere.
     assert_eq!(v["nplanes"], 48);
     assert_eq!(v["quality"], 98);
     assert_eq!(v["width"], 64);
     assert_eq!(v["height"], 48);
     let info: RelightInfo = serde_json::from_value(v.clone()).unwrap();
-    assert_eq!(info.basis.len(), 49 * 576 * 3);
-    assert_eq!(info.lights.len(), 576 * 3);
+    assert_eq!(info.basis.len(), 49 * 625 * 3);
+    assert_eq!(info.lights.len(), 625 * 3);
     let m = &v["materials"][0];
     for key in ["scale", "bias", "range"] {
         assert_eq!(m[key].as_array().unwrap().len(), 48, "{key}");
@@ -224,7 +225,7 @@ fn options_change_the_folder_and_fewer_planes_leave_no_stale_jpeg() {
         assert!(*p >= 35.0, "PSNR {p:.2} dB < 35");
     }
     let info = read_relight(&f.root.join("rl27")).unwrap().info;
-    assert_eq!((info.nplanes, info.resolution), (81, Some(24)));
+    assert_eq!((info.nplanes, info.resolution), (81, Some(25)));
     assert!(f.root.join("rl27/plane_26.jpg").is_file());
     // Again into the same folder with fewer planes: planes 3.. are removed.
     let s = ok(

@@ -6,7 +6,8 @@ use anyhow::{Context, Result};
 use eigenlight::error::escaped;
 use eigenlight::web::relight_format::{
     self, AUTO_MAX_PLANES, AUTO_PLANES_NODE_PSNR_DB, DEFAULT_QUALITY, DEFAULT_RESOLUTION,
-    DEFAULT_SAMPLE_PIXELS, MAX_RESOLUTION, RelightOptions,
+    DEFAULT_SAMPLE_PIXELS, MAX_RESOLUTION, OPENLIME_ALL_MODES_MAX_PLANES, RelightOptions,
+    WEBGL2_UNIFORM_VECTORS,
 };
 use serde_json::json;
 use std::path::PathBuf;
@@ -15,8 +16,9 @@ use std::path::PathBuf;
 pub struct Args {
     /// The model (.safetensors), or a legacy RTI file (.ptm, HSH .rti).
     pub model: PathBuf,
-    /// Output folder (created if missing; info.json, plane_*.jpg and
-    /// materials.bin in it are replaced). OpenLIME and relight open it.
+    /// Output folder (created if missing; info.json, plane_*.jpg,
+    /// materials.bin and normals.jpg in it are replaced). OpenLIME and
+    /// relight open it.
     #[arg(short, long)]
     pub output: PathBuf,
     /// Coefficient planes (a multiple of 3, up to 81; three to a JPEG), or
@@ -24,7 +26,8 @@ pub struct Args {
     /// GPU) whose shared basis keeps the model's node values at 40 dB.
     #[arg(long, default_value = "auto", value_parser = parse_planes)]
     pub planes: Planes,
-    /// Nodes a side of the octahedral light grid the basis samples, 2 to 32.
+    /// Nodes a side of the octahedral light grid the basis samples, 2 to 33
+    /// (odd puts a node on the zenith).
     #[arg(long, default_value_t = DEFAULT_RESOLUTION, value_parser = super::count(2, MAX_RESOLUTION))]
     pub resolution: usize,
     /// JPEG quality of the planes (1-100).
@@ -88,6 +91,17 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
                 escaped(&a.output)
             )
         })?;
+    // Also after an automatic choice: the planes are known only now.
+    if !quiet && summary.planes > OPENLIME_ALL_MODES_MAX_PLANES {
+        eprintln!(
+            "note: {} planes: OpenLIME relights them (mode light) but its normals, diffuse and \
+             specular modes of a layer without normals: true need {} uniform vectors, over the \
+             {WEBGL2_UNIFORM_VECTORS} WebGL 2 promises (they fail on small GPUs); \
+             --planes {OPENLIME_ALL_MODES_MAX_PLANES} keeps every mode on every GPU",
+            summary.planes,
+            5 * (summary.planes + 1) + 2
+        );
+    }
     if a.json {
         return super::print_json(&json!({
             "output": a.output,

@@ -20,38 +20,43 @@
 //!   R, G, B, row 0 the top of the image.
 //! - `materials.bin`: the same basis bytes, as older relight versions read
 //!   them.
+//! - `normals.jpg`: surface normals (n + 1)/2 per channel (x red, image
+//!   right; y green, image up; z blue, towards the camera), what an
+//!   OpenLIME layer created with `normals: true` loads beside the planes
+//!   (without it, that layer's request gets a 404 and the layer no
+//!   picture). They come from the model by photometric stereo
+//!   ([`crate::precompute::normals::estimate`]): the model relit under the
+//!   [`NORMAL_LIGHTS`] dome, band by band of rows.
 //!
-//! # The rule (relight `src/rti.cpp`, OpenLIME `src/ShaderRTI.js`)
+//! `lights` holds the grid's nodes, not the capture's lights as relight's
+//! own bilinear folders do: a model keeps how many lights it was fitted
+//! on, not their directions, and neither reader uses the field for this
+//! type (OpenLIME's `ShaderRTI` reads `lights` only for type `rbf`, whose
+//! weights are functions of the lights; a `bilinear` folder is relit from
+//! `resolution` and the basis alone).
 //!
-//! Values are display values 0–255. The basis byte at
-//! `(p·R² + node)·3 + k` decodes for p = 0 as the mean colour (the byte
-//! itself) and for p ≥ 1 as the eigenvector entry (b − 127)/range[p − 1].
-//! Node (x, y), index x + y·R, lies in the direction
-//! `fromOcta`: oX = 2x/(R − 1) − 1, oY = 2y/(R − 1) − 1, X = (oX − oY)/2,
-//! Y = (oX + oY)/2, d = normalise(X, Y, 1 − |X| − |Y|). A light l maps back
-//! by s = |lx| + |ly| + |lz|, u = ((lx + ly)/s + 1)/2·(R − 1),
-//! v = ((ly − lx)/s + 1)/2·(R − 1), the cell (sx, sy) = floor, clamped to
-//! 0 … R − 2, and the bilinear weights of (u − sx, v − sy). The mixed basis
-//! w\[3p + k\] gives RGB_k = w\[k\] + Σ_p c_p·w\[3(p + 1) + k\] with the
-//! coefficient of a plane byte b: c = 255·(b/255 − bias)·scale.
+//! # OpenLIME's limits, per mode
 //!
-//! # From a model to the format
+//! OpenLIME's `ShaderRTI` samples the plane JPEGs (one texture unit each;
+//! WebGL 2 guarantees 16 to a fragment shader) and declares five uniform
+//! arrays of nplanes + 1 vectors (`bias`, `scale`, `base`, `base1`,
+//! `base2`; WebGL 2 guarantees 224 fragment uniform vectors,
+//! `MAX_FRAGMENT_UNIFORM_VECTORS`). Measured in Chromium (the active
+//! uniforms of OpenLIME 1.2.6's program, `tests/openlime.rs`):
 //!
-//! Each node's value of a pixel is what `relight` gives for a unit distant
-//! light from the node's direction ([`LightMap::add_directional`], so the
-//! light spreads over the grid cells exactly as there), written as the
-//! display value the PNG of `relight` holds (exposure 0, clamp, the
-//! model's input encoding: sRGB for photographs, none for linear models),
-//! unrounded, on 0–255. A PCA of these 3·R² values over a sample of pixels
-//! gives the shared basis (so clustered and aligned models export alike),
-//! of the fewest planes that keep the sampled node values at
-//! [`AUTO_PLANES_NODE_PSNR_DB`] unless the caller sets them;
-//! the mean and eigenvectors are quantised to bytes first, and each pixel's
-//! coefficients are the least-squares fit against the quantised basis, so
-//! the byte rounding of the basis is partly absorbed. The losses: the
-//! bilinear interpolation between nodes (between nodes the format mixes
-//! encoded values, relight mixes linear light), the PCA truncation,
-//! the byte quantisation of the basis and coefficients, and JPEG.
+//! - mode `light` (the relighting) uses `bias`, `scale` and `base`:
+//!   3·(nplanes + 1) vectors (147 at 48 planes) and every plane's
+//!   texture, so the 16 textures bind first: [`AUTO_MAX_PLANES`] (48);
+//! - modes `normals`, `diffuse`, `gray_diffuse` and `specular` of a layer
+//!   without `normals: true` compute the normal from three relit bases:
+//!   5·(nplanes + 1) vectors, 2 more for `specular` (245 and 247 at 48
+//!   planes), so at most [`OPENLIME_ALL_MODES_MAX_PLANES`] (42) planes;
+//! - with `normals: true` those modes read `normals.jpg` instead (one
+//!   texture, one or two vectors), and mode `light` leaves it unsampled:
+//!   48 planes in every mode.
+//!
+//! SwiftShader and desktop GPUs give more (4096 vectors, 32 textures), so
+//! a folder over these limits works there and fails on a small GPU.
 
 use crate::atomic::FolderKind;
 use crate::image::RgbImage;
@@ -87,18 +92,51 @@ pub const AUTO_MAX_PLANES: usize = 48;
 /// specular model to about 29 dB; measured on the spheres model, exact
 /// node values mixed bilinearly give 34.7–42.8 dB at 16 and 41.9–46.5 dB
 /// at 24 (8-bit PSNR against `relight --light`, six lights).
-pub const DEFAULT_RESOLUTION: usize = 24;
+///
+/// Odd, so that a node lies on the zenith (at an even R the light (0, 0, 1)
+/// falls between four nodes and comes out dark). Measured in OpenLIME 1.2.6
+/// (SwiftShader) against `relight --light` on the 320×240 relief coin
+/// under a 49-light JPEG dome (21 planes; `tests/openlime.rs`,
+/// `resolution_sweep`), zenith / grazing light (0.85, 0, 0.53) and the
+/// folder's bytes: 24: 37.96 / 38.12 dB, 726,722 B; 25: 38.94 / 38.22 dB,
+/// 741,748 B; 31: 38.98 / 39.59 dB, 851,679 B; 32: 38.42 / 40.11 dB,
+/// 872,496 B; 33: 38.99 / 39.92 dB, 893,649 B. The export took 3.6, 5.5,
+/// 10.6 and 14.5 s at 24, 25, 31 and 33 (its work grows as R², the PCA of
+/// the 3·R² node values as R⁶). 25 takes the zenith's gain for 2 % more
+/// bytes; 31 or 33 raise grazing lights by 1.4–1.7 dB more for twice the
+/// time.
+pub const DEFAULT_RESOLUTION: usize = 25;
 /// Default JPEG quality of the planes. Measured on the spheres model with
 /// 81 planes: quality 95 costs 2.8 dB against floats, 98 1.1 dB, 100 0.6 dB
 /// (the folder grows 3 % from 95 to 98).
 pub const DEFAULT_QUALITY: u8 = 98;
+/// WebGL 2's guaranteed fragment uniform vectors
+/// (`MAX_FRAGMENT_UNIFORM_VECTORS`), what OpenLIME's shader must fit in on
+/// every GPU.
+pub const WEBGL2_UNIFORM_VECTORS: usize = 224;
+/// The most planes every OpenLIME mode shows on every WebGL 2 GPU: the
+/// modes other than `light` of a layer without `normals: true` take up to
+/// 5·(nplanes + 1) + 2 uniform vectors (module docs).
+pub const OPENLIME_ALL_MODES_MAX_PLANES: usize = 42;
+const _: () = assert!(5 * (OPENLIME_ALL_MODES_MAX_PLANES + 1) + 2 <= WEBGL2_UNIFORM_VECTORS);
+const _: () = assert!(5 * (OPENLIME_ALL_MODES_MAX_PLANES + 4) + 2 > WEBGL2_UNIFORM_VECTORS);
+const _: () = assert!(3 * (AUTO_MAX_PLANES + 1) <= WEBGL2_UNIFORM_VECTORS);
+/// The light dome under which the model is relit for `normals.jpg`
+/// (a `rings:` spec of [`crate::input::dome::ring_directions`]): 36
+/// lights from 15° to the zenith, like an RTI dome's.
+pub const NORMAL_LIGHTS: &str = "rings:15x12,35x10,55x8,75x5,90x1";
+/// Bytes the relit images of a band of rows may take while `normals.jpg`
+/// is fitted.
+const NORMAL_BAND_BYTES: usize = 256 << 20;
 /// Most coefficient planes accepted (27 JPEGs; beyond
 /// [`AUTO_MAX_PLANES`] OpenLIME needs a GPU with 27 texture units).
 pub const MAX_PLANES: usize = 81;
 // A sample of the fewest pixels allowed still spans the most planes.
 const _: () = assert!(crate::precompute::basis::MIN_SAMPLE_PIXELS > MAX_PLANES);
-/// Largest grid resolution accepted.
-pub const MAX_RESOLUTION: usize = 32;
+/// Largest grid resolution accepted: 33, the odd resolution past relight's
+/// 32 (3,267 node values a sampled pixel; the PCA's cost grows as R⁶, see
+/// [`DEFAULT_RESOLUTION`]).
+pub const MAX_RESOLUTION: usize = 33;
 /// Pixels whose sampled functions go into the PCA by default (a
 /// deterministic, evenly spread sample; all pixels of smaller images).
 /// The Gram matrix of the sample (R²·3 values a pixel) was half of an
@@ -376,6 +414,50 @@ fn node_image(
     Ok(())
 }
 
+/// `normals.jpg` of `model`: photometric stereo
+/// ([`crate::precompute::normals::estimate`], its default options) on the
+/// model relit under the [`NORMAL_LIGHTS`] dome, a band of rows at a time
+/// (each band's relit images within [`NORMAL_BAND_BYTES`]), as a JPEG of
+/// (n + 1)/2 per channel at `quality`.
+fn normals_jpeg(
+    relighter: &Relighter,
+    grid: &crate::precompute::grid::HemisphereGrid,
+    quality: u8,
+    progress: &dyn Progress,
+) -> Result<Vec<u8>> {
+    use crate::precompute::normals::{NormalOptions, estimate, normal_picture};
+    let dirs = crate::input::dome::ring_directions(NORMAL_LIGHTS)?;
+    let (w, h) = (relighter.width(), relighter.height());
+    let row_bytes = dirs.len() * w * 3 * std::mem::size_of::<f32>();
+    let rows = (NORMAL_BAND_BYTES / row_bytes.max(1)).clamp(1, h.max(1));
+    let bands = h.div_ceil(rows);
+    let mut px = vec![0u8; w * h * 3];
+    let mut img = vec![0.0f32; w * h * 3];
+    progress.begin("normals", (bands * dirs.len()) as u64);
+    for y0 in (0..h).step_by(rows) {
+        let n = rows.min(h - y0);
+        let band = y0 * w * 3..(y0 + n) * w * 3;
+        let mut images = Vec::with_capacity(dirs.len());
+        for &d in &dirs {
+            node_image(relighter, grid, d, &mut img)?;
+            images.push(img[band.clone()].to_vec());
+            progress.advance(1);
+        }
+        let ds = crate::input::dataset::Dataset::from_memory(images, &dirs, w, n, None)?;
+        let map = estimate(&ds, &NormalOptions::default(), &crate::progress::Silent)?;
+        let picture = normal_picture(w, n, &map.normals, false);
+        for (out, v) in px[band].iter_mut().zip(&picture.pixels) {
+            *out = (v * 255.0).round().clamp(0.0, 255.0) as u8;
+        }
+    }
+    progress.end();
+    let mut bytes = Vec::new();
+    let enc = image::codecs::jpeg::JpegEncoder::new_with_quality(&mut bytes, quality);
+    image::ImageEncoder::write_image(enc, &px, w as u32, h as u32, image::ExtendedColorType::Rgb8)
+        .map_err(|e| Error::Invalid(format!("cannot encode normals.jpg: {e}")))?;
+    Ok(bytes)
+}
+
 /// A quantised shared basis.
 struct Basis {
     /// (nplanes + 1)·ndim·3 bytes.
@@ -638,6 +720,7 @@ pub fn relight_files(
         })
         .collect();
     progress.end();
+    let normals = normals_jpeg(&relighter, &grid, opts.quality, progress)?;
 
     let info = RelightInfo {
         width: w,
@@ -669,6 +752,7 @@ pub fn relight_files(
         files.push(file(format!("plane_{jp}.jpg"), b?));
     }
     files.push(file("materials.bin".into(), basis.bytes));
+    files.push(file("normals.jpg".into(), normals));
     let summary = RelightSummary {
         files: files
             .iter()
