@@ -47,6 +47,23 @@ const OPENLIME_FLOOR_DB: f64 = 37.0;
 /// measured 29.05 dB.
 const MIRRORED_CEILING_DB: f64 = 33.0;
 
+/// The tiled page against the single-image page (8-bit PSNR): measured
+/// 58.3–61.6 dB at [`LIGHTS`]. Within the first full-size tile the pages
+/// are at most 2–3 levels apart (its JPEG blocks are the whole plane's;
+/// OpenLIME's tile texture coordinates filter a little), in the second up
+/// to 21 (it starts at column 255, so its JPEG blocks, and their errors,
+/// are its own: the tiled page is as far from `relight --light` as the
+/// single one, 38.94 / 39.18 / 39.05 dB both).
+const DEEPZOOM_SAME_DB: f64 = 55.0;
+
+/// Most levels the first tile's columns of the tiled page may differ from
+/// the single-image page (measured 2–3).
+const DEEPZOOM_FIRST_TILE_LEVELS: u32 = 4;
+
+/// Columns of the first full-size Deep Zoom tile not shared with the
+/// second (which repeats column 255 as its overlap).
+const DEEPZOOM_TILE_0: usize = 255;
+
 /// The lights set in the page, (x, y) with z = √(1 − x² − y²).
 const LIGHTS: [[f64; 2]; 3] = [[0.0, 0.0], [0.5, 0.3], [-0.6, 0.2]];
 
@@ -121,7 +138,8 @@ fn fixture() -> &'static Fixture {
 
 /// A static HTTP server on 127.0.0.1 for one test: `/openlime/NAME` is the
 /// vendored file (`page.html` with [`DRIVER`] added before `</body>`,
-/// `page-normals.html` that page with its layer made with `normals: true`),
+/// `page-normals.html` that page with its layer made with `normals: true`,
+/// `page-deepzoom.html` with layout `deepzoom`),
 /// `/export/PATH` a file under the test's folder. It logs every request's
 /// path and status.
 struct Server {
@@ -219,14 +237,18 @@ fn content_type(path: &str) -> &'static str {
     }
 }
 
-/// The page with the driver (and, for `page-normals.html`, `normals: true`).
-fn page(vendor: &Path, normals: bool) -> Vec<u8> {
+/// The page with the driver and each (text, replacement) of `changes`
+/// made in it (`page-normals.html`: the layer with `normals: true`;
+/// `page-deepzoom.html`: layout `deepzoom`).
+fn page(vendor: &Path, changes: &[(&str, &str)]) -> Vec<u8> {
     let text = std::fs::read_to_string(vendor.join("page.html")).unwrap();
     let mut text = text.replacen("</body>", &format!("{DRIVER}</body>"), 1);
-    if normals {
-        let off = "normals: false";
-        assert!(text.contains(off), "the vendored page.html has no {off:?}");
-        text = text.replacen(off, "normals: true", 1);
+    for (from, to) in changes {
+        assert!(
+            text.contains(from),
+            "the vendored page.html has no {from:?}"
+        );
+        text = text.replacen(from, to, 1);
     }
     text.into_bytes()
 }
@@ -283,8 +305,11 @@ fn serve(mut stream: TcpStream, root: &Path, vendor: &Path, log: &Mutex<Vec<(Str
         None
     } else if let Some(name) = path.strip_prefix("/openlime/") {
         match name {
-            "page.html" => Some(page(vendor, false)),
-            "page-normals.html" => Some(page(vendor, true)),
+            "page.html" => Some(page(vendor, &[])),
+            "page-normals.html" => Some(page(vendor, &[("normals: false", "normals: true")])),
+            "page-deepzoom.html" => {
+                Some(page(vendor, &[("layout: 'image'", "layout: 'deepzoom'")]))
+            }
             _ if !name.contains('/') => std::fs::read(vendor.join(name)).ok(),
             _ => None,
         }
@@ -378,9 +403,21 @@ fn run_page(
     if !modes.is_empty() {
         url.push_str(&format!("&modes={}", modes.join(",")));
     }
+    // One Chromium at a time: four SwiftShader pages at once on a small
+    // machine ran out of their virtual time before the driver wrote its
+    // result.
+    static BROWSER: Mutex<()> = Mutex::new(());
+    let _one = BROWSER.lock().unwrap_or_else(|e| e.into_inner());
     let (dom, log) = run_chromium_logged(
         &url,
-        &[format!("--window-size={W},{H}"), "--dump-dom".to_string()],
+        &[
+            format!("--window-size={W},{H}"),
+            "--dump-dom".to_string(),
+            // Over the default's 15 s: the driver's frames (waiting for the
+            // textures, reading the canvas until it settles) spend virtual
+            // time while the pictures load in real time on a busy machine.
+            "--virtual-time-budget=120000".to_string(),
+        ],
         true,
     );
     let start = dom
@@ -429,15 +466,14 @@ fn cli_light(root: &Path, model: &str, l: [f64; 2], name: &str) -> RgbImage {
 }
 
 /// PSNRs (8-bit) of the page against the CLI at each light, and the run.
-fn page_vs_cli(s: &Server, root: &Path, folder: &str, lights: &[[f64; 2]]) -> (Vec<f64>, PageRun) {
-    let run = run_page(
-        s,
-        "page.html",
-        &format!("{folder}/info.json"),
-        None,
-        lights,
-        &[],
-    );
+fn page_vs_cli(
+    s: &Server,
+    page: &str,
+    root: &Path,
+    folder: &str,
+    lights: &[[f64; 2]],
+) -> (Vec<f64>, PageRun) {
+    let run = run_page(s, page, &format!("{folder}/info.json"), None, lights, &[]);
     assert!(
         run.errors.is_empty(),
         "{folder}: the page logged errors: {:#?}",
@@ -472,7 +508,7 @@ fn folder_bytes(dir: &Path) -> u64 {
 fn openlime_relights_the_export_like_relight() {
     let f = fixture();
     let s = Server::start(&f.root);
-    let (psnrs, run) = page_vs_cli(&s, &f.root, "rl", &LIGHTS);
+    let (psnrs, run) = page_vs_cli(&s, "page.html", &f.root, "rl", &LIGHTS);
     eprintln!(
         "OpenLIME vs relight --light at {LIGHTS:?}: {psnrs:.2?} dB ({} planes, limits {})",
         run.info["nplanes"], run.limits
@@ -502,6 +538,78 @@ fn openlime_relights_the_export_like_relight() {
         -y
     );
     assert_eq!(s.failures(), vec![], "requests that failed");
+}
+
+/// `--layout deepzoom` in OpenLIME's `deepzoom` layout: the tiles (two
+/// levels, two tiles side by side at full size, 1 pixel of overlap) draw
+/// the picture of the single-image folder, and relight like it.
+#[test]
+fn openlime_deepzoom_export_matches_the_single_image() {
+    let f = fixture();
+    ok(
+        &f.root,
+        &[
+            "export-relight",
+            "m.safetensors",
+            "-o",
+            "dz",
+            "--layout",
+            "deepzoom",
+        ],
+    );
+    assert!(f.root.join("dz/plane_0_files/1/1_0.jpg").is_file());
+    assert!(!f.root.join("dz/plane_0.jpg").exists());
+    let s = Server::start(&f.root);
+    let (psnrs, tiled) = page_vs_cli(&s, "page-deepzoom.html", &f.root, "dz", &LIGHTS);
+    let single = run_page(&s, "page.html", "rl/info.json", None, &LIGHTS, &[]);
+    assert!(single.errors.is_empty(), "{:#?}", single.errors);
+    let mut worst = Vec::new();
+    for (i, (a, b)) in tiled.grabs.iter().zip(&single.grabs).enumerate() {
+        let same = psnr_8bit(&b.pixels, &a.pixels, false);
+        // The most levels apart in the first full-size tile's own columns
+        // (its JPEG blocks are the whole plane's) and in the second's
+        // (which starts a pixel left of 256: blocks of its own).
+        let most = |cols: std::ops::Range<usize>| {
+            let a = a.pixels.chunks(3 * W);
+            a.zip(b.pixels.chunks(3 * W))
+                .flat_map(|(ra, rb)| {
+                    ra[cols.start * 3..cols.end * 3]
+                        .iter()
+                        .zip(&rb[cols.start * 3..cols.end * 3])
+                        .map(|(x, y)| ((x - y).abs() * 255.0).round() as u32)
+                })
+                .max()
+                .unwrap()
+        };
+        let (first, second) = (most(0..DEEPZOOM_TILE_0), most(DEEPZOOM_TILE_0..W));
+        eprintln!(
+            "deepzoom at {:?}: {:.2} dB from relight --light, {same:.2} dB from the single-image \
+             page (most {first} levels apart in the first tile, {second} in the second)",
+            LIGHTS[i], psnrs[i]
+        );
+        worst.push((same, first));
+        assert!(
+            psnrs[i] >= OPENLIME_FLOOR_DB,
+            "light {:?}: {:.2} dB",
+            LIGHTS[i],
+            psnrs[i]
+        );
+    }
+    assert!(
+        s.requested("/export/dz/plane_0_files/1/1_0.jpg"),
+        "OpenLIME drew no full-size tile"
+    );
+    assert_eq!(s.failures(), vec![], "requests that failed");
+    for (same, first) in worst {
+        assert!(
+            same >= DEEPZOOM_SAME_DB,
+            "tiled vs single image: {same:.2} dB"
+        );
+        assert!(
+            first <= DEEPZOOM_FIRST_TILE_LEVELS,
+            "the first tile is {first} levels from the single image"
+        );
+    }
 }
 
 /// A layer made with `normals: true` loads `normals.jpg` (no 404), relights
@@ -673,7 +781,7 @@ fn resolution_sweep() {
                 &res,
             ],
         );
-        let (psnrs, run) = page_vs_cli(&s, &f.root, &folder, &lights);
+        let (psnrs, run) = page_vs_cli(&s, "page.html", &f.root, &folder, &lights);
         eprintln!(
             "resolution {r}: zenith {:.2} dB, grazing (0.85, 0) {:.2} dB, {} planes, {} bytes",
             psnrs[0],

@@ -6,8 +6,8 @@ use anyhow::{Context, Result};
 use eigenlight::error::escaped;
 use eigenlight::web::relight_format::{
     self, AUTO_MAX_PLANES, AUTO_PLANES_NODE_PSNR_DB, DEFAULT_QUALITY, DEFAULT_RESOLUTION,
-    DEFAULT_SAMPLE_PIXELS, MAX_RESOLUTION, OPENLIME_ALL_MODES_MAX_PLANES, RelightOptions,
-    WEBGL2_UNIFORM_VECTORS,
+    DEFAULT_SAMPLE_PIXELS, MAX_RESOLUTION, OPENLIME_ALL_MODES_MAX_PLANES, RelightLayout,
+    RelightOptions, WEBGL2_UNIFORM_VECTORS,
 };
 use serde_json::json;
 use std::path::PathBuf;
@@ -41,9 +41,23 @@ pub struct Args {
         value_parser = super::count(0, eigenlight::input::imageio::MAX_PIXELS)
     )]
     pub sample_pixels: usize,
+    /// How each plane (and normals.jpg) is stored: `image`, one JPEG
+    /// (OpenLIME's layout image), or `deepzoom`, a Deep Zoom pyramid of
+    /// 256-pixel tiles with 1 pixel of overlap, plane_N.dzi and
+    /// plane_N_files/ (OpenLIME's layout deepzoom: big images, fetched tile
+    /// by tile).
+    #[arg(long, value_enum, default_value_t = Layout::Image)]
+    pub layout: Layout,
     /// Print a JSON summary on stdout.
     #[arg(long)]
     pub json: bool,
+}
+
+/// `--layout`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Layout {
+    Image,
+    Deepzoom,
 }
 
 /// `--planes`: a count, or chosen from the model's data.
@@ -65,6 +79,10 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
         resolution: a.resolution,
         quality: a.quality,
         sample_pixels: a.sample_pixels,
+        layout: match a.layout {
+            Layout::Image => RelightLayout::Image,
+            Layout::Deepzoom => RelightLayout::DeepZoom,
+        },
     };
     // Option errors before the model is read.
     opts.check()?;
@@ -107,6 +125,7 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
             "output": a.output,
             "type": "bilinear",
             "colorspace": "mrgb",
+            "layout": match a.layout { Layout::Image => "image", Layout::Deepzoom => "deepzoom" },
             "planes": summary.planes,
             "resolution": summary.resolution,
             "energy": summary.energy,

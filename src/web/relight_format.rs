@@ -28,6 +28,11 @@
 //!   ([`crate::precompute::normals::estimate`]): the model relit under the
 //!   [`NORMAL_LIGHTS`] dome, band by band of rows.
 //!
+//! With [`RelightLayout::DeepZoom`] each of these pictures is a Deep Zoom
+//! pyramid instead (`plane_j.dzi`, `plane_j_files/…`; `normals.dzi`,
+//! `normals_files/…`), what OpenLIME's `deepzoom` layout fetches;
+//! [`read_relight`] reads the single-image layout only.
+//!
 //! `lights` holds the grid's nodes, not the capture's lights as relight's
 //! own bilinear folders do: a model keeps how many lights it was fitted
 //! on, not their directions, and neither reader uses the field for this
@@ -158,7 +163,31 @@ pub struct RelightOptions {
     /// Pixels sampled for the PCA: 0 (all), or
     /// [`crate::precompute::basis::MIN_SAMPLE_PIXELS`] or more.
     pub sample_pixels: usize,
+    /// How each picture (plane, normals) is stored.
+    pub layout: RelightLayout,
 }
+
+/// How [`export_relight`] stores each picture of the folder (the plane
+/// JPEGs and `normals.jpg`); `info.json` is the same in both.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum RelightLayout {
+    /// One JPEG a picture, `plane_j.jpg` (OpenLIME's layout `image`).
+    #[default]
+    Image,
+    /// A Deep Zoom pyramid a picture, for big images (OpenLIME's layout
+    /// `deepzoom`): `plane_j.dzi` and `plane_j_files/L/C_R.jpg`, tiles of
+    /// [`DEEPZOOM_TILE`] pixels with [`DEEPZOOM_OVERLAP`] pixel of overlap;
+    /// level L = 0 is the largest that fits one tile (OpenLIME's numbering:
+    /// the last level is the image itself), each level half the next
+    /// (rounded up, 2×2 means), tile C, R column C and row R.
+    DeepZoom,
+}
+
+/// Tile side of [`RelightLayout::DeepZoom`] (what relight's
+/// `relight-deepzoom` and OpenLIME use).
+pub const DEEPZOOM_TILE: usize = 256;
+/// Pixels each Deep Zoom tile repeats of its neighbours on each side.
+pub const DEEPZOOM_OVERLAP: usize = 1;
 
 impl Default for RelightOptions {
     fn default() -> Self {
@@ -167,6 +196,7 @@ impl Default for RelightOptions {
             resolution: DEFAULT_RESOLUTION,
             quality: DEFAULT_QUALITY,
             sample_pixels: DEFAULT_SAMPLE_PIXELS,
+            layout: RelightLayout::Image,
         }
     }
 }
@@ -417,12 +447,11 @@ fn node_image(
 /// `normals.jpg` of `model`: photometric stereo
 /// ([`crate::precompute::normals::estimate`], its default options) on the
 /// model relit under the [`NORMAL_LIGHTS`] dome, a band of rows at a time
-/// (each band's relit images within [`NORMAL_BAND_BYTES`]), as a JPEG of
-/// (n + 1)/2 per channel at `quality`.
-fn normals_jpeg(
+/// (each band's relit images within [`NORMAL_BAND_BYTES`]), as RGB bytes
+/// of (n + 1)/2 per channel.
+fn normals_picture(
     relighter: &Relighter,
     grid: &crate::precompute::grid::HemisphereGrid,
-    quality: u8,
     progress: &dyn Progress,
 ) -> Result<Vec<u8>> {
     use crate::precompute::normals::{NormalOptions, estimate, normal_picture};
@@ -451,11 +480,108 @@ fn normals_jpeg(
         }
     }
     progress.end();
-    let mut bytes = Vec::new();
-    let enc = image::codecs::jpeg::JpegEncoder::new_with_quality(&mut bytes, quality);
-    image::ImageEncoder::write_image(enc, &px, w as u32, h as u32, image::ExtendedColorType::Rgb8)
-        .map_err(|e| Error::Invalid(format!("cannot encode normals.jpg: {e}")))?;
-    Ok(bytes)
+    Ok(px)
+}
+
+/// A picture of the folder, `name` (`plane_0`, `normals`): RGB bytes of
+/// `w`×`h`, as the files of `layout`, JPEGs at `quality`.
+fn picture_files(
+    name: &str,
+    px: &[u8],
+    w: usize,
+    h: usize,
+    quality: u8,
+    layout: RelightLayout,
+) -> Result<Vec<WebFile>> {
+    let jpeg = |px: &[u8], w: usize, h: usize, file: &str| -> Result<Vec<u8>> {
+        let mut bytes = Vec::new();
+        let enc = image::codecs::jpeg::JpegEncoder::new_with_quality(&mut bytes, quality);
+        image::ImageEncoder::write_image(
+            enc,
+            px,
+            w as u32,
+            h as u32,
+            image::ExtendedColorType::Rgb8,
+        )
+        .map_err(|e| Error::Invalid(format!("cannot encode {file}: {e}")))?;
+        Ok(bytes)
+    };
+    match layout {
+        RelightLayout::Image => {
+            let file = format!("{name}.jpg");
+            Ok(vec![WebFile {
+                bytes: jpeg(px, w, h, &file)?,
+                name: file,
+            }])
+        }
+        RelightLayout::DeepZoom => {
+            let (t, ov) = (DEEPZOOM_TILE, DEEPZOOM_OVERLAP);
+            let levels = deepzoom_levels(w, h);
+            let dzi = format!(
+                "<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n<Image \
+                 xmlns=\"http://schemas.microsoft.com/deepzoom/2008\" Format=\"jpg\" \
+                 Overlap=\"{ov}\" TileSize=\"{t}\"><Size Width=\"{w}\" Height=\"{h}\"/></Image>\n"
+            );
+            let mut files = vec![WebFile {
+                name: format!("{name}.dzi"),
+                bytes: dzi.into_bytes(),
+            }];
+            // From the image itself (the last level) down to level 0.
+            let (mut level, mut lw, mut lh) = (px.to_vec(), w, h);
+            for l in (0..levels).rev() {
+                for row in 0..lh.div_ceil(t) {
+                    let y0 = (row * t).saturating_sub(if row > 0 { ov } else { 0 });
+                    let y1 = ((row + 1) * t + ov).min(lh);
+                    for col in 0..lw.div_ceil(t) {
+                        let x0 = (col * t).saturating_sub(if col > 0 { ov } else { 0 });
+                        let x1 = ((col + 1) * t + ov).min(lw);
+                        let mut tile = Vec::with_capacity((x1 - x0) * (y1 - y0) * 3);
+                        for y in y0..y1 {
+                            tile.extend_from_slice(&level[(y * lw + x0) * 3..(y * lw + x1) * 3]);
+                        }
+                        let file = format!("{name}_files/{l}/{col}_{row}.jpg");
+                        files.push(WebFile {
+                            bytes: jpeg(&tile, x1 - x0, y1 - y0, &file)?,
+                            name: file,
+                        });
+                    }
+                }
+                if l > 0 {
+                    (level, lw, lh) = half(&level, lw, lh);
+                }
+            }
+            Ok(files)
+        }
+    }
+}
+
+/// Levels of a Deep Zoom pyramid of `w`×`h` as OpenLIME counts them
+/// (`Layout.initDeepzoom`): ⌈log2(max(w, h)/tile)⌉ + 1, at least 1.
+fn deepzoom_levels(w: usize, h: usize) -> usize {
+    let mut levels = 1;
+    while DEEPZOOM_TILE << (levels - 1) < w.max(h) {
+        levels += 1;
+    }
+    levels
+}
+
+/// An RGB picture halved (rounded up) by 2×2 means (an odd last row or
+/// column is its own pair).
+fn half(px: &[u8], w: usize, h: usize) -> (Vec<u8>, usize, usize) {
+    let (hw, hh) = (w.div_ceil(2), h.div_ceil(2));
+    let mut out = vec![0u8; hw * hh * 3];
+    out.par_chunks_mut(hw * 3).enumerate().for_each(|(y, row)| {
+        let (ya, yb) = (2 * y, (2 * y + 1).min(h - 1));
+        for x in 0..hw {
+            let (xa, xb) = (2 * x, (2 * x + 1).min(w - 1));
+            for k in 0..3 {
+                let at = |x: usize, y: usize| px[(y * w + x) * 3 + k] as u32;
+                let sum = at(xa, ya) + at(xb, ya) + at(xa, yb) + at(xb, yb);
+                row[x * 3 + k] = sum.div_ceil(4).min(255) as u8;
+            }
+        }
+    });
+    (out, hw, hh)
 }
 
 /// A quantised shared basis.
@@ -692,7 +818,7 @@ pub fn relight_files(
     // The JPEG planes.
     let njpegs = np / 3;
     progress.begin("writing planes", njpegs as u64);
-    let jpegs: Vec<Result<Vec<u8>>> = (0..njpegs)
+    let jpegs: Vec<Result<Vec<WebFile>>> = (0..njpegs)
         .into_par_iter()
         .map(|jp| {
             let mut px = vec![0u8; npx * 3];
@@ -705,22 +831,15 @@ pub fn relight_files(
                     out[k] = b.round().clamp(0.0, 255.0) as u8;
                 }
             }
-            let mut bytes = Vec::new();
-            let enc = image::codecs::jpeg::JpegEncoder::new_with_quality(&mut bytes, opts.quality);
-            image::ImageEncoder::write_image(
-                enc,
-                &px,
-                w as u32,
-                h as u32,
-                image::ExtendedColorType::Rgb8,
-            )
-            .map_err(|e| Error::Invalid(format!("cannot encode plane_{jp}.jpg: {e}")))?;
+            let files =
+                picture_files(&format!("plane_{jp}"), &px, w, h, opts.quality, opts.layout)?;
             progress.advance(1);
-            Ok(bytes)
+            Ok(files)
         })
         .collect();
     progress.end();
-    let normals = normals_jpeg(&relighter, &grid, opts.quality, progress)?;
+    let normals = normals_picture(&relighter, &grid, progress)?;
+    let normals = picture_files("normals", &normals, w, h, opts.quality, opts.layout)?;
 
     let info = RelightInfo {
         width: w,
@@ -748,11 +867,11 @@ pub fn relight_files(
         .map_err(|e| Error::Invalid(format!("cannot write info.json: {e}")))?;
     let file = |name: String, bytes| WebFile { name, bytes };
     let mut files = vec![file("info.json".into(), json)];
-    for (jp, b) in jpegs.into_iter().enumerate() {
-        files.push(file(format!("plane_{jp}.jpg"), b?));
+    for plane in jpegs {
+        files.extend(plane?);
     }
     files.push(file("materials.bin".into(), basis.bytes));
-    files.push(file("normals.jpg".into(), normals));
+    files.extend(normals);
     let summary = RelightSummary {
         files: files
             .iter()
@@ -772,8 +891,11 @@ pub fn relight_files(
 pub const RELIGHT_FOLDER: FolderKind = FolderKind {
     what: "relight folder (export-relight)",
     owns: |name| {
-        matches!(name, "info.json" | "materials.bin" | "normals.jpg")
-            || (name.starts_with("plane_") && name.ends_with(".jpg"))
+        matches!(
+            name,
+            "info.json" | "materials.bin" | "normals.jpg" | "normals.dzi" | "normals_files"
+        ) || (name.starts_with("plane_")
+            && [".jpg", ".dzi", "_files"].iter().any(|e| name.ends_with(e)))
     },
 };
 

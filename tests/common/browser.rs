@@ -66,8 +66,15 @@ pub fn run_chromium_logged(url: &str, extra: &[String], log: bool) -> (String, S
             "--no-default-browser-check",
             "--force-device-scale-factor=1",
             "--hide-scrollbars",
-            "--virtual-time-budget=15000",
         ])
+        // 15 virtual seconds unless `extra` names its own budget (Chromium
+        // takes the first of two).
+        .args(
+            (!extra
+                .iter()
+                .any(|a| a.starts_with("--virtual-time-budget=")))
+            .then_some("--virtual-time-budget=15000"),
+        )
         .arg(format!("--user-data-dir={}", profile.path().display()))
         .args(if log {
             &["--enable-logging=stderr", "--v=0"][..]
