@@ -304,3 +304,30 @@ fn errors_name_the_file_or_the_option() {
     let e = read_relight(&f.root.join("empty")).unwrap_err().to_string();
     assert!(e.contains("info.json"), "{e}");
 }
+
+#[test]
+fn planes_past_every_openlime_mode_get_a_note() {
+    let f = fixture();
+    let run = |planes: &str| {
+        let out = Command::new(env!("CARGO_BIN_EXE_eigenlight"))
+            .current_dir(&f.root)
+            .args(["export-relight", "m.safetensors", "-o"])
+            .arg(format!("note{planes}"))
+            .args(["--planes", planes, "--resolution", "8"])
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        String::from_utf8_lossy(&out.stderr).into_owned()
+    };
+    // 45 planes: 5·46 + 2 = 232 uniform vectors in OpenLIME's other modes.
+    let err = run("45");
+    assert!(
+        err.contains("232 uniform vectors") && err.contains("--planes 42"),
+        "{err}"
+    );
+    assert!(!run("42").contains("uniform vectors"));
+}
