@@ -6,7 +6,8 @@ use anyhow::{Context, Result};
 use eigenlight::error::escaped;
 use eigenlight::web::relight_format::{
     self, AUTO_MAX_PLANES, AUTO_PLANES_NODE_PSNR_DB, DEFAULT_QUALITY, DEFAULT_RESOLUTION,
-    DEFAULT_SAMPLE_PIXELS, MAX_RESOLUTION, RelightOptions,
+    DEFAULT_SAMPLE_PIXELS, MAX_RESOLUTION, OPENLIME_ALL_MODES_MAX_PLANES, RelightLayout,
+    RelightOptions, WEBGL2_UNIFORM_VECTORS,
 };
 use serde_json::json;
 use std::path::PathBuf;
@@ -15,8 +16,9 @@ use std::path::PathBuf;
 pub struct Args {
     /// The model (.safetensors), or a legacy RTI file (.ptm, HSH .rti).
     pub model: PathBuf,
-    /// Output folder (created if missing; info.json, plane_*.jpg and
-    /// materials.bin in it are replaced). OpenLIME and relight open it.
+    /// Output folder (created if missing; info.json, plane_*.jpg,
+    /// materials.bin and normals.jpg in it are replaced). OpenLIME and
+    /// relight open it.
     #[arg(short, long)]
     pub output: PathBuf,
     /// Coefficient planes (a multiple of 3, up to 81; three to a JPEG), or
@@ -24,7 +26,8 @@ pub struct Args {
     /// GPU) whose shared basis keeps the model's node values at 40 dB.
     #[arg(long, default_value = "auto", value_parser = parse_planes)]
     pub planes: Planes,
-    /// Nodes a side of the octahedral light grid the basis samples, 2 to 32.
+    /// Nodes a side of the octahedral light grid the basis samples, 2 to 33
+    /// (odd puts a node on the zenith).
     #[arg(long, default_value_t = DEFAULT_RESOLUTION, value_parser = super::count(2, MAX_RESOLUTION))]
     pub resolution: usize,
     /// JPEG quality of the planes (1-100).
@@ -38,9 +41,23 @@ pub struct Args {
         value_parser = super::count(0, eigenlight::input::imageio::MAX_PIXELS)
     )]
     pub sample_pixels: usize,
+    /// How each plane (and normals.jpg) is stored: `image`, one JPEG
+    /// (OpenLIME's layout image), or `deepzoom`, a Deep Zoom pyramid of
+    /// 256-pixel tiles with 1 pixel of overlap, plane_N.dzi and
+    /// plane_N_files/ (OpenLIME's layout deepzoom: big images, fetched tile
+    /// by tile).
+    #[arg(long, value_enum, default_value_t = Layout::Image)]
+    pub layout: Layout,
     /// Print a JSON summary on stdout.
     #[arg(long)]
     pub json: bool,
+}
+
+/// `--layout`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Layout {
+    Image,
+    Deepzoom,
 }
 
 /// `--planes`: a count, or chosen from the model's data.
@@ -62,6 +79,10 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
         resolution: a.resolution,
         quality: a.quality,
         sample_pixels: a.sample_pixels,
+        layout: match a.layout {
+            Layout::Image => RelightLayout::Image,
+            Layout::Deepzoom => RelightLayout::DeepZoom,
+        },
     };
     // Option errors before the model is read.
     opts.check()?;
@@ -88,11 +109,23 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
                 escaped(&a.output)
             )
         })?;
+    // Also after an automatic choice: the planes are known only now.
+    if !quiet && summary.planes > OPENLIME_ALL_MODES_MAX_PLANES {
+        eprintln!(
+            "note: {} planes: OpenLIME relights them (mode light) but its normals, diffuse and \
+             specular modes of a layer without normals: true need {} uniform vectors, over the \
+             {WEBGL2_UNIFORM_VECTORS} WebGL 2 promises (they fail on small GPUs); \
+             --planes {OPENLIME_ALL_MODES_MAX_PLANES} keeps every mode on every GPU",
+            summary.planes,
+            5 * (summary.planes + 1) + 2
+        );
+    }
     if a.json {
         return super::print_json(&json!({
             "output": a.output,
             "type": "bilinear",
             "colorspace": "mrgb",
+            "layout": match a.layout { Layout::Image => "image", Layout::Deepzoom => "deepzoom" },
             "planes": summary.planes,
             "resolution": summary.resolution,
             "energy": summary.energy,

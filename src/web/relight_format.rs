@@ -20,38 +20,48 @@
 //!   R, G, B, row 0 the top of the image.
 //! - `materials.bin`: the same basis bytes, as older relight versions read
 //!   them.
+//! - `normals.jpg`: surface normals (n + 1)/2 per channel (x red, image
+//!   right; y green, image up; z blue, towards the camera), what an
+//!   OpenLIME layer created with `normals: true` loads beside the planes
+//!   (without it, that layer's request gets a 404 and the layer no
+//!   picture). They come from the model by photometric stereo
+//!   ([`crate::precompute::normals::estimate`]): the model relit under the
+//!   [`NORMAL_LIGHTS`] dome, band by band of rows.
 //!
-//! # The rule (relight `src/rti.cpp`, OpenLIME `src/ShaderRTI.js`)
+//! With [`RelightLayout::DeepZoom`] each of these pictures is a Deep Zoom
+//! pyramid instead (`plane_j.dzi`, `plane_j_files/…`; `normals.dzi`,
+//! `normals_files/…`), what OpenLIME's `deepzoom` layout fetches;
+//! [`read_relight`] reads the single-image layout only.
 //!
-//! Values are display values 0–255. The basis byte at
-//! `(p·R² + node)·3 + k` decodes for p = 0 as the mean colour (the byte
-//! itself) and for p ≥ 1 as the eigenvector entry (b − 127)/range[p − 1].
-//! Node (x, y), index x + y·R, lies in the direction
-//! `fromOcta`: oX = 2x/(R − 1) − 1, oY = 2y/(R − 1) − 1, X = (oX − oY)/2,
-//! Y = (oX + oY)/2, d = normalise(X, Y, 1 − |X| − |Y|). A light l maps back
-//! by s = |lx| + |ly| + |lz|, u = ((lx + ly)/s + 1)/2·(R − 1),
-//! v = ((ly − lx)/s + 1)/2·(R − 1), the cell (sx, sy) = floor, clamped to
-//! 0 … R − 2, and the bilinear weights of (u − sx, v − sy). The mixed basis
-//! w\[3p + k\] gives RGB_k = w\[k\] + Σ_p c_p·w\[3(p + 1) + k\] with the
-//! coefficient of a plane byte b: c = 255·(b/255 − bias)·scale.
+//! `lights` holds the grid's nodes, not the capture's lights as relight's
+//! own bilinear folders do: a model keeps how many lights it was fitted
+//! on, not their directions, and neither reader uses the field for this
+//! type (OpenLIME's `ShaderRTI` reads `lights` only for type `rbf`, whose
+//! weights are functions of the lights; a `bilinear` folder is relit from
+//! `resolution` and the basis alone).
 //!
-//! # From a model to the format
+//! # OpenLIME's limits, per mode
 //!
-//! Each node's value of a pixel is what `relight` gives for a unit distant
-//! light from the node's direction ([`LightMap::add_directional`], so the
-//! light spreads over the grid cells exactly as there), written as the
-//! display value the PNG of `relight` holds (exposure 0, clamp, the
-//! model's input encoding: sRGB for photographs, none for linear models),
-//! unrounded, on 0–255. A PCA of these 3·R² values over a sample of pixels
-//! gives the shared basis (so clustered and aligned models export alike),
-//! of the fewest planes that keep the sampled node values at
-//! [`AUTO_PLANES_NODE_PSNR_DB`] unless the caller sets them;
-//! the mean and eigenvectors are quantised to bytes first, and each pixel's
-//! coefficients are the least-squares fit against the quantised basis, so
-//! the byte rounding of the basis is partly absorbed. The losses: the
-//! bilinear interpolation between nodes (between nodes the format mixes
-//! encoded values, relight mixes linear light), the PCA truncation,
-//! the byte quantisation of the basis and coefficients, and JPEG.
+//! OpenLIME's `ShaderRTI` samples the plane JPEGs (one texture unit each;
+//! WebGL 2 guarantees 16 to a fragment shader) and declares five uniform
+//! arrays of nplanes + 1 vectors (`bias`, `scale`, `base`, `base1`,
+//! `base2`; WebGL 2 guarantees 224 fragment uniform vectors,
+//! `MAX_FRAGMENT_UNIFORM_VECTORS`). Measured in Chromium (the active
+//! uniforms of OpenLIME 1.2.6's program, `tests/openlime.rs`):
+//!
+//! - mode `light` (the relighting) uses `bias`, `scale` and `base`:
+//!   3·(nplanes + 1) vectors (147 at 48 planes) and every plane's
+//!   texture, so the 16 textures bind first: [`AUTO_MAX_PLANES`] (48);
+//! - modes `normals`, `diffuse`, `gray_diffuse` and `specular` of a layer
+//!   without `normals: true` compute the normal from three relit bases:
+//!   5·(nplanes + 1) vectors, 2 more for `specular` (245 and 247 at 48
+//!   planes), so at most [`OPENLIME_ALL_MODES_MAX_PLANES`] (42) planes;
+//! - with `normals: true` those modes read `normals.jpg` instead (one
+//!   texture, one or two vectors), and mode `light` leaves it unsampled:
+//!   48 planes in every mode.
+//!
+//! SwiftShader and desktop GPUs give more (4096 vectors, 32 textures), so
+//! a folder over these limits works there and fails on a small GPU.
 
 use crate::atomic::FolderKind;
 use crate::image::RgbImage;
@@ -87,18 +97,51 @@ pub const AUTO_MAX_PLANES: usize = 48;
 /// specular model to about 29 dB; measured on the spheres model, exact
 /// node values mixed bilinearly give 34.7–42.8 dB at 16 and 41.9–46.5 dB
 /// at 24 (8-bit PSNR against `relight --light`, six lights).
-pub const DEFAULT_RESOLUTION: usize = 24;
+///
+/// Odd, so that a node lies on the zenith (at an even R the light (0, 0, 1)
+/// falls between four nodes and comes out dark). Measured in OpenLIME 1.2.6
+/// (SwiftShader) against `relight --light` on the 320×240 relief coin
+/// under a 49-light JPEG dome (21 planes; `tests/openlime.rs`,
+/// `resolution_sweep`), zenith / grazing light (0.85, 0, 0.53) and the
+/// folder's bytes: 24: 37.96 / 38.12 dB, 726,722 B; 25: 38.94 / 38.22 dB,
+/// 741,748 B; 31: 38.98 / 39.59 dB, 851,679 B; 32: 38.42 / 40.11 dB,
+/// 872,496 B; 33: 38.99 / 39.92 dB, 893,649 B. The export took 3.6, 5.5,
+/// 10.6 and 14.5 s at 24, 25, 31 and 33 (its work grows as R², the PCA of
+/// the 3·R² node values as R⁶). 25 takes the zenith's gain for 2 % more
+/// bytes; 31 or 33 raise grazing lights by 1.4–1.7 dB more for twice the
+/// time.
+pub const DEFAULT_RESOLUTION: usize = 25;
 /// Default JPEG quality of the planes. Measured on the spheres model with
 /// 81 planes: quality 95 costs 2.8 dB against floats, 98 1.1 dB, 100 0.6 dB
 /// (the folder grows 3 % from 95 to 98).
 pub const DEFAULT_QUALITY: u8 = 98;
+/// WebGL 2's guaranteed fragment uniform vectors
+/// (`MAX_FRAGMENT_UNIFORM_VECTORS`), what OpenLIME's shader must fit in on
+/// every GPU.
+pub const WEBGL2_UNIFORM_VECTORS: usize = 224;
+/// The most planes every OpenLIME mode shows on every WebGL 2 GPU: the
+/// modes other than `light` of a layer without `normals: true` take up to
+/// 5·(nplanes + 1) + 2 uniform vectors (module docs).
+pub const OPENLIME_ALL_MODES_MAX_PLANES: usize = 42;
+const _: () = assert!(5 * (OPENLIME_ALL_MODES_MAX_PLANES + 1) + 2 <= WEBGL2_UNIFORM_VECTORS);
+const _: () = assert!(5 * (OPENLIME_ALL_MODES_MAX_PLANES + 4) + 2 > WEBGL2_UNIFORM_VECTORS);
+const _: () = assert!(3 * (AUTO_MAX_PLANES + 1) <= WEBGL2_UNIFORM_VECTORS);
+/// The light dome under which the model is relit for `normals.jpg`
+/// (a `rings:` spec of [`crate::input::dome::ring_directions`]): 36
+/// lights from 15° to the zenith, like an RTI dome's.
+pub const NORMAL_LIGHTS: &str = "rings:15x12,35x10,55x8,75x5,90x1";
+/// Bytes the relit images of a band of rows may take while `normals.jpg`
+/// is fitted.
+const NORMAL_BAND_BYTES: usize = 256 << 20;
 /// Most coefficient planes accepted (27 JPEGs; beyond
 /// [`AUTO_MAX_PLANES`] OpenLIME needs a GPU with 27 texture units).
 pub const MAX_PLANES: usize = 81;
 // A sample of the fewest pixels allowed still spans the most planes.
 const _: () = assert!(crate::precompute::basis::MIN_SAMPLE_PIXELS > MAX_PLANES);
-/// Largest grid resolution accepted.
-pub const MAX_RESOLUTION: usize = 32;
+/// Largest grid resolution accepted: 33, the odd resolution past relight's
+/// 32 (3,267 node values a sampled pixel; the PCA's cost grows as R⁶, see
+/// [`DEFAULT_RESOLUTION`]).
+pub const MAX_RESOLUTION: usize = 33;
 /// Pixels whose sampled functions go into the PCA by default (a
 /// deterministic, evenly spread sample; all pixels of smaller images).
 /// The Gram matrix of the sample (R²·3 values a pixel) was half of an
@@ -120,7 +163,31 @@ pub struct RelightOptions {
     /// Pixels sampled for the PCA: 0 (all), or
     /// [`crate::precompute::basis::MIN_SAMPLE_PIXELS`] or more.
     pub sample_pixels: usize,
+    /// How each picture (plane, normals) is stored.
+    pub layout: RelightLayout,
 }
+
+/// How [`export_relight`] stores each picture of the folder (the plane
+/// JPEGs and `normals.jpg`); `info.json` is the same in both.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum RelightLayout {
+    /// One JPEG a picture, `plane_j.jpg` (OpenLIME's layout `image`).
+    #[default]
+    Image,
+    /// A Deep Zoom pyramid a picture, for big images (OpenLIME's layout
+    /// `deepzoom`): `plane_j.dzi` and `plane_j_files/L/C_R.jpg`, tiles of
+    /// [`DEEPZOOM_TILE`] pixels with [`DEEPZOOM_OVERLAP`] pixel of overlap;
+    /// level L = 0 is the largest that fits one tile (OpenLIME's numbering:
+    /// the last level is the image itself), each level half the next
+    /// (rounded up, 2×2 means), tile C, R column C and row R.
+    DeepZoom,
+}
+
+/// Tile side of [`RelightLayout::DeepZoom`] (what relight's
+/// `relight-deepzoom` and OpenLIME use).
+pub const DEEPZOOM_TILE: usize = 256;
+/// Pixels each Deep Zoom tile repeats of its neighbours on each side.
+pub const DEEPZOOM_OVERLAP: usize = 1;
 
 impl Default for RelightOptions {
     fn default() -> Self {
@@ -129,6 +196,7 @@ impl Default for RelightOptions {
             resolution: DEFAULT_RESOLUTION,
             quality: DEFAULT_QUALITY,
             sample_pixels: DEFAULT_SAMPLE_PIXELS,
+            layout: RelightLayout::Image,
         }
     }
 }
@@ -376,6 +444,146 @@ fn node_image(
     Ok(())
 }
 
+/// `normals.jpg` of `model`: photometric stereo
+/// ([`crate::precompute::normals::estimate`], its default options) on the
+/// model relit under the [`NORMAL_LIGHTS`] dome, a band of rows at a time
+/// (each band's relit images within [`NORMAL_BAND_BYTES`]), as RGB bytes
+/// of (n + 1)/2 per channel.
+fn normals_picture(
+    relighter: &Relighter,
+    grid: &crate::precompute::grid::HemisphereGrid,
+    progress: &dyn Progress,
+) -> Result<Vec<u8>> {
+    use crate::precompute::normals::{NormalOptions, estimate, normal_picture};
+    let dirs = crate::input::dome::ring_directions(NORMAL_LIGHTS)?;
+    let (w, h) = (relighter.width(), relighter.height());
+    let row_bytes = dirs.len() * w * 3 * std::mem::size_of::<f32>();
+    let rows = (NORMAL_BAND_BYTES / row_bytes.max(1)).clamp(1, h.max(1));
+    let bands = h.div_ceil(rows);
+    let mut px = vec![0u8; w * h * 3];
+    let mut img = vec![0.0f32; w * h * 3];
+    progress.begin("normals", (bands * dirs.len()) as u64);
+    for y0 in (0..h).step_by(rows) {
+        let n = rows.min(h - y0);
+        let band = y0 * w * 3..(y0 + n) * w * 3;
+        let mut images = Vec::with_capacity(dirs.len());
+        for &d in &dirs {
+            node_image(relighter, grid, d, &mut img)?;
+            images.push(img[band.clone()].to_vec());
+            progress.advance(1);
+        }
+        let ds = crate::input::dataset::Dataset::from_memory(images, &dirs, w, n, None)?;
+        let map = estimate(&ds, &NormalOptions::default(), &crate::progress::Silent)?;
+        let picture = normal_picture(w, n, &map.normals, false);
+        for (out, v) in px[band].iter_mut().zip(&picture.pixels) {
+            *out = (v * 255.0).round().clamp(0.0, 255.0) as u8;
+        }
+    }
+    progress.end();
+    Ok(px)
+}
+
+/// A picture of the folder, `name` (`plane_0`, `normals`): RGB bytes of
+/// `w`×`h`, as the files of `layout`, JPEGs at `quality`.
+fn picture_files(
+    name: &str,
+    px: &[u8],
+    w: usize,
+    h: usize,
+    quality: u8,
+    layout: RelightLayout,
+) -> Result<Vec<WebFile>> {
+    let jpeg = |px: &[u8], w: usize, h: usize, file: &str| -> Result<Vec<u8>> {
+        let mut bytes = Vec::new();
+        let enc = image::codecs::jpeg::JpegEncoder::new_with_quality(&mut bytes, quality);
+        image::ImageEncoder::write_image(
+            enc,
+            px,
+            w as u32,
+            h as u32,
+            image::ExtendedColorType::Rgb8,
+        )
+        .map_err(|e| Error::Invalid(format!("cannot encode {file}: {e}")))?;
+        Ok(bytes)
+    };
+    match layout {
+        RelightLayout::Image => {
+            let file = format!("{name}.jpg");
+            Ok(vec![WebFile {
+                bytes: jpeg(px, w, h, &file)?,
+                name: file,
+            }])
+        }
+        RelightLayout::DeepZoom => {
+            let (t, ov) = (DEEPZOOM_TILE, DEEPZOOM_OVERLAP);
+            let levels = deepzoom_levels(w, h);
+            let dzi = format!(
+                "<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n<Image \
+                 xmlns=\"http://schemas.microsoft.com/deepzoom/2008\" Format=\"jpg\" \
+                 Overlap=\"{ov}\" TileSize=\"{t}\"><Size Width=\"{w}\" Height=\"{h}\"/></Image>\n"
+            );
+            let mut files = vec![WebFile {
+                name: format!("{name}.dzi"),
+                bytes: dzi.into_bytes(),
+            }];
+            // From the image itself (the last level) down to level 0.
+            let (mut level, mut lw, mut lh) = (px.to_vec(), w, h);
+            for l in (0..levels).rev() {
+                for row in 0..lh.div_ceil(t) {
+                    let y0 = (row * t).saturating_sub(if row > 0 { ov } else { 0 });
+                    let y1 = ((row + 1) * t + ov).min(lh);
+                    for col in 0..lw.div_ceil(t) {
+                        let x0 = (col * t).saturating_sub(if col > 0 { ov } else { 0 });
+                        let x1 = ((col + 1) * t + ov).min(lw);
+                        let mut tile = Vec::with_capacity((x1 - x0) * (y1 - y0) * 3);
+                        for y in y0..y1 {
+                            tile.extend_from_slice(&level[(y * lw + x0) * 3..(y * lw + x1) * 3]);
+                        }
+                        let file = format!("{name}_files/{l}/{col}_{row}.jpg");
+                        files.push(WebFile {
+                            bytes: jpeg(&tile, x1 - x0, y1 - y0, &file)?,
+                            name: file,
+                        });
+                    }
+                }
+                if l > 0 {
+                    (level, lw, lh) = half(&level, lw, lh);
+                }
+            }
+            Ok(files)
+        }
+    }
+}
+
+/// Levels of a Deep Zoom pyramid of `w`×`h` as OpenLIME counts them
+/// (`Layout.initDeepzoom`): ⌈log2(max(w, h)/tile)⌉ + 1, at least 1.
+fn deepzoom_levels(w: usize, h: usize) -> usize {
+    let mut levels = 1;
+    while DEEPZOOM_TILE << (levels - 1) < w.max(h) {
+        levels += 1;
+    }
+    levels
+}
+
+/// An RGB picture halved (rounded up) by 2×2 means (an odd last row or
+/// column is its own pair).
+fn half(px: &[u8], w: usize, h: usize) -> (Vec<u8>, usize, usize) {
+    let (hw, hh) = (w.div_ceil(2), h.div_ceil(2));
+    let mut out = vec![0u8; hw * hh * 3];
+    out.par_chunks_mut(hw * 3).enumerate().for_each(|(y, row)| {
+        let (ya, yb) = (2 * y, (2 * y + 1).min(h - 1));
+        for x in 0..hw {
+            let (xa, xb) = (2 * x, (2 * x + 1).min(w - 1));
+            for k in 0..3 {
+                let at = |x: usize, y: usize| px[(y * w + x) * 3 + k] as u32;
+                let sum = at(xa, ya) + at(xb, ya) + at(xa, yb) + at(xb, yb);
+                row[x * 3 + k] = sum.div_ceil(4).min(255) as u8;
+            }
+        }
+    });
+    (out, hw, hh)
+}
+
 /// A quantised shared basis.
 struct Basis {
     /// (nplanes + 1)·ndim·3 bytes.
@@ -610,7 +818,7 @@ pub fn relight_files(
     // The JPEG planes.
     let njpegs = np / 3;
     progress.begin("writing planes", njpegs as u64);
-    let jpegs: Vec<Result<Vec<u8>>> = (0..njpegs)
+    let jpegs: Vec<Result<Vec<WebFile>>> = (0..njpegs)
         .into_par_iter()
         .map(|jp| {
             let mut px = vec![0u8; npx * 3];
@@ -623,21 +831,15 @@ pub fn relight_files(
                     out[k] = b.round().clamp(0.0, 255.0) as u8;
                 }
             }
-            let mut bytes = Vec::new();
-            let enc = image::codecs::jpeg::JpegEncoder::new_with_quality(&mut bytes, opts.quality);
-            image::ImageEncoder::write_image(
-                enc,
-                &px,
-                w as u32,
-                h as u32,
-                image::ExtendedColorType::Rgb8,
-            )
-            .map_err(|e| Error::Invalid(format!("cannot encode plane_{jp}.jpg: {e}")))?;
+            let files =
+                picture_files(&format!("plane_{jp}"), &px, w, h, opts.quality, opts.layout)?;
             progress.advance(1);
-            Ok(bytes)
+            Ok(files)
         })
         .collect();
     progress.end();
+    let normals = normals_picture(&relighter, &grid, progress)?;
+    let normals = picture_files("normals", &normals, w, h, opts.quality, opts.layout)?;
 
     let info = RelightInfo {
         width: w,
@@ -665,10 +867,11 @@ pub fn relight_files(
         .map_err(|e| Error::Invalid(format!("cannot write info.json: {e}")))?;
     let file = |name: String, bytes| WebFile { name, bytes };
     let mut files = vec![file("info.json".into(), json)];
-    for (jp, b) in jpegs.into_iter().enumerate() {
-        files.push(file(format!("plane_{jp}.jpg"), b?));
+    for plane in jpegs {
+        files.extend(plane?);
     }
     files.push(file("materials.bin".into(), basis.bytes));
+    files.extend(normals);
     let summary = RelightSummary {
         files: files
             .iter()
@@ -688,8 +891,11 @@ pub fn relight_files(
 pub const RELIGHT_FOLDER: FolderKind = FolderKind {
     what: "relight folder (export-relight)",
     owns: |name| {
-        matches!(name, "info.json" | "materials.bin" | "normals.jpg")
-            || (name.starts_with("plane_") && name.ends_with(".jpg"))
+        matches!(
+            name,
+            "info.json" | "materials.bin" | "normals.jpg" | "normals.dzi" | "normals_files"
+        ) || (name.starts_with("plane_")
+            && [".jpg", ".dzi", "_files"].iter().any(|e| name.ends_with(e)))
     },
 };
 
