@@ -49,6 +49,10 @@ pub enum Error {
         /// What is wrong and what to do about it.
         detail: String,
     },
+    /// The caller asked the work to stop (its
+    /// [`Progress`](crate::progress::Progress) said it was cancelled).
+    #[error("cancelled")]
+    Cancelled,
 }
 
 impl Error {

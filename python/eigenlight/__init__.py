@@ -12,9 +12,13 @@ Conventions (those of the command-line tool, ``docs/design.md``):
 - Light directions point from the scene towards the light, in the RTI
   frame: x image right, y image up, z towards the viewer (the camera looks
   down -z). Lights lie in the upper hemisphere (z > 0).
-- Images are (H, W, 3) RGB, row 0 at the top. Float images are linear
-  radiance; 8-bit images are decoded with their transfer function
-  (sRGB by default).
+- Images are (H, W, 3) RGB, row 0 at the top (OpenCV users: reverse its
+  BGR channel order, ``img[..., ::-1]``). Float images are linear radiance
+  unless ``encoding='srgb'`` says they hold sRGB-encoded values 0 to 1;
+  8- and 16-bit images are decoded with their transfer function (sRGB by
+  default).
+- Long calls (:func:`compress`, :func:`compress_dataset`,
+  :meth:`Model.relight_batch`) stop on Ctrl-C with ``KeyboardInterrupt``.
 - A *light map* is an array (cells, 3) float64: per cell of the model's
   hemisphere grid, the radiance integrated over the cell (its solid angle
   times the radiance). :attr:`Model.cell_directions` and
@@ -30,8 +34,10 @@ Example::
 
 from __future__ import annotations
 
+import math
+import operator
 import os
-from typing import Optional, Sequence, Union
+from typing import Callable, Optional, Sequence, Union
 
 import numpy as np
 
@@ -62,20 +68,20 @@ _DEFAULT_STATISTICS_PIXELS = _eigenlight.DEFAULT_STATISTICS_PIXELS
 
 
 def _images(images) -> np.ndarray:
-    """(N, H, W, 3) float32 or uint8, C-contiguous (no copy when it is one)."""
+    """(N, H, W, 3) float32, uint8 or uint16, C-contiguous (no copy when it is one)."""
     a = np.asarray(images)
     if a.ndim != 4 or a.shape[3] != 3:
         raise ValueError(
             f"images of shape {a.shape}: give (N, H, W, 3), one RGB image per light"
             " (stack grey images to 3 channels)"
         )
-    if a.dtype == np.uint8 or a.dtype == np.float32:
+    if a.dtype in (np.uint8, np.uint16, np.float32):
         return np.ascontiguousarray(a)
     if np.issubdtype(a.dtype, np.floating):
         return np.ascontiguousarray(a, dtype=np.float32)
     raise ValueError(
-        f"images of dtype {a.dtype}: give float32 (linear values) or uint8 (8-bit codes);"
-        " scale other integer images to float32 linear values first"
+        f"images of dtype {a.dtype}: give float32 (values), uint8 or uint16 (codes);"
+        " scale other integer images to float32 values first"
     )
 
 
@@ -101,10 +107,45 @@ _OPTIONS = (
 )
 
 
+# Whole-number options and the least value each takes; number options.
+_COUNTS = {"grid": 1, "components": 1, "clusters": 1, "angle_bins": 1, "statistics_pixels": 1,
+           "plane_quality": 0, "memory": 1}
+_NUMBERS = ("threshold", "budget")
+
+
+def _count(name: str, value):
+    """``value`` as an int (numpy integers too), or ValueError naming ``name``."""
+    if isinstance(value, bool):
+        raise ValueError(f"{name}={value!r}: give a whole number")
+    try:
+        return operator.index(value)
+    except TypeError:
+        raise ValueError(f"{name}={value!r}: give a whole number") from None
+
+
 def _options(arguments: dict) -> dict:
     """The shared options out of a call's arguments (``locals()``), as the
-    native module takes them; ``choose`` may be a bool."""
+    native module takes them, each checked (a ValueError names it);
+    ``choose`` may be a bool."""
     options = {k: arguments[k] for k in _OPTIONS}
+    for name, least in _COUNTS.items():
+        v = options[name]
+        if v is None:
+            continue
+        v = options[name] = _count(name, v)
+        if v < least:
+            raise ValueError(f"{name}={v}: give at least {least}")
+    for name in _NUMBERS:
+        v = options[name]
+        if v is None:
+            continue
+        try:
+            f = float(v)
+        except (TypeError, ValueError):
+            raise ValueError(f"{name}={v!r}: give a number") from None
+        if not math.isfinite(f) or (name == "budget" and f <= 0):
+            raise ValueError(f"{name}={v!r}: give a finite number" + (" above 0 (bytes per pixel)" if name == "budget" else ""))
+        options[name] = f
     if options["choose"] is True:
         options["choose"] = "auto"
     elif options["choose"] is False:
@@ -112,11 +153,31 @@ def _options(arguments: dict) -> dict:
     return options
 
 
+def _encoding(encoding: Optional[str], input_color: Optional[str]) -> Optional[str]:
+    """One transfer function out of ``encoding`` and its command-line name
+    ``input_color`` (either may be given; both only if they agree)."""
+    if encoding is not None and input_color is not None and encoding != input_color:
+        raise ValueError(
+            f"encoding={encoding!r} and input_color={input_color!r}: give one (they are the same option)"
+        )
+    return encoding if encoding is not None else input_color
+
+
+def _callback(progress):
+    if progress is not None and not callable(progress):
+        raise ValueError(
+            f"progress must be callable as progress(stage, done, total), not {type(progress).__name__}"
+        )
+    return progress
+
+
 def compress(
     images,
     directions,
     *,
-    encoding: str = "srgb",
+    encoding: Optional[str] = None,
+    input_color: Optional[str] = None,
+    progress: Optional[Callable[[str, int, int], object]] = None,
     budget: Optional[float] = None,
     clusters: Optional[int] = None,
     components: Optional[int] = None,
@@ -143,14 +204,29 @@ def compress(
     same options.
 
     Args:
-        images: (N, H, W, 3) array, one image per light. float32: linear
-            values (other float dtypes are converted); uint8: 8-bit codes,
-            decoded with ``encoding`` and treated as photographs (8-bit
-            budget, cross-validation scored on 8-bit codes).
+        images: (N, H, W, 3) array, one image per light, at least 2 (one
+            image cannot be relit: it gives the same picture, scaled, under
+            every light; fewer than 10 lights are compressed with fixed
+            settings, without cross-validation). float32: values, linear
+            unless ``encoding`` says otherwise (other float dtypes are
+            converted); uint8 / uint16: 8- / 16-bit codes (code / 255 or
+            code / 65535), decoded with ``encoding`` and treated as
+            photographs (8-bit budget, cross-validation scored on 8-bit
+            codes), as the command line reads 8- and 16-bit PNG/TIFF files.
         directions: (N, 3) directions towards the lights (any length; made
             unit). Directions a hair below the horizon (within 2 degrees)
             are moved onto it; farther below is an error.
-        encoding: transfer function of uint8 images, ``'srgb'`` or ``'linear'``.
+        encoding: the images' transfer function, ``'srgb'`` or ``'linear'``.
+            Default: ``'srgb'`` for uint8/uint16, ``'linear'`` for floats
+            (``'srgb'`` for floats: sRGB-encoded values 0 to 1, such as
+            ``uint8_images / 255.0``, decoded to linear). The model records
+            it as :attr:`Model.input_encoding`. ``input_color`` is the same
+            option under the command line's name.
+        progress: called as ``progress(stage, done, total)`` on the calling
+            thread when a stage begins (done 0), as it advances (at most 20
+            times a second) and when it ends (done == total); an exception
+            it raises stops the work and is raised. E.g.
+            ``progress=lambda stage, done, total: print(stage, done, total)``.
         budget: bytes per pixel of the whole model file (default 4 for
             uint8, 24 for float images).
         clusters: clustered PCA with K clusters, 1 to 256 (default 16 where
@@ -174,18 +250,24 @@ def compress(
 
     Raises:
         ValueError: bad shapes, dtypes, non-finite values, directions below
-            the horizon, unknown option values.
+            the horizon, fewer than 2 images, bad or unknown option values
+            (the message names the option).
+        KeyboardInterrupt: Ctrl-C (the work stops within a fraction of a
+            second).
     """
     options = _options(locals())
+    enc = _encoding(encoding, input_color)
     imgs = _images(images)
     dirs = _directions(directions, imgs.shape[0])
-    return _eigenlight.compress(imgs, dirs, encoding, options)
+    return _eigenlight.compress(imgs, dirs, enc, options, _callback(progress))
 
 
 def compress_dataset(
     path: PathLike,
     *,
-    input_color: str = "srgb",
+    encoding: Optional[str] = None,
+    input_color: Optional[str] = None,
+    progress: Optional[Callable[[str, int, int], object]] = None,
     drop_below_horizon: bool = False,
     budget: Optional[float] = None,
     clusters: Optional[int] = None,
@@ -208,18 +290,23 @@ def compress_dataset(
 ) -> Model:
     """Compresses a dataset on disk -- a folder holding one ``.lp`` light
     file, or the ``.lp`` file -- as ``eigenlight compress`` does (images
-    read band by band within ``memory`` MiB). Options as :func:`compress`;
-    ``input_color`` is the transfer function of 8/16-bit images and
-    ``drop_below_horizon`` leaves lights below the horizon out instead of
-    refusing the file.
+    read band by band within ``memory`` MiB). Options as :func:`compress`
+    (``progress`` too); ``encoding`` (or ``input_color``, the command
+    line's name) is the transfer function of 8/16-bit images, default
+    ``'srgb'`` (float files are linear; the model records ``encoding``, as
+    the command line does), and ``drop_below_horizon`` leaves lights below
+    the horizon out instead of refusing the file.
 
     Raises:
         FileNotFoundError, OSError: files that cannot be read.
         ValueError: malformed light files or images (the message names the
             file and line), bad option values.
+        KeyboardInterrupt: Ctrl-C.
     """
+    options = _options(locals())
+    enc = _encoding(encoding, input_color) or "srgb"
     return _eigenlight.compress_dataset(
-        os.fspath(path), input_color, drop_below_horizon, _options(locals())
+        os.fspath(path), enc, drop_below_horizon, options, _callback(progress)
     )
 
 
@@ -264,7 +351,7 @@ def light_map_from_probe(
 
 def light_map_directional(
     directions,
-    color: Sequence[float] = (1.0, 1.0, 1.0),
+    color=(1.0, 1.0, 1.0),
     *,
     radius_deg: float = 0.0,
     grid: GridLike = None,
@@ -273,20 +360,33 @@ def light_map_directional(
 
     Args:
         directions: one direction (3,) or several (N, 3) towards the lights
-            (any length; z > 0).
-        color: RGB intensity of each light, in the unit of the input lights
-            (1: as bright as one light of the dataset).
+            (any length; z ≥ 0: a direction within 2 degrees below the
+            horizon is moved onto it, as :func:`compress` takes lights).
+        color: RGB intensity (3,) of every light, or one per light (N, 3),
+            in the unit of the input lights (1: as bright as one light of
+            the dataset).
         radius_deg: angular radius of each light (0: a point light).
-        grid: as for :func:`light_map_from_probe`.
+        grid: as for :func:`light_map_from_probe`; an int Q is the
+            equidistant grid of that size, as ``compress(grid=Q)``.
 
     This is what ``eigenlight relight --light x,y,z --light-color r,g,b
     --light-radius deg`` lights with.
     """
     d = _directions(directions)
-    c = [float(v) for v in color]
-    if len(c) != 3:
-        raise ValueError(f"color {color!r}: give three numbers, R G B")
-    return _eigenlight.light_map_directional(d, color=c, radius_deg=radius_deg, grid=grid)
+    try:
+        c = np.array(color, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"color {color!r}: give three numbers R G B, or (N, 3) for N lights") from None
+    if c.shape == (3,):
+        c = np.broadcast_to(c, d.shape)
+    if c.shape != d.shape:
+        raise ValueError(
+            f"color of shape {c.shape} for {d.shape[0]} light(s): give three numbers R G B,"
+            f" or ({d.shape[0]}, 3), one colour per light"
+        )
+    return _eigenlight.light_map_directional(
+        d, np.ascontiguousarray(c), radius_deg=radius_deg, grid=grid
+    )
 
 
 def sky(
@@ -311,6 +411,11 @@ def sky(
     where it stands at ``date`` (year, month, day), local clock ``hour``
     (fractional), ``latitude_deg``, ``longitude_deg`` (east positive) and
     ``utc_offset_hours`` (see :func:`sun_position`).
+
+    At night the sky fades as the command line's time-lapse shows it: the
+    Preetham sky is faded below 2 degrees (x0.35 at 0, x7e-4 at -6, the end
+    of civil twilight) and a sun lower than -10 degrees gives the -10 degree
+    sky (dark, 1e-5 of the horizon's), so a 24-hour loop never fails.
     """
     if date is not None or hour is not None:
         if sun_elevation_deg is not None or sun_azimuth_deg is not None:

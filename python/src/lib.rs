@@ -17,20 +17,24 @@ use eigenlight::precompute::compress::CompressOptions;
 use eigenlight::precompute::grid::{HemisphereGrid, Projection};
 use eigenlight::precompute::interpolate::{Interpolation, InterpolationSpace};
 use eigenlight::precompute::model::{Alignment, ColorBasis, Model, Quantization};
-use eigenlight::progress::Silent;
+use eigenlight::progress::Progress;
 use eigenlight::synthesis::light::sky::{Sky, SkyParams};
 use eigenlight::synthesis::light::{EnvFormat, LightMap};
 use eigenlight::synthesis::relight::{EigenNumbers, Relighter, SEQUENCE_FRAMES};
 use numpy::ndarray::{ArrayView3, Axis};
 use numpy::{
-    PyArray1, PyArray2, PyArray3, PyArray4, PyArrayMethods, PyReadonlyArray2, PyReadonlyArray3,
+    PyArray1, PyArray2, PyArray3, PyArrayMethods, PyReadonlyArray2, PyReadonlyArray3,
     PyReadonlyArray4, PyUntypedArrayMethods,
 };
-use pyo3::exceptions::{PyFileNotFoundError, PyOSError, PyPermissionError, PyValueError};
+use pyo3::exceptions::{
+    PyFileNotFoundError, PyIsADirectoryError, PyOSError, PyPermissionError, PyValueError,
+};
 use pyo3::prelude::*;
 use pyo3::types::PyBytes;
 use std::path::{Path, PathBuf};
-use std::sync::{Arc, Mutex, OnceLock};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Condvar, Mutex, OnceLock};
+use std::time::Duration;
 
 /// A library error as the Python exception a caller expects: files that
 /// cannot be read are `OSError` (`FileNotFoundError`, `PermissionError`),
@@ -52,6 +56,150 @@ fn py_err(e: eigenlight::Error) -> PyErr {
         },
         _ => PyValueError::new_err(msg),
     }
+}
+
+/// How often a long call wakes to look for signals (Ctrl-C) and to report
+/// progress.
+const POLL: Duration = Duration::from_millis(50);
+
+/// A stage as the progress callback hears of it.
+enum Event {
+    Begin(String, u64),
+    End,
+}
+
+/// The [`Progress`] of a long call: it records stages and steps from the
+/// library's threads (no Python there) for the calling thread to report,
+/// and tells the library to stop once the caller has seen a signal.
+#[derive(Default)]
+struct Watch {
+    cancel: AtomicBool,
+    events: Mutex<Vec<Event>>,
+    done: AtomicU64,
+}
+
+impl Progress for Watch {
+    fn begin(&self, stage: &str, total: u64) {
+        self.done.store(0, Ordering::Relaxed);
+        if let Ok(mut e) = self.events.lock() {
+            e.push(Event::Begin(stage.to_string(), total));
+        }
+    }
+    fn advance(&self, steps: u64) {
+        self.done.fetch_add(steps, Ordering::Relaxed);
+    }
+    fn end(&self) {
+        if let Ok(mut e) = self.events.lock() {
+            e.push(Event::End);
+        }
+    }
+    fn cancelled(&self) -> bool {
+        self.cancel.load(Ordering::Relaxed)
+    }
+}
+
+/// What the calling thread tells the callback: the stage in progress.
+#[derive(Default)]
+struct Reported {
+    stage: Option<(String, u64)>,
+    done: u64,
+}
+
+impl Reported {
+    /// Calls `callback(stage, done, total)` for the stages begun and ended
+    /// since the last call and for the steps done in the current one.
+    fn report(&mut self, watch: &Watch, callback: &Bound<'_, PyAny>) -> PyResult<()> {
+        let events: Vec<Event> = match watch.events.lock() {
+            Ok(mut e) => std::mem::take(&mut *e),
+            Err(_) => Vec::new(),
+        };
+        for event in events {
+            match event {
+                Event::Begin(stage, total) => {
+                    callback.call1((stage.as_str(), 0u64, total))?;
+                    self.stage = Some((stage, total));
+                    self.done = 0;
+                }
+                Event::End => {
+                    if let Some((stage, total)) = self.stage.take() {
+                        callback.call1((stage.as_str(), total, total))?;
+                    }
+                }
+            }
+        }
+        if let Some((stage, total)) = &self.stage {
+            let done = watch.done.load(Ordering::Relaxed).min(*total);
+            if done != self.done {
+                self.done = done;
+                callback.call1((stage.as_str(), done, *total))?;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Runs `work` on a thread of its own with the GIL released, while the
+/// calling thread wakes every [`POLL`] to run Python's signal handlers
+/// (Ctrl-C raises `KeyboardInterrupt` there) and the `progress` callback.
+/// A signal handler's or the callback's exception stops the work at its
+/// next checkpoint (the library's `Error::Cancelled`) and is raised.
+fn interruptible<T: Send>(
+    py: Python<'_>,
+    progress: Option<&Bound<'_, PyAny>>,
+    work: impl FnOnce(&dyn Progress) -> eigenlight::Result<T> + Send,
+) -> PyResult<T> {
+    let watch = Watch::default();
+    let mut reported = Reported::default();
+    // The work's result, and the signal that it is there.
+    let slot: (Mutex<Option<eigenlight::Result<T>>>, Condvar) = Default::default();
+    std::thread::scope(|scope| {
+        let (watch, slot) = (&watch, &slot);
+        let worker = scope.spawn(move || {
+            let result = work(watch);
+            if let Ok(mut s) = slot.0.lock() {
+                *s = Some(result);
+            }
+            slot.1.notify_all();
+        });
+        loop {
+            let got = py.detach(|| {
+                let guard = slot.0.lock().ok()?;
+                let (mut guard, _) = slot
+                    .1
+                    .wait_timeout_while(guard, POLL, |r| r.is_none())
+                    .ok()?;
+                guard.take()
+            });
+            let looked = py.check_signals().and_then(|()| match progress {
+                Some(cb) => reported.report(watch, cb),
+                None => Ok(()),
+            });
+            match (got, looked) {
+                (Some(result), Ok(())) => {
+                    let _ = py.detach(|| worker.join());
+                    return result.map_err(py_err);
+                }
+                (None, Ok(())) if worker.is_finished() => {
+                    // Its result may have come after the wait.
+                    if let Some(r) = slot.0.lock().ok().and_then(|mut g| g.take()) {
+                        let _ = py.detach(|| worker.join());
+                        return r.map_err(py_err);
+                    }
+                    // The work panicked: re-raise it here.
+                    return match py.detach(|| worker.join()) {
+                        Err(panic) => std::panic::resume_unwind(panic),
+                        Ok(()) => Err(value_err("the work stopped without a result")),
+                    };
+                }
+                (None, Ok(())) => {}
+                (_, Err(e)) => {
+                    watch.cancel.store(true, Ordering::Relaxed);
+                    let _ = py.detach(|| worker.join());
+                    return Err(e);
+                }
+            }
+        }
+    })
 }
 
 fn value_err(msg: impl Into<String>) -> PyErr {
@@ -133,6 +281,22 @@ impl PyGrid {
         cell_solid_angles(py, &self.grid)
     }
 
+    /// Grids are equal when their Q and projection are (they then have the
+    /// same cells).
+    fn __eq__(&self, other: &Bound<'_, PyAny>) -> bool {
+        other.cast::<PyGrid>().is_ok_and(|o| {
+            let o = &o.get().grid;
+            (o.q(), o.projection()) == (self.grid.q(), self.grid.projection())
+        })
+    }
+
+    fn __hash__(&self) -> u64 {
+        use std::hash::{Hash, Hasher};
+        let mut h = std::collections::hash_map::DefaultHasher::new();
+        (self.grid.q(), self.grid.projection().name()).hash(&mut h);
+        h.finish()
+    }
+
     fn __repr__(&self) -> String {
         format!(
             "Grid(q={}, projection={:?}) with {} cells",
@@ -155,8 +319,9 @@ fn cell_solid_angles<'py>(py: Python<'py>, grid: &HemisphereGrid) -> Bound<'py, 
     PyArray1::from_vec(py, grid.cells().iter().map(|c| c.solid_angle).collect())
 }
 
-/// The grid a light-map function works on: a model's, a `Grid`'s, or the
-/// default (Q = 21, equidistant) for `None`.
+/// The grid a light-map function works on: a model's, a `Grid`'s, an
+/// int Q's (equidistant, as `compress`'s `grid=`), or the default (Q = 21,
+/// equidistant) for `None`.
 fn grid_of(grid: Option<&Bound<'_, PyAny>>) -> PyResult<Arc<HemisphereGrid>> {
     static DEFAULT: OnceLock<Arc<HemisphereGrid>> = OnceLock::new();
     let Some(g) = grid else {
@@ -172,8 +337,16 @@ fn grid_of(grid: Option<&Bound<'_, PyAny>>) -> PyResult<Arc<HemisphereGrid>> {
     if let Ok(g) = g.cast::<PyGrid>() {
         return Ok(g.get().grid.clone());
     }
+    if !g.is_instance_of::<pyo3::types::PyBool>()
+        && let Ok(q) = g.extract::<i64>()
+    {
+        let q = usize::try_from(q).map_err(|_| value_err(format!("grid={q}: give Q ≥ 1")))?;
+        return Ok(Arc::new(
+            HemisphereGrid::new(q, Projection::Equidistant).map_err(py_err)?,
+        ));
+    }
     Err(value_err(format!(
-        "grid must be a Model, a Grid or None, not {}",
+        "grid must be a Model, a Grid, an int Q or None, not {}",
         g.get_type().name()?
     )))
 }
@@ -216,15 +389,18 @@ impl PyModel {
         Ok(self.relighter.get_or_init(|| r))
     }
 
-    fn components_arg(&self, components: Option<usize>) -> PyResult<usize> {
+    fn components_arg(&self, components: Option<&Bound<'_, PyAny>>) -> PyResult<usize> {
         let p = self.model.info.components;
-        let k = components.unwrap_or(p);
-        if k == 0 || k > p {
+        let k = match components {
+            None => p as i64,
+            Some(c) => whole_number(c, "components")?,
+        };
+        if k <= 0 || k > p as i64 {
             return Err(value_err(format!(
                 "components={k}: the model has {p}, use 1 to {p}"
             )));
         }
-        Ok(k)
+        Ok(k as usize)
     }
 
     /// Light maps of an (N, cells, 3) array, checked.
@@ -262,21 +438,38 @@ impl PyModel {
     /// file (`.ptm` PTM 1.2, `.rti` HSH) read as a model.
     #[staticmethod]
     fn load(py: Python<'_>, path: PathBuf) -> PyResult<Self> {
+        if path.is_dir() {
+            return Err(PyIsADirectoryError::new_err(format!(
+                "{} is a folder: give a model file (.safetensors, .ptm or .rti); \
+                 a dataset folder is compressed with compress_dataset",
+                eigenlight::error::escaped(&path)
+            )));
+        }
         let model = py.detach(|| legacy::load_model(&path)).map_err(py_err)?;
         PyModel::wrap(model)
     }
 
-    /// A model from the bytes of a model file (`to_bytes`).
+    /// A model from the bytes of a model file (`to_bytes`): `bytes` or
+    /// `bytearray`.
     #[staticmethod]
-    fn from_bytes(py: Python<'_>, data: &[u8]) -> PyResult<Self> {
+    fn from_bytes(py: Python<'_>, data: pyo3::pybacked::PyBackedBytes) -> PyResult<Self> {
         let model = py
-            .detach(|| Model::from_bytes(data, Path::new("(bytes)")))
+            .detach(|| Model::from_bytes(&data, Path::new("(bytes)")))
             .map_err(py_err)?;
         PyModel::wrap(model)
     }
 
-    /// Writes the model file (`.safetensors`), atomically.
+    /// Writes the model file (`.safetensors`), atomically. Other names are
+    /// refused (no other format is written).
     fn save(&self, py: Python<'_>, path: PathBuf) -> PyResult<()> {
+        let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("");
+        if !ext.eq_ignore_ascii_case("safetensors") {
+            return Err(value_err(format!(
+                "{}: Model.save writes eigenlight's model file only; name it \
+                 *.safetensors (.ptm and .rti files are read, not written)",
+                eigenlight::error::escaped(&path)
+            )));
+        }
         py.detach(|| self.model.save(&path)).map_err(py_err)
     }
 
@@ -426,9 +619,9 @@ impl PyModel {
         &self,
         py: Python<'py>,
         light_map: &Bound<'py, PyAny>,
-        components: Option<usize>,
+        components: Option<&Bound<'py, PyAny>>,
         out: Option<&Bound<'py, PyAny>>,
-    ) -> PyResult<Bound<'py, PyArray3<f32>>> {
+    ) -> PyResult<Bound<'py, PyAny>> {
         let k = self.components_arg(components)?;
         let light_map = float64_array::<numpy::Ix2>(light_map, "light_map", "(cells, 3)")?;
         let cells = self.grid.len();
@@ -440,7 +633,7 @@ impl PyModel {
         }
         let maps = self.light_maps(light_map.as_array().insert_axis(Axis(0)))?;
         let (w, h) = (self.model.info.width, self.model.info.height);
-        let out = output(py, out, &[h, w, 3])?;
+        let (out, given) = output::<numpy::Ix3>(py, out, &[h, w, 3])?;
         let relighter = self.relighter(py)?;
         {
             let mut rw = out
@@ -472,7 +665,7 @@ impl PyModel {
                 })
             })?;
         }
-        Ok(out)
+        Ok(given.unwrap_or_else(|| out.into_any()))
     }
 
     /// Relights under N light maps (N, cells, 3) float64: (N, H, W, 3)
@@ -483,14 +676,14 @@ impl PyModel {
         &self,
         py: Python<'py>,
         light_maps: &Bound<'py, PyAny>,
-        components: Option<usize>,
+        components: Option<&Bound<'py, PyAny>>,
         out: Option<&Bound<'py, PyAny>>,
-    ) -> PyResult<Bound<'py, PyArray4<f32>>> {
+    ) -> PyResult<Bound<'py, PyAny>> {
         let k = self.components_arg(components)?;
         let light_maps = float64_array::<numpy::Ix3>(light_maps, "light_maps", "(N, cells, 3)")?;
         let maps = self.light_maps(light_maps.as_array())?;
         let (w, h) = (self.model.info.width, self.model.info.height);
-        let out = output(py, out, &[maps.len(), h, w, 3])?;
+        let (out, given) = output::<numpy::Ix4>(py, out, &[maps.len(), h, w, 3])?;
         let relighter = self.relighter(py)?;
         {
             let mut rw = out
@@ -498,38 +691,45 @@ impl PyModel {
                 .map_err(|e| value_err(format!("out cannot be written: {e}")))?;
             let pixels = rw.as_slice_mut().map_err(|e| value_err(e.to_string()))?;
             py.detach(|| -> PyResult<()> {
-                rayon::scope(|_| -> PyResult<()> {
-                    let len = w * h * 3;
-                    let chunk = relighter.sequence_chunk().clamp(1, SEQUENCE_FRAMES);
-                    for (si, (segment, frames)) in maps
-                        .chunks(SEQUENCE_FRAMES)
-                        .zip(pixels.chunks_mut(SEQUENCE_FRAMES * len.max(1)))
+                let len = w * h * 3;
+                let chunk = relighter.sequence_chunk().clamp(1, SEQUENCE_FRAMES);
+                for (si, (segment, frames)) in maps
+                    .chunks(SEQUENCE_FRAMES)
+                    .zip(pixels.chunks_mut(SEQUENCE_FRAMES * len.max(1)))
+                    .enumerate()
+                {
+                    // Ctrl-C between chunks (this thread is the caller's:
+                    // its signal handlers run here).
+                    Python::attach(|py| py.check_signals())?;
+                    let es = relighter.eigen_numbers_batch(segment, k).map_err(py_err)?;
+                    for (ci, (part, px)) in es
+                        .chunks(chunk)
+                        .zip(frames.chunks_mut(chunk * len.max(1)))
                         .enumerate()
                     {
-                        let es = relighter.eigen_numbers_batch(segment, k).map_err(py_err)?;
-                        for (ci, (part, px)) in es
-                            .chunks(chunk)
-                            .zip(frames.chunks_mut(chunk * len.max(1)))
-                            .enumerate()
-                        {
-                            let mut outs: Vec<&mut [f32]> = px.chunks_mut(len.max(1)).collect();
-                            // The library names a frame by its place in
-                            // `part`; the caller's index is the one to give.
-                            let first = si * SEQUENCE_FRAMES + ci * chunk;
-                            relighter.render_batch_into(part, &mut outs).map_err(|e| {
+                        if ci > 0 {
+                            Python::attach(|py| py.check_signals())?;
+                        }
+                        let mut outs: Vec<&mut [f32]> = px.chunks_mut(len.max(1)).collect();
+                        // The library names a frame by its place in
+                        // `part`; the caller's index is the one to give.
+                        let first = si * SEQUENCE_FRAMES + ci * chunk;
+                        // Both halves on one trip into the thread pool.
+                        rayon::scope(|_| relighter.render_batch_into(part, &mut outs)).map_err(
+                            |e| {
                                 value_err(format!(
                                     "light maps {first} to {}: {}",
                                     first + part.len() - 1,
                                     py_err(e)
                                 ))
-                            })?;
-                        }
+                            },
+                        )?;
                     }
-                    Ok(())
-                })
+                }
+                Ok(())
             })?;
         }
-        Ok(out)
+        Ok(given.unwrap_or_else(|| out.into_any()))
     }
 
     /// Benchmarks only: seconds of one pass over `light_maps` (N, cells, 3)
@@ -542,7 +742,7 @@ impl PyModel {
         &self,
         py: Python<'_>,
         light_maps: &Bound<'_, PyAny>,
-        components: Option<usize>,
+        components: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<f64> {
         let k = self.components_arg(components)?;
         let light_maps = float64_array::<numpy::Ix3>(light_maps, "light_maps", "(N, cells, 3)")?;
@@ -616,18 +816,44 @@ fn float64_array<'py, D: numpy::ndarray::Dimension>(
     })
 }
 
-/// `out` checked to be a C-contiguous float32 array of `shape`, or a new
-/// one of that shape.
+/// `out` checked to be a C-contiguous float32 array of `shape` (a numpy
+/// array, or an object numpy sees as one without a copy: a CPU torch
+/// tensor, a buffer), with `out` itself to give back; or a new array of
+/// that shape.
 fn output<'py, D: numpy::ndarray::Dimension>(
     py: Python<'py>,
     out: Option<&Bound<'py, PyAny>>,
     shape: &[usize],
-) -> PyResult<Bound<'py, numpy::PyArray<f32, D>>> {
+) -> PyResult<(
+    Bound<'py, numpy::PyArray<f32, D>>,
+    Option<Bound<'py, PyAny>>,
+)> {
     let want = || format!("out must be a C-contiguous float32 array of shape {shape:?}");
-    let Some(o) = out else {
+    let Some(given) = out else {
         let dim = D::from_dimension(&numpy::ndarray::IxDyn(shape))
             .ok_or_else(|| value_err("output shape"))?;
-        return Ok(numpy::PyArray::zeros(py, dim, false));
+        return Ok((numpy::PyArray::zeros(py, dim, false), None));
+    };
+    let viewed;
+    let o = if given.cast::<numpy::PyUntypedArray>().is_ok() {
+        given
+    } else {
+        // numpy's view of it, if it shares the object's memory (a copy
+        // would take the image and drop it).
+        match py.import("numpy")?.call_method1("asarray", (given,)) {
+            Ok(a) if !a.getattr("flags")?.getattr("owndata")?.extract::<bool>()? => {
+                viewed = a;
+                &viewed
+            }
+            _ => {
+                return Err(value_err(format!(
+                    "{}, not a {} (give a numpy array, or an object such as a CPU torch \
+                     tensor that numpy can view without a copy)",
+                    want(),
+                    given.get_type().name()?
+                )));
+            }
+        }
     };
     let Ok(a) = o.cast::<numpy::PyArray<f32, D>>() else {
         let what = match o.cast::<numpy::PyUntypedArray>() {
@@ -648,7 +874,25 @@ fn output<'py, D: numpy::ndarray::Dimension>(
             }
         )));
     }
-    Ok(a.clone())
+    Ok((a.clone(), Some(given.clone())))
+}
+
+/// `value` as a whole number, or a `ValueError` naming the parameter
+/// (not Python's `TypeError`/`OverflowError` of a failed conversion).
+fn whole_number(value: &Bound<'_, PyAny>, param: &str) -> PyResult<i64> {
+    let bad = || -> PyResult<PyErr> {
+        Ok(value_err(format!(
+            "{param}={}: give a whole number",
+            value.repr()?
+        )))
+    };
+    if value.is_instance_of::<pyo3::types::PyBool>() {
+        return Err(bad()?);
+    }
+    match value.extract::<i64>() {
+        Ok(v) => Ok(v),
+        Err(_) => Err(bad()?),
+    }
 }
 
 /// The settings of a compress call, named as the command line's options:
@@ -754,20 +998,45 @@ impl CompressArgs {
     }
 }
 
-fn compressed(py: Python<'_>, ds: &Dataset, request: &Request) -> PyResult<PyModel> {
-    let made = py
-        .detach(|| choose::compress_request(ds, request, &Silent))
-        .map_err(py_err)?;
+/// The fewest lights `compress` takes: one image cannot be relit (every
+/// light would give the same picture, scaled).
+const MIN_LIGHTS: usize = 2;
+
+fn compressed(
+    py: Python<'_>,
+    ds: &Dataset,
+    request: &Request,
+    progress: Option<&Bound<'_, PyAny>>,
+) -> PyResult<PyModel> {
+    if ds.len() < MIN_LIGHTS {
+        return Err(value_err(format!(
+            "{} image: relighting needs the scene under at least {MIN_LIGHTS} lights \
+             (one image gives the same picture, only scaled, under every light)",
+            ds.len()
+        )));
+    }
+    if let Some(cb) = progress
+        && !cb.is_callable()
+    {
+        return Err(value_err(format!(
+            "progress must be callable as progress(stage, done, total), not a {}",
+            cb.get_type().name()?
+        )));
+    }
+    let made = interruptible(py, progress, |p| choose::compress_request(ds, request, p))?;
     PyModel::wrap(made.model)
 }
 
-/// Images (N, H, W, 3), float32 linear or uint8 codes decoded with
-/// `encoding`, one `Vec` a light; and whether they were 8-bit.
+/// Images (N, H, W, 3) as linear values, one `Vec` a light: float32 values
+/// (linear, or sRGB-encoded values 0 to 1 decoded when `encoding` says
+/// so), uint8 or uint16 codes decoded with `encoding` (sRGB by default) as
+/// the image readers decode 8- and 16-bit files; with the encoding used and
+/// whether they were integer codes.
 fn images_of(
     py: Python<'_>,
     images: &Bound<'_, PyAny>,
-    encoding: Encoding,
-) -> PyResult<(Vec<Vec<f32>>, usize, usize, bool)> {
+    encoding: Option<Encoding>,
+) -> PyResult<(Vec<Vec<f32>>, usize, usize, Encoding, bool)> {
     fn shape_of(shape: &[usize]) -> PyResult<(usize, usize)> {
         if shape[3] != 3 {
             return Err(value_err(format!(
@@ -776,50 +1045,64 @@ fn images_of(
         }
         Ok((shape[1], shape[2]))
     }
+    fn each<T: numpy::Element + Copy + Sync>(
+        py: Python<'_>,
+        a: &PyReadonlyArray4<'_, T>,
+        decode: impl Fn(&[T]) -> Vec<f32> + Sync,
+    ) -> Vec<Vec<f32>> {
+        let view = a.as_array();
+        py.detach(|| {
+            view.axis_iter(Axis(0))
+                .map(|img| match img.as_slice() {
+                    Some(s) => decode(s),
+                    None => decode(&img.iter().copied().collect::<Vec<T>>()),
+                })
+                .collect()
+        })
+    }
     if let Ok(a) = images.extract::<PyReadonlyArray4<'_, f32>>() {
         let (h, w) = shape_of(a.shape())?;
-        let view = a.as_array();
-        let out = py.detach(|| {
-            view.axis_iter(Axis(0))
-                .map(|img| match img.as_slice() {
-                    Some(s) => s.to_vec(),
-                    None => img.iter().copied().collect(),
-                })
-                .collect()
+        let enc = encoding.unwrap_or(Encoding::Linear);
+        let out = each(py, &a, |s| match enc {
+            Encoding::Linear => s.to_vec(),
+            Encoding::Srgb => s
+                .iter()
+                .map(|&v| imageio::color::srgb_to_linear(v))
+                .collect(),
         });
-        return Ok((out, w, h, false));
+        return Ok((out, w, h, enc, false));
     }
+    let enc = encoding.unwrap_or(Encoding::Srgb);
     if let Ok(a) = images.extract::<PyReadonlyArray4<'_, u8>>() {
         let (h, w) = shape_of(a.shape())?;
-        let view = a.as_array();
-        let out = py.detach(|| {
-            view.axis_iter(Axis(0))
-                .map(|img| match img.as_slice() {
-                    Some(s) => imageio::decode_8bit(s, encoding),
-                    None => {
-                        imageio::decode_8bit(&img.iter().copied().collect::<Vec<u8>>(), encoding)
-                    }
-                })
-                .collect()
-        });
-        return Ok((out, w, h, true));
+        let out = each(py, &a, |s| imageio::decode_8bit(s, enc));
+        return Ok((out, w, h, enc, true));
+    }
+    if let Ok(a) = images.extract::<PyReadonlyArray4<'_, u16>>() {
+        let (h, w) = shape_of(a.shape())?;
+        let out = each(py, &a, |s| imageio::decode_16bit(s, enc));
+        return Ok((out, w, h, enc, true));
     }
     Err(value_err(
-        "images must be a 4-d numpy array (N, H, W, 3) of float32 (linear values) or uint8 (8-bit codes)",
+        "images must be a 4-d numpy array (N, H, W, 3) of float32 (values), uint8 or uint16 (codes)",
     ))
 }
 
 /// Compresses images held in arrays; see the package's `compress`.
 #[pyfunction]
+#[pyo3(signature = (images, directions, encoding, options, progress = None))]
 fn compress(
     py: Python<'_>,
     images: &Bound<'_, PyAny>,
     directions: PyReadonlyArray2<'_, f64>,
-    encoding: &str,
+    encoding: Option<&str>,
     options: CompressArgs,
+    progress: Option<&Bound<'_, PyAny>>,
 ) -> PyResult<PyModel> {
     let request = options.request()?;
-    let enc = self::encoding(encoding, "encoding")?;
+    let enc = encoding
+        .map(|e| self::encoding(e, "encoding"))
+        .transpose()?;
     let d = directions.shape();
     if d[1] != 3 {
         return Err(value_err(format!(
@@ -831,25 +1114,29 @@ fn compress(
         .axis_iter(Axis(0))
         .map(|r| [r[0], r[1], r[2]])
         .collect();
-    let (images, w, h, eight_bit) = images_of(py, images, enc)?;
-    let ds = py
-        .detach(|| Dataset::from_memory(images, &dirs, w, h, eight_bit.then_some(enc)))
+    let (images, w, h, enc, integer) = images_of(py, images, enc)?;
+    let mut ds = py
+        .detach(|| Dataset::from_memory(images, &dirs, w, h, integer.then_some(enc)))
         .map_err(py_err)?;
-    compressed(py, &ds, &request)
+    // What the model records as its input's encoding (float values too).
+    ds.integer_encoding = enc;
+    compressed(py, &ds, &request, progress)
 }
 
 /// Compresses a dataset folder or `.lp` file; see the package's `compress_dataset`.
 #[pyfunction]
+#[pyo3(signature = (path, encoding, drop_below_horizon, options, progress = None))]
 fn compress_dataset(
     py: Python<'_>,
     path: PathBuf,
-    input_color: &str,
+    encoding: &str,
     drop_below_horizon: bool,
     options: CompressArgs,
+    progress: Option<&Bound<'_, PyAny>>,
 ) -> PyResult<PyModel> {
     let request = options.request()?;
     let opts = OpenOptions {
-        integer_encoding: self::encoding(input_color, "input_color")?,
+        integer_encoding: self::encoding(encoding, "encoding")?,
         below_horizon: if drop_below_horizon {
             BelowHorizon::Drop
         } else {
@@ -857,7 +1144,7 @@ fn compress_dataset(
         },
     };
     let ds = py.detach(|| Dataset::open(&path, opts)).map_err(py_err)?;
-    compressed(py, &ds, &request)
+    compressed(py, &ds, &request, progress)
 }
 
 /// An (H, W, 3) array (its shape checked by the caller) as the library's
@@ -932,11 +1219,11 @@ fn light_map_from_probe<'py>(
 
 /// Distant lights on a grid; see the package's `light_map_directional`.
 #[pyfunction]
-#[pyo3(signature = (directions, color = [1.0, 1.0, 1.0], radius_deg = 0.0, grid = None))]
+#[pyo3(signature = (directions, colors, radius_deg = 0.0, grid = None))]
 fn light_map_directional<'py>(
     py: Python<'py>,
     directions: PyReadonlyArray2<'py, f64>,
-    color: [f64; 3],
+    colors: PyReadonlyArray2<'py, f64>,
     radius_deg: f64,
     grid: Option<&Bound<'py, PyAny>>,
 ) -> PyResult<Bound<'py, PyArray2<f64>>> {
@@ -947,8 +1234,18 @@ fn light_map_directional<'py>(
             directions.shape()
         )));
     }
-    if !color.iter().all(|c| c.is_finite()) {
-        return Err(value_err(format!("color={color:?}: give finite numbers")));
+    let n = directions.shape()[0];
+    if colors.shape() != [n, 3] {
+        return Err(value_err(format!(
+            "color of shape {:?} for {n} lights: give (3,) or ({n}, 3)",
+            colors.shape()
+        )));
+    }
+    let colors = colors.as_array();
+    if let Some(((i, _), c)) = colors.indexed_iter().find(|(_, c)| !c.is_finite()) {
+        return Err(value_err(format!(
+            "color of light {i} holds {c}: give finite numbers"
+        )));
     }
     if !(radius_deg.is_finite() && (0.0..=90.0).contains(&radius_deg)) {
         return Err(value_err(format!("radius_deg={radius_deg}: use 0 to 90")));
@@ -956,17 +1253,25 @@ fn light_map_directional<'py>(
     let mut map = LightMap::zero(grid.len());
     for (i, r) in directions.as_array().axis_iter(Axis(0)).enumerate() {
         let raw = [r[0], r[1], r[2]];
-        let d = eigenlight::input::lp::unit_light_direction(raw).ok_or_else(|| {
+        let mut d = eigenlight::input::lp::unit_light_direction(raw).ok_or_else(|| {
             value_err(format!(
                 "direction {i} {raw:?} is not finite or is a zero vector: give the direction towards the light"
             ))
         })?;
-        if d[2] <= 0.0 {
+        // As the dataset's lights: a hair below the horizon is on it.
+        if let Some(h) = eigenlight::input::lp::onto_horizon(d) {
+            d = h;
+        }
+        if d[2] < 0.0 {
             return Err(value_err(format!(
-                "direction {i} {raw:?} is below the horizon (z ≤ 0): no data lights the scene from there"
+                "direction {i} {raw:?} is {:.1}° below the horizon (more than {}°): \
+                 no data lights the scene from there",
+                -d[2].asin().to_degrees(),
+                eigenlight::input::lp::HORIZON_TOLERANCE_DEG
             )));
         }
-        map.add_directional(&grid, d, color, radius_deg.to_radians());
+        let c = colors.row(i);
+        map.add_directional(&grid, d, [c[0], c[1], c[2]], radius_deg.to_radians());
     }
     light_map_array(py, &map)
 }
@@ -988,7 +1293,15 @@ fn sky<'py>(
             "rotate_deg={rotate_deg}: give a finite number"
         )));
     }
-    let params = SkyParams::new(sun_elevation_deg, sun_azimuth_deg, turbidity).map_err(py_err)?;
+    // A sun farther below the horizon than the sky model goes stands at its
+    // lowest (a dark sky), as the command line's time-lapse places it.
+    let lowest = eigenlight::synthesis::light::sky::MIN_SUN_ELEVATION_DEG;
+    let elevation = if sun_elevation_deg < lowest {
+        lowest
+    } else {
+        sun_elevation_deg
+    };
+    let params = SkyParams::new(elevation, sun_azimuth_deg, turbidity).map_err(py_err)?;
     let map = py.detach(|| LightMap::from_sky(&grid, &Sky::new(params), rotate_deg.to_radians()));
     light_map_array(py, &map)
 }

@@ -474,7 +474,7 @@ impl Dataset {
     /// height` pixels lit from `directions[i]` (any length; made unit, and
     /// moved onto the horizon when a hair below, as `.lp` files are read).
     /// `eight_bit`: `Some(encoding)` when the images were decoded from 8-bit
-    /// codes with that transfer function (they are then treated as
+    /// or 16-bit codes with that transfer function (they are then treated as
     /// photographs: 8-bit budget and scores, as for PNG or JPEG files),
     /// `None` for float data. Errors name the light (0-based) and pixel.
     pub fn from_memory(
@@ -641,6 +641,7 @@ impl Dataset {
             progress.begin("sampling pixels", self.len() as u64);
             let mut images = vec![Vec::new(); self.len()];
             for (img, &s) in images.iter_mut().zip(slot) {
+                progress.checkpoint()?;
                 *img = store.read_pixels(s, &picked)?;
                 progress.advance(1);
             }
@@ -867,6 +868,7 @@ impl Dataset {
         };
         let all: Vec<usize> = (0..self.len()).collect();
         for group in all.chunks(decoders) {
+            progress.checkpoint()?;
             let whole = group
                 .par_iter()
                 .map(|&i| -> Result<bool> {
@@ -1043,6 +1045,7 @@ impl Dataset {
         }
         let w3 = self.width * 3;
         let read_one = |i: usize| -> Result<Vec<f32>> {
+            progress.checkpoint()?;
             if let Some(m) = &self.in_memory {
                 progress.advance(1);
                 return Ok(m[i][y0 * w3..(y0 + rows) * w3].to_vec());

@@ -479,6 +479,7 @@ pub fn choose(
             .par_iter()
             .enumerate()
             .map(|(fold, (train, held))| -> Result<Vec<(f64, usize)>> {
+                progress.checkpoint()?;
                 let fit = sample.subset(train)?;
                 let model = compress_sharing(&fit, &opts, &Silent, Some(&shared[fold]))?;
                 let relighter = Relighter::new(&model)?;
@@ -1109,6 +1110,7 @@ pub fn rate_distortion(
     let mut rates: Vec<Vec<f64>> = Vec::with_capacity(qualities.len());
     let mut coding_mse: Vec<Vec<f64>> = Vec::with_capacity(qualities.len());
     for &q in &qualities {
+        progress.checkpoint()?;
         let mut coded = crop.clone();
         coded.code_planes(q)?;
         let images = &coded.coded.take().expect("coded").images;

@@ -1313,6 +1313,7 @@ fn with_bands(
 ) -> Result<()> {
     if let Some(band) = kept {
         for &(y0, _) in bands {
+            progress.checkpoint()?;
             f(y0, band)?;
         }
         return Ok(());
@@ -1335,6 +1336,7 @@ fn with_bands(
                 .join()
                 .unwrap_or_else(|panic| std::panic::resume_unwind(panic))?;
             next = halves.get(i + 1).map(|&h| scope.spawn(move || read(h)));
+            progress.checkpoint()?;
             f(y0, &band)?;
         }
         Ok(())

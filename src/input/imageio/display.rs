@@ -336,6 +336,14 @@ pub fn decode_8bit(samples: &[u8], encoding: Encoding) -> Vec<f32> {
     samples.iter().map(|&v| lut[v as usize]).collect()
 }
 
+/// 16-bit samples decoded to linear values as the image readers decode
+/// 16-bit pictures (PNG, TIFF: code / 65535 through `encoding`), e.g. for
+/// images that come as arrays instead of files.
+pub fn decode_16bit(samples: &[u16], encoding: Encoding) -> Vec<f32> {
+    let lut = lut(u16::MAX, encoding);
+    samples.iter().map(|&v| lut[v as usize]).collect()
+}
+
 /// Hands a decoded picture's `samples` (interleaved, `width` × `height` ×
 /// `channels`) to `piece` as RGB ([`expand`], each sample through `f`) in
 /// pieces of whole rows of at most [`PIECE_VALUES`] values: (width, height,

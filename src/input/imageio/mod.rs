@@ -28,7 +28,9 @@ mod float_tiff;
 mod hdr;
 mod pfm;
 
-pub use display::{code_values, decode_8bit, display_value, jpeg_structure, write_png16};
+pub use display::{
+    code_values, decode_8bit, decode_16bit, display_value, jpeg_structure, write_png16,
+};
 pub use exr::write_exr_with;
 pub(crate) use pfm::{read_pfm_pixels, read_pfm_row_list, read_pfm_rows};
 
