@@ -143,8 +143,8 @@ def _options(arguments: dict) -> dict:
             f = float(v)
         except (TypeError, ValueError):
             raise ValueError(f"{name}={v!r}: give a number") from None
-        if not math.isfinite(f) or (name == "budget" and f <= 0):
-            raise ValueError(f"{name}={v!r}: give a finite number" + (" above 0 (bytes per pixel)" if name == "budget" else ""))
+        if not math.isfinite(f):
+            raise ValueError(f"{name}={v!r}: give a finite number")
         options[name] = f
     if options["choose"] is True:
         options["choose"] = "auto"

@@ -6,8 +6,12 @@ target/debug of the repository (built with `cargo build` if neither exists).
 
 from __future__ import annotations
 
+import _thread
 import os
 import pickle
+import struct
+import time
+import zlib
 import shutil
 import subprocess
 import threading
@@ -115,7 +119,12 @@ def test_compress_of_float_arrays_equals_the_cli_on_the_exr_files(model_path, do
     images = np.stack([el.read_image(n) for n in names])
     assert images.dtype == np.float32
     m = el.compress(images, dirs, align="none")
-    assert m.to_bytes() == model_path.read_bytes()
+    # Float arrays are linear and say so; the command line records its
+    # --input-color for float files too.
+    assert m.input_encoding == "linear"
+    linear = model_path.with_name("exr-linear.safetensors")
+    cli("compress", dome_exr, "-o", linear, "--align", "none", "--input-color", "linear")
+    assert m.to_bytes() == linear.read_bytes()
     assert m.info["selection"]["budget_bytes_per_pixel"] >= 24
 
 
@@ -405,3 +414,210 @@ def test_bad_files_raise_with_the_file_named(work, dome_exr):
         el.compress_dataset(broken)
     with pytest.raises(FileNotFoundError):
         el.read_image(work / "missing.exr")
+
+
+# ---- issue 35: what a researcher hit ------------------------------------------------------
+
+
+def _noise_dome(n=40, h=48, w=64, seed=0):
+    rng = np.random.default_rng(seed)
+    d = rng.normal(size=(n, 3))
+    d[:, 2] = np.abs(d[:, 2]) + 0.3
+    return (rng.random((n, h, w, 3)) * 0.5).astype(np.float32), d
+
+
+def test_ctrl_c_interrupts_compress_promptly():
+    images, dirs = _noise_dome()
+    t = time.perf_counter()
+    el.compress(images, dirs)
+    full = time.perf_counter() - t
+    timer = threading.Timer(0.2, _thread.interrupt_main)
+    t = time.perf_counter()
+    timer.start()
+    with pytest.raises(KeyboardInterrupt):
+        el.compress(images, dirs)
+    taken = time.perf_counter() - t
+    timer.join()
+    # Before: KeyboardInterrupt came when compress finished.
+    assert taken < 0.2 + max(1.0, full / 3), (taken, full)
+    assert taken < full * 0.7, (taken, full)
+    # The package works on afterwards.
+    el.compress(images[:4], dirs[:4], choose=False, components=2)
+
+
+def test_progress_reports_stages_and_its_exception_stops_the_work():
+    images, dirs = _noise_dome(n=12, h=16, w=20)
+    seen = []
+    m = el.compress(images, dirs, progress=lambda stage, done, total: seen.append((stage, done, total)))
+    assert m.components >= 1
+    stages = list(dict.fromkeys(s for s, _, _ in seen))
+    assert "cross-validating" in stages and len(stages) >= 3, stages
+    for stage in stages:
+        mine = [(d, t) for s, d, t in seen if s == stage]
+        assert mine[0][0] == 0 and all(0 <= d <= t for d, t in mine), (stage, mine)
+        assert [d for d, _ in mine] == sorted(d for d, _ in mine)
+    assert seen[-1][1] == seen[-1][2]
+
+    def stop(stage, done, total):
+        raise RuntimeError(f"stop at {stage}")
+
+    with pytest.raises(RuntimeError, match="stop at"):
+        el.compress(images, dirs, progress=stop)
+    with pytest.raises(ValueError, match="progress must be callable"):
+        el.compress(images, dirs, progress=3)
+
+
+def test_encoding_is_honoured_for_float_images(dome_png):
+    from PIL import Image
+
+    names, dirs = read_lp(dome_png)
+    codes = np.stack([np.asarray(Image.open(n).convert("RGB")) for n in names])
+    args = dict(choose=False, components=6, quantize="f32", clusters=1, align="none")
+    from_codes = el.compress(codes, dirs, **args)
+    srgb = el.compress(codes / 255.0, dirs, encoding="srgb", **args)
+    linear = el.compress(codes / 255.0, dirs, **args)
+    assert (from_codes.input_encoding, srgb.input_encoding, linear.input_encoding) == (
+        "srgb", "srgb", "linear")
+    lm = el.light_map_directional([0.3, 0.2, 0.9], grid=from_codes)
+    want = from_codes.relight(lm)
+    np.testing.assert_allclose(srgb.relight(lm), want, rtol=1e-3, atol=1e-5)
+    # Taken as linear, sRGB codes give a washed-out picture.
+    assert np.abs(linear.relight(lm) - want).mean() > 0.02
+    # The command line's name for the option is the same option.
+    assert el.compress(codes / 255.0, dirs, input_color="srgb", **args).to_bytes() == srgb.to_bytes()
+    with pytest.raises(ValueError, match="give one"):
+        el.compress(codes, dirs, encoding="srgb", input_color="linear", **args)
+
+
+def _png16(path: Path, rgb: np.ndarray) -> None:
+    """A 16-bit RGB PNG (Pillow writes none)."""
+    h, w, _ = rgb.shape
+    rows = b"".join(b"\0" + r.astype(">u2").tobytes() for r in rgb)
+
+    def chunk(kind, data):
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+    path.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 16, 2, 0, 0, 0))
+                     + chunk(b"IDAT", zlib.compress(rows)) + chunk(b"IEND", b""))
+
+
+def test_uint16_arrays_equal_the_cli_on_16_bit_pngs(work, dome_png):
+    from PIL import Image
+
+    names, dirs = read_lp(dome_png)
+    codes = np.stack([np.asarray(Image.open(n).convert("RGB")) for n in names]).astype(np.uint16)
+    rng = np.random.default_rng(1)
+    codes = codes * 257 + rng.integers(0, 200, size=codes.shape, dtype=np.uint16)
+    d = work / "dome-png16"
+    d.mkdir()
+    lines = [str(len(names))]
+    for i, (img, (x, y, z)) in enumerate(zip(codes, dirs)):
+        _png16(d / f"{i:03}.png", img)
+        lines.append(f"{i:03}.png {float(x)!r} {float(y)!r} {float(z)!r}")
+    (d / "lights.lp").write_text("\n".join(lines) + "\n")
+    args = ("--choose", "off", "--components", 5, "--clusters", 1)
+    p = work / "png16.safetensors"
+    cli("compress", d, "-o", p, *args)
+    m = el.compress(codes, dirs, choose=False, components=5, clusters=1)
+    assert m.to_bytes() == p.read_bytes()
+    assert m.input_encoding == "srgb"
+
+
+def test_save_refuses_names_of_other_formats(work, model):
+    target = work / "model.ptm"
+    with pytest.raises(ValueError, match=r"model\.ptm.*\.safetensors"):
+        model.save(target)
+    assert not target.exists()
+    model.save(work / "model.SafeTensors")
+    assert el.Model.load(work / "model.SafeTensors").to_bytes() == model.to_bytes()
+
+
+def test_bad_arguments_raise_value_errors_naming_them(work, model):
+    images, dirs = _noise_dome(n=4, h=4, w=5)
+    with pytest.raises(ValueError, match="budget -5"):
+        el.compress(images, dirs, budget=-5)
+    with pytest.raises(ValueError, match="components=5.5: give a whole number"):
+        el.compress(images, dirs, components=5.5)
+    with pytest.raises(ValueError, match="clusters=-2: give at least 1"):
+        el.compress(images, dirs, clusters=-2)
+    with pytest.raises(ValueError, match="budget='lots'"):
+        el.compress(images, dirs, budget="lots")
+    assert el.compress(images, dirs, components=np.int64(2), choose=False).components == 2
+    lm = el.light_map_directional([0, 0, 1], grid=model)
+    with pytest.raises(ValueError, match="components=-1"):
+        model.relight(lm, components=-1)
+    with pytest.raises(ValueError, match="components=2.5: give a whole number"):
+        model.relight(lm, components=2.5)
+    with pytest.raises(ValueError, match="components=True"):
+        model.relight_batch(lm[None], components=True)
+    with pytest.raises(IsADirectoryError, match=f"{work} is a folder"):
+        el.Model.load(work)
+
+
+def test_a_single_image_is_refused():
+    images, dirs = _noise_dome(n=1, h=4, w=5)
+    with pytest.raises(ValueError, match="at least 2 lights"):
+        el.compress(images, dirs)
+
+
+def test_night_skies_fade_to_dark():
+    noon = el.sky(60, 120).sum()
+    dusk = el.sky(-6, 120).sum()
+    night = el.sky(-18, 120).sum()
+    assert noon > dusk > night > 0
+    assert night < 1e-4 * noon
+    assert el.sky(-50, 120).sum() == night
+    day = [el.sky(date=(2024, 6, 21), hour=h, latitude_deg=52.0, longitude_deg=0.0) for h in range(24)]
+    assert len(day) == 24
+
+
+def test_light_maps_take_what_compress_takes(model):
+    # On the horizon and a hair below it (as compress moves dataset lights).
+    on = el.light_map_directional([1, 0, 0])
+    assert on.sum() == pytest.approx(3.0)
+    below = el.light_map_directional([1, 0, -0.01])
+    np.testing.assert_array_equal(below, on)
+    with pytest.raises(ValueError, match="below the horizon"):
+        el.light_map_directional([1, 0, -0.2])
+    # grid=Q as compress's grid=.
+    assert el.light_map_directional([0, 0, 1], grid=9).shape == (len(el.Grid(9)), 3)
+    assert el.Grid() == model.grid and hash(el.Grid()) == hash(model.grid)
+    assert el.Grid(9) != model.grid and el.Grid(21, "equal-area") != el.Grid()
+    # A colour per light.
+    two = el.light_map_directional([[0, 0, 1], [0.5, 0, 0.8]], color=[[1, 0, 0], [0, 0, 2]])
+    np.testing.assert_allclose(two.sum(axis=0), [1, 0, 2])
+    with pytest.raises(ValueError, match="one colour per light"):
+        el.light_map_directional([[0, 0, 1], [0.5, 0, 0.8]], color=[[1, 0, 0]] * 3)
+
+
+def test_bytearrays_and_buffers(model):
+    assert el.Model.from_bytes(bytearray(model.to_bytes())).to_bytes() == model.to_bytes()
+    lm = el.light_map_directional([0.3, 0.2, 0.9], grid=model)
+    want = model.relight(lm)
+
+    class TensorLike:
+        """What a CPU torch tensor gives numpy: a view of its memory."""
+
+        def __init__(self, a):
+            self.a = a
+
+        def __array__(self, dtype=None, copy=None):
+            return self.a.view()
+
+    buf = np.zeros_like(want)
+    t = TensorLike(buf)
+    assert model.relight(lm, out=t) is t
+    np.testing.assert_array_equal(buf, want)
+    buf[:] = 0
+    mv = memoryview(buf)
+    assert model.relight(lm, out=mv) is mv
+    np.testing.assert_array_equal(buf, want)
+    with pytest.raises(ValueError, match="without a copy"):
+        model.relight(lm, out=want.tolist())
+    try:
+        import torch
+    except ImportError:
+        return
+    tt = torch.zeros(want.shape, dtype=torch.float32)
+    model.relight(lm, out=tt)
+    np.testing.assert_array_equal(tt.numpy(), want)
