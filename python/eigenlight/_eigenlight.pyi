@@ -15,7 +15,7 @@ DEFAULT_STATISTICS_PIXELS: int
 DEFAULT_TURBIDITY: float
 
 _Path = Union[str, "os.PathLike[str]"]
-_GridLike = Union["Model", "Grid", None]
+_GridLike = Union["Model", "Grid", int, None]
 
 class Grid:
     """The hemisphere grid of light maps: Q×Q cells of a disc over the upper
@@ -33,6 +33,9 @@ class Grid:
     def solid_angles(self) -> npt.NDArray[np.float64]:
         """Solid angles of the cells in steradians, (cells,)."""
     def __len__(self) -> int: ...
+    def __eq__(self, other: object) -> bool:
+        """Equal Q and projection (the same cells)."""
+    def __hash__(self) -> int: ...
 
 class Model:
     """A relightable image: what :func:`eigenlight.compress` makes, or a
@@ -43,10 +46,11 @@ class Model:
         """Reads a model file: eigenlight's .safetensors, or .ptm (PTM 1.2) /
         .rti (HSH) read as a model."""
     @staticmethod
-    def from_bytes(data: bytes) -> Model:
+    def from_bytes(data: Union[bytes, bytearray]) -> Model:
         """A model from the bytes of a model file."""
     def save(self, path: _Path) -> None:
-        """Writes the model file (.safetensors), atomically."""
+        """Writes the model file (.safetensors), atomically; any other
+        extension is a ValueError (no other format is written)."""
     def to_bytes(self) -> bytes:
         """The bytes of the model file."""
     @property
@@ -102,28 +106,34 @@ class Model:
         self,
         light_map: npt.ArrayLike,
         components: Optional[int] = None,
-        out: Optional[npt.NDArray[np.float32]] = None,
+        out: Any = None,
     ) -> npt.NDArray[np.float32]:
         """Relights under one light map (cells, 3): (H, W, 3) float32 linear
         RGB (negative sums written as 0). ``components`` uses only the
-        first K eigencomponents; ``out`` (C-contiguous float32 (H, W, 3))
-        receives the image without an allocation. The GIL is released."""
+        first K eigencomponents; ``out`` (C-contiguous float32 (H, W, 3): a
+        numpy array, or what numpy views without a copy, such as a CPU
+        torch tensor) receives the image and is returned. The GIL is
+        released."""
     def relight_batch(
         self,
         light_maps: npt.ArrayLike,
         components: Optional[int] = None,
-        out: Optional[npt.NDArray[np.float32]] = None,
+        out: Any = None,
     ) -> npt.NDArray[np.float32]:
-        """Relights under N light maps (N, cells, 3): (N, H, W, 3) float32.
-        Faster per frame than N calls of :meth:`relight`."""
+        """Relights under N light maps (N, cells, 3): (N, H, W, 3) float32,
+        in one call (``out`` as for :meth:`relight`); stops on Ctrl-C. Per
+        frame it is no faster than :meth:`relight` with ``out=`` in a loop
+        (measured at 320x240: 0.38-0.47 ms against 0.34 ms a frame); it saves
+        the loop, not the per-pixel sums."""
 
 def compress(
-    images: npt.NDArray[Any], directions: npt.NDArray[np.float64], encoding: str,
-    options: dict[str, Any],
+    images: npt.NDArray[Any], directions: npt.NDArray[np.float64], encoding: Optional[str],
+    options: dict[str, Any], progress: Optional[Any] = None,
 ) -> Model:
     """See eigenlight.compress; `options` holds every shared option by name."""
 def compress_dataset(
-    path: str, input_color: str, drop_below_horizon: bool, options: dict[str, Any]
+    path: str, encoding: str, drop_below_horizon: bool, options: dict[str, Any],
+    progress: Optional[Any] = None,
 ) -> Model:
     """See eigenlight.compress_dataset."""
 def light_map_from_probe(
@@ -136,7 +146,7 @@ def light_map_from_probe(
 ) -> npt.NDArray[np.float64]: ...
 def light_map_directional(
     directions: npt.NDArray[np.float64],
-    color: list[float] = ...,
+    colors: npt.NDArray[np.float64],
     radius_deg: float = 0.0,
     grid: _GridLike = None,
 ) -> npt.NDArray[np.float64]: ...

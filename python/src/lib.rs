@@ -669,8 +669,10 @@ impl PyModel {
     }
 
     /// Relights under N light maps (N, cells, 3) float64: (N, H, W, 3)
-    /// float32, the eigen-numbers of many frames as one matrix product and
-    /// several frames summed per pass over the coefficients.
+    /// float32 in one call (the eigen-numbers of many frames as one matrix
+    /// product, several frames summed per pass over the coefficients); per
+    /// frame no faster than `relight(out=)` in a loop where the per-pixel
+    /// sum dominates (measured at 320×240, see the package's README).
     #[pyo3(signature = (light_maps, components = None, out = None))]
     fn relight_batch<'py>(
         &self,
@@ -816,6 +818,12 @@ fn float64_array<'py, D: numpy::ndarray::Dimension>(
     })
 }
 
+/// The array a relight writes, and the caller's `out` to give back.
+type Output<'py, D> = (
+    Bound<'py, numpy::PyArray<f32, D>>,
+    Option<Bound<'py, PyAny>>,
+);
+
 /// `out` checked to be a C-contiguous float32 array of `shape` (a numpy
 /// array, or an object numpy sees as one without a copy: a CPU torch
 /// tensor, a buffer), with `out` itself to give back; or a new array of
@@ -824,15 +832,16 @@ fn output<'py, D: numpy::ndarray::Dimension>(
     py: Python<'py>,
     out: Option<&Bound<'py, PyAny>>,
     shape: &[usize],
-) -> PyResult<(
-    Bound<'py, numpy::PyArray<f32, D>>,
-    Option<Bound<'py, PyAny>>,
-)> {
+) -> PyResult<Output<'py, D>> {
     let want = || format!("out must be a C-contiguous float32 array of shape {shape:?}");
     let Some(given) = out else {
         let dim = D::from_dimension(&numpy::ndarray::IxDyn(shape))
             .ok_or_else(|| value_err("output shape"))?;
-        return Ok((numpy::PyArray::zeros(py, dim, false), None));
+        // Not zeroed (a zeroed array costs a pass over it, 20 % of a frame
+        // at 320×240): every caller writes every value before it is seen.
+        // SAFETY: f32 has no invalid bit patterns, and the array is filled
+        // by the relight before it is returned to Python.
+        return Ok((unsafe { numpy::PyArray::new(py, dim, false) }, None));
     };
     let viewed;
     let o = if given.cast::<numpy::PyUntypedArray>().is_ok() {
@@ -1027,6 +1036,10 @@ fn compressed(
     PyModel::wrap(made.model)
 }
 
+/// Images as linear values (one `Vec` a light), width, height, their
+/// encoding, and whether they were integer codes.
+type Images = (Vec<Vec<f32>>, usize, usize, Encoding, bool);
+
 /// Images (N, H, W, 3) as linear values, one `Vec` a light: float32 values
 /// (linear, or sRGB-encoded values 0 to 1 decoded when `encoding` says
 /// so), uint8 or uint16 codes decoded with `encoding` (sRGB by default) as
@@ -1036,7 +1049,7 @@ fn images_of(
     py: Python<'_>,
     images: &Bound<'_, PyAny>,
     encoding: Option<Encoding>,
-) -> PyResult<(Vec<Vec<f32>>, usize, usize, Encoding, bool)> {
+) -> PyResult<Images> {
     fn shape_of(shape: &[usize]) -> PyResult<(usize, usize)> {
         if shape[3] != 3 {
             return Err(value_err(format!(
