@@ -136,11 +136,11 @@ def test_options_equal_the_clis(work, dome_exr):
     m = el.compress(images, dirs, **args)
     p = work / "options.safetensors"
     cli("compress", dome_exr, "-o", p, "--components", 6, "--color", "per-channel", "--align",
-        "major-axis", "--quantize", "u8", "--clusters", 1, "--choose", "off")
+        "major-axis", "--quantize", "u8", "--clusters", 1, "--choose", "off", "--input-color", "linear")
     assert m.to_bytes() == p.read_bytes()
     assert (m.components, m.color_basis, m.alignment, m.quantization, m.clusters) == (
         6, "per-channel", "major-axis", "u8", 1)
-    assert el.compress_dataset(dome_exr, **args).to_bytes() == p.read_bytes()
+    assert el.compress_dataset(dome_exr, encoding="linear", **args).to_bytes() == p.read_bytes()
 
 
 def test_compress_dataset_equals_the_cli(model_path, dome_exr):
@@ -393,7 +393,7 @@ def test_bad_light_maps_and_outputs_raise_value_errors(model):
     bad[3, 4, 0] = np.inf
     with pytest.raises(ValueError, match=r"probe texel \(4, 3\)"):
         el.light_map_from_probe(bad)
-    with pytest.raises(ValueError, match="grid must be a Model, a Grid or None"):
+    with pytest.raises(ValueError, match="grid must be a Model, a Grid, an int Q or None"):
         el.sky(30.0, 0.0, grid="21")
 
 
