@@ -50,7 +50,8 @@
 //! - [`web`] shows: [`web::export`](mod@web::export) (the WebGL viewer's folder),
 //!   [`web::relight_format`] (the relight / OpenLIME folder, and its reader) and
 //!   [`web::serve`](mod@web::serve) (the server behind `eigenlight view`).
-//! - [`scene`]: the built-in ray tracer.
+//! - [`scene`]: the built-in ray tracer, and [`scene::noise`] (a camera's
+//!   shot and read noise on its images).
 //! - Shared types and infrastructure: [`image`] (the RGB picture both halves
 //!   use), [`files`] (the rules for every file read or written: regular
 //!   files within a bound, outputs never over inputs, writes through
