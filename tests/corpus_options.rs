@@ -190,8 +190,8 @@ fn export_relight_count_options_are_bounded() {
             &["--sample-pixels", "268435457"],
             &["--sample-pixels", "0..=268435456"],
         ),
-        (&["--resolution", "33"], &["--resolution", "33", "2..=32"]),
-        (&["--resolution", "1"], &["--resolution", "1", "2..=32"]),
+        (&["--resolution", "34"], &["--resolution", "34", "2..=33"]),
+        (&["--resolution", "1"], &["--resolution", "1", "2..=33"]),
         (&["--planes", "84"], &["--planes 84", "multiple of 3"]),
         (&["--quality", "0"], &["--quality 0", "1 to 100"]),
     ];

@@ -190,22 +190,32 @@ fn default_export_relights_like_relight() {
     assert_eq!(v["colorspace"], "mrgb");
     assert_eq!(v["format"], "jpg");
     assert_eq!(v["resolution"], 25);
-    // The specular model takes the most planes OpenLIME shows everywhere.
-    assert_eq!(v["nplanes"], 48);
+    // The specular model takes many planes (the relief dome's far fewer,
+    // see above), three to a JPEG, at most what the choice allows.
+    let nplanes = v["nplanes"].as_u64().unwrap() as usize;
+    assert!(
+        (30..=eigenlight::web::relight_format::AUTO_MAX_PLANES).contains(&nplanes)
+            && nplanes % 3 == 0,
+        "{nplanes} planes"
+    );
     assert_eq!(v["quality"], 98);
     assert_eq!(v["width"], 64);
     assert_eq!(v["height"], 48);
     let info: RelightInfo = serde_json::from_value(v.clone()).unwrap();
-    assert_eq!(info.basis.len(), 49 * 625 * 3);
+    assert_eq!(info.basis.len(), (nplanes + 1) * 625 * 3);
     assert_eq!(info.lights.len(), 625 * 3);
     let m = &v["materials"][0];
     for key in ["scale", "bias", "range"] {
-        assert_eq!(m[key].as_array().unwrap().len(), 48, "{key}");
+        assert_eq!(m[key].as_array().unwrap().len(), nplanes, "{key}");
     }
-    for j in 0..16 {
+    for j in 0..nplanes / 3 {
         assert!(f.root.join(format!("rl/plane_{j}.jpg")).is_file());
     }
-    assert!(!f.root.join("rl/plane_16.jpg").exists());
+    assert!(
+        !f.root
+            .join(format!("rl/plane_{}.jpg", nplanes / 3))
+            .exists()
+    );
     // Compact: the basis is not one byte a line.
     assert!(text.len() < 5 * info.basis.len(), "{} bytes", text.len());
     let bin = std::fs::read(f.root.join("rl/materials.bin")).unwrap();

@@ -408,22 +408,32 @@ fn run_page(
     // result.
     static BROWSER: Mutex<()> = Mutex::new(());
     let _one = BROWSER.lock().unwrap_or_else(|e| e.into_inner());
-    let (dom, log) = run_chromium_logged(
-        &url,
-        &[
-            format!("--window-size={W},{H}"),
-            "--dump-dom".to_string(),
-            // Over the default's 15 s: the driver's frames (waiting for the
-            // textures, reading the canvas until it settles) spend virtual
-            // time while the pictures load in real time on a busy machine.
-            "--virtual-time-budget=120000".to_string(),
-        ],
-        true,
-    );
-    let start = dom
-        .find("<pre id=\"result\">")
-        .unwrap_or_else(|| panic!("{url}: the page wrote no result; Chromium's log:\n{log}"))
-        + "<pre id=\"result\">".len();
+    // Asked again when the page wrote no result: its virtual time can run
+    // out while tiles load in real time on a busy machine (the deep-zoom
+    // page, one run in two or three under load).
+    let mut attempt = 0;
+    let (dom, log, start) = loop {
+        attempt += 1;
+        let (dom, log) = run_chromium_logged(
+            &url,
+            &[
+                format!("--window-size={W},{H}"),
+                "--dump-dom".to_string(),
+                // Over the default's 15 s: the driver's frames (waiting for
+                // the textures, reading the canvas until it settles) spend
+                // virtual time while the pictures load in real time.
+                "--virtual-time-budget=120000".to_string(),
+            ],
+            true,
+        );
+        match dom.find("<pre id=\"result\">") {
+            Some(at) => break (dom, log, at + "<pre id=\"result\">".len()),
+            None if attempt < 4 => continue,
+            None => {
+                panic!("{url}: the page wrote no result in {attempt} runs; Chromium's log:\n{log}")
+            }
+        }
+    };
     let end = dom[start..].find("</pre>").unwrap() + start;
     let text = dom[start..end]
         .replace("&quot;", "\"")
