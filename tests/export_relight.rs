@@ -195,7 +195,7 @@ fn default_export_relights_like_relight() {
     let nplanes = v["nplanes"].as_u64().unwrap() as usize;
     assert!(
         (30..=eigenlight::web::relight_format::AUTO_MAX_PLANES).contains(&nplanes)
-            && nplanes % 3 == 0,
+            && nplanes.is_multiple_of(3),
         "{nplanes} planes"
     );
     assert_eq!(v["quality"], 98);
