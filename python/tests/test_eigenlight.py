@@ -427,17 +427,26 @@ def _noise_dome(n=40, h=48, w=64, seed=0):
 
 
 def test_ctrl_c_interrupts_compress_promptly():
+    import signal
+
     images, dirs = _noise_dome()
     t = time.perf_counter()
     el.compress(images, dirs)
     full = time.perf_counter() - t
-    timer = threading.Timer(0.2, _thread.interrupt_main)
-    t = time.perf_counter()
-    timer.start()
-    with pytest.raises(KeyboardInterrupt):
-        el.compress(images, dirs)
-    taken = time.perf_counter() - t
-    timer.join()
+    # Python's own Ctrl-C handler, as in an interactive session: a process
+    # started in the background (e.g. `cmd &` in a script) inherits SIGINT
+    # ignored, and Python then installs none, so interrupt_main does nothing.
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        timer = threading.Timer(0.2, _thread.interrupt_main)
+        t = time.perf_counter()
+        timer.start()
+        with pytest.raises(KeyboardInterrupt):
+            el.compress(images, dirs)
+        taken = time.perf_counter() - t
+        timer.join()
+    finally:
+        signal.signal(signal.SIGINT, previous)
     # Before: KeyboardInterrupt came when compress finished.
     assert taken < 0.2 + max(1.0, full / 3), (taken, full)
     assert taken < full * 0.7, (taken, full)
