@@ -304,6 +304,13 @@ pub fn nested_components(p: usize) -> Vec<usize> {
     out
 }
 
+/// Whether `ds` is a dense set: a light on the centre of every cell of a
+/// grid of `cells` cells (relit under skies; see [`rate_distortion`]).
+fn dense_set(ds: &Dataset, cells: usize) -> bool {
+    ds.grid_match()
+        .is_some_and(|g| g.cells == cells && g.cells_covered == g.cells)
+}
+
 /// Whether every cell of `base`'s grid has a light on its centre (the
 /// lights are not interpolated then).
 fn lights_on_grid(ds: &Dataset, base: &CompressOptions) -> bool {
@@ -1049,9 +1056,7 @@ pub fn rate_distortion(
     // error of each (P′, quality) is measured against the fit at all its P
     // under the built-in skies and the lights, truncation and coding
     // together.
-    let dense = ds
-        .grid_match()
-        .is_some_and(|g| g.cells == grid.len() && g.cells_covered == g.cells);
+    let dense = dense_set(ds, grid.len());
     let qualities: Vec<u8> = match quality {
         Some(q) => vec![q],
         None if dense => DENSE_PLANE_QUALITIES.to_vec(),
@@ -1361,9 +1366,7 @@ pub fn default_model(
 /// side information of [`DENSE_CLUSTER_COMPONENTS`] components each may
 /// take [`DENSE_SIDE_SHARE`] of the budget.
 pub fn default_clusters(ds: &Dataset, budget: f64, cells: usize, coded: bool) -> usize {
-    let dense = ds
-        .grid_match()
-        .is_some_and(|g| g.cells == cells && g.cells_covered == g.cells);
+    let dense = dense_set(ds, cells);
     let (components, share) = if coded && dense {
         (DENSE_CLUSTER_COMPONENTS, DENSE_SIDE_SHARE)
     } else {

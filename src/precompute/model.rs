@@ -240,9 +240,10 @@ impl Coefficients {
         Coefficients::quantize_clustered(values, p, 1, &[], 1, q)
     }
 
-    /// [`Coefficients::quantize_clustered`] with the fineness of a coded
-    /// model's quantiser step ([`uniform_parameters`]; used only when `q`
-    /// is [`Quantization::Webp`]).
+    /// Quantises the f32 coefficients of a clustered model as
+    /// [`Coefficients::quantize_clustered`] does, with `fineness` the
+    /// fineness of a coded model's quantiser step ([`uniform_parameters`];
+    /// used only when `q` is [`Quantization::Webp`]).
     pub fn quantize_coded(
         values: Vec<f32>,
         (p, sets): (usize, usize),
@@ -251,31 +252,38 @@ impl Coefficients {
         q: Quantization,
         fineness: f64,
     ) -> Coefficients {
-        match q {
+        let (scale, offset) = match q {
+            Quantization::F32 => return Coefficients::F32(values),
+            Quantization::F16 => {
+                return Coefficients::F16(values.iter().map(|&v| f16::from_f32(v)).collect());
+            }
             Quantization::Webp => {
                 let (lo, hi) = group_ranges(&values, p, sets, clusters, k);
-                let (scale, offset) = uniform_parameters(
+                uniform_parameters(
                     &lo,
                     &hi,
                     crate::precompute::plane_coding::CODE_LEVELS,
                     fineness,
-                );
-                let mut codes = vec![0u8; values.len()];
-                encode_u8(&values, p, sets, clusters, &scale, &offset, &mut codes);
-                Coefficients::U8 {
-                    codes,
-                    scale,
-                    offset,
-                }
+                )
             }
-            q => Coefficients::quantize_clustered(values, p, sets, clusters, k, q),
+            Quantization::U8 => {
+                let (lo, hi) = group_ranges(&values, p, sets, clusters, k);
+                u8_parameters(&lo, &hi)
+            }
+        };
+        let mut codes = vec![0u8; values.len()];
+        encode_u8(&values, p, sets, clusters, &scale, &offset, &mut codes);
+        Coefficients::U8 {
+            codes,
+            scale,
+            offset,
         }
     }
 
     /// Quantises the f32 coefficients of a clustered model: `values`
     /// `[pixel][sets][P]`, `clusters` each pixel's cluster (empty: all 0) of
     /// `k`; 8-bit codes get a scale and offset per cluster and component
-    /// ([K, P]).
+    /// ([K, P]); a coded model's step is of fineness 1.
     pub fn quantize_clustered(
         values: Vec<f32>,
         p: usize,
@@ -284,26 +292,7 @@ impl Coefficients {
         k: usize,
         q: Quantization,
     ) -> Coefficients {
-        match q {
-            Quantization::F32 => Coefficients::F32(values),
-            Quantization::F16 => {
-                Coefficients::F16(values.iter().map(|&v| f16::from_f32(v)).collect())
-            }
-            Quantization::Webp => {
-                Coefficients::quantize_coded(values, (p, sets), clusters, k, q, 1.0)
-            }
-            Quantization::U8 => {
-                let (lo, hi) = group_ranges(&values, p, sets, clusters, k);
-                let (scale, offset) = u8_parameters(&lo, &hi);
-                let mut codes = vec![0u8; values.len()];
-                encode_u8(&values, p, sets, clusters, &scale, &offset, &mut codes);
-                Coefficients::U8 {
-                    codes,
-                    scale,
-                    offset,
-                }
-            }
-        }
+        Coefficients::quantize_coded(values, (p, sets), clusters, k, q, 1.0)
     }
 
     /// The quantisation.
