@@ -937,6 +937,30 @@ impl Dataset {
         Ok(img)
     }
 
+    /// Reads image `i` whole as its file stores it ([`imageio::read_stored`]:
+    /// 8/16-bit codes undecoded, float values linear), checking its size
+    /// and that float values are finite. Images held in memory are given
+    /// as their linear values.
+    pub fn read_stored(&self, i: usize) -> Result<imageio::StoredImage> {
+        if self.in_memory.is_some() {
+            let img = self.read_image(i)?;
+            return Ok(imageio::StoredImage {
+                width: img.width,
+                height: img.height,
+                samples: imageio::StoredSamples::F32(img.pixels),
+            });
+        }
+        let path = &self.lights[i].image;
+        let img = imageio::read_stored(path)?;
+        if (img.width, img.height) != (self.width, self.height) {
+            return Err(self.wrong_size(path, img.width, img.height));
+        }
+        if let imageio::StoredSamples::F32(values) = &img.samples {
+            check_finite_rows(path, img.width, 0, values)?;
+        }
+        Ok(img)
+    }
+
     /// The error of image `path`, `w`×`h`, in a dataset of another size.
     fn wrong_size(&self, path: &Path, w: usize, h: usize) -> Error {
         Error::format(

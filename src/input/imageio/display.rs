@@ -7,8 +7,8 @@
 use super::color::{aces_filmic, linear_to_srgb, srgb_to_linear};
 use super::float_tiff;
 use super::{
-    Codec, Encoding, Format, RgbImage, ToneMap, WriteOptions, check_image, check_size, image_error,
-    limits,
+    Codec, Encoding, Format, RgbImage, StoredImage, StoredSamples, ToneMap, WriteOptions,
+    check_image, check_size, image_error, limits,
 };
 use crate::{Error, Result};
 use image::{DynamicImage, ImageDecoder, ImageEncoder, ImageReader};
@@ -91,6 +91,42 @@ impl Codec for Integer {
             let img = dynamic_to_rgb(image, integer_encoding);
             piece(img.width, img.height, 0, &img.pixels)
         }
+    }
+
+    fn read_stored(&self, path: &Path, file: File) -> Result<StoredImage> {
+        let image = match self.decode(path, file)? {
+            Decoded::Image(image) => image,
+            Decoded::Float(img) => {
+                return Ok(StoredImage {
+                    width: img.width,
+                    height: img.height,
+                    samples: StoredSamples::F32(img.pixels),
+                });
+            }
+        };
+        let (width, height) = (image.width() as usize, image.height() as usize);
+        let channels = image.color().channel_count() as usize;
+        let samples = if let Some(s) = image.as_flat_samples_u8() {
+            let mut out = Vec::with_capacity(width * height * 3);
+            expand(s.samples, channels, |v| v, &mut out);
+            StoredSamples::U8(out)
+        } else if let Some(s) = image.as_flat_samples_u16() {
+            let mut out = Vec::with_capacity(width * height * 3);
+            expand(s.samples, channels, |v| v, &mut out);
+            StoredSamples::U16(out)
+        } else if let Some(s) = image.as_flat_samples_f32() {
+            let mut out = Vec::with_capacity(width * height * 3);
+            expand(s.samples, channels, |v| v, &mut out);
+            StoredSamples::F32(out)
+        } else {
+            // Other layouts as 16-bit RGB, as `dynamic_to_rgb` reads them.
+            StoredSamples::U16(image.to_rgb16().into_raw())
+        };
+        Ok(StoredImage {
+            width,
+            height,
+            samples,
+        })
     }
 
     fn read_code_pieces(
@@ -450,9 +486,15 @@ fn display_scaled(v: f32, opts: &WriteOptions) -> f32 {
 
 /// The image as display-encoded 8-bit samples.
 fn quantize8(image: &RgbImage, opts: &WriteOptions) -> Vec<u8> {
+    display_8bit(&image.pixels, opts)
+}
+
+/// Linear values as the 8-bit codes a PNG or JPEG is written with under
+/// `opts` (exposure, tone map, transfer; rounded to nearest), e.g. for a
+/// picture shown on screen without a file.
+pub fn display_8bit(linear: &[f32], opts: &WriteOptions) -> Vec<u8> {
     let scale = opts.exposure_ev.exp2();
-    image
-        .pixels
+    linear
         .par_iter()
         .map(|&v| (display_scaled(v * scale, opts) * 255.0).round() as u8)
         .collect()

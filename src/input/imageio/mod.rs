@@ -29,7 +29,8 @@ mod hdr;
 mod pfm;
 
 pub use display::{
-    code_values, decode_8bit, decode_16bit, display_value, jpeg_structure, write_png16,
+    code_values, decode_8bit, decode_16bit, display_8bit, display_value, jpeg_structure,
+    write_png16,
 };
 pub use exr::write_exr_with;
 pub(crate) use pfm::{read_pfm_pixels, read_pfm_row_list, read_pfm_rows};
@@ -41,6 +42,42 @@ use std::panic::{AssertUnwindSafe, catch_unwind};
 use std::path::Path;
 
 pub use crate::image::{Encoding, RgbImage};
+
+/// A picture's samples as its file stores them (RGB: grey repeated, alpha
+/// dropped, as [`read_rgb`] does), before any transfer function: what
+/// [`read_stored`] reads.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StoredImage {
+    /// Width in pixels.
+    pub width: usize,
+    /// Height in pixels.
+    pub height: usize,
+    /// `width * height * 3` samples, row-major, row 0 at the top.
+    pub samples: StoredSamples,
+}
+
+/// The samples of a [`StoredImage`], in the type the file holds.
+#[derive(Debug, Clone, PartialEq)]
+pub enum StoredSamples {
+    /// 8-bit codes (8-bit PNG, JPEG, TIFF).
+    U8(Vec<u8>),
+    /// 16-bit codes (16-bit PNG, TIFF).
+    U16(Vec<u16>),
+    /// Linear float values (EXR, HDR, PFM, float TIFF), as [`read_rgb`]
+    /// gives them.
+    F32(Vec<f32>),
+}
+
+impl StoredSamples {
+    /// The type's name as numpy spells it: `uint8`, `uint16` or `float32`.
+    pub fn type_name(&self) -> &'static str {
+        match self {
+            StoredSamples::U8(_) => "uint8",
+            StoredSamples::U16(_) => "uint16",
+            StoredSamples::F32(_) => "float32",
+        }
+    }
+}
 
 /// Tone map for display-referred outputs (PNG/JPEG).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -314,6 +351,17 @@ trait Codec: Sync {
         piece(img.width, img.height, 0, &img.pixels)
     }
 
+    /// The picture's samples as stored ([`read_stored`]); by default (the
+    /// float formats) the linear values [`Codec::read`] gives.
+    fn read_stored(&self, path: &Path, file: File) -> Result<StoredImage> {
+        let img = self.read(path, file, Encoding::Linear)?;
+        Ok(StoredImage {
+            width: img.width,
+            height: img.height,
+            samples: StoredSamples::F32(img.pixels),
+        })
+    }
+
     /// The picture's 8-bit codes as RGB in pieces of whole rows, as
     /// [`Codec::read_pieces`] hands out values; `Ok(false)` (nothing handed
     /// out) when the picture is not 8-bit, which by default none is.
@@ -399,6 +447,16 @@ pub fn read_rgb(path: &Path, integer_encoding: Encoding) -> Result<RgbImage> {
     guarded(path, format, || {
         codec(format).read(path, file, integer_encoding)
     })
+}
+
+/// Reads a picture's samples as the file stores them ([`StoredImage`]):
+/// 8- and 16-bit codes undecoded, float formats as [`read_rgb`] reads them
+/// (values are returned as they are, NaN/Inf included). Errors as
+/// [`read_rgb`].
+pub fn read_stored(path: &Path) -> Result<StoredImage> {
+    let format = format_of(path)?;
+    let file = open(path)?;
+    guarded(path, format, || codec(format).read_stored(path, file))
 }
 
 /// What a picture is handed to piece by piece: (width, height, first row,
@@ -568,6 +626,48 @@ mod tests {
             );
             assert_eq!((full.width, full.height), (7, 5), "{name}");
         }
+    }
+
+    #[test]
+    fn stored_samples_decode_to_what_read_rgb_reads() {
+        let dir = tempfile::tempdir().unwrap();
+        let image = small();
+        let opts = WriteOptions::default();
+        let png16 = file(&dir, "s16.png");
+        write_png16(&png16, &image, &opts).unwrap();
+        for (name, want) in [
+            ("s.png", "uint8"),
+            ("s.jpg", "uint8"),
+            ("s.tiff", "uint16"),
+            ("s16.png", "uint16"),
+            ("s.exr", "float32"),
+            ("s.pfm", "float32"),
+            ("s.hdr", "float32"),
+        ] {
+            let path = file(&dir, name);
+            if name != "s16.png" {
+                write_rgb(&path, &image, &opts).unwrap();
+            }
+            let stored = read_stored(&path).unwrap();
+            assert_eq!((stored.width, stored.height), (7, 5), "{name}");
+            assert_eq!(stored.samples.type_name(), want, "{name}");
+            for enc in [Encoding::Srgb, Encoding::Linear] {
+                let decoded = match &stored.samples {
+                    StoredSamples::U8(c) => decode_8bit(c, enc),
+                    StoredSamples::U16(c) => decode_16bit(c, enc),
+                    StoredSamples::F32(v) => v.clone(),
+                };
+                assert_eq!(decoded, read_rgb(&path, enc).unwrap().pixels, "{name}");
+            }
+        }
+        // The 8-bit codes are those a PNG is written with.
+        let codes = display_8bit(&image.pixels, &opts);
+        assert_eq!(
+            read_stored(&file(&dir, "s.png")).unwrap().samples,
+            StoredSamples::U8(codes)
+        );
+        let err = read_stored(&file(&dir, "missing.png")).unwrap_err();
+        assert!(matches!(err, Error::Io { .. }) && err.to_string().contains("missing.png"));
     }
 
     #[test]
