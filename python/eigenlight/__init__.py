@@ -37,7 +37,7 @@ from __future__ import annotations
 import math
 import operator
 import os
-from typing import Callable, Optional, Sequence, Union
+from typing import Callable, List, Literal, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
@@ -51,15 +51,31 @@ __all__ = [
     "compress_dataset",
     "light_map_directional",
     "light_map_from_probe",
+    "read_dataset",
     "read_image",
+    "read_lp",
     "sky",
     "sun_position",
+    "to_display",
     "write_image",
     "__version__",
 ]
 
 PathLike = Union[str, "os.PathLike[str]"]
-GridLike = Union[Model, Grid, None]
+GridLike = Union[Model, Grid, int, None]
+
+# The string options, as type checkers see them.
+EncodingName = Literal["srgb", "linear"]
+ColorName = Literal["joint", "per-channel"]
+AlignName = Literal["auto", "major-axis", "none"]
+QuantizeName = Literal["webp", "u8", "f16", "f32"]
+InterpolationName = Literal["auto", "direct", "nearest", "rbf", "smooth-rbf", "hsh2"]
+InterpolateInName = Literal["linear", "encoded"]
+ChooseName = Literal["auto", "off"]
+ProjectionName = Literal["equidistant", "equal-area"]
+ToneMapName = Literal["clamp", "aces"]
+ProbeFormatName = Literal["auto", "latlong", "fisheye", "angular", "mirror-ball"]
+Progress = Callable[[str, int, int], object]
 
 # The command line's defaults, from the library.
 _DEFAULT_THRESHOLD = _eigenlight.DEFAULT_THRESHOLD
@@ -175,21 +191,21 @@ def compress(
     images,
     directions,
     *,
-    encoding: Optional[str] = None,
-    input_color: Optional[str] = None,
-    progress: Optional[Callable[[str, int, int], object]] = None,
+    encoding: Optional[EncodingName] = None,
+    input_color: Optional[EncodingName] = None,
+    progress: Optional[Progress] = None,
     budget: Optional[float] = None,
     clusters: Optional[int] = None,
     components: Optional[int] = None,
-    color: Optional[str] = None,
-    align: Optional[str] = None,
-    quantize: Optional[str] = None,
+    color: Optional[ColorName] = None,
+    align: Optional[AlignName] = None,
+    quantize: Optional[QuantizeName] = None,
     plane_quality: Optional[int] = None,
-    interpolation: str = "auto",
-    interpolate_in: Optional[str] = None,
-    choose: Union[bool, str] = "auto",
+    interpolation: InterpolationName = "auto",
+    interpolate_in: Optional[InterpolateInName] = None,
+    choose: Union[bool, ChooseName] = "auto",
     grid: int = 21,
-    projection: str = "equidistant",
+    projection: ProjectionName = "equidistant",
     threshold: float = _DEFAULT_THRESHOLD,
     angle_bins: int = _DEFAULT_ANGLE_BINS,
     uncentred: bool = False,
@@ -265,22 +281,22 @@ def compress(
 def compress_dataset(
     path: PathLike,
     *,
-    encoding: Optional[str] = None,
-    input_color: Optional[str] = None,
-    progress: Optional[Callable[[str, int, int], object]] = None,
+    encoding: Optional[EncodingName] = None,
+    input_color: Optional[EncodingName] = None,
+    progress: Optional[Progress] = None,
     drop_below_horizon: bool = False,
     budget: Optional[float] = None,
     clusters: Optional[int] = None,
     components: Optional[int] = None,
-    color: Optional[str] = None,
-    align: Optional[str] = None,
-    quantize: Optional[str] = None,
+    color: Optional[ColorName] = None,
+    align: Optional[AlignName] = None,
+    quantize: Optional[QuantizeName] = None,
     plane_quality: Optional[int] = None,
-    interpolation: str = "auto",
-    interpolate_in: Optional[str] = None,
-    choose: Union[bool, str] = "auto",
+    interpolation: InterpolationName = "auto",
+    interpolate_in: Optional[InterpolateInName] = None,
+    choose: Union[bool, ChooseName] = "auto",
     grid: int = 21,
-    projection: str = "equidistant",
+    projection: ProjectionName = "equidistant",
     threshold: float = _DEFAULT_THRESHOLD,
     angle_bins: int = _DEFAULT_ANGLE_BINS,
     uncentred: bool = False,
@@ -314,7 +330,7 @@ def light_map_from_probe(
     probe,
     grid: GridLike = None,
     *,
-    format: Optional[str] = None,
+    format: Optional[ProbeFormatName] = None,
     rotate_deg: float = 0.0,
     scale: float = 1.0,
 ) -> np.ndarray:
@@ -435,7 +451,7 @@ def sky(
     )
 
 
-def read_image(path: PathLike, encoding: str = "srgb") -> np.ndarray:
+def read_image(path: PathLike, encoding: EncodingName = "srgb") -> np.ndarray:
     """A picture file as (H, W, 3) float32 linear RGB, read as the command
     line reads dataset images (EXR, HDR, PFM, PNG, JPEG, TIFF; 8/16-bit
     files decoded with ``encoding``, ``'srgb'`` or ``'linear'``)."""
@@ -446,16 +462,25 @@ def write_image(
     path: PathLike,
     image,
     *,
-    exposure_ev: Union[float, str] = 0.0,
-    tonemap: str = "clamp",
-    encoding: str = "srgb",
+    exposure_ev: Union[float, Literal["auto"]] = 0.0,
+    tonemap: ToneMapName = "clamp",
+    encoding: EncodingName = "srgb",
 ) -> None:
     """Writes (H, W, 3) linear RGB as a picture, format from the extension.
     EXR, HDR and PFM keep the linear values; PNG, JPEG and TIFF are exposed
     by 2^exposure_ev (``'auto'``: as ``relight --exposure auto``, from the
     image's luminances), tone-mapped (``'clamp'`` or ``'aces'``) and encoded
     (``'srgb'`` or ``'linear'``). The file is written atomically."""
-    auto = exposure_ev == "auto"
+    a, exposure, auto = _display_arguments(image, exposure_ev)
+    _eigenlight.write_image(
+        os.fspath(path), a, exposure_ev=exposure, tonemap=tonemap, encoding=encoding,
+        auto_exposure=auto,
+    )
+
+
+def _display_arguments(image, exposure_ev) -> Tuple[np.ndarray, float, bool]:
+    """(H, W, 3) float32 C-contiguous, the exposure in stops and whether it is 'auto'."""
+    auto = isinstance(exposure_ev, str) and exposure_ev == "auto"
     if isinstance(exposure_ev, str) and not auto:
         raise ValueError(f"exposure_ev={exposure_ev!r}: give stops (a number) or 'auto'")
     a = np.asarray(image)
@@ -463,11 +488,116 @@ def write_image(
         raise ValueError(f"image of shape {a.shape}: give (H, W, 3), RGB last")
     if not np.issubdtype(a.dtype, np.floating):
         raise ValueError(f"image of dtype {a.dtype}: give linear values as floats")
-    _eigenlight.write_image(
-        os.fspath(path),
-        np.ascontiguousarray(a, dtype=np.float32),
-        exposure_ev=0.0 if auto else float(exposure_ev),
-        tonemap=tonemap,
-        encoding=encoding,
-        auto_exposure=auto,
+    try:
+        exposure = 0.0 if auto else float(exposure_ev)
+    except (TypeError, ValueError):
+        raise ValueError(f"exposure_ev={exposure_ev!r}: give stops (a number) or 'auto'") from None
+    return np.ascontiguousarray(a, dtype=np.float32), exposure, auto
+
+
+def to_display(
+    image,
+    *,
+    exposure_ev: Union[float, Literal["auto"]] = 0.0,
+    tonemap: ToneMapName = "clamp",
+    encoding: EncodingName = "srgb",
+) -> np.ndarray:
+    """(H, W, 3) linear RGB as an (H, W, 3) uint8 RGB picture to show, e.g.
+    ``plt.imshow(el.to_display(model.relight(lm), exposure_ev="auto"))``
+    in a notebook: the codes :func:`write_image` writes to a PNG with the
+    same arguments (exposure by 2^exposure_ev or ``'auto'``, tone map
+    ``'clamp'`` or ``'aces'``, transfer ``'srgb'`` or ``'linear'``), as
+    ``eigenlight relight --exposure --tonemap`` writes its PNGs. Channels
+    are RGB: OpenCV's ``cv2.imshow``/``imwrite`` want ``[..., ::-1]`` (BGR).
+    A model made from linear data (``model.input_encoding == 'linear'``) is
+    written by the command line with ``encoding='linear'``."""
+    a, exposure, auto = _display_arguments(image, exposure_ev)
+    return _eigenlight.to_display(
+        a, exposure_ev=exposure, tonemap=tonemap, encoding=encoding, auto_exposure=auto
     )
+
+
+def read_lp(
+    path: PathLike, *, drop_below_horizon: bool = False
+) -> Tuple[List[str], np.ndarray]:
+    """Reads a ``.lp`` light file (or the one ``.lp`` in a folder) with the
+    command line's parser: ``(names, directions)``.
+
+    ``names`` are the image paths, the ``.lp`` file's folder joined with
+    the names the file writes (which may hold spaces); ``directions`` is
+    (N, 3) float64, unit vectors towards the lights in file order, as
+    :func:`compress_dataset` uses them (a light within 2 degrees below the
+    horizon is moved onto it; farther below is an error unless
+    ``drop_below_horizon`` leaves it out). CRLF, tabs, a byte-order mark
+    and a missing final newline are accepted.
+
+    Raises:
+        FileNotFoundError, OSError: the file cannot be read.
+        ValueError: a malformed file; the message names the file and line
+            (a count that does not match, a bad number, a zero vector, a
+            light below the horizon).
+    """
+    names, directions = _eigenlight.read_lp(os.fspath(path), drop_below_horizon=drop_below_horizon)
+    return [os.fsdecode(n) for n in names], directions
+
+
+def read_dataset(
+    path: PathLike,
+    *,
+    dtype: Union[Literal["float32", "stored"], type, np.dtype] = "float32",
+    encoding: Optional[EncodingName] = None,
+    drop_below_horizon: bool = False,
+    progress: Optional[Progress] = None,
+) -> Tuple[np.ndarray, np.ndarray, List[str]]:
+    """Reads a dataset -- a folder holding one ``.lp`` light file, or the
+    ``.lp`` file -- with the command line's readers (8/16-bit PNG, JPEG,
+    TIFF, float TIFF, EXR, HDR, PFM): ``(images, directions, names)``.
+
+    Args:
+        dtype: ``'float32'`` (default): images (N, H, W, 3) float32 of
+            linear RGB, 8/16-bit files decoded with ``encoding`` (default
+            ``'srgb'``) exactly as :func:`compress_dataset` decodes them,
+            float files as stored. ``'stored'``: the samples as the files
+            hold them, undecoded -- uint8 for 8-bit, uint16 for 16-bit,
+            float32 for float files (all images must then share one type;
+            ``encoding`` does not apply). ``el.compress(images, directions,
+            encoding=...)`` of either gives :func:`compress_dataset`'s model.
+        encoding: transfer function of 8/16-bit files, ``'srgb'`` or
+            ``'linear'`` (``dtype='float32'`` only).
+        drop_below_horizon: leave lights below the horizon (and their
+            images) out instead of refusing the file.
+        progress: as for :func:`compress` (one stage, ``'read images'``).
+
+    Returns:
+        images (N, H, W, 3), RGB channel order (OpenCV users: its BGR is
+        ``images[..., ::-1]``), row 0 at the top; directions (N, 3) float64
+        as :func:`read_lp` gives them; names, the image paths (as
+        :func:`read_lp`). The images are read in parallel, the whole stack
+        in memory (N·H·W·3 values).
+
+    Raises:
+        FileNotFoundError, OSError: files that cannot be read.
+        ValueError: a malformed light file (file and line named), images of
+            unknown format, of different sizes, corrupt or holding NaN/Inf
+            (the file named), mixed sample types with ``dtype='stored'``.
+        KeyboardInterrupt: Ctrl-C.
+    """
+    stored = isinstance(dtype, str) and dtype == "stored"
+    if not stored:
+        try:
+            is_float32 = np.dtype(dtype) == np.float32
+        except TypeError:
+            is_float32 = False
+        if not is_float32:
+            raise ValueError(
+                f"dtype={dtype!r}: use 'float32' (linear values) or 'stored' (the files' own samples)"
+            )
+    if stored and encoding is not None:
+        raise ValueError(
+            f"encoding={encoding!r} with dtype='stored': stored samples are not decoded;"
+            " decode them with el.compress(..., encoding=) or read with dtype='float32'"
+        )
+    images, directions, names = _eigenlight.read_dataset(
+        os.fspath(path), stored, encoding or "srgb", drop_below_horizon, _callback(progress)
+    )
+    return images, directions, [os.fsdecode(n) for n in names]

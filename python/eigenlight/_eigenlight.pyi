@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import os
-from typing import Any, Optional, Union
+from typing import Any, Literal, Optional, Union
 
 import numpy as np
 import numpy.typing as npt
@@ -16,22 +16,34 @@ DEFAULT_TURBIDITY: float
 
 _Path = Union[str, "os.PathLike[str]"]
 _GridLike = Union["Model", "Grid", int, None]
+_Encoding = Literal["srgb", "linear"]
+_ToneMap = Literal["clamp", "aces"]
+_Projection = Literal["equidistant", "equal-area"]
+_ProbeFormat = Literal["auto", "latlong", "fisheye", "angular", "mirror-ball"]
 
 class Grid:
     """The hemisphere grid of light maps: Q×Q cells of a disc over the upper
     hemisphere, each with a direction and a solid angle."""
 
-    def __init__(self, q: int = 21, projection: str = "equidistant") -> None: ...
+    def __init__(self, q: int = 21, projection: _Projection = "equidistant") -> None: ...
     @property
     def q(self) -> int: ...
     @property
-    def projection(self) -> str: ...
+    def projection(self) -> _Projection: ...
     @property
     def directions(self) -> npt.NDArray[np.float64]:
         """Unit directions of the cells' centres, (cells, 3)."""
     @property
     def solid_angles(self) -> npt.NDArray[np.float64]:
         """Solid angles of the cells in steradians, (cells,)."""
+    @property
+    def raster_indices(self) -> npt.NDArray[np.int64]:
+        """Each cell's (row, column) in the Q×Q raster, (cells, 2): row 0 at
+        the top (+y), column 0 at the left (-x)."""
+    def raster(self, values: npt.ArrayLike, fill: float = ...) -> npt.NDArray[np.float64]:
+        """Values per cell (..., cells) laid into the raster: (..., Q, Q)
+        float64, ``fill`` (NaN) outside the disc; e.g.
+        ``plt.imshow(m.grid.raster(m.basis[0, 0, 0]))``."""
     def __len__(self) -> int: ...
     def __eq__(self, other: object) -> bool:
         """Equal Q and projection (the same cells)."""
@@ -69,20 +81,21 @@ class Model:
     @property
     def bytes_per_pixel(self) -> float: ...
     @property
-    def color_basis(self) -> str:
-        """'joint' or 'per-channel'."""
+    def shape(self) -> tuple[int, int, int]:
+        """The shape of a relit image, (H, W, 3)."""
     @property
-    def alignment(self) -> str:
-        """'major-axis' or 'none'."""
+    def color_basis(self) -> Literal["joint", "per-channel"]: ...
     @property
-    def quantization(self) -> str:
-        """'f32', 'f16' or 'u8'."""
+    def alignment(self) -> Literal["major-axis", "none"]: ...
     @property
-    def interpolation(self) -> str: ...
+    def quantization(self) -> Literal["webp", "u8", "f16", "f32"]:
+        """How the coefficients are stored ('webp': a coded model's planes)."""
     @property
-    def interpolation_space(self) -> str: ...
+    def interpolation(self) -> Literal["auto", "direct", "nearest", "rbf", "smooth-rbf", "hsh2"]: ...
     @property
-    def input_encoding(self) -> str:
+    def interpolation_space(self) -> Literal["linear", "encoded"]: ...
+    @property
+    def input_encoding(self) -> _Encoding:
         """Transfer function of the images it was made from ('srgb', 'linear')."""
     @property
     def centred(self) -> bool: ...
@@ -102,6 +115,28 @@ class Model:
     @property
     def cell_solid_angles(self) -> npt.NDArray[np.float64]:
         """Solid angles of the grid cells in steradians, (cells,)."""
+    @property
+    def basis(self) -> npt.NDArray[np.float32]:
+        """The eigencomponents, (K, P, S, cells): per cluster and component
+        a map over the grid's cells (aligned frame); S = 1 per-channel (one
+        grey map for R, G and B), 3 joint (R, G, B maps). A read-only copy."""
+    @property
+    def mean(self) -> Optional[npt.NDArray[np.float32]]:
+        """The mean map per cluster, (K, S, cells); None when uncentred. A
+        read-only copy."""
+    @property
+    def coefficients(self) -> npt.NDArray[np.float32]:
+        """The coefficients decoded to float32, (H, W, sets, P): sets = 3
+        per-channel (R, G, B), 1 joint. A new read-only array each access."""
+    @property
+    def cluster_labels(self) -> npt.NDArray[np.uint16]:
+        """Each pixel's cluster, (H, W), 0 to K-1. A read-only copy."""
+    @property
+    def angles(self) -> npt.NDArray[np.float32]:
+        """Each pixel's alignment angle in radians, (H, W) (0 unaligned)."""
+    @property
+    def covered_cells(self) -> npt.NDArray[np.bool_]:
+        """The grid cells the capture's lights covered, (cells,)."""
     def relight(
         self,
         light_map: npt.ArrayLike,
@@ -127,18 +162,18 @@ class Model:
         the loop, not the per-pixel sums."""
 
 def compress(
-    images: npt.NDArray[Any], directions: npt.NDArray[np.float64], encoding: Optional[str],
+    images: npt.NDArray[Any], directions: npt.NDArray[np.float64], encoding: Optional[_Encoding],
     options: dict[str, Any], progress: Optional[Any] = None,
 ) -> Model:
     """See eigenlight.compress; `options` holds every shared option by name."""
 def compress_dataset(
-    path: str, encoding: str, drop_below_horizon: bool, options: dict[str, Any],
+    path: str, encoding: _Encoding, drop_below_horizon: bool, options: dict[str, Any],
     progress: Optional[Any] = None,
 ) -> Model:
     """See eigenlight.compress_dataset."""
 def light_map_from_probe(
     probe: npt.NDArray[np.float32],
-    format: Optional[str] = None,
+    format: Optional[_ProbeFormat] = None,
     grid: _GridLike = None,
     rotate_deg: float = 0.0,
     scale: float = 1.0,
@@ -168,12 +203,29 @@ def sun_position(
 ) -> tuple[float, float]:
     """The sun's (elevation, compass azimuth) in degrees at a date, local
     clock hour and place (latitude north, longitude east, UTC offset in hours)."""
-def read_image(path: str, encoding: str = "srgb") -> npt.NDArray[np.float32]: ...
+def read_image(path: str, encoding: _Encoding = "srgb") -> npt.NDArray[np.float32]: ...
 def write_image(
     path: str,
     image: npt.NDArray[np.float32],
     exposure_ev: float = 0.0,
-    tonemap: str = "clamp",
-    encoding: str = "srgb",
+    tonemap: _ToneMap = "clamp",
+    encoding: _Encoding = "srgb",
     auto_exposure: bool = False,
 ) -> None: ...
+def to_display(
+    image: npt.NDArray[np.float32],
+    exposure_ev: float = 0.0,
+    tonemap: _ToneMap = "clamp",
+    encoding: _Encoding = "srgb",
+    auto_exposure: bool = False,
+) -> npt.NDArray[np.uint8]:
+    """See eigenlight.to_display."""
+def read_lp(
+    path: str, drop_below_horizon: bool = False
+) -> tuple[list[str], npt.NDArray[np.float64]]:
+    """See eigenlight.read_lp ."""
+def read_dataset(
+    path: str, stored: bool, encoding: _Encoding, drop_below_horizon: bool,
+    progress: Optional[Any] = None,
+) -> tuple[npt.NDArray[Any], npt.NDArray[np.float64], list[str]]:
+    """See eigenlight.read_dataset."""

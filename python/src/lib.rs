@@ -41,13 +41,7 @@ use std::time::Duration;
 /// bad contents and bad values `ValueError`; the message is the library's,
 /// with its cause.
 fn py_err(e: eigenlight::Error) -> PyErr {
-    let mut msg = e.to_string();
-    let mut source = std::error::Error::source(&e);
-    while let Some(s) = source {
-        msg.push_str(": ");
-        msg.push_str(&s.to_string());
-        source = s.source();
-    }
+    let msg = message(&e);
     match &e {
         eigenlight::Error::Io { source, .. } => match source.kind() {
             std::io::ErrorKind::NotFound => PyFileNotFoundError::new_err(msg),
@@ -56,6 +50,18 @@ fn py_err(e: eigenlight::Error) -> PyErr {
         },
         _ => PyValueError::new_err(msg),
     }
+}
+
+/// A library error's message, with its causes.
+fn message(e: &eigenlight::Error) -> String {
+    let mut msg = e.to_string();
+    let mut source = std::error::Error::source(e);
+    while let Some(s) = source {
+        msg.push_str(": ");
+        msg.push_str(&s.to_string());
+        source = s.source();
+    }
+    msg
 }
 
 /// How often a long call wakes to look for signals (Ctrl-C) and to report
@@ -279,6 +285,50 @@ impl PyGrid {
     #[getter]
     fn solid_angles<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
         cell_solid_angles(py, &self.grid)
+    }
+
+    /// Each cell's place in the Q×Q raster, (cells, 2) int64: (row, column),
+    /// row 0 at the top (+y), column 0 at the left (-x).
+    #[getter]
+    fn raster_indices<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<i64>>> {
+        let flat: Vec<i64> = self
+            .grid
+            .cells()
+            .iter()
+            .flat_map(|c| [c.row as i64, c.col as i64])
+            .collect();
+        PyArray1::from_vec(py, flat).reshape([self.grid.len(), 2])
+    }
+
+    /// Values per cell (..., cells) laid into the Q×Q raster: float64
+    /// (..., Q, Q), `fill` (NaN by default) outside the disc; e.g. a
+    /// model's eigencomponent shown with `plt.imshow`.
+    #[pyo3(signature = (values, fill = f64::NAN))]
+    fn raster<'py>(
+        &self,
+        py: Python<'py>,
+        values: &Bound<'py, PyAny>,
+        fill: f64,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let cells = self.grid.len();
+        let values = float64_array::<numpy::IxDyn>(values, "values", "(..., cells)")?;
+        let shape = values.shape().to_vec();
+        if shape.last() != Some(&cells) {
+            return Err(value_err(format!(
+                "values of shape {shape:?}: give (..., {cells}), one value per cell of this grid"
+            )));
+        }
+        let q = self.grid.q();
+        let src = values.as_slice().map_err(|e| value_err(e.to_string()))?;
+        let mut out = vec![fill; src.len() / cells * q * q];
+        for (from, to) in src.chunks(cells).zip(out.chunks_mut(q * q)) {
+            for (v, c) in from.iter().zip(self.grid.cells()) {
+                to[c.row * q + c.col] = *v;
+            }
+        }
+        let mut dims = shape[..shape.len() - 1].to_vec();
+        dims.extend([q, q]);
+        Ok(PyArray1::from_vec(py, out).reshape(dims)?.into_any())
     }
 
     /// Grids are equal when their Q and projection are (they then have the
@@ -525,7 +575,7 @@ impl PyModel {
         self.model.info.alignment.name()
     }
 
-    /// `'f32'`, `'f16'` or `'u8'`.
+    /// `'webp'` (a coded model), `'u8'`, `'f16'` or `'f32'`.
     #[getter]
     fn quantization(&self) -> &'static str {
         self.model.quantization().name()
@@ -609,6 +659,90 @@ impl PyModel {
     #[getter]
     fn cell_solid_angles<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<f64>>> {
         Ok(cell_solid_angles(py, &self.grid))
+    }
+
+    /// The shape of a relit image, (H, W, 3).
+    #[getter]
+    fn shape(&self) -> (usize, usize, usize) {
+        (self.model.info.height, self.model.info.width, 3)
+    }
+
+    /// The eigencomponents, (K, P, S, cells) float32, a read-only copy: per
+    /// cluster k and component p a map over the grid's cells in the aligned
+    /// frame; S = 1 for a per-channel model (one grey map shared by R, G
+    /// and B), 3 for a joint one (R, G, B maps).
+    #[getter]
+    fn basis<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let m = &self.model;
+        let shape = [
+            m.clusters(),
+            m.info.components,
+            m.info.color.planes(),
+            m.covered.len(),
+        ];
+        read_only(PyArray1::from_vec(py, m.basis.clone()).reshape(shape)?)
+    }
+
+    /// The mean map per cluster, (K, S, cells) float32 (S as for `basis`),
+    /// a read-only copy; None for an uncentred model.
+    #[getter]
+    fn mean<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyAny>>> {
+        let m = &self.model;
+        let Some(mean) = &m.mean else {
+            return Ok(None);
+        };
+        let shape = [m.clusters(), m.info.color.planes(), m.covered.len()];
+        read_only(PyArray1::from_vec(py, mean.clone()).reshape(shape)?).map(Some)
+    }
+
+    /// The coefficients decoded to float32, (H, W, sets, P): sets = 3 for
+    /// a per-channel model (R, G, B), 1 for a joint one; 8-bit and coded
+    /// storage dequantised with each cluster's scale and offset. A new
+    /// read-only array each access (keep it in a variable).
+    #[getter]
+    fn coefficients<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let m = &self.model;
+        let shape = [
+            m.info.height,
+            m.info.width,
+            m.info.color.sets(),
+            m.info.components,
+        ];
+        let values = py.detach(|| m.coefficients_f32());
+        read_only(PyArray1::from_vec(py, values).reshape(shape)?)
+    }
+
+    /// Each pixel's cluster, (H, W) uint16 in 0..K (all 0 when K = 1), a
+    /// read-only copy.
+    #[getter]
+    fn cluster_labels<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let m = &self.model;
+        let shape = [m.info.height, m.info.width];
+        read_only(PyArray1::from_vec(py, m.pixel_clusters()).reshape(shape)?)
+    }
+
+    /// Each pixel's alignment angle in radians, (H, W) float32 (all 0 for
+    /// an unaligned model), a read-only copy: the pixel's reflection map is
+    /// about its cluster's `mean + Σ coefficients · basis` turned by this
+    /// angle about the zenith (from +x towards +y).
+    #[getter]
+    fn angles<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let m = &self.model;
+        let bins = m.bins();
+        let angles: Vec<f32> = m
+            .pixel_bins()
+            .iter()
+            .map(|&b| bins.angle(b as usize) as f32)
+            .collect();
+        read_only(PyArray1::from_vec(py, angles).reshape([m.info.height, m.info.width])?)
+    }
+
+    /// Which grid cells the capture's lights covered, (cells,) bool: the
+    /// model file keeps these, not the lights' directions (read those with
+    /// `read_lp` or `read_dataset`).
+    #[getter]
+    fn covered_cells<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        read_only(PyArray1::from_vec(py, self.model.covered.clone()))
     }
 
     /// Relights under one light map (cells, 3) float64: (H, W, 3) float32
@@ -788,6 +922,17 @@ impl PyModel {
             self.model.file_bytes_per_pixel().unwrap_or(f64::NAN)
         )
     }
+}
+
+/// `array` marked read-only (numpy's `writeable` flag cleared): the
+/// arrays a model gives are copies, and writing into one would not change
+/// the model.
+fn read_only<'py, T: numpy::Element, D: numpy::ndarray::Dimension>(
+    array: Bound<'py, numpy::PyArray<T, D>>,
+) -> PyResult<Bound<'py, PyAny>> {
+    let a = array.into_any();
+    a.getattr("flags")?.setattr("writeable", false)?;
+    Ok(a)
 }
 
 /// `obj` as a C-contiguous float64 array of `D` dimensions (no copy when it
@@ -1156,7 +1301,9 @@ fn compress_dataset(
             BelowHorizon::Error
         },
     };
-    let ds = py.detach(|| Dataset::open(&path, opts)).map_err(py_err)?;
+    let ds = py
+        .detach(|| Dataset::open(&path, opts))
+        .map_err(|e| light_file_err(e, drop_below_horizon))?;
     compressed(py, &ds, &request, progress)
 }
 
@@ -1378,6 +1525,182 @@ fn write_image(
             "image of shape {shape:?}: give (H, W, 3), RGB last"
         )));
     }
+    let img = rgb_image(&image);
+    let opts = display_options(exposure_ev, tonemap, encoding, auto_exposure, &img)?;
+    py.detach(|| imageio::write_rgb(&path, &img, &opts))
+        .map_err(py_err)
+}
+
+/// A light file's error, with the Python argument that drops lights
+/// below the horizon where that is what refused it.
+fn light_file_err(e: eigenlight::Error, drop_below_horizon: bool) -> PyErr {
+    if !drop_below_horizon && eigenlight::input::lp::is_below_horizon(&e) {
+        return value_err(format!(
+            "{} (drop_below_horizon=True leaves lights below the horizon out)",
+            message(&e)
+        ));
+    }
+    py_err(e)
+}
+
+fn below_horizon(drop: bool) -> BelowHorizon {
+    if drop {
+        BelowHorizon::Drop
+    } else {
+        BelowHorizon::Error
+    }
+}
+
+/// The image paths and unit directions of a `.lp` light file (or of the
+/// one `.lp` in a folder); see the package's `read_lp`.
+#[pyfunction]
+#[pyo3(signature = (path, drop_below_horizon = false))]
+fn read_lp<'py>(
+    py: Python<'py>,
+    path: PathBuf,
+    drop_below_horizon: bool,
+) -> PyResult<(Vec<std::ffi::OsString>, Bound<'py, PyArray2<f64>>)> {
+    let lf = py
+        .detach(|| {
+            let lp = eigenlight::input::dataset::find_lp(&path)?;
+            eigenlight::input::lp::read_lp(&lp, below_horizon(drop_below_horizon))
+        })
+        .map_err(|e| light_file_err(e, drop_below_horizon))?;
+    let n = lf.lights.len();
+    let flat: Vec<f64> = lf.lights.iter().flat_map(|l| l.direction).collect();
+    let names = lf
+        .lights
+        .into_iter()
+        .map(|l| l.image.into_os_string())
+        .collect();
+    Ok((names, PyArray1::from_vec(py, flat).reshape([n, 3])?))
+}
+
+/// A dataset's images read into one (N, H, W, 3) array with `read`
+/// (image i into its slice), in parallel with the GIL released; the first
+/// image, already read, is `first`.
+fn dataset_array<'py, T: numpy::Element + Copy + Send + Sync>(
+    py: Python<'py>,
+    ds: &Dataset,
+    first: &[T],
+    progress: Option<&Bound<'py, PyAny>>,
+    read: impl Fn(usize, &mut [T]) -> eigenlight::Result<()> + Sync,
+) -> PyResult<Bound<'py, PyAny>> {
+    use rayon::prelude::*;
+    let (n, len) = (ds.len(), ds.width * ds.height * 3);
+    let dim = numpy::ndarray::Ix4(n, ds.height, ds.width, 3);
+    // SAFETY: every value is written below before the array is returned
+    // (an error drops it unseen); the element types have no invalid bit
+    // patterns.
+    let array = unsafe { numpy::PyArray4::<T>::new(py, dim, false) };
+    {
+        let mut rw = array.readwrite();
+        let all = rw.as_slice_mut().map_err(|e| value_err(e.to_string()))?;
+        all[..len].copy_from_slice(first);
+        interruptible(py, progress, |p| {
+            p.begin("read images", n as u64);
+            p.advance(1);
+            all[len..]
+                .par_chunks_mut(len)
+                .enumerate()
+                .try_for_each(|(i, out)| {
+                    p.checkpoint()?;
+                    read(i + 1, out)?;
+                    p.advance(1);
+                    Ok(())
+                })?;
+            p.end();
+            Ok(())
+        })?;
+    }
+    Ok(array.into_any())
+}
+
+/// The error of a dataset read as stored whose images differ in sample
+/// type.
+fn mixed_types(ds: &Dataset, i: usize, got: &str, first: &str) -> eigenlight::Error {
+    eigenlight::Error::format(
+        &ds.lights[i].image,
+        format!(
+            "its samples are {got} but those of {} are {first}: a dataset read with \
+             dtype='stored' must hold one sample type (read it as float32)",
+            eigenlight::error::escaped(&ds.lights[0].image)
+        ),
+    )
+}
+
+/// A dataset's images, directions and image paths; see the package's
+/// `read_dataset`.
+#[pyfunction]
+#[pyo3(signature = (path, stored, encoding, drop_below_horizon, progress = None))]
+#[allow(clippy::type_complexity)]
+fn read_dataset<'py>(
+    py: Python<'py>,
+    path: PathBuf,
+    stored: bool,
+    encoding: &str,
+    drop_below_horizon: bool,
+    progress: Option<&Bound<'py, PyAny>>,
+) -> PyResult<(
+    Bound<'py, PyAny>,
+    Bound<'py, PyArray2<f64>>,
+    Vec<std::ffi::OsString>,
+)> {
+    use eigenlight::input::imageio::StoredSamples;
+    let opts = OpenOptions {
+        integer_encoding: self::encoding(encoding, "encoding")?,
+        below_horizon: below_horizon(drop_below_horizon),
+    };
+    let ds = py
+        .detach(|| Dataset::open(&path, opts))
+        .map_err(|e| light_file_err(e, drop_below_horizon))?;
+    let images = if stored {
+        let first = py.detach(|| ds.read_stored(0)).map_err(py_err)?;
+        let name = first.samples.type_name();
+        macro_rules! fill {
+            ($variant:ident, $values:expr) => {
+                dataset_array(py, &ds, &$values, progress, |i, out| {
+                    match ds.read_stored(i)?.samples {
+                        StoredSamples::$variant(v) => {
+                            out.copy_from_slice(&v);
+                            Ok(())
+                        }
+                        other => Err(mixed_types(&ds, i, other.type_name(), name)),
+                    }
+                })?
+            };
+        }
+        match first.samples {
+            StoredSamples::U8(v) => fill!(U8, v),
+            StoredSamples::U16(v) => fill!(U16, v),
+            StoredSamples::F32(v) => fill!(F32, v),
+        }
+    } else {
+        let first = py.detach(|| ds.read_image(0)).map_err(py_err)?;
+        dataset_array(py, &ds, &first.pixels, progress, |i, out| {
+            out.copy_from_slice(&ds.read_image(i)?.pixels);
+            Ok(())
+        })?
+    };
+    let n = ds.len();
+    let flat: Vec<f64> = ds.lights.iter().flat_map(|l| l.direction).collect();
+    let directions = PyArray1::from_vec(py, flat).reshape([n, 3])?;
+    let names = ds
+        .lights
+        .iter()
+        .map(|l| l.image.clone().into_os_string())
+        .collect();
+    Ok((images, directions, names))
+}
+
+/// The write options of a display-referred picture, checked.
+fn display_options(
+    exposure_ev: f32,
+    tonemap: &str,
+    encoding: &str,
+    auto_exposure: bool,
+    img: &RgbImage,
+) -> PyResult<WriteOptions> {
     if !exposure_ev.is_finite() {
         return Err(value_err(format!(
             "exposure_ev={exposure_ev}: give a finite number"
@@ -1388,13 +1711,35 @@ fn write_image(
         tonemap: named(tonemap, "tonemap", "'clamp' or 'aces'", ToneMap::from_name)?,
         encoding: self::encoding(encoding, "encoding")?,
     };
-    let img = rgb_image(&image);
     if auto_exposure {
         // As `relight --exposure auto` sets it.
         opts.exposure_ev = imageio::color::auto_exposure_ev(&img.pixels);
     }
-    py.detach(|| imageio::write_rgb(&path, &img, &opts))
-        .map_err(py_err)
+    Ok(opts)
+}
+
+/// (H, W, 3) float32 linear RGB as the 8-bit codes of its PNG; see the
+/// package's `to_display`.
+#[pyfunction]
+#[pyo3(signature = (image, exposure_ev = 0.0, tonemap = "clamp", encoding = "srgb", auto_exposure = false))]
+fn to_display<'py>(
+    py: Python<'py>,
+    image: PyReadonlyArray3<'py, f32>,
+    exposure_ev: f32,
+    tonemap: &str,
+    encoding: &str,
+    auto_exposure: bool,
+) -> PyResult<Bound<'py, PyArray3<u8>>> {
+    let shape = image.shape().to_vec();
+    if shape[2] != 3 {
+        return Err(value_err(format!(
+            "image of shape {shape:?}: give (H, W, 3), RGB last"
+        )));
+    }
+    let img = rgb_image(&image);
+    let opts = display_options(exposure_ev, tonemap, encoding, auto_exposure, &img)?;
+    let codes = py.detach(|| imageio::display_8bit(&img.pixels, &opts));
+    PyArray1::from_vec(py, codes).reshape([shape[0], shape[1], 3])
 }
 
 /// The native module; the package `eigenlight` re-exports it.
@@ -1410,6 +1755,9 @@ fn _eigenlight(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(sun_position, m)?)?;
     m.add_function(wrap_pyfunction!(read_image, m)?)?;
     m.add_function(wrap_pyfunction!(write_image, m)?)?;
+    m.add_function(wrap_pyfunction!(to_display, m)?)?;
+    m.add_function(wrap_pyfunction!(read_lp, m)?)?;
+    m.add_function(wrap_pyfunction!(read_dataset, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add(
         "DEFAULT_THRESHOLD",

@@ -630,3 +630,205 @@ def test_bytearrays_and_buffers(model):
     tt = torch.zeros(want.shape, dtype=torch.float32)
     model.relight(lm, out=tt)
     np.testing.assert_array_equal(tt.numpy(), want)
+
+
+# ---- issue 35: data in as arrays, models out as arrays ---------------------------------
+
+
+@pytest.fixture(scope="module")
+def dome9(work) -> Path:
+    """A tiny 8-bit dome of 9 lights (fewer than 10: fixed settings, fast)."""
+    d = work / "dome9"
+    cli("render-olat", "-o", d, "--scene", "relief", "--lights", "dome:9", "--format", "png",
+        "--size", "24x18")
+    return d
+
+
+def test_read_lp_is_the_clis_parser(work, dome9):
+    names, dirs = read_lp(dome9)
+    got_names, got_dirs = el.read_lp(dome9 / "lights.lp")
+    assert got_names == [str(n) for n in names]
+    assert got_dirs.shape == (9, 3) and got_dirs.dtype == np.float64
+    np.testing.assert_allclose(got_dirs, dirs / np.linalg.norm(dirs, axis=1, keepdims=True),
+                               rtol=0, atol=1e-15)
+    # A folder names its one .lp; CRLF, tabs, a name with spaces, no final newline.
+    d = work / "lp-forms"
+    d.mkdir()
+    shutil.copy(names[0], d / "first light.png")
+    (d / "set.lp").write_bytes(b"2\r\nfirst light.png\t0 0 2\r\n  first light.png 0 0 1   ")
+    n2, d2 = el.read_lp(d)
+    assert n2 == [str(d / "first light.png")] * 2
+    np.testing.assert_array_equal(d2, [[0, 0, 1], [0, 0, 1]])
+    # Errors name the file and line; a missing file is FileNotFoundError.
+    (d / "set.lp").write_text("2\na.png 0 0 1\nb.png 0 0 zzz\n")
+    with pytest.raises(ValueError, match=r"set\.lp:3: .*zzz"):
+        el.read_lp(d / "set.lp")
+    (d / "set.lp").write_text("2\na.png 0 0 1\nb.png 1 0 -0.5\n")
+    with pytest.raises(ValueError, match=r"set\.lp:3: .*below the horizon.*drop_below_horizon=True"):
+        el.read_lp(d / "set.lp")
+    kept, kept_dirs = el.read_lp(d / "set.lp", drop_below_horizon=True)
+    assert kept == [str(d / "a.png")] and kept_dirs.shape == (1, 3)
+    with pytest.raises(FileNotFoundError, match="nothing.lp"):
+        el.read_lp(d / "nothing.lp")
+
+
+def test_read_dataset_gives_what_compress_dataset_reads(work, dome9):
+    images, dirs, names = el.read_dataset(dome9)
+    assert images.shape == (9, 18, 24, 3) and images.dtype == np.float32
+    assert images.flags.c_contiguous
+    assert names == el.read_lp(dome9)[0]
+    np.testing.assert_array_equal(dirs, el.read_lp(dome9)[1])
+    for img, name in zip(images, names):
+        np.testing.assert_array_equal(img, el.read_image(name))
+    linear, _, _ = el.read_dataset(dome9 / "lights.lp", encoding="linear")
+    np.testing.assert_array_equal(linear[2], el.read_image(names[2], encoding="linear"))
+    # The stored codes compress to the command line's model, byte for byte.
+    codes, dirs2, _ = el.read_dataset(dome9, dtype="stored")
+    assert codes.dtype == np.uint8 and codes.shape == images.shape
+    from PIL import Image
+
+    np.testing.assert_array_equal(codes[4], np.asarray(Image.open(names[4]).convert("RGB")))
+    p = work / "dome9.safetensors"
+    cli("compress", dome9, "-o", p)
+    assert el.compress(codes, dirs2).to_bytes() == p.read_bytes()
+    assert el.compress_dataset(dome9).to_bytes() == p.read_bytes()
+    # 16-bit TIFFs as uint16, float files as float32 (stored = linear).
+    tif = work / "dome9-tif"
+    cli("render-olat", "-o", tif, "--scene", "relief", "--lights", "dome:4", "--format", "tif",
+        "--size", "8x6")
+    t16, _, tnames = el.read_dataset(tif, dtype="stored")
+    assert t16.dtype == np.uint16 and t16.max() > 255
+    np.testing.assert_array_equal(el.read_dataset(tif, dtype=np.float32)[0][1],
+                                  el.read_image(tnames[1]))
+    exr = work / "dome9-exr"
+    cli("render-olat", "-o", exr, "--scene", "relief", "--lights", "dome:3", "--format", "exr",
+        "--size", "8x6")
+    e_stored = el.read_dataset(exr, dtype="stored")[0]
+    assert e_stored.dtype == np.float32
+    np.testing.assert_array_equal(e_stored, el.read_dataset(exr)[0])
+    seen = []
+    el.read_dataset(exr, progress=lambda s, d, t: seen.append((s, d, t)))
+    assert seen[0] == ("read images", 0, 3) and seen[-1] == ("read images", 3, 3)
+
+
+def test_read_dataset_errors_name_the_file(work, dome9):
+    mixed = work / "mixed"
+    mixed.mkdir()
+    shutil.copy(dome9 / "olat_000.png", mixed / "a.png")
+    _png16(mixed / "b.png", np.full((18, 24, 3), 40000, dtype=np.uint16))
+    (mixed / "lights.lp").write_text("2\na.png 0 0 1\nb.png 0.5 0 1\n")
+    with pytest.raises(ValueError, match=r"b\.png.*uint16.*a\.png.*uint8"):
+        el.read_dataset(mixed, dtype="stored")
+    assert el.read_dataset(mixed)[0].dtype == np.float32
+    (mixed / "lights.lp").write_text("2\na.png 0 0 1\nmissing.png 0.5 0 1\n")
+    with pytest.raises(ValueError, match=r"lights\.lp:3: .*missing\.png"):
+        el.read_dataset(mixed)
+    with pytest.raises(ValueError, match="dtype='stored'"):
+        el.read_dataset(dome9, dtype="stored", encoding="linear")
+    with pytest.raises(ValueError, match="dtype='uint8'"):
+        el.read_dataset(dome9, dtype="uint8")
+    with pytest.raises(FileNotFoundError):
+        el.read_dataset(work / "no-such-dataset")
+
+
+def _relit_from_arrays(m: el.Model, lm: np.ndarray) -> np.ndarray:
+    """An unaligned model relit from its exported arrays: per pixel the
+    cluster's mean + Σ_p κ_p φ_p, summed over the cells against the light map."""
+    basis, coef, labels = m.basis, m.coefficients, m.cluster_labels.astype(np.intp)
+    mean = m.mean if m.mean is not None else np.zeros(basis.shape[:1] + basis.shape[2:], np.float32)
+    lm = lm.astype(np.float64)
+    if m.color_basis == "joint":  # basis (K, P, 3, cells), coef (H, W, 1, P)
+        eig = np.einsum("kpcn,nc->kpc", basis, lm)  # (K, P, 3)
+        base = np.einsum("kcn,nc->kc", mean, lm)  # (K, 3)
+        out = base[labels] + np.einsum("hwp,hwpc->hwc", coef[:, :, 0], eig[labels])
+    else:  # basis (K, P, 1, cells), coef (H, W, 3, P)
+        eig = np.einsum("kpn,nc->kpc", basis[:, :, 0], lm)  # (K, P, 3)
+        base = np.einsum("kn,nc->kc", mean[:, 0], lm)
+        out = base[labels] + np.einsum("hwcp,hwpc->hwc", coef, eig[labels])
+    return np.maximum(out, 0).astype(np.float32)
+
+
+@pytest.mark.parametrize("color,quantize", [("joint", "f32"), ("per-channel", "f32"),
+                                            ("joint", "u8"), ("per-channel", "webp")])
+def test_model_arrays_relight_as_the_model_does(dome_png, color, quantize):
+    m = el.compress_dataset(dome_png, choose=False, align="none", clusters=2, components=5,
+                            color=color, quantize=quantize)
+    cells = len(m.grid)
+    s = 3 if color == "joint" else 1
+    assert m.shape == (30, 40, 3) == m.relight(el.light_map_directional([0, 0, 1], grid=m)).shape
+    assert m.basis.shape == (2, 5, s, cells) and m.basis.dtype == np.float32
+    assert m.mean.shape == (2, s, cells)
+    assert m.coefficients.shape == (30, 40, 3 // s, 5) and m.coefficients.dtype == np.float32
+    assert m.cluster_labels.shape == (30, 40) and m.cluster_labels.dtype == np.uint16
+    assert set(np.unique(m.cluster_labels)) == {0, 1}
+    assert not m.angles.any() and m.angles.shape == (30, 40)
+    assert m.covered_cells.dtype == np.bool_ and m.covered_cells.shape == (cells,)
+    for a in (m.basis, m.mean, m.coefficients, m.cluster_labels, m.angles, m.covered_cells):
+        assert not a.flags.writeable
+        with pytest.raises(ValueError):
+            a.flat[0] = 1
+    for d in ([0.3, 0.2, 0.9], [-0.5, 0.4, 0.6]):
+        lm = el.light_map_directional(d, grid=m)
+        want = m.relight(lm)
+        # f32: the same sums in another order; 8-bit codes: the relighter
+        # sums offsets and codes apart (1e-4 of the peak measured).
+        tol = 1e-6 if quantize == "f32" else 5e-4
+        np.testing.assert_allclose(_relit_from_arrays(m, lm), want, rtol=0,
+                                   atol=tol * float(want.max()))
+    # An aligned model: each pixel's angle, a multiple of 2π/bins.
+    aligned = el.compress_dataset(dome_png, choose=False, align="major-axis", clusters=1,
+                                  components=3, color=color, quantize="f32")
+    bins = aligned.info["angle_bins"]
+    a = aligned.angles
+    assert a.any() and a.min() >= 0 and a.max() < 2 * np.pi
+    np.testing.assert_allclose(a * bins / (2 * np.pi), np.round(a * bins / (2 * np.pi)), atol=1e-3)
+    assert (aligned.cluster_labels == 0).all()
+
+
+def test_grid_raster_lays_cells_out(model):
+    g = model.grid
+    rc = g.raster_indices
+    assert rc.shape == (len(g), 2) and rc.dtype == np.int64
+    values = np.arange(len(g), dtype=np.float64)
+    r = g.raster(values)
+    assert r.shape == (g.q, g.q)
+    np.testing.assert_array_equal(r[rc[:, 0], rc[:, 1]], values)
+    assert np.isnan(r).sum() == g.q * g.q - len(g)
+    assert g.raster(np.stack([values, -values]), fill=0.0).shape == (2, g.q, g.q)
+    # The zenith is the middle of the raster; +y is up (row 0), +x right.
+    d = g.directions
+    mid = g.q // 2
+    assert d[np.argmax(d[:, 2])][2] > 0.99 and tuple(rc[np.argmax(d[:, 2])]) == (mid, mid)
+    assert rc[np.argmax(d[:, 1]), 0] == 0 and rc[np.argmax(d[:, 0]), 1] == g.q - 1
+    with pytest.raises(ValueError, match=f"give \\(..., {len(g)}\\)"):
+        g.raster(values[:-1])
+    # A basis map as an image.
+    assert model.grid.raster(model.basis[0, 0, 0]).shape == (g.q, g.q)
+
+
+def test_to_display_gives_the_png_codes(work, model):
+    from PIL import Image
+
+    img = model.relight(el.light_map_directional([0.3, 0.2, 0.9], grid=model)) * 3.0
+    for kwargs in ({}, dict(exposure_ev=-1.5, tonemap="aces"), dict(exposure_ev="auto"),
+                   dict(encoding="linear")):
+        shown = el.to_display(img, **kwargs)
+        assert shown.dtype == np.uint8 and shown.shape == img.shape
+        p = work / "shown.png"
+        el.write_image(p, img, **kwargs)
+        np.testing.assert_array_equal(shown, np.asarray(Image.open(p).convert("RGB")))
+    with pytest.raises(ValueError, match="tonemap"):
+        el.to_display(img, tonemap="reinhard")
+    with pytest.raises(ValueError, match="exposure_ev='bright'"):
+        el.to_display(img, exposure_ev="bright")
+
+
+def test_string_options_are_literal_types():
+    import typing
+
+    hints = typing.get_type_hints(el.compress)
+    assert typing.get_args(typing.get_args(hints["encoding"])[0]) == ("srgb", "linear")
+    assert "webp" in typing.get_args(typing.get_args(hints["quantize"])[0])
+    assert typing.get_args(typing.get_type_hints(el.write_image)["tonemap"]) == ("clamp", "aces")
+    stub = (Path(el.__file__).parent / "_eigenlight.pyi").read_text()
+    assert 'Literal["srgb", "linear"]' in stub

@@ -1,0 +1,263 @@
+"""Compress a collection of datasets on a Dask cluster.
+
+A museum's or a lab's collection is thousands of captures, each tens of
+seconds on two cores; :func:`compress_datasets` hands them to the workers of
+a ``dask.distributed`` cluster, one task a dataset, and gathers one table
+of results::
+
+    from dask.distributed import Client
+    import eigenlight.dask
+
+    client = Client("tcp://scheduler.example.org:8786")     # or LocalCluster()
+    table = eigenlight.dask.compress_datasets(
+        ["/data/coins/c001", "/data/coins/c002/lights.lp"], client=client,
+        output_dir="/data/models")
+
+Each model is the file ``eigenlight compress`` writes for its dataset with
+the same options, byte for byte (compression is deterministic whatever the
+thread count or machine). A dataset that fails becomes a row with its error
+and the others go on; run the same call again and the models already
+written are skipped (their files are written atomically, so one that exists
+is whole), so a collection is finished by calling again after a crash.
+
+Needs the ``dask`` extra: ``pip install "./python[dask]"``. Every worker
+needs the same: eigenlight (built from the same source, so that models are
+the same bytes) and ``dask[distributed]`` of the client's version, the
+datasets' paths readable and the output folder writable as the client names
+them (a shared file system). The library uses every core of a worker's
+machine for one dataset: start workers with ``--nthreads 1`` (one dataset
+at a time per machine) and with memory for the ``memory`` option (1 GiB by
+default) and the model.
+"""
+
+from __future__ import annotations
+
+import inspect
+import os
+import time
+import uuid
+from typing import Any, Callable, Dict, List, Optional, Sequence, Union
+
+from . import PathLike, compress_dataset
+
+try:
+    import distributed
+except ImportError as e:  # pragma: no cover - a clear message instead
+    raise ImportError(
+        "eigenlight.dask needs dask.distributed: pip install 'eigenlight[dask]'"
+        " (from the repository: pip install './python[dask]')"
+    ) from e
+
+__all__ = ["compress_datasets", "model_path", "COLUMNS"]
+
+#: The columns of the table :func:`compress_datasets` returns, in order.
+COLUMNS = (
+    "dataset",  # the dataset's path, as given
+    "output",  # the model file's path
+    "status",  # 'done', 'skipped' (the model was there) or 'failed'
+    "error",  # for 'failed': the exception's type and message; else None
+    "seconds",  # wall time of the task on its worker (compress and write)
+    "worker",  # the worker's address (None when not run on a worker)
+    "width",
+    "height",
+    "lights",
+    "components",
+    "clusters",
+    "bytes_per_pixel",  # of the model file ('done' rows; else None)
+)
+
+_EXTENSION = ".safetensors"
+
+
+def _name(dataset: str) -> str:
+    """A dataset's model name: a folder's own name, a light file's stem."""
+    p = os.path.normpath(dataset)
+    if os.path.isdir(p) or not p.lower().endswith(".lp"):
+        return os.path.basename(p)
+    return os.path.splitext(os.path.basename(p))[0]
+
+
+def model_path(dataset: PathLike, output_dir: Optional[PathLike] = None) -> str:
+    """Where :func:`compress_datasets` writes a dataset's model: beside the
+    dataset (``coins/c001`` -> ``coins/c001.safetensors``, ``c002/scan.lp``
+    -> ``c002/scan.safetensors``), or ``output_dir/<name>.safetensors``
+    with the same name."""
+    d = os.fspath(dataset)
+    name = _name(d) + _EXTENSION
+    if output_dir is not None:
+        return os.path.join(os.fspath(output_dir), name)
+    return os.path.join(os.path.dirname(os.path.normpath(d)), name)
+
+
+def _row(dataset: str, output: str, **values: Any) -> Dict[str, Any]:
+    row: Dict[str, Any] = dict.fromkeys(COLUMNS)
+    row.update(dataset=dataset, output=output, **values)
+    return row
+
+
+def _compress_one(dataset: str, output: str, overwrite: bool, options: Dict[str, Any]) -> Dict[str, Any]:
+    """One task: the dataset's model written to ``output`` (unless it is
+    there already); any exception becomes a 'failed' row."""
+    start = time.perf_counter()
+    try:
+        worker = distributed.get_worker().address
+    except ValueError:  # run outside a worker (a test, a local call)
+        worker = None
+    if not overwrite and os.path.exists(output):
+        return _row(dataset, output, status="skipped", worker=worker,
+                    seconds=time.perf_counter() - start)
+    try:
+        model = compress_dataset(dataset, **options)
+        folder = os.path.dirname(output)
+        if folder:
+            os.makedirs(folder, exist_ok=True)
+        model.save(output)
+    except Exception as e:  # one dataset's failure is its row, not the run's
+        return _row(dataset, output, status="failed", error=f"{type(e).__name__}: {e}",
+                    worker=worker, seconds=time.perf_counter() - start)
+    return _row(
+        dataset, output, status="done", worker=worker, seconds=time.perf_counter() - start,
+        width=model.width, height=model.height, lights=model.lights,
+        components=model.components, clusters=model.clusters,
+        bytes_per_pixel=model.bytes_per_pixel,
+    )
+
+
+def _checked_options(options: Dict[str, Any]) -> Dict[str, Any]:
+    """The options as ``compress_dataset`` takes them, checked here (an
+    unknown name is a TypeError, a bad value a ValueError) before any task
+    is sent."""
+    signature = inspect.signature(compress_dataset)
+    if "progress" in options:
+        raise TypeError("progress is not sent to workers: use on_result= for a callback per dataset")
+    signature.bind("dataset", **options)  # TypeError names an unknown option
+    from . import _options
+
+    arguments = {k: p.default for k, p in signature.parameters.items() if k != "path"}
+    arguments.update(options)
+    _options(arguments)  # ValueError names a bad value
+    return dict(options)
+
+
+def _outputs(
+    datasets: List[str], output_dir: Optional[PathLike], outputs: Optional[Sequence[PathLike]]
+) -> List[str]:
+    if outputs is not None:
+        if output_dir is not None:
+            raise ValueError("give output_dir or outputs, not both")
+        paths = [os.fspath(o) for o in outputs]
+        if len(paths) != len(datasets):
+            raise ValueError(f"{len(datasets)} datasets but {len(paths)} outputs: give one output per dataset")
+    else:
+        paths = [model_path(d, output_dir) for d in datasets]
+    for p in paths:
+        if not p.lower().endswith(_EXTENSION):
+            raise ValueError(f"{p}: a model file is named *{_EXTENSION}")
+    seen: Dict[str, int] = {}
+    for i, p in enumerate(paths):
+        key = os.path.normcase(os.path.abspath(p))
+        if key in seen:
+            raise ValueError(
+                f"datasets {datasets[seen[key]]!r} and {datasets[i]!r} would both write {p}:"
+                " give outputs= (one path per dataset)"
+            )
+        seen[key] = i
+    return paths
+
+
+def _table(rows: List[Dict[str, Any]], as_dataframe: Optional[bool]):
+    if as_dataframe is False:
+        return rows
+    try:
+        import pandas
+    except ImportError:
+        if as_dataframe:
+            raise ImportError("as_dataframe=True needs pandas: pip install pandas") from None
+        return rows
+    return pandas.DataFrame(rows, columns=list(COLUMNS))
+
+
+def compress_datasets(
+    datasets: Sequence[PathLike],
+    *,
+    client: Union["distributed.Client", str, None] = None,
+    output_dir: Optional[PathLike] = None,
+    outputs: Optional[Sequence[PathLike]] = None,
+    overwrite: bool = False,
+    as_dataframe: Optional[bool] = None,
+    on_result: Optional[Callable[[Dict[str, Any]], object]] = None,
+    **options: Any,
+):
+    """Compresses each dataset (a folder holding one ``.lp`` file, or the
+    ``.lp`` file) as one Dask task and writes its model.
+
+    Args:
+        datasets: the datasets' paths, as the workers see them.
+        client: a ``dask.distributed.Client``, a scheduler address
+            (``"tcp://host:8786"``: a client is made for the call and
+            closed), or None for the current client (``Client(...)`` made
+            before, or a ``LocalCluster``'s).
+        output_dir: write every model there as ``<name>.safetensors``
+            (:func:`model_path`); default: beside its dataset.
+        outputs: or one model path per dataset.
+        overwrite: compress again where a model exists (default: skip it,
+            status 'skipped', so a call repeated after a crash resumes; a
+            model made with other options is skipped too: delete it).
+        as_dataframe: return a pandas DataFrame (None: when pandas is
+            installed) or a list of dicts (False).
+        on_result: called on the calling thread with each row as its task
+            ends (in the order they end), e.g. to print progress.
+        **options: :func:`eigenlight.compress_dataset`'s options (the
+            command line's ``compress`` options), the same for every
+            dataset; checked before any task is sent.
+
+    Returns:
+        One row per dataset, in the order given, with the columns
+        :data:`COLUMNS`: a failed dataset's row says why (its exception, or
+        the worker's death) and the others go on.
+
+    Raises:
+        TypeError, ValueError: unknown or bad options, two datasets writing
+            one model file, outputs not named ``*.safetensors``, no client.
+    """
+    paths = [os.fspath(d) for d in datasets]
+    targets = _outputs(paths, output_dir, outputs)
+    opts = _checked_options(options)
+    if on_result is not None and not callable(on_result):
+        raise ValueError(f"on_result must be callable, not {type(on_result).__name__}")
+    own = None
+    if isinstance(client, str):
+        client = own = distributed.Client(client)
+    elif client is None:
+        try:
+            client = distributed.get_client()
+        except ValueError:
+            raise ValueError(
+                "no Dask client: pass client=distributed.Client('tcp://scheduler:8786') (or its"
+                " address), or make one first (distributed.Client(distributed.LocalCluster()))"
+            ) from None
+    try:
+        run = uuid.uuid4().hex[:8]
+        futures = [
+            client.submit(_compress_one, d, o, overwrite, opts, pure=False,
+                          key=f"eigenlight-compress-{_name(d)}-{i}-{run}")
+            for i, (d, o) in enumerate(zip(paths, targets))
+        ]
+        index = {f.key: i for i, f in enumerate(futures)}
+        rows: List[Optional[Dict[str, Any]]] = [None] * len(futures)
+        for f in distributed.as_completed(futures):
+            i = index[f.key]
+            if f.status == "finished":
+                row = f.result()
+            else:  # the task itself died: a worker lost, the task cancelled
+                e = f.exception() if f.status == "error" else None
+                error = f"{type(e).__name__}: {e}" if e is not None else f"task {f.status}"
+                row = _row(paths[i], targets[i], status="failed", error=error)
+            rows[i] = row
+            f.release()
+            if on_result is not None:
+                on_result(row)
+    finally:
+        if own is not None:
+            own.close()
+    return _table([r for r in rows if r is not None], as_dataframe)
