@@ -24,12 +24,22 @@ Conventions (those of the command-line tool, ``docs/design.md``):
   times the radiance). :attr:`Model.cell_directions` and
   :attr:`Model.cell_solid_angles` say where the cells lie.
 
+- Data in and out as arrays: :func:`read_dataset` and :func:`read_lp` read
+  what the command line reads; a :class:`Model` gives its ``basis``,
+  ``mean``, ``coefficients``, ``cluster_labels``, ``angles`` and
+  ``covered_cells`` as read-only numpy copies; :func:`to_display` turns a
+  relit image into the uint8 RGB a PNG would hold.
+- Collections of datasets on a Dask cluster: ``eigenlight.dask`` (the
+  ``dask`` extra).
+
 Example::
 
     import numpy as np, eigenlight as el
-    model = el.compress(images, directions)            # (N, H, W, 3), (N, 3)
+    images, directions, names = el.read_dataset("dome/")   # (N, H, W, 3), (N, 3)
+    model = el.compress(images, directions)
     frame = model.relight(el.light_map_directional([0.3, 0.2, 0.9], grid=model))
     env = model.relight(el.light_map_from_probe("probe.hdr", grid=model))
+    plt.imshow(el.to_display(env, exposure_ev="auto"))
 """
 
 from __future__ import annotations

@@ -34,9 +34,10 @@ from __future__ import annotations
 
 import inspect
 import os
+import typing
 import time
 import uuid
-from typing import Any, Callable, Dict, List, Optional, Sequence, Union
+from typing import Any, Callable, Dict, List, Literal, Optional, Sequence, Union
 
 from . import PathLike, compress_dataset
 
@@ -136,7 +137,21 @@ def _checked_options(options: Dict[str, Any]) -> Dict[str, Any]:
     arguments = {k: p.default for k, p in signature.parameters.items() if k != "path"}
     arguments.update(options)
     _options(arguments)  # ValueError names a bad value
+    # String options against their Literal types (the workers would refuse
+    # each dataset alike).
+    hints = typing.get_type_hints(compress_dataset)
+    for name, value in options.items():
+        allowed = _literals(hints.get(name))
+        if allowed and isinstance(value, str) and value not in allowed:
+            raise ValueError(f"unknown {name}={value!r}: use {', '.join(map(repr, allowed))}")
     return dict(options)
+
+
+def _literals(hint: Any) -> tuple:
+    """The strings a type hint's Literal parts allow (inside Optional/Union)."""
+    if typing.get_origin(hint) is Literal:
+        return typing.get_args(hint)
+    return tuple(v for arg in typing.get_args(hint) for v in _literals(arg))
 
 
 def _outputs(

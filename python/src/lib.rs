@@ -1588,11 +1588,15 @@ fn dataset_array<'py, T: numpy::Element + Copy + Send + Sync>(
 ) -> PyResult<Bound<'py, PyAny>> {
     use rayon::prelude::*;
     let (n, len) = (ds.len(), ds.width * ds.height * 3);
-    let dim = numpy::ndarray::Ix4(n, ds.height, ds.width, 3);
-    // SAFETY: every value is written below before the array is returned
-    // (an error drops it unseen); the element types have no invalid bit
-    // patterns.
-    let array = unsafe { numpy::PyArray4::<T>::new(py, dim, false) };
+    // numpy's own empty array: a stack too big for memory is its
+    // MemoryError. Every value is written below before it is returned.
+    let array = py
+        .import("numpy")?
+        .call_method1(
+            "empty",
+            ((n, ds.height, ds.width, 3), numpy::dtype::<T>(py)),
+        )?
+        .cast_into::<numpy::PyArray4<T>>()?;
     {
         let mut rw = array.readwrite();
         let all = rw.as_slice_mut().map_err(|e| value_err(e.to_string()))?;

@@ -99,9 +99,15 @@ def test_options_and_outputs_are_checked_before_any_task(collection, client, tmp
     want = tmp_path / "jar2.safetensors"
     cli("compress", collection / "jar", "-o", want, "--components", 2, "--choose", "off")
     assert target.read_bytes() == want.read_bytes()
+    # A scheduler's address: a client made for the call.
+    by_address = eld.compress_datasets([collection / "jar"], client=client.scheduler.address,
+                                       as_dataframe=False)
+    assert by_address[0]["status"] == "skipped"
     assert eld.model_path(collection / "coin" / "lights.lp") == str(collection / "coin" / "lights.safetensors")
     with pytest.raises(TypeError, match="colour"):
         eld.compress_datasets([collection / "jar"], colour="joint")
+    with pytest.raises(ValueError, match="unknown quantize='u16'"):
+        eld.compress_datasets([collection / "jar"], quantize="u16")
     with pytest.raises(ValueError, match="components=0"):
         eld.compress_datasets([collection / "jar"], components=0)
     with pytest.raises(ValueError, match="would both write"):
