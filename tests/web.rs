@@ -113,6 +113,9 @@ fn fixture() -> &'static Fixture {
                 "none",
                 "--clusters",
                 "3",
+                // 8-bit bases: the page's u8-rows rotated components.
+                "--basis-bits",
+                "8",
             ][..],
             &[
                 "-o",

@@ -657,9 +657,34 @@ void main() {
     const check = (name, got, want) => {
       if (got !== want) throw new Error(`${name}: ${got} bytes, expected ${want}`);
     };
-    const rb = f.rotated.dtype === 'f16' ? 2 : 4;
-    check(f.rotated.name, rotBuf.byteLength, slots * (P + 1) * planes * N * rb);
-    const rotated = rb === 2 ? halfToFloat(new Uint16Array(rotBuf)) : new Float32Array(rotBuf);
+    let rotated;
+    if (f.rotated.dtype === 'u8-rows') {
+      // 8-bit bases: per slot P rows of codes (value = offset + code·scale,
+      // per slot and component), then the mean row in f16.
+      const row = planes * N;
+      const per = P * row + 2 * row;
+      check(f.rotated.name, rotBuf.byteLength, slots * per);
+      const codes = new Uint8Array(rotBuf);
+      const off = f.rotated.row_offset;
+      const sc = f.rotated.row_scale;
+      rotated = new Float32Array(slots * (P + 1) * row);
+      for (let s = 0; s < slots; s++) {
+        for (let k = 0; k < P; k++) {
+          const o = Math.fround(off[s * P + k]);
+          const c = Math.fround(sc[s * P + k]);
+          const from = s * per + k * row;
+          const to = (s * (P + 1) + k) * row;
+          // f32 arithmetic as the CLI's: round the product, then the sum.
+          for (let i = 0; i < row; i++) rotated[to + i] = Math.fround(o + Math.fround(codes[from + i] * c));
+        }
+        const mean = halfToFloat(new Uint16Array(rotBuf.slice(s * per + P * row, (s + 1) * per)));
+        rotated.set(mean, (s * (P + 1) + P) * row);
+      }
+    } else {
+      const rb = f.rotated.dtype === 'f16' ? 2 : 4;
+      check(f.rotated.name, rotBuf.byteLength, slots * (P + 1) * planes * N * rb);
+      rotated = rb === 2 ? halfToFloat(new Uint16Array(rotBuf)) : new Float32Array(rotBuf);
+    }
     const u8 = coded || f.coefficients.dtype === 'u8';
     let coefficients;
     if (coded) {

@@ -1138,6 +1138,7 @@ impl CompressArgs {
                 }
                 q => q.map(|q| q as u8),
             },
+            basis_bits: None,
             budget: self.budget,
             choose: match self.choose.as_str() {
                 "auto" => true,

@@ -82,14 +82,22 @@ pub struct Args {
     /// the negative pixels instead.
     #[arg(long)]
     pub nonnegative: bool,
-    /// Coefficient storage: f32, f16 or u8 (8-bit with per-component scale
-    /// and offset). Default: chosen between u8 and f16 (f16 with --choose off).
+    /// Coefficient storage: webp (a coded model: 8-bit codes of one
+    /// quantiser step, each plane a WebP image, side information in f16),
+    /// u8 (8-bit with per-component scale and offset), f16 or f32.
+    /// Default: webp.
     #[arg(long)]
     pub quantize: Option<String>,
     /// WebP quality of a coded model's planes (`--quantize webp`), 0 to
     /// 100. Default: chosen with P by the rate–distortion chooser.
     #[arg(long, value_parser = super::count(0, 100))]
     pub plane_quality: Option<usize>,
+    /// Bits of a coded model's basis values: 16 (f16) or 8 (a code with an
+    /// offset and scale per cluster and component: half the side
+    /// information's bytes). Default: chosen with P by the rate–distortion
+    /// chooser (16 where P is fixed without a --budget).
+    #[arg(long, value_parser = super::basis_bits)]
+    pub basis_bits: Option<u8>,
     /// How lights become grid cells: direct (lights on the cell centres),
     /// rbf (spline, exact at the lights), smooth-rbf (a smoothing spline:
     /// follows noise and shadow edges less), hsh2 (9-term
@@ -204,6 +212,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         interpolation_space,
         clusters: args.clusters,
         plane_quality: args.plane_quality.map(|q| q as u8),
+        basis_bits: args.basis_bits,
         budget: args.budget,
         choose,
     };

@@ -108,6 +108,11 @@ fn model_info(args: &Args, m: &Model) -> Result<()> {
     // A legacy RTI file has no eigenlight format version.
     let version = eigenlight::precompute::model::format_version(&args.path).ok();
     let plane_quality = m.coded.as_ref().map(|c| c.quality);
+    // A coded model's basis values: f16, or 8-bit codes with a scale.
+    let basis_bits = m
+        .coded
+        .as_ref()
+        .map(|c| if c.basis_8bit.is_some() { 8 } else { 16 });
     if args.json {
         return super::print_json(&json!({
             "kind": "model",
@@ -129,6 +134,7 @@ fn model_info(args: &Args, m: &Model) -> Result<()> {
             "interpolation_space": i.interpolation_space.name(),
             "quantization": m.quantization().name(),
             "plane_quality": plane_quality,
+            "basis_bits": basis_bits,
             "format_version": version,
             "lights": i.lights,
             "bytes_per_pixel": file_bpp,
@@ -177,7 +183,14 @@ fn model_info(args: &Args, m: &Model) -> Result<()> {
         },
         if i.centred { "centred" } else { "uncentred" },
         match plane_quality {
-            Some(q) => format!("coded: WebP planes at quality {q}, f16 bases"),
+            Some(q) => format!(
+                "coded: WebP planes at quality {q}, {} bases",
+                if basis_bits == Some(8) {
+                    "8-bit"
+                } else {
+                    "f16"
+                }
+            ),
             None => m.quantization().name().to_string(),
         }
     );

@@ -28,6 +28,17 @@ pub fn count(lo: usize, hi: usize) -> clap::builder::RangedU64ValueParser<usize>
     clap::builder::RangedU64ValueParser::<usize>::new().range(lo as u64..=hi as u64)
 }
 
+/// `--basis-bits`: 8 or 16.
+pub fn basis_bits(text: &str) -> Result<u8, String> {
+    match text.trim() {
+        "8" => Ok(8),
+        "16" => Ok(16),
+        _ => Err(format!(
+            "{text:?} is not a basis precision: give 8 or 16 (bits a basis value)"
+        )),
+    }
+}
+
 /// `--budget`: bytes per pixel of the whole model file, above 0 and at most
 /// [`eigenlight::precompute::choose::MAX_BUDGET`] (fractions allowed).
 pub fn budget(text: &str) -> Result<f64, String> {

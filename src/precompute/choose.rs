@@ -792,6 +792,9 @@ pub struct Request {
     /// WebP quality of a coded model's planes, or `None` to choose it with
     /// P by [`rate_distortion`].
     pub plane_quality: Option<u8>,
+    /// Bits of a coded model's basis values (8 or 16), or `None` to choose
+    /// them with P by [`rate_distortion`].
+    pub basis_bits: Option<u8>,
     /// Bytes per pixel of the whole model file, or `None` for
     /// [`default_budget`].
     pub budget: Option<f64>,
@@ -810,6 +813,7 @@ impl Default for Request {
             interpolation_space: None,
             clusters: None,
             plane_quality: None,
+            basis_bits: None,
             budget: None,
             choose: true,
         }
@@ -853,6 +857,11 @@ pub fn compress_request(
         && q > 100
     {
         return Err(Error::parameter("plane_quality", q, "give 0 to 100"));
+    }
+    if let Some(b) = request.basis_bits
+        && !BASIS_BITS.contains(&b)
+    {
+        return Err(Error::parameter("basis_bits", b, "give 8 or 16"));
     }
     // Refused before the images are staged, not when the first fit starts.
     crate::precompute::align::check_bins(request.base.angle_bins)?;
@@ -914,6 +923,11 @@ pub fn compress_request(
                 Some(request.plane_quality.unwrap_or(DEFAULT_PLANE_QUALITY))
             } else {
                 request.plane_quality
+            },
+            if free {
+                Some(request.basis_bits.unwrap_or(16))
+            } else {
+                request.basis_bits
             },
             request.components.is_some(),
             progress,
@@ -991,13 +1005,28 @@ pub const ERROR_CROP: usize = 128;
 /// dataset's).
 pub const CODING_LIGHTS: usize = 8;
 
-/// One (P′, quality) pair the chooser measured.
+/// Bits a coded model's basis values may take: 16 (f16) or 8 (a code with
+/// an offset and scale per cluster and component). On the shared POV-Ray
+/// dome at P = 60 the f16 basis is 0.82 of 3.33 B/px.
+pub const BASIS_BITS: [u8; 2] = [16, 8];
+
+/// The most an 8-bit basis may lower a (P′, quality)'s estimated PSNR, dB,
+/// for the chooser to take it over f16: measured 0.001 dB on the shared
+/// POV-Ray dome and 0.009 on the relief coin, for 10–11 % fewer bytes.
+/// (The loss is the same in every fold, so the folds' spread cannot call
+/// it noise; it is far below what they promise of the final fit: on the
+/// RTI domes their scores and the held-out ones differ by 1–2 dB.)
+pub const BASIS_8BIT_LOSS_DB: f64 = 0.02;
+
+/// One (P′, quality, basis bits) the chooser measured.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Coding {
     /// Components kept.
     pub components: usize,
     /// WebP quality.
     pub quality: u8,
+    /// Bits of the basis values ([`BASIS_BITS`]).
+    pub basis_bits: u8,
     /// Estimated file bytes a pixel.
     pub bytes_per_pixel: f64,
     /// Estimated PSNR (the held-out error of P′ plus the coding error).
@@ -1036,6 +1065,7 @@ pub fn rate_distortion(
     selection: Option<serde_json::Value>,
     budget: f64,
     quality: Option<u8>,
+    basis_bits: Option<u8>,
     fixed_components: bool,
     progress: &dyn Progress,
 ) -> Result<(Model, serde_json::Value)> {
@@ -1110,6 +1140,36 @@ pub fn rate_distortion(
                 .collect::<Result<_>>()?,
         );
     }
+    // The error 8-bit basis values add to each P′ (against f16 ones, the
+    // codes exact): independent of the planes' coding, so the two add.
+    let bits: Vec<u8> = match basis_bits {
+        Some(b) => vec![b],
+        None => BASIS_BITS.to_vec(),
+    };
+    let basis_mse: Vec<f64> = if bits.contains(&8) {
+        let row = small.basis_row();
+        let mut half = small.clone();
+        half.basis
+            .iter_mut()
+            .for_each(|v| *v = half::f16::from_f32(*v).to_f32());
+        let mut eight = half.clone();
+        crate::precompute::model::round_basis_8bit(&mut eight.basis, row);
+        let (half, eight) = (Relighter::new(&half)?, Relighter::new(&eight)?);
+        ks.iter()
+            .map(|&k| -> Result<f64> {
+                let (mut sse, mut n) = (0.0f64, 0usize);
+                for m in &maps {
+                    let a = half.render(m, k)?;
+                    let b = eight.render(m, k)?;
+                    sse += coding_error(&a.pixels, &b.pixels, eight_bit, srgb);
+                    n += a.pixels.len();
+                }
+                Ok(sse / n.max(1) as f64)
+            })
+            .collect::<Result<_>>()?
+    } else {
+        vec![0.0; ks.len()]
+    };
     // Per quality: each plane's bytes (scaled to the image) and the coding
     // error of each P′.
     let mut rates: Vec<Vec<f64>> = Vec::with_capacity(qualities.len());
@@ -1141,30 +1201,35 @@ pub fn rate_distortion(
     // (From a copy without the coefficients, which a coded file does not
     // hold: no second copy of every pixel's codes.)
     let shell = exact.without_values();
-    let side: Vec<f64> = ks
+    let side_of = |k: usize, bits: u8| -> Result<f64> {
+        let mut m = if k == p {
+            shell.clone()
+        } else {
+            shell.truncated(k)?
+        };
+        let planes = sets
+            * k
+            * crate::precompute::plane_coding::tiles(
+                w,
+                h,
+                crate::precompute::plane_coding::MAX_TILE,
+            )
+            .len();
+        let basis_8bit = (bits == 8)
+            .then(|| crate::precompute::model::basis_8bit_parameters(&m.basis, m.basis_row()));
+        m.coded = Some(crate::precompute::model::CodedPlanes {
+            quality: 100,
+            tile: crate::precompute::plane_coding::MAX_TILE,
+            images: vec![Vec::new(); planes],
+            basis_8bit,
+        });
+        // The side information a coded file holds.
+        Ok(m.file_bytes()? as f64 + 16.0 * planes as f64)
+    };
+    // Per basis bits, per P′.
+    let side: Vec<Vec<f64>> = bits
         .iter()
-        .map(|&k| -> Result<f64> {
-            let mut m = if k == p {
-                shell.clone()
-            } else {
-                shell.truncated(k)?
-            };
-            let planes = sets
-                * k
-                * crate::precompute::plane_coding::tiles(
-                    w,
-                    h,
-                    crate::precompute::plane_coding::MAX_TILE,
-                )
-                .len();
-            m.coded = Some(crate::precompute::model::CodedPlanes {
-                quality: 100,
-                tile: crate::precompute::plane_coding::MAX_TILE,
-                images: vec![Vec::new(); planes],
-            });
-            // The f16 side information a coded file holds.
-            Ok(m.file_bytes()? as f64 + 16.0 * planes as f64)
-        })
+        .map(|&b| ks.iter().map(|&k| side_of(k, b)).collect::<Result<_>>())
         .collect::<Result<_>>()?;
     // The held-out error of each P′ (per fold), from the chosen candidate's
     // nested fits (not for a dense set, see above).
@@ -1185,34 +1250,57 @@ pub fn rate_distortion(
     let mut options = Vec::new();
     for (qi, &q) in qualities.iter().enumerate() {
         for (j, &k) in ks.iter().enumerate() {
-            // Planes of set s, component c are at s·P + c.
-            let planes: f64 = (0..sets)
-                .flat_map(|s| (0..k).map(move |c| s * p + c))
-                .map(|i| rates[qi][i])
-                .sum();
-            let bytes = (side[j] + planes) / pixels;
-            let code = coding_mse[qi][j];
-            let (psnr_db, folds_db) = match heldout(k) {
-                Some((mse, folds)) => (
-                    crate::eval::metrics::psnr_from(peak, mse + code),
-                    folds
-                        .iter()
-                        .map(|&f| crate::eval::metrics::psnr_from(peak, f + code))
-                        .collect(),
-                ),
-                None if dense => (crate::eval::metrics::psnr_from(peak, code), Vec::new()),
-                // Without held-out scores: the most components, then the
-                // best quality, that fit.
-                None => (k as f64 + q as f64 / 1000.0, Vec::new()),
-            };
-            options.push(Coding {
-                components: k,
-                quality: q,
-                bytes_per_pixel: bytes,
-                psnr_db,
-                folds_db,
-            });
+            for (bi, &b) in bits.iter().enumerate() {
+                // Planes of set s, component c are at s·P + c.
+                let planes: f64 = (0..sets)
+                    .flat_map(|s| (0..k).map(move |c| s * p + c))
+                    .map(|i| rates[qi][i])
+                    .sum();
+                let bytes = (side[bi][j] + planes) / pixels;
+                let code = coding_mse[qi][j] + if b == 8 { basis_mse[j] } else { 0.0 };
+                let (psnr_db, folds_db) = match heldout(k) {
+                    Some((mse, folds)) => (
+                        crate::eval::metrics::psnr_from(peak, mse + code),
+                        folds
+                            .iter()
+                            .map(|&f| crate::eval::metrics::psnr_from(peak, f + code))
+                            .collect(),
+                    ),
+                    None if dense => (crate::eval::metrics::psnr_from(peak, code), Vec::new()),
+                    // Without held-out scores: the most components, then the
+                    // best quality, that fit.
+                    // (f16 bases first: without scores nothing says what 8
+                    // bits cost.)
+                    None => (
+                        k as f64 + q as f64 / 1000.0 + (b == 16) as u8 as f64 * 1e-6,
+                        Vec::new(),
+                    ),
+                };
+                options.push(Coding {
+                    components: k,
+                    quality: q,
+                    basis_bits: b,
+                    bytes_per_pixel: bytes,
+                    psnr_db,
+                    folds_db,
+                });
+            }
         }
+    }
+    // Each (P′, quality) with one basis precision: 8 bits where they cost
+    // at most BASIS_8BIT_LOSS_DB (options come in twins, 16 then 8 bits).
+    if bits.len() == 2 {
+        let twins: Vec<Coding> = options
+            .chunks_exact(2)
+            .map(|t| {
+                if t[0].psnr_db - t[1].psnr_db <= BASIS_8BIT_LOSS_DB {
+                    t[1].clone()
+                } else {
+                    t[0].clone()
+                }
+            })
+            .collect();
+        options = twins;
     }
     let pick = |limit: f64| -> Option<Coding> {
         let fit: Vec<&Coding> = options
@@ -1253,11 +1341,16 @@ pub fn rate_distortion(
             quality: chosen.quality,
             tile: crate::precompute::plane_coding::MAX_TILE,
             images: model.encode_planes(chosen.quality)?,
+            // (Of the basis before its f16 rounding: the same bytes.)
+            basis_8bit: (chosen.basis_bits == 8).then(|| {
+                crate::precompute::model::basis_8bit_parameters(&model.basis, model.basis_row())
+            }),
         });
         let mut meta = selection.clone().unwrap_or_else(|| serde_json::json!({}));
         meta["coding"] = serde_json::json!({
             "components": chosen.components,
             "plane_quality": chosen.quality,
+            "basis_bits": chosen.basis_bits,
             "estimated_psnr_db": chosen.psnr_db,
             "estimated_bytes_per_pixel": chosen.bytes_per_pixel,
         });
@@ -1271,6 +1364,9 @@ pub fn rate_distortion(
         {
             let images = model.coded.take().expect("coded above").images;
             model.set_coded_planes(chosen.quality, images)?;
+            if chosen.basis_bits == 8 {
+                model.set_basis_8bit()?;
+            }
             break;
         }
         if chosen.components == p {
@@ -1287,6 +1383,7 @@ pub fn rate_distortion(
     let json = serde_json::json!({
         "components": chosen.components,
         "plane_quality": chosen.quality,
+        "basis_bits": chosen.basis_bits,
         "estimated_psnr_db": chosen.psnr_db,
         "estimated_bytes_per_pixel": chosen.bytes_per_pixel,
         "file_bytes_per_pixel": real,
@@ -1294,6 +1391,7 @@ pub fn rate_distortion(
         "options": options.iter().map(|o| serde_json::json!({
             "components": o.components,
             "plane_quality": o.quality,
+            "basis_bits": o.basis_bits,
             "bytes_per_pixel": o.bytes_per_pixel,
             "psnr_db": o.psnr_db,
         })).collect::<Vec<_>>(),

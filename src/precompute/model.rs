@@ -36,10 +36,14 @@ use std::path::Path;
 
 /// The `format` metadata value.
 pub const FORMAT_NAME: &str = "eigenlight-model";
-/// The `format_version` this library writes (it reads 1 and 2). Version 2
-/// added coded models (`quantization` = `webp`); its other models are laid
-/// out as version 1's.
-pub const FORMAT_VERSION: u32 = 2;
+/// The newest `format_version` this library writes (it reads 1 to 3).
+/// Version 2 added coded models (`quantization` = `webp`); its other
+/// models are laid out as version 1's. Version 3 added a coded model's
+/// bases in 8 bits (`basis` u8 with `basis_offset` and `basis_scale`); a
+/// model without them is written as version 2, which older readers read.
+pub const FORMAT_VERSION: u32 = 3;
+/// The `format_version` of a model whose file needs nothing of version 3.
+const FORMAT_VERSION_WITHOUT_8BIT_BASES: u32 = 2;
 /// The oldest `format_version` this library reads.
 pub const OLDEST_FORMAT_VERSION: u32 = 1;
 
@@ -430,6 +434,53 @@ pub fn uniform_parameters(
     (scale, offset)
 }
 
+/// The 8-bit (offset, scale) of each row of `row` values of `basis`: the
+/// row's minimum and its range over 255 codes (scale 0 for a constant
+/// row). A basis row is a unit vector whose entries spread over the row's
+/// range, so one step a row serves every entry alike.
+pub fn basis_8bit_parameters(basis: &[f32], row: usize) -> Vec<[f32; 2]> {
+    basis
+        .chunks(row.max(1))
+        .map(|r| {
+            let lo = r.iter().copied().fold(f32::INFINITY, f32::min);
+            let hi = r.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+            if lo.is_finite() && hi > lo {
+                [lo, (hi - lo) / 255.0]
+            } else {
+                [if lo.is_finite() { lo } else { 0.0 }, 0.0]
+            }
+        })
+        .collect()
+}
+
+/// The 8-bit code of basis value `v` of a row with `param` (offset, scale).
+pub fn basis_code(v: f32, [offset, scale]: [f32; 2]) -> u8 {
+    if scale > 0.0 {
+        ((v - offset) / scale).round().clamp(0.0, 255.0) as u8
+    } else {
+        0
+    }
+}
+
+/// The value of 8-bit basis code `c` of a row with `param` (offset,
+/// scale): what a file's reader computes, so the model in memory is the
+/// one its file holds.
+pub fn basis_value(c: u8, [offset, scale]: [f32; 2]) -> f32 {
+    offset + c as f32 * scale
+}
+
+/// Rounds `basis` (rows of `row` values) to 8 bits a value with the
+/// parameters of [`basis_8bit_parameters`], which it returns.
+pub fn round_basis_8bit(basis: &mut [f32], row: usize) -> Vec<[f32; 2]> {
+    let params = basis_8bit_parameters(basis, row);
+    for (r, &param) in basis.chunks_mut(row.max(1)).zip(&params) {
+        for v in r {
+            *v = basis_value(basis_code(*v, param), param);
+        }
+    }
+    params
+}
+
 /// The fineness of a coded model's quantiser step ([`uniform_parameters`])
 /// for 8-bit images (`integer`) or float images. 8-bit: 1, the widest
 /// component over the 220 codes (on the shared POV-Ray dome, joint, P =
@@ -595,6 +646,12 @@ pub struct CodedPlanes {
     /// component k; each plane's tiles in raster order
     /// ([`crate::precompute::plane_coding::tiles`]).
     pub images: Vec<Vec<u8>>,
+    /// The bases in 8 bits: each basis row's (offset, scale), rows in the
+    /// basis's order (cluster, then component; a row is one component's
+    /// map, all its colour planes), the values in memory being
+    /// `offset + code · scale` ([`basis_8bit_parameters`]). `None`: the
+    /// bases in f16.
+    pub basis_8bit: Option<Vec<[f32; 2]>>,
 }
 
 impl CodedPlanes {
@@ -777,7 +834,31 @@ impl Model {
             quality,
             tile,
             images,
+            basis_8bit: None,
         });
+        Ok(())
+    }
+
+    /// Values in one row of the basis: one component's map, every colour
+    /// plane of it.
+    pub fn basis_row(&self) -> usize {
+        self.basis.len() / (self.clusters() * self.info.components).max(1)
+    }
+
+    /// Stores a coded model's bases in 8 bits a value
+    /// ([`round_basis_8bit`], one offset and scale per cluster and
+    /// component): the basis in memory is rounded so, its means stay f16.
+    /// A model that is not coded is refused.
+    pub fn set_basis_8bit(&mut self) -> Result<()> {
+        let row = self.basis_row();
+        let Some(coded) = self.coded.as_mut() else {
+            return Err(Error::Invalid(
+                "only a coded model stores its bases in 8 bits".into(),
+            ));
+        };
+        if coded.basis_8bit.is_none() {
+            coded.basis_8bit = Some(round_basis_8bit(&mut self.basis, row));
+        }
         Ok(())
     }
 
@@ -1166,12 +1247,23 @@ impl Model {
                 TensorData::F32(v.into())
             }
         }
+        let basis_shape = [lead.clone(), vec![p], map_shape.clone()].concat();
+        let basis_8bit = self.coded.as_ref().and_then(|c| c.basis_8bit.as_ref());
         let mut out = vec![
-            tensor(
-                "basis",
-                [lead.clone(), vec![p], map_shape.clone()].concat(),
-                floats(&self.basis, coded),
-            ),
+            match basis_8bit {
+                // 8-bit bases: the codes, and each row's offset and scale.
+                Some(params) => {
+                    let row = self.basis_row();
+                    let codes: Vec<u8> = self
+                        .basis
+                        .chunks(row.max(1))
+                        .zip(params)
+                        .flat_map(|(r, &param)| r.iter().map(move |&v| basis_code(v, param)))
+                        .collect();
+                    tensor("basis", basis_shape, TensorData::U8(codes.into()))
+                }
+                None => tensor("basis", basis_shape, floats(&self.basis, coded)),
+            },
             tensor(
                 "cell_directions",
                 vec![n, 3],
@@ -1188,6 +1280,19 @@ impl Model {
                 TensorData::U8(self.covered.iter().map(|&c| c as u8).collect()),
             ),
         ];
+        if let Some(params) = basis_8bit {
+            let column = |j: usize| -> Vec<f32> { params.iter().map(|p| p[j]).collect() };
+            out.push(tensor(
+                "basis_offset",
+                [lead.clone(), vec![p]].concat(),
+                TensorData::F32(column(0).into()),
+            ));
+            out.push(tensor(
+                "basis_scale",
+                [lead.clone(), vec![p]].concat(),
+                TensorData::F32(column(1).into()),
+            ));
+        }
         if let Some(mean) = &self.mean {
             out.push(tensor(
                 "mean",
@@ -1291,41 +1396,7 @@ impl Model {
     /// writes metadata from a hash map, in a random order), padded with
     /// spaces to a multiple of 8 bytes: the same model gives the same bytes.
     pub fn write_to(&self, w: &mut dyn std::io::Write, path: &Path) -> Result<()> {
-        let mut tensors = self.tensors()?;
-        tensors.sort_by(|a, b| b.data.dtype().cmp(&a.data.dtype()).then(a.name.cmp(b.name)));
-        let mut header = serde_json::Map::new();
-        header.insert(
-            "__metadata__".into(),
-            serde_json::to_value(self.metadata())
-                .map_err(|e| Error::Invalid(format!("serialising the model: {e}")))?,
-        );
-        let mut offset = 0usize;
-        for t in &tensors {
-            let end = offset + t.data.len() * t.data.dtype().bitsize() / 8;
-            header.insert(
-                t.name.into(),
-                serde_json::json!({
-                    "dtype": t.data.dtype(),
-                    "shape": t.shape,
-                    "data_offsets": [offset, end],
-                }),
-            );
-            offset = end;
-        }
-        // serde_json's map is ordered by key (BTreeMap), at every level.
-        let mut text = serde_json::to_vec(&serde_json::Value::Object(header))
-            .map_err(|e| Error::Invalid(format!("serialising the model: {e}")))?;
-        while text.len() % 8 != 0 {
-            text.push(b' ');
-        }
-        let io = |e| Error::io(path, e);
-        w.write_all(&(text.len() as u64).to_le_bytes())
-            .map_err(io)?;
-        w.write_all(&text).map_err(io)?;
-        for t in &tensors {
-            t.data.write(w).map_err(io)?;
-        }
-        Ok(())
+        write_tensors(w, self.tensors()?, &self.metadata(), path)
     }
 
     fn metadata(&self) -> HashMap<String, String> {
@@ -1335,7 +1406,14 @@ impl Model {
             m.insert(k.to_string(), v);
         };
         put("format", FORMAT_NAME.into());
-        put("format_version", FORMAT_VERSION.to_string());
+        let version = match &self.coded {
+            Some(CodedPlanes {
+                basis_8bit: Some(_),
+                ..
+            }) => FORMAT_VERSION,
+            _ => FORMAT_VERSION_WITHOUT_8BIT_BASES,
+        };
+        put("format_version", version.to_string());
         put("width", i.width.to_string());
         put("height", i.height.to_string());
         put("q", i.q.to_string());
@@ -1574,7 +1652,33 @@ impl Model {
         };
         let lead: &[usize] = if clusters > 1 { &[clusters] } else { &[] };
         let map_shape: &[usize] = if joint { &[3, n] } else { &[n] };
-        let basis = floats("basis", &[lead, &[p], map_shape].concat())?;
+        let basis_shape = [lead, &[p], map_shape].concat();
+        // 8-bit bases (version 3, coded models): codes and each row's
+        // offset and scale.
+        let mut basis_8bit = None;
+        let basis = if header.info("basis").is_some_and(|t| t.dtype == Dtype::U8) {
+            let offsets = floats("basis_offset", &[lead, &[p]].concat())?;
+            let scales = floats("basis_scale", &[lead, &[p]].concat())?;
+            if let Some(i) = scales.iter().position(|&s| s < 0.0) {
+                return Err(bad(format!("tensor `basis_scale` is negative at {i}")));
+            }
+            let params: Vec<[f32; 2]> = offsets
+                .into_iter()
+                .zip(scales)
+                .map(|(o, s)| [o, s])
+                .collect();
+            let codes = tensor("basis", Dtype::U8, &basis_shape)?;
+            let row = (codes.len() / params.len().max(1)).max(1);
+            let v = codes
+                .chunks(row)
+                .zip(&params)
+                .flat_map(|(r, &param)| r.iter().map(move |&c| basis_value(c, param)))
+                .collect();
+            basis_8bit = Some(params);
+            v
+        } else {
+            floats("basis", &basis_shape)?
+        };
         let dirs = floats("cell_directions", &[n, 3])?;
         let expect = grid.directions_f32();
         if dirs.iter().zip(&expect).any(|(a, b)| (a - b).abs() > 1e-4) {
@@ -1706,6 +1810,7 @@ impl Model {
                     quality,
                     tile,
                     images,
+                    basis_8bit: basis_8bit.take(),
                 });
                 Coefficients::U8 {
                     codes,
@@ -1738,6 +1843,11 @@ impl Model {
                 offset: floats("coefficient_offset", &[lead, &[p]].concat())?,
             },
         };
+        if basis_8bit.is_some() {
+            return Err(bad(
+                "tensor `basis` is 8-bit in a model that is not coded (`quantization` webp)".into(),
+            ));
+        }
         let model = Model {
             info: ModelInfo {
                 width,
@@ -1901,6 +2011,50 @@ enum TensorData<'a> {
     U16(&'a [u16]),
     U8(Cow<'a, [u8]>),
     U64(Vec<u64>),
+}
+
+/// Writes `tensors` with `metadata` as a safetensors file to `w` (`path`
+/// names it in errors): tensors ordered by dtype, then name.
+fn write_tensors(
+    w: &mut dyn std::io::Write,
+    mut tensors: Vec<Tensor<'_>>,
+    metadata: &HashMap<String, String>,
+    path: &Path,
+) -> Result<()> {
+    tensors.sort_by(|a, b| b.data.dtype().cmp(&a.data.dtype()).then(a.name.cmp(b.name)));
+    let mut header = serde_json::Map::new();
+    header.insert(
+        "__metadata__".into(),
+        serde_json::to_value(metadata)
+            .map_err(|e| Error::Invalid(format!("serialising the model: {e}")))?,
+    );
+    let mut offset = 0usize;
+    for t in &tensors {
+        let end = offset + t.data.len() * t.data.dtype().bitsize() / 8;
+        header.insert(
+            t.name.into(),
+            serde_json::json!({
+                "dtype": t.data.dtype(),
+                "shape": t.shape,
+                "data_offsets": [offset, end],
+            }),
+        );
+        offset = end;
+    }
+    // serde_json's map is ordered by key (BTreeMap), at every level.
+    let mut text = serde_json::to_vec(&serde_json::Value::Object(header))
+        .map_err(|e| Error::Invalid(format!("serialising the model: {e}")))?;
+    while text.len() % 8 != 0 {
+        text.push(b' ');
+    }
+    let io = |e| Error::io(path, e);
+    w.write_all(&(text.len() as u64).to_le_bytes())
+        .map_err(io)?;
+    w.write_all(&text).map_err(io)?;
+    for t in &tensors {
+        t.data.write(w).map_err(io)?;
+    }
+    Ok(())
 }
 
 /// A named tensor of a model file.
@@ -2371,8 +2525,87 @@ pub(crate) mod tests {
             let e = Model::from_bytes(&v9, Path::new("v9.safetensors"))
                 .unwrap_err()
                 .to_string();
-            assert!(e.contains("versions 1 to 2"), "{e}");
+            assert!(e.contains("versions 1 to 3"), "{e}");
         }
+    }
+
+    #[test]
+    fn eight_bit_bases_round_trip_within_half_a_step_of_a_row() {
+        for (joint, k) in [(false, 1), (true, 1), (true, 3)] {
+            let exact = uniform_model(23, 17, joint, k);
+            let mut m = exact.clone();
+            m.code_planes(95).unwrap();
+            let f16_bytes = m.to_bytes().unwrap();
+            // Only a coded model stores 8-bit bases.
+            assert!(exact.clone().set_basis_8bit().is_err());
+            m.set_basis_8bit().unwrap();
+            let bytes = m.to_bytes().unwrap();
+            let back = Model::from_bytes(&bytes, Path::new("b8.safetensors")).unwrap();
+            assert_eq!(back, m, "joint {joint}, K {k}");
+            let row = m.basis_row();
+            let params = m.coded.as_ref().unwrap().basis_8bit.clone().unwrap();
+            assert_eq!(params.len(), k * m.info.components);
+            // Each value within half a step of its row (of the exact basis:
+            // f16's rounding is far below it).
+            for ((a, b), &[_, scale]) in exact
+                .basis
+                .chunks(row)
+                .zip(back.basis.chunks(row))
+                .zip(&params)
+            {
+                let range = a.iter().copied().fold(f32::MIN, f32::max)
+                    - a.iter().copied().fold(f32::MAX, f32::min);
+                assert!((scale - range / 255.0).abs() <= range * 1e-3 / 255.0 + 1e-9);
+                for (x, y) in a.iter().zip(b) {
+                    assert!((x - y).abs() <= 0.5 * scale + x.abs() * 1e-3 + 1e-7);
+                }
+            }
+            // One byte a basis value fewer, less the offsets and scales
+            // (8 bytes a row) and their two header entries; version 3.
+            let saved = f16_bytes.len() as f64 - bytes.len() as f64;
+            let expected = m.basis.len() as f64 - 8.0 * params.len() as f64;
+            assert!(
+                saved >= expected - 256.0 && saved <= expected,
+                "{saved} against {expected} ({} values)",
+                m.basis.len()
+            );
+            let key = b"\"format_version\":\"3\"";
+            assert!(bytes.windows(key.len()).any(|w| w == key));
+            // An 8-bit basis in a model that is not coded is refused.
+            let st = safetensors_bytes_with_u8_basis(&exact);
+            let e = Model::from_bytes(&st, Path::new("raw8.safetensors"))
+                .unwrap_err()
+                .to_string();
+            assert!(
+                e.contains("raw8.safetensors") && e.contains("not coded"),
+                "{e}"
+            );
+        }
+    }
+
+    /// `m`'s file with its basis replaced by 8-bit codes (and their offset
+    /// and scale tensors), the rest unchanged.
+    fn safetensors_bytes_with_u8_basis(m: &Model) -> Vec<u8> {
+        let mut tensors = m.tensors().unwrap();
+        let b = tensors.iter_mut().find(|t| t.name == "basis").unwrap();
+        b.data = TensorData::U8(vec![7u8; m.basis.len()].into());
+        let lead = if m.clusters() > 1 {
+            vec![m.clusters()]
+        } else {
+            Vec::new()
+        };
+        let shape = [lead, vec![m.info.components]].concat();
+        let n = m.clusters() * m.info.components;
+        for name in ["basis_offset", "basis_scale"] {
+            tensors.push(Tensor {
+                name,
+                shape: shape.clone(),
+                data: TensorData::F32(vec![0.01f32; n].into()),
+            });
+        }
+        let mut out = Vec::new();
+        write_tensors(&mut out, tensors, &m.metadata(), Path::new("raw8")).unwrap();
+        out
     }
 
     #[test]

@@ -53,7 +53,13 @@ pub fn encode_tile(codes: &[u8], w: usize, h: usize, quality: u8) -> Result<Vec<
     // Spatial noise shaping moves bits by a perceptual measure of a photo;
     // a coefficient plane is scored by squared error, so it is off.
     config.sns_strength = 0;
-    config.method = 4;
+    // The slowest, smallest setting (trellis quantisation in the RD
+    // search): against method 4, 5–8 % fewer bytes at equal or better
+    // PSNR (shared POV-Ray dome P = 60 q95: 3.33 against 3.52 B/px,
+    // 22.27 against 22.26 dB held out; relief coin 4.82 against 5.25,
+    // 32.59 against 32.53), for ~15 % more encoding time on the
+    // 4000×3000 dome's 30 planes (11.8 against 10.2 s on 2 cores).
+    config.method = 6;
     let mut pic = webp::WebPPicture::new().map_err(|_| fail("libwebp version mismatch"))?;
     pic.use_argb = 0;
     pic.colorspace = webp::WebPEncCSP::WEBP_YUV420;

@@ -380,14 +380,34 @@ pub fn export_files(model: &Model, opts: &ExportOptions) -> Result<Vec<WebFile>>
             } => ("u8", codes, Some(scale), Some(offset)),
         },
     };
-    let rotated_bytes: Vec<u8> = match opts.rotated {
-        Precision::F16 => rotated
+    // A coded model with 8-bit bases, unaligned (each slot's components are
+    // its cluster's basis rows): the model's own codes go, and each row's
+    // offset and scale, with the mean rows in f16, so the page relights
+    // from the values the CLI does and the download stays near the file.
+    let eight_bit_rows = match model.coded.as_ref().and_then(|c| c.basis_8bit.as_ref()) {
+        Some(params) if opts.rotated == Precision::F16 => {
+            eight_bit_rotated(model, &rotated, params)
+        }
+        _ => None,
+    };
+    let rotated_bytes: Vec<u8> = match (&eight_bit_rows, opts.rotated) {
+        (Some((bytes, _)), _) => bytes.clone(),
+        (None, Precision::F16) => rotated
             .data
             .iter()
             .flat_map(|&x| f16::from_f32(x).to_le_bytes())
             .collect(),
-        Precision::F32 => rotated.data.iter().flat_map(|x| x.to_le_bytes()).collect(),
+        (None, Precision::F32) => rotated.data.iter().flat_map(|x| x.to_le_bytes()).collect(),
     };
+    let mut rotated_entry = json!({
+        "name": "rotated.bin",
+        "dtype": opts.rotated.name(),
+    });
+    if let Some((_, params)) = &eight_bit_rows {
+        rotated_entry["dtype"] = "u8-rows".into();
+        rotated_entry["row_offset"] = params.iter().map(|p| p[0]).collect::<Vec<f32>>().into();
+        rotated_entry["row_scale"] = params.iter().map(|p| p[1]).collect::<Vec<f32>>().into();
+    }
     // A clustered model's pixels name their slot directly (the page maps
     // a pixel's "bin" to its slot through `bins_used`: here 0, 1, 2, …).
     // So does a coded model's (its slot map is then a small PNG: 8-bit
@@ -415,6 +435,7 @@ pub fn export_files(model: &Model, opts: &ExportOptions) -> Result<Vec<WebFile>>
         ColorBasis::PerChannel => vec![slots, p + 1, n],
         ColorBasis::Joint => vec![slots, p + 1, rotated.planes, n],
     };
+    rotated_entry["shape"] = rotated_shape.into();
     let mut grid_json = json!({
         "q": i.q,
         "projection": i.projection.name(),
@@ -455,11 +476,7 @@ pub fn export_files(model: &Model, opts: &ExportOptions) -> Result<Vec<WebFile>>
         "input_encoding": i.input_encoding.name(),
         "grid": grid_json,
         "files": {
-            "rotated": {
-                "name": "rotated.bin",
-                "dtype": opts.rotated.name(),
-                "shape": rotated_shape,
-            },
+            "rotated": rotated_entry,
             "coefficients": coefficients_entry(
                 coded.as_ref(),
                 coeff_dtype,
@@ -514,6 +531,48 @@ pub fn export_files(model: &Model, opts: &ExportOptions) -> Result<Vec<WebFile>>
         }),
     }
     Ok(files)
+}
+
+/// `rotated.bin` of dtype `u8-rows` for a model with 8-bit bases
+/// (`params`, per cluster and component): per slot its P component rows
+/// as the model's 8-bit codes (`[P][planes · N]`), then its mean row in
+/// f16 (`[planes · N]`, 2 bytes a value), with each slot's row offsets
+/// and scales (`[slots][P]`). `None` where a slot's rows are not its
+/// cluster's basis rows (an aligned model's rotated components).
+fn eight_bit_rotated(
+    model: &Model,
+    rotated: &RotatedComponents,
+    params: &[[f32; 2]],
+) -> Option<(Vec<u8>, Vec<[f32; 2]>)> {
+    use crate::precompute::model::{basis_code, basis_value};
+    let p = rotated.components;
+    let row = rotated.planes * rotated.cells;
+    if row == 0 || model.basis_row() != row {
+        return None;
+    }
+    let mut bytes = Vec::with_capacity(rotated.slot_cluster.len() * (p + 2) * row);
+    let mut slot_params = Vec::with_capacity(rotated.slot_cluster.len() * p);
+    for (s, &c) in rotated.slot_cluster.iter().enumerate() {
+        let at = s * (p + 1) * row;
+        for k in 0..p {
+            let param = *params.get(c as usize * p + k)?;
+            let values = &rotated.data[at + k * row..at + (k + 1) * row];
+            let basis = model.basis.get((c as usize * p + k) * row..)?.get(..row)?;
+            if values != basis {
+                return None;
+            }
+            bytes.extend(values.iter().map(|&v| basis_code(v, param)));
+            debug_assert!(
+                values
+                    .iter()
+                    .all(|&v| basis_value(basis_code(v, param), param) == v)
+            );
+            slot_params.push(param);
+        }
+        let mean = &rotated.data[at + p * row..at + (p + 1) * row];
+        bytes.extend(mean.iter().flat_map(|&x| f16::from_f32(x).to_le_bytes()));
+    }
+    Some((bytes, slot_params))
 }
 
 /// Folder of a coded model's plane images in the export.
