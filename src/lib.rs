@@ -17,7 +17,7 @@
 //!  legacy (.ptm, .rti: RTI fits as models) ─────────────────────▶ model
 //!  scene/ (built-in ray tracer: datasets with known truth)
 //!  eval/  reference (uncompressed relight) ─ experiment ─ report, plot; metrics; rti (PTM/HSH/SH)
-//!  web/   export (viewer folder) ─ serve (static server)
+//!  web/   export (viewer folder) ─ relight_format, pictures (OpenLIME folder) ─ serve (static server)
 //! ```
 //!
 //! - [`input`] reads what users have: [`input::lp`] (light files),
@@ -48,7 +48,9 @@
 //!   [`eval::report`], [`eval::plot`], [`eval::metrics`] (PSNR, SSIM, ꟻLIP),
 //!   [`eval::rti`] (PTM/HSH/SH baselines).
 //! - [`web`] shows: [`web::export`](mod@web::export) (the WebGL viewer's folder),
-//!   [`web::relight_format`] (the relight / OpenLIME folder, and its reader) and
+//!   [`web::relight_format`] (the relight / OpenLIME folder, and its reader),
+//!   `web::pictures` (crate-private: JPEGs and Deep Zoom pyramids written
+//!   band by band of rows, for the exports of big images) and
 //!   [`web::serve`](mod@web::serve) (the server behind `eigenlight view`).
 //! - [`scene`]: the built-in ray tracer, and [`scene::noise`] (a camera's
 //!   shot and read noise on its images).

@@ -48,6 +48,15 @@ pub struct Args {
     /// by tile).
     #[arg(long, value_enum, default_value_t = Layout::Image)]
     pub layout: Layout,
+    /// Memory budget in MiB for the export's work besides the model: the
+    /// pictures are relit, encoded and written a band of pixels at a time
+    /// within it, whatever the image's size.
+    #[arg(
+        long,
+        default_value_t = relight_format::DEFAULT_MEMORY_BUDGET >> 20,
+        value_parser = super::memory_mib()
+    )]
+    pub memory: usize,
     /// Print a JSON summary on stdout.
     #[arg(long)]
     pub json: bool,
@@ -83,6 +92,7 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
             Layout::Image => RelightLayout::Image,
             Layout::Deepzoom => RelightLayout::DeepZoom,
         },
+        memory_budget: eigenlight::input::dataset::memory_budget_bytes(a.memory)?,
     };
     // Option errors before the model is read.
     opts.check()?;

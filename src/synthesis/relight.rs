@@ -88,6 +88,11 @@ pub struct EigenNumbers {
 }
 
 impl EigenNumbers {
+    /// Bytes the numbers take in memory.
+    pub fn bytes(&self) -> usize {
+        self.base.len() * 12 + (self.chi.len() + self.chi_q.len()) * 4 + self.q_scale.len() * 12
+    }
+
     fn frame(&self) -> Frame<'_> {
         Frame {
             k: self.k,
@@ -537,6 +542,58 @@ impl Relighter {
             .collect()
     }
 
+    /// Pixels of the kernel's tiles: [`Relighter::render_span_into`]'s
+    /// spans start at a multiple of it (pixels in raster order).
+    pub fn span_unit(&self) -> usize {
+        self.layout.tile_pixels()
+    }
+
+    /// [`Relighter::render_batch_into`] of the pixels `span` (raster
+    /// order, pixel x + y·width) only: `outs[i]` receives frame `es[i]`,
+    /// `span.len()` × 3 values, pixel `span.start` first; each pixel gets
+    /// the value a whole image's render gives it. What relights a big
+    /// model a band at a time. `span` starts at a multiple of
+    /// [`Relighter::span_unit`] and ends at one or at the last pixel
+    /// (else an [`Error::Invalid`]).
+    pub fn render_span_into(
+        &self,
+        es: &[EigenNumbers],
+        span: std::ops::Range<usize>,
+        outs: &mut [&mut [f32]],
+    ) -> Result<Vec<Clamped>> {
+        let (unit, npx) = (self.span_unit(), self.width * self.height);
+        if !span.start.is_multiple_of(unit)
+            || span.start > span.end
+            || span.end > npx
+            || (!span.end.is_multiple_of(unit) && span.end != npx)
+        {
+            return Err(Error::Invalid(format!(
+                "pixels {}..{} are no span of whole tiles of {unit} pixels (of {npx})",
+                span.start, span.end
+            )));
+        }
+        if es.len() != outs.len() || outs.iter().any(|o| o.len() != span.len() * 3) {
+            return Err(Error::Invalid(format!(
+                "{} frames need as many buffers of {} values",
+                es.len(),
+                span.len() * 3
+            )));
+        }
+        for e in es {
+            assert!(
+                e.k >= 1 && e.k <= self.components && e.base.len() == self.slots,
+                "eigen-numbers of another model"
+            );
+        }
+        let frames: Vec<Frame<'_>> = es.iter().map(EigenNumbers::frame).collect();
+        let cs = self.layout.render_span(self.kernel, &frames, span, outs);
+        let many = cs.len() > 1;
+        cs.into_iter()
+            .enumerate()
+            .map(|(i, c)| self.checked(c, many.then_some(i)))
+            .collect()
+    }
+
     /// [`Relighter::render_batch_into`] without the overflow check.
     fn render_unchecked(&self, es: &[EigenNumbers], outs: &mut [&mut [f32]]) -> Vec<Clamped> {
         assert_eq!(es.len(), outs.len(), "one output buffer per frame");
@@ -966,6 +1023,50 @@ pub(crate) mod tests {
         // [pixel][3][P] is [pixel][(c, k)] already.
         j.coefficients = Coefficients::F32(kappa);
         j
+    }
+
+    #[test]
+    fn spans_relight_as_the_whole_image() {
+        for (name, m) in models() {
+            let n = m.covered.len();
+            let maps: Vec<LightMap> = (0..2).map(|i| light(n, 0.3 + i as f64)).collect();
+            let r = Relighter::new(&m).unwrap();
+            let k = m.info.components;
+            let es: Vec<EigenNumbers> = maps
+                .iter()
+                .map(|l| r.eigen_numbers(l, k).unwrap())
+                .collect();
+            let npx = m.info.width * m.info.height;
+            let whole: Vec<Vec<f32>> = es
+                .iter()
+                .map(|e| {
+                    let mut o = vec![0.0; npx * 3];
+                    r.render_into(e, &mut o).unwrap();
+                    o
+                })
+                .collect();
+            // Spans of one and of two tiles, to the last pixel.
+            let unit = r.span_unit();
+            for step in [unit, 2 * unit] {
+                for s0 in (0..npx).step_by(step) {
+                    let span = s0..(s0 + step).min(npx);
+                    let mut bufs = vec![vec![0.0f32; span.len() * 3]; es.len()];
+                    let mut outs: Vec<&mut [f32]> = bufs.iter_mut().map(|b| &mut b[..]).collect();
+                    r.render_span_into(&es, span.clone(), &mut outs).unwrap();
+                    for (b, w) in bufs.iter().zip(&whole) {
+                        assert_eq!(&b[..], &w[span.start * 3..span.end * 3], "{name} {span:?}");
+                    }
+                }
+            }
+            // A span that is not whole tiles is refused.
+            if npx > 1 {
+                let mut b = [0.0f32; 3];
+                assert!(
+                    r.render_span_into(&es[..1], 1..2, &mut [&mut b[..]])
+                        .is_err()
+                );
+            }
+        }
     }
 
     #[test]

@@ -8,6 +8,7 @@
 //! the relight / OpenLIME web format instead, for CNR-ISTI's viewers.
 
 pub mod export;
+pub(crate) mod pictures;
 pub mod relight_format;
 pub mod serve;
 

@@ -26,7 +26,22 @@
 //!   (without it, that layer's request gets a 404 and the layer no
 //!   picture). They come from the model by photometric stereo
 //!   ([`crate::precompute::normals::estimate`]): the model relit under the
-//!   [`NORMAL_LIGHTS`] dome, band by band of rows.
+//!   [`NORMAL_LIGHTS`] dome.
+//!
+//! # Memory
+//!
+//! The export holds the model, its relighter and, within
+//! [`RelightOptions::memory_budget`], one *span* of pixels (consecutive in
+//! raster order): the span's relit images under a batch of the grid's
+//! nodes, its coefficient sums and its pictures' bytes. A first pass over
+//! the spans finds each plane's range (every byte of the planes depends on
+//! it), a second relights them again and writes the pictures as they come
+//! (a JPEG's encoder pulls its rows from a thread; a Deep Zoom level's tiles
+//! are written as soon as their rows are in, the coarser levels made from
+//! pairs of the finer one's rows), so the folder's bytes are those of an
+//! export of the whole image at once. An image that fits one span is
+//! relit once. The sampled pixels of the PCA are relit alone (a model of
+//! them only).
 //!
 //! With [`RelightLayout::DeepZoom`] each of these pictures is a Deep Zoom
 //! pyramid instead (`plane_j.dzi`, `plane_j_files/…`; `normals.dzi`,
@@ -70,8 +85,8 @@ use crate::precompute::basis::{GramAccumulator, pca};
 use crate::precompute::model::Model;
 use crate::progress::Progress;
 use crate::synthesis::light::LightMap;
-use crate::synthesis::relight::Relighter;
-use crate::web::export::{WebFile, write_files};
+use crate::synthesis::relight::{EigenNumbers, Relighter};
+use crate::web::pictures::PictureWriter;
 use crate::{Error, Result};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -130,9 +145,6 @@ const _: () = assert!(3 * (AUTO_MAX_PLANES + 1) <= WEBGL2_UNIFORM_VECTORS);
 /// (a `rings:` spec of [`crate::input::dome::ring_directions`]): 36
 /// lights from 15° to the zenith, like an RTI dome's.
 pub const NORMAL_LIGHTS: &str = "rings:15x12,35x10,55x8,75x5,90x1";
-/// Bytes the relit images of a band of rows may take while `normals.jpg`
-/// is fitted.
-const NORMAL_BAND_BYTES: usize = 256 << 20;
 /// Most coefficient planes accepted (27 JPEGs; beyond
 /// [`AUTO_MAX_PLANES`] OpenLIME needs a GPU with 27 texture units).
 pub const MAX_PLANES: usize = 81;
@@ -165,7 +177,14 @@ pub struct RelightOptions {
     pub sample_pixels: usize,
     /// How each picture (plane, normals) is stored.
     pub layout: RelightLayout,
+    /// Bytes the export may hold besides the model and its relighter (a
+    /// span of pixels is relit and encoded at a time within it): at least
+    /// [`crate::input::dataset::MIN_MEMORY_MIB`] MiB.
+    pub memory_budget: usize,
 }
+
+/// Default [`RelightOptions::memory_budget`]: 1 GiB.
+pub const DEFAULT_MEMORY_BUDGET: usize = 1 << 30;
 
 /// How [`export_relight`] stores each picture of the folder (the plane
 /// JPEGs and `normals.jpg`); `info.json` is the same in both.
@@ -197,6 +216,7 @@ impl Default for RelightOptions {
             quality: DEFAULT_QUALITY,
             sample_pixels: DEFAULT_SAMPLE_PIXELS,
             layout: RelightLayout::Image,
+            memory_budget: DEFAULT_MEMORY_BUDGET,
         }
     }
 }
@@ -237,6 +257,14 @@ impl RelightOptions {
         // (2 pixels: a folder of energy 0): at least 256, which also
         // exceeds the most planes (a centred PCA of n pixels has n − 1).
         crate::precompute::basis::check_sample_pixels("sample_pixels", self.sample_pixels)?;
+        let least = crate::input::dataset::MIN_MEMORY_MIB << 20;
+        if self.memory_budget < least {
+            return Err(Error::parameter(
+                "memory",
+                self.memory_budget,
+                format!("give a budget of at least {least} bytes"),
+            ));
+        }
         Ok(())
     }
 }
@@ -384,10 +412,8 @@ impl RelightSummary {
     }
 }
 
-/// Most node images relit at once in an export's second pass, and the
-/// memory they may take.
+/// Node images relit at once (one pass over the model's coefficients).
 const NODE_BATCH: usize = 8;
-const NODE_BATCH_BYTES: usize = 256 << 20;
 
 /// Pixels a parallel task of an export's per-pixel loops takes.
 const PIXELS_A_TASK: usize = 1024;
@@ -429,159 +455,97 @@ impl Display {
     }
 }
 
-/// The relit image of `model` under a unit distant light from `d`, into
-/// `buf` as linear values; [`Display`] makes them what the PNG holds.
-fn node_image(
-    relighter: &Relighter,
-    grid: &crate::precompute::grid::HemisphereGrid,
-    d: [f64; 3],
-    buf: &mut [f32],
-) -> Result<()> {
-    let mut light = LightMap::zero(grid.len());
-    light.add_directional(grid, d, [1.0; 3], 0.0);
-    let e = relighter.eigen_numbers(&light, relighter.components())?;
-    relighter.render_into(&e, buf)?;
-    Ok(())
+/// The eigen-numbers of a unit distant light from each of `dirs`: held
+/// when all of them take at most `cap` bytes, else made again at each use
+/// (an aligned model's numbers grow with its slots).
+struct LightNumbers<'a> {
+    relighter: &'a Relighter,
+    grid: &'a crate::precompute::grid::HemisphereGrid,
+    dirs: Vec<[f64; 3]>,
+    held: Vec<EigenNumbers>,
 }
 
-/// `normals.jpg` of `model`: photometric stereo
-/// ([`crate::precompute::normals::estimate`], its default options) on the
-/// model relit under the [`NORMAL_LIGHTS`] dome, a band of rows at a time
-/// (each band's relit images within [`NORMAL_BAND_BYTES`]), as RGB bytes
-/// of (n + 1)/2 per channel.
-fn normals_picture(
-    relighter: &Relighter,
-    grid: &crate::precompute::grid::HemisphereGrid,
-    progress: &dyn Progress,
+impl<'a> LightNumbers<'a> {
+    fn new(
+        relighter: &'a Relighter,
+        grid: &'a crate::precompute::grid::HemisphereGrid,
+        dirs: Vec<[f64; 3]>,
+        cap: usize,
+    ) -> Result<LightNumbers<'a>> {
+        let mut n = LightNumbers {
+            relighter,
+            grid,
+            dirs,
+            held: Vec::new(),
+        };
+        if let Some(&d) = n.dirs.first() {
+            let one = n.make(d)?;
+            if one.bytes().saturating_mul(n.dirs.len()) <= cap {
+                n.held.push(one);
+                for j in 1..n.dirs.len() {
+                    let e = n.make(n.dirs[j])?;
+                    n.held.push(e);
+                }
+            }
+        }
+        Ok(n)
+    }
+
+    fn make(&self, d: [f64; 3]) -> Result<EigenNumbers> {
+        let mut light = LightMap::zero(self.grid.len());
+        light.add_directional(self.grid, d, [1.0; 3], 0.0);
+        self.relighter
+            .eigen_numbers(&light, self.relighter.components())
+    }
+
+    /// The numbers of directions `js`.
+    fn get(&self, js: std::ops::Range<usize>) -> Result<std::borrow::Cow<'_, [EigenNumbers]>> {
+        if self.held.is_empty() {
+            let made: Result<Vec<EigenNumbers>> = js.map(|j| self.make(self.dirs[j])).collect();
+            Ok(std::borrow::Cow::Owned(made?))
+        } else {
+            Ok(std::borrow::Cow::Borrowed(&self.held[js]))
+        }
+    }
+
+    /// Relights the pixels `span` under directions `js` into `bufs` (one
+    /// each, at least `span.len()` × 3 values).
+    fn render(
+        &self,
+        js: std::ops::Range<usize>,
+        span: std::ops::Range<usize>,
+        bufs: &mut [Vec<f32>],
+    ) -> Result<()> {
+        let es = self.get(js)?;
+        let n = span.len() * 3;
+        let mut outs: Vec<&mut [f32]> = bufs[..es.len()].iter_mut().map(|b| &mut b[..n]).collect();
+        self.relighter.render_span_into(&es, span, &mut outs)?;
+        Ok(())
+    }
+}
+
+/// `normals.jpg`'s bytes for the pixels `span`: photometric stereo
+/// ([`crate::precompute::normals::estimate`], its default options, which
+/// fit each pixel alone) on the model relit under the [`NORMAL_LIGHTS`]
+/// dome (`lights`), as RGB bytes of (n + 1)/2 per channel.
+fn normals_span(
+    lights: &LightNumbers<'_>,
+    span: std::ops::Range<usize>,
+    bufs: &mut [Vec<f32>],
 ) -> Result<Vec<u8>> {
     use crate::precompute::normals::{NormalOptions, estimate, normal_picture};
-    let dirs = crate::input::dome::ring_directions(NORMAL_LIGHTS)?;
-    let (w, h) = (relighter.width(), relighter.height());
-    let row_bytes = dirs.len() * w * 3 * std::mem::size_of::<f32>();
-    let rows = (NORMAL_BAND_BYTES / row_bytes.max(1)).clamp(1, h.max(1));
-    let bands = h.div_ceil(rows);
-    let mut px = vec![0u8; w * h * 3];
-    let mut img = vec![0.0f32; w * h * 3];
-    progress.begin("normals", (bands * dirs.len()) as u64);
-    for y0 in (0..h).step_by(rows) {
-        let n = rows.min(h - y0);
-        let band = y0 * w * 3..(y0 + n) * w * 3;
-        let mut images = Vec::with_capacity(dirs.len());
-        for &d in &dirs {
-            node_image(relighter, grid, d, &mut img)?;
-            images.push(img[band.clone()].to_vec());
-            progress.advance(1);
-        }
-        let ds = crate::input::dataset::Dataset::from_memory(images, &dirs, w, n, None)?;
-        let map = estimate(&ds, &NormalOptions::default(), &crate::progress::Silent)?;
-        let picture = normal_picture(w, n, &map.normals, false);
-        for (out, v) in px[band].iter_mut().zip(&picture.pixels) {
-            *out = (v * 255.0).round().clamp(0.0, 255.0) as u8;
-        }
-    }
-    progress.end();
-    Ok(px)
-}
-
-/// A picture of the folder, `name` (`plane_0`, `normals`): RGB bytes of
-/// `w`×`h`, as the files of `layout`, JPEGs at `quality`.
-fn picture_files(
-    name: &str,
-    px: &[u8],
-    w: usize,
-    h: usize,
-    quality: u8,
-    layout: RelightLayout,
-) -> Result<Vec<WebFile>> {
-    let jpeg = |px: &[u8], w: usize, h: usize, file: &str| -> Result<Vec<u8>> {
-        let mut bytes = Vec::new();
-        let enc = image::codecs::jpeg::JpegEncoder::new_with_quality(&mut bytes, quality);
-        image::ImageEncoder::write_image(
-            enc,
-            px,
-            w as u32,
-            h as u32,
-            image::ExtendedColorType::Rgb8,
-        )
-        .map_err(|e| Error::Invalid(format!("cannot encode {file}: {e}")))?;
-        Ok(bytes)
-    };
-    match layout {
-        RelightLayout::Image => {
-            let file = format!("{name}.jpg");
-            Ok(vec![WebFile {
-                bytes: jpeg(px, w, h, &file)?,
-                name: file,
-            }])
-        }
-        RelightLayout::DeepZoom => {
-            let (t, ov) = (DEEPZOOM_TILE, DEEPZOOM_OVERLAP);
-            let levels = deepzoom_levels(w, h);
-            let dzi = format!(
-                "<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n<Image \
-                 xmlns=\"http://schemas.microsoft.com/deepzoom/2008\" Format=\"jpg\" \
-                 Overlap=\"{ov}\" TileSize=\"{t}\"><Size Width=\"{w}\" Height=\"{h}\"/></Image>\n"
-            );
-            let mut files = vec![WebFile {
-                name: format!("{name}.dzi"),
-                bytes: dzi.into_bytes(),
-            }];
-            // From the image itself (the last level) down to level 0.
-            let (mut level, mut lw, mut lh) = (px.to_vec(), w, h);
-            for l in (0..levels).rev() {
-                for row in 0..lh.div_ceil(t) {
-                    let y0 = (row * t).saturating_sub(if row > 0 { ov } else { 0 });
-                    let y1 = ((row + 1) * t + ov).min(lh);
-                    for col in 0..lw.div_ceil(t) {
-                        let x0 = (col * t).saturating_sub(if col > 0 { ov } else { 0 });
-                        let x1 = ((col + 1) * t + ov).min(lw);
-                        let mut tile = Vec::with_capacity((x1 - x0) * (y1 - y0) * 3);
-                        for y in y0..y1 {
-                            tile.extend_from_slice(&level[(y * lw + x0) * 3..(y * lw + x1) * 3]);
-                        }
-                        let file = format!("{name}_files/{l}/{col}_{row}.jpg");
-                        files.push(WebFile {
-                            bytes: jpeg(&tile, x1 - x0, y1 - y0, &file)?,
-                            name: file,
-                        });
-                    }
-                }
-                if l > 0 {
-                    (level, lw, lh) = half(&level, lw, lh);
-                }
-            }
-            Ok(files)
-        }
-    }
-}
-
-/// Levels of a Deep Zoom pyramid of `w`×`h` as OpenLIME counts them
-/// (`Layout.initDeepzoom`): ⌈log2(max(w, h)/tile)⌉ + 1, at least 1.
-fn deepzoom_levels(w: usize, h: usize) -> usize {
-    let mut levels = 1;
-    while DEEPZOOM_TILE << (levels - 1) < w.max(h) {
-        levels += 1;
-    }
-    levels
-}
-
-/// An RGB picture halved (rounded up) by 2×2 means (an odd last row or
-/// column is its own pair).
-fn half(px: &[u8], w: usize, h: usize) -> (Vec<u8>, usize, usize) {
-    let (hw, hh) = (w.div_ceil(2), h.div_ceil(2));
-    let mut out = vec![0u8; hw * hh * 3];
-    out.par_chunks_mut(hw * 3).enumerate().for_each(|(y, row)| {
-        let (ya, yb) = (2 * y, (2 * y + 1).min(h - 1));
-        for x in 0..hw {
-            let (xa, xb) = (2 * x, (2 * x + 1).min(w - 1));
-            for k in 0..3 {
-                let at = |x: usize, y: usize| px[(y * w + x) * 3 + k] as u32;
-                let sum = at(xa, ya) + at(xb, ya) + at(xa, yb) + at(xb, yb);
-                row[x * 3 + k] = sum.div_ceil(4).min(255) as u8;
-            }
-        }
-    });
-    (out, hw, hh)
+    let m = lights.dirs.len();
+    lights.render(0..m, span.clone(), bufs)?;
+    let n = span.len();
+    let images: Vec<Vec<f32>> = bufs[..m].iter().map(|b| b[..n * 3].to_vec()).collect();
+    let ds = crate::input::dataset::Dataset::from_memory(images, &lights.dirs, n, 1, None)?;
+    let map = estimate(&ds, &NormalOptions::default(), &crate::progress::Silent)?;
+    let picture = normal_picture(n, 1, &map.normals, false);
+    Ok(picture
+        .pixels
+        .iter()
+        .map(|v| (v * 255.0).round().clamp(0.0, 255.0) as u8)
+        .collect())
 }
 
 /// A quantised shared basis.
@@ -631,13 +595,106 @@ fn sample_indices(n: usize, count: usize) -> Vec<usize> {
     (0..count).map(|i| i * n / count).collect()
 }
 
-/// The files of the relight folder of `model` (`info.json` first), in
-/// memory, and what they hold.
-pub fn relight_files(
+/// Bytes an export holds a pixel of a span, at most `planes` planes: the
+/// node images of a batch (f32 RGB), the coefficient sums, each picture's
+/// bytes (queued twice for its writer) and the normals' relit images and
+/// fit.
+fn span_bytes_a_pixel(planes: usize, normal_lights: usize) -> usize {
+    NODE_BATCH * 12 + planes * 4 + (planes + 3) * 3 + normal_lights * 24 + 64
+}
+
+/// Pixels of each span of an image of `npx` pixels relit at once within
+/// `budget` bytes: whole kernel tiles of `unit` pixels, at least one.
+fn span_pixels(npx: usize, unit: usize, budget: usize, per_pixel: usize) -> usize {
+    let fit = budget / per_pixel.max(1) / unit.max(1) * unit.max(1);
+    fit.max(unit.max(1)).min(npx.next_multiple_of(unit.max(1)))
+}
+
+/// The coefficient sums of the pixels `span`, `span.len()`·planes values
+/// into `proj`: c = (ÊᵀÊ)⁻¹ Êᵀ (f − m̂), f each node's display values, a
+/// batch of nodes at a time (the sums are read and written once a batch).
+#[allow(clippy::too_many_arguments)]
+fn project_span(
+    nodes: &LightNumbers<'_>,
+    span: std::ops::Range<usize>,
+    basis: &Basis,
+    ginv: &[f32],
+    np: usize,
+    display: &Display,
+    imgs: &mut [Vec<f32>],
+    proj: &mut [f32],
+    progress: &dyn Progress,
+) -> Result<()> {
+    let n = span.len();
+    let proj = &mut proj[..n * np];
+    proj.fill(0.0);
+    let ndim = nodes.dirs.len();
+    for j0 in (0..ndim).step_by(imgs.len()) {
+        progress.checkpoint()?;
+        let js = j0..(j0 + imgs.len()).min(ndim);
+        nodes.render(js.clone(), span.clone(), imgs)?;
+        // Each node's basis entries by channel (e_k[p]): the sum over the
+        // planes then runs along contiguous rows (vectorised).
+        let e: Vec<[Vec<f32>; 3]> = js
+            .clone()
+            .map(|j| {
+                [0, 1, 2].map(|k| {
+                    (0..np)
+                        .map(|p| basis.vectors[p][j * 3 + k] as f32)
+                        .collect()
+                })
+            })
+            .collect();
+        let m: Vec<[f32; 3]> = js
+            .clone()
+            .map(|j| [0, 1, 2].map(|k| basis.mean[j * 3 + k] as f32))
+            .collect();
+        let imgs = &imgs[..js.len()];
+        proj.par_chunks_mut(np * PIXELS_A_TASK)
+            .enumerate()
+            .for_each(|(t, cs)| {
+                let px0 = t * PIXELS_A_TASK;
+                for (i, c) in cs.chunks_exact_mut(np).enumerate() {
+                    let at = (px0 + i) * 3;
+                    for ((img, e), m) in imgs.iter().zip(&e).zip(&m) {
+                        let f = &img[at..at + 3];
+                        let r = [0, 1, 2].map(|k| display.of(f[k]) - m[k]);
+                        for (((cp, &e0), &e1), &e2) in c.iter_mut().zip(&e[0]).zip(&e[1]).zip(&e[2])
+                        {
+                            *cp += e0 * r[0] + e1 * r[1] + e2 * r[2];
+                        }
+                    }
+                }
+            });
+        progress.advance(js.len() as u64);
+    }
+    proj.par_chunks_mut(np * PIXELS_A_TASK).for_each(|cs| {
+        let mut y = [0.0f32; MAX_PLANES];
+        for c in cs.chunks_exact_mut(np) {
+            y[..np].copy_from_slice(c);
+            for (a, ca) in c.iter_mut().enumerate() {
+                *ca = ginv[a * np..(a + 1) * np]
+                    .iter()
+                    .zip(&y[..np])
+                    .map(|(g, v)| g * v)
+                    .sum();
+            }
+        }
+    });
+    Ok(())
+}
+
+/// Writes the relight folder of `model` into the (new, empty) folder
+/// `dir`, a span of pixels at a time (memory within `opts.memory_budget`
+/// besides the model and its relighter; spans of at most `most_span`
+/// pixels, rounded up to whole kernel tiles); what it holds.
+fn write_relight(
     model: &Model,
+    dir: &Path,
     opts: &RelightOptions,
     progress: &dyn Progress,
-) -> Result<(Vec<WebFile>, RelightSummary)> {
+    most_span: usize,
+) -> Result<RelightSummary> {
     opts.check()?;
     let (w, h) = (model.info.width, model.info.height);
     let npx = w * h;
@@ -645,7 +702,6 @@ pub fn relight_files(
     let ndim = res * res;
     let dim = 3 * ndim;
     let grid = model.grid()?;
-    let relighter = Relighter::new(model)?;
     let display = Display::new(model);
     let nodes: Vec<[f64; 3]> = (0..ndim)
         .map(|i| octa_direction(i % res, i / res, res))
@@ -655,22 +711,64 @@ pub fn relight_files(
     if ns == 0 {
         return Err(Error::Invalid("the model has no pixels to export".into()));
     }
+    let budget = opts.memory_budget;
+    let relighter = Relighter::new(model)?;
+    let unit = relighter.span_unit();
+    // Spans of pixels within the budget (the lights' eigen-numbers held
+    // when they take at most a quarter of it); the normals' lights are
+    // rendered with the pictures, so their images count from the start.
+    let normal_dirs = crate::input::dome::ring_directions(NORMAL_LIGHTS)?;
+    let node_numbers = LightNumbers::new(&relighter, &grid, nodes.clone(), budget / 4)?;
+    let normal_numbers = LightNumbers::new(&relighter, &grid, normal_dirs, budget / 16)?;
+    let held = node_numbers.held.iter().chain(&normal_numbers.held);
+    let held_bytes: usize = held.map(EigenNumbers::bytes).sum();
+    // The sampled pixels' functions (4·3·R² bytes each) come first.
+    let sample_bytes = ns * dim * std::mem::size_of::<f32>();
+    let most_planes = opts.planes.unwrap_or(AUTO_MAX_PLANES).min(max_planes(res));
+    let per_pixel = span_bytes_a_pixel(most_planes, normal_numbers.dirs.len());
+    let span_px = span_pixels(
+        npx,
+        unit,
+        budget
+            .saturating_sub(held_bytes + sample_bytes)
+            .min(most_span.saturating_mul(per_pixel)),
+        per_pixel,
+    );
+    let spans: Vec<std::ops::Range<usize>> = (0..npx)
+        .step_by(span_px)
+        .map(|s| s..(s + span_px).min(npx))
+        .collect();
+    let mut imgs = vec![vec![0.0f32; span_px * 3]; NODE_BATCH.max(normal_numbers.dirs.len())];
 
-    // Pass 1: the sampled pixels' functions, [sample][node·3 + k].
-    let mut img = vec![0.0f32; npx * 3];
+    // Pass 1: the sampled pixels' functions, [sample][node·3 + k], span by
+    // span (the sample is in raster order).
     let mut rows = vec![0.0f32; ns * dim];
-    progress.begin("sampling light directions", ndim as u64);
-    for (j, &d) in nodes.iter().enumerate() {
-        node_image(&relighter, &grid, d, &mut img)?;
-        // Only the sampled pixels are encoded: pass 2 encodes them all.
-        rows.par_chunks_mut(dim)
-            .zip(sample.par_iter())
-            .for_each(|(row, &p)| {
-                for k in 0..3 {
-                    row[j * 3 + k] = display.of(img[p * 3 + k]);
-                }
-            });
-        progress.advance(1);
+    progress.begin("sampling light directions", (spans.len() * ndim) as u64);
+    for span in &spans {
+        let first = sample.partition_point(|&p| p < span.start);
+        let last = sample.partition_point(|&p| p < span.end);
+        if first == last {
+            progress.advance(ndim as u64);
+            continue;
+        }
+        for j0 in (0..ndim).step_by(NODE_BATCH) {
+            progress.checkpoint()?;
+            let js = j0..(j0 + NODE_BATCH).min(ndim);
+            node_numbers.render(js.clone(), span.clone(), &mut imgs)?;
+            let imgs = &imgs[..js.len()];
+            rows[first * dim..last * dim]
+                .par_chunks_mut(dim)
+                .zip(&sample[first..last])
+                .for_each(|(row, &p)| {
+                    let at = (p - span.start) * 3;
+                    for (j, img) in js.clone().zip(imgs) {
+                        for k in 0..3 {
+                            row[j * 3 + k] = display.of(img[at + k]);
+                        }
+                    }
+                });
+            progress.advance(js.len() as u64);
+        }
     }
     progress.end();
 
@@ -730,79 +828,32 @@ pub fn relight_files(
         .map(|i| ginv[(i / np, i % np)] as f32)
         .collect();
 
-    // Pass 2: Êᵀ(f − m̂) for every pixel, a batch of nodes at a time (the
-    // pixels' coefficient sums, 4·planes bytes a pixel, are read and
-    // written once a batch instead of once a node).
-    let image_bytes = npx * 3 * std::mem::size_of::<f32>();
-    let batch = (NODE_BATCH_BYTES / image_bytes.max(1)).clamp(1, NODE_BATCH);
-    let mut imgs = vec![img];
-    imgs.resize(batch, vec![0.0f32; npx * 3]);
-    let mut proj = vec![0.0f32; npx * np];
-    progress.begin("coefficients", ndim as u64);
-    for j0 in (0..ndim).step_by(batch) {
-        let js: Vec<usize> = (j0..(j0 + batch).min(ndim)).collect();
-        for (&j, img) in js.iter().zip(imgs.iter_mut()) {
-            node_image(&relighter, &grid, nodes[j], img)?;
-        }
-        // Each node's basis entries by channel (e_k[p]): the sum over the
-        // planes then runs along contiguous rows (vectorised).
-        let e: Vec<[Vec<f32>; 3]> = js
-            .iter()
-            .map(|&j| {
-                [0, 1, 2].map(|k| {
-                    (0..np)
-                        .map(|p| basis.vectors[p][j * 3 + k] as f32)
-                        .collect()
-                })
-            })
-            .collect();
-        let m: Vec<[f32; 3]> = js
-            .iter()
-            .map(|&j| [0, 1, 2].map(|k| basis.mean[j * 3 + k] as f32))
-            .collect();
-        let imgs = &imgs[..js.len()];
-        proj.par_chunks_mut(np * PIXELS_A_TASK)
-            .enumerate()
-            .for_each(|(t, cs)| {
-                let px0 = t * PIXELS_A_TASK;
-                for (i, c) in cs.chunks_exact_mut(np).enumerate() {
-                    let at = (px0 + i) * 3;
-                    for ((img, e), m) in imgs.iter().zip(&e).zip(&m) {
-                        let f = &img[at..at + 3];
-                        let r = [0, 1, 2].map(|k| display.of(f[k]) - m[k]);
-                        for (((cp, &e0), &e1), &e2) in c.iter_mut().zip(&e[0]).zip(&e[1]).zip(&e[2])
-                        {
-                            *cp += e0 * r[0] + e1 * r[1] + e2 * r[2];
-                        }
-                    }
-                }
-            });
-        progress.advance(js.len() as u64);
-    }
-    progress.end();
-    drop(imgs);
-    proj.par_chunks_mut(np * PIXELS_A_TASK).for_each(|cs| {
-        let mut y = [0.0f32; MAX_PLANES];
-        for c in cs.chunks_exact_mut(np) {
-            y[..np].copy_from_slice(c);
-            for (a, ca) in c.iter_mut().enumerate() {
-                *ca = ginv[a * np..(a + 1) * np]
-                    .iter()
-                    .zip(&y[..np])
-                    .map(|(g, v)| g * v)
-                    .sum();
+    let mut proj = vec![0.0f32; span_px * np];
+
+    // Pass 2: each plane's range over every pixel (relight's
+    // finalizeMaterial), which every byte of the planes depends on.
+    let (mut lo, mut hi) = (vec![f32::INFINITY; np], vec![f32::NEG_INFINITY; np]);
+    progress.begin("coefficient ranges", (spans.len() * ndim) as u64);
+    for span in &spans {
+        project_span(
+            &node_numbers,
+            span.clone(),
+            &basis,
+            &ginv,
+            np,
+            &display,
+            &mut imgs[..NODE_BATCH],
+            &mut proj,
+            progress,
+        )?;
+        for c in proj[..span.len() * np].chunks(np) {
+            for p in 0..np {
+                lo[p] = lo[p].min(c[p]);
+                hi[p] = hi[p].max(c[p]);
             }
         }
-    });
-
-    // Per plane min/max → scale, bias (relight's finalizeMaterial).
-    let (mut lo, mut hi) = (vec![f32::INFINITY; np], vec![f32::NEG_INFINITY; np]);
-    for c in proj.chunks(np) {
-        for p in 0..np {
-            lo[p] = lo[p].min(c[p]);
-            hi[p] = hi[p].max(c[p]);
-        }
     }
+    progress.end();
     let mut scale = Vec::with_capacity(np);
     let mut bias = Vec::with_capacity(np);
     for p in 0..np {
@@ -815,31 +866,82 @@ pub fn relight_files(
         bias.push(-min / (max - min));
     }
 
-    // The JPEG planes.
+    // Pass 3: the pictures, span by span (one span: its sums are kept).
     let njpegs = np / 3;
-    progress.begin("writing planes", njpegs as u64);
-    let jpegs: Vec<Result<Vec<WebFile>>> = (0..njpegs)
-        .into_par_iter()
-        .map(|jp| {
-            let mut px = vec![0u8; npx * 3];
-            for (i, out) in px.chunks_mut(3).enumerate() {
-                for k in 0..3 {
-                    let p = jp * 3 + k;
-                    let v = proj[i * np + p] as f64;
-                    // byte = 255·(c/255/scale + bias), rounded.
-                    let b = 255.0 * (v / 255.0 / scale[p] + bias[p]);
-                    out[k] = b.round().clamp(0.0, 255.0) as u8;
-                }
+    let again = spans.len() > 1;
+    progress.begin(
+        "writing planes",
+        (spans.len() * if again { ndim + 1 } else { 1 }) as u64,
+    );
+    let (plane_files, normal_files) = std::thread::scope(|scope| -> Result<_> {
+        let mut writers = Vec::with_capacity(njpegs + 1);
+        for jp in 0..njpegs {
+            let name = format!("plane_{jp}");
+            writers.push(PictureWriter::new(
+                scope,
+                dir,
+                &name,
+                (w, h),
+                opts.quality,
+                opts.layout,
+            )?);
+        }
+        writers.push(PictureWriter::new(
+            scope,
+            dir,
+            "normals",
+            (w, h),
+            opts.quality,
+            opts.layout,
+        )?);
+        for span in &spans {
+            progress.checkpoint()?;
+            if again {
+                project_span(
+                    &node_numbers,
+                    span.clone(),
+                    &basis,
+                    &ginv,
+                    np,
+                    &display,
+                    &mut imgs[..NODE_BATCH],
+                    &mut proj,
+                    progress,
+                )?;
             }
-            let files =
-                picture_files(&format!("plane_{jp}"), &px, w, h, opts.quality, opts.layout)?;
+            let n = span.len();
+            let proj = &proj[..n * np];
+            let mut pictures: Vec<Vec<u8>> = (0..njpegs)
+                .into_par_iter()
+                .map(|jp| {
+                    let mut px = vec![0u8; n * 3];
+                    for (i, out) in px.chunks_mut(3).enumerate() {
+                        for k in 0..3 {
+                            let p = jp * 3 + k;
+                            let v = proj[i * np + p] as f64;
+                            // byte = 255·(c/255/scale + bias), rounded.
+                            let b = 255.0 * (v / 255.0 / scale[p] + bias[p]);
+                            out[k] = b.round().clamp(0.0, 255.0) as u8;
+                        }
+                    }
+                    px
+                })
+                .collect();
+            pictures.push(normals_span(&normal_numbers, span.clone(), &mut imgs)?);
+            writers
+                .par_iter_mut()
+                .zip(pictures)
+                .try_for_each(|(wr, px)| wr.push(px))?;
             progress.advance(1);
-            Ok(files)
-        })
-        .collect();
+        }
+        let mut files: Vec<Vec<(String, u64)>> = Vec::with_capacity(writers.len());
+        for wr in writers {
+            files.push(wr.finish()?);
+        }
+        let normals = files.pop().unwrap_or_default();
+        Ok((files, normals))
+    })?;
     progress.end();
-    let normals = normals_picture(&relighter, &grid, progress)?;
-    let normals = picture_files("normals", &normals, w, h, opts.quality, opts.layout)?;
 
     let info = RelightInfo {
         width: w,
@@ -865,25 +967,24 @@ pub fn relight_files(
     // its own (4× the size of the file for a browser to fetch).
     let json = serde_json::to_vec(&info)
         .map_err(|e| Error::Invalid(format!("cannot write info.json: {e}")))?;
-    let file = |name: String, bytes| WebFile { name, bytes };
-    let mut files = vec![file("info.json".into(), json)];
-    for plane in jpegs {
-        files.extend(plane?);
+    crate::atomic::write_bytes_atomic(&dir.join("info.json"), &json)?;
+    crate::atomic::write_bytes_atomic(&dir.join("materials.bin"), &basis.bytes)?;
+    let mut files = vec![(PathBuf::from("info.json"), json.len() as u64)];
+    for (name, bytes) in plane_files.into_iter().flatten() {
+        files.push((PathBuf::from(name), bytes));
     }
-    files.push(file("materials.bin".into(), basis.bytes));
-    files.extend(normals);
-    let summary = RelightSummary {
-        files: files
-            .iter()
-            .map(|f| (PathBuf::from(&f.name), f.bytes.len() as u64))
-            .collect(),
+    files.push((PathBuf::from("materials.bin"), basis.bytes.len() as u64));
+    for (name, bytes) in normal_files {
+        files.push((PathBuf::from(name), bytes));
+    }
+    Ok(RelightSummary {
+        files,
         planes: np,
         resolution: res,
         energy,
         node_psnr_db,
         sampled_pixels: ns,
-    };
-    Ok((files, summary))
+    })
 }
 
 /// The relight web folder, as [`export_relight`] writes it (and may
@@ -902,7 +1003,10 @@ pub const RELIGHT_FOLDER: FolderKind = FolderKind {
 /// Exports `model` as folder `dir` in the relight web format, written
 /// whole ([`crate::atomic::write_folder`]: a new folder, or an earlier
 /// relight folder that it replaces, so no plane of an earlier export stays
-/// beside the new `info.json`). Errors name the file or folder.
+/// beside the new `info.json`). The pictures are made a span of pixels at
+/// a time and written as they are made, so that memory stays within
+/// [`RelightOptions::memory_budget`] besides the model (and its relit
+/// copy) whatever the image's size. Errors name the file or folder.
 pub fn export_relight(
     model: &Model,
     dir: &Path,
@@ -910,9 +1014,11 @@ pub fn export_relight(
     progress: &dyn Progress,
 ) -> Result<RelightSummary> {
     // Refused before the work, not after.
+    opts.check()?;
     crate::atomic::check_folder_output(dir, &RELIGHT_FOLDER)?;
-    let (files, mut summary) = relight_files(model, opts, progress)?;
-    write_files(dir, &RELIGHT_FOLDER, &files)?;
+    let mut summary = crate::atomic::write_folder(dir, &RELIGHT_FOLDER, |tmp| {
+        write_relight(model, tmp, opts, progress, usize::MAX)
+    })?;
     for f in &mut summary.files {
         f.0 = dir.join(&f.0);
     }
@@ -1066,6 +1172,100 @@ impl RelightImage {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The files of folder `dir` (and its subfolders), by relative name.
+    fn folder(dir: &Path) -> std::collections::BTreeMap<String, Vec<u8>> {
+        let mut out = std::collections::BTreeMap::new();
+        let mut stack = vec![dir.to_path_buf()];
+        while let Some(d) = stack.pop() {
+            for e in std::fs::read_dir(&d).unwrap() {
+                let p = e.unwrap().path();
+                if p.is_dir() {
+                    stack.push(p);
+                } else {
+                    let name = p.strip_prefix(dir).unwrap().to_string_lossy().into_owned();
+                    out.insert(name, std::fs::read(&p).unwrap());
+                }
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn an_export_span_by_span_writes_the_bytes_of_one_span() {
+        use crate::precompute::model::Quantization;
+        use crate::synthesis::relight::tests::synthetic;
+        // Six kernel tiles (unaligned), two (aligned: many slots); 9 planes.
+        let models = [
+            (synthetic(331, 203, 5, Quantization::U8, false), 6),
+            (synthetic(331, 203, 5, Quantization::F16, true), 2),
+        ];
+        for ((model, tiles), layout) in models
+            .iter()
+            .zip([RelightLayout::Image, RelightLayout::DeepZoom])
+            .chain(
+                models
+                    .iter()
+                    .zip([RelightLayout::DeepZoom, RelightLayout::Image]),
+            )
+        {
+            let unit = Relighter::new(model).unwrap().span_unit();
+            assert_eq!((331 * 203usize).div_ceil(unit), *tiles);
+            let opts = RelightOptions {
+                planes: Some(9),
+                resolution: 5,
+                sample_pixels: 1000,
+                layout,
+                ..RelightOptions::default()
+            };
+            let whole = tempfile::tempdir().unwrap();
+            let banded = tempfile::tempdir().unwrap();
+            let a = write_relight(
+                model,
+                whole.path(),
+                &opts,
+                &crate::progress::Silent,
+                usize::MAX,
+            )
+            .unwrap();
+            let b =
+                write_relight(model, banded.path(), &opts, &crate::progress::Silent, 1).unwrap();
+            assert_eq!(a, b, "{layout:?}");
+            let (fa, fb) = (folder(whole.path()), folder(banded.path()));
+            assert_eq!(fa.len(), a.files.len(), "{layout:?}");
+            for (name, bytes) in &a.files {
+                assert_eq!(
+                    fa[&name.to_string_lossy().into_owned()].len() as u64,
+                    *bytes
+                );
+            }
+            assert!(fa == fb, "{layout:?}: the folders differ");
+        }
+        // The read-back relights the single image as exported.
+        let dir = tempfile::tempdir().unwrap();
+        let opts = RelightOptions {
+            planes: Some(9),
+            resolution: 5,
+            ..RelightOptions::default()
+        };
+        write_relight(&models[0].0, dir.path(), &opts, &crate::progress::Silent, 1).unwrap();
+        let back = read_relight(dir.path()).unwrap();
+        assert_eq!(
+            (back.info.width, back.info.height, back.info.nplanes),
+            (331, 203, 9)
+        );
+    }
+
+    #[test]
+    fn spans_are_whole_tiles_within_the_budget() {
+        assert_eq!(span_pixels(100_000, 4096, 1 << 30, 1000), 102_400);
+        assert_eq!(
+            span_pixels(100_000, 4096, 10 * 4096 * 1000 + 5, 1000),
+            40_960
+        );
+        // At least one tile, whatever the budget.
+        assert_eq!(span_pixels(100_000, 4096, 1, 1000), 4096);
+    }
 
     #[test]
     fn octa_nodes_map_back_to_themselves() {

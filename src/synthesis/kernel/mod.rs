@@ -243,6 +243,9 @@ pub(crate) struct Layout {
     /// Per tile, its range of `units`: a tile is one thread's work, so no
     /// two threads write pixels of one tile (no false sharing).
     tiles: Vec<(u32, u32)>,
+    /// Pixels of a tile (the last may have fewer): tile t holds pixels
+    /// t·tile_px .. (t + 1)·tile_px.
+    tile_px: usize,
 }
 
 /// Where code (component k, set, lane) sits in a block of `sets` sets:
@@ -476,6 +479,7 @@ impl Layout {
             index,
             units,
             tiles: tile_ranges,
+            tile_px,
         }
     }
 
@@ -543,15 +547,46 @@ impl Layout {
         frames: &[Frame<'_>],
         outs: &mut [&mut [f32]],
     ) -> Vec<Clamped> {
+        self.render_span(kernel, frames, 0..self.pixels, outs)
+    }
+
+    /// Pixels of a tile: [`Layout::render_span`]'s spans start at a
+    /// multiple of it.
+    pub fn tile_pixels(&self) -> usize {
+        self.tile_px
+    }
+
+    /// [`Layout::render`] of the pixels `span` only, into `outs` of
+    /// `span.len()` × 3 values each (pixel `span.start` first): the tiles
+    /// that hold them, so `span` starts at a multiple of
+    /// [`Layout::tile_pixels`] and ends at one or at the last pixel. A
+    /// pixel's value is the one [`Layout::render`] gives it.
+    pub fn render_span(
+        &self,
+        kernel: Kernel,
+        frames: &[Frame<'_>],
+        span: std::ops::Range<usize>,
+        outs: &mut [&mut [f32]],
+    ) -> Vec<Clamped> {
+        let tp = self.tile_px;
+        assert!(
+            span.start.is_multiple_of(tp)
+                && span.start <= span.end
+                && (span.end.is_multiple_of(tp) || span.end == self.pixels)
+                && span.end <= self.pixels,
+            "a span of whole tiles"
+        );
         assert_eq!(frames.len(), outs.len(), "one output per frame");
         for (f, o) in frames.iter().zip(outs.iter()) {
-            assert_eq!(o.len(), self.pixels * 3, "output buffer size");
+            assert_eq!(o.len(), span.len() * 3, "output buffer size");
             assert!(f.k >= 1 && f.k <= self.p, "components");
         }
         let ptrs: Vec<OutPtr> = outs.iter_mut().map(|o| OutPtr(o.as_mut_ptr())).collect();
         let kernel = kernel.resolve();
         let counts: Vec<ClampCounter> = frames.iter().map(|_| ClampCounter::default()).collect();
-        self.tiles.par_iter().with_max_len(1).for_each_init(
+        let offset = span.start;
+        let tiles = &self.tiles[span.start / tp..span.end.div_ceil(tp).min(self.tiles.len())];
+        tiles.par_iter().with_max_len(1).for_each_init(
             || vec![0.0f32; UNIT_BLOCKS * 3 * LANES],
             |res, &(u0, u1)| {
                 for u in &self.units[u0 as usize..u1 as usize] {
@@ -561,8 +596,9 @@ impl Layout {
                     for ((f, out), count) in frames.iter().zip(&ptrs).zip(&counts) {
                         self.blocks(kernel, first, nb, f, g.slot as usize, res);
                         clamp_blocks(kernel, g, u, res, count);
-                        // SAFETY: see `scatter`.
-                        unsafe { self.scatter(kernel, g, u, res, *out) };
+                        // SAFETY: see `scatter`; the group's tile lies in
+                        // `span`, so its pixels less `offset` lie in `out`.
+                        unsafe { self.scatter(kernel, g, u, res, *out, offset) };
                     }
                 }
             },
@@ -626,11 +662,21 @@ impl Layout {
     /// Writes a unit's results to its pixels.
     ///
     /// # Safety
-    /// `out` points to a buffer of `pixels × 3` floats that no one else
-    /// reads or writes meanwhile, except other units of this layout, which
-    /// write other pixels (every pixel lies in exactly one block lane).
-    unsafe fn scatter(&self, kernel: Kernel, g: &Group, u: &Unit, res: &[f32], out: OutPtr) {
-        let base = g.tile_base as usize;
+    /// `out` points to a buffer of floats, 3 a pixel, that holds pixel px at
+    /// px − `offset` for every pixel of the unit's tile, and that no one
+    /// else reads or writes meanwhile, except other units of this layout,
+    /// which write other pixels (every pixel lies in exactly one block lane).
+    unsafe fn scatter(
+        &self,
+        kernel: Kernel,
+        g: &Group,
+        u: &Unit,
+        res: &[f32],
+        out: OutPtr,
+        offset: usize,
+    ) {
+        // Pixel px is written at px − offset of `out`.
+        let base = g.tile_base as usize - offset;
         for bi in 0..u.blocks as usize {
             let j0 = (u.block0 as usize + bi) * LANES;
             let lanes = LANES.min(g.pixels as usize - j0);
@@ -638,7 +684,7 @@ impl Layout {
             let b = u.block0 as usize + bi;
             if b < g.run_blocks as usize {
                 let px0 = base + self.starts[g.starts as usize + b] as usize;
-                debug_assert!(px0 + lanes <= self.pixels);
+                debug_assert!(px0 + offset + lanes <= self.pixels);
                 #[cfg(target_arch = "x86_64")]
                 if kernel.avx2() && lanes == LANES {
                     // SAFETY: `Avx2` is only resolved when the CPU has it;
@@ -662,7 +708,7 @@ impl Layout {
                     continue;
                 }
                 for (lane, &i) in idx.iter().enumerate() {
-                    debug_assert!(base + (i as usize) < self.pixels);
+                    debug_assert!(base + offset + (i as usize) < self.pixels);
                     // SAFETY: as above.
                     unsafe { store_rgb(out, base + i as usize, r, lane) };
                 }
