@@ -11,47 +11,23 @@
 //! and 36.5–38.8 dB at grid 24). A wrong light mapping or plane order
 //! gives well under 20 dB.
 
+mod common;
+
+use common::{Made, eigenlight, made, ok};
 use eigenlight::input::imageio::{Encoding, read_rgb};
 use eigenlight::web::relight_format::{RelightInfo, octa_weights, read_relight};
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::path::Path;
 use std::sync::OnceLock;
-
-fn eigenlight(dir: &Path, args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_eigenlight"))
-        .current_dir(dir)
-        .arg("--quiet")
-        .args(args)
-        .env_remove("RUST_BACKTRACE")
-        .output()
-        .unwrap()
-}
-
-fn ok(dir: &Path, args: &[&str]) -> String {
-    let out = eigenlight(dir, args);
-    assert!(
-        out.status.success(),
-        "eigenlight {args:?} failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8(out.stdout).unwrap()
-}
 
 /// A 64×48 default model (render-olat defaults: spheres, the Q = 21 grid's
 /// lights; compress defaults), made once.
-struct Fixture {
-    _dir: tempfile::TempDir,
-    root: PathBuf,
-}
-
-fn fixture() -> &'static Fixture {
-    static F: OnceLock<Fixture> = OnceLock::new();
+fn fixture() -> &'static Made {
+    static F: OnceLock<Made> = OnceLock::new();
     F.get_or_init(|| {
-        let dir = tempfile::tempdir().unwrap();
-        let root = dir.path().to_path_buf();
-        ok(&root, &["render-olat", "--size", "64x48", "-o", "data"]);
-        ok(&root, &["compress", "data", "-o", "m.safetensors"]);
-        Fixture { _dir: dir, root }
+        made(&[
+            &["render-olat", "--size", "64x48", "-o", "data"],
+            &["compress", "data", "-o", "m.safetensors"],
+        ])
     })
 }
 
@@ -319,7 +295,7 @@ fn errors_name_the_file_or_the_option() {
 fn planes_past_every_openlime_mode_get_a_note() {
     let f = fixture();
     let run = |planes: &str| {
-        let out = Command::new(env!("CARGO_BIN_EXE_eigenlight"))
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_eigenlight"))
             .current_dir(&f.root)
             .args(["export-relight", "m.safetensors", "-o"])
             .arg(format!("note{planes}"))

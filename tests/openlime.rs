@@ -20,7 +20,8 @@
 
 mod common;
 
-use common::browser::run_chromium_logged;
+use common::browser::run_chromium_until;
+use common::{Made, made, ok};
 use eigenlight::eval::metrics::psnr_8bit;
 use eigenlight::image::RgbImage;
 use eigenlight::input::imageio::{Encoding, read_rgb};
@@ -28,11 +29,14 @@ use eigenlight::precompute::normals::angle_deg;
 use std::io::{BufRead, BufReader, Write};
 use std::net::{TcpListener, TcpStream};
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 use std::sync::{Arc, Mutex, OnceLock};
 
 const W: usize = 320;
 const H: usize = 240;
+
+/// The longest a page may take to post its result (real time; the driver's
+/// own waits end sooner, at 2,000 frames for the textures).
+const PAGE_LIMIT: std::time::Duration = std::time::Duration::from_secs(150);
 
 /// The floor of the page against `relight --light` (8-bit PSNR) at the
 /// three lights of [`LIGHTS`] (the issue's target). Measured at the
@@ -78,42 +82,14 @@ fn vendor() -> PathBuf {
     dir
 }
 
-fn eigenlight(dir: &Path, args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_eigenlight"))
-        .current_dir(dir)
-        .arg("--quiet")
-        .args(args)
-        .env_remove("RUST_BACKTRACE")
-        .output()
-        .unwrap()
-}
-
-fn ok(dir: &Path, args: &[&str]) -> String {
-    let out = eigenlight(dir, args);
-    assert!(
-        out.status.success(),
-        "eigenlight {args:?} failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8(out.stdout).unwrap()
-}
-
 /// A 320×240 relief coin under a 49-light JPEG dome, compressed with the
 /// defaults (`m.safetensors`), exported with the defaults (`rl/`), and its
 /// true normals (`truth.png`), made once.
-struct Fixture {
-    _dir: tempfile::TempDir,
-    root: PathBuf,
-}
-
-fn fixture() -> &'static Fixture {
-    static F: OnceLock<Fixture> = OnceLock::new();
+fn fixture() -> &'static Made {
+    static F: OnceLock<Made> = OnceLock::new();
     F.get_or_init(|| {
-        let dir = tempfile::tempdir().unwrap();
-        let root = dir.path().to_path_buf();
         let size = format!("{W}x{H}");
-        ok(
-            &root,
+        made(&[
             &[
                 "render-olat",
                 "--scene",
@@ -129,10 +105,9 @@ fn fixture() -> &'static Fixture {
                 "-o",
                 "dome",
             ],
-        );
-        ok(&root, &["compress", "dome", "-o", "m.safetensors"]);
-        ok(&root, &["export-relight", "m.safetensors", "-o", "rl"]);
-        Fixture { _dir: dir, root }
+            &["compress", "dome", "-o", "m.safetensors"],
+            &["export-relight", "m.safetensors", "-o", "rl"],
+        ])
     })
 }
 
@@ -140,19 +115,22 @@ fn fixture() -> &'static Fixture {
 /// vendored file (`page.html` with [`DRIVER`] added before `</body>`,
 /// `page-normals.html` that page with its layer made with `normals: true`,
 /// `page-deepzoom.html` with layout `deepzoom`),
-/// `/export/PATH` a file under the test's folder. It logs every request's
-/// path and status.
+/// `/export/PATH` a file under the test's folder; a `POST /result` is the
+/// driver's report, kept for [`run_page`]. It logs every request's path and
+/// status.
 struct Server {
     addr: String,
     log: Arc<Mutex<Vec<(String, u16)>>>,
+    result: Arc<Mutex<Option<String>>>,
 }
 
 /// Runs in the page after OpenLIME's own script: waits for the layer and
 /// its textures, sets the `mode` of the query (if any) and each light of
 /// `lights` (JSON [[x, y], …]), reads the canvas until two reads agree,
 /// then draws each mode of `modes` (comma-separated) and counts its
-/// uniforms, and writes `{grabs, errors, info, limits, modes}` as JSON
-/// into `<pre id="result">`.
+/// uniforms, and posts `{grabs, errors, info, limits, modes}` as JSON to
+/// `/result`. Every wait is on the page's own state (the layer's tiles all
+/// loaded, two equal reads), counted in frames of real time.
 /// Errors: the page's own `limeErrors`, `console.error` calls and
 /// unhandled rejections.
 const DRIVER: &str = r#"<script>
@@ -221,6 +199,7 @@ const DRIVER: &str = r#"<script>
     } catch (e) { errors.push('driver: ' + String(e && e.stack || e)); }
     out.textContent = JSON.stringify(res);
     document.body.appendChild(out);
+    await fetch('/result', { method: 'POST', body: out.textContent });
   })();
 })();
 </script>
@@ -258,15 +237,18 @@ impl Server {
         let listener = TcpListener::bind("127.0.0.1:0").unwrap();
         let addr = listener.local_addr().unwrap().to_string();
         let log = Arc::new(Mutex::new(Vec::new()));
-        let (root, vendor, log2) = (root.to_path_buf(), vendor(), log.clone());
+        let result = Arc::new(Mutex::new(None));
+        let (root, vendor, log2, result2) =
+            (root.to_path_buf(), vendor(), log.clone(), result.clone());
         std::thread::spawn(move || {
             for stream in listener.incoming() {
                 let Ok(stream) = stream else { continue };
-                let (root, vendor, log) = (root.clone(), vendor.clone(), log2.clone());
-                std::thread::spawn(move || serve(stream, &root, &vendor, &log));
+                let (root, vendor, log, result) =
+                    (root.clone(), vendor.clone(), log2.clone(), result2.clone());
+                std::thread::spawn(move || serve(stream, &root, &vendor, &log, &result));
             }
         });
-        Server { addr, log }
+        Server { addr, log, result }
     }
 
     /// Requests answered with anything but 200, besides Chromium's own
@@ -286,16 +268,30 @@ impl Server {
     }
 }
 
-fn serve(mut stream: TcpStream, root: &Path, vendor: &Path, log: &Mutex<Vec<(String, u16)>>) {
+fn serve(
+    mut stream: TcpStream,
+    root: &Path,
+    vendor: &Path,
+    log: &Mutex<Vec<(String, u16)>>,
+    result: &Mutex<Option<String>>,
+) {
     let mut reader = BufReader::new(stream.try_clone().unwrap());
     let mut line = String::new();
-    if reader.read_line(&mut line).is_err() {
+    // A connection closed before its request (Chromium opens spare ones,
+    // and stopping it closes them) is no request.
+    if reader.read_line(&mut line).unwrap_or(0) == 0 || line.trim().is_empty() {
         return;
     }
+    let mut length = 0usize;
     loop {
         let mut h = String::new();
         if reader.read_line(&mut h).unwrap_or(0) == 0 || h.trim().is_empty() {
             break;
+        }
+        if let Some((name, value)) = h.split_once(':')
+            && name.trim().eq_ignore_ascii_case("content-length")
+        {
+            length = value.trim().parse().unwrap_or(0);
         }
     }
     let target = line.split(' ').nth(1).unwrap_or("/");
@@ -303,6 +299,14 @@ fn serve(mut stream: TcpStream, root: &Path, vendor: &Path, log: &Mutex<Vec<(Str
     let safe = !path.split('/').any(|c| c == "..");
     let body = if !safe {
         None
+    } else if line.starts_with("POST ") && path == "/result" {
+        let mut text = vec![0u8; length];
+        std::io::Read::read_exact(&mut reader, &mut text)
+            .ok()
+            .map(|()| {
+                *result.lock().unwrap() = Some(String::from_utf8_lossy(&text).into_owned());
+                b"ok".to_vec()
+            })
     } else if let Some(name) = path.strip_prefix("/openlime/") {
         match name {
             "page.html" => Some(page(vendor, &[])),
@@ -404,42 +408,26 @@ fn run_page(
         url.push_str(&format!("&modes={}", modes.join(",")));
     }
     // One Chromium at a time: four SwiftShader pages at once on a small
-    // machine ran out of their virtual time before the driver wrote its
-    // result.
+    // machine are slow enough to make each test wait for the others.
     static BROWSER: Mutex<()> = Mutex::new(());
     let _one = BROWSER.lock().unwrap_or_else(|e| e.into_inner());
-    // Asked again when the page wrote no result: its virtual time can run
-    // out while tiles load in real time on a busy machine (the deep-zoom
-    // page, one run in two or three under load).
-    let mut attempt = 0;
-    let (dom, log, start) = loop {
-        attempt += 1;
-        let (dom, log) = run_chromium_logged(
-            &url,
-            &[
-                format!("--window-size={W},{H}"),
-                "--dump-dom".to_string(),
-                // Over the default's 15 s: the driver's frames (waiting for
-                // the textures, reading the canvas until it settles) spend
-                // virtual time while the pictures load in real time.
-                "--virtual-time-budget=120000".to_string(),
-            ],
-            true,
-        );
-        match dom.find("<pre id=\"result\">") {
-            Some(at) => break (dom, log, at + "<pre id=\"result\">".len()),
-            None if attempt < 4 => continue,
-            None => {
-                panic!("{url}: the page wrote no result in {attempt} runs; Chromium's log:\n{log}")
-            }
-        }
-    };
-    let end = dom[start..].find("</pre>").unwrap() + start;
-    let text = dom[start..end]
-        .replace("&quot;", "\"")
-        .replace("&lt;", "<")
-        .replace("&gt;", ">")
-        .replace("&amp;", "&");
+    // In real time, until the driver posts its result: its waits are on
+    // the page's state (the tiles loaded, the canvas settled), so a busy
+    // machine makes the page slower, never its result different.
+    s.result.lock().unwrap().take();
+    let (posted, log) = run_chromium_until(
+        &url,
+        &[format!("--window-size={W},{H}")],
+        || s.result.lock().unwrap().is_some(),
+        PAGE_LIMIT,
+    );
+    let text = s.result.lock().unwrap().take();
+    let text = text.unwrap_or_else(|| {
+        panic!(
+            "{url}: the page posted no result in {} s (done: {posted}); Chromium's log:\n{log}",
+            PAGE_LIMIT.as_secs()
+        )
+    });
     let v: serde_json::Value = serde_json::from_str(&text).unwrap();
     let mut errors: Vec<String> = v["errors"]
         .as_array()
@@ -550,6 +538,49 @@ fn openlime_relights_the_export_like_relight() {
     assert_eq!(s.failures(), vec![], "requests that failed");
 }
 
+/// The files of folder `dir` and its subfolders, by relative name.
+fn tree(dir: &Path) -> std::collections::BTreeMap<String, Vec<u8>> {
+    let mut out = std::collections::BTreeMap::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                let name = p.strip_prefix(dir).unwrap().to_string_lossy().into_owned();
+                out.insert(name, std::fs::read(&p).unwrap());
+            }
+        }
+    }
+    out
+}
+
+/// An export made a span of pixels at a time (`--memory 16`: six spans of
+/// the coin's 76,800 pixels, each relit twice) writes the bytes of the
+/// default's, which holds the whole image at once.
+#[test]
+fn a_banded_export_writes_the_bytes_of_the_whole_image() {
+    let f = fixture();
+    let args = [
+        "export-relight",
+        "m.safetensors",
+        "-o",
+        "rl-banded",
+        "--memory",
+        "16",
+    ];
+    ok(&f.root, &args);
+    let (whole, banded) = (tree(&f.root.join("rl")), tree(&f.root.join("rl-banded")));
+    assert_eq!(
+        whole.keys().collect::<Vec<_>>(),
+        banded.keys().collect::<Vec<_>>()
+    );
+    for (name, bytes) in &whole {
+        assert!(&banded[name] == bytes, "{name} differs");
+    }
+}
+
 /// `--layout deepzoom` in OpenLIME's `deepzoom` layout: the tiles (two
 /// levels, two tiles side by side at full size, 1 pixel of overlap) draw
 /// the picture of the single-image folder, and relight like it.
@@ -565,6 +596,9 @@ fn openlime_deepzoom_export_matches_the_single_image() {
             "dz",
             "--layout",
             "deepzoom",
+            // Six spans of 12,800 pixels: the pyramid is written band by band.
+            "--memory",
+            "16",
         ],
     );
     assert!(f.root.join("dz/plane_0_files/1/1_0.jpg").is_file());

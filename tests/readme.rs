@@ -53,13 +53,9 @@ fn image_size(path: &Path) -> (usize, usize) {
     (img.width, img.height)
 }
 
-#[test]
-fn the_rti_users_walk_through_runs_as_written() {
-    let commands = readme_commands("## RTI users");
-    assert!(commands.len() >= 8, "{commands:?}");
-    let dir = tempfile::tempdir().unwrap();
-    write_ptm(&dir.path().join("old.ptm"), &old_ptm(40, 30)).unwrap();
-    for line in &commands {
+/// Runs each README line of `commands` in `dir`, which must succeed.
+fn run_lines(dir: &Path, commands: &[String]) {
+    for line in commands {
         let words: Vec<&str> = line.split_whitespace().collect();
         assert_eq!(
             words[0], "eigenlight",
@@ -72,7 +68,7 @@ fn the_rti_users_walk_through_runs_as_written() {
         let out = Command::new(env!("CARGO_BIN_EXE_eigenlight"))
             .args(&words[1..])
             .arg("--quiet")
-            .current_dir(dir.path())
+            .current_dir(dir)
             .output()
             .expect("runs");
         assert!(
@@ -81,6 +77,15 @@ fn the_rti_users_walk_through_runs_as_written() {
             String::from_utf8_lossy(&out.stderr)
         );
     }
+}
+
+#[test]
+fn the_rti_users_walk_through_runs_as_written() {
+    let commands = readme_commands("## RTI users");
+    assert!(commands.len() >= 8, "{commands:?}");
+    let dir = tempfile::tempdir().unwrap();
+    write_ptm(&dir.path().join("old.ptm"), &old_ptm(40, 30)).unwrap();
+    run_lines(dir.path(), &commands);
     let d = dir.path();
     // What the walk-through says it makes.
     assert_eq!(image_size(&d.join("normals.png")), (160, 120));
@@ -98,4 +103,34 @@ fn the_rti_users_walk_through_runs_as_written() {
     }
     assert!(d.join("coin-web/index.html").is_file());
     assert!(d.join("coin.safetensors").is_file());
+}
+
+#[test]
+fn the_big_capture_walk_through_runs_as_written() {
+    let commands = readme_commands("### A big capture, tiled for OpenLIME");
+    assert_eq!(commands.len(), 4, "{commands:?}");
+    let dir = tempfile::tempdir().unwrap();
+    run_lines(dir.path(), &commands);
+    let d = dir.path();
+    // The tiled folder: the full-size level of a 288×192 image is level 1
+    // (two tiles side by side), level 0 one tile.
+    let info: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(d.join("capture-openlime/info.json")).unwrap())
+            .unwrap();
+    assert_eq!(
+        (info["width"].as_u64(), info["height"].as_u64()),
+        (Some(288), Some(192))
+    );
+    let planes = info["nplanes"].as_u64().unwrap();
+    for j in 0..planes.div_ceil(3) {
+        let p = d.join(format!("capture-openlime/plane_{j}"));
+        assert!(p.with_extension("dzi").is_file(), "{}", p.display());
+        for tile in ["0/0_0.jpg", "1/0_0.jpg", "1/1_0.jpg"] {
+            let t = d.join(format!("capture-openlime/plane_{j}_files/{tile}"));
+            assert!(t.is_file(), "{}", t.display());
+        }
+        assert!(!d.join(format!("capture-openlime/plane_{j}.jpg")).exists());
+    }
+    assert!(d.join("capture-openlime/normals.dzi").is_file());
+    assert!(d.join("capture-web/index.html").is_file());
 }
