@@ -112,7 +112,7 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
         .with_context(|| format!("cannot read model {}", escaped(&a.model)))?;
     let bars = Bars::new(quiet);
     let summary =
-        relight_format::export_relight(&model, &a.output, &opts, &bars).with_context(|| {
+        relight_format::export_relight(model, &a.output, &opts, &bars).with_context(|| {
             format!(
                 "cannot export model {} as the relight folder {}",
                 escaped(&a.model),

@@ -687,13 +687,16 @@ fn project_span(
 /// Writes the relight folder of `model` into the (new, empty) folder
 /// `dir`, a span of pixels at a time (memory within `opts.memory_budget`
 /// besides the model and its relighter; spans of at most `most_span`
-/// pixels, rounded up to whole kernel tiles); what it holds.
+/// pixels, rounded up to whole kernel tiles; with `may_keep`, the
+/// coefficient sums kept between the passes where they fit); what it
+/// holds.
 fn write_relight(
-    model: &Model,
+    model: Model,
     dir: &Path,
     opts: &RelightOptions,
     progress: &dyn Progress,
     most_span: usize,
+    may_keep: bool,
 ) -> Result<RelightSummary> {
     opts.check()?;
     let (w, h) = (model.info.width, model.info.height);
@@ -702,7 +705,7 @@ fn write_relight(
     let ndim = res * res;
     let dim = 3 * ndim;
     let grid = model.grid()?;
-    let display = Display::new(model);
+    let display = Display::new(&model);
     let nodes: Vec<[f64; 3]> = (0..ndim)
         .map(|i| octa_direction(i % res, i / res, res))
         .collect();
@@ -712,33 +715,35 @@ fn write_relight(
         return Err(Error::Invalid("the model has no pixels to export".into()));
     }
     let budget = opts.memory_budget;
-    let relighter = Relighter::new(model)?;
+    let relighter = Relighter::new(&model)?;
+    // The relighter holds the coefficients as its kernel reads them.
+    drop(model);
     let unit = relighter.span_unit();
-    // Spans of pixels within the budget (the lights' eigen-numbers held
-    // when they take at most a quarter of it); the normals' lights are
-    // rendered with the pictures, so their images count from the start.
+    // The lights' eigen-numbers, held when they take at most a quarter
+    // of the budget.
     let normal_dirs = crate::input::dome::ring_directions(NORMAL_LIGHTS)?;
     let node_numbers = LightNumbers::new(&relighter, &grid, nodes.clone(), budget / 4)?;
     let normal_numbers = LightNumbers::new(&relighter, &grid, normal_dirs, budget / 16)?;
     let held = node_numbers.held.iter().chain(&normal_numbers.held);
     let held_bytes: usize = held.map(EigenNumbers::bytes).sum();
-    // The sampled pixels' functions (4·3·R² bytes each) come first.
+    let plan = |work: usize, per_pixel: usize| -> Vec<std::ops::Range<usize>> {
+        let span_px = span_pixels(
+            npx,
+            unit,
+            work.saturating_sub(held_bytes)
+                .min(most_span.saturating_mul(per_pixel)),
+            per_pixel,
+        );
+        (0..npx)
+            .step_by(span_px)
+            .map(|s| s..(s + span_px).min(npx))
+            .collect()
+    };
+    // Sampling holds a batch of node images a pixel, besides the sampled
+    // pixels' functions (4·3·R² bytes each).
     let sample_bytes = ns * dim * std::mem::size_of::<f32>();
-    let most_planes = opts.planes.unwrap_or(AUTO_MAX_PLANES).min(max_planes(res));
-    let per_pixel = span_bytes_a_pixel(most_planes, normal_numbers.dirs.len());
-    let span_px = span_pixels(
-        npx,
-        unit,
-        budget
-            .saturating_sub(held_bytes + sample_bytes)
-            .min(most_span.saturating_mul(per_pixel)),
-        per_pixel,
-    );
-    let spans: Vec<std::ops::Range<usize>> = (0..npx)
-        .step_by(span_px)
-        .map(|s| s..(s + span_px).min(npx))
-        .collect();
-    let mut imgs = vec![vec![0.0f32; span_px * 3]; NODE_BATCH.max(normal_numbers.dirs.len())];
+    let spans = plan(budget.saturating_sub(sample_bytes), NODE_BATCH * 12 + 16);
+    let mut imgs = vec![vec![0.0f32; spans[0].len() * 3]; NODE_BATCH];
 
     // Pass 1: the sampled pixels' functions, [sample][node·3 + k], span by
     // span (the sample is in raster order).
@@ -828,7 +833,26 @@ fn write_relight(
         .map(|i| ginv[(i / np, i % np)] as f32)
         .collect();
 
-    let mut proj = vec![0.0f32; span_px * np];
+    // Spans for the planes: the coefficient sums of every pixel kept
+    // from pass 2 to pass 3 when they take at most half the budget (the
+    // spans then the other half), else made again.
+    let ndirs = normal_numbers.dirs.len();
+    let keep = may_keep && npx.saturating_mul(np * 4) <= budget / 2;
+    let spans = plan(
+        if keep { budget / 2 } else { budget },
+        span_bytes_a_pixel(np, ndirs),
+    );
+    let span_px = spans[0].len();
+    drop(imgs);
+    let mut imgs = vec![vec![0.0f32; span_px * 3]; NODE_BATCH.max(ndirs)];
+    let mut proj = vec![0.0f32; if keep { npx * np } else { span_px * np }];
+    let sums = |span: &std::ops::Range<usize>| {
+        if keep {
+            span.start * np..span.end * np
+        } else {
+            0..span.len() * np
+        }
+    };
 
     // Pass 2: each plane's range over every pixel (relight's
     // finalizeMaterial), which every byte of the planes depends on.
@@ -843,10 +867,10 @@ fn write_relight(
             np,
             &display,
             &mut imgs[..NODE_BATCH],
-            &mut proj,
+            &mut proj[sums(span)],
             progress,
         )?;
-        for c in proj[..span.len() * np].chunks(np) {
+        for c in proj[sums(span)].chunks(np) {
             for p in 0..np {
                 lo[p] = lo[p].min(c[p]);
                 hi[p] = hi[p].max(c[p]);
@@ -868,7 +892,7 @@ fn write_relight(
 
     // Pass 3: the pictures, span by span (one span: its sums are kept).
     let njpegs = np / 3;
-    let again = spans.len() > 1;
+    let again = spans.len() > 1 && !keep;
     progress.begin(
         "writing planes",
         (spans.len() * if again { ndim + 1 } else { 1 }) as u64,
@@ -905,12 +929,12 @@ fn write_relight(
                     np,
                     &display,
                     &mut imgs[..NODE_BATCH],
-                    &mut proj,
+                    &mut proj[sums(span)],
                     progress,
                 )?;
             }
             let n = span.len();
-            let proj = &proj[..n * np];
+            let proj = &proj[sums(span)];
             let mut pictures: Vec<Vec<u8>> = (0..njpegs)
                 .into_par_iter()
                 .map(|jp| {
@@ -1005,10 +1029,11 @@ pub const RELIGHT_FOLDER: FolderKind = FolderKind {
 /// relight folder that it replaces, so no plane of an earlier export stays
 /// beside the new `info.json`). The pictures are made a span of pixels at
 /// a time and written as they are made, so that memory stays within
-/// [`RelightOptions::memory_budget`] besides the model (and its relit
-/// copy) whatever the image's size. Errors name the file or folder.
+/// [`RelightOptions::memory_budget`] besides the model's coefficients
+/// (held once: as the relighter lays them out, the model itself being
+/// consumed) whatever the image's size. Errors name the file or folder.
 pub fn export_relight(
-    model: &Model,
+    model: Model,
     dir: &Path,
     opts: &RelightOptions,
     progress: &dyn Progress,
@@ -1017,7 +1042,7 @@ pub fn export_relight(
     opts.check()?;
     crate::atomic::check_folder_output(dir, &RELIGHT_FOLDER)?;
     let mut summary = crate::atomic::write_folder(dir, &RELIGHT_FOLDER, |tmp| {
-        write_relight(model, tmp, opts, progress, usize::MAX)
+        write_relight(model, tmp, opts, progress, usize::MAX, true)
     })?;
     for f in &mut summary.files {
         f.0 = dir.join(&f.0);
@@ -1219,7 +1244,6 @@ mod tests {
                 ..RelightOptions::default()
             };
             let whole = tempfile::tempdir().unwrap();
-            let banded = tempfile::tempdir().unwrap();
             let a = write_relight(
                 model,
                 whole.path(),
@@ -1248,7 +1272,8 @@ mod tests {
             resolution: 5,
             ..RelightOptions::default()
         };
-        write_relight(&models[0].0, dir.path(), &opts, &crate::progress::Silent, 1).unwrap();
+        let [(model, _), _] = models;
+        write_relight(model, dir.path(), &opts, &crate::progress::Silent, 1, false).unwrap();
         let back = read_relight(dir.path()).unwrap();
         assert_eq!(
             (back.info.width, back.info.height, back.info.nplanes),
