@@ -1238,24 +1238,16 @@ mod tests {
             assert_eq!((331 * 203usize).div_ceil(unit), *tiles);
             let opts = RelightOptions {
                 planes: Some(9),
-                resolution: 5,
+                resolution: 3,
                 sample_pixels: 1000,
                 layout,
                 ..RelightOptions::default()
             };
             let whole = tempfile::tempdir().unwrap();
-            let a = write_relight(
-                model,
-                whole.path(),
-                &opts,
-                &crate::progress::Silent,
-                usize::MAX,
-            )
-            .unwrap();
-            let b =
-                write_relight(model, banded.path(), &opts, &crate::progress::Silent, 1).unwrap();
-            assert_eq!(a, b, "{layout:?}");
-            let (fa, fb) = (folder(whole.path()), folder(banded.path()));
+            let silent = &crate::progress::Silent;
+            let a = write_relight(model.clone(), whole.path(), &opts, silent, usize::MAX, true)
+                .unwrap();
+            let fa = folder(whole.path());
             assert_eq!(fa.len(), a.files.len(), "{layout:?}");
             for (name, bytes) in &a.files {
                 assert_eq!(
@@ -1263,7 +1255,17 @@ mod tests {
                     *bytes
                 );
             }
-            assert!(fa == fb, "{layout:?}: the folders differ");
+            // Spans of one tile, their sums kept or made again.
+            for keep in [true, false] {
+                let banded = tempfile::tempdir().unwrap();
+                let b =
+                    write_relight(model.clone(), banded.path(), &opts, silent, 1, keep).unwrap();
+                assert_eq!(a, b, "{layout:?}");
+                assert!(
+                    fa == folder(banded.path()),
+                    "{layout:?} keep {keep}: the folders differ"
+                );
+            }
         }
         // The read-back relights the single image as exported.
         let dir = tempfile::tempdir().unwrap();
@@ -1343,6 +1345,10 @@ mod tests {
             },
             RelightOptions {
                 quality: 0,
+                ..ok.clone()
+            },
+            RelightOptions {
+                memory_budget: (16 << 20) - 1,
                 ..ok.clone()
             },
         ] {
