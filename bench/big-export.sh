@@ -14,7 +14,9 @@
 # EIGENLIGHT_EXPORT_ARGS adds options to export-relight (e.g.
 # "--resolution 9" for a quicker run whose memory is the default's);
 # EIGENLIGHT_BASE_BIN=path/to/other/eigenlight also measures that binary's
-# export-relight (single-image layout, its default memory use).
+# export-relight (single-image layout, its default memory use);
+# EIGENLIGHT_SKIP_WEB=1 leaves export-web out (4.5 GB of disk at
+# 10000x8000).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out=bench/out
@@ -52,8 +54,11 @@ for size in ${EIGENLIGHT_BIG_SIZES:-4000x3000}; do
         --layout deepzoom --memory 1024 $extra)
     dz_bytes=$(du -sb "$work/dz" | cut -f1)
     rm -rf "$work/dz"
-    x=$(measure export_web "$log" "$bin" export-web -q "$model" -o "$work/web")
-    rm -rf "$work/web"
+    x='"export_web": null'
+    if [ -z "${EIGENLIGHT_SKIP_WEB:-}" ]; then
+        x=$(measure export_web "$log" "$bin" export-web -q "$model" -o "$work/web")
+        rm -rf "$work/web"
+    fi
     base=""
     if [ -n "${EIGENLIGHT_BASE_BIN:-}" ]; then
         # shellcheck disable=SC2086
