@@ -20,6 +20,13 @@
 //!   `coefficient_scale` / `coefficient_offset` [K, P]: one basis, mean and
 //!   8-bit range per cluster (Sloan et al. 2003's clustered PCA).
 //!
+//! - Coded models (`quantization` = `webp`, format version 2): the planes
+//!   as WebP images (`coefficient_images`, `coefficient_image_offsets`),
+//!   bases and means in f16, the per-pixel maps as PNG (`cluster_map`,
+//!   `angle_bin_map`); version 3 adds 8-bit bases: `basis` u8 with
+//!   `basis_offset` / `basis_scale` f32 `[(K,) P]`: value = offset +
+//!   scale·code, one range a cluster's component.
+//!
 //! Metadata (strings) names the format and version, Q, projection, P,
 //! alignment, colour space, image size and how the maps were made.
 
