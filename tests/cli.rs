@@ -3163,3 +3163,26 @@ fn render_olat_noise_is_a_cameras_and_repeats() {
         );
     }
 }
+
+#[test]
+fn basis_bits_fix_a_coded_models_basis_precision() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    good_dataset(d);
+    compress_fails(d, &["--basis-bits", "12"], &["12", "8 or 16"]);
+    compress(d, &["--basis-bits", "8", "--budget", "1000"]).succeeds();
+    let info = run(d, &["info", "m.safetensors"]);
+    info.succeeds();
+    assert!(
+        info.stdout.contains("8-bit bases") && info.stdout.contains("version 3"),
+        "{}",
+        info.stdout
+    );
+    compress(d, &["--basis-bits", "16", "--budget", "1000"]).succeeds();
+    let info = run(d, &["info", "m.safetensors"]);
+    assert!(
+        info.stdout.contains("f16 bases") && info.stdout.contains("version 2"),
+        "{}",
+        info.stdout
+    );
+}

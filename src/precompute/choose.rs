@@ -1047,7 +1047,10 @@ pub struct Coding {
 /// error of a (P′, quality) is the held-out error of P′ measured by
 /// cross-validation (the nested fits of `choice`'s chosen candidate) plus
 /// that coding error (independent errors add), and its bytes are the side
-/// information of P′ (exact) plus its planes' rates. Within the budget the
+/// information of P′ (exact) plus its planes' rates. Each (P′, quality)
+/// takes 8-bit bases where their error (measured on the same crop and
+/// lights, added likewise) costs at most [`BASIS_8BIT_LOSS_DB`], else f16
+/// (f16 without cross-validation; `basis_bits` fixes them). Within the budget the
 /// best is found, then among those within one standard error of it (paired
 /// fold differences) the one with the fewest bytes. Without cross-
 /// validation, the most components the budget allows at the best quality.
@@ -1269,12 +1272,7 @@ pub fn rate_distortion(
                     None if dense => (crate::eval::metrics::psnr_from(peak, code), Vec::new()),
                     // Without held-out scores: the most components, then the
                     // best quality, that fit.
-                    // (f16 bases first: without scores nothing says what 8
-                    // bits cost.)
-                    None => (
-                        k as f64 + q as f64 / 1000.0 + (b == 16) as u8 as f64 * 1e-6,
-                        Vec::new(),
-                    ),
+                    None => (k as f64 + q as f64 / 1000.0, Vec::new()),
                 };
                 options.push(Coding {
                     components: k,
@@ -1288,12 +1286,14 @@ pub fn rate_distortion(
         }
     }
     // Each (P′, quality) with one basis precision: 8 bits where they cost
-    // at most BASIS_8BIT_LOSS_DB (options come in twins, 16 then 8 bits).
+    // at most BASIS_8BIT_LOSS_DB (options come in twins, 16 then 8 bits);
+    // f16 where nothing was scored (no cross-validation).
     if bits.len() == 2 {
+        let scored = dense || nested.is_some();
         let twins: Vec<Coding> = options
             .chunks_exact(2)
             .map(|t| {
-                if t[0].psnr_db - t[1].psnr_db <= BASIS_8BIT_LOSS_DB {
+                if scored && t[0].psnr_db - t[1].psnr_db <= BASIS_8BIT_LOSS_DB {
                     t[1].clone()
                 } else {
                     t[0].clone()
@@ -1927,6 +1927,57 @@ mod tests {
         for s in &c.scored {
             assert_eq!(s.nested.last().unwrap().0, s.candidate.components);
         }
+        // The basis precision recorded is the model's; every option
+        // measured names one, 8 bits only where they cost at most
+        // BASIS_8BIT_LOSS_DB against their f16 twin.
+        let bits = sel["coding"]["basis_bits"].as_u64().unwrap();
+        assert_eq!(
+            bits == 8,
+            m.coded.as_ref().unwrap().basis_8bit.is_some(),
+            "{bits}"
+        );
+        let json = made.coding.as_ref().unwrap();
+        assert!(json["options"].as_array().unwrap().iter().all(|o| {
+            let b = o["basis_bits"].as_u64().unwrap();
+            b == 8 || b == 16
+        }));
+        // Fixed at 16 bits: never an 8-bit basis.
+        let sixteen = compress_request(
+            &ds,
+            &Request {
+                budget: Some(8.0),
+                basis_bits: Some(16),
+                ..Request::default()
+            },
+            &Silent,
+        )
+        .unwrap();
+        assert!(sixteen.model.coded.as_ref().unwrap().basis_8bit.is_none());
+        // Fixed at 8: the bases are 8-bit, the file within the budget.
+        let eight = compress_request(
+            &ds,
+            &Request {
+                budget: Some(8.0),
+                basis_bits: Some(8),
+                ..Request::default()
+            },
+            &Silent,
+        )
+        .unwrap();
+        assert!(eight.model.coded.as_ref().unwrap().basis_8bit.is_some());
+        assert!(eight.model.to_bytes().unwrap().len() as f64 <= 8.0 * 3000.0);
+        // Bits other than 8 and 16 are refused, naming the parameter.
+        let e = compress_request(
+            &ds,
+            &Request {
+                basis_bits: Some(12),
+                ..Request::default()
+            },
+            &Silent,
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("basis_bits"), "{e}");
     }
 
     #[test]
