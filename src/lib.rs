@@ -32,8 +32,9 @@
 //!   (cross-validated choice under a byte budget), [`precompute::compress`]
 //!   (the pipeline), [`precompute::project_rows`] (the clustered pixels'
 //!   projection kernel), [`precompute::fixed_cells`] (dense interpolation
-//!   weights in 16-bit fixed point), [`precompute::nonnegative`] (the
-//!   non-negative refit),
+//!   weights in 16-bit fixed point), [`precompute::fold`] (the projection
+//!   folded into the interpolation: coefficients from the light samples),
+//!   [`precompute::nonnegative`] (the non-negative refit),
 //!   [`precompute::model`] (the model and its file),
 //!   [`precompute::plane_coding`] (a coded model's WebP planes and PNG
 //!   maps), [`precompute::normals`]

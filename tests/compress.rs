@@ -15,7 +15,9 @@ use eigenlight::scene::SceneKind;
 fn maps_and_reconstruction(ds: &Dataset, model: &Model) -> (Vec<f32>, Vec<f32>) {
     let grid = model.grid().unwrap();
     let n = grid.len();
-    let sampling = CellSampling::new(&grid, &ds.directions(), model.info.interpolation).unwrap();
+    let sampling = CellSampling::new(&grid, &ds.directions(), model.info.interpolation)
+        .unwrap()
+        .in_space(model.info.interpolation_space);
     let band = ds.read_band(0, ds.height, 1, &Silent).unwrap();
     let coeffs = model.coefficients_f32();
     let rot = RotationTable::new(&grid, AngleBins(model.info.angle_bins));
@@ -581,5 +583,122 @@ fn statistics_from_a_pixel_sample_lose_little_and_stay_deterministic() {
         // pixels once gave a model of energy 0, relit at 14 dB, silently).
         let e = compress(&ds, &opts(2), &Silent).unwrap_err().to_string();
         assert!(e.starts_with("statistics_pixels 2: "), "{e}");
+    }
+}
+
+/// A dome of `lights` rendered at `w × h` as `ext` (pfm: linear floats;
+/// jpg: 8-bit sRGB).
+fn dome_dataset(
+    scene: SceneKind,
+    w: usize,
+    h: usize,
+    lights: usize,
+    ext: &str,
+) -> (tempfile::TempDir, Dataset) {
+    use eigenlight::input::dataset::{ImageFiles, write_dataset};
+    let dir = tempfile::tempdir().unwrap();
+    let r = eigenlight::scene::Renderer::new(scene, w, h).unwrap();
+    let files = ImageFiles {
+        prefix: "l",
+        ext,
+        jpeg_quality: 92,
+    };
+    let dirs = eigenlight::precompute::interpolate::dome_directions(lights);
+    write_dataset(dir.path(), &dirs, &files, |d| r.render(d), &Silent).unwrap();
+    let ds = Dataset::open(dir.path(), OpenOptions::default()).unwrap();
+    (dir, ds)
+}
+
+/// Squared error of the model's maps from the data's, summed.
+fn map_error(ds: &Dataset, model: &Model) -> f64 {
+    let (truth, back) = maps_and_reconstruction(ds, model);
+    truth
+        .iter()
+        .zip(&back)
+        .map(|(a, b)| ((a - b) as f64).powi(2))
+        .sum()
+}
+
+#[test]
+fn folded_projection_of_linear_interpolation_is_the_exact_projection() {
+    // Linear interpolation: Φ(Ws − μ) = (ΦW)s − Φμ, so projecting the
+    // samples gives the maps' coefficients up to f32 rounding, one basis or
+    // clusters (assigned from the whole image held, or in pass 2 from the
+    // gathered sample's clustering, by folded features), either colour basis.
+    let (_dir, ds) = dome_dataset(SceneKind::Relief, 40, 30, 30, "pfm");
+    // Bands of 4 rows beside the gathered sample (256 pixels).
+    let banded = 150 << 10;
+    assert!(ds.bands(&ds.band_plan(banded).unwrap()).len() > 1);
+    for (clusters, memory_budget) in [(1, 1 << 30), (3, 1 << 30), (3, banded)] {
+        for color in [ColorBasis::Joint, ColorBasis::PerChannel] {
+            let opts = |fold| CompressOptions {
+                components: 6,
+                color,
+                alignment: Alignment::None,
+                quantization: Quantization::F32,
+                clusters,
+                statistics_pixels: 256,
+                memory_budget,
+                fold,
+                ..Default::default()
+            };
+            let exact = compress(&ds, &opts(false), &Silent).unwrap();
+            let folded = compress(&ds, &opts(true), &Silent).unwrap();
+            let what = format!("K = {clusters}, {}, budget {memory_budget}", color.name());
+            assert_eq!(exact.info.interpolation.name(), "rbf");
+            assert_eq!(folded.cluster, exact.cluster, "{what}");
+            let (a, b) = (exact.coefficients_f32(), folded.coefficients_f32());
+            let peak = a.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+            let worst = a
+                .iter()
+                .zip(&b)
+                .fold(0.0f32, |m, (x, y)| m.max((x - y).abs()));
+            assert!(worst <= 1e-4 * peak, "{what}: {worst} of {peak}");
+            assert!(a != b, "{what}: the folded path ran (other rounding)");
+        }
+    }
+}
+
+#[test]
+fn folded_projection_of_encoded_interpolation_stays_within_its_tolerance() {
+    // Encoded interpolation decodes every cell: the fold is fitted on sample
+    // pixels and kept only when on others it leaves at most FOLD_TOLERANCE
+    // more squared error than the exact projection. Over the whole image
+    // it must stay near that bound, one basis or clusters (whole image held,
+    // or pass 2 assigning clusters from folded features).
+    let (_dir, ds) = dome_dataset(SceneKind::Relief, 64, 48, 30, "jpg");
+    // Bands of 10 rows beside the gathered sample (1000 pixels).
+    let banded = 600 << 10;
+    assert!(ds.bands(&ds.band_plan(banded).unwrap()).len() > 1);
+    let bound = 1.0 + 2.0 * eigenlight::precompute::compress::FOLD_TOLERANCE;
+    for (clusters, memory_budget) in [(1, 1 << 30), (3, 1 << 30), (3, banded)] {
+        let opts = |fold| CompressOptions {
+            components: 8,
+            color: ColorBasis::Joint,
+            alignment: Alignment::None,
+            quantization: Quantization::F32,
+            interpolation_space: eigenlight::precompute::interpolate::InterpolationSpace::Encoded,
+            clusters,
+            statistics_pixels: 1000,
+            memory_budget,
+            fold,
+            ..Default::default()
+        };
+        let exact = compress(&ds, &opts(false), &Silent).unwrap();
+        let folded = compress(&ds, &opts(true), &Silent).unwrap();
+        let what = format!("K = {clusters}, budget {memory_budget}");
+        assert!(
+            folded.coefficients != exact.coefficients,
+            "{what}: the fold was kept"
+        );
+        let (e, f) = (map_error(&ds, &exact), map_error(&ds, &folded));
+        eprintln!(
+            "{what}: squared error exact {e:.4e}, folded {f:.4e} ({:.4})",
+            f / e
+        );
+        assert!(f <= bound * e, "{what}: {f} against {e}");
+        if memory_budget == banded {
+            assert!(model_bytes(1, &ds, &opts(true)) == model_bytes(3, &ds, &opts(true)));
+        }
     }
 }

@@ -475,6 +475,10 @@ pub fn choose(
             // basis per cluster as the whole image would (the clusters'
             // gain is measured on whole images, see `default_clusters`).
             clusters: 1,
+            // The maps projected: a fold fitted on a few thousand scattered
+            // pixels would be checked on fewer (and the sample's projection
+            // is cheap); the final fit folds where its check allows.
+            fold: false,
             ..base.clone()
         };
         // The folds in parallel: a fit of a few thousand pixels keeps few
@@ -890,7 +894,12 @@ pub fn compress_request(
     if request.components.is_none() && candidates(&ds, &base, &space)?.is_empty() {
         return Err(no_model_fits(&ds, &base, &space));
     }
-    let (options, choice) = settle(&ds, &base, &space, request.choose, progress)?;
+    let (mut options, choice) = settle(&ds, &base, &space, request.choose, progress)?;
+    // The chosen fit's error at held-out lights bounds what a fitted fold
+    // of its projection may add (`CompressOptions::expected_mse`).
+    if let Ok(c) = &choice {
+        options.expected_mse = c.scored.first().map(|s| db_to_mse(c.peak, s.psnr_db));
+    }
     let selection = choice.as_ref().ok().map(|c| choice_json(c, budget));
     let mut coding = None;
     let model = if options.quantization == Quantization::Webp {

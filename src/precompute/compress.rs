@@ -22,6 +22,7 @@
 use crate::input::dataset::{Band, Dataset};
 use crate::precompute::align::{self, AngleBins, RotationTable};
 use crate::precompute::basis::{self, ColumnBatch, GramAccumulator, Pca};
+use crate::precompute::fold::{self as folding, Folded};
 use crate::precompute::grid::{HemisphereGrid, Projection};
 use crate::precompute::interpolate::{CellSampling, Interpolation, InterpolationSpace};
 use crate::precompute::model::{
@@ -78,6 +79,18 @@ pub struct CompressOptions {
     /// Whether a [`Quantization::Webp`] fit codes its planes (else its
     /// 8-bit codes are left as they are, for the chooser to code).
     pub code_planes: bool,
+    /// Whether an unaligned model projects each pixel's light samples
+    /// directly ([`crate::precompute::fold`]): exactly where the
+    /// interpolation is linear, and by a fitted projection for encoded
+    /// values where that checks out on sample pixels
+    /// ([`FOLD_TOLERANCE`]). Else every pixel's map is made and projected.
+    pub fold: bool,
+    /// The squared error a value that relighting at lights the fit has not
+    /// seen is expected to leave (the cross-validation's estimate, in its
+    /// units: 8-bit codes for 8-bit images, linear values otherwise), if
+    /// known: a fitted fold may add [`FOLD_SHARE`] of it. Unknown, it may
+    /// add [`FOLD_TOLERANCE`] of the basis's own error on its pixels.
+    pub expected_mse: Option<f64>,
 }
 
 impl Default for CompressOptions {
@@ -100,6 +113,8 @@ impl Default for CompressOptions {
             statistics_pixels: STATISTICS_PIXELS,
             plane_quality: DEFAULT_PLANE_QUALITY,
             code_planes: true,
+            fold: true,
+            expected_mse: None,
         }
     }
 }
@@ -926,6 +941,25 @@ struct ProjectionJob<'a, 'p> {
     kernel: crate::synthesis::kernel::Kernel,
     /// The band's dense weights, if any ([`DenseWeights::of`]).
     dense: Option<&'a DenseWeights>,
+    /// Folded projections: the pixels' sample vectors are projected
+    /// instead of their maps.
+    folded: Option<&'a FoldedJob>,
+    /// Whether the band holds encoded values (the folded projections take
+    /// linear ones).
+    encoded: bool,
+}
+
+/// Pass 2's folded projections ([`crate::precompute::fold`]), one a
+/// projector (the same slots), and the clustering features' when pass 2
+/// assigns clusters.
+struct FoldedJob {
+    projectors: Vec<Folded>,
+    features: Option<Folded>,
+    /// The roughness ([`folding::roughness`]) up to which a pixel is
+    /// folded (infinite: every pixel).
+    limit: f32,
+    /// Neighbouring lights, for the roughness.
+    pairs: Vec<(u32, u32)>,
 }
 
 /// The vectors of [`chunk_maps`]'s cell-major buffer `mt` (N × `m`) one
@@ -1004,6 +1038,9 @@ fn push_centred(pr: &Projector, pixel: &[f32], centred: &mut Vec<f32>) {
 /// (packed) projectors as Φv − Φμ. Writes `out`
 /// ([pixel][sets][P]), each pixel's slot into `chosen` and, with
 /// `nonnegative`, refits without negative light.
+/// With `folded` (one a slot), `x` holds sample vectors
+/// ([`folding::append_sample_vectors`]) and they project them.
+#[allow(clippy::too_many_arguments)]
 fn project_grouped(
     x: &[f32],
     own: &[(u32, &Projector)],
@@ -1012,6 +1049,7 @@ fn project_grouped(
     out: &mut [f32],
     mut chosen: Option<&mut [u32]>,
     mut nonnegative: Option<&mut nonnegative::Scratch>,
+    folded: Option<&[Folded]>,
 ) {
     let cnt = own.len();
     let sets = color.sets();
@@ -1023,7 +1061,15 @@ fn project_grouped(
     for group in order.chunk_by(|&a, &b| own[a].0 == own[b].0) {
         let (slot, pr) = own[group[0]];
         kappa.resize(group.len() * sets * p, 0.0);
-        if let Some(packed) = pr.packed() {
+        if let Some(folded) = folded {
+            rows.clear();
+            rows.extend(
+                group
+                    .iter()
+                    .flat_map(|&j| (0..sets).map(move |s| (j * sets + s) as u32)),
+            );
+            folded[slot as usize].project(x, &rows, &mut kappa);
+        } else if let Some(packed) = pr.packed() {
             // The group's vectors projected where they lie (a gathered copy
             // cost as much again to pack for a matrix product), as Φv − Φμ:
             // no pass centring them (4 % of a JPEG dome's compress).
@@ -1082,6 +1128,55 @@ fn project_assigned(
 ) {
     let (color, p) = (job.color, job.p);
     let cnt = out.len() / (color.sets() * p);
+    if let Some(folded) = job.folded {
+        let split = split_folded(folded, job.band, p0, cnt, job.encoded);
+        let exact = exact_vectors(job, p0, &split.exact, mt);
+        // Features: folded for the folded pixels, of the maps for the rest.
+        let fl = assignment.km.dim;
+        let per_px = |n: usize| (0..(n * color.sets()) as u32).collect::<Vec<u32>>();
+        let mut features = vec![0.0f32; cnt * fl];
+        let mut part = vec![0.0f32; split.fold.len() * fl];
+        folded
+            .features
+            .as_ref()
+            .expect("folded features where pass 2 assigns clusters")
+            .project(&split.samples, &per_px(split.fold.len()), &mut part);
+        for (&j, f) in split.fold.iter().zip(part.chunks_exact(fl)) {
+            features[j * fl..(j + 1) * fl].copy_from_slice(f);
+        }
+        part.resize(split.exact.len() * fl, 0.0);
+        let packed = assignment.features.packed().expect("unaligned");
+        project_rows(packed, &exact, &per_px(split.exact.len()), &mut part);
+        for (&j, f) in split.exact.iter().zip(part.chunks_exact(fl)) {
+            for ((d, &v), &m) in features[j * fl..(j + 1) * fl]
+                .iter_mut()
+                .zip(f)
+                .zip(&assignment.projected_mean)
+            {
+                *d = v - m;
+            }
+        }
+        let own: Vec<(u32, &Projector)> = crate::precompute::cluster::assign(
+            &features,
+            assignment.km.dim,
+            &assignment.km.centres,
+        )
+        .into_iter()
+        .map(|c| (c as u32, &projectors[c as usize]))
+        .collect();
+        project_split(
+            &split,
+            &exact,
+            &own,
+            color,
+            p,
+            out,
+            Some(clusters),
+            nonnegative,
+            &folded.projectors,
+        );
+        return;
+    }
     // The maps a piece of CHUNK pixels at a time (a cell-major piece stays
     // in L2 while it is turned into vectors).
     let dense = job.dense;
@@ -1119,9 +1214,124 @@ fn project_assigned(
             .into_iter()
             .map(|c| (c as u32, &projectors[c as usize]))
             .collect();
-    project_grouped(&x, &own, color, p, out, Some(clusters), nonnegative);
+    project_grouped(&x, &own, color, p, out, Some(clusters), nonnegative, None);
     if mt.is_empty() {
         *mt = x;
+    }
+}
+
+/// A chunk's pixels split between the folded projections and the maps'.
+struct Split {
+    /// Chunk offsets of the folded pixels, rising.
+    fold: Vec<usize>,
+    /// Their sample vectors (linear), one pixel after another.
+    samples: Vec<f32>,
+    /// Chunk offsets of the pixels whose maps are projected, rising.
+    exact: Vec<usize>,
+}
+
+/// Splits pixels `p0 .. p0 + cnt` of `band`: a pixel is folded when its
+/// roughness ([`folding::roughness`]) is within the job's limit (every
+/// pixel where the cells are linear in the samples).
+fn split_folded(folded: &FoldedJob, band: &Band, p0: usize, cnt: usize, encoded: bool) -> Split {
+    let mut x = Vec::new();
+    folding::append_sample_vectors(band, p0, cnt, false, &mut x);
+    let per_px = x.len() / cnt.max(1);
+    let (mut fold, mut exact) = (Vec::with_capacity(cnt), Vec::new());
+    if folded.limit.is_infinite() {
+        fold.extend(0..cnt);
+    } else {
+        for j in 0..cnt {
+            let r = folding::roughness(&x[j * per_px..(j + 1) * per_px], &folded.pairs);
+            if r <= folded.limit {
+                fold.push(j)
+            } else {
+                exact.push(j)
+            }
+        }
+        if !exact.is_empty() {
+            let mut kept = 0;
+            for &j in &fold {
+                x.copy_within(j * per_px..(j + 1) * per_px, kept * per_px);
+                kept += 1;
+            }
+            x.truncate(kept * per_px);
+        }
+    }
+    if encoded {
+        crate::input::imageio::color::decode_extended_in_place(&mut x);
+    }
+    Split {
+        fold,
+        samples: x,
+        exact,
+    }
+}
+
+/// The map vectors (as [`chunk_vectors`] gives them) of the chunk's pixels
+/// `p0 + j` for `j` in `exact`, one pixel after another.
+fn exact_vectors(job: &ProjectionJob, p0: usize, exact: &[usize], mt: &mut Vec<f32>) -> Vec<f32> {
+    let mut x = Vec::new();
+    if exact.is_empty() {
+        return x;
+    }
+    let band = job.band.pick_pixels(exact.iter().map(|&j| p0 + j));
+    match job.dense {
+        Some(dense) => append_dense_vectors(job.sampling, &band, dense, 0, exact.len(), &mut x),
+        None => {
+            for q0 in (0..exact.len()).step_by(CHUNK) {
+                let q = CHUNK.min(exact.len() - q0);
+                chunk_maps(job.sampling, &band, q0, q, mt);
+                chunk_vectors(mt, 3 * q, &mut x);
+            }
+        }
+    }
+    x
+}
+
+/// Projects a [`Split`] chunk: its folded pixels' samples by `folded`, the
+/// rest's map vectors `exact` by their projectors, `own` giving every
+/// pixel's slot and projector; writes `out` ([pixel][sets][P]) and each
+/// pixel's slot into `chosen`.
+#[allow(clippy::too_many_arguments)]
+fn project_split(
+    split: &Split,
+    exact: &[f32],
+    own: &[(u32, &Projector)],
+    color: ColorBasis,
+    p: usize,
+    out: &mut [f32],
+    mut chosen: Option<&mut [u32]>,
+    mut nonnegative: Option<&mut nonnegative::Scratch>,
+    folded: &[Folded],
+) {
+    let per = color.sets() * p;
+    for (pixels, x, fold) in [
+        (&split.fold, &split.samples[..], Some(folded)),
+        (&split.exact, exact, None),
+    ] {
+        if pixels.is_empty() {
+            continue;
+        }
+        let mine: Vec<(u32, &Projector)> = pixels.iter().map(|&j| own[j]).collect();
+        let mut part = vec![0.0f32; pixels.len() * per];
+        let mut slots = vec![0u32; pixels.len()];
+        project_grouped(
+            x,
+            &mine,
+            color,
+            p,
+            &mut part,
+            Some(&mut slots),
+            nonnegative.as_deref_mut(),
+            fold,
+        );
+        for ((&j, k), &slot) in pixels.iter().zip(part.chunks_exact(per)).zip(&slots) {
+            out[j * per..(j + 1) * per].copy_from_slice(k);
+            if let Some(c) = chosen.as_deref_mut() {
+                c[j] = slot;
+            }
+        }
     }
 }
 
@@ -1149,11 +1359,42 @@ fn project_pixels(
         pick,
         kernel,
         dense: _,
+        folded,
+        encoded,
     } = *job;
     let n = sampling.cells();
     let joint = color == ColorBasis::Joint;
     let (sets, dim) = (color.sets(), color.planes() * n);
     let cnt = out.len() / (sets * p);
+    if let Some(folded) = folded {
+        // Unaligned: one candidate a pixel.
+        let split = split_folded(folded, band, p0, cnt, encoded);
+        let exact = exact_vectors(job, p0, &split.exact, mt);
+        let mut candidates: Candidates = Vec::new();
+        let own: Vec<(u32, &Projector)> = (0..cnt)
+            .map(|j| match uniform {
+                Some(pr) => (0, pr),
+                None => {
+                    candidates.clear();
+                    pick(p0 + j, &mut candidates);
+                    assert_eq!(candidates.len(), 1, "an unaligned pixel has one projector");
+                    candidates[0]
+                }
+            })
+            .collect();
+        project_split(
+            &split,
+            &exact,
+            &own,
+            color,
+            p,
+            out,
+            chosen,
+            nonnegative,
+            &folded.projectors,
+        );
+        return;
+    }
     if let Some(pr) = uniform {
         // `maps` serves as the joint colour scratch here.
         project_chunk(sampling, band, pr, color, p0, cnt, mt, maps, out);
@@ -1181,7 +1422,7 @@ fn project_pixels(
     if own.len() == cnt {
         let mut x = Vec::new();
         chunk_vectors(mt, 3 * cnt, &mut x);
-        project_grouped(&x, &own, color, p, out, chosen, nonnegative);
+        project_grouped(&x, &own, color, p, out, chosen, nonnegative, None);
         return;
     }
     let mut raw = vec![0.0f32; 3 * n];
@@ -1444,7 +1685,8 @@ fn unaligned_gram(
 /// With `sample` (unaligned models: the statistics sample's light samples,
 /// gathered in pass 1) the features, k-means and cluster sums are of the
 /// sample alone, no band is read, and instead of each pixel's cluster the
-/// assignment pass 2 applies to every pixel is returned.
+/// assignment pass 2 applies to every pixel is returned, with the sample's
+/// own clusters.
 #[allow(clippy::too_many_arguments)]
 fn cluster_bases(
     ds: &Dataset,
@@ -1458,7 +1700,7 @@ fn cluster_bases(
     kept: Option<&Band>,
     sample: Option<&Band>,
     progress: &dyn Progress,
-) -> Result<(Vec<u16>, Vec<Pca>, Option<ClusterAssignment>)> {
+) -> Result<ClusterBases> {
     assert!(
         sample.is_none() || rotations.is_none(),
         "a gathered sample serves unaligned models"
@@ -1530,6 +1772,8 @@ fn cluster_bases(
             pick: &pick,
             kernel,
             dense: None,
+            folded: None,
+            encoded: sampling.space == InterpolationSpace::Encoded,
         };
         features[y0 * w * fl..(y0 * w + npx) * fl]
             .par_chunks_mut(CHUNK * fl)
@@ -1685,8 +1929,355 @@ fn cluster_bases(
                     .clone()
                     .expect("the unaligned feature projector"),
             )),
+            cluster,
         ),
-        None => (cluster, pcas, None),
+        None => (cluster, pcas, None, Vec::new()),
+    })
+}
+
+/// What [`cluster_bases`] gives: each pixel's cluster (none when pass 2
+/// assigns them), the clusters' PCAs, pass 2's assignment, and the
+/// gathered sample's clusters.
+type ClusterBases = (Vec<u16>, Vec<Pca>, Option<ClusterAssignment>, Vec<u16>);
+
+/// Sample pixels an encoded fold is fitted on ([`make_fold`]), at most.
+const FOLD_FIT_PIXELS: usize = 1 << 15;
+
+/// Sample pixels (others) an encoded fold is checked on, at most.
+const FOLD_CHECK_PIXELS: usize = 1 << 14;
+
+/// Light samples a vector past which no fold is fitted (the fit's normal
+/// equations grow as their square, and a fit needs some pixels a sample).
+const FOLD_MAX_INPUTS: usize = 512;
+
+/// Mixed into the pixel index to split the sample into fit and check
+/// pixels independently of the statistics sample's own hash.
+const FOLD_SALT: u64 = 0x5EED_F01D_0000_0037;
+
+/// How much more squared error a fitted fold may leave than the exact
+/// projection on the check pixels (the maps less their reconstruction,
+/// summed) where the error at unseen lights is not known: the smoothest
+/// pixels are folded up to this, the rest projected exactly.
+pub const FOLD_TOLERANCE: f64 = 0.01;
+
+/// The share of the expected error at unseen lights
+/// ([`CompressOptions::expected_mse`]) a fitted fold may add, measured as
+/// the change of the relit values (in the same units) on the check pixels
+/// (0.5 %: 0.02 dB if the errors add). Measured held out on the RTI
+/// protocol's domes (bench/rti-protocol.sh's relief, tabletop and noisy
+/// tabletop, and the shared POV-Ray dome; encoded interpolation, chosen by
+/// cross-validation): folding every pixel cost 0.09–0.75 dB (the check's
+/// estimate of the added error was 2–8 % of the expected, the rest the
+/// chooser's P moving); 2 % folded 30–100 % of the pixels and cost 0.09
+/// and 0.11 dB where P stayed, 0.5–0.75 dB where P moved; 0.5 % folds 50 %
+/// and 17 % of the relief's and POV-Ray dome's pixels at −0.01 dB and
+/// none of the tabletops' (too few to pay, [`FOLD_LEAST_SHARE`]).
+pub const FOLD_SHARE: f64 = 0.005;
+
+/// A fold serves at least one pixel in this many of the check's, or the
+/// maps of every pixel are projected (a chunk split between the two costs
+/// copies).
+const FOLD_LEAST_SHARE: usize = 10;
+
+/// The units of [`CompressOptions::expected_mse`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Units {
+    /// Linear values.
+    Linear,
+    /// 8-bit codes of linear values.
+    Linear8,
+    /// 8-bit sRGB codes.
+    Srgb8,
+}
+
+impl Units {
+    /// A relit linear value in these units.
+    fn of(self, v: f32) -> f64 {
+        match self {
+            Units::Linear => v as f64,
+            Units::Linear8 => 255.0 * v.clamp(0.0, 1.0) as f64,
+            Units::Srgb8 => {
+                255.0 * crate::input::imageio::color::linear_to_srgb(v.clamp(0.0, 1.0)) as f64
+            }
+        }
+    }
+}
+
+/// Sample pixels a fold is fitted and checked on: a band of them, their
+/// pixel indices in the image (for the split) and their projector slots.
+struct FoldSource<'a> {
+    band: &'a Band,
+    global: Vec<usize>,
+    slots: Vec<u32>,
+}
+
+/// `f(slot, rows, out)` for each slot's vectors (`slots[r]` vector r's),
+/// P results a vector, gathered back in vector order.
+fn by_slot(slots: &[u32], p: usize, mut f: impl FnMut(usize, &[u32], &mut [f32])) -> Vec<f32> {
+    let mut order: Vec<usize> = (0..slots.len()).collect();
+    order.sort_by_key(|&r| slots[r]);
+    let mut out = vec![0.0f32; slots.len() * p];
+    let (mut rows, mut tmp) = (Vec::new(), Vec::new());
+    for group in order.chunk_by(|&a, &b| slots[a] == slots[b]) {
+        rows.clear();
+        rows.extend(group.iter().map(|&r| r as u32));
+        tmp.resize(rows.len() * p, 0.0);
+        f(slots[group[0]] as usize, &rows, &mut tmp);
+        for (&r, k) in group.iter().zip(tmp.chunks_exact(p)) {
+            out[r * p..(r + 1) * p].copy_from_slice(k);
+        }
+    }
+    out
+}
+
+/// Pass 2's folded projections ([`crate::precompute::fold`]) of unaligned
+/// `projectors` (and of `assignment`'s features): exact folds where the
+/// cells are linear in the samples; for encoded interpolation, folds fitted
+/// on some of `source`'s pixels, kept when on others their maps' squared
+/// error from the reconstruction (clusters assigned as pass 2 would) is
+/// within [`FOLD_TOLERANCE`] of the exact projection's. `None`: project
+/// the maps.
+#[allow(clippy::too_many_arguments)]
+fn make_fold(
+    sampling: &CellSampling,
+    directions: &[[f64; 3]],
+    expected: Option<(f64, Units)>,
+    color: ColorBasis,
+    p: usize,
+    projectors: &[Projector],
+    assignment: Option<&ClusterAssignment>,
+    source: Option<FoldSource>,
+) -> Option<FoldedJob> {
+    let planes = color.planes();
+    let sets = color.sets();
+    let w = folding::interpolation_matrix(sampling);
+    if folding::is_linear(sampling) {
+        return Some(FoldedJob {
+            projectors: projectors
+                .par_iter()
+                .map(|pr| Folded::linear(&pr.matrix, &pr.mean, &w, planes))
+                .collect(),
+            features: assignment
+                .map(|a| Folded::linear(&a.features.matrix, &a.features.mean, &w, planes)),
+            limit: f32::INFINITY,
+            pairs: Vec::new(),
+        });
+    }
+    let pairs = folding::light_pairs(directions);
+    let source = source?;
+    let din = planes * sampling.lights;
+    if din > FOLD_MAX_INPUTS {
+        return None;
+    }
+    let encoded = sampling.space == InterpolationSpace::Encoded;
+    let n = source.global.len();
+    let rf = (FOLD_FIT_PIXELS as f64 / n.max(1) as f64).min(0.5);
+    let rc = (FOLD_CHECK_PIXELS as f64 / n.max(1) as f64).min(0.5);
+    let (mut fit_px, mut check_px) = (Vec::new(), Vec::new());
+    for (j, &g) in source.global.iter().enumerate() {
+        let u = (crate::input::dataset::splitmix64(g as u64 ^ FOLD_SALT) >> 11) as f64
+            / (1u64 << 53) as f64;
+        if u < rf {
+            fit_px.push(j);
+        } else if u < rf + rc {
+            check_px.push(j);
+        }
+    }
+    if fit_px.is_empty() || check_px.is_empty() {
+        return None;
+    }
+    let packed = |t: usize| projectors[t].packed().expect("unaligned projectors");
+    // A chunk of the source's pixels: sample vectors, maps' vectors, the
+    // vectors' slots, the pixels' roughness.
+    let pieces = |chunk: &[usize]| {
+        let band = source.band.pick_pixels(chunk.iter().copied());
+        let cnt = chunk.len();
+        let (mut s, mut mt, mut x) = (Vec::new(), Vec::new(), Vec::new());
+        folding::append_sample_vectors(&band, 0, cnt, false, &mut s);
+        let per_px = s.len() / cnt.max(1);
+        let rough: Vec<f32> = s
+            .chunks_exact(per_px.max(1))
+            .map(|e| folding::roughness(e, &pairs))
+            .collect();
+        if encoded {
+            crate::input::imageio::color::decode_extended_in_place(&mut s);
+        }
+        chunk_maps(sampling, &band, 0, cnt, &mut mt);
+        chunk_vectors(&mt, 3 * cnt, &mut x);
+        let slots: Vec<u32> = chunk
+            .iter()
+            .flat_map(|&j| std::iter::repeat_n(source.slots[j], sets))
+            .collect();
+        (s, x, slots, rough)
+    };
+    let all_rows = |count: usize| (0..count as u32).collect::<Vec<u32>>();
+    // Fit: every vector's Φv for its own basis (and the features' basis).
+    let nd = assignment.map_or(0, |a| a.features.matrix.len() / a.features.mean.len());
+    // Per chunk: samples, Φv of the own basis, Φv of the features', slots.
+    type Part = (Vec<f32>, Vec<f32>, Vec<f32>, Vec<u32>);
+    let parts: Vec<Part> = fit_px
+        .par_chunks(CHUNK)
+        .map(|chunk| {
+            let (s, x, slots, _) = pieces(chunk);
+            let y = by_slot(&slots, p, |t, rows, out| {
+                project_rows(packed(t), &x, rows, out)
+            });
+            let mut yf = vec![0.0f32; slots.len() * nd];
+            if let Some(a) = assignment {
+                let rows = all_rows(slots.len());
+                project_rows(a.features.packed().expect("unaligned"), &x, &rows, &mut yf);
+            }
+            (s, y, yf, slots)
+        })
+        .collect();
+    let mut s_all = Vec::new();
+    let mut y_all = Vec::new();
+    let mut yf_all = Vec::new();
+    let mut slots_all = Vec::new();
+    for (s, y, yf, slots) in parts {
+        s_all.extend_from_slice(&s);
+        y_all.extend_from_slice(&y);
+        yf_all.extend_from_slice(&yf);
+        slots_all.extend_from_slice(&slots);
+    }
+    let targets: Vec<folding::Target> = projectors
+        .iter()
+        .map(|pr| folding::Target {
+            matrix: &pr.matrix,
+            mean: &pr.mean,
+        })
+        .collect();
+    let fitted = folding::fit(&targets, &w, planes, &s_all, &y_all, &slots_all, p);
+    let fitted_features = assignment.map(|a| {
+        let zeros = vec![0u32; slots_all.len()];
+        let target = folding::Target {
+            matrix: &a.features.matrix,
+            mean: &a.features.mean,
+        };
+        folding::fit(&[target], &w, planes, &s_all, &yf_all, &zeros, nd)
+            .pop()
+            .expect("one target")
+    });
+    drop((s_all, y_all, yf_all, slots_all));
+    // Check: the error the exact projection leaves, and the fold's.
+    let means: Vec<Vec<f32>> = projectors
+        .iter()
+        .map(|pr| folding::projected_mean(&pr.matrix, &pr.mean))
+        .collect();
+    let checked: Vec<Vec<(f32, f64, f64)>> = check_px
+        .par_chunks(CHUNK)
+        .map(|chunk| {
+            let (s, x, slots, rough) = pieces(chunk);
+            let exact = |slots: &[u32]| {
+                by_slot(slots, p, |t, rows, out| {
+                    project_rows(packed(t), &x, rows, out);
+                    for k in out.chunks_exact_mut(p) {
+                        k.iter_mut().zip(&means[t]).for_each(|(k, &m)| *k -= m);
+                    }
+                })
+            };
+            let folded_slots: Vec<u32> = match (assignment, &fitted_features) {
+                (Some(a), Some(ff)) => {
+                    let mut feat = vec![0.0f32; slots.len() * nd];
+                    ff.project(&s, &all_rows(slots.len()), &mut feat);
+                    crate::precompute::cluster::assign(&feat, a.km.dim, &a.km.centres)
+                        .into_iter()
+                        .flat_map(|c| std::iter::repeat_n(c as u32, sets))
+                        .collect()
+                }
+                _ => slots.clone(),
+            };
+            let kappa = by_slot(&folded_slots, p, |t, rows, out| {
+                fitted[t].project(&s, rows, out)
+            });
+            let k_exact = exact(&slots);
+            let k_there = if folded_slots == slots {
+                k_exact.clone()
+            } else {
+                exact(&folded_slots)
+            };
+            let d = x.len() / slots.len().max(1);
+            let residual = |r: usize, t: usize, k: &[f32]| -> f64 {
+                let v = &x[r * d..(r + 1) * d];
+                let mean = &projectors[t].mean;
+                let total: f64 = v
+                    .iter()
+                    .zip(mean)
+                    .map(|(&a, &m)| (a as f64 - m as f64).powi(2))
+                    .sum();
+                total - k.iter().map(|&c| (c as f64).powi(2)).sum::<f64>()
+            };
+            // The map a vector's coefficients `k` of projector `t` give.
+            let mut recon = vec![0.0f32; d];
+            let mut rebuild = |t: usize, k: &[f32], out: &mut Vec<f32>| {
+                let pr = &projectors[t];
+                recon.copy_from_slice(&pr.mean);
+                for (&c, row) in k.iter().zip(pr.matrix.chunks_exact(d)) {
+                    recon.iter_mut().zip(row).for_each(|(r, &b)| *r += c * b);
+                }
+                out.clear();
+                out.extend_from_slice(&recon);
+            };
+            let (mut a, mut b) = (Vec::new(), Vec::new());
+            // Per pixel: its roughness, and the exact projection's error and
+            // the fold's (or, where the error at unseen lights is known, 0
+            // and the change of the relit values in its units).
+            (0..chunk.len())
+                .map(|j| {
+                    let (mut e_exact, mut e_fold) = (0.0f64, 0.0f64);
+                    for r in j * sets..(j + 1) * sets {
+                        let (t, u) = (slots[r] as usize, folded_slots[r] as usize);
+                        if let Some((_, units)) = expected {
+                            rebuild(t, &k_exact[r * p..(r + 1) * p], &mut a);
+                            rebuild(u, &kappa[r * p..(r + 1) * p], &mut b);
+                            e_fold += a
+                                .iter()
+                                .zip(&b)
+                                .map(|(&x, &y)| (units.of(x) - units.of(y)).powi(2))
+                                .sum::<f64>();
+                            continue;
+                        }
+                        e_exact += residual(r, t, &k_exact[r * p..(r + 1) * p]);
+                        let there = &k_there[r * p..(r + 1) * p];
+                        let off: f64 = kappa[r * p..(r + 1) * p]
+                            .iter()
+                            .zip(there)
+                            .map(|(&a, &b)| (a as f64 - b as f64).powi(2))
+                            .sum();
+                        e_fold += residual(r, u, there) + off;
+                    }
+                    (rough[j], e_exact, e_fold)
+                })
+                .collect()
+        })
+        .collect();
+    // The smoothest pixels are folded, as many as keep the fold's added
+    // error within the tolerance of the exact projection's.
+    let mut checked: Vec<(f32, f64, f64)> = checked.into_iter().flatten().collect();
+    let e_exact: f64 = checked.iter().map(|c| c.1).sum();
+    let allowed = match expected {
+        // Every relit value of the check pixels (3 planes of N cells).
+        Some((mse, _)) => FOLD_SHARE * mse * (checked.len() * 3 * sampling.cells()) as f64,
+        None => FOLD_TOLERANCE * e_exact,
+    };
+    checked.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let (mut added, mut folded, mut limit) = (0.0f64, 0usize, f32::NEG_INFINITY);
+    // (The added error is not monotone in the roughness: the longest
+    // prefix within the allowance.)
+    for (i, &(r, e, f)) in checked.iter().enumerate() {
+        added += f - e;
+        if added <= allowed {
+            (folded, limit) = (i + 1, r);
+        }
+    }
+    if folded * FOLD_LEAST_SHARE < checked.len() {
+        return None;
+    }
+    Some(FoldedJob {
+        projectors: fitted,
+        features: fitted_features,
+        limit,
+        pairs,
     })
 }
 
@@ -2037,7 +2628,7 @@ pub fn compress_sharing(
     drop(acc);
 
     // Clustered PCA: each pixel's cluster and every cluster's basis.
-    let (mut pixel_cluster, pcas, assignment) = if clusters > 1 {
+    let (mut pixel_cluster, pcas, assignment, sample_cluster) = if clusters > 1 {
         cluster_bases(
             ds,
             &sampling,
@@ -2052,9 +2643,8 @@ pub fn compress_sharing(
             progress,
         )?
     } else {
-        (Vec::new(), vec![pca], None)
+        (Vec::new(), vec![pca], None, Vec::new())
     };
-    drop(sample);
 
     // Projectors for the (cluster, bin) pairs in use, in the order of the
     // pairs; `slot_of` gives a pixel's. Clusters assigned in pass 2: every
@@ -2096,6 +2686,55 @@ pub fn compress_sharing(
     } else {
         Vec::new()
     };
+
+    // Folded projections (unaligned models): exact where the cells are
+    // linear in the samples; for encoded values fitted on sample pixels at
+    // hand (the gathered sample, or the one band kept) and kept only where
+    // they check out on others.
+    let fold_job: Option<FoldedJob> = if opts.fold && !aligned {
+        let source = match (&sample, &kept) {
+            (Some(band), _) => Some(FoldSource {
+                band,
+                global: stats.offsets_in(0, w * h),
+                slots: sample_cluster.iter().map(|&c| c as u32).collect(),
+            }),
+            (None, Some(band)) => Some(FoldSource {
+                band,
+                global: (0..w * h).collect(),
+                slots: if pixel_slot.is_empty() {
+                    vec![0; w * h]
+                } else {
+                    pixel_slot.clone()
+                },
+            }),
+            _ => None,
+        };
+        progress.begin("folding the projection", 1);
+        let units = match (ds.integer_images(), ds.integer_encoding) {
+            (false, _) => Units::Linear,
+            (true, crate::input::imageio::Encoding::Srgb) => Units::Srgb8,
+            (true, _) => Units::Linear8,
+        };
+        let job = make_fold(
+            &sampling,
+            &ds.directions(),
+            opts.expected_mse.map(|mse| (mse, units)),
+            color,
+            p,
+            &projectors,
+            assignment.as_ref(),
+            source,
+        );
+        progress.advance(1);
+        progress.end();
+        job
+    } else {
+        None
+    };
+    drop(sample);
+    // Pass 2's bands hold encoded values when interpolating in them (the
+    // folded pixels' samples are decoded, the others' maps made as ever).
+    let band_encoded = sampling.space == InterpolationSpace::Encoded;
 
     // Each pixel's slot as pass 2 chooses it among its neighbours' angles,
     // or its cluster as pass 2 assigns it.
@@ -2188,6 +2827,8 @@ pub fn compress_sharing(
                     pick: &pick,
                     kernel,
                     dense: dense.as_ref(),
+                    folded: fold_job.as_ref(),
+                    encoded: band_encoded,
                 };
                 let project = |ci: usize,
                                out: &mut [f32],

@@ -15,6 +15,7 @@ pub mod choose;
 pub mod cluster;
 pub mod compress;
 pub mod fixed_cells;
+pub mod fold;
 pub mod grid;
 pub mod interpolate;
 pub mod model;
