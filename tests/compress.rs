@@ -701,4 +701,42 @@ fn folded_projection_of_encoded_interpolation_stays_within_its_tolerance() {
             assert!(model_bytes(1, &ds, &opts(true)) == model_bytes(3, &ds, &opts(true)));
         }
     }
+    // With the error at unseen lights known (the chooser's estimate, in
+    // 8-bit codes), the fold may change the relit codes by FOLD_SHARE of
+    // it (here on check pixels; the whole image within twice that).
+    let expected = 4.0;
+    let opts = |fold| CompressOptions {
+        components: 8,
+        color: ColorBasis::Joint,
+        alignment: Alignment::None,
+        quantization: Quantization::F32,
+        interpolation_space: eigenlight::precompute::interpolate::InterpolationSpace::Encoded,
+        statistics_pixels: 1000,
+        expected_mse: Some(expected),
+        fold,
+        ..Default::default()
+    };
+    let exact = compress(&ds, &opts(false), &Silent).unwrap();
+    let folded = compress(&ds, &opts(true), &Silent).unwrap();
+    assert!(
+        folded.coefficients != exact.coefficients,
+        "the fold was kept"
+    );
+    let (_, a) = maps_and_reconstruction(&ds, &exact);
+    let (_, b) = maps_and_reconstruction(&ds, &folded);
+    let code = |v: f32| {
+        255.0 * eigenlight::input::imageio::color::linear_to_srgb(v.clamp(0.0, 1.0)) as f64
+    };
+    let change = a
+        .iter()
+        .zip(&b)
+        .map(|(&x, &y)| (code(x) - code(y)).powi(2))
+        .sum::<f64>()
+        / a.len() as f64;
+    let share = eigenlight::precompute::compress::FOLD_SHARE;
+    eprintln!("expected MSE {expected}: the fold changed the codes by {change:.4e} (MSE)");
+    assert!(
+        change <= 2.0 * share * expected,
+        "{change} against {expected}"
+    );
 }

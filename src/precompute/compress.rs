@@ -79,11 +79,12 @@ pub struct CompressOptions {
     /// Whether a [`Quantization::Webp`] fit codes its planes (else its
     /// 8-bit codes are left as they are, for the chooser to code).
     pub code_planes: bool,
-    /// Whether an unaligned model projects each pixel's light samples
-    /// directly ([`crate::precompute::fold`]): exactly where the
-    /// interpolation is linear, and by a fitted projection for encoded
-    /// values where that checks out on sample pixels
-    /// ([`FOLD_TOLERANCE`]). Else every pixel's map is made and projected.
+    /// Whether an unaligned model projects pixels' light samples directly
+    /// ([`crate::precompute::fold`]): every pixel's, exactly, where the
+    /// cells are linear in the samples; with encoded interpolation, by a
+    /// fitted projection, only the smoothest pixels', as many as keep the
+    /// added error within [`FOLD_SHARE`] (or [`FOLD_TOLERANCE`]). Else
+    /// every pixel's map is made and projected.
     pub fold: bool,
     /// The squared error a value that relighting at lights the fit has not
     /// seen is expected to leave (the cross-validation's estimate, in its
@@ -1971,7 +1972,7 @@ pub const FOLD_TOLERANCE: f64 = 0.01;
 /// chooser's P moving); 2 % folded 30–100 % of the pixels and cost 0.09
 /// and 0.11 dB where P stayed, 0.5–0.75 dB where P moved; 0.5 % folds 50 %
 /// and 17 % of the relief's and POV-Ray dome's pixels at −0.01 dB and
-/// none of the tabletops' (too few to pay, [`FOLD_LEAST_SHARE`]).
+/// none of the tabletops' (under a tenth of the pixels: too few to pay for the split).
 pub const FOLD_SHARE: f64 = 0.005;
 
 /// A fold serves at least one pixel in this many of the check's, or the
@@ -2033,10 +2034,12 @@ fn by_slot(slots: &[u32], p: usize, mut f: impl FnMut(usize, &[u32], &mut [f32])
 /// Pass 2's folded projections ([`crate::precompute::fold`]) of unaligned
 /// `projectors` (and of `assignment`'s features): exact folds where the
 /// cells are linear in the samples; for encoded interpolation, folds fitted
-/// on some of `source`'s pixels, kept when on others their maps' squared
-/// error from the reconstruction (clusters assigned as pass 2 would) is
-/// within [`FOLD_TOLERANCE`] of the exact projection's. `None`: project
-/// the maps.
+/// on some of `source`'s pixels and, checked on others (clusters assigned
+/// as pass 2 would), kept for the smoothest pixels (least
+/// [`folding::roughness`]), as many as keep the relit values' change within
+/// [`FOLD_SHARE`] of `expected` (the error at unseen lights, and its units)
+/// or, without it, the maps' squared error within [`FOLD_TOLERANCE`] of
+/// the exact projection's. `None`: project every pixel's maps.
 #[allow(clippy::too_many_arguments)]
 fn make_fold(
     sampling: &CellSampling,
@@ -2050,6 +2053,11 @@ fn make_fold(
 ) -> Option<FoldedJob> {
     let planes = color.planes();
     let sets = color.sets();
+    // As many lights as cells (a light on every cell centre): a pixel's
+    // samples are as many values as its map, and folding saves nothing.
+    if sampling.lights >= sampling.cells() {
+        return None;
+    }
     let w = folding::interpolation_matrix(sampling);
     if folding::is_linear(sampling) {
         return Some(FoldedJob {

@@ -18,7 +18,10 @@
 //! decode(W encode(αs)) ≈ α·decode(W encode(s)), and a matrix on s keeps
 //! that scaling (pixels of one basis differ most by their brightness);
 //! a matrix on the encoded values cannot. Whether such a fit is good
-//! enough is the caller's check (on other pixels than it was fitted on).
+//! enough is the caller's check (on other pixels than it was fitted on):
+//! measured on RTI domes, folding every pixel this way cost 0.2–0.3 dB at
+//! held-out lights, so compress folds only the pixels [`roughness`] ranks
+//! smoothest, as many as the check allows, and projects the others' maps.
 
 use crate::input::dataset::Band;
 use crate::precompute::interpolate::{CellSampling, InterpolationSpace};
@@ -153,12 +156,29 @@ pub fn append_sample_vectors(
 ) {
     let lights = band.images.len();
     let at = out.len();
-    out.resize(at + 3 * cnt * lights, 0.0);
+    let m = 3 * cnt;
+    out.resize(at + m * lights, 0.0);
     let dst = &mut out[at..];
-    for (l, img) in band.images.iter().enumerate() {
-        let src = &img[p0 * 3..(p0 + cnt) * 3];
-        for (r, &v) in src.iter().enumerate() {
-            dst[r * lights + l] = v;
+    // Eight rows (pixel planes) at a time: each image gives a contiguous
+    // run of eight values, and the eight rows being written stay in L1
+    // while every light passes (one light at a time, a row a value, wrote
+    // each value to another cache line: at 349 lights that took twice as
+    // long as projecting them).
+    const W: usize = 8;
+    let whole = m / W * W;
+    for r0 in (0..whole).step_by(W) {
+        let d = &mut dst[r0 * lights..(r0 + W) * lights];
+        for (l, img) in band.images.iter().enumerate() {
+            let at = p0 * 3 + r0;
+            let src: &[f32; W] = img[at..at + W].try_into().expect("eight values");
+            for (q, &v) in src.iter().enumerate() {
+                d[q * lights + l] = v;
+            }
+        }
+    }
+    for r in whole..m {
+        for (l, img) in band.images.iter().enumerate() {
+            dst[r * lights + l] = img[p0 * 3 + r];
         }
     }
     if encoded {
