@@ -476,24 +476,6 @@ mod tests {
             .collect()
     }
 
-    /// The files of a folder, by name relative to it.
-    fn files(dir: &Path) -> std::collections::BTreeMap<String, Vec<u8>> {
-        let mut out = std::collections::BTreeMap::new();
-        let mut stack = vec![dir.to_path_buf()];
-        while let Some(d) = stack.pop() {
-            for e in std::fs::read_dir(&d).unwrap() {
-                let p = e.unwrap().path();
-                if p.is_dir() {
-                    stack.push(p);
-                } else {
-                    let name = p.strip_prefix(dir).unwrap().to_string_lossy().into_owned();
-                    out.insert(name, std::fs::read(&p).unwrap());
-                }
-            }
-        }
-        out
-    }
-
     /// Writes `px` pushed in pieces of `piece` pixels.
     fn write(
         dir: &Path,
@@ -574,7 +556,7 @@ mod tests {
         for piece in [w * 3 + 7, 200 * w, w * h] {
             let dir = tempfile::tempdir().unwrap();
             let listed = write(dir.path(), &px, w, h, piece, RelightLayout::DeepZoom);
-            let mut got = files(dir.path());
+            let mut got = crate::web::relight_format::tests::folder(dir.path());
             let dzi = got.remove("pic.dzi").unwrap();
             assert!(
                 String::from_utf8(dzi)

@@ -1195,11 +1195,11 @@ impl RelightImage {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
     /// The files of folder `dir` (and its subfolders), by relative name.
-    fn folder(dir: &Path) -> std::collections::BTreeMap<String, Vec<u8>> {
+    pub(crate) fn folder(dir: &Path) -> std::collections::BTreeMap<String, Vec<u8>> {
         let mut out = std::collections::BTreeMap::new();
         let mut stack = vec![dir.to_path_buf()];
         while let Some(d) = stack.pop() {
