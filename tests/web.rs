@@ -9,7 +9,7 @@
 
 mod common;
 
-use common::browser::run_chromium;
+use common::browser::page_report;
 
 use eigenlight::input::imageio::{Encoding, RgbImage, read_rgb};
 use eigenlight::precompute::grid::{HemisphereGrid, Projection};
@@ -426,41 +426,36 @@ fn slow_clients_do_not_lock_out_others() {
     }
 }
 
-fn dump_dom(url: &str) -> String {
-    run_chromium(url, &["--dump-dom".to_string()])
+/// The page's self test result (`?selftest=…`), as it reported it; a
+/// failure if it reported an error instead.
+fn selftest_report(url: &str) -> String {
+    let r = page_report(url, &[]);
+    assert_eq!(r.kind, "selftest", "{url}: the page reported {r:?}");
+    r.text
 }
 
-/// The text of `<pre id="selftest">` (where the page also reports errors).
-fn selftest_text(dom: &str) -> String {
-    let start = dom
-        .find("id=\"selftest\"")
-        .and_then(|i| dom[i..].find('>').map(|j| i + j + 1))
-        .unwrap_or_else(|| panic!("no #selftest in the page: {dom}"));
-    let end = dom[start..].find("</pre>").unwrap() + start;
-    dom[start..end]
-        .replace("&quot;", "\"")
-        .replace("&lt;", "<")
-        .replace("&gt;", ">")
-        .replace("&amp;", "&")
-}
-
-/// A screenshot of the page in test mode, cropped to the image.
-fn screenshot(url: &str, dir: &Path, name: &str) -> RgbImage {
-    let path = dir.join(format!("{name}.png"));
-    run_chromium(
+/// The page's first frame in test mode (`?test=1`), as the canvas holds it,
+/// cropped to the image; a failure naming the page's error if it had one.
+fn page_frame(url: &str) -> RgbImage {
+    let r = page_report(
         url,
-        &[
-            format!("--window-size={},{}", W.max(320), H.max(240)),
-            format!("--screenshot={}", path.display()),
-        ],
+        &[format!("--window-size={},{}", W.max(320), H.max(240))],
     );
-    let shot = read_rgb(&path, Encoding::Linear)
-        .unwrap_or_else(|e| panic!("chromium wrote no screenshot of {url}: {e}"));
-    assert!(shot.width >= W && shot.height >= H, "screenshot too small");
+    assert_eq!(r.kind, "frame", "{url}: the page reported {r:?}");
+    let mut parts = r.text.split(' ');
+    let mut size = || -> usize { parts.next().unwrap().parse().unwrap() };
+    let (w, h) = (size(), size());
+    let hex = parts.next().unwrap();
+    assert!(
+        w >= W && h >= H && hex.len() == w * h * 6,
+        "{url}: a {w}×{h} frame"
+    );
+    let byte = |i: usize| u8::from_str_radix(&hex[2 * i..2 * i + 2], 16).unwrap();
     let mut out = RgbImage::new(W, H);
     for y in 0..H {
-        let src = &shot.pixels[(y * shot.width) * 3..(y * shot.width + W) * 3];
-        out.pixels[y * W * 3..(y + 1) * W * 3].copy_from_slice(src);
+        for x in 0..W * 3 {
+            out.pixels[y * W * 3 + x] = byte(y * w * 3 + x) as f32 / 255.0;
+        }
     }
     out
 }
@@ -499,20 +494,17 @@ fn compare_with_cli(model: &str, cases: &[(String, Vec<String>, f64)]) {
                 scope.spawn(move || {
                     let url = format!("{}index.html?{query}&test=1", s.url);
                     let name = format!("case{i}");
-                    let page = screenshot(&url, dir, &name);
+                    let page = page_frame(&url);
                     let args: Vec<&str> = args.iter().map(String::as_str).collect();
                     let want = cli_relight(model, &args, dir, &name);
                     let psnr = eigenlight::eval::metrics::psnr(&want.pixels, &page.pixels);
                     eprintln!("browser vs CLI, {model} ?{query}: PSNR {psnr:.2} dB");
-                    if psnr < *floor {
-                        let dom = dump_dom(&url);
-                        panic!(
-                            "{model} ?{query}: the page differs from `eigenlight relight \
-                             {model} {}`: PSNR {psnr:.2} dB < {floor} dB; the page says {:?}",
-                            args.join(" "),
-                            selftest_text(&dom)
-                        );
-                    }
+                    assert!(
+                        psnr >= *floor,
+                        "{model} ?{query}: the page differs from `eigenlight relight \
+                         {model} {}`: PSNR {psnr:.2} dB < {floor} dB",
+                        args.join(" "),
+                    );
                 })
             })
             .collect();
@@ -846,7 +838,7 @@ fn browser_interpolation_matches_the_grid() {
         spec.join("%7C"),
         list.join(";")
     );
-    let text = selftest_text(&dump_dom(&url));
+    let text = selftest_report(&url);
     let got: serde_json::Value = serde_json::from_str(&text)
         .unwrap_or_else(|e| panic!("the page's self test gave {text:?} ({e})"));
     let got = got.as_array().unwrap();
@@ -954,13 +946,7 @@ fn browser_decodes_coded_planes_to_the_cli_codes() {
             status, 404,
             "{name}: a coded export has no coefficients.bin"
         );
-        // The page decodes the planes off the virtual clock: on a loaded
-        // machine the DOM can be dumped before it has (seen once in CI, an
-        // empty answer), so it is asked again.
-        let text = (0..3)
-            .map(|_| selftest_text(&dump_dom(&format!("{}index.html?selftest=codes", s.url))))
-            .find(|t| !t.is_empty())
-            .unwrap_or_default();
+        let text = selftest_report(&format!("{}index.html?selftest=codes", s.url));
         let got: serde_json::Value = serde_json::from_str(&text)
             .unwrap_or_else(|e| panic!("{name}: the page's self test gave {text:?} ({e})"));
         let table: Vec<u64> = (0..=255u8).map(|y| luma_to_rgb(y) as u64).collect();

@@ -11,10 +11,16 @@
 // the per-pixel sum.
 //
 // URL parameters: light=x,y,z | none, intensity=I, sky=NAME, rotate=DEG,
-// exposure=EV, k=K, test=1 (only the canvas, 1:1, top left: for screenshots),
+// exposure=EV, k=K, test=1 (only the canvas, 1:1, top left; the first frame's
+// pixels are also logged to the console, for the browser tests),
 // bench=N (time N frames with the eigen-numbers recomputed, show the median),
 // selftest=interp&dirs=x,y,z;x,y,z…[&grid=model|Q,projection|…] (writes the
 // directional-light interpolation weights as JSON into #selftest).
+//
+// The tests read results from the console (`report`): decoding runs off the
+// main thread, so a page dumped or photographed at the end of a virtual-time
+// budget may not have finished on a loaded machine; a console line comes
+// when the result exists.
 'use strict';
 
 (function () {
@@ -22,6 +28,10 @@
   const testMode = params.get('test') === '1';
   const selftest = params.get('selftest');
   const $ = (id) => document.getElementById(id);
+  // One console line per result, for the tests: "eigenlight-KIND TEXT".
+  const report = (kind, text) => {
+    if (testMode || selftest) console.log(`eigenlight-${kind} ${text}`);
+  };
 
   // ---------------------------------------------------------------- f16
 
@@ -757,6 +767,7 @@ void main() {
     out.textContent = JSON.stringify(result);
     out.hidden = false;
     document.title = 'ready';
+    report('selftest', out.textContent);
   }
 
   // ?selftest=codes: FNV-1a (32-bit) hashes of the 8-bit coefficient
@@ -785,6 +796,27 @@ void main() {
     });
     out.hidden = false;
     document.title = 'ready';
+    report('selftest', out.textContent);
+  }
+
+  // The canvas as drawn (its buffer is preserved), top row first: "W H HEX",
+  // HEX the RGB bytes.
+  function framePixels(gl) {
+    const w = gl.drawingBufferWidth;
+    const h = gl.drawingBufferHeight;
+    const rgba = new Uint8Array(w * h * 4);
+    gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+    gl.readPixels(0, 0, w, h, gl.RGBA, gl.UNSIGNED_BYTE, rgba);
+    const hex = new Array(w * h * 3);
+    for (let y = 0; y < h; y++) {
+      const row = (h - 1 - y) * w * 4;
+      for (let x = 0; x < w; x++) {
+        for (let c = 0; c < 3; c++) {
+          hex[(y * w + x) * 3 + c] = rgba[row + x * 4 + c].toString(16).padStart(2, '0');
+        }
+      }
+    }
+    return `${w} ${h} ${hex.join('')}`;
   }
 
   // ---------------------------------------------------------------- the app
@@ -806,6 +838,7 @@ void main() {
     out.textContent = 'error: ' + msg;
     out.hidden = false;
     document.title = 'error';
+    report('error', msg.replace(/\s+/g, ' '));
     console.error(e);
   }
 
@@ -974,7 +1007,10 @@ void main() {
       if (firstFrame) {
         firstFrame = false;
         $('status').textContent = '';
-        if (testMode) document.title = 'ready';
+        if (testMode) {
+          document.title = 'ready';
+          report('frame', framePixels(renderer.gl));
+        }
         document.body.dataset.ready = '1';
       }
     }

@@ -6,6 +6,7 @@
 use std::io::Read;
 use std::path::PathBuf;
 use std::process::{Command, Stdio};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 /// How to get Chromium, for failure messages.
@@ -42,49 +43,18 @@ pub fn chromium() -> PathBuf {
     );
 }
 
-/// Runs headless Chromium on `url` with `extra` arguments; its stdout.
-pub fn run_chromium(url: &str, extra: &[String]) -> String {
-    run_chromium_logged(url, extra, false).0
-}
-
-/// [`run_chromium`]; with `log`, Chromium also prints its log (the page's
-/// console messages among it, as `…:CONSOLE…` lines at their level) and
-/// that comes back as the second string.
-pub fn run_chromium_logged(url: &str, extra: &[String], log: bool) -> (String, String) {
-    // 15 virtual seconds unless `extra` names its own budget (Chromium
-    // takes the first of two).
-    let budget = (!extra
-        .iter()
-        .any(|a| a.starts_with("--virtual-time-budget=")))
-    .then(|| "--virtual-time-budget=15000".to_string());
-    let args: Vec<String> = budget.into_iter().chain(extra.iter().cloned()).collect();
-    let mut run = Running::start(url, &args, log);
-    let started = Instant::now();
-    loop {
-        if run.child.try_wait().unwrap().is_some() {
-            break;
-        }
-        if started.elapsed() > Duration::from_secs(90) {
-            run.stop();
-            panic!("chromium took over 90 s on {url}");
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    run.output()
-}
-
 /// Runs headless Chromium on `url` with `extra` arguments in real time (no
 /// virtual clock: a page that waits on its network and its GPU waits as
 /// long as they take) until `done()` holds or `limit` has passed, then
-/// stops it. Whether `done()` held, and Chromium's log (as
-/// [`run_chromium_logged`]'s).
+/// stops it. Whether `done()` held, and Chromium's log (the page's console
+/// messages among it, as `…:CONSOLE…` lines at their level).
 pub fn run_chromium_until(
     url: &str,
     extra: &[String],
     done: impl Fn() -> bool,
     limit: Duration,
 ) -> (bool, String) {
-    let mut run = Running::start(url, extra, true);
+    let mut run = Running::start(url, extra);
     let started = Instant::now();
     let finished = loop {
         if done() {
@@ -99,16 +69,69 @@ pub fn run_chromium_until(
     (finished, run.output().1)
 }
 
+/// What the page logged with the viewer's `report` (a console line
+/// `eigenlight-KIND TEXT`): its kind and text.
+#[derive(Debug)]
+pub struct PageReport {
+    /// `frame`, `selftest` or `error`.
+    pub kind: String,
+    /// What follows the kind.
+    pub text: String,
+}
+
+/// Runs headless Chromium on `url` in real time until the page logs a
+/// report (the viewer's `report`: the first frame's pixels in `?test=1`, a
+/// self test's result, or an error) or 90 s have passed (a failure). Unlike
+/// a virtual-time budget, it waits for work the page does off its main
+/// thread (image decoding), however loaded the machine is.
+pub fn page_report(url: &str, extra: &[String]) -> PageReport {
+    let mut run = Running::start(url, extra);
+    let started = Instant::now();
+    loop {
+        let found = find_report(&run.stderr_so_far.lock().unwrap());
+        if let Some(r) = found {
+            run.stop();
+            return r;
+        }
+        if run.child.try_wait().unwrap().is_some() || started.elapsed() > Duration::from_secs(90) {
+            run.stop();
+            let log = run.output().1;
+            if let Some(r) = find_report(&log) {
+                return r;
+            }
+            panic!("{url}: the page reported nothing within 90 s; Chromium's log:\n{log}");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// The first report in a Chromium log: a console line whose message is
+/// `eigenlight-KIND TEXT` (Chromium writes `… "MESSAGE", source: URL (LINE)`).
+fn find_report(log: &str) -> Option<PageReport> {
+    log.lines().filter(|l| l.contains("CONSOLE")).find_map(|l| {
+        let start = l.find("\"eigenlight-")? + "\"eigenlight-".len();
+        let end = l.rfind("\", source: ")?;
+        let message = l.get(start..end)?;
+        let (kind, text) = message.split_once(' ').unwrap_or((message, ""));
+        Some(PageReport {
+            kind: kind.to_string(),
+            text: text.to_string(),
+        })
+    })
+}
+
 /// A Chromium process and the threads reading its output.
 struct Running {
     child: std::process::Child,
     stdout: std::thread::JoinHandle<String>,
     stderr: std::thread::JoinHandle<String>,
+    /// Stderr as read so far (all of it once Chromium has ended).
+    stderr_so_far: Arc<Mutex<String>>,
     _profile: tempfile::TempDir,
 }
 
 impl Running {
-    fn start(url: &str, extra: &[String], log: bool) -> Running {
+    fn start(url: &str, extra: &[String]) -> Running {
         let profile = tempfile::tempdir().unwrap();
         let mut command = Command::new(chromium());
         command
@@ -127,29 +150,34 @@ impl Running {
                 "--hide-scrollbars",
             ])
             .arg(format!("--user-data-dir={}", profile.path().display()))
-            .args(if log {
-                &["--enable-logging=stderr", "--v=0"][..]
-            } else {
-                &[]
-            })
+            .args(["--enable-logging=stderr", "--v=0"])
             .args(extra)
             .arg(url)
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
-            .stderr(if log { Stdio::piped() } else { Stdio::null() });
+            .stderr(Stdio::piped());
         // Its own process group, so that stopping it stops its renderer and
         // GPU processes too (they hold the output pipes open).
         std::os::unix::process::CommandExt::process_group(&mut command, 0);
         let mut child = command
             .spawn()
             .unwrap_or_else(|e| panic!("cannot start Chromium ({e}): {INSTALL_HINT}"));
-        let read = |pipe: Option<Box<dyn Read + Send>>| {
+        // Read in chunks into a shared string, so that a report can be
+        // seen while Chromium still runs.
+        let read = |pipe: Option<Box<dyn Read + Send>>, so_far: Arc<Mutex<String>>| {
             std::thread::spawn(move || {
-                let mut s = String::new();
+                let mut bytes = Vec::new();
                 if let Some(mut p) = pipe {
-                    let _ = p.read_to_string(&mut s);
+                    let mut chunk = [0u8; 1 << 16];
+                    while let Ok(n) = p.read(&mut chunk) {
+                        if n == 0 {
+                            break;
+                        }
+                        bytes.extend_from_slice(&chunk[..n]);
+                        *so_far.lock().unwrap() = String::from_utf8_lossy(&bytes).into_owned();
+                    }
                 }
-                s
+                String::from_utf8_lossy(&bytes).into_owned()
             })
         };
         let stdout = read(
@@ -157,17 +185,21 @@ impl Running {
                 .stdout
                 .take()
                 .map(|p| Box::new(p) as Box<dyn Read + Send>),
+            Arc::new(Mutex::new(String::new())),
         );
+        let stderr_so_far = Arc::new(Mutex::new(String::new()));
         let stderr = read(
             child
                 .stderr
                 .take()
                 .map(|p| Box::new(p) as Box<dyn Read + Send>),
+            stderr_so_far.clone(),
         );
         Running {
             child,
             stdout,
             stderr,
+            stderr_so_far,
             _profile: profile,
         }
     }
