@@ -13,10 +13,6 @@ use eigenlight::precompute::model::{Alignment, ColorBasis, Quantization};
 use serde_json::json;
 use std::path::PathBuf;
 
-/// The most clusters `--clusters` takes (each a mean and P components in
-/// the file: more cost more bytes than they save).
-pub const MAX_CLUSTERS: usize = 256;
-
 #[derive(Debug, clap::Args)]
 pub struct Args {
     /// The dataset: a folder holding one .lp file, or the .lp file.
@@ -25,7 +21,7 @@ pub struct Args {
     #[arg(short, long)]
     pub output: PathBuf,
     /// Grid size Q of the reflection maps (Q×Q raster, inscribed disc), 3 to 255.
-    #[arg(long, default_value_t = 21, value_parser = super::count(grid::MIN_Q, grid::MAX_Q))]
+    #[arg(long, default_value_t = 21, value_parser = super::args::count(grid::MIN_Q, grid::MAX_Q))]
     pub grid: usize,
     /// Grid projection: equidistant (the paper's) or equal-area.
     #[arg(long, default_value = "equidistant")]
@@ -48,7 +44,7 @@ pub struct Args {
     #[arg(long, default_value_t = eigenlight::precompute::align::DEFAULT_THRESHOLD)]
     pub threshold: f32,
     /// Alignment angle bins over the full circle (360: 1° steps), 1 to 65535.
-    #[arg(long, default_value_t = align::DEFAULT_BINS, value_parser = super::count(1, align::MAX_BINS))]
+    #[arg(long, default_value_t = align::DEFAULT_BINS, value_parser = super::args::count(1, align::MAX_BINS))]
     pub angle_bins: usize,
     /// Do not subtract the mean map before PCA (the paper's plain PCA).
     #[arg(long)]
@@ -60,7 +56,7 @@ pub struct Args {
     /// pixels a cluster or more (fewer clusters on smaller images); the
     /// cluster id counts in the budget. Cross-validation keeps this K.
     /// 1 to 256.
-    #[arg(long, value_parser = super::count(1, MAX_CLUSTERS))]
+    #[arg(long, value_parser = super::args::count(1, super::args::MAX_CLUSTERS))]
     pub clusters: Option<usize>,
     /// Gather the PCA statistics (the Gram matrices, global and per
     /// cluster) from a deterministic random sample of about this many
@@ -71,7 +67,7 @@ pub struct Args {
     #[arg(
         long,
         default_value_t = eigenlight::precompute::compress::STATISTICS_PIXELS,
-        value_parser = super::count(0, MAX_PIXELS)
+        value_parser = super::args::count(0, MAX_PIXELS)
     )]
     pub statistics_pixels: usize,
     /// Refit each pixel's coefficients so that its reflection maps, and so
@@ -90,13 +86,13 @@ pub struct Args {
     pub quantize: Option<String>,
     /// WebP quality of a coded model's planes (`--quantize webp`), 0 to
     /// 100. Default: chosen with P by the rate–distortion chooser.
-    #[arg(long, value_parser = super::count(0, 100))]
+    #[arg(long, value_parser = super::args::count(0, 100))]
     pub plane_quality: Option<usize>,
     /// Bits of a coded model's basis values: 16 (f16) or 8 (a code with an
     /// offset and scale per cluster and component: half the side
     /// information's bytes). Default: chosen with P by the rate–distortion
     /// chooser (16 where P is fixed without a --budget).
-    #[arg(long, value_parser = super::basis_bits)]
+    #[arg(long, value_parser = super::args::basis_bits)]
     pub basis_bits: Option<u8>,
     /// How lights become grid cells: direct (lights on the cell centres),
     /// rbf (spline, exact at the lights), smooth-rbf (a smoothing spline:
@@ -117,7 +113,7 @@ pub struct Args {
     /// 24 for float images. A coded model (the default storage) is cut to
     /// the components and plane quality that fit by the rate–distortion
     /// chooser; raw storages to the components that fit.
-    #[arg(long, value_parser = super::budget)]
+    #[arg(long, value_parser = super::args::budget)]
     pub budget: Option<f64>,
     /// `auto`: the settings not given (alignment, interpolation space,
     /// storage, P within the budget) are chosen by cross-validation over
@@ -129,13 +125,13 @@ pub struct Args {
     /// Memory for decoded samples held at once, in MiB (larger datasets are
     /// streamed in bands of rows, each image decoded once per band and
     /// pass); 16 to 16777216.
-    #[arg(long, default_value_t = 1024, value_parser = super::memory_mib())]
+    #[arg(long, default_value_t = 1024, value_parser = super::args::memory_mib())]
     pub memory: usize,
     /// Print a JSON summary on stdout.
     #[arg(long)]
     pub json: bool,
     #[command(flatten)]
-    pub dataset_args: super::DatasetArgs,
+    pub dataset_args: super::args::DatasetArgs,
 }
 
 /// An optional named choice of option `--flag`, parsed by `parse`; an

@@ -33,18 +33,18 @@ pub struct Args {
     #[arg(long, default_value = "spheres")]
     pub scene: String,
     /// Image size of the built-in scene.
-    #[arg(long, default_value = "320x240", value_parser = super::parse_size)]
+    #[arg(long, default_value = "320x240", value_parser = super::args::parse_size)]
     pub size: (usize, usize),
     /// Eigencomponents of the paper's method (the table also shows fewer):
     /// 1 to the 349 cells of its grid.
-    #[arg(long, short = 'p', default_value_t = 25, value_parser = super::count(1, paper_cells()))]
+    #[arg(long, short = 'p', default_value_t = 25, value_parser = super::args::count(1, paper_cells()))]
     pub components: usize,
     /// Bytes per pixel of the default model's file (what `compress` makes:
     /// the whole file over the pixels); plain PCA gets P = budget/3 of the
     /// 349 cells in 8-bit codes (at least 1). Default: `compress`'s, 24 for
     /// the float scenes (more on tiny images, whose bases are shared by few
     /// pixels).
-    #[arg(long, value_parser = super::budget)]
+    #[arg(long, value_parser = super::args::budget)]
     pub budget: Option<f64>,
     /// Print the summary as JSON on stdout.
     #[arg(long)]
@@ -62,7 +62,7 @@ fn paper_cells() -> usize {
 /// 0.25 s).
 fn frames_per_second(r: &Relighter, map: &LightMap, k: usize, out: &mut RgbImage) -> Result<f64> {
     let maps = vec![map.clone(); 30];
-    Ok(1.0 / super::relight_bench::whole_frames(r, &maps, k, &mut out.pixels, 0.25)?)
+    Ok(1.0 / eigenlight::eval::whole_frames(r, &maps, k, &mut out.pixels, 0.25)?)
 }
 
 /// The folder the demo writes (and may replace).
@@ -81,7 +81,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
     };
     // The render is the demo's largest allocation: sizes that cannot fit
     // are refused before the folder is made.
-    super::render_olat::check_size_memory(
+    super::common::check_size_memory(
         args.size,
         eigenlight::scene::RENDER_BYTES_PER_PIXEL,
         (None, false),
@@ -125,7 +125,7 @@ fn demo_in(
         );
     }
     let t = Instant::now();
-    let lp = super::render_olat::render_dataset(scene, w, h, &lights, &olat, "exr", &bars)
+    let lp = super::common::render_dataset(scene, w, h, &lights, &olat, "exr", &bars)
         .with_context(|| {
             format!(
                 "cannot render into {}",

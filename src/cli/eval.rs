@@ -51,7 +51,7 @@ pub struct Args {
     #[arg(
         long,
         default_value_t = 21,
-        value_parser = super::count(eigenlight::precompute::grid::MIN_Q, eigenlight::precompute::grid::MAX_Q)
+        value_parser = super::args::count(eigenlight::precompute::grid::MIN_Q, eigenlight::precompute::grid::MAX_Q)
     )]
     pub grid: usize,
     /// Coefficient storage of every variant.
@@ -74,14 +74,14 @@ pub struct Args {
     pub interpolation: String,
     /// Bytes per pixel of the `default` variant's model file (the whole
     /// file over the pixels; default: 4 for 8-bit images, 24 for float).
-    #[arg(long, value_parser = super::budget)]
+    #[arg(long, value_parser = super::args::budget)]
     pub budget: Option<f64>,
     /// Clusters of clustered PCA for the PCA variants (paper, pca, joint,
     /// joint-paper; see `compress --clusters`), 1 to 256.
-    #[arg(long, default_value_t = 1, value_parser = super::count(1, super::compress::MAX_CLUSTERS))]
+    #[arg(long, default_value_t = 1, value_parser = super::args::count(1, super::args::MAX_CLUSTERS))]
     pub clusters: usize,
     /// Memory for decoded samples, MiB (16 to 16777216).
-    #[arg(long, default_value_t = 1024, value_parser = super::memory_mib())]
+    #[arg(long, default_value_t = 1024, value_parser = super::args::memory_mib())]
     pub memory: usize,
     /// Prefix for the links to pictures and plots in report.md (default:
     /// relative to report.md itself), for including the report elsewhere.
@@ -91,7 +91,7 @@ pub struct Args {
     #[arg(long)]
     pub json: bool,
     #[command(flatten)]
-    pub dataset_args: super::DatasetArgs,
+    pub dataset_args: super::args::DatasetArgs,
 }
 
 pub fn run(args: Args, quiet: bool) -> Result<()> {

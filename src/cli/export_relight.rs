@@ -28,7 +28,7 @@ pub struct Args {
     pub planes: Planes,
     /// Nodes a side of the octahedral light grid the basis samples, 2 to 33
     /// (odd puts a node on the zenith).
-    #[arg(long, default_value_t = DEFAULT_RESOLUTION, value_parser = super::count(2, MAX_RESOLUTION))]
+    #[arg(long, default_value_t = DEFAULT_RESOLUTION, value_parser = super::args::count(2, MAX_RESOLUTION))]
     pub resolution: usize,
     /// JPEG quality of the planes (1-100).
     #[arg(long, default_value_t = DEFAULT_QUALITY)]
@@ -38,7 +38,7 @@ pub struct Args {
     #[arg(
         long,
         default_value_t = DEFAULT_SAMPLE_PIXELS,
-        value_parser = super::count(0, eigenlight::input::imageio::MAX_PIXELS)
+        value_parser = super::args::count(0, eigenlight::input::imageio::MAX_PIXELS)
     )]
     pub sample_pixels: usize,
     /// How each plane (and normals.jpg) is stored: `image`, one JPEG
@@ -54,7 +54,7 @@ pub struct Args {
     #[arg(
         long,
         default_value_t = relight_format::DEFAULT_MEMORY_BUDGET >> 20,
-        value_parser = super::memory_mib()
+        value_parser = super::args::memory_mib()
     )]
     pub memory: usize,
     /// Print a JSON summary on stdout.

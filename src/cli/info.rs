@@ -16,7 +16,7 @@ pub struct Args {
     #[arg(long)]
     pub json: bool,
     #[command(flatten)]
-    pub dataset: super::DatasetArgs,
+    pub dataset: super::args::DatasetArgs,
 }
 
 pub fn run(args: Args, quiet: bool) -> Result<()> {

@@ -1,5 +1,7 @@
 //! Command-line arguments and dispatch.
 
+mod args;
+mod common;
 mod compress;
 mod demo;
 mod eval;
@@ -8,54 +10,12 @@ mod info;
 mod normals;
 mod progress;
 mod relight;
-mod relight_bench;
 mod render_olat;
 mod sky;
 mod web;
 
-use clap::{Parser, Subcommand, ValueEnum};
+use clap::{Parser, Subcommand};
 use eigenlight::error::escaped;
-use eigenlight::input::imageio::Encoding;
-
-/// The value parser of every count option (frames, iterations, bins, grid,
-/// memory, samples, ...): a whole number from `lo` to `hi`. Anything else is
-/// refused before any work, by clap, naming the option, the value and the
-/// range (`invalid value '0' for '--frames <FRAMES>': 0 is not in
-/// 1..=100000`). The bounds come from the library's constants where the
-/// library has the same rule; bounds that depend on the data (a model's P,
-/// a grid's cells) are the library's errors.
-pub fn count(lo: usize, hi: usize) -> clap::builder::RangedU64ValueParser<usize> {
-    clap::builder::RangedU64ValueParser::<usize>::new().range(lo as u64..=hi as u64)
-}
-
-/// `--basis-bits`: 8 or 16.
-pub fn basis_bits(text: &str) -> Result<u8, String> {
-    match text.trim() {
-        "8" => Ok(8),
-        "16" => Ok(16),
-        _ => Err(format!(
-            "{text:?} is not a basis precision: give 8 or 16 (bits a basis value)"
-        )),
-    }
-}
-
-/// `--budget`: bytes per pixel of the whole model file, above 0 and at most
-/// [`eigenlight::precompute::choose::MAX_BUDGET`] (fractions allowed).
-pub fn budget(text: &str) -> Result<f64, String> {
-    let max = eigenlight::precompute::choose::MAX_BUDGET as f64;
-    match text.trim().parse::<f64>() {
-        Ok(v) if v.is_finite() && v > 0.0 && v <= max => Ok(v),
-        _ => Err(format!(
-            "{text:?} is not a budget: give bytes per pixel of the model file above 0, at most {max}"
-        )),
-    }
-}
-
-/// `--memory`: MiB from the library's least to its largest budget.
-pub fn memory_mib() -> clap::builder::RangedU64ValueParser<usize> {
-    use eigenlight::input::dataset::{MAX_MEMORY_MIB, MIN_MEMORY_MIB};
-    count(MIN_MEMORY_MIB, MAX_MEMORY_MIB)
-}
 
 /// eigenlight: PCA-compressed relightable images from OLAT image stacks.
 #[derive(Debug, Parser)]
@@ -99,127 +59,6 @@ pub enum Command {
     ExportRelight(export_relight::Args),
     /// Serve a model's web viewer on 127.0.0.1.
     View(web::ViewArgs),
-}
-
-/// Transfer function of 8/16-bit input images.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, Default)]
-pub enum InputColor {
-    /// sRGB-encoded (photographs; the default).
-    #[default]
-    Srgb,
-    /// Already linear.
-    Linear,
-}
-
-impl From<InputColor> for Encoding {
-    fn from(c: InputColor) -> Encoding {
-        match c {
-            InputColor::Srgb => Encoding::Srgb,
-            InputColor::Linear => Encoding::Linear,
-        }
-    }
-}
-
-/// Dataset-reading options shared by the commands that read OLAT data.
-#[derive(Debug, Clone, clap::Args)]
-pub struct DatasetArgs {
-    /// Transfer function of 8/16-bit images (float images are always linear).
-    #[arg(long, value_enum, default_value_t = InputColor::Srgb)]
-    pub input_color: InputColor,
-    /// Leave out lights below the horizon instead of refusing the file.
-    #[arg(long)]
-    pub drop_below_horizon: bool,
-}
-
-impl DatasetArgs {
-    /// Opens `path` with these options, printing warnings unless `quiet`.
-    pub fn open(
-        &self,
-        path: &std::path::Path,
-        quiet: bool,
-    ) -> anyhow::Result<eigenlight::input::dataset::Dataset> {
-        let ds = eigenlight::input::dataset::Dataset::open(
-            path,
-            eigenlight::input::dataset::OpenOptions {
-                integer_encoding: self.input_color.into(),
-                below_horizon: if self.drop_below_horizon {
-                    eigenlight::input::lp::BelowHorizon::Drop
-                } else {
-                    eigenlight::input::lp::BelowHorizon::Error
-                },
-            },
-        )
-        .map_err(|e| {
-            // The library names no flag: say which one drops such lights.
-            let hint = if !self.drop_below_horizon && eigenlight::input::lp::is_below_horizon(&e) {
-                " (--drop-below-horizon leaves lights below the horizon out)"
-            } else {
-                ""
-            };
-            anyhow::Error::new(e).context(format!("cannot open dataset {}{hint}", escaped(path)))
-        })?;
-        if !quiet {
-            let lp = escaped(&ds.lp_path);
-            if !ds.moved_to_horizon.is_empty() {
-                eprintln!(
-                    "note: moved {} light(s) a hair below the horizon (within {}°) onto it ({lp} lines {:?})",
-                    ds.moved_to_horizon.len(),
-                    eigenlight::input::lp::HORIZON_TOLERANCE_DEG,
-                    ds.moved_to_horizon
-                );
-            }
-            if !ds.dropped_below_horizon.is_empty() {
-                eprintln!(
-                    "note: left out {} light(s) below the horizon ({lp} lines {:?})",
-                    ds.dropped_below_horizon.len(),
-                    ds.dropped_below_horizon
-                );
-            }
-            // One image on two lines (with one direction: else the file
-            // was refused) counts twice; the pair is not also reported as
-            // two lights of one direction.
-            for &(a, b) in ds.duplicate_images.iter().take(10) {
-                eprintln!(
-                    "warning: {lp} lines {} and {} both name image {} (with the same direction): \
-                     it counts twice; remove one of the lines",
-                    ds.lights[a].line,
-                    ds.lights[b].line,
-                    escaped(&ds.lights[b].image)
-                );
-            }
-            if ds.duplicate_images.len() > 10 {
-                eprintln!(
-                    "warning: {} more lines name an image named before",
-                    ds.duplicate_images.len() - 10
-                );
-            }
-            let directions: Vec<_> = ds
-                .duplicate_directions
-                .iter()
-                .filter(|&&(a, b)| ds.lights[a].image != ds.lights[b].image)
-                .collect();
-            for &&(a, b) in directions.iter().take(10) {
-                eprintln!(
-                    "warning: {lp} lines {} and {} have the same light direction",
-                    ds.lights[a].line, ds.lights[b].line
-                );
-            }
-            if directions.len() > 10 {
-                let more = if ds.duplicate_directions.len()
-                    == eigenlight::input::dataset::MAX_DUPLICATE_PAIRS
-                {
-                    " (or more)"
-                } else {
-                    ""
-                };
-                eprintln!(
-                    "warning: {} more pairs of duplicate light directions{more}",
-                    directions.len() - 10
-                );
-            }
-        }
-        Ok(ds)
-    }
 }
 
 /// The files a dataset is read from: its light file and its images.
@@ -306,25 +145,6 @@ fn check_output_place(
         );
     }
     Ok(())
-}
-
-/// Parses `WxH`.
-pub fn parse_size(s: &str) -> Result<(usize, usize), String> {
-    let (w, h) = s
-        .split_once(['x', 'X'])
-        .ok_or_else(|| format!("size {s:?} should be WIDTHxHEIGHT, e.g. 320x240"))?;
-    let w: usize = w
-        .trim()
-        .parse()
-        .map_err(|_| format!("width {w:?} is not a number"))?;
-    let h: usize = h
-        .trim()
-        .parse()
-        .map_err(|_| format!("height {h:?} is not a number"))?;
-    if w == 0 || h == 0 || w > 16384 || h > 16384 {
-        return Err(format!("size {w}x{h} is out of range (1 to 16384 each)"));
-    }
-    Ok((w, h))
 }
 
 /// Runs a parsed command line.

@@ -1,10 +1,11 @@
 //! `eigenlight normals`: photometric stereo, dataset → normal map (and albedo).
 
+use super::common::{check_picture_output, write_normal_picture};
 use super::progress::Bars;
 use anyhow::{Context, Result, bail};
 use eigenlight::error::escaped;
 use eigenlight::image::Encoding;
-use eigenlight::input::imageio::{self, Format, WriteOptions};
+use eigenlight::input::imageio::{self, WriteOptions};
 use eigenlight::precompute::normals::{self, NormalOptions};
 use serde_json::json;
 use std::path::{Path, PathBuf};
@@ -33,7 +34,7 @@ pub struct Args {
     #[arg(
         long,
         default_value_t = NormalOptions::default().iterations,
-        value_parser = super::count(0, normals::MAX_ITERATIONS)
+        value_parser = super::args::count(0, normals::MAX_ITERATIONS)
     )]
     pub iterations: usize,
     /// A true normal map to score against (as written by
@@ -41,55 +42,20 @@ pub struct Args {
     #[arg(long, value_name = "FILE")]
     pub truth: Option<PathBuf>,
     /// Memory for decoded samples held at once, in MiB (16 to 16777216).
-    #[arg(long, default_value_t = 1024, value_parser = super::memory_mib())]
+    #[arg(long, default_value_t = 1024, value_parser = super::args::memory_mib())]
     pub memory: usize,
     /// Print a JSON summary on stdout.
     #[arg(long)]
     pub json: bool,
     #[command(flatten)]
-    pub dataset_args: super::DatasetArgs,
+    pub dataset_args: super::args::DatasetArgs,
 }
 
-/// Whether a normal map at `path` holds the components (float formats that
-/// keep negative values) rather than (n+1)/2.
-fn holds_components(path: &Path) -> bool {
-    matches!(Format::from_path(path), Some(Format::Exr | Format::Pfm))
-}
-
-/// Refuses, before any work, an output `path` (given as option `what`)
-/// that is no picture file or cannot be written.
-pub fn check_picture_output(path: &Path, what: &str) -> Result<()> {
-    if Format::from_path(path).is_none() {
-        bail!(
-            "{what} {}: name a picture file (.png, .tif, .jpg, .exr, .pfm)",
-            escaped(path)
-        );
-    }
-    super::check_output_file(path)
-}
-
-/// Writes unit normals as a picture, by the extension of `path`.
-pub fn write_normal_picture(
-    path: &Path,
-    width: usize,
-    height: usize,
-    normals: &[[f32; 3]],
-) -> Result<()> {
-    let img = normals::normal_picture(width, height, normals, holds_components(path));
-    // The encoding is the data: no exposure, no sRGB curve.
-    let opts = WriteOptions {
-        encoding: Encoding::Linear,
-        ..WriteOptions::default()
-    };
-    imageio::write_rgb(path, &img, &opts)
-        .with_context(|| format!("cannot write the normal map {}", escaped(path)))
-}
-
-/// Reads a normal map written by [`write_normal_picture`] back as unit normals.
+/// Reads a normal map written by [`write_normal_picture`](super::common::write_normal_picture) back as unit normals.
 fn read_normal_picture(path: &Path) -> Result<(usize, usize, Vec<[f32; 3]>)> {
     let img = imageio::read_rgb(path, Encoding::Linear)
         .with_context(|| format!("cannot read the normal map {}", escaped(path)))?;
-    let raw = holds_components(path);
+    let raw = super::common::holds_components(path);
     let normals = img
         .pixels
         .chunks_exact(3)

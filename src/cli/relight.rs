@@ -1,10 +1,11 @@
 //! `eigenlight relight`: light sources → light map → eigen-numbers → image.
-//! The argument groups of the light ([`LightArgs`], filled into the
-//! library's [`LightRecipe`]) and of the pictures ([`DisplayArgs`]) are
-//! shared with `eigenlight sky` (`sky.rs`); `--bench` is `relight_bench.rs`.
+//! The light's and the pictures' flags are the shared groups of
+//! [`super::args`]; `--bench` is [`bench`].
 
+mod bench;
+
+use super::args::{DisplayArgs, Exposure, LightArgs};
 use super::progress::Bars;
-use super::sky;
 use anyhow::{Context, Result, bail};
 use eigenlight::error::escaped;
 use eigenlight::eval::metrics;
@@ -13,272 +14,20 @@ use eigenlight::input::dataset::Dataset;
 use eigenlight::input::imageio::color::{
     auto_exposure_ev, exposure_for_luminances, luminance_sample, smoothed_exposures,
 };
-use eigenlight::input::imageio::{self, Encoding, Format, RgbImage, ToneMap, WriteOptions};
+use eigenlight::input::imageio::{self, Format, RgbImage, WriteOptions};
 use eigenlight::input::legacy::load_model;
 use eigenlight::precompute::grid::HemisphereGrid;
 use eigenlight::precompute::interpolate::CellSampling;
 use eigenlight::precompute::model::{Model, ModelInfo};
 use eigenlight::progress::Silent;
-use eigenlight::synthesis::light::recipe::{
-    DistantLights, EnvProbe, LightRecipe, SkyRecipe, Sun, SunClock,
-};
-use eigenlight::synthesis::light::{EnvFormat, LightMap, ProbeStats, check_probe_size};
+use eigenlight::synthesis::light::{LightMap, ProbeStats};
 use eigenlight::synthesis::relight::{Clamped, Relighter};
 use serde_json::json;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-/// Where the light comes from. Sources add up: an environment, a sky and
-/// directional lights may be given together.
-#[derive(Debug, Clone, clap::Args)]
-pub struct LightArgs {
-    /// An HDR environment map (.hdr, .exr, .pfm).
-    #[arg(long)]
-    pub env: Option<PathBuf>,
-    /// Layout of --env: auto (2:1 is lat-long), latlong, fisheye, angular or mirror-ball.
-    #[arg(long, default_value = "auto")]
-    pub env_format: String,
-    /// Turn the environment (and sky and lights) about the zenith by this many
-    /// degrees, from +x towards +y.
-    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true, value_parser = angle_deg)]
-    pub env_rotate: f64,
-    /// Multiply the environment's radiance by this factor (0 to 1e9).
-    #[arg(long, default_value_t = 1.0, allow_hyphen_values = true, value_parser = radiance_scale)]
-    pub env_scale: f64,
-    /// A distant light from direction x,y,z (towards the light; z > 0), like
-    /// an RTI viewer's light. May be given several times.
-    #[arg(long, value_parser = parse_vec3, allow_hyphen_values = true)]
-    pub light: Vec<[f64; 3]>,
-    /// Colour (intensity) of the --light lights: one number or r,g,b (0 to
-    /// 1e9 each). At 1 a light at an input light's direction gives back that
-    /// input image.
-    #[arg(long, value_parser = parse_rgb, default_value = "1", allow_hyphen_values = true)]
-    pub light_color: [f64; 3],
-    /// Angular radius of the --light lights in degrees (0: a point light; up to 90).
-    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true, value_parser = light_radius_deg)]
-    pub light_radius: f64,
-    /// A procedural clear sky (Preetham 1999) with a sun disc; place the sun
-    /// with --sun-elevation/--sun-azimuth, or with --date, --time and --latitude.
-    #[arg(long)]
-    pub sky: bool,
-    /// Sun elevation above the horizon in degrees.
-    #[arg(long, default_value_t = 45.0, allow_hyphen_values = true, value_parser = elevation_deg)]
-    pub sun_elevation: f64,
-    /// Sun compass azimuth in degrees (0 north = +y, 90 east = +x).
-    #[arg(long, default_value_t = 180.0, allow_hyphen_values = true, value_parser = angle_deg)]
-    pub sun_azimuth: f64,
-    /// Atmospheric turbidity (2 very clear … 10 hazy).
-    #[arg(long, default_value_t = 3.0, allow_hyphen_values = true, value_parser = finite)]
-    pub turbidity: f64,
-    /// Date for the sun's position, YYYY-MM-DD.
-    #[arg(long)]
-    pub date: Option<String>,
-    /// Local clock time for the sun's position, HH:MM (with --date).
-    #[arg(long)]
-    pub time: Option<String>,
-    /// End time of a sky time-lapse with --frames, HH:MM.
-    #[arg(long)]
-    pub time_end: Option<String>,
-    /// Latitude in degrees north (with --date).
-    #[arg(long, allow_hyphen_values = true, value_parser = latitude_deg)]
-    pub latitude: Option<f64>,
-    /// Longitude in degrees east (with --date; default 0).
-    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true, value_parser = longitude_deg)]
-    pub longitude: f64,
-    /// Time zone of --time, hours from UTC (default: 0, or longitude/15 when
-    /// the longitude is given, i.e. local solar time).
-    #[arg(long, allow_hyphen_values = true, value_parser = utc_offset_hours)]
-    pub utc_offset: Option<f64>,
-}
-
-impl LightArgs {
-    fn any(&self) -> bool {
-        self.env.is_some() || self.sky || !self.light.is_empty()
-    }
-
-    /// The exposure when --exposure is not given: 0 stops under lights
-    /// alone (the dataset's own scale), automatic when an environment or
-    /// sky brings radiance of its own scale.
-    pub fn default_exposure(&self) -> Exposure {
-        if self.env.is_some() || self.sky {
-            Exposure::Auto
-        } else {
-            Exposure::Stops(0.0)
-        }
-    }
-
-    fn load_probe(&self) -> Result<Option<EnvProbe>> {
-        let Some(path) = &self.env else {
-            return Ok(None);
-        };
-        let image = imageio::read_rgb(path, Encoding::Linear)
-            .with_context(|| format!("cannot read environment map {}", escaped(path)))?;
-        let format = if self.env_format == "auto" {
-            EnvFormat::guess(image.width, image.height).with_context(|| {
-                format!(
-                    "{}: a {}×{} image could be a fisheye, angular map or mirror ball; say which with --env-format",
-                    escaped(path),
-                    image.width,
-                    image.height
-                )
-            })?
-        } else {
-            EnvFormat::from_name(&self.env_format).with_context(|| {
-                format!(
-                    "unknown --env-format {:?}: use auto, latlong, fisheye, angular or mirror-ball",
-                    self.env_format
-                )
-            })?
-        };
-        // Refused before the model is made ready, not when the light map is.
-        check_probe_size(format, image.width, image.height, path)?;
-        Ok(Some(EnvProbe {
-            image,
-            format,
-            path: path.clone(),
-            scale: self.env_scale,
-        }))
-    }
-
-    /// The sky of `--sky`, its sun placed by --sun-elevation/--sun-azimuth
-    /// or by --date/--time(/--time-end)/--latitude.
-    pub fn sky_recipe(&self) -> Result<Option<SkyRecipe>> {
-        if !self.sky {
-            if self.date.is_some() || self.time.is_some() {
-                bail!("--date and --time place the sun of --sky; add --sky");
-            }
-            return Ok(None);
-        }
-        let sun = if let Some(date) = &self.date {
-            let date = sky::parse_date(date)?;
-            let start_hour =
-                sky::parse_time(self.time.as_deref().context("--date needs --time HH:MM")?)?;
-            let end_hour = self.time_end.as_deref().map(sky::parse_time).transpose()?;
-            let latitude_deg = self
-                .latitude
-                .context("--date needs --latitude (degrees north)")?;
-            Sun::Clock(SunClock {
-                date,
-                start_hour,
-                end_hour,
-                latitude_deg,
-                longitude_deg: self.longitude,
-                utc_offset_hours: self.utc_offset.unwrap_or(self.longitude / 15.0),
-            })
-        } else if self.time_end.is_some() {
-            bail!("--time-end makes a time-lapse of --date/--time; give those too");
-        } else {
-            Sun::Placed {
-                elevation_deg: self.sun_elevation,
-                azimuth_deg: self.sun_azimuth,
-            }
-        };
-        Ok(Some(SkyRecipe {
-            sun,
-            turbidity: self.turbidity,
-        }))
-    }
-
-    /// The light sources as the library's recipe (reads the probe).
-    pub fn recipe(&self) -> Result<LightRecipe> {
-        let lights = DistantLights {
-            directions: self.light.clone(),
-            color: self.light_color,
-            radius_deg: self.light_radius,
-        };
-        let probe = self.load_probe()?;
-        let sky = self.sky_recipe()?;
-        lights.check().context("--light")?;
-        Ok(LightRecipe {
-            probe,
-            sky,
-            lights,
-            rotate_deg: self.env_rotate,
-        })
-    }
-}
-
-/// Display options shared by commands that write pictures.
-#[derive(Debug, Clone, clap::Args)]
-pub struct DisplayArgs {
-    /// Exposure in stops for PNG/JPEG/TIFF outputs; or `auto`: the 99th
-    /// percentile of luminance to 0.8, over all frames of a sequence
-    /// together (one exposure for the whole sequence); or `auto-frame`: each
-    /// frame its own, smoothed over ±3 frames (a time-lapse that brightens
-    /// and darkens without flicker). Default: 0 under --light alone (the
-    /// photographs' own scale), `auto` when an --env or --sky lights the
-    /// scene (their radiance has a scale of its own: a clear sky at 0 stops
-    /// is some 30× too bright and comes out white).
-    #[arg(long, allow_hyphen_values = true)]
-    pub exposure: Option<String>,
-    /// Tone map for PNG/JPEG/TIFF outputs: clamp or aces.
-    #[arg(long, default_value = "clamp")]
-    pub tonemap: String,
-}
-
-/// How `--exposure` is chosen.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum Exposure {
-    /// Fixed, in stops.
-    Stops(f32),
-    /// From the whole sequence.
-    Auto,
-    /// Per frame, smoothed in time.
-    AutoFrame,
-}
-
 /// Frames on each side over which `--exposure auto-frame` is smoothed.
 const EXPOSURE_SMOOTHING_FRAMES: usize = 3;
-
-impl DisplayArgs {
-    /// The parsed `--exposure`, `default` when it is not given.
-    pub fn exposure(&self, default: Exposure) -> Result<Exposure> {
-        let Some(text) = self.exposure.as_deref() else {
-            return Ok(default);
-        };
-        match text {
-            "auto" => Ok(Exposure::Auto),
-            "auto-frame" => Ok(Exposure::AutoFrame),
-            text => text
-                .parse::<f32>()
-                .ok()
-                .filter(|v| v.is_finite() && v.abs() <= 100.0)
-                .map(Exposure::Stops)
-                .with_context(|| {
-                    format!(
-                        "--exposure {text:?}: give stops from -100 to 100 (e.g. -2.5), auto or auto-frame"
-                    )
-                }),
-        }
-    }
-
-    /// Write options with exposure `exposure_ev`.
-    pub fn options_with_ev(&self, exposure_ev: f32, encoding: Encoding) -> Result<WriteOptions> {
-        let t = self.tonemap.as_str();
-        let tonemap = ToneMap::from_name(t)
-            .with_context(|| format!("unknown --tonemap {t:?}: use clamp or aces"))?;
-        Ok(WriteOptions {
-            exposure_ev,
-            tonemap,
-            encoding,
-        })
-    }
-
-    /// Write options for the single image `img` (which sets the exposure
-    /// when automatic; `default` when --exposure is not given).
-    pub fn write_options(
-        &self,
-        img: &RgbImage,
-        encoding: Encoding,
-        default: Exposure,
-    ) -> Result<WriteOptions> {
-        let ev = match self.exposure(default)? {
-            Exposure::Stops(ev) => ev,
-            Exposure::Auto | Exposure::AutoFrame => auto_exposure_ev(&img.pixels),
-        };
-        self.options_with_ev(ev, encoding)
-    }
-}
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -314,7 +63,7 @@ pub struct Args {
     /// Render a sequence: the light turns a full circle about the zenith
     /// over the frames, or the sky runs from --time to --time-end; 1 to
     /// 100000.
-    #[arg(long, default_value_t = 1, value_parser = super::count(1, MAX_FRAMES))]
+    #[arg(long, default_value_t = 1, value_parser = super::args::count(1, MAX_FRAMES))]
     pub frames: usize,
     /// Write the light map as a weighted light set (`x y z r g b` a line, the
     /// cell directions), e.g. for `render-olat --light-map`.
@@ -324,7 +73,7 @@ pub struct Args {
     #[arg(long)]
     pub json: bool,
     #[command(flatten)]
-    pub dataset_args: super::DatasetArgs,
+    pub dataset_args: super::args::DatasetArgs,
 }
 
 /// The most frames of a sequence (an hour of 25 frames a second, each
@@ -390,12 +139,14 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         let mut maps = first;
         maps.extend(light_maps(maps.len(), args.frames - maps.len())?);
         note_clamped(&stats, quiet || args.json);
-        return super::relight_bench::run(&args, &model, &relighter, &maps, k).with_context(|| {
-            format!(
-                "cannot relight model {}",
-                eigenlight::error::escaped(&args.model)
-            )
-        });
+        return bench::run(&args.model, args.json, &model, &relighter, &maps, k).with_context(
+            || {
+                format!(
+                    "cannot relight model {}",
+                    eigenlight::error::escaped(&args.model)
+                )
+            },
+        );
     };
     // The relighter holds the coefficients in its own layout: the model's
     // are let go (2 GB at 80 Mpx).
@@ -790,74 +541,6 @@ fn note_clamped(stats: &ProbeStats, quiet: bool) {
             stats.negative_clamped
         );
     }
-}
-
-/// `x,y,z` as a unit direction (see [`eigenlight::vec3::parse_direction`]).
-fn parse_vec3(s: &str) -> Result<[f64; 3], String> {
-    eigenlight::vec3::parse_direction(s)
-}
-
-/// The largest light intensity or radiance scale accepted: beyond it the
-/// relit values overflow towards infinity.
-const MAX_INTENSITY: f64 = 1e9;
-
-fn parse_rgb(s: &str) -> Result<[f64; 3], String> {
-    let v = eigenlight::vec3::parse_numbers(s)?;
-    let ok = |x: &f64| x.is_finite() && (0.0..=MAX_INTENSITY).contains(x);
-    match v.as_slice() {
-        [g] if ok(g) => Ok([*g; 3]),
-        [r, g, b] if [r, g, b].into_iter().all(ok) => Ok([*r, *g, *b]),
-        _ => Err(format!(
-            "{}: give one number or r,g,b, each from 0 to {MAX_INTENSITY:e}",
-            eigenlight::input::lp::quote(s)
-        )),
-    }
-}
-
-/// A finite number within `lo..=hi`, for clap value parsers.
-fn number_in(s: &str, lo: f64, hi: f64, what: &str) -> Result<f64, String> {
-    let v: f64 = s
-        .trim()
-        .parse()
-        .map_err(|_| format!("{} is not a number", eigenlight::input::lp::quote(s)))?;
-    if !v.is_finite() || !(lo..=hi).contains(&v) {
-        return Err(format!(
-            "{v} is out of range: give {what} from {lo} to {hi}"
-        ));
-    }
-    Ok(v)
-}
-
-fn finite(s: &str) -> Result<f64, String> {
-    number_in(s, -1e6, 1e6, "a finite number")
-}
-
-fn angle_deg(s: &str) -> Result<f64, String> {
-    number_in(s, -36_000.0, 36_000.0, "degrees")
-}
-
-fn radiance_scale(s: &str) -> Result<f64, String> {
-    number_in(s, 0.0, MAX_INTENSITY, "a factor")
-}
-
-fn light_radius_deg(s: &str) -> Result<f64, String> {
-    number_in(s, 0.0, 90.0, "degrees")
-}
-
-fn elevation_deg(s: &str) -> Result<f64, String> {
-    number_in(s, -90.0, 90.0, "degrees above the horizon")
-}
-
-fn latitude_deg(s: &str) -> Result<f64, String> {
-    number_in(s, -90.0, 90.0, "degrees north")
-}
-
-fn longitude_deg(s: &str) -> Result<f64, String> {
-    number_in(s, -180.0, 180.0, "degrees east")
-}
-
-fn utc_offset_hours(s: &str) -> Result<f64, String> {
-    number_in(s, -14.0, 14.0, "hours")
 }
 
 #[cfg(test)]

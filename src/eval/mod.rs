@@ -260,6 +260,46 @@ pub fn time_relight(r: &Relighter, light: &LightMap, k: usize) -> Result<(f64, R
     Ok((1.0 / times[times.len() / 2].max(1e-9), img))
 }
 
+/// Repeats `run` (one pass over some frames) for at least `seconds` after a
+/// warm-up and returns the fastest pass's seconds: the least disturbed on a
+/// shared machine.
+pub fn fastest_pass<E>(
+    seconds: f64,
+    run: &mut dyn FnMut() -> std::result::Result<(), E>,
+) -> std::result::Result<f64, E> {
+    run()?; // warm-up
+    let t = Instant::now();
+    let mut best = f64::INFINITY;
+    while best.is_infinite() || t.elapsed().as_secs_f64() < seconds {
+        let pass = Instant::now();
+        run()?;
+        best = best.min(pass.elapsed().as_secs_f64());
+    }
+    Ok(best)
+}
+
+/// The whole frame as an interactive viewer makes it (eigen-numbers into
+/// one reused set, then the per-pixel sum into `out`), over `maps` frame
+/// by frame: seconds a frame of the fastest pass (see [`fastest_pass`]).
+/// The relighting benchmark's "frame by frame" figure.
+pub fn whole_frames(
+    relighter: &Relighter,
+    maps: &[LightMap],
+    k: usize,
+    out: &mut [f32],
+    seconds: f64,
+) -> Result<f64> {
+    let mut e = relighter.eigen_numbers(&maps[0], k)?;
+    let pass = fastest_pass(seconds, &mut || {
+        for m in maps {
+            relighter.eigen_numbers_into(m, k, &mut e)?;
+            relighter.render_into(&e, out)?;
+        }
+        Ok(())
+    })?;
+    Ok(pass / maps.len() as f64)
+}
+
 /// An image as the 8-bit sRGB picture [`display_options`] of `reference`
 /// shows, RGB bytes.
 fn picture(img: &RgbImage, opts: &WriteOptions) -> Vec<u8> {

@@ -2,19 +2,21 @@
 //! maps are made as for `relight`; this times the relighting alone, frame by
 //! frame and as one sequence, and reports frames per second.
 
-use super::relight::Args;
 use anyhow::Result;
+use eigenlight::eval::{fastest_pass, whole_frames};
 use eigenlight::precompute::model::Model;
 use eigenlight::synthesis::kernel::Kernel;
 use eigenlight::synthesis::light::LightMap;
 use eigenlight::synthesis::relight::Relighter;
 use serde_json::json;
-use std::time::Instant;
+use std::path::Path;
 
 /// `relight --bench`: frames per second of the relighting alone, frame by
-/// frame and as a sequence, each repeated for at least a second.
+/// frame and as a sequence, each repeated for at least a second, of the
+/// model read from `model_path`; as JSON on stdout when `json`.
 pub fn run(
-    args: &Args,
+    model_path: &Path,
+    json: bool,
     model: &Model,
     relighter: &Relighter,
     maps: &[LightMap],
@@ -70,7 +72,7 @@ pub fn run(
             .collect();
         for _ in 0..3 {
             for (r, best) in relighters.iter().zip(&mut by_path) {
-                let s = fastest_pass(0.3, &mut || {
+                let s = fastest_pass(0.3, &mut || -> Result<()> {
                     for _ in maps {
                         r.render_into(&e0, &mut out)?;
                     }
@@ -89,7 +91,7 @@ pub fn run(
     let fps_f = 1.0 / s_f;
     let fps_s = n / s_s;
     let summary = json!({
-        "model": args.model,
+        "model": model_path,
         "width": model.info.width,
         "height": model.info.height,
         "components": k,
@@ -111,8 +113,8 @@ pub fn run(
             .map(|(k, s)| (k.name().to_string(), json!(1e3 * s / n)))
             .collect::<serde_json::Map<_, _>>(),
     });
-    if args.json {
-        return super::print_json(&summary);
+    if json {
+        return crate::cli::print_json(&summary);
     }
     println!(
         "{}×{}, K = {k}, {} coefficients, {} kernel, {} threads, {} frames:",
@@ -140,42 +142,4 @@ pub fn run(
         println!("  the sum by path, timed in turns: {}", parts.join(", "));
     }
     Ok(())
-}
-
-/// Repeats `run` (one pass over some frames) for at least `seconds` after a
-/// warm-up and returns the fastest pass's seconds: the least disturbed on a
-/// shared machine.
-pub fn fastest_pass(seconds: f64, run: &mut dyn FnMut() -> Result<()>) -> Result<f64> {
-    run()?; // warm-up
-    let t = Instant::now();
-    let mut best = f64::INFINITY;
-    while best.is_infinite() || t.elapsed().as_secs_f64() < seconds {
-        let pass = Instant::now();
-        run()?;
-        best = best.min(pass.elapsed().as_secs_f64());
-    }
-    Ok(best)
-}
-
-/// The whole frame as an interactive viewer makes it (eigen-numbers into
-/// one reused set, then the per-pixel sum into `out`), over `maps` frame
-/// by frame: seconds a frame of the fastest pass (see [`fastest_pass`]).
-/// The figure `relight --bench` reports as "frame by frame" and `demo` as
-/// its fps.
-pub fn whole_frames(
-    relighter: &Relighter,
-    maps: &[LightMap],
-    k: usize,
-    out: &mut [f32],
-    seconds: f64,
-) -> Result<f64> {
-    let mut e = relighter.eigen_numbers(&maps[0], k)?;
-    let pass = fastest_pass(seconds, &mut || {
-        for m in maps {
-            relighter.eigen_numbers_into(m, k, &mut e)?;
-            relighter.render_into(&e, out)?;
-        }
-        Ok(())
-    })?;
-    Ok(pass / maps.len() as f64)
 }
