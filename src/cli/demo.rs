@@ -3,19 +3,15 @@
 use super::progress::Bars;
 use anyhow::{Context, Result};
 use eigenlight::error::escaped;
-use eigenlight::eval::metrics::psnr_paper;
-use eigenlight::eval::reference::uncompressed;
+use eigenlight::eval::experiment::{self, Case, Lighting, Pictures, Plan, Results, Row, Timing};
+use eigenlight::eval::{BuildOptions, Variant};
 use eigenlight::input::dataset::{Dataset, OpenOptions};
-use eigenlight::input::imageio::color::auto_exposure_ev;
-use eigenlight::input::imageio::{self, Encoding, RgbImage, ToneMap, WriteOptions};
-use eigenlight::precompute::compress::{CompressOptions, compress};
+use eigenlight::input::imageio::ToneMap;
 use eigenlight::precompute::grid::HemisphereGrid;
-use eigenlight::precompute::interpolate::CellSampling;
-use eigenlight::progress::Silent;
+use eigenlight::precompute::model::{Model, Quantization};
 use eigenlight::scene::SceneKind;
 use eigenlight::synthesis::light::LightMap;
 use eigenlight::synthesis::light::sky::{Sky, built_in_skies};
-use eigenlight::synthesis::relight::Relighter;
 use serde_json::json;
 use std::path::PathBuf;
 use std::time::Instant;
@@ -55,14 +51,6 @@ pub struct Args {
 /// the bound of its components (checked before the minute of rendering).
 fn paper_cells() -> usize {
     HemisphereGrid::paper().len()
-}
-
-/// Frames per second of χ + per-pixel sum: the whole-frame figure of
-/// `relight --bench` (frame by frame, fastest pass of 30 frames within
-/// 0.25 s).
-fn frames_per_second(r: &Relighter, map: &LightMap, k: usize, out: &mut RgbImage) -> Result<f64> {
-    let maps = vec![map.clone(); 30];
-    Ok(1.0 / eigenlight::eval::whole_frames(r, &maps, k, &mut out.pixels, 0.25)?)
 }
 
 /// The folder the demo writes (and may replace).
@@ -108,7 +96,6 @@ fn demo_in(
     args: &Args,
     quiet: bool,
 ) -> Result<(serde_json::Value, String)> {
-    use std::fmt::Write;
     let t_all = Instant::now();
     // Paths as they will be once the folder is in place.
     let shown = |name: &str| args.output.join(name);
@@ -119,7 +106,7 @@ fn demo_in(
     let lights: Vec<[f64; 3]> = grid.cells().iter().map(|c| c.direction).collect();
     if !quiet {
         eprintln!(
-            "1/3 rendering the {} scene under {} lights at {w}×{h} …",
+            "1/2 rendering the {} scene under {} lights at {w}×{h} …",
             scene.name(),
             lights.len()
         );
@@ -135,116 +122,39 @@ fn demo_in(
     let render_s = t.elapsed().as_secs_f64();
 
     let ds = Dataset::open(&lp, OpenOptions::default())?;
-    let ks: Vec<usize> = [1, 5, 10, 25]
-        .into_iter()
-        .filter(|&k| k < args.components)
-        .chain([args.components])
-        .collect();
-    // The paper's method, one model per P as in its Table 1 (aligned
-    // coefficients are least-squares fits, so P = 5 is not the first 5 of
-    // P = 25), then the default model within the budget.
-    let mut cases: Vec<(&str, eigenlight::precompute::model::Model)> = Vec::new();
-    let t = Instant::now();
-    for &k in &ks {
-        if !quiet {
-            eprintln!("2/3 compressing with the paper's method to P = {k} …");
-        }
-        let opts = CompressOptions {
-            components: k,
-            alignment: eigenlight::precompute::model::Alignment::MajorAxis,
-            ..Default::default()
-        };
-        cases.push(("paper", compress(&ds, &opts, &bars)?));
-    }
     let budget = args.budget.unwrap_or_else(|| {
         eigenlight::precompute::choose::default_budget_for(&ds, grid.len(), None)
     });
+    let plan = plan(args.components, budget);
     if !quiet {
-        eprintln!(
-            "2/3 compressing with the default settings (chosen by cross-validation within {} B/px) …",
-            budget
-        );
+        eprintln!("2/2 compressing, relighting under skies and a light, scoring …");
     }
-    // Plain PCA (per-channel, unaligned, one basis) in the same bytes.
-    let plain = CompressOptions {
-        components: ((budget / 3.0) as usize).clamp(1, paper_cells()),
-        alignment: eigenlight::precompute::model::Alignment::None,
-        quantization: eigenlight::precompute::model::Quantization::U8,
-        ..Default::default()
-    };
-    if !quiet {
-        eprintln!(
-            "2/3 compressing with plain PCA to P = {} (8-bit, {} B/px) …",
-            plain.components,
-            3 * plain.components
-        );
-    }
-    cases.push(("plain", compress(&ds, &plain, &bars)?));
-    let model = eigenlight::precompute::choose::default_model(
-        &ds,
-        &CompressOptions::default(),
-        budget,
-        &bars,
-    )?;
-    cases.push(("default", model.clone()));
-    let compress_s = t.elapsed().as_secs_f64();
-    let model_path = dir.join("model.safetensors");
-    model.save(&model_path)?;
-
-    if !quiet {
-        eprintln!("3/3 relighting …");
-    }
-    let mut directional = LightMap::zero(grid.len());
-    directional.add_directional(&grid, [0.5, -0.45, 0.74], [std::f64::consts::PI; 3], 0.0);
-    let mut scenes: Vec<(&str, LightMap)> = built_in_skies()
-        .map(|(name, params)| (name, LightMap::from_sky(&grid, &Sky::new(params), 0.0)))
-        .collect();
-    scenes.push(("light", directional));
-    let relighters = cases
-        .iter()
-        .map(|(_, m)| Relighter::new(m))
-        .collect::<eigenlight::Result<Vec<_>>>()?;
-    // Lights on the cell centres: every model's maps are the samples.
-    let sampling = CellSampling::new(&grid, &ds.directions(), model.info.interpolation)?
-        .in_space(model.info.interpolation_space);
-    let mut img = RgbImage::new(w, h);
+    let lightings = lightings(&grid);
+    // The default model is kept and written.
+    let mut default = None;
+    let results = experiment::run_plan(&ds, &lightings, &plan, dir, &bars, &mut |case, m| {
+        if case.variant == Variant::Default {
+            m.save(&dir.join("model.safetensors"))?;
+            default = Some(m.clone());
+        }
+        Ok(())
+    })?;
+    let model = default.expect("the plan has the default model");
+    let compress_s: f64 = results.rows.iter().map(|r| r.build_seconds).sum();
+    let cases: Vec<(&Case, &Row)> = plan.cases.iter().zip(&results.rows).collect();
     let mut rows = Vec::new();
     let mut pictures = Vec::new();
-    for (name, map) in &scenes {
-        let reference = uncompressed(&ds, &sampling, map, &Silent)?;
-        let write = WriteOptions {
-            exposure_ev: auto_exposure_ev(&reference.pixels),
-            tonemap: ToneMap::Aces,
-            encoding: Encoding::Srgb,
-        };
-        let ref_path = dir.join(format!("{name}_reference.png"));
-        imageio::write_rgb(&ref_path, &reference, &write)?;
-        for ((case, m), relighter) in cases.iter().zip(&relighters) {
-            let k = m.info.components;
-            let fps = frames_per_second(relighter, map, k, &mut img)?;
-            let psnr = psnr_paper(&reference.pixels, &img.pixels);
-            let flip = eigenlight::eval::flip_score(&reference, &img);
+    for (li, l) in lightings.iter().enumerate() {
+        for (case, row) in &cases {
+            let s = &row.lightings[li];
             rows.push(json!({
-                "case": case, "light": name, "components": k,
-                "bytes_per_pixel": m.file_bytes_per_pixel()?, "fps": fps,
-                "psnr_eq17_db": psnr, "flip": flip,
+                "case": case.name, "light": l.name, "components": row.components,
+                "bytes_per_pixel": row.bytes_per_pixel, "fps": s.fps,
+                "psnr_eq17_db": s.score.psnr_eq17, "flip": s.score.flip,
             }));
-            // Pictures of the default model, plain PCA and the paper's at its largest P.
-            let largest = *case == "paper" && k == *ks.last().expect("at least one P");
-            if *case != "paper" || largest {
-                let out = dir.join(format!("{name}_{case}.png"));
-                imageio::write_rgb(&out, &img, &write)?;
-                let heat = dir.join(format!("{name}_{case}_error.png"));
-                imageio::write_rgb(
-                    &heat,
-                    &eigenlight::eval::heat_map(&reference, &img),
-                    &WriteOptions {
-                        encoding: Encoding::Linear,
-                        ..Default::default()
-                    },
-                )?;
-                pictures.push(shown(&format!("{name}_{case}.png")));
-                pictures.push(shown(&format!("{name}_{case}_error.png")));
+            if case.pictures.under(li, &l.name) {
+                pictures.push(shown(&format!("{}_{}.png", l.name, case.name)));
+                pictures.push(shown(&format!("{}_{}_error.png", l.name, case.name)));
             }
         }
     }
@@ -266,15 +176,126 @@ fn demo_in(
         &dir.join("summary.json"),
         serde_json::to_string_pretty(&summary)?.as_bytes(),
     )?;
+    let table = table(
+        scene,
+        &results,
+        &cases,
+        &model,
+        budget,
+        (render_s, compress_s, t_all),
+        &args.output,
+    )?;
+    Ok((summary, table))
+}
+
+/// The demo's models: the paper's method, one model per P as in its Table 1
+/// (aligned coefficients are least-squares fits, so P = 5 is not the first
+/// 5 of P = 25); plain PCA (per-channel, unaligned, one basis) in the
+/// budget's bytes; the default model within the budget. Pictured: the
+/// paper's at its largest P, the others, under every lighting; timed as
+/// `relight --bench`'s whole frames; pictures in the ACES tone map.
+fn plan(components: usize, budget: f64) -> Plan {
+    let build = BuildOptions {
+        budget: Some(budget),
+        ..BuildOptions::default()
+    };
+    let ks: Vec<usize> = [1, 5, 10, 25]
+        .into_iter()
+        .filter(|&k| k < components)
+        .chain([components])
+        .collect();
+    let mut cases: Vec<Case> = ks
+        .iter()
+        .map(|&k| Case {
+            name: "paper".into(),
+            variant: Variant::Pca {
+                aligned: true,
+                joint: false,
+            },
+            components: k,
+            quantization: build.quantization,
+            pictures: if k == components {
+                Pictures::All
+            } else {
+                Pictures::None
+            },
+            note: format!("compressing with the paper's method to P = {k} …"),
+        })
+        .collect();
+    let plain = ((budget / 3.0) as usize).clamp(1, paper_cells());
+    cases.push(Case {
+        name: "plain".into(),
+        variant: Variant::Pca {
+            aligned: false,
+            joint: false,
+        },
+        components: plain,
+        quantization: Quantization::U8,
+        pictures: Pictures::All,
+        note: format!(
+            "compressing with plain PCA to P = {plain} (8-bit, {} B/px) …",
+            3 * plain
+        ),
+    });
+    cases.push(Case {
+        name: "default".into(),
+        variant: Variant::Default,
+        components: 0,
+        quantization: build.quantization,
+        pictures: Pictures::All,
+        note: format!(
+            "compressing with the default settings (chosen by cross-validation within {budget} B/px) …"
+        ),
+    });
+    Plan {
+        cases,
+        build,
+        held_out: Vec::new(),
+        tonemap: ToneMap::Aces,
+        timing: Timing::FastestPass,
+    }
+}
+
+/// The demo's lightings: the three built-in skies and a distant light of
+/// intensity π.
+fn lightings(grid: &HemisphereGrid) -> Vec<Lighting> {
+    let mut directional = LightMap::zero(grid.len());
+    directional.add_directional(grid, [0.5, -0.45, 0.74], [std::f64::consts::PI; 3], 0.0);
+    built_in_skies()
+        .map(|(name, params)| Lighting {
+            name: name.into(),
+            map: LightMap::from_sky(grid, &Sky::new(params), 0.0),
+        })
+        .chain([Lighting {
+            name: "light".into(),
+            map: directional,
+        }])
+        .collect()
+}
+
+/// The table the demo prints: one row a case, its scores under each
+/// lighting, the slowest lighting's frames per second.
+fn table(
+    scene: SceneKind,
+    results: &Results,
+    cases: &[(&Case, &Row)],
+    model: &Model,
+    budget: f64,
+    (render_s, compress_s, t_all): (f64, f64, Instant),
+    output: &std::path::Path,
+) -> Result<String> {
+    use std::fmt::Write;
     let mut t = String::new();
     writeln!(
         t,
-        "\nRelighting {} at {w}×{h}, {} lights, {} threads. `paper`: the paper's method (major-axis aligned, \
+        "\nRelighting {} at {}×{}, {} lights, {} threads. `paper`: the paper's method (major-axis aligned, \
          per-channel, f16); `plain`: plain PCA (unaligned, per-channel, 8-bit); `default`: what \
          `compress` makes within {} B/px ({}, {} cluster{}, {}, {}).",
         scene.name(),
-        ds.len(),
-        rayon::current_num_threads(),
+        results.width,
+        results.height,
+        results.lights_fitted,
+        results.threads,
         budget,
         model.info.color.name(),
         model.clusters(),
@@ -288,29 +309,23 @@ fn demo_in(
          frames per second (χ + per-pixel sum):\n"
     )?;
     write!(t, "{:<8} {:>4} {:>5} {:>7}", "case", "P", "B/px", "fps")?;
-    for (name, _) in &scenes {
+    for name in &results.lightings {
         write!(t, " {:>17}", name)?;
     }
     writeln!(t)?;
-    for (ci, (case, m)) in cases.iter().enumerate() {
-        let of_case: Vec<&serde_json::Value> = rows.iter().skip(ci).step_by(cases.len()).collect();
-        let fps = of_case
+    for (case, row) in cases {
+        let fps = row
+            .lightings
             .iter()
-            .map(|r| r["fps"].as_f64().unwrap_or(0.0))
+            .map(|l| l.fps)
             .fold(f64::INFINITY, f64::min);
         write!(
             t,
-            "{case:<8} {:>4} {:>5.1} {fps:>7.0}",
-            m.info.components,
-            m.file_bytes_per_pixel()?
+            "{:<8} {:>4} {:>5.1} {fps:>7.0}",
+            case.name, row.components, row.bytes_per_pixel
         )?;
-        for r in &of_case {
-            write!(
-                t,
-                " {:>6.2} dB {:>6.4}",
-                r["psnr_eq17_db"].as_f64().unwrap_or(f64::NAN),
-                r["flip"].as_f64().unwrap_or(f64::NAN)
-            )?;
+        for l in &row.lightings {
+            write!(t, " {:>6.2} dB {:>6.4}", l.score.psnr_eq17, l.score.flip)?;
         }
         writeln!(t)?;
     }
@@ -318,10 +333,10 @@ fn demo_in(
         t,
         "\n(the paper, 2005: 1.6 fps at P = 25, 320×240). Pictures and summary.json in {}; \
          took {:.0} s (render {:.0} s, compress {:.0} s).",
-        escaped(&args.output),
+        escaped(output),
         t_all.elapsed().as_secs_f64(),
         render_s,
         compress_s
     )?;
-    Ok((summary, t))
+    Ok(t)
 }

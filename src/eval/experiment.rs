@@ -6,15 +6,17 @@
 //!
 //! [`run`] does the work and returns [`Results`], plain structs;
 //! [`crate::eval::report`] and [`crate::eval::plot`] turn them into
-//! report.md, results.json and the plots.
+//! report.md, results.json and the plots. [`run_plan`] runs any list of
+//! models ([`Plan`], [`Case`]): each with its own components, storage,
+//! pictures and name (the demo's table is one).
 
 use crate::eval::reference::uncompressed;
 use crate::eval::{self, BuildOptions, Score, Variant};
 use crate::input::dataset::Dataset;
-use crate::input::imageio::{self, Encoding, RgbImage, WriteOptions};
+use crate::input::imageio::{self, Encoding, RgbImage, ToneMap, WriteOptions};
 use crate::precompute::grid::{HemisphereGrid, angle_between};
 use crate::precompute::interpolate::{CellSampling, Interpolation};
-use crate::precompute::model::{BasisKind, Quantization};
+use crate::precompute::model::{BasisKind, Model, Quantization};
 use crate::progress::Progress;
 use crate::synthesis::light::sky::{DEFAULT_TURBIDITY, Sky, SkyParams};
 use crate::synthesis::light::{EnvFormat, LightMap};
@@ -148,19 +150,29 @@ pub fn check_components(variants: &[Variant], components: &[usize], cells: usize
 /// grid: an RTI basis needs at least as many lights and cells as it has
 /// terms. The error names the variant and the variants that would do.
 pub fn check_variants(ds: &Dataset, o: &Options) -> Result<()> {
-    let fitted = ds.len().saturating_sub(o.held_out.len());
-    let cells = HemisphereGrid::new(o.build.q, o.build.projection)?.len();
+    check_fits(ds, &o.variants, &o.held_out, &o.build)
+}
+
+/// [`check_variants`] of `variants`, with the lights `held_out` and the
+/// grid of `build`.
+fn check_fits(
+    ds: &Dataset,
+    variants: &[Variant],
+    held_out: &[usize],
+    build: &BuildOptions,
+) -> Result<()> {
+    let fitted = ds.len().saturating_sub(held_out.len());
+    let cells = HemisphereGrid::new(build.q, build.projection)?.len();
     let fits = |v: &Variant| match v {
         Variant::Rti(k) => crate::eval::rti::terms(*k) <= fitted.min(cells),
         _ => true,
     };
-    if let Some(bad) = o.variants.iter().find(|v| !fits(v)) {
+    if let Some(bad) = variants.iter().find(|v| !fits(v)) {
         let Variant::Rti(k) = bad else {
             unreachable!("only RTI bases need a number of lights")
         };
         let terms = crate::eval::rti::terms(*k);
-        let ok: Vec<String> = o
-            .variants
+        let ok: Vec<String> = variants
             .iter()
             .filter(|v| fits(v))
             .map(|v| v.name())
@@ -173,10 +185,10 @@ pub fn check_variants(ds: &Dataset, o: &Options) -> Result<()> {
         return Err(Error::Invalid(format!(
             "variant {} has {terms} terms and needs at least {terms} {what}; there are {have}{}: {}",
             bad.name(),
-            if o.held_out.is_empty() || terms <= fitted {
+            if held_out.is_empty() || terms <= fitted {
                 String::new()
             } else {
-                format!(" ({} lights, {} held out)", ds.len(), o.held_out.len())
+                format!(" ({} lights, {} held out)", ds.len(), held_out.len())
             },
             if ok.is_empty() {
                 "leave it out of the variants".to_string()
@@ -202,12 +214,119 @@ pub struct Options {
     pub held_out: Vec<usize>,
 }
 
+impl Options {
+    /// The experiment as a [`Plan`]: every variant with each number of
+    /// components (a fixed basis with its terms), in report order, pictured
+    /// at its most components ([`Pictures::Pictured`]; the aligned variants
+    /// [`Pictures::All`]), in the pictures' clamp tone map, timed by
+    /// [`Timing::Median`].
+    pub fn plan(&self) -> Plan {
+        let mut cases = Vec::new();
+        for &v in &self.variants {
+            let ps: Vec<usize> = match v.fixed_terms() {
+                Some(j) => vec![j],
+                None => self.components.clone(),
+            };
+            let max_p = ps.iter().copied().max().unwrap_or(0);
+            let aligned = matches!(v, Variant::Pca { aligned: true, .. });
+            for &p in &ps {
+                cases.push(Case {
+                    name: v.name(),
+                    variant: v,
+                    components: p,
+                    quantization: self.build.quantization,
+                    pictures: match (p == max_p, aligned) {
+                        (false, _) => Pictures::None,
+                        (true, false) => Pictures::Pictured,
+                        (true, true) => Pictures::All,
+                    },
+                    note: format!("{} P = {p} …", v.name()),
+                });
+            }
+        }
+        Plan {
+            cases,
+            build: self.build,
+            held_out: self.held_out.clone(),
+            tonemap: ToneMap::Clamp,
+            timing: Timing::Median,
+        }
+    }
+}
+
+/// Under which lightings a model's pictures are written.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Pictures {
+    /// None.
+    None,
+    /// The lightings [`pictured`] names: the first and every distant light.
+    Pictured,
+    /// Every lighting.
+    All,
+}
+
+impl Pictures {
+    /// Whether the pictures are written under lighting `index`, named `lighting`.
+    pub fn under(self, index: usize, lighting: &str) -> bool {
+        match self {
+            Pictures::None => false,
+            Pictures::Pictured => pictured(index, lighting),
+            Pictures::All => true,
+        }
+    }
+}
+
+/// How the frames per second of a relight are measured.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Timing {
+    /// [`eval::time_relight`]: the median of several frames (the report's).
+    Median,
+    /// [`eval::whole_frames`]: the fastest pass of 30 frames within 0.25 s
+    /// (the relighting benchmark's frame-by-frame figure).
+    FastestPass,
+}
+
+/// One model to build and score: a variant with a number of components.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Case {
+    /// Name in picture file names (`{lighting}_{name}.png`).
+    pub name: String,
+    /// The variant.
+    pub variant: Variant,
+    /// Components (a fixed basis has its own; the default variant chooses).
+    pub components: usize,
+    /// Coefficient storage.
+    pub quantization: Quantization,
+    /// Under which lightings its pictures are written.
+    pub pictures: Pictures,
+    /// The progress note said before it is built.
+    pub note: String,
+}
+
+/// The models of an experiment and how they are pictured and timed.
+#[derive(Debug, Clone)]
+pub struct Plan {
+    /// The models, in order.
+    pub cases: Vec<Case>,
+    /// Settings shared by the models (the grid, the references'
+    /// interpolation, memory, …); each case has its own storage.
+    pub build: BuildOptions,
+    /// Lights (dataset indices) held out of the fit and scored against
+    /// their photographs; empty: none.
+    pub held_out: Vec<usize>,
+    /// Tone map of the pictures (their exposure is the reference's; the
+    /// scores always use [`eval::display_options`]).
+    pub tonemap: ToneMap,
+    /// How frames per second are measured.
+    pub timing: Timing,
+}
+
 /// One lighting's scores of one model.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LightingScore {
     /// The lighting's name.
     pub lighting: String,
-    /// Frames per second of relighting ([`eval::time_relight`]).
+    /// Frames per second of relighting ([`Plan::timing`]).
     pub fps: f64,
     /// Quality against the uncompressed relight.
     pub score: Score,
@@ -279,8 +398,32 @@ pub fn pictured(index: usize, lighting: &str) -> bool {
     index == 0 || lighting.starts_with("light")
 }
 
-fn write_png(path: &Path, img: &RgbImage, reference: &RgbImage) -> Result<()> {
-    imageio::write_rgb(path, img, &eval::display_options(reference))
+/// Writes `img` as a picture at the exposure of `reference`, in `tonemap`.
+fn write_png(path: &Path, img: &RgbImage, reference: &RgbImage, tonemap: ToneMap) -> Result<()> {
+    let opts = WriteOptions {
+        tonemap,
+        ..eval::display_options(reference)
+    };
+    imageio::write_rgb(path, img, &opts)
+}
+
+/// Frames per second of relighting under `map` with `k` components, as
+/// `timing` measures, and the image.
+fn timed_relight(
+    relighter: &Relighter,
+    map: &LightMap,
+    k: usize,
+    timing: Timing,
+) -> Result<(f64, RgbImage)> {
+    match timing {
+        Timing::Median => eval::time_relight(relighter, map, k),
+        Timing::FastestPass => {
+            let mut img = RgbImage::new(relighter.width(), relighter.height());
+            let maps = vec![map.clone(); 30];
+            let s = eval::whole_frames(relighter, &maps, k, &mut img.pixels, 0.25)?;
+            Ok((1.0 / s, img))
+        }
+    }
 }
 
 /// Runs the experiment on `ds` (all its lights; those of
@@ -296,9 +439,43 @@ pub fn run(
     pictures: &Path,
     progress: &dyn Progress,
 ) -> Result<Results> {
-    let opts = &o.build;
-    let grid = HemisphereGrid::new(opts.q, opts.projection)?;
+    let grid = HemisphereGrid::new(o.build.q, o.build.projection)?;
     check_components(&o.variants, &o.components, grid.len())?;
+    let mut results = run_plan(ds, lightings, &o.plan(), pictures, progress, &mut |_, _| {
+        Ok(())
+    })?;
+    results.variants = o.variants.clone();
+    Ok(results)
+}
+
+/// Runs the models of `plan` as [`run`] does (the pictures of each case
+/// under the lightings of [`Case::pictures`], `{lighting}_{case}.png` and
+/// `{lighting}_{case}_error.png`), handing each model to `model` once it
+/// is built (to `on_model`). The results' variants are the cases' distinct
+/// ones, in order.
+pub fn run_plan(
+    ds: &Dataset,
+    lightings: &[Lighting],
+    plan: &Plan,
+    pictures: &Path,
+    progress: &dyn Progress,
+    on_model: &mut dyn FnMut(&Case, &Model) -> Result<()>,
+) -> Result<Results> {
+    let opts = &plan.build;
+    let grid = HemisphereGrid::new(opts.q, opts.projection)?;
+    for c in plan
+        .cases
+        .iter()
+        .filter(|c| c.variant.fixed_terms().is_none())
+    {
+        check_components(&[c.variant], &[c.components], grid.len())?;
+    }
+    let mut variants: Vec<Variant> = Vec::new();
+    for c in &plan.cases {
+        if !variants.contains(&c.variant) {
+            variants.push(c.variant);
+        }
+    }
     if let Some(l) = lightings.iter().find(|l| l.map.cells.len() != grid.len()) {
         return Err(Error::Invalid(format!(
             "lighting {} has {} cells; the grid has {}",
@@ -310,8 +487,8 @@ pub fn run(
     // Refuse images too large for the memory budget, and variants the
     // lights cannot make, before any work.
     ds.band_plan(opts.memory_budget)?;
-    check_variants(ds, o)?;
-    let held = &o.held_out;
+    check_fits(ds, &variants, &plan.held_out, opts)?;
+    let held = &plan.held_out;
     if let Some(&bad) = held.iter().find(|&&i| i >= ds.len()) {
         return Err(Error::Invalid(format!(
             "held-out light {bad}: the dataset has {} lights",
@@ -335,7 +512,12 @@ pub fn run(
         .map(|e| uncompressed(&fitted, &sampling, &e.map, progress))
         .collect::<Result<_>>()?;
     for (e, r) in lightings.iter().zip(&references) {
-        write_png(&pictures.join(format!("{}_reference.png", e.name)), r, r)?;
+        write_png(
+            &pictures.join(format!("{}_reference.png", e.name)),
+            r,
+            r,
+            plan.tonemap,
+        )?;
     }
     // 8-bit photographs (PNG/JPEG, or TIFF of 8 bits) are also scored in
     // their own 8-bit codes, as RTI tools report held-out quality.
@@ -346,81 +528,75 @@ pub fn run(
         .collect::<Result<_>>()?;
 
     let mut rows = Vec::new();
-    for &v in &o.variants {
-        let ps: Vec<usize> = match v.fixed_terms() {
-            Some(j) => vec![j],
-            None => o.components.clone(),
+    for case in &plan.cases {
+        let (v, p) = (case.variant, case.components);
+        progress.note(&case.note);
+        let built = std::time::Instant::now();
+        let build = BuildOptions {
+            quantization: case.quantization,
+            ..*opts
         };
-        let max_p = ps.iter().copied().max().unwrap_or(0);
-        for &p in &ps {
-            progress.note(&format!("{} P = {p} …", v.name()));
-            let built = std::time::Instant::now();
-            let model = eval::build(&fitted, v, p, opts, progress).map_err(|e| match e {
-                Error::Invalid(m) => {
-                    Error::Invalid(format!("variant {} with P = {p}: {m}", v.name()))
-                }
-                other => other,
-            })?;
-            let build_seconds = built.elapsed().as_secs_f64();
-            let relighter = Relighter::new(&model)?;
-            let k = model.info.components;
-            // A model whose maps were made otherwise (the default variant
-            // may choose encoded values or the HSH fit) is scored against
-            // the uncompressed relight of its own maps: the columns measure
-            // compression; the held-out column measures everything.
-            let own = (model.info.basis_kind == BasisKind::Pca
-                && (model.info.interpolation_space != sampling.space
-                    || (model.info.interpolation != sampling.method
-                        && model.info.interpolation != Interpolation::Auto)))
-                .then(|| -> Result<Vec<RgbImage>> {
-                    let own =
-                        CellSampling::new(&grid, &fitted.directions(), model.info.interpolation)?
-                            .in_space(model.info.interpolation_space);
-                    lightings
-                        .iter()
-                        .map(|e| uncompressed(&fitted, &own, &e.map, progress))
-                        .collect()
-                })
-                .transpose()?;
-            let refs = own.as_ref().unwrap_or(&references);
-            let mut scores = Vec::new();
-            for (ei, (e, reference)) in lightings.iter().zip(refs).enumerate() {
-                let (fps, img) = eval::time_relight(&relighter, &e.map, k)?;
-                let score = eval::score(reference, &img);
-                let aligned = matches!(v, Variant::Pca { aligned: true, .. });
-                if p == max_p && (pictured(ei, &e.name) || aligned) {
-                    let name = |suffix: &str| {
-                        pictures.join(format!("{}_{}{suffix}.png", e.name, v.name()))
-                    };
-                    write_png(&name(""), &img, reference)?;
-                    imageio::write_rgb(
-                        &name("_error"),
-                        &eval::heat_map(reference, &img),
-                        &WriteOptions {
-                            encoding: Encoding::Linear,
-                            ..Default::default()
-                        },
-                    )?;
-                }
-                scores.push(LightingScore {
-                    lighting: e.name.clone(),
-                    fps,
-                    score,
-                });
+        let model = eval::build(&fitted, v, p, &build, progress).map_err(|e| match e {
+            Error::Invalid(m) => Error::Invalid(format!("variant {} with P = {p}: {m}", v.name())),
+            other => other,
+        })?;
+        let build_seconds = built.elapsed().as_secs_f64();
+        on_model(case, &model)?;
+        let relighter = Relighter::new(&model)?;
+        let k = model.info.components;
+        // A model whose maps were made otherwise (the default variant
+        // may choose encoded values or the HSH fit) is scored against
+        // the uncompressed relight of its own maps: the columns measure
+        // compression; the held-out column measures everything.
+        let own = (model.info.basis_kind == BasisKind::Pca
+            && (model.info.interpolation_space != sampling.space
+                || (model.info.interpolation != sampling.method
+                    && model.info.interpolation != Interpolation::Auto)))
+            .then(|| -> Result<Vec<RgbImage>> {
+                let own = CellSampling::new(&grid, &fitted.directions(), model.info.interpolation)?
+                    .in_space(model.info.interpolation_space);
+                lightings
+                    .iter()
+                    .map(|e| uncompressed(&fitted, &own, &e.map, progress))
+                    .collect()
+            })
+            .transpose()?;
+        let refs = own.as_ref().unwrap_or(&references);
+        let mut scores = Vec::new();
+        for (ei, (e, reference)) in lightings.iter().zip(refs).enumerate() {
+            let (fps, img) = timed_relight(&relighter, &e.map, k, plan.timing)?;
+            let score = eval::score(reference, &img);
+            if case.pictures.under(ei, &e.name) {
+                let name =
+                    |suffix: &str| pictures.join(format!("{}_{}{suffix}.png", e.name, case.name));
+                write_png(&name(""), &img, reference, plan.tonemap)?;
+                imageio::write_rgb(
+                    &name("_error"),
+                    &eval::heat_map(reference, &img),
+                    &WriteOptions {
+                        encoding: Encoding::Linear,
+                        ..Default::default()
+                    },
+                )?;
             }
-            let holdout = (!held.is_empty())
-                .then(|| holdout_score(ds, held, &held_images, &grid, &relighter, k, eight_bit))
-                .transpose()?;
-            rows.push(Row {
-                variant: v,
-                components: k,
-                clusters: model.clusters(),
-                bytes_per_pixel: model.file_bytes_per_pixel()?,
-                build_seconds,
-                lightings: scores,
-                holdout,
+            scores.push(LightingScore {
+                lighting: e.name.clone(),
+                fps,
+                score,
             });
         }
+        let holdout = (!held.is_empty())
+            .then(|| holdout_score(ds, held, &held_images, &grid, &relighter, k, eight_bit))
+            .transpose()?;
+        rows.push(Row {
+            variant: v,
+            components: k,
+            clusters: model.clusters(),
+            bytes_per_pixel: model.file_bytes_per_pixel()?,
+            build_seconds,
+            lightings: scores,
+            holdout,
+        });
     }
     Ok(Results {
         dataset: ds.lp_path.clone(),
@@ -432,7 +608,7 @@ pub fn run(
         quantization: opts.quantization,
         threads: rayon::current_num_threads(),
         lightings: lightings.iter().map(|e| e.name.clone()).collect(),
-        variants: o.variants.clone(),
+        variants,
         rows,
     })
 }

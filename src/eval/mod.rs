@@ -113,6 +113,24 @@ pub struct BuildOptions {
     pub clusters: usize,
 }
 
+impl Default for BuildOptions {
+    /// The settings `compress` takes by default ([`CompressOptions::default`]),
+    /// no budget given.
+    fn default() -> Self {
+        let c = CompressOptions::default();
+        BuildOptions {
+            q: c.q,
+            projection: c.projection,
+            quantization: c.quantization,
+            interpolation_space: c.interpolation_space,
+            interpolation: c.interpolation,
+            budget: None,
+            memory_budget: c.memory_budget,
+            clusters: c.clusters,
+        }
+    }
+}
+
 /// Builds the model of `variant` with `p` components (ignored for fixed bases).
 pub fn build(
     ds: &Dataset,
