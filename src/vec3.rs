@@ -44,11 +44,6 @@ impl Vec3 {
         let l = self.length();
         if l > 0.0 { self / l } else { self }
     }
-    /// Component-wise product.
-    #[inline]
-    pub fn mul_elem(self, o: Vec3) -> Vec3 {
-        Vec3::new(self.x * o.x, self.y * o.y, self.z * o.z)
-    }
     /// Components as an array.
     #[inline]
     pub fn to_array(self) -> [f64; 3] {

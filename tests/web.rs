@@ -958,7 +958,7 @@ fn browser_decodes_coded_planes_to_the_cli_codes() {
             fnv1a(layers),
             "{name}: the page's decoded codes are not the CLI's"
         );
-        let rot = eigenlight::web::RotatedComponents::new(&model).unwrap();
+        let rot = eigenlight::synthesis::rotated::RotatedComponents::new(&model).unwrap();
         assert_eq!(
             got["slots"],
             fnv1a(rot.pixel_slot.iter().flat_map(|v| v.to_le_bytes())),

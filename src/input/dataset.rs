@@ -1221,8 +1221,6 @@ pub fn not_a_file(path: &Path) -> Option<String> {
         .map(|n| n.describe("an image file"))
 }
 
-/// Checks that rows from `y0` of an image `width` wide (interleaved RGB) are
-/// finite, naming the first pixel that is not.
 /// About `max` pixels (raster indices, rising) of a `width × height` image,
 /// spread over it: every pixel when it has at most `max`; else a
 /// stratified lattice of about `max` cells, each some s × s pixels
@@ -1282,6 +1280,8 @@ fn not_finite(path: &Path, x: usize, y: usize, channel: usize, value: f32) -> Er
     )
 }
 
+/// Checks that rows from `y0` of an image `width` wide (interleaved RGB) are
+/// finite, naming the first pixel that is not.
 fn check_finite_rows(path: &Path, width: usize, y0: usize, px: &[f32]) -> Result<()> {
     // Every pass over a big float dataset checks gigabytes: a branch-free
     // test of the exponent bits a run of values at a time (vectorised),

@@ -1443,7 +1443,7 @@ fn project_pixels(
             for k in 0..p {
                 if joint {
                     let row = &pr.matrix[k * dim..(k + 1) * dim];
-                    trial[k] = crate::synthesis::kernel::dot(kernel, row, maps);
+                    trial[k] = crate::synthesis::kernel::dot(row, maps);
                 } else {
                     let row = &pr.matrix[k * n..(k + 1) * n];
                     let x = crate::synthesis::kernel::dot3(kernel, row, maps);

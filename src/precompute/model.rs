@@ -357,12 +357,6 @@ impl Coefficients {
     }
 }
 
-/// Per component k of coefficients laid out `[..][P]`, the least and
-/// greatest value (±∞ when there are none).
-pub fn component_ranges(values: &[f32], p: usize) -> (Vec<f32>, Vec<f32>) {
-    group_ranges(values, p, 1, &[], 1)
-}
-
 /// Pixel `px`'s cluster (0 when `clusters` is empty).
 #[inline]
 fn cluster_of(clusters: &[u16], px: usize) -> usize {

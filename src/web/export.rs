@@ -75,7 +75,7 @@ use crate::precompute::model::{Coefficients, ColorBasis, Model};
 use crate::synthesis::light::LightMap;
 use crate::synthesis::light::sky::{Sky, SkyParams};
 use crate::synthesis::relight::Relighter;
-pub use crate::synthesis::rotated::RotatedComponents;
+use crate::synthesis::rotated::RotatedComponents;
 use crate::{Error, Result};
 use half::f16;
 use rayon::prelude::*;

@@ -12,5 +12,7 @@ pub(crate) mod pictures;
 pub mod relight_format;
 pub mod serve;
 
-pub use export::*;
-pub use serve::*;
+// The entry points of `eigenlight export-web` and `eigenlight view`; the
+// rest is reached through its module.
+pub use export::{ExportOptions, Precision, export};
+pub use serve::{Site, serve};

@@ -4,7 +4,6 @@
 //! How it keeps slow clients from locking others out is told at [`serve`].
 
 use super::export::WebFile;
-pub use crate::synthesis::rotated::RotatedComponents;
 use crate::{Error, Result};
 use std::cmp::Reverse;
 use std::collections::{BTreeMap, HashMap};
@@ -423,42 +422,6 @@ fn pull(r: &mut impl Read, head: &mut HeadBuf) -> Option<Outcome> {
     }
 }
 
-/// A reader whose blocking reads can be given a time limit.
-trait TimedRead: Read {
-    fn limit_reads(&mut self, limit: Duration) -> std::io::Result<()>;
-}
-
-impl TimedRead for TcpStream {
-    fn limit_reads(&mut self, limit: Duration) -> std::io::Result<()> {
-        self.set_read_timeout(Some(limit))
-    }
-}
-
-impl TimedRead for &[u8] {
-    fn limit_reads(&mut self, _: Duration) -> std::io::Result<()> {
-        Ok(())
-    }
-}
-
-/// Reads a request head (up to the blank line) from a blocking `r`, all of
-/// it by `deadline`: before every read the time left is made the read's
-/// time limit, so a client trickling bytes is cut off at the deadline all
-/// the same (408).
-fn read_head(r: &mut impl TimedRead, deadline: Instant) -> Outcome {
-    let mut head = HeadBuf::default();
-    loop {
-        let Some(left) = time_left(deadline, Instant::now()) else {
-            return Outcome::Failed(408);
-        };
-        if r.limit_reads(left).is_err() {
-            return Outcome::Closed;
-        }
-        if let Step::Done(outcome) = step(r, &mut head) {
-            return outcome;
-        }
-    }
-}
-
 /// A connection still sending its head.
 #[derive(Debug)]
 struct Waiting<T> {
@@ -718,14 +681,6 @@ fn turn_away(stream: TcpStream, status: u16) {
     let _ = stream.shutdown(std::net::Shutdown::Write);
 }
 
-/// Serves one connection on the calling thread, blocking: one request (its
-/// head within [`HEAD_DEADLINE`]), one response, then close. [`serve`] does
-/// not use it: it reads heads without a thread each.
-pub fn handle_connection(mut stream: TcpStream, site: &Site) {
-    let head = read_head(&mut stream, Instant::now() + HEAD_DEADLINE);
-    answer(stream, site, head);
-}
-
 /// Half-closes and drains what the client still sends (for [`LINGER`] in
 /// all), so unread request bytes do not turn the close into a reset that
 /// loses the response.
@@ -898,6 +853,21 @@ pub fn serve(listener: TcpListener, site: Arc<Site>) -> ! {
 mod tests {
     use super::*;
 
+    /// Reads a request head (up to the blank line) from the bytes `r` with
+    /// [`step`], as the server's sweep parses heads; 408 once `deadline`
+    /// has passed.
+    fn read_head(r: &mut &[u8], deadline: Instant) -> Outcome {
+        let mut head = HeadBuf::default();
+        loop {
+            if time_left(deadline, Instant::now()).is_none() {
+                return Outcome::Failed(408);
+            }
+            if let Step::Done(outcome) = step(r, &mut head) {
+                return outcome;
+            }
+        }
+    }
+
     #[test]
     fn paths_resolve_or_are_refused() {
         assert_eq!(resolve_path("/").unwrap(), "index.html");
@@ -1002,35 +972,6 @@ mod tests {
         assert_eq!(time_left(t + s, t), Some(s));
         assert_eq!(time_left(t, t), None);
         assert_eq!(time_left(t, t + s), None);
-    }
-
-    /// A client that sends a header line every 100 ms never lets a single
-    /// read time out, yet is cut off at the head's total deadline.
-    #[test]
-    fn head_deadline_is_a_total_not_per_read() {
-        let listener = TcpListener::bind("127.0.0.1:0").unwrap();
-        let addr = listener.local_addr().unwrap();
-        let client = std::thread::spawn(move || {
-            let mut s = TcpStream::connect(addr).unwrap();
-            let _ = s.write_all(b"GET / HTTP/1.1\r\n");
-            for _ in 0..30 {
-                std::thread::sleep(Duration::from_millis(100));
-                if s.write_all(b"X-a: b\r\n").is_err() {
-                    break;
-                }
-            }
-        });
-        let (mut conn, _) = listener.accept().unwrap();
-        let start = Instant::now();
-        let deadline = Duration::from_millis(600);
-        assert_eq!(read_head(&mut conn, start + deadline), Outcome::Failed(408));
-        let took = start.elapsed();
-        assert!(
-            took >= deadline && took < Duration::from_millis(1500),
-            "{took:?}"
-        );
-        drop(conn);
-        client.join().unwrap();
     }
 
     /// A non-blocking reader playing a script: `Some(bytes)` is what one

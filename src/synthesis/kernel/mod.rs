@@ -836,8 +836,7 @@ pub(crate) fn dot3(kernel: Kernel, a: &[f32], planes: &[f32]) -> [f32; 3] {
 
 /// `Σ a·b` over cells (a plane of a coloured component against its light
 /// plane), in eight partial sums the compiler keeps in one register.
-pub(crate) fn dot(kernel: Kernel, a: &[f32], b: &[f32]) -> f32 {
-    let _ = kernel;
+pub(crate) fn dot(a: &[f32], b: &[f32]) -> f32 {
     scalar::dot(a, b)
 }
 
