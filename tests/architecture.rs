@@ -1,6 +1,7 @@
 //! The layout's rules (docs/design.md, "Code layout"), checked on the source:
 //! the synthesis half does not read input, the library names parameters and
-//! leaves command-line flags to the CLI, and the crate map names every module.
+//! leaves command-line flags to the CLI, the crate map names every module,
+//! and the CLI's commands do not import each other.
 
 use std::path::{Path, PathBuf};
 
@@ -144,4 +145,135 @@ fn the_crate_map_names_every_module() {
         }
     }
     assert!(missing.is_empty(), "not in lib.rs's crate map: {missing:?}");
+}
+
+/// The CLI's shared modules (src/cli/NAME.rs), which every command may
+/// import; every other module of src/cli/ (a file, with the folder of its
+/// parts) is one command's, and imports no other command's.
+const CLI_SHARED: [&str; 4] = ["mod", "args", "common", "progress"];
+
+/// The modules of src/cli/ by name, the shared ones left out.
+fn cli_commands() -> Vec<String> {
+    let mut names: Vec<String> = std::fs::read_dir(src().join("cli"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter_map(|p| {
+            let name = p.file_stem()?.to_str()?.to_string();
+            (p.is_dir() || p.extension().is_some_and(|e| e == "rs")).then_some(name)
+        })
+        .filter(|n| !CLI_SHARED.contains(&n.as_str()))
+        .collect();
+    names.sort();
+    names.dedup();
+    names
+}
+
+/// The modules of src/cli/ that the code `text` (comments left out) of a
+/// file `depth` folders below src/cli/ names: `crate::cli::NAME`, and
+/// `super::NAME` from src/cli/ itself or `super::super::NAME` from a
+/// command's folder, with `{a, b}` groups opened.
+fn cli_modules_named(text: &str, depth: usize) -> Vec<String> {
+    let up = "super::".repeat(depth + 1);
+    let mut out = Vec::new();
+    for line in text.lines() {
+        let code = line.split("//").next().unwrap_or_default();
+        for prefix in ["crate::cli::", up.as_str()] {
+            for (i, _) in code.match_indices(prefix) {
+                // `super::super::x` from src/cli/ is no `super::` name.
+                let before = &code[..i];
+                if prefix.starts_with("super") && before.ends_with("super::") {
+                    continue;
+                }
+                let rest = &code[i + prefix.len()..];
+                let names = match rest.strip_prefix('{') {
+                    Some(group) => group.split('}').next().unwrap_or_default().to_string(),
+                    None => rest.to_string(),
+                };
+                for name in names.split(',') {
+                    let name: String = name
+                        .trim()
+                        .chars()
+                        .take_while(|c| c.is_ascii_alphanumeric() || *c == '_')
+                        .collect();
+                    if !name.is_empty() && name != "super" {
+                        out.push(name);
+                    }
+                }
+            }
+        }
+    }
+    out
+}
+
+/// Each import of another command's module by the CLI file `file`
+/// (relative to src/cli/) with code `text`, as `file: name`. A command's
+/// own parts (its folder) may import it; the shared modules import no
+/// command, except mod.rs, which declares and dispatches them.
+fn cross_command_imports(file: &Path, text: &str, commands: &[String]) -> Vec<String> {
+    let parts: Vec<String> = file
+        .iter()
+        .map(|c| c.to_string_lossy().trim_end_matches(".rs").to_string())
+        .collect();
+    let own = parts[0].as_str();
+    if own == "mod" {
+        return Vec::new();
+    }
+    cli_modules_named(text, parts.len() - 1)
+        .into_iter()
+        .filter(|name| name != own && commands.contains(name))
+        .map(|name| format!("{}: {name}", file.display()))
+        .collect()
+}
+
+#[test]
+fn the_command_import_scanner_finds_planted_imports() {
+    let commands: Vec<String> = ["compress", "demo", "relight", "render_olat", "sky"]
+        .map(String::from)
+        .to_vec();
+    let planted = "use super::relight::LightArgs;\n\
+                   use super::args::count;\n\
+                   let run = crate::cli::demo::run; // super::compress in a comment\n\
+                   use super::{common, render_olat::render};\n\
+                   use super::sky::SkyArgs;";
+    assert_eq!(
+        cross_command_imports(Path::new("sky.rs"), planted, &commands),
+        ["sky.rs: relight", "sky.rs: demo", "sky.rs: render_olat"]
+    );
+    // A command's part imports its command, not another one.
+    let part =
+        "use super::Args;\nuse super::super::compress::X;\nuse super::super::progress::Bars;";
+    assert_eq!(
+        cross_command_imports(Path::new("relight/bench.rs"), part, &commands),
+        ["relight/bench.rs: compress"]
+    );
+    assert!(cross_command_imports(Path::new("mod.rs"), planted, &commands).is_empty());
+    assert_eq!(
+        cross_command_imports(Path::new("args.rs"), planted, &commands),
+        [
+            "args.rs: relight",
+            "args.rs: demo",
+            "args.rs: render_olat",
+            "args.rs: sky"
+        ]
+    );
+}
+
+#[test]
+fn cli_commands_do_not_import_each_other() {
+    let commands = cli_commands();
+    assert!(commands.contains(&"relight".to_string()), "{commands:?}");
+    let mut files = Vec::new();
+    rust_files(&src().join("cli"), &mut files);
+    let offenders: Vec<String> = files
+        .iter()
+        .flat_map(|p| {
+            let text = std::fs::read_to_string(p).unwrap();
+            let file = p.strip_prefix(src().join("cli")).unwrap();
+            cross_command_imports(file, &text, &commands)
+        })
+        .collect();
+    assert!(
+        offenders.is_empty(),
+        "commands import each other (move what they share to {CLI_SHARED:?}): {offenders:#?}"
+    );
 }
