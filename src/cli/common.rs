@@ -100,7 +100,7 @@ pub const DATASET_FOLDER: eigenlight::atomic::FolderKind = eigenlight::atomic::F
 /// `--memory` MiB when given, else this machine's memory (its physical
 /// memory, or its control group's limit where that is lower); `None` when
 /// neither can be told.
-pub fn memory_limit(memory: Option<usize>) -> Option<(u64, String)> {
+fn memory_limit(memory: Option<usize>) -> Option<(u64, String)> {
     if let Some(mib) = memory {
         return Some((
             (mib as u64).saturating_mul(1 << 20),
