@@ -14,24 +14,75 @@ pub fn pixel_maps(sampling: &CellSampling, band: &Band, px: usize, out: &mut [f3
 }
 
 // `pixel_maps` takes a band of linear values (it encodes as it goes);
-// compress's own passes encode each band once (`read_band_for`).
+// compress's own passes encode each band once (`BandSource::read`).
 
-/// Reads a band for `sampling`: with encoded interpolation its values are
-/// encoded once here, and [`chunk_maps`] decodes the cell values.
-pub(super) fn read_band_for(
-    ds: &Dataset,
-    sampling: &CellSampling,
-    (y0, rows): (usize, usize),
-    decoders: usize,
-    progress: &dyn Progress,
-) -> Result<Band> {
-    ds.read_band_as(
-        y0,
-        rows,
-        decoders,
-        sampling.space == InterpolationSpace::Encoded,
-        progress,
-    )
+/// Where the passes read the dataset from: the dataset, how its light
+/// samples become reflection maps, its bands of rows within the memory
+/// budget, the decoder threads a band may use, and the band kept between
+/// the passes when the whole image is one band (read once).
+pub(super) struct BandSource<'a> {
+    pub(super) ds: &'a Dataset,
+    pub(super) sampling: CellSampling,
+    pub(super) bands: Vec<(usize, usize)>,
+    pub(super) decoders: usize,
+    pub(super) kept: Option<Band>,
+}
+
+impl BandSource<'_> {
+    /// Reads a band: with encoded interpolation its values are encoded once
+    /// here, and [`chunk_maps`] decodes the cell values.
+    pub(super) fn read(&self, (y0, rows): (usize, usize), progress: &dyn Progress) -> Result<Band> {
+        self.ds.read_band_as(
+            y0,
+            rows,
+            self.decoders,
+            self.sampling.space == InterpolationSpace::Encoded,
+            progress,
+        )
+    }
+
+    /// The bands handed to `f` in order, from the kept band when there is
+    /// one. Each band is read as two halves, the next half read while `f`
+    /// works on the last: no more memory than one band, and the reading (a
+    /// staged file's rows through a table into fresh pages, or PFM rows)
+    /// runs beside the arithmetic instead of between it.
+    pub(super) fn each(
+        &self,
+        progress: &dyn Progress,
+        mut f: impl FnMut(usize, &Band) -> Result<()>,
+    ) -> Result<()> {
+        if let Some(band) = &self.kept {
+            for &(y0, _) in &self.bands {
+                progress.checkpoint()?;
+                f(y0, band)?;
+            }
+            return Ok(());
+        }
+        let halves: Vec<(usize, usize)> = self
+            .bands
+            .iter()
+            .flat_map(|&(y0, rows)| {
+                let first = rows.div_ceil(2);
+                [(y0, first), (y0 + first, rows - first)]
+            })
+            .filter(|&(_, rows)| rows > 0)
+            .collect();
+        let read = |half: (usize, usize)| self.read(half, progress);
+        std::thread::scope(|scope| {
+            let mut next = halves.first().map(|&h| scope.spawn(move || read(h)));
+            for (i, &(y0, _)) in halves.iter().enumerate() {
+                let band = next
+                    .take()
+                    .expect("the half being read")
+                    .join()
+                    .unwrap_or_else(|panic| std::panic::resume_unwind(panic))?;
+                next = halves.get(i + 1).map(|&h| scope.spawn(move || read(h)));
+                progress.checkpoint()?;
+                f(y0, &band)?;
+            }
+            Ok(())
+        })
+    }
 }
 
 /// A band's values encoded in place when `sampling` interpolates encoded
@@ -48,7 +99,13 @@ pub(super) fn encode_for(sampling: &CellSampling, band: &mut Band) {
 /// `mt[cell · 3cnt + 3j + c]` is cell `cell` of colour plane c of pixel
 /// p0 + j. Each cell is a weighted sum of contiguous runs of the band's
 /// images, so the reads stream.
-pub(super) fn chunk_maps(sampling: &CellSampling, band: &Band, p0: usize, cnt: usize, mt: &mut Vec<f32>) {
+pub(super) fn chunk_maps(
+    sampling: &CellSampling,
+    band: &Band,
+    p0: usize,
+    cnt: usize,
+    mt: &mut Vec<f32>,
+) {
     let m = 3 * cnt;
     mt.resize(sampling.cells() * m, 0.0);
     let lights = sampling.lights;
@@ -291,50 +348,4 @@ pub(super) fn aligned_maps(
             }
         }
     }
-}
-
-/// The bands of `ds` handed to `f` in order, from `kept` when it holds the
-/// only one. Each band is read as two halves, the next half read while `f`
-/// works on the last: no more memory than one band, and the reading (a
-/// staged file's rows through a table into fresh pages, or PFM rows) runs
-/// beside the arithmetic instead of between it.
-pub(super) fn with_bands(
-    ds: &Dataset,
-    sampling: &CellSampling,
-    bands: &[(usize, usize)],
-    decoders: usize,
-    kept: Option<&Band>,
-    progress: &dyn Progress,
-    mut f: impl FnMut(usize, &Band) -> Result<()>,
-) -> Result<()> {
-    if let Some(band) = kept {
-        for &(y0, _) in bands {
-            progress.checkpoint()?;
-            f(y0, band)?;
-        }
-        return Ok(());
-    }
-    let halves: Vec<(usize, usize)> = bands
-        .iter()
-        .flat_map(|&(y0, rows)| {
-            let first = rows.div_ceil(2);
-            [(y0, first), (y0 + first, rows - first)]
-        })
-        .filter(|&(_, rows)| rows > 0)
-        .collect();
-    let read = |half: (usize, usize)| read_band_for(ds, sampling, half, decoders, progress);
-    std::thread::scope(|scope| {
-        let mut next = halves.first().map(|&h| scope.spawn(move || read(h)));
-        for (i, &(y0, _)) in halves.iter().enumerate() {
-            let band = next
-                .take()
-                .expect("the half being read")
-                .join()
-                .unwrap_or_else(|panic| std::panic::resume_unwind(panic))?;
-            next = halves.get(i + 1).map(|&h| scope.spawn(move || read(h)));
-            progress.checkpoint()?;
-            f(y0, &band)?;
-        }
-        Ok(())
-    })
 }

@@ -106,20 +106,16 @@ pub(super) fn unaligned_gram(
 /// sample alone, no band is read, and instead of each pixel's cluster the
 /// assignment pass 2 applies to every pixel is returned, with the sample's
 /// own clusters.
-#[allow(clippy::too_many_arguments)]
 pub(super) fn cluster_bases(
-    ds: &Dataset,
-    sampling: &CellSampling,
+    source: &BandSource,
     opts: &CompressOptions,
     pca: &Pca,
     bins_px: &[u16],
     rotations: Option<&RotationTable>,
-    bands: &[(usize, usize)],
-    decoders: usize,
-    kept: Option<&Band>,
     sample: Option<&Band>,
     progress: &dyn Progress,
 ) -> Result<ClusterBases> {
+    let (ds, sampling) = (source.ds, &source.sampling);
     assert!(
         sample.is_none() || rotations.is_none(),
         "a gathered sample serves unaligned models"
@@ -208,7 +204,7 @@ pub(super) fn cluster_bases(
     };
     match sample {
         Some(band) => feature_band(0, band)?,
-        None => with_bands(ds, sampling, bands, decoders, kept, progress, feature_band)?,
+        None => source.each(progress, feature_band)?,
     }
     progress.end();
     if let Some(i) = features.iter().position(|v| !v.is_finite()) {
@@ -305,15 +301,7 @@ pub(super) fn cluster_bases(
     };
     match sample {
         Some(band) => statistics_band(0, band)?,
-        None => with_bands(
-            ds,
-            sampling,
-            bands,
-            decoders,
-            kept,
-            progress,
-            statistics_band,
-        )?,
+        None => source.each(progress, statistics_band)?,
     }
     progress.end();
 

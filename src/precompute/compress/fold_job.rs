@@ -77,7 +77,11 @@ pub(super) struct FoldSource<'a> {
 
 /// `f(slot, rows, out)` for each slot's vectors (`slots[r]` vector r's),
 /// P results a vector, gathered back in vector order.
-pub(super) fn by_slot(slots: &[u32], p: usize, mut f: impl FnMut(usize, &[u32], &mut [f32])) -> Vec<f32> {
+pub(super) fn by_slot(
+    slots: &[u32],
+    p: usize,
+    mut f: impl FnMut(usize, &[u32], &mut [f32]),
+) -> Vec<f32> {
     let mut order: Vec<usize> = (0..slots.len()).collect();
     order.sort_by_key(|&r| slots[r]);
     let mut out = vec![0.0f32; slots.len() * p];

@@ -513,7 +513,13 @@ pub(super) struct Split {
 /// Splits pixels `p0 .. p0 + cnt` of `band`: a pixel is folded when its
 /// roughness ([`folding::roughness`]) is within the job's limit (every
 /// pixel where the cells are linear in the samples).
-pub(super) fn split_folded(folded: &FoldedJob, band: &Band, p0: usize, cnt: usize, encoded: bool) -> Split {
+pub(super) fn split_folded(
+    folded: &FoldedJob,
+    band: &Band,
+    p0: usize,
+    cnt: usize,
+    encoded: bool,
+) -> Split {
     let mut x = Vec::new();
     folding::append_sample_vectors(band, p0, cnt, false, &mut x);
     let per_px = x.len() / cnt.max(1);
@@ -550,7 +556,12 @@ pub(super) fn split_folded(folded: &FoldedJob, band: &Band, p0: usize, cnt: usiz
 
 /// The map vectors (as [`chunk_vectors`] gives them) of the chunk's pixels
 /// `p0 + j` for `j` in `exact`, one pixel after another.
-pub(super) fn exact_vectors(job: &ProjectionJob, p0: usize, exact: &[usize], mt: &mut Vec<f32>) -> Vec<f32> {
+pub(super) fn exact_vectors(
+    job: &ProjectionJob,
+    p0: usize,
+    exact: &[usize],
+    mt: &mut Vec<f32>,
+) -> Vec<f32> {
     let mut x = Vec::new();
     if exact.is_empty() {
         return x;
@@ -768,7 +779,12 @@ pub(super) fn candidates<'a, F: Fn(usize, &mut Candidates<'a>) + Sync>(f: F) -> 
 /// ‖v − Bκ‖² over a pixel's coefficient sets (`kappa` holds `sets` of P,
 /// `centred` the maps less the mean: one vector of D, or three of D for
 /// per-channel sets). `recon` is scratch of D values.
-pub(super) fn fit_error(rec: &Reconstruction, kappa: &[f32], centred: &[f32], recon: &mut [f32]) -> f32 {
+pub(super) fn fit_error(
+    rec: &Reconstruction,
+    kappa: &[f32],
+    centred: &[f32],
+    recon: &mut [f32],
+) -> f32 {
     let d = rec.mean.len();
     let p = rec.components.len() / d;
     let mut err = 0.0f32;

@@ -28,7 +28,12 @@ impl SharedBases {
 
     /// The basis made for options like `opts`, truncated to `p`
     /// components, if one of at least `p` was made.
-    pub(super) fn get(&self, opts: &CompressOptions, alignment: Alignment, p: usize) -> Option<Pca> {
+    pub(super) fn get(
+        &self,
+        opts: &CompressOptions,
+        alignment: Alignment,
+        p: usize,
+    ) -> Option<Pca> {
         let key = Self::key(opts, alignment);
         let made = self.made.lock().unwrap_or_else(|e| e.into_inner());
         let (_, pca) = made

@@ -50,7 +50,12 @@ impl CoefficientSpill {
 
     /// Stores the values of the pixels from `first_pixel` on, whose
     /// clusters are `clusters` (empty: all 0).
-    pub(super) fn put(&mut self, first_pixel: usize, values: &[f32], clusters: &[u16]) -> Result<()> {
+    pub(super) fn put(
+        &mut self,
+        first_pixel: usize,
+        values: &[f32],
+        clusters: &[u16],
+    ) -> Result<()> {
         use std::io::{Seek, SeekFrom, Write};
         if self.not_finite.is_none()
             && let Some(i) = values.iter().position(|v| !v.is_finite())
