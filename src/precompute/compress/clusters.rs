@@ -115,20 +115,19 @@ pub(super) fn cluster_bases(
     sample: Option<&Band>,
     progress: &dyn Progress,
 ) -> Result<ClusterBases> {
-    let (ds, sampling) = (source.ds, &source.sampling);
     assert!(
         sample.is_none() || rotations.is_none(),
         "a gathered sample serves unaligned models"
     );
+    let run = Clustering {
+        source,
+        opts,
+        bins_px,
+        rotations,
+        sample,
+        progress,
+    };
     let k = opts.clusters;
-    let p = opts.components;
-    let color = opts.color;
-    let n = sampling.cells();
-    let (sets, dim) = (color.sets(), color.planes() * n);
-    let w = ds.width;
-    let px_total = ds.width * ds.height;
-    let stats = StatisticsSample::new(px_total, opts.statistics_pixels);
-    let kernel = crate::synthesis::kernel::Kernel::Auto.resolve();
     // Features: the first D global components, projected per angle bin.
     let nd = CLUSTER_FEATURES.min(pca.components.len());
     let feature_pca = Pca {
@@ -149,72 +148,16 @@ pub(super) fn cluster_bases(
                 projector(
                     &feature_pca,
                     rotations.map(|r| r.forward(b)),
-                    color.planes(),
+                    opts.color.planes(),
                 )
             })
         })
         .collect();
-    let fl = sets * nd;
-    // Pixels whose features are made: every pixel, or the gathered sample's.
-    let source_px = sample.map_or(px_total, Band::pixels);
-    let mut features: Vec<f32> = zeroed(source_px * fl, "the clustering features")?;
-    progress.begin("clustering features", source_px as u64);
-    let mut feature_band = |y0: usize, band: &Band| -> Result<()> {
-        let npx = band.pixels();
-        let bins = match sample {
-            Some(_) => &[][..],
-            None => &bins_px[y0 * w..y0 * w + npx],
-        };
-        let uniform = rotations.is_none().then(|| {
-            feature_projectors[0]
-                .as_ref()
-                .expect("the unaligned feature projector")
-        });
-        let pick = candidates(|px, list| {
-            list.push((
-                0,
-                feature_projectors[bins[px] as usize]
-                    .as_ref()
-                    .expect("feature projector for every used bin"),
-            ));
-        });
-        let job = ProjectionJob {
-            sampling,
-            band,
-            color,
-            p: nd,
-            uniform,
-            pick: &pick,
-            kernel,
-            dense: None,
-            folded: None,
-            encoded: sampling.space == InterpolationSpace::Encoded,
-        };
-        features[y0 * w * fl..(y0 * w + npx) * fl]
-            .par_chunks_mut(CHUNK * fl)
-            .enumerate()
-            .for_each_init(
-                || (Vec::new(), Vec::new()),
-                |(mt, maps), (ci, out)| {
-                    project_pixels(&job, ci * CHUNK, out, mt, maps, None, None);
-                    progress.advance((out.len() / fl) as u64);
-                },
-            );
-        Ok(())
-    };
-    match sample {
-        Some(band) => feature_band(0, band)?,
-        None => source.each(progress, feature_band)?,
-    }
-    progress.end();
-    if let Some(i) = features.iter().position(|v| !v.is_finite()) {
-        return Err(Error::Invalid(format!(
-            "clustering feature {i} is not finite: scale the input images down"
-        )));
-    }
+    let fl = opts.color.sets() * nd;
+    let features = run.features(&feature_projectors, nd)?;
 
     progress.begin("k-means", 1);
-    let picked = crate::precompute::cluster::subsample(source_px, CLUSTER_SAMPLE);
+    let picked = crate::precompute::cluster::subsample(features.len() / fl, CLUSTER_SAMPLE);
     let mut points = Vec::with_capacity(picked.len() * fl);
     for &i in &picked {
         points.extend_from_slice(&features[i * fl..(i + 1) * fl]);
@@ -226,106 +169,8 @@ pub(super) fn cluster_bases(
     progress.advance(1);
     progress.end();
 
-    // Per-cluster Gram matrices of the aligned maps, each in pixel order.
-    let mut accs = Vec::with_capacity(k);
-    for _ in 0..k {
-        accs.push(GramAccumulator::try_new(dim).ok_or_else(|| {
-            Error::parameter(
-                "clusters",
-                k,
-                format!(
-                    "not enough memory for {k} Gram matrices of {dim}² values ({:.1} GB): \
-                     use fewer clusters or a smaller grid",
-                    (k * dim * dim * 8) as f64 / 1e9
-                ),
-            )
-        })?);
-    }
-    progress.begin("cluster statistics", source_px as u64);
-    let mut seg: Vec<f32> = Vec::new();
-    let mut statistics_band = |y0: usize, band: &Band| -> Result<()> {
-        let all = band.pixels();
-        let (bins, ids) = match sample {
-            Some(_) => (&[][..], &cluster[..]),
-            None => (
-                &bins_px[y0 * w..y0 * w + all],
-                &cluster[y0 * w..y0 * w + all],
-            ),
-        };
-        // Only the statistics sample's pixels enter the sums: only their
-        // maps are made, from the band's sampled pixels picked out (a
-        // gathered sample is all in).
-        let picked = (!stats.is_all() && sample.is_none()).then(|| {
-            let sel = stats.offsets_in(y0 * w, all);
-            let pick = |v: &[u16]| sel.iter().map(|&j| v[j]).collect::<Vec<u16>>();
-            (band.pick_pixels(sel.iter().copied()), pick(bins), pick(ids))
-        });
-        let (band, bins, ids) = match &picked {
-            Some((b, bi, id)) => (b, &bi[..], &id[..]),
-            None => (band, bins, ids),
-        };
-        let npx = band.pixels();
-        progress.advance((all - npx) as u64);
-        for s0 in (0..npx).step_by(CLUSTER_SEGMENT) {
-            let cnt = CLUSTER_SEGMENT.min(npx - s0);
-            seg.resize(cnt * 3 * n, 0.0);
-            seg.par_chunks_mut(CHUNK * 3 * n).enumerate().for_each_init(
-                Vec::new,
-                |mt, (ci, out)| {
-                    aligned_maps(
-                        sampling,
-                        band,
-                        rotations.map(|r| (r, bins)),
-                        s0 + ci * CHUNK,
-                        out,
-                        mt,
-                    )
-                },
-            );
-            let seg = &seg;
-            accs.par_iter_mut().enumerate().for_each(|(c, acc)| {
-                let mine: Vec<usize> = (0..cnt).filter(|&j| ids[s0 + j] as usize == c).collect();
-                // A pixel's maps are its `sets` vectors one after another.
-                let mut rows = Vec::new();
-                for run in mine.chunks(GRAM_BATCH / sets) {
-                    rows.clear();
-                    for &j in run {
-                        rows.extend_from_slice(&seg[j * 3 * n..(j + 1) * 3 * n]);
-                    }
-                    acc.add_rows_f32(&mut rows);
-                }
-            });
-            progress.advance(cnt as u64);
-        }
-        Ok(())
-    };
-    match sample {
-        Some(band) => statistics_band(0, band)?,
-        None => source.each(progress, statistics_band)?,
-    }
-    progress.end();
-
-    progress.begin("eigen-decomposition of the clusters", k as u64);
-    let pcas: Vec<Result<Pca>> = accs
-        .par_iter()
-        .map(|acc| {
-            let r = if acc.count() == 0 {
-                // No pixel joined it: the global basis stands in.
-                Ok(Pca {
-                    mean: pca.mean.clone(),
-                    components: pca.components[..p].to_vec(),
-                    eigenvalues: pca.eigenvalues.clone(),
-                    total: pca.total,
-                })
-            } else {
-                basis::pca(acc, p, opts.centred)
-            };
-            progress.advance(1);
-            r
-        })
-        .collect();
-    progress.end();
-    let pcas = pcas.into_iter().collect::<Result<Vec<_>>>()?;
+    let accs = run.cluster_grams(&cluster)?;
+    let pcas = cluster_pcas(&accs, pca, opts, progress)?;
     Ok(match sample {
         Some(_) => (
             Vec::new(),
@@ -340,6 +185,216 @@ pub(super) fn cluster_bases(
         ),
         None => (cluster, pcas, None, Vec::new()),
     })
+}
+
+/// What the clustering's stages read: the bands (or the gathered sample
+/// alone), the options, pass 1's angle bins and their rotations.
+struct Clustering<'a, 'd> {
+    source: &'a BandSource<'d>,
+    opts: &'a CompressOptions,
+    bins_px: &'a [u16],
+    rotations: Option<&'a RotationTable>,
+    sample: Option<&'a Band>,
+    progress: &'a dyn Progress,
+}
+
+impl Clustering<'_, '_> {
+    /// `f` on the gathered sample, or on every band.
+    fn each(&self, mut f: impl FnMut(usize, &Band) -> Result<()>) -> Result<()> {
+        match self.sample {
+            Some(band) => f(0, band),
+            None => self.source.each(self.progress, f),
+        }
+    }
+
+    /// The clustering features of every pixel (or of the gathered
+    /// sample's): the first `nd` global components' coefficients, by each
+    /// pixel's angle bin's projector.
+    fn features(&self, feature_projectors: &[Option<Projector>], nd: usize) -> Result<Vec<f32>> {
+        let (ds, sampling) = (self.source.ds, &self.source.sampling);
+        let color = self.opts.color;
+        let w = ds.width;
+        let fl = color.sets() * nd;
+        let kernel = crate::synthesis::kernel::Kernel::Auto.resolve();
+        // Pixels whose features are made: every pixel, or the gathered sample's.
+        let source_px = self.sample.map_or(ds.width * ds.height, Band::pixels);
+        let mut features: Vec<f32> = zeroed(source_px * fl, "the clustering features")?;
+        self.progress.begin("clustering features", source_px as u64);
+        self.each(|y0: usize, band: &Band| -> Result<()> {
+            let npx = band.pixels();
+            let bins = match self.sample {
+                Some(_) => &[][..],
+                None => &self.bins_px[y0 * w..y0 * w + npx],
+            };
+            let uniform = self.rotations.is_none().then(|| {
+                feature_projectors[0]
+                    .as_ref()
+                    .expect("the unaligned feature projector")
+            });
+            let pick = candidates(|px, list| {
+                list.push((
+                    0,
+                    feature_projectors[bins[px] as usize]
+                        .as_ref()
+                        .expect("feature projector for every used bin"),
+                ));
+            });
+            let job = ProjectionJob {
+                sampling,
+                band,
+                color,
+                p: nd,
+                uniform,
+                pick: &pick,
+                kernel,
+                dense: None,
+                folded: None,
+                encoded: sampling.space == InterpolationSpace::Encoded,
+            };
+            features[y0 * w * fl..(y0 * w + npx) * fl]
+                .par_chunks_mut(CHUNK * fl)
+                .enumerate()
+                .for_each_init(
+                    || (Vec::new(), Vec::new()),
+                    |(mt, maps), (ci, out)| {
+                        project_pixels(&job, ci * CHUNK, out, mt, maps, None, None);
+                        self.progress.advance((out.len() / fl) as u64);
+                    },
+                );
+            Ok(())
+        })?;
+        self.progress.end();
+        if let Some(i) = features.iter().position(|v| !v.is_finite()) {
+            return Err(Error::Invalid(format!(
+                "clustering feature {i} is not finite: scale the input images down"
+            )));
+        }
+        Ok(features)
+    }
+
+    /// Per-cluster Gram matrices of the aligned maps of the statistics
+    /// sample's pixels, each in pixel order (`cluster`: every pixel's, or
+    /// the gathered sample's).
+    fn cluster_grams(&self, cluster: &[u16]) -> Result<Vec<GramAccumulator>> {
+        let k = self.opts.clusters;
+        let (ds, sampling) = (self.source.ds, &self.source.sampling);
+        let n = sampling.cells();
+        let dim = self.opts.color.planes() * n;
+        let sets = self.opts.color.sets();
+        let w = ds.width;
+        let stats = StatisticsSample::new(ds.width * ds.height, self.opts.statistics_pixels);
+        let mut accs = Vec::with_capacity(k);
+        for _ in 0..k {
+            accs.push(GramAccumulator::try_new(dim).ok_or_else(|| {
+                Error::parameter(
+                    "clusters",
+                    k,
+                    format!(
+                        "not enough memory for {k} Gram matrices of {dim}² values ({:.1} GB): \
+                         use fewer clusters or a smaller grid",
+                        (k * dim * dim * 8) as f64 / 1e9
+                    ),
+                )
+            })?);
+        }
+        let source_px = self.sample.map_or(ds.width * ds.height, Band::pixels);
+        self.progress.begin("cluster statistics", source_px as u64);
+        let mut seg: Vec<f32> = Vec::new();
+        self.each(|y0: usize, band: &Band| -> Result<()> {
+            let all = band.pixels();
+            let (bins, ids) = match self.sample {
+                Some(_) => (&[][..], cluster),
+                None => (
+                    &self.bins_px[y0 * w..y0 * w + all],
+                    &cluster[y0 * w..y0 * w + all],
+                ),
+            };
+            // Only the statistics sample's pixels enter the sums: only their
+            // maps are made, from the band's sampled pixels picked out (a
+            // gathered sample is all in).
+            let picked = (!stats.is_all() && self.sample.is_none()).then(|| {
+                let sel = stats.offsets_in(y0 * w, all);
+                let pick = |v: &[u16]| sel.iter().map(|&j| v[j]).collect::<Vec<u16>>();
+                (band.pick_pixels(sel.iter().copied()), pick(bins), pick(ids))
+            });
+            let (band, bins, ids) = match &picked {
+                Some((b, bi, id)) => (b, &bi[..], &id[..]),
+                None => (band, bins, ids),
+            };
+            let npx = band.pixels();
+            self.progress.advance((all - npx) as u64);
+            for s0 in (0..npx).step_by(CLUSTER_SEGMENT) {
+                let cnt = CLUSTER_SEGMENT.min(npx - s0);
+                seg.resize(cnt * 3 * n, 0.0);
+                seg.par_chunks_mut(CHUNK * 3 * n).enumerate().for_each_init(
+                    Vec::new,
+                    |mt, (ci, out)| {
+                        let rotations = self.rotations.map(|r| (r, bins));
+                        aligned_maps(sampling, band, rotations, s0 + ci * CHUNK, out, mt)
+                    },
+                );
+                add_to_clusters(&mut accs, &seg, &ids[s0..s0 + cnt], 3 * n, sets);
+                self.progress.advance(cnt as u64);
+            }
+            Ok(())
+        })?;
+        self.progress.end();
+        Ok(accs)
+    }
+}
+
+/// Each pixel's maps in `seg` (`per_px` values a pixel, its `sets` vectors
+/// one after another) added to its cluster's Gram sums (`ids`), the
+/// clusters in parallel.
+fn add_to_clusters(
+    accs: &mut [GramAccumulator],
+    seg: &[f32],
+    ids: &[u16],
+    per_px: usize,
+    sets: usize,
+) {
+    accs.par_iter_mut().enumerate().for_each(|(c, acc)| {
+        let mine: Vec<usize> = (0..ids.len()).filter(|&j| ids[j] as usize == c).collect();
+        let mut rows = Vec::new();
+        for run in mine.chunks(GRAM_BATCH / sets) {
+            rows.clear();
+            for &j in run {
+                rows.extend_from_slice(&seg[j * per_px..(j + 1) * per_px]);
+            }
+            acc.add_rows_f32(&mut rows);
+        }
+    });
+}
+
+/// Each cluster's PCA of P components (the global basis `pca` where no
+/// pixel joined a cluster).
+fn cluster_pcas(
+    accs: &[GramAccumulator],
+    pca: &Pca,
+    opts: &CompressOptions,
+    progress: &dyn Progress,
+) -> Result<Vec<Pca>> {
+    let p = opts.components;
+    progress.begin("eigen-decomposition of the clusters", accs.len() as u64);
+    let pcas: Vec<Result<Pca>> = accs
+        .par_iter()
+        .map(|acc| {
+            let r = if acc.count() == 0 {
+                Ok(Pca {
+                    mean: pca.mean.clone(),
+                    components: pca.components[..p].to_vec(),
+                    eigenvalues: pca.eigenvalues.clone(),
+                    total: pca.total,
+                })
+            } else {
+                basis::pca(acc, p, opts.centred)
+            };
+            progress.advance(1);
+            r
+        })
+        .collect();
+    progress.end();
+    pcas.into_iter().collect()
 }
 
 /// What [`cluster_bases`] gives: each pixel's cluster (none when pass 2

@@ -119,7 +119,6 @@ pub(super) fn make_fold(
     source: Option<FoldSource>,
 ) -> Option<FoldedJob> {
     let planes = color.planes();
-    let sets = color.sets();
     // As many lights as cells (a light on every cell centre): a pixel's
     // samples are as many values as its map, and folding saves nothing.
     if sampling.lights >= sampling.cells() {
@@ -138,18 +137,52 @@ pub(super) fn make_fold(
             pairs: Vec::new(),
         });
     }
-    let pairs = folding::light_pairs(directions);
     let source = source?;
-    let din = planes * sampling.lights;
-    if din > FOLD_MAX_INPUTS {
+    if planes * sampling.lights > FOLD_MAX_INPUTS {
         return None;
     }
-    let encoded = sampling.space == InterpolationSpace::Encoded;
-    let n = source.global.len();
+    let (fit_px, check_px) = fit_and_check_pixels(&source.global)?;
+    let fit = FoldFit {
+        sampling,
+        expected,
+        sets: color.sets(),
+        planes,
+        p,
+        nd: assignment.map_or(0, |a| a.features.matrix.len() / a.features.mean.len()),
+        projectors,
+        assignment,
+        source,
+        pairs: folding::light_pairs(directions),
+        w,
+        means: projectors
+            .iter()
+            .map(|pr| folding::projected_mean(&pr.matrix, &pr.mean))
+            .collect(),
+    };
+    let (fitted, fitted_features) = fit.fit(&fit_px);
+    let checked: Vec<(f32, f64, f64)> = check_px
+        .par_chunks(CHUNK)
+        .flat_map_iter(|chunk| fit.check(chunk, &fitted, fitted_features.as_ref()))
+        .collect();
+    let limit = fold_limit(checked, expected, sampling.cells())?;
+    Some(FoldedJob {
+        projectors: fitted,
+        features: fitted_features,
+        limit,
+        pairs: fit.pairs,
+    })
+}
+
+/// The source's pixels (by their image index `global`) a fold is fitted on
+/// and those it is checked on: disjoint deterministic random subsets of
+/// at most [`FOLD_FIT_PIXELS`] and [`FOLD_CHECK_PIXELS`]; `None` if either
+/// is empty.
+fn fit_and_check_pixels(global: &[usize]) -> Option<(Vec<usize>, Vec<usize>)> {
+    let n = global.len();
     let rf = (FOLD_FIT_PIXELS as f64 / n.max(1) as f64).min(0.5);
     let rc = (FOLD_CHECK_PIXELS as f64 / n.max(1) as f64).min(0.5);
     let (mut fit_px, mut check_px) = (Vec::new(), Vec::new());
-    for (j, &g) in source.global.iter().enumerate() {
+    for (j, &g) in global.iter().enumerate() {
         let u = (crate::input::dataset::splitmix64(g as u64 ^ FOLD_SALT) >> 11) as f64
             / (1u64 << 53) as f64;
         if u < rf {
@@ -158,181 +191,22 @@ pub(super) fn make_fold(
             check_px.push(j);
         }
     }
-    if fit_px.is_empty() || check_px.is_empty() {
-        return None;
-    }
-    let packed = |t: usize| projectors[t].packed().expect("unaligned projectors");
-    // A chunk of the source's pixels: sample vectors, maps' vectors, the
-    // vectors' slots, the pixels' roughness.
-    let pieces = |chunk: &[usize]| {
-        let band = source.band.pick_pixels(chunk.iter().copied());
-        let cnt = chunk.len();
-        let (mut s, mut mt, mut x) = (Vec::new(), Vec::new(), Vec::new());
-        folding::append_sample_vectors(&band, 0, cnt, false, &mut s);
-        let per_px = s.len() / cnt.max(1);
-        let rough: Vec<f32> = s
-            .chunks_exact(per_px.max(1))
-            .map(|e| folding::roughness(e, &pairs))
-            .collect();
-        if encoded {
-            crate::input::imageio::color::decode_extended_in_place(&mut s);
-        }
-        chunk_maps(sampling, &band, 0, cnt, &mut mt);
-        chunk_vectors(&mt, 3 * cnt, &mut x);
-        let slots: Vec<u32> = chunk
-            .iter()
-            .flat_map(|&j| std::iter::repeat_n(source.slots[j], sets))
-            .collect();
-        (s, x, slots, rough)
-    };
-    let all_rows = |count: usize| (0..count as u32).collect::<Vec<u32>>();
-    // Fit: every vector's Φv for its own basis (and the features' basis).
-    let nd = assignment.map_or(0, |a| a.features.matrix.len() / a.features.mean.len());
-    // Per chunk: samples, Φv of the own basis, Φv of the features', slots.
-    type Part = (Vec<f32>, Vec<f32>, Vec<f32>, Vec<u32>);
-    let parts: Vec<Part> = fit_px
-        .par_chunks(CHUNK)
-        .map(|chunk| {
-            let (s, x, slots, _) = pieces(chunk);
-            let y = by_slot(&slots, p, |t, rows, out| {
-                project_rows(packed(t), &x, rows, out)
-            });
-            let mut yf = vec![0.0f32; slots.len() * nd];
-            if let Some(a) = assignment {
-                let rows = all_rows(slots.len());
-                project_rows(a.features.packed().expect("unaligned"), &x, &rows, &mut yf);
-            }
-            (s, y, yf, slots)
-        })
-        .collect();
-    let mut s_all = Vec::new();
-    let mut y_all = Vec::new();
-    let mut yf_all = Vec::new();
-    let mut slots_all = Vec::new();
-    for (s, y, yf, slots) in parts {
-        s_all.extend_from_slice(&s);
-        y_all.extend_from_slice(&y);
-        yf_all.extend_from_slice(&yf);
-        slots_all.extend_from_slice(&slots);
-    }
-    let targets: Vec<folding::Target> = projectors
-        .iter()
-        .map(|pr| folding::Target {
-            matrix: &pr.matrix,
-            mean: &pr.mean,
-        })
-        .collect();
-    let fitted = folding::fit(&targets, &w, planes, &s_all, &y_all, &slots_all, p);
-    let fitted_features = assignment.map(|a| {
-        let zeros = vec![0u32; slots_all.len()];
-        let target = folding::Target {
-            matrix: &a.features.matrix,
-            mean: &a.features.mean,
-        };
-        folding::fit(&[target], &w, planes, &s_all, &yf_all, &zeros, nd)
-            .pop()
-            .expect("one target")
-    });
-    drop((s_all, y_all, yf_all, slots_all));
-    // Check: the error the exact projection leaves, and the fold's.
-    let means: Vec<Vec<f32>> = projectors
-        .iter()
-        .map(|pr| folding::projected_mean(&pr.matrix, &pr.mean))
-        .collect();
-    let checked: Vec<Vec<(f32, f64, f64)>> = check_px
-        .par_chunks(CHUNK)
-        .map(|chunk| {
-            let (s, x, slots, rough) = pieces(chunk);
-            let exact = |slots: &[u32]| {
-                by_slot(slots, p, |t, rows, out| {
-                    project_rows(packed(t), &x, rows, out);
-                    for k in out.chunks_exact_mut(p) {
-                        k.iter_mut().zip(&means[t]).for_each(|(k, &m)| *k -= m);
-                    }
-                })
-            };
-            let folded_slots: Vec<u32> = match (assignment, &fitted_features) {
-                (Some(a), Some(ff)) => {
-                    let mut feat = vec![0.0f32; slots.len() * nd];
-                    ff.project(&s, &all_rows(slots.len()), &mut feat);
-                    crate::precompute::cluster::assign(&feat, a.km.dim, &a.km.centres)
-                        .into_iter()
-                        .flat_map(|c| std::iter::repeat_n(c as u32, sets))
-                        .collect()
-                }
-                _ => slots.clone(),
-            };
-            let kappa = by_slot(&folded_slots, p, |t, rows, out| {
-                fitted[t].project(&s, rows, out)
-            });
-            let k_exact = exact(&slots);
-            let k_there = if folded_slots == slots {
-                k_exact.clone()
-            } else {
-                exact(&folded_slots)
-            };
-            let d = x.len() / slots.len().max(1);
-            let residual = |r: usize, t: usize, k: &[f32]| -> f64 {
-                let v = &x[r * d..(r + 1) * d];
-                let mean = &projectors[t].mean;
-                let total: f64 = v
-                    .iter()
-                    .zip(mean)
-                    .map(|(&a, &m)| (a as f64 - m as f64).powi(2))
-                    .sum();
-                total - k.iter().map(|&c| (c as f64).powi(2)).sum::<f64>()
-            };
-            // The map a vector's coefficients `k` of projector `t` give.
-            let mut recon = vec![0.0f32; d];
-            let mut rebuild = |t: usize, k: &[f32], out: &mut Vec<f32>| {
-                let pr = &projectors[t];
-                recon.copy_from_slice(&pr.mean);
-                for (&c, row) in k.iter().zip(pr.matrix.chunks_exact(d)) {
-                    recon.iter_mut().zip(row).for_each(|(r, &b)| *r += c * b);
-                }
-                out.clear();
-                out.extend_from_slice(&recon);
-            };
-            let (mut a, mut b) = (Vec::new(), Vec::new());
-            // Per pixel: its roughness, and the exact projection's error and
-            // the fold's (or, where the error at unseen lights is known, 0
-            // and the change of the relit values in its units).
-            (0..chunk.len())
-                .map(|j| {
-                    let (mut e_exact, mut e_fold) = (0.0f64, 0.0f64);
-                    for r in j * sets..(j + 1) * sets {
-                        let (t, u) = (slots[r] as usize, folded_slots[r] as usize);
-                        if let Some((_, units)) = expected {
-                            rebuild(t, &k_exact[r * p..(r + 1) * p], &mut a);
-                            rebuild(u, &kappa[r * p..(r + 1) * p], &mut b);
-                            e_fold += a
-                                .iter()
-                                .zip(&b)
-                                .map(|(&x, &y)| (units.of(x) - units.of(y)).powi(2))
-                                .sum::<f64>();
-                            continue;
-                        }
-                        e_exact += residual(r, t, &k_exact[r * p..(r + 1) * p]);
-                        let there = &k_there[r * p..(r + 1) * p];
-                        let off: f64 = kappa[r * p..(r + 1) * p]
-                            .iter()
-                            .zip(there)
-                            .map(|(&a, &b)| (a as f64 - b as f64).powi(2))
-                            .sum();
-                        e_fold += residual(r, u, there) + off;
-                    }
-                    (rough[j], e_exact, e_fold)
-                })
-                .collect()
-        })
-        .collect();
-    // The smoothest pixels are folded, as many as keep the fold's added
-    // error within the tolerance of the exact projection's.
-    let mut checked: Vec<(f32, f64, f64)> = checked.into_iter().flatten().collect();
+    (!fit_px.is_empty() && !check_px.is_empty()).then_some((fit_px, check_px))
+}
+
+/// The roughness below which pixels are folded: the smoothest, as many as
+/// keep the fold's added error (`checked`: per check pixel its roughness,
+/// the exact projection's error and the fold's) within the allowance;
+/// `None` when that is under one pixel in [`FOLD_LEAST_SHARE`].
+fn fold_limit(
+    mut checked: Vec<(f32, f64, f64)>,
+    expected: Option<(f64, Units)>,
+    cells: usize,
+) -> Option<f32> {
     let e_exact: f64 = checked.iter().map(|c| c.1).sum();
     let allowed = match expected {
         // Every relit value of the check pixels (3 planes of N cells).
-        Some((mse, _)) => FOLD_SHARE * mse * (checked.len() * 3 * sampling.cells()) as f64,
+        Some((mse, _)) => FOLD_SHARE * mse * (checked.len() * 3 * cells) as f64,
         None => FOLD_TOLERANCE * e_exact,
     };
     checked.sort_by(|a, b| a.0.total_cmp(&b.0));
@@ -345,13 +219,205 @@ pub(super) fn make_fold(
             (folded, limit) = (i + 1, r);
         }
     }
-    if folded * FOLD_LEAST_SHARE < checked.len() {
-        return None;
+    (folded * FOLD_LEAST_SHARE >= checked.len()).then_some(limit)
+}
+
+/// An encoded fold's fit and check ([`make_fold`]'s arguments and what
+/// follows from them).
+struct FoldFit<'a> {
+    sampling: &'a CellSampling,
+    expected: Option<(f64, Units)>,
+    sets: usize,
+    planes: usize,
+    p: usize,
+    /// The clustering's features a pixel (0 without an assignment).
+    nd: usize,
+    projectors: &'a [Projector],
+    assignment: Option<&'a ClusterAssignment>,
+    source: FoldSource<'a>,
+    pairs: Vec<(u32, u32)>,
+    /// The interpolation matrix.
+    w: DMatrix<f64>,
+    /// Each projector's Φμ.
+    means: Vec<Vec<f32>>,
+}
+
+impl FoldFit<'_> {
+    fn packed(&self, t: usize) -> &PackedComponents {
+        self.projectors[t].packed().expect("unaligned projectors")
     }
-    Some(FoldedJob {
-        projectors: fitted,
-        features: fitted_features,
-        limit,
-        pairs,
-    })
+
+    /// A chunk of the source's pixels: sample vectors, maps' vectors, the
+    /// vectors' slots, the pixels' roughness.
+    fn pieces(&self, chunk: &[usize]) -> (Vec<f32>, Vec<f32>, Vec<u32>, Vec<f32>) {
+        let band = self.source.band.pick_pixels(chunk.iter().copied());
+        let cnt = chunk.len();
+        let (mut s, mut mt, mut x) = (Vec::new(), Vec::new(), Vec::new());
+        folding::append_sample_vectors(&band, 0, cnt, false, &mut s);
+        let per_px = s.len() / cnt.max(1);
+        let rough: Vec<f32> = s
+            .chunks_exact(per_px.max(1))
+            .map(|e| folding::roughness(e, &self.pairs))
+            .collect();
+        if self.sampling.space == InterpolationSpace::Encoded {
+            crate::input::imageio::color::decode_extended_in_place(&mut s);
+        }
+        chunk_maps(self.sampling, &band, 0, cnt, &mut mt);
+        chunk_vectors(&mt, 3 * cnt, &mut x);
+        let slots: Vec<u32> = chunk
+            .iter()
+            .flat_map(|&j| std::iter::repeat_n(self.source.slots[j], self.sets))
+            .collect();
+        (s, x, slots, rough)
+    }
+
+    /// The folds fitted on `fit_px`: every vector's Φv for its own basis
+    /// (and the features' basis) from its samples.
+    fn fit(&self, fit_px: &[usize]) -> (Vec<Folded>, Option<Folded>) {
+        let (p, nd) = (self.p, self.nd);
+        // Per chunk: samples, Φv of the own basis, Φv of the features', slots.
+        type Part = (Vec<f32>, Vec<f32>, Vec<f32>, Vec<u32>);
+        let parts: Vec<Part> = fit_px
+            .par_chunks(CHUNK)
+            .map(|chunk| {
+                let (s, x, slots, _) = self.pieces(chunk);
+                let y = by_slot(&slots, p, |t, rows, out| {
+                    project_rows(self.packed(t), &x, rows, out)
+                });
+                let mut yf = vec![0.0f32; slots.len() * nd];
+                if let Some(a) = self.assignment {
+                    let rows = all_rows(slots.len());
+                    project_rows(a.features.packed().expect("unaligned"), &x, &rows, &mut yf);
+                }
+                (s, y, yf, slots)
+            })
+            .collect();
+        let mut s_all = Vec::new();
+        let mut y_all = Vec::new();
+        let mut yf_all = Vec::new();
+        let mut slots_all = Vec::new();
+        for (s, y, yf, slots) in parts {
+            s_all.extend_from_slice(&s);
+            y_all.extend_from_slice(&y);
+            yf_all.extend_from_slice(&yf);
+            slots_all.extend_from_slice(&slots);
+        }
+        let targets: Vec<folding::Target> = self
+            .projectors
+            .iter()
+            .map(|pr| folding::Target {
+                matrix: &pr.matrix,
+                mean: &pr.mean,
+            })
+            .collect();
+        let (w, planes) = (&self.w, self.planes);
+        let fitted = folding::fit(&targets, w, planes, &s_all, &y_all, &slots_all, p);
+        let fitted_features = self.assignment.map(|a| {
+            let zeros = vec![0u32; slots_all.len()];
+            let target = folding::Target {
+                matrix: &a.features.matrix,
+                mean: &a.features.mean,
+            };
+            folding::fit(&[target], w, planes, &s_all, &yf_all, &zeros, nd)
+                .pop()
+                .expect("one target")
+        });
+        (fitted, fitted_features)
+    }
+
+    /// Per pixel of a chunk of check pixels: its roughness, and the exact
+    /// projection's error and the fold's (or, where the error at unseen
+    /// lights is known, 0 and the change of the relit values in its units).
+    fn check(
+        &self,
+        chunk: &[usize],
+        fitted: &[Folded],
+        fitted_features: Option<&Folded>,
+    ) -> Vec<(f32, f64, f64)> {
+        let (p, sets) = (self.p, self.sets);
+        let (s, x, slots, rough) = self.pieces(chunk);
+        let exact = |slots: &[u32]| {
+            by_slot(slots, p, |t, rows, out| {
+                project_rows(self.packed(t), &x, rows, out);
+                for k in out.chunks_exact_mut(p) {
+                    k.iter_mut().zip(&self.means[t]).for_each(|(k, &m)| *k -= m);
+                }
+            })
+        };
+        let folded_slots: Vec<u32> = match (self.assignment, fitted_features) {
+            (Some(a), Some(ff)) => {
+                let mut feat = vec![0.0f32; slots.len() * self.nd];
+                ff.project(&s, &all_rows(slots.len()), &mut feat);
+                crate::precompute::cluster::assign(&feat, a.km.dim, &a.km.centres)
+                    .into_iter()
+                    .flat_map(|c| std::iter::repeat_n(c as u32, sets))
+                    .collect()
+            }
+            _ => slots.clone(),
+        };
+        let kappa = by_slot(&folded_slots, p, |t, rows, out| {
+            fitted[t].project(&s, rows, out)
+        });
+        let k_exact = exact(&slots);
+        let k_there = if folded_slots == slots {
+            k_exact.clone()
+        } else {
+            exact(&folded_slots)
+        };
+        let d = x.len() / slots.len().max(1);
+        let residual = |r: usize, t: usize, k: &[f32]| -> f64 {
+            let v = &x[r * d..(r + 1) * d];
+            let mean = &self.projectors[t].mean;
+            let total: f64 = v
+                .iter()
+                .zip(mean)
+                .map(|(&a, &m)| (a as f64 - m as f64).powi(2))
+                .sum();
+            total - k.iter().map(|&c| (c as f64).powi(2)).sum::<f64>()
+        };
+        let (mut a, mut b) = (vec![0.0f32; d], vec![0.0f32; d]);
+        (0..chunk.len())
+            .map(|j| {
+                let (mut e_exact, mut e_fold) = (0.0f64, 0.0f64);
+                for r in j * sets..(j + 1) * sets {
+                    let (t, u) = (slots[r] as usize, folded_slots[r] as usize);
+                    let (k, there) = (&kappa[r * p..(r + 1) * p], &k_there[r * p..(r + 1) * p]);
+                    if let Some((_, units)) = self.expected {
+                        self.rebuild(t, &k_exact[r * p..(r + 1) * p], &mut a);
+                        self.rebuild(u, k, &mut b);
+                        e_fold += a
+                            .iter()
+                            .zip(&b)
+                            .map(|(&x, &y)| (units.of(x) - units.of(y)).powi(2))
+                            .sum::<f64>();
+                        continue;
+                    }
+                    e_exact += residual(r, t, &k_exact[r * p..(r + 1) * p]);
+                    let off: f64 = k
+                        .iter()
+                        .zip(there)
+                        .map(|(&a, &b)| (a as f64 - b as f64).powi(2))
+                        .sum();
+                    e_fold += residual(r, u, there) + off;
+                }
+                (rough[j], e_exact, e_fold)
+            })
+            .collect()
+    }
+
+    /// The map (D values, into `out`) a vector's coefficients `k` of
+    /// projector `t` give.
+    fn rebuild(&self, t: usize, k: &[f32], out: &mut [f32]) {
+        let pr = &self.projectors[t];
+        let d = pr.mean.len();
+        out.copy_from_slice(&pr.mean);
+        for (&c, row) in k.iter().zip(pr.matrix.chunks_exact(d)) {
+            out.iter_mut().zip(row).for_each(|(r, &b)| *r += c * b);
+        }
+    }
+}
+
+/// The row numbers 0 .. `count`.
+fn all_rows(count: usize) -> Vec<u32> {
+    (0..count as u32).collect()
 }
