@@ -1081,16 +1081,7 @@ pub fn rate_distortion(
     fixed_components: bool,
     progress: &dyn Progress,
 ) -> Result<(Model, serde_json::Value)> {
-    let (w, h) = (exact.info.width, exact.info.height);
-    let pixels = (w * h) as f64;
     let p = exact.info.components;
-    let sets = exact.info.color.sets();
-    let (cw, ch) = (w.min(RATE_CROP), h.min(RATE_CROP));
-    let crop = exact.crop((w - cw) / 2, (h - ch) / 2, cw, ch)?;
-    let scale = pixels / (cw * ch) as f64;
-    let (ew, eh) = (cw.min(ERROR_CROP), ch.min(ERROR_CROP));
-    let error_at = ((cw - ew) / 2, (ch - eh) / 2);
-    let small = crop.crop(error_at.0, error_at.1, ew, eh)?;
     let grid = exact.grid()?;
     // A dense set (lights on every cell centre) is relit under skies and
     // probes, which a held-out light's error does not measure (it saturates
@@ -1109,139 +1100,22 @@ pub fn rate_distortion(
     } else {
         nested_components(p)
     };
-    let (eight_bit, srgb, peak) = match choice {
-        Some(c) => (c.eight_bit, c.srgb, c.peak),
-        None => (
-            ds.integer_images(),
-            ds.integer_encoding == crate::input::imageio::Encoding::Srgb,
-            255.0,
-        ),
-    };
-    // The lights the coding error is measured under.
-    let step = ds.len().div_ceil(CODING_LIGHTS).max(1);
-    let lights: Vec<[f64; 3]> = ds
-        .lights
-        .iter()
-        .step_by(step)
-        .map(|l| l.direction)
-        .collect();
-    let mut maps: Vec<LightMap> = lights
-        .iter()
-        .map(|&d| {
-            let mut m = LightMap::zero(grid.len());
-            m.add_directional(&grid, d, [1.0; 3], 0.0);
-            m
-        })
-        .collect();
-    if dense {
-        maps.extend(
-            crate::synthesis::light::sky::built_in_skies().map(|(_, params)| {
-                LightMap::from_sky(&grid, &crate::synthesis::light::sky::Sky::new(params), 0.0)
-            }),
-        );
-    }
-    progress.begin("choosing P and the plane quality", qualities.len() as u64);
-    let exact_relighter = Relighter::new(&small)?;
-    let mut references: Vec<Vec<crate::image::RgbImage>> = Vec::with_capacity(ks.len());
-    // Dense: one reference, the fit with all its components.
-    let reference_ks = if dense { vec![p] } else { ks.clone() };
-    for &k in &reference_ks {
-        references.push(
-            maps.iter()
-                .map(|m| exact_relighter.render(m, k))
-                .collect::<Result<_>>()?,
-        );
-    }
-    // The error 8-bit basis values add to each P′ (against f16 ones, the
-    // codes exact): independent of the planes' coding, so the two add.
     let bits: Vec<u8> = match basis_bits {
         Some(b) => vec![b],
         None => BASIS_BITS.to_vec(),
     };
-    let basis_mse: Vec<f64> = if bits.contains(&8) {
-        let row = small.basis_row();
-        let mut half = small.clone();
-        half.basis
-            .iter_mut()
-            .for_each(|v| *v = half::f16::from_f32(*v).to_f32());
-        let mut eight = half.clone();
-        crate::precompute::model::round_basis_8bit(&mut eight.basis, row);
-        let (half, eight) = (Relighter::new(&half)?, Relighter::new(&eight)?);
-        ks.iter()
-            .map(|&k| -> Result<f64> {
-                let (mut sse, mut n) = (0.0f64, 0usize);
-                for m in &maps {
-                    let a = half.render(m, k)?;
-                    let b = eight.render(m, k)?;
-                    sse += coding_error(&a.pixels, &b.pixels, eight_bit, srgb);
-                    n += a.pixels.len();
-                }
-                Ok(sse / n.max(1) as f64)
-            })
-            .collect::<Result<_>>()?
-    } else {
-        vec![0.0; ks.len()]
-    };
-    // Per quality: each plane's bytes (scaled to the image) and the coding
-    // error of each P′.
-    let mut rates: Vec<Vec<f64>> = Vec::with_capacity(qualities.len());
-    let mut coding_mse: Vec<Vec<f64>> = Vec::with_capacity(qualities.len());
-    for &q in &qualities {
-        progress.checkpoint()?;
-        let mut coded = crop.clone();
-        coded.code_planes(q)?;
-        let images = &coded.coded.take().expect("coded").images;
-        rates.push(images.iter().map(|i| i.len() as f64 * scale).collect());
-        let relighter = Relighter::new(&coded.crop(error_at.0, error_at.1, ew, eh)?)?;
-        let mut per_k = Vec::with_capacity(ks.len());
-        for (j, &k) in ks.iter().enumerate() {
-            let (mut sse, mut n) = (0.0f64, 0usize);
-            let reference = &references[if dense { 0 } else { j }];
-            for (m, reference) in maps.iter().zip(reference) {
-                let img = relighter.render(m, k)?;
-                sse += coding_error(&reference.pixels, &img.pixels, eight_bit, srgb);
-                n += img.pixels.len();
-            }
-            per_k.push(sse / n.max(1) as f64);
-        }
-        coding_mse.push(per_k);
-        progress.advance(1);
-    }
+    let m = Measurements::new(ds, &exact, choice, &ks, dense, &grid)?;
+    progress.begin("choosing P and the plane quality", qualities.len() as u64);
+    let basis_mse = m.basis_errors(&ks, &bits)?;
+    let (rates, coding_mse) = m.plane_rates(&ks, &qualities, progress)?;
     progress.end();
-    // The side information's bytes of each P′: the model's file with its
-    // planes left out (exact but for the planes' offsets).
-    // (From a copy without the coefficients, which a coded file does not
-    // hold: no second copy of every pixel's codes.)
-    let shell = exact.without_values();
-    let side_of = |k: usize, bits: u8| -> Result<f64> {
-        let mut m = if k == p {
-            shell.clone()
-        } else {
-            shell.truncated(k)?
-        };
-        let planes = sets
-            * k
-            * crate::precompute::plane_coding::tiles(
-                w,
-                h,
-                crate::precompute::plane_coding::MAX_TILE,
-            )
-            .len();
-        let basis_8bit = (bits == 8)
-            .then(|| crate::precompute::model::basis_8bit_parameters(&m.basis, m.basis_row()));
-        m.coded = Some(crate::precompute::model::CodedPlanes {
-            quality: 100,
-            tile: crate::precompute::plane_coding::MAX_TILE,
-            images: vec![Vec::new(); planes],
-            basis_8bit,
-        });
-        // The side information a coded file holds.
-        Ok(m.file_bytes()? as f64 + 16.0 * planes as f64)
-    };
-    // Per basis bits, per P′.
     let side: Vec<Vec<f64>> = bits
         .iter()
-        .map(|&b| ks.iter().map(|&k| side_of(k, b)).collect::<Result<_>>())
+        .map(|&b| {
+            ks.iter()
+                .map(|&k| side_bytes(&m.shell, k, b))
+                .collect::<Result<_>>()
+        })
         .collect::<Result<_>>()?;
     // The held-out error of each P′ (per fold), from the chosen candidate's
     // nested fits (not for a dense set, see above).
@@ -1251,6 +1125,7 @@ pub fn rate_distortion(
             .find(|s| s.candidate == c.best)
             .map(|s| s.nested.clone())
     });
+    let peak = m.peak;
     let heldout = |k: usize| -> Option<(f64, Vec<f64>)> {
         let n = nested.as_ref()?;
         let (_, db, folds) = n.iter().find(|(kk, _, _)| *kk == k)?;
@@ -1259,6 +1134,8 @@ pub fn rate_distortion(
             folds.iter().map(|&f| db_to_mse(peak, f)).collect(),
         ))
     };
+    let pixels = (exact.info.width * exact.info.height) as f64;
+    let sets = exact.info.color.sets();
     let mut options = Vec::new();
     for (qi, &q) in qualities.iter().enumerate() {
         for (j, &k) in ks.iter().enumerate() {
@@ -1299,7 +1176,7 @@ pub fn rate_distortion(
     // f16 where nothing was scored (no cross-validation).
     if bits.len() == 2 {
         let scored = dense || nested.is_some();
-        let twins: Vec<Coding> = options
+        options = options
             .chunks_exact(2)
             .map(|t| {
                 if scored && t[0].psnr_db - t[1].psnr_db <= BASIS_8BIT_LOSS_DB {
@@ -1309,31 +1186,254 @@ pub fn rate_distortion(
                 }
             })
             .collect();
-        options = twins;
     }
-    let pick = |limit: f64| -> Option<Coding> {
-        let fit: Vec<&Coding> = options
+    let fix = (fixed_components, quality.is_some());
+    let (model, chosen, real) = code_within_budget(exact, &options, selection, budget, fix)?;
+    let (cw, ch) = (m.crop.info.width, m.crop.info.height);
+    let json = serde_json::json!({
+        "components": chosen.components,
+        "plane_quality": chosen.quality,
+        "basis_bits": chosen.basis_bits,
+        "estimated_psnr_db": chosen.psnr_db,
+        "estimated_bytes_per_pixel": chosen.bytes_per_pixel,
+        "file_bytes_per_pixel": real,
+        "rate_crop": [cw, ch],
+        "options": options.iter().map(|o| serde_json::json!({
+            "components": o.components,
+            "plane_quality": o.quality,
+            "basis_bits": o.basis_bits,
+            "bytes_per_pixel": o.bytes_per_pixel,
+            "psnr_db": o.psnr_db,
+        })).collect::<Vec<_>>(),
+    });
+    Ok((model, json))
+}
+
+/// What [`rate_distortion`] measures its codings on: the rate crop, the
+/// error crop within it, the lights (and skies) relit, the exact fit's
+/// relit references, and the side information's shell.
+struct Measurements {
+    /// The rate crop, its share of the image, and the error crop at its centre.
+    crop: Model,
+    scale: f64,
+    error_at: (usize, usize, usize, usize),
+    small: Model,
+    maps: Vec<LightMap>,
+    /// The exact error crop relit per P′ of the chooser's (one, at all P,
+    /// for a dense set).
+    references: Vec<Vec<crate::image::RgbImage>>,
+    dense: bool,
+    /// The scores' units: 8-bit codes (in sRGB or linear) or linear values.
+    eight_bit: bool,
+    srgb: bool,
+    peak: f64,
+    /// The model's file without its values (a coded file holds no
+    /// coefficients: no second copy of every pixel's codes).
+    shell: Model,
+}
+
+impl Measurements {
+    fn new(
+        ds: &Dataset,
+        exact: &Model,
+        choice: Option<&Choice>,
+        ks: &[usize],
+        dense: bool,
+        grid: &HemisphereGrid,
+    ) -> Result<Measurements> {
+        let (w, h) = (exact.info.width, exact.info.height);
+        let p = exact.info.components;
+        let (cw, ch) = (w.min(RATE_CROP), h.min(RATE_CROP));
+        let crop = exact.crop((w - cw) / 2, (h - ch) / 2, cw, ch)?;
+        let scale = (w * h) as f64 / (cw * ch) as f64;
+        let (ew, eh) = (cw.min(ERROR_CROP), ch.min(ERROR_CROP));
+        let error_at = ((cw - ew) / 2, (ch - eh) / 2, ew, eh);
+        let small = crop.crop(error_at.0, error_at.1, ew, eh)?;
+        let (eight_bit, srgb, peak) = match choice {
+            Some(c) => (c.eight_bit, c.srgb, c.peak),
+            None => (
+                ds.integer_images(),
+                ds.integer_encoding == crate::input::imageio::Encoding::Srgb,
+                255.0,
+            ),
+        };
+        // The lights the coding error is measured under.
+        let step = ds.len().div_ceil(CODING_LIGHTS).max(1);
+        let mut maps: Vec<LightMap> = ds
+            .lights
             .iter()
-            .filter(|o| o.bytes_per_pixel <= limit)
+            .step_by(step)
+            .map(|l| {
+                let mut m = LightMap::zero(grid.len());
+                m.add_directional(grid, l.direction, [1.0; 3], 0.0);
+                m
+            })
             .collect();
-        let best = fit.iter().max_by(|a, b| a.psnr_db.total_cmp(&b.psnr_db))?;
-        if best.folds_db.is_empty() {
-            return Some((*best).clone());
+        if dense {
+            maps.extend(
+                crate::synthesis::light::sky::built_in_skies().map(|(_, params)| {
+                    LightMap::from_sky(grid, &crate::synthesis::light::sky::Sky::new(params), 0.0)
+                }),
+            );
         }
-        fit.iter()
-            .filter(|o| within_noise(&best.folds_db, &o.folds_db, RD_ERRORS))
-            .min_by(|a, b| a.bytes_per_pixel.total_cmp(&b.bytes_per_pixel))
-            .map(|o| (*o).clone())
+        let exact_relighter = Relighter::new(&small)?;
+        // Dense: one reference, the fit with all its components.
+        let reference_ks = if dense { vec![p] } else { ks.to_vec() };
+        let references = reference_ks
+            .iter()
+            .map(|&k| maps.iter().map(|m| exact_relighter.render(m, k)).collect())
+            .collect::<Result<_>>()?;
+        Ok(Measurements {
+            crop,
+            scale,
+            error_at,
+            small,
+            maps,
+            references,
+            dense,
+            eight_bit,
+            srgb,
+            peak,
+            shell: exact.without_values(),
+        })
+    }
+
+    /// The squared error of `a` against `b` summed over `maps`, and the
+    /// values counted.
+    fn relit_error(&self, a: &Relighter, b: &Relighter, k: usize) -> Result<f64> {
+        let (mut sse, mut n) = (0.0f64, 0usize);
+        for m in &self.maps {
+            let x = a.render(m, k)?;
+            let y = b.render(m, k)?;
+            sse += coding_error(&x.pixels, &y.pixels, self.eight_bit, self.srgb);
+            n += x.pixels.len();
+        }
+        Ok(sse / n.max(1) as f64)
+    }
+
+    /// The error 8-bit basis values add to each P′ of `ks` (against f16
+    /// ones, the codes exact): independent of the planes' coding, so the
+    /// two add. Zero where `bits` has no 8.
+    fn basis_errors(&self, ks: &[usize], bits: &[u8]) -> Result<Vec<f64>> {
+        if !bits.contains(&8) {
+            return Ok(vec![0.0; ks.len()]);
+        }
+        let row = self.small.basis_row();
+        let mut half = self.small.clone();
+        half.basis
+            .iter_mut()
+            .for_each(|v| *v = half::f16::from_f32(*v).to_f32());
+        let mut eight = half.clone();
+        crate::precompute::model::round_basis_8bit(&mut eight.basis, row);
+        let (half, eight) = (Relighter::new(&half)?, Relighter::new(&eight)?);
+        ks.iter()
+            .map(|&k| self.relit_error(&half, &eight, k))
+            .collect()
+    }
+
+    /// Per quality: each plane's bytes (scaled to the image) and the coding
+    /// error of each P′ of `ks`.
+    #[allow(clippy::type_complexity)]
+    fn plane_rates(
+        &self,
+        ks: &[usize],
+        qualities: &[u8],
+        progress: &dyn Progress,
+    ) -> Result<(Vec<Vec<f64>>, Vec<Vec<f64>>)> {
+        let mut rates: Vec<Vec<f64>> = Vec::with_capacity(qualities.len());
+        let mut coding_mse: Vec<Vec<f64>> = Vec::with_capacity(qualities.len());
+        let (x, y, ew, eh) = self.error_at;
+        for &q in qualities {
+            progress.checkpoint()?;
+            let mut coded = self.crop.clone();
+            coded.code_planes(q)?;
+            let images = &coded.coded.take().expect("coded").images;
+            rates.push(images.iter().map(|i| i.len() as f64 * self.scale).collect());
+            let relighter = Relighter::new(&coded.crop(x, y, ew, eh)?)?;
+            let mut per_k = Vec::with_capacity(ks.len());
+            for (j, &k) in ks.iter().enumerate() {
+                let (mut sse, mut n) = (0.0f64, 0usize);
+                let reference = &self.references[if self.dense { 0 } else { j }];
+                for (m, reference) in self.maps.iter().zip(reference) {
+                    let img = relighter.render(m, k)?;
+                    sse += coding_error(&reference.pixels, &img.pixels, self.eight_bit, self.srgb);
+                    n += img.pixels.len();
+                }
+                per_k.push(sse / n.max(1) as f64);
+            }
+            coding_mse.push(per_k);
+            progress.advance(1);
+        }
+        Ok((rates, coding_mse))
+    }
+}
+
+/// The side information's bytes of a coded model of `k` components with
+/// `bits`-bit bases: the file of `shell` (the model without its values)
+/// truncated to `k`, with its planes left out (exact but for the planes'
+/// offsets).
+fn side_bytes(shell: &Model, k: usize, bits: u8) -> Result<f64> {
+    let info = &shell.info;
+    let mut m = if k == info.components {
+        shell.clone()
+    } else {
+        shell.truncated(k)?
     };
+    let tiles = crate::precompute::plane_coding::tiles(
+        info.width,
+        info.height,
+        crate::precompute::plane_coding::MAX_TILE,
+    );
+    let planes = info.color.sets() * k * tiles.len();
+    let basis_8bit = (bits == 8)
+        .then(|| crate::precompute::model::basis_8bit_parameters(&m.basis, m.basis_row()));
+    m.coded = Some(crate::precompute::model::CodedPlanes {
+        quality: 100,
+        tile: crate::precompute::plane_coding::MAX_TILE,
+        images: vec![Vec::new(); planes],
+        basis_8bit,
+    });
+    // The side information a coded file holds.
+    Ok(m.file_bytes()? as f64 + 16.0 * planes as f64)
+}
+
+/// The best of `options` within `limit` bytes a pixel, then among those
+/// within noise of it (paired fold differences) the fewest bytes.
+fn pick_coding(options: &[Coding], limit: f64) -> Option<Coding> {
+    let fit: Vec<&Coding> = options
+        .iter()
+        .filter(|o| o.bytes_per_pixel <= limit)
+        .collect();
+    let best = fit.iter().max_by(|a, b| a.psnr_db.total_cmp(&b.psnr_db))?;
+    if best.folds_db.is_empty() {
+        return Some((*best).clone());
+    }
+    fit.iter()
+        .filter(|o| within_noise(&best.folds_db, &o.folds_db, RD_ERRORS))
+        .min_by(|a, b| a.bytes_per_pixel.total_cmp(&b.bytes_per_pixel))
+        .map(|o| (*o).clone())
+}
+
+/// Codes the choice of `options` within `budget`; while its real file is
+/// over the budget, chooses again under a budget shrunk by the estimate's
+/// error (unless P and the quality were both fixed, `fix`). The coded
+/// model, the coding and its real bytes a pixel.
+fn code_within_budget(
+    exact: Model,
+    options: &[Coding],
+    selection: Option<serde_json::Value>,
+    budget: f64,
+    (fixed_components, fixed_quality): (bool, bool),
+) -> Result<(Model, Coding, f64)> {
+    let p = exact.info.components;
+    let (w, h) = (exact.info.width, exact.info.height);
     let smallest = options
         .iter()
         .min_by(|a, b| a.bytes_per_pixel.total_cmp(&b.bytes_per_pixel))
         .cloned()
         .expect("at least one coding");
-    // Code the choice; while its real file is over the budget, choose again
-    // under a budget shrunk by the estimate's error.
     let mut limit = budget;
-    let mut chosen = pick(limit).unwrap_or_else(|| smallest.clone());
+    let mut chosen = pick_coding(options, limit).unwrap_or_else(|| smallest.clone());
     let mut model;
     let mut attempts = 0;
     // All P: the fit itself, its codes replaced only once its file fits
@@ -1368,7 +1468,7 @@ pub fn rate_distortion(
         attempts += 1;
         if real <= budget
             || attempts >= 8
-            || fixed_components && quality.is_some()
+            || fixed_components && fixed_quality
             || chosen == smallest
         {
             let images = model.coded.take().expect("coded above").images;
@@ -1383,29 +1483,13 @@ pub fn rate_distortion(
             exact = Some(model);
         }
         limit = (limit * budget / real).min(chosen.bytes_per_pixel * 0.98);
-        chosen = pick(limit).unwrap_or_else(|| smallest.clone());
+        chosen = pick_coding(options, limit).unwrap_or_else(|| smallest.clone());
     }
     let real = model.file_bytes_per_pixel()?;
     if real > budget && !fixed_components {
         return Err(over_budget(budget, real, w, h));
     }
-    let json = serde_json::json!({
-        "components": chosen.components,
-        "plane_quality": chosen.quality,
-        "basis_bits": chosen.basis_bits,
-        "estimated_psnr_db": chosen.psnr_db,
-        "estimated_bytes_per_pixel": chosen.bytes_per_pixel,
-        "file_bytes_per_pixel": real,
-        "rate_crop": [cw, ch],
-        "options": options.iter().map(|o| serde_json::json!({
-            "components": o.components,
-            "plane_quality": o.quality,
-            "basis_bits": o.basis_bits,
-            "bytes_per_pixel": o.bytes_per_pixel,
-            "psnr_db": o.psnr_db,
-        })).collect::<Vec<_>>(),
-    });
-    Ok((model, json))
+    Ok((model, chosen, real))
 }
 
 /// The MSE of a PSNR in dB with peak `peak`.
