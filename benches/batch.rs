@@ -8,7 +8,7 @@
 mod common;
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
-use eigenlight::precompute::model::Quantization;
+use eigenlight::model::Quantization;
 use eigenlight::synthesis::light::LightMap;
 use eigenlight::synthesis::relight::Relighter;
 use std::hint::black_box;

@@ -15,7 +15,7 @@
 mod common;
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
-use eigenlight::precompute::model::Quantization;
+use eigenlight::model::Quantization;
 use eigenlight::synthesis::kernel::{Kernel, read_once};
 use eigenlight::synthesis::relight::Relighter;
 use rayon::prelude::*;

@@ -6,11 +6,11 @@
 //! `cargo run --release --example dense -- DATASET MODEL...`
 //! (used by `bench/dense-coded.sh`).
 
-use eigenlight::eval::metrics::psnr_paper;
 use eigenlight::eval::reference::uncompressed;
 use eigenlight::input::dataset::{Dataset, OpenOptions};
+use eigenlight::metrics::psnr_paper;
+use eigenlight::model::Model;
 use eigenlight::precompute::interpolate::CellSampling;
-use eigenlight::precompute::model::Model;
 use eigenlight::progress::Silent;
 use eigenlight::synthesis::light::LightMap;
 use eigenlight::synthesis::light::sky::{Sky, built_in_skies};

@@ -6,7 +6,7 @@
 //! (used by `bench/coded-planes.sh`).
 
 use eigenlight::input::dataset::{Dataset, OpenOptions};
-use eigenlight::precompute::model::Model;
+use eigenlight::model::Model;
 use eigenlight::synthesis::light::LightMap;
 use eigenlight::synthesis::relight::Relighter;
 use std::path::Path;
@@ -29,10 +29,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         map.add_directional(&grid, ds.lights[i].direction, [1.0; 3], 0.0);
         let img = relighter.render(&map, model.info.components)?;
         let truth = ds.read_image(i)?;
-        sse += eigenlight::eval::metrics::squared_error_8bit(&truth.pixels, &img.pixels, srgb);
+        sse += eigenlight::metrics::squared_error_8bit(&truth.pixels, &img.pixels, srgb);
         n += truth.pixels.len();
     }
-    let psnr = eigenlight::eval::metrics::psnr_from(255.0, sse / n as f64);
+    let psnr = eigenlight::metrics::psnr_from(255.0, sse / n as f64);
     let bytes = std::fs::metadata(&args[1])?.len();
     let px = (model.info.width * model.info.height) as f64;
     println!(

@@ -6,7 +6,7 @@
 //!
 //! `cargo run --release --example tile_model -- MODEL WIDTHxHEIGHT OUT`
 
-use eigenlight::precompute::model::{Coefficients, Model};
+use eigenlight::model::{Coefficients, Model};
 use std::path::Path;
 
 fn tiled<T: Copy>(v: &[T], per: usize, (w, h): (usize, usize), (nw, nh): (usize, usize)) -> Vec<T> {

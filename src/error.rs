@@ -1,5 +1,6 @@
 //! The library's error type: every variant names the file, line or value at
-//! fault; and [`escaped`], how every message prints a path.
+//! fault; [`escaped`], how every message prints a path, and [`quote`], how
+//! it quotes a piece of text.
 
 use std::path::{Path, PathBuf};
 
@@ -97,6 +98,21 @@ pub type Result<T, E = Error> = std::result::Result<T, E>;
 /// library and the command line prints paths through this.
 pub fn escaped(path: &Path) -> Escaped<'_> {
     Escaped(path.as_os_str().as_encoded_bytes())
+}
+
+/// At most this many characters of a bad line are quoted in messages.
+pub const QUOTE_CHARS: usize = 100;
+
+/// `text` for an error message: quoted, cut to [`QUOTE_CHARS`] characters.
+pub fn quote(text: &str) -> String {
+    let mut chars = text.chars();
+    let head: String = chars.by_ref().take(QUOTE_CHARS).collect();
+    let rest = chars.count();
+    if rest == 0 {
+        format!("{head:?}")
+    } else {
+        format!("{head:?}… ({rest} more characters)")
+    }
 }
 
 /// Bytes for a message: as [`escaped`] prints a path (a line of a text file

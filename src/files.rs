@@ -378,6 +378,19 @@ pub fn check_outputs(inputs: &[PathBuf], outputs: &[Output]) -> Result<()> {
     Ok(())
 }
 
+/// A xorshift64 generator from `seed` (non-zero): the random edits of the
+/// fuzz-style tests of the file readers.
+#[cfg(test)]
+pub(crate) fn xorshift(seed: u64) -> impl FnMut() -> u64 {
+    let mut state = seed;
+    move || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        state
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

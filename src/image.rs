@@ -2,6 +2,10 @@
 //! writes, and how integer samples relate to linear values. Reading and
 //! writing files is [`crate::input::imageio`]'s.
 
+/// Largest picture accepted when reading, in pixels (guards against
+/// decompression bombs and absurd headers).
+pub const MAX_PIXELS: usize = 1 << 28;
+
 /// A linear RGB picture, row-major, row 0 at the top, pixels interleaved RGB.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RgbImage {

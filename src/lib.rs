@@ -4,77 +4,100 @@
 //! stacks, after Olsson, Hast and Ynnerman, "A Novel Approach to Compress
 //! Reflection Functions Based on PCA" (SIGRAD 2005).
 //!
-//! The crate in one picture: the two halves of the paper, the input they
-//! read, and what measures and shows their results.
+//! The crate in layers: each module imports only those below it (and the
+//! shared basics each other), never in a circle; `tests/architecture.rs`
+//! holds the code to it. The picture, top to bottom:
 //!
 //! ```text
-//!  input/                precompute/                          synthesis/
-//!  lp ─┐                 grid ─ interpolate ─ align ─ basis    light/ (probe, sky, sun, recipe)
-//!  dome┼─ dataset ──────▶ cluster ─ compress ─ nonnegative ─▶ model ─▶ rotated ─ relight ─ kernel ─▶ image
-//!  imageio ┘ (exr, pfm,  choose (cross-validation, budget) ┘
-//!           hdr, display,
-//!           float_tiff)
-//!  legacy (.ptm, .rti: RTI fits as models) ─────────────────────▶ model
-//!  scene/ (built-in ray tracer: datasets with known truth)
-//!  eval/  reference (uncompressed relight) ─ experiment ─ report, plot; metrics; rti (PTM/HSH/SH)
-//!  web/   export (viewer folder) ─ relight_format, pictures (OpenLIME folder) ─ serve (static server)
+//!  cli (the binary: one file per command)
+//!  ─────────────────────────────────────────────────────────────────────────
+//!  eval/  reference ─ experiment ─ report, plot; rti (PTM/HSH/SH fits)
+//!  web/   export (viewer folder) ─ relight_format, pictures (OpenLIME) ─ serve
+//!  ─────────────────────────────────────────────────────────────────────────
+//!  precompute/  interpolate ─ align ─ basis ─ cluster ─ compress ─ nonnegative
+//!               fold, fixed_cells, project_rows; choose (cross-validation,
+//!               budget); normals (photometric stereo)
+//!  scene/       the built-in ray tracer (datasets with known truth)
+//!  ─────────────────────────────────────────────────────────────────────────
+//!  input/  lp, dome, dataset,            synthesis/  light/ (probe, sky, sun,
+//!          imageio (exr, pfm, hdr,                   recipe), rotated, relight,
+//!          display, float_tiff)                      kernel (scalar, AVX2)
+//!  ─────────────────────────────────────────────────────────────────────────
+//!  model/  grid, rotation, the model (settings, coefficients, read, write),
+//!          plane_coding, rti (fixed bases), legacy (.ptm, .rti), load_model
+//!  ─────────────────────────────────────────────────────────────────────────
+//!  shared basics: image, color, metrics, vec3, error, files, atomic, progress
 //! ```
 //!
+//! Data flow: input reads a dataset, precompute makes a model of it,
+//! synthesis relights a model; the model (and its file) is the vocabulary
+//! both halves share, so input and synthesis do not know each other.
+//!
+//! - [`model`] is the shared vocabulary: [`model::grid`] (the Q×Q
+//!   hemisphere disc), [`model::rotation`] (angle bins and the band-limited
+//!   rotation of maps), the model type, its settings, stored coefficients
+//!   and file ([`model::Model`], [`model::Quantization`], …),
+//!   [`model::plane_coding`] (a coded model's WebP planes and PNG maps),
+//!   [`model::rti`] (the PTM/HSH/SH bases, their solver, and models of a
+//!   fixed basis), [`model::legacy`] (legacy RTI files, `.ptm` and HSH
+//!   `.rti`, as models) and [`model::load_model`] (any model file, the
+//!   format told by its content).
 //! - [`input`] reads what users have: [`input::lp`] (light files),
 //!   [`input::dome`] (RTI dome geometry), [`input::dataset`] (an OLAT stack,
-//!   read band by band, and writing one), [`input::imageio`] (picture files;
-//!   [`input::imageio::color`] exposure and colour helpers), [`input::legacy`]
-//!   (legacy RTI files, `.ptm` and HSH `.rti`, as models).
-//! - [`precompute`] is the paper's first half: [`precompute::grid`] (the
-//!   Q×Q hemisphere disc), [`precompute::interpolate`] (samples → reflection
-//!   maps), [`precompute::align`] (major-axis rotation), [`precompute::basis`]
-//!   (PCA), [`precompute::cluster`] (clustered PCA), [`precompute::choose`]
-//!   (cross-validated choice under a byte budget), [`precompute::compress`]
-//!   (the pipeline), [`precompute::project_rows`] (the clustered pixels'
-//!   projection kernel), [`precompute::fixed_cells`] (dense interpolation
-//!   weights in 16-bit fixed point), [`precompute::fold`] (the projection
-//!   folded into the interpolation: coefficients from the light samples),
-//!   [`precompute::nonnegative`] (the non-negative refit),
-//!   [`precompute::model`] (the model and its file),
-//!   [`precompute::plane_coding`] (a coded model's WebP planes and PNG
-//!   maps), [`precompute::normals`]
-//!   (photometric stereo: normal and albedo maps).
-//! - [`synthesis`] is the second half: [`synthesis::light`] (light maps from
-//!   probes, [`synthesis::light::sky`], [`synthesis::light::sun`] and
-//!   [`synthesis::light::recipe`], the lighting a command asks for),
+//!   read band by band, and writing one), [`input::imageio`] (picture
+//!   files).
+//! - [`synthesis`] is the paper's second half: [`synthesis::light`] (light
+//!   maps from probes, [`synthesis::light::sky`], [`synthesis::light::sun`]
+//!   and [`synthesis::light::recipe`], the lighting a command asks for),
 //!   [`synthesis::rotated`] (the components rotated to each angle bin),
 //!   [`synthesis::relight`] (eigen-numbers and frames), [`synthesis::kernel`]
 //!   (the per-pixel sum, scalar and AVX2).
+//! - [`precompute`] is the paper's first half: [`precompute::interpolate`]
+//!   (samples → reflection maps), [`precompute::align`] (the major axis of
+//!   a map), [`precompute::basis`] (PCA), [`precompute::cluster`] (clustered
+//!   PCA), [`precompute::choose`] (cross-validated choice under a byte
+//!   budget), [`precompute::compress`] (the pipeline),
+//!   [`precompute::project_rows`] (the clustered pixels' projection kernel),
+//!   [`precompute::fixed_cells`] (dense interpolation weights in 16-bit
+//!   fixed point), [`precompute::fold`] (the projection folded into the
+//!   interpolation: coefficients from the light samples),
+//!   [`precompute::nonnegative`] (the non-negative refit),
+//!   [`precompute::normals`] (photometric stereo: normal and albedo maps).
+//! - [`scene`]: the built-in ray tracer, and [`scene::noise`] (a camera's
+//!   shot and read noise on its images).
 //! - [`eval`] measures: [`eval::reference`], [`eval::experiment`],
-//!   [`eval::report`], [`eval::plot`], [`eval::metrics`] (PSNR, SSIM, ꟻLIP),
-//!   [`eval::rti`] (PTM/HSH/SH baselines).
+//!   [`eval::report`], [`eval::plot`], [`eval::rti`] (PTM/HSH/SH fits as
+//!   baselines).
 //! - [`web`] shows: [`web::export`](mod@web::export) (the WebGL viewer's folder),
 //!   [`web::relight_format`] (the relight / OpenLIME folder, and its reader),
 //!   `web::pictures` (crate-private: JPEGs and Deep Zoom pyramids written
 //!   band by band of rows, for the exports of big images) and
 //!   [`web::serve`](mod@web::serve) (the server behind `eigenlight view`).
-//! - [`scene`]: the built-in ray tracer, and [`scene::noise`] (a camera's
-//!   shot and read noise on its images).
-//! - Shared types and infrastructure: [`image`] (the RGB picture both halves
-//!   use), [`files`] (the rules for every file read or written: regular
-//!   files within a bound, outputs never over inputs, writes through
-//!   links), [`atomic`] (file and folder writes, all or nothing),
-//!   [`error`], [`progress`], [`vec3`].
+//! - Shared basics: [`image`] (the RGB picture both halves use, and the
+//!   largest one read), [`color`] (sRGB and display tone maps, exposure),
+//!   [`metrics`] (PSNR, SSIM, ꟻLIP: for the choice and the evaluation),
+//!   [`files`] (the rules for every file read or written: regular files
+//!   within a bound, outputs never over inputs, writes through links),
+//!   [`atomic`] (file and folder writes, all or nothing), [`error`] (and how
+//!   messages quote paths and text), [`progress`], [`vec3`].
 //!
 //! Numeric kernels take and return plain typed data; file formats live at the
-//! edges ([`input::imageio`], [`input::lp`], [`input::legacy`],
-//! [`precompute::model`]). Conventions (frames, grid, colour, the model file)
-//! are in `docs/design.md`.
+//! edges ([`input::imageio`], [`input::lp`], [`model`], [`model::legacy`]).
+//! Conventions (frames, grid, colour, the model file) are in
+//! `docs/design.md`.
 
 // Numeric kernels index several arrays in step; ranges read better there.
 #![allow(clippy::needless_range_loop)]
 
 pub mod atomic;
+pub mod color;
 pub mod error;
 pub mod eval;
 pub mod files;
 pub mod image;
 pub mod input;
+pub mod metrics;
+pub mod model;
 pub mod precompute;
 pub mod progress;
 pub mod scene;

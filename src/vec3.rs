@@ -109,7 +109,7 @@ pub fn parse_numbers(s: &str) -> Result<Vec<f64>, String> {
         .map(|t| {
             t.trim()
                 .parse::<f64>()
-                .map_err(|_| format!("{} is not a number", crate::input::lp::quote(t)))
+                .map_err(|_| format!("{} is not a number", crate::error::quote(t)))
         })
         .collect()
 }
@@ -117,7 +117,7 @@ pub fn parse_numbers(s: &str) -> Result<Vec<f64>, String> {
 /// `x,y,z` as a unit direction; the error says what is wrong with the text
 /// (not three numbers, not finite, a zero vector).
 pub fn parse_direction(s: &str) -> Result<[f64; 3], String> {
-    let quoted = || crate::input::lp::quote(s);
+    let quoted = || crate::error::quote(s);
     let v = parse_numbers(s)?;
     let [x, y, z] = v[..] else {
         return Err(format!("{}: give three numbers x,y,z", quoted()));

@@ -2,12 +2,12 @@
 
 mod common;
 
-use eigenlight::eval::metrics::psnr_paper;
 use eigenlight::input::dataset::{Dataset, OpenOptions};
-use eigenlight::precompute::align::{AngleBins, RotationTable};
+use eigenlight::metrics::psnr_paper;
+use eigenlight::model::rotation::{AngleBins, RotationTable};
+use eigenlight::model::{Alignment, Coefficients, ColorBasis, Model, Quantization};
 use eigenlight::precompute::compress::{CompressOptions, compress, pixel_maps, reconstruct_maps};
 use eigenlight::precompute::interpolate::CellSampling;
-use eigenlight::precompute::model::{Alignment, Coefficients, ColorBasis, Model, Quantization};
 use eigenlight::progress::Silent;
 use eigenlight::scene::SceneKind;
 
@@ -603,7 +603,7 @@ fn dome_dataset(
         ext,
         jpeg_quality: 92,
     };
-    let dirs = eigenlight::precompute::interpolate::dome_directions(lights);
+    let dirs = eigenlight::input::dome::dome_directions(lights);
     write_dataset(dir.path(), &dirs, &files, |d| r.render(d), &Silent).unwrap();
     let ds = Dataset::open(dir.path(), OpenOptions::default()).unwrap();
     (dir, ds)
@@ -677,7 +677,7 @@ fn folded_projection_of_encoded_interpolation_stays_within_its_tolerance() {
             color: ColorBasis::Joint,
             alignment: Alignment::None,
             quantization: Quantization::F32,
-            interpolation_space: eigenlight::precompute::interpolate::InterpolationSpace::Encoded,
+            interpolation_space: eigenlight::model::InterpolationSpace::Encoded,
             clusters,
             statistics_pixels: 1000,
             memory_budget,
@@ -710,7 +710,7 @@ fn folded_projection_of_encoded_interpolation_stays_within_its_tolerance() {
         color: ColorBasis::Joint,
         alignment: Alignment::None,
         quantization: Quantization::F32,
-        interpolation_space: eigenlight::precompute::interpolate::InterpolationSpace::Encoded,
+        interpolation_space: eigenlight::model::InterpolationSpace::Encoded,
         statistics_pixels: 1000,
         expected_mse: Some(expected),
         fold,
@@ -724,9 +724,7 @@ fn folded_projection_of_encoded_interpolation_stays_within_its_tolerance() {
     );
     let (_, a) = maps_and_reconstruction(&ds, &exact);
     let (_, b) = maps_and_reconstruction(&ds, &folded);
-    let code = |v: f32| {
-        255.0 * eigenlight::input::imageio::color::linear_to_srgb(v.clamp(0.0, 1.0)) as f64
-    };
+    let code = |v: f32| 255.0 * eigenlight::color::linear_to_srgb(v.clamp(0.0, 1.0)) as f64;
     let change = a
         .iter()
         .zip(&b)

@@ -10,7 +10,7 @@ mod common;
 
 use common::corpus::{Case, Run, png_dome, run, small_model};
 use eigenlight::input::imageio::{self, Encoding};
-use eigenlight::input::legacy::{HshRti, Ptm, write_hsh_rti, write_ptm};
+use eigenlight::model::legacy::{HshRti, Ptm, write_hsh_rti, write_ptm};
 use std::path::{Path, PathBuf};
 
 // ---------------------------------------------------------------------

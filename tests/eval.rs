@@ -22,7 +22,7 @@ fn eval_writes_table_report_plots_and_holdout_scores() {
         SceneKind::Relief,
         20,
         16,
-        &eigenlight::precompute::interpolate::dome_directions(45),
+        &eigenlight::input::dome::dome_directions(45),
     );
     let report = dir.path().join("report");
     let out = eigenlight(&[
@@ -96,7 +96,7 @@ fn eval_refuses_bad_arguments() {
         SceneKind::Relief,
         8,
         6,
-        &eigenlight::precompute::interpolate::dome_directions(12),
+        &eigenlight::input::dome::dome_directions(12),
     );
     let d = data.to_str().unwrap();
     for (args, needle) in [

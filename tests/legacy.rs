@@ -6,8 +6,8 @@
 #![allow(clippy::needless_range_loop)]
 
 use eigenlight::input::imageio::{Encoding, RgbImage, WriteOptions, read_rgb, write_rgb};
-use eigenlight::input::legacy::{HshRti, LEGACY_Q, Ptm, write_hsh_rti, write_ptm};
-use eigenlight::precompute::grid::{HemisphereGrid, Projection};
+use eigenlight::model::grid::{HemisphereGrid, Projection};
+use eigenlight::model::legacy::{HshRti, LEGACY_Q, Ptm, write_hsh_rti, write_ptm};
 use eigenlight::synthesis::light::latlong_of;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};

@@ -22,9 +22,9 @@ mod common;
 
 use common::browser::run_chromium_until;
 use common::{Made, made, ok};
-use eigenlight::eval::metrics::psnr_8bit;
 use eigenlight::image::RgbImage;
 use eigenlight::input::imageio::{Encoding, read_rgb};
+use eigenlight::metrics::psnr_8bit;
 use eigenlight::precompute::normals::angle_deg;
 use std::io::{BufRead, BufReader, Write};
 use std::net::{TcpListener, TcpStream};

@@ -3,7 +3,7 @@
 //! `old.ptm` written first from the PTM description, as a user's file).
 
 use eigenlight::input::imageio::{Encoding, read_rgb};
-use eigenlight::input::legacy::{Ptm, write_ptm};
+use eigenlight::model::legacy::{Ptm, write_ptm};
 use std::path::Path;
 use std::process::Command;
 

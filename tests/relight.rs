@@ -2,11 +2,11 @@
 
 mod common;
 
-use eigenlight::eval::metrics::psnr_paper;
 use eigenlight::input::imageio::{
     Encoding, RgbImage, WriteOptions, display_value, read_rgb, write_rgb,
 };
-use eigenlight::precompute::grid::{HemisphereGrid, Projection};
+use eigenlight::metrics::psnr_paper;
+use eigenlight::model::grid::{HemisphereGrid, Projection};
 use eigenlight::scene::{Renderer, SceneKind};
 use eigenlight::synthesis::light::{EnvFormat, latlong_of};
 use std::path::Path;

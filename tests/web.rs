@@ -12,7 +12,7 @@ mod common;
 use common::browser::page_report;
 
 use eigenlight::input::imageio::{Encoding, RgbImage, read_rgb};
-use eigenlight::precompute::grid::{HemisphereGrid, Projection};
+use eigenlight::model::grid::{HemisphereGrid, Projection};
 use eigenlight::scene::SceneKind;
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::TcpStream;
@@ -497,7 +497,7 @@ fn compare_with_cli(model: &str, cases: &[(String, Vec<String>, f64)]) {
                     let page = page_frame(&url);
                     let args: Vec<&str> = args.iter().map(String::as_str).collect();
                     let want = cli_relight(model, &args, dir, &name);
-                    let psnr = eigenlight::eval::metrics::psnr(&want.pixels, &page.pixels);
+                    let psnr = eigenlight::metrics::psnr(&want.pixels, &page.pixels);
                     eprintln!("browser vs CLI, {model} ?{query}: PSNR {psnr:.2} dB");
                     assert!(
                         psnr >= *floor,
@@ -877,8 +877,8 @@ fn browser_interpolation_matches_the_grid() {
 }
 
 /// The fixture model `name` as the library reads it.
-fn fixture_model(name: &str) -> eigenlight::precompute::model::Model {
-    eigenlight::input::legacy::load_model(&fixture().root.join(name)).unwrap()
+fn fixture_model(name: &str) -> eigenlight::model::Model {
+    eigenlight::model::load_model(&fixture().root.join(name)).unwrap()
 }
 
 /// FNV-1a (32-bit), as the page's `?selftest=codes` computes it.
@@ -890,8 +890,8 @@ fn fnv1a(bytes: impl IntoIterator<Item = u8>) -> u32 {
 
 /// A coded model's codes laid out as the page's 8-bit layers
 /// (`[sets·G][H][W][4]`, layer s·G + ⌊k/4⌋, channel k mod 4).
-fn code_layers(model: &eigenlight::precompute::model::Model) -> Vec<u8> {
-    let eigenlight::precompute::model::Coefficients::U8 { codes, .. } = &model.coefficients else {
+fn code_layers(model: &eigenlight::model::Model) -> Vec<u8> {
+    let eigenlight::model::Coefficients::U8 { codes, .. } = &model.coefficients else {
         panic!("a coded model has 8-bit codes");
     };
     let p = model.info.components;
@@ -915,7 +915,7 @@ fn code_layers(model: &eigenlight::precompute::model::Model) -> Vec<u8> {
 /// to code table is the inverse of `plane_coding::luma_to_rgb`.
 #[test]
 fn browser_decodes_coded_planes_to_the_cli_codes() {
-    use eigenlight::precompute::plane_coding::luma_to_rgb;
+    use eigenlight::model::plane_coding::luma_to_rgb;
     for name in ["mw.safetensors", "mwc.safetensors", "mwa.safetensors"] {
         let model = fixture_model(name);
         assert!(model.coded.is_some(), "{name} is coded");

@@ -6,8 +6,8 @@
 
 #![allow(dead_code)]
 
-use eigenlight::precompute::grid::HemisphereGrid;
-use eigenlight::precompute::model::{Alignment, Coefficients, Model, Quantization};
+use eigenlight::model::grid::HemisphereGrid;
+use eigenlight::model::{Alignment, Coefficients, Model, Quantization};
 use eigenlight::synthesis::light::{EnvFormat, LightMap, latlong_of};
 use std::path::Path;
 
@@ -50,7 +50,7 @@ pub fn model(w: usize, h: usize, p: usize, q: Quantization, aligned: bool) -> Mo
     } else {
         Alignment::None
     };
-    eigenlight::precompute::model::synthetic((w, h), 21, p, q, alignment, bin_of)
+    eigenlight::model::synthetic((w, h), 21, p, q, alignment, bin_of)
 }
 
 /// The model's coefficient bytes as stored (what "reading them once" reads).

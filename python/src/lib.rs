@@ -10,13 +10,13 @@
 
 use eigenlight::input::dataset::{Dataset, OpenOptions};
 use eigenlight::input::imageio::{self, Encoding, RgbImage, ToneMap, WriteOptions};
-use eigenlight::input::legacy;
+use eigenlight::model::legacy;
 use eigenlight::input::lp::BelowHorizon;
 use eigenlight::precompute::choose::{self, Request};
 use eigenlight::precompute::compress::CompressOptions;
-use eigenlight::precompute::grid::{HemisphereGrid, Projection};
-use eigenlight::precompute::interpolate::{Interpolation, InterpolationSpace};
-use eigenlight::precompute::model::{Alignment, ColorBasis, Model, Quantization};
+use eigenlight::model::grid::{HemisphereGrid, Projection};
+use eigenlight::model::{Interpolation, InterpolationSpace};
+use eigenlight::model::{Alignment, ColorBasis, Model, Quantization};
 use eigenlight::progress::Progress;
 use eigenlight::synthesis::light::sky::{Sky, SkyParams};
 use eigenlight::synthesis::light::{EnvFormat, LightMap};
@@ -1226,7 +1226,7 @@ fn images_of(
             Encoding::Linear => s.to_vec(),
             Encoding::Srgb => s
                 .iter()
-                .map(|&v| imageio::color::srgb_to_linear(v))
+                .map(|&v| eigenlight::color::srgb_to_linear(v))
                 .collect(),
         });
         return Ok((out, w, h, enc, false));
@@ -1718,7 +1718,7 @@ fn display_options(
     };
     if auto_exposure {
         // As `relight --exposure auto` sets it.
-        opts.exposure_ev = imageio::color::auto_exposure_ev(&img.pixels);
+        opts.exposure_ev = eigenlight::color::auto_exposure_ev(&img.pixels);
     }
     Ok(opts)
 }
@@ -1770,7 +1770,7 @@ fn _eigenlight(m: &Bound<'_, PyModule>) -> PyResult<()> {
     )?;
     m.add(
         "DEFAULT_ANGLE_BINS",
-        eigenlight::precompute::align::DEFAULT_BINS,
+        eigenlight::model::rotation::DEFAULT_BINS,
     )?;
     m.add(
         "DEFAULT_STATISTICS_PIXELS",

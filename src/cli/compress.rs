@@ -3,13 +3,13 @@
 use super::progress::Bars;
 use anyhow::{Context, Result, bail};
 use eigenlight::error::escaped;
-use eigenlight::input::imageio::MAX_PIXELS;
-use eigenlight::precompute::align;
+use eigenlight::image::MAX_PIXELS;
+use eigenlight::model::grid::{self, Projection};
+use eigenlight::model::rotation;
+use eigenlight::model::{Alignment, ColorBasis, Quantization};
+use eigenlight::model::{Interpolation, InterpolationSpace};
 use eigenlight::precompute::choose;
 use eigenlight::precompute::compress::CompressOptions;
-use eigenlight::precompute::grid::{self, Projection};
-use eigenlight::precompute::interpolate::{Interpolation, InterpolationSpace};
-use eigenlight::precompute::model::{Alignment, ColorBasis, Quantization};
 use serde_json::json;
 use std::path::PathBuf;
 
@@ -48,7 +48,7 @@ pub struct Args {
     #[arg(long, default_value_t = eigenlight::precompute::align::DEFAULT_THRESHOLD)]
     pub threshold: f32,
     /// Alignment angle bins over the full circle (360: 1° steps), 1 to 65535.
-    #[arg(long, default_value_t = align::DEFAULT_BINS, value_parser = super::count(1, align::MAX_BINS))]
+    #[arg(long, default_value_t = rotation::DEFAULT_BINS, value_parser = super::count(1, rotation::MAX_BINS))]
     pub angle_bins: usize,
     /// Do not subtract the mean map before PCA (the paper's plain PCA).
     #[arg(long)]

@@ -2,14 +2,14 @@
 
 use super::progress::Bars;
 use anyhow::{Context, Result};
+use eigenlight::color::auto_exposure_ev;
 use eigenlight::error::escaped;
-use eigenlight::eval::metrics::psnr_paper;
 use eigenlight::eval::reference::uncompressed;
 use eigenlight::input::dataset::{Dataset, OpenOptions};
-use eigenlight::input::imageio::color::auto_exposure_ev;
 use eigenlight::input::imageio::{self, Encoding, RgbImage, ToneMap, WriteOptions};
+use eigenlight::metrics::psnr_paper;
+use eigenlight::model::grid::HemisphereGrid;
 use eigenlight::precompute::compress::{CompressOptions, compress};
-use eigenlight::precompute::grid::HemisphereGrid;
 use eigenlight::precompute::interpolate::CellSampling;
 use eigenlight::progress::Silent;
 use eigenlight::scene::SceneKind;
@@ -143,7 +143,7 @@ fn demo_in(
     // The paper's method, one model per P as in its Table 1 (aligned
     // coefficients are least-squares fits, so P = 5 is not the first 5 of
     // P = 25), then the default model within the budget.
-    let mut cases: Vec<(&str, eigenlight::precompute::model::Model)> = Vec::new();
+    let mut cases: Vec<(&str, eigenlight::model::Model)> = Vec::new();
     let t = Instant::now();
     for &k in &ks {
         if !quiet {
@@ -151,7 +151,7 @@ fn demo_in(
         }
         let opts = CompressOptions {
             components: k,
-            alignment: eigenlight::precompute::model::Alignment::MajorAxis,
+            alignment: eigenlight::model::Alignment::MajorAxis,
             ..Default::default()
         };
         cases.push(("paper", compress(&ds, &opts, &bars)?));
@@ -168,8 +168,8 @@ fn demo_in(
     // Plain PCA (per-channel, unaligned, one basis) in the same bytes.
     let plain = CompressOptions {
         components: ((budget / 3.0) as usize).clamp(1, paper_cells()),
-        alignment: eigenlight::precompute::model::Alignment::None,
-        quantization: eigenlight::precompute::model::Quantization::U8,
+        alignment: eigenlight::model::Alignment::None,
+        quantization: eigenlight::model::Quantization::U8,
         ..Default::default()
     };
     if !quiet {

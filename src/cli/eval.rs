@@ -8,9 +8,9 @@ use eigenlight::error::escaped;
 use eigenlight::eval::experiment::{self, DEFAULT_LIGHTINGS, Lighting};
 use eigenlight::eval::report::{self, ReportOptions};
 use eigenlight::eval::{self, BuildOptions, Variant, plot};
-use eigenlight::precompute::grid::{HemisphereGrid, Projection};
-use eigenlight::precompute::interpolate::{Interpolation, InterpolationSpace};
-use eigenlight::precompute::model::Quantization;
+use eigenlight::model::Quantization;
+use eigenlight::model::grid::{HemisphereGrid, Projection};
+use eigenlight::model::{Interpolation, InterpolationSpace};
 use eigenlight::synthesis::light::EnvFormat;
 use std::path::PathBuf;
 
@@ -51,7 +51,7 @@ pub struct Args {
     #[arg(
         long,
         default_value_t = 21,
-        value_parser = super::count(eigenlight::precompute::grid::MIN_Q, eigenlight::precompute::grid::MAX_Q)
+        value_parser = super::count(eigenlight::model::grid::MIN_Q, eigenlight::model::grid::MAX_Q)
     )]
     pub grid: usize,
     /// Coefficient storage of every variant.

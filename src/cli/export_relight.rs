@@ -38,7 +38,7 @@ pub struct Args {
     #[arg(
         long,
         default_value_t = DEFAULT_SAMPLE_PIXELS,
-        value_parser = super::count(0, eigenlight::input::imageio::MAX_PIXELS)
+        value_parser = super::count(0, eigenlight::image::MAX_PIXELS)
     )]
     pub sample_pixels: usize,
     /// How each plane (and normals.jpg) is stored: `image`, one JPEG
@@ -108,7 +108,7 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
             p / 3
         );
     }
-    let model = eigenlight::input::legacy::load_model(&a.model)
+    let model = eigenlight::model::load_model(&a.model)
         .with_context(|| format!("cannot read model {}", escaped(&a.model)))?;
     let bars = Bars::new(quiet);
     let summary =

@@ -2,8 +2,8 @@
 
 use anyhow::{Context, Result};
 use eigenlight::error::escaped;
-use eigenlight::input::legacy::{ModelFormat, load_model};
-use eigenlight::precompute::model::Model;
+use eigenlight::model::Model;
+use eigenlight::model::{ModelFormat, load_model};
 use serde_json::json;
 use std::path::PathBuf;
 
@@ -106,7 +106,7 @@ fn model_info(args: &Args, m: &Model) -> Result<()> {
         .unwrap_or(0);
     let file_bpp = file_bytes as f64 / (i.width * i.height).max(1) as f64;
     // A legacy RTI file has no eigenlight format version.
-    let version = eigenlight::precompute::model::format_version(&args.path).ok();
+    let version = eigenlight::model::format_version(&args.path).ok();
     let plane_quality = m.coded.as_ref().map(|c| c.quality);
     // A coded model's basis values: f16, or 8-bit codes with a scale.
     let basis_bits = m
@@ -167,8 +167,7 @@ fn model_info(args: &Args, m: &Model) -> Result<()> {
             m.covered.iter().filter(|&&c| c).count(),
             i.lights,
             match i.interpolation_space {
-                eigenlight::precompute::interpolate::InterpolationSpace::Linear =>
-                    i.interpolation.name().to_string(),
+                eigenlight::model::InterpolationSpace::Linear => i.interpolation.name().to_string(),
                 s => format!("{}, in {} values", i.interpolation.name(), s.name()),
             }
         );
@@ -178,8 +177,8 @@ fn model_info(args: &Args, m: &Model) -> Result<()> {
         i.components,
         i.basis_kind.name(),
         match i.color {
-            eigenlight::precompute::model::ColorBasis::Joint => "joint colour",
-            eigenlight::precompute::model::ColorBasis::PerChannel => "per channel",
+            eigenlight::model::ColorBasis::Joint => "joint colour",
+            eigenlight::model::ColorBasis::PerChannel => "per channel",
         },
         if i.centred { "centred" } else { "uncentred" },
         match plane_quality {

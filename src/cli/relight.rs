@@ -6,18 +6,18 @@
 use super::progress::Bars;
 use super::sky;
 use anyhow::{Context, Result, bail};
-use eigenlight::error::escaped;
-use eigenlight::eval::metrics;
-use eigenlight::eval::reference::uncompressed;
-use eigenlight::input::dataset::Dataset;
-use eigenlight::input::imageio::color::{
+use eigenlight::color::{
     auto_exposure_ev, exposure_for_luminances, luminance_sample, smoothed_exposures,
 };
+use eigenlight::error::escaped;
+use eigenlight::eval::reference::uncompressed;
+use eigenlight::input::dataset::Dataset;
 use eigenlight::input::imageio::{self, Encoding, Format, RgbImage, ToneMap, WriteOptions};
-use eigenlight::input::legacy::load_model;
-use eigenlight::precompute::grid::HemisphereGrid;
+use eigenlight::metrics;
+use eigenlight::model::grid::HemisphereGrid;
+use eigenlight::model::load_model;
+use eigenlight::model::{Model, ModelInfo};
 use eigenlight::precompute::interpolate::CellSampling;
-use eigenlight::precompute::model::{Model, ModelInfo};
 use eigenlight::progress::Silent;
 use eigenlight::synthesis::light::recipe::{
     DistantLights, EnvProbe, LightRecipe, SkyRecipe, Sun, SunClock,
@@ -684,7 +684,7 @@ fn note_negative(clamped: &Clamped, info: &ModelInfo, frames: usize, quiet: bool
         let total = info.width * info.height * frames;
         // A fitted basis (a legacy PTM or HSH file) dips below zero by
         // itself; only PCA models have the refit below.
-        let why = if info.basis_kind == eigenlight::precompute::model::BasisKind::Pca {
+        let why = if info.basis_kind == eigenlight::model::BasisKind::Pca {
             "the model's reflection maps ring below zero where the data are dark \
              (`compress --nonnegative` fits maps without it, at a cost in fidelity)"
         } else {
@@ -809,7 +809,7 @@ fn parse_rgb(s: &str) -> Result<[f64; 3], String> {
         [r, g, b] if [r, g, b].into_iter().all(ok) => Ok([*r, *g, *b]),
         _ => Err(format!(
             "{}: give one number or r,g,b, each from 0 to {MAX_INTENSITY:e}",
-            eigenlight::input::lp::quote(s)
+            eigenlight::error::quote(s)
         )),
     }
 }
@@ -819,7 +819,7 @@ fn number_in(s: &str, lo: f64, hi: f64, what: &str) -> Result<f64, String> {
     let v: f64 = s
         .trim()
         .parse()
-        .map_err(|_| format!("{} is not a number", eigenlight::input::lp::quote(s)))?;
+        .map_err(|_| format!("{} is not a number", eigenlight::error::quote(s)))?;
     if !v.is_finite() || !(lo..=hi).contains(&v) {
         return Err(format!(
             "{v} is out of range: give {what} from {lo} to {hi}"

@@ -4,7 +4,7 @@
 
 use super::relight::Args;
 use anyhow::Result;
-use eigenlight::precompute::model::Model;
+use eigenlight::model::Model;
 use eigenlight::synthesis::kernel::Kernel;
 use eigenlight::synthesis::light::LightMap;
 use eigenlight::synthesis::relight::Relighter;

@@ -4,10 +4,10 @@ use super::progress::Bars;
 use anyhow::{Context, Result, bail};
 use eigenlight::error::escaped;
 use eigenlight::input::dataset::{ImageFiles, LIGHT_FILE, write_dataset};
+use eigenlight::input::dome::dome_directions;
 use eigenlight::input::imageio::{self, Format, WriteOptions};
 use eigenlight::input::lp;
-use eigenlight::precompute::grid::{HemisphereGrid, Projection};
-use eigenlight::precompute::interpolate as field;
+use eigenlight::model::grid::{HemisphereGrid, Projection};
 use eigenlight::progress::Progress;
 use eigenlight::scene::noise::{CameraNoise, light_seed};
 use eigenlight::scene::{Renderer, SceneKind};
@@ -138,7 +138,7 @@ pub fn light_directions(spec: &str) -> Result<Vec<[f64; 3]>> {
             .with_context(|| {
                 format!("--lights {spec}: N must be a whole number from 1 to 10000, e.g. dome:50")
             })?;
-        return Ok(field::dome_directions(n));
+        return Ok(dome_directions(n));
     }
     let path = Path::new(spec);
     if path

@@ -4,7 +4,7 @@
 use anyhow::{Context, Result, bail};
 use clap::ValueEnum;
 use eigenlight::error::escaped;
-use eigenlight::precompute::model::Model;
+use eigenlight::model::Model;
 use eigenlight::web::{self, ExportOptions, Precision, Site};
 use serde_json::json;
 use std::net::{IpAddr, SocketAddr, TcpListener};
@@ -66,7 +66,7 @@ pub struct ViewArgs {
 }
 
 fn load(path: &Path) -> Result<Model> {
-    eigenlight::input::legacy::load_model(path)
+    eigenlight::model::load_model(path)
         .with_context(|| format!("cannot read model {}", escaped(path)))
 }
 

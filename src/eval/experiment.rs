@@ -12,9 +12,10 @@ use crate::eval::reference::uncompressed;
 use crate::eval::{self, BuildOptions, Score, Variant};
 use crate::input::dataset::Dataset;
 use crate::input::imageio::{self, Encoding, RgbImage, WriteOptions};
-use crate::precompute::grid::{HemisphereGrid, angle_between};
-use crate::precompute::interpolate::{CellSampling, Interpolation};
-use crate::precompute::model::{BasisKind, Quantization};
+use crate::model::Interpolation;
+use crate::model::grid::{HemisphereGrid, angle_between};
+use crate::model::{BasisKind, Quantization};
+use crate::precompute::interpolate::CellSampling;
 use crate::progress::Progress;
 use crate::synthesis::light::sky::{DEFAULT_TURBIDITY, Sky, SkyParams};
 use crate::synthesis::light::{EnvFormat, LightMap};
@@ -151,14 +152,14 @@ pub fn check_variants(ds: &Dataset, o: &Options) -> Result<()> {
     let fitted = ds.len().saturating_sub(o.held_out.len());
     let cells = HemisphereGrid::new(o.build.q, o.build.projection)?.len();
     let fits = |v: &Variant| match v {
-        Variant::Rti(k) => crate::eval::rti::terms(*k) <= fitted.min(cells),
+        Variant::Rti(k) => crate::model::rti::terms(*k) <= fitted.min(cells),
         _ => true,
     };
     if let Some(bad) = o.variants.iter().find(|v| !fits(v)) {
         let Variant::Rti(k) = bad else {
             unreachable!("only RTI bases need a number of lights")
         };
-        let terms = crate::eval::rti::terms(*k);
+        let terms = crate::model::rti::terms(*k);
         let ok: Vec<String> = o
             .variants
             .iter()
@@ -456,7 +457,7 @@ fn holdout_score(
         let img = relighter.render(&map, k)?;
         scores.push(eval::score(truth, &img));
         if eight_bit {
-            psnr8.push(eval::metrics::psnr_8bit(
+            psnr8.push(crate::metrics::psnr_8bit(
                 &truth.pixels,
                 &img.pixels,
                 ds.integer_encoding == Encoding::Srgb,

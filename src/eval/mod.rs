@@ -10,18 +10,18 @@
 //! machinery ([`Relighter`]), so the numbers compare methods, not code paths.
 
 pub mod experiment;
-pub mod metrics;
 pub mod plot;
 pub mod reference;
 pub mod report;
 pub mod rti;
 
+use crate::color::{auto_exposure_ev, luminance};
 use crate::input::dataset::Dataset;
-use crate::input::imageio::color::{auto_exposure_ev, luminance};
 use crate::input::imageio::{Encoding, RgbImage, ToneMap, WriteOptions, display_value};
+use crate::metrics;
+use crate::model::grid::Projection;
+use crate::model::{Alignment, BasisKind, Model, Quantization};
 use crate::precompute::compress::{CompressOptions, compress};
-use crate::precompute::grid::Projection;
-use crate::precompute::model::{Alignment, BasisKind, Model, Quantization};
 use crate::progress::Progress;
 use crate::synthesis::light::LightMap;
 use crate::synthesis::relight::Relighter;
@@ -84,7 +84,7 @@ impl Variant {
     pub fn fixed_terms(self) -> Option<usize> {
         match self {
             Variant::Pca { .. } => None,
-            Variant::Rti(k) => Some(crate::eval::rti::terms(k)),
+            Variant::Rti(k) => Some(crate::model::rti::terms(k)),
             // Chosen within the budget: reported from the model.
             Variant::Default => Some(0),
         }
@@ -101,9 +101,9 @@ pub struct BuildOptions {
     /// Coefficient storage.
     pub quantization: Quantization,
     /// What the PCA variants interpolate between lights.
-    pub interpolation_space: crate::precompute::interpolate::InterpolationSpace,
+    pub interpolation_space: crate::model::InterpolationSpace,
     /// How the PCA variants lay light samples onto the cells.
-    pub interpolation: crate::precompute::interpolate::Interpolation,
+    pub interpolation: crate::model::Interpolation,
     /// Bytes per pixel of the `default` variant's file (None:
     /// [`crate::precompute::choose::default_budget`]).
     pub budget: Option<f64>,
@@ -129,9 +129,9 @@ pub fn build(
                 projection: o.projection,
                 components: p,
                 color: if joint {
-                    crate::precompute::model::ColorBasis::Joint
+                    crate::model::ColorBasis::Joint
                 } else {
-                    crate::precompute::model::ColorBasis::PerChannel
+                    crate::model::ColorBasis::PerChannel
                 },
                 alignment: if aligned {
                     Alignment::MajorAxis
@@ -158,7 +158,7 @@ pub fn build(
             o.budget.unwrap_or_else(|| {
                 crate::precompute::choose::default_budget_for(
                     ds,
-                    crate::precompute::grid::HemisphereGrid::new(o.q, o.projection)
+                    crate::model::grid::HemisphereGrid::new(o.q, o.projection)
                         .map_or(349, |g| g.len()),
                     None,
                 )

@@ -70,7 +70,7 @@ pub fn uncompressed(
             sampling.lights
         )));
     }
-    if sampling.space != crate::precompute::interpolate::InterpolationSpace::Linear {
+    if sampling.space != crate::model::InterpolationSpace::Linear {
         return uncompressed_per_pixel(ds, sampling, light, progress);
     }
     let mut weights = vec![[0.0f64; 3]; ds.len()];

@@ -12,7 +12,7 @@
 use crate::error::escaped;
 use crate::input::imageio::{self, Encoding, Format, RgbImage};
 use crate::input::lp::{self, BelowHorizon, LightEntry};
-use crate::precompute::grid::{self, HemisphereGrid, Projection};
+use crate::model::grid::{self, HemisphereGrid, Projection};
 use crate::progress::Progress;
 use crate::{Error, Result};
 use rayon::prelude::*;
@@ -84,7 +84,7 @@ pub struct StagedImages {
 enum Stored {
     /// An 8-bit code: its linear value (as the image readers decode it) and
     /// that value's encoding for interpolation in encoded values
-    /// ([`crate::input::imageio::color::encode_extended_in_place`]), by code.
+    /// ([`crate::color::encode_extended_in_place`]), by code.
     Code {
         linear: Box<[f32; 256]>,
         encoded: Box<[f32; 256]>,
@@ -109,7 +109,7 @@ impl Stored {
         let mut linear = Box::new([0.0f32; 256]);
         linear.copy_from_slice(&imageio::code_values(encoding));
         let mut encoded = linear.clone();
-        imageio::color::encode_extended_in_place(encoded.as_mut_slice());
+        crate::color::encode_extended_in_place(encoded.as_mut_slice());
         Stored::Code { linear, encoded }
     }
 
@@ -1048,7 +1048,7 @@ impl Dataset {
 
     /// [`Dataset::read_band`], with `encoded` each value then encoded for
     /// interpolation in encoded values
-    /// ([`crate::input::imageio::color::encode_extended_in_place`]): staged
+    /// ([`crate::color::encode_extended_in_place`]): staged
     /// 8-bit codes straight through a table of the same values.
     pub fn read_band_as(
         &self,
@@ -1126,7 +1126,7 @@ impl Dataset {
         if encoded && !direct {
             images
                 .par_iter_mut()
-                .for_each(|img| imageio::color::encode_extended_in_place(img));
+                .for_each(|img| crate::color::encode_extended_in_place(img));
         }
         Ok(Band {
             y0,
@@ -1426,7 +1426,7 @@ pub fn write_dataset(
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::input::imageio::{WriteOptions, write_rgb};
     use crate::progress::Silent;
@@ -1469,7 +1469,7 @@ mod tests {
         assert!(check_finite_rows(path, 1, 0, &[f32::MAX, f32::MIN_POSITIVE, -0.0]).is_ok());
     }
 
-    fn write_set(dir: &Path, n: usize, w: usize, h: usize) {
+    pub(crate) fn write_set(dir: &Path, n: usize, w: usize, h: usize) {
         let mut lp = format!("{n}\n");
         for i in 0..n {
             let mut img = RgbImage::new(w, h);
@@ -1482,46 +1482,6 @@ mod tests {
             lp.push_str(&format!("{name} {} {} 1\n", a.cos() * 0.3, a.sin() * 0.3));
         }
         std::fs::write(dir.join("set.lp"), lp).unwrap();
-    }
-
-    #[test]
-    fn images_in_memory_compress_as_the_same_files_do() {
-        let dir = tempfile::tempdir().unwrap();
-        write_set(dir.path(), 12, 6, 5);
-        let files = Dataset::open(dir.path(), OpenOptions::default()).unwrap();
-        let images: Vec<Vec<f32>> = (0..files.len())
-            .map(|i| files.read_image(i).unwrap().pixels)
-            .collect();
-        // Directions of any length are made unit.
-        let long: Vec<[f64; 3]> = files
-            .directions()
-            .iter()
-            .map(|d| [d[0] * 3.0, d[1] * 3.0, d[2] * 3.0])
-            .collect();
-        let scaled = Dataset::from_memory(images.clone(), &long, 6, 5, None).unwrap();
-        for (a, b) in scaled.lights.iter().zip(&files.lights) {
-            for k in 0..3 {
-                assert!((a.direction[k] - b.direction[k]).abs() < 1e-15);
-            }
-        }
-        // The numbers the light file holds (normalising a unit vector again
-        // may change its last bit, and so the model's).
-        let dirs: Vec<[f64; 3]> = (0..12)
-            .map(|i| [(i as f64).cos() * 0.3, (i as f64).sin() * 0.3, 1.0])
-            .collect();
-        let memory = Dataset::from_memory(images.clone(), &dirs, 6, 5, None).unwrap();
-        assert!(!memory.integer_images());
-        let request = crate::precompute::choose::Request::default();
-        let made = |ds: &Dataset| {
-            crate::precompute::choose::compress_request(ds, &request, &Silent)
-                .unwrap()
-                .model
-                .to_bytes()
-                .unwrap()
-        };
-        assert!(made(&memory) == made(&files), "the models differ");
-        let eight = Dataset::from_memory(images.clone(), &dirs, 6, 5, Some(Encoding::Srgb));
-        assert!(eight.unwrap().integer_images());
     }
 
     #[test]
@@ -1685,7 +1645,7 @@ mod tests {
         let dirs: Vec<_> = g.cells().iter().map(|c| c.direction).collect();
         let m = grid_match(&dirs).unwrap();
         assert_eq!((m.q, m.cells_covered, m.cells), (21, 349, 349));
-        assert!(grid_match(&crate::precompute::interpolate::dome_directions(50)).is_none());
+        assert!(grid_match(&crate::input::dome::dome_directions(50)).is_none());
     }
 
     #[test]
@@ -1714,7 +1674,7 @@ mod tests {
         let ds = Dataset::open(dir.path(), OpenOptions::default()).unwrap();
         assert_eq!((ds.len(), ds.width, ds.height), (3, 2, 1));
         for (l, d) in ds.lights.iter().zip(&lights) {
-            assert!(crate::precompute::grid::angle_between(l.direction, *d) < 1e-6);
+            assert!(crate::model::grid::angle_between(l.direction, *d) < 1e-6);
         }
         let bad = ImageFiles {
             ext: "bmp",
@@ -1726,14 +1686,20 @@ mod tests {
 }
 
 #[cfg(test)]
-mod staged_tests {
+pub(crate) mod staged_tests {
     use super::*;
     use crate::input::imageio::{WriteOptions, write_rgb};
     use crate::progress::Silent;
 
     /// A dataset of `n` patterned `w × h` images (`img{i}.{ext}`, values
     /// that change along rows and between rows) and its `.lp`.
-    fn write_patterned_set(dir: &Path, n: usize, w: usize, h: usize, ext: &str) -> Dataset {
+    pub(crate) fn write_patterned_set(
+        dir: &Path,
+        n: usize,
+        w: usize,
+        h: usize,
+        ext: &str,
+    ) -> Dataset {
         let mut lp = format!("{n}\n");
         for i in 0..n {
             let mut img = RgbImage::new(w, h);
@@ -1870,82 +1836,6 @@ mod staged_tests {
     }
 
     #[test]
-    fn a_pfm_sample_gathered_from_the_files_fits_the_model_of_the_bands() {
-        // Clusters without alignment in several bands: pass 1 gathers the
-        // statistics sample, straight from PFM files, from bands for the
-        // same images in memory. The same model, byte for byte.
-        let dir = tempfile::tempdir().unwrap();
-        let (n, w, h) = (12, 120, 100);
-        let files = write_patterned_set(dir.path(), n, w, h, "pfm");
-        // Pixels of their own (a hash): k-means then depends on the global
-        // components, so a different Gram matrix shows in the model.
-        for i in 0..n {
-            let mut img = RgbImage::new(w, h);
-            for (k, v) in img.pixels.iter_mut().enumerate() {
-                let u = splitmix64((i * 7919 + k / 3) as u64) >> 40;
-                *v = u as f32 / (1u64 << 24) as f32 * (1.0 + (k % 3) as f32) - 0.1;
-            }
-            let path = dir.path().join(format!("img{i}.pfm"));
-            write_rgb(&path, &img, &WriteOptions::default()).unwrap();
-        }
-        let images: Vec<Vec<f32>> = (0..n)
-            .map(|i| files.read_image(i).unwrap().pixels)
-            .collect();
-        let dirs: Vec<[f64; 3]> = (0..n)
-            .map(|i| [(i as f64).cos() * 0.3, (i as f64).sin() * 0.3, 1.0])
-            .collect();
-        let memory = Dataset::from_memory(images.clone(), &dirs, w, h, None).unwrap();
-        use crate::precompute::compress::{CompressOptions, compress};
-        use crate::precompute::model::{Alignment, ColorBasis, Quantization};
-        let opts = CompressOptions {
-            components: 4,
-            color: ColorBasis::Joint,
-            alignment: Alignment::None,
-            quantization: Quantization::U8,
-            clusters: 3,
-            statistics_pixels: 3000,
-            memory_budget: 1400 << 10,
-            ..CompressOptions::default()
-        };
-        assert!(
-            files
-                .bands(&files.band_plan(opts.memory_budget).unwrap())
-                .len()
-                > 1
-        );
-        let px: Vec<usize> = (0..w * h).step_by(7).collect();
-        assert!(files.gather_pixels(&px, &Silent).unwrap().is_some());
-        assert!(memory.gather_pixels(&px, &Silent).unwrap().is_none());
-        // Every negative value is counted once (pass 2 counts them when
-        // pass 1 read only the sample).
-        #[derive(Default)]
-        struct Notes(std::sync::Mutex<Vec<String>>);
-        impl Progress for Notes {
-            fn begin(&self, _: &str, _: u64) {}
-            fn advance(&self, _: u64) {}
-            fn end(&self) {}
-            fn note(&self, text: &str) {
-                self.0.lock().unwrap().push(text.to_owned());
-            }
-        }
-        let negatives = images.iter().flatten().filter(|v| **v < 0.0).count();
-        assert!(negatives > 0);
-        let made = |ds: &Dataset| {
-            let notes = Notes::default();
-            let model = compress(ds, &opts, &notes).unwrap().to_bytes().unwrap();
-            let notes = notes.0.into_inner().unwrap();
-            let said = format!("{negatives} negative sample values");
-            assert_eq!(
-                notes.iter().filter(|n| n.starts_with(&said)).count(),
-                1,
-                "{notes:?}"
-            );
-            model
-        };
-        assert!(made(&files) == made(&memory), "the models differ");
-    }
-
-    #[test]
     fn images_staged_in_pieces_of_rows_give_the_same_bands() {
         // Images of more rows than one piece of the 8-bit decoder's
         // conversion: each piece lands at its own rows of its own image.
@@ -2039,14 +1929,14 @@ mod staged_tests {
                 encoded
                     .images
                     .iter_mut()
-                    .for_each(|img| imageio::color::encode_extended_in_place(img));
+                    .for_each(|img| crate::color::encode_extended_in_place(img));
                 for read in [&ds, &staged] {
                     let got = read.read_band_as(y0, rows, 2, true, &Silent).unwrap();
                     let want = if std::ptr::eq(read, &ds) {
                         let mut a = a.clone();
                         a.images
                             .iter_mut()
-                            .for_each(|img| imageio::color::encode_extended_in_place(img));
+                            .for_each(|img| crate::color::encode_extended_in_place(img));
                         a
                     } else {
                         encoded.clone()

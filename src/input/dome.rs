@@ -105,6 +105,48 @@ pub fn ring_directions(spec: &str) -> Result<Vec<[f64; 3]>> {
     Ok(out)
 }
 
+/// Directions of an RTI-like dome: `n` lights in rings of rising elevation
+/// (from 15° to the zenith), roughly evenly spread, staggered between rings.
+pub fn dome_directions(n: usize) -> Vec<[f64; 3]> {
+    if n == 0 {
+        return Vec::new();
+    }
+    if n == 1 {
+        return vec![[0.0, 0.0, 1.0]];
+    }
+    // About √(n/4) rings (50 lights: 4 rings and the zenith), at least three
+    // once there are enough lights, as on real domes.
+    let rings = ((n as f64 / 4.0).sqrt().round() as usize).max(if n >= 12 { 3 } else { 1 });
+    let (lo, hi) = (15f64.to_radians(), 80f64.to_radians());
+    let elevations: Vec<f64> = (0..rings)
+        .map(|k| lo + (hi - lo) * k as f64 / (rings.max(2) - 1) as f64)
+        .collect();
+    // Share lights among rings in proportion to the ring's circumference.
+    let weights: Vec<f64> = elevations.iter().map(|e| e.cos()).collect();
+    let total: f64 = weights.iter().sum();
+    let budget = n - 1; // one light at the zenith
+    let mut counts: Vec<usize> = weights
+        .iter()
+        .map(|w| ((w / total) * budget as f64).floor() as usize)
+        .collect();
+    let mut left = budget - counts.iter().sum::<usize>();
+    let mut k = 0;
+    while left > 0 {
+        counts[k % rings] += 1;
+        left -= 1;
+        k += 1;
+    }
+    let mut out = Vec::with_capacity(n);
+    for (k, (&e, &count)) in elevations.iter().zip(&counts).enumerate() {
+        for j in 0..count {
+            let az = 2.0 * std::f64::consts::PI * (j as f64 + 0.5 * (k % 2) as f64) / count as f64;
+            out.push([e.cos() * az.cos(), e.cos() * az.sin(), e.sin()]);
+        }
+    }
+    out.push([0.0, 0.0, 1.0]);
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

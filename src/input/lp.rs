@@ -2,7 +2,7 @@
 //! then N lines `filename x y z`. File names are relative to the `.lp` file's
 //! folder and may contain spaces (the last three fields are the numbers).
 
-use crate::error::{escaped, escaped_bytes};
+use crate::error::{QUOTE_CHARS, escaped, escaped_bytes, quote};
 use crate::{Error, Result};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -61,21 +61,6 @@ pub fn is_below_horizon(err: &Error) -> bool {
 /// note (real dome calibrations give z = −0.0012); farther is an error
 /// unless dropped.
 pub const HORIZON_TOLERANCE_DEG: f64 = 2.0;
-
-/// At most this many characters of a bad line are quoted in messages.
-const QUOTE_CHARS: usize = 100;
-
-/// `text` for an error message: quoted, cut to `QUOTE_CHARS` characters.
-pub fn quote(text: &str) -> String {
-    let mut chars = text.chars();
-    let head: String = chars.by_ref().take(QUOTE_CHARS).collect();
-    let rest = chars.count();
-    if rest == 0 {
-        format!("{head:?}")
-    } else {
-        format!("{head:?}… ({rest} more characters)")
-    }
-}
 
 /// Vectors shorter than this are refused as having no direction.
 const MIN_NORM: f64 = 1e-6;
@@ -734,7 +719,7 @@ mod tests {
         // and copies of some moved by about the tolerance (pairs just inside
         // and just outside it), repeated ones, lights on the bucket grid's
         // planes (0 and ±1 components, the zenith).
-        let mut next = crate::input::xorshift(0x9E37_79B9_7F4A_7C15);
+        let mut next = crate::files::xorshift(0x9E37_79B9_7F4A_7C15);
         let mut uniform = move || (next() >> 11) as f64 / (1u64 << 53) as f64;
         for round in 0..24 {
             let tolerance_rad = [1e-2f64.to_radians(), 1e-3, 0.05, 0.3, 1e-7, 3.2][round % 6];
@@ -784,7 +769,7 @@ mod tests {
         // 10⁶ scattered lights (some 7,600 pairs within 0.01°), then 10⁶
         // of one direction (5·10¹¹ pairs): the limit ends each search. Each
         // took minutes when every pair was compared.
-        let mut next = crate::input::xorshift(0x2545_F491_4F6C_DD1D);
+        let mut next = crate::files::xorshift(0x2545_F491_4F6C_DD1D);
         let mut uniform = move || (next() >> 11) as f64 / (1u64 << 53) as f64;
         let scattered: Vec<[f64; 3]> = (0..1_000_000)
             .map(|_| {
@@ -894,7 +879,7 @@ mod tests {
         // with an error naming the file; a kept light is a unit vector on
         // or above the horizon; quoted text stays short.
         let good = "3\na.png 0 0 1\nb c.png 0.5 0 0.8\nd.png -0.3 0.2 0.9\n";
-        let mut next = crate::input::xorshift(0x2545_F491_4F6C_DD1Du64);
+        let mut next = crate::files::xorshift(0x2545_F491_4F6C_DD1Du64);
         let pieces = [
             "1e308",
             "-1e308",

@@ -22,10 +22,10 @@ use nalgebra::{DMatrix, SymmetricEigen};
 pub const MIN_SAMPLE_PIXELS: usize = 256;
 
 /// Checks a PCA's pixel sample option `name` (0: every pixel) against
-/// [`MIN_SAMPLE_PIXELS`] and [`crate::input::imageio::MAX_PIXELS`]; the error
+/// [`MIN_SAMPLE_PIXELS`] and [`crate::image::MAX_PIXELS`]; the error
 /// names the parameter, its value and the range.
 pub fn check_sample_pixels(name: &'static str, sample: usize) -> Result<()> {
-    use crate::input::imageio::MAX_PIXELS;
+    use crate::image::MAX_PIXELS;
     if sample != 0 && !(MIN_SAMPLE_PIXELS..=MAX_PIXELS).contains(&sample) {
         return Err(Error::parameter(
             name,

@@ -17,12 +17,12 @@
 //! and bounds its real file by the budget.
 
 use crate::input::dataset::Dataset;
+use crate::model::grid::HemisphereGrid;
+use crate::model::{Alignment, ColorBasis, Model, Quantization};
+use crate::model::{Interpolation, InterpolationSpace};
 use crate::precompute::compress::{
     CompressOptions, DEFAULT_PLANE_QUALITY, SharedBases, compress, compress_sharing,
 };
-use crate::precompute::grid::HemisphereGrid;
-use crate::precompute::interpolate::{Interpolation, InterpolationSpace};
-use crate::precompute::model::{Alignment, ColorBasis, Model, Quantization};
 use crate::progress::{Progress, Silent};
 use crate::synthesis::light::LightMap;
 use crate::synthesis::relight::Relighter;
@@ -443,7 +443,7 @@ pub fn choose(
             .flat_map(|img| img.iter())
             .fold(0.0f32, |m, &v| m.max(v)) as f64
     };
-    let psnr = |sse: f64, n: usize| crate::eval::metrics::psnr_from(peak, sse / n.max(1) as f64);
+    let psnr = |sse: f64, n: usize| crate::metrics::psnr_from(peak, sse / n.max(1) as f64);
     let grid = HemisphereGrid::new(base.q, base.projection)?;
     let folds: Vec<(Vec<usize>, Vec<usize>)> = (0..FOLDS)
         .map(|f| {
@@ -537,7 +537,7 @@ pub fn choose(
     // every combination again).
     let try_hsh = base.interpolation == Interpolation::Auto
         && ds.len() - ds.len().div_ceil(FOLDS)
-            >= crate::eval::rti::terms(crate::precompute::model::BasisKind::Hsh(2))
+            >= crate::model::rti::terms(crate::model::BasisKind::Hsh(2))
         && !lights_on_grid(ds, base);
     // In two stages when the storage is free: every other combination with
     // 8-bit codes first, then the best of them with the other storages (the
@@ -828,7 +828,7 @@ impl Default for Request {
 #[derive(Debug, Clone)]
 pub struct Compressed {
     /// The model, with the choice in its `selection` metadata.
-    pub model: crate::precompute::model::Model,
+    pub model: crate::model::Model,
     /// The choice, or why there was none.
     pub choice: std::result::Result<Choice, Skipped>,
     /// The budget in bytes per pixel it was made under.
@@ -868,7 +868,7 @@ pub fn compress_request(
         return Err(Error::parameter("basis_bits", b, "give 8 or 16"));
     }
     // Refused before the images are staged, not when the first fit starts.
-    crate::precompute::align::check_bins(request.base.angle_bins)?;
+    crate::model::rotation::check_bins(request.base.angle_bins)?;
     crate::precompute::basis::check_sample_pixels(
         "statistics_pixels",
         request.base.statistics_pixels,
@@ -1165,7 +1165,7 @@ pub fn rate_distortion(
             .iter_mut()
             .for_each(|v| *v = half::f16::from_f32(*v).to_f32());
         let mut eight = half.clone();
-        crate::precompute::model::round_basis_8bit(&mut eight.basis, row);
+        crate::model::round_basis_8bit(&mut eight.basis, row);
         let (half, eight) = (Relighter::new(&half)?, Relighter::new(&eight)?);
         ks.iter()
             .map(|&k| -> Result<f64> {
@@ -1221,17 +1221,12 @@ pub fn rate_distortion(
         };
         let planes = sets
             * k
-            * crate::precompute::plane_coding::tiles(
-                w,
-                h,
-                crate::precompute::plane_coding::MAX_TILE,
-            )
-            .len();
-        let basis_8bit = (bits == 8)
-            .then(|| crate::precompute::model::basis_8bit_parameters(&m.basis, m.basis_row()));
-        m.coded = Some(crate::precompute::model::CodedPlanes {
+            * crate::model::plane_coding::tiles(w, h, crate::model::plane_coding::MAX_TILE).len();
+        let basis_8bit =
+            (bits == 8).then(|| crate::model::basis_8bit_parameters(&m.basis, m.basis_row()));
+        m.coded = Some(crate::model::CodedPlanes {
             quality: 100,
-            tile: crate::precompute::plane_coding::MAX_TILE,
+            tile: crate::model::plane_coding::MAX_TILE,
             images: vec![Vec::new(); planes],
             basis_8bit,
         });
@@ -1272,13 +1267,13 @@ pub fn rate_distortion(
                 let code = coding_mse[qi][j] + if b == 8 { basis_mse[j] } else { 0.0 };
                 let (psnr_db, folds_db) = match heldout(k) {
                     Some((mse, folds)) => (
-                        crate::eval::metrics::psnr_from(peak, mse + code),
+                        crate::metrics::psnr_from(peak, mse + code),
                         folds
                             .iter()
-                            .map(|&f| crate::eval::metrics::psnr_from(peak, f + code))
+                            .map(|&f| crate::metrics::psnr_from(peak, f + code))
                             .collect(),
                     ),
-                    None if dense => (crate::eval::metrics::psnr_from(peak, code), Vec::new()),
+                    None if dense => (crate::metrics::psnr_from(peak, code), Vec::new()),
                     // Without held-out scores: the most components, then the
                     // best quality, that fit.
                     None => (k as f64 + q as f64 / 1000.0, Vec::new()),
@@ -1346,14 +1341,13 @@ pub fn rate_distortion(
         } else {
             fit.truncated(chosen.components)?
         };
-        model.coded = Some(crate::precompute::model::CodedPlanes {
+        model.coded = Some(crate::model::CodedPlanes {
             quality: chosen.quality,
-            tile: crate::precompute::plane_coding::MAX_TILE,
+            tile: crate::model::plane_coding::MAX_TILE,
             images: model.encode_planes(chosen.quality)?,
             // (Of the basis before its f16 rounding: the same bytes.)
-            basis_8bit: (chosen.basis_bits == 8).then(|| {
-                crate::precompute::model::basis_8bit_parameters(&model.basis, model.basis_row())
-            }),
+            basis_8bit: (chosen.basis_bits == 8)
+                .then(|| crate::model::basis_8bit_parameters(&model.basis, model.basis_row())),
         });
         let mut meta = selection.clone().unwrap_or_else(|| serde_json::json!({}));
         meta["coding"] = serde_json::json!({
@@ -1428,7 +1422,7 @@ fn coding_error(a: &[f32], b: &[f32], eight_bit: bool, srgb: bool) -> f64 {
         let v = v.clamp(0.0, 1.0);
         255.0
             * if srgb {
-                crate::input::imageio::color::linear_to_srgb(v) as f64
+                crate::color::linear_to_srgb(v) as f64
             } else {
                 v as f64
             }
@@ -1448,7 +1442,7 @@ pub fn default_model(
     base: &CompressOptions,
     budget: f64,
     progress: &dyn Progress,
-) -> Result<crate::precompute::model::Model> {
+) -> Result<crate::model::Model> {
     let request = Request {
         base: base.clone(),
         budget: Some(budget),
@@ -1541,7 +1535,7 @@ pub fn default_budget_for(ds: &Dataset, cells: usize, storage: Option<Quantizati
 /// Squared error and count of values, on 8-bit codes or linear values.
 fn squared_error(truth: &[f32], test: &[f32], eight_bit: bool, srgb: bool) -> (f64, usize) {
     let sse = if eight_bit {
-        crate::eval::metrics::squared_error_8bit(truth, test, srgb)
+        crate::metrics::squared_error_8bit(truth, test, srgb)
     } else {
         truth
             .iter()
@@ -1558,15 +1552,52 @@ mod tests {
     use crate::input::imageio::{Encoding, Format};
     use crate::input::lp::LightEntry;
 
+    #[test]
+    fn images_in_memory_compress_as_the_same_files_do() {
+        use crate::progress::Silent;
+        let dir = tempfile::tempdir().unwrap();
+        crate::input::dataset::tests::write_set(dir.path(), 12, 6, 5);
+        let files =
+            Dataset::open(dir.path(), crate::input::dataset::OpenOptions::default()).unwrap();
+        let images: Vec<Vec<f32>> = (0..files.len())
+            .map(|i| files.read_image(i).unwrap().pixels)
+            .collect();
+        // Directions of any length are made unit.
+        let long: Vec<[f64; 3]> = files
+            .directions()
+            .iter()
+            .map(|d| [d[0] * 3.0, d[1] * 3.0, d[2] * 3.0])
+            .collect();
+        let scaled = Dataset::from_memory(images.clone(), &long, 6, 5, None).unwrap();
+        for (a, b) in scaled.lights.iter().zip(&files.lights) {
+            for k in 0..3 {
+                assert!((a.direction[k] - b.direction[k]).abs() < 1e-15);
+            }
+        }
+        // The numbers the light file holds (normalising a unit vector again
+        // may change its last bit, and so the model's).
+        let dirs: Vec<[f64; 3]> = (0..12)
+            .map(|i| [(i as f64).cos() * 0.3, (i as f64).sin() * 0.3, 1.0])
+            .collect();
+        let memory = Dataset::from_memory(images.clone(), &dirs, 6, 5, None).unwrap();
+        assert!(!memory.integer_images());
+        let request = Request::default();
+        let made = |ds: &Dataset| {
+            compress_request(ds, &request, &Silent)
+                .unwrap()
+                .model
+                .to_bytes()
+                .unwrap()
+        };
+        assert!(made(&memory) == made(&files), "the models differ");
+        let eight = Dataset::from_memory(images.clone(), &dirs, 6, 5, Some(Encoding::Srgb));
+        assert!(eight.unwrap().integer_images());
+    }
+
     /// An in-memory dataset of `w` pixels under a 30-light dome, pixel x
     /// colour c under light d given by `f(x, c, d)`.
     fn synthetic(w: usize, format: Format, f: impl Fn(usize, usize, [f64; 3]) -> f32) -> Dataset {
-        synthetic_at(
-            w,
-            format,
-            crate::precompute::interpolate::dome_directions(30),
-            f,
-        )
+        synthetic_at(w, format, crate::input::dome::dome_directions(30), f)
     }
 
     /// [`synthetic`] under the lights `dirs`.
@@ -1701,7 +1732,7 @@ mod tests {
             let code = (linear_in_direction(x, c, d) * 2.0 * 255.0)
                 .round()
                 .clamp(0.0, 255.0);
-            crate::input::imageio::color::srgb_to_linear(code as f32 / 255.0)
+            crate::color::srgb_to_linear(code as f32 / 255.0)
         });
         assert_eq!(space_chosen(&photo), InterpolationSpace::Encoded);
     }

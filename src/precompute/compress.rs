@@ -20,14 +20,14 @@
 //! and offset per cluster and component.
 
 use crate::input::dataset::{Band, Dataset};
-use crate::precompute::align::{self, AngleBins, RotationTable};
+use crate::model::grid::{HemisphereGrid, Projection};
+use crate::model::rotation::{self, AngleBins, RotationTable};
+use crate::model::{Alignment, Coefficients, ColorBasis, Model, ModelInfo, Quantization};
+use crate::model::{Interpolation, InterpolationSpace};
+use crate::precompute::align;
 use crate::precompute::basis::{self, ColumnBatch, GramAccumulator, Pca};
 use crate::precompute::fold::{self as folding, Folded};
-use crate::precompute::grid::{HemisphereGrid, Projection};
-use crate::precompute::interpolate::{CellSampling, Interpolation, InterpolationSpace};
-use crate::precompute::model::{
-    Alignment, Coefficients, ColorBasis, Model, ModelInfo, Quantization,
-};
+use crate::precompute::interpolate::CellSampling;
 use crate::precompute::nonnegative::{self, Reconstruction};
 use crate::precompute::project_rows::{PackedComponents, project_rows};
 use crate::progress::Progress;
@@ -103,7 +103,7 @@ impl Default for CompressOptions {
             color: ColorBasis::PerChannel,
             alignment: Alignment::Auto,
             threshold: align::DEFAULT_THRESHOLD,
-            angle_bins: align::DEFAULT_BINS,
+            angle_bins: rotation::DEFAULT_BINS,
             centred: true,
             quantization: Quantization::F16,
             interpolation: Interpolation::Auto,
@@ -279,7 +279,7 @@ const CLUSTER_SEGMENT: usize = 8192;
 /// Whether every group's range of values ([`group_ranges`]) gives a finite
 /// 8-bit scale.
 ///
-/// [`group_ranges`]: crate::precompute::model::group_ranges
+/// [`group_ranges`]: crate::model::group_ranges
 fn u8_range_fits(lo: &[f32], hi: &[f32]) -> bool {
     lo.iter()
         .zip(hi)
@@ -358,14 +358,7 @@ impl CoefficientSpill {
             self.hi.resize(groups, f32::NEG_INFINITY);
         }
         let sets = self.per_pixel / self.p;
-        crate::precompute::model::widen_ranges(
-            values,
-            self.p,
-            sets,
-            clusters,
-            &mut self.lo,
-            &mut self.hi,
-        );
+        crate::model::widen_ranges(values, self.p, sets, clusters, &mut self.lo, &mut self.hi);
         self.file
             .seek(SeekFrom::Start((first_pixel * self.per_pixel * 4) as u64))
             .map_err(Self::io)?;
@@ -412,14 +405,14 @@ impl CoefficientSpill {
         uniform: Option<f64>,
     ) -> Result<Coefficients> {
         let (scale, offset) = if let Some(fineness) = uniform {
-            crate::precompute::model::uniform_parameters(
+            crate::model::uniform_parameters(
                 lo,
                 hi,
-                crate::precompute::plane_coding::CODE_LEVELS,
+                crate::model::plane_coding::CODE_LEVELS,
                 fineness,
             )
         } else {
-            crate::precompute::model::u8_parameters(lo, hi)
+            crate::model::u8_parameters(lo, hi)
         };
         let mut codes: Vec<u8> = zeroed(len, "the coefficients")?;
         let (p, per_pixel) = (self.p, self.per_pixel);
@@ -435,15 +428,7 @@ impl CoefficientSpill {
                     } else {
                         &clusters[first..first + values.len() / per_pixel]
                     };
-                    crate::precompute::model::encode_u8(
-                        values,
-                        p,
-                        per_pixel / p,
-                        own,
-                        &scale,
-                        &offset,
-                        out,
-                    );
+                    crate::model::encode_u8(values, p, per_pixel / p, own, &scale, &offset, out);
                 });
         })?;
         Ok(Coefficients::U8 {
@@ -501,7 +486,7 @@ fn encode_for(sampling: &CellSampling, band: &mut Band) {
     if sampling.space == InterpolationSpace::Encoded {
         band.images
             .par_iter_mut()
-            .for_each(|img| crate::input::imageio::color::encode_extended_in_place(img));
+            .for_each(|img| crate::color::encode_extended_in_place(img));
     }
 }
 
@@ -540,7 +525,7 @@ fn chunk_maps(sampling: &CellSampling, band: &Band, p0: usize, cnt: usize, mt: &
             );
         }
         if sampling.space == InterpolationSpace::Encoded {
-            crate::input::imageio::color::decode_extended_in_place(mt);
+            crate::color::decode_extended_in_place(mt);
         }
         return;
     }
@@ -561,7 +546,7 @@ fn chunk_maps(sampling: &CellSampling, band: &Band, p0: usize, cnt: usize, mt: &
         }
         // The band holds encoded values when interpolating in them.
         if sampling.space == InterpolationSpace::Encoded {
-            crate::input::imageio::color::decode_extended_in_place(dst);
+            crate::color::decode_extended_in_place(dst);
         }
     }
 }
@@ -659,7 +644,7 @@ fn append_dense_vectors(
                 let rows: Vec<&[f32]> = samples.iter().map(|s| &s[r0..r0 + x.len() / n]).collect();
                 quantise_rows(fw, &rows, &mut q);
                 cells_of_rows(fw, &q, x);
-                crate::input::imageio::color::decode_extended_in_place(x);
+                crate::color::decode_extended_in_place(x);
             }
             return;
         }
@@ -692,7 +677,7 @@ fn append_dense_vectors(
         }
     }
     if sampling.space == InterpolationSpace::Encoded {
-        crate::input::imageio::color::decode_extended_in_place(&mut x[at..]);
+        crate::color::decode_extended_in_place(&mut x[at..]);
     }
 }
 
@@ -871,7 +856,7 @@ fn normal_pseudo_inverse(b: &DMatrix<f64>) -> Option<DMatrix<f64>> {
 /// Builds the projector for rotation `rot` of the basis: with B = Rot·Φᵀ,
 /// P = (BᵀB)⁻¹Bᵀ, by a pseudo-inverse that tolerates rank loss. Vectors
 /// of `planes` colour planes (1, or 3 for joint colour) rotate plane by plane.
-pub fn projector(pca: &Pca, rot: Option<&align::Rotation>, planes: usize) -> Projector {
+pub fn projector(pca: &Pca, rot: Option<&rotation::Rotation>, planes: usize) -> Projector {
     let n = pca.components[0].len();
     let p = pca.components.len();
     let cells = n / planes;
@@ -1260,7 +1245,7 @@ fn split_folded(folded: &FoldedJob, band: &Band, p0: usize, cnt: usize, encoded:
         }
     }
     if encoded {
-        crate::input::imageio::color::decode_extended_in_place(&mut x);
+        crate::color::decode_extended_in_place(&mut x);
     }
     Split {
         fold,
@@ -1997,9 +1982,7 @@ impl Units {
         match self {
             Units::Linear => v as f64,
             Units::Linear8 => 255.0 * v.clamp(0.0, 1.0) as f64,
-            Units::Srgb8 => {
-                255.0 * crate::input::imageio::color::linear_to_srgb(v.clamp(0.0, 1.0)) as f64
-            }
+            Units::Srgb8 => 255.0 * crate::color::linear_to_srgb(v.clamp(0.0, 1.0)) as f64,
         }
     }
 }
@@ -2108,7 +2091,7 @@ fn make_fold(
             .map(|e| folding::roughness(e, &pairs))
             .collect();
         if encoded {
-            crate::input::imageio::color::decode_extended_in_place(&mut s);
+            crate::color::decode_extended_in_place(&mut s);
         }
         chunk_maps(sampling, &band, 0, cnt, &mut mt);
         chunk_vectors(&mt, 3 * cnt, &mut x);
@@ -2393,7 +2376,7 @@ pub fn compress_sharing(
             "use a fraction in [0, 1)",
         ));
     }
-    align::check_bins(opts.angle_bins)?;
+    rotation::check_bins(opts.angle_bins)?;
     check_statistics_sample(opts, ds.width * ds.height)?;
     let sampling = CellSampling::new(&grid, &ds.directions(), opts.interpolation)?
         .in_space(opts.interpolation_space);
@@ -2944,7 +2927,7 @@ pub fn compress_sharing(
         pixel_cluster = chosen_slot.iter().map(|&c| c as u16).collect();
     }
     let k_clusters = pcas.len();
-    let fineness = crate::precompute::model::coded_step_fineness(ds.integer_images());
+    let fineness = crate::model::coded_step_fineness(ds.integer_images());
     let coefficients = if let Some(spill) = spill {
         if let Some(bad) = spill.not_finite {
             return Err(not_finite(bad));
@@ -2967,13 +2950,8 @@ pub fn compress_sharing(
             return Err(not_finite(bad));
         }
         if quantization.is_8bit() {
-            let (lo, hi) = crate::precompute::model::group_ranges(
-                &coefficients_f32,
-                p,
-                sets,
-                &pixel_cluster,
-                k_clusters,
-            );
+            let (lo, hi) =
+                crate::model::group_ranges(&coefficients_f32, p, sets, &pixel_cluster, k_clusters);
             if !u8_range_fits(&lo, &hi) {
                 progress.note(TOO_WIDE_FOR_U8);
                 quantization = Quantization::F32;
@@ -3035,7 +3013,7 @@ pub fn compress_sharing(
             input_encoding: ds.integer_encoding,
             lights: ds.len(),
             energy,
-            basis_kind: crate::precompute::model::BasisKind::Pca,
+            basis_kind: crate::model::BasisKind::Pca,
             selection: None,
             clusters: k_clusters,
         },
@@ -3131,6 +3109,84 @@ mod tests {
                 assert_eq!(out[3 + r * n + i], mt[i * m + r], "vector {r}, cell {i}");
             }
         }
+    }
+
+    #[test]
+    fn a_pfm_sample_gathered_from_the_files_fits_the_model_of_the_bands() {
+        use crate::input::dataset::splitmix64;
+        use crate::input::dataset::staged_tests::write_patterned_set;
+        use crate::input::imageio::{RgbImage, WriteOptions, write_rgb};
+        use crate::progress::Silent;
+        // Clusters without alignment in several bands: pass 1 gathers the
+        // statistics sample, straight from PFM files, from bands for the
+        // same images in memory. The same model, byte for byte.
+        let dir = tempfile::tempdir().unwrap();
+        let (n, w, h) = (12, 120, 100);
+        let files = write_patterned_set(dir.path(), n, w, h, "pfm");
+        // Pixels of their own (a hash): k-means then depends on the global
+        // components, so a different Gram matrix shows in the model.
+        for i in 0..n {
+            let mut img = RgbImage::new(w, h);
+            for (k, v) in img.pixels.iter_mut().enumerate() {
+                let u = splitmix64((i * 7919 + k / 3) as u64) >> 40;
+                *v = u as f32 / (1u64 << 24) as f32 * (1.0 + (k % 3) as f32) - 0.1;
+            }
+            let path = dir.path().join(format!("img{i}.pfm"));
+            write_rgb(&path, &img, &WriteOptions::default()).unwrap();
+        }
+        let images: Vec<Vec<f32>> = (0..n)
+            .map(|i| files.read_image(i).unwrap().pixels)
+            .collect();
+        let dirs: Vec<[f64; 3]> = (0..n)
+            .map(|i| [(i as f64).cos() * 0.3, (i as f64).sin() * 0.3, 1.0])
+            .collect();
+        let memory = Dataset::from_memory(images.clone(), &dirs, w, h, None).unwrap();
+        let opts = CompressOptions {
+            components: 4,
+            color: ColorBasis::Joint,
+            alignment: Alignment::None,
+            quantization: Quantization::U8,
+            clusters: 3,
+            statistics_pixels: 3000,
+            memory_budget: 1400 << 10,
+            ..CompressOptions::default()
+        };
+        assert!(
+            files
+                .bands(&files.band_plan(opts.memory_budget).unwrap())
+                .len()
+                > 1
+        );
+        let px: Vec<usize> = (0..w * h).step_by(7).collect();
+        assert!(files.gather_pixels(&px, &Silent).unwrap().is_some());
+        assert!(memory.gather_pixels(&px, &Silent).unwrap().is_none());
+        // Every negative value is counted once (pass 2 counts them when
+        // pass 1 read only the sample).
+        #[derive(Default)]
+        struct Notes(std::sync::Mutex<Vec<String>>);
+        impl Progress for Notes {
+            fn begin(&self, _: &str, _: u64) {}
+            fn advance(&self, _: u64) {}
+            fn end(&self) {}
+            fn note(&self, text: &str) {
+                self.0.lock().unwrap().push(text.to_owned());
+            }
+        }
+        let negatives = images.iter().flatten().filter(|v| **v < 0.0).count();
+        assert!(negatives > 0);
+        let made = |ds: &Dataset| {
+            let notes = Notes::default();
+            let model = compress(ds, &opts, &notes).unwrap().to_bytes().unwrap();
+            let notes = notes.0.into_inner().unwrap();
+            let said = format!("{negatives} negative sample values");
+            assert_eq!(
+                notes.iter().filter(|n| n.starts_with(&said)).count(),
+                1,
+                "{notes:?}"
+            );
+            model
+        };
+        assert!(made(&files) == made(&memory), "the models differ");
     }
 
     #[test]

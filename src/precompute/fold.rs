@@ -24,7 +24,8 @@
 //! smoothest, as many as the check allows, and projects the others' maps.
 
 use crate::input::dataset::Band;
-use crate::precompute::interpolate::{CellSampling, InterpolationSpace};
+use crate::model::InterpolationSpace;
+use crate::precompute::interpolate::CellSampling;
 use crate::precompute::project_rows::{PackedComponents, project_rows};
 use nalgebra::DMatrix;
 use rayon::prelude::*;
@@ -182,7 +183,7 @@ pub fn append_sample_vectors(
         }
     }
     if encoded {
-        crate::input::imageio::color::decode_extended_in_place(dst);
+        crate::color::decode_extended_in_place(dst);
     }
 }
 
@@ -196,7 +197,7 @@ pub fn light_pairs(directions: &[[f64; 3]]) -> Vec<(u32, u32)> {
             .iter()
             .enumerate()
             .filter(|&(b, _)| b != a)
-            .map(|(b, &db)| (crate::precompute::grid::angle_between(da, db), b))
+            .map(|(b, &db)| (crate::model::grid::angle_between(da, db), b))
             .collect();
         by.sort_by(|x, y| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1)));
         for &(_, b) in by.iter().take(NEIGHBOURS) {
@@ -306,8 +307,9 @@ pub fn fit(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::precompute::grid::HemisphereGrid;
-    use crate::precompute::interpolate::{Interpolation, dome_directions};
+    use crate::input::dome::dome_directions;
+    use crate::model::Interpolation;
+    use crate::model::grid::HemisphereGrid;
 
     #[test]
     fn the_linear_fold_projects_samples_as_the_maps_are_projected() {

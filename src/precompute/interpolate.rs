@@ -16,99 +16,12 @@
 //! captures to cost up to 6.5 dB at held-out lights, which sit between the
 //! rings and near the pole and horizon, exactly in those cells.
 
-use crate::precompute::grid::{HemisphereGrid, Projection, angle_between};
+use crate::model::grid::{HemisphereGrid, Projection, angle_between};
+use crate::model::{Interpolation, InterpolationSpace};
 use crate::{Error, Result};
 use nalgebra::DMatrix;
 use std::collections::VecDeque;
 use std::sync::Mutex;
-
-/// How light samples become cell values.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub enum Interpolation {
-    /// Direct when every cell has a light on its centre, otherwise `Rbf`.
-    #[default]
-    Auto,
-    /// Every cell has lights on its centre; their samples go straight in.
-    Direct,
-    /// Each cell takes the sample of the nearest light.
-    Nearest,
-    /// Polyharmonic spline (φ(r) = r³ on chord distance, plus a linear
-    /// polynomial): smooth, exact at the lights, reproduces linear functions.
-    Rbf,
-    /// The same spline regularised (a smoothing spline, Wahba 1990): it
-    /// no longer passes through the samples but trades closeness to them
-    /// for smoothness, (Φ + λI)w + Pc = y, with λ = [`SMOOTHING`] times the
-    /// kernel at the lights' typical spacing. Noise (JPEG, sensor,
-    /// calibration) and hard shadow edges are followed less.
-    SmoothRbf,
-    /// A least-squares fit of the 9 second-order hemispherical harmonics
-    /// (Gautron et al. 2004, as RTI tools fit them; lightly ridge-regularised)
-    /// to the samples, evaluated at each cell: not exact at the lights, but
-    /// on some real captures it generalises to unseen lights better than any
-    /// exact interpolant. Needs at least 9 lights.
-    Hsh2,
-}
-
-impl Interpolation {
-    /// Name as used on the command line and in model files.
-    pub fn name(self) -> &'static str {
-        match self {
-            Interpolation::Auto => "auto",
-            Interpolation::Direct => "direct",
-            Interpolation::Nearest => "nearest",
-            Interpolation::Rbf => "rbf",
-            Interpolation::SmoothRbf => "smooth-rbf",
-            Interpolation::Hsh2 => "hsh2",
-        }
-    }
-
-    /// Parses [`Interpolation::name`].
-    pub fn from_name(s: &str) -> Option<Self> {
-        match s {
-            "auto" => Some(Interpolation::Auto),
-            "direct" => Some(Interpolation::Direct),
-            "nearest" => Some(Interpolation::Nearest),
-            "rbf" => Some(Interpolation::Rbf),
-            "smooth-rbf" => Some(Interpolation::SmoothRbf),
-            "hsh2" => Some(Interpolation::Hsh2),
-            _ => None,
-        }
-    }
-}
-
-/// The values that are interpolated between lights.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub enum InterpolationSpace {
-    /// Linear radiance (right for data rendered or captured linearly).
-    #[default]
-    Linear,
-    /// The photographs' encoded values (the sRGB curve,
-    /// [`crate::input::imageio::color::encode_extended`]): samples are encoded, interpolated
-    /// and the cell values decoded back to linear. Measured on real 8-bit
-    /// dome captures: +1.5 to +3.6 dB held-out on 6 of 7; −4.8 dB on a set
-    /// rendered in linear light, hence a choice per dataset. Cells on a
-    /// light's centre are unchanged.
-    Encoded,
-}
-
-impl InterpolationSpace {
-    /// Name as used on the command line and in model files.
-    pub fn name(self) -> &'static str {
-        match self {
-            InterpolationSpace::Linear => "linear",
-            InterpolationSpace::Encoded => "encoded",
-        }
-    }
-
-    /// Parses [`InterpolationSpace::name`].
-    pub fn from_name(s: &str) -> Option<Self> {
-        match s {
-            "linear" => Some(InterpolationSpace::Linear),
-            "encoded" => Some(InterpolationSpace::Encoded),
-            _ => None,
-        }
-    }
-}
 
 /// The map from a pixel's light samples to its reflection map: linear in
 /// the samples, or in their encoded values ([`InterpolationSpace`]).
@@ -235,7 +148,7 @@ impl CellSampling {
     pub fn encode(&self, v: f32) -> f32 {
         match self.space {
             InterpolationSpace::Linear => v,
-            InterpolationSpace::Encoded => crate::input::imageio::color::encode_extended(v),
+            InterpolationSpace::Encoded => crate::color::encode_extended(v),
         }
     }
 
@@ -244,7 +157,7 @@ impl CellSampling {
     pub fn decode(&self, v: f32) -> f32 {
         match self.space {
             InterpolationSpace::Linear => v,
-            InterpolationSpace::Encoded => crate::input::imageio::color::decode_extended(v),
+            InterpolationSpace::Encoded => crate::color::decode_extended(v),
         }
     }
 
@@ -405,9 +318,9 @@ fn rbf_rows(
 /// Hemispherical-harmonics fit weights: row c = B(cell c) · S, with S the
 /// 9 × M least-squares solver of the design matrix B(lights).
 fn hsh_rows(grid: &HemisphereGrid, lights: &[[f64; 3]]) -> Result<Vec<Vec<(u32, f32)>>> {
-    use crate::precompute::model::BasisKind;
+    use crate::model::BasisKind;
     let kind = BasisKind::Hsh(2);
-    let j = crate::eval::rti::terms(kind);
+    let j = crate::model::rti::terms(kind);
     let m = lights.len();
     if m < j {
         return Err(Error::Invalid(format!(
@@ -416,19 +329,19 @@ fn hsh_rows(grid: &HemisphereGrid, lights: &[[f64; 3]]) -> Result<Vec<Vec<(u32, 
     }
     let mut design = DMatrix::<f64>::zeros(m, j);
     for (i, &d) in lights.iter().enumerate() {
-        for (a, v) in crate::eval::rti::basis_values(kind, d)
+        for (a, v) in crate::model::rti::basis_values(kind, d)
             .into_iter()
             .enumerate()
         {
             design[(i, a)] = v;
         }
     }
-    let solve = crate::eval::rti::solver(&design);
+    let solve = crate::model::rti::solver(&design);
     Ok(grid
         .cells()
         .iter()
         .map(|cell| {
-            let b = crate::eval::rti::basis_values(kind, cell.direction);
+            let b = crate::model::rti::basis_values(kind, cell.direction);
             (0..m)
                 .filter_map(|i| {
                     let w: f64 = (0..j).map(|a| b[a] * solve[a * m + i]).sum();
@@ -439,51 +352,10 @@ fn hsh_rows(grid: &HemisphereGrid, lights: &[[f64; 3]]) -> Result<Vec<Vec<(u32, 
         .collect())
 }
 
-/// Directions of an RTI-like dome: `n` lights in rings of rising elevation
-/// (from 15° to the zenith), roughly evenly spread, staggered between rings.
-pub fn dome_directions(n: usize) -> Vec<[f64; 3]> {
-    if n == 0 {
-        return Vec::new();
-    }
-    if n == 1 {
-        return vec![[0.0, 0.0, 1.0]];
-    }
-    // About √(n/4) rings (50 lights: 4 rings and the zenith), at least three
-    // once there are enough lights, as on real domes.
-    let rings = ((n as f64 / 4.0).sqrt().round() as usize).max(if n >= 12 { 3 } else { 1 });
-    let (lo, hi) = (15f64.to_radians(), 80f64.to_radians());
-    let elevations: Vec<f64> = (0..rings)
-        .map(|k| lo + (hi - lo) * k as f64 / (rings.max(2) - 1) as f64)
-        .collect();
-    // Share lights among rings in proportion to the ring's circumference.
-    let weights: Vec<f64> = elevations.iter().map(|e| e.cos()).collect();
-    let total: f64 = weights.iter().sum();
-    let budget = n - 1; // one light at the zenith
-    let mut counts: Vec<usize> = weights
-        .iter()
-        .map(|w| ((w / total) * budget as f64).floor() as usize)
-        .collect();
-    let mut left = budget - counts.iter().sum::<usize>();
-    let mut k = 0;
-    while left > 0 {
-        counts[k % rings] += 1;
-        left -= 1;
-        k += 1;
-    }
-    let mut out = Vec::with_capacity(n);
-    for (k, (&e, &count)) in elevations.iter().zip(&counts).enumerate() {
-        for j in 0..count {
-            let az = 2.0 * std::f64::consts::PI * (j as f64 + 0.5 * (k % 2) as f64) / count as f64;
-            out.push([e.cos() * az.cos(), e.cos() * az.sin(), e.sin()]);
-        }
-    }
-    out.push([0.0, 0.0, 1.0]);
-    out
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::input::dome::dome_directions;
 
     #[test]
     fn remembered_samplings_are_the_samplings_built() {
@@ -502,7 +374,7 @@ mod tests {
         let fewer = CellSampling::new(&g, &lights[..29], Interpolation::Rbf).unwrap();
         assert_eq!(fewer.lights, 29);
     }
-    use crate::precompute::grid::Projection;
+    use crate::model::grid::Projection;
 
     fn grid_lights(g: &HemisphereGrid) -> Vec<[f64; 3]> {
         g.cells().iter().map(|c| c.direction).collect()
@@ -740,10 +612,8 @@ mod tests {
         };
         let mut one = [0.0f32];
         two.apply(|l| [0.01f32, 0.5][l], &mut one);
-        let e = 0.5
-            * (crate::input::imageio::color::encode_extended(0.01)
-                + crate::input::imageio::color::encode_extended(0.5));
-        assert!((one[0] - crate::input::imageio::color::decode_extended(e)).abs() < 1e-6);
+        let e = 0.5 * (crate::color::encode_extended(0.01) + crate::color::encode_extended(0.5));
+        assert!((one[0] - crate::color::decode_extended(e)).abs() < 1e-6);
         assert!(one[0] < 0.255, "below the linear mean");
     }
 
@@ -755,9 +625,9 @@ mod tests {
         assert_eq!(s.method, Interpolation::Hsh2);
         // A function in the span of the 9 terms comes back in every cell
         // (up to the light ridge).
-        let kind = crate::precompute::model::BasisKind::Hsh(2);
+        let kind = crate::model::BasisKind::Hsh(2);
         let f = |d: [f64; 3]| {
-            let b = crate::eval::rti::basis_values(kind, d);
+            let b = crate::model::rti::basis_values(kind, d);
             (0.5 * b[0] + 0.2 * b[2] - 0.1 * b[5] + 0.05 * b[8]) as f32
         };
         let samples: Vec<f32> = lights.iter().map(|&d| f(d)).collect();

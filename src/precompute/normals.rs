@@ -370,7 +370,7 @@ fn fit_pixel(
 
 /// Angle in degrees between two unit normals.
 pub fn angle_deg(a: [f32; 3], b: [f32; 3]) -> f64 {
-    crate::precompute::grid::angle_between(a.map(f64::from), b.map(f64::from)).to_degrees()
+    crate::model::grid::angle_between(a.map(f64::from), b.map(f64::from)).to_degrees()
 }
 
 /// Median and mean angular error in degrees of `estimated` against `truth`.

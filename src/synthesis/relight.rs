@@ -22,7 +22,7 @@
 //! value) stays far below the codes' own (half a step of 255).
 
 use crate::image::RgbImage;
-use crate::precompute::model::{Coefficients, Model};
+use crate::model::{Coefficients, Model};
 pub use crate::synthesis::kernel::Clamped;
 use crate::synthesis::kernel::{self, Frame, Kernel, Layout, RowValue};
 use crate::synthesis::light::LightMap;
@@ -686,11 +686,200 @@ impl Relighter {
 pub(crate) mod tests {
     use super::*;
     use crate::image::Encoding;
-    use crate::precompute::align::{AngleBins, RotationTable};
-    use crate::precompute::grid::{HemisphereGrid, Projection};
-    use crate::precompute::interpolate::Interpolation;
-    use crate::precompute::model::tests::{clustered, tiny_model};
-    use crate::precompute::model::{Alignment, BasisKind, ColorBasis, ModelInfo, Quantization};
+    use crate::model::Interpolation;
+    use crate::model::grid::{HemisphereGrid, Projection};
+    use crate::model::rotation::{AngleBins, RotationTable};
+    use crate::model::tests::{clustered, tiny_model};
+    use crate::model::{Alignment, BasisKind, ColorBasis, ModelInfo, Quantization};
+
+    /// How far a relit legacy model may lie from its own basis spread over
+    /// the cells: the f16 rounding of its rotated components (2⁻¹¹ of a
+    /// value, summed over the cells; a sixteenth of an 8-bit step).
+    const LEGACY_SPREAD_TOLERANCE: f64 = 2.5e-4;
+
+    /// Relights `model` under a unit directional light from each of `dirs`
+    /// and returns the largest differences, over pixels and channels, of the
+    /// relit value from (a) `truth` interpolated over the cells as the light
+    /// map spreads the light, (b) `truth` at the light itself (negative
+    /// values clamped to 0, as the relighter writes them).
+    /// (a) is within [`LEGACY_SPREAD_TOLERANCE`]: the relighter holds an 8-bit
+    /// model's rotated components in f16.
+    fn legacy_relight_errors(
+        model: &Model,
+        dirs: &[[f64; 3]],
+        truth: impl Fn(usize, [f64; 3]) -> [f64; 3],
+    ) -> (f64, f64) {
+        let grid = model.grid().unwrap();
+        let r = Relighter::new(model).unwrap();
+        let (mut spread, mut direct) = (0.0f64, 0.0f64);
+        let npx = model.info.width * model.info.height;
+        for &l in dirs {
+            let mut map = LightMap::zero(grid.len());
+            map.add_directional(&grid, l, [1.0; 3], 0.0);
+            let img = r.render(&map, model.info.components).unwrap();
+            let weights = grid.interpolate(l);
+            for px in 0..npx {
+                let at_light = truth(px, l);
+                let mut interpolated = [0.0; 3];
+                for &(c, w) in &weights {
+                    let v = truth(px, grid.cells()[c].direction);
+                    for ch in 0..3 {
+                        interpolated[ch] += w * v[ch];
+                    }
+                }
+                for ch in 0..3 {
+                    let got = img.pixels[px * 3 + ch] as f64;
+                    spread = spread.max((got - interpolated[ch].max(0.0)).abs());
+                    direct = direct.max((got - at_light[ch].max(0.0)).abs());
+                }
+            }
+        }
+        (spread, direct)
+    }
+
+    /// Legacy files (`.ptm` RGB and LRGB, HSH `.rti` of 4, 9 and 16 terms)
+    /// relight as RTIViewer shows them: within the spread of the light over
+    /// the cells, and within half an 8-bit step of the value at the light.
+    #[test]
+    fn legacy_models_relight_as_rtiviewer_shows() {
+        use crate::model::legacy::tests::{H, W, hsh_values, lights, ptm_values};
+        use crate::model::legacy::{HshRti, LEGACY_Q, Ptm};
+        let ptm = Ptm::rgb_from_values(W, H, &ptm_values(3)).unwrap();
+        let model = ptm.to_model(LEGACY_Q, Projection::Equidistant).unwrap();
+        let (spread, direct) =
+            legacy_relight_errors(&model, &lights(10.0), |px, l| ptm.value(px, l));
+        eprintln!("PTM RGB: relit vs spread {spread:.2e}, vs at the light {direct:.2e} (10°+)");
+        assert!(spread < LEGACY_SPREAD_TOLERANCE, "{spread}");
+        assert!(direct < 0.5 / 255.0, "{direct}");
+        let (_, grazing) = legacy_relight_errors(&model, &lights(2.0), |px, l| ptm.value(px, l));
+        eprintln!("PTM RGB: relit vs at the light {grazing:.2e} (2°+)");
+        assert!(grazing < 2.0 / 255.0, "{grazing}");
+        let rgb: Vec<u8> = (0..W * H * 3).map(|i| (40 + i * 37 % 215) as u8).collect();
+        let ptm = Ptm::lrgb_from_values(W, H, &ptm_values(1), &rgb).unwrap();
+        let model = ptm.to_model(LEGACY_Q, Projection::Equidistant).unwrap();
+        let (spread, direct) =
+            legacy_relight_errors(&model, &lights(10.0), |px, l| ptm.value(px, l));
+        eprintln!("PTM LRGB: relit vs spread {spread:.2e}, vs at the light {direct:.2e} (10°+)");
+        assert!(spread < LEGACY_SPREAD_TOLERANCE, "{spread}");
+        assert!(direct < 0.5 / 255.0, "{direct}");
+        for terms in [4, 9, 16] {
+            let hsh = HshRti::from_values(W, H, terms, &hsh_values(terms)).unwrap();
+            let model = hsh.to_model(LEGACY_Q, Projection::Equidistant).unwrap();
+            // The spread comparison includes cells beyond RTIViewer's clamp,
+            // so it checks the reordering, signs and clamp at once.
+            let (spread, direct) =
+                legacy_relight_errors(&model, &lights(10.0), |px, l| hsh.value(px, l));
+            eprintln!(
+                "HSH {terms}: relit vs spread {spread:.2e}, vs at the light {direct:.2e} (10°+)"
+            );
+            assert!(spread < LEGACY_SPREAD_TOLERANCE, "{terms} terms: {spread}");
+            assert!(direct < 0.5 / 255.0, "{terms} terms: {direct}");
+            let (spread, _) = legacy_relight_errors(&model, &lights(1.0), |px, l| hsh.value(px, l));
+            assert!(
+                spread < LEGACY_SPREAD_TOLERANCE,
+                "{terms} terms near the horizon: {spread}"
+            );
+        }
+    }
+
+    /// The bound holds every relit value under unit lights (a distant light
+    /// on each cell, of either sign), for every quantisation and alignment,
+    /// clustered too; and it is within a small factor of the worst of them.
+    #[test]
+    fn the_response_bound_holds_every_unit_light() {
+        use crate::synthesis::light::LightMap;
+        for q in [Quantization::F32, Quantization::F16, Quantization::U8] {
+            for a in [Alignment::None, Alignment::MajorAxis] {
+                for m in [tiny_model(q, a), clustered(&tiny_model(q, a), 2)] {
+                    let b = m.check_response().unwrap();
+                    let r = Relighter::new(&m).unwrap();
+                    let n = m.covered.len();
+                    let mut worst = 0.0f64;
+                    for cell in 0..n {
+                        for sign in [1.0, -1.0] {
+                            let mut l = LightMap::zero(n);
+                            l.cells[cell] = [sign; 3];
+                            // Unclamped: the kernel's clamp hides negatives.
+                            let e = r.eigen_numbers(&l, m.info.components).unwrap();
+                            let mut px = vec![0.0f32; m.info.width * m.info.height * 3];
+                            r.render_into(&e, &mut px).unwrap();
+                            worst = px.iter().fold(worst, |w, &v| w.max(v.abs() as f64));
+                        }
+                    }
+                    let what = format!("{q:?} {a:?} K={}", m.clusters());
+                    assert!(
+                        worst <= b.value * (1.0 + 1e-3),
+                        "{what}: {worst} > {}",
+                        b.value
+                    );
+                    assert!(worst * 40.0 > b.value, "{what}: {worst} ≪ {}", b.value);
+                }
+            }
+        }
+    }
+
+    /// Finite scales, offsets, coefficients or bases that relight past the
+    /// f32 range are refused when the file is read, naming the component;
+    /// just inside the range they are not.
+    #[test]
+    fn numbers_that_relight_past_f32_are_refused_on_load() {
+        use crate::model::Coefficients;
+        use std::path::Path;
+        let path = Path::new("big.safetensors");
+        let refuse = |m: &Model, words: &[&str]| {
+            let e = Model::from_bytes(&m.to_bytes().unwrap(), path)
+                .unwrap_err()
+                .to_string();
+            for w in [
+                "big.safetensors",
+                "overflow",
+                "compress the photographs again",
+            ]
+            .iter()
+            .chain(words)
+            {
+                assert!(e.contains(w), "{e:?} lacks {w:?}");
+            }
+            assert!(Relighter::new(m).is_err());
+        };
+        // The basis rows' norms are about 0.2: 255·|scale| + |offset| past
+        // some 1.6e39 overflows.
+        for (scale, offset) in [(-3e38f32, 0.0f32), (3e38, 0.0), (1e37, -3e38), (1e37, 0.0)] {
+            let mut m = tiny_model(Quantization::U8, Alignment::MajorAxis);
+            if let Coefficients::U8 {
+                scale: s,
+                offset: o,
+                ..
+            } = &mut m.coefficients
+            {
+                s[2] = scale;
+                o[2] = offset;
+            }
+            refuse(&m, &["component 2", &format!("scale {scale:e}")]);
+        }
+        let mut m = tiny_model(Quantization::U8, Alignment::None);
+        if let Coefficients::U8 { scale, .. } = &mut m.coefficients {
+            // 255 × 1e35 × the basis norm stays below 3.4e38.
+            scale[1] = 1e35;
+        }
+        let back = Model::from_bytes(&m.to_bytes().unwrap(), path).unwrap();
+        assert!(back.check_response().unwrap().value < f32::MAX as f64);
+        // f32 coefficients and bases: the largest value of each counts.
+        let mut m = tiny_model(Quantization::F32, Alignment::None);
+        let n = m.covered.len();
+        if let Coefficients::F32(v) = &mut m.coefficients {
+            v[7] = -3e38;
+        }
+        // Alone, 3e38 over a row of norm 0.2 fits; over a row ten times
+        // longer it does not.
+        assert!(m.check_response().is_ok());
+        m.basis[3 * n..4 * n].iter_mut().for_each(|v| *v *= 10.0);
+        refuse(&m, &["component 3", "coefficients reach 3.000e38"]);
+        let mut m = tiny_model(Quantization::F16, Alignment::MajorAxis);
+        m.basis[n + 4] = -3e38;
+        m.basis[n + 5] = 3e38;
+        refuse(&m, &["component 1"]);
+    }
 
     /// A model of `w × h` pixels with P = `p`, pseudo-random coefficients
     /// and (aligned) bins that come in runs, noise and one big region, so
@@ -756,7 +945,7 @@ pub(crate) mod tests {
                 threshold: 0.5,
                 centred: true,
                 interpolation: Interpolation::Direct,
-                interpolation_space: crate::precompute::interpolate::InterpolationSpace::Linear,
+                interpolation_space: crate::model::InterpolationSpace::Linear,
                 input_encoding: Encoding::Linear,
                 lights: n,
                 energy: vec![0.0; p],

@@ -10,8 +10,8 @@
 //! is [`RotatedComponents::pixel_slot`]) read this one table, so a slot means
 //! the same in both.
 
-use crate::precompute::align::{AngleBins, RotationTable};
-use crate::precompute::model::Model;
+use crate::model::Model;
+use crate::model::rotation::{AngleBins, RotationTable};
 use crate::{Error, Result};
 use rayon::prelude::*;
 

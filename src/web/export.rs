@@ -25,13 +25,13 @@
 //! - `bins.bin` (u16): every pixel's angle bin, `[H][W]` (all 0 for an
 //!   unaligned model).
 //!
-//! ## A coded model ([`Quantization::Webp`](crate::precompute::model::Quantization::Webp))
+//! ## A coded model ([`Quantization::Webp`](crate::model::Quantization::Webp))
 //!
 //! Its planes go as the model file holds them, so the download stays near
 //! the file's size; there is no `coefficients.bin` and no `bins.bin`:
 //!
 //! - `planes/S_T.webp`: the model's own lossy WebP images
-//!   ([`CodedPlanes::images`](crate::precompute::model::CodedPlanes), byte
+//!   ([`CodedPlanes::images`](crate::model::CodedPlanes), byte
 //!   for byte, not re-encoded), S the plane (s·P + k: coefficient set s,
 //!   component k) and T its tile in raster order. `files.coefficients`
 //!   says `dtype` `webp` and lists them (`images`, in that order), with
@@ -39,7 +39,7 @@
 //!   and `luma_offset` (16): code c is stored as luma 16 + c. The page
 //!   decodes each with colour management off, turns red into codes by the
 //!   inverse of libwebp's luma-to-red table
-//!   ([`luma_to_rgb`](crate::precompute::plane_coding::luma_to_rgb), which
+//!   ([`luma_to_rgb`](crate::model::plane_coding::luma_to_rgb), which
 //!   the page computes with the same integer formula), lays them out as an
 //!   8-bit `coefficients.bin` would be and relights as for one:
 //!   value = `offset[g] + scale[g]·code`, g = cluster·P + k, `scale` and
@@ -69,9 +69,9 @@
 //! [`LightMap::add_directional`] does, also when it turns the environment.
 
 use crate::atomic::FolderKind;
-use crate::input::imageio::color::auto_exposure_ev;
-use crate::precompute::grid::HemisphereGrid;
-use crate::precompute::model::{Coefficients, ColorBasis, Model};
+use crate::color::auto_exposure_ev;
+use crate::model::grid::HemisphereGrid;
+use crate::model::{Coefficients, ColorBasis, Model};
 use crate::synthesis::light::LightMap;
 use crate::synthesis::light::sky::{Sky, SkyParams};
 use crate::synthesis::relight::Relighter;
@@ -544,7 +544,7 @@ fn eight_bit_rotated(
     rotated: &RotatedComponents,
     params: &[[f32; 2]],
 ) -> Option<(Vec<u8>, Vec<[f32; 2]>)> {
-    use crate::precompute::model::{basis_code, basis_value};
+    use crate::model::{basis_code, basis_value};
     let p = rotated.components;
     let row = rotated.planes * rotated.cells;
     if row == 0 || model.basis_row() != row {
@@ -598,7 +598,7 @@ struct CodedExport {
 }
 
 fn coded_planes(model: &Model) -> Result<Option<CodedExport>> {
-    use crate::precompute::plane_coding::tiles;
+    use crate::model::plane_coding::tiles;
     let Some(coded) = &model.coded else {
         return Ok(None);
     };
@@ -643,7 +643,7 @@ fn coefficients_entry(
     scale: Option<Vec<f32>>,
     offset: Option<Vec<f32>>,
 ) -> serde_json::Value {
-    use crate::precompute::plane_coding::{CODE_LEVELS, LUMA_OFFSET};
+    use crate::model::plane_coding::{CODE_LEVELS, LUMA_OFFSET};
     let mut e = json!({
         "name": if coded.is_some() { serde_json::Value::Null } else { "coefficients.bin".into() },
         "dtype": dtype,
@@ -679,7 +679,7 @@ fn coefficients_entry(
 fn slot_map_png(values: &[u16], w: usize, h: usize) -> Result<(&'static str, Vec<u8>)> {
     use image::ImageEncoder;
     if values.iter().all(|&v| v < 256) {
-        let png = crate::precompute::plane_coding::encode_map(values, w, h)?;
+        let png = crate::model::plane_coding::encode_map(values, w, h)?;
         return Ok(("png-grey8", png));
     }
     let fail = |e: image::ImageError| Error::Invalid(format!("PNG coding of a {w}×{h} map: {e}"));
@@ -774,8 +774,8 @@ pub fn write_files(dir: &Path, kind: &FolderKind, files: &[WebFile]) -> Result<(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::precompute::model::tests::tiny_model;
-    use crate::precompute::model::{Alignment, Quantization};
+    use crate::model::tests::tiny_model;
+    use crate::model::{Alignment, Quantization};
     use crate::web::serve::Site;
 
     /// A small joint colour model: P = 5 (the last group of four half
@@ -809,7 +809,7 @@ mod tests {
     fn exported_layout_reproduces_the_relighter() {
         for q in [Quantization::F32, Quantization::F16, Quantization::U8] {
             for a in [Alignment::None, Alignment::MajorAxis] {
-                let clustered = |m: Model, k| crate::precompute::model::tests::clustered(&m, k);
+                let clustered = |m: Model, k| crate::model::tests::clustered(&m, k);
                 for model in [
                     tiny_model(q, a),
                     tiny_joint_model(q, a),
@@ -1005,8 +1005,8 @@ mod tests {
     /// coefficients.bin and no bins.bin.
     #[test]
     fn coded_export_ships_the_models_own_images() {
-        use crate::precompute::model::tests::clustered;
-        use crate::precompute::plane_coding::{decode_map, encode_tile, tiles};
+        use crate::model::plane_coding::{decode_map, encode_tile, tiles};
+        use crate::model::tests::clustered;
         let opts = ExportOptions {
             skies: Vec::new(),
             ..ExportOptions::default()
@@ -1101,8 +1101,7 @@ mod tests {
 
     #[test]
     fn sky_split_adds_up() {
-        let grid =
-            HemisphereGrid::new(9, crate::precompute::grid::Projection::Equidistant).unwrap();
+        let grid = HemisphereGrid::new(9, crate::model::grid::Projection::Equidistant).unwrap();
         let m = sky_maps(&grid, default_skies()[1].params);
         let mut again = LightMap::zero(grid.len());
         for (a, s) in again.cells.iter_mut().zip(&m.sky) {

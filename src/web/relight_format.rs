@@ -81,8 +81,8 @@
 use crate::atomic::FolderKind;
 use crate::image::RgbImage;
 use crate::input::imageio::{ToneMap, WriteOptions, display_value};
+use crate::model::Model;
 use crate::precompute::basis::{GramAccumulator, pca};
-use crate::precompute::model::Model;
 use crate::progress::Progress;
 use crate::synthesis::light::LightMap;
 use crate::synthesis::relight::{EigenNumbers, Relighter};
@@ -460,7 +460,7 @@ impl Display {
 /// (an aligned model's numbers grow with its slots).
 struct LightNumbers<'a> {
     relighter: &'a Relighter,
-    grid: &'a crate::precompute::grid::HemisphereGrid,
+    grid: &'a crate::model::grid::HemisphereGrid,
     dirs: Vec<[f64; 3]>,
     held: Vec<EigenNumbers>,
 }
@@ -468,7 +468,7 @@ struct LightNumbers<'a> {
 impl<'a> LightNumbers<'a> {
     fn new(
         relighter: &'a Relighter,
-        grid: &'a crate::precompute::grid::HemisphereGrid,
+        grid: &'a crate::model::grid::HemisphereGrid,
         dirs: Vec<[f64; 3]>,
         cap: usize,
     ) -> Result<LightNumbers<'a>> {
@@ -1218,7 +1218,7 @@ pub(crate) mod tests {
 
     #[test]
     fn an_export_span_by_span_writes_the_bytes_of_one_span() {
-        use crate::precompute::model::Quantization;
+        use crate::model::Quantization;
         use crate::synthesis::relight::tests::synthetic;
         // Six kernel tiles (unaligned), two (aligned: many slots); 9 planes.
         let models = [
@@ -1368,9 +1368,9 @@ pub(crate) mod tests {
                 tonemap: ToneMap::Clamp,
                 encoding,
             };
-            let mut model = crate::precompute::model::tests::tiny_model(
-                crate::precompute::model::Quantization::F32,
-                crate::precompute::model::Alignment::None,
+            let mut model = crate::model::tests::tiny_model(
+                crate::model::Quantization::F32,
+                crate::model::Alignment::None,
             );
             model.info.input_encoding = encoding;
             let d = Display::new(&model);

@@ -21,7 +21,7 @@ pub fn render_dataset(dir: &Path, scene: SceneKind, w: usize, h: usize, lights: 
 
 /// Cell-centre directions of the paper's grid.
 pub fn paper_grid_lights() -> Vec<[f64; 3]> {
-    eigenlight::precompute::grid::HemisphereGrid::paper()
+    eigenlight::model::grid::HemisphereGrid::paper()
         .cells()
         .iter()
         .map(|c| c.direction)

@@ -4,12 +4,12 @@
 //! decoding (decoders hide a cut-off scan), and linear values written
 //! through exposure, tone map and transfer ([`display_value`]).
 
-use super::color::{aces_filmic, linear_to_srgb, srgb_to_linear};
 use super::float_tiff;
 use super::{
     Codec, Encoding, Format, RgbImage, StoredImage, StoredSamples, ToneMap, WriteOptions,
     check_image, check_size, image_error, limits,
 };
+use crate::color::{aces_filmic, linear_to_srgb, srgb_to_linear};
 use crate::{Error, Result};
 use image::{DynamicImage, ImageDecoder, ImageEncoder, ImageReader};
 use rayon::prelude::*;

@@ -21,7 +21,6 @@
 //!   or without alpha), through the `tiff` crate;
 //! - [`color`]: the sRGB transfer function, tone curves and auto exposure.
 
-pub mod color;
 mod display;
 mod exr;
 mod float_tiff;
@@ -41,6 +40,7 @@ use std::io::ErrorKind;
 use std::panic::{AssertUnwindSafe, catch_unwind};
 use std::path::Path;
 
+use crate::image::MAX_PIXELS;
 pub use crate::image::{Encoding, RgbImage};
 
 /// A picture's samples as its file stores them (RGB: grey repeated, alpha
@@ -121,10 +121,6 @@ impl Default for WriteOptions {
         }
     }
 }
-
-/// Largest picture accepted when reading, in pixels (guards against
-/// decompression bombs and absurd headers).
-pub const MAX_PIXELS: usize = 1 << 28;
 
 /// The extensions accepted, for error messages.
 const SUPPORTED: &str = ".exr, .hdr (.pic, .rgbe), .pfm, .png, .jpg/.jpeg, .tif/.tiff";
@@ -690,7 +686,7 @@ mod tests {
         // an error naming the file, never a panic or an abort.
         let dir = tempfile::tempdir().unwrap();
         let image = gradient(24, 16, 2.0);
-        let mut next = crate::input::xorshift(0x9E37_79B9_7F4A_7C15u64);
+        let mut next = crate::files::xorshift(0x9E37_79B9_7F4A_7C15u64);
         for name in ["f.png", "f.exr", "f.pfm", "f.jpg", "f.hdr", "f.tif"] {
             let path = file(&dir, name);
             write_rgb(&path, &image, &WriteOptions::default()).unwrap();

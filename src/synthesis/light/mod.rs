@@ -28,7 +28,7 @@ pub mod sky;
 pub mod sun;
 
 use crate::image::RgbImage;
-use crate::precompute::grid::HemisphereGrid;
+use crate::model::grid::HemisphereGrid;
 use crate::{Error, Result};
 use rayon::prelude::*;
 use std::f64::consts::{PI, TAU};
@@ -639,8 +639,7 @@ mod tests {
 
     #[test]
     fn probes_of_the_wrong_shape_are_refused() {
-        let grid =
-            HemisphereGrid::new(5, crate::precompute::grid::Projection::Equidistant).unwrap();
+        let grid = HemisphereGrid::new(5, crate::model::grid::Projection::Equidistant).unwrap();
         let probe = RgbImage::new(8, 4);
         for f in [
             EnvFormat::Fisheye,
@@ -662,8 +661,7 @@ mod tests {
 
     #[test]
     fn light_maps_do_not_depend_on_the_thread_count() {
-        let grid =
-            HemisphereGrid::new(21, crate::precompute::grid::Projection::Equidistant).unwrap();
+        let grid = HemisphereGrid::new(21, crate::model::grid::Projection::Equidistant).unwrap();
         let (w, h) = (96, 48);
         let probe = RgbImage {
             width: w,
@@ -709,7 +707,7 @@ mod tests {
                         .image_point(d)
                         .unwrap_or_else(|| panic!("{f:?} ({s}, {t}) → {d:?}"));
                     let d2 = f.direction(s2, t2).unwrap();
-                    let err = crate::precompute::grid::angle_between(d, d2);
+                    let err = crate::model::grid::angle_between(d, d2);
                     assert!(err < 1e-6, "{f:?} ({s}, {t}) → {d:?} → ({s2}, {t2})");
                 }
             }

@@ -12,7 +12,7 @@
 //!   the start to the end time instead, evenly over the frames.
 
 use crate::image::RgbImage;
-use crate::precompute::grid::HemisphereGrid;
+use crate::model::grid::HemisphereGrid;
 use crate::synthesis::light::sky::{MIN_SUN_ELEVATION_DEG, Sky, SkyParams};
 use crate::synthesis::light::sun::solar_position;
 use crate::synthesis::light::{EnvFormat, LightMap, ProbeStats, rotate_z};
@@ -229,7 +229,7 @@ impl LightRecipe {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::precompute::grid::Projection;
+    use crate::model::grid::Projection;
 
     #[test]
     fn a_sequence_turns_unless_the_sun_moves() {

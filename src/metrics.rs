@@ -1,4 +1,6 @@
-//! Image quality metrics.
+//! Image quality metrics: the measures of how a picture differs from a
+//! reference, used by the cross-validated choice of [`crate::precompute::choose`]
+//! and by the evaluation ([`crate::eval`]).
 
 /// The paper's PSNR (Olsson et al. 2005, eq. 17–18): MAX is the maximum of
 /// the reference; MSE is the squared error summed over the three colour
@@ -49,7 +51,7 @@ pub fn code_8bit(v: f32, srgb: bool) -> f64 {
         0.0
     };
     let e = if srgb {
-        crate::input::imageio::color::linear_to_srgb(v)
+        crate::color::linear_to_srgb(v)
     } else {
         v
     };

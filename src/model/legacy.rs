@@ -5,7 +5,8 @@
 //!
 //! A legacy file stores, per pixel and colour channel, the coefficients c_j
 //! of a fixed basis B_j(l) over the light direction l. That is exactly an
-//! RTI fit of [`crate::eval::rti`]: a [`Model`] with `basis[j][cell] =
+//! RTI fit of [`crate::eval::rti`]: a [`Model`] of a fixed basis
+//! ([`crate::model::rti::fixed_basis_model`]) with `basis[j][cell] =
 //! B_j(d_cell)`, the coefficients per channel, no mean and no alignment,
 //! which [`crate::synthesis::relight::Relighter`] relights unchanged. The
 //! conventions below were taken from RTIViewer 1.1 (Visual Computing Lab,
@@ -66,7 +67,7 @@
 //! RTIViewer clamps it, so that a directional light shows what RTIViewer
 //! shows even at grazing light. The model's `basis` is `hsh1`, `hsh2` or
 //! `hsh3` (4, 9, 16 terms); only the cells beyond θ = π/2 − 0.04 (within
-//! 2.3° of the horizon) differ from [`crate::eval::rti::basis_values`]
+//! 2.3° of the horizon) differ from [`crate::model::rti::basis_values`]
 //! there.
 //!
 //! **Colour.** Legacy files are fitted to the photographs' 8-bit values as
@@ -88,11 +89,10 @@
 //! `energy[j]` is term j's share of Σ_pixels,channels c_j²·∫B_j² dω over the
 //! grid, a guide to which terms carry the signal.
 
-use crate::eval::rti::{basis_values, terms};
 use crate::image::Encoding;
-use crate::precompute::grid::{HemisphereGrid, Projection};
-use crate::precompute::interpolate::{Interpolation, InterpolationSpace};
-use crate::precompute::model::{Alignment, BasisKind, Coefficients, ColorBasis, Model, ModelInfo};
+use crate::model::grid::{HemisphereGrid, Projection};
+use crate::model::rti::{FixedBasisSource, basis_on_grid, basis_values, fixed_basis_model, terms};
+use crate::model::{BasisKind, Coefficients, Interpolation, Model};
 use crate::{Error, Result};
 use std::f64::consts::PI;
 use std::path::Path;
@@ -117,89 +117,10 @@ const MAX_HEADER_BYTES: usize = 1 << 20;
 /// Longest header token accepted (a number or a format name).
 const MAX_TOKEN_BYTES: usize = 64;
 
-/// The model files the readers take, told apart by their first bytes (a
-/// model renamed `.bin`, or an `.rti` saved as `.ptm`, still reads).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum ModelFormat {
-    /// An eigenlight model (safetensors: an 8-byte header length, then JSON).
-    Eigenlight,
-    /// A PTM file (`PTM_1.2` / `PTM_1.1` on its first line).
-    Ptm,
-    /// An RTI file (RTIBuilder's `.rti`: `#` comment lines, the RTI type
-    /// alone on a line, then width, height and channels).
-    Rti,
-}
-
-impl ModelFormat {
-    /// How many bytes [`ModelFormat::of_bytes`] needs at most.
-    pub const HEAD_BYTES: usize = 4096;
-
-    /// The format of a file that begins with `head`, or `None` when it is
-    /// none of them.
-    pub fn of_bytes(head: &[u8]) -> Option<ModelFormat> {
-        if head.starts_with(b"PTM_") {
-            return Some(ModelFormat::Ptm);
-        }
-        if head.len() > 8 {
-            let n = u64::from_le_bytes(head[..8].try_into().unwrap());
-            // safetensors caps its header at 100 MB.
-            if (2..=100_000_000).contains(&n) && head[8] == b'{' {
-                return Some(ModelFormat::Eigenlight);
-            }
-        }
-        let text = String::from_utf8_lossy(head);
-        let mut lines = text
-            .lines()
-            .map(str::trim)
-            .filter(|l| !l.is_empty() && !l.starts_with('#'));
-        let rti_type = lines.next()?.parse::<u32>().ok()?;
-        let sizes: Vec<&str> = lines.next()?.split_whitespace().collect();
-        ((1..=4).contains(&rti_type)
-            && sizes.len() == 3
-            && sizes.iter().all(|t| t.parse::<u64>().is_ok()))
-        .then_some(ModelFormat::Rti)
-    }
-
-    /// The format of the file at `path` (a regular file, see
-    /// [`crate::files::open_input`]), from its first bytes.
-    pub fn of_file(path: &Path) -> Result<Option<ModelFormat>> {
-        use std::io::Read;
-        let file = crate::files::open_input(path, u64::MAX)?;
-        let mut head = Vec::with_capacity(Self::HEAD_BYTES);
-        file.take(Self::HEAD_BYTES as u64)
-            .read_to_end(&mut head)
-            .map_err(|e| Error::io(path, e))?;
-        Ok(ModelFormat::of_bytes(&head))
-    }
-}
-
-/// Reads a model from `path`, choosing the reader by the file's content
-/// ([`ModelFormat`]): [`read_ptm`], [`read_hsh_rti`] or [`Model::load`]
-/// (an eigenlight model). A file none of them recognises goes to the
-/// reader its extension names (case-insensitive), whose error says what
-/// is wrong; any other extension to [`Model::load`].
-pub fn load_model(path: &Path) -> Result<Model> {
-    let by_extension = || {
-        let ext = path
-            .extension()
-            .map(|e| e.to_string_lossy().to_ascii_lowercase());
-        match ext.as_deref() {
-            Some("ptm") => ModelFormat::Ptm,
-            Some("rti") => ModelFormat::Rti,
-            _ => ModelFormat::Eigenlight,
-        }
-    };
-    match ModelFormat::of_file(path)?.unwrap_or_else(by_extension) {
-        ModelFormat::Ptm => read_ptm(path),
-        ModelFormat::Rti => read_hsh_rti(path),
-        ModelFormat::Eigenlight => Model::load(path),
-    }
-}
-
 /// The largest legacy file read: the largest picture the readers take
-/// ([`crate::input::imageio::MAX_PIXELS`]) at 64 bytes a pixel (an RGB PTM
+/// ([`crate::image::MAX_PIXELS`]) at 64 bytes a pixel (an RGB PTM
 /// stores 18, an HSH `.rti` of order 4 48), and a megabyte of header.
-pub const LEGACY_MAX_BYTES: u64 = (crate::input::imageio::MAX_PIXELS as u64) * 64 + (1 << 20);
+pub const LEGACY_MAX_BYTES: u64 = (crate::image::MAX_PIXELS as u64) * 64 + (1 << 20);
 
 /// Reads a PTM file as a model on the [`LEGACY_Q`] grid ([`Ptm::parse`],
 /// [`Ptm::to_model`]).
@@ -1040,12 +961,11 @@ fn legacy_model(
 ) -> Result<Model> {
     let grid = HemisphereGrid::new(q, projection)?;
     let (n, p) = (grid.len(), terms(kind));
-    let mut basis = vec![0.0f32; p * n];
+    let basis = basis_on_grid(&grid, p, &basis_at);
     // ∫B_j² dω over the grid, for the energies.
     let mut norm = vec![0.0f64; p];
-    for (c, cell) in grid.cells().iter().enumerate() {
+    for cell in grid.cells() {
         for (j, v) in basis_at(cell.direction).into_iter().enumerate() {
-            basis[j * n + c] = v as f32;
             norm[j] += v * v * cell.solid_angle;
         }
     }
@@ -1057,47 +977,26 @@ fn legacy_model(
         }
     }
     energy.iter_mut().zip(&norm).for_each(|(e, w)| *e *= w);
-    let total: f64 = energy.iter().sum();
-    if total > 0.0 && total.is_finite() {
-        energy.iter_mut().for_each(|e| *e /= total);
-    } else {
-        energy.iter_mut().for_each(|e| *e = 0.0);
-    }
-    Ok(Model {
-        info: ModelInfo {
-            width,
-            height,
-            q,
-            projection,
-            components: p,
-            color: ColorBasis::PerChannel,
-            alignment: Alignment::None,
-            angle_bins: 1,
-            threshold: 0.0,
-            centred: false,
+    Ok(fixed_basis_model(
+        (width, height),
+        &grid,
+        kind,
+        basis,
+        coefficients,
+        energy,
+        FixedBasisSource {
             interpolation: Interpolation::Direct,
-            interpolation_space: InterpolationSpace::Linear,
             input_encoding: Encoding::Linear,
             lights: 0,
-            energy,
-            basis_kind: kind,
-            selection: None,
-            clusters: 1,
+            covered: vec![true; n],
         },
-        basis,
-        mean: None,
-        coefficients,
-        angle_bins: Vec::new(),
-        cluster: Vec::new(),
-        covered: vec![true; n],
-        coded: None,
-    })
+    ))
 }
 
 /// Refuses an image size with a zero side or over
-/// [`crate::input::imageio::MAX_PIXELS`], before anything is allocated.
+/// [`crate::image::MAX_PIXELS`], before anything is allocated.
 fn check_size(width: usize, height: usize, path: &Path) -> Result<()> {
-    let max = crate::input::imageio::MAX_PIXELS;
+    let max = crate::image::MAX_PIXELS;
     if (width as u128) * (height as u128) > max as u128 {
         return Err(Error::format(
             path,
@@ -1319,18 +1218,17 @@ impl<'a> Header<'a> {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
-    use crate::input::xorshift;
-    use crate::synthesis::light::LightMap;
-    use crate::synthesis::relight::Relighter;
+    use crate::files::xorshift;
+    use crate::model::{ModelFormat, load_model};
 
-    const W: usize = 5;
-    const H: usize = 4;
+    pub(crate) const W: usize = 5;
+    pub(crate) const H: usize = 4;
 
     /// Light directions over the hemisphere: the pole and rings of ten
     /// azimuths every 11° of elevation from `min_elevation_deg` up.
-    fn lights(min_elevation_deg: f64) -> Vec<[f64; 3]> {
+    pub(crate) fn lights(min_elevation_deg: f64) -> Vec<[f64; 3]> {
         let mut out = vec![[0.0, 0.0, 1.0]];
         let mut el = min_elevation_deg;
         while el < 90.0 {
@@ -1346,7 +1244,7 @@ mod tests {
 
     /// Per-pixel PTM coefficients in byte units, `[px][sets][6]`: a lit
     /// surface whose value stays in about 40..250 over the hemisphere.
-    fn ptm_values(sets: usize) -> Vec<f64> {
+    pub(crate) fn ptm_values(sets: usize) -> Vec<f64> {
         (0..W * H * sets * 6)
             .map(|i| {
                 let t = i as f64;
@@ -1363,7 +1261,7 @@ mod tests {
     }
 
     /// Per-pixel HSH coefficients in RTIViewer's order and 0..1 units.
-    fn hsh_values(terms: usize) -> Vec<f64> {
+    pub(crate) fn hsh_values(terms: usize) -> Vec<f64> {
         (0..W * H * 3 * terms)
             .map(|i| {
                 let t = i as f64;
@@ -1374,51 +1272,6 @@ mod tests {
                 }
             })
             .collect()
-    }
-
-    /// How far a relit legacy model may lie from its own basis spread over
-    /// the cells: the f16 rounding of its rotated components (2⁻¹¹ of a
-    /// value, summed over the cells; a sixteenth of an 8-bit step).
-    const SPREAD_TOLERANCE: f64 = 2.5e-4;
-
-    /// Relights `model` under a unit directional light from each of `dirs`
-    /// and returns the largest differences, over pixels and channels, of the
-    /// relit value from (a) `truth` interpolated over the cells as the light
-    /// map spreads the light, (b) `truth` at the light itself (negative
-    /// values clamped to 0, as the relighter writes them).
-    /// (a) is within [`SPREAD_TOLERANCE`]: the relighter holds an 8-bit
-    /// model's rotated components in f16.
-    fn relight_errors(
-        model: &Model,
-        dirs: &[[f64; 3]],
-        truth: impl Fn(usize, [f64; 3]) -> [f64; 3],
-    ) -> (f64, f64) {
-        let grid = model.grid().unwrap();
-        let r = Relighter::new(model).unwrap();
-        let (mut spread, mut direct) = (0.0f64, 0.0f64);
-        let npx = model.info.width * model.info.height;
-        for &l in dirs {
-            let mut map = LightMap::zero(grid.len());
-            map.add_directional(&grid, l, [1.0; 3], 0.0);
-            let img = r.render(&map, model.info.components).unwrap();
-            let weights = grid.interpolate(l);
-            for px in 0..npx {
-                let at_light = truth(px, l);
-                let mut interpolated = [0.0; 3];
-                for &(c, w) in &weights {
-                    let v = truth(px, grid.cells()[c].direction);
-                    for ch in 0..3 {
-                        interpolated[ch] += w * v[ch];
-                    }
-                }
-                for ch in 0..3 {
-                    let got = img.pixels[px * 3 + ch] as f64;
-                    spread = spread.max((got - interpolated[ch].max(0.0)).abs());
-                    direct = direct.max((got - at_light[ch].max(0.0)).abs());
-                }
-            }
-        }
-        (spread, direct)
     }
 
     /// The model must be one the model file can hold (the loader's checks).
@@ -1484,13 +1337,6 @@ mod tests {
         assert_eq!(model.info.input_encoding, Encoding::Linear);
         assert!((model.info.energy.iter().sum::<f64>() - 1.0).abs() < 1e-9);
         assert_storable(&model);
-        let (spread, direct) = relight_errors(&model, &lights(10.0), |px, l| ptm.value(px, l));
-        eprintln!("PTM RGB: relit vs spread {spread:.2e}, vs at the light {direct:.2e} (10°+)");
-        assert!(spread < SPREAD_TOLERANCE, "{spread}");
-        assert!(direct < 0.5 / 255.0, "{direct}");
-        let (_, grazing) = relight_errors(&model, &lights(2.0), |px, l| ptm.value(px, l));
-        eprintln!("PTM RGB: relit vs at the light {grazing:.2e} (2°+)");
-        assert!(grazing < 2.0 / 255.0, "{grazing}");
     }
 
     #[test]
@@ -1528,10 +1374,6 @@ mod tests {
             let want = rgb[px * 3 + c] as f64 * lum_poly / 255.0;
             assert!((v[c] * 255.0 - want).abs() < 1e-9);
         }
-        let (spread, direct) = relight_errors(&model, &lights(10.0), |px, l| ptm.value(px, l));
-        eprintln!("PTM LRGB: relit vs spread {spread:.2e}, vs at the light {direct:.2e} (10°+)");
-        assert!(spread < SPREAD_TOLERANCE, "{spread}");
-        assert!(direct < 0.5 / 255.0, "{direct}");
     }
 
     #[test]
@@ -1601,19 +1443,6 @@ mod tests {
                 ["hsh1", "hsh2", "hsh3"][[4, 9, 16].iter().position(|&t| t == terms).unwrap()]
             );
             assert_storable(&model);
-            // The spread comparison includes cells beyond RTIViewer's clamp,
-            // so it checks the reordering, signs and clamp at once.
-            let (spread, direct) = relight_errors(&model, &lights(10.0), |px, l| hsh.value(px, l));
-            eprintln!(
-                "HSH {terms}: relit vs spread {spread:.2e}, vs at the light {direct:.2e} (10°+)"
-            );
-            assert!(spread < SPREAD_TOLERANCE, "{terms} terms: {spread}");
-            assert!(direct < 0.5 / 255.0, "{terms} terms: {direct}");
-            let (spread, _) = relight_errors(&model, &lights(1.0), |px, l| hsh.value(px, l));
-            assert!(
-                spread < SPREAD_TOLERANCE,
-                "{terms} terms near the horizon: {spread}"
-            );
         }
     }
 
