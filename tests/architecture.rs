@@ -1,6 +1,8 @@
-//! The layout's rules (docs/design.md, "Code layout"), checked on the source:
-//! the synthesis half does not read input, the library names parameters and
-//! leaves command-line flags to the CLI, and the crate map names every module.
+//! The layout's rules (docs/design.md, "Layout of the code"), checked on the
+//! source: the top modules of the library import each other only down the
+//! layers of [`LAYERS`] and never in a circle, the synthesis half does not
+//! read input, the library names parameters and leaves command-line flags to
+//! the CLI, and the crate map names every module.
 
 use std::path::{Path, PathBuf};
 
@@ -59,6 +61,293 @@ fn string_literals(line: &str) -> Vec<String> {
         }
     }
     out
+}
+
+/// The library's top modules (a file or a folder under `src/`) by layer:
+/// each imports only modules of lower layers, except the shared basics of
+/// layer 0, which may use each other (without a circle). Modules of one
+/// layer above 0 are independent of each other: input and synthesis share
+/// only the model; precompute and scene share only input and the model.
+const LAYERS: &[(&str, usize)] = &[
+    // Shared basics.
+    ("error", 0),
+    ("files", 0),
+    ("atomic", 0),
+    ("progress", 0),
+    ("image", 0),
+    ("color", 0),
+    ("metrics", 0),
+    ("vec3", 0),
+    // The shared vocabulary: grid, rotation, the model and its files.
+    ("model", 1),
+    // The two halves' edges.
+    ("input", 2),
+    ("synthesis", 2),
+    // The pipeline, and the built-in ray tracer.
+    ("precompute", 3),
+    ("scene", 3),
+    // What measures and shows the results.
+    ("eval", 4),
+    ("web", 4),
+];
+
+fn layer(module: &str) -> Option<usize> {
+    LAYERS.iter().find(|(m, _)| *m == module).map(|&(_, l)| l)
+}
+
+/// The top module a library file belongs to: the first part of its path
+/// under `src/` (`model/grid.rs` → `model`, `vec3.rs` → `vec3`).
+fn top_module(path: &Path) -> String {
+    let rel = path.strip_prefix(src()).unwrap();
+    let first = rel
+        .components()
+        .next()
+        .unwrap()
+        .as_os_str()
+        .to_string_lossy();
+    first.strip_suffix(".rs").unwrap_or(&first).to_string()
+}
+
+/// `lib.rs`, which declares the top modules and belongs to none.
+fn is_crate_root(path: &Path) -> bool {
+    path == src().join("lib.rs")
+}
+
+/// One line of code without its comment and string literals (a `//`
+/// inside a string is no comment; a `crate::` inside one no import).
+fn code_of(line: &str) -> String {
+    let mut out = String::new();
+    let mut in_string = false;
+    let mut chars = line.chars().peekable();
+    while let Some(c) = chars.next() {
+        match (in_string, c) {
+            (false, '/') if chars.peek() == Some(&'/') => break,
+            (false, '"') => in_string = true,
+            (false, c) => out.push(c),
+            (true, '\\') => {
+                chars.next();
+            }
+            (true, '"') => in_string = false,
+            (true, _) => {}
+        }
+    }
+    out
+}
+
+fn ident(text: &str) -> &str {
+    let end = text
+        .find(|c: char| !(c.is_alphanumeric() || c == '_'))
+        .unwrap_or(text.len());
+    &text[..end]
+}
+
+/// The top modules that `text` (a file's source) names through `crate::`
+/// paths, with the 1-based line of each: `crate::model::Model`,
+/// `use crate::{input::lp, model}` (a group, over several lines too).
+/// Comments and strings are left out; `Error` and `Result` (lib.rs's own
+/// items) are not modules.
+fn crate_imports(text: &str) -> Vec<(usize, String)> {
+    let lines: Vec<String> = text.lines().map(code_of).collect();
+    let code = lines.join("\n");
+    let line_of = |at: usize| code[..at].matches('\n').count() + 1;
+    let mut out = Vec::new();
+    for (at, _) in code.match_indices("crate::") {
+        let before = code[..at].chars().next_back();
+        if before.is_some_and(|c| c.is_alphanumeric() || c == '_' || c == '$') {
+            continue;
+        }
+        let rest = &code[at + "crate::".len()..];
+        if let Some(group) = rest.strip_prefix('{') {
+            // The group's items at depth 0: the first name of each.
+            let (mut depth, mut start) = (0usize, true);
+            for (i, c) in group.char_indices() {
+                match c {
+                    '{' => depth += 1,
+                    '}' if depth == 0 => break,
+                    '}' => depth -= 1,
+                    ',' if depth == 0 => start = true,
+                    c if start && (c.is_alphanumeric() || c == '_') => {
+                        start = false;
+                        out.push((line_of(at), ident(&group[i..]).to_string()));
+                    }
+                    _ => {}
+                }
+            }
+        } else {
+            out.push((line_of(at), ident(rest).to_string()));
+        }
+    }
+    out.retain(|(_, m)| !m.is_empty() && m.chars().next().unwrap().is_lowercase());
+    out
+}
+
+/// Imports that do not go down the layers, as `file:line: from → to`;
+/// `sources` are (file, text) pairs of the library. A module missing from
+/// [`LAYERS`] is an offence too (every module gets a place).
+fn layer_offences(sources: &[(PathBuf, String)]) -> Vec<String> {
+    let mut out = Vec::new();
+    for (path, text) in sources.iter().filter(|(p, _)| !is_crate_root(p)) {
+        let from = top_module(path);
+        let Some(lf) = layer(&from) else {
+            out.push(format!(
+                "{}: module {from} has no layer in LAYERS",
+                path.display()
+            ));
+            continue;
+        };
+        for (line, to) in crate_imports(text) {
+            if to == from {
+                continue;
+            }
+            let ok = match layer(&to) {
+                Some(lt) => lt < lf || (lt == 0 && lf == 0),
+                None => false,
+            };
+            if !ok {
+                out.push(format!("{}:{line}: {from} → {to}", path.display()));
+            }
+        }
+    }
+    out
+}
+
+/// A circle in the import graph of the top modules, as the modules along
+/// it (the first repeated at the end), or `None`.
+fn import_circle(sources: &[(PathBuf, String)]) -> Option<Vec<String>> {
+    use std::collections::{BTreeMap, BTreeSet};
+    let mut graph: BTreeMap<String, BTreeSet<String>> = BTreeMap::new();
+    for (path, text) in sources.iter().filter(|(p, _)| !is_crate_root(p)) {
+        let from = top_module(path);
+        let targets = graph.entry(from.clone()).or_default();
+        for (_, to) in crate_imports(text) {
+            if to != from {
+                targets.insert(to);
+            }
+        }
+    }
+    // Depth-first search; a module met again on the current path closes a
+    // circle.
+    fn visit(
+        m: &str,
+        graph: &BTreeMap<String, BTreeSet<String>>,
+        path: &mut Vec<String>,
+        done: &mut BTreeSet<String>,
+    ) -> Option<Vec<String>> {
+        if let Some(i) = path.iter().position(|p| p == m) {
+            let mut circle = path[i..].to_vec();
+            circle.push(m.to_string());
+            return Some(circle);
+        }
+        if !done.insert(m.to_string()) {
+            return None;
+        }
+        path.push(m.to_string());
+        for next in graph.get(m).into_iter().flatten() {
+            if let Some(c) = visit(next, graph, path, done) {
+                return Some(c);
+            }
+        }
+        path.pop();
+        None
+    }
+    let mut done = BTreeSet::new();
+    graph
+        .keys()
+        .find_map(|m| visit(m, &graph, &mut Vec::new(), &mut done))
+}
+
+/// Planted library sources: (file under `src/`, text).
+fn planted(files: &[(&str, &str)]) -> Vec<(PathBuf, String)> {
+    files
+        .iter()
+        .map(|(p, t)| (src().join(p), t.to_string()))
+        .collect()
+}
+
+#[test]
+fn the_import_scanner_reads_paths_and_groups_and_skips_comments() {
+    let text = "use crate::model::grid::HemisphereGrid;\n\
+                // crate::eval is only named here\n\
+                /// as here: [`crate::web`]\n\
+                let s = \"crate::scene\";\n\
+                use crate::{\n    input::lp::{self, LightEntry},\n    Error, progress,\n};\n\
+                let v = eigenlight::crate_x + crate::vec3::dot(a, b);";
+    let got: Vec<(usize, String)> = crate_imports(text);
+    let want = [(1, "model"), (5, "input"), (5, "progress"), (9, "vec3")];
+    assert_eq!(
+        got,
+        want.iter()
+            .map(|&(l, m)| (l, m.to_string()))
+            .collect::<Vec<_>>()
+    );
+}
+
+#[test]
+fn imports_go_only_down_the_layers() {
+    let offences = layer_offences(&library_sources());
+    assert!(offences.is_empty(), "{offences:#?}");
+}
+
+#[test]
+fn an_upward_or_sideways_import_is_an_offence() {
+    // The model under synthesis, input beside synthesis, an unknown module,
+    // a grouped import; a comment naming eval is no import.
+    let sources = planted(&[
+        ("model/mod.rs", "use crate::synthesis::relight::Relighter;"),
+        (
+            "synthesis/rotated.rs",
+            "fn f() { crate::input::lp::parse_lp(x) }",
+        ),
+        (
+            "input/lp.rs",
+            "use crate::{error::Error, eval::Score};\n// crate::eval",
+        ),
+        (
+            "model/grid.rs",
+            "use crate::image::RgbImage; use crate::files::open_input;",
+        ),
+        ("newthing.rs", "use crate::model::Model;"),
+    ]);
+    let offences = layer_offences(&sources);
+    let named = |what: &str| offences.iter().filter(|o| o.contains(what)).count();
+    assert_eq!(named("model → synthesis"), 1, "{offences:#?}");
+    assert_eq!(named("synthesis → input"), 1, "{offences:#?}");
+    assert_eq!(named("input → eval"), 1, "{offences:#?}");
+    assert_eq!(named("no layer"), 1, "{offences:#?}");
+    assert_eq!(offences.len(), 4, "{offences:#?}");
+}
+
+#[test]
+fn no_circle_between_top_modules() {
+    assert_eq!(import_circle(&library_sources()), None);
+}
+
+#[test]
+fn a_planted_circle_is_found() {
+    // Two shared basics that use each other: allowed by the layers (both
+    // layer 0), caught as a circle.
+    let sources = planted(&[
+        ("vec3.rs", "use crate::error::quote;"),
+        ("error.rs", "fn f() -> crate::vec3::Vec3 { todo!() }"),
+        ("model/mod.rs", "use crate::vec3::Vec3;"),
+    ]);
+    assert!(layer_offences(&sources).is_empty());
+    let circle = import_circle(&sources).expect("a circle");
+    assert_eq!(circle.first(), circle.last());
+    assert_eq!(circle.len(), 3, "{circle:?}");
+    // A longer one through three folders.
+    let sources = planted(&[
+        ("input/a.rs", "use crate::precompute::x;"),
+        ("precompute/b.rs", "use crate::eval::y;"),
+        ("eval/c.rs", "use crate::input::z;"),
+    ]);
+    assert_eq!(import_circle(&sources).map(|c| c.len()), Some(4));
+    // Without the edge back: none.
+    let sources = planted(&[
+        ("input/a.rs", "use crate::precompute::x;"),
+        ("precompute/b.rs", "use crate::eval::y;"),
+    ]);
+    assert_eq!(import_circle(&sources), None);
 }
 
 #[test]
