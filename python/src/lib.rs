@@ -10,13 +10,13 @@
 
 use eigenlight::input::dataset::{Dataset, OpenOptions};
 use eigenlight::input::imageio::{self, Encoding, RgbImage, ToneMap, WriteOptions};
-use eigenlight::model::legacy;
 use eigenlight::input::lp::BelowHorizon;
+use eigenlight::model::grid::{HemisphereGrid, Projection};
+use eigenlight::model::{
+    Alignment, ColorBasis, Interpolation, InterpolationSpace, Model, Quantization, load_model,
+};
 use eigenlight::precompute::choose::{self, Request};
 use eigenlight::precompute::compress::CompressOptions;
-use eigenlight::model::grid::{HemisphereGrid, Projection};
-use eigenlight::model::{Interpolation, InterpolationSpace};
-use eigenlight::model::{Alignment, ColorBasis, Model, Quantization};
 use eigenlight::progress::Progress;
 use eigenlight::synthesis::light::sky::{Sky, SkyParams};
 use eigenlight::synthesis::light::{EnvFormat, LightMap};
@@ -495,7 +495,7 @@ impl PyModel {
                 eigenlight::error::escaped(&path)
             )));
         }
-        let model = py.detach(|| legacy::load_model(&path)).map_err(py_err)?;
+        let model = py.detach(|| load_model(&path)).map_err(py_err)?;
         PyModel::wrap(model)
     }
 

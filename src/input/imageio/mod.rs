@@ -18,8 +18,10 @@
 //!   decoding through lookup tables, and exposure, tone map and transfer
 //!   when writing ([`display_value`]); the PNG decoder's cap on metadata;
 //! - `float_tiff`: float TIFF (16/32/64-bit IEEE samples; grey, RGB, with
-//!   or without alpha), through the `tiff` crate;
-//! - [`color`]: the sRGB transfer function, tone curves and auto exposure.
+//!   or without alpha), through the `tiff` crate.
+//!
+//! The transfer functions, tone curves and auto exposure they use are
+//! [`crate::color`]'s; the size limit is [`crate::image::MAX_PIXELS`].
 
 mod display;
 mod exr;
