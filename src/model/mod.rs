@@ -1,5 +1,6 @@
-//! The model file: one self-describing safetensors file, readable from Python
-//! with `safetensors.numpy.load_file`.
+//! The model, the vocabulary the whole library shares, and its file: one
+//! self-describing safetensors file, readable from Python with
+//! `safetensors.numpy.load_file`.
 //!
 //! Tensors (little-endian):
 //! - `basis` f32 [P, N]: eigencomponents over the N cells (aligned frame),
@@ -31,8 +32,8 @@
 //! alignment, colour space, image size and how the maps were made.
 //!
 //! This folder is the bottom layer of the library, the vocabulary every
-//! other part shares; it imports only the shared basics (`image`, `vec3`,
-//! `error`, `files`, `atomic`). Its parts:
+//! other part shares; it imports only the shared basics (`image`, `error`,
+//! `files`, `atomic`). Its parts:
 //! - [`grid`]: the Q×Q hemisphere disc the maps live on;
 //! - [`rotation`]: the angle bins an aligned model stores and the
 //!   band-limited rotation of maps (one table for compress and relight);
