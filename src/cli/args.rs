@@ -6,8 +6,8 @@
 
 use anyhow::{Context, Result, anyhow, bail};
 use clap::ValueEnum;
+use eigenlight::color::auto_exposure_ev;
 use eigenlight::error::escaped;
-use eigenlight::input::imageio::color::auto_exposure_ev;
 use eigenlight::input::imageio::{self, Encoding, RgbImage, ToneMap, WriteOptions};
 use eigenlight::synthesis::light::recipe::{
     DistantLights, EnvProbe, LightRecipe, SkyRecipe, Sun, SunClock,
@@ -467,7 +467,7 @@ fn parse_rgb(s: &str) -> Result<[f64; 3], String> {
         [r, g, b] if [r, g, b].into_iter().all(ok) => Ok([*r, *g, *b]),
         _ => Err(format!(
             "{}: give one number or r,g,b, each from 0 to {MAX_INTENSITY:e}",
-            eigenlight::input::lp::quote(s)
+            eigenlight::error::quote(s)
         )),
     }
 }
@@ -477,7 +477,7 @@ fn number_in(s: &str, lo: f64, hi: f64, what: &str) -> Result<f64, String> {
     let v: f64 = s
         .trim()
         .parse()
-        .map_err(|_| format!("{} is not a number", eigenlight::input::lp::quote(s)))?;
+        .map_err(|_| format!("{} is not a number", eigenlight::error::quote(s)))?;
     if !v.is_finite() || !(lo..=hi).contains(&v) {
         return Err(format!(
             "{v} is out of range: give {what} from {lo} to {hi}"

@@ -7,8 +7,8 @@ use eigenlight::eval::experiment::{self, Case, Lighting, Pictures, Plan, Results
 use eigenlight::eval::{BuildOptions, Variant};
 use eigenlight::input::dataset::{Dataset, OpenOptions};
 use eigenlight::input::imageio::ToneMap;
-use eigenlight::precompute::grid::HemisphereGrid;
-use eigenlight::precompute::model::{Model, Quantization};
+use eigenlight::model::grid::HemisphereGrid;
+use eigenlight::model::{Model, Quantization};
 use eigenlight::scene::SceneKind;
 use eigenlight::synthesis::light::LightMap;
 use eigenlight::synthesis::light::sky::{Sky, built_in_skies};

@@ -7,18 +7,18 @@ mod bench;
 use super::args::{DisplayArgs, Exposure, LightArgs};
 use super::progress::Bars;
 use anyhow::{Context, Result, bail};
-use eigenlight::error::escaped;
-use eigenlight::eval::metrics;
-use eigenlight::eval::reference::uncompressed;
-use eigenlight::input::dataset::Dataset;
-use eigenlight::input::imageio::color::{
+use eigenlight::color::{
     auto_exposure_ev, exposure_for_luminances, luminance_sample, smoothed_exposures,
 };
+use eigenlight::error::escaped;
+use eigenlight::eval::reference::uncompressed;
+use eigenlight::input::dataset::Dataset;
 use eigenlight::input::imageio::{self, Format, RgbImage, WriteOptions};
-use eigenlight::input::legacy::load_model;
-use eigenlight::precompute::grid::HemisphereGrid;
+use eigenlight::metrics;
+use eigenlight::model::grid::HemisphereGrid;
+use eigenlight::model::load_model;
+use eigenlight::model::{Model, ModelInfo};
 use eigenlight::precompute::interpolate::CellSampling;
-use eigenlight::precompute::model::{Model, ModelInfo};
 use eigenlight::progress::Silent;
 use eigenlight::synthesis::light::{LightMap, ProbeStats};
 use eigenlight::synthesis::relight::{Clamped, Relighter};
@@ -435,7 +435,7 @@ fn note_negative(clamped: &Clamped, info: &ModelInfo, frames: usize, quiet: bool
         let total = info.width * info.height * frames;
         // A fitted basis (a legacy PTM or HSH file) dips below zero by
         // itself; only PCA models have the refit below.
-        let why = if info.basis_kind == eigenlight::precompute::model::BasisKind::Pca {
+        let why = if info.basis_kind == eigenlight::model::BasisKind::Pca {
             "the model's reflection maps ring below zero where the data are dark \
              (`compress --nonnegative` fits maps without it, at a cost in fidelity)"
         } else {

@@ -4,7 +4,7 @@
 
 use anyhow::Result;
 use eigenlight::eval::{fastest_pass, whole_frames};
-use eigenlight::precompute::model::Model;
+use eigenlight::model::Model;
 use eigenlight::synthesis::kernel::Kernel;
 use eigenlight::synthesis::light::LightMap;
 use eigenlight::synthesis::relight::Relighter;

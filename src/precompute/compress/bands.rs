@@ -91,7 +91,7 @@ pub(super) fn encode_for(sampling: &CellSampling, band: &mut Band) {
     if sampling.space == InterpolationSpace::Encoded {
         band.images
             .par_iter_mut()
-            .for_each(|img| crate::input::imageio::color::encode_extended_in_place(img));
+            .for_each(|img| crate::color::encode_extended_in_place(img));
     }
 }
 
@@ -136,7 +136,7 @@ pub(super) fn chunk_maps(
             );
         }
         if sampling.space == InterpolationSpace::Encoded {
-            crate::input::imageio::color::decode_extended_in_place(mt);
+            crate::color::decode_extended_in_place(mt);
         }
         return;
     }
@@ -157,7 +157,7 @@ pub(super) fn chunk_maps(
         }
         // The band holds encoded values when interpolating in them.
         if sampling.space == InterpolationSpace::Encoded {
-            crate::input::imageio::color::decode_extended_in_place(dst);
+            crate::color::decode_extended_in_place(dst);
         }
     }
 }
@@ -255,7 +255,7 @@ pub(super) fn append_dense_vectors(
                 let rows: Vec<&[f32]> = samples.iter().map(|s| &s[r0..r0 + x.len() / n]).collect();
                 quantise_rows(fw, &rows, &mut q);
                 cells_of_rows(fw, &q, x);
-                crate::input::imageio::color::decode_extended_in_place(x);
+                crate::color::decode_extended_in_place(x);
             }
             return;
         }
@@ -288,7 +288,7 @@ pub(super) fn append_dense_vectors(
         }
     }
     if sampling.space == InterpolationSpace::Encoded {
-        crate::input::imageio::color::decode_extended_in_place(&mut x[at..]);
+        crate::color::decode_extended_in_place(&mut x[at..]);
     }
 }
 

@@ -60,9 +60,7 @@ impl Units {
         match self {
             Units::Linear => v as f64,
             Units::Linear8 => 255.0 * v.clamp(0.0, 1.0) as f64,
-            Units::Srgb8 => {
-                255.0 * crate::input::imageio::color::linear_to_srgb(v.clamp(0.0, 1.0)) as f64
-            }
+            Units::Srgb8 => 255.0 * crate::color::linear_to_srgb(v.clamp(0.0, 1.0)) as f64,
         }
     }
 }
@@ -260,7 +258,7 @@ impl FoldFit<'_> {
             .map(|e| folding::roughness(e, &self.pairs))
             .collect();
         if self.sampling.space == InterpolationSpace::Encoded {
-            crate::input::imageio::color::decode_extended_in_place(&mut s);
+            crate::color::decode_extended_in_place(&mut s);
         }
         chunk_maps(self.sampling, &band, 0, cnt, &mut mt);
         chunk_vectors(&mt, 3 * cnt, &mut x);

@@ -20,14 +20,14 @@
 //! and offset per cluster and component.
 
 use crate::input::dataset::{Band, Dataset};
-use crate::precompute::align::{self, AngleBins, RotationTable};
+use crate::model::grid::{HemisphereGrid, Projection};
+use crate::model::rotation::{self, AngleBins, RotationTable};
+use crate::model::{Alignment, Coefficients, ColorBasis, Model, ModelInfo, Quantization};
+use crate::model::{Interpolation, InterpolationSpace};
+use crate::precompute::align;
 use crate::precompute::basis::{self, ColumnBatch, GramAccumulator, Pca};
 use crate::precompute::fold::{self as folding, Folded};
-use crate::precompute::grid::{HemisphereGrid, Projection};
-use crate::precompute::interpolate::{CellSampling, Interpolation, InterpolationSpace};
-use crate::precompute::model::{
-    Alignment, Coefficients, ColorBasis, Model, ModelInfo, Quantization,
-};
+use crate::precompute::interpolate::CellSampling;
 use crate::precompute::nonnegative::{self, Reconstruction};
 use crate::precompute::project_rows::{PackedComponents, project_rows};
 use crate::progress::Progress;
@@ -122,7 +122,7 @@ impl Default for CompressOptions {
             color: ColorBasis::PerChannel,
             alignment: Alignment::Auto,
             threshold: align::DEFAULT_THRESHOLD,
-            angle_bins: align::DEFAULT_BINS,
+            angle_bins: rotation::DEFAULT_BINS,
             centred: true,
             quantization: Quantization::F16,
             interpolation: Interpolation::Auto,
@@ -298,7 +298,7 @@ const CLUSTER_SEGMENT: usize = 8192;
 /// Whether every group's range of values ([`group_ranges`]) gives a finite
 /// 8-bit scale.
 ///
-/// [`group_ranges`]: crate::precompute::model::group_ranges
+/// [`group_ranges`]: crate::model::group_ranges
 fn u8_range_fits(lo: &[f32], hi: &[f32]) -> bool {
     lo.iter()
         .zip(hi)
@@ -371,6 +371,84 @@ pub fn reconstruct_maps(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_pfm_sample_gathered_from_the_files_fits_the_model_of_the_bands() {
+        use crate::input::dataset::splitmix64;
+        use crate::input::dataset::staged_tests::write_patterned_set;
+        use crate::input::imageio::{RgbImage, WriteOptions, write_rgb};
+        use crate::progress::Silent;
+        // Clusters without alignment in several bands: pass 1 gathers the
+        // statistics sample, straight from PFM files, from bands for the
+        // same images in memory. The same model, byte for byte.
+        let dir = tempfile::tempdir().unwrap();
+        let (n, w, h) = (12, 120, 100);
+        let files = write_patterned_set(dir.path(), n, w, h, "pfm");
+        // Pixels of their own (a hash): k-means then depends on the global
+        // components, so a different Gram matrix shows in the model.
+        for i in 0..n {
+            let mut img = RgbImage::new(w, h);
+            for (k, v) in img.pixels.iter_mut().enumerate() {
+                let u = splitmix64((i * 7919 + k / 3) as u64) >> 40;
+                *v = u as f32 / (1u64 << 24) as f32 * (1.0 + (k % 3) as f32) - 0.1;
+            }
+            let path = dir.path().join(format!("img{i}.pfm"));
+            write_rgb(&path, &img, &WriteOptions::default()).unwrap();
+        }
+        let images: Vec<Vec<f32>> = (0..n)
+            .map(|i| files.read_image(i).unwrap().pixels)
+            .collect();
+        let dirs: Vec<[f64; 3]> = (0..n)
+            .map(|i| [(i as f64).cos() * 0.3, (i as f64).sin() * 0.3, 1.0])
+            .collect();
+        let memory = Dataset::from_memory(images.clone(), &dirs, w, h, None).unwrap();
+        let opts = CompressOptions {
+            components: 4,
+            color: ColorBasis::Joint,
+            alignment: Alignment::None,
+            quantization: Quantization::U8,
+            clusters: 3,
+            statistics_pixels: 3000,
+            memory_budget: 1400 << 10,
+            ..CompressOptions::default()
+        };
+        assert!(
+            files
+                .bands(&files.band_plan(opts.memory_budget).unwrap())
+                .len()
+                > 1
+        );
+        let px: Vec<usize> = (0..w * h).step_by(7).collect();
+        assert!(files.gather_pixels(&px, &Silent).unwrap().is_some());
+        assert!(memory.gather_pixels(&px, &Silent).unwrap().is_none());
+        // Every negative value is counted once (pass 2 counts them when
+        // pass 1 read only the sample).
+        #[derive(Default)]
+        struct Notes(std::sync::Mutex<Vec<String>>);
+        impl Progress for Notes {
+            fn begin(&self, _: &str, _: u64) {}
+            fn advance(&self, _: u64) {}
+            fn end(&self) {}
+            fn note(&self, text: &str) {
+                self.0.lock().unwrap().push(text.to_owned());
+            }
+        }
+        let negatives = images.iter().flatten().filter(|v| **v < 0.0).count();
+        assert!(negatives > 0);
+        let made = |ds: &Dataset| {
+            let notes = Notes::default();
+            let model = compress(ds, &opts, &notes).unwrap().to_bytes().unwrap();
+            let notes = notes.0.into_inner().unwrap();
+            let said = format!("{negatives} negative sample values");
+            assert_eq!(
+                notes.iter().filter(|n| n.starts_with(&said)).count(),
+                1,
+                "{notes:?}"
+            );
+            model
+        };
+        assert!(made(&files) == made(&memory), "the models differ");
+    }
 
     #[test]
     fn chunk_vectors_are_the_transpose_of_the_cell_major_maps() {

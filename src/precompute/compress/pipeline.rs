@@ -135,7 +135,7 @@ fn check_options(ds: &Dataset, opts: &CompressOptions, n: usize, dim: usize) -> 
             "use a fraction in [0, 1)",
         ));
     }
-    align::check_bins(opts.angle_bins)?;
+    rotation::check_bins(opts.angle_bins)?;
     check_statistics_sample(opts, ds.width * ds.height)
 }
 
@@ -903,7 +903,7 @@ fn store(
     let (p, sets, len) = (plan.p, plan.sets, plan.len);
     let k_clusters = bases.pcas.len();
     let pixel_cluster = &bases.pixel_cluster;
-    let fineness = crate::precompute::model::coded_step_fineness(ds.integer_images());
+    let fineness = crate::model::coded_step_fineness(ds.integer_images());
     if let Some(spill) = out.spill {
         if let Some(bad) = spill.not_finite {
             return Err(not_finite(bad));
@@ -921,13 +921,8 @@ fn store(
         return Err(not_finite(bad));
     }
     if quantization.is_8bit() {
-        let (lo, hi) = crate::precompute::model::group_ranges(
-            &coefficients_f32,
-            p,
-            sets,
-            pixel_cluster,
-            k_clusters,
-        );
+        let (lo, hi) =
+            crate::model::group_ranges(&coefficients_f32, p, sets, pixel_cluster, k_clusters);
         if !u8_range_fits(&lo, &hi) {
             progress.note(TOO_WIDE_FOR_U8);
             quantization = Quantization::F32;
@@ -1007,7 +1002,7 @@ fn assemble(
             input_encoding: ds.integer_encoding,
             lights: ds.len(),
             energy: energy(pcas, &bases.pixel_cluster, plan.p),
-            basis_kind: crate::precompute::model::BasisKind::Pca,
+            basis_kind: crate::model::BasisKind::Pca,
             selection: None,
             clusters: pcas.len(),
         },

@@ -150,7 +150,7 @@ pub(super) fn normal_pseudo_inverse(b: &DMatrix<f64>) -> Option<DMatrix<f64>> {
 /// Builds the projector for rotation `rot` of the basis: with B = Rot·Φᵀ,
 /// P = (BᵀB)⁻¹Bᵀ, by a pseudo-inverse that tolerates rank loss. Vectors
 /// of `planes` colour planes (1, or 3 for joint colour) rotate plane by plane.
-pub fn projector(pca: &Pca, rot: Option<&align::Rotation>, planes: usize) -> Projector {
+pub fn projector(pca: &Pca, rot: Option<&rotation::Rotation>, planes: usize) -> Projector {
     let n = pca.components[0].len();
     let p = pca.components.len();
     let cells = n / planes;
@@ -545,7 +545,7 @@ pub(super) fn split_folded(
         }
     }
     if encoded {
-        crate::input::imageio::color::decode_extended_in_place(&mut x);
+        crate::color::decode_extended_in_place(&mut x);
     }
     Split {
         fold,

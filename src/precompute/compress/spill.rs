@@ -68,14 +68,7 @@ impl CoefficientSpill {
             self.hi.resize(groups, f32::NEG_INFINITY);
         }
         let sets = self.per_pixel / self.p;
-        crate::precompute::model::widen_ranges(
-            values,
-            self.p,
-            sets,
-            clusters,
-            &mut self.lo,
-            &mut self.hi,
-        );
+        crate::model::widen_ranges(values, self.p, sets, clusters, &mut self.lo, &mut self.hi);
         self.file
             .seek(SeekFrom::Start((first_pixel * self.per_pixel * 4) as u64))
             .map_err(Self::io)?;
@@ -122,14 +115,14 @@ impl CoefficientSpill {
         uniform: Option<f64>,
     ) -> Result<Coefficients> {
         let (scale, offset) = if let Some(fineness) = uniform {
-            crate::precompute::model::uniform_parameters(
+            crate::model::uniform_parameters(
                 lo,
                 hi,
-                crate::precompute::plane_coding::CODE_LEVELS,
+                crate::model::plane_coding::CODE_LEVELS,
                 fineness,
             )
         } else {
-            crate::precompute::model::u8_parameters(lo, hi)
+            crate::model::u8_parameters(lo, hi)
         };
         let mut codes: Vec<u8> = zeroed(len, "the coefficients")?;
         let (p, per_pixel) = (self.p, self.per_pixel);
@@ -145,15 +138,7 @@ impl CoefficientSpill {
                     } else {
                         &clusters[first..first + values.len() / per_pixel]
                     };
-                    crate::precompute::model::encode_u8(
-                        values,
-                        p,
-                        per_pixel / p,
-                        own,
-                        &scale,
-                        &offset,
-                        out,
-                    );
+                    crate::model::encode_u8(values, p, per_pixel / p, own, &scale, &offset, out);
                 });
         })?;
         Ok(Coefficients::U8 {
