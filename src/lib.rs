@@ -56,7 +56,10 @@
 //!   (samples → reflection maps), [`precompute::align`] (the major axis of
 //!   a map), [`precompute::basis`] (PCA), [`precompute::cluster`] (clustered
 //!   PCA), [`precompute::choose`] (cross-validated choice under a byte
-//!   budget), [`precompute::compress`] (the pipeline),
+//!   budget), [`precompute::compress`] (the pipeline in stages: plan,
+//!   pass 1, bases, projectors, fold, pass 2, storage; its band source,
+//!   projection, clustering, fitted fold, shared bases and spill file each
+//!   in a file of their own),
 //!   [`precompute::project_rows`] (the clustered pixels' projection kernel),
 //!   [`precompute::fixed_cells`] (dense interpolation weights in 16-bit
 //!   fixed point), [`precompute::fold`] (the projection folded into the

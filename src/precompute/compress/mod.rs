@@ -18,6 +18,15 @@
 //! order) and gets its own mean and P components; pass 2 projects every
 //! pixel with its (cluster, angle bin) projector. 8-bit codes get a scale
 //! and offset per cluster and component.
+//!
+//! Where things are: this file holds the options and the public calls;
+//! `pipeline` the stages in order (plan, allocation, pass 1, the global
+//! basis, projectors, fold, pass 2, storage, assembly); `bands` the band
+//! source (the dataset's bands as the passes read them) and the pixels'
+//! maps; `projection` the projectors and pass 2's projection; `clusters`
+//! clustered PCA's stages; `fold_job` the folded projection fitted for one
+//! model; `shared_bases` the bases cross-validation's fits share; `spill`
+//! the temporary file of an 8-bit model's values read in bands.
 
 use crate::input::dataset::{Band, Dataset};
 use crate::model::grid::{HemisphereGrid, Projection};
