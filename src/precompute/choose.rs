@@ -443,7 +443,6 @@ pub fn choose(
             .flat_map(|img| img.iter())
             .fold(0.0f32, |m, &v| m.max(v)) as f64
     };
-    let psnr = |sse: f64, n: usize| crate::metrics::psnr_from(peak, sse / n.max(1) as f64);
     let grid = HemisphereGrid::new(base.q, base.projection)?;
     let folds: Vec<(Vec<usize>, Vec<usize>)> = (0..FOLDS)
         .map(|f| {
@@ -452,85 +451,20 @@ pub fn choose(
             (train, held)
         })
         .collect();
-    // Candidates that differ only in storage and P share a fold's basis.
-    let shared: Vec<SharedBases> = (0..FOLDS).map(|_| SharedBases::default()).collect();
-    let score = |c: &Candidate| -> Result<Scored> {
-        let opts = CompressOptions {
-            components: c.components,
-            color: c.color,
-            alignment: c.alignment,
-            // A coded model's coding error is measured on the final
-            // model's planes (a sample of scattered pixels is no picture).
-            quantization: if c.quantization == Quantization::Webp {
-                Quantization::F32
-            } else {
-                c.quantization
-            },
-            interpolation_space: c.interpolation_space,
-            interpolation: c.interpolation,
-            // Scoring fits use at most CV_ANGLE_BINS bins: most of an aligned
-            // fit's cost is per bin (projectors, rotated components).
-            angle_bins: base.angle_bins.min(CV_ANGLE_BINS),
-            // …and one basis: the sample's 4096 pixels are too few to fit a
-            // basis per cluster as the whole image would (the clusters'
-            // gain is measured on whole images, see `default_clusters`).
-            clusters: 1,
-            // The maps projected: a fold fitted on a few thousand scattered
-            // pixels would be checked on fewer (and the sample's projection
-            // is cheap); the final fit folds where its check allows.
-            fold: false,
-            ..base.clone()
-        };
-        // The folds in parallel: a fit of a few thousand pixels keeps few
-        // threads busy. Their sums are added in fold order (deterministic).
-        let ks = nested_components(c.components);
-        // Per fold, the squared error and count of each nested P′ (the
-        // last is P itself).
-        let per_fold = folds
-            .par_iter()
-            .enumerate()
-            .map(|(fold, (train, held))| -> Result<Vec<(f64, usize)>> {
-                progress.checkpoint()?;
-                let fit = sample.subset(train)?;
-                let model = compress_sharing(&fit, &opts, &Silent, Some(&shared[fold]))?;
-                let relighter = Relighter::new(&model)?;
-                let mut sums = vec![(0.0f64, 0usize); ks.len()];
-                for &i in held {
-                    let mut map = LightMap::zero(grid.len());
-                    map.add_directional(&grid, sample.lights[i].direction, [1.0; 3], 0.0);
-                    let truth = sample.read_image(i)?;
-                    for (sum, &k) in sums.iter_mut().zip(&ks) {
-                        let img = relighter.render(&map, k)?;
-                        let (e, m) = squared_error(&truth.pixels, &img.pixels, eight_bit, srgb);
-                        sum.0 += e;
-                        sum.1 += m;
-                    }
-                }
-                progress.advance(1);
-                Ok(sums)
-            })
-            .collect::<Result<Vec<_>>>()?;
-        let mut nested = Vec::with_capacity(ks.len());
-        for (j, &k) in ks.iter().enumerate() {
-            let (mut sse_all, mut n_all) = (0.0f64, 0usize);
-            let mut folds_db = Vec::with_capacity(FOLDS);
-            for sums in &per_fold {
-                let (sse, n) = sums[j];
-                folds_db.push(psnr(sse, n));
-                sse_all += sse;
-                n_all += n;
-            }
-            nested.push((k, psnr(sse_all, n_all), folds_db));
-        }
-        let (_, psnr_db, folds_db) = nested.last().cloned().expect("P ≥ 1");
-        Ok(Scored {
-            candidate: *c,
-            bytes_per_pixel: c.file_bytes_per_pixel(ds.width * ds.height, grid.len()),
-            psnr_db,
-            folds_db,
-            nested,
-        })
+    let cv = CrossValidation {
+        base,
+        pixels: ds.width * ds.height,
+        sample: &sample,
+        grid: &grid,
+        // Candidates that differ only in storage and P share a fold's basis.
+        shared: (0..FOLDS).map(|_| SharedBases::default()).collect(),
+        folds,
+        eight_bit,
+        srgb,
+        peak,
+        progress,
     };
+    let score = |c: &Candidate| cv.score(c);
     // Irregular lights and the interpolation left to choose: the best of
     // the spline candidates is also tried with the smoothing spline and
     // with the 9-term HSH fit as the interpolant (two more candidates, not
@@ -601,6 +535,117 @@ pub fn choose(
         peak,
         srgb,
     })
+}
+
+/// One cross-validation's setting: the pixel sample, its folds (train and
+/// held-out lights) with the bases their fits share, and the scores' units.
+struct CrossValidation<'a> {
+    base: &'a CompressOptions,
+    /// Pixels of the whole image (for the candidates' bytes).
+    pixels: usize,
+    sample: &'a Dataset,
+    grid: &'a HemisphereGrid,
+    folds: Vec<(Vec<usize>, Vec<usize>)>,
+    shared: Vec<SharedBases>,
+    eight_bit: bool,
+    srgb: bool,
+    peak: f64,
+    progress: &'a dyn Progress,
+}
+
+impl CrossValidation<'_> {
+    /// The options a candidate is fitted with on the sample.
+    fn options(&self, c: &Candidate) -> CompressOptions {
+        CompressOptions {
+            components: c.components,
+            color: c.color,
+            alignment: c.alignment,
+            // A coded model's coding error is measured on the final
+            // model's planes (a sample of scattered pixels is no picture).
+            quantization: if c.quantization == Quantization::Webp {
+                Quantization::F32
+            } else {
+                c.quantization
+            },
+            interpolation_space: c.interpolation_space,
+            interpolation: c.interpolation,
+            // Scoring fits use at most CV_ANGLE_BINS bins: most of an aligned
+            // fit's cost is per bin (projectors, rotated components).
+            angle_bins: self.base.angle_bins.min(CV_ANGLE_BINS),
+            // …and one basis: the sample's 4096 pixels are too few to fit a
+            // basis per cluster as the whole image would (the clusters'
+            // gain is measured on whole images, see `default_clusters`).
+            clusters: 1,
+            // The maps projected: a fold fitted on a few thousand scattered
+            // pixels would be checked on fewer (and the sample's projection
+            // is cheap); the final fit folds where its check allows.
+            fold: false,
+            ..self.base.clone()
+        }
+    }
+
+    /// Per fold, the squared error and count of each nested P′ of `ks`
+    /// (the last is P itself) at the fold's held-out lights.
+    fn fold_errors(
+        &self,
+        fold: usize,
+        opts: &CompressOptions,
+        ks: &[usize],
+    ) -> Result<Vec<(f64, usize)>> {
+        self.progress.checkpoint()?;
+        let (train, held) = &self.folds[fold];
+        let fit = self.sample.subset(train)?;
+        let model = compress_sharing(&fit, opts, &Silent, Some(&self.shared[fold]))?;
+        let relighter = Relighter::new(&model)?;
+        let mut sums = vec![(0.0f64, 0usize); ks.len()];
+        for &i in held {
+            let mut map = LightMap::zero(self.grid.len());
+            map.add_directional(self.grid, self.sample.lights[i].direction, [1.0; 3], 0.0);
+            let truth = self.sample.read_image(i)?;
+            for (sum, &k) in sums.iter_mut().zip(ks) {
+                let img = relighter.render(&map, k)?;
+                let (e, m) = squared_error(&truth.pixels, &img.pixels, self.eight_bit, self.srgb);
+                sum.0 += e;
+                sum.1 += m;
+            }
+        }
+        self.progress.advance(1);
+        Ok(sums)
+    }
+
+    /// A candidate's score: its held-out PSNR, per fold and pooled, at P
+    /// and at each nested P′.
+    fn score(&self, c: &Candidate) -> Result<Scored> {
+        let opts = self.options(c);
+        let psnr = |sse: f64, n: usize| crate::metrics::psnr_from(self.peak, sse / n.max(1) as f64);
+        let ks = nested_components(c.components);
+        // The folds in parallel: a fit of a few thousand pixels keeps few
+        // threads busy. Their sums are added in fold order (deterministic).
+        let per_fold = (0..self.folds.len())
+            .into_par_iter()
+            .map(|fold| self.fold_errors(fold, &opts, &ks))
+            .collect::<Result<Vec<_>>>()?;
+        let mut nested = Vec::with_capacity(ks.len());
+        for (j, &k) in ks.iter().enumerate() {
+            let (mut sse_all, mut n_all) = (0.0f64, 0usize);
+            let mut folds_db = Vec::with_capacity(FOLDS);
+            for sums in &per_fold {
+                let (sse, n) = sums[j];
+                folds_db.push(psnr(sse, n));
+                sse_all += sse;
+                n_all += n;
+            }
+            nested.push((k, psnr(sse_all, n_all), folds_db));
+        }
+        let (_, psnr_db, folds_db) = nested.last().cloned().expect("P ≥ 1");
+        Ok(Scored {
+            candidate: *c,
+            bytes_per_pixel: c.file_bytes_per_pixel(self.pixels, self.grid.len()),
+            psnr_db,
+            folds_db,
+            nested,
+        })
+    }
 }
 
 /// The error of a budget no candidate fits, with the smallest file a
