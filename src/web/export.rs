@@ -317,51 +317,7 @@ pub fn export_files(model: &Model, opts: &ExportOptions) -> Result<Vec<WebFile>>
     let g = groups(p);
     let rotated = RotatedComponents::new(model)?;
 
-    let mut names = std::collections::BTreeSet::new();
-    for s in &opts.skies {
-        let ok = !s.name.is_empty()
-            && s.name.len() <= 32
-            && s.name
-                .chars()
-                .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
-        if !ok || !names.insert(s.name.as_str()) {
-            return Err(Error::Invalid(format!(
-                "sky name {:?}: use a unique name of letters, digits, - and _",
-                s.name
-            )));
-        }
-    }
-    let needs_relighter = !opts.skies.is_empty();
-    let relighter = if needs_relighter {
-        Some(Relighter::new(model)?)
-    } else {
-        None
-    };
-    let skies: Vec<serde_json::Value> = opts
-        .skies
-        .iter()
-        .map(|s| -> Result<serde_json::Value> {
-            let maps = sky_maps(&grid, s.params);
-            let exposure = match &relighter {
-                Some(r) => auto_exposure_ev(&r.render(&maps.full, p)?.pixels),
-                None => 0.0,
-            };
-            Ok(json!({
-                "name": s.name,
-                "sun_elevation_deg": s.params.sun_elevation_deg,
-                "sun_azimuth_deg": s.params.sun_azimuth_deg,
-                "turbidity": s.params.turbidity,
-                "sky": f32s(maps.sky.iter().flatten().copied()),
-                "sun_direction": f32s(maps.sun_direction),
-                "sun_rgb": maps.sun_rgb,
-                "exposure_ev": exposure,
-            }))
-        })
-        .collect::<Result<_>>()?;
-    // The relighter's copy of the coefficients goes before the page's
-    // layers are made (at 80 Mpx each is some 2–5 GB).
-    drop(relighter);
-    let cells = grid.cells();
+    let skies = skies_json(model, &grid, opts)?;
     let coded = coded_planes(model)?;
     let (coeff_dtype, coeff_bytes, scale, offset) = match &coded {
         // A coded model's images go as they are; no layers are made.
@@ -380,34 +336,7 @@ pub fn export_files(model: &Model, opts: &ExportOptions) -> Result<Vec<WebFile>>
             } => ("u8", codes, Some(scale), Some(offset)),
         },
     };
-    // A coded model with 8-bit bases, unaligned (each slot's components are
-    // its cluster's basis rows): the model's own codes go, and each row's
-    // offset and scale, with the mean rows in f16, so the page relights
-    // from the values the CLI does and the download stays near the file.
-    let eight_bit_rows = match model.coded.as_ref().and_then(|c| c.basis_8bit.as_ref()) {
-        Some(params) if opts.rotated == Precision::F16 => {
-            eight_bit_rotated(model, &rotated, params)
-        }
-        _ => None,
-    };
-    let rotated_bytes: Vec<u8> = match (&eight_bit_rows, opts.rotated) {
-        (Some((bytes, _)), _) => bytes.clone(),
-        (None, Precision::F16) => rotated
-            .data
-            .iter()
-            .flat_map(|&x| f16::from_f32(x).to_le_bytes())
-            .collect(),
-        (None, Precision::F32) => rotated.data.iter().flat_map(|x| x.to_le_bytes()).collect(),
-    };
-    let mut rotated_entry = json!({
-        "name": "rotated.bin",
-        "dtype": opts.rotated.name(),
-    });
-    if let Some((_, params)) = &eight_bit_rows {
-        rotated_entry["dtype"] = "u8-rows".into();
-        rotated_entry["row_offset"] = params.iter().map(|p| p[0]).collect::<Vec<f32>>().into();
-        rotated_entry["row_scale"] = params.iter().map(|p| p[1]).collect::<Vec<f32>>().into();
-    }
+    let (rotated_bytes, mut rotated_entry) = rotated_file(model, &rotated, opts);
     // A clustered model's pixels name their slot directly (the page maps
     // a pixel's "bin" to its slot through `bins_used`: here 0, 1, 2, …).
     // So does a coded model's (its slot map is then a small PNG: 8-bit
@@ -436,21 +365,7 @@ pub fn export_files(model: &Model, opts: &ExportOptions) -> Result<Vec<WebFile>>
         ColorBasis::Joint => vec![slots, p + 1, rotated.planes, n],
     };
     rotated_entry["shape"] = rotated_shape.into();
-    let mut grid_json = json!({
-        "q": i.q,
-        "projection": i.projection.name(),
-        "rows": cells.iter().map(|c| c.row).collect::<Vec<_>>(),
-        "cols": cells.iter().map(|c| c.col).collect::<Vec<_>>(),
-        "covered": model.covered.iter().map(|&c| c as u8).collect::<Vec<_>>(),
-    });
-    // The cells' map points, directions and solid angles follow from q and
-    // the projection and the page does not read them: a coded export, whose
-    // download is meant to stay near its model file's, leaves them out.
-    if coded.is_none() {
-        grid_json["map"] = f32s(cells.iter().flat_map(|c| c.map)).into();
-        grid_json["directions"] = f32s(cells.iter().flat_map(|c| c.direction)).into();
-        grid_json["solid_angles"] = f32s(cells.iter().map(|c| c.solid_angle)).into();
-    }
+    let grid_json = grid_json(model, &grid, coded.is_none());
     let description = json!({
         "format": WEB_FORMAT_NAME,
         "format_version": WEB_FORMAT_VERSION,
@@ -531,6 +446,121 @@ pub fn export_files(model: &Model, opts: &ExportOptions) -> Result<Vec<WebFile>>
         }),
     }
     Ok(files)
+}
+
+/// The built-in skies of `opts` as `model.json` gives them (each with
+/// its light maps and an exposure for the page to start at); an error for
+/// a name that is not unique letters, digits, `-` and `_`.
+fn skies_json(
+    model: &Model,
+    grid: &HemisphereGrid,
+    opts: &ExportOptions,
+) -> Result<Vec<serde_json::Value>> {
+    let p = model.info.components;
+    let mut names = std::collections::BTreeSet::new();
+    for s in &opts.skies {
+        let ok = !s.name.is_empty()
+            && s.name.len() <= 32
+            && s.name
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
+        if !ok || !names.insert(s.name.as_str()) {
+            return Err(Error::Invalid(format!(
+                "sky name {:?}: use a unique name of letters, digits, - and _",
+                s.name
+            )));
+        }
+    }
+    let needs_relighter = !opts.skies.is_empty();
+    let relighter = if needs_relighter {
+        Some(Relighter::new(model)?)
+    } else {
+        None
+    };
+    let skies = opts
+        .skies
+        .iter()
+        .map(|s| -> Result<serde_json::Value> {
+            let maps = sky_maps(grid, s.params);
+            let exposure = match &relighter {
+                Some(r) => auto_exposure_ev(&r.render(&maps.full, p)?.pixels),
+                None => 0.0,
+            };
+            Ok(json!({
+                "name": s.name,
+                "sun_elevation_deg": s.params.sun_elevation_deg,
+                "sun_azimuth_deg": s.params.sun_azimuth_deg,
+                "turbidity": s.params.turbidity,
+                "sky": f32s(maps.sky.iter().flatten().copied()),
+                "sun_direction": f32s(maps.sun_direction),
+                "sun_rgb": maps.sun_rgb,
+                "exposure_ev": exposure,
+            }))
+        })
+        .collect::<Result<_>>()?;
+    // The relighter's copy of the coefficients goes before the page's
+    // layers are made (at 80 Mpx each is some 2–5 GB).
+    drop(relighter);
+    Ok(skies)
+}
+
+/// `rotated.bin` and its entry in `model.json`: the components rotated to
+/// every slot in use, in f16 or f32, or a coded model's own 8-bit rows.
+fn rotated_file(
+    model: &Model,
+    rotated: &RotatedComponents,
+    opts: &ExportOptions,
+) -> (Vec<u8>, serde_json::Value) {
+    // A coded model with 8-bit bases, unaligned (each slot's components are
+    // its cluster's basis rows): the model's own codes go, and each row's
+    // offset and scale, with the mean rows in f16, so the page relights
+    // from the values the CLI does and the download stays near the file.
+    let eight_bit_rows = match model.coded.as_ref().and_then(|c| c.basis_8bit.as_ref()) {
+        Some(params) if opts.rotated == Precision::F16 => eight_bit_rotated(model, rotated, params),
+        _ => None,
+    };
+    let rotated_bytes: Vec<u8> = match (&eight_bit_rows, opts.rotated) {
+        (Some((bytes, _)), _) => bytes.clone(),
+        (None, Precision::F16) => rotated
+            .data
+            .iter()
+            .flat_map(|&x| f16::from_f32(x).to_le_bytes())
+            .collect(),
+        (None, Precision::F32) => rotated.data.iter().flat_map(|x| x.to_le_bytes()).collect(),
+    };
+    let mut rotated_entry = json!({
+        "name": "rotated.bin",
+        "dtype": opts.rotated.name(),
+    });
+    if let Some((_, params)) = &eight_bit_rows {
+        rotated_entry["dtype"] = "u8-rows".into();
+        rotated_entry["row_offset"] = params.iter().map(|p| p[0]).collect::<Vec<f32>>().into();
+        rotated_entry["row_scale"] = params.iter().map(|p| p[1]).collect::<Vec<f32>>().into();
+    }
+    (rotated_bytes, rotated_entry)
+}
+
+/// `model.json`'s grid: its size, projection and cells (with the cells'
+/// map points, directions and solid angles unless `full` is false).
+fn grid_json(model: &Model, grid: &HemisphereGrid, full: bool) -> serde_json::Value {
+    let i = &model.info;
+    let cells = grid.cells();
+    let mut grid_json = json!({
+        "q": i.q,
+        "projection": i.projection.name(),
+        "rows": cells.iter().map(|c| c.row).collect::<Vec<_>>(),
+        "cols": cells.iter().map(|c| c.col).collect::<Vec<_>>(),
+        "covered": model.covered.iter().map(|&c| c as u8).collect::<Vec<_>>(),
+    });
+    // The cells' map points, directions and solid angles follow from q and
+    // the projection and the page does not read them: a coded export, whose
+    // download is meant to stay near its model file's, leaves them out.
+    if full {
+        grid_json["map"] = f32s(cells.iter().flat_map(|c| c.map)).into();
+        grid_json["directions"] = f32s(cells.iter().flat_map(|c| c.direction)).into();
+        grid_json["solid_angles"] = f32s(cells.iter().map(|c| c.solid_angle)).into();
+    }
+    grid_json
 }
 
 /// `rotated.bin` of dtype `u8-rows` for a model with 8-bit bases
