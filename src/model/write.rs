@@ -127,13 +127,27 @@ impl Model {
         } else {
             vec![h, w, 3, p]
         };
+        self.coefficient_tensors(shape, lead, &mut out);
+        check_shapes(out)
+    }
+
+    /// The coefficients' tensors (of `shape`; `lead` leads the per-cluster
+    /// ones): the values, or a coded model's images with where each starts,
+    /// and 8-bit codes' scales and offsets.
+    fn coefficient_tensors<'a>(
+        &'a self,
+        shape: Vec<usize>,
+        lead: Vec<usize>,
+        out: &mut Vec<Tensor<'a>>,
+    ) {
+        let p = self.info.components;
         match &self.coefficients {
-            Coefficients::F32(v) => out.push(tensor(
+            Coefficients::F32(v) => out.push(Tensor::new(
                 "coefficients",
                 shape,
                 TensorData::F32(v.as_slice().into()),
             )),
-            Coefficients::F16(v) => out.push(tensor(
+            Coefficients::F16(v) => out.push(Tensor::new(
                 "coefficients",
                 shape,
                 TensorData::F16(v.as_slice().into()),
@@ -155,36 +169,35 @@ impl Model {
                             starts.push(at);
                         }
                         let all: Vec<u8> = coded.images.concat();
-                        out.push(tensor(
+                        out.push(Tensor::new(
                             "coefficient_images",
                             vec![all.len()],
                             TensorData::U8(all.into()),
                         ));
-                        out.push(tensor(
+                        out.push(Tensor::new(
                             "coefficient_image_offsets",
                             vec![starts.len()],
                             TensorData::U64(starts),
                         ));
                     }
-                    None => out.push(tensor(
+                    None => out.push(Tensor::new(
                         "coefficients",
                         shape,
                         TensorData::U8(codes.as_slice().into()),
                     )),
                 }
-                out.push(tensor(
+                out.push(Tensor::new(
                     "coefficient_scale",
                     [lead.clone(), vec![p]].concat(),
                     TensorData::F32(scale.as_slice().into()),
                 ));
-                out.push(tensor(
+                out.push(Tensor::new(
                     "coefficient_offset",
                     [lead, vec![p]].concat(),
                     TensorData::F32(offset.as_slice().into()),
                 ));
             }
         }
-        check_shapes(out)
     }
 
     /// Writes the model as safetensors to `w` (`path` names it in errors),
@@ -348,6 +361,12 @@ pub(super) struct Tensor<'a> {
     pub(super) name: &'static str,
     pub(super) shape: Vec<usize>,
     pub(super) data: TensorData<'a>,
+}
+
+impl<'a> Tensor<'a> {
+    fn new(name: &'static str, shape: Vec<usize>, data: TensorData<'a>) -> Self {
+        Tensor { name, shape, data }
+    }
 }
 
 impl TensorData<'_> {
