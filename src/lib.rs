@@ -44,8 +44,9 @@
 //!   format told by its content).
 //! - [`input`] reads what users have: [`input::lp`] (light files),
 //!   [`input::dome`] (RTI dome geometry), [`input::dataset`] (an OLAT stack,
-//!   read band by band, and writing one), [`input::imageio`] (picture
-//!   files).
+//!   read band by band, and writing one: opening it; its staging file, band
+//!   planning and reading, pixel sampling, grid matching and writing each
+//!   in a file of their own), [`input::imageio`] (picture files).
 //! - [`synthesis`] is the paper's second half: [`synthesis::light`] (light
 //!   maps from probes, [`synthesis::light::sky`], [`synthesis::light::sun`]
 //!   and [`synthesis::light::recipe`], the lighting a command asks for),
