@@ -23,17 +23,19 @@ pub fn compress_sharing(
     // A basis another fit made, when the fit shares one (no clusters).
     let shared = shared.filter(|_| opts.clusters == 1);
     let known_basis = shared.and_then(|s| s.get(opts, plan.alignment, plan.p));
-    let mut stats = pass_1(
+    let Statistics {
+        acc,
+        sample,
+        mut negatives,
+    } = pass_1(
         &mut plan,
         opts,
         known_basis.is_none(),
         &mut out.pixel_bins,
         progress,
     )?;
-    let acc = std::mem::replace(&mut stats.acc, GramAccumulator::new(0));
     let pca = global_basis(&plan, opts, acc, known_basis, shared, progress)?;
-    let sample = stats.sample.take();
-    let bases = if opts.clusters > 1 {
+    let mut bases = if opts.clusters > 1 {
         let (pixel_cluster, pcas, assignment, sample_cluster) = cluster_bases(
             &plan.source,
             opts,
@@ -61,9 +63,14 @@ pub fn compress_sharing(
     slots.folded = fold(&plan, opts, sample.as_ref(), &bases, &slots, progress);
     drop(sample);
     let (chosen_slot, quantization) = pass_2(
-        &mut plan, opts, &bases, &slots, &mut out, &mut stats, progress,
+        &mut plan,
+        opts,
+        &bases,
+        &slots,
+        &mut out,
+        &mut negatives,
+        progress,
     )?;
-    let mut bases = bases;
     if bases.assignment.is_some() {
         bases.pixel_cluster = chosen_slot.iter().map(|&c| c as u16).collect();
     }
@@ -259,13 +266,18 @@ impl Outputs {
 }
 
 /// Pass 1's results: the Gram sums, the gathered statistics sample, and the
-/// negative sample values clamped (counted here, or in pass 2 when pass 1
-/// did not read every value).
+/// negative sample values clamped so far.
 struct Statistics {
     acc: GramAccumulator,
     sample: Option<Band>,
-    negative_clamped: usize,
-    negatives_in_pass_2: bool,
+    negatives: Negatives,
+}
+
+/// The negative sample values clamped to 0: counted in pass 1, or in pass 2
+/// when pass 1 did not read every value (a gathered sample).
+struct Negatives {
+    clamped: usize,
+    in_pass_2: bool,
 }
 
 /// The note of the negative sample values clamped to 0.
@@ -376,8 +388,10 @@ fn pass_1(
     Ok(Statistics {
         acc,
         sample,
-        negative_clamped,
-        negatives_in_pass_2,
+        negatives: Negatives {
+            clamped: negative_clamped,
+            in_pass_2: negatives_in_pass_2,
+        },
     })
 }
 
@@ -675,7 +689,7 @@ fn pass_2(
     bases: &Bases,
     slots: &Slots,
     out: &mut Outputs,
-    stats: &mut Statistics,
+    negatives: &mut Negatives,
     progress: &dyn Progress,
 ) -> Result<(Vec<u32>, Quantization)> {
     let px_total = plan.source.ds.width * plan.source.ds.height;
@@ -708,15 +722,15 @@ fn pass_2(
         }
         progress.begin("projecting", px_total as u64);
         plan.source.each(progress, |y0, band| {
-            if attempt == 0 && stats.negatives_in_pass_2 {
-                stats.negative_clamped += band.negative_clamped;
+            if attempt == 0 && negatives.in_pass_2 {
+                negatives.clamped += band.negative_clamped;
             }
             let f16 = attempt == 0 && quantization == Quantization::F16;
             pass.project_band(out, &mut state, f16, y0, band)
         })?;
         progress.end();
-        if attempt == 0 && stats.negatives_in_pass_2 {
-            note_negatives(progress, stats.negative_clamped);
+        if attempt == 0 && negatives.in_pass_2 {
+            note_negatives(progress, negatives.clamped);
         }
         if attempt == 0 && state.overflow.load(Ordering::Relaxed) {
             progress.note(&format!(
