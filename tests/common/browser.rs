@@ -164,7 +164,10 @@ impl Running {
             .unwrap_or_else(|e| panic!("cannot start Chromium ({e}): {INSTALL_HINT}"));
         // Read in chunks into a shared string, so that a report can be
         // seen while Chromium still runs.
-        let read = |pipe: Option<Box<dyn Read + Send>>, so_far: Arc<Mutex<String>>| {
+        // (The shared string gets each chunk as it comes; a character split
+        // between chunks shows there as a replacement, which the reports,
+        // ASCII, never hold. What comes back at the end is decoded whole.)
+        let read = |pipe: Option<Box<dyn Read + Send>>, so_far: Option<Arc<Mutex<String>>>| {
             std::thread::spawn(move || {
                 let mut bytes = Vec::new();
                 if let Some(mut p) = pipe {
@@ -174,7 +177,12 @@ impl Running {
                             break;
                         }
                         bytes.extend_from_slice(&chunk[..n]);
-                        *so_far.lock().unwrap() = String::from_utf8_lossy(&bytes).into_owned();
+                        if let Some(so_far) = &so_far {
+                            so_far
+                                .lock()
+                                .unwrap()
+                                .push_str(&String::from_utf8_lossy(&chunk[..n]));
+                        }
                     }
                 }
                 String::from_utf8_lossy(&bytes).into_owned()
@@ -185,7 +193,7 @@ impl Running {
                 .stdout
                 .take()
                 .map(|p| Box::new(p) as Box<dyn Read + Send>),
-            Arc::new(Mutex::new(String::new())),
+            None,
         );
         let stderr_so_far = Arc::new(Mutex::new(String::new()));
         let stderr = read(
@@ -193,7 +201,7 @@ impl Running {
                 .stderr
                 .take()
                 .map(|p| Box::new(p) as Box<dyn Read + Send>),
-            stderr_so_far.clone(),
+            Some(stderr_so_far.clone()),
         );
         Running {
             child,
