@@ -2,9 +2,12 @@
 //! capture's size without a capture to compress (for the export
 //! benchmarks, `bench/big-export.sh`). Pixel (x, y) of the new model is
 //! pixel (x mod w, y mod h) of the old one; a coded model's planes are
-//! dropped (the new model stores its decoded codes as 8-bit values).
+//! dropped (the new model stores its decoded codes as 8-bit values), or
+//! with `--coded` coded again at its plane quality, as `compress` codes an
+//! image of the new size (in tiles past 2048 px a side: the web viewer's
+//! pyramid, `bench/big-view.sh`).
 //!
-//! `cargo run --release --example tile_model -- MODEL WIDTHxHEIGHT OUT`
+//! `cargo run --release --example tile_model -- MODEL WIDTHxHEIGHT OUT [--coded]`
 
 use eigenlight::model::{Coefficients, Model};
 use std::path::Path;
@@ -31,7 +34,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         return Err("usage: tile_model MODEL WIDTHxHEIGHT OUT".into());
     };
     let (nw, nh): (usize, usize) = (nw.parse()?, nh.parse()?);
+    let recode = match args.get(4).map(String::as_str) {
+        None => false,
+        Some("--coded") => true,
+        Some(other) => return Err(format!("unknown option {other}").into()),
+    };
     let model = Model::load(Path::new(&args[1]))?;
+    let quality = model.coded.as_ref().map(|c| c.quality);
+    if recode && quality.is_none() {
+        return Err("--coded needs a coded model".into());
+    }
     let old = (model.info.width, model.info.height);
     let new = (nw, nh);
     let per = model.coefficients_per_pixel();
@@ -54,6 +66,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     big.angle_bins = tiled(&model.angle_bins, 1, old, new);
     big.cluster = tiled(&model.cluster, 1, old, new);
     drop(model);
+    if let (true, Some(q)) = (recode, quality) {
+        big.code_planes(q)?;
+    }
     big.save(Path::new(out))?;
     Ok(())
 }

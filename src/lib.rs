@@ -12,7 +12,7 @@
 //!  cli (the binary: one file per command)
 //!  ─────────────────────────────────────────────────────────────────────────
 //!  eval/  reference ─ experiment ─ report, plot; rti (PTM/HSH/SH fits)
-//!  web/   export (viewer folder) ─ relight_format, pictures (OpenLIME) ─ serve
+//!  web/   export, pyramid (viewer folder) ─ relight_format, pictures (OpenLIME) ─ serve
 //!  ─────────────────────────────────────────────────────────────────────────
 //!  precompute/  interpolate ─ align ─ basis ─ cluster ─ compress ─ nonnegative
 //!               fold, fixed_cells, project_rows; choose (cross-validation,
@@ -73,7 +73,8 @@
 //! - [`eval`] measures: [`eval::reference`], [`eval::experiment`],
 //!   [`eval::report`], [`eval::plot`], [`eval::rti`] (PTM/HSH/SH fits as
 //!   baselines).
-//! - [`web`] shows: [`web::export`](mod@web::export) (the WebGL viewer's folder),
+//! - [`web`] shows: [`web::export`](mod@web::export) (the WebGL viewer's folder;
+//!   a big coded model's planes as a [`web::pyramid`] of tiles),
 //!   [`web::relight_format`] (the relight / OpenLIME folder, and its reader),
 //!   `web::pictures` (crate-private: JPEGs and Deep Zoom pyramids written
 //!   band by band of rows, for the exports of big images) and

@@ -173,8 +173,12 @@ impl Drop for Server {
 }
 
 fn start_view(model: &str) -> Server {
-    let f = fixture();
-    let mut child = eigenlight_cmd(&f.root)
+    start_view_at(&fixture().root, model)
+}
+
+/// `eigenlight view` of model `model` in folder `root`.
+fn start_view_at(root: &Path, model: &str) -> Server {
+    let mut child = eigenlight_cmd(root)
         .args(["view", model, "--port", "0"])
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
@@ -438,9 +442,18 @@ fn selftest_report(url: &str) -> String {
 /// The page's first frame in test mode (`?test=1`), as the canvas holds it,
 /// cropped to the image; a failure naming the page's error if it had one.
 fn page_frame(url: &str) -> RgbImage {
+    page_frame_sized(url, W, H)
+}
+
+/// [`page_frame`] of a `width` × `height` canvas.
+fn page_frame_sized(url: &str, width: usize, height: usize) -> RgbImage {
     let r = page_report(
         url,
-        &[format!("--window-size={},{}", W.max(320), H.max(240))],
+        &[format!(
+            "--window-size={},{}",
+            width.max(320),
+            height.max(240)
+        )],
     );
     assert_eq!(r.kind, "frame", "{url}: the page reported {r:?}");
     let mut parts = r.text.split(' ');
@@ -448,14 +461,14 @@ fn page_frame(url: &str) -> RgbImage {
     let (w, h) = (size(), size());
     let hex = parts.next().unwrap();
     assert!(
-        w >= W && h >= H && hex.len() == w * h * 6,
+        w >= width && h >= height && hex.len() == w * h * 6,
         "{url}: a {w}×{h} frame"
     );
     let byte = |i: usize| u8::from_str_radix(&hex[2 * i..2 * i + 2], 16).unwrap();
-    let mut out = RgbImage::new(W, H);
-    for y in 0..H {
-        for x in 0..W * 3 {
-            out.pixels[y * W * 3 + x] = byte(y * w * 3 + x) as f32 / 255.0;
+    let mut out = RgbImage::new(width, height);
+    for y in 0..height {
+        for x in 0..width * 3 {
+            out.pixels[y * width * 3 + x] = byte(y * w * 3 + x) as f32 / 255.0;
         }
     }
     out
@@ -463,9 +476,13 @@ fn page_frame(url: &str) -> RgbImage {
 
 /// `eigenlight relight` of a fixture model with `args`, as display values.
 fn cli_relight(model: &str, args: &[&str], dir: &Path, name: &str) -> RgbImage {
-    let f = fixture();
+    cli_relight_at(&fixture().root, model, args, dir, name)
+}
+
+/// [`cli_relight`] of model `model` in folder `root`.
+fn cli_relight_at(root: &Path, model: &str, args: &[&str], dir: &Path, name: &str) -> RgbImage {
     let out = dir.join(format!("{name}_cli.png"));
-    let run = eigenlight_cmd(&f.root)
+    let run = eigenlight_cmd(root)
         .args(["relight", model])
         .args(args)
         .arg("-o")
@@ -1080,4 +1097,147 @@ fn coded_export_downloads_about_the_model_file() {
             "{name}: the export's download is {ratio:.3}× the model file"
         );
     }
+}
+
+/// Width and height of the tiled fixture: wider than
+/// `plane_coding::TILED_SIDE`, so its planes are coded in 512-px tiles.
+const TW: usize = 2100;
+const TH: usize = 40;
+
+/// A model whose planes are tiled (`mt.safetensors`: 2100×40 spheres, joint
+/// colour, aligned, 2 clusters, coded), in a folder of its own.
+fn tiled_fixture() -> &'static Path {
+    static F: OnceLock<tempfile::TempDir> = OnceLock::new();
+    F.get_or_init(|| {
+        let dir = tempfile::tempdir().unwrap();
+        let data = dir.path().join("data");
+        std::fs::create_dir(&data).unwrap();
+        let lights: Vec<[f64; 3]> = HemisphereGrid::new(7, Projection::Equidistant)
+            .unwrap()
+            .cells()
+            .iter()
+            .map(|c| c.direction)
+            .collect();
+        common::render_dataset(&data, SceneKind::Spheres, TW, TH, &lights);
+        let out = eigenlight_cmd(dir.path())
+            .args([
+                "compress",
+                "data",
+                "--grid",
+                "7",
+                "-p",
+                "10",
+                "-o",
+                "mt.safetensors",
+            ])
+            .args([
+                "--color",
+                "joint",
+                "--align",
+                "major-axis",
+                "--clusters",
+                "2",
+            ])
+            .args(["--quantize", "webp"])
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "compress of the tiled fixture failed: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        dir
+    })
+    .path()
+}
+
+/// A model with tiled planes goes to the page as a tile pyramid: level 0
+/// is the model's own images (the page holds the CLI's codes and slots,
+/// and relights as `eigenlight relight` does), and a coarse level, shown
+/// at its zoom, is the CLI's picture averaged over its blocks.
+#[test]
+fn browser_relights_a_tile_pyramid() {
+    let root = tiled_fixture();
+    let model = eigenlight::model::load_model(&root.join("mt.safetensors")).unwrap();
+    let coded = model.coded.as_ref().expect("coded");
+    assert_eq!(coded.tile, eigenlight::model::plane_coding::PYRAMID_TILE);
+    let s = start_view_at(root, "mt.safetensors");
+    let json = served_json(&s);
+    let c = &json["files"]["coefficients"];
+    assert_eq!(c["dtype"], "webp-pyramid");
+    assert_eq!(
+        c["levels"],
+        serde_json::json!([[2100, 40], [1050, 20], [525, 10], [263, 5]])
+    );
+    // Level 0 is the model's images, byte for byte.
+    let parts = eigenlight::model::plane_coding::tiles(TW, TH, coded.tile);
+    for (j, want) in coded.images.iter().enumerate() {
+        let col = parts[j % parts.len()].0 / coded.tile;
+        let path = eigenlight::web::pyramid::image_name(0, col, 0, j / parts.len());
+        let answer = raw(
+            &s.addr,
+            format!("GET /{path} HTTP/1.1\r\nHost: {}\r\n\r\n", s.addr).as_bytes(),
+        );
+        let at = answer.windows(4).position(|w| w == b"\r\n\r\n").unwrap() + 4;
+        assert_eq!(&answer[at..], &want[..], "{path} is not the model's image");
+    }
+    let text = selftest_report(&format!("{}index.html?selftest=codes", s.url));
+    let got: serde_json::Value = serde_json::from_str(&text).unwrap();
+    assert_eq!(
+        got["codes"],
+        fnv1a(code_layers(&model)),
+        "the page's level-0 codes are not the CLI's"
+    );
+    let rot = eigenlight::synthesis::rotated::RotatedComponents::new(&model).unwrap();
+    assert_eq!(
+        got["slots"],
+        fnv1a(rot.pixel_slot.iter().flat_map(|v| v.to_le_bytes())),
+        "the page's level-0 slots are not the CLI's"
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let light = "light=0.3,-0.4,0.8&exposure=0";
+    let want = cli_relight_at(
+        root,
+        "mt.safetensors",
+        &["--light", "0.3,-0.4,0.8", "--exposure", "0"],
+        dir.path(),
+        "tiled",
+    );
+    let page = page_frame_sized(&format!("{}index.html?{light}&test=1", s.url), TW, TH);
+    let psnr = eigenlight::metrics::psnr(&want.pixels, &page.pixels);
+    eprintln!("tiled page, level 0 vs CLI: PSNR {psnr:.2} dB");
+    assert!(psnr >= 35.0, "level 0 differs from the CLI: {psnr:.2} dB");
+    // Zoom 1/4 shows level 2: each canvas pixel one 4 × 4 block, whose
+    // codes are means within a slot: light added, so the CLI's block means
+    // are taken of linear values.
+    use eigenlight::color::{linear_to_srgb, srgb_to_linear};
+    let (zw, zh) = (TW.div_ceil(4), TH.div_ceil(4));
+    let page = page_frame_sized(
+        &format!("{}index.html?{light}&test=1&zoom=0.25", s.url),
+        zw,
+        zh,
+    );
+    let mut block = RgbImage::new(zw, zh);
+    for y in 0..zh {
+        for x in 0..zw {
+            for ch in 0..3 {
+                let (mut sum, mut n) = (0.0f32, 0);
+                for yy in 4 * y..(4 * y + 4).min(TH) {
+                    for xx in 4 * x..(4 * x + 4).min(TW) {
+                        sum += srgb_to_linear(want.pixels[(yy * TW + xx) * 3 + ch]);
+                        n += 1;
+                    }
+                }
+                block.pixels[(y * zw + x) * 3 + ch] = linear_to_srgb(sum / n as f32);
+            }
+        }
+    }
+    let psnr = eigenlight::metrics::psnr(&block.pixels, &page.pixels);
+    eprintln!("tiled page, level 2 vs the CLI's linear 4×4 means: PSNR {psnr:.2} dB");
+    // Where a block mixes slots (a sphere's rim) its pixel is one slot's, not the
+    // blend: the floor and the spheres' insides agree, the rims less.
+    assert!(
+        psnr >= 25.0,
+        "level 2 is not the CLI's picture: {psnr:.2} dB"
+    );
 }

@@ -15,7 +15,16 @@
 // pixels are also logged to the console, for the browser tests),
 // bench=N (time N frames with the eigen-numbers recomputed, show the median),
 // selftest=interp&dirs=x,y,z;x,y,z…[&grid=model|Q,projection|…] (writes the
-// directional-light interpolation weights as JSON into #selftest).
+// directional-light interpolation weights as JSON into #selftest),
+// zoom=Z (with test=1: the canvas is the image at zoom Z, of a tiled model
+// the pyramid level that zoom shows), report=1 (log the first complete
+// view's time since navigation, `eigenlight-view MS`, and with bench=N the
+// median frame, `eigenlight-bench WHOLE CHI SUM` in ms, for the benchmark).
+//
+// A big coded model comes as a tile pyramid (`webp-pyramid`): the page
+// fetches the tiles in view at the level the zoom needs (coarser ones fill
+// in while finer ones load), keeps the most recently drawn within a GPU
+// memory budget, and draws each tile as a scissored pass of the same shader.
 //
 // The tests read results from the console (`report`): decoding runs off the
 // main thread, so a page dumped or photographed at the end of a virtual-time
@@ -30,7 +39,7 @@
   const $ = (id) => document.getElementById(id);
   // One console line per result, for the tests: "eigenlight-KIND TEXT".
   const report = (kind, text) => {
-    if (testMode || selftest) console.log(`eigenlight-${kind} ${text}`);
+    if (testMode || selftest || params.get('report') === '1') console.log(`eigenlight-${kind} ${text}`);
   };
 
   // ---------------------------------------------------------------- f16
@@ -417,13 +426,17 @@ uniform int uG;
 // Coefficient layer of channel c, group j: c·uSetStride + j (uSetStride = G
 // for per-channel models, 0 for joint colour ones: one set for all three).
 uniform int uSetStride;
+// The image's size; the tile's origin and size in its level's pixels, and
+// the level's scale (2^level full-resolution pixels a side per pixel).
+uniform ivec2 uImage;
+uniform ivec2 uTileOrigin;
 uniform ivec2 uSize;
+uniform float uLevelScale;
 uniform vec2 uOffset;
 uniform float uZoom;
 uniform float uCanvasH;
 uniform float uGain;
 uniform int uSrgb;
-uniform vec3 uBackground;
 out vec4 outColor;
 
 vec3 srgb(vec3 v) {
@@ -433,11 +446,10 @@ vec3 srgb(vec3 v) {
 void main() {
   vec2 p = vec2(gl_FragCoord.x, uCanvasH - gl_FragCoord.y);
   vec2 ip = floor((p - uOffset) / uZoom);
-  if (ip.x < 0.0 || ip.y < 0.0 || ip.x >= float(uSize.x) || ip.y >= float(uSize.y)) {
-    outColor = vec4(uBackground, 1.0);
-    return;
-  }
-  ivec2 px = ivec2(ip);
+  // Outside the image the background (the cleared canvas) shows.
+  if (ip.x < 0.0 || ip.y < 0.0 || ip.x >= float(uImage.x) || ip.y >= float(uImage.y)) discard;
+  ivec2 px = ivec2(floor(ip / uLevelScale)) - uTileOrigin;
+  if (px.x < 0 || px.y < 0 || px.x >= uSize.x || px.y >= uSize.y) discard;
   int slot = int(texelFetch(uSlots, px, 0).r);
   vec3 c = texelFetch(uChi, ivec2(3 * uG, slot), 0).rgb;
   for (int j = 0; j < uGroups; ++j) {
@@ -475,7 +487,7 @@ void main() {
       this.model = model;
       const maxSize = gl.getParameter(gl.MAX_TEXTURE_SIZE);
       const maxLayers = gl.getParameter(gl.MAX_ARRAY_TEXTURE_LAYERS);
-      if (model.W > maxSize || model.H > maxSize) {
+      if (!model.pyramid && (model.W > maxSize || model.H > maxSize)) {
         throw new Error(`the image (${model.W}×${model.H}) exceeds this GPU's texture size ${maxSize}`);
       }
       if (model.layers > maxLayers) throw new Error(`P = ${model.P} needs ${model.layers} texture layers, the GPU has ${maxLayers}`);
@@ -489,48 +501,65 @@ void main() {
       this.prog = prog;
       gl.useProgram(prog);
       this.u = {};
-      for (const name of ['uCoeffs', 'uSlots', 'uChi', 'uGroups', 'uG', 'uSetStride', 'uSize', 'uOffset', 'uZoom', 'uCanvasH', 'uGain', 'uSrgb', 'uBackground']) {
+      for (const name of ['uCoeffs', 'uSlots', 'uChi', 'uGroups', 'uG', 'uSetStride', 'uImage', 'uTileOrigin', 'uSize', 'uLevelScale', 'uOffset', 'uZoom', 'uCanvasH', 'uGain', 'uSrgb']) {
         this.u[name] = gl.getUniformLocation(prog, name);
       }
       gl.pixelStorei(gl.UNPACK_ALIGNMENT, 1);
-      const nearest = (target) => {
-        gl.texParameteri(target, gl.TEXTURE_MIN_FILTER, gl.NEAREST);
-        gl.texParameteri(target, gl.TEXTURE_MAG_FILTER, gl.NEAREST);
-        gl.texParameteri(target, gl.TEXTURE_WRAP_S, gl.CLAMP_TO_EDGE);
-        gl.texParameteri(target, gl.TEXTURE_WRAP_T, gl.CLAMP_TO_EDGE);
-      };
-      // Coefficients: 3G (per-channel) or G (joint colour) layers of RGBA.
-      this.coeffs = gl.createTexture();
-      gl.activeTexture(gl.TEXTURE0);
-      gl.bindTexture(gl.TEXTURE_2D_ARRAY, this.coeffs);
-      nearest(gl.TEXTURE_2D_ARRAY);
-      const u8 = model.coefficients instanceof Uint8Array;
-      gl.texStorage3D(gl.TEXTURE_2D_ARRAY, 1, u8 ? gl.RGBA8 : gl.RGBA16F, model.W, model.H, model.layers);
-      gl.texSubImage3D(gl.TEXTURE_2D_ARRAY, 0, 0, 0, 0, model.W, model.H, model.layers, gl.RGBA,
-        u8 ? gl.UNSIGNED_BYTE : gl.HALF_FLOAT, model.coefficients);
-      // Per-pixel slot.
-      this.slots = gl.createTexture();
-      gl.activeTexture(gl.TEXTURE1);
-      gl.bindTexture(gl.TEXTURE_2D, this.slots);
-      nearest(gl.TEXTURE_2D);
-      gl.texStorage2D(gl.TEXTURE_2D, 1, gl.R16UI, model.W, model.H);
-      gl.texSubImage2D(gl.TEXTURE_2D, 0, 0, 0, model.W, model.H, gl.RED_INTEGER, gl.UNSIGNED_SHORT, model.pixelSlot);
       // Eigen-numbers.
       this.chi = gl.createTexture();
       gl.activeTexture(gl.TEXTURE2);
       gl.bindTexture(gl.TEXTURE_2D, this.chi);
-      nearest(gl.TEXTURE_2D);
+      this.nearest(gl.TEXTURE_2D);
       gl.texStorage2D(gl.TEXTURE_2D, 1, gl.RGBA32F, model.texW, model.slots);
       gl.uniform1i(this.u.uCoeffs, 0);
       gl.uniform1i(this.u.uSlots, 1);
       gl.uniform1i(this.u.uChi, 2);
       gl.uniform1i(this.u.uG, model.G);
       gl.uniform1i(this.u.uSetStride, model.planes === 3 ? 0 : model.G);
-      gl.uniform2i(this.u.uSize, model.W, model.H);
+      gl.uniform2i(this.u.uImage, model.W, model.H);
       gl.uniform1i(this.u.uSrgb, model.srgb ? 1 : 0);
-      gl.uniform3f(this.u.uBackground, 0.086, 0.094, 0.11);
+      // A whole-image model is one tile of level 0.
+      this.whole = model.pyramid
+        ? null
+        : this.makeTile({ level: 0, x0: 0, y0: 0, w: model.W, h: model.H }, model.coefficients, model.pixelSlot);
       const err = gl.getError();
       if (err !== gl.NO_ERROR) throw new Error('WebGL error ' + err + ' while uploading the model');
+    }
+
+    nearest(target) {
+      const gl = this.gl;
+      gl.texParameteri(target, gl.TEXTURE_MIN_FILTER, gl.NEAREST);
+      gl.texParameteri(target, gl.TEXTURE_MAG_FILTER, gl.NEAREST);
+      gl.texParameteri(target, gl.TEXTURE_WRAP_S, gl.CLAMP_TO_EDGE);
+      gl.texParameteri(target, gl.TEXTURE_WRAP_T, gl.CLAMP_TO_EDGE);
+    }
+
+    // A tile's textures: its coefficients, 3G (per-channel) or G (joint
+    // colour) layers of RGBA (8-bit codes or f16), and its per-pixel slots.
+    makeTile(tile, coefficients, pixelSlot) {
+      const gl = this.gl;
+      const { w, h } = tile;
+      const layers = this.model.layers;
+      const u8 = coefficients instanceof Uint8Array;
+      const coeffs = gl.createTexture();
+      gl.activeTexture(gl.TEXTURE0);
+      gl.bindTexture(gl.TEXTURE_2D_ARRAY, coeffs);
+      this.nearest(gl.TEXTURE_2D_ARRAY);
+      gl.texStorage3D(gl.TEXTURE_2D_ARRAY, 1, u8 ? gl.RGBA8 : gl.RGBA16F, w, h, layers);
+      gl.texSubImage3D(gl.TEXTURE_2D_ARRAY, 0, 0, 0, 0, w, h, layers, gl.RGBA,
+        u8 ? gl.UNSIGNED_BYTE : gl.HALF_FLOAT, coefficients);
+      const slots = gl.createTexture();
+      gl.activeTexture(gl.TEXTURE1);
+      gl.bindTexture(gl.TEXTURE_2D, slots);
+      this.nearest(gl.TEXTURE_2D);
+      gl.texStorage2D(gl.TEXTURE_2D, 1, gl.R16UI, w, h);
+      gl.texSubImage2D(gl.TEXTURE_2D, 0, 0, 0, w, h, gl.RED_INTEGER, gl.UNSIGNED_SHORT, pixelSlot);
+      return { ...tile, coeffs, slots, bytes: w * h * (layers * 4 * (u8 ? 1 : 2) + 2) };
+    }
+
+    freeTile(t) {
+      this.gl.deleteTexture(t.coeffs);
+      this.gl.deleteTexture(t.slots);
     }
 
     uploadChi(data) {
@@ -540,17 +569,40 @@ void main() {
       gl.texSubImage2D(gl.TEXTURE_2D, 0, 0, 0, this.model.texW, this.model.slots, gl.RGBA, gl.FLOAT, data);
     }
 
-    draw(view, K, exposure) {
+    // The background, then each tile (coarse levels first) as a pass of the
+    // shader scissored to the tile's rectangle on the canvas.
+    draw(view, K, exposure, tiles) {
       const gl = this.gl;
       const canvas = gl.canvas;
       gl.viewport(0, 0, canvas.width, canvas.height);
+      gl.disable(gl.SCISSOR_TEST);
+      gl.clearColor(0.086, 0.094, 0.11, 1);
+      gl.clear(gl.COLOR_BUFFER_BIT);
       gl.useProgram(this.prog);
       gl.uniform1i(this.u.uGroups, Math.ceil(K / 4));
       gl.uniform2f(this.u.uOffset, view.x, view.y);
       gl.uniform1f(this.u.uZoom, view.zoom);
       gl.uniform1f(this.u.uCanvasH, canvas.height);
       gl.uniform1f(this.u.uGain, Math.pow(2, exposure));
-      gl.drawArrays(gl.TRIANGLES, 0, 3);
+      gl.enable(gl.SCISSOR_TEST);
+      for (const t of tiles) {
+        const s = Math.pow(2, t.level);
+        const x0 = Math.max(0, Math.floor(view.x + t.x0 * s * view.zoom));
+        const x1 = Math.min(canvas.width, Math.ceil(view.x + (t.x0 + t.w) * s * view.zoom));
+        const y0 = Math.max(0, Math.floor(view.y + t.y0 * s * view.zoom));
+        const y1 = Math.min(canvas.height, Math.ceil(view.y + (t.y0 + t.h) * s * view.zoom));
+        if (x1 <= x0 || y1 <= y0) continue;
+        gl.scissor(x0, canvas.height - y1, x1 - x0, y1 - y0);
+        gl.activeTexture(gl.TEXTURE0);
+        gl.bindTexture(gl.TEXTURE_2D_ARRAY, t.coeffs);
+        gl.activeTexture(gl.TEXTURE1);
+        gl.bindTexture(gl.TEXTURE_2D, t.slots);
+        gl.uniform2i(this.u.uTileOrigin, t.x0, t.y0);
+        gl.uniform2i(this.u.uSize, t.w, t.h);
+        gl.uniform1f(this.u.uLevelScale, s);
+        gl.drawArrays(gl.TRIANGLES, 0, 3);
+      }
+      gl.disable(gl.SCISSOR_TEST);
     }
   }
 
@@ -638,6 +690,54 @@ void main() {
     return codes;
   }
 
+  // Tile (col, row) of pyramid level `level`: its codes laid out as a
+  // whole-image model's layers (plane s·P + k to layer s·G + ⌊k/4⌋,
+  // channel k mod 4) and its slots, with its place in the level.
+  async function loadTile(model, level, col, row) {
+    const p = model.pyramid;
+    const [lw, lh] = p.levels[level];
+    const x0 = col * p.tile;
+    const y0 = row * p.tile;
+    const w = Math.min(p.tile, lw - x0);
+    const h = Math.min(p.tile, lh - y0);
+    const name = (pattern, plane) => pattern
+      .replace('{level}', level).replace('{col}', col).replace('{row}', row).replace('{plane}', plane);
+    const n = w * h;
+    const codes = new Uint8Array(model.layers * n * 4);
+    const slotName = name(p.slotsPattern, 0);
+    const slotPixels = fetchBytes(p.base, slotName).then((buf) => decodePixels(buf, 'image/png', slotName, w, h));
+    await Promise.all(Array.from({ length: p.planes }, async (_, plane) => {
+      const file = name(p.pattern, plane);
+      const px = await decodePixels(await fetchBytes(p.base, file), 'image/webp', file, w, h);
+      const k = plane % model.P;
+      const at = (Math.floor(plane / model.P) * model.G + (k >> 2)) * n;
+      for (let i = 0; i < n; i++) codes[(at + i) * 4 + (k & 3)] = p.inv[px[i * 4]];
+    }));
+    const spx = await slotPixels;
+    const slots = new Uint16Array(n);
+    for (let i = 0; i < n; i++) slots[i] = p.slotOf[p.wide ? spx[4 * i] * 256 + spx[4 * i + 1] : spx[4 * i]] || 0;
+    return { tile: { level, col, row, x0, y0, w, h }, codes, slots };
+  }
+
+  // The tiles of `level` that cover the canvas rectangle of `view`.
+  function tilesInView(model, level, view, cw, ch) {
+    const p = model.pyramid;
+    const s = Math.pow(2, level);
+    const [lw, lh] = p.levels[level];
+    const cols = Math.ceil(lw / p.tile);
+    const rows = Math.ceil(lh / p.tile);
+    const span = (offset, size, n) => {
+      const lo = Math.floor(-offset / view.zoom / s / p.tile);
+      const hi = Math.floor(((size - offset) / view.zoom / s - 1e-6) / p.tile);
+      return [Math.max(0, lo), Math.min(n - 1, hi)];
+    };
+    const [c0, c1] = span(view.x, cw, cols);
+    const [r0, r1] = span(view.y, ch, rows);
+    const out = [];
+    for (let r = r0; r <= r1; r++) for (let c = c0; c <= c1; c++) out.push([level, c, r]);
+    return out;
+  }
+
   async function loadModel() {
     const base = new URL('.', location.href);
     const r = await fetch(new URL('model.json', base));
@@ -648,10 +748,11 @@ void main() {
     }
     const f = j.files;
     const coded = f.coefficients.dtype === 'webp';
+    const tiled = f.coefficients.dtype === 'webp-pyramid';
     const [rotBuf, coefBuf, binBuf] = await Promise.all([
       fetchBytes(base, f.rotated.name),
-      coded ? null : fetchBytes(base, f.coefficients.name),
-      fetchBytes(base, f.bins.name),
+      coded || tiled ? null : fetchBytes(base, f.coefficients.name),
+      tiled ? null : fetchBytes(base, f.bins.name),
     ]);
     const W = j.width;
     const H = j.height;
@@ -695,16 +796,20 @@ void main() {
       check(f.rotated.name, rotBuf.byteLength, slots * (P + 1) * planes * N * rb);
       rotated = rb === 2 ? halfToFloat(new Uint16Array(rotBuf)) : new Float32Array(rotBuf);
     }
-    const u8 = coded || f.coefficients.dtype === 'u8';
-    let coefficients;
-    if (coded) {
+    const u8 = coded || tiled || f.coefficients.dtype === 'u8';
+    let coefficients = null;
+    if (tiled) {
+      // Fetched tile by tile as the view needs them (loadTile).
+    } else if (coded) {
       coefficients = await decodePlanes(base, f.coefficients, W, H, P, G, layers);
     } else {
       check(f.coefficients.name, coefBuf.byteLength, layers * W * H * 4 * (u8 ? 1 : 2));
       coefficients = u8 ? new Uint8Array(coefBuf) : new Uint16Array(coefBuf);
     }
-    let bins;
-    if (f.bins.dtype === 'png-grey8' || f.bins.dtype === 'png-rgb16') {
+    let bins = null;
+    if (tiled) {
+      // Each tile's slots come with it.
+    } else if (f.bins.dtype === 'png-grey8' || f.bins.dtype === 'png-rgb16') {
       // A coded model's slot map: grey (value = R) or RGB (value = 256·R + G).
       const px = await decodePixels(binBuf, 'image/png', f.bins.name, W, H);
       const wide = f.bins.dtype === 'png-rgb16';
@@ -718,8 +823,28 @@ void main() {
     j.bins_used.forEach((b, s) => {
       slotOf[b] = s;
     });
-    const pixelSlot = new Uint16Array(W * H);
-    for (let i = 0; i < W * H; i++) pixelSlot[i] = slotOf[bins[i]] || 0;
+    let pixelSlot = null;
+    if (bins) {
+      pixelSlot = new Uint16Array(W * H);
+      for (let i = 0; i < W * H; i++) pixelSlot[i] = slotOf[bins[i]] || 0;
+    }
+    let pyramid = null;
+    if (tiled) {
+      const c = f.coefficients;
+      if (!Array.isArray(c.levels) || !c.levels.length || !(c.tile > 0)) throw new Error('model.json: a tile pyramid without levels');
+      if (c.levels[0][0] !== W || c.levels[0][1] !== H) throw new Error(`model.json: level 0 is ${c.levels[0]}, the image ${W}×${H}`);
+      pyramid = {
+        base,
+        tile: c.tile,
+        levels: c.levels,
+        planes: c.planes,
+        pattern: c.pattern,
+        slotsPattern: f.bins.pattern,
+        wide: f.bins.dtype === 'png-rgb16',
+        inv: redToCode(c.code_levels, c.luma_offset),
+        slotOf,
+      };
+    }
     const grid = new Grid(j.grid.q, j.grid.projection, j.grid.rows, j.grid.cols);
     if (grid.n !== N) throw new Error(`the grid has ${grid.n} cells, model.json says ${N}`);
     const skies = j.skies.map((s) => ({ ...s, sky: Float64Array.from(s.sky) }));
@@ -730,11 +855,12 @@ void main() {
       rotated,
       coefficients,
       pixelSlot,
+      pyramid,
       grid,
       skies,
       scale: u8 ? f.coefficients.scale : null,
       offset: u8 ? f.coefficients.offset : null,
-      slotCluster: coded ? Int32Array.from(j.slot_cluster) : null,
+      slotCluster: coded || tiled ? Int32Array.from(j.slot_cluster) : null,
       srgb: j.input_encoding === 'srgb',
     };
   }
@@ -780,8 +906,32 @@ void main() {
     return h >>> 0;
   }
 
-  function runCodesSelftest(model) {
+  // A pyramid's level 0, tile by tile, as a whole-image model's layers.
+  async function wholeLevel0(model) {
+    const { W, H, layers } = model;
+    const codes = new Uint8Array(layers * W * H * 4);
+    const slots = new Uint16Array(W * H);
+    const keys = tilesInView(model, 0, { x: 0, y: 0, zoom: 1 }, W, H);
+    for (const [, col, row] of keys) {
+      const t = await loadTile(model, 0, col, row);
+      const { x0, y0, w, h } = t.tile;
+      for (let l = 0; l < layers; l++) {
+        for (let y = 0; y < h; y++) {
+          const from = ((l * h + y) * w) * 4;
+          codes.set(t.codes.subarray(from, from + w * 4), ((l * H + y0 + y) * W + x0) * 4);
+        }
+      }
+      for (let y = 0; y < h; y++) slots.set(t.slots.subarray(y * w, (y + 1) * w), (y0 + y) * W + x0);
+    }
+    return { codes, slots };
+  }
+
+  async function runCodesSelftest(model) {
     const out = $('selftest');
+    if (model.pyramid) {
+      const whole = await wholeLevel0(model);
+      model = { ...model, coefficients: whole.codes, pixelSlot: whole.slots };
+    }
     const c = model.coefficients;
     const slots = new Uint8Array(model.pixelSlot.length * 2);
     model.pixelSlot.forEach((v, i) => {
@@ -855,7 +1005,7 @@ void main() {
       return;
     }
     if (selftest === 'codes') {
-      runCodesSelftest(model);
+      await runCodesSelftest(model);
       return;
     }
     const j = model.json;
@@ -893,12 +1043,15 @@ void main() {
     // View (canvas pixels): image top-left at (x, y), zoom canvas px per image px.
     const view = { x: 0, y: 0, zoom: 1 };
     const dpr = testMode ? 1 : window.devicePixelRatio || 1;
+    // ?zoom= of the test mode: the canvas is the image at that zoom.
+    const testZoom = testMode ? parseNumber('zoom', 1) : 1;
+    if (!(testZoom > 0 && testZoom <= 64)) throw new Error(`?zoom=${params.get('zoom')}: give a zoom in (0, 64]`);
     function resize() {
       if (testMode) {
-        canvas.width = model.W;
-        canvas.height = model.H;
-        canvas.style.width = model.W / (window.devicePixelRatio || 1) + 'px';
-        canvas.style.height = model.H / (window.devicePixelRatio || 1) + 'px';
+        canvas.width = Math.ceil(model.W * testZoom);
+        canvas.height = Math.ceil(model.H * testZoom);
+        canvas.style.width = canvas.width / (window.devicePixelRatio || 1) + 'px';
+        canvas.style.height = canvas.height / (window.devicePixelRatio || 1) + 'px';
         return;
       }
       const w = Math.max(1, Math.round(canvas.clientWidth * dpr));
@@ -950,6 +1103,84 @@ void main() {
       return dirRaw;
     }
 
+    // Tiles of a pyramid: the loaded ones by key "level/col/row" (with the
+    // frame they were last drawn in), the ones loading, and the GPU memory
+    // they may hold (the tiles in view are kept whatever it is).
+    const tiles = new Map();
+    const loading = new Set();
+    const TILE_BUDGET = 512 * 1024 * 1024;
+    const MAX_LOADING = 6;
+    let frameNo = 0;
+    let tileError = null;
+    const key = (t) => t.join('/');
+    // The coarsest level whose pixels are at most 1.19 canvas pixels
+    // (2^level · zoom ≤ 2^¼): a fitted view of a big image fetches the
+    // level about its size, not one two or four times as large.
+    function viewLevel() {
+      const top = model.pyramid.levels.length - 1;
+      return Math.max(0, Math.min(top, Math.floor(Math.log2(1 / view.zoom) + 0.25 + 1e-9)));
+    }
+    function requestTiles(wanted) {
+      for (const t of wanted) {
+        if (loading.size >= MAX_LOADING) break;
+        const k = key(t);
+        if (tiles.has(k) || loading.has(k)) continue;
+        loading.add(k);
+        loadTile(model, t[0], t[1], t[2]).then((d) => {
+          loading.delete(k);
+          tiles.set(k, { ...renderer.makeTile(d.tile, d.codes, d.slots), used: frameNo });
+          requestRender();
+        }).catch((e) => {
+          loading.delete(k);
+          tileError = e;
+          requestRender();
+        });
+      }
+    }
+    // What to draw: the tiles in view at the view's level when all are
+    // loaded, else every loaded tile in view from the top level down; the
+    // loads to start (the top level first); least recently drawn tiles past
+    // the budget freed.
+    function tilesToDraw() {
+      if (!model.pyramid) return { draw: [renderer.whole], complete: true };
+      const level = viewLevel();
+      const top = model.pyramid.levels.length - 1;
+      const cw = canvas.width;
+      const ch = canvas.height;
+      const need = tilesInView(model, level, view, cw, ch);
+      const complete = need.every((t) => tiles.has(key(t)));
+      const wanted = [];
+      if (!complete) {
+        for (const t of tilesInView(model, top, view, cw, ch)) wanted.push(t);
+        wanted.push(...need);
+      }
+      requestTiles(wanted);
+      const levels = complete ? [level] : Array.from({ length: top - level + 1 }, (_, i) => top - i);
+      const draw = [];
+      frameNo++;
+      for (const l of levels) {
+        for (const t of tilesInView(model, l, view, cw, ch)) {
+          const got = tiles.get(key(t));
+          if (got) {
+            got.used = frameNo;
+            draw.push(got);
+          }
+        }
+      }
+      let bytes = 0;
+      for (const t of tiles.values()) bytes += t.bytes;
+      if (bytes > TILE_BUDGET) {
+        const old = [...tiles.entries()].filter(([, t]) => t.used < frameNo).sort((a, b) => a[1].used - b[1].used);
+        for (const [k, t] of old) {
+          if (bytes <= TILE_BUDGET) break;
+          renderer.freeTile(t);
+          tiles.delete(k);
+          bytes -= t.bytes;
+        }
+      }
+      return { draw, complete };
+    }
+
     let pending = false;
     let firstFrame = true;
     function requestRender() {
@@ -960,7 +1191,7 @@ void main() {
     }
     // χ (where the light changed), the χ upload and the per-pixel sum; the
     // times of the whole, of χ and of the GPU sum (gl.finish waits for it).
-    function renderNow() {
+    function renderNow(sync) {
       resize();
       const t0 = performance.now();
       chiMs = 0;
@@ -973,18 +1204,51 @@ void main() {
         chiDirty = false;
       }
       const t1 = performance.now();
-      renderer.draw(view, state.K, state.exposure);
+      const { draw, complete } = tilesToDraw();
+      viewComplete = complete;
+      // While a pyramid's tiles load, a partial view is drawn at most every
+      // PARTIAL_MS (none in the test mode): each tile's arrival would redraw
+      // the view, work that a slow GPU does instead of decoding the rest.
+      if (!complete) {
+        if (testMode || t1 - lastPartial < PARTIAL_MS) {
+          if (!testMode && !partialTimer) {
+            partialTimer = setTimeout(() => {
+              partialTimer = null;
+              requestRender();
+            }, PARTIAL_MS);
+          }
+          return [performance.now() - t0, chiMs, 0];
+        }
+        lastPartial = t1;
+      }
+      renderer.draw(view, state.K, state.exposure, draw);
       renderer.gl.finish();
+      // gl.finish may return before a software renderer (SwiftShader) has
+      // drawn; reading a pixel back waits for it. Done for the timed
+      // frames (the first complete view, ?bench), not for every frame: a
+      // pyramid's partial frames then overlap the tiles' decoding.
+      if (sync && complete) renderer.gl.readPixels(0, 0, 1, 1, renderer.gl.RGBA, renderer.gl.UNSIGNED_BYTE, onePixel);
       const t2 = performance.now();
       return [t2 - t0, chiMs, t2 - t1];
     }
+    let viewComplete = false;
+    const PARTIAL_MS = 250;
+    let lastPartial = -Infinity;
+    let partialTimer = null;
+    const onePixel = new Uint8Array(4);
     const timing = (label, t) =>
       `${label} ${t[0].toFixed(1)} ms (χ ${t[1].toFixed(1)} ms, GPU sum ${t[2].toFixed(1)} ms)`;
     function frame() {
       pending = false;
-      let t = renderNow();
+      if (tileError) {
+        fail(tileError);
+        return;
+      }
+      let t = renderNow(firstFrame);
+      // The test mode's first frame is the complete view.
+      if (testMode && !viewComplete) return;
       let label = 'frame';
-      const bench = firstFrame ? Math.min(1000, Math.round(parseNumber('bench', 0))) : 0;
+      const bench = firstFrame && viewComplete ? Math.min(1000, Math.round(parseNumber('bench', 0))) : 0;
       if (bench > 0) {
         // ?bench=N: N more frames, each with χ recomputed from scratch; show
         // the median (the first, cold frame left out).
@@ -993,20 +1257,22 @@ void main() {
           envRaw = null;
           dirRaw = null;
           chiDirty = true;
-          runs.push(renderNow());
+          runs.push(renderNow(true));
         }
         const med = (i) => runs.map((r) => r[i]).sort((x, y) => x - y)[runs.length >> 1];
         t = [med(0), med(1), med(2)];
         label = `median of ${bench} frames:`;
+        if (!testMode) report('bench', `${t[0].toFixed(1)} ${t[1].toFixed(1)} ${t[2].toFixed(1)}`);
       }
       if (!testMode) {
         $('timing').textContent = timing(label, t);
         drawHemisphere();
         updateTexts();
       }
-      if (firstFrame) {
+      if (firstFrame && viewComplete) {
         firstFrame = false;
         $('status').textContent = '';
+        if (!testMode) report('view', performance.now().toFixed(0));
         if (testMode) {
           document.title = 'ready';
           report('frame', framePixels(renderer.gl));
@@ -1029,7 +1295,7 @@ void main() {
       resize();
       view.x = 0;
       view.y = 0;
-      view.zoom = 1;
+      view.zoom = testZoom;
       requestRender();
       return;
     }
@@ -1038,7 +1304,7 @@ void main() {
 
     const fmt = (v, d) => (Math.abs(v) < 0.5 * Math.pow(10, -d) ? 0 : v).toFixed(d);
     const name = j.model_name || 'MODEL';
-    $('info').textContent = `${name} · ${model.W}×${model.H} · P = ${model.P}${model.planes === 3 ? ' (joint colour)' : ''} · N = ${model.N} cells (Q = ${j.q}, ${j.projection}) · ${j.alignment}${j.alignment !== 'none' ? `, ${model.slots} of ${j.angle_bins} bins` : ''} · ${j.quantization}`;
+    $('info').textContent = `${name} · ${model.W}×${model.H} · P = ${model.P}${model.planes === 3 ? ' (joint colour)' : ''} · N = ${model.N} cells (Q = ${j.q}, ${j.projection}) · ${j.alignment}${j.alignment !== 'none' ? `, ${model.slots} of ${j.angle_bins} bins` : ''} · ${j.quantization}${model.pyramid ? ` · ${model.pyramid.levels.length} levels of ${model.pyramid.tile}-px tiles` : ''}`;
     document.title = `${name} · eigenlight viewer`;
 
     const kIn = $('k');

@@ -108,6 +108,12 @@ fn model_info(args: &Args, m: &Model) -> Result<()> {
     // A legacy RTI file has no eigenlight format version.
     let version = eigenlight::model::format_version(&args.path).ok();
     let plane_quality = m.coded.as_ref().map(|c| c.quality);
+    // Tiles of a coded plane: past one, export-web writes a tile pyramid.
+    let plane_tile = m
+        .coded
+        .as_ref()
+        .filter(|c| c.tile < i.width.max(i.height))
+        .map(|c| c.tile);
     // A coded model's basis values: f16, or 8-bit codes with a scale.
     let basis_bits = m
         .coded
@@ -134,6 +140,7 @@ fn model_info(args: &Args, m: &Model) -> Result<()> {
             "interpolation_space": i.interpolation_space.name(),
             "quantization": m.quantization().name(),
             "plane_quality": plane_quality,
+            "plane_tile": plane_tile,
             "basis_bits": basis_bits,
             "format_version": version,
             "lights": i.lights,
@@ -183,7 +190,11 @@ fn model_info(args: &Args, m: &Model) -> Result<()> {
         if i.centred { "centred" } else { "uncentred" },
         match plane_quality {
             Some(q) => format!(
-                "coded: WebP planes at quality {q}, {} bases",
+                "coded: WebP planes at quality {q}{}, {} bases",
+                match plane_tile {
+                    Some(t) => format!(" in {t}-pixel tiles"),
+                    None => String::new(),
+                },
                 if basis_bits == Some(8) {
                     "8-bit"
                 } else {

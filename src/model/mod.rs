@@ -307,7 +307,7 @@ impl Model {
     /// file's bytes can be counted with them in [`Model::coded`] before the
     /// codes are replaced).
     pub fn encode_planes(&self, quality: u8) -> Result<Vec<Vec<u8>>> {
-        use crate::model::plane_coding::{CODE_LEVELS, MAX_TILE, encode_tile, tiles};
+        use crate::model::plane_coding::{CODE_LEVELS, encode_tile, plane_tile, tiles};
         use rayon::prelude::*;
         let (w, h) = (self.info.width, self.info.height);
         let planes = self.coefficients_per_pixel();
@@ -322,7 +322,7 @@ impl Model {
                 codes[i]
             )));
         }
-        let parts = tiles(w, h, MAX_TILE);
+        let parts = tiles(w, h, plane_tile(w, h));
         (0..planes * parts.len())
             .into_par_iter()
             .map(|j| {
@@ -341,8 +341,8 @@ impl Model {
     /// at `quality`): its codes replaced by the decoded ones, its bases and
     /// means rounded to f16.
     pub fn set_coded_planes(&mut self, quality: u8, images: Vec<Vec<u8>>) -> Result<()> {
-        let tile = crate::model::plane_coding::MAX_TILE;
         let (w, h) = (self.info.width, self.info.height);
+        let tile = crate::model::plane_coding::plane_tile(w, h);
         let planes = self.coefficients_per_pixel();
         let Coefficients::U8 { codes, .. } = &mut self.coefficients else {
             return Err(Error::Invalid(

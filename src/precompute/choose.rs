@@ -1379,17 +1379,14 @@ fn side_bytes(shell: &Model, k: usize, bits: u8) -> Result<f64> {
     } else {
         shell.truncated(k)?
     };
-    let tiles = crate::model::plane_coding::tiles(
-        info.width,
-        info.height,
-        crate::model::plane_coding::MAX_TILE,
-    );
+    let tile = crate::model::plane_coding::plane_tile(info.width, info.height);
+    let tiles = crate::model::plane_coding::tiles(info.width, info.height, tile);
     let planes = info.color.sets() * k * tiles.len();
     let basis_8bit =
         (bits == 8).then(|| crate::model::basis_8bit_parameters(&m.basis, m.basis_row()));
     m.coded = Some(crate::model::CodedPlanes {
         quality: 100,
-        tile: crate::model::plane_coding::MAX_TILE,
+        tile,
         images: vec![Vec::new(); planes],
         basis_8bit,
     });
@@ -1448,7 +1445,7 @@ fn code_within_budget(
         };
         model.coded = Some(crate::model::CodedPlanes {
             quality: chosen.quality,
-            tile: crate::model::plane_coding::MAX_TILE,
+            tile: crate::model::plane_coding::plane_tile(w, h),
             images: model.encode_planes(chosen.quality)?,
             // (Of the basis before its f16 rounding: the same bytes.)
             basis_8bit: (chosen.basis_bits == 8)

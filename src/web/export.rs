@@ -53,6 +53,19 @@
 //!   `solid_angles` (they follow from `q` and the projection; the page
 //!   does not read them).
 //!
+//! ## A big coded model: a tile pyramid
+//!
+//! A coded model whose planes are tiled (an image past
+//! [`TILED_SIDE`](crate::model::plane_coding::TILED_SIDE) pixels a side)
+//! goes as a [`pyramid`](crate::web::pyramid) of tiles instead of `planes/`
+//! and `bins.png`: `files.coefficients` says `dtype` `webp-pyramid` and
+//! gives `tile`, `levels` (each level's width and height, level 0 the
+//! image), `planes`, `code_levels`, `luma_offset`, `scale`, `offset` and
+//! `pattern`, the name of a tile's plane image
+//! (`tiles/{level}/{col}_{row}_{plane}.webp`); `files.bins` gives the
+//! slot maps' `dtype` and `pattern` (`tiles/{level}/{col}_{row}.png`). The
+//! page fetches only the tiles in view, at the level its zoom needs.
+//!
 //! What a browser downloads, counted as every file but the page's three
 //! and model.json's sky light maps (`skies`, the same for every model), is
 //! then at most 1.1× the model file for an unaligned model (`tests/web.rs`,
@@ -318,16 +331,30 @@ pub fn export_files(model: &Model, opts: &ExportOptions) -> Result<Vec<WebFile>>
     let rotated = RotatedComponents::new(model)?;
 
     let skies = skies_json(model, &grid, opts)?;
-    let coded = coded_planes(model)?;
-    let (coeff_dtype, coeff_bytes, scale, offset) = match &coded {
+    // A coded model whose planes are tiled goes as a tile pyramid.
+    let tiled = model
+        .coded
+        .as_ref()
+        .filter(|c| c.tile < i.width.max(i.height));
+    let coded = match tiled {
+        Some(_) => None,
+        None => coded_planes(model)?,
+    };
+    let (coeff_dtype, coeff_bytes, scale, offset) = match (&coded, &model.coefficients) {
         // A coded model's images go as they are; no layers are made.
-        Some(c) => (
+        (Some(c), _) => (
             "webp",
             Vec::new(),
             Some(c.scale.clone()),
             Some(c.offset.clone()),
         ),
-        None => match planes_as(model, [0u8; 2], f16::to_le_bytes) {
+        (None, Coefficients::U8 { scale, offset, .. }) if tiled.is_some() => (
+            "webp-pyramid",
+            Vec::new(),
+            Some(scale.clone()),
+            Some(offset.clone()),
+        ),
+        (None, _) => match planes_as(model, [0u8; 2], f16::to_le_bytes) {
             CoefficientPlanes::F16(v) => ("f16", v.into_flattened(), None, None),
             CoefficientPlanes::U8 {
                 codes,
@@ -347,7 +374,27 @@ pub fn export_files(model: &Model, opts: &ExportOptions) -> Result<Vec<WebFile>>
     } else {
         model.pixel_bins()
     };
-    let (bins_name, bins_dtype, bins_bytes) = if coded.is_some() {
+    let pyramid = match (tiled, &model.coefficients) {
+        (Some(c), Coefficients::U8 { codes, .. }) => {
+            let wide = pixel_bins.iter().any(|&v| v >= 256);
+            Some(crate::web::pyramid::pyramid(
+                (i.width, i.height),
+                model.coefficients_per_pixel(),
+                codes,
+                &pixel_bins,
+                c,
+                &move |v, w, h| slot_png(v, w, h, wide),
+            )?)
+        }
+        (Some(_), _) => {
+            return Err(Error::Invalid("a coded model without 8-bit codes".into()));
+        }
+        (None, _) => None,
+    };
+    let (bins_name, bins_dtype, bins_bytes) = if pyramid.is_some() {
+        let wide = pixel_bins.iter().any(|&v| v >= 256);
+        ("", slot_map_dtype(wide), Vec::new())
+    } else if coded.is_some() {
         let (dtype, png) = slot_map_png(&pixel_bins, i.width, i.height)?;
         (SLOT_MAP_NAME, dtype, png)
     } else {
@@ -365,7 +412,37 @@ pub fn export_files(model: &Model, opts: &ExportOptions) -> Result<Vec<WebFile>>
         ColorBasis::Joint => vec![slots, p + 1, rotated.planes, n],
     };
     rotated_entry["shape"] = rotated_shape.into();
-    let grid_json = grid_json(model, &grid, coded.is_none());
+    let grid_json = grid_json(model, &grid, coded.is_none() && pyramid.is_none());
+    let mut coefficients = coefficients_entry(
+        coded.as_ref(),
+        coeff_dtype,
+        g,
+        [coefficient_layers(model), i.height, i.width, 4],
+        scale,
+        offset,
+    );
+    let mut bins = json!({
+        "name": bins_name,
+        "dtype": bins_dtype,
+        "shape": [i.height, i.width],
+    });
+    if let Some(p) = &pyramid {
+        use crate::model::plane_coding::{CODE_LEVELS, LUMA_OFFSET};
+        use crate::web::pyramid::{IMAGE_PATTERN, SLOTS_PATTERN};
+        coefficients["planes"] = model.coefficients_per_pixel().into();
+        coefficients["code_levels"] = CODE_LEVELS.into();
+        coefficients["luma_offset"] = LUMA_OFFSET.into();
+        coefficients["tile"] = p.tile.into();
+        coefficients["levels"] = p
+            .levels
+            .iter()
+            .map(|&(w, h)| [w, h])
+            .collect::<Vec<_>>()
+            .into();
+        coefficients["pattern"] = IMAGE_PATTERN.into();
+        bins["name"] = serde_json::Value::Null;
+        bins["pattern"] = SLOTS_PATTERN.into();
+    }
     let description = json!({
         "format": WEB_FORMAT_NAME,
         "format_version": WEB_FORMAT_VERSION,
@@ -392,19 +469,8 @@ pub fn export_files(model: &Model, opts: &ExportOptions) -> Result<Vec<WebFile>>
         "grid": grid_json,
         "files": {
             "rotated": rotated_entry,
-            "coefficients": coefficients_entry(
-                coded.as_ref(),
-                coeff_dtype,
-                g,
-                [coefficient_layers(model), i.height, i.width, 4],
-                scale,
-                offset,
-            ),
-            "bins": {
-                "name": bins_name,
-                "dtype": bins_dtype,
-                "shape": [i.height, i.width],
-            },
+            "coefficients": coefficients,
+            "bins": bins,
         },
         "slot_cluster": rotated.slot_cluster,
         "skies": skies,
@@ -433,11 +499,15 @@ pub fn export_files(model: &Model, opts: &ExportOptions) -> Result<Vec<WebFile>>
             name: "rotated.bin".into(),
             bytes: rotated_bytes,
         },
-        WebFile {
-            name: bins_name.into(),
-            bytes: bins_bytes,
-        },
     ];
+    if let Some(p) = pyramid {
+        files.extend(p.files);
+        return Ok(files);
+    }
+    files.push(WebFile {
+        name: bins_name.into(),
+        bytes: bins_bytes,
+    });
     match coded {
         Some(c) => files.extend(c.files),
         None => files.push(WebFile {
@@ -707,10 +777,20 @@ fn coefficients_entry(
 /// (`png-grey8`: value = R) when every value is below 256, else 8-bit RGB
 /// (`png-rgb16`: value = 256·R + G, B = 0).
 fn slot_map_png(values: &[u16], w: usize, h: usize) -> Result<(&'static str, Vec<u8>)> {
+    let wide = values.iter().any(|&v| v >= 256);
+    Ok((slot_map_dtype(wide), slot_png(values, w, h, wide)?))
+}
+
+/// The `dtype` of slot maps of values to 65535 (`wide`) or below 256.
+fn slot_map_dtype(wide: bool) -> &'static str {
+    if wide { "png-rgb16" } else { "png-grey8" }
+}
+
+/// A slot map as [`slot_map_png`] codes it, the kind (`wide`) given.
+fn slot_png(values: &[u16], w: usize, h: usize, wide: bool) -> Result<Vec<u8>> {
     use image::ImageEncoder;
-    if values.iter().all(|&v| v < 256) {
-        let png = crate::model::plane_coding::encode_map(values, w, h)?;
-        return Ok(("png-grey8", png));
+    if !wide {
+        return crate::model::plane_coding::encode_map(values, w, h);
     }
     let fail = |e: image::ImageError| Error::Invalid(format!("PNG coding of a {w}×{h} map: {e}"));
     let mut out = Vec::new();
@@ -725,7 +805,7 @@ fn slot_map_png(values: &[u16], w: usize, h: usize) -> Result<(&'static str, Vec
     )
     .write_image(&rgb, w as u32, h as u32, image::ExtendedColorType::Rgb8)
     .map_err(fail)?;
-    Ok(("png-rgb16", out))
+    Ok(out)
 }
 
 /// What [`export`] wrote.
@@ -778,7 +858,13 @@ pub const WEB_FOLDER: FolderKind = FolderKind {
     owns: |name| {
         matches!(
             name,
-            "index.html" | "viewer.js" | "style.css" | "model.json" | PLANES_FOLDER | SLOT_MAP_NAME
+            "index.html"
+                | "viewer.js"
+                | "style.css"
+                | "model.json"
+                | PLANES_FOLDER
+                | SLOT_MAP_NAME
+                | crate::web::pyramid::TILES_FOLDER
         ) || name.ends_with(".bin")
     },
 };
@@ -1035,23 +1121,12 @@ mod tests {
     /// coefficients.bin and no bins.bin.
     #[test]
     fn coded_export_ships_the_models_own_images() {
-        use crate::model::plane_coding::{decode_map, encode_tile, tiles};
+        use crate::model::plane_coding::{decode_map, tiles};
         use crate::model::tests::clustered;
         let opts = ExportOptions {
             skies: Vec::new(),
             ..ExportOptions::default()
         };
-        let mut tiled = coded(tiny_model(Quantization::F32, Alignment::None));
-        // Tiles of 2 (the images' contents do not matter to the export).
-        let parts = tiles(3, 2, 2);
-        let planes = 3 * tiled.info.components;
-        tiled.coded.as_mut().unwrap().tile = 2;
-        tiled.coded.as_mut().unwrap().images = (0..planes * parts.len())
-            .map(|j| {
-                let (_, _, w, h) = parts[j % parts.len()];
-                encode_tile(&vec![(j % 200) as u8; w * h], w, h, 50).unwrap()
-            })
-            .collect();
         for model in [
             coded(tiny_model(Quantization::F32, Alignment::MajorAxis)),
             coded(clustered(
@@ -1062,7 +1137,6 @@ mod tests {
                 &tiny_model(Quantization::F32, Alignment::MajorAxis),
                 3,
             )),
-            tiled,
         ] {
             let files = export_files(&model, &opts).unwrap();
             let file = |name: &str| files.iter().find(|f| f.name == name).map(|f| &f.bytes);
@@ -1116,6 +1190,114 @@ mod tests {
     }
 
     /// Past 256 slots the slot map is RGB: value = 256·R + G.
+    /// A coded model whose planes are tiled goes as a pyramid: level 0 the
+    /// model's images, level 1 its halved codes coded anew, each tile's
+    /// slots a PNG, and model.json naming them by pattern.
+    #[test]
+    fn tiled_coded_model_exports_a_pyramid() {
+        use crate::model::plane_coding::{decode_map, decode_tile, encode_tile, tiles};
+        use crate::model::tests::clustered;
+        use crate::web::pyramid::{halve, image_name, slots_name};
+        let opts = ExportOptions {
+            skies: Vec::new(),
+            ..ExportOptions::default()
+        };
+        let mut model = coded(clustered(
+            &tiny_model(Quantization::F32, Alignment::MajorAxis),
+            3,
+        ));
+        let (w, h) = (model.info.width, model.info.height);
+        let planes = model.coefficients_per_pixel();
+        let Coefficients::U8 { codes, .. } = &model.coefficients else {
+            panic!("coded models hold 8-bit codes");
+        };
+        let codes = codes.clone();
+        // Tiles of 2: the model's codes coded tile by tile.
+        let parts = tiles(w, h, 2);
+        let images: Vec<Vec<u8>> = (0..planes * parts.len())
+            .map(|j| {
+                let (plane, (x0, y0, tw, th)) = (j / parts.len(), parts[j % parts.len()]);
+                let mut buf = Vec::new();
+                for y in y0..y0 + th {
+                    buf.extend((x0..x0 + tw).map(|x| codes[(y * w + x) * planes + plane]));
+                }
+                encode_tile(&buf, tw, th, 100).unwrap()
+            })
+            .collect();
+        let c = model.coded.as_mut().unwrap();
+        c.tile = 2;
+        c.images = images.clone();
+        // (Coarse levels are coded at the model's quality.)
+        c.quality = 100;
+        let files = export_files(&model, &opts).unwrap();
+        let file = |name: &str| files.iter().find(|f| f.name == name).map(|f| &f.bytes);
+        for gone in ["coefficients.bin", "bins.bin", SLOT_MAP_NAME] {
+            assert!(file(gone).is_none(), "{gone}");
+        }
+        let j: serde_json::Value = serde_json::from_slice(file("model.json").unwrap()).unwrap();
+        let c = &j["files"]["coefficients"];
+        assert_eq!(c["dtype"], "webp-pyramid");
+        assert_eq!(c["tile"], 2);
+        assert_eq!(c["planes"], planes);
+        let levels = crate::web::pyramid::levels(w, h, 2);
+        assert_eq!(levels.len(), 2, "{levels:?}");
+        assert_eq!(
+            c["levels"],
+            json!(levels.iter().map(|&(a, b)| [a, b]).collect::<Vec<_>>())
+        );
+        assert_eq!(c["pattern"], crate::web::pyramid::IMAGE_PATTERN);
+        assert_eq!(
+            j["files"]["bins"]["pattern"],
+            crate::web::pyramid::SLOTS_PATTERN
+        );
+        assert_eq!(j["files"]["bins"]["dtype"], "png-grey8");
+        for (at, image) in images.iter().enumerate() {
+            let (x0, y0, _, _) = parts[at % parts.len()];
+            let name = image_name(0, x0 / 2, y0 / 2, at / parts.len());
+            assert_eq!(file(&name), Some(image), "{name} is not the model's image");
+        }
+        let rot = RotatedComponents::new(&model).unwrap();
+        for &(x0, y0, tw, th) in &parts {
+            let got =
+                decode_map(file(&slots_name(0, x0 / 2, y0 / 2)).unwrap(), tw, th, "s").unwrap();
+            let want: Vec<u16> = (y0..y0 + th)
+                .flat_map(|y| (x0..x0 + tw).map(move |x| (y, x)))
+                .map(|(y, x)| rot.pixel_slot[y * w + x])
+                .collect();
+            assert_eq!(got, want);
+        }
+        // Level 1, one tile: the halved codes within the coding's error.
+        let half = halve(&codes, &rot.pixel_slot, (w, h), planes);
+        let (lw, lh) = levels[1];
+        let slots = decode_map(file(&slots_name(1, 0, 0)).unwrap(), lw, lh, "s").unwrap();
+        assert_eq!(slots, half.slots);
+        for plane in 0..planes {
+            let mut back = vec![0u8; lw * lh];
+            decode_tile(
+                file(&image_name(1, 0, 0, plane)).unwrap(),
+                lw,
+                lh,
+                &mut back,
+                "t",
+            )
+            .unwrap();
+            for (i, &b) in back.iter().enumerate() {
+                let want = half.codes[i * planes + plane] as i32;
+                assert!(
+                    (b as i32 - want).abs() <= 3,
+                    "plane {plane}: {b} for {want}"
+                );
+            }
+        }
+        // The page's three, model.json, rotated.bin; level 0 and 1 tiles.
+        assert_eq!(
+            files.len(),
+            5 + images.len() + parts.len() + planes + 1,
+            "{:?}",
+            files.iter().map(|f| &f.name).collect::<Vec<_>>()
+        );
+    }
+
     #[test]
     fn wide_slot_maps_are_rgb() {
         let values: Vec<u16> = (0..12).map(|i| i * 97).collect();
