@@ -1241,3 +1241,40 @@ fn browser_relights_a_tile_pyramid() {
         "level 2 is not the CLI's picture: {psnr:.2} dB"
     );
 }
+
+/// A tile missing from a pyramid's folder (a partial upload) stops the
+/// page with an error that names the file, not a picture with a hole.
+#[test]
+fn a_missing_tile_is_named() {
+    use eigenlight::web::pyramid::image_name;
+    let root = tiled_fixture();
+    let out = tempfile::tempdir().unwrap();
+    let site = out.path().join("site");
+    let run = eigenlight_cmd(root)
+        .args(["export-web", "mt.safetensors", "-o"])
+        .arg(&site)
+        .output()
+        .unwrap();
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let gone = image_name(0, 1, 0, 3);
+    std::fs::remove_file(site.join(&gone)).unwrap();
+    let served = std::sync::Arc::new(eigenlight::web::Site::from_dir(&site).unwrap());
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let addr = listener.local_addr().unwrap();
+    // (The server thread ends with the test binary.)
+    std::thread::spawn(move || eigenlight::web::serve(listener, served));
+    let r = page_report(
+        &format!("http://{addr}/index.html?light=0.3,-0.4,0.8&test=1"),
+        &[format!("--window-size={TW},{}", TH.max(240))],
+    );
+    assert_eq!(r.kind, "error", "{r:?}");
+    assert!(
+        r.text.contains(&gone) && r.text.contains("404"),
+        "the error does not name {gone}: {}",
+        r.text
+    );
+}
