@@ -515,6 +515,49 @@ impl Model {
         Ok(out)
     }
 
+    /// The model of every `step`-th pixel of every `step`-th row (from the
+    /// top left), its coded planes, if any, left out (the codes kept as
+    /// 8-bit values): a small stand-in for the whole image where only its
+    /// statistics matter, such as a big model's exposure under a sky.
+    pub fn strided(&self, step: usize) -> Model {
+        let step = step.max(1);
+        let (width, height) = (self.info.width, self.info.height);
+        let (w, h) = (width.div_ceil(step), height.div_ceil(step));
+        let per = self.coefficients_per_pixel();
+        fn every<T: Copy>(
+            v: &[T],
+            per: usize,
+            (width, w, h, step): (usize, usize, usize, usize),
+        ) -> Vec<T> {
+            if v.is_empty() {
+                return Vec::new();
+            }
+            (0..h)
+                .flat_map(|y| (0..w).map(move |x| (y * step * width + x * step) * per))
+                .flat_map(|at| v[at..at + per].iter().copied())
+                .collect()
+        }
+        let mut out = self.without_values();
+        out.info.width = w;
+        out.info.height = h;
+        out.coefficients = match &self.coefficients {
+            Coefficients::F32(v) => Coefficients::F32(every(v, per, (width, w, h, step))),
+            Coefficients::F16(v) => Coefficients::F16(every(v, per, (width, w, h, step))),
+            Coefficients::U8 {
+                codes,
+                scale,
+                offset,
+            } => Coefficients::U8 {
+                codes: every(codes, per, (width, w, h, step)),
+                scale: scale.clone(),
+                offset: offset.clone(),
+            },
+        };
+        out.angle_bins = every(&self.angle_bins, 1, (width, w, h, step));
+        out.cluster = every(&self.cluster, 1, (width, w, h, step));
+        out
+    }
+
     /// The bytes of the model's file (header and every tensor), counted
     /// without writing it.
     pub fn file_bytes(&self) -> Result<u64> {
@@ -1153,6 +1196,15 @@ pub(crate) mod tests {
         assert_eq!(&cf[..per], &full[(3 * 9 + 2) * per..(3 * 9 + 3) * per]);
         assert_eq!(c.cluster[5], m.cluster[4 * 9 + 3]);
         assert!(m.crop(6, 0, 4, 1).is_err());
+        // Every third pixel of every third row: 3 × 3 of the 9 × 7.
+        let s = m.strided(3);
+        assert_eq!((s.info.width, s.info.height), (3, 3));
+        let sf = s.coefficients_f32();
+        let at = |x: usize, y: usize| &full[(y * 9 + x) * per..(y * 9 + x + 1) * per];
+        assert_eq!(&sf[4 * per..5 * per], at(3, 3));
+        assert_eq!(&sf[8 * per..], at(6, 6));
+        assert_eq!(s.cluster[7], m.cluster[6 * 9 + 3]);
+        assert_eq!(m.strided(1), m);
     }
 
     #[test]

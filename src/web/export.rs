@@ -518,6 +518,11 @@ pub fn export_files(model: &Model, opts: &ExportOptions) -> Result<Vec<WebFile>>
     Ok(files)
 }
 
+/// Pixels past which a sky's exposure is measured on a strided sample of
+/// the image (4 Mpx: the largest image coded whole).
+pub const EXPOSURE_PIXELS: usize =
+    crate::model::plane_coding::TILED_SIDE * crate::model::plane_coding::TILED_SIDE;
+
 /// The built-in skies of `opts` as `model.json` gives them (each with
 /// its light maps and an exposure for the page to start at); an error for
 /// a name that is not unique letters, digits, `-` and `_`.
@@ -542,8 +547,15 @@ fn skies_json(
         }
     }
     let needs_relighter = !opts.skies.is_empty();
+    // A big image's exposure is that of a pixel sample of about
+    // EXPOSURE_PIXELS (a strided model; the 99th percentile of luminance
+    // barely moves), not of a relighter holding a second copy of every
+    // coefficient (3 GB at 80 Mpx).
+    let px = model.info.width * model.info.height;
+    let step = (px as f64 / EXPOSURE_PIXELS as f64).sqrt().ceil() as usize;
+    let sample = (step > 1).then(|| model.strided(step));
     let relighter = if needs_relighter {
-        Some(Relighter::new(model)?)
+        Some(Relighter::new(sample.as_ref().unwrap_or(model))?)
     } else {
         None
     };
