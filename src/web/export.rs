@@ -548,9 +548,9 @@ fn skies_json(
     }
     let needs_relighter = !opts.skies.is_empty();
     // A big image's exposure is that of a pixel sample of about
-    // EXPOSURE_PIXELS (a strided model; the 99th percentile of luminance
-    // barely moves), not of a relighter holding a second copy of every
-    // coefficient (3 GB at 80 Mpx).
+    // EXPOSURE_PIXELS (a strided model: at 80 Mpx the 99th percentile of
+    // luminance moved by at most 0.013 EV), not of a relighter holding a
+    // second copy of every coefficient (3 GB at 80 Mpx).
     let px = model.info.width * model.info.height;
     let step = (px as f64 / EXPOSURE_PIXELS as f64).sqrt().ceil() as usize;
     let sample = (step > 1).then(|| model.strided(step));
