@@ -473,46 +473,7 @@ impl Model {
                 "cannot crop {w}×{h} at ({x0}, {y0}) of this {width}×{height} model"
             )));
         }
-        let per = self.coefficients_per_pixel();
-        fn rows<T: Copy>(
-            v: &[T],
-            per: usize,
-            width: usize,
-            x0: usize,
-            y0: usize,
-            w: usize,
-            h: usize,
-        ) -> Vec<T> {
-            if v.is_empty() {
-                return Vec::new();
-            }
-            (y0..y0 + h)
-                .flat_map(|y| {
-                    v[(y * width + x0) * per..(y * width + x0 + w) * per]
-                        .iter()
-                        .copied()
-                })
-                .collect()
-        }
-        let mut out = self.without_values();
-        out.info.width = w;
-        out.info.height = h;
-        out.coefficients = match &self.coefficients {
-            Coefficients::F32(v) => Coefficients::F32(rows(v, per, width, x0, y0, w, h)),
-            Coefficients::F16(v) => Coefficients::F16(rows(v, per, width, x0, y0, w, h)),
-            Coefficients::U8 {
-                codes,
-                scale,
-                offset,
-            } => Coefficients::U8 {
-                codes: rows(codes, per, width, x0, y0, w, h),
-                scale: scale.clone(),
-                offset: offset.clone(),
-            },
-        };
-        out.angle_bins = rows(&self.angle_bins, 1, width, x0, y0, w, h);
-        out.cluster = rows(&self.cluster, 1, width, x0, y0, w, h);
-        Ok(out)
+        Ok(self.resampled((w, h), |x, y| (y0 + y) * width + x0 + x))
     }
 
     /// The model of every `step`-th pixel of every `step`-th row (from the
@@ -523,38 +484,49 @@ impl Model {
         let step = step.max(1);
         let (width, height) = (self.info.width, self.info.height);
         let (w, h) = (width.div_ceil(step), height.div_ceil(step));
-        let per = self.coefficients_per_pixel();
-        fn every<T: Copy>(
+        self.resampled((w, h), |x, y| y * step * width + x * step)
+    }
+
+    /// The model of `w` × `h` pixels, pixel (x, y) being this one's pixel
+    /// `at(x, y)` (an index into its pixels), without coded planes.
+    fn resampled(
+        &self,
+        (w, h): (usize, usize),
+        at: impl Fn(usize, usize) -> usize + Copy,
+    ) -> Model {
+        fn pick<T: Copy>(
             v: &[T],
             per: usize,
-            (width, w, h, step): (usize, usize, usize, usize),
+            (w, h): (usize, usize),
+            at: impl Fn(usize, usize) -> usize + Copy,
         ) -> Vec<T> {
             if v.is_empty() {
                 return Vec::new();
             }
             (0..h)
-                .flat_map(|y| (0..w).map(move |x| (y * step * width + x * step) * per))
-                .flat_map(|at| v[at..at + per].iter().copied())
+                .flat_map(|y| (0..w).map(move |x| at(x, y) * per))
+                .flat_map(|i| v[i..i + per].iter().copied())
                 .collect()
         }
+        let per = self.coefficients_per_pixel();
         let mut out = self.without_values();
         out.info.width = w;
         out.info.height = h;
         out.coefficients = match &self.coefficients {
-            Coefficients::F32(v) => Coefficients::F32(every(v, per, (width, w, h, step))),
-            Coefficients::F16(v) => Coefficients::F16(every(v, per, (width, w, h, step))),
+            Coefficients::F32(v) => Coefficients::F32(pick(v, per, (w, h), at)),
+            Coefficients::F16(v) => Coefficients::F16(pick(v, per, (w, h), at)),
             Coefficients::U8 {
                 codes,
                 scale,
                 offset,
             } => Coefficients::U8 {
-                codes: every(codes, per, (width, w, h, step)),
+                codes: pick(codes, per, (w, h), at),
                 scale: scale.clone(),
                 offset: offset.clone(),
             },
         };
-        out.angle_bins = every(&self.angle_bins, 1, (width, w, h, step));
-        out.cluster = every(&self.cluster, 1, (width, w, h, step));
+        out.angle_bins = pick(&self.angle_bins, 1, (w, h), at);
+        out.cluster = pick(&self.cluster, 1, (w, h), at);
         out
     }
 

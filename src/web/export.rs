@@ -374,25 +374,25 @@ pub fn export_files(model: &Model, opts: &ExportOptions) -> Result<Vec<WebFile>>
     } else {
         model.pixel_bins()
     };
+    // Slot maps of a slot past 255 take two bytes a pixel (one kind for
+    // all of a pyramid's tiles).
+    let wide = pixel_bins.iter().any(|&v| v >= 256);
     let pyramid = match (tiled, &model.coefficients) {
-        (Some(c), Coefficients::U8 { codes, .. }) => {
-            let wide = pixel_bins.iter().any(|&v| v >= 256);
-            Some(crate::web::pyramid::pyramid(
-                (i.width, i.height),
-                model.coefficients_per_pixel(),
-                codes,
-                &pixel_bins,
-                c,
-                &move |v, w, h| slot_png(v, w, h, wide),
-            )?)
-        }
+        (Some(c), Coefficients::U8 { codes, .. }) => Some(crate::web::pyramid::pyramid(
+            (i.width, i.height),
+            model.coefficients_per_pixel(),
+            codes,
+            &pixel_bins,
+            c,
+            &move |v, w, h| slot_png(v, w, h, wide),
+        )?),
         (Some(_), _) => {
             return Err(Error::Invalid("a coded model without 8-bit codes".into()));
         }
         (None, _) => None,
     };
     let (bins_name, bins_dtype, bins_bytes) = if pyramid.is_some() {
-        let wide = pixel_bins.iter().any(|&v| v >= 256);
+        // Each tile's own (named by the pattern below).
         ("", slot_map_dtype(wide), Vec::new())
     } else if coded.is_some() {
         let (dtype, png) = slot_map_png(&pixel_bins, i.width, i.height)?;
