@@ -36,6 +36,37 @@ seconds() { # /usr/bin/time -v log → wall seconds
         awk -F: '{ if (NF == 3) print $1 * 3600 + $2 * 60 + $3; else print $1 * 60 + $2 }'
 }
 rss_mb() { grep 'Maximum resident set size' "$1" | awk '{print $NF / 1024}'; }
+page() { # URL, log → Chromium on the page in the background (its pid in $browser)
+    local profile
+    profile=$(mktemp -d)
+    profiles+=("$profile")
+    timeout 120 "$chromium" --headless --no-sandbox --use-angle=swiftshader \
+        --enable-unsafe-swiftshader --disable-background-networking --no-first-run \
+        --force-device-scale-factor=1 --window-size=1920,1080 \
+        --user-data-dir="$profile" --enable-logging=stderr --v=0 "$1" 2>"$2" &
+    browser=$!
+}
+stop_page() {
+    kill "$browser" 2>/dev/null || true
+    wait "$browser" 2>/dev/null || true
+    rm -rf "${profiles[@]}"
+    profiles=()
+}
+profiles=()
+report() { # log, kind → the text of the page's first report of that kind
+    local text
+    for _ in $(seq 1200); do
+        text=$(grep -o "\"eigenlight-$2 [^\"]*" "$1" | head -1 | cut -d' ' -f2- || true)
+        [ -n "$text" ] && { echo "$text"; return 0; }
+        if grep -q '"eigenlight-error' "$1"; then
+            echo "the page failed: $(grep -o '"eigenlight-error [^"]*' "$1" | head -1)" >&2
+            return 1
+        fi
+        sleep 0.1
+    done
+    echo "the page reported no $2 within 120 s" >&2
+    return 1
+}
 : >"$out/big-view.jsonl"
 for size in ${EIGENLIGHT_BIG_SIZES:-10000x8000}; do
     model="$work/m-$size.safetensors"
@@ -55,46 +86,18 @@ for size in ${EIGENLIGHT_BIG_SIZES:-10000x8000}; do
     sleep 1
     views=()
     for turn in 1 2 3; do
-        profile=$(mktemp -d)
-        timeout 120 "$chromium" --headless --no-sandbox --use-angle=swiftshader \
-            --enable-unsafe-swiftshader --disable-background-networking --no-first-run \
-            --force-device-scale-factor=1 --window-size=1920,1080 \
-            --user-data-dir="$profile" --enable-logging=stderr --v=0 \
-            "http://127.0.0.1:$port/index.html?report=1" 2>"$log" &
-        browser=$!
-        ms=""
-        for _ in $(seq 1200); do
-            ms=$(grep -o '"eigenlight-view [0-9]*' "$log" | awk '{print $2}' | head -1 || true)
-            err=$(grep -o '"eigenlight-error [^"]*' "$log" | head -1 || true)
-            [ -n "$ms" ] || [ -n "$err" ] && break
-            sleep 0.1
-        done
-        kill "$browser" 2>/dev/null || true
-        wait "$browser" 2>/dev/null || true
-        rm -rf "$profile"
-        [ -n "$err" ] && { echo "$size: the page failed: $err" >&2; kill "$server"; exit 1; }
-        echo "$size: first view, turn $turn: ${ms:-none} ms" >&2
-        views+=("${ms:-null}")
+        page "http://127.0.0.1:$port/index.html?report=1" "$log"
+        ms=$(report "$log" view) || { stop_page; kill "$server"; exit 1; }
+        stop_page
+        echo "$size: first view, turn $turn: $ms ms" >&2
+        views+=("$ms")
     done
     # Relighting the fitted view: 20 frames, each with χ recomputed.
-    profile=$(mktemp -d)
-    timeout 120 "$chromium" --headless --no-sandbox --use-angle=swiftshader \
-        --enable-unsafe-swiftshader --disable-background-networking --no-first-run \
-        --force-device-scale-factor=1 --window-size=1920,1080 \
-        --user-data-dir="$profile" --enable-logging=stderr --v=0 \
-        "http://127.0.0.1:$port/index.html?report=1&bench=20" 2>"$log" &
-    browser=$!
-    frame=""
-    for _ in $(seq 1200); do
-        frame=$(grep -o '"eigenlight-bench [0-9. ]*' "$log" | head -1 | cut -d' ' -f2- || true)
-        [ -n "$frame" ] && break
-        sleep 0.1
-    done
-    kill "$browser" 2>/dev/null || true
-    wait "$browser" 2>/dev/null || true
-    rm -rf "$profile"
-    echo "$size: a frame of the fitted view (whole, chi, GPU sum ms): ${frame:-none}" >&2
-    read -r f_whole f_chi f_sum <<<"${frame:-null null null}"
+    page "http://127.0.0.1:$port/index.html?report=1&bench=20" "$log"
+    frame=$(report "$log" bench) || { stop_page; kill "$server"; exit 1; }
+    stop_page
+    echo "$size: a frame of the fitted view (whole, chi, GPU sum ms): $frame" >&2
+    read -r f_whole f_chi f_sum <<<"$frame"
     kill "$server"
     files=$(find "$work/web" -type f | wc -l)
     echo "{\"size\": \"$size\", \"model_bytes\": $(stat -c %s "$model"), \"export_bytes\": $(du -sb "$work/web" | cut -f1), \"export_files\": $files, \"export_web\": {\"seconds\": $ex_s, \"rss_mb\": $ex_mb}, \"first_view_ms\": [$(IFS=,; echo "${views[*]}")], \"frame_ms\": {\"whole\": $f_whole, \"chi\": $f_chi, \"gpu_sum\": $f_sum}}" >>"$out/big-view.jsonl"

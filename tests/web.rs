@@ -44,15 +44,7 @@ fn fixture() -> &'static Fixture {
     F.get_or_init(|| {
         let dir = tempfile::tempdir().unwrap();
         let root = dir.path().to_path_buf();
-        let data = root.join("data");
-        std::fs::create_dir(&data).unwrap();
-        let lights: Vec<[f64; 3]> = HemisphereGrid::new(7, Projection::Equidistant)
-            .unwrap()
-            .cells()
-            .iter()
-            .map(|c| c.direction)
-            .collect();
-        common::render_dataset(&data, SceneKind::Spheres, W, H, &lights);
+        spheres_under_the_q7_cells(&root, W, H);
         let model = root.join("m.safetensors");
         for extra in [
             // The f16 path (coefficients.bin); coded models are `mw*`.
@@ -148,6 +140,20 @@ fn fixture() -> &'static Fixture {
             model,
         }
     })
+}
+
+/// `root/data`: the spheres at `w` × `h`, lit from the cell centres of the
+/// Q = 7 grid.
+fn spheres_under_the_q7_cells(root: &Path, w: usize, h: usize) {
+    let data = root.join("data");
+    std::fs::create_dir(&data).unwrap();
+    let lights: Vec<[f64; 3]> = HemisphereGrid::new(7, Projection::Equidistant)
+        .unwrap()
+        .cells()
+        .iter()
+        .map(|c| c.direction)
+        .collect();
+    common::render_dataset(&data, SceneKind::Spheres, w, h, &lights);
 }
 
 fn eigenlight_cmd(dir: &Path) -> Command {
@@ -1110,15 +1116,7 @@ fn tiled_fixture() -> &'static Path {
     static F: OnceLock<tempfile::TempDir> = OnceLock::new();
     F.get_or_init(|| {
         let dir = tempfile::tempdir().unwrap();
-        let data = dir.path().join("data");
-        std::fs::create_dir(&data).unwrap();
-        let lights: Vec<[f64; 3]> = HemisphereGrid::new(7, Projection::Equidistant)
-            .unwrap()
-            .cells()
-            .iter()
-            .map(|c| c.direction)
-            .collect();
-        common::render_dataset(&data, SceneKind::Spheres, TW, TH, &lights);
+        spheres_under_the_q7_cells(dir.path(), TW, TH);
         let out = eigenlight_cmd(dir.path())
             .args([
                 "compress",
