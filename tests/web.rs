@@ -939,7 +939,6 @@ fn code_layers(model: &eigenlight::model::Model) -> Vec<u8> {
 /// to code table is the inverse of `plane_coding::luma_to_rgb`.
 #[test]
 fn browser_decodes_coded_planes_to_the_cli_codes() {
-    use eigenlight::model::plane_coding::luma_to_rgb;
     for name in ["mw.safetensors", "mwc.safetensors", "mwa.safetensors"] {
         let model = fixture_model(name);
         assert!(model.coded.is_some(), "{name} is coded");
@@ -952,15 +951,7 @@ fn browser_decodes_coded_planes_to_the_cli_codes() {
         assert_eq!(images.len(), model.coded.as_ref().unwrap().images.len());
         for (img, want) in images.iter().zip(&model.coded.as_ref().unwrap().images) {
             let path = img.as_str().unwrap();
-            let answer = raw(
-                &s.addr,
-                format!("GET /{path} HTTP/1.1\r\nHost: {}\r\n\r\n", s.addr).as_bytes(),
-            );
-            let at = answer.windows(4).position(|w| w == b"\r\n\r\n").unwrap() + 4;
-            let head = String::from_utf8_lossy(&answer[..at]).into_owned();
-            assert!(head.starts_with("HTTP/1.1 200"), "{path}: {head}");
-            assert_eq!(header(&head, "content-type"), Some("image/webp"), "{path}");
-            assert_eq!(&answer[at..], &want[..], "{path} is not the model's image");
+            assert_serves_the_image(&s, path, want);
         }
         let (status, _) = get(
             &s.addr,
@@ -970,25 +961,46 @@ fn browser_decodes_coded_planes_to_the_cli_codes() {
             status, 404,
             "{name}: a coded export has no coefficients.bin"
         );
-        let text = selftest_report(&format!("{}index.html?selftest=codes", s.url));
-        let got: serde_json::Value = serde_json::from_str(&text)
-            .unwrap_or_else(|e| panic!("{name}: the page's self test gave {text:?} ({e})"));
-        let table: Vec<u64> = (0..=255u8).map(|y| luma_to_rgb(y) as u64).collect();
-        assert_eq!(got["luma_to_red"], serde_json::json!(table), "{name}");
-        let layers = code_layers(&model);
-        assert_eq!(got["length"], layers.len(), "{name}");
-        assert_eq!(
-            got["codes"],
-            fnv1a(layers),
-            "{name}: the page's decoded codes are not the CLI's"
-        );
-        let rot = eigenlight::synthesis::rotated::RotatedComponents::new(&model).unwrap();
-        assert_eq!(
-            got["slots"],
-            fnv1a(rot.pixel_slot.iter().flat_map(|v| v.to_le_bytes())),
-            "{name}: the page's slots are not the CLI's"
-        );
+        assert_page_holds_the_cli_codes(&s, &model, name);
     }
+}
+
+/// The image at `path` of server `s` is `want`, byte for byte, as WebP.
+fn assert_serves_the_image(s: &Server, path: &str, want: &[u8]) {
+    let answer = raw(
+        &s.addr,
+        format!("GET /{path} HTTP/1.1\r\nHost: {}\r\n\r\n", s.addr).as_bytes(),
+    );
+    let at = answer.windows(4).position(|w| w == b"\r\n\r\n").unwrap() + 4;
+    let head = String::from_utf8_lossy(&answer[..at]).into_owned();
+    assert!(head.starts_with("HTTP/1.1 200"), "{path}: {head}");
+    assert_eq!(header(&head, "content-type"), Some("image/webp"), "{path}");
+    assert_eq!(&answer[at..], want, "{path} is not the model's image");
+}
+
+/// The page served by `s` (`?selftest=codes`) holds exactly the CLI's
+/// codes and slots of `model` (for a pyramid, its level 0), through the
+/// inverse of `plane_coding::luma_to_rgb`.
+fn assert_page_holds_the_cli_codes(s: &Server, model: &eigenlight::model::Model, name: &str) {
+    use eigenlight::model::plane_coding::luma_to_rgb;
+    let text = selftest_report(&format!("{}index.html?selftest=codes", s.url));
+    let got: serde_json::Value = serde_json::from_str(&text)
+        .unwrap_or_else(|e| panic!("{name}: the page's self test gave {text:?} ({e})"));
+    let table: Vec<u64> = (0..=255u8).map(|y| luma_to_rgb(y) as u64).collect();
+    assert_eq!(got["luma_to_red"], serde_json::json!(table), "{name}");
+    let layers = code_layers(model);
+    assert_eq!(got["length"], layers.len(), "{name}");
+    assert_eq!(
+        got["codes"],
+        fnv1a(layers),
+        "{name}: the page's decoded codes are not the CLI's"
+    );
+    let rot = eigenlight::synthesis::rotated::RotatedComponents::new(model).unwrap();
+    assert_eq!(
+        got["slots"],
+        fnv1a(rot.pixel_slot.iter().flat_map(|v| v.to_le_bytes())),
+        "{name}: the page's slots are not the CLI's"
+    );
 }
 
 /// Coded models relight in the page as `eigenlight relight` relights them:
@@ -1172,26 +1184,9 @@ fn browser_relights_a_tile_pyramid() {
     for (j, want) in coded.images.iter().enumerate() {
         let col = parts[j % parts.len()].0 / coded.tile;
         let path = eigenlight::web::pyramid::image_name(0, col, 0, j / parts.len());
-        let answer = raw(
-            &s.addr,
-            format!("GET /{path} HTTP/1.1\r\nHost: {}\r\n\r\n", s.addr).as_bytes(),
-        );
-        let at = answer.windows(4).position(|w| w == b"\r\n\r\n").unwrap() + 4;
-        assert_eq!(&answer[at..], &want[..], "{path} is not the model's image");
+        assert_serves_the_image(&s, &path, want);
     }
-    let text = selftest_report(&format!("{}index.html?selftest=codes", s.url));
-    let got: serde_json::Value = serde_json::from_str(&text).unwrap();
-    assert_eq!(
-        got["codes"],
-        fnv1a(code_layers(&model)),
-        "the page's level-0 codes are not the CLI's"
-    );
-    let rot = eigenlight::synthesis::rotated::RotatedComponents::new(&model).unwrap();
-    assert_eq!(
-        got["slots"],
-        fnv1a(rot.pixel_slot.iter().flat_map(|v| v.to_le_bytes())),
-        "the page's level-0 slots are not the CLI's"
-    );
+    assert_page_holds_the_cli_codes(&s, &model, "mt.safetensors (level 0)");
     let dir = tempfile::tempdir().unwrap();
     let light = "light=0.3,-0.4,0.8&exposure=0";
     let want = cli_relight_at(
