@@ -1,10 +1,10 @@
 //! `eigenlight export-web` (a static web viewer folder) and `eigenlight view`
 //! (the same, served on 127.0.0.1).
 
+use super::progress::Bars;
 use anyhow::{Context, Result, bail};
 use clap::ValueEnum;
 use eigenlight::error::escaped;
-use eigenlight::model::Model;
 use eigenlight::web::{self, ExportOptions, Precision, Site};
 use serde_json::json;
 use std::net::{IpAddr, SocketAddr, TcpListener};
@@ -65,11 +65,6 @@ pub struct ViewArgs {
     pub rotated: RotatedPrecision,
 }
 
-fn load(path: &Path) -> Result<Model> {
-    eigenlight::model::load_model(path)
-        .with_context(|| format!("cannot read model {}", escaped(path)))
-}
-
 fn options(model: &Path, rotated: RotatedPrecision) -> ExportOptions {
     ExportOptions {
         rotated: rotated.into(),
@@ -84,9 +79,12 @@ pub fn run_export(a: ExportArgs, quiet: bool) -> Result<()> {
         &[],
         Some((&a.output, &web::export::WEB_FOLDER)),
     )?;
-    let model = load(&a.model)?;
+    // Read by the export: a big coded model's planes are decoded a band at
+    // a time there, not held whole.
+    let bars = Bars::new(quiet);
+    let opts = options(&a.model, a.rotated);
     let summary =
-        web::export(&model, &a.output, &options(&a.model, a.rotated)).with_context(|| {
+        web::export::export_file(&a.model, &a.output, &opts, &bars).with_context(|| {
             format!(
                 "cannot export model {} as the web viewer {}",
                 escaped(&a.model),
@@ -116,21 +114,21 @@ pub fn run_export(a: ExportArgs, quiet: bool) -> Result<()> {
 }
 
 pub fn run_view(a: ViewArgs, quiet: bool) -> Result<()> {
-    let model = load(&a.model)?;
     // Export to a temporary folder and hold its files in memory: only those
     // exact names are served, and nothing is left behind on Ctrl-C.
     let dir = tempfile::Builder::new()
         .prefix("eigenlight-view-")
         .tempdir()
         .context("cannot make a temporary folder for the viewer")?;
-    web::export(&model, dir.path(), &options(&a.model, a.rotated)).with_context(|| {
+    let bars = Bars::new(quiet);
+    let opts = options(&a.model, a.rotated);
+    web::export::export_file(&a.model, dir.path(), &opts, &bars).with_context(|| {
         format!(
             "cannot export model {} as the web viewer {}",
             escaped(&a.model),
             escaped(dir.path())
         )
     })?;
-    drop(model);
     let mut site = Site::from_dir(dir.path())
         .with_context(|| format!("cannot read back {}", escaped(dir.path())))?;
     drop(dir);

@@ -71,6 +71,7 @@ pub use coefficients::{
     group_ranges, round_basis_8bit, u8_parameters, uniform_parameters, widen_ranges,
 };
 pub use load::{ModelFormat, load_model};
+pub(crate) use read::decode_band;
 pub use read::format_version;
 pub use settings::{
     Alignment, BasisKind, ColorBasis, Interpolation, InterpolationSpace, Quantization,
@@ -395,6 +396,15 @@ impl Model {
     /// scales and offsets kept) and without coded planes: what a model
     /// made from this one starts from, without copying every pixel's values.
     pub fn without_values(&self) -> Model {
+        Model {
+            angle_bins: self.angle_bins.clone(),
+            cluster: self.cluster.clone(),
+            ..self.header_only()
+        }
+    }
+
+    /// [`Model::without_values`] without the per-pixel maps either (empty).
+    fn header_only(&self) -> Model {
         let coefficients = match &self.coefficients {
             Coefficients::F32(_) => Coefficients::F32(Vec::new()),
             Coefficients::F16(_) => Coefficients::F16(Vec::new()),
@@ -409,8 +419,8 @@ impl Model {
             basis: self.basis.clone(),
             mean: self.mean.clone(),
             coefficients,
-            angle_bins: self.angle_bins.clone(),
-            cluster: self.cluster.clone(),
+            angle_bins: Vec::new(),
+            cluster: Vec::new(),
             covered: self.covered.clone(),
             coded: None,
         }
@@ -509,9 +519,7 @@ impl Model {
                 .collect()
         }
         let per = self.coefficients_per_pixel();
-        let mut out = self.without_values();
-        out.info.width = w;
-        out.info.height = h;
+        let mut out = self.resampled_maps((w, h), at);
         out.coefficients = match &self.coefficients {
             Coefficients::F32(v) => Coefficients::F32(pick(v, per, (w, h), at)),
             Coefficients::F16(v) => Coefficients::F16(pick(v, per, (w, h), at)),
@@ -525,9 +533,63 @@ impl Model {
                 offset: offset.clone(),
             },
         };
-        out.angle_bins = pick(&self.angle_bins, 1, (w, h), at);
-        out.cluster = pick(&self.cluster, 1, (w, h), at);
         out
+    }
+
+    /// [`Model::resampled`]'s model without coefficient values (empty, their
+    /// scales and offsets kept): the sizes and per-pixel maps only.
+    fn resampled_maps(
+        &self,
+        (w, h): (usize, usize),
+        at: impl Fn(usize, usize) -> usize + Copy,
+    ) -> Model {
+        let pick = |v: &[u16]| -> Vec<u16> {
+            if v.is_empty() {
+                return Vec::new();
+            }
+            (0..h)
+                .flat_map(|y| (0..w).map(move |x| v[at(x, y)]))
+                .collect()
+        };
+        // Built field by field: the maps are not copied whole first.
+        let empty = Model {
+            angle_bins: Vec::new(),
+            cluster: Vec::new(),
+            ..self.header_only()
+        };
+        Model {
+            info: ModelInfo {
+                width: w,
+                height: h,
+                ..empty.info
+            },
+            angle_bins: pick(&self.angle_bins),
+            cluster: pick(&self.cluster),
+            ..empty
+        }
+    }
+
+    /// [`Model::strided`] of a model whose 8-bit codes are given
+    /// (`codes`, `[pixel][plane]` of the strided pixels in raster order)
+    /// rather than taken from its own: for a model read with its planes
+    /// left coded, whose codes are decoded a band at a time.
+    pub(crate) fn strided_with_codes(&self, step: usize, codes: Vec<u8>) -> Result<Model> {
+        let step = step.max(1);
+        let (width, height) = (self.info.width, self.info.height);
+        let (w, h) = (width.div_ceil(step), height.div_ceil(step));
+        let mut out = self.resampled_maps((w, h), |x, y| y * step * width + x * step);
+        match &mut out.coefficients {
+            Coefficients::U8 { codes: c, .. }
+                if codes.len() == w * h * self.coefficients_per_pixel() =>
+            {
+                *c = codes;
+                Ok(out)
+            }
+            _ => Err(Error::Invalid(format!(
+                "{} codes for a {w}×{h} sample of 8-bit codes",
+                codes.len()
+            ))),
+        }
     }
 
     /// The bytes of the model's file (header and every tensor), counted

@@ -75,8 +75,26 @@ pub fn tiles(width: usize, height: usize, tile: usize) -> Vec<(usize, usize, usi
 }
 
 /// Codes one tile of codes (each `< CODE_LEVELS`, row-major, `w` × `h`) as a
-/// lossy WebP image of quality `quality` (0–100).
+/// lossy WebP image of quality `quality` (0–100), at libwebp's slowest,
+/// smallest setting.
 pub fn encode_tile(codes: &[u8], w: usize, h: usize, quality: u8) -> Result<Vec<u8>> {
+    // Method 6 (trellis quantisation in the RD search): against method 4,
+    // 5–8 % fewer bytes at equal or better PSNR (shared POV-Ray dome P = 60
+    // q95: 3.33 against 3.52 B/px, 22.27 against 22.26 dB held out; relief
+    // coin 4.82 against 5.25, 32.59 against 32.53), for ~15 % more encoding
+    // time on the 4000×3000 dome's 30 planes (11.8 against 10.2 s on 2
+    // cores).
+    encode_tile_at(codes, w, h, quality, 6)
+}
+
+/// [`encode_tile`] at libwebp's effort `method` (0 fastest – 6 smallest).
+pub fn encode_tile_at(
+    codes: &[u8],
+    w: usize,
+    h: usize,
+    quality: u8,
+    method: u8,
+) -> Result<Vec<u8>> {
     let fail = |what: &str| Error::Invalid(format!("WebP coding of a {w}×{h} plane: {what}"));
     if w == 0 || h == 0 || w > MAX_TILE || h > MAX_TILE || codes.len() != w * h {
         return Err(fail("size out of range"));
@@ -86,13 +104,7 @@ pub fn encode_tile(codes: &[u8], w: usize, h: usize, quality: u8) -> Result<Vec<
     // Spatial noise shaping moves bits by a perceptual measure of a photo;
     // a coefficient plane is scored by squared error, so it is off.
     config.sns_strength = 0;
-    // The slowest, smallest setting (trellis quantisation in the RD
-    // search): against method 4, 5–8 % fewer bytes at equal or better
-    // PSNR (shared POV-Ray dome P = 60 q95: 3.33 against 3.52 B/px,
-    // 22.27 against 22.26 dB held out; relief coin 4.82 against 5.25,
-    // 32.59 against 32.53), for ~15 % more encoding time on the
-    // 4000×3000 dome's 30 planes (11.8 against 10.2 s on 2 cores).
-    config.method = 6;
+    config.method = method.min(6) as i32;
     let mut pic = webp::WebPPicture::new().map_err(|_| fail("libwebp version mismatch"))?;
     pic.use_argb = 0;
     pic.colorspace = webp::WebPEncCSP::WEBP_YUV420;

@@ -23,6 +23,23 @@ impl Model {
         Model::parse(&FileTensors::new(&file, path)?, path, true)
     }
 
+    /// [`Model::load`] of a coded model with its planes left coded: the
+    /// codes are empty and its images only checked by their headers, so
+    /// the model holds a few bytes a pixel. It is good only for what reads
+    /// the codes from its planes a row of tiles at a time (the web
+    /// export's tile pyramid), so only a model whose planes are tiled is
+    /// read so; any other it gives as [`Model::load`].
+    pub(crate) fn load_planes_coded(path: &Path) -> Result<Model> {
+        let file = crate::files::open_input(path, u64::MAX)?;
+        let model = Model::parse(&FileTensors::new(&file, path)?, path, false)?;
+        let side = model.info.width.max(model.info.height);
+        if model.coded.as_ref().is_some_and(|c| c.tile < side) {
+            return Ok(model);
+        }
+        drop(model);
+        Model::load(path)
+    }
+
     /// Parses and validates model bytes; `path` names the file in errors.
     /// Any truncated or edited file gives an error, never a panic.
     pub fn from_bytes(bytes: &[u8], path: &Path) -> Result<Model> {
@@ -540,9 +557,8 @@ impl<'a> Reader<'a> {
 }
 
 /// Decodes a coded model's images (`planes` planes of `w` × `h` in tiles of
-/// side `tile`) into the codes `[pixel][plane]`; a few planes at a time in
-/// parallel, so at most that many decoded planes are held besides the
-/// codes. `what` names them in errors.
+/// side `tile`) into the codes `[pixel][plane]`, a row of tiles at a time
+/// ([`decode_band`]). `what` names them in errors.
 pub(super) fn decode_planes(
     images: &[Vec<u8>],
     w: usize,
@@ -552,12 +568,42 @@ pub(super) fn decode_planes(
     codes: &mut [u8],
     what: &str,
 ) -> Result<()> {
+    if codes.len() != w * h * planes {
+        return Err(Error::Invalid(format!(
+            "{what}: {} codes for {planes} planes of {w}×{h}",
+            codes.len()
+        )));
+    }
+    let tile = tile.max(1);
+    for (band, out) in codes.chunks_mut(tile * w * planes).enumerate() {
+        decode_band(images, (w, h), planes, tile, band, out, what)?;
+    }
+    Ok(())
+}
+
+/// Decodes row `band` of the tiles (side `tile`) of a coded model's images
+/// (`planes` planes of `w` × `h`) into `out`, the codes `[pixel][plane]` of
+/// the band's rows: a few planes at a time, each plane's tiles in parallel,
+/// so at most that many planes of the band are held besides `out`.
+/// `what` names the images in errors.
+pub(crate) fn decode_band(
+    images: &[Vec<u8>],
+    (w, h): (usize, usize),
+    planes: usize,
+    tile: usize,
+    band: usize,
+    out: &mut [u8],
+    what: &str,
+) -> Result<()> {
     use crate::model::plane_coding::{decode_tile, tiles};
     use rayon::prelude::*;
     let parts = tiles(w, h, tile);
-    if images.len() != planes * parts.len() || codes.len() != w * h * planes {
+    let y0 = band * tile;
+    let rows = tile.min(h.saturating_sub(y0));
+    let in_band: Vec<usize> = (0..parts.len()).filter(|&t| parts[t].1 == y0).collect();
+    if images.len() != planes * parts.len() || rows == 0 || out.len() != rows * w * planes {
         return Err(Error::Invalid(format!(
-            "{what}: {} images for {planes} planes of {} tiles",
+            "{what}: {} images for {planes} planes of {} tiles (row {band} of tiles)",
             images.len(),
             parts.len()
         )));
@@ -565,34 +611,35 @@ pub(super) fn decode_planes(
     let group = rayon::current_num_threads().max(1) * 2;
     for first in (0..planes).step_by(group) {
         let last = (first + group).min(planes);
+        // Each (plane, tile) of the group decoded on its own.
         let decoded = (first..last)
+            .flat_map(|plane| in_band.iter().map(move |&t| (plane, t)))
+            .collect::<Vec<_>>()
             .into_par_iter()
-            .map(|plane| -> Result<Vec<u8>> {
-                let mut out = vec![0u8; w * h];
-                let mut buf = Vec::new();
-                for (t, &(x0, y0, tw, th)) in parts.iter().enumerate() {
-                    buf.resize(tw * th, 0);
-                    decode_tile(
-                        &images[plane * parts.len() + t],
-                        tw,
-                        th,
-                        &mut buf,
-                        &format!("{what}: plane {plane}, tile {t}"),
-                    )?;
-                    for (r, row) in buf.chunks_exact(tw).enumerate() {
-                        let at = (y0 + r) * w + x0;
-                        out[at..at + tw].copy_from_slice(row);
-                    }
-                }
-                Ok(out)
+            .map(|(plane, t)| -> Result<Vec<u8>> {
+                let (_, _, tw, th) = parts[t];
+                let mut buf = vec![0u8; tw * th];
+                decode_tile(
+                    &images[plane * parts.len() + t],
+                    tw,
+                    th,
+                    &mut buf,
+                    &format!("{what}: plane {plane}, tile {t}"),
+                )?;
+                Ok(buf)
             })
             .collect::<Result<Vec<_>>>()?;
-        codes
-            .par_chunks_mut(planes)
+        out.par_chunks_mut(w * planes)
             .enumerate()
-            .for_each(|(px, c)| {
-                for (i, plane) in decoded.iter().enumerate() {
-                    c[first + i] = plane[px];
+            .for_each(|(r, row)| {
+                for (i, plane) in (first..last).enumerate() {
+                    for (j, &t) in in_band.iter().enumerate() {
+                        let (x0, _, tw, _) = parts[t];
+                        let src = &decoded[i * in_band.len() + j][r * tw..(r + 1) * tw];
+                        for (x, &v) in src.iter().enumerate() {
+                            row[(x0 + x) * planes + plane] = v;
+                        }
+                    }
                 }
             });
     }

@@ -59,27 +59,30 @@ impl RotatedComponents {
                 kc * p * d
             )));
         }
-        let bins = model.pixel_bins();
-        let clusters = model.pixel_clusters();
-        if clusters.len() != bins.len() {
-            return Err(Error::Invalid(format!(
-                "the model holds {} cluster ids for {} pixels",
-                clusters.len(),
-                bins.len()
-            )));
-        }
-        let nbins = model.info.angle_bins.max(1);
-        let mut keys = Vec::with_capacity(bins.len());
-        for (&b, &c) in bins.iter().zip(&clusters) {
-            if b as usize >= nbins || c as usize >= kc {
+        // The maps read in place (a pixel's key made as needed): at 80 Mpx
+        // copies and a key a pixel would be 1 GB beside the model.
+        let pixels = model.info.width * model.info.height;
+        let (bins, clusters) = (&model.angle_bins, &model.cluster);
+        for (what, map) in [("angle bins", bins), ("cluster ids", clusters)] {
+            if !map.is_empty() && map.len() != pixels {
                 return Err(Error::Invalid(format!(
-                    "a pixel has angle bin {b} and cluster {c}, the model only {nbins} bins \
-                     and {kc} clusters"
+                    "the model holds {} {what} for {pixels} pixels",
+                    map.len()
                 )));
             }
-            keys.push(c as usize * nbins + b as usize);
         }
-        let (used, pixel_slot) = slots(&keys, kc * nbins)?;
+        let nbins = model.info.angle_bins.max(1);
+        let at = |map: &[u16], i: usize| map.get(i).copied().unwrap_or(0) as usize;
+        let key = |i: usize| at(clusters, i) * nbins + at(bins, i);
+        if let Some(i) = (0..pixels).find(|&i| at(bins, i) >= nbins || at(clusters, i) >= kc) {
+            return Err(Error::Invalid(format!(
+                "a pixel has angle bin {} and cluster {}, the model only {nbins} bins and {kc} \
+                 clusters",
+                at(bins, i),
+                at(clusters, i)
+            )));
+        }
+        let (used, pixel_slot) = slots(pixels, key, kc * nbins)?;
         let aligned = !model.angle_bins.is_empty();
         let rotations = RotationTable::new(&grid, AngleBins(nbins));
         let mean = model.mean.clone().unwrap_or_else(|| vec![0.0; kc * d]);
@@ -135,9 +138,14 @@ impl RotatedComponents {
     }
 }
 
-/// The distinct `keys` (each below `range`) ascending, and each key's index
-/// among them: a table when `range` is small, else a sorted list.
-fn slots(keys: &[usize], range: usize) -> Result<(Vec<usize>, Vec<u16>)> {
+/// The distinct keys `key(i)` of `count` pixels (each below `range`)
+/// ascending, and each pixel's index among them: a table when `range` is
+/// small, else a sorted list.
+fn slots(
+    count: usize,
+    key: impl Fn(usize) -> usize + Sync,
+    range: usize,
+) -> Result<(Vec<usize>, Vec<u16>)> {
     let too_many = |count: usize| {
         Error::Invalid(format!(
             "the model uses {count} (cluster, angle bin) pairs, more than {MAX_SLOTS}: \
@@ -146,8 +154,8 @@ fn slots(keys: &[usize], range: usize) -> Result<(Vec<usize>, Vec<u16>)> {
     };
     if range <= 1 << 20 {
         let mut table = vec![u16::MAX; range];
-        for &k in keys {
-            table[k] = 0;
+        for i in 0..count {
+            table[key(i)] = 0;
         }
         let mut used = Vec::new();
         for (k, t) in table.iter_mut().enumerate() {
@@ -159,16 +167,16 @@ fn slots(keys: &[usize], range: usize) -> Result<(Vec<usize>, Vec<u16>)> {
                 used.push(k);
             }
         }
-        Ok((used, keys.iter().map(|&k| table[k]).collect()))
+        Ok((used, (0..count).map(|i| table[key(i)]).collect()))
     } else {
-        let mut used = keys.to_vec();
+        let mut used: Vec<usize> = (0..count).map(&key).collect();
         used.par_sort_unstable();
         used.dedup();
         if used.len() > MAX_SLOTS {
             return Err(too_many(used.len()));
         }
         let slot = |k: usize| used.binary_search(&k).expect("a key in use") as u16;
-        let pixel_slot = keys.iter().map(|&k| slot(k)).collect();
+        let pixel_slot = (0..count).map(|i| slot(key(i))).collect();
         Ok((used, pixel_slot))
     }
 }
@@ -181,7 +189,7 @@ mod tests {
     fn slots_are_the_keys_in_use_ascending() {
         let keys = [7, 3, 7, 0, 3, 12];
         for range in [13, (1 << 20) + 1] {
-            let (used, px) = slots(&keys, range).unwrap();
+            let (used, px) = slots(keys.len(), |i| keys[i], range).unwrap();
             assert_eq!(used, vec![0, 3, 7, 12]);
             assert_eq!(px, vec![2, 1, 2, 0, 1, 3]);
         }

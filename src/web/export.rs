@@ -65,6 +65,9 @@
 //! (`tiles/{level}/{col}_{row}_{plane}.webp`); `files.bins` gives the
 //! slot maps' `dtype` and `pattern` (`tiles/{level}/{col}_{row}.png`). The
 //! page fetches only the tiles in view, at the level its zoom needs.
+//! [`export_file`] reads such a model with its planes left coded, so the
+//! export holds its per-pixel maps and a band of tiles a level, not every
+//! pixel's codes.
 //!
 //! What a browser downloads, counted as every file but the page's three
 //! and model.json's sky light maps (`skies`, the same for every model), is
@@ -85,6 +88,7 @@ use crate::atomic::FolderKind;
 use crate::color::auto_exposure_ev;
 use crate::model::grid::HemisphereGrid;
 use crate::model::{Coefficients, ColorBasis, Model};
+use crate::progress::Progress;
 use crate::synthesis::light::LightMap;
 use crate::synthesis::light::sky::{Sky, SkyParams};
 use crate::synthesis::relight::Relighter;
@@ -323,6 +327,16 @@ fn f32s(v: impl IntoIterator<Item = f64>) -> Vec<f32> {
 /// The exported folder's files, in memory: the page, `model.json` and the
 /// binary arrays (see the module docs).
 pub fn export_files(model: &Model, opts: &ExportOptions) -> Result<Vec<WebFile>> {
+    export_files_reporting(model, opts, &crate::progress::Silent)
+}
+
+/// [`export_files`], reporting the tile pyramid's progress, a row of tiles
+/// a step, to `progress` (which may also stop it).
+fn export_files_reporting(
+    model: &Model,
+    opts: &ExportOptions,
+    progress: &dyn Progress,
+) -> Result<Vec<WebFile>> {
     let i = &model.info;
     let grid = model.grid()?;
     let n = grid.len();
@@ -330,12 +344,38 @@ pub fn export_files(model: &Model, opts: &ExportOptions) -> Result<Vec<WebFile>>
     let g = groups(p);
     let rotated = RotatedComponents::new(model)?;
 
-    let skies = skies_json(model, &grid, opts)?;
     // A coded model whose planes are tiled goes as a tile pyramid.
     let tiled = model
         .coded
         .as_ref()
         .filter(|c| c.tile < i.width.max(i.height));
+    // Only such a model may come with its codes left in the planes
+    // (`Model::load_planes_coded`): the pyramid decodes them a band at a time.
+    let codes_held = match &model.coefficients {
+        Coefficients::U8 { codes, .. } => !codes.is_empty(),
+        _ => true,
+    };
+    if !codes_held && tiled.is_none() {
+        return Err(Error::Invalid(
+            "a model without its coefficients cannot be exported".into(),
+        ));
+    }
+    // A big image's exposure is that of a pixel sample of about
+    // EXPOSURE_PIXELS (a strided model: at 80 Mpx the 99th percentile of
+    // luminance moved by at most 0.013 EV), not of a relighter holding a
+    // second copy of every coefficient (3 GB at 80 Mpx). A pyramid's
+    // sample is gathered as it is made, so its skies come after it.
+    let step = ((i.width * i.height) as f64 / EXPOSURE_PIXELS as f64)
+        .sqrt()
+        .ceil()
+        .max(1.0) as usize;
+    let mut skies = Vec::new();
+    if tiled.is_none() {
+        let sample = (step > 1).then(|| model.strided(step));
+        skies = skies_json(sample.as_ref().unwrap_or(model), &grid, opts)?;
+    } else {
+        check_sky_names(opts)?;
+    }
     let coded = match tiled {
         Some(_) => None,
         None => coded_planes(model)?,
@@ -369,23 +409,33 @@ pub fn export_files(model: &Model, opts: &ExportOptions) -> Result<Vec<WebFile>>
     // So does a coded model's (its slot map is then a small PNG: 8-bit
     // while at most 256 slots are in use).
     let clustered = model.clusters() > 1 || model.coded.is_some();
-    let pixel_bins = if clustered {
-        rotated.pixel_slot.clone()
+    let pixel_bins: std::borrow::Cow<[u16]> = if clustered {
+        (&rotated.pixel_slot[..]).into()
     } else {
-        model.pixel_bins()
+        model.pixel_bins().into()
     };
     // Slot maps of a slot past 255 take two bytes a pixel (one kind for
     // all of a pyramid's tiles).
     let wide = pixel_bins.iter().any(|&v| v >= 256);
     let pyramid = match (tiled, &model.coefficients) {
-        (Some(c), Coefficients::U8 { codes, .. }) => Some(crate::web::pyramid::pyramid(
-            (i.width, i.height),
-            model.coefficients_per_pixel(),
-            codes,
-            &pixel_bins,
-            c,
-            &move |v, w, h| slot_png(v, w, h, wide),
-        )?),
+        (Some(c), Coefficients::U8 { codes, .. }) => {
+            let level0 = crate::web::pyramid::LevelZero {
+                size: (i.width, i.height),
+                planes: model.coefficients_per_pixel(),
+                codes: codes_held.then_some(&codes[..]),
+                pixel_slot: &pixel_bins,
+                coded: c,
+            };
+            let p = crate::web::pyramid::pyramid(
+                &level0,
+                &move |v, w, h| slot_png(v, w, h, wide),
+                step,
+                progress,
+            )?;
+            let sample = model.strided_with_codes(step, p.sample)?;
+            skies = skies_json(&sample, &grid, opts)?;
+            Some((p.files, p.levels, p.tile))
+        }
         (Some(_), _) => {
             return Err(Error::Invalid("a coded model without 8-bit codes".into()));
         }
@@ -426,15 +476,14 @@ pub fn export_files(model: &Model, opts: &ExportOptions) -> Result<Vec<WebFile>>
         "dtype": bins_dtype,
         "shape": [i.height, i.width],
     });
-    if let Some(p) = &pyramid {
+    if let Some((_, levels, tile)) = &pyramid {
         use crate::model::plane_coding::{CODE_LEVELS, LUMA_OFFSET};
         use crate::web::pyramid::{IMAGE_PATTERN, SLOTS_PATTERN};
         coefficients["planes"] = model.coefficients_per_pixel().into();
         coefficients["code_levels"] = CODE_LEVELS.into();
         coefficients["luma_offset"] = LUMA_OFFSET.into();
-        coefficients["tile"] = p.tile.into();
-        coefficients["levels"] = p
-            .levels
+        coefficients["tile"] = (*tile).into();
+        coefficients["levels"] = levels
             .iter()
             .map(|&(w, h)| [w, h])
             .collect::<Vec<_>>()
@@ -500,8 +549,8 @@ pub fn export_files(model: &Model, opts: &ExportOptions) -> Result<Vec<WebFile>>
             bytes: rotated_bytes,
         },
     ];
-    if let Some(p) = pyramid {
-        files.extend(p.files);
+    if let Some((tiles, _, _)) = pyramid {
+        files.extend(tiles);
         return Ok(files);
     }
     files.push(WebFile {
@@ -523,15 +572,8 @@ pub fn export_files(model: &Model, opts: &ExportOptions) -> Result<Vec<WebFile>>
 pub const EXPOSURE_PIXELS: usize =
     crate::model::plane_coding::TILED_SIDE * crate::model::plane_coding::TILED_SIDE;
 
-/// The built-in skies of `opts` as `model.json` gives them (each with
-/// its light maps and an exposure for the page to start at); an error for
-/// a name that is not unique letters, digits, `-` and `_`.
-fn skies_json(
-    model: &Model,
-    grid: &HemisphereGrid,
-    opts: &ExportOptions,
-) -> Result<Vec<serde_json::Value>> {
-    let p = model.info.components;
+/// Refuses a sky name that is not unique letters, digits, `-` and `_`.
+fn check_sky_names(opts: &ExportOptions) -> Result<()> {
     let mut names = std::collections::BTreeSet::new();
     for s in &opts.skies {
         let ok = !s.name.is_empty()
@@ -546,18 +588,24 @@ fn skies_json(
             )));
         }
     }
-    let needs_relighter = !opts.skies.is_empty();
-    // A big image's exposure is that of a pixel sample of about
-    // EXPOSURE_PIXELS (a strided model: at 80 Mpx the 99th percentile of
-    // luminance moved by at most 0.013 EV), not of a relighter holding a
-    // second copy of every coefficient (3 GB at 80 Mpx).
-    let px = model.info.width * model.info.height;
-    let step = (px as f64 / EXPOSURE_PIXELS as f64).sqrt().ceil() as usize;
-    let sample = (step > 1).then(|| model.strided(step));
-    let relighter = if needs_relighter {
-        Some(Relighter::new(sample.as_ref().unwrap_or(model))?)
-    } else {
+    Ok(())
+}
+
+/// The built-in skies of `opts` as `model.json` gives them (each with
+/// its light maps and an exposure for the page to start at, measured on
+/// `sample`: the model, or a sample of a big one's pixels); an error for a
+/// name that is not unique letters, digits, `-` and `_`.
+fn skies_json(
+    sample: &Model,
+    grid: &HemisphereGrid,
+    opts: &ExportOptions,
+) -> Result<Vec<serde_json::Value>> {
+    let p = sample.info.components;
+    check_sky_names(opts)?;
+    let relighter = if opts.skies.is_empty() {
         None
+    } else {
+        Some(Relighter::new(sample)?)
     };
     let skies = opts
         .skies
@@ -839,9 +887,19 @@ impl ExportSummary {
 /// Exports `model` into folder `dir` (created if missing), each file written
 /// atomically. Errors name the file or folder.
 pub fn export(model: &Model, dir: &Path, opts: &ExportOptions) -> Result<ExportSummary> {
+    export_reporting(model, dir, opts, &crate::progress::Silent)
+}
+
+/// [`export`], reporting progress to `progress`.
+fn export_reporting(
+    model: &Model,
+    dir: &Path,
+    opts: &ExportOptions,
+    progress: &dyn Progress,
+) -> Result<ExportSummary> {
     // Refused before the work, not after.
     crate::atomic::check_folder_output(dir, &WEB_FOLDER)?;
-    let files = export_files(model, opts)?;
+    let files = export_files_reporting(model, opts, progress)?;
     let bins_used = bins_in_use(model);
     write_files(dir, &WEB_FOLDER, &files)?;
     Ok(ExportSummary {
@@ -853,10 +911,36 @@ pub fn export(model: &Model, dir: &Path, opts: &ExportOptions) -> Result<ExportS
     })
 }
 
+/// [`export`] of the model file at `path` (any file
+/// [`crate::model::load_model`] reads). A coded model whose planes are
+/// tiled is read with its planes left coded and decoded a row of tiles at
+/// a time as its pyramid is made: what the export holds is then the
+/// per-pixel maps and a band of tiles a level, not every pixel's codes (3
+/// GB at 80 Mpx). The folder is the same as [`export`] of the loaded model.
+/// The pyramid's progress goes to `progress`, a row of tiles a step.
+pub fn export_file(
+    path: &Path,
+    dir: &Path,
+    opts: &ExportOptions,
+    progress: &dyn Progress,
+) -> Result<ExportSummary> {
+    use crate::model::{ModelFormat, load_model};
+    crate::atomic::check_folder_output(dir, &WEB_FOLDER)?;
+    let model = match ModelFormat::of_file(path)? {
+        Some(ModelFormat::Eigenlight) => Model::load_planes_coded(path)?,
+        _ => load_model(path)?,
+    };
+    export_reporting(&model, dir, opts, progress)
+}
+
 /// How many angle bins the pixels use (without rotating anything).
 fn bins_in_use(model: &Model) -> usize {
+    // The map read in place (an unaligned model's pixels are all bin 0).
+    if model.angle_bins.is_empty() {
+        return usize::from(model.info.width * model.info.height > 0);
+    }
     let mut seen = vec![false; model.info.angle_bins.max(1)];
-    for b in model.pixel_bins() {
+    for &b in &model.angle_bins {
         if let Some(s) = seen.get_mut(b as usize) {
             *s = true;
         }
@@ -886,16 +970,21 @@ pub const WEB_FOLDER: FolderKind = FolderKind {
 /// as it was.
 pub fn write_files(dir: &Path, kind: &FolderKind, files: &[WebFile]) -> Result<()> {
     crate::atomic::write_folder(dir, kind, |tmp| {
-        for f in files {
-            if let Some((folder, _)) = f.name.rsplit_once('/') {
-                let folder = tmp.join(folder);
-                std::fs::create_dir_all(&folder).map_err(|e| Error::io(&folder, e))?;
-            }
-            // New files get the usual mode (0666 less the umask), so a web
-            // server running as another user can read them.
-            crate::atomic::write_bytes_atomic(&tmp.join(&f.name), &f.bytes)?;
+        let folders: std::collections::BTreeSet<&str> = files
+            .iter()
+            .filter_map(|f| f.name.rsplit_once('/').map(|(folder, _)| folder))
+            .collect();
+        for folder in folders {
+            let folder = tmp.join(folder);
+            std::fs::create_dir_all(&folder).map_err(|e| Error::io(&folder, e))?;
         }
-        Ok(())
+        // New files get the usual mode (0666 less the umask), so a web
+        // server running as another user can read them.
+        let paths: Vec<(std::path::PathBuf, &[u8])> = files
+            .iter()
+            .map(|f| (tmp.join(&f.name), &f.bytes[..]))
+            .collect();
+        crate::atomic::write_many_in_new_folder(&paths)
     })
 }
 
@@ -1202,18 +1291,12 @@ mod tests {
     }
 
     /// Past 256 slots the slot map is RGB: value = 256·R + G.
-    /// A coded model whose planes are tiled goes as a pyramid: level 0 the
-    /// model's images, level 1 its halved codes coded anew, each tile's
-    /// slots a PNG, and model.json naming them by pattern.
-    #[test]
-    fn tiled_coded_model_exports_a_pyramid() {
-        use crate::model::plane_coding::{decode_map, decode_tile, encode_tile, tiles};
+    /// A clustered coded model whose planes are coded in tiles of 2
+    /// (several per plane) from its codes at quality 100 (so its coarse
+    /// levels are coded at 100 too).
+    fn tiled_coded_model() -> Model {
+        use crate::model::plane_coding::{encode_tile, tiles};
         use crate::model::tests::clustered;
-        use crate::web::pyramid::{halve, image_name, slots_name};
-        let opts = ExportOptions {
-            skies: Vec::new(),
-            ..ExportOptions::default()
-        };
         let mut model = coded(clustered(
             &tiny_model(Quantization::F32, Alignment::MajorAxis),
             3,
@@ -1238,9 +1321,78 @@ mod tests {
             .collect();
         let c = model.coded.as_mut().unwrap();
         c.tile = 2;
-        c.images = images.clone();
+        c.images = images;
         // (Coarse levels are coded at the model's quality.)
         c.quality = 100;
+        model
+    }
+
+    #[test]
+    fn a_tiled_model_file_exports_as_the_loaded_model_does() {
+        // Read with its planes left coded, a band of tiles decoded at a
+        // time: the same folder, the skies' exposures included.
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("tiled.safetensors");
+        tiled_coded_model().save(&path).unwrap();
+        let opts = ExportOptions::default();
+        assert!(!opts.skies.is_empty());
+        let planes_left = Model::load_planes_coded(&path).unwrap();
+        let Coefficients::U8 { codes, .. } = &planes_left.coefficients else {
+            panic!("coded models hold 8-bit codes");
+        };
+        assert!(codes.is_empty());
+        let whole = Model::load(&path).unwrap();
+        let a = export_files(&planes_left, &opts).unwrap();
+        let b = export_files(&whole, &opts).unwrap();
+        let names = |f: &[WebFile]| f.iter().map(|f| f.name.clone()).collect::<Vec<_>>();
+        assert_eq!(names(&a), names(&b));
+        for (x, y) in a.iter().zip(&b) {
+            assert!(x.bytes == y.bytes, "{} differs", x.name);
+        }
+        export_file(
+            &path,
+            &dir.path().join("web"),
+            &opts,
+            &crate::progress::Silent,
+        )
+        .unwrap();
+        let json = std::fs::read(dir.path().join("web/model.json")).unwrap();
+        assert!(json == b.iter().find(|f| f.name == "model.json").unwrap().bytes);
+        // A tile that does not decode to its size is named when the
+        // pyramid decodes it.
+        let mut damaged = planes_left.clone();
+        let images = &mut damaged.coded.as_mut().unwrap().images;
+        images[0] = crate::model::plane_coding::encode_tile(&[0; 25], 5, 5, 90).unwrap();
+        let e = export_files(&damaged, &opts).unwrap_err().to_string();
+        assert!(e.contains("plane 0, tile 0"), "{e}");
+        // A model without its codes that is not tiled is refused, not
+        // exported empty.
+        let mut m = whole.without_values();
+        m.coded = whole.coded.clone();
+        m.coded.as_mut().unwrap().tile = crate::model::plane_coding::MAX_TILE;
+        let e = export_files(&m, &opts).unwrap_err().to_string();
+        assert!(e.contains("without its coefficients"), "{e}");
+    }
+
+    /// A coded model whose planes are tiled goes as a pyramid: level 0 the
+    /// model's images, level 1 its halved codes coded anew, each tile's
+    /// slots a PNG, and model.json naming them by pattern.
+    #[test]
+    fn tiled_coded_model_exports_a_pyramid() {
+        use crate::model::plane_coding::{decode_map, decode_tile, tiles};
+        use crate::web::pyramid::{halve, image_name, slots_name};
+        let opts = ExportOptions {
+            skies: Vec::new(),
+            ..ExportOptions::default()
+        };
+        let model = tiled_coded_model();
+        let (w, h) = (model.info.width, model.info.height);
+        let planes = model.coefficients_per_pixel();
+        let Coefficients::U8 { codes, .. } = &model.coefficients else {
+            panic!("coded models hold 8-bit codes");
+        };
+        let parts = tiles(w, h, 2);
+        let images = model.coded.as_ref().unwrap().images.clone();
         let files = export_files(&model, &opts).unwrap();
         let file = |name: &str| files.iter().find(|f| f.name == name).map(|f| &f.bytes);
         for gone in ["coefficients.bin", "bins.bin", SLOT_MAP_NAME] {
@@ -1279,7 +1431,7 @@ mod tests {
             assert_eq!(got, want);
         }
         // Level 1, one tile: the halved codes within the coding's error.
-        let half = halve(&codes, &rot.pixel_slot, (w, h), planes);
+        let half = halve(codes, &rot.pixel_slot, (w, h), planes);
         let (lw, lh) = levels[1];
         let slots = decode_map(file(&slots_name(1, 0, 0)).unwrap(), lw, lh, "s").unwrap();
         assert_eq!(slots, half.slots);
