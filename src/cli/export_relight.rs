@@ -108,11 +108,11 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
             p / 3
         );
     }
-    let model = eigenlight::model::load_model(&a.model)
-        .with_context(|| format!("cannot read model {}", escaped(&a.model)))?;
+    // Read by the export: a big coded model's codes go from its planes to
+    // the relighter a row of tiles at a time.
     let bars = Bars::new(quiet);
-    let summary =
-        relight_format::export_relight(model, &a.output, &opts, &bars).with_context(|| {
+    let summary = relight_format::export_relight_file(&a.model, &a.output, &opts, &bars)
+        .with_context(|| {
             format!(
                 "cannot export model {} as the relight folder {}",
                 escaped(&a.model),

@@ -86,3 +86,15 @@ pub fn load_model(path: &Path) -> Result<Model> {
         ModelFormat::Eigenlight => Model::load(path),
     }
 }
+
+/// [`load_model`], but an eigenlight model whose coded planes are tiled is
+/// read with its planes left coded ([`Model::load_planes_coded`]): for
+/// what takes its codes from the planes a row of tiles at a time (the web
+/// export's pyramid, the relighter's layout), so that they are never held
+/// whole besides what is made of them.
+pub(crate) fn load_model_planes_coded(path: &Path) -> Result<Model> {
+    match ModelFormat::of_file(path)? {
+        Some(ModelFormat::Eigenlight) => Model::load_planes_coded(path),
+        _ => load_model(path),
+    }
+}

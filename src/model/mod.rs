@@ -70,6 +70,7 @@ pub use coefficients::{
     Coefficients, basis_8bit_parameters, basis_code, basis_value, coded_step_fineness, encode_u8,
     group_ranges, round_basis_8bit, u8_parameters, uniform_parameters, widen_ranges,
 };
+pub(crate) use load::load_model_planes_coded;
 pub use load::{ModelFormat, load_model};
 pub(crate) use read::decode_band;
 pub use read::format_version;
@@ -983,7 +984,7 @@ pub(crate) mod tests {
     /// A model of `w` × `h` pixels with 8-bit codes of one quantiser step
     /// (what a coded model is made from), per-channel or joint, clustered
     /// when `k` > 1.
-    fn uniform_model(w: usize, h: usize, joint: bool, k: usize) -> Model {
+    pub(crate) fn uniform_model(w: usize, h: usize, joint: bool, k: usize) -> Model {
         let mut m = synthetic((w, h), 5, 4, Quantization::F32, Alignment::None, |_, _| 0);
         if joint {
             let n = m.covered.len();

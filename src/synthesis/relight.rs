@@ -131,13 +131,28 @@ impl Relighter {
         let kc = model.clusters();
         let sets = model.info.color.sets();
         let expected = model.info.width * model.info.height * sets * p;
+        // A coded model read with its planes left coded
+        // (`Model::load_planes_coded`): its codes are laid out for the
+        // kernel straight from the planes, a row of tiles at a time, never
+        // held twice.
+        let in_planes = match (&model.coefficients, &model.coded) {
+            (Coefficients::U8 { codes, .. }, Some(c)) if codes.is_empty() && expected > 0 => {
+                Some(c)
+            }
+            _ => None,
+        };
         let scales_ok = match &model.coefficients {
             Coefficients::U8 { scale, offset, .. } => {
                 scale.len() == kc * p && offset.len() == kc * p
             }
             _ => true,
         };
-        if model.coefficients.len() != expected || bins.len() * sets * p != expected || !scales_ok {
+        let held = if in_planes.is_some() {
+            expected
+        } else {
+            model.coefficients.len()
+        };
+        if held != expected || bins.len() * sets * p != expected || !scales_ok {
             return Err(Error::Invalid(format!(
                 "the model holds {} coefficients for {}×{} pixels and P = {p}",
                 model.coefficients.len(),
@@ -176,7 +191,14 @@ impl Relighter {
                 scale,
                 offset,
             } => (
-                Layout::from_u8(&slots, p, sets, codes),
+                match in_planes {
+                    Some(coded) => {
+                        let size = (model.info.width, model.info.height);
+                        let mut bands = PlaneBands::new(coded, size, sets * p);
+                        Layout::from_u8_source(&slots, p, sets, &mut bands)?
+                    }
+                    None => Layout::from_u8(&slots, p, sets, codes),
+                },
                 Some((scale.clone(), offset.clone())),
             ),
         };
@@ -682,6 +704,78 @@ impl Relighter {
     }
 }
 
+/// A coded model's codes decoded a row of tiles at a time, as a
+/// [`kernel::CoefficientSource`] of runs of pixels in raster order: the
+/// rows of tiles a run needs are decoded and kept until a later run no
+/// longer needs them, so at most about two rows of tiles are held.
+struct PlaneBands<'a> {
+    coded: &'a crate::model::CodedPlanes,
+    size: (usize, usize),
+    planes: usize,
+    /// The rows held (from `first_row`, a whole row of tiles) and their codes.
+    first_row: usize,
+    rows: usize,
+    codes: Vec<u8>,
+}
+
+impl<'a> PlaneBands<'a> {
+    /// The bands of `coded`, the planes of a `w` × `h` model of `planes`
+    /// codes a pixel.
+    fn new(coded: &'a crate::model::CodedPlanes, (w, h): (usize, usize), planes: usize) -> Self {
+        PlaneBands {
+            coded,
+            size: (w, h),
+            planes,
+            first_row: 0,
+            rows: 0,
+            codes: Vec::new(),
+        }
+    }
+}
+
+impl kernel::CoefficientSource<u8> for PlaneBands<'_> {
+    fn pixels(&mut self, range: std::ops::Range<usize>, per: usize) -> Result<&[u8]> {
+        let ((w, h), planes, tile) = (self.size, self.planes, self.coded.tile.max(1));
+        if per != planes || range.end > w * h || range.start > range.end {
+            return Err(Error::Invalid(format!(
+                "pixels {range:?} of {per} codes from a {w}×{h} model of {planes} planes"
+            )));
+        }
+        if range.is_empty() {
+            return Ok(&[]);
+        }
+        let (first, last) = (range.start / w, (range.end - 1) / w);
+        // Rows of tiles before the run's are done with.
+        let done = (first / tile * tile)
+            .saturating_sub(self.first_row)
+            .min(self.rows);
+        self.codes.drain(..done * w * planes);
+        self.first_row += done;
+        self.rows -= done;
+        if self.rows == 0 {
+            self.first_row = first / tile * tile;
+        }
+        while self.first_row + self.rows <= last {
+            let y0 = self.first_row + self.rows;
+            let n = tile.min(h - y0);
+            let at = self.codes.len();
+            self.codes.resize(at + n * w * planes, 0);
+            crate::model::decode_band(
+                &self.coded.images,
+                (w, h),
+                planes,
+                tile,
+                y0 / tile,
+                &mut self.codes[at..],
+                "coded planes",
+            )?;
+            self.rows += n;
+        }
+        let from = range.start - self.first_row * w;
+        Ok(&self.codes[from * planes..(from + range.len()) * planes])
+    }
+}
+
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
@@ -691,6 +785,55 @@ pub(crate) mod tests {
     use crate::model::rotation::{AngleBins, RotationTable};
     use crate::model::tests::{clustered, tiny_model};
     use crate::model::{Alignment, BasisKind, ColorBasis, ModelInfo, Quantization};
+
+    #[test]
+    fn a_relighter_lays_out_codes_left_in_their_planes_as_the_decoded_ones() {
+        use crate::model::plane_coding::{encode_tile, tiles};
+        let dir = tempfile::tempdir().unwrap();
+        // 130 × 90 in tiles of 16: the kernel's tiles (two or more) each
+        // span several rows of plane tiles, which end mid-tile.
+        let (w, h, tile) = (130, 90, 16);
+        for (joint, k) in [(false, 1), (true, 3)] {
+            let mut m = crate::model::tests::uniform_model(w, h, joint, k);
+            m.code_planes(90).unwrap();
+            let planes = m.coefficients_per_pixel();
+            let Coefficients::U8 { codes, .. } = &m.coefficients else {
+                panic!("8-bit codes")
+            };
+            let parts = tiles(w, h, tile);
+            let images: Vec<Vec<u8>> = (0..planes * parts.len())
+                .map(|j| {
+                    let (plane, (x0, y0, tw, th)) = (j / parts.len(), parts[j % parts.len()]);
+                    let mut buf = Vec::new();
+                    for y in y0..y0 + th {
+                        buf.extend((x0..x0 + tw).map(|x| codes[(y * w + x) * planes + plane]));
+                    }
+                    encode_tile(&buf, tw, th, 90).unwrap()
+                })
+                .collect();
+            let c = m.coded.as_mut().unwrap();
+            c.tile = tile;
+            c.images = images;
+            let path = dir.path().join(format!("tiled-{joint}-{k}.safetensors"));
+            m.save(&path).unwrap();
+            // The codes the tiles decode to, as a load gives them, and the
+            // planes left coded.
+            let whole = Model::load(&path).unwrap();
+            let left = Model::load_planes_coded(&path).unwrap();
+            assert!(left.coefficients.is_empty());
+            let grid = whole.grid().unwrap();
+            let mut light = LightMap::zero(grid.len());
+            light.add_directional(&grid, [0.3, -0.2, 0.9], [1.0; 3], 0.0);
+            let p = whole.info.components;
+            let want = Relighter::new(&whole).unwrap().render(&light, p).unwrap();
+            let got = Relighter::new(&left).unwrap().render(&light, p).unwrap();
+            assert!(got.pixels == want.pixels, "joint {joint}, K = {k}");
+            // Without its planes, a model without codes is refused.
+            let mut bare = left.clone();
+            bare.coded = None;
+            assert!(Relighter::new(&bare).is_err());
+        }
+    }
 
     /// How far a relit legacy model may lie from its own basis spread over
     /// the cells: the f16 rounding of its rotated components (2⁻¹¹ of a

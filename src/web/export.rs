@@ -924,12 +924,8 @@ pub fn export_file(
     opts: &ExportOptions,
     progress: &dyn Progress,
 ) -> Result<ExportSummary> {
-    use crate::model::{ModelFormat, load_model};
     crate::atomic::check_folder_output(dir, &WEB_FOLDER)?;
-    let model = match ModelFormat::of_file(path)? {
-        Some(ModelFormat::Eigenlight) => Model::load_planes_coded(path)?,
-        _ => load_model(path)?,
-    };
+    let model = crate::model::load_model_planes_coded(path)?;
     export_reporting(&model, dir, opts, progress)
 }
 
@@ -1372,6 +1368,35 @@ mod tests {
         m.coded.as_mut().unwrap().tile = crate::model::plane_coding::MAX_TILE;
         let e = export_files(&m, &opts).unwrap_err().to_string();
         assert!(e.contains("without its coefficients"), "{e}");
+    }
+
+    #[test]
+    fn a_tiled_model_file_exports_for_relight_as_the_loaded_model_does() {
+        // The relighter lays the codes out from the planes: the same
+        // folder as from the decoded codes, single image and Deep Zoom.
+        use crate::web::relight_format::tests::folder;
+        use crate::web::relight_format::{
+            RelightLayout, RelightOptions, export_relight, export_relight_file,
+        };
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("tiled.safetensors");
+        tiled_coded_model().save(&path).unwrap();
+        for layout in [RelightLayout::Image, RelightLayout::DeepZoom] {
+            let opts = RelightOptions {
+                resolution: 5,
+                layout,
+                ..RelightOptions::default()
+            };
+            let (a, b) = (dir.path().join("a"), dir.path().join("b"));
+            let silent = &crate::progress::Silent;
+            export_relight_file(&path, &a, &opts, silent).unwrap();
+            export_relight(Model::load(&path).unwrap(), &b, &opts, silent).unwrap();
+            let (fa, fb) = (folder(&a), folder(&b));
+            assert!(fa.len() > 3);
+            assert!(fa == fb, "{layout:?}");
+            std::fs::remove_dir_all(&a).unwrap();
+            std::fs::remove_dir_all(&b).unwrap();
+        }
     }
 
     /// A coded model whose planes are tiled goes as a pyramid: level 0 the

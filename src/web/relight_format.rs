@@ -1173,8 +1173,9 @@ pub const RELIGHT_FOLDER: FolderKind = FolderKind {
 /// beside the new `info.json`). The pictures are made a span of pixels at
 /// a time and written as they are made, so that memory stays within
 /// [`RelightOptions::memory_budget`] besides the model's coefficients
-/// (held once: as the relighter lays them out, the model itself being
-/// consumed) whatever the image's size. Errors name the file or folder.
+/// (as the relighter lays them out, the model's own copy dropped once they
+/// are: [`export_relight_file`] of a big coded model never holds two)
+/// whatever the image's size. Errors name the file or folder.
 pub fn export_relight(
     model: Model,
     dir: &Path,
@@ -1191,6 +1192,24 @@ pub fn export_relight(
         f.0 = dir.join(&f.0);
     }
     Ok(summary)
+}
+
+/// [`export_relight`] of the model file at `path` (any file
+/// [`crate::model::load_model`] reads). A coded model whose planes are
+/// tiled is read with its planes left coded and the relighter lays its
+/// codes out from them a row of tiles at a time, so they are held once
+/// (not decoded whole and then laid out again: 3 GB at 80 Mpx). The folder
+/// is the same as [`export_relight`] of the loaded model.
+pub fn export_relight_file(
+    path: &Path,
+    dir: &Path,
+    opts: &RelightOptions,
+    progress: &dyn Progress,
+) -> Result<RelightSummary> {
+    opts.check()?;
+    crate::atomic::check_folder_output(dir, &RELIGHT_FOLDER)?;
+    let model = crate::model::load_model_planes_coded(path)?;
+    export_relight(model, dir, opts, progress)
 }
 
 /// A relight folder read back: its `info.json` and the decoded basis and

@@ -332,20 +332,36 @@ pub(crate) fn quantize_chi(k: usize, chi: &[f32], out: &mut [i32]) -> [f32; 3] {
     step
 }
 
+/// Where [`Layout`] reads the coefficients it lays out: the whole image's
+/// (a slice), or a source that makes them a run of pixels at a time (a
+/// coded model's planes decoded a band at a time), so that they need not
+/// be held twice.
+pub(crate) trait CoefficientSource<T> {
+    /// The coefficients `[pixel][per]` of the pixels `range`; ranges are
+    /// asked for in increasing order, each after the last.
+    fn pixels(&mut self, range: std::ops::Range<usize>, per: usize) -> crate::Result<&[T]>;
+}
+
+impl<T> CoefficientSource<T> for &[T] {
+    fn pixels(&mut self, range: std::ops::Range<usize>, per: usize) -> crate::Result<&[T]> {
+        Ok(&self[range.start * per..range.end * per])
+    }
+}
+
 impl Layout {
-    /// Lays out coefficients `src` ([pixel][sets][P]) for pixels whose
-    /// slots are `slots`.
+    /// Lays out the coefficients of `src` ([pixel][sets][P]) for pixels
+    /// whose slots are `slots`, asking `src` for each kernel tile's pixels
+    /// in turn.
     fn build<T: Copy + Default + Send + Sync>(
         slots: &[u16],
         p: usize,
         sets: usize,
-        src: &[T],
+        src: &mut dyn CoefficientSource<T>,
         paired: bool,
         wrap: impl Fn(Vec<T>) -> Codes,
-    ) -> Layout {
+    ) -> crate::Result<Layout> {
         assert!(sets == 1 || sets == 3, "1 or 3 coefficient sets");
         let npx = slots.len();
-        assert_eq!(src.len(), npx * sets * p, "coefficient count");
         let nslots = slots.iter().map(|&s| s as usize + 1).max().unwrap_or(1);
         // Tiles of some SMALL_TILE pixels keep their output in L2 while
         // their groups' blocks write it in scattered order (a 1024×1024
@@ -434,23 +450,45 @@ impl Layout {
             at += g.pixels as usize;
         }
         let block_len = p * sets * LANES;
+        let per = sets * p;
         let mut codes = vec![T::default(); blocks * block_len];
-        codes
-            .par_chunks_mut(block_len)
-            .zip(lane_px.par_chunks(LANES))
-            .for_each(|(dst, lanes)| {
-                for (lane, &px) in lanes.iter().enumerate() {
-                    if px == u32::MAX {
-                        continue;
-                    }
-                    let s = &src[px as usize * sets * p..(px as usize + 1) * sets * p];
-                    for set in 0..sets {
-                        for k in 0..p {
-                            dst[code_at(paired, p, sets, k, set, lane)] = s[set * p + k];
+        // A tile's blocks are consecutive and hold only its pixels: filled
+        // a tile at a time from its pixels' coefficients.
+        let mut b0 = 0usize;
+        for (g0, t0) in groups
+            .iter()
+            .enumerate()
+            .filter(|(i, g)| *i == 0 || g.tile_base != groups[i - 1].tile_base)
+            .map(|(i, g)| (i, g.tile_base as usize))
+            .collect::<Vec<_>>()
+        {
+            let t1 = (t0 + tile_px).min(npx);
+            let b1 = groups[g0..]
+                .iter()
+                .take_while(|g| g.tile_base as usize == t0)
+                .map(|g| g.first_block as usize + (g.pixels as usize).div_ceil(LANES))
+                .last()
+                .unwrap_or(b0);
+            let tile_src = src.pixels(t0..t1, per)?;
+            codes[b0 * block_len..b1 * block_len]
+                .par_chunks_mut(block_len)
+                .zip(lane_px[b0 * LANES..b1 * LANES].par_chunks(LANES))
+                .for_each(|(dst, lanes)| {
+                    for (lane, &px) in lanes.iter().enumerate() {
+                        if px == u32::MAX {
+                            continue;
+                        }
+                        let at = px as usize - t0;
+                        let s = &tile_src[at * per..(at + 1) * per];
+                        for set in 0..sets {
+                            for k in 0..p {
+                                dst[code_at(paired, p, sets, k, set, lane)] = s[set * p + k];
+                            }
                         }
                     }
-                }
-            });
+                });
+            b0 = b1;
+        }
         let mut units = Vec::new();
         let mut tile_ranges: Vec<(u32, u32)> = Vec::new();
         for (gi, g) in groups.iter().enumerate() {
@@ -469,7 +507,7 @@ impl Layout {
                 t.1 = units.len() as u32;
             }
         }
-        Layout {
+        Ok(Layout {
             p,
             sets,
             pixels: npx,
@@ -480,22 +518,49 @@ impl Layout {
             units,
             tiles: tile_ranges,
             tile_px,
+        })
+    }
+
+    /// [`Layout::build`] of a slice holding every pixel's coefficients.
+    fn build_slice<T: Copy + Default + Send + Sync>(
+        slots: &[u16],
+        p: usize,
+        sets: usize,
+        src: &[T],
+        paired: bool,
+        wrap: impl Fn(Vec<T>) -> Codes,
+    ) -> Layout {
+        assert_eq!(src.len(), slots.len() * sets * p, "coefficient count");
+        match Self::build(slots, p, sets, &mut { src }, paired, wrap) {
+            Ok(layout) => layout,
+            Err(_) => unreachable!("a slice gives every pixel's coefficients"),
         }
     }
 
     /// f32 coefficients, `sets` (3, or 1 for joint colour) sets of P a pixel.
     pub fn from_f32(slots: &[u16], p: usize, sets: usize, src: &[f32]) -> Layout {
-        Self::build(slots, p, sets, src, false, Codes::F32)
+        Self::build_slice(slots, p, sets, src, false, Codes::F32)
     }
 
     /// f16 coefficients.
     pub fn from_f16(slots: &[u16], p: usize, sets: usize, src: &[f16]) -> Layout {
         let bits: Vec<u16> = src.iter().map(|h| h.to_bits()).collect();
-        Self::build(slots, p, sets, &bits, false, Codes::F16)
+        Self::build_slice(slots, p, sets, &bits, false, Codes::F16)
     }
 
     /// 8-bit codes (the scale and offset are folded into the eigen-numbers).
     pub fn from_u8(slots: &[u16], p: usize, sets: usize, src: &[u8]) -> Layout {
+        Self::build_slice(slots, p, sets, src, true, Codes::U8)
+    }
+
+    /// 8-bit codes taken from `src` a kernel tile at a time (each pixel's
+    /// `sets` × P codes).
+    pub fn from_u8_source(
+        slots: &[u16],
+        p: usize,
+        sets: usize,
+        src: &mut dyn CoefficientSource<u8>,
+    ) -> crate::Result<Layout> {
         Self::build(slots, p, sets, src, true, Codes::U8)
     }
 
