@@ -981,6 +981,33 @@ pub(crate) mod tests {
         assert!(!text.contains("\"cluster"), "{text}");
     }
 
+    /// Codes coded model `m`'s planes again, from its codes, in tiles of
+    /// side `tile` at `quality` (as `compress` codes an image past
+    /// `TILED_SIDE`); its codes are left as they were.
+    pub(crate) fn retile(m: &mut Model, tile: usize, quality: u8) {
+        use crate::model::plane_coding::{encode_tile, tiles};
+        let (w, h) = (m.info.width, m.info.height);
+        let planes = m.coefficients_per_pixel();
+        let Coefficients::U8 { codes, .. } = &m.coefficients else {
+            panic!("coded models hold 8-bit codes");
+        };
+        let parts = tiles(w, h, tile);
+        let images: Vec<Vec<u8>> = (0..planes * parts.len())
+            .map(|j| {
+                let (plane, (x0, y0, tw, th)) = (j / parts.len(), parts[j % parts.len()]);
+                let mut buf = Vec::new();
+                for y in y0..y0 + th {
+                    buf.extend((x0..x0 + tw).map(|x| codes[(y * w + x) * planes + plane]));
+                }
+                encode_tile(&buf, tw, th, quality).unwrap()
+            })
+            .collect();
+        let c = m.coded.as_mut().expect("a coded model");
+        c.tile = tile;
+        c.images = images;
+        c.quality = quality;
+    }
+
     /// A model of `w` × `h` pixels with 8-bit codes of one quantiser step
     /// (what a coded model is made from), per-channel or joint, clustered
     /// when `k` > 1.

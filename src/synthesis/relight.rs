@@ -788,7 +788,6 @@ pub(crate) mod tests {
 
     #[test]
     fn a_relighter_lays_out_codes_left_in_their_planes_as_the_decoded_ones() {
-        use crate::model::plane_coding::{encode_tile, tiles};
         let dir = tempfile::tempdir().unwrap();
         // 130 × 90 in tiles of 16: the kernel's tiles (two or more) each
         // span several rows of plane tiles, which end mid-tile.
@@ -796,24 +795,7 @@ pub(crate) mod tests {
         for (joint, k) in [(false, 1), (true, 3)] {
             let mut m = crate::model::tests::uniform_model(w, h, joint, k);
             m.code_planes(90).unwrap();
-            let planes = m.coefficients_per_pixel();
-            let Coefficients::U8 { codes, .. } = &m.coefficients else {
-                panic!("8-bit codes")
-            };
-            let parts = tiles(w, h, tile);
-            let images: Vec<Vec<u8>> = (0..planes * parts.len())
-                .map(|j| {
-                    let (plane, (x0, y0, tw, th)) = (j / parts.len(), parts[j % parts.len()]);
-                    let mut buf = Vec::new();
-                    for y in y0..y0 + th {
-                        buf.extend((x0..x0 + tw).map(|x| codes[(y * w + x) * planes + plane]));
-                    }
-                    encode_tile(&buf, tw, th, 90).unwrap()
-                })
-                .collect();
-            let c = m.coded.as_mut().unwrap();
-            c.tile = tile;
-            c.images = images;
+            crate::model::tests::retile(&mut m, tile, 90);
             let path = dir.path().join(format!("tiled-{joint}-{k}.safetensors"));
             m.save(&path).unwrap();
             // The codes the tiles decode to, as a load gives them, and the

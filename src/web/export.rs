@@ -1286,40 +1286,17 @@ mod tests {
         }
     }
 
-    /// Past 256 slots the slot map is RGB: value = 256·R + G.
     /// A clustered coded model whose planes are coded in tiles of 2
     /// (several per plane) from its codes at quality 100 (so its coarse
     /// levels are coded at 100 too).
     fn tiled_coded_model() -> Model {
-        use crate::model::plane_coding::{encode_tile, tiles};
         use crate::model::tests::clustered;
         let mut model = coded(clustered(
             &tiny_model(Quantization::F32, Alignment::MajorAxis),
             3,
         ));
-        let (w, h) = (model.info.width, model.info.height);
-        let planes = model.coefficients_per_pixel();
-        let Coefficients::U8 { codes, .. } = &model.coefficients else {
-            panic!("coded models hold 8-bit codes");
-        };
-        let codes = codes.clone();
-        // Tiles of 2: the model's codes coded tile by tile.
-        let parts = tiles(w, h, 2);
-        let images: Vec<Vec<u8>> = (0..planes * parts.len())
-            .map(|j| {
-                let (plane, (x0, y0, tw, th)) = (j / parts.len(), parts[j % parts.len()]);
-                let mut buf = Vec::new();
-                for y in y0..y0 + th {
-                    buf.extend((x0..x0 + tw).map(|x| codes[(y * w + x) * planes + plane]));
-                }
-                encode_tile(&buf, tw, th, 100).unwrap()
-            })
-            .collect();
-        let c = model.coded.as_mut().unwrap();
-        c.tile = 2;
-        c.images = images;
-        // (Coarse levels are coded at the model's quality.)
-        c.quality = 100;
+        // Tiles of 2 (coarse levels are coded at the model's quality).
+        crate::model::tests::retile(&mut model, 2, 100);
         model
     }
 
@@ -1487,6 +1464,7 @@ mod tests {
         );
     }
 
+    /// Past 256 slots the slot map is RGB: value = 256·R + G.
     #[test]
     fn wide_slot_maps_are_rgb() {
         let values: Vec<u16> = (0..12).map(|i| i * 97).collect();
