@@ -1188,7 +1188,12 @@ pub fn rate_distortion(
             .collect();
     }
     let fix = (fixed_components, quality.is_some());
+    // Coding every plane of the whole image is a stage of its own (on an
+    // 80 Mpx dome some 170 s, as long as the projection).
+    progress.begin("coding planes", 1);
     let (model, chosen, real) = code_within_budget(exact, &options, selection, budget, fix)?;
+    progress.advance(1);
+    progress.end();
     let (cw, ch) = (m.crop.info.width, m.crop.info.height);
     let json = serde_json::json!({
         "components": chosen.components,
