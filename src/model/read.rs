@@ -31,13 +31,24 @@ impl Model {
     /// read so; any other it gives as [`Model::load`].
     pub(crate) fn load_planes_coded(path: &Path) -> Result<Model> {
         let file = crate::files::open_input(path, u64::MAX)?;
-        let model = Model::parse(&FileTensors::new(&file, path)?, path, false)?;
-        let side = model.info.width.max(model.info.height);
-        if model.coded.as_ref().is_some_and(|c| c.tile < side) {
-            return Ok(model);
-        }
-        drop(model);
-        Model::load(path)
+        let source = FileTensors::new(&file, path)?;
+        // Told by the metadata, so the file is parsed once either way (a
+        // header that does not say so is parsed whole, and its errors are
+        // the load's).
+        let meta = source.header().metadata().as_ref();
+        let num = |k: &str| {
+            meta.and_then(|m| m.get(k))
+                .and_then(|v| v.parse::<usize>().ok())
+        };
+        let coded = meta
+            .and_then(|m| m.get("quantization"))
+            .and_then(|v| Quantization::from_name(v))
+            == Some(Quantization::Webp);
+        let tiled = match (num("plane_tile"), num("width"), num("height")) {
+            (Some(t), Some(w), Some(h)) => coded && t < w.max(h),
+            _ => false,
+        };
+        Model::parse(&source, path, !tiled)
     }
 
     /// Parses and validates model bytes; `path` names the file in errors.

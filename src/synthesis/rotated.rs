@@ -143,7 +143,7 @@ impl RotatedComponents {
 /// small, else a sorted list.
 fn slots(
     count: usize,
-    key: impl Fn(usize) -> usize + Sync,
+    key: impl Fn(usize) -> usize,
     range: usize,
 ) -> Result<(Vec<usize>, Vec<u16>)> {
     let too_many = |count: usize| {
