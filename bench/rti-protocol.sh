@@ -13,7 +13,11 @@
 #     bash bench/rti-protocol.sh
 #     OLD=../old/target/release/eigenlight bash bench/rti-protocol.sh
 #
-# About 3 minutes on 2 cores (twice that with OLD).
+# About 3 minutes on 2 cores (twice that with OLD). SIZE=WxH renders the
+# scenes at that size instead of 320x240 and SCENES picks some of them,
+# e.g. a dome whose planes are coded in tiles (issue 37's WebP effort):
+#
+#     SIZE=2400x1800 SCENES=relief EIGENLIGHT_TIMINGS=1 bash bench/rti-protocol.sh
 set -euo pipefail
 cd "$(dirname "$0")/.."
 cargo build --release --quiet
@@ -24,13 +28,15 @@ T=$(mktemp -d)
 trap 'rm -rf "$T"' EXIT
 FIT=rings:10x18,30x12,50x10,70x8,90x1
 HELD=rings:20x8,40x4,60x4,80x4@half
-for set in relief tabletop tabletop:2000; do
+size=()
+if [ -n "${SIZE:-}" ]; then size=(--size "$SIZE"); fi
+for set in ${SCENES:-relief tabletop tabletop:2000}; do
   scene=${set%%:*}
-  noise=()
+  render=("${size[@]}")
   name=$scene
-  if [ "$set" != "$scene" ]; then noise=(--noise "${set##*:}"); name="$scene-noise${set##*:}"; fi
-  "$E" render-olat -o "$T/$name" --scene "$scene" --lights "$FIT" --format jpg "${noise[@]}" -q
-  "$E" render-olat -o "$T/$name-held" --scene "$scene" --lights "$HELD" --format jpg "${noise[@]}" -q
+  if [ "$set" != "$scene" ]; then render+=(--noise "${set##*:}"); name="$scene-noise${set##*:}"; fi
+  "$E" render-olat -o "$T/$name" --scene "$scene" --lights "$FIT" --format jpg "${render[@]}" -q
+  "$E" render-olat -o "$T/$name-held" --scene "$scene" --lights "$HELD" --format jpg "${render[@]}" -q
   s=$(date +%s.%N)
   "$E" compress "$T/$name" -o "$T/$name.safetensors" -q
   t=$(echo "$(date +%s.%N) - $s" | bc | cut -c1-5)

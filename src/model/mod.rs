@@ -65,6 +65,7 @@ mod load;
 mod read;
 mod settings;
 mod write;
+pub(crate) use write::MapImages;
 
 pub use coefficients::{
     Coefficients, basis_8bit_parameters, basis_code, basis_value, coded_step_fineness, encode_u8,
@@ -309,7 +310,15 @@ impl Model {
     /// file's bytes can be counted with them in [`Model::coded`] before the
     /// codes are replaced).
     pub fn encode_planes(&self, quality: u8) -> Result<Vec<Vec<u8>>> {
-        use crate::model::plane_coding::{CODE_LEVELS, encode_tile, plane_tile, tiles};
+        let (w, h) = (self.info.width, self.info.height);
+        self.encode_planes_at(quality, crate::model::plane_coding::plane_method(w, h))
+    }
+
+    /// [`Model::encode_planes`] at libwebp's effort `method` (0 fastest – 6
+    /// smallest; [`plane_method`](crate::model::plane_coding::plane_method)
+    /// gives a model's own).
+    pub fn encode_planes_at(&self, quality: u8, method: u8) -> Result<Vec<Vec<u8>>> {
+        use crate::model::plane_coding::{CODE_LEVELS, encode_tile_at, plane_tile, tiles};
         use rayon::prelude::*;
         let (w, h) = (self.info.width, self.info.height);
         let planes = self.coefficients_per_pixel();
@@ -334,7 +343,7 @@ impl Model {
                     let row = (y * w + x0) * planes + plane;
                     buf.extend((0..tw).map(|x| codes[row + x * planes]));
                 }
-                encode_tile(&buf, tw, th, quality)
+                encode_tile_at(&buf, tw, th, quality, method)
             })
             .collect()
     }
@@ -596,17 +605,7 @@ impl Model {
     /// The bytes of the model's file (header and every tensor), counted
     /// without writing it.
     pub fn file_bytes(&self) -> Result<u64> {
-        struct Count(u64);
-        impl std::io::Write for Count {
-            fn write(&mut self, b: &[u8]) -> std::io::Result<usize> {
-                self.0 += b.len() as u64;
-                Ok(b.len())
-            }
-            fn flush(&mut self) -> std::io::Result<()> {
-                Ok(())
-            }
-        }
-        let mut c = Count(0);
+        let mut c = write::ByteCount(0);
         self.write_to(&mut c, Path::new("the model"))?;
         Ok(c.0)
     }
@@ -985,7 +984,7 @@ pub(crate) mod tests {
     /// side `tile` at `quality` (as `compress` codes an image past
     /// `TILED_SIDE`); its codes are left as they were.
     pub(crate) fn retile(m: &mut Model, tile: usize, quality: u8) {
-        use crate::model::plane_coding::{encode_tile, tiles};
+        use crate::model::plane_coding::{TILED_METHOD, encode_tile_at, tiles};
         let (w, h) = (m.info.width, m.info.height);
         let planes = m.coefficients_per_pixel();
         let Coefficients::U8 { codes, .. } = &m.coefficients else {
@@ -999,7 +998,7 @@ pub(crate) mod tests {
                 for y in y0..y0 + th {
                     buf.extend((x0..x0 + tw).map(|x| codes[(y * w + x) * planes + plane]));
                 }
-                encode_tile(&buf, tw, th, quality).unwrap()
+                encode_tile_at(&buf, tw, th, quality, TILED_METHOD).unwrap()
             })
             .collect();
         let c = m.coded.as_mut().expect("a coded model");
@@ -1038,6 +1037,37 @@ pub(crate) mod tests {
         m.coefficients =
             Coefficients::quantize_clustered(values, 4, sets, &m.cluster, k, Quantization::Webp);
         m
+    }
+
+    #[test]
+    fn file_bytes_with_made_maps_are_the_files() {
+        // Clustered, and with angle bins as well: the maps' PNG images made
+        // once count the same bytes as the file written, for the model and
+        // for a truncated one with the same maps.
+        for bins in [false, true] {
+            let mut m = uniform_model(23, 17, true, 3);
+            if bins {
+                m.info.angle_bins = 4;
+                m.angle_bins = (0..23 * 17).map(|i| (i % 4) as u16).collect();
+            }
+            m.code_planes(90).unwrap();
+            let maps = m.map_images().unwrap();
+            assert!(maps.cluster.is_some() && maps.angle_bins.is_some() == bins);
+            assert_eq!(
+                m.file_bytes_with(&maps).unwrap(),
+                m.to_bytes().unwrap().len() as u64
+            );
+            let mut shell = m.without_values();
+            shell.coded = None;
+            let t = shell.truncated(2).unwrap();
+            let mut t = Model {
+                coded: m.coded.clone(),
+                ..t
+            };
+            // Joint colour, one tile: a plane a component.
+            t.coded.as_mut().unwrap().images.truncate(2);
+            assert_eq!(t.file_bytes_with(&maps).unwrap(), t.file_bytes().unwrap());
+        }
     }
 
     #[test]

@@ -74,9 +74,32 @@ pub fn tiles(width: usize, height: usize, tile: usize) -> Vec<(usize, usize, usi
     out
 }
 
+/// libwebp's effort (0 fastest – 6 smallest) for the planes of a `width` ×
+/// `height` image: 6 where they are coded whole, [`TILED_METHOD`] where
+/// they are cut into tiles (a big image, whose coding time counts).
+pub fn plane_method(width: usize, height: usize) -> u8 {
+    if plane_tile(width, height) < MAX_TILE {
+        TILED_METHOD
+    } else {
+        6
+    }
+}
+
+/// libwebp's effort for a tiled image's planes ([`plane_method`]). Coding
+/// the planes was as long as the projection on an 80 Mpx dome (~170 of
+/// 382 s). Measured on a 2400×1800 relief dome (49 JPEG lights in rings,
+/// 20 held out between them; the default compress, P = 30, 16 clusters,
+/// q95; bench/README.md, issue 37): method 6 coded the 30 planes in
+/// 11.2 s, 1.005 B/px of file, 32.082 dB held out; 4 in 11.4 s, 1.082,
+/// 32.073; 2 in 4.6 s, 1.102, 32.045; 1 in 4.0 s, 1.131, 32.044; 0 in
+/// 3.3 s, 1.197, 32.044. Methods 3–6 search intra modes by rate and
+/// distortion at about the same cost here; 2 is the fastest before the
+/// bytes grow faster than the time falls.
+pub const TILED_METHOD: u8 = 2;
+
 /// Codes one tile of codes (each `< CODE_LEVELS`, row-major, `w` × `h`) as a
 /// lossy WebP image of quality `quality` (0–100), at libwebp's slowest,
-/// smallest setting.
+/// smallest setting (that of a plane coded whole, [`plane_method`]).
 pub fn encode_tile(codes: &[u8], w: usize, h: usize, quality: u8) -> Result<Vec<u8>> {
     // Method 6 (trellis quantisation in the RD search): against method 4,
     // 5–8 % fewer bytes at equal or better PSNR (shared POV-Ray dome P = 60
@@ -271,6 +294,25 @@ mod tests {
         assert_eq!(plane_tile(2048, 2048), MAX_TILE);
         assert_eq!(plane_tile(2049, 10), PYRAMID_TILE);
         assert_eq!(plane_tile(10, 10_000), PYRAMID_TILE);
+    }
+
+    #[test]
+    fn tiled_planes_are_coded_at_the_faster_effort() {
+        assert_eq!(plane_method(2048, 1536), 6);
+        assert_eq!(plane_method(2049, 100), TILED_METHOD);
+        const { assert!(TILED_METHOD < 6) };
+        // Both efforts give a tile the decoder reads back closely.
+        let (w, h) = (64, 48);
+        let codes: Vec<u8> = (0..w * h)
+            .map(|i| (100.0 + 60.0 * ((i % w) as f64 / 9.0).sin()) as u8)
+            .collect();
+        for method in [TILED_METHOD, 6] {
+            let data = encode_tile_at(&codes, w, h, 95, method).unwrap();
+            let mut back = vec![0u8; w * h];
+            decode_tile(&data, w, h, &mut back, "tile").unwrap();
+            let worst = codes.iter().zip(&back).map(|(&a, &b)| a.abs_diff(b)).max();
+            assert!(worst.unwrap() <= 4, "method {method}: {worst:?}");
+        }
     }
 
     #[test]

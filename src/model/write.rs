@@ -25,6 +25,35 @@ impl Model {
     /// The model's tensors, borrowing the big ones: what [`Model::write_to`]
     /// writes.
     pub(super) fn tensors(&self) -> Result<Vec<Tensor<'_>>> {
+        self.tensors_with(None)
+    }
+
+    /// A coded model's per-pixel maps as its file stores them (PNG images),
+    /// made once for files counted many times ([`Model::file_bytes_with`]).
+    pub(crate) fn map_images(&self) -> Result<MapImages> {
+        let (w, h) = (self.info.width, self.info.height);
+        let png = |v: &[u16]| crate::model::plane_coding::encode_map(v, w, h);
+        let (cluster, angle_bins) = rayon::join(
+            || {
+                (self.clusters() > 1)
+                    .then(|| png(&self.cluster))
+                    .transpose()
+            },
+            || {
+                (!self.angle_bins.is_empty())
+                    .then(|| png(&self.angle_bins))
+                    .transpose()
+            },
+        );
+        Ok(MapImages {
+            cluster: cluster?,
+            angle_bins: angle_bins?,
+        })
+    }
+
+    /// [`Model::tensors`], a coded model's maps taken from `maps` (made by
+    /// [`Model::map_images`] of a model with the same maps) where given.
+    fn tensors_with<'a>(&'a self, maps: Option<&'a MapImages>) -> Result<Vec<Tensor<'a>>> {
         let i = &self.info;
         let grid = self.grid()?;
         let n = grid.len();
@@ -99,15 +128,16 @@ impl Model {
             ));
         }
         // A coded model's per-pixel maps as PNG images (bytes [len]).
-        let png = |v: &[u16]| -> Result<TensorData<'_>> {
-            Ok(TensorData::U8(
-                crate::model::plane_coding::encode_map(v, w, h)?.into(),
-            ))
+        let png = |v: &[u16], made: Option<&'a Vec<u8>>| -> Result<TensorData<'a>> {
+            Ok(match made {
+                Some(bytes) => TensorData::U8(bytes.as_slice().into()),
+                None => TensorData::U8(crate::model::plane_coding::encode_map(v, w, h)?.into()),
+            })
         };
         if k > 1 {
             out.push(match self.coded {
                 Some(_) => {
-                    let data = png(&self.cluster)?;
+                    let data = png(&self.cluster, maps.and_then(|m| m.cluster.as_ref()))?;
                     tensor("cluster_map", vec![data.len()], data)
                 }
                 None => tensor("cluster", vec![h, w], TensorData::U16(&self.cluster)),
@@ -116,7 +146,8 @@ impl Model {
         if !self.angle_bins.is_empty() {
             out.push(match self.coded {
                 Some(_) => {
-                    let data = png(&self.angle_bins)?;
+                    let made = maps.and_then(|m| m.angle_bins.as_ref());
+                    let data = png(&self.angle_bins, made)?;
                     tensor("angle_bin_map", vec![data.len()], data)
                 }
                 None => tensor("angle_bin", vec![h, w], TensorData::U16(&self.angle_bins)),
@@ -210,6 +241,16 @@ impl Model {
         write_tensors(w, self.tensors()?, &self.metadata(), path)
     }
 
+    /// [`Model::file_bytes`] with the maps' images `maps` of
+    /// [`Model::map_images`] (of this model's maps, or of a model with the
+    /// same ones) instead of coding them again.
+    pub(crate) fn file_bytes_with(&self, maps: &MapImages) -> Result<u64> {
+        let mut c = ByteCount(0);
+        let tensors = self.tensors_with(Some(maps))?;
+        write_tensors(&mut c, tensors, &self.metadata(), Path::new("the model"))?;
+        Ok(c.0)
+    }
+
     pub(super) fn metadata(&self) -> HashMap<String, String> {
         let i = &self.info;
         let mut m = HashMap::new();
@@ -284,6 +325,25 @@ impl Model {
                     })
             },
         )
+    }
+}
+
+/// A coded model's per-pixel maps as PNG images ([`Model::map_images`]).
+pub(crate) struct MapImages {
+    pub(super) cluster: Option<Vec<u8>>,
+    pub(super) angle_bins: Option<Vec<u8>>,
+}
+
+/// A writer that counts the bytes written to it.
+pub(super) struct ByteCount(pub(super) u64);
+
+impl std::io::Write for ByteCount {
+    fn write(&mut self, b: &[u8]) -> std::io::Result<usize> {
+        self.0 += b.len() as u64;
+        Ok(b.len())
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        Ok(())
     }
 }
 

@@ -18,7 +18,7 @@
 
 use crate::input::dataset::Dataset;
 use crate::model::grid::HemisphereGrid;
-use crate::model::{Alignment, ColorBasis, Model, Quantization};
+use crate::model::{Alignment, ColorBasis, MapImages, Model, Quantization};
 use crate::model::{Interpolation, InterpolationSpace};
 use crate::precompute::compress::{
     CompressOptions, DEFAULT_PLANE_QUALITY, GivenSettings, ModelSettings, SharedBases, compress,
@@ -1109,11 +1109,14 @@ pub fn rate_distortion(
     let basis_mse = m.basis_errors(&ks, &bits)?;
     let (rates, coding_mse) = m.plane_rates(&ks, &qualities, progress)?;
     progress.end();
+    // The maps' PNG images, coded once for every file counted (at 12 Mpx
+    // some 0.2 s each, for each P′ and basis precision).
+    let maps = m.shell.map_images()?;
     let side: Vec<Vec<f64>> = bits
         .iter()
         .map(|&b| {
             ks.iter()
-                .map(|&k| side_bytes(&m.shell, k, b))
+                .map(|&k| side_bytes(&m.shell, k, b, &maps))
                 .collect::<Result<_>>()
         })
         .collect::<Result<_>>()?;
@@ -1191,7 +1194,7 @@ pub fn rate_distortion(
     // Coding every plane of the whole image is a stage of its own (on an
     // 80 Mpx dome some 170 s, as long as the projection).
     progress.begin("coding planes", 1);
-    let (model, chosen, real) = code_within_budget(exact, &options, selection, budget, fix)?;
+    let (model, chosen, real) = code_within_budget(exact, &options, selection, budget, fix, &maps)?;
     progress.advance(1);
     progress.end();
     let (cw, ch) = (m.crop.info.width, m.crop.info.height);
@@ -1348,10 +1351,15 @@ impl Measurements {
         let mut rates: Vec<Vec<f64>> = Vec::with_capacity(qualities.len());
         let mut coding_mse: Vec<Vec<f64>> = Vec::with_capacity(qualities.len());
         let (x, y, ew, eh) = self.error_at;
+        // The crop coded as the whole image's planes will be (a big image's
+        // at a faster effort, with more bytes).
+        let method =
+            crate::model::plane_coding::plane_method(self.shell.info.width, self.shell.info.height);
         for &q in qualities {
             progress.checkpoint()?;
             let mut coded = self.crop.clone();
-            coded.code_planes(q)?;
+            let images = coded.encode_planes_at(q, method)?;
+            coded.set_coded_planes(q, images)?;
             let images = &coded.coded.take().expect("coded").images;
             rates.push(images.iter().map(|i| i.len() as f64 * self.scale).collect());
             let relighter = Relighter::new(&coded.crop(x, y, ew, eh)?)?;
@@ -1377,7 +1385,7 @@ impl Measurements {
 /// `bits`-bit bases: the file of `shell` (the model without its values)
 /// truncated to `k`, with its planes left out (exact but for the planes'
 /// offsets).
-fn side_bytes(shell: &Model, k: usize, bits: u8) -> Result<f64> {
+fn side_bytes(shell: &Model, k: usize, bits: u8, maps: &MapImages) -> Result<f64> {
     let info = &shell.info;
     let mut m = if k == info.components {
         shell.clone()
@@ -1396,7 +1404,7 @@ fn side_bytes(shell: &Model, k: usize, bits: u8) -> Result<f64> {
         basis_8bit,
     });
     // The side information a coded file holds.
-    Ok(m.file_bytes()? as f64 + 16.0 * planes as f64)
+    Ok(m.file_bytes_with(maps)? as f64 + 16.0 * planes as f64)
 }
 
 /// The best of `options` within `limit` bytes a pixel, then among those
@@ -1419,13 +1427,15 @@ fn pick_coding(options: &[Coding], limit: f64) -> Option<Coding> {
 /// Codes the choice of `options` within `budget`; while its real file is
 /// over the budget, chooses again under a budget shrunk by the estimate's
 /// error (unless P and the quality were both fixed, `fix`). The coded
-/// model, the coding and its real bytes a pixel.
+/// model, the coding and its real bytes a pixel (the file counted with the
+/// maps' images `maps`, made once).
 fn code_within_budget(
     exact: Model,
     options: &[Coding],
     selection: Option<serde_json::Value>,
     budget: f64,
     (fixed_components, fixed_quality): (bool, bool),
+    maps: &MapImages,
 ) -> Result<(Model, Coding, f64)> {
     let p = exact.info.components;
     let (w, h) = (exact.info.width, exact.info.height);
@@ -1465,7 +1475,7 @@ fn code_within_budget(
             "estimated_bytes_per_pixel": chosen.bytes_per_pixel,
         });
         model.info.selection = Some(meta.to_string());
-        let real = model.file_bytes_per_pixel()?;
+        let real = model.file_bytes_with(maps)? as f64 / (w * h).max(1) as f64;
         attempts += 1;
         if real <= budget
             || attempts >= 8

@@ -38,7 +38,7 @@ use crate::{Error, Result};
 use rayon::prelude::*;
 
 /// libwebp's effort for the coarse levels' planes (level 0 is the model's
-/// own, at 6). Their coding was most of an export's time: on a 4000×3000,
+/// own, at [`TILED_METHOD`](crate::model::plane_coding::TILED_METHOD), also 2). Their coding was most of an export's time: on a 4000×3000,
 /// P = 39 model, 2 codes them 3.3 times as fast as 6 (2.7 against 8.9 s
 /// on 2 cores) for 7 % more bytes of coarse levels (2 % of the folder)
 /// and a squared error from the halved codes of 0.32 against 0.28 codes²
