@@ -1182,9 +1182,19 @@ pub fn export_relight(
     opts: &RelightOptions,
     progress: &dyn Progress,
 ) -> Result<RelightSummary> {
-    // Refused before the work, not after.
+    // Refused before the work, not after (the folder by `write_folder`,
+    // before it starts the work).
     opts.check()?;
-    crate::atomic::check_folder_output(dir, &RELIGHT_FOLDER)?;
+    write_relight_folder(model, dir, opts, progress)
+}
+
+/// [`export_relight`] once the options are checked.
+fn write_relight_folder(
+    model: Model,
+    dir: &Path,
+    opts: &RelightOptions,
+    progress: &dyn Progress,
+) -> Result<RelightSummary> {
     let mut summary = crate::atomic::write_folder(dir, &RELIGHT_FOLDER, |tmp| {
         write_relight(model, tmp, opts, progress, usize::MAX, true)
     })?;
@@ -1206,10 +1216,11 @@ pub fn export_relight_file(
     opts: &RelightOptions,
     progress: &dyn Progress,
 ) -> Result<RelightSummary> {
+    // Refused before the model is read, not after.
     opts.check()?;
     crate::atomic::check_folder_output(dir, &RELIGHT_FOLDER)?;
     let model = crate::model::load_model_planes_coded(path)?;
-    export_relight(model, dir, opts, progress)
+    write_relight_folder(model, dir, opts, progress)
 }
 
 /// A relight folder read back: its `info.json` and the decoded basis and
