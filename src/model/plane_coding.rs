@@ -75,23 +75,42 @@ pub fn tiles(width: usize, height: usize, tile: usize) -> Vec<(usize, usize, usi
 }
 
 /// libwebp's effort (0 fastest – 6 smallest) for the planes of a `width` ×
-/// `height` image: 6 where they are coded whole, [`TILED_METHOD`] where
-/// they are cut into tiles (a big image, whose coding time counts).
+/// `height` image: 6 for an image of less than [`LARGE_PIXELS`],
+/// [`LARGE_METHOD`] for a larger one coded whole, [`TILED_METHOD`] where
+/// the planes are cut into tiles (a big image, whose coding time counts).
 pub fn plane_method(width: usize, height: usize) -> u8 {
     if plane_tile(width, height) < MAX_TILE {
         TILED_METHOD
+    } else if width * height >= LARGE_PIXELS {
+        LARGE_METHOD
     } else {
         6
     }
 }
+
+/// Pixels from which an image's planes, coded whole, are coded at
+/// [`LARGE_METHOD`]: below it the coding is a few seconds of a compress
+/// (the shared 480×320 dome: 1.2 s of 20 s), so the bytes come first.
+pub const LARGE_PIXELS: usize = 1_000_000;
+
+/// libwebp's effort for the planes of an image of [`LARGE_PIXELS`] or more
+/// coded whole ([`plane_method`]). Method 6 runs the trellis quantiser in
+/// every intra mode's rate–distortion search, 5 only on the mode chosen.
+/// Measured (bench/README.md, issue 37, "WebP method 5"): on the
+/// 1024×1024 × 349 PFM set (P = 172, 14 clusters, q95) the chooser's crop
+/// codings took 23.2 s at 5 against 42.8 s at 6 and the planes 16.5
+/// against 32.0 s, for a file 1.5 % larger; on the small scenes at 5 the
+/// files were 1.2–2.8 % larger and held-out PSNR 0.00–0.03 dB lower (eq. 17
+/// under skies 0.01–0.09 dB), where the coding is a few seconds either way.
+pub const LARGE_METHOD: u8 = 5;
 
 /// libwebp's effort for a tiled image's planes ([`plane_method`]). Coding
 /// the planes was as long as the projection on an 80 Mpx dome (~170 of
 /// 382 s). Measured on a 2400×1800 relief dome (49 JPEG lights in rings,
 /// 20 held out between them; the default compress, P = 30, 16 clusters,
 /// q95; bench/README.md, issue 37): method 6 coded the 30 planes in
-/// 11.2 s, 1.005 B/px of file, 32.082 dB held out; 4 in 11.4 s, 1.082,
-/// 32.073; 2 in 4.6 s, 1.102, 32.045; 1 in 4.0 s, 1.131, 32.044; 0 in
+/// 11.2 s, 1.005 B/px of file, 32.082 dB held out; 5 in 9.9 s, 1.028,
+/// 32.074; 4 in 11.4 s, 1.082, 32.073; 2 in 4.6 s, 1.102, 32.045; 1 in 4.0 s, 1.131, 32.044; 0 in
 /// 3.3 s, 1.197, 32.044. Methods 3–6 search intra modes by rate and
 /// distortion at about the same cost here; 2 is the fastest before the
 /// bytes grow faster than the time falls.
@@ -99,7 +118,7 @@ pub const TILED_METHOD: u8 = 2;
 
 /// Codes one tile of codes (each `< CODE_LEVELS`, row-major, `w` × `h`) as a
 /// lossy WebP image of quality `quality` (0–100), at libwebp's slowest,
-/// smallest setting (that of a plane coded whole, [`plane_method`]).
+/// smallest setting (that of a small image's planes, [`plane_method`]).
 pub fn encode_tile(codes: &[u8], w: usize, h: usize, quality: u8) -> Result<Vec<u8>> {
     // Method 6 (trellis quantisation in the RD search): against method 4,
     // 5–8 % fewer bytes at equal or better PSNR (shared POV-Ray dome P = 60
@@ -297,16 +316,18 @@ mod tests {
     }
 
     #[test]
-    fn tiled_planes_are_coded_at_the_faster_effort() {
-        assert_eq!(plane_method(2048, 1536), 6);
+    fn big_images_planes_are_coded_at_faster_efforts() {
+        assert_eq!(plane_method(999, 1000), 6);
+        assert_eq!(plane_method(1000, 1000), LARGE_METHOD);
+        assert_eq!(plane_method(2048, 1536), LARGE_METHOD);
         assert_eq!(plane_method(2049, 100), TILED_METHOD);
-        const { assert!(TILED_METHOD < 6) };
+        const { assert!(TILED_METHOD < LARGE_METHOD && LARGE_METHOD < 6) };
         // Both efforts give a tile the decoder reads back closely.
         let (w, h) = (64, 48);
         let codes: Vec<u8> = (0..w * h)
             .map(|i| (100.0 + 60.0 * ((i % w) as f64 / 9.0).sin()) as u8)
             .collect();
-        for method in [TILED_METHOD, 6] {
+        for method in [TILED_METHOD, LARGE_METHOD, 6] {
             let data = encode_tile_at(&codes, w, h, 95, method).unwrap();
             let mut back = vec![0u8; w * h];
             decode_tile(&data, w, h, &mut back, "tile").unwrap();

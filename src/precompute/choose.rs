@@ -1107,7 +1107,7 @@ pub fn rate_distortion(
     let m = Measurements::new(ds, &exact, choice, &ks, dense, &grid)?;
     progress.begin("choosing P and the plane quality", qualities.len() as u64);
     let basis_mse = m.basis_errors(&ks, &bits)?;
-    let (rates, coding_mse) = m.plane_rates(&ks, &qualities, progress)?;
+    let (rates, coding_mse, whole) = m.plane_rates(&ks, &qualities, progress)?;
     progress.end();
     // The maps' PNG images, coded once for every file counted (at 12 Mpx
     // some 0.2 s each, for each P′ and basis precision).
@@ -1194,7 +1194,13 @@ pub fn rate_distortion(
     // Coding every plane of the whole image is a stage of its own (on an
     // 80 Mpx dome some 170 s, as long as the projection).
     progress.begin("coding planes", 1);
-    let (model, chosen, real) = code_within_budget(exact, &options, selection, budget, fix, &maps)?;
+    let coded = Coded {
+        qualities: &qualities,
+        whole: &whole,
+        maps: &maps,
+    };
+    let (model, chosen, real) =
+        code_within_budget(exact, &options, selection, budget, fix, &coded)?;
     progress.advance(1);
     progress.end();
     let (cw, ch) = (m.crop.info.width, m.crop.info.height);
@@ -1340,16 +1346,20 @@ impl Measurements {
     }
 
     /// Per quality: each plane's bytes (scaled to the image) and the coding
-    /// error of each P′ of `ks`.
+    /// error of each P′ of `ks`; and where the crop is the whole image, its
+    /// coded planes (the final model's at that quality: not coded again).
     #[allow(clippy::type_complexity)]
     fn plane_rates(
         &self,
         ks: &[usize],
         qualities: &[u8],
         progress: &dyn Progress,
-    ) -> Result<(Vec<Vec<f64>>, Vec<Vec<f64>>)> {
+    ) -> Result<(Vec<Vec<f64>>, Vec<Vec<f64>>, Vec<Vec<Vec<u8>>>)> {
         let mut rates: Vec<Vec<f64>> = Vec::with_capacity(qualities.len());
         let mut coding_mse: Vec<Vec<f64>> = Vec::with_capacity(qualities.len());
+        let whole_image = (self.crop.info.width, self.crop.info.height)
+            == (self.shell.info.width, self.shell.info.height);
+        let mut whole = Vec::new();
         let (x, y, ew, eh) = self.error_at;
         // The crop coded as the whole image's planes will be (a big image's
         // at a faster effort, with more bytes).
@@ -1360,8 +1370,11 @@ impl Measurements {
             let mut coded = self.crop.clone();
             let images = coded.encode_planes_at(q, method)?;
             coded.set_coded_planes(q, images)?;
-            let images = &coded.coded.take().expect("coded").images;
+            let images = coded.coded.take().expect("coded").images;
             rates.push(images.iter().map(|i| i.len() as f64 * self.scale).collect());
+            if whole_image {
+                whole.push(images);
+            }
             let relighter = Relighter::new(&coded.crop(x, y, ew, eh)?)?;
             let mut per_k = Vec::with_capacity(ks.len());
             for (j, &k) in ks.iter().enumerate() {
@@ -1377,7 +1390,7 @@ impl Measurements {
             coding_mse.push(per_k);
             progress.advance(1);
         }
-        Ok((rates, coding_mse))
+        Ok((rates, coding_mse, whole))
     }
 }
 
@@ -1424,18 +1437,54 @@ fn pick_coding(options: &[Coding], limit: f64) -> Option<Coding> {
         .map(|o| (*o).clone())
 }
 
+/// What the chooser coded before the final coding: the maps' images, and
+/// where its rate crop was the whole image, the planes of all P at each of
+/// `qualities` (`whole`, empty otherwise).
+struct Coded<'a> {
+    qualities: &'a [u8],
+    whole: &'a [Vec<Vec<u8>>],
+    maps: &'a MapImages,
+}
+
+impl Coded<'_> {
+    /// The coded planes of `model` (the fit's first `k` components, out of
+    /// `p`) at `quality`: those the chooser coded of the whole image where
+    /// it did (the same codes, the same coder: the same bytes), else coded.
+    fn planes(&self, model: &Model, p: usize, quality: u8) -> Result<Vec<Vec<u8>>> {
+        let Some(all) = self
+            .qualities
+            .iter()
+            .position(|&q| q == quality)
+            .and_then(|i| self.whole.get(i))
+        else {
+            return model.encode_planes(quality);
+        };
+        let (w, h) = (model.info.width, model.info.height);
+        let parts =
+            crate::model::plane_coding::tiles(w, h, crate::model::plane_coding::plane_tile(w, h))
+                .len();
+        let k = model.info.components;
+        // Planes of set s, component c are at s·P + c, each in `parts` tiles.
+        Ok((0..model.info.color.sets())
+            .flat_map(|s| (0..k).map(move |c| s * p + c))
+            .flat_map(|i| all[i * parts..(i + 1) * parts].iter().cloned())
+            .collect())
+    }
+}
+
 /// Codes the choice of `options` within `budget`; while its real file is
 /// over the budget, chooses again under a budget shrunk by the estimate's
 /// error (unless P and the quality were both fixed, `fix`). The coded
 /// model, the coding and its real bytes a pixel (the file counted with the
-/// maps' images `maps`, made once).
+/// maps' images of `coded`, made once; the planes taken from `coded`
+/// where the chooser coded the whole image).
 fn code_within_budget(
     exact: Model,
     options: &[Coding],
     selection: Option<serde_json::Value>,
     budget: f64,
     (fixed_components, fixed_quality): (bool, bool),
-    maps: &MapImages,
+    coded: &Coded,
 ) -> Result<(Model, Coding, f64)> {
     let p = exact.info.components;
     let (w, h) = (exact.info.width, exact.info.height);
@@ -1461,7 +1510,7 @@ fn code_within_budget(
         model.coded = Some(crate::model::CodedPlanes {
             quality: chosen.quality,
             tile: crate::model::plane_coding::plane_tile(w, h),
-            images: model.encode_planes(chosen.quality)?,
+            images: coded.planes(&model, p, chosen.quality)?,
             // (Of the basis before its f16 rounding: the same bytes.)
             basis_8bit: (chosen.basis_bits == 8)
                 .then(|| crate::model::basis_8bit_parameters(&model.basis, model.basis_row())),
@@ -1475,7 +1524,7 @@ fn code_within_budget(
             "estimated_bytes_per_pixel": chosen.bytes_per_pixel,
         });
         model.info.selection = Some(meta.to_string());
-        let real = model.file_bytes_with(maps)? as f64 / (w * h).max(1) as f64;
+        let real = model.file_bytes_with(coded.maps)? as f64 / (w * h).max(1) as f64;
         attempts += 1;
         if real <= budget
             || attempts >= 8
@@ -2136,6 +2185,57 @@ mod tests {
         .unwrap_err()
         .to_string();
         assert!(e.contains("basis_bits"), "{e}");
+    }
+
+    #[test]
+    fn planes_the_chooser_coded_of_the_whole_image_are_the_final_ones() {
+        // A crop that is the whole image: the chooser's codings of all P,
+        // cut to P′, are the planes the final model's coding gives, for
+        // joint and per-channel colour.
+        let ds = synthetic(300, Format::Jpeg, textured);
+        for color in [ColorBasis::Joint, ColorBasis::PerChannel] {
+            let made = compress_request(
+                &ds,
+                &Request {
+                    base: CompressOptions::default().with_settings(GivenSettings {
+                        color: Some(color),
+                        components: Some(6),
+                        ..GivenSettings::default()
+                    }),
+                    budget: Some(200.0),
+                    ..Request::default()
+                },
+                &Silent,
+            )
+            .unwrap();
+            let mut fit = made.model;
+            fit.coded = None;
+            let p = fit.info.components;
+            let q = 70;
+            let whole = vec![fit.encode_planes(q).unwrap()];
+            let maps = fit.map_images().unwrap();
+            let coded = Coded {
+                qualities: &[q],
+                whole: &whole,
+                maps: &maps,
+            };
+            for k in [1, 4, p] {
+                let cut = if k == p {
+                    fit.clone()
+                } else {
+                    fit.truncated(k).unwrap()
+                };
+                let reused = coded.planes(&cut, p, q).unwrap();
+                assert_eq!(reused.len(), color.sets() * k);
+                assert!(
+                    reused == cut.encode_planes(q).unwrap(),
+                    "{color:?} P′ = {k}"
+                );
+            }
+            // Another quality is coded anew.
+            let cut = fit.truncated(4).unwrap();
+            assert!(coded.planes(&cut, p, 95).unwrap() == cut.encode_planes(95).unwrap());
+        }
     }
 
     #[test]
