@@ -110,10 +110,10 @@ pub const LARGE_METHOD: u8 = 5;
 /// 20 held out between them; the default compress, P = 30, 16 clusters,
 /// q95; bench/README.md, issue 37): method 6 coded the 30 planes in
 /// 11.2 s, 1.005 B/px of file, 32.082 dB held out; 5 in 9.9 s, 1.028,
-/// 32.074; 4 in 11.4 s, 1.082, 32.073; 2 in 4.6 s, 1.102, 32.045; 1 in 4.0 s, 1.131, 32.044; 0 in
-/// 3.3 s, 1.197, 32.044. Methods 3–6 search intra modes by rate and
-/// distortion at about the same cost here; 2 is the fastest before the
-/// bytes grow faster than the time falls.
+/// 32.074; 4 in 11.4 s, 1.082, 32.073; 2 in 4.6 s, 1.102, 32.045; 1 in
+/// 4.0 s, 1.131, 32.044; 0 in 3.3 s, 1.197, 32.044. Methods 3–6 search
+/// intra modes by rate and distortion at about the same cost here; 2 is
+/// the fastest before the bytes grow faster than the time falls.
 pub const TILED_METHOD: u8 = 2;
 
 /// Codes one tile of codes (each `< CODE_LEVELS`, row-major, `w` × `h`) as a
@@ -322,7 +322,7 @@ mod tests {
         assert_eq!(plane_method(2048, 1536), LARGE_METHOD);
         assert_eq!(plane_method(2049, 100), TILED_METHOD);
         const { assert!(TILED_METHOD < LARGE_METHOD && LARGE_METHOD < 6) };
-        // Both efforts give a tile the decoder reads back closely.
+        // Every effort gives a tile the decoder reads back closely.
         let (w, h) = (64, 48);
         let codes: Vec<u8> = (0..w * h)
             .map(|i| (100.0 + 60.0 * ((i % w) as f64 / 9.0).sin()) as u8)
