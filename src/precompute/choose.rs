@@ -1104,11 +1104,12 @@ pub fn rate_distortion(
         Some(b) => vec![b],
         None => BASIS_BITS.to_vec(),
     };
-    let m = Measurements::new(ds, &exact, choice, &ks, dense, &grid)?;
+    // (The references relit by Measurements::new are part of the stage: at
+    // 12 Mpx 2 s that no timing line counted.)
     progress.begin("choosing P and the plane quality", qualities.len() as u64);
+    let m = Measurements::new(ds, &exact, choice, &ks, dense, &grid)?;
     let basis_mse = m.basis_errors(&ks, &bits)?;
     let (rates, coding_mse, whole) = m.plane_rates(&ks, &qualities, progress)?;
-    progress.end();
     // The maps' PNG images, coded once for every file counted (at 12 Mpx
     // some 0.2 s each, for each P′ and basis precision).
     let maps = m.shell.map_images()?;
@@ -1120,6 +1121,7 @@ pub fn rate_distortion(
                 .collect::<Result<_>>()
         })
         .collect::<Result<_>>()?;
+    progress.end();
     // The held-out error of each P′ (per fold), from the chosen candidate's
     // nested fits (not for a dense set, see above).
     let nested = choice.filter(|_| !dense).and_then(|c| {
