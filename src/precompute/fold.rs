@@ -187,6 +187,78 @@ pub fn append_sample_vectors(
     }
 }
 
+/// [`append_sample_vectors`] of the chunk pixels `p0 + j` for `j` in
+/// `pixels` only (in that order), not decoded: the folded pixels of a chunk
+/// without first gathering and then dropping the others'.
+pub fn append_picked_sample_vectors(band: &Band, p0: usize, pixels: &[usize], out: &mut Vec<f32>) {
+    let lights = band.images.len();
+    let at = out.len();
+    out.resize(at + 3 * pixels.len() * lights, 0.0);
+    for (dst, &j) in out[at..].chunks_exact_mut(3 * lights).zip(pixels) {
+        let (r, gb) = dst.split_at_mut(lights);
+        let (g, b) = gb.split_at_mut(lights);
+        let at = 3 * (p0 + j);
+        for (l, img) in band.images.iter().enumerate() {
+            let s: &[f32; 3] = img[at..at + 3].try_into().expect("three planes");
+            (r[l], g[l], b[l]) = (s[0], s[1], s[2]);
+        }
+    }
+}
+
+/// [`roughness`] of pixels `p0 .. p0 + out.len()` of `band` (its values as
+/// they are, encoded), the same bits as of each pixel's sample vector, read
+/// where the band holds them: a block of pixels' planes at a time, each
+/// pair's differences one pass over the block (pixel by pixel over its
+/// gathered vector, the pairs' scattered reads made 5 % of a JPEG dome's
+/// compress).
+pub fn roughness_of_band(band: &Band, p0: usize, pairs: &[(u32, u32)], out: &mut [f32]) {
+    const BLOCK: usize = 64;
+    let lights = band.images.len();
+    let cnt = out.len();
+    // planes[(l·3 + c)·BLOCK + k]: plane c of pixel k of the block, light l.
+    let mut planes = vec![0.0f32; lights * 3 * BLOCK];
+    let (mut spread, mut sum, mut plane_sum) = ([0.0f32; BLOCK], [0.0f32; BLOCK], [0.0f32; BLOCK]);
+    for (b0, out) in (0..cnt).step_by(BLOCK).zip(out.chunks_mut(BLOCK)) {
+        let q = out.len();
+        for (l, img) in band.images.iter().enumerate() {
+            let src = &img[3 * (p0 + b0)..3 * (p0 + b0 + q)];
+            let dst = &mut planes[l * 3 * BLOCK..(l + 1) * 3 * BLOCK];
+            for (k, v) in src.chunks_exact(3).enumerate() {
+                dst[k] = v[0];
+                dst[BLOCK + k] = v[1];
+                dst[2 * BLOCK + k] = v[2];
+            }
+        }
+        let plane = |l: usize, c: usize| &planes[(l * 3 + c) * BLOCK..(l * 3 + c) * BLOCK + q];
+        spread[..q].fill(0.0);
+        sum[..q].fill(0.0);
+        // As `roughness` sums: one running spread over the planes and their
+        // pairs in order, and each plane's sum over the lights in order.
+        for c in 0..3 {
+            for &(a, b) in pairs {
+                let (pa, pb) = (plane(a as usize, c), plane(b as usize, c));
+                for ((s, &x), &y) in spread[..q].iter_mut().zip(pa).zip(pb) {
+                    let d = x - y;
+                    *s += d * d;
+                }
+            }
+            plane_sum[..q].fill(-0.0);
+            for l in 0..lights {
+                for (s, &x) in plane_sum[..q].iter_mut().zip(plane(l, c)) {
+                    *s += x;
+                }
+            }
+            for (s, &x) in sum[..q].iter_mut().zip(&plane_sum[..q]) {
+                *s += x;
+            }
+        }
+        let values = (3 * lights).max(1) as f32;
+        for ((o, &s), &t) in out.iter_mut().zip(&spread).zip(&sum) {
+            *o = s * (t / values).max(1e-3).powf(0.4);
+        }
+    }
+}
+
 /// Each light's nearest few other lights (by angle), as pairs (a < b)
 /// without repeats: the neighbours [`roughness`] compares.
 pub fn light_pairs(directions: &[[f64; 3]]) -> Vec<(u32, u32)> {
@@ -310,6 +382,54 @@ mod tests {
     use crate::input::dome::dome_directions;
     use crate::model::Interpolation;
     use crate::model::grid::HemisphereGrid;
+
+    #[test]
+    fn roughness_of_the_band_is_that_of_each_pixels_samples() {
+        let lights = dome_directions(30);
+        let pairs = light_pairs(&lights);
+        let mut seed = 5u64;
+        let mut rnd = || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed % 10_000) as f32 / 10_000.0
+        };
+        // 150 pixels: two whole blocks and a part; some dark (the mean's floor).
+        let width = 150;
+        let band = Band {
+            y0: 0,
+            rows: 1,
+            width,
+            images: (0..lights.len())
+                .map(|_| {
+                    (0..3 * width)
+                        .map(|i| rnd() * if i < 30 { 1e-4 } else { 1.0 })
+                        .collect()
+                })
+                .collect(),
+            negative_clamped: 0,
+        };
+        let (p0, cnt) = (7, 140);
+        let mut x = Vec::new();
+        append_sample_vectors(&band, p0, cnt, false, &mut x);
+        let mut got = vec![0.0f32; cnt];
+        roughness_of_band(&band, p0, &pairs, &mut got);
+        let per_px = 3 * lights.len();
+        for (j, &g) in got.iter().enumerate() {
+            let want = roughness(&x[j * per_px..(j + 1) * per_px], &pairs);
+            assert_eq!(g.to_bits(), want.to_bits(), "pixel {j}: {g} vs {want}");
+        }
+        // The picked pixels' vectors are those of the whole chunk.
+        let picked = [0, 3, 4, 139];
+        let mut y = Vec::new();
+        append_picked_sample_vectors(&band, p0, &picked, &mut y);
+        for (k, &j) in picked.iter().enumerate() {
+            assert_eq!(
+                y[k * per_px..(k + 1) * per_px],
+                x[j * per_px..(j + 1) * per_px]
+            );
+        }
+    }
 
     #[test]
     fn the_linear_fold_projects_samples_as_the_maps_are_projected() {

@@ -95,12 +95,13 @@ mod avx2 {
     use std::arch::x86_64::*;
 
     /// Vectors a step: six of them × 16 components hold twelve
-    /// accumulators, each value broadcast straight from memory (a load, no
-    /// arithmetic) serving two multiply-adds.
+    /// accumulators.
     const ROWS: usize = 6;
 
-    /// See [`super::project_rows`] (a short last step repeats its last
-    /// vector and keeps only its own results).
+    /// See [`super::project_rows`]: six vectors a step, then the rest in one
+    /// shorter step (a short step of six repeating its last vector cost a
+    /// whole step: some 7 % of a clustered pass 2's projections, whose
+    /// groups of one cluster's vectors end in such a step each).
     ///
     /// # Safety
     /// The CPU has AVX2 and FMA; the arguments passed `project_rows`'
@@ -112,39 +113,71 @@ mod avx2 {
         rows: &[u32],
         out: &mut [f32],
     ) {
+        let p = pk.p;
+        let whole = rows.len() / ROWS * ROWS;
+        let (head, tail) = out.split_at_mut(whole * p);
+        // SAFETY (each call): as this function's.
+        unsafe {
+            for (group, out) in rows[..whole]
+                .chunks_exact(ROWS)
+                .zip(head.chunks_exact_mut(ROWS * p))
+            {
+                step::<ROWS>(pk, x, group, out);
+            }
+            let rest = &rows[whole..];
+            match rest.len() {
+                0 => {}
+                1 => step::<1>(pk, x, rest, tail),
+                2 => step::<2>(pk, x, rest, tail),
+                3 => step::<3>(pk, x, rest, tail),
+                4 => step::<4>(pk, x, rest, tail),
+                _ => step::<5>(pk, x, rest, tail),
+            }
+        }
+    }
+
+    /// `R` vectors (`group`) × all components into `out` (R × P), 16
+    /// components at a time: 2R accumulators, each vector's value broadcast
+    /// straight from memory (a load, no arithmetic) serving two
+    /// multiply-adds, one fused multiply-add a term, i rising.
+    ///
+    /// # Safety
+    /// As [`project_rows`]; `group` holds R vectors and `out` R × P values.
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    unsafe fn step<const R: usize>(
+        pk: &PackedComponents,
+        x: &[f32],
+        group: &[u32],
+        out: &mut [f32],
+    ) {
         let (dim, p, pp) = (pk.dim, pk.p, pk.pp);
         let t = pk.t.as_ptr();
-        let mut lanes = [0.0f32; ROWS * BLOCK];
-        for (step, group) in rows.chunks(ROWS).enumerate() {
-            let last = group[group.len() - 1];
-            let v: [*const f32; ROWS] = std::array::from_fn(|q| {
-                x.as_ptr()
-                    .wrapping_add(*group.get(q).unwrap_or(&last) as usize * dim)
-            });
-            for k0 in (0..pp).step_by(BLOCK) {
-                // SAFETY: i < dim reads inside each listed vector and row i of
-                // t (pp values from k0 + 16 ≤ pp).
-                unsafe {
-                    let mut a = [_mm256_setzero_ps(); 2 * ROWS];
-                    for i in 0..dim {
-                        let w = t.add(i * pp + k0);
-                        let (w0, w1) = (_mm256_loadu_ps(w), _mm256_loadu_ps(w.add(8)));
-                        for q in 0..ROWS {
-                            let c = _mm256_broadcast_ss(&*v[q].add(i));
-                            a[2 * q] = _mm256_fmadd_ps(w0, c, a[2 * q]);
-                            a[2 * q + 1] = _mm256_fmadd_ps(w1, c, a[2 * q + 1]);
-                        }
-                    }
-                    for (q, pair) in a.chunks_exact(2).enumerate() {
-                        _mm256_storeu_ps(lanes.as_mut_ptr().add(q * BLOCK), pair[0]);
-                        _mm256_storeu_ps(lanes.as_mut_ptr().add(q * BLOCK + 8), pair[1]);
+        let v: [*const f32; R] =
+            std::array::from_fn(|q| x.as_ptr().wrapping_add(group[q] as usize * dim));
+        let mut lanes = [[0.0f32; BLOCK]; R];
+        for k0 in (0..pp).step_by(BLOCK) {
+            // SAFETY: i < dim reads inside each listed vector and row i of t
+            // (pp values from k0 + 16 ≤ pp).
+            unsafe {
+                let mut a = [[_mm256_setzero_ps(); 2]; R];
+                for i in 0..dim {
+                    let w = t.add(i * pp + k0);
+                    let (w0, w1) = (_mm256_loadu_ps(w), _mm256_loadu_ps(w.add(8)));
+                    for q in 0..R {
+                        let c = _mm256_broadcast_ss(&*v[q].add(i));
+                        a[q][0] = _mm256_fmadd_ps(w0, c, a[q][0]);
+                        a[q][1] = _mm256_fmadd_ps(w1, c, a[q][1]);
                     }
                 }
-                let n = BLOCK.min(p - k0);
-                for q in 0..group.len() {
-                    let o = (step * ROWS + q) * p + k0;
-                    out[o..o + n].copy_from_slice(&lanes[q * BLOCK..q * BLOCK + n]);
+                for (acc, lane) in a.iter().zip(lanes.iter_mut()) {
+                    _mm256_storeu_ps(lane.as_mut_ptr(), acc[0]);
+                    _mm256_storeu_ps(lane.as_mut_ptr().add(8), acc[1]);
                 }
+            }
+            let n = BLOCK.min(p - k0);
+            for (lane, o) in lanes.iter().zip(out.chunks_exact_mut(p)) {
+                o[k0..k0 + n].copy_from_slice(&lane[..n]);
             }
         }
     }

@@ -98,9 +98,9 @@ pub struct Projector {
     /// The rotated components Bᵀ (P × D) when they are not `matrix`
     /// itself (aligned bins: `matrix` is then B's pseudo-inverse).
     pub rotated: Option<Vec<f32>>,
-    /// `matrix` packed for projecting chosen vectors in place, made on first
-    /// use by [`Projector::packed`] (most projectors never need it).
-    packed: std::sync::OnceLock<PackedComponents>,
+    /// `matrix` packed for projecting chosen vectors in place, and Φμ, made
+    /// on first use by [`Projector::packed`] (most projectors never need it).
+    packed: std::sync::OnceLock<(PackedComponents, Vec<f32>)>,
 }
 
 impl Projector {
@@ -108,14 +108,23 @@ impl Projector {
     /// they lie), for unaligned projectors (whose `matrix` is the components
     /// themselves); `None` for aligned ones.
     pub fn packed(&self) -> Option<&PackedComponents> {
+        self.packed_with_mean().map(|(packed, _)| packed)
+    }
+
+    /// [`Projector::packed`] and Φμ by it (P values), for κ = Φv − Φμ: the
+    /// mean projected once, not for every group of vectors projected.
+    pub fn packed_with_mean(&self) -> Option<(&PackedComponents, &[f32])> {
         if self.rotated.is_some() {
             return None;
         }
-        let p = self.matrix.len() / self.mean.len().max(1);
-        Some(
-            self.packed
-                .get_or_init(|| PackedComponents::new(&self.matrix, p)),
-        )
+        let (packed, mean) = self.packed.get_or_init(|| {
+            let p = self.matrix.len() / self.mean.len().max(1);
+            let packed = PackedComponents::new(&self.matrix, p);
+            let mut projected_mean = vec![0.0f32; p];
+            project_rows(&packed, &self.mean, &[0], &mut projected_mean);
+            (packed, projected_mean)
+        });
+        Some((packed, mean))
     }
 
     /// The reconstruction y = μ + Bκ this projector fits.
@@ -349,7 +358,7 @@ pub(super) fn project_grouped(
                     .flat_map(|&j| (0..sets).map(move |s| (j * sets + s) as u32)),
             );
             folded[slot as usize].project(x, &rows, &mut kappa);
-        } else if let Some(packed) = pr.packed() {
+        } else if let Some((packed, projected_mean)) = pr.packed_with_mean() {
             // The group's vectors projected where they lie (a gathered copy
             // cost as much again to pack for a matrix product), as Φv − Φμ:
             // no pass centring them (4 % of a JPEG dome's compress).
@@ -360,12 +369,8 @@ pub(super) fn project_grouped(
                     .flat_map(|&j| (0..sets).map(move |s| (j * sets + s) as u32)),
             );
             project_rows(packed, x, &rows, &mut kappa);
-            let mut projected_mean = vec![0.0f32; p];
-            project_rows(packed, &pr.mean, &[0], &mut projected_mean);
             for k in kappa.chunks_exact_mut(p) {
-                k.iter_mut()
-                    .zip(&projected_mean)
-                    .for_each(|(k, &m)| *k -= m);
+                k.iter_mut().zip(projected_mean).for_each(|(k, &m)| *k -= m);
             }
         } else {
             centred.clear();
@@ -521,28 +526,21 @@ pub(super) fn split_folded(
     encoded: bool,
 ) -> Split {
     let mut x = Vec::new();
-    folding::append_sample_vectors(band, p0, cnt, false, &mut x);
-    let per_px = x.len() / cnt.max(1);
     let (mut fold, mut exact) = (Vec::with_capacity(cnt), Vec::new());
     if folded.limit.is_infinite() {
         fold.extend(0..cnt);
+        folding::append_sample_vectors(band, p0, cnt, false, &mut x);
     } else {
-        for j in 0..cnt {
-            let r = folding::roughness(&x[j * per_px..(j + 1) * per_px], &folded.pairs);
+        let mut rough = vec![0.0f32; cnt];
+        folding::roughness_of_band(band, p0, &folded.pairs, &mut rough);
+        for (j, &r) in rough.iter().enumerate() {
             if r <= folded.limit {
                 fold.push(j)
             } else {
                 exact.push(j)
             }
         }
-        if !exact.is_empty() {
-            let mut kept = 0;
-            for &j in &fold {
-                x.copy_within(j * per_px..(j + 1) * per_px, kept * per_px);
-                kept += 1;
-            }
-            x.truncate(kept * per_px);
-        }
+        folding::append_picked_sample_vectors(band, p0, &fold, &mut x);
     }
     if encoded {
         crate::color::decode_extended_in_place(&mut x);
