@@ -4,6 +4,12 @@
 # target/release or target/debug, built if missing).
 #
 #   bash python/test.sh            # venv in $EIGENLIGHT_VENV, default target/python-venv
+#
+# The extension is built in the dev profile (the library at opt-level 1, its
+# dependencies at 3), in the workspace's target folder: after `cargo test` it
+# reuses most dependencies' artifacts instead of a release build of them all
+# (CI time). EIGENLIGHT_PYTHON_PROFILE=release builds what
+# `pip install ./python` installs.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 venv=${EIGENLIGHT_VENV:-target/python-venv}
@@ -14,5 +20,6 @@ if [ ! -x "$venv/bin/python" ]; then
   }
 fi
 "$venv/bin/python" -m pip install --quiet --upgrade pip
-"$venv/bin/python" -m pip install --quiet "./python[test]"
+MATURIN_PEP517_ARGS="--profile ${EIGENLIGHT_PYTHON_PROFILE:-dev}" \
+  "$venv/bin/python" -m pip install --quiet "./python[test]"
 "$venv/bin/python" -m pytest -q python/tests

@@ -5,7 +5,7 @@
 //! Reflection Functions Based on PCA" (SIGRAD 2005).
 //!
 //! The crate in layers: each module imports only those below it (and the
-//! shared basics each other), never in a circle; `tests/architecture.rs`
+//! shared basics each other), never in a circle; `tests/suite/architecture.rs`
 //! holds the code to it. The picture, top to bottom:
 //!
 //! ```text

@@ -71,7 +71,7 @@
 //!
 //! What a browser downloads, counted as every file but the page's three
 //! and model.json's sky light maps (`skies`, the same for every model), is
-//! then at most 1.1× the model file for an unaligned model (`tests/web.rs`,
+//! then at most 1.1× the model file for an unaligned model (`tests/suite/web.rs`,
 //! `coded_export_downloads_about_the_model_file`; the model file holds the
 //! same images, its f16 bases and means, PNG maps and a header). An aligned
 //! model's `rotated.bin` holds a rotated set of components per slot in use

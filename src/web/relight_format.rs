@@ -62,7 +62,7 @@
 //! arrays of nplanes + 1 vectors (`bias`, `scale`, `base`, `base1`,
 //! `base2`; WebGL 2 guarantees 224 fragment uniform vectors,
 //! `MAX_FRAGMENT_UNIFORM_VECTORS`). Measured in Chromium (the active
-//! uniforms of OpenLIME 1.2.6's program, `tests/openlime.rs`):
+//! uniforms of OpenLIME 1.2.6's program, `tests/suite/openlime.rs`):
 //!
 //! - mode `light` (the relighting) uses `bias`, `scale` and `base`:
 //!   3·(nplanes + 1) vectors (147 at 48 planes) and every plane's
@@ -116,7 +116,7 @@ pub const AUTO_MAX_PLANES: usize = 48;
 /// Odd, so that a node lies on the zenith (at an even R the light (0, 0, 1)
 /// falls between four nodes and comes out dark). Measured in OpenLIME 1.2.6
 /// (SwiftShader) against `relight --light` on the 320×240 relief coin
-/// under a 49-light JPEG dome (21 planes; `tests/openlime.rs`,
+/// under a 49-light JPEG dome (21 planes; `tests/suite/openlime.rs`,
 /// `resolution_sweep`), zenith / grazing light (0.85, 0, 0.53) and the
 /// folder's bytes: 24: 37.96 / 38.12 dB, 726,722 B; 25: 38.94 / 38.22 dB,
 /// 741,748 B; 31: 38.98 / 39.59 dB, 851,679 B; 32: 38.42 / 40.11 dB,

@@ -1,5 +1,5 @@
-//! Headless Chromium for the browser tests (`tests/web.rs`,
-//! `tests/openlime.rs`): WebGL 2 on SwiftShader. Without Chromium the tests
+//! Headless Chromium for the browser tests (`tests/suite/web.rs`,
+//! `tests/suite/openlime.rs`): WebGL 2 on SwiftShader. Without Chromium the tests
 //! fail with a message saying how to install it; `EIGENLIGHT_CHROMIUM`
 //! names another Chromium-like binary.
 

@@ -1,6 +1,6 @@
 //! End-to-end tests of relighting through the CLI on small rendered data.
 
-mod common;
+use crate::common;
 
 use eigenlight::image::{Encoding, RgbImage};
 use eigenlight::input::imageio::{WriteOptions, display_value, read_rgb, write_rgb};

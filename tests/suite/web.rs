@@ -7,7 +7,7 @@
 //! installs it). Without it they fail with a message saying so; set
 //! `EIGENLIGHT_CHROMIUM` to use another Chromium-like binary.
 
-mod common;
+use crate::common;
 
 use common::browser::page_report;
 

@@ -1,6 +1,6 @@
 //! End-to-end tests of the precomputing phase on small rendered data.
 
-mod common;
+use crate::common;
 
 use eigenlight::input::dataset::{Dataset, OpenOptions};
 use eigenlight::metrics::psnr_paper;

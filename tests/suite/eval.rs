@@ -1,6 +1,6 @@
 //! `eigenlight eval` end to end on a tiny rendered dataset.
 
-mod common;
+use crate::common;
 
 use eigenlight::scene::SceneKind;
 use std::process::Command;

@@ -11,7 +11,7 @@
 //! and 36.5–38.8 dB at grid 24). A wrong light mapping or plane order
 //! gives well under 20 dB.
 
-mod common;
+use crate::common;
 
 use common::{Made, eigenlight, made, ok};
 use eigenlight::image::Encoding;
@@ -97,7 +97,7 @@ fn round_trip_in(root: &Path, model: &str, out: &str, extra: &[&str]) -> (Vec<f6
 
 /// The POV-Ray dome of the project's shared data (480×320, 37 lights; a
 /// renderer other than ours), when present beside the repository:
-/// `cargo test --release --test export_relight -- --ignored --nocapture`.
+/// `cargo test --release --test suite export_relight:: -- --ignored --nocapture`.
 #[test]
 #[ignore = "needs ../shared/data/povray-dome"]
 fn shared_dome_export_relights_like_relight() {

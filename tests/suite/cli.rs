@@ -1961,20 +1961,21 @@ fn bright_hdr_data_gives_a_model_that_loads() {
 fn model_bytes_do_not_depend_on_the_thread_count() {
     let t = tempfile::tempdir().unwrap();
     // 19,200 pixels: several partial Gram sums, merged in groups that
-    // depend on the thread count.
+    // depend on the thread count. The chooser's cross-validation (one and
+    // three threads: groups of one and of an odd count) once; plain PCA's
+    // path without it (a chooser run is 5x the time of a fixed one).
     render(t.path(), "S", "160x120", "dome:30", "exr");
     let mut models = Vec::new();
-    for (threads, align) in [
-        ("1", "major-axis"),
-        ("2", "major-axis"),
-        ("3", "major-axis"),
-        ("1", "none"),
-        ("2", "none"),
+    for (threads, align, choose) in [
+        ("1", "major-axis", "auto"),
+        ("3", "major-axis", "auto"),
+        ("1", "none", "off"),
+        ("2", "none", "off"),
     ] {
         let out = format!("m{threads}{align}.safetensors");
         let r = Command::new(env!("CARGO_BIN_EXE_eigenlight"))
             .args([
-                "compress", "S", "-o", &out, "-p", "4", "--align", align, "-q",
+                "compress", "S", "-o", &out, "-p", "4", "--align", align, "--choose", choose, "-q",
             ])
             .current_dir(t.path())
             .env("RAYON_NUM_THREADS", threads)

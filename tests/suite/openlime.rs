@@ -14,11 +14,11 @@
 //! free of errors and the server must answer every request (no 404: a
 //! layer created with `normals: true` loads `normals.jpg`).
 //!
-//! The tests need Chromium (as `tests/web.rs`: they fail with a message
+//! The tests need Chromium (as `tests/suite/web.rs`: they fail with a message
 //! saying how to install it) and the vendored OpenLIME (they fail naming
 //! the folder they looked in).
 
-mod common;
+use crate::common;
 
 use common::browser::run_chromium_until;
 use common::{Made, made, ok};
@@ -805,7 +805,7 @@ fn openlime_modes_fit_webgl2_at_the_documented_planes() {
 
 /// The grid resolution against OpenLIME at the zenith and a grazing light,
 /// and the folder's bytes: what chose the default.
-/// `cargo test --release --test openlime -- --ignored --nocapture`.
+/// `cargo test --release --test suite openlime:: -- --ignored --nocapture`.
 #[test]
 #[ignore = "a measurement: prints the figures behind the default resolution"]
 fn resolution_sweep() {
