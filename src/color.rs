@@ -130,9 +130,16 @@ pub fn decode_extended(e: f32) -> f32 {
 }
 
 /// [`decode_extended`] of every value in place, the same values bit for
-/// bit: eight at a time by AVX2 and FMA where the CPU has them.
+/// bit: sixteen at a time by AVX-512, or eight by AVX2 and FMA, where the
+/// CPU has them.
 pub fn decode_extended_in_place(values: &mut [f32]) {
     let c = &*DECODE_POLY;
+    #[cfg(target_arch = "x86_64")]
+    if is_x86_feature_detected!("avx512f") {
+        // SAFETY: the CPU has AVX-512F.
+        unsafe { decode_avx512(c, values) };
+        return;
+    }
     #[cfg(target_arch = "x86_64")]
     if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
         // SAFETY: the CPU has AVX2 and FMA.
@@ -191,6 +198,66 @@ unsafe fn decode_avx2(c: &[[f32; DECODE_PIECES]; DECODE_TERMS], values: &mut [f3
             let low = _mm256_cmp_ps::<_CMP_LE_OQ>(a, _mm256_set1_ps(0.04045));
             let v = _mm256_blendv_ps(y, linear, low);
             _mm256_storeu_ps(g.as_mut_ptr(), _mm256_or_ps(v, _mm256_and_ps(e, sign_bit)));
+        }
+    }
+    for v in groups.into_remainder() {
+        *v = decode_in(c, *v);
+    }
+}
+
+/// [`decode_avx2`] sixteen values at a time (the same operations: the
+/// same bits).
+///
+/// # Safety
+/// The CPU has AVX-512F.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn decode_avx512(c: &[[f32; DECODE_PIECES]; DECODE_TERMS], values: &mut [f32]) {
+    use std::arch::x86_64::*;
+    let mut groups = values.chunks_exact_mut(16);
+    let sign_bit = _mm512_set1_ps(-0.0);
+    // The eight pieces' coefficients in the low half (the indices are 0..8).
+    let coef: [__m512; DECODE_TERMS] = std::array::from_fn(|j| {
+        let mut wide = [0.0f32; 16];
+        wide[..DECODE_PIECES].copy_from_slice(&c[j]);
+        // SAFETY: wide holds sixteen values.
+        unsafe { _mm512_loadu_ps(wide.as_ptr()) }
+    });
+    for g in &mut groups {
+        // SAFETY: g holds sixteen values.
+        unsafe {
+            let e = _mm512_loadu_ps(g.as_ptr());
+            let a = _mm512_abs_ps(e);
+            let past_one = _mm512_cmp_ps_mask::<_CMP_NLE_UQ>(a, _mm512_set1_ps(1.0));
+            if past_one != 0 {
+                for v in g {
+                    *v = decode_in(c, *v);
+                }
+                continue;
+            }
+            let k = _mm512_min_epi32(
+                _mm512_cvttps_epi32(_mm512_mul_ps(a, _mm512_set1_ps(DECODE_PIECES as f32))),
+                _mm512_set1_epi32(DECODE_PIECES as i32 - 1),
+            );
+            let u = _mm512_sub_ps(
+                a,
+                _mm512_mul_ps(
+                    _mm512_cvtepi32_ps(k),
+                    _mm512_set1_ps(1.0 / DECODE_PIECES as f32),
+                ),
+            );
+            let mut y = _mm512_permutexvar_ps(k, coef[DECODE_TERMS - 1]);
+            for j in (0..DECODE_TERMS - 1).rev() {
+                y = _mm512_fmadd_ps(y, u, _mm512_permutexvar_ps(k, coef[j]));
+            }
+            let linear = _mm512_mul_ps(a, _mm512_set1_ps(1.0 / 12.92));
+            let low = _mm512_cmp_ps_mask::<_CMP_LE_OQ>(a, _mm512_set1_ps(0.04045));
+            let v = _mm512_mask_blend_ps(low, y, linear);
+            let signed = _mm512_castsi512_ps(_mm512_or_si512(
+                _mm512_castps_si512(v),
+                _mm512_and_si512(_mm512_castps_si512(e), _mm512_castps_si512(sign_bit)),
+            ));
+            _mm512_storeu_ps(g.as_mut_ptr(), signed);
         }
     }
     for v in groups.into_remainder() {
@@ -309,6 +376,16 @@ mod tests {
         decode_extended_in_place(&mut back);
         for (&b, &w) in back.iter().zip(&encoded) {
             assert_eq!(b.to_bits(), decode_extended(w).to_bits(), "{w}");
+        }
+        #[cfg(target_arch = "x86_64")]
+        if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
+            // The AVX2 path too where the AVX-512 one is taken.
+            let mut narrow = encoded.clone();
+            // SAFETY: the CPU has AVX2 and FMA.
+            unsafe { decode_avx2(&DECODE_POLY, &mut narrow) };
+            for (&b, &w) in narrow.iter().zip(&encoded) {
+                assert_eq!(b.to_bits(), decode_extended(w).to_bits(), "AVX2: {w}");
+            }
         }
         let mut odd = [f32::NAN, 0.5, -0.01, 2.0, 0.3, 0.2, 0.1, 0.04];
         let want_odd = odd.map(decode_extended);

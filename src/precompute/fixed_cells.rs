@@ -10,7 +10,9 @@
 //! 2⁻ˢ (s as large as keeps every sum within 32 bits: 13 for that dome's
 //! weights, up to 1.07 with row sums up to 5): a cell moves by about
 //! 2.5·10⁻⁴ RMS of a sample of 1, 0.06 of an 8-bit code step. The sums are
-//! exact integers, so the AVX2 and scalar paths give the same bits.
+//! exact integers, so the AVX-512, AVX2 and scalar paths give the same
+//! bits (the AVX-512 path does sixteen cells a register: on the dome's pass
+//! 2 the cells are a sixth of the work).
 
 /// The largest quantised sample (a sample of 1).
 const SAMPLE_ONE: f32 = 32767.0;
@@ -21,6 +23,8 @@ const MAX_RMS_ERROR: f64 = 5e-4;
 
 /// Cells a vector of the AVX2 path holds (eight 32-bit sums).
 const LANES: usize = 8;
+/// Cells a vector of the AVX-512 path holds.
+const WIDE_LANES: usize = 16;
 
 /// Dense weights W (cells × lights) in 16-bit fixed point, packed for
 /// [`cells_of_rows`]: for each vector of eight cells and each pair of
@@ -29,6 +33,8 @@ const LANES: usize = 8;
 #[derive(Debug, Clone)]
 pub struct FixedWeights {
     packed: Vec<i16>,
+    /// The same weights for vectors of sixteen cells (the AVX-512 path).
+    packed_wide: Vec<i16>,
     cells: usize,
     lights: usize,
     /// Pairs of lights (the last padded with a zero weight).
@@ -75,15 +81,19 @@ impl FixedWeights {
         let pairs = lights.div_ceil(2);
         let vectors = cells.div_ceil(LANES);
         let mut packed = vec![0i16; vectors * pairs * 2 * LANES];
+        let mut packed_wide = vec![0i16; cells.div_ceil(WIDE_LANES) * pairs * 2 * WIDE_LANES];
         for (i, row) in w.chunks_exact(lights).enumerate() {
             let (v, k) = (i / LANES, i % LANES);
+            let (vw, kw) = (i / WIDE_LANES, i % WIDE_LANES);
             for (l, &wt) in row.iter().enumerate() {
                 let q = (wt as f64 * weight_one).round().clamp(-32767.0, 32767.0) as i16;
                 packed[((v * pairs + l / 2) * LANES + k) * 2 + l % 2] = q;
+                packed_wide[((vw * pairs + l / 2) * WIDE_LANES + kw) * 2 + l % 2] = q;
             }
         }
         Some(Self {
             packed,
+            packed_wide,
             cells,
             lights,
             pairs,
@@ -140,6 +150,13 @@ pub fn cells_of_rows(fw: &FixedWeights, q: &[u32], out: &mut [f32]) {
     let rows = q.len() / fw.pairs.max(1);
     assert_eq!(q.len(), rows * fw.pairs, "whole rows of light pairs");
     assert_eq!(out.len(), rows * fw.cells, "N cells a row");
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx512bw") {
+        // SAFETY: the CPU has AVX-512BW (and so F); the lengths were checked
+        // above and the wide packed weights hold whole vectors of every pair.
+        unsafe { avx512::cells_of_rows(fw, q, out) };
+        return;
+    }
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") {
         // SAFETY: the CPU has AVX2; the lengths were checked above and the
@@ -261,6 +278,102 @@ mod avx2 {
     }
 }
 
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use super::{FixedWeights, WIDE_LANES};
+    use std::arch::x86_64::*;
+
+    /// Rows a step (each pair's samples broadcast from memory, once for
+    /// the step's vectors).
+    const ROWS: usize = 6;
+    /// Vectors of sixteen cells a step: 6 × 2 accumulators.
+    const VECTORS: usize = 2;
+
+    /// See [`super::cells_of_rows`]; the AVX2 path's steps with sixteen
+    /// cells a vector.
+    ///
+    /// # Safety
+    /// The CPU has AVX-512BW; `q` holds `fw.pairs` words a row (pair-major)
+    /// and `out` `fw.cells` values a row.
+    #[target_feature(enable = "avx512f,avx512bw")]
+    pub(super) unsafe fn cells_of_rows(fw: &FixedWeights, q: &[u32], out: &mut [f32]) {
+        let (n, pairs) = (fw.cells, fw.pairs);
+        let rows = q.len() / pairs;
+        let vectors = n.div_ceil(WIDE_LANES);
+        for r0 in (0..rows).step_by(ROWS) {
+            // A short last step repeats its last row and stores only its own.
+            let own = ROWS.min(rows - r0);
+            let row: [usize; ROWS] = std::array::from_fn(|r| r0 + r.min(own - 1));
+            let mut v0 = 0;
+            while v0 < vectors {
+                if vectors - v0 == 1 {
+                    unsafe { step::<1>(fw, q, out, row, own, v0) };
+                } else {
+                    unsafe { step::<VECTORS>(fw, q, out, row, own, v0) };
+                }
+                v0 += VECTORS;
+            }
+        }
+    }
+
+    /// Cells of vectors v0 .. v0 + C for the rows `row` (the first `own`
+    /// distinct and stored).
+    ///
+    /// # Safety
+    /// As [`cells_of_rows`]; v0 + C ≤ the cells' vectors.
+    #[target_feature(enable = "avx512f,avx512bw")]
+    unsafe fn step<const C: usize>(
+        fw: &FixedWeights,
+        q: &[u32],
+        out: &mut [f32],
+        row: [usize; ROWS],
+        own: usize,
+        v0: usize,
+    ) {
+        let (n, pairs) = (fw.cells, fw.pairs);
+        // SAFETY: vectors v0 .. v0 + C hold every pair's 32 weights, and q
+        // holds pairs × rows words (pair p of row r at p·rows + r).
+        let w: [*const __m512i; C] = std::array::from_fn(|c| unsafe {
+            fw.packed_wide
+                .as_ptr()
+                .add((v0 + c) * pairs * 2 * WIDE_LANES) as *const __m512i
+        });
+        let rows = q.len() / pairs;
+        let qr: [*const i32; ROWS] =
+            std::array::from_fn(|r| unsafe { q.as_ptr().add(row[r]) as *const i32 });
+        let mut acc = [[_mm512_setzero_si512(); C]; ROWS];
+        for p in 0..pairs {
+            // SAFETY: p < pairs (see above).
+            let wv: [__m512i; C] =
+                std::array::from_fn(|c| unsafe { _mm512_loadu_si512(w[c].add(p)) });
+            for r in 0..ROWS {
+                let s = _mm512_set1_epi32(unsafe { *qr[r].add(p * rows) });
+                for c in 0..C {
+                    acc[r][c] = _mm512_add_epi32(acc[r][c], _mm512_madd_epi16(wv[c], s));
+                }
+            }
+        }
+        let scale = _mm512_set1_ps(fw.scale);
+        for r in 0..own {
+            let dst = &mut out[row[r] * n..(row[r] + 1) * n];
+            for c in 0..C {
+                let y = _mm512_mul_ps(_mm512_cvtepi32_ps(acc[r][c]), scale);
+                let at = (v0 + c) * WIDE_LANES;
+                let keep = WIDE_LANES.min(n - at);
+                // SAFETY: cells at .. at + keep lie in the row; the mask
+                // stores only those.
+                unsafe {
+                    _mm512_mask_storeu_ps(
+                        dst.as_mut_ptr().add(at),
+                        ((1u32 << keep) - 1) as __mmask16,
+                        y,
+                    )
+                };
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -298,6 +411,17 @@ mod tests {
             let mut slow = vec![0.0f32; rows * cells];
             cells_of_rows(&fw, &q, &mut fast);
             cells_of_rows_scalar(&fw, &q, &mut slow);
+            #[cfg(target_arch = "x86_64")]
+            if std::arch::is_x86_feature_detected!("avx2") {
+                let mut narrow = vec![0.0f32; rows * cells];
+                // SAFETY: the CPU has AVX2; the lengths as above.
+                unsafe { avx2::cells_of_rows(&fw, &q, &mut narrow) };
+                assert_eq!(
+                    narrow.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                    slow.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                    "AVX2: {cells} cells, {lights} lights"
+                );
+            }
             assert_eq!(
                 fast.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
                 slow.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),

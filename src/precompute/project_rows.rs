@@ -7,8 +7,11 @@
 //! The components are stored transposed with P padded to whole 16-lane
 //! blocks ([`PackedComponents`]); the AVX2 path takes six vectors and 16
 //! components a step (twelve accumulators, each component row loaded once
-//! for the six), the scalar path the same sums in the same order (one fused
-//! multiply-add a term, i rising), so both give the same bits.
+//! for the six), the AVX-512 path six vectors and 32 components (half the
+//! multiply-add instructions, and each vector read once for P ≤ 32: the
+//! 4000×3000 dome's pass 2 spends a third of its time here), the scalar
+//! path the same sums in the same order (one fused multiply-add a term,
+//! i rising), so all give the same bits.
 
 /// Components in a block of the packed layout.
 const BLOCK: usize = 16;
@@ -61,6 +64,13 @@ pub fn project_rows(pk: &PackedComponents, x: &[f32], rows: &[u32], out: &mut [f
         "every listed vector lies in x"
     );
     if rows.is_empty() || p == 0 {
+        return;
+    }
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx512f") {
+        // SAFETY: the CPU has AVX-512F; every vector read lies in x and
+        // every row of `t` has pp values (checked above and by construction).
+        unsafe { avx512::project_rows(pk, x, rows, out) };
         return;
     }
     #[cfg(target_arch = "x86_64")]
@@ -183,6 +193,147 @@ mod avx2 {
     }
 }
 
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use super::{BLOCK, PackedComponents};
+    use std::arch::x86_64::*;
+
+    /// Vectors a step: six of them × 32 components hold twelve 16-lane
+    /// accumulators; for P ≤ 16 twelve vectors (one register each: six
+    /// left the multiply-adds waiting on each other, 1.6 against 2.0 times
+    /// the AVX2 path's speed).
+    const ROWS: usize = 6;
+    const ROWS_ONE_BLOCK: usize = 12;
+
+    /// See [`super::project_rows`]: [`ROWS`] (or [`ROWS_ONE_BLOCK`]) vectors
+    /// a step, then the rest in shorter steps, as the AVX2 path.
+    ///
+    /// # Safety
+    /// The CPU has AVX-512F; the arguments passed `project_rows`' checks.
+    #[target_feature(enable = "avx512f")]
+    pub(super) unsafe fn project_rows(
+        pk: &PackedComponents,
+        x: &[f32],
+        rows: &[u32],
+        out: &mut [f32],
+    ) {
+        // SAFETY: as this function's.
+        unsafe {
+            if pk.pp == BLOCK {
+                steps::<ROWS_ONE_BLOCK>(pk, x, rows, out);
+            } else {
+                steps::<ROWS>(pk, x, rows, out);
+            }
+        }
+    }
+
+    /// [`project_rows`] `S` vectors a step.
+    ///
+    /// # Safety
+    /// As [`project_rows`].
+    #[target_feature(enable = "avx512f")]
+    unsafe fn steps<const S: usize>(
+        pk: &PackedComponents,
+        x: &[f32],
+        rows: &[u32],
+        out: &mut [f32],
+    ) {
+        let p = pk.p;
+        let whole = rows.len() / S * S;
+        let (head, mut tail) = out.split_at_mut(whole * p);
+        let mut rest = &rows[whole..];
+        // SAFETY (each call): as this function's.
+        unsafe {
+            for (group, out) in rows[..whole]
+                .chunks_exact(S)
+                .zip(head.chunks_exact_mut(S * p))
+            {
+                step::<S>(pk, x, group, out);
+            }
+            if rest.len() >= ROWS {
+                let (now, later) = tail.split_at_mut(ROWS * p);
+                step::<ROWS>(pk, x, &rest[..ROWS], now);
+                (rest, tail) = (&rest[ROWS..], later);
+            }
+            match rest.len() {
+                0 => {}
+                1 => step::<1>(pk, x, rest, tail),
+                2 => step::<2>(pk, x, rest, tail),
+                3 => step::<3>(pk, x, rest, tail),
+                4 => step::<4>(pk, x, rest, tail),
+                _ => step::<5>(pk, x, rest, tail),
+            }
+        }
+    }
+
+    /// `R` vectors (`group`) × all components into `out` (R × P): 32
+    /// components at a time (two registers a vector), then a last 16 where
+    /// P rounds up to an odd number of blocks; one fused multiply-add a
+    /// term, i rising, as the other paths.
+    ///
+    /// # Safety
+    /// As [`project_rows`]; `group` holds R vectors and `out` R × P values.
+    #[target_feature(enable = "avx512f")]
+    #[inline]
+    unsafe fn step<const R: usize>(
+        pk: &PackedComponents,
+        x: &[f32],
+        group: &[u32],
+        out: &mut [f32],
+    ) {
+        let (dim, p, pp) = (pk.dim, pk.p, pk.pp);
+        let t = pk.t.as_ptr();
+        let v: [*const f32; R] =
+            std::array::from_fn(|q| x.as_ptr().wrapping_add(group[q] as usize * dim));
+        let mut lanes = [[0.0f32; 2 * BLOCK]; R];
+        let mut k0 = 0;
+        while k0 < pp {
+            let width = if k0 + 2 * BLOCK <= pp {
+                2 * BLOCK
+            } else {
+                BLOCK
+            };
+            // SAFETY: i < dim reads inside each listed vector and row i of t
+            // (pp values from k0 + width ≤ pp).
+            unsafe {
+                if width == 2 * BLOCK {
+                    let mut a = [[_mm512_setzero_ps(); 2]; R];
+                    for i in 0..dim {
+                        let w = t.add(i * pp + k0);
+                        let (w0, w1) = (_mm512_loadu_ps(w), _mm512_loadu_ps(w.add(BLOCK)));
+                        for q in 0..R {
+                            let c = _mm512_set1_ps(*v[q].add(i));
+                            a[q][0] = _mm512_fmadd_ps(w0, c, a[q][0]);
+                            a[q][1] = _mm512_fmadd_ps(w1, c, a[q][1]);
+                        }
+                    }
+                    for (acc, lane) in a.iter().zip(lanes.iter_mut()) {
+                        _mm512_storeu_ps(lane.as_mut_ptr(), acc[0]);
+                        _mm512_storeu_ps(lane.as_mut_ptr().add(BLOCK), acc[1]);
+                    }
+                } else {
+                    let mut a = [_mm512_setzero_ps(); R];
+                    for i in 0..dim {
+                        let w0 = _mm512_loadu_ps(t.add(i * pp + k0));
+                        for q in 0..R {
+                            let c = _mm512_set1_ps(*v[q].add(i));
+                            a[q] = _mm512_fmadd_ps(w0, c, a[q]);
+                        }
+                    }
+                    for (acc, lane) in a.iter().zip(lanes.iter_mut()) {
+                        _mm512_storeu_ps(lane.as_mut_ptr(), *acc);
+                    }
+                }
+            }
+            let n = width.min(p - k0);
+            for (lane, o) in lanes.iter().zip(out.chunks_exact_mut(p)) {
+                o[k0..k0 + n].copy_from_slice(&lane[..n]);
+            }
+            k0 += width;
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -216,6 +367,9 @@ mod tests {
             (25, 1047, 11),
             (38, 349, 6),
             (76, 64, 13),
+            // P ≤ 16 with more vectors than one AVX-512 step of twelve.
+            (9, 50, 30),
+            (30, 147, 20),
         ] {
             let m: Vec<f32> = (0..p * dim).map(|_| lcg(&mut seed)).collect();
             let x: Vec<f32> = (0..vectors * dim).map(|_| lcg(&mut seed)).collect();
@@ -228,6 +382,23 @@ mod tests {
                 let mut scalar = vec![f32::NAN; n * p];
                 project_rows(&pk, &x, &rows, &mut fast);
                 project_rows_scalar(&pk, &x, &rows, &mut scalar);
+                #[cfg(target_arch = "x86_64")]
+                {
+                    let bits = |v: &[f32]| v.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+                    let mut path = vec![f32::NAN; n * p];
+                    if std::arch::is_x86_feature_detected!("avx2")
+                        && std::arch::is_x86_feature_detected!("fma")
+                    {
+                        // SAFETY: the CPU has the features; the arguments as above.
+                        unsafe { avx2::project_rows(&pk, &x, &rows, &mut path) };
+                        assert_eq!(bits(&path), bits(&scalar), "AVX2, P = {p}, {n} rows");
+                    }
+                    if std::arch::is_x86_feature_detected!("avx512f") {
+                        // SAFETY: as above.
+                        unsafe { avx512::project_rows(&pk, &x, &rows, &mut path) };
+                        assert_eq!(bits(&path), bits(&scalar), "AVX-512, P = {p}, {n} rows");
+                    }
+                }
                 assert_eq!(
                     fast.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
                     scalar.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),

@@ -897,7 +897,7 @@ impl Pass2<'_, '_> {
             } else {
                 bases.pixel_cluster[y0 * w..y0 * w + npx].to_vec()
             };
-            spill.put(y0 * w, &state.band_values, &band_clusters)?;
+            spill.put(y0 * w, &mut state.band_values, band_clusters)?;
         }
         Ok(())
     }
@@ -918,11 +918,11 @@ fn store(
     let k_clusters = bases.pcas.len();
     let pixel_cluster = &bases.pixel_cluster;
     let fineness = crate::model::coded_step_fineness(ds.integer_images());
-    if let Some(spill) = out.spill {
-        if let Some(bad) = spill.not_finite {
+    if let Some(mut spill) = out.spill {
+        if let Some(bad) = spill.first_not_finite()? {
             return Err(not_finite(bad));
         }
-        let (lo, hi) = spill.ranges(k_clusters);
+        let (lo, hi) = spill.ranges(k_clusters)?;
         if !u8_range_fits(&lo, &hi) {
             progress.note(TOO_WIDE_FOR_U8);
             return Ok(Coefficients::F32(spill.into_f32(len)?));

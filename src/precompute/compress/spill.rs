@@ -6,17 +6,49 @@ use super::*;
 /// Pass 2's f32 coefficients of an 8-bit model read in bands: held in a
 /// temporary file (in `TMPDIR`, removed when dropped) with the range of
 /// every cluster's components, until the whole image's ranges give the
-/// codes' scales. Memory: one band's values, then the codes.
+/// codes' scales. Memory: two bands' values (one being written while the
+/// next is made), then the codes.
+///
+/// A band's values are scanned and written by a thread of their own while
+/// pass 2 projects the next band: the write is the kernel's work of giving
+/// the file fresh pages (3.8 s of a 12 Mpx dome's 11.9 s projection when
+/// it was done in line, both cores waiting on one).
 pub(super) struct CoefficientSpill {
-    pub(super) file: std::fs::File,
+    file: std::fs::File,
     /// Values a pixel (sets × P).
-    pub(super) per_pixel: usize,
-    pub(super) p: usize,
+    per_pixel: usize,
+    p: usize,
     /// Per cluster and component, the least and greatest value so far.
-    pub(super) lo: Vec<f32>,
-    pub(super) hi: Vec<f32>,
+    lo: Vec<f32>,
+    hi: Vec<f32>,
     /// The first value that was not finite.
-    pub(super) not_finite: Option<usize>,
+    not_finite: Option<usize>,
+    /// The writing thread, while bands are put.
+    writer: Option<SpillWriter>,
+}
+
+/// The thread that scans and writes the bands [`CoefficientSpill::put`]
+/// hands it, and the buffers it hands back.
+struct SpillWriter {
+    bands: std::sync::mpsc::SyncSender<SpillBand>,
+    spare: std::sync::mpsc::Receiver<Vec<f32>>,
+    thread: std::thread::JoinHandle<std::io::Result<SpillScan>>,
+}
+
+/// One band's values for the writer: its first pixel and its clusters.
+struct SpillBand {
+    first_pixel: usize,
+    values: Vec<f32>,
+    clusters: Vec<u16>,
+}
+
+/// What the writer found in the values: their ranges and the first that
+/// was not finite.
+#[derive(Default)]
+struct SpillScan {
+    lo: Vec<f32>,
+    hi: Vec<f32>,
+    not_finite: Option<usize>,
 }
 
 /// Bytes of f32 values read back at a time when encoding.
@@ -31,6 +63,26 @@ impl CoefficientSpill {
                 std::env::temp_dir().display()
             ))
         })?;
+        let mut written = file.try_clone().map_err(Self::io)?;
+        // A rendezvous channel: a band is handed over when the previous one
+        // is written, so two bands' values exist at most.
+        let (bands, received) = std::sync::mpsc::sync_channel::<SpillBand>(0);
+        let (give_back, spare) = std::sync::mpsc::channel();
+        let thread = std::thread::Builder::new()
+            .name("coefficient spill".into())
+            .spawn(move || {
+                use std::io::{Seek, SeekFrom, Write};
+                let mut scan = SpillScan::default();
+                for band in received {
+                    scan.take(&band, per_pixel, p);
+                    written.seek(SeekFrom::Start((band.first_pixel * per_pixel * 4) as u64))?;
+                    written.write_all(bytemuck::cast_slice(&band.values))?;
+                    // The caller may have stopped (an error): no one to take it.
+                    let _ = give_back.send(band.values);
+                }
+                Ok(scan)
+            })
+            .map_err(Self::io)?;
         Ok(CoefficientSpill {
             file,
             per_pixel,
@@ -38,6 +90,11 @@ impl CoefficientSpill {
             lo: Vec::new(),
             hi: Vec::new(),
             not_finite: None,
+            writer: Some(SpillWriter {
+                bands,
+                spare,
+                thread,
+            }),
         })
     }
 
@@ -48,61 +105,101 @@ impl CoefficientSpill {
         ))
     }
 
-    /// Stores the values of the pixels from `first_pixel` on, whose
-    /// clusters are `clusters` (empty: all 0).
+    /// Hands the values of the pixels from `first_pixel` on, whose clusters
+    /// are `clusters` (empty: all 0), to the writer; `values` is left with
+    /// a buffer to fill next (a written band's, or empty).
     pub(super) fn put(
         &mut self,
         first_pixel: usize,
-        values: &[f32],
-        clusters: &[u16],
+        values: &mut Vec<f32>,
+        clusters: Vec<u16>,
     ) -> Result<()> {
-        use std::io::{Seek, SeekFrom, Write};
-        if self.not_finite.is_none()
-            && let Some(i) = values.iter().position(|v| !v.is_finite())
-        {
-            self.not_finite = Some(first_pixel * self.per_pixel + i);
+        let Some(writer) = &self.writer else {
+            return Err(Error::Invalid(
+                "the coefficients' temporary file is closed".into(),
+            ));
+        };
+        let band = SpillBand {
+            first_pixel,
+            values: std::mem::take(values),
+            clusters,
+        };
+        if writer.bands.send(band).is_err() {
+            // The writer stopped on an error: that error.
+            self.finish()?;
+            return Err(Error::Invalid("the coefficients' writer stopped".into()));
         }
-        let groups = clusters.iter().map(|&c| c as usize + 1).max().unwrap_or(1) * self.p;
-        if self.lo.len() < groups {
-            self.lo.resize(groups, f32::INFINITY);
-            self.hi.resize(groups, f32::NEG_INFINITY);
+        if let Ok(spare) = writer.spare.try_recv() {
+            *values = spare;
         }
-        let sets = self.per_pixel / self.p;
-        crate::model::widen_ranges(values, self.p, sets, clusters, &mut self.lo, &mut self.hi);
-        self.file
-            .seek(SeekFrom::Start((first_pixel * self.per_pixel * 4) as u64))
-            .map_err(Self::io)?;
-        self.file
-            .write_all(bytemuck::cast_slice(values))
-            .map_err(Self::io)
+        Ok(())
     }
 
-    /// The ranges of `k` clusters.
-    pub(super) fn ranges(&self, k: usize) -> (Vec<f32>, Vec<f32>) {
+    /// Waits for the writer to write every band put, taking its ranges.
+    fn finish(&mut self) -> Result<()> {
+        let Some(writer) = self.writer.take() else {
+            return Ok(());
+        };
+        drop(writer.bands);
+        let scan = writer
+            .thread
+            .join()
+            .map_err(|_| Error::Invalid("the coefficients' writer failed".into()))?
+            .map_err(Self::io)?;
+        self.lo = scan.lo;
+        self.hi = scan.hi;
+        self.not_finite = scan.not_finite;
+        Ok(())
+    }
+
+    /// Every band written, the first value that was not finite (its index
+    /// among all the values).
+    pub(super) fn first_not_finite(&mut self) -> Result<Option<usize>> {
+        self.finish()?;
+        Ok(self.not_finite)
+    }
+
+    /// The ranges of `k` clusters, every band written first.
+    pub(super) fn ranges(&mut self, k: usize) -> Result<(Vec<f32>, Vec<f32>)> {
+        self.finish()?;
         let mut lo = self.lo.clone();
         let mut hi = self.hi.clone();
         lo.resize(k * self.p, f32::INFINITY);
         hi.resize(k * self.p, f32::NEG_INFINITY);
-        (lo, hi)
+        Ok((lo, hi))
     }
 
-    /// Reads the `len` values back in pieces of whole pixels, handing each
-    /// piece and its first pixel to `f`.
-    pub(super) fn read_back(&mut self, len: usize, mut f: impl FnMut(usize, &[f32])) -> Result<()> {
-        use std::io::{Read, Seek, SeekFrom};
-        self.file.seek(SeekFrom::Start(0)).map_err(Self::io)?;
-        let step = (SPILL_READ_BYTES / 4 / self.per_pixel).max(1) * self.per_pixel;
-        let mut piece = vec![0.0f32; step.min(len)];
-        let mut done = 0;
-        while done < len {
-            let n = step.min(len - done);
-            self.file
-                .read_exact(bytemuck::cast_slice_mut(&mut piece[..n]))
-                .map_err(Self::io)?;
-            f(done / self.per_pixel, &piece[..n]);
-            done += n;
+    /// Values read back a piece at a time: whole pixels, about
+    /// [`SPILL_READ_BYTES`].
+    fn piece_values(&self) -> usize {
+        (SPILL_READ_BYTES / 4 / self.per_pixel).max(1) * self.per_pixel
+    }
+
+    /// Reads the values from value `first` on into `out`, every band
+    /// written first. Pieces are read by several threads at once, each at
+    /// its own offset (read in line, one piece after another, the file's
+    /// 1.4 GB of a 12 Mpx dome kept a core waiting).
+    fn read_at(file: &std::fs::File, first: usize, out: &mut [f32]) -> Result<()> {
+        let bytes: &mut [u8] = bytemuck::cast_slice_mut(out);
+        let at = (first * 4) as u64;
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::FileExt;
+            file.read_exact_at(bytes, at).map_err(Self::io)
         }
-        Ok(())
+        #[cfg(windows)]
+        {
+            use std::os::windows::fs::FileExt;
+            let mut done = 0;
+            while done < bytes.len() {
+                match file.seek_read(&mut bytes[done..], at + done as u64) {
+                    Ok(0) => return Err(Self::io(std::io::ErrorKind::UnexpectedEof.into())),
+                    Ok(n) => done += n,
+                    Err(e) => return Err(Self::io(e)),
+                }
+            }
+            Ok(())
+        }
     }
 
     /// The 8-bit codes of all `len` values, with the scales of `lo`..`hi`.
@@ -124,23 +221,25 @@ impl CoefficientSpill {
         } else {
             crate::model::u8_parameters(lo, hi)
         };
+        self.finish()?;
         let mut codes: Vec<u8> = zeroed(len, "the coefficients")?;
         let (p, per_pixel) = (self.p, self.per_pixel);
-        self.read_back(len, |px, values| {
-            let out = &mut codes[px * per_pixel..px * per_pixel + values.len()];
-            out.par_chunks_mut(CHUNK * per_pixel)
-                .zip(values.par_chunks(CHUNK * per_pixel))
-                .enumerate()
-                .for_each(|(ci, (out, values))| {
-                    let first = px + ci * CHUNK;
-                    let own = if clusters.is_empty() {
-                        &[][..]
-                    } else {
-                        &clusters[first..first + values.len() / per_pixel]
-                    };
-                    crate::model::encode_u8(values, p, per_pixel / p, own, &scale, &offset, out);
-                });
-        })?;
+        let (step, file) = (self.piece_values(), &self.file);
+        codes.par_chunks_mut(step).enumerate().try_for_each_init(
+            Vec::new,
+            |values, (i, out)| -> Result<()> {
+                values.resize(out.len(), 0.0f32);
+                Self::read_at(file, i * step, values)?;
+                let px = i * step / per_pixel;
+                let own = if clusters.is_empty() {
+                    &[][..]
+                } else {
+                    &clusters[px..px + out.len() / per_pixel]
+                };
+                crate::model::encode_u8(values, p, per_pixel / p, own, &scale, &offset, out);
+                Ok(())
+            },
+        )?;
         Ok(Coefficients::U8 {
             codes,
             scale,
@@ -150,11 +249,44 @@ impl CoefficientSpill {
 
     /// All `len` values (for a range too wide for 8-bit codes).
     pub(super) fn into_f32(mut self, len: usize) -> Result<Vec<f32>> {
+        self.finish()?;
         let mut all: Vec<f32> = zeroed(len, "the coefficients")?;
-        let per_pixel = self.per_pixel;
-        self.read_back(len, |px, values| {
-            all[px * per_pixel..px * per_pixel + values.len()].copy_from_slice(values)
-        })?;
+        let (step, file) = (self.piece_values(), &self.file);
+        all.par_chunks_mut(step)
+            .enumerate()
+            .try_for_each(|(i, out)| Self::read_at(file, i * step, out))?;
         Ok(all)
+    }
+}
+
+impl SpillScan {
+    /// Widens the ranges by a band's values and notes the first value that
+    /// is not finite.
+    fn take(&mut self, band: &SpillBand, per_pixel: usize, p: usize) {
+        let values = &band.values;
+        if self.not_finite.is_none()
+            && let Some(i) = values.iter().position(|v| !v.is_finite())
+        {
+            self.not_finite = Some(band.first_pixel * per_pixel + i);
+        }
+        let groups = band
+            .clusters
+            .iter()
+            .map(|&c| c as usize + 1)
+            .max()
+            .unwrap_or(1)
+            * p;
+        if self.lo.len() < groups {
+            self.lo.resize(groups, f32::INFINITY);
+            self.hi.resize(groups, f32::NEG_INFINITY);
+        }
+        crate::model::widen_ranges(
+            values,
+            p,
+            per_pixel / p,
+            &band.clusters,
+            &mut self.lo,
+            &mut self.hi,
+        );
     }
 }
