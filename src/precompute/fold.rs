@@ -212,6 +212,31 @@ pub fn append_picked_sample_vectors(band: &Band, p0: usize, pixels: &[usize], ou
 /// gathered vector, the pairs' scattered reads made 5 % of a JPEG dome's
 /// compress).
 pub fn roughness_of_band(band: &Band, p0: usize, pairs: &[(u32, u32)], out: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx512f") {
+        // SAFETY: the CPU has AVX-512F.
+        unsafe { roughness_of_band_avx512(band, p0, pairs, out) };
+        return;
+    }
+    roughness_of_band_in(band, p0, pairs, out);
+}
+
+/// [`roughness_of_band`] compiled for AVX-512: its loops are element-wise
+/// (no sum across lanes, no fused multiply-add: Rust does not contract
+/// `d * d + s`), so sixteen lanes give the bits four do (it was 3.5 % of
+/// the 4000×3000 dome's compress at SSE2's width).
+///
+/// # Safety
+/// The CPU has AVX-512F.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn roughness_of_band_avx512(band: &Band, p0: usize, pairs: &[(u32, u32)], out: &mut [f32]) {
+    roughness_of_band_in(band, p0, pairs, out);
+}
+
+/// [`roughness_of_band`]'s loops, inlined into each path.
+#[inline(always)]
+fn roughness_of_band_in(band: &Band, p0: usize, pairs: &[(u32, u32)], out: &mut [f32]) {
     const BLOCK: usize = 64;
     let lights = band.images.len();
     let cnt = out.len();
@@ -419,6 +444,13 @@ mod tests {
             let want = roughness(&x[j * per_px..(j + 1) * per_px], &pairs);
             assert_eq!(g.to_bits(), want.to_bits(), "pixel {j}: {g} vs {want}");
         }
+        // The path of every CPU where the AVX-512 one was taken: the same bits.
+        let mut narrow = vec![0.0f32; cnt];
+        roughness_of_band_in(&band, p0, &pairs, &mut narrow);
+        assert_eq!(
+            narrow.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+            got.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+        );
         // The picked pixels' vectors are those of the whole chunk.
         let picked = [0, 3, 4, 139];
         let mut y = Vec::new();
