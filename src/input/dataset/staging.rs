@@ -298,8 +298,8 @@ impl Dataset {
         // `decoders` workers take the images in order, each the next one
         // when it is done with its own (in groups of `decoders` with a wait
         // after each, a worker idled until the slower image of its group was
-        // done: on a 4000×3000 × 49 JPEG dome the stage took 2.2 s against
-        // 1.6, means of five turns). The error returned is the first image's
+        // done: on a 4000×3000 × 49 JPEG dome the stage took 2.24 s against
+        // 1.80, means of eight turns). The error returned is the first image's
         // in order that failed: every image before it was taken, and each
         // taken is finished.
         let next = std::sync::atomic::AtomicUsize::new(0);
