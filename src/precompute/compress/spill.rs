@@ -51,7 +51,7 @@ struct SpillScan {
     not_finite: Option<usize>,
 }
 
-/// Bytes of f32 values read back at a time when encoding.
+/// Bytes of f32 values read back at a time when encoding, by all threads.
 pub(super) const SPILL_READ_BYTES: usize = 32 << 20;
 
 impl CoefficientSpill {
@@ -169,16 +169,19 @@ impl CoefficientSpill {
         Ok((lo, hi))
     }
 
-    /// Values read back a piece at a time: whole pixels, about
-    /// [`SPILL_READ_BYTES`].
+    /// Values a thread reads back at a time: whole pixels, about
+    /// [`SPILL_READ_BYTES`] over the threads (so that the pieces read at
+    /// once hold that much, whatever the core count).
     fn piece_values(&self) -> usize {
-        (SPILL_READ_BYTES / 4 / self.per_pixel).max(1) * self.per_pixel
+        let bytes = SPILL_READ_BYTES / rayon::current_num_threads().max(1);
+        (bytes / 4 / self.per_pixel).max(1) * self.per_pixel
     }
 
-    /// Reads the values from value `first` on into `out`, every band
-    /// written first. Pieces are read by several threads at once, each at
-    /// its own offset (read in line, one piece after another, the file's
-    /// 1.4 GB of a 12 Mpx dome kept a core waiting).
+    /// Reads the values from value `first` on into `out` (once
+    /// [`finish`](Self::finish) has had every band written). Pieces are read
+    /// by several threads at once, each at its own offset (read in line, one
+    /// piece after another, the file's 1.4 GB of a 12 Mpx dome kept a core
+    /// waiting).
     fn read_at(file: &std::fs::File, first: usize, out: &mut [f32]) -> Result<()> {
         let bytes: &mut [u8] = bytemuck::cast_slice_mut(out);
         let at = (first * 4) as u64;
