@@ -200,8 +200,8 @@ mod avx512 {
 
     /// Vectors a step: six of them × 32 components hold twelve 16-lane
     /// accumulators; for P ≤ 16 twelve vectors (one register each: six
-    /// left the multiply-adds waiting on each other, 1.6 against 2.0 times
-    /// the AVX2 path's speed).
+    /// left the multiply-adds waiting on each other, 1.5–1.7 against 1.9
+    /// times the AVX2 path's speed).
     const ROWS: usize = 6;
     const ROWS_ONE_BLOCK: usize = 12;
 
