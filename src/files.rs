@@ -378,6 +378,35 @@ pub fn check_outputs(inputs: &[PathBuf], outputs: &[Output]) -> Result<()> {
     Ok(())
 }
 
+/// Fills `buf` from `file` at `offset`, without moving the file's cursor
+/// where the platform reads at an offset (Unix, Windows): several threads
+/// may then read one file at once. Elsewhere it seeks, so one reader only.
+pub(crate) fn read_at(file: &File, offset: u64, buf: &mut [u8]) -> std::io::Result<()> {
+    #[cfg(unix)]
+    {
+        std::os::unix::fs::FileExt::read_exact_at(file, buf, offset)
+    }
+    #[cfg(windows)]
+    {
+        use std::os::windows::fs::FileExt;
+        let mut done = 0;
+        while done < buf.len() {
+            match file.seek_read(&mut buf[done..], offset + done as u64)? {
+                0 => return Err(std::io::ErrorKind::UnexpectedEof.into()),
+                n => done += n,
+            }
+        }
+        Ok(())
+    }
+    #[cfg(not(any(unix, windows)))]
+    {
+        use std::io::{Seek, SeekFrom};
+        let mut f = file;
+        f.seek(SeekFrom::Start(offset))?;
+        f.read_exact(buf)
+    }
+}
+
 /// A xorshift64 generator from `seed` (non-zero): the random edits of the
 /// fuzz-style tests of the file readers.
 #[cfg(test)]

@@ -747,7 +747,7 @@ impl<'a> FileTensors<'a> {
         };
         let file_len = file.metadata().map_err(|e| Error::io(path, e))?.len();
         let mut len = [0u8; 8];
-        read_at(file, 0, &mut len).map_err(|_| bad("no header".into()))?;
+        crate::files::read_at(file, 0, &mut len).map_err(|_| bad("no header".into()))?;
         let n = u64::from_le_bytes(len);
         if n as usize > MAX_HEADER_BYTES || n + 8 > file_len {
             return Err(bad(format!(
@@ -755,7 +755,7 @@ impl<'a> FileTensors<'a> {
             )));
         }
         let mut text = vec![0u8; n as usize];
-        read_at(file, 8, &mut text).map_err(|e| bad(e.to_string()))?;
+        crate::files::read_at(file, 8, &mut text).map_err(|e| bad(e.to_string()))?;
         let header: Metadata = serde_json::from_slice(&text).map_err(|e| bad(e.to_string()))?;
         // Metadata's own validation made the offsets contiguous from 0.
         let end = header
@@ -792,24 +792,9 @@ impl TensorSource for FileTensors<'_> {
             ))
         })?;
         out.resize(len, 0);
-        read_at(self.file, self.data_start + start as u64, &mut out)
+        crate::files::read_at(self.file, self.data_start + start as u64, &mut out)
             .map_err(|e| Error::io(self.path, e))?;
         Ok(Cow::Owned(out))
-    }
-}
-
-/// Fills `buf` from `file` at `offset`.
-fn read_at(file: &std::fs::File, offset: u64, buf: &mut [u8]) -> std::io::Result<()> {
-    #[cfg(unix)]
-    {
-        std::os::unix::fs::FileExt::read_exact_at(file, buf, offset)
-    }
-    #[cfg(not(unix))]
-    {
-        use std::io::{Read, Seek, SeekFrom};
-        let mut f = file;
-        f.seek(SeekFrom::Start(offset))?;
-        f.read_exact(buf)
     }
 }
 

@@ -183,26 +183,8 @@ impl CoefficientSpill {
     /// piece after another, the file's 1.4 GB of a 12 Mpx dome kept a core
     /// waiting).
     fn read_at(file: &std::fs::File, first: usize, out: &mut [f32]) -> Result<()> {
-        let bytes: &mut [u8] = bytemuck::cast_slice_mut(out);
-        let at = (first * 4) as u64;
-        #[cfg(unix)]
-        {
-            use std::os::unix::fs::FileExt;
-            file.read_exact_at(bytes, at).map_err(Self::io)
-        }
-        #[cfg(windows)]
-        {
-            use std::os::windows::fs::FileExt;
-            let mut done = 0;
-            while done < bytes.len() {
-                match file.seek_read(&mut bytes[done..], at + done as u64) {
-                    Ok(0) => return Err(Self::io(std::io::ErrorKind::UnexpectedEof.into())),
-                    Ok(n) => done += n,
-                    Err(e) => return Err(Self::io(e)),
-                }
-            }
-            Ok(())
-        }
+        crate::files::read_at(file, (first * 4) as u64, bytemuck::cast_slice_mut(out))
+            .map_err(Self::io)
     }
 
     /// The 8-bit codes of all `len` values, with the scales of `lo`..`hi`.
