@@ -507,6 +507,39 @@ impl Model {
         self.resampled((w, h), |x, y| y * step * width + x * step)
     }
 
+    /// The model of the pixels `picks` (indices into its pixels) alone, in
+    /// one row in that order, its coded planes, if any, left out (the
+    /// codes kept as 8-bit values).
+    pub fn picked(&self, picks: &[usize]) -> Model {
+        self.resampled((picks.len(), 1), |x, _| picks[x])
+    }
+
+    /// [`Model::picked`] of a model whose 8-bit codes are given (`codes`,
+    /// `[pixel][plane]` of the picked pixels in order), as
+    /// [`Model::strided_with_codes`] for a model read with its planes left
+    /// coded.
+    pub(crate) fn picked_with_codes(&self, picks: &[usize], codes: Vec<u8>) -> Result<Model> {
+        let out = self.resampled_maps((picks.len(), 1), |x, _| picks[x]);
+        out.with_codes(codes)
+    }
+
+    /// This model (of maps only) with the 8-bit codes `codes` of each of
+    /// its pixels.
+    fn with_codes(mut self, codes: Vec<u8>) -> Result<Model> {
+        let (w, h) = (self.info.width, self.info.height);
+        let per = self.coefficients_per_pixel();
+        match &mut self.coefficients {
+            Coefficients::U8 { codes: c, .. } if codes.len() == w * h * per => {
+                *c = codes;
+                Ok(self)
+            }
+            _ => Err(Error::Invalid(format!(
+                "{} codes for a {w}×{h} sample of 8-bit codes",
+                codes.len()
+            ))),
+        }
+    }
+
     /// The model of `w` × `h` pixels, pixel (x, y) being this one's pixel
     /// `at(x, y)` (an index into its pixels), without coded planes.
     fn resampled(
@@ -587,19 +620,8 @@ impl Model {
         let step = step.max(1);
         let (width, height) = (self.info.width, self.info.height);
         let (w, h) = (width.div_ceil(step), height.div_ceil(step));
-        let mut out = self.resampled_maps((w, h), |x, y| y * step * width + x * step);
-        match &mut out.coefficients {
-            Coefficients::U8 { codes: c, .. }
-                if codes.len() == w * h * self.coefficients_per_pixel() =>
-            {
-                *c = codes;
-                Ok(out)
-            }
-            _ => Err(Error::Invalid(format!(
-                "{} codes for a {w}×{h} sample of 8-bit codes",
-                codes.len()
-            ))),
-        }
+        let out = self.resampled_maps((w, h), |x, y| y * step * width + x * step);
+        out.with_codes(codes)
     }
 
     /// The bytes of the model's file (header and every tensor), counted

@@ -123,6 +123,34 @@ impl Relighter {
     /// Prepares `model`: rotates its components to every angle bin in use
     /// and lays the coefficients out for the kernel (see [`crate::synthesis::kernel`]).
     pub fn new(model: &Model) -> Result<Self> {
+        Ok(Self::build(model, None)?.0)
+    }
+
+    /// [`Relighter::new`], and the model of the pixels `picks` alone
+    /// (indices in raster order, increasing; its pixels in one row, each
+    /// relit as in the whole image): what relights a sample of a big
+    /// model without relighting the rest. A model read with its planes left
+    /// coded gives the picked pixels' codes as its layout reads them, so
+    /// the planes are decoded once.
+    pub fn new_with_picked(model: &Model, picks: &[usize]) -> Result<(Self, Model)> {
+        let npx = model.info.width * model.info.height;
+        if picks.windows(2).any(|w| w[0] >= w[1]) || picks.last().is_some_and(|&p| p >= npx) {
+            return Err(Error::Invalid(format!(
+                "picked pixels must be increasing indices below {npx}"
+            )));
+        }
+        let (relighter, codes) = Self::build(model, Some(picks))?;
+        let picked = match codes {
+            Some(codes) => model.picked_with_codes(picks, codes)?,
+            None => model.picked(picks),
+        };
+        Ok((relighter, picked))
+    }
+
+    /// [`Relighter::new`]; with `picks`, the codes of those pixels too
+    /// where the model's codes are left in their planes (else `None`: the
+    /// model holds them).
+    fn build(model: &Model, picks: Option<&[usize]>) -> Result<(Self, Option<Vec<u8>>)> {
         let grid = model.grid()?;
         let n = grid.len();
         let p = model.info.components;
@@ -183,6 +211,7 @@ impl Relighter {
             }
             _ => Rows::F32(padded),
         };
+        let mut picked_codes = None;
         let (layout, dequant) = match &model.coefficients {
             Coefficients::F32(v) => (Layout::from_f32(&slots, p, sets, v), None),
             Coefficients::F16(v) => (Layout::from_f16(&slots, p, sets, v), None),
@@ -195,14 +224,34 @@ impl Relighter {
                     Some(coded) => {
                         let size = (model.info.width, model.info.height);
                         let mut bands = PlaneBands::new(coded, size, sets * p);
-                        Layout::from_u8_source(&slots, p, sets, &mut bands)?
+                        match picks {
+                            Some(picks) => {
+                                let mut picking = Picking {
+                                    inner: &mut bands,
+                                    picks,
+                                    next: 0,
+                                    codes: Vec::with_capacity(picks.len() * sets * p),
+                                };
+                                let layout = Layout::from_u8_source(&slots, p, sets, &mut picking)?;
+                                if picking.codes.len() != picks.len() * sets * p {
+                                    return Err(Error::Invalid(format!(
+                                        "{} of {} picked pixels read from the planes",
+                                        picking.codes.len() / (sets * p).max(1),
+                                        picks.len()
+                                    )));
+                                }
+                                picked_codes = Some(picking.codes);
+                                layout
+                            }
+                            None => Layout::from_u8_source(&slots, p, sets, &mut bands)?,
+                        }
                     }
                     None => Layout::from_u8(&slots, p, sets, codes),
                 },
                 Some((scale.clone(), offset.clone())),
             ),
         };
-        Ok(Relighter {
+        let relighter = Relighter {
             width: model.info.width,
             height: model.info.height,
             cells: n,
@@ -216,7 +265,8 @@ impl Relighter {
             layout,
             kernel: Kernel::Auto.resolve(),
             gain,
-        })
+        };
+        Ok((relighter, picked_codes))
     }
 
     /// The same relighter running `kernel` (for tests and benchmarks; a path
@@ -776,6 +826,32 @@ impl kernel::CoefficientSource<u8> for PlaneBands<'_> {
     }
 }
 
+/// A source that copies the codes of the pixels `picks` (increasing) as
+/// `inner` gives them (every pixel asked for once, in increasing order).
+struct Picking<'a, 'b> {
+    inner: &'a mut PlaneBands<'b>,
+    picks: &'a [usize],
+    next: usize,
+    codes: Vec<u8>,
+}
+
+impl kernel::CoefficientSource<u8> for Picking<'_, '_> {
+    fn pixels(&mut self, range: std::ops::Range<usize>, per: usize) -> Result<&[u8]> {
+        let codes = self.inner.pixels(range.clone(), per)?;
+        while let Some(&p) = self.picks.get(self.next) {
+            if p >= range.end {
+                break;
+            }
+            if p >= range.start {
+                let at = (p - range.start) * per;
+                self.codes.extend_from_slice(&codes[at..at + per]);
+            }
+            self.next += 1;
+        }
+        Ok(codes)
+    }
+}
+
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
@@ -810,6 +886,24 @@ pub(crate) mod tests {
             let want = Relighter::new(&whole).unwrap().render(&light, p).unwrap();
             let got = Relighter::new(&left).unwrap().render(&light, p).unwrap();
             assert!(got.pixels == want.pixels, "joint {joint}, K = {k}");
+            // Picked pixels relit alone get the whole image's values, their
+            // codes held or read from the planes as the layout reads them.
+            let picks: Vec<usize> = (0..w * h).step_by(37).chain([w * h - 1]).collect();
+            for from in [&whole, &left] {
+                let (relighter, picked) = Relighter::new_with_picked(from, &picks).unwrap();
+                assert!(relighter.render(&light, p).unwrap().pixels == want.pixels);
+                assert_eq!((picked.info.width, picked.info.height), (picks.len(), 1));
+                let alone = Relighter::new(&picked).unwrap().render(&light, p).unwrap();
+                for (i, &at) in picks.iter().enumerate() {
+                    assert_eq!(
+                        alone.pixels[i * 3..i * 3 + 3],
+                        want.pixels[at * 3..at * 3 + 3],
+                        "pixel {at}, joint {joint}, K = {k}"
+                    );
+                }
+            }
+            assert!(Relighter::new_with_picked(&whole, &[5, 5]).is_err());
+            assert!(Relighter::new_with_picked(&whole, &[w * h]).is_err());
             // Without its planes, a model without codes is refused.
             let mut bare = left.clone();
             bare.coded = None;

@@ -35,13 +35,17 @@
 //! raster order): the span's relit images under a batch of the grid's
 //! nodes, its coefficient sums and its pictures' bytes. A first pass over
 //! the spans finds each plane's range (every byte of the planes depends on
-//! it), a second relights them again and writes the pictures as they come
-//! (a JPEG's encoder pulls its rows from a thread; a Deep Zoom level's tiles
-//! are written as soon as their rows are in, the coarser levels made from
-//! pairs of the finer one's rows), so the folder's bytes are those of an
-//! export of the whole image at once. An image that fits one span is
-//! relit once. The sampled pixels of the PCA are relit alone (a model of
-//! them only).
+//! it), a second writes the pictures as they come (a JPEG's encoder pulls
+//! its rows from a thread; a Deep Zoom level's tiles are written as soon as
+//! their rows are in, the coarser levels made from pairs of the finer
+//! one's rows), so the folder's bytes are those of an export of the whole
+//! image at once. Between the two, every pixel's coefficient sums are kept
+//! in memory where they take at most half the budget, else written to a
+//! temporary file (in `TMPDIR`: 4 bytes a plane and pixel, 7.7 GB for 80
+//! Mpx at 24 planes) and read back, so every pixel is relit once; where
+//! that file cannot be made or written (a full disk), the spans not in it
+//! are relit again (the same bytes, twice the time). The sampled pixels
+//! of the PCA are relit alone (a model of them only).
 //!
 //! With [`RelightLayout::DeepZoom`] each of these pictures is a Deep Zoom
 //! pyramid instead (`plane_j.dzi`, `plane_j_files/…`; `normals.dzi`,
@@ -412,8 +416,11 @@ impl RelightSummary {
     }
 }
 
-/// Node images relit at once (one pass over the model's coefficients).
-const NODE_BATCH: usize = 8;
+/// Node images relit at once (one pass over the model's coefficients), and
+/// the depth of the projection's matrix products (3 values a node): on a
+/// 3 Mpx model the ranges pass took 11.8 s at 8 and 10.4 s at 32 (64: the
+/// same as 32, for twice the images held).
+const NODE_BATCH: usize = 32;
 
 /// Pixels a parallel task of an export's per-pixel loops takes.
 const PIXELS_A_TASK: usize = 1024;
@@ -452,6 +459,64 @@ impl Display {
         let i = (x as usize).min(DISPLAY_STEPS - 1);
         let f = x - i as f32;
         self.table[i] * (1.0 - f) + self.table[i + 1] * f
+    }
+
+    /// [`Display::of`] of each of `src` into `dst` (as long), minus
+    /// `minus[j % 3]`: eight at a time by AVX2 gathers where the CPU has
+    /// them (the table look-ups were most of an export's projection),
+    /// the same operations in the same order, so the same values.
+    fn of_slice(&self, src: &[f32], minus: [f32; 3], dst: &mut [f32]) {
+        assert_eq!(src.len(), dst.len());
+        #[cfg(target_arch = "x86_64")]
+        if is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2.
+            unsafe { self.of_slice_avx2(src, minus, dst) };
+            return;
+        }
+        for (j, (d, &v)) in dst.iter_mut().zip(src).enumerate() {
+            *d = self.of(v) - minus[j % 3];
+        }
+    }
+
+    /// [`Display::of_slice`] on AVX2.
+    ///
+    /// # Safety
+    /// The CPU has AVX2.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn of_slice_avx2(&self, src: &[f32], minus: [f32; 3], dst: &mut [f32]) {
+        use std::arch::x86_64::*;
+        // Eight values of 24 (three groups) start with the same channel:
+        // the mean's pattern a group repeats every three groups.
+        let pattern: [[f32; 8]; 3] =
+            std::array::from_fn(|g| std::array::from_fn(|l| minus[(g * 8 + l) % 3]));
+        let table = self.table.as_ptr();
+        let (zero, one) = (_mm256_setzero_ps(), _mm256_set1_ps(1.0));
+        let steps = _mm256_set1_ps(DISPLAY_STEPS as f32);
+        let top = _mm256_set1_epi32(DISPLAY_STEPS as i32 - 1);
+        let n8 = src.len() / 8 * 8;
+        for (g, at) in (0..n8).step_by(8).enumerate() {
+            // SAFETY: at + 8 ≤ len; the indices are 0..=DISPLAY_STEPS - 1
+            // (and + 1), within the table of DISPLAY_STEPS + 1 entries.
+            unsafe {
+                let v = _mm256_loadu_ps(src.as_ptr().add(at));
+                // max(v, 0) is 0 for NaN (the second operand), as `of`.
+                let x = _mm256_mul_ps(_mm256_min_ps(_mm256_max_ps(v, zero), one), steps);
+                let i = _mm256_min_epi32(_mm256_cvttps_epi32(x), top);
+                let f = _mm256_sub_ps(x, _mm256_cvtepi32_ps(i));
+                let t0 = _mm256_i32gather_ps::<4>(table, i);
+                let t1 = _mm256_i32gather_ps::<4>(table.add(1), i);
+                let y = _mm256_add_ps(
+                    _mm256_mul_ps(t0, _mm256_sub_ps(one, f)),
+                    _mm256_mul_ps(t1, f),
+                );
+                let m = _mm256_loadu_ps(pattern[g % 3].as_ptr());
+                _mm256_storeu_ps(dst.as_mut_ptr().add(at), _mm256_sub_ps(y, m));
+            }
+        }
+        for j in n8..src.len() {
+            dst[j] = self.of(src[j]) - minus[j % 3];
+        }
     }
 }
 
@@ -541,10 +606,11 @@ fn normals_span(
     let ds = crate::input::dataset::Dataset::from_memory(images, &lights.dirs, n, 1, None)?;
     let map = estimate(&ds, &NormalOptions::default(), &crate::progress::Silent)?;
     let picture = normal_picture(n, 1, &map.normals, false);
+    // Rounded (the cast saturates: below 0 is 0, NaN 0).
     Ok(picture
         .pixels
         .iter()
-        .map(|v| (v * 255.0).round().clamp(0.0, 255.0) as u8)
+        .map(|v| (v * 255.0 + 0.5) as u8)
         .collect())
 }
 
@@ -610,21 +676,23 @@ fn span_pixels(npx: usize, unit: usize, budget: usize, per_pixel: usize) -> usiz
     fit.max(unit.max(1)).min(npx.next_multiple_of(unit.max(1)))
 }
 
-/// The coefficient sums of the pixels `span`, `span.len()`·planes values
-/// into `proj`: c = (ÊᵀÊ)⁻¹ Êᵀ (f − m̂), f each node's display values, a
-/// batch of nodes at a time (the sums are read and written once a batch).
-#[allow(clippy::too_many_arguments)]
+/// The coefficients of the pixels `span`, `span.len()`·planes values into
+/// `proj`: c = (ÊᵀÊ)⁻¹ Êᵀ (f − m̂), f each node's display values, as
+/// (f − m̂)ᵀ·W with W = Ê (ÊᵀÊ)⁻¹ ([`PlaneFit::weights`]): a batch of nodes
+/// at a time, each task's pixels' residuals a matrix multiplied by the
+/// batch's rows of W (a matrix product, not a loop over planes: a fourth
+/// of the time of the loop it replaced, which was the export's largest).
+/// A pixel's sums do not depend on the span it is in.
 fn project_span(
     nodes: &LightNumbers<'_>,
     span: std::ops::Range<usize>,
-    basis: &Basis,
-    ginv: &[f32],
-    np: usize,
+    fit: &PlaneFit,
     display: &Display,
     imgs: &mut [Vec<f32>],
     proj: &mut [f32],
     progress: &dyn Progress,
 ) -> Result<()> {
+    let np = fit.planes;
     let n = span.len();
     let proj = &mut proj[..n * np];
     proj.fill(0.0);
@@ -633,63 +701,58 @@ fn project_span(
         progress.checkpoint()?;
         let js = j0..(j0 + imgs.len()).min(ndim);
         nodes.render(js.clone(), span.clone(), imgs)?;
-        // Each node's basis entries by channel (e_k[p]): the sum over the
-        // planes then runs along contiguous rows (vectorised).
-        let e: Vec<[Vec<f32>; 3]> = js
-            .clone()
-            .map(|j| {
-                [0, 1, 2].map(|k| {
-                    (0..np)
-                        .map(|p| basis.vectors[p][j * 3 + k] as f32)
-                        .collect()
-                })
-            })
-            .collect();
-        let m: Vec<[f32; 3]> = js
-            .clone()
-            .map(|j| [0, 1, 2].map(|k| basis.mean[j * 3 + k] as f32))
-            .collect();
+        let w = &fit.weights[j0 * 3 * np..js.end * 3 * np];
+        let m = &fit.mean[j0 * 3..js.end * 3];
         let imgs = &imgs[..js.len()];
+        let nb = js.len();
         proj.par_chunks_mut(np * PIXELS_A_TASK)
             .enumerate()
-            .for_each(|(t, cs)| {
+            .for_each_init(Vec::new, |d: &mut Vec<f32>, (t, cs)| {
                 let px0 = t * PIXELS_A_TASK;
-                for (i, c) in cs.chunks_exact_mut(np).enumerate() {
-                    let at = (px0 + i) * 3;
-                    for ((img, e), m) in imgs.iter().zip(&e).zip(&m) {
-                        let f = &img[at..at + 3];
-                        let r = [0, 1, 2].map(|k| display.of(f[k]) - m[k]);
-                        for (((cp, &e0), &e1), &e2) in c.iter_mut().zip(&e[0]).zip(&e[1]).zip(&e[2])
-                        {
-                            *cp += e0 * r[0] + e1 * r[1] + e2 * r[2];
-                        }
+                let rows = cs.len() / np;
+                // The residuals, [node][pixel·3 + k] of the batch.
+                d.resize(nb * rows * 3, 0.0);
+                for (b, (img, r)) in imgs.iter().zip(d.chunks_exact_mut(rows * 3)).enumerate() {
+                    let mb = [0, 1, 2].map(|k| m[b * 3 + k]);
+                    display.of_slice(&img[px0 * 3..(px0 + rows) * 3], mb, r);
+                }
+                // A channel at a time, so that the residuals are a matrix
+                // as they lie (no copy): A_k (rows × nb) at d[b·rows·3 +
+                // i·3 + k], B_k (nb × np) the batch's rows of W for
+                // channel k, C = cs (rows × np, row-major).
+                for k in 0..3 {
+                    // SAFETY: the strides stay within d (nb·rows·3 values),
+                    // w (nb·3·np) and cs (rows·np); C aliases neither.
+                    unsafe {
+                        matrixmultiply::sgemm(
+                            rows,
+                            nb,
+                            np,
+                            1.0,
+                            d.as_ptr().add(k),
+                            3,
+                            (rows * 3) as isize,
+                            w.as_ptr().add(k * np),
+                            (3 * np) as isize,
+                            1,
+                            1.0,
+                            cs.as_mut_ptr(),
+                            np as isize,
+                            1,
+                        );
                     }
                 }
             });
         progress.advance(js.len() as u64);
     }
-    proj.par_chunks_mut(np * PIXELS_A_TASK).for_each(|cs| {
-        let mut y = [0.0f32; MAX_PLANES];
-        for c in cs.chunks_exact_mut(np) {
-            y[..np].copy_from_slice(c);
-            for (a, ca) in c.iter_mut().enumerate() {
-                *ca = ginv[a * np..(a + 1) * np]
-                    .iter()
-                    .zip(&y[..np])
-                    .map(|(g, v)| g * v)
-                    .sum();
-            }
-        }
-    });
     Ok(())
 }
 
 /// Writes the relight folder of `model` into the (new, empty) folder
 /// `dir`, a span of pixels at a time (memory within `opts.memory_budget`
 /// besides the model and its relighter; spans of at most `most_span`
-/// pixels, rounded up to whole kernel tiles; with `may_keep`, the
-/// coefficient sums kept between the passes where they fit); what it
-/// holds. Three passes over the pixels: the sampled pixels' node values
+/// pixels, rounded up to whole kernel tiles; the coefficient sums between
+/// the passes where `store` allows); what it holds. Three passes over the pixels: the sampled pixels' node values
 /// (for the shared basis), every plane's range, then the pictures.
 fn write_relight(
     model: Model,
@@ -697,7 +760,7 @@ fn write_relight(
     opts: &RelightOptions,
     progress: &dyn Progress,
     most_span: usize,
-    may_keep: bool,
+    store: SumsStore,
 ) -> Result<RelightSummary> {
     opts.check()?;
     let (w, h) = (model.info.width, model.info.height);
@@ -707,13 +770,17 @@ fn write_relight(
     }
     let grid = model.grid()?;
     let display = Display::new(&model);
-    let relighter = Relighter::new(&model)?;
+    // The sampled pixels are relit alone, as a model of them only.
+    let (relighter, sampled) = Relighter::new_with_picked(&model, &sample)?;
     // The relighter holds the coefficients as its kernel reads them.
     drop(model);
-    let export = Export::new(&relighter, &grid, display, sample, opts, most_span)?;
+    let sample_relighter = Relighter::new(&sampled)?;
+    drop(sampled);
+    let relighters = (&relighter, &sample_relighter);
+    let export = Export::new(relighters, &grid, display, sample.len(), opts, most_span)?;
     let rows = export.sample_node_values(progress)?;
     let fit = fit_planes(rows, export.nodes.dirs.len(), opts)?;
-    let mut sums = export.coefficient_sums(fit.planes, may_keep);
+    let mut sums = export.coefficient_sums(fit.planes, store);
     let (scale, bias) = export.plane_ranges(&fit, &mut sums, progress)?;
     let (plane_files, normal_files) = export.write_pictures(
         dir,
@@ -767,7 +834,7 @@ fn write_relight(
         resolution: opts.resolution,
         energy: fit.energy,
         node_psnr_db: fit.node_psnr_db,
-        sampled_pixels: export.sample.len(),
+        sampled_pixels: export.sampled,
     })
 }
 
@@ -781,11 +848,16 @@ struct Export<'a> {
     nodes: LightNumbers<'a>,
     /// The [`NORMAL_LIGHTS`] directions `normals.jpg` is estimated under.
     normal_lights: LightNumbers<'a>,
-    /// Sampled pixels for the shared basis, in raster order.
-    sample: Vec<usize>,
+    /// The grid's nodes for the relighter of the sampled pixels alone (the
+    /// pixels of the shared basis).
+    sample_nodes: LightNumbers<'a>,
+    /// Sampled pixels.
+    sampled: usize,
     budget: usize,
-    /// Pixels of one kernel tile (spans are whole tiles).
+    /// Pixels of one kernel tile (spans are whole tiles), of the image and
+    /// of the sampled pixels' relighter.
     unit: usize,
+    sample_unit: usize,
     most_span: usize,
     /// Bytes of the eigen-numbers held.
     held_bytes: usize,
@@ -795,22 +867,47 @@ struct Export<'a> {
 /// the format stores it.
 struct PlaneFit {
     basis: Basis,
-    /// (ÊᵀÊ)⁻¹ of the decoded basis Ê, planes × planes.
-    ginv: Vec<f32>,
+    /// W = Ê (ÊᵀÊ)⁻¹ of the decoded basis Ê, [node·3 + k][plane]: a
+    /// pixel's coefficients are (f − m̂)ᵀ·W, fitted against what a viewer
+    /// decodes.
+    weights: Vec<f32>,
+    /// The decoded mean m̂, node·3 + k.
+    mean: Vec<f32>,
     planes: usize,
     node_psnr_db: f64,
     energy: f64,
 }
 
+/// Where the coefficient sums of pass 2 wait for pass 3.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum SumsStore {
+    /// In memory where every pixel's take at most half the budget, else in
+    /// a temporary file (the default).
+    Kept,
+    /// In a temporary file (for the tests).
+    #[cfg_attr(not(test), allow(dead_code))]
+    Spilled,
+    /// Nowhere: made again (for the tests).
+    #[cfg_attr(not(test), allow(dead_code))]
+    MadeAgain,
+}
+
 /// The spans of pass 2 and 3 and their buffers: node images, and the
 /// coefficient sums of one span, or of every pixel when `keep` (then
-/// pass 3 does not make them again).
+/// pass 3 does not make them again). Sums of more than one span that are
+/// not kept are written to `spill` as pass 2 makes them and read back by
+/// pass 3: relighting and projecting every pixel again cost as much as
+/// pass 2 (an 80 Mpx image's sums are 7.7 GB at 24 planes). Spans not in
+/// the file (none made, or a write failed: a full disk) are made again.
 struct CoefficientSums {
     spans: Vec<std::ops::Range<usize>>,
     keep: bool,
     planes: usize,
     imgs: Vec<Vec<f32>>,
     proj: Vec<f32>,
+    spill: Option<std::fs::File>,
+    /// Spans whose sums are in `spill`, the first ones.
+    spilled: usize,
 }
 
 impl CoefficientSums {
@@ -825,11 +922,13 @@ impl CoefficientSums {
 }
 
 impl<'a> Export<'a> {
+    /// The export of the image of `relighter`, whose sampled pixels
+    /// (`sampled` of them) `sample_relighter` relights alone.
     fn new(
-        relighter: &'a Relighter,
+        (relighter, sample_relighter): (&'a Relighter, &'a Relighter),
         grid: &'a crate::model::grid::HemisphereGrid,
         display: Display,
-        sample: Vec<usize>,
+        sampled: usize,
         opts: &RelightOptions,
         most_span: usize,
     ) -> Result<Export<'a>> {
@@ -841,18 +940,25 @@ impl<'a> Export<'a> {
         // The lights' eigen-numbers, held when they take at most a quarter
         // of the budget.
         let normal_dirs = crate::input::dome::ring_directions(NORMAL_LIGHTS)?;
+        let sample_nodes =
+            LightNumbers::new(sample_relighter, grid, node_dirs.clone(), budget / 16)?;
         let nodes = LightNumbers::new(relighter, grid, node_dirs, budget / 4)?;
         let normal_lights = LightNumbers::new(relighter, grid, normal_dirs, budget / 16)?;
         let held = nodes.held.iter().chain(&normal_lights.held);
-        let held_bytes = held.map(EigenNumbers::bytes).sum();
+        let held_bytes = held
+            .chain(&sample_nodes.held)
+            .map(EigenNumbers::bytes)
+            .sum();
         Ok(Export {
             npx: relighter.width() * relighter.height(),
             display,
             nodes,
             normal_lights,
-            sample,
+            sample_nodes,
+            sampled,
             budget,
             unit: relighter.span_unit(),
+            sample_unit: sample_relighter.span_unit(),
             most_span,
             held_bytes,
         })
@@ -861,52 +967,60 @@ impl<'a> Export<'a> {
     /// The image cut into spans of whole kernel tiles that take at most
     /// `work` bytes (less the numbers held) at `per_pixel` bytes a pixel.
     fn spans(&self, work: usize, per_pixel: usize) -> Vec<std::ops::Range<usize>> {
+        self.spans_of(self.npx, self.unit, work, per_pixel)
+    }
+
+    /// [`Export::spans`] of `npx` pixels in kernel tiles of `unit`.
+    fn spans_of(
+        &self,
+        npx: usize,
+        unit: usize,
+        work: usize,
+        per_pixel: usize,
+    ) -> Vec<std::ops::Range<usize>> {
         let span_px = span_pixels(
-            self.npx,
-            self.unit,
+            npx,
+            unit,
             work.saturating_sub(self.held_bytes)
                 .min(self.most_span.saturating_mul(per_pixel)),
             per_pixel,
         );
-        (0..self.npx)
+        (0..npx)
             .step_by(span_px)
-            .map(|s| s..(s + span_px).min(self.npx))
+            .map(|s| s..(s + span_px).min(npx))
             .collect()
     }
 
     /// Pass 1: the sampled pixels' display values under every node,
-    /// [sample][node·3 + k], span by span.
+    /// [sample][node·3 + k], span by span of the sampled pixels' relighter.
     fn sample_node_values(&self, progress: &dyn Progress) -> Result<Vec<f32>> {
         let ndim = self.nodes.dirs.len();
         let dim = 3 * ndim;
-        let sample = &self.sample;
+        let sampled = self.sampled;
         // Sampling holds a batch of node images a pixel, besides the sampled
         // pixels' functions (4·3·R² bytes each).
-        let sample_bytes = sample.len() * dim * std::mem::size_of::<f32>();
-        let spans = self.spans(
+        let sample_bytes = sampled * dim * std::mem::size_of::<f32>();
+        let spans = self.spans_of(
+            sampled,
+            self.sample_unit,
             self.budget.saturating_sub(sample_bytes),
             NODE_BATCH * 12 + 16,
         );
         let mut imgs = vec![vec![0.0f32; spans[0].len() * 3]; NODE_BATCH];
-        let mut rows = vec![0.0f32; sample.len() * dim];
+        let mut rows = vec![0.0f32; sampled * dim];
         progress.begin("sampling light directions", (spans.len() * ndim) as u64);
         for span in &spans {
-            let first = sample.partition_point(|&p| p < span.start);
-            let last = sample.partition_point(|&p| p < span.end);
-            if first == last {
-                progress.advance(ndim as u64);
-                continue;
-            }
             for j0 in (0..ndim).step_by(NODE_BATCH) {
                 progress.checkpoint()?;
                 let js = j0..(j0 + NODE_BATCH).min(ndim);
-                self.nodes.render(js.clone(), span.clone(), &mut imgs)?;
+                self.sample_nodes
+                    .render(js.clone(), span.clone(), &mut imgs)?;
                 let imgs = &imgs[..js.len()];
-                rows[first * dim..last * dim]
+                rows[span.start * dim..span.end * dim]
                     .par_chunks_mut(dim)
-                    .zip(&sample[first..last])
-                    .for_each(|(row, &p)| {
-                        let at = (p - span.start) * 3;
+                    .enumerate()
+                    .for_each(|(i, row)| {
+                        let at = i * 3;
                         for (j, img) in js.clone().zip(imgs) {
                             for k in 0..3 {
                                 row[j * 3 + k] = self.display.of(img[at + k]);
@@ -922,22 +1036,32 @@ impl<'a> Export<'a> {
 
     /// The spans and buffers of passes 2 and 3 at `planes` planes: the
     /// coefficient sums of every pixel kept from pass 2 to pass 3 when
-    /// `may_keep` and they take at most half the budget (the spans then
-    /// the other half), else made again.
-    fn coefficient_sums(&self, planes: usize, may_keep: bool) -> CoefficientSums {
+    /// `store` allows and they take at most half the budget (the spans then
+    /// the other half), else in a temporary file (in `TMPDIR`) unless
+    /// `store` says they are made again.
+    fn coefficient_sums(&self, planes: usize, store: SumsStore) -> CoefficientSums {
         let ndirs = self.normal_lights.dirs.len();
-        let keep = may_keep && self.npx.saturating_mul(planes * 4) <= self.budget / 2;
+        let keep =
+            store == SumsStore::Kept && self.npx.saturating_mul(planes * 4) <= self.budget / 2;
         let spans = self.spans(
             if keep { self.budget / 2 } else { self.budget },
             span_bytes_a_pixel(planes, ndirs),
         );
         let span_px = spans[0].len();
+        // Without a file (no room in TMPDIR), every span is made again.
+        let spill = if !keep && spans.len() > 1 && store != SumsStore::MadeAgain {
+            tempfile::tempfile().ok()
+        } else {
+            None
+        };
         CoefficientSums {
             imgs: vec![vec![0.0f32; span_px * 3]; NODE_BATCH.max(ndirs)],
             proj: vec![0.0f32; if keep { self.npx } else { span_px } * planes],
             spans,
             keep,
             planes,
+            spill,
+            spilled: 0,
         }
     }
 
@@ -953,9 +1077,7 @@ impl<'a> Export<'a> {
         project_span(
             &self.nodes,
             span.clone(),
-            &fit.basis,
-            &fit.ginv,
-            fit.planes,
+            fit,
             &self.display,
             &mut sums.imgs[..NODE_BATCH],
             &mut sums.proj[at],
@@ -979,12 +1101,24 @@ impl<'a> Export<'a> {
             "coefficient ranges",
             (spans.len() * self.nodes.dirs.len()) as u64,
         );
-        for span in &spans {
+        for (i, span) in spans.iter().enumerate() {
             self.project(fit, sums, span, progress)?;
-            for c in sums.proj[sums.at(span)].chunks(np) {
+            let at = sums.at(span);
+            for c in sums.proj[at.clone()].chunks(np) {
                 for p in 0..np {
                     lo[p] = lo[p].min(c[p]);
                     hi[p] = hi[p].max(c[p]);
+                }
+            }
+            if let Some(file) = &mut sums.spill {
+                use std::io::Write;
+                // The spans are written in order, each whole or the file
+                // given up (the rest made again).
+                if sums.spilled == i && file.write_all(bytemuck::cast_slice(&sums.proj[at])).is_ok()
+                {
+                    sums.spilled += 1;
+                } else {
+                    sums.spill = None;
                 }
             }
         }
@@ -1019,21 +1153,38 @@ impl<'a> Export<'a> {
     ) -> Result<PictureFiles> {
         let np = fit.planes;
         let njpegs = np / 3;
+        // byte = c·mul + add, rounded: 255·(c/255/scale + bias).
+        let byte_mul: Vec<f32> = scale.iter().map(|s| (1.0 / s) as f32).collect();
+        let byte_add: Vec<f32> = bias.iter().map(|b| (255.0 * b) as f32).collect();
         let spans = sums.spans.clone();
         let again = spans.len() > 1 && !sums.keep;
+        let remade = if again { spans.len() - sums.spilled } else { 0 };
         progress.begin(
             "writing planes",
-            (spans.len() * if again { self.nodes.dirs.len() + 1 } else { 1 }) as u64,
+            (spans.len() + remade * self.nodes.dirs.len()) as u64,
         );
+        if let Some(file) = &mut sums.spill {
+            use std::io::Seek;
+            file.rewind()
+                .map_err(|e| Error::Invalid(format!("cannot read back a temporary file: {e}")))?;
+        }
         let files = std::thread::scope(|scope| -> Result<_> {
             let names = (0..njpegs).map(|jp| format!("plane_{jp}"));
             let mut writers = names
                 .chain(["normals".to_string()])
                 .map(|name| PictureWriter::new(scope, dir, &name, size, opts.quality, opts.layout))
                 .collect::<Result<Vec<_>>>()?;
-            for span in &spans {
+            for (i, span) in spans.iter().enumerate() {
                 progress.checkpoint()?;
-                if again {
+                if again && i < sums.spilled {
+                    use std::io::Read;
+                    let at = sums.at(span);
+                    let file = sums.spill.as_mut().expect("spans spilled to a file");
+                    file.read_exact(bytemuck::cast_slice_mut(&mut sums.proj[at]))
+                        .map_err(|e| {
+                            Error::Invalid(format!("cannot read back a temporary file: {e}"))
+                        })?;
+                } else if again {
                     self.project(fit, sums, span, progress)?;
                 }
                 let n = span.len();
@@ -1042,13 +1193,13 @@ impl<'a> Export<'a> {
                     .into_par_iter()
                     .map(|jp| {
                         let mut px = vec![0u8; n * 3];
-                        for (i, out) in px.chunks_mut(3).enumerate() {
+                        let (mul, add) =
+                            (&byte_mul[jp * 3..jp * 3 + 3], &byte_add[jp * 3..jp * 3 + 3]);
+                        for (out, c) in px.chunks_exact_mut(3).zip(proj.chunks_exact(np)) {
                             for k in 0..3 {
-                                let p = jp * 3 + k;
-                                let v = proj[i * np + p] as f64;
-                                // byte = 255·(c/255/scale + bias), rounded.
-                                let b = 255.0 * (v / 255.0 / scale[p] + bias[p]);
-                                out[k] = b.round().clamp(0.0, 255.0) as u8;
+                                // byte = 255·(c/255/scale + bias), rounded
+                                // (the cast saturates: below 0 is 0, NaN 0).
+                                out[k] = (c[jp * 3 + k] * mul[k] + add[k] + 0.5) as u8;
                             }
                         }
                         px
@@ -1118,19 +1269,22 @@ fn fit_planes(rows: Vec<f32>, ndim: usize, opts: &RelightOptions) -> Result<Plan
     let energy: f64 = fit.energy().iter().sum();
     let mean = fit.mean.clone().unwrap_or_else(|| acc.mean());
     let basis = quantise_basis(&mean, &fit.components);
-    let ginv = least_squares_inverse(&basis, np)?;
+    let weights = least_squares_weights(&basis, np)?;
+    let mean = basis.mean.iter().map(|&v| v as f32).collect();
     Ok(PlaneFit {
         basis,
-        ginv,
+        weights,
+        mean,
         planes: np,
         node_psnr_db,
         energy,
     })
 }
 
-/// (ÊᵀÊ)⁻¹ of the decoded basis Ê (its first `np` vectors), row-major:
-/// coefficients fitted against what a viewer decodes, c = (ÊᵀÊ)⁻¹ Êᵀ (f − m̂).
-fn least_squares_inverse(basis: &Basis, np: usize) -> Result<Vec<f32>> {
+/// W = Ê (ÊᵀÊ)⁻¹ of the decoded basis Ê (its first `np` vectors),
+/// [value][plane]: coefficients fitted against what a viewer decodes,
+/// c = (ÊᵀÊ)⁻¹ Êᵀ (f − m̂) = Wᵀ (f − m̂).
+fn least_squares_weights(basis: &Basis, np: usize) -> Result<Vec<f32>> {
     let mut g = nalgebra::DMatrix::<f64>::zeros(np, np);
     for a in 0..np {
         for b in 0..np {
@@ -1149,9 +1303,16 @@ fn least_squares_inverse(basis: &Basis, np: usize) -> Result<Vec<f32>> {
              use fewer planes",
         )
     })?;
-    Ok((0..np * np)
-        .map(|i| ginv[(i / np, i % np)] as f32)
-        .collect())
+    let dim = basis.mean.len();
+    let mut w = vec![0.0f32; dim * np];
+    for (i, row) in w.chunks_exact_mut(np).enumerate() {
+        for (q, v) in row.iter_mut().enumerate() {
+            *v = (0..np)
+                .map(|p| basis.vectors[p][i] * ginv[(q, p)])
+                .sum::<f64>() as f32;
+        }
+    }
+    Ok(w)
 }
 
 /// The relight web folder, as [`export_relight`] writes it (and may
@@ -1196,7 +1357,7 @@ fn write_relight_folder(
     progress: &dyn Progress,
 ) -> Result<RelightSummary> {
     let mut summary = crate::atomic::write_folder(dir, &RELIGHT_FOLDER, |tmp| {
-        write_relight(model, tmp, opts, progress, usize::MAX, true)
+        write_relight(model, tmp, opts, progress, usize::MAX, SumsStore::Kept)
     })?;
     for f in &mut summary.files {
         f.0 = dir.join(&f.0);
@@ -1418,8 +1579,15 @@ pub(crate) mod tests {
             };
             let whole = tempfile::tempdir().unwrap();
             let silent = &crate::progress::Silent;
-            let a = write_relight(model.clone(), whole.path(), &opts, silent, usize::MAX, true)
-                .unwrap();
+            let a = write_relight(
+                model.clone(),
+                whole.path(),
+                &opts,
+                silent,
+                usize::MAX,
+                SumsStore::Kept,
+            )
+            .unwrap();
             let fa = folder(whole.path());
             assert_eq!(fa.len(), a.files.len(), "{layout:?}");
             for (name, bytes) in &a.files {
@@ -1428,15 +1596,15 @@ pub(crate) mod tests {
                     *bytes
                 );
             }
-            // Spans of one tile, their sums kept or made again.
-            for keep in [true, false] {
+            // Spans of one tile, their sums kept, in a file or made again.
+            for store in [SumsStore::Kept, SumsStore::Spilled, SumsStore::MadeAgain] {
                 let banded = tempfile::tempdir().unwrap();
                 let b =
-                    write_relight(model.clone(), banded.path(), &opts, silent, 1, keep).unwrap();
+                    write_relight(model.clone(), banded.path(), &opts, silent, 1, store).unwrap();
                 assert_eq!(a, b, "{layout:?}");
                 assert!(
                     fa == folder(banded.path()),
-                    "{layout:?} keep {keep}: the folders differ"
+                    "{layout:?} {store:?}: the folders differ"
                 );
             }
         }
@@ -1448,7 +1616,15 @@ pub(crate) mod tests {
             ..RelightOptions::default()
         };
         let [(model, _), _] = models;
-        write_relight(model, dir.path(), &opts, &crate::progress::Silent, 1, false).unwrap();
+        write_relight(
+            model,
+            dir.path(),
+            &opts,
+            &crate::progress::Silent,
+            1,
+            SumsStore::MadeAgain,
+        )
+        .unwrap();
         let back = read_relight(dir.path()).unwrap();
         assert_eq!(
             (back.info.width, back.info.height, back.info.nplanes),
@@ -1527,6 +1703,30 @@ pub(crate) mod tests {
         ] {
             let e = bad.check().unwrap_err();
             assert!(matches!(e, Error::Parameter { .. }), "{e}");
+        }
+    }
+
+    #[test]
+    fn the_display_of_a_slice_is_each_value_s() {
+        let model = crate::synthesis::relight::tests::models().remove(0).1;
+        let display = Display::new(&model);
+        let mut src: Vec<f32> = (0..1003).map(|i| (i as f32 * 0.37).sin() * 1.2).collect();
+        src.extend([
+            f32::NAN,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            0.0,
+            -0.0,
+            1.0,
+            1e-9,
+        ]);
+        src.extend([0.5, 2.0, f32::MIN_POSITIVE, 0.999_999_9]);
+        let minus = [1.5, -2.25, 100.0];
+        let mut got = vec![0.0f32; src.len()];
+        display.of_slice(&src, minus, &mut got);
+        for (j, (&v, g)) in src.iter().zip(&got).enumerate() {
+            let want = display.of(v) - minus[j % 3];
+            assert_eq!(g.to_bits(), want.to_bits(), "value {j}: {v}");
         }
     }
 
