@@ -514,6 +514,39 @@ impl Model {
         self.resampled((picks.len(), 1), |x, _| picks[x])
     }
 
+    /// The planes of a model read with its planes left coded
+    /// ([`Model::load_planes_coded`]: 8-bit codes not held, its coded
+    /// planes holding them), else `None`.
+    pub(crate) fn planes_left_coded(&self) -> Option<&CodedPlanes> {
+        let expected = self.info.width * self.info.height * self.coefficients_per_pixel();
+        match (&self.coefficients, &self.coded) {
+            (Coefficients::U8 { codes, .. }, Some(c)) if codes.is_empty() && expected > 0 => {
+                Some(c)
+            }
+            _ => None,
+        }
+    }
+
+    /// The model of the rows `rows` alone, its coded planes, if any, left
+    /// out; `codes`: those rows' 8-bit codes (`[pixel][plane]`) for a model
+    /// whose planes are left coded, else `None` (taken from its own).
+    pub(crate) fn rows(
+        &self,
+        rows: std::ops::Range<usize>,
+        codes: Option<Vec<u8>>,
+    ) -> Result<Model> {
+        let (w, h) = (self.info.width, self.info.height);
+        if rows.start >= rows.end || rows.end > h {
+            return Err(Error::Invalid(format!("rows {rows:?} of a model of {h}")));
+        }
+        let at = |x: usize, y: usize| (rows.start + y) * w + x;
+        let size = (w, rows.len());
+        match codes {
+            Some(codes) => self.resampled_maps(size, at).with_codes(codes),
+            None => Ok(self.resampled(size, at)),
+        }
+    }
+
     /// [`Model::picked`] of a model whose 8-bit codes are given (`codes`,
     /// `[pixel][plane]` of the picked pixels in order), as
     /// [`Model::strided_with_codes`] for a model read with its planes left

@@ -123,34 +123,6 @@ impl Relighter {
     /// Prepares `model`: rotates its components to every angle bin in use
     /// and lays the coefficients out for the kernel (see [`crate::synthesis::kernel`]).
     pub fn new(model: &Model) -> Result<Self> {
-        Ok(Self::build(model, None)?.0)
-    }
-
-    /// [`Relighter::new`], and the model of the pixels `picks` alone
-    /// (indices in raster order, increasing; its pixels in one row, each
-    /// relit as in the whole image): what relights a sample of a big
-    /// model without relighting the rest. A model read with its planes left
-    /// coded gives the picked pixels' codes as its layout reads them, so
-    /// the planes are decoded once.
-    pub fn new_with_picked(model: &Model, picks: &[usize]) -> Result<(Self, Model)> {
-        let npx = model.info.width * model.info.height;
-        if picks.windows(2).any(|w| w[0] >= w[1]) || picks.last().is_some_and(|&p| p >= npx) {
-            return Err(Error::Invalid(format!(
-                "picked pixels must be increasing indices below {npx}"
-            )));
-        }
-        let (relighter, codes) = Self::build(model, Some(picks))?;
-        let picked = match codes {
-            Some(codes) => model.picked_with_codes(picks, codes)?,
-            None => model.picked(picks),
-        };
-        Ok((relighter, picked))
-    }
-
-    /// [`Relighter::new`]; with `picks`, the codes of those pixels too
-    /// where the model's codes are left in their planes (else `None`: the
-    /// model holds them).
-    fn build(model: &Model, picks: Option<&[usize]>) -> Result<(Self, Option<Vec<u8>>)> {
         let grid = model.grid()?;
         let n = grid.len();
         let p = model.info.components;
@@ -163,12 +135,7 @@ impl Relighter {
         // (`Model::load_planes_coded`): its codes are laid out for the
         // kernel straight from the planes, a row of tiles at a time, never
         // held twice.
-        let in_planes = match (&model.coefficients, &model.coded) {
-            (Coefficients::U8 { codes, .. }, Some(c)) if codes.is_empty() && expected > 0 => {
-                Some(c)
-            }
-            _ => None,
-        };
+        let in_planes = model.planes_left_coded();
         let scales_ok = match &model.coefficients {
             Coefficients::U8 { scale, offset, .. } => {
                 scale.len() == kc * p && offset.len() == kc * p
@@ -211,7 +178,6 @@ impl Relighter {
             }
             _ => Rows::F32(padded),
         };
-        let mut picked_codes = None;
         let (layout, dequant) = match &model.coefficients {
             Coefficients::F32(v) => (Layout::from_f32(&slots, p, sets, v), None),
             Coefficients::F16(v) => (Layout::from_f16(&slots, p, sets, v), None),
@@ -224,34 +190,14 @@ impl Relighter {
                     Some(coded) => {
                         let size = (model.info.width, model.info.height);
                         let mut bands = PlaneBands::new(coded, size, sets * p);
-                        match picks {
-                            Some(picks) => {
-                                let mut picking = Picking {
-                                    inner: &mut bands,
-                                    picks,
-                                    next: 0,
-                                    codes: Vec::with_capacity(picks.len() * sets * p),
-                                };
-                                let layout = Layout::from_u8_source(&slots, p, sets, &mut picking)?;
-                                if picking.codes.len() != picks.len() * sets * p {
-                                    return Err(Error::Invalid(format!(
-                                        "{} of {} picked pixels read from the planes",
-                                        picking.codes.len() / (sets * p).max(1),
-                                        picks.len()
-                                    )));
-                                }
-                                picked_codes = Some(picking.codes);
-                                layout
-                            }
-                            None => Layout::from_u8_source(&slots, p, sets, &mut bands)?,
-                        }
+                        Layout::from_u8_source(&slots, p, sets, &mut bands)?
                     }
                     None => Layout::from_u8(&slots, p, sets, codes),
                 },
                 Some((scale.clone(), offset.clone())),
             ),
         };
-        let relighter = Relighter {
+        Ok(Relighter {
             width: model.info.width,
             height: model.info.height,
             cells: n,
@@ -265,8 +211,7 @@ impl Relighter {
             layout,
             kernel: Kernel::Auto.resolve(),
             gain,
-        };
-        Ok((relighter, picked_codes))
+        })
     }
 
     /// The same relighter running `kernel` (for tests and benchmarks; a path
@@ -826,30 +771,76 @@ impl kernel::CoefficientSource<u8> for PlaneBands<'_> {
     }
 }
 
-/// A source that copies the codes of the pixels `picks` (increasing) as
-/// `inner` gives them (every pixel asked for once, in increasing order).
-struct Picking<'a, 'b> {
-    inner: &'a mut PlaneBands<'b>,
-    picks: &'a [usize],
-    next: usize,
-    codes: Vec<u8>,
+/// A model a band of rows at a time ([`ModelRows::rows`], the bands in
+/// increasing order): what relights a big model without the layout of
+/// every pixel's codes at once. A model whose planes are left coded has
+/// them decoded a row of tiles at a time, each once.
+pub(crate) struct ModelRows<'a> {
+    model: &'a Model,
+    planes: Option<PlaneBands<'a>>,
 }
 
-impl kernel::CoefficientSource<u8> for Picking<'_, '_> {
-    fn pixels(&mut self, range: std::ops::Range<usize>, per: usize) -> Result<&[u8]> {
-        let codes = self.inner.pixels(range.clone(), per)?;
-        while let Some(&p) = self.picks.get(self.next) {
-            if p >= range.end {
-                break;
-            }
-            if p >= range.start {
-                let at = (p - range.start) * per;
-                self.codes.extend_from_slice(&codes[at..at + per]);
-            }
-            self.next += 1;
+impl<'a> ModelRows<'a> {
+    /// The bands of `model`.
+    pub(crate) fn new(model: &'a Model) -> Self {
+        let size = (model.info.width, model.info.height);
+        let per = model.coefficients_per_pixel();
+        ModelRows {
+            model,
+            planes: model
+                .planes_left_coded()
+                .map(|coded| PlaneBands::new(coded, size, per)),
         }
-        Ok(codes)
     }
+
+    /// The model of rows `rows` (after the rows asked for before).
+    pub(crate) fn rows(&mut self, rows: std::ops::Range<usize>) -> Result<Model> {
+        let w = self.model.info.width;
+        let per = self.model.coefficients_per_pixel();
+        let codes = match &mut self.planes {
+            Some(bands) => {
+                use kernel::CoefficientSource;
+                Some(bands.pixels(rows.start * w..rows.end * w, per)?.to_vec())
+            }
+            None => None,
+        };
+        self.model.rows(rows, codes)
+    }
+}
+
+/// The model of the pixels `picks` (increasing indices) alone, in one row
+/// ([`Model::picked`]); a model whose planes are left coded has them
+/// decoded a row of tiles at a time for the picked pixels' codes.
+pub(crate) fn picked_model(model: &Model, picks: &[usize]) -> Result<Model> {
+    let npx = model.info.width * model.info.height;
+    if picks.windows(2).any(|w| w[0] >= w[1]) || picks.last().is_some_and(|&p| p >= npx) {
+        return Err(Error::Invalid(format!(
+            "picked pixels must be increasing indices below {npx}"
+        )));
+    }
+    let Some(coded) = model.planes_left_coded() else {
+        return Ok(model.picked(picks));
+    };
+    let (w, h) = (model.info.width, model.info.height);
+    let per = model.coefficients_per_pixel();
+    let mut bands = PlaneBands::new(coded, (w, h), per);
+    let tile = coded.tile.max(1);
+    let mut codes = Vec::with_capacity(picks.len() * per);
+    let mut next = 0;
+    for y0 in (0..h).step_by(tile) {
+        let range = y0 * w..(y0 + tile).min(h) * w;
+        let end = next + picks[next..].partition_point(|&p| p < range.end);
+        if end == next {
+            continue;
+        }
+        let band = kernel::CoefficientSource::pixels(&mut bands, range.clone(), per)?;
+        for &p in &picks[next..end] {
+            let at = (p - range.start) * per;
+            codes.extend_from_slice(&band[at..at + per]);
+        }
+        next = end;
+    }
+    model.picked_with_codes(picks, codes)
 }
 
 #[cfg(test)]
@@ -886,12 +877,11 @@ pub(crate) mod tests {
             let want = Relighter::new(&whole).unwrap().render(&light, p).unwrap();
             let got = Relighter::new(&left).unwrap().render(&light, p).unwrap();
             assert!(got.pixels == want.pixels, "joint {joint}, K = {k}");
-            // Picked pixels relit alone get the whole image's values, their
-            // codes held or read from the planes as the layout reads them.
+            // Picked pixels relit alone, and bands of rows, get the whole
+            // image's values, their codes held or read from the planes.
             let picks: Vec<usize> = (0..w * h).step_by(37).chain([w * h - 1]).collect();
             for from in [&whole, &left] {
-                let (relighter, picked) = Relighter::new_with_picked(from, &picks).unwrap();
-                assert!(relighter.render(&light, p).unwrap().pixels == want.pixels);
+                let picked = picked_model(from, &picks).unwrap();
                 assert_eq!((picked.info.width, picked.info.height), (picks.len(), 1));
                 let alone = Relighter::new(&picked).unwrap().render(&light, p).unwrap();
                 for (i, &at) in picks.iter().enumerate() {
@@ -901,9 +891,19 @@ pub(crate) mod tests {
                         "pixel {at}, joint {joint}, K = {k}"
                     );
                 }
+                let mut rows = ModelRows::new(from);
+                for y0 in (0..h).step_by(tile) {
+                    let y1 = (y0 + tile).min(h);
+                    let band = rows.rows(y0..y1).unwrap();
+                    let got = Relighter::new(&band).unwrap().render(&light, p).unwrap();
+                    assert!(
+                        got.pixels == want.pixels[y0 * w * 3..y1 * w * 3],
+                        "rows {y0}..{y1}"
+                    );
+                }
             }
-            assert!(Relighter::new_with_picked(&whole, &[5, 5]).is_err());
-            assert!(Relighter::new_with_picked(&whole, &[w * h]).is_err());
+            assert!(picked_model(&whole, &[5, 5]).is_err());
+            assert!(picked_model(&whole, &[w * h]).is_err());
             // Without its planes, a model without codes is refused.
             let mut bare = left.clone();
             bare.coded = None;

@@ -30,10 +30,13 @@
 //!
 //! # Memory
 //!
-//! The export holds the model, its relighter and, within
-//! [`RelightOptions::memory_budget`], one *span* of pixels (consecutive in
-//! raster order): the span's relit images under a batch of the grid's
-//! nodes, its coefficient sums and its pictures' bytes. A first pass over
+//! The export holds the model and, within
+//! [`RelightOptions::memory_budget`], one *band* of rows relit by a
+//! relighter of its own (the kernel's layout of the band's codes: a model
+//! read with its planes left coded has them decoded a row of plane tiles at
+//! a time, so its codes are never held whole) and one *span* of the band's
+//! pixels (consecutive in raster order): the span's relit images under a
+//! batch of the grid's nodes, its coefficient sums and its pictures' bytes. A first pass over
 //! the spans finds each plane's range (every byte of the planes depends on
 //! it), a second writes the pictures as they come (a JPEG's encoder pulls
 //! its rows from a thread; a Deep Zoom level's tiles are written as soon as
@@ -181,8 +184,8 @@ pub struct RelightOptions {
     pub sample_pixels: usize,
     /// How each picture (plane, normals) is stored.
     pub layout: RelightLayout,
-    /// Bytes the export may hold besides the model and its relighter (a
-    /// span of pixels is relit and encoded at a time within it): at least
+    /// Bytes the export may hold besides the model (a band's relighter and
+    /// a span of its pixels, relit and encoded at a time, within it): at least
     /// [`crate::input::dataset::MIN_MEMORY_MIB`] MiB.
     pub memory_budget: usize,
 }
@@ -743,23 +746,25 @@ fn project_span(
                     }
                 }
             });
-        progress.advance(js.len() as u64);
+        progress.advance((js.len() * n) as u64);
     }
     Ok(())
 }
 
 /// Writes the relight folder of `model` into the (new, empty) folder
-/// `dir`, a span of pixels at a time (memory within `opts.memory_budget`
-/// besides the model and its relighter; spans of at most `most_span`
-/// pixels, rounded up to whole kernel tiles; the coefficient sums between
-/// the passes where `store` allows); what it holds. Three passes over the pixels: the sampled pixels' node values
-/// (for the shared basis), every plane's range, then the pictures.
+/// `dir`, a band of rows and a span of pixels at a time (memory within
+/// `opts.memory_budget` besides the model; spans of at most `most_span`
+/// pixels, rounded up to whole kernel tiles, in bands of at most
+/// `most_rows` rows; the coefficient sums between the passes where `store`
+/// allows); what it holds. Three passes: the
+/// sampled pixels' node values (for the shared basis), every plane's
+/// range, then the pictures.
 fn write_relight(
     model: Model,
     dir: &Path,
     opts: &RelightOptions,
     progress: &dyn Progress,
-    most_span: usize,
+    (most_span, most_rows): (usize, usize),
     store: SumsStore,
 ) -> Result<RelightSummary> {
     opts.check()?;
@@ -769,28 +774,19 @@ fn write_relight(
         return Err(Error::Invalid("the model has no pixels to export".into()));
     }
     let grid = model.grid()?;
-    let display = Display::new(&model);
+    let export = Export::new(&model, &grid, opts, (most_span, most_rows))?;
     // The sampled pixels are relit alone, as a model of them only.
-    let (relighter, sampled) = Relighter::new_with_picked(&model, &sample)?;
-    // The relighter holds the coefficients as its kernel reads them.
-    drop(model);
-    let sample_relighter = Relighter::new(&sampled)?;
-    drop(sampled);
-    let relighters = (&relighter, &sample_relighter);
-    let export = Export::new(relighters, &grid, display, sample.len(), opts, most_span)?;
-    let rows = export.sample_node_values(progress)?;
-    let fit = fit_planes(rows, export.nodes.dirs.len(), opts)?;
+    let rows = {
+        let sampled = crate::synthesis::relight::picked_model(&model, &sample)?;
+        let relighter = Relighter::new(&sampled)?;
+        drop(sampled);
+        export.sample_node_values(&relighter, progress)?
+    };
+    let fit = fit_planes(rows, export.node_dirs.len(), opts)?;
     let mut sums = export.coefficient_sums(fit.planes, store);
     let (scale, bias) = export.plane_ranges(&fit, &mut sums, progress)?;
-    let (plane_files, normal_files) = export.write_pictures(
-        dir,
-        opts,
-        (w, h),
-        &fit,
-        &mut sums,
-        (&scale, &bias),
-        progress,
-    )?;
+    let (plane_files, normal_files) =
+        export.write_pictures(dir, opts, &fit, &mut sums, (&scale, &bias), progress)?;
 
     let info = RelightInfo {
         width: w,
@@ -800,8 +796,7 @@ fn write_relight(
         resolution: Some(opts.resolution),
         colorspace: "mrgb".into(),
         lights: export
-            .nodes
-            .dirs
+            .node_dirs
             .iter()
             .flat_map(|d| d.iter().map(|v| (v * 1000.0).round() / 1000.0))
             .collect(),
@@ -834,32 +829,39 @@ fn write_relight(
         resolution: opts.resolution,
         energy: fit.energy,
         node_psnr_db: fit.node_psnr_db,
-        sampled_pixels: export.sampled,
+        sampled_pixels: sample.len(),
     })
 }
 
-/// What an export relights with: the eigen-numbers of the grid's nodes
-/// and of the normals' dome, the display encoding, the sampled pixels, and
-/// how the image is cut into spans within the memory budget.
+/// What an export relights with: the model, cut into bands of rows each
+/// relit by a relighter of its own (so the kernel's layout of the codes
+/// is a band's, not the image's), the grid's nodes and the normals' dome,
+/// the display encoding, and the budget the spans are cut within.
 struct Export<'a> {
+    model: &'a Model,
+    grid: &'a crate::model::grid::HemisphereGrid,
     npx: usize,
     display: Display,
     /// The octahedral grid's R² node directions.
-    nodes: LightNumbers<'a>,
+    node_dirs: Vec<[f64; 3]>,
     /// The [`NORMAL_LIGHTS`] directions `normals.jpg` is estimated under.
-    normal_lights: LightNumbers<'a>,
-    /// The grid's nodes for the relighter of the sampled pixels alone (the
-    /// pixels of the shared basis).
-    sample_nodes: LightNumbers<'a>,
-    /// Sampled pixels.
-    sampled: usize,
+    normal_dirs: Vec<[f64; 3]>,
     budget: usize,
-    /// Pixels of one kernel tile (spans are whole tiles), of the image and
-    /// of the sampled pixels' relighter.
-    unit: usize,
-    sample_unit: usize,
     most_span: usize,
-    /// Bytes of the eigen-numbers held.
+    /// Rows of each band.
+    band_rows: usize,
+}
+
+/// One band of rows of the image and its relighter's numbers.
+struct Band<'a> {
+    /// The band's first pixel in the image.
+    first: usize,
+    npx: usize,
+    /// Pixels of one kernel tile of its relighter (spans are whole tiles).
+    unit: usize,
+    nodes: LightNumbers<'a>,
+    normal_lights: LightNumbers<'a>,
+    /// Bytes of the relighter's codes and the numbers held.
     held_bytes: usize,
 }
 
@@ -892,85 +894,136 @@ enum SumsStore {
     MadeAgain,
 }
 
-/// The spans of pass 2 and 3 and their buffers: node images, and the
-/// coefficient sums of one span, or of every pixel when `keep` (then
-/// pass 3 does not make them again). Sums of more than one span that are
-/// not kept are written to `spill` as pass 2 makes them and read back by
-/// pass 3: relighting and projecting every pixel again cost as much as
-/// pass 2 (an 80 Mpx image's sums are 7.7 GB at 24 planes). Spans not in
-/// the file (none made, or a write failed: a full disk) are made again.
+/// The buffers of passes 2 and 3: node images, and the coefficient sums of
+/// one span, or of every pixel when `keep` (then pass 3 does not make them
+/// again). Sums that are not kept are written to `spill` as pass 2 makes
+/// them and read back by pass 3: relighting and projecting every pixel
+/// again cost as much as pass 2 (an 80 Mpx image's sums are 7.7 GB at 24
+/// planes). Pixels not in the file (none made, or a write failed: a full
+/// disk) are made again.
 struct CoefficientSums {
-    spans: Vec<std::ops::Range<usize>>,
     keep: bool,
     planes: usize,
     imgs: Vec<Vec<f32>>,
     proj: Vec<f32>,
     spill: Option<std::fs::File>,
-    /// Spans whose sums are in `spill`, the first ones.
+    /// Pixels whose sums are in `spill`, the first ones.
     spilled: usize,
 }
 
 impl CoefficientSums {
-    /// Where the sums of `span` are in `proj`.
-    fn at(&self, span: &std::ops::Range<usize>) -> std::ops::Range<usize> {
-        if self.keep {
+    /// Where the sums of the image's pixels `span` are in `proj`, grown to
+    /// hold them.
+    fn at(&mut self, span: &std::ops::Range<usize>) -> std::ops::Range<usize> {
+        let at = if self.keep {
             span.start * self.planes..span.end * self.planes
         } else {
             0..span.len() * self.planes
+        };
+        if self.proj.len() < at.end {
+            self.proj.resize(at.end, 0.0);
         }
+        at
+    }
+
+    /// The node images, `count` of at least `n` pixels.
+    fn images(&mut self, count: usize, n: usize) -> &mut [Vec<f32>] {
+        if self.imgs.len() < count {
+            self.imgs.resize(count, Vec::new());
+        }
+        for img in &mut self.imgs[..count] {
+            if img.len() < n * 3 {
+                img.resize(n * 3, 0.0);
+            }
+        }
+        &mut self.imgs[..count]
     }
 }
 
+/// Rows of a band of a model whose codes are in memory: as many as take a
+/// quarter of the budget in codes, at least [`MIN_BAND_ROWS`].
+const MIN_BAND_ROWS: usize = 64;
+
 impl<'a> Export<'a> {
-    /// The export of the image of `relighter`, whose sampled pixels
-    /// (`sampled` of them) `sample_relighter` relights alone.
     fn new(
-        (relighter, sample_relighter): (&'a Relighter, &'a Relighter),
+        model: &'a Model,
         grid: &'a crate::model::grid::HemisphereGrid,
-        display: Display,
-        sampled: usize,
         opts: &RelightOptions,
-        most_span: usize,
+        (most_span, most_rows): (usize, usize),
     ) -> Result<Export<'a>> {
         let res = opts.resolution;
         let node_dirs: Vec<[f64; 3]> = (0..res * res)
             .map(|i| octa_direction(i % res, i / res, res))
             .collect();
-        let budget = opts.memory_budget;
-        // The lights' eigen-numbers, held when they take at most a quarter
-        // of the budget.
         let normal_dirs = crate::input::dome::ring_directions(NORMAL_LIGHTS)?;
-        let sample_nodes =
-            LightNumbers::new(sample_relighter, grid, node_dirs.clone(), budget / 16)?;
-        let nodes = LightNumbers::new(relighter, grid, node_dirs, budget / 4)?;
-        let normal_lights = LightNumbers::new(relighter, grid, normal_dirs, budget / 16)?;
-        let held = nodes.held.iter().chain(&normal_lights.held);
-        let held_bytes = held
-            .chain(&sample_nodes.held)
-            .map(EigenNumbers::bytes)
-            .sum();
+        let (w, h) = (model.info.width, model.info.height);
+        let budget = opts.memory_budget;
+        // A model read with its planes left coded is cut where its rows of
+        // plane tiles end (each decoded once a pass); else into bands
+        // whose codes take a quarter of the budget.
+        let band_rows = match model.planes_left_coded() {
+            Some(coded) => coded.tile.max(1),
+            None => (budget / 4 / (w * model.coefficients_per_pixel()).max(1)).max(MIN_BAND_ROWS),
+        }
+        .min(most_rows)
+        .clamp(1, h.max(1));
         Ok(Export {
-            npx: relighter.width() * relighter.height(),
-            display,
-            nodes,
-            normal_lights,
-            sample_nodes,
-            sampled,
+            model,
+            grid,
+            npx: w * h,
+            display: Display::new(model),
+            node_dirs,
+            normal_dirs,
             budget,
-            unit: relighter.span_unit(),
-            sample_unit: sample_relighter.span_unit(),
             most_span,
-            held_bytes,
+            band_rows,
         })
     }
 
-    /// The image cut into spans of whole kernel tiles that take at most
-    /// `work` bytes (less the numbers held) at `per_pixel` bytes a pixel.
-    fn spans(&self, work: usize, per_pixel: usize) -> Vec<std::ops::Range<usize>> {
-        self.spans_of(self.npx, self.unit, work, per_pixel)
+    /// Calls `each` with every band of rows in turn, its relighter made
+    /// and dropped around the call (the relighter of the whole image is
+    /// never made: its codes alone are 3.1 GB at 80 Mpx).
+    fn for_each_band(&self, mut each: impl FnMut(&Band<'_>) -> Result<()>) -> Result<()> {
+        let w = self.model.info.width;
+        let h = self.model.info.height;
+        let mut rows = crate::synthesis::relight::ModelRows::new(self.model);
+        for y0 in (0..h).step_by(self.band_rows) {
+            let band_model = rows.rows(y0..(y0 + self.band_rows).min(h))?;
+            let relighter = Relighter::new(&band_model)?;
+            drop(band_model);
+            let nodes = LightNumbers::new(
+                &relighter,
+                self.grid,
+                self.node_dirs.clone(),
+                self.budget / 4,
+            )?;
+            let normal_lights = LightNumbers::new(
+                &relighter,
+                self.grid,
+                self.normal_dirs.clone(),
+                self.budget / 16,
+            )?;
+            let held: usize = nodes
+                .held
+                .iter()
+                .chain(&normal_lights.held)
+                .map(EigenNumbers::bytes)
+                .sum();
+            let band = Band {
+                first: y0 * w,
+                npx: relighter.width() * relighter.height(),
+                unit: relighter.span_unit(),
+                held_bytes: held + relighter.kernel_bytes(),
+                nodes,
+                normal_lights,
+            };
+            each(&band)?;
+        }
+        Ok(())
     }
 
-    /// [`Export::spans`] of `npx` pixels in kernel tiles of `unit`.
+    /// `npx` pixels cut into spans of whole kernel tiles of `unit` that
+    /// take at most `work` bytes at `per_pixel` bytes a pixel.
     fn spans_of(
         &self,
         npx: usize,
@@ -981,8 +1034,7 @@ impl<'a> Export<'a> {
         let span_px = span_pixels(
             npx,
             unit,
-            work.saturating_sub(self.held_bytes)
-                .min(self.most_span.saturating_mul(per_pixel)),
+            work.min(self.most_span.saturating_mul(per_pixel)),
             per_pixel,
         );
         (0..npx)
@@ -991,19 +1043,47 @@ impl<'a> Export<'a> {
             .collect()
     }
 
+    /// The spans of `band` (its own pixel indices) within the budget of
+    /// passes 2 and 3.
+    fn band_spans(&self, band: &Band<'_>, sums: &CoefficientSums) -> Vec<std::ops::Range<usize>> {
+        let work = if sums.keep {
+            self.budget / 2
+        } else {
+            self.budget
+        };
+        self.spans_of(
+            band.npx,
+            band.unit,
+            work.saturating_sub(band.held_bytes),
+            span_bytes_a_pixel(sums.planes, self.normal_dirs.len()),
+        )
+    }
+
     /// Pass 1: the sampled pixels' display values under every node,
-    /// [sample][node·3 + k], span by span of the sampled pixels' relighter.
-    fn sample_node_values(&self, progress: &dyn Progress) -> Result<Vec<f32>> {
-        let ndim = self.nodes.dirs.len();
+    /// [sample][node·3 + k], span by span of `relighter`, the sampled
+    /// pixels' own.
+    fn sample_node_values(
+        &self,
+        relighter: &Relighter,
+        progress: &dyn Progress,
+    ) -> Result<Vec<f32>> {
+        let ndim = self.node_dirs.len();
         let dim = 3 * ndim;
-        let sampled = self.sampled;
+        let sampled = relighter.width() * relighter.height();
+        let nodes = LightNumbers::new(
+            relighter,
+            self.grid,
+            self.node_dirs.clone(),
+            self.budget / 16,
+        )?;
+        let held: usize = nodes.held.iter().map(EigenNumbers::bytes).sum();
         // Sampling holds a batch of node images a pixel, besides the sampled
         // pixels' functions (4·3·R² bytes each).
         let sample_bytes = sampled * dim * std::mem::size_of::<f32>();
         let spans = self.spans_of(
             sampled,
-            self.sample_unit,
-            self.budget.saturating_sub(sample_bytes),
+            relighter.span_unit(),
+            self.budget.saturating_sub(sample_bytes + held),
             NODE_BATCH * 12 + 16,
         );
         let mut imgs = vec![vec![0.0f32; spans[0].len() * 3]; NODE_BATCH];
@@ -1013,8 +1093,7 @@ impl<'a> Export<'a> {
             for j0 in (0..ndim).step_by(NODE_BATCH) {
                 progress.checkpoint()?;
                 let js = j0..(j0 + NODE_BATCH).min(ndim);
-                self.sample_nodes
-                    .render(js.clone(), span.clone(), &mut imgs)?;
+                nodes.render(js.clone(), span.clone(), &mut imgs)?;
                 let imgs = &imgs[..js.len()];
                 rows[span.start * dim..span.end * dim]
                     .par_chunks_mut(dim)
@@ -1034,30 +1113,23 @@ impl<'a> Export<'a> {
         Ok(rows)
     }
 
-    /// The spans and buffers of passes 2 and 3 at `planes` planes: the
-    /// coefficient sums of every pixel kept from pass 2 to pass 3 when
-    /// `store` allows and they take at most half the budget (the spans then
-    /// the other half), else in a temporary file (in `TMPDIR`) unless
-    /// `store` says they are made again.
+    /// The buffers of passes 2 and 3 at `planes` planes: the coefficient
+    /// sums of every pixel kept from pass 2 to pass 3 when `store` allows
+    /// and they take at most half the budget (the spans then the other
+    /// half), else in a temporary file (in `TMPDIR`) unless `store` says
+    /// they are made again.
     fn coefficient_sums(&self, planes: usize, store: SumsStore) -> CoefficientSums {
-        let ndirs = self.normal_lights.dirs.len();
         let keep =
             store == SumsStore::Kept && self.npx.saturating_mul(planes * 4) <= self.budget / 2;
-        let spans = self.spans(
-            if keep { self.budget / 2 } else { self.budget },
-            span_bytes_a_pixel(planes, ndirs),
-        );
-        let span_px = spans[0].len();
-        // Without a file (no room in TMPDIR), every span is made again.
-        let spill = if !keep && spans.len() > 1 && store != SumsStore::MadeAgain {
+        // Without a file (no room in TMPDIR), every pixel is made again.
+        let spill = if !keep && store != SumsStore::MadeAgain {
             tempfile::tempfile().ok()
         } else {
             None
         };
         CoefficientSums {
-            imgs: vec![vec![0.0f32; span_px * 3]; NODE_BATCH.max(ndirs)],
-            proj: vec![0.0f32; if keep { self.npx } else { span_px } * planes],
-            spans,
+            imgs: Vec::new(),
+            proj: Vec::new(),
             keep,
             planes,
             spill,
@@ -1065,24 +1137,29 @@ impl<'a> Export<'a> {
         }
     }
 
-    /// The coefficient sums of `span` into `sums` ([`project_span`]).
+    /// The coefficient sums of `band`'s pixels `span` into `sums`
+    /// ([`project_span`]), where the image's pixels `at` go.
     fn project(
         &self,
         fit: &PlaneFit,
+        band: &Band<'_>,
         sums: &mut CoefficientSums,
         span: &std::ops::Range<usize>,
         progress: &dyn Progress,
-    ) -> Result<()> {
-        let at = sums.at(span);
+    ) -> Result<std::ops::Range<usize>> {
+        let at = sums.at(&(band.first + span.start..band.first + span.end));
+        sums.images(NODE_BATCH, span.len());
+        let (imgs, proj) = (&mut sums.imgs[..NODE_BATCH], &mut sums.proj[at.clone()]);
         project_span(
-            &self.nodes,
+            &band.nodes,
             span.clone(),
             fit,
             &self.display,
-            &mut sums.imgs[..NODE_BATCH],
-            &mut sums.proj[at],
+            imgs,
+            proj,
             progress,
-        )
+        )?;
+        Ok(at)
     }
 
     /// Pass 2: each plane's range over every pixel (relight's
@@ -1096,32 +1173,30 @@ impl<'a> Export<'a> {
     ) -> Result<(Vec<f64>, Vec<f64>)> {
         let np = fit.planes;
         let (mut lo, mut hi) = (vec![f32::INFINITY; np], vec![f32::NEG_INFINITY; np]);
-        let spans = sums.spans.clone();
-        progress.begin(
-            "coefficient ranges",
-            (spans.len() * self.nodes.dirs.len()) as u64,
-        );
-        for (i, span) in spans.iter().enumerate() {
-            self.project(fit, sums, span, progress)?;
-            let at = sums.at(span);
-            for c in sums.proj[at.clone()].chunks(np) {
-                for p in 0..np {
-                    lo[p] = lo[p].min(c[p]);
-                    hi[p] = hi[p].max(c[p]);
+        let ndim = self.node_dirs.len();
+        progress.begin("coefficient ranges", (self.npx * ndim) as u64);
+        self.for_each_band(|band| {
+            for span in self.band_spans(band, sums) {
+                let at = self.project(fit, band, sums, &span, progress)?;
+                for c in sums.proj[at.clone()].chunks(np) {
+                    for p in 0..np {
+                        lo[p] = lo[p].min(c[p]);
+                        hi[p] = hi[p].max(c[p]);
+                    }
+                }
+                if let Some(file) = &mut sums.spill {
+                    use std::io::Write;
+                    // The spans are written in order, each whole or the
+                    // file given up (the rest made again).
+                    if file.write_all(bytemuck::cast_slice(&sums.proj[at])).is_ok() {
+                        sums.spilled += span.len();
+                    } else {
+                        sums.spill = None;
+                    }
                 }
             }
-            if let Some(file) = &mut sums.spill {
-                use std::io::Write;
-                // The spans are written in order, each whole or the file
-                // given up (the rest made again).
-                if sums.spilled == i && file.write_all(bytemuck::cast_slice(&sums.proj[at])).is_ok()
-                {
-                    sums.spilled += 1;
-                } else {
-                    sums.spill = None;
-                }
-            }
-        }
+            Ok(())
+        })?;
         progress.end();
         let mut scale = Vec::with_capacity(np);
         let mut bias = Vec::with_capacity(np);
@@ -1138,14 +1213,12 @@ impl<'a> Export<'a> {
     }
 
     /// Pass 3: the plane pictures and `normals.jpg`, span by span (the
-    /// sums made again unless kept), each written as it is made; the files
-    /// of each plane picture and of the normals.
-    #[allow(clippy::too_many_arguments)]
+    /// sums made again unless kept or in the file), each written as it is
+    /// made; the files of each plane picture and of the normals.
     fn write_pictures(
         &self,
         dir: &Path,
         opts: &RelightOptions,
-        size: (usize, usize),
         fit: &PlaneFit,
         sums: &mut CoefficientSums,
         (scale, bias): (&[f64], &[f64]),
@@ -1153,16 +1226,17 @@ impl<'a> Export<'a> {
     ) -> Result<PictureFiles> {
         let np = fit.planes;
         let njpegs = np / 3;
+        let size = (self.model.info.width, self.model.info.height);
         // byte = c·mul + add, rounded: 255·(c/255/scale + bias).
         let byte_mul: Vec<f32> = scale.iter().map(|s| (1.0 / s) as f32).collect();
         let byte_add: Vec<f32> = bias.iter().map(|b| (255.0 * b) as f32).collect();
-        let spans = sums.spans.clone();
-        let again = spans.len() > 1 && !sums.keep;
-        let remade = if again { spans.len() - sums.spilled } else { 0 };
-        progress.begin(
-            "writing planes",
-            (spans.len() + remade * self.nodes.dirs.len()) as u64,
-        );
+        let remade = if sums.keep {
+            0
+        } else {
+            self.npx - sums.spilled
+        };
+        let ndim = self.node_dirs.len();
+        progress.begin("writing planes", (self.npx + remade * ndim) as u64);
         if let Some(file) = &mut sums.spill {
             use std::io::Seek;
             file.rewind()
@@ -1174,48 +1248,52 @@ impl<'a> Export<'a> {
                 .chain(["normals".to_string()])
                 .map(|name| PictureWriter::new(scope, dir, &name, size, opts.quality, opts.layout))
                 .collect::<Result<Vec<_>>>()?;
-            for (i, span) in spans.iter().enumerate() {
-                progress.checkpoint()?;
-                if again && i < sums.spilled {
-                    use std::io::Read;
-                    let at = sums.at(span);
-                    let file = sums.spill.as_mut().expect("spans spilled to a file");
-                    file.read_exact(bytemuck::cast_slice_mut(&mut sums.proj[at]))
-                        .map_err(|e| {
-                            Error::Invalid(format!("cannot read back a temporary file: {e}"))
-                        })?;
-                } else if again {
-                    self.project(fit, sums, span, progress)?;
-                }
-                let n = span.len();
-                let proj = &sums.proj[sums.at(span)];
-                let mut pictures: Vec<Vec<u8>> = (0..njpegs)
-                    .into_par_iter()
-                    .map(|jp| {
-                        let mut px = vec![0u8; n * 3];
-                        let (mul, add) =
-                            (&byte_mul[jp * 3..jp * 3 + 3], &byte_add[jp * 3..jp * 3 + 3]);
-                        for (out, c) in px.chunks_exact_mut(3).zip(proj.chunks_exact(np)) {
-                            for k in 0..3 {
-                                // byte = 255·(c/255/scale + bias), rounded
-                                // (the cast saturates: below 0 is 0, NaN 0).
-                                out[k] = (c[jp * 3 + k] * mul[k] + add[k] + 0.5) as u8;
+            self.for_each_band(|band| {
+                for span in self.band_spans(band, sums) {
+                    progress.checkpoint()?;
+                    let first = band.first + span.start;
+                    let at = if sums.keep {
+                        sums.at(&(first..band.first + span.end))
+                    } else if first + span.len() <= sums.spilled {
+                        use std::io::Read;
+                        let at = sums.at(&(first..band.first + span.end));
+                        let file = sums.spill.as_mut().expect("sums spilled to a file");
+                        file.read_exact(bytemuck::cast_slice_mut(&mut sums.proj[at.clone()]))
+                            .map_err(|e| {
+                                Error::Invalid(format!("cannot read back a temporary file: {e}"))
+                            })?;
+                        at
+                    } else {
+                        self.project(fit, band, sums, &span, progress)?
+                    };
+                    let n = span.len();
+                    let proj = &sums.proj[at];
+                    let mut pictures: Vec<Vec<u8>> = (0..njpegs)
+                        .into_par_iter()
+                        .map(|jp| {
+                            let mut px = vec![0u8; n * 3];
+                            let (mul, add) =
+                                (&byte_mul[jp * 3..jp * 3 + 3], &byte_add[jp * 3..jp * 3 + 3]);
+                            for (out, c) in px.chunks_exact_mut(3).zip(proj.chunks_exact(np)) {
+                                for k in 0..3 {
+                                    // byte = 255·(c/255/scale + bias), rounded
+                                    // (the cast saturates: below 0 is 0, NaN 0).
+                                    out[k] = (c[jp * 3 + k] * mul[k] + add[k] + 0.5) as u8;
+                                }
                             }
-                        }
-                        px
-                    })
-                    .collect();
-                pictures.push(normals_span(
-                    &self.normal_lights,
-                    span.clone(),
-                    &mut sums.imgs,
-                )?);
-                writers
-                    .par_iter_mut()
-                    .zip(pictures)
-                    .try_for_each(|(wr, px)| wr.push(px))?;
-                progress.advance(1);
-            }
+                            px
+                        })
+                        .collect();
+                    let imgs = sums.images(self.normal_dirs.len(), n);
+                    pictures.push(normals_span(&band.normal_lights, span.clone(), imgs)?);
+                    writers
+                        .par_iter_mut()
+                        .zip(pictures)
+                        .try_for_each(|(wr, px)| wr.push(px))?;
+                    progress.advance(n as u64);
+                }
+                Ok(())
+            })?;
             let mut files: Vec<Vec<(String, u64)>> = Vec::with_capacity(writers.len());
             for wr in writers {
                 files.push(wr.finish()?);
@@ -1333,10 +1411,10 @@ pub const RELIGHT_FOLDER: FolderKind = FolderKind {
 /// relight folder that it replaces, so no plane of an earlier export stays
 /// beside the new `info.json`). The pictures are made a span of pixels at
 /// a time and written as they are made, so that memory stays within
-/// [`RelightOptions::memory_budget`] besides the model's coefficients
-/// (as the relighter lays them out, the model's own copy dropped once they
-/// are: [`export_relight_file`] of a big coded model never holds two)
-/// whatever the image's size. Errors name the file or folder.
+/// [`RelightOptions::memory_budget`] besides the model (each band of rows
+/// relit by a relighter of its own: [`export_relight_file`] of a big coded
+/// model holds its planes coded and a band's codes decoded) whatever the
+/// image's size. Errors name the file or folder.
 pub fn export_relight(
     model: Model,
     dir: &Path,
@@ -1357,7 +1435,14 @@ fn write_relight_folder(
     progress: &dyn Progress,
 ) -> Result<RelightSummary> {
     let mut summary = crate::atomic::write_folder(dir, &RELIGHT_FOLDER, |tmp| {
-        write_relight(model, tmp, opts, progress, usize::MAX, SumsStore::Kept)
+        write_relight(
+            model,
+            tmp,
+            opts,
+            progress,
+            (usize::MAX, usize::MAX),
+            SumsStore::Kept,
+        )
     })?;
     for f in &mut summary.files {
         f.0 = dir.join(&f.0);
@@ -1367,10 +1452,10 @@ fn write_relight_folder(
 
 /// [`export_relight`] of the model file at `path` (any file
 /// [`crate::model::load_model`] reads). A coded model whose planes are
-/// tiled is read with its planes left coded and the relighter lays its
-/// codes out from them a row of tiles at a time, so they are held once
-/// (not decoded whole and then laid out again: 3 GB at 80 Mpx). The folder
-/// is the same as [`export_relight`] of the loaded model.
+/// tiled is read with its planes left coded and relit a row of tiles at a
+/// time, each band's relighter laying out that row's codes only (the
+/// layout of every pixel's codes was 3.1 GB at 80 Mpx). The folder is the
+/// same as [`export_relight`] of the loaded model.
 pub fn export_relight_file(
     path: &Path,
     dir: &Path,
@@ -1584,7 +1669,7 @@ pub(crate) mod tests {
                 whole.path(),
                 &opts,
                 silent,
-                usize::MAX,
+                (usize::MAX, usize::MAX),
                 SumsStore::Kept,
             )
             .unwrap();
@@ -1596,16 +1681,22 @@ pub(crate) mod tests {
                     *bytes
                 );
             }
-            // Spans of one tile, their sums kept, in a file or made again.
-            for store in [SumsStore::Kept, SumsStore::Spilled, SumsStore::MadeAgain] {
-                let banded = tempfile::tempdir().unwrap();
-                let b =
-                    write_relight(model.clone(), banded.path(), &opts, silent, 1, store).unwrap();
-                assert_eq!(a, b, "{layout:?}");
-                assert!(
-                    fa == folder(banded.path()),
-                    "{layout:?} {store:?}: the folders differ"
-                );
+            // Spans of one tile, in one band or in bands of 50 rows (each
+            // relit by a relighter of its own), their sums kept, in a file
+            // or made again.
+            for rows in [usize::MAX, 50] {
+                for store in [SumsStore::Kept, SumsStore::Spilled, SumsStore::MadeAgain] {
+                    let banded = tempfile::tempdir().unwrap();
+                    let limits = (1, rows);
+                    let b =
+                        write_relight(model.clone(), banded.path(), &opts, silent, limits, store)
+                            .unwrap();
+                    assert_eq!(a, b, "{layout:?}");
+                    assert!(
+                        fa == folder(banded.path()),
+                        "{layout:?} {store:?}, bands of {rows} rows: the folders differ"
+                    );
+                }
             }
         }
         // The read-back relights the single image as exported.
@@ -1621,7 +1712,7 @@ pub(crate) mod tests {
             dir.path(),
             &opts,
             &crate::progress::Silent,
-            1,
+            (1, 64),
             SumsStore::MadeAgain,
         )
         .unwrap();
@@ -1630,6 +1721,45 @@ pub(crate) mod tests {
             (back.info.width, back.info.height, back.info.nplanes),
             (331, 203, 9)
         );
+    }
+
+    #[test]
+    fn a_model_left_in_its_planes_exports_in_bands_as_whole() {
+        // 130 × 90 in plane tiles of 16: bands of 16 rows (a row of tiles
+        // each, the default) and of 7 (ending mid-tile) give the folder of
+        // the decoded model in one band.
+        let dir = tempfile::tempdir().unwrap();
+        let mut m = crate::model::tests::uniform_model(130, 90, true, 3);
+        m.code_planes(90).unwrap();
+        crate::model::tests::retile(&mut m, 16, 90);
+        let path = dir.path().join("tiled.safetensors");
+        m.save(&path).unwrap();
+        let whole = Model::load(&path).unwrap();
+        let left = Model::load_planes_coded(&path).unwrap();
+        assert!(left.planes_left_coded().is_some());
+        let opts = RelightOptions {
+            planes: Some(6),
+            resolution: 5,
+            sample_pixels: 500,
+            ..RelightOptions::default()
+        };
+        let silent = &crate::progress::Silent;
+        let out = dir.path().join("whole");
+        std::fs::create_dir(&out).unwrap();
+        let limits = (usize::MAX, usize::MAX);
+        let a = write_relight(whole, &out, &opts, silent, limits, SumsStore::Kept).unwrap();
+        let fa = folder(&out);
+        for rows in [usize::MAX, 7] {
+            let out = dir.path().join(format!("bands-{rows}"));
+            std::fs::create_dir(&out).unwrap();
+            let store = SumsStore::Spilled;
+            let b = write_relight(left.clone(), &out, &opts, silent, (1, rows), store).unwrap();
+            assert_eq!(a, b);
+            assert!(
+                fa == folder(&out),
+                "bands of {rows} rows: the folders differ"
+            );
+        }
     }
 
     #[test]
