@@ -150,6 +150,10 @@ impl Running {
                 "--hide-scrollbars",
             ])
             .arg(format!("--user-data-dir={}", profile.path().display()))
+            // Its singleton socket's folder (org.chromium.Chromium.*) goes
+            // in TMPDIR and stays when the browser is stopped: inside the
+            // profile, it goes with it.
+            .env("TMPDIR", profile.path())
             .args(["--enable-logging=stderr", "--v=0"])
             .args(extra)
             .arg(url)
