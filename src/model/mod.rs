@@ -567,7 +567,7 @@ impl Model {
                 Ok(self)
             }
             _ => Err(Error::Invalid(format!(
-                "{} codes for a {w}×{h} sample of 8-bit codes",
+                "{} codes for {w}×{h} pixels of 8-bit codes",
                 codes.len()
             ))),
         }

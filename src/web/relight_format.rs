@@ -909,6 +909,8 @@ struct CoefficientSums {
     spill: Option<std::fs::File>,
     /// Pixels whose sums are in `spill`, the first ones.
     spilled: usize,
+    /// A write to `spill` failed: nothing more is written to it.
+    spill_full: bool,
 }
 
 impl CoefficientSums {
@@ -940,8 +942,8 @@ impl CoefficientSums {
     }
 }
 
-/// Rows of a band of a model whose codes are in memory: as many as take a
-/// quarter of the budget in codes, at least [`MIN_BAND_ROWS`].
+/// The fewest rows of a band of a model whose codes are in memory (its
+/// bands take a quarter of the budget in codes).
 const MIN_BAND_ROWS: usize = 64;
 
 impl<'a> Export<'a> {
@@ -1134,6 +1136,7 @@ impl<'a> Export<'a> {
             planes,
             spill,
             spilled: 0,
+            spill_full: false,
         }
     }
 
@@ -1184,14 +1187,17 @@ impl<'a> Export<'a> {
                         hi[p] = hi[p].max(c[p]);
                     }
                 }
-                if let Some(file) = &mut sums.spill {
+                if let Some(file) = &mut sums.spill
+                    && !sums.spill_full
+                {
                     use std::io::Write;
-                    // The spans are written in order, each whole or the
-                    // file given up (the rest made again).
+                    // The spans are written in order, each whole, until a
+                    // write fails (the rest made again; what is written is
+                    // read back).
                     if file.write_all(bytemuck::cast_slice(&sums.proj[at])).is_ok() {
                         sums.spilled += span.len();
                     } else {
-                        sums.spill = None;
+                        sums.spill_full = true;
                     }
                 }
             }
@@ -1252,12 +1258,16 @@ impl<'a> Export<'a> {
                 for span in self.band_spans(band, sums) {
                     progress.checkpoint()?;
                     let first = band.first + span.start;
+                    let in_file = first + span.len() <= sums.spilled;
                     let at = if sums.keep {
                         sums.at(&(first..band.first + span.end))
-                    } else if first + span.len() <= sums.spilled {
+                    } else if in_file && let Some(file) = sums.spill.as_mut() {
                         use std::io::Read;
-                        let at = sums.at(&(first..band.first + span.end));
-                        let file = sums.spill.as_mut().expect("sums spilled to a file");
+                        // Not kept: the span's sums at the start of `proj`.
+                        let at = 0..span.len() * np;
+                        if sums.proj.len() < at.end {
+                            sums.proj.resize(at.end, 0.0);
+                        }
                         file.read_exact(bytemuck::cast_slice_mut(&mut sums.proj[at.clone()]))
                             .map_err(|e| {
                                 Error::Invalid(format!("cannot read back a temporary file: {e}"))
