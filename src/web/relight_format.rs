@@ -36,9 +36,9 @@
 //! read with its planes left coded has them decoded a row of plane tiles at
 //! a time, so its codes are never held whole) and one *span* of the band's
 //! pixels (consecutive in raster order): the span's relit images under a
-//! batch of the grid's nodes, its coefficient sums and its pictures' bytes. A first pass over
-//! the spans finds each plane's range (every byte of the planes depends on
-//! it), a second writes the pictures as they come (a JPEG's encoder pulls
+//! batch of the grid's nodes, its coefficient sums and its pictures' bytes.
+//! A first pass over the spans finds each plane's range (every byte of the
+//! planes depends on it), a second writes the pictures as they come (a JPEG's encoder pulls
 //! its rows from a thread; a Deep Zoom level's tiles are written as soon as
 //! their rows are in, the coarser levels made from pairs of the finer
 //! one's rows), so the folder's bytes are those of an export of the whole
@@ -860,6 +860,7 @@ struct Band<'a> {
     /// Pixels of one kernel tile of its relighter (spans are whole tiles).
     unit: usize,
     nodes: LightNumbers<'a>,
+    /// The normals' dome (no directions in pass 2, which needs none).
     normal_lights: LightNumbers<'a>,
     /// Bytes of the relighter's codes and the numbers held.
     held_bytes: usize,
@@ -984,8 +985,13 @@ impl<'a> Export<'a> {
 
     /// Calls `each` with every band of rows in turn, its relighter made
     /// and dropped around the call (the relighter of the whole image is
-    /// never made: its codes alone are 3.1 GB at 80 Mpx).
-    fn for_each_band(&self, mut each: impl FnMut(&Band<'_>) -> Result<()>) -> Result<()> {
+    /// never made: its codes alone are 3.1 GB at 80 Mpx); the numbers of
+    /// the normals' dome made only with `normals` (pass 3).
+    fn for_each_band(
+        &self,
+        normals: bool,
+        mut each: impl FnMut(&Band<'_>) -> Result<()>,
+    ) -> Result<()> {
         let w = self.model.info.width;
         let h = self.model.info.height;
         let mut rows = crate::synthesis::relight::ModelRows::new(self.model);
@@ -999,12 +1005,13 @@ impl<'a> Export<'a> {
                 self.node_dirs.clone(),
                 self.budget / 4,
             )?;
-            let normal_lights = LightNumbers::new(
-                &relighter,
-                self.grid,
-                self.normal_dirs.clone(),
-                self.budget / 16,
-            )?;
+            let normal_dirs = if normals {
+                self.normal_dirs.clone()
+            } else {
+                Vec::new()
+            };
+            let normal_lights =
+                LightNumbers::new(&relighter, self.grid, normal_dirs, self.budget / 16)?;
             let held: usize = nodes
                 .held
                 .iter()
@@ -1178,7 +1185,7 @@ impl<'a> Export<'a> {
         let (mut lo, mut hi) = (vec![f32::INFINITY; np], vec![f32::NEG_INFINITY; np]);
         let ndim = self.node_dirs.len();
         progress.begin("coefficient ranges", (self.npx * ndim) as u64);
-        self.for_each_band(|band| {
+        self.for_each_band(false, |band| {
             for span in self.band_spans(band, sums) {
                 let at = self.project(fit, band, sums, &span, progress)?;
                 for c in sums.proj[at.clone()].chunks(np) {
@@ -1254,7 +1261,7 @@ impl<'a> Export<'a> {
                 .chain(["normals".to_string()])
                 .map(|name| PictureWriter::new(scope, dir, &name, size, opts.quality, opts.layout))
                 .collect::<Result<Vec<_>>>()?;
-            self.for_each_band(|band| {
+            self.for_each_band(true, |band| {
                 for span in self.band_spans(band, sums) {
                     progress.checkpoint()?;
                     let first = band.first + span.start;
