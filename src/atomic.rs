@@ -116,6 +116,21 @@ where
     F: FnOnce(&mut dyn Write) -> Result<()>,
     C: FnOnce(&std::fs::File) -> Result<()>,
 {
+    let (target, tmp, _registered) = temporary_beside(path)?;
+    {
+        let mut w = BufWriter::new(tmp.as_file());
+        write(&mut w)?;
+        w.flush().map_err(|e| Error::io(path, e))?;
+    }
+    tmp.as_file().sync_all().map_err(|e| Error::io(path, e))?;
+    check(tmp.as_file())?;
+    tmp.persist(&target).map_err(|e| Error::io(path, e.error))?;
+    Ok(())
+}
+
+/// The file `path` names (a link's target), and a registered temporary
+/// file beside it with the mode the file would have.
+fn temporary_beside(path: &Path) -> Result<(PathBuf, tempfile::NamedTempFile, Registered)> {
     let target = crate::files::write_target(path)?;
     let dir = folder_of(&target);
     let mut builder = tempfile::Builder::new();
@@ -130,22 +145,57 @@ where
         .tempfile_in(dir)
         // tempfile's message names a temporary file that never came to be.
         .map_err(|e| cannot_write_in(path, dir, e))?;
-    let _registered = Registered::new(tmp.path());
+    let registered = Registered::new(tmp.path());
     // Replacing a file keeps its permissions.
     if let Ok(meta) = std::fs::metadata(&target)
         && meta.is_file()
     {
         std::fs::set_permissions(tmp.path(), meta.permissions()).map_err(|e| Error::io(path, e))?;
     }
-    {
-        let mut w = BufWriter::new(tmp.as_file());
-        write(&mut w)?;
-        w.flush().map_err(|e| Error::io(path, e))?;
+    Ok((target, tmp, registered))
+}
+
+/// A file written in steps (by work that cannot be one closure of
+/// [`write_atomic`]) and put in place whole by [`AtomicFile::commit`];
+/// dropped uncommitted, nothing is written.
+pub struct AtomicFile {
+    shown: PathBuf,
+    target: PathBuf,
+    writer: BufWriter<tempfile::NamedTempFile>,
+    _registered: Registered,
+}
+
+impl AtomicFile {
+    /// Starts writing `path`: a temporary file beside it.
+    pub fn create(path: &Path) -> Result<AtomicFile> {
+        let (target, tmp, registered) = temporary_beside(path)?;
+        Ok(AtomicFile {
+            shown: path.to_path_buf(),
+            target,
+            writer: BufWriter::with_capacity(1 << 20, tmp),
+            _registered: registered,
+        })
     }
-    tmp.as_file().sync_all().map_err(|e| Error::io(path, e))?;
-    check(tmp.as_file())?;
-    tmp.persist(&target).map_err(|e| Error::io(path, e.error))?;
-    Ok(())
+
+    /// Appends `bytes`.
+    pub fn write(&mut self, bytes: &[u8]) -> Result<()> {
+        self.writer
+            .write_all(bytes)
+            .map_err(|e| Error::io(&self.shown, e))
+    }
+
+    /// Puts the file in place (synced first).
+    pub fn commit(self) -> Result<()> {
+        let shown = self.shown;
+        let tmp = self
+            .writer
+            .into_inner()
+            .map_err(|e| Error::io(&shown, e.into_error()))?;
+        tmp.as_file().sync_all().map_err(|e| Error::io(&shown, e))?;
+        tmp.persist(&self.target)
+            .map_err(|e| Error::io(&shown, e.error))?;
+        Ok(())
+    }
 }
 
 /// Writes `bytes` as the new file `path` in a folder that

@@ -16,7 +16,7 @@
 //!  ─────────────────────────────────────────────────────────────────────────
 //!  precompute/  interpolate ─ align ─ basis ─ cluster ─ compress ─ nonnegative
 //!               fold, fixed_cells, project_rows; choose (cross-validation,
-//!               budget); normals (photometric stereo)
+//!               budget); normals (photometric stereo); tiles (row tiles)
 //!  scene/       the built-in ray tracer (datasets with known truth)
 //!  ─────────────────────────────────────────────────────────────────────────
 //!  input/  lp, dome, dataset,            synthesis/  light/ (probe, sky, sun,
@@ -67,7 +67,9 @@
 //!   fixed point), [`precompute::fold`] (the projection folded into the
 //!   interpolation: coefficients from the light samples),
 //!   [`precompute::nonnegative`] (the non-negative refit),
-//!   [`precompute::normals`] (photometric stereo: normal and albedo maps).
+//!   [`precompute::normals`] (photometric stereo: normal and albedo maps),
+//!   [`precompute::tiles`] (one capture's compression split into row tiles
+//!   between machines: a shared stage, tiles, the assembly).
 //! - [`scene`]: the built-in ray tracer, and [`scene::noise`] (a camera's
 //!   shot and read noise on its images).
 //! - [`eval`] measures: [`eval::reference`], [`eval::experiment`],

@@ -171,6 +171,25 @@ def compress_dataset(
     progress: Optional[Any] = None,
 ) -> Model:
     """See eigenlight.compress_dataset."""
+def tiling_plan(
+    path: str, encoding: _Encoding, drop_below_horizon: bool, options: dict[str, Any],
+) -> dict[str, Any]:
+    """See eigenlight.dask.compress_tiled: width, height, lights, stage_values, stage_bytes."""
+def stage_images(
+    path: str, encoding: _Encoding, drop_below_horizon: bool, options: dict[str, Any],
+    stage: str, values: str, images: list[int],
+) -> bool:
+    """See eigenlight.dask.compress_tiled."""
+def compress_tile(
+    path: str, encoding: _Encoding, drop_below_horizon: bool, options: dict[str, Any],
+    stage: Optional[str], stage_values: str, first_row: int, rows: int, output: str,
+) -> dict[str, int]:
+    """See eigenlight.dask.compress_tiled."""
+def compress_from_tiles(
+    path: str, encoding: _Encoding, drop_below_horizon: bool, options: dict[str, Any],
+    stage: Optional[str], stage_values: str, tiles: list[str],
+) -> Model:
+    """See eigenlight.dask.compress_tiled."""
 def light_map_from_probe(
     probe: npt.NDArray[np.float32],
     format: Optional[_ProbeFormat] = None,

@@ -20,6 +20,15 @@ and the others go on; run the same call again and the models already
 written are skipped (their files are written atomically, so one that exists
 is whole), so a collection is finished by calling again after a crash.
 
+One capture too big for one machine's time is split instead by
+:func:`compress_tiled`: its images are decoded once into a shared stage
+file by several tasks, every machine fits the same model and projects one
+row tile of the pixels, and one task assembles the model from the tiles --
+the same bytes as ``eigenlight compress`` of the whole capture::
+
+    summary = eigenlight.dask.compress_tiled(
+        "/data/big/dome", "/data/models/dome.safetensors", client=client)
+
 Needs the ``dask`` extra: ``pip install "./python[dask]"``. Every worker
 needs the same: eigenlight (built from the same source, so that models are
 the same bytes) and ``dask[distributed]`` of the client's version, the
@@ -34,12 +43,13 @@ from __future__ import annotations
 
 import inspect
 import os
+import shutil
 import typing
 import time
 import uuid
 from typing import Any, Callable, Dict, List, Literal, Optional, Sequence, Union
 
-from . import PathLike, compress_dataset
+from . import PathLike, _eigenlight, compress_dataset
 
 try:
     import distributed
@@ -49,7 +59,7 @@ except ImportError as e:  # pragma: no cover - a clear message instead
         " (from the repository: pip install './python[dask]')"
     ) from e
 
-__all__ = ["compress_datasets", "model_path", "COLUMNS"]
+__all__ = ["compress_datasets", "compress_tiled", "model_path", "COLUMNS"]
 
 #: The columns of the table :func:`compress_datasets` returns, in order.
 COLUMNS = (
@@ -100,10 +110,7 @@ def _compress_one(dataset: str, output: str, overwrite: bool, options: Dict[str,
     """One task: the dataset's model written to ``output`` (unless it is
     there already); any exception becomes a 'failed' row."""
     start = time.perf_counter()
-    try:
-        worker = distributed.get_worker().address
-    except ValueError:  # run outside a worker (a test, a local call)
-        worker = None
+    worker = _worker()
     if not overwrite and os.path.exists(output):
         return _row(dataset, output, status="skipped", worker=worker,
                     seconds=time.perf_counter() - start)
@@ -147,6 +154,18 @@ def _checked_options(options: Dict[str, Any]) -> Dict[str, Any]:
     return dict(options)
 
 
+def _native(options: Dict[str, Any]) -> tuple:
+    """(encoding, drop_below_horizon, the shared options) as the native
+    module takes them, from ``compress_dataset``'s keyword options."""
+    from . import _encoding, _options
+
+    signature = inspect.signature(compress_dataset)
+    arguments = {k: p.default for k, p in signature.parameters.items() if k != "path"}
+    arguments.update(options)
+    encoding = _encoding(arguments["encoding"], arguments["input_color"]) or "srgb"
+    return encoding, bool(arguments["drop_below_horizon"]), _options(arguments)
+
+
 def _literals(hint: Any) -> tuple:
     """The strings a type hint's Literal parts allow (inside Optional/Union)."""
     if typing.get_origin(hint) is Literal:
@@ -178,6 +197,206 @@ def _outputs(
             )
         seen[key] = i
     return paths
+
+
+def _worker() -> Optional[str]:
+    try:
+        return distributed.get_worker().address
+    except ValueError:  # run outside a worker (a test, a local call)
+        return None
+
+
+def _tiled_plan(dataset: str, native: tuple) -> Dict[str, Any]:
+    return _eigenlight.tiling_plan(dataset, *native)
+
+
+def _tiled_stage(dataset: str, native: tuple, stage: str, values: str, images: List[int]) -> Dict[str, Any]:
+    start = time.perf_counter()
+    os.makedirs(os.path.dirname(stage), exist_ok=True)
+    whole = _eigenlight.stage_images(dataset, *native, stage, values, images)
+    return {"step": "stage", "images": len(images), "whole": whole,
+            "seconds": time.perf_counter() - start, "worker": _worker()}
+
+
+def _tiled_tile(dataset: str, native: tuple, stage: Optional[str], values: str,
+                first_row: int, rows: int, output: str) -> Dict[str, Any]:
+    start = time.perf_counter()
+    os.makedirs(os.path.dirname(output), exist_ok=True)
+    t = _eigenlight.compress_tile(dataset, *native, stage, values, first_row, rows, output)
+    return {"step": "tile", **t, "seconds": time.perf_counter() - start, "worker": _worker()}
+
+
+def _tiled_assemble(dataset: str, native: tuple, stage: Optional[str], values: str,
+                    tiles: List[str], output: str) -> Dict[str, Any]:
+    start = time.perf_counter()
+    model = _eigenlight.compress_from_tiles(dataset, *native, stage, values, tiles)
+    folder = os.path.dirname(output)
+    if folder:
+        os.makedirs(folder, exist_ok=True)
+    model.save(output)
+    return {"step": "assemble", "seconds": time.perf_counter() - start, "worker": _worker(),
+            "width": model.width, "height": model.height, "lights": model.lights,
+            "components": model.components, "clusters": model.clusters,
+            "bytes_per_pixel": model.bytes_per_pixel}
+
+
+def _remove(folder: str) -> None:
+    shutil.rmtree(folder, ignore_errors=True)
+
+
+def _client(client: Union["distributed.Client", str, None]) -> tuple:
+    """The client to use, and the one made here (to close), if any."""
+    if isinstance(client, str):
+        made = distributed.Client(client)
+        return made, made
+    if client is None:
+        try:
+            return distributed.get_client(), None
+        except ValueError:
+            raise ValueError(
+                "no Dask client: pass client=distributed.Client('tcp://scheduler:8786') (or its"
+                " address), or make one first (distributed.Client(distributed.LocalCluster()))"
+            ) from None
+    return client, None
+
+
+def _parts(n: int, count: int) -> List[tuple]:
+    """``count`` runs of 0..n as (first, length), as even as whole items
+    allow, none empty (the library's row_tiles)."""
+    count = max(1, min(count, n))
+    return [(i * n // count, (i + 1) * n // count - i * n // count) for i in range(count)]
+
+
+def compress_tiled(
+    dataset: PathLike,
+    output: PathLike,
+    *,
+    client: Union["distributed.Client", str, None] = None,
+    tiles: Optional[int] = None,
+    stage_parts: Optional[int] = None,
+    work_dir: Optional[PathLike] = None,
+    overwrite: bool = False,
+    keep_work: bool = False,
+    **options: Any,
+) -> Dict[str, Any]:
+    """Compresses one capture on the cluster's machines, split into row
+    tiles, and writes its model to ``output``: the same bytes as
+    ``eigenlight compress`` (or :func:`eigenlight.compress_dataset`) of the
+    whole capture with the same options.
+
+    The steps, each a set of Dask tasks:
+
+    1. *stage* (``stage_parts`` tasks): the images decoded once into one
+       stage file in ``work_dir`` (8-bit codes, f16 or f32 a value: 3, 6 or
+       12 bytes a pixel and light), each task its share of the images --
+       only for datasets that ``eigenlight compress`` stages (past
+       ``memory`` MiB, not PFM);
+    2. *tiles* (``tiles`` tasks): each machine makes the same fit --
+       settings by cross-validation, statistics, bases, clusters, fold, all
+       from a sample of the pixels read from the stage, deterministic -- and
+       projects only its rows into a tile file (f32: 4 bytes a coefficient
+       and pixel, before the rate--distortion cut);
+    3. *assemble* (one task): the same fit once more, the tiles read in
+       row order in place of projecting, then the 8-bit codes, the
+       rate--distortion choice and the coded planes, as one machine makes
+       them; the model written atomically. ``work_dir`` is then removed.
+
+    What it saves is the projection and the decoding, shared by the tasks;
+    every task pays the fit, and the assembly codes the planes alone, so it
+    pays on big captures (tens of megapixels) more than on small ones.
+
+    Args:
+        dataset: a folder holding one ``.lp`` file, or the file, as the
+            workers see it (a shared file system).
+        output: the model file (``*.safetensors``), as the workers see it.
+        client: as :func:`compress_datasets`.
+        tiles: row tiles (default: one per worker; at most the rows).
+        stage_parts: stage tasks (default: one per worker; at most the
+            images).
+        work_dir: a folder on the shared file system for this call's
+            own folder of the stage and the tiles (``eigenlight-tiles-<id>``
+            in it; default: ``<output>.tiles-<id>`` beside the model); that
+            folder is removed at the end unless ``keep_work``, nothing else
+            in ``work_dir``.
+        overwrite: compress again where the model exists (default: skip,
+            ``status`` 'skipped').
+        **options: :func:`eigenlight.compress_dataset`'s options.
+
+    Returns:
+        A dict with :data:`COLUMNS` (``status`` 'done' or 'skipped',
+        ``seconds`` the whole call's wall time, ``worker`` the assembling
+        worker) and ``steps``: one dict per task (``step`` 'stage', 'tile'
+        or 'assemble', its ``seconds`` and ``worker``).
+
+    Raises:
+        TypeError, ValueError: bad options (before any task), or the first
+            failing task's exception (the work folder removed).
+    """
+    start = time.perf_counter()
+    dataset_s, output_s = os.fspath(dataset), os.fspath(output)
+    if not output_s.lower().endswith(_EXTENSION):
+        raise ValueError(f"{output_s}: a model file is named *{_EXTENSION}")
+    for name, value in (("tiles", tiles), ("stage_parts", stage_parts)):
+        if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
+            raise ValueError(f"{name}={value!r}: give a whole number of at least 1 (or None)")
+    native = _native(_checked_options(options))
+    client, own = _client(client)
+    try:
+        if not overwrite and client.submit(os.path.exists, output_s, pure=False).result():
+            return {**_row(dataset_s, output_s, status="skipped",
+                           seconds=time.perf_counter() - start), "steps": []}
+        run = uuid.uuid4().hex[:8]
+        # A folder of this run's own, removed at the end: never the
+        # caller's work_dir itself, which may hold other files.
+        work = (os.path.join(os.fspath(work_dir), f"eigenlight-tiles-{run}")
+                if work_dir is not None else f"{output_s}.tiles-{run}")
+        workers = max(1, len(client.scheduler_info().get("workers", {})))
+        plan = client.submit(_tiled_plan, dataset_s, native, pure=False).result()
+        steps: List[Dict[str, Any]] = []
+        submitted: List[Any] = []
+
+        def submit(*args: Any, **kwargs: Any):
+            f = client.submit(*args, pure=False, **kwargs)
+            submitted.append(f)
+            return f
+
+        try:
+            stage, values = None, plan["stage_values"] or "codes"
+            if plan["stage_values"] is not None:
+                groups = _parts(plan["lights"], stage_parts or workers)
+                for attempt in (values, "f16"):
+                    stage = os.path.join(work, f"stage-{attempt}.bin")
+                    futures = [submit(_tiled_stage, dataset_s, native, stage, attempt,
+                                      list(range(a, a + n)), key=f"eigenlight-stage-{run}-{attempt}-{i}")
+                               for i, (a, n) in enumerate(groups)]
+                    done = client.gather(futures)
+                    steps.extend(done)
+                    values = attempt
+                    if all(d["whole"] for d in done) or attempt != "codes":
+                        break
+                    # A picture that is not 8-bit: the whole stage in f16.
+                    submit(os.remove, stage).result()
+            rows = _parts(plan["height"], tiles or workers)
+            paths = [os.path.join(work, f"tile-{i:05d}.bin") for i in range(len(rows))]
+            futures = [submit(_tiled_tile, dataset_s, native, stage, values, r0, n, path,
+                              key=f"eigenlight-tile-{run}-{i}")
+                       for i, ((r0, n), path) in enumerate(zip(rows, paths))]
+            steps.extend(client.gather(futures))
+            made = submit(_tiled_assemble, dataset_s, native, stage, values, paths, output_s,
+                          key=f"eigenlight-assemble-{run}").result()
+            steps.append(made)
+        finally:
+            # A failed task: the others stopped before their folder goes.
+            client.cancel([f for f in submitted if not f.done()])
+            if not keep_work:
+                client.submit(_remove, work, pure=False).result()
+        info = {k: made[k] for k in ("width", "height", "lights", "components", "clusters",
+                                     "bytes_per_pixel")}
+        return {**_row(dataset_s, output_s, status="done", worker=made["worker"],
+                       seconds=time.perf_counter() - start, **info), "steps": steps}
+    finally:
+        if own is not None:
+            own.close()
 
 
 def _table(rows: List[Dict[str, Any]], as_dataframe: Optional[bool]):
@@ -240,17 +459,7 @@ def compress_datasets(
     opts = _checked_options(options)
     if on_result is not None and not callable(on_result):
         raise ValueError(f"on_result must be callable, not {type(on_result).__name__}")
-    own = None
-    if isinstance(client, str):
-        client = own = distributed.Client(client)
-    elif client is None:
-        try:
-            client = distributed.get_client()
-        except ValueError:
-            raise ValueError(
-                "no Dask client: pass client=distributed.Client('tcp://scheduler:8786') (or its"
-                " address), or make one first (distributed.Client(distributed.LocalCluster()))"
-            ) from None
+    client, own = _client(client)
     try:
         run = uuid.uuid4().hex[:8]
         futures = [

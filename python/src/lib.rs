@@ -9,7 +9,7 @@
 #![allow(clippy::useless_conversion)]
 
 use eigenlight::image::{Encoding, RgbImage};
-use eigenlight::input::dataset::{Dataset, OpenOptions};
+use eigenlight::input::dataset::{Dataset, OpenOptions, StageValues};
 use eigenlight::input::imageio::{self, WriteOptions};
 use eigenlight::input::lp::BelowHorizon;
 use eigenlight::model::grid::{HemisphereGrid, Projection};
@@ -17,6 +17,7 @@ use eigenlight::model::{Model, load_model};
 use eigenlight::named::Named;
 use eigenlight::precompute::choose::{self, Request};
 use eigenlight::precompute::compress::{CompressOptions, GivenSettings};
+use eigenlight::precompute::tiles;
 use eigenlight::progress::Progress;
 use eigenlight::synthesis::light::sky::{Sky, SkyParams};
 use eigenlight::synthesis::light::{EnvFormat, LightMap};
@@ -1280,18 +1281,148 @@ fn compress_dataset(
     progress: Option<&Bound<'_, PyAny>>,
 ) -> PyResult<PyModel> {
     let request = options.request()?;
+    let ds = open_dataset(py, &path, encoding, drop_below_horizon)?;
+    compressed(py, &ds, &request, progress)
+}
+
+/// A dataset opened as `compress_dataset` opens it.
+fn open_dataset(py: Python<'_>, path: &Path, encoding: &str, drop: bool) -> PyResult<Dataset> {
     let opts = OpenOptions {
         integer_encoding: self::encoding(encoding, "encoding")?,
-        below_horizon: if drop_below_horizon {
+        below_horizon: if drop {
             BelowHorizon::Drop
         } else {
             BelowHorizon::Error
         },
     };
-    let ds = py
-        .detach(|| Dataset::open(&path, opts))
-        .map_err(|e| light_file_err(e, drop_below_horizon))?;
-    compressed(py, &ds, &request, progress)
+    py.detach(|| Dataset::open(path, opts))
+        .map_err(|e| light_file_err(e, drop))
+}
+
+/// `ds` reading its images from the shared stage file `stage` (when given)
+/// holding values as `values` names them.
+fn on_stage(
+    py: Python<'_>,
+    ds: Dataset,
+    stage: Option<PathBuf>,
+    values: &str,
+) -> PyResult<Dataset> {
+    let Some(stage) = stage else {
+        return Ok(ds);
+    };
+    let values = StageValues::from_name(values).ok_or_else(|| {
+        value_err(format!(
+            "stage_values={values:?}: use 'codes', 'f16' or 'f32'"
+        ))
+    })?;
+    py.detach(|| ds.with_stage(&stage, values)).map_err(py_err)
+}
+
+/// What a tiled compression of a dataset needs to know first: its size,
+/// its lights and how it is staged; see `eigenlight.dask.compress_tiled`.
+#[pyfunction]
+#[pyo3(signature = (path, encoding, drop_below_horizon, options))]
+fn tiling_plan<'py>(
+    py: Python<'py>,
+    path: PathBuf,
+    encoding: &str,
+    drop_below_horizon: bool,
+    options: CompressArgs,
+) -> PyResult<Bound<'py, pyo3::types::PyDict>> {
+    let request = options.request()?;
+    let ds = open_dataset(py, &path, encoding, drop_below_horizon)?;
+    if ds.len() < MIN_LIGHTS {
+        return Err(value_err(format!(
+            "{} image: relighting needs the scene under at least {MIN_LIGHTS} lights",
+            ds.len()
+        )));
+    }
+    let values = ds.stage_values(request.base.memory_budget);
+    let d = pyo3::types::PyDict::new(py);
+    d.set_item("width", ds.width)?;
+    d.set_item("height", ds.height)?;
+    d.set_item("lights", ds.len())?;
+    d.set_item("stage_values", values.map(|v| v.name()))?;
+    d.set_item("stage_bytes", values.map(|v| ds.stage_file_bytes(v)))?;
+    Ok(d)
+}
+
+/// Decodes images `images` of a dataset into the shared stage file
+/// `stage`; False when `values` is 'codes' and an image is not 8-bit.
+#[pyfunction]
+#[pyo3(signature = (path, encoding, drop_below_horizon, options, stage, values, images))]
+#[allow(clippy::too_many_arguments)]
+fn stage_images(
+    py: Python<'_>,
+    path: PathBuf,
+    encoding: &str,
+    drop_below_horizon: bool,
+    options: CompressArgs,
+    stage: PathBuf,
+    values: &str,
+    images: Vec<usize>,
+) -> PyResult<bool> {
+    let request = options.request()?;
+    let ds = open_dataset(py, &path, encoding, drop_below_horizon)?;
+    let values = StageValues::from_name(values)
+        .ok_or_else(|| value_err(format!("values={values:?}: use 'codes', 'f16' or 'f32'")))?;
+    interruptible(py, None, |p| {
+        ds.stage_images_into(&stage, values, &images, request.base.memory_budget, p)
+    })
+}
+
+/// Writes row tile `first_row .. first_row + rows` of a dataset's model to
+/// `output`; see `eigenlight.dask.compress_tiled`.
+#[pyfunction]
+#[pyo3(signature = (path, encoding, drop_below_horizon, options, stage, stage_values, first_row, rows, output))]
+#[allow(clippy::too_many_arguments)]
+fn compress_tile<'py>(
+    py: Python<'py>,
+    path: PathBuf,
+    encoding: &str,
+    drop_below_horizon: bool,
+    options: CompressArgs,
+    stage: Option<PathBuf>,
+    stage_values: &str,
+    first_row: usize,
+    rows: usize,
+    output: PathBuf,
+) -> PyResult<Bound<'py, pyo3::types::PyDict>> {
+    let request = options.request()?;
+    let ds = open_dataset(py, &path, encoding, drop_below_horizon)?;
+    let ds = on_stage(py, ds, stage, stage_values)?;
+    let t = interruptible(py, None, |p| {
+        tiles::compress_tile(&ds, &request, first_row, rows, &output, p)
+    })?;
+    let d = pyo3::types::PyDict::new(py);
+    d.set_item("first_row", t.first_row)?;
+    d.set_item("rows", t.rows)?;
+    d.set_item("bytes", t.bytes)?;
+    Ok(d)
+}
+
+/// A dataset's model from its row tiles' files (in order); see
+/// `eigenlight.dask.compress_tiled`.
+#[pyfunction]
+#[pyo3(signature = (path, encoding, drop_below_horizon, options, stage, stage_values, tiles))]
+#[allow(clippy::too_many_arguments)]
+fn compress_from_tiles(
+    py: Python<'_>,
+    path: PathBuf,
+    encoding: &str,
+    drop_below_horizon: bool,
+    options: CompressArgs,
+    stage: Option<PathBuf>,
+    stage_values: &str,
+    tiles: Vec<PathBuf>,
+) -> PyResult<PyModel> {
+    let request = options.request()?;
+    let ds = open_dataset(py, &path, encoding, drop_below_horizon)?;
+    let ds = on_stage(py, ds, stage, stage_values)?;
+    let made = interruptible(py, None, |p| {
+        tiles::compress_from_tiles(&ds, &request, &tiles, p)
+    })?;
+    PyModel::wrap(made.model)
 }
 
 /// An (H, W, 3) array (its shape checked by the caller) as the library's
@@ -1765,6 +1896,10 @@ fn _eigenlight(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyGrid>()?;
     m.add_function(wrap_pyfunction!(compress, m)?)?;
     m.add_function(wrap_pyfunction!(compress_dataset, m)?)?;
+    m.add_function(wrap_pyfunction!(tiling_plan, m)?)?;
+    m.add_function(wrap_pyfunction!(stage_images, m)?)?;
+    m.add_function(wrap_pyfunction!(compress_tile, m)?)?;
+    m.add_function(wrap_pyfunction!(compress_from_tiles, m)?)?;
     m.add_function(wrap_pyfunction!(light_map_from_probe, m)?)?;
     m.add_function(wrap_pyfunction!(light_map_directional, m)?)?;
     m.add_function(wrap_pyfunction!(sky, m)?)?;

@@ -126,3 +126,56 @@ def test_options_and_outputs_are_checked_before_any_task(collection, client, tmp
         assert isinstance(frame, pandas.DataFrame) and list(frame.columns) == list(eld.COLUMNS)
         assert frame["status"].tolist() == ["skipped"]
     target.unlink()
+
+
+@pytest.fixture(scope="module")
+def big_dome(tmp_path_factory) -> Path:
+    """A JPEG dome past 16 MiB of decoded samples: staged, read in bands."""
+    root = tmp_path_factory.mktemp("big")
+    cli("render-olat", "-o", root / "dome", "--scene", "relief", "--lights", "dome:12",
+        "--format", "jpg", "--size", "400x300")
+    return root / "dome"
+
+
+def test_one_capture_in_row_tiles_is_the_clis_model(big_dome, client, tmp_path):
+    options = dict(memory=16, choose="off", statistics_pixels=4000)
+    want = tmp_path / "cli.safetensors"
+    cli("compress", big_dome, "-o", want, "--memory", 16, "--choose", "off",
+        "--statistics-pixels", 4000)
+    out = tmp_path / "models" / "dome.safetensors"
+    work = tmp_path / "work"
+    work.mkdir()
+    (work / "theirs.txt").write_text("the caller's own file")
+    summary = eld.compress_tiled(big_dome, out, client=client, tiles=3, work_dir=work, **options)
+    assert out.read_bytes() == want.read_bytes()
+    assert summary["status"] == "done" and summary["output"] == str(out)
+    assert summary["width"] == 400 and summary["lights"] == 12 and summary["bytes_per_pixel"] > 0
+    steps = [s["step"] for s in summary["steps"]]
+    assert steps == ["stage", "stage", "tile", "tile", "tile", "assemble"]
+    assert sum(s["images"] for s in summary["steps"][:2]) == 12
+    assert [s["first_row"] for s in summary["steps"][2:5]] == [0, 100, 200]
+    # Both workers took part; the stage and the tiles are gone, and
+    # nothing else in work_dir.
+    assert len({s["worker"] for s in summary["steps"]}) == 2
+    assert [f.name for f in work.iterdir()] == ["theirs.txt"]
+    # Again: the model is there, skipped.
+    again = eld.compress_tiled(big_dome, out, client=client, **options)
+    assert again["status"] == "skipped" and again["steps"] == []
+    assert not list(out.parent.glob("*.tiles-*"))
+
+
+def test_a_tiled_capture_that_fails_says_why_and_leaves_nothing(big_dome, client, tmp_path):
+    broken = tmp_path / "broken"
+    shutil.copytree(big_dome, broken)
+    (broken / "olat_007.jpg").write_bytes(b"not a jpeg")
+    out = tmp_path / "broken.safetensors"
+    with pytest.raises(ValueError, match="olat_007.jpg"):
+        eld.compress_tiled(broken, out, client=client, memory=16, choose="off")
+    assert not out.exists()
+    assert not list(tmp_path.glob("*.tiles-*"))
+    with pytest.raises(ValueError, match=r"\*\.safetensors"):
+        eld.compress_tiled(big_dome, tmp_path / "m.ptm", client=client)
+    with pytest.raises(ValueError, match="tiles=0"):
+        eld.compress_tiled(big_dome, out, client=client, tiles=0)
+    with pytest.raises(TypeError, match="colour"):
+        eld.compress_tiled(big_dome, out, client=client, colour="joint")

@@ -5,12 +5,14 @@ use super::progress::Bars;
 use anyhow::{Context, Result, bail};
 use eigenlight::error::escaped;
 use eigenlight::image::MAX_PIXELS;
+use eigenlight::input::dataset::{Dataset, StageValues};
 use eigenlight::model::grid::{self, Projection};
 use eigenlight::model::rotation;
 use eigenlight::model::{Alignment, ColorBasis, Quantization};
 use eigenlight::model::{Interpolation, InterpolationSpace};
 use eigenlight::precompute::choose;
 use eigenlight::precompute::compress::{CompressOptions, GivenSettings};
+use eigenlight::precompute::tiles;
 use serde_json::json;
 use std::path::PathBuf;
 
@@ -18,9 +20,10 @@ use std::path::PathBuf;
 pub struct Args {
     /// The dataset: a folder holding one .lp file, or the .lp file.
     pub dataset: PathBuf,
-    /// The model file to write (.safetensors).
-    #[arg(short, long)]
-    pub output: PathBuf,
+    /// The model file to write (.safetensors); with --tile, the row tile's
+    /// file.
+    #[arg(short, long, required_unless_present = "stage_part")]
+    pub output: Option<PathBuf>,
     /// Grid size Q of the reflection maps (Q×Q raster, inscribed disc), 3 to 255.
     #[arg(long, default_value_t = 21, value_parser = super::args::count(grid::MIN_Q, grid::MAX_Q))]
     pub grid: usize,
@@ -131,8 +134,51 @@ pub struct Args {
     /// Print a JSON summary on stdout.
     #[arg(long)]
     pub json: bool,
+    /// One capture on many machines (a job array on a shared file
+    /// system): the images decoded once into this shared stage file, which
+    /// every step then reads (`--stage-part`, `--tile`, `--from-tiles`; the
+    /// same dataset and options in each). The model is the bytes this
+    /// command makes on one machine.
+    #[arg(long, help_heading = "Row tiles")]
+    pub stage: Option<PathBuf>,
+    /// Step 1: decode part K of N of the images (K = 0 to N-1) into
+    /// `--stage`; the N parts may run at once on different machines.
+    #[arg(long, value_name = "K/N", value_parser = part_of, requires = "stage", help_heading = "Row tiles")]
+    pub stage_part: Option<(usize, usize)>,
+    /// How the stage holds a value: codes (8-bit images), f16 (16-bit) or
+    /// f32 (float). Default: codes for 8/16-bit images (a part that meets a
+    /// 16-bit image says to stage again as f16), f32 for float ones.
+    #[arg(long, value_parser = stage_values, requires = "stage", help_heading = "Row tiles")]
+    pub stage_values: Option<StageValues>,
+    /// Step 2: fit the model and project only row tile K of N (K = 0 to
+    /// N-1) into the tile file `--output`; the N tiles may run at once.
+    #[arg(long, value_name = "K/N", value_parser = part_of, conflicts_with_all = ["stage_part", "from_tiles"], help_heading = "Row tiles")]
+    pub tile: Option<(usize, usize)>,
+    /// Step 3: the model `--output` from the row tiles' files, given in
+    /// order (tile 0 of N first).
+    #[arg(long, num_args = 1.., value_name = "TILE", conflicts_with = "stage_part", help_heading = "Row tiles")]
+    pub from_tiles: Vec<PathBuf>,
     #[command(flatten)]
     pub dataset_args: super::args::DatasetArgs,
+}
+
+/// `--tile K/N` and `--stage-part K/N`: part K (from 0) of N.
+fn part_of(text: &str) -> Result<(usize, usize), String> {
+    let bad = || format!("{text:?} is not a part: give K/N with 0 <= K < N, e.g. 0/8");
+    let (k, n) = text.split_once('/').ok_or_else(bad)?;
+    let (k, n) = (
+        k.trim().parse::<usize>().map_err(|_| bad())?,
+        n.trim().parse::<usize>().map_err(|_| bad())?,
+    );
+    if k >= n {
+        return Err(bad());
+    }
+    Ok((k, n))
+}
+
+/// `--stage-values`.
+fn stage_values(text: &str) -> Result<StageValues, String> {
+    StageValues::from_name(text).ok_or_else(|| format!("{text:?}: give codes, f16 or f32"))
 }
 
 /// Whether `--choose` cross-validates (the library's `Request::choose`).
@@ -170,15 +216,68 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         budget: args.budget,
         choose: args.choose == Choose::Auto,
     };
-    // Refuse an output that cannot be written before the work, not after.
-    check_model_extension(&args.output)?;
-    super::check_output_file(&args.output)?;
     let ds = args.dataset_args.open(&args.dataset, quiet || args.json)?;
-    super::check_io(&super::dataset_files(&ds), &[&args.output], None)?;
-    let started = std::time::Instant::now();
     let bars = Bars::new(quiet);
-    let made = choose::compress_request(&ds, &request, &bars)
-        .with_context(|| format!("cannot compress {}", escaped(&args.dataset)))?;
+    let started = std::time::Instant::now();
+    let ds = match &args.stage {
+        Some(stage) => {
+            let staged = staged(&args, &ds, stage, &request, &bars, quiet)?;
+            match staged {
+                Some(ds) => ds,
+                None => return Ok(()),
+            }
+        }
+        None => ds,
+    };
+    let Some(output) = args.output.clone() else {
+        bail!("give the file to write with --output");
+    };
+    // What this step reads: the images, the stage and the tiles.
+    let mut inputs = super::dataset_files(&ds);
+    inputs.extend(args.stage.iter().cloned());
+    inputs.extend(args.from_tiles.iter().cloned());
+    if let Some((k, n)) = args.tile {
+        super::check_output_file(&output)?;
+        super::check_io(&inputs, &[&output], None)?;
+        if n > ds.height {
+            bail!(
+                "--tile {k}/{n}: the images have {} rows: give N up to {}",
+                ds.height,
+                ds.height
+            );
+        }
+        let (first_row, rows) = tiles::row_tiles(ds.height, n)[k];
+        let t = tiles::compress_tile(&ds, &request, first_row, rows, &output, &bars)
+            .with_context(|| format!("cannot compress {}", escaped(&args.dataset)))?;
+        let seconds = started.elapsed().as_secs_f64();
+        if args.json {
+            return super::print_json(&json!({
+                "tile": output, "part": k, "parts": n,
+                "first_row": t.first_row, "rows": t.rows, "bytes": t.bytes,
+                "seconds": seconds,
+            }));
+        }
+        if !quiet {
+            eprintln!(
+                "wrote row tile {k} of {n} (rows {}..{}) to {}: {} bytes, in {seconds:.1} s",
+                t.first_row,
+                t.first_row + t.rows,
+                escaped(&output),
+                t.bytes
+            );
+        }
+        return Ok(());
+    }
+    // Refuse an output that cannot be written before the work, not after.
+    check_model_extension(&output)?;
+    super::check_output_file(&output)?;
+    super::check_io(&inputs, &[&output], None)?;
+    let made = if args.from_tiles.is_empty() {
+        choose::compress_request(&ds, &request, &bars)
+    } else {
+        tiles::compress_from_tiles(&ds, &request, &args.from_tiles, &bars)
+    }
+    .with_context(|| format!("cannot compress {}", escaped(&args.dataset)))?;
     let (model, budget) = (made.model, made.budget);
     let mut choice_json = serde_json::Value::Null;
     match &made.choice {
@@ -224,17 +323,17 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
     }
     let seconds = started.elapsed().as_secs_f64();
     model
-        .save(&args.output)
-        .with_context(|| format!("cannot write model {}", escaped(&args.output)))?;
+        .save(&output)
+        .with_context(|| format!("cannot write model {}", escaped(&output)))?;
     let i = &model.info;
     let energy_total: f64 = i.energy.iter().sum();
-    let file_bytes = std::fs::metadata(&args.output)
+    let file_bytes = std::fs::metadata(&output)
         .map(|m| m.len())
-        .with_context(|| format!("cannot read back {}", escaped(&args.output)))?;
+        .with_context(|| format!("cannot read back {}", escaped(&output)))?;
     let file_bpp = file_bytes as f64 / (i.width * i.height) as f64;
     if args.json {
         return super::print_json(&json!({
-            "model": args.output,
+            "model": output,
             "dataset": ds.lp_path,
             "width": i.width, "height": i.height, "lights": i.lights,
             "q": i.q, "cells": model.covered.len(), "components": i.components,
@@ -257,7 +356,7 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
     if !quiet {
         eprintln!(
             "wrote {}: {}×{}, P = {} ({}{}), {} ({}), {:.6} of the energy, {} bytes ({:.2} B/px), in {:.1} s",
-            escaped(&args.output),
+            escaped(&output),
             i.width,
             i.height,
             i.components,
@@ -276,6 +375,70 @@ pub fn run(args: Args, quiet: bool) -> Result<()> {
         );
     }
     Ok(())
+}
+
+/// `--stage`: with `--stage-part`, that part of the images decoded into
+/// the stage file (`None`: nothing more to do); else the dataset reading
+/// its images from the stage.
+fn staged(
+    args: &Args,
+    ds: &Dataset,
+    stage: &std::path::Path,
+    request: &choose::Request,
+    bars: &Bars,
+    quiet: bool,
+) -> Result<Option<Dataset>> {
+    let budget = request.base.memory_budget;
+    let Some(first) = ds.stage_values(budget) else {
+        bail!(
+            "{} is read as it is (all PFM, or its images fit --memory {} in one band): it needs no \
+             stage; leave out --stage (and --stage-part)",
+            escaped(&args.dataset),
+            args.memory
+        );
+    };
+    let values = args.stage_values.unwrap_or(first);
+    let Some((k, n)) = args.stage_part else {
+        return ds
+            .with_stage(stage, values)
+            .map(Some)
+            .with_context(|| format!("cannot read the stage of {}", escaped(&args.dataset)));
+    };
+    super::check_io(&super::dataset_files(ds), &[stage], None)?;
+    if n > ds.len() {
+        bail!(
+            "--stage-part {k}/{n}: the dataset has {} images: give N up to {}",
+            ds.len(),
+            ds.len()
+        );
+    }
+    let (first_image, count) = tiles::row_tiles(ds.len(), n)[k];
+    let images: Vec<usize> = (first_image..first_image + count).collect();
+    let whole = ds
+        .stage_images_into(stage, values, &images, budget, bars)
+        .with_context(|| format!("cannot stage {}", escaped(&args.dataset)))?;
+    if !whole {
+        bail!(
+            "an image of {} is not 8-bit: stage every part again with --stage-values f16, into a \
+             new stage file",
+            escaped(&args.dataset)
+        );
+    }
+    if args.json {
+        super::print_json(&json!({
+            "stage": stage, "part": k, "parts": n, "values": values.name(),
+            "images": images, "stage_bytes": ds.stage_file_bytes(values),
+        }))?;
+    } else if !quiet {
+        eprintln!(
+            "staged images {first_image}..{} of {} ({}) into {}",
+            first_image + count,
+            ds.len(),
+            values.name(),
+            escaped(stage)
+        );
+    }
+    Ok(None)
 }
 
 /// Refuses a model file name whose extension names another format (a

@@ -21,8 +21,8 @@ use crate::model::grid::HemisphereGrid;
 use crate::model::{Alignment, ColorBasis, MapImages, Model, Quantization};
 use crate::model::{Interpolation, InterpolationSpace};
 use crate::precompute::compress::{
-    CompressOptions, DEFAULT_PLANE_QUALITY, GivenSettings, ModelSettings, SharedBases, compress,
-    compress_sharing,
+    CompressOptions, DEFAULT_PLANE_QUALITY, GivenSettings, Made, ModelSettings, Pass2Rows,
+    SharedBases, TileSummary, compress_rows, compress_sharing,
 };
 use crate::progress::{Progress, Silent};
 use crate::synthesis::light::LightMap;
@@ -848,6 +848,33 @@ pub fn compress_request(
     request: &Request,
     progress: &dyn Progress,
 ) -> Result<Compressed> {
+    match compress_request_rows(ds, request, Pass2Rows::All, progress)? {
+        RequestMade::Compressed(c) => Ok(*c),
+        RequestMade::Tile(_) => Err(Error::Invalid(
+            "a whole compression made a row tile instead of a model".into(),
+        )),
+    }
+}
+
+/// What [`compress_request_rows`] made: the compressed model, or a row tile.
+#[derive(Debug)]
+pub enum RequestMade {
+    /// The model and its choice.
+    Compressed(Box<Compressed>),
+    /// A row tile's file ([`Pass2Rows::Tile`]).
+    Tile(TileSummary),
+}
+
+/// [`compress_request`] with the final fit's pass 2 over the pixels `rows`
+/// says ([`compress_rows`]): the settings are settled and the model fitted
+/// as a whole compression does (the same in every process, deterministic),
+/// then a row tile is written, or the model is assembled from the tiles.
+pub fn compress_request_rows(
+    ds: &Dataset,
+    request: &Request,
+    rows: Pass2Rows,
+    progress: &dyn Progress,
+) -> Result<RequestMade> {
     if let Some(b) = request.budget
         && !(b.is_finite() && b > 0.0 && b <= MAX_BUDGET as f64)
     {
@@ -918,7 +945,10 @@ pub fn compress_request(
             code_planes: false,
             ..options.clone()
         };
-        let exact = compress(&ds, &fit, progress)?;
+        let exact = match compress_rows(&ds, &fit, progress, None, rows)? {
+            Made::Model(m) => *m,
+            Made::Tile(t) => return Ok(RequestMade::Tile(t)),
+        };
         // A P the user fixed without a budget: coded at the quality given
         // (or the default), whatever the bytes.
         let free = given.components.is_some() && request.budget.is_none();
@@ -944,17 +974,20 @@ pub fn compress_request(
         coding = Some(json);
         model
     } else {
-        let mut model = compress(&ds, &options, progress)?;
+        let mut model = match compress_rows(&ds, &options, progress, None, rows)? {
+            Made::Model(m) => *m,
+            Made::Tile(t) => return Ok(RequestMade::Tile(t)),
+        };
         model.info.selection = selection.map(|s| s.to_string());
         within_budget(model, budget, given.components.is_some())?
     };
-    Ok(Compressed {
+    Ok(RequestMade::Compressed(Box::new(Compressed {
         model,
         choice,
         budget,
         options,
         coding,
-    })
+    })))
 }
 
 /// A raw (not coded) model cut to the most components whose file fits
@@ -1706,6 +1739,7 @@ mod tests {
     use crate::image::Encoding;
     use crate::input::imageio::Format;
     use crate::input::lp::LightEntry;
+    use crate::precompute::compress::compress;
 
     #[test]
     fn images_in_memory_compress_as_the_same_files_do() {

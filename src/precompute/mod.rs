@@ -7,6 +7,7 @@
 //!     nonnegative refit) → a crate::model::Model (its file is model's)
 //! choose: cross-validation over the lights picks the settings within a byte budget
 //! normals: photometric stereo on the same samples (normal and albedo maps)
+//! tiles: one capture's compression split into row tiles between machines
 //! ```
 //!
 //! The grid, the rotation of maps, the model and its settings are
@@ -24,3 +25,4 @@ pub mod interpolate;
 pub mod nonnegative;
 pub mod normals;
 pub mod project_rows;
+pub mod tiles;

@@ -3206,3 +3206,88 @@ fn basis_bits_fix_a_coded_models_basis_precision() {
         info.stdout
     );
 }
+
+// ---------------------------------------------------------------------------
+// One capture on many machines: a stage, row tiles, the assembly.
+
+#[test]
+fn a_capture_staged_and_compressed_in_row_tiles_is_the_whole_model() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    // 400×300 × 12 JPEGs past 16 MiB of samples: staged, read in bands.
+    render(d, "dome", "400x300", "dome:12", "jpg");
+    let opts = ["--memory", "16", "--choose", "off", "-q"];
+    let with = |args: &[&str]| {
+        let mut all = vec!["compress", "dome"];
+        all.extend_from_slice(args);
+        all.extend_from_slice(&opts);
+        run(d, &all)
+    };
+    with(&["-o", "whole.safetensors"]).succeeds();
+    for k in ["0/2", "1/2"] {
+        with(&["--stage", "st", "--stage-part", k]).succeeds();
+    }
+    let mut tiles = Vec::new();
+    for k in 0..3 {
+        let name = format!("t{k}");
+        let r = with(&[
+            "--stage",
+            "st",
+            "--tile",
+            &format!("{k}/3"),
+            "-o",
+            &name,
+            "--json",
+        ]);
+        r.succeeds();
+        let j = r.json();
+        assert_eq!(j["first_row"], [0, 100, 200][k], "{j}");
+        assert_eq!(j["rows"], 100);
+        assert_eq!(std::fs::metadata(d.join(&name)).unwrap().len(), j["bytes"]);
+        tiles.push(name);
+    }
+    let mut assemble = vec!["--stage", "st", "-o", "tiled.safetensors", "--from-tiles"];
+    assemble.extend(tiles.iter().map(String::as_str));
+    with(&assemble).succeeds();
+    assert_eq!(
+        std::fs::read(d.join("tiled.safetensors")).unwrap(),
+        std::fs::read(d.join("whole.safetensors")).unwrap()
+    );
+    // Tiles in the wrong order, or one missing, write no model.
+    let swapped = ["--from-tiles", "t1", "t0", "t2", "-o", "bad.safetensors"];
+    with(&swapped).fails_with(&["t1", "in order"]);
+    with(&["--from-tiles", "t0", "t1", "-o", "bad.safetensors"])
+        .fails_with(&["cover rows 0..200 of 300"]);
+    assert!(!d.join("bad.safetensors").exists());
+    // A step's output is never its own input: the stage, a tile.
+    with(&["--stage", "st", "--tile", "0/3", "-o", "st"]).fails_with(&["is the input"]);
+    let mut onto_tile = vec!["--stage", "st", "-o", "t1", "--from-tiles"];
+    onto_tile.extend(tiles.iter().map(String::as_str));
+    with(&onto_tile).fails_with(&["is the input"]);
+    no_temp_files(d);
+    // Parts and tiles are checked; a dataset that needs no stage says so.
+    with(&["--stage", "st", "--tile", "3/3", "-o", "x"]).fails_with(&["3/3", "K/N"]);
+    with(&["--stage", "st", "--stage-part", "0/13"]).fails_with(&["12 images"]);
+    with(&["--tile", "0/2"]).fails_with(&["--output"]);
+    with(&["--stage-part", "0/2"]).fails_with(&["--stage"]);
+    with(&[
+        "--stage",
+        "st",
+        "--stage-values",
+        "f16",
+        "--tile",
+        "0/2",
+        "-o",
+        "x",
+    ])
+    .fails_with(&["stage the dataset again"]);
+    render(d, "small", "40x30", "dome:12", "png");
+    run(
+        d,
+        &[
+            "compress", "small", "--stage", "s2", "--tile", "0/2", "-o", "x", "-q",
+        ],
+    )
+    .fails_with(&["needs no stage"]);
+    assert!(!d.join("x").exists() && !d.join("s2").exists());
+}

@@ -39,7 +39,7 @@ pub use bands::{
 };
 pub use grid_match::{GridMatch, ON_CENTRE_TOLERANCE_RAD, grid_match};
 pub use sampling::{lattice_sample, splitmix64};
-pub use staging::{STAGING_BYTES_PER_PIXEL, StagedImages};
+pub use staging::{STAGING_BYTES_PER_PIXEL, StageValues, StagedImages};
 pub use write::{ImageFiles, LIGHT_FILE, write_dataset};
 
 /// How to open a dataset.

@@ -36,6 +36,46 @@ enum Stored {
     Float,
 }
 
+/// How a stage file holds a value ([`Dataset::stage_values`]): the public
+/// name of [`StagedImages`]' storage, for stages that several processes
+/// fill ([`Dataset::stage_images_into`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StageValues {
+    /// 8-bit codes, 1 byte a value.
+    Codes,
+    /// f16 of the linear value (16-bit pictures).
+    Half,
+    /// f32 of the linear value (float pictures).
+    Float,
+}
+
+impl StageValues {
+    /// Bytes a value.
+    pub fn bytes(self) -> usize {
+        match self {
+            StageValues::Codes => 1,
+            StageValues::Half => 2,
+            StageValues::Float => 4,
+        }
+    }
+
+    /// The name (`codes`, `f16`, `f32`).
+    pub fn name(self) -> &'static str {
+        match self {
+            StageValues::Codes => "codes",
+            StageValues::Half => "f16",
+            StageValues::Float => "f32",
+        }
+    }
+
+    /// The storage a name gives ([`StageValues::name`]).
+    pub fn from_name(name: &str) -> Option<StageValues> {
+        [StageValues::Codes, StageValues::Half, StageValues::Float]
+            .into_iter()
+            .find(|v| v.name() == name)
+    }
+}
+
 impl Stored {
     fn bytes(&self) -> usize {
         match self {
@@ -84,6 +124,30 @@ impl Stored {
 }
 
 impl StagedImages {
+    /// The stage of `ds`'s images in `file`, as `values`.
+    fn over(file: std::fs::File, ds: &Dataset, values: StageValues) -> StagedImages {
+        StagedImages {
+            file: std::sync::Mutex::new(file),
+            width: ds.width,
+            height: ds.height,
+            values: match values {
+                StageValues::Codes => Stored::code(ds.integer_encoding),
+                StageValues::Half => Stored::Half,
+                StageValues::Float => Stored::Float,
+            },
+        }
+    }
+
+    /// The file's writes flushed to its disk (a stage other processes read).
+    fn sync(&self) -> std::io::Result<()> {
+        match self.file.lock() {
+            Ok(f) => f.sync_data(),
+            Err(_) => Err(std::io::Error::other(
+                "the staged images' file lock was poisoned",
+            )),
+        }
+    }
+
     /// Whether 8-bit codes are stored (bands read encoded straight from
     /// them).
     pub(super) fn holds_codes(&self) -> bool {
@@ -204,8 +268,46 @@ impl Dataset {
     /// at once as `budget_bytes` allows; an image that needs more is an
     /// error saying what budget would do.
     pub fn staged(&self, budget_bytes: usize, progress: &dyn Progress) -> Result<Dataset> {
+        let Some(first) = self.stage_values(budget_bytes) else {
+            return Ok(self.clone());
+        };
+        let decoders = self.stage_decoders(budget_bytes)?;
+        let all: Vec<usize> = (0..self.len()).collect();
+        let mut values = first;
+        let store = loop {
+            let store = StagedImages::over(
+                tempfile::tempfile().map_err(|e| {
+                    Error::Invalid(format!(
+                        "cannot create a temporary file for the decoded images in {}: {e}; \
+                         set TMPDIR to a folder on a disk with room",
+                        escaped(&std::env::temp_dir())
+                    ))
+                })?,
+                self,
+                values,
+            );
+            progress.begin("decoding images once", self.len() as u64);
+            let whole = self.stage_into(&store, &all, decoders, progress)?;
+            progress.end();
+            if whole || values != StageValues::Codes {
+                break store;
+            }
+            // A picture that is not 8-bit (a 16-bit PNG or TIFF) sends the
+            // whole staging to f16.
+            values = StageValues::Half;
+        };
+        Ok(Dataset {
+            staged: Some((std::sync::Arc::new(store), all)),
+            ..self.clone()
+        })
+    }
+
+    /// What [`Dataset::staged`] would first stage the images as within
+    /// `budget_bytes`: 8-bit codes (then f16 if an image is not 8-bit) or
+    /// f32; `None` when it reads them as they are (in memory or staged
+    /// already, all PFM, or one band).
+    pub fn stage_values(&self, budget_bytes: usize) -> Option<StageValues> {
         let pfm = self.formats.iter().all(|&f| f == Format::Pfm);
-        let integer = self.integer_images();
         let px = self.width.saturating_mul(self.height);
         let one_band = self
             .len()
@@ -213,13 +315,23 @@ impl Dataset {
             .saturating_mul(3 * std::mem::size_of::<f32>())
             <= budget_bytes;
         if self.in_memory.is_some() || self.staged.is_some() || pfm || one_band {
-            return Ok(self.clone());
+            return None;
         }
-        // 8/16-bit images are staged from the decoder's buffer a piece of
-        // rows at a time; float ones are decoded whole. Nothing else is held
-        // yet: the decoders get the whole budget.
+        Some(if self.integer_images() {
+            StageValues::Codes
+        } else {
+            StageValues::Float
+        })
+    }
+
+    /// The images decoded at once within `budget_bytes` when staging: each
+    /// 8/16-bit image holds [`STAGING_BYTES_PER_PIXEL`] a pixel (staged a
+    /// piece of rows at a time), a float one is decoded whole; an image that
+    /// needs more than the budget is an error saying what budget would do.
+    fn stage_decoders(&self, budget_bytes: usize) -> Result<usize> {
+        let px = self.width.saturating_mul(self.height);
         let decode = px
-            .saturating_mul(if integer {
+            .saturating_mul(if self.integer_images() {
                 STAGING_BYTES_PER_PIXEL
             } else {
                 DECODE_BYTES_PER_PIXEL
@@ -228,53 +340,109 @@ impl Dataset {
         if decode > budget_bytes {
             return Err(self.too_big_to_decode(decode, budget_bytes, 1));
         }
-        let decoders = (budget_bytes / decode).clamp(1, rayon::current_num_threads().max(1));
-        // 8-bit pictures keep their codes; a picture that is not 8-bit
-        // (a 16-bit PNG or TIFF) sends the whole staging to f16.
-        let mut values = if integer {
-            Stored::code(self.integer_encoding)
-        } else {
-            Stored::Float
-        };
-        let store = loop {
-            let codes = matches!(values, Stored::Code { .. });
-            let store = StagedImages {
-                file: std::sync::Mutex::new(tempfile::tempfile().map_err(|e| {
-                    Error::Invalid(format!(
-                        "cannot create a temporary file for the decoded images in {}: {e}; \
-                         set TMPDIR to a folder on a disk with room",
-                        escaped(&std::env::temp_dir())
-                    ))
-                })?),
-                width: self.width,
-                height: self.height,
-                values,
-            };
-            progress.begin("decoding images once", self.len() as u64);
-            let whole = self.stage_into(&store, decoders, progress)?;
-            progress.end();
-            if whole || !codes {
-                break store;
-            }
-            values = Stored::Half;
-        };
+        Ok((budget_bytes / decode).clamp(1, rayon::current_num_threads().max(1)))
+    }
+
+    /// Bytes of a stage file of every image as `values`.
+    pub fn stage_file_bytes(&self, values: StageValues) -> u64 {
+        (self.width as u64) * (self.height as u64) * 3 * values.bytes() as u64 * self.len() as u64
+    }
+
+    /// Decodes images `indices` (of this dataset's lights) into the stage
+    /// file `path`, each at its own place, so that several processes (the
+    /// machines of a cluster, on a shared file system) can stage one
+    /// dataset's images between them: the file is made at its whole length
+    /// ([`Dataset::stage_file_bytes`]) when missing or short, and never
+    /// truncated. `Ok(false)` when `values` is [`StageValues::Codes`] and an
+    /// image is not 8-bit: stage every image again as [`StageValues::Half`],
+    /// into a new file. [`Dataset::with_stage`] reads the file once every
+    /// image is in it.
+    pub fn stage_images_into(
+        &self,
+        path: &Path,
+        values: StageValues,
+        indices: &[usize],
+        budget_bytes: usize,
+        progress: &dyn Progress,
+    ) -> Result<bool> {
+        if let Some(&bad) = indices.iter().find(|&&i| i >= self.len()) {
+            return Err(Error::Invalid(format!(
+                "image {bad} of a dataset of {} lights: give indices 0 to {}",
+                self.len(),
+                self.len().saturating_sub(1)
+            )));
+        }
+        if values == StageValues::Codes && !self.integer_images() {
+            return Err(Error::Invalid(
+                "float images cannot be staged as 8-bit codes: stage them as f32".into(),
+            ));
+        }
+        let decoders = self.stage_decoders(budget_bytes)?;
+        let file = std::fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(false)
+            .open(path)
+            .map_err(|e| Error::io(path, e))?;
+        let len = self.stage_file_bytes(values);
+        let had = file.metadata().map_err(|e| Error::io(path, e))?.len();
+        if had < len {
+            file.set_len(len).map_err(|e| Error::io(path, e))?;
+        }
+        let store = StagedImages::over(file, self, values);
+        progress.begin("decoding images once", indices.len() as u64);
+        let whole = self.stage_into(&store, indices, decoders, progress)?;
+        progress.end();
+        store.sync().map_err(|e| Error::io(path, e))?;
+        Ok(whole)
+    }
+
+    /// The dataset reading its images from the stage file `path` that
+    /// [`Dataset::stage_images_into`] filled with every image as `values`
+    /// (instead of decoding them): the file's length is checked, not its
+    /// contents.
+    pub fn with_stage(&self, path: &Path, values: StageValues) -> Result<Dataset> {
+        if values == StageValues::Codes && !self.integer_images() {
+            return Err(Error::Invalid(
+                "float images cannot be staged as 8-bit codes: stage them as f32".into(),
+            ));
+        }
+        let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+        let len = file.metadata().map_err(|e| Error::io(path, e))?.len();
+        let want = self.stage_file_bytes(values);
+        if len != want {
+            return Err(Error::Invalid(format!(
+                "stage file {} holds {len} bytes, not the {want} of {} {}×{} images as {}: \
+                 stage the dataset again",
+                escaped(path),
+                self.len(),
+                self.width,
+                self.height,
+                values.name()
+            )));
+        }
         let all: Vec<usize> = (0..self.len()).collect();
         Ok(Dataset {
-            staged: Some((std::sync::Arc::new(store), all)),
+            staged: Some((
+                std::sync::Arc::new(StagedImages::over(file, self, values)),
+                all,
+            )),
             ..self.clone()
         })
     }
 
-    /// Decodes every image into `store`, `decoders` at a time; `Ok(false)`
-    /// when `store` keeps 8-bit codes and an image is not 8-bit (the store
-    /// is then incomplete).
+    /// Decodes images `indices` into `store` (each at its own place),
+    /// `decoders` at a time; `Ok(false)` when `store` keeps 8-bit codes and
+    /// an image is not 8-bit (the store is then incomplete).
     fn stage_into(
         &self,
         store: &StagedImages,
+        indices: &[usize],
         decoders: usize,
         progress: &dyn Progress,
     ) -> Result<bool> {
-        let total = store.image_bytes() as f64 * self.len() as f64;
+        let total = store.image_bytes() as f64 * indices.len() as f64;
         let value_bytes = store.values.bytes();
         let write = |i: usize, y0: usize, bytes: &[u8]| -> Result<()> {
             use std::io::{Seek, SeekFrom, Write};
@@ -343,16 +511,15 @@ impl Dataset {
         };
         use std::sync::atomic::Ordering::{Relaxed, SeqCst};
         rayon::scope(|scope| {
-            for _ in 0..decoders.clamp(1, self.len().max(1)) {
+            for _ in 0..decoders.clamp(1, indices.len().max(1)) {
                 scope.spawn(|_| {
                     while !stop.load(SeqCst) {
                         let outcome = match progress.checkpoint() {
                             Err(e) => (usize::MAX, Err(e)),
                             Ok(()) => {
-                                let i = next.fetch_add(1, Relaxed);
-                                if i >= self.len() {
+                                let Some(&i) = indices.get(next.fetch_add(1, Relaxed)) else {
                                     break;
-                                }
+                                };
                                 match decode(i) {
                                     Ok(true) => continue,
                                     other => (i, other),

@@ -41,6 +41,24 @@ impl BandSource<'_> {
         )
     }
 
+    /// The bands cut to rows `first_row .. first_row + rows` (a row tile's):
+    /// pass 2 then reads only those; a kept band keeps only their pixels.
+    pub(super) fn keep_rows(&mut self, first_row: usize, rows: usize) {
+        let end = first_row + rows;
+        self.bands = self
+            .bands
+            .iter()
+            .filter_map(|&(y0, n)| {
+                let (a, b) = (y0.max(first_row), (y0 + n).min(end));
+                (a < b).then(|| (a, b - a))
+            })
+            .collect();
+        let w = self.ds.width;
+        if let Some(kept) = &self.kept {
+            self.kept = Some(kept.pick_pixels(first_row * w..end * w));
+        }
+    }
+
     /// The bands handed to `f` in order, from the kept band when there is
     /// one. Each band is read as two halves, the next half read while `f`
     /// works on the last: no more memory than one band, and the reading (a

@@ -26,7 +26,9 @@
 //! maps; `projection` the projectors and pass 2's projection; `clusters`
 //! clustered PCA's stages; `fold_job` the folded projection fitted for one
 //! model; `shared_bases` the bases cross-validation's fits share; `spill`
-//! the temporary file of an 8-bit model's values read in bands.
+//! the temporary file of an 8-bit model's values read in bands; `tiles`
+//! the file of a row tile, pass 2 of some rows only
+//! ([`crate::precompute::tiles`] splits one capture between machines).
 
 use crate::input::dataset::{Band, Dataset};
 use crate::model::grid::{HemisphereGrid, Projection};
@@ -43,6 +45,7 @@ use crate::progress::Progress;
 use crate::{Error, Result};
 use nalgebra::DMatrix;
 use rayon::prelude::*;
+use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 
 mod bands;
@@ -52,13 +55,14 @@ mod pipeline;
 mod projection;
 mod shared_bases;
 mod spill;
+mod tiles;
 
 pub use bands::pixel_maps;
 use bands::*;
 use clusters::*;
 use fold_job::*;
 pub use fold_job::{FOLD_SHARE, FOLD_TOLERANCE};
-pub use pipeline::compress_sharing;
+pub use pipeline::{Made, Pass2Rows, TileSummary, compress_rows, compress_sharing};
 use projection::*;
 pub use projection::{Projector, projector};
 pub use shared_bases::SharedBases;

@@ -18,8 +18,93 @@ pub fn compress_sharing(
     progress: &dyn Progress,
     shared: Option<&SharedBases>,
 ) -> Result<Model> {
+    match compress_rows(ds, opts, progress, shared, Pass2Rows::All)? {
+        Made::Model(model) => Ok(*model),
+        Made::Tile(_) => Err(Error::Invalid(
+            "a whole compression made a row tile instead of a model".into(),
+        )),
+    }
+}
+
+/// Which pixels pass 2 projects, and where its values go or come from.
+#[derive(Debug, Clone, Copy)]
+pub enum Pass2Rows<'a> {
+    /// Every pixel, into the model: the usual compression.
+    All,
+    /// Only the rows `first_row .. first_row + rows`, into the row tile
+    /// file `path` (no model is made).
+    Tile {
+        /// The tile's first row.
+        first_row: usize,
+        /// Its rows.
+        rows: usize,
+        /// The tile file to write.
+        path: &'a Path,
+    },
+    /// None: every pixel's values read from the tile files, which cover the
+    /// rows in order, made by [`Pass2Rows::Tile`] of the same fit.
+    FromTiles(&'a [PathBuf]),
+}
+
+/// What [`compress_rows`] made: the model, or a row tile.
+#[derive(Debug)]
+pub enum Made {
+    /// The model.
+    Model(Box<Model>),
+    /// A row tile's file was written.
+    Tile(TileSummary),
+}
+
+/// A row tile written by [`compress_rows`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TileSummary {
+    /// Its first row.
+    pub first_row: usize,
+    /// Its rows.
+    pub rows: usize,
+    /// Bytes of its file.
+    pub bytes: u64,
+}
+
+/// The compression, with pass 2 over the pixels `rows` says: every pixel
+/// (the model), a row tile's (its file), or none (the values read from the
+/// tiles). Every process of a tiled compression makes the same fit (pass 1,
+/// the bases, the clusters, the fold: deterministic from the same images
+/// and options), so only pass 2, which is per pixel, is split.
+pub fn compress_rows(
+    ds: &Dataset,
+    opts: &CompressOptions,
+    progress: &dyn Progress,
+    shared: Option<&SharedBases>,
+    rows: Pass2Rows,
+) -> Result<Made> {
     let mut plan = plan(ds, opts)?;
-    let mut out = Outputs::allocate(&plan, opts)?;
+    let tile = match rows {
+        Pass2Rows::Tile {
+            first_row,
+            rows,
+            path,
+        } => {
+            if rows == 0
+                || first_row
+                    .checked_add(rows)
+                    .is_none_or(|end| end > ds.height)
+            {
+                return Err(Error::parameter(
+                    "rows",
+                    format!("{first_row}..{}", first_row.saturating_add(rows)),
+                    format!(
+                        "give rows within the image's 0..{}, at least one",
+                        ds.height
+                    ),
+                ));
+            }
+            Some((first_row, rows, path))
+        }
+        _ => None,
+    };
+    let from_tiles = matches!(rows, Pass2Rows::FromTiles(_));
+    let mut out = Outputs::allocate(&plan, opts, tile.is_some(), from_tiles)?;
     // A basis another fit made, when the fit shares one (no clusters).
     let shared = shared.filter(|_| opts.settings.clusters == 1);
     let known_basis = shared.and_then(|s| s.get(opts, plan.alignment, plan.p));
@@ -62,20 +147,67 @@ pub fn compress_sharing(
     let mut slots = projectors(&plan, &bases, &out.pixel_bins, progress);
     slots.folded = fold(&plan, opts, sample.as_ref(), &bases, &slots, progress);
     drop(sample);
-    let (chosen_slot, quantization) = pass_2(
-        &mut plan,
+    let fingerprint = tiles::fit_fingerprint(
+        ds,
         opts,
-        &bases,
-        &slots,
-        &mut out,
-        &mut negatives,
-        progress,
-    )?;
+        [plan.n, plan.p, plan.sets, plan.bins.0],
+        &bases.pcas,
+        &slots.pairs,
+        slots.folded.is_some(),
+    );
+    let (chosen_slot, quantization) = match rows {
+        Pass2Rows::FromTiles(paths) => read_tiles(
+            &plan,
+            opts,
+            &mut out,
+            &mut negatives,
+            fingerprint,
+            paths,
+            progress,
+        )?,
+        _ => {
+            if let Some((first_row, rows, path)) = tile {
+                plan.source.keep_rows(first_row, rows);
+                let header = tiles::TileHeader {
+                    first_row,
+                    rows,
+                    width: ds.width,
+                    per_pixel: plan.sets * plan.p,
+                    fingerprint,
+                };
+                out.tile = Some(tiles::TileWriter::create(path, header)?);
+                (out.first_pixel, out.pixels) = (first_row * ds.width, rows * ds.width);
+            }
+            pass_2(
+                &mut plan,
+                opts,
+                &bases,
+                &slots,
+                &mut out,
+                &mut negatives,
+                progress,
+            )?
+        }
+    };
+    if let (Some((first_row, rows, _)), Some(file)) = (tile, out.tile.take()) {
+        let clamped = if negatives.in_pass_2 {
+            negatives.clamped
+        } else {
+            0
+        };
+        let bytes = file.finish(&chosen_slot, clamped)?;
+        return Ok(Made::Tile(TileSummary {
+            first_row,
+            rows,
+            bytes,
+        }));
+    }
     if bases.assignment.is_some() {
         bases.pixel_cluster = chosen_slot.iter().map(|&c| c as u16).collect();
     }
     let coefficients = store(ds, opts, &plan, out, &bases, quantization, progress)?;
     assemble(ds, opts, &plan, bases, &slots, &chosen_slot, coefficients)
+        .map(|m| Made::Model(Box::new(m)))
 }
 
 /// What a compression settles before it reads: the sizes, the alignment
@@ -235,17 +367,42 @@ struct Outputs {
     coefficients_f32: Vec<f32>,
     coefficients_f16: Vec<half::f16>,
     spill: Option<CoefficientSpill>,
+    /// The first pixel and the pixels pass 2 stores: a row tile's (its f32
+    /// values, whatever the storage, written to its file), or every pixel.
+    first_pixel: usize,
+    pixels: usize,
+    tile: Option<tiles::TileWriter>,
 }
 
 impl Outputs {
-    fn allocate(plan: &Plan, opts: &CompressOptions) -> Result<Outputs> {
+    /// The arrays (none of the coefficients for a row tile, whose file is
+    /// made when pass 2 starts).
+    fn allocate(
+        plan: &Plan,
+        opts: &CompressOptions,
+        tile: bool,
+        from_tiles: bool,
+    ) -> Result<Outputs> {
         let ds = plan.source.ds;
         let (sets, p) = (plan.sets, plan.p);
         let pixel_bins = zeroed(ds.width * ds.height, "the per-pixel angles")?;
+        if tile {
+            return Ok(Outputs {
+                pixel_bins,
+                coefficients_f32: Vec::new(),
+                coefficients_f16: Vec::new(),
+                spill: None,
+                first_pixel: 0,
+                pixels: 0,
+                tile: None,
+            });
+        }
         // 8-bit codes need every value's range first: read in bands, pass 2's
         // f32 values wait in a temporary file (4 bytes × P a pixel, 8 GB at
         // 80 Mpx) and are encoded band by band when the ranges are known.
-        let spill = if opts.settings.quantization.is_8bit() && plan.source.bands.len() != 1 {
+        let spilled = opts.settings.quantization.is_8bit() && plan.source.bands.len() != 1;
+        // Row tiles are their own spill ([`read_tiles`]).
+        let spill = if spilled && !from_tiles {
             Some(CoefficientSpill::new(sets * p, p)?)
         } else {
             None
@@ -255,10 +412,13 @@ impl Outputs {
             coefficients_f32: Vec::new(),
             coefficients_f16: Vec::new(),
             spill,
+            first_pixel: 0,
+            pixels: ds.width * ds.height,
+            tile: None,
         };
         match opts.settings.quantization {
             Quantization::F16 => out.coefficients_f16 = zeroed(plan.len, "the coefficients")?,
-            _ if out.spill.is_some() => {}
+            _ if spilled => {}
             _ => out.coefficients_f32 = zeroed(plan.len, "the coefficients")?,
         }
         Ok(out)
@@ -692,7 +852,7 @@ fn pass_2(
     negatives: &mut Negatives,
     progress: &dyn Progress,
 ) -> Result<(Vec<u32>, Quantization)> {
-    let px_total = plan.source.ds.width * plan.source.ds.height;
+    let px_total = out.pixels;
     let mut state = Pass2State {
         chosen_slot: if plan.aligned || bases.assignment.is_some() {
             zeroed(px_total, "the chosen angles")?
@@ -725,7 +885,7 @@ fn pass_2(
             if attempt == 0 && negatives.in_pass_2 {
                 negatives.clamped += band.negative_clamped;
             }
-            let f16 = attempt == 0 && quantization == Quantization::F16;
+            let f16 = attempt == 0 && quantization == Quantization::F16 && out.tile.is_none();
             pass.project_band(out, &mut state, f16, y0, band)
         })?;
         progress.end();
@@ -793,7 +953,9 @@ impl Pass2<'_, '_> {
         let w = plan.source.ds.width;
         let (sets, p) = (plan.sets, plan.p);
         let npx = band.pixels();
-        let range = y0 * w * sets * p..(y0 * w + npx) * sets * p;
+        // Pixels from the first that `out` stores (a row tile's own).
+        let at = y0 * w - out.first_pixel;
+        let range = at * sets * p..(at + npx) * sets * p;
         // Pixels a work item projects: clusters assigned here take larger
         // items, so that each cluster's matrix product has enough pixels to
         // pay for packing its projector.
@@ -847,7 +1009,7 @@ impl Pass2<'_, '_> {
             }
             self.progress.advance((out.len() / (sets * p)) as u64);
         };
-        let chosen = &mut state.chosen_slot[y0 * w..y0 * w + npx];
+        let chosen = &mut state.chosen_slot[at..at + npx];
         if f16 {
             let (overflow, largest) = (&state.overflow, &state.largest);
             out.coefficients_f16[range]
@@ -872,8 +1034,8 @@ impl Pass2<'_, '_> {
             return Ok(());
         }
         // 8-bit codes of an image read in bands: the band's values go to the
-        // spill file; else straight into the image's.
-        let values: &mut [f32] = if out.spill.is_some() {
+        // spill file; a row tile's to its file; else straight into the image's.
+        let values: &mut [f32] = if out.spill.is_some() || out.tile.is_some() {
             state.band_values.clear();
             state.band_values.resize(npx * sets * p, 0.0);
             &mut state.band_values
@@ -889,18 +1051,145 @@ impl Pass2<'_, '_> {
                 |(mt, maps, nn), (ci, (chunk, chosen))| project(ci, chunk, chosen, mt, maps, nn),
             );
         if let Some(spill) = out.spill.as_mut() {
-            // Each pixel's cluster: pass 2's own when it assigns them.
-            let band_clusters: Vec<u16> = if bases.assignment.is_some() {
-                chosen.iter().map(|&c| c as u16).collect()
-            } else if bases.pixel_cluster.is_empty() {
-                Vec::new()
-            } else {
-                bases.pixel_cluster[y0 * w..y0 * w + npx].to_vec()
-            };
-            spill.put(y0 * w, &mut state.band_values, band_clusters)?;
+            let clusters = band_clusters(bases, chosen, y0 * w);
+            spill.put(y0 * w, &mut state.band_values, clusters)?;
+        }
+        if let Some(tile) = out.tile.as_mut() {
+            let clusters = band_clusters(bases, chosen, y0 * w);
+            tile.append(y0 * w, &state.band_values, &clusters, p)?;
         }
         Ok(())
     }
+}
+
+/// The clusters of pixels from `first` whose pass 2 slots are `chosen`
+/// (for the spill's ranges): pass 2's own when it assigns them, else the
+/// clustering's; empty when there is one.
+fn band_clusters(bases: &Bases, chosen: &[u32], first: usize) -> Vec<u16> {
+    if bases.assignment.is_some() {
+        chosen.iter().map(|&c| c as u16).collect()
+    } else if bases.pixel_cluster.is_empty() {
+        Vec::new()
+    } else {
+        bases.pixel_cluster[first..first + chosen.len()].to_vec()
+    }
+}
+
+/// Pass 2's place taken by row tiles: each pixel's slot and values read
+/// from the tile files `paths` (in order, covering every row once, made by
+/// this fit: `fingerprint`) into `out` as pass 2 would have stored them (f16
+/// with the same fall-back to f32 past its range, f32, or the spill). The
+/// negative samples the tiles counted are noted when pass 2 counts them.
+#[allow(clippy::too_many_arguments)]
+fn read_tiles(
+    plan: &Plan,
+    opts: &CompressOptions,
+    out: &mut Outputs,
+    negatives: &mut Negatives,
+    fingerprint: u64,
+    paths: &[PathBuf],
+    progress: &dyn Progress,
+) -> Result<(Vec<u32>, Quantization)> {
+    let ds = plan.source.ds;
+    let (w, h) = (ds.width, ds.height);
+    let per_pixel = plan.sets * plan.p;
+    let mut chosen_slot: Vec<u32> = zeroed(w * h, "the chosen slots")?;
+    let mut quantization = opts.settings.quantization;
+    let mut values = Vec::new();
+    // An 8-bit model read in bands: the tiles are its spill.
+    let spilled = quantization.is_8bit() && plan.source.bands.len() != 1;
+    let (mut segments, mut scans) = (Vec::new(), Vec::new());
+    for attempt in 0..2 {
+        let f16 = attempt == 0 && quantization == Quantization::F16;
+        let (mut overflow, mut largest) = (false, 0.0f32);
+        let mut next_row = 0usize;
+        let mut clamped = 0usize;
+        progress.begin("reading row tiles", (w * h) as u64);
+        for path in paths {
+            let mut r = tiles::TileReader::open(path)?;
+            let t = r.header;
+            let shown = crate::error::escaped(path);
+            if t.width != w || t.per_pixel != per_pixel || t.fingerprint != fingerprint {
+                return Err(Error::Invalid(format!(
+                    "row tile {shown} was made by another fit ({} pixels a row, {} values a \
+                     pixel; this fit makes {w} and {per_pixel}, or other bases): make every \
+                     tile with the same dataset, options and eigenlight build",
+                    t.width, t.per_pixel
+                )));
+            }
+            if t.first_row != next_row || t.rows == 0 || t.first_row + t.rows > h {
+                return Err(Error::Invalid(format!(
+                    "row tile {shown} holds rows {}..{}, but the next rows are {next_row}..: \
+                     give the tiles of rows 0..{h} in order, each row once",
+                    t.first_row,
+                    t.first_row + t.rows
+                )));
+            }
+            let first = t.first_row * w;
+            let npx = t.rows * w;
+            r.slots(path, &mut chosen_slot[first..first + npx])?;
+            next_row = t.first_row + t.rows;
+            clamped += r.negatives;
+            if spilled {
+                // Read in place by the encoding, its ranges from the trailer.
+                scans.push(r.scan.clone());
+                segments.push(r.into_segment(first * per_pixel));
+                progress.advance(npx as u64);
+                continue;
+            }
+            // The values a piece of rows at a time (a spill's band, or a
+            // slice of the image's arrays).
+            let piece_rows = (SPILL_READ_BYTES / (w * per_pixel * 4).max(1)).clamp(1, t.rows);
+            for y in (t.first_row..t.first_row + t.rows).step_by(piece_rows) {
+                progress.checkpoint()?;
+                let n = piece_rows.min(t.first_row + t.rows - y) * w;
+                let range = y * w * per_pixel..(y * w + n) * per_pixel;
+                if f16 {
+                    values.resize(n * per_pixel, 0.0f32);
+                    r.values(path, &mut values)?;
+                    let big = values.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+                    if big.is_nan() || big > F16_LARGEST {
+                        overflow = true;
+                        largest = largest.max(if big.is_finite() { big } else { f32::MAX });
+                    }
+                    use half::slice::HalfFloatSliceExt;
+                    out.coefficients_f16[range].convert_from_f32_slice(&values);
+                } else {
+                    r.values(path, &mut out.coefficients_f32[range])?;
+                }
+                progress.advance(n as u64);
+            }
+        }
+        progress.end();
+        if next_row != h {
+            return Err(Error::Invalid(format!(
+                "the row tiles cover rows 0..{next_row} of {h}: give the tiles of every row"
+            )));
+        }
+        if attempt == 0 && negatives.in_pass_2 {
+            negatives.clamped = clamped;
+            note_negatives(progress, clamped);
+        }
+        if spilled {
+            out.spill = Some(CoefficientSpill::over_tiles(
+                per_pixel,
+                plan.p,
+                std::mem::take(&mut segments),
+                &scans,
+            ));
+        }
+        if !overflow {
+            break;
+        }
+        progress.note(&format!(
+            "coefficients reach {largest:.4e}, past the f16 range (±65504): stored as f32 instead \
+             (or scale the input images down)"
+        ));
+        quantization = Quantization::F32;
+        out.coefficients_f16 = Vec::new();
+        out.coefficients_f32 = zeroed(plan.len, "the coefficients")?;
+    }
+    Ok((chosen_slot, quantization))
 }
 
 /// The coefficients as the model stores them: 8-bit codes (a coded

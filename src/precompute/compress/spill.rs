@@ -14,7 +14,7 @@ use super::*;
 /// the file fresh pages (3.8 s of a 12 Mpx dome's 11.9 s projection when
 /// it was done in line, both cores waiting on one).
 pub(super) struct CoefficientSpill {
-    file: std::fs::File,
+    file: SpillStorage,
     /// Values a pixel (sets × P).
     per_pixel: usize,
     p: usize,
@@ -25,6 +25,22 @@ pub(super) struct CoefficientSpill {
     not_finite: Option<usize>,
     /// The writing thread, while bands are put.
     writer: Option<SpillWriter>,
+}
+
+/// Where a spill's values lie: its own temporary file, or the row tiles'
+/// files that made them ([`CoefficientSpill::over_tiles`]).
+enum SpillStorage {
+    Own(std::fs::File),
+    Tiles(Vec<SpillSegment>),
+}
+
+/// A row tile's values as part of a spill: values `first ..
+/// first + len` (of all the image's) at byte `offset` of `file`.
+pub(super) struct SpillSegment {
+    pub file: std::fs::File,
+    pub first: usize,
+    pub len: usize,
+    pub offset: u64,
 }
 
 /// The thread that scans and writes the bands [`CoefficientSpill::put`]
@@ -44,11 +60,11 @@ struct SpillBand {
 
 /// What the writer found in the values: their ranges and the first that
 /// was not finite.
-#[derive(Default)]
-struct SpillScan {
-    lo: Vec<f32>,
-    hi: Vec<f32>,
-    not_finite: Option<usize>,
+#[derive(Debug, Default, Clone, PartialEq)]
+pub(super) struct SpillScan {
+    pub lo: Vec<f32>,
+    pub hi: Vec<f32>,
+    pub not_finite: Option<usize>,
 }
 
 /// Bytes of f32 values read back at a time when encoding, by all threads.
@@ -74,7 +90,7 @@ impl CoefficientSpill {
                 use std::io::{Seek, SeekFrom, Write};
                 let mut scan = SpillScan::default();
                 for band in received {
-                    scan.take(&band, per_pixel, p);
+                    scan.take(band.first_pixel, &band.values, &band.clusters, per_pixel, p);
                     written.seek(SeekFrom::Start((band.first_pixel * per_pixel * 4) as u64))?;
                     written.write_all(bytemuck::cast_slice(&band.values))?;
                     // The caller may have stopped (an error): no one to take it.
@@ -84,7 +100,7 @@ impl CoefficientSpill {
             })
             .map_err(Self::io)?;
         Ok(CoefficientSpill {
-            file,
+            file: SpillStorage::Own(file),
             per_pixel,
             p,
             lo: Vec::new(),
@@ -96,6 +112,33 @@ impl CoefficientSpill {
                 thread,
             }),
         })
+    }
+
+    /// The values the row tiles `segments` hold (covering every value in
+    /// order), with their ranges and first value not finite merged from
+    /// the tiles' `scans`: read in place, not copied.
+    pub(super) fn over_tiles(
+        per_pixel: usize,
+        p: usize,
+        segments: Vec<SpillSegment>,
+        scans: &[SpillScan],
+    ) -> Self {
+        let groups = scans.iter().map(|s| s.lo.len()).max().unwrap_or(0);
+        let mut lo = vec![f32::INFINITY; groups];
+        let mut hi = vec![f32::NEG_INFINITY; groups];
+        for s in scans {
+            lo.iter_mut().zip(&s.lo).for_each(|(a, &b)| *a = a.min(b));
+            hi.iter_mut().zip(&s.hi).for_each(|(a, &b)| *a = a.max(b));
+        }
+        CoefficientSpill {
+            file: SpillStorage::Tiles(segments),
+            per_pixel,
+            p,
+            lo,
+            hi,
+            not_finite: scans.iter().filter_map(|s| s.not_finite).min(),
+            writer: None,
+        }
     }
 
     pub(super) fn io(e: std::io::Error) -> Error {
@@ -182,9 +225,36 @@ impl CoefficientSpill {
     /// by several threads at once, each at its own offset (read in line, one
     /// piece after another, the file's 1.4 GB of a 12 Mpx dome kept a core
     /// waiting).
-    fn read_at(file: &std::fs::File, first: usize, out: &mut [f32]) -> Result<()> {
-        crate::files::read_at(file, (first * 4) as u64, bytemuck::cast_slice_mut(out))
-            .map_err(Self::io)
+    fn read_at(file: &SpillStorage, first: usize, out: &mut [f32]) -> Result<()> {
+        let segments = match file {
+            SpillStorage::Own(f) => {
+                return crate::files::read_at(f, (first * 4) as u64, bytemuck::cast_slice_mut(out))
+                    .map_err(Self::io);
+            }
+            SpillStorage::Tiles(segments) => segments,
+        };
+        // The tiles' pieces of first .. first + out.len(), in order.
+        let mut at = first;
+        let mut rest = out;
+        let start = segments.partition_point(|s| s.first + s.len <= first);
+        for s in &segments[start..] {
+            if rest.is_empty() {
+                break;
+            }
+            let n = (s.first + s.len - at).min(rest.len());
+            let (piece, tail) = rest.split_at_mut(n);
+            let offset = s.offset + ((at - s.first) * 4) as u64;
+            crate::files::read_at(&s.file, offset, bytemuck::cast_slice_mut(piece))
+                .map_err(|e| Error::Invalid(format!("cannot read a row tile back: {e}")))?;
+            (at, rest) = (at + n, tail);
+        }
+        if !rest.is_empty() {
+            return Err(Error::Invalid(format!(
+                "the row tiles end at value {at}, before the {} asked for",
+                at + rest.len()
+            )));
+        }
+        Ok(())
     }
 
     /// The 8-bit codes of all `len` values, with the scales of `lo`..`hi`.
@@ -245,22 +315,23 @@ impl CoefficientSpill {
 }
 
 impl SpillScan {
-    /// Widens the ranges by a band's values and notes the first value that
-    /// is not finite.
-    fn take(&mut self, band: &SpillBand, per_pixel: usize, p: usize) {
-        let values = &band.values;
+    /// Widens the ranges by the values of pixels from `first_pixel` on
+    /// (their `clusters`: empty, all 0) and notes the first value that is
+    /// not finite.
+    pub(super) fn take(
+        &mut self,
+        first_pixel: usize,
+        values: &[f32],
+        clusters: &[u16],
+        per_pixel: usize,
+        p: usize,
+    ) {
         if self.not_finite.is_none()
             && let Some(i) = values.iter().position(|v| !v.is_finite())
         {
-            self.not_finite = Some(band.first_pixel * per_pixel + i);
+            self.not_finite = Some(first_pixel * per_pixel + i);
         }
-        let groups = band
-            .clusters
-            .iter()
-            .map(|&c| c as usize + 1)
-            .max()
-            .unwrap_or(1)
-            * p;
+        let groups = clusters.iter().map(|&c| c as usize + 1).max().unwrap_or(1) * p;
         if self.lo.len() < groups {
             self.lo.resize(groups, f32::INFINITY);
             self.hi.resize(groups, f32::NEG_INFINITY);
@@ -269,7 +340,7 @@ impl SpillScan {
             values,
             p,
             per_pixel / p,
-            &band.clusters,
+            clusters,
             &mut self.lo,
             &mut self.hi,
         );
