@@ -310,6 +310,23 @@ mod tests {
                 .unwrap()
         );
         let staged = ds.with_stage(&stage, StageValues::Codes).unwrap();
+        // Another file, or a folder, is never written as a stage.
+        let other = work.path().join("notes.txt");
+        std::fs::write(&other, "a file of the user's").unwrap();
+        let e = ds
+            .stage_images_into(&other, StageValues::Codes, &[0], 1 << 20, &Silent)
+            .unwrap_err();
+        assert!(e.to_string().contains("left as it is"), "{e}");
+        assert_eq!(std::fs::read(&other).unwrap(), b"a file of the user's");
+        let e = ds
+            .stage_images_into(work.path(), StageValues::Codes, &[0], 1 << 20, &Silent)
+            .unwrap_err();
+        assert!(e.to_string().contains("not a plain file"), "{e}");
+        // A stage sized as codes is not taken for f16.
+        let e = ds
+            .stage_images_into(&stage, StageValues::Half, &[0], 1 << 20, &Silent)
+            .unwrap_err();
+        assert!(e.to_string().contains("as f16"), "{e}");
         assert_eq!(
             staged.read_band(3, 5, 1, &Silent).unwrap().images,
             ds.read_band(3, 5, 1, &Silent).unwrap().images

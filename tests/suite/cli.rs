@@ -3224,6 +3224,11 @@ fn a_capture_staged_and_compressed_in_row_tiles_is_the_whole_model() {
         run(d, &all)
     };
     with(&["-o", "whole.safetensors"]).succeeds();
+    // A stage is written in place: another file is never taken for one.
+    let model = std::fs::read(d.join("whole.safetensors")).unwrap();
+    with(&["--stage", "whole.safetensors", "--stage-part", "0/2"])
+        .fails_with(&["whole.safetensors", "left as it is"]);
+    assert_eq!(std::fs::read(d.join("whole.safetensors")).unwrap(), model);
     for k in ["0/2", "1/2"] {
         with(&["--stage", "st", "--stage-part", k]).succeeds();
     }

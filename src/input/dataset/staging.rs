@@ -378,6 +378,17 @@ impl Dataset {
             ));
         }
         let decoders = self.stage_decoders(budget_bytes)?;
+        // A stage is written in place (its parts side by side, no temporary
+        // file), so only a new file or one this stage already sized is
+        // taken: never another file's bytes, nor a device or a pipe.
+        if let Ok(meta) = std::fs::metadata(path)
+            && !meta.is_file()
+        {
+            return Err(Error::Invalid(format!(
+                "stage {} is not a plain file: give a new file's name",
+                escaped(path)
+            )));
+        }
         let file = std::fs::OpenOptions::new()
             .read(true)
             .write(true)
@@ -387,6 +398,17 @@ impl Dataset {
             .map_err(|e| Error::io(path, e))?;
         let len = self.stage_file_bytes(values);
         let had = file.metadata().map_err(|e| Error::io(path, e))?.len();
+        if had != 0 && had != len {
+            return Err(Error::Invalid(format!(
+                "{} holds {had} bytes, not a stage of these {} {}×{} images as {} ({len} bytes): \
+                 it is left as it is; give a new file's name for the stage",
+                escaped(path),
+                self.len(),
+                self.width,
+                self.height,
+                values.name()
+            )));
+        }
         if had < len {
             file.set_len(len).map_err(|e| Error::io(path, e))?;
         }
