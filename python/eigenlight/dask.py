@@ -212,7 +212,6 @@ def _tiled_plan(dataset: str, native: tuple) -> Dict[str, Any]:
 
 def _tiled_stage(dataset: str, native: tuple, stage: str, values: str, images: List[int]) -> Dict[str, Any]:
     start = time.perf_counter()
-    os.makedirs(os.path.dirname(stage), exist_ok=True)
     whole = _eigenlight.stage_images(dataset, *native, stage, values, images)
     return {"step": "stage", "images": len(images), "whole": whole,
             "seconds": time.perf_counter() - start, "worker": _worker()}
@@ -221,7 +220,6 @@ def _tiled_stage(dataset: str, native: tuple, stage: str, values: str, images: L
 def _tiled_tile(dataset: str, native: tuple, stage: Optional[str], values: str,
                 first_row: int, rows: int, output: str) -> Dict[str, Any]:
     start = time.perf_counter()
-    os.makedirs(os.path.dirname(output), exist_ok=True)
     t = _eigenlight.compress_tile(dataset, *native, stage, values, first_row, rows, output)
     return {"step": "tile", **t, "seconds": time.perf_counter() - start, "worker": _worker()}
 
@@ -238,6 +236,10 @@ def _tiled_assemble(dataset: str, native: tuple, stage: Optional[str], values: s
             "width": model.width, "height": model.height, "lights": model.lights,
             "components": model.components, "clusters": model.clusters,
             "bytes_per_pixel": model.bytes_per_pixel}
+
+
+def _make_work(folder: str) -> None:
+    os.makedirs(folder, exist_ok=True)
 
 
 def _remove(folder: str) -> None:
@@ -361,6 +363,10 @@ def compress_tiled(
             return f
 
         try:
+            # Made once, here; the tasks never make it again, so one still
+            # running after a failure (Dask cannot stop a running task)
+            # fails on the removed folder instead of leaving files behind.
+            submit(_make_work, work).result()
             stage, values = None, plan["stage_values"] or "codes"
             if plan["stage_values"] is not None:
                 groups = _parts(plan["lights"], stage_parts or workers)

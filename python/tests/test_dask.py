@@ -179,3 +179,16 @@ def test_a_tiled_capture_that_fails_says_why_and_leaves_nothing(big_dome, client
         eld.compress_tiled(big_dome, out, client=client, tiles=0)
     with pytest.raises(TypeError, match="colour"):
         eld.compress_tiled(big_dome, out, client=client, colour="joint")
+
+
+def test_a_task_left_running_after_a_failure_leaves_nothing(big_dome, tmp_path):
+    """A tile task that runs on after the call removed its work folder (Dask
+    cannot stop a running task) fails there; it makes no folder again."""
+    gone = tmp_path / "removed-work"
+    native = eld._native(dict(memory=16, choose="off"))
+    with pytest.raises((ValueError, OSError), match="removed-work"):
+        eld._tiled_tile(str(big_dome), native, None, "codes", 0, 10, str(gone / "tile-00000.bin"))
+    assert not gone.exists()
+    with pytest.raises((ValueError, OSError), match="removed-work"):
+        eld._tiled_stage(str(big_dome), native, str(gone / "stage-codes.bin"), "codes", [0])
+    assert not gone.exists()
