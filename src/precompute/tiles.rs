@@ -304,6 +304,13 @@ mod tests {
             .stage_images_into(&stage, StageValues::Codes, &[6], 1 << 20, &Silent)
             .unwrap_err();
         assert!(e.to_string().contains("0 to 5"), "{e}");
+        // Read before every part has ended: refused, naming the first
+        // image missing.
+        let e = ds.with_stage(&stage, StageValues::Codes).unwrap_err();
+        assert!(
+            e.to_string().contains("4 of 6 missing (the first: image 2"),
+            "{e}"
+        );
         // Staged values read back as decoding gives them.
         assert!(
             ds.stage_images_into(&stage, StageValues::Codes, &[2, 3, 4, 5], 1 << 20, &Silent)

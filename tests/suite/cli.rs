@@ -3229,9 +3229,11 @@ fn a_capture_staged_and_compressed_in_row_tiles_is_the_whole_model() {
     with(&["--stage", "whole.safetensors", "--stage-part", "0/2"])
         .fails_with(&["whole.safetensors", "left as it is"]);
     assert_eq!(std::fs::read(d.join("whole.safetensors")).unwrap(), model);
-    for k in ["0/2", "1/2"] {
-        with(&["--stage", "st", "--stage-part", k]).succeeds();
-    }
+    with(&["--stage", "st", "--stage-part", "1/2"]).succeeds();
+    // A tile before every part has staged its images: refused, no tile.
+    with(&["--stage", "st", "--tile", "0/3", "-o", "early"]).fails_with(&["6 of 12 missing"]);
+    assert!(!d.join("early").exists());
+    with(&["--stage", "st", "--stage-part", "0/2"]).succeeds();
     let mut tiles = Vec::new();
     for k in 0..3 {
         let name = format!("t{k}");

@@ -138,6 +138,17 @@ impl StagedImages {
         }
     }
 
+    /// Writes `bytes` at byte `offset` of the file.
+    fn write_at(&self, offset: u64, bytes: &[u8]) -> std::io::Result<()> {
+        use std::io::{Seek, SeekFrom, Write};
+        let mut f = self
+            .file
+            .lock()
+            .map_err(|_| std::io::Error::other("the staged images' file lock was poisoned"))?;
+        f.seek(SeekFrom::Start(offset))?;
+        f.write_all(bytes)
+    }
+
     /// The file's writes flushed to its disk (a stage other processes read).
     fn sync(&self) -> std::io::Result<()> {
         match self.file.lock() {
@@ -343,8 +354,16 @@ impl Dataset {
         Ok((budget_bytes / decode).clamp(1, rayon::current_num_threads().max(1)))
     }
 
-    /// Bytes of a stage file of every image as `values`.
+    /// Bytes of a stage file of every image as `values`: the images, then
+    /// a byte an image, 1 once that image is in the file
+    /// ([`Dataset::stage_images_into`] sets it, [`Dataset::with_stage`]
+    /// checks it).
     pub fn stage_file_bytes(&self, values: StageValues) -> u64 {
+        self.stage_images_bytes(values) + self.len() as u64
+    }
+
+    /// Bytes of the images in a stage file (where the marks begin).
+    fn stage_images_bytes(&self, values: StageValues) -> u64 {
         (self.width as u64) * (self.height as u64) * 3 * values.bytes() as u64 * self.len() as u64
     }
 
@@ -417,13 +436,25 @@ impl Dataset {
         let whole = self.stage_into(&store, indices, decoders, progress)?;
         progress.end();
         store.sync().map_err(|e| Error::io(path, e))?;
+        if whole {
+            // The images' marks only once their bytes are on the disk: a
+            // stage read before every part has ended is refused, not read
+            // as zeros.
+            let marks = self.stage_images_bytes(values);
+            for &i in indices {
+                store
+                    .write_at(marks + i as u64, &[1])
+                    .map_err(|e| Error::io(path, e))?;
+            }
+            store.sync().map_err(|e| Error::io(path, e))?;
+        }
         Ok(whole)
     }
 
     /// The dataset reading its images from the stage file `path` that
     /// [`Dataset::stage_images_into`] filled with every image as `values`
-    /// (instead of decoding them): the file's length is checked, not its
-    /// contents.
+    /// (instead of decoding them): the file's length and every image's mark
+    /// are checked, not the images' values.
     pub fn with_stage(&self, path: &Path, values: StageValues) -> Result<Dataset> {
         if values == StageValues::Codes && !self.integer_images() {
             return Err(Error::Invalid(
@@ -442,6 +473,19 @@ impl Dataset {
                 self.width,
                 self.height,
                 values.name()
+            )));
+        }
+        let mut marks = vec![0u8; self.len()];
+        crate::files::read_at(&file, self.stage_images_bytes(values), &mut marks)
+            .map_err(|e| Error::io(path, e))?;
+        let missing: Vec<usize> = (0..self.len()).filter(|&i| marks[i] != 1).collect();
+        if let Some(first) = missing.first() {
+            return Err(Error::Invalid(format!(
+                "stage file {} does not hold every image yet: {} of {} missing (the first: \
+                 image {first}, from 0): let every stage part end first, or stage them again",
+                escaped(path),
+                missing.len(),
+                self.len()
             )));
         }
         let all: Vec<usize> = (0..self.len()).collect();
