@@ -143,7 +143,7 @@ pub struct Args {
     pub stage: Option<PathBuf>,
     /// Step 1: decode part K of N of the images (K = 0 to N-1) into
     /// `--stage`; the N parts may run at once on different machines.
-    #[arg(long, value_name = "K/N", value_parser = part_of, requires = "stage", help_heading = "Row tiles")]
+    #[arg(long, value_name = "K/N", value_parser = part_of, requires = "stage", conflicts_with = "output", help_heading = "Row tiles")]
     pub stage_part: Option<(usize, usize)>,
     /// How the stage holds a value: codes (8-bit images), f16 (16-bit) or
     /// f32 (float). Default: codes for 8/16-bit images (a part that meets a

@@ -3277,6 +3277,16 @@ fn a_capture_staged_and_compressed_in_row_tiles_is_the_whole_model() {
     with(&["--stage", "st", "--stage-part", "0/13"]).fails_with(&["12 images"]);
     with(&["--tile", "0/2"]).fails_with(&["--output"]);
     with(&["--stage-part", "0/2"]).fails_with(&["--stage"]);
+    // A stage part writes no model: an --output would be ignored, so it is refused.
+    with(&[
+        "--stage",
+        "st",
+        "--stage-part",
+        "0/2",
+        "-o",
+        "m.safetensors",
+    ])
+    .fails_with(&["--stage-part", "--output"]);
     with(&[
         "--stage",
         "st",

@@ -368,6 +368,21 @@ const GRAM_BATCH: usize = 1024;
 /// The largest finite f16 value.
 const F16_LARGEST: f32 = 65504.0;
 
+/// How far `values` reach past f16 when they do not fit it: their largest
+/// magnitude, or `f32::MAX` for one that is not finite (NaN included,
+/// which `f32::max` alone would pass over: stored as f16 it would go
+/// unnoticed, while the f32 fall-back's check names it).
+fn past_f16(values: &[f32]) -> Option<f32> {
+    let mut big = 0.0f32;
+    for v in values {
+        if !v.is_finite() {
+            return Some(f32::MAX);
+        }
+        big = big.max(v.abs());
+    }
+    (big > F16_LARGEST).then_some(big)
+}
+
 /// A zeroed vector of `len` values, or an error naming `what` when the
 /// memory cannot be had (instead of aborting the process).
 fn zeroed<T: Clone + Default>(len: usize, what: &str) -> Result<Vec<T>> {
@@ -479,6 +494,17 @@ pub fn reconstruct_maps(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn values_past_f16_include_the_ones_not_finite() {
+        assert_eq!(past_f16(&[1.0, -65504.0, 0.0]), None);
+        assert_eq!(past_f16(&[]), None);
+        assert_eq!(past_f16(&[1.0, -7.0e4]), Some(7.0e4));
+        // NaN first, after a value, or last: f32::max alone passes it over.
+        for values in [[f32::NAN, 1.0], [1.0, f32::NAN], [f32::INFINITY, 2.0]] {
+            assert_eq!(past_f16(&values), Some(f32::MAX), "{values:?}");
+        }
+    }
 
     #[test]
     fn a_pfm_sample_gathered_from_the_files_fits_the_model_of_the_bands() {

@@ -1021,10 +1021,8 @@ impl Pass2<'_, '_> {
                     |(mt, maps, tmp, nn), (ci, (chunk, chosen))| {
                         tmp.resize(chunk.len(), 0.0f32);
                         project(ci, tmp, chosen, mt, maps, nn);
-                        let big = tmp.iter().fold(0.0f32, |m, v| m.max(v.abs()));
-                        if big.is_nan() || big > F16_LARGEST {
+                        if let Some(big) = past_f16(tmp) {
                             overflow.store(true, Ordering::Relaxed);
-                            let big = if big.is_finite() { big } else { f32::MAX };
                             largest.fetch_max(big.to_bits(), Ordering::Relaxed);
                         }
                         use half::slice::HalfFloatSliceExt;
@@ -1147,10 +1145,9 @@ fn read_tiles(
                 if f16 {
                     values.resize(n * per_pixel, 0.0f32);
                     r.values(path, &mut values)?;
-                    let big = values.iter().fold(0.0f32, |m, v| m.max(v.abs()));
-                    if big.is_nan() || big > F16_LARGEST {
+                    if let Some(big) = past_f16(&values) {
                         overflow = true;
-                        largest = largest.max(if big.is_finite() { big } else { f32::MAX });
+                        largest = largest.max(big);
                     }
                     use half::slice::HalfFloatSliceExt;
                     out.coefficients_f16[range].convert_from_f32_slice(&values);
