@@ -171,6 +171,8 @@ def compress_dataset(
     progress: Optional[Any] = None,
 ) -> Model:
     """See eigenlight.compress_dataset."""
+def row_tiles(n: int, count: int) -> list[tuple[int, int]]:
+    """`count` runs of 0..n as (first, length), none empty."""
 def tiling_plan(
     path: str, encoding: _Encoding, drop_below_horizon: bool, options: dict[str, Any],
 ) -> dict[str, Any]:

@@ -262,13 +262,6 @@ def _client(client: Union["distributed.Client", str, None]) -> tuple:
     return client, None
 
 
-def _parts(n: int, count: int) -> List[tuple]:
-    """``count`` runs of 0..n as (first, length), as even as whole items
-    allow, none empty (the library's row_tiles)."""
-    count = max(1, min(count, n))
-    return [(i * n // count, (i + 1) * n // count - i * n // count) for i in range(count)]
-
-
 def compress_tiled(
     dataset: PathLike,
     output: PathLike,
@@ -369,7 +362,7 @@ def compress_tiled(
             submit(_make_work, work).result()
             stage, values = None, plan["stage_values"] or "codes"
             if plan["stage_values"] is not None:
-                groups = _parts(plan["lights"], stage_parts or workers)
+                groups = _eigenlight.row_tiles(plan["lights"], stage_parts or workers)
                 for attempt in (values, "f16"):
                     stage = os.path.join(work, f"stage-{attempt}.bin")
                     futures = [submit(_tiled_stage, dataset_s, native, stage, attempt,
@@ -382,7 +375,7 @@ def compress_tiled(
                         break
                     # A picture that is not 8-bit: the whole stage in f16.
                     submit(os.remove, stage).result()
-            rows = _parts(plan["height"], tiles or workers)
+            rows = _eigenlight.row_tiles(plan["height"], tiles or workers)
             paths = [os.path.join(work, f"tile-{i:05d}.bin") for i in range(len(rows))]
             futures = [submit(_tiled_tile, dataset_s, native, stage, values, r0, n, path,
                               key=f"eigenlight-tile-{run}-{i}")

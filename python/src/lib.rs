@@ -1318,6 +1318,30 @@ fn on_stage(
     py.detach(|| ds.with_stage(&stage, values)).map_err(py_err)
 }
 
+/// The request and the dataset (read from its stage, when given) of a
+/// tiled compression's tile or assembly step.
+fn staged_request(
+    py: Python<'_>,
+    path: &Path,
+    encoding: &str,
+    drop_below_horizon: bool,
+    options: CompressArgs,
+    stage: Option<PathBuf>,
+    stage_values: &str,
+) -> PyResult<(Request, Dataset)> {
+    let request = options.request()?;
+    let ds = open_dataset(py, path, encoding, drop_below_horizon)?;
+    Ok((request, on_stage(py, ds, stage, stage_values)?))
+}
+
+/// `count` runs of `0..n` as (first, length), as even as whole items allow,
+/// none empty: the library's row tiles, for the stage parts and the tiles
+/// of `eigenlight.dask.compress_tiled`.
+#[pyfunction]
+fn row_tiles(n: usize, count: usize) -> Vec<(usize, usize)> {
+    tiles::row_tiles(n, count)
+}
+
 /// What a tiled compression of a dataset needs to know first: its size,
 /// its lights and how it is staged; see `eigenlight.dask.compress_tiled`.
 #[pyfunction]
@@ -1388,9 +1412,15 @@ fn compress_tile<'py>(
     rows: usize,
     output: PathBuf,
 ) -> PyResult<Bound<'py, pyo3::types::PyDict>> {
-    let request = options.request()?;
-    let ds = open_dataset(py, &path, encoding, drop_below_horizon)?;
-    let ds = on_stage(py, ds, stage, stage_values)?;
+    let (request, ds) = staged_request(
+        py,
+        &path,
+        encoding,
+        drop_below_horizon,
+        options,
+        stage,
+        stage_values,
+    )?;
     let t = interruptible(py, None, |p| {
         tiles::compress_tile(&ds, &request, first_row, rows, &output, p)
     })?;
@@ -1416,9 +1446,15 @@ fn compress_from_tiles(
     stage_values: &str,
     tiles: Vec<PathBuf>,
 ) -> PyResult<PyModel> {
-    let request = options.request()?;
-    let ds = open_dataset(py, &path, encoding, drop_below_horizon)?;
-    let ds = on_stage(py, ds, stage, stage_values)?;
+    let (request, ds) = staged_request(
+        py,
+        &path,
+        encoding,
+        drop_below_horizon,
+        options,
+        stage,
+        stage_values,
+    )?;
     let made = interruptible(py, None, |p| {
         tiles::compress_from_tiles(&ds, &request, &tiles, p)
     })?;
@@ -1897,6 +1933,7 @@ fn _eigenlight(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(compress, m)?)?;
     m.add_function(wrap_pyfunction!(compress_dataset, m)?)?;
     m.add_function(wrap_pyfunction!(tiling_plan, m)?)?;
+    m.add_function(wrap_pyfunction!(row_tiles, m)?)?;
     m.add_function(wrap_pyfunction!(stage_images, m)?)?;
     m.add_function(wrap_pyfunction!(compress_tile, m)?)?;
     m.add_function(wrap_pyfunction!(compress_from_tiles, m)?)?;

@@ -391,11 +391,7 @@ impl Dataset {
                 self.len().saturating_sub(1)
             )));
         }
-        if values == StageValues::Codes && !self.integer_images() {
-            return Err(Error::Invalid(
-                "float images cannot be staged as 8-bit codes: stage them as f32".into(),
-            ));
-        }
+        self.check_stage_values(values)?;
         let decoders = self.stage_decoders(budget_bytes)?;
         // A stage is written in place (its parts side by side, no temporary
         // file), so only a new file or one this stage already sized is
@@ -451,16 +447,23 @@ impl Dataset {
         Ok(whole)
     }
 
-    /// The dataset reading its images from the stage file `path` that
-    /// [`Dataset::stage_images_into`] filled with every image as `values`
-    /// (instead of decoding them): the file's length and every image's mark
-    /// are checked, not the images' values.
-    pub fn with_stage(&self, path: &Path, values: StageValues) -> Result<Dataset> {
+    /// Refuses 8-bit codes for float images (what a stage of them cannot
+    /// hold).
+    fn check_stage_values(&self, values: StageValues) -> Result<()> {
         if values == StageValues::Codes && !self.integer_images() {
             return Err(Error::Invalid(
                 "float images cannot be staged as 8-bit codes: stage them as f32".into(),
             ));
         }
+        Ok(())
+    }
+
+    /// The dataset reading its images from the stage file `path` that
+    /// [`Dataset::stage_images_into`] filled with every image as `values`
+    /// (instead of decoding them): the file's length and every image's mark
+    /// are checked, not the images' values.
+    pub fn with_stage(&self, path: &Path, values: StageValues) -> Result<Dataset> {
+        self.check_stage_values(values)?;
         let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
         let len = file.metadata().map_err(|e| Error::io(path, e))?.len();
         let want = self.stage_file_bytes(values);
