@@ -57,6 +57,15 @@ pub struct Args {
         value_parser = super::args::memory_mib()
     )]
     pub memory: usize,
+    /// Project every pixel from every Nth node of the light grid a side
+    /// (and the last), 1 to 4, or `auto`: 1 fits each pixel's planes to all
+    /// resolution² nodes; more relights it under fewer nodes (a fourth at
+    /// 2, the time falling with them) and predicts the same planes from
+    /// them by a map fitted on the sampled pixels; auto takes the largest
+    /// whose held-out error adds at most 5 % to the basis' own at the
+    /// nodes.
+    #[arg(long, default_value = "auto", value_parser = parse_stride)]
+    pub node_stride: Stride,
     /// Print a JSON summary on stdout.
     #[arg(long)]
     pub json: bool,
@@ -67,6 +76,23 @@ pub struct Args {
 pub enum Layout {
     Image,
     Deepzoom,
+}
+
+/// `--node-stride`: a stride, or chosen from the model's data.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Stride(Option<usize>);
+
+fn parse_stride(s: &str) -> std::result::Result<Stride, String> {
+    let most = relight_format::MAX_NODE_STRIDE;
+    if s.eq_ignore_ascii_case("auto") {
+        return Ok(Stride(None));
+    }
+    match s.parse() {
+        Ok(n) if (1..=most).contains(&n) => Ok(Stride(Some(n))),
+        _ => Err(format!(
+            "{s:?}: give 1 to {most} (every Nth node a side) or auto"
+        )),
+    }
 }
 
 /// `--planes`: a count, or chosen from the model's data.
@@ -93,6 +119,7 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
             Layout::Deepzoom => RelightLayout::DeepZoom,
         },
         memory_budget: eigenlight::input::dataset::memory_budget_bytes(a.memory)?,
+        node_stride: a.node_stride.0,
     };
     // Option errors before the model is read.
     opts.check()?;
@@ -141,6 +168,8 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
             "energy": summary.energy,
             "node_psnr_db": summary.node_psnr_db,
             "sampled_pixels": summary.sampled_pixels,
+            "projection_nodes": summary.projection_nodes,
+            "node_stride": summary.node_stride,
             "bytes": summary.bytes(),
             "files": summary.files.iter().map(|(p, n)| json!({"path": p, "bytes": n})).collect::<Vec<_>>(),
         }));

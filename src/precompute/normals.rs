@@ -266,13 +266,47 @@ fn solve(dirs: &[Vector3<f64>], y: &[f64], weight: &[f64]) -> Option<Vector3<f64
     ata.try_inverse().map(|inv| inv * aty)
 }
 
+/// `weight`: 1 for the samples of ranks `kept` of `y` (darkest first, by
+/// `f64::total_cmp`, ties by index), 0 for the others. Two selections, not
+/// a sort: only the set is used (the sort was a fifth of an export's
+/// normals).
+fn mark_kept(
+    y: &[f64],
+    kept: std::ops::Range<usize>,
+    order: &mut Vec<(i64, u32)>,
+    weight: &mut Vec<f64>,
+) {
+    let m = y.len();
+    // Keys that order as `total_cmp` does (its own transformation of the bits).
+    order.clear();
+    order.extend(y.iter().enumerate().map(|(i, v)| {
+        let bits = v.to_bits() as i64;
+        (bits ^ (((bits >> 63) as u64) >> 1) as i64, i as u32)
+    }));
+    let start = kept.start.min(m);
+    if start > 0 && start < m {
+        order.select_nth_unstable(start);
+    }
+    let rest = &mut order[start..];
+    let len = kept.end.saturating_sub(start).min(rest.len());
+    if len > 0 && len < rest.len() {
+        rest.select_nth_unstable(len);
+    }
+    weight.clear();
+    weight.resize(m, 0.0);
+    for &(_, i) in &rest[..len] {
+        weight[i as usize] = 1.0;
+    }
+}
+
 /// One thread's buffers for [`fit_pixel`], reused from pixel to pixel.
 #[derive(Debug, Default)]
 struct Scratch {
     /// Luminance per sample.
     y: Vec<f64>,
-    /// Sample indices, darkest first.
-    order: Vec<usize>,
+    /// (luminance key, sample) of each sample: ordered as the luminance by
+    /// `total_cmp`, ties by the sample's index.
+    order: Vec<(i64, u32)>,
     /// Current weight per sample.
     weight: Vec<f64>,
     /// 1 for the samples the trimming kept.
@@ -306,14 +340,7 @@ fn fit_pixel(
         rgb.iter()
             .map(|c| c.iter().zip(LUMA).map(|(v, l)| v * l).sum::<f64>()),
     );
-    order.clear();
-    order.extend(0..m);
-    order.sort_by(|&a, &b| y[a].total_cmp(&y[b]).then(a.cmp(&b)));
-    weight.clear();
-    weight.resize(m, 0.0);
-    for &i in &order[kept] {
-        weight[i] = 1.0;
-    }
+    mark_kept(y, kept, order, weight);
     trimmed.clone_from(weight);
     let mut g = solve(dirs, y, weight)?;
     for _ in 0..iterations {
@@ -593,6 +620,42 @@ mod tests {
             e.starts_with("iterations 101: ") && e.contains("0 to 100"),
             "{e}"
         );
+    }
+
+    #[test]
+    fn the_kept_samples_are_those_of_a_sort() {
+        // Ties, signs, zeros of both signs, NaN: the set a stable sort by
+        // total_cmp (then index) puts at the ranks kept.
+        let mut state = 7u64;
+        let mut next = || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (state >> 33) as u32
+        };
+        let (mut order, mut weight) = (Vec::new(), Vec::new());
+        for case in 0..400 {
+            let m = 1 + case % 50;
+            let y: Vec<f64> = (0..m)
+                .map(|_| match next() % 8 {
+                    0 => 0.0,
+                    1 => -0.0,
+                    2 => f64::NAN,
+                    3 => -1.5,
+                    _ => (next() % 5) as f64 * 0.25,
+                })
+                .collect();
+            let lo = next() as usize % (m + 1);
+            let hi = lo + next() as usize % (m + 1 - lo);
+            let mut sorted: Vec<usize> = (0..m).collect();
+            sorted.sort_by(|&a, &b| y[a].total_cmp(&y[b]).then(a.cmp(&b)));
+            let mut want = vec![0.0; m];
+            for &i in &sorted[lo..hi] {
+                want[i] = 1.0;
+            }
+            mark_kept(&y, lo..hi, &mut order, &mut weight);
+            assert_eq!(weight, want, "{y:?} {lo}..{hi}");
+        }
     }
 
     #[test]

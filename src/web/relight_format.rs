@@ -50,6 +50,20 @@
 //! are relit again (the same bytes, twice the time). The sampled pixels
 //! of the PCA are relit alone (a model of them only).
 //!
+//! # Fewer nodes a pixel
+//!
+//! Relighting every pixel under the R² nodes and projecting its 3·R²
+//! display values is most of an export's time, so a pixel is relit under
+//! the nodes of a coarser grid inside the grid ([`projection_nodes`]: every
+//! 2nd, 3rd or 4th a side, the edges kept) and its coefficients predicted
+//! from those values by a linear map (with an offset) fitted, by least
+//! squares, to the sampled pixels' coefficients at every node. The
+//! coefficients' rule is linear but the display encoding between relit
+//! and stored values is not, so the map is fitted rather than folded;
+//! [`RelightOptions::node_stride`] takes the largest stride whose error on
+//! the odd sampled pixels, the map fitted on the even ones, stays within
+//! [`NODE_STRIDE_LOSS`] of the basis' own (or every node).
+//!
 //! With [`RelightLayout::DeepZoom`] each of these pictures is a Deep Zoom
 //! pyramid instead (`plane_j.dzi`, `plane_j_files/…`; `normals.dzi`,
 //! `normals_files/…`), what OpenLIME's `deepzoom` layout fetches;
@@ -188,10 +202,50 @@ pub struct RelightOptions {
     /// a span of its pixels, relit and encoded at a time, within it): at least
     /// [`crate::input::dataset::MIN_MEMORY_MIB`] MiB.
     pub memory_budget: usize,
+    /// Every pixel's coefficients are projected from the grid's nodes taken
+    /// every `node_stride`-th a side (and the last, [`projection_nodes`]),
+    /// 1 to [`MAX_NODE_STRIDE`]: 1 is the least-squares fit to all R²
+    /// nodes; above 1 a linear map fitted on the sampled pixels predicts
+    /// those coefficients from fewer nodes, and each pixel is relit under
+    /// those alone (the relighting and projection of every pixel, most of
+    /// an export's time, fall with the nodes). `None`: chosen by the data
+    /// ([`NODE_STRIDE_LOSS`]).
+    pub node_stride: Option<usize>,
 }
 
 /// Default [`RelightOptions::memory_budget`]: 1 GiB.
 pub const DEFAULT_MEMORY_BUDGET: usize = 1 << 30;
+
+/// Without [`RelightOptions::node_stride`], the largest stride is taken
+/// whose prediction, fitted on the even sampled pixels, adds at most this
+/// share to the basis' own mean squared error at the nodes on the odd ones
+/// (0.6 dB of the nodes' PSNR at most; the relit pictures, which also
+/// lose the bilinear mix and the JPEGs, lose less). Measured on the 64×48
+/// specular spheres model (48 planes; `tests/suite/export_relight.rs`,
+/// 8-bit PSNR against `relight --light` at six lights, mean): stride 2
+/// adds 0.094 and relights at 38.42 against 38.39 dB at every node, 3 adds
+/// 0.305 and loses 0.18 dB, 4 adds 0.664 and loses 1.37 dB; on the relief
+/// coin under a 49-light JPEG dome stride 4 adds 0.036 and relights at
+/// 40.77 against 40.71 dB.
+pub const NODE_STRIDE_LOSS: f64 = 0.15;
+/// The largest [`RelightOptions::node_stride`]: at 4 the default grid's
+/// 625 nodes come down to 49.
+pub const MAX_NODE_STRIDE: usize = 4;
+
+/// The grid nodes (index x + y·R) every pixel is projected from at
+/// `stride`: columns and rows 0, stride, 2·stride, … and R − 1 (the grid's
+/// edge is the horizon, which nothing else predicts), in raster order; at
+/// stride 1 every node.
+pub fn projection_nodes(resolution: usize, stride: usize) -> Vec<usize> {
+    let stride = stride.max(1);
+    let mut axis: Vec<usize> = (0..resolution).step_by(stride).collect();
+    if axis.last() != Some(&(resolution.saturating_sub(1))) && resolution > 0 {
+        axis.push(resolution - 1);
+    }
+    axis.iter()
+        .flat_map(|&y| axis.iter().map(move |&x| x + y * resolution))
+        .collect()
+}
 
 /// How [`export_relight`] stores each picture of the folder (the plane
 /// JPEGs and `normals.jpg`); `info.json` is the same in both.
@@ -224,6 +278,7 @@ impl Default for RelightOptions {
             sample_pixels: DEFAULT_SAMPLE_PIXELS,
             layout: RelightLayout::Image,
             memory_budget: DEFAULT_MEMORY_BUDGET,
+            node_stride: None,
         }
     }
 }
@@ -264,6 +319,18 @@ impl RelightOptions {
         // (2 pixels: a folder of energy 0): at least 256, which also
         // exceeds the most planes (a centred PCA of n pixels has n − 1).
         crate::precompute::basis::check_sample_pixels("sample_pixels", self.sample_pixels)?;
+        if let Some(stride) = self.node_stride
+            && !(1..=MAX_NODE_STRIDE).contains(&stride)
+        {
+            return Err(Error::parameter(
+                "node_stride",
+                stride,
+                format!(
+                    "give 1 (every node of the grid) to {MAX_NODE_STRIDE} (every \
+                     {MAX_NODE_STRIDE}th a side)"
+                ),
+            ));
+        }
         let least = crate::input::dataset::MIN_MEMORY_MIB << 20;
         if self.memory_budget < least {
             return Err(Error::parameter(
@@ -410,6 +477,11 @@ pub struct RelightSummary {
     pub node_psnr_db: f64,
     /// Pixels that went into the PCA.
     pub sampled_pixels: usize,
+    /// Grid nodes every pixel was relit under and projected from
+    /// ([`RelightOptions::node_stride`]).
+    pub projection_nodes: usize,
+    /// Their stride ([`projection_nodes`]).
+    pub node_stride: usize,
 }
 
 impl RelightSummary {
@@ -698,7 +770,9 @@ fn project_span(
     let np = fit.planes;
     let n = span.len();
     let proj = &mut proj[..n * np];
-    proj.fill(0.0);
+    for c in proj.chunks_exact_mut(np) {
+        c.copy_from_slice(&fit.offset);
+    }
     let ndim = nodes.dirs.len();
     for j0 in (0..ndim).step_by(imgs.len()) {
         progress.checkpoint()?;
@@ -830,6 +904,8 @@ fn write_relight(
         energy: fit.energy,
         node_psnr_db: fit.node_psnr_db,
         sampled_pixels: sample.len(),
+        projection_nodes: fit.nodes.len(),
+        node_stride: fit.node_stride,
     })
 }
 
@@ -870,12 +946,22 @@ struct Band<'a> {
 /// the format stores it.
 struct PlaneFit {
     basis: Basis,
-    /// W = Ê (ÊᵀÊ)⁻¹ of the decoded basis Ê, [node·3 + k][plane]: a
-    /// pixel's coefficients are (f − m̂)ᵀ·W, fitted against what a viewer
-    /// decodes.
+    /// The grid nodes each pixel is relit under and projected from
+    /// ([`projection_nodes`]; every node at stride 1).
+    nodes: Vec<usize>,
+    /// The projection, [i·3 + k][plane] for the i-th of `nodes`: a pixel's
+    /// coefficients are (f − m)ᵀ·W + `offset`, f its display values at
+    /// `nodes`. At every node W = Ê (ÊᵀÊ)⁻¹ of the decoded basis Ê (fitted
+    /// against what a viewer decodes) and the offset 0; at fewer nodes the
+    /// least-squares prediction of those coefficients from the sampled
+    /// pixels' values at `nodes` ([`fewer_nodes_projection`]).
     weights: Vec<f32>,
-    /// The decoded mean m̂, node·3 + k.
+    /// m: the decoded mean m̂ at `nodes`, i·3 + k.
     mean: Vec<f32>,
+    /// Added to each pixel's coefficients, a value a plane.
+    offset: Vec<f32>,
+    /// The stride of `nodes` ([`RelightOptions::node_stride`]).
+    node_stride: usize,
     planes: usize,
     node_psnr_db: f64,
     energy: f64,
@@ -989,6 +1075,7 @@ impl<'a> Export<'a> {
     /// the normals' dome made only with `normals` (pass 3).
     fn for_each_band(
         &self,
+        nodes: &[[f64; 3]],
         normals: bool,
         mut each: impl FnMut(&Band<'_>) -> Result<()>,
     ) -> Result<()> {
@@ -999,12 +1086,7 @@ impl<'a> Export<'a> {
             let band_model = rows.rows(y0..(y0 + self.band_rows).min(h))?;
             let relighter = Relighter::new(&band_model)?;
             drop(band_model);
-            let nodes = LightNumbers::new(
-                &relighter,
-                self.grid,
-                self.node_dirs.clone(),
-                self.budget / 4,
-            )?;
+            let nodes = LightNumbers::new(&relighter, self.grid, nodes.to_vec(), self.budget / 4)?;
             let normal_dirs = if normals {
                 self.normal_dirs.clone()
             } else {
@@ -1029,6 +1111,11 @@ impl<'a> Export<'a> {
             each(&band)?;
         }
         Ok(())
+    }
+
+    /// The directions of the nodes `fit` projects every pixel from.
+    fn projection_dirs(&self, fit: &PlaneFit) -> Vec<[f64; 3]> {
+        fit.nodes.iter().map(|&i| self.node_dirs[i]).collect()
     }
 
     /// `npx` pixels cut into spans of whole kernel tiles of `unit` that
@@ -1183,9 +1270,9 @@ impl<'a> Export<'a> {
     ) -> Result<(Vec<f64>, Vec<f64>)> {
         let np = fit.planes;
         let (mut lo, mut hi) = (vec![f32::INFINITY; np], vec![f32::NEG_INFINITY; np]);
-        let ndim = self.node_dirs.len();
-        progress.begin("coefficient ranges", (self.npx * ndim) as u64);
-        self.for_each_band(false, |band| {
+        let dirs = self.projection_dirs(fit);
+        progress.begin("coefficient ranges", (self.npx * dirs.len()) as u64);
+        self.for_each_band(&dirs, false, |band| {
             for span in self.band_spans(band, sums) {
                 let at = self.project(fit, band, sums, &span, progress)?;
                 for c in sums.proj[at.clone()].chunks(np) {
@@ -1248,8 +1335,8 @@ impl<'a> Export<'a> {
         } else {
             self.npx - sums.spilled
         };
-        let ndim = self.node_dirs.len();
-        progress.begin("writing planes", (self.npx + remade * ndim) as u64);
+        let dirs = self.projection_dirs(fit);
+        progress.begin("writing planes", (self.npx + remade * dirs.len()) as u64);
         if let Some(file) = &mut sums.spill {
             use std::io::Seek;
             file.rewind()
@@ -1261,7 +1348,7 @@ impl<'a> Export<'a> {
                 .chain(["normals".to_string()])
                 .map(|name| PictureWriter::new(scope, dir, &name, size, opts.quality, opts.layout))
                 .collect::<Result<Vec<_>>>()?;
-            self.for_each_band(true, |band| {
+            self.for_each_band(&dirs, true, |band| {
                 for span in self.band_spans(band, sums) {
                     progress.checkpoint()?;
                     let first = band.first + span.start;
@@ -1347,7 +1434,6 @@ fn fit_planes(rows: Vec<f32>, ndim: usize, opts: &RelightOptions) -> Result<Plan
         }
         acc.add_columns(&cols, count);
     }
-    drop(rows);
     let most = opts
         .planes
         .unwrap_or_else(|| AUTO_MAX_PLANES.min(max_planes(opts.resolution)));
@@ -1364,16 +1450,216 @@ fn fit_planes(rows: Vec<f32>, ndim: usize, opts: &RelightOptions) -> Result<Plan
     let energy: f64 = fit.energy().iter().sum();
     let mean = fit.mean.clone().unwrap_or_else(|| acc.mean());
     let basis = quantise_basis(&mean, &fit.components);
-    let weights = least_squares_weights(&basis, np)?;
-    let mean = basis.mean.iter().map(|&v| v as f32).collect();
+    let basis_mse = 255.0f64.powi(2) * 10f64.powf(-node_psnr_db / 10.0);
+    let (projection, node_stride) = choose_projection(&rows, &basis, np, opts, basis_mse)?;
+    drop(rows);
     Ok(PlaneFit {
         basis,
-        weights,
-        mean,
+        nodes: projection.nodes,
+        weights: projection.weights,
+        mean: projection.mean,
+        offset: projection.offset,
+        node_stride,
         planes: np,
         node_psnr_db,
         energy,
     })
+}
+
+/// A pixel's projection from a set of grid nodes: its coefficients are
+/// (f − m)ᵀ·W + offset, f its display values at the nodes.
+struct NodeProjection {
+    nodes: Vec<usize>,
+    /// [i·3 + k][plane].
+    weights: Vec<f32>,
+    /// m, i·3 + k.
+    mean: Vec<f32>,
+    offset: Vec<f32>,
+}
+
+/// The sampled pixels' coefficients at every node, c = (f − m̂)ᵀ·W
+/// (`rows`: their display values, [sample][node·3 + k]; `weights` and
+/// `mean`: W and m̂), [sample][plane].
+fn every_node_coefficients(rows: &[f32], weights: &[f32], mean: &[f32], np: usize) -> Vec<f64> {
+    let dim = mean.len();
+    rows.par_chunks_exact(dim)
+        .flat_map_iter(|row| {
+            let mut c = vec![0.0f64; np];
+            for (i, (&f, &m)) in row.iter().zip(mean).enumerate() {
+                let r = (f - m) as f64;
+                if r != 0.0 {
+                    for (o, &w) in c.iter_mut().zip(&weights[i * np..(i + 1) * np]) {
+                        *o += r * w as f64;
+                    }
+                }
+            }
+            c
+        })
+        .collect()
+}
+
+/// The projection from the nodes `nodes` alone: the least-squares linear
+/// prediction (with an offset) of the sampled pixels' coefficients at every
+/// node (`coefs`, [every_node_coefficients]) from their values at `nodes`
+/// (`rows`, `mean`: m̂ at every node), fitted on the even samples and on
+/// all of them. The sampled pixels are the basis' own, spread over the
+/// image: what fits them is what the basis was made for. Returns the fit
+/// to all and the odd samples' mean squared error per node value of the
+/// fit to the even ones (in the decoded basis' metric `gram` = ÊᵀÊ,
+/// np × np: what the prediction adds to the basis' own loss at the nodes).
+fn fewer_nodes_projection(
+    rows: &[f32],
+    coefs: &[f64],
+    mean: &[f32],
+    gram: &nalgebra::DMatrix<f64>,
+    nodes: Vec<usize>,
+) -> Result<(NodeProjection, f64)> {
+    let dim = mean.len();
+    let np = gram.nrows();
+    let d = nodes.len() * 3;
+    let keep: Vec<usize> = nodes
+        .iter()
+        .flat_map(|&n| [n * 3, n * 3 + 1, n * 3 + 2])
+        .collect();
+    let sub_mean: Vec<f32> = keep.iter().map(|&i| mean[i]).collect();
+    // z = [f(nodes) − m̂(nodes), c] a sampled pixel, the even samples first:
+    // one Gram matrix holds XᵀX, XᵀC and the sums.
+    let z_dim = d + np;
+    let count = rows.len() / dim;
+    let order: Vec<usize> = (0..count).step_by(2).chain((1..count).step_by(2)).collect();
+    let z: Vec<f64> = order
+        .par_iter()
+        .flat_map_iter(|&s| {
+            let row = &rows[s * dim..(s + 1) * dim];
+            keep.iter()
+                .zip(&sub_mean)
+                .map(move |(&i, &m)| (row[i] - m) as f64)
+                .chain(coefs[s * np..(s + 1) * np].iter().copied())
+        })
+        .collect();
+    let evens = count.div_ceil(2);
+    let (z_even, z_odd) = z.split_at(evens * z_dim);
+    let mut even = GramAccumulator::new(z_dim);
+    even.add_rows(z_even);
+    let mut all = GramAccumulator::new(z_dim);
+    all.add_rows(z_odd);
+    all.merge(&even);
+    let solve = |acc: &GramAccumulator| -> Result<(nalgebra::DMatrix<f64>, Vec<f64>)> {
+        let n = acc.count().max(1) as f64;
+        let (g, mu) = (acc.gram(), acc.mean());
+        // Centred: cov = Σ z zᵀ / n − μ μᵀ.
+        let cov = |a: usize, b: usize| g[a * z_dim + b] / n - mu[a] * mu[b];
+        let mut xx = nalgebra::DMatrix::<f64>::from_fn(d, d, &cov);
+        let xc = nalgebra::DMatrix::<f64>::from_fn(d, np, |a, q| cov(a, d + q));
+        // A light ridge: nodes that no sampled pixel tells apart (a dark,
+        // constant corner) get small weights instead of a singular system.
+        let ridge = 1e-6 * (0..d).map(|a| xx[(a, a)]).sum::<f64>() / d as f64 + 1e-9;
+        for a in 0..d {
+            xx[(a, a)] += ridge;
+        }
+        let w = xx.cholesky().map(|c| c.solve(&xc)).ok_or_else(|| {
+            Error::parameter(
+                "node_stride",
+                nodes.len(),
+                "the sampled pixels' values at the projection's nodes are degenerate; use \
+                 node stride 1 (every node)",
+            )
+        })?;
+        // c = (f − m)ᵀ W + b with b = μ_c − μ_xᵀ W.
+        let offset = (0..np)
+            .map(|q| mu[d + q] - (0..d).map(|a| mu[a] * w[(a, q)]).sum::<f64>())
+            .collect();
+        Ok((w, offset))
+    };
+    // Held out: the odd samples under the even ones' fit.
+    let held_out = if z_odd.is_empty() {
+        0.0
+    } else {
+        let (w, offset) = solve(&even)?;
+        // Summed in order: the same choice for any thread count.
+        let errs: Vec<f64> = z_odd
+            .par_chunks_exact(z_dim)
+            .map(|zi| {
+                let (x, c) = zi.split_at(d);
+                let dc: Vec<f64> = (0..np)
+                    .map(|q| offset[q] + (0..d).map(|a| x[a] * w[(a, q)]).sum::<f64>() - c[q])
+                    .collect();
+                (0..np)
+                    .map(|q| dc[q] * (0..np).map(|r| gram[(q, r)] * dc[r]).sum::<f64>())
+                    .sum::<f64>()
+            })
+            .collect();
+        errs.iter().sum::<f64>() / errs.len() as f64 / dim as f64
+    };
+    let (w, offset) = solve(&all)?;
+    let mut weights = vec![0.0f32; d * np];
+    for (a, row) in weights.chunks_exact_mut(np).enumerate() {
+        for (q, v) in row.iter_mut().enumerate() {
+            *v = w[(a, q)] as f32;
+        }
+    }
+    let projection = NodeProjection {
+        nodes,
+        weights,
+        mean: sub_mean,
+        offset: offset.iter().map(|&v| v as f32).collect(),
+    };
+    Ok((projection, held_out))
+}
+
+/// The projection of every pixel: at `stride` 1 (or a grid too small for
+/// fewer nodes) the least-squares fit to every node; at a given stride
+/// above 1 the prediction from those nodes ([`fewer_nodes_projection`]);
+/// without one, the largest stride whose held-out error adds at most
+/// [`NODE_STRIDE_LOSS`] of the basis' own loss at the nodes (`basis_mse`,
+/// per value), or every node.
+fn choose_projection(
+    rows: &[f32],
+    basis: &Basis,
+    np: usize,
+    opts: &RelightOptions,
+    basis_mse: f64,
+) -> Result<(NodeProjection, usize)> {
+    let weights = least_squares_weights(basis, np)?;
+    let mean: Vec<f32> = basis.mean.iter().map(|&v| v as f32).collect();
+    let ndim = mean.len() / 3;
+    let strides: Vec<usize> = match opts.node_stride {
+        Some(s) => vec![s],
+        None => (2..=MAX_NODE_STRIDE).rev().collect(),
+    };
+    let gram = nalgebra::DMatrix::<f64>::from_fn(np, np, |a, b| {
+        basis.vectors[a]
+            .iter()
+            .zip(&basis.vectors[b])
+            .map(|(x, y)| x * y)
+            .sum()
+    });
+    let mut coefs = None;
+    for stride in strides {
+        let nodes = projection_nodes(opts.resolution, stride);
+        if stride == 1 || nodes.len() >= ndim {
+            break;
+        }
+        let coefs = coefs.get_or_insert_with(|| every_node_coefficients(rows, &weights, &mean, np));
+        let (projection, held_out) = fewer_nodes_projection(rows, coefs, &mean, &gram, nodes)?;
+        if std::env::var_os("EIGENLIGHT_TIMINGS").is_some() {
+            eprintln!(
+                "export-relight: node stride {stride}: held-out error {:.3} of the basis' own \
+                 at the nodes",
+                held_out / basis_mse.max(f64::MIN_POSITIVE)
+            );
+        }
+        if opts.node_stride.is_some() || held_out <= NODE_STRIDE_LOSS * basis_mse {
+            return Ok((projection, stride));
+        }
+    }
+    let projection = NodeProjection {
+        nodes: (0..ndim).collect(),
+        weights,
+        mean,
+        offset: vec![0.0; np],
+    };
+    Ok((projection, 1))
 }
 
 /// W = Ê (ÊᵀÊ)⁻¹ of the decoded basis Ê (its first `np` vectors),
@@ -1847,10 +2133,120 @@ pub(crate) mod tests {
                 memory_budget: (16 << 20) - 1,
                 ..ok.clone()
             },
+            RelightOptions {
+                node_stride: Some(0),
+                ..ok.clone()
+            },
+            RelightOptions {
+                node_stride: Some(MAX_NODE_STRIDE + 1),
+                ..ok.clone()
+            },
         ] {
             let e = bad.check().unwrap_err();
             assert!(matches!(e, Error::Parameter { .. }), "{e}");
         }
+    }
+
+    #[test]
+    fn projection_nodes_keep_the_grid_s_edges() {
+        assert_eq!(projection_nodes(5, 1), (0..25).collect::<Vec<_>>());
+        assert_eq!(projection_nodes(5, 2), [0, 2, 4, 10, 12, 14, 20, 22, 24]);
+        // 0, 3 and the last, 4.
+        assert_eq!(projection_nodes(5, 3), [0, 3, 4, 15, 18, 19, 20, 23, 24]);
+        assert_eq!(projection_nodes(25, 4).len(), 49);
+        assert_eq!(projection_nodes(2, 4), [0, 1, 2, 3]);
+    }
+
+    /// Sampled pixels whose node values are smooth functions of the light
+    /// (a few cosine lobes, mixed per pixel): the coefficients predicted
+    /// from fewer nodes are those of every node, within what the held-out
+    /// error says; stride 1 is the least-squares fit itself; `auto` takes a
+    /// coarse stride for such data, and every node where the basis' own
+    /// loss is far below what any stride adds.
+    #[test]
+    fn fewer_nodes_predict_every_node_s_coefficients() {
+        let res = 9;
+        let ndim = res * res;
+        let dirs: Vec<[f64; 3]> = (0..ndim)
+            .map(|i| octa_direction(i % res, i / res, res))
+            .collect();
+        let lobes = [[0.0, 0.0, 1.0], [0.6, 0.0, 0.8], [0.0, -0.6, 0.8]];
+        let mut state = 11u64;
+        let mut next = move || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (state >> 40) as f32 / (1u64 << 24) as f32
+        };
+        let samples = 2000;
+        let mut smooth = Vec::with_capacity(samples * ndim * 3);
+        for _ in 0..samples {
+            let mix: Vec<[f32; 3]> = lobes.iter().map(|_| [next(), next(), next()]).collect();
+            for d in &dirs {
+                for k in 0..3 {
+                    let v: f32 = lobes
+                        .iter()
+                        .zip(&mix)
+                        .map(|(l, m)| {
+                            let c = (l[0] * d[0] + l[1] * d[1] + l[2] * d[2]).max(0.0) as f32;
+                            m[k] * 80.0 * c * c
+                        })
+                        .sum();
+                    // Rounded to 1/16 of a level: the prediction's
+                    // error is not exactly 0.
+                    smooth.push((v * 16.0).round() / 16.0);
+                }
+            }
+        }
+        let fit_of = |rows: &[f32], stride: Option<usize>, basis_mse: f64| {
+            let mut acc = GramAccumulator::new(ndim * 3);
+            let cols: Vec<f64> = (0..ndim * 3)
+                .flat_map(|i| (0..samples).map(move |s| rows[s * ndim * 3 + i] as f64))
+                .collect();
+            acc.add_columns(&cols, samples);
+            let fit = pca(&acc, 9, true).unwrap();
+            let basis = quantise_basis(&acc.mean(), &fit.components);
+            let opts = RelightOptions {
+                resolution: res,
+                node_stride: stride,
+                ..RelightOptions::default()
+            };
+            let (p, chosen) = choose_projection(rows, &basis, 9, &opts, basis_mse).unwrap();
+            (p, chosen, basis)
+        };
+        // Stride 1: the exact weights, every node, no offset.
+        let (every, chosen, basis) = fit_of(&smooth, Some(1), 1.0);
+        assert_eq!((chosen, every.nodes.len()), (1, ndim));
+        assert_eq!(every.weights, least_squares_weights(&basis, 9).unwrap());
+        assert!(every.offset.iter().all(|&v| v == 0.0));
+        // Stride 3: the same coefficients from 16 of 81 nodes.
+        let (few, chosen, _) = fit_of(&smooth, Some(3), 1.0);
+        assert_eq!((chosen, few.nodes.len()), (3, 16));
+        let coefficients = |p: &NodeProjection, row: &[f32]| -> Vec<f64> {
+            (0..9)
+                .map(|q| {
+                    let mut c = p.offset[q] as f64;
+                    for (i, &n) in p.nodes.iter().enumerate() {
+                        for k in 0..3 {
+                            let r = (row[n * 3 + k] - p.mean[i * 3 + k]) as f64;
+                            c += r * p.weights[(i * 3 + k) * 9 + q] as f64;
+                        }
+                    }
+                    c
+                })
+                .collect()
+        };
+        let (mut err, mut norm) = (0.0, 0.0);
+        for row in smooth.chunks_exact(ndim * 3).take(200) {
+            let (a, b) = (coefficients(&every, row), coefficients(&few, row));
+            err += a.iter().zip(&b).map(|(x, y)| (x - y).powi(2)).sum::<f64>();
+            norm += a.iter().map(|x| x * x).sum::<f64>();
+        }
+        assert!(err < 1e-4 * norm, "{err} against {norm}");
+        // Auto: a coarse stride for smooth data, every node against a
+        // basis that loses nothing.
+        assert_eq!(fit_of(&smooth, None, 1.0).1, MAX_NODE_STRIDE);
+        assert_eq!(fit_of(&smooth, None, 1e-12).1, 1);
     }
 
     #[test]

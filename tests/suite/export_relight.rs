@@ -112,13 +112,25 @@ fn shared_dome_export_relights_like_relight() {
     let (psnrs, s) = round_trip_in(root, "dome.safetensors", "rl", &["--json"]);
     let v: serde_json::Value = serde_json::from_str(&s).unwrap();
     eprintln!(
-        "shared dome: {} planes ({:.1} dB at the nodes), PSNR (8-bit): {psnrs:.2?}",
+        "shared dome: {} planes ({:.1} dB at the nodes), node stride {}, PSNR (8-bit): {psnrs:.2?}",
         v["planes"],
-        v["node_psnr_db"].as_f64().unwrap()
+        v["node_psnr_db"].as_f64().unwrap(),
+        v["node_stride"]
     );
     for p in &psnrs {
         assert!(*p >= 35.0, "PSNR {p:.2} dB < 35");
     }
+    // The chosen stride against every node, on pixels the fit of the
+    // stride never saw (16,384 of 153,600 sampled).
+    let mean = |p: &[f64]| p.iter().sum::<f64>() / p.len() as f64;
+    let (every, _) = round_trip_in(root, "dome.safetensors", "rl1", &["--node-stride", "1"]);
+    eprintln!("shared dome, every node: {every:.2?}");
+    assert!(
+        mean(&psnrs) >= mean(&every) - 0.1,
+        "{:.2} against {:.2} dB",
+        mean(&psnrs),
+        mean(&every)
+    );
 }
 
 #[test]
@@ -265,6 +277,9 @@ fn errors_name_the_file_or_the_option() {
         ("--planes", "many"),
         ("--resolution", "1"),
         ("--quality", "0"),
+        ("--node-stride", "0"),
+        ("--node-stride", "5"),
+        ("--node-stride", "every"),
     ] {
         let out = eigenlight(
             &f.root,
@@ -317,4 +332,78 @@ fn planes_past_every_openlime_mode_get_a_note() {
         "{err}"
     );
     assert!(!run("42").contains("uniform vectors"));
+}
+
+/// Relit from fewer nodes (`--node-stride`): each pixel's planes predicted
+/// from every 2nd, 3rd or 4th node a side relight as the fit to every node
+/// does, within the loss printed; `auto` (the default) takes the largest
+/// stride whose held-out loss at the nodes is small: on the diffuse relief
+/// dome a coarse one, on the specular spheres no coarser than 2, each
+/// within 0.1 dB of every node. `-- --nocapture` prints the figures.
+#[test]
+fn fewer_projection_nodes_relight_as_every_node() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path();
+    ok(
+        root,
+        &[
+            "render-olat",
+            "--scene",
+            "relief",
+            "--lights",
+            "dome:49",
+            "--format",
+            "jpg",
+            "--size",
+            "64x48",
+            "-o",
+            "dome",
+        ],
+    );
+    ok(root, &["compress", "dome", "-o", "dome.safetensors"]);
+    let f = fixture();
+    for (root, model, least_auto, most_auto) in [
+        (root, "dome.safetensors", 3, 4),
+        (f.root.as_path(), "m.safetensors", 1, 2),
+    ] {
+        let mut means = Vec::new();
+        for stride in ["1", "2", "3", "4", "auto"] {
+            let out = format!("nodes-{stride}");
+            let (psnrs, printed) =
+                round_trip_in(root, model, &out, &["--node-stride", stride, "--json"]);
+            let v: serde_json::Value = serde_json::from_str(&printed).unwrap();
+            let nodes = v["projection_nodes"].as_u64().unwrap();
+            let chosen = v["node_stride"].as_u64().unwrap() as usize;
+            if let Ok(s) = stride.parse::<usize>() {
+                assert_eq!(chosen, s);
+            }
+            let axis = [25, 13, 9, 7][chosen - 1];
+            assert_eq!(nodes, axis * axis, "stride {stride}");
+            let mean = psnrs.iter().sum::<f64>() / psnrs.len() as f64;
+            eprintln!(
+                "{model} node stride {stride} ({chosen}, {nodes} nodes): {psnrs:.2?}, mean {mean:.2} dB"
+            );
+            means.push((chosen, mean, psnrs));
+        }
+        let (_, every, ref each) = means[0];
+        // Strides 2 and auto: as every node (2 lost nothing on either
+        // model when measured, 3 and 4 up to 0.2 and 1.4 dB on the spheres).
+        for (chosen, mean, psnrs) in [&means[1], &means[4]] {
+            assert!(
+                *mean >= every - 0.1,
+                "{model}, stride {chosen}: {mean:.2} dB against {every:.2} dB at every node"
+            );
+            for (a, b) in psnrs.iter().zip(each) {
+                assert!(
+                    *a >= b - 0.3,
+                    "{model}, stride {chosen}: {a:.2} against {b:.2} dB"
+                );
+            }
+        }
+        let auto = means[4].0;
+        assert!(
+            (least_auto..=most_auto).contains(&auto),
+            "{model}: auto took stride {auto}"
+        );
+    }
 }

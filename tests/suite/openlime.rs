@@ -41,7 +41,8 @@ const PAGE_LIMIT: std::time::Duration = std::time::Duration::from_secs(150);
 
 /// The floor of the page against `relight --light` (8-bit PSNR) at the
 /// three lights of [`LIGHTS`] (the target). Measured at the
-/// defaults (grid 25, 21 planes): 38.94, 39.18 and 39.05 dB; at grid 24
+/// defaults (grid 25, 21 planes): 39.54, 39.07 and 38.89 dB (38.94, 39.18
+/// and 39.05 projected from every node, `--node-stride 1`); at grid 24
 /// the zenith was 37.96 (the README of the vendored OpenLIME: 38–42 dB for
 /// a coin at 24 planes). The page against `relight` at the light mirrored
 /// in y ([`MIRRORED_CEILING_DB`]) checks the axes.
@@ -58,7 +59,7 @@ const MIRRORED_CEILING_DB: f64 = 33.0;
 /// OpenLIME's tile texture coordinates filter a little), in the second up
 /// to 21 (it starts at column 255, so its JPEG blocks, and their errors,
 /// are its own: the tiled page is as far from `relight --light` as the
-/// single one, 38.94 / 39.18 / 39.05 dB both).
+/// single one, 39.54 / 39.07 / 38.89 dB both).
 const DEEPZOOM_SAME_DB: f64 = 55.0;
 
 /// Most levels the first tile's columns of the tiled page may differ from
