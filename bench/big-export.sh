@@ -12,11 +12,14 @@
 #   EIGENLIGHT_BIG_SIZES="4000x3000 10000x8000" bench/big-export.sh
 #
 # EIGENLIGHT_EXPORT_ARGS adds options to export-relight (e.g.
-# "--resolution 9" for a quicker run whose memory is the default's);
+# "--resolution 9" for a quicker run whose memory is the default's, or
+# "--node-stride 1" for every node a pixel; the base is given them too);
 # EIGENLIGHT_BASE_BIN=path/to/other/eigenlight also measures that binary's
-# export-relight (single-image layout, its default memory use);
-# EIGENLIGHT_SKIP_WEB=1 leaves export-web out (4.5 GB of disk at
-# 10000x8000).
+# export-relight right after this one's (the same layout and options:
+# turns); EIGENLIGHT_CODED=1 codes the repeated models' planes as
+# `compress` does (`tile_model --coded`: WebP tiles, the big-view models)
+# instead of storing 8-bit codes; EIGENLIGHT_SKIP_WEB=1 leaves export-web
+# out (4.5 GB of disk at 10000x8000).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out=bench/out
@@ -45,8 +48,13 @@ fi
 extra=${EIGENLIGHT_EXPORT_ARGS:-}
 : >"$out/big-export.jsonl"
 for size in ${EIGENLIGHT_BIG_SIZES:-4000x3000}; do
-    model="$work/m-$size.safetensors"
-    [ -f "$model" ] || "$tile" "$small" "$size" "$model"
+    if [ -n "${EIGENLIGHT_CODED:-}" ]; then
+        model="$work/c-$size.safetensors"
+        [ -f "$model" ] || "$tile" "$small" "$size" "$model" --coded
+    else
+        model="$work/m-$size.safetensors"
+        [ -f "$model" ] || "$tile" "$small" "$size" "$model"
+    fi
     log=$(mktemp)
     rm -rf "$work/dz" "$work/web" "$work/base"
     # shellcheck disable=SC2086
@@ -62,8 +70,8 @@ for size in ${EIGENLIGHT_BIG_SIZES:-4000x3000}; do
     base=""
     if [ -n "${EIGENLIGHT_BASE_BIN:-}" ]; then
         # shellcheck disable=SC2086
-        b=$(measure base_export_relight "$log" "$EIGENLIGHT_BASE_BIN" export-relight -q "$model" \
-            -o "$work/base" $extra)
+        b=$(measure base_export_relight_deepzoom "$log" "$EIGENLIGHT_BASE_BIN" export-relight -q \
+            "$model" -o "$work/base" --layout deepzoom --memory 1024 $extra)
         rm -rf "$work/base"
         base=", $b"
     fi

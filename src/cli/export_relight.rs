@@ -62,7 +62,7 @@ pub struct Args {
     /// resolution² nodes; more relights it under fewer nodes (a fourth at
     /// 2, the time falling with them) and predicts the same planes from
     /// them by a map fitted on the sampled pixels; auto takes the largest
-    /// whose held-out error adds at most 5 % to the basis' own at the
+    /// whose held-out error adds at most 15 % to the basis' own at the
     /// nodes.
     #[arg(long, default_value = "auto", value_parser = parse_stride)]
     pub node_stride: Stride,

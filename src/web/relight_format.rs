@@ -1512,7 +1512,7 @@ fn fewer_nodes_projection(
     coefs: &[f64],
     mean: &[f32],
     gram: &nalgebra::DMatrix<f64>,
-    nodes: Vec<usize>,
+    (stride, nodes): (usize, Vec<usize>),
 ) -> Result<(NodeProjection, f64)> {
     let dim = mean.len();
     let np = gram.nrows();
@@ -1560,9 +1560,9 @@ fn fewer_nodes_projection(
         let w = xx.cholesky().map(|c| c.solve(&xc)).ok_or_else(|| {
             Error::parameter(
                 "node_stride",
-                nodes.len(),
-                "the sampled pixels' values at the projection's nodes are degenerate; use \
-                 node stride 1 (every node)",
+                stride,
+                "the sampled pixels' values at the projection's nodes are degenerate (not \
+                 finite); use node stride 1 (every node)",
             )
         })?;
         // c = (f − m)ᵀ W + b with b = μ_c − μ_xᵀ W.
@@ -1641,7 +1641,8 @@ fn choose_projection(
             break;
         }
         let coefs = coefs.get_or_insert_with(|| every_node_coefficients(rows, &weights, &mean, np));
-        let (projection, held_out) = fewer_nodes_projection(rows, coefs, &mean, &gram, nodes)?;
+        let (projection, held_out) =
+            fewer_nodes_projection(rows, coefs, &mean, &gram, (stride, nodes))?;
         if std::env::var_os("EIGENLIGHT_TIMINGS").is_some() {
             eprintln!(
                 "export-relight: node stride {stride}: held-out error {:.3} of the basis' own \

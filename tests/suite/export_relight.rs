@@ -405,5 +405,32 @@ fn fewer_projection_nodes_relight_as_every_node() {
             (least_auto..=most_auto).contains(&auto),
             "{model}: auto took stride {auto}"
         );
+        // The choice and the folder do not depend on the thread count.
+        let files = |dir: &Path| {
+            let mut names: Vec<_> = std::fs::read_dir(dir)
+                .unwrap()
+                .map(|e| e.unwrap().path())
+                .collect();
+            names.sort();
+            names
+                .iter()
+                .map(|p| (p.file_name().unwrap().to_owned(), std::fs::read(p).unwrap()))
+                .collect::<Vec<_>>()
+        };
+        let want = files(&root.join("nodes-auto"));
+        for threads in ["1", "3"] {
+            let out = format!("nodes-auto-{threads}");
+            let r = std::process::Command::new(env!("CARGO_BIN_EXE_eigenlight"))
+                .args(["export-relight", model, "-o", &out, "-q"])
+                .current_dir(root)
+                .env("RAYON_NUM_THREADS", threads)
+                .output()
+                .unwrap();
+            assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+            assert!(
+                files(&root.join(&out)) == want,
+                "{model}: the folder differs at {threads} threads"
+            );
+        }
     }
 }
