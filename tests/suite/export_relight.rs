@@ -32,6 +32,30 @@ fn fixture() -> &'static Made {
     })
 }
 
+/// An RTI-like model, `dome.safetensors`: the `relief` coin under a
+/// 49-light JPEG dome, 64×48, compress defaults; made once.
+fn relief_fixture() -> &'static Made {
+    static F: OnceLock<Made> = OnceLock::new();
+    F.get_or_init(|| {
+        made(&[
+            &[
+                "render-olat",
+                "--scene",
+                "relief",
+                "--lights",
+                "dome:49",
+                "--format",
+                "jpg",
+                "--size",
+                "64x48",
+                "-o",
+                "dome",
+            ],
+            &["compress", "dome", "-o", "dome.safetensors"],
+        ])
+    })
+}
+
 fn unit(d: [f64; 3]) -> [f64; 3] {
     let n = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
     [d[0] / n, d[1] / n, d[2] / n]
@@ -135,25 +159,7 @@ fn shared_dome_export_relights_like_relight() {
 
 #[test]
 fn an_rti_dome_model_exports_at_35_db_with_few_planes() {
-    let dir = tempfile::tempdir().unwrap();
-    let root = dir.path();
-    ok(
-        root,
-        &[
-            "render-olat",
-            "--scene",
-            "relief",
-            "--lights",
-            "dome:49",
-            "--format",
-            "jpg",
-            "--size",
-            "64x48",
-            "-o",
-            "dome",
-        ],
-    );
-    ok(root, &["compress", "dome", "-o", "dome.safetensors"]);
+    let root = relief_fixture().root.as_path();
     let (psnrs, _) = round_trip_in(root, "dome.safetensors", "rl", &[]);
     eprintln!("export-relight of a relief dome model PSNR (8-bit): {psnrs:.2?}");
     for (l, p) in LIGHTS.iter().zip(&psnrs) {
@@ -342,25 +348,7 @@ fn planes_past_every_openlime_mode_get_a_note() {
 /// within 0.1 dB of every node. `-- --nocapture` prints the figures.
 #[test]
 fn fewer_projection_nodes_relight_as_every_node() {
-    let dir = tempfile::tempdir().unwrap();
-    let root = dir.path();
-    ok(
-        root,
-        &[
-            "render-olat",
-            "--scene",
-            "relief",
-            "--lights",
-            "dome:49",
-            "--format",
-            "jpg",
-            "--size",
-            "64x48",
-            "-o",
-            "dome",
-        ],
-    );
-    ok(root, &["compress", "dome", "-o", "dome.safetensors"]);
+    let root = relief_fixture().root.as_path();
     let f = fixture();
     for (root, model, least_auto, most_auto) in [
         (root, "dome.safetensors", 3, 4),
