@@ -177,7 +177,8 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
     if !quiet {
         eprintln!(
             "wrote {} (relight bilinear mrgb, {} planes{}, {}×{} light grid, {:.2}% of the \
-             variance kept, {:.1} dB at the grid's nodes, {:.1} MB); open it in OpenLIME or relight",
+             variance kept, {:.1} dB at the grid's nodes, each pixel projected from {} of them \
+             (node stride {}), {:.1} MB); open it in OpenLIME or relight",
             escaped(&a.output),
             summary.planes,
             if a.planes.0.is_none() {
@@ -189,6 +190,8 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
             summary.resolution,
             100.0 * summary.energy,
             summary.node_psnr_db,
+            summary.projection_nodes,
+            summary.node_stride,
             summary.bytes() as f64 / 1e6
         );
     }
