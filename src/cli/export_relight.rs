@@ -170,6 +170,11 @@ pub fn run(a: Args, quiet: bool) -> Result<()> {
             "sampled_pixels": summary.sampled_pixels,
             "projection_nodes": summary.projection_nodes,
             "node_stride": summary.node_stride,
+            "node_stride_errors": summary
+                .node_stride_errors
+                .iter()
+                .map(|&(stride, error)| json!({"stride": stride, "error": error}))
+                .collect::<Vec<_>>(),
             "bytes": summary.bytes(),
             "files": summary.files.iter().map(|(p, n)| json!({"path": p, "bytes": n})).collect::<Vec<_>>(),
         }));

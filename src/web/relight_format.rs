@@ -482,6 +482,11 @@ pub struct RelightSummary {
     pub projection_nodes: usize,
     /// Their stride ([`projection_nodes`]).
     pub node_stride: usize,
+    /// Each stride above 1 tried, largest first, with what its prediction
+    /// adds, on the sampled pixels held out from its fit, to the basis' own
+    /// mean squared error at the nodes (as a share of it;
+    /// [`NODE_STRIDE_LOSS`] the most `auto` takes).
+    pub node_stride_errors: Vec<(usize, f64)>,
 }
 
 impl RelightSummary {
@@ -906,6 +911,7 @@ fn write_relight(
         sampled_pixels: sample.len(),
         projection_nodes: fit.nodes.len(),
         node_stride: fit.node_stride,
+        node_stride_errors: fit.node_stride_errors.clone(),
     })
 }
 
@@ -962,6 +968,8 @@ struct PlaneFit {
     offset: Vec<f32>,
     /// The stride of `nodes` ([`RelightOptions::node_stride`]).
     node_stride: usize,
+    /// [`RelightSummary::node_stride_errors`].
+    node_stride_errors: Vec<(usize, f64)>,
     planes: usize,
     node_psnr_db: f64,
     energy: f64,
@@ -1451,7 +1459,7 @@ fn fit_planes(rows: Vec<f32>, ndim: usize, opts: &RelightOptions) -> Result<Plan
     let mean = fit.mean.clone().unwrap_or_else(|| acc.mean());
     let basis = quantise_basis(&mean, &fit.components);
     let basis_mse = 255.0f64.powi(2) * 10f64.powf(-node_psnr_db / 10.0);
-    let (projection, node_stride) = choose_projection(&rows, &basis, np, opts, basis_mse)?;
+    let (projection, node_stride_errors) = choose_projection(&rows, &basis, np, opts, basis_mse)?;
     drop(rows);
     Ok(PlaneFit {
         basis,
@@ -1459,7 +1467,8 @@ fn fit_planes(rows: Vec<f32>, ndim: usize, opts: &RelightOptions) -> Result<Plan
         weights: projection.weights,
         mean: projection.mean,
         offset: projection.offset,
-        node_stride,
+        node_stride: projection.stride,
+        node_stride_errors,
         planes: np,
         node_psnr_db,
         energy,
@@ -1469,7 +1478,9 @@ fn fit_planes(rows: Vec<f32>, ndim: usize, opts: &RelightOptions) -> Result<Plan
 /// A pixel's projection from a set of grid nodes: its coefficients are
 /// (f − m)ᵀ·W + offset, f its display values at the nodes.
 struct NodeProjection {
+    /// [`projection_nodes`] at `stride`.
     nodes: Vec<usize>,
+    stride: usize,
     /// [i·3 + k][plane].
     weights: Vec<f32>,
     /// m, i·3 + k.
@@ -1600,6 +1611,7 @@ fn fewer_nodes_projection(
     }
     let projection = NodeProjection {
         nodes,
+        stride,
         weights,
         mean: sub_mean,
         offset: offset.iter().map(|&v| v as f32).collect(),
@@ -1612,28 +1624,24 @@ fn fewer_nodes_projection(
 /// above 1 the prediction from those nodes ([`fewer_nodes_projection`]);
 /// without one, the largest stride whose held-out error adds at most
 /// [`NODE_STRIDE_LOSS`] of the basis' own loss at the nodes (`basis_mse`,
-/// per value), or every node.
+/// per value), or every node. Also each stride tried with its held-out
+/// error as a share of the basis' own.
 fn choose_projection(
     rows: &[f32],
     basis: &Basis,
     np: usize,
     opts: &RelightOptions,
     basis_mse: f64,
-) -> Result<(NodeProjection, usize)> {
-    let weights = least_squares_weights(basis, np)?;
+) -> Result<(NodeProjection, Vec<(usize, f64)>)> {
+    let gram = basis_gram(basis, np);
+    let weights = least_squares_weights(basis, &gram)?;
     let mean: Vec<f32> = basis.mean.iter().map(|&v| v as f32).collect();
     let ndim = mean.len() / 3;
     let strides: Vec<usize> = match opts.node_stride {
         Some(s) => vec![s],
         None => (2..=MAX_NODE_STRIDE).rev().collect(),
     };
-    let gram = nalgebra::DMatrix::<f64>::from_fn(np, np, |a, b| {
-        basis.vectors[a]
-            .iter()
-            .zip(&basis.vectors[b])
-            .map(|(x, y)| x * y)
-            .sum()
-    });
+    let mut tried = Vec::new();
     let mut coefs = None;
     for stride in strides {
         let nodes = projection_nodes(opts.resolution, stride);
@@ -1643,15 +1651,9 @@ fn choose_projection(
         let coefs = coefs.get_or_insert_with(|| every_node_coefficients(rows, &weights, &mean, np));
         let (projection, held_out) =
             fewer_nodes_projection(rows, coefs, &mean, &gram, (stride, nodes))?;
-        if std::env::var_os("EIGENLIGHT_TIMINGS").is_some() {
-            eprintln!(
-                "export-relight: node stride {stride}: held-out error {:.3} of the basis' own \
-                 at the nodes",
-                held_out / basis_mse.max(f64::MIN_POSITIVE)
-            );
-        }
+        tried.push((stride, held_out / basis_mse.max(f64::MIN_POSITIVE)));
         if opts.node_stride.is_some() || held_out <= NODE_STRIDE_LOSS * basis_mse {
-            return Ok((projection, stride));
+            return Ok((projection, tried));
         }
     }
     let projection = NodeProjection {
@@ -1659,25 +1661,28 @@ fn choose_projection(
         weights,
         mean,
         offset: vec![0.0; np],
+        stride: 1,
     };
-    Ok((projection, 1))
+    Ok((projection, tried))
 }
 
-/// W = Ê (ÊᵀÊ)⁻¹ of the decoded basis Ê (its first `np` vectors),
-/// [value][plane]: coefficients fitted against what a viewer decodes,
-/// c = (ÊᵀÊ)⁻¹ Êᵀ (f − m̂) = Wᵀ (f − m̂).
-fn least_squares_weights(basis: &Basis, np: usize) -> Result<Vec<f32>> {
-    let mut g = nalgebra::DMatrix::<f64>::zeros(np, np);
-    for a in 0..np {
-        for b in 0..np {
-            g[(a, b)] = basis.vectors[a]
-                .iter()
-                .zip(&basis.vectors[b])
-                .map(|(x, y)| x * y)
-                .sum();
-        }
-    }
-    let ginv = g.try_inverse().ok_or_else(|| {
+/// ÊᵀÊ of the decoded basis Ê (its first `np` vectors), np × np.
+fn basis_gram(basis: &Basis, np: usize) -> nalgebra::DMatrix<f64> {
+    nalgebra::DMatrix::<f64>::from_fn(np, np, |a, b| {
+        basis.vectors[a]
+            .iter()
+            .zip(&basis.vectors[b])
+            .map(|(x, y)| x * y)
+            .sum()
+    })
+}
+
+/// W = Ê (ÊᵀÊ)⁻¹ of the decoded basis Ê (its first np vectors, `gram` =
+/// ÊᵀÊ: [`basis_gram`]), [value][plane]: coefficients fitted against what
+/// a viewer decodes, c = (ÊᵀÊ)⁻¹ Êᵀ (f − m̂) = Wᵀ (f − m̂).
+fn least_squares_weights(basis: &Basis, gram: &nalgebra::DMatrix<f64>) -> Result<Vec<f32>> {
+    let np = gram.nrows();
+    let ginv = gram.clone().try_inverse().ok_or_else(|| {
         Error::parameter(
             "planes",
             np,
@@ -2212,13 +2217,17 @@ pub(crate) mod tests {
                 node_stride: stride,
                 ..RelightOptions::default()
             };
-            let (p, chosen) = choose_projection(rows, &basis, 9, &opts, basis_mse).unwrap();
-            (p, chosen, basis)
+            let (p, _) = choose_projection(rows, &basis, 9, &opts, basis_mse).unwrap();
+            let stride = p.stride;
+            (p, stride, basis)
         };
         // Stride 1: the exact weights, every node, no offset.
         let (every, chosen, basis) = fit_of(&smooth, Some(1), 1.0);
         assert_eq!((chosen, every.nodes.len()), (1, ndim));
-        assert_eq!(every.weights, least_squares_weights(&basis, 9).unwrap());
+        assert_eq!(
+            every.weights,
+            least_squares_weights(&basis, &basis_gram(&basis, 9)).unwrap()
+        );
         assert!(every.offset.iter().all(|&v| v == 0.0));
         // Stride 3: the same coefficients from 16 of 81 nodes.
         let (few, chosen, _) = fit_of(&smooth, Some(3), 1.0);

@@ -367,6 +367,31 @@ fn fewer_projection_nodes_relight_as_every_node() {
             }
             let axis = [25, 13, 9, 7][chosen - 1];
             assert_eq!(nodes, axis * axis, "stride {stride}");
+            // Each stride tried, largest first, with its held-out error: auto
+            // passed over those past the bound and took the first within it.
+            let errors: Vec<(usize, f64)> = v["node_stride_errors"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|e| {
+                    (
+                        e["stride"].as_u64().unwrap() as usize,
+                        e["error"].as_f64().unwrap(),
+                    )
+                })
+                .collect();
+            if stride == "auto" {
+                let bound = eigenlight::web::relight_format::NODE_STRIDE_LOSS;
+                for &(s, e) in &errors {
+                    assert!(s >= chosen, "{errors:?}");
+                    assert!((s == chosen) == (e <= bound), "{errors:?}");
+                }
+                assert!(
+                    chosen == 1 || errors.last().unwrap().0 == chosen,
+                    "{errors:?}"
+                );
+            }
+            eprintln!("{model} node stride {stride}: held-out errors {errors:.3?}");
             let mean = psnrs.iter().sum::<f64>() / psnrs.len() as f64;
             eprintln!(
                 "{model} node stride {stride} ({chosen}, {nodes} nodes): {psnrs:.2?}, mean {mean:.2} dB"
