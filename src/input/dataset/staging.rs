@@ -138,15 +138,16 @@ impl StagedImages {
         }
     }
 
-    /// Writes `bytes` at byte `offset` of the file.
-    fn write_at(&self, offset: u64, bytes: &[u8]) -> std::io::Result<()> {
+    /// Writes `bytes` at byte `offset` of the file: the write's own
+    /// result, within an error only where the file's lock was poisoned.
+    fn write_at(&self, offset: u64, bytes: &[u8]) -> Result<std::io::Result<()>> {
         use std::io::{Seek, SeekFrom, Write};
         let mut f = self
             .file
             .lock()
-            .map_err(|_| std::io::Error::other("the staged images' file lock was poisoned"))?;
-        f.seek(SeekFrom::Start(offset))?;
-        f.write_all(bytes)
+            .map_err(|_| Error::Invalid("the staged images' file lock was poisoned".into()))?;
+        Ok(f.seek(SeekFrom::Start(offset))
+            .and_then(|_| f.write_all(bytes)))
     }
 
     /// The file's writes flushed to its disk (a stage other processes read).
@@ -439,7 +440,7 @@ impl Dataset {
             let marks = self.stage_images_bytes(values);
             for &i in indices {
                 store
-                    .write_at(marks + i as u64, &[1])
+                    .write_at(marks + i as u64, &[1])?
                     .map_err(|e| Error::io(path, e))?;
             }
             store.sync().map_err(|e| Error::io(path, e))?;
@@ -514,23 +515,16 @@ impl Dataset {
         let total = store.image_bytes() as f64 * indices.len() as f64;
         let value_bytes = store.values.bytes();
         let write = |i: usize, y0: usize, bytes: &[u8]| -> Result<()> {
-            use std::io::{Seek, SeekFrom, Write};
             let at = i * store.image_bytes() + y0 * self.width * 3 * value_bytes;
-            let mut f = store
-                .file
-                .lock()
-                .map_err(|_| Error::Invalid("the staged images' file lock was poisoned".into()))?;
-            f.seek(SeekFrom::Start(at as u64))
-                .and_then(|_| f.write_all(bytes))
-                .map_err(|e| {
-                    Error::Invalid(format!(
-                        "cannot write the decoded images ({:.1} GB) to a temporary file \
-                         in {}: {e}; set TMPDIR to a folder on a disk with room, or \
-                         raise --memory so that the images fit in memory",
-                        total / 1e9,
-                        escaped(&std::env::temp_dir())
-                    ))
-                })
+            store.write_at(at as u64, bytes)?.map_err(|e| {
+                Error::Invalid(format!(
+                    "cannot write the decoded images ({:.1} GB) to a temporary file \
+                     in {}: {e}; set TMPDIR to a folder on a disk with room, or \
+                     raise --memory so that the images fit in memory",
+                    total / 1e9,
+                    escaped(&std::env::temp_dir())
+                ))
+            })
         };
         // `decoders` workers take the images in order, each the next one
         // when it is done with its own (in groups of `decoders` with a wait
