@@ -5,7 +5,10 @@
 //!   P = 16 (the clustering's features) over a map;
 //! - `cells_of_rows`: the fixed-point cells of 6,000 sample rows, 349 cells
 //!   from 49 lights;
-//! - `decode_extended_in_place`: 1,047,000 sRGB values to linear.
+//! - `decode_extended_in_place`: 1,047,000 sRGB values to linear;
+//! - `normals`: photometric stereo of 16,384 pixels under the 36 lights
+//!   `export-relight`'s `normals.jpg` is made under (Lambertian, with cast
+//!   shadows and highlights).
 //!
 //! `cargo bench --bench precompute`; against another commit, run it there
 //! with `-- --save-baseline base` and here with `-- --baseline base`.
@@ -66,6 +69,50 @@ fn bench(c: &mut Criterion) {
         b.iter(|| {
             values.copy_from_slice(&encoded);
             eigenlight::color::decode_extended_in_place(black_box(&mut values))
+        })
+    });
+    let dirs =
+        eigenlight::input::dome::ring_directions(eigenlight::web::relight_format::NORMAL_LIGHTS)
+            .expect("the normals' dome");
+    let npx = 16384;
+    let surface: Vec<([f32; 3], f32)> = (0..npx)
+        .map(|_| {
+            let (x, y) = (u() - 0.5, u() - 0.5);
+            let z = (1.0 - x * x - y * y).sqrt();
+            ([x, y, z], 0.2 + 0.6 * u())
+        })
+        .collect();
+    let images: Vec<Vec<f32>> = dirs
+        .iter()
+        .map(|l| {
+            surface
+                .iter()
+                .flat_map(|&(n, rho)| {
+                    let s = n[0] * l[0] as f32 + n[1] * l[1] as f32 + n[2] * l[2] as f32;
+                    let shadow = if l[0] as f32 > n[1] + 0.4 { 0.1 } else { 1.0 };
+                    let h = (s * 2.0 - l[2] as f32).max(0.0);
+                    let v = rho * s.max(0.0) * shadow + 0.8 * h.powi(30);
+                    [v, 0.9 * v, 0.8 * v]
+                })
+                .collect()
+        })
+        .collect();
+    let ds = eigenlight::input::dataset::Dataset::from_memory(images, &dirs, npx, 1, None)
+        .expect("an in-memory dataset");
+    let one = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .expect("a thread pool");
+    let opts = eigenlight::precompute::normals::NormalOptions::default();
+    g.bench_function("normals", |b| {
+        b.iter(|| {
+            one.install(|| {
+                eigenlight::precompute::normals::estimate(
+                    black_box(&ds),
+                    &opts,
+                    &eigenlight::progress::Silent,
+                )
+            })
         })
     });
     g.finish();

@@ -670,21 +670,21 @@ impl<'a> LightNumbers<'a> {
 }
 
 /// `normals.jpg`'s bytes for the pixels `span`: photometric stereo
-/// ([`crate::precompute::normals::estimate`], its default options, which
-/// fit each pixel alone) on the model relit under the [`NORMAL_LIGHTS`]
+/// ([`crate::precompute::normals::estimate`]'s fit, its default options,
+/// which fit each pixel alone) on the model relit under the [`NORMAL_LIGHTS`]
 /// dome (`lights`), as RGB bytes of (n + 1)/2 per channel.
 fn normals_span(
     lights: &LightNumbers<'_>,
     span: std::ops::Range<usize>,
     bufs: &mut [Vec<f32>],
 ) -> Result<Vec<u8>> {
-    use crate::precompute::normals::{NormalOptions, estimate, normal_picture};
+    use crate::precompute::normals::{NormalOptions, estimate_pixels, normal_picture};
     let m = lights.dirs.len();
     lights.render(0..m, span.clone(), bufs)?;
     let n = span.len();
-    let images: Vec<Vec<f32>> = bufs[..m].iter().map(|b| b[..n * 3].to_vec()).collect();
-    let ds = crate::input::dataset::Dataset::from_memory(images, &lights.dirs, n, 1, None)?;
-    let map = estimate(&ds, &NormalOptions::default(), &crate::progress::Silent)?;
+    let images: Vec<&[f32]> = bufs[..m].iter().map(|b| &b[..n * 3]).collect();
+    // The dome is NORMAL_LIGHTS', spread over the sky.
+    let map = estimate_pixels(&lights.dirs, &images, &NormalOptions::default())?;
     let picture = normal_picture(n, 1, &map.normals, false);
     // Rounded (the cast saturates: below 0 is 0, NaN 0).
     Ok(picture
