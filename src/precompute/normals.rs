@@ -711,18 +711,40 @@ mod x86 {
     use super::{Group, LANES, fit_lanes};
     use std::arch::x86_64::*;
 
-    /// The largest index of `network` is within `v` (else a panic): the
-    /// sorts below read and write unchecked.
-    fn check(v: &[[i64; LANES]], network: &[(u32, u32)]) {
+    /// Sorts each lane of `v` by `network`'s comparators, a row's 8 lanes
+    /// as two halves of 4, `min_max` giving a half's least and greatest.
+    /// 256-bit, not 512: whole-row stores were not forwarded to the next
+    /// layer's loads (the sort 1.5× slower). Panics when an index of
+    /// `network` is beyond `v`: the rows are read and written unchecked.
+    #[inline(always)]
+    fn sort_halves(
+        v: &mut [[i64; LANES]],
+        network: &[(u32, u32)],
+        min_max: impl Fn(__m256i, __m256i) -> (__m256i, __m256i),
+    ) {
         let most = network.iter().map(|&(_, b)| b as usize).max();
         assert!(
             most.is_none_or(|b| b < v.len()),
             "a network for more values"
         );
+        let p = v.as_mut_ptr();
+        for &(a, b) in network {
+            for half in 0..2 {
+                // SAFETY: a < b < v.len() (checked), each half 4 of the
+                // row's 8 values; unaligned loads and stores.
+                unsafe {
+                    let pa = p.add(a as usize).cast::<__m256i>().add(half);
+                    let pb = p.add(b as usize).cast::<__m256i>().add(half);
+                    let (least, most) = min_max(_mm256_loadu_si256(pa), _mm256_loadu_si256(pb));
+                    _mm256_storeu_si256(pa, least);
+                    _mm256_storeu_si256(pb, most);
+                }
+            }
+        }
     }
 
     /// # Safety
-    /// The CPU has AVX-512F.
+    /// The CPU has AVX-512F and AVX-512VL.
     #[target_feature(enable = "avx512f,avx512vl")]
     pub(super) unsafe fn fit_group_avx512(
         group: &mut Group<LANES>,
@@ -730,21 +752,10 @@ mod x86 {
         iterations: usize,
     ) -> [Option<([f32; 3], [f32; 3])>; LANES] {
         let sort = |v: &mut [[i64; LANES]], network: &[(u32, u32)]| {
-            check(v, network);
-            let p = v.as_mut_ptr();
-            for &(a, b) in network {
-                for half in 0..2 {
-                    // SAFETY: a < b < v.len() (checked), each half 4 of the
-                    // row's 8; AVX-512F and VL (this function's).
-                    unsafe {
-                        let pa = p.add(a as usize).cast::<__m256i>().add(half);
-                        let pb = p.add(b as usize).cast::<__m256i>().add(half);
-                        let (x, y) = (_mm256_loadu_si256(pa), _mm256_loadu_si256(pb));
-                        _mm256_storeu_si256(pa, _mm256_min_epi64(x, y));
-                        _mm256_storeu_si256(pb, _mm256_max_epi64(x, y));
-                    }
-                }
-            }
+            // AVX-512F and VL, this function's (closures inherit them).
+            sort_halves(v, network, |x, y| {
+                (_mm256_min_epi64(x, y), _mm256_max_epi64(x, y))
+            })
         };
         fit_lanes(group, kept, iterations, sort)
     }
@@ -758,22 +769,14 @@ mod x86 {
         iterations: usize,
     ) -> [Option<([f32; 3], [f32; 3])>; LANES] {
         let sort = |v: &mut [[i64; LANES]], network: &[(u32, u32)]| {
-            check(v, network);
-            let p = v.as_mut_ptr();
-            for &(a, b) in network {
-                for half in 0..2 {
-                    // SAFETY: a < b < v.len() (checked), each half 4 of the
-                    // row's 8; AVX2 (this function's).
-                    unsafe {
-                        let pa = p.add(a as usize).cast::<__m256i>().add(half);
-                        let pb = p.add(b as usize).cast::<__m256i>().add(half);
-                        let (x, y) = (_mm256_loadu_si256(pa), _mm256_loadu_si256(pb));
-                        let greater = _mm256_cmpgt_epi64(x, y);
-                        _mm256_storeu_si256(pa, _mm256_blendv_epi8(x, y, greater));
-                        _mm256_storeu_si256(pb, _mm256_blendv_epi8(y, x, greater));
-                    }
-                }
-            }
+            // AVX2, this function's (closures inherit it).
+            sort_halves(v, network, |x, y| {
+                let greater = _mm256_cmpgt_epi64(x, y);
+                (
+                    _mm256_blendv_epi8(x, y, greater),
+                    _mm256_blendv_epi8(y, x, greater),
+                )
+            })
         };
         fit_lanes(group, kept, iterations, sort)
     }
