@@ -19,7 +19,7 @@
 //! Albedo per channel is the weighted least-squares ρ_c/π for the final
 //! normal: Σ w I_c (n·l) / Σ w (n·l)², times π.
 //!
-//! Eight pixels are fitted at once, one a vector lane ([`LANES`]): the
+//! Eight pixels are fitted at once, one a vector lane: the
 //! trimming and the median come from a sorting network, the same steps in
 //! every lane, and a sample left out has weight 0 (the samples are finite:
 //! datasets check their values), so no lane takes a branch of its own.
@@ -1079,6 +1079,39 @@ mod tests {
             })
             .collect();
         assert!(check_light_spread(&lit_from(&ring)).is_ok());
+    }
+
+    #[test]
+    fn pixels_in_memory_fit_as_a_dataset_and_mismatched_images_are_refused() {
+        let dirs = dome();
+        let pixels = pixels(&dirs, 21);
+        let images: Vec<Vec<f32>> = (0..dirs.len())
+            // Not below 0: a dataset's bands clamp negative values to 0.
+            .map(|i| {
+                pixels
+                    .iter()
+                    .flat_map(|p| p[i].map(|v| v.max(0.0) as f32))
+                    .collect()
+            })
+            .collect();
+        let opts = NormalOptions::default();
+        let slices: Vec<&[f32]> = images.iter().map(Vec::as_slice).collect();
+        let alone = estimate_pixels(&dirs, &slices, &opts).unwrap();
+        let ds = Dataset::from_memory(images.clone(), &dirs, 21, 1, None).unwrap();
+        let whole = estimate(&ds, &opts, &crate::progress::Silent).unwrap();
+        assert_eq!(
+            (alone.width, alone.height, alone.unsolved),
+            (21, 1, whole.unsolved)
+        );
+        assert_eq!(
+            (&alone.normals, &alone.albedo),
+            (&whole.normals, &whole.albedo)
+        );
+        let short = [&slices[..3], &[&images[3][..30]], &slices[4..]].concat();
+        for bad in [&slices[..dirs.len() - 1], &short[..]] {
+            let e = estimate_pixels(&dirs, bad, &opts).unwrap_err().to_string();
+            assert!(e.contains("35 directions") && e.contains("unequal"), "{e}");
+        }
     }
 
     #[test]

@@ -682,6 +682,10 @@ fn normals_span(
     let m = lights.dirs.len();
     lights.render(0..m, span.clone(), bufs)?;
     let n = span.len();
+    // Negative relit values clamped to 0, as a dataset's bands are.
+    for b in &mut bufs[..m] {
+        b[..n * 3].iter_mut().for_each(|v| *v = v.max(0.0));
+    }
     let images: Vec<&[f32]> = bufs[..m].iter().map(|b| &b[..n * 3]).collect();
     // The dome is NORMAL_LIGHTS', spread over the sky.
     let map = estimate_pixels(&lights.dirs, &images, &NormalOptions::default())?;
