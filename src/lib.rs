@@ -113,6 +113,8 @@ pub mod precompute;
 pub mod progress;
 pub mod scene;
 pub mod synthesis;
+#[cfg(test)]
+mod testing;
 pub mod vec3;
 pub mod web;
 

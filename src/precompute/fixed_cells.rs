@@ -377,17 +377,7 @@ mod avx512 {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    /// A reproducible pseudo-random sequence in [0, 1).
-    fn uniform(seed: u64) -> impl FnMut() -> f32 {
-        let mut x = seed;
-        move || {
-            x = x
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (x >> 40) as f32 / (1u64 << 24) as f32
-        }
-    }
+    use crate::testing::uniform;
 
     #[test]
     fn fixed_point_cells_match_the_f64_sums_and_every_path_agrees() {

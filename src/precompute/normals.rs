@@ -1129,15 +1129,10 @@ mod tests {
         );
     }
 
-    /// A generator of test values (a linear congruential one).
+    /// Test values of 31 bits from [`crate::testing::lcg`].
     fn numbers(seed: u64) -> impl FnMut() -> u32 {
-        let mut state = seed;
-        move || {
-            state = state
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (state >> 33) as u32
-        }
+        let mut next = crate::testing::lcg(seed);
+        move || (next() >> 33) as u32
     }
 
     #[test]

@@ -338,13 +338,6 @@ mod avx512 {
 mod tests {
     use super::*;
 
-    fn lcg(seed: &mut u64) -> f32 {
-        *seed = seed
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        ((*seed >> 40) as f32 / (1u64 << 24) as f32) - 0.5
-    }
-
     /// Φx in f64, the definition.
     fn reference(m: &[f32], p: usize, dim: usize, x: &[f32], rows: &[u32]) -> Vec<f64> {
         let mut out = Vec::new();
@@ -359,7 +352,7 @@ mod tests {
 
     #[test]
     fn rows_are_projected_as_defined_and_every_path_gives_the_same_bits() {
-        let mut seed = 7;
+        let mut u = crate::testing::uniform(7);
         // P below, at and past a block; D odd; row counts with every tail.
         for &(p, dim, vectors) in &[
             (1, 5, 3),
@@ -371,8 +364,8 @@ mod tests {
             (9, 50, 30),
             (30, 147, 20),
         ] {
-            let m: Vec<f32> = (0..p * dim).map(|_| lcg(&mut seed)).collect();
-            let x: Vec<f32> = (0..vectors * dim).map(|_| lcg(&mut seed)).collect();
+            let m: Vec<f32> = (0..p * dim).map(|_| u() - 0.5).collect();
+            let x: Vec<f32> = (0..vectors * dim).map(|_| u() - 0.5).collect();
             let pk = PackedComponents::new(&m, p);
             assert_eq!((pk.components(), pk.dim()), (p, dim));
             for n in 0..=vectors.min(13) {

@@ -2181,13 +2181,7 @@ pub(crate) mod tests {
             .map(|i| octa_direction(i % res, i / res, res))
             .collect();
         let lobes = [[0.0, 0.0, 1.0], [0.6, 0.0, 0.8], [0.0, -0.6, 0.8]];
-        let mut state = 11u64;
-        let mut next = move || {
-            state = state
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (state >> 40) as f32 / (1u64 << 24) as f32
-        };
+        let mut next = crate::testing::uniform(11);
         let samples = 2000;
         let mut smooth = Vec::with_capacity(samples * ndim * 3);
         for _ in 0..samples {
