@@ -366,8 +366,8 @@ struct Group<const L: usize> {
     trimmed: Vec<[f64; L]>,
     /// Keys sorted: the luminance's, then the absolute residuals'.
     sorted: Vec<[i64; L]>,
-    /// The comparators that sort `m` keys ([`sorting_network`]).
-    network: Vec<(u32, u32)>,
+    /// The comparators that sort `m` keys.
+    network: Network,
     /// 1 for the kept samples facing the current normal, else 0.
     facing: Vec<[i64; L]>,
     /// Residuals y − l·g.
@@ -393,7 +393,7 @@ impl<const L: usize> Group<L> {
             key: vec![[0; L]; m],
             trimmed: vec![[0.0; L]; m],
             sorted: vec![[0; L]; m],
-            network: sorting_network(m),
+            network: Network::new(m),
             facing: vec![[0; L]; m],
             residual: vec![[0.0; L]; m],
             weight: vec![[0.0; L]; m],
@@ -409,12 +409,29 @@ fn total_order_key(v: f64) -> i64 {
     bits ^ (((bits >> 63) as u64) >> 1) as i64
 }
 
-/// The comparators of a network that sorts `m` values (Batcher's odd–even
-/// merge sort, O(m log² m)): each pair (a, b), a < b, puts the smaller
-/// value at a. Made for the next power of two and pruned of the
-/// comparators that reach past `m` (those would only meet the +∞ padding,
-/// which stays where it is, so they do nothing).
-fn sorting_network(m: usize) -> Vec<(u32, u32)> {
+/// A network that sorts `values` values (Batcher's odd–even merge sort,
+/// O(m log² m)): each comparator (a, b), a < b < values, puts the smaller
+/// value at a.
+#[derive(Debug)]
+struct Network {
+    pairs: Vec<(u32, u32)>,
+    values: usize,
+}
+
+impl Network {
+    /// The network for `m` values: made for the next power of two and
+    /// pruned of the comparators that reach past `m` (those would only meet
+    /// the +∞ padding, which stays where it is, so they do nothing).
+    fn new(m: usize) -> Self {
+        Network {
+            pairs: batcher_pairs(m),
+            values: m,
+        }
+    }
+}
+
+/// [`Network::new`]'s comparators.
+fn batcher_pairs(m: usize) -> Vec<(u32, u32)> {
     let n = m.next_power_of_two();
     let mut pairs = Vec::new();
     let mut p = 1;
@@ -442,8 +459,8 @@ fn sorting_network(m: usize) -> Vec<(u32, u32)> {
 /// steps in every lane, so they run in vector lanes where a sort's or a
 /// selection's branches would not.
 #[inline(always)]
-fn sort_lanes<const L: usize>(v: &mut [[i64; L]], network: &[(u32, u32)]) {
-    for &(a, b) in network {
+fn sort_lanes<const L: usize>(v: &mut [[i64; L]], network: &Network) {
+    for &(a, b) in &network.pairs {
         let (x, y) = (v[a as usize], v[b as usize]);
         let (mut low, mut high) = ([0i64; L], [0i64; L]);
         for k in 0..L {
@@ -570,7 +587,7 @@ fn fit_lanes<const L: usize>(
     group: &mut Group<L>,
     kept: std::ops::Range<usize>,
     iterations: usize,
-    sort: impl Fn(&mut [[i64; L]], &[(u32, u32)]),
+    sort: impl Fn(&mut [[i64; L]], &Network),
 ) -> [Option<([f32; 3], [f32; 3])>; L] {
     let Group {
         dirs,
@@ -708,30 +725,28 @@ fn fit_group(
 /// vector instructions.
 #[cfg(target_arch = "x86_64")]
 mod x86 {
-    use super::{Group, LANES, fit_lanes};
+    use super::{Group, LANES, Network, fit_lanes};
     use std::arch::x86_64::*;
 
     /// Sorts each lane of `v` by `network`'s comparators, a row's 8 lanes
     /// as two halves of 4, `min_max` giving a half's least and greatest.
     /// 256-bit, not 512: whole-row stores were not forwarded to the next
     /// layer's loads (the sort 1.5× slower). Panics when an index of
-    /// `network` is beyond `v`: the rows are read and written unchecked.
+    /// `network` is for more values than `v` holds: the rows are read and
+    /// written unchecked.
     #[inline(always)]
     fn sort_halves(
         v: &mut [[i64; LANES]],
-        network: &[(u32, u32)],
+        network: &Network,
         min_max: impl Fn(__m256i, __m256i) -> (__m256i, __m256i),
     ) {
-        let most = network.iter().map(|&(_, b)| b as usize).max();
-        assert!(
-            most.is_none_or(|b| b < v.len()),
-            "a network for more values"
-        );
+        assert!(network.values <= v.len(), "a network for more values");
         let p = v.as_mut_ptr();
-        for &(a, b) in network {
+        for &(a, b) in &network.pairs {
             for half in 0..2 {
-                // SAFETY: a < b < v.len() (checked), each half 4 of the
-                // row's 8 values; unaligned loads and stores.
+                // SAFETY: a < b < network.values ≤ v.len() (the network's
+                // making, checked above), each half 4 of the row's 8 values;
+                // unaligned loads and stores.
                 unsafe {
                     let pa = p.add(a as usize).cast::<__m256i>().add(half);
                     let pb = p.add(b as usize).cast::<__m256i>().add(half);
@@ -751,7 +766,7 @@ mod x86 {
         kept: std::ops::Range<usize>,
         iterations: usize,
     ) -> [Option<([f32; 3], [f32; 3])>; LANES] {
-        let sort = |v: &mut [[i64; LANES]], network: &[(u32, u32)]| {
+        let sort = |v: &mut [[i64; LANES]], network: &Network| {
             // AVX-512F and VL, this function's (closures inherit them).
             sort_halves(v, network, |x, y| {
                 (_mm256_min_epi64(x, y), _mm256_max_epi64(x, y))
@@ -768,7 +783,7 @@ mod x86 {
         kept: std::ops::Range<usize>,
         iterations: usize,
     ) -> [Option<([f32; 3], [f32; 3])>; LANES] {
-        let sort = |v: &mut [[i64; LANES]], network: &[(u32, u32)]| {
+        let sort = |v: &mut [[i64; LANES]], network: &Network| {
             // AVX2, this function's (closures inherit it).
             sort_halves(v, network, |x, y| {
                 let greater = _mm256_cmpgt_epi64(x, y);
@@ -1140,7 +1155,7 @@ mod tests {
         // Every 0/1 sequence up to 12 values (the 0–1 principle), and random
         // keys of every length to 70 and of 349.
         for m in 1..=12usize {
-            let net = sorting_network(m);
+            let net = Network::new(m);
             for bits in 0u32..1 << m {
                 let mut v: Vec<[i64; 1]> = (0..m).map(|i| [(bits >> i & 1) as i64]).collect();
                 sort_lanes(&mut v, &net);
@@ -1149,7 +1164,7 @@ mod tests {
         }
         let mut next = numbers(3);
         for m in (1..=70).chain([349]) {
-            let net = sorting_network(m);
+            let net = Network::new(m);
             let mut v: Vec<[i64; 2]> = (0..m)
                 .map(|_| [next() as i64 % 9 - 4, (next() as i64) << 20])
                 .collect();
@@ -1161,7 +1176,7 @@ mod tests {
             }
         }
         // 268 comparators for 36 values, where rank counts take 1,260 pairs.
-        assert_eq!(sorting_network(36).len(), 268);
+        assert_eq!(Network::new(36).pairs.len(), 268);
     }
 
     #[test]
@@ -1190,7 +1205,7 @@ mod tests {
             }
             let key: Vec<[i64; 1]> = y.iter().map(|&v| [total_order_key(v)]).collect();
             let mut trimmed = vec![[0.0]; m];
-            let net = sorting_network(m);
+            let net = Network::new(m);
             let sort = |v: &mut [[i64; 1]]| sort_lanes(v, &net);
             trim_lanes(&key, &mut vec![[0]; m], sort, lo..hi, &mut trimmed);
             assert_eq!(trimmed.concat(), want, "{y:?} {lo}..{hi}");
