@@ -80,6 +80,8 @@ const LAYERS: &[(&str, usize)] = &[
     ("metrics", 0),
     ("vec3", 0),
     ("named", 0),
+    // The unit tests' helpers (compiled only for them).
+    ("testing", 0),
     // The shared vocabulary: grid, rotation, the model and its files.
     ("model", 1),
     // The two halves' edges.
